@@ -11,7 +11,8 @@ whole ROI when nothing is fixed) -- and evaluates the field on a window of that 
   pixels (displacement in px, Jacobian entries in px/px);
 - scipy: scipy.interpolate.RBFInterpolator(kernel="cubic", degree=1) value-only evaluation of
   the same pixels (fixed samples used as plain zero-displacement samples, so the same number of
-  kernel evaluations per pixel), in the same run; ratio = scipy / exact;
+  kernel evaluations per pixel), in the same run, interleaved with the exact and coarse
+  evaluations; ratio = scipy / exact (medians; "(best)": fastest scipy / fastest exact);
 - paper: the seconds of Table 1 (one 2.66 GHz core, whole warp), where the paper has the row.
 
 Times are medians of repeats; "(best)" is the fastest repeat, a hint of what an idle machine does
@@ -36,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import format_table, time_median, time_runs  # noqa: E402
+from _common import format_table, time_median  # noqa: E402
 
 # (label, samples, hermite, pixels, paper seconds or None)
 CONFIGS = [
@@ -89,6 +90,12 @@ def pixel_grid(shape):
     return np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
 
 
+def _seconds(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def bench_row(label, n_samples, n_hermite, n_pixels, paper, repeats):
     from scipy.interpolate import RBFInterpolator
 
@@ -97,17 +104,25 @@ def bench_row(label, n_samples, n_hermite, n_pixels, paper, repeats):
     shape = window_shape(n_pixels)
     P, D, X = sketch_layout(n_samples, n_hermite, shape)
     t_fit, field = time_median(lambda: HBRBFField.fit(P, D, X if len(X) else None), repeats=repeats)
-    ts_exact, exact = time_runs(lambda: field.on_grid(shape), repeats=repeats)
-    ts_coarse, coarse = time_runs(lambda: field.on_grid(shape, step=COARSE_STEP), repeats=repeats)
-    t_exact, t_coarse = float(np.median(ts_exact)), float(np.median(ts_coarse))
-    F, J = exact
-    err = np.sqrt(((coarse.displacement - F) ** 2).sum(axis=-1)).max()
-    jerr = np.abs(coarse.jacobian - J).max()
     allp = np.concatenate([P, X])
     alld = np.concatenate([D, np.zeros_like(X)])
     q = pixel_grid(shape)
     rbf = RBFInterpolator(allp, alld, kernel="cubic", degree=1)
-    t_scipy, _ = time_median(lambda: rbf(q), repeats=max(1, repeats // 3), warmup=0)
+    exact = field.on_grid(shape)
+    coarse = field.on_grid(shape, step=COARSE_STEP)
+    rbf(q[:1000])
+    # Interleaved (exact, coarse, and every third round scipy), so that a neighbour that
+    # slows the machine for a while slows both sides of the ratio alike.
+    ts_exact, ts_coarse, ts_scipy = [], [], []
+    for i in range(repeats):
+        ts_exact.append(_seconds(lambda: field.on_grid(shape)))
+        ts_coarse.append(_seconds(lambda: field.on_grid(shape, step=COARSE_STEP)))
+        if i % 3 == 0:
+            ts_scipy.append(_seconds(lambda: rbf(q)))
+    t_exact, t_coarse, t_scipy = (float(np.median(t)) for t in (ts_exact, ts_coarse, ts_scipy))
+    F, J = exact
+    err = np.sqrt(((coarse.displacement - F) ** 2).sum(axis=-1)).max()
+    jerr = np.abs(coarse.jacobian - J).max()
     return [
         label,
         f"{n_samples}/{n_hermite}",
@@ -121,7 +136,9 @@ def bench_row(label, n_samples, n_hermite, n_pixels, paper, repeats):
         f"{jerr:.1e}",
         f"{coarse.max_error_px:.1e}",
         f"{t_scipy * 1e3:.0f}",
-        f"{t_scipy / t_exact:.0f}x",
+        f"{min(ts_scipy) * 1e3:.0f}",
+        f"{t_scipy / t_exact:.1f}x",
+        f"{min(ts_scipy) / min(ts_exact):.1f}x",
         "-" if paper is None else f"{paper:g}",
     ]
 
@@ -139,7 +156,9 @@ HEADERS = [
     "coarse J err",
     "reported err",
     "scipy ms",
+    "(best)",
     "ratio",
+    "(best)",
     "paper s",
 ]
 

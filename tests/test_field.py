@@ -167,6 +167,52 @@ def test_kernel_matches_naive_twin(rng, n_fixed, kernel):
         assert np.array_equal(Fg, Fp) and np.array_equal(Jg, Jp)
 
 
+def _tiles_runner(tiles):
+    """A jitted caller of one variant of the field's vector tiles (the intrinsics inline
+    into whatever function calls them)."""
+    import numba
+
+    @numba.njit
+    def run(bx, by, nvec, vt, ht, acc):
+        tiles(bx, by, nvec, vt, ht, acc)
+
+    return run
+
+
+@pytest.mark.parametrize("estimate", [True, False], ids=["rsqrt14", "sqrt"])
+def test_field_tiles_match_naive_twin_on_both_root_paths(rng, estimate):
+    """Both ways of taking |d| (the AVX-512 estimate + refinement, and the sqrt + division
+    that other CPUs get) against the NumPy twin, for point tiles and row tiles."""
+    if estimate and not _kernels._RSQRT14:
+        pytest.skip("this CPU has no AVX-512: the estimate path cannot run here")
+    P, D, X = sketch_samples()
+    field = HBRBFField.fit(P, D, X)
+    norm, vals, herm, poly = field._norm, field._vals, field._herm, field._poly
+    n = 2 * _kernels._LANES * _kernels._TILE
+    # one row of pixels (the row tiles need a common y), one of them exactly on a sample
+    q = np.stack([np.linspace(40.0, 290.0, n), np.full(n, X[3, 1])], axis=1)
+    q[5, 0] = X[3, 0]
+    u = (q - norm[:2]) * norm[2]
+    Fn, Jn = naive.field_from_kernel_tables(q, norm, vals, herm, poly)
+    base = np.zeros((6, n))
+    base[0] = u @ poly[0, :2] + poly[0, 2]
+    base[1] = u @ poly[1, :2] + poly[1, 2]
+    base[2:] = poly[:, :2].reshape(4, 1)
+    expect = np.concatenate([Fn.T, Jn.reshape(n, 4).T])
+    nvec = n // _kernels._LANES
+    run = _tiles_runner(_kernels._make_field_tiles(row=False, estimate=estimate))
+    acc = base.copy()
+    run(u[:, 0].copy(), u[:, 1].copy(), nvec, vals, herm, acc)
+    # same tolerances as the whole-kernel comparison above (J in pixel units)
+    assert np.abs(acc[:2] - expect[:2]).max() <= 1e-9
+    assert np.abs(acc[2:] * norm[2] - expect[2:]).max() <= 1e-11
+    run_row = _tiles_runner(_kernels._make_field_tiles(row=True, estimate=estimate))
+    vt, ht = _kernels._row_tables(u[0, 1], vals, herm)
+    acc_row = base.copy()
+    run_row(u[:, 0].copy(), u[0, 1], nvec, vt, ht, acc_row)
+    assert np.array_equal(acc_row, acc)  # the row tables reorder nothing
+
+
 @pytest.mark.parametrize("step", [2, 3, 5])
 @pytest.mark.parametrize("channels", [2, 3, 4])
 def test_upsample_kernel_matches_naive_twin(rng, step, channels):

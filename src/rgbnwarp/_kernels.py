@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb  # noqa: F401  (used by the sections below)
 import numpy as np  # noqa: F401
 from llvmlite import ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 # -- field: Hermite–Birkhoff RBF evaluation (paper section 5.2) ----------------
@@ -32,34 +32,53 @@ from numba.extending import intrinsic
 #                 3*b[0,0], 3*b[0,1], 3*b[1,0], 3*b[1,1]     (b[k, n] = beta_i,n for F_k)
 #   poly (2, 3): F_k += poly[k,0]*ux + poly[k,1]*uy + poly[k,2]
 #
-# psi(v) = |v|^3, grad psi = 3|v| v, Hessian 3(|v| I + v v^T/|v|).  Per pixel and
-# value sample:   F_k += w_k r^3,              dF_k/du_j += 3 w_k r d_j;
-# per Hermite sample (F_k += a_k psi(d) - <b_k, grad psi(d)>):
-#   F_k += a_k r^3 - 3 r <b_k, d>,
-#   dF_k/du_j += 3 a_k r d_j - 3 r b_kj - 3 <b_k, d> d_j / r.
+# psi(v) = |v|^3, grad psi = 3|v| v, Hessian 3(|v| I + v v^T/|v|).  With
+# d = u - (sample), r = |d|, per pixel and value sample:
+#   F_k += w_k r^3,   dF_k/du_x += 3 w_k r d_x,   dF_k/du_y += (3 w_k d_y) r;
+# per Hermite sample (F_k += a_k psi(d) - <b_k, grad psi(d)>), with
+# bd_k = 3 <b_k, d> and s_k = (3 a_k r^2 - bd_k) / r:
+#   F_k += r (a_k r^2 - bd_k),   dF_k/du_j += s_k d_j - r (3 b_kj).
 #
-# Speed: pixels are processed in blocks of _FIELD_BLOCK; the loop over samples
-# is outside and the loop over the block's pixels inside, accumulating into
-# small per-block arrays, two samples per pass over them (half the loads and
-# stores). The inner loop has no cross-iteration dependence, so LLVM vectorises
-# it without any fast-math reassociation (results are bit-for-bit independent
-# of the block size and of the grouping: each pixel's sums keep their order).
-# The hardware square root is not pipelined (~0.9 ns per lane on the 2-core
-# Xeon, where a fused multiply-add costs ~0.02 ns per lane in 512-bit code), so
-# r = |d| comes from a float32 reciprocal-square-root estimate refined in
-# float64 (_root, _root_inv: ~15 cheap operations, accurate to ~1 ulp; 1/r for
-# the Hermite terms comes with it, so there is no division either), and the
-# block loop is vectorised with 512-bit registers (_wide_vectors), which have
-# two FMA ports there. Measured on that machine (one core, busy neighbours):
-# ~0.8 ns per pixel and value sample and ~1.1 ns per Hermite sample, from ~1.0
-# and ~1.4 ns with vsqrtpd (512-bit vectors alone changed nothing while the
-# square root was in the loop; 512- or 1024-pixel blocks changed nothing).
-# In 256-bit code the estimate costs more than vsqrtpd (~1.3 vs ~0.9 ns per
-# value sample), so CPUs without AVX-512 keep the square root (_RSQRT).
-# error_model="numpy" drops Python's ZeroDivisionError check, whose branch
-# would stop the vectoriser.
+# How it is computed, and why (measured on the 2-core AVX-512 Xeon these
+# numbers come from; benchmarks/field.py):
+#
+# - Register tiles. One pass takes 2 x 8 pixels, holds their six sums in
+#   vector registers, and runs through every sample before storing them
+#   (pixels outer, samples inner). The earlier layout (samples outer, pixels
+#   inner, sums in memory) paid three 64-byte stores per sample and pixel
+#   vector; stores are slow on that machine (~3 FMAs each), so this alone is
+#   most of the 1.5x. LLVM does not vectorise an outer loop, so the tile is
+#   written out as <8 x double> LLVM IR (_FieldLanes, _value_terms,
+#   _hermite_terms); the arithmetic reads like the formulas above.
+# - No square root unit. |d| comes from the AVX-512 reciprocal square root
+#   estimate vrsqrt14pd (relative error < 2^-14) refined in float64:
+#   r = t (1 + e/2 + 3e^2/8 + 5e^3/16), t = r2 y, e = 1 - t y, whose
+#   truncation error 35e^4/128 < 7e-17 is below half an ulp; 1/r comes with it,
+#   so the Hermite terms need no division. CPUs without AVX-512 get the exact
+#   vsqrtpd and one division instead (_RSQRT14 is decided at import; Numba's
+#   cache is keyed by CPU, so a cached kernel never runs on the wrong one).
+# - Row tiles. The grid kernels take tiles along one pixel row, where d_y is
+#   the same for every pixel: per row and sample, d_y^2 and the products with
+#   d_y are table entries (_row_tables), which saves three operations per value
+#   pair and five per Hermite pair. The point kernels compute the same
+#   products per pixel in the same order, so a grid pixel and the same point
+#   evaluated by field_eval_points give identical bits.
+# - r2 = d_x^2 + (d_y^2 + 1e-300): the tiny term keeps the estimate finite
+#   where a pixel sits exactly on a sample (r = 1e-150 instead of 0, which
+#   changes r^3 and the 1/r terms by nothing representable) without a max per
+#   pair; for any other pixel it is far below half an ulp of r2.
+# - Exact IEEE arithmetic everywhere (fused multiply-adds spelled out, no
+#   fast-math), so results do not depend on the tile size or the thread count.
+#
+# Measured cost per pixel and sample on one core (see the module docstring of
+# benchmarks/field.py for the command): about 0.6-0.7 ns for a value sample
+# and 0.9-1.0 ns for a Hermite sample, from 0.9-1.0 and 1.2-1.4 ns before
+# (the same machine, the same run; it is shared, so absolute figures wander).
 
-_FIELD_BLOCK = 256
+_FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES * _TILE)
+_LANES = 8  # doubles per vector register
+_TILE = 2  # vector registers of pixels per pass
+_TINY = 1e-300
 # The wrappers in rgbnwarp.field launch these with numba.parallel_chunksize(4):
 # small chunks keep both cores busy when a neighbour process steals one of them
 # (numba's default splits the iterations statically).
@@ -71,7 +90,7 @@ def _fma(typingctx, a, b, c):
 
     Numba's fastmath=False forbids LLVM to contract a * b + c by itself; spelling
     the fused operation out keeps the results reproducible while cutting the
-    floating-point work of the field loops by about a third.
+    floating-point work of the loops by about a third.
     """
     sig = types.float64(types.float64, types.float64, types.float64)
 
@@ -84,7 +103,7 @@ def _fma(typingctx, a, b, c):
 
 
 def _has_avx512():
-    """Whether numba compiles for a CPU with AVX-512 (decides _RSQRT at import)."""
+    """Whether numba compiles for a CPU with AVX-512 (decides _RSQRT14 at import)."""
     try:
         from llvmlite import binding
 
@@ -94,207 +113,258 @@ def _has_avx512():
     return "+avx512f" in features.split(",")
 
 
-_RSQRT = _has_avx512()
+_RSQRT14 = _has_avx512()
+
+_DOUBLE = ir.DoubleType()
+_VEC = ir.VectorType(_DOUBLE, _LANES)
+_I32 = ir.IntType(32)
 
 
-@intrinsic
-def _rsqrt_seed(typingctx, x):
-    """Approximate 1/sqrt(x) (relative error ~1e-7) for x > 0, x < 3e38: float32
-    reciprocal square root estimate plus one float32 Newton step.
+class _FieldLanes:
+    """<8 x double> arithmetic for the field tiles, emitted with an llvmlite builder.
 
-    Only these two instructions carry fast-math flags (LLVM turns them into the
-    hardware estimate, vrsqrtps, plus the Newton step); the float64 refinement in
-    _root is exact-rounding code, so the kernels stay fastmath=False.
+    Every operation is exact IEEE (no fast-math flags). ``estimate`` selects
+    how |d| is found: the AVX-512 estimate plus float64 refinement, or the
+    square root instruction and a division.
     """
-    sig = types.float64(types.float64)
 
-    def codegen(context, builder, signature, args):
-        f = ir.FloatType()
-        xf = builder.fptrunc(args[0], f)
-        fn = builder.module.declare_intrinsic("llvm.sqrt", [f], ir.FunctionType(f, [f]))
-        s = builder.call(fn, [xf], fastmath=("fast",))
-        y = builder.fdiv(ir.Constant(f, 1.0), s, flags=("fast",))
-        return builder.fpext(y, ir.DoubleType())
+    def __init__(self, builder, estimate):
+        self.b = builder
+        self.estimate = estimate
+        module = builder.module
+        self._fma = cgutils.get_or_insert_function(module, ir.FunctionType(_VEC, [_VEC] * 3), "llvm.fma.v8f64")
+        if estimate:
+            self._rsqrt = cgutils.get_or_insert_function(
+                module, ir.FunctionType(_VEC, [_VEC, _VEC, ir.IntType(8)]), "llvm.x86.avx512.rsqrt14.pd.512"
+            )
+        else:
+            self._sqrt = cgutils.get_or_insert_function(module, ir.FunctionType(_VEC, [_VEC]), "llvm.sqrt.v8f64")
 
-    return sig, codegen
+    def const(self, c):
+        return ir.Constant(_VEC, [float(c)] * _LANES)
+
+    def scalar(self, ptr, i):
+        """ptr[i] in every lane (LLVM folds it into the instruction as a broadcast load)."""
+        s = self.b.load(self.b.gep(ptr, [i]))
+        v = self.b.insert_element(ir.Constant(_VEC, ir.Undefined), s, ir.Constant(_I32, 0))
+        mask = ir.Constant(ir.VectorType(_I32, _LANES), [0] * _LANES)
+        return self.b.shuffle_vector(v, ir.Constant(_VEC, ir.Undefined), mask)
+
+    def load(self, ptr, i):
+        return self.b.load(self.b.bitcast(self.b.gep(ptr, [i]), _VEC.as_pointer()), align=8)
+
+    def store(self, v, ptr, i):
+        self.b.store(v, self.b.bitcast(self.b.gep(ptr, [i]), _VEC.as_pointer()), align=8)
+
+    def fma(self, a, b, c):
+        return self.b.call(self._fma, [a, b, c])
+
+    def mul(self, a, b):
+        return self.b.fmul(a, b)
+
+    def sub(self, a, b):
+        return self.b.fsub(a, b)
+
+    def neg(self, a):
+        return self.b.fneg(a)
+
+    def root(self, r2):
+        """|d| from r2 = |d|^2 > 0 (see the section comment)."""
+        if not self.estimate:
+            return self.b.call(self._sqrt, [r2])
+        t, e, p, _ = self._estimate(r2)
+        return self.fma(self.mul(t, e), p, t)
+
+    def root_inv(self, r2):
+        """(|d|, 1/|d|) from r2 = |d|^2 > 0."""
+        if not self.estimate:
+            r = self.b.call(self._sqrt, [r2])
+            return r, self.b.fdiv(self.const(1.0), r)
+        _, e, p, y = self._estimate(r2)
+        iv = self.fma(self.mul(y, e), p, y)
+        return self.mul(r2, iv), iv
+
+    def _estimate(self, r2):
+        y = self.b.call(self._rsqrt, [r2, self.const(0.0), ir.Constant(ir.IntType(8), -1)])
+        t = self.mul(r2, y)
+        e = self.fma(self.neg(t), y, self.const(1.0))
+        p = self.fma(e, self.fma(e, self.const(0.3125), self.const(0.375)), self.const(0.5))
+        return t, e, p, y
 
 
-@intrinsic
-def _wide_vectors(typingctx):
-    """Let LLVM vectorise the calling function with 512-bit registers where the
-    CPU has them (its tuning for AVX-512 CPUs otherwise stops at 256 bits)."""
-    sig = types.none()
+def _value_terms(L, entry, x, y, sums, row):
+    """Add one value sample's terms to the six sums of a pixel vector.
 
-    def codegen(context, builder, signature, args):
-        # llvmlite validates attribute names against a fixed list that lacks this
-        # string attribute, hence the plain set.add; should a future llvmlite store
-        # attributes differently, keep its default vector width rather than fail.
-        try:
-            set.add(builder.function.attributes, '"prefer-vector-width"="512"')
-        except TypeError:
-            pass
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _root(r2):
-    """|d| from r2 = |d|^2 >= 0 without the (slow, unpipelined) sqrt unit:
-    r = r2 y (1 + e/2 + 3e^2/8), e = 1 - r2 y^2, from the estimate y ~ 1/sqrt(r2)
-    (|e| ~ 1e-7, so the truncated series is exact to ~1e-21; rounding ~1 ulp).
-    r2 = 0 gives r = 0 (the clamp keeps y finite). The float32 estimate limits r2
-    to < 3e38 (|d| < 1e19 in normalised units, i.e. queries within ~1e21 px)."""
-    if not _RSQRT:
-        return np.sqrt(r2)
-    y = _rsqrt_seed(max(r2, 1e-30))
-    t = r2 * y
-    e = _fma(-t, y, 1.0)
-    return _fma(t * e, _fma(e, 0.375, 0.5), t)
+    entry(k): table entry k of the sample, in every lane. Row tables
+    (_row_tables) hold cx, dy^2 + tiny, w0, w1, 3w0, 3w1, 3w0 dy, 3w1 dy;
+    point tables are ``vals`` (ux, uy, w0, w1, 3w0, 3w1) and y is the pixels' uy.
+    """
+    dx = L.sub(x, entry(0))
+    if row:
+        r2 = L.fma(dx, dx, entry(1))
+        q0, q1 = entry(6), entry(7)
+    else:
+        dy = L.sub(y, entry(1))
+        r2 = L.fma(dx, dx, L.fma(dy, dy, L.const(_TINY)))
+        q0, q1 = L.mul(entry(4), dy), L.mul(entry(5), dy)
+    r = L.root(r2)
+    r3 = L.mul(r2, r)
+    g = L.mul(r, dx)
+    f0, f1, j00, j01, j10, j11 = sums
+    return (
+        L.fma(entry(2), r3, f0),
+        L.fma(entry(3), r3, f1),
+        L.fma(entry(4), g, j00),
+        L.fma(q0, r, j01),
+        L.fma(entry(5), g, j10),
+        L.fma(q1, r, j11),
+    )
 
 
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _root_inv(r2):
-    """(|d|, 1/|d|) as in _root; 1/|d| is finite (~1e15 or less) at r2 = 0."""
-    if not _RSQRT:
-        r = np.sqrt(r2)
-        return r, 1.0 / max(r, 1e-75)
-    y = _rsqrt_seed(max(r2, 1e-30))
-    t = r2 * y
-    e = _fma(-t, y, 1.0)
-    iv = _fma(y * e, _fma(e, 0.375, 0.5), y)
-    return r2 * iv, iv
+def _hermite_terms(L, entry, x, y, sums, row):
+    """Add one Hermite sample's terms to the six sums of a pixel vector.
+
+    Row tables hold cx, dy^2 + tiny, dy, a0, a1, 3a0, 3a1, B00, B10, B01 dy,
+    B11 dy, -B00, -B01, -B10, -B11 (B = 3 beta, see the section comment);
+    point tables are ``herm``.
+    """
+    dx = L.sub(x, entry(0))
+    if row:
+        r2 = L.fma(dx, dx, entry(1))
+        dy = entry(2)
+        a0, a1, ta0, ta1, b00, b10 = (entry(k) for k in range(3, 9))
+        e0, e1 = entry(9), entry(10)
+        n00, n01, n10, n11 = (entry(k) for k in range(11, 15))
+    else:
+        dy = L.sub(y, entry(1))
+        r2 = L.fma(dx, dx, L.fma(dy, dy, L.const(_TINY)))
+        a0, a1, ta0, ta1, b00, b10 = (entry(k) for k in (2, 3, 4, 5, 6, 8))
+        e0, e1 = L.mul(entry(7), dy), L.mul(entry(9), dy)
+        n00, n01, n10, n11 = (L.neg(entry(k)) for k in (6, 7, 8, 9))
+    r, iv = L.root_inv(r2)
+    bd0 = L.fma(b00, dx, e0)
+    bd1 = L.fma(b10, dx, e1)
+    s0 = L.mul(L.fma(ta0, r2, L.neg(bd0)), iv)
+    s1 = L.mul(L.fma(ta1, r2, L.neg(bd1)), iv)
+    f0, f1, j00, j01, j10, j11 = sums
+    return (
+        L.fma(r, L.fma(a0, r2, L.neg(bd0)), f0),
+        L.fma(r, L.fma(a1, r2, L.neg(bd1)), f1),
+        L.fma(s0, dx, L.fma(n00, r, j00)),
+        L.fma(s0, dy, L.fma(n01, r, j01)),
+        L.fma(s1, dx, L.fma(n10, r, j10)),
+        L.fma(s1, dy, L.fma(n11, r, j11)),
+    )
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _field_block(bx, by, m, vals, herm, poly, acc):
-    """Accumulate F (acc[0:2]) and dF/du (acc[2:6]) for the m pixels (bx, by)."""
-    _wide_vectors()
-    f0 = acc[0]
-    f1 = acc[1]
-    j00 = acc[2]
-    j01 = acc[3]
-    j10 = acc[4]
-    j11 = acc[5]
-    p0x = poly[0, 0]
-    p0y = poly[0, 1]
-    p0c = poly[0, 2]
-    p1x = poly[1, 0]
-    p1y = poly[1, 1]
-    p1c = poly[1, 2]
-    for p in range(m):
-        f0[p] = _fma(p0x, bx[p], _fma(p0y, by[p], p0c))
-        f1[p] = _fma(p1x, bx[p], _fma(p1y, by[p], p1c))
-        j00[p] = p0x
-        j01[p] = p0y
-        j10[p] = p1x
-        j11[p] = p1y
-    # value samples two at a time (one pass over the accumulators per two;
-    # the per-pixel order of the sums is unchanged)
+def _make_field_tiles(row, estimate=_RSQRT14):
+    """The intrinsic ``tiles(bx, by, nvec, vt, ht, acc)``.
+
+    For pixel vectors v < nvec (a multiple of _TILE) at normalised x = bx[8v:8v+8]
+    and y = by[8v:8v+8] (row=False) or the row's y (row=True; ``by`` unused),
+    adds every value sample (table vt) and Hermite sample (table ht) to
+    acc[k, 8v:8v+8], k = F0, F1, J00, J01, J10, J11 (J in normalised units).
+    Tables and acc are C-contiguous float64; nothing is checked.
+    """
+
+    @intrinsic
+    def tiles(typingctx, bx, by, nvec, vt, ht, acc):
+        sig = types.none(bx, by, nvec, vt, ht, acc)
+
+        def codegen(context, builder, signature, args):
+            L = _FieldLanes(builder, estimate)
+            arrays = [context.make_array(t)(context, builder, a) if isinstance(t, types.Array) else None
+                      for t, a in zip(signature.args, args)]
+            abx, aby, _, avt, aht, aacc = arrays
+            intp = context.get_value_type(types.intp)
+
+            def n(k):
+                return ir.Constant(intp, k)
+
+            def dim(a, k):
+                return builder.extract_value(a.shape, k)
+
+            stride = dim(aacc, 1)
+            slots = [[cgutils.alloca_once(builder, _VEC) for _ in range(6)] for _ in range(_TILE)]
+            with cgutils.for_range(builder, builder.udiv(args[2], n(_TILE))) as tile:
+                first = builder.mul(tile.index, n(_TILE))
+                offs = [builder.mul(builder.add(first, n(u)), n(_LANES)) for u in range(_TILE)]
+                xs = [L.load(abx.data, o) for o in offs]
+                ys = [None if row else L.load(aby.data, o) for o in offs]
+                for u in range(_TILE):
+                    for k in range(6):
+                        builder.store(L.load(aacc.data, builder.add(builder.mul(n(k), stride), offs[u])), slots[u][k])
+                # value samples for all the tile's vectors at once; Hermite
+                # samples one vector at a time (two at once would need more
+                # than the 32 vector registers, and spilling costs more)
+                passes = [(avt, _value_terms, tuple(range(_TILE)))]
+                passes += [(aht, _hermite_terms, (u,)) for u in range(_TILE)]
+                for table, terms, group in passes:
+                    width = dim(table, 1)
+                    with cgutils.for_range(builder, dim(table, 0)) as sample:
+                        base = builder.mul(sample.index, width)
+
+                        def entry(k, base=base, table=table):
+                            return L.scalar(table.data, builder.add(base, n(k)))
+
+                        for u in group:
+                            sums = terms(L, entry, xs[u], ys[u], [builder.load(s) for s in slots[u]], row)
+                            for s, v in zip(slots[u], sums):
+                                builder.store(v, s)
+                for u in range(_TILE):
+                    for k in range(6):
+                        L.store(builder.load(slots[u][k]), aacc.data, builder.add(builder.mul(n(k), stride), offs[u]))
+            # 512-bit registers: LLVM's tuning for AVX-512 CPUs otherwise splits
+            # <8 x double> into two 256-bit halves. llvmlite validates attribute
+            # names against a fixed list that lacks these string attributes,
+            # hence the plain set.add; should a future llvmlite store attributes
+            # differently, keep its default width rather than fail.
+            try:
+                set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+                set.add(builder.function.attributes, '"min-legal-vector-width"="512"')
+            except TypeError:
+                pass
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return tiles
+
+
+_field_tiles_row = _make_field_tiles(row=True)
+_field_tiles_points = _make_field_tiles(row=False)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _row_tables(yv, vals, herm):
+    """Per-row sample tables for _field_tiles_row (layouts in _value_terms and
+    _hermite_terms) at normalised row coordinate yv."""
     nv = vals.shape[0]
-    k = 0
-    while k + 1 < nv:
-        va = _val_row(vals, k)
-        vb = _val_row(vals, k + 1)
-        for p in range(m):
-            x = bx[p]
-            y = by[p]
-            t = (f0[p], f1[p], j00[p], j01[p], j10[p], j11[p])
-            t = _value_add(t, va, x, y)
-            t = _value_add(t, vb, x, y)
-            f0[p], f1[p], j00[p], j01[p], j10[p], j11[p] = t
-        k += 2
-    while k < nv:
-        v = _val_row(vals, k)
-        for p in range(m):
-            t = (f0[p], f1[p], j00[p], j01[p], j10[p], j11[p])
-            t = _value_add(t, v, bx[p], by[p])
-            f0[p], f1[p], j00[p], j01[p], j10[p], j11[p] = t
-        k += 1
-    # Hermite samples two at a time, likewise.
-    # With bd_k = 3 <beta_k, d>:
-    #   F_k += r (a_k r^2 - bd_k),  s_k = (3 a_k r^2 - bd_k) / r,
-    #   dF_k/du_j += s_k d_j - r (3 beta_kj).
-    # _root_inv gives 1/r with r, so no division is needed.
+    vt = np.empty((nv, 8))
+    for k in range(nv):
+        dy = yv - vals[k, 1]
+        vt[k, 0] = vals[k, 0]
+        vt[k, 1] = _fma(dy, dy, _TINY)
+        for c in range(2, 6):
+            vt[k, c] = vals[k, c]
+        vt[k, 6] = vals[k, 4] * dy
+        vt[k, 7] = vals[k, 5] * dy
     nh = herm.shape[0]
-    k = 0
-    while k + 1 < nh:
-        ha = _herm_row(herm, k)
-        hb = _herm_row(herm, k + 1)
-        for p in range(m):
-            x = bx[p]
-            y = by[p]
-            t = (f0[p], f1[p], j00[p], j01[p], j10[p], j11[p])
-            t = _hermite_add(t, ha, x, y)
-            t = _hermite_add(t, hb, x, y)
-            f0[p], f1[p], j00[p], j01[p], j10[p], j11[p] = t
-        k += 2
-    while k < nh:
-        h = _herm_row(herm, k)
-        for p in range(m):
-            t = (f0[p], f1[p], j00[p], j01[p], j10[p], j11[p])
-            t = _hermite_add(t, h, bx[p], by[p])
-            f0[p], f1[p], j00[p], j01[p], j10[p], j11[p] = t
-        k += 1
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _val_row(vals, k):
-    """The 6 table entries of value sample k as scalars (hoisted out of pixel loops)."""
-    return (vals[k, 0], vals[k, 1], vals[k, 2], vals[k, 3], vals[k, 4], vals[k, 5])
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _value_add(t, v, x, y):
-    """Add value sample v's terms (see _field_block) at pixel (x, y) to
-    t = (F0, F1, J00, J01, J10, J11)."""
-    dx = x - v[0]
-    dy = y - v[1]
-    r2 = _fma(dx, dx, dy * dy)
-    r = _root(r2)
-    r3 = r2 * r
-    g0 = v[4] * r
-    g1 = v[5] * r
-    return (
-        _fma(v[2], r3, t[0]),
-        _fma(v[3], r3, t[1]),
-        _fma(g0, dx, t[2]),
-        _fma(g0, dy, t[3]),
-        _fma(g1, dx, t[4]),
-        _fma(g1, dy, t[5]),
-    )
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _herm_row(herm, k):
-    """The 10 table entries of Hermite sample k as scalars (hoisted out of pixel loops)."""
-    return (
-        herm[k, 0], herm[k, 1], herm[k, 2], herm[k, 3], herm[k, 4],
-        herm[k, 5], herm[k, 6], herm[k, 7], herm[k, 8], herm[k, 9],
-    )  # fmt: skip
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _hermite_add(t, h, x, y):
-    """Add Hermite sample h's terms (see _field_block) at pixel (x, y) to
-    t = (F0, F1, J00, J01, J10, J11)."""
-    dx = x - h[0]
-    dy = y - h[1]
-    r2 = _fma(dx, dx, dy * dy)
-    r, iv = _root_inv(r2)
-    bd0 = _fma(h[6], dx, h[7] * dy)
-    bd1 = _fma(h[8], dx, h[9] * dy)
-    s0 = _fma(h[4], r2, -bd0) * iv
-    s1 = _fma(h[5], r2, -bd1) * iv
-    nr = -r
-    return (
-        _fma(r, _fma(h[2], r2, -bd0), t[0]),
-        _fma(r, _fma(h[3], r2, -bd1), t[1]),
-        _fma(s0, dx, _fma(nr, h[6], t[2])),
-        _fma(s0, dy, _fma(nr, h[7], t[3])),
-        _fma(s1, dx, _fma(nr, h[8], t[4])),
-        _fma(s1, dy, _fma(nr, h[9], t[5])),
-    )
+    ht = np.empty((nh, 15))
+    for k in range(nh):
+        dy = yv - herm[k, 1]
+        ht[k, 0] = herm[k, 0]
+        ht[k, 1] = _fma(dy, dy, _TINY)
+        ht[k, 2] = dy
+        for c in range(4):
+            ht[k, 3 + c] = herm[k, 2 + c]
+        ht[k, 7] = herm[k, 6]
+        ht[k, 8] = herm[k, 8]
+        ht[k, 9] = herm[k, 7] * dy
+        ht[k, 10] = herm[k, 9] * dy
+        for c in range(4):
+            ht[k, 11 + c] = -herm[k, 6 + c]
+    return vt, ht
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -311,43 +381,70 @@ def _field_store(acc, m, inv_s, F, J, start):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _field_eval_block(q, x0, y0, step, width, norm, vals, herm, poly, F, J, blk):
-    """Pixels blk*_FIELD_BLOCK ... of F (n, 2), J (n, 2, 2): at the points q
-    when ``width == 0``, else at the lattice pixels (row, col) = divmod(n, width),
-    x = x0 + step * col, y = y0 + step * row."""
-    n = F.shape[0]
+def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
+    """Points blk*_FIELD_BLOCK ... of q (N, 2) into F (N, 2), J (N, 2, 2)."""
     inv_s = norm[2]
     start = blk * _FIELD_BLOCK
-    m = min(_FIELD_BLOCK, n - start)
-    acc = np.empty((6, _FIELD_BLOCK))
-    bxy = np.empty((2, _FIELD_BLOCK))
+    m = min(_FIELD_BLOCK, q.shape[0] - start)
+    bx = np.zeros(_FIELD_BLOCK)  # padding lanes evaluate harmlessly at u = 0
+    by = np.zeros(_FIELD_BLOCK)
     for p in range(m):
-        if width == 0:
-            x = q[start + p, 0]
-            y = q[start + p, 1]
-        else:
-            row = (start + p) // width
-            x = x0 + step * ((start + p) - row * width)
-            y = y0 + step * row
-        bxy[0, p] = (x - norm[0]) * inv_s
-        bxy[1, p] = (y - norm[1]) * inv_s
-    _field_block(bxy[0], bxy[1], m, vals, herm, poly, acc)
+        bx[p] = (q[start + p, 0] - norm[0]) * inv_s
+        by[p] = (q[start + p, 1] - norm[1]) * inv_s
+    acc = np.empty((6, _FIELD_BLOCK))
+    for p in range(_FIELD_BLOCK):
+        acc[0, p] = _fma(poly[0, 0], bx[p], _fma(poly[0, 1], by[p], poly[0, 2]))
+        acc[1, p] = _fma(poly[1, 0], bx[p], _fma(poly[1, 1], by[p], poly[1, 2]))
+        acc[2, p] = poly[0, 0]
+        acc[3, p] = poly[0, 1]
+        acc[4, p] = poly[1, 0]
+        acc[5, p] = poly[1, 1]
+    tiles = -(-m // (_LANES * _TILE)) * _TILE
+    _field_tiles_points(bx, by, tiles, vals, herm, acc)
     _field_store(acc, m, inv_s, F, J, start)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row):
+    """Row ``row`` of the lattice x = x0 + step * col, y = y0 + step * row
+    (flat pixel n = row * width + col), in blocks of _FIELD_BLOCK pixels that
+    share the row's sample tables."""
+    inv_s = norm[2]
+    yv = (y0 + step * row - norm[1]) * inv_s
+    vt, ht = _row_tables(yv, vals, herm)
+    f0 = _fma(poly[0, 1], yv, poly[0, 2])
+    f1 = _fma(poly[1, 1], yv, poly[1, 2])
+    bx = np.zeros(_FIELD_BLOCK)  # padding lanes evaluate harmlessly
+    acc = np.empty((6, _FIELD_BLOCK))
+    for c0 in range(0, width, _FIELD_BLOCK):
+        m = min(_FIELD_BLOCK, width - c0)
+        for p in range(m):
+            bx[p] = (x0 + step * (c0 + p) - norm[0]) * inv_s
+        for p in range(_FIELD_BLOCK):
+            acc[0, p] = _fma(poly[0, 0], bx[p], f0)
+            acc[1, p] = _fma(poly[1, 0], bx[p], f1)
+            acc[2, p] = poly[0, 0]
+            acc[3, p] = poly[0, 1]
+            acc[4, p] = poly[1, 0]
+            acc[5, p] = poly[1, 1]
+        tiles = -(-m // (_LANES * _TILE)) * _TILE
+        _field_tiles_row(bx, yv, tiles, vt, ht, acc)
+        _field_store(acc, m, inv_s, F, J, row * width + c0)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def field_eval_points(q, norm, vals, herm, poly, F, J):
     """F (N, 2), J (N, 2, 2) (pixel units) of the field at the points q (N, 2) (x, y)."""
-    for blk in nb.prange((q.shape[0] + _FIELD_BLOCK - 1) // _FIELD_BLOCK):
-        _field_eval_block(q, 0.0, 0.0, 1.0, 0, norm, vals, herm, poly, F, J, blk)
+    for blk in nb.prange(-(-q.shape[0] // _FIELD_BLOCK)):
+        _field_points_block(q, norm, vals, herm, poly, F, J, blk)
 
 
 @nb.njit(cache=True, fastmath=False)
 def field_eval_points_serial(q, norm, vals, herm, poly, F, J):
     """field_eval_points on one thread: for small batches, where starting the
     thread team costs more than it saves (and much more when a core is busy)."""
-    for blk in range((q.shape[0] + _FIELD_BLOCK - 1) // _FIELD_BLOCK):
-        _field_eval_block(q, 0.0, 0.0, 1.0, 0, norm, vals, herm, poly, F, J, blk)
+    for blk in range(-(-q.shape[0] // _FIELD_BLOCK)):
+        _field_points_block(q, norm, vals, herm, poly, F, J, blk)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -356,17 +453,15 @@ def field_eval_grid(x0, y0, step, width, norm, vals, herm, poly, F, J):
 
     Pixel n of the flat outputs is (row, col) = divmod(n, width).
     """
-    q = np.empty((0, 2))
-    for blk in nb.prange((F.shape[0] + _FIELD_BLOCK - 1) // _FIELD_BLOCK):
-        _field_eval_block(q, x0, y0, step, width, norm, vals, herm, poly, F, J, blk)
+    for row in nb.prange(F.shape[0] // width):
+        _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row)
 
 
 @nb.njit(cache=True, fastmath=False)
 def field_eval_grid_serial(x0, y0, step, width, norm, vals, herm, poly, F, J):
     """field_eval_grid on one thread (small lattices)."""
-    q = np.empty((0, 2))
-    for blk in range((F.shape[0] + _FIELD_BLOCK - 1) // _FIELD_BLOCK):
-        _field_eval_block(q, x0, y0, step, width, norm, vals, herm, poly, F, J, blk)
+    for row in range(F.shape[0] // width):
+        _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
