@@ -472,17 +472,18 @@ def cubic_upsample(G, wy, wx, out):
     (row, col) = ((l - 1) * step, (m - 1) * step) (one ring of nodes outside
     the window). wy, wx (step, 4): tap weights for each phase ``row % step`` /
     ``col % step`` (values or derivatives). Output pixel (r, c) reads nodes
-    r // step + 0..3 and c // step + 0..3. out (H, W, C).
+    r // step + 0..3 and c // step + 0..3. out (H, W, C), C-contiguous.
 
-    The vertical pass runs along contiguous lattice rows; the horizontal one
-    writes each pixel's channels together (spelled out for C = 2 and 4, the
-    field's F and J, so that they become one vector operation per tap).
+    The horizontal pass runs on the lattice rows (1/step of the output rows)
+    into a (rows, W * C) buffer; the vertical pass, which writes every output
+    value, is then four fused multiply-adds over contiguous memory, one vector
+    operation per tap and group of values.
     """
     C = G.shape[2]
-    Wl = G.shape[1]
     H = out.shape[0]
     W = out.shape[1]
     step = wy.shape[0]
+    rows = (H - 1) // step + 4
     wcol = np.empty((W, 4))
     base = np.empty(W, np.int64)
     for c in range(W):
@@ -490,6 +491,23 @@ def cubic_upsample(G, wy, wx, out):
         base[c] = lx * C
         for b in range(4):
             wcol[c, b] = wx[c - lx * step, b]
+    tmp = np.empty((rows, W * C))
+    for ly in nb.prange(rows):
+        g = G[ly].ravel()
+        t = tmp[ly]
+        # the channel count spelled out for F (2) and J (4): one vector op per tap
+        if C == 4:
+            for c in range(W):
+                for ch in range(4):
+                    t[4 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 4)
+        elif C == 2:
+            for c in range(W):
+                for ch in range(2):
+                    t[2 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 2)
+        else:
+            for c in range(W):
+                for ch in range(C):
+                    t[C * c + ch] = _taps4(wcol[c], g, base[c] + ch, C)
     for r in nb.prange(H):
         ly = r // step
         fy = r - ly * step
@@ -497,27 +515,13 @@ def cubic_upsample(G, wy, wx, out):
         w1 = wy[fy, 1]
         w2 = wy[fy, 2]
         w3 = wy[fy, 3]
-        g0 = G[ly].ravel()
-        g1 = G[ly + 1].ravel()
-        g2 = G[ly + 2].ravel()
-        g3 = G[ly + 3].ravel()
-        t = np.empty(Wl * C)
-        for i in range(Wl * C):
-            t[i] = _fma(w0, g0[i], _fma(w1, g1[i], _fma(w2, g2[i], w3 * g3[i])))
+        t0 = tmp[ly]
+        t1 = tmp[ly + 1]
+        t2 = tmp[ly + 2]
+        t3 = tmp[ly + 3]
         o = out[r].ravel()
-        # the channel count spelled out for F (2) and J (4): one vector op per tap
-        if C == 4:
-            for c in range(W):
-                for ch in range(4):
-                    o[4 * c + ch] = _taps4(wcol[c], t, base[c] + ch, 4)
-        elif C == 2:
-            for c in range(W):
-                for ch in range(2):
-                    o[2 * c + ch] = _taps4(wcol[c], t, base[c] + ch, 2)
-        else:
-            for c in range(W):
-                for ch in range(C):
-                    o[C * c + ch] = _taps4(wcol[c], t, base[c] + ch, C)
+        for i in range(W * C):
+            o[i] = _fma(w0, t0[i], _fma(w1, t1[i], _fma(w2, t2[i], w3 * t3[i])))
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
