@@ -44,12 +44,15 @@ from numba.extending import intrinsic
 #
 # - Register tiles. One pass takes 2 x 8 pixels, holds their six sums in
 #   vector registers, and runs through every sample before storing them
-#   (pixels outer, samples inner). The earlier layout (samples outer, pixels
-#   inner, sums in memory) paid three 64-byte stores per sample and pixel
-#   vector; stores are slow on that machine (~3 FMAs each), so this alone is
-#   most of the 1.5x. LLVM does not vectorise an outer loop, so the tile is
-#   written out as <8 x double> LLVM IR (_FieldLanes, _value_terms,
-#   _hermite_terms); the arithmetic reads like the formulas above.
+#   (pixels outer, samples inner; Hermite samples one 8-pixel vector at a time,
+#   since two would need more than the 32 vector registers). The earlier
+#   layout (samples outer, pixels inner, sums in memory) paid three 64-byte
+#   stores per sample and pixel vector, and stores are slow on that machine
+#   (about three FMAs each): a version that kept the sums in memory and only
+#   swapped in the square-root estimate below was no faster; the register tile
+#   with it is 1.5x faster. LLVM does not vectorise an outer loop, so the tile
+#   is written out as <8 x double> LLVM IR (_FieldLanes, _value_terms,
+#   _hermite_terms), whose arithmetic reads like the formulas above.
 # - No square root unit. |d| comes from the AVX-512 reciprocal square root
 #   estimate vrsqrt14pd (relative error < 2^-14) refined in float64:
 #   r = t (1 + e/2 + 3e^2/8 + 5e^3/16), t = r2 y, e = 1 - t y, whose
@@ -64,16 +67,17 @@ from numba.extending import intrinsic
 #   products per pixel in the same order, so a grid pixel and the same point
 #   evaluated by field_eval_points give identical bits.
 # - r2 = d_x^2 + (d_y^2 + 1e-300): the tiny term keeps the estimate finite
-#   where a pixel sits exactly on a sample (r = 1e-150 instead of 0, which
-#   changes r^3 and the 1/r terms by nothing representable) without a max per
-#   pair; for any other pixel it is far below half an ulp of r2.
+#   where a pixel sits exactly on a sample (r = 1e-150 instead of 0: r^3
+#   underflows to 0 and the 1/r terms stay below 1e-140 of the others)
+#   without a max per pair; for a pixel that is not within 1e-140 of a sample
+#   it is far below half an ulp of r2.
 # - Exact IEEE arithmetic everywhere (fused multiply-adds spelled out, no
 #   fast-math), so results do not depend on the tile size or the thread count.
 #
-# Measured cost per pixel and sample on one core (see the module docstring of
-# benchmarks/field.py for the command): about 0.6-0.7 ns for a value sample
-# and 0.9-1.0 ns for a Hermite sample, from 0.9-1.0 and 1.2-1.4 ns before
-# (the same machine, the same run; it is shared, so absolute figures wander).
+# Per pixel and sample that is 18 vector operations for a value sample and 28
+# for a Hermite one; measured on one core, 0.5-0.7 ns and 0.8-0.9 ns, from
+# 0.9-1.0 and 1.2-1.4 ns with the previous kernel in the same runs (the
+# machine is shared, so absolute figures wander; README, "The warping field").
 
 _FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES * _TILE)
 _LANES = 8  # doubles per vector register
