@@ -55,6 +55,13 @@ def field_from_kernel_tables(q, norm, vals, herm, poly):
     return F, J * inv_s
 
 
+def grid_errors(F, J, rows, cols, Fe, Je):
+    """The twin of ``_kernels.grid_errors``: (|F - Fe|, largest |J - Je| entry) per pixel."""
+    ef = np.sqrt(((F[rows, cols] - Fe) ** 2).sum(axis=1))
+    ej = np.abs(J[rows, cols] - Je).reshape(-1, 4).max(axis=1)
+    return ef, ej
+
+
 def catmull_rom_upsample(G, step, shape):
     """Catmull–Rom upsampling of lattice values G (Hl, Wl, ...) to (H, W, ...).
 

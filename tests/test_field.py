@@ -213,6 +213,19 @@ def test_field_tiles_match_naive_twin_on_both_root_paths(rng, estimate):
     assert np.array_equal(acc_row, acc)  # the row tables reorder nothing
 
 
+def test_grid_errors_kernel_matches_naive_twin(rng):
+    F = rng.normal(size=(7, 9, 2))
+    J = rng.normal(size=(7, 9, 2, 2))
+    rows = rng.integers(0, 7, 60)
+    cols = rng.integers(0, 9, 60)
+    Fe = rng.normal(size=(60, 2))
+    Je = rng.normal(size=(60, 2, 2))
+    ef, ej = np.empty(60), np.empty(60)
+    _kernels.grid_errors(F, J, rows, cols, Fe, Je, ef, ej)
+    ef_n, ej_n = naive.grid_errors(F, J, rows, cols, Fe, Je)
+    assert np.abs(ef - ef_n).max() < 1e-15 and np.array_equal(ej, ej_n)
+
+
 @pytest.mark.parametrize("step", [2, 3, 5])
 @pytest.mark.parametrize("channels", [2, 3, 4])
 def test_upsample_kernel_matches_naive_twin(rng, step, channels):

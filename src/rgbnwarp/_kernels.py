@@ -534,6 +534,24 @@ def _taps4(w, t, k, stride):
     return _fma(w[0], t[k], _fma(w[1], t[k + stride], _fma(w[2], t[k + 2 * stride], w[3] * t[k + 3 * stride])))
 
 
+@nb.njit(cache=True, fastmath=False)
+def grid_errors(F, J, rows, cols, Fe, Je, ef, ej):
+    """Errors of an upsampled field at window pixels (rows[i], cols[i]) against
+    the exact Fe (n, 2), Je (n, 2, 2): ef[i] = |F - Fe| (px), ej[i] = the largest
+    |J - Je| entry. F (H, W, 2), J (H, W, 2, 2)."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        c = cols[i]
+        d0 = F[r, c, 0] - Fe[i, 0]
+        d1 = F[r, c, 1] - Fe[i, 1]
+        ef[i] = np.sqrt(d0 * d0 + d1 * d1)
+        m = 0.0
+        for a in range(2):
+            for b in range(2):
+                m = max(m, abs(J[r, c, a, b] - Je[i, a, b]))
+        ej[i] = m
+
+
 # -- deform: colour and normal transport (paper section 6) ---------------------
 # The normal <-> height-gradient conversion lives here, once, as two scalar
 # helpers; deform.normals_to_gradients / gradients_to_normals and the fused

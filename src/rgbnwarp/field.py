@@ -673,9 +673,7 @@ class HBRBFField:
         rows, cols = _error_sample(H, W, step, centres)
         n_c = cr.size
         rows, cols = np.concatenate([cr, rows]), np.concatenate([cc, cols])
-        Fe, Je = self._eval_pixels(rows, cols, x0, y0)
-        ef = np.sqrt(((F[rows, cols] - Fe) ** 2).sum(axis=1))
-        ej = np.abs(J[rows, cols] - Je).reshape(-1, 4).max(axis=1)
+        ef, ej = _grid_errors(F, J, rows, cols, *self._eval_pixels(rows, cols, x0, y0))
         refined = np.zeros((ncy, ncx), bool)
         if tol is not None:
             bad_c = (ef[:n_c] > 0.5 * tol) | (ej[:n_c] > 0.5 * tol)
@@ -692,9 +690,9 @@ class HBRBFField:
                 # the largest remaining errors sit there.
                 ring = _dilate(refined, 1) & ~refined
                 rr, rc = _cell_pixels(ring, step, H, W)
-                Fr, Jr = self._eval_pixels(rr, rc, x0, y0)
-                ef = np.concatenate([ef, np.sqrt(((F[rr, rc] - Fr) ** 2).sum(axis=1))])
-                ej = np.concatenate([ej, np.abs(J[rr, rc] - Jr).reshape(-1, 4).max(axis=1)])
+                er, jr = _grid_errors(F, J, rr, rc, *self._eval_pixels(rr, rc, x0, y0))
+                ef = np.concatenate([ef, er])
+                ej = np.concatenate([ej, jr])
         return GridField(F, J, step, (x0, y0), float(ef.max()), float(ej.max()))
 
     def _eval_pixels(self, rows, cols, x0, y0):
@@ -708,6 +706,16 @@ class HBRBFField:
         J = np.empty((rows.size, 2, 2))
         _eval_points(q, self._norm, self._vals, self._herm, self._poly, F, J)
         return F, J
+
+
+def _grid_errors(F, J, rows, cols, Fe, Je):
+    """(|F - Fe| in px, largest |J - Je| entry) at window pixels (rows, cols)."""
+    from rgbnwarp import _kernels
+
+    ef = np.empty(rows.size)
+    ej = np.empty(rows.size)
+    _kernels.grid_errors(F, J, rows.astype(np.int64, copy=False), cols.astype(np.int64, copy=False), Fe, Je, ef, ej)
+    return ef, ej
 
 
 def _dilate(mask, k):
