@@ -188,7 +188,7 @@ def test_field_tiles_match_naive_twin_on_both_root_paths(rng, estimate):
     P, D, X = sketch_samples()
     field = HBRBFField.fit(P, D, X)
     norm, vals, herm, poly = field._norm, field._vals, field._herm, field._poly
-    n = 2 * _kernels._LANES * _kernels._TILE
+    n = 4 * _kernels._LANES
     # one row of pixels (the row tiles need a common y), one of them exactly on a sample
     q = np.stack([np.linspace(40.0, 290.0, n), np.full(n, X[3, 1])], axis=1)
     q[5, 0] = X[3, 0]

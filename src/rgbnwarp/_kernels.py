@@ -42,10 +42,9 @@ from numba.extending import intrinsic
 # How it is computed, and why (measured on the 2-core AVX-512 Xeon these
 # numbers come from; benchmarks/field.py):
 #
-# - Register tiles. One pass takes 2 x 8 pixels, holds their six sums in
-#   vector registers, and runs through every sample before storing them
-#   (pixels outer, samples inner; Hermite samples one 8-pixel vector at a time,
-#   since two would need more than the 32 vector registers). The earlier
+# - Register tiles. One pass takes 8 pixels, holds their six sums in vector
+#   registers, and runs through every sample before storing them (pixels
+#   outer, samples inner; 16 or 24 pixels per pass measured the same). The earlier
 #   layout (samples outer, pixels inner, sums in memory) paid three 64-byte
 #   stores per sample and pixel vector, and stores are slow on that machine
 #   (about three FMAs each): a version that kept the sums in memory and only
@@ -79,9 +78,8 @@ from numba.extending import intrinsic
 # 0.9-1.0 and 1.2-1.4 ns with the previous kernel in the same runs (the
 # machine is shared, so absolute figures wander; README, "The warping field").
 
-_FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES * _TILE)
+_FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES)
 _LANES = 8  # doubles per vector register
-_TILE = 2  # vector registers of pixels per pass
 _TINY = 1e-300
 # The wrappers in rgbnwarp.field launch these with numba.parallel_chunksize(4):
 # small chunks keep both cores busy when a neighbour process steals one of them
@@ -264,7 +262,7 @@ def _hermite_terms(L, entry, x, y, sums, row):
 def _make_field_tiles(row, estimate=_RSQRT14):
     """The intrinsic ``tiles(bx, by, nvec, vt, ht, acc)``.
 
-    For pixel vectors v < nvec (a multiple of _TILE) at normalised x = bx[8v:8v+8]
+    For pixel vectors v < nvec at normalised x = bx[8v:8v+8]
     and y = by[8v:8v+8] (row=False) or the row's y (row=True; ``by`` unused),
     adds every value sample (table vt) and Hermite sample (table ht) to
     acc[k, 8v:8v+8], k = F0, F1, J00, J01, J10, J11 (J in normalised units).
@@ -289,21 +287,15 @@ def _make_field_tiles(row, estimate=_RSQRT14):
                 return builder.extract_value(a.shape, k)
 
             stride = dim(aacc, 1)
-            slots = [[cgutils.alloca_once(builder, _VEC) for _ in range(6)] for _ in range(_TILE)]
-            with cgutils.for_range(builder, builder.udiv(args[2], n(_TILE))) as tile:
-                first = builder.mul(tile.index, n(_TILE))
-                offs = [builder.mul(builder.add(first, n(u)), n(_LANES)) for u in range(_TILE)]
-                xs = [L.load(abx.data, o) for o in offs]
-                ys = [None if row else L.load(aby.data, o) for o in offs]
-                for u in range(_TILE):
-                    for k in range(6):
-                        builder.store(L.load(aacc.data, builder.add(builder.mul(n(k), stride), offs[u])), slots[u][k])
-                # value samples for all the tile's vectors at once; Hermite
-                # samples one vector at a time (two at once would need more
-                # than the 32 vector registers, and spilling costs more)
-                passes = [(avt, _value_terms, tuple(range(_TILE)))]
-                passes += [(aht, _hermite_terms, (u,)) for u in range(_TILE)]
-                for table, terms, group in passes:
+            slots = [cgutils.alloca_once(builder, _VEC) for _ in range(6)]
+            with cgutils.for_range(builder, args[2]) as vec:
+                off = builder.mul(vec.index, n(_LANES))
+                rows = [builder.add(builder.mul(n(k), stride), off) for k in range(6)]
+                x = L.load(abx.data, off)
+                y = None if row else L.load(aby.data, off)
+                for k in range(6):
+                    builder.store(L.load(aacc.data, rows[k]), slots[k])
+                for table, terms in ((avt, _value_terms), (aht, _hermite_terms)):
                     width = dim(table, 1)
                     with cgutils.for_range(builder, dim(table, 0)) as sample:
                         base = builder.mul(sample.index, width)
@@ -311,13 +303,11 @@ def _make_field_tiles(row, estimate=_RSQRT14):
                         def entry(k, base=base, table=table):
                             return L.scalar(table.data, builder.add(base, n(k)))
 
-                        for u in group:
-                            sums = terms(L, entry, xs[u], ys[u], [builder.load(s) for s in slots[u]], row)
-                            for s, v in zip(slots[u], sums):
-                                builder.store(v, s)
-                for u in range(_TILE):
-                    for k in range(6):
-                        L.store(builder.load(slots[u][k]), aacc.data, builder.add(builder.mul(n(k), stride), offs[u]))
+                        sums = terms(L, entry, x, y, [builder.load(s) for s in slots], row)
+                        for s, v in zip(slots, sums):
+                            builder.store(v, s)
+                for k in range(6):
+                    L.store(builder.load(slots[k]), aacc.data, rows[k])
             # 512-bit registers: LLVM's tuning for AVX-512 CPUs otherwise splits
             # <8 x double> into two 256-bit halves. llvmlite validates attribute
             # names against a fixed list that lacks these string attributes,
@@ -403,7 +393,7 @@ def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
         acc[3, p] = poly[0, 1]
         acc[4, p] = poly[1, 0]
         acc[5, p] = poly[1, 1]
-    tiles = -(-m // (_LANES * _TILE)) * _TILE
+    tiles = -(-m // _LANES)
     _field_tiles_points(bx, by, tiles, vals, herm, acc)
     _field_store(acc, m, inv_s, F, J, start)
 
@@ -431,7 +421,7 @@ def _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row):
             acc[3, p] = poly[0, 1]
             acc[4, p] = poly[1, 0]
             acc[5, p] = poly[1, 1]
-        tiles = -(-m // (_LANES * _TILE)) * _TILE
+        tiles = -(-m // _LANES)
         _field_tiles_row(bx, yv, tiles, vt, ht, acc)
         _field_store(acc, m, inv_s, F, J, row * width + c0)
 
