@@ -12,7 +12,8 @@ whole ROI when nothing is fixed) -- and evaluates the field on a window of that 
 - scipy: scipy.interpolate.RBFInterpolator(kernel="cubic", degree=1) value-only evaluation of
   the same pixels (fixed samples used as plain zero-displacement samples, so the same number of
   kernel evaluations per pixel), in the same run, interleaved with the exact and coarse
-  evaluations; ratio = scipy / exact (medians; "(best)": fastest scipy / fastest exact);
+  evaluations, round by round; ratio = the median over rounds of scipy / exact ("(best)":
+  fastest scipy / fastest exact);
 - paper: the seconds of Table 1 (one 2.66 GHz core, whole warp), where the paper has the row.
 
 Times are medians of repeats; "(best)" is the fastest repeat, a hint of what an idle machine does
@@ -22,6 +23,7 @@ rgbnwarp.field, fits and evaluates the 155/57/556k field (compiled kernels come 
 Run:  .venv/bin/python benchmarks/field.py            (the table)
       .venv/bin/python benchmarks/field.py --cpu      (plus single-thread CPU times, for busy machines)
       .venv/bin/python benchmarks/field.py --steps    (coarse-step / Jacobian-mode sweep, CPU time)
+      .venv/bin/python benchmarks/field.py --config Shell+fix --repeats 15   (one row)
 """
 
 from __future__ import annotations
@@ -111,15 +113,15 @@ def bench_row(label, n_samples, n_hermite, n_pixels, paper, repeats):
     exact = field.on_grid(shape)
     coarse = field.on_grid(shape, step=COARSE_STEP)
     rbf(q[:1000])
-    # Interleaved (exact, coarse, and every third round scipy), so that a neighbour that
-    # slows the machine for a while slows both sides of the ratio alike.
+    # Rounds of (exact, coarse, scipy): a neighbour that slows this shared machine for a
+    # while slows both sides of a round's ratio alike; the ratio is the median of the rounds'.
     ts_exact, ts_coarse, ts_scipy = [], [], []
-    for i in range(repeats):
+    for _ in range(repeats):
         ts_exact.append(_seconds(lambda: field.on_grid(shape)))
         ts_coarse.append(_seconds(lambda: field.on_grid(shape, step=COARSE_STEP)))
-        if i % 3 == 0:
-            ts_scipy.append(_seconds(lambda: rbf(q)))
+        ts_scipy.append(_seconds(lambda: rbf(q)))
     t_exact, t_coarse, t_scipy = (float(np.median(t)) for t in (ts_exact, ts_coarse, ts_scipy))
+    ratio = float(np.median(np.array(ts_scipy) / np.array(ts_exact)))
     F, J = exact
     err = np.sqrt(((coarse.displacement - F) ** 2).sum(axis=-1)).max()
     jerr = np.abs(coarse.jacobian - J).max()
@@ -137,7 +139,7 @@ def bench_row(label, n_samples, n_hermite, n_pixels, paper, repeats):
         f"{coarse.max_error_px:.1e}",
         f"{t_scipy * 1e3:.0f}",
         f"{min(ts_scipy) * 1e3:.0f}",
-        f"{t_scipy / t_exact:.1f}x",
+        f"{ratio:.1f}x",
         f"{min(ts_scipy) / min(ts_exact):.1f}x",
         "-" if paper is None else f"{paper:g}",
     ]
@@ -276,6 +278,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=7, help="repeats per timing (median); default 7")
     ap.add_argument("--steps", action="store_true", help="sweep coarse steps and Jacobian modes instead")
     ap.add_argument("--cpu", action="store_true", help="also print single-thread CPU times (busy machines)")
+    ap.add_argument("--config", action="append", choices=[c[0] for c in CONFIGS], metavar="NAME",
+                    help="only this configuration (repeatable): " + ", ".join(c[0] for c in CONFIGS))
     args = ap.parse_args(argv)
     import numba
 
@@ -286,7 +290,7 @@ def main(argv=None):
     if args.steps:
         step_sweep(args.repeats)
         return 0
-    rows = [bench_row(*cfg, repeats=args.repeats) for cfg in CONFIGS]
+    rows = [bench_row(*cfg, repeats=args.repeats) for cfg in CONFIGS if not args.config or cfg[0] in args.config]
     print(format_table(HEADERS, rows))
     if args.cpu:
         print()
