@@ -30,6 +30,12 @@ from __future__ import annotations
 
 import argparse
 import os
+
+# BLAS on one thread, as the rgbnwarp command runs it. Otherwise OpenBLAS's idle workers spin
+# for ~0.1 s after every BLAS call (SciPy's evaluation makes several), and on two cores the
+# next measurement pays for that. RBFInterpolator's evaluation takes the same time either way
+# (330-340 ms for Shell+fix, measured both ways); export the variable to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import subprocess
 import sys
 import tempfile
