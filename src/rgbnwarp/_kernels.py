@@ -458,6 +458,9 @@ def field_eval_grid_serial(x0, y0, step, width, norm, vals, herm, poly, F, J):
         _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row)
 
 
+_UPSAMPLE_BAND = 4  # lattice intervals (output rows / step) per parallel task
+
+
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def cubic_upsample(G, wy, wx, out):
     """Separable 4-tap upsampling of a lattice of C-channel values to every pixel.
@@ -468,16 +471,17 @@ def cubic_upsample(G, wy, wx, out):
     ``col % step`` (values or derivatives). Output pixel (r, c) reads nodes
     r // step + 0..3 and c // step + 0..3. out (H, W, C), C-contiguous.
 
-    The horizontal pass runs on the lattice rows (1/step of the output rows)
-    into a (rows, W * C) buffer; the vertical pass, which writes every output
-    value, is then four fused multiply-adds over contiguous memory, one vector
-    operation per tap and group of values.
+    One parallel task per band of _UPSAMPLE_BAND lattice intervals: the
+    horizontal pass runs on the band's lattice rows (band + 3 of them, so a
+    few are done twice) into a local buffer; the vertical pass, which writes
+    every output value, is then four fused multiply-adds over contiguous
+    memory. One parallel region in all: each region waits for its slowest
+    thread, which costs a whole time slice when another process has taken a core.
     """
     C = G.shape[2]
     H = out.shape[0]
     W = out.shape[1]
     step = wy.shape[0]
-    rows = (H - 1) // step + 4
     wcol = np.empty((W, 4))
     base = np.empty(W, np.int64)
     for c in range(W):
@@ -485,37 +489,42 @@ def cubic_upsample(G, wy, wx, out):
         base[c] = lx * C
         for b in range(4):
             wcol[c, b] = wx[c - lx * step, b]
-    tmp = np.empty((rows, W * C))
-    for ly in nb.prange(rows):
-        g = G[ly].ravel()
-        t = tmp[ly]
-        # the channel count spelled out for F (2) and J (4): one vector op per tap
-        if C == 4:
-            for c in range(W):
-                for ch in range(4):
-                    t[4 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 4)
-        elif C == 2:
-            for c in range(W):
-                for ch in range(2):
-                    t[2 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 2)
-        else:
-            for c in range(W):
-                for ch in range(C):
-                    t[C * c + ch] = _taps4(wcol[c], g, base[c] + ch, C)
-    for r in nb.prange(H):
-        ly = r // step
-        fy = r - ly * step
-        w0 = wy[fy, 0]
-        w1 = wy[fy, 1]
-        w2 = wy[fy, 2]
-        w3 = wy[fy, 3]
-        t0 = tmp[ly]
-        t1 = tmp[ly + 1]
-        t2 = tmp[ly + 2]
-        t3 = tmp[ly + 3]
-        o = out[r].ravel()
-        for i in range(W * C):
-            o[i] = _fma(w0, t0[i], _fma(w1, t1[i], _fma(w2, t2[i], w3 * t3[i])))
+    intervals = (H + step - 1) // step
+    bands = (intervals + _UPSAMPLE_BAND - 1) // _UPSAMPLE_BAND
+    for band in nb.prange(bands):
+        l0 = band * _UPSAMPLE_BAND
+        l1 = min(l0 + _UPSAMPLE_BAND, intervals)
+        tmp = np.empty((l1 - l0 + 3, W * C))
+        for k in range(l1 - l0 + 3):
+            g = G[l0 + k].ravel()
+            t = tmp[k]
+            # the channel count spelled out for F (2) and J (4): one vector op per tap
+            if C == 4:
+                for c in range(W):
+                    for ch in range(4):
+                        t[4 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 4)
+            elif C == 2:
+                for c in range(W):
+                    for ch in range(2):
+                        t[2 * c + ch] = _taps4(wcol[c], g, base[c] + ch, 2)
+            else:
+                for c in range(W):
+                    for ch in range(C):
+                        t[C * c + ch] = _taps4(wcol[c], g, base[c] + ch, C)
+        for r in range(l0 * step, min(l1 * step, H)):
+            ly = r // step - l0
+            fy = r - (ly + l0) * step
+            w0 = wy[fy, 0]
+            w1 = wy[fy, 1]
+            w2 = wy[fy, 2]
+            w3 = wy[fy, 3]
+            t0 = tmp[ly]
+            t1 = tmp[ly + 1]
+            t2 = tmp[ly + 2]
+            t3 = tmp[ly + 3]
+            o = out[r].ravel()
+            for i in range(W * C):
+                o[i] = _fma(w0, t0[i], _fma(w1, t1[i], _fma(w2, t2[i], w3 * t3[i])))
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")

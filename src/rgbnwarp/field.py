@@ -682,15 +682,17 @@ class HBRBFField:
                 bad[cy[bad_c], cx[bad_c]] = True
                 refined = _dilate(bad, 1)
                 rr, rc = _cell_pixels(refined, step, H, W)
-                F[rr, rc], J[rr, rc] = self._eval_pixels(rr, rc, x0, y0)
+                # ... and every pixel of the unrefined cells that touch refined
+                # ones, where the largest remaining errors sit: one evaluation
+                # for both (one parallel region fewer).
+                ring = _dilate(refined, 1) & ~refined
+                gr, gc = _cell_pixels(ring, step, H, W)
+                Fx, Jx = self._eval_pixels(np.concatenate([rr, gr]), np.concatenate([rc, gc]), x0, y0)
+                F[rr, rc], J[rr, rc] = Fx[: rr.size], Jx[: rr.size]
                 done = refined[rows // step, cols // step]
                 ef[done] = 0.0
                 ej[done] = 0.0
-                # Every pixel of the unrefined cells that touch refined ones:
-                # the largest remaining errors sit there.
-                ring = _dilate(refined, 1) & ~refined
-                rr, rc = _cell_pixels(ring, step, H, W)
-                er, jr = _grid_errors(F, J, rr, rc, *self._eval_pixels(rr, rc, x0, y0))
+                er, jr = _grid_errors(F, J, gr, gc, Fx[rr.size :], Jx[rr.size :])
                 ef = np.concatenate([ef, er])
                 ej = np.concatenate([ej, jr])
         return GridField(F, J, step, (x0, y0), float(ef.max()), float(ej.max()))
