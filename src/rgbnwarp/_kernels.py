@@ -374,6 +374,20 @@ def _field_store(acc, m, inv_s, F, J, start):
         J[n, 1, 1] = acc[5, p] * inv_s
 
 
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _start_sums(acc, bx, poly):
+    """Start the six sums (6, n) with the linear polynomial: acc[k] holds
+    poly[k, 1] * y + poly[k, 2] on entry and gets poly[k, 0] * x added (one
+    rounding, the same for grid and point tiles); the J rows get its gradient."""
+    for p in range(acc.shape[1]):
+        acc[0, p] = _fma(poly[0, 0], bx[p], acc[0, p])
+        acc[1, p] = _fma(poly[1, 0], bx[p], acc[1, p])
+        acc[2, p] = poly[0, 0]
+        acc[3, p] = poly[0, 1]
+        acc[4, p] = poly[1, 0]
+        acc[5, p] = poly[1, 1]
+
+
 @nb.njit(cache=True, fastmath=False)
 def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
     """Points blk*_FIELD_BLOCK ... of q (N, 2) into F (N, 2), J (N, 2, 2)."""
@@ -387,12 +401,9 @@ def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
         by[p] = (q[start + p, 1] - norm[1]) * inv_s
     acc = np.empty((6, _FIELD_BLOCK))
     for p in range(_FIELD_BLOCK):
-        acc[0, p] = _fma(poly[0, 0], bx[p], _fma(poly[0, 1], by[p], poly[0, 2]))
-        acc[1, p] = _fma(poly[1, 0], bx[p], _fma(poly[1, 1], by[p], poly[1, 2]))
-        acc[2, p] = poly[0, 0]
-        acc[3, p] = poly[0, 1]
-        acc[4, p] = poly[1, 0]
-        acc[5, p] = poly[1, 1]
+        acc[0, p] = _fma(poly[0, 1], by[p], poly[0, 2])
+        acc[1, p] = _fma(poly[1, 1], by[p], poly[1, 2])
+    _start_sums(acc, bx, poly)
     tiles = -(-m // _LANES)
     _field_tiles_points(bx, by, tiles, vals, herm, acc)
     _field_store(acc, m, inv_s, F, J, start)
@@ -408,19 +419,15 @@ def _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row):
     vt, ht = _row_tables(yv, vals, herm)
     f0 = _fma(poly[0, 1], yv, poly[0, 2])
     f1 = _fma(poly[1, 1], yv, poly[1, 2])
-    bx = np.zeros(_FIELD_BLOCK)  # padding lanes evaluate harmlessly
+    bx = np.zeros(_FIELD_BLOCK)  # padding lanes (stale or zero) evaluate harmlessly
     acc = np.empty((6, _FIELD_BLOCK))
     for c0 in range(0, width, _FIELD_BLOCK):
         m = min(_FIELD_BLOCK, width - c0)
         for p in range(m):
             bx[p] = (x0 + step * (c0 + p) - norm[0]) * inv_s
-        for p in range(_FIELD_BLOCK):
-            acc[0, p] = _fma(poly[0, 0], bx[p], f0)
-            acc[1, p] = _fma(poly[1, 0], bx[p], f1)
-            acc[2, p] = poly[0, 0]
-            acc[3, p] = poly[0, 1]
-            acc[4, p] = poly[1, 0]
-            acc[5, p] = poly[1, 1]
+        acc[0] = f0
+        acc[1] = f1
+        _start_sums(acc, bx, poly)
         tiles = -(-m // _LANES)
         _field_tiles_row(bx, yv, tiles, vt, ht, acc)
         _field_store(acc, m, inv_s, F, J, row * width + c0)
