@@ -220,16 +220,19 @@ def test_grid_errors_kernel_matches_naive_twin(rng):
     cols = rng.integers(0, 9, 60)
     Fe = rng.normal(size=(60, 2))
     Je = rng.normal(size=(60, 2, 2))
+    J[rows[7], cols[7], 1, 0] = np.nan  # a NaN must show, as NumPy's max shows it
     ef, ej = np.empty(60), np.empty(60)
     _kernels.grid_errors(F, J, rows, cols, Fe, Je, ef, ej)
     ef_n, ej_n = naive.grid_errors(F, J, rows, cols, Fe, Je)
-    assert np.abs(ef - ef_n).max() < 1e-15 and np.array_equal(ej, ej_n)
+    assert np.array_equal(ef, ef_n) and np.array_equal(ej, ej_n, equal_nan=True)
+    assert np.isnan(ej[7])
 
 
+@pytest.mark.parametrize("shape", [(23, 31), (1, 1), (2, 9), (5, 1)])
 @pytest.mark.parametrize("step", [2, 3, 5])
 @pytest.mark.parametrize("channels", [2, 3, 4])
-def test_upsample_kernel_matches_naive_twin(rng, step, channels):
-    H, W = 23, 31
+def test_upsample_kernel_matches_naive_twin(rng, step, channels, shape):
+    H, W = shape
     Hl, Wl = (H - 1) // step + 4, (W - 1) // step + 4
     G = rng.normal(size=(Hl, Wl, channels))
     w, dw = catmull_rom_weights(step)
@@ -281,6 +284,63 @@ def test_on_grid_step_1_equals_pointwise_evaluation(origin):
     # origin means "pixel (x0, y0) is the top-left pixel centre"
     x0, y0 = origin
     assert np.array_equal(F[5, 9], field([[x0 + 9, y0 + 5]])[0])
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 300), (13, 1), (3, 7), (2, 263)])
+def test_on_grid_narrow_windows_equal_points_and_naive_twin(shape):
+    """Windows narrower than a vector, single rows and rows that end in a partial vector."""
+    P, D, X = sketch_samples()
+    field = HBRBFField.fit(P, D, X)
+    F, J = field.on_grid(shape, origin=(-13, 7))
+    q = pixel_centres(shape, (-13, 7)).reshape(-1, 2)
+    Fq, Jq = field.evaluate(q)
+    assert np.array_equal(F.reshape(-1, 2), Fq) and np.array_equal(J.reshape(-1, 2, 2), Jq)
+    Fn, Jn = naive.field_from_kernel_tables(q, field._norm, field._vals, field._herm, field._poly)
+    assert np.abs(Fq - Fn).max() <= 1e-9 and np.abs(Jq - Jn).max() <= 1e-11
+
+
+PORTABLE_CHILD = """
+import sys
+import numpy as np
+sys.path.insert(0, {tests!r})
+import naive
+from rgbnwarp import _kernels
+from rgbnwarp.field import HBRBFField
+assert not _kernels._RSQRT14, "the portable path was not selected"
+d = np.load({path!r})
+field = HBRBFField.fit(d["P"], d["D"], d["X"])
+F, J = field.on_grid((37, 53), origin=(20, 40))
+ys, xs = np.mgrid[40:77, 20:73]
+q = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
+q = np.concatenate([q, d["P"], d["X"]])
+Fq, Jq = field.evaluate(q)
+assert np.array_equal(F.reshape(-1, 2), Fq[:37 * 53]) and np.array_equal(J.reshape(-1, 2, 2), Jq[:37 * 53])
+Fn, Jn = naive.field_from_kernel_tables(q, field._norm, field._vals, field._herm, field._poly)
+print(np.abs(Fq - Fn).max(), np.abs(Jq - Jn).max())
+"""
+
+
+def test_portable_root_path_end_to_end(tmp_path):
+    """The sqrt + division path that CPUs without AVX-512 take, through the whole grid and point
+    kernels: a new process compiling for a generic x86-64 target (NUMBA_CPU_NAME=generic, which
+    the kernels honour), with its own Numba cache."""
+    import os
+    import platform
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip("the generic target name used here is x86-64's")
+    P, D, X = sketch_samples()
+    path = tmp_path / "samples.npz"
+    np.savez(path, P=P, D=D, X=X)
+    env = dict(os.environ, NUMBA_CPU_NAME="generic", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    code = PORTABLE_CHILD.format(tests=str(Path(__file__).parent), path=str(path))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    ferr, jerr = (float(v) for v in out.stdout.split())
+    assert ferr <= 1e-9 and jerr <= 1e-11
 
 
 @pytest.mark.parametrize("step", [2, 4, 8])

@@ -54,15 +54,17 @@ from numba.extending import intrinsic
 #   _hermite_terms), whose arithmetic reads like the formulas above.
 # - No square root unit. |d| comes from the AVX-512 reciprocal square root
 #   estimate vrsqrt14pd (relative error < 2^-14) refined in float64:
-#   r = t (1 + e/2 + 3e^2/8 + 5e^3/16), t = r2 y, e = 1 - t y, whose
-#   truncation error 35e^4/128 < 7e-17 is below half an ulp; 1/r comes with it,
-#   so the Hermite terms need no division. CPUs without AVX-512 get the exact
+#   r = t (1 + e/2 + 3e^2/8 + 5e^3/16), t = r2 y, e = 1 - t y (truncation
+#   error 35e^4/128 < 7e-17): within 1 ulp of the rounded square root (2 ulp
+#   for the Hermite terms' r = r2 (1/r); 1/r itself within 1 ulp), so the
+#   Hermite terms need no division. Finite for |d| up to ~1e154 normalised
+#   units (r2 overflows beyond), as before. CPUs without AVX-512 get the exact
 #   vsqrtpd and one division instead (_RSQRT14 is decided at import; Numba's
 #   cache is keyed by CPU, so a cached kernel never runs on the wrong one).
 # - Row tiles. The grid kernels take tiles along one pixel row, where d_y is
 #   the same for every pixel: per row and sample, d_y^2 and the products with
-#   d_y are table entries (_row_tables), which saves three operations per value
-#   pair and five per Hermite pair. The point kernels compute the same
+#   d_y are table entries (_row_tables), which saves four operations per value
+#   pair and four per Hermite pair. The point kernels compute the same
 #   products per pixel in the same order, so a grid pixel and the same point
 #   evaluated by field_eval_points give identical bits.
 # - r2 = d_x^2 + (d_y^2 + 1e-300): the tiny term keeps the estimate finite
@@ -73,8 +75,8 @@ from numba.extending import intrinsic
 # - Exact IEEE arithmetic everywhere (fused multiply-adds spelled out, no
 #   fast-math), so results do not depend on the tile size or the thread count.
 #
-# Per pixel and sample that is 18 vector operations for a value sample and 28
-# for a Hermite one; measured on one core, 0.5-0.7 ns and 0.8-0.9 ns, from
+# Per pixel and sample that is 17 arithmetic vector operations for a value
+# sample and 28 for a Hermite one (plus broadcast loads of the table entries); measured on one core, 0.5-0.7 ns and 0.8-0.9 ns, from
 # 0.9-1.0 and 1.2-1.4 ns with the previous kernel in the same runs (the
 # machine is shared, so absolute figures wander; README, "The warping field").
 
@@ -105,13 +107,21 @@ def _fma(typingctx, a, b, c):
 
 
 def _has_avx512():
-    """Whether numba compiles for a CPU with AVX-512 (decides _RSQRT14 at import)."""
-    try:
-        from llvmlite import binding
+    """Whether numba compiles for a CPU with AVX-512 (decides _RSQRT14 at import).
 
-        features = nb.config.CPU_FEATURES or binding.get_host_cpu_features().flatten()
-    except Exception:  # no feature query on this platform: keep the portable path
-        return False
+    NUMBA_CPU_NAME / NUMBA_CPU_FEATURES (portable caches) are honoured: a named
+    target counts as AVX-512 only when its feature list says ``+avx512f``.
+    """
+    features = nb.config.CPU_FEATURES
+    if features is None and nb.config.CPU_NAME is not None:
+        features = ""  # a named CPU with its default features: take the portable path
+    if features is None:
+        try:
+            from llvmlite import binding
+
+            features = binding.get_host_cpu_features().flatten()
+        except Exception:  # no feature query on this platform: keep the portable path
+            return False
     return "+avx512f" in features.split(",")
 
 
@@ -271,6 +281,11 @@ def _make_field_tiles(row, estimate=_RSQRT14):
 
     @intrinsic
     def tiles(typingctx, bx, by, nvec, vt, ht, acc):
+        # the IR indexes every array as contiguous memory: refuse anything else
+        if not all(isinstance(a, types.Array) and a.layout == "C" for a in (bx, vt, ht, acc)):
+            return None
+        if not row and not (isinstance(by, types.Array) and by.layout == "C"):
+            return None
         sig = types.none(bx, by, nvec, vt, ht, acc)
 
         def codegen(context, builder, signature, args):
@@ -479,8 +494,9 @@ def cubic_upsample(G, wy, wx, out):
     r // step + 0..3 and c // step + 0..3. out (H, W, C), C-contiguous.
 
     One parallel task per band of _UPSAMPLE_BAND lattice intervals: the
-    horizontal pass runs on the band's lattice rows (band + 3 of them, so a
-    few are done twice) into a local buffer; the vertical pass, which writes
+    horizontal pass runs on the band's lattice rows (band + 3 of them: 3 of
+    every 7 are done twice, ~20 % on top of the vertical pass at step 8) into
+    a local buffer; the vertical pass, which writes
     every output value, is then four fused multiply-adds over contiguous
     memory. One parallel region in all: each region waits for its slowest
     thread, which costs a whole time slice when another process has taken a core.
@@ -554,7 +570,9 @@ def grid_errors(F, J, rows, cols, Fe, Je, ef, ej):
         m = 0.0
         for a in range(2):
             for b in range(2):
-                m = max(m, abs(J[r, c, a, b] - Je[i, a, b]))
+                d = abs(J[r, c, a, b] - Je[i, a, b])
+                if d > m or d != d:  # a NaN wins and stays, as in NumPy's max
+                    m = d
         ej[i] = m
 
 
