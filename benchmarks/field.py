@@ -16,9 +16,10 @@ whole ROI when nothing is fixed) -- and evaluates the field on a window of that 
   fastest scipy / fastest exact);
 - paper: the seconds of Table 1 (one 2.66 GHz core, whole warp), where the paper has the row.
 
-Times are medians of repeats; "(best)" is the fastest repeat, a hint of what an idle machine does
-when the median is inflated by neighbours. Also measured: a fresh Python process that imports
-rgbnwarp.field, fits and evaluates the 155/57/556k field (compiled kernels come from Numba's cache).
+BLAS runs on one thread (see below). Times are medians of repeats; "(best)" is the fastest
+repeat, a hint of what an idle machine does when the median is inflated by neighbours. Also
+measured: a fresh Python process that imports rgbnwarp.field, fits and evaluates the 155/57/556k
+field (compiled kernels come from Numba's cache).
 
 Run:  .venv/bin/python benchmarks/field.py            (the table)
       .venv/bin/python benchmarks/field.py --cpu      (plus single-thread CPU times, for busy machines)
@@ -30,19 +31,19 @@ from __future__ import annotations
 
 import argparse
 import os
-
-# BLAS on one thread, as the rgbnwarp command runs it. Otherwise OpenBLAS's idle workers spin
-# for ~0.1 s after every BLAS call (SciPy's evaluation makes several), and on two cores the
-# next measurement pays for that. RBFInterpolator's evaluation takes the same time either way
-# (330-340 ms for Shell+fix, measured both ways); export the variable to override.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# BLAS on one thread, as the rgbnwarp command runs it. Otherwise OpenBLAS's idle workers spin
+# for ~0.1 s after every BLAS call (SciPy's evaluation makes several), and on two cores the
+# next measurement pays for that. RBFInterpolator's evaluation takes the same time either way
+# (330-340 ms for Shell+fix, measured both ways); export the variable to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402  (after the BLAS setting)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import format_table, time_median  # noqa: E402

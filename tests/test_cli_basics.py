@@ -50,6 +50,6 @@ def test_first_run_compilation_is_announced_only_without_a_cache(tmp_path, monke
     cli._announce_first_compilation()
     assert "compiling the per-pixel kernels" in capsys.readouterr().err
     (tmp_path / "__pycache__").mkdir()
-    (tmp_path / "__pycache__" / "_kernels._field_block-1.py311.nbi").write_bytes(b"")
+    (tmp_path / "__pycache__" / "_kernels._field_grid_row-1.py311.nbi").write_bytes(b"")
     cli._announce_first_compilation()
     assert capsys.readouterr().err == ""
