@@ -15,7 +15,11 @@ differently (open L smoothed on its own), so only its time is comparable.
 Times are medians of repeats (ms); "(best)" is the fastest repeat, a hint of what an idle machine
 does when neighbours inflate the median.
 
-Run:  .venv/bin/python benchmarks/curves.py [--repeats 15] [--previous /tmp/curves_prev.py]
+A second table draws one freehand bulge (300-point strokes) and the demo sketch over pictures of
+0.25 to 24 Mpx (the drawing scaled with the picture): sample counts and times must not grow, and
+the field must be the 1x field scaled ("field vs 1x").
+
+Run:  .venv/bin/python benchmarks/curves.py [--repeats 15] [--previous /tmp/curves_prev.py] [--sizes]
 """
 
 from __future__ import annotations
@@ -235,11 +239,76 @@ def _ms(times):
     return f"{1e3 * float(np.median(times)):.2f} ({1e3 * min(times):.2f})"
 
 
+def _freehand_drawing(seed=7):
+    """A freehand-like bulge over a 640x480 picture: a 300-point jittered ROI and a 300-point L."""
+    rng = np.random.default_rng(seed)
+    c, R = np.array([320.0, 240.0]), 150.0
+    t = np.linspace(0, 2 * np.pi, 300, endpoint=False)
+    roi = c + np.c_[np.cos(t), np.sin(t)] * (R * (1 + 0.05 * np.cos(3 * t + 0.4)))[:, None]
+    th = np.linspace(-0.7, 0.7, 300)
+    r = R * (1 + 0.05 * np.cos(3 * th + 0.4)) * (1 + 0.3 * np.sin(np.pi * (th + 0.7) / 1.4))
+    L = c + np.c_[np.cos(th), np.sin(th)] * r[:, None]
+    return Step(roi + rng.normal(0, 0.4, roi.shape), L + rng.normal(0, 0.4, L.shape)), (480, 640)
+
+
+def _scaled(step, s):
+    f = lambda a: (np.asarray(a, dtype=np.float64) + 0.5) * s - 0.5  # noqa: E731 - the editor's mapping
+    fixed = step.fixed
+    if isinstance(fixed, tuple):
+        fixed = tuple(float(v) for v in f([fixed])[0])
+    return Step(f(step.roi), f(step.target), [type(k)(f(k.source), f(k.target)) for k in step.skeletons],
+                f(step.split_points) if step.split_points.size else step.split_points, fixed)
+
+
+@contextlib.contextmanager
+def _no_masks():
+    saved = cv.rasterize_polygon
+    cv.rasterize_polygon = lambda polygon, shape: np.zeros((1, 1), bool)
+    try:
+        yield
+    finally:
+        cv.rasterize_polygon = saved
+
+
+def sizes_table(repeats):
+    """The same drawing at picture sizes from 0.25 to 24 Mpx: sample counts, times, field sameness."""
+    from rgbnwarp.field import HBRBFField
+
+    headers = ["drawing", "picture", "Mpx", "values/fixed", "curves ms (best)", "with masks ms (best)",
+               "field vs 1x (% of max disp.)"]
+    rows = []
+    for label, (step, shape) in (("freehand bulge", _freehand_drawing()), ("demo", (demo_sketch().steps[0], (240, 320)))):
+        base = cv.build_constraints(step, shape)
+        fb = HBRBFField.fit(base.points, base.displacements, base.fixed)
+        rr, cc = np.nonzero(base.target_region)
+        q = np.c_[cc, rr][:: max(1, len(rr) // 4000)].astype(np.float64)
+        Fb = fb(q)
+        biggest = float(np.hypot(*base.displacements.T).max())
+        for mpx in (0.25, 1.0, 4.0, 12.0, 24.0):
+            s = math.sqrt(mpx * 1e6 / (shape[0] * shape[1]))
+            st = _scaled(step, s)
+            sh = (int(round(shape[0] * s)), int(round(shape[1] * s)))
+            with _no_masks():  # the curve work alone
+                curves_t, _ = time_runs(lambda: cv.build_constraints(st, sh), repeats)
+            full_t, wc = time_runs(lambda: cv.build_constraints(st, sh), max(3, repeats // 3))
+            f = HBRBFField.fit(wc.points, wc.displacements, wc.fixed)
+            same = float(np.hypot(*(f((q + 0.5) * s - 0.5) / s - Fb).T).max()) / biggest
+            rows.append([label, f"{sh[1]}x{sh[0]}", f"{sh[0] * sh[1] / 1e6:.2f}", f"{len(wc.points)}/{len(wc.fixed)}",
+                         _ms(curves_t), _ms(full_t), f"{100 * same:.1e}"])
+    print(f"the same drawing at every size (median of {repeats}; with masks: of {max(3, repeats // 3)})")
+    print(format_table(headers, rows))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--previous", type=Path, help="an earlier copy of curves.py to time as well")
+    ap.add_argument("--sizes", action="store_true",
+                    help="only the table of one drawing at picture sizes from 0.25 to 24 Mpx")
     args = ap.parse_args(argv)
+    if args.sizes:
+        sizes_table(args.repeats)
+        return
     previous = load_previous(args.previous) if args.previous else None
 
     headers = ["case", "ROI px", "values/fixed", "plain ms (best)", "build_constraints ms (best)",
@@ -262,6 +331,8 @@ def main(argv=None):
         rows.append(row)
     print(f"build_constraints, median of {args.repeats} repeats (plain/previous: of {max(3, args.repeats // 3)})")
     print(format_table(headers, rows))
+    print()
+    sizes_table(args.repeats)
 
 
 if __name__ == "__main__":

@@ -135,16 +135,6 @@ def test_reverse_subdivision_is_the_least_squares_reversal(closed, n, rng):
     assert np.abs(cv.reverse_subdivide(f, closed) - _plain_reversal(f, closed)).max() < 1e-9
 
 
-def test_local_filter_is_a_left_inverse_of_subdivision(rng):
-    # the reference 7-tap filter reverses periodic cubic subdivision exactly
-    c = rng.normal(size=(20, 2))
-    f = cv.subdivide(c, True)
-    ext = np.concatenate([f[-3:], f, f[:3]])
-    back = sum(a * ext[k : k + 40 : 2] for k, a in enumerate(cv.REVERSE_FILTER))
-    assert np.allclose(back, c)
-    assert math.isclose(cv.REVERSE_FILTER.sum(), 1.0)
-
-
 @pytest.mark.parametrize("period_px, max_gain", [(2, 0.02), (4, 0.02), (8, 0.02), (64, 1.01)])
 def test_smoothing_removes_jitter_and_keeps_shape(period_px, max_gain):
     # four levels: wiggles below ~8 px vanish, slow undulations stay (and nothing is amplified)
@@ -154,7 +144,7 @@ def test_smoothing_removes_jitter_and_keeps_shape(period_px, max_gain):
     k = round(perim / period_px)
     amp = 0.5
     pts = np.c_[np.cos(theta), np.sin(theta)] * (R + amp * np.cos(k * theta))[:, None]
-    sm = cv.smooth(pts, closed=True)
+    sm = cv.smooth(pts, closed=True, supersample=0.5)
     dev = np.abs(np.hypot(*sm.T) - R).max()
     assert dev <= max_gain * amp + 0.01
     if period_px >= 64:
@@ -168,7 +158,7 @@ def test_noisy_circle_is_smoothed_to_half_a_pixel(R, sigma, spacing, seed):
     n = int(2 * np.pi * R / spacing)
     t = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 2 * np.pi)
     pts = np.c_[R * np.cos(t), R * np.sin(t)] + rng.normal(0, sigma, (n, 2))
-    sm = cv.smooth(pts, closed=True)
+    sm = cv.smooth(pts, closed=True, supersample=0.5)
     err = np.hypot(*sm.T) - R
     raw = np.hypot(*pts.T) - R
     assert np.abs(err).max() < 0.5
@@ -269,7 +259,7 @@ def test_open_bulge_invariants(bulge, spacing):
     assert np.diff(np.r_[0, sy, ly]).max() <= spacing + 1e-6
     assert np.diff(np.r_[0, sc, lc]).max() <= spacing + 1e-6
     sf = cv.project(cur.fixed_arc, wc.fixed)[1]
-    assert np.diff(sf).max() <= cv.FIXED_SPACING + 1e-6
+    assert np.diff(sf).max() <= wc.lengths.fixed_spacing + 1e-6
     assert np.allclose(wc.fixed[[0, -1]], cur.fixed_arc[[0, -1]])
     # L runs P -> Q like the moving arc; the fixed arc closes the loop; Λ^b clockwise
     assert np.allclose(cur.target[0], cur.moving_arc[0]) and np.allclose(cur.target[-1], cur.moving_arc[-1])
@@ -440,7 +430,7 @@ def test_skeleton_samples_and_boundary_touching_ends():
     tgt = np.c_[np.linspace(150, 330, 30), 200 + 5 * np.sin(np.linspace(0, np.pi, 30))]
     wc = cv.build_constraints(Step(roi, L, [Skeleton(src, tgt)]), SHAPE)
     sk = wc.kinds == "skeleton"
-    assert sk.sum() >= 20
+    assert sk.sum() >= 180 / wc.lengths.spacing - 1
     cur = wc.curves
     s_src, s_tgt = cur.skeletons[0]
     assert dist_to(s_tgt, wc.points[sk]).max() < 1e-6
@@ -508,7 +498,7 @@ def test_fixed_none_makes_open_l_a_full_object_deformation():
 def test_end_too_far_names_the_distance():
     L = _bump()
     L[0] = CENTRE + (L[0] - CENTRE) * 1.2
-    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the start of L is 20\.\d px from the ROI boundary \(snapping distance 6 px\)"):
+    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the start of L is 20\.\d px from the ROI boundary \(snap_distance 11\.1 px\); redraw L so that it starts on the ROI, or raise snap_distance"):
         cv.build_constraints(Step(_circle(), L), SHAPE)
     with pytest.raises(CurveError, match=r"steps\[3\]\.target: the start of L is 20\.\d px"):
         cv.build_constraints(Step(_circle(), L), SHAPE, step_index=3)
@@ -549,7 +539,8 @@ def test_l_crossing_the_explicitly_fixed_arc():
 
 
 def test_both_ends_on_one_point():
-    L = np.vstack([[300.0, 199.0], [340, 150], [380, 200], [340, 250], [300.0, 200.6]])
+    # ends 2.5 px apart, both on the ROI: more than the close distance (1.8 px), so L is open
+    L = np.vstack([[300.0, 199.0], [340, 150], [380, 200], [340, 250], [300.0, 201.5]])
     L = cv.resample(L, 1.0)
     with pytest.raises(CurveError, match=r"steps\[0\]\.target: both ends of L meet the ROI at the same point \(300\.0, 199\.0\); draw L from one point of the ROI to another"):
         cv.build_constraints(Step(_circle(), L), SHAPE)
@@ -561,7 +552,7 @@ def test_close_sheets():
     th = np.linspace(2.0, 2.6, 40)
     tgt = CENTRE + np.c_[np.cos(th), np.sin(th)] * 99.5
     src = tgt * 0.0 + CENTRE + np.c_[np.cos(th), np.sin(th)] * 60
-    with pytest.raises(CurveError, match=r"steps\[0\]: close sheets: a skeleton sample at \(.*\) and a fixed sample at \(.*\) are 0\.\d\d px apart but move \d+\.\d px differently; keep L, the skeletons and the fixed arc at least a pixel apart"):
+    with pytest.raises(CurveError, match=r"steps\[0\]: close sheets: a skeleton sample at \(.*\) and a fixed sample at \(.*\) are 0\.\d\d px apart but move \d+\.\d px differently; keep L, the skeletons and the fixed arc at least 1\.8 px apart"):
         cv.build_constraints(Step(roi, L, [Skeleton(src, tgt)]), SHAPE, snap_distance=0.2)
 
 
@@ -596,7 +587,7 @@ def test_skeleton_end_mismatch():
 def test_split_point_far_from_boundary_and_unbalanced():
     with pytest.raises(CurveError, match=r"steps\[0\]\.split_points\[0\]: \(250\.0, 200\.0\) is 50\.0 px from the boundary"):
         cv.build_constraints(Step(_circle(), _bump(), split_points=[[250.0, 200.0]]), SHAPE)
-    with pytest.raises(CurveError, match=r"steps\[0\]\.split_points: 1 lie on the moving part of the ROI and 0 on L; mark each split on both"):
+    with pytest.raises(CurveError, match=r"steps\[0\]\.split_points: 1 lie on the moving part of the ROI and 0 on L; split points come in pairs: mark each split once on the ROI and once on L"):
         cv.build_constraints(Step(_circle(), _bump(), split_points=[[300.0, 200.0]]), SHAPE)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -113,12 +115,18 @@ def test_ill_conditioned_system_names_the_offending_pair():
 
 def test_close_sheets_warn_and_name_the_pair():
     P, D, X = sketch_samples()
+    # half a pixel to the right, but reading its source 2.5 px to the left: W folds between them
     P2 = np.concatenate([P, P[10:11] + [0.5, 0.0]])
-    D2 = np.concatenate([D, D[10:11] + [3.0, 0.0]])
+    D2 = np.concatenate([D, D[10:11] + [-3.0, 0.0]])
     n = len(P)
     with pytest.warns(RGBNWarpWarning, match=rf"close sheets: 1 sample pair.*points\[10\] .* points\[{n}\] .*0\.5 px apart"):
         field = HBRBFField.fit(P2, D2, X)
     assert field.report.max_value_residual_px < 1e-6
+    # the same pair reading its sources in order (a 7x stretch, no fold) is fine
+    D3 = np.concatenate([D, D[10:11] + [3.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        HBRBFField.fit(P2, D3, X)
 
 
 def test_nearly_coincident_agreeing_samples_are_accepted():

@@ -40,8 +40,9 @@ __all__ = ["FORMATS", "Animation", "grow_sketches", "animate", "to_display", "ch
 
 FORMATS = (".gif", ".mp4")
 
-_DENSE_PX = 0.5  # spacing of the interpolated curves (like the processed ones)
-_SPLIT_MIN_PX = 1.0  # a split pair closer than this (early frames) is dropped: it cannot tell L from the arc
+# Lengths are the step's own (rgbnwarp.curves.CurveLengths): the interpolated curves are
+# sampled as densely as the processed ones, and a split pair closer than the close-sheet
+# distance (early frames) is dropped, since it cannot tell L from the arc yet.
 
 
 @dataclass
@@ -91,7 +92,7 @@ def _closed_shift(L, M):
     return float(np.argmin(cost)) * lm / (2 * n)
 
 
-def _paired_curves(curves):
+def _paired_curves(curves, dense):
     """Corresponding points (on L, on the moving curve) of one step's processed curves."""
     from .curves import arc_length, project
 
@@ -116,21 +117,21 @@ def _paired_curves(curves):
         bm = np.concatenate([sm, [sm[0] + lm]])
     ys, cs = [], []
     for k in range(len(bl) - 1):
-        n = max(2, int(math.ceil(max(bl[k + 1] - bl[k], bm[k + 1] - bm[k]) / _DENSE_PX)))
+        n = max(2, int(math.ceil(max(bl[k + 1] - bl[k], bm[k + 1] - bm[k]) / dense)))
         last = k == len(bl) - 2 and not closed
         ys.append(_uniform(L, bl[k], bl[k + 1], n, closed, last))
         cs.append(_uniform(M, bm[k], bm[k + 1], n, closed, last))
     return np.vstack(ys), np.vstack(cs)
 
 
-def _grown_skeletons(skeletons, t):
+def _grown_skeletons(skeletons, t, dense):
     from .curves import arc_length, point_at
     from .sketch import Skeleton
 
     out = []
     for sk in skeletons:
         ls, lt = arc_length(sk.source)[-1], arc_length(sk.target)[-1]
-        n = max(2, int(math.ceil(max(ls, lt) / _DENSE_PX)))
+        n = max(2, int(math.ceil(max(ls, lt) / dense)))
         src = point_at(sk.source, np.linspace(0.0, ls, n + 1))
         tgt = point_at(sk.target, np.linspace(0.0, lt, n + 1))
         out.append(Skeleton(source=sk.source.copy(), target=(1.0 - t) * src + t * tgt))
@@ -169,7 +170,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
     for index, step in enumerate(sketch.steps):
         cons = build_constraints(step, shape, step_index=index, **(curve_options or {}))
         curves = cons.curves
-        on_l, on_m = _paired_curves(curves)
+        on_l, on_m = _paired_curves(curves, cons.lengths.supersample)
         moving = curves.roi if curves.closed else curves.moving_arc
         # explicit split points: those on the moving arc stay, those on L move with their pair
         splits = np.asarray(step.split_points, dtype=np.float64).reshape(-1, 2)
@@ -185,7 +186,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
         if not curves.closed and curves.fixed_arc is not None:
             mid = curves.fixed_arc[len(curves.fixed_arc) // 2]
             fixed = (float(mid[0]), float(mid[1]))  # "the arc nearer this point": the same arc
-        per_step.append((step, curves, on_l, on_m, splits, roles, pairs, fixed))
+        per_step.append((step, curves, on_l, on_m, splits, roles, pairs, fixed, cons.lengths))
 
     out = []
     for t in times:
@@ -196,7 +197,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
             out.append(sketch)
             continue
         steps = []
-        for step, curves, on_l, on_m, splits, roles, pairs, fixed in per_step:
+        for step, curves, on_l, on_m, splits, roles, pairs, fixed, lengths in per_step:
             target = (1.0 - t) * on_m + t * on_l
             if curves.closed:
                 target = np.vstack([target, target[:1]])
@@ -205,11 +206,11 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
                 if j < 0:
                     new_splits.append(p)  # on neither curve: build_constraints will say so
                     continue
-                if t * np.hypot(*(pairs[j, 0] - pairs[j, 1])) < _SPLIT_MIN_PX:
+                if t * np.hypot(*(pairs[j, 0] - pairs[j, 1])) < lengths.close:
                     continue  # the pair has not come apart yet: nothing to partition
                 new_splits.append((1.0 - t) * pairs[j, 1] + t * pairs[j, 0] if on_target else p)
             steps.append(Step(roi=step.roi.copy(), target=target,
-                              skeletons=_grown_skeletons(step.skeletons, t),
+                              skeletons=_grown_skeletons(step.skeletons, t, lengths.supersample),
                               split_points=np.asarray(new_splits, dtype=np.float64).reshape(-1, 2),
                               fixed=fixed))
         out.append(Sketch(steps=steps, light=sketch.light))

@@ -120,6 +120,9 @@ class WarpOptions:
     lighting : str or None
         Path of a light and material JSON (``rgbnwarp estimate-light --json``)
         used for every frame instead of each frame's strokes.
+    curve_options : tuple of (str, float) pairs
+        Options of :func:`rgbnwarp.curves.build_constraints` (``snap_distance``,
+        ``spacing``, ``fixed_spacing``, ``density``), as ``dict(curve_options)``.
     """
 
     colorspace: str | None = None
@@ -128,6 +131,7 @@ class WarpOptions:
     fill: str = "telea"
     float_arrays: bool = False
     lighting: str | None = None
+    curve_options: tuple = ()
 
 
 @dataclass
@@ -427,7 +431,8 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
                              colorspace=options.colorspace, normals_y=options.normals_y)
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
-            res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill)
+            res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill,
+                       curve_options=dict(options.curve_options))
             _publish(res, Path(out) / frame.name, options)
         except RGBNWarpError as exc:
             outcome.status, outcome.message = "failed", " ".join(str(exc).split())

@@ -135,11 +135,55 @@ def _add_sketch(sub):
 
 
 def _add_curve_options(q):
-    """Options of rgbnwarp.curves.build_constraints (defaults: curves.SNAP_DISTANCE, SPACING, FIXED_SPACING)."""
-    q.add_argument("--snap-distance", type=float, default=6.0,
-                   help="largest distance (px) of L's ends, split points and skeleton ends from the boundary")
-    q.add_argument("--spacing", type=float, default=8.0, help="sample spacing along L and skeletons (px)")
-    q.add_argument("--fixed-spacing", type=float, default=10.0, help="sample spacing along the fixed arc (px)")
+    """Options of rgbnwarp.curves.build_constraints; by default every length is relative to the ROI."""
+    from . import curves as CV
+
+    g = q.add_argument_group(
+        "curve processing",
+        "By default every length is a fraction of the step's size (the square root of the\n"
+        "area its ROI encloses), so a sketch gives the same shape at any picture size.")
+    g.add_argument("--density", type=float, default=1.0,
+                   help="sample density relative to the default (2: twice as many samples; the shape "
+                   "does not change)")
+    g.add_argument("--snap-distance", type=float, metavar="PX",
+                   help="largest distance (px) of L's ends, split points and skeleton ends from the "
+                   f"boundary (default: {CV.SNAP_DISTANCE:.3g} x the step size)")
+    g.add_argument("--spacing", type=float, metavar="PX", help="sample spacing along L and the "
+                   f"skeletons, in px (default: {CV.SPACING:.3g} x the step size)")
+    g.add_argument("--fixed-spacing", type=float, metavar="PX", help="sample spacing along the fixed "
+                   f"arc, in px (default: {CV.FIXED_SPACING:.3g} x the step size)")
+
+
+def _curve_options(args):
+    """The curve options given on the command line, as rgbnwarp.curves.build_constraints keywords."""
+    names = ("snap_distance", "spacing", "fixed_spacing")
+    out = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
+    if getattr(args, "density", 1.0) != 1.0:
+        out["density"] = args.density
+    return out
+
+
+# Library errors name parameters; on the command line they are these flags.
+_PARAMETER_FLAGS = {"snap_distance": "--snap-distance", "fixed_spacing": "--fixed-spacing",
+                    "spacing": "--spacing", "density": "--density"}
+
+
+def _flags_for_parameters(message):
+    import re
+
+    return re.sub(r"(?<![\w.-])(" + "|".join(_PARAMETER_FLAGS) + r")(?![\w-])",
+                  lambda m: _PARAMETER_FLAGS[m.group(1)], message)
+
+
+def _canvas(drawing):
+    """canvas_shape of a sketch given without its picture; the error then names --image."""
+    from .curves import canvas_shape
+    from .errors import CurveError
+
+    try:
+        return canvas_shape(drawing)
+    except CurveError as exc:
+        raise CurveError([f"{' '.join(str(exc).split())} (--image)"]) from None
 
 
 def _image_shape(path):
@@ -169,10 +213,9 @@ def _run_sketch_check(args) -> int:
     from .curves import summarize
 
     drawing = sk.load(args.sketch)
-    shape = _image_shape(args.image) if args.image else None
+    shape = _image_shape(args.image) if args.image else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
-    print(summarize(drawing, shape, snap_distance=args.snap_distance,
-                    spacing=args.spacing, fixed_spacing=args.fixed_spacing))
+    print(summarize(drawing, shape, **_curve_options(args)))
     if not drawing.steps:
         print("note: no warping steps; this sketch serves 'rgbnwarp estimate-light' only "
               "('rgbnwarp warp' needs at least one step)")
@@ -181,21 +224,20 @@ def _run_sketch_check(args) -> int:
 
 def _run_sketch_show(args) -> int:
     from . import sketch as sk
-    from .curves import build_constraints, canvas_shape
+    from .curves import build_constraints
     from .errors import InputError
     from .overlay import backdrop_from_file, draw_constraints, write_overlay
 
     _refuse_overwriting(args.output, args.sketch, args.image)
     drawing = sk.load(args.sketch)
     backdrop = backdrop_from_file(args.image) if args.image else None
-    shape = backdrop.shape[:2] if backdrop is not None else canvas_shape(drawing)
+    shape = backdrop.shape[:2] if backdrop is not None else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
     if not drawing.steps:
         raise InputError(f"{args.sketch}: has no warping steps to show (only light strokes)")
     if not 0 <= args.step < len(drawing.steps):
         raise InputError(f"--step {args.step}: the sketch has steps 0 to {len(drawing.steps) - 1}")
-    wc = build_constraints(drawing.steps[args.step], shape, snap_distance=args.snap_distance,
-                           spacing=args.spacing, fixed_spacing=args.fixed_spacing, step_index=args.step)
+    wc = build_constraints(drawing.steps[args.step], shape, step_index=args.step, **_curve_options(args))
     write_overlay(args.output, draw_constraints(wc, backdrop))
     print(f"wrote {args.output}: step {args.step} of {len(drawing.steps)}, {len(wc.points)} samples, "
           f"{len(wc.fixed)} fixed")
@@ -231,6 +273,7 @@ def _add_edit(sub):
     p.add_argument("--max-upload-mb", type=float, default=64.0, help="largest picture the page may upload")
     p.add_argument("--preview-size", type=int, default=256,
                    help="longer side (pixels) of the reduced picture used by the live preview")
+    _add_curve_options(p)
     p.set_defaults(func=_run_edit)
 
 
@@ -258,7 +301,7 @@ def _run_edit(args) -> int:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
         files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
-                            preview_side=args.preview_size)
+                            preview_side=args.preview_size, curve_options=_curve_options(args))
     try:
         if files is not None:
             session.open_files(files["shaded"], files["albedo"], files["normals"], files["mask"],
@@ -383,6 +426,7 @@ def _add_warp(sub):
     p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
                    help="relight the whole picture under a new light (degrees; needs albedo and "
                    "normals everywhere)")
+    _add_curve_options(p)
     p.set_defaults(func=_run_warp)
 
 
@@ -462,7 +506,8 @@ def _run_warp(args) -> int:
         lighting = Lighting.load(args.lighting) if args.lighting else None
         big = rgbn.shape[0] * rgbn.shape[1] >= _PROGRESS_PIXELS
         res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight, fill=args.fill,
-                   light=light, progress=_stderr_progress if big else None)
+                   light=light, progress=_stderr_progress if big else None,
+                   curve_options=_curve_options(args))
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
         written = save_result(res, args.out, float_arrays=args.float_arrays,
@@ -512,6 +557,7 @@ def _run_demo(args) -> int:
 def _add_frame_options(p):
     """The per-frame warp options shared by batch and animate (same meaning as in 'warp')."""
     _add_relight_options(p, every_frame=True)
+    _add_curve_options(p)
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",
                        help="worker processes of the local Dask cluster")
@@ -557,7 +603,8 @@ def _run_batch(args) -> int:
     options = WarpOptions(colorspace=args.colorspace, normals_y=args.normals_y,
                           relight=not args.no_relight, fill=args.fill,
                           float_arrays=args.float_arrays,
-                          lighting=str(Path(args.lighting).resolve()) if args.lighting else None)
+                          lighting=str(Path(args.lighting).resolve()) if args.lighting else None,
+                          curve_options=tuple(sorted(_curve_options(args).items())))
     report = run_batch(args.manifest, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, options=options, sketch=args.sketch,
                        progress=not args.no_progress)
@@ -618,7 +665,7 @@ def _run_animate(args) -> int:
 
             client = stack.enter_context(dask_client(args.workers, args.scheduler))
         anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
-                         fill=args.fill, client=client,
+                         fill=args.fill, client=client, curve_options=_curve_options(args),
                          progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
@@ -689,7 +736,7 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args) or 0)
     except RGBNWarpError as exc:
-        message = " ".join(str(exc).split())
+        message = _flags_for_parameters(" ".join(str(exc).split()))
         print(f"rgbnwarp: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -2,7 +2,10 @@
 
 Pipeline of :func:`build_constraints` for one :class:`~rgbnwarp.sketch.Step`:
 
-1. every curve is supersampled to at most :data:`SUPERSAMPLE_PX` spacing and
+0. every length below is a fraction of the step's size (:func:`step_size`, the
+   square root of the area the drawn ROI encloses; :class:`CurveLengths`), so
+   the same drawing gives the same constraints, scaled, at any resolution;
+1. every curve is supersampled to at most :data:`SUPERSAMPLE` spacing and
    smoothed by :data:`LEVELS` levels of the cubic B-spline reverse-subdivision
    filter of Samavati & Bartels (:func:`smooth`), then resampled uniformly;
 2. open L: its ends are snapped onto the drawn ROI (trimmed where L
@@ -16,9 +19,11 @@ Pipeline of :func:`build_constraints` for one :class:`~rgbnwarp.sketch.Step`:
    back the moving arc exactly (no displacement). Closed L: the whole ROI maps
    onto L, nothing is fixed;
 3. split points and skeleton ends touching the boundary partition the moving
-   arc and L into corresponding segments, which are paired by uniform
-   arc-length samples every ``spacing`` pixels; skeletons are paired the same
-   way; the fixed arc is sampled every ``fixed_spacing`` pixels;
+   arc and L into corresponding segments, sampled uniformly along L every
+   ``spacing`` and paired by arc length, with unit pairing speed at the feet
+   (:func:`_end_speed_map`) so that the displacement leaves the fixed arc with
+   zero slope, as its Hermite samples ask; skeletons are paired the same
+   way; the fixed arc is sampled every ``fixed_spacing``;
 4. the regions Λ (inside Λ^b) and Ω (inside the ROI) are rasterised with the
    pixel-centre convention (even-odd rule), over their bounding boxes only.
 
@@ -43,16 +48,21 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import CurveError
-from .sketch import Step, _step_problems, target_is_closed
+from .sketch import SNAP_FRACTION, Step, _step_problems
 
 __all__ = [
-    "SUPERSAMPLE_PX",
+    "SUPERSAMPLE",
     "LEVELS",
     "SNAP_DISTANCE",
     "SPACING",
     "FIXED_SPACING",
     "CLOSE_DISTANCE",
-    "REVERSE_FILTER",
+    "MAX_SAMPLES",
+    "MIN_TARGET_SAMPLES",
+    "CurveLengths",
+    "curve_lengths",
+    "step_size",
+    "target_is_closed",
     "WarpConstraints",
     "ProcessedCurves",
     "build_constraints",
@@ -70,31 +80,160 @@ __all__ = [
     "summarize",
 ]
 
-#: Supersampling spacing before smoothing (px), paper section 5.1.
-SUPERSAMPLE_PX = 0.5
+# Every length of the curve processing is a fraction of the step's size, the
+# square root of the area its drawn ROI encloses (:func:`step_size`), so the
+# same drawing gives the same shape, the same samples and the same field at any
+# picture size (a preview at 256 px shows what the full picture gets). At the
+# demo's ROI (95 px) the defaults are v0.1's pixel values (0.5, 8, 10, 6, 1 px).
+
+#: Supersampling spacing before smoothing (fraction of the step size), paper
+#: section 5.1; the smoothing drops detail below ``2**LEVELS`` times this.
+SUPERSAMPLE = 1 / 200
 #: Levels of reverse subdivision (each halves the point count).
 LEVELS = 4
-#: Default snapping distance (px) for L's ends, split points and skeleton ends.
-SNAP_DISTANCE = 6.0
-#: Default spacing (px) of the value samples along L and the skeletons.
-SPACING = 8.0
-#: Default spacing (px) of the fixed (Hermite) samples along the fixed arc.
-FIXED_SPACING = 10.0
-#: Two samples closer than this (px) whose displacements differ by more than
-#: this (px) are "close sheets": the field would fold or be near-singular.
-CLOSE_DISTANCE = 1.0
-
-#: Local (7-tap) reverse-subdivision filter for uniform cubic B-splines
-#: (Bartels & Samavati): c_j = sum_k a_k f_{2j+k}, k = -3..3, a left inverse of
-#: cubic subdivision. Kept for reference and tests; :func:`reverse_subdivide`
-#: uses the exact least-squares reversal instead (see there why).
-REVERSE_FILTER = np.array([23 / 196, -23 / 49, 9 / 28, 52 / 49, 9 / 28, -23 / 49, 23 / 196])
+#: Default snapping distance for L's ends, split points and skeleton ends
+#: (fraction of the step size).
+SNAP_DISTANCE = SNAP_FRACTION
+#: Default spacing of the value samples along L and the skeletons (fraction of the step size).
+SPACING = 1 / 24
+#: Default spacing of the fixed (Hermite) samples along the fixed arc (fraction of the step size).
+FIXED_SPACING = 1 / 10
+#: Two samples closer than this (fraction of the step size) whose displacements
+#: differ by more than their distance are "close sheets": the field would fold
+#: or be near-singular.
+CLOSE_DISTANCE = 1 / 100
+#: Fewest value samples along L (scaled by ``density``; not with an explicit
+#: ``spacing``): a short L sampled at :data:`SPACING` alone leaves the field
+#: between its few samples to the Hermite samples, and it then changes by a few
+#: per cent when the sampling doubles.
+MIN_TARGET_SAMPLES = 36
+#: Neighbouring samples along one curve whose sources are more than this many
+#: times farther apart than they are squeeze the source onto the target so
+#: hard that the field is near-singular there (close sheets along a curve).
+SQUEEZE_RATIO = 8.0
+#: Most constraint samples one step may ask for (the field's dense solve grows
+#: as the cube of the count; the paper's Table 1 uses 46-155).
+MAX_SAMPLES = 4000
 
 # Fewest coarse points kept after the reduction (smaller curves are
 # supersampled more finely instead, so that a tiny loop does not collapse).
 _MIN_COARSE_CLOSED = 8
 _MIN_COARSE_OPEN = 4  # intervals
-_DENSE_PX = 0.5  # spacing of the processed (drawing) polylines
+
+
+@dataclass(frozen=True)
+class CurveLengths:
+    """The lengths (px) that the curve processing of one step works with.
+
+    Build it with :func:`curve_lengths`; every field but ``size`` is either a
+    default fraction of ``size`` or an explicit pixel override.
+
+    Attributes
+    ----------
+    size : float
+        The step's size (px): the square root of the area its drawn ROI encloses.
+    supersample : float
+        Supersampling spacing before smoothing; also the spacing of the processed
+        polylines. The smoothing's reach is ``supersample * 2**LEVELS``.
+    spacing : float
+        Largest spacing of the value samples along L, the moving arc and the skeletons.
+    fixed_spacing : float
+        Largest spacing of the fixed (Hermite) samples along the fixed arc.
+    snap : float
+        Snapping distance of L's ends, split points and skeleton ends.
+    close : float
+        Close-sheet distance (see :data:`CLOSE_DISTANCE`).
+    min_target_samples : float
+        Fewest value samples along L (0 with an explicit ``spacing``); see
+        :data:`MIN_TARGET_SAMPLES`.
+    """
+
+    size: float
+    supersample: float
+    spacing: float
+    fixed_spacing: float
+    snap: float
+    close: float
+    min_target_samples: float = 0.0
+
+    def target_spacing(self, length: float) -> float:
+        """The value-sample spacing along an L of ``length`` px."""
+        if self.min_target_samples > 0:
+            return min(self.spacing, length / self.min_target_samples)
+        return self.spacing
+
+
+def step_size(roi) -> float:
+    """The size (px) of a step: the square root of the area its drawn ROI encloses.
+
+    Parameters
+    ----------
+    roi : (N, 2) float array
+        The drawn ROI, pixel ``(x, y)``.
+
+    Returns
+    -------
+    float
+        Scales with the drawing and does not depend on how many points it has,
+        where it starts or which way it runs.
+    """
+    pts = _closed_points(_dedup(roi))
+    return math.sqrt(abs(signed_area(pts))) if len(pts) >= 3 else 0.0
+
+
+def curve_lengths(roi, *, spacing=None, fixed_spacing=None, snap_distance=None, density=1.0) -> CurveLengths:
+    """The lengths for a step whose drawn ROI is ``roi``.
+
+    Parameters
+    ----------
+    roi : (N, 2) float array
+        The drawn ROI, pixel ``(x, y)``.
+    spacing, fixed_spacing, snap_distance : float, optional
+        Explicit pixel values; by default :data:`SPACING`, :data:`FIXED_SPACING`
+        and :data:`SNAP_DISTANCE` times the step size.
+    density : float
+        Sample density relative to the default: 2 halves both default
+        spacings (explicit ones are kept). The shape does not change.
+
+    Returns
+    -------
+    CurveLengths
+
+    Raises
+    ------
+    CurveError
+        For a non-positive or non-finite option, or a snapping distance larger
+        than the step itself.
+    """
+    size = step_size(roi)
+    if not size > 0:
+        raise CurveError(["roi: encloses no area; draw a closed loop around the region to deform"])
+    if not (_is_number(density) and 0 < density <= 1000):
+        raise CurveError([f"density: must be a number in (0, 1000], got {density!r}"])
+    for name, value in (("spacing", spacing), ("fixed_spacing", fixed_spacing), ("snap_distance", snap_distance)):
+        if value is not None and not (_is_number(value) and value > 0):
+            raise CurveError([f"{name}: must be a positive number of pixels, got {value!r}"])
+    if snap_distance is not None and snap_distance > size:
+        raise CurveError(
+            [
+                f"snap_distance: {snap_distance:g} px is larger than the step itself (its ROI is "
+                f"{size:.0f} px across); use a distance well below that, or leave it to the default "
+                f"({SNAP_DISTANCE * size:.1f} px here)"
+            ]
+        )
+    return CurveLengths(
+        size=size,
+        supersample=SUPERSAMPLE * size,
+        spacing=float(spacing) if spacing is not None else SPACING * size / density,
+        fixed_spacing=float(fixed_spacing) if fixed_spacing is not None else FIXED_SPACING * size / density,
+        snap=float(snap_distance) if snap_distance is not None else SNAP_DISTANCE * size,
+        close=CLOSE_DISTANCE * size,
+        min_target_samples=0.0 if spacing is not None else MIN_TARGET_SAMPLES * density,
+    )
+
+
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 # -- basic geometry ------------------------------------------------------------
@@ -217,8 +356,8 @@ def reverse_subdivide(points, closed=False):
     Bartels' reversal of subdivision by least-squares data fitting). It is
     solved exactly rather than with a truncated local filter: ``P (PᵀP)⁻¹ Pᵀ``
     is an orthogonal projection, so no frequency is amplified, whereas the
-    7-tap local filter :data:`REVERSE_FILTER` amplifies 2-12 px jitter up to
-    3x over four levels. Reversing a subdivided polygon gives it back exactly.
+    7-tap local filter of Bartels & Samavati amplifies jitter of 4 to 24
+    supersamples' period up to 3x over four levels. Reversing a subdivided polygon gives it back exactly.
 
     The normal equations ``PᵀP c = Pᵀ f`` are a 5-band stencil: circulant for
     a closed curve (solved by FFT, O(m log m)), banded symmetric positive
@@ -300,7 +439,7 @@ def subdivide(points, closed=False):
     return out
 
 
-def smooth(points, closed=False, *, levels=LEVELS, supersample=SUPERSAMPLE_PX, spacing=_DENSE_PX):
+def smooth(points, closed=False, *, levels=LEVELS, supersample=None, spacing=None):
     """Supersample, reduce ``levels`` times, rebuild, and resample uniformly.
 
     The curve is supersampled uniformly to at most ``supersample`` px
@@ -315,6 +454,13 @@ def smooth(points, closed=False, *, levels=LEVELS, supersample=SUPERSAMPLE_PX, s
     ----------
     points : (N, 2) float array
     closed : bool
+    levels : int
+    supersample : float, optional
+        Default: :data:`SUPERSAMPLE` times the curve's size (the square root
+        of its area when closed, a quarter of its length when open), so that
+        smoothing does not depend on the picture's resolution.
+    spacing : float, optional
+        Spacing of the result; default ``supersample``.
 
     Returns
     -------
@@ -322,8 +468,12 @@ def smooth(points, closed=False, *, levels=LEVELS, supersample=SUPERSAMPLE_PX, s
         Open curves keep their end points exactly; closed curves have no
         repeated last point.
     """
-    rebuilt = _rebuild(_raw_curve(points, closed), closed, levels, supersample)
-    return resample(rebuilt, spacing, closed)
+    raw = _raw_curve(points, closed)
+    if supersample is None:
+        size = math.sqrt(abs(signed_area(raw))) if closed else arc_length(raw)[-1] / 4
+        supersample = SUPERSAMPLE * max(size, 1e-9)
+    rebuilt = _rebuild(raw, closed, levels, supersample)
+    return resample(rebuilt, supersample if spacing is None else spacing, closed)
 
 
 def _raw_curve(points, closed):
@@ -332,7 +482,7 @@ def _raw_curve(points, closed):
     return _closed_points(pts) if closed else pts
 
 
-def _rebuild(pts, closed, levels=LEVELS, supersample=SUPERSAMPLE_PX):
+def _rebuild(pts, closed, levels, supersample):
     """Supersample, reduce ``levels`` times and subdivide back (the core of :func:`smooth`).
 
     Returns
@@ -366,8 +516,8 @@ class _SmoothLoop:
 
     The supersamples start at the anchor P (raw arc position ``anchors[0]``)
     and fall on the anchor Q too: the arc P -> Q and the arc Q -> P are each
-    sampled uniformly (at most :data:`SUPERSAMPLE_PX` apart, together a
-    multiple of ``2**LEVELS``). Two raw loops that agree between P and Q on
+    sampled uniformly (at most ``supersample`` apart, together a multiple of
+    ``2**LEVELS``). Two raw loops that agree between P and Q on
     one side and on the other are then sampled at the same points and
     smoothed identically, whatever their vertices, start or drawing
     direction; and P and Q have well-defined images (the supersamples 0 and
@@ -378,24 +528,25 @@ class _SmoothLoop:
     raw : (N, 2) float array
         The drawn loop (as :func:`_raw_curve` reads it), in its drawn orientation.
     dense : (M, 2) float array
-        The smoothed loop resampled every 0.5 px, from P's image, in the raw orientation.
+        The smoothed loop resampled every ``supersample``, from P's image, in the raw orientation.
     anchor_positions : (2,) float array
         Arc positions of the images of P and Q on :attr:`dense` (the first is 0).
     """
 
-    def __init__(self, raw, anchors):
+    def __init__(self, raw, anchors, supersample):
         self.raw = raw
+        self.supersample = supersample
         length = arc_length(raw, True)[-1]
         s0, s1 = float(anchors[0]) % length, float(anchors[1]) % length
         a = (s1 - s0) % length
         b = length - a
         block = 2**LEVELS
-        na, nb = math.ceil(a / SUPERSAMPLE_PX - 1e-9), math.ceil(b / SUPERSAMPLE_PX - 1e-9)
+        na, nb = math.ceil(a / supersample - 1e-9), math.ceil(b / supersample - 1e-9)
         n = block * max(math.ceil((na + nb) / block), _MIN_COARSE_CLOSED)
         n_pq = int(np.clip(round(n * a / length), max(na, 1), n - max(nb, 1)))
         pos = np.concatenate([s0 + np.arange(n_pq) * (a / n_pq), s1 + np.arange(n - n_pq) * (b / (n - n_pq))])
         self.rebuilt = _reduce_and_rebuild(point_at(raw, pos, closed=True), True)
-        self.dense = resample(self.rebuilt, _DENSE_PX, closed=True)
+        self.dense = resample(self.rebuilt, supersample, closed=True)
         self._ring = np.vstack([self.dense, self.dense[:1]])
         self._cum_dense = arc_length(self._ring)
         # rebuilt[n_pq] on the resampled dense loop: dense vertex i sits at rebuilt arc
@@ -407,8 +558,9 @@ class _SmoothLoop:
         self.anchor_positions = np.array([0.0, q])
         self.anchors = (s0, s1)
 
-    def tangent(self, sigma, half=1.0):
+    def tangent(self, sigma):
         """Unit tangent (in the loop's orientation) of :attr:`dense` at arc position ``sigma``."""
+        half = 2.0 * self.supersample
         return _unit(np.diff(self.at(np.array([sigma - half, sigma + half])), axis=0)[0])
 
     def at(self, sigma):
@@ -651,8 +803,8 @@ def rasterize_polygon(polygon, shape):
 class ProcessedCurves:
     """The processed curves of one step, for drawing and for the seam mask.
 
-    All are float64 ``(N, 2)`` pixel ``(x, y)`` polylines at about 0.5 px
-    spacing; closed ones have no repeated last point.
+    All are float64 ``(N, 2)`` pixel ``(x, y)`` polylines at about
+    ``lengths.supersample`` spacing; closed ones have no repeated last point.
 
     Attributes
     ----------
@@ -703,6 +855,8 @@ class WarpConstraints:
         ``"boundary"`` or ``"skeleton"`` for each value sample.
     notes : list of str
         Things worth telling the user that are not errors.
+    lengths : CurveLengths
+        The lengths the step was processed with.
     """
 
     points: np.ndarray
@@ -714,6 +868,7 @@ class WarpConstraints:
     curves: ProcessedCurves
     kinds: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U8"))
     notes: list = field(default_factory=list)
+    lengths: CurveLengths | None = None
 
     @property
     def sources(self):
@@ -735,13 +890,14 @@ def _fmt(p):
     return f"({p[0]:.1f}, {p[1]:.1f})"
 
 
-def _snap_end(L, roi, end, snap, where, name="start"):
+def _snap_end(L, roi, end, lengths, where, name="start"):
     """Make one end of L land on the ROI: trim an overshoot or bend a shortfall.
 
     ``end`` is 0 (start) or -1 (end). Returns the new L.
     """
     if end == -1:
-        return _snap_end(L[::-1], roi, 0, snap, where, name="end")[::-1]
+        return _snap_end(L[::-1], roi, 0, lengths, where, name="end")[::-1]
+    snap = lengths.snap
     cum = arc_length(L)
     # Overshoot: L crosses the ROI within the snapping distance of its end.
     head = L[: int(np.searchsorted(cum, snap, side="right")) + 1]  # the segments starting within snap
@@ -755,19 +911,81 @@ def _snap_end(L, roi, end, snap, where, name="start"):
         raise CurveError(
             [
                 f"{where}.target: the {name} of L is {d:.1f} px from the ROI boundary "
-                f"(snapping distance {snap:g} px); redraw L so that it {name}s on the ROI, "
-                "or raise the snapping distance"
+                f"(snap_distance {snap:.1f} px); redraw L so that it {name}s on the ROI, "
+                "or raise snap_distance"
             ]
         )
     # Bend the first stretch of L smoothly so that its end lands on the foot.
-    reach = min(cum[-1] / 2, max(4 * d, 4.0))
+    reach = min(cum[-1] / 2, max(4 * d, 8 * lengths.supersample))
     w = np.clip(1.0 - cum / reach, 0.0, 1.0)
     w = w * w * (3 - 2 * w)  # smoothstep: C1 join with the untouched part
     return L + w[:, None] * (foot[0] - L[0])
 
 
+def _end_speed_map(l, m, anchored):
+    """Arc-length map from a segment of length ``l`` onto one of length ``m``, unit speed at anchored ends.
+
+    Plain arc-length pairing reads the partner at ``sigma * m / l``: where a
+    segment ends on the fixed arc (L's feet, a skeleton pinned to the fixed
+    arc), the displacement then changes along the curve at the rate
+    ``m / l - 1`` right beside Hermite samples that ask for DF = 0, and the
+    field has to turn ever more steeply there as the samples densify
+    (section 5.1's C¹ border). Here the speed ``dmu/dsigma`` is 1 at each
+    anchored end and blends (smoothstep, zero slope at both ends of the blend)
+    to a constant speed ``k`` over a reach ``delta`` chosen from the lengths
+    alone (so the map does not change with the sampling density) and small
+    enough that ``k`` stays at least half of ``m / l`` (no fold along the curve).
+
+    Parameters
+    ----------
+    l, m : float
+        Lengths of the sampled segment and of its partner.
+    anchored : (bool, bool)
+        Whether the start and the end of the segment sit on the fixed arc.
+
+    Returns
+    -------
+    mu : callable
+        ``mu(sigma)`` for arrays ``sigma`` in ``[0, l]``; ``mu(0) = 0``, ``mu(l) = m``.
+    speed : float
+        The largest speed ``dmu/dsigma`` (so that samples every ``h`` along the
+        segment are at most ``speed * h`` apart on the partner).
+    """
+    a = int(anchored[0]) + int(anchored[1])
+    r = m / l
+    if a == 0 or abs(r - 1.0) < 1e-12:
+        return (lambda sigma: np.asarray(sigma, dtype=np.float64) * r), r
+    # delta <= l / (2a) keeps the blends apart; for r < 1 the second bound keeps k >= r / 2
+    delta = 0.5 * l / a
+    if r < 1.0:
+        delta = min(delta, (l / a) * r / (1.0 - 0.5 * r))
+    k = 1.0 + (m - l) / (l - 0.5 * a * delta)
+
+    def ramp_integral(x):
+        # integral over [0, x] of the smoothstep blend w(t) = S(t / delta), S(u) = 3u^2 - 2u^3, and 1 past delta
+        u = np.clip(x / delta, 0.0, 1.0)
+        return np.where(x < delta, delta * (u**3 - 0.5 * u**4), x - 0.5 * delta)
+
+    def mu(sigma):
+        sigma = np.asarray(sigma, dtype=np.float64)
+        # W(sigma): integral of the blend weight, which is 0 at anchored ends and 1 elsewhere
+        if anchored[0] and anchored[1]:
+            W = np.where(sigma <= 0.5 * l, ramp_integral(sigma), (l - delta) - ramp_integral(l - sigma))
+        elif anchored[0]:
+            W = ramp_integral(sigma)
+        else:
+            W = (l - 0.5 * delta) - ramp_integral(l - sigma)
+        return sigma + (k - 1.0) * W
+
+    return mu, max(1.0, k)
+
+
 def _pair_segments(L, M, splits_l, splits_m, spacing, closed, skip_first):
-    """Uniform arc-length pairing of corresponding segments.
+    """Arc-length pairing of corresponding segments, with unit speed at L's feet.
+
+    For an open L the first segment starts and the last one ends on the fixed
+    arc (the feet P and Q): there the pairing is :func:`_end_speed_map`'s.
+    Samples are uniform in arc length along L.
 
     Returns (y, c) arrays of paired samples.
     """
@@ -788,21 +1006,23 @@ def _pair_segments(L, M, splits_l, splits_m, spacing, closed, skip_first):
                 m1 += cm[-1]
         else:
             l1, m1 = bl[k + 1], bm[k + 1]
-        n = max(1, int(math.ceil(max(l1 - l0, m1 - m0) / spacing - 1e-9)))
+        anchored = (not closed and k == 0, not closed and k == nseg - 1)
+        mu, speed = _end_speed_map(l1 - l0, m1 - m0, anchored)
+        n = max(1, int(math.ceil((l1 - l0) * max(1.0, speed) / spacing - 1e-9)))
         f = np.arange(n) / n
         if k == 0 and skip_first:
             f = f[1:]
         ys.append(point_at(L, l0 + f * (l1 - l0), closed=closed))
-        cs.append(point_at(M, m0 + f * (m1 - m0), closed=closed))
+        cs.append(point_at(M, m0 + mu(f * (l1 - l0)), closed=closed))
     return np.vstack(ys), np.vstack(cs)
 
 
 def _best_shift(L, roi, spacing):
     """Start position on the ROI that best aligns uniform samples of a closed L.
 
-    Tries every vertex of the (uniformly resampled, ~0.5 px) ROI as the start
-    and returns the arc position minimising the sum of squared distances
-    between paired samples.
+    Tries every vertex of the (uniformly resampled) ROI as the start and
+    returns the arc position minimising the sum of squared distances between
+    paired samples.
     """
     ll, lr = arc_length(L, True)[-1], arc_length(roi, True)[-1]
     n = max(3, int(math.ceil(max(ll, lr) / spacing)))
@@ -817,32 +1037,78 @@ def _best_shift(L, roi, spacing):
     return float(arc_length(roi, True)[int(np.argmin(cost))])
 
 
+def target_is_closed(step: Step, lengths: CurveLengths | None = None) -> bool:
+    """Whether ``step`` is a full-object deformation (a closed L).
+
+    L is closed when ``fixed`` is ``"none"``, when its ends coincide (within
+    the close-sheet distance), or when its ends are near each other (within
+    the snapping distance, or no farther apart than twice L's median segment,
+    as for a loop stored like the ROI without a repeated point) and L does
+    not run from the ROI to the ROI (both ends within the snapping distance
+    of the ROI). Like the ROI, a closed L needs no repeated last point.
+
+    Parameters
+    ----------
+    step : Step
+    lengths : CurveLengths, optional
+        Default: :func:`curve_lengths` of the step's ROI.
+    """
+    if isinstance(step.fixed, str) and step.fixed == "none":
+        return True
+    t = step.target
+    if not (isinstance(t, np.ndarray) and t.ndim == 2 and t.shape[1:] == (2,) and len(t) >= 4):
+        return False
+    if lengths is None:
+        size = step_size(step.roi) if isinstance(step.roi, np.ndarray) and step.roi.ndim == 2 else 0.0
+        if not size > 0:
+            return bool(np.hypot(*(t[0] - t[-1])) <= 1e-9)
+        lengths = curve_lengths(step.roi)
+    gap = float(np.hypot(*(t[0] - t[-1])))
+    if gap <= lengths.close:
+        return True
+    seg = np.hypot(*np.diff(t, axis=0).T)
+    if gap > max(lengths.snap, 2.0 * float(np.median(seg))):
+        return False
+    dist = project(_raw_curve(step.roi, True), t[[0, -1]], closed=True)[0]
+    return not bool(np.all(dist <= lengths.snap))
+
+
 def build_constraints(
     step: Step,
     shape,
     *,
-    snap_distance: float = SNAP_DISTANCE,
-    spacing: float = SPACING,
-    fixed_spacing: float = FIXED_SPACING,
+    snap_distance: float | None = None,
+    spacing: float | None = None,
+    fixed_spacing: float | None = None,
+    density: float = 1.0,
     step_index: int = 0,
 ) -> WarpConstraints:
     """Turn one sketch step into warp constraints and regions (paper, section 5.1).
+
+    Every length is relative to the step's size (:func:`step_size`, the
+    square root of the area its drawn ROI encloses): the same drawing scaled
+    with the picture gives the same samples scaled, so the same field.
 
     Parameters
     ----------
     step : Step
     shape : (H, W)
         Size of the image the masks are rasterised for.
-    snap_distance : float
+    snap_distance : float, optional
         Largest distance (px) between L's ends (and split points, skeleton
-        ends) and the boundary they should touch.
-    spacing : float
+        ends) and the boundary they should touch; default
+        :data:`SNAP_DISTANCE` times the step size.
+    spacing : float, optional
         Largest arc-length spacing (px) of the value samples along L, the
-        moving arc and the skeletons. With the defaults a 300 px object gets
-        tens of value samples and some 40-90 fixed ones, like the paper's
-        Table 1 (e.g. DiLiGenT's cat with a 140 px L: 17 value, 89 fixed).
-    fixed_spacing : float
-        Largest spacing (px) of the fixed (Hermite) samples along the fixed arc.
+        moving arc and the skeletons; default :data:`SPACING` times the step
+        size (an L as long as the ROI's perimeter gets about 40 samples, like
+        the paper's Table 1).
+    fixed_spacing : float, optional
+        Largest spacing (px) of the fixed (Hermite) samples along the fixed
+        arc; default :data:`FIXED_SPACING` times the step size.
+    density : float
+        Multiplies the default sample densities (2: twice as many samples);
+        the curves' shapes do not change.
     step_index : int
         Index of the step, used in messages (``steps[i].target: ...``).
 
@@ -854,8 +1120,9 @@ def build_constraints(
     ------
     CurveError
         (a :class:`~rgbnwarp.errors.SketchError`) for a malformed step (the
-        problems :func:`rgbnwarp.sketch.validate` reports) or unusable
-        geometry; the message names the step and field and says what to redraw.
+        problems :func:`rgbnwarp.sketch.validate` reports), an unusable
+        option, or unusable geometry; the message names the step and field
+        and says what to redraw.
 
     Conventions
     -----------
@@ -866,16 +1133,16 @@ def build_constraints(
     problems = _step_problems(step, where, shape)
     if problems:
         raise CurveError(problems)
-    for name, value in (("snap_distance", snap_distance), ("spacing", spacing), ("fixed_spacing", fixed_spacing)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise CurveError([f"{name}: must be a positive number of pixels, got {value!r}"])
+    lengths = curve_lengths(step.roi, spacing=spacing, fixed_spacing=fixed_spacing,
+                            snap_distance=snap_distance, density=density)
     h, w = int(shape[0]), int(shape[1])
     notes = []
 
-    closed = target_is_closed(step)
+    closed = target_is_closed(step, lengths)
     if closed:
-        roi = _simple_roi(smooth(step.roi, closed=True), where)
-        L = smooth(step.target, closed=True)
+        ss = lengths.supersample
+        roi = _simple_roi(smooth(step.roi, closed=True, supersample=ss), where)
+        L = smooth(step.target, closed=True, supersample=ss)
         _check_simple_target(L, True, where)
         if signed_area(L) < 0:
             L = L[::-1].copy()
@@ -883,29 +1150,87 @@ def build_constraints(
         moving, moving_closed = roi, True
     else:
         # L's feet on the drawn ROI, then the ROI smoothed from them (see _SmoothLoop)
-        R = _raw_curve(step.roi, True)
+        R = _canonical_roi(step.roi)
         try:
-            L_raw, sp, sq = _feet(step, R, snap_distance, where)
+            L_raw, sp, sq = _feet(step, R, lengths, where)
         except CurveError:
-            _simple_roi(smooth(R, closed=True), where)  # a crossing ROI is the thing to redraw first
+            _simple_roi(smooth(R, closed=True, supersample=lengths.supersample), where)  # redraw a crossing ROI first
             raise
-        loop = _SmoothLoop(R, (sp, sq))
+        loop = _SmoothLoop(R, (sp, sq), lengths.supersample)
         roi = _simple_roi(loop.dense, where)
-        curves, L = _split_roi(step, loop, roi, L_raw, where)
+        curves, L = _split_roi(step, loop, roi, L_raw, lengths, where)
         moving, moving_closed = curves.moving_arc, False
 
-    # Split points and skeleton ends partition L and the moving curve.
+    split_l, split_m, notes_split = _boundary_splits(step, L, closed, moving, moving_closed, curves, lengths, where)
+    notes += notes_split
+    skel_y, skel_c = _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, where,
+                                       split_l, split_m)
+    split_l, split_m = _ordered_splits(split_l, split_m, closed, where)
+    curves.splits = np.stack(
+        [point_at(L, split_l, closed=closed), point_at(moving, split_m, closed=moving_closed)], axis=1
+    ).reshape(-1, 2, 2)
+    if closed and len(split_l) == 0:
+        # no split: anchor the pairing at the cyclic shift that best aligns the loops
+        split_l = np.array([0.0])
+        split_m = np.array([_best_shift(L, roi, lengths.spacing)])
+
+    _check_sample_budget(L, closed, curves, lengths, where)
+    spacing_l = lengths.target_spacing(arc_length(L, closed)[-1])
+    y, c = _pair_segments(L, moving, split_l, split_m, spacing_l, closed, skip_first=not closed)
+    kinds = ["boundary"] * len(y)
+    curve_ids = [np.zeros(len(y), np.int64)] + [np.full(len(s), k + 1) for k, s in enumerate(skel_y)]
+    if skel_y:
+        y = np.vstack([y, *skel_y])
+        c = np.vstack([c, *skel_c])
+        kinds += ["skeleton"] * sum(len(s) for s in skel_y)
+    kinds = np.array(kinds)
+    if curves.fixed_arc is not None:
+        fixed = resample(curves.fixed_arc, lengths.fixed_spacing)
+    else:
+        fixed = np.zeros((0, 2))
+    y, c, kinds = _check_close(y, c, kinds, np.concatenate(curve_ids), fixed, lengths.close, where)
+
+    target_region = rasterize_polygon(curves.target_boundary, (h, w))
+    source_region = rasterize_polygon(roi, (h, w))
+    return WarpConstraints(
+        points=y,
+        displacements=c - y,
+        fixed=fixed,
+        target_region=target_region,
+        source_region=source_region,
+        uncovered=source_region & ~target_region,
+        curves=curves,
+        kinds=kinds,
+        notes=notes,
+        lengths=lengths,
+    )
+
+
+def _canonical_roi(roi):
+    """The drawn ROI as :func:`_raw_curve` reads it, clockwise on screen.
+
+    Together with the orientation rule for L in :func:`_feet`, this makes the
+    result independent of the direction either curve was drawn in.
+    """
+    R = _raw_curve(roi, True)
+    return R[::-1].copy() if signed_area(R) < 0 else R
+
+
+def _boundary_splits(step, L, closed, moving, moving_closed, curves, lengths, where):
+    """Split points as corresponding arc positions on L and on the moving curve."""
+    snap = lengths.snap
     pairs = []  # (s on L, s on moving)
     ignored = 0
+    notes = []
     split_points = np.asarray(step.split_points, dtype=np.float64).reshape(-1, 2)
     on_target = _Distances(split_points, L, closed, moving, moving_closed, curves.fixed_arc)
     for k, p in enumerate(split_points):
         dl, sl, dm, sm, dfx = on_target[k]
-        if min(dl, dm, dfx) > snap_distance:
+        if min(dl, dm, dfx) > snap:
             raise CurveError(
                 [
                     f"{where}.split_points[{k}]: {_fmt(p)} is {min(dl, dm, dfx):.1f} px from the "
-                    f"boundary (snapping distance {snap_distance:g} px); put split points on the ROI and on L"
+                    f"boundary (snap_distance {snap:.1f} px); put split points on the ROI and on L"
                 ]
             )
         if dfx < min(dl, dm):
@@ -920,27 +1245,35 @@ def build_constraints(
         raise CurveError(
             [
                 f"{where}.split_points: {len(on_m)} lie on the moving part of the ROI and {len(on_l)} on L; "
-                "mark each split on both, in the same order"
+                "split points come in pairs: mark each split once on the ROI and once on L, in the same order"
             ]
         )
-    split_l, split_m = list(on_l), list(on_m)
+    return list(on_l), list(on_m), notes
 
+
+def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, where, split_l, split_m):
+    """Paired samples of the skeletons; ends on the moving arc and L become splits (appended in place).
+
+    A skeleton end pinned to the fixed arc gets unit pairing speed there
+    (:func:`_end_speed_map`), like L's feet.
+    """
+    snap, ss = lengths.snap, lengths.supersample
     skel_y, skel_c = [], []
-    proc_skeletons = []
-    skeletons = [(smooth(sk.source), smooth(sk.target)) for sk in step.skeletons]
+    skeletons = [(smooth(sk.source, supersample=ss), smooth(sk.target, supersample=ss)) for sk in step.skeletons]
+    curves.skeletons = list(skeletons)
     # ends: source ends against the moving curve and the fixed arc, target ends against L and the fixed arc
     ends_src = np.array([src[e] for src, _ in skeletons for e in (0, -1)]).reshape(-1, 2)
     ends_tgt = np.array([tgt[e] for _, tgt in skeletons for e in (0, -1)]).reshape(-1, 2)
     src_at = _Distances(ends_src, L, closed, moving, moving_closed, curves.fixed_arc)
     tgt_at = _Distances(ends_tgt, L, closed, moving, moving_closed, curves.fixed_arc)
     for k, (src, tgt) in enumerate(skeletons):
-        proc_skeletons.append((src, tgt))
         keep = [True, True]
+        pinned = [False, False]
         for e in (0, 1):
             _, _, dm, sm, dfs = src_at[2 * k + e]
             dl, sl, _, _, dft = tgt_at[2 * k + e]
-            src_touch = "fixed" if dfs <= snap_distance and dfs < dm else ("moving" if dm <= snap_distance else None)
-            tgt_touch = "fixed" if dft <= snap_distance and dft < dl else ("L" if dl <= snap_distance else None)
+            src_touch = "fixed" if dfs <= snap and dfs < dm else ("moving" if dm <= snap else None)
+            tgt_touch = "fixed" if dft <= snap and dft < dl else ("L" if dl <= snap else None)
             name = "start" if e == 0 else "end"
             if (src_touch, tgt_touch) == ("moving", "L"):
                 split_l.append(sl)
@@ -948,6 +1281,7 @@ def build_constraints(
                 keep[e] = False
             elif (src_touch, tgt_touch) == ("fixed", "fixed"):
                 keep[e] = False
+                pinned[e] = True
             elif src_touch != tgt_touch:
                 what = {"moving": "touches the moving part of the ROI", "fixed": "touches the fixed arc",
                         None: "is inside the region"}
@@ -960,14 +1294,19 @@ def build_constraints(
                         "target in the same direction)"
                     ]
                 )
-        n = max(1, int(math.ceil(max(arc_length(src)[-1], arc_length(tgt)[-1]) / spacing - 1e-9)))
+        ls, lt = arc_length(src)[-1], arc_length(tgt)[-1]
+        mu, speed = _end_speed_map(lt, ls, pinned)
+        n = max(1, int(math.ceil(lt * max(1.0, speed) / lengths.spacing - 1e-9)))
         f = np.linspace(0.0, 1.0, n + 1)
         sel = np.ones(n + 1, bool)
         sel[0], sel[-1] = keep
-        skel_y.append(point_at(tgt, f[sel] * arc_length(tgt)[-1]))
-        skel_c.append(point_at(src, f[sel] * arc_length(src)[-1]))
-    curves.skeletons = proc_skeletons
+        skel_y.append(point_at(tgt, f[sel] * lt))
+        skel_c.append(point_at(src, mu(f[sel] * lt)))
+    return skel_y, skel_c
 
+
+def _ordered_splits(split_l, split_m, closed, where):
+    """Sort the splits along the moving curve; they must run the same way along L."""
     order = np.argsort(split_m, kind="stable")
     split_m = np.asarray(split_m, dtype=np.float64)[order]
     split_l = np.asarray(split_l, dtype=np.float64)[order]
@@ -983,40 +1322,23 @@ def build_constraints(
                     "order along the ROI and along L, which would cross correspondences; reorder them"
                 ]
             )
-    curves.splits = np.stack(
-        [point_at(L, split_l, closed=closed), point_at(moving, split_m, closed=moving_closed)], axis=1
-    ).reshape(-1, 2, 2)
-    if closed and len(split_l) == 0:
-        # no split: anchor the pairing at the cyclic shift that best aligns the loops
-        split_l = np.array([0.0])
-        split_m = np.array([_best_shift(L, roi, spacing)])
+    return split_l, split_m
 
-    y, c = _pair_segments(L, moving, split_l, split_m, spacing, closed, skip_first=not closed)
-    kinds = ["boundary"] * len(y)
-    if skel_y:
-        y = np.vstack([y, *skel_y])
-        c = np.vstack([c, *skel_c])
-        kinds += ["skeleton"] * sum(len(s) for s in skel_y)
-    kinds = np.array(kinds)
+
+def _check_sample_budget(L, closed, curves, lengths, where):
+    """Refuse, before sampling, a step that would ask for more than :data:`MAX_SAMPLES` samples."""
+    n = arc_length(L, closed)[-1] / lengths.target_spacing(arc_length(L, closed)[-1])
+    n += sum(max(arc_length(a)[-1], arc_length(b)[-1]) for a, b in curves.skeletons) / lengths.spacing
     if curves.fixed_arc is not None:
-        fixed = resample(curves.fixed_arc, fixed_spacing)
-    else:
-        fixed = np.zeros((0, 2))
-    y, c, kinds = _check_close(y, c, kinds, fixed, where)
-
-    target_region = rasterize_polygon(curves.target_boundary, (h, w))
-    source_region = rasterize_polygon(roi, (h, w))
-    return WarpConstraints(
-        points=y,
-        displacements=c - y,
-        fixed=fixed,
-        target_region=target_region,
-        source_region=source_region,
-        uncovered=source_region & ~target_region,
-        curves=curves,
-        kinds=kinds,
-        notes=notes,
-    )
+        n += arc_length(curves.fixed_arc)[-1] / lengths.fixed_spacing
+    if n > MAX_SAMPLES:
+        raise CurveError(
+            [
+                f"{where}: the sampling asks for about {n:.0f} samples (at most {MAX_SAMPLES}); raise "
+                f"spacing (now {lengths.spacing:.3g} px) and fixed_spacing (now {lengths.fixed_spacing:.3g} "
+                "px) or lower density"
+            ]
+        )
 
 
 class _Distances:
@@ -1036,22 +1358,43 @@ class _Distances:
         return (float(self.dl[k]), float(self.sl[k]), float(self.dm[k]), float(self.sm[k]), float(self.df[k]))
 
 
-def _check_close(y, c, kinds, fixed, where):
-    """Drop exact duplicates; raise on samples closer than a pixel that move differently."""
+def _check_close(y, c, kinds, curve_ids, fixed, close, where):
+    """Drop exact duplicates; raise on samples closer than ``close`` px that move incompatibly.
+
+    Two samples of different curves (or far apart along one) that are closer
+    than ``close`` but whose displacements differ by more than that are close
+    sheets: the field would fold or be near-singular between them. Two
+    samples of the same curve are only a problem when the pairing
+    squeezes a stretch of the source more than :data:`SQUEEZE_RATIO` times
+    onto them (their distance alone is just the sampling density); nor are
+    L's samples next to the feet (the fixed arc's end samples), where L meets
+    the fixed arc by construction and the pairing's unit speed keeps the
+    displacement in step with the distance.
+    """
     pts = np.vstack([y, fixed])
     disp = np.vstack([c - y, np.zeros_like(fixed)])
     labels = list(kinds) + ["fixed"] * len(fixed)
+    ids = np.concatenate([curve_ids, np.full(len(fixed), -1)])
+    feet = {len(y), len(y) + len(fixed) - 1} if len(fixed) else set()
     tree = cKDTree(pts)
     drop = set()
-    for i, j in sorted(tree.query_pairs(CLOSE_DISTANCE)):
+    for i, j in sorted(tree.query_pairs(close)):
         d = float(np.hypot(*(pts[i] - pts[j])))
         jump = float(np.hypot(*(disp[i] - disp[j])))
-        if jump > CLOSE_DISTANCE:
+        neighbours = ids[i] == ids[j] >= 0  # along one curve (L, or one skeleton)
+        at_foot = j in feet and ids[i] == 0
+        if at_foot:
+            bad = False
+        elif neighbours:
+            bad = float(np.hypot(*((pts[j] + disp[j]) - (pts[i] + disp[i])))) > SQUEEZE_RATIO * max(d, 1e-300)
+        else:
+            bad = jump > close
+        if bad:
             if labels[i] == labels[j] == "boundary":
                 fix = ("a long stretch of the ROI is squeezed onto a short piece of L; add split points "
                        "or redraw L so that its pieces are not much shorter than the arcs they replace")
             else:
-                fix = "keep L, the skeletons and the fixed arc at least a pixel apart"
+                fix = f"keep L, the skeletons and the fixed arc at least {close:.2g} px apart"
             raise CurveError(
                 [
                     f"{where}: close sheets: a {labels[i]} sample at {_fmt(pts[i])} and a {labels[j]} "
@@ -1059,7 +1402,7 @@ def _check_close(y, c, kinds, fixed, where):
                     + fix
                 ]
             )
-        if d < 1e-6:
+        if d < 1e-6 * close:
             drop.add(i if i < len(y) else j)
     keep = np.array([k not in drop for k in range(len(y))], bool)
     return y[keep], c[keep], kinds[keep]
@@ -1117,7 +1460,7 @@ class _Candidate:
         meets the fixed arc, the two smoothings differ by a small offset δ
         (and tangent difference ε) between Λ^b's and the ROI's versions of the
         fixed arc; the fixed arc is the ROI's (it must not move), and L absorbs
-        δ + t·ε over its first ``2 · 0.5 · 2**LEVELS`` px with a zero-slope
+        δ + t·ε over its first ``2 · supersample · 2**LEVELS`` px with a zero-slope
         taper, so that it starts on the ROI's foot with the fixed arc's
         tangent (the field then needs no kink there: F = 0 and DF = 0 on the
         fixed arc, section 5.1).
@@ -1135,7 +1478,7 @@ class _Candidate:
             i_q = len(L_raw) - 1
         # raw[0] is P; Q's position along raw Λ^b (repeated vertices add no length,
         # so it is also its position on _raw_curve(raw), which drops them)
-        tb = _SmoothLoop(_raw_curve(raw, True), (0.0, arc_length(raw)[i_q]))
+        tb = _SmoothLoop(_raw_curve(raw, True), (0.0, arc_length(raw)[i_q]), loop.supersample)
         tp, tq = tb.anchor_positions
         L = tb.sub_arc(tq, tp)[::-1].copy() if self.fixed_first else tb.sub_arc(tp, tq)
         # C¹ join onto the ROI's fixed arc (see the docstring)
@@ -1144,7 +1487,7 @@ class _Candidate:
         e_p = self.sign * (loop.tangent(self.rp) - tb.tangent(float(tp)))
         e_q = -self.sign * (loop.tangent(self.rq) - tb.tangent(float(tq)))
         t = arc_length(L)
-        reach = min(2.0 * SUPERSAMPLE_PX * 2**LEVELS, 0.5 * t[-1])
+        reach = min(2.0 * loop.supersample * 2**LEVELS, 0.5 * t[-1])
         back = t[-1] - t
         # A join that turns by more than a right angle (a cusp, e.g. a thin lens
         # between L and a short fixed arc) cannot be made tangent without a hook:
@@ -1176,8 +1519,13 @@ def _simple_roi(roi, where):
     return roi
 
 
-def _feet(step, R, snap, where):
-    """Snap the drawn open L onto the drawn ROI ``R``.
+def _feet(step, R, lengths, where):
+    """Snap the drawn open L onto the drawn (clockwise) ROI ``R``.
+
+    L is first oriented by a rule that does not depend on the direction it was
+    drawn in: the arc of ``R`` running clockwise from L's start to its end is
+    the shorter one. Drawing L the other way round then gives the same result
+    to the bit.
 
     Returns
     -------
@@ -1187,25 +1535,29 @@ def _feet(step, R, snap, where):
         Arc positions of P and Q along ``R``.
     """
     L = _dedup(step.target)
-    L = _snap_end(L, R, 0, snap, where)
-    L = _snap_end(L, R, -1, snap, where)
+    perim = arc_length(R, True)[-1]
+    _, s_raw, _ = project(R, L[[0, -1]], closed=True)
+    if (s_raw[1] - s_raw[0]) % perim > 0.5 * perim:
+        L = L[::-1].copy()
+    L = _snap_end(L, R, 0, lengths, where)
+    L = _snap_end(L, R, -1, lengths, where)
     _, s, feet = project(R, np.vstack([L[0], L[-1]]), closed=True)
     L[0], L[-1] = feet[0], feet[1]
-    perim = arc_length(R, True)[-1]
     sp, sq = float(s[0]), float(s[1])
     gap = abs(sp - sq)
     gap = min(gap, perim - gap)
-    if gap < 2.0:
+    if gap < 4.0 * lengths.supersample:
         raise CurveError(
             [
                 f"{where}.target: both ends of L meet the ROI at the same point {_fmt(feet[0])}; "
-                "draw L from one point of the ROI to another (or close L for a full-object deformation)"
+                "draw L from one point of the ROI to another, or close L (ends together, away from the "
+                "ROI, or fixed 'none') for a full-object deformation"
             ]
         )
     return L, sp, sq
 
 
-def _split_roi(step, loop, roi, L, where):
+def _split_roi(step, loop, roi, L, lengths, where):
     """Split the ROI at L's feet, choose the fixed arc, build L, orient.
 
     ``loop`` is the ROI smoothed from the feet (:class:`_SmoothLoop`, drawn
@@ -1220,7 +1572,8 @@ def _split_roi(step, loop, roi, L, where):
     def crossing(c):
         if id(c) not in crossed:
             hits = _crossings(c.L, False, c.fixed, False)
-            hits = [h for h in hits if min(np.hypot(*(h[0] - c.L[0])), np.hypot(*(h[0] - c.L[-1]))) > 1.5]
+            near = 3.0 * lengths.supersample  # crossings at the feet themselves do not count
+            hits = [h for h in hits if min(np.hypot(*(h[0] - c.L[0])), np.hypot(*(h[0] - c.L[-1]))) > near]
             crossed[id(c)] = hits[0][0] if hits else None
         return crossed[id(c)]
 
@@ -1275,15 +1628,33 @@ def _split_roi(step, loop, roi, L, where):
 # -- reporting -----------------------------------------------------------------------
 
 
-def canvas_shape(sketch, margin=16):
-    """(H, W) of a canvas that holds every point of ``sketch`` (when no image is given)."""
+def canvas_shape(sketch, margin=16, max_pixels=None):
+    """(H, W) of a canvas that holds every point of ``sketch`` (when no image is given).
+
+    Raises
+    ------
+    CurveError
+        When that canvas would exceed the pixel limit
+        (:func:`rgbnwarp.buffers.max_pixels_limit`): the masks are rasterised
+        over it, so a sketch drawn far from the origin needs its picture.
+    """
+    from .buffers import max_pixels_limit
+
     pts = [np.zeros((1, 2))]
     for step in sketch.steps:
         pts += [step.roi, step.target] + [a for s in step.skeletons for a in (s.source, s.target)]
     if sketch.light is not None:
         pts += list(sketch.light.highlight) + list(sketch.light.midtone)
-    allp = np.vstack([np.asarray(p).reshape(-1, 2) for p in pts])
+    allp = np.vstack([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in pts])
     hi = np.nanmax(allp, axis=0)
+    limit = max_pixels_limit(max_pixels)
+    if not np.all(np.isfinite(hi)) or (hi[0] + margin + 1) * (hi[1] + margin + 1) > limit:
+        raise CurveError(
+            [
+                f"the sketch reaches ({hi[0]:.0f}, {hi[1]:.0f}), beyond a canvas of the pixel limit "
+                f"({limit:,} pixels); give the picture it was drawn on, so that its size is known"
+            ]
+        )
     return int(math.ceil(hi[1])) + margin, int(math.ceil(hi[0])) + margin
 
 
@@ -1297,7 +1668,7 @@ def summarize(sketch, shape=None, **options):
         Image size; by default a canvas holding the sketch.
     **options
         Passed to :func:`build_constraints` (``snap_distance``, ``spacing``,
-        ``fixed_spacing``).
+        ``fixed_spacing``, ``density``).
 
     Raises
     ------
@@ -1310,6 +1681,12 @@ def summarize(sketch, shape=None, **options):
         wc = build_constraints(step, shape, step_index=i, **options)
         cur = wc.curves
         kind = "closed L (full-object deformation)" if cur.closed else f"open L, fixed arc: {cur.fixed_choice}"
+        ln = wc.lengths
+        lines.append(
+            f"steps[{i}]: size {ln.size:.0f} px (square root of the ROI's area); spacing {ln.spacing:.3g} px, "
+            f"fixed spacing {ln.fixed_spacing:.3g} px, snap distance {ln.snap:.3g} px, smoothing reach "
+            f"{ln.supersample * 2**LEVELS:.3g} px"
+        )
         lines.append(
             f"steps[{i}]: {kind}; L {arc_length(cur.target, cur.closed)[-1]:.0f} px, "
             f"ROI {arc_length(cur.roi, True)[-1]:.0f} px; {len(wc.points)} value samples "

@@ -27,6 +27,7 @@ raw pixel-coordinate system has a condition number near 1e18.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field as dc_field
 
@@ -56,9 +57,12 @@ COARSE_STEP = 8
 SAME_POINT_PX = 1e-6
 # Displacements that differ by less than this are "equal" when merging.
 SAME_DISPLACEMENT_PX = 1e-9
-# "Close sheets" (DESIGN.md, Correspondence): samples closer than this whose
-# displacements differ by more than their distance force |DF| > 1 between them.
-CLOSE_SHEET_PX = 1.0
+# "Close sheets" (DESIGN.md, Correspondence): samples closer than this fraction
+# of the samples' extent (so the same at any picture size) whose sources come in
+# the opposite order (the segment between them turned by more than 135 degrees:
+# W folds there), or more than CLOSE_SHEET_SQUEEZE times farther apart than they are.
+CLOSE_SHEET_FRACTION = 0.005
+CLOSE_SHEET_SQUEEZE = 8.0
 # Only a numerically zero reciprocal condition number is fatal by itself:
 # nearly coincident samples that agree give tiny rcond but an accurate field.
 # Whether the solve is usable is decided by the constraint residuals below.
@@ -437,10 +441,11 @@ class HBRBFField:
                     "add a sample off that line or fixed samples (e.g. the fixed ROI boundary)"
                 )
 
-        # Close sheets (warning): samples under CLOSE_SHEET_PX apart whose
-        # displacements differ by more than their distance (|DF| > 1 between
-        # them, so W = x + F folds). The "offending" pair is the one that asks
-        # for the steepest field, |delta displacement| / distance.
+        # Close sheets (warning): samples under CLOSE_SHEET_FRACTION of the extent
+        # apart whose sources (p + displacement) come in the opposite order, so
+        # that W = x + F reverses the segment between them (a fold), or are
+        # squeezed onto them more than CLOSE_SHEET_SQUEEZE times. The "offending"
+        # pair is the one that asks for the steepest field, |delta displacement| / distance.
         sub_d = dist[np.ix_(idx, idx)]
         sub_dd = ddist[np.ix_(idx, idx)]
         differ = sub_dd > SAME_DISPLACEMENT_PX
@@ -456,15 +461,29 @@ class HBRBFField:
             f"{labels[idx[b]]} {_fmt(allp[idx[b]])} -> {_fmt(alld[idx[b]])}, {sub_d[a, b]:.3g} px apart "
             f"with displacements {sub_dd[a, b]:.3g} px apart"
         )
-        sheets = (sub_d < CLOSE_SHEET_PX) & (sub_dd > sub_d)
+        close_px = CLOSE_SHEET_FRACTION * 2.0 * scale
+        near = (sub_d < close_px) & (sub_dd > sub_d)
         sheet_warning = None
-        if sheets.any():
-            n_sheet = int(np.triu(sheets, 1).sum())
-            sheet_warning = (
-                f"close sheets: {n_sheet} sample pair(s) closer than {CLOSE_SHEET_PX:g} px ask for displacements "
-                f"that differ by more than their distance, e.g. {offending}; the warp folds there: "
-                "keep the curves further apart or sample them more sparsely"
-            )
+        if near.any():
+            a_i, b_i = np.nonzero(np.triu(near, 1))
+            dp = allp[idx[b_i]] - allp[idx[a_i]]
+            dc = dp + alld[idx[b_i]] - alld[idx[a_i]]
+            ndp, ndc = np.hypot(*dp.T), np.hypot(*dc.T)
+            # turned by more than 135 degrees (a reversal; a quarter turn is a shear W may make)
+            bad = (np.einsum("ij,ij->i", dp, dc) < -math.sqrt(0.5) * ndp * ndc) | (ndc > CLOSE_SHEET_SQUEEZE * ndp)
+            if bad.any():
+                k = int(np.argmax(np.where(bad, sub_dd[a_i, b_i] / sub_d[a_i, b_i], -np.inf)))
+                a, b = int(a_i[k]), int(b_i[k])
+                example = (
+                    f"{labels[idx[a]]} {_fmt(allp[idx[a]])} -> {_fmt(alld[idx[a]])} and "
+                    f"{labels[idx[b]]} {_fmt(allp[idx[b]])} -> {_fmt(alld[idx[b]])}, {sub_d[a, b]:.3g} px apart "
+                    f"with displacements {sub_dd[a, b]:.3g} px apart"
+                )
+                sheet_warning = (
+                    f"close sheets: {int(bad.sum())} sample pair(s) closer than {close_px:.3g} px read their "
+                    f"sources in the opposite order or from much farther apart, e.g. {example}; the warp "
+                    "folds there: keep the curves further apart"
+                )
 
         A, rhs = _build_system(Y, Xn, alld[vidx], alld[hidx])
 

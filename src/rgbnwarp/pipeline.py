@@ -266,7 +266,8 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         Extra keyword arguments of :func:`rgbnwarp.shading.estimate_lighting`.
     curve_options : dict, optional
         Keyword arguments of :func:`rgbnwarp.curves.build_constraints`
-        (``snap_distance``, ``spacing``, ``fixed_spacing``).
+        (``snap_distance``, ``spacing``, ``fixed_spacing`` in pixels, ``density``);
+        by default every length is relative to the step's ROI.
     tile : int, optional
         Evaluate the field tile by tile, tiles of ``tile`` pixels a side, with
         :func:`rgbnwarp.tiling.field_on_grid` (needs ``dask``): the same
@@ -346,10 +347,10 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     uncovered = np.zeros((h, w), bool)
     steps_report = []
     build_kwargs = dict(curve_options or {})
-    unknown = sorted(set(build_kwargs) - {"snap_distance", "spacing", "fixed_spacing"})
+    unknown = sorted(set(build_kwargs) - {"snap_distance", "spacing", "fixed_spacing", "density"})
     if unknown:
         raise InputError(f"curve_options: unknown key(s) {', '.join(unknown)}; known: snap_distance, "
-                         "spacing, fixed_spacing")
+                         "spacing, fixed_spacing, density")
     if tile is not None:
         from . import tiling
 

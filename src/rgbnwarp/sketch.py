@@ -31,7 +31,7 @@ __all__ = [
     "FORMAT",
     "VERSION",
     "FIXED_CHOICES",
-    "CLOSE_TOLERANCE",
+    "SNAP_FRACTION",
     "Skeleton",
     "Step",
     "LightStrokes",
@@ -52,9 +52,11 @@ VERSION = 1
 #: the arc nearer that point stays fixed (JSON ``{"contains": [x, y]}``).
 FIXED_CHOICES = ("auto", "shorter", "longer", "none")
 
-#: A target curve whose first and last points are at most this far apart (px)
-#: is closed (a new silhouette for the whole ROI, full-object deformation).
-CLOSE_TOLERANCE = 1.0
+#: Default snapping distance, as a fraction of the step's size (the square
+#: root of the area its ROI encloses): L's ends, split points and skeleton ends
+#: within it of a boundary are moved onto it, and an L whose ends are within
+#: it of each other (away from the ROI) is closed. See :mod:`rgbnwarp.curves`.
+SNAP_FRACTION = 1 / 16
 
 #: Coordinates more than ``max(FAR_MIN_PX, FAR_FRACTION * max(H, W))`` outside
 #: the image are reported as "far outside" (usually wrong units).
@@ -122,8 +124,8 @@ class Step:
         the first), pixel ``(x, y)``.
     target : (M, 2) float array
         The curve L. Open: its ends lie on (or within the snapping distance
-        of) ``roi``. Closed (first and last point within
-        :data:`CLOSE_TOLERANCE`): new silhouette for the whole ROI.
+        of) ``roi``. Closed (see :func:`target_is_closed`; no repeated last
+        point needed): new silhouette for the whole ROI.
     skeletons : list of Skeleton
         Optional skeleton pairs.
     split_points : (K, 2) float array
@@ -215,16 +217,16 @@ class Sketch:
 
 
 def target_is_closed(step: Step) -> bool:
-    """Whether ``step`` is a full-object deformation (closed L, or ``fixed="none"``)."""
-    if isinstance(step.fixed, str) and step.fixed == "none":
-        return True
-    t = step.target
-    return (
-        isinstance(t, np.ndarray)
-        and t.ndim == 2
-        and len(t) >= 4
-        and float(np.hypot(*(t[0] - t[-1]))) <= CLOSE_TOLERANCE
-    )
+    """Whether ``step`` is a full-object deformation (closed L, or ``fixed="none"``).
+
+    The rule, with the default snapping distance, is
+    :func:`rgbnwarp.curves.target_is_closed`'s: L is closed when its ends
+    coincide, or when they are near each other and L does not run from the
+    ROI to the ROI.
+    """
+    from .curves import target_is_closed as closed_rule
+
+    return closed_rule(step)
 
 
 # -- validation ----------------------------------------------------------------
@@ -772,8 +774,8 @@ def from_svg(path, *, image_size=None) -> Sketch:
                 skeletons.append(Skeleton(parts["source"], parts["target"]))
         if not problems:
             target, closed = curves["target"][0]
-            if closed and len(target) > 1 and np.hypot(*(target[0] - target[-1])) > CLOSE_TOLERANCE:
-                target = np.vstack([target, target[:1]])
+            if closed and len(target) > 1 and np.hypot(*(target[0] - target[-1])) > 1e-9:
+                target = np.vstack([target, target[:1]])  # a closed SVG path: its ends coincide
             split = [p for sub, _ in curves.get("split", []) for p in sub]
             steps.append(
                 Step(

@@ -214,8 +214,10 @@ class EditorSession:
     """
 
     def __init__(self, *, sketch_path=None, max_upload_bytes=DEFAULT_MAX_UPLOAD_BYTES,
-                 max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE):
+                 max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE, curve_options=None):
         self.sketch_path = Path(sketch_path) if sketch_path else None
+        # rgbnwarp.curves.build_constraints options, full-resolution pixels (see _curve_options)
+        self.curve_options = dict(curve_options or {})
         self.max_upload_bytes = int(max_upload_bytes)
         self.max_pixels = max_pixels
         self.preview_side = int(preview_side)
@@ -517,7 +519,8 @@ class EditorSession:
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
                     out = pipeline.warp(work, run_sketch, lighting=lighting, relight=relight,
-                                        light=light, **options)
+                                        light=light, curve_options=_curve_options(self.curve_options, scale),
+                                        **options)
                 else:
                     out = unwarped(work, self.estimated_lighting(sk.light) if relight else None)
                     notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")
@@ -599,6 +602,16 @@ class UploadTooLarge(InputError):
         size = f"{limit / 2**20:.0f} MiB" if limit >= 2**20 else f"{limit} bytes"
         super().__init__(f"{slot} upload is larger than the limit of {size}; start the editor "
                          "with a larger --max-upload-mb, or open the files from the command line")
+
+
+def _curve_options(options, scale):
+    """The curve options for a picture scaled by ``(sx, sy)``: pixel lengths scale, ``density`` does not.
+
+    With every length relative to the drawing (the default), the preview's
+    constraints are then Apply's, scaled.
+    """
+    factor = 0.5 * (scale[0] + scale[1])
+    return {k: (v if k == "density" else v * factor) for k, v in options.items()}
 
 
 def _json_default(value):
