@@ -167,7 +167,9 @@ def linear_to_srgb8(values):
     -------
     uint8 array of the same shape
     """
-    return np.rint(linear_to_srgb(np.clip(values, 0.0, 1.0)) * 255.0).astype(np.uint8)
+    from ._codec import encode_codes
+
+    return encode_codes(values, np.uint8, 255.0, True)
 
 
 _LUTS: dict = {}
@@ -457,15 +459,14 @@ def _encode(array, encoding: ImageEncoding):
     arr = np.asarray(array, dtype=np.float32)
     if encoding.dtype not in _TOP:
         return arr
+    from ._codec import encode_codes
+
     top = _TOP[encoding.dtype]
-    if encoding.colorspace == "srgb":
-        colour = arr if arr.ndim == 2 or arr.shape[2] != 4 else arr[:, :, :3]
-        enc = linear_to_srgb(np.clip(colour, 0.0, 1.0))
-        if arr.ndim == 3 and arr.shape[2] == 4:
-            enc = np.concatenate([enc, np.clip(arr[:, :, 3:], 0.0, 1.0)], axis=2)
-    else:
-        enc = np.clip(arr, 0.0, 1.0)
-    return np.rint(enc.astype(np.float64) * top).astype(encoding.dtype)
+    srgb = encoding.colorspace == "srgb"
+    if srgb and arr.ndim == 3 and arr.shape[2] == 4:  # alpha is stored linear
+        return np.concatenate([encode_codes(arr[:, :, :3], encoding.dtype, top, True),
+                               encode_codes(arr[:, :, 3:], encoding.dtype, top, False)], axis=2)
+    return encode_codes(arr, encoding.dtype, top, srgb)
 
 
 def _write_stored(path: Path, stored) -> None:

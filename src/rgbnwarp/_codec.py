@@ -1,0 +1,59 @@
+"""Compiled encoding of linear pictures to 8/16-bit codes, for :mod:`rgbnwarp.buffers` only.
+
+``buffers._encode`` (every picture written) and ``buffers.linear_to_srgb8`` (pictures
+shown to people) call :func:`encode_codes`; it never validates (they do). One pass
+over the values, both cores, no float64 temporaries: the NumPy formulation
+(``linear_to_srgb`` in float64, then a float64 multiply and ``rint``) made four
+picture-sized temporaries and took ~7 s per 24-Mpx RGB picture (issue 19).
+
+The codes are those of the NumPy formulation to the bit (tested against
+``tests/naive.py``): clip to [0, 1], sRGB-encode in float64 (IEC 61966-2-1),
+round to float32, scale by the top code in float64, round half to even. NaN
+becomes 0.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _encode_flat(src, out, top, srgb):
+    for i in nb.prange(src.shape[0]):
+        v = np.float64(src[i])
+        if not v > 0.0:  # negatives and NaN
+            v = 0.0
+        elif v > 1.0:
+            v = 1.0
+        if srgb:
+            if v <= 0.0031308:
+                e = 12.92 * v
+            else:
+                e = 1.055 * v ** (1.0 / 2.4) - 0.055
+            v = np.float64(np.float32(e))
+        out[i] = np.rint(v * top)
+
+
+def encode_codes(values, dtype, top, srgb):
+    """Integer codes of linear values.
+
+    Parameters
+    ----------
+    values : array of float32
+        Linear values, any shape.
+    dtype : numpy dtype
+        ``uint8`` or ``uint16``.
+    top : float
+        The top code (255 or 65535).
+    srgb : bool
+        sRGB-encode (else the codes are linear).
+
+    Returns
+    -------
+    array of ``dtype``, the shape of ``values``
+    """
+    src = np.ascontiguousarray(values, dtype=np.float32)
+    out = np.empty(src.shape, dtype=dtype)
+    _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
+    return out
