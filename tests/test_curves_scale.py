@@ -291,3 +291,28 @@ def test_far_away_sketch_needs_its_picture():
     with pytest.raises(CurveError, match=r"the sketch reaches \(60\d+, 60\d+\), beyond a canvas of the pixel "
                        r"limit .*; give the picture it was drawn on"):
         cv.canvas_shape(Sketch([far]))
+
+
+def test_skeleton_ends_touching_the_boundary_are_bent_onto_it():
+    # the README's example: the skeleton's target ends 4 px beside L, its source on the ROI
+    from rgbnwarp.sketch import loads
+
+    text = """{"format": "rgbnwarp.sketch", "version": 1, "steps": [{
+      "roi": [[250.0, 120.0], [240.1, 150.3], [160.0, 200.0], [80.0, 120.0], [160.0, 40.0], [240.1, 89.7]],
+      "target": [[240.1, 89.7], [285.0, 120.0], [240.1, 150.3]],
+      "skeletons": [{"source": [[120.0, 120.0], [250.0, 120.0]], "target": [[120.0, 120.0], [285.0, 125.0]]}]}]}"""
+    step = loads(text).steps[0]
+    for density in (1.0, 2.0, 4.0):
+        wc = cv.build_constraints(step, (240, 320), density=density)  # no close sheets at any density
+        src, tgt = wc.curves.skeletons[0]
+        (pl, pm), = wc.curves.splits
+        assert np.hypot(*(tgt[-1] - pl)) < 1e-9 and np.hypot(*(src[-1] - pm)) < 1e-9
+        assert cv.project(wc.curves.target, tgt[-1:])[0][0] < 1e-9
+    # an end pinned to the fixed arc: source and target end on the same point of it
+    roi = _ellipse(a=60.0, b=45.0, n=80)
+    th = np.linspace(-0.5, 0.5, 60)
+    L = np.c_[160 + 60 * np.cos(th) * (1 + 0.25 * np.cos(np.pi * th)), 120 + 45 * np.sin(th)]
+    sk = Skeleton(np.array([[101.5, 120.0], [190.0, 120.0]]), np.array([[102.0, 121.0], [205.0, 120.0]]))
+    wc = cv.build_constraints(Step(roi, L, [sk]), (240, 320))
+    src, tgt = wc.curves.skeletons[0]
+    assert np.array_equal(src[0], tgt[0]) and cv.project(wc.curves.fixed_arc, src[:1])[0][0] < 1e-9

@@ -915,11 +915,19 @@ def _snap_end(L, roi, end, lengths, where, name="start"):
                 "or raise snap_distance"
             ]
         )
-    # Bend the first stretch of L smoothly so that its end lands on the foot.
+    return _bend_start(L, foot[0], lengths, cum)
+
+
+def _bend_start(curve, point, lengths, cum=None):
+    """``curve`` with its first stretch bent smoothly (C¹, smoothstep) so that it starts at ``point``."""
+    cum = arc_length(curve) if cum is None else cum
+    d = float(np.hypot(*(point - curve[0])))
+    if d == 0.0:
+        return curve
     reach = min(cum[-1] / 2, max(4 * d, 8 * lengths.supersample))
     w = np.clip(1.0 - cum / reach, 0.0, 1.0)
     w = w * w * (3 - 2 * w)  # smoothstep: C1 join with the untouched part
-    return L + w[:, None] * (foot[0] - L[0])
+    return curve + w[:, None] * (point - curve[0])
 
 
 def _end_speed_map(l, m, anchored):
@@ -1254,8 +1262,12 @@ def _boundary_splits(step, L, closed, moving, moving_closed, curves, lengths, wh
 def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, where, split_l, split_m):
     """Paired samples of the skeletons; ends on the moving arc and L become splits (appended in place).
 
-    A skeleton end pinned to the fixed arc gets unit pairing speed there
-    (:func:`_end_speed_map`), like L's feet.
+    An end that touches the boundary is bent onto it, like L's ends onto the
+    ROI: a source end onto the moving arc and its target end onto L at the
+    split they make, or both ends onto the same point of the fixed arc (the
+    source's foot: a pinned end does not move). A pinned end also gets unit
+    pairing speed (:func:`_end_speed_map`), like L's feet, so the skeleton's
+    samples agree with the boundary's there instead of forming close sheets.
     """
     snap, ss = lengths.snap, lengths.supersample
     skel_y, skel_c = [], []
@@ -1269,6 +1281,7 @@ def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, w
     for k, (src, tgt) in enumerate(skeletons):
         keep = [True, True]
         pinned = [False, False]
+        onto = [None, None]  # (source point, target point) each end is bent onto
         for e in (0, 1):
             _, _, dm, sm, dfs = src_at[2 * k + e]
             dl, sl, _, _, dft = tgt_at[2 * k + e]
@@ -1279,9 +1292,12 @@ def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, w
                 split_l.append(sl)
                 split_m.append(sm)
                 keep[e] = False
+                onto[e] = (point_at(moving, [sm], closed=moving_closed)[0], point_at(L, [sl], closed=closed)[0])
             elif (src_touch, tgt_touch) == ("fixed", "fixed"):
                 keep[e] = False
                 pinned[e] = True
+                foot = project(curves.fixed_arc, (src[0] if e == 0 else src[-1])[None])[2][0]
+                onto[e] = (foot, foot)
             elif src_touch != tgt_touch:
                 what = {"moving": "touches the moving part of the ROI", "fixed": "touches the fixed arc",
                         None: "is inside the region"}
@@ -1294,6 +1310,14 @@ def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, w
                         "target in the same direction)"
                     ]
                 )
+        for e, ends in enumerate(onto):
+            if ends is not None:
+                if e == 0:
+                    src, tgt = _bend_start(src, ends[0], lengths), _bend_start(tgt, ends[1], lengths)
+                else:
+                    src = _bend_start(src[::-1], ends[0], lengths)[::-1]
+                    tgt = _bend_start(tgt[::-1], ends[1], lengths)[::-1]
+        curves.skeletons[k] = (src, tgt)
         ls, lt = arc_length(src)[-1], arc_length(tgt)[-1]
         mu, speed = _end_speed_map(lt, ls, pinned)
         n = max(1, int(math.ceil(lt * max(1.0, speed) / lengths.spacing - 1e-9)))
