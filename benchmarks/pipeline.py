@@ -4,8 +4,9 @@ Each case is the demo scene (a glossy textured ball, rendered by the package)
 scaled to the pixel count of a Table 1 row, with a sketch whose sample counts
 match the row: an open target curve with a fixed arc (Hermite samples) or a
 closed one (nothing fixed, full-object deformation). For each case it prints
-the time of the ``warp()`` call (no file I/O; light and material given, their
-estimation from the strokes is timed on its own), of the same call in
+the time of the ``warp()`` call (no file I/O) both ways: with the light and
+material given, and estimating them from the sketch's strokes inside the call
+(what ``rgbnwarp warp`` does); the estimation on its own; the same call in
 colour-only mode (``relight=False``), the time per stage, and, in
 the same run, a colour-only warp of the same samples with SciPy
 (``RBFInterpolator(kernel="cubic", degree=1)`` on the value and fixed samples,
@@ -19,10 +20,17 @@ the stages do not cover: argument checks, the first full-size copies, the
 report). The load average before and after is printed: on a shared machine
 the wall-clock figures are only as good as it is quiet.
 
-Targets (this machine, 556k pixels, about 155 samples): ``warp()`` <= 80 ms and
->= 8x faster than the SciPy colour-only warp; ``rgbnwarp demo`` <= 3 s.
+A second table times the light estimation alone for the same strokes (the
+demo's strokes at 556k pixels, the same pixels) on pictures of growing size
+(the 556k-pixel scene inside a larger, unknown frame, up to 24 Mpx): its cost
+is the strokes', not the picture's.
 
-Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick]
+Targets (this machine, 556k pixels, about 155 samples): ``warp()`` <= 80 ms,
+estimation included, and >= 8x faster than the SciPy colour-only warp; the
+estimate alone <= 15 ms at 556k pixels and <= 30 ms at 24 Mpx;
+``rgbnwarp demo`` <= 3 s.
+
+Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick] [--no-scaling]
 """
 
 from __future__ import annotations
@@ -108,10 +116,54 @@ def scipy_colour_warp(shaded, cons, window):
     for k in range(3):
         out[:, k] = map_coordinates(shaded[:, :, k], [src[:, 1], src[:, 0]], order=1, mode="nearest")
     result = shaded.copy()
-    region = cons.target_region[y0:y0 + h, x0:x0 + w].ravel()
-    view = result[y0:y0 + h, x0:x0 + w].reshape(-1, 3)
-    view[region] = out[region]
+    region = cons.target_region[y0:y0 + h, x0:x0 + w]
+    # (a reshaped window of the picture is a copy: index the window itself)
+    result[y0:y0 + h, x0:x0 + w][region] = out.reshape(h, w, 3)[region]
     return result
+
+
+def estimate(rgbn, strokes):
+    """The light estimate exactly as ``warp()`` makes it from the strokes."""
+    hl, mt = SH.stroke_pixels(strokes, rgbn.shape)
+    return SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
+                                saturated=rgbn.saturated)
+
+
+def framed(rgbn, factor):
+    """The scene inside a frame ``factor`` times as wide and high (unknown outside it)."""
+    from rgbnwarp.buffers import RGBNImage
+
+    h, w = rgbn.shape
+    H, W = h * factor, w * factor
+    out = []
+    for arr in (rgbn.albedo, rgbn.normals, rgbn.shaded):
+        big = np.zeros((H, W, 3), np.float32)
+        big[:h, :w] = arr
+        out.append(big)
+    mask = np.zeros((H, W), bool)
+    mask[:h, :w] = rgbn.mask
+    return RGBNImage(out[0], out[1], out[2], mask, encoding=rgbn.encoding)
+
+
+def light_scaling(rep):
+    """Median estimate time for the same strokes on growing pictures (the table's second part)."""
+    shape = scaled_shape(556_000)
+    rgbn, _ = render_scene(shape)
+    strokes = demo_sketch(shape).light
+    hl, mt = SH.stroke_pixels(strokes, shape)
+    print(f"light estimation, the same strokes ({len(hl)} highlight + {len(mt)} midtone px), "
+          f"median of {rep}")
+    head = f"| {'picture':>13} | {'pixels':>10} | {'estimate ms':>11} | {'vs 556k':>7} |"
+    print(head)
+    print("|" + "|".join("-" * len(c) for c in head.split("|")[1:-1]) + "|")
+    base = None
+    for factor in (1, 2, 4, 7):
+        big = rgbn if factor == 1 else framed(rgbn, factor)
+        t, _, _ = median_of(lambda: estimate(big, strokes), rep, warmup=1)
+        base = t if base is None else base
+        h, w = big.shape
+        print(f"| {w:>6}x{h:<6} | {h * w:>10} | {1e3 * t:>11.1f} | {t / base:>6.2f}x |")
+        del big
 
 
 def median_of(fn, repeat, warmup=0, keep=None):
@@ -142,6 +194,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=7, help="runs per measurement (the median is shown)")
     ap.add_argument("--quick", action="store_true", help="only the largest case, no demo timing")
+    ap.add_argument("--no-scaling", action="store_true", help="skip the light-estimation scaling table")
     args = ap.parse_args(argv)
     cases = CASES[-1:] if args.quick else CASES
     rep = args.repeat
@@ -152,9 +205,9 @@ def main(argv=None):
     warp(rgbn0, demo_sketch(), lighting=light0, fill="none")
 
     header = (f"| {'case':24} | {'pixels':>7} | {'samples':>7} | {'Hermite':>7} | {'window':>9} | "
-              f"{'step':>4} | {'grid err px':>11} | {'warp() ms':>9} | {'colour-only ms':>14} | "
-              f"{'light est. ms':>13} | {'SciPy window ms':>15} | {'speed-up':>8} | "
-              f"{'SciPy full ms':>13} | {'speed-up':>8} |")
+              f"{'step':>4} | {'grid err px':>11} | {'warp() ms':>9} | {'+ estimate ms':>13} | "
+              f"{'colour-only ms':>14} | {'light est. ms':>13} | {'SciPy window ms':>15} | "
+              f"{'speed-up':>8} | {'SciPy full ms':>13} | {'speed-up':>8} |")
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
     stage_rows = []
@@ -165,12 +218,11 @@ def main(argv=None):
         t_warp, res, reports = median_of(lambda: warp(rgbn, sketch, lighting=lighting, fill="telea",
                                                       curve_options=opts), rep, warmup=1,
                                          keep=lambda r: r.report)
+        t_est, _, _ = median_of(lambda: warp(rgbn, sketch, fill="telea", curve_options=opts), rep,
+                                warmup=1)
         t_colour, _, _ = median_of(lambda: warp(rgbn, sketch, relight=False, fill="telea",
                                              curve_options=opts), rep, warmup=1)
-        hl, mt = SH.stroke_masks(sketch.light, shape)
-        t_light, _, _ = median_of(lambda: SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded,
-                                                            hl & rgbn.mask, mt & rgbn.mask,
-                                                            saturated=rgbn.saturated), 1)
+        t_light, _, _ = median_of(lambda: estimate(rgbn, sketch.light), rep, warmup=1)
         step = res.report["steps"][0]
         cons = CV.build_constraints(sketch.steps[0], shape, **opts)
         n_scipy = max(1, min(rep, 3))
@@ -181,9 +233,9 @@ def main(argv=None):
         print(f"| {name:24} | {shape[0] * shape[1]:>7} | {step['n_values']:>7} | "
               f"{step['n_hermite']:>7} | {win['width']:>4}x{win['height']:<4} | "
               f"{step['field_step']:>4} | {step['field_grid_max_error_px']:>11.2e} | "
-              f"{1e3 * t_warp:>9.1f} | {1e3 * t_colour:>14.1f} | {1e3 * t_light:>13.0f} | "
-              f"{1e3 * t_scipy:>15.0f} | {t_scipy / t_warp:>7.1f}x | {1e3 * t_full:>13.0f} | "
-              f"{t_full / t_warp:>7.1f}x |")
+              f"{1e3 * t_warp:>9.1f} | {1e3 * t_est:>13.1f} | {1e3 * t_colour:>14.1f} | "
+              f"{1e3 * t_light:>13.1f} | {1e3 * t_scipy:>15.0f} | {t_scipy / t_est:>7.1f}x | "
+              f"{1e3 * t_full:>13.0f} | {t_full / t_est:>7.1f}x |")
         stage_rows.append((name, reports))
 
     print()
@@ -199,6 +251,10 @@ def main(argv=None):
                                   for r in reports)
         print("| " + f"{name:24} | " + " | ".join(f"{1e3 * med[s]:>11.1f}" for s in stages)
               + f" | {1e3 * other:>7.1f} | {1e3 * total:>7.1f} |")
+
+    if not args.no_scaling:
+        print()
+        light_scaling(rep)
 
     if not args.quick:
         with tempfile.TemporaryDirectory() as tmp:

@@ -206,3 +206,57 @@ def residue_masked_shading(shaded, albedo, normals, mask, lighting):
     model = blinn_phong_shade(albedo, normals, L.ambient, L.direction, L.intensity, L.specular,
                               L.shininess, L.specular_color)
     return np.where(np.asarray(mask)[..., None], np.asarray(shaded, np.float64) - model, 0.0)
+
+
+# -- light estimation: the joint fit (paper section 4) --------------------------
+
+
+def joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel):
+    """Twin of ``_kernels.joint_lm_kernel``: the same bounded (soft-L1) least squares by
+    SciPy's ``least_squares`` (trf, numerical Jacobian). Returns the fitted x (P,)."""
+    import math
+
+    from scipy.optimize import least_squares
+
+    nK = (3 if per_channel else 1) if specular else 0
+
+    def residuals(x):
+        u = d0 + x[4] * e1 + x[5] * e2
+        d = u / np.linalg.norm(u)
+        r = rho * (x[None, 0:3] + x[3] * np.maximum(n @ d, 0.0)[:, None]) - I
+        if specular:
+            h = (d + [0.0, 0.0, 1.0]) / np.linalg.norm(d + [0.0, 0.0, 1.0])
+            lobe = np.maximum(n @ h, 0.0) ** math.exp(x[6 + nK])
+            K = x[6:9] if nK == 3 else np.repeat(x[6], 3)
+            r = r + lobe[:, None] * K[None, :]
+        r = r * wts[:, None]
+        r[cens] = np.minimum(r[cens], 0.0)
+        return r.ravel()
+
+    free = hi - lo > 1e-9
+    def sub(z):
+        x = x0.copy()
+        x[free] = z
+        return residuals(x)
+    loss = "soft_l1" if fscale > 0 else "linear"
+    res = least_squares(sub, x0[free], bounds=(lo[free], hi[free]), loss=loss,
+                        f_scale=fscale if fscale > 0 else 1.0, xtol=1e-14, ftol=1e-14, gtol=1e-14,
+                        max_nfev=2000)
+    x = x0.copy()
+    x[free] = res.x
+    return x
+
+
+def paint_stroke_mask(shape, pts, radius):
+    """Pixels whose centre lies within ``radius`` of the polyline ``pts`` (N, 2), by brute force
+    over the whole picture (twin of ``shading.stroke_pixels``)."""
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    best = np.full(shape, np.inf)
+    pts = np.asarray(pts, float).reshape(-1, 2)
+    segs = [(pts[0], pts[0])] if len(pts) == 1 else list(zip(pts[:-1], pts[1:]))
+    for a, b in segs:
+        ab = b - a
+        l2 = float(ab @ ab)
+        t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / l2, 0, 1) if l2 > 0 else 0.0 * xx
+        best = np.minimum(best, (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2)
+    return best <= radius * radius + 1e-9

@@ -404,3 +404,158 @@ def test_real_data_estimate_from_drawn_strokes(data_dir):
     hl, mid = stroke_masks(sketch.light, img.shape[:2])
     est = estimate_lighting(albedo, n, img, hl, mid, saturated=sat)
     assert angle(est.direction, light) < 3.0
+
+
+# -- estimation from stroke pixels: cost that does not grow with the picture -----------
+
+
+def test_stroke_pixels_match_the_masks_and_a_brute_force_painting():
+    from rgbnwarp.shading import stroke_pixels
+
+    light = LightStrokes(highlight=[np.array([[4.3, 5.1], [9.7, 12.2], [3.0, 14.0]])],
+                         midtone=[np.array([[20.5, 3.0]]), np.array([[2.0, 3.0], [30.0, 18.0]])],
+                         brush_radius=2.5)
+    shape = (20, 33)
+    hl, mt = stroke_pixels(light, shape)
+    mh, mm = stroke_masks(light, shape)
+    assert np.array_equal(hl, np.flatnonzero(mh)) and np.array_equal(mt, np.flatnonzero(mm))
+    assert np.array_equal(mh, naive.paint_stroke_mask(shape, light.highlight[0], 2.5))
+    want = naive.paint_stroke_mask(shape, light.midtone[0], 2.5) | naive.paint_stroke_mask(
+        shape, light.midtone[1], 2.5)
+    assert np.array_equal(mm, want)
+    assert hl.dtype == np.int64 and np.all(np.diff(hl) > 0)
+
+
+def test_index_lists_and_masks_give_the_same_light():
+    albedo, n, img, hl, mid, light = scene()
+    none = np.zeros(hl.shape, bool)
+    by_mask = estimate_lighting(albedo, n, img, hl, mid, saturated=none)
+    by_list = estimate_lighting(albedo, n, img, np.flatnonzero(hl), np.flatnonzero(mid)[::-1], saturated=none)
+    assert by_mask == by_list
+
+
+def test_mask_drops_the_stroke_pixels_outside_it():
+    albedo, n, img, hl, mid, light = scene()
+    none = np.zeros(hl.shape, bool)
+    keep = np.ones(hl.shape, bool)
+    keep[:, 110:] = False
+    est = estimate_lighting(albedo, n, img, hl, mid, saturated=none, mask=keep)
+    ref = estimate_lighting(albedo, n, img, hl & keep, mid & keep, saturated=none)
+    assert est == ref
+    assert est.diagnostics["midtone"]["under_stroke"] == int((mid & keep).sum())
+    with pytest.raises(LightingError, match="midtone stroke: covers no pixel"):
+        estimate_lighting(albedo, n, img, hl, mid, saturated=none, mask=np.zeros(hl.shape, bool))
+
+
+def test_bad_pixel_lists_are_refused():
+    albedo, n, img, hl, mid, _ = scene()
+    with pytest.raises(LightingError, match="midtone: pixel index out of range"):
+        estimate_lighting(albedo, n, img, hl, np.array([0, hl.size]))
+    with pytest.raises(LightingError, match="midtone: needs an"):
+        estimate_lighting(albedo, n, img, hl, np.zeros(5, float) + 0.5)
+
+
+def test_long_strokes_are_fitted_on_a_weighted_subsample(rng):
+    # a wide brush: thousands of stroke pixels, fitted on a bounded seeded subsample; the
+    # noiseless render is still recovered, the noisy one about as well as from every pixel
+    from rgbnwarp import shading as SH
+
+    albedo, n, inside = sphere(size=400, radius=180.0)
+    light = Lighting(**TRUE)
+    img = shade(albedo, n, light).astype(np.float64)
+    hn, dn = n @ light.half_vector, n @ light.direction
+    hl = inside & (hn > 0.985)
+    mid = inside & (dn > 0.3) & (dn < 0.8) & (hn < 0.9)
+    assert mid.sum() > 10 * SH._MAX_MIDTONE and hl.sum() > SH._MAX_HIGHLIGHT
+    none = np.zeros(hl.shape, bool)
+    est = estimate_lighting(albedo, n, img, hl, mid, saturated=none)
+    assert est.diagnostics["midtone"]["fitted"] == SH._MAX_MIDTONE
+    assert est.diagnostics["midtone"]["used"] == int(mid.sum())
+    assert_close_to_truth(est, light, deg=1e-4, rel_i=1e-5, abs_a=1e-5, rel_spec=1e-3)
+    again = estimate_lighting(albedo, n, img, hl, mid, saturated=none)
+    assert again == est  # seeded: the same input gives the same light
+    noisy = img + 0.01 * rng.standard_normal(img.shape)
+    est = estimate_lighting(albedo, n, noisy, hl, mid, saturated=none)
+    assert_close_to_truth(est, light, deg=1.0, rel_i=0.05, abs_a=0.02, rel_spec=0.3)
+
+
+@pytest.mark.parametrize("robust,specular,per_channel", [(True, True, False), (False, True, True),
+                                                         (True, False, False)])
+def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_channel):
+    from rgbnwarp import _kernels as K
+    from rgbnwarp.shading import _tangent_basis
+
+    N = 300
+    n = rng.normal(size=(N, 3))
+    n[:, 2] = np.abs(n[:, 2]) + 0.5
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    rho = rng.uniform(0.2, 0.8, (N, 3))
+    d_true = np.array([0.3, 0.4, 0.85]) / np.linalg.norm([0.3, 0.4, 0.85])
+    h = (d_true + [0, 0, 1]) / np.linalg.norm(d_true + [0, 0, 1])
+    I = rho * (0.05 + 0.8 * np.maximum(n @ d_true, 0))[:, None]
+    if specular:
+        I += 0.4 * (np.maximum(n @ h, 0) ** 30)[:, None] * [1.0, 0.9, 0.8]
+    I += 0.01 * rng.standard_normal(I.shape)
+    I[:10] += 0.3  # outliers
+    cens = np.zeros(N, bool)
+    cens[10:14] = True
+    wts = np.where(np.arange(N) < 50, 3.0, 1.0)
+    d0 = np.array([0.25, 0.35, 0.9]) / np.linalg.norm([0.25, 0.35, 0.9])
+    e1, e2 = _tangent_basis(d0)
+    nK = (3 if per_channel else 1) if specular else 0
+    P = 6 + (nK + 1 if specular else 0)
+    x0 = np.r_[0.02, 0.02, 0.02, 0.7, 0.0, 0.0, [0.3] * nK, [math.log(20.0)] * bool(specular)]
+    lo = np.r_[0.0, 0.0, 0.0, 0.0, -np.inf, -np.inf, [0.0] * nK, [0.0] * bool(specular)]
+    hi = np.r_[[np.inf] * 6, [np.inf] * nK, [math.log(5000.0)] * bool(specular)]
+    fscale = 0.03 if robust else 0.0
+    x = x0.copy()
+    info = np.zeros(4)
+    K.joint_lm_kernel(rho, n, I, cens.astype(np.uint8), wts, d0, e1, e2, nK, specular, x, lo, hi, fscale,
+                      200, 1e-12, np.empty(3 * N), np.empty((3 * N, P)), info)
+    assert info[3] == 1.0
+    want = naive.joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel)
+    np.testing.assert_allclose(x, want, rtol=1e-5, atol=1e-6)
+
+
+def _timed_estimates(rgbn_small, rgbn_big, strokes, repeats=7):
+    """Median estimate time on each picture, the runs interleaved (load changes hit both)."""
+    import statistics
+    import time
+
+    from rgbnwarp.shading import stroke_pixels
+
+    def run(rgbn):
+        hl, mt = stroke_pixels(strokes, rgbn.shape)
+        t = time.perf_counter()
+        estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
+                          saturated=rgbn.saturated)
+        return time.perf_counter() - t
+
+    run(rgbn_small), run(rgbn_big)  # warm-up: compiled kernels, caches
+    small, big = [], []
+    for _ in range(repeats):
+        small.append(run(rgbn_small))
+        big.append(run(rgbn_big))
+    return statistics.median(small), statistics.median(big)
+
+
+def test_estimate_cost_does_not_grow_with_the_picture():
+    # The one timing ratio the issue asks for: the same strokes on 4x the pixels take at
+    # most 1.5x the time, medians of interleaved runs measured in this test (no absolute time).
+    from rgbnwarp.buffers import RGBNImage
+    from rgbnwarp.demo import demo_sketch, render_scene
+
+    rgbn, _ = render_scene((240, 320))
+    strokes = demo_sketch((240, 320)).light
+    big = []
+    for arr in (rgbn.albedo, rgbn.normals, rgbn.shaded):
+        frame = np.zeros((480, 640, 3), np.float32)
+        frame[:240, :320] = arr
+        big.append(frame)
+    mask = np.zeros((480, 640), bool)
+    mask[:240, :320] = rgbn.mask
+    rgbn_big = RGBNImage(*big, mask, encoding=rgbn.encoding)
+    t_small, t_big = _timed_estimates(rgbn, rgbn_big, strokes)
+    if t_big > 1.5 * t_small:  # one retry: a neighbour's burst can hit one series only
+        t_small, t_big = _timed_estimates(rgbn, rgbn_big, strokes, repeats=11)
+    assert t_big <= 1.5 * t_small, f"{t_big * 1e3:.1f} ms at 4x the pixels vs {t_small * 1e3:.1f} ms"

@@ -1003,3 +1003,238 @@ def relight_region_kernel(albedo, normals, residue, known, region, x0, y0, param
                 rho = np.float64(albedo[Y, X, k])
                 model = np.float32(rho * params[k] + rho * dn + params[10 + k] * lobe)
                 out[Y, X, k] = model + residue[Y, X, k]
+
+
+# -- light estimation: the joint fit (paper section 4, rgbnwarp.shading) --------
+# A bounded Levenberg–Marquardt solve of the full Blinn–Phong model over a few
+# hundred stroke pixels, in one compiled call: SciPy's least_squares spent
+# ~0.5 s per estimate in Python overhead (SVD, call-backs) for what is an
+# 8-11 parameter problem. Parameters x: ambient a (3), intensity i, the
+# direction's offsets (p, q) in the tangent plane of d0 (d = normalize(d0 + p e1
+# + q e2)), then when specular: K (1 shared or 3 per channel) and t = log alpha.
+# Residual of pixel j, channel c: w_j (model - I), one-sided where censored
+# (a clipped pixel: only a model below the clipped value is an error). Robust
+# (soft-L1, scale s > 0): cost 0.5 s^2 sum 2(sqrt(1 + r^2/s^2) - 1), solved by
+# Gauss-Newton steps on the loss: gradient weights rho'(z), curvature weights
+# rho'(z) + 2 z rho''(z) (SciPy's scaling), z = r^2/s^2, damped and accepted
+# only when the cost decreases.
+# Bounds: variables at a bound whose gradient points outward are held; steps
+# are clipped into the box; hi - lo < 1e-9 holds a variable fixed.
+
+
+@nb.njit(cache=True, fastmath=False)
+def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, want_jac):
+    """Residuals r (3N) and, when want_jac, the Jacobian J (3N, P) at x."""
+    N = rho.shape[0]
+    P = x.shape[0]
+    u0 = d0[0] + x[4] * e1[0] + x[5] * e2[0]
+    u1 = d0[1] + x[4] * e1[1] + x[5] * e2[1]
+    u2 = d0[2] + x[4] * e1[2] + x[5] * e2[2]
+    un = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    d = np.array([u0 / un, u1 / un, u2 / un])
+    w = np.array([d[0], d[1], d[2] + 1.0])
+    wn = max(np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), 1e-12)
+    h = w / wn
+    # dd/dp, dd/dq = (I - d d^T) e / |u|; dh = (I - h h^T) dd / |w|
+    dd = np.empty((2, 3))
+    dh = np.empty((2, 3))
+    for k in range(2):
+        e = e1 if k == 0 else e2
+        de = d[0] * e[0] + d[1] * e[1] + d[2] * e[2]
+        for m in range(3):
+            dd[k, m] = (e[m] - d[m] * de) / un
+        hd = h[0] * dd[k, 0] + h[1] * dd[k, 1] + h[2] * dd[k, 2]
+        for m in range(3):
+            dh[k, m] = (dd[k, m] - h[m] * hd) / wn
+    a0, a1, a2, inten = x[0], x[1], x[2], x[3]
+    alpha = np.exp(x[6 + nK]) if specular else 1.0
+    for j in range(N):
+        nx, ny, nz = n[j, 0], n[j, 1], n[j, 2]
+        dn = nx * d[0] + ny * d[1] + nz * d[2]
+        lit = dn > 0.0
+        dnp = dn if lit else 0.0
+        lobe = 0.0
+        lobe_d = 0.0  # d lobe / d hn = alpha hn^(alpha - 1)
+        lobe_t = 0.0  # d lobe / d log(alpha) = lobe alpha log(hn)
+        on = False
+        if specular:
+            hn = nx * h[0] + ny * h[1] + nz * h[2]
+            on = hn > 0.0
+            if on:
+                hp = max(hn, 1e-300)
+                lh = np.log(hp)
+                lobe = np.exp(alpha * lh)
+                lobe_d = alpha * lobe / hp
+                lobe_t = lobe * alpha * lh
+        wt = wts[j]
+        for c in range(3):
+            row = 3 * j + c
+            ac = a0 if c == 0 else (a1 if c == 1 else a2)
+            Kc = 0.0
+            if specular:
+                Kc = x[6 + c] if nK == 3 else x[6]
+            model = rho[j, c] * (ac + inten * dnp) + Kc * lobe
+            res = wt * (model - I[j, c])
+            clamp = cens[j] != 0 and res > 0.0
+            r[row] = 0.0 if clamp else res
+            if not want_jac:
+                continue
+            for k in range(P):
+                J[row, k] = 0.0
+            if clamp:
+                continue
+            J[row, c] = wt * rho[j, c]
+            J[row, 3] = wt * rho[j, c] * dnp
+            for k in range(2):
+                g = 0.0
+                if lit:
+                    g = rho[j, c] * inten * (nx * dd[k, 0] + ny * dd[k, 1] + nz * dd[k, 2])
+                if on:
+                    g += Kc * lobe_d * (nx * dh[k, 0] + ny * dh[k, 1] + nz * dh[k, 2])
+                J[row, 4 + k] = wt * g
+            if specular:
+                J[row, 6 + (c if nK == 3 else 0)] = wt * lobe
+                if on:
+                    J[row, 6 + nK] = wt * Kc * lobe_t
+
+
+@nb.njit(cache=True, fastmath=False)
+def _robust_cost(r, fscale):
+    cost = 0.0
+    if fscale > 0.0:
+        s2 = fscale * fscale
+        for k in range(r.shape[0]):
+            cost += s2 * (np.sqrt(1.0 + r[k] * r[k] / s2) - 1.0)
+    else:
+        for k in range(r.shape[0]):
+            cost += 0.5 * r[k] * r[k]
+    return cost
+
+
+@nb.njit(cache=True, fastmath=False)
+def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, fscale, max_iter,
+                    tol, r, J, info):
+    """Bounded (robust) Levenberg–Marquardt of the joint light fit, x updated in place.
+
+    rho, n, I (N, 3) float64; cens (N,) uint8; wts (N,) float64; d0, e1, e2 (3,);
+    x, lo, hi (P,); fscale > 0: soft-L1 with that scale, 0: plain least squares;
+    r (3N,), J (3N, P) scratch. info (4,) receives cost, evaluations, iterations
+    and 1.0 when converged (relative cost decrease or step below tol)."""
+    P = x.shape[0]
+    M = r.shape[0]
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+    nfev = 1
+    cost = _robust_cost(r, fscale)
+    lam = 1e-3
+    H = np.empty((P, P))
+    g = np.empty(P)
+    gr = np.empty(M)
+    Js = np.empty((M, P))
+    A = np.empty((P, P))
+    b = np.empty(P)
+    step = np.empty(P)
+    xn = np.empty(P)
+    free = np.empty(P, np.bool_)
+    converged = False
+    it = 0
+    while it < max_iter:
+        it += 1
+        # gradient and Gauss-Newton matrix of the loss
+        for row in range(M):
+            og = 1.0
+            oh = 1.0
+            if fscale > 0.0:
+                # gradient weight rho'(z) = (1 + z)^-1/2; curvature rho' + 2 z rho'' = (1 + z)^-3/2
+                # (SciPy's scaling of the soft-L1 loss), z = r^2 / s^2
+                og = 1.0 / np.sqrt(1.0 + r[row] * r[row] / (fscale * fscale))
+                oh = og * og * og
+            gr[row] = og * r[row]
+            sh = np.sqrt(oh)
+            for k in range(P):
+                Js[row, k] = sh * J[row, k]
+        H[:, :] = Js.T @ Js
+        g[:] = J.T @ gr
+        gmax = 0.0
+        for k in range(P):
+            fixed = hi[k] - lo[k] < 1e-9
+            at_lo = x[k] <= lo[k] and g[k] > 0.0
+            at_hi = x[k] >= hi[k] and g[k] < 0.0
+            free[k] = not (fixed or at_lo or at_hi)
+            if free[k]:
+                gmax = max(gmax, abs(g[k]))
+        if gmax <= 1e-15 * max(cost, 1e-300) or gmax == 0.0:
+            converged = True
+            break
+        accepted = False
+        while lam < 1e12:
+            # (H + lam diag(H)) step = -g on the free variables (Cholesky)
+            for k in range(P):
+                for m in range(P):
+                    A[k, m] = H[k, m] if (free[k] and free[m]) else 0.0
+                if free[k]:
+                    A[k, k] = H[k, k] * (1.0 + lam) + 1e-300
+                    b[k] = -g[k]
+                else:
+                    A[k, k] = 1.0
+                    b[k] = 0.0
+            ok = True
+            for k in range(P):
+                s = A[k, k]
+                for m in range(k):
+                    s -= A[k, m] * A[k, m]
+                if not s > 0.0:
+                    ok = False
+                    break
+                A[k, k] = np.sqrt(s)
+                for m in range(k + 1, P):
+                    t = A[m, k]
+                    for q in range(k):
+                        t -= A[m, q] * A[k, q]
+                    A[m, k] = t / A[k, k]
+            if not ok:
+                lam = max(lam * 10.0, 1e-6)
+                continue
+            for k in range(P):
+                t = b[k]
+                for m in range(k):
+                    t -= A[k, m] * step[m]
+                step[k] = t / A[k, k]
+            for k in range(P - 1, -1, -1):
+                t = step[k]
+                for m in range(k + 1, P):
+                    t -= A[m, k] * step[m]
+                step[k] = t / A[k, k]
+            small = True
+            for k in range(P):
+                xn[k] = min(max(x[k] + step[k], lo[k]), hi[k]) if free[k] else x[k]
+                if abs(xn[k] - x[k]) > tol * (abs(x[k]) + tol):
+                    small = False
+            _joint_eval(xn, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+            nfev += 1
+            cost_new = _robust_cost(r, fscale)
+            if cost_new <= cost:
+                decrease = cost - cost_new
+                for k in range(P):
+                    x[k] = xn[k]
+                cost = cost_new
+                lam = max(lam / 10.0, 1e-12)
+                accepted = True
+                if decrease <= tol * cost or small:
+                    converged = True
+                break
+            if small:
+                converged = True
+                break
+            lam *= 4.0
+        if not accepted:
+            if lam >= 1e12:
+                converged = True
+            break
+        _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+        if converged:
+            break
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+    info[0] = _robust_cost(r, fscale)
+    info[1] = nfev
+    info[2] = it
+    info[3] = 1.0 if converged else 0.0

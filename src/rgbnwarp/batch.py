@@ -431,6 +431,8 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
                              colorspace=options.colorspace, normals_y=options.normals_y)
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
+            if lighting is None and options.relight and rgbn.has_normals:
+                lighting = _cached_lighting(frame, options, rgbn, drawing)
             res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill,
                        curve_options=dict(options.curve_options))
             _publish(res, Path(out) / frame.name, options)
@@ -446,6 +448,44 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
     outcome.warnings = [" ".join(str(w.message).split()) for w in caught]
     outcome.seconds = time.perf_counter() - t0
     return outcome
+
+
+_LIGHT_CACHE: dict = {}  # (picture identity, strokes) -> Lighting, per worker process
+_LIGHT_CACHE_SIZE = 8
+
+
+def _cached_lighting(frame, options, rgbn, drawing):
+    """The light estimated from ``drawing``'s strokes, once per picture and strokes.
+
+    Frames that share their input files (an animation of one picture, sketches
+    that differ in their steps only) reuse one estimate: the key is the input
+    files' paths, sizes and modification times, the decoding options and the
+    strokes' JSON. None when the sketch has no light strokes (``warp`` then
+    says what is missing)."""
+    from . import sketch as S
+    from .shading import estimate_lighting, stroke_pixels
+
+    strokes = drawing.light
+    if strokes is None or not (strokes.highlight or strokes.midtone):
+        return None
+    S.validate(drawing, rgbn.shape)  # the sketch's own errors first, as warp() gives them
+    files = []
+    for path in (frame.albedo, frame.normals, frame.shaded, frame.mask):
+        if path is None:
+            files.append(None)
+            continue
+        st = os.stat(path)
+        files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
+    key = (tuple(files), options.colorspace, options.normals_y, S.dumps(S.Sketch([], strokes)))
+    hit = _LIGHT_CACHE.pop(key, None)
+    if hit is None:
+        hl, mt = stroke_pixels(strokes, rgbn.shape)
+        hit = estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
+                                saturated=rgbn.saturated)
+    _LIGHT_CACHE[key] = hit  # most recently used last
+    while len(_LIGHT_CACHE) > _LIGHT_CACHE_SIZE:
+        _LIGHT_CACHE.pop(next(iter(_LIGHT_CACHE)))
+    return hit
 
 
 def _worker_address():

@@ -324,9 +324,9 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
                     "or pass a lighting file (--lighting, the JSON of 'rgbnwarp estimate-light "
                     "--json'); or warp the colours only (--no-relight / relight=False)")
             clock.start("light", "estimating light and material from the strokes")
-            hl, mt = SH.stroke_masks(strokes, (h, w))
-            known = rgbn.mask
-            lighting = SH.estimate_lighting(rgbn.albedo, rgbn.normals, shaded, hl & known, mt & known,
+            # stroke pixel lists and the known mask read at them: the cost is the strokes'
+            hl, mt = SH.stroke_pixels(strokes, (h, w))
+            lighting = SH.estimate_lighting(rgbn.albedo, rgbn.normals, shaded, hl, mt, mask=rgbn.mask,
                                             saturated=rgbn.saturated, **(estimate_options or {}))
         elif not isinstance(lighting, SH.Lighting):
             raise InputError(f"lighting must be a rgbnwarp.shading.Lighting, got "

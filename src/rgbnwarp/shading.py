@@ -69,6 +69,7 @@ __all__ = [
     "residue",
     "estimate_lighting",
     "stroke_masks",
+    "stroke_pixels",
     "METHODS",
     "DEFAULT_METHOD",
 ]
@@ -385,6 +386,49 @@ def _model(rho, n, ambient, light, K, alpha):
 # -- strokes to masks -------------------------------------------------------------
 
 
+def stroke_pixels(light, shape):
+    """Flat indices of the pixels under the highlight and midtone strokes.
+
+    Parameters
+    ----------
+    light : rgbnwarp.sketch.LightStrokes
+        ``highlight`` and ``midtone`` lists of (N, 2) polylines in pixel
+        (x, y), and ``brush_radius`` in pixels.
+    shape : (H, W)
+        Image size.
+
+    Returns
+    -------
+    highlight, midtone : (N,) int64 arrays
+        Sorted, unique ``row * W + col`` of the pixels whose centre lies
+        within ``brush_radius`` of a stroke's polyline (a one-point stroke is a
+        disc). Parts outside the image are dropped. Each segment is painted
+        over its own bounding box, so the cost is the strokes', not the
+        picture's; :func:`estimate_lighting` takes these lists directly.
+
+    Conventions: pixel ``[r, c]`` has its centre at ``(x=c, y=r)``.
+    """
+    try:
+        height, width = (int(v) for v in shape)
+    except (TypeError, ValueError):
+        raise InputError(f"stroke_pixels: shape must be (H, W), got {shape!r}") from None
+    radius = float(getattr(light, "brush_radius", 2.0))
+    if not math.isfinite(radius) or radius <= 0:
+        raise LightingError(f"light.brush_radius must be > 0, got {radius}")
+    lists = []
+    for kind in ("highlight", "midtone"):
+        parts = []
+        for index, stroke in enumerate(getattr(light, kind) or []):
+            pts = np.asarray(stroke, dtype=np.float64).reshape(-1, 2)
+            if len(pts) == 0 or not np.all(np.isfinite(pts)):
+                raise LightingError(f"light.{kind}[{index}]: needs finite (x, y) points; redraw the stroke")
+            segments = [(pts[0], pts[0])] if len(pts) == 1 else zip(pts[:-1], pts[1:])
+            for a, b in segments:
+                parts.append(_segment_pixels(a, b, radius, height, width))
+        lists.append(_unique_ints(np.concatenate(parts)) if parts else np.zeros(0, np.int64))
+    return lists[0], lists[1]
+
+
 def stroke_masks(light, shape):
     """Boolean masks of the pixels under the highlight and midtone strokes.
 
@@ -399,9 +443,8 @@ def stroke_masks(light, shape):
     Returns
     -------
     highlight, midtone : (H, W) bool arrays
-        Pixels whose centre lies within ``brush_radius`` of a stroke's
-        polyline (a one-point stroke is a disc). Parts outside the image are
-        dropped.
+        The pixels of :func:`stroke_pixels` (centre within ``brush_radius`` of
+        a stroke's polyline; parts outside the image dropped).
 
     Conventions: pixel ``[r, c]`` has its centre at ``(x=c, y=r)``.
     """
@@ -409,42 +452,32 @@ def stroke_masks(light, shape):
         height, width = (int(v) for v in shape)
     except (TypeError, ValueError):
         raise InputError(f"stroke_masks: shape must be (H, W), got {shape!r}") from None
-    radius = float(getattr(light, "brush_radius", 2.0))
-    if not math.isfinite(radius) or radius <= 0:
-        raise LightingError(f"light.brush_radius must be > 0, got {radius}")
     masks = []
-    for kind in ("highlight", "midtone"):
+    for idx in stroke_pixels(light, (height, width)):
         mask = np.zeros((height, width), dtype=bool)
-        for index, stroke in enumerate(getattr(light, kind) or []):
-            pts = np.asarray(stroke, dtype=np.float64).reshape(-1, 2)
-            if len(pts) == 0 or not np.all(np.isfinite(pts)):
-                raise LightingError(f"light.{kind}[{index}]: needs finite (x, y) points; redraw the stroke")
-            _paint_polyline(mask, pts, radius)
+        mask.reshape(-1)[idx] = True
         masks.append(mask)
     return masks[0], masks[1]
 
 
-def _paint_polyline(mask, pts, radius):
-    height, width = mask.shape
-    x0 = max(int(math.floor(pts[:, 0].min() - radius)), 0)
-    x1 = min(int(math.ceil(pts[:, 0].max() + radius)), width - 1)
-    y0 = max(int(math.floor(pts[:, 1].min() - radius)), 0)
-    y1 = min(int(math.ceil(pts[:, 1].max() + radius)), height - 1)
+def _segment_pixels(a, b, radius, height, width):
+    """Flat indices of the pixel centres within ``radius`` of segment a-b (over its bounding box)."""
+    x0 = max(int(math.floor(min(a[0], b[0]) - radius)), 0)
+    x1 = min(int(math.ceil(max(a[0], b[0]) + radius)), width - 1)
+    y0 = max(int(math.floor(min(a[1], b[1]) - radius)), 0)
+    y1 = min(int(math.ceil(max(a[1], b[1]) + radius)), height - 1)
     if x0 > x1 or y0 > y1:
-        return
+        return np.zeros(0, np.int64)
     yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64)
-    best = np.full(xx.shape, np.inf)
-    segments = [(pts[0], pts[0])] if len(pts) == 1 else list(zip(pts[:-1], pts[1:]))
-    for a, b in segments:
-        ab = b - a
-        length2 = float(ab @ ab)
-        if length2 > 0:
-            t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / length2, 0.0, 1.0)
-        else:
-            t = np.zeros_like(xx)
-        dist2 = (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2
-        np.minimum(best, dist2, out=best)
-    mask[y0 : y1 + 1, x0 : x1 + 1] |= best <= radius * radius + 1e-9
+    ab = b - a
+    length2 = float(ab @ ab)
+    if length2 > 0:
+        t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / length2, 0.0, 1.0)
+    else:
+        t = np.zeros_like(xx)
+    dist2 = (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2
+    rows, cols = np.nonzero(dist2 <= radius * radius + 1e-9)
+    return (rows + y0).astype(np.int64) * width + (cols + x0)
 
 
 # -- estimation -------------------------------------------------------------------
@@ -456,19 +489,129 @@ def _angle_deg(u, v):
     return math.degrees(math.acos(max(-1.0, min(1.0, float(u @ v)))))
 
 
-def _select(mask, valid, counts):
-    """Pixels of one stroke mask that can be used, with the reasons for the rest."""
-    in_mask = mask.sum()
-    counts["under_stroke"] = int(in_mask)
+_SEED = 20240612  # the picture sample and stroke subsamples are seeded: the same input, the same light
+_MAX_MIDTONE = 384  # midtone pixels fitted at most (a uniform subsample beyond)
+_MAX_HIGHLIGHT = 160  # highlight pixels fitted at most (the brightest half kept, the rest sampled)
+_PICTURE_SAMPLE = 8192  # pixels drawn from the picture for its global statistics
+_PICTURE_SAMPLE_MAX = 131072  # drawn at most when few of them fall on known pixels
+_PICTURE_USABLE = 2048  # usable pixels the picture sample aims at
+
+
+def _pixel_list(pixels, name, shape):
+    """Sorted unique flat indices ``row * W + col`` of a stroke given as a mask or an index list."""
+    arr = np.asarray(pixels)
+    if arr.ndim == 2:
+        return np.flatnonzero(_mask(arr, name, shape))
+    if arr.ndim != 1 or not (np.issubdtype(arr.dtype, np.integer) or arr.size == 0):
+        raise LightingError(
+            f"{name}: needs an (H, W) bool mask or a 1-D array of flat pixel indices (row * W + col), "
+            f"got {arr.dtype} {arr.shape}; build it with stroke_pixels(light, shape)")
+    arr = arr.astype(np.int64)
+    if arr.size and (arr.min() < 0 or arr.max() >= shape[0] * shape[1]):
+        raise LightingError(f"{name}: pixel index out of range for a {shape[0]}x{shape[1]} image; "
+                            "build it with stroke_pixels(light, shape)")
+    return _unique_ints(arr)
+
+
+def _unique_ints(values):
+    """Sorted unique values of an int array (sort and drop repeats; cheaper than np.unique's hash)."""
+    values = np.sort(np.asarray(values, dtype=np.int64), kind="stable")
+    if len(values) < 2:
+        return values
+    return values[np.r_[True, values[1:] != values[:-1]]]
+
+
+def _in_sorted(values, sorted_set):
+    """Which of ``values`` are in the sorted unique int array ``sorted_set``."""
+    if len(sorted_set) == 0:
+        return np.zeros(len(values), bool)
+    pos = np.minimum(np.searchsorted(sorted_set, values), len(sorted_set) - 1)
+    return sorted_set[pos] == values
+
+
+def _at(mask2d, idx, shape):
+    """mask2d's values at the flat pixel indices idx (no whole-picture copy)."""
+    return mask2d[idx // shape[1], idx % shape[1]]
+
+
+def _gather(albedo, normals, shaded, saturated, idx, shape):
+    """The buffers at a list of pixels, float64, with the usability flags of each pixel."""
+    rows, cols = idx // shape[1], idx % shape[1]
+    rho = np.maximum(np.asarray(albedo[rows, cols], dtype=np.float64), 0.0)
+    nrm = np.asarray(normals[rows, cols], dtype=np.float64)
+    img = np.asarray(shaded[rows, cols], dtype=np.float64)
+    length = np.linalg.norm(nrm, axis=-1)
+    zero_normal = ~(length > 1e-6)
+    nonfinite = ~np.isfinite(img).all(-1) | ~np.isfinite(rho).all(-1) | ~np.isfinite(nrm).all(-1)
+    n_unit = np.where(zero_normal[:, None], 0.0, nrm / np.where(zero_normal, 1.0, length)[:, None])
+    sat = (img >= 1.0).any(-1) if saturated is None else saturated[rows, cols]
+    return {"index": idx, "rho": rho, "n": n_unit, "I": img, "zero_normal": zero_normal,
+            "nonfinite": nonfinite, "zero_albedo": rho.max(-1) <= 1e-8, "saturated": sat}
+
+
+def _select(group, extra, counts):
+    """Pixels of one stroke that can be used, with the reasons for the rest."""
+    counts["under_stroke"] = int(len(group["index"]))
     excluded = {}
-    keep = mask.copy()
-    for reason, bad in valid:
+    keep = np.ones(len(group["index"]), dtype=bool)
+    reasons = [("zero normal", group["zero_normal"]), ("not finite", group["nonfinite"]),
+               ("zero albedo", group["zero_albedo"])] + list(extra)
+    for reason, bad in reasons:
         hit = keep & bad
         if hit.any():
             excluded[reason] = int(hit.sum())
             keep &= ~bad
     counts["excluded"] = excluded
     return keep
+
+
+def _stroke_sample(positions, brightness, limit, rng):
+    """At most ``limit`` of ``positions`` and the residual weight of each kept one.
+
+    Without ``brightness``: a uniform seeded subsample, weight sqrt(count / kept). With it:
+    the brightest ``limit // 2`` are all kept (weight 1) and the rest subsampled uniformly
+    (weight sqrt(rest / kept rest)), so the cost of the fit estimates the full stroke's."""
+    count = len(positions)
+    if count <= limit:
+        return positions, np.ones(count)
+    if brightness is None:
+        keep = np.sort(rng.choice(count, size=limit, replace=False))
+        return positions[keep], np.full(limit, math.sqrt(count / limit))
+    order = np.argsort(-brightness, kind="stable")
+    top, rest = order[: limit // 2], order[limit // 2:]
+    picked = rng.choice(len(rest), size=limit - len(top), replace=False)
+    chosen = np.concatenate([top, rest[picked]])
+    weights = np.concatenate([np.ones(len(top)), np.full(len(picked), math.sqrt(len(rest) / len(picked)))])
+    order = np.argsort(chosen)
+    return positions[chosen[order]], weights[order]
+
+
+def _picture_sample(albedo, normals, shaded, saturated, mask, shape, rng):
+    """A seeded sample of the picture's usable pixels, of bounded size.
+
+    Draws ``_PICTURE_SAMPLE`` pixel positions uniformly, and four times more
+    (up to ``_PICTURE_SAMPLE_MAX``) while fewer than ``_PICTURE_USABLE`` of
+    them are usable (inside ``mask``, known normal, finite): the statistics of
+    the picture cost the same at any size, and a small object in a large
+    frame still gets enough pixels. ``population`` estimates how many usable
+    pixels the whole picture has."""
+    population = shape[0] * shape[1]
+    draw = min(_PICTURE_SAMPLE, population)
+    while True:
+        idx = _unique_ints(rng.integers(0, population, size=draw)) if draw < population \
+            else np.arange(population)
+        drawn = len(idx)
+        if mask is not None:
+            idx = idx[_at(mask, idx, shape)]
+        sample = _gather(albedo, normals, shaded, saturated, idx, shape)
+        usable = ~(sample["zero_normal"] | sample["nonfinite"])
+        if usable.sum() >= _PICTURE_USABLE or draw >= min(_PICTURE_SAMPLE_MAX, population):
+            break
+        draw = min(draw * 4, _PICTURE_SAMPLE_MAX, population)
+    sample = {k: v[usable] for k, v in sample.items()}
+    # distinct positions drawn, of which this share is usable
+    sample["population"] = float(usable.sum()) / max(drawn, 1) * population
+    return sample
 
 
 def _midtone_ls(rho, n, I, *, nonnegative, weights=None):
@@ -618,16 +761,20 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     ``weights`` (N,) multiply each pixel's residuals (and Jacobian rows);
     ``fixed_direction`` keeps d at d0 and fits the other parameters only.
     The direction is parametrised in the tangent plane of ``d0`` (no pole).
+    Solved by the compiled bounded Levenberg–Marquardt ``_kernels.joint_lm_kernel``
+    (its SciPy ``least_squares`` twin is ``tests/naive.py: joint_fit``).
     Returns (a, i, d, K, alpha, info)."""
-    from scipy.optimize import least_squares
+    from . import _kernels
 
     e1, e2 = _tangent_basis(d0)
-    rho = np.vstack([g[0] for g in groups])
-    n = np.vstack([g[1] for g in groups])
-    I = np.vstack([g[2] for g in groups])
-    cens = np.concatenate([g[3] for g in groups])
+    rho = np.ascontiguousarray(np.vstack([g[0] for g in groups]), dtype=np.float64)
+    n = np.ascontiguousarray(np.vstack([g[1] for g in groups]), dtype=np.float64)
+    I = np.ascontiguousarray(np.vstack([g[2] for g in groups]), dtype=np.float64)
+    cens = np.concatenate([g[3] for g in groups]).astype(np.uint8)
+    wts = np.ones(len(rho)) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
     specular = K0 is not None
     nK = (3 if per_channel else 1) if specular else 0
+    d0 = np.asarray(d0, dtype=np.float64)
 
     def unpack(x):
         d = d0 + x[4] * e1 + x[5] * e2
@@ -636,65 +783,9 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
         alpha = math.exp(x[6 + nK]) if specular else 1.0
         return x[0:3], x[3], d, K, alpha
 
-    def residuals(x):
-        a, i, d, K, alpha = unpack(x)
-        r = rho * (a[None, :] + i * np.maximum(n @ d, 0.0)[:, None]) - I
-        if specular:
-            h = d + _VIEW
-            h = h / max(np.linalg.norm(h), 1e-12)
-            hn = np.maximum(n @ h, 0.0)
-            r += (hn**alpha)[:, None] * (K if per_channel else np.repeat(K, 3))[None, :]
-        r[cens] = np.minimum(r[cens], 0.0)
-        if weights is not None:
-            r *= weights[:, None]
-        return r.ravel()
-
-    def jacobian(x):
-        # analytic: d = u/|u| with u = d0 + p e1 + q e2; h = (d + v)/|d + v|; alpha = exp(t)
-        a, i, d, K, alpha = unpack(x)
-        u_norm = np.linalg.norm(d0 + x[4] * e1 + x[5] * e2)
-        proj_d = (np.eye(3) - np.outer(d, d)) / u_norm
-        dd = np.stack([proj_d @ e1, proj_d @ e2], axis=1)  # (3, 2): dd/dp, dd/dq
-        N = len(rho)
-        J = np.zeros((N, 3, 6 + nK + (1 if specular else 0)))
-        dn = n @ d
-        lit = dn > 0
-        for c in range(3):
-            J[:, c, c] = rho[:, c]
-        J[:, :, 3] = rho * np.where(lit, dn, 0.0)[:, None]
-        J[:, :, 4:6] = (rho * i)[:, :, None] * (np.where(lit[:, None], n @ dd, 0.0))[:, None, :]
-        if specular:
-            w = d + _VIEW
-            w_norm = max(np.linalg.norm(w), 1e-12)
-            h = w / w_norm
-            dh = (np.eye(3) - np.outer(h, h)) @ dd / w_norm  # (3, 2)
-            hn = n @ h
-            on = hn > 0
-            hp = np.where(on, np.maximum(hn, 1e-300), 1.0)
-            lobe = np.where(on, hp**alpha, 0.0)
-            Kc = K if per_channel else np.repeat(K, 3)
-            dlobe_dpq = np.where(on[:, None], alpha * hp[:, None] ** (alpha - 1) * (n @ dh), 0.0)  # (N, 2)
-            J[:, :, 4:6] += Kc[None, :, None] * dlobe_dpq[:, None, :]
-            if per_channel:
-                for c in range(3):
-                    J[:, c, 6 + c] = lobe
-            else:
-                J[:, :, 6] = lobe[:, None]
-            J[:, :, 6 + nK] = Kc[None, :] * (lobe * alpha * np.where(on, np.log(hp), 0.0))[:, None]
-        # censored rows: zero where the one-sided residual is clamped to 0
-        r = rho * (a[None, :] + i * np.maximum(dn, 0.0)[:, None]) - I
-        if specular:
-            r += lobe[:, None] * Kc[None, :]
-        clamp = np.zeros((N, 3), bool)
-        clamp[cens] = r[cens] > 0
-        J[clamp] = 0.0
-        if weights is not None:
-            J *= weights[:, None, None]
-        return J.reshape(3 * N, -1)
-
     x0 = [np.asarray(a0, float), [i0, 0.0, 0.0]]
-    # a fixed direction keeps its tangent-plane offsets in (-1e-12, 1e-12): d stays d0 to ~1e-12 rad
-    step = 1e-12 if fixed_direction else np.inf
+    # a fixed direction keeps its tangent-plane offsets at 0 (lo = hi): d stays d0
+    step = 0.0 if fixed_direction else np.inf
     lo = [np.zeros(3) if nonnegative else np.full(3, -np.inf), [0.0, -step, -step]]
     hi = [np.full(3, np.inf), [np.inf, step, step]]
     if specular:
@@ -703,27 +794,35 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
         lo += [np.zeros(nK), [math.log(_ALPHA_RANGE[0])]]
         hi += [np.full(nK, np.inf), [math.log(_ALPHA_RANGE[1])]]
     x0, lo, hi = (np.concatenate(v).astype(float) for v in (x0, lo, hi))
-    x0 = np.minimum(np.maximum(x0, np.where(np.isfinite(lo), lo + 1e-12, lo)), np.where(np.isfinite(hi), hi - 1e-12, hi))
+    x0 = np.minimum(np.maximum(x0, lo), hi)
+    P = len(x0)
+    r = np.empty(3 * len(rho))
+    J = np.empty((3 * len(rho), P))
+    info_arr = np.zeros(4)
 
-    def solve(x, loss, scale):
-        return least_squares(residuals, x, jac=jacobian, bounds=(lo, hi), loss=loss, f_scale=scale,
-                             method="trf", x_scale="jac", xtol=1e-11, ftol=1e-11, gtol=1e-11, max_nfev=100)
+    def solve(x, scale):
+        x = x.copy()
+        _kernels.joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, scale,
+                                 200, 1e-11, r, J, info_arr)
+        return x, r.copy(), info_arr.copy()
 
     if robust:
         # soft-L1 with a scale of three robust sigmas of the stroke residuals: pass 1 takes
         # the scale from the starting point, pass 2 from pass 1's fit
         rows = 3 * (len(rho) if n_scale is None else n_scale)
         floor = 1e-3 * float(np.median(np.abs(I[: rows // 3]))) + 1e-12
-        f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(residuals(x0)[:rows]))), floor)
-        res = solve(x0, "soft_l1", f_scale)
-        f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(res.fun[:rows]))), floor)
-        res = solve(res.x, "soft_l1", f_scale)
-        loss = "soft_l1"
+        _kernels._joint_eval(x0, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+        f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(r[:rows]))), floor)
+        x, fun, info1 = solve(x0, f_scale)
+        f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(fun[:rows]))), floor)
+        x, fun, info2 = solve(x, f_scale)
+        loss, nfev = "soft_l1", int(info1[1] + info2[1])
     else:
-        res, loss, f_scale = solve(x0, "linear", 1.0), "linear", 1.0
-    a, i, d, K, alpha = unpack(res.x)
-    return a, float(i), d, K, alpha, {"loss": loss, "f_scale": f_scale, "evaluations": int(res.nfev),
-                                      "cost": float(res.cost), "converged": bool(res.status > 0)}
+        x, fun, info2 = solve(x0, 0.0)
+        loss, f_scale, nfev = "linear", 1.0, int(info2[1])
+    a, i, d, K, alpha = unpack(x)
+    return a, float(i), d, K, alpha, {"loss": loss, "f_scale": f_scale, "evaluations": nfev,
+                                      "cost": float(info2[0]), "converged": bool(info2[3] > 0)}
 
 
 def estimate_lighting(
@@ -734,6 +833,7 @@ def estimate_lighting(
     midtone,
     *,
     saturated=None,
+    mask=None,
     method: str = DEFAULT_METHOD,
     nonnegative_ambient: bool | None = None,
     robust: bool | None = None,
@@ -751,12 +851,18 @@ def estimate_lighting(
         Unit normals (OpenGL frame); zero where unknown (never used).
     shaded : (H, W, 3) float array
         The linear shaded picture.
-    highlight, midtone : (H, W) bool arrays
-        Pixels under the strokes (:func:`stroke_masks`). Pixels in both count
-        as highlight. An all-False highlight switches the specular term off.
+    highlight, midtone : (H, W) bool arrays or (N,) int arrays
+        Pixels under the strokes: masks (:func:`stroke_masks`) or flat pixel
+        indices ``row * W + col`` (:func:`stroke_pixels`, which costs what the
+        strokes cost, not what the picture does). Pixels in both count as
+        highlight. An empty highlight switches the specular term off.
     saturated : (H, W) bool array, optional
         Clipped pixels (top code in any channel). Default: ``shaded >= 1`` in
-        any channel, right for pictures decoded to [0, 1].
+        any channel, right for pictures decoded to [0, 1]. Read at the stroke
+        pixels and the picture sample only.
+    mask : (H, W) bool array, optional
+        Where albedo and normals are known; stroke pixels outside it are not
+        used, nor are the picture's. Default: every pixel.
     method : {"joint", "paper"}
         ``"joint"`` (default): highlight-direction cue + robust joint fit of
         the full model over both strokes; ``"paper"``: the paper's midtone
@@ -773,7 +879,12 @@ def estimate_lighting(
         that lie in attached shadow for the current light (``n.d < -0.2``,
         outside the strokes, not clipped): there the model is ``rho a``, so
         they measure the ambient that the midtones alone trade against the
-        light. Ignored when no such pixel exists.
+        light. Ignored when no such pixel exists. They come from a seeded
+        sample of the picture of bounded size (as does the brightness of its
+        lit parts, against which a midtone stroke in shadow is told), and
+        strokes longer than a few hundred pixels are fitted on a seeded
+        subsample weighted for the pixels it stands for, so the cost of an
+        estimate does not grow with the picture or the brush.
     specular_color : bool
         Fit a per-channel specular colour (mean 1) instead of a white one.
     highlight_weight : float, optional
@@ -817,53 +928,52 @@ def estimate_lighting(
 
     shaded = _image3(shaded, "shaded")
     shape = shaded.shape[:2]
-    albedo = np.maximum(np.asarray(_image3(albedo, "albedo", shape), dtype=np.float64), 0.0)
-    normals = np.asarray(_image3(normals, "normals", shape), dtype=np.float64)
-    image = np.asarray(shaded, dtype=np.float64)
-    highlight = _mask(highlight, "highlight", shape)
-    midtone = _mask(midtone, "midtone", shape)
-    if saturated is None:
-        saturated = (image >= 1.0).any(-1)
-    else:
+    albedo = _image3(albedo, "albedo", shape)
+    normals = _image3(normals, "normals", shape)
+    hl_idx = _pixel_list(highlight, "highlight", shape)
+    mt_idx = _pixel_list(midtone, "midtone", shape)
+    if saturated is not None:
         saturated = _mask(saturated, "saturated", shape)
-
-    norm = np.linalg.norm(normals, axis=-1)
-    zero_normal = ~(norm > 1e-6)
-    nonfinite = ~np.isfinite(image).all(-1) | ~np.isfinite(albedo).all(-1) | ~np.isfinite(normals).all(-1)
-    zero_albedo = albedo.max(-1) <= 1e-8
-    n_unit = np.where(zero_normal[..., None], 0.0, normals / np.where(zero_normal, 1.0, norm)[..., None])
+    if mask is not None:
+        mask = _mask(mask, "mask", shape)
+        hl_idx = hl_idx[_at(mask, hl_idx, shape)]
+        mt_idx = mt_idx[_at(mask, mt_idx, shape)]
+    rng = np.random.default_rng(_SEED)
 
     diag = {"method": method, "nonnegative_ambient": nonneg, "robust": robust, "shadows": shadows,
             "specular_color": bool(specular_color), "midtone": {}, "highlight": {}}
-    common = [("zero normal", zero_normal), ("not finite", nonfinite), ("zero albedo", zero_albedo)]
 
+    # Everything below reads the stroke pixels (and a bounded, seeded sample of the picture
+    # for the two global statistics), never the whole picture: the cost does not grow with it.
+    mid = _gather(albedo, normals, shaded, saturated, mt_idx, shape)
+    hl = _gather(albedo, normals, shaded, saturated, hl_idx, shape)
     # midtones: drop what the highlight stroke covers, and clipped pixels
-    mid_keep = _select(midtone, common + [("under the highlight stroke", highlight),
-                                          ("saturated", saturated)], diag["midtone"])
-    if midtone.sum() == 0:
+    mid_keep = _select(mid, [("under the highlight stroke", _in_sorted(mt_idx, hl_idx)),
+                             ("saturated", mid["saturated"])], diag["midtone"])
+    if len(mt_idx) == 0:
         raise LightingError("midtone stroke: covers no pixel of the image; draw it on a lit, matte area")
     if mid_keep.sum() < _MIN_MIDTONE:
         why = ", ".join(f"{v} {k}" for k, v in diag["midtone"]["excluded"].items()) or "none excluded"
-        if zero_normal[midtone].all():
+        if mid["zero_normal"].all():
             raise LightingError(
-                f"midtone stroke: all {int(midtone.sum())} pixels under it have zero (unknown) normals; "
+                f"midtone stroke: all {len(mt_idx)} pixels under it have zero (unknown) normals; "
                 "redraw it on the object, where the normal map is known"
             )
         raise LightingError(
-            f"midtone stroke: too few usable pixels ({int(mid_keep.sum())} of {int(midtone.sum())}; {why}); "
+            f"midtone stroke: too few usable pixels ({int(mid_keep.sum())} of {len(mt_idx)}; {why}); "
             f"need at least {_MIN_MIDTONE}: draw it longer on a lit, matte area"
         )
 
-    hl_any = highlight.sum() > 0
+    hl_any = len(hl_idx) > 0
     if hl_any:
-        hl_valid = _select(highlight, common, diag["highlight"])
+        hl_valid = _select(hl, [], diag["highlight"])
         if not hl_valid.any():
             raise LightingError(
-                f"highlight stroke: all {int(highlight.sum())} pixels under it have zero (unknown) normals "
+                f"highlight stroke: all {len(hl_idx)} pixels under it have zero (unknown) normals "
                 "or zero albedo; redraw it on the object's glossy spot"
             )
-        hl_sat = hl_valid & saturated
-        hl_unsat = hl_valid & ~saturated
+        hl_sat = hl_valid & hl["saturated"]
+        hl_unsat = hl_valid & ~hl["saturated"]
         if not hl_unsat.any():
             raise LightingError(
                 f"highlight stroke: every one of its {int(hl_valid.sum())} usable pixels is saturated, so k_s and "
@@ -871,15 +981,22 @@ def estimate_lighting(
             )
         diag["highlight"]["saturated"] = int(hl_sat.sum())
 
-    def take(mask):
-        return albedo[mask], n_unit[mask], image[mask]
-
-    rho_m, n_m, I_m = take(mid_keep)
+    # long strokes (a large picture, a wide brush) are fitted on a bounded, seeded subsample,
+    # each kept pixel weighted for the ones it stands for (sqrt of the count: residuals are weighted)
+    mid_sel, mid_w = _stroke_sample(np.flatnonzero(mid_keep), None, _MAX_MIDTONE, rng)
+    rho_m, n_m, I_m = mid["rho"][mid_sel], mid["n"][mid_sel], mid["I"][mid_sel]
+    diag["midtone"]["fitted"] = int(len(mid_sel))
     # a midtone stroke far darker (relative to its albedo) than the lit parts of the picture is in shadow
-    known = ~(zero_normal | nonfinite | saturated)
+    sample = _picture_sample(albedo, normals, shaded, saturated, mask, shape, rng)
+    known = ~(sample["zero_normal"] | sample["nonfinite"] | sample["saturated"])
+    asum = sample["rho"].sum(-1)
     # (near-black albedo would make I / rho explode: compare pixels of ordinary albedo only)
-    lit_pool = known & (albedo.sum(-1) > max(1e-6, 0.1 * float(np.median(albedo[known].sum(-1)))))
-    ratio_img = float(np.percentile(image[lit_pool].sum(-1) / albedo[lit_pool].sum(-1), 95))
+    ratio_img = 0.0
+    if known.any():
+        lit_pool = known & (asum > max(1e-6, 0.1 * float(np.median(asum[known]))))
+        if lit_pool.any():
+            ratio_img = float(np.percentile(sample["I"][lit_pool].sum(-1) / asum[lit_pool], 95))
+    diag["picture_sample"] = {"pixels": int(len(asum)), "usable": int(known.sum()), "seed": _SEED}
     ratio_mid = float(np.median(I_m.sum(-1) / np.maximum(rho_m.sum(-1), 1e-12)))
     diag["midtone"]["relative_brightness"] = ratio_mid / ratio_img if ratio_img > 0 else None
     if ratio_img > 0 and ratio_mid < 0.1 * ratio_img:
@@ -888,20 +1005,40 @@ def estimate_lighting(
             "albedo, as the lit parts of the picture); redraw it on an area the light reaches"
         )
 
+    def take(group, sel):
+        return group["rho"][sel], group["n"][sel], group["I"][sel]
+
     if method == "paper":
+        # the paper's linear steps use every stroke pixel (up to the bound), equally weighted
+        hl_fit = None
+        if hl_any:
+            hl_sel, _ = _stroke_sample(np.flatnonzero(hl_unsat), None, _MAX_HIGHLIGHT, rng)
+            hl_fit = take(hl, hl_sel)
         a, intensity, direction, ks, alpha, colour, keep = _estimate_paper(
-            rho_m, n_m, I_m, take(hl_unsat) if hl_any else None, nonneg, robust, specular_color, diag)
+            rho_m, n_m, I_m, hl_fit, nonneg, robust, specular_color, diag)
     else:
         pool = None
         if shadows:
-            pool_mask = ~(zero_normal | nonfinite | saturated | highlight | midtone) & (albedo.min(-1) > 0.02)
-            pool = _subsample(take(pool_mask), 20000)
+            in_strokes = _in_sorted(sample["index"], hl_idx) | _in_sorted(sample["index"], mt_idx)
+            ok = known & ~in_strokes & (sample["rho"].min(-1) > 0.02)
+            pool = (sample["rho"][ok], sample["n"][ok], sample["I"][ok])
+            # the sample stands for this many pool pixels of the picture (the old, whole-picture
+            # pool was capped at 20000): the shadow group keeps that weight whatever its size
+            pool_total = float(ok.mean()) * float(sample["population"])
+            pool = (pool, min(pool_total, 20000.0) / max(int(ok.sum()), 1))
         hl_data = None
+        hl_w = 1.0
         if hl_any:
-            rho_h, n_h, I_h = take(hl_valid)
-            hl_data = (rho_h, n_h, I_h, saturated[hl_valid], hl_unsat[hl_valid])
+            valid = np.flatnonzero(hl_valid)
+            # the brightest pixels (relative to the albedo) hold the lobe: keep all of them
+            e = hl["I"][valid].sum(-1) / np.maximum(hl["rho"][valid].sum(-1), 1e-12)
+            hl_sel, hl_w = _stroke_sample(valid, e, _MAX_HIGHLIGHT, rng)
+            rho_h, n_h, I_h = take(hl, hl_sel)
+            hl_data = (rho_h, n_h, I_h, hl["saturated"][hl_sel], hl_unsat[hl_sel])
+            diag["highlight"]["fitted"] = int(len(hl_sel))
         a, intensity, direction, ks, alpha, colour = _estimate_joint(
-            (rho_m, n_m, I_m), hl_data, pool, nonneg, robust, specular_color, diag, highlight_weight=hl_weight)
+            (rho_m, n_m, I_m), hl_data, pool, nonneg, robust, specular_color, diag, highlight_weight=hl_weight,
+            group_weights=(mid_w, hl_w))
         keep = np.ones(len(rho_m), dtype=bool)
     if not intensity > 0:
         raise LightingError(
@@ -924,10 +1061,11 @@ def estimate_lighting(
                         shininess=alpha, specular_color=colour, diagnostics=None)
     K = lighting.params()[10:13]
     res_m = _model(rho_m, n_m, a, l, K, alpha) - I_m
-    diag["midtone"]["used"] = int(keep.sum())
+    # (the fitted pixels stand for every usable one; the trimming's share applies to all of them)
+    diag["midtone"]["used"] = int(mid_keep.sum()) if keep.all() else int(round(keep.mean() * mid_keep.sum()))
     diag["midtone"]["residual_rms"] = float(np.sqrt((res_m[keep] ** 2).mean()))
     if hl_any:
-        rho_h, n_h, I_h = take(hl_unsat)
+        rho_h, n_h, I_h = take(hl, hl_unsat)
         res_h = _model(rho_h, n_h, a, l, K, alpha) - I_h
         diag["highlight"]["used"] = int(hl_unsat.sum()) + (int(hl_sat.sum()) if method == "joint" else 0)
         diag["highlight"]["residual_rms"] = float(np.sqrt((res_h**2).mean()))
@@ -1007,7 +1145,8 @@ def _estimate_paper(rho_m, n_m, I_m, hl, nonneg, robust, specular_color, diag):
 
 _SHADOW_COS = -0.2
 # n.d below _SHADOW_COS: attached shadow, safely away from the terminator
-_MAX_SHADOW = 1500
+_MAX_SHADOW = 256  # attached-shadow pixels fitted at most, weighted to stand for up to _SHADOW_EQUIV
+_SHADOW_EQUIV = 1500
 # residual weight of a highlight-stroke pixel against a midtone pixel (cost weight: its square).
 # The midtone equations carry the albedo buffer's own errors (baked-in shading, interreflection),
 # which do not average out over more pixels; the lobe's position under the highlight stroke pins
@@ -1017,13 +1156,16 @@ _MAX_SHADOW = 1500
 _HIGHLIGHT_WEIGHT = 30.0
 
 
-def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlight_weight=1.0):
+def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlight_weight=1.0,
+                    group_weights=(1.0, 1.0)):
     """Default estimator: highlight cue and midtone least squares as starting
     directions, each refined by the robust joint fit (midtones + highlight +
     attached-shadow pixels for the ambient) with the highlight's residuals
     weighted ``highlight_weight``; the start whose fit explains the strokes
     best wins, and its direction is kept for a last unweighted fit of ambient,
-    intensity and lobe."""
+    intensity and lobe. ``group_weights`` (midtone, highlight): per-pixel
+    residual weights of subsampled strokes (scalars or arrays); ``pool`` is
+    ((rho, n, I), pixels of the picture each pool pixel stands for) or None."""
     rho_m, n_m, I_m = mid
     starts = []
     if hl is not None:
@@ -1042,14 +1184,14 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     best = None
     for name, d0 in starts:
         fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
-                           highlight_weight=highlight_weight)
+                           highlight_weight=highlight_weight, group_weights=group_weights)
         if fit is None:
             continue
         if best is None or fit["score"] < best["score"]:
             best = dict(fit, start=name)
     if best is not None:
         refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
-                               highlight_weight=highlight_weight)
+                               highlight_weight=highlight_weight, group_weights=group_weights)
         if refined is not None:
             best = dict(refined, start=best["start"])
     if best is None:
@@ -1060,7 +1202,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
         # set the ambient and the intensity
         even = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=1,
-                             fixed_direction=True)
+                             fixed_direction=True, group_weights=group_weights)
         if even is not None:
             best = dict(even, start=best["start"])
     a, intensity, d, K, alpha = best["params"]
@@ -1080,7 +1222,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
 
 
 def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, highlight_weight=1.0,
-                  fixed_direction=False):
+                  fixed_direction=False, group_weights=(1.0, 1.0)):
     """From one starting direction: linear ambient and intensity, log-linear lobe,
     then joint fits, re-selecting the attached-shadow pixels for the current light."""
     rho_m, n_m, I_m = mid
@@ -1090,17 +1232,25 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     n_shadow = 0
     a = np.zeros(3)
     intensity = 0.0
+    w_mid = np.broadcast_to(np.asarray(group_weights[0], float), (len(rho_m),))
+    w_hl = None if hl is None else np.broadcast_to(np.asarray(group_weights[1], float), (len(hl[0]),))
     for round_ in range(rounds):
         groups = [(rho_m, n_m, I_m, np.zeros(len(rho_m), bool))]
+        wlist = [w_mid]
         if hl is not None:
             groups.append((hl[0], hl[1], hl[2], hl[3]))
+            wlist.append(w_hl * highlight_weight)
         n_strokes = sum(len(g[0]) for g in groups)
         shadow = None
         if pool is not None:
-            sel = (pool[1] @ d) < _SHADOW_COS
-            if sel.sum() >= 30:
-                shadow = _subsample(tuple(arr[sel] for arr in pool), _MAX_SHADOW)
+            (p_rho, p_n, p_I), stands_for = pool
+            sel = (p_n @ d) < _SHADOW_COS
+            if sel.sum() >= 10 and sel.sum() * stands_for >= 30:
+                shadow = _subsample((p_rho[sel], p_n[sel], p_I[sel]), _MAX_SHADOW)
+                # the shadow group weighs what up to _SHADOW_EQUIV picture pixels would
+                equiv = min(float(sel.sum()) * stands_for, _SHADOW_EQUIV)
                 groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
+                wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
         n_shadow = 0 if shadow is None else len(shadow[0])
         if round_ == 0:
             rho_a = rho_m if shadow is None else np.vstack([rho_m, shadow[0]])
@@ -1119,10 +1269,9 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
                 else:
                     excess = hl[2] - hl[0] * (a[None, :] + intensity * np.maximum(hl[1] @ d, 0.0)[:, None])
                     K, alpha = np.full(3, max(float(excess[unsat].max()), 1e-6)), 50.0
-        weights = None
-        if hl is not None and highlight_weight != 1.0:
-            weights = np.concatenate([np.full(len(g[0]), highlight_weight if j == 1 else 1.0)
-                                      for j, g in enumerate(groups)])
+        weights = np.concatenate(wlist)
+        if np.all(weights == 1.0):
+            weights = None
         a, intensity, d, K_fit, alpha_fit, info = _joint_fit(
             groups, a, intensity, d, K, alpha if alpha is not None else 1.0, nonnegative=nonneg, robust=robust,
             per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction)
@@ -1134,7 +1283,8 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     strokes = [(rho_m, n_m, I_m, np.zeros(len(rho_m), bool))]
     if hl is not None:
         strokes.append((hl[0], hl[1], hl[2], hl[3]))
-    r = np.concatenate([_group_residual(g, a, intensity, d, K, alpha).ravel() * (highlight_weight if j == 1 else 1.0)
+    sw = [w_mid] + ([w_hl * highlight_weight] if hl is not None else [])
+    r = np.concatenate([(_group_residual(g, a, intensity, d, K, alpha) * sw[j][:, None]).ravel()
                         for j, g in enumerate(strokes)])
     scale = info.get("f_scale", 1.0) if robust else 1.0
     score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0))) if robust else float(np.sum(r**2))

@@ -457,9 +457,9 @@ class EditorSession:
         rgbn = self.require_open()
         key = sketch_mod.dumps(sketch_mod.Sketch([], light))
         if key not in self._light_cache:
-            hl, mt = SH.stroke_masks(light, rgbn.shape)
-            est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl & rgbn.mask,
-                                       mt & rgbn.mask, saturated=rgbn.saturated)
+            hl, mt = SH.stroke_pixels(light, rgbn.shape)
+            est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt,
+                                       mask=rgbn.mask, saturated=rgbn.saturated)
             self._light_cache = {key: est}  # one entry: strokes change, old estimates are stale
         return self._light_cache[key]
 
@@ -472,7 +472,8 @@ class EditorSession:
             The sketch file's JSON object, full-resolution pixel coordinates.
         kind : {"preview", "full"}
             "full" calls :func:`rgbnwarp.pipeline.warp` exactly as ``rgbnwarp warp``
-            does with this sketch (the light estimated from its strokes).
+            does with this sketch (the light estimated from its strokes, the same
+            estimate the preview used: :meth:`estimated_lighting` caches it).
         view : str
             The view whose PNG is returned with the result.
         light_direction : (3,) floats, optional
@@ -514,7 +515,9 @@ class EditorSession:
                 lighting = self.estimated_lighting(sk.light) if relight else None
                 options = {"field_step": PREVIEW_FIELD_STEP}
             else:
-                work, scale, run_sketch, lighting, options = rgbn, (1.0, 1.0), sk, None, {}
+                # Apply reuses the preview's estimate (same picture, same strokes, same call)
+                lighting = self.estimated_lighting(sk.light) if relight else None
+                work, scale, run_sketch, options = rgbn, (1.0, 1.0), sk, {}
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
