@@ -372,3 +372,32 @@ def test_csv_rows_are_named_by_their_line_in_the_file(tmp_path):
                                     "a,b,c,d\n# a note\na,b,,d\n")
     with pytest.raises(InputError, match=r"row 6: missing shaded"):
         BT.read_manifest(tmp_path / "m.csv")
+
+
+def test_frames_of_one_picture_and_strokes_estimate_the_light_once(frames_dir, tmp_path, monkeypatch):
+    """The estimate is cached per picture (files, sizes, times) and strokes; same light, same pictures."""
+    from rgbnwarp import shading
+
+    calls = []
+    real = shading.estimate_lighting
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(shading, "estimate_lighting", counting)
+    monkeypatch.setattr(BT, "_LIGHT_CACHE", {})
+    frame = BT.read_manifest(frames_dir / "manifest.csv", sketch=None)[0]
+    first = BT.process_frame(frame, tmp_path / "a")
+    second = BT.process_frame(BT.Frame(**{**frame.__dict__, "name": "again"}), tmp_path / "a")
+    assert first.status == second.status == "done", (first.message, second.message)
+    assert len(calls) == 1
+    a = json.loads((tmp_path / "a" / frame.name / "report.json").read_text())
+    b = json.loads((tmp_path / "a" / "again" / "report.json").read_text())
+    assert a["lighting"] == b["lighting"]
+    assert (tmp_path / "a" / frame.name / "result.png").read_bytes() == \
+        (tmp_path / "a" / "again" / "result.png").read_bytes()
+    # another picture (a touched file counts as another) estimates again
+    os.utime(frame.shaded, ns=(1, 1))
+    BT.process_frame(BT.Frame(**{**frame.__dict__, "name": "touched"}), tmp_path / "a")
+    assert len(calls) == 2

@@ -552,3 +552,21 @@ def test_edit_on_a_busy_port_says_so():
                               capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
     assert f"cannot listen on 127.0.0.1:{port}" in proc.stderr and "choose another --port" in proc.stderr
+
+
+def test_apply_reuses_the_previews_light_estimate(opened, monkeypatch):
+    """Preview and Apply of the same strokes estimate the light once (the editor's cache)."""
+    from rgbnwarp import shading
+
+    calls = []
+    real = shading.estimate_lighting
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(shading, "estimate_lighting", counting)
+    preview = opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).json()
+    applied = opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=H).json()
+    assert len(calls) == 1
+    assert applied["lighting"] == preview["lighting"]
