@@ -260,3 +260,51 @@ def paint_stroke_mask(shape, pts, radius):
         t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / l2, 0, 1) if l2 > 0 else 0.0 * xx
         best = np.minimum(best, (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2)
     return best <= radius * radius + 1e-9
+
+
+# -- the residue split (paper section 7) ---------------------------------------
+
+
+def model_terms(albedo, normals, lighting):
+    """(ambient, direct, specular) terms of the Blinn-Phong model, float64 (H, W, 3) each."""
+    rho = np.asarray(albedo, np.float64)
+    n = np.asarray(normals, np.float64)
+    zero = ~(np.abs(n).sum(-1) > 0)
+    dn = np.where(zero, 0.0, np.maximum(n @ lighting.light, 0.0))
+    hn = n @ lighting.half_vector
+    p = lighting.params()
+    lobe = np.where(zero | ~(hn > p[13]), 0.0, np.maximum(hn, 0.0) ** lighting.shininess)
+    return rho * lighting.ambient, rho * dn[..., None], lobe[..., None] * p[10:13]
+
+
+def split_residue(shaded, albedo, normals, lighting, mask):
+    """Twin of ``_kernels.split_residue_kernel``: deficit from the lobe, the direct light, the
+    ambient in turn; a lobe's share of an excess as its ratio (at most 2); the rest additive."""
+    A, D, S = model_terms(albedo, normals, lighting)
+    I = np.asarray(shaded, np.float64)
+    M = A + D + S
+    ra, rd, rs = np.ones_like(I), np.ones_like(I), np.ones_like(I)
+    rest = np.minimum(I - M, 0.0)
+    for term, ratio in ((S, rs), (D, rd), (A, ra)):
+        big = term > 1e-9
+        take = np.where(big, np.maximum(rest, -term), 0.0)
+        ratio[big] = ((term + take) / np.where(big, term, 1.0))[big]
+        rest = rest - take
+    excess = (I > M) & (S > 1e-9) & (M > 0)
+    rs[excess] = np.minimum(1.0 + (I - M)[excess] / M[excess], 2.0)
+    out = np.concatenate([ra, rd, rs, np.zeros_like(I)], axis=-1).astype(np.float32)
+    value = (out[..., 0:3].astype(np.float64) * A + out[..., 3:6] * D + out[..., 6:9] * S).astype(np.float32)
+    out[..., 9:12] = np.asarray(shaded, np.float32) - value
+    out[~mask] = [1.0] * 9 + [0.0] * 3
+    return out
+
+
+def relight_split(albedo, normals, split, lighting, known, carry=(1.0, 1.0)):
+    """Twin of ``_kernels.relight_split_kernel`` (zeros where not known)."""
+    A, D, S = model_terms(albedo, normals, lighting)
+    r = split[..., :9].astype(np.float64)
+    r = 1.0 + carry[0] * (r - 1.0)
+    value = (r[..., 0:3] * A + r[..., 3:6] * D + r[..., 6:9] * S).astype(np.float32)
+    out = np.maximum(value + np.float32(carry[1]) * split[..., 9:12], 0.0).astype(np.float32)
+    out[~known] = 0.0
+    return out

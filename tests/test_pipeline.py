@@ -132,9 +132,14 @@ def test_relighting_differs_from_the_colour_warp_where_the_shape_changed(scene, 
     lam = cons.target_region & demo_run.known
     diff = np.abs(demo_run.result - demo_run.color_warp).max(axis=2)
     assert diff[lam].mean() > 0.01
-    # the relit result is the model of the warped buffers plus the warped residue
+    # the relit result is the warped buffers relit with the warped residue split (ratios of the
+    # model's terms and an additive part), never negative; close to model + warped residue
+    relit = SH.relight_split(demo_run.warped_albedo, demo_run.warped_normals, demo_run.residue_split,
+                             lighting, known=demo_run.known)
+    np.testing.assert_array_equal(relit[lam], demo_run.result[lam])
+    assert demo_run.result[lam].min() >= 0
     model = SH.shade(demo_run.warped_albedo, demo_run.warped_normals, lighting)
-    np.testing.assert_allclose((model + demo_run.residue)[lam], demo_run.result[lam], atol=1e-6)
+    assert np.median(np.abs(model + demo_run.residue - demo_run.result)[lam]) < 1e-3
 
 
 def test_uncovered_region_is_reported_and_filled(scene):
@@ -235,12 +240,26 @@ def test_global_mode_relights_everything_under_a_new_light(scene):
     assert new.specular == lighting.specular and new.shininess == lighting.shininess
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
     out = ~cons.target_region
-    expect = SH.shade(rgbn.albedo, rgbn.normals, new)
-    np.testing.assert_allclose(res.result[out], expect[out], atol=1e-5)
+    # outside Λ nothing moved: the split residue relit under the new light, carrying what the
+    # light change keeps (the model's values up to that share of the residue)
+    split = SH.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, rgbn.mask)
+    expect = SH.relight_split(rgbn.albedo, rgbn.normals, split, new,
+                              carry=SH.light_change_carry(lighting, new))
+    np.testing.assert_array_equal(res.result[out], expect[out])
+    np.testing.assert_allclose(res.result[out], SH.shade(rgbn.albedo, rgbn.normals, new)[out], atol=3e-3)
     assert np.abs(res.result - rgbn.shaded).max(axis=2)[out].mean() > 0.01
-    with pytest.raises(InputError, match=r"needs albedo and normals everywhere, but \d+ pixels are "
-                                         r"outside the mask"):
-        warp(render_scene()[0], sketch, lighting=lighting, light=(150.0, 40.0))
+    assert res.result.min() >= 0
+
+
+def test_global_mode_on_a_masked_picture_relights_the_known_region_and_keeps_the_rest(scene):
+    rgbn, lighting, sketch = scene
+    assert not rgbn.mask.all()
+    res = warp(rgbn, Sketch([], sketch.light), lighting=lighting, light=(150.0, 40.0), fill="none")
+    assert res.report["mode"] == "global"
+    outside = ~rgbn.mask
+    np.testing.assert_array_equal(res.result[outside], rgbn.shaded[outside])
+    assert np.abs(res.result - rgbn.shaded).max(axis=2)[rgbn.mask].mean() > 0.01
+    assert res.result.min() >= 0
 
 
 # -- errors ----------------------------------------------------------------------------------------------

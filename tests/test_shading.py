@@ -184,8 +184,13 @@ def test_joint_recovers_a_height_field_render_exactly(rng):
     hl = hn > 0.96
     mid = (dn > 0.4) & (hn < 0.85)
     mid[:, 70:] = False
-    est = estimate_lighting(albedo, n, img, hl, mid, saturated=np.zeros(hl.shape, bool))
+    # no attached shadow in sight: exact without the ambient's prior, biased low (toward 0) with it
+    est = estimate_lighting(albedo, n, img, hl, mid, saturated=np.zeros(hl.shape, bool), ambient_prior=0)
     assert_close_to_truth(est, light, deg=1e-5, rel_i=1e-6, abs_a=1e-6, rel_spec=1e-5)
+    est = estimate_lighting(albedo, n, img, hl, mid, saturated=np.zeros(hl.shape, bool))
+    assert est.diagnostics["shadow"]["used"] == 0
+    assert np.all(est.ambient <= light.ambient + 1e-9) and np.all(est.ambient >= 0)
+    assert_close_to_truth(est, light, deg=1e-2, rel_i=0.02, abs_a=0.015, rel_spec=0.05)
 
 
 def test_paper_method_is_exact_where_its_assumptions_hold():
@@ -559,3 +564,72 @@ def test_estimate_cost_does_not_grow_with_the_picture():
     if t_big > 1.5 * t_small:  # one retry: a neighbour's burst can hit one series only
         t_small, t_big = _timed_estimates(rgbn, rgbn_big, strokes, repeats=11)
     assert t_big <= 1.5 * t_small, f"{t_big * 1e3:.1f} ms at 4x the pixels vs {t_small * 1e3:.1f} ms"
+
+
+# -- the residue split -------------------------------------------------------------------
+
+
+def split_scene(rng):
+    """A rendered sphere with a cast shadow, an over-predicted lobe, a missed glow and noise."""
+    albedo, n, inside = sphere()
+    light = Lighting(**TRUE)
+    img = shade(albedo, n, light).astype(np.float64)
+    img[60:80, 30:70] *= 0.15  # cast shadow
+    img *= 1.0 - 0.6 * ((n @ light.half_vector) > 0.995)[..., None]  # the lobe over-predicted
+    img[100:110, 90:120] += 0.2  # bounce light the model does not know
+    img = np.clip(img + 0.003 * rng.standard_normal(img.shape), 0.0, None)
+    return albedo.astype(np.float32), n.astype(np.float32), img.astype(np.float32), inside, light
+
+
+def test_split_residue_matches_its_naive_twin(rng):
+    from rgbnwarp.shading import relight_split, split_residue
+
+    albedo, n, img, inside, light = split_scene(rng)
+    got = split_residue(img, albedo, n, light, inside)
+    want = naive.split_residue(img, albedo, n, light, inside)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert got[..., :9].min() >= 0 and got[..., 3:6].max() <= 1.0 + 1e-7 and got[..., 6:9].max() <= 2.0
+    other = Lighting(**{**TRUE, "direction": [-0.5, 0.2, 0.8]})
+    for carry in ((1.0, 1.0), (0.3, 0.1), (0.0, 0.0)):
+        np.testing.assert_allclose(relight_split(albedo, n, got, other, known=inside, carry=carry),
+                                   naive.relight_split(albedo, n, got, other, inside, carry), atol=2e-6)
+    # no carry is the model alone (never negative)
+    np.testing.assert_allclose(relight_split(albedo, n, got, other, known=inside, carry=(0.0, 0.0))[inside],
+                               np.maximum(shade(albedo, n, other), 0)[inside], atol=2e-6)
+
+
+def test_residue_split_gives_back_the_input_exactly_when_nothing_moves(rng):
+    from rgbnwarp.shading import relight_split, split_residue
+
+    albedo, n, img, inside, light = split_scene(rng)
+    split = split_residue(img, albedo, n, light, inside)
+    back = relight_split(albedo, n, split, light, known=inside)
+    np.testing.assert_array_equal(back[inside], img[inside])
+    # the deficits are ratios: the cast shadow's direct light and the lobe's error
+    assert split[70, 50, 3:6].max() < 0.3
+    peak = np.unravel_index(np.argmax(np.where(inside, n @ light.half_vector, -1)), inside.shape)
+    # (the lobe gives first: all of it here, the direct light the rest of the 60 % deficit)
+    assert split[peak][6:9].max() < 0.05 and split[peak][3:6].min() > 0.3
+    # the glow the model does not know is additive
+    assert split[105, 100, 9:12].min() > 0.15
+
+
+def test_residue_split_gives_back_real_photos_exactly(data_dir):
+    from rgbnwarp.shading import relight_split, split_residue, stroke_pixels
+    from rgbnwarp.sketch import load as load_sketch
+
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))
+    from light_diligent import load_photo
+
+    for obj, photo in (("ball", "044"), ("cat", "020"), ("pot1", "059")):
+        albedo, normals, radiance, sat, _ = load_photo(data_dir / obj, photo)
+        mask = np.linalg.norm(normals, axis=-1) > 0
+        A, N, I = (a.astype(np.float32) for a in (albedo, normals, radiance))
+        hl, mt = stroke_pixels(load_sketch(bench / "sketches" / f"{obj}_{photo}.json").light, mask.shape)
+        est = estimate_lighting(A, N, I, hl, mt, mask=mask, saturated=sat)
+        split = split_residue(I, A, N, est, mask)
+        np.testing.assert_array_equal(relight_split(A, N, split, est, known=mask)[mask], I[mask])

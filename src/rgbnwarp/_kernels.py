@@ -1238,3 +1238,118 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, f
     info[1] = nfev
     info[2] = it
     info[3] = 1.0 if converged else 0.0
+
+
+# -- the residue split (paper section 7, rgbnwarp.shading.split_residue) -------
+# The model's three terms at a pixel: ambient A_c = rho_c a_c, direct D_c = rho_c max(l.n, 0),
+# specular S_c = K_c max(h.n, 0)^alpha. split (H, W, 12) float32 holds, per channel, the
+# ratios (r_a, r_d, r_s) of the three terms and the additive part e:
+#   I = r_a A + r_d D + r_s S + e.
+# A deficit (I below the model) is taken from the specular term first (an over-predicted lobe),
+# then from the direct light (shadowing, visibility), then from the ambient: ratios in [0, 1].
+# An excess over a predicted lobe goes to the lobe in proportion to its share of the model
+# (r_s > 1, at most 2: a lobe brighter than fitted moves with the lobe); the rest is additive
+# (an excess at a lit matte pixel is interreflection or a light-specific effect more often than
+# an albedo error: carried as a ratio of the new light it made relighting worse on DiLiGenT).
+# Where a term is below _TINY_TERM its ratio is 1.
+
+_TINY_TERM = 1e-9
+_MAX_SPEC_RATIO = 2.0
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _terms(albedo, normals, params, Y, X, ch, dn, lobe):
+    rho = np.float64(albedo[Y, X, ch])
+    return rho * params[ch], rho * dn, params[10 + ch] * lobe
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _split_value(split, Y, X, ch, amb, dire, spec):
+    """float32 of r_a A + r_d D + r_s S with the stored float32 ratios (both kernels use it)."""
+    return np.float32(np.float64(split[Y, X, ch]) * amb + np.float64(split[Y, X, 3 + ch]) * dire
+                      + np.float64(split[Y, X, 6 + ch]) * spec)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def split_residue_kernel(shaded, albedo, normals, mask, params, split):
+    """split[r, c] as above where mask != 0; ratios 1 and e = shaded elsewhere (no model)."""
+    height, width = albedo.shape[0], albedo.shape[1]
+    for r in nb.prange(height):
+        for c in range(width):
+            if mask[r, c] == 0:
+                for ch in range(3):
+                    split[r, c, ch] = 1.0
+                    split[r, c, 3 + ch] = 1.0
+                    split[r, c, 6 + ch] = 1.0
+                    split[r, c, 9 + ch] = 0.0
+                continue
+            dn, lobe = _shade_terms(np.float64(normals[r, c, 0]), np.float64(normals[r, c, 1]),
+                                    np.float64(normals[r, c, 2]), params)
+            for ch in range(3):
+                amb, dire, spec = _terms(albedo, normals, params, r, c, ch, dn, lobe)
+                I = np.float64(shaded[r, c, ch])
+                model = amb + dire + spec
+                ra = 1.0
+                rd = 1.0
+                rs = 1.0
+                if I < model:
+                    rest = I - model  # < 0
+                    if spec > _TINY_TERM:
+                        take = max(rest, -spec)
+                        rs = (spec + take) / spec
+                        rest -= take
+                    if dire > _TINY_TERM:
+                        take = max(rest, -dire)
+                        rd = (dire + take) / dire
+                        rest -= take
+                    if amb > _TINY_TERM:
+                        take = max(rest, -amb)
+                        ra = (amb + take) / amb
+                elif spec > _TINY_TERM and model > 0.0:
+                    # the lobe's share of the excess moves with the lobe (at most doubling it:
+                    # beyond, the excess is not the lobe's error); the rest is additive
+                    rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
+                split[r, c, ch] = np.float32(ra)
+                split[r, c, 3 + ch] = np.float32(rd)
+                split[r, c, 6 + ch] = np.float32(rs)
+                v = _split_value(split, r, c, ch, amb, dire, spec)
+                target = shaded[r, c, ch]
+                e = target - v
+                # v + e must give the input back in float32 (relight_split_kernel adds them):
+                # a rounded difference can miss by an ulp, which the nearest neighbours fix
+                for _ in range(4):
+                    back = np.float32(v + e)
+                    if back == target:
+                        break
+                    e = np.nextafter(e, np.float32(np.inf) if back < target else np.float32(-np.inf))
+                split[r, c, 9 + ch] = e
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                         out):
+    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' D + r_s' S) + e') for window pixels
+    with region != 0 and known, where r' = 1 + carry_d (r - 1) for each ratio and
+    e' = carry_e e (a new light carries a share of what the old one's photo showed:
+    shadowing, a lobe's error, rim lights; 1 and 1 for the same light). Other pixels untouched."""
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        Y = y0 + r
+        for c in range(wo):
+            X = x0 + c
+            if region[r, c] == 0 or not known[Y, X]:
+                continue
+            dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
+                                    np.float64(normals[Y, X, 2]), params)
+            for k in range(3):
+                amb, dire, spec = _terms(albedo, normals, params, Y, X, k, dn, lobe)
+                if carry_d == 1.0:
+                    v = _split_value(split, Y, X, k, amb, dire, spec)
+                else:
+                    ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
+                    rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
+                    rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
+                    v = np.float32(ra * amb + rd * dire + rs * spec)
+                e = split[Y, X, 9 + k] if carry_e == 1.0 else np.float32(carry_e * split[Y, X, 9 + k])
+                total = v + e
+                out[Y, X, k] = total if total > 0.0 else np.float32(0.0)

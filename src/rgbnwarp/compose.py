@@ -31,7 +31,10 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["FILL_METHODS", "RelitBuffers", "compose_relit", "paste", "seam_mask", "fill_uncovered",
-           "relight_step", "warp_relit_step", "window_slices"]
+           "relight_step", "warp_relit_step", "warp_split_step", "window_slices", "NEUTRAL_SPLIT"]
+
+# the residue split of a pixel the model knows nothing about: ratios 1, additive part 0
+NEUTRAL_SPLIT = np.array([1.0] * 9 + [0.0] * 3, np.float32)
 
 FILL_METHODS = ("telea", "ns", "none")
 
@@ -232,6 +235,38 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                 dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
                 n_folded)
     return outside, D._min_det(det_min), int(n_folded.sum())
+
+
+def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
+    """Transport the residue split over Λ as the residue is transported (known corners only).
+
+    Parameters
+    ----------
+    split : (H, W, 12) float32 array
+        :func:`rgbnwarp.shading.split_residue` before the step (read only).
+    known : (H, W) bool array
+        Where it is known before the step.
+    displacement : (h, w, 2) float array
+        F over the window (W(x) = x + F(x)).
+    region : (h, w) bool array
+        Λ inside the window at ``origin`` = (x0, y0).
+
+    Returns
+    -------
+    (H, W, 12) float32: a copy with Λ's pixels transported (neutral where nothing known is read).
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+    from . import deform as D
+
+    region = np.asarray(region, dtype=bool)
+    rows, cols = window_slices(region.shape, origin, split.shape)
+    inverse = D.identity_map(region.shape, origin) + np.asarray(displacement, np.float64)
+    warped, ok = D.warp_masked(split, known, inverse, region=region)
+    warped[~ok] = NEUTRAL_SPLIT
+    out = split.copy()
+    out[rows, cols][region] = warped[region]
+    return out
 
 
 def relight_step(buf, region, lighting, *, origin=(0, 0)):

@@ -31,9 +31,10 @@ Modes
 - *relit* (default): an RGBN image, relit under the estimated light.
 - *colour-only*: a plain picture (no albedo/normals) or ``relight=False``:
   the same C¹ field warps the colours only.
-- *global*: ``light=(azimuth, elevation)`` with albedo and normals known
-  everywhere: the whole picture is relit under a new light (with the same
-  material and the residue added back).
+- *global*: ``light=(azimuth, elevation)``: the known region (all of it, or
+  the mask's) is relit under a new light, with the same material and the
+  residue split carried over (:func:`rgbnwarp.shading.split_residue`); the
+  rest of a masked picture is kept.
 
 Conventions: pixel (x, y) = (column, row), y down; normals in the OpenGL frame;
 azimuth from +x toward +y (up) in the image plane, elevation from the image
@@ -87,6 +88,10 @@ class WarpResult:
         smallest det(DW), folded pixels, grid error, and seconds per stage.
     encoding : ImageEncoding
         The shaded input's encoding (outputs are written the same way).
+    residue_split : (H, W, 12) float32 or None
+        The transported residue split (:func:`rgbnwarp.shading.split_residue`)
+        that relit the result (``residue`` is the plain ``I - model``, for
+        looking at).
     """
 
     result: np.ndarray
@@ -101,6 +106,7 @@ class WarpResult:
     new_lighting: object = None
     report: dict = field(default_factory=dict)
     encoding: object = LINEAR_FLOAT
+    residue_split: np.ndarray | None = None
 
 
 def light_direction(azimuth, elevation):
@@ -258,8 +264,8 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     progress : callable, optional
         Called with a short text as each stage starts.
     light : (azimuth, elevation), optional
-        Global mode: relight the whole picture under this new light (degrees);
-        needs albedo and normals everywhere.
+        Global mode: relight the known region under this new light (degrees);
+        pixels outside the mask keep their values.
     seam_width : float
         Width in pixels of the seam mask's fall-off.
     estimate_options : dict, optional
@@ -308,10 +314,6 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     if light is not None and not relit_mode:
         raise InputError("a new light (--light / light=) relights the picture and needs albedo and "
                          "normals (--albedo, --normals), with relighting on")
-    if light is not None and not rgbn.mask.all():
-        raise InputError(f"a new light (--light / light=) relights the whole picture and needs albedo and "
-                         f"normals everywhere, but {int((~rgbn.mask).sum())} pixels are outside the "
-                         "mask; drop the mask (--mask) or the new light")
 
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
@@ -340,6 +342,8 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         # later step reads a snapshot of the state before it.
         src, buf = _relit_start(shaded, albedo0, normals0, mask0, lighting)
         color = buf.color
+        # the residue split (ratios of the model's terms + an additive part) is what relights
+        split = SH.split_residue(shaded, albedo0, normals0, lighting, mask0)
     else:
         src_color, color = shaded, shaded.copy()
     prev_is_color = True  # until the first relit step, result == color
@@ -386,8 +390,10 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
                 src = buf.copy()
             outside, min_det, n_folded = C.warp_relit_step(src, buf, F, J, region, origin=(x0, y0),
                                                            prev_is_color=prev_is_color)
+            split = C.warp_split_step(split, src.known, F, region, origin=(x0, y0))
             clock.start("relight", f"{tag}: relighting the warped buffers")
-            C.relight_step(buf, region, lighting, origin=(x0, y0))
+            SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
+                             out=buf.result, region=region, origin=(x0, y0))
             prev_is_color = False
         else:
             if index:
@@ -423,6 +429,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
                 buf.albedo[g_win][g] = 0.0
                 buf.residue[g_win][g] = 0.0
                 buf.normals[g_win][g] = 0.0
+                split[g_win][g] = C.NEUTRAL_SPLIT
         uncovered &= ~region_full
         uncovered |= gamma
         clock.stop()
@@ -456,8 +463,10 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     if new_dir is not None:
         clock.start("relight", "relighting the whole picture under the new light")
         new_lighting = dataclasses.replace(lighting, direction=new_dir, diagnostics=None)
-        relit = SH.shade(albedo, normals, new_lighting) + residue
-        result = np.where(known[:, :, None], relit, result).astype(np.float32)
+        # the known region is relit (the rest of a masked picture is kept); the old light's
+        # shadows and rim lights are carried in proportion to how close the new light is
+        SH.relight_split(albedo, normals, split, new_lighting, known=known,
+                         carry=SH.light_change_carry(lighting, new_lighting), out=result)
     clock.stop()
 
     min_dets = [s["min_det"] for s in steps_report]
@@ -483,7 +492,8 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         result=result, color_warp=color, warped_albedo=albedo, warped_normals=normals,
         residue=residue, alpha=alpha, uncovered=uncovered, known=known,
         lighting=lighting if relit_mode else None, new_lighting=new_lighting,
-        report=_jsonable(report), encoding=rgbn.encoding)
+        report=_jsonable(report), encoding=rgbn.encoding,
+        residue_split=split if relit_mode else None)
 
 
 # -- writing the outputs ---------------------------------------------------------------

@@ -70,6 +70,9 @@ __all__ = [
     "estimate_lighting",
     "stroke_masks",
     "stroke_pixels",
+    "split_residue",
+    "relight_split",
+    "light_change_carry",
     "METHODS",
     "DEFAULT_METHOD",
 ]
@@ -371,6 +374,119 @@ def residue(shaded, albedo, normals, lighting: Lighting):
     return out
 
 
+SPLIT_CHANNELS = 12  # ratios of the ambient, direct and specular terms (3 each), additive part (3)
+
+
+def split_residue(shaded, albedo, normals, lighting: Lighting, mask=None):
+    """What the model does not explain, split into ratios of its terms and an additive part.
+
+    Parameters
+    ----------
+    shaded : (H, W, 3) float array
+        The linear shaded picture.
+    albedo, normals : (H, W, 3) float arrays
+        As in :func:`shade`.
+    lighting : Lighting
+    mask : (H, W) bool array, optional
+        Where albedo and normals are known (default: everywhere).
+
+    Returns
+    -------
+    (H, W, 12) float32
+        Per channel c, with the model's terms ambient ``A = rho a``, direct
+        ``D = rho i max(d.n, 0)`` and specular ``S = k_s s i max(h.n, 0)^alpha``:
+        ``[..., c]`` the ambient's ratio, ``[..., 3 + c]`` the direct light's
+        (visibility: shadowing, occlusion, albedo error), ``[..., 6 + c]`` the
+        lobe's, ``[..., 9 + c]`` the additive part ``e``, with
+        ``I = r_a A + r_d D + r_s S + e``. A photo darker than the model takes
+        the deficit from the lobe first (an over-predicted highlight), then from
+        the direct light, then from the ambient: ratios in [0, 1], so a
+        transported shadow stays dark and a transported anti-highlight goes
+        where the lobe goes. A photo brighter than the model gives the lobe its
+        share of the excess (``r_s`` up to 2) and the rest is additive: what the
+        model cannot explain (interreflection, a missed highlight). Outside the
+        mask: ratios 1 and ``e = 0``. :func:`relight_split` with the same
+        buffers and light gives back ``shaded`` (float32 rounding of the last
+        addition; exactly in the tests' cases).
+    """
+    from . import _kernels
+
+    shaded = _image3(shaded, "shaded")
+    albedo = _image3(albedo, "albedo", shaded.shape[:2])
+    normals = _image3(normals, "normals", shaded.shape[:2])
+    m = np.ones(shaded.shape[:2], np.uint8) if mask is None else \
+        np.ascontiguousarray(_mask(mask, "mask", shaded.shape[:2])).view(np.uint8)
+    out = np.empty(shaded.shape[:2] + (SPLIT_CHANNELS,), dtype=np.float32)
+    _kernels.split_residue_kernel(_f32(shaded), _f32(albedo), _f32(normals), m, lighting.params(), out)
+    return out
+
+
+def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, carry=(1.0, 1.0),
+                  out=None, region=None, origin=(0, 0)):
+    """Relight with the split residue: ``max(0, r_a A + r_d D + r_s S + e)`` (paper section 7).
+
+    Parameters
+    ----------
+    albedo, normals : (H, W, 3) float32 arrays
+        The (warped) buffers; zero normals give the ambient term only.
+    split : (H, W, 12) float32 array
+        :func:`split_residue` (transported like the buffers).
+    lighting : Lighting
+        The light to relight with (the estimated one, or a new one).
+    known : (H, W) bool array, optional
+        Pixels to relight (default: all); others keep ``out``'s values.
+    carry : (float, float)
+        Shares in [0, 1] of the ratios' departures from 1 (``r' = 1 + c (r - 1)``)
+        and of the additive part carried over; (1, 1) for the light the split
+        was made under. A new light's shadows, lobe and rim lights are not the
+        old ones': see :func:`light_change_carry`; (0, 0) is the model alone.
+    out : (H, W, 3) float32 array, optional
+        Written in place (default: a new array of zeros).
+    region : (h, w) bool array, optional
+        Only this window (at ``origin`` = (x0, y0)) is relit; default: all.
+
+    Returns
+    -------
+    (H, W, 3) float32, never negative where relit.
+    """
+    from . import _kernels
+
+    albedo = _image3(albedo, "albedo")
+    shape = albedo.shape[:2]
+    normals = _image3(normals, "normals", shape)
+    split = np.asarray(split)
+    if split.shape != shape + (SPLIT_CHANNELS,):
+        raise InputError(f"split: needs shape {shape + (SPLIT_CHANNELS,)} (split_residue), got {split.shape}")
+    known = np.ones(shape, bool) if known is None else _mask(known, "known", shape)
+    if out is None:
+        out = np.zeros(shape + (3,), np.float32)
+    if region is None:
+        region, origin = np.ones(shape, np.uint8), (0, 0)
+    else:
+        region = np.ascontiguousarray(np.asarray(region, dtype=bool)).view(np.uint8)
+    cd, ce = (float(v) for v in carry)
+    if not (0.0 <= cd <= 1.0 and 0.0 <= ce <= 1.0):
+        raise InputError(f"carry: both shares must be in [0, 1], got {carry!r}")
+    _kernels.relight_split_kernel(_f32(albedo), _f32(normals), np.ascontiguousarray(split, np.float32),
+                                  np.ascontiguousarray(known), region, int(origin[0]), int(origin[1]),
+                                  lighting.params(), cd, ce, out)
+    return out
+
+
+def light_change_carry(old, new) -> tuple[float, float]:
+    """How much of the split residue a new light keeps (ratios' departures, additive part).
+
+    Shadows, a lobe's error and rim lights belong to the light they were
+    photographed under: the closer the new light to the old, the more of them
+    stays. Returns ``(c^4, c^8)`` with ``c = max(cos(angle), 0)`` between the
+    two light directions: 1 for the same light, 0.11 and 0.01 at 55 degrees,
+    0 at 90 or more. The exponents were chosen on the DiLiGenT relighting
+    benchmark (``benchmarks/relight_diligent.py``; 2, 4, 8 were tried).
+    """
+    c = float(np.clip(np.dot(old.direction, new.direction), 0.0, 1.0))
+    return c ** 4, c ** 8
+
+
 def _model(rho, n, ambient, light, K, alpha):
     """Float64 model on a few pixels: rho (N,3), n (N,3); K (3,) = k_s i s."""
     intensity = float(np.linalg.norm(light))
@@ -492,9 +608,9 @@ def _angle_deg(u, v):
 _SEED = 20240612  # the picture sample and stroke subsamples are seeded: the same input, the same light
 _MAX_MIDTONE = 384  # midtone pixels fitted at most (a uniform subsample beyond)
 _MAX_HIGHLIGHT = 160  # highlight pixels fitted at most (the brightest half kept, the rest sampled)
-_PICTURE_SAMPLE = 8192  # pixels drawn from the picture for its global statistics
-_PICTURE_SAMPLE_MAX = 131072  # drawn at most when few of them fall on known pixels
-_PICTURE_USABLE = 2048  # usable pixels the picture sample aims at
+_PICTURE_SAMPLE = 4096  # pixels drawn from the picture for its global statistics
+_PICTURE_SAMPLE_MAX = 65536  # drawn at most when few of them fall on known pixels
+_PICTURE_USABLE = 1024  # usable pixels the picture sample aims at
 
 
 def _pixel_list(pixels, name, shape):
@@ -598,8 +714,9 @@ def _picture_sample(albedo, normals, shaded, saturated, mask, shape, rng):
     population = shape[0] * shape[1]
     draw = min(_PICTURE_SAMPLE, population)
     while True:
-        idx = _unique_ints(rng.integers(0, population, size=draw)) if draw < population \
-            else np.arange(population)
+        # (with replacement, unsorted: a repeat or two in thousands changes no statistic, and
+        # sorting would cost more than the look-ups)
+        idx = rng.integers(0, population, size=draw) if draw < population else np.arange(population)
         drawn = len(idx)
         if mask is not None:
             idx = idx[_at(mask, idx, shape)]
@@ -609,7 +726,7 @@ def _picture_sample(albedo, normals, shaded, saturated, mask, shape, rng):
             break
         draw = min(draw * 4, _PICTURE_SAMPLE_MAX, population)
     sample = {k: v[usable] for k, v in sample.items()}
-    # distinct positions drawn, of which this share is usable
+    # positions drawn, of which this share is usable
     sample["population"] = float(usable.sum()) / max(drawn, 1) * population
     return sample
 
@@ -840,6 +957,7 @@ def estimate_lighting(
     shadows: bool | None = None,
     specular_color: bool = False,
     highlight_weight: float | None = None,
+    ambient_prior: float | None = None,
 ) -> Lighting:
     """Estimate the light and the material from highlight and midtone pixels.
 
@@ -887,6 +1005,14 @@ def estimate_lighting(
         estimate does not grow with the picture or the brush.
     specular_color : bool
         Fit a per-channel specular colour (mean 1) instead of a white one.
+    ambient_prior : float, optional
+        ("joint" only; default 4) where no attached-shadow pixel measures the
+        ambient (a light near the view), the midtones alone trade ambient
+        against intensity and tend to inflate the ambient: a prior pulls it
+        toward 0 with this weight (times the midtone stroke's). 0 switches it
+        off (a noiseless render is then recovered exactly; with it, the
+        ambient is biased low when no shadow is in sight). Chosen on the
+        DiLiGenT relighting benchmark (1 and 4 tried; README).
     highlight_weight : float, optional
         ("joint" only; default 30) weight of a highlight-stroke pixel's
         residual against a midtone pixel's in the joint fit (its square in the
@@ -915,6 +1041,13 @@ def estimate_lighting(
     robust = (method == "joint") if robust is None else bool(robust)
     shadows = (method == "joint") if shadows is None else bool(shadows)
     hl_weight = _HIGHLIGHT_WEIGHT if highlight_weight is None else highlight_weight
+    prior = _AMBIENT_PRIOR if ambient_prior is None else ambient_prior
+    try:
+        prior = float(prior)
+    except (TypeError, ValueError):
+        raise InputError(f"ambient_prior must be a number >= 0, got {ambient_prior!r}") from None
+    if not (math.isfinite(prior) and prior >= 0):
+        raise InputError(f"ambient_prior must be a finite number >= 0, got {ambient_prior!r}")
     try:
         hl_weight = float(hl_weight)
     except (TypeError, ValueError):
@@ -1038,7 +1171,7 @@ def estimate_lighting(
             diag["highlight"]["fitted"] = int(len(hl_sel))
         a, intensity, direction, ks, alpha, colour = _estimate_joint(
             (rho_m, n_m, I_m), hl_data, pool, nonneg, robust, specular_color, diag, highlight_weight=hl_weight,
-            group_weights=(mid_w, hl_w))
+            group_weights=(mid_w, hl_w, prior))
         keep = np.ones(len(rho_m), dtype=bool)
     if not intensity > 0:
         raise LightingError(
@@ -1147,6 +1280,7 @@ _SHADOW_COS = -0.2
 # n.d below _SHADOW_COS: attached shadow, safely away from the terminator
 _MAX_SHADOW = 256  # attached-shadow pixels fitted at most, weighted to stand for up to _SHADOW_EQUIV
 _SHADOW_EQUIV = 1500
+_AMBIENT_PRIOR = 4.0  # weight of the ambient's prior (toward 0) against the midtone stroke's
 # residual weight of a highlight-stroke pixel against a midtone pixel (cost weight: its square).
 # The midtone equations carry the albedo buffer's own errors (baked-in shading, interreflection),
 # which do not average out over more pixels; the lobe's position under the highlight stroke pins
@@ -1233,6 +1367,7 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     a = np.zeros(3)
     intensity = 0.0
     w_mid = np.broadcast_to(np.asarray(group_weights[0], float), (len(rho_m),))
+    prior = group_weights[2] if len(group_weights) > 2 else 0.0
     w_hl = None if hl is None else np.broadcast_to(np.asarray(group_weights[1], float), (len(hl[0]),))
     for round_ in range(rounds):
         groups = [(rho_m, n_m, I_m, np.zeros(len(rho_m), bool))]
@@ -1252,6 +1387,14 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
                 groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
                 wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
         n_shadow = 0 if shadow is None else len(shadow[0])
+        if shadow is None and prior > 0:
+            # no attached shadow to measure the ambient (a light near the view, a small pool):
+            # the midtones alone trade ambient against intensity, so a weak prior pulls the
+            # ambient toward 0 -- one pseudo-pixel facing away from the light, of the midtones'
+            # median albedo and black, weighted like ``prior`` times the midtone stroke
+            rho_p = np.median(rho_m, axis=0)[None, :]
+            groups.append((rho_p, -np.asarray(d0, float)[None, :], np.zeros((1, 3)), np.zeros(1, bool)))
+            wlist.append(np.full(1, math.sqrt(prior * float(np.sum(w_mid ** 2)))))
         if round_ == 0:
             rho_a = rho_m if shadow is None else np.vstack([rho_m, shadow[0]])
             n_a = n_m if shadow is None else np.vstack([n_m, shadow[1]])

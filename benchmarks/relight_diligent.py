@@ -1,0 +1,138 @@
+"""Global relighting against real photographs (DiLiGenT ball, cat, pot1).
+
+Photo j (with the light strokes of ``benchmarks/sketches/<object>_<j>.json``, placed by
+looking at the photo's brightness) is relit under the calibrated light of photo k by
+``rgbnwarp.warp(..., light=(azimuth, elevation))`` -- global mode, the light and material
+estimated from photo j's strokes, on the masked picture -- and compared with photo k inside
+the mask: relative mean absolute error ``sum |result - photo k| / sum |photo k|`` over the
+pixels unsaturated in both photos (all channels). Photos are divided by their light
+intensities, the albedo is the least-squares one (clamped at 0), normals the ground truth.
+
+Baselines in the same run, on the same pixels:
+
+- no relight: photo j itself;
+- model alone: the Blinn-Phong model under the new light, no residue;
+- additive residue: the model plus the residue ``I - model`` carried as it is (how the
+  global mode relit before the residue split);
+- oracle: a Lambertian render with the calibrated light of photo k and the LS albedo
+  (``albedo * max(n . l_k, 0)``): the light is known exactly, no specular, no residue.
+
+Targets k: every eighth photo (001, 009, ..., 089); pairs are grouped by the angle between the
+two calibrated lights (under / at least 55 degrees). The table gives the mean over the pairs
+of each group, the ratio of the pipeline to the oracle, and the negative pixels of the
+pipeline's results (there must be none).
+
+    .venv/bin/python benchmarks/relight_diligent.py [--data DIR] [OBJECT ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent / "src"))
+
+from light_diligent import data_folder, load_photo  # noqa: E402
+
+from rgbnwarp import shading  # noqa: E402
+from rgbnwarp.buffers import RGBNImage  # noqa: E402
+from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.sketch import Sketch, load as load_sketch  # noqa: E402
+
+OBJECTS = ("ball", "cat", "pot1")
+TARGETS = tuple(f"{k:03d}" for k in range(1, 97, 8))
+SPLIT_DEG = 55.0
+
+
+def angle_deg(u, v):
+    c = float(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def az_el(d):
+    return math.degrees(math.atan2(d[1], d[0])), math.degrees(math.asin(max(-1.0, min(1.0, d[2]))))
+
+
+def rel_mae(pred, ref, sel):
+    return float(np.abs(pred[sel] - ref[sel]).sum() / max(np.abs(ref[sel]).sum(), 1e-12))
+
+
+def run(data: Path, objects):
+    rows = []
+    for obj in objects:
+        folder = data / obj
+        files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
+        if not files or not folder.is_dir():
+            continue
+        targets = {k: load_photo(folder, k) for k in TARGETS}
+        groups = {"< 55°": [], ">= 55°": []}
+        for path in files:
+            j = path.stem.split("_")[-1]
+            albedo, normals, radiance, sat_j, light_j = load_photo(folder, j)
+            mask = np.linalg.norm(normals, axis=-1) > 0
+            rgbn = RGBNImage(albedo.astype(np.float32), normals.astype(np.float32),
+                             radiance.astype(np.float32), mask, saturated=sat_j)
+            strokes = load_sketch(path).light
+            hl, mt = shading.stroke_pixels(strokes, rgbn.shape)
+            est = shading.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=mask,
+                                            saturated=sat_j)
+            residue = shading.residue(rgbn.shaded, rgbn.albedo, rgbn.normals, est)
+            for k, (_, _, photo_k, sat_k, light_k) in targets.items():
+                if k == j:
+                    continue
+                res = warp(rgbn, Sketch([], strokes), lighting=est, light=az_el(light_k), fill="none")
+                new = res.new_lighting
+                model = shading.shade(rgbn.albedo, rgbn.normals, new)
+                oracle = albedo * np.maximum(normals @ light_k, 0.0)[..., None]
+                sel = mask & ~sat_j & ~sat_k
+                selc = np.repeat(sel[..., None], 3, axis=2)
+                scores = {
+                    "no relight": rel_mae(radiance, photo_k, selc),
+                    "model alone": rel_mae(model, photo_k, selc),
+                    "additive residue": rel_mae(np.where(mask[..., None], model + residue, radiance),
+                                                photo_k, selc),
+                    "pipeline": rel_mae(res.result, photo_k, selc),
+                    "oracle": rel_mae(oracle, photo_k, selc),
+                    "negative": int((res.result[mask] < 0).sum()),
+                    "negative additive": int(((model + residue)[mask] < 0).sum()),
+                }
+                group = "< 55°" if angle_deg(light_j, light_k) < SPLIT_DEG else ">= 55°"
+                groups[group].append(scores)
+        for name, items in groups.items():
+            if not items:
+                continue
+            mean = {key: float(np.mean([it[key] for it in items])) for key in items[0]}
+            neg = sum(it["negative"] for it in items)
+            neg_add = sum(it["negative additive"] for it in items)
+            rows.append((obj, name, len(items), mean, neg, neg_add))
+            print(f"{obj:5} {name:7} pairs {len(items):3}  pipeline/oracle {mean['pipeline'] / mean['oracle']:.3f}",
+                  flush=True)
+    print()
+    print("relative mean absolute error against photo k (mean over pairs), DiLiGenT, global mode")
+    head = (f"| {'object':6} | {'light change':12} | {'pairs':>5} | {'no relight':>10} | {'model alone':>11} | "
+            f"{'additive residue':>16} | {'pipeline':>8} | {'oracle':>6} | {'pipeline / oracle':>17} | "
+            f"{'negative px':>11} | {'negative px, additive':>21} |")
+    print(head)
+    print("|" + "|".join("-" * len(c) for c in head.split("|")[1:-1]) + "|")
+    for obj, name, count, m, neg, neg_add in rows:
+        print(f"| {obj:6} | {name:12} | {count:>5} | {m['no relight']:>10.3f} | {m['model alone']:>11.3f} | "
+              f"{m['additive residue']:>16.3f} | {m['pipeline']:>8.3f} | {m['oracle']:>6.3f} | "
+              f"{m['pipeline'] / m['oracle']:>16.3f}x | {neg:>11} | {neg_add:>21} |")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("objects", nargs="*", default=list(OBJECTS))
+    parser.add_argument("--data", default=None)
+    args = parser.parse_args(argv)
+    run(data_folder(args.data), args.objects)
+
+
+if __name__ == "__main__":
+    main()
