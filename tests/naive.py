@@ -292,9 +292,11 @@ def split_residue(shaded, albedo, normals, lighting, mask):
         rest = rest - take
     excess = (I > M) & (S > 1e-9) & (M > 0)
     rs[excess] = np.minimum(1.0 + (I - M)[excess] / M[excess], 2.0)
+    black = I <= 0
+    ra[black] = rd[black] = rs[black] = 0.0
     out = np.concatenate([ra, rd, rs, np.zeros_like(I)], axis=-1).astype(np.float32)
-    value = (out[..., 0:3].astype(np.float64) * A + out[..., 3:6] * D + out[..., 6:9] * S).astype(np.float32)
-    out[..., 9:12] = np.asarray(shaded, np.float32) - value
+    value = out[..., 0:3].astype(np.float64) * A + out[..., 3:6] * D + out[..., 6:9] * S
+    out[..., 9:12] = np.asarray(shaded, np.float32).astype(np.float64) - value
     out[~mask] = [1.0] * 9 + [0.0] * 3
     return out
 
@@ -304,7 +306,7 @@ def relight_split(albedo, normals, split, lighting, known, carry=(1.0, 1.0)):
     A, D, S = model_terms(albedo, normals, lighting)
     r = split[..., :9].astype(np.float64)
     r = 1.0 + carry[0] * (r - 1.0)
-    value = (r[..., 0:3] * A + r[..., 3:6] * D + r[..., 6:9] * S).astype(np.float32)
-    out = np.maximum(value + np.float32(carry[1]) * split[..., 9:12], 0.0).astype(np.float32)
+    value = r[..., 0:3] * A + r[..., 3:6] * D + r[..., 6:9] * S
+    out = np.maximum(value + carry[1] * split[..., 9:12].astype(np.float64), 0.0).astype(np.float32)
     out[~known] = 0.0
     return out

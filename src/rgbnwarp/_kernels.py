@@ -1265,9 +1265,24 @@ def _terms(albedo, normals, params, Y, X, ch, dn, lobe):
 
 @nb.njit(cache=True, fastmath=False, inline="always")
 def _split_value(split, Y, X, ch, amb, dire, spec):
-    """float32 of r_a A + r_d D + r_s S with the stored float32 ratios (both kernels use it)."""
-    return np.float32(np.float64(split[Y, X, ch]) * amb + np.float64(split[Y, X, 3 + ch]) * dire
-                      + np.float64(split[Y, X, 6 + ch]) * spec)
+    """r_a A + r_d D + r_s S in float64 with the stored float32 ratios (both kernels use it)."""
+    return (np.float64(split[Y, X, ch]) * amb + np.float64(split[Y, X, 3 + ch]) * dire
+            + np.float64(split[Y, X, 6 + ch]) * spec)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _f32_step(x, up):
+    """The float32 next to x upward (up) or downward, through its bits (rare: no speed needed)."""
+    box = np.empty(1, np.float32)
+    box[0] = x
+    bits = box.view(np.int32)
+    if x == 0.0:
+        bits[0] = 1 if up else -2147483647  # the smallest subnormals, + or -
+    elif (x > 0.0) == up:
+        bits[0] += 1
+    else:
+        bits[0] -= 1
+    return box[0]
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -1309,26 +1324,31 @@ def split_residue_kernel(shaded, albedo, normals, mask, params, split):
                     # the lobe's share of the excess moves with the lobe (at most doubling it:
                     # beyond, the excess is not the lobe's error); the rest is additive
                     rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
+                if I <= 0.0:
+                    # black (8-bit zeros, deep shadow): every term's ratio is 0, exactly
+                    ra = 0.0
+                    rd = 0.0
+                    rs = 0.0
                 split[r, c, ch] = np.float32(ra)
                 split[r, c, 3 + ch] = np.float32(rd)
                 split[r, c, 6 + ch] = np.float32(rs)
                 v = _split_value(split, r, c, ch, amb, dire, spec)
                 target = shaded[r, c, ch]
-                e = target - v
-                # v + e must give the input back in float32 (relight_split_kernel adds them):
-                # a rounded difference can miss by an ulp, which the nearest neighbours fix
-                for _ in range(4):
-                    back = np.float32(v + e)
+                split[r, c, 9 + ch] = np.float32(np.float64(target) - v)
+                # float32(v + e), rounded once from float64 as relight_split_kernel does, must
+                # give the input back: the float32 difference can miss by an ulp, which a
+                # neighbour of it fixes (one always does: e's spacing is at most the input's)
+                for _ in range(8):
+                    back = np.float32(v + np.float64(split[r, c, 9 + ch]))
                     if back == target:
                         break
-                    e = np.nextafter(e, np.float32(np.inf) if back < target else np.float32(-np.inf))
-                split[r, c, 9 + ch] = e
+                    split[r, c, 9 + ch] = _f32_step(split[r, c, 9 + ch], back < target)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
                          out):
-    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' D + r_s' S) + e') for window pixels
+    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' D + r_s' S + e')) for window pixels
     with region != 0 and known, where r' = 1 + carry_d (r - 1) for each ratio and
     e' = carry_e e (a new light carries a share of what the old one's photo showed:
     shadowing, a lobe's error, rim lights; 1 and 1 for the same light). Other pixels untouched."""
@@ -1349,7 +1369,6 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
                     ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
                     rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
                     rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
-                    v = np.float32(ra * amb + rd * dire + rs * spec)
-                e = split[Y, X, 9 + k] if carry_e == 1.0 else np.float32(carry_e * split[Y, X, 9 + k])
-                total = v + e
+                    v = ra * amb + rd * dire + rs * spec
+                total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
                 out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
