@@ -135,8 +135,6 @@ def bad_cases(inputs, tmp):
          r"light_bad\.json: lighting is missing direction, intensity"),
         ("bad --light", with_("", None, "--light", "north"),
          r"--light 'north': expected AZIMUTH,ELEVATION in degrees"),
-        ("global light with a mask", with_("", None, "--light", "30,40"),
-         r"needs albedo and normals everywhere"),
         ("albedo without normals", no_albedo, r"--albedo and --normals go together"),
         ("out is a file", with_("--out", tmp / "afile"), r"afile: exists and is not a folder"),
         ("pixel limit", with_("", None), r"over the limit of 1,000 pixels .*RGBNWARP_MAX_PIXELS"),
@@ -235,3 +233,15 @@ def test_the_demo_is_reproduced_by_the_warp_command_it_prints(tmp_path, capsys):
     assert main(argv) == 0
     for name in ("result.png", "color_warp.png", "warped_normals.png", "residue.png"):
         assert (out / "again" / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_global_light_on_a_masked_picture_and_a_negative_azimuth_without_equals(inputs, tmp_path, capsys):
+    """--light -30,40 (argparse would take '-30,40' for an option) relights the mask's region."""
+    import json
+
+    argv = [a for a in args_for(inputs, tmp_path / "out")] + ["--light", "-30,40"]
+    assert main(argv) == 0, capsys.readouterr().err
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["mode"] == "global"
+    d = report["new_lighting"]["direction"]
+    assert abs(np.degrees(np.arctan2(d[1], d[0])) + 30) < 1e-6

@@ -230,3 +230,28 @@ def test_seam_mask_equals_the_exact_distance_transform(rng, width):
                                      cv2.DIST_MASK_PRECISE)
         want = np.clip(1.0 - dist / np.float32(width), 0.0, 1.0).astype(np.float32)
         assert got.tobytes() == want.tobytes(), density
+
+
+def test_gamma_fill_takes_the_background_side_and_its_grain():
+    """Thinning: Γ between the shrunk object and a noisy background gets the background's mean and
+    standard deviation (within 10 %), not a bright band pulled from the object."""
+    rng = np.random.default_rng(7)
+    h, w = 120, 160
+    image = (0.3 + 0.04 * rng.standard_normal((h, w, 3))).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    old = (xx - 80) ** 2 + (yy - 60) ** 2 < 45 ** 2  # the object before the warp
+    new = (xx - 80) ** 2 + (yy - 60) ** 2 < 30 ** 2  # after (Λ)
+    image[new] = 0.9  # the (relit) object
+    gamma = old & ~new
+    ring = ((xx - 80) ** 2 + (yy - 60) ** 2 >= 47 ** 2) & ((xx - 80) ** 2 + (yy - 60) ** 2 < 57 ** 2)
+    want_mean, want_std = image[ring].mean(axis=0), image[ring].std(axis=0)
+    out = C.fill_uncovered(image, gamma, "telea", exclude=new)
+    got_mean, got_std = out[gamma].mean(axis=0), out[gamma].std(axis=0)
+    np.testing.assert_allclose(got_mean, want_mean, rtol=0.10)
+    np.testing.assert_allclose(got_std, want_std, rtol=0.10)
+    np.testing.assert_array_equal(out[~gamma], image[~gamma])
+    # without excluding the object, the fill is pulled toward it (the halo this prevents)
+    halo = C.fill_uncovered(image, gamma, "telea", noise=False)
+    assert halo[gamma].mean() > 1.2 * want_mean.mean()
+    # seeded: the same call gives the same pixels
+    np.testing.assert_array_equal(C.fill_uncovered(image, gamma, "telea", exclude=new), out)

@@ -100,9 +100,39 @@ def test_show_errors_write_nothing(tmp_path, capsys):
     light = tmp_path / "light.json"
     light.write_text(json.dumps({"format": "rgbnwarp.sketch", "version": 1, "steps": [],
                                  "light": {"highlight": [[[1, 1]]]}}))
-    code, _, err = _run(capsys, "sketch", "show", str(light), "-o", str(out))
-    assert code == 2 and "has no warping steps to show" in err and not out.exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["far.json", "light.json"]
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({"format": "rgbnwarp.sketch", "version": 1, "steps": []}))
+    code, _, err = _run(capsys, "sketch", "show", str(empty), "-o", str(out))
+    assert code == 2 and "has no steps and no light strokes" in err and not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.json", "far.json", "light.json"]
+    # light strokes alone are drawn
+    assert _run(capsys, "sketch", "show", str(light), "-o", str(out))[0] == 0 and out.exists()
+
+
+def test_show_draws_the_light_strokes_and_reads_linear_photos(tmp_path, capsys):
+    from rgbnwarp.buffers import ImageEncoding, write_image
+
+    sketch = json.loads((DATA / "bulge.json").read_text())
+    h, w = cv2.imread(str(DATA / "backdrop.png")).shape[:2]
+    sketch["light"] = {"highlight": [[[w * 0.3, h * 0.3], [w * 0.35, h * 0.3]]],
+                       "midtone": [[[w * 0.6, h * 0.7], [w * 0.7, h * 0.75]]], "brush_radius": 3.0}
+    path = tmp_path / "lit.json"
+    path.write_text(json.dumps(sketch))
+    dark = np.full((h, w, 3), 0.05, np.float32)  # a dim linear photo
+    photo = tmp_path / "photo.png"
+    write_image(photo, dark, ImageEncoding("uint8", "linear", 3, ".png"))
+    shown = {}
+    for space in ("srgb", "linear"):
+        out = tmp_path / f"{space}.png"
+        assert _run(capsys, "sketch", "show", str(path), "--image", str(photo), "--colorspace", space,
+                    "-o", str(out))[0] == 0
+        shown[space] = cv2.imread(str(out))
+    img = shown["linear"]
+    # read as linear the photo is shown brighter (0.05 linear is sRGB code ~63, not 13)
+    assert np.median(img) > 2 * np.median(shown["srgb"])
+    # the strokes: cyan (BGR 240, 200, 40) midtones, pale yellow highlights
+    assert ((img[:, :, 0] > 200) & (img[:, :, 1] > 170) & (img[:, :, 2] < 80)).sum() > 50
+    assert ((img[:, :, 0] > 170) & (img[:, :, 1] > 220) & (img[:, :, 2] > 220)).sum() > 50
 
 
 def test_show_with_skeletons_closed_target(tmp_path, capsys):

@@ -131,6 +131,9 @@ def _add_sketch(sub):
         if name == "show":
             q.add_argument("-o", "--output", required=True, help="overlay picture to write (.png)")
             q.add_argument("--step", type=int, default=0, help="which step to draw")
+            q.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
+                           help="how the --image file's 8/16-bit values are encoded (default srgb; "
+                           "'linear' for photometric-stereo photos, which are drawn dark otherwise)")
     p.set_defaults(func=lambda args: p.print_help() or 0)
 
 
@@ -230,15 +233,28 @@ def _run_sketch_show(args) -> int:
 
     _refuse_overwriting(args.output, args.sketch, args.image)
     drawing = sk.load(args.sketch)
-    backdrop = backdrop_from_file(args.image) if args.image else None
+    backdrop = backdrop_from_file(args.image, colorspace=args.colorspace) if args.image else None
     shape = backdrop.shape[:2] if backdrop is not None else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
+    has_light = drawing.light is not None and bool(drawing.light.highlight or drawing.light.midtone)
     if not drawing.steps:
-        raise InputError(f"{args.sketch}: has no warping steps to show (only light strokes)")
+        if not has_light:
+            raise InputError(f"{args.sketch}: has nothing to show (no warping steps, no light strokes)")
+        from .overlay import blank_overlay, draw_light_strokes
+
+        img, scale = blank_overlay(backdrop, shape)
+        write_overlay(args.output, draw_light_strokes(img, drawing.light, scale))
+        print(f"wrote {args.output}: light strokes only ({len(drawing.light.highlight)} highlight, "
+              f"{len(drawing.light.midtone)} midtone)")
+        return 0
     if not 0 <= args.step < len(drawing.steps):
         raise InputError(f"--step {args.step}: the sketch has steps 0 to {len(drawing.steps) - 1}")
     wc = build_constraints(drawing.steps[args.step], shape, step_index=args.step, **_curve_options(args))
-    write_overlay(args.output, draw_constraints(wc, backdrop))
+    from .overlay import blank_overlay, draw_light_strokes
+
+    _, scale = blank_overlay(None, shape)
+    write_overlay(args.output, draw_light_strokes(draw_constraints(wc, backdrop, scale=scale),
+                                                  drawing.light, scale))
     print(f"wrote {args.output}: step {args.step} of {len(drawing.steps)}, {len(wc.points)} samples, "
           f"{len(wc.fixed)} fixed")
     return 0
@@ -715,6 +731,23 @@ def _announce_first_compilation() -> None:
 _COMPUTING = {_run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit}
 
 
+def _glue_negative_values(argv):
+    """``--light -30,40`` -> ``--light=-30,40``: argparse takes a value starting with '-' for
+    an option; a number is meant here (the azimuth of a light from the left)."""
+    import re
+
+    out = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--light" and i + 1 < len(argv) and re.match(r"^-[0-9.]", argv[i + 1]):
+            out.append(f"--light={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     """Run the command line; return the exit status (0 success, 2 user error)."""
     # The package's linear algebra is small (systems of a few hundred unknowns, light fits);
@@ -727,7 +760,7 @@ def main(argv=None) -> int:
 
     warnings.showwarning = _show_warning
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_glue_negative_values(sys.argv[1:] if argv is None else list(argv)))
     if not hasattr(args, "func"):
         parser.print_help()
         return 0

@@ -23,6 +23,7 @@ pixel of its top-left pixel.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -365,8 +366,9 @@ def seam_mask(shape, polylines=(), *, outside=None, width=2.0, closed=False):
     return alpha
 
 
-def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None):
-    """Fill Γ (what the object no longer covers) by OpenCV inpainting.
+def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, exclude=None,
+                   noise=True, seed=0):
+    """Fill Γ (what the object no longer covers) by OpenCV inpainting, from the background side.
 
     Parameters
     ----------
@@ -381,6 +383,15 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None):
     out : array, optional
         ``image`` itself (a float32 array) to fill in place, without copying
         the picture.
+    exclude : (H, W) bool array, optional
+        Pixels that must not feed the fill: the deformed object (Λ). The
+        inpainting treats them as unknown too, so Γ takes the background's
+        colour only, not the object's (a halo otherwise).
+    noise : bool
+        Add the background's own fine texture to the smooth fill: zero-mean
+        Gaussian noise with the per-channel standard deviation of the known
+        background around Γ after a 5x5 blur is taken off (seeded by ``seed``),
+        so the filled patch is as grainy as what surrounds it.
 
     Returns
     -------
@@ -399,6 +410,10 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None):
     mask = np.asarray(uncovered, dtype=bool)
     if mask.shape != img.shape[:2]:
         raise InputError(f"uncovered mask has shape {mask.shape} but the image is {img.shape[:2]}")
+    if exclude is not None:
+        exclude = np.asarray(exclude, dtype=bool)
+        if exclude.shape != mask.shape:
+            raise InputError(f"exclude mask has shape {exclude.shape} but the image is {img.shape[:2]}")
     if out is None:
         out = img.copy()
     elif out is not image or img is not image:
@@ -408,16 +423,23 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None):
         return out
     flag = cv2.INPAINT_TELEA if method == "telea" else cv2.INPAINT_NS
     rows, cols = np.nonzero(mask)
-    pad = int(np.ceil(radius)) + 2
+    pad = int(np.ceil(radius)) + 10
     r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, img.shape[0])
     c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, img.shape[1])
-    sub_mask = mask[r0:r1, c0:c1].astype(np.uint8) * 255
+    m = mask[r0:r1, c0:c1]
+    hole = m.copy()
+    if exclude is not None:
+        hole |= exclude[r0:r1, c0:c1]  # the object is no source: only the background feeds Γ
+    sub_mask = hole.astype(np.uint8) * 255
     flat = img.ndim == 2
     sub = img[r0:r1, c0:c1]
     if flat:
         sub = sub[:, :, None]
     filled = np.empty_like(sub)
     source = sub_mask == 0
+    if not source.any():  # nothing to take the fill from: keep the plain inpainting of Γ
+        sub_mask = m.astype(np.uint8) * 255
+        source = ~m
     for k in range(sub.shape[2]):
         # 16-bit codes over the window's value range: OpenCV 5's Telea gives garbage on
         # float32 input, and 1/65535 of the range is far below anything visible.
@@ -428,7 +450,21 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None):
         codes = np.rint(np.clip((chan - lo) / scale, 0, 65535)).astype(np.uint16)
         res = cv2.inpaint(codes, sub_mask, float(radius), flag)
         filled[:, :, k] = res.astype(np.float32) * np.float32(scale) + np.float32(lo)
+    if noise:
+        # the background's fine texture: what a 5x5 blur takes off it, in a ring around Γ
+        near = cv2.dilate(m.astype(np.uint8), np.ones((17, 17), np.uint8)) > 0
+        ring = near & source
+        ring_in = cv2.erode(source.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        ring &= ring_in
+        if ring.sum() >= 16:
+            rng = np.random.default_rng(seed)
+            for k in range(sub.shape[2]):
+                chan = np.where(source, sub[:, :, k], filled[:, :, k]).astype(np.float32)
+                fine = chan - cv2.blur(chan, (5, 5))
+                # a 5x5 box mean removes 1/25 of white noise's variance: undo that
+                sd = float(np.std(fine[ring])) * math.sqrt(25.0 / 24.0)
+                grain = rng.standard_normal(int(m.sum())).astype(np.float32) * np.float32(sd)
+                filled[:, :, k][m] += grain
     view = out[r0:r1, c0:c1]
-    m = mask[r0:r1, c0:c1]
     view[m] = (filled[:, :, 0] if flat else filled)[m]
     return out

@@ -32,20 +32,24 @@ _COLORS = {
     "skel_tgt": (230, 230, 60),
     "corr": (250, 250, 250),
     "split": (0, 240, 255),
+    "highlight": (200, 250, 255),
+    "midtone": (240, 200, 40),
 }
 
 
-def backdrop_from_file(path):
+def backdrop_from_file(path, colorspace=None):
     """Read an image for display: ``(H, W, 3)`` uint8 sRGB in BGR order.
 
-    Uses :func:`rgbnwarp.buffers.read_image` (linear float) and encodes it to
-    8-bit sRGB; linear HDR images are scaled by their 99.5th percentile.
+    Uses :func:`rgbnwarp.buffers.read_image` (linear float; ``colorspace``
+    "linear" for 8/16-bit files that store linear values, such as
+    photometric-stereo photos, which would otherwise be drawn dark) and encodes
+    it to 8-bit sRGB; linear HDR images are scaled by their 99.5th percentile.
     """
     import cv2
 
     from .buffers import linear_to_srgb8, read_image
 
-    image, _ = read_image(path)
+    image, _ = read_image(path, colorspace=colorspace)
     rgb = image[:, :, :3] if image.shape[2] >= 3 else np.repeat(image[:, :, :1], 3, axis=2)
     top = float(np.percentile(rgb, 99.5)) if rgb.size else 1.0
     if top > 1.0:
@@ -131,6 +135,55 @@ def draw_constraints(constraints, backdrop=None, *, scale=None):
         for p in pair:
             cv2.circle(img, tuple(int(round(v * scale + off)) for v in p), r + 3, _COLORS["split"], 2, cv2.LINE_AA)
     _legend(img, constraints)
+    return img
+
+
+def blank_overlay(backdrop, shape, scale=None):
+    """The upscaled, slightly darkened backdrop (or a dark canvas) that the drawings go on.
+
+    Returns (image, scale) with ``scale`` as :func:`draw_constraints` picks it."""
+    import cv2
+
+    h, w = shape
+    if backdrop is None:
+        backdrop = np.full((h, w, 3), 40, np.uint8)
+    if scale is None:
+        scale = max(1, int(math.ceil(720 / max(h, w, 1))))
+    img = cv2.resize(backdrop, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    return (img * 0.75).astype(np.uint8), scale
+
+
+def draw_light_strokes(img, light, scale):
+    """Draw the sketch's light strokes on an overlay, in place: highlight strokes yellow-white,
+    midtone strokes cyan, each as wide as its brush (2 x brush_radius) with a dark edge, and
+    the labels H and M at their starts.
+
+    Parameters
+    ----------
+    img : (H * scale, W * scale, 3) uint8 BGR array
+    light : rgbnwarp.sketch.LightStrokes or None
+    scale : int
+        The overlay's upscaling factor.
+
+    Conventions: stroke points are pixel (x, y) = (column, row), y down.
+    """
+    import cv2
+
+    if light is None:
+        return img
+    width = max(1, int(round(2 * float(light.brush_radius) * scale)))
+    for kind, color, label in (("midtone", _COLORS["midtone"], "M"), ("highlight", _COLORS["highlight"], "H")):
+        for stroke in getattr(light, kind) or []:
+            pts = np.asarray(stroke, float).reshape(-1, 2)
+            if len(pts) == 1:
+                pts = np.vstack([pts, pts])
+            _poly(img, pts, (0, 0, 0), width + 2, scale)
+            _poly(img, pts, color, width, scale)
+            x, y = (int(round(v * scale + (scale - 1) / 2)) for v in pts[0])
+            cv2.putText(img, label, (x + width, y - width), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
+                        cv2.LINE_AA)
+            cv2.putText(img, label, (x + width, y - width), cv2.FONT_HERSHEY_SIMPLEX, 0.5, color, 1,
+                        cv2.LINE_AA)
     return img
 
 

@@ -419,9 +419,11 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         n_gamma = int(np.count_nonzero(gamma))
         clock.start("fill", f"{tag}: filling the uncovered region ({n_gamma} px, {fill})")
         if n_gamma:
-            C.fill_uncovered(color, gamma, fill, out=color)
+            # from the background side only (the object now covers Λ), with its grain
+            C.fill_uncovered(color, gamma, fill, out=color, exclude=region_full, seed=index)
             if relit_mode:
-                C.fill_uncovered(buf.result, gamma, fill, out=buf.result)
+                C.fill_uncovered(buf.result, gamma, fill, out=buf.result, exclude=region_full,
+                                 seed=index)
                 gx0, gy0, gx1, gy1 = _bbox(gamma)
                 g_win = (slice(gy0, gy1), slice(gx0, gx1))
                 g = gamma[g_win]
