@@ -421,3 +421,41 @@ def test_the_first_relit_state_is_copies_and_the_masked_residue(scene):
     assert np.count_nonzero(src.residue[~rgbn.mask]) == 0 and np.abs(src.residue).max() > 0.01
     twin = naive.residue_masked_shading(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, lighting)
     np.testing.assert_allclose(src.residue, twin, atol=1e-6, rtol=0)
+
+
+@pytest.mark.slow
+def test_no_negative_pixel_on_real_photos(data_dir):
+    """DiLiGenT ball, cat, pot1 with drawn light strokes: a warp that bulges the object and a
+    global relight under another photo's light give no pixel below zero."""
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))
+    from light_diligent import load_photo
+
+    from rgbnwarp.sketch import load as load_sketch
+
+    for obj, photo, other in (("ball", "044", "089"), ("cat", "020", "068"), ("pot1", "059", "008")):
+        albedo, normals, radiance, sat, _ = load_photo(data_dir / obj, photo)
+        light_k = load_photo(data_dir / obj, other)[4]
+        mask = np.linalg.norm(normals, axis=-1) > 0
+        rgbn = RGBNImage(albedo.astype(np.float32), normals.astype(np.float32),
+                         radiance.astype(np.float32), mask, saturated=sat)
+        strokes = load_sketch(bench / "sketches" / f"{obj}_{photo}.json").light
+        rows, cols = np.nonzero(mask)
+        cx, cy = cols.mean(), rows.mean()
+        r = 0.35 * min(np.ptp(cols), np.ptp(rows))
+        t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+        roi = np.stack([cx + r * np.cos(t), cy + r * np.sin(t)], axis=1)
+        rr = r * (1 + 0.25 * np.cos(t) ** 2 * (np.cos(t) > 0))
+        target = np.stack([cx + rr * np.cos(t), cy + rr * np.sin(t)], axis=1)
+        sketch = Sketch(steps=[Step(roi=roi, target=np.vstack([target, target[:1]]))], light=strokes)
+        local = warp(rgbn, sketch)
+        assert local.report["mode"] == "relit"
+        assert local.result.min() >= 0, obj
+        az = np.degrees(np.arctan2(light_k[1], light_k[0]))
+        el = np.degrees(np.arcsin(light_k[2]))
+        glob = warp(rgbn, Sketch([], strokes), lighting=local.lighting, light=(az, el))
+        assert glob.result.min() >= 0, obj
+        np.testing.assert_array_equal(glob.result[~mask], rgbn.shaded[~mask])
