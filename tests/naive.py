@@ -293,7 +293,8 @@ def split_residue(shaded, albedo, normals, lighting, mask):
     excess = (I > M) & (S > 1e-9) & (M > 0)
     rs[excess] = np.minimum(1.0 + (I - M)[excess] / M[excess], 2.0)
     black = I <= 0
-    ra[black] = rd[black] = rs[black] = 0.0
+    for term, ratio in ((A, ra), (D, rd), (S, rs)):
+        ratio[black & (term != 0)] = 0.0
     out = np.concatenate([ra, rd, rs, np.zeros_like(I)], axis=-1).astype(np.float32)
     value = out[..., 0:3].astype(np.float64) * A + out[..., 3:6] * D + out[..., 6:9] * S
     out[..., 9:12] = np.asarray(shaded, np.float32).astype(np.float64) - value

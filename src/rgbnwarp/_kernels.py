@@ -1325,10 +1325,14 @@ def split_residue_kernel(shaded, albedo, normals, mask, params, split):
                     # beyond, the excess is not the lobe's error); the rest is additive
                     rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
                 if I <= 0.0:
-                    # black (8-bit zeros, deep shadow): every term's ratio is 0, exactly
-                    ra = 0.0
-                    rd = 0.0
-                    rs = 0.0
+                    # black (8-bit zeros, deep shadow): the ratio of every term present is 0,
+                    # exactly (a term that is 0 keeps ratio 1: a new light may still light it)
+                    if amb != 0.0:
+                        ra = 0.0
+                    if dire != 0.0:
+                        rd = 0.0
+                    if spec != 0.0:
+                        rs = 0.0
                 split[r, c, ch] = np.float32(ra)
                 split[r, c, 3 + ch] = np.float32(rd)
                 split[r, c, 6 + ch] = np.float32(rs)

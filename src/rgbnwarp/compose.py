@@ -254,7 +254,9 @@ def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
 
     Returns
     -------
-    (H, W, 12) float32: a copy with Λ's pixels transported (neutral where nothing known is read).
+    (H, W, 12) float32: ``split`` itself, Λ's pixels transported in place (neutral where
+    nothing known is read). The window is sampled in full before any pixel is written, so
+    reading and writing the same array is safe (and saves a full-size copy per step).
 
     Conventions: pixel (x, y) = (column, row), y down.
     """
@@ -262,12 +264,12 @@ def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
 
     region = np.asarray(region, dtype=bool)
     rows, cols = window_slices(region.shape, origin, split.shape)
-    inverse = D.identity_map(region.shape, origin) + np.asarray(displacement, np.float64)
+    inverse = D.identity_map(region.shape, origin)
+    inverse += np.asarray(displacement, np.float64)
     warped, ok = D.warp_masked(split, known, inverse, region=region)
     warped[~ok] = NEUTRAL_SPLIT
-    out = split.copy()
-    out[rows, cols][region] = warped[region]
-    return out
+    split[rows, cols][region] = warped[region]
+    return split
 
 
 def relight_step(buf, region, lighting, *, origin=(0, 0)):
