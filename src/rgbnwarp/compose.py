@@ -1,11 +1,15 @@
 """Composition of the relit region over the untouched original (paper section 7).
 
 Inside the target region Λ the result is the warped buffers relit by the
-estimated light plus the warped residue, ``shade(ρ∘W, n*) + R∘W``; the residue
+estimated light plus the warped residue, ``shade(ρ∘W, n*) + R∘W``
+(:func:`compose_relit`, :func:`relight_step`); the residue
 ``R = I − shade(ρ, n)`` holds whatever the shading model does not explain
 (estimation errors, global illumination), so adding it back keeps the relit
-region from showing a seam against the original. Outside Λ the original
-picture is copied bit for bit.
+region from showing a seam against the original. The pipeline carries it
+split into ratios of the model's terms and an additive part
+(:func:`warp_split_step`, :func:`rgbnwarp.shading.relight_split`), which keeps
+shadows dark, lets a highlight's error move with the lobe and never goes below
+zero. Outside Λ the original picture is copied bit for bit.
 
 Two masks go with the result:
 

@@ -10,21 +10,24 @@ before:
 3. colours, albedo and the residue are transported by ``W(x) = x + F(x)``;
    normals are transported as height gradients, ``g(W(x)) · DW(x)``;
 4. inside Λ the warped buffers are relit with the estimated light and the
-   warped residue is added; outside Λ the previous picture is kept bit for bit;
-5. Γ = Ω − Λ (what the object no longer covers) is filled by inpainting, and the
-   seam mask is extended along L and where W read outside the picture.
+   warped residue split (:func:`rgbnwarp.shading.relight_split`: ratios of the
+   model's terms plus an additive part, never negative); outside Λ the previous
+   picture is kept bit for bit;
+5. Γ = Ω − Λ (what the object no longer covers) is filled by inpainting from
+   the background side, and the seam mask is extended along L and where W read
+   outside the picture.
 
-Steps 3 and 4 run as two compiled passes over Λ's pixels only
-(:func:`rgbnwarp.compose.warp_relit_step`, :func:`rgbnwarp.compose.relight_step`;
-:func:`rgbnwarp.deform.warp_step_colors` in colour-only mode) that read the
-previous state and write straight into the output pictures: the same bits as
-the separate deform / shade / compose functions, without window-sized
-temporaries or pastes.
+Step 3 runs as a compiled pass over Λ's pixels only
+(:func:`rgbnwarp.compose.warp_relit_step`; :func:`rgbnwarp.deform.warp_step_colors`
+in colour-only mode) that reads the previous state and writes straight into the
+output pictures, the split is transported beside it
+(:func:`rgbnwarp.compose.warp_split_step`), and step 4 is one compiled pass too.
 
 The light and material are estimated once, on the original buffers, from the
 sketch's highlight and midtone strokes (or given as ``lighting``); the residue
-``R = I − shade(ρ, n)`` is computed once on the original and transported like
-colour through every step.
+``R = I − shade(ρ, n)`` (reported) and its split
+(:func:`rgbnwarp.shading.split_residue`, which relights) are computed once on
+the original and transported like colour through every step.
 
 Modes
 -----
