@@ -11,7 +11,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_folder",
+           "publish_files"]
 
 
 @contextlib.contextmanager
@@ -67,3 +68,148 @@ def atomic_write_bytes(path, data: bytes) -> None:
 def atomic_write_text(path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _describe(path: Path) -> str:
+    return "a folder" if path.is_dir() and not path.is_symlink() else "a file"
+
+
+def check_output_folder(out, owned, *, protect=(), label="--out"):
+    """Refuse an output folder whose replacement would lose something.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder (may not exist yet).
+    owned : set of str
+        File names the writer may replace (its outputs); any other file in
+        ``out`` is somebody else's and makes the folder unusable (sub-folders
+        not named in ``owned`` are left alone).
+    protect : sequence of paths
+        Inputs of the run: none of them may be a file of ``out`` that would be
+        replaced or removed (hard links included: compared by inode).
+    label : str
+        How the folder is named in messages (a parameter or option name).
+
+    Raises
+    ------
+    InputError
+    """
+    from .errors import InputError
+
+    if not str(out).strip():
+        raise InputError(f"{label} '': give the name of the output folder")
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise InputError(f"{label} {out}: exists and is not a folder; choose a folder name")
+    protected = []
+    for item in protect:
+        if item is None:
+            continue
+        try:
+            protected.append((Path(item), os.stat(item)))
+        except OSError:
+            continue
+    try:
+        entries = sorted(os.scandir(out), key=lambda e: e.name)
+    except OSError as exc:
+        raise InputError(f"{label} {out}: cannot list the folder ({exc.strerror})") from None
+    # sub-folders that are not outputs are left alone (a later run's folder, 'again/'), but
+    # any other file would be lost or stale beside this run's report
+    foreign = [e for e in entries if (e.name in owned and not e.is_file(follow_symlinks=False))
+               or (e.name not in owned and not e.is_dir(follow_symlinks=False))]
+    if foreign:
+        shown = ", ".join(f"{e.name} ({_describe(Path(e.path))})" for e in foreign[:3])
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        raise InputError(f"{label} {out}: holds {shown}{more}, which this command did not write; "
+                         "an output folder holds one run's outputs only (it is replaced whole), "
+                         "so choose a new or empty folder")
+    for e in entries:
+        st = e.stat(follow_symlinks=False)
+        for item, ist in protected:
+            if (st.st_dev, st.st_ino) == (ist.st_dev, ist.st_ino):
+                raise InputError(f"{label} {out}: its {e.name} is an input of this command ({item}) "
+                                 "and would be replaced; write to another folder")
+
+
+def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
+    """Write files into a folder so that it ends up holding exactly this run's files, or is unchanged.
+
+    Every file is first written into a hidden staging folder inside ``out``;
+    only when all of them succeeded are the folder's earlier outputs moved
+    aside and the new files moved in (a failure in that last step moves the
+    earlier files back). Files of ``out`` that are not in ``owned`` make the
+    call fail before anything is written (see :func:`check_output_folder`).
+
+    Parameters
+    ----------
+    out : str or Path
+    write_jobs : dict
+        ``{file name: callable(path)}``; each callable writes one file at ``path``.
+    owned : set of str
+        Names this kind of run may leave in ``out`` (a superset of ``write_jobs``).
+    protect, label : see :func:`check_output_folder`.
+
+    Returns
+    -------
+    dict
+        ``{name: Path}`` of every file written.
+    """
+    import shutil
+
+    from .errors import InputError, RGBNWarpError
+
+    check_output_folder(out, set(owned) | set(write_jobs), protect=protect, label=label)
+    out = Path(out)
+    owned = set(owned) | set(write_jobs)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".rgbnwarp.", suffix=".part", dir=out))
+    except OSError as exc:
+        raise InputError(f"{label} {out}: cannot create the output folder ({exc.strerror})") from None
+    old = stage.with_suffix(".old")
+    moved_old, moved_new = [], []
+    ok = False
+    try:
+        try:
+            for name, fn in write_jobs.items():
+                fn(stage / name)
+        except RGBNWarpError as exc:
+            # the staging folder is an implementation detail: name the output instead
+            text = str(exc).replace(str(stage), str(out))
+            if isinstance(exc, InputError):
+                raise type(exc)(text) from None
+            raise
+        except OSError as exc:
+            raise InputError(f"{label} {out}: cannot write the outputs ({exc.strerror or exc}); "
+                             "nothing was changed there") from None
+        try:
+            old.mkdir()
+            for entry in os.scandir(out):
+                if entry.name in owned and entry.is_file(follow_symlinks=False):
+                    os.replace(entry.path, old / entry.name)
+                    moved_old.append(entry.name)
+            for name in write_jobs:
+                os.replace(stage / name, out / name)
+                moved_new.append(name)
+        except OSError as exc:
+            for name in moved_new:
+                with contextlib.suppress(OSError):
+                    os.unlink(out / name)
+            for name in moved_old:
+                with contextlib.suppress(OSError):
+                    os.replace(old / name, out / name)
+            raise InputError(f"{label} {out}: cannot move the outputs in ({exc.strerror or exc}); "
+                             "the folder was left as it was") from None
+        ok = True
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if ok or not moved_old:
+            shutil.rmtree(old, ignore_errors=True)
+        if created and not ok:
+            with contextlib.suppress(OSError):
+                out.rmdir()
+    return {name: out / name for name in write_jobs}

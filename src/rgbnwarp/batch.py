@@ -249,6 +249,8 @@ def read_manifest(path, *, sketch=None) -> list:
     suffix = path.suffix.lower()
     if suffix not in (".csv", ".json"):
         raise InputError(f"manifest {path}: expected a .csv or .json file, got '{path.suffix}'")
+    if path.exists() and not path.is_file():
+        raise InputError(f"manifest {path}: is not a regular file; give the manifest file")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -334,10 +336,13 @@ def _csv_entries(path, text):
 
 
 def _json_entries(path, text):
+    from ._jsonsafe import JSONTextError
+    from ._jsonsafe import loads as json_loads
+
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"manifest {path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        data = json_loads(text)
+    except JSONTextError as exc:
+        raise InputError(f"manifest {path}: {exc}") from None
     defaults = {}
     if isinstance(data, dict):
         if not isinstance(data.get("frames"), list):
@@ -360,13 +365,34 @@ def _json_entries(path, text):
 # -- one frame (runs on a worker) ------------------------------------------------------
 
 
+_CORE_FILES = ("result.png", "color_warp.png", "alpha.png", "uncovered.png")
+_RGBN_FILES = ("warped_albedo.png", "warped_normals.png", "residue.png")
+
+
 def frame_is_complete(folder) -> bool:
-    """Whether ``folder`` holds a finished frame: it exists and its ``report.json`` reads as JSON."""
-    report = Path(folder) / "report.json"
+    """Whether ``folder`` holds a finished frame.
+
+    It must hold a ``report.json`` that reads as a JSON object and every picture
+    that such a run writes (``result.png``, ``color_warp.png``, ``alpha.png``,
+    ``uncovered.png``, and for relit or relighted frames ``warped_albedo.png``,
+    ``warped_normals.png``, ``residue.png``), each a non-empty file.
+    """
+    folder = Path(folder)
     try:
-        return isinstance(json.loads(report.read_text(encoding="utf-8")), dict)
-    except (OSError, ValueError):
+        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
         return False
+    if not isinstance(report, dict):
+        return False
+    names = _CORE_FILES + (_RGBN_FILES if report.get("mode") != "color" else ())
+    for name in names:
+        try:
+            st = os.stat(folder / name)
+        except OSError:
+            return False
+        if not (st.st_size > 0 and (folder / name).is_file()):
+            return False
+    return True
 
 
 def _publish(res, dest: Path, options: WarpOptions):
@@ -378,6 +404,10 @@ def _publish(res, dest: Path, options: WarpOptions):
     stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=parent))
     try:
         save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
+        from ._atomic import check_output_folder
+        from .pipeline import OUTPUT_NAMES
+
+        check_output_folder(dest, OUTPUT_NAMES, label="frame folder")  # replaced whole below
         os.chmod(stage, 0o777 & ~_atomic._umask())  # mkdtemp's folders are private; frames are not
         for _ in range(8):
             try:
@@ -488,14 +518,7 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     from distributed import Client, LocalCluster
 
     if scheduler:
-        if not re.match(r"^(tcp|tls|inproc|ucx|ws|wss)://\S+$", scheduler):
-            raise InputError(f"--scheduler {scheduler}: expected an address like tcp://HOST:PORT")
-        try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"--scheduler {scheduler}: cannot connect ({exc}); start one with "
-                             "'dask scheduler' and 'dask worker', or leave --scheduler out to "
-                             "run on a local cluster") from None
+        client = _connect(scheduler)
         try:
             yield client
         finally:
@@ -510,8 +533,18 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     kwargs = {"env": {"NUMBA_NUM_THREADS": numba_threads, "OPENBLAS_NUM_THREADS": "1"}} if processes else {}
     # silence_logs: the cluster's own INFO/WARNING chatter (shutdown, cancelled tasks on
     # Ctrl-C) is not the user's business; frame failures are reported by the batch itself.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                           dashboard_address=":0", silence_logs=logging.ERROR, **kwargs)
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL + 1)  # a failed start is reported below, in one line
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                               dashboard_address=":0", silence_logs=logging.ERROR, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - distributed raises many kinds here
+        raise InputError(f"cannot start a local Dask cluster of {n} worker(s) "
+                         f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]}); try fewer "
+                         "--workers, or start one with 'dask scheduler' and give --scheduler") from None
+    finally:
+        quiet.setLevel(level)
     try:
         client = Client(cluster)
         try:
@@ -520,6 +553,86 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
             client.close()
     finally:
         cluster.close()
+
+
+_ADDRESS_RE = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(\d{1,5})$")
+
+HANDSHAKE_TIMEOUT = 20.0
+"""Seconds ``scheduler=`` waits in all for the connection and the scheduler's first answer."""
+
+
+def _connect(scheduler):
+    """A Client on ``scheduler``, or an InputError within :data:`HANDSHAKE_TIMEOUT` seconds.
+
+    The connect timeout of ``distributed`` does not cover the handshake: a socket
+    that accepts and never answers would hang the command, and a server of
+    another protocol (an HTTP port) makes it read a garbage frame length. The
+    connection is therefore made in a helper thread that is abandoned when it
+    takes too long, and every failure becomes one line.
+    """
+    import threading
+
+    from distributed import Client
+
+    m = _ADDRESS_RE.match(str(scheduler))
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        scheme = str(scheduler).split("://", 1)[0] + "://" if "://" in str(scheduler) else ""
+        why = (f"the {scheme} transport is not supported" if scheme and scheme != "tcp://"
+               else "expected an address like tcp://HOST:PORT (port 1 to 65535)")
+        raise InputError(f"--scheduler {scheduler}: {why}; give the tcp:// address 'dask "
+                         "scheduler' prints, or leave --scheduler out to run on a local cluster")
+    box = {}
+
+    def attempt():
+        try:
+            box["client"] = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except BaseException as exc:  # noqa: BLE001 - reported in the calling thread
+            box["error"] = exc
+
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL + 1)
+    try:
+        thread = threading.Thread(target=attempt, name="rgbnwarp-connect", daemon=True)
+        thread.start()
+        thread.join(HANDSHAKE_TIMEOUT)
+    finally:
+        quiet.setLevel(level)
+    hint = ("start one with 'dask scheduler' and 'dask worker', or leave --scheduler out to run "
+            "on a local cluster")
+    if "client" in box:
+        return box["client"]
+    if thread.is_alive():
+        raise InputError(f"--scheduler {scheduler}: accepted the connection but gave no Dask "
+                         f"answer within {HANDSHAKE_TIMEOUT:g} s (is it a dask scheduler?); {hint}")
+    exc = box.get("error")
+    if isinstance(exc, (OSError, TimeoutError)):
+        raise InputError(f"--scheduler {scheduler}: cannot connect ({exc}); {hint}") from None
+    if isinstance(exc, KeyboardInterrupt):
+        raise exc
+    raise InputError(f"--scheduler {scheduler}: did not answer as a Dask scheduler "
+                     f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); {hint}") from None
+
+
+def _check_frame_folders(frames, out: Path, manifest=None):
+    """Refuse, before any work, frame folders that hold or replace the batch's own inputs."""
+    from ._atomic import check_output_folder
+    from .pipeline import OUTPUT_NAMES
+
+    inputs = [p for f in frames for p in (f.albedo, f.normals, f.shaded, f.sketch, f.mask) if p]
+    if manifest is not None:
+        inputs.append(str(manifest))
+    root = out.resolve()
+    for f in frames:
+        dest = root / f.name
+        for p in inputs:
+            rp = Path(p).resolve()
+            if rp == dest or dest in rp.parents:
+                raise InputError(f"--out {out}: frame {f.name} ({f.where}) would be written to "
+                                 f"{out / f.name}, which holds the input {p}; write the batch to "
+                                 "another folder (e.g. --out results)")
+        check_output_folder(out / f.name, OUTPUT_NAMES, protect=inputs,
+                            label=f"--out {out}: frame {f.name}'s folder")
 
 
 def _clean_stale(out: Path, names):
@@ -575,9 +688,12 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
 
     t0 = time.perf_counter()
     frames = manifest if isinstance(manifest, list) else read_manifest(manifest, sketch=sketch)
+    if not str(out).strip():
+        raise InputError("--out '': give the name of the output folder")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder; choose a folder name")
+    _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
     outcomes = {}
     todo = []
     for f in frames:

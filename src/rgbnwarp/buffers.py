@@ -39,6 +39,7 @@ import os
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 import struct  # noqa: E402
+import sys  # noqa: E402
 import warnings  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -309,6 +310,101 @@ def _tiff_size(fh, head):
     return None
 
 
+def _sniff(head: bytes):
+    """The file type of some leading bytes (``".png"``, ...), or None when unrecognised."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return ".png"
+    if head[:3] == b"\xff\xd8\xff":
+        return ".jpg"
+    if head[:4] in (b"II*\x00", b"MM\x00*"):
+        return ".tif"
+    if head[:4] in (b"II+\x00", b"MM\x00+"):
+        return ".bigtiff"
+    if head[:6] == b"\x93NUMPY":
+        return ".npy"
+    if head[:4] == b"\x76\x2f\x31\x01":
+        return ".exr"
+    return None
+
+
+def _tiff_samples(fh, head):
+    """SamplesPerPixel (tag 277) of the first TIFF directory, 1 when absent, None when unreadable."""
+    end = "<" if head[:2] == b"II" else ">"
+    try:
+        fh.seek(struct.unpack(end + "I", head[4:8])[0])
+        count = struct.unpack(end + "H", fh.read(2))[0]
+        for _ in range(count):
+            entry = fh.read(12)
+            tag, typ = struct.unpack(end + "HH", entry[:4])
+            if tag == 277:
+                return struct.unpack(end + "H", entry[8:10])[0] if typ == 3 else \
+                    struct.unpack(end + "I", entry[8:12])[0]
+    except (struct.error, OSError):
+        return None
+    return 1
+
+
+def _open_checked(path: Path):
+    """The first 64 KiB of ``path``; refuse folders, devices, FIFOs and unreadable files."""
+    if path.is_dir():
+        raise ImageFileError(f"{path}: is a folder; give the image file inside it")
+    if not path.exists():
+        if path.is_symlink():
+            raise ImageFileError(f"{path}: is a symbolic link to a missing file; check the path")
+        raise ImageFileError(f"{path}: no such file; check the path")
+    if not path.is_file():  # stat only: opening a FIFO would block, /dev/zero never ends
+        raise ImageFileError(f"{path}: is not a regular file (a device, FIFO or socket"
+                             f"{', through a symbolic link' if path.is_symlink() else ''}); give "
+                             "an image file")
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(1 << 16)
+    except PermissionError:
+        raise ImageFileError(f"{path}: permission denied; make the file readable "
+                             f"(chmod u+r {path}) or copy it somewhere readable") from None
+    except OSError as exc:
+        raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+
+
+_STDERR_LOCK = __import__("threading").Lock()
+
+
+def _imread_strict(path: Path):
+    """``cv2.imread`` that treats anything the decoder prints as damage (truncated files).
+
+    libjpeg decodes a truncated file with a grey bottom half and only prints
+    "Premature end of JPEG file"; libpng prints its complaints before OpenCV
+    gives up. The C libraries write to file descriptor 2, so it is redirected
+    for the call and whatever they wrote becomes the error message.
+    """
+    import tempfile
+
+    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+        try:
+            sys.stderr.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            arr, failure = None, " ".join(str(exc).split())
+        else:
+            failure = None
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        sink.seek(0)
+        said = " ".join(sink.read(2000).decode("utf-8", "replace").split())
+    if said:
+        raise ImageFileError(f"{path}: the decoder reports a damaged file ({said[:200]}); the file "
+                             "is probably truncated or corrupt: export it again")
+    if failure:
+        raise ImageFileError(f"{path}: cannot decode ({failure})")
+    return arr
+
+
 # -- reading and writing files ---------------------------------------------------------
 
 
@@ -353,22 +449,39 @@ def _read_exr(path: Path, limit: int):
 
 
 def _read_raw(path, max_pixels):
-    """Read a file as stored: (array as stored, dtype name, suffix). Colour order RGB."""
+    """Read a file as stored: (array as stored, dtype name, suffix). Colour order RGB.
+
+    The format is taken from the file's content (its first bytes), not its name,
+    and the size and channel count in its header are checked against the pixel
+    limit before anything is decoded.
+    """
     path = Path(path)
     if path.is_dir():
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
     suffix = _suffix(path)
-    if not path.is_file():
-        raise ImageFileError(f"{path}: no such file; check the path")
+    head = _open_checked(path)
     limit = max_pixels_limit(max_pixels)
-    if suffix == ".npy":
+    content = _sniff(head)
+    if content is None:
+        raise ImageFileError(f"{path}: cannot decode as {suffix[1:].upper()}: its content is not "
+                             "PNG, JPEG, TIFF, OpenEXR or .npy, whatever its name (damaged or not "
+                             "an image file); convert it to one of those")
+    if content == ".bigtiff":
+        raise ImageFileError(f"{path}: is a BigTIFF file, which is not supported; save it as an "
+                             "ordinary TIFF, PNG, OpenEXR or .npy")
+    if content != suffix and {content, suffix} != {".jpg", ".jpeg"} \
+            and {content, suffix} != {".tif", ".tiff"}:
+        if ".npy" in (content, suffix) or ".exr" in (content, suffix):
+            raise ImageFileError(f"{path}: named {suffix} but holds {content[1:].upper()} data; "
+                                 "rename it to match its content")
+    if content == ".npy":
         try:
             arr = np.load(path, mmap_mode="r", allow_pickle=False)
         except Exception as exc:
             raise ImageFileError(f"{path}: cannot read as a NumPy .npy array ({exc})") from None
-        if arr.ndim not in (2, 3):
+        if arr.ndim not in (2, 3) or (arr.ndim == 3 and not 1 <= arr.shape[2] <= 4):
             raise ImageFileError(f"{path}: .npy array has shape {arr.shape}; expected (H, W) or "
-                                 "(H, W, C)")
+                                 "(H, W, C) with C = 1, 3 or 4")
         _check_pixels(path, arr.shape[0], arr.shape[1], limit)
         if arr.dtype == np.bool_:
             return np.array(arr), "bool", suffix
@@ -376,18 +489,23 @@ def _read_raw(path, max_pixels):
             raise ImageFileError(f"{path}: .npy array has dtype {arr.dtype}; store linear values as "
                                  "float32 or float64 (or bool for a mask)")
         return np.array(arr, dtype=np.float32), "float32", suffix
-    if suffix == ".exr":
+    if content == ".exr":
         return _read_exr(path, limit), "float32", suffix
-    size = _header_size(path, suffix)
-    if size is not None:
-        _check_pixels(path, size[0], size[1], limit)
-    try:
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:
-        raise ImageFileError(f"{path}: cannot decode ({' '.join(str(exc).split())})") from None
+    size = _header_size(path, content)
+    if size is None:
+        raise ImageFileError(f"{path}: cannot read the image size from its {content[1:].upper()} "
+                             "header (damaged file?); export it again")
+    _check_pixels(path, size[0], size[1], limit)
+    if content == ".tif":
+        with open(path, "rb") as fh:
+            samples = _tiff_samples(fh, head)
+        if samples is None or not 1 <= samples <= 4:
+            raise ImageFileError(f"{path}: TIFF has {samples if samples else 'an unreadable number of'}"
+                                 " samples per pixel; expected 1 (grey), 3 (RGB) or 4 (RGBA)")
+    arr = _imread_strict(path)
     if arr is None:
-        raise ImageFileError(f"{path}: cannot decode as {suffix[1:].upper()} (damaged or not an "
-                             "image file)")
+        raise ImageFileError(f"{path}: cannot decode as {content[1:].upper()} (damaged or not an "
+                             "image file); export it again")
     _check_pixels(path, arr.shape[0], arr.shape[1], limit)
     if arr.ndim == 3:
         if arr.shape[2] == 3:
@@ -437,7 +555,8 @@ def _read_colour(path, colorspace, max_pixels):
     _check_colorspace(colorspace)
     raw, kind, suffix = _read_raw(path, max_pixels)
     if kind == "bool":
-        raw, kind = raw.astype(np.float32), "float32"
+        raise ImageFileError(f"{path}: is a bool array, which holds a mask, not colour; store "
+                             "linear colour as float32 (or give it as the mask)")
     if raw.ndim == 2:
         raw = raw[:, :, None]
     channels = raw.shape[2]
@@ -572,7 +691,10 @@ def read_normals(path, *, normals_y="up", max_pixels=None):
     _check_normals_y(normals_y)
     raw, kind, suffix = _read_raw(path, max_pixels)
     raw = _as_3d(raw)
-    if kind == "bool" or raw.shape[2] not in (3, 4):
+    if kind == "bool":
+        raise ImageFileError(f"{path}: is a bool array, which holds a mask; a normal map holds "
+                             "float unit vectors (x, y, z), or (n + 1) / 2 in an 8/16-bit picture")
+    if raw.shape[2] not in (3, 4):
         raise ImageFileError(f"{path}: a normal map needs 3 channels (x, y, z), got shape "
                              f"{raw.shape} ({kind})")
     raw = raw[:, :, :3]
@@ -848,7 +970,8 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
     if albedo is not None:
         a_img, _, a_label, _ = _load_colour("albedo", albedo, colorspace, max_pixels)
         a_img = _drop_alpha(a_img)
-        _same_size(a_label, a_img, s_label, shaded_img, channels=True)
+        # a grey photo goes with an RGB albedo (documented; grey is repeated to RGB below)
+        _same_size(a_label, a_img, s_label, shaded_img, channels=shaded_img.shape[2] != 1)
         if isinstance(normals, (str, os.PathLike)):
             n_img, known, _ = read_normals(normals, normals_y=normals_y, max_pixels=max_pixels)
             n_label = f"normals '{normals}'"
@@ -874,6 +997,9 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
                              f"but {s_label} is {w}x{h}: all buffers must be the same size")
         sources["mask"] = m_label
         mask = m
+    _refuse_non_finite(s_label, shaded_img, None)
+    if buffers:
+        _refuse_non_finite(a_label, buffers["albedo"], mask)
     if shaded_img.shape[2] == 1:
         shaded_img = np.repeat(shaded_img, 3, axis=2)
     if buffers and buffers["albedo"].shape[2] == 1:
@@ -882,6 +1008,18 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         raise InputError(f"{s_label} has {shaded_img.shape[2]} channels; expected RGB or grey")
     return RGBNImage(buffers.get("albedo"), buffers.get("normals"), shaded_img, mask=mask,
                      saturated=sat, encoding=enc, sources=sources)
+
+
+def _refuse_non_finite(label, image, mask):
+    """NaN or infinity in a colour buffer (where it is used) would spread through the result."""
+    finite = np.isfinite(image).all(axis=2)
+    bad = ~finite if mask is None else (~finite & mask)
+    if bad.any():
+        rows, cols = np.nonzero(bad)
+        where = "" if mask is None else " inside the mask"
+        raise InputError(f"{label}: {int(bad.sum())} pixel(s){where} are NaN or infinite (first at "
+                         f"x={cols[0]}, y={rows[0]}); every value must be a finite number: fix or "
+                         "fill those pixels")
 
 
 def _drop_alpha(img):

@@ -12,6 +12,7 @@ traceback; argparse's own usage errors exit with 2 as well.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 
@@ -459,6 +460,23 @@ def _refuse_overwriting(output, *inputs):
                              "overwritten; write to another file")
 
 
+@contextlib.contextmanager
+def _naming_sketch(sketch_path):
+    """Errors from curve processing and light strokes name the sketch file they came from."""
+    from .errors import LightingError, SketchError
+
+    try:
+        yield
+    except SketchError as exc:
+        if exc.source is None and sketch_path:
+            raise type(exc)(exc.problems, str(sketch_path)) from None
+        raise
+    except LightingError as exc:
+        if sketch_path and str(sketch_path) not in str(exc):
+            raise LightingError(f"{sketch_path}: {exc}") from None
+        raise
+
+
 def _stderr_progress(message):
     print(f"rgbnwarp: {message}", file=sys.stderr, flush=True)
 
@@ -498,6 +516,11 @@ def _run_warp(args) -> int:
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warp)")
     light = _parse_light(args.light) if args.light else None
+    from ._atomic import check_output_folder
+    from .pipeline import OUTPUT_NAMES
+
+    protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
+    check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -505,13 +528,14 @@ def _run_warp(args) -> int:
         drawing = sk.load(args.sketch)
         lighting = Lighting.load(args.lighting) if args.lighting else None
         big = rgbn.shape[0] * rgbn.shape[1] >= _PROGRESS_PIXELS
-        res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight, fill=args.fill,
-                   light=light, progress=_stderr_progress if big else None,
-                   curve_options=_curve_options(args))
+        with _naming_sketch(args.sketch):
+            res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight,
+                       fill=args.fill, light=light, progress=_stderr_progress if big else None,
+                       curve_options=_curve_options(args))
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
         written = save_result(res, args.out, float_arrays=args.float_arrays,
-                              normals_y=args.normals_y)
+                              normals_y=args.normals_y, protect=protect)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     return 0

@@ -492,12 +492,26 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
                 "uncovered")
 
 
-def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None):
+#: Every file name :func:`save_result` may write (without ``extra``); an output folder holding
+#: anything else is somebody else's and is refused rather than replaced.
+OUTPUT_NAMES = frozenset(
+    [f"{n}.png" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
+                          "warped_normals", "residue")]
+    + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
+                            "warped_normals", "residue")]
+    + ["report.json"])
+
+
+def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None,
+                protect=()):
     """Write a WarpResult's pictures and ``report.json`` into the folder ``out``.
 
-    Every file is written under a temporary name and renamed; all files are
-    first written into a staging folder beside ``out`` and moved in only when
-    every one of them succeeded, so an error leaves no partial output.
+    All files are first written into a staging folder and moved in only when
+    every one of them succeeded, so an error leaves no partial output; the
+    earlier run's files are replaced all together (stale ones removed), so the
+    folder holds exactly this run's files. A folder that holds anything else
+    (files not in :data:`OUTPUT_NAMES` or ``extra``, or one of ``protect``) is
+    refused before anything is written.
 
     Parameters
     ----------
@@ -511,6 +525,9 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     extra : dict, optional
         ``{file name: callable(path)}`` for more files to write the same way
         (the demo's picture, for example).
+    protect : sequence of paths
+        The run's inputs: refused if the folder's files are one of them (hard
+        links included), since replacing them would lose the input.
 
     Returns
     -------
@@ -526,22 +543,11 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     ``uncovered`` are 8-bit masks.
     """
     import json
-    import os
-    import shutil
-    import tempfile
 
+    from . import _atomic
     from . import buffers as B
     from ._atomic import atomic_write_text
 
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder; choose a folder name")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=parent))
-    except OSError as exc:
-        raise InputError(f"--out {out}: cannot create the output folder ({exc.strerror})") from None
     enc = res.encoding
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
     jobs = {
@@ -567,16 +573,4 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     for name, fn in (extra or {}).items():
         jobs[name] = fn
     jobs["report.json"] = lambda p: atomic_write_text(p, json.dumps(res.report, indent=2) + "\n")
-    written = {}
-    try:
-        for name, fn in jobs.items():
-            fn(stage / name)
-        out.mkdir(parents=True, exist_ok=True)
-        for name in jobs:
-            os.replace(stage / name, out / name)
-            written[name] = out / name
-    except OSError as exc:
-        raise InputError(f"--out {out}: cannot write the outputs ({exc.strerror})") from None
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-    return written
+    return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect)

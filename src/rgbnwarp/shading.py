@@ -267,15 +267,23 @@ class Lighting:
     @classmethod
     def load(cls, path) -> "Lighting":
         """Read a lighting JSON file written by :meth:`save` or ``estimate-light --json``."""
+        import os  # noqa: PLC0415
+
+        from ._jsonsafe import JSONTextError, loads  # noqa: PLC0415
+
+        if os.path.exists(path) and not os.path.isfile(path):  # a FIFO would block forever
+            raise InputError(f"{path}: is not a regular file; give the lighting JSON file")
         try:
             with open(path, encoding="utf-8") as handle:
                 text = handle.read()
         except OSError as exc:
             raise InputError(f"{path}: cannot read the lighting file ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise InputError(f"{path}: is not UTF-8 text; give the lighting JSON file") from None
         try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+            data = loads(text)
+        except JSONTextError as exc:
+            raise InputError(f"{path}: {exc}") from None
         return cls.from_dict(data, source=str(path))
 
 

@@ -517,12 +517,13 @@ def loads(text: str, *, source=None) -> Sketch:
         Listing every problem (syntax, unknown keys, wrong version, NaN,
         too few points, empty strokes, skeletons without a partner, ...).
     """
+    from ._jsonsafe import JSONTextError
+    from ._jsonsafe import loads as json_loads
+
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise SketchError(
-            [f"not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})"], source
-        ) from None
+        data = json_loads(text)
+    except JSONTextError as exc:
+        raise SketchError([str(exc)], source) from None
     problems = []
     sketch = _parse(data, problems)
     if sketch is not None and not problems:
@@ -538,6 +539,12 @@ def loads(text: str, *, source=None) -> Sketch:
 def load(path) -> Sketch:
     """Read and validate a sketch file (JSON, version 1)."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        what = "a folder" if path.is_dir() else "not a regular file (a FIFO, device or socket)"
+        raise SketchError([f"is {what}; give the sketch file (JSON)"], str(path))
+    if path.suffix.lower() in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg"):
+        raise SketchError([f"is a {path.suffix.lower()[1:].upper()} file, not a sketch; a sketch is "
+                           "JSON (import an SVG drawing with 'rgbnwarp sketch from-svg')"], str(path))
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
