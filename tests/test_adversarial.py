@@ -130,3 +130,374 @@ def test_write_failure_names_the_output_not_a_staging_folder(tmp_path):
         publish_files(out, {"a.png": lambda p: p.write_bytes(b"x"), "b.png": fails}, {"a.png", "b.png"})
     assert ".part" not in str(info.value) and str(out) in str(info.value)
     assert not out.exists()  # created for this run, removed again
+
+
+# -- image files: format from content, header checks before decoding, damage is an error --------
+
+
+def _deflate_tiff(path, width, height):
+    """A small TIFF whose header claims ``width`` x ``height`` (the data need not be there)."""
+    import struct
+
+    entries = [(256, 4, 1, width), (257, 4, 1, height), (258, 3, 1, 8), (259, 3, 1, 8),
+               (262, 3, 1, 1), (273, 4, 1, 8), (277, 3, 1, 1), (278, 4, 1, height), (279, 4, 1, 16)]
+    ifd = struct.pack("<H", len(entries))
+    for tag, typ, count, value in entries:
+        ifd += struct.pack("<HHI", tag, typ, count) + (struct.pack("<HH", value, 0) if typ == 3
+                                                         else struct.pack("<I", value))
+    body = b"\x00" * 16
+    path.write_bytes(b"II*\x00" + struct.pack("<I", 8 + len(body)) + body + ifd + b"\x00\x00\x00\x00")
+
+
+@pytest.mark.parametrize("name", ["b.png", "b.jpg", "b.tif"])
+def test_pixel_limit_is_checked_from_the_content_not_the_name(tmp_path, name):
+    path = tmp_path / name
+    _deflate_tiff(path, 30000, 30000)
+    with pytest.raises(ImageFileError, match=r"30000x30000 = 900,000,000 pixels, over the limit"):
+        B.read_image(path)
+
+
+def test_tiff_with_thousands_of_samples_is_refused_before_decoding(tmp_path):
+    import struct
+
+    path = tmp_path / "s.tif"
+    _deflate_tiff(path, 10, 10)
+    data = bytearray(path.read_bytes())
+    i = data.index(struct.pack("<HHI", 277, 3, 1))
+    data[i + 8:i + 10] = struct.pack("<H", 3000)
+    path.write_bytes(bytes(data))
+    with pytest.raises(ImageFileError, match="3000 samples per pixel"):
+        B.read_image(path)
+
+
+def test_sparse_npy_with_thousands_of_channels_is_refused_from_its_header(tmp_path):
+    path = tmp_path / "wide.npy"
+    arr = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(240, 320, 3000))
+    del arr
+    with pytest.raises(ImageFileError, match=r"shape \(240, 320, 3000\); expected"):
+        B.read_image(path)
+
+
+@pytest.mark.parametrize("kind", ["jpg", "png"])
+def test_truncated_pictures_are_errors_without_decoder_chatter(tmp_path, kind, capfd):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    full = tmp_path / f"full.{kind}"
+    cv2.imwrite(str(full), (rng.random((64, 64, 3)) * 255).astype(np.uint8))
+    cut = tmp_path / f"cut.{kind}"
+    data = full.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ImageFileError, match=r"cut\.(jpg|png): (the decoder reports a damaged|cannot decode)"):
+        B.read_image(cut)
+    assert capfd.readouterr().err == ""  # libjpeg/libpng printed nothing of their own
+
+
+@pytest.mark.parametrize("where", ["shaded", "albedo"])
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_inputs_are_refused_naming_file_and_pixel(tmp_path, where, value):
+    rgbn, _ = render_scene(SHAPE)
+    files = {}
+    for name in ("shaded", "albedo"):
+        arr = getattr(rgbn, name).copy()
+        if name == where:
+            arr[30, 40, 1] = value
+        files[name] = tmp_path / f"{name}.npy"
+        np.save(files[name], arr)
+    files["normals"] = tmp_path / "normals.npy"
+    np.save(files["normals"], rgbn.normals)
+    B.write_mask(tmp_path / "mask.png", rgbn.mask)
+    with pytest.raises(InputError, match=rf"{where} '.*{where}\.npy': 1 pixel\(s\).* NaN or infinite "
+                                         r"\(first at x=40, y=30\)"):
+        B.load_rgbn(files["albedo"], files["normals"], files["shaded"], tmp_path / "mask.png")
+
+
+def test_non_finite_albedo_outside_the_mask_is_harmless(tmp_path):
+    rgbn, _ = render_scene(SHAPE)
+    albedo = rgbn.albedo.copy()
+    albedo[0, 0] = np.nan
+    assert not rgbn.mask[0, 0]
+    img = B.load_rgbn(albedo, rgbn.normals, rgbn.shaded, rgbn.mask)
+    assert np.isfinite(img.albedo).all()
+
+
+@pytest.mark.parametrize("role", ["albedo", "shaded", "normals"])
+def test_bool_npy_is_refused_except_as_a_mask(tmp_path, role):
+    rgbn, _ = render_scene(SHAPE)
+    paths = {"albedo": tmp_path / "a.npy", "normals": tmp_path / "n.npy", "shaded": tmp_path / "s.npy"}
+    np.save(paths["albedo"], rgbn.albedo)
+    np.save(paths["normals"], rgbn.normals)
+    np.save(paths["shaded"], rgbn.shaded)
+    np.save(paths[role], np.ones(SHAPE + (3,), bool))
+    np.save(tmp_path / "m.npy", rgbn.mask)
+    with pytest.raises(ImageFileError, match="is a bool array, which holds a mask"):
+        B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], tmp_path / "m.npy")
+    np.save(paths[role], getattr(rgbn, role))
+    assert B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], tmp_path / "m.npy").mask.sum() \
+        == rgbn.mask.sum()
+
+
+def test_grey_photo_with_rgb_albedo_is_accepted(tmp_path):
+    rgbn, _ = render_scene(SHAPE)
+    grey = rgbn.shaded.mean(axis=2)
+    img = B.load_rgbn(rgbn.albedo, rgbn.normals, grey, rgbn.mask)
+    assert img.shaded.shape == SHAPE + (3,)
+    np.testing.assert_allclose(img.shaded[:, :, 0], grey, atol=0)
+
+
+def test_special_files_are_named_as_such(tmp_path, monkeypatch):
+    fifo = tmp_path / "pipe.png"
+    os.mkfifo(fifo)
+    with pytest.raises(ImageFileError, match="is not a regular file"):
+        B.read_image(fifo)
+    link = tmp_path / "zero.png"
+    link.symlink_to("/dev/zero")
+    with pytest.raises(ImageFileError, match="is not a regular file.*through a symbolic link"):
+        B.read_image(link)
+    dangling = tmp_path / "gone.png"
+    dangling.symlink_to(tmp_path / "nothing.png")
+    with pytest.raises(ImageFileError, match="symbolic link to a missing file"):
+        B.read_image(dangling)
+
+
+def test_unreadable_image_says_permission_denied(tmp_path, monkeypatch):
+    import builtins
+
+    import cv2
+
+    path = tmp_path / "locked.png"
+    cv2.imwrite(str(path), np.zeros((4, 4, 3), np.uint8))
+    real_open = builtins.open
+
+    def deny(file, *args, **kwargs):  # what a mode-000 file gives a non-root user
+        if str(file) == str(path):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", deny)
+    with pytest.raises(ImageFileError, match="permission denied; make the file readable"):
+        B.read_image(path)
+
+
+def test_bool_normals_message_says_what_is_wrong(tmp_path):
+    np.save(tmp_path / "n.npy", np.ones((4, 4, 3), bool))
+    with pytest.raises(ImageFileError, match="a normal map holds float unit vectors"):
+        B.read_normals(tmp_path / "n.npy")
+
+
+# -- JSON from users: huge integers, deep nesting ----------------------------------------------
+
+_BASE_SKETCH = {"format": "rgbnwarp.sketch", "version": 1,
+                "steps": [{"roi": [[20, 15], [60, 15], [60, 45], [20, 45]],
+                           "target": [[60, 20], [70, 30], [60, 40]]}]}
+
+
+def _with(text_from, value):
+    return json.dumps(_BASE_SKETCH).replace(text_from, value, 1)
+
+
+@pytest.mark.parametrize("digits", [401, 5001])
+@pytest.mark.parametrize("where", ["coordinate", "brush_radius", "contains"])
+def test_huge_integers_in_a_sketch_are_one_line_errors(digits, where):
+    big = "9" * digits
+    if where == "coordinate":
+        text = _with("70", big)
+    elif where == "brush_radius":
+        text = json.dumps({**_BASE_SKETCH, "light": {"highlight": [], "midtone": [[[1, 2], [3, 4]]],
+                                                     "brush_radius": 1}}).replace(
+            '"brush_radius": 1', f'"brush_radius": {big}')
+    else:
+        text = _with('"target"', f'"fixed": {{"contains": [{big}, 3]}}, "target"')
+    with pytest.raises(SketchError, match="k.json: .*(NaN or infinite|positive number)"):
+        S.loads(text, source="k.json")
+
+
+def test_deeply_nested_json_is_a_one_line_error(tmp_path):
+    deep = "[" * 200_000 + "]" * 200_000
+    with pytest.raises(SketchError, match="nested too deeply"):
+        S.loads(deep, source="k.json")
+    (tmp_path / "m.json").write_text(deep)
+    from rgbnwarp.batch import read_manifest
+
+    with pytest.raises(InputError, match="manifest .*m.json: not readable JSON: nested too deeply"):
+        read_manifest(tmp_path / "m.json")
+    (tmp_path / "l.json").write_text('{"ambient": [0, 0, 0], "direction": [0, 0, ' + "9" * 5001
+                                     + '], "intensity": 1}')
+    from rgbnwarp.shading import Lighting
+
+    with pytest.raises(InputError, match="l.json: Lighting.direction: needs 3 finite numbers"):
+        Lighting.load(tmp_path / "l.json")
+
+
+@pytest.mark.parametrize("what", ["fifo", "picture"])
+def test_sketch_that_is_a_fifo_or_a_picture_is_refused_without_blocking(tmp_path, what):
+    path = tmp_path / ("k.json" if what == "fifo" else "k.png")
+    if what == "fifo":
+        os.mkfifo(path)
+        match = "not a regular file"
+    else:
+        path.write_bytes(b"\x89PNG")
+        match = "is a PNG file, not a sketch"
+    with pytest.raises(SketchError, match=match):
+        S.load(path)
+
+
+# -- the editor's server: Host header, 422 for hostile bodies, uploads ----------------------
+
+
+@pytest.fixture
+def editor(tmp_path):
+    import warnings
+
+    from rgbnwarp.server import EditorSession, create_app
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*starlette\.testclient.*httpx2", category=UserWarning)
+        from fastapi.testclient import TestClient
+
+    rgbn, _ = render_scene(SHAPE)
+    for name in ("albedo", "normals", "shaded"):
+        np.save(tmp_path / f"{name}.npy", getattr(rgbn, name))
+    B.write_mask(tmp_path / "mask.png", rgbn.mask)
+    session = EditorSession(sketch_path=tmp_path / "sketch.json", max_upload_bytes=10_000_000)
+    session.open_files(tmp_path / "shaded.npy", tmp_path / "albedo.npy", tmp_path / "normals.npy",
+                       tmp_path / "mask.png")
+    token = "tok-adversarial"
+    with TestClient(create_app(session, token), base_url="http://127.0.0.1") as client:
+        client.headers["X-RGBNWarp-Token"] = token
+        yield client, session, tmp_path
+    session.close()
+
+
+@pytest.mark.parametrize("host, status", [("127.0.0.1:8000", 200), ("localhost:1", 200),
+                                          ("[::1]:80", 200), ("evil.example:8000", 403),
+                                          ("127.0.0.1.evil.example", 403), ("", 403)])
+def test_editor_checks_the_host_header(editor, host, status):
+    client, _, _ = editor
+    r = client.get("/api/session", headers={"host": host})
+    assert r.status_code == status
+    if status == 403:
+        assert "Host header" in r.json()["error"]
+
+
+def _sketch_obj(**changes):
+    sk = json.loads(json.dumps(_BASE_SKETCH))
+    sk["steps"][0].update(changes)
+    return sk
+
+
+@pytest.mark.parametrize("endpoint", ["/api/sketch/save", "/api/preview", "/api/apply"])
+@pytest.mark.parametrize("body", ["huge", "huge5001", "deep"])
+def test_editor_answers_hostile_json_with_422(editor, endpoint, body):
+    client, _, _ = editor
+    if body == "deep":
+        text = '{"sketch": ' + "[" * 200_000 + "]" * 200_000 + "}"
+    else:
+        big = "9" * (401 if body == "huge" else 5001)
+        text = json.dumps({"sketch": _sketch_obj()}).replace("70", big, 1)
+    r = client.post(endpoint, content=text, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert r.json()["error"]
+
+
+@pytest.mark.parametrize("body", ["huge", "deep"])
+def test_editor_sketch_parse_answers_hostile_text_with_422(editor, body):
+    client, _, _ = editor
+    text = ("[" * 200_000 + "]" * 200_000) if body == "deep" else _with("70", "9" * 5001)
+    r = client.post("/api/sketch/parse", content=text)
+    assert r.status_code == 422, r.text
+
+
+@pytest.mark.parametrize("direction", ["abc", {"x": 1}, [1, 2], [True, 0, 1], [0, 0, 0]])
+def test_editor_bad_light_direction_is_422(editor, direction):
+    client, _, _ = editor
+    r = client.post("/api/preview", json={"sketch": _sketch_obj(), "light_direction": direction})
+    assert r.status_code == 422, r.text
+    assert r.json()["error"]
+
+
+def test_editor_second_upload_to_a_slot_replaces_the_first(editor):
+    client, session, tmp = editor
+    rgbn, _ = render_scene(SHAPE)
+    import io
+
+    def npy(arr):
+        buf = io.BytesIO()
+        np.save(buf, arr)
+        return buf.getvalue()
+
+    first = npy(np.zeros(SHAPE + (3,), np.float32))
+    second = npy(np.clip(rgbn.shaded, 0, 1))
+    for data in (first, second):
+        r = client.put("/api/upload/shaded?filename=photo.npy", content=data)
+        assert r.status_code == 200, r.text
+    r = client.post("/api/open/upload", json={})
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(session.rgbn.shaded, np.clip(rgbn.shaded, 0, 1))
+    r = client.put("/api/upload/shaded?filename=photo.png", content=b"\x89PNG\r\n\x1a\n")  # new type
+    assert r.status_code == 200
+    assert sorted(p.name for p in (session._workdir / "uploads").iterdir()) == ["shaded.png"]
+
+
+# -- command line: editor, animate, batch ----------------------------------------------------
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])
+def test_edit_max_upload_mb_must_be_finite(value, capsys):
+    assert main(["edit", "--demo", "--no-browser", "--max-upload-mb", value]) == 2
+    _one_line_error(capsys, "--max-upload-mb must be a finite number")
+
+
+def test_edit_refuses_a_picture_as_the_sketch_file(scene, capsys):
+    before = _digest(scene / "shaded.png")
+    assert main(["edit", "--shaded", str(scene / "shaded.png"), "--sketch", str(scene / "shaded.png"),
+                 "--no-browser"]) == 2
+    _one_line_error(capsys, "Save would replace it")
+    assert _digest(scene / "shaded.png") == before
+
+
+@pytest.mark.parametrize("fps", ["1e-9", "1e9", "nan"])
+def test_animate_fps_is_bounded(scene, tmp_path, fps, capsys):
+    args = warp_args(scene, "unused")[:-2]
+    assert main(["animate", *args[1:], "-o", str(tmp_path / "a.gif"), "--fps", fps]) == 2
+    _one_line_error(capsys, "--fps")
+
+
+@pytest.mark.parametrize("link", ["same", "hardlink"])
+def test_animate_refuses_to_overwrite_an_input(scene, tmp_path, link, capsys):
+    src = scene / "sketch.json"
+    target = tmp_path / "k.gif"
+    if link == "hardlink":
+        os.link(src, target)
+    else:
+        target = src.with_suffix(".gif")
+        target.write_bytes(src.read_bytes())
+        src = target
+    args = ["animate", "--albedo", str(scene / "albedo.png"), "--normals", str(scene / "normals.png"),
+            "--shaded", str(scene / "shaded.png"), "--sketch", str(scene / "sketch.json"),
+            "--lighting" if link == "same" else "--mask", str(src) if link == "same" else str(target),
+            "-o", str(target)]
+    before = _digest(target)
+    assert main(args) == 2
+    _one_line_error(capsys, "would be overwritten")
+    assert _digest(target) == before
+
+
+def test_gif_write_failure_is_one_error_without_a_traceback(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import resource, signal, numpy as np\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))  # a full disk, as it looks\n"
+            "from rgbnwarp import animate as A\n"
+            "from rgbnwarp.errors import InputError\n"
+            "frames = [np.random.default_rng(i).random((96, 96, 3)).astype(np.float32) for i in range(8)]\n"
+            "try:\n"
+            f"    A.write_animation({str(tmp_path / 'a.gif')!r}, frames, fps=5)\n"
+            "except InputError as e:\n"
+            "    print('ERR', e)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert "ERR -o" in proc.stdout and "cannot write the animation" in proc.stdout, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "a.gif").exists() and list(tmp_path.iterdir()) == []

@@ -69,7 +69,7 @@ def session(tmp_path):
 
 @pytest.fixture
 def client(session):
-    with TestClient(create_app(session, TOKEN)) as c:
+    with TestClient(create_app(session, TOKEN), base_url="http://127.0.0.1") as c:
         yield c
 
 

@@ -341,6 +341,12 @@ def to_display(picture):
     return linear_to_srgb8(picture)
 
 
+MIN_FPS = 0.01
+"""Slowest frame rate (100 s a frame; GIF stores frame times in hundredths of a second)."""
+MAX_FPS = 1000.0
+"""Fastest frame rate accepted."""
+
+
 def check_output(path, fps=12.0):
     """Validate an animation's file name and frame rate before any work; return the Path."""
     path = Path(path)
@@ -348,8 +354,9 @@ def check_output(path, fps=12.0):
         raise InputError(f"-o {path}: unsupported animation format '{path.suffix}'; use .gif or .mp4")
     if path.is_dir():
         raise InputError(f"-o {path}: is a folder; give a file name ending in .gif or .mp4")
-    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise InputError(f"--fps {fps}: must be a positive number of frames per second")
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise InputError(f"--fps {fps}: must be a positive number of frames per second, from "
+                         f"{MIN_FPS:g} to {MAX_FPS:g}")
     return path
 
 
@@ -388,8 +395,14 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
     try:
         with atomic_path(path) as tmp:
             if suffix == ".gif":
-                iio.imwrite(tmp, pictures, extension=".gif", duration=1000.0 / fps,
-                            loop=0 if loop else 1)
+                # Pillow directly, as imageio's Pillow plugin would: a failed write (a full
+                # disk) then raises once, instead of being retried and printed by a finaliser
+                from PIL import Image
+
+                images = [Image.fromarray(p) for p in pictures]
+                with open(tmp, "wb") as fh:
+                    images[0].save(fh, format="GIF", save_all=True, append_images=images[1:],
+                                   duration=1000.0 / fps, loop=0 if loop else 1)
             else:
                 h, w = pictures.shape[1:3]
                 pictures = np.pad(pictures, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")

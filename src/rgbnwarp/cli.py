@@ -288,8 +288,10 @@ def _run_edit(args) -> int:
     named = [args.albedo, args.normals, args.shaded, args.mask]
     if sum(bool(x) for x in (args.folder, args.demo, any(named))) > 1:
         raise InputError("edit: give a FOLDER, or --albedo/--normals/--shaded, or --demo, not several")
-    if args.max_upload_mb <= 0 or args.preview_size < 16:
-        raise InputError("edit: --max-upload-mb must be > 0 and --preview-size at least 16")
+    if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
+            or args.preview_size < 16:
+        raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
+                         "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
     sketch_path = args.sketch
@@ -301,6 +303,19 @@ def _run_edit(args) -> int:
         if not args.shaded:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
         files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
+    if sketch_path:
+        # Save writes the sketch back here: never over a picture or one of the inputs
+        suffix = Path(sketch_path).suffix.lower()
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
+            raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
+                             "Save would replace it with the sketch's JSON; give a .json file")
+        for item in (files or {}).values():
+            if item and Path(sketch_path).exists() and Path(item).exists() \
+                    and Path(item).samefile(sketch_path):
+                raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
+                                 "would replace it; give another sketch file")
+        if Path(sketch_path).exists() and not Path(sketch_path).is_file():
+            raise InputError(f"edit: --sketch {sketch_path}: is not a regular file; give a .json file")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, curve_options=_curve_options(args))
     try:
@@ -677,6 +692,8 @@ def _run_animate(args) -> int:
     if args.frames < 2:
         raise InputError(f"--frames {args.frames}: need at least 2 frames (the input and the full warp)")
     out = A.check_output(args.output, args.fps)
+    _refuse_overwriting(args.output, args.albedo, args.normals, args.shaded, args.mask, args.sketch,
+                        args.lighting)
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -688,9 +705,10 @@ def _run_animate(args) -> int:
             from .batch import dask_client
 
             client = stack.enter_context(dask_client(args.workers, args.scheduler))
-        anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
-                         fill=args.fill, client=client, curve_options=_curve_options(args),
-                         progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
+        with _naming_sketch(args.sketch):
+            anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
+                             fill=args.fill, client=client, curve_options=_curve_options(args),
+                             progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]

@@ -14,6 +14,7 @@ import secrets
 import socket
 import sys
 
+from . import app as app_module
 from .app import TOKEN_HEADER, create_app
 from .session import EditorSession
 
@@ -93,7 +94,8 @@ def serve(session: EditorSession, *, host="127.0.0.1", port=0, open_browser=True
               file=err, flush=True)
     import threading
 
-    app = create_app(session, token)
+    hosts = app_module.LOCAL_HOSTS | {str(host).strip("[]").lower()}
+    app = create_app(session, token, allowed_hosts=None if host in ("", "0.0.0.0", "::") else hosts)
     threading.Thread(target=_warm_up, args=(session, err), daemon=True).start()
     config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
     server = uvicorn.Server(config)

@@ -35,6 +35,7 @@ from pathlib import Path
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import RGBNWarpError, SketchError
 from .session import VIEW_NAMES, EditorSession, UploadTooLarge
@@ -61,7 +62,20 @@ def _error(status, message, problems=()):
                         headers={"Cache-Control": "no-store"})
 
 
-def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
+LOCAL_HOSTS = frozenset({"localhost", "127.0.0.1", "::1"})
+"""Host names a request to a loopback editor may carry (DNS-rebinding defence, like Jupyter's)."""
+
+
+def _host_name(header: str) -> str:
+    """The host name of a Host header, without the port (IPv6 literals without brackets)."""
+    header = header.strip().lower()
+    if header.startswith("["):
+        return header[1:header.find("]")] if "]" in header else header
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header
+
+
+def create_app(session: EditorSession, token: str | None = None, *,
+               allowed_hosts=LOCAL_HOSTS) -> FastAPI:
     """The FastAPI application serving one editor session.
 
     Parameters
@@ -71,6 +85,10 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
     token : str, optional
         The access token every API call must carry; a random one when None
         (read it back from ``app.state.token``).
+    allowed_hosts : set of str or None
+        Host names the ``Host`` header may name (any port); other requests get
+        403, so that a web page on a rebinding DNS name cannot talk to the
+        editor. None accepts every host (an editor opened to the network).
     """
     token = token or secrets.token_urlsafe(24)
     app = FastAPI(title="rgbnwarp editor", docs_url=None, redoc_url=None, openapi_url=None)
@@ -78,6 +96,36 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
     app.state.session = session
     # The page's files, fixed when the app is made: requests name one of them or get 404.
     static = {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _TYPES}
+
+    allowed = None if allowed_hosts is None else {h.lower() for h in allowed_hosts}
+
+    @app.middleware("http")
+    async def _check_host(request, call_next):
+        if allowed is not None and _host_name(request.headers.get("host", "")) not in allowed:
+            return _error(403, "this editor answers only requests addressed to "
+                          + ", ".join(sorted(allowed))
+                          + " (Host header); open the URL the editor printed")
+        return await call_next(request)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request, exc):
+        # FastAPI answers a body it cannot parse (a 5000-digit integer, ...) with 400
+        if exc.status_code == 400:
+            return _error(422, "the request body is not readable JSON (numbers must be ordinary "
+                          "numbers of pixels, brackets nested reasonably)")
+        return _error(exc.status_code, str(exc.detail))
+
+    @app.exception_handler(RecursionError)
+    async def _too_deep(request, exc):
+        return _error(422, "the request is nested too deeply (brackets inside brackets)")
+
+    @app.exception_handler(OverflowError)
+    async def _too_big(request, exc):
+        return _error(422, "a number in the request is too large (coordinates and sizes are pixels)")
+
+    @app.exception_handler(ValueError)
+    async def _bad_value(request, exc):
+        return _error(422, f"the request cannot be read ({' '.join(str(exc).split())[:160]})")
 
     @app.exception_handler(_Refused)
     async def _refused(request, exc):
@@ -181,8 +229,14 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         if not isinstance(body, dict):
             raise _Refused(422, "the request must be a JSON object with a 'sketch'")
         view = body.get("view") or "result"
+        direction = body.get("light_direction")
+        if direction is not None and not (
+                isinstance(direction, list) and len(direction) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in direction)):
+            raise _Refused(422, "light_direction: needs a list of three numbers [x, y, z] (normal "
+                           f"frame: x right, y up, z toward the viewer), got {str(direction)[:40]}")
         res, data = session.compute(body.get("sketch"), kind=kind, view=view,
-                                    light_direction=body.get("light_direction"))
+                                    light_direction=direction)
         lighting = res.lighting.to_dict() if res.lighting is not None else None
         if lighting is not None:
             lighting.pop("diagnostics", None)

@@ -338,9 +338,9 @@ class EditorSession:
                     path.unlink()
                     raise UploadTooLarge(slot, self.max_upload_bytes)
                 fh.write(chunk)
-        old = self._uploads.get(slot)
-        if old is not None and old != path and old.exists():
-            old.unlink()
+        old = self._uploads.get(slot)  # (path, client name): replace an earlier upload
+        if old is not None and old[0] != path and old[0].exists():
+            old[0].unlink()
         self._uploads[slot] = (path, str(filename))
         return {"slot": slot, "bytes": total}
 
