@@ -501,3 +501,318 @@ def test_gif_write_failure_is_one_error_without_a_traceback(tmp_path):
     assert "ERR -o" in proc.stdout and "cannot write the animation" in proc.stdout, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "a.gif").exists() and list(tmp_path.iterdir()) == []
+
+
+def _readme_layout(root, n=2):
+    """The README's batch layout: fNNN/albedo.png ... and a manifest naming the frames fNNN."""
+    rgbn, _ = render_scene(SHAPE)
+    S.save(demo_sketch(SHAPE), root / "sketch.json")
+    rows = ["name,albedo,normals,shaded,mask,sketch"]
+    for i in range(n):
+        f = root / f"f{i:03d}"
+        f.mkdir()
+        B.write_image(f / "shaded.png", rgbn.shaded, rgbn.encoding)
+        B.write_image(f / "albedo.png", rgbn.albedo, rgbn.encoding)
+        B.write_normals(f / "normals.png", rgbn.normals)
+        B.write_mask(f / "mask.png", rgbn.mask)
+        rows.append(f"f{i:03d},f{i:03d}/albedo.png,f{i:03d}/normals.png,f{i:03d}/shaded.png,"
+                    f"f{i:03d}/mask.png,sketch.json")
+    (root / "m.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_batch_out_dot_with_the_readme_layout_loses_nothing(tmp_path, capsys, monkeypatch):
+    _readme_layout(tmp_path)
+    before = _tree(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(["batch", "m.csv", "--out", ".", "--no-progress"]) == 2
+    _one_line_error(capsys, "frame f000", "holds the input")
+    assert _tree(tmp_path) == before
+
+
+def test_batch_refuses_a_frame_folder_hard_linked_to_an_input(tmp_path, capsys):
+    _readme_layout(tmp_path, n=1)
+    out = tmp_path / "out"
+    (out / "f000").mkdir(parents=True)
+    os.link(tmp_path / "f000" / "shaded.png", out / "f000" / "result.png")
+    before = _tree(tmp_path)
+    assert main(["batch", str(tmp_path / "m.csv"), "--out", str(out), "--no-progress"]) == 2
+    _one_line_error(capsys, "is an input of this command")
+    assert _tree(tmp_path) == before
+
+
+def test_batch_empty_out_is_refused(tmp_path, capsys):
+    _readme_layout(tmp_path, n=1)
+    assert main(["batch", str(tmp_path / "m.csv"), "--out", "", "--no-progress"]) == 2
+    _one_line_error(capsys, "--out ''")
+
+
+def test_resume_does_not_skip_a_frame_with_a_missing_picture(scene, tmp_path):
+    from rgbnwarp.batch import frame_is_complete
+
+    out = tmp_path / "f"
+    assert main(warp_args(scene, out)) == 0
+    assert frame_is_complete(out)
+    for name in ("result.png", "warped_normals.png"):
+        data = (out / name).read_bytes()
+        (out / name).unlink()
+        assert not frame_is_complete(out)
+        (out / name).write_bytes(b"")
+        assert not frame_is_complete(out)
+        (out / name).write_bytes(data)
+    assert frame_is_complete(out)
+
+
+@pytest.mark.parametrize("address, words", [
+    ("inproc://x", "transport is not supported"), ("ucx://127.0.0.1:8786", "transport is not supported"),
+    ("tls://127.0.0.1:8786", "transport is not supported"), ("tcp://127.0.0.1:99999", "port 1 to 65535"),
+    ("tcp://127.0.0.1", "tcp://HOST:PORT"), ("127.0.0.1:8786", "tcp://HOST:PORT")])
+def test_bad_scheduler_addresses_are_one_line_errors(address, words):
+    from rgbnwarp.batch import dask_client
+
+    with pytest.raises(InputError, match=words):
+        with dask_client(scheduler=address):
+            pass
+
+
+def _server(kind):
+    """A local socket server that never answers ('silent') or answers like HTTP."""
+    import socket
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    held = []
+
+    def loop():
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if kind == "http":
+                try:
+                    conn.recv(100)
+                    conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 3)
+                except OSError:
+                    pass
+
+    threading.Thread(target=loop, daemon=True).start()
+    return srv, held
+
+
+@pytest.mark.parametrize("kind, words", [("silent", "gave no Dask answer within 2 s"),
+                                         ("http", "did not answer as a Dask scheduler")])
+def test_scheduler_that_is_not_dask_is_a_bounded_one_line_error(kind, words, monkeypatch):
+    from rgbnwarp import batch
+    from rgbnwarp.batch import dask_client
+
+    monkeypatch.setattr(batch, "HANDSHAKE_TIMEOUT", 2.0)
+    srv, held = _server(kind)
+    try:
+        with pytest.raises(InputError, match=words):
+            with dask_client(scheduler=f"tcp://127.0.0.1:{srv.getsockname()[1]}"):
+                pass
+    finally:
+        srv.close()
+        for c in held:
+            c.close()
+
+
+def test_local_cluster_that_cannot_start_is_one_line(monkeypatch):
+    import distributed
+
+    from rgbnwarp.batch import dask_client
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(distributed, "LocalCluster", broken)
+    with pytest.raises(InputError, match="cannot start a local Dask cluster of 1 worker"):
+        with dask_client(workers=1):
+            pass
+
+
+# -- SVG import: shape transforms, bounded flattening, broken path data ------------------------
+
+
+def _svg(tmp_path, body, w=100, h=100):
+    path = tmp_path / "d.svg"
+    path.write_text(f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}">{body}</svg>')
+    return path
+
+
+def _rotate(points, deg, cx, cy):
+    a = np.radians(deg)
+    p = np.asarray(points, float) - (cx, cy)
+    return p @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]]) + (cx, cy)
+
+
+@pytest.mark.parametrize("transform", ["rotate(30 50 50)", "skewX(20)", "matrix(0.8 0.3 -0.2 0.9 5 7)"])
+def test_svg_rect_transform_is_applied_like_on_a_path(tmp_path, transform):
+    target = '<path id="target" d="M 60 40 L 75 50 L 60 60"/>'
+    rect = _svg(tmp_path, f'<rect id="roi" x="30" y="35" width="30" height="30" transform="{transform}"/>'
+                + target)
+    got = S.from_svg(rect).steps[0].roi
+    path = _svg(tmp_path, f'<path id="roi" d="M 30 35 L 60 35 L 60 65 L 30 65 Z" transform="{transform}"/>'
+                + target)
+    want = S.from_svg(path).steps[0].roi
+    np.testing.assert_allclose(got[:4], want[:4], atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", ["circle", "ellipse"])
+@pytest.mark.parametrize("transform", ["rotate(40 50 50)", "skewX(25)"])
+def test_svg_circle_and_ellipse_transforms_are_applied(tmp_path, shape, transform):
+    el = ('<circle id="roi" cx="50" cy="50" r="15"' if shape == "circle"
+          else '<ellipse id="roi" cx="50" cy="50" rx="18" ry="9"')
+    svg = _svg(tmp_path, f'{el} transform="{transform}"/><path id="target" d="M 60 40 L 75 50 L 60 60"/>')
+    roi = S.from_svg(svg).steps[0].roi + 0.5  # back to drawing units (pixel centres at -0.5)
+    rx, ry = (15, 15) if shape == "circle" else (18, 9)
+    if transform.startswith("rotate"):
+        local = _rotate(roi, -40, 50, 50)
+    else:
+        local = roi.copy()
+        local[:, 0] -= np.tan(np.radians(25)) * local[:, 1]
+    radius = np.hypot((local[:, 0] - 50) / rx, (local[:, 1] - 50) / ry)
+    np.testing.assert_allclose(radius, 1.0, atol=2e-3)
+
+
+@pytest.mark.parametrize("body", [
+    '<path id="roi" d="M 0 0 C 1 0 1 1 0 1 Z" transform="scale(1e7)"/>',
+    '<path id="roi" d="M 0 0 ' + "C 1 0 1 1 0 1 " * 1 + 'Z" transform="scale(1e9)"/>',
+    '<circle id="roi" cx="0" cy="0" r="1" transform="rotate(10) scale(1e7)"/>',
+])
+def test_svg_flattening_is_bounded(tmp_path, body):
+    svg = _svg(tmp_path, body + '<path id="target" d="M 60 40 L 75 50 L 60 60"/>')
+    with pytest.raises(SketchError, match=r"d.svg: roi: flattening the drawing needs more than 1,000,000 points"):
+        S.from_svg(svg)
+
+
+@pytest.mark.parametrize("d, words", [("M 20 15 L 60 15 L 60 x45 L 20 45 Z", "unexpected 'x'"),
+                                      ("M 20 15 L 60 15 60 45 Q 20 Z", "'Q' has 1 number"),
+                                      ("L 20 15 L 60 15 L 60 45 Z", "starts with .L. instead of a moveto")])
+def test_broken_svg_path_data_is_named(tmp_path, d, words):
+    svg = _svg(tmp_path, f'<path id="roi" d="{d}"/><path id="target" d="M 60 20 L 70 30 L 60 40"/>', 80, 60)
+    with pytest.raises(SketchError, match=r"roi: the path data \(d attribute\) of 'roi' is broken \(" + words):
+        S.from_svg(svg)
+
+
+def test_bow_tie_roi_says_it_crosses_itself():
+    with pytest.raises(SketchError, match="roi: crosses itself"):
+        S.loads(json.dumps({**_BASE_SKETCH, "steps": [{"roi": [[20, 15], [60, 45], [60, 15], [20, 45]],
+                                                          "target": [[60, 20], [70, 30], [60, 40]]}]}))
+    with pytest.raises(SketchError, match="roi: encloses no area"):  # a flat loop that does not cross
+        S.loads(json.dumps({**_BASE_SKETCH, "steps": [{"roi": [[20, 15], [40, 15], [60, 15], [40, 15]],
+                                                          "target": [[60, 20], [70, 30], [60, 40]]}]}))
+
+
+# -- light strokes: bounded work, same masks as the plain rule ----------------------------------
+
+
+def _brute_stroke_mask(strokes, radius, shape):
+    """Plain NumPy twin: a pixel is in when its centre is within radius of any segment."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    mask = np.zeros(shape, bool)
+    for pts in strokes:
+        segs = [(pts[0], pts[0])] if len(pts) == 1 else list(zip(pts[:-1], pts[1:]))
+        for a, b in segs:
+            ab = b - a
+            l2 = float(ab @ ab)
+            t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / l2, 0, 1) if l2 > 0 else 0.0
+            d2 = (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2
+            mask |= d2 <= radius * radius + 1e-9
+    return mask
+
+
+@pytest.mark.parametrize("radius", [0.3, 1.0, 2.5, 7.0, 140.0])
+def test_stroke_masks_match_the_plain_rule(rng, radius):
+    from rgbnwarp.shading import stroke_masks
+    from rgbnwarp.sketch import LightStrokes
+
+    shape = (50, 70)
+    strokes = [rng.uniform(-20, 90, size=(n, 2)) for n in (1, 2, 7, 40)]
+    for pts in strokes:
+        pts[0] = rng.integers((0, 0), (70, 50))  # each covers a pixel centre (else it is an error)
+    strokes.append(np.cumsum(rng.normal(0, 0.3, size=(500, 2)), axis=0) + (35, 25))  # a dense hand stroke
+    midtone = [np.array([[5.0, 5.0]]), np.array([[-3.0, 10.0], [80.0, 12.0]])]
+    hl, mid = stroke_masks(LightStrokes(highlight=strokes, midtone=midtone, brush_radius=radius), shape)
+    np.testing.assert_array_equal(hl, _brute_stroke_mask(strokes, radius, shape))
+    np.testing.assert_array_equal(mid, _brute_stroke_mask(midtone, radius, shape))
+
+
+def test_huge_strokes_are_bounded_by_the_pixels_they_cover():
+    from rgbnwarp.shading import stroke_masks
+    from rgbnwarp.sketch import LightStrokes
+
+    t = np.linspace(0, 1, 1_000_000)
+    long = np.column_stack([20 + 30 * t, 20 + 10 * np.sin(20 * t)])  # 1e6 points, a small area
+    many = [np.array([[10.0 + i % 50, 10.0 + (i // 50) % 30]]) for i in range(60_000)]
+    hl, mid = stroke_masks(LightStrokes(highlight=[long], midtone=many, brush_radius=2.0), (64, 80))
+    assert hl.sum() < 64 * 80 and mid.sum() > 0
+    with pytest.raises(Exception, match="too long or too many for the brush"):
+        zigzag = np.tile([[0.0, 0.0], [4000.0, 4000.0]], (200_000, 1))
+        stroke_masks(LightStrokes(highlight=[zigzag], midtone=[], brush_radius=3.0), (4000, 4000))
+
+
+# -- messages name the sketch file ---------------------------------------------------------------
+
+
+def test_curve_errors_name_the_sketch_file(scene, tmp_path, capsys):
+    sketch = tmp_path / "mine.json"
+    d = json.loads((scene / "sketch.json").read_text())
+    d["steps"][0]["target"] = [[300.0, 300.0], [310.0, 310.0]]  # ends far from the ROI
+    d["steps"][0]["skeletons"] = []
+    sketch.write_text(json.dumps(d))
+    args = warp_args(scene, tmp_path / "o")
+    args[args.index("--sketch") + 1] = str(sketch)
+    assert main(args) == 2
+    line = _one_line_error(capsys)
+    assert "mine.json" in line
+
+
+def test_light_stroke_errors_name_the_sketch_file(scene, tmp_path, capsys):
+    sketch = tmp_path / "mine.json"
+    d = json.loads((scene / "sketch.json").read_text())
+    d["light"]["highlight"] = [[[75.0, 75.0], [80.0, 75.0]]]  # just off the 64x64 picture
+    sketch.write_text(json.dumps(d))
+    args = warp_args(scene, tmp_path / "o")
+    args[args.index("--sketch") + 1] = str(sketch)
+    assert main(args) == 2
+    _one_line_error(capsys, "mine.json", "light.highlight[0]: covers no pixel")
+
+
+# -- an unwritable Numba cache ----------------------------------------------------------------------
+
+
+def test_unwritable_numba_cache_falls_back_to_a_private_folder(tmp_path, monkeypatch):
+    from rgbnwarp import _numba_cache
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setattr(_numba_cache.tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    env = {"XDG_CACHE_HOME": str(blocker / "cache")}
+    folder, note = _numba_cache.choose(blocker / "pkg", env)
+    assert folder == str(tmp_path / "tmp" / f"rgbnwarp-numba-cache-{os.getuid()}")
+    assert "is writable" in note and "cached in" in note
+    folder, note = _numba_cache.choose(tmp_path / "pkg", env)  # a writable install: left alone
+    assert folder is None and note is None
+    folder, note = _numba_cache.choose(tmp_path / "pkg", {"NUMBA_CACHE_DIR": str(blocker / "x")})
+    assert folder is not None and "NUMBA_CACHE_DIR=" in note
+
+
+@pytest.mark.slow
+def test_unwritable_numba_cache_end_to_end(tmp_path):
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(blocker / "cache"), TMPDIR=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-m", "rgbnwarp", "demo", "--out", str(tmp_path / "demo")],
+                          capture_output=True, text=True, env=env, timeout=1200)
+    assert proc.returncode == 0, proc.stderr
+    assert "rgbnwarp: note: NUMBA_CACHE_DIR=" in proc.stderr and "Traceback" not in proc.stderr
+    assert any((tmp_path / f"rgbnwarp-numba-cache-{os.getuid()}").rglob("*.nbi"))

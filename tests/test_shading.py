@@ -150,10 +150,16 @@ def test_stroke_masks_pixel_centre_convention():
     assert mid[2, 2:7].all() and mid[4, 2:7].all() and not mid[2, 1] and not mid[5, 4]
 
 
-def test_stroke_outside_the_image_is_dropped():
-    light = LightStrokes(highlight=[], midtone=[np.array([[50.0, 50.0], [60.0, 50.0]])], brush_radius=2.0)
-    hl, mid = stroke_masks(light, (10, 10))
-    assert not hl.any() and not mid.any()
+@pytest.mark.parametrize("kind", ["highlight", "midtone"])
+def test_stroke_outside_the_image_is_an_error_for_either_kind(kind):
+    # issue 18: a highlight off the picture used to be dropped silently (k_s = 0)
+    strokes = {"highlight": [], "midtone": []}
+    strokes[kind] = [np.array([[50.0, 50.0], [60.0, 50.0]])]
+    with pytest.raises(LightingError, match=rf"light\.{kind}\[0\]: covers no pixel of the 10x10 image"):
+        stroke_masks(LightStrokes(brush_radius=2.0, **strokes), (10, 10))
+    strokes[kind] = [np.array([[8.0, 5.0], [60.0, 5.0]])]  # partly outside: the inside part counts
+    hl, mid = stroke_masks(LightStrokes(brush_radius=2.0, **strokes), (10, 10))
+    assert (hl if kind == "highlight" else mid)[5, 6:].all()
 
 
 # -- estimation: synthetic renders -----------------------------------------------------

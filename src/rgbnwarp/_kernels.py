@@ -15,7 +15,13 @@ Sections follow the pipeline stages.
 
 from __future__ import annotations
 
-import numba as nb  # noqa: F401  (used by the sections below)
+from pathlib import Path as _Path
+
+from . import _numba_cache
+
+_numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
+
+import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 from llvmlite import ir
 from numba.core import cgutils, types

@@ -776,6 +776,12 @@ def main(argv=None) -> int:
     if args.func in _COMPUTING:
         _announce_first_compilation()
     try:
+        if args.func in _COMPUTING:
+            from . import _kernels  # noqa: F401 - compiles or loads the kernels, may move the cache
+            from ._numba_cache import NOTE
+
+            if NOTE:
+                print(f"rgbnwarp: note: {NOTE}", file=sys.stderr)
         return int(args.func(args) or 0)
     except RGBNWarpError as exc:
         message = _flags_for_parameters(" ".join(str(exc).split()))

@@ -423,36 +423,111 @@ def stroke_masks(light, shape):
     masks = []
     for kind in ("highlight", "midtone"):
         mask = np.zeros((height, width), dtype=bool)
+        budget = [_PAINT_BUDGET]
         for index, stroke in enumerate(getattr(light, kind) or []):
             pts = np.asarray(stroke, dtype=np.float64).reshape(-1, 2)
             if len(pts) == 0 or not np.all(np.isfinite(pts)):
                 raise LightingError(f"light.{kind}[{index}]: needs finite (x, y) points; redraw the stroke")
-            _paint_polyline(mask, pts, radius)
+            if not _paint_polyline(mask, pts, radius, budget):
+                # the same for both kinds: a stroke off the picture is a mistake, not k_s = 0
+                raise LightingError(f"light.{kind}[{index}]: covers no pixel of the {width}x{height} "
+                                    "image (it lies outside, or misses every pixel centre with this "
+                                    "brush_radius); redraw it on the picture or remove it")
         masks.append(mask)
     return masks[0], masks[1]
 
 
-def _paint_polyline(mask, pts, radius):
+_PAINT_BUDGET = 400_000_000
+"""Most (pixel, stroke piece) distance evaluations :func:`stroke_masks` does for one kind."""
+
+
+def _pieces(pts, step, max_pieces):
+    """Split a polyline into pieces no longer than ``step``: (P, 2) starts and ends (None: too many)."""
+    if len(pts) == 1:
+        return pts[:1], pts[:1]
+    a, b = pts[:-1], pts[1:]
+    length = np.hypot(*(b - a).T)
+    m = np.maximum(1, np.ceil(length / step)).astype(np.int64)
+    if int(m.sum()) > max_pieces:
+        return None, None
+    seg = np.repeat(np.arange(len(a)), m)
+    k = np.arange(len(seg)) - np.repeat(np.cumsum(m) - m, m)
+    t0 = (k / m[seg])[:, None]
+    t1 = ((k + 1) / m[seg])[:, None]
+    d = (b - a)[seg]
+    return a[seg] + t0 * d, np.where(t1 >= 1.0, b[seg], a[seg] + t1 * d)
+
+
+def _paint_polyline(mask, pts, radius, budget=None):
+    """Set the pixels whose centre is within ``radius`` of the polyline ``pts``.
+
+    The polyline is cut into pieces no longer than ``max(radius, 1)`` px and each
+    piece is tested only against the pixels of its own small box, so the work
+    grows with the pixels the stroke covers, not with segments times the whole
+    stroke's bounding box (the distance to a polyline is the least distance to
+    its pieces, so the mask is the same). ``budget`` is a one-item list of
+    evaluations left; exceeding it raises LightingError. Returns whether any
+    pixel of the image is within reach.
+    """
     height, width = mask.shape
-    x0 = max(int(math.floor(pts[:, 0].min() - radius)), 0)
-    x1 = min(int(math.ceil(pts[:, 0].max() + radius)), width - 1)
-    y0 = max(int(math.floor(pts[:, 1].min() - radius)), 0)
-    y1 = min(int(math.ceil(pts[:, 1].max() + radius)), height - 1)
-    if x0 > x1 or y0 > y1:
+    step = max(radius, 1.0)
+    side = int(math.ceil(step + 2 * radius)) + 2
+    left = _PAINT_BUDGET if budget is None else budget[0]
+    starts, ends = _pieces(pts, step, max(1, left // min(side * side, 65536)))
+    if starts is None:
+        _spend([0], 1)  # the same message as running out below
+    lo = np.floor(np.minimum(starts, ends) - radius).astype(np.int64)
+    hi = np.ceil(np.maximum(starts, ends) + radius).astype(np.int64)
+    # drop pieces whose box misses the image
+    keep = (hi[:, 0] >= 0) & (lo[:, 0] <= width - 1) & (hi[:, 1] >= 0) & (lo[:, 1] <= height - 1)
+    starts, ends, lo, hi = starts[keep], ends[keep], lo[keep], hi[keep]
+    if not len(starts):
+        return False
+    touched = False
+    r2 = radius * radius + 1e-9
+    if side * side > 65536:  # a wide brush: few pieces, each against its own clipped box
+        for a, b, l0, h0 in zip(starts, ends, lo, hi):
+            x0, y0 = max(int(l0[0]), 0), max(int(l0[1]), 0)
+            x1, y1 = min(int(h0[0]), width - 1), min(int(h0[1]), height - 1)
+            yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64)
+            _spend(budget, xx.size)
+            near = _dist2(xx, yy, a, b) <= r2
+            touched = touched or bool(near.any())
+            mask[y0 : y1 + 1, x0 : x1 + 1] |= near
+        return touched
+    oy, ox = np.divmod(np.arange(side * side), side)
+    _spend(budget, len(starts) * side * side)
+    chunk = max(1, 2_000_000 // (side * side))
+    for i in range(0, len(starts), chunk):
+        a, b, l0 = starts[i : i + chunk], ends[i : i + chunk], lo[i : i + chunk]
+        xx = l0[:, 0:1] + ox[None, :]
+        yy = l0[:, 1:2] + oy[None, :]
+        inside = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
+        near = _dist2(xx.astype(np.float64), yy.astype(np.float64), a[:, None, :], b[:, None, :]) <= r2
+        hit = inside & near
+        mask[yy[hit], xx[hit]] = True
+        touched = touched or bool(hit.any())
+    return touched
+
+
+def _spend(budget, n):
+    if budget is None:
         return
-    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64)
-    best = np.full(xx.shape, np.inf)
-    segments = [(pts[0], pts[0])] if len(pts) == 1 else list(zip(pts[:-1], pts[1:]))
-    for a, b in segments:
-        ab = b - a
-        length2 = float(ab @ ab)
-        if length2 > 0:
-            t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / length2, 0.0, 1.0)
-        else:
-            t = np.zeros_like(xx)
-        dist2 = (xx - a[0] - t * ab[0]) ** 2 + (yy - a[1] - t * ab[1]) ** 2
-        np.minimum(best, dist2, out=best)
-    mask[y0 : y1 + 1, x0 : x1 + 1] |= best <= radius * radius + 1e-9
+    budget[0] -= n
+    if budget[0] < 0:
+        raise LightingError(f"the light strokes are too long or too many for the brush (over "
+                            f"{_PAINT_BUDGET:,} pixel tests); draw fewer or shorter strokes")
+
+
+def _dist2(xx, yy, a, b):
+    """Squared distance of pixel centres (xx, yy) to the segment a-b (broadcasting)."""
+    ax, ay = a[..., 0], a[..., 1]
+    abx, aby = b[..., 0] - ax, b[..., 1] - ay
+    length2 = abx * abx + aby * aby
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(length2 > 0, ((xx - ax) * abx + (yy - ay) * aby) / np.where(length2 > 0, length2, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return (xx - ax - t * abx) ** 2 + (yy - ay - t * aby) ** 2
 
 
 # -- estimation -------------------------------------------------------------------

@@ -267,6 +267,33 @@ def _curve_problems(name, pts, min_points, problems, shape=None):
     return True
 
 
+def _crosses_itself(pts, limit=4000):
+    """Whether the closed polygon ``pts`` has two non-adjacent edges that cross.
+
+    O(N²) in vectorised rows; polygons over ``limit`` points are not examined
+    (False), since the caller only asks to word an error message.
+    """
+    n = len(pts)
+    if n < 4 or n > limit:
+        return False
+    a, b = pts, np.roll(pts, -1, axis=0)
+    d = b - a
+    for i in range(n - 2):
+        j = np.arange(i + 2, n if i > 0 else n - 1)  # skip the neighbours (and the closing edge)
+        if not len(j):
+            continue
+        p, r = a[i], d[i]
+        q, sv = a[j], d[j]
+        denom = r[0] * sv[:, 1] - r[1] * sv[:, 0]
+        qp = q - p
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (qp[:, 0] * sv[:, 1] - qp[:, 1] * sv[:, 0]) / denom
+            u = (qp[:, 0] * r[1] - qp[:, 1] * r[0]) / denom
+        if np.any((denom != 0) & (t > 0) & (t < 1) & (u > 0) & (u < 1)):
+            return True
+    return False
+
+
 def _polygon_area(pts):
     x, y = pts[:, 0], pts[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
@@ -282,7 +309,10 @@ def _step_problems(step, where, shape=None):
         seg = np.hypot(*np.diff(roi, axis=0).T)
         length = float(seg.sum())
         gap = float(np.hypot(*(roi[-1] - roi[0])))
-        if area < 1.0:
+        if area < 1.0 and _crosses_itself(roi):
+            problems.append(f"{where}.roi: crosses itself (a figure eight: its loops cancel out); "
+                            "draw a simple closed loop around the region to deform")
+        elif area < 1.0:
             problems.append(f"{where}.roi: encloses no area; draw a closed loop around the region to deform")
         elif len(roi) >= 8 and gap > 4 * float(np.median(seg)) and gap > 0.15 * (length + gap):
             # A hand-drawn loop (many short segments) whose ends are far apart was
@@ -635,41 +665,113 @@ def _svg_name(element):
     return None
 
 
-def _flatten(shape, to_px, scale):
-    """Subpaths of an svgelements shape as lists of ``(N, 2)`` arrays and closed flags."""
+_PATH_TOKEN = re.compile(r"[MmLlHhVvCcSsQqTtAaZz]|[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+_PATH_ARITY = {"m": 2, "l": 2, "h": 1, "v": 1, "c": 6, "s": 4, "q": 4, "t": 2, "a": 7, "z": 0}
+
+
+def _path_data_problem(d):
+    """Why SVG path data ``d`` is malformed (a short text), or None when it reads cleanly.
+
+    svgelements stops quietly at the first bad token (keeping what came before), so a
+    typo would silently drop the rest of a curve or split it; this checks the whole text.
+    """
+    d = str(d)
+    rest = _PATH_TOKEN.sub(" ", d)
+    bad = re.search(r"[^\s,]", rest)
+    if bad:
+        return f"unexpected {rest[bad.start():bad.start() + 10].split()[0]!r}"
+    tokens = _PATH_TOKEN.findall(d)
+    if not tokens:
+        return None
+    if tokens[0] not in "Mm":
+        return f"starts with {tokens[0]!r} instead of a moveto (M)"
+    i = 0
+    while i < len(tokens):
+        cmd = tokens[i]
+        j = i + 1
+        while j < len(tokens) and tokens[j][-1] not in "MmLlHhVvCcSsQqTtAaZz":
+            j += 1
+        n, arity = j - i - 1, _PATH_ARITY[cmd.lower()]
+        # arcs may run their two flags into the next number ("a5 5 0 1120 20"): not counted
+        if arity == 0 and n or arity and (n == 0 or (cmd.lower() != "a" and n % arity)):
+            return f"{cmd!r} has {n} number(s), expected {'none' if not arity else f'a multiple of {arity}'}"
+        i = j
+    return None
+
+
+#: Most points all curves of one SVG may flatten to (a guard against huge scale()
+#: transforms and absurd curves: a million points is a 250,000-px-long curve).
+SVG_MAX_POINTS = 1_000_000
+
+
+def _flatten(shape, to_px, scale, budget, name="a curve"):
+    """Subpaths of an svgelements shape as lists of ``(N, 2)`` arrays and closed flags.
+
+    The shape's own transform (rotate/skew that svgelements keeps on ``<rect>``,
+    ``<circle>``, ``<ellipse>`` instead of applying it) is applied to the flattened
+    points here, so chords are measured in image pixels after it. ``budget`` is a
+    one-item list holding how many points may still be made (:data:`SVG_MAX_POINTS`
+    in all); exceeding it raises ValueError with a message.
+    """
     import svgelements as se
 
-    path = se.Path(shape)
+    m = shape.transform
+    lin = np.array([[m.a, m.c], [m.b, m.d]], dtype=np.float64)
+    off = np.array([m.e, m.f], dtype=np.float64)
+    if not (np.isfinite(lin).all() and np.isfinite(off).all()):
+        raise ValueError(f"{name}: its transform is not finite")
+    # a chord of length l in the shape's own space is at most sigma_max * l after the transform
+    local_scale = scale * float(np.linalg.norm(lin, 2))
+
+    def spend(n):
+        budget[0] -= n
+        if budget[0] < 0:
+            raise ValueError(
+                f"{name}: flattening the drawing needs more than {SVG_MAX_POINTS:,} points at "
+                f"{SVG_FLATTEN_PX} px chords (a curve hundreds of thousands of pixels long after its "
+                "transforms); check scale() transforms, units and the --image size")
+
     out = []
-    for sub in path.as_subpaths():
-        pts = []
-        closed = False
-        for seg in sub:
-            if isinstance(seg, se.Move):
-                if seg.end is not None:
-                    pts.append((seg.end.x, seg.end.y))
-            elif isinstance(seg, se.Close):
-                closed = True
-                if seg.end is not None:
-                    pts.append((seg.end.x, seg.end.y))
-            elif isinstance(seg, se.Line):
+    subpaths, pts, closed = [], [], False
+    for seg in shape.segments(transformed=False):
+        if isinstance(seg, se.Move):
+            if pts:
+                subpaths.append((pts, closed))
+            pts, closed = [], False
+            if seg.end is not None:
                 pts.append((seg.end.x, seg.end.y))
-            else:
-                length = seg.length(error=1e-4) * scale
-                n = max(2, int(math.ceil(length / SVG_FLATTEN_PX)))
-                start = np.array([[seg.start.x, seg.start.y]])
-                while True:  # parameter speed varies along a curve: refine until chords are short
-                    p = np.asarray(seg.npoint(np.linspace(0.0, 1.0, n + 1)[1:]), dtype=np.float64)
-                    chords = np.hypot(*np.diff(np.vstack([start, p]), axis=0).T) * scale
-                    if chords.max() <= SVG_FLATTEN_PX or n > 1_000_000:
-                        break
-                    n *= 2
-                pts.extend(map(tuple, p))
-        if pts:
-            arr = to_px(np.asarray(pts, dtype=np.float64))
-            keep = np.ones(len(arr), bool)
-            keep[1:] = np.any(np.abs(np.diff(arr, axis=0)) > 1e-9, axis=1)
-            out.append((arr[keep], closed))
+                spend(1)
+        elif isinstance(seg, se.Close):
+            closed = True
+            if seg.end is not None:
+                pts.append((seg.end.x, seg.end.y))
+                spend(1)
+        elif isinstance(seg, se.Line):
+            pts.append((seg.end.x, seg.end.y))
+            spend(1)
+        else:
+            length = seg.length(error=1e-4) * local_scale
+            if not math.isfinite(length):
+                raise ValueError(f"{name}: a curve segment has no finite length")
+            n = max(2, int(math.ceil(min(length / SVG_FLATTEN_PX, 4.0 * SVG_MAX_POINTS))))
+            spend(n)
+            start = np.array([[seg.start.x, seg.start.y]])
+            while True:  # parameter speed varies along a curve: refine until chords are short
+                p = np.asarray(seg.npoint(np.linspace(0.0, 1.0, n + 1)[1:]), dtype=np.float64)
+                chords = np.hypot(*np.diff(np.vstack([start, p]), axis=0).T) * local_scale
+                if chords.max() <= SVG_FLATTEN_PX or n > 1_000_000:
+                    break
+                spend(n)
+                n *= 2
+            pts.extend(map(tuple, p))
+    if pts:
+        subpaths.append((pts, closed))
+    for pts, closed in subpaths:
+        arr = np.asarray(pts, dtype=np.float64) @ lin.T + off
+        arr = to_px(arr)
+        keep = np.ones(len(arr), bool)
+        keep[1:] = np.any(np.abs(np.diff(arr, axis=0)) > 1e-9, axis=1)
+        out.append((arr[keep], closed))
     return out
 
 
@@ -746,6 +848,7 @@ def from_svg(path, *, image_size=None) -> Sketch:
     walk(svg, None)
     problems = []
     curves = {}
+    budget = [SVG_MAX_POINTS]
     for name, elems in found.items():
         subs = []
         for e in elems:
@@ -754,7 +857,16 @@ def from_svg(path, *, image_size=None) -> Sketch:
                 cx, cy = (c.x, c.y) if c is not None else (e.cx, e.cy)
                 subs.append((to_px(np.array([[cx, cy]], dtype=np.float64)), False))
             else:
-                subs.extend(_flatten(e, to_px, max(sx, sy)))
+                raw = e.values.get("d") if isinstance(e, se.Path) else None
+                why = _path_data_problem(raw) if raw is not None else None
+                if why:
+                    label = e.values.get("attributes", {}).get("id") or name
+                    raise SketchError([f"{name}: the path data (d attribute) of {label!r} is broken "
+                                       f"({why}); fix the path in the drawing program"], src)
+                try:
+                    subs.extend(_flatten(e, to_px, max(sx, sy), budget, name))
+                except ValueError as exc:
+                    raise SketchError([str(exc)], src) from None
         curves[name] = subs
     steps = []
     if "roi" in curves or "target" in curves:
