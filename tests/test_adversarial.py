@@ -816,3 +816,22 @@ def test_unwritable_numba_cache_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "rgbnwarp: note: NUMBA_CACHE_DIR=" in proc.stderr and "Traceback" not in proc.stderr
     assert any((tmp_path / f"rgbnwarp-numba-cache-{os.getuid()}").rglob("*.nbi"))
+
+
+def test_full_disk_during_warp_names_the_output_and_changes_nothing(scene, tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    assert main(warp_args(scene, out)) == 0
+    before = _tree(out)
+    code = ("import resource, signal, sys\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (2000, 2000))  # a full disk, as it looks\n"
+            "from rgbnwarp.cli import main\n"
+            f"sys.exit(main({warp_args(scene, out, '--no-relight')!r}))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and ".part" not in proc.stderr
+    assert f"{out}/" in proc.stderr and "the disk may be full" in proc.stderr
+    assert _tree(out) == before

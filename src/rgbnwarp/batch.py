@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import _atomic
-from .errors import InputError, RGBNWarpError
+from .errors import InputError, LightingError, RGBNWarpError, SketchError
 
 __all__ = [
     "COLUMNS",
@@ -403,7 +403,10 @@ def _publish(res, dest: Path, options: WarpOptions):
     parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=parent))
     try:
-        save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
+        try:
+            save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
+        except InputError as exc:  # name the frame's folder, not the hidden staging one
+            raise type(exc)(str(exc).replace(str(stage), str(dest))) from None
         from ._atomic import check_output_folder
         from .pipeline import OUTPUT_NAMES
 
@@ -461,8 +464,15 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
                              colorspace=options.colorspace, normals_y=options.normals_y)
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
-            res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill,
-                       curve_options=dict(options.curve_options))
+            try:
+                res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill,
+                           curve_options=dict(options.curve_options))
+            except SketchError as exc:  # curve errors: say which sketch file
+                if exc.source is None:
+                    raise type(exc)(exc.problems, frame.sketch) from None
+                raise
+            except LightingError as exc:
+                raise LightingError(f"{frame.sketch}: {exc}") from None
             _publish(res, Path(out) / frame.name, options)
         except RGBNWarpError as exc:
             outcome.status, outcome.message = "failed", " ".join(str(exc).split())

@@ -630,7 +630,8 @@ def _write_stored(path: Path, stored) -> None:
         except cv2.error as exc:
             raise ImageFileError(f"{path}: cannot write ({' '.join(str(exc).split())})") from None
         if not ok:
-            raise ImageFileError(f"{path}: cannot write (check the folder exists and is writable)")
+            raise ImageFileError(f"{path}: cannot write (the disk may be full, or the folder is "
+                                 "missing or not writable)")
 
 
 def write_image(path, array, encoding=None) -> None:

@@ -378,12 +378,13 @@ def _run_estimate_light(args) -> int:
     image = load_rgbn(args.albedo, args.normals, args.shaded, args.mask, colorspace=args.colorspace,
                       normals_y=args.normals_y)
     validate(sketch, image.shape, source=args.sketch)
-    highlight, midtone = stroke_masks(light, image.shape)
-    normals = image.normals.copy()
-    normals[~image.mask] = 0.0  # unknown normals are never used
-    result = estimate_lighting(image.albedo, normals, image.shaded, highlight, midtone,
-                               saturated=image.saturated, method=args.method,
-                               specular_color=args.specular_color)
+    with _naming_sketch(args.sketch):
+        highlight, midtone = stroke_masks(light, image.shape)
+        normals = image.normals.copy()
+        normals[~image.mask] = 0.0  # unknown normals are never used
+        result = estimate_lighting(image.albedo, normals, image.shaded, highlight, midtone,
+                                   saturated=image.saturated, method=args.method,
+                                   specular_color=args.specular_color)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
         return 0

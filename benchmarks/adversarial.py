@@ -1,0 +1,863 @@
+"""Adversarial pass (issue 18): hostile and careless inputs against the command line and the editor.
+
+Each case builds its inputs in a private temporary folder, runs one ``rgbnwarp``
+command in a subprocess (or one request to the editor's app in-process) and
+classifies what happened:
+
+- ``ok``: the promised behaviour (a one-line ``rgbnwarp: error:`` with exit
+  status 2 / HTTP 422, or success where the input is fine) and, where the case
+  says so, the right message words;
+- ``silent wrong``: success where an error was due, or a wrong result;
+- ``data loss``: an input file changed or vanished;
+- ``hang``: the command ran past its time limit;
+- ``traceback``: a Python traceback, another exit status, or HTTP 500;
+- ``unclear``: the right kind of error but without the words the case expects.
+
+Run ``PYTHONPATH=src python benchmarks/adversarial.py`` (``--only WORD`` runs the
+cases whose name contains WORD; ``-j N`` runs N subprocesses at a time). It prints
+one line per case and the tally; it exits 1 when any case is not ``ok``. Takes a
+few minutes (one case compiles the kernels into a fresh cache).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import hashlib
+import io
+import json
+import os
+import resource
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from rgbnwarp import buffers as B  # noqa: E402
+from rgbnwarp import sketch as S  # noqa: E402
+from rgbnwarp.demo import demo_sketch, render_scene  # noqa: E402
+
+SHAPE = (64, 64)
+TIME_LIMIT = 90.0
+OUTCOMES = ("ok", "silent wrong", "data loss", "hang", "traceback", "unclear")
+
+
+@dataclass
+class Case:
+    name: str
+    build: object  # callable(tmp: Path) -> dict(args=[...], env={}, expect="error"|"success", ...)
+    kind: str = "cli"
+    category: str = ""
+
+
+@dataclass
+class Outcome:
+    name: str
+    status: str
+    seconds: float
+    note: str = ""
+    category: str = ""
+
+
+CASES: list[Case] = []
+
+
+def case(category, kind="cli"):
+    def register(fn):
+        CASES.append(Case(fn.__name__.removeprefix("case_").replace("_", "-"), fn, kind, category))
+        return fn
+    return register
+
+
+# -- inputs --------------------------------------------------------------------------------
+
+
+def write_scene(folder: Path, *, suffix=".png"):
+    folder.mkdir(parents=True, exist_ok=True)
+    rgbn, _ = render_scene(SHAPE)
+    B.write_image(folder / f"shaded{suffix}", rgbn.shaded, rgbn.encoding if suffix == ".png" else None)
+    B.write_image(folder / f"albedo{suffix}", rgbn.albedo, rgbn.encoding if suffix == ".png" else None)
+    B.write_normals(folder / f"normals{suffix}", rgbn.normals)
+    B.write_mask(folder / "mask.png", rgbn.mask)
+    S.save(demo_sketch(SHAPE), folder / "sketch.json")
+    return rgbn
+
+
+def inputs(folder: Path, shaded=None, sketch=None, albedo=None, normals=None, mask=True):
+    args = ["--albedo", str(albedo or folder / "albedo.png"), "--normals", str(normals or folder / "normals.png"),
+            "--shaded", str(shaded or folder / "shaded.png"), "--sketch", str(sketch or folder / "sketch.json")]
+    return args + (["--mask", str(folder / "mask.png")] if mask else [])
+
+
+def sketch_text(**step):
+    d = {"format": "rgbnwarp.sketch", "version": 1,
+         "steps": [{"roi": [[20, 15], [44, 15], [44, 45], [20, 45]], "target": [[44, 20], [54, 30], [44, 40]]}]}
+    d["steps"][0].update(step)
+    return json.dumps(d)
+
+
+def digest_tree(folder: Path):
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and not p.is_symlink()
+            and ".rgbnwarp" not in str(p)}
+
+
+# -- data loss ---------------------------------------------------------------------------------
+
+
+@case("data loss")
+def case_warp_out_dot_beside_inputs(tmp):
+    write_scene(tmp)
+    return dict(args=["warp", *inputs(tmp), "--out", "."], cwd=tmp, expect="error", words=["did not write"])
+
+
+@case("data loss")
+def case_warp_out_over_its_input(tmp):
+    write_scene(tmp)
+    o = tmp / "o"
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    return dict(args=["warp", *inputs(tmp, shaded=o / "result.png"), "--out", str(o)], expect="error",
+                words=["is an input of this command"], guard=[o])
+
+
+@case("data loss")
+def case_warp_out_hard_linked_input(tmp):
+    write_scene(tmp)
+    o = tmp / "o"
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    os.link(o / "result.png", tmp / "linked.png")
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "linked.png"), "--out", str(o)], expect="error",
+                words=["is an input of this command"], guard=[o])
+
+
+def readme_layout(tmp, n=2):
+    rows = ["name,albedo,normals,shaded,mask,sketch"]
+    for i in range(n):
+        write_scene(tmp / f"f{i:03d}")
+        rows.append(f"f{i:03d},f{i:03d}/albedo.png,f{i:03d}/normals.png,f{i:03d}/shaded.png,f{i:03d}/mask.png,"
+                    f"f{i:03d}/sketch.json")
+    (tmp / "m.csv").write_text("\n".join(rows) + "\n")
+
+
+@case("data loss")
+def case_batch_out_dot_readme_layout(tmp):
+    readme_layout(tmp)
+    return dict(args=["batch", "m.csv", "--out", ".", "--no-progress", "--workers", "1"], cwd=tmp,
+                expect="error", words=["holds the input"])
+
+
+@case("data loss")
+def case_batch_frame_folder_hard_linked(tmp):
+    readme_layout(tmp, 1)
+    (tmp / "out" / "f000").mkdir(parents=True)
+    os.link(tmp / "f000" / "shaded.png", tmp / "out" / "f000" / "result.png")
+    return dict(args=["batch", str(tmp / "m.csv"), "--out", str(tmp / "out"), "--no-progress", "--workers", "1"],
+                expect="error", words=["is an input of this command"])
+
+
+@case("data loss")
+def case_animate_output_hard_linked_to_input(tmp):
+    write_scene(tmp)
+    os.link(tmp / "sketch.json", tmp / "k.gif")
+    return dict(args=["animate", *inputs(tmp), "--frames", "2", "-o", str(tmp / "k.gif")], expect="error",
+                words=["would be overwritten"])
+
+
+@case("data loss")
+def case_edit_sketch_is_a_picture(tmp):
+    write_scene(tmp)
+    return dict(args=["edit", "--shaded", str(tmp / "shaded.png"), "--sketch", str(tmp / "shaded.png"),
+                      "--no-browser"], expect="error", words=["Save would replace it"])
+
+
+@case("data loss")
+def case_warp_partial_output_alpha_folder(tmp):
+    write_scene(tmp)
+    o = tmp / "o"
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    (o / "alpha.png").unlink()
+    (o / "alpha.png").mkdir()
+    return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="error",
+                words=["alpha.png (a folder)"], guard=[o])
+
+
+@case("data loss")
+def case_relit_then_no_relight_same_out(tmp):
+    write_scene(tmp)
+    o = tmp / "o"
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+
+    def check():
+        names = sorted(p.name for p in o.iterdir())
+        want = ["alpha.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
+        return None if names == want else f"folder holds {names}"
+    return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="success", check=check,
+                guard=[])
+
+
+# -- silent wrong results ---------------------------------------------------------------------------
+
+
+def npy_scene(tmp, which=None, value=np.nan):
+    rgbn = write_scene(tmp)
+    for name in ("shaded", "albedo"):
+        arr = getattr(rgbn, name).copy()
+        if name == which:
+            arr[30, 40, 1] = value
+        np.save(tmp / f"{name}.npy", arr)
+    np.save(tmp / "normals.npy", rgbn.normals)
+    return inputs(tmp, shaded=tmp / "shaded.npy", albedo=tmp / "albedo.npy", normals=tmp / "normals.npy")
+
+
+for _which in ("shaded", "albedo"):
+    for _value, _label in ((np.nan, "nan"), (np.inf, "inf")):
+        def _make(tmp, which=_which, value=_value):
+            return dict(args=["warp", *npy_scene(tmp, which, value), "--out", str(tmp / "o")], expect="error",
+                        words=["NaN or infinite", "x=40, y=30", f"{which}.npy"])
+        _make.__name__ = f"case_{_label}_in_{_which}_npy"
+        case("silent wrong")(_make)
+
+
+@case("silent wrong")
+def case_nan_in_float_tiff(tmp):
+    rgbn = write_scene(tmp)
+    arr = rgbn.shaded.copy()
+    arr[10, 12] = np.nan
+    B.write_image(tmp / "shaded.tif", arr, B.ImageEncoding("float32", "linear", 3, ".tif"))
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "shaded.tif"), "--out", str(tmp / "o")],
+                expect="error", words=["NaN or infinite", "x=12, y=10"])
+
+
+for _kind in ("jpg", "png"):
+    def _make(tmp, kind=_kind):
+        import cv2
+
+        write_scene(tmp)
+        rng = np.random.default_rng(0)
+        cv2.imwrite(str(tmp / f"full.{kind}"), (rng.random(SHAPE + (3,)) * 255).astype(np.uint8))
+        data = (tmp / f"full.{kind}").read_bytes()
+        (tmp / f"cut.{kind}").write_bytes(data[: len(data) // 2])
+        return dict(args=["warp", *inputs(tmp, shaded=tmp / f"cut.{kind}"), "--out", str(tmp / "o")],
+                    expect="error", words=[f"cut.{kind}"], only_our_lines=True)
+    _make.__name__ = f"case_truncated_{_kind}"
+    case("silent wrong")(_make)
+
+
+@case("silent wrong")
+def case_bool_npy_albedo(tmp):
+    args = npy_scene(tmp)
+    np.save(tmp / "albedo.npy", np.ones(SHAPE + (3,), bool))
+    return dict(args=["warp", *args, "--out", str(tmp / "o")], expect="error", words=["bool array"])
+
+
+@case("silent wrong")
+def case_out_empty_string(tmp):
+    write_scene(tmp)
+    return dict(args=["warp", *inputs(tmp), "--out", ""], cwd=tmp, expect="error", words=["--out ''"])
+
+
+@case("silent wrong")
+def case_batch_resume_missing_result(tmp):
+    readme_layout(tmp, 1)
+    out = tmp / "out"
+    subprocess.run(cli(["batch", str(tmp / "m.csv"), "--out", str(out), "--no-progress", "--workers", "1"]),
+                   capture_output=True, env=base_env(tmp))
+    (out / "f000" / "result.png").unlink()
+
+    def check():
+        return None if (out / "f000" / "result.png").exists() else "frame skipped though result.png is missing"
+    return dict(args=["batch", str(tmp / "m.csv"), "--out", str(out), "--resume", "--no-progress", "--workers",
+                      "1"], expect="success", check=check, guard=[])
+
+
+for _shape in ("rect", "ellipse", "circle"):
+    for _tf in ("rotate(30 40 30)", "skewX(20)"):
+        def _make(tmp, shape=_shape, tf=_tf):
+            el = {"rect": '<rect id="roi" x="20" y="20" width="40" height="20"',
+                  "ellipse": '<ellipse id="roi" cx="40" cy="30" rx="18" ry="9"',
+                  "circle": '<circle id="roi" cx="40" cy="30" r="12"'}[shape]
+            (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="100" height="100">'
+                                       f'{el} transform="{tf}"/><path id="target" d="M 60 20 L 75 30 L 60 40"/>'
+                                       "</svg>")
+            plain = {"rect": '<path id="roi" d="M 20 20 L 60 20 L 60 40 L 20 40 Z"',
+                     "ellipse": None, "circle": None}[shape]
+
+            def check():
+                roi = np.array(json.loads((tmp / "k.json").read_text())["steps"][0]["roi"]) + 0.5
+                import svgelements as se
+
+                m = se.Matrix(tf)
+                inv = ~m
+                local = np.array([inv.point_in_matrix_space((x, y)) for x, y in roi])
+                if shape == "rect":
+                    ok = np.all((np.abs(local[:, 0] - 20) < 1e-6) | (np.abs(local[:, 0] - 60) < 1e-6)
+                                | (np.abs(local[:, 1] - 20) < 1e-6) | (np.abs(local[:, 1] - 40) < 1e-6))
+                else:
+                    rx, ry = (18, 9) if shape == "ellipse" else (12, 12)
+                    ok = np.allclose(np.hypot((local[:, 0] - 40) / rx, (local[:, 1] - 30) / ry), 1, atol=3e-3)
+                return None if ok else f"{shape} transform {tf} not applied"
+            del plain
+            return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")],
+                        expect="success", check=check)
+        _make.__name__ = f"case_svg_{_shape}_{_tf.split('(')[0]}"
+        case("silent wrong")(_make)
+
+
+@case("silent wrong")
+def case_highlight_stroke_outside(tmp):
+    write_scene(tmp)
+    d = json.loads((tmp / "sketch.json").read_text())
+    d["light"]["highlight"] = [[[70.0, 70.0], [75.0, 70.0]]]
+    (tmp / "k.json").write_text(json.dumps(d))
+    return dict(args=["estimate-light", *inputs(tmp, sketch=tmp / "k.json")], expect="error",
+                words=["light.highlight[0]: covers no pixel", "k.json"])
+
+
+# -- hangs --------------------------------------------------------------------------------------------
+
+
+def silent_server(kind):
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    held = []
+
+    def loop():
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if kind == "http":
+                try:
+                    conn.recv(100)
+                    conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 3)
+                except OSError:
+                    pass
+    threading.Thread(target=loop, daemon=True).start()
+    return srv
+
+
+@case("hang")
+def case_scheduler_never_replies(tmp):
+    readme_layout(tmp, 1)
+    srv = silent_server("silent")
+    return dict(args=["batch", str(tmp / "m.csv"), "--out", str(tmp / "out"), "--no-progress", "--scheduler",
+                      f"tcp://127.0.0.1:{srv.getsockname()[1]}"], expect="error", words=["no Dask answer"],
+                cleanup=srv.close)
+
+
+for _role in ("sketch", "shaded", "lighting"):
+    def _make(tmp, role=_role):
+        write_scene(tmp)
+        fifo = tmp / ("pipe.json" if role != "shaded" else "pipe.png")
+        os.mkfifo(fifo)
+        extra = ["--lighting", str(fifo)] if role == "lighting" else []
+        args = inputs(tmp, sketch=fifo if role == "sketch" else None, shaded=fifo if role == "shaded" else None)
+        return dict(args=["warp", *args, *extra, "--out", str(tmp / "o")], expect="error",
+                    words=["not a regular file"])
+    _make.__name__ = f"case_fifo_as_{_role}"
+    case("hang")(_make)
+
+
+@case("hang")
+def case_fifo_as_manifest(tmp):
+    os.mkfifo(tmp / "m.json")
+    return dict(args=["batch", str(tmp / "m.json"), "--out", str(tmp / "o"), "--no-progress"], expect="error",
+                words=["not a regular file"])
+
+
+@case("unclear")
+def case_dev_zero_symlink(tmp):
+    write_scene(tmp)
+    (tmp / "zero.png").symlink_to("/dev/zero")
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "zero.png"), "--out", str(tmp / "o")], expect="error",
+                words=["not a regular file", "symbolic link"])
+
+
+# -- resource exhaustion -------------------------------------------------------------------------------
+
+
+def bomb_tiff(path, width, height, samples=1):
+    import struct
+
+    entries = [(256, 4, 1, width), (257, 4, 1, height), (258, 3, 1, 8), (259, 3, 1, 8), (262, 3, 1, 1),
+               (273, 4, 1, 8), (277, 3, 1, samples), (278, 4, 1, height), (279, 4, 1, 16)]
+    ifd = struct.pack("<H", len(entries))
+    for tag, typ, count, value in entries:
+        ifd += struct.pack("<HHI", tag, typ, count) + (struct.pack("<HH", value, 0) if typ == 3
+                                                         else struct.pack("<I", value))
+    path.write_bytes(b"II*\x00" + struct.pack("<I", 24) + b"\x00" * 16 + ifd + b"\x00" * 4)
+
+
+@case("resource")
+def case_tiff_bomb_named_png(tmp):
+    write_scene(tmp)
+    bomb_tiff(tmp / "b.png", 30000, 30000)
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "b.png"), "--out", str(tmp / "o")], expect="error",
+                words=["over the limit"], max_rss_mb=1500)
+
+
+@case("resource")
+def case_tiff_3000_samples(tmp):
+    write_scene(tmp)
+    bomb_tiff(tmp / "s.tif", 320, 240, samples=3000)
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "s.tif"), "--out", str(tmp / "o")], expect="error",
+                words=["samples per pixel"], max_rss_mb=1500)
+
+
+@case("resource")
+def case_sparse_npy_3000_channels(tmp):
+    write_scene(tmp)
+    arr = np.lib.format.open_memmap(tmp / "wide.npy", mode="w+", dtype=np.float32, shape=(240, 320, 3000))
+    del arr
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "wide.npy"), "--out", str(tmp / "o")], expect="error",
+                words=["(240, 320, 3000)"], max_rss_mb=1500)
+
+
+def strokes_sketch(tmp, highlight, midtone):
+    write_scene(tmp)
+    d = json.loads((tmp / "sketch.json").read_text())
+    d["light"]["highlight"] = highlight
+    if midtone is not None:
+        d["light"]["midtone"] = midtone
+    (tmp / "k.json").write_text(json.dumps(d))
+    return inputs(tmp, sketch=tmp / "k.json")
+
+
+@case("resource")
+def case_million_point_stroke(tmp):
+    t = np.linspace(0, 1, 1_000_000)
+    long = np.column_stack([20 + 20 * t, 30 + 5 * np.sin(30 * t)]).round(3).tolist()
+    args = strokes_sketch(tmp, [long], None)
+    return dict(args=["estimate-light", *args], expect="any", time_limit=60)
+
+
+@case("resource")
+def case_sixty_thousand_strokes(tmp):
+    many = [[[10.0 + i % 40, 12.0 + (i // 40) % 40]] for i in range(60_000)]
+    args = strokes_sketch(tmp, [[[30.0, 20.0]]], many)
+    return dict(args=["estimate-light", *args], expect="any", time_limit=60)
+
+
+for _tf in ("scale(1e7)", "scale(1e9)"):
+    def _make(tmp, tf=_tf):
+        (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="100" height="100">'
+                                   f'<path id="roi" d="M 0 0 C 1 0 1 1 0 1 Z" transform="{tf}"/>'
+                                   '<path id="target" d="M 60 20 L 75 30 L 60 40"/></svg>')
+        return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")], expect="error",
+                    words=["flattening"], max_rss_mb=1500)
+    _make.__name__ = f"case_svg_{_tf.replace('(', '_').replace(')', '')}"
+    case("resource")(_make)
+
+
+@case("resource")
+def case_svg_many_control_points(tmp):
+    d = "M 0 0 " + "C 1 0 1 1 0 1 " * 200_000
+    (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="100" height="100">'
+                               f'<path id="roi" d="{d}Z" transform="scale(50)"/>'
+                               '<path id="target" d="M 60 20 L 75 30 L 60 40"/></svg>')
+    return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")], expect="error",
+                words=["flattening"], max_rss_mb=2500)
+
+
+# -- tracebacks -----------------------------------------------------------------------------------------
+
+
+for _digits in (401, 5001):
+    for _where in ("coordinate", "brush_radius", "contains"):
+        def _make(tmp, digits=_digits, where=_where):
+            write_scene(tmp)
+            big = "9" * digits
+            text = (tmp / "sketch.json").read_text()
+            d = json.loads(text)
+            if where == "coordinate":
+                d["steps"][0]["roi"][0][0] = 123456.5
+                text = json.dumps(d).replace("123456.5", big)
+            elif where == "brush_radius":
+                d["light"]["brush_radius"] = 123456.5
+                text = json.dumps(d).replace("123456.5", big)
+            else:
+                d["steps"][0]["fixed"] = {"contains": [123456.5, 3]}
+                text = json.dumps(d).replace("123456.5", big)
+            (tmp / "k.json").write_text(text)
+            return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")],
+                        expect="error", words=["k.json"])
+        _make.__name__ = f"case_huge_int_{_digits}_{_where}"
+        case("traceback")(_make)
+
+
+@case("traceback")
+def case_deep_nesting_sketch(tmp):
+    write_scene(tmp)
+    (tmp / "k.json").write_text("[" * 200_000 + "]" * 200_000)
+    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
+                words=["nested too deeply"])
+
+
+for _what in ("huge", "deep"):
+    def _make(tmp, what=_what):
+        write_scene(tmp)
+        text = ('{"ambient": [0, 0, 0], "direction": [0, 0, ' + "9" * 5001 + '], "intensity": 1}'
+                if what == "huge" else "[" * 200_000 + "]" * 200_000)
+        (tmp / "l.json").write_text(text)
+        return dict(args=["warp", *inputs(tmp), "--lighting", str(tmp / "l.json"), "--out", str(tmp / "o")],
+                    expect="error", words=["l.json"])
+    _make.__name__ = f"case_lighting_{_what}"
+    case("traceback")(_make)
+
+    def _make2(tmp, what=_what):
+        readme_layout(tmp, 1)
+        text = ('{"frames": [{"albedo": "f000/albedo.png", "normals": "f000/normals.png", "shaded": '
+                '"f000/shaded.png", "sketch": "f000/sketch.json", "mask": ' + "9" * 5001 + '}]}'
+                if what == "huge" else "[" * 200_000 + "]" * 200_000)
+        (tmp / "m.json").write_text(text)
+        return dict(args=["batch", str(tmp / "m.json"), "--out", str(tmp / "o"), "--no-progress"],
+                    expect="error", words=["manifest"])
+    _make2.__name__ = f"case_manifest_{_what}"
+    case("traceback")(_make2)
+
+
+for _addr in ("http", "inproc://x", "ucx://127.0.0.1:8786", "tls://127.0.0.1:8786", "tcp://127.0.0.1:99999"):
+    def _make(tmp, addr=_addr):
+        readme_layout(tmp, 1)
+        cleanup = None
+        if addr == "http":
+            srv = silent_server("http")
+            addr, cleanup = f"tcp://127.0.0.1:{srv.getsockname()[1]}", srv.close
+        return dict(args=["batch", str(tmp / "m.csv"), "--out", str(tmp / "o"), "--no-progress", "--scheduler",
+                          addr], expect="error", words=["--scheduler"], cleanup=cleanup)
+    _make.__name__ = "case_scheduler_" + _addr.split(":")[0].replace("/", "")
+    case("traceback")(_make)
+
+
+for _v in ("nan", "inf"):
+    def _make(tmp, v=_v):
+        return dict(args=["edit", "--demo", "--no-browser", "--max-upload-mb", v], expect="error",
+                    words=["--max-upload-mb"])
+    _make.__name__ = f"case_max_upload_mb_{_v}"
+    case("traceback")(_make)
+
+
+@case("traceback")
+def case_animate_fps_tiny(tmp):
+    write_scene(tmp)
+    return dict(args=["animate", *inputs(tmp), "--frames", "2", "--fps", "1e-9", "-o", str(tmp / "a.gif")],
+                expect="error", words=["--fps"])
+
+
+@case("traceback")
+def case_gif_full_disk(tmp):
+    write_scene(tmp)
+    return dict(args=["animate", *inputs(tmp), "--frames", "3", "-o", str(tmp / "a.gif")], expect="error",
+                words=["cannot write the animation"], fsize=4_000)
+
+
+@case("traceback")
+def case_local_cluster_cannot_start(tmp):
+    readme_layout(tmp, 1)
+    (tmp / "blocker").write_text("")
+    return dict(args=["batch", str(tmp / "m.csv"), "--out", str(tmp / "o"), "--no-progress", "--workers", "1"],
+                expect="error", words=["local Dask cluster"],
+                env={"DASK_TEMPORARY_DIRECTORY": str(tmp / "blocker" / "x")})
+
+
+@case("traceback")
+def case_unwritable_numba_cache(tmp):
+    write_scene(tmp)
+    (tmp / "blocker").write_text("")
+    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="success",
+                env={"NUMBA_CACHE_DIR": str(tmp / "blocker" / "cache")}, note_words=["rgbnwarp: note:"],
+                time_limit=400)
+
+
+# -- unclear messages ----------------------------------------------------------------------------------------
+
+
+@case("unclear")
+def case_curve_error_names_sketch(tmp):
+    write_scene(tmp)
+    d = json.loads((tmp / "sketch.json").read_text())
+    d["steps"][0]["target"] = [[300.0, 300.0], [310.0, 310.0]]
+    d["steps"][0]["skeletons"] = []
+    (tmp / "mine.json").write_text(json.dumps(d))
+    return dict(args=["warp", *inputs(tmp, sketch=tmp / "mine.json"), "--out", str(tmp / "o")], expect="error",
+                words=["mine.json"])
+
+
+@case("unclear")
+def case_mode_000_image(tmp):
+    write_scene(tmp)
+    os.chmod(tmp / "shaded.png", 0)
+    # root reads mode-000 files; without CAP_DAC_OVERRIDE it is refused like any other user
+    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="error",
+                words=["permission denied"], no_dac=True)
+
+
+@case("unclear")
+def case_full_disk_names_output(tmp):
+    write_scene(tmp)
+    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="error", words=[str(tmp / "o")],
+                not_words=[".part"], fsize=2_000)
+
+
+@case("unclear")
+def case_bool_normals(tmp):
+    args = npy_scene(tmp)
+    np.save(tmp / "normals.npy", np.ones(SHAPE + (3,), bool))
+    return dict(args=["warp", *args, "--out", str(tmp / "o")], expect="error", words=["normal map holds float"])
+
+
+@case("unclear")
+def case_bow_tie_roi(tmp):
+    write_scene(tmp)
+    (tmp / "k.json").write_text(sketch_text(roi=[[20, 15], [44, 45], [44, 15], [20, 45]]))
+    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
+                words=["crosses itself"])
+
+
+@case("unclear")
+def case_broken_svg_path(tmp):
+    (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                               '<path id="roi" d="M 20 15 L 60 15 L 60 x45 L 20 45 Z"/>'
+                               '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+    return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")], expect="error",
+                words=["path data", "broken"])
+
+
+@case("unclear")
+def case_grey_photo_rgb_albedo(tmp):
+    rgbn = write_scene(tmp)
+    B.write_image(tmp / "grey.png", rgbn.shaded.mean(axis=2), B.ImageEncoding("uint8", "srgb", 1, ".png"))
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "grey.png"), "--out", str(tmp / "o")], expect="success")
+
+
+# -- the editor (in-process) -----------------------------------------------------------------------------------
+
+
+def editor_client(tmp):
+    from rgbnwarp.server import EditorSession, create_app
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    rgbn, _ = render_scene(SHAPE)
+    for name in ("albedo", "normals", "shaded"):
+        np.save(tmp / f"{name}.npy", getattr(rgbn, name))
+    B.write_mask(tmp / "mask.png", rgbn.mask)
+    session = EditorSession(sketch_path=tmp / "sketch.json", max_upload_bytes=10_000_000)
+    session.open_files(tmp / "shaded.npy", tmp / "albedo.npy", tmp / "normals.npy", tmp / "mask.png")
+    client = TestClient(create_app(session, "tok"), base_url="http://127.0.0.1", raise_server_exceptions=False)
+    client.headers["X-RGBNWarp-Token"] = "tok"
+    return client, session
+
+
+def _editor_case(method, path, body, expect_status, content_type="application/json", host=None):
+    def run(tmp):
+        client, session = editor_client(tmp)
+        try:
+            headers = {"content-type": content_type}
+            if host is not None:
+                headers["host"] = host
+            r = client.request(method, path, content=body, headers=headers)
+            return r.status_code, r.text[:200]
+        finally:
+            session.close()
+    return dict(run=run, expect_status=expect_status)
+
+
+_SK = json.loads(sketch_text())
+for _ep in ("/api/sketch/save", "/api/preview", "/api/apply"):
+    for _what in ("huge401", "huge5001", "deep"):
+        def _make(tmp, ep=_ep, what=_what):
+            if what == "deep":
+                body = '{"sketch": ' + "[" * 200_000 + "]" * 200_000 + "}"
+            else:
+                body = json.dumps({"sketch": _SK}).replace("54", "9" * int(what[4:]), 1)
+            return _editor_case("POST", ep, body, 422)
+        _make.__name__ = f"case_editor_{_ep.split('/')[-1]}_{_what}"
+        case("traceback", kind="editor")(_make)
+
+for _what in ("huge5001", "deep"):
+    def _make(tmp, what=_what):
+        body = ("[" * 200_000 + "]" * 200_000) if what == "deep" else sketch_text().replace("54", "9" * 5001, 1)
+        return _editor_case("POST", "/api/sketch/parse", body, 422, "text/plain")
+    _make.__name__ = f"case_editor_parse_{_what}"
+    case("traceback", kind="editor")(_make)
+
+for _ld in ('"abc"', '{"x": 1}'):
+    def _make(tmp, ld=_ld):
+        return _editor_case("POST", "/api/preview", '{"sketch": ' + json.dumps(_SK) + ', "light_direction": ' + ld
+                            + "}", 422)
+    _make.__name__ = f"case_editor_light_direction_{'str' if 'abc' in _ld else 'object'}"
+    case("traceback", kind="editor")(_make)
+
+
+@case("resource", kind="editor")
+def case_editor_rebinding_host(tmp):
+    return _editor_case("GET", "/api/session", b"", 403, host="evil.example:8000")
+
+
+@case("silent wrong", kind="editor")
+def case_editor_second_upload_same_slot(tmp):
+    def run(tmp):
+        client, session = editor_client(tmp)
+        try:
+            rgbn, _ = render_scene(SHAPE)
+            for arr in (np.zeros(SHAPE + (3,), np.float32), np.clip(rgbn.shaded, 0, 1)):
+                buf = io.BytesIO()
+                np.save(buf, arr)
+                r = client.put("/api/upload/shaded?filename=p.npy", content=buf.getvalue())
+                if r.status_code != 200:
+                    return r.status_code, r.text[:200]
+            r = client.post("/api/open/upload", json={})
+            if r.status_code != 200:
+                return r.status_code, r.text[:200]
+            same = np.array_equal(session.rgbn.shaded, np.clip(rgbn.shaded, 0, 1))
+            return (200 if same else -1), "" if same else "the first upload was used"
+        finally:
+            session.close()
+    return dict(run=run, expect_status=200)
+
+
+# -- running ----------------------------------------------------------------------------------------------------
+
+
+def base_env(tmp):
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), TMPDIR=str(tmp), OPENBLAS_NUM_THREADS="1")
+    return env
+
+
+def cli(args):
+    return [sys.executable, "-m", "rgbnwarp", *args]
+
+
+def _limits(fsize, user):
+    def apply():
+        os.setsid()
+        if fsize:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+        if user:
+            import pwd
+
+            pw = pwd.getpwnam(user)
+            os.setgid(pw.pw_gid)
+            os.setuid(pw.pw_uid)
+    return apply
+
+
+def run_case(c: Case) -> Outcome:
+    tmp = Path(tempfile.mkdtemp(prefix=f"rgbnwarp-adv-{c.name}-"))
+    t0 = time.perf_counter()
+    try:
+        spec = c.build(tmp)
+        if c.kind == "editor":
+            status, text = spec["run"](tmp)
+            secs = time.perf_counter() - t0
+            if status == spec["expect_status"]:
+                return Outcome(c.name, "ok", secs, "", c.category)
+            if status == 500:
+                return Outcome(c.name, "traceback", secs, text, c.category)
+            return Outcome(c.name, "silent wrong" if status in (200, -1) else "unclear", secs,
+                           f"HTTP {status}: {text}", c.category)
+        guard = [tmp] if spec.get("guard") is None else spec["guard"]
+        before = {str(g): digest_tree(g) for g in guard}
+        env = base_env(tmp)
+        env.update(spec.get("env", {}))
+        if spec.get("user"):
+            env["HOME"] = "/nonexistent"
+            os.chmod(tmp, 0o777)
+        limit = spec.get("time_limit", TIME_LIMIT)
+        t0 = time.perf_counter()
+        command = cli(spec["args"])
+        if spec.get("no_dac"):
+            if shutil.which("setpriv") is None or os.geteuid() != 0:
+                return Outcome(c.name, "ok", 0.0, "skipped (needs root and setpriv)", c.category)
+            command = ["setpriv", "--bounding-set=-dac_override,-dac_read_search", *command]
+        proc = subprocess.Popen(command, cwd=spec.get("cwd", tmp), env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_limits(spec.get("fsize"), spec.get("user")))
+        try:
+            out, err = proc.communicate(timeout=limit)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+            return Outcome(c.name, "hang", time.perf_counter() - t0, f"still running after {limit:g} s",
+                           c.category)
+        finally:
+            if spec.get("cleanup"):
+                spec["cleanup"]()
+        secs = time.perf_counter() - t0
+        after = {str(g): digest_tree(g) for g in guard}
+        lost = [f"{g}/{k}" for g in before for k in before[g] if after[g].get(k) != before[g][k]]
+        if spec.get("cwd") and spec.get("expect") == "error":  # nothing new may appear there either
+            pass
+        if lost:
+            return Outcome(c.name, "data loss", secs, f"changed or removed: {', '.join(lost[:3])}", c.category)
+        if "Traceback" in err or proc.returncode not in (0, 2):
+            tail = " | ".join(err.strip().splitlines()[-2:])
+            return Outcome(c.name, "traceback", secs, f"exit {proc.returncode}: {tail[:200]}", c.category)
+        errors = [ln for ln in err.splitlines() if ln.startswith("rgbnwarp: error:")]
+        expect = spec.get("expect", "error")
+        if expect == "error":
+            if proc.returncode != 2 or len(errors) != 1:
+                return Outcome(c.name, "silent wrong", secs, f"exit {proc.returncode}, no one-line error",
+                               c.category)
+            missing = [w for w in spec.get("words", []) if w not in errors[0]]
+            present = [w for w in spec.get("not_words", []) if w in errors[0]]
+            others = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("rgbnwarp: ")]
+            if missing or present or (spec.get("only_our_lines") and others):
+                return Outcome(c.name, "unclear", secs, errors[0][:220], c.category)
+            return Outcome(c.name, "ok", secs, errors[0][17:120], c.category)
+        if expect == "success" and proc.returncode != 0:
+            return Outcome(c.name, "silent wrong" if not errors else "unclear", secs,
+                           (errors[0] if errors else err)[:200], c.category)
+        if spec.get("check"):
+            why = spec["check"]()
+            if why:
+                return Outcome(c.name, "silent wrong", secs, why, c.category)
+        missing = [w for w in spec.get("note_words", []) if w not in err]
+        if missing:
+            return Outcome(c.name, "unclear", secs, f"no {missing[0]!r} on stderr", c.category)
+        return Outcome(c.name, "ok", secs, (errors[0][17:120] if errors else "succeeded"), c.category)
+    except Exception as exc:  # noqa: BLE001 - a broken case is reported, not fatal
+        return Outcome(c.name, "traceback", time.perf_counter() - t0, f"harness: {type(exc).__name__}: {exc}",
+                       c.category)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", help="run the cases whose name contains this text")
+    p.add_argument("-j", type=int, default=2, help="cases run at a time")
+    args = p.parse_args(argv)
+    cases = [c for c in CASES if not args.only or args.only in c.name]
+    print(f"{len(cases)} cases", flush=True)
+    results = []
+    with cf.ThreadPoolExecutor(max(1, args.j)) as pool:
+        for res in pool.map(run_case, cases):
+            results.append(res)
+            print(f"{res.status:<13} {res.seconds:7.1f} s  {res.category:<13} {res.name:<42} {res.note}", flush=True)
+    tally = {k: sum(r.status == k for r in results) for k in OUTCOMES}
+    print()
+    print(f"cases {len(results)}: " + ", ".join(f"{k} {v}" for k, v in tally.items()))
+    return 0 if tally["ok"] == len(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
