@@ -167,7 +167,8 @@ def test_fresh_process_error_has_no_traceback(inputs, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "rgbnwarp", *argv], capture_output=True, text=True,
                           cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
     assert proc.returncode == 2
-    assert proc.stderr.startswith("rgbnwarp: error: relighting needs the light")
+    assert proc.stderr.startswith("rgbnwarp: error: ")  # the message names the sketch (issue 18)
+    assert "nolight.json: relighting needs the light" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "out").exists()
 

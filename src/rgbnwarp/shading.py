@@ -423,13 +423,17 @@ def stroke_masks(light, shape):
     masks = []
     for kind in ("highlight", "midtone"):
         mask = np.zeros((height, width), dtype=bool)
-        budget = [_PAINT_BUDGET]
+        strokes = []
         for index, stroke in enumerate(getattr(light, kind) or []):
             pts = np.asarray(stroke, dtype=np.float64).reshape(-1, 2)
             if len(pts) == 0 or not np.all(np.isfinite(pts)):
                 raise LightingError(f"light.{kind}[{index}]: needs finite (x, y) points; redraw the stroke")
-            if not _paint_polyline(mask, pts, radius, budget):
+            strokes.append(pts)
+        if strokes:
+            touched = _paint_strokes(mask, strokes, radius)
+            if not touched.all():
                 # the same for both kinds: a stroke off the picture is a mistake, not k_s = 0
+                index = int(np.argmin(touched))
                 raise LightingError(f"light.{kind}[{index}]: covers no pixel of the {width}x{height} "
                                     "image (it lies outside, or misses every pixel centre with this "
                                     "brush_radius); redraw it on the picture or remove it")
@@ -441,72 +445,79 @@ _PAINT_BUDGET = 400_000_000
 """Most (pixel, stroke piece) distance evaluations :func:`stroke_masks` does for one kind."""
 
 
-def _pieces(pts, step, max_pieces):
-    """Split a polyline into pieces no longer than ``step``: (P, 2) starts and ends (None: too many)."""
-    if len(pts) == 1:
-        return pts[:1], pts[:1]
-    a, b = pts[:-1], pts[1:]
+def _segments(strokes):
+    """All strokes' segments as (S, 2) starts, ends and (S,) stroke numbers (a point: a == b)."""
+    lens = np.array([len(p) for p in strokes])
+    pts = np.concatenate(strokes)
+    sid = np.repeat(np.arange(len(strokes)), lens)
+    inner = sid[:-1] == sid[1:]
+    a, b, ids = pts[:-1][inner], pts[1:][inner], sid[:-1][inner]
+    single = np.flatnonzero(lens == 1)
+    if len(single):
+        first = (np.cumsum(lens) - lens)[single]
+        a = np.concatenate([a, pts[first]])
+        b = np.concatenate([b, pts[first]])
+        ids = np.concatenate([ids, single])
+    return a, b, ids
+
+
+def _paint_strokes(mask, strokes, radius):
+    """Set the pixels whose centre is within ``radius`` of any of the polylines ``strokes``.
+
+    Every segment is cut into pieces no longer than ``max(radius, 1)`` px and each
+    piece is tested only against the pixels of its own small box, all strokes in
+    one vectorised pass, so the work grows with the pixels the strokes cover, not
+    with segments times a stroke's bounding box (the distance to a polyline is the
+    least distance to its pieces, so the mask is the same). More than
+    :data:`_PAINT_BUDGET` pixel tests raise LightingError.
+
+    Returns
+    -------
+    (len(strokes),) bool array
+        Whether each stroke reached a pixel centre of the image.
+    """
+    height, width = mask.shape
+    n = len(strokes)
+    step = max(radius, 1.0)
+    side = int(math.ceil(step + 2 * radius)) + 2
+    a, b, ids = _segments(strokes)
     length = np.hypot(*(b - a).T)
     m = np.maximum(1, np.ceil(length / step)).astype(np.int64)
-    if int(m.sum()) > max_pieces:
-        return None, None
+    if float(m.sum()) * min(side * side, 65536) > _PAINT_BUDGET:
+        _spend([0], 1)
     seg = np.repeat(np.arange(len(a)), m)
     k = np.arange(len(seg)) - np.repeat(np.cumsum(m) - m, m)
     t0 = (k / m[seg])[:, None]
     t1 = ((k + 1) / m[seg])[:, None]
     d = (b - a)[seg]
-    return a[seg] + t0 * d, np.where(t1 >= 1.0, b[seg], a[seg] + t1 * d)
-
-
-def _paint_polyline(mask, pts, radius, budget=None):
-    """Set the pixels whose centre is within ``radius`` of the polyline ``pts``.
-
-    The polyline is cut into pieces no longer than ``max(radius, 1)`` px and each
-    piece is tested only against the pixels of its own small box, so the work
-    grows with the pixels the stroke covers, not with segments times the whole
-    stroke's bounding box (the distance to a polyline is the least distance to
-    its pieces, so the mask is the same). ``budget`` is a one-item list of
-    evaluations left; exceeding it raises LightingError. Returns whether any
-    pixel of the image is within reach.
-    """
-    height, width = mask.shape
-    step = max(radius, 1.0)
-    side = int(math.ceil(step + 2 * radius)) + 2
-    left = _PAINT_BUDGET if budget is None else budget[0]
-    starts, ends = _pieces(pts, step, max(1, left // min(side * side, 65536)))
-    if starts is None:
-        _spend([0], 1)  # the same message as running out below
+    starts, ends, ids = a[seg] + t0 * d, np.where(t1 >= 1.0, b[seg], a[seg] + t1 * d), ids[seg]
     lo = np.floor(np.minimum(starts, ends) - radius).astype(np.int64)
     hi = np.ceil(np.maximum(starts, ends) + radius).astype(np.int64)
-    # drop pieces whose box misses the image
     keep = (hi[:, 0] >= 0) & (lo[:, 0] <= width - 1) & (hi[:, 1] >= 0) & (lo[:, 1] <= height - 1)
-    starts, ends, lo, hi = starts[keep], ends[keep], lo[keep], hi[keep]
-    if not len(starts):
-        return False
-    touched = False
+    starts, ends, lo, hi, ids = starts[keep], ends[keep], lo[keep], hi[keep], ids[keep]
+    touched = np.zeros(n, bool)
     r2 = radius * radius + 1e-9
     if side * side > 65536:  # a wide brush: few pieces, each against its own clipped box
-        for a, b, l0, h0 in zip(starts, ends, lo, hi):
+        budget = [_PAINT_BUDGET]
+        for p0, p1, l0, h0, i in zip(starts, ends, lo, hi, ids):
             x0, y0 = max(int(l0[0]), 0), max(int(l0[1]), 0)
             x1, y1 = min(int(h0[0]), width - 1), min(int(h0[1]), height - 1)
             yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(np.float64)
             _spend(budget, xx.size)
-            near = _dist2(xx, yy, a, b) <= r2
-            touched = touched or bool(near.any())
+            near = _dist2(xx, yy, p0, p1) <= r2
+            touched[i] |= bool(near.any())
             mask[y0 : y1 + 1, x0 : x1 + 1] |= near
         return touched
     oy, ox = np.divmod(np.arange(side * side), side)
-    _spend(budget, len(starts) * side * side)
     chunk = max(1, 2_000_000 // (side * side))
-    for i in range(0, len(starts), chunk):
-        a, b, l0 = starts[i : i + chunk], ends[i : i + chunk], lo[i : i + chunk]
+    for j in range(0, len(starts), chunk):
+        p0, p1, l0 = starts[j : j + chunk], ends[j : j + chunk], lo[j : j + chunk]
         xx = l0[:, 0:1] + ox[None, :]
         yy = l0[:, 1:2] + oy[None, :]
-        inside = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
-        near = _dist2(xx.astype(np.float64), yy.astype(np.float64), a[:, None, :], b[:, None, :]) <= r2
-        hit = inside & near
+        hit = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
+        hit &= _dist2(xx.astype(np.float64), yy.astype(np.float64), p0[:, None, :], p1[:, None, :]) <= r2
         mask[yy[hit], xx[hit]] = True
-        touched = touched or bool(hit.any())
+        touched[ids[j : j + chunk][hit.any(axis=1)]] = True
     return touched
 
 
