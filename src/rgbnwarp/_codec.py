@@ -14,7 +14,13 @@ becomes 0.
 
 from __future__ import annotations
 
-import numba as nb
+from pathlib import Path as _Path
+
+from . import _numba_cache
+
+_numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
+
+import numba as nb  # noqa: E402
 import numpy as np
 
 

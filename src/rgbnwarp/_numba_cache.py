@@ -61,9 +61,15 @@ def choose(package_dir, environ=None):
     return None, f"{reason}, nor is {fallback}; the kernels may fail to compile (set NUMBA_CACHE_DIR)"
 
 
+_DONE = False
+
+
 def ensure(package_dir) -> None:
-    """Apply :func:`choose` to this process (environment and, if loaded, Numba's config)."""
-    global NOTE
+    """Apply :func:`choose` to this process (environment and, if loaded, Numba's config); once."""
+    global NOTE, _DONE
+    if _DONE:
+        return
+    _DONE = True
     folder, NOTE = choose(package_dir)
     if folder is None:
         return
