@@ -12,6 +12,7 @@ traceback; argparse's own usage errors exit with 2 as well.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 
@@ -303,8 +304,10 @@ def _run_edit(args) -> int:
     named = [args.albedo, args.normals, args.shaded, args.mask]
     if sum(bool(x) for x in (args.folder, args.demo, any(named))) > 1:
         raise InputError("edit: give a FOLDER, or --albedo/--normals/--shaded, or --demo, not several")
-    if args.max_upload_mb <= 0 or args.preview_size < 16:
-        raise InputError("edit: --max-upload-mb must be > 0 and --preview-size at least 16")
+    if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
+            or args.preview_size < 16:
+        raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
+                         "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
     sketch_path = args.sketch
@@ -316,6 +319,19 @@ def _run_edit(args) -> int:
         if not args.shaded:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
         files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
+    if sketch_path:
+        # Save writes the sketch back here: never over a picture or one of the inputs
+        suffix = Path(sketch_path).suffix.lower()
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
+            raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
+                             "Save would replace it with the sketch's JSON; give a .json file")
+        for item in (files or {}).values():
+            if item and Path(sketch_path).exists() and Path(item).exists() \
+                    and Path(item).samefile(sketch_path):
+                raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
+                                 "would replace it; give another sketch file")
+        if Path(sketch_path).exists() and not Path(sketch_path).is_file():
+            raise InputError(f"edit: --sketch {sketch_path}: is not a regular file; give a .json file")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, curve_options=_curve_options(args))
     try:
@@ -378,12 +394,13 @@ def _run_estimate_light(args) -> int:
     image = load_rgbn(args.albedo, args.normals, args.shaded, args.mask, colorspace=args.colorspace,
                       normals_y=args.normals_y)
     validate(sketch, image.shape, source=args.sketch)
-    highlight, midtone = stroke_masks(light, image.shape)
-    normals = image.normals.copy()
-    normals[~image.mask] = 0.0  # unknown normals are never used
-    result = estimate_lighting(image.albedo, normals, image.shaded, highlight, midtone,
-                               saturated=image.saturated, method=args.method,
-                               specular_color=args.specular_color)
+    with _naming_sketch(args.sketch):
+        highlight, midtone = stroke_masks(light, image.shape)
+        normals = image.normals.copy()
+        normals[~image.mask] = 0.0  # unknown normals are never used
+        result = estimate_lighting(image.albedo, normals, image.shaded, highlight, midtone,
+                                   saturated=image.saturated, method=args.method,
+                                   specular_color=args.specular_color)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
         return 0
@@ -475,6 +492,23 @@ def _refuse_overwriting(output, *inputs):
                              "overwritten; write to another file")
 
 
+@contextlib.contextmanager
+def _naming_sketch(sketch_path):
+    """Errors from curve processing and light strokes name the sketch file they came from."""
+    from .errors import LightingError, SketchError
+
+    try:
+        yield
+    except SketchError as exc:
+        if exc.source is None and sketch_path:
+            raise type(exc)(exc.problems, str(sketch_path)) from None
+        raise
+    except LightingError as exc:
+        if sketch_path and str(sketch_path) not in str(exc):
+            raise LightingError(f"{sketch_path}: {exc}") from None
+        raise
+
+
 def _stderr_progress(message):
     print(f"rgbnwarp: {message}", file=sys.stderr, flush=True)
 
@@ -514,6 +548,11 @@ def _run_warp(args) -> int:
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warp)")
     light = _parse_light(args.light) if args.light else None
+    from ._atomic import check_output_folder
+    from .pipeline import OUTPUT_NAMES
+
+    protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
+    check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -521,13 +560,14 @@ def _run_warp(args) -> int:
         drawing = sk.load(args.sketch)
         lighting = Lighting.load(args.lighting) if args.lighting else None
         big = rgbn.shape[0] * rgbn.shape[1] >= _PROGRESS_PIXELS
-        res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight, fill=args.fill,
-                   light=light, progress=_stderr_progress if big else None,
-                   curve_options=_curve_options(args))
+        with _naming_sketch(args.sketch):
+            res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight,
+                       fill=args.fill, light=light, progress=_stderr_progress if big else None,
+                       curve_options=_curve_options(args))
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
         written = save_result(res, args.out, float_arrays=args.float_arrays,
-                              normals_y=args.normals_y)
+                              normals_y=args.normals_y, protect=protect)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     return 0
@@ -669,6 +709,8 @@ def _run_animate(args) -> int:
     if args.frames < 2:
         raise InputError(f"--frames {args.frames}: need at least 2 frames (the input and the full warp)")
     out = A.check_output(args.output, args.fps)
+    _refuse_overwriting(args.output, args.albedo, args.normals, args.shaded, args.mask, args.sketch,
+                        args.lighting)
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -680,9 +722,10 @@ def _run_animate(args) -> int:
             from .batch import dask_client
 
             client = stack.enter_context(dask_client(args.workers, args.scheduler))
-        anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
-                         fill=args.fill, client=client, curve_options=_curve_options(args),
-                         progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
+        with _naming_sketch(args.sketch):
+            anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
+                             fill=args.fill, client=client, curve_options=_curve_options(args),
+                             progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]
@@ -767,6 +810,12 @@ def main(argv=None) -> int:
     if args.func in _COMPUTING:
         _announce_first_compilation()
     try:
+        if args.func in _COMPUTING:
+            from . import _kernels  # noqa: F401 - compiles or loads the kernels, may move the cache
+            from ._numba_cache import NOTE
+
+            if NOTE:
+                print(f"rgbnwarp: note: {NOTE}", file=sys.stderr)
         return int(args.func(args) or 0)
     except RGBNWarpError as exc:
         message = _flags_for_parameters(" ".join(str(exc).split()))
