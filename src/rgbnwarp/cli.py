@@ -691,7 +691,112 @@ def _run_animate(args) -> int:
     return 0
 
 
-_SUBCOMMANDS = [_add_sketch, _add_estimate_light, _add_warp, _add_demo, _add_edit, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
+# -- normals: normals and albedo for a single photo (no normal map) -------------------
+
+
+def _add_normals(sub):
+    p = sub.add_parser(
+        "normals",
+        help="estimate normals and albedo for one photo from the object's mask (no normal map)",
+        description="Make an RGBN image from a single photo: inflate the mask's silhouette into a\n"
+        "smooth surface (normals in the image plane at the outline), refine it by the photo's\n"
+        "shading under the light estimated from the sketch's strokes (or --lighting, or pixels\n"
+        "chosen by brightness when neither is given), and divide the photo by the shading for\n"
+        "the albedo. Writes shaded, albedo, normals, mask (.png), inflated_normals, residue,\n"
+        "lighting.json and report.json into --out: open it with 'rgbnwarp edit DIR' or warp\n"
+        "it with 'rgbnwarp warp --albedo DIR/albedo.png --normals DIR/normals.png ...'.",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("--shaded", metavar="S", required=True, help="the photo")
+    p.add_argument("--mask", metavar="M", required=True, help="the object's silhouette (white on black)")
+    light = p.add_mutually_exclusive_group()
+    light.add_argument("--sketch", metavar="K", help="sketch file whose light strokes give the light")
+    light.add_argument("--lighting", metavar="FILE",
+                       help="known light (JSON, as 'rgbnwarp estimate-light --json' writes)")
+    p.add_argument("--curves", metavar="C", help="ridge / crease / fixed-height curves (JSON, see README)")
+    p.add_argument("--profile", default="round",
+                   help="inflation profile: round (a disc gives a sphere), flat, or an exponent in (0, 1]")
+    p.add_argument("--height-scale", type=float, default=1.0, help="multiplies the inflated height")
+    p.add_argument("--no-refine", action="store_true", help="keep the silhouette's normals (no shading step)")
+    p.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
+                   help="encoding of an 8/16-bit photo (default: srgb; .npy/.exr are linear)")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    p.add_argument("--float", action="store_true", dest="float_arrays",
+                   help="also write float32 .npy albedo, normals and residue")
+    p.set_defaults(func=_run_normals)
+
+
+def _run_normals(args) -> int:
+    import os
+    import warnings
+
+    from . import sketch as sk
+    from .buffers import _read_colour, read_mask
+    from .errors import InputError
+    from .normals import estimate_normals, load_curves, save_normals_result
+    from .shading import Lighting
+
+    try:
+        profile = float(args.profile)
+    except ValueError:
+        profile = args.profile
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        photo, encoding, saturated = _read_colour(args.shaded, args.colorspace, None)
+        if photo.shape[2] == 4:
+            photo = photo[:, :, :3]
+        if photo.shape[2] not in (1, 3):
+            raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB or grey")
+        mask = read_mask(args.mask)
+        if mask.shape != photo.shape[:2]:
+            raise InputError(f"--mask {args.mask}: is {mask.shape[1]}x{mask.shape[0]} but --shaded "
+                             f"{args.shaded} is {photo.shape[1]}x{photo.shape[0]}: give the mask of this "
+                             "photo, the same size")
+        strokes = None
+        if args.sketch:
+            drawing = sk.load(args.sketch)
+            sk.validate(drawing, photo.shape[:2], source=args.sketch)
+            if drawing.light is None or not drawing.light.midtone:
+                raise InputError(f"--sketch {args.sketch}: has no midtone light stroke; draw one on the "
+                                 "object's lit, matte part (or leave --sketch out to choose pixels by brightness)")
+            strokes = drawing.light
+        lighting = Lighting.load(args.lighting) if args.lighting else None
+        curves = load_curves(args.curves) if args.curves else None
+        try:
+            res = estimate_normals(photo, mask, lighting=lighting, light_strokes=strokes,
+                                   saturated=saturated, profile=profile, height_scale=args.height_scale,
+                                   refine=not args.no_refine, curves=curves, encoding=encoding,
+                                   progress=_stderr_progress if mask.sum() >= _PROGRESS_PIXELS else None)
+        except InputError as exc:
+            # library errors name parameters; say which file they are about
+            text = str(exc)
+            for name, flag in (("mask:", f"--mask {args.mask}:"), ("shaded:", f"--shaded {args.shaded}:")):
+                if text.startswith(name):
+                    text = flag + text[len(name):]
+            raise InputError(text) from None
+        written = save_normals_result(res, args.out, float_arrays=args.float_arrays)
+    _print_warnings(caught)
+    rep = res.report
+    ref = rep["refinement"]
+    lines = [f"wrote {len(written)} files to {args.out}/: " + ", ".join(sorted(written))]
+    az, el = res.lighting.azimuth_elevation
+    lines.append(f"light ({rep['light_source']}): azimuth {az:.1f} deg, elevation {el:.1f} deg")
+    if ref.get("ran"):
+        lines.append(f"shading refinement: height scale {ref['height_scale']:.2f}, {ref['iterations']} "
+                     f"Gauss-Newton steps, shading error {ref['data_rms_before']:.3f} -> "
+                     f"{ref['data_rms_after']:.3f}, normals moved {ref['mean_change_deg']:.1f} deg on average")
+    roi = rep["roi"]
+    lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
+                 f"pixels; {rep['seconds']['total']:.2f} s")
+    lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
+                                                      and not encoding.is_float else ""))
+    print("\n".join(lines))
+    return 0
+
+
+_SUBCOMMANDS = [_add_sketch, _add_estimate_light, _add_normals, _add_warp, _add_demo, _add_edit, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -728,7 +833,7 @@ def _announce_first_compilation() -> None:
               "(first run only; takes 10-60 s)", file=sys.stderr)
 
 
-_COMPUTING = {_run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit}
+_COMPUTING = {_run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit, _run_normals}
 
 
 def _glue_negative_values(argv):

@@ -1,0 +1,541 @@
+"""Normals and albedo for a single photo: inflate, light, refine, divide.
+
+See the package docstring for the call chain. Everything runs on the mask's
+bounding box (padded by one pixel), so the cost follows the object, not the
+photo.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .. import shading as S
+from ..buffers import LINEAR_FLOAT, RGBNImage
+from ..errors import InputError, LightingError
+from . import inflate as INF
+from .refine import RefineSettings, refine_height
+
+__all__ = ["NormalsResult", "estimate_normals", "auto_light_masks", "Curve", "CURVE_KINDS",
+           "WORK_PIXELS", "angular_error"]
+
+#: Pixels of the grid the shading refinement runs on (the ROI is reduced to about this many).
+WORK_PIXELS = 16_000
+
+#: Kinds of user curve: ``ridge`` (sharp, held above the inflated surface), ``crease``
+#: (sharp, held below), ``height`` (held at a given height in pixels).
+CURVE_KINDS = ("ridge", "crease", "height")
+_CURVE_FACTOR = {"ridge": 1.25, "crease": 0.8}
+
+_MIN_PIXELS = 16
+_SHADE_FLOOR = 0.15  # shading below this fraction of (ambient + intensity): albedo from neighbours
+
+
+@dataclass
+class Curve:
+    """A user curve for the inflation (a polyline held at a fixed height).
+
+    Parameters
+    ----------
+    points : (N, 2) float array
+        Pixel ``(x, y)`` = (column, row), y down.
+    kind : {"ridge", "crease", "height"}
+        ``ridge``/``crease``: held at ``factor`` times the inflated height along
+        the curve (default 1.25 / 0.8), which makes a sharp ridge / crease;
+        ``height``: held at ``height`` pixels above the silhouette.
+    height : float, optional
+        For ``height``: the height in pixels (>= 0); for ``ridge``/``crease``:
+        the factor (> 0).
+    """
+
+    points: np.ndarray
+    kind: str = "ridge"
+    height: float | None = None
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1 or not np.all(np.isfinite(pts)):
+            raise InputError(f"curve points: need an (N, 2) array of finite (x, y), got shape {pts.shape}")
+        self.points = pts
+        if self.kind not in CURVE_KINDS:
+            raise InputError(f"curve kind must be one of {', '.join(CURVE_KINDS)}, got {self.kind!r}")
+        if self.kind == "height" and self.height is None:
+            raise InputError("curve of kind 'height': give its height in pixels (height=...)")
+        if self.height is not None:
+            v = float(self.height)
+            if not math.isfinite(v) or v < 0 or (self.kind != "height" and v <= 0):
+                raise InputError(f"curve height must be a finite number >= 0 (a factor > 0 for "
+                                 f"{self.kind}), got {self.height!r}")
+            self.height = v
+
+
+@dataclass
+class NormalsResult:
+    """What :func:`estimate_normals` produces.
+
+    Attributes
+    ----------
+    rgbn : RGBNImage
+        Albedo, normals, the photo and the mask, full size (zero outside the mask).
+    lighting : Lighting
+        The light the refinement and the albedo used (consistent with ``rgbn``:
+        ``shade(albedo, normals, lighting) + residue = photo``).
+    inflated : (H, W, 3) float32 array
+        Normals of the silhouette alone (before refinement).
+    height : (H, W) float32 array
+        The height field (pixels, z toward the viewer) the normals come from.
+    residue : (H, W, 3) float32 array
+        ``photo − shade(albedo, normals, lighting)``: what the model does not explain.
+    report : dict
+        JSON-ready: ROI, grid, profile, light source and values, refinement
+        figures, seconds per stage.
+    """
+
+    rgbn: RGBNImage
+    lighting: S.Lighting
+    inflated: np.ndarray
+    height: np.ndarray
+    residue: np.ndarray
+    report: dict = field(default_factory=dict)
+
+
+def angular_error(a, b, mask):
+    """Angles in degrees between two normal buffers on ``mask`` ((K,) float64)."""
+    a = np.asarray(a, np.float64)[mask]
+    b = np.asarray(b, np.float64)[mask]
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((a * b).sum(1), -1.0, 1.0)))
+
+
+# -- input checks -----------------------------------------------------------------
+
+
+def _check_inputs(shaded, mask, saturated):
+    img = np.asarray(shaded)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    if img.ndim != 3 or img.shape[2] not in (1, 3):
+        raise InputError(f"shaded: needs an (H, W, 3) or (H, W) picture, got shape {np.shape(shaded)}")
+    if img.dtype.kind not in "fiu":
+        raise InputError(f"shaded: needs a numeric array, got dtype {img.dtype}")
+    img = np.asarray(img, np.float32)
+    if img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    m = np.asarray(mask)
+    if m.shape != img.shape[:2]:
+        raise InputError(f"mask: is {m.shape[1] if m.ndim > 1 else '?'}x{m.shape[0]} (width x height) "
+                         f"but shaded is {img.shape[1]}x{img.shape[0]}: give the mask of this photo, "
+                         "the same size")
+    m = m.astype(bool)
+    count = int(m.sum())
+    if count == 0:
+        raise InputError("mask: is empty (no pixel inside); paint the object white on black")
+    if count == m.size:
+        raise InputError("mask: covers the whole picture, so there is no silhouette to inflate; "
+                         "paint only the object white and the background black")
+    if count < _MIN_PIXELS:
+        raise InputError(f"mask: holds only {count} pixels; paint the whole object (at least "
+                         f"{_MIN_PIXELS} pixels)")
+    if not np.isfinite(img[m]).all():
+        raise InputError("shaded: holds NaN or infinite values inside the mask; fix the picture")
+    if saturated is None:
+        sat = (img >= 1.0).any(axis=2)
+    else:
+        sat = np.asarray(saturated, bool)
+        if sat.shape != m.shape:
+            raise InputError(f"saturated: has shape {sat.shape} but shaded is {img.shape[:2]}")
+    lum = img[m].mean(axis=1)
+    if float(lum.max()) <= 0:
+        raise InputError("shaded: is black everywhere inside the mask, so there is no shading to use; "
+                         "check that the mask belongs to this photo")
+    return img, m, sat
+
+
+def _bbox(mask):
+    rows = np.nonzero(mask.any(axis=1))[0]
+    cols = np.nonzero(mask.any(axis=0))[0]
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _crop(arr, box, pad, fill=0):
+    """``arr[box]`` padded by ``pad`` pixels (``fill`` beyond the picture)."""
+    r0, r1, c0, c1 = box
+    h, w = arr.shape[:2]
+    R0, R1, C0, C1 = r0 - pad, r1 + pad, c0 - pad, c1 + pad
+    out = np.full((R1 - R0, C1 - C0) + arr.shape[2:], fill, dtype=arr.dtype)
+    sr0, sr1, sc0, sc1 = max(R0, 0), min(R1, h), max(C0, 0), min(C1, w)
+    out[sr0 - R0:sr1 - R0, sc0 - C0:sc1 - C0] = arr[sr0:sr1, sc0:sc1]
+    return out
+
+
+# -- light ------------------------------------------------------------------------
+
+
+def auto_light_masks(grey, mask, saturated):
+    """Highlight and midtone pixel masks chosen by brightness (no strokes drawn).
+
+    Parameters
+    ----------
+    grey : (H, W) float array
+        Linear grey photo.
+    mask, saturated : (H, W) bool arrays
+
+    Returns
+    -------
+    highlight, midtone : (H, W) bool arrays
+        Midtones: the interior (mask eroded by 2 % of its size, at least 2 px),
+        unclipped pixels between the 30th and 85th brightness percentiles.
+        Highlight: only when the object shows a glossy peak (clipped pixels, or
+        a peak at least 1.5 times the 90th percentile): the pixels at least 60 % as
+        bright as the peak, grown by 2 px, inside the peak's connected part.
+    """
+    h, w = mask.shape
+    size = max(2, int(round(0.02 * math.sqrt(mask.sum()))))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * size + 1, 2 * size + 1))
+    interior = cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
+    if interior.sum() < 50:
+        interior = mask
+    valid = interior & ~saturated
+    if valid.sum() < 16:
+        valid = mask & ~saturated
+    values = grey[valid]
+    highlight = np.zeros_like(mask)
+    peak = float(grey[mask].max())
+    p90 = float(np.percentile(values, 90)) if values.size else 0.0
+    if (saturated & mask).any() or (p90 > 0 and peak >= 1.5 * p90):
+        bright = mask & ((grey >= 0.6 * peak) | saturated)
+        n_lab, labels = cv2.connectedComponents(bright.astype(np.uint8), connectivity=8)
+        if n_lab > 1:
+            r, c = np.unravel_index(np.argmax(np.where(mask, grey, -np.inf)), (h, w))
+            core = labels == labels[r, c]
+            highlight = cv2.dilate(core.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & mask
+    lo, hi = (np.percentile(values, [30, 85]) if values.size else (0.0, 0.0))
+    midtone = valid & (grey >= lo) & (grey <= hi) & ~highlight
+    return highlight, midtone
+
+
+def _estimate_light(albedo0, normals0, img, highlight, midtone, saturated):
+    """The joint estimator; without a usable highlight, once more with none."""
+    try:
+        return S.estimate_lighting(albedo0, normals0, img, highlight, midtone, saturated=saturated)
+    except LightingError:
+        if not highlight.any():
+            raise
+    return S.estimate_lighting(albedo0, normals0, img, np.zeros_like(highlight), midtone,
+                               saturated=saturated)
+
+
+# -- the estimator -------------------------------------------------------------------
+
+
+def _curve_pixels(curves, shape, offset):
+    """(index, mask) per curve, rasterised one pixel wide on the ROI grid."""
+    out = []
+    for k, curve in enumerate(curves):
+        canvas = np.zeros(shape, np.uint8)
+        pts = np.rint(curve.points - np.asarray(offset, np.float64)).astype(np.int32)
+        if len(pts) == 1:
+            canvas[np.clip(pts[0, 1], 0, shape[0] - 1), np.clip(pts[0, 0], 0, shape[1] - 1)] = 1
+        else:
+            cv2.polylines(canvas, [pts.reshape(-1, 1, 2)], False, 1, thickness=1)
+        out.append((k, canvas.astype(bool)))
+    return out
+
+
+def _inflate(mask, exponent, scale, curves, offset):
+    """Height h (Poisson), z, dz/dh and the gradient of z on the ROI grid."""
+    h = INF.solve_poisson(mask)
+    hmax = float(h.max())
+    fixed_info = []
+    if curves:
+        fixed = np.zeros(mask.shape, bool)
+        values = np.zeros(mask.shape)
+        z_free, _ = INF.profile_height(h, exponent, scale, hmax)
+        k = scale * math.sqrt(hmax)
+        for index, pix in _curve_pixels(curves, mask.shape, offset):
+            pix &= mask
+            if not pix.any():
+                raise InputError(f"curves[{index}]: lies outside the mask; draw it on the object")
+            curve = curves[index]
+            if curve.kind == "height":
+                z_target = np.full(mask.shape, curve.height)
+            else:
+                factor = curve.height if curve.height is not None else _CURVE_FACTOR[curve.kind]
+                z_target = np.full(mask.shape, factor * float(z_free[pix].mean()))
+            # invert z = k (h / hmax)^e for the Poisson height that gives the target z
+            values[pix] = hmax * np.clip(z_target[pix] / k, 0.0, None) ** (1.0 / exponent)
+            fixed |= pix
+            fixed_info.append({"kind": curve.kind, "pixels": int(pix.sum()),
+                               "height_px": float(z_target[pix].mean())})
+        h = INF.solve_poisson(mask, fixed=fixed, fixed_values=values)
+    z, dz = INF.profile_height(h, exponent, scale, hmax)
+    hx, hy = INF.height_gradient(h, mask)
+    return h, z, dz * hx, dz * hy, hmax, fixed_info
+
+
+def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturated=None,
+                     profile="round", height_scale=1.0, refine=True, curves=None,
+                     settings=None, encoding=None, progress=None) -> NormalsResult:
+    """Estimate normals and albedo of the object in one photo.
+
+    Parameters
+    ----------
+    shaded : (H, W, 3) or (H, W) float array
+        The photo, linear.
+    mask : (H, W) bool array
+        The object's silhouette (white = object). Only its bounding box is worked on.
+    lighting : Lighting, optional
+        A known light (e.g. calibrated). Its direction and the ratio of ambient
+        to intensity are used; the albedo's level is fitted to the photo.
+    light_strokes : rgbnwarp.sketch.LightStrokes, optional
+        Highlight and midtone strokes: the light is estimated from the pixels
+        under them with the inflated normals (:func:`rgbnwarp.shading.estimate_lighting`).
+        With neither ``lighting`` nor strokes, the pixels are chosen by
+        brightness (:func:`auto_light_masks`).
+    saturated : (H, W) bool array, optional
+        Clipped pixels (default: any channel ``>= 1``).
+    profile : {"round", "flat"} or float
+        Inflation profile ``z ∝ h^e``: round (e = 1/2, a disc gives the
+        sphere), flat (e = 1/4, a cushion), or ``e`` in (0, 1].
+    height_scale : float
+        Multiplies the inflated height (1: a disc gives the hemisphere).
+    refine : bool
+        Run the shading refinement (True) or keep the silhouette's normals.
+    curves : list of Curve, optional
+        Ridges, creases and fixed-height curves for the inflation.
+    settings : RefineSettings, optional
+        Weights of the refinement energy.
+    encoding : ImageEncoding, optional
+        Stored with the result (outputs are written the same way).
+    progress : callable, optional
+        Called with a short text as each stage starts.
+
+    Returns
+    -------
+    NormalsResult
+
+    Raises
+    ------
+    InputError
+        Empty mask, a mask covering the whole picture, a mask of another size,
+        a photo black under the mask, a curve off the object.
+    LightingError
+        Strokes the light cannot be estimated from.
+
+    Conventions
+    -----------
+    Pixel ``(x, y)`` = (column, row), y down; normals in the OpenGL frame
+    (x right, y up, z toward the viewer); light directions from the surface to
+    the light. The albedo is ``(photo − specular) / (ambient + i max(n·d, 0))``
+    per channel, taken from neighbouring pixels where the shading is below 15 %
+    of its range or the photo is clipped, and clamped to [0, 1] (the light's
+    ambient and intensity are scaled so that the 99.5th percentile fits);
+    whatever the model cannot explain is in ``residue``.
+    """
+    say = progress or (lambda text: None)
+    clock = {}
+    t0 = time.perf_counter()
+    img, m, sat = _check_inputs(shaded, mask, saturated)
+    exponent = INF.profile_exponent(profile)
+    try:
+        height_scale = float(height_scale)
+    except (TypeError, ValueError):
+        raise InputError(f"height_scale must be a number > 0, got {height_scale!r}") from None
+    if not (math.isfinite(height_scale) and height_scale > 0):
+        raise InputError(f"height_scale must be a finite number > 0, got {height_scale!r}")
+    if lighting is not None and not isinstance(lighting, S.Lighting):
+        raise InputError(f"lighting must be an rgbnwarp.shading.Lighting, got {type(lighting).__name__}")
+    curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
+    settings = settings or RefineSettings()
+    H, W = m.shape
+    box = _bbox(m)
+    pad = 1
+    offset = (box[2] - pad, box[0] - pad)  # (x, y) of the ROI grid's pixel [0, 0]
+    mr = _crop(m, box, pad, False)
+    ir = _crop(img, box, pad, 0.0)
+    sr = _crop(sat, box, pad, False)
+    grey = ir.mean(axis=2).astype(np.float64)
+
+    say(f"inflating the silhouette ({int(mr.sum())} pixels)")
+    t = time.perf_counter()
+    h, z0, g0x, g0y, hmax, fixed_info = _inflate(mr, exponent, height_scale, curves, offset)
+    n0 = INF.gradient_to_normals(g0x, g0y, mr)
+    clock["inflate"] = time.perf_counter() - t
+
+    # light: given, from the strokes, or from pixels chosen by brightness
+    t = time.perf_counter()
+    say("estimating the light")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        chroma = np.where(grey[..., None] > 1e-6, ir / grey[..., None], 1.0)  # mean 1 over RGB
+    albedo0 = np.where(mr[..., None], chroma, 0.0)
+    if lighting is not None:
+        source = "given"
+        light = lighting
+    else:
+        if light_strokes is not None and (light_strokes.midtone or light_strokes.highlight):
+            source = "strokes"
+            hl, mid = S.stroke_masks(light_strokes, (H, W))
+            hl, mid = _crop(hl, box, pad, False) & mr, _crop(mid, box, pad, False) & mr
+            if not mid.any():
+                raise LightingError("light.midtone: no midtone stroke touches the mask; draw one on "
+                                    "the object's lit, matte part")
+        else:
+            source = "auto"
+            hl, mid = auto_light_masks(grey, mr, sr)
+        light = _estimate_light(albedo0, n0, ir, hl, mid, sr)
+    clock["light"] = time.perf_counter() - t
+
+    d = np.asarray(light.direction, np.float64)
+    amb_grey = (albedo0 * light.ambient[None, None, :]).mean(axis=2)  # A of the grey model
+    spec0 = _specular(n0, light)
+    weights = (mr & ~sr & (spec0 < 0.1 * max(light.intensity, 1e-12))).astype(np.float64)
+    # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (g = 1 for an estimated light)
+    model0 = amb_grey + light.intensity * np.maximum((n0 * d).sum(-1), 0.0)
+    gain = float((weights * grey * model0).sum() / max((weights * model0 * model0).sum(), 1e-300))
+    if not gain > 0:
+        raise LightingError("the photo does not brighten where the light faces the inflated surface: "
+                            "check the light (direction toward the light, OpenGL frame)")
+    info = {"ran": False}
+    nr, zr = n0, z0
+    if refine:
+        t = time.perf_counter()
+        factor = max(1, int(math.ceil(math.sqrt(mr.sum() / WORK_PIXELS))))
+        say(f"refining by the shading (grid 1/{factor})")
+        mw, gwx, gwy, Yw, ww, aw = _work_grid(mr, factor, exponent, height_scale, curves, offset,
+                                              grey, weights, amb_grey, (h, g0x, g0y))
+        delta_w, info = refine_height(mw, gwx, gwy, Yw, ww, gain * aw, gain * light.intensity, d,
+                                      settings)
+        info["ran"] = True
+        info["grid_factor"] = factor
+        delta = _upsample(delta_w, factor, mr.shape) * factor  # heights scale with the pixel size
+        delta[~mr] = 0.0
+        dx, dy = INF.height_gradient(delta, mr)
+        k = info["height_scale"]
+        nr = INF.gradient_to_normals(k * g0x + dx, k * g0y + dy, mr)
+        zr = k * z0 + delta
+        info["mean_change_deg"] = float(angular_error(nr, n0, mr).mean())
+        clock["refine"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say("dividing the photo by the shading (albedo)")
+    albedo, light_out, albedo_info = _albedo(ir, nr, mr, sr, light, gain)
+    clock["albedo"] = time.perf_counter() - t
+
+    # full-size buffers
+    def place(small, channels):
+        full = np.zeros((H, W) + ((channels,) if channels else ()), np.float32)
+        r0, r1, c0, c1 = box
+        full[r0:r1, c0:c1] = small[pad:pad + r1 - r0, pad:pad + c1 - c0]
+        return full
+
+    normals_full = place(nr, 3)
+    rgbn = RGBNImage(place(albedo, 3), normals_full, img, mask=m, saturated=sat,
+                     encoding=encoding or LINEAR_FLOAT)
+    res = S.residue(img, rgbn.albedo, rgbn.normals, light_out)
+    res[~m] = 0.0
+    clock["total"] = time.perf_counter() - t0
+    report = {
+        "roi": {"x": box[2], "y": box[0], "width": box[3] - box[2], "height": box[1] - box[0],
+                "mask_pixels": int(m.sum())},
+        "profile": {"name": profile if isinstance(profile, str) else None, "exponent": exponent,
+                    "height_scale": height_scale, "hmax": hmax},
+        "curves": fixed_info,
+        "light_source": source,
+        "lighting": light_out.to_dict(),
+        "albedo_gain": gain,
+        "refinement": {**info, "settings": settings.to_dict()} if refine else {"ran": False},
+        "albedo": albedo_info,
+        "seconds": clock,
+    }
+    return NormalsResult(rgbn=rgbn, lighting=light_out, inflated=place(n0, 3), height=place(zr, 0),
+                         residue=res, report=report)
+
+
+def _specular(n, light):
+    """Grey specular term ``k_s i max(h·n, 0)^α`` (H, W)."""
+    if light.specular <= 0:
+        return np.zeros(n.shape[:2])
+    hn = np.maximum((n * light.half_vector).sum(-1), 0.0)
+    return light.specular * light.intensity * hn ** light.shininess
+
+
+def _work_grid(mr, factor, exponent, scale, curves, offset, grey, weights, amb, full):
+    """The refinement's grid: the ROI reduced by ``factor`` (area averages)."""
+    if factor == 1:
+        h, gx, gy = full
+        return mr, gx, gy, grey, weights, amb
+    mw = INF.downsample_mask(mr, factor)
+    size = (mw.shape[1], mw.shape[0])
+    hh, ww_ = mw.shape[0] * factor, mw.shape[1] * factor
+
+    def shrink(a):
+        pad = np.zeros((hh, ww_), np.float64)
+        pad[:a.shape[0], :a.shape[1]] = a
+        return cv2.resize(pad, size, interpolation=cv2.INTER_AREA)
+
+    wsum = shrink(weights * mr)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Yw = np.where(wsum > 0, shrink(grey * weights * mr) / wsum, 0.0)
+        aw = np.where(wsum > 0, shrink(amb * weights * mr) / wsum, 0.0)
+    ww = np.where(mw, wsum, 0.0)
+    small_curves = [Curve(points=(c.points - offset + 0.5) / factor - 0.5, kind=c.kind, height=(
+        c.height / factor if (c.kind == "height") else c.height)) for c in curves]
+    _, _, gx, gy, _, _ = _inflate(mw, exponent, scale, small_curves, (0.0, 0.0))
+    return mw, gx, gy, Yw, ww, aw
+
+
+def _upsample(a, factor, shape):
+    """Cubic upsampling from the working grid, pixel areas aligned."""
+    big = cv2.resize(a.astype(np.float32), (a.shape[1] * factor, a.shape[0] * factor),
+                     interpolation=cv2.INTER_CUBIC)
+    return big[:shape[0], :shape[1]].astype(np.float64)
+
+
+def _albedo(ir, n, mr, sr, light, gain):
+    """Photo / shading per channel; unreliable pixels from their neighbours; clamped."""
+    d = light.direction
+    facing = np.maximum((n * d).sum(-1), 0.0)
+    shading = light.ambient[None, None, :] + light.intensity * facing[..., None]
+    spec = _specular(n, light)[..., None]
+    if light.specular_color is not None:
+        spec = spec * light.specular_color[None, None, :]
+    floor = _SHADE_FLOOR * (float(light.ambient.mean()) + light.intensity)
+    reliable = mr & ~sr & (shading.mean(-1) >= floor)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(reliable[..., None], np.maximum(ir - spec, 0.0) / shading, 0.0)
+    filled = ratio.copy()
+    missing = mr & ~reliable
+    if missing.any():
+        if reliable.any():
+            wt = reliable.astype(np.float32)
+            sigma = 2.0
+            todo = missing.copy()
+            while todo.any() and sigma < 4 * max(mr.shape):
+                num = cv2.GaussianBlur((ratio * wt[..., None]).astype(np.float32), (0, 0), sigma)
+                den = cv2.GaussianBlur(wt, (0, 0), sigma)
+                ok = todo & (den > 1e-3)
+                filled[ok] = num[ok] / den[ok, None]
+                todo &= ~ok
+                sigma *= 2.0
+            if todo.any():
+                filled[todo] = np.median(ratio[reliable], axis=0)
+        else:
+            filled[missing] = np.median(np.maximum(ir[mr], 0.0) / max(gain, 1e-12), axis=0)
+    top = float(np.percentile(filled[mr].max(-1), 99.5)) if mr.any() else 1.0
+    scale = top / 0.95 if top > 0.95 else 1.0
+    albedo = np.clip(filled / scale, 0.0, 1.0)
+    albedo[~mr] = 0.0
+    light_out = light
+    if scale != 1.0:
+        light_out = S.Lighting(ambient=light.ambient * scale, direction=light.direction,
+                               intensity=light.intensity * scale, specular=light.specular * scale,
+                               shininess=light.shininess, specular_color=light.specular_color,
+                               diagnostics=light.diagnostics)
+    info = {"reliable_pixels": int(reliable.sum()), "filled_pixels": int(missing.sum()),
+            "scale": scale, "clipped_pixels": int(((filled / scale) > 1.0).any(-1)[mr].sum())}
+    return albedo.astype(np.float32), light_out, info

@@ -1,0 +1,129 @@
+"""Files of the single-photo normals stage: the curves file in, the RGBN folder out.
+
+The output folder holds what ``rgbnwarp warp`` and ``rgbnwarp edit FOLDER``
+read: ``shaded.png``, ``albedo.png``, ``normals.png`` (``(n + 1) / 2``, 16-bit),
+``mask.png``, plus ``lighting.json`` (for ``warp --lighting``),
+``inflated_normals.png`` (the silhouette's normals, before refinement),
+``residue.png`` (what the model does not explain, shown as ``0.5 + R``) and
+``report.json``.
+
+The curves file (JSON)::
+
+    {"format": "rgbnwarp.normals-curves", "version": 1,
+     "curves": [{"kind": "ridge", "points": [[x, y], ...]},
+                {"kind": "crease", "points": [[x, y], ...], "height": 0.7},
+                {"kind": "height", "points": [[x, y], ...], "height": 40}]}
+
+Conventions: points are pixel ``(x, y)`` = (column, row), y down.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import buffers as B
+from .._atomic import atomic_write_text
+from ..errors import InputError
+from .estimate import CURVE_KINDS, Curve
+
+__all__ = ["load_curves", "save_normals_result", "CURVES_FORMAT", "OUTPUT_FILES"]
+
+CURVES_FORMAT = "rgbnwarp.normals-curves"
+
+#: Files :func:`save_normals_result` writes (PNG names; ``float_arrays`` adds .npy copies).
+OUTPUT_FILES = ("shaded.png", "albedo.png", "normals.png", "mask.png", "inflated_normals.png",
+                "residue.png", "lighting.json", "report.json")
+
+
+def load_curves(path):
+    """Read a curves file (see the module docstring) into a list of :class:`Curve`.
+
+    Raises
+    ------
+    InputError
+        Unreadable file, wrong format or version, a bad curve (named by index).
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the curves file ({exc.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    if not isinstance(data, dict) or data.get("format") != CURVES_FORMAT:
+        raise InputError(f"{path}: is not a curves file (needs \"format\": \"{CURVES_FORMAT}\")")
+    if data.get("version") != 1:
+        raise InputError(f"{path}: curves file version {data.get('version')!r} is not supported (1 is)")
+    items = data.get("curves")
+    if not isinstance(items, list):
+        raise InputError(f"{path}: \"curves\" must be a list of {{kind, points[, height]}} objects")
+    out = []
+    for index, item in enumerate(items):
+        where = f"{path}: curves[{index}]"
+        if not isinstance(item, dict):
+            raise InputError(f"{where}: must be an object with kind and points")
+        unknown = sorted(set(item) - {"kind", "points", "height"})
+        if unknown:
+            raise InputError(f"{where}: unknown key(s) {', '.join(unknown)}; known: kind, points, height")
+        if item.get("kind", "ridge") not in CURVE_KINDS:
+            raise InputError(f"{where}.kind: must be one of {', '.join(CURVE_KINDS)}, got {item.get('kind')!r}")
+        try:
+            pts = np.asarray(item.get("points"), dtype=np.float64)
+            out.append(Curve(points=pts, kind=item.get("kind", "ridge"), height=item.get("height")))
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{where}: {exc}") from None
+    return out
+
+
+def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up"):
+    """Write a :class:`NormalsResult` as an RGBN folder (each file atomically).
+
+    Parameters
+    ----------
+    result : NormalsResult
+    folder : str or Path
+        Created if needed; existing files of the same names are replaced.
+    encoding : ImageEncoding, optional
+        For ``shaded.png`` and ``albedo.png`` (default: the photo's encoding,
+        as PNG: 8- or 16-bit, sRGB or linear as the photo was).
+    float_arrays : bool
+        Also write float32 ``.npy`` copies of albedo, normals and residue.
+    normals_y : {"up", "down"}
+        ``"down"`` writes DirectX normal maps.
+
+    Returns
+    -------
+    dict
+        File name -> Path written.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: exists and is not a folder; give a folder for the outputs")
+    enc = encoding or result.rgbn.encoding
+    png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
+                          enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
+    rgbn = result.rgbn
+    jobs = {
+        "shaded.png": lambda p: B.write_image(p, rgbn.shaded, png),
+        "albedo.png": lambda p: B.write_image(p, rgbn.albedo, png),
+        "normals.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
+        "mask.png": lambda p: B.write_mask(p, rgbn.mask),
+        "inflated_normals.png": lambda p: B.write_normals(p, result.inflated, normals_y=normals_y),
+        "residue.png": lambda p: B.write_image(p, np.clip(result.residue + 0.5, 0.0, 1.0),
+                                               B.ImageEncoding("uint8", "linear", 3, ".png")),
+        "lighting.json": lambda p: result.lighting.save(p),
+        "report.json": lambda p: atomic_write_text(p, json.dumps(result.report, indent=2) + "\n"),
+    }
+    if float_arrays:
+        for name, arr in (("albedo", rgbn.albedo), ("normals", rgbn.normals), ("residue", result.residue)):
+            jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+    written = {}
+    for name, job in jobs.items():
+        path = folder / name
+        job(path)
+        written[name] = path
+    return written

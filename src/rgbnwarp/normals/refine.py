@@ -1,0 +1,259 @@
+"""Shading refinement: a regularised shape-from-shading step on the height field.
+
+The unknown is a height correction δ on top of the inflated surface, so the
+refined normals always come from one height field (integrable by construction).
+With ``p = ∂z₀/∂x + D_x δ`` and ``q = ∂z₀/∂row + D_y δ`` (central differences,
+δ = 0 on the silhouette), the normal is ``n = (−p, q, 1)/sqrt(1 + p² + q²)``
+and the grey model is the diffuse part of the paper's shading model (section 4),
+
+    Y ≈ A + G max(n · d, 0),
+
+with ``A`` the ambient term and ``G`` the light's intensity times the grey albedo.
+The energy is
+
+    E(δ) = Σ_p w_p φ((model_p − Y_p) / G) / Σ w  +  λ_g δᵀ L δ / N  +  λ_s |L δ|² / N
+
+minimised by Gauss–Newton (iteratively reweighted for the robust loss,
+one sparse Cholesky-type solve per step, backtracking on E), where φ is the Charbonnier loss (scale τ) that lets albedo edges and highlights
+the model cannot explain stay in the residue, ``L`` is the Dirichlet ``−Δ`` (so
+``δᵀ L δ = Σ |∇δ|²``: a prior that keeps the normals near the inflated ones) and
+``|L δ|²`` keeps the correction smooth.
+
+Conventions: arrays ``[row, col]``; normals in the OpenGL frame (x right,
+y up, z toward the viewer); d from the surface to the light.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.optimize as so
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .inflate import _laplacian
+
+__all__ = ["refine_height", "RefineSettings", "difference_operators", "energy_and_gradient"]
+
+
+class RefineSettings:
+    """Weights of the refinement energy (see the module docstring).
+
+    Attributes
+    ----------
+    prior : float
+        λ_g, weight of ``Σ|∇δ|²/N`` (stay near the inflated normals).
+    smooth : float
+        λ_s, weight of ``|Lδ|²/N`` (smooth correction).
+    tau : float
+        Charbonnier scale of the data term, relative to G.
+    max_iter : int
+        Gauss–Newton iterations (0: the height scale only).
+    scales : (float, float) or None
+        Range searched for the global height scale before the per-pixel step
+        (None: keep the inflated height).
+    """
+
+    def __init__(self, prior=0.02, smooth=2.0, tau=0.05, max_iter=10, scales=(0.5, 2.0)):
+        self.scales = (float(scales[0]), float(scales[1])) if scales else None
+        self.prior = float(prior)
+        self.smooth = float(smooth)
+        self.tau = float(tau)
+        self.max_iter = int(max_iter)
+
+    def to_dict(self):
+        return {"prior": self.prior, "smooth": self.smooth, "tau": self.tau, "max_iter": self.max_iter,
+                "scales": None if self.scales is None else list(self.scales)}
+
+
+def difference_operators(index, rows, cols):
+    """Central differences ``D_x, D_y`` on the pixels (rows, cols), zero outside.
+
+    Parameters
+    ----------
+    index : (H, W) int array
+        Unknown number of each pixel, −1 where the value is 0 (outside).
+    rows, cols : (N,) int arrays
+
+    Returns
+    -------
+    Dx, Dy : (N, N) sparse CSR matrices
+        ``(D_x δ)_k = (δ[r, c+1] − δ[r, c−1]) / 2`` and the same along rows.
+    """
+    h, w = index.shape
+    n = rows.size
+    mats = []
+    for dr, dc in ((0, 1), (1, 0)):
+        r_, c_, v_ = [], [], []
+        for sign in (1, -1):
+            rr, cc = rows + sign * dr, cols + sign * dc
+            inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+            j = np.full(n, -1, dtype=np.int64)
+            j[inside] = index[rr[inside], cc[inside]]
+            ok = j >= 0
+            r_.append(np.nonzero(ok)[0])
+            c_.append(j[ok])
+            v_.append(np.full(int(ok.sum()), 0.5 * sign))
+        mats.append(sp.csr_matrix((np.concatenate(v_), (np.concatenate(r_), np.concatenate(c_))),
+                                  shape=(n, n)))
+    return mats[0], mats[1]
+
+
+def energy_and_gradient(delta, ops, data, settings):
+    """E(δ) and ∂E/∂δ of the module docstring (float64).
+
+    Parameters
+    ----------
+    delta : (N,) float array
+    ops : tuple
+        ``(Dx, Dy, L)`` sparse matrices.
+    data : dict
+        ``g0x, g0y, Y, w`` (N,) arrays; ``A`` (N,) ambient term; ``G`` float;
+        ``d`` (3,) light direction.
+    settings : RefineSettings
+    """
+    Dx, Dy, L = ops
+    p = data["g0x"] + Dx @ delta
+    q = data["g0y"] + Dy @ delta
+    dx, dy, dz = data["d"]
+    s2 = 1.0 + p * p + q * q
+    s = np.sqrt(s2)
+    u = -p * dx + q * dy + dz
+    c = u / s
+    lit = c > 0
+    G = data["G"]
+    e = (data["A"] + G * np.where(lit, c, 0.0) - data["Y"]) / G
+    tau = settings.tau
+    root = np.sqrt(1.0 + (e / tau) ** 2)
+    w = data["w"]
+    wsum = float(w.sum())
+    E_data = float((w * tau * tau * (root - 1.0)).sum()) / wsum
+    de = w * (e / root) / wsum  # φ'(e) = e / sqrt(1 + (e/τ)²)
+    de = np.where(lit, de, 0.0)
+    s3 = s2 * s
+    dcdp = -dx / s - u * p / s3
+    dcdq = dy / s - u * q / s3
+    grad = Dx.T @ (de * dcdp) + Dy.T @ (de * dcdq)
+    n = delta.size
+    Ld = L @ delta
+    E_prior = settings.prior * float(delta @ Ld) / n
+    E_smooth = settings.smooth * float(Ld @ Ld) / n
+    grad = grad + (2.0 * settings.prior / n) * Ld + (2.0 * settings.smooth / n) * (L.T @ Ld)
+    return E_data + E_prior + E_smooth, grad
+
+
+def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings=None):
+    """Minimise the refinement energy over δ; return δ and a summary.
+
+    Parameters
+    ----------
+    mask : (H, W) bool array
+        Working-grid silhouette.
+    g0x, g0y : (H, W) float arrays
+        Gradient of the inflated height (``∂z₀/∂x``, ``∂z₀/∂row``).
+    Y : (H, W) float array
+        Grey photo (linear).
+    weights : (H, W) float array
+        Data weights (0: unused pixel, e.g. saturated).
+    ambient : (H, W) float array or float
+        A, the ambient part of the model.
+    gain : float
+        G, light intensity times grey albedo (> 0).
+    direction : (3,) float array
+        Unit light direction (OpenGL frame).
+    settings : RefineSettings, optional
+
+    Returns
+    -------
+    delta : (H, W) float64 array
+        Height correction (0 outside the mask), added to ``scale`` times the
+        inflated height.
+    info : dict
+        ``height_scale`` (the global scale found), iterations, data term before/after (weighted RMS of the relative residual).
+    """
+    settings = settings or RefineSettings()
+    L, index, rows, cols, _ = _laplacian(mask)
+    Dx, Dy = difference_operators(index, rows, cols)
+    amb = np.broadcast_to(np.asarray(ambient, np.float64), mask.shape)
+    data = {"g0x": g0x[rows, cols], "g0y": g0y[rows, cols], "Y": Y[rows, cols],
+            "w": weights[rows, cols].astype(np.float64), "A": amb[rows, cols], "G": float(gain),
+            "d": np.asarray(direction, np.float64)}
+    ops = (Dx, Dy, L)
+    n = rows.size
+    x = np.zeros(n)
+    before = _rms(x, ops, data)
+    scale = 1.0
+    if settings.scales is not None:
+        # the global height scale first: the silhouette fixes the shape's outline, not its depth
+        g0x, g0y = data["g0x"].copy(), data["g0y"].copy()
+
+        def cost(log_s):
+            data["g0x"], data["g0y"] = g0x * np.exp(log_s), g0y * np.exp(log_s)
+            return energy_and_gradient(x, ops, data, settings)[0]
+
+        lo, hi = np.log(settings.scales[0]), np.log(settings.scales[1])
+        grid = np.linspace(lo, hi, 9)
+        best = grid[int(np.argmin([cost(v) for v in grid]))]
+        step = grid[1] - grid[0]
+        found = so.minimize_scalar(cost, bounds=(max(lo, best - step), min(hi, best + step)),
+                                   method="bounded", options={"xatol": 1e-3})
+        scale = float(np.exp(found.x))
+        data["g0x"], data["g0y"] = g0x * scale, g0y * scale
+    R = ((2.0 * settings.prior / n) * L + (2.0 * settings.smooth / n) * (L.T @ L)).tocsr()
+    energy, grad = energy_and_gradient(x, ops, data, settings)
+    iterations = 0
+    for _ in range(settings.max_iter):
+        a_p, a_q, omega = _linearise(x, ops, data, settings)
+        J = sp.diags(a_p) @ Dx + sp.diags(a_q) @ Dy
+        Hm = (J.T @ sp.diags(omega) @ J + R).tocsc()
+        step = spla.spsolve(Hm, -grad)
+        t = 1.0
+        while t > 1e-3:
+            e_new, g_new = energy_and_gradient(x + t * step, ops, data, settings)
+            if e_new < energy:
+                break
+            t *= 0.5
+        else:
+            break
+        iterations += 1
+        x = x + t * step
+        done = energy - e_new < 1e-7 * abs(energy)
+        energy, grad = e_new, g_new
+        if done:
+            break
+    res = so.OptimizeResult(x=x, nit=iterations, fun=energy)
+    delta = np.zeros(mask.shape)
+    delta[rows, cols] = res.x
+    info = {"height_scale": scale, "iterations": int(res.nit), "unknowns": int(rows.size), "data_rms_before": before,
+            "data_rms_after": _rms(res.x, ops, data), "energy_after": float(res.fun)}
+    return delta, info
+
+
+def _linearise(delta, ops, data, settings):
+    """∂e/∂p, ∂e/∂q and the IRLS weights ω = w / (W sqrt(1 + (e/τ)²)) at δ."""
+    Dx, Dy, _ = ops
+    p = data["g0x"] + Dx @ delta
+    q = data["g0y"] + Dy @ delta
+    dx, dy, dz = data["d"]
+    s2 = 1.0 + p * p + q * q
+    s = np.sqrt(s2)
+    u = -p * dx + q * dy + dz
+    c = u / s
+    lit = c > 0
+    e = (data["A"] + data["G"] * np.where(lit, c, 0.0) - data["Y"]) / data["G"]
+    s3 = s2 * s
+    a_p = np.where(lit, -dx / s - u * p / s3, 0.0)
+    a_q = np.where(lit, dy / s - u * q / s3, 0.0)
+    omega = data["w"] / (float(data["w"].sum()) * np.sqrt(1.0 + (e / settings.tau) ** 2))
+    return a_p, a_q, omega
+
+
+def _rms(delta, ops, data):
+    """Weighted RMS of the relative residual ``(model − Y)/G``."""
+    Dx, Dy, _ = ops
+    p = data["g0x"] + Dx @ delta
+    q = data["g0y"] + Dy @ delta
+    dx, dy, dz = data["d"]
+    c = (-p * dx + q * dy + dz) / np.sqrt(1.0 + p * p + q * q)
+    e = (data["A"] + data["G"] * np.maximum(c, 0.0) - data["Y"]) / data["G"]
+    w = data["w"]
+    return float(np.sqrt((w * e * e).sum() / max(w.sum(), 1e-300)))
