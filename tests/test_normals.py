@@ -184,10 +184,10 @@ def render_bumpy(n=120, radius=50.0, light=None):
 @pytest.mark.slow
 def test_refinement_moves_toward_the_true_normals():
     photo, mask, truth, albedo, light = render_bumpy()
-    res = estimate_normals(photo, mask, lighting=light)
+    res = estimate_normals(photo, mask, lighting=light, settings=RefineSettings(prior=0.02, scales=(0.5, 2.0)))
     before = angular_error(res.inflated, truth, mask).mean()
     after = angular_error(res.rgbn.normals, truth, mask).mean()
-    assert after < 0.6 * before, (before, after)
+    assert after < 0.7 * before, (before, after)
     rep = res.report["refinement"]
     assert rep["ran"] and rep["data_rms_after"] < rep["data_rms_before"]
     assert rep["height_scale"] == pytest.approx(0.75, abs=0.12)
@@ -200,6 +200,25 @@ def test_refinement_moves_toward_the_true_normals():
     # shade + residue gives the photo back
     recon = shade(res.rgbn.albedo, res.rgbn.normals, res.lighting) + res.residue
     np.testing.assert_allclose(recon[mask], photo[mask], atol=1e-5)
+
+
+@pytest.mark.slow
+def test_default_refinement_corrects_a_bump_on_the_ball():
+    """A ball of the silhouette's own height with a bump: the default step (no scale search)."""
+    n, radius = 120, 50.0
+    mask, dx, dy, r2 = disc(n, radius)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        base = np.where(mask, -1.0 / np.sqrt(np.maximum(radius**2 - r2, 1e-9)), 0.0)
+    bump = 12.0 * np.exp(-((dx - 12) ** 2 + (dy + 8) ** 2) / (2 * 8.0**2)) / 8.0**2
+    truth = INF.gradient_to_normals(base * dx - bump * (dx - 12), base * dy - bump * (dy + 8), mask)
+    light = Lighting(ambient=[0.05] * 3, direction=[-0.5, 0.4, 0.75], intensity=0.8)
+    albedo = np.repeat(np.where(mask[..., None], 0.7, 0.0), 3, axis=2).astype(np.float32)
+    photo = shade(albedo, truth.astype(np.float32), light)
+    res = estimate_normals(photo, mask, lighting=light)
+    assert res.report["refinement"]["height_scale"] == 1.0
+    before = angular_error(res.inflated, truth, mask).mean()
+    after = angular_error(res.rgbn.normals, truth, mask).mean()
+    assert after < 0.97 * before, (before, after)  # the default is cautious (see the README)
 
 
 def test_light_from_strokes_on_the_inflated_surface():

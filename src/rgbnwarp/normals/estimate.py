@@ -32,6 +32,7 @@ CURVE_KINDS = ("ridge", "crease", "height")
 _CURVE_FACTOR = {"ridge": 1.25, "crease": 0.8}
 
 _MIN_PIXELS = 16
+_RIM_NZ = 0.5  # data weight (n_z / _RIM_NZ)² below this n_z of the inflated normal
 _SHADE_FLOOR = 0.15  # shading below this fraction of (ambient + intensity): albedo from neighbours
 
 
@@ -123,7 +124,7 @@ def _check_inputs(shaded, mask, saturated):
         raise InputError(f"shaded: needs an (H, W, 3) or (H, W) picture, got shape {np.shape(shaded)}")
     if img.dtype.kind not in "fiu":
         raise InputError(f"shaded: needs a numeric array, got dtype {img.dtype}")
-    img = np.asarray(img, np.float32)
+    img = np.ascontiguousarray(img, dtype=np.float32)
     if img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
     m = np.asarray(mask)
@@ -144,7 +145,7 @@ def _check_inputs(shaded, mask, saturated):
     if not np.isfinite(img[m]).all():
         raise InputError("shaded: holds NaN or infinite values inside the mask; fix the picture")
     if saturated is None:
-        sat = (img >= 1.0).any(axis=2)
+        sat = None  # computed on the ROI only
     else:
         sat = np.asarray(saturated, bool)
         if sat.shape != m.shape:
@@ -358,7 +359,13 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     offset = (box[2] - pad, box[0] - pad)  # (x, y) of the ROI grid's pixel [0, 0]
     mr = _crop(m, box, pad, False)
     ir = _crop(img, box, pad, 0.0)
-    sr = _crop(sat, box, pad, False)
+    if sat is None:
+        sr = (ir >= 1.0).any(axis=2)
+        sat = np.zeros((H, W), bool)
+        r0, r1, c0, c1 = box
+        sat[r0:r1, c0:c1] = sr[pad:pad + r1 - r0, pad:pad + c1 - c0]
+    else:
+        sr = _crop(sat, box, pad, False)
     grey = ir.mean(axis=2).astype(np.float64)
 
     say(f"inflating the silhouette ({int(mr.sum())} pixels)")
@@ -394,6 +401,8 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     amb_grey = (albedo0 * light.ambient[None, None, :]).mean(axis=2)  # A of the grey model
     spec0 = _specular(n0, light)
     weights = (mr & ~sr & (spec0 < 0.1 * max(light.intensity, 1e-12))).astype(np.float64)
+    # near the outline the shading of a pixel mixes grazing slopes and the background: trust it less
+    weights *= np.clip(n0[..., 2] / _RIM_NZ, 0.0, 1.0) ** 2
     # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (g = 1 for an estimated light)
     model0 = amb_grey + light.intensity * np.maximum((n0 * d).sum(-1), 0.0)
     gain = float((weights * grey * model0).sum() / max((weights * model0 * model0).sum(), 1e-300))
@@ -433,11 +442,11 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         full[r0:r1, c0:c1] = small[pad:pad + r1 - r0, pad:pad + c1 - c0]
         return full
 
-    normals_full = place(nr, 3)
-    rgbn = RGBNImage(place(albedo, 3), normals_full, img, mask=m, saturated=sat,
+    rgbn = RGBNImage(place(albedo, 3), place(nr, 3), img, mask=m, saturated=sat,
                      encoding=encoding or LINEAR_FLOAT)
-    res = S.residue(img, rgbn.albedo, rgbn.normals, light_out)
-    res[~m] = 0.0
+    small = S.residue(ir, albedo, nr.astype(np.float32), light_out)  # on the ROI only
+    small[~mr] = 0.0
+    res = place(small, 3)
     clock["total"] = time.perf_counter() - t0
     report = {
         "roi": {"x": box[2], "y": box[0], "width": box[3] - box[2], "height": box[1] - box[0],

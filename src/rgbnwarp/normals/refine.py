@@ -50,10 +50,11 @@ class RefineSettings:
         Gauss–Newton iterations (0: the height scale only).
     scales : (float, float) or None
         Range searched for the global height scale before the per-pixel step
-        (None: keep the inflated height).
+        (default None: keep the inflated height; on DiLiGenT the search chose
+        worse scales for ball and cat than the inflation's own).
     """
 
-    def __init__(self, prior=0.02, smooth=2.0, tau=0.05, max_iter=10, scales=(0.5, 2.0)):
+    def __init__(self, prior=0.2, smooth=2.0, tau=0.05, max_iter=10, scales=None):
         self.scales = (float(scales[0]), float(scales[1])) if scales else None
         self.prior = float(prior)
         self.smooth = float(smooth)

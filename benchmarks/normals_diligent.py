@@ -1,0 +1,205 @@
+"""Single-photo normals on real data (DiLiGenT ball, cat, pot1): accuracy, relit warp, speed.
+
+For each object, one photo (``--photo``, default 008) divided by its light
+intensity, and the mask as given: the mean (and median) angular error of the
+estimated normals against the ground truth, from the silhouette alone and after
+the shading refinement, for three sources of the light:
+
+``calibrated``
+    the dataset's calibrated direction (ambient 0; the albedo level is fitted);
+``strokes``
+    estimated from the hand-placed strokes of ``benchmarks/sketches/<object>_<photo>.json``
+    (placed by looking at the photo) with the inflated normals;
+``auto``
+    estimated from pixels chosen by brightness (``rgbnwarp.normals.auto_light_masks``).
+
+Then the relit warp on the ball: one bulge step built around the ball (its right
+side pushed out, left arc fixed) with the strokes above, warped once with the
+ground-truth normals and the least-squares albedo and once with the estimated
+normals and albedo (strokes light), both by ``rgbnwarp.pipeline.warp`` from the
+same photo; the table gives the mean absolute difference of the two results
+inside Λ (linear).
+
+Last, the time of ``estimate_normals`` for a 0.25-Mpx ROI (a 500 x 500 box holding
+a disc) inside a 6000 x 4000 (24 Mpx) photo, median of repeats, beside the same
+ROI in a photo just larger than it (the photo's size should not matter) and the
+silhouette step alone (``refine=False``), in the same run.
+
+    .venv/bin/python benchmarks/normals_diligent.py [--data DIR] [--photo 008] [--repeats 3]
+
+The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from _common import format_table, time_median  # noqa: E402
+from rgbnwarp.buffers import RGBNImage  # noqa: E402
+from rgbnwarp.curves import build_constraints  # noqa: E402
+from rgbnwarp.normals import angular_error, estimate_normals  # noqa: E402
+from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.shading import Lighting  # noqa: E402
+from rgbnwarp.sketch import Sketch, Step  # noqa: E402
+from rgbnwarp.sketch import load as load_sketch  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+OBJECTS = ("ball", "cat", "pot1")
+
+
+def data_folder(arg):
+    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
+        if path and (Path(path) / "ball" / "normal_gt.npy").is_file():
+            return Path(path)
+    sys.exit("DiLiGenT data not found: pass --data DIR or set RGBNWARP_DATA")
+
+
+def load_photo(folder: Path, photo: str):
+    raw = cv2.imread(str(folder / f"{photo}.png"), cv2.IMREAD_UNCHANGED)[..., ::-1]
+    row = int(photo) - 1  # line k of the light files is photo k
+    intensity = np.loadtxt(folder / "light_intensities.txt")[row]
+    direction = np.loadtxt(folder / "light_directions.txt")[row]
+    radiance = (raw.astype(np.float64) / 255.0 / intensity).astype(np.float32)
+    mask = cv2.imread(str(folder / "mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    gt = np.load(folder / "normal_gt.npy")
+    albedo = np.maximum(np.load(folder / "albedo_ls.npy"), 0.0)
+    return radiance, (raw >= 255).any(-1), mask, direction, gt, albedo
+
+
+def angle(u, v):
+    u = np.asarray(u, float) / np.linalg.norm(u)
+    v = np.asarray(v, float) / np.linalg.norm(v)
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(np.dot(u, v))))))
+
+
+def bulge_step(mask):
+    """A bulge of the object's right side (like the demo's), around the mask's disc."""
+    rows, cols = np.nonzero(mask)
+    cx, cy = cols.mean(), rows.mean()
+    r = math.sqrt(mask.sum() / math.pi)
+    big = r + 3.0
+    a = 60.0
+    t = np.radians(np.linspace(-a, a, 41))
+    moving = np.stack([cx + big * np.cos(t), cy + big * np.sin(t)], 1)
+    lo, hi = moving[-1], moving[0]
+    s = np.linspace(0, 1, 21)[1:-1, None]
+    mid = np.array([cx - 0.05 * r, cy])
+    fixed = (1 - s) ** 2 * lo + 2 * s * (1 - s) * mid + s ** 2 * hi
+    bulge = big + 0.30 * r * np.cos(t * 90.0 / a) ** 2
+    target = np.stack([cx + bulge * np.cos(t), cy + bulge * np.sin(t)], 1)
+    return Step(roi=np.concatenate([moving, fixed]), target=target, fixed=(float(cx - 0.3 * r), float(cy)))
+
+
+def accuracy(data, photo):
+    rows = []
+    results = {}
+    for obj in OBJECTS:
+        img, sat, mask, direction, gt, _ = load_photo(data / obj, photo)
+        stroke_file = HERE / "sketches" / f"{obj}_{photo}.json"
+        sources = {"calibrated": {"lighting": Lighting(ambient=[0, 0, 0], direction=direction, intensity=1.0)}}
+        if stroke_file.is_file():
+            sources["strokes"] = {"light_strokes": load_sketch(stroke_file).light}
+        sources["auto"] = {}
+        for name, kw in sources.items():
+            t0 = time.perf_counter()
+            res = estimate_normals(img, mask, saturated=sat, **kw)
+            seconds = time.perf_counter() - t0
+            e0 = angular_error(res.inflated, gt, mask)
+            e1 = angular_error(res.rgbn.normals, gt, mask)
+            ref = res.report["refinement"]
+            rows.append([obj, name, f"{angle(res.lighting.direction, direction):.1f}",
+                         f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
+                         f"{e1.mean() - e0.mean():+.2f}", f"{ref['height_scale']:.2f}", f"{seconds:.2f}"])
+            results[obj, name] = res
+    print(f"\nnormals from one photo ({photo}.png), mean/median angular error vs ground truth (degrees)")
+    print(format_table(["object", "light", "light err", "silhouette", "median", "refined", "median",
+                        "change", "scale", "s"], rows))
+    return results
+
+
+def relit_warp(data, photo, results):
+    img, sat, mask, direction, gt, albedo = load_photo(data / "ball", photo)
+    stroke_file = HERE / "sketches" / f"ball_{photo}.json"
+    if not stroke_file.is_file():
+        print(f"\n(no stroke file {stroke_file.name}: relit warp skipped)")
+        return
+    light = load_sketch(stroke_file).light
+    sketch = Sketch(steps=[bulge_step(mask)], light=light)
+    true_rgbn = RGBNImage(albedo.astype(np.float32), gt, img, mask=mask, saturated=sat)
+    est = results["ball", "strokes"].rgbn
+    est_rgbn = RGBNImage(est.albedo, est.normals, img, mask=mask, saturated=sat)
+    region = build_constraints(sketch.steps[0], mask.shape).target_region
+    rows = []
+    ref = warp(true_rgbn, sketch, fill="none")
+    for name, rgbn in (("estimated (refined)", est_rgbn),
+                       ("estimated (silhouette)", RGBNImage(est.albedo, results["ball", "strokes"].inflated,
+                                                            img, mask=mask, saturated=sat))):
+        out = warp(rgbn, sketch, fill="none")
+        diff = np.abs(out.result - ref.result)[region]
+        colour = np.abs(out.color_warp - ref.result)[region]
+        rows.append([name, f"{diff.mean():.4f}", f"{np.percentile(diff, 95):.4f}", f"{colour.mean():.4f}",
+                     f"{ref.result[region].mean():.4f}"])
+    print(f"\nrelit warp on the ball ({photo}.png, one bulge step, strokes light), inside Λ "
+          f"({int(region.sum())} px), linear")
+    print(format_table(["normals", "mean |diff|", "p95", "colour-only warp vs truth", "mean value"], rows))
+
+
+def speed(repeats):
+    side = 500
+    radius = side / 2 - 2
+    yy, xx = np.mgrid[:side, :side].astype(np.float64)
+    r2 = (xx - side / 2) ** 2 + (yy - side / 2) ** 2
+    disc = r2 < radius ** 2
+    nz = np.sqrt(np.maximum(0, 1 - r2 / radius ** 2))
+    light = Lighting(ambient=[0.05] * 3, direction=[0.3, 0.4, 0.866], intensity=0.8)
+    shade_small = (0.05 + 0.8 * np.maximum(0, (0.3 * (xx - side / 2) - 0.4 * (yy - side / 2)) / radius
+                                           + 0.866 * nz)) * 0.6
+    rows = []
+    cases = []
+    for label, shape in (("24 Mpx photo", (4000, 6000)), ("photo = ROI + 20 px", (side + 20, side + 20))):
+        photo = np.zeros(shape + (3,), np.float32)
+        mask = np.zeros(shape, bool)
+        y0, x0 = (shape[0] - side) // 2, (shape[1] - side) // 2
+        photo[y0:y0 + side, x0:x0 + side] = np.where(disc, shade_small, 0.02)[..., None]
+        mask[y0:y0 + side, x0:x0 + side] = disc
+        cases.append((label, photo, mask))
+    base = None
+    for label, photo, mask in cases:
+        for refine in (True, False):
+            t, res = time_median(lambda: estimate_normals(photo, mask, lighting=light, refine=refine),
+                                 repeats=repeats, warmup=1)
+            stages = res.report["seconds"]
+            base = base or t
+            rows.append([label, "yes" if refine else "no", f"{int(mask.sum())}", f"{t:.3f}",
+                         f"{t / base:.2f}x", f"{stages['inflate']:.3f}", f"{stages.get('refine', 0.0):.3f}",
+                         f"{stages['albedo']:.3f}"])
+    print(f"\ntime of estimate_normals, 0.25-Mpx ROI ({side}x{side} box), median of {repeats}")
+    print(format_table(["photo", "refine", "mask px", "s", "vs first", "inflate s", "refine s", "albedo s"], rows))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", help="DiLiGenT folder (default: $RGBNWARP_DATA, ../shared/data)")
+    p.add_argument("--photo", default="008", help="photo number (default 008)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--skip-speed", action="store_true")
+    args = p.parse_args(argv)
+    data = data_folder(args.data)
+    results = accuracy(data, args.photo)
+    relit_warp(data, args.photo, results)
+    if not args.skip_speed:
+        speed(args.repeats)
+
+
+if __name__ == "__main__":
+    main()
