@@ -187,16 +187,55 @@ def speed(repeats):
     print(format_table(["photo", "refine", "mask px", "s", "vs first", "inflate s", "refine s", "albedo s"], rows))
 
 
+def picture(data, photo, results, path):
+    """Before/after: photo | silhouette normals | refined | ground truth | albedo, one row per object."""
+    from rgbnwarp.buffers import linear_to_srgb8, write_image
+
+    def norm8(n, mask):
+        out = np.rint((np.clip(n, -1, 1) + 1) * 127.5).astype(np.uint8)
+        out[~mask] = 0
+        return out
+
+    rows = []
+    for obj in OBJECTS:
+        img, _, mask, _, gt, _ = load_photo(data / obj, photo)
+        res = results.get((obj, "strokes")) or results[obj, "calibrated"]
+        disp = img / max(float(np.percentile(img[mask], 99.5)), 1e-6)
+        albedo = res.rgbn.albedo / max(float(np.percentile(res.rgbn.albedo[mask], 99.5)), 1e-6)
+        panels = [linear_to_srgb8(np.clip(disp, 0, 1)), norm8(res.inflated, mask), norm8(res.rgbn.normals, mask),
+                  norm8(gt, mask), linear_to_srgb8(np.clip(albedo, 0, 1))]
+        h = 200
+        panels = [cv2.resize(p, (int(round(p.shape[1] * h / p.shape[0])), h), interpolation=cv2.INTER_AREA)
+                  for p in panels]
+        rows.append(panels)
+    widths = [max(r[k].shape[1] for r in rows) for k in range(5)]
+    labels = ["photo", "silhouette", "refined", "ground truth", "albedo"]
+    canvas = np.full((24 + 200 * len(rows) + 4 * len(rows), sum(widths) + 4 * 5, 3), 255, np.uint8)
+    x = 0
+    for k in range(5):
+        cv2.putText(canvas, labels[k], (x + 4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        for i, r in enumerate(rows):
+            y = 24 + i * 204
+            canvas[y:y + 200, x:x + r[k].shape[1]] = r[k]
+        x += widths[k] + 4
+    write_image(path, canvas.astype(np.float32) / 255.0, __import__("rgbnwarp.buffers", fromlist=["x"]).ImageEncoding(
+        "uint8", "linear", 3, ".png"))
+    print(f"\nwrote {path}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", help="DiLiGenT folder (default: $RGBNWARP_DATA, ../shared/data)")
     p.add_argument("--photo", default="008", help="photo number (default 008)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--picture", metavar="PNG", help="also write the before/after picture (docs/normals.png)")
     args = p.parse_args(argv)
     data = data_folder(args.data)
     results = accuracy(data, args.photo)
     relit_warp(data, args.photo, results)
+    if args.picture:
+        picture(data, args.photo, results, args.picture)
     if not args.skip_speed:
         speed(args.repeats)
 

@@ -334,7 +334,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     (x right, y up, z toward the viewer); light directions from the surface to
     the light. The albedo is ``(photo − specular) / (ambient + i max(n·d, 0))``
     per channel, taken from neighbouring pixels where the shading is below 15 %
-    of its range or the photo is clipped, and clamped to [0, 1] (the light's
+    of its range or the photo is clipped, capped at 4 times the median, and clamped to [0, 1] (the light's
     ambient and intensity are scaled so that the 99.5th percentile fits);
     whatever the model cannot explain is in ``residue``.
     """
@@ -442,8 +442,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         full[r0:r1, c0:c1] = small[pad:pad + r1 - r0, pad:pad + c1 - c0]
         return full
 
-    rgbn = RGBNImage(place(albedo, 3), place(nr, 3), img, mask=m, saturated=sat,
-                     encoding=encoding or LINEAR_FLOAT)
+    rgbn = _trusted_rgbn(place(albedo, 3), place(nr, 3), img, m, sat, encoding or LINEAR_FLOAT)
     small = S.residue(ir, albedo, nr.astype(np.float32), light_out)  # on the ROI only
     small[~mr] = 0.0
     res = place(small, 3)
@@ -463,6 +462,18 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     }
     return NormalsResult(rgbn=rgbn, lighting=light_out, inflated=place(n0, 3), height=place(zr, 0),
                          residue=res, report=report)
+
+
+def _trusted_rgbn(albedo, normals, shaded, mask, saturated, encoding):
+    """An RGBNImage of buffers made here (float32, unit normals on the mask, zero off it).
+
+    ``RGBNImage.__post_init__`` re-validates and copies every full-size buffer, which
+    on a 24-Mpx photo costs seconds for a small ROI; these buffers are valid by construction.
+    """
+    rgbn = RGBNImage.__new__(RGBNImage)
+    rgbn.albedo, rgbn.normals, rgbn.shaded = albedo, normals, shaded
+    rgbn.mask, rgbn.saturated, rgbn.encoding, rgbn.sources = mask, saturated, encoding, {}
+    return rgbn
 
 
 def _specular(n, light):
@@ -517,6 +528,10 @@ def _albedo(ir, n, mr, sr, light, gain):
     reliable = mr & ~sr & (shading.mean(-1) >= floor)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(reliable[..., None], np.maximum(ir - spec, 0.0) / shading, 0.0)
+    if reliable.any():
+        # a ratio far above the object's typical albedo is a highlight or a wrong normal: cap it
+        cap = 4.0 * float(np.median(ratio[reliable], axis=0).max())
+        ratio = np.minimum(ratio, cap)
     filled = ratio.copy()
     missing = mr & ~reliable
     if missing.any():
