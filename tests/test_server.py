@@ -570,3 +570,31 @@ def test_apply_reuses_the_previews_light_estimate(opened, monkeypatch):
     applied = opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=H).json()
     assert len(calls) == 1
     assert applied["lighting"] == preview["lighting"]
+
+
+# -- no normal map: estimate one ---------------------------------------------------------------
+
+
+def test_estimate_normals_from_a_silhouette(client, files):
+    from rgbnwarp.normals import angular_error
+
+    session = client.app.state.session
+    session.open_files(files["shaded"])  # the photo alone: colour-only
+    assert not session.rgbn.has_normals
+    albedo, normals, _ = sphere_rgbn()
+    h, w = normals.shape[:2]
+    cx, cy, r = (w - 1) / 2, (h - 1) / 2, 0.45 * min(h, w)
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    outline = np.stack([cx + r * np.cos(t), cy + r * np.sin(t)], 1).tolist()
+    resp = client.post("/api/normals/estimate", json={"silhouette": outline}, headers=H)
+    assert resp.status_code == 200, resp.text
+    data = resp.json()
+    assert data["normals_report"]["light_source"] == "auto"
+    assert session.rgbn.has_normals and "estimated normals" in session.name
+    inside = session.rgbn.mask & ((normals[..., 2]) > 0.3)
+    assert angular_error(session.rgbn.normals, normals, inside).mean() < 8.0
+    bad = client.post("/api/normals/estimate", json={"silhouette": [[1, 1], [2, 2]]}, headers=H)
+    assert bad.status_code == 422 and "silhouette: needs at least 3" in bad.json()["error"]
+    empty = client.post("/api/normals/estimate", json={"silhouette": [[-9, -9], [-8, -9], [-8, -8]]},
+                        headers=H)
+    assert empty.status_code == 422 and "mask: is empty" in empty.json()["error"]

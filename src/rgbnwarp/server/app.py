@@ -211,5 +211,15 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         return Response(data, media_type=media, headers={
             "Content-Disposition": f'attachment; filename="{filename}"', "Cache-Control": "no-store"})
 
+    # -- no normal map: estimate one from a silhouette (rgbnwarp.normals) -------------
+
+    @api.post("/normals/estimate")
+    def normals_estimate(body: dict):
+        if not isinstance(body, dict):
+            raise _Refused(422, "the request must be a JSON object (optional 'silhouette', 'sketch')")
+        return session.estimate_normals(body.get("silhouette"), body.get("sketch"),
+                                        profile=body.get("profile") or "round",
+                                        refine=body.get("refine", True))
+
     app.include_router(api)
     return app

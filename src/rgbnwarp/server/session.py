@@ -413,6 +413,49 @@ class EditorSession:
             raise KeyError(layer)
         return V.png_bytes(pic)
 
+    # -- no normal map: estimate one (rgbnwarp.normals) --------------------------------
+
+    def estimate_normals(self, silhouette=None, sketch=None, *, profile="round", refine=True):
+        """Replace the open picture's albedo and normals by ones estimated from a silhouette.
+
+        Parameters
+        ----------
+        silhouette : (N, 2) list of pixel (x, y), optional
+            Closed outline of the object, full-resolution pixels; default: the
+            open picture's mask (which must then mark the object, not everything).
+        sketch : dict, optional
+            A sketch (JSON object form) whose light strokes give the light;
+            without strokes, pixels are chosen by brightness.
+        profile, refine
+            As in :func:`rgbnwarp.normals.estimate_normals`.
+
+        Returns
+        -------
+        dict
+            :meth:`info` of the new RGBN image, plus ``normals_report``.
+        """
+        from ..normals import estimate_normals
+
+        rgbn = self.require_open()
+        h, w = rgbn.shape
+        if silhouette is not None:
+            pts = np.asarray(silhouette, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.isfinite(pts).all():
+                raise InputError("silhouette: needs at least 3 finite (x, y) points of the object's outline")
+            mask = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(mask, [np.rint(pts).astype(np.int32).reshape(-1, 1, 2)], 1)
+            mask = mask.astype(bool)
+        else:
+            mask = rgbn.mask
+        strokes = self.sketch_from_json(sketch).light if sketch is not None else None
+        res = estimate_normals(rgbn.shaded, mask, light_strokes=strokes, saturated=rgbn.saturated,
+                               profile=profile, refine=bool(refine), encoding=rgbn.encoding)
+        info = self.open_rgbn(res.rgbn, f"{self.name or 'picture'} (estimated normals)")
+        report = dict(res.report)
+        report["lighting"] = {k: v for k, v in report["lighting"].items() if k != "diagnostics"}
+        info["normals_report"] = report
+        return info
+
     # -- sketches --------------------------------------------------------------------
 
     def parse_sketch(self, text, *, source=None):
