@@ -7,7 +7,7 @@ Call chain of :func:`estimate_normals` (all on the mask's bounding box)::
                       ► inflated normals n₀
                 ──► light: given Lighting | shading.estimate_lighting on the strokes
                     (or on pixels chosen by brightness, auto_light_masks), with n₀
-                ──► refine.refine_height: L-BFGS on a height correction δ (grey shading
+                ──► refine.refine_height: Gauss–Newton on a height correction δ (grey shading
                     data term, Charbonnier loss, prior toward n₀, smoothness), on a grid
                     of about WORK_PIXELS pixels, upsampled; normals from z₀ + δ
                 ──► albedo = (photo − specular) / shading, clamped; residue = the rest
