@@ -754,6 +754,11 @@ class RGBNImage:
         """Whether albedo and normals are present (False: a plain picture)."""
         return self.normals is not None
 
+    def _repr_png_(self):
+        """Notebook display: shaded | albedo | normals (:func:`rgbnwarp.display.rgbn_picture`)."""
+        from .display import rgbn_png
+        return rgbn_png(self)
+
 
 def _validate_normals(normals, mask, name, mask_name=None):
     """Renormalise in place; raise on zero or NaN normals inside the mask."""

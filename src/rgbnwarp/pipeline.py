@@ -87,6 +87,11 @@ class WarpResult:
         smallest det(DW), folded pixels, grid error, and seconds per stage.
     encoding : ImageEncoding
         The shaded input's encoding (outputs are written the same way).
+    original : (H, W, 3) float32 or None
+        The shaded input itself (not a copy), for comparison.
+
+    In a notebook the result displays itself (:mod:`rgbnwarp.display`):
+    input | colour-only | relit | residue, and the report's key figures.
     """
 
     result: np.ndarray
@@ -101,6 +106,15 @@ class WarpResult:
     new_lighting: object = None
     report: dict = field(default_factory=dict)
     encoding: object = LINEAR_FLOAT
+    original: np.ndarray | None = field(default=None, repr=False)
+
+    def _repr_png_(self):
+        from .display import warp_result_png
+        return warp_result_png(self)
+
+    def _repr_html_(self):
+        from .display import warp_result_html
+        return warp_result_html(self)
 
 
 def light_direction(azimuth, elevation):
@@ -483,7 +497,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         result=result, color_warp=color, warped_albedo=albedo, warped_normals=normals,
         residue=residue, alpha=alpha, uncovered=uncovered, known=known,
         lighting=lighting if relit_mode else None, new_lighting=new_lighting,
-        report=_jsonable(report), encoding=rgbn.encoding)
+        report=_jsonable(report), encoding=rgbn.encoding, original=shaded)
 
 
 # -- writing the outputs ---------------------------------------------------------------

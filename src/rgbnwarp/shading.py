@@ -179,6 +179,11 @@ class Lighting:
 
     __hash__ = None
 
+    def _repr_png_(self):
+        """Notebook display: a lit sphere, the light marked (:func:`rgbnwarp.display.lighting_picture`)."""
+        from .display import lighting_png
+        return lighting_png(self)
+
     # derived quantities
     @property
     def light(self) -> np.ndarray:

@@ -215,6 +215,15 @@ class Sketch:
             return NotImplemented
         return self.steps == other.steps and self.light == other.light
 
+    def show(self, image=None, *, step=None):
+        """The curves over ``image`` as a picture a notebook displays (:func:`rgbnwarp.display.sketch_picture`)."""
+        from .display import sketch_picture
+        return sketch_picture(self, image, step=step)
+
+    def _repr_png_(self):
+        from .display import sketch_png
+        return sketch_png(self)
+
 
 def target_is_closed(step: Step) -> bool:
     """Whether ``step`` is a full-object deformation (closed L, or ``fixed="none"``).
