@@ -20,6 +20,8 @@ token, 404 for unknown things, 413 for oversized uploads):
 ``POST /api/open/upload``                 ``{colorspace, normals_y}``: open the uploads
 ``POST /api/sketch/parse``                sketch file text -> ``{sketch, problems}``
 ``POST /api/sketch/save``                 ``{sketch}`` -> canonical ``{text, filename, path}``
+``PUT /api/sketch/current``               ``{seq, sketch}``: the page's sketch after each change
+``GET /api/sketch/current``               ``{seq, sketch}``: the last one (``rgbnwarp.notebook``)
 ``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
 ``GET /api/export/{result}/{name}``       PNG of a buffer, or ``all``: a zip
@@ -46,7 +48,7 @@ TOKEN_HEADER = "X-RGBNWarp-Token"
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
 _CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:; "
-        "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+        "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors {ancestors}")
 
 
 class _Refused(Exception):
@@ -61,7 +63,8 @@ def _error(status, message, problems=()):
                         headers={"Cache-Control": "no-store"})
 
 
-def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
+def create_app(session: EditorSession, token: str | None = None, *,
+               frame_ancestors: str = "'none'") -> FastAPI:
     """The FastAPI application serving one editor session.
 
     Parameters
@@ -71,7 +74,14 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
     token : str, optional
         The access token every API call must carry; a random one when None
         (read it back from ``app.state.token``).
+    frame_ancestors : str
+        The page's CSP ``frame-ancestors`` sources: who may show it in a frame
+        (``'none'``: nobody; :class:`rgbnwarp.notebook.Editor` allows local
+        notebook origins).
     """
+    if any(c in frame_ancestors for c in ";,\r\n"):
+        raise ValueError(f"frame_ancestors must be CSP sources separated by spaces, got {frame_ancestors!r}")
+    csp = _CSP.format(ancestors=frame_ancestors)
     token = token or secrets.token_urlsafe(24)
     app = FastAPI(title="rgbnwarp editor", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.token = token
@@ -108,7 +118,7 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
     @app.get("/", response_class=HTMLResponse)
     def index():
         return Response(static["index.html"].read_bytes(), media_type=_TYPES[".html"],
-                        headers={"Content-Security-Policy": _CSP, "Cache-Control": "no-store",
+                        headers={"Content-Security-Policy": csp, "Cache-Control": "no-store",
                                  "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"})
 
     @app.get("/static/{name:path}")
@@ -176,6 +186,15 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         text, written = session.save_sketch(sk)
         name = session.sketch_path.name if session.sketch_path else "sketch.json"
         return {"text": text, "filename": name, "path": written, "problems": []}
+
+    @api.put("/sketch/current")
+    def sketch_current_put(body: dict):
+        session.set_page_sketch(body.get("sketch"), body.get("seq"))
+        return {"ok": True}
+
+    @api.get("/sketch/current")
+    def sketch_current_get():
+        return session.page_sketch()
 
     def compute(body: dict, kind: str):
         if not isinstance(body, dict):

@@ -233,6 +233,7 @@ class EditorSession:
         self._light_cache = {}
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
+        self._page_sketch = (-1, None)  # (seq, sketch JSON object) the page sent last
 
     # -- lifetime ------------------------------------------------------------------
 
@@ -432,6 +433,27 @@ class EditorSession:
     @staticmethod
     def sketch_to_json(sk):
         return json.loads(sketch_mod.dumps(sk))
+
+    def set_page_sketch(self, obj, seq):
+        """Keep the sketch the page holds now (sent after each change; kept as sent, unvalidated).
+
+        ``seq`` counts the page's changes; an older one arriving late is ignored.
+        """
+        if not isinstance(obj, dict):
+            raise SketchError(["sketch: must be a JSON object (the sketch file's form)"])
+        if not isinstance(seq, int) or isinstance(seq, bool):
+            raise InputError(f"seq must be an integer, got {seq!r}")
+        with self._lock:
+            if seq >= self._page_sketch[0]:
+                self._page_sketch = (seq, obj)
+
+    def page_sketch(self):
+        """``{"seq", "sketch"}``: the page's last sketch; before the page sent one, the
+        sketch it opened with (``seq`` -1; ``sketch`` None when there was none)."""
+        seq, obj = self._page_sketch
+        if obj is None:
+            obj = self.initial_sketch
+        return {"seq": seq, "sketch": obj}
 
     def save_sketch(self, sk):
         """Canonical text of ``sk``; written to the user-named sketch file when there is one."""

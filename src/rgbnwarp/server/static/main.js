@@ -57,6 +57,15 @@ function changed() {
   refreshPanels();
   render();
   schedulePreview();
+  pushSketch();
+}
+
+// The server keeps the page's sketch, so that Python can read it (rgbnwarp.notebook.Editor.sketch).
+let pushSeq = 0;
+function pushSketch() {
+  if (!ed.session) return;
+  api("/api/sketch/current", { method: "PUT", json: { seq: ++pushSeq, sketch: M.toSketch(ed.history.present) } })
+    .catch(() => { /* the next change sends it again */ });
 }
 
 // -- rendering ---------------------------------------------------------------------
