@@ -7,6 +7,7 @@ classes keep those methods as one-liners that call this module::
     WarpResult._repr_html_  -> warp_result_html (the same picture, inline, and the report's figures)
     RGBNImage._repr_png_    -> rgbn_png         -> rgbn_picture        -> _strip -> png_bytes
     Sketch.show(image)      -> sketch_picture   -> Picture (displays itself; ``.rgb`` holds the pixels)
+    to_picture(buffer)      -> Picture of one buffer (colour, normals, residue or mask), side by side
     Sketch._repr_png_       -> sketch_png       (on a canvas just large enough for the curves)
     Lighting._repr_png_     -> lighting_png     -> lighting_picture (a lit sphere, the light marked)
 
@@ -38,6 +39,7 @@ __all__ = [
     "PANEL_SIDE",
     "Picture",
     "png_bytes",
+    "to_picture",
     "warp_result_picture",
     "warp_result_png",
     "warp_result_html",
@@ -210,6 +212,69 @@ def _strip(panels):
     return _fit(np.concatenate(cols, axis=1))
 
 
+_KINDS = ("color", "normals", "residue", "mask")
+
+
+def to_picture(*buffers, kind="color", titles=None, side=SINGLE_SIDE):
+    """A displayable picture of one buffer, or of several side by side.
+
+    Parameters
+    ----------
+    *buffers : (H, W, 3) or (H, W) arrays
+        Linear colour (``kind="color"``), unit normals (``"normals"``), a
+        signed residue (``"residue"``, shown as ``0.5 + 4 R``) or a mask in
+        [0, 1] / bool (``"mask"``, white = 1).
+    kind : str or sequence of str
+        One of ``"color"``, ``"normals"``, ``"residue"``, ``"mask"``, or one per buffer.
+    titles : sequence of str, optional
+        A title strip over each panel.
+    side : int
+        Longer side of one panel (the whole stays within :data:`MAX_SIDE`).
+
+    Returns
+    -------
+    Picture
+
+    Raises
+    ------
+    InputError
+        For an unknown kind or a buffer that is not an image.
+    """
+    from .errors import InputError
+
+    if not buffers:
+        raise InputError("to_picture: give at least one buffer")
+    kinds = [kind] * len(buffers) if isinstance(kind, str) else list(kind)
+    if len(kinds) != len(buffers) or any(k not in _KINDS for k in kinds):
+        raise InputError(f"kind must be one of {', '.join(_KINDS)} (or one per buffer), got {kind!r}")
+    if titles is not None and len(titles) != len(buffers):
+        raise InputError(f"titles: give one per buffer ({len(buffers)}), got {len(titles)}")
+    side = int(min(side, MAX_SIDE // len(buffers)))
+    panels = []
+    for k, (buf, kd) in enumerate(zip(buffers, kinds)):
+        arr = np.asarray(buf)
+        if arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] not in (1, 3)) or arr.dtype.kind not in "fiub":
+            raise InputError(f"buffer {k}: expected an (H, W) or (H, W, 3) numeric image, got "
+                             f"{arr.dtype} {arr.shape}")
+        arr = arr.astype(np.float32)
+        small = _resized(arr, _scale_for(arr.shape[:2], side))
+        if small.ndim == 2:
+            small = small[:, :, None]
+        if kd == "normals":
+            pic = _normals8(np.broadcast_to(small, small.shape[:2] + (3,)))
+        elif kd == "residue":
+            pic = _residue8(np.repeat(small, 3, axis=2) if small.shape[2] == 1 else small)
+        elif kd == "mask":
+            grey = np.rint(np.clip(small.mean(axis=2), 0.0, 1.0) * 255.0).astype(np.uint8)
+            pic = np.repeat(grey[:, :, None], 3, axis=2)
+        else:
+            pic = _linear8(small)
+        panels.append(_titled(pic, titles[k]) if titles is not None else pic)
+    if len(panels) == 1:
+        return Picture(_fit(panels[0]))
+    return Picture(_strip(panels))
+
+
 # -- WarpResult ------------------------------------------------------------------------------
 
 
@@ -287,7 +352,9 @@ def warp_result_html(res):
     rep = res.report or {}
     steps = rep.get("steps") or []
     h, w = np.asarray(res.result).shape[:2]
-    rows = [("mode", rep.get("mode", "–")), ("size", f"{w} x {h} px")]
+    modes = {"relit": "relit", "color": "colour-only", "global": "relit under a new light"}
+    mode = rep.get("mode")
+    rows = [("mode", modes.get(mode, mode or "–")), ("size", f"{w} x {h} px")]
     if steps:
         rows.append(("steps", len(steps)))
         rows.append(("samples (values, Hermite)", f"{rep.get('n_values')}, {rep.get('n_hermite')}"))
@@ -491,7 +558,9 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
     side = int(min(side, MAX_SIDE))
     back = _backdrop(image)
     shape = back.shape[:2] if back is not None else None
-    S.validate(sketch, shape)
+    light = sketch.light
+    if sketch.steps or (light is not None and (light.highlight or light.midtone)):
+        S.validate(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
     if step is not None:
         from .curves import build_constraints
         from .overlay import draw_constraints
