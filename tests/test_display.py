@@ -271,3 +271,18 @@ def test_to_picture_kinds_and_errors(scene):
         DP.to_picture(np.zeros((3, 3, 5)))
     with pytest.raises(InputError, match="titles: give one per buffer"):
         DP.to_picture(res.result, titles=["a", "b"])
+
+
+def test_sketch_show_on_a_large_picture_is_reduced_first():
+    big = np.full((1500, 2000, 3), 0.25, np.float32)
+    sk = Sketch(steps=[Step(roi=[[100, 100], [1900, 100], [1900, 1400], [100, 1400]],
+                            target=[[1900, 100], [1950, 750], [1900, 1400]])])
+    pic = sk.show(big)
+    assert pic.shape == (480, 640, 3)
+    # the backdrop is the reduced picture, darkened a little under the curves
+    assert abs(int(pic.rgb[240, 10, 0]) - int(0.8 * linear_to_srgb8(np.float32(0.25)))) <= 1
+    # the ROI's left edge (x = 100) lands at (100 + 0.5) * 640 / 2000 - 0.5 = 31.7
+    row = pic.rgb[240].astype(int)
+    roi = np.array([0xFF, 0xD5, 0x4A])
+    cols = np.flatnonzero(np.abs(row - roi).max(axis=1) <= 60)
+    assert cols.size and abs(cols.min() - 31.7) <= 1.5

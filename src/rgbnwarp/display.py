@@ -168,10 +168,15 @@ def _linear8(image, exposure=None):
         img = np.repeat(img, 3, axis=2)
     img = img[:, :, :3]
     if exposure is None:
-        finite = img[np.isfinite(img)]
-        top = float(np.percentile(finite, 99.5)) if finite.size else 1.0
-        exposure = 1.0 / top if top > 1.0 else 1.0
+        exposure = _exposure(img)
     return linear_to_srgb8(np.nan_to_num(img * exposure))
+
+
+def _exposure(img):
+    """1, or 1 / the 99.5th percentile for buffers brighter than white (HDR, PS albedos)."""
+    finite = np.asarray(img)[np.isfinite(img)]
+    top = float(np.percentile(finite, 99.5)) if finite.size else 1.0
+    return 1.0 / top if top > 1.0 else 1.0
 
 
 def _normals8(normals):
@@ -296,14 +301,12 @@ def warp_result_picture(res):
     h, w = np.asarray(res.result).shape[:2]
     s = _scale_for((h, w), PANEL_SIDE)
     original = getattr(res, "original", None)
-    # the same exposure for every colour panel, so that they compare
-    first = original if original is not None else res.color_warp
-    finite = np.asarray(first)[np.isfinite(first)]
-    top = float(np.percentile(finite, 99.5)) if finite.size else 1.0
-    exposure = 1.0 / top if top > 1.0 else 1.0
+    first = _resized(original if original is not None else res.color_warp, s)
+    # the same exposure for every colour panel (from the first, reduced), so that they compare
+    exposure = _exposure(first)
     panels = []
     if original is not None:
-        panels.append(_titled(_linear8(_resized(original, s), exposure), "input"))
+        panels.append(_titled(_linear8(first, exposure), "input"))
     relit = res.warped_normals is not None
     panels.append(_titled(_linear8(_resized(res.color_warp, s), exposure), "colour-only warp"))
     if relit:
@@ -426,18 +429,34 @@ def rgbn_png(rgbn):
 # -- Sketch ----------------------------------------------------------------------------------
 
 
-def _backdrop(image):
-    """(H, W, 3) linear float or uint8 sRGB RGB, from what ``Sketch.show`` accepts; None passes."""
+def _backdrop(image, side=None):
+    """What ``Sketch.show`` accepts -> ((H, W) of the full picture, uint8 sRGB RGB picture).
+
+    With ``side``, linear buffers are reduced to the display size before they are encoded
+    (a 12-megapixel picture costs tens of milliseconds, not seconds). None passes as (None, None).
+    """
     from .buffers import RGBNImage
 
     if image is None:
-        return None
+        return None, None
+    linear = None
     if isinstance(image, RGBNImage):
-        return _linear8(image.shaded)
-    if hasattr(image, "result") and hasattr(image, "color_warp"):  # a WarpResult: its result
-        return _linear8(image.result)
-    if isinstance(image, Picture):
-        return image.rgb
+        linear = image.shaded
+    elif hasattr(image, "result") and hasattr(image, "color_warp"):  # a WarpResult: its result
+        linear = image.result
+    elif isinstance(image, Picture):
+        return image.rgb.shape[:2], image.rgb
+    else:
+        arr = _array_backdrop(image)
+        if arr.dtype == np.uint8:
+            return arr.shape[:2], arr
+        linear = arr
+    shape = linear.shape[:2]
+    small = _resized(linear, min(1.0, _scale_for(shape, side))) if side else linear
+    return shape, _linear8(small)
+
+
+def _array_backdrop(image):
     if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__"):
         from .overlay import backdrop_from_file
 
@@ -450,9 +469,10 @@ def _backdrop(image):
 
         raise InputError(f"image must be an (H, W, 3) picture, an RGBNImage, a WarpResult or a "
                          f"file path, got shape {arr.shape}")
+    arr = np.repeat(arr, 3, axis=2) if arr.shape[2] == 1 else arr[:, :, :3]
     if arr.dtype == np.uint8:  # already 8-bit sRGB codes
-        return np.ascontiguousarray(np.repeat(arr, 3, axis=2) if arr.shape[2] == 1 else arr[:, :, :3])
-    return _linear8(arr)
+        return np.ascontiguousarray(arr)
+    return np.asarray(arr, dtype=np.float32)  # linear
 
 
 def _extent(sketch):
@@ -556,8 +576,7 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
     from .errors import InputError
 
     side = int(min(side, MAX_SIDE))
-    back = _backdrop(image)
-    shape = back.shape[:2] if back is not None else None
+    shape, back = _backdrop(image, None if step is not None else side)
     light = sketch.light
     if sketch.steps or (light is not None and (light.highlight or light.midtone)):
         S.validate(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
@@ -579,11 +598,14 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
             back[:, x] = 62
         for y in range(0, h, 50):
             back[y, :] = 62
-    s = _scale_for(back.shape[:2], side)
-    h, w = back.shape[:2]
+    if shape is None:
+        shape = back.shape[:2]
+    s = _scale_for(shape, side)
+    h, w = shape
     # smooth when enlarging (curves are drawn at the new size; the picture is only a backdrop)
-    img = cv2.resize(back, (max(1, round(w * s)), max(1, round(h * s))),
-                     interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    img = back if back.shape[1::-1] == size else cv2.resize(
+        back, size, interpolation=cv2.INTER_AREA if back.shape[1] > size[0] else cv2.INTER_LINEAR)
     img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
     img = (img * 0.8).astype(np.uint8)  # darken a little so that the curves stand out
     _draw_curves(img, sketch, s)
