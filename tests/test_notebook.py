@@ -109,8 +109,14 @@ def test_the_page_may_be_framed_by_local_notebooks_only(rgbn):
         assert "frame-ancestors 'none'" in index().headers["content-security-policy"]
     finally:
         session.close()
-    with pytest.raises(ValueError, match="frame_ancestors must be CSP sources"):
-        create_app(EditorSession(), frame_ancestors="'self'; script-src *")
+    session = EditorSession()
+    try:
+        with pytest.raises(InputError, match="frame_ancestors must be CSP sources"):
+            create_app(session, frame_ancestors="'self'; script-src *")
+        with pytest.raises(InputError, match="frame_ancestors must be CSP sources"):
+            Editor(rgbn, frame_ancestors="*\r\nX-Injected: 1")
+    finally:
+        session.close()
 
 
 def test_bad_arguments_are_clear_errors(rgbn):

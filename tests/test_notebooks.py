@@ -36,25 +36,19 @@ def test_notebook_is_stored_without_outputs(path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_runs(path, tmp_path):
+def test_notebook_runs(path, monkeypatch):
     import nbformat
     from nbclient import NotebookClient
 
     nb = nbformat.read(path, as_version=4)
-    # the kernel imports this checkout's rgbnwarp, whatever is installed
-    env_path = os.environ.get("PYTHONPATH", "")
+    # the kernel (a child process) imports this checkout's rgbnwarp, whatever is installed
     src = str(Path(__file__).resolve().parents[1] / "src")
-    os.environ["PYTHONPATH"] = src + (os.pathsep + env_path if env_path else "")
-    try:
-        # no per-cell time limit (nbclient's default is 30 s): slow machines are not failures
-        client = NotebookClient(nb, timeout=None, kernel_name="python3",
-                                resources={"metadata": {"path": str(EXAMPLES)}})
-        client.execute()
-    finally:
-        if env_path:
-            os.environ["PYTHONPATH"] = env_path
-        else:
-            os.environ.pop("PYTHONPATH", None)
+    env_path = os.environ.get("PYTHONPATH")
+    monkeypatch.setenv("PYTHONPATH", src + (os.pathsep + env_path if env_path else ""))
+    # no per-cell time limit (nbclient's default is 30 s): a slow machine is not a failure
+    client = NotebookClient(nb, timeout=None, kernel_name="python3",
+                            resources={"metadata": {"path": str(EXAMPLES)}})
+    client.execute()
     noise = [(k, out.get("text", "")) for k, cell in enumerate(nb.cells) if cell.cell_type == "code"
              for out in cell.outputs if out.output_type == "stream" and out.name == "stderr"]
     assert noise == [], f"{path.name} wrote to stderr: {noise}"

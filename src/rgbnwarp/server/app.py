@@ -38,7 +38,7 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
-from ..errors import RGBNWarpError, SketchError
+from ..errors import InputError, RGBNWarpError, SketchError
 from .session import VIEW_NAMES, EditorSession, UploadTooLarge
 
 __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER"]
@@ -80,7 +80,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
         notebook origins).
     """
     if any(c in frame_ancestors for c in ";,\r\n"):
-        raise ValueError(f"frame_ancestors must be CSP sources separated by spaces, got {frame_ancestors!r}")
+        raise InputError(f"frame_ancestors must be CSP sources separated by spaces, got {frame_ancestors!r}")
     csp = _CSP.format(ancestors=frame_ancestors)
     token = token or secrets.token_urlsafe(24)
     app = FastAPI(title="rgbnwarp editor", docs_url=None, redoc_url=None, openapi_url=None)
