@@ -149,3 +149,12 @@ def test_editor_is_stopped_at_interpreter_exit(tmp_path):
 
     workdir = Path(out.stdout.strip().splitlines()[-1])
     assert workdir.name.startswith("rgbnwarp-edit-") and not workdir.exists()
+
+
+def test_reachable_from_the_package():
+    import subprocess
+    import sys
+
+    code = "import rgbnwarp; print(rgbnwarp.notebook.Editor.__name__, rgbnwarp.display.MAX_SIDE)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.split() == ["Editor", "1024"], out.stderr

@@ -24,7 +24,15 @@ _LAZY = {
 __all__ = ["__version__", *_LAZY]
 
 
+#: Submodules reachable as attributes without their own import (``rgbnwarp.notebook.Editor``).
+_SUBMODULES = ("display", "notebook")
+
+
 def __getattr__(name):
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f"rgbnwarp.{name}")
     if name in _LAZY:
         import importlib
 
