@@ -158,3 +158,13 @@ def test_reachable_from_the_package():
     code = "import rgbnwarp; print(rgbnwarp.notebook.Editor.__name__, rgbnwarp.display.MAX_SIDE)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.split() == ["Editor", "1024"], out.stderr
+
+
+def test_close_all_closes_the_editors_left_open(rgbn):
+    Editor.close_all()
+    first, second = Editor(rgbn), Editor(rgbn)
+    assert Editor.close_all() == 2
+    assert first.closed and second.closed and Editor.close_all() == 0
+    for ed in (first, second):
+        with pytest.raises(urllib.error.URLError):
+            call(ed, "/api/session")

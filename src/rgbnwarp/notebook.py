@@ -9,6 +9,7 @@
                                -> sketch.loads -> sketch.validate against the picture -> Sketch
     ed.close()                 stops the server, removes the session's temporary folder; also at
                                interpreter exit (a kernel restart or shutdown), or ``with Editor(...)``
+    Editor.close_all()         every editor still open (a cell run twice leaves the first one open)
 
 Why a frame of the existing editor and not a widget library (anywidget, ipywidgets):
 the page, its server and their tests stay the one editor, and nothing beyond
@@ -32,6 +33,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+import weakref
 
 from .errors import InputError
 
@@ -82,6 +84,8 @@ class Editor:
     >>> ed.close()                 # doctest: +SKIP
     """
 
+    _open: "weakref.WeakSet[Editor]"
+
     def __init__(self, rgbn, sketch=None, *, name="notebook", height=760, port=0,
                  preview_side=256, frame_ancestors=LOCAL_FRAME_ANCESTORS):
         import uvicorn
@@ -130,6 +134,7 @@ class Editor:
         self._base = f"http://127.0.0.1:{port}"
         self.url = f"{self._base}/?token={self._app.state.token}"
         atexit.register(self.close)
+        Editor._open.add(self)
         # load the compiled kernels while the page opens (as `rgbnwarp edit` does)
         threading.Thread(target=self._warm_up, name="rgbnwarp-editor-warm-up", daemon=True).start()
 
@@ -194,7 +199,16 @@ class Editor:
             return
         self._closed = True
         atexit.unregister(self.close)
+        Editor._open.discard(self)
         self._shutdown()
+
+    @classmethod
+    def close_all(cls):
+        """Close every editor still open in this interpreter; returns how many were."""
+        editors = list(cls._open)
+        for ed in editors:
+            ed.close()
+        return len(editors)
 
     def _shutdown(self):
         server = getattr(self, "_server", None)
@@ -226,3 +240,6 @@ class Editor:
             return (f"<iframe src='{html.escape(self.url)}' width='100%' height='{self.height}' "
                     "frameborder='0'></iframe>")
         return IFrame(self.url, width="100%", height=self.height)._repr_html_()
+
+
+Editor._open = weakref.WeakSet()
