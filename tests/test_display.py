@@ -147,7 +147,7 @@ def test_plain_picture_shows_one_panel():
     img = decode(RGBNImage(None, None, np.full((30, 40, 3), 0.2, np.float32))._repr_png_())
     # small pictures are enlarged by a whole factor, pixels kept square
     assert img.shape[0] == DP._HEAD + 30 * (DP.PANEL_SIDE // 40)
-    assert np.all(img[DP._HEAD + 3, 3] == linear_to_srgb8(np.float32(0.2)))
+    assert np.all(img[DP._HEAD + 3, 3] == linear_to_srgb8(np.full((1, 1, 3), 0.2, np.float32))[0, 0])
 
 
 def test_hdr_buffers_are_exposed_to_fit():
@@ -280,7 +280,8 @@ def test_sketch_show_on_a_large_picture_is_reduced_first():
     pic = sk.show(big)
     assert pic.shape == (480, 640, 3)
     # the backdrop is the reduced picture, darkened a little under the curves
-    assert abs(int(pic.rgb[240, 10, 0]) - int(0.8 * linear_to_srgb8(np.float32(0.25)))) <= 1
+    grey = int(linear_to_srgb8(np.full((1, 1, 3), 0.25, np.float32))[0, 0, 0])
+    assert abs(int(pic.rgb[240, 10, 0]) - int(0.8 * grey)) <= 1
     # the ROI's left edge (x = 100) lands at (100 + 0.5) * 640 / 2000 - 0.5 = 31.7
     row = pic.rgb[240].astype(int)
     roi = np.array([0xFF, 0xD5, 0x4A])
