@@ -95,6 +95,11 @@ class WarpResult:
         The transported residue split (:func:`rgbnwarp.shading.split_residue`)
         that relit the result (``residue`` is the plain ``I - model``, for
         looking at).
+    original : (H, W, 3) float32 or None
+        The shaded input itself (not a copy), for comparison.
+
+    In a notebook the result displays itself (:mod:`rgbnwarp.display`):
+    input | colour-only | relit | residue, and the report's key figures.
     """
 
     result: np.ndarray
@@ -110,6 +115,15 @@ class WarpResult:
     report: dict = field(default_factory=dict)
     encoding: object = LINEAR_FLOAT
     residue_split: np.ndarray | None = None
+    original: np.ndarray | None = field(default=None, repr=False)
+
+    def _repr_png_(self):
+        from .display import warp_result_png
+        return warp_result_png(self)
+
+    def _repr_html_(self):
+        from .display import warp_result_html
+        return warp_result_html(self)
 
 
 def light_direction(azimuth, elevation):
@@ -498,7 +512,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         residue=residue, alpha=alpha, uncovered=uncovered, known=known,
         lighting=lighting if relit_mode else None, new_lighting=new_lighting,
         report=_jsonable(report), encoding=rgbn.encoding,
-        residue_split=split if relit_mode else None)
+        residue_split=split if relit_mode else None, original=shaded)
 
 
 # -- writing the outputs ---------------------------------------------------------------
