@@ -675,7 +675,104 @@ def _run_animate(args) -> int:
     return 0
 
 
-_SUBCOMMANDS = [_add_sketch, _add_estimate_light, _add_warp, _add_demo, _add_edit, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
+# -- capture: RGBN from photographs (photometric stereo) ------------------------------
+
+
+def _add_capture(sub):
+    p = sub.add_parser(
+        "capture",
+        help="make an RGBN image from photos under known lights (photometric stereo)",
+        description="Recover per-pixel normals and albedo from photos of one object taken by a\n"
+        "fixed camera, one distant light per photo, and write a folder that 'rgbnwarp edit FOLDER'\n"
+        "and 'rgbnwarp warp' open: albedo.png, normals.png, shaded.png (the most frontally lit\n"
+        "photo unless --shaded), mask.png, lights.json, report.json and preview.png.\n\n"
+        "Inputs: a DiLiGenT-layout folder (filenames.txt, light_directions.txt, optional\n"
+        "light_intensities.txt and mask.png); a manifest (.json: {\"photos\": [{\"file\",\n"
+        "\"direction\": [x, y, z], \"intensity\"}], \"mask\"}, or .csv with columns file,x,y,z\n"
+        "[,intensity | ,r,g,b]); or photos (files or a folder) with --lights FILE (one 'x y z' row\n"
+        "per photo, in order). Without a light file, --sphere / --sphere-mask calibrate every\n"
+        "photo's light from the highlight on a mirror sphere in the picture.\n\n"
+        "The robust estimator drops saturated and black observations, keeps each pixel's\n"
+        "--dark .. 1 - --bright band of values (shadows below, highlights above), and refines it\n"
+        "with Cauchy-weighted least squares; --method ls gives plain least squares.",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("inputs", nargs="+", metavar="PHOTOS|FOLDER|MANIFEST",
+                   help="a DiLiGenT-layout folder, a manifest (.json/.csv), a folder of photos, or photos")
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    p.add_argument("--lights", metavar="FILE", help="light directions, one 'x y z' row per photo "
+                   "(text, JSON rows, or a lights.json written by capture)")
+    p.add_argument("--intensities", metavar="FILE", help="light intensities, one 'r g b' (or one "
+                   "number) row per photo (default: all 1)")
+    p.add_argument("--mask", metavar="M", help="the object's pixels (white); default: the folder's "
+                   "mask.png, else every pixel")
+    p.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
+                   help="encoding of 8/16-bit photos (default: linear for a DiLiGenT folder, else srgb; "
+                   "photometric stereo needs linear values, so prefer raw/linear captures)")
+    p.add_argument("--quantization", choices=("round", "floor"), default="round",
+                   help="'floor' for bit-shifted data (e.g. 16-bit raw kept as its high byte, like the "
+                   "8-bit DiLiGenT crops): code c then means [c, c+1) and is read as c + 1/2")
+    p.add_argument("--method", choices=("robust", "ls"), default="robust",
+                   help="robust estimator or plain least squares")
+    p.add_argument("--dark", type=float, default=0.1,
+                   help="fraction of each pixel's darkest observations treated as shadow")
+    p.add_argument("--bright", type=float, default=0.5,
+                   help="fraction of each pixel's brightest observations treated as highlight")
+    p.add_argument("--shaded", metavar="PHOTO", help="photo for shaded.png: file name or 1-based number "
+                   "(default: the one lit most frontally)")
+    sph = p.add_mutually_exclusive_group()
+    sph.add_argument("--sphere", metavar="CX,CY,R", help="calibrate the lights from a mirror sphere "
+                     "with this circle (pixels)")
+    sph.add_argument("--sphere-mask", metavar="FILE", help="calibrate the lights from a mirror sphere "
+                     "painted white in this mask")
+    p.add_argument("--albedo-scale", default="auto", metavar="auto|none|S",
+                   help="factor for albedo.png (auto: 99.9th percentile to 1); lights.json compensates")
+    p.add_argument("--float", action="store_true", dest="float_arrays",
+                   help="also write float32 .npy arrays (albedo, normals, shaded, residual)")
+    p.set_defaults(func=_run_capture)
+
+
+def _run_capture(args) -> int:
+    import warnings
+
+    from pathlib import Path
+
+    from .capture import RobustOptions, SphereCircle, capture_files
+
+    cache = Path(__file__).with_name("capture") / "__pycache__"
+    if not any(cache.glob("_kernels.*.nbi")):
+        print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
+              "(first run only; takes up to a minute)", file=sys.stderr)
+    options = RobustOptions(dark=args.dark, bright=args.bright)
+    sphere = SphereCircle.parse(args.sphere) if args.sphere else None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cap, written = capture_files(args.inputs, args.out, lights=args.lights,
+                                     intensities=args.intensities, mask=args.mask,
+                                     colorspace=args.colorspace, quantization=args.quantization,
+                                     method=args.method, options=options, shaded=args.shaded,
+                                     sphere=sphere, sphere_mask=args.sphere_mask,
+                                     float_arrays=args.float_arrays, albedo_scale=args.albedo_scale,
+                                     progress=_stderr_progress)
+    _print_warnings(caught)
+    rep = cap.report
+    obs = rep["observations"]
+    res = rep["residual"]
+    integ = rep["integrability"]
+    print(f"wrote {len(written)} files to {args.out}/: " + ", ".join(sorted(written)))
+    print(f"{rep['photos']} photos of {rep['width']}x{rep['height']}, {rep['solved_pixels']:,} pixels "
+          f"solved ({rep['unsolved_pixels']} without enough usable observations), method "
+          f"{rep['method']}, lights {rep['lights']['source']}")
+    print(f"observations rejected: {100 * obs['outlier_fraction']:.1f}% (shadowed "
+          f"{obs['shadowed']:,}, saturated {obs['saturated']:,}, highlights {obs['bright_outliers']:,})"
+          + (f"; residual median {res['median']:.3g} of the albedo" if res["median"] is not None else ""))
+    if integ["mean_abs_curl"] is not None:
+        print(f"integrability: mean |curl| {integ['mean_abs_curl']:.3g} /px (gradient RMS "
+              f"{integ['gradient_rms']:.3g}); {rep['seconds']['total']:.2f} s")
+    return 0
+
+
+_SUBCOMMANDS = [_add_capture, _add_sketch, _add_estimate_light, _add_warp, _add_demo, _add_edit, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -712,7 +809,7 @@ def _announce_first_compilation() -> None:
               "(first run only; takes 10-60 s)", file=sys.stderr)
 
 
-_COMPUTING = {_run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit}
+_COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,544 @@
+"""RGBN from photographs: photometric stereo (``rgbnwarp capture``).
+
+A folder of photos of one object, fixed camera, one distant light per photo,
+becomes an RGBN image (albedo, normals, a shaded photo, a mask) that
+``rgbnwarp warp`` and ``rgbnwarp edit`` open.
+
+Call chain::
+
+    capture_files(inputs, lights=..., out=...)            the CLI's way in (files)
+      inputs.resolve_inputs   DiLiGenT folder | manifest | photos + light file
+      photometric_stereo(images, lights, intensities, mask)     the array API
+        estimate.check_lights        >= 3 lights, not coplanar
+        inputs.read_stack            stream photos -> (P, K, 3) float32 stack of masked pixels
+          sphere.SphereCalibrator    (optional) one light per photo from a mirror sphere
+        estimate.estimate_robust     order statistics + Cauchy IRLS (_kernels.robust_ps)
+          or estimate.estimate_ls    plain least squares (baseline)
+        estimate.integrability       curl of the gradient field
+      write_capture(capture, out)    albedo/normals/shaded/mask .png, lights.json,
+                                     report.json, preview.png (atomically)
+
+Public: :func:`photometric_stereo`, :class:`Capture`, :func:`capture_files`,
+:func:`write_capture`, :class:`RobustOptions`, :func:`resolve_inputs`,
+:func:`read_light_rows`, :class:`SphereCircle`, :func:`circle_from_mask`,
+:func:`sphere_light`, :func:`integrability`.
+
+Conventions
+-----------
+Normals and light directions in the OpenGL frame: x right, y up, z toward the
+viewer; lights point from the surface to the light; view ``(0, 0, 1)``
+(orthographic, distant lights). Pixel ``(x, y)`` = (column, row). Colour is
+linear inside; 8/16-bit photos are sRGB unless ``colorspace="linear"``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import buffers
+from .._atomic import atomic_write_text
+from ..errors import InputError
+from . import _kernels
+from .estimate import RobustOptions, check_lights, estimate_ls, estimate_robust, integrability
+from .inputs import (DEFAULT_MEMORY_LIMIT, CaptureInputs, decode_photo, read_light_rows,
+                     read_manifest, read_stack, resolve_inputs)
+from .sphere import SphereCalibrator, SphereCircle, circle_from_mask, sphere_light
+
+__all__ = ["photometric_stereo", "Capture", "capture_files", "write_capture", "RobustOptions",
+           "resolve_inputs", "read_light_rows", "read_manifest", "CaptureInputs", "SphereCircle",
+           "circle_from_mask", "sphere_light", "integrability", "OUTPUT_FILES"]
+
+#: Files ``write_capture`` writes (plus ``.npy`` copies with ``float_arrays``).
+OUTPUT_FILES = ("albedo.png", "normals.png", "shaded.png", "mask.png", "lights.json",
+                "report.json", "preview.png")
+
+
+@dataclass
+class Capture:
+    """What photometric stereo made of the photos.
+
+    Unpacks as ``rgbn, report = photometric_stereo(...)``.
+
+    Attributes
+    ----------
+    rgbn : RGBNImage
+        Albedo (linear, per channel, in the units of the photos divided by the
+        light intensities), unit normals, the shaded photo, the mask of solved
+        pixels.
+    report : dict
+        JSON-ready statistics (see :func:`photometric_stereo`).
+    directions : (K, 3) float64 array
+        The light directions used (given or calibrated).
+    intensities : (K, 3) float64 array
+    labels : list of str
+        Photo names.
+    residual : (H, W) float32 array
+        Per-pixel RMS inlier residual over the grey albedo (NaN outside the mask).
+    outlier_fraction : (H, W) float32 array
+        Per-pixel fraction of observations rejected (shadow, saturated, highlight).
+    """
+
+    rgbn: buffers.RGBNImage
+    report: dict
+    directions: np.ndarray
+    intensities: np.ndarray
+    labels: list = field(default_factory=list)
+    residual: np.ndarray | None = None
+    outlier_fraction: np.ndarray | None = None
+
+    def __iter__(self):
+        return iter((self.rgbn, self.report))
+
+
+def _as_mask(mask, label="mask"):
+    if mask is None:
+        return None
+    if isinstance(mask, (str, os.PathLike)):
+        return buffers.read_mask(mask)
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise InputError(f"{label}: expected an (H, W) array, got shape {m.shape}")
+    return m.astype(bool)
+
+
+def _rows(name, value, count, labels):
+    arr = np.asarray(value, dtype=np.float64)
+    if name == "intensities" and arr.ndim == 1:
+        arr = np.repeat(arr[:, None], 3, axis=1)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"{name} must have shape (K, 3), got {arr.shape}")
+    if len(arr) != count:
+        raise InputError(f"{name} has {len(arr)} rows but there are {count} photos; give one row "
+                         "per photo, in the same order")
+    from .inputs import _check_rows
+
+    return _check_rows(arr, labels, "directions" if name == "lights" else "intensities")
+
+
+def photometric_stereo(images, lights, intensities=None, mask=None, *, method="robust",
+                       options=None, shaded=None, colorspace=None, quantization="round",
+                       sphere=None, labels=None, light_rows=None,
+                       memory_limit=DEFAULT_MEMORY_LIMIT, max_pixels=None, progress=None):
+    """Normals and albedo from photos under known (or mirror-sphere-calibrated) lights.
+
+    Parameters
+    ----------
+    images : sequence of paths or (H, W[, 3]) float arrays
+        The photos, one per light; files are decoded one at a time (only the
+        masked pixels are kept, as float32), arrays are linear values.
+    lights : (K, 3) float array or None
+        Unit directions toward each photo's light. None with ``sphere``.
+    intensities : (K, 3) or (K,) float array, optional
+        Light intensity per photo (and channel); default all 1.
+    mask : (H, W) bool array or path, optional
+        The object's pixels; default every pixel (minus the sphere).
+    method : {"robust", "ls"}
+        Robust estimator (:mod:`rgbnwarp.capture.estimate`) or plain least squares.
+    options : RobustOptions, optional
+    shaded : int, optional
+        Index of the photo that becomes the shaded picture; default the one
+        whose light is closest to the view direction (most frontal).
+    colorspace : {"srgb", "linear", None}
+        Encoding of 8/16-bit photo files (None: sRGB).
+    quantization : {"round", "floor"}
+        How a stored code relates to the true value: rounded (cameras, most
+        software) or truncated (bit-shifted data such as the 8-bit DiLiGenT
+        crops, where code c means [c, c + 1)): ``"floor"`` decodes c as c + ½.
+    sphere : SphereCircle, optional
+        Calibrate every photo's light from the mirror sphere in this circle
+        (``lights`` must be None); the sphere's disk is left out of the mask.
+    labels, light_rows : list of str, optional
+        Names of the photos and of their light rows, for messages and the report.
+    memory_limit : int
+        Bytes of the in-memory photo stack; above it the stack is a temporary
+        memory-mapped file (estimation then reads it in chunks).
+    max_pixels : int, optional
+        Pixel limit of the readers.
+    progress : callable(str), optional
+        Called with short progress messages.
+
+    Returns
+    -------
+    Capture
+        ``rgbn, report = photometric_stereo(...)`` unpacks it. ``report`` holds
+        the photo and pixel counts, the observations classified (inliers,
+        shadowed, saturated, bright outliers) and the outlier fraction,
+        per-pixel residual statistics, the integrability check, the light
+        set's condition number and the times.
+
+    Raises
+    ------
+    InputError
+        Fewer than 3 lights, coplanar lights, a light list of the wrong length,
+        NaN directions, photos of different sizes, an all-black photo, a mask of
+        the wrong size.
+
+    Conventions
+    -----------
+    Lights and normals in the OpenGL frame (x right, y up, z toward the viewer),
+    lights from the surface toward the light, orthographic view ``(0, 0, 1)``.
+    """
+    t0 = time.perf_counter()
+    images = list(images)
+    K = len(images)
+    if method not in ("robust", "ls"):
+        raise InputError(f"method must be 'robust' or 'ls', got {method!r}")
+    if quantization not in ("round", "floor"):
+        raise InputError(f"quantization must be 'round' or 'floor', got {quantization!r}")
+    labels = labels or [str(p) if isinstance(p, (str, os.PathLike)) else f"images[{k}]"
+                        for k, p in enumerate(images)]
+    light_rows = light_rows or [f"lights[{k}]" for k in range(K)]
+    if (lights is None) == (sphere is None):
+        raise InputError("give the light directions (lights=) or a mirror sphere to calibrate "
+                         "them from (sphere=), exactly one of the two")
+    if K < 3:
+        raise InputError(f"only {K} photo(s); photometric stereo needs at least 3 under lights "
+                         "from different directions")
+    directions = None
+    if lights is not None:
+        directions = _rows("lights", lights, K, light_rows)
+        check_lights(directions, light_rows)
+    inten = np.ones((K, 3)) if intensities is None else _rows("intensities", intensities, K,
+                                                              light_rows)
+    m = _as_mask(mask)
+    calibrator = None
+    if sphere is not None:
+        calibrator = SphereCalibrator(sphere, labels)
+    if shaded is not None and not (isinstance(shaded, (int, np.integer)) and 0 <= shaded < K):
+        raise InputError(f"shaded must be a photo index in [0, {K - 1}], got {shaded!r}")
+    shaded_index = shaded
+    if shaded_index is None and directions is not None:
+        shaded_index = int(np.argmax(directions[:, 2]))
+    if sphere is not None:
+        size = None
+        if m is None:
+            first = decode_photo(images[0], colorspace=colorspace, max_pixels=max_pixels,
+                                 label=labels[0])[0]
+            size = first.shape[:2]
+            m = np.ones(size, bool)
+        yy, xx = np.mgrid[:m.shape[0], :m.shape[1]]
+        disk = (xx - sphere.cx) ** 2 + (yy - sphere.cy) ** 2 <= (1.05 * sphere.r + 1) ** 2
+        m = m & ~disk
+    if progress:
+        progress(f"reading {K} photos")
+    stack = read_stack(images, inten, m, labels=labels, colorspace=colorspace,
+                       quantization=quantization,
+                       shaded_index=-1 if shaded_index is None else shaded_index,
+                       memory_limit=memory_limit, max_pixels=max_pixels, progress=progress,
+                       on_photo=calibrator)
+    t_read = time.perf_counter()
+    try:
+        if calibrator is not None:
+            directions = calibrator.directions
+            light_rows = [f"{lbl} (mirror sphere)" for lbl in labels]
+            check_lights(directions, light_rows)
+        cond = check_lights(directions, light_rows)
+        if progress:
+            progress(f"estimating normals and albedo ({method}) on {stack.bad.shape[0]:,} pixels")
+        opts = options or RobustOptions()
+        est = (estimate_robust(stack, directions, opts, progress) if method == "robust"
+               else estimate_ls(stack, directions))
+        t_est = time.perf_counter()
+        if shaded_index is None:
+            shaded_index = int(np.argmax(directions[:, 2]))
+        if stack.shaded is not None:
+            shaded_img, shaded_sat = stack.shaded, stack.shaded_saturated
+        else:
+            shaded_img, shaded_sat, _, _ = decode_photo(images[shaded_index], colorspace=colorspace,
+                                                        max_pixels=max_pixels,
+                                                        label=labels[shaded_index])
+        bad = np.asarray(stack.bad)
+        encoding = stack.encoding
+        mask_in = stack.mask
+    finally:
+        stack.close()
+    H, W = mask_in.shape
+    solved = np.linalg.norm(est["normals"], axis=1) > 0.5
+    P = solved.size
+    rows, cols = np.nonzero(mask_in)
+    final_mask = np.zeros((H, W), bool)
+    final_mask[rows[solved], cols[solved]] = True
+    normals = np.zeros((H, W, 3), np.float32)
+    albedo = np.zeros((H, W, 3), np.float32)
+    normals[rows, cols] = est["normals"]
+    albedo[rows, cols] = np.clip(est["albedo"], 0.0, None)
+    normals[~final_mask] = 0.0
+    albedo[~final_mask] = 0.0
+    residual = np.full((H, W), np.nan, np.float32)
+    residual[rows, cols] = est["residual"]
+    counts = est["counts"].astype(np.int64)
+    outliers = counts[:, 1] + counts[:, 2] + counts[:, 3]
+    outlier_map = np.full((H, W), np.nan, np.float32)
+    outlier_map[rows, cols] = outliers / K
+    rgbn = buffers.RGBNImage(albedo, normals, shaded_img, mask=final_mask, saturated=shaded_sat,
+                             encoding=encoding)
+    res_ok = est["residual"][solved]
+    res_ok = res_ok[np.isfinite(res_ok)]
+    total = P * K
+    report = {
+        "format": "rgbnwarp.capture.report", "version": 1,
+        "photos": K, "width": W, "height": H,
+        "mask_pixels": int(P), "solved_pixels": int(solved.sum()),
+        "unsolved_pixels": int(P - solved.sum()),
+        "method": method, "options": opts.to_dict() if method == "robust" else {},
+        "colorspace": encoding.colorspace, "quantization": quantization,
+        "lights": {"source": "mirror sphere" if calibrator is not None else "given",
+                   "condition_number": float(cond)},
+        "observations": {
+            "total": int(total),
+            "inliers": int(counts[:, 0].sum()),
+            "shadowed": int(counts[:, 1].sum()),
+            "saturated": int(counts[:, 2].sum()),
+            "bright_outliers": int(counts[:, 3].sum()),
+            "outlier_fraction": float(outliers.sum() / total) if total else 0.0,
+            "per_pixel_saturated_pixels": int((bad == _kernels.SATURATED).any(axis=1).sum()),
+            "definition": "per observation (pixel x photo): inliers have final weight >= 0.5; "
+                          "shadowed = zero code, darker than the kept rank band, or grazing/"
+                          "negative residual; saturated = top code; bright = brighter than the "
+                          "band or down-weighted positive residual",
+        },
+        "residual": {
+            "definition": "per pixel: RMS of the inlier residual g - rho n.l over the pixel's grey "
+                          "albedo rho (intensity-normalised grey values g)",
+            "mean": float(res_ok.mean()) if res_ok.size else None,
+            "median": float(np.median(res_ok)) if res_ok.size else None,
+            "p95": float(np.percentile(res_ok, 95)) if res_ok.size else None,
+            "max": float(res_ok.max()) if res_ok.size else None,
+        },
+        "per_pixel_outlier_fraction": {
+            "mean": float((outliers / K).mean()) if P else None,
+            "median": float(np.median(outliers / K)) if P else None,
+            "p95": float(np.percentile(outliers / K, 95)) if P else None,
+        },
+        "integrability": integrability(normals, final_mask),
+        "shaded_photo": {"index": int(shaded_index), "photo": labels[shaded_index],
+                         "direction": [float(v) for v in directions[shaded_index]]},
+        "stack_on_disk": bool(stack.on_disk),
+        "seconds": {"read": t_read - t0, "estimate": t_est - t_read,
+                    "total": time.perf_counter() - t0},
+    }
+    if calibrator is not None:
+        report["sphere"] = calibrator.report()
+    return Capture(rgbn, report, np.asarray(directions, float), inten, list(labels), residual,
+                   outlier_map)
+
+
+# -- files ------------------------------------------------------------------------------
+
+_PNG16_SRGB = buffers.ImageEncoding("uint16", "srgb", 3, ".png")
+
+
+def _albedo_scale(albedo, mask, albedo_scale):
+    if albedo_scale in (None, "none"):
+        return 1.0
+    if albedo_scale == "auto":
+        vals = albedo[mask].max(axis=1) if mask.any() else np.zeros(1)
+        top = float(np.percentile(vals, 99.9)) if vals.size else 0.0
+        return 1.0 / top if top > 0 else 1.0
+    try:
+        s = float(albedo_scale)
+    except (TypeError, ValueError):
+        s = float("nan")
+    if not (np.isfinite(s) and s > 0):
+        raise InputError(f"albedo_scale must be 'auto', 'none' or a positive number, got "
+                         f"{albedo_scale!r}")
+    return s
+
+
+def _preview(cap, scale):
+    """shaded | albedo | normals | residual, 8-bit display values in [0, 1]."""
+    import cv2
+
+    rgbn = cap.rgbn
+    m = rgbn.mask
+    shaded = buffers.linear_to_srgb(np.clip(rgbn.shaded, 0, 1))
+    alb = buffers.linear_to_srgb(np.clip(rgbn.albedo * scale, 0, 1))
+    nrm = np.where(m[:, :, None], (rgbn.normals + 1.0) * 0.5, 0.0)
+    res = np.nan_to_num(cap.residual, nan=0.0)
+    med = np.nanmedian(cap.residual[m]) if m.any() else 0.0
+    top = 4.0 * med if med > 0 else 1.0
+    heat = cv2.applyColorMap(np.uint8(np.clip(res / top, 0, 1) * 255), cv2.COLORMAP_INFERNO)
+    heat = heat[:, :, ::-1].astype(np.float32) / 255.0
+    heat[~m] = 0.0
+    panels = [shaded, alb, nrm.astype(np.float32), heat]
+    gap = np.ones((m.shape[0], 4, 3), np.float32)
+    row = np.concatenate([x for p in panels for x in (p, gap)][:-1], axis=1)
+    h = row.shape[0]
+    if h > 400:
+        f = 400.0 / h
+        row = cv2.resize(row, (int(round(row.shape[1] * f)), 400), interpolation=cv2.INTER_AREA)
+    return row
+
+
+def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress=None):
+    """Write a :class:`Capture` as a folder ``rgbnwarp edit FOLDER`` and ``rgbnwarp warp`` open.
+
+    Parameters
+    ----------
+    cap : Capture
+    out : str or Path
+        Output folder. A new folder is filled under a temporary name and renamed
+        when complete; into an existing folder every file is written atomically.
+    float_arrays : bool
+        Also write ``albedo.npy``, ``normals.npy``, ``shaded.npy`` (float32) and
+        ``residual.npy``.
+    albedo_scale : "auto", "none" or float
+        Factor applied to the albedo in the files: ``"auto"`` maps the 99.9th
+        percentile of its largest channel to 1, so the 16-bit PNG keeps its
+        precision; the light intensities in ``lights.json`` are divided by it,
+        so ``shaded ≈ albedo_file × intensity_file × max(n·l, 0)`` still holds.
+
+    Returns
+    -------
+    dict
+        File name -> Path written.
+
+    Notes
+    -----
+    ``albedo.png`` and ``shaded.png`` are 16-bit sRGB (the encoding every
+    command reads by default), ``normals.png`` stores ``(n + 1) / 2`` in 16 bits,
+    ``mask.png`` 0/255.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder; choose another output folder")
+    rgbn = cap.rgbn
+    scale = _albedo_scale(rgbn.albedo, rgbn.mask, albedo_scale)
+    fresh = not out.exists()
+    target = out
+    if fresh:
+        parent = out.parent if str(out.parent) else Path(".")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            target = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=parent))
+        except OSError as exc:
+            raise InputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
+    written = {}
+    try:
+        albedo = rgbn.albedo * np.float32(scale)
+        files = {
+            "albedo.png": lambda p: buffers.write_image(p, albedo, _PNG16_SRGB),
+            "normals.png": lambda p: buffers.write_normals(p, rgbn.normals),
+            "shaded.png": lambda p: buffers.write_image(p, rgbn.shaded, _PNG16_SRGB),
+            "mask.png": lambda p: buffers.write_mask(p, rgbn.mask),
+            "preview.png": lambda p: buffers.write_image(
+                p, _preview(cap, scale), buffers.ImageEncoding("uint8", "linear", 3, ".png")),
+        }
+        if float_arrays:
+            files.update({
+                "albedo.npy": lambda p: buffers.write_image(p, albedo),
+                "normals.npy": lambda p: buffers.write_normals(p, rgbn.normals),
+                "shaded.npy": lambda p: buffers.write_image(p, rgbn.shaded),
+                "residual.npy": lambda p: buffers.write_mask(p, cap.residual),
+            })
+        for name, write in files.items():
+            write(target / name)
+            written[name] = out / name
+        lights = {
+            "format": "rgbnwarp.lights", "version": 1,
+            "frame": "x right, y up, z toward the viewer; directions from the surface to the light",
+            "albedo_scale": scale,
+            "note": "shaded photo k ~ albedo.png * intensity_k * max(n . direction_k, 0) "
+                    "(linear, per channel)",
+            "lights": [{"photo": lbl, "direction": [float(v) for v in d],
+                        "intensity": [float(v) / scale for v in i]}
+                       for lbl, d, i in zip(cap.labels, cap.directions, cap.intensities)],
+        }
+        report = dict(cap.report, albedo_scale=scale,
+                      files=sorted([*written, "lights.json", "report.json"]))
+        atomic_write_text(target / "lights.json", json.dumps(lights, indent=2) + "\n")
+        atomic_write_text(target / "report.json", json.dumps(report, indent=2) + "\n")
+        written["lights.json"] = out / "lights.json"
+        written["report.json"] = out / "report.json"
+        if fresh:
+            os.chmod(target, 0o777 & ~_umask())  # mkdtemp made it private
+            os.replace(target, out)
+    except BaseException:
+        if fresh and target.exists():
+            shutil.rmtree(target, ignore_errors=True)
+        raise
+    if progress:
+        progress(f"wrote {len(written)} files to {out}")
+    return written
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colorspace=None,
+                  quantization="round", method="robust", options=None, shaded=None, sphere=None,
+                  sphere_mask=None, float_arrays=False, albedo_scale="auto", max_pixels=None,
+                  memory_limit=DEFAULT_MEMORY_LIMIT, progress=None):
+    """Photometric stereo from files to an output folder (what ``rgbnwarp capture`` runs).
+
+    Parameters
+    ----------
+    inputs : list of str or Path
+        A DiLiGenT-layout folder, a manifest, a folder of photos, or photo files
+        (see :func:`rgbnwarp.capture.inputs.resolve_inputs`).
+    out : str or Path
+        Output folder (see :func:`write_capture`).
+    lights, intensities, mask : str or Path, optional
+        Light-direction file, light-intensity file, object mask.
+    colorspace : {"srgb", "linear", None}
+        None: linear for a DiLiGenT folder, the manifest's choice, else sRGB.
+    shaded : str or int, optional
+        The photo to use as the shaded picture: its file name or 1-based number.
+    sphere : SphereCircle, optional
+    sphere_mask : str or Path, optional
+        Mask of the mirror sphere (its circle is measured from it).
+    Other parameters as in :func:`photometric_stereo` and :func:`write_capture`.
+
+    Returns
+    -------
+    (Capture, dict of written paths)
+
+    Everything is read and checked before the first file is written: a bad
+    input leaves no output.
+    """
+    if sphere is not None and sphere_mask is not None:
+        raise InputError("give the sphere's circle or its mask, not both")
+    if sphere_mask is not None:
+        sphere = circle_from_mask(buffers.read_mask(sphere_mask), label=str(sphere_mask))
+    ci = resolve_inputs(inputs, lights=lights, intensities=intensities, mask=mask,
+                        calibrate=sphere is not None)
+    space = colorspace or ci.colorspace
+    names = [p.name for p in ci.photos]
+    shaded_index = None
+    if shaded is not None:
+        text = str(shaded)
+        if text in names:
+            shaded_index = names.index(text)
+        elif text.isdigit() and 1 <= int(text) <= len(names):
+            shaded_index = int(text) - 1
+        else:
+            raise InputError(f"shaded photo {text!r}: not one of the {len(names)} photos (give its "
+                             "file name or its number, 1 to the count)")
+    m = None
+    if ci.mask is not None:
+        m = buffers.read_mask(ci.mask, max_pixels=max_pixels)
+    out = Path(out)
+    for p in ci.photos:
+        if out.exists() and p.resolve().parent == out.resolve():
+            raise InputError(f"{out}: holds the input photos; write the capture to another folder")
+    cap = photometric_stereo([str(p) for p in ci.photos], ci.directions, ci.intensities, m,
+                             method=method, options=options, shaded=shaded_index,
+                             colorspace=space, quantization=quantization, sphere=sphere,
+                             labels=names, light_rows=ci.rows, memory_limit=memory_limit,
+                             max_pixels=max_pixels, progress=progress)
+    cap.report["inputs"] = {"source": ci.source, "mask": str(ci.mask) if ci.mask else None,
+                            "colorspace": space or "srgb"}
+    written = write_capture(cap, out, float_arrays=float_arrays, albedo_scale=albedo_scale,
+                            progress=None)
+    return cap, written
