@@ -51,6 +51,7 @@ def test_noise_free_lambertian_is_exact_for_both_methods(scene):
         assert err.max() < 0.05, (method, err.max())
 
 
+@pytest.mark.slow
 def test_shadows_and_highlights_robust_three_times_better_than_ls(scene):
     z, n, albedo, lights = scene
     photos = S.render(n, albedo, lights, z=z, specular=0.5, shininess=80, noise=0.002)

@@ -9,7 +9,7 @@ import numpy as np
 from rgbnwarp.capture import _kernels as K
 
 
-def naive_robust_ps(obs, bad, lights, lo, hi, cauchy, tau, iters):
+def naive_robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters):
     """One pixel at a time, with np.linalg.solve: the rules of the kernel, spelled out."""
     P, nK = bad.shape
     normals = np.zeros((P, 3))
@@ -51,9 +51,9 @@ def naive_robust_ps(obs, bad, lights, lo, hi, cauchy, tau, iters):
             rank = np.full(nK, -1)
             rank[order] = np.arange(nv)
             start, stop = math.ceil(lo * nv), min(nv, math.ceil(hi * nv))
-            if stop - start < 3:
-                stop = min(nv, start + 3)
-                start = max(0, stop - 3)
+            if stop - start < min_band:
+                stop = min(nv, start + min_band)
+                start = max(0, stop - min_band)
             window = np.zeros(nK, bool)
             window[order[start:stop]] = True
             b = fit(g, window.astype(float))
@@ -116,7 +116,7 @@ def _random_case(rng, P=300, nK=24):
 def test_robust_kernel_matches_its_numpy_twin(rng):
     obs, bad, lights = _random_case(rng)
     P = bad.shape[0]
-    args = (0.1, 0.5, 0.1, 0.1, 3)
+    args = (0.1, 0.5, 6, 0.1, 0.1, 3)
     normals, albedo = np.zeros((P, 3)), np.zeros((P, 3))
     counts, resid = np.zeros((P, 4), np.int32), np.zeros(P)
     K.robust_ps(obs, bad, lights, *args, normals, albedo, counts, resid)
@@ -133,7 +133,7 @@ def test_robust_kernel_matches_its_numpy_twin(rng):
 
 def test_robust_kernel_other_bands_and_no_reweighting(rng):
     obs, bad, lights = _random_case(rng, P=120, nK=12)
-    for args in ((0.0, 1.0, 0.05, 0.0, 0), (0.3, 0.7, 0.2, 0.2, 5)):
+    for args in ((0.0, 1.0, 3, 0.05, 0.0, 0), (0.3, 0.7, 3, 0.2, 0.2, 5), (0.1, 0.4, 8, 0.1, 0.1, 2)):
         P = bad.shape[0]
         normals, albedo = np.zeros((P, 3)), np.zeros((P, 3))
         counts, resid = np.zeros((P, 4), np.int32), np.zeros(P)

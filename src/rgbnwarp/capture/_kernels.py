@@ -94,7 +94,8 @@ def _reweight(g, window, lights, b, cauchy, tau, w):
 
 
 @nb.njit(cache=True, parallel=True)
-def robust_ps(obs, bad, lights, lo, hi, cauchy, tau, iters, normals, albedo, counts, resid):
+def robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, albedo, counts,
+              resid):
     """Per-pixel robust photometric stereo (order statistics, then Cauchy IRLS).
 
     obs (P, K, 3) float32: intensity-normalised linear values; bad (P, K) uint8
@@ -102,6 +103,8 @@ def robust_ps(obs, bad, lights, lo, hi, cauchy, tau, iters, normals, albedo, cou
     Writes normals (P, 3) (zero where unsolved), albedo (P, 3), counts (P, 4)
     int32 (inliers, shadowed, saturated, bright outliers) and resid (P,)
     (RMS inlier residual over the grey albedo; NaN where unsolved).
+    The rank band is ``[ceil(lo nv), ceil(hi nv))`` of the nv usable
+    observations, widened to at least ``min_band`` ranks (>= 3).
     """
     P, K = bad.shape
     for p in nb.prange(P):
@@ -156,9 +159,10 @@ def robust_ps(obs, bad, lights, lo, hi, cauchy, tau, iters, normals, albedo, cou
             stop = int(math.ceil(hi * nv))
             if stop > nv:
                 stop = nv
-            if stop - start < 3:
-                stop = min(nv, start + 3)
-                start = max(0, stop - 3)
+            if stop - start < min_band:
+                # few photos: widen the band upward, then downward, to min_band ranks
+                stop = min(nv, start + min_band)
+                start = max(0, stop - min_band)
             for r in range(start, stop):
                 window[idx[order[r]]] = 1
                 w[idx[order[r]]] = 1.0

@@ -58,9 +58,12 @@ class RobustOptions:
         ``τ``: observations with ``n · l <= τ`` get weight 0 in the reweighting.
     iterations : int
         Reweighting steps after the order-statistics fit.
+    min_band : int
+        Fewest observations in the band (it is widened when there are few
+        photos: 12 photos would otherwise leave 4).
     """
 
-    def __init__(self, dark=0.1, bright=0.5, cauchy=0.1, grazing=0.1, iterations=3):
+    def __init__(self, dark=0.1, bright=0.5, cauchy=0.1, grazing=0.1, iterations=3, min_band=6):
         for name, value, low, high in (("dark", dark, 0.0, 0.9), ("bright", bright, 0.0, 0.9)):
             if not (isinstance(value, (int, float)) and low <= value <= high):
                 raise InputError(f"{name} must be a fraction in [{low}, {high}], got {value!r}")
@@ -73,12 +76,15 @@ class RobustOptions:
             raise InputError(f"grazing must be in (-1, 1), got {grazing!r}")
         if not (isinstance(iterations, int) and 0 <= iterations <= 100):
             raise InputError(f"iterations must be an integer in [0, 100], got {iterations!r}")
+        if not (isinstance(min_band, int) and 3 <= min_band <= 1000):
+            raise InputError(f"min_band must be an integer in [3, 1000], got {min_band!r}")
+        self.min_band = min_band
         self.dark, self.bright = float(dark), float(bright)
         self.cauchy, self.grazing, self.iterations = float(cauchy), float(grazing), iterations
 
     def to_dict(self):
         return {"dark": self.dark, "bright": self.bright, "cauchy": self.cauchy,
-                "grazing": self.grazing, "iterations": self.iterations}
+                "grazing": self.grazing, "iterations": self.iterations, "min_band": self.min_band}
 
 
 def check_lights(directions, labels=None):
@@ -143,7 +149,7 @@ def estimate_robust(stack, directions, options=None, progress=None):
     for i, a in enumerate(chunks):
         b = min(P, a + CHUNK_PIXELS)
         _kernels.robust_ps(np.ascontiguousarray(stack.obs[a:b]), np.ascontiguousarray(stack.bad[a:b]),
-                           L, o.dark, 1.0 - o.bright, o.cauchy, o.grazing, o.iterations,
+                           L, o.dark, 1.0 - o.bright, o.min_band, o.cauchy, o.grazing, o.iterations,
                            out["normals"][a:b], out["albedo"][a:b], out["counts"][a:b],
                            out["residual"][a:b])
         if progress and len(chunks) > 2:
