@@ -22,6 +22,12 @@ and the lights are read back from the highlights; the table gives the mean and
 largest angular error.
 
     .venv/bin/python benchmarks/capture_diligent.py [--data DIR] [--repeats N] [OBJECT ...]
+    .venv/bin/python benchmarks/capture_diligent.py --docs-preview docs/capture.png
+
+``--docs-preview`` instead photographs the demo's glossy ball under 24 rendered
+lights (16-bit linear PNGs in a DiLiGenT-layout folder), runs ``rgbnwarp capture``
+on it and copies the preview picture (the README's; rendered, because the
+DiLiGenT photos may not be redistributed).
 
 The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the checkout.
 """
@@ -107,13 +113,53 @@ def sphere_benchmark(lights, radius):
     return np.array(errs), time.perf_counter() - t
 
 
+def docs_preview(path):
+    import shutil
+    import tempfile
+
+    from rgbnwarp.cli import main as cli
+    from rgbnwarp.demo import render_scene
+
+    rgbn, _ = render_scene()
+    lights = []
+    for i, el in enumerate((35.0, 55.0, 75.0)):
+        for a in np.radians(np.arange(0, 360, 45) + 20 * i):
+            e = np.radians(el)
+            lights.append([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    lights = np.array(lights)
+    n, alb = rgbn.normals.astype(np.float64), rgbn.albedo.astype(np.float64)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "ball"
+        folder.mkdir()
+        enc = buffers.ImageEncoding("uint16", "linear", 3, ".png")
+        names = []
+        for k, l in enumerate(lights):
+            nl = np.clip(n @ l, 0, None)
+            hv = (l + [0, 0, 1]) / np.linalg.norm(l + [0, 0, 1])
+            img = 0.8 * alb * nl[..., None] + 0.5 * (np.clip(n @ hv, 0, None) ** 60 * (nl > 0))[..., None]
+            names.append(f"{k + 1:03d}.png")
+            buffers.write_image(folder / names[-1], np.clip(img, 0, 1), enc)
+        (folder / "filenames.txt").write_text("\n".join(names) + "\n")
+        np.savetxt(folder / "light_directions.txt", lights)
+        buffers.write_mask(folder / "mask.png", rgbn.mask)
+        if cli(["capture", str(folder), "--out", str(Path(tmp) / "out")]) != 0:
+            sys.exit("capture failed")
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(tmp) / "out" / "preview.png", path)
+    print(f"wrote {path}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("objects", nargs="*", default=list(OBJECTS))
     ap.add_argument("--data", help="folder holding ball/, cat/, pot1/")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sphere-radius", type=float, default=60.0)
+    ap.add_argument("--docs-preview", metavar="PNG", help="write the README's preview picture and stop")
     args = ap.parse_args(argv)
+    if args.docs_preview:
+        docs_preview(args.docs_preview)
+        return
     data = data_folder(args.data)
     # compile the kernels outside the timings
     ci = resolve_inputs([data / "ball"])

@@ -353,8 +353,13 @@ def _albedo_scale(albedo, mask, albedo_scale):
     return s
 
 
+#: Relative residual shown white-hot in the preview's residual panel.
+PREVIEW_RESIDUAL_TOP = 0.1
+
+
 def _preview(cap, scale):
-    """shaded | albedo | normals | residual, 8-bit display values in [0, 1]."""
+    """shaded | albedo | normals | residual (0 black .. PREVIEW_RESIDUAL_TOP of the albedo
+    white-hot), 8-bit display values in [0, 1]."""
     import cv2
 
     rgbn = cap.rgbn
@@ -363,8 +368,7 @@ def _preview(cap, scale):
     alb = buffers.linear_to_srgb(np.clip(rgbn.albedo * scale, 0, 1))
     nrm = np.where(m[:, :, None], (rgbn.normals + 1.0) * 0.5, 0.0)
     res = np.nan_to_num(cap.residual, nan=0.0)
-    med = np.nanmedian(cap.residual[m]) if m.any() else 0.0
-    top = 4.0 * med if med > 0 else 1.0
+    top = PREVIEW_RESIDUAL_TOP
     heat = cv2.applyColorMap(np.uint8(np.clip(res / top, 0, 1) * 255), cv2.COLORMAP_INFERNO)
     heat = heat[:, :, ::-1].astype(np.float32) / 255.0
     heat[~m] = 0.0
