@@ -248,7 +248,7 @@ def robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, a
         resid[p] = math.sqrt(ss / n_in) / rho if n_in > 0 else np.nan
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def gather_codes(raw, idx, lut, top, inv_int, k, obs, bad):
     """Masked pixels of one integer-coded photo into column k of the stack.
 
@@ -276,7 +276,7 @@ def gather_codes(raw, idx, lut, top, inv_int, k, obs, bad):
     return lit
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def gather_floats(raw, idx, inv_int, k, obs, bad):
     """Same as :func:`gather_codes` for linear float photos (saturated >= 1, dark <= 0)."""
     lit = False

@@ -593,8 +593,7 @@ def read_stack(photos, intensities, mask, *, labels=None, colorspace=None, quant
     enc = None
     ref = None
     try:
-        for k, p in enumerate(photos):
-            raw, kind, suffix = _read_photo_raw(p, max_pixels, labels[k])
+        for k, (raw, kind, suffix) in enumerate(_prefetch(photos, max_pixels, labels)):
             if ref is None:
                 ref = (raw.shape[:2], labels[k], kind)
                 enc = buffers.ImageEncoding(kind, (colorspace or "srgb") if kind in buffers._TOP
@@ -652,6 +651,34 @@ def read_stack(photos, intensities, mask, *, labels=None, colorspace=None, quant
             tmp.cleanup()
         raise
     return PhotoStack(obs, bad, mask, shaded, shaded_sat, enc, tmp is not None, tmp)
+
+
+def _prefetch(photos, max_pixels, labels, depth=2):
+    """Yield the photos as stored, decoding up to ``depth`` ahead in a background thread.
+
+    PNG/JPEG decoding in OpenCV releases the GIL, so on two cores the next photo is
+    decoded while this one is gathered into the stack; at most ``depth + 1``
+    decoded photos exist at a time (memory stays bounded).
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgbnwarp-decode") as pool:
+        pending = deque()
+        nxt = 0
+        try:
+            while nxt < len(photos) and len(pending) < depth:
+                pending.append(pool.submit(_read_photo_raw, photos[nxt], max_pixels, labels[nxt]))
+                nxt += 1
+            while pending:
+                item = pending.popleft().result()
+                if nxt < len(photos):
+                    pending.append(pool.submit(_read_photo_raw, photos[nxt], max_pixels, labels[nxt]))
+                    nxt += 1
+                yield item
+        finally:
+            for f in pending:
+                f.cancel()
 
 
 def _size_message(label, size, ref):
