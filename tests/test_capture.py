@@ -83,6 +83,21 @@ def test_intensities_are_divided_out(scene):
     np.testing.assert_allclose(rgbn.albedo, 0.8 * albedo, rtol=2e-3)
 
 
+def test_integer_arrays_are_codes_like_files(scene, tmp_path):
+    z, n, albedo, lights = scene
+    photos = S.render(n, albedo, lights)
+    codes = np.rint(photos * 65535).astype(np.uint16)
+    a, _ = photometric_stereo(list(codes), lights, colorspace="linear")
+    names = S.write_diligent(tmp_path / "dl", photos, lights)
+    b, _ = photometric_stereo([str(tmp_path / "dl" / nm) for nm in names], lights,
+                              colorspace="linear")
+    # a code may differ by one where rounding meets .5, and move a rank-band edge
+    assert S.angles(a.normals, b.normals, a.mask).max() < 0.1
+    assert S.angles(a.normals, n, a.mask).mean() < 0.05
+    with pytest.raises(InputError, match=r"images\[0\]: expected .* uint8/uint16 codes"):
+        photometric_stereo([c.astype(np.int32) for c in codes], lights)
+
+
 def test_disk_backed_stack_gives_the_same_result(scene):
     z, n, albedo, lights = scene
     photos = S.render(n, albedo, lights, z=z, specular=0.5, noise=0.002)

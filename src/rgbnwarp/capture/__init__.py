@@ -131,9 +131,10 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
 
     Parameters
     ----------
-    images : sequence of paths or (H, W[, 3]) float arrays
+    images : sequence of paths or (H, W[, 3]) arrays
         The photos, one per light; files are decoded one at a time (only the
-        masked pixels are kept, as float32), arrays are linear values.
+        masked pixels are kept, as float32). Float arrays are linear values;
+        uint8/uint16 arrays are stored codes, decoded like files.
     lights : (K, 3) float array or None
         Unit directions toward each photo's light. None with ``sphere``.
     intensities : (K, 3) or (K,) float array, optional
@@ -299,7 +300,7 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
             "saturated": int(counts[:, 2].sum()),
             "bright_outliers": int(counts[:, 3].sum()),
             "outlier_fraction": float(outliers.sum() / total) if total else 0.0,
-            "per_pixel_saturated_pixels": int((bad == _kernels.SATURATED).any(axis=1).sum()),
+            "pixels_with_saturation": int((bad == _kernels.SATURATED).any(axis=1).sum()),
             "definition": "per observation (pixel x photo): inliers have final weight >= 0.5; "
                           "shadowed = zero code, darker than the kept rank band, or grazing/"
                           "negative residual; saturated = top code; bright = brighter than the "

@@ -10,7 +10,8 @@ two directions: shadows (attached, ``n · l <= 0``, and cast) read darker,
 highlights and interreflections brighter. The robust estimator works per pixel:
 
 1. drop saturated observations and those with a zero code (censored: the
-   true value is anywhere below one code);
+   true value is anywhere below one code); a nearly black pixel with fewer
+   than 3 left reads its zero codes as zeros instead;
 2. order statistics: rank the rest by value and keep the ranks in
    ``[lo, hi)`` (default the 10 % to 50 % band): the darkest are shadows, the
    brighter half carries nearly all of the specular energy, and the middle of

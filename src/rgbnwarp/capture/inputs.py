@@ -490,11 +490,14 @@ def _read_photo_raw(source, max_pixels=None, label=None):
             raise ImageFileError(f"{source}: is a bool array, not a photo")
     else:
         raw = np.asarray(source)
-        if raw.dtype.kind not in "fiu" or raw.ndim not in (2, 3):
-            raise InputError(f"{label or 'image'}: expected an (H, W) or (H, W, 3) numeric "
-                             f"array, got {raw.dtype} {raw.shape}")
-        kind, suffix = "float32", ""
-        raw = raw.astype(np.float32, copy=False)
+        if raw.ndim not in (2, 3) or not (raw.dtype.kind == "f" or raw.dtype in (np.uint8, np.uint16)):
+            raise InputError(f"{label or 'image'}: expected an (H, W) or (H, W, 3) array of "
+                             f"linear floats or uint8/uint16 codes, got {raw.dtype} {raw.shape}")
+        suffix = ""
+        if raw.dtype.kind == "f":
+            kind, raw = "float32", raw.astype(np.float32, copy=False)
+        else:
+            kind = str(raw.dtype)
     if raw.ndim == 2:
         raw = raw[:, :, None]
     if raw.shape[2] == 4:
@@ -522,8 +525,9 @@ def _decode_raw(raw, kind, colorspace, quantization):
 def decode_photo(source, *, colorspace=None, quantization="round", max_pixels=None, label=None):
     """One photo as (linear (H, W, 3) float32, saturated (H, W), dark (H, W), encoding).
 
-    ``source`` is a path or an array (linear floats; saturated where >= 1, dark
-    where 0 in a channel). Grey photos are repeated to RGB; alpha is dropped.
+    ``source`` is a path or an array: linear floats (saturated where >= 1, dark
+    where 0 in a channel) or uint8/uint16 stored codes (decoded like a file).
+    Grey photos are repeated to RGB; alpha is dropped.
     """
     raw, kind, suffix = _read_photo_raw(source, max_pixels, label)
     image, saturated, dark = _decode_raw(raw, kind, colorspace, quantization)
@@ -550,7 +554,7 @@ def read_stack(photos, intensities, mask, *, labels=None, colorspace=None, quant
 
     Parameters
     ----------
-    photos : sequence of paths or (H, W[, 3]) float arrays
+    photos : sequence of paths or (H, W[, 3]) arrays (linear floats or uint8/uint16 codes)
     intensities : (K, 3) float array or None
     mask : (H, W) bool array or None
         None: every pixel (after the first photo fixes the size).
