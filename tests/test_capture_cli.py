@@ -180,7 +180,7 @@ def bad_cases(src, tmp):
     three = [*two, str(src / "003.png")]
     cases.append(("list row count", [*three, "--lights", str(tmp / "three.txt")],
                   r"three\.txt: has 2 rows but there are 3 photos"))
-    cases.append(("no lights", three, r"no light directions; give a light file"))
+    cases.append(("no lights", three, r"no light directions; give a light file \(--lights, one"))
     cases.append(("missing photo", [str(src / "001.png"), str(tmp / "nope.png"), str(src / "003.png"),
                                     "--lights", str(tmp / "three.txt")], r"nope\.png: no such file"))
     cases.append(("bad sphere", [*three, "--sphere", "1,2"], r"expected CX,CY,R"))

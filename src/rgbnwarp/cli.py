@@ -732,6 +732,29 @@ def _add_capture(sub):
     p.set_defaults(func=_run_capture)
 
 
+def _capture_flags():
+    """Re-raise the library's InputError with the parameter names as this command's flags."""
+    import contextlib
+
+    from .errors import InputError
+
+    names = {"lights=": "--lights", "sphere=": "--sphere/--sphere-mask",
+             "intensities=": "--intensities", "mask=": "--mask"}
+
+    @contextlib.contextmanager
+    def mapping():
+        try:
+            yield
+        except InputError as exc:
+            text = str(exc)
+            for param, flag in names.items():
+                text = text.replace(param, flag)
+            if text == str(exc):
+                raise
+            raise InputError(text) from None
+    return mapping()
+
+
 def _run_capture(args) -> int:
     import warnings
 
@@ -745,7 +768,7 @@ def _run_capture(args) -> int:
               "(first run only; takes up to a minute)", file=sys.stderr)
     options = RobustOptions(dark=args.dark, bright=args.bright)
     sphere = SphereCircle.parse(args.sphere) if args.sphere else None
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _capture_flags():
         warnings.simplefilter("always")
         cap, written = capture_files(args.inputs, args.out, lights=args.lights,
                                      intensities=args.intensities, mask=args.mask,

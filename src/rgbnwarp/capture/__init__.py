@@ -240,7 +240,6 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
         if calibrator is not None:
             directions = calibrator.directions
             light_rows = [f"{lbl} (mirror sphere)" for lbl in labels]
-            check_lights(directions, light_rows)
         cond = check_lights(directions, light_rows)
         if progress:
             progress(f"estimating normals and albedo ({method}) on {stack.bad.shape[0]:,} pixels")

@@ -318,7 +318,7 @@ def _diligent(folder, lights, intensities):
     dir_file = Path(lights) if lights else folder / "light_directions.txt"
     if not dir_file.is_file():
         raise InputError(f"{folder}: has filenames.txt but no light_directions.txt; give the "
-                         "lights with lights= (--lights FILE)")
+                         "lights with lights=")
     directions, labels = read_light_rows(dir_file, kind="directions")
     _expect_rows(directions, labels, dir_file, len(names), f"{names_file.name} lists {len(names)}")
     int_file = Path(intensities) if intensities else folder / "light_intensities.txt"
