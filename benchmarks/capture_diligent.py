@@ -12,7 +12,9 @@ with the robust estimator, each with the two readings of the 8-bit codes:
 and print the mean and median angular error against ``normal_gt.npy`` inside
 the mask (pixels left unsolved count as 90 degrees), the robust/LS ratio in the
 same run, and the median wall time of the whole call (reading the 96 PNGs
-included) over ``--repeats`` runs. ``ball_full16`` (12 of the 96 photos, 16-bit)
+included) over ``--repeats`` runs, and its CPU time (all threads: on a busy machine the
+wall time waits for cores, the CPU time does not; on an idle one the wall time is at most
+the CPU time). ``ball_full16`` (12 of the 96 photos, 16-bit)
 is listed when present.
 
 Then the mirror-sphere calibration: a chrome ball of radius ``--sphere-radius``
@@ -80,16 +82,18 @@ def run_object(folder, repeats):
     rows = {}
     for quant in ("round", "floor"):
         for method in ("ls", "robust"):
-            times = []
+            times, cpu = [], []
             for _ in range(repeats):
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 rgbn, rep = photometric_stereo(photos, ci.directions, ci.intensities, mask,
                                                colorspace="linear", quantization=quant,
                                                method=method)
                 times.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
             err = errors(rgbn.normals, gt, mask, rgbn.mask)
             rows[(quant, method)] = (err.mean(), float(np.median(err)), statistics.median(times),
-                                     rep["unsolved_pixels"], rep["observations"]["outlier_fraction"])
+                                     rep["unsolved_pixels"], rep["observations"]["outlier_fraction"],
+                                     statistics.median(cpu))
     return len(photos), int(mask.sum()), rows
 
 
@@ -178,9 +182,9 @@ def main(argv=None):
             for method, r in (("ls", ls), ("robust", rb)):
                 table.append([obj, k, f"{px:,}", quant, method, f"{r[0]:.2f}", f"{r[1]:.2f}",
                               "" if method == "ls" else f"{100 * (1 - rb[0] / ls[0]):.0f}%",
-                              r[3], f"{100 * r[4]:.0f}%", f"{r[2]:.2f}"])
+                              r[3], f"{100 * r[4]:.0f}%", f"{r[2]:.2f}", f"{r[5]:.2f}"])
     print(format_table(["object", "photos", "pixels", "codes", "method", "mean deg", "median deg",
-                        "below LS", "unsolved", "rejected", "time s"], table))
+                        "below LS", "unsolved", "rejected", "time s", "cpu s"], table))
     lights = np.loadtxt(data / "ball" / "light_directions.txt")
     errs, secs = sphere_benchmark(lights, args.sphere_radius)
     print()
