@@ -552,3 +552,189 @@ def test_edit_on_a_busy_port_says_so():
                               capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
     assert f"cannot listen on 127.0.0.1:{port}" in proc.stderr and "choose another --port" in proc.stderr
+
+
+# -- work is never lost, what is shown is true (issue 16) -------------------------------------------
+
+
+def test_each_client_keeps_its_own_results(opened):
+    """Another tab's previews never push out this tab's Apply result (per-client storage)."""
+    a, b = {**H, "X-RGBNWarp-Client": "tab-a"}, {**H, "X-RGBNWarp-Client": "tab-b"}
+    full = opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=a).json()["result_id"]
+    mine = opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=a).json()["result_id"]
+    ids = [opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=b).json()["result_id"]
+           for _ in range(6)]
+    assert len(set(ids + [full, mine])) == 8  # ids never collide
+    for rid in (full, mine, ids[-1]):
+        assert opened.get(f"/api/view/{rid}/grid.png", headers=H).status_code == 200, rid
+    assert opened.get(f"/api/export/{full}/result", headers=a).status_code == 200
+    # a tab keeps its newest previews (and its newest full result), not all of them
+    assert opened.get(f"/api/view/{ids[0]}/result.png", headers=H).status_code == 404
+    session = opened.app.state.session
+    for k in range(6):  # more tabs than are remembered: the least recently active goes first
+        opened.post("/api/preview", json={"sketch": lit_sketch()}, headers={**H, "X-RGBNWarp-Client": f"t{k}"})
+    assert full not in session._results and len(session._clients) == 4
+
+
+def test_current_work_is_kept_and_autosaved_atomically(client, session, files, tmp_path):
+    session.open_files(files["shaded"], files["albedo"], files["normals"])
+    unfinished = a_sketch(target=[])  # L not drawn yet: the autosave keeps it as it is
+    record = {"sketch": unfinished, "state": {"steps": [{"roi": [[1, 2]]}], "active": 0}, "saved_text": "x"}
+    r = client.put("/api/sketch/current", json=record, headers=H)
+    assert r.status_code == 200, r.text
+    path = tmp_path / "out" / "sketch.autosave.json"
+    assert r.json()["autosaved"] == str(path)
+    assert json.loads(path.read_text()) == unfinished
+    assert sorted(p.name for p in path.parent.iterdir()) == ["sketch.autosave.json"]  # no temporary left
+    info = client.get("/api/session", headers=H).json()
+    assert info["current"] == record and info["autosave_path"] == str(path)
+    r = client.put("/api/sketch/current", json={"sketch": "no"}, headers=H)
+    assert r.status_code == 422 and "current sketch" in r.json()["error"]
+    # opening other pictures starts afresh (the old work stays in its file)
+    session.open_files(files["shaded"])
+    assert client.get("/api/session", headers=H).json()["current"] is None
+
+
+def test_autosave_beside_the_pictures_and_restored_when_newer(tmp_path, files):
+    s = EditorSession()
+    try:
+        s.open_files(files["shaded"], files["albedo"], files["normals"])
+        assert s.autosave_path == files["shaded"].parent / "sketch.autosave.json"
+        s.set_current({"sketch": a_sketch()})
+    finally:
+        s.close()
+    sk = tmp_path / "mine.json"
+    sk.write_text(S.dumps(S.loads(json.dumps(a_sketch(target=[[44, 10], [60, 24], [44, 38]])))))
+    auto = tmp_path / "mine.autosave.json"
+    auto.write_text(json.dumps(a_sketch(target=[])))
+    for newer_autosave in (False, True):
+        t = time.time()
+        os_times = (t - 100, t) if newer_autosave else (t, t - 100)
+        import os
+
+        os.utime(sk, (os_times[0],) * 2)
+        os.utime(auto, (os_times[1],) * 2)
+        s = EditorSession(sketch_path=sk)
+        try:
+            s.open_files(files["shaded"], files["albedo"], files["normals"])
+            s.load_initial_sketch()
+            s.restore_autosave()
+            info = s.info()
+            if newer_autosave:
+                assert info["current"]["sketch"]["steps"][0]["target"] == []
+                assert info["restored_from"] == str(auto)
+            else:
+                assert info["current"] is None and info["restored_from"] is None
+        finally:
+            s.close()
+
+
+def test_uploads_and_the_demo_are_not_autosaved_to_disk(client, session):
+    s = EditorSession()
+    try:
+        s.open_demo()
+        assert s.autosave_path is None
+        assert s.set_current({"sketch": a_sketch()}) == {"autosaved": None}
+        assert s.info()["current"]["sketch"] == a_sketch()
+    finally:
+        s.close()
+
+
+def test_midtone_stroke_off_the_mask_warns_and_still_warps(client, tmp_path, files):
+    session = client.app.state.session
+    mask = np.zeros((48, 64), np.uint8)
+    cv2.circle(mask, (32, 24), 20, 255, -1)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    session.open_files(files["shaded"], files["albedo"], files["normals"], tmp_path / "mask.png")
+    sk = lit_sketch()
+    sk["light"]["midtone"] = [[[1, 1], [3, 1]]]  # in the corner, off the mask
+    r = client.post("/api/preview", json={"sketch": sk}, headers=H)
+    assert r.status_code == 200, r.text
+    data = r.json()
+    assert data["report"]["mode"] == "color"
+    assert any(w.startswith("light not estimated, colours warped only: midtone stroke") for w in data["report"]["warnings"])
+
+
+def test_new_light_on_a_masked_picture_relights_the_known_pixels(client, tmp_path, files):
+    session = client.app.state.session
+    mask = np.zeros((48, 64), np.uint8)
+    cv2.circle(mask, (32, 24), 20, 255, -1)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    session.open_files(files["shaded"], files["albedo"], files["normals"], tmp_path / "mask.png")
+    assert session.info()["global_relight"] is False
+    sk = lit_sketch()
+    plain = client.post("/api/apply", json={"sketch": sk}, headers={**H, "X-RGBNWarp-Client": "other"}).json()
+    r = client.post("/api/apply", json={"sketch": sk, "light_direction": [-0.6, 0.0, 0.8]}, headers=H)
+    assert r.status_code == 200, r.text
+    assert r.json()["report"]["mode"] == "global" and any("inside the mask are relit" in n for n in r.json()["notes"])
+    new = session.get_result(r.json()["result_id"]).warp
+    old = session.get_result(plain["result_id"]).warp
+    known = new.known
+    # outside the known pixels nothing changes; inside: shade(albedo, normals, L') + residue
+    np.testing.assert_array_equal(new.result[~known], old.result[~known])
+    from rgbnwarp.shading import shade
+
+    expect = shade(old.warped_albedo, old.warped_normals, new.new_lighting) + old.residue
+    np.testing.assert_allclose(new.result[known], expect[known], atol=1e-6)
+    np.testing.assert_allclose(new.new_lighting.direction, [-0.6, 0.0, 0.8], atol=1e-9)
+
+
+def test_reversed_skeleton_is_flagged_by_name(client, tmp_path):
+    from rgbnwarp.server.checks import reversed_skeletons
+
+    for name, arr in zip(("albedo", "normals", "shaded"), sphere_rgbn(96, 128)):
+        np.save(tmp_path / f"{name}2.npy", arr)
+    client.app.state.session.open_files(tmp_path / "shaded2.npy", tmp_path / "albedo2.npy", tmp_path / "normals2.npy")
+    sk = lit_sketch()
+    twice = lambda pts: (2 * np.asarray(pts, float)).tolist()  # noqa: E731 - the sketch at twice the size
+    sk["steps"][0]["roi"], sk["steps"][0]["target"] = twice(sk["steps"][0]["roi"]), twice(sk["steps"][0]["target"])
+    sk["light"] = {k: [twice(st) for st in v] for k, v in sk["light"].items() if k != "brush_radius"}
+    src = [[80, 40], [84, 48], [88, 56]]
+    sk["steps"][0]["skeletons"] = [{"source": src, "target": [[89, 56], [85, 48], [81, 40]]}]
+    r = client.post("/api/preview", json={"sketch": sk}, headers=H)
+    assert r.status_code == 200, r.text
+    flagged = [w for w in r.json()["report"]["warnings"] if w.startswith("steps[0].skeletons[0]: the target is drawn "
+                                                                         "in the opposite direction to its source")]
+    assert len(flagged) == 1 and "(89.0, 56.0)" in flagged[0]
+    same_way = S.Step(np.zeros((3, 2)), np.zeros((2, 2)), [S.Skeleton(src, [[81, 40], [85, 48], [89, 56]])])
+    assert reversed_skeletons(same_way) == []
+    # a half turn about the source's start keeps the start: not flagged
+    turned = S.Step(np.zeros((3, 2)), np.zeros((2, 2)), [S.Skeleton(src, [[80, 40], [76, 32], [72, 24]])])
+    assert reversed_skeletons(turned) == []
+
+
+def test_figure_eight_roi_is_reported_as_crossing_itself(opened):
+    sk = a_sketch(roi=[[20, 10], [44, 38], [44, 10], [20, 38]])
+    r = opened.post("/api/preview", json={"sketch": sk}, headers=H)
+    assert r.status_code == 422
+    assert r.json()["problems"] == ["steps[0].roi: crosses itself near (32.0, 24.0); redraw the ROI as a simple loop"]
+
+
+def test_det_view_has_no_hole_at_a_fixed_point():
+    from rgbnwarp.server.session import fill_holes
+
+    m = np.zeros((20, 30), bool)
+    m[4:16, 5:25] = True
+    m[9:11, 14:16] = False  # a point the warp keeps in place
+    m[0:3, 0:3] = True
+    filled = fill_holes(m)
+    assert filled[9:11, 14:16].all() and filled[4:16, 5:25].all()
+    np.testing.assert_array_equal(filled[~np.pad(np.ones((12, 20), bool), ((4, 4), (5, 5)))], m[~np.pad(np.ones((12, 20), bool), ((4, 4), (5, 5)))])
+
+
+def test_session_says_while_the_kernels_load(session, files):
+    seen = []
+    original = session.__class__.warm_up
+
+    def watch():
+        import threading
+
+        t = threading.Thread(target=original, args=(session,))
+        t.start()
+        while t.is_alive():
+            seen.append(session.info()["warming"])  # answered without waiting for the warm-up
+            time.sleep(0.005)
+        t.join()
+
+    watch()
+    assert True in seen and session.info()["warming"] is False

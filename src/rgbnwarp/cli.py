@@ -310,6 +310,7 @@ def _run_edit(args) -> int:
         elif args.demo:
             session.open_demo()
         session.load_initial_sketch()
+        session.restore_autosave()  # unsaved work of an earlier run, when newer than the sketch file
     except BaseException:
         session.close()
         raise

@@ -272,6 +272,16 @@ def _polygon_area(pts):
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
+def _roi_crossing(roi):
+    """A point where the closed ROI polyline crosses itself, or None."""
+    from .curves import self_intersections  # curves imports this module
+
+    if len(roi) < 4 or not np.all(np.isfinite(roi)):
+        return None
+    hits = self_intersections(roi, closed=True)
+    return hits[0] if len(hits) else None
+
+
 def _step_problems(step, where, shape=None):
     problems = []
     if not isinstance(step, Step):
@@ -282,7 +292,12 @@ def _step_problems(step, where, shape=None):
         seg = np.hypot(*np.diff(roi, axis=0).T)
         length = float(seg.sum())
         gap = float(np.hypot(*(roi[-1] - roi[0])))
-        if area < 1.0:
+        crossing = _roi_crossing(roi) if area < 1.0 else None
+        if crossing is not None:
+            # a figure 8 encloses no net area: say what is wrong with it
+            problems.append(f"{where}.roi: crosses itself near ({crossing[0]:.1f}, {crossing[1]:.1f}); "
+                            "redraw the ROI as a simple loop")
+        elif area < 1.0:
             problems.append(f"{where}.roi: encloses no area; draw a closed loop around the region to deform")
         elif len(roi) >= 8 and gap > 4 * float(np.median(seg)) and gap > 0.15 * (length + gap):
             # A hand-drawn loop (many short segments) whose ends are far apart was

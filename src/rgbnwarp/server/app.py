@@ -12,7 +12,8 @@ API (JSON unless said otherwise; errors are ``{"error": text, "problems": [...]}
 with status 422 for a problem the user can fix, 401/403 for a missing/wrong
 token, 404 for unknown things, 413 for oversized uploads):
 
-``GET /api/session``                      what is open (size, name, sketch from --sketch)
+``GET /api/session``                      what is open (size, name, sketch from --sketch, the current work)
+``PUT /api/sketch/current``               ``{sketch, state, saved_text}``: the page's work (autosaved)
 ``GET /api/image/{layer}.png``            input layer: original, albedo, normals, mask
 ``POST /api/open/demo``                   open the bundled demo scene
 ``POST /api/upload/reset``                forget earlier uploads
@@ -22,6 +23,10 @@ token, 404 for unknown things, 413 for oversized uploads):
 ``POST /api/sketch/save``                 ``{sketch}`` -> canonical ``{text, filename, path}``
 ``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
+
+Results are kept per page: the page sends a random client id of its own (header
+``X-RGBNWarp-Client``) with previews and Apply, so that two tabs never push out
+each other's results.
 ``GET /api/export/{result}/{name}``       PNG of a buffer, or ``all``: a zip
 """
 
@@ -43,6 +48,7 @@ __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER"]
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 TOKEN_HEADER = "X-RGBNWarp-Token"
+CLIENT_HEADER = "X-RGBNWarp-Client"
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
 _CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' blob: data:; "
@@ -170,6 +176,10 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         sk = session.parse_sketch(text)
         return {"sketch": session.sketch_to_json(sk), "problems": []}
 
+    @api.put("/sketch/current")
+    def sketch_current(body: dict):
+        return session.set_current(body)
+
     @api.post("/sketch/save")
     def sketch_save(body: dict):
         sk = session.sketch_from_json(body.get("sketch"))
@@ -177,12 +187,13 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         name = session.sketch_path.name if session.sketch_path else "sketch.json"
         return {"text": text, "filename": name, "path": written, "problems": []}
 
-    def compute(body: dict, kind: str):
+    def compute(body: dict, kind: str, client: str | None):
         if not isinstance(body, dict):
             raise _Refused(422, "the request must be a JSON object with a 'sketch'")
         view = body.get("view") or "result"
         res, data = session.compute(body.get("sketch"), kind=kind, view=view,
-                                    light_direction=body.get("light_direction"))
+                                    light_direction=body.get("light_direction"),
+                                    client=client or "default")
         lighting = res.lighting.to_dict() if res.lighting is not None else None
         if lighting is not None:
             lighting.pop("diagnostics", None)
@@ -194,12 +205,12 @@ def create_app(session: EditorSession, token: str | None = None) -> FastAPI:
         }
 
     @api.post("/preview")
-    def preview(body: dict):
-        return compute(body, "preview")
+    def preview(body: dict, request: Request):
+        return compute(body, "preview", request.headers.get(CLIENT_HEADER))
 
     @api.post("/apply")
-    def apply(body: dict):
-        return compute(body, "full")
+    def apply(body: dict, request: Request):
+        return compute(body, "full", request.headers.get(CLIENT_HEADER))
 
     @api.get("/view/{rid}/{view}.png")
     def view_png(rid: str, view: str):

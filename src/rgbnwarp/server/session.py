@@ -33,7 +33,9 @@ import numpy as np
 
 from .. import buffers
 from .. import sketch as sketch_mod
-from ..errors import InputError, RGBNWarpError, RGBNWarpWarning, SketchError
+from .._atomic import atomic_write_text
+from ..errors import InputError, LightingError, RGBNWarpError, RGBNWarpWarning, SketchError
+from . import checks
 from . import views as V
 
 __all__ = ["EditorSession", "Result", "VIEW_NAMES", "EXPORT_NAMES", "UPLOAD_SLOTS", "find_inputs"]
@@ -51,7 +53,15 @@ DEFAULT_PREVIEW_SIDE = 256
 # Coarse-grid step of the field in the preview (pixels of the reduced picture);
 # the full-resolution Apply uses the pipeline's default, like the CLI.
 PREVIEW_FIELD_STEP = 2
-_KEEP_RESULTS = 4
+# Results are kept per client (one browser tab each): its newest full-resolution
+# result and its newest previews, for the most recently active tabs. One tab's
+# work never pushes out another's (up to _KEEP_CLIENTS tabs).
+_KEEP_PREVIEWS = 2
+_KEEP_FULL = 1
+_KEEP_CLIENTS = 4
+DEFAULT_CLIENT = "default"
+#: Largest current-sketch record the page may store (JSON text, bytes).
+MAX_CURRENT_BYTES = 16 * 1024 * 1024
 
 # File stems recognised in a folder given to `rgbnwarp edit FOLDER`, in order of preference.
 _STEMS = {
@@ -228,8 +238,13 @@ class EditorSession:
         self.initial_sketch = None
         self.initial_problems = []
         self._lock = threading.RLock()
-        self._results = OrderedDict()
+        self._results = {}                  # result id -> Result
+        self._clients = OrderedDict()       # client id -> [result ids], least recently active first
         self._serial = 0
+        self.warming = False                # the compiled kernels are being loaded
+        self.current = None                 # the page's work: {"sketch", "state", "saved_text"} (see set_current)
+        self.restored_from = None           # the autosave file the current work was read from at start
+        self._picture_folder = None         # where pictures named by the user live (autosave goes there)
         self._light_cache = {}
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
@@ -245,9 +260,13 @@ class EditorSession:
 
         shape = (48, 64)
         rgbn, _ = render_scene(shape)
-        with self._lock, warnings.catch_warnings():
-            warnings.simplefilter("ignore", RGBNWarpWarning)
-            warp(rgbn, demo_sketch(shape))
+        self.warming = True
+        try:
+            with self._lock, warnings.catch_warnings():
+                warnings.simplefilter("ignore", RGBNWarpWarning)
+                warp(rgbn, demo_sketch(shape))
+        finally:
+            self.warming = False
 
     def close(self):
         """Delete the session's temporary folder (uploads, demo scene)."""
@@ -260,7 +279,11 @@ class EditorSession:
         """Open an RGBN image (or a plain picture) from files named by the user."""
         rgbn = buffers.load_rgbn(albedo, normals, shaded, mask, colorspace=colorspace,
                                  normals_y=normals_y, max_pixels=self.max_pixels)
-        return self.open_rgbn(rgbn, name or Path(shaded).name)
+        info = self.open_rgbn(rgbn, name or Path(shaded).name)
+        folder = Path(shaded).resolve().parent
+        # pictures the session wrote itself (uploads, the demo) have no folder of the user's
+        self._picture_folder = None if folder.is_relative_to(self._workdir.resolve()) else folder
+        return self.info()
 
     def open_rgbn(self, rgbn, name):
         """Open an RGBNImage that is already in memory (the library's way in)."""
@@ -269,7 +292,11 @@ class EditorSession:
             self.small, self.small_scale = reduce_rgbn(rgbn, self.preview_side)
             self.name = name
             self._results.clear()
+            self._clients.clear()
             self._light_cache.clear()
+            self.current = None  # the work of the old picture stays in its autosave file
+            self.restored_from = None
+            self._picture_folder = None
         return self.info()
 
     def load_initial_sketch(self):
@@ -286,6 +313,68 @@ class EditorSession:
             self.initial_sketch = self.sketch_to_json(self.parse_sketch(text, source=str(self.sketch_path)))
         except SketchError as exc:
             self.initial_problems = list(exc.problems)
+
+    # -- the page's current work, autosaved ------------------------------------------------
+
+    @property
+    def autosave_path(self):
+        """Where the page's current sketch is autosaved: ``NAME.autosave.json`` beside the
+        ``--sketch`` file, else ``sketch.autosave.json`` beside the pictures named on the
+        command line; None (kept in memory only) for uploads and the demo."""
+        if self.sketch_path is not None:
+            return self.sketch_path.with_name(self.sketch_path.stem + ".autosave.json")
+        if self._picture_folder is not None:
+            return self._picture_folder / "sketch.autosave.json"
+        return None
+
+    def set_current(self, record):
+        """Keep the page's current work and autosave its sketch (atomically).
+
+        Parameters
+        ----------
+        record : dict
+            ``{"sketch": the sketch file object (may be unfinished), "state": the page's
+            model state (opaque here), "saved_text": what the page last saved (opaque)}``.
+            The page sends it after every change; a reloaded page gets it back from
+            :meth:`info`, so no work is lost by reloading.
+
+        Returns
+        -------
+        dict
+            ``{"autosaved": path or None}``.
+        """
+        self.require_open()
+        if not isinstance(record, dict) or not isinstance(record.get("sketch"), dict):
+            raise InputError("current sketch: send {\"sketch\": <the sketch file's object>, \"state\": ...}")
+        text = json.dumps(record)
+        if len(text) > MAX_CURRENT_BYTES:
+            raise InputError(f"current sketch: larger than {MAX_CURRENT_BYTES // 2**20} MiB; save it to a file")
+        path = self.autosave_path
+        with self._lock:
+            self.current = {k: record.get(k) for k in ("sketch", "state", "saved_text")}
+            if path is not None:
+                atomic_write_text(path, json.dumps(record["sketch"], indent=1) + "\n")
+        return {"autosaved": str(path) if path is not None else None}
+
+    def restore_autosave(self):
+        """Take up the work autosaved by an earlier run when it is newer than the sketch file.
+
+        Called at start (after the pictures and :meth:`load_initial_sketch`). The
+        autosave holds the page's sketch even when unfinished (it is not checked
+        here; the page shows its problems)."""
+        path = self.autosave_path
+        if path is None or not path.is_file() or self.rgbn is None:
+            return
+        if self.sketch_path is not None and self.sketch_path.is_file() \
+                and self.sketch_path.stat().st_mtime >= path.stat().st_mtime:
+            return
+        try:
+            obj = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            return  # a broken autosave is not the user's file: start from the sketch
+        if isinstance(obj, dict) and isinstance(obj.get("steps", []), list):
+            self.current = {"sketch": obj, "state": None, "saved_text": None}
+            self.restored_from = str(path)
 
     def open_demo(self):
         """Run the bundled demo (:func:`rgbnwarp.demo.run_demo`) into the session folder and
@@ -373,25 +462,32 @@ class EditorSession:
 
     def info(self):
         """What the page needs to know about the open picture (or ``{"open": False}``)."""
-        with self._lock:
-            if self.rgbn is None:
-                return {"open": False, "max_upload_bytes": self.max_upload_bytes,
-                        "problems": self.initial_problems}
-            h, w = self.rgbn.shape
-            sh, sw = self.small.shape
-            return {
-                "open": True, "name": self.name, "width": w, "height": h,
-                "has_normals": bool(self.rgbn.has_normals),
-                # global relighting (pipeline.warp(light=...)) needs albedo and normals everywhere
-                "global_relight": bool(self.rgbn.has_normals and self.rgbn.mask.all()),
-                "encoding": self.rgbn.encoding.to_dict(),
-                "preview_size": [sw, sh],
-                "sketch": self.initial_sketch,
-                "sketch_path": str(self.sketch_path) if self.sketch_path else None,
-                "fixed_choices": list(sketch_mod.FIXED_CHOICES),
-                "max_upload_bytes": self.max_upload_bytes,
-                "problems": list(self.initial_problems),
-            }
+        # Without the lock: the kernels' warm-up holds it, and the page asks while it runs.
+        rgbn, small = self.rgbn, self.small
+        if rgbn is None:
+            return {"open": False, "max_upload_bytes": self.max_upload_bytes,
+                    "problems": self.initial_problems, "warming": self.warming}
+        h, w = rgbn.shape
+        sh, sw = small.shape
+        autosave = self.autosave_path
+        return {
+            "open": True, "name": self.name, "width": w, "height": h,
+            "has_normals": bool(rgbn.has_normals),
+            # pipeline.warp(light=...) needs albedo and normals everywhere; with a mask the
+            # editor relights the known pixels only (see compute)
+            "global_relight": bool(rgbn.has_normals and rgbn.mask.all()),
+            "encoding": rgbn.encoding.to_dict(),
+            "preview_size": [sw, sh],
+            "sketch": self.initial_sketch,
+            "sketch_path": str(self.sketch_path) if self.sketch_path else None,
+            "current": self.current,
+            "autosave_path": str(autosave) if autosave is not None else None,
+            "restored_from": self.restored_from,
+            "warming": self.warming,
+            "fixed_choices": list(sketch_mod.FIXED_CHOICES),
+            "max_upload_bytes": self.max_upload_bytes,
+            "problems": list(self.initial_problems),
+        }
 
     def require_open(self):
         if self.rgbn is None:
@@ -463,7 +559,8 @@ class EditorSession:
             self._light_cache = {key: est}  # one entry: strokes change, old estimates are stale
         return self._light_cache[key]
 
-    def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None):
+    def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
+                client=DEFAULT_CLIENT):
         """Run the pipeline on the preview copy (kind="preview") or the full picture ("full").
 
         Parameters
@@ -478,7 +575,12 @@ class EditorSession:
         light_direction : (3,) floats, optional
             Global mode: relight the whole picture under this direction (normal
             frame: x right, y up, z toward the viewer), passed on as
-            ``light=(azimuth, elevation)``.
+            ``light=(azimuth, elevation)``. On a picture with a mask (albedo and
+            normals known only inside it), the known pixels are relit the way the
+            pipeline's global mode relights them (``shade(albedo, normals, new light)
+            + residue``) and the others keep their light.
+        client : str
+            The page (browser tab) asking: each keeps its own results.
 
         Returns
         -------
@@ -488,7 +590,9 @@ class EditorSession:
         -----
         Without highlight and midtone strokes there is no light to relight with;
         the editor then warps the colours only (``relight=False``, the CLI's
-        ``--no-relight``) and says so in ``Result.notes``.
+        ``--no-relight``) and says so in ``Result.notes``; the same when the light
+        cannot be estimated from the strokes (e.g. a midtone stroke off the mask),
+        with the estimator's words as a warning, so that the warp still shows.
         """
         t0 = time.perf_counter()
         with self._lock:
@@ -496,12 +600,21 @@ class EditorSession:
             sk = self.sketch_from_json(sketch_obj)
             from .. import pipeline
 
-            notes = []
+            notes, extra_warnings = [], checks.sketch_warnings(sk)
             strokes = sk.light is not None and bool(sk.light.highlight) and bool(sk.light.midtone)
             relight = rgbn.has_normals and strokes
             if rgbn.has_normals and not strokes:
                 notes.append("colour-only warp: draw a highlight stroke (H) and a midtone stroke (M) "
                              "to relight the result")
+            estimate = None
+            if relight:
+                try:
+                    estimate = self.estimated_lighting(sk.light)
+                except LightingError as exc:
+                    # A stroke the estimator cannot use must not stop the warp preview.
+                    relight = False
+                    extra_warnings.append(f"light not estimated, colours warped only: "
+                                          f"{' '.join(str(exc).split())}")
             light = None
             if light_direction is not None:
                 if not relight:
@@ -511,32 +624,54 @@ class EditorSession:
             if kind == "preview":
                 work, scale = self.small, self.small_scale
                 run_sketch = scale_sketch(sk, scale) if scale != (1.0, 1.0) else sk
-                lighting = self.estimated_lighting(sk.light) if relight else None
+                lighting = estimate
                 options = {"field_step": PREVIEW_FIELD_STEP}
             else:
+                # as `rgbnwarp warp` does: the pipeline estimates the light itself
                 work, scale, run_sketch, lighting, options = rgbn, (1.0, 1.0), sk, None, {}
+            # pipeline.warp(light=...) refuses pictures with a mask; relight their known pixels here
+            masked_light = light is not None and not work.mask.all()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RGBNWarpWarning)
-                if sk.steps or light is not None:
+                if sk.steps or (light is not None and not masked_light):
                     out = pipeline.warp(work, run_sketch, lighting=lighting, relight=relight,
-                                        light=light, curve_options=_curve_options(self.curve_options, scale),
-                                        **options)
+                                        light=None if masked_light else light,
+                                        curve_options=_curve_options(self.curve_options, scale), **options)
                 else:
-                    out = unwarped(work, self.estimated_lighting(sk.light) if relight else None)
+                    out = unwarped(work, estimate if relight else None)
                     notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")
+            if masked_light:
+                out = relight_known(out, light)
+                notes.append("new light: the pixels inside the mask are relit, the others keep their "
+                             "light (rgbnwarp warp --light needs albedo and normals everywhere)")
             self._serial += 1
             rid = f"{kind[0]}{self._serial}"
             report = pipeline_report(out)
-            report["warnings"] = [" ".join(str(w.message).split()) for w in caught
-                                  if issubclass(w.category, RGBNWarpWarning)]
+            report["warnings"] = extra_warnings + [" ".join(str(w.message).split()) for w in caught
+                                                   if issubclass(w.category, RGBNWarpWarning)]
             res = Result(rid, kind, scale, work, out, sk, run_sketch, options.get("field_step"),
                          out.new_lighting or out.lighting, report, notes)
-            self._results[rid] = res
-            while len(self._results) > _KEEP_RESULTS:
-                self._results.popitem(last=False)
+            self._keep(client, res)
             png = self.view_png(rid, view if view in VIEW_NAMES else "result")
             report["server_ms"] = 1000.0 * (time.perf_counter() - t0)
             return res, png
+
+    def _keep(self, client, res):
+        """Store a result for ``client``; drop that client's older ones (and forgotten clients')."""
+        client = str(client or DEFAULT_CLIENT)[:64]
+        ids = self._clients.pop(client, [])
+        ids.append(res.id)
+        self._results[res.id] = res
+        for kind, keep in (("preview", _KEEP_PREVIEWS), ("full", _KEEP_FULL)):
+            mine = [r for r in ids if self._results[r].kind == kind]
+            for old in mine[:-keep]:
+                ids.remove(old)
+                del self._results[old]
+        self._clients[client] = ids  # most recently active last
+        while len(self._clients) > _KEEP_CLIENTS:
+            _, gone = self._clients.popitem(last=False)
+            for r in gone:
+                self._results.pop(r, None)
 
     def get_result(self, rid):
         res = self._results.get(rid)
@@ -654,6 +789,23 @@ def unwarped(rgbn, lighting):
                       encoding=rgbn.encoding)
 
 
+def relight_known(out, light):
+    """A WarpResult relit under ``light=(azimuth, elevation)`` where albedo and normals are known.
+
+    The formula of the pipeline's global mode (``shade(albedo, normals, L') +
+    residue``, paper section 5), applied to the known pixels only; the others
+    keep the result they had.
+    """
+    from ..pipeline import light_direction
+    from ..shading import shade
+
+    new = dataclasses.replace(out.lighting, direction=light_direction(*light), diagnostics=None)
+    relit = shade(out.warped_albedo, out.warped_normals, new) + out.residue
+    result = np.where(out.known[:, :, None], relit, out.result).astype(np.float32)
+    report = dict(out.report or {}, mode="global", new_lighting=new.to_dict())
+    return dataclasses.replace(out, result=result, new_lighting=new, report=report)
+
+
 def coordinate_map(res):
     """The composed inverse map W of all steps of a result, (H, W, 2) of (x, y).
 
@@ -698,6 +850,16 @@ def pipeline_report(out):
     return json.loads(json.dumps(summary, default=_json_default))
 
 
+def fill_holes(mask):
+    """``mask`` with the parts of its complement that do not touch the picture's border set."""
+    h, w = mask.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = mask
+    flood = np.zeros((h + 4, w + 4), np.uint8)
+    cv2.floodFill(pad, flood, (0, 0), 2)  # the complement reachable from outside becomes 2
+    return pad[1:-1, 1:-1] != 2
+
+
 def render_view(res, view):
     """The (H, W, 3) uint8 picture of one view of a result."""
     out = res.warp
@@ -725,6 +887,9 @@ def render_view(res, view):
     if view == "jacobian":
         det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
         moved = np.hypot(*(wmap - identity_map(wmap.shape[:2])).transpose(2, 0, 1)) > 1e-3
+        # A point the warp keeps in place (a skeleton's fixed end, the centre of a turn)
+        # is still inside the region it deforms: fill holes that do not reach the border.
+        moved = fill_holes(moved)
         # Finite differences across the seam (W jumps at L) are not derivatives: colour
         # only the pixels whose 3x3 neighbourhood the warp moves as a whole.
         region = cv2.erode(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
