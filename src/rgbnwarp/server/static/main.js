@@ -35,6 +35,14 @@ const ed = {
   problems: [],             // the server's words for what is wrong with the sketch
   notes: [],                // what the server said about the last result (modes, warnings)
   inFlight: false, dirty: false,
+  invalid: false,           // the server refused the current sketch: the canvas shows the original
+  applied: false,           // the last result shown was Apply's and only the light changed since
+  savedText: null,          // sketch text last saved (or opened): leaving with another asks first
+  autosavedText: null,      // sketch text the server last acknowledged (reloading restores it)
+  before: false,            // the before/after key is held: show the original
+  fitted: true,             // the view is the fitted one (a window resize refits it)
+  hover: null,              // pointer position (image pixels) when no gesture runs
+  markers: [],              // [{n, point}] problem positions drawn on the canvas
   timings: [],              // the last preview round trips (ms, client-side) and server times
   maxUpload: 0,             // the server's upload limit (bytes)
 };
@@ -54,10 +62,53 @@ function commit(next) {
 }
 
 function changed() {
+  ed.applied = false;
   refreshPanels();
   render();
   schedulePreview();
+  scheduleAutosave();
+  refreshSaveState();
 }
+
+// -- autosave: the server keeps the page's work, so that reloading loses nothing ----------
+
+let autosaveTimer = 0;
+function autosaveBody() {
+  return { sketch: M.toSketch(ed.history.present), state: ed.history.present, saved_text: ed.savedText };
+}
+function scheduleAutosave() {
+  if (!ed.session) return;
+  clearTimeout(autosaveTimer);
+  autosaveTimer = setTimeout(autosave, 250);
+}
+async function autosave() {
+  autosaveTimer = 0;
+  const text = sketchText(ed.history.present);
+  try {
+    await api("/api/sketch/current", { method: "PUT", json: autosaveBody() });
+    ed.autosavedText = text;
+  } catch (err) {
+    ed.problems = [`autosave: ${err.message}`];
+    showProblems();
+  }
+  refreshSaveState();
+}
+const unsaved = () => ed.session && ed.savedText !== null && sketchText(ed.history.present) !== ed.savedText;
+function refreshSaveState() {
+  const el = $("#save-state");
+  if (!ed.session) { el.textContent = ""; return; }
+  const where = ed.session.autosave_path ? "autosaved" : "kept by the editor (uploads have no folder to autosave into)";
+  el.textContent = !unsaved() ? "saved" : (ed.autosavedText === sketchText(ed.history.present) ? `not saved (${where})` : "not saved");
+  el.title = ed.session.autosave_path ? `autosave: ${ed.session.autosave_path}` : "";
+}
+window.addEventListener("beforeunload", (e) => {
+  if (!unsaved()) return;
+  e.preventDefault();
+  e.returnValue = "";  // Chromium shows its own words: leave the page with unsaved changes?
+});
+window.addEventListener("pagehide", () => {
+  if (ed.session && autosaveTimer) { clearTimeout(autosaveTimer); api("/api/sketch/current", { method: "PUT", json: autosaveBody(), keepalive: true }).catch(() => {}); }
+});
 
 // -- rendering ---------------------------------------------------------------------
 
@@ -76,8 +127,18 @@ function resizeCanvas() {
   render();
 }
 
+/** Why the canvas shows the original instead of a result, or "" when it shows the result. */
+function originalReason() {
+  if (ed.before) return "before (release \\ or B for after)";
+  if (ed.shown === "original") return "";
+  if (!drawable(state())) return "original: nothing to warp yet";
+  if (ed.invalid) return "original: the sketch has problems (see Problems)";
+  if (!ed.result) return "original: computing…";
+  return "";
+}
+
 function backgroundBitmap() {
-  if (ed.shown === "original" || !ed.result) return ed.original;
+  if (ed.shown === "original" || !ed.result || originalReason()) return ed.original;
   return ed.result.views.get(ed.shown) || ed.original;
 }
 
@@ -99,16 +160,40 @@ function draw() {
   ed.drawn = bg === ed.original ? "original" : ed.shown;  // what the canvas shows (tests wait on it)
   // Show pixels as squares when zoomed in on a full-resolution picture; smooth a reduced preview.
   ctx.imageSmoothingEnabled = v.scale < 4 || (bg && bg.width < W);
+  const ev = parseFloat($("#exposure").value) || 0;
+  // display exposure: sRGB codes times 2^(ev/2.2) is about linear light times 2^ev
+  ctx.filter = ev ? `brightness(${Math.pow(2, ev / 2.2).toFixed(4)})` : "none";
   if (bg) ctx.drawImage(bg, 0, 0, W, H);
+  ctx.filter = "none";
   ctx.strokeStyle = "#555";
   ctx.lineWidth = 1 / v.scale;
   ctx.strokeRect(0, 0, W, H);
-  if ($("#show-curves").checked || ed.gesture) drawCurves(state(), dpr);
+  if (($("#show-curves").checked || ed.gesture) && !ed.before) drawCurves(state(), dpr);
+  drawMarkers(dpr);
   const el = $("#view-source");
-  if (ed.shown !== "original" && ed.result) {
+  const why = originalReason();
+  if (why) el.textContent = why;
+  else if (ed.shown !== "original" && ed.result) {
     el.textContent = previewText(ed.result);
     if (ed.result.sketchText !== sketchText(ed.history.present)) el.textContent += " (out of date)";
   } else el.textContent = "";
+  $("#zoom").textContent = `${Math.round(100 * v.scale)} %`;
+}
+
+/** Numbered rings at the positions the problems name, e.g. "(113.1, 5.4)". */
+function drawMarkers(dpr) {
+  const v = ed.view;
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.font = "bold 11px system-ui";
+  for (const m of ed.markers) {
+    const [x, y] = V.imageToScreen(v, m.point[0], m.point[1]);
+    ctx.lineWidth = 4; ctx.strokeStyle = "rgba(0,0,0,0.75)";
+    ctx.beginPath(); ctx.arc(x, y, 9, 0, 2 * Math.PI); ctx.stroke();
+    ctx.lineWidth = 2; ctx.strokeStyle = "#ff4d4d";
+    ctx.beginPath(); ctx.arc(x, y, 9, 0, 2 * Math.PI); ctx.stroke();
+    ctx.fillStyle = "#ff4d4d"; ctx.strokeStyle = "rgba(0,0,0,0.85)"; ctx.lineWidth = 3;
+    ctx.strokeText(String(m.n), x + 11, y - 8); ctx.fillText(String(m.n), x + 11, y - 8);
+  }
 }
 
 function previewText(r) {
@@ -121,6 +206,43 @@ function path(points, closed) {
   points.forEach((p, i) => (i ? ctx.lineTo(p[0], p[1]) : ctx.moveTo(p[0], p[1])));
   if (closed) ctx.closePath();
 }
+
+/** Stroke the current path over a dark outline, so that curves show on any texture. */
+function outlined(color, width, px, dash = null) {
+  ctx.setLineDash([]);
+  ctx.strokeStyle = "rgba(0,0,0,0.7)"; ctx.lineWidth = width + 2 * px; ctx.stroke();
+  if (dash) ctx.setLineDash(dash);
+  ctx.strokeStyle = color; ctx.lineWidth = width; ctx.stroke();
+  ctx.setLineDash([]);
+}
+
+/** Arrowheads along an open curve: its direction (skeletons pair start to start). */
+function arrows(points, color, px) {
+  const len = M.strokeLength(points);
+  if (len < 12 * px) return;
+  const size = 9 * px;
+  for (const f of [0.5, 1.0]) {
+    let s = 0, i = 1;
+    const at = f * len - (f === 1.0 ? 0 : 0);
+    while (i < points.length - 1 && s + Math.hypot(points[i][0] - points[i - 1][0], points[i][1] - points[i - 1][1]) < at) {
+      s += Math.hypot(points[i][0] - points[i - 1][0], points[i][1] - points[i - 1][1]); i++;
+    }
+    const a = points[i - 1], b = points[i];
+    const seg = Math.hypot(b[0] - a[0], b[1] - a[1]) || 1;
+    const t = Math.min(1, Math.max(0, (at - s) / seg));
+    const tip = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+    const ux = (b[0] - a[0]) / seg, uy = (b[1] - a[1]) / seg;
+    ctx.beginPath();
+    ctx.moveTo(tip[0], tip[1]);
+    ctx.lineTo(tip[0] - size * ux - 0.6 * size * uy, tip[1] - size * uy + 0.6 * size * ux);
+    ctx.lineTo(tip[0] - size * ux + 0.6 * size * uy, tip[1] - size * uy - 0.6 * size * ux);
+    ctx.closePath();
+    ctx.fillStyle = color; ctx.strokeStyle = "rgba(0,0,0,0.7)"; ctx.lineWidth = 1.5 * px;
+    ctx.stroke(); ctx.fill();
+  }
+}
+
+const handleSpacing = () => 60 / ed.view.scale;  // handles about 60 screen px apart at any zoom
 
 function drawCurves(s, dpr) {
   const v = ed.view;
@@ -137,20 +259,40 @@ function drawCurves(s, dpr) {
   s.steps.forEach((st, k) => {
     const active = k === s.active;
     const color = (c) => (active ? c : COLORS.inactive);
-    ctx.lineWidth = (active ? 2 : 1.5) * px;
-    if (st.roi) { ctx.strokeStyle = color(COLORS.roi); path(st.roi, true); ctx.stroke(); }
+    const lw = (active ? 2 : 1.5) * px;
+    if (st.roi) { path(st.roi, true); outlined(color(COLORS.roi), lw, px); }
     for (const sk of st.skeletons) {
-      ctx.setLineDash([4 * px, 3 * px]); ctx.strokeStyle = color(COLORS.source); path(sk.source, false); ctx.stroke();
-      ctx.setLineDash([]); ctx.strokeStyle = color(COLORS.skeleton); path(sk.target, false); ctx.stroke();
+      path(sk.source, false); outlined(color(COLORS.source), lw, px, [5 * px, 4 * px]);
+      path(sk.target, false); outlined(color(COLORS.skeleton), lw, px);
+      if (active) { arrows(sk.source, COLORS.source, px); arrows(sk.target, COLORS.skeleton, px); }
     }
-    if (st.pending_source) { ctx.setLineDash([4 * px, 3 * px]); ctx.strokeStyle = color(COLORS.source); path(st.pending_source, false); ctx.stroke(); ctx.setLineDash([]); }
-    if (st.target) {
-      ctx.strokeStyle = color(COLORS.target); ctx.lineWidth = (active ? 2.5 : 1.5) * px;
-      path(st.target, st.target_closed); ctx.stroke();
+    if (st.pending_source) {
+      path(st.pending_source, false); outlined(color(COLORS.source), lw, px, [5 * px, 4 * px]);
+      if (active) arrows(st.pending_source, COLORS.source, px);
     }
-    ctx.fillStyle = color(COLORS.split);
-    for (const q of st.split_points) { ctx.beginPath(); ctx.arc(q[0], q[1], 4 * px, 0, 2 * Math.PI); ctx.fill(); }
+    if (st.target) { path(st.target, st.target_closed); outlined(color(COLORS.target), (active ? 2.5 : 1.5) * px, px); }
+    for (const q of st.split_points) {
+      ctx.beginPath(); ctx.arc(q[0], q[1], 4 * px, 0, 2 * Math.PI);
+      ctx.fillStyle = color(COLORS.split); ctx.strokeStyle = "rgba(0,0,0,0.8)"; ctx.lineWidth = 1.5 * px; ctx.fill(); ctx.stroke();
+    }
   });
+  if (ed.tool === "edit") {
+    // handles of the active step: squares on L's and the skeletons' ends, discs along the curves
+    const g = ed.gesture;
+    for (const h of M.handles(s.steps[s.active], handleSpacing())) {
+      const hot = g && g.kind === "handle" && Math.hypot(g.handle.point[0] - h.point[0], g.handle.point[1] - h.point[1]) < 1e-6;
+      const r = (h.end ? 5 : 4) * px;
+      ctx.beginPath();
+      if (h.end) ctx.rect(h.point[0] - r, h.point[1] - r, 2 * r, 2 * r); else ctx.arc(h.point[0], h.point[1], r, 0, 2 * Math.PI);
+      ctx.fillStyle = hot ? "#ffffff" : (h.kind === "roi" ? COLORS.roi : h.kind === "target" ? COLORS.target : COLORS.skeleton);
+      ctx.strokeStyle = "rgba(0,0,0,0.85)"; ctx.lineWidth = 1.5 * px; ctx.fill(); ctx.stroke();
+    }
+  }
+  if (ed.hover && !ed.gesture && (ed.tool === "highlight" || ed.tool === "midtone")) {
+    // the brush: the width the stroke will have, at any zoom
+    ctx.beginPath(); ctx.arc(ed.hover[0], ed.hover[1], Math.max(s.light.brush_radius, px), 0, 2 * Math.PI);
+    ctx.strokeStyle = "rgba(255,255,255,0.8)"; ctx.lineWidth = px; ctx.stroke();
+  }
   const g = ed.gesture;
   if (g && g.kind === "draw" && g.points.length > 1) {
     ctx.strokeStyle = COLORS[g.tool] || "#fff"; ctx.lineWidth = 2 * px;
@@ -194,13 +336,46 @@ function refreshPanels() {
   showProblems();
 }
 
+/** A point of the element a problem names ("steps[0].target: the start of L ..."), or null. */
+function namedPoint(text) {
+  const m = /steps\[(\d+)\]\.(roi|target|skeletons\[(\d+)\]|split_points\[(\d+)\])/.exec(text);
+  const st = m && ed.history.present.steps.filter((s) => s.roi || s.target || s.skeletons.length || s.split_points.length)[+m[1]];
+  if (!st) return null;
+  const ends = (pts) => (pts && pts.length ? (/\bend\b/.test(text) && !/\bstart\b/.test(text) ? pts[pts.length - 1] : pts[0]) : null);
+  if (m[2] === "roi") return st.roi ? st.roi[0] : null;
+  if (m[2] === "target") return ends(st.target);
+  if (m[3] !== undefined) { const sk = st.skeletons[+m[3]]; return sk ? ends(/source/.test(text) && !/target/.test(text) ? sk.source : sk.target) : null; }
+  return st.split_points[+m[4]] || null;
+}
+
+const COORDS = /\((-?\d+(?:\.\d+)?),\s*(-?\d+(?:\.\d+)?)\)/g;
+
 function showProblems() {
+  const warnings = ed.result && !ed.invalid && drawable(state()) ? (ed.result.report.warnings || []) : [];
   const items = [
     ...ed.problems.map((t) => ({ t, cls: "error" })),
+    ...warnings.map((t) => ({ t: `warning: ${t}`, cls: "warning" })),
     ...M.localHints(state()).map((t) => ({ t, cls: "hint" })),
-    ...ed.notes.map((t) => ({ t, cls: "muted" })),
+    ...ed.notes.filter((t) => !warnings.includes(t)).map((t) => ({ t, cls: "muted" })),
   ];
+  // Every position a problem names gets a numbered marker on the canvas.
+  ed.markers = [];
+  for (const it of items) {
+    if (it.cls !== "error" && it.cls !== "warning") continue;
+    const before = ed.markers.length;
+    it.t = it.t.replace(COORDS, (all, x, y) => {
+      const n = ed.markers.length + 1;
+      ed.markers.push({ n, point: [parseFloat(x), parseFloat(y)] });
+      return `${all} [${n}]`;
+    });
+    if (ed.markers.length === before) {
+      // no position in the words: mark the element they name
+      const p = namedPoint(it.t);
+      if (p) { ed.markers.push({ n: before + 1, point: p }); it.t += ` [${before + 1}]`; }
+    }
+  }
   const ul = $("#problems");
+  render();
   if (items.length === 0) { const li = document.createElement("li"); li.className = "muted"; li.textContent = "none"; ul.replaceChildren(li); return; }
   ul.replaceChildren(...items.map(({ t, cls }) => { const li = document.createElement("li"); li.className = cls; li.textContent = t; return li; }));
 }
@@ -254,8 +429,8 @@ function drawLightWidget() {
   if (ed.lightOverride) dot(ed.lightOverride, "#4aa3ff");
 }
 
-function showReport(report, roundTripMs) {
-  if (!report) { $("#report").textContent = "nothing computed yet"; return; }
+function showReport(report, roundTripMs, why) {
+  if (!report) { $("#report").textContent = why || "nothing computed yet"; return; }
   const lines = [];
   const add = (k, v) => { if (v !== undefined && v !== null) lines.push(`${k}: ${v}`); };
   add("computed", ed.result ? previewText(ed.result) : "");
@@ -286,17 +461,30 @@ function drawable(s) {
 }
 
 function schedulePreview() {
-  if (!ed.session || !$("#live").checked) return;
-  if (ed.inFlight) { ed.dirty = true; return; }
+  if (!ed.session) return;
   const s = state();
-  if (!drawable(s)) { ed.problems = []; showProblems(); return; }
+  if (!drawable(s)) {
+    ed.problems = []; ed.invalid = false;
+    showReport(null, undefined, "nothing to warp yet: the original is shown");
+    showProblems(); render(); return;
+  }
+  if (!$("#live").checked) return;
+  if (ed.inFlight) { ed.dirty = true; return; }
   runCompute("preview", s);
+}
+
+/** The busy indicator: what the server is doing, shown when it takes a moment. */
+function setBusy(text) {
+  const busy = $("#busy");
+  busy.textContent = text || "";
+  busy.hidden = !text;
 }
 
 async function runCompute(kind, s) {
   ed.inFlight = true; ed.dirty = false;
-  const busy = $("#busy");
-  if (kind === "full") busy.hidden = false;
+  const what = ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…"
+    : (kind === "full" ? "computing at full resolution…" : "computing the preview…");
+  const busyTimer = setTimeout(() => setBusy(what), kind === "full" ? 0 : 200);
   const text = sketchText(s);
   const t0 = performance.now();
   try {
@@ -312,15 +500,21 @@ async function runCompute(kind, s) {
     ed.lighting = data.lighting;
     ed.problems = data.problems || [];
     ed.notes = data.notes || [];
+    ed.invalid = false;
+    ed.applied = kind === "full";
     showLighting();
     showReport(data.report, ms);
   } catch (err) {
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
     if (kind === "full") ed.problems = ed.problems.map((p) => `Apply: ${p}`);
     ed.notes = [];
+    // a refused sketch: show the original, not the last (or a torn) result
+    ed.invalid = err.status === 422;
+    if (ed.invalid) showReport(null, undefined, "the sketch has problems (see Problems): the original is shown");
   } finally {
     ed.inFlight = false;
-    busy.hidden = true;
+    clearTimeout(busyTimer);
+    setBusy(ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…" : "");
     showProblems();
     render();
     if (ed.dirty) schedulePreview();
@@ -331,6 +525,11 @@ async function apply() {
   if (!ed.session) return;
   while (ed.inFlight) await new Promise((r) => setTimeout(r, 20));
   await runCompute("full", ed.history.present);
+}
+
+/** After a light change: at full resolution when the shown result was Apply's, else a preview. */
+function lightChanged() {
+  if (ed.applied) apply(); else schedulePreview();
 }
 
 async function showView(name) {
@@ -366,6 +565,8 @@ async function saveSketch() {
     const data = await res.json();
     download(new Blob([data.text], { type: "application/json" }), data.filename || "sketch.json");
     ed.problems = data.problems || [];
+    ed.savedText = sketchText(ed.history.present);
+    scheduleAutosave();
   } catch (err) {
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
   }
@@ -419,13 +620,37 @@ async function openSession(data) {
   $("#relight-global").checked = false;
   const fixed = $("#fixed");
   fixed.replaceChildren(...(data.fixed_choices || ["auto"]).map((c) => { const o = document.createElement("option"); o.value = o.textContent = String(c); return o; }));
-  ed.history = M.createHistory(data.sketch ? M.fromSketch(data.sketch) : M.emptyState());
+  const opened = data.sketch ? M.fromSketch(data.sketch) : M.emptyState();
+  ed.savedText = sketchText(opened);
+  let start = opened;
+  const cur = data.current;
+  if (cur && (cur.state || cur.sketch)) {
+    // the work this page (or another tab, or an earlier run) left: reloading loses nothing
+    start = cur.state && Array.isArray(cur.state.steps) ? cur.state : M.fromSketch(cur.sketch);
+    if (typeof cur.saved_text === "string") ed.savedText = cur.saved_text;
+    ed.autosavedText = sketchText(start);
+  }
+  ed.history = M.createHistory(start);
   ed.view = V.fitView(data.width, data.height, canvas.clientWidth, canvas.clientHeight);
+  ed.fitted = true;
   document.title = `rgbnwarp — ${data.name}`;
   ed.problems = data.problems || [];
+  ed.invalid = false;
+  if (data.restored_from) ed.notes = [`restored the unsaved work autosaved in ${data.restored_from}; Save keeps it`];
   showLighting();
   showReport(null);
   changed();
+  if (data.warming) watchWarmUp();
+}
+
+/** While the server loads its compiled kernels, say so (a first preview waits for it). */
+async function watchWarmUp() {
+  setBusy("loading the compiled kernels (first start only)…");
+  while (ed.session && ed.session.warming) {
+    await new Promise((r) => setTimeout(r, 500));
+    try { ed.session.warming = (await (await api("/api/session")).json()).warming; } catch (_) { break; }
+  }
+  if (!ed.inFlight) setBusy("");
 }
 
 async function refreshSession() {
@@ -433,7 +658,7 @@ async function refreshSession() {
   const data = await res.json();
   ed.maxUpload = data.max_upload_bytes;
   if (data.open) await openSession(data);
-  else { refreshPanels(); render(); $("#open-dialog").showModal(); }
+  else { refreshPanels(); render(); $("#open-dialog").showModal(); if (data.warming) watchWarmUp(); }
 }
 
 function guessSlot(name) {
@@ -495,8 +720,19 @@ canvas.addEventListener("pointerdown", (e) => {
     ed.draft = M.eraseAt(ed.history.present, ip, tol);
   } else if (ed.tool === "edit") {
     const step = ed.history.present.steps[ed.history.present.active];
-    if (!step.target) return;
-    ed.gesture = { kind: "edit", anchor: ip, radius: Math.max(10, 0.25 * M.strokeLength(step.target)) };
+    // a handle under the pointer (10 screen px), else the nearest point of L
+    const h = M.handleAt(step, ip, handleSpacing(), 10 / ed.view.scale);
+    if (h) {
+      const c = M.curveOf(step, h);
+      const len = M.strokeLength(c.points);
+      ed.gesture = { kind: "handle", handle: h, anchor: h.end ? h.point : ip,
+                     radius: Math.max(10, (h.end ? 0.5 : 0.25) * len) };
+      if (!h.end) ed.gesture.anchor = h.point;
+      ed.gesture.start = ip;
+    } else {
+      if (!step.target) return;
+      ed.gesture = { kind: "edit", anchor: ip, radius: Math.max(10, 0.25 * M.strokeLength(step.target)) };
+    }
   } else {
     ed.gesture = { kind: "draw", tool: ed.tool, points: [ip] };
     if (ed.tool === "split") { ed.draft = M.applyStroke(ed.history.present, "split", [ip], { snap: tol }); }
@@ -506,12 +742,22 @@ canvas.addEventListener("pointerdown", (e) => {
 
 canvas.addEventListener("pointermove", (e) => {
   const g = ed.gesture;
-  if (!g) return;
   const sp = eventPoint(e);
   const ip = V.screenToImage(ed.view, sp[0], sp[1]);
+  if (!g) {
+    ed.hover = ip;
+    if (ed.tool === "highlight" || ed.tool === "midtone") render();
+    return;
+  }
+  ed.lastMove = { t: e.timeStamp };  // for the latency measurement: pointer event -> painted frame
   if (g.kind === "pan") {
     ed.view = V.panBy(ed.view, sp[0] - g.last[0], sp[1] - g.last[1]);
+    ed.fitted = false;
     g.last = sp;
+  } else if (g.kind === "handle") {
+    ed.draft = M.dragCurve(ed.history.present, g.handle, g.anchor, [ip[0] - g.start[0], ip[1] - g.start[1]], g.radius,
+                           { end: g.handle.end, snap: 12 / ed.view.scale });
+    schedulePreview();
   } else if (g.kind === "erase") {
     ed.draft = M.eraseAt(ed.draft, ip, 8 / ed.view.scale);
   } else if (g.kind === "edit") {
@@ -546,18 +792,33 @@ canvas.addEventListener("wheel", (e) => {
   e.preventDefault();
   const sp = eventPoint(e);
   ed.view = V.zoomAt(ed.view, sp[0], sp[1], Math.exp(-e.deltaY * 0.0015));
+  ed.fitted = false;
   render();
 }, { passive: false });
 
 function fit() {
   if (ed.session) ed.view = V.fitView(ed.session.width, ed.session.height, canvas.clientWidth, canvas.clientHeight);
+  ed.fitted = true;
   render();
 }
 
+const dialogOpen = () => [...document.querySelectorAll("dialog")].some((d) => d.open);
+const isButtonLike = (t) => t instanceof HTMLButtonElement
+  || (t instanceof HTMLInputElement && ["checkbox", "radio", "button", "range"].includes(t.type));
+
 window.addEventListener("keydown", (e) => {
+  if (dialogOpen()) return;
+  if (e.key === "Enter" && !e.ctrlKey && !e.metaKey && !e.altKey) {
+    // Enter applies wherever the focus is; the focused button must not also be clicked
+    e.preventDefault();
+    if (e.target instanceof HTMLInputElement && e.target.type === "number") e.target.blur();  // commits the value
+    apply();
+    return;
+  }
+  if (e.key === " " && isButtonLike(e.target)) e.preventDefault();  // Space pans; it must not click buttons
   const typing = (e.target instanceof HTMLInputElement && ["text", "number"].includes(e.target.type))
     || e.target instanceof HTMLSelectElement;
-  if (typing || $("#open-dialog").open) return;
+  if (typing) return;
   const k = e.key.toLowerCase();
   const mod = e.ctrlKey || e.metaKey;
   if (mod && k === "z") { e.preventDefault(); ed.history = e.shiftKey ? M.redo(ed.history) : M.undo(ed.history); changed(); }
@@ -565,15 +826,19 @@ window.addEventListener("keydown", (e) => {
   else if (mod && k === "s") { e.preventDefault(); saveSketch(); }
   else if (mod) return;
   else if (k === " ") { ed.spaceDown = true; e.preventDefault(); }
+  else if (k === "\\" || k === "b") { if (!ed.before) { ed.before = true; render(); } }
   else if (TOOLS[k]) setTool(TOOLS[k]);
-  else if (k === "enter" && !(e.target instanceof HTMLButtonElement)) { e.preventDefault(); apply(); }
   else if (k === "0") fit();
-  else if (k === "+" || k === "=") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 1.25); render(); }
-  else if (k === "-") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 0.8); render(); }
+  else if (k === "+" || k === "=") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 1.25); ed.fitted = false; render(); }
+  else if (k === "-") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 0.8); ed.fitted = false; render(); }
   else if (k === "o") $("#open-dialog").showModal();
   else if (k === "escape" && ed.gesture) { ed.gesture = null; ed.draft = null; render(); }
 });
-window.addEventListener("keyup", (e) => { if (e.key === " ") ed.spaceDown = false; });
+window.addEventListener("keyup", (e) => {
+  if (e.key === " ") { ed.spaceDown = false; if (isButtonLike(e.target)) e.preventDefault(); }
+  if (e.key === "\\" || e.key.toLowerCase() === "b") { ed.before = false; render(); }
+});
+window.addEventListener("blur", () => { if (ed.before) { ed.before = false; render(); } });
 
 document.querySelectorAll("#tools button").forEach((b) => b.addEventListener("click", () => setTool(b.dataset.tool)));
 $("#btn-undo").addEventListener("click", () => { ed.history = M.undo(ed.history); changed(); });
@@ -600,20 +865,21 @@ function widgetDirection(e) {
   return V.discToDirection((e.clientX - r.left - widget.width / 2) / rad, (e.clientY - r.top - widget.height / 2) / rad);
 }
 let widgetDrag = false;
+// (On a picture with a mask the server relights the pixels inside it; the others keep their light.)
 widget.addEventListener("pointerdown", (e) => {
-  if (ed.session && !ed.session.global_relight) {
-    ed.problems = ["relighting under a new light needs albedo and normals everywhere; this picture has "
-      + "them only inside its mask, so it keeps its own light (the widget shows the estimate)"];
+  if (!ed.lighting) {
+    ed.problems = ["draw a highlight (H) and a midtone (M) stroke first: the new light keeps the estimated material"];
     showProblems();
     return;
   }
-  widget.setPointerCapture(e.pointerId); widgetDrag = true;
+  widget.setPointerCapture(e.pointerId); widgetDrag = true; ed.wasApplied = ed.applied;
   ed.lightOverride = widgetDirection(e); $("#relight-global").checked = true; showLighting(); schedulePreview();
 });
 widget.addEventListener("pointermove", (e) => { if (!widgetDrag) return; ed.lightOverride = widgetDirection(e); showLighting(); schedulePreview(); });
-widget.addEventListener("pointerup", () => { widgetDrag = false; });
-$("#relight-global").addEventListener("change", schedulePreview);
-$("#btn-light-reset").addEventListener("click", () => { ed.lightOverride = null; $("#relight-global").checked = false; showLighting(); schedulePreview(); });
+// during the drag previews follow the pen; at its end a result that was Apply's is computed again at full resolution
+widget.addEventListener("pointerup", () => { if (widgetDrag) { widgetDrag = false; if (ed.applied || ed.wasApplied) { ed.wasApplied = false; apply(); } } });
+$("#relight-global").addEventListener("change", lightChanged);
+$("#btn-light-reset").addEventListener("click", () => { ed.lightOverride = null; $("#relight-global").checked = false; showLighting(); lightChanged(); });
 
 // Opening pictures: dialog, or drag-and-drop on the page.
 $("#btn-open").addEventListener("click", () => $("#open-dialog").showModal());
@@ -640,6 +906,27 @@ $("#btn-open-files").addEventListener("click", () => {
 const stage = $("#stage");
 window.addEventListener("dragover", (e) => { e.preventDefault(); stage.classList.add("dragging"); });
 window.addEventListener("dragleave", (e) => { if (e.target === document.documentElement || !e.relatedTarget) stage.classList.remove("dragging"); });
+/** Ask before dropped pictures replace the open session; resolves true to go on. */
+function confirmReplace(files) {
+  const dlg = $("#replace-dialog");
+  const s = ed.history.present;
+  const strokes = s.light.highlight.length + s.light.midtone.length;
+  const drawn = s.steps.filter((st) => st.roi || st.target).length;
+  const slots = Object.entries(files).map(([slot, f]) => `${f.name} (${slot})`).join(", ");
+  $("#replace-text").textContent = `Open ${slots} instead of ${ed.session.name}`
+    + (ed.session.has_normals && !files.albedo ? " (a colour-only session: no albedo and normals)" : "") + "? "
+    + (M.isEmpty(s) ? "" : `The sketch (${drawn} step${drawn === 1 ? "" : "s"}, ${strokes} light stroke${strokes === 1 ? "" : "s"}) and its undo history go with the old picture`
+      + (ed.session.autosave_path ? ` (its last state stays in ${ed.session.autosave_path})` : "")
+      + (unsaved() ? "; it is not saved: Cancel and Save first to keep it." : "."));
+  dlg.showModal();
+  return new Promise((resolve) => {
+    const done = (ok) => { dlg.close(); $("#btn-replace-ok").onclick = $("#btn-replace-cancel").onclick = null; resolve(ok); };
+    $("#btn-replace-ok").onclick = () => done(true);
+    $("#btn-replace-cancel").onclick = () => done(false);
+    dlg.oncancel = () => done(false);
+  });
+}
+
 window.addEventListener("drop", async (e) => {
   e.preventDefault();
   stage.classList.remove("dragging");
@@ -649,13 +936,20 @@ window.addEventListener("drop", async (e) => {
   if (pictures.length) {
     const files = {};
     for (const f of pictures) files[guessSlot(f.name)] = f;
+    if (ed.session && !(await confirmReplace(files))) return;
     const form = $("#open-form");
     await uploadAndOpen(files, { colorspace: form.elements.colorspace.value || null, normals_y: form.elements.normals_y.value });
   }
   if (sketch && ed.session) await loadSketchText(await sketch.text());
 });
 
-window.addEventListener("resize", resizeCanvas);
+window.addEventListener("resize", () => {
+  resizeCanvas();
+  if (!ed.session) return;
+  if (ed.fitted) fit();
+  else render();
+});
+$("#exposure").addEventListener("input", () => { $("#exposure-value").textContent = `${(+$("#exposure").value).toFixed(1)} EV`; render(); });
 resizeCanvas();
 refreshPanels();
 showLighting();

@@ -231,6 +231,134 @@ export function dragTarget(state, anchor, delta, radius) {
   return replaceStep(state, state.active, { ...step, target: moved });
 }
 
+// -- direct manipulation: handles on the curves ---------------------------------
+
+/**
+ * The curve a handle or drag refers to: {kind: "roi" | "target" | "source" |
+ * "skeleton", index} (index: the skeleton pair; "skeleton" is its target curve).
+ * Returns {points, closed} of the active step, or null.
+ */
+export function curveOf(step, ref) {
+  if (ref.kind === "roi") return step.roi ? { points: step.roi, closed: true } : null;
+  if (ref.kind === "target") return step.target ? { points: step.target, closed: step.target_closed } : null;
+  const sk = step.skeletons[ref.index];
+  if (!sk) return null;
+  return { points: ref.kind === "source" ? sk.source : sk.target, closed: false };
+}
+
+function withCurve(step, ref, points) {
+  if (ref.kind === "roi") return { ...step, roi: points };
+  if (ref.kind === "target") return { ...step, target: points };
+  const skeletons = step.skeletons.slice();
+  skeletons[ref.index] = { ...skeletons[ref.index], [ref.kind === "source" ? "source" : "target"]: points };
+  return { ...step, skeletons };
+}
+
+/**
+ * The handles of the active step, in image pixels: the ends of L and of the
+ * skeletons' target curves, and points spread along L, the ROI and the
+ * skeleton targets every `spacing` px of arc (at least one per curve).
+ * Each is {kind, index, point, end}: `end` is "start", "end" or null.
+ */
+export function handles(step, spacing) {
+  const out = [];
+  const along = (ref, pts, closed) => {
+    const len = strokeLength(pts) + (closed ? Math.hypot(pts[0][0] - pts[pts.length - 1][0], pts[0][1] - pts[pts.length - 1][1]) : 0);
+    const n = Math.max(1, Math.round(len / spacing));
+    const ring = closed ? [...pts, pts[0]] : pts;
+    let k = 0, acc = 0;
+    for (let i = 1; i < ring.length && k < n; i++) {
+      const seg = Math.hypot(ring[i][0] - ring[i - 1][0], ring[i][1] - ring[i - 1][1]);
+      while (k < n && acc + seg >= (k + (closed ? 0 : 0.5)) * (len / n)) {
+        const t = seg > 0 ? ((k + (closed ? 0 : 0.5)) * (len / n) - acc) / seg : 0;
+        out.push({ ...ref, end: null, point: [ring[i - 1][0] + t * (ring[i][0] - ring[i - 1][0]), ring[i - 1][1] + t * (ring[i][1] - ring[i - 1][1])] });
+        k++;
+      }
+      acc += seg;
+    }
+  };
+  if (step.roi && step.roi.length > 2) along({ kind: "roi", index: 0 }, step.roi, true);
+  if (step.target && step.target.length > 1) {
+    along({ kind: "target", index: 0 }, step.target, step.target_closed);
+    if (!step.target_closed) {
+      out.push({ kind: "target", index: 0, end: "start", point: step.target[0] });
+      out.push({ kind: "target", index: 0, end: "end", point: step.target[step.target.length - 1] });
+    }
+  }
+  step.skeletons.forEach((sk, i) => {
+    if (sk.target.length > 1) {
+      along({ kind: "skeleton", index: i }, sk.target, false);
+      out.push({ kind: "skeleton", index: i, end: "start", point: sk.target[0] });
+      out.push({ kind: "skeleton", index: i, end: "end", point: sk.target[sk.target.length - 1] });
+    }
+  });
+  return out;
+}
+
+/** The handle within `tolerance` px of p (ends first, then the nearest), or null. */
+export function handleAt(step, p, spacing, tolerance) {
+  let best = null;
+  for (const h of handles(step, spacing)) {
+    const d = Math.hypot(h.point[0] - p[0], h.point[1] - p[1]) - (h.end ? tolerance * 0.5 : 0);
+    if (d <= tolerance && (!best || d < best.d)) best = { ...h, d };
+  }
+  return best;
+}
+
+/**
+ * Drag a curve of the active step: points near `anchor` move by `delta` with
+ * the cosine fall-off of dragTarget (zero at `radius` px from the anchor).
+ * A curve's end (`end` = "start" | "end") moves with the
+ * fall-off measured along the curve from that end, so the other end stays; with
+ * `snap` > 0 a dragged end of L or of a skeleton lands on the ROI when it comes
+ * within `snap` px of it.
+ */
+export function dragCurve(state, ref, anchor, delta, radius, { end = null, snap = 0 } = {}) {
+  const step = activeStep(state);
+  const c = curveOf(step, ref);
+  if (!c || radius <= 0) return state;
+  const pts = c.points;
+  let weights;
+  if (end) {
+    // fall-off along the curve from the dragged end
+    const n = pts.length, w = new Array(n).fill(0);
+    let s = 0;
+    for (let j = 0; j < n; j++) {
+      const i = end === "start" ? j : n - 1 - j;
+      if (j) { const q = end === "start" ? pts[i - 1] : pts[i + 1]; s += Math.hypot(pts[i][0] - q[0], pts[i][1] - q[1]); }
+      w[i] = s >= radius ? 0 : 0.5 * (1 + Math.cos((Math.PI * s) / radius));
+    }
+    weights = w;
+  } else {
+    weights = pts.map((q) => {
+      const d = Math.hypot(q[0] - anchor[0], q[1] - anchor[1]);
+      return d >= radius ? 0 : 0.5 * (1 + Math.cos((Math.PI * d) / radius));
+    });
+  }
+  let d = delta;
+  if (end && snap > 0 && step.roi && ref.kind !== "roi") {
+    const tip = end === "start" ? pts[0] : pts[pts.length - 1];
+    const hit = projectOnPolyline([tip[0] + delta[0], tip[1] + delta[1]], step.roi, true);
+    if (hit.distance <= snap) d = [hit.point[0] - tip[0], hit.point[1] - tip[1]];
+  }
+  const moved = pts.map((q, i) => (weights[i] > 0 ? [round2(q[0] + weights[i] * d[0]), round2(q[1] + weights[i] * d[1])] : q));
+  return replaceStep(state, state.active, withCurve(step, ref, moved));
+}
+
+/**
+ * Split points of a step counted by what they lie nearer to: {roi, target}.
+ * The library pairs each split on the moving part of the ROI with one on L.
+ */
+export function splitCounts(step) {
+  let roi = 0, target = 0;
+  for (const p of step.split_points) {
+    const dr = step.roi ? polylineDistance(p, step.roi, true) : Infinity;
+    const dt = step.target ? polylineDistance(p, step.target, step.target_closed) : Infinity;
+    if (dt < dr) target++; else roi++;
+  }
+  return { roi, target };
+}
+
 /**
  * The state to preview while L is still being drawn: when the active step's L
  * starts on the ROI boundary but its end is not (yet) within `snap` px of it, L
@@ -381,7 +509,14 @@ export function localHints(state) {
     const name = `step ${k + 1}`;
     if (!s.roi) hints.push(`${name}: draw the region of interest (tool R) as a closed curve`);
     if (!s.target) hints.push(`${name}: draw the target curve L (tool L); it must start and end on the ROI boundary, or be closed`);
-    if (s.pending_source) hints.push(`${name}: the skeleton needs its target curve; draw it with the skeleton tool (K)`);
+    if (s.pending_source) hints.push(`${name}: the skeleton needs its target curve; draw it with the skeleton tool (K), starting at the source's start (the arrows show each curve's direction)`);
+    if (s.split_points.length) {
+      const c = splitCounts(s);
+      if (c.roi !== c.target) {
+        hints.push(`${name}: split points pair up: each one on the ROI is carried to one on L, in the same order `
+          + `along both; there are ${c.roi} on the ROI and ${c.target} on L, so add ${c.roi > c.target ? "one on L" : "one on the ROI"}`);
+      }
+    }
   });
   return hints;
 }

@@ -3,13 +3,20 @@
 /** The access token from the page's URL (?token=...), sent with every API call. */
 export const TOKEN = new URLSearchParams(location.search).get("token") || "";
 
+/**
+ * This page's own id (random per page load), sent with previews and Apply: the
+ * server keeps each page's results apart, so two tabs never push out each
+ * other's results.
+ */
+export const CLIENT = Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, "0")).join("");
+
 export class ApiError extends Error {
   constructor(message, problems, status) { super(message); this.problems = problems || []; this.status = status; }
 }
 
 /** fetch() with the token; throws ApiError with the server's words when the answer is not OK. */
-export async function api(path, { method = "GET", json, body, headers = {} } = {}) {
-  const init = { method, headers: { "X-RGBNWarp-Token": TOKEN, ...headers } };
+export async function api(path, { method = "GET", json, body, headers = {}, keepalive = false } = {}) {
+  const init = { method, keepalive, headers: { "X-RGBNWarp-Token": TOKEN, "X-RGBNWarp-Client": CLIENT, ...headers } };
   if (json !== undefined) { init.body = JSON.stringify(json); init.headers["Content-Type"] = "application/json"; }
   else if (body !== undefined) init.body = body;
   const res = await fetch(path, init);
