@@ -738,3 +738,35 @@ def test_session_says_while_the_kernels_load(session, files):
 
     watch()
     assert True in seen and session.info()["warming"] is False
+
+
+def test_preview_estimates_the_light_on_the_reduced_copy_past_a_pixel_count(opened, monkeypatch):
+    from rgbnwarp.server import session as SM
+
+    session = opened.app.state.session
+    session.small, session.small_scale = reduce_rgbn(session.rgbn, 32)
+    full = opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).json()
+    assert not any("reduced copy" in n for n in full["notes"])
+    monkeypatch.setattr(SM, "PREVIEW_LIGHT_PIXELS", 5)
+    sk = lit_sketch()
+    sk["light"]["brush_radius"] = 1.6  # other strokes: not the cached estimate
+    small = opened.post("/api/preview", json={"sketch": sk}, headers=H).json()
+    assert any("the light is estimated on the reduced copy" in n for n in small["notes"])
+    np.testing.assert_allclose(small["lighting"]["direction"], full["lighting"]["direction"], atol=0.1)
+    # Apply still estimates on the full picture (through the pipeline, like the CLI)
+    applied = opened.post("/api/apply", json={"sketch": sk}, headers=H).json()
+    assert not any("reduced copy" in n for n in applied["notes"])
+
+
+def test_apply_with_a_midtone_off_the_mask_warps_the_colours_and_says_why(client, tmp_path, files):
+    session = client.app.state.session
+    mask = np.zeros((48, 64), np.uint8)
+    cv2.circle(mask, (32, 24), 20, 255, -1)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    session.open_files(files["shaded"], files["albedo"], files["normals"], tmp_path / "mask.png")
+    sk = lit_sketch()
+    sk["light"]["midtone"] = [[[1, 1], [3, 1]]]
+    r = client.post("/api/apply", json={"sketch": sk}, headers=H)
+    assert r.status_code == 200, r.text
+    assert r.json()["report"]["mode"] == "color"
+    assert any(w.startswith("light not estimated") for w in r.json()["report"]["warnings"])

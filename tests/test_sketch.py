@@ -149,6 +149,8 @@ def test_every_problem_is_reported_at_once():
         (_doc(target=[[1, 2, 3]]), r"steps\[0\]\.target: must be a list of \[x, y\] number pairs"),
         (_doc(target=[[1, 2], [1, 2]]), r"steps\[0\]\.target: needs at least 2 distinct points, got 1"),
         (_doc(roi=[[0, 0], [10, 0], [20, 0]]), r"steps\[0\]\.roi: encloses no area; draw a closed loop"),
+        (_doc(roi=[[10, 10], [30, 30], [30, 10], [10, 30]]),  # a figure 8: no net area
+         r"steps\[0\]\.roi: crosses itself near \(20\.0, 20\.0\); redraw the ROI as a simple loop"),
         (_doc(roi=_circle(60)[:40].tolist()), r"steps\[0\]\.roi: is open \(its ends are \d+\.\d px apart\); close the loop"),
         (_doc(fixed={"contains": [1]}), r'steps\[0\]\.fixed: a point choice must be \{"contains": \[x, y\]\}'),
         (_doc(fixed=3), r'steps\[0\]\.fixed: must be a string or \{"contains": \[x, y\]\}'),

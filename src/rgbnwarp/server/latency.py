@@ -9,9 +9,20 @@ sending the request to having the whole answer (JSON with the preview PNG):
 - ``http``: from a Python client over one keep-alive connection;
 - ``browser`` (``--browser``): from a page in Debian's Chromium, with the
   editor's own request and decoding code (``static/net.js``: fetch, JSON,
-  base64, PNG decode to an ImageBitmap).
+  base64, PNG decode to an ImageBitmap);
+- ``pointer -> painted frame`` (``--browser``): the editor page itself, L's
+  middle handle dragged with the mouse (a move every ``--interval`` ms, as a
+  hand does); for each pointer event, the time from the event to the start of
+  the frame after the first painted frame whose preview includes it (the page
+  keeps these times, ``window.rgbnwarpEditor.latencies``). This is what a user
+  sees, with the one-request-in-flight queueing included.
 
-The first requests (compiling the kernels) are not counted. Prints one table.
+``--load N`` (default 1) keeps N CPU cores busy (plain Python loops in other
+processes) during the whole run, so that the figure holds on a machine that is
+doing something else too. ``--width``/``--height`` give other picture sizes
+(e.g. ``--width 6000 --height 4000``: 24 Mpx; the preview works on a reduced
+copy). The first requests (compiling the kernels) are not counted. Prints one
+table.
 """
 
 from __future__ import annotations
@@ -19,7 +30,10 @@ from __future__ import annotations
 import argparse
 import http.client
 import json
+import os
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -31,12 +45,36 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
-def _sketches(size, n):
-    """``n`` demo sketches for a size x size scene, L bulging a little more each time."""
+def _scene(shape, max_rendered=2_000_000):
+    """The demo scene at ``shape``; past ``max_rendered`` pixels it is rendered smaller and
+    enlarged (float32, bilinear; normals renormalised), which keeps a 24 Mpx run near 2 GB."""
+    import cv2
+
+    from ..buffers import RGBNImage
+    from ..demo import render_scene
+
+    h, w = shape
+    if h * w <= max_rendered:
+        return render_scene(shape)[0]
+    f = (max_rendered / (h * w)) ** 0.5
+    small = render_scene((max(8, round(h * f)), max(8, round(w * f))))[0]
+
+    def up(a, inter=cv2.INTER_LINEAR):
+        return cv2.resize(np.ascontiguousarray(a, dtype=np.float32), (w, h), interpolation=inter)
+
+    normals = up(small.normals)
+    mask = up(small.mask.astype(np.float32), cv2.INTER_NEAREST) > 0.5
+    norm = np.linalg.norm(normals, axis=2, keepdims=True)
+    normals = np.where(mask[..., None], normals / np.maximum(norm, 1e-6), 0.0).astype(np.float32)
+    return RGBNImage(up(small.albedo), normals, up(small.shaded), mask=mask, encoding=small.encoding)
+
+
+def _sketches(shape, n):
+    """``n`` demo sketches for a scene of ``shape`` (h, w), L bulging a little more each time."""
     from .. import sketch as S
     from ..demo import demo_sketch
 
-    base = demo_sketch((size, size))
+    base = demo_sketch(shape)
     step = base.steps[0]
     centre = step.roi.mean(axis=0)
     out = []
@@ -99,16 +137,53 @@ async ([sketches, warmup]) => {
 """
 
 
-def _browser_times(url, sketches, warmup):
+_MID_HANDLE = """
+async () => {
+  const M = await import('/static/model.js');
+  const e = window.rgbnwarpEditor, step = e.history.present.steps[0];
+  const on = M.handles(step, 60 / e.view.scale).filter((h) => h.kind === 'target' && !h.end);
+  const p = on[Math.floor(on.length / 2)].point, r = document.querySelector('#canvas').getBoundingClientRect();
+  return [r.left + e.view.tx + (p[0] + 0.5) * e.view.scale, r.top + e.view.ty + (p[1] + 0.5) * e.view.scale];
+}
+"""
+
+
+def _browser_times(url, sketches, warmup, moves, interval_ms, sketch_text):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        page = browser.new_page()
+        # bypass_csp: Playwright's waits evaluate strings; the page itself never does
+        page = browser.new_page(viewport={"width": 1360, "height": 820}, bypass_csp=True)
         page.goto(url)
+        page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null", timeout=600_000)
         rtt, server_ms = page.evaluate(_BROWSER_LOOP, [sketches, warmup])
+        # the editor page itself: load the sketch, drag L's middle handle with the mouse
+        page.set_input_files("#sketch-file", files=[{"name": "sketch.json", "mimeType": "application/json",
+                                                     "buffer": sketch_text.encode()}])
+        page.wait_for_function("() => { const e = window.rgbnwarpEditor; return e.history.present.steps[0].target "
+                               "&& e.result && !e.inFlight; }", timeout=600_000)
+        page.locator("#canvas").focus()
+        page.keyboard.press("g")
+        x, y = page.evaluate(_MID_HANDLE)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for k in range(warmup + moves):
+            t = time.perf_counter()
+            page.mouse.move(x + 0.5 * (k % 40), y)  # out and back, half a screen pixel per move
+            time.sleep(max(0.0, interval_ms / 1000 - (time.perf_counter() - t)))
+        page.wait_for_function("() => { const e = window.rgbnwarpEditor; return !e.inFlight && !e.dirty "
+                               "&& e.moves.length === 0; }", timeout=600_000)
+        page.wait_for_timeout(100)
+        painted = page.evaluate("window.rgbnwarpEditor.latencies.slice()")
+        page.mouse.up()
         browser.close()
-    return rtt, server_ms
+    return rtt, server_ms, painted[warmup:]
+
+
+def _busy_cores(n):
+    """``n`` processes that keep one core busy each (the background load)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
 def _row(name, values):
@@ -121,6 +196,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m rgbnwarp.server.latency", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--size", type=int, default=512, help="side of the square demo scene (pixels)")
+    parser.add_argument("--width", type=int, default=None, help="width of the scene (default: --size)")
+    parser.add_argument("--height", type=int, default=None, help="height of the scene (default: --size)")
+    parser.add_argument("--load", type=int, default=1, help="busy cores in the background during the run")
+    parser.add_argument("--moves", type=int, default=60, help="timed pointer moves (--browser)")
+    parser.add_argument("--interval", type=float, default=16.0, help="ms between pointer moves (--browser)")
     parser.add_argument("--repeat", type=int, default=30, help="timed requests per client")
     parser.add_argument("--warmup", type=int, default=3, help="untimed first requests")
     parser.add_argument("--preview-size", type=int, default=None,
@@ -128,34 +208,47 @@ def main(argv=None):
     parser.add_argument("--browser", action="store_true", help="also time from Chromium (Playwright)")
     args = parser.parse_args(argv)
 
-    from ..demo import render_scene
     from .session import DEFAULT_PREVIEW_SIDE, PREVIEW_FIELD_STEP, EditorSession
 
     side = args.preview_size or DEFAULT_PREVIEW_SIDE
+    shape = (args.height or args.size, args.width or args.size)
+    if args.browser and not Path(CHROMIUM).exists():
+        raise SystemExit(f"--browser needs Debian's Chromium at {CHROMIUM}")
     session = EditorSession(preview_side=side)
-    rgbn, _ = render_scene((args.size, args.size))
-    session.open_rgbn(rgbn, f"demo {args.size}x{args.size}")
+    rgbn = _scene(shape)
+    session.open_rgbn(rgbn, f"demo {shape[1]}x{shape[0]}")
+    del rgbn
+    busy = _busy_cores(max(0, args.load))
     server, thread, sock, token = _start(session)
     port = sock.getsockname()[1]
     n = args.warmup + args.repeat
+    loads = [os.getloadavg()[0]]
     try:
         rows = []
-        rtt, srv = _http_times(port, token, _sketches(args.size, n), args.warmup)
+        rtt, srv = _http_times(port, token, _sketches(shape, n), args.warmup)
         rows += [_row("http round trip", rtt), _row("  of which server", srv)]
         if args.browser:
-            if not Path(CHROMIUM).exists():
-                raise SystemExit(f"--browser needs Debian's Chromium at {CHROMIUM}")
-            rtt, srv = _browser_times(f"http://127.0.0.1:{port}/?token={token}",
-                                      _sketches(args.size, n), args.warmup)
-            rows += [_row("browser round trip", rtt), _row("  of which server", srv)]
+            from .. import sketch as S
+
+            text = json.dumps(_sketches(shape, 1)[0])
+            S.loads(text)
+            rtt, srv, painted = _browser_times(f"http://127.0.0.1:{port}/?token={token}",
+                                               _sketches(shape, n), args.warmup, args.moves, args.interval, text)
+            rows += [_row("browser round trip", rtt), _row("  of which server", srv),
+                     _row("pointer -> painted frame", painted)]
+        loads.append(os.getloadavg()[0])
     finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait()
         server.should_exit = True
         thread.join(20)
         sock.close()
         session.close()
     sh, sw = session.small.shape
-    print(f"preview round trip, demo scene {args.size}x{args.size}, preview picture {sw}x{sh}, "
-          f"field step {PREVIEW_FIELD_STEP} (ms)")
+    print(f"preview latency, demo scene {shape[1]}x{shape[0]}, preview picture {sw}x{sh}, "
+          f"field step {PREVIEW_FIELD_STEP}, {args.load} busy core(s) in the background, "
+          f"load average {min(loads):.1f}-{max(loads):.1f} (ms)")
     print("| client                 |   median |      p90 |      max | count |")
     print("|------------------------|----------|----------|----------|-------|")
     for r in rows:

@@ -62,6 +62,10 @@ _KEEP_CLIENTS = 4
 DEFAULT_CLIENT = "default"
 #: Largest current-sketch record the page may store (JSON text, bytes).
 MAX_CURRENT_BYTES = 16 * 1024 * 1024
+# Past this many stroke pixels of the full picture the preview estimates the light on its
+# reduced copy: the estimator's time grows with the pixel count (minutes at 24 Mpx), and a
+# preview must not wait for it. Apply always estimates on the full picture.
+PREVIEW_LIGHT_PIXELS = 60_000
 
 # File stems recognised in a folder given to `rgbnwarp edit FOLDER`, in order of preference.
 _STEMS = {
@@ -246,6 +250,7 @@ class EditorSession:
         self.restored_from = None           # the autosave file the current work was read from at start
         self._picture_folder = None         # where pictures named by the user live (autosave goes there)
         self._light_cache = {}
+        self.light_reduced = False
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
 
@@ -540,24 +545,39 @@ class EditorSession:
 
     # -- computing -----------------------------------------------------------------------
 
-    def estimated_lighting(self, light):
+    def estimated_lighting(self, light, *, allow_reduced=False):
         """Light and material estimated from ``light`` strokes on the full picture (cached).
 
         The preview passes this estimate to the pipeline instead of estimating
         again on the reduced copy, so its numbers are the ones Apply gets; it is
         the same call :func:`rgbnwarp.pipeline.warp` makes (strokes restricted to
-        the known pixels, saturated pixels flagged).
+        the known pixels, saturated pixels flagged). With ``allow_reduced``, when
+        the strokes cover more than ``PREVIEW_LIGHT_PIXELS`` pixels of a picture
+        that has a reduced copy, the estimate is made on the copy instead (and
+        ``self.light_reduced`` says so).
         """
         from .. import shading as SH
 
         rgbn = self.require_open()
-        key = sketch_mod.dumps(sketch_mod.Sketch([], light))
+        key = (sketch_mod.dumps(sketch_mod.Sketch([], light)), bool(allow_reduced))
         if key not in self._light_cache:
             hl, mt = SH.stroke_masks(light, rgbn.shape)
-            est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl & rgbn.mask,
-                                       mt & rgbn.mask, saturated=rgbn.saturated)
-            self._light_cache = {key: est}  # one entry: strokes change, old estimates are stale
-        return self._light_cache[key]
+            hl &= rgbn.mask
+            mt &= rgbn.mask
+            reduced = allow_reduced and self.small is not rgbn and \
+                int(np.count_nonzero(hl)) + int(np.count_nonzero(mt)) > PREVIEW_LIGHT_PIXELS
+            if reduced:
+                small = self.small
+                small_light = scale_sketch(sketch_mod.Sketch([], light), self.small_scale).light
+                hl, mt = SH.stroke_masks(small_light, small.shape)
+                est = SH.estimate_lighting(small.albedo, small.normals, small.shaded, hl & small.mask,
+                                           mt & small.mask, saturated=small.saturated)
+            else:
+                est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt,
+                                           saturated=rgbn.saturated)
+            self._light_cache = {key: (est, reduced)}  # one entry: strokes change, old estimates are stale
+        est, self.light_reduced = self._light_cache[key]
+        return est
 
     def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
                 client=DEFAULT_CLIENT):
@@ -607,9 +627,14 @@ class EditorSession:
                 notes.append("colour-only warp: draw a highlight stroke (H) and a midtone stroke (M) "
                              "to relight the result")
             estimate = None
-            if relight:
+            # Apply with steps leaves the estimate to the pipeline, as `rgbnwarp warp` does
+            if relight and (kind == "preview" or not sk.steps):
                 try:
-                    estimate = self.estimated_lighting(sk.light)
+                    estimate = self.estimated_lighting(sk.light, allow_reduced=kind == "preview")
+                    if kind == "preview" and self.light_reduced:
+                        notes.append("preview: the light is estimated on the reduced copy (the strokes cover "
+                                     f"more than {PREVIEW_LIGHT_PIXELS} pixels); Apply estimates it on the "
+                                     "full picture")
                 except LightingError as exc:
                     # A stroke the estimator cannot use must not stop the warp preview.
                     relight = False
@@ -634,9 +659,18 @@ class EditorSession:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or (light is not None and not masked_light):
-                    out = pipeline.warp(work, run_sketch, lighting=lighting, relight=relight,
-                                        light=None if masked_light else light,
-                                        curve_options=_curve_options(self.curve_options, scale), **options)
+                    curves = _curve_options(self.curve_options, scale)
+                    try:
+                        out = pipeline.warp(work, run_sketch, lighting=lighting, relight=relight,
+                                            light=None if masked_light else light, curve_options=curves,
+                                            **options)
+                    except LightingError as exc:
+                        if not relight or light is not None:
+                            raise
+                        relight = False  # as for the preview: the warp still shows, colour-only
+                        extra_warnings.append(f"light not estimated, colours warped only: "
+                                              f"{' '.join(str(exc).split())}")
+                        out = pipeline.warp(work, run_sketch, relight=False, curve_options=curves, **options)
                 else:
                     out = unwarped(work, estimate if relight else None)
                     notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")

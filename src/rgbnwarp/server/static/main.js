@@ -43,6 +43,9 @@ const ed = {
   fitted: true,             // the view is the fitted one (a window resize refits it)
   hover: null,              // pointer position (image pixels) when no gesture runs
   markers: [],              // [{n, point}] problem positions drawn on the canvas
+  moveSeq: 0,               // pointer moves that change the sketch, counted
+  moves: [],                // [{seq, t}] such moves not yet shown in a painted result
+  latencies: [],            // ms from such a move to the first painted frame showing it (rgbnwarp.server.latency)
   timings: [],              // the last preview round trips (ms, client-side) and server times
   maxUpload: 0,             // the server's upload limit (bytes)
 };
@@ -165,6 +168,16 @@ function draw() {
   ctx.filter = ev ? `brightness(${Math.pow(2, ev / 2.2).toFixed(4)})` : "none";
   if (bg) ctx.drawImage(bg, 0, 0, W, H);
   ctx.filter = "none";
+  if (bg !== ed.original && ed.result && ed.moves.length && ed.moves[0].seq <= ed.result.seq) {
+    // these moves are on screen once this frame is painted: timed at the next frame's start
+    const shown = ed.moves.filter((m) => m.seq <= ed.result.seq);
+    ed.moves = ed.moves.filter((m) => m.seq > ed.result.seq);
+    requestAnimationFrame(() => {
+      const now = performance.now();
+      for (const m of shown) ed.latencies.push(now - m.t);
+      if (ed.latencies.length > 1000) ed.latencies.splice(0, ed.latencies.length - 1000);
+    });
+  }
   ctx.strokeStyle = "#555";
   ctx.lineWidth = 1 / v.scale;
   ctx.strokeRect(0, 0, W, H);
@@ -486,6 +499,7 @@ async function runCompute(kind, s) {
     : (kind === "full" ? "computing at full resolution…" : "computing the preview…");
   const busyTimer = setTimeout(() => setBusy(what), kind === "full" ? 0 : 200);
   const text = sketchText(s);
+  const seq = ed.moveSeq;
   const t0 = performance.now();
   try {
     const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: requestBody(s) });
@@ -496,7 +510,7 @@ async function runCompute(kind, s) {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
       if (ed.timings.length > 100) ed.timings.shift();
     }
-    ed.result = { id: data.result_id, kind, scale: data.scale, sketchText: text, views: new Map([[data.view, bitmap]]), report: data.report };
+    ed.result = { id: data.result_id, kind, scale: data.scale, sketchText: text, views: new Map([[data.view, bitmap]]), report: data.report, seq };
     ed.lighting = data.lighting;
     ed.problems = data.problems || [];
     ed.notes = data.notes || [];
@@ -749,7 +763,10 @@ canvas.addEventListener("pointermove", (e) => {
     if (ed.tool === "highlight" || ed.tool === "midtone") render();
     return;
   }
-  ed.lastMove = { t: e.timeStamp };  // for the latency measurement: pointer event -> painted frame
+  const timed = () => {  // a move that changes the previewed sketch: timed until it is painted
+    ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp });
+    if (ed.moves.length > 1000) ed.moves.shift();
+  };
   if (g.kind === "pan") {
     ed.view = V.panBy(ed.view, sp[0] - g.last[0], sp[1] - g.last[1]);
     ed.fitted = false;
@@ -757,17 +774,20 @@ canvas.addEventListener("pointermove", (e) => {
   } else if (g.kind === "handle") {
     ed.draft = M.dragCurve(ed.history.present, g.handle, g.anchor, [ip[0] - g.start[0], ip[1] - g.start[1]], g.radius,
                            { end: g.handle.end, snap: 12 / ed.view.scale });
+    timed();
     schedulePreview();
   } else if (g.kind === "erase") {
     ed.draft = M.eraseAt(ed.draft, ip, 8 / ed.view.scale);
   } else if (g.kind === "edit") {
     ed.draft = M.dragTarget(ed.history.present, g.anchor, [ip[0] - g.anchor[0], ip[1] - g.anchor[1]], g.radius);
+    timed();
     schedulePreview();
   } else if (g.kind === "draw" && g.tool !== "split") {
     g.points.push(ip);
     if (g.tool === "target") {
       // Live preview while L is drawn: the draft state holds the partial curve.
       ed.draft = M.applyStroke(ed.history.present, "target", g.points, { closeDistance: 10 / ed.view.scale });
+      timed();
       schedulePreview();
     }
   }
