@@ -159,7 +159,10 @@ def test_enter_applies_wherever_the_focus_is(page, editor):
     drawn = state(page)
     page.locator("#btn-del-step").focus()  # a button that would delete the step if clicked
     page.keyboard.press("Enter")
+    page.wait_for_selector("#busy:not([hidden])")  # the busy indicator says what runs
+    assert page.locator("#busy").inner_text() == "computing at full resolution…"
     wait_for_result(page, "full")
+    page.wait_for_selector("#busy[hidden]", state="attached")
     assert state(page) == drawn
     page.locator("#btn-del-step").focus()
     page.keyboard.press(" ")  # Space is the pan key; it does not click the button either
