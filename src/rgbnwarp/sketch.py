@@ -276,36 +276,19 @@ def _curve_problems(name, pts, min_points, problems, shape=None):
     return True
 
 
-def _crosses_itself(pts, limit=4000):
-    """Whether the closed polygon ``pts`` has two non-adjacent edges that cross.
-
-    O(N²) in vectorised rows; polygons over ``limit`` points are not examined
-    (False), since the caller only asks to word an error message.
-    """
-    n = len(pts)
-    if n < 4 or n > limit:
-        return False
-    a, b = pts, np.roll(pts, -1, axis=0)
-    d = b - a
-    for i in range(n - 2):
-        j = np.arange(i + 2, n if i > 0 else n - 1)  # skip the neighbours (and the closing edge)
-        if not len(j):
-            continue
-        p, r = a[i], d[i]
-        q, sv = a[j], d[j]
-        denom = r[0] * sv[:, 1] - r[1] * sv[:, 0]
-        qp = q - p
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (qp[:, 0] * sv[:, 1] - qp[:, 1] * sv[:, 0]) / denom
-            u = (qp[:, 0] * r[1] - qp[:, 1] * r[0]) / denom
-        if np.any((denom != 0) & (t > 0) & (t < 1) & (u > 0) & (u < 1)):
-            return True
-    return False
-
-
 def _polygon_area(pts):
     x, y = pts[:, 0], pts[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _roi_crossing(roi):
+    """A point where the closed ROI polyline crosses itself, or None."""
+    from .curves import self_intersections  # curves imports this module
+
+    if len(roi) < 4 or not np.all(np.isfinite(roi)):
+        return None
+    hits = self_intersections(roi, closed=True)
+    return hits[0] if len(hits) else None
 
 
 def _step_problems(step, where, shape=None):
@@ -318,9 +301,11 @@ def _step_problems(step, where, shape=None):
         seg = np.hypot(*np.diff(roi, axis=0).T)
         length = float(seg.sum())
         gap = float(np.hypot(*(roi[-1] - roi[0])))
-        if area < 1.0 and _crosses_itself(roi):
-            problems.append(f"{where}.roi: crosses itself (a figure eight: its loops cancel out); "
-                            "draw a simple closed loop around the region to deform")
+        crossing = _roi_crossing(roi) if area < 1.0 else None
+        if crossing is not None:
+            # a figure 8 encloses no net area: say what is wrong with it
+            problems.append(f"{where}.roi: crosses itself near ({crossing[0]:.1f}, {crossing[1]:.1f}); "
+                            "redraw the ROI as a simple loop")
         elif area < 1.0:
             problems.append(f"{where}.roi: encloses no area; draw a closed loop around the region to deform")
         elif len(roi) >= 8 and gap > 4 * float(np.median(seg)) and gap > 0.15 * (length + gap):
