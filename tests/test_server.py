@@ -800,3 +800,21 @@ def test_apply_with_a_midtone_off_the_mask_warps_the_colours_and_says_why(client
     assert r.status_code == 200, r.text
     assert r.json()["report"]["mode"] == "color"
     assert any(w.startswith("light not estimated") for w in r.json()["report"]["warnings"])
+
+
+def test_apply_that_folds_where_the_preview_did_not_is_flagged(session):
+    from types import SimpleNamespace
+
+    from rgbnwarp.demo import demo_sketch
+
+    sk = demo_sketch()
+    preview = SimpleNamespace(kind="preview", sketch=sk, warp=SimpleNamespace(report={"folded_pixels": 0}))
+    session._results["p1"] = preview
+    session._clients["tab"] = ["p1"]
+    folding = SimpleNamespace(report={"folded_pixels": 12})
+    msg = session._fold_news("tab", sk, folding)
+    assert msg.startswith("the full-resolution result folds (12 pixels with det(DW) <= 0) where the preview did not")
+    assert session._fold_news("tab", sk, SimpleNamespace(report={"folded_pixels": 0})) is None
+    preview.warp.report["folded_pixels"] = 3  # the preview folded too: nothing new to say
+    assert session._fold_news("tab", sk, folding) is None
+    assert session._fold_news("other tab", sk, folding) is None  # no preview of this page

@@ -719,12 +719,38 @@ class EditorSession:
             report = pipeline_report(out)
             report["warnings"] = extra_warnings + [" ".join(str(w.message).split()) for w in caught
                                                    if issubclass(w.category, RGBNWarpWarning)]
+            if kind == "full":
+                fold = self._fold_news(client, sk, out)
+                if fold:
+                    report["warnings"].insert(0, fold)
             res = Result(rid, kind, scale, work, out, sk, run_sketch, options.get("field_step"),
                          out.new_lighting or out.lighting, report, notes)
             self._keep(client, res)
             png = self.view_png(rid, view if view in VIEW_NAMES else "result")
             report["server_ms"] = 1000.0 * (time.perf_counter() - t0)
             return res, png
+
+    def _fold_news(self, client, sk, out):
+        """A warning when the full result folds but this page's last preview of the same sketch did not.
+
+        With every length of the curve processing relative to the drawing, the
+        preview's constraints are Apply's, scaled, so this should not happen; when
+        it does (a fold thinner than the reduced copy's pixels), the user must
+        hear of it rather than trust the preview.
+        """
+        folded = int(out.report.get("folded_pixels") or 0)
+        if folded == 0:
+            return None
+        text = sketch_mod.dumps(sk)
+        for rid in reversed(self._clients.get(str(client or DEFAULT_CLIENT)[:64], [])):
+            prev = self._results[rid]
+            if prev.kind == "preview" and sketch_mod.dumps(prev.sketch) == text:
+                if int(prev.warp.report.get("folded_pixels") or 0) == 0:
+                    return (f"the full-resolution result folds ({folded} pixels with det(DW) <= 0) where "
+                            "the preview did not: look at the det(DW) view and redraw L or the skeletons "
+                            "there")
+                return None
+        return None
 
     def _keep(self, client, res):
         """Store a result for ``client``; drop that client's older ones (and forgotten clients')."""
