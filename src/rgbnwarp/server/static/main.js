@@ -77,10 +77,12 @@ function changed() {
 
 let autosaveTimer = 0;
 // The server keeps the page's work (autosave, reload) and gives its sketch to Python
-// (rgbnwarp.notebook.Editor.sketch); `seq` lets it ignore a change that arrives late.
+// (rgbnwarp.notebook.Editor.sketch); `seq` lets it ignore a change that arrives late. It grows
+// across reloads too (a reloaded page's first change must not look older than the last page's).
 let pushSeq = 0;
 function autosaveBody() {
-  return { seq: ++pushSeq, sketch: M.toSketch(ed.history.present), state: ed.history.present, saved_text: ed.savedText };
+  pushSeq = Math.max(pushSeq + 1, Date.now() * 1000);
+  return { seq: pushSeq, sketch: M.toSketch(ed.history.present), state: ed.history.present, saved_text: ed.savedText };
 }
 function scheduleAutosave() {
   if (!ed.session) return;
@@ -583,7 +585,10 @@ async function saveSketch() {
     download(new Blob([data.text], { type: "application/json" }), data.filename || "sketch.json");
     ed.problems = data.problems || [];
     ed.savedText = sketchText(ed.history.present);
-    scheduleAutosave();
+    // at once, not debounced: a reload right after Save must find the saved state on the server
+    clearTimeout(autosaveTimer);
+    ed.autosavedText = null;
+    await autosave();
   } catch (err) {
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
   }
