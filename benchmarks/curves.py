@@ -19,7 +19,11 @@ A second table draws one freehand bulge (300-point strokes) and the demo sketch 
 0.25 to 24 Mpx (the drawing scaled with the picture): sample counts and times must not grow, and
 the field must be the 1x field scaled ("field vs 1x").
 
-Run:  .venv/bin/python benchmarks/curves.py [--repeats 15] [--previous /tmp/curves_prev.py] [--sizes]
+A third table (``--convergence``) doubles the sampling density on 64 blob bulges, smooth or
+freehand-like, and prints how much the field changes (the field must converge) and how far it
+overshoots L.
+
+Run:  .venv/bin/python benchmarks/curves.py [--repeats 15] [--previous /tmp/curves_prev.py] [--sizes] [--convergence]
 """
 
 from __future__ import annotations
@@ -299,15 +303,63 @@ def sizes_table(repeats):
     print(format_table(headers, rows))
 
 
+def _blob_bulge(seed, amp, half, jitter, wobble):
+    """A blob ROI (radius 60 px, ``wobble`` 3-lobed) and an L bulging by ``amp``, both with ``jitter`` px noise."""
+    rng = np.random.default_rng(seed)
+    c, R = np.array([160.0, 120.0]), 60.0
+    t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    roi = c + np.c_[np.cos(t), np.sin(t)] * (R * (1 + wobble * np.cos(3 * t + rng.uniform(0, 6))))[:, None]
+    mid = rng.uniform(-np.pi, np.pi)
+    th = np.linspace(mid - half, mid + half, 70)
+    L = c + np.c_[np.cos(th), np.sin(th)] * (R * (1 + amp * np.sin(np.pi * (th - th[0]) / (2 * half))))[:, None]
+    return Step(roi + rng.normal(0, jitter, roi.shape), L + rng.normal(0, jitter, L.shape))
+
+
+def convergence_table():
+    """How much the field changes when the sampling density doubles, and how far it overshoots L."""
+    from rgbnwarp.field import HBRBFField
+
+    headers = ["drawings", "cases", "density", "max change (% of max disp.)", "median change", "max |F| / max disp."]
+    rows = []
+    for label, jitter, wobble in (("smooth blob bulges", 0.0, 0.0), ("freehand: 0.3 px jitter, 3 % wobble", 0.3, 0.03),
+                                  ("freehand: 0.3 px jitter, 6 % wobble", 0.3, 0.06)):
+        for d0 in (1.0, 2.0):
+            changes, over = [], []
+            for seed in range(8):
+                for amp in (-0.2, 0.15, 0.3, 0.45):
+                    for half in (0.45, 0.9):
+                        step = _blob_bulge(seed, amp, half, jitter, wobble)
+                        fields = []
+                        for d in (d0, 2 * d0):
+                            wc = cv.build_constraints(step, (240, 320), density=d)
+                            fields.append((wc, HBRBFField.fit(wc.points, wc.displacements, wc.fixed)))
+                        wc = fields[0][0]
+                        rr, cc = np.nonzero(wc.target_region)
+                        q = np.c_[cc, rr][::3].astype(np.float64)
+                        big = float(np.hypot(*wc.displacements.T).max())
+                        a, b = fields[0][1](q), fields[1][1](q)
+                        changes.append(float(np.hypot(*(b - a).T).max()) / big)
+                        over.append(float(np.hypot(*a.T).max()) / big)
+            rows.append([label, len(changes), f"{d0:g} -> {2 * d0:g}", f"{100 * max(changes):.2f}",
+                         f"{100 * float(np.median(changes)):.2f}", f"{max(over):.3f}"])
+    print("the field as the sampling densifies (value and Hermite samples doubled, shapes unchanged)")
+    print(format_table(headers, rows))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--previous", type=Path, help="an earlier copy of curves.py to time as well")
     ap.add_argument("--sizes", action="store_true",
                     help="only the table of one drawing at picture sizes from 0.25 to 24 Mpx")
+    ap.add_argument("--convergence", action="store_true",
+                    help="only the table of the field's change when the sampling density doubles")
     args = ap.parse_args(argv)
     if args.sizes:
         sizes_table(args.repeats)
+        return
+    if args.convergence:
+        convergence_table()
         return
     previous = load_previous(args.previous) if args.previous else None
 
