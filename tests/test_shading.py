@@ -639,3 +639,21 @@ def test_residue_split_gives_back_real_photos_exactly(data_dir):
         est = estimate_lighting(A, N, I, hl, mt, mask=mask, saturated=sat)
         split = split_residue(I, A, N, est, mask)
         np.testing.assert_array_equal(relight_split(A, N, split, est, known=mask)[mask], I[mask])
+
+
+def test_a_stroke_of_a_million_points_costs_what_its_pixels_do():
+    # sub-pixel steps are thinned to 0.01 px along the stroke: the brush's edge moves by at most that
+    from rgbnwarp.shading import stroke_pixels
+
+    a, b = np.array([10.0, 10.0]), np.array([100.0, 60.0])
+    t = np.linspace(0.0, 1.0, 1_000_000)[:, None]
+    stroke = a + t * (b - a)
+    hl, _ = stroke_pixels(LightStrokes([stroke], [], 2.5), (80, 120))
+    yy, xx = np.mgrid[0:80, 0:120].astype(np.float64)
+    ab = b - a
+    u = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / (ab @ ab), 0, 1)
+    dist = np.hypot(xx - a[0] - u * ab[0], yy - a[1] - u * ab[1])
+    exact = np.flatnonzero(dist.ravel() <= 2.5)
+    differ = np.setxor1d(hl, exact)
+    assert np.all(np.abs(dist.ravel()[differ] - 2.5) < 0.011)
+    assert len(differ) <= 2 and len(hl) > 500

@@ -558,7 +558,7 @@ def stroke_pixels(light, shape):
             pts = np.asarray(stroke, dtype=np.float64).reshape(-1, 2)
             if len(pts) == 0 or not np.all(np.isfinite(pts)):
                 raise LightingError(f"light.{kind}[{index}]: needs finite (x, y) points; redraw the stroke")
-            strokes.append(pts)
+            strokes.append(_thinned(pts))
         if not strokes:
             lists.append(np.zeros(0, np.int64))
             continue
@@ -602,6 +602,22 @@ def stroke_masks(light, shape):
         mask.reshape(-1)[idx] = True
         masks.append(mask)
     return masks[0], masks[1]
+
+
+_THIN_PX = 0.01
+"""Stroke points closer than this along the stroke to the last kept one are dropped (the brush's
+edge moves by at most this much), so a stroke of a million sub-pixel steps costs what its pixels do."""
+
+
+def _thinned(pts):
+    """``pts`` without the points less than :data:`_THIN_PX` along the polyline past the last kept one."""
+    if len(pts) < 3:
+        return pts
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    cell = np.floor(cum / _THIN_PX)
+    keep = np.concatenate([[True], cell[1:] != cell[:-1]])
+    keep[-1] = True
+    return pts[keep]
 
 
 _PAINT_BUDGET = 400_000_000
