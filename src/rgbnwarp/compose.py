@@ -446,10 +446,28 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, ex
     if not source.any():  # nothing to take the fill from: keep the plain inpainting of Γ
         sub_mask = m.astype(np.uint8) * 255
         source = ~m
+    feed = sub
+    if exclude is not None and source.any() and (hole & ~m).any():
+        # The object must not feed Γ, but inpainting all of it costs what Λ's size does (150 ms
+        # on a 0.3-Mpx case): give its pixels the colour of the nearest background pixel instead
+        # (one exact distance transform) and inpaint Γ alone, from background colours only.
+        from scipy.ndimage import distance_transform_edt
+
+        # (smoothed over the background alone, so that Γ's fill is as smooth as Telea's own and
+        # the grain added below is the background's, not twice it)
+        iy, ix = distance_transform_edt(hole, return_distances=False, return_indices=True)
+        w8 = source.astype(np.float32)
+        den = cv2.blur(w8, (7, 7))
+        smooth = np.stack([cv2.blur(np.ascontiguousarray(sub[:, :, k]) * w8, (7, 7)) for k in range(sub.shape[2])],
+                          axis=2) / np.maximum(den, 1e-6)[:, :, None]
+        feed = sub.copy()
+        obj = hole & ~m
+        feed[obj] = smooth[iy[obj], ix[obj]]
+        sub_mask = m.astype(np.uint8) * 255
     for k in range(sub.shape[2]):
         # 16-bit codes over the window's value range: OpenCV 5's Telea gives garbage on
         # float32 input, and 1/65535 of the range is far below anything visible.
-        chan = sub[:, :, k]
+        chan = feed[:, :, k]
         lo = float(chan[source].min()) if source.any() else 0.0
         hi = float(chan[source].max()) if source.any() else 1.0
         scale = (hi - lo) / 65535.0 if hi > lo else 1.0
