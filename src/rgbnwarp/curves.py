@@ -1405,11 +1405,11 @@ def _check_close(y, c, kinds, curve_ids, fixed, close, where):
     for i, j in sorted(tree.query_pairs(close)):
         d = float(np.hypot(*(pts[i] - pts[j])))
         jump = float(np.hypot(*(disp[i] - disp[j])))
-        neighbours = ids[i] == ids[j] >= 0  # along one curve (L, or one skeleton)
+        same_curve = ids[i] == ids[j] >= 0  # both on L, or both on one skeleton
         at_foot = j in feet and ids[i] == 0
         if at_foot:
             bad = False
-        elif neighbours:
+        elif same_curve:
             bad = float(np.hypot(*((pts[j] + disp[j]) - (pts[i] + disp[i])))) > SQUEEZE_RATIO * max(d, 1e-300)
         else:
             bad = jump > close
