@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rgbnwarp import shading
+from rgbnwarp import light
 from rgbnwarp.errors import RGBNWarpError
 from rgbnwarp.sketch import load as load_sketch
 

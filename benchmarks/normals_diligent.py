@@ -46,10 +46,10 @@ import numpy as np  # noqa: E402
 
 from _common import format_table, time_median  # noqa: E402
 from rgbnwarp.buffers import RGBNImage  # noqa: E402
-from rgbnwarp.curves import build_constraints  # noqa: E402
+from rgbnwarp.constraints import build_constraints  # noqa: E402
 from rgbnwarp.normals import angular_error, estimate_normals  # noqa: E402
 from rgbnwarp.pipeline import warp  # noqa: E402
-from rgbnwarp.shading import Lighting  # noqa: E402
+from rgbnwarp.light import Lighting  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402
 from rgbnwarp.sketch import load as load_sketch  # noqa: E402
 

@@ -52,8 +52,8 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from rgbnwarp import curves as CV  # noqa: E402
-from rgbnwarp import shading as SH  # noqa: E402
+from rgbnwarp import constraints as CV  # noqa: E402
+from rgbnwarp import light as SH  # noqa: E402
 from rgbnwarp.demo import SHAPE, demo_sketch, render_scene  # noqa: E402
 from rgbnwarp.pipeline import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402

@@ -40,7 +40,7 @@ sys.path.insert(0, str(HERE.parent / "src"))
 
 from light_diligent import data_folder, load_photo  # noqa: E402
 
-from rgbnwarp import shading  # noqa: E402
+from rgbnwarp import light  # noqa: E402
 from rgbnwarp.buffers import RGBNImage  # noqa: E402
 from rgbnwarp.pipeline import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, load as load_sketch  # noqa: E402

@@ -1,4 +1,4 @@
-"""Slow, plainly correct NumPy twins of the compiled kernels in ``rgbnwarp._kernels``.
+"""Slow, plainly correct NumPy twins of the compiled kernels of rgbnwarp (each stage's ``_kernels.py``).
 
 Each function here mirrors one kernel (or one public wrapper built on kernels)
 with straightforward array code and no cleverness, so that the tests can
@@ -141,7 +141,8 @@ def warp_step_colors_deform(src, F, J, region, origin):
 
 
 def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color):
-    """Twin of ``_kernels.warp_step_buffers_kernel`` + ``relight_region_kernel`` (float64).
+    """Twin of ``transport._kernels.warp_step_buffers_kernel`` (float64), relit when
+    ``lighting`` is given (None: the kernel's own output, the warped previous result).
 
     ``src``: dict of color, result, albedo, residue, normals (H, W, 3), known (H, W).
     Colour and previous result sampled bilinearly at W; albedo, residue and normals from
@@ -166,10 +167,13 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color):
         a = a / np.linalg.norm(a, axis=-1, keepdims=True)
     known_w = ok & np.isfinite(a).all(axis=-1)
     normals_w = np.where(known_w[..., None], a, 0.0)
-    L = lighting
-    relit = blinn_phong_shade(albedo_w, normals_w, L.ambient, L.direction, L.intensity, L.specular,
-                              L.shininess, L.specular_color) + residue_w
-    result_w = np.where(known_w[..., None], relit, prev_w)
+    if lighting is None:
+        result_w = prev_w
+    else:
+        L = lighting
+        relit = blinn_phong_shade(albedo_w, normals_w, L.ambient, L.direction, L.intensity,
+                                  L.specular, L.shininess, L.specular_color) + residue_w
+        result_w = np.where(known_w[..., None], relit, prev_w)
     out = {k: np.array(v, dtype=np.float64 if k != "known" else bool) for k, v in src.items()}
     h, w = region.shape
     x0, y0 = origin

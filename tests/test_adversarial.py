@@ -323,7 +323,7 @@ def test_deeply_nested_json_is_a_one_line_error(tmp_path):
         read_manifest(tmp_path / "m.json")
     (tmp_path / "l.json").write_text('{"ambient": [0, 0, 0], "direction": [0, 0, ' + "9" * 5001
                                      + '], "intensity": 1}')
-    from rgbnwarp.shading import Lighting
+    from rgbnwarp.light import Lighting
 
     with pytest.raises(InputError, match="l.json: Lighting.direction: needs 3 finite numbers"):
         Lighting.load(tmp_path / "l.json")
@@ -728,7 +728,7 @@ def _brute_stroke_mask(strokes, radius, shape):
 
 @pytest.mark.parametrize("radius", [0.3, 1.0, 2.5, 7.0, 140.0])
 def test_stroke_masks_match_the_plain_rule(rng, radius):
-    from rgbnwarp.shading import stroke_masks
+    from rgbnwarp.light import stroke_masks
     from rgbnwarp.sketch import LightStrokes
 
     shape = (50, 70)
@@ -743,7 +743,7 @@ def test_stroke_masks_match_the_plain_rule(rng, radius):
 
 
 def test_huge_strokes_are_bounded_by_the_pixels_they_cover():
-    from rgbnwarp.shading import stroke_masks
+    from rgbnwarp.light import stroke_masks
     from rgbnwarp.sketch import LightStrokes
 
     t = np.linspace(0, 1, 1_000_000)

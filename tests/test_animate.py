@@ -9,7 +9,7 @@ from rgbnwarp import animate as A
 from rgbnwarp import buffers as B
 from rgbnwarp import sketch as S
 from rgbnwarp.cli import main
-from rgbnwarp.curves import arc_length, build_constraints, point_at
+from rgbnwarp.constraints import arc_length, build_constraints, point_at
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError
 from rgbnwarp.pipeline import warp

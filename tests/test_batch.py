@@ -376,16 +376,16 @@ def test_csv_rows_are_named_by_their_line_in_the_file(tmp_path):
 
 def test_frames_of_one_picture_and_strokes_estimate_the_light_once(frames_dir, tmp_path, monkeypatch):
     """The estimate is cached per picture (files, sizes, times) and strokes; same light, same pictures."""
-    from rgbnwarp import shading
+    from rgbnwarp import light
 
     calls = []
-    real = shading.estimate_lighting
+    real = light.estimate_lighting
 
     def counting(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(shading, "estimate_lighting", counting)
+    monkeypatch.setattr(light, "estimate_lighting", counting)
     monkeypatch.setattr(BT, "_LIGHT_CACHE", {})
     frame = BT.read_manifest(frames_dir / "manifest.csv", sketch=None)[0]
     first = BT.process_frame(frame, tmp_path / "a")

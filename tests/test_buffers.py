@@ -284,7 +284,7 @@ def test_bad_files(tmp_path):
     with pytest.raises(ImageFileError, match=r"int\.npy: \.npy array has dtype int32"):
         B.read_image(tmp_path / "int.npy")
     with pytest.raises(ImageFileError, match=r"a\.jpg: JPEG holds 8-bit values only"):
-        B._write_stored(tmp_path / "a.jpg", np.zeros((2, 2, 3), np.uint16))
+        B.write_stored(tmp_path / "a.jpg", np.zeros((2, 2, 3), np.uint16))
     assert not list(tmp_path.glob("*.part*"))
 
 
@@ -308,12 +308,12 @@ def test_pixel_limit_is_checked_on_the_header_before_decoding(tmp_path, monkeypa
     cv2.imwrite(str(tmp_path / "small.tif"), np.zeros((10, 20, 3), np.uint16))
     np.save(tmp_path / "small.npy", np.zeros((10, 20, 3), np.float32))
     for name in ("small.png", "small.jpg", "small.tif", "small.npy"):
-        assert B._header_size(tmp_path / name, (tmp_path / name).suffix) in ((10, 20), None)
+        assert B.header_size(tmp_path / name, (tmp_path / name).suffix) in ((10, 20), None)
         with pytest.raises(ImageFileError, match=r"image is 20x10 = 200 pixels, over the limit of 199"):
             B.read_image(tmp_path / name, max_pixels=199)
         B.read_image(tmp_path / name, max_pixels=200)
-    assert B._header_size(tmp_path / "small.jpg", ".jpg") == (10, 20)
-    assert B._header_size(tmp_path / "small.tif", ".tif") == (10, 20)
+    assert B.header_size(tmp_path / "small.jpg", ".jpg") == (10, 20)
+    assert B.header_size(tmp_path / "small.tif", ".tif") == (10, 20)
     monkeypatch.setenv("RGBNWARP_MAX_PIXELS", "150")
     with pytest.raises(ImageFileError, match=r"over the limit of 150 pixels"):
         B.read_image(tmp_path / "small.png")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import naive
 from rgbnwarp import compose as C
 from rgbnwarp.errors import InputError
 
@@ -22,25 +21,6 @@ def test_paste_leaves_everything_outside_the_region_bit_identical(rng):
     assert out[untouched].tobytes() == base[untouched].tobytes()
     with pytest.raises(InputError, match=r"window 6x5 at \(x=27, y=4\) does not fit inside the 30x20"):
         C.paste(base, patch, region, origin=(27, 4))
-
-
-def test_compose_relit_adds_the_residue_and_falls_back_to_the_colour_warp(rng):
-    original = rng.random((8, 8, 3)).astype(np.float32)
-    relit = rng.random((4, 4, 3)).astype(np.float32)
-    residue = (rng.random((4, 4, 3)) - 0.5).astype(np.float32) * 0.1
-    fallback = rng.random((4, 4, 3)).astype(np.float32)
-    region = np.ones((4, 4), bool)
-    region[0, 0] = False
-    known = np.ones((4, 4), bool)
-    known[3, 3] = False
-    out = C.compose_relit(original, relit, residue, region, known=known, fallback=fallback,
-                          origin=(2, 2))
-    np.testing.assert_array_equal(out[4, 4], relit[2, 2] + residue[2, 2])
-    np.testing.assert_array_equal(out[5, 5], fallback[3, 3])
-    np.testing.assert_array_equal(out[2, 2], original[2, 2])
-    with pytest.raises(InputError, match=r"1 pixels of the target region read unknown albedo/normals; "
-                                         r"pass fallback="):
-        C.compose_relit(original, relit, residue, region, known=known, origin=(2, 2))
 
 
 def test_seam_mask_is_one_on_the_curve_and_falls_off_over_the_width():
@@ -87,116 +67,6 @@ def test_fill_none_and_bad_method():
 
 
 # -- the pipeline's fused relit step -----------------------------------------------------
-
-
-def relit_scene(rng, shape=(40, 50)):
-    """Buffers known on a disc, with a real shading model, and a lighting."""
-    from rgbnwarp import shading as SH
-
-    h, w = shape
-    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
-    u, v = (x - 24.0) / 16.0, -(y - 20.0) / 16.0
-    known = u * u + v * v < 1.0
-    nz = np.sqrt(np.clip(1.0 - u * u - v * v, 0.0, 1.0))
-    normals = np.where(known[..., None], np.stack([u, v, nz], axis=-1), 0.0).astype(np.float32)
-    normals[known & (nz == 0)] = [1.0, 0.0, 0.0]
-    albedo = np.where(known[..., None], rng.uniform(0.2, 0.9, (h, w, 3)), 0.0).astype(np.float32)
-    lighting = SH.Lighting(ambient=[0.05, 0.06, 0.07], direction=[0.3, 0.5, 0.81], intensity=0.9,
-                           specular=0.4, shininess=25.0)
-    shaded = (SH.shade(albedo, normals, lighting) + rng.normal(0, 0.01, (h, w, 3))).astype(np.float32)
-    residue = np.where(known[..., None], SH.residue(shaded, albedo, normals, lighting), 0.0)
-    src = C.RelitBuffers(shaded, (shaded + 0.01).astype(np.float32), albedo,
-                         residue.astype(np.float32), normals, known)
-    return src, lighting
-
-
-def step_inputs(rng, shape=(22, 30)):
-    F = rng.normal(0.0, 2.0, size=shape + (2,))
-    F[0, :2] = [[-60.0, 0.0], [0.0, 70.0]]  # reads beyond the picture
-    J = rng.normal(0.0, 0.2, size=shape + (2, 2))
-    J[2, 2:5, 1, 1] = -1.6  # folds
-    region = rng.random(shape) > 0.25
-    region[0, :2] = True
-    region[2, 2:5] = True
-    return F, J, region
-
-
-@pytest.mark.parametrize("prev_is_color", [True, False])
-def test_fused_relit_step_equals_the_separate_functions(rng, prev_is_color):
-    """warp_relit_step + relight_step give the bits the pipeline got from warp_colors,
-    warp_masked, warp_normals, shade, compose_relit and paste one after the other."""
-    from rgbnwarp import deform as D
-    from rgbnwarp import shading as SH
-
-    src, lighting = relit_scene(rng)
-    F, J, region = step_inputs(rng)
-    origin = (12, 9)
-    dst = src.copy()
-    outside, min_det, n_folded = C.warp_relit_step(src, dst, F, J, region, origin=origin,
-                                                   prev_is_color=prev_is_color)
-    C.relight_step(dst, region, lighting, origin=origin)
-
-    m = D.identity_map(region.shape, origin=origin) + F
-    jac = J + np.eye(2)
-    color_w, out_w = D.warp_colors(src.color, m, region=region)
-    prev_w = color_w if prev_is_color else D.warp_colors(src.result, m, region=region)[0]
-    material = np.concatenate([src.albedo, src.residue], axis=2)
-    material_w, known_w = D.warp_masked(material, src.known, m, region=region)
-    normals_w = D.warp_normals(src.normals, m, jac, known=src.known, region=region)
-    known_w &= (normals_w != 0).any(axis=2)
-    relit_w = SH.shade(material_w[:, :, :3], normals_w, lighting)
-    want = src.copy()
-    C.compose_relit(want.result, relit_w, material_w[:, :, 3:], region, known=known_w,
-                    fallback=prev_w, origin=origin, out=want.result)
-    C.paste(want.color, color_w, region, origin=origin, out=want.color)
-    C.paste(want.albedo, np.ascontiguousarray(material_w[:, :, :3]), region, origin=origin,
-            out=want.albedo)
-    C.paste(want.residue, np.ascontiguousarray(material_w[:, :, 3:]), region, origin=origin,
-            out=want.residue)
-    C.paste(want.normals, normals_w, region, origin=origin, out=want.normals)
-    C.paste(want.known, known_w, region, origin=origin, out=want.known)
-    for name in ("color", "result", "albedo", "residue", "normals", "known"):
-        assert getattr(dst, name).tobytes() == getattr(want, name).tobytes(), name
-    np.testing.assert_array_equal(outside, out_w & region)
-    assert outside[0, :2].all()
-    assert (min_det, n_folded) == D.fold_count(jac, region, warn=False) and n_folded >= 3
-    # the state outside the window, and in it off Λ, is the source's
-    off = np.ones(src.known.shape, bool)
-    off[9:31, 12:42][region] = False
-    assert dst.result[off].tobytes() == src.result[off].tobytes()
-    # unknown pixels of Λ got the warped previous result, known ones the model plus residue
-    sub = dst.known[9:31, 12:42] & region
-    assert sub.sum() > 100 and (region & ~dst.known[9:31, 12:42]).sum() > 20
-
-
-def test_fused_relit_step_matches_the_numpy_twin(rng):
-    src, lighting = relit_scene(rng)
-    F, J, region = step_inputs(rng)
-    origin = (12, 9)
-    dst = src.copy()
-    C.warp_relit_step(src, dst, F, J, region, origin=origin, prev_is_color=False)
-    C.relight_step(dst, region, lighting, origin=origin)
-    twin = naive.warp_relit_step_deform({n: getattr(src, n) for n in C._BUFFER_NAMES}, F, J,
-                                        region, origin, lighting, prev_is_color=False)
-    np.testing.assert_array_equal(dst.known, twin["known"])
-    for name in ("color", "result", "albedo", "residue", "normals"):
-        np.testing.assert_allclose(getattr(dst, name), twin[name], atol=2e-6, rtol=0, err_msg=name)
-
-
-def test_fused_relit_step_refuses_aliased_or_bad_buffers(rng):
-    src, lighting = relit_scene(rng)
-    F, J, region = step_inputs(rng)
-    with pytest.raises(InputError, match=r"dst.color shares memory with src.color"):
-        C.warp_relit_step(src, src, F, J, region)
-    bad = src.copy()
-    bad.normals = bad.normals.astype(np.float64)
-    with pytest.raises(InputError, match=r"dst.normals must be a C-contiguous float32 array of shape "
-                                         r"\(40, 50, 3\) \(written in place\), got float64"):
-        C.warp_relit_step(src, bad, F, J, region)
-    with pytest.raises(InputError, match=r"window 30x22 at \(x=30, y=0\) does not fit inside the 50x40"):
-        C.warp_relit_step(src, src.copy(), F, J, region, origin=(30, 0))
-    with pytest.raises(InputError, match=r"window 30x22 at \(x=0, y=30\) does not fit"):
-        C.relight_step(src.copy(), region, lighting, origin=(0, 30))
 
 
 def test_fill_in_place_equals_the_copying_fill():

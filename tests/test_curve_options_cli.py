@@ -22,7 +22,7 @@ def scene(tmp_path_factory):
     B.save_rgbn(rgbn, folder)
     step = demo_sketch().steps[0]
     # L starts short of the ROI, 7-9 px off it: past the default snapping distance (6 px here), within 10 px
-    from rgbnwarp.curves import project, resample
+    from rgbnwarp.constraints import project, resample
 
     dense = resample(step.target, 0.25)
     dist = project(step.roi, dense, closed=True)[0]

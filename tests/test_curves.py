@@ -1,4 +1,4 @@
-"""Curve processing and warp constraints (rgbnwarp.curves), paper section 5.1."""
+"""Curve processing and warp constraints (rgbnwarp.constraints), paper section 5.1."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rgbnwarp import curves as cv
+from rgbnwarp import constraints as cv
 from rgbnwarp.errors import CurveError
 from rgbnwarp.sketch import Skeleton, Step
 

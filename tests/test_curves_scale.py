@@ -11,6 +11,7 @@ pairing has unit speed at L's feet, so:
 
 from __future__ import annotations
 
+import rgbnwarp.constraints.build  # noqa: F401 (private helpers under test)
 import math
 
 import numpy as np
@@ -18,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rgbnwarp import curves as cv
+from rgbnwarp import constraints as cv
 from rgbnwarp.errors import CurveError
 from rgbnwarp.field import HBRBFField
 from rgbnwarp.sketch import Skeleton, Step
@@ -158,7 +159,7 @@ def test_displacement_leaves_the_feet_with_zero_slope():
 @pytest.mark.parametrize("l, m", [(100.0, 30.0), (100.0, 60.0), (100.0, 100.0), (60.0, 100.0), (10.0, 200.0)])
 @pytest.mark.parametrize("anchored", [(True, True), (True, False), (False, True), (False, False)])
 def test_end_speed_map(l, m, anchored):
-    mu, speed = cv._end_speed_map(l, m, anchored)
+    mu, speed = rgbnwarp.constraints.build._end_speed_map(l, m, anchored)
     s = np.linspace(0.0, l, 20001)
     v = mu(s)
     np.testing.assert_allclose([v[0], v[-1]], [0.0, m], atol=1e-9 * m)

@@ -1,4 +1,4 @@
-"""Colour and normal transport (rgbnwarp.deform, paper section 6)."""
+"""Colour and normal transport (rgbnwarp.transport, paper section 6)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import naive
-from rgbnwarp import deform as D
+from rgbnwarp import transport as D
 from rgbnwarp.errors import InputError, RGBNWarpWarning
 
 H, W = 48, 64
@@ -180,8 +180,8 @@ def test_rotation_rotates_the_normals_xy_part_with_the_picture(theta):
     expect = np.stack([c * n_src[..., 0] - s * n_src[..., 1], s * n_src[..., 0] + c * n_src[..., 1],
                        n_src[..., 2]], axis=-1)
     inside = (x > 1) & (x < W - 2) & (y > 1) & (y < H - 2)
-    for jacobian in (jac, None):
-        out = D.warp_normals(analytic_normals(), m, jacobian)
+    for dw in (jac, None):
+        out = D.warp_normals(analytic_normals(), m, dw)
         err = angle_deg(out[inside], expect[inside])
         assert err.mean() < 0.3, err.mean()
     if np.isclose(theta, np.pi / 2):
@@ -201,8 +201,8 @@ def test_uniform_magnification_divides_the_gradient(s):
     n = analytic_normals()
     _, zx, zy = bump(m[..., 0], m[..., 1])
     inside = (m[..., 0] > 1) & (m[..., 0] < W - 2) & (m[..., 1] > 1) & (m[..., 1] < H - 2)
-    for jacobian in (jac, None):
-        g = D.normals_to_gradients(D.warp_normals(n, m, jacobian))
+    for dw in (jac, None):
+        g = D.normals_to_gradients(D.warp_normals(n, m, dw))
         np.testing.assert_allclose(g[inside][:, 0], zx[inside] / s, atol=0.03)
         np.testing.assert_allclose(g[inside][:, 1], zy[inside] / s, atol=0.03)
 
@@ -236,8 +236,8 @@ def test_smooth_warp_of_a_height_field_matches_the_normals_of_z_composed_with_w(
     inside = (m[..., 0] > 1) & (m[..., 0] < W - 2) & (m[..., 1] > 1) & (m[..., 1] < H - 2)
     inside[:2] = inside[-2:] = False
     inside[:, :2] = inside[:, -2:] = False
-    for jacobian in (jac, None):
-        err = angle_deg(D.warp_normals(analytic_normals(), m, jacobian)[inside], expect[inside])
+    for dw in (jac, None):
+        err = angle_deg(D.warp_normals(analytic_normals(), m, dw)[inside], expect[inside])
         assert err.mean() < 0.5, err.mean()
         assert err.max() < 3.0
     # and the compiled kernel agrees with its NumPy twin
@@ -289,11 +289,11 @@ def test_warp_normals_unknown_where_the_source_is_unknown_or_outside():
 # -- Jacobians and fold-overs --------------------------------------------------------
 
 
-def test_map_jacobian_of_an_affine_map_is_its_matrix():
+def test_map_dw_of_an_affine_map_is_its_matrix():
     a = np.array([[1.2, -0.3], [0.4, 0.9]])
     x, y = grid()
     m = np.stack([x, y], axis=-1) @ a.T + [3, 4]
-    jac = D.map_jacobian(m)
+    jac = D.map_dw(m)
     np.testing.assert_allclose(jac, np.broadcast_to(a, jac.shape), atol=1e-12)
 
 
@@ -319,7 +319,7 @@ def test_bad_shapes_are_refused():
         D.warp_colors(n, np.zeros((4, 4, 3)))
     with pytest.raises(InputError, match=r"normals must have shape \(H, W, 3\)"):
         D.warp_normals(n[..., :2], np.zeros((4, 4, 2)))
-    with pytest.raises(InputError, match=r"jacobian must have shape \(4, 4, 2, 2\)"):
+    with pytest.raises(InputError, match=r"dw must have shape \(4, 4, 2, 2\)"):
         D.warp_normals(n, np.zeros((4, 4, 2)), np.zeros((4, 4, 2)))
     with pytest.raises(InputError, match=r"min_nz must be in \(0, 1\)"):
         D.normals_to_gradients(n, min_nz=0.0)

@@ -13,7 +13,7 @@ from rgbnwarp.buffers import RGBNImage, linear_to_srgb8
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError, SketchError
 from rgbnwarp.pipeline import light_direction, warp
-from rgbnwarp.shading import Lighting
+from rgbnwarp.light import Lighting
 from rgbnwarp.sketch import LightStrokes, Sketch, Step
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

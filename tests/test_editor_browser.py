@@ -385,7 +385,7 @@ def test_every_view_and_problems_in_words(page, editor):
 def sphere_editor(tmp_path):
     """An editor on a full RGBN image (albedo and normals everywhere): a lit glossy sphere."""
     from rgbnwarp.server import EditorSession
-    from rgbnwarp.shading import Lighting, shade
+    from rgbnwarp.light import Lighting, shade
 
     h, w = 160, 200
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.interpolate import RBFInterpolator
 
 import naive
-from rgbnwarp import _kernels
+from rgbnwarp.field import _kernels
 from rgbnwarp.field import COARSE_STEP, GridField, HBRBFField, catmull_rom_weights
 
 
@@ -304,7 +304,7 @@ import sys
 import numpy as np
 sys.path.insert(0, {tests!r})
 import naive
-from rgbnwarp import _kernels
+from rgbnwarp.field import _kernels
 from rgbnwarp.field import HBRBFField
 assert not _kernels._RSQRT14, "the portable path was not selected"
 d = np.load({path!r})

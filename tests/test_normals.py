@@ -11,7 +11,7 @@ from rgbnwarp.normals import (Curve, RefineSettings, angular_error, auto_light_m
                               estimate_normals)
 from rgbnwarp.normals import inflate as INF
 from rgbnwarp.normals import refine as RF
-from rgbnwarp.shading import Lighting, shade
+from rgbnwarp.light import Lighting, shade
 from rgbnwarp.sketch import LightStrokes
 
 

@@ -14,7 +14,7 @@ from rgbnwarp.cli import main
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.normals import angular_error, estimate_normals
 from rgbnwarp.normals.io import OUTPUT_FILES, load_curves
-from rgbnwarp.shading import Lighting
+from rgbnwarp.light import Lighting
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,7 @@ def test_normals_folder_opens_in_the_editor_and_warps(scene, tmp_path, capsys):
     B.write_normals(tmp_path / "true_normals.png", rgbn.normals)
     estimated = warp(out / "albedo.png", out / "normals.png", tmp_path / "w_est")
     truth = warp(tmp_path / "true_albedo.png", tmp_path / "true_normals.png", tmp_path / "w_true")
-    from rgbnwarp.curves import build_constraints
+    from rgbnwarp.constraints import build_constraints
 
     region = build_constraints(demo_sketch().steps[0], rgbn.shape).target_region
     diff = np.abs(estimated - truth)[region].mean()

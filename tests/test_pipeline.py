@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import naive
-from rgbnwarp import curves as CV
-from rgbnwarp import deform as D
-from rgbnwarp import shading as SH
+from rgbnwarp import constraints as CV
+from rgbnwarp import transport as D
+from rgbnwarp import light as SH
 from rgbnwarp.buffers import RGBNImage, load_rgbn
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError, LightingError
@@ -404,8 +404,9 @@ def test_the_default_field_grid_is_the_fields_coarse_step():
 
 
 def test_the_first_relit_state_is_copies_and_the_masked_residue(scene):
-    """pipeline._relit_start (relit_init_kernel): one pass for the residue and every copy."""
-    from rgbnwarp.pipeline import _relit_start
+    """transport.start (light.relit_start, relit_init_kernel): one pass for the residue and
+    every copy."""
+    from rgbnwarp.transport import start as _relit_start
 
     rgbn, lighting, _ = scene
     src, out = _relit_start(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, lighting)

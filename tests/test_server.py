@@ -513,7 +513,7 @@ def test_the_demo_folder_opens_with_its_sketch(tmp_path):
 
 
 def test_view_pictures():
-    from rgbnwarp.deform import identity_map
+    from rgbnwarp.transport import identity_map
     from rgbnwarp.server import views as V
 
     rng = np.random.default_rng(3)
@@ -556,16 +556,16 @@ def test_edit_on_a_busy_port_says_so():
 
 def test_apply_reuses_the_previews_light_estimate(opened, monkeypatch):
     """Preview and Apply of the same strokes estimate the light once (the editor's cache)."""
-    from rgbnwarp import shading
+    from rgbnwarp import light
 
     calls = []
-    real = shading.estimate_lighting
+    real = light.estimate_lighting
 
     def counting(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(shading, "estimate_lighting", counting)
+    monkeypatch.setattr(light, "estimate_lighting", counting)
     preview = opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).json()
     applied = opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=H).json()
     assert len(calls) == 1

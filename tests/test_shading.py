@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import rgbnwarp.light.estimate  # noqa: F401 (private helpers under test)
 import json
 import math
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from rgbnwarp.errors import InputError, LightingError
-from rgbnwarp.shading import Lighting, estimate_lighting, residue, shade, stroke_masks
+from rgbnwarp.light import Lighting, estimate_lighting, residue, shade, stroke_masks
 from rgbnwarp.sketch import LightStrokes
 
 import naive
@@ -421,7 +422,7 @@ def test_real_data_estimate_from_drawn_strokes(data_dir):
 
 
 def test_stroke_pixels_match_the_masks_and_a_brute_force_painting():
-    from rgbnwarp.shading import stroke_pixels
+    from rgbnwarp.light import stroke_pixels
 
     light = LightStrokes(highlight=[np.array([[4.3, 5.1], [9.7, 12.2], [3.0, 14.0]])],
                          midtone=[np.array([[20.5, 3.0]]), np.array([[2.0, 3.0], [30.0, 18.0]])],
@@ -469,7 +470,7 @@ def test_bad_pixel_lists_are_refused():
 def test_long_strokes_are_fitted_on_a_weighted_subsample(rng):
     # a wide brush: thousands of stroke pixels, fitted on a bounded seeded subsample; the
     # noiseless render is still recovered, the noisy one about as well as from every pixel
-    from rgbnwarp import shading as SH
+    from rgbnwarp import light as SH
 
     albedo, n, inside = sphere(size=400, radius=180.0)
     light = Lighting(**TRUE)
@@ -477,10 +478,10 @@ def test_long_strokes_are_fitted_on_a_weighted_subsample(rng):
     hn, dn = n @ light.half_vector, n @ light.direction
     hl = inside & (hn > 0.985)
     mid = inside & (dn > 0.3) & (dn < 0.8) & (hn < 0.9)
-    assert mid.sum() > 10 * SH._MAX_MIDTONE and hl.sum() > SH._MAX_HIGHLIGHT
+    assert mid.sum() > 10 * rgbnwarp.light.estimate._MAX_MIDTONE and hl.sum() > rgbnwarp.light.estimate._MAX_HIGHLIGHT
     none = np.zeros(hl.shape, bool)
     est = estimate_lighting(albedo, n, img, hl, mid, saturated=none)
-    assert est.diagnostics["midtone"]["fitted"] == SH._MAX_MIDTONE
+    assert est.diagnostics["midtone"]["fitted"] == rgbnwarp.light.estimate._MAX_MIDTONE
     assert est.diagnostics["midtone"]["used"] == int(mid.sum())
     assert_close_to_truth(est, light, deg=1e-4, rel_i=1e-5, abs_a=1e-5, rel_spec=1e-3)
     again = estimate_lighting(albedo, n, img, hl, mid, saturated=none)
@@ -493,8 +494,8 @@ def test_long_strokes_are_fitted_on_a_weighted_subsample(rng):
 @pytest.mark.parametrize("robust,specular,per_channel", [(True, True, False), (False, True, True),
                                                          (True, False, False)])
 def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_channel):
-    from rgbnwarp import _kernels as K
-    from rgbnwarp.shading import _tangent_basis
+    from rgbnwarp.light import _kernels as K
+    from rgbnwarp.light.estimate import _tangent_basis
 
     N = 300
     n = rng.normal(size=(N, 3))
@@ -533,7 +534,7 @@ def _timed_estimates(rgbn_small, rgbn_big, strokes, repeats=7):
     import statistics
     import time
 
-    from rgbnwarp.shading import stroke_pixels
+    from rgbnwarp.light import stroke_pixels
 
     def run(rgbn):
         hl, mt = stroke_pixels(strokes, rgbn.shape)
@@ -588,7 +589,7 @@ def split_scene(rng):
 
 
 def test_split_residue_matches_its_naive_twin(rng):
-    from rgbnwarp.shading import relight_split, split_residue
+    from rgbnwarp.light import relight_split, split_residue
 
     albedo, n, img, inside, light = split_scene(rng)
     got = split_residue(img, albedo, n, light, inside)
@@ -605,7 +606,7 @@ def test_split_residue_matches_its_naive_twin(rng):
 
 
 def test_residue_split_gives_back_the_input_exactly_when_nothing_moves(rng):
-    from rgbnwarp.shading import relight_split, split_residue
+    from rgbnwarp.light import relight_split, split_residue
 
     albedo, n, img, inside, light = split_scene(rng)
     split = split_residue(img, albedo, n, light, inside)
@@ -621,7 +622,7 @@ def test_residue_split_gives_back_the_input_exactly_when_nothing_moves(rng):
 
 
 def test_residue_split_gives_back_real_photos_exactly(data_dir):
-    from rgbnwarp.shading import relight_split, split_residue, stroke_pixels
+    from rgbnwarp.light import relight_split, split_residue, stroke_pixels
     from rgbnwarp.sketch import load as load_sketch
 
     import sys
@@ -643,7 +644,7 @@ def test_residue_split_gives_back_real_photos_exactly(data_dir):
 
 def test_a_stroke_of_a_million_points_costs_what_its_pixels_do():
     # sub-pixel steps are thinned to 0.01 px along the stroke: the brush's edge moves by at most that
-    from rgbnwarp.shading import stroke_pixels
+    from rgbnwarp.light import stroke_pixels
 
     a, b = np.array([10.0, 10.0]), np.array([100.0, 60.0])
     t = np.linspace(0.0, 1.0, 1_000_000)[:, None]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rgbnwarp.cli import main
-from rgbnwarp.shading import Lighting, shade
+from rgbnwarp.light import Lighting, shade
 
 LIGHT = Lighting(ambient=[0.05, 0.04, 0.06], direction=[0.4, 0.3, 0.8], intensity=0.8, specular=0.5, shininess=40.0)
 

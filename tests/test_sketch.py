@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rgbnwarp import sketch as sk
-from rgbnwarp.curves import build_constraints
+from rgbnwarp.constraints import build_constraints
 from rgbnwarp.errors import SketchError
 from rgbnwarp.sketch import LightStrokes, Skeleton, Sketch, Step
 

@@ -1,13 +1,12 @@
-"""Tiled field evaluation and tiled warping equal the untiled path, bit for bit."""
+"""Tiled field evaluation equals the untiled path, bit for bit."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from rgbnwarp import deform as D
-from rgbnwarp import tiling as T
-from rgbnwarp.curves import build_constraints
+from rgbnwarp.field import tiling as T
+from rgbnwarp.constraints import build_constraints
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError
 from rgbnwarp.field import HBRBFField
@@ -55,15 +54,44 @@ def test_the_halo_is_what_makes_tiles_exact(scene, monkeypatch):
     """Without the padding, the coarse grid's refinement differs at tile edges (so the test above can fail)."""
     _, fld, window, origin = scene
     whole = fld.on_grid(window, 4, origin=origin)
-    monkeypatch.setattr(T, "_halo", lambda step: 0)
+    monkeypatch.setattr(T, "tile_halo", lambda step: 0)
     bare = T.field_on_grid(fld, window, 4, origin=origin, tile=16)
     assert not np.array_equal(bare.displacement, whole.displacement)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("tol", [1e-4, 1e-3, 3e-3, 0.01, 0.03])
+def test_tiling_is_bit_identical_for_every_tolerance_step_and_tile(scene, tol):
+    """The sweep that found the phase bug (tiles aligned to 2·step while the refinement rule
+    checks every third cell): every (tol, step, tile), including strict tolerances that
+    refine many cells, gives the untiled bits."""
+    _, fld, window, origin = scene
+    for step in (2, 3, 4, 6, 8):
+        whole = fld.on_grid(window, step, origin=origin, tol=tol)
+        for tile in (16, 40, 64, 100):
+            tiled = T.field_on_grid(fld, window, step, origin=origin, tile=tile, tol=tol)
+            assert np.array_equal(tiled.displacement, whole.displacement), (step, tile)
+            assert np.array_equal(tiled.jacobian, whole.jacobian), (step, tile)
+
+
+def test_tiles_keep_the_phase_of_the_checked_cells(scene, monkeypatch):
+    """Tiles aligned to 2·step (the old rule) break the every-third-cell check at a strict tol
+    (up to 3e-4 px off here; the rule's own alignment gives the bits, see the sweep)."""
+    from rgbnwarp.field import _grid
+
+    _, fld, window, origin = scene
+    whole = fld.on_grid(window, 4, origin=origin, tol=1e-4)
+    monkeypatch.setattr(T, "tile_alignment", lambda step: 2 * step)
+    monkeypatch.setattr(T, "tile_halo", lambda step: 6 * step)
+    assert _grid.CHECK_EVERY == 3
+    old = T.field_on_grid(fld, window, 4, origin=origin, tile=16, tol=1e-4)
+    assert not np.array_equal(old.displacement, whole.displacement)
+
+
 def test_field_blocks_are_lazy_tiles(scene):
     _, fld, window, origin = scene
-    F, J, err = T.field_blocks(fld, window, 2, origin=origin, tile=50)  # rounded up to 52
-    assert F.chunks[0][0] == 52 and F.chunks[1][0] == 52
+    F, J, err = T.field_blocks(fld, window, 2, origin=origin, tile=50)  # rounded up to 54 (3 * step)
+    assert F.chunks[0][0] == 54 and F.chunks[1][0] == 54
     assert F.shape == window + (2,) and J.shape == window + (2, 2)
     assert err.shape == (len(F.chunks[0]), len(F.chunks[1]), 2)
     whole = fld.on_grid(window, 2, origin=origin)
@@ -71,68 +99,12 @@ def test_field_blocks_are_lazy_tiles(scene):
                           whole.displacement[60:110, 10:90])
 
 
-def test_tiled_warp_equals_the_deform_functions(scene):
-    rgbn, fld, window, origin = scene
-    grid = fld.on_grid(window, 4, origin=origin)
-    inv = D.identity_map(window, origin=origin)
-    inv += grid.displacement
-    jac = grid.jacobian.copy()
-    jac[..., 0, 0] += 1.0
-    jac[..., 1, 1] += 1.0
-    material = np.concatenate([rgbn.albedo, rgbn.shaded - 0.5], axis=2)
-    want = {}
-    want["color"], want["outside"] = D.warp_colors(rgbn.shaded, inv)
-    want["material"], want["known"] = D.warp_masked(material, rgbn.mask, inv)
-    want["normals"] = D.warp_normals(rgbn.normals, inv, jac, known=rgbn.mask)
-    want["det"] = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
-    got = T.warp_tiled(fld, window, 4, origin=origin, color=rgbn.shaded, material=material,
-                       known=rgbn.mask, normals=rgbn.normals, tile=40)
-    assert set(got) == set(want)
-    for key in want:
-        assert got[key].dtype == want[key].dtype, key
-        assert np.array_equal(got[key], want[key]), key
-    assert D.fold_count(jac, None, warn=False)[0] == got["det"].min()
-
-
-def test_tiled_warp_of_the_target_region_only(scene):
-    """With region=Λ, as the pipeline calls the deform functions."""
-    rgbn, fld, window, origin = scene
-    grid = fld.on_grid(window, 2, origin=origin)
-    inv = D.identity_map(window, origin=origin) + grid.displacement
-    jac = grid.jacobian.copy()
-    jac[..., 0, 0] += 1.0
-    jac[..., 1, 1] += 1.0
-    cons = build_constraints(demo_sketch(SHAPE).steps[0], SHAPE)
-    x0, y0 = origin
-    region = cons.target_region[y0:y0 + window[0], x0:x0 + window[1]]
-    color, outside = D.warp_colors(rgbn.shaded, inv, region=region)
-    normals = D.warp_normals(rgbn.normals, inv, jac, known=rgbn.mask, region=region)
-    got = T.warp_tiled(fld, window, 2, origin=origin, color=rgbn.shaded, normals=rgbn.normals,
-                       known=rgbn.mask, region=region, tile=40, scheduler="threads")
-    assert np.array_equal(got["color"], color) and np.array_equal(got["outside"], outside)
-    assert np.array_equal(got["normals"], normals)
-    assert not got["color"][~region].any()
-
-
-def test_tiled_warp_of_a_grey_picture_alone(scene):
-    rgbn, fld, window, origin = scene
-    grey = rgbn.shaded[:, :, 1]
-    grid = fld.on_grid(window, 1, origin=origin)
-    inv = D.identity_map(window, origin=origin) + grid.displacement
-    want, outside = D.warp_colors(grey, inv)
-    got = T.warp_tiled(fld, window, 1, origin=origin, color=grey, tile=30)
-    assert set(got) == {"color", "outside", "det"}
-    assert np.array_equal(got["color"], want) and np.array_equal(got["outside"], outside)
-
-
-def test_bad_tile_and_missing_mask(scene):
-    rgbn, fld, window, origin = scene
+def test_bad_tile(scene):
+    _, fld, window, origin = scene
     with pytest.raises(InputError, match=r"tile: expected a positive tile side in pixels, got 0"):
         T.field_on_grid(fld, window, 1, origin=origin, tile=0)
     with pytest.raises(InputError, match=r"step: expected a positive integer"):
         T.field_blocks(fld, window, 0, origin=origin)
-    with pytest.raises(InputError, match=r"'known' .* is needed with 'material' or 'normals'"):
-        T.warp_tiled(fld, window, 1, origin=origin, normals=rgbn.normals)
 
 
 def test_tile_grid_covers_the_window():

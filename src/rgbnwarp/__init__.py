@@ -18,7 +18,7 @@ _LAZY = {
     "WarpResult": ("rgbnwarp.pipeline", "WarpResult"),
     "RGBNImage": ("rgbnwarp.buffers", "RGBNImage"),
     "HBRBFField": ("rgbnwarp.field", "HBRBFField"),
-    "Lighting": ("rgbnwarp.shading", "Lighting"),
+    "Lighting": ("rgbnwarp.light", "Lighting"),
 }
 
 __all__ = ["__version__", *_LAZY]

@@ -46,14 +46,15 @@ def atomic_path(path, suffix=None):
         yield tmp
         # mkstemp makes the file private (0600); give the result the mode an
         # ordinary open() would have given it, so outputs are readable as usual.
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~umask())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
 
 
-def _umask() -> int:
+def umask() -> int:
+    """The process's file-creation mask (read without changing it)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask

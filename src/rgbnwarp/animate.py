@@ -4,7 +4,7 @@ The sketch's deformation is grown from none to full: at time ``t`` in [0, 1]
 every step's target curve is ``(1 − t) · A + t · L``, where A is the step's
 processed moving arc (Ω₂^b; the whole ROI for a closed L) and L its processed
 target curve, paired by uniform arc length between corresponding split
-positions (the same pairing :func:`rgbnwarp.curves.build_constraints` uses for
+positions (the same pairing :func:`rgbnwarp.constraints.build_constraints` uses for
 the constraint samples, paper section 5.1); skeleton targets likewise move
 from their source to their target. The fixed arc is pinned to the full
 deformation's, so it cannot switch sides on the way. Each intermediate sketch
@@ -40,7 +40,7 @@ __all__ = ["FORMATS", "Animation", "grow_sketches", "animate", "to_display", "ch
 
 FORMATS = (".gif", ".mp4")
 
-# Lengths are the step's own (rgbnwarp.curves.CurveLengths): the interpolated curves are
+# Lengths are the step's own (rgbnwarp.constraints.CurveLengths): the interpolated curves are
 # sampled as densely as the processed ones, and a split pair closer than the close-sheet
 # distance (early frames) is dropped, since it cannot tell L from the arc yet.
 
@@ -72,7 +72,7 @@ class Animation:
 
 
 def _uniform(curve, s0, s1, n, closed, endpoint):
-    from .curves import point_at
+    from .constraints import point_at
 
     f = np.linspace(0.0, 1.0, n + 1) if endpoint else np.arange(n) / n
     return point_at(curve, s0 + f * (s1 - s0), closed=closed)
@@ -80,7 +80,7 @@ def _uniform(curve, s0, s1, n, closed, endpoint):
 
 def _closed_shift(L, M):
     """Arc position on the closed M that best pairs with the start of the closed L (least squares)."""
-    from .curves import arc_length, point_at
+    from .constraints import arc_length, point_at
 
     ll, lm = arc_length(L, True)[-1], arc_length(M, True)[-1]
     n = max(8, int(math.ceil(max(ll, lm) / 2.0)))
@@ -94,7 +94,7 @@ def _closed_shift(L, M):
 
 def _paired_curves(curves, dense):
     """Corresponding points (on L, on the moving curve) of one step's processed curves."""
-    from .curves import arc_length, project
+    from .constraints import arc_length, project
 
     closed = bool(curves.closed)
     L = curves.target
@@ -125,7 +125,7 @@ def _paired_curves(curves, dense):
 
 
 def _grown_skeletons(skeletons, t, dense):
-    from .curves import arc_length, point_at
+    from .constraints import arc_length, point_at
     from .sketch import Skeleton
 
     out = []
@@ -151,7 +151,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
         curves lie on the moving arcs (no deformation).
     curve_options : dict, optional
         ``snap_distance``, ``spacing``, ``fixed_spacing`` of
-        :func:`rgbnwarp.curves.build_constraints`.
+        :func:`rgbnwarp.constraints.build_constraints`.
 
     Returns
     -------
@@ -163,7 +163,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
     CurveError
         When a step's curves cannot be processed (the message names the step).
     """
-    from .curves import build_constraints, project
+    from .constraints import build_constraints, project
     from .sketch import Sketch, Step
 
     per_step = []
@@ -240,7 +240,7 @@ def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea
     sketch : rgbnwarp.sketch.Sketch or path
     frames : int
         Number of frames, at least 2 (``t = i / (frames - 1)``).
-    lighting : rgbnwarp.shading.Lighting, optional
+    lighting : rgbnwarp.light.Lighting, optional
         Light and material; default: estimated once from the sketch's strokes
         (by the full warp) and used for every frame.
     relight, fill, curve_options :

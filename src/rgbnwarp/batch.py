@@ -121,7 +121,7 @@ class WarpOptions:
         Path of a light and material JSON (``rgbnwarp estimate-light --json``)
         used for every frame instead of each frame's strokes.
     curve_options : tuple of (str, float) pairs
-        Options of :func:`rgbnwarp.curves.build_constraints` (``snap_distance``,
+        Options of :func:`rgbnwarp.constraints.build_constraints` (``snap_distance``,
         ``spacing``, ``fixed_spacing``, ``density``), as ``dict(curve_options)``.
     """
 
@@ -411,7 +411,7 @@ def _publish(res, dest: Path, options: WarpOptions):
         from .pipeline import OUTPUT_NAMES
 
         check_output_folder(dest, OUTPUT_NAMES, label="frame folder")  # replaced whole below
-        os.chmod(stage, 0o777 & ~_atomic._umask())  # mkdtemp's folders are private; frames are not
+        os.chmod(stage, 0o777 & ~_atomic.umask())  # mkdtemp's folders are private; frames are not
         for _ in range(8):
             try:
                 os.rename(stage, dest)
@@ -452,7 +452,7 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
     from . import sketch as S
     from .buffers import load_rgbn
     from .pipeline import warp
-    from .shading import Lighting
+    from .light import Lighting
 
     t0 = time.perf_counter()
     worker = _worker_address()
@@ -503,7 +503,7 @@ def _cached_lighting(frame, options, rgbn, drawing):
     strokes' JSON. None when the sketch has no light strokes (``warp`` then
     says what is missing)."""
     from . import sketch as S
-    from .shading import estimate_lighting, stroke_pixels
+    from .light import estimate_lighting, stroke_pixels
 
     strokes = drawing.light
     if strokes is None or not (strokes.highlight or strokes.midtone):

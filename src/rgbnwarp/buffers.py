@@ -76,7 +76,7 @@ MAX_PIXELS_ENV = "RGBNWARP_MAX_PIXELS"
 """Environment variable that overrides :data:`DEFAULT_MAX_PIXELS`."""
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy")
-_TOP = {"uint8": 255.0, "uint16": 65535.0}
+CODE_TOP = {"uint8": 255.0, "uint16": 65535.0}
 
 
 # -- encodings and transfer functions -------------------------------------------
@@ -106,7 +106,7 @@ class ImageEncoding:
     @property
     def top_code(self) -> float:
         """Largest stored value (255, 65535, or 1.0 for floats)."""
-        return _TOP.get(self.dtype, 1.0)
+        return CODE_TOP.get(self.dtype, 1.0)
 
     @property
     def is_float(self) -> bool:
@@ -180,7 +180,7 @@ def _decode_lut(dtype: str, colorspace: str):
     """Table stored code -> linear float32 value (fast decode of 8/16-bit images)."""
     key = (dtype, colorspace)
     if key not in _LUTS:
-        top = _TOP[dtype]
+        top = CODE_TOP[dtype]
         codes = np.arange(int(top) + 1, dtype=np.float64) / top
         _LUTS[key] = srgb_to_linear(codes) if colorspace == "srgb" else codes.astype(np.float32)
     return _LUTS[key]
@@ -232,7 +232,7 @@ def _check_pixels(path, height, width, limit):
             f"max_pixels=... or the environment variable {MAX_PIXELS_ENV}")
 
 
-def _header_size(path: Path, suffix: str):
+def header_size(path: Path, suffix: str):
     """(height, width) from the file header without decoding, or None when unknown."""
     try:
         with open(path, "rb") as fh:
@@ -448,7 +448,7 @@ def _read_exr(path: Path, limit: int):
                          "RGBA or a single channel")
 
 
-def _read_raw(path, max_pixels):
+def read_raw(path, max_pixels):
     """Read a file as stored: (array as stored, dtype name, suffix). Colour order RGB.
 
     The format is taken from the file's content (its first bytes), not its name,
@@ -491,7 +491,7 @@ def _read_raw(path, max_pixels):
         return np.array(arr, dtype=np.float32), "float32", suffix
     if content == ".exr":
         return _read_exr(path, limit), "float32", suffix
-    size = _header_size(path, content)
+    size = header_size(path, content)
     if size is None:
         raise ImageFileError(f"{path}: cannot read the image size from its {content[1:].upper()} "
                              "header (damaged file?); export it again")
@@ -546,14 +546,14 @@ def read_image(path, *, colorspace=None, max_pixels=None):
     encoding : ImageEncoding
         How the file was stored (for writing outputs the same way).
     """
-    image, encoding, _ = _read_colour(path, colorspace, max_pixels)
+    image, encoding, _ = read_colour(path, colorspace, max_pixels)
     return image, encoding
 
 
-def _read_colour(path, colorspace, max_pixels):
+def read_colour(path, colorspace, max_pixels):
     """(linear image, encoding, saturated (H, W) bool) of a colour file."""
     _check_colorspace(colorspace)
-    raw, kind, suffix = _read_raw(path, max_pixels)
+    raw, kind, suffix = read_raw(path, max_pixels)
     if kind == "bool":
         raise ImageFileError(f"{path}: is a bool array, which holds a mask, not colour; store "
                              "linear colour as float32 (or give it as the mask)")
@@ -561,12 +561,12 @@ def _read_colour(path, colorspace, max_pixels):
         raw = raw[:, :, None]
     channels = raw.shape[2]
     colour = raw[:, :, :3] if channels == 4 else raw
-    saturated = (colour >= _TOP.get(kind, 1.0)).any(axis=2)
-    if kind in _TOP:
+    saturated = (colour >= CODE_TOP.get(kind, 1.0)).any(axis=2)
+    if kind in CODE_TOP:
         space = colorspace or "srgb"
         image = _decode_lut(kind, space)[raw]
         if channels == 4:
-            image[:, :, 3] = raw[:, :, 3] / np.float32(_TOP[kind])
+            image[:, :, 3] = raw[:, :, 3] / np.float32(CODE_TOP[kind])
     else:
         space = "linear"
         image = np.ascontiguousarray(raw, dtype=np.float32)
@@ -576,11 +576,11 @@ def _read_colour(path, colorspace, max_pixels):
 def _encode(array, encoding: ImageEncoding):
     """Linear float array -> stored values of ``encoding`` (clipped and rounded for integers)."""
     arr = np.asarray(array, dtype=np.float32)
-    if encoding.dtype not in _TOP:
+    if encoding.dtype not in CODE_TOP:
         return arr
     from ._codec import encode_codes
 
-    top = _TOP[encoding.dtype]
+    top = CODE_TOP[encoding.dtype]
     srgb = encoding.colorspace == "srgb"
     if srgb and arr.ndim == 3 and arr.shape[2] == 4:  # alpha is stored linear
         return np.concatenate([encode_codes(arr[:, :, :3], encoding.dtype, top, True),
@@ -588,7 +588,7 @@ def _encode(array, encoding: ImageEncoding):
     return encode_codes(arr, encoding.dtype, top, srgb)
 
 
-def _write_stored(path: Path, stored) -> None:
+def write_stored(path: Path, stored) -> None:
     """Write stored values (RGB order) to ``path`` atomically, by suffix."""
     suffix = _suffix(path)
     stored = np.asarray(stored)
@@ -660,7 +660,7 @@ def write_image(path, array, encoding=None) -> None:
                                  encoding.channels, suffix)
     elif suffix in (".jpg", ".jpeg") and encoding.dtype != "uint8":
         encoding = ImageEncoding("uint8", encoding.colorspace, encoding.channels, suffix)
-    _write_stored(path, _encode(array, encoding))
+    write_stored(path, _encode(array, encoding))
 
 
 def _as_3d(arr):
@@ -690,7 +690,7 @@ def read_normals(path, *, normals_y="up", max_pixels=None):
     Conventions: x right, y up, z toward the viewer.
     """
     _check_normals_y(normals_y)
-    raw, kind, suffix = _read_raw(path, max_pixels)
+    raw, kind, suffix = read_raw(path, max_pixels)
     raw = _as_3d(raw)
     if kind == "bool":
         raise ImageFileError(f"{path}: is a bool array, which holds a mask; a normal map holds "
@@ -699,9 +699,9 @@ def read_normals(path, *, normals_y="up", max_pixels=None):
         raise ImageFileError(f"{path}: a normal map needs 3 channels (x, y, z), got shape "
                              f"{raw.shape} ({kind})")
     raw = raw[:, :, :3]
-    if kind in _TOP:
+    if kind in CODE_TOP:
         stored_zero = ~raw.any(axis=2)
-        n = raw.astype(np.float32) * np.float32(2.0 / _TOP[kind]) - np.float32(1.0)
+        n = raw.astype(np.float32) * np.float32(2.0 / CODE_TOP[kind]) - np.float32(1.0)
     else:
         n = raw.astype(np.float32)
         stored_zero = ~(n != 0).any(axis=2)
@@ -746,16 +746,16 @@ def write_normals(path, normals, *, normals_y="up", encoding=None) -> None:
         n[:, :, 1] *= -1.0
     if suffix in (".npy", ".exr") or (encoding is not None and encoding.is_float
                                       and suffix in (".tif", ".tiff")):
-        _write_stored(path, n)
+        write_stored(path, n)
         return
     dtype = "uint8" if suffix in (".jpg", ".jpeg") else "uint16"
     if encoding is not None and not encoding.is_float and suffix not in (".jpg", ".jpeg"):
         dtype = encoding.dtype
-    top = _TOP[dtype]
+    top = CODE_TOP[dtype]
     zero = ~(n != 0).any(axis=2)
     stored = np.rint((np.clip(n, -1.0, 1.0) + 1.0) * 0.5 * top).astype(dtype)
     stored[zero] = 0
-    _write_stored(path, stored)
+    write_stored(path, stored)
 
 
 def read_mask(path, *, max_pixels=None):
@@ -770,12 +770,12 @@ def read_mask(path, *, max_pixels=None):
     -------
     (H, W) bool array
     """
-    raw, kind, _ = _read_raw(path, max_pixels)
+    raw, kind, _ = read_raw(path, max_pixels)
     raw = _as_3d(raw)
     if kind == "bool":
         return raw.any(axis=2)
     colour = raw[:, :, :3] if raw.shape[2] == 4 else raw
-    return (colour.astype(np.float32) > 0.5 * _TOP.get(kind, 1.0)).any(axis=2)
+    return (colour.astype(np.float32) > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
 
 
 def write_mask(path, mask) -> None:
@@ -783,9 +783,9 @@ def write_mask(path, mask) -> None:
     path = Path(path)
     arr = np.asarray(mask)
     if _suffix(path) == ".npy":
-        _write_stored(path, arr.astype(np.float32) if arr.dtype != np.bool_ else arr)
+        write_stored(path, arr.astype(np.float32) if arr.dtype != np.bool_ else arr)
         return
-    _write_stored(path, np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8))
+    write_stored(path, np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8))
 
 
 # -- the RGBN image ---------------------------------------------------------------------
@@ -902,7 +902,7 @@ def _validate_normals(normals, mask, name, mask_name=None):
 def _load_colour(name, value, colorspace, max_pixels):
     """(linear image (H, W, C), encoding, label, saturated) from a path or an array."""
     if isinstance(value, (str, os.PathLike)):
-        image, enc, sat = _read_colour(value, colorspace, max_pixels)
+        image, enc, sat = read_colour(value, colorspace, max_pixels)
         return image, enc, f"{name} '{value}'", sat
     return _as_3d(np.asarray(value, dtype=np.float32)), LINEAR_FLOAT, name, None
 

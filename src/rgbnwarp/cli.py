@@ -139,8 +139,8 @@ def _add_sketch(sub):
 
 
 def _add_curve_options(q):
-    """Options of rgbnwarp.curves.build_constraints; by default every length is relative to the ROI."""
-    from . import curves as CV
+    """Options of rgbnwarp.constraints.build_constraints; by default every length is relative to the ROI."""
+    from . import constraints as CV
 
     g = q.add_argument_group(
         "curve processing",
@@ -159,7 +159,7 @@ def _add_curve_options(q):
 
 
 def _curve_options(args):
-    """The curve options given on the command line, as rgbnwarp.curves.build_constraints keywords."""
+    """The curve options given on the command line, as rgbnwarp.constraints.build_constraints keywords."""
     names = ("snap_distance", "spacing", "fixed_spacing")
     out = {k: getattr(args, k) for k in names if getattr(args, k, None) is not None}
     if getattr(args, "density", 1.0) != 1.0:
@@ -181,7 +181,7 @@ def _flags_for_parameters(message):
 
 def _canvas(drawing):
     """canvas_shape of a sketch given without its picture; the error then names --image."""
-    from .curves import canvas_shape
+    from .constraints import canvas_shape
     from .errors import CurveError
 
     try:
@@ -214,7 +214,7 @@ def _run_sketch_from_svg(args) -> int:
 
 def _run_sketch_check(args) -> int:
     from . import sketch as sk
-    from .curves import summarize
+    from .constraints import summarize
 
     drawing = sk.load(args.sketch)
     shape = _image_shape(args.image) if args.image else _canvas(drawing)
@@ -228,7 +228,7 @@ def _run_sketch_check(args) -> int:
 
 def _run_sketch_show(args) -> int:
     from . import sketch as sk
-    from .curves import build_constraints
+    from .constraints import build_constraints
     from .errors import InputError
     from .overlay import backdrop_from_file, draw_constraints, write_overlay
 
@@ -381,7 +381,7 @@ def _run_estimate_light(args) -> int:
 
     from .buffers import load_rgbn
     from .errors import InputError
-    from .shading import estimate_lighting, stroke_masks
+    from .light import estimate_lighting, stroke_masks
     from .sketch import load as load_sketch
     from .sketch import validate
 
@@ -543,7 +543,7 @@ def _run_warp(args) -> int:
     from .buffers import load_rgbn
     from .errors import InputError
     from .pipeline import save_result, warp
-    from .shading import Lighting
+    from .light import Lighting
 
     if (args.albedo is None) != (args.normals is None):
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
@@ -652,7 +652,7 @@ def _run_batch(args) -> int:
     from pathlib import Path
 
     from .batch import WarpOptions, run_batch
-    from .shading import Lighting
+    from .light import Lighting
     from .errors import InputError
 
     if args.lighting:
@@ -700,7 +700,7 @@ def _run_animate(args) -> int:
 
     from . import animate as A
     from . import sketch as sk
-    from .shading import Lighting
+    from .light import Lighting
     from .buffers import load_rgbn
     from .errors import InputError
 
@@ -775,10 +775,10 @@ def _run_normals(args) -> int:
     import warnings
 
     from . import sketch as sk
-    from .buffers import _read_colour, read_mask
+    from .buffers import read_colour, read_mask
     from .errors import InputError
     from .normals import estimate_normals, load_curves, save_normals_result
-    from .shading import Lighting
+    from .light import Lighting
 
     try:
         profile = float(args.profile)
@@ -788,7 +788,7 @@ def _run_normals(args) -> int:
         raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        photo, encoding, saturated = _read_colour(args.shaded, args.colorspace, None)
+        photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
         if photo.shape[2] == 4:
             photo = photo[:, :, :3]
         if photo.shape[2] not in (1, 3):
@@ -1043,8 +1043,12 @@ def main(argv=None) -> int:
         _announce_first_compilation()
     try:
         if args.func in _COMPUTING:
-            from . import _kernels  # noqa: F401 - compiles or loads the kernels, may move the cache
-            from ._numba_cache import NOTE
+            from pathlib import Path
+
+            from . import _numba_cache
+
+            _numba_cache.ensure(Path(__file__).parent)  # may move the kernels' cache
+            NOTE = _numba_cache.NOTE
 
             if NOTE:
                 print(f"rgbnwarp: note: {NOTE}", file=sys.stderr)

@@ -1,60 +1,38 @@
-"""Composition of the relit region over the untouched original (paper section 7).
+"""Composition of a warp step over the untouched original (paper section 7): seam and fill.
 
-Inside the target region Λ the result is the warped buffers relit by the
-estimated light plus the warped residue, ``shade(ρ∘W, n*) + R∘W``
-(:func:`compose_relit`, :func:`relight_step`); the residue
-``R = I − shade(ρ, n)`` holds whatever the shading model does not explain
-(estimation errors, global illumination), so adding it back keeps the relit
-region from showing a seam against the original. The pipeline carries it
-split into ratios of the model's terms and an additive part
-(:func:`warp_split_step`, :func:`rgbnwarp.shading.relight_split`), which keeps
-shadows dark, lets a highlight's error move with the lobe and never goes below
-zero. Outside Λ the original picture is copied bit for bit.
+Inside the target region Λ the pipeline writes the relit, transported buffers
+(:mod:`rgbnwarp.transport.step`, :func:`rgbnwarp.light.relight_split`); outside Λ
+the original picture is kept bit for bit (:func:`paste` for a window's patch).
 
 Two masks go with the result:
 
-- ``alpha``, the seam mask: where the composite may break and a user may want
-  to blend. It is 1 on the moving boundary L (the fixed arc joins with C¹
-  continuity and needs nothing) and where the warp read outside the picture,
+- ``alpha``, the seam mask (:func:`seam_mask`): where the composite may break and a
+  user may want to blend. It is 1 on the moving boundary L (the fixed arc joins with
+  C¹ continuity and needs nothing) and where the warp read outside the picture,
   falling linearly to 0 over ``width`` pixels.
-- ``uncovered``, Γ = Ω − Λ: what the deformed object no longer covers. It is
-  filled by OpenCV inpainting (``telea`` or ``ns``), or left as it was (``none``).
+- ``uncovered``, Γ = Ω − Λ: what the deformed object no longer covers. It is filled
+  (:func:`fill_uncovered`) from the background side by OpenCV inpainting (``telea``
+  or ``ns``), or left as it was (``none``).
 
-Conventions: arrays ``[row, col, channel]``; polylines are (N, 2) pixel
-``(x, y)`` = (column, row) points; a window ``origin`` is the ``(x0, y0)``
-pixel of its top-left pixel.
+Conventions: arrays ``[row, col, channel]``; polylines are (N, 2) pixel ``(x, y)`` =
+(column, row) points; a window ``origin`` is the ``(x0, y0)`` pixel of its top-left
+pixel (README, "Conventions").
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from .errors import InputError
+from .transport import window_slices
 
-__all__ = ["FILL_METHODS", "RelitBuffers", "compose_relit", "paste", "seam_mask", "fill_uncovered",
-           "relight_step", "warp_relit_step", "warp_split_step", "window_slices", "NEUTRAL_SPLIT"]
+__all__ = ["FILL_METHODS", "paste", "seam_mask", "fill_uncovered"]
 
-# the residue split of a pixel the model knows nothing about: ratios 1, additive part 0
-NEUTRAL_SPLIT = np.array([1.0] * 9 + [0.0] * 3, np.float32)
 
 FILL_METHODS = ("telea", "ns", "none")
-
-
-def window_slices(shape, origin, image_shape):
-    """Row and column slices of a window of ``shape`` at ``origin`` = (x0, y0) in an image.
-
-    Raises InputError when the window does not fit inside the image.
-    """
-    h, w = int(shape[0]), int(shape[1])
-    x0, y0 = int(origin[0]), int(origin[1])
-    if x0 < 0 or y0 < 0 or y0 + h > image_shape[0] or x0 + w > image_shape[1]:
-        raise InputError(f"window {w}x{h} at (x={x0}, y={y0}) does not fit inside the "
-                         f"{image_shape[1]}x{image_shape[0]} image")
-    return slice(y0, y0 + h), slice(x0, x0 + w)
 
 
 def paste(base, patch, region, *, origin=(0, 0), out=None):
@@ -90,222 +68,6 @@ def paste(base, patch, region, *, origin=(0, 0), out=None):
     where = region.reshape(region.shape + (1,) * (patch.ndim - 2))
     np.copyto(out[rows, cols], patch, casting="same_kind", where=where)
     return out
-
-
-def compose_relit(original, relit, residue, region, *, known=None, fallback=None,
-                  origin=(0, 0), out=None):
-    """The paper's local composition: ``relit + residue`` inside Λ, the original outside.
-
-    Parameters
-    ----------
-    original : (H, W, 3) float32 array
-        The picture before this warp.
-    relit : (h, w, 3) float array
-        ``shade(ρ∘W, n*)`` over the window.
-    residue : (h, w, 3) float array
-        ``R∘W`` over the window.
-    region : (h, w) bool array
-        Λ inside the window.
-    known : (h, w) bool array, optional
-        Where the warped albedo and normals are known; elsewhere in Λ the
-        ``fallback`` (the colour warp) is used. All True when None.
-    fallback : (h, w, 3) float array, optional
-        Needed when ``known`` is not all True inside ``region``.
-    origin : (x0, y0)
-        Window position.
-    out : array, optional
-        ``original`` itself, to compose in place.
-
-    Returns
-    -------
-    (H, W, 3) float32 array, bit-identical to ``original`` outside ``region``.
-    """
-    relit = np.asarray(relit, dtype=np.float32)
-    residue = np.asarray(residue, dtype=np.float32)
-    if relit.shape != residue.shape:
-        raise InputError(f"relit {relit.shape} and residue {residue.shape} must have the same shape")
-    patch = relit + residue
-    if known is not None:
-        known = np.asarray(known, dtype=bool)
-        missing = np.asarray(region, bool) & ~known
-        if missing.any():
-            if fallback is None:
-                raise InputError(f"{int(missing.sum())} pixels of the target region read unknown "
-                                 "albedo/normals; pass fallback= (the colour warp) for them")
-            np.copyto(patch, np.asarray(fallback, np.float32), where=~known[:, :, None])
-    return paste(original if out is not None else np.asarray(original, dtype=np.float32), patch,
-                 region, origin=origin, out=out)
-
-
-@dataclass
-class RelitBuffers:
-    """The full-size state a relit warp step reads (the previous one) and writes.
-
-    Attributes
-    ----------
-    color : (H, W, 3) float32
-        The plain colour warp so far.
-    result : (H, W, 3) float32
-        The relit picture so far.
-    albedo, residue, normals : (H, W, 3) float32
-        The transported buffers (normals unit, zero where unknown).
-    known : (H, W) bool
-        Where albedo and normals are known.
-    """
-
-    color: np.ndarray
-    result: np.ndarray
-    albedo: np.ndarray
-    residue: np.ndarray
-    normals: np.ndarray
-    known: np.ndarray
-
-    def copy(self) -> "RelitBuffers":
-        return RelitBuffers(*(np.array(getattr(self, n), copy=True) for n in _BUFFER_NAMES))
-
-
-_BUFFER_NAMES = ("color", "result", "albedo", "residue", "normals", "known")
-
-
-def _check_buffers(buf, name, shape=None, *, writable=False):
-    shape = tuple(buf.color.shape[:2]) if shape is None else shape
-    for n in _BUFFER_NAMES:
-        a = getattr(buf, n)
-        want = shape if n == "known" else shape + (3,)
-        dtype = np.bool_ if n == "known" else np.float32
-        if not (isinstance(a, np.ndarray) and a.shape == want and a.dtype == dtype
-                and a.flags.c_contiguous and (a.flags.writeable or not writable)):
-            raise InputError(f"{name}.{n} must be a C-contiguous {np.dtype(dtype).name} array of "
-                             f"shape {want}{' (written in place)' if writable else ''}, got "
-                             f"{getattr(a, 'dtype', type(a).__name__)} {np.shape(a)}")
-    return shape
-
-
-def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
-                    prev_is_color=False):
-    """The transport of a relit warp step (paper section 6), fused and written in place.
-
-    For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
-    and ``DW = I + DF``: the colour and the previous result are sampled
-    bilinearly at W(x) (:func:`rgbnwarp.deform.warp_colors`), albedo and residue
-    from the known corners only (:func:`rgbnwarp.deform.warp_masked`), the
-    normals carried by ``g(W(x)) · DW(x)`` (:func:`rgbnwarp.deform.warp_normals`),
-    and ``known`` is where albedo and normals came out known. ``dst.result``
-    gets the warped previous result, the fallback of :func:`compose_relit`;
-    :func:`relight_step` then relights the known pixels. Same operations in the
-    same order and precision as those functions one after the other (and
-    :func:`paste`), so the same bits, in one pass over Λ with no window-sized
-    temporaries; every pixel outside Λ of every ``dst`` buffer is left as it is.
-
-    Parameters
-    ----------
-    src : RelitBuffers
-        The state before the step (read only).
-    dst : RelitBuffers
-        Written in place at Λ's pixels (usually ``src.copy()``); no buffer may
-        share memory with ``src``'s (``src.result`` may be ``src.color``).
-    displacement, jacobian, region, origin :
-        The field's F and DF over the window, Λ in it, and the window's
-        position, as in :func:`rgbnwarp.deform.warp_step_colors`.
-    prev_is_color : bool
-        The previous result equals the colour warp (no relit step yet): the
-        colour sample is used for it, and ``src.result`` is not read.
-
-    Returns
-    -------
-    (outside, min_det, n_folded)
-        As :func:`rgbnwarp.deform.warp_step_colors` returns them: the region
-        pixels whose W(x) read beyond the picture, the smallest det(DW) over the
-        region and the number of pixels with det(DW) ≤ 0 (no warning; see
-        :func:`rgbnwarp.deform.fold_warning`).
-
-    Conventions: pixel (x, y) = (column, row), y down; normals OpenGL frame.
-    """
-    from . import _kernels as K
-    from . import deform as D
-
-    shape = _check_buffers(src, "src")
-    _check_buffers(dst, "dst", shape, writable=True)
-    for n in _BUFFER_NAMES:
-        for m in _BUFFER_NAMES:
-            if np.may_share_memory(getattr(dst, n), getattr(src, m)):
-                raise InputError(f"dst.{n} shares memory with src.{m}; dst is written while src "
-                                 "is read: pass copies")
-    F, J, reg, x0, y0 = D._step_inputs(displacement, jacobian, region, origin, shape)
-    outside = np.empty(reg.shape, np.bool_)
-    det_min = np.empty(reg.shape[0])
-    n_folded = np.empty(reg.shape[0], np.int64)
-    D._parallel(K.warp_step_buffers_kernel, src.color, src.result, not prev_is_color, src.albedo,
-                src.residue, src.normals, src.known, F, J, x0, y0, reg, 0.5, dst.color,
-                dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
-                n_folded)
-    return outside, D._min_det(det_min), int(n_folded.sum())
-
-
-def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
-    """Transport the residue split over Λ as the residue is transported (known corners only).
-
-    Parameters
-    ----------
-    split : (H, W, 12) float32 array
-        :func:`rgbnwarp.shading.split_residue` before the step (read only).
-    known : (H, W) bool array
-        Where it is known before the step.
-    displacement : (h, w, 2) float array
-        F over the window (W(x) = x + F(x)).
-    region : (h, w) bool array
-        Λ inside the window at ``origin`` = (x0, y0).
-
-    Returns
-    -------
-    (H, W, 12) float32: ``split`` itself, Λ's pixels transported in place (neutral where
-    nothing known is read). The window is sampled in full before any pixel is written, so
-    reading and writing the same array is safe (and saves a full-size copy per step).
-
-    Conventions: pixel (x, y) = (column, row), y down.
-    """
-    from . import deform as D
-
-    region = np.asarray(region, dtype=bool)
-    rows, cols = window_slices(region.shape, origin, split.shape)
-    inverse = D.identity_map(region.shape, origin)
-    inverse += np.asarray(displacement, np.float64)
-    warped, ok = D.warp_masked(split, known, inverse, region=region)
-    warped[~ok] = NEUTRAL_SPLIT
-    split[rows, cols][region] = warped[region]
-    return split
-
-
-def relight_step(buf, region, lighting, *, origin=(0, 0)):
-    """Relight the known pixels of Λ in place: ``result = shade(ρ, n) + R`` (paper section 7).
-
-    Where ``region`` is True and ``buf.known``, ``buf.result`` becomes the
-    float32 Blinn–Phong value of ``buf.albedo`` and ``buf.normals``
-    (:func:`rgbnwarp.shading.shade`) plus ``buf.residue``, added in float32 as
-    :func:`compose_relit` does; every other pixel is left as it is (after
-    :func:`warp_relit_step` they hold the colour-warp fallback).
-
-    Parameters
-    ----------
-    buf : RelitBuffers
-        The warped state (``result`` is written in place).
-    region : (h, w) bool array
-        Λ inside the window.
-    lighting : rgbnwarp.shading.Lighting
-    origin : (x0, y0)
-        Pixel of the window's top-left pixel centre.
-    """
-    from . import _kernels as K
-    from . import deform as D
-
-    shape = _check_buffers(buf, "buf", writable=True)
-    reg = np.asarray(region)
-    if reg.dtype != np.bool_ or reg.ndim != 2:
-        raise InputError(f"region must be a boolean (h, w) array, got {reg.dtype} {reg.shape}")
-    rows, cols = window_slices(reg.shape, origin, shape)
-    D._parallel(K.relight_region_kernel, buf.albedo, buf.normals, buf.residue, buf.known,
-                np.ascontiguousarray(reg).view(np.uint8), cols.start, rows.start,
-                lighting.params(), buf.result)
 
 
 def seam_mask(shape, polylines=(), *, outside=None, width=2.0, closed=False):

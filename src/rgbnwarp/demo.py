@@ -1,7 +1,7 @@
 """The bundled demo: an RGBN scene rendered by the package, a sketch, the whole pipeline.
 
 The scene is a glossy, textured ball on a matte backdrop, rendered with the
-package's own Blinn–Phong model (:func:`rgbnwarp.shading.shade`) plus two
+package's own Blinn–Phong model (:func:`rgbnwarp.light.shade`) plus two
 effects the model does not know (a darkening toward the silhouette and a bluish
 bounce light from the backdrop), so the residue has something to carry. The
 albedo and normals are known on the ball only (the paper's local case).
@@ -40,7 +40,7 @@ _AZIMUTH, _ELEVATION = 35.0, 50.0
 
 def _lighting():
     from .pipeline import light_direction
-    from .shading import Lighting
+    from .light import Lighting
 
     spec = dict(LIGHTING)
     spec["direction"] = light_direction(_AZIMUTH, _ELEVATION)
@@ -59,7 +59,7 @@ def render_scene(shape=SHAPE):
         The light and material it was rendered with.
     """
     from .buffers import ImageEncoding, RGBNImage, linear_to_srgb8, srgb_to_linear
-    from .shading import shade
+    from .light import shade
 
     h, w = shape
     sy, sx = h / SHAPE[0], w / SHAPE[1]
@@ -240,7 +240,7 @@ def run_demo(out="rgbnwarp-demo", *, progress=None):
         res = warp(rgbn, sketch, progress=progress)
         picture = side_by_side(rgbn.shaded, sketch, res.color_warp, res.result, res.residue)
         extra = {src.name: (lambda p, src=src: shutil.copyfile(src, p)) for src in files.values()}
-        extra["demo.png"] = lambda p: B._write_stored(p, picture)
+        extra["demo.png"] = lambda p: B.write_stored(p, picture)
         extra["sketch.json"] = lambda p: S.save(sketch, p)
         written = save_result(res, Path(out), extra=extra)
     return res, written

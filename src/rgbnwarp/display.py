@@ -492,7 +492,7 @@ def _extent(sketch):
 
 def _draw_curves(img, sketch, scale):
     """The sketch's curves as drawn (BGR, in place), like the editor: ROI, L, skeletons, strokes."""
-    from .overlay import _poly
+    from .overlay import draw_polyline
 
     t = 2 if max(img.shape[:2]) >= 400 else 1
     if sketch.light is not None:
@@ -504,16 +504,16 @@ def _draw_curves(img, sketch, scale):
                 if len(p) == 1:
                     p = np.vstack([p, p])
                 layer = img.copy()
-                _poly(layer, p, colour, brush, scale)
+                draw_polyline(layer, p, colour, brush, scale)
                 cv2.addWeighted(layer, 0.55, img, 0.45, 0, dst=img)
     for k, st in enumerate(sketch.steps):
         roi = np.asarray(st.roi, dtype=np.float64).reshape(-1, 2)
         target = np.asarray(st.target, dtype=np.float64).reshape(-1, 2)
-        _poly(img, roi, _CURVE["roi"], t, scale, closed=True)
+        draw_polyline(img, roi, _CURVE["roi"], t, scale, closed=True)
         for sk in st.skeletons:
-            _poly(img, np.asarray(sk.source).reshape(-1, 2), _CURVE["skeleton"], 1, scale)
-            _poly(img, np.asarray(sk.target).reshape(-1, 2), _CURVE["skeleton"], t + 1, scale)
-        _poly(img, target, _CURVE["target"], t + 1, scale)
+            draw_polyline(img, np.asarray(sk.source).reshape(-1, 2), _CURVE["skeleton"], 1, scale)
+            draw_polyline(img, np.asarray(sk.target).reshape(-1, 2), _CURVE["skeleton"], t + 1, scale)
+        draw_polyline(img, target, _CURVE["target"], t + 1, scale)
         off = (scale - 1) / 2
         for p in np.asarray(st.split_points, dtype=np.float64).reshape(-1, 2):
             cv2.circle(img, tuple(int(round(v * scale + off)) for v in p), 5, _CURVE["split"], 2, cv2.LINE_AA)
@@ -581,7 +581,7 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
     if sketch.steps or (light is not None and (light.highlight or light.midtone)):
         S.validate(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
     if step is not None:
-        from .curves import build_constraints
+        from .constraints import build_constraints
         from .overlay import draw_constraints
 
         if back is None:
@@ -626,7 +626,7 @@ def lighting_picture(lighting, *, side=256):
 
     Parameters
     ----------
-    lighting : rgbnwarp.shading.Lighting
+    lighting : rgbnwarp.light.Lighting
     side : int
         Diameter of the sphere's picture (pixels, at most :data:`MAX_SIDE`).
 
@@ -642,7 +642,7 @@ def lighting_picture(lighting, *, side=256):
     Conventions: the sphere's normals are in the OpenGL frame, so a light up
     and to the right (azimuth 45°) is marked up and to the right.
     """
-    from .shading import shade
+    from .light import shade
 
     side = int(min(max(side, 96), MAX_SIDE))
     r = side / 2 - 6

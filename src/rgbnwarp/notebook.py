@@ -91,17 +91,17 @@ class Editor:
         import uvicorn
 
         from . import sketch as S
-        from .pipeline import _as_rgbn, _as_sketch
+        from .pipeline import as_rgbn, as_sketch
         from .server import bind, create_app
         from .server.session import EditorSession
 
-        rgbn = _as_rgbn(rgbn)
+        rgbn = as_rgbn(rgbn)
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise InputError(f"port must be a port number (0 to 65535; 0: any free port), got {port!r}")
         if isinstance(height, bool) or not isinstance(height, int) or height < 200:
             raise InputError(f"height must be a whole number of pixels, at least 200, got {height!r}")
         if sketch is not None:
-            sketch = _as_sketch(sketch)
+            sketch = as_sketch(sketch)
             S.validate(sketch, rgbn.shape)
         self.height = height
         self._closed = False

@@ -57,7 +57,9 @@ def backdrop_from_file(path, colorspace=None):
     return cv2.cvtColor(linear_to_srgb8(rgb), cv2.COLOR_RGB2BGR)
 
 
-def _poly(img, pts, color, thickness, scale, closed=False):
+def draw_polyline(img, pts, color, thickness, scale, closed=False):
+    """Draw a polyline of pixel (x, y) points into ``img`` (BGR, in place), anti-aliased, at
+    ``scale`` times its coordinates (sub-pixel precision via OpenCV's shift)."""
     import cv2
 
     if pts is None or len(pts) < 2:
@@ -81,7 +83,7 @@ def draw_constraints(constraints, backdrop=None, *, scale=None):
 
     Parameters
     ----------
-    constraints : rgbnwarp.curves.WarpConstraints
+    constraints : rgbnwarp.constraints.WarpConstraints
     backdrop : (H, W, 3) uint8 BGR array, optional
         The picture (a dark canvas when None). Must match the masks' shape.
     scale : int, optional
@@ -108,19 +110,19 @@ def draw_constraints(constraints, backdrop=None, *, scale=None):
     _fill(img, om & lam, _COLORS["both"], 0.30)
     cur = constraints.curves
     t = max(1, scale)
-    _poly(img, cur.roi, _COLORS["roi"], 1, scale, closed=True)
+    draw_polyline(img, cur.roi, _COLORS["roi"], 1, scale, closed=True)
     if cur.fixed_arc is not None:
-        _poly(img, cur.fixed_arc, _COLORS["fixed"], t, scale)
-        _poly(img, cur.moving_arc, _COLORS["moving"], t, scale)
+        draw_polyline(img, cur.fixed_arc, _COLORS["fixed"], t, scale)
+        draw_polyline(img, cur.moving_arc, _COLORS["moving"], t, scale)
     else:
-        _poly(img, cur.roi, _COLORS["moving"], t, scale, closed=True)
-    _poly(img, cur.target, _COLORS["L"], t, scale, closed=cur.closed)
+        draw_polyline(img, cur.roi, _COLORS["moving"], t, scale, closed=True)
+    draw_polyline(img, cur.target, _COLORS["L"], t, scale, closed=cur.closed)
     for src, tgt in cur.skeletons:
-        _poly(img, src, _COLORS["skel_src"], t, scale)
-        _poly(img, tgt, _COLORS["skel_tgt"], t, scale)
+        draw_polyline(img, src, _COLORS["skel_src"], t, scale)
+        draw_polyline(img, tgt, _COLORS["skel_tgt"], t, scale)
     off = (scale - 1) / 2
     for y, c in zip(constraints.points, constraints.sources):
-        _poly(img, np.array([y, c]), _COLORS["corr"], 1, scale)
+        draw_polyline(img, np.array([y, c]), _COLORS["corr"], 1, scale)
     r = max(3, t + 2)
     for pts, color in ((constraints.points, _COLORS["L"]), (constraints.sources, _COLORS["moving"])):
         for y in pts:
@@ -177,8 +179,8 @@ def draw_light_strokes(img, light, scale):
             pts = np.asarray(stroke, float).reshape(-1, 2)
             if len(pts) == 1:
                 pts = np.vstack([pts, pts])
-            _poly(img, pts, (0, 0, 0), width + 2, scale)
-            _poly(img, pts, color, width, scale)
+            draw_polyline(img, pts, (0, 0, 0), width + 2, scale)
+            draw_polyline(img, pts, color, width, scale)
             x, y = (int(round(v * scale + (scale - 1) / 2)) for v in pts[0])
             cv2.putText(img, label, (x + width, y - width), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3,
                         cv2.LINE_AA)

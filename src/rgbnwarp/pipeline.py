@@ -3,14 +3,14 @@
 For every step of the sketch, in order, each deforming the result of the one
 before:
 
-1. the step's curves become constraint samples (:func:`rgbnwarp.curves.build_constraints`);
+1. the step's curves become constraint samples (:func:`rgbnwarp.constraints.build_constraints`);
 2. the Hermite–Birkhoff RBF field F is fitted and evaluated, with its analytic
    Jacobian, only over the bounding box of the target region Λ (the rest of the
    picture cannot change), optionally on a coarse grid;
 3. colours, albedo and the residue are transported by ``W(x) = x + F(x)``;
    normals are transported as height gradients, ``g(W(x)) · DW(x)``;
 4. inside Λ the warped buffers are relit with the estimated light and the
-   warped residue split (:func:`rgbnwarp.shading.relight_split`: ratios of the
+   warped residue split (:func:`rgbnwarp.light.relight_split`: ratios of the
    model's terms plus an additive part, never negative); outside Λ the previous
    picture is kept bit for bit;
 5. Γ = Ω − Λ (what the object no longer covers) is filled by inpainting from
@@ -18,7 +18,7 @@ before:
    outside the picture.
 
 Step 3 runs as a compiled pass over Λ's pixels only
-(:func:`rgbnwarp.compose.warp_relit_step`; :func:`rgbnwarp.deform.warp_step_colors`
+(:func:`rgbnwarp.compose.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
 in colour-only mode) that reads the previous state and writes straight into the
 output pictures, the split is transported beside it
 (:func:`rgbnwarp.compose.warp_split_step`), and step 4 is one compiled pass too.
@@ -26,7 +26,7 @@ output pictures, the split is transported beside it
 The light and material are estimated once, on the original buffers, from the
 sketch's highlight and midtone strokes (or given as ``lighting``); the residue
 ``R = I − shade(ρ, n)`` (reported) and its split
-(:func:`rgbnwarp.shading.split_residue`, which relights) are computed once on
+(:func:`rgbnwarp.light.split_residue`, which relights) are computed once on
 the original and transported like colour through every step.
 
 Modes
@@ -36,7 +36,7 @@ Modes
   the same C¹ field warps the colours only.
 - *global*: ``light=(azimuth, elevation)``: the known region (all of it, or
   the mask's) is relit under a new light, with the same material and the
-  residue split carried over (:func:`rgbnwarp.shading.split_residue`); the
+  residue split carried over (:func:`rgbnwarp.light.split_residue`); the
   rest of a masked picture is kept.
 
 Conventions: pixel (x, y) = (column, row), y down; normals in the OpenGL frame;
@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from . import compose as C
-from . import deform as D
+from . import transport as D
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
@@ -92,7 +92,7 @@ class WarpResult:
     encoding : ImageEncoding
         The shaded input's encoding (outputs are written the same way).
     residue_split : (H, W, 12) float32 or None
-        The transported residue split (:func:`rgbnwarp.shading.split_residue`)
+        The transported residue split (:func:`rgbnwarp.light.split_residue`)
         that relit the result (``residue`` is the plain ``I - model``, for
         looking at).
     original : (H, W, 3) float32 or None
@@ -158,33 +158,6 @@ def auto_field_step(n_pixels: int) -> int:
     return 1 if n_pixels <= 40_000 else COARSE_STEP
 
 
-def _relit_start(shaded, albedo, normals, mask, lighting):
-    """The state before the first relit step (what it reads) and the outputs it writes into.
-
-    The residue R = I − shade(ρ, n) where albedo and normals are known, exactly 0
-    elsewhere (``shading.residue``'s float32 arithmetic), and copies of every
-    buffer, in one compiled pass. The arrays are the RGBNImage's own (checked,
-    float32 and contiguous).
-
-    Returns
-    -------
-    (src, out) : two compose.RelitBuffers
-        ``src`` holds the inputs themselves (colour and result both ``shaded``)
-        and the residue; ``out`` holds copies of all of them.
-    """
-    from . import _kernels as K
-
-    def new():
-        return np.empty(shaded.shape, np.float32)
-
-    residue0 = new()
-    out = C.RelitBuffers(new(), new(), new(), new(), new(), np.empty(mask.shape, bool))
-    D._parallel(K.relit_init_kernel, shaded, albedo, normals, mask.view(np.uint8),
-                lighting.params(), residue0, out.color, out.result, out.albedo, out.normals,
-                out.known, out.residue)
-    return C.RelitBuffers(shaded, shaded, albedo, residue0, normals, mask), out
-
-
 def _jsonable(value):
     if hasattr(value, "to_dict") and not isinstance(value, type):
         return _jsonable(value.to_dict())
@@ -207,7 +180,9 @@ def _jsonable(value):
     return str(value)
 
 
-def _as_rgbn(rgbn):
+def as_rgbn(rgbn):
+    """``rgbn`` as an RGBNImage: an RGBNImage itself, or a plain (H, W, 3) picture wrapped as a
+    colour-only one; anything else is refused with an InputError naming ``rgbn``."""
     if isinstance(rgbn, RGBNImage):
         return rgbn
     arr = np.asarray(rgbn)
@@ -217,7 +192,8 @@ def _as_rgbn(rgbn):
                      f"picture, got {type(rgbn).__name__} {getattr(arr, 'shape', '')}")
 
 
-def _as_sketch(sketch):
+def as_sketch(sketch):
+    """``sketch`` as a Sketch: a Sketch itself, or the sketch file at a path."""
     from . import sketch as S
 
     if isinstance(sketch, (str, Path)):
@@ -267,7 +243,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         picture without albedo and normals (colour-only mode).
     sketch : rgbnwarp.sketch.Sketch or path
         Warping steps (run in order) and optional light strokes.
-    lighting : rgbnwarp.shading.Lighting, optional
+    lighting : rgbnwarp.light.Lighting, optional
         Light and material to relight with; default: estimated from the
         sketch's strokes.
     relight : bool
@@ -286,14 +262,14 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     seam_width : float
         Width in pixels of the seam mask's fall-off.
     estimate_options : dict, optional
-        Extra keyword arguments of :func:`rgbnwarp.shading.estimate_lighting`.
+        Extra keyword arguments of :func:`rgbnwarp.light.estimate_lighting`.
     curve_options : dict, optional
-        Keyword arguments of :func:`rgbnwarp.curves.build_constraints`
+        Keyword arguments of :func:`rgbnwarp.constraints.build_constraints`
         (``snap_distance``, ``spacing``, ``fixed_spacing`` in pixels, ``density``);
         by default every length is relative to the step's ROI.
     tile : int, optional
         Evaluate the field tile by tile, tiles of ``tile`` pixels a side, with
-        :func:`rgbnwarp.tiling.field_on_grid` (needs ``dask``): the same
+        :func:`rgbnwarp.field.tiling.field_on_grid` (needs ``dask``): the same
         displacement and Jacobian to the bit, so the same pictures; only the
         reported grid error comes from the tiles' own error samples. For
         windows of tens of megapixels. None (default): one ``on_grid`` call.
@@ -307,15 +283,15 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     InputError, SketchError, CurveError, FieldError, LightingError
         With a message naming the input and the fix.
     """
-    from . import curves as CV
-    from . import shading as SH
+    from . import constraints as CV
+    from . import light as SH
     from . import sketch as S
     from .field import HBRBFField
 
     t_total = time.perf_counter()
     clock = _Clock(progress)
-    rgbn = _as_rgbn(rgbn)
-    sketch = _as_sketch(sketch)
+    rgbn = as_rgbn(rgbn)
+    sketch = as_sketch(sketch)
     if fill not in C.FILL_METHODS:
         raise InputError(f"fill must be one of {', '.join(C.FILL_METHODS)}, got {fill!r}")
     if field_step is not None and (int(field_step) != field_step or field_step < 1):
@@ -348,7 +324,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
             lighting = SH.estimate_lighting(rgbn.albedo, rgbn.normals, shaded, hl, mt, mask=rgbn.mask,
                                             saturated=rgbn.saturated, **(estimate_options or {}))
         elif not isinstance(lighting, SH.Lighting):
-            raise InputError(f"lighting must be a rgbnwarp.shading.Lighting, got "
+            raise InputError(f"lighting must be a rgbnwarp.light.Lighting, got "
                              f"{type(lighting).__name__}")
         clock.start("residue", "residue of the shading model")
         albedo0 = np.ascontiguousarray(rgbn.albedo, dtype=np.float32)
@@ -357,7 +333,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         # Step 1 reads the inputs themselves (and the residue) and writes into the outputs,
         # which are the only full-size copies made, all in one pass with the residue; a
         # later step reads a snapshot of the state before it.
-        src, buf = _relit_start(shaded, albedo0, normals0, mask0, lighting)
+        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting)
         color = buf.color
         # the residue split (ratios of the model's terms + an additive part) is what relights
         split = SH.split_residue(shaded, albedo0, normals0, lighting, mask0)
@@ -373,7 +349,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         raise InputError(f"curve_options: unknown key(s) {', '.join(unknown)}; known: snap_distance, "
                          "spacing, fixed_spacing, density")
     if tile is not None:
-        from . import tiling
+        from .field import tiling
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
@@ -405,9 +381,9 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         if relit_mode:
             if index:
                 src = buf.copy()
-            outside, min_det, n_folded = C.warp_relit_step(src, buf, F, J, region, origin=(x0, y0),
+            outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region, origin=(x0, y0),
                                                            prev_is_color=prev_is_color)
-            split = C.warp_split_step(split, src.known, F, region, origin=(x0, y0))
+            split = D.warp_split_step(split, src.known, F, region, origin=(x0, y0))
             clock.start("relight", f"{tag}: relighting the warped buffers")
             SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                              out=buf.result, region=region, origin=(x0, y0))
@@ -448,7 +424,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
                 buf.albedo[g_win][g] = 0.0
                 buf.residue[g_win][g] = 0.0
                 buf.normals[g_win][g] = 0.0
-                split[g_win][g] = C.NEUTRAL_SPLIT
+                split[g_win][g] = SH.NEUTRAL_SPLIT
         uncovered &= ~region_full
         uncovered |= gamma
         clock.stop()

@@ -463,7 +463,7 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
         written["lights.json"] = out / "lights.json"
         written["report.json"] = out / "report.json"
         if fresh:
-            os.chmod(target, 0o777 & ~_umask())  # mkdtemp made it private
+            os.chmod(target, 0o777 & ~umask())  # mkdtemp made it private
             os.replace(target, out)
     except BaseException:
         if fresh and target.exists():
@@ -474,7 +474,7 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     return written
 
 
-def _umask():
+def umask():
     mask = os.umask(0)
     os.umask(mask)
     return mask

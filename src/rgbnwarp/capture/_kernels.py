@@ -1,6 +1,6 @@
 """Compiled per-pixel loops of photometric stereo (Numba), private to rgbnwarp.capture.
 
-Same rules as :mod:`rgbnwarp._kernels`: plain loops writing into arrays the
+Same rules as the stages' own ``_kernels`` modules (e.g. :mod:`rgbnwarp.field._kernels`): plain loops writing into arrays the
 caller preallocated, no validation, ``cache=True``; each kernel has a slow
 NumPy twin in ``tests/test_capture_kernels.py`` that the tests compare with.
 

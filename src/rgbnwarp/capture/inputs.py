@@ -472,7 +472,7 @@ class PhotoStack:
 
 
 def _lut(kind, colorspace, quantization):
-    top = buffers._TOP[kind]
+    top = buffers.CODE_TOP[kind]
     codes = np.arange(int(top) + 1, dtype=np.float64)
     if quantization == "floor":
         # the stored code is the floor of the true value (e.g. 16-bit data shifted to
@@ -485,7 +485,7 @@ def _lut(kind, colorspace, quantization):
 def _read_photo_raw(source, max_pixels=None, label=None):
     """A photo as stored: ((H, W, 3) codes or floats, kind, suffix); grey repeated, alpha dropped."""
     if isinstance(source, (str, os.PathLike)):
-        raw, kind, suffix = buffers._read_raw(source, max_pixels)
+        raw, kind, suffix = buffers.read_raw(source, max_pixels)
         if kind == "bool":
             raise ImageFileError(f"{source}: is a bool array, not a photo")
     else:
@@ -507,15 +507,15 @@ def _read_photo_raw(source, max_pixels=None, label=None):
     if raw.shape[2] != 3:
         raise ImageFileError(f"{label or source}: has {raw.shape[2]} channels; photos must be "
                              "RGB or grey")
-    if kind not in buffers._TOP and not np.isfinite(raw).all():
+    if kind not in buffers.CODE_TOP and not np.isfinite(raw).all():
         raise ImageFileError(f"{label or source}: holds NaN or infinite values")
     return np.ascontiguousarray(raw), kind, suffix
 
 
 def _decode_raw(raw, kind, colorspace, quantization):
     """(linear image, saturated, dark) of a stored photo."""
-    if kind in buffers._TOP:
-        top = buffers._TOP[kind]
+    if kind in buffers.CODE_TOP:
+        top = buffers.CODE_TOP[kind]
         image = _lut(kind, colorspace or "srgb", quantization)[raw]
         return image, (raw >= top).any(axis=2), (raw == 0).any(axis=2)
     image = raw.astype(np.float32, copy=False)
@@ -531,7 +531,7 @@ def decode_photo(source, *, colorspace=None, quantization="round", max_pixels=No
     """
     raw, kind, suffix = _read_photo_raw(source, max_pixels, label)
     image, saturated, dark = _decode_raw(raw, kind, colorspace, quantization)
-    space = (colorspace or "srgb") if kind in buffers._TOP else "linear"
+    space = (colorspace or "srgb") if kind in buffers.CODE_TOP else "linear"
     return image, saturated, dark, buffers.ImageEncoding(kind, space, 3, suffix)
 
 
@@ -542,7 +542,7 @@ def photo_size(source, max_pixels=None):
         if not path.is_file():
             raise ImageFileError(f"{path}: no such photo; check the path")
         suffix = path.suffix.lower()
-        return buffers._header_size(path, suffix) if suffix in _PHOTO_SUFFIXES else None
+        return buffers.header_size(path, suffix) if suffix in _PHOTO_SUFFIXES else None
     arr = np.asarray(source)
     return tuple(arr.shape[:2]) if arr.ndim >= 2 else None
 
@@ -600,7 +600,7 @@ def read_stack(photos, intensities, mask, *, labels=None, colorspace=None, quant
         for k, (raw, kind, suffix) in enumerate(_prefetch(photos, max_pixels, labels)):
             if ref is None:
                 ref = (raw.shape[:2], labels[k], kind)
-                enc = buffers.ImageEncoding(kind, (colorspace or "srgb") if kind in buffers._TOP
+                enc = buffers.ImageEncoding(kind, (colorspace or "srgb") if kind in buffers.CODE_TOP
                                             else "linear", 3, suffix)
                 if mask is None:
                     mask = np.ones(raw.shape[:2], bool)
@@ -631,10 +631,10 @@ def read_stack(photos, intensities, mask, *, labels=None, colorspace=None, quant
             inv = (np.ones(3) if intensities is None
                    else 1.0 / np.asarray(intensities[k], np.float64)).astype(np.float32)
             flat = raw.reshape(-1, 3)
-            if kind in buffers._TOP:
+            if kind in buffers.CODE_TOP:
                 if kind not in luts:
                     luts[kind] = _lut(kind, colorspace or "srgb", quantization)
-                lit = _kernels.gather_codes(flat, idx, luts[kind], int(buffers._TOP[kind]), inv, k,
+                lit = _kernels.gather_codes(flat, idx, luts[kind], int(buffers.CODE_TOP[kind]), inv, k,
                                             obs, bad)
             else:
                 lit = _kernels.gather_floats(flat, idx, inv, k, obs, bad)

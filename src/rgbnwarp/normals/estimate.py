@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .. import shading as S
+from .. import light as S
 from ..buffers import LINEAR_FLOAT, RGBNImage
 from ..errors import InputError, LightingError
 from . import inflate as INF
@@ -295,7 +295,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         to intensity are used; the albedo's level is fitted to the photo.
     light_strokes : rgbnwarp.sketch.LightStrokes, optional
         Highlight and midtone strokes: the light is estimated from the pixels
-        under them with the inflated normals (:func:`rgbnwarp.shading.estimate_lighting`).
+        under them with the inflated normals (:func:`rgbnwarp.light.estimate_lighting`).
         With neither ``lighting`` nor strokes, the pixels are chosen by
         brightness (:func:`auto_light_masks`).
     saturated : (H, W) bool array, optional
@@ -350,7 +350,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     if not (math.isfinite(height_scale) and height_scale > 0):
         raise InputError(f"height_scale must be a finite number > 0, got {height_scale!r}")
     if lighting is not None and not isinstance(lighting, S.Lighting):
-        raise InputError(f"lighting must be an rgbnwarp.shading.Lighting, got {type(lighting).__name__}")
+        raise InputError(f"lighting must be an rgbnwarp.light.Lighting, got {type(lighting).__name__}")
     curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
     settings = settings or RefineSettings()
     H, W = m.shape

@@ -2,7 +2,7 @@
 
 :func:`sketch_warnings` returns words for the page's problem list; nothing here
 refuses a sketch (the library's :mod:`rgbnwarp.sketch` and
-:mod:`rgbnwarp.curves` do that).
+:mod:`rgbnwarp.constraints` do that).
 
 Conventions: pixel coordinates ``(x, y)`` = (column, row), y down, as in the
 sketch file.
@@ -26,7 +26,7 @@ def _fmt(p):
 def reversed_skeletons(step):
     """Indices of the skeleton pairs whose target runs the opposite way to its source.
 
-    Skeletons are paired start to start (:mod:`rgbnwarp.curves` samples both by
+    Skeletons are paired start to start (:mod:`rgbnwarp.constraints` samples both by
     arc length from their first points), so a target drawn from the source's end
     back to its start maps the limb onto itself mirrored: the field turns the
     picture over along it (det(DW) < 0). Reversed here means both that the

@@ -200,7 +200,7 @@ class Result:
     sketch: object            # the Sketch (full-resolution coordinates)
     run_sketch: object        # the Sketch in the coordinates of ``rgbn``
     field_step: object        # the field_step passed to the pipeline (None: its default)
-    lighting: object          # rgbnwarp.shading.Lighting used (the new one in global mode) or None
+    lighting: object          # rgbnwarp.light.Lighting used (the new one in global mode) or None
     report: dict
     notes: list = dataclasses.field(default_factory=list)
     pictures: dict = dataclasses.field(default_factory=dict)  # view name -> PNG bytes
@@ -226,7 +226,7 @@ class EditorSession:
     def __init__(self, *, sketch_path=None, max_upload_bytes=DEFAULT_MAX_UPLOAD_BYTES,
                  max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE, curve_options=None):
         self.sketch_path = Path(sketch_path) if sketch_path else None
-        # rgbnwarp.curves.build_constraints options, full-resolution pixels (see _curve_options)
+        # rgbnwarp.constraints.build_constraints options, full-resolution pixels (see _curve_options)
         self.curve_options = dict(curve_options or {})
         self.max_upload_bytes = int(max_upload_bytes)
         self.max_pixels = max_pixels
@@ -613,7 +613,7 @@ class EditorSession:
         mask, saturated pixels flagged), and its cost is the strokes', not the
         picture's.
         """
-        from .. import shading as SH
+        from .. import light as SH
 
         rgbn = self.require_open()
         key = sketch_mod.dumps(sketch_mod.Sketch([], light))
@@ -871,7 +871,7 @@ def azimuth_elevation(direction):
 def unwarped(rgbn, lighting):
     """The WarpResult of a sketch without steps: the picture as it is (W = identity)."""
     from ..pipeline import WarpResult
-    from ..shading import residue
+    from ..light import residue
 
     h, w = rgbn.shape
     res = None
@@ -957,10 +957,10 @@ def render_view(res, view):
         return V.mask_over(base, out.alpha, color=(80, 200, 255))
     if view == "uncovered":
         return V.mask_over(base, out.uncovered)
-    from ..deform import identity_map, map_jacobian
+    from ..transport import identity_map, map_dw
 
     wmap = coordinate_map(res)
-    jac = map_jacobian(wmap)
+    jac = map_dw(wmap)
     if view == "grid":
         return V.grid_over(base, wmap, jac)
     if view == "jacobian":

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..buffers import linear_to_srgb
-from ..deform import map_jacobian
+from ..transport import map_dw
 
 __all__ = [
     "srgb8",
@@ -146,7 +146,7 @@ def grid_over(base, inverse_map, jacobian=None, spacing=None, color=(255, 255, 2
     if spacing is None:
         spacing = max(6.0, round(min(h, w) / 16.0))
     if jacobian is None:
-        jacobian = map_jacobian(wmap)
+        jacobian = map_dw(wmap)
     cover = np.zeros((h, w), np.float32)
     for k in range(2):
         v = wmap[:, :, k] / spacing

@@ -1,18 +1,13 @@
-"""Tiled evaluation of the warping field and tiled warping, with ``dask.array``.
+"""Tiled evaluation of the warping field, with ``dask.array``.
 
-For pictures of tens of megapixels the field's window is evaluated (and the
-buffers warped) tile by tile, in parallel, with the same result as the untiled
-path to the bit:
+For pictures of tens of megapixels the field's window is evaluated tile by
+tile, in parallel, with the same result as the untiled path to the bit:
 
 - :func:`field_on_grid` gives exactly what
   :meth:`rgbnwarp.field.HBRBFField.on_grid` gives (``displacement`` and
   ``jacobian`` bit for bit, for every ``step``);
 - :func:`field_blocks` is the same field as lazy dask arrays, for pipelines
-  that keep the window out of memory;
-- :func:`warp_tiled` transports colours, masked buffers (albedo, residue) and
-  normals tile by tile through ``W(x) = x + F(x)`` with the analytic Jacobian
-  (optionally only inside a region, as the pipeline does for Λ), exactly as
-  :mod:`rgbnwarp.deform` does on the whole window.
+  that keep the window out of memory.
 
 Why tiles give the same bits
 ----------------------------
@@ -20,12 +15,11 @@ With ``step == 1`` every pixel is evaluated on its own, so any tiling is exact.
 With ``step > 1`` the field is evaluated exactly on a lattice anchored at the
 window's origin and upsampled with a 4-tap cubic, then the lattice cells whose
 centre misses the exact field are re-evaluated (see ``on_grid``). Each tile is
-therefore evaluated as a window whose origin lies on the global lattice (tile
-edges at multiples of ``2 * step``, which also keeps the checkerboard of
-checked cells in phase), padded by a halo of lattice cells wider than the reach
-of the refinement decision (``ceil(NEAR_PX / step) + 2`` cells: the dilation of
-the cells near samples plus the one-cell dilation of the refined ones), and
-cropped. The reported ``max_error_px`` is the largest over the tiles' own
+therefore evaluated as a window whose origin lies on the global lattice and
+keeps the phase of the checked cells (tile edges and halo at multiples of
+:func:`rgbnwarp.field._grid.tile_alignment`), padded by a halo wider than the
+reach of the refinement decision (:func:`~rgbnwarp.field._grid.tile_halo`),
+and cropped: the rule and the alignment it needs live together in ``_grid``. The reported ``max_error_px`` is the largest over the tiles' own
 samples (a different, larger sample than the untiled call's).
 
 Conventions: pixel (x, y) = (column, row), y down; a window's ``origin``
@@ -39,30 +33,21 @@ import math
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
+from ._grid import _check_origin, _check_shape, _check_step, tile_alignment, tile_halo
+from .hbrbf import GridField
 
-__all__ = ["DEFAULT_TILE", "tile_grid", "field_blocks", "field_on_grid", "warp_tiled"]
+__all__ = ["DEFAULT_TILE", "tile_grid", "field_blocks", "field_on_grid"]
 
 DEFAULT_TILE = 1024
-"""Default tile side in pixels (rounded up to a multiple of ``2 * step``)."""
+"""Default tile side in pixels (rounded up to a multiple of ``3 * step``)."""
 
 
 def _check_tile(tile, step):
     if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile < 1:
         raise InputError(f"tile: expected a positive tile side in pixels, got {tile!r}")
-    align = 2 * step if step > 1 else 1
+    align = tile_alignment(step)
     return int(math.ceil(int(tile) / align) * align), align
-
-
-def _halo(step):
-    """Pixels of padding around a tile so the refinement decisions match the whole window's."""
-    if step == 1:
-        return 0
-    from .field import NEAR_PX
-
-    cells = int(math.ceil(NEAR_PX / step)) + 2
-    cells += cells % 2  # keep the padded window's origin in the checkerboard's phase
-    return cells * step
 
 
 def tile_grid(shape, tile):
@@ -99,8 +84,6 @@ def _tile_field(field, shape, step, origin, r0, r1, c0, c1, halo, tol, jacobian)
 
 def _tiles(shape, step, origin, tile):
     """Validated ``(h, w), step, (x0, y0), halo`` and the tiles ``(r0, r1, c0, c1)`` row by row."""
-    from .field import _check_origin, _check_shape, _check_step
-
     h, w = _check_shape(shape)
     step = _check_step(step)
     x0, y0 = _check_origin(origin)
@@ -110,7 +93,7 @@ def _tiles(shape, step, origin, tile):
     c_edges = np.concatenate([[0], np.cumsum(cols)]).astype(int)
     layout = [[(int(r_edges[i]), int(r_edges[i + 1]), int(c_edges[j]), int(c_edges[j + 1]))
                for j in range(len(cols))] for i in range(len(rows))]
-    return (h, w), step, (x0, y0), _halo(step), layout
+    return (h, w), step, (x0, y0), tile_halo(step), layout
 
 
 def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=0.01,
@@ -127,7 +110,7 @@ def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=
     origin : (x0, y0)
         Pixel of the window's top-left pixel centre.
     tile : int
-        Tile side in pixels (rounded up to a multiple of ``2 * step``).
+        Tile side in pixels (rounded up to a multiple of ``3 * step``).
 
     Returns
     -------
@@ -187,8 +170,6 @@ def field_on_grid(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol
     """
     import dask
 
-    from .field import GridField
-
     F, J, err = field_blocks(field, shape, step, origin=origin, tile=tile, tol=tol, jacobian=jacobian)
     F, J, err = dask.compute(F, J, err, **_scheduler_kwargs(scheduler))
     step = int(step)
@@ -201,91 +182,3 @@ def _scheduler_kwargs(scheduler):
     if isinstance(scheduler, str):
         return {"scheduler": scheduler}
     return {"scheduler": scheduler.get} if hasattr(scheduler, "get") else {}
-
-
-def _warp_tile(field, shape, step, origin, bounds, halo, tol, jacobian, color, material, known,
-               normals, region):
-    """Field and deformation of one tile: W = x + F, DW = I + DF, then rgbnwarp.deform."""
-    from . import deform as D
-
-    r0, r1, c0, c1 = bounds
-    reg = None if region is None else region[r0:r1, c0:c1]
-    F, J, _ = _tile_field(field, shape, step, origin, r0, r1, c0, c1, halo, tol, jacobian)
-    inv = D.identity_map((r1 - r0, c1 - c0), origin=(origin[0] + c0, origin[1] + r0))
-    inv += F
-    jac = J  # DW = I + DF, in place (the tile's arrays are ours)
-    jac[..., 0, 0] += 1.0
-    jac[..., 1, 1] += 1.0
-    out = {}
-    if color is not None:
-        out["color"], out["outside"] = D.warp_colors(color, inv, region=reg)
-    if material is not None:
-        out["material"], out["known"] = D.warp_masked(material, known, inv, region=reg)
-    if normals is not None:
-        out["normals"] = D.warp_normals(normals, inv, jac, known=known, region=reg)
-    out["det"] = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
-    return out
-
-
-def warp_tiled(field, shape, step=1, *, origin=(0, 0), color=None, material=None, known=None,
-               normals=None, region=None, tile=DEFAULT_TILE, tol=0.01, jacobian="interpolate",
-               scheduler="synchronous"):
-    """Evaluate the field and warp buffers through it, tile by tile.
-
-    The result equals, bit for bit, the untiled sequence the pipeline runs on
-    a window: ``F, J = field.on_grid(...)``, ``W = identity + F``,
-    ``DW = I + J``, then :func:`rgbnwarp.deform.warp_colors`,
-    :func:`~rgbnwarp.deform.warp_masked` and
-    :func:`~rgbnwarp.deform.warp_normals` (with ``DW``), and the determinant
-    of ``DW`` for :func:`~rgbnwarp.deform.fold_count`. The window's field is
-    never held whole: each tile's exists only while the tile is warped.
-
-    Parameters
-    ----------
-    field : rgbnwarp.field.HBRBFField
-    shape : (H, W)
-        Size of the output window.
-    step, origin, tile, tol, jacobian, scheduler :
-        As in :func:`field_on_grid`.
-    color : (Hs, Ws) or (Hs, Ws, C) float array, optional
-        Whole source picture to warp bilinearly.
-    material : (Hs, Ws, C) float array, optional
-        Buffer known only where ``known`` is (albedo and residue), warped with
-        :func:`~rgbnwarp.deform.warp_masked`.
-    known : (Hs, Ws) bool array
-        Needed with ``material`` or ``normals``.
-    normals : (Hs, Ws, 3) float array, optional
-        Unit normals (OpenGL frame), warped as height gradients.
-    region : (H, W) bool array, optional
-        Output pixels to compute (Λ in the window), as the ``region`` of the
-        deform functions; the others are left zero.
-
-    Returns
-    -------
-    dict
-        ``color`` (H, W[, C]) float32 and ``outside`` (H, W) bool, ``material``
-        (H, W, C) float32 and ``known`` (H, W) bool, ``normals`` (H, W, 3)
-        float32 (for the buffers given), and ``det`` (H, W) float64, det(DW).
-    """
-    import dask
-
-    if (material is not None or normals is not None) and known is None:
-        raise InputError("warp_tiled: 'known' (where albedo and normals are known) is needed "
-                         "with 'material' or 'normals'")
-    shape, step, origin, halo, layout = _tiles(shape, step, origin, tile)
-    # every tile reads the whole sources (its inverse map may point anywhere): put each
-    # into the graph once
-    if region is not None:
-        region = np.asarray(region, dtype=bool)
-        if region.shape != shape:
-            raise InputError(f"warp_tiled: region has shape {region.shape} but the window is {shape}")
-    srcs = [None if a is None else dask.delayed(np.asarray(a), pure=True)
-            for a in (color, material, known, normals, region)]
-    field = dask.delayed(field, pure=True)
-    parts = [[dask.delayed(_warp_tile, pure=True)(field, shape, step, origin, bounds, halo, tol,
-                                                  jacobian, *srcs) for bounds in row]
-             for row in layout]
-    (parts,) = dask.compute(parts, **_scheduler_kwargs(scheduler))
-    return {key: np.concatenate([np.concatenate([p[key] for p in row], axis=1) for row in parts],
-                                axis=0)
-            for key in parts[0][0]}

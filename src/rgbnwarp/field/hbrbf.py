@@ -33,14 +33,18 @@ from dataclasses import dataclass, field as dc_field
 
 import numpy as np
 
-from rgbnwarp.errors import FieldError, InputError, RGBNWarpWarning
+from ..errors import FieldError, InputError, RGBNWarpWarning
+from .. import _parallel
+from . import _kernels
+from ._grid import (CHECK_EVERY, _cell_pixels, _check_origin, _check_shape, _check_step, _dilate,
+                    _error_sample, _grid_errors, _near_cells, catmull_rom_weights)
+
 
 __all__ = [
     "HBRBFField",
     "FitReport",
     "GridField",
     "COARSE_STEP",
-    "catmull_rom_weights",
 ]
 
 #: Recommended lattice spacing for ``on_grid(step=...)`` in the pipeline, chosen
@@ -71,11 +75,6 @@ RCOND_MIN = 0.0
 RESIDUAL_MAX = 1e-6
 # A dense system beyond this size does not fit comfortably in memory/time.
 MAX_UNKNOWNS = 20_000
-# Pixels sampled to measure the coarse-grid error against the exact field.
-ERROR_SAMPLE = 4096
-# Lattice cells within this distance of a sample get their centre checked.
-NEAR_PX = 16.0
-NEAR_CELLS_MAX = 8
 
 
 @dataclass(frozen=True)
@@ -184,47 +183,6 @@ class GridField:
         yield self.jacobian
 
 
-def catmull_rom_weights(step):
-    """4-tap Catmull–Rom weights for every phase of an integer upsampling.
-
-    Parameters
-    ----------
-    step : int
-        Lattice spacing in pixels.
-
-    Returns
-    -------
-    w : (step, 4) float array
-        ``w[f]`` weights of the nodes at offsets -1, 0, +1, +2 (in lattice
-        units) for a pixel at fraction t = f / step past node 0. They sum to 1
-        and reproduce linear functions exactly.
-    dw : (step, 4) float array
-        Their derivatives with respect to the pixel coordinate (d/dt / step).
-    """
-    t = np.arange(step, dtype=np.float64) / step
-    t2 = t * t
-    t3 = t2 * t
-    w = np.stack(
-        [
-            0.5 * (-t3 + 2.0 * t2 - t),
-            0.5 * (3.0 * t3 - 5.0 * t2 + 2.0),
-            0.5 * (-3.0 * t3 + 4.0 * t2 + t),
-            0.5 * (t3 - t2),
-        ],
-        axis=1,
-    )
-    dw = np.stack(
-        [
-            0.5 * (-3.0 * t2 + 4.0 * t - 1.0),
-            0.5 * (9.0 * t2 - 10.0 * t),
-            0.5 * (-9.0 * t2 + 8.0 * t + 1.0),
-            0.5 * (3.0 * t2 - 2.0 * t),
-        ],
-        axis=1,
-    ) / step
-    return np.ascontiguousarray(w), np.ascontiguousarray(dw)
-
-
 def _as_points(name, value, *, allow_empty=False):
     """(N, 2) finite float64 copy of a point array, or FieldError naming it."""
     try:
@@ -247,17 +205,6 @@ def _as_points(name, value, *, allow_empty=False):
     return np.ascontiguousarray(arr)
 
 
-# Iterations (pixel blocks, rows) handed to a thread at a time: small chunks keep
-# both cores busy when another process takes one (numba splits statically by default).
-_CHUNK = 4
-
-
-def _parallel(kernel, *args):
-    """Run a parallel kernel with dynamic chunks of _CHUNK iterations."""
-    import numba
-
-    with numba.parallel_chunksize(_CHUNK):
-        kernel(*args)
 
 
 # Below this many pixel x sample pairs (~0.5 ms on one core) a batch of points
@@ -266,12 +213,11 @@ _SERIAL_PAIRS = 500_000
 
 
 def _eval_points(q, norm, vals, herm, poly, F, J):
-    from rgbnwarp import _kernels
 
     if q.shape[0] * (vals.shape[0] + 2 * herm.shape[0]) < _SERIAL_PAIRS:
         _kernels.field_eval_points_serial(q, norm, vals, herm, poly, F, J)
     else:
-        _parallel(_kernels.field_eval_points, q, norm, vals, herm, poly, F, J)
+        _parallel.run(_kernels.field_eval_points, q, norm, vals, herm, poly, F, J, chunk=_parallel.BLOCKS)
 
 
 def _fmt(p):
@@ -595,7 +541,6 @@ class HBRBFField:
         return self.evaluate(q)[1]
 
     def _grid_exact(self, x0, y0, step, H, W):
-        from rgbnwarp import _kernels
 
         F = np.empty((H, W, 2))
         J = np.empty((H, W, 2, 2))
@@ -604,7 +549,7 @@ class HBRBFField:
         if H * W * (self._vals.shape[0] + 2 * self._herm.shape[0]) < _SERIAL_PAIRS:
             _kernels.field_eval_grid_serial(*args)
         else:
-            _parallel(_kernels.field_eval_grid, *args)
+            _parallel.run(_kernels.field_eval_grid, *args, chunk=_parallel.BLOCKS)
         return F, J
 
     def on_grid(self, shape, step=1, *, origin=(0, 0), tol=0.01, jacobian="interpolate"):
@@ -647,7 +592,6 @@ class HBRBFField:
             centres and at a further pixel sample (every pixel of windows up to
             4096 pixels).
         """
-        from rgbnwarp import _kernels
 
         H, W = _check_shape(shape)
         step = _check_step(step)
@@ -665,15 +609,15 @@ class HBRBFField:
         GF, GJ = self._grid_exact(x0 - step, y0 - step, step, Hl, Wl)
         w, dw = catmull_rom_weights(step)
         F = np.empty((H, W, 2))
-        _parallel(_kernels.cubic_upsample, GF, w, w, F)
+        _parallel.run(_kernels.cubic_upsample, GF, w, w, F, chunk=_parallel.BLOCKS)
         if jacobian == "interpolate":
             J = np.empty((H, W, 2, 2))
-            _parallel(_kernels.cubic_upsample, GJ.reshape(Hl, Wl, 4), w, w, J.reshape(H, W, 4))
+            _parallel.run(_kernels.cubic_upsample, GJ.reshape(Hl, Wl, 4), w, w, J.reshape(H, W, 4), chunk=_parallel.BLOCKS)
         else:
             Jx = np.empty((H, W, 2))
             Jy = np.empty((H, W, 2))
-            _parallel(_kernels.cubic_upsample, GF, w, dw, Jx)
-            _parallel(_kernels.cubic_upsample, GF, dw, w, Jy)
+            _parallel.run(_kernels.cubic_upsample, GF, w, dw, Jx, chunk=_parallel.BLOCKS)
+            _parallel.run(_kernels.cubic_upsample, GF, dw, w, Jy, chunk=_parallel.BLOCKS)
             J = np.stack([Jx, Jy], axis=-1)
 
         # Cell-centre check. The cubic's error concentrates near the samples
@@ -684,7 +628,7 @@ class HBRBFField:
         ncx = (W + step - 1) // step
         centres = np.concatenate([self.points, self.fixed]) - (x0, y0)
         check = _near_cells(centres, step, ncy, ncx)
-        check[::3, ::3] = True
+        check[::CHECK_EVERY, ::CHECK_EVERY] = True
         cy, cx = np.nonzero(check)
         cr = np.minimum(cy * step + step // 2, H - 1)
         cc = np.minimum(cx * step + step // 2, W - 1)
@@ -729,118 +673,6 @@ class HBRBFField:
         return F, J
 
 
-def _grid_errors(F, J, rows, cols, Fe, Je):
-    """(|F - Fe| in px, largest |J - Je| entry) at window pixels (rows, cols)."""
-    from rgbnwarp import _kernels
-
-    ef = np.empty(rows.size)
-    ej = np.empty(rows.size)
-    _kernels.grid_errors(F, J, rows.astype(np.int64, copy=False), cols.astype(np.int64, copy=False), Fe, Je, ef, ej)
-    return ef, ej
-
-
-def _dilate(mask, k):
-    """Boolean (square, radius k cells) dilation of a 2-D mask."""
-    out = mask.copy()
-    if k <= 0 or not mask.any():
-        return out
-    tmp = out.copy()
-    for d in range(1, k + 1):
-        tmp[d:] |= out[:-d]
-        tmp[:-d] |= out[d:]
-    out = tmp.copy()
-    for d in range(1, k + 1):
-        out[:, d:] |= tmp[:, :-d]
-        out[:, :-d] |= tmp[:, d:]
-    return out
-
-
-def _near_cells(centres, step, ncy, ncx):
-    """(ncy, ncx) mask of lattice cells within about NEAR_PX of a sample (window pixel coords)."""
-    mask = np.zeros((ncy, ncx), bool)
-    cell = np.floor((centres + 0.5) / step).astype(np.int64)
-    ok = (cell[:, 0] >= -NEAR_CELLS_MAX) & (cell[:, 0] < ncx + NEAR_CELLS_MAX)
-    ok &= (cell[:, 1] >= -NEAR_CELLS_MAX) & (cell[:, 1] < ncy + NEAR_CELLS_MAX)
-    k = int(np.ceil(NEAR_PX / step))
-    cell = cell[ok]
-    inside = (cell[:, 0] >= 0) & (cell[:, 0] < ncx) & (cell[:, 1] >= 0) & (cell[:, 1] < ncy)
-    mask[cell[inside, 1], cell[inside, 0]] = True
-    # samples just outside the window still make the cells near its edge hard
-    edge = cell[~inside]
-    if edge.size:
-        mask[np.clip(edge[:, 1], 0, ncy - 1), np.clip(edge[:, 0], 0, ncx - 1)] = True
-    return _dilate(mask, k)
-
-
-def _cell_pixels(cells, step, H, W):
-    """(rows, cols) of every window pixel inside the flagged (ncy, ncx) lattice cells."""
-    cy, cx = np.nonzero(cells)
-    off = np.arange(step)
-    rows = np.broadcast_to(cy[:, None, None] * step + off[None, :, None], (cy.size, step, step))
-    cols = np.broadcast_to(cx[:, None, None] * step + off[None, None, :], (cy.size, step, step))
-    ok = (rows < H) & (cols < W)
-    return rows[ok], cols[ok]
-
-
-def _check_shape(shape):
-    try:
-        H, W = (int(v) for v in shape)
-        ok = all(float(v) == int(v) for v in shape)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok or H < 1 or W < 1:
-        raise InputError(f"shape: expected (H, W) with two positive integers, got {shape!r}")
-    return H, W
-
-
-def _check_step(step):
-    if isinstance(step, (bool, np.bool_)) or not isinstance(step, (int, np.integer)) or step < 1:
-        raise InputError(f"step: expected a positive integer lattice spacing in pixels, got {step!r}")
-    return int(step)
-
-
-def _check_origin(origin):
-    try:
-        x0, y0 = origin
-        ok = float(x0) == int(x0) and float(y0) == int(y0)
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise InputError(f"origin: expected (x0, y0), integer pixel coordinates of the top-left pixel, got {origin!r}")
-    return int(x0), int(y0)
-
-
-def _error_sample(H, W, step, centres):
-    """Pixels (rows, cols) where the coarse result is checked against the exact field
-    (besides the lattice-cell centres that ``on_grid`` checks itself).
-
-    Every pixel for windows up to ERROR_SAMPLE pixels. Otherwise every pixel of
-    the lattice cells that hold a sample (the field's third derivative jumps at
-    the samples, so the cubic's error peaks there; at most ERROR_SAMPLE / 2
-    pixels), and ERROR_SAMPLE / 2 pixels of a low-discrepancy (R2) sequence over
-    the window. ``centres`` (S, 2) are sample positions in window pixel
-    coordinates (col, row). Pixels may repeat.
-    """
-    if H * W <= ERROR_SAMPLE:
-        r, c = np.divmod(np.arange(H * W), W)
-        return r, c
-    rows, cols = [], []
-    inside = (centres[:, 0] > -1) & (centres[:, 0] < W) & (centres[:, 1] > -1) & (centres[:, 1] < H)
-    if inside.any():
-        cells = np.floor(centres[inside] / step).astype(np.int64)
-        cells = cells[: max(1, (ERROR_SAMPLE // 2) // ((step + 1) ** 2))]
-        off = np.arange(step + 1)
-        cc = (cells[:, 0, None, None] * step + off[None, None, :]).repeat(step + 1, axis=1).ravel()
-        rr = (cells[:, 1, None, None] * step + off[None, :, None]).repeat(step + 1, axis=2).ravel()
-        ok = (cc >= 0) & (cc < W) & (rr >= 0) & (rr < H)
-        rows.append(rr[ok])
-        cols.append(cc[ok])
-    k = np.arange(ERROR_SAMPLE // 2)
-    rows.append(((0.5 + k * 0.7548776662466927) % 1.0 * H).astype(np.int64))
-    cols.append(((0.5 + k * 0.5698402909980532) % 1.0 * W).astype(np.int64))
-    return np.concatenate(rows), np.concatenate(cols)
-
-
 def _build_system(Y, X, dy, dx):
     """Symmetric Hermite–Birkhoff system in normalised coordinates.
 
@@ -883,7 +715,7 @@ def _build_system(Y, X, dy, dx):
 
 
 def _pack(Y, X, coef, M, K):
-    """Kernel tables (see the field section of rgbnwarp._kernels)."""
+    """Kernel tables (see the comments of rgbnwarp.field._kernels)."""
     nv = M + K
     w = coef[:M]
     vals = np.ascontiguousarray(np.concatenate([Y, w, 3.0 * w], axis=1))

@@ -12,12 +12,13 @@ Conventions
 -----------
 - Pixel coordinates ``(x, y)`` = (column, row), y down; pixel ``[r, c]`` is
   centred at ``(x=c, y=r)``. ``inverse_map[r, c] = (x, y)``.
-- ``jacobian[r, c, i, j] = ∂W_i/∂x_j`` with ``x_0 = x`` (column) and
-  ``x_1 = y`` (row): the Jacobian of W itself (``I + DF``), not of F.
+- ``dw[r, c, i, j] = ∂W_i/∂x_j`` with ``x_0 = x`` (column) and ``x_1 = y``
+  (row): the Jacobian of W itself (``I + DF``). Everywhere else in rgbnwarp
+  ``jacobian`` means DF, the Jacobian of the displacement; DW is always ``dw``.
 - Normals in the OpenGL frame (x right, y up, z toward the viewer). Because
   rows go down and the frame's y goes up, the height gradient with respect to
   pixel axes is ``g = (∂z/∂x, ∂z/∂row) = (−n_x/n_z, +n_y/n_z)``; the conversion
-  lives in one place (``rgbnwarp._kernels.normal_to_gradient`` /
+  lives in one place (``rgbnwarp.transport._kernels.normal_to_gradient`` /
   ``gradient_to_normal``) and the functions here call it.
 
 Why normals, not gradients, are interpolated
@@ -40,18 +41,17 @@ import warnings
 import numpy as np
 
 from . import _kernels as K
-from .errors import InputError, RGBNWarpWarning
+from ..errors import InputError, RGBNWarpWarning
 
 __all__ = [
     "MIN_NZ",
     "normals_to_gradients",
     "gradients_to_normals",
     "identity_map",
-    "map_jacobian",
+    "map_dw",
     "warp_colors",
     "warp_masked",
     "warp_normals",
-    "warp_step_colors",
     "fold_count",
 ]
 
@@ -156,7 +156,7 @@ def identity_map(shape, origin=(0, 0)):
     return out
 
 
-def map_jacobian(inverse_map):
+def map_dw(inverse_map):
     """Jacobian of an inverse map by finite differences (central inside, one-sided at the edges).
 
     Parameters
@@ -254,7 +254,7 @@ def warp_masked(image, known, inverse_map, *, region=None):
     return out, known_out
 
 
-def warp_normals(normals, inverse_map, jacobian=None, *, known=None, region=None):
+def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None):
     """Warp normals as height gradients: ``g*(x) = g(W(x)) · DW(x)`` (paper section 6).
 
     Parameters
@@ -263,9 +263,9 @@ def warp_normals(normals, inverse_map, jacobian=None, *, known=None, region=None
         Unit normals, OpenGL frame; zero vectors are unknown.
     inverse_map : (Ho, Wo, 2) float array
         (x, y) source positions W(x).
-    jacobian : (Ho, Wo, 2, 2) float array, optional
+    dw : (Ho, Wo, 2, 2) float array, optional
         ``J[..., i, j] = ∂W_i/∂x_j`` of W (not of F). When None it is taken by
-        finite differences of ``inverse_map`` (:func:`map_jacobian`); the field
+        finite differences of ``inverse_map`` (:func:`map_dw`); the field
         gives it analytically, which is better.
     known : (H, W) bool array, optional
         Where the normals are known; default: where they are non-zero.
@@ -292,12 +292,12 @@ def warp_normals(normals, inverse_map, jacobian=None, *, known=None, region=None
     """
     n = _normals_array(normals)
     m = _map_array(inverse_map)
-    if jacobian is None:
-        jac = map_jacobian(m)
+    if dw is None:
+        jac = map_dw(m)
     else:
-        jac = np.asarray(jacobian)
+        jac = np.asarray(dw)
         if jac.shape != m.shape[:2] + (2, 2):
-            raise InputError(f"jacobian must have shape {m.shape[:2] + (2, 2)} (that of the "
+            raise InputError(f"dw must have shape {m.shape[:2] + (2, 2)} (that of the "
                              f"inverse map plus 2x2), got {jac.shape}")
         jac = np.ascontiguousarray(jac, dtype=np.float64)
     if known is None:
@@ -312,107 +312,6 @@ def warp_normals(normals, inverse_map, jacobian=None, *, known=None, region=None
     return out
 
 
-def _parallel(kernel, *args):
-    """Run a row-parallel kernel handing out one row at a time: the rows of Λ differ in
-    work, and small chunks keep both cores busy when another process takes one (on an
-    idle machine one row per chunk measured as fast as numba's static split, 4 or
-    more rows 10-25 % slower)."""
-    import numba
-
-    with numba.parallel_chunksize(1):
-        kernel(*args)
-
-
-def _step_inputs(displacement, jacobian, region, origin, image_shape):
-    """Check the field window arrays of one warp step; returns (F, J, region uint8, x0, y0)."""
-    F = np.asarray(displacement)
-    J = np.asarray(jacobian)
-    if F.ndim != 3 or F.shape[2] != 2:
-        raise InputError(f"displacement must have shape (H, W, 2) (the field's F over the window), "
-                         f"got {F.shape}")
-    if J.shape != F.shape[:2] + (2, 2):
-        raise InputError(f"jacobian must have shape {F.shape[:2] + (2, 2)} (of F, like the "
-                         f"displacement plus 2x2), got {J.shape}")
-    reg = np.asarray(region)
-    if reg.shape != F.shape[:2] or reg.dtype != np.bool_:
-        raise InputError(f"region must be a boolean (H, W) array like the displacement "
-                         f"{F.shape[:2]}, got {reg.dtype} {reg.shape}")
-    x0, y0 = int(origin[0]), int(origin[1])
-    h, w = F.shape[:2]
-    if x0 < 0 or y0 < 0 or y0 + h > image_shape[0] or x0 + w > image_shape[1]:
-        raise InputError(f"window {w}x{h} at (x={x0}, y={y0}) does not fit inside the "
-                         f"{image_shape[1]}x{image_shape[0]} image")
-    return (np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(J, dtype=np.float64),
-            np.ascontiguousarray(reg).view(np.uint8), x0, y0)
-
-
-def _out_buffer(dst, shape, name):
-    """dst must be a C-contiguous float32 array of ``shape`` that the kernels write in place."""
-    if not (isinstance(dst, np.ndarray) and dst.dtype == np.float32 and dst.shape == tuple(shape)
-            and dst.flags.c_contiguous and dst.flags.writeable):
-        raise InputError(f"{name} must be a writable C-contiguous float32 array of shape "
-                         f"{tuple(shape)} (it is written in place), got "
-                         f"{getattr(dst, 'dtype', type(dst).__name__)} {np.shape(dst)}")
-    return dst
-
-
-def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0)):
-    """One warp step of a colour picture, written in place: ``dst = src ∘ W`` on Λ.
-
-    The pipeline's colour transport, fused: for the window pixels where
-    ``region`` is True it forms ``W(x) = x + F(x)``, samples ``src``
-    bilinearly there (exactly as :func:`warp_colors` does on
-    ``identity_map + F``) and writes the sample into ``dst`` at the pixel;
-    every other pixel of ``dst`` is left as it is, bit for bit. It also
-    reduces ``det(DW) = det(I + DF)`` over the region, as :func:`fold_count`
-    would (without the warning).
-
-    Parameters
-    ----------
-    src : (H, W, C) float array
-        The picture to read; must not share memory with ``dst``.
-    dst : (H, W, C) float32 C-contiguous array
-        Written in place at the region's pixels (usually a copy of ``src``).
-    displacement : (h, w, 2) float array
-        The field F over the window (``F[r, c] = F(x0 + c, y0 + r)``).
-    jacobian : (h, w, 2, 2) float array
-        DF over the window (of F, not of W).
-    region : (h, w) bool array
-        Λ inside the window.
-    origin : (x0, y0)
-        Pixel of the window's top-left pixel centre.
-
-    Returns
-    -------
-    outside : (h, w) bool array
-        Region pixels whose W(x) lay beyond the picture's half-pixel border.
-    min_det : float
-        Smallest det(DW) over the region (``inf`` when it is empty).
-    n_folded : int
-        Region pixels with det(DW) ≤ 0.
-
-    Conventions: pixel (x, y) = (column, row), y down.
-    """
-    s = np.asarray(src)
-    flat = s.ndim == 2
-    if s.ndim not in (2, 3):
-        raise InputError(f"src must have shape (H, W) or (H, W, C), got {s.shape}")
-    s = np.ascontiguousarray(s[:, :, None] if flat else s, dtype=np.float32)
-    d = _out_buffer(dst, np.shape(src), "dst")
-    if np.may_share_memory(s, d):
-        raise InputError("src and dst must be different arrays (dst is written while src is read)")
-    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, s.shape)
-    outside = np.empty(reg.shape, np.bool_)
-    det_min = np.empty(reg.shape[0])
-    n_folded = np.empty(reg.shape[0], np.int64)
-    _parallel(K.warp_step_color_kernel, s, F, J, x0, y0, reg,
-              d[:, :, None] if flat else d, outside, det_min, n_folded)
-    return outside, _min_det(det_min), int(n_folded.sum())
-
-
-def _min_det(det_min):
-    return float(np.min(det_min)) if det_min.size else float("inf")
-
 
 def fold_warning(min_det, n_folded, *, stacklevel=3):
     """Emit the fold-over warning of :func:`fold_count` when ``n_folded`` > 0."""
@@ -423,12 +322,12 @@ def fold_warning(min_det, n_folded, *, stacklevel=3):
                       RGBNWarpWarning, stacklevel=stacklevel)
 
 
-def fold_count(jacobian, region=None, *, warn=True):
+def fold_count(dw, region=None, *, warn=True):
     """Smallest Jacobian determinant and number of folded pixels (det(DW) ≤ 0).
 
     Parameters
     ----------
-    jacobian : (H, W, 2, 2) float array
+    dw : (H, W, 2, 2) float array
         Jacobian of the inverse map W.
     region : (H, W) bool array, optional
         Pixels to look at (Λ); all when None.
@@ -444,14 +343,14 @@ def fold_count(jacobian, region=None, *, warn=True):
         picture over itself (several output pixels read one place in reverse
         orientation) and relit normals flip.
     """
-    jac = np.asarray(jacobian, dtype=np.float64)
+    jac = np.asarray(dw, dtype=np.float64)
     if jac.ndim != 4 or jac.shape[2:] != (2, 2):
-        raise InputError(f"jacobian must have shape (H, W, 2, 2), got {jac.shape}")
+        raise InputError(f"dw must have shape (H, W, 2, 2), got {jac.shape}")
     det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
     if region is not None:
         region = np.asarray(region, dtype=bool)
         if region.shape != det.shape:
-            raise InputError(f"region has shape {region.shape} but the jacobian is {det.shape}")
+            raise InputError(f"region has shape {region.shape} but dw is {det.shape}")
         det = det[region]
     if det.size == 0:
         return float("inf"), 0

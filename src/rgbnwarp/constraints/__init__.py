@@ -1,0 +1,34 @@
+"""The constraints stage (paper section 5.1): drawn curves to the samples of the warping field.
+
+Call chain::
+
+    build_constraints(step, shape, ...)              build.py    -> WarpConstraints
+      curve_lengths(roi, ...) / step_size(roi)       build.py    every length relative to the ROI
+      smooth(points, ...)                            _smooth.py  B-spline reverse subdivision
+      arc_length, resample, project, crossings       _polyline.py
+      rasterize_polygon(polygon, shape)              _polyline.py  Λ and Ω, pixel-centre rule
+    summarize(sketch, shape) / canvas_shape(sketch)  build.py    reports for the CLI
+
+Public: the names below. ``_polyline.py`` and ``_smooth.py`` are private helpers (their
+public functions are re-exported here).
+
+Conventions (README, "Conventions"): points are (x, y) = (column, row) pixels, y down; the
+centre of pixel ``[row, col]`` is ``(col, row)``; closed curves are stored without a repeated
+last point and oriented clockwise on screen; every length is a fraction of the step's size
+unless given in pixels.
+"""
+
+from ._polyline import (arc_length, point_at, project, rasterize_polygon, resample,
+                        self_intersections, signed_area)
+from ._smooth import LEVELS, SUPERSAMPLE, reverse_subdivide, smooth, subdivide
+from .build import (CLOSE_DISTANCE, FIXED_SPACING, MAX_SAMPLES, MIN_TARGET_SAMPLES, SNAP_DISTANCE,
+                    SPACING, SQUEEZE_RATIO, CurveLengths, ProcessedCurves, WarpConstraints,
+                    build_constraints, canvas_shape, curve_lengths, step_size, summarize,
+                    target_is_closed)
+
+__all__ = ["build_constraints", "WarpConstraints", "ProcessedCurves", "CurveLengths",
+           "curve_lengths", "step_size", "target_is_closed", "canvas_shape", "summarize",
+           "smooth", "reverse_subdivide", "subdivide", "arc_length", "point_at", "project",
+           "resample", "self_intersections", "signed_area", "rasterize_polygon", "SUPERSAMPLE",
+           "LEVELS", "SNAP_DISTANCE", "SPACING", "FIXED_SPACING", "CLOSE_DISTANCE",
+           "MAX_SAMPLES", "MIN_TARGET_SAMPLES", "SQUEEZE_RATIO"]

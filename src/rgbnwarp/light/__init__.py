@@ -1,0 +1,28 @@
+"""The light stage (paper sections 4 and 7): the shading model, the strokes, the estimate,
+and the residue that carries what the model cannot explain.
+
+Call chain::
+
+    stroke_pixels(sketch.light, shape)               strokes.py   flat pixel indices
+      -> estimate_lighting(ρ, n, I, hl, mt, ...)     estimate.py  -> Lighting
+    shade(ρ, n, lighting)                            model.py     Blinn–Phong, float32
+    residue / split_residue(I, ρ, n, lighting)       model.py     R = I − shade; its split
+    relight_split(ρ∘W, n*, split∘W, lighting)        model.py     the relit step
+    relit_start(I, ρ, n, mask, lighting)             model.py     R and the copies a warp starts from
+
+Public: the names below. ``_kernels.py`` holds the compiled loops (private; NumPy twins in
+``tests/naive.py``).
+
+Conventions (README, "Conventions"): normals and light directions in the OpenGL frame (x
+right, y up, z toward the viewer), directions from the surface to the light, viewer at
+(0, 0, 1); stroke points pixel (x, y) = (column, row), y down; colour linear.
+"""
+
+from .estimate import DEFAULT_METHOD, METHODS, estimate_lighting
+from .model import (NEUTRAL_SPLIT, SPLIT_CHANNELS, Lighting, light_change_carry, relight_split,
+                    relit_start, residue, shade, split_residue)
+from .strokes import stroke_masks, stroke_pixels
+
+__all__ = ["Lighting", "shade", "residue", "split_residue", "relight_split", "relit_start",
+           "light_change_carry", "estimate_lighting", "stroke_pixels", "stroke_masks", "METHODS",
+           "DEFAULT_METHOD", "SPLIT_CHANNELS", "NEUTRAL_SPLIT"]

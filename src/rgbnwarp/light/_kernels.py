@@ -1,0 +1,468 @@
+"""Compiled kernels of the light stage (paper sections 4 and 7): the Blinn–Phong model, the
+residue and its split, relighting a step, and the joint Levenberg–Marquardt fit.
+
+Plain loops writing into arrays the caller preallocated; no validation (the wrappers in
+:mod:`rgbnwarp.light` validate, allocate and document); ``cache=True``; every kernel has a
+NumPy twin in ``tests/naive.py``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path as _Path
+
+from .. import _numba_cache
+
+_numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
+
+import numba as nb  # noqa: E402, F401  (used by the sections below)
+import numpy as np  # noqa: F401
+
+
+# -- shading: Blinn–Phong model (paper section 4) ------------------------------
+# params (float64, length 14): ambient a (3), light l = i*d (3), half vector h (3),
+# shininess alpha, specular colour K_c = k_s * i * specular_color_c (3), and the h.n below which
+# the lobe is taken as 0 (h.n^alpha under float32's smallest normal; inf without a specular term).
+# A zero normal gives the ambient term only (unknown pixels, DESIGN.md).
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _shade_terms(nx, ny, nz, p):
+    """(max(l.n, 0), max(h.n, 0)^alpha) at one pixel; (0, 0) for a zero normal."""
+    if nx == 0.0 and ny == 0.0 and nz == 0.0:
+        return 0.0, 0.0
+    dn = p[3] * nx + p[4] * ny + p[5] * nz
+    hn = p[6] * nx + p[7] * ny + p[8] * nz
+    lobe = hn ** p[9] if hn > p[13] else 0.0
+    return (dn if dn > 0.0 else 0.0), lobe
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def shade_kernel(albedo, normals, params, out):
+    """out[r, c, :] = Blinn–Phong(albedo, normals) as float32 (see ``shading.shade``)."""
+    height, width = albedo.shape[0], albedo.shape[1]
+    for r in nb.prange(height):
+        for col in range(width):
+            dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
+                                    np.float64(normals[r, col, 2]), params)
+            for ch in range(3):
+                rho = np.float64(albedo[r, col, ch])
+                out[r, col, ch] = rho * params[ch] + rho * dn + params[10 + ch] * lobe
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _residue_px(shaded, albedo, normals, params, r, col, out):
+    """out[r, col] = shaded - float32(Blinn–Phong) at one pixel, in float32."""
+    dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
+                            np.float64(normals[r, col, 2]), params)
+    for ch in range(3):
+        rho = np.float64(albedo[r, col, ch])
+        model = np.float32(rho * params[ch] + rho * dn + params[10 + ch] * lobe)
+        out[r, col, ch] = shaded[r, col, ch] - model
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def residue_kernel(shaded, albedo, normals, params, out):
+    """out = shaded - float32(Blinn–Phong), in float32, so that shade + residue == shaded."""
+    height, width = albedo.shape[0], albedo.shape[1]
+    for r in nb.prange(height):
+        for col in range(width):
+            _residue_px(shaded, albedo, normals, params, r, col, out)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
+                      normals1, known1, residue1):
+    """The first state of a relit warp in one pass over the picture: residue0 and residue1
+    = R = residue_kernel's value where mask != 0, exactly 0 elsewhere; color, result = shaded; albedo1, normals1, known1 =
+    copies of albedo, normals, mask (all outputs preallocated, so the pages are first
+    touched by both threads, not by one memcpy after another)."""
+    height, width = albedo.shape[0], albedo.shape[1]
+    for r in nb.prange(height):
+        for col in range(width):
+            m = mask[r, col]
+            known1[r, col] = m
+            for ch in range(3):
+                color[r, col, ch] = shaded[r, col, ch]
+                result[r, col, ch] = shaded[r, col, ch]
+                albedo1[r, col, ch] = albedo[r, col, ch]
+                normals1[r, col, ch] = normals[r, col, ch]
+            if m == 0:
+                for ch in range(3):
+                    residue0[r, col, ch] = 0.0
+            else:
+                _residue_px(shaded, albedo, normals, params, r, col, residue0)
+            for ch in range(3):
+                residue1[r, col, ch] = residue0[r, col, ch]
+
+
+# -- light estimation: the joint fit (paper section 4, rgbnwarp.light.estimate) --------
+# A bounded Levenberg–Marquardt solve of the full Blinn–Phong model over a few
+# hundred stroke pixels, in one compiled call: SciPy's least_squares spent
+# ~0.5 s per estimate in Python overhead (SVD, call-backs) for what is an
+# 8-11 parameter problem. Parameters x: ambient a (3), intensity i, the
+# direction's offsets (p, q) in the tangent plane of d0 (d = normalize(d0 + p e1
+# + q e2)), then when specular: K (1 shared or 3 per channel) and t = log alpha.
+# Residual of pixel j, channel c: w_j (model - I), one-sided where censored
+# (a clipped pixel: only a model below the clipped value is an error). Robust
+# (soft-L1, scale s > 0): cost 0.5 s^2 sum 2(sqrt(1 + r^2/s^2) - 1), solved by
+# Gauss-Newton steps on the loss: gradient weights rho'(z), curvature weights
+# rho'(z) + 2 z rho''(z) (SciPy's scaling), z = r^2/s^2, damped and accepted
+# only when the cost decreases.
+# Bounds: variables at a bound whose gradient points outward are held; steps
+# are clipped into the box; hi - lo < 1e-9 holds a variable fixed.
+
+
+@nb.njit(cache=True, fastmath=False)
+def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, want_jac):
+    """Residuals r (3N) and, when want_jac, the Jacobian J (3N, P) at x."""
+    N = rho.shape[0]
+    P = x.shape[0]
+    u0 = d0[0] + x[4] * e1[0] + x[5] * e2[0]
+    u1 = d0[1] + x[4] * e1[1] + x[5] * e2[1]
+    u2 = d0[2] + x[4] * e1[2] + x[5] * e2[2]
+    un = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    d = np.array([u0 / un, u1 / un, u2 / un])
+    w = np.array([d[0], d[1], d[2] + 1.0])
+    wn = max(np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), 1e-12)
+    h = w / wn
+    # dd/dp, dd/dq = (I - d d^T) e / |u|; dh = (I - h h^T) dd / |w|
+    dd = np.empty((2, 3))
+    dh = np.empty((2, 3))
+    for k in range(2):
+        e = e1 if k == 0 else e2
+        de = d[0] * e[0] + d[1] * e[1] + d[2] * e[2]
+        for m in range(3):
+            dd[k, m] = (e[m] - d[m] * de) / un
+        hd = h[0] * dd[k, 0] + h[1] * dd[k, 1] + h[2] * dd[k, 2]
+        for m in range(3):
+            dh[k, m] = (dd[k, m] - h[m] * hd) / wn
+    a0, a1, a2, inten = x[0], x[1], x[2], x[3]
+    alpha = np.exp(x[6 + nK]) if specular else 1.0
+    for j in range(N):
+        nx, ny, nz = n[j, 0], n[j, 1], n[j, 2]
+        dn = nx * d[0] + ny * d[1] + nz * d[2]
+        lit = dn > 0.0
+        dnp = dn if lit else 0.0
+        lobe = 0.0
+        lobe_d = 0.0  # d lobe / d hn = alpha hn^(alpha - 1)
+        lobe_t = 0.0  # d lobe / d log(alpha) = lobe alpha log(hn)
+        on = False
+        if specular:
+            hn = nx * h[0] + ny * h[1] + nz * h[2]
+            on = hn > 0.0
+            if on:
+                hp = max(hn, 1e-300)
+                lh = np.log(hp)
+                lobe = np.exp(alpha * lh)
+                lobe_d = alpha * lobe / hp
+                lobe_t = lobe * alpha * lh
+        wt = wts[j]
+        for c in range(3):
+            row = 3 * j + c
+            ac = a0 if c == 0 else (a1 if c == 1 else a2)
+            Kc = 0.0
+            if specular:
+                Kc = x[6 + c] if nK == 3 else x[6]
+            model = rho[j, c] * (ac + inten * dnp) + Kc * lobe
+            res = wt * (model - I[j, c])
+            clamp = cens[j] != 0 and res > 0.0
+            r[row] = 0.0 if clamp else res
+            if not want_jac:
+                continue
+            for k in range(P):
+                J[row, k] = 0.0
+            if clamp:
+                continue
+            J[row, c] = wt * rho[j, c]
+            J[row, 3] = wt * rho[j, c] * dnp
+            for k in range(2):
+                g = 0.0
+                if lit:
+                    g = rho[j, c] * inten * (nx * dd[k, 0] + ny * dd[k, 1] + nz * dd[k, 2])
+                if on:
+                    g += Kc * lobe_d * (nx * dh[k, 0] + ny * dh[k, 1] + nz * dh[k, 2])
+                J[row, 4 + k] = wt * g
+            if specular:
+                J[row, 6 + (c if nK == 3 else 0)] = wt * lobe
+                if on:
+                    J[row, 6 + nK] = wt * Kc * lobe_t
+
+
+@nb.njit(cache=True, fastmath=False)
+def _robust_cost(r, fscale):
+    cost = 0.0
+    if fscale > 0.0:
+        s2 = fscale * fscale
+        for k in range(r.shape[0]):
+            cost += s2 * (np.sqrt(1.0 + r[k] * r[k] / s2) - 1.0)
+    else:
+        for k in range(r.shape[0]):
+            cost += 0.5 * r[k] * r[k]
+    return cost
+
+
+@nb.njit(cache=True, fastmath=False)
+def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, fscale, max_iter,
+                    tol, r, J, info):
+    """Bounded (robust) Levenberg–Marquardt of the joint light fit, x updated in place.
+
+    rho, n, I (N, 3) float64; cens (N,) uint8; wts (N,) float64; d0, e1, e2 (3,);
+    x, lo, hi (P,); fscale > 0: soft-L1 with that scale, 0: plain least squares;
+    r (3N,), J (3N, P) scratch. info (4,) receives cost, evaluations, iterations
+    and 1.0 when converged (relative cost decrease or step below tol)."""
+    P = x.shape[0]
+    M = r.shape[0]
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+    nfev = 1
+    cost = _robust_cost(r, fscale)
+    lam = 1e-3
+    H = np.empty((P, P))
+    g = np.empty(P)
+    gr = np.empty(M)
+    Js = np.empty((M, P))
+    A = np.empty((P, P))
+    b = np.empty(P)
+    step = np.empty(P)
+    xn = np.empty(P)
+    free = np.empty(P, np.bool_)
+    converged = False
+    it = 0
+    while it < max_iter:
+        it += 1
+        # gradient and Gauss-Newton matrix of the loss
+        for row in range(M):
+            og = 1.0
+            oh = 1.0
+            if fscale > 0.0:
+                # gradient weight rho'(z) = (1 + z)^-1/2; curvature rho' + 2 z rho'' = (1 + z)^-3/2
+                # (SciPy's scaling of the soft-L1 loss), z = r^2 / s^2
+                og = 1.0 / np.sqrt(1.0 + r[row] * r[row] / (fscale * fscale))
+                oh = og * og * og
+            gr[row] = og * r[row]
+            sh = np.sqrt(oh)
+            for k in range(P):
+                Js[row, k] = sh * J[row, k]
+        H[:, :] = Js.T @ Js
+        g[:] = J.T @ gr
+        gmax = 0.0
+        for k in range(P):
+            fixed = hi[k] - lo[k] < 1e-9
+            at_lo = x[k] <= lo[k] and g[k] > 0.0
+            at_hi = x[k] >= hi[k] and g[k] < 0.0
+            free[k] = not (fixed or at_lo or at_hi)
+            if free[k]:
+                gmax = max(gmax, abs(g[k]))
+        if gmax <= 1e-15 * max(cost, 1e-300) or gmax == 0.0:
+            converged = True
+            break
+        accepted = False
+        while lam < 1e12:
+            # (H + lam diag(H)) step = -g on the free variables (Cholesky)
+            for k in range(P):
+                for m in range(P):
+                    A[k, m] = H[k, m] if (free[k] and free[m]) else 0.0
+                if free[k]:
+                    A[k, k] = H[k, k] * (1.0 + lam) + 1e-300
+                    b[k] = -g[k]
+                else:
+                    A[k, k] = 1.0
+                    b[k] = 0.0
+            ok = True
+            for k in range(P):
+                s = A[k, k]
+                for m in range(k):
+                    s -= A[k, m] * A[k, m]
+                if not s > 0.0:
+                    ok = False
+                    break
+                A[k, k] = np.sqrt(s)
+                for m in range(k + 1, P):
+                    t = A[m, k]
+                    for q in range(k):
+                        t -= A[m, q] * A[k, q]
+                    A[m, k] = t / A[k, k]
+            if not ok:
+                lam = max(lam * 10.0, 1e-6)
+                continue
+            for k in range(P):
+                t = b[k]
+                for m in range(k):
+                    t -= A[k, m] * step[m]
+                step[k] = t / A[k, k]
+            for k in range(P - 1, -1, -1):
+                t = step[k]
+                for m in range(k + 1, P):
+                    t -= A[m, k] * step[m]
+                step[k] = t / A[k, k]
+            small = True
+            for k in range(P):
+                xn[k] = min(max(x[k] + step[k], lo[k]), hi[k]) if free[k] else x[k]
+                if abs(xn[k] - x[k]) > tol * (abs(x[k]) + tol):
+                    small = False
+            _joint_eval(xn, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+            nfev += 1
+            cost_new = _robust_cost(r, fscale)
+            if cost_new <= cost:
+                decrease = cost - cost_new
+                for k in range(P):
+                    x[k] = xn[k]
+                cost = cost_new
+                lam = max(lam / 10.0, 1e-12)
+                accepted = True
+                if decrease <= tol * cost or small:
+                    converged = True
+                break
+            if small:
+                converged = True
+                break
+            lam *= 4.0
+        if not accepted:
+            if lam >= 1e12:
+                converged = True
+            break
+        _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+        if converged:
+            break
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+    info[0] = _robust_cost(r, fscale)
+    info[1] = nfev
+    info[2] = it
+    info[3] = 1.0 if converged else 0.0
+
+
+# -- the residue split (paper section 7, rgbnwarp.light.split_residue) -------
+# The model's three terms at a pixel: ambient A_c = rho_c a_c, direct D_c = rho_c max(l.n, 0),
+# specular S_c = K_c max(h.n, 0)^alpha. split (H, W, 12) float32 holds, per channel, the
+# ratios (r_a, r_d, r_s) of the three terms and the additive part e:
+#   I = r_a A + r_d D + r_s S + e.
+# A deficit (I below the model) is taken from the specular term first (an over-predicted lobe),
+# then from the direct light (shadowing, visibility), then from the ambient: ratios in [0, 1].
+# An excess over a predicted lobe goes to the lobe in proportion to its share of the model
+# (r_s > 1, at most 2: a lobe brighter than fitted moves with the lobe); the rest is additive
+# (an excess at a lit matte pixel is interreflection or a light-specific effect more often than
+# an albedo error: carried as a ratio of the new light it made relighting worse on DiLiGenT).
+# Where a term is below _TINY_TERM its ratio is 1.
+
+_TINY_TERM = 1e-9
+_MAX_SPEC_RATIO = 2.0
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _terms(albedo, normals, params, Y, X, ch, dn, lobe):
+    rho = np.float64(albedo[Y, X, ch])
+    return rho * params[ch], rho * dn, params[10 + ch] * lobe
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _split_value(split, Y, X, ch, amb, dire, spec):
+    """r_a A + r_d D + r_s S in float64 with the stored float32 ratios (both kernels use it)."""
+    return (np.float64(split[Y, X, ch]) * amb + np.float64(split[Y, X, 3 + ch]) * dire
+            + np.float64(split[Y, X, 6 + ch]) * spec)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _f32_step(x, up):
+    """The float32 next to x upward (up) or downward, through its bits (rare: no speed needed)."""
+    box = np.empty(1, np.float32)
+    box[0] = x
+    bits = box.view(np.int32)
+    if x == 0.0:
+        bits[0] = 1 if up else -2147483647  # the smallest subnormals, + or -
+    elif (x > 0.0) == up:
+        bits[0] += 1
+    else:
+        bits[0] -= 1
+    return box[0]
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def split_residue_kernel(shaded, albedo, normals, mask, params, split):
+    """split[r, c] as above where mask != 0; ratios 1 and e = shaded elsewhere (no model)."""
+    height, width = albedo.shape[0], albedo.shape[1]
+    for r in nb.prange(height):
+        for c in range(width):
+            if mask[r, c] == 0:
+                for ch in range(3):
+                    split[r, c, ch] = 1.0
+                    split[r, c, 3 + ch] = 1.0
+                    split[r, c, 6 + ch] = 1.0
+                    split[r, c, 9 + ch] = 0.0
+                continue
+            dn, lobe = _shade_terms(np.float64(normals[r, c, 0]), np.float64(normals[r, c, 1]),
+                                    np.float64(normals[r, c, 2]), params)
+            for ch in range(3):
+                amb, dire, spec = _terms(albedo, normals, params, r, c, ch, dn, lobe)
+                I = np.float64(shaded[r, c, ch])
+                model = amb + dire + spec
+                ra = 1.0
+                rd = 1.0
+                rs = 1.0
+                if I < model:
+                    rest = I - model  # < 0
+                    if spec > _TINY_TERM:
+                        take = max(rest, -spec)
+                        rs = (spec + take) / spec
+                        rest -= take
+                    if dire > _TINY_TERM:
+                        take = max(rest, -dire)
+                        rd = (dire + take) / dire
+                        rest -= take
+                    if amb > _TINY_TERM:
+                        take = max(rest, -amb)
+                        ra = (amb + take) / amb
+                elif spec > _TINY_TERM and model > 0.0:
+                    # the lobe's share of the excess moves with the lobe (at most doubling it:
+                    # beyond, the excess is not the lobe's error); the rest is additive
+                    rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
+                if I <= 0.0:
+                    # black (8-bit zeros, deep shadow): the ratio of every term present is 0,
+                    # exactly (a term that is 0 keeps ratio 1: a new light may still light it)
+                    if amb != 0.0:
+                        ra = 0.0
+                    if dire != 0.0:
+                        rd = 0.0
+                    if spec != 0.0:
+                        rs = 0.0
+                split[r, c, ch] = np.float32(ra)
+                split[r, c, 3 + ch] = np.float32(rd)
+                split[r, c, 6 + ch] = np.float32(rs)
+                v = _split_value(split, r, c, ch, amb, dire, spec)
+                target = shaded[r, c, ch]
+                split[r, c, 9 + ch] = np.float32(np.float64(target) - v)
+                # float32(v + e), rounded once from float64 as relight_split_kernel does, must
+                # give the input back: the float32 difference can miss by an ulp, which a
+                # neighbour of it fixes (one always does: e's spacing is at most the input's)
+                for _ in range(8):
+                    back = np.float32(v + np.float64(split[r, c, 9 + ch]))
+                    if back == target:
+                        break
+                    split[r, c, 9 + ch] = _f32_step(split[r, c, 9 + ch], back < target)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                         out):
+    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' D + r_s' S + e')) for window pixels
+    with region != 0 and known, where r' = 1 + carry_d (r - 1) for each ratio and
+    e' = carry_e e (a new light carries a share of what the old one's photo showed:
+    shadowing, a lobe's error, rim lights; 1 and 1 for the same light). Other pixels untouched."""
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        Y = y0 + r
+        for c in range(wo):
+            X = x0 + c
+            if region[r, c] == 0 or not known[Y, X]:
+                continue
+            dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
+                                    np.float64(normals[Y, X, 2]), params)
+            for k in range(3):
+                amb, dire, spec = _terms(albedo, normals, params, Y, X, k, dn, lobe)
+                if carry_d == 1.0:
+                    v = _split_value(split, Y, X, k, amb, dire, spec)
+                else:
+                    ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
+                    rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
+                    rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
+                    v = ra * amb + rd * dire + rs * spec
+                total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
+                out[Y, X, k] = total if total > 0.0 else np.float32(0.0)

@@ -1,0 +1,351 @@
+"""Compiled kernels of the transport stage (paper section 6): bilinear sampling through the
+inverse map, the normal <-> gradient conversion, normals warped through the Jacobian, and the
+fused warp step.
+
+Plain loops writing into arrays the caller preallocated; no validation (the wrappers in
+:mod:`rgbnwarp.transport.deform` and :mod:`rgbnwarp.transport.step` validate, allocate and
+document); ``cache=True``; every kernel has a NumPy twin in ``tests/naive.py``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path as _Path
+
+from .. import _numba_cache
+
+_numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
+
+import numba as nb  # noqa: E402, F401  (used by the sections below)
+import numpy as np  # noqa: F401
+
+
+# -- deform: colour and normal transport (paper section 6) ---------------------
+# The normal <-> height-gradient conversion lives here, once, as two scalar
+# helpers; deform.normals_to_gradients / gradients_to_normals and the fused
+# normal-warping kernel all call them.
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def normal_to_gradient(nx, ny, nz, min_nz):
+    """Unit normal (OpenGL frame, y up) -> (dz/dx, dz/drow) = (-nx/nz, +ny/nz).
+
+    n_z below ``min_nz`` (silhouettes, back-facing) is replaced by the normal of
+    the same azimuth with n_z = min_nz, so the slope stays finite.
+    """
+    if nz >= min_nz:
+        return -nx / nz, ny / nz
+    rxy = np.sqrt(nx * nx + ny * ny)
+    if rxy <= 0.0:
+        return 0.0, 0.0
+    slope = np.sqrt(1.0 - min_nz * min_nz) / min_nz
+    return -nx / rxy * slope, ny / rxy * slope
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def gradient_to_normal(gx, gy):
+    """(dz/dx, dz/drow) -> unit normal (-gx, +gy, 1) / sqrt(1 + |g|^2)."""
+    inv = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
+    return -gx * inv, gy * inv, inv
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def warp_normal(nx, ny, nz, j00, j01, j10, j11):
+    """The gradient rule g* = g . DW for g = normal_to_gradient(n) (no clamp), turned back
+    by gradient_to_normal, in homogeneous form: multiplying (-g*_x, g*_y, 1) by n_z
+    gives (nx j00 - ny j10, -nx j01 + ny j11, nz), which needs no division, so
+    silhouettes (n_z = 0) stay exact. Returns zeros when the result is undefined."""
+    ax = nx * j00 - ny * j10
+    ay = -nx * j01 + ny * j11
+    norm = np.sqrt(ax * ax + ay * ay + nz * nz)
+    if norm <= 1e-12:
+        return 0.0, 0.0, 0.0
+    return ax / norm, ay / norm, nz / norm
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def normals_to_gradients_kernel(normals, min_nz, out):
+    h, w = normals.shape[0], normals.shape[1]
+    for r in nb.prange(h):
+        for c in range(w):
+            nx, ny, nz = normals[r, c, 0], normals[r, c, 1], normals[r, c, 2]
+            if nx == 0.0 and ny == 0.0 and nz == 0.0:
+                out[r, c, 0] = 0.0
+                out[r, c, 1] = 0.0
+            else:
+                gx, gy = normal_to_gradient(nx, ny, nz, min_nz)
+                out[r, c, 0] = gx
+                out[r, c, 1] = gy
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def gradients_to_normals_kernel(g, out):
+    h, w = g.shape[0], g.shape[1]
+    for r in nb.prange(h):
+        for c in range(w):
+            nx, ny, nz = gradient_to_normal(g[r, c, 0], g[r, c, 1])
+            out[r, c, 0] = nx
+            out[r, c, 1] = ny
+            out[r, c, 2] = nz
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _bilinear_corners(x, y, h, w):
+    """Clamped corner indices and weights of (x, y); flag reads beyond the half-pixel border."""
+    outside = not (x >= -0.5 and x <= w - 0.5 and y >= -0.5 and y <= h - 0.5)
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return 0, 0, 0, 0, 0.0, 0.0, True
+    xc = min(max(x, 0.0), w - 1.0)
+    yc = min(max(y, 0.0), h - 1.0)
+    x0 = min(int(np.floor(xc)), max(w - 2, 0))
+    y0 = min(int(np.floor(yc)), max(h - 2, 0))
+    x1 = min(x0 + 1, w - 1)
+    y1 = min(y0 + 1, h - 1)
+    return x0, x1, y0, y1, xc - x0, yc - y0, outside
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def bilinear_kernel(src, maps, where, out, outside):
+    """out[r, c] = src bilinearly sampled at maps[r, c] = (x, y); edge-clamped.
+    Pixels with where[r, c] == 0 are skipped (zero, not outside)."""
+    h, w, nch = src.shape[0], src.shape[1], src.shape[2]
+    ho, wo = maps.shape[0], maps.shape[1]
+    for r in nb.prange(ho):
+        for c in range(wo):
+            if where[r, c] == 0:
+                outside[r, c] = False
+                for k in range(nch):
+                    out[r, c, k] = 0.0
+                continue
+            x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(maps[r, c, 0], maps[r, c, 1], h, w)
+            outside[r, c] = out_
+            w00 = (1.0 - fx) * (1.0 - fy)
+            w01 = fx * (1.0 - fy)
+            w10 = (1.0 - fx) * fy
+            w11 = fx * fy
+            for k in range(nch):
+                out[r, c, k] = (w00 * src[y0, x0, k] + w01 * src[y0, x1, k]
+                                + w10 * src[y1, x0, k] + w11 * src[y1, x1, k])
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def bilinear_known_kernel(src, known, maps, where, out, wsum):
+    """Bilinear sampling that uses only ``known`` corners, renormalising their weights.
+
+    wsum[r, c] receives the summed weight of the known corners (0: none known).
+    Pixels with where[r, c] == 0 are skipped (zero weight).
+    """
+    h, w, nch = src.shape[0], src.shape[1], src.shape[2]
+    ho, wo = maps.shape[0], maps.shape[1]
+    for r in nb.prange(ho):
+        for c in range(wo):
+            if where[r, c] == 0:
+                wsum[r, c] = 0.0
+                for k in range(nch):
+                    out[r, c, k] = 0.0
+                continue
+            x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(maps[r, c, 0], maps[r, c, 1], h, w)
+            w00 = (1.0 - fx) * (1.0 - fy) * known[y0, x0]
+            w01 = fx * (1.0 - fy) * known[y0, x1]
+            w10 = (1.0 - fx) * fy * known[y1, x0]
+            w11 = fx * fy * known[y1, x1]
+            s = w00 + w01 + w10 + w11
+            if out_:
+                s = 0.0
+            wsum[r, c] = s
+            if s <= 0.0:
+                for k in range(nch):
+                    out[r, c, k] = 0.0
+                continue
+            inv = 1.0 / s
+            for k in range(nch):
+                out[r, c, k] = (w00 * src[y0, x0, k] + w01 * src[y0, x1, k]
+                                + w10 * src[y1, x0, k] + w11 * src[y1, x1, k]) * inv
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def warp_normals_kernel(normals, known, maps, jac, where, min_weight, out):
+    """Fused normal transport (paper section 6): interpolate the unit normals of the
+    known corners at W(x), renormalise, apply g* = g . DW(x) (row vector times
+    jac[r, c]) through warp_normal. Unknown or where[r, c] == 0 -> 0."""
+    h, w = normals.shape[0], normals.shape[1]
+    ho, wo = maps.shape[0], maps.shape[1]
+    for r in nb.prange(ho):
+        for c in range(wo):
+            out[r, c, 0] = 0.0
+            out[r, c, 1] = 0.0
+            out[r, c, 2] = 0.0
+            if where[r, c] == 0:
+                continue
+            x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(maps[r, c, 0], maps[r, c, 1], h, w)
+            if out_:
+                continue
+            w00 = (1.0 - fx) * (1.0 - fy) * known[y0, x0]
+            w01 = fx * (1.0 - fy) * known[y0, x1]
+            w10 = (1.0 - fx) * fy * known[y1, x0]
+            w11 = fx * fy * known[y1, x1]
+            s = w00 + w01 + w10 + w11
+            if s < min_weight or s <= 0.0:
+                continue
+            n0 = w00 * normals[y0, x0, 0] + w01 * normals[y0, x1, 0] + w10 * normals[y1, x0, 0] + w11 * normals[y1, x1, 0]
+            n1 = w00 * normals[y0, x0, 1] + w01 * normals[y0, x1, 1] + w10 * normals[y1, x0, 1] + w11 * normals[y1, x1, 1]
+            n2 = w00 * normals[y0, x0, 2] + w01 * normals[y0, x1, 2] + w10 * normals[y1, x0, 2] + w11 * normals[y1, x1, 2]
+            norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if norm <= 1e-12:
+                continue
+            nx, ny, nz = warp_normal(n0 / norm, n1 / norm, n2 / norm, jac[r, c, 0, 0],
+                                     jac[r, c, 0, 1], jac[r, c, 1, 0], jac[r, c, 1, 1])
+            out[r, c, 0] = nx
+            out[r, c, 1] = ny
+            out[r, c, 2] = nz
+
+
+# One warp step, fused (the pipeline's path): W(x) = x + F(x) and DW = I + DF are
+# formed per pixel from the field's window arrays, det(DW) is reduced per row for
+# the fold-over count, and the results are written straight into the full-size
+# destination picture at the pixels of Λ only; the source is a different array
+# (the previous state), so reads never see this step's writes. The arithmetic is
+# that of identity_map + F, bilinear_kernel and fold_count, operation for
+# operation, so the outputs are the same bits.
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _step_map(F, J, r, c, x0, y0):
+    """W = (x0 + c, y0 + r) + F[r, c] and DW = I + J[r, c] at window pixel (r, c)."""
+    mx = np.float64(x0 + c) + F[r, c, 0]
+    my = np.float64(y0 + r) + F[r, c, 1]
+    return mx, my, J[r, c, 0, 0] + 1.0, J[r, c, 0, 1], J[r, c, 1, 0], J[r, c, 1, 1] + 1.0
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _det_update(mn, nf, j00, j01, j10, j11):
+    """Running (min det(DW), count det <= 0) of a row; NaN propagates like np.min."""
+    d = j00 * j11 - j01 * j10
+    if d < mn or d != d:
+        mn = d
+    if d <= 0.0:
+        nf += 1
+    return mn, nf
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf):
+    """At window pixel (r, c) of a step: W and DW, the row's det(DW) update, W's bilinear
+    corners and weights in an (h, w) source. Returns (mn, nf, DW entries, corners, weights,
+    outside)."""
+    mx, my, j00, j01, j10, j11 = _step_map(F, J, r, c, x0, y0)
+    mn, nf = _det_update(mn, nf, j00, j01, j10, j11)
+    xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(mx, my, h, w)
+    return (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy),
+            (1.0 - fx) * fy, fx * fy, out_)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_folded):
+    """Colour-only step: dst[y0 + r, x0 + c] = src bilinearly at W for window pixels
+    with region[r, c] != 0; outside[r, c] flags reads beyond the half-pixel border
+    (False off the region); det_min[r], n_folded[r]: per-row min det(DW) and
+    count of det(DW) <= 0 over the region (inf, 0 for an empty row)."""
+    h, w, nch = src.shape[0], src.shape[1], src.shape[2]
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        mn = np.inf
+        nf = 0
+        for c in range(wo):
+            outside[r, c] = False
+            if region[r, c] == 0:
+                continue
+            (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
+             out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
+            outside[r, c] = out_
+            for k in range(nch):
+                dst[y0 + r, x0 + c, k] = (w00 * src[ya, xa, k] + w01 * src[ya, xb, k]
+                                          + w10 * src[yb, xa, k] + w11 * src[yb, xb, k])
+        det_min[r] = mn
+        n_folded[r] = nf
+
+
+# The buffers of a relit step (paper sections 6-7), in one pass over Λ: the
+# colour and the previous result are sampled bilinearly at W(x); albedo and
+# residue with the weights of the known corners only (renormalised; known where
+# they carry >= min_weight of the weight and W(x) is inside the picture); the
+# known corners' unit normals are blended, renormalised and carried by
+# g* = g(W) . DW (warp_normal). Same operations, order and precision as
+# warp_colors, warp_masked and warp_normals on identity_map + F, then paste.
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, known, F, J, x0, y0,
+                             region, min_weight, d_color, d_result, d_albedo, d_residue,
+                             d_normals, d_known, outside, det_min, n_folded):
+    """Transport of every buffer of a relit step over window pixels with
+    region[r, c] != 0 (see above); d_result gets the warped previous result
+    (``prev``, sampled only when use_prev, else the colour sample), which
+    relight_region_kernel then replaces where d_known. outside, det_min,
+    n_folded as in warp_step_color_kernel."""
+    h, w = color.shape[0], color.shape[1]
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        mn = np.inf
+        nf = 0
+        cw = np.empty(3, np.float32)
+        pw = np.empty(3, np.float32)
+        for c in range(wo):
+            outside[r, c] = False
+            if region[r, c] == 0:
+                continue
+            Y = y0 + r
+            X = x0 + c
+            (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
+             out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
+            outside[r, c] = out_
+            for k in range(3):
+                cw[k] = (w00 * color[ya, xa, k] + w01 * color[ya, xb, k]
+                         + w10 * color[yb, xa, k] + w11 * color[yb, xb, k])
+                d_color[Y, X, k] = cw[k]
+            if use_prev:
+                for k in range(3):
+                    pw[k] = (w00 * prev[ya, xa, k] + w01 * prev[ya, xb, k]
+                             + w10 * prev[yb, xa, k] + w11 * prev[yb, xb, k])
+            else:
+                for k in range(3):
+                    pw[k] = cw[k]
+            k00 = w00 if known[ya, xa] else 0.0
+            k01 = w01 if known[ya, xb] else 0.0
+            k10 = w10 if known[yb, xa] else 0.0
+            k11 = w11 if known[yb, xb] else 0.0
+            s = k00 + k01 + k10 + k11
+            ok = not out_ and s >= min_weight and s > 0.0
+            nx = np.float32(0.0)
+            ny = np.float32(0.0)
+            nz = np.float32(0.0)
+            if ok:
+                inv = 1.0 / s
+                for k in range(3):
+                    d_albedo[Y, X, k] = (k00 * albedo[ya, xa, k] + k01 * albedo[ya, xb, k]
+                                         + k10 * albedo[yb, xa, k] + k11 * albedo[yb, xb, k]) * inv
+                    d_residue[Y, X, k] = (k00 * residue[ya, xa, k] + k01 * residue[ya, xb, k]
+                                          + k10 * residue[yb, xa, k] + k11 * residue[yb, xb, k]) * inv
+                n0 = (k00 * normals[ya, xa, 0] + k01 * normals[ya, xb, 0]
+                      + k10 * normals[yb, xa, 0] + k11 * normals[yb, xb, 0])
+                n1 = (k00 * normals[ya, xa, 1] + k01 * normals[ya, xb, 1]
+                      + k10 * normals[yb, xa, 1] + k11 * normals[yb, xb, 1])
+                n2 = (k00 * normals[ya, xa, 2] + k01 * normals[ya, xb, 2]
+                      + k10 * normals[yb, xa, 2] + k11 * normals[yb, xb, 2])
+                norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                if norm > 1e-12:
+                    ax, ay, az = warp_normal(n0 / norm, n1 / norm, n2 / norm, j00, j01, j10, j11)
+                    nx = np.float32(ax)
+                    ny = np.float32(ay)
+                    nz = np.float32(az)
+            else:
+                for k in range(3):
+                    d_albedo[Y, X, k] = 0.0
+                    d_residue[Y, X, k] = 0.0
+            d_normals[Y, X, 0] = nx
+            d_normals[Y, X, 1] = ny
+            d_normals[Y, X, 2] = nz
+            d_known[Y, X] = ok and (nx != 0.0 or ny != 0.0 or nz != 0.0)
+            for k in range(3):
+                d_result[Y, X, k] = pw[k]
+        det_min[r] = mn
+        n_folded[r] = nf

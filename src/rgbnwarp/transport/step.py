@@ -1,0 +1,298 @@
+"""One warp step of the pipeline, fused: every buffer transported through W in one pass over Λ.
+
+The stage-by-stage functions of :mod:`rgbnwarp.transport.deform` (``warp_colors``,
+``warp_masked``, ``warp_normals``) each make a window-sized result; a step of the pipeline
+instead writes straight into the full-size state it carries from step to step
+(:class:`RelitBuffers`), pixel by pixel, with the same operations in the same order and
+precision, so the same bits.
+
+Call chain::
+
+    start(shaded, albedo, normals, mask, lighting)     -> (src, dst) RelitBuffers
+    warp_relit_step(src, dst, F, DF, Λ, origin)        colour, result, albedo, residue,
+                                                       normals (through DW), known
+    warp_split_step(split, known, F, Λ, origin)        the residue split (light.split_residue)
+    warp_step_colors(src, dst, F, DF, Λ, origin)       colour-only mode
+
+Public: everything in ``__all__``.
+
+Conventions: pixel (x, y) = (column, row), y down (README, "Conventions"); ``displacement``
+is F over the window and ``jacobian`` is DF (of F, not of W = x + F; DW = I + DF);
+normals in the OpenGL frame; a window's ``origin`` = (x0, y0) is its top-left pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import _parallel
+from ..errors import InputError
+from ..light import NEUTRAL_SPLIT, relit_start
+from . import _kernels as K
+from .deform import identity_map, warp_masked
+
+__all__ = ["RelitBuffers", "start", "warp_relit_step", "warp_split_step", "warp_step_colors",
+           "window_slices"]
+
+
+def window_slices(shape, origin, image_shape):
+    """Row and column slices of a window of ``shape`` at ``origin`` = (x0, y0) in an image.
+
+    Raises InputError when the window does not fit inside the image.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    x0, y0 = int(origin[0]), int(origin[1])
+    if x0 < 0 or y0 < 0 or y0 + h > image_shape[0] or x0 + w > image_shape[1]:
+        raise InputError(f"window {w}x{h} at (x={x0}, y={y0}) does not fit inside the "
+                         f"{image_shape[1]}x{image_shape[0]} image")
+    return slice(y0, y0 + h), slice(x0, x0 + w)
+
+
+def _step_inputs(displacement, jacobian, region, origin, image_shape):
+    """Check the field window arrays of one warp step; returns (F, J, region uint8, x0, y0)."""
+    F = np.asarray(displacement)
+    J = np.asarray(jacobian)
+    if F.ndim != 3 or F.shape[2] != 2:
+        raise InputError(f"displacement must have shape (H, W, 2) (the field's F over the window), "
+                         f"got {F.shape}")
+    if J.shape != F.shape[:2] + (2, 2):
+        raise InputError(f"jacobian must have shape {F.shape[:2] + (2, 2)} (of F, like the "
+                         f"displacement plus 2x2), got {J.shape}")
+    reg = np.asarray(region)
+    if reg.shape != F.shape[:2] or reg.dtype != np.bool_:
+        raise InputError(f"region must be a boolean (H, W) array like the displacement "
+                         f"{F.shape[:2]}, got {reg.dtype} {reg.shape}")
+    rows, cols = window_slices(F.shape[:2], origin, image_shape)
+    x0, y0 = cols.start, rows.start
+    return (np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(J, dtype=np.float64),
+            np.ascontiguousarray(reg).view(np.uint8), x0, y0)
+
+
+def _out_buffer(dst, shape, name):
+    """dst must be a C-contiguous float32 array of ``shape`` that the kernels write in place."""
+    if not (isinstance(dst, np.ndarray) and dst.dtype == np.float32 and dst.shape == tuple(shape)
+            and dst.flags.c_contiguous and dst.flags.writeable):
+        raise InputError(f"{name} must be a writable C-contiguous float32 array of shape "
+                         f"{tuple(shape)} (it is written in place), got "
+                         f"{getattr(dst, 'dtype', type(dst).__name__)} {np.shape(dst)}")
+    return dst
+
+
+def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0)):
+    """One warp step of a colour picture, written in place: ``dst = src ∘ W`` on Λ.
+
+    The pipeline's colour transport, fused: for the window pixels where
+    ``region`` is True it forms ``W(x) = x + F(x)``, samples ``src``
+    bilinearly there (exactly as :func:`warp_colors` does on
+    ``identity_map + F``) and writes the sample into ``dst`` at the pixel;
+    every other pixel of ``dst`` is left as it is, bit for bit. It also
+    reduces ``det(DW) = det(I + DF)`` over the region, as :func:`fold_count`
+    would (without the warning).
+
+    Parameters
+    ----------
+    src : (H, W, C) float array
+        The picture to read; must not share memory with ``dst``.
+    dst : (H, W, C) float32 C-contiguous array
+        Written in place at the region's pixels (usually a copy of ``src``).
+    displacement : (h, w, 2) float array
+        The field F over the window (``F[r, c] = F(x0 + c, y0 + r)``).
+    jacobian : (h, w, 2, 2) float array
+        DF over the window (of F, not of W).
+    region : (h, w) bool array
+        Λ inside the window.
+    origin : (x0, y0)
+        Pixel of the window's top-left pixel centre.
+
+    Returns
+    -------
+    outside : (h, w) bool array
+        Region pixels whose W(x) lay beyond the picture's half-pixel border.
+    min_det : float
+        Smallest det(DW) over the region (``inf`` when it is empty).
+    n_folded : int
+        Region pixels with det(DW) ≤ 0.
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+    s = np.asarray(src)
+    flat = s.ndim == 2
+    if s.ndim not in (2, 3):
+        raise InputError(f"src must have shape (H, W) or (H, W, C), got {s.shape}")
+    s = np.ascontiguousarray(s[:, :, None] if flat else s, dtype=np.float32)
+    d = _out_buffer(dst, np.shape(src), "dst")
+    if np.may_share_memory(s, d):
+        raise InputError("src and dst must be different arrays (dst is written while src is read)")
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, s.shape)
+    outside = np.empty(reg.shape, np.bool_)
+    det_min = np.empty(reg.shape[0])
+    n_folded = np.empty(reg.shape[0], np.int64)
+    _parallel.run(K.warp_step_color_kernel, s, F, J, x0, y0, reg,
+              d[:, :, None] if flat else d, outside, det_min, n_folded)
+    return outside, _min_det(det_min), int(n_folded.sum())
+
+
+def _min_det(det_min):
+    return float(np.min(det_min)) if det_min.size else float("inf")
+
+
+@dataclass
+class RelitBuffers:
+    """The full-size state a relit warp step reads (the previous one) and writes.
+
+    Attributes
+    ----------
+    color : (H, W, 3) float32
+        The plain colour warp so far.
+    result : (H, W, 3) float32
+        The relit picture so far.
+    albedo, residue, normals : (H, W, 3) float32
+        The transported buffers (normals unit, zero where unknown).
+    known : (H, W) bool
+        Where albedo and normals are known.
+    """
+
+    color: np.ndarray
+    result: np.ndarray
+    albedo: np.ndarray
+    residue: np.ndarray
+    normals: np.ndarray
+    known: np.ndarray
+
+    def copy(self) -> "RelitBuffers":
+        return RelitBuffers(*(np.array(getattr(self, n), copy=True) for n in _BUFFER_NAMES))
+
+
+_BUFFER_NAMES = ("color", "result", "albedo", "residue", "normals", "known")
+
+
+def _check_buffers(buf, name, shape=None, *, writable=False):
+    shape = tuple(buf.color.shape[:2]) if shape is None else shape
+    for n in _BUFFER_NAMES:
+        a = getattr(buf, n)
+        want = shape if n == "known" else shape + (3,)
+        dtype = np.bool_ if n == "known" else np.float32
+        if not (isinstance(a, np.ndarray) and a.shape == want and a.dtype == dtype
+                and a.flags.c_contiguous and (a.flags.writeable or not writable)):
+            raise InputError(f"{name}.{n} must be a C-contiguous {np.dtype(dtype).name} array of "
+                             f"shape {want}{' (written in place)' if writable else ''}, got "
+                             f"{getattr(a, 'dtype', type(a).__name__)} {np.shape(a)}")
+    return shape
+
+
+def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
+                    prev_is_color=False):
+    """The transport of a relit warp step (paper section 6), fused and written in place.
+
+    For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
+    and ``DW = I + DF``: the colour and the previous result are sampled
+    bilinearly at W(x) (:func:`rgbnwarp.transport.warp_colors`), albedo and residue
+    from the known corners only (:func:`rgbnwarp.transport.warp_masked`), the
+    normals carried by ``g(W(x)) · DW(x)`` (:func:`rgbnwarp.transport.warp_normals`),
+    and ``known`` is where albedo and normals came out known. ``dst.result``
+    gets the warped previous result, the fallback of :func:`compose_relit`;
+    :func:`relight_step` then relights the known pixels. Same operations in the
+    same order and precision as those functions one after the other (and
+    :func:`paste`), so the same bits, in one pass over Λ with no window-sized
+    temporaries; every pixel outside Λ of every ``dst`` buffer is left as it is.
+
+    Parameters
+    ----------
+    src : RelitBuffers
+        The state before the step (read only).
+    dst : RelitBuffers
+        Written in place at Λ's pixels (usually ``src.copy()``); no buffer may
+        share memory with ``src``'s (``src.result`` may be ``src.color``).
+    displacement, jacobian, region, origin :
+        The field's F and DF over the window, Λ in it, and the window's
+        position, as in :func:`rgbnwarp.transport.warp_step_colors`.
+    prev_is_color : bool
+        The previous result equals the colour warp (no relit step yet): the
+        colour sample is used for it, and ``src.result`` is not read.
+
+    Returns
+    -------
+    (outside, min_det, n_folded)
+        As :func:`rgbnwarp.transport.warp_step_colors` returns them: the region
+        pixels whose W(x) read beyond the picture, the smallest det(DW) over the
+        region and the number of pixels with det(DW) ≤ 0 (no warning; see
+        :func:`rgbnwarp.transport.fold_warning`).
+
+    Conventions: pixel (x, y) = (column, row), y down; normals OpenGL frame.
+    """
+
+    shape = _check_buffers(src, "src")
+    _check_buffers(dst, "dst", shape, writable=True)
+    for n in _BUFFER_NAMES:
+        for m in _BUFFER_NAMES:
+            if np.may_share_memory(getattr(dst, n), getattr(src, m)):
+                raise InputError(f"dst.{n} shares memory with src.{m}; dst is written while src "
+                                 "is read: pass copies")
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, shape)
+    outside = np.empty(reg.shape, np.bool_)
+    det_min = np.empty(reg.shape[0])
+    n_folded = np.empty(reg.shape[0], np.int64)
+    _parallel.run(K.warp_step_buffers_kernel, src.color, src.result, not prev_is_color, src.albedo,
+                src.residue, src.normals, src.known, F, J, x0, y0, reg, 0.5, dst.color,
+                dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
+                n_folded)
+    return outside, _min_det(det_min), int(n_folded.sum())
+
+
+def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
+    """Transport the residue split over Λ as the residue is transported (known corners only).
+
+    Parameters
+    ----------
+    split : (H, W, 12) float32 array
+        :func:`rgbnwarp.light.split_residue` before the step (read only).
+    known : (H, W) bool array
+        Where it is known before the step.
+    displacement : (h, w, 2) float array
+        F over the window (W(x) = x + F(x)).
+    region : (h, w) bool array
+        Λ inside the window at ``origin`` = (x0, y0).
+
+    Returns
+    -------
+    (H, W, 12) float32: ``split`` itself, Λ's pixels transported in place (neutral where
+    nothing known is read). The window is sampled in full before any pixel is written, so
+    reading and writing the same array is safe (and saves a full-size copy per step).
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+
+    region = np.asarray(region, dtype=bool)
+    rows, cols = window_slices(region.shape, origin, split.shape)
+    inverse = identity_map(region.shape, origin)
+    inverse += np.asarray(displacement, np.float64)
+    warped, ok = warp_masked(split, known, inverse, region=region)
+    warped[~ok] = NEUTRAL_SPLIT
+    split[rows, cols][region] = warped[region]
+    return split
+
+
+def start(shaded, albedo, normals, mask, lighting):
+    """The state before the first relit step (what it reads) and the outputs it writes into.
+
+    The residue R = I − shade(ρ, n) where albedo and normals are known, exactly 0
+    elsewhere (:func:`rgbnwarp.light.residue`'s float32 arithmetic), and copies of every
+    buffer, in one compiled pass (:func:`rgbnwarp.light.relit_start`).
+
+    Parameters
+    ----------
+    shaded, albedo, normals : (H, W, 3) float32 C-contiguous arrays
+    mask : (H, W) bool C-contiguous array
+        Where albedo and normals are known.
+    lighting : rgbnwarp.light.Lighting
+
+    Returns
+    -------
+    (src, out) : two RelitBuffers
+        ``src`` holds the inputs themselves (colour and result both ``shaded``)
+        and the residue; ``out`` holds copies of all of them.
+    """
+    residue0, copies = relit_start(shaded, albedo, normals, mask, lighting)
+    return RelitBuffers(shaded, shaded, albedo, residue0, normals, mask), RelitBuffers(*copies)
