@@ -138,7 +138,7 @@ def test_colour_only_animation_of_a_plain_picture(scene):
 
 def test_bad_frame_counts_and_sketches(scene):
     rgbn, sketch = scene
-    with pytest.raises(InputError, match=r"--frames 1: need at least 2 frames"):
+    with pytest.raises(InputError, match=r"frames=1: need at least 2 frames"):
         A.animate(rgbn, sketch, 1)
     with pytest.raises(InputError, match=r"no warping steps: there is no deformation to animate"):
         A.animate(rgbn, S.Sketch(steps=[], light=sketch.light), 4)

@@ -361,7 +361,7 @@ def test_process_frame_relights_with_a_lighting_file(frames_dir, tmp_path):
     failed = BT.process_frame(frame, tmp_path / "a")
     assert failed.status == "failed" and "relighting needs the light" in failed.message
     assert not (tmp_path / "a" / frame.name).exists()
-    done = BT.process_frame(frame, tmp_path / "b", BT.WarpOptions(lighting=str(tmp_path / "light.json")))
+    done = BT.process_frame(frame, tmp_path / "b", BT.FrameOptions(lighting=str(tmp_path / "light.json")))
     assert done.status == "done" and done.details["mode"] == "relit", done.message
     report = json.loads((tmp_path / "b" / frame.name / "report.json").read_text())
     assert report["lighting"]["shininess"] == pytest.approx(lighting.shininess)

@@ -101,4 +101,6 @@ def test_sketch_far_from_the_origin_without_its_picture(tmp_path, capsys):
 def test_editor_preview_scales_pixel_options_but_not_density():
     opts = {"snap_distance": 10.0, "spacing": 4.0, "density": 2.0}
     assert _curve_options(opts, (0.25, 0.25)) == {"snap_distance": 2.5, "spacing": 1.0, "density": 2.0}
-    assert EditorSession(curve_options=opts).curve_options == opts
+    from rgbnwarp.pipeline import WarpOptions
+
+    assert EditorSession(options=WarpOptions(**opts)).curve_options == opts

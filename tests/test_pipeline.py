@@ -269,16 +269,23 @@ def test_pipeline_errors(scene):
     rgbn, lighting, sketch = scene
     no_light = Sketch(steps=sketch.steps)
     with pytest.raises(LightingError, match=r"relighting needs the light: draw highlight and midtone "
-                                            r"strokes .*--lighting.*--no-relight"):
+                                            r"strokes .*lighting=.*relight=False"):
         warp(rgbn, no_light)
-    with pytest.raises(InputError, match=r"fill must be one of telea, ns, none, got 'smear'"):
+    with pytest.raises(InputError, match=r"fill='smear': must be one of telea, ns, none"):
         warp(rgbn, sketch, lighting=lighting, fill="smear")
-    with pytest.raises(InputError, match=r"field_step must be a positive integer, got 0"):
+    with pytest.raises(InputError, match=r"field_step=0: must be a positive whole number or None"):
         warp(rgbn, sketch, lighting=lighting, field_step=0)
+    with pytest.raises(InputError, match=r"field_tol=-1: must be a positive number"):
+        warp(rgbn, sketch, lighting=lighting, field_tol=-1)
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'flil'"):
+        warp(rgbn, sketch, lighting=lighting, flil="ns")
     with pytest.raises(InputError, match=r"the sketch has no warping steps"):
         warp(rgbn, Sketch(steps=[], light=sketch.light), lighting=lighting)
-    with pytest.raises(InputError, match=r"light elevation must be a number in \[-90, 90\]"):
+    with pytest.raises(InputError, match=r"light=\(0.0, 120.0\): azimuth must be a finite number of "
+                                         r"degrees and elevation one in \[-90, 90\]"):
         warp(rgbn, sketch, lighting=lighting, light=(0.0, 120.0))
+    with pytest.raises(InputError, match=r"light=\(0, 0, 0\): must be .* not all zero"):
+        warp(rgbn, sketch, lighting=lighting, light=(0, 0, 0))
     with pytest.raises(InputError, match=r"rgbn must be an RGBNImage"):
         warp(np.zeros((4, 4)), sketch)
 
@@ -378,7 +385,7 @@ def test_tiled_field_evaluation_gives_the_same_pictures(scene):
     colour = warp(rgbn.shaded, sketch, fill="none", field_step=1, tile=40)
     assert colour.result.tobytes() == warp(rgbn.shaded, sketch, fill="none",
                                            field_step=1).result.tobytes()
-    with pytest.raises(InputError, match=r"tile: expected a positive tile side in pixels, got 0"):
+    with pytest.raises(InputError, match=r"tile=0: must be a positive whole number"):
         warp(rgbn, sketch, lighting=lighting, tile=0)
 
 

@@ -429,7 +429,8 @@ def test_preview_runs_on_a_reduced_copy_and_every_view_renders(opened):
         assert r.status_code == 200 and r.headers["content-type"] == "image/png"
         assert decode_png(r.content).shape[:2] == (24, 32)
     assert opened.get(f"/api/view/{data['result_id']}/secrets.png", headers=H).status_code == 404
-    assert opened.get("/api/view/p999/result.png", headers=H).status_code == 404
+    r = opened.get("/api/view/p999/result.png", headers=H)
+    assert r.status_code == 404 and r.json()["error"] == "not found: p999"
     r = opened.get(f"/api/export/{data['result_id']}/result", headers=H)
     assert r.status_code == 422 and "press Apply first" in r.json()["error"]
 
@@ -719,10 +720,8 @@ def test_new_light_on_a_masked_picture_relights_the_known_pixels(client, tmp_pat
     # outside the known pixels nothing changes; inside: what `rgbnwarp warp --light` gives
     np.testing.assert_array_equal(new.result[~known], old.result[~known])
     from rgbnwarp import pipeline
-    from rgbnwarp.server.session import azimuth_elevation
-
     expect = pipeline.warp(session.rgbn, session.sketch_from_json(sk), lighting=old.lighting,
-                           light=azimuth_elevation([-0.6, 0.0, 0.8]))
+                           light=(-0.6, 0.0, 0.8))
     np.testing.assert_array_equal(new.result, expect.result)
     np.testing.assert_allclose(new.new_lighting.direction, [-0.6, 0.0, 0.8], atol=1e-9)
 
@@ -818,3 +817,18 @@ def test_apply_that_folds_where_the_preview_did_not_is_flagged(session):
     preview.warp.report["folded_pixels"] = 3  # the preview folded too: nothing new to say
     assert session._fold_news("tab", sk, folding) is None
     assert session._fold_news("other tab", sk, folding) is None  # no preview of this page
+
+
+def test_a_bug_is_reported_as_one_not_as_not_found(session, files, monkeypatch):
+    """A KeyError raised by a bug inside the session is a 500 that says so, not a 404."""
+    session.open_files(files["shaded"], files["albedo"], files["normals"])
+
+    def broken(*args, **kwargs):
+        return {}["missing"]
+
+    monkeypatch.setattr(session, "view_png", broken)
+    with TestClient(create_app(session, TOKEN), base_url="http://127.0.0.1",
+                    raise_server_exceptions=False) as c:
+        r = c.get("/api/view/p1/result.png", headers=H)
+    assert r.status_code == 500
+    assert r.json()["error"].startswith("internal error (KeyError: 'missing'); this is a bug")

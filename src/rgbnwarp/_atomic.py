@@ -75,7 +75,7 @@ def _describe(path: Path) -> str:
     return "a folder" if path.is_dir() and not path.is_symlink() else "a file"
 
 
-def check_output_folder(out, owned, *, protect=(), label="--out"):
+def check_output_folder(out, owned, *, protect=(), label="out="):
     """Refuse an output folder whose replacement would lose something.
 
     Parameters
@@ -98,13 +98,14 @@ def check_output_folder(out, owned, *, protect=(), label="--out"):
     """
     from .errors import InputError
 
+    head = label if label.endswith("=") else label + " "  # "out=results" or "frame folder results"
     if not str(out).strip():
-        raise InputError(f"{label} '': give the name of the output folder")
+        raise InputError(f"{head}'': give the name of the output folder")
     out = Path(out)
     if not out.exists():
         return
     if not out.is_dir():
-        raise InputError(f"{label} {out}: exists and is not a folder; choose a folder name")
+        raise InputError(f"{head}{out}: exists and is not a folder; choose a folder name")
     protected = []
     for item in protect:
         if item is None:
@@ -116,7 +117,7 @@ def check_output_folder(out, owned, *, protect=(), label="--out"):
     try:
         entries = sorted(os.scandir(out), key=lambda e: e.name)
     except OSError as exc:
-        raise InputError(f"{label} {out}: cannot list the folder ({exc.strerror})") from None
+        raise InputError(f"{head}{out}: cannot list the folder ({exc.strerror})") from None
     # sub-folders that are not outputs are left alone (a later run's folder, 'again/'), but
     # any other file would be lost or stale beside this run's report
     foreign = [e for e in entries if (e.name in owned and not e.is_file(follow_symlinks=False))
@@ -124,18 +125,18 @@ def check_output_folder(out, owned, *, protect=(), label="--out"):
     if foreign:
         shown = ", ".join(f"{e.name} ({_describe(Path(e.path))})" for e in foreign[:3])
         more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
-        raise InputError(f"{label} {out}: holds {shown}{more}, which this command did not write; "
+        raise InputError(f"{head}{out}: holds {shown}{more}, which this command did not write; "
                          "an output folder holds one run's outputs only (it is replaced whole), "
                          "so choose a new or empty folder")
     for e in entries:
         st = e.stat(follow_symlinks=False)
         for item, ist in protected:
             if (st.st_dev, st.st_ino) == (ist.st_dev, ist.st_ino):
-                raise InputError(f"{label} {out}: its {e.name} is an input of this command ({item}) "
+                raise InputError(f"{head}{out}: its {e.name} is an input of this command ({item}) "
                                  "and would be replaced; write to another folder")
 
 
-def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
+def publish_files(out, write_jobs, owned, *, protect=(), label="out="):
     """Write files into a folder so that it ends up holding exactly this run's files, or is unchanged.
 
     Every file is first written into a hidden staging folder inside ``out``;
@@ -158,6 +159,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
     dict
         ``{name: Path}`` of every file written.
     """
+    head = label if label.endswith("=") else label + " "
     import shutil
 
     from .errors import InputError, RGBNWarpError
@@ -170,7 +172,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
         out.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=".rgbnwarp.", suffix=".part", dir=out))
     except OSError as exc:
-        raise InputError(f"{label} {out}: cannot create the output folder ({exc.strerror})") from None
+        raise InputError(f"{head}{out}: cannot create the output folder ({exc.strerror})") from None
     old = stage.with_suffix(".old")
     moved_old, moved_new = [], []
     ok = False
@@ -185,7 +187,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
                 raise type(exc)(text) from None
             raise
         except OSError as exc:
-            raise InputError(f"{label} {out}: cannot write the outputs ({exc.strerror or exc}); "
+            raise InputError(f"{head}{out}: cannot write the outputs ({exc.strerror or exc}); "
                              "nothing was changed there") from None
         try:
             old.mkdir()
@@ -203,7 +205,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="--out"):
             for name in moved_old:
                 with contextlib.suppress(OSError):
                     os.replace(old / name, out / name)
-            raise InputError(f"{label} {out}: cannot move the outputs in ({exc.strerror or exc}); "
+            raise InputError(f"{head}{out}: cannot move the outputs in ({exc.strerror or exc}); "
                              "the folder was left as it was") from None
         ok = True
     finally:

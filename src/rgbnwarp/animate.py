@@ -220,17 +220,16 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
 # -- the frames ----------------------------------------------------------------------
 
 
-def _frame_result(rgbn, sketch, lighting, relight, fill, curve_options):
+def _frame_result(rgbn, sketch, lighting, options):
     """One intermediate frame (a task when run on Dask): the relit picture and its report."""
     from .pipeline import warp
 
-    res = warp(rgbn, sketch, lighting=lighting, relight=relight, fill=fill,
-               curve_options=curve_options)
+    res = warp(rgbn, sketch, options, lighting=lighting)
     return res.result, res.report
 
 
-def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea",
-            curve_options=None, client=None, progress=None) -> Animation:
+def animate(rgbn, sketch, frames=24, options=None, *, lighting=None, client=None, progress=None,
+            **changes) -> Animation:
     """Grow the sketch's deformation over ``frames`` frames, relighting each.
 
     Parameters
@@ -243,8 +242,9 @@ def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea
     lighting : rgbnwarp.light.Lighting, optional
         Light and material; default: estimated once from the sketch's strokes
         (by the full warp) and used for every frame.
-    relight, fill, curve_options :
-        As for :func:`rgbnwarp.pipeline.warp`.
+    options : rgbnwarp.pipeline.WarpOptions, optional
+        The warp options of every frame (``**changes`` apply over them, as for
+        :func:`rgbnwarp.pipeline.warp`).
     client : distributed.Client, optional
         Run the intermediate frames as Dask tasks on this client's cluster.
     progress : callable, optional
@@ -262,10 +262,11 @@ def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea
     """
     from . import sketch as S
     from .buffers import RGBNImage
-    from .pipeline import warp
+    from .pipeline import WarpOptions, warp
 
+    options = WarpOptions.build(options, **changes)
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 2:
-        raise InputError(f"--frames {frames}: need at least 2 frames (the input and the full warp)")
+        raise InputError(f"frames={frames}: need at least 2 frames (the input and the full warp)")
     frames = int(frames)
     if not isinstance(rgbn, RGBNImage):
         rgbn = RGBNImage(None, None, np.asarray(rgbn, dtype=np.float32))  # a plain picture
@@ -273,18 +274,17 @@ def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea
     need = frames * h * w * 3 * 4  # every frame is held as float32 RGB until it is written
     if need > MAX_FRAMES_BYTES:
         most = max(2, MAX_FRAMES_BYTES // (h * w * 3 * 4))
-        raise InputError(f"--frames {frames}: {frames} frames of {w}x{h} would take "
+        raise InputError(f"frames={frames}: {frames} frames of {w}x{h} would take "
                          f"{need / 2**30:.1f} GiB of memory; use at most {most} frames "
                          "(or a smaller picture)")
     if isinstance(sketch, (str, Path)):
         sketch = S.load(sketch)
     if not sketch.steps:
         raise InputError("the sketch has no warping steps: there is no deformation to animate")
-    final = warp(rgbn, sketch, lighting=lighting, relight=relight, fill=fill,
-                 curve_options=curve_options)
+    final = warp(rgbn, sketch, options, lighting=lighting)
     lighting = final.lighting
     times = np.linspace(0.0, 1.0, frames)
-    middle = grow_sketches(sketch, rgbn.shape, times[1:-1], curve_options=curve_options)
+    middle = grow_sketches(sketch, rgbn.shape, times[1:-1], curve_options=options.curve_options)
     done = [2]
     if progress is not None:
         progress(1, frames)
@@ -297,15 +297,15 @@ def animate(rgbn, sketch, frames=24, *, lighting=None, relight=True, fill="telea
     results = []
     if client is None:
         for i, sk in enumerate(middle, start=1):
-            results.append(_checked(lambda sk=sk: _frame_result(rgbn, sk, lighting, relight, fill,
-                                                                curve_options), i, frames))
+            results.append(_checked(lambda sk=sk: _frame_result(rgbn, sk, lighting, options), i,
+                                    frames))
             tick()
     else:
         from distributed import as_completed
 
         shared = client.scatter(rgbn, broadcast=True)
-        futs = [client.submit(_frame_result, shared, sk, lighting, relight, fill, curve_options,
-                              pure=False) for sk in middle]
+        futs = [client.submit(_frame_result, shared, sk, lighting, options, pure=False)
+                for sk in middle]
         index = {f.key: i for i, f in enumerate(futs, start=1)}
         got = {}
         try:
@@ -355,7 +355,7 @@ def check_output(path, fps=12.0):
     if path.is_dir():
         raise InputError(f"-o {path}: is a folder; give a file name ending in .gif or .mp4")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
-        raise InputError(f"--fps {fps}: must be a positive number of frames per second, from "
+        raise InputError(f"fps={fps}: must be a positive number of frames per second, from "
                          f"{MIN_FPS:g} to {MAX_FPS:g}")
     return path
 

@@ -46,12 +46,13 @@ from pathlib import Path
 
 from . import _atomic
 from .errors import InputError, LightingError, RGBNWarpError, SketchError
+from .pipeline import WarpOptions
 
 __all__ = [
     "COLUMNS",
     "REQUIRED_COLUMNS",
     "Frame",
-    "WarpOptions",
+    "FrameOptions",
     "FrameOutcome",
     "BatchReport",
     "read_manifest",
@@ -101,37 +102,30 @@ class Frame:
 
 
 @dataclass(frozen=True)
-class WarpOptions:
-    """The ``rgbnwarp warp`` options a batch applies to every frame.
+class FrameOptions:
+    """How a batch reads, warps and writes every frame.
 
     Attributes
     ----------
+    warp : rgbnwarp.pipeline.WarpOptions
+        The warp options (the same as ``rgbnwarp warp``'s).
     colorspace : {"srgb", "linear", None}
         Encoding of 8/16-bit pictures (None: by file type, see
         :func:`rgbnwarp.buffers.load_rgbn`).
     normals_y : {"up", "down"}
         Frame of the normal maps (and of the written ``warped_normals``).
-    relight : bool
-        False: colour warp only.
-    fill : {"telea", "ns", "none"}
-        How the uncovered region is filled.
     float_arrays : bool
         Also write float32 ``.npy`` outputs.
     lighting : str or None
         Path of a light and material JSON (``rgbnwarp estimate-light --json``)
         used for every frame instead of each frame's strokes.
-    curve_options : tuple of (str, float) pairs
-        Options of :func:`rgbnwarp.constraints.build_constraints` (``snap_distance``,
-        ``spacing``, ``fixed_spacing``, ``density``), as ``dict(curve_options)``.
     """
 
+    warp: WarpOptions = field(default_factory=WarpOptions)
     colorspace: str | None = None
     normals_y: str = "up"
-    relight: bool = True
-    fill: str = "telea"
     float_arrays: bool = False
     lighting: str | None = None
-    curve_options: tuple = ()
 
 
 @dataclass
@@ -277,7 +271,7 @@ def read_manifest(path, *, sketch=None) -> list:
             continue
         missing = [k for k in REQUIRED_COLUMNS if not cells[k] and not (k == "sketch" and default_sketch)]
         if missing:
-            hint = " (or give one sketch for all with --sketch)" if "sketch" in missing else ""
+            hint = " (or give one sketch for all with sketch=)" if "sketch" in missing else ""
             problems.append(f"{where}: missing {', '.join(missing)}{hint}")
             continue
         name = cells["name"]
@@ -395,7 +389,7 @@ def frame_is_complete(folder) -> bool:
     return True
 
 
-def _publish(res, dest: Path, options: WarpOptions):
+def _publish(res, dest: Path, options: FrameOptions):
     """Write the outputs into a staging folder beside ``dest``, then rename it to ``dest``."""
     from .pipeline import save_result
 
@@ -430,7 +424,7 @@ def _publish(res, dest: Path, options: WarpOptions):
             shutil.rmtree(stage, ignore_errors=True)
 
 
-def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> FrameOutcome:
+def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> FrameOutcome:
     """Load, warp and write one frame; the task each worker runs.
 
     Errors caused by the frame's inputs (:class:`~rgbnwarp.errors.RGBNWarpError`,
@@ -443,7 +437,7 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
     frame : Frame
     out : str or Path
         The batch's output folder; the frame goes to ``out / frame.name``.
-    options : WarpOptions
+    options : FrameOptions
 
     Returns
     -------
@@ -465,10 +459,9 @@ def process_frame(frame: Frame, out, options: WarpOptions = WarpOptions()) -> Fr
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
             try:
-                if lighting is None and options.relight and rgbn.has_normals:
+                if lighting is None and options.warp.relight and rgbn.has_normals:
                     lighting = _cached_lighting(frame, options, rgbn, drawing)
-                res = warp(rgbn, drawing, lighting=lighting, relight=options.relight, fill=options.fill,
-                           curve_options=dict(options.curve_options))
+                res = warp(rgbn, drawing, options.warp, lighting=lighting)
             except SketchError as exc:  # curve errors: say which sketch file
                 if exc.source is None:
                     raise type(exc)(exc.problems, frame.sketch) from None
@@ -503,7 +496,7 @@ def _cached_lighting(frame, options, rgbn, drawing):
     strokes' JSON. None when the sketch has no light strokes (``warp`` then
     says what is missing)."""
     from . import sketch as S
-    from .light import estimate_lighting, stroke_pixels
+    from .pipeline import estimate_light
 
     strokes = drawing.light
     if strokes is None or not (strokes.highlight or strokes.midtone):
@@ -516,12 +509,11 @@ def _cached_lighting(frame, options, rgbn, drawing):
             continue
         st = os.stat(path)
         files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
-    key = (tuple(files), options.colorspace, options.normals_y, S.dumps(S.Sketch([], strokes)))
+    key = (tuple(files), options.colorspace, options.normals_y, options.warp.light_method,
+           options.warp.specular_color, S.dumps(S.Sketch([], strokes)))
     hit = _LIGHT_CACHE.pop(key, None)
     if hit is None:
-        hl, mt = stroke_pixels(strokes, rgbn.shape)
-        hit = estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
-                                saturated=rgbn.saturated)
+        hit = estimate_light(rgbn, strokes, options.warp)
     _LIGHT_CACHE[key] = hit  # most recently used last
     while len(_LIGHT_CACHE) > _LIGHT_CACHE_SIZE:
         _LIGHT_CACHE.pop(next(iter(_LIGHT_CACHE)))
@@ -576,7 +568,7 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
         return
     n = workers if workers is not None else min(os.cpu_count() or 1, 8)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise InputError(f"--workers {workers}: must be a positive whole number")
+        raise InputError(f"workers={workers}: must be a positive whole number")
     # One thread per worker; the pipeline's parallel (Numba) loops share the cores between
     # the workers instead of each starting one thread per core.
     numba_threads = str(max(1, (os.cpu_count() or 1) // n))
@@ -592,7 +584,7 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     except Exception as exc:  # noqa: BLE001 - distributed raises many kinds here
         raise InputError(f"cannot start a local Dask cluster of {n} worker(s) "
                          f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]}); try fewer "
-                         "--workers, or start one with 'dask scheduler' and give --scheduler") from None
+                         "workers=, or start one with 'dask scheduler' and give scheduler=") from None
     finally:
         quiet.setLevel(level)
     try:
@@ -629,8 +621,8 @@ def _connect(scheduler):
         scheme = str(scheduler).split("://", 1)[0] + "://" if "://" in str(scheduler) else ""
         why = (f"the {scheme} transport is not supported" if scheme and scheme != "tcp://"
                else "expected an address like tcp://HOST:PORT (port 1 to 65535)")
-        raise InputError(f"--scheduler {scheduler}: {why}; give the tcp:// address 'dask "
-                         "scheduler' prints, or leave --scheduler out to run on a local cluster")
+        raise InputError(f"scheduler={scheduler}: {why}; give the tcp:// address 'dask "
+                         "scheduler' prints, or leave scheduler= out to run on a local cluster")
     box = {}
 
     def attempt():
@@ -648,19 +640,19 @@ def _connect(scheduler):
         thread.join(HANDSHAKE_TIMEOUT)
     finally:
         quiet.setLevel(level)
-    hint = ("start one with 'dask scheduler' and 'dask worker', or leave --scheduler out to run "
+    hint = ("start one with 'dask scheduler' and 'dask worker', or leave scheduler= out to run "
             "on a local cluster")
     if "client" in box:
         return box["client"]
     if thread.is_alive():
-        raise InputError(f"--scheduler {scheduler}: accepted the connection but gave no Dask "
+        raise InputError(f"scheduler={scheduler}: accepted the connection but gave no Dask "
                          f"answer within {HANDSHAKE_TIMEOUT:g} s (is it a dask scheduler?); {hint}")
     exc = box.get("error")
     if isinstance(exc, (OSError, TimeoutError)):
-        raise InputError(f"--scheduler {scheduler}: cannot connect ({exc}); {hint}") from None
+        raise InputError(f"scheduler={scheduler}: cannot connect ({exc}); {hint}") from None
     if isinstance(exc, KeyboardInterrupt):
         raise exc
-    raise InputError(f"--scheduler {scheduler}: did not answer as a Dask scheduler "
+    raise InputError(f"scheduler={scheduler}: did not answer as a Dask scheduler "
                      f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); {hint}") from None
 
 
@@ -678,11 +670,11 @@ def _check_frame_folders(frames, out: Path, manifest=None):
         for p in inputs:
             rp = Path(p).resolve()
             if rp == dest or dest in rp.parents:
-                raise InputError(f"--out {out}: frame {f.name} ({f.where}) would be written to "
+                raise InputError(f"out={out}: frame {f.name} ({f.where}) would be written to "
                                  f"{out / f.name}, which holds the input {p}; write the batch to "
-                                 "another folder (e.g. --out results)")
+                                 "another folder (e.g. out=results)")
         check_output_folder(out / f.name, OUTPUT_NAMES, protect=inputs,
-                            label=f"--out {out}: frame {f.name}'s folder")
+                            label=f"out={out}: frame {f.name}'s folder")
 
 
 def _clean_stale(out: Path, names):
@@ -694,7 +686,7 @@ def _clean_stale(out: Path, names):
 
 
 def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resume=False,
-              options: WarpOptions = WarpOptions(), sketch=None, progress=True,
+              options: FrameOptions = FrameOptions(), sketch=None, progress=True,
               on_frame=None) -> BatchReport:
     """Warp every frame of a manifest, one Dask task per frame.
 
@@ -712,7 +704,7 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
     resume : bool
         Skip frames whose folder is already complete (:func:`frame_is_complete`);
         without it every frame is recomputed and replaced.
-    options : WarpOptions
+    options : FrameOptions
     sketch : str or Path, optional
         One sketch for all frames (see :func:`read_manifest`).
     progress : bool
@@ -739,10 +731,10 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
     t0 = time.perf_counter()
     frames = manifest if isinstance(manifest, list) else read_manifest(manifest, sketch=sketch)
     if not str(out).strip():
-        raise InputError("--out '': give the name of the output folder")
+        raise InputError("out='': give the name of the output folder")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder; choose a folder name")
+        raise InputError(f"out={out}: exists and is not a folder; choose a folder name")
     _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
     outcomes = {}
     todo = []
@@ -759,7 +751,7 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise InputError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+            raise InputError(f"out={out}: cannot create the folder ({exc.strerror})") from None
         _clean_stale(out, [f.name for f in frames])
         bar = stack.enter_context(tqdm(total=len(frames), initial=len(frames) - len(todo),
                                        unit="frame", file=sys.stderr, disable=not progress,

@@ -891,7 +891,7 @@ def _validate_normals(normals, mask, name, mask_name=None):
         rows, cols = np.nonzero(bad)
         where = f"inside the mask {mask_name}" if mask_name else "and no mask was given"
         hint = ("fix the mask so that it excludes them" if mask_name else
-                "give a mask (--mask / mask=) of the pixels where albedo and normals are known")
+                "give a mask= of the pixels where albedo and normals are known")
         raise InputError(f"{name}: {bad.sum()} pixels have zero or NaN normals {where} (first at "
                          f"x={cols[0]}, y={rows[0]}); {hint}")
     good = mask

@@ -79,8 +79,8 @@ def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSO
     _add_encoding_options(p)
 
 
-def _add_relight_options(p, *, every_frame=False):
-    """--no-relight, --lighting and --fill, shared by warp, batch and animate."""
+def _add_warp_options(p, *, every_frame=False):
+    """The options of rgbnwarp.pipeline.WarpOptions, the same for warp, batch, animate and edit."""
     p.add_argument("--no-relight", action="store_true",
                    help="warp the colours only, without relighting")
     p.add_argument("--lighting", metavar="FILE",
@@ -89,6 +89,58 @@ def _add_relight_options(p, *, every_frame=False):
                    + " instead of estimating them from the sketch's strokes")
     p.add_argument("--fill", choices=("telea", "ns", "none"), default="telea",
                    help="how to fill what the object no longer covers (OpenCV inpainting)")
+    p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
+                   help="relight the whole known region under a new light (degrees: azimuth from "
+                   "+x toward +y up, elevation toward the viewer; needs albedo and normals)")
+    p.add_argument("--method", choices=("joint", "paper"), default="joint", dest="light_method",
+                   help="how the light is estimated from the strokes (joint: robust fit of the whole "
+                   "model; paper: the paper's two linear steps)")
+    p.add_argument("--specular-color", action="store_true",
+                   help="fit a per-channel specular colour")
+    g = p.add_argument_group("field evaluation")
+    g.add_argument("--field-step", type=int, metavar="N",
+                   help="evaluate the field every N pixels and upsample (1: exact; default: exact "
+                   f"for windows up to --exact-pixels, else {_coarse_step()})")
+    g.add_argument("--field-tol", type=float, metavar="PX", default=None,
+                   help=f"largest error of the coarse field before a cell is evaluated exactly "
+                   f"(default {_grid_tol():g} px)")
+    g.add_argument("--exact-pixels", type=int, metavar="N", default=_exact_pixels(),
+                   help="windows up to N pixels get the exact field (default %(default)s)")
+    g.add_argument("--seam-width", type=float, metavar="PX", default=2.0,
+                   help="fall-off of the seam mask along L (default %(default)s px)")
+    g.add_argument("--tile", type=int, metavar="PX",
+                   help="evaluate the field in tiles of PX pixels (same result, for huge windows)")
+    _add_curve_options(p)
+
+
+def _coarse_step():
+    from .field import COARSE_STEP
+
+    return COARSE_STEP
+
+
+def _grid_tol():
+    from .field import GRID_TOL
+
+    return GRID_TOL
+
+
+def _exact_pixels():
+    from .pipeline import EXACT_PIXELS
+
+    return EXACT_PIXELS
+
+
+def _warp_options(args):
+    """The rgbnwarp.pipeline.WarpOptions of a command line (checked; errors name the flags)."""
+    from .pipeline import WarpOptions
+
+    return WarpOptions(relight=not args.no_relight, fill=args.fill,
+                       light=_parse_light(args.light) if args.light else None,
+                       light_method=args.light_method, specular_color=args.specular_color,
+                       field_step=args.field_step, field_tol=args.field_tol,
+                       exact_pixels=args.exact_pixels, seam_width=args.seam_width, tile=args.tile,
+                       **_curve_options(args))
 
 
 # -- subcommands -------------------------------------------------------------
@@ -167,15 +219,41 @@ def _curve_options(args):
     return out
 
 
-# Library errors name parameters; on the command line they are these flags.
-_PARAMETER_FLAGS = {"snap_distance": "--snap-distance", "fixed_spacing": "--fixed-spacing",
-                    "spacing": "--spacing", "density": "--density"}
+# Library errors name parameters (``fill='x'``, ``out=results``, ``spacing``); on the command
+# line they are these flags. One table for every command.
+_PARAMETER_FLAGS = {
+    "snap_distance": "--snap-distance", "fixed_spacing": "--fixed-spacing", "spacing": "--spacing",
+    "density": "--density", "field_step": "--field-step", "field_tol": "--field-tol",
+    "exact_pixels": "--exact-pixels", "seam_width": "--seam-width", "tile": "--tile",
+    "light_method": "--method", "specular_color": "--specular-color", "fill": "--fill",
+    "light": "--light", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
+    "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
+    "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
+    "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
+    "sphere": "--sphere/--sphere-mask",
+}
 
 
 def _flags_for_parameters(message):
+    """A library message with its parameter names as command-line flags.
+
+    ``name=value`` becomes ``--flag value``, a bare ``name=`` becomes ``--flag``,
+    ``relight=False`` becomes ``--no-relight``, and underscored names standing alone
+    (``snap_distance``) and the curve options ``spacing`` and ``density`` become their flags.
+    """
     import re
 
-    return re.sub(r"(?<![\w.-])(" + "|".join(_PARAMETER_FLAGS) + r")(?![\w-])",
+    message = re.sub(r"(?<![\w.-])relight=(False|True)\b",
+                     lambda m: "--no-relight" if m.group(1) == "False" else "relighting on", message)
+
+    def assign(m):
+        flag, rest = _PARAMETER_FLAGS[m.group(1)], m.group(2)
+        return flag + ("" if not rest or rest in " ,;:)" else " ") + rest
+
+    names = "|".join(sorted(_PARAMETER_FLAGS, key=len, reverse=True))
+    message = re.sub(r"(?<![\w.-])(" + names + r")=(.?)", assign, message)
+    underscored = "|".join(n for n in _PARAMETER_FLAGS if "_" in n or n in ("spacing", "density"))
+    return re.sub(r"(?<![\w.-])(" + underscored + r")(?![\w=-])",
                   lambda m: _PARAMETER_FLAGS[m.group(1)], message)
 
 
@@ -294,6 +372,12 @@ def _add_edit(sub):
     p.set_defaults(func=_run_edit)
 
 
+def _edit_options(args):
+    from .pipeline import WarpOptions
+
+    return WarpOptions(**_curve_options(args))
+
+
 def _run_edit(args) -> int:
     from pathlib import Path
 
@@ -333,7 +417,7 @@ def _run_edit(args) -> int:
         if Path(sketch_path).exists() and not Path(sketch_path).is_file():
             raise InputError(f"edit: --sketch {sketch_path}: is not a regular file; give a .json file")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
-                            preview_side=args.preview_size, curve_options=_curve_options(args))
+                            preview_side=args.preview_size, options=_edit_options(args))
     try:
         if files is not None:
             session.open_files(files["shaded"], files["albedo"], files["normals"], files["mask"],
@@ -454,13 +538,9 @@ def _add_warp(sub):
     )
     _add_rgbn_inputs(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
-    _add_relight_options(p)
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
-    p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
-                   help="relight the whole picture under a new light (degrees; needs albedo and "
-                   "normals everywhere)")
-    _add_curve_options(p)
+    _add_warp_options(p)
     p.set_defaults(func=_run_warp)
 
 
@@ -548,7 +628,7 @@ def _run_warp(args) -> int:
     if (args.albedo is None) != (args.normals is None):
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warp)")
-    light = _parse_light(args.light) if args.light else None
+    options = _warp_options(args)
     from ._atomic import check_output_folder
     from .pipeline import OUTPUT_NAMES
 
@@ -562,9 +642,8 @@ def _run_warp(args) -> int:
         lighting = Lighting.load(args.lighting) if args.lighting else None
         big = rgbn.shape[0] * rgbn.shape[1] >= _PROGRESS_PIXELS
         with _naming_sketch(args.sketch):
-            res = warp(rgbn, drawing, lighting=lighting, relight=not args.no_relight,
-                       fill=args.fill, light=light, progress=_stderr_progress if big else None,
-                       curve_options=_curve_options(args))
+            res = warp(rgbn, drawing, options, lighting=lighting,
+                       progress=_stderr_progress if big else None)
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
         written = save_result(res, args.out, float_arrays=args.float_arrays,
@@ -613,8 +692,7 @@ def _run_demo(args) -> int:
 
 def _add_frame_options(p):
     """The per-frame warp options shared by batch and animate (same meaning as in 'warp')."""
-    _add_relight_options(p, every_frame=True)
-    _add_curve_options(p)
+    _add_warp_options(p, every_frame=True)
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",
                        help="worker processes of the local Dask cluster")
@@ -651,17 +729,15 @@ def _add_batch(sub):
 def _run_batch(args) -> int:
     from pathlib import Path
 
-    from .batch import WarpOptions, run_batch
+    from .batch import FrameOptions, run_batch
     from .light import Lighting
     from .errors import InputError
 
     if args.lighting:
         Lighting.load(args.lighting)  # a bad file fails here, not once per frame
-    options = WarpOptions(colorspace=args.colorspace, normals_y=args.normals_y,
-                          relight=not args.no_relight, fill=args.fill,
-                          float_arrays=args.float_arrays,
-                          lighting=str(Path(args.lighting).resolve()) if args.lighting else None,
-                          curve_options=tuple(sorted(_curve_options(args).items())))
+    options = FrameOptions(warp=_warp_options(args), colorspace=args.colorspace,
+                           normals_y=args.normals_y, float_arrays=args.float_arrays,
+                           lighting=str(Path(args.lighting).resolve()) if args.lighting else None)
     report = run_batch(args.manifest, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, options=options, sketch=args.sketch,
                        progress=not args.no_progress)
@@ -707,8 +783,7 @@ def _run_animate(args) -> int:
     if (args.albedo is None) != (args.normals is None):
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warp)")
-    if args.frames < 2:
-        raise InputError(f"--frames {args.frames}: need at least 2 frames (the input and the full warp)")
+    options = _warp_options(args)
     out = A.check_output(args.output, args.fps)
     _refuse_overwriting(args.output, args.albedo, args.normals, args.shaded, args.mask, args.sketch,
                         args.lighting)
@@ -724,8 +799,7 @@ def _run_animate(args) -> int:
 
             client = stack.enter_context(dask_client(args.workers, args.scheduler))
         with _naming_sketch(args.sketch):
-            anim = A.animate(rgbn, drawing, args.frames, lighting=lighting, relight=not args.no_relight,
-                             fill=args.fill, client=client, curve_options=_curve_options(args),
+            anim = A.animate(rgbn, drawing, args.frames, options, lighting=lighting, client=client,
                              progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
@@ -897,29 +971,6 @@ def _add_capture(sub):
     p.set_defaults(func=_run_capture)
 
 
-def _capture_flags():
-    """Re-raise the library's InputError with the parameter names as this command's flags."""
-    import contextlib
-
-    from .errors import InputError
-
-    names = {"lights=": "--lights", "sphere=": "--sphere/--sphere-mask",
-             "intensities=": "--intensities", "mask=": "--mask"}
-
-    @contextlib.contextmanager
-    def mapping():
-        try:
-            yield
-        except InputError as exc:
-            text = str(exc)
-            for param, flag in names.items():
-                text = text.replace(param, flag)
-            if text == str(exc):
-                raise
-            raise InputError(text) from None
-    return mapping()
-
-
 def _run_capture(args) -> int:
     import warnings
 
@@ -939,7 +990,7 @@ def _run_capture(args) -> int:
     check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     options = RobustOptions(dark=args.dark, bright=args.bright)
     sphere = SphereCircle.parse(args.sphere) if args.sphere else None
-    with warnings.catch_warnings(record=True) as caught, _capture_flags():
+    with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cap, written = capture_files(args.inputs, args.out, lights=args.lights,
                                      intensities=args.intensities, mask=args.mask,

@@ -59,7 +59,11 @@ from . import transport as D
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
-__all__ = ["WarpResult", "warp", "auto_field_step", "light_direction"]
+__all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
+
+#: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
+#: lattice with refinement (:func:`auto_field_step`).
+EXACT_PIXELS = 40_000
 
 
 @dataclass
@@ -136,18 +140,17 @@ def light_direction(azimuth, elevation):
     try:
         az, el = math.radians(float(azimuth)), math.radians(float(elevation))
     except (TypeError, ValueError):
-        raise InputError(f"light must be (azimuth, elevation) in degrees, got "
-                         f"({azimuth!r}, {elevation!r})") from None
-    if not (math.isfinite(az) and math.isfinite(el)):
-        raise InputError(f"light azimuth and elevation must be finite numbers of degrees, got "
-                         f"({azimuth!r}, {elevation!r})")
-    if not -90.0 <= float(elevation) <= 90.0:
-        raise InputError(f"light elevation must be a number in [-90, 90] degrees, got {elevation!r}")
+        raise InputError(f"light=({azimuth!r}, {elevation!r}): must be (azimuth, elevation) in "
+                         "degrees") from None
+    if not (math.isfinite(az) and math.isfinite(el)) or not -90.0 <= float(elevation) <= 90.0:
+        raise InputError(f"light=({azimuth!r}, {elevation!r}): azimuth must be a finite number of "
+                         "degrees and elevation one in [-90, 90] (azimuth from +x toward +y up, "
+                         "elevation toward the viewer), e.g. (30, 45)")
     return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
 
 
-def auto_field_step(n_pixels: int) -> int:
-    """Grid step for the field: exact up to 40k pixels, the field's ``COARSE_STEP`` beyond.
+def auto_field_step(n_pixels: int, exact_pixels: int = EXACT_PIXELS) -> int:
+    """Grid step for the field: exact up to ``exact_pixels``, the field's ``COARSE_STEP`` beyond.
 
     ``COARSE_STEP`` (8) is the field's documented default lattice: Catmull–Rom
     upsampling with exact re-evaluation of the cells that miss by more than
@@ -155,7 +158,7 @@ def auto_field_step(n_pixels: int) -> int:
     """
     from .field import COARSE_STEP
 
-    return 1 if n_pixels <= 40_000 else COARSE_STEP
+    return 1 if n_pixels <= exact_pixels else COARSE_STEP
 
 
 def _jsonable(value):
@@ -231,9 +234,199 @@ def _bbox(mask):
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
-def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=None,
-         progress=None, light=None, seam_width=2.0, estimate_options=None,
-         curve_options=None, tile=None) -> WarpResult:
+_CURVE_KEYS = ("snap_distance", "spacing", "fixed_spacing", "density")
+
+
+def _positive(name, value, *, none=False, integer=False):
+    if value is None and none:
+        return None
+    ok = not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+    if ok:
+        ok = math.isfinite(float(value)) and value > 0 and (not integer or float(value).is_integer())
+    if not ok:
+        kind = "a positive whole number" if integer else "a positive number"
+        raise InputError(f"{name}={value!r}: must be {kind}{' or None' if none else ''}")
+    return int(value) if integer else float(value)
+
+
+@dataclass(frozen=True)
+class WarpOptions:
+    """How a warp runs: the one set of options of :func:`warp`, built by every front end
+    (the CLI's ``warp``, ``batch``, ``animate`` and ``edit``, the editor's server, notebooks).
+
+    Every value is checked when the options are made; errors name the parameter
+    (``fill='x': ...``), and the command line maps the names to its flags.
+
+    Attributes
+    ----------
+    relight : bool
+        False: warp the colours only, even when albedo and normals are given.
+    fill : {"telea", "ns", "none"}
+        How Γ = Ω − Λ (what the object no longer covers) is filled.
+    light : (3,) tuple of float or None
+        Global mode: relight the known region under this new light direction (unit, OpenGL
+        frame, toward the light). Given as a direction ``(x, y, z)`` or as ``(azimuth,
+        elevation)`` in degrees (:func:`light_direction`); stored as the unit direction.
+    light_method : {"joint", "paper"}
+        How the light is estimated from the strokes (:func:`rgbnwarp.light.estimate_lighting`).
+    specular_color : bool
+        Also fit a per-channel specular colour.
+    field_step : int or None
+        Lattice spacing of the field's evaluation (1: exact at every pixel); None:
+        :func:`auto_field_step` of each window with ``exact_pixels``.
+    field_tol : float or None
+        Largest error of the coarse lattice before a cell is evaluated exactly (pixels; see
+        :meth:`rgbnwarp.field.HBRBFField.on_grid`); None: no refinement.
+    exact_pixels : int
+        Windows up to this many pixels get the exact field when ``field_step`` is None.
+    seam_width : float
+        Fall-off of the seam mask along L, in pixels.
+    tile : int or None
+        Evaluate the field tile by tile (tiles of ``tile`` px, :mod:`rgbnwarp.field.tiling`;
+        the same bits).
+    density, spacing, fixed_spacing, snap_distance : float or None
+        Curve processing (:func:`rgbnwarp.constraints.build_constraints`, which checks them
+        against each step's ROI): sample density relative to the default, or explicit pixel
+        lengths; by default every length is relative to the step's ROI.
+
+    Examples
+    --------
+    >>> from rgbnwarp.pipeline import WarpOptions
+    >>> WarpOptions(fill="ns", light=(0.0, 0.6, 0.8)).light
+    (0.0, 0.6, 0.8)
+    >>> [round(v, 3) for v in WarpOptions(light=(90.0, 30.0)).light]  # (azimuth, elevation)
+    [0.0, 0.866, 0.5]
+    >>> WarpOptions(density=2).curve_options
+    {'density': 2}
+    >>> WarpOptions(fill="smudge")
+    Traceback (most recent call last):
+    ...
+    rgbnwarp.errors.InputError: fill='smudge': must be one of telea, ns, none
+    """
+
+    relight: bool = True
+    fill: str = "telea"
+    light: tuple | None = None
+    light_method: str = "joint"
+    specular_color: bool = False
+    field_step: int | None = None
+    field_tol: float | None = None
+    exact_pixels: int = EXACT_PIXELS
+    seam_width: float = 2.0
+    tile: int | None = None
+    density: float = 1.0
+    spacing: float | None = None
+    fixed_spacing: float | None = None
+    snap_distance: float | None = None
+
+    def __post_init__(self):
+        from .field import GRID_TOL
+        from .light import METHODS
+
+        def put(name, value):
+            object.__setattr__(self, name, value)
+
+        if not isinstance(self.relight, (bool, np.bool_)):
+            raise InputError(f"relight={self.relight!r}: must be True or False")
+        put("relight", bool(self.relight))
+        if self.fill not in C.FILL_METHODS:
+            raise InputError(f"fill={self.fill!r}: must be one of {', '.join(C.FILL_METHODS)}")
+        if self.light_method not in METHODS:
+            raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
+        put("specular_color", bool(self.specular_color))
+        if self.light is not None:
+            put("light", tuple(float(v) for v in _direction(self.light)))
+        put("field_step", _positive("field_step", self.field_step, none=True, integer=True))
+        put("field_tol", GRID_TOL if self.field_tol is None else _positive("field_tol", self.field_tol))
+        put("exact_pixels", _positive("exact_pixels", self.exact_pixels, integer=True))
+        put("seam_width", _positive("seam_width", self.seam_width))
+        put("tile", _positive("tile", self.tile, none=True, integer=True))
+
+    @property
+    def curve_options(self) -> dict:
+        """The curve keywords of :func:`rgbnwarp.constraints.build_constraints` that differ
+        from the defaults."""
+        out = {k: getattr(self, k) for k in ("snap_distance", "spacing", "fixed_spacing")
+               if getattr(self, k) is not None}
+        if self.density != 1.0:
+            out["density"] = self.density
+        return out
+
+    def replace(self, **changes) -> "WarpOptions":
+        """A copy with some options changed (checked like new ones)."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def build(cls, options=None, **changes) -> "WarpOptions":
+        """``options`` (a WarpOptions, or None for the defaults) with ``changes``; a
+        ``curve_options`` dict is spread into its curve fields."""
+        base = cls() if options is None else options
+        if not isinstance(base, WarpOptions):
+            raise InputError(f"options: expected a rgbnwarp.pipeline.WarpOptions, got "
+                             f"{type(base).__name__}")
+        curves = changes.pop("curve_options", None) or {}
+        unknown = sorted(set(curves) - set(_CURVE_KEYS))
+        if unknown:
+            raise InputError(f"curve_options: unknown key(s) {', '.join(unknown)}; known: "
+                             f"{', '.join(_CURVE_KEYS)}")
+        changes.update(curves)
+        return dataclasses.replace(base, **changes) if changes else base
+
+
+def _direction(light):
+    """Unit direction from a (3,) direction or (azimuth, elevation) degrees."""
+    try:
+        values = [float(v) for v in light]
+    except (TypeError, ValueError):
+        raise InputError(f"light={light!r}: must be (azimuth, elevation) in degrees or a direction "
+                         "(x, y, z)") from None
+    if len(values) == 2:
+        return light_direction(*values)
+    v = np.asarray(values, np.float64)
+    n = float(np.linalg.norm(v)) if v.shape == (3,) and np.isfinite(v).all() else 0.0
+    if n == 0.0:
+        raise InputError(f"light={light!r}: must be (azimuth, elevation) in degrees or a direction "
+                         "(x, y, z) of three finite numbers, not all zero")
+    return v / n
+
+
+def estimate_light(rgbn, strokes, options=None):
+    """The light and material of a picture from its light strokes, as :func:`warp` estimates it.
+
+    Parameters
+    ----------
+    rgbn : RGBNImage
+        With albedo and normals.
+    strokes : rgbnwarp.sketch.LightStrokes or None
+        The sketch's highlight and midtone strokes.
+    options : WarpOptions, optional
+        ``light_method`` and ``specular_color`` are used.
+
+    Returns
+    -------
+    rgbnwarp.light.Lighting
+
+    Raises
+    ------
+    LightingError
+        No strokes, or too few usable pixels under them.
+    """
+    from . import light as SH
+
+    opt = WarpOptions() if options is None else options
+    if strokes is None or not (strokes.highlight or strokes.midtone):
+        raise LightingError(
+            "relighting needs the light: draw highlight and midtone strokes in the sketch, "
+            "or give lighting= (a Lighting, or the JSON of 'rgbnwarp estimate-light "
+            "--json'); or warp the colours only (relight=False)")
+    # stroke pixel lists and the known mask read at them: the cost is the strokes'
+    hl, mt = SH.stroke_pixels(strokes, rgbn.shape)
+    return SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
+                                saturated=rgbn.saturated, method=opt.light_method,
+                                specular_color=opt.specular_color)
+
+
+def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes) -> WarpResult:
     """Warp (and relight) an RGBN image by a sketch.
 
     Parameters
@@ -243,36 +436,17 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         picture without albedo and normals (colour-only mode).
     sketch : rgbnwarp.sketch.Sketch or path
         Warping steps (run in order) and optional light strokes.
+    options : WarpOptions, optional
+        How to warp (defaults: :class:`WarpOptions`).
     lighting : rgbnwarp.light.Lighting, optional
         Light and material to relight with; default: estimated from the
         sketch's strokes.
-    relight : bool
-        False: colour-only warp even when normals are present.
-    fill : {"telea", "ns", "none"}
-        How Γ = Ω − Λ is filled.
-    field_step : int, optional
-        Evaluate the field every ``field_step`` pixels and upsample bicubically
-        (1 = exact); default :func:`auto_field_step` of the window size
-        (exact up to 40k pixels, ``rgbnwarp.field.COARSE_STEP`` beyond).
     progress : callable, optional
         Called with a short text as each stage starts.
-    light : (azimuth, elevation), optional
-        Global mode: relight the known region under this new light (degrees);
-        pixels outside the mask keep their values.
-    seam_width : float
-        Width in pixels of the seam mask's fall-off.
-    estimate_options : dict, optional
-        Extra keyword arguments of :func:`rgbnwarp.light.estimate_lighting`.
-    curve_options : dict, optional
-        Keyword arguments of :func:`rgbnwarp.constraints.build_constraints`
-        (``snap_distance``, ``spacing``, ``fixed_spacing`` in pixels, ``density``);
-        by default every length is relative to the step's ROI.
-    tile : int, optional
-        Evaluate the field tile by tile, tiles of ``tile`` pixels a side, with
-        :func:`rgbnwarp.field.tiling.field_on_grid` (needs ``dask``): the same
-        displacement and Jacobian to the bit, so the same pictures; only the
-        reported grid error comes from the tiles' own error samples. For
-        windows of tens of megapixels. None (default): one ``on_grid`` call.
+    **changes
+        Any :class:`WarpOptions` field (``relight=False``, ``fill="ns"``,
+        ``light=(azimuth, elevation)``, ``field_step=1``, ``tile=1024``, ...), applied
+        over ``options``; ``curve_options={...}`` spreads into the curve fields.
 
     Returns
     -------
@@ -282,6 +456,14 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     ------
     InputError, SketchError, CurveError, FieldError, LightingError
         With a message naming the input and the fix.
+
+    Examples
+    --------
+    >>> from rgbnwarp.demo import demo_sketch, render_scene
+    >>> scene, _ = render_scene((120, 160))
+    >>> res = warp(scene, demo_sketch((120, 160)), fill="ns")
+    >>> res.report["mode"], res.result.shape, res.report["folded_pixels"]
+    ('relit', (120, 160, 3), 0)
     """
     from . import constraints as CV
     from . import light as SH
@@ -289,40 +471,29 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     from .field import HBRBFField
 
     t_total = time.perf_counter()
+    opt = WarpOptions.build(options, **changes)
+    fill, field_step, seam_width, tile = opt.fill, opt.field_step, opt.seam_width, opt.tile
     clock = _Clock(progress)
     rgbn = as_rgbn(rgbn)
     sketch = as_sketch(sketch)
-    if fill not in C.FILL_METHODS:
-        raise InputError(f"fill must be one of {', '.join(C.FILL_METHODS)}, got {fill!r}")
-    if field_step is not None and (int(field_step) != field_step or field_step < 1):
-        raise InputError(f"field_step must be a positive integer, got {field_step!r}")
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
-    if not sketch.steps and light is None:
+    if not sketch.steps and opt.light is None:
         raise InputError("the sketch has no warping steps; draw at least one step (roi and target), "
-                         "or give a new light (--light AZIMUTH,ELEVATION; light= in Python) to relight only")
+                         "or give a new light=(azimuth, elevation) to relight only")
 
-    relit_mode = bool(relight) and rgbn.has_normals
-    new_dir = light_direction(*light) if light is not None else None
-    if light is not None and not relit_mode:
-        raise InputError("a new light (--light / light=) relights the picture and needs albedo and "
-                         "normals (--albedo, --normals), with relighting on")
+    relit_mode = opt.relight and rgbn.has_normals
+    new_dir = np.array(opt.light) if opt.light is not None else None
+    if opt.light is not None and not relit_mode:
+        raise InputError("a new light= relights the picture and needs albedo= and normals=, "
+                         "with relight=True")
 
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
     if relit_mode:
         if lighting is None:
-            strokes = sketch.light
-            if strokes is None or not (strokes.highlight or strokes.midtone):
-                raise LightingError(
-                    "relighting needs the light: draw highlight and midtone strokes in the sketch, "
-                    "or pass a lighting file (--lighting, the JSON of 'rgbnwarp estimate-light "
-                    "--json'); or warp the colours only (--no-relight / relight=False)")
             clock.start("light", "estimating light and material from the strokes")
-            # stroke pixel lists and the known mask read at them: the cost is the strokes'
-            hl, mt = SH.stroke_pixels(strokes, (h, w))
-            lighting = SH.estimate_lighting(rgbn.albedo, rgbn.normals, shaded, hl, mt, mask=rgbn.mask,
-                                            saturated=rgbn.saturated, **(estimate_options or {}))
+            lighting = estimate_light(rgbn, sketch.light, opt)
         elif not isinstance(lighting, SH.Lighting):
             raise InputError(f"lighting must be a rgbnwarp.light.Lighting, got "
                              f"{type(lighting).__name__}")
@@ -343,11 +514,7 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
     alpha = np.zeros((h, w), np.float32)
     uncovered = np.zeros((h, w), bool)
     steps_report = []
-    build_kwargs = dict(curve_options or {})
-    unknown = sorted(set(build_kwargs) - {"snap_distance", "spacing", "fixed_spacing", "density"})
-    if unknown:
-        raise InputError(f"curve_options: unknown key(s) {', '.join(unknown)}; known: snap_distance, "
-                         "spacing, fixed_spacing, density")
+    build_kwargs = opt.curve_options
     if tile is not None:
         from .field import tiling
 
@@ -365,13 +532,14 @@ def warp(rgbn, sketch, *, lighting=None, relight=True, fill="telea", field_step=
         fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
         x0, y0, x1, y1 = _bbox(region_full)
         win = (y1 - y0, x1 - x0)
-        gstep = int(field_step) if field_step is not None else auto_field_step(win[0] * win[1])
+        gstep = field_step if field_step is not None else auto_field_step(win[0] * win[1],
+                                                                          opt.exact_pixels)
         clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px (step {gstep}"
                              f"{f', tiles of {tile} px' if tile is not None else ''})")
         if tile is None:
-            grid = fld.on_grid(win, gstep, origin=(x0, y0))
+            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
         else:
-            grid = tiling.field_on_grid(fld, win, gstep, origin=(x0, y0), tile=tile)
+            grid = tiling.field_on_grid(fld, win, gstep, origin=(x0, y0), tile=tile, tol=opt.field_tol)
         F, J = grid
         region = region_full[y0:y1, x0:x1]
 

@@ -539,7 +539,7 @@ def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colo
     # before the work: an existing folder may hold only an earlier capture's files, none an input
     owned = set(OUTPUT_FILES) | {f"{n}.npy" for n in ("albedo", "normals", "shaded", "residual")}
     protect = [*ci.photos, *(x for x in (ci.mask, lights, intensities, sphere_mask) if x)]
-    check_output_folder(out, owned, protect=protect, label="out")
+    check_output_folder(out, owned, protect=protect, label="out=")
     cap = photometric_stereo([str(p) for p in ci.photos], ci.directions, ci.intensities, m,
                              method=method, options=options, shaded=shaded_index,
                              colorspace=space, quantization=quantization, sphere=sphere,

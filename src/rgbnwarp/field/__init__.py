@@ -16,9 +16,9 @@ Conventions (README, "Conventions"): points, displacements and queries are pixel
 (DW = I + DF is ``dw`` in :mod:`rgbnwarp.transport`).
 """
 
-from ._grid import catmull_rom_weights
+from ._grid import GRID_TOL, catmull_rom_weights
 from .hbrbf import (CLOSE_SHEET_FRACTION, CLOSE_SHEET_SQUEEZE, COARSE_STEP, FitReport, GridField,
                     HBRBFField)
 
-__all__ = ["HBRBFField", "FitReport", "GridField", "COARSE_STEP", "catmull_rom_weights",
+__all__ = ["HBRBFField", "FitReport", "GridField", "COARSE_STEP", "GRID_TOL", "catmull_rom_weights",
            "CLOSE_SHEET_FRACTION", "CLOSE_SHEET_SQUEEZE"]

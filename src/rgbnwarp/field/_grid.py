@@ -15,7 +15,7 @@ Conventions: window pixel coordinates (col, row) relative to the window's origin
 
 from __future__ import annotations
 
-__all__ = ["CHECK_EVERY", "tile_alignment", "tile_halo", "catmull_rom_weights"]
+__all__ = ["GRID_TOL", "CHECK_EVERY", "tile_alignment", "tile_halo", "catmull_rom_weights"]
 
 import math
 
@@ -24,6 +24,9 @@ import numpy as np
 from ..errors import InputError
 from . import _kernels
 
+
+#: Default largest error of ``on_grid(step > 1)`` (pixels for F, px/px for a DF entry).
+GRID_TOL = 0.01
 
 # Cells checked at their centre away from the samples: every CHECK_EVERY-th one in each
 # direction, counted from the window's first cell (the phase tiles must keep).

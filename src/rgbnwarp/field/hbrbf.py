@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import FieldError, InputError, RGBNWarpWarning
 from .. import _parallel
 from . import _kernels
-from ._grid import (CHECK_EVERY, _cell_pixels, _check_origin, _check_shape, _check_step, _dilate,
+from ._grid import (CHECK_EVERY, GRID_TOL, _cell_pixels, _check_origin, _check_shape, _check_step, _dilate,
                     _error_sample, _grid_errors, _near_cells, catmull_rom_weights)
 
 
@@ -552,7 +552,7 @@ class HBRBFField:
             _parallel.run(_kernels.field_eval_grid, *args, chunk=_parallel.BLOCKS)
         return F, J
 
-    def on_grid(self, shape, step=1, *, origin=(0, 0), tol=0.01, jacobian="interpolate"):
+    def on_grid(self, shape, step=1, *, origin=(0, 0), tol=GRID_TOL, jacobian="interpolate"):
         """The field at every pixel centre of a window.
 
         Parameters

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from ..errors import InputError
-from ._grid import _check_origin, _check_shape, _check_step, tile_alignment, tile_halo
+from ._grid import GRID_TOL, _check_origin, _check_shape, _check_step, tile_alignment, tile_halo
 from .hbrbf import GridField
 
 __all__ = ["DEFAULT_TILE", "tile_grid", "field_blocks", "field_on_grid"]
@@ -96,7 +96,7 @@ def _tiles(shape, step, origin, tile):
     return (h, w), step, (x0, y0), tile_halo(step), layout
 
 
-def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=0.01,
+def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GRID_TOL,
                  jacobian="interpolate"):
     """The field on a window as lazy dask arrays, one block per tile.
 
@@ -140,7 +140,7 @@ def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=
                  for key in ("F", "J", "err"))
 
 
-def field_on_grid(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=0.01,
+def field_on_grid(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GRID_TOL,
                   jacobian="interpolate", scheduler="synchronous"):
     """Tiled twin of :meth:`HBRBFField.on_grid <rgbnwarp.field.HBRBFField.on_grid>`.
 

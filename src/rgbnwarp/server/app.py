@@ -44,7 +44,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import InputError, RGBNWarpError, SketchError
-from .session import VIEW_NAMES, EditorSession, UploadTooLarge
+from .session import VIEW_NAMES, EditorSession, NotFound, UploadTooLarge
 
 __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER"]
 
@@ -156,9 +156,16 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return _error(422, "the request must be a JSON object (for a preview: {\"sketch\": <the "
                       "sketch file's object>})")
 
-    @app.exception_handler(KeyError)
+    @app.exception_handler(NotFound)
     async def _unknown(request, exc):
-        return _error(404, f"not found: {exc.args[0] if exc.args else ''}")
+        return _error(404, f"not found: {exc.name}")
+
+    @app.exception_handler(Exception)
+    async def _bug(request, exc):
+        # anything else is a bug of the editor: say so (500), with what it was, never as
+        # "not found" or a user error
+        return _error(500, f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
+                      "this is a bug of rgbnwarp, please report it with the steps that led to it")
 
     def check_token(request: Request):
         given = request.headers.get(TOKEN_HEADER) or request.query_params.get("token")

@@ -224,10 +224,14 @@ class EditorSession:
     """
 
     def __init__(self, *, sketch_path=None, max_upload_bytes=DEFAULT_MAX_UPLOAD_BYTES,
-                 max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE, curve_options=None):
+                 max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE, options=None):
+        from ..pipeline import WarpOptions
+
         self.sketch_path = Path(sketch_path) if sketch_path else None
-        # rgbnwarp.constraints.build_constraints options, full-resolution pixels (see _curve_options)
-        self.curve_options = dict(curve_options or {})
+        # the warp options every preview and Apply start from (the page's controls change
+        # relight and the new light); curve lengths in full-resolution pixels (_curve_options)
+        self.options = WarpOptions.build(options)
+        self.curve_options = self.options.curve_options
         self.max_upload_bytes = int(max_upload_bytes)
         self.max_pixels = max_pixels
         self.preview_side = int(preview_side)
@@ -518,7 +522,7 @@ class EditorSession:
         elif layer == "mask":
             pic = V.mask8(rgbn.mask)
         else:
-            raise KeyError(layer)
+            raise NotFound("layer", layer)
         return V.png_bytes(pic)
 
     # -- no normal map: estimate one (rgbnwarp.normals) --------------------------------
@@ -686,7 +690,7 @@ class EditorSession:
                 if not relight:
                     raise InputError("relighting under a new light needs the estimated light: draw "
                                      "a highlight and a midtone stroke first")
-                light = azimuth_elevation(light_direction)
+                light = unit_direction(light_direction)
             if kind == "preview":
                 work, scale = self.small, self.small_scale
                 run_sketch = scale_sketch(sk, scale) if scale != (1.0, 1.0) else sk
@@ -699,8 +703,8 @@ class EditorSession:
                 if sk.steps or light is not None:
                     curves = _curve_options(self.curve_options, scale)
                     try:
-                        out = pipeline.warp(work, run_sketch, lighting=lighting, relight=relight,
-                                            light=light, curve_options=curves,
+                        out = pipeline.warp(work, run_sketch, self.options, lighting=lighting,
+                                            relight=relight, light=light, curve_options=curves,
                                             **options)
                     except LightingError as exc:
                         if not relight or light is not None:
@@ -708,7 +712,8 @@ class EditorSession:
                         relight = False  # as for the preview: the warp still shows, colour-only
                         extra_warnings.append(f"light not estimated, colours warped only: "
                                               f"{' '.join(str(exc).split())}")
-                        out = pipeline.warp(work, run_sketch, relight=False, curve_options=curves, **options)
+                        out = pipeline.warp(work, run_sketch, self.options, relight=False,
+                                            curve_options=curves, **options)
                 else:
                     out = unwarped(work, estimate if relight else None)
                     notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")
@@ -772,7 +777,7 @@ class EditorSession:
     def get_result(self, rid):
         res = self._results.get(rid)
         if res is None:
-            raise KeyError(rid)
+            raise NotFound("result", rid)
         return res
 
     def view_png(self, rid, view):
@@ -782,7 +787,7 @@ class EditorSession:
         with self._lock:
             res = self.get_result(rid)
             if view not in VIEW_NAMES:
-                raise KeyError(view)
+                raise NotFound("view", view)
             if view not in res.pictures:
                 res.pictures[view] = V.png_bytes(render_view(res, view), fast=res.kind == "preview")
             return res.pictures[view]
@@ -801,7 +806,7 @@ class EditorSession:
         with self._lock:
             res = self.get_result(rid)
         if name != "all" and name not in EXPORT_NAMES:
-            raise KeyError(name)
+            raise NotFound("export", name)
         if res.kind != "full":
             raise InputError("export needs the full-resolution result: press Apply first")
         folder = Path(tempfile.mkdtemp(dir=self._workdir, prefix="export-"))
@@ -824,6 +829,18 @@ class EditorSession:
             return buf.getvalue(), "rgbnwarp-result.zip", "application/zip"
         finally:
             shutil.rmtree(folder, ignore_errors=True)
+
+
+class NotFound(LookupError):
+    """A result, view, layer or export the session does not have (HTTP 404).
+
+    Distinct from ``KeyError`` so that a bug's ``KeyError`` is reported as one (500), not
+    hidden as "not found".
+    """
+
+    def __init__(self, what, name):
+        super().__init__(f"{what} {name!r}")
+        self.what, self.name = what, name
 
 
 class UploadTooLarge(InputError):
@@ -855,17 +872,18 @@ def _json_default(value):
     return str(value)
 
 
-def azimuth_elevation(direction):
-    """(azimuth, elevation) in degrees of a light direction, as ``pipeline.warp(light=...)`` takes.
+def unit_direction(direction):
+    """The page's light direction, checked and normalised, as ``pipeline.warp(light=...)`` takes it.
 
-    Conventions: normal frame (x right, y up, z toward the viewer); azimuth from
-    +x toward +y, elevation from the image plane toward the viewer.
+    Conventions: normal frame (x right, y up, z toward the viewer), toward the light.
     """
-    d = np.asarray(direction, dtype=np.float64)
+    try:
+        d = np.asarray(direction, dtype=np.float64)
+    except (TypeError, ValueError):
+        d = np.zeros(0)
     if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) < 1e-9:
         raise InputError("light_direction: needs three finite numbers, not all zero")
-    d = d / np.linalg.norm(d)
-    return (float(np.degrees(np.arctan2(d[1], d[0]))), float(np.degrees(np.arcsin(np.clip(d[2], -1, 1)))))
+    return tuple(float(v) for v in d / np.linalg.norm(d))
 
 
 def unwarped(rgbn, lighting):
@@ -973,4 +991,4 @@ def render_view(res, view):
         # only the pixels whose 3x3 neighbourhood the warp moves as a whole.
         region = cv2.erode(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         return V.det_heat(base, det, region)
-    raise KeyError(view)
+    raise NotFound("view", view)

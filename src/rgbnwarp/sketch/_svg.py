@@ -109,7 +109,7 @@ def _flatten(shape, to_px, scale, budget, name="a curve"):
             raise ValueError(
                 f"{name}: flattening the drawing needs more than {SVG_MAX_POINTS:,} points at "
                 f"{SVG_FLATTEN_PX} px chords (a curve hundreds of thousands of pixels long after its "
-                "transforms); check scale() transforms, units and the --image size")
+                "transforms); check scale() transforms, units and the image_size")
 
     out = []
     subpaths, pts, closed = [], [], False
