@@ -45,3 +45,13 @@ def data_dir():
 def rng():
     """A seeded random generator, so failures reproduce."""
     return np.random.default_rng(20261212)
+
+
+_IMPLY_SLOW = ("browser", "cluster", "subprocess")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Browser, cluster and fresh-process tests are slow too: ``-m "not slow"`` skips them all."""
+    for item in items:
+        if any(item.get_closest_marker(name) for name in _IMPLY_SLOW) and not item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.slow)

@@ -604,6 +604,7 @@ def _server(kind):
 
 @pytest.mark.parametrize("kind, words", [("silent", "gave no Dask answer within 2 s"),
                                          ("http", "did not answer as a Dask scheduler")])
+@pytest.mark.slow
 def test_scheduler_that_is_not_dask_is_a_bounded_one_line_error(kind, words, monkeypatch):
     from rgbnwarp import batch
     from rgbnwarp.batch import dask_client

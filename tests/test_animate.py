@@ -115,6 +115,7 @@ def test_split_points_on_l_move_with_their_pair(scene):
     assert np.array_equal(anim.frames[-1], warp(rgbn, split).result)
 
 
+@pytest.mark.cluster
 def test_frames_through_dask_equal_the_local_ones(scene, animation):
     from distributed import Client, LocalCluster
 

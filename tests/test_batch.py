@@ -158,6 +158,7 @@ def test_missing_manifest(tmp_path):
 # -- runs ---------------------------------------------------------------------------------
 
 
+@pytest.mark.cluster
 def test_batch_equals_single_frame_warp_bit_for_bit(frames_dir, reference, tmp_path, capsys):
     out = tmp_path / "out"
     code = main(["batch", str(frames_dir / "manifest.csv"), "--out", str(out), "--workers", "2",
@@ -185,6 +186,7 @@ def _wait_idle(address):
             time.sleep(0.05)
 
 
+@pytest.mark.cluster
 def test_resume_after_an_interruption(frames_dir, reference, cluster, tmp_path):
     out = tmp_path / "out"
     seen = []
@@ -268,6 +270,7 @@ def test_when_every_frame_fails_no_empty_folder_is_left(frames_dir, cluster, tmp
     assert not out.exists()
 
 
+@pytest.mark.cluster
 def test_a_worker_killed_mid_run_does_not_stop_the_job(frames_dir, reference, tmp_path):
     from distributed import Client, LocalCluster
 

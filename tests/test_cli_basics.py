@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 import rgbnwarp
 from rgbnwarp.cli import main
 
@@ -27,6 +29,7 @@ def test_help_lists_conventions(capsys):
     assert "OpenGL frame" in out
 
 
+@pytest.mark.subprocess
 def test_module_entry_point_runs():
     proc = subprocess.run(
         [sys.executable, "-m", "rgbnwarp", "--version"], capture_output=True, text=True, check=False
@@ -35,6 +38,7 @@ def test_module_entry_point_runs():
     assert proc.stdout.startswith("rgbnwarp ")
 
 
+@pytest.mark.subprocess
 def test_unknown_command_exits_2():
     proc = subprocess.run(
         [sys.executable, "-m", "rgbnwarp", "no-such-command"], capture_output=True, text=True, check=False
@@ -49,7 +53,12 @@ def test_first_run_compilation_is_announced_only_without_a_cache(tmp_path, monke
     monkeypatch.setattr(cli, "__file__", str(tmp_path / "cli.py"))
     cli._announce_first_compilation()
     assert "compiling the per-pixel kernels" in capsys.readouterr().err
-    (tmp_path / "__pycache__").mkdir()
-    (tmp_path / "__pycache__" / "_kernels._field_grid_row-1.py311.nbi").write_bytes(b"")
+    for stage in ("field", "transport"):
+        (tmp_path / stage / "__pycache__").mkdir(parents=True)
+        (tmp_path / stage / "__pycache__" / "_kernels.k-1.py311.nbi").write_bytes(b"")
+    cli._announce_first_compilation()
+    assert "compiling the per-pixel kernels" in capsys.readouterr().err  # light's still missing
+    (tmp_path / "light" / "__pycache__").mkdir(parents=True)
+    (tmp_path / "light" / "__pycache__" / "_kernels.k-1.py311.nbi").write_bytes(b"")
     cli._announce_first_compilation()
     assert capsys.readouterr().err == ""

@@ -87,6 +87,7 @@ def test_demo_refuses_an_empty_output_folder(capsys):
     assert "give the folder to write the demo into" in capsys.readouterr().err
 
 
+@pytest.mark.subprocess
 def test_usage_errors_are_one_line():
     proc = subprocess.run([sys.executable, "-m", "rgbnwarp", "warp", "--fill", "foo"],
                           capture_output=True, text=True, check=False)

@@ -159,6 +159,7 @@ def test_bad_inputs_exit_2_with_one_line_and_no_output(inputs, tmp_path, capsys,
         monkeypatch.delenv("RGBNWARP_MAX_PIXELS", raising=False)
 
 
+@pytest.mark.subprocess
 def test_fresh_process_error_has_no_traceback(inputs, tmp_path):
     argv = args_for(inputs, tmp_path / "out")
     argv[argv.index("--sketch") + 1] = str(inputs / "nolight.json")
@@ -171,6 +172,7 @@ def test_fresh_process_error_has_no_traceback(inputs, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.subprocess
 def test_demo_from_a_fresh_process(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "rgbnwarp", "demo", "--out", str(out)],

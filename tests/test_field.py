@@ -320,6 +320,7 @@ print(np.abs(Fq - Fn).max(), np.abs(Jq - Jn).max())
 """
 
 
+@pytest.mark.subprocess
 def test_portable_root_path_end_to_end(tmp_path):
     """The sqrt + division path that CPUs without AVX-512 take, through the whole grid and point
     kernels: a new process compiling for a generic x86-64 target (NUMBA_CPU_NAME=generic, which

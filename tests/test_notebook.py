@@ -135,6 +135,7 @@ def test_bad_arguments_are_clear_errors(rgbn):
             Editor(rgbn, port=port)
 
 
+@pytest.mark.subprocess
 def test_editor_is_stopped_at_interpreter_exit(tmp_path):
     import subprocess
     import sys

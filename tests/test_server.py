@@ -353,6 +353,7 @@ def get(url, retries=50):
     raise AssertionError(f"server at {url} never answered")
 
 
+@pytest.mark.subprocess
 def test_edit_prints_the_url_first_and_serves_with_the_token(files):
     proc, line = run_edit(["--shaded", str(files["shaded"]), "--albedo", str(files["albedo"]),
                            "--normals", str(files["normals"])])
@@ -370,6 +371,7 @@ def test_edit_prints_the_url_first_and_serves_with_the_token(files):
     assert "warning" not in err
 
 
+@pytest.mark.subprocess
 def test_edit_on_another_host_warns(files):
     proc, line = run_edit(["--host", "0.0.0.0", "--shaded", str(files["shaded"])])
     try:
@@ -380,6 +382,7 @@ def test_edit_on_another_host_warns(files):
     assert "warning: the editor listens on 0.0.0.0" in err
 
 
+@pytest.mark.subprocess
 def test_edit_bad_arguments_exit_2_with_one_line(files, tmp_path):
     for args, message in (
         (["--albedo", str(files["albedo"])], "--shaded is required"),
@@ -542,6 +545,7 @@ def test_view_pictures():
     assert heat[35, 5].tolist() == [int(round(0.35 * 100 + 0.65 * 255))] * 3  # det = 1: white tint
 
 
+@pytest.mark.subprocess
 def test_edit_on_a_busy_port_says_so():
     import socket
 

@@ -28,7 +28,7 @@ def scene():
 
 
 @pytest.mark.parametrize("step", [1, 2, 3, 4])
-@pytest.mark.parametrize("tile", [16, 37, 64])
+@pytest.mark.parametrize("tile", [37, 64])  # tile 16 and more: the sweep below
 def test_tiled_field_equals_on_grid(scene, step, tile):
     _, fld, window, origin = scene
     whole = fld.on_grid(window, step, origin=origin)
@@ -41,6 +41,7 @@ def test_tiled_field_equals_on_grid(scene, step, tile):
     assert tiled.max_error_px < 0.05
 
 
+@pytest.mark.slow
 def test_tiled_field_over_the_whole_picture_with_refinement_everywhere(scene):
     """A window holding every sample (and samples on tile edges) with a strict tolerance."""
     _, fld, _, _ = scene
@@ -74,6 +75,7 @@ def test_tiling_is_bit_identical_for_every_tolerance_step_and_tile(scene, tol):
             assert np.array_equal(tiled.jacobian, whole.jacobian), (step, tile)
 
 
+@pytest.mark.slow
 def test_tiles_keep_the_phase_of_the_checked_cells(scene, monkeypatch):
     """Tiles aligned to 2·step (the old rule) break the every-third-cell check at a strict tol
     (up to 3e-4 px off here; the rule's own alignment gives the bits, see the sweep)."""

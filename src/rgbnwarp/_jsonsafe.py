@@ -1,4 +1,4 @@
-"""JSON text from users, parsed without tracebacks.
+"""JSON in and out: text from users parsed without tracebacks, and values made JSON-ready.
 
 ``json.loads`` lets three kinds of hostile text escape as exceptions other than
 ``JSONDecodeError``: integers longer than Python's 4300-digit conversion limit
@@ -7,13 +7,61 @@
 converted (``OverflowError``). :func:`loads` turns integers of more than 30
 digits into floats (so they read as infinite or huge and are refused by the
 ordinary range checks) and reports the other two as :class:`JSONTextError`.
+
+:func:`jsonable` is the one conversion of reports and diagnostics (NumPy scalars and arrays,
+dataclasses, records with ``to_dict``) to plain JSON types.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
-__all__ = ["JSONTextError", "loads"]
+import numpy as np
+
+__all__ = ["JSONTextError", "loads", "jsonable"]
+
+
+def jsonable(value, *, max_array=None, nonfinite="string"):
+    """``value`` with every part a plain JSON type.
+
+    Parameters
+    ----------
+    value : object
+        Dicts, lists, tuples, NumPy arrays and scalars, dataclasses, objects with
+        ``to_dict()``; anything else becomes its ``str``.
+    max_array : int, optional
+        Arrays with more elements become ``{"shape", "max_abs"}`` (reports stay small).
+    nonfinite : {"string", "null"}
+        Non-finite floats as ``"inf"``/``"nan"`` strings, or as ``None``.
+    """
+    def conv(v):
+        if v is None or isinstance(v, str):
+            return v
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, (int, np.integer)):
+            return int(v)
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            return f if math.isfinite(f) else (str(f) if nonfinite == "string" else None)
+        if isinstance(v, dict):
+            return {str(k): conv(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [conv(x) for x in v]
+        if isinstance(v, np.ndarray):
+            if max_array is not None and v.size > max_array:
+                return {"shape": list(v.shape),
+                        "max_abs": float(np.max(np.abs(v))) if v.size else 0.0}
+            return conv(v.tolist())
+        if hasattr(v, "to_dict") and not isinstance(v, type):
+            return conv(v.to_dict())
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            return {k: conv(x) for k, x in dataclasses.asdict(v).items()}
+        return str(v)
+
+    return conv(value)
 
 _MAX_INT_DIGITS = 30
 

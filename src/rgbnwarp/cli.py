@@ -983,9 +983,9 @@ def _run_capture(args) -> int:
         print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
               "(first run only; takes up to a minute)", file=sys.stderr)
     from ._atomic import check_output_folder
-    from .capture import OUTPUT_FILES
+    from .capture import OWNED_FILES
 
-    owned = set(OUTPUT_FILES) | {f"{n}.npy" for n in ("albedo", "normals", "shaded", "residual")}
+    owned = OWNED_FILES
     protect = [*args.inputs, *(x for x in (args.lights, args.intensities, args.mask, args.sphere_mask) if x)]
     check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     options = RobustOptions(dark=args.dark, bright=args.bright)
@@ -1043,13 +1043,15 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
 def _announce_first_compilation() -> None:
     """Say so when the compiled kernels have no on-disk cache yet (the first run compiles them).
 
-    Numba writes its cache beside ``_kernels.py`` (or in a per-user folder when that is not
-    writable, in which case this note may show once more than needed).
+    Numba writes its cache beside each stage's ``_kernels.py`` (``field/``, ``transport/``,
+    ``light/``; or in a per-user folder when that is not writable, in which case this note
+    may show once more than needed). The note shows while any of them has none.
     """
     from pathlib import Path
 
-    cache = Path(__file__).with_name("__pycache__")
-    if not any(cache.glob("_kernels.*.nbi")):
+    root = Path(__file__).parent
+    caches = [root / stage / "__pycache__" for stage in ("field", "transport", "light")]
+    if not all(any(cache.glob("_kernels.*.nbi")) for cache in caches):
         print("rgbnwarp: compiling the per-pixel kernels for this machine "
               "(first run only; takes 10-60 s)", file=sys.stderr)
 

@@ -56,6 +56,7 @@ import numpy as np
 
 from . import compose as C
 from . import transport as D
+from ._jsonsafe import jsonable
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
@@ -162,25 +163,7 @@ def auto_field_step(n_pixels: int, exact_pixels: int = EXACT_PIXELS) -> int:
 
 
 def _jsonable(value):
-    if hasattr(value, "to_dict") and not isinstance(value, type):
-        return _jsonable(value.to_dict())
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {k: _jsonable(v) for k, v in dataclasses.asdict(value).items()}
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist()) if value.size <= 64 else {
-            "shape": list(value.shape), "max_abs": float(np.max(np.abs(value))) if value.size else 0.0}
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if math.isfinite(v) else str(v)
-    if isinstance(value, (np.integer, int, np.bool_, bool)):
-        return value.item() if hasattr(value, "item") else value
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
+    return jsonable(value, max_array=64)
 
 
 def as_rgbn(rgbn):

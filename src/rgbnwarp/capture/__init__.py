@@ -35,8 +35,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import buffers
-from .._atomic import check_output_folder, atomic_write_text
+from .._atomic import check_output_folder, publish_files
 from ..errors import InputError
 from . import _kernels
 from .estimate import RobustOptions, check_lights, estimate_ls, estimate_robust, integrability
@@ -54,11 +52,13 @@ from .sphere import SphereCalibrator, SphereCircle, circle_from_mask, sphere_lig
 
 __all__ = ["photometric_stereo", "Capture", "capture_files", "write_capture", "RobustOptions",
            "resolve_inputs", "read_light_rows", "read_manifest", "CaptureInputs", "SphereCircle",
-           "circle_from_mask", "sphere_light", "integrability", "OUTPUT_FILES"]
+           "circle_from_mask", "sphere_light", "integrability", "OUTPUT_FILES", "OWNED_FILES"]
 
 #: Files ``write_capture`` writes (plus ``.npy`` copies with ``float_arrays``).
 OUTPUT_FILES = ("albedo.png", "normals.png", "shaded.png", "mask.png", "lights.json",
                 "report.json", "preview.png")
+#: Every name a capture may leave in its folder (``float_arrays`` adds the arrays).
+OWNED_FILES = frozenset(OUTPUT_FILES) | {f"{n}.npy" for n in ("albedo", "normals", "shaded", "residual")}
 
 
 @dataclass
@@ -389,8 +389,9 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     ----------
     cap : Capture
     out : str or Path
-        Output folder. A new folder is filled under a temporary name and renamed
-        when complete; into an existing folder every file is written atomically.
+        Output folder. Every file is written into a staging folder and moved in only
+        when all succeeded (:func:`rgbnwarp._atomic.publish_files`): an error leaves the
+        folder as it was.
     float_arrays : bool
         Also write ``albedo.npy``, ``normals.npy``, ``shaded.npy`` (float32) and
         ``residual.npy``.
@@ -412,72 +413,43 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     ``mask.png`` 0/255.
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder; choose another output folder")
     rgbn = cap.rgbn
     scale = _albedo_scale(rgbn.albedo, rgbn.mask, albedo_scale)
-    fresh = not out.exists()
-    target = out
-    if fresh:
-        parent = out.parent if str(out.parent) else Path(".")
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            target = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=parent))
-        except OSError as exc:
-            raise InputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
-    written = {}
-    try:
-        albedo = rgbn.albedo * np.float32(scale)
-        files = {
-            "albedo.png": lambda p: buffers.write_image(p, albedo, _PNG16_SRGB),
-            "normals.png": lambda p: buffers.write_normals(p, rgbn.normals),
-            "shaded.png": lambda p: buffers.write_image(p, rgbn.shaded, _PNG16_SRGB),
-            "mask.png": lambda p: buffers.write_mask(p, rgbn.mask),
-            "preview.png": lambda p: buffers.write_image(
-                p, _preview(cap, scale), buffers.ImageEncoding("uint8", "linear", 3, ".png")),
-        }
-        if float_arrays:
-            files.update({
-                "albedo.npy": lambda p: buffers.write_image(p, albedo),
-                "normals.npy": lambda p: buffers.write_normals(p, rgbn.normals),
-                "shaded.npy": lambda p: buffers.write_image(p, rgbn.shaded),
-                "residual.npy": lambda p: buffers.write_mask(p, cap.residual),
-            })
-        for name, write in files.items():
-            write(target / name)
-            written[name] = out / name
-        lights = {
-            "format": "rgbnwarp.lights", "version": 1,
-            "frame": "x right, y up, z toward the viewer; directions from the surface to the light",
-            "albedo_scale": scale,
-            "note": "shaded photo k ~ albedo.png * intensity_k * max(n . direction_k, 0) "
-                    "(linear, per channel)",
-            "lights": [{"photo": lbl, "direction": [float(v) for v in d],
-                        "intensity": [float(v) / scale for v in i]}
-                       for lbl, d, i in zip(cap.labels, cap.directions, cap.intensities)],
-        }
-        report = dict(cap.report, albedo_scale=scale,
-                      files=sorted([*written, "lights.json", "report.json"]))
-        atomic_write_text(target / "lights.json", json.dumps(lights, indent=2) + "\n")
-        atomic_write_text(target / "report.json", json.dumps(report, indent=2) + "\n")
-        written["lights.json"] = out / "lights.json"
-        written["report.json"] = out / "report.json"
-        if fresh:
-            os.chmod(target, 0o777 & ~umask())  # mkdtemp made it private
-            os.replace(target, out)
-    except BaseException:
-        if fresh and target.exists():
-            shutil.rmtree(target, ignore_errors=True)
-        raise
+    albedo = rgbn.albedo * np.float32(scale)
+    files = {
+        "albedo.png": lambda p: buffers.write_image(p, albedo, _PNG16_SRGB),
+        "normals.png": lambda p: buffers.write_normals(p, rgbn.normals),
+        "shaded.png": lambda p: buffers.write_image(p, rgbn.shaded, _PNG16_SRGB),
+        "mask.png": lambda p: buffers.write_mask(p, rgbn.mask),
+        "preview.png": lambda p: buffers.write_image(
+            p, _preview(cap, scale), buffers.ImageEncoding("uint8", "linear", 3, ".png")),
+    }
+    if float_arrays:
+        files.update({
+            "albedo.npy": lambda p: buffers.write_image(p, albedo),
+            "normals.npy": lambda p: buffers.write_normals(p, rgbn.normals),
+            "shaded.npy": lambda p: buffers.write_image(p, rgbn.shaded),
+            "residual.npy": lambda p: buffers.write_mask(p, cap.residual),
+        })
+    lights = {
+        "format": "rgbnwarp.lights", "version": 1,
+        "frame": "x right, y up, z toward the viewer; directions from the surface to the light",
+        "albedo_scale": scale,
+        "note": "shaded photo k ~ albedo.png * intensity_k * max(n . direction_k, 0) "
+                "(linear, per channel)",
+        "lights": [{"photo": lbl, "direction": [float(v) for v in d],
+                    "intensity": [float(v) / scale for v in i]}
+                   for lbl, d, i in zip(cap.labels, cap.directions, cap.intensities)],
+    }
+    report = dict(cap.report, albedo_scale=scale,
+                  files=sorted([*files, "lights.json", "report.json"]))
+    files["lights.json"] = lambda p: p.write_text(json.dumps(lights, indent=2) + "\n")
+    files["report.json"] = lambda p: p.write_text(json.dumps(report, indent=2) + "\n")
+    # staged and moved in all together, as every command's outputs (rgbnwarp._atomic)
+    written = publish_files(out, files, OWNED_FILES, label="out=")
     if progress:
         progress(f"wrote {len(written)} files to {out}")
     return written
-
-
-def umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colorspace=None,
@@ -537,7 +509,7 @@ def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colo
         if out.exists() and p.resolve().parent == out.resolve():
             raise InputError(f"{out}: holds the input photos; write the capture to another folder")
     # before the work: an existing folder may hold only an earlier capture's files, none an input
-    owned = set(OUTPUT_FILES) | {f"{n}.npy" for n in ("albedo", "normals", "shaded", "residual")}
+    owned = OWNED_FILES
     protect = [*ci.photos, *(x for x in (ci.mask, lights, intensities, sphere_mask) if x)]
     check_output_folder(out, owned, protect=protect, label="out=")
     cap = photometric_stereo([str(p) for p in ci.photos], ci.directions, ci.intensities, m,

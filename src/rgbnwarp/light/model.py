@@ -30,6 +30,7 @@ import numpy as np
 
 
 from .. import _parallel
+from .._jsonsafe import jsonable
 from ..errors import InputError, LightingError
 from . import _kernels
 
@@ -59,21 +60,8 @@ def _vec3(value, name):
 
 
 def _jsonable(value):
-    """Diagnostics to plain JSON types (numpy scalars and arrays included)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
+    """Diagnostics to plain JSON types; non-finite numbers as null."""
+    return jsonable(value, nonfinite="null")
 
 
 @dataclass(eq=False)

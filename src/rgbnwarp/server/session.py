@@ -34,6 +34,7 @@ import numpy as np
 from .. import buffers
 from .. import sketch as sketch_mod
 from .._atomic import atomic_write_text
+from .._jsonsafe import jsonable
 from ..errors import InputError, LightingError, RGBNWarpError, RGBNWarpWarning, SketchError
 from . import checks
 from . import views as V
@@ -862,16 +863,6 @@ def _curve_options(options, scale):
     return {k: (v if k == "density" else v * factor) for k, v in options.items()}
 
 
-def _json_default(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if hasattr(value, "to_dict"):
-        return value.to_dict()
-    return str(value)
-
-
 def unit_direction(direction):
     """The page's light direction, checked and normalised, as ``pipeline.warp(light=...)`` takes it.
 
@@ -944,7 +935,7 @@ def pipeline_report(out):
         "field_error_px": max((st.get("field_grid_max_error_px", 0.0) for st in steps), default=None),
         "notes": [n for st in steps for n in st.get("notes", [])],
     }
-    return json.loads(json.dumps(summary, default=_json_default))
+    return json.loads(json.dumps(summary, default=jsonable))
 
 
 def fill_holes(mask):

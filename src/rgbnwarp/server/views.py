@@ -15,7 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..buffers import linear_to_srgb
+from ..buffers import linear_to_srgb8
 from ..transport import map_dw
 
 __all__ = [
@@ -51,21 +51,7 @@ def srgb8(image):
         img = img[:, :, None]
     if img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
-    # A table over 16-bit linear codes: the previews are encoded many times a second,
-    # and the steepest part of the sRGB curve (12.92 per unit) moves < 0.05 of an
-    # 8-bit code per table step, so the table gives the exact codes to within one.
-    codes = np.rint(np.clip(img[:, :, :3], 0.0, 1.0) * _LUT_TOP).astype(np.uint16)
-    return _srgb_lut()[codes]
-
-
-_LUT_TOP = 65535
-_LUT = []
-
-
-def _srgb_lut():
-    if not _LUT:
-        _LUT.append(np.rint(linear_to_srgb(np.arange(_LUT_TOP + 1) / _LUT_TOP) * 255.0).astype(np.uint8))
-    return _LUT[0]
+    return linear_to_srgb8(img[:, :, :3])
 
 
 def normals8(normals):
