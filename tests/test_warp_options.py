@@ -136,3 +136,15 @@ def test_the_pipeline_examples_run():
     """The numpydoc Examples of the pipeline's public API, as doctests."""
     result = doctest.testmod(P, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 5 and result.failed == 0
+
+
+@pytest.mark.parametrize("module", ["rgbnwarp.constraints.build", "rgbnwarp.constraints._polyline",
+                                    "rgbnwarp.light.model", "rgbnwarp.transport.deform",
+                                    "rgbnwarp.sketch._json", "rgbnwarp.field.hbrbf"])
+def test_the_stages_examples_run(module):
+    """The numpydoc Examples of each stage's public functions, as doctests."""
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module),
+                             optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted >= 2 and result.failed == 0

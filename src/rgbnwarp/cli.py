@@ -545,7 +545,10 @@ def _add_warp(sub):
 
 
 def _parse_light(text):
+    """(azimuth, elevation) from ``--light AZ,EL``, checked by the pipeline's one rule
+    (:func:`rgbnwarp.pipeline.light_direction`) and reported with the text as typed."""
     from .errors import InputError
+    from .pipeline import light_direction
 
     parts = text.split(",")
     try:
@@ -554,10 +557,11 @@ def _parse_light(text):
         az, el = float(parts[0]), float(parts[1])
     except ValueError:
         raise InputError(f"--light {text!r}: expected AZIMUTH,ELEVATION in degrees, e.g. 30,45") from None
-    if not (math.isfinite(az) and math.isfinite(el)) or not -90.0 <= el <= 90.0:
-        raise InputError(f"--light {text!r}: azimuth must be a finite number of degrees and elevation "
-                         "one in [-90, 90], e.g. 30,45 (azimuth from +x toward +y up, elevation toward "
-                         "the viewer)")
+    try:
+        light_direction(az, el)
+    except InputError as exc:
+        why = str(exc).split(": ", 1)[-1]
+        raise InputError(f"--light {text!r}: {why}") from None
     return az, el
 
 

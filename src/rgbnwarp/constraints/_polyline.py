@@ -44,6 +44,13 @@ def arc_length(points, closed=False):
     Returns
     -------
     (N,) or (N + 1,) float array
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> square = np.array([[0, 0], [3, 0], [3, 4], [0, 4]], float)
+    >>> arc_length(square).tolist(), float(arc_length(square, closed=True)[-1])
+    ([0.0, 3.0, 7.0, 10.0], 14.0)
     """
     pts = np.asarray(points, dtype=np.float64)
     if closed:

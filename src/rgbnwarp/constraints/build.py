@@ -546,6 +546,13 @@ def build_constraints(
     -----------
     Pixel ``(x, y)``, y down, pixel centres at integers; regions use the
     pixel-centre convention.
+
+    Examples
+    --------
+    >>> from rgbnwarp.demo import demo_sketch
+    >>> cons = build_constraints(demo_sketch((120, 160)).steps[0], (120, 160))
+    >>> cons.points.shape[1], cons.n_values >= 36, bool(cons.target_region.any())
+    (2, True, True)
     """
     where = f"steps[{step_index}]"
     problems = step_problems(step, where, shape)

@@ -283,7 +283,16 @@ class HBRBFField:
             differ by more than their distance (the warp folds between them).
             If such samples make the solve miss its constraints by more than
             1e-6 px, a FieldError names the steepest pair instead.
-        """
+    
+        Examples
+        --------
+        >>> import numpy as np
+        >>> pts = np.array([[10.0, 10.0], [30.0, 10.0], [20.0, 30.0]])
+        >>> field = HBRBFField.fit(pts, [[2.0, 0.0]] * 3, fixed=[[20.0, 60.0]])
+        >>> F, J = field.evaluate(pts)
+        >>> np.allclose(F, [2.0, 0.0]), np.allclose(field.jacobian([[20.0, 60.0]]), 0.0)
+        (True, True)
+    """
         from scipy.linalg import lapack
 
         P = _as_points("points", points, allow_empty=True)

@@ -298,6 +298,15 @@ def shade(albedo, normals, lighting: Lighting):
     (H, W, 3) float32
         ``rho a + rho i max(d.n, 0) + k_s s i max(h.n, 0)^alpha``, computed in
         float64 per pixel and stored as float32.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> light = Lighting(ambient=[0.1, 0.1, 0.1], direction=[0, 0, 1], intensity=0.8)
+    >>> albedo = np.full((1, 2, 3), 0.5, np.float32)
+    >>> normals = np.array([[[0, 0, 1], [0, 0, 0]]], np.float32)  # facing the light; unknown
+    >>> [round(float(v), 3) for v in shade(albedo, normals, light)[0, :, 0]]  # 0.5 (0.1 + 0.8), 0.5 * 0.1
+    [0.45, 0.05]
     """
 
     albedo = _image3(albedo, "albedo")

@@ -140,6 +140,17 @@ def loads(text: str, *, source=None) -> Sketch:
     SketchError
         Listing every problem (syntax, unknown keys, wrong version, NaN,
         too few points, empty strokes, skeletons without a partner, ...).
+
+    Examples
+    --------
+    >>> sk = loads('{"format": "rgbnwarp.sketch", "version": 1, "steps": [{"roi": '
+    ...            '[[0, 0], [10, 0], [10, 10], [0, 10]], "target": [[10, 2], [14, 5], [10, 8]]}]}')
+    >>> len(sk.steps), sk.steps[0].roi.shape
+    (1, (4, 2))
+    >>> loads('{"format": "rgbnwarp.sketch", "version": 1, "steps": [{"roi": [[0, 0]]}]}')
+    Traceback (most recent call last):
+    ...
+    rgbnwarp.errors.SketchError: steps[0]: missing key 'target'
     """
     from .._jsonsafe import JSONTextError
     from .._jsonsafe import loads as json_loads

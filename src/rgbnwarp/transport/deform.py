@@ -200,6 +200,15 @@ def warp_colors(image, inverse_map, *, region=None):
         Edge-clamped where the map reads outside the image.
     outside : (Ho, Wo) bool array
         Where W(x) lies beyond the image's half-pixel border or is not finite.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> ramp = np.tile(np.arange(4, dtype=np.float32), (3, 1))   # value = column
+    >>> W = identity_map((3, 4)) + (0.5, 0.0)                    # read half a pixel to the right
+    >>> warped, outside = warp_colors(ramp, W)
+    >>> warped[0].tolist(), outside[0].tolist()
+    ([0.5, 1.5, 2.5, 3.0], [False, False, False, False])
     """
     img = np.asarray(image)
     flat = img.ndim == 2
