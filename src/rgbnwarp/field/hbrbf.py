@@ -293,88 +293,16 @@ class HBRBFField:
         >>> np.allclose(F, [2.0, 0.0]), np.allclose(field.jacobian([[20.0, 60.0]]), 0.0)
         (True, True)
     """
-        from scipy.linalg import lapack
-
-        P = _as_points("points", points, allow_empty=True)
-        D = _as_points("displacements", displacements, allow_empty=True)
-        if P.shape[0] != D.shape[0]:
-            raise FieldError(
-                f"points and displacements must have the same number of rows, got {P.shape[0]} and {D.shape[0]}"
-            )
-        if fixed is None:
-            if fixed_displacements is not None:
-                raise FieldError("fixed_displacements given without fixed points; pass fixed=(K, 2) as well")
-            X = np.zeros((0, 2))
-        else:
-            X = _as_points("fixed", fixed, allow_empty=True)
-        if fixed_displacements is None:
-            XD = np.zeros_like(X)
-        else:
-            XD = _as_points("fixed_displacements", fixed_displacements, allow_empty=True)
-            if XD.shape[0] != X.shape[0]:
-                raise FieldError(
-                    f"fixed and fixed_displacements must have the same number of rows, "
-                    f"got {X.shape[0]} and {XD.shape[0]}"
-                )
-
+        P, D, X, XD = _fit_inputs(points, displacements, fixed, fixed_displacements)
         labels = [f"points[{i}]" for i in range(P.shape[0])] + [f"fixed[{i}]" for i in range(X.shape[0])]
         allp = np.concatenate([P, X])
         alld = np.concatenate([D, XD])
         is_fixed = np.concatenate([np.zeros(P.shape[0], bool), np.ones(X.shape[0], bool)])
-        n_in = allp.shape[0]
-        if n_in < 3:
-            raise FieldError(
-                f"need at least 3 samples (points + fixed) to fit a field with a linear part, got {n_in}; "
-                "sample the curves more densely"
-            )
-
-        n_unknowns = P.shape[0] + 3 * X.shape[0] + 3
-        if n_unknowns > MAX_UNKNOWNS:  # before any O(n^2) work
-            raise FieldError(
-                f"{P.shape[0]} value samples and {X.shape[0]} fixed samples give a {n_unknowns}-unknown dense system "
-                f"(limit {MAX_UNKNOWNS}); sample the curves more sparsely"
-            )
-
-        # Pairwise distances in pixels, reused for duplicates and close sheets.
-        diff = allp[:, None, :] - allp[None, :, :]
-        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-        ddiff = alld[:, None, :] - alld[None, :, :]
-        ddist = np.sqrt(np.einsum("ijk,ijk->ij", ddiff, ddiff))
-        np.fill_diagonal(dist, np.inf)
-
-        keep = np.ones(n_in, bool)
-        ii, jj = np.nonzero(np.triu(dist < SAME_POINT_PX, 1))
-        for i, j in zip(ii.tolist(), jj.tolist()):
-            if not (keep[i] and keep[j]):
-                continue
-            same_disp = ddist[i, j] <= SAME_DISPLACEMENT_PX * max(1.0, np.abs(alld[i]).max())
-            if is_fixed[i] != is_fixed[j]:
-                a, b = (i, j) if not is_fixed[i] else (j, i)  # a: value sample, b: fixed
-                if same_disp:
-                    keep[a] = False  # implied by the fixed sample
-                    continue
-                raise FieldError(
-                    f"{labels[a]} {_fmt(allp[a])} lies on {labels[b]} {_fmt(allp[b])} but asks for displacement "
-                    f"{_fmt(alld[a])} where the field is fixed to {_fmt(alld[b])}; a fixed sample cannot move: "
-                    "remove the point or keep the moving curve away from the fixed boundary"
-                )
-            if same_disp:
-                keep[j] = False
-                continue
-            raise FieldError(
-                f"{labels[i]} and {labels[j]} are the same point {_fmt(allp[i])} with different displacements "
-                f"{_fmt(alld[i])} and {_fmt(alld[j])}; remove one of them (a field has one value per point)"
-            )
-        n_merged = int(n_in - keep.sum())
-        idx = np.flatnonzero(keep)
+        idx, dist, ddist = _merge_samples(allp, alld, is_fixed, labels)
+        n_merged = int(allp.shape[0] - idx.size)
         vidx = idx[~is_fixed[idx]]
         hidx = idx[is_fixed[idx]]
         M, K = vidx.size, hidx.size
-        if M + K < 3:
-            raise FieldError(
-                f"need at least 3 distinct samples, got {M + K} after merging repeated points; "
-                "sample the curves more densely"
-            )
         n_unknowns = M + 3 * K + 3
 
         # Normalisation: bounding-box centre, half the largest extent -> [-1, 1].
@@ -385,7 +313,6 @@ class HBRBFField:
         U = (allp - centre) / scale
         Y = U[vidx]
         Xn = U[hidx]
-
         if K == 0:
             # Without gradient constraints the linear part is fixed by the value
             # samples alone: they must not all lie on one line.
@@ -396,73 +323,10 @@ class HBRBFField:
                     "add a sample off that line or fixed samples (e.g. the fixed ROI boundary)"
                 )
 
-        # Close sheets (warning): samples under CLOSE_SHEET_FRACTION of the extent
-        # apart whose sources (p + displacement) come in the opposite order, so
-        # that W = x + F reverses the segment between them (a fold), or are
-        # squeezed onto them more than CLOSE_SHEET_SQUEEZE times. The "offending"
-        # pair is the one that asks for the steepest field, |delta displacement| / distance.
-        sub_d = dist[np.ix_(idx, idx)]
-        sub_dd = ddist[np.ix_(idx, idx)]
-        differ = sub_dd > SAME_DISPLACEMENT_PX
-        closest_pair = None
-        if differ.any():
-            masked = np.where(differ, sub_d, np.inf)
-            a, b = np.unravel_index(int(np.argmin(masked)), masked.shape)
-            closest_pair = (labels[idx[a]], labels[idx[b]], float(sub_d[a, b]))
-        slope = sub_dd / sub_d
-        a, b = np.unravel_index(int(np.argmax(slope)), slope.shape)
-        offending = (
-            f"{labels[idx[a]]} {_fmt(allp[idx[a]])} -> {_fmt(alld[idx[a]])} and "
-            f"{labels[idx[b]]} {_fmt(allp[idx[b]])} -> {_fmt(alld[idx[b]])}, {sub_d[a, b]:.3g} px apart "
-            f"with displacements {sub_dd[a, b]:.3g} px apart"
-        )
-        close_px = CLOSE_SHEET_FRACTION * 2.0 * scale
-        near = (sub_d < close_px) & (sub_dd > sub_d)
-        sheet_warning = None
-        if near.any():
-            a_i, b_i = np.nonzero(np.triu(near, 1))
-            dp = allp[idx[b_i]] - allp[idx[a_i]]
-            dc = dp + alld[idx[b_i]] - alld[idx[a_i]]
-            ndp, ndc = np.hypot(*dp.T), np.hypot(*dc.T)
-            # turned by more than 135 degrees (a reversal; a quarter turn is a shear W may make)
-            bad = (np.einsum("ij,ij->i", dp, dc) < -math.sqrt(0.5) * ndp * ndc) | (ndc > CLOSE_SHEET_SQUEEZE * ndp)
-            if bad.any():
-                k = int(np.argmax(np.where(bad, sub_dd[a_i, b_i] / sub_d[a_i, b_i], -np.inf)))
-                a, b = int(a_i[k]), int(b_i[k])
-                example = (
-                    f"{labels[idx[a]]} {_fmt(allp[idx[a]])} -> {_fmt(alld[idx[a]])} and "
-                    f"{labels[idx[b]]} {_fmt(allp[idx[b]])} -> {_fmt(alld[idx[b]])}, {sub_d[a, b]:.3g} px apart "
-                    f"with displacements {sub_dd[a, b]:.3g} px apart"
-                )
-                sheet_warning = (
-                    f"close sheets: {int(bad.sum())} sample pair(s) closer than {close_px:.3g} px read their "
-                    f"sources in the opposite order or from much farther apart, e.g. {example}; the warp "
-                    "folds there: keep the curves further apart"
-                )
-
+        closest_pair, offending, sheet_warning = _close_sheets(
+            allp, alld, labels, idx, dist[np.ix_(idx, idx)], ddist[np.ix_(idx, idx)], scale)
         A, rhs = _build_system(Y, Xn, alld[vidx], alld[hidx])
-
-        def conflict():
-            return f"steepest pair of samples: {offending}"
-
-        anorm = float(np.abs(A).sum(axis=0).max())
-        # The blocked (level-3) factorisation needs the optimal workspace; the
-        # default minimal one falls back to the unblocked code, ~30x slower here.
-        lwork = max(A.shape[0], int(lapack.dsytrf_lwork(A.shape[0], lower=0)[0]))
-        ldu, ipiv, info = lapack.dsytrf(A, lower=0, lwork=lwork, overwrite_a=1)
-        if info > 0:
-            raise FieldError(
-                f"the field's linear system is exactly singular ({conflict()}); "
-                "samples that nearly coincide must ask for nearly the same displacement: remove or merge them"
-            )
-        rcond, _ = lapack.dsycon(ldu, ipiv, anorm, lower=0)
-        if not rcond > RCOND_MIN:
-            raise FieldError(
-                f"the field's linear system is numerically singular (reciprocal condition {rcond:.2e}; {conflict()}); "
-                "samples closer than about a pixel with different displacements ('close sheets') cause this: "
-                "resample the curves more sparsely or move them apart"
-            )
-        coef, info = lapack.dsytrs(ldu, ipiv, rhs, lower=0)
+        coef, rcond = _solve(A, rhs, f"steepest pair of samples: {offending}")
 
         self = object.__new__(cls)
         self.points = P[vidx]
@@ -485,7 +349,8 @@ class HBRBFField:
         if not (max_v <= RESIDUAL_MAX and max_j <= RESIDUAL_MAX):
             raise FieldError(
                 f"the field's linear system is ill-conditioned: the fitted field misses its constraints by "
-                f"{max_v:.2e} px (Jacobian {max_j:.2e}; reciprocal condition {rcond:.2e}; {conflict()}); "
+                f"{max_v:.2e} px (Jacobian {max_j:.2e}; reciprocal condition {rcond:.2e}; steepest pair "
+                f"of samples: {offending}); "
                 "samples closer than about a pixel with different displacements ('close sheets') cause this: "
                 "resample the curves more sparsely or move them apart"
             )
@@ -680,6 +545,164 @@ class HBRBFField:
         J = np.empty((rows.size, 2, 2))
         _eval_points(q, self._norm, self._vals, self._herm, self._poly, F, J)
         return F, J
+
+
+def _fit_inputs(points, displacements, fixed, fixed_displacements):
+    """The fit's inputs checked: (P, D, X, XD) float64 arrays, at least 3 samples, within
+    MAX_UNKNOWNS (before any O(n^2) work)."""
+    P = _as_points("points", points, allow_empty=True)
+    D = _as_points("displacements", displacements, allow_empty=True)
+    if P.shape[0] != D.shape[0]:
+        raise FieldError(
+            f"points and displacements must have the same number of rows, got {P.shape[0]} and {D.shape[0]}"
+        )
+    if fixed is None:
+        if fixed_displacements is not None:
+            raise FieldError("fixed_displacements given without fixed points; pass fixed=(K, 2) as well")
+        X = np.zeros((0, 2))
+    else:
+        X = _as_points("fixed", fixed, allow_empty=True)
+    if fixed_displacements is None:
+        XD = np.zeros_like(X)
+    else:
+        XD = _as_points("fixed_displacements", fixed_displacements, allow_empty=True)
+        if XD.shape[0] != X.shape[0]:
+            raise FieldError(
+                f"fixed and fixed_displacements must have the same number of rows, "
+                f"got {X.shape[0]} and {XD.shape[0]}"
+            )
+    n_in = P.shape[0] + X.shape[0]
+    if n_in < 3:
+        raise FieldError(
+            f"need at least 3 samples (points + fixed) to fit a field with a linear part, got {n_in}; "
+            "sample the curves more densely"
+        )
+    n_unknowns = P.shape[0] + 3 * X.shape[0] + 3
+    if n_unknowns > MAX_UNKNOWNS:
+        raise FieldError(
+            f"{P.shape[0]} value samples and {X.shape[0]} fixed samples give a {n_unknowns}-unknown dense system "
+            f"(limit {MAX_UNKNOWNS}); sample the curves more sparsely"
+        )
+    return P, D, X, XD
+
+
+def _merge_samples(allp, alld, is_fixed, labels):
+    """Merge repeated samples that agree; refuse the ones that do not.
+
+    Returns
+    -------
+    idx : (n,) int array
+        The samples kept (a value sample on a fixed one that agrees is implied by it).
+    dist, ddist : (N, N) float arrays
+        Pairwise distances of the positions (inf on the diagonal) and of the displacements,
+        in pixels (reused for the close-sheet check).
+    """
+    diff = allp[:, None, :] - allp[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    ddiff = alld[:, None, :] - alld[None, :, :]
+    ddist = np.sqrt(np.einsum("ijk,ijk->ij", ddiff, ddiff))
+    np.fill_diagonal(dist, np.inf)
+    keep = np.ones(allp.shape[0], bool)
+    ii, jj = np.nonzero(np.triu(dist < SAME_POINT_PX, 1))
+    for i, j in zip(ii.tolist(), jj.tolist()):
+        if not (keep[i] and keep[j]):
+            continue
+        same_disp = ddist[i, j] <= SAME_DISPLACEMENT_PX * max(1.0, np.abs(alld[i]).max())
+        if is_fixed[i] != is_fixed[j]:
+            a, b = (i, j) if not is_fixed[i] else (j, i)  # a: value sample, b: fixed
+            if same_disp:
+                keep[a] = False  # implied by the fixed sample
+                continue
+            raise FieldError(
+                f"{labels[a]} {_fmt(allp[a])} lies on {labels[b]} {_fmt(allp[b])} but asks for displacement "
+                f"{_fmt(alld[a])} where the field is fixed to {_fmt(alld[b])}; a fixed sample cannot move: "
+                "remove the point or keep the moving curve away from the fixed boundary"
+            )
+        if same_disp:
+            keep[j] = False
+            continue
+        raise FieldError(
+            f"{labels[i]} and {labels[j]} are the same point {_fmt(allp[i])} with different displacements "
+            f"{_fmt(alld[i])} and {_fmt(alld[j])}; remove one of them (a field has one value per point)"
+        )
+    idx = np.flatnonzero(keep)
+    if idx.size < 3:
+        raise FieldError(
+            f"need at least 3 distinct samples, got {idx.size} after merging repeated points; "
+            "sample the curves more densely"
+        )
+    return idx, dist, ddist
+
+
+def _close_sheets(allp, alld, labels, idx, sub_d, sub_dd, scale):
+    """(closest pair, steepest pair in words, close-sheet warning or None) of the kept samples.
+
+    Close sheets (warning, DESIGN.md "Correspondence"): samples under CLOSE_SHEET_FRACTION
+    of the extent apart whose sources (p + displacement) come in the opposite order, so that
+    W = x + F reverses the segment between them (a fold), or are squeezed onto them more
+    than CLOSE_SHEET_SQUEEZE times. The "offending" pair is the one that asks for the
+    steepest field, |delta displacement| / distance.
+    """
+    differ = sub_dd > SAME_DISPLACEMENT_PX
+    closest_pair = None
+    if differ.any():
+        masked = np.where(differ, sub_d, np.inf)
+        a, b = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        closest_pair = (labels[idx[a]], labels[idx[b]], float(sub_d[a, b]))
+
+    def pair(a, b):
+        return (f"{labels[idx[a]]} {_fmt(allp[idx[a]])} -> {_fmt(alld[idx[a]])} and "
+                f"{labels[idx[b]]} {_fmt(allp[idx[b]])} -> {_fmt(alld[idx[b]])}, {sub_d[a, b]:.3g} px apart "
+                f"with displacements {sub_dd[a, b]:.3g} px apart")
+
+    slope = sub_dd / sub_d
+    a, b = np.unravel_index(int(np.argmax(slope)), slope.shape)
+    offending = pair(a, b)
+    close_px = CLOSE_SHEET_FRACTION * 2.0 * scale
+    near = (sub_d < close_px) & (sub_dd > sub_d)
+    sheet_warning = None
+    if near.any():
+        a_i, b_i = np.nonzero(np.triu(near, 1))
+        dp = allp[idx[b_i]] - allp[idx[a_i]]
+        dc = dp + alld[idx[b_i]] - alld[idx[a_i]]
+        ndp, ndc = np.hypot(*dp.T), np.hypot(*dc.T)
+        # turned by more than 135 degrees (a reversal; a quarter turn is a shear W may make)
+        bad = (np.einsum("ij,ij->i", dp, dc) < -math.sqrt(0.5) * ndp * ndc) | (ndc > CLOSE_SHEET_SQUEEZE * ndp)
+        if bad.any():
+            k = int(np.argmax(np.where(bad, sub_dd[a_i, b_i] / sub_d[a_i, b_i], -np.inf)))
+            sheet_warning = (
+                f"close sheets: {int(bad.sum())} sample pair(s) closer than {close_px:.3g} px read their "
+                f"sources in the opposite order or from much farther apart, e.g. "
+                f"{pair(int(a_i[k]), int(b_i[k]))}; the warp folds there: keep the curves further apart"
+            )
+    return closest_pair, offending, sheet_warning
+
+
+def _solve(A, rhs, conflict):
+    """Bunch–Kaufman LDLᵀ of the symmetric system (``dsytrf``), its reciprocal condition
+    (``dsycon``) and the solution for both right-hand sides (``dsytrs``); a singular system
+    is a FieldError naming ``conflict`` (the steepest pair of samples)."""
+    from scipy.linalg import lapack
+
+    anorm = float(np.abs(A).sum(axis=0).max())
+    # The blocked (level-3) factorisation needs the optimal workspace; the
+    # default minimal one falls back to the unblocked code, ~30x slower here.
+    lwork = max(A.shape[0], int(lapack.dsytrf_lwork(A.shape[0], lower=0)[0]))
+    ldu, ipiv, info = lapack.dsytrf(A, lower=0, lwork=lwork, overwrite_a=1)
+    if info > 0:
+        raise FieldError(
+            f"the field's linear system is exactly singular ({conflict}); "
+            "samples that nearly coincide must ask for nearly the same displacement: remove or merge them"
+        )
+    rcond, _ = lapack.dsycon(ldu, ipiv, anorm, lower=0)
+    if not rcond > RCOND_MIN:
+        raise FieldError(
+            f"the field's linear system is numerically singular (reciprocal condition {rcond:.2e}; {conflict}); "
+            "samples closer than about a pixel with different displacements ('close sheets') cause this: "
+            "resample the curves more sparsely or move them apart"
+        )
+    coef, info = lapack.dsytrs(ldu, ipiv, rhs, lower=0)
+    return coef, rcond
 
 
 def _build_system(Y, X, dy, dx):
