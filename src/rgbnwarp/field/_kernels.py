@@ -39,17 +39,12 @@ from numba.extending import intrinsic
 # bd_k = 3 <b_k, d> and s_k = (3 a_k r^2 - bd_k) / r:
 #   F_k += r (a_k r^2 - bd_k),   dF_k/du_j += s_k d_j - r (3 b_kj).
 #
-# How it is computed, and why (measured on the 2-core AVX-512 Xeon these
-# numbers come from; benchmarks/field.py):
+# How it is computed, and why (measurements: benchmarks/README.md, "The warping field"):
 #
 # - Register tiles. One pass takes 8 pixels, holds their six sums in vector
 #   registers, and runs through every sample before storing them (pixels
-#   outer, samples inner; 16 or 24 pixels per pass measured the same). The earlier
-#   layout (samples outer, pixels inner, sums in memory) paid three 64-byte
-#   stores per sample and pixel vector, and stores are slow on that machine
-#   (about three FMAs each): a version that kept the sums in memory and only
-#   swapped in the square-root estimate below was no faster; the register tile
-#   with it is 1.5x faster. LLVM does not vectorise an outer loop, so the tile
+#   outer, samples inner), so no sum is stored per sample: stores cost about
+#   three FMAs each on AVX-512 machines. LLVM does not vectorise an outer loop, so the tile
 #   is written out as <8 x double> LLVM IR (_FieldLanes, _value_terms,
 #   _hermite_terms), whose arithmetic reads like the formulas above.
 # - No square root unit. |d| comes from the AVX-512 reciprocal square root
@@ -58,7 +53,7 @@ from numba.extending import intrinsic
 #   error 35e^4/128 < 7e-17): within 1 ulp of the rounded square root (2 ulp
 #   for the Hermite terms' r = r2 (1/r); 1/r itself within 1 ulp), so the
 #   Hermite terms need no division. Finite for |d| up to ~1e154 normalised
-#   units (r2 overflows beyond), as before. CPUs without AVX-512 get the exact
+#   units (r2 overflows beyond). CPUs without AVX-512 get the exact
 #   vsqrtpd and one division instead (_RSQRT14 is decided at import; Numba's
 #   cache is keyed by CPU, so a cached kernel never runs on the wrong one).
 # - Row tiles. The grid kernels take tiles along one pixel row, where d_y is
@@ -76,16 +71,13 @@ from numba.extending import intrinsic
 #   fast-math), so results do not depend on the tile size or the thread count.
 #
 # Per pixel and sample that is 17 arithmetic vector operations for a value
-# sample and 28 for a Hermite one (plus broadcast loads of the table entries); measured on one core, 0.5-0.7 ns and 0.8-0.9 ns, from
-# 0.9-1.0 and 1.2-1.4 ns with the previous kernel in the same runs (the
-# machine is shared, so absolute figures wander; README, "The warping field").
+# sample and 28 for a Hermite one (plus broadcast loads of the table entries).
 
 _FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES)
 _LANES = 8  # doubles per vector register
 _TINY = 1e-300
-# The wrappers in rgbnwarp.field launch these with numba.parallel_chunksize(4):
-# small chunks keep both cores busy when a neighbour process steals one of them
-# (numba's default splits the iterations statically).
+# The wrappers in rgbnwarp.field launch these through rgbnwarp._parallel.run with
+# chunks of _parallel.BLOCKS iterations (see there why).
 
 
 @intrinsic
