@@ -1,10 +1,14 @@
 """rgbnwarp: sketch-based warping of RGBN images with relighting.
 
-The package is organised by pipeline stage (see the README's "Architecture"):
-``sketch`` and ``curves`` turn drawn curves into constraint samples, ``field``
-fits the Hermite–Birkhoff RBF warping field, ``deform`` transports colours and
-normals, ``shading`` estimates light and material and relights, ``compose``
-assembles the final picture, and ``pipeline`` wires them together.
+The package has one subpackage per stage of the method (see the README's
+"Architecture"): ``sketch`` (what the user drew, its files, the one validation),
+``constraints`` (curves to the field's samples, paper section 5.1), ``field`` (the
+Hermite–Birkhoff RBF warping field, 5.2), ``transport`` (colours, albedo, residue and
+normals carried through W, 6), ``light`` (the shading model, the estimate from two
+strokes and the residue, 4 and 7); ``compose`` makes the seam and fills what the
+object uncovers, and ``pipeline`` runs them (``WarpOptions``, ``warp``). ``capture``
+and ``normals`` make RGBN buffers from photos; ``cli``, ``batch``, ``animate`` and
+``server`` are front ends.
 
 Heavy modules are imported lazily so that ``import rgbnwarp`` stays cheap.
 """

@@ -18,10 +18,12 @@ before:
    outside the picture.
 
 Step 3 runs as a compiled pass over Λ's pixels only
-(:func:`rgbnwarp.compose.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
+(:func:`rgbnwarp.transport.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
 in colour-only mode) that reads the previous state and writes straight into the
 output pictures, the split is transported beside it
-(:func:`rgbnwarp.compose.warp_split_step`), and step 4 is one compiled pass too.
+(:func:`rgbnwarp.transport.warp_split_step`), and step 4 is one compiled pass too.
+
+Every option of a warp is one :class:`WarpOptions`, built by every front end.
 
 The light and material are estimated once, on the original buffers, from the
 sketch's highlight and midtone strokes (or given as ``lighting``); the residue
@@ -34,7 +36,7 @@ Modes
 - *relit* (default): an RGBN image, relit under the estimated light.
 - *colour-only*: a plain picture (no albedo/normals) or ``relight=False``:
   the same C¹ field warps the colours only.
-- *global*: ``light=(azimuth, elevation)``: the known region (all of it, or
+- *global*: ``light=(azimuth, elevation)`` (or a direction): the known region (all of it, or
   the mask's) is relit under a new light, with the same material and the
   residue split carried over (:func:`rgbnwarp.light.split_residue`); the
   rest of a masked picture is kept.
