@@ -53,7 +53,7 @@ __all__ = [
 #: on the paper's configurations; 6 to 12 cost about the same (the exact lattice
 #: and checks shrink as 1/step^2 while the refined band near the samples grows)
 #: and 8 had the smallest error of them; 16 misses 0.01 px on three of the four
-#: configurations (error spots between checked cells). See the README, "field".
+#: configurations (error spots between checked cells). See benchmarks/README.md, "The warping field".
 COARSE_STEP = 8
 
 # Two samples closer than this are the same point (merged when their
@@ -455,7 +455,7 @@ class HBRBFField:
             so few cells are refined. None: no refinement (plain upsampling).
         jacobian : {"interpolate", "differentiate"}
             With ``step > 1``: upsample the exact lattice Jacobian with the same
-            cubic (default; more accurate, see the README) or differentiate the
+            cubic (default; more accurate: benchmarks/README.md, "The warping field") or differentiate the
             upsampled displacement (exactly consistent with it).
 
         Returns
