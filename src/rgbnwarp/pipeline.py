@@ -267,8 +267,15 @@ class WarpOptions:
     seam_width : float
         Fall-off of the seam mask along L, in pixels.
     tile : int or None
-        Evaluate the field tile by tile (tiles of ``tile`` px, :mod:`rgbnwarp.field.tiling`;
-        the same bits).
+        Stream each step tile by tile, tiles of ``tile`` px a side
+        (:func:`rgbnwarp.streaming.step_tiled`): field, transport and relighting one tile at
+        a time, so the field's memory is the tile's, not the window's; the same pictures to
+        the bit (only the reported grid error comes from the tiles' own samples).
+    memory_limit : int, str or None
+        Bytes the warp may use (``"8G"``; 0 or ``"off"``: no check); None: what the system
+        has available. The peak is estimated before any work
+        (:func:`rgbnwarp.streaming.check_memory`) and a warp that would not fit is refused
+        with a MemoryLimitError saying what fits and which ``tile`` to pass.
     density, spacing, fixed_spacing, snap_distance : float or None
         Curve processing (:func:`rgbnwarp.constraints.build_constraints`, which checks them
         against each step's ROI): sample density relative to the default, or explicit pixel
@@ -299,6 +306,7 @@ class WarpOptions:
     exact_pixels: int = EXACT_PIXELS
     seam_width: float = 2.0
     tile: int | None = None
+    memory_limit: object = None
     density: float = 1.0
     spacing: float | None = None
     fixed_spacing: float | None = None
@@ -326,6 +334,10 @@ class WarpOptions:
         put("exact_pixels", _positive("exact_pixels", self.exact_pixels, integer=True))
         put("seam_width", _positive("seam_width", self.seam_width))
         put("tile", _positive("tile", self.tile, none=True, integer=True))
+        if self.memory_limit is not None:
+            from .streaming import parse_size
+
+            put("memory_limit", parse_size(self.memory_limit))
 
     @property
     def curve_options(self) -> dict:
@@ -411,6 +423,29 @@ def estimate_light(rgbn, strokes, options=None):
                                 specular_color=opt.specular_color)
 
 
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit):
+    """Refuse, before any work, a warp whose estimated peak exceeds the memory available
+    (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
+    its ROI, target and skeleton points."""
+    from .streaming import check_memory
+
+    h, w = rgbn.shape
+    windows = []
+    for step in sketch.steps:
+        pts = [np.asarray(step.roi, float).reshape(-1, 2), np.asarray(step.target, float).reshape(-1, 2)]
+        for sk in getattr(step, "skeletons", None) or ():
+            pts += [np.asarray(sk.source, float).reshape(-1, 2),
+                    np.asarray(sk.target, float).reshape(-1, 2)]
+        p = np.vstack(pts)
+        x0, y0 = max(int(np.floor(p[:, 0].min())), 0), max(int(np.floor(p[:, 1].min())), 0)
+        x1, y1 = min(int(np.ceil(p[:, 0].max())) + 1, w), min(int(np.ceil(p[:, 1].max())) + 1, h)
+        windows.append((max(y1 - y0, 0), max(x1 - x0, 0)))
+    inputs = sum(a.size * 4 for a in (rgbn.shaded, rgbn.albedo, rgbn.normals)
+                 if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
+    return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
+                        inputs=inputs)
+
+
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes) -> WarpResult:
     """Warp (and relight) an RGBN image by a sketch.
 
@@ -473,6 +508,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
 
+    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit)  # before any work
+
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
     if relit_mode:
@@ -501,7 +538,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
     steps_report = []
     build_kwargs = opt.curve_options
     if tile is not None:
-        from .field import tiling
+        from .streaming import step_tiled
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
@@ -519,33 +556,47 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         win = (y1 - y0, x1 - x0)
         gstep = field_step if field_step is not None else auto_field_step(win[0] * win[1],
                                                                           opt.exact_pixels)
-        clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px (step {gstep}"
-                             f"{f', tiles of {tile} px' if tile is not None else ''})")
-        if tile is None:
-            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
-        else:
-            grid = tiling.field_on_grid(fld, win, gstep, origin=(x0, y0), tile=tile, tol=opt.field_tol)
-        F, J = grid
         region = region_full[y0:y1, x0:x1]
-
-        clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
-        # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
-        # det(DW) for the fold-over count (paper section 6)
-        if relit_mode:
-            if index:
+        if index:  # a later step reads a snapshot of the state before it
+            if relit_mode:
                 src = buf.copy()
-            outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region, origin=(x0, y0),
-                                                           prev_is_color=prev_is_color)
-            split = D.warp_split_step(split, src.known, F, region, origin=(x0, y0))
-            clock.start("relight", f"{tag}: relighting the warped buffers")
-            SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
-                             out=buf.result, region=region, origin=(x0, y0))
-            prev_is_color = False
-        else:
-            if index:
+            else:
                 src_color = color.copy()
-            outside, min_det, n_folded = D.warp_step_colors(src_color, color, F, J, region,
-                                                            origin=(x0, y0))
+        if tile is not None:
+            # streamed: field, transport and relighting one tile at a time, the same bits
+            # (rgbnwarp.streaming); the field never exists for the whole window
+            clock.start("field+deform", f"{tag}: field, transport and relighting of "
+                                        f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
+            outside, min_det, n_folded, err_f, err_j = step_tiled(
+                fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
+                src=src if relit_mode else None, buf=buf if relit_mode else None,
+                split=split if relit_mode else None, prev_is_color=prev_is_color,
+                src_color=None if relit_mode else src_color, color=color, lighting=lighting,
+                tol=opt.field_tol)
+            grid_errors = (err_f, err_j)
+            prev_is_color = prev_is_color and not relit_mode
+        else:
+            clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
+                                 f"(step {gstep})")
+            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+            F, J = grid
+            grid_errors = (grid.max_error_px, grid.max_jacobian_error)
+            clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
+            # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
+            # det(DW) for the fold-over count (paper section 6)
+            if relit_mode:
+                outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region,
+                                                               origin=(x0, y0),
+                                                               prev_is_color=prev_is_color)
+                split = D.warp_split_step(split, src.known, F, region, origin=(x0, y0))
+                clock.start("relight", f"{tag}: relighting the warped buffers")
+                SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
+                                 out=buf.result, region=region, origin=(x0, y0))
+                prev_is_color = False
+            else:
+                outside, min_det, n_folded = D.warp_step_colors(src_color, color, F, J, region,
+                                                                origin=(x0, y0))
+            del F, J, grid
         D.fold_warning(min_det, n_folded, stacklevel=2)
 
         clock.start("compose", f"{tag}: seam mask")
@@ -593,8 +644,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
             "window": {"x": x0, "y": y0, "width": win[1], "height": win[0]},
             "field_step": gstep,
             "field_tile": tile,
-            "field_grid_max_error_px": float(getattr(grid, "max_error_px", 0.0)),
-            "field_grid_max_jacobian_error": float(getattr(grid, "max_jacobian_error", 0.0)),
+            "field_grid_max_error_px": float(grid_errors[0]),
+            "field_grid_max_jacobian_error": float(grid_errors[1]),
             "fit": _jsonable(getattr(fld, "report", None)),
             "min_det": min_det,
             "folded_pixels": n_folded,

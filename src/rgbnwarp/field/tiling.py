@@ -37,7 +37,7 @@ from ..errors import InputError
 from ._grid import GRID_TOL, _check_origin, _check_shape, _check_step, tile_alignment, tile_halo
 from .hbrbf import GridField
 
-__all__ = ["DEFAULT_TILE", "tile_grid", "field_blocks", "field_on_grid"]
+__all__ = ["DEFAULT_TILE", "tile_grid", "iter_tiles", "field_blocks", "field_on_grid"]
 
 DEFAULT_TILE = 1024
 """Default tile side in pixels (rounded up to a multiple of ``3 * step``)."""
@@ -94,6 +94,45 @@ def _tiles(shape, step, origin, tile):
     layout = [[(int(r_edges[i]), int(r_edges[i + 1]), int(c_edges[j]), int(c_edges[j + 1]))
                for j in range(len(cols))] for i in range(len(rows))]
     return (h, w), step, (x0, y0), tile_halo(step), layout
+
+
+def iter_tiles(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GRID_TOL,
+               jacobian="interpolate", skip=None):
+    """The field on a window, one tile after the other, without dask (the pipeline's stream).
+
+    Each tile is evaluated as :func:`field_on_grid` evaluates it (a padded, aligned
+    ``on_grid`` call, cropped), so the tiles put together are ``on_grid``'s F and DF to the
+    bit; only one tile's arrays exist at a time.
+
+    Parameters
+    ----------
+    field : rgbnwarp.field.HBRBFField
+    shape, step, origin, tol, jacobian :
+        As in :meth:`~rgbnwarp.field.HBRBFField.on_grid`.
+    tile : int
+        Tile side in pixels (rounded up to a multiple of ``3 * step``).
+    skip : callable, optional
+        ``skip(r0, r1, c0, c1) -> bool``: tiles for which it is True are not evaluated
+        (for example tiles holding no pixel of the target region).
+
+    Yields
+    ------
+    (r0, r1, c0, c1) : int
+        The tile's rows and columns in the window.
+    grid : rgbnwarp.field.GridField
+        F (th, tw, 2) and DF (th, tw, 2, 2) of the tile, its ``origin`` the tile's top-left
+        pixel in the picture, and the error measured on the tile's own samples.
+    """
+    shape, step, origin, halo, layout = _tiles(shape, step, origin, tile)
+    for row in layout:
+        for r0, r1, c0, c1 in row:
+            if skip is not None and skip(r0, r1, c0, c1):
+                continue
+            F, J, err = _tile_field(field, shape, step, origin, r0, r1, c0, c1, halo, tol,
+                                    jacobian)
+            yield (r0, r1, c0, c1), GridField(
+                F, J, step, (origin[0] + c0, origin[1] + r0),
+                float(err[0, 0, 0]) if step > 1 else 0.0, float(err[0, 0, 1]) if step > 1 else 0.0)
 
 
 def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GRID_TOL,

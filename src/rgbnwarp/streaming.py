@@ -1,0 +1,322 @@
+"""Big pictures: one warp step streamed tile by tile, and the memory a warp will need.
+
+Call chain (from :func:`rgbnwarp.pipeline.warp` with ``tile=``)::
+
+    step_tiled(field, window, step, origin, tile, Λ, ...)
+      for each tile of Λ's window holding a pixel of Λ:
+        field.tiling.iter_tiles            F, DF of the padded, aligned tile (the same bits)
+        transport.warp_relit_step          colours, result, albedo, residue, normals, known
+          (or transport.warp_step_colors)  ... at the tile's origin, in place
+        transport.warp_masked              the residue split of the tile (kept, Λ only)
+      write the split back, then light.relight_split tile by tile
+
+    estimate_peak(shape, windows, ...)     bytes a warp will hold at its peak (the guard)
+    check_memory(...)                      refuse, in one line, what will not fit
+
+The tiles are the field's own (:mod:`rgbnwarp.field.tiling`: edges on the lattice, halos
+wider than the refinement rule's reach), so every pixel gets the F and DF of the untiled
+window to the bit, and every later operation is per pixel: a tiled warp gives the untiled
+pictures bit for bit. Only one tile's F and DF (48 B/px of the tile) exist at a time, where
+the untiled step holds them for the whole window; tiles without a pixel of Λ are not
+evaluated at all.
+
+Public: :func:`step_tiled`, :func:`estimate_peak`, :func:`check_memory`,
+:func:`available_memory`, :class:`MemoryLimitError`.
+
+Conventions: pixel (x, y) = (column, row), y down; a window's ``origin`` (x0, y0) is its
+top-left pixel; F's Jacobian DF is of F (DW = I + DF).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["step_tiled", "estimate_peak", "check_memory", "available_memory",
+           "MemoryLimitError", "SUGGESTED_TILE"]
+
+SUGGESTED_TILE = 1024
+"""Tile side the memory guard suggests (pixels)."""
+
+
+class MemoryLimitError(InputError):
+    """The warp would need more memory than is available (raised before any work)."""
+
+
+def step_tiled(fld, window, gstep, origin, tile, region, *, relit, src=None, buf=None, split=None,
+               prev_is_color=True, src_color=None, color=None, lighting=None, tol=None):
+    """One warp step of :func:`rgbnwarp.pipeline.warp`, field and transport tile by tile.
+
+    Parameters
+    ----------
+    fld : rgbnwarp.field.HBRBFField
+    window : (h, w)
+        Size of Λ's window; ``origin`` = (x0, y0) its top-left pixel.
+    gstep : int
+        Field lattice step (``on_grid``'s ``step``).
+    tile : int
+        Tile side in pixels.
+    region : (h, w) bool array
+        Λ inside the window.
+    relit : bool
+        Relit step (``src``, ``buf``, ``split``, ``prev_is_color``, ``lighting``) or colour
+        only (``src_color``, ``color``).
+    src, buf : rgbnwarp.transport.RelitBuffers
+        The state before the step (read) and the one written in place.
+    split : (H, W, 12) float32 array
+        The residue split, transported in place (the tiles read it as it was before the
+        step: the new values are written once every tile has read).
+    tol : float, optional
+        The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
+
+    Returns
+    -------
+    outside : (h, w) bool array
+        Λ's pixels whose W(x) read beyond the picture.
+    min_det : float
+    n_folded : int
+    max_error_px, max_jacobian_error : float
+        The largest over the evaluated tiles' own error samples.
+    """
+    from . import light as SH
+    from . import transport as D
+    from .field import tiling
+
+    h, w = int(window[0]), int(window[1])
+    x0, y0 = int(origin[0]), int(origin[1])
+    region = np.asarray(region, dtype=bool)
+    # tiles that hold no pixel of Λ are skipped: a cumulative count answers in O(1) per tile
+    counts = np.zeros((h + 1, w + 1), np.int64)
+    np.cumsum(np.cumsum(region, axis=0), axis=1, out=counts[1:, 1:])
+
+    def empty(r0, r1, c0, c1):
+        return counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0] == 0
+
+    outside = np.zeros((h, w), bool)
+    min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
+    evaluated = []
+    pending = []  # (flat picture indices, split values) of each tile, written after all read
+    if relit:
+        known_f = src.known.astype(np.float32)  # once per step, not once per tile
+        img_w = split.shape[1]
+    kw = {} if tol is None else {"tol": tol}
+    for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
+                                                    tile=tile, skip=empty, **kw):
+        F, J = grid
+        reg = np.ascontiguousarray(region[r0:r1, c0:c1])
+        t_origin = (x0 + c0, y0 + r0)
+        if relit:
+            out_t, md, nf = D.warp_relit_step(src, buf, F, J, reg, origin=t_origin,
+                                              prev_is_color=prev_is_color)
+            # the split as warp_split_step transports it (known corners, neutral elsewhere)
+            inverse = D.identity_map(reg.shape, t_origin)
+            inverse += F
+            warped, ok = D.warp_masked(split, known_f, inverse, region=reg)
+            warped[~ok] = SH.NEUTRAL_SPLIT
+            rr, cc = np.nonzero(reg)
+            pending.append(((rr + t_origin[1]) * img_w + (cc + t_origin[0]), warped[rr, cc]))
+            del inverse, warped, ok
+        else:
+            out_t, md, nf = D.warp_step_colors(src_color, color, F, J, reg, origin=t_origin)
+        outside[r0:r1, c0:c1] = out_t
+        min_det, n_folded = min(min_det, md), n_folded + nf
+        err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
+        evaluated.append((r0, r1, c0, c1))
+        del F, J, grid
+    if relit:
+        flat = split.reshape(-1, split.shape[2])
+        for idx, values in pending:
+            flat[idx] = values
+        pending.clear()
+        for r0, r1, c0, c1 in evaluated:
+            SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
+                             out=buf.result, region=region[r0:r1, c0:c1],
+                             origin=(x0 + c0, y0 + r0))
+    return outside, min_det, n_folded, err_f, err_j
+
+
+# -- the memory guard -----------------------------------------------------------------------
+
+# Bytes per picture pixel that a warp allocates beyond its inputs (measured with
+# tracemalloc on the demo scene scaled up; see tests/test_streaming.py): the output state
+# (colour, result, albedo, residue, normals float32 RGB + known), the residue the first step
+# reads, the residue split (12 float32), alpha, Γ and the constraints' full-size masks.
+_PICTURE_RELIT = 5 * 12 + 1 + 12 + 48 + 4 + 1 + 6
+_PICTURE_COLOUR = 12 + 4 + 1 + 6
+# a later step reads a snapshot of the state before it
+_SNAPSHOT_RELIT = 5 * 12 + 1
+_SNAPSHOT_COLOUR = 12
+# per window pixel of an untiled step: F (16) + DF (32) and on_grid's upsampling and
+# refinement temporaries, the transport's outside/det rows, and in relit mode the split's
+# window-sized warp (map 16 + split 48 + weights 8 + mask)
+_WINDOW_FIELD = 48 + 40
+_WINDOW_RELIT = 16 + 48 + 8 + 4
+# per pixel of Λ in a tiled relit step: the split values kept until every tile has read
+_REGION_TILED = 48 + 8
+_BASE = 64 << 20  # interpreter, kernels, small arrays
+
+
+def estimate_peak(shape, windows, *, relit, tile=None, inputs=0):
+    """Bytes a warp will hold at its peak, beyond what is already allocated.
+
+    Parameters
+    ----------
+    shape : (H, W)
+        The picture.
+    windows : list of (h, w)
+        Each step's window (an upper bound on Λ's bounding box; the ROI's is fine).
+    relit : bool
+        Relit (or global) mode rather than colour only.
+    tile : int, optional
+        Tile side of a streamed step (``warp(tile=...)``).
+    inputs : int
+        Bytes of input copies the warp itself makes (0 when the buffers are float32
+        already).
+
+    Returns
+    -------
+    dict
+        ``{"total", "picture", "field"}`` in bytes: the whole-picture part and the largest
+        step's window (or tile) part.
+    """
+    h, w = int(shape[0]), int(shape[1])
+    n = h * w
+    per_px = _PICTURE_RELIT if relit else _PICTURE_COLOUR
+    picture = n * per_px + inputs
+    if len(windows) > 1:
+        picture += n * (_SNAPSHOT_RELIT if relit else _SNAPSHOT_COLOUR)
+    step_peak = 0
+    for wh, ww in windows:
+        npx = int(wh) * int(ww)
+        if tile is None:
+            part = npx * (_WINDOW_FIELD + (_WINDOW_RELIT if relit else 0))
+        else:
+            t = int(tile) + 2 * 48  # padded by the refinement halo
+            part = min(npx, t * t) * (_WINDOW_FIELD + (_WINDOW_RELIT if relit else 0)) * 2
+            part += npx * (1 + 8)  # the window's Λ, outside and tile counts
+            if relit:
+                part += npx * _REGION_TILED
+        step_peak = max(step_peak, part)
+    return {"total": _BASE + picture + step_peak, "picture": picture, "field": step_peak}
+
+
+def available_memory():
+    """Bytes this process may still allocate: the smaller of the system's available memory
+    (``MemAvailable``) and what an address-space or data limit (``ulimit -v``) leaves."""
+    free = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    free = int(line.split()[1]) * 1024
+                    break
+    except OSError:
+        pass
+    try:
+        import resource
+
+        for which in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+            soft, _ = resource.getrlimit(which)
+            if soft != resource.RLIM_INFINITY:
+                used = _vm_size()
+                if used is not None:
+                    left = max(soft - used, 0)
+                    free = left if free is None else min(free, left)
+    except (ImportError, OSError, ValueError):
+        pass
+    return free
+
+
+def _vm_size():
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def _gb(nbytes):
+    return f"{nbytes / 1e9:.2f} GB" if nbytes < 10e9 else f"{nbytes / 1e9:.0f} GB"
+
+
+def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0):
+    """Refuse a warp that will not fit, before any work, with what fits and how to tile.
+
+    Parameters
+    ----------
+    shape, windows, relit, tile, inputs :
+        As in :func:`estimate_peak`.
+    memory_limit : int, float, str or None
+        Bytes the warp may use (``"8G"``, ``"500M"`` and plain numbers of bytes are
+        accepted); None: :func:`available_memory`; 0 or ``"off"``: no check.
+
+    Returns
+    -------
+    dict
+        :func:`estimate_peak`'s estimate, with ``"limit"`` (bytes, or None).
+
+    Raises
+    ------
+    MemoryLimitError
+        One line: the estimate, the limit, and ``tile=`` (with the estimate it gives) or a
+        smaller ROI / picture.
+    InputError
+        ``memory_limit`` is not a size.
+    """
+    limit = parse_size(memory_limit) if memory_limit is not None else available_memory()
+    est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs)
+    est["limit"] = limit
+    if not limit or est["total"] <= limit:
+        return est
+    h, w = int(shape[0]), int(shape[1])
+    what = (f"a {w}x{h} warp needs about {_gb(est['total'])} ({_gb(est['picture'])} for the "
+            f"picture's buffers, {_gb(est['field'])} for the field and transport of the largest "
+            f"window{'' if tile is None else f' in tiles of {tile} px'}) but "
+            f"{_gb(limit)} are available (memory_limit)")
+    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs)
+    if (tile is None or tile > SUGGESTED_TILE) and tiled["total"] <= limit:
+        fix = (f"pass tile={SUGGESTED_TILE} (about {_gb(tiled['total'])}, the same pictures), "
+               "or draw a smaller ROI")
+    elif est["picture"] + _BASE <= limit:
+        fix = "draw a smaller ROI (its window sets the rest), or a smaller tile"
+    else:
+        need = est["picture"] + _BASE + tiled["field"]
+        fix = (f"the picture alone needs {_gb(est['picture'])}: free memory or raise "
+               f"memory_limit to at least {_gb(need)}, or warp a smaller picture "
+               f"(colour only needs less: relight=False)")
+    raise MemoryLimitError(f"{what}; {fix}")
+
+
+_UNITS = {"": 1, "b": 1, "k": 1 << 10, "kb": 1 << 10, "m": 1 << 20, "mb": 1 << 20,
+          "g": 1 << 30, "gb": 1 << 30, "t": 1 << 40, "tb": 1 << 40}
+
+
+def parse_size(value):
+    """Bytes of a memory size: a number of bytes, or text such as ``"8G"``, ``"750M"``;
+    0, ``"0"`` or ``"off"`` give 0 (no limit)."""
+    if isinstance(value, bool):
+        raise InputError(f"memory_limit must be a size such as '8G' or a number of bytes, got {value!r}")
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        if not (math.isfinite(value) and value >= 0):
+            raise InputError(f"memory_limit must be a size such as '8G' or a number of bytes, "
+                             f"got {value!r}")
+        return int(value)
+    text = str(value).strip().lower()
+    if text in ("off", "none", "0"):
+        return 0
+    num = text.rstrip("kmgtb")
+    unit = text[len(num):]
+    try:
+        size = float(num)
+    except ValueError:
+        size = -1.0
+    if unit not in _UNITS or not (math.isfinite(size) and size >= 0) or not num:
+        raise InputError(f"memory_limit must be a size such as '8G', '750M' or a number of bytes "
+                         f"('off': no check), got {value!r}")
+    return int(size * _UNITS[unit])

@@ -1,0 +1,151 @@
+"""Big pictures (rgbnwarp.streaming): tiled = untiled through warp(), the memory guard, and
+no whole-picture temporaries for a small ROI (issue 19)."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from rgbnwarp.buffers import RGBNImage
+from rgbnwarp.demo import demo_sketch, render_scene
+from rgbnwarp.errors import InputError
+from rgbnwarp.pipeline import warp
+from rgbnwarp.sketch import Sketch
+from rgbnwarp.streaming import (MemoryLimitError, check_memory, estimate_peak, parse_size)
+
+OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+           "uncovered", "known", "residue_split")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rgbn, lighting = render_scene((300, 400))
+    return rgbn, lighting, demo_sketch((300, 400))
+
+
+def _same(got, want):
+    for name in OUTPUTS:
+        a, b = getattr(got, name), getattr(want, name)
+        if b is None:
+            assert a is None, name
+            continue
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert a.tobytes() == b.tobytes(), name
+
+
+@pytest.mark.parametrize("field_step", [1, 4, 8])
+def test_tiled_warp_gives_the_untiled_pictures_bit_for_bit(scene, field_step):
+    rgbn, lighting, sketch = scene
+    two = Sketch(steps=[sketch.steps[0], sketch.steps[0]], light=sketch.light)  # state carried
+    want = warp(rgbn, two, lighting=lighting, field_step=field_step)
+    got = warp(rgbn, two, lighting=lighting, field_step=field_step, tile=24)
+    _same(got, want)
+    win = got.report["steps"][0]["window"]
+    assert max(win["width"], win["height"]) > 3 * 24  # many tiles, some without Λ
+    for a, b in zip(got.report["steps"], want.report["steps"]):
+        assert (a["min_det"], a["folded_pixels"], a["read_outside_pixels"]) == \
+               (b["min_det"], b["folded_pixels"], b["read_outside_pixels"])
+    # colour-only mode and global relighting stream the same way
+    colour_want = warp(rgbn.shaded, two, field_step=field_step, fill="none")
+    _same(warp(rgbn.shaded, two, field_step=field_step, fill="none", tile=24), colour_want)
+
+
+def test_tiled_global_relight_is_the_untiled_one(scene):
+    rgbn, lighting, sketch = scene
+    want = warp(rgbn, sketch, lighting=lighting, light=(30, 50))
+    _same(warp(rgbn, sketch, lighting=lighting, light=(30, 50), tile=33), want)
+
+
+def test_bad_tile_is_refused_naming_the_parameter(scene):
+    rgbn, lighting, sketch = scene
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(InputError, match=r"^tile: expected a positive tile side in pixels, got"):
+            warp(rgbn, sketch, lighting=lighting, tile=bad)
+
+
+# -- the memory guard ---------------------------------------------------------------------------
+
+
+def test_memory_guard_refuses_in_one_line_with_what_fits_and_the_tile(scene):
+    rgbn, lighting, sketch = scene
+    shape = (4000, 6000)
+    windows = [(3800, 5800)]
+    need = estimate_peak(shape, windows, relit=True)["total"]
+    tiled = estimate_peak(shape, windows, relit=True, tile=1024)["total"]
+    assert tiled < need
+    limit = (need + tiled) // 2
+    with pytest.raises(MemoryLimitError, match=r"^a 6000x4000 warp needs about [\d.]+ GB \([\d.]+ GB "
+                       r"for the picture's buffers, [\d.]+ GB for the field and transport of the "
+                       r"largest window\) but [\d.]+ GB are available \(memory_limit\); pass "
+                       r"tile=1024 \(about [\d.]+ GB, the same pictures\), or draw a smaller ROI$"):
+        check_memory(shape, windows, relit=True, memory_limit=limit)
+    assert check_memory(shape, windows, relit=True, tile=1024, memory_limit=limit)["total"] == tiled
+    # too small even for the picture's own buffers: says what the picture needs
+    with pytest.raises(MemoryLimitError, match=r"the picture alone needs [\d.]+ GB: free memory or "
+                       r"raise memory_limit to at least [\d.]+ GB"):
+        check_memory(shape, windows, relit=True, memory_limit="100M")
+    # through warp(): refused before any work, message on one line, names parameters
+    with pytest.raises(MemoryLimitError) as info:
+        warp(rgbn, sketch, lighting=lighting, memory_limit=1000)
+    assert "\n" not in str(info.value) and "memory_limit" in str(info.value)
+    assert isinstance(info.value, InputError)
+    # off
+    assert warp(rgbn, sketch, lighting=lighting, memory_limit="off").result.shape == rgbn.shaded.shape
+
+
+def test_memory_sizes_are_parsed_or_refused():
+    assert parse_size("8G") == 8 << 30
+    assert parse_size("750m") == 750 << 20
+    assert parse_size(12345) == 12345
+    assert parse_size("off") == 0
+    for bad in ("eight", "-1G", "5X", float("nan"), True):
+        with pytest.raises(InputError, match=r"^memory_limit must be a size such as '8G'"):
+            parse_size(bad)
+
+
+def test_the_estimate_bounds_what_a_warp_allocates(scene):
+    rgbn, lighting, sketch = scene
+    from rgbnwarp.pipeline import _guard_memory
+
+    est = _guard_memory(rgbn, sketch, True, None, "off")
+    tracemalloc.start()
+    try:
+        warp(rgbn, sketch, lighting=lighting, memory_limit="off")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak <= est["total"] - (64 << 20)  # the estimate without its fixed base
+    assert peak >= 0.5 * (est["total"] - (64 << 20))  # and not wildly above it
+
+
+# -- no whole-picture temporaries for a small ROI ------------------------------------------------
+
+# Bytes per picture pixel a relit warp with a small ROI may allocate (tracemalloc): its outputs
+# (result, colour warp, albedo, residue, normals: 5 x 12; residue split 48; alpha 4; known,
+# uncovered 1 each = 114) plus the residue the first step reads (12) and the constraints'
+# full-size masks; no float64 picture-sized array, no second copy of any buffer.
+SMALL_ROI_BYTES_PER_PIXEL = 134
+
+
+@pytest.mark.slow
+def test_small_roi_on_8_mpx_allocates_no_whole_picture_temporaries():
+    small, lighting = render_scene((240, 320))
+    h, w = 2000, 4000
+    albedo = np.zeros((h, w, 3), np.float32)
+    normals = np.zeros((h, w, 3), np.float32)
+    shaded = np.full((h, w, 3), 0.4, np.float32)
+    mask = np.zeros((h, w), bool)
+    albedo[:240, :320], normals[:240, :320] = small.albedo, small.normals
+    shaded[:240, :320], mask[:240, :320] = small.shaded, small.mask
+    rgbn = RGBNImage(albedo, normals, shaded, mask=mask)
+    sketch = demo_sketch((240, 320))
+    tracemalloc.start()
+    try:
+        res = warp(rgbn, sketch, lighting=lighting, fill="telea")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.report["steps"][0]["target_pixels"] < 40_000
+    assert peak <= SMALL_ROI_BYTES_PER_PIXEL * h * w, f"{peak / (h * w):.1f} B/px"
