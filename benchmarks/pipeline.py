@@ -211,6 +211,7 @@ def main(argv=None):
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
     stage_rows = []
+    peer_checks = []
     for name, n_samples, n_hermite, pixels in cases:
         shape = scaled_shape(pixels)
         rgbn, lighting = render_scene(shape)
@@ -229,6 +230,14 @@ def main(argv=None):
         t_scipy, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, step["window"]), n_scipy)
         everything = {"x": 0, "y": 0, "width": shape[1], "height": shape[0]}
         t_full, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, everything), n_scipy)
+        # the peer must really warp: its Λ differs from the input and agrees with ours
+        theirs = scipy_colour_warp(rgbn.shaded, cons, step["window"])
+        ours = warp(rgbn, sketch, relight=False, fill="none", curve_options=opts).result
+        lam = cons.target_region
+        if np.array_equal(theirs[lam], rgbn.shaded[lam]):
+            raise SystemExit(f"{name}: the SciPy peer returned the picture unwarped")
+        peer_checks.append(f"{name}: SciPy vs rgbnwarp colour warp in Λ, largest |Δ| "
+                           f"{float(np.abs(theirs[lam] - ours[lam]).max()):.2e} (linear)")
         win = step["window"]
         print(f"| {name:24} | {shape[0] * shape[1]:>7} | {step['n_values']:>7} | "
               f"{step['n_hermite']:>7} | {win['width']:>4}x{win['height']:<4} | "
@@ -238,6 +247,8 @@ def main(argv=None):
               f"{1e3 * t_full:>13.0f} | {t_full / t_est:>7.1f}x |")
         stage_rows.append((name, reports))
 
+    for line in peer_checks:
+        print(line)
     print()
     stages = ["residue", "constraints", "fit", "field", "deform", "relight", "compose", "fill"]
     head = ("| " + f"{'stage ms (median)':24} | " + " | ".join(f"{s:>11}" for s in stages)
