@@ -50,3 +50,29 @@ def test_written_pictures_use_it(tmp_path, rng):
     np.testing.assert_array_equal(enc[:, :, 3], naive_codes(rgba[:, :, 3], np.uint8, 255.0, False))
     np.testing.assert_array_equal(enc[:, :, :3], naive_codes(rgba[:, :, :3], np.uint8, 255.0, True))
     np.testing.assert_array_equal(B.linear_to_srgb8(img), naive_codes(img, np.uint8, 255.0, True))
+
+
+def naive_normal_codes(normals, dtype, top, flip_y):
+    """The NumPy formulation write_normals used: rint((clip(n, -1, 1) + 1) * 0.5 * top), 0 where
+    the vector is zero."""
+    n = np.array(normals, dtype=np.float32)
+    if flip_y:
+        n[:, :, 1] *= -1.0
+    zero = ~(n != 0).any(axis=2)
+    stored = np.rint((np.clip(n, -1.0, 1.0) + 1.0) * 0.5 * top).astype(dtype)
+    stored[zero] = 0
+    return stored
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint8, 255.0), (np.uint16, 65535.0)])
+@pytest.mark.parametrize("flip_y", [False, True])
+def test_normal_encoder_gives_the_twins_codes(dtype, top, flip_y, rng):
+    from rgbnwarp._codec import encode_normal_codes
+
+    n = rng.normal(size=(97, 61, 3)).astype(np.float32)
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n[::7, ::5] = 0.0  # unknown
+    n[3, 4] = (1.5, -1.2, 0.0)  # beyond [-1, 1]: clipped
+    n[5, 6] = (-0.0, 0.0, 1.0)
+    np.testing.assert_array_equal(encode_normal_codes(n, np.dtype(dtype), top, flip_y),
+                                  naive_normal_codes(n, dtype, top, flip_y))

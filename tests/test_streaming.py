@@ -61,7 +61,7 @@ def test_tiled_global_relight_is_the_untiled_one(scene):
 def test_bad_tile_is_refused_naming_the_parameter(scene):
     rgbn, lighting, sketch = scene
     for bad in (0, -3, 2.5, True):
-        with pytest.raises(InputError, match=r"^tile: expected a positive tile side in pixels, got"):
+        with pytest.raises(InputError, match=r"^tile: expected a positive side length in pixels, got"):
             warp(rgbn, sketch, lighting=lighting, tile=bad)
 
 
@@ -76,15 +76,16 @@ def test_memory_guard_refuses_in_one_line_with_what_fits_and_the_tile(scene):
     tiled = estimate_peak(shape, windows, relit=True, tile=1024)["total"]
     assert tiled < need
     limit = (need + tiled) // 2
-    with pytest.raises(MemoryLimitError, match=r"^a 6000x4000 warp needs about [\d.]+ GB \([\d.]+ GB "
-                       r"for the picture's buffers, [\d.]+ GB for the field and transport of the "
-                       r"largest window\) but [\d.]+ GB are available \(memory_limit\); pass "
-                       r"tile=1024 \(about [\d.]+ GB, the same pictures\), or draw a smaller ROI$"):
+    size = r"[\d.]+ [GM]B"
+    with pytest.raises(MemoryLimitError, match=rf"^a 6000x4000 warp needs about {size} \({size} "
+                       rf"for the picture's buffers, {size} for the field and transport of the "
+                       rf"largest window\) but {size} are available \(memory_limit\); pass "
+                       rf"tile=1024 \(about {size}, the same pictures\), or draw a smaller ROI$"):
         check_memory(shape, windows, relit=True, memory_limit=limit)
     assert check_memory(shape, windows, relit=True, tile=1024, memory_limit=limit)["total"] == tiled
     # too small even for the picture's own buffers: says what the picture needs
-    with pytest.raises(MemoryLimitError, match=r"the picture alone needs [\d.]+ GB: free memory or "
-                       r"raise memory_limit to at least [\d.]+ GB"):
+    with pytest.raises(MemoryLimitError, match=r"the picture alone needs [\d.]+ [GM]B: free memory or "
+                       r"raise memory_limit to at least [\d.]+ [GM]B"):
         check_memory(shape, windows, relit=True, memory_limit="100M")
     # through warp(): refused before any work, message on one line, names parameters
     with pytest.raises(MemoryLimitError) as info:
@@ -149,3 +150,28 @@ def test_small_roi_on_8_mpx_allocates_no_whole_picture_temporaries():
         tracemalloc.stop()
     assert res.report["steps"][0]["target_pixels"] < 40_000
     assert peak <= SMALL_ROI_BYTES_PER_PIXEL * h * w, f"{peak / (h * w):.1f} B/px"
+
+
+def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
+    from rgbnwarp.buffers import save_rgbn
+    from rgbnwarp.cli import main
+    from rgbnwarp.sketch import save
+
+    rgbn, _ = render_scene((120, 160))
+    paths = save_rgbn(rgbn, tmp_path)
+    save(demo_sketch((120, 160)), tmp_path / "sketch.json")
+    argv = ["warp", "--albedo", str(paths["albedo"]), "--normals", str(paths["normals"]),
+            "--shaded", str(paths["shaded"]), "--mask", str(paths["mask"]),
+            "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / "out")]
+    assert main(argv + ["--memory-limit", "2M"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ")
+    assert "(--memory-limit)" in err and "raise --memory-limit to at least" in err
+    assert not (tmp_path / "out").exists()
+    assert main(argv + ["--tile", "0"]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "--tile=0: must be a positive whole number or None")
+    assert main(argv + ["--png-compression", "10"]) == 2
+    assert "--png-compression must be an integer level from 0" in capsys.readouterr().err
+    assert main(argv + ["--tile", "32", "--png-compression", "9"]) == 0
+    assert (tmp_path / "out" / "result.png").is_file()

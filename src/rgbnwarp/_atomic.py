@@ -136,7 +136,25 @@ def check_output_folder(out, owned, *, protect=(), label="out="):
                                  "and would be replaced; write to another folder")
 
 
-def publish_files(out, write_jobs, owned, *, protect=(), label="out="):
+def _run_jobs(stage, write_jobs, threads):
+    """Run every write job into ``stage``; with ``threads`` > 1 several at once (OpenCV's
+    encoders release the GIL). The first job's error, in the jobs' order, is raised after
+    every job has finished, so nothing is still writing when the stage is removed."""
+    if threads <= 1 or len(write_jobs) <= 1:
+        for name, fn in write_jobs.items():
+            fn(stage / name)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(threads, len(write_jobs))) as pool:
+        futures = [pool.submit(fn, stage / name) for name, fn in write_jobs.items()]
+    for f in futures:
+        exc = f.exception()
+        if exc is not None:
+            raise exc
+
+
+def publish_files(out, write_jobs, owned, *, protect=(), label="out=", threads=1):
     """Write files into a folder so that it ends up holding exactly this run's files, or is unchanged.
 
     Every file is first written into a hidden staging folder inside ``out``;
@@ -153,6 +171,8 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="out="):
     owned : set of str
         Names this kind of run may leave in ``out`` (a superset of ``write_jobs``).
     protect, label : see :func:`check_output_folder`.
+    threads : int
+        Files written at the same time (the jobs must be independent).
 
     Returns
     -------
@@ -178,8 +198,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="out="):
     ok = False
     try:
         try:
-            for name, fn in write_jobs.items():
-                fn(stage / name)
+            _run_jobs(stage, write_jobs, int(threads))
         except RGBNWarpError as exc:
             # the staging folder is an implementation detail: name the output instead
             text = str(exc).replace(str(stage), str(out))

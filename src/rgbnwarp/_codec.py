@@ -20,8 +20,15 @@ from . import _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 
+import threading  # noqa: E402
+
 import numba as nb  # noqa: E402
-import numpy as np
+import numpy as np  # noqa: E402
+
+# Outputs are written from several threads at once (pipeline.save_result); Numba's
+# "workqueue" threading layer aborts on concurrent parallel calls, so the compiled passes
+# run one at a time (each uses every core) while the PNG encoders run side by side.
+_LOCK = threading.RLock()  # re-entrant: a locked caller job may encode
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -61,5 +68,55 @@ def encode_codes(values, dtype, top, srgb):
     """
     src = np.ascontiguousarray(values, dtype=np.float32)
     out = np.empty(src.shape, dtype=dtype)
-    _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
+    with _LOCK:
+        _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _encode_normals(src, out, top, flip_y):
+    for i in nb.prange(src.shape[0]):
+        zero = src[i, 0] == 0 and src[i, 1] == 0 and src[i, 2] == 0
+        for k in range(3):
+            v = np.float32(src[i, k])
+            if flip_y and k == 1:
+                v = -v
+            if zero:
+                out[i, k] = 0
+                continue
+            # the float32 arithmetic of rint((clip(n, -1, 1) + 1) * 0.5 * top) in NumPy:
+            # each operation rounded to float32 (exact in float64 first, then rounded once)
+            if v < -1.0:
+                v = np.float32(-1.0)
+            elif v > 1.0:
+                v = np.float32(1.0)
+            v = np.float32(np.float64(v) + 1.0)
+            v = np.float32(np.float64(v) * 0.5)
+            v = np.float32(np.float64(v) * np.float64(np.float32(top)))
+            out[i, k] = np.rint(v)
+
+
+def encode_normal_codes(normals, dtype, top, flip_y):
+    """Integer codes ``(n + 1) / 2 * top`` of unit normals; zero vectors (unknown) give 0.
+
+    Parameters
+    ----------
+    normals : (H, W, 3) float array
+    dtype : numpy dtype
+        ``uint8`` or ``uint16``.
+    top : float
+        The top code.
+    flip_y : bool
+        Negate y first (DirectX maps).
+
+    Returns
+    -------
+    (H, W, 3) array of ``dtype``: the codes of NumPy's
+    ``rint((clip(n, -1, 1) + 1) * 0.5 * top)`` in float32, to the bit (tested against
+    ``tests/naive.py``); callers pass finite normals.
+    """
+    src = np.ascontiguousarray(normals, dtype=np.float32)
+    out = np.empty(src.shape, dtype=dtype)
+    with _LOCK:
+        _encode_normals(src.reshape(-1, 3), out.reshape(-1, 3), float(top), bool(flip_y))
     return out

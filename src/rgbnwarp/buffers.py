@@ -588,9 +588,25 @@ def _encode(array, encoding: ImageEncoding):
     return encode_codes(arr, encoding.dtype, top, srgb)
 
 
-def write_stored(path: Path, stored) -> None:
-    """Write stored values (RGB order) to ``path`` atomically, by suffix."""
+def _png_params(png_compression):
+    """cv2.imwrite parameters of a PNG compression level (None: OpenCV's speed setting)."""
+    if png_compression is None:
+        return []
+    if isinstance(png_compression, bool) or not isinstance(png_compression, (int, np.integer)) \
+            or not 0 <= png_compression <= 9:
+        raise InputError(f"png_compression must be an integer level from 0 (fastest, largest) to "
+                         f"9 (smallest, slowest), got {png_compression!r}")
+    return [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+
+
+def write_stored(path: Path, stored, *, png_compression=None) -> None:
+    """Write stored values (RGB order) to ``path`` atomically, by suffix.
+
+    ``png_compression``: zlib level of PNG files, 0-9; None (default) is OpenCV's
+    speed setting (level 1), several times faster than 9 for files a few percent larger.
+    """
     suffix = _suffix(path)
+    params = _png_params(png_compression) if suffix == ".png" else []
     stored = np.asarray(stored)
     if suffix == ".npy":
         with atomic_path(path) as tmp:
@@ -626,7 +642,7 @@ def write_stored(path: Path, stored) -> None:
     stored = np.ascontiguousarray(stored)
     with atomic_path(path) as tmp:
         try:
-            ok = cv2.imwrite(str(tmp), stored)
+            ok = cv2.imwrite(str(tmp), stored, params)
         except cv2.error as exc:
             raise ImageFileError(f"{path}: cannot write ({' '.join(str(exc).split())})") from None
         if not ok:
@@ -634,7 +650,7 @@ def write_stored(path: Path, stored) -> None:
                                  "missing or not writable)")
 
 
-def write_image(path, array, encoding=None) -> None:
+def write_image(path, array, encoding=None, *, png_compression=None) -> None:
     """Write a linear float image in the given encoding, atomically.
 
     Parameters
@@ -648,6 +664,8 @@ def write_image(path, array, encoding=None) -> None:
         Bit depth and colour space; defaults to 8-bit sRGB for ``.png``/``.jpg``/
         ``.tif``, float32 linear for ``.npy``/``.exr``. A float encoding
         written to PNG or JPEG becomes 16-bit (PNG) or 8-bit (JPEG) sRGB.
+    png_compression : int, optional
+        PNG zlib level 0-9 (see :func:`write_stored`; default: fast).
     """
     path = Path(path)
     suffix = _suffix(path)
@@ -660,7 +678,7 @@ def write_image(path, array, encoding=None) -> None:
                                  encoding.channels, suffix)
     elif suffix in (".jpg", ".jpeg") and encoding.dtype != "uint8":
         encoding = ImageEncoding("uint8", encoding.colorspace, encoding.channels, suffix)
-    write_stored(path, _encode(array, encoding))
+    write_stored(path, _encode(array, encoding), png_compression=png_compression)
 
 
 def _as_3d(arr):
@@ -722,7 +740,7 @@ def read_normals(path, *, normals_y="up", max_pixels=None):
     return n, known, ImageEncoding(kind, space, 3, suffix)
 
 
-def write_normals(path, normals, *, normals_y="up", encoding=None) -> None:
+def write_normals(path, normals, *, normals_y="up", encoding=None, png_compression=None) -> None:
     """Write unit normals, atomically.
 
     Parameters
@@ -739,23 +757,25 @@ def write_normals(path, normals, *, normals_y="up", encoding=None) -> None:
     _check_normals_y(normals_y)
     path = Path(path)
     suffix = _suffix(path)
-    n = np.array(normals, dtype=np.float32)
+    float_file = suffix in (".npy", ".exr") or (encoding is not None and encoding.is_float
+                                                and suffix in (".tif", ".tiff"))
+    n = np.asarray(normals)
     if n.ndim != 3 or n.shape[2] != 3:
         raise InputError(f"{path}: normals must have shape (H, W, 3), got {n.shape}")
-    if normals_y == "down":
-        n[:, :, 1] *= -1.0
-    if suffix in (".npy", ".exr") or (encoding is not None and encoding.is_float
-                                      and suffix in (".tif", ".tiff")):
+    if float_file:
+        n = np.array(n, dtype=np.float32)
+        if normals_y == "down":
+            n[:, :, 1] *= -1.0
         write_stored(path, n)
         return
     dtype = "uint8" if suffix in (".jpg", ".jpeg") else "uint16"
     if encoding is not None and not encoding.is_float and suffix not in (".jpg", ".jpeg"):
         dtype = encoding.dtype
-    top = CODE_TOP[dtype]
-    zero = ~(n != 0).any(axis=2)
-    stored = np.rint((np.clip(n, -1.0, 1.0) + 1.0) * 0.5 * top).astype(dtype)
-    stored[zero] = 0
-    write_stored(path, stored)
+    from ._codec import encode_normal_codes
+
+    # one compiled pass: rint((clip(n, -1, 1) + 1) / 2 * top), 0 for unknown (zero) vectors
+    stored = encode_normal_codes(n, np.dtype(dtype), CODE_TOP[dtype], normals_y == "down")
+    write_stored(path, stored, png_compression=png_compression)
 
 
 def read_mask(path, *, max_pixels=None):
@@ -778,14 +798,15 @@ def read_mask(path, *, max_pixels=None):
     return (colour.astype(np.float32) > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
 
 
-def write_mask(path, mask) -> None:
+def write_mask(path, mask, *, png_compression=None) -> None:
     """Write a bool or [0, 1] float mask as an 8-bit picture (or ``.npy``), atomically."""
     path = Path(path)
     arr = np.asarray(mask)
     if _suffix(path) == ".npy":
         write_stored(path, arr.astype(np.float32) if arr.dtype != np.bool_ else arr)
         return
-    write_stored(path, np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8))
+    write_stored(path, np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8),
+                 png_compression=png_compression)
 
 
 # -- the RGBN image ---------------------------------------------------------------------

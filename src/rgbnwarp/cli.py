@@ -109,7 +109,9 @@ def _add_warp_options(p, *, every_frame=False):
     g.add_argument("--seam-width", type=float, metavar="PX", default=2.0,
                    help="fall-off of the seam mask along L (default %(default)s px)")
     g.add_argument("--tile", type=int, metavar="PX",
-                   help="evaluate the field in tiles of PX pixels (same result, for huge windows)")
+                   help="stream each step in tiles of PX pixels (field, transport and relighting "
+                   "one tile at a time): the same pictures, memory bounded by the tile; for "
+                   "regions of several megapixels (1024 is a good size)")
     _add_curve_options(p)
 
 
@@ -232,6 +234,8 @@ _PARAMETER_FLAGS = {
     "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
     "sphere": "--sphere/--sphere-mask",
 }
+_PARAMETER_FLAGS.update({"memory_limit": "--memory-limit",
+                         "png_compression": "--png-compression"})  # big pictures (issue 19)
 
 
 def _flags_for_parameters(message):
@@ -541,7 +545,22 @@ def _add_warp(sub):
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
     _add_warp_options(p)
+    _add_big_picture_options(p)
     p.set_defaults(func=_run_warp)
+
+
+def _add_big_picture_options(p):
+    """--memory-limit, --png-compression (issue 19: photo- and poster-sized pictures)."""
+    g = p.add_argument_group(
+        "big pictures",
+        "Before any work the peak memory is estimated; a warp that would not fit is refused\n"
+        "with the size that fits and the --tile that makes it fit (exit status 2).")
+    g.add_argument("--memory-limit", metavar="SIZE",
+                   help="memory the warp may use, e.g. 8G or 750M ('off': no check; default: "
+                   "what the system has available)")
+    g.add_argument("--png-compression", type=int, metavar="0-9",
+                   help="PNG compression level: 9 gives the smallest files, several times "
+                   "slower (default: OpenCV's speed setting, level 1)")
 
 
 def _parse_light(text):
@@ -620,6 +639,14 @@ def _warp_summary(res, out, written) -> str:
     return "\n".join(lines)
 
 
+def _big_input(path, header_size):
+    """Whether the picture at ``path`` is big enough for progress lines (from its header)."""
+    from pathlib import Path
+
+    size = header_size(Path(path), Path(path).suffix.lower())  # None when unknown
+    return bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
+
+
 def _run_warp(args) -> int:
     import warnings
 
@@ -633,6 +660,8 @@ def _run_warp(args) -> int:
         raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warp)")
     options = _warp_options(args)
+    if args.memory_limit is not None:
+        options = options.replace(memory_limit=args.memory_limit)
     from ._atomic import check_output_folder
     from .pipeline import OUTPUT_NAMES
 
@@ -640,6 +669,12 @@ def _run_warp(args) -> int:
     check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        from .buffers import _png_params, header_size
+
+        _png_params(args.png_compression)  # a bad level is refused before the work
+        big = _big_input(args.shaded, header_size)
+        if big:
+            _stderr_progress("reading the inputs")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
                          colorspace=args.colorspace, normals_y=args.normals_y)
         drawing = sk.load(args.sketch)
@@ -651,7 +686,8 @@ def _run_warp(args) -> int:
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
         written = save_result(res, args.out, float_arrays=args.float_arrays,
-                              normals_y=args.normals_y, protect=protect)
+                              normals_y=args.normals_y, protect=protect,
+                              png_compression=args.png_compression)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     return 0

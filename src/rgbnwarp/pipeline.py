@@ -711,8 +711,13 @@ OUTPUT_NAMES = frozenset(
     + ["report.json"])
 
 
+def _locked(lock, fn, path):
+    with lock:
+        return fn(path)
+
+
 def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None,
-                protect=()):
+                protect=(), png_compression=None, threads=None):
     """Write a WarpResult's pictures and ``report.json`` into the folder ``out``.
 
     All files are first written into a staging folder and moved in only when
@@ -737,6 +742,11 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     protect : sequence of paths
         The run's inputs: refused if the folder's files are one of them (hard
         links included), since replacing them would lose the input.
+    png_compression : int, optional
+        PNG zlib level, 0 (fastest) to 9 (smallest); default OpenCV's speed
+        setting (level 1).
+    threads : int, optional
+        Files written at the same time (default: one per core, at most 4).
 
     Returns
     -------
@@ -759,18 +769,20 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
 
     enc = res.encoding
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
+    B._png_params(png_compression)  # refused before anything is written
+    z = {"png_compression": png_compression}
     jobs = {
-        "result.png": lambda p: B.write_image(p, res.result, png),
-        "color_warp.png": lambda p: B.write_image(p, res.color_warp, png),
-        "alpha.png": lambda p: B.write_mask(p, res.alpha),
-        "uncovered.png": lambda p: B.write_mask(p, res.uncovered),
+        "result.png": lambda p: B.write_image(p, res.result, png, **z),
+        "color_warp.png": lambda p: B.write_image(p, res.color_warp, png, **z),
+        "alpha.png": lambda p: B.write_mask(p, res.alpha, **z),
+        "uncovered.png": lambda p: B.write_mask(p, res.uncovered, **z),
     }
     if res.warped_albedo is not None:
-        jobs["warped_albedo.png"] = lambda p: B.write_image(p, res.warped_albedo, png)
+        jobs["warped_albedo.png"] = lambda p: B.write_image(p, res.warped_albedo, png, **z)
         jobs["warped_normals.png"] = lambda p: B.write_normals(p, res.warped_normals,
-                                                               normals_y=normals_y)
+                                                               normals_y=normals_y, **z)
         jobs["residue.png"] = lambda p: B.write_image(
-            p, 0.5 + res.residue, B.ImageEncoding("uint16", "linear", 3, ".png"))
+            p, 0.5 + res.residue, B.ImageEncoding("uint16", "linear", 3, ".png"), **z)
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
                   "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}
@@ -779,7 +791,15 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
                           warped_normals=res.warped_normals)
         for name, arr in arrays.items():
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+    from ._codec import _LOCK
+
     for name, fn in (extra or {}).items():
-        jobs[name] = fn
+        # a caller's job may run compiled kernels too: one at a time (see rgbnwarp._codec)
+        jobs[name] = (lambda f: lambda p: _locked(_LOCK, f, p))(fn)
     jobs["report.json"] = lambda p: atomic_write_text(p, json.dumps(res.report, indent=2) + "\n")
-    return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect)
+    if threads is None:
+        import os
+
+        threads = min(4, os.cpu_count() or 1)
+    return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
+                                 threads=threads)
