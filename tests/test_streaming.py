@@ -61,7 +61,7 @@ def test_tiled_global_relight_is_the_untiled_one(scene):
 def test_bad_tile_is_refused_naming_the_parameter(scene):
     rgbn, lighting, sketch = scene
     for bad in (0, -3, 2.5, True):
-        with pytest.raises(InputError, match=r"^tile: expected a positive side length in pixels, got"):
+        with pytest.raises(InputError, match=r"^tile=.*: must be a positive whole number or None$"):
             warp(rgbn, sketch, lighting=lighting, tile=bad)
 
 
@@ -170,7 +170,7 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     assert main(argv + ["--tile", "0"]) == 2
     assert capsys.readouterr().err.strip().endswith(
-        "--tile=0: must be a positive whole number or None")
+        "--tile 0: must be a positive whole number or None")
     assert main(argv + ["--png-compression", "10"]) == 2
     assert "--png-compression must be an integer level from 0" in capsys.readouterr().err
     assert main(argv + ["--tile", "32", "--png-compression", "9"]) == 0
