@@ -76,3 +76,130 @@ def test_normal_encoder_gives_the_twins_codes(dtype, top, flip_y, rng):
     n[5, 6] = (-0.0, 0.0, 1.0)
     np.testing.assert_array_equal(encode_normal_codes(n, np.dtype(dtype), top, flip_y),
                                   naive_normal_codes(n, dtype, top, flip_y))
+
+
+# -- decoding: the compiled passes against the NumPy formulations they replaced ---------------
+
+
+def naive_read_normals(raw, top, flip_y):
+    if top is not None:
+        stored_zero = ~raw.any(axis=2)
+        n = raw.astype(np.float32) * np.float32(2.0 / top) - np.float32(1.0)
+    else:
+        n = raw.astype(np.float32)
+        stored_zero = ~(n != 0).any(axis=2)
+    if flip_y:
+        n[:, :, 1] *= -1.0
+    norm = np.sqrt(np.einsum("...i,...i->...", n, n, dtype=np.float64))
+    known = np.isfinite(norm) & (norm > 1e-6) & ~stored_zero
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.where(known[:, :, None], n / norm[:, :, None], 0.0).astype(np.float32)
+    far = int((np.abs(norm[known] - 1.0) > 0.2).sum())
+    return n, known, far
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint8, 255), (np.uint16, 65535), (np.float32, None)])
+@pytest.mark.parametrize("flip_y", [False, True])
+def test_normal_decoder_gives_the_numpy_values(dtype, top, flip_y, rng):
+    from rgbnwarp._codec import decode_normals
+
+    n = rng.normal(size=(83, 59, 3))
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n[::5, ::3] *= 0.5  # far from unit
+    if top is None:
+        raw = n.astype(np.float32)
+        raw[1, 2] = np.nan
+        raw[2, 3] = 0.0
+        raw[3, 4] = (0.0, 0.0, 1e-8)
+    else:
+        raw = np.rint((n + 1) / 2 * top).astype(dtype)
+        raw[2, 3] = 0
+    got = decode_normals(raw, top, flip_y)
+    want = naive_read_normals(raw, top, flip_y)
+    assert got[0].tobytes() == want[0].tobytes()
+    np.testing.assert_array_equal(got[1], want[1])
+    assert got[2] == want[2]
+
+
+def test_renormalise_gives_the_numpy_values_and_counts_the_bad(rng):
+    from rgbnwarp._codec import renormalise
+
+    n = rng.normal(size=(40, 30, 3)).astype(np.float32)
+    mask = rng.random((40, 30)) < 0.7
+    want = n.copy()
+    norm = np.sqrt(np.einsum("...i,...i->...", want, want, dtype=np.float64))
+    want[mask] = (want[mask] / norm[mask][:, None]).astype(np.float32)
+    got = n.copy()
+    assert renormalise(got, mask) == 0
+    assert got.tobytes() == want.tobytes()
+    got[0, 0] = 0.0
+    mask[0, 0] = True
+    assert renormalise(got, mask) == 1
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint8, 255), (np.uint16, 65535)])
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_colour_decoder_gives_the_table_values_and_saturation(dtype, top, channels, rng):
+    from rgbnwarp._codec import decode_colour
+
+    raw = rng.integers(0, top + 1, size=(37, 41, channels)).astype(dtype)
+    raw[0, 0] = top
+    lut = B._decode_lut(np.dtype(dtype).name, "srgb")
+    image, sat = decode_colour(raw, lut, top)
+    want = lut[raw]
+    if channels == 4:
+        want[:, :, 3] = raw[:, :, 3] / np.float32(top)
+    assert image.tobytes() == want.tobytes()
+    colour = raw[:, :, :3] if channels == 4 else raw
+    np.testing.assert_array_equal(sat, (colour >= top).any(axis=2))
+
+
+# -- the table encoder (large pictures) gives the formula's codes --------------------------------
+
+
+def _table_codes(values, dtype, top, srgb):
+    from rgbnwarp import _codec
+
+    bucket, thresholds = _codec._tables(top)
+    src = np.ascontiguousarray(values, dtype=np.float32)
+    out = np.empty(src.shape, dtype=dtype)
+    _codec._encode_srgb_table(src.view(np.int32), out, float(top), bucket, thresholds)
+    return out
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint8, 255.0), (np.uint16, 65535.0)])
+def test_table_encoder_gives_the_formulas_codes(dtype, top, rng, monkeypatch):
+    from rgbnwarp import _codec
+
+    monkeypatch.setattr(_codec, "_TABLE_MIN", 0)
+    _, thresholds = _codec._tables(top)
+    # (encode_codes takes the table for 8-bit codes; 16-bit ones are checked through it here)
+    if top > 255:
+        monkeypatch.setattr(_codec, "encode_codes", _table_codes)
+    # every code's first value and its neighbours (2 float32 steps either side)
+    bits = thresholds[1:-1, None] + np.arange(-2, 3)[None, :]
+    edges = np.clip(bits, 0, 0x3F800000).astype(np.int32).view(np.float32).ravel()
+    # exhaustively around the formula's junction (0.0031308), where the two pieces meet
+    j = np.float32(0.0031308).view(np.int32)
+    junction = np.arange(j - 200_000, j + 200_000, dtype=np.int32).view(np.float32)
+    special = np.array([0.0, -0.0, 1.0, 1.5, -1.0, np.inf, -np.inf, np.nan, -np.nan, 1e-45,
+                        np.nextafter(np.float32(1), np.float32(0))], np.float32)
+    values = np.concatenate([edges, junction, special, rng.random(200_000).astype(np.float32),
+                             (rng.random(100_000) ** 6).astype(np.float32)])
+    got = _codec.encode_codes(values, dtype, top, True)
+    np.testing.assert_array_equal(got, naive_codes(values, dtype, top, True))
+
+
+def test_load_rgbn_keeps_its_own_buffers_and_copies_the_callers(tmp_path):
+    from rgbnwarp.demo import render_scene
+
+    rgbn, _ = render_scene((60, 80))
+    albedo = rgbn.albedo.copy()
+    albedo[~rgbn.mask] = 0.7  # outside the mask: the image zeroes its own copy, not this
+    img = B.load_rgbn(albedo, rgbn.normals.copy(), rgbn.shaded.copy(), rgbn.mask)
+    assert img.albedo is not albedo and (albedo[~rgbn.mask] == 0.7).all()
+    assert (img.albedo[~rgbn.mask] == 0).all()
+    paths = B.save_rgbn(rgbn, tmp_path)
+    again = B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], paths["mask"])
+    assert again.albedo.flags.c_contiguous and again.albedo.dtype == np.float32
+    assert not B._OWNED

@@ -48,6 +48,88 @@ def _encode_flat(src, out, top, srgb):
         out[i] = np.rint(v * top)
 
 
+@nb.njit(cache=True)
+def _srgb_code(v, top):
+    """The code of one linear value, exactly as ``_encode_flat`` computes it."""
+    if not v > 0.0:
+        v = 0.0
+    elif v > 1.0:
+        v = 1.0
+    if v <= 0.0031308:
+        e = 12.92 * v
+    else:
+        e = 1.055 * v ** (1.0 / 2.4) - 0.055
+    return np.rint(np.float64(np.float32(e)) * top)
+
+
+# The sRGB encoder by table: the float32 bit pattern of a value in (0, 1) shifted by _SHIFT
+# picks a bucket of consecutive float32 values; the table holds the code of the bucket's first
+# value, and the code boundaries inside a bucket (up to the next bucket's code) are found by
+# bisection in the exact first bit pattern of every code (``thresholds``). The codes are a non-decreasing function of the
+# value (tested exhaustively around the formula's junction), so this gives the formula's
+# codes to the bit at a fraction of a power's cost.
+_SHIFT = 12
+_ONE_BITS = 0x3F800000  # float32 1.0
+_TABLE_MIN = 1 << 16  # values from which the table pays for itself (built once per top code)
+
+
+@nb.njit(parallel=True, cache=True)
+def _build_tables(top, bucket, thresholds):
+    ntop = int(top)
+    for k in nb.prange(1, ntop + 1):
+        # smallest bit pattern b in [0, 1.0] whose code is >= k (bisection over the patterns)
+        lo, hi = 0, _ONE_BITS
+        while lo < hi:
+            mid = (lo + hi) // 2
+            v = np.float64(np.array([mid], np.int32).view(np.float32)[0])
+            if _srgb_code(v, top) >= k:
+                hi = mid
+            else:
+                lo = mid + 1
+        thresholds[k] = lo
+    thresholds[0] = 0
+    thresholds[ntop + 1] = _ONE_BITS + 1  # never reached
+    for j in nb.prange(bucket.shape[0]):
+        b = j << _SHIFT
+        v = np.float64(np.array([b], np.int32).view(np.float32)[0])
+        bucket[j] = int(_srgb_code(v, top))
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _encode_srgb_table(bits, out, top, bucket, thresholds):
+    ntop = int(top)
+    for i in nb.prange(bits.shape[0]):
+        b = bits[i]
+        if b <= 0:  # +0, and every pattern with the sign bit set (negatives, -0, -NaN)
+            out[i] = 0
+            continue
+        if b >= _ONE_BITS:
+            # 1.0 and above, +inf; NaN patterns are above +inf: NaN -> 0 like the formula
+            out[i] = 0 if b > 0x7F800000 else ntop
+            continue
+        j = b >> _SHIFT
+        lo, hi = bucket[j], bucket[j + 1]  # codes of this bucket's first and the next one's
+        while lo < hi:  # the largest code k in [lo, hi] whose first pattern is <= b
+            mid = (lo + hi + 1) // 2
+            if thresholds[mid] <= b:
+                lo = mid
+            else:
+                hi = mid - 1
+        out[i] = lo
+
+
+_TABLES: dict = {}
+
+
+def _tables(top):
+    if top not in _TABLES:
+        bucket = np.empty((_ONE_BITS >> _SHIFT) + 2, np.int32)  # + the bucket of 1.0
+        thresholds = np.empty(int(top) + 2, np.int64)
+        _build_tables(float(top), bucket, thresholds)
+        _TABLES[top] = (bucket, thresholds)
+    return _TABLES[top]
+
+
 def encode_codes(values, dtype, top, srgb):
     """Integer codes of linear values.
 
@@ -69,7 +151,14 @@ def encode_codes(values, dtype, top, srgb):
     src = np.ascontiguousarray(values, dtype=np.float32)
     out = np.empty(src.shape, dtype=dtype)
     with _LOCK:
-        _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
+        # the table is 5x faster than the formula for 8-bit codes (measured on 72M values);
+        # for 16-bit codes its bisection costs what the power does
+        if srgb and top <= 255 and src.size >= _TABLE_MIN:
+            bucket, thresholds = _tables(float(top))
+            _encode_srgb_table(src.reshape(-1).view(np.int32), out.reshape(-1), float(top),
+                               bucket, thresholds)
+        else:
+            _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
     return out
 
 
@@ -120,3 +209,144 @@ def encode_normal_codes(normals, dtype, top, flip_y):
     with _LOCK:
         _encode_normals(src.reshape(-1, 3), out.reshape(-1, 3), float(top), bool(flip_y))
     return out
+
+
+# -- decoding (buffers.read_colour / read_normals / RGBNImage) -------------------------------
+# The same values as the NumPy formulations they replace, to the bit (tests/test_codec.py);
+# one pass each, no float64 picture-sized temporaries.
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _decode_lut(raw, lut, top, alpha_top, out, saturated):
+    for r in nb.prange(raw.shape[0]):
+        for c in range(raw.shape[1]):
+            sat = False
+            for k in range(raw.shape[2]):
+                code = raw[r, c, k]
+                if k == 3:  # alpha: scaled, not decoded
+                    out[r, c, k] = np.float32(code) / alpha_top
+                else:
+                    out[r, c, k] = lut[code]
+                    if code >= top:
+                        sat = True
+            saturated[r, c] = sat
+
+
+def decode_colour(raw, lut, top):
+    """Linear float32 picture and saturation mask of stored integer codes, in one pass.
+
+    Parameters
+    ----------
+    raw : (H, W, C) uint8 or uint16 array, C = 1, 3 or 4
+    lut : (top + 1,) float32 array
+        Linear value of every code.
+    top : int
+        The top code (a colour channel at it is saturated; the alpha channel, if any, is not
+        decoded but scaled by it).
+
+    Returns
+    -------
+    image : (H, W, C) float32
+    saturated : (H, W) bool
+    """
+    raw = np.ascontiguousarray(raw)
+    out = np.empty(raw.shape, np.float32)
+    sat = np.empty(raw.shape[:2], np.bool_)
+    with _LOCK:
+        _decode_lut(raw, np.ascontiguousarray(lut, np.float32), int(top), np.float32(top), out,
+                    sat)
+    return out, sat
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _decode_normals(raw, scale, is_int, flip_y, out, known, far):
+    for r in nb.prange(raw.shape[0]):
+        n_far = 0
+        for c in range(raw.shape[1]):
+            x = np.float32(raw[r, c, 0])
+            y = np.float32(raw[r, c, 1])
+            z = np.float32(raw[r, c, 2])
+            if is_int:
+                stored_zero = x == 0 and y == 0 and z == 0
+                # float32(code) * float32(2 / top) - 1, each rounded to float32
+                x = np.float32(np.float32(np.float64(x) * scale) - np.float32(1.0))
+                y = np.float32(np.float32(np.float64(y) * scale) - np.float32(1.0))
+                z = np.float32(np.float32(np.float64(z) * scale) - np.float32(1.0))
+            else:
+                stored_zero = not (x != 0 or y != 0 or z != 0)
+            if flip_y:
+                y = -y
+            xd, yd, zd = np.float64(x), np.float64(y), np.float64(z)
+            norm = np.sqrt(xd * xd + yd * yd + zd * zd)
+            ok = np.isfinite(norm) and norm > 1e-6 and not stored_zero
+            known[r, c] = ok
+            if ok:
+                out[r, c, 0] = np.float32(xd / norm)
+                out[r, c, 1] = np.float32(yd / norm)
+                out[r, c, 2] = np.float32(zd / norm)
+                if abs(norm - 1.0) > 0.2:
+                    n_far += 1
+            else:
+                out[r, c, 0] = 0.0
+                out[r, c, 1] = 0.0
+                out[r, c, 2] = 0.0
+        far[r] = n_far
+
+
+def decode_normals(raw, top, flip_y):
+    """Unit normals of a stored normal map, in one pass (what ``buffers.read_normals`` did).
+
+    Parameters
+    ----------
+    raw : (H, W, 3) array
+        Integer codes of ``(n + 1) / 2`` (``top`` given) or float vectors (``top`` None).
+    top : int or None
+    flip_y : bool
+        Negate y (DirectX maps).
+
+    Returns
+    -------
+    normals : (H, W, 3) float32
+        Renormalised (float64 norm), zero where unknown.
+    known : (H, W) bool
+        Finite, longer than 1e-6 and not stored as all zeros.
+    n_far : int
+        Known pixels whose stored length was more than 0.2 from 1.
+    """
+    raw = np.ascontiguousarray(raw)
+    out = np.empty(raw.shape, np.float32)
+    known = np.empty(raw.shape[:2], np.bool_)
+    far = np.empty(raw.shape[0], np.int64)
+    scale = float(np.float32(2.0 / top)) if top is not None else 1.0
+    with _LOCK:
+        _decode_normals(raw, scale, top is not None, bool(flip_y), out, known, far)
+    return out, known, int(far.sum())
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _renormalise(normals, mask, bad):
+    for r in nb.prange(normals.shape[0]):
+        n_bad = 0
+        for c in range(normals.shape[1]):
+            if not mask[r, c]:
+                continue
+            xd = np.float64(normals[r, c, 0])
+            yd = np.float64(normals[r, c, 1])
+            zd = np.float64(normals[r, c, 2])
+            norm = np.sqrt(xd * xd + yd * yd + zd * zd)
+            if not (np.isfinite(norm) and norm > 1e-6):
+                n_bad += 1
+                continue
+            normals[r, c, 0] = np.float32(xd / norm)
+            normals[r, c, 1] = np.float32(yd / norm)
+            normals[r, c, 2] = np.float32(zd / norm)
+        bad[r] = n_bad
+
+
+def renormalise(normals, mask):
+    """Renormalise ``normals`` in place where ``mask`` (float64 norm, float32 result);
+    returns the number of masked pixels with zero or non-finite normals (left as they are)."""
+    bad = np.empty(normals.shape[0], np.int64)
+    with _LOCK:
+        _renormalise(normals, np.ascontiguousarray(mask, dtype=np.bool_), bad)
+    return int(bad.sum())

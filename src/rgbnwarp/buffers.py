@@ -508,11 +508,7 @@ def read_raw(path, max_pixels):
                              "image file); export it again")
     _check_pixels(path, arr.shape[0], arr.shape[1], limit)
     if arr.ndim == 3:
-        if arr.shape[2] == 3:
-            arr = arr[:, :, ::-1]
-        elif arr.shape[2] == 4:
-            arr = arr[:, :, [2, 1, 0, 3]]
-        arr = np.ascontiguousarray(arr)
+        arr = _swap_red_blue(arr)
     if arr.dtype == np.uint8:
         kind = "uint8"
     elif arr.dtype == np.uint16:
@@ -560,14 +556,15 @@ def read_colour(path, colorspace, max_pixels):
     if raw.ndim == 2:
         raw = raw[:, :, None]
     channels = raw.shape[2]
-    colour = raw[:, :, :3] if channels == 4 else raw
-    saturated = (colour >= CODE_TOP.get(kind, 1.0)).any(axis=2)
     if kind in CODE_TOP:
+        from ._codec import decode_colour
+
         space = colorspace or "srgb"
-        image = _decode_lut(kind, space)[raw]
-        if channels == 4:
-            image[:, :, 3] = raw[:, :, 3] / np.float32(CODE_TOP[kind])
+        # one compiled pass: the table's values, the alpha scaled, the saturation mask
+        image, saturated = decode_colour(raw, _decode_lut(kind, space), int(CODE_TOP[kind]))
     else:
+        colour = raw[:, :, :3] if channels == 4 else raw
+        saturated = (colour >= 1.0).any(axis=2)
         space = "linear"
         image = np.ascontiguousarray(raw, dtype=np.float32)
     return image, ImageEncoding(kind, space, channels, suffix), saturated
@@ -597,6 +594,17 @@ def _png_params(png_compression):
         raise InputError(f"png_compression must be an integer level from 0 (fastest, largest) to "
                          f"9 (smallest, slowest), got {png_compression!r}")
     return [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+
+
+def _swap_red_blue(arr):
+    """RGB(A) <-> BGR(A) order of an (H, W, 3 or 4) array, as a new C-contiguous array (OpenCV's
+    channel swap: several times faster than NumPy's strided copy on big pictures)."""
+    if arr.shape[2] not in (3, 4):
+        return np.ascontiguousarray(arr)
+    if arr.dtype in (np.uint8, np.uint16, np.float32):
+        code = cv2.COLOR_RGB2BGR if arr.shape[2] == 3 else cv2.COLOR_RGBA2BGRA
+        return cv2.cvtColor(np.ascontiguousarray(arr), code)
+    return np.ascontiguousarray(arr[:, :, ::-1] if arr.shape[2] == 3 else arr[:, :, [2, 1, 0, 3]])
 
 
 def write_stored(path: Path, stored, *, png_compression=None) -> None:
@@ -633,12 +641,10 @@ def write_stored(path: Path, stored, *, png_compression=None) -> None:
         raise ImageFileError(f"{path}: PNG holds 8- or 16-bit values; write .npy, .exr or .tif "
                              "for float data")
     if stored.ndim == 3:
-        if stored.shape[2] == 3:
-            stored = stored[:, :, ::-1]
-        elif stored.shape[2] == 4:
-            stored = stored[:, :, [2, 1, 0, 3]]
-        elif stored.shape[2] == 1:
+        if stored.shape[2] == 1:
             stored = stored[:, :, 0]
+        else:
+            stored = _swap_red_blue(stored)
     stored = np.ascontiguousarray(stored)
     with atomic_path(path) as tmp:
         try:
@@ -717,25 +723,16 @@ def read_normals(path, *, normals_y="up", max_pixels=None):
         raise ImageFileError(f"{path}: a normal map needs 3 channels (x, y, z), got shape "
                              f"{raw.shape} ({kind})")
     raw = raw[:, :, :3]
-    if kind in CODE_TOP:
-        stored_zero = ~raw.any(axis=2)
-        n = raw.astype(np.float32) * np.float32(2.0 / CODE_TOP[kind]) - np.float32(1.0)
-    else:
-        n = raw.astype(np.float32)
-        stored_zero = ~(n != 0).any(axis=2)
-    if normals_y == "down":
-        n[:, :, 1] *= -1.0
-    norm = np.sqrt(np.einsum("...i,...i->...", n, n, dtype=np.float64))
-    known = np.isfinite(norm) & (norm > 1e-6) & ~stored_zero
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.where(known[:, :, None], n / norm[:, :, None], 0.0).astype(np.float32)
-    if known.any():
-        far = np.abs(norm[known] - 1.0) > 0.2
-        if far.mean() > 0.1:
-            warnings.warn(f"{path}: {100 * far.mean():.0f}% of the normals are far from unit "
-                          "length before renormalising: is this really a normal map "
-                          "((n + 1) / 2 for 8/16-bit files, unit vectors for float files)?",
-                          RGBNWarpWarning, stacklevel=2)
+    from ._codec import decode_normals
+
+    # one compiled pass: codes -> vectors, flip, float64 norm, renormalise, the known mask
+    n, known, n_far = decode_normals(raw, CODE_TOP.get(kind), normals_y == "down")
+    n_known = int(np.count_nonzero(known)) if n_far else 0
+    if n_far and n_far / n_known > 0.1:
+        warnings.warn(f"{path}: {100 * n_far / n_known:.0f}% of the normals are far from unit "
+                      "length before renormalising: is this really a normal map "
+                      "((n + 1) / 2 for 8/16-bit files, unit vectors for float files)?",
+                      RGBNWarpWarning, stacklevel=2)
     space = "linear"
     return n, known, ImageEncoding(kind, space, 3, suffix)
 
@@ -805,18 +802,29 @@ def write_mask(path, mask, *, png_compression=None) -> None:
     if _suffix(path) == ".npy":
         write_stored(path, arr.astype(np.float32) if arr.dtype != np.bool_ else arr)
         return
-    write_stored(path, np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8),
-                 png_compression=png_compression)
+    if arr.dtype == np.bool_:
+        stored = arr.view(np.uint8) * np.uint8(255)  # the same codes, without float copies
+    else:
+        stored = np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8)
+    write_stored(path, stored, png_compression=png_compression)
 
 
 # -- the RGBN image ---------------------------------------------------------------------
+
+
+# Arrays load_rgbn made itself (by id while it builds the image): RGBNImage keeps them
+# instead of copying (a caller's arrays are copied, since the image changes its own).
+_OWNED: set = set()
 
 
 def _float_image(name, value, channels=3):
     arr = np.asarray(value)
     if arr.dtype.kind not in "fiub":
         raise InputError(f"{name}: expected a numeric array, got dtype {arr.dtype}")
-    arr = arr.astype(np.float32)
+    if id(value) in _OWNED and arr.dtype == np.float32:
+        pass  # load_rgbn's own decoded buffer: no copy
+    else:
+        arr = arr.astype(np.float32)
     if arr.ndim == 2:
         arr = arr[:, :, None]
     if arr.ndim != 3:
@@ -906,6 +914,12 @@ class RGBNImage:
 
 def _validate_normals(normals, mask, name, mask_name=None):
     """Renormalise in place; raise on zero or NaN normals inside the mask."""
+    from ._codec import renormalise
+
+    if normals.dtype == np.float32 and normals.flags.c_contiguous and normals.shape[2] == 3:
+        # one compiled pass (the same values as below); the slow path only to name the error
+        if not renormalise(normals, mask):
+            return
     norm = np.sqrt(np.einsum("...i,...i->...", normals, normals, dtype=np.float64))
     bad = mask & ~(np.isfinite(norm) & (norm > 1e-6))
     if bad.any():
@@ -995,7 +1009,7 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
     h, w = shaded_img.shape[:2]
     buffers = {}
     if albedo is not None:
-        a_img, _, a_label, _ = _load_colour("albedo", albedo, colorspace, max_pixels)
+        a_img, a_enc, a_label, _ = _load_colour("albedo", albedo, colorspace, max_pixels)
         a_img = _drop_alpha(a_img)
         # a grey photo goes with an RGB albedo (documented; grey is repeated to RGB below)
         _same_size(a_label, a_img, s_label, shaded_img, channels=shaded_img.shape[2] != 1)
@@ -1024,8 +1038,10 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
                              f"but {s_label} is {w}x{h}: all buffers must be the same size")
         sources["mask"] = m_label
         mask = m
-    _refuse_non_finite(s_label, shaded_img, None)
-    if buffers:
+    # decoded 8/16-bit files are finite by construction (the decoding table is)
+    if enc.is_float:
+        _refuse_non_finite(s_label, shaded_img, None)
+    if buffers and a_enc.is_float:
         _refuse_non_finite(a_label, buffers["albedo"], mask)
     if shaded_img.shape[2] == 1:
         shaded_img = np.repeat(shaded_img, 3, axis=2)
@@ -1033,8 +1049,16 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         buffers["albedo"] = np.repeat(buffers["albedo"], 3, axis=2)
     if shaded_img.shape[2] != 3:
         raise InputError(f"{s_label} has {shaded_img.shape[2]} channels; expected RGB or grey")
-    return RGBNImage(buffers.get("albedo"), buffers.get("normals"), shaded_img, mask=mask,
-                     saturated=sat, encoding=enc, sources=sources)
+    # only what was decoded from files here is this function's own (arrays may be the caller's)
+    own = [a for a, src in ((shaded_img, shaded), (buffers.get("albedo"), albedo),
+                            (buffers.get("normals"), normals))
+           if a is not None and isinstance(src, (str, os.PathLike))]
+    _OWNED.update(id(a) for a in own)
+    try:
+        return RGBNImage(buffers.get("albedo"), buffers.get("normals"), shaded_img, mask=mask,
+                         saturated=sat, encoding=enc, sources=sources)
+    finally:
+        _OWNED.difference_update(id(a) for a in own)
 
 
 def _refuse_non_finite(label, image, mask):
