@@ -62,13 +62,15 @@ def test_poisson_of_a_disc_is_the_paraboloid():
     assert 22.0**2 < resid.mean() < 23.5**2
 
 
-def test_two_grid_solver_matches_the_direct_solve():
+def test_multigrid_solver_matches_the_direct_solve():
     mask, *_ = disc(220, 100.0)
     A, index, rows, cols, _ = INF._laplacian(mask)
     assert rows.size > INF.DIRECT_LIMIT
     b = np.full(rows.size, 4.0)
     x_direct = spla.spsolve(A.tocsc(), b)
-    x_cg = INF._two_grid_solve(A, b, rows, cols, mask.shape)
+    x_mg, iterations = INF._multigrid_solve(mask, np.where(mask, 4.0, 0.0))
+    x_cg = x_mg[rows, cols]
+    assert iterations < 30
     assert np.abs(x_cg - x_direct).max() < 1e-6 * x_direct.max()
     np.testing.assert_allclose(INF.solve_poisson(mask)[rows, cols], x_cg)
 

@@ -2,13 +2,15 @@
 
 Call chain of :func:`estimate_normals` (all on the mask's bounding box)::
 
-    photo, mask ──► inflate.solve_poisson (−Δh = 4, h = 0 off the mask; user curves held fixed)
+    photo, mask ──► inflate.solve_poisson (−Δh = 4, h = 0 off the mask; user curves held fixed;
+                    CG with a multigrid V-cycle of _kernels.py on the box grid)
                       ► inflate.profile_height (z ∝ h^e: round = sphere for a disc, flat)
                       ► inflated normals n₀
                 ──► light: given Lighting | shading.estimate_lighting on the strokes
                     (or on pixels chosen by brightness, auto_light_masks), with n₀
                 ──► refine.refine_height: Gauss–Newton on a height correction δ (grey shading
-                    data term, Charbonnier loss, prior toward n₀, smoothness), on a grid
+                    data term, Charbonnier loss, prior toward n₀, smoothness; the first
+                    step factorised, later ones by CG preconditioned with it), on a grid
                     of about WORK_PIXELS pixels, upsampled; normals from z₀ + δ
                 ──► albedo = (photo − specular) / shading, clamped; residue = the rest
                 ──► NormalsResult (RGBNImage + lighting + report)

@@ -24,7 +24,7 @@ __all__ = ["NormalsResult", "estimate_normals", "auto_light_masks", "Curve", "CU
            "WORK_PIXELS", "angular_error"]
 
 #: Pixels of the grid the shading refinement runs on (the ROI is reduced to about this many).
-WORK_PIXELS = 16_000
+WORK_PIXELS = 10_000
 
 #: Kinds of user curve: ``ridge`` (sharp, held above the inflated surface), ``crease``
 #: (sharp, held below), ``height`` (held at a given height in pixels).
@@ -132,8 +132,8 @@ def _check_inputs(shaded, mask, saturated):
         raise InputError(f"mask: is {m.shape[1] if m.ndim > 1 else '?'}x{m.shape[0]} (width x height) "
                          f"but shaded is {img.shape[1]}x{img.shape[0]}: give the mask of this photo, "
                          "the same size")
-    m = m.astype(bool)
-    count = int(m.sum())
+    m = m if m.dtype == np.bool_ else m.astype(bool)
+    count = int(np.count_nonzero(m))
     if count == 0:
         raise InputError("mask: is empty (no pixel inside); paint the object white on black")
     if count == m.size:
@@ -142,7 +142,9 @@ def _check_inputs(shaded, mask, saturated):
     if count < _MIN_PIXELS:
         raise InputError(f"mask: holds only {count} pixels; paint the whole object (at least "
                          f"{_MIN_PIXELS} pixels)")
-    if not np.isfinite(img[m]).all():
+    r0, r1, c0, c1 = _bbox(m)  # the values are checked on the mask's box only (a small ROI of a big photo)
+    inside = img[r0:r1, c0:c1][m[r0:r1, c0:c1]]
+    if not np.isfinite(inside).all():
         raise InputError("shaded: holds NaN or infinite values inside the mask; fix the picture")
     if saturated is None:
         sat = None  # computed on the ROI only
@@ -150,16 +152,16 @@ def _check_inputs(shaded, mask, saturated):
         sat = np.asarray(saturated, bool)
         if sat.shape != m.shape:
             raise InputError(f"saturated: has shape {sat.shape} but shaded is {img.shape[:2]}")
-    lum = img[m].mean(axis=1)
+    lum = inside.mean(axis=1)
     if float(lum.max()) <= 0:
         raise InputError("shaded: is black everywhere inside the mask, so there is no shading to use; "
                          "check that the mask belongs to this photo")
-    return img, m, sat
+    return img, m, sat, (r0, r1, c0, c1)
 
 
 def _bbox(mask):
-    rows = np.nonzero(mask.any(axis=1))[0]
-    cols = np.nonzero(mask.any(axis=0))[0]
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
@@ -341,7 +343,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     say = progress or (lambda text: None)
     clock = {}
     t0 = time.perf_counter()
-    img, m, sat = _check_inputs(shaded, mask, saturated)
+    img, m, sat, box = _check_inputs(shaded, mask, saturated)
     exponent = INF.profile_exponent(profile)
     try:
         height_scale = float(height_scale)
@@ -354,7 +356,6 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
     settings = settings or RefineSettings()
     H, W = m.shape
-    box = _bbox(m)
     pad = 1
     offset = (box[2] - pad, box[0] - pad)  # (x, y) of the ROI grid's pixel [0, 0]
     mr = _crop(m, box, pad, False)
@@ -427,7 +428,8 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         k = info["height_scale"]
         nr = INF.gradient_to_normals(k * g0x + dx, k * g0y + dy, mr)
         zr = k * z0 + delta
-        info["mean_change_deg"] = float(angular_error(nr, n0, mr).mean())
+        cos = np.einsum("ij,ij->i", nr[mr], n0[mr])  # both unit on the mask
+        info["mean_change_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
         clock["refine"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -516,43 +518,68 @@ def _upsample(a, factor, shape):
     return big[:shape[0], :shape[1]].astype(np.float64)
 
 
+def _blur(a, sigma):
+    """Gaussian blur of an (H, W[, C]) float32 image; wide ones on a reduced copy.
+
+    Beyond σ = 4 the image is area-reduced by σ/2 (a power of two), blurred with
+    σ = 2 there and enlarged bilinearly: the same low-pass at a fraction of the
+    cost (the fill below needs a smooth value, not an exact Gaussian)."""
+    if sigma <= 4:
+        return cv2.GaussianBlur(a, (0, 0), sigma)
+    k = int(sigma // 2)
+    h, w = a.shape[:2]
+    small = cv2.resize(a, (max(1, -(-w // k)), max(1, -(-h // k))), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), 2.0)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
 def _albedo(ir, n, mr, sr, light, gain):
     """Photo / shading per channel; unreliable pixels from their neighbours; clamped."""
-    d = light.direction
-    facing = np.maximum((n * d).sum(-1), 0.0)
-    shading = light.ambient[None, None, :] + light.intensity * facing[..., None]
-    spec = _specular(n, light)[..., None]
-    if light.specular_color is not None:
-        spec = spec * light.specular_color[None, None, :]
+    d = np.asarray(light.direction, np.float32)
+    n32 = n.astype(np.float32)
+    facing = np.maximum(n32 @ d, 0.0)
+    amb = np.asarray(light.ambient, np.float32)
+    shading = amb[None, None, :] + np.float32(light.intensity) * facing[..., None]
     floor = _SHADE_FLOOR * (float(light.ambient.mean()) + light.intensity)
-    reliable = mr & ~sr & (shading.mean(-1) >= floor)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(reliable[..., None], np.maximum(ir - spec, 0.0) / shading, 0.0)
+    reliable = mr & ~sr & (float(amb.mean()) + light.intensity * facing >= floor)
+    num = ir
+    if light.specular > 0:
+        spec = _specular(n, light).astype(np.float32)[..., None]
+        if light.specular_color is not None:
+            spec = spec * np.asarray(light.specular_color, np.float32)[None, None, :]
+        num = np.maximum(ir - spec, 0.0)
+    else:
+        num = np.maximum(ir, 0.0)
+    ratio = np.zeros_like(ir)
+    np.divide(num, shading, out=ratio, where=reliable[..., None])
     if reliable.any():
         # a ratio far above the object's typical albedo is a highlight or a wrong normal: cap it
-        cap = 4.0 * float(np.median(ratio[reliable], axis=0).max())
-        ratio = np.minimum(ratio, cap)
+        typical = ratio[reliable]
+        typical = np.median(typical[::max(1, typical.shape[0] // 50_000)], axis=0)
+        cap = np.float32(4.0 * float(typical.max()))
+        np.minimum(ratio, cap, out=ratio)
     filled = ratio.copy()
     missing = mr & ~reliable
     if missing.any():
         if reliable.any():
             wt = reliable.astype(np.float32)
+            weighted = ratio * wt[..., None]
             sigma = 2.0
             todo = missing.copy()
             while todo.any() and sigma < 4 * max(mr.shape):
-                num = cv2.GaussianBlur((ratio * wt[..., None]).astype(np.float32), (0, 0), sigma)
-                den = cv2.GaussianBlur(wt, (0, 0), sigma)
-                ok = todo & (den > 1e-3)
-                filled[ok] = num[ok] / den[ok, None]
+                num_b = _blur(weighted, sigma)
+                den_b = _blur(wt, sigma)
+                ok = todo & (den_b > 1e-3)
+                filled[ok] = num_b[ok] / den_b[ok, None]
                 todo &= ~ok
                 sigma *= 2.0
             if todo.any():
-                filled[todo] = np.median(ratio[reliable], axis=0)
+                filled[todo] = typical
         else:
             filled[missing] = np.median(np.maximum(ir[mr], 0.0) / max(gain, 1e-12), axis=0)
     top = float(np.percentile(filled[mr].max(-1), 99.5)) if mr.any() else 1.0
     scale = top / 0.95 if top > 0.95 else 1.0
-    albedo = np.clip(filled / scale, 0.0, 1.0)
+    albedo = np.clip(filled / np.float32(scale), 0.0, 1.0)
     albedo[~mr] = 0.0
     light_out = light
     if scale != 1.0:
@@ -561,5 +588,5 @@ def _albedo(ir, n, mr, sr, light, gain):
                                shininess=light.shininess, specular_color=light.specular_color,
                                diagnostics=light.diagnostics)
     info = {"reliable_pixels": int(reliable.sum()), "filled_pixels": int(missing.sum()),
-            "scale": scale, "clipped_pixels": int(((filled / scale) > 1.0).any(-1)[mr].sum())}
+            "scale": scale, "clipped_pixels": int((filled[mr] > scale).any(-1).sum())}
     return albedo.astype(np.float32), light_out, info

@@ -27,18 +27,19 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import InputError
+from . import _kernels as K
 
 __all__ = ["PROFILES", "profile_exponent", "solve_poisson", "profile_height", "gradient_to_normals",
-           "height_gradient", "DIRECT_LIMIT"]
+           "height_gradient", "DIRECT_LIMIT", "factorize_spd"]
 
 #: Named profiles and their exponent ``e`` in ``z ∝ h^e``.
 PROFILES = {"round": 0.5, "flat": 0.25}
 
 #: Unknowns up to which the Poisson system is factorised directly; larger ones
-#: are solved by conjugate gradients with a two-grid preconditioner.
-DIRECT_LIMIT = 20_000
+#: are solved by conjugate gradients with a multigrid preconditioner.
+DIRECT_LIMIT = 4_000
 
-_COARSE_TARGET = 10_000  # unknowns of the two-grid coarse level (factorised once)
+_COARSE_TARGET = 2_000  # unknowns of the multigrid's coarsest level (factorised once)
 _MIN_SLOPE_NZ = 1e-3  # n_z floor of the normals (a slope of 1000 px/px), see gradient_to_normals
 
 
@@ -57,6 +58,17 @@ def profile_exponent(profile) -> float:
     if not (math.isfinite(e) and 0 < e <= 1):
         raise InputError(f"profile exponent must be in (0, 1] (0.5 = round, 0.25 = flat), got {e}")
     return e
+
+
+def factorize_spd(A):
+    """SuperLU factorisation of a sparse SPD matrix (symmetric mode, AᵀA-free ordering).
+
+    Symmetric mode with the minimum-degree ordering of ``A + Aᵀ`` and diagonal
+    pivots keeps the fill of a 2-D stencil about half that of the default
+    column ordering (an SPD matrix needs no pivoting).
+    """
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True})
 
 
 def _laplacian(mask, fixed=None):
@@ -93,57 +105,91 @@ def _laplacian(mask, fixed=None):
     return A, index, rows, cols, B
 
 
-def _prolongation(rows, cols, shape, factor):
-    """Bilinear interpolation from a grid of cell centres ``factor`` px apart to the
-    pixels (rows, cols); only the coarse nodes that reach a pixel are kept."""
-    h, w = shape
-    hc, wc = -(-h // factor) + 1, -(-w // factor) + 1
-    # coarse node (i, j) sits at fine position ((i + 0.5) factor - 0.5, ...)
-    fy = (rows + 0.5) / factor - 0.5
-    fx = (cols + 0.5) / factor - 0.5
-    i0 = np.clip(np.floor(fy).astype(np.int64), -1, hc - 2)
-    j0 = np.clip(np.floor(fx).astype(np.int64), -1, wc - 2)
-    ty, tx = fy - i0, fx - j0
-    i0 += 1  # shift by one so that node -1 (beyond the top/left edge) exists
-    j0 += 1
-    wc1 = wc + 1
-    n = rows.size
-    cols_, vals = [], []
-    for di, dj, wt in ((0, 0, (1 - ty) * (1 - tx)), (0, 1, (1 - ty) * tx),
-                       (1, 0, ty * (1 - tx)), (1, 1, ty * tx)):
-        cols_.append((i0 + di) * wc1 + (j0 + dj))
-        vals.append(wt)
-    r = np.tile(np.arange(n), 4)
-    c = np.concatenate(cols_)
-    v = np.concatenate(vals)
-    keep = v > 1e-12  # a node that reaches a pixel with weight 0 would make Pᵀ A P singular
-    r, c, v = r[keep], c[keep], v[keep]
-    used, c = np.unique(c, return_inverse=True)
-    return sp.csr_matrix((v, (r, c)), shape=(n, used.size))
+def _coarsen(free):
+    """The next multigrid level: a 2 × 2 block is an unknown when at least two of its pixels are."""
+    h, w = free.shape
+    pad = np.zeros((h + h % 2, w + w % 2), np.uint8)
+    pad[:h, :w] = free
+    count = pad[0::2, 0::2] + pad[1::2, 0::2] + pad[0::2, 1::2] + pad[1::2, 1::2]
+    return count >= 2
 
 
-def _two_grid_solve(A, b, rows, cols, shape, rtol=1e-8):
-    """Solve the SPD system ``A x = b`` by CG preconditioned with one symmetric
-    two-grid cycle (damped Jacobi, Galerkin coarse grid ``Pᵀ A P`` with bilinear P)."""
-    n = A.shape[0]
-    factor = max(2, int(math.ceil(math.sqrt(n / _COARSE_TARGET))))
-    P = _prolongation(rows, cols, shape, factor)
-    Pt = P.T.tocsr()
-    Ac = (Pt @ A @ P).tocsc()
-    coarse = spla.factorized(Ac)
-    dinv = 0.8 / A.diagonal()  # damped Jacobi (ω = 0.8 for the 5-point stencil)
+class _Multigrid:
+    """A symmetric V-cycle for ``−Δ`` on the unknowns ``free`` of a box grid.
 
-    def cycle(r):
-        z = dinv * r
-        z = z + P @ coarse(Pt @ (r - A @ z))
-        return z + dinv * (r - A @ z)
+    Cell-centred levels (each 2 × 2 block of the level above, kept where at least
+    two of its pixels are unknowns), red–black Gauss–Seidel smoothing (red then
+    black before the coarse correction, black then red after, so the cycle is a
+    symmetric operator), mean restriction and piecewise-constant prolongation
+    (restriction = Pᵀ / 4), the operator rediscretised on each level (``−Δ`` with
+    spacing 2^k, i.e. the 5-point stencil times 4^−k), the coarsest level
+    (at most :data:`_COARSE_TARGET` unknowns) factorised once. Used as the
+    preconditioner of CG, which makes the solve exact to its tolerance whatever
+    the levels' quality.
+    """
 
-    M = spla.LinearOperator((n, n), matvec=cycle, dtype=np.float64)
-    x0 = P @ coarse(Pt @ b)
-    x, info = spla.cg(A, b, x0=x0, rtol=rtol, maxiter=500, M=M)
-    if info != 0:  # pragma: no cover - the preconditioned system is well conditioned
-        x = spla.spsolve(A.tocsc(), b)
-    return x
+    def __init__(self, free, sweeps=2):
+        self.levels = [np.ascontiguousarray(free)]
+        while int(self.levels[-1].sum()) > _COARSE_TARGET and min(self.levels[-1].shape) >= 8:
+            self.levels.append(_coarsen(self.levels[-1]))
+        self.scales = [4.0 ** -k for k in range(len(self.levels))]
+        self.sweeps = sweeps
+        A, _, rows, cols, _ = _laplacian(self.levels[-1])
+        self.coarse_rows, self.coarse_cols = rows, cols
+        self.coarse = factorize_spd(A) if rows.size else None
+
+    def cycle(self, r, k=0):
+        """Approximate solution of ``A_k e = r`` (box image, 0 off the level's unknowns)."""
+        free, s = self.levels[k], self.scales[k]
+        e = np.zeros_like(r)
+        if k == len(self.levels) - 1:
+            if self.coarse is not None:
+                e[self.coarse_rows, self.coarse_cols] = self.coarse.solve(
+                    r[self.coarse_rows, self.coarse_cols]) / s
+            return e
+        for _ in range(self.sweeps):
+            K.gauss_seidel_colour(free, r, e, s, 0)
+            K.gauss_seidel_colour(free, r, e, s, 1)
+        tmp = np.empty_like(r)
+        K.neg_laplacian(free, e, s, tmp)
+        np.subtract(r, tmp, out=tmp)
+        nxt = self.levels[k + 1]
+        rc = np.empty(nxt.shape)
+        K.restrict_mean(tmp, nxt, rc)
+        K.prolong_add(self.cycle(rc, k + 1), free, e)
+        for _ in range(self.sweeps):
+            K.gauss_seidel_colour(free, r, e, s, 1)
+            K.gauss_seidel_colour(free, r, e, s, 0)
+        return e
+
+
+def _multigrid_solve(free, b, rtol=1e-8, maxiter=200):
+    """Solve ``−Δx = b`` on ``free`` (box images, 0 off it) by multigrid-preconditioned CG.
+
+    Returns the solution and the number of CG iterations."""
+    free = np.ascontiguousarray(free, dtype=np.bool_)
+    b = np.where(free, b, 0.0)
+    mg = _Multigrid(free)
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = mg.cycle(r)
+    p = z.copy()
+    rz = float((r * z).sum())
+    limit = rtol * float(np.sqrt((b * b).sum()))
+    Ap = np.empty_like(b)
+    it = 0
+    while it < maxiter and float(np.sqrt((r * r).sum())) > limit:
+        K.neg_laplacian(free, p, 1.0, Ap)
+        alpha = rz / float((p * Ap).sum())
+        x += alpha * p
+        r -= alpha * Ap
+        z = mg.cycle(r)
+        rz_new = float((r * z).sum())
+        p *= rz_new / rz
+        p += z
+        rz = rz_new
+        it += 1
+    return x, it
 
 
 def solve_poisson(mask, *, fixed=None, fixed_values=None, source=4.0):
@@ -167,20 +213,27 @@ def solve_poisson(mask, *, fixed=None, fixed_values=None, source=4.0):
 
     Notes
     -----
-    Up to :data:`DIRECT_LIMIT` unknowns the system is factorised (SuperLU);
-    beyond, CG with a two-grid preconditioner (relative residual 1e-8).
+    Up to :data:`DIRECT_LIMIT` unknowns the system is factorised (SuperLU,
+    symmetric mode); beyond, CG preconditioned by a multigrid V-cycle on the box
+    grid (:class:`_Multigrid`; relative residual 1e-8).
     """
     mask = np.asarray(mask, bool)
-    A, index, rows, cols, B = _laplacian(mask, fixed)
-    b = np.full(rows.size, float(source))
-    if B is not None:
-        b = b + B @ np.where(fixed, fixed_values, 0.0).ravel()
-    if rows.size <= DIRECT_LIMIT:
-        x = spla.spsolve(A.tocsc(), b) if rows.size else np.zeros(0)
+    free = mask if fixed is None else mask & ~fixed
+    if int(free.sum()) <= DIRECT_LIMIT:
+        A, index, rows, cols, B = _laplacian(mask, fixed)
+        b = np.full(rows.size, float(source))
+        if B is not None:
+            b = b + B @ np.where(fixed, fixed_values, 0.0).ravel()
+        h = np.zeros(mask.shape)
+        if rows.size:
+            h[rows, cols] = factorize_spd(A).solve(b)
     else:
-        x = _two_grid_solve(A, b, rows, cols, mask.shape)
-    h = np.zeros(mask.shape)
-    h[rows, cols] = x
+        b = np.full(mask.shape, float(source))
+        if fixed is not None:
+            # a fixed neighbour's value moves to the right-hand side (Dirichlet node)
+            held = np.pad(np.where(fixed & mask, fixed_values, 0.0), 1)
+            b += held[:-2, 1:-1] + held[2:, 1:-1] + held[1:-1, :-2] + held[1:-1, 2:]
+        h, _ = _multigrid_solve(free, b)
     if fixed is not None:
         h[fixed & mask] = fixed_values[fixed & mask]
     return h

@@ -14,7 +14,9 @@ The energy is
     E(δ) = Σ_p w_p φ((model_p − Y_p) / G) / Σ w  +  λ_g δᵀ L δ / N  +  λ_s |L δ|² / N
 
 minimised by Gauss–Newton (iteratively reweighted for the robust loss,
-one sparse Cholesky-type solve per step, backtracking on E), where φ is the Charbonnier loss (scale τ) that lets albedo edges and highlights
+the first step's Hessian factorised once and used as the preconditioner of a few
+CG iterations in the later steps, backtracking on E), where φ is the Charbonnier
+loss (scale τ) that lets albedo edges and highlights
 the model cannot explain stay in the residue, ``L`` is the Dirichlet ``−Δ`` (so
 ``δᵀ L δ = Σ |∇δ|²``: a prior that keeps the normals near the inflated ones) and
 ``|L δ|²`` keeps the correction smooth.
@@ -30,7 +32,7 @@ import scipy.optimize as so
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .inflate import _laplacian
+from .inflate import _laplacian, factorize_spd
 
 __all__ = ["refine_height", "RefineSettings", "difference_operators", "energy_and_gradient"]
 
@@ -64,6 +66,10 @@ class RefineSettings:
     def to_dict(self):
         return {"prior": self.prior, "smooth": self.smooth, "tau": self.tau, "max_iter": self.max_iter,
                 "scales": None if self.scales is None else list(self.scales)}
+
+
+_CG_RTOL = 1e-3  # relative residual of the preconditioned CG steps
+_CG_MAXITER = 40  # beyond this the step is factorised afresh
 
 
 def difference_operators(index, rows, cols):
@@ -201,12 +207,27 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
         data["g0x"], data["g0y"] = g0x * scale, g0y * scale
     R = ((2.0 * settings.prior / n) * L + (2.0 * settings.smooth / n) * (L.T @ L)).tocsr()
     energy, grad = energy_and_gradient(x, ops, data, settings)
-    iterations = 0
+    iterations = factorisations = cg_steps = 0
+    first = None  # the first step's factorisation preconditions the later steps' CG
     for _ in range(settings.max_iter):
         a_p, a_q, omega = _linearise(x, ops, data, settings)
         J = sp.diags(a_p) @ Dx + sp.diags(a_q) @ Dy
         Hm = (J.T @ sp.diags(omega) @ J + R).tocsc()
-        step = spla.spsolve(Hm, -grad)
+        step = None
+        if first is not None:
+            # the Hessian changes little between Gauss–Newton steps: a few preconditioned CG
+            # iterations replace a new factorisation (an inexact Newton step; the line search follows)
+            M = spla.LinearOperator(Hm.shape, matvec=first.solve, dtype=np.float64)
+            count = [0]
+            step, cg_info = spla.cg(Hm, -grad, x0=first.solve(-grad), rtol=_CG_RTOL, maxiter=_CG_MAXITER,
+                                    M=M, callback=lambda xk: count.__setitem__(0, count[0] + 1))
+            cg_steps += count[0]
+            if cg_info != 0:
+                step = None
+        if step is None:
+            first = factorize_spd(Hm)
+            factorisations += 1
+            step = first.solve(-grad)
         t = 1.0
         while t > 1e-3:
             e_new, g_new = energy_and_gradient(x + t * step, ops, data, settings)
@@ -225,7 +246,8 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
     delta = np.zeros(mask.shape)
     delta[rows, cols] = res.x
     info = {"height_scale": scale, "iterations": int(res.nit), "unknowns": int(rows.size), "data_rms_before": before,
-            "data_rms_after": _rms(res.x, ops, data), "energy_after": float(res.fun)}
+            "data_rms_after": _rms(res.x, ops, data), "energy_after": float(res.fun),
+            "factorisations": factorisations, "cg_iterations": cg_steps}
     return delta, info
 
 
