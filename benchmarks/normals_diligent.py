@@ -13,6 +13,10 @@ the shading refinement, for three sources of the light:
 ``auto``
     estimated from pixels chosen by brightness (``rgbnwarp.normals.auto_light_masks``).
 
+The "kept height" column is the refinement with the height scale held at the
+inflation's own (``RefineSettings(scales=None)``, ``--keep-height``): the
+per-pixel step alone.
+
 Then the relit warp on the ball: one bulge step built around the ball (its right
 side pushed out, left arc fixed) with the strokes above, warped once with the
 ground-truth normals and the least-squares albedo and once with the estimated
@@ -20,10 +24,11 @@ normals and albedo (strokes light), both by ``rgbnwarp.pipeline.warp`` from the
 same photo; the table gives the mean absolute difference of the two results
 inside Λ (linear).
 
-Last, the time of ``estimate_normals`` for a 0.25-Mpx ROI (a 500 x 500 box holding
-a disc) inside a 6000 x 4000 (24 Mpx) photo, median of repeats, beside the same
-ROI in a photo just larger than it (the photo's size should not matter) and the
-silhouette step alone (``refine=False``), in the same run.
+Last, the time of the library call ``estimate_normals`` for a 0.25-Mpx ROI (a
+500 x 500 box holding a disc) inside a 6000 x 4000 (24 Mpx) photo, median of
+repeats, beside the same ROI in a photo just larger than it (the photo's size
+should not matter), a small ROI (160 x 160) in the 24-Mpx photo, and the
+silhouette step alone (``refine=False``), all in the same run.
 
     .venv/bin/python benchmarks/normals_diligent.py [--data DIR] [--photo 008] [--repeats 3]
 
@@ -47,7 +52,7 @@ import numpy as np  # noqa: E402
 from _common import format_table, time_median  # noqa: E402
 from rgbnwarp.buffers import RGBNImage  # noqa: E402
 from rgbnwarp.constraints import build_constraints  # noqa: E402
-from rgbnwarp.normals import angular_error, estimate_normals  # noqa: E402
+from rgbnwarp.normals import RefineSettings, angular_error, estimate_normals  # noqa: E402
 from rgbnwarp.pipeline import warp  # noqa: E402
 from rgbnwarp.light import Lighting  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402
@@ -117,13 +122,16 @@ def accuracy(data, photo):
             e0 = angular_error(res.inflated, gt, mask)
             e1 = angular_error(res.rgbn.normals, gt, mask)
             ref = res.report["refinement"]
+            kept = estimate_normals(img, mask, saturated=sat, settings=RefineSettings(scales=None), **kw)
+            e2 = angular_error(kept.rgbn.normals, gt, mask)
             rows.append([obj, name, f"{angle(res.lighting.direction, direction):.1f}",
                          f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
-                         f"{e1.mean() - e0.mean():+.2f}", f"{ref['height_scale']:.2f}", f"{seconds:.2f}"])
+                         f"{e1.mean() - e0.mean():+.2f}", f"{ref['height_scale']:.2f}", f"{e2.mean():.2f}",
+                         f"{seconds:.2f}"])
             results[obj, name] = res
     print(f"\nnormals from one photo ({photo}.png), mean/median angular error vs ground truth (degrees)")
     print(format_table(["object", "light", "light err", "silhouette", "median", "refined", "median",
-                        "change", "scale", "s"], rows))
+                        "change", "scale", "kept height", "s"], rows))
     return results
 
 
@@ -155,7 +163,18 @@ def relit_warp(data, photo, results):
 
 
 def speed(repeats):
-    side = 500
+    rows = []
+    base = None
+    for side, photos in ((500, (("24 Mpx photo", (4000, 6000)), ("photo = ROI + 20 px", (520, 520)))),
+                         (160, (("24 Mpx photo", (4000, 6000)),))):
+        base = _speed_rows(side, photos, repeats, rows, base)
+    print(f"\ntime of estimate_normals (library call), ROI = a disc in a square box, median of {repeats}; "
+          "target 0.5 s for a 0.25-Mpx ROI")
+    print(format_table(["ROI box", "photo", "refine", "mask px", "s", "vs first", "inflate s", "refine s",
+                        "albedo s"], rows))
+
+
+def _speed_rows(side, photos, repeats, rows, base):
     radius = side / 2 - 2
     yy, xx = np.mgrid[:side, :side].astype(np.float64)
     r2 = (xx - side / 2) ** 2 + (yy - side / 2) ** 2
@@ -164,27 +183,24 @@ def speed(repeats):
     light = Lighting(ambient=[0.05] * 3, direction=[0.3, 0.4, 0.866], intensity=0.8)
     shade_small = (0.05 + 0.8 * np.maximum(0, (0.3 * (xx - side / 2) - 0.4 * (yy - side / 2)) / radius
                                            + 0.866 * nz)) * 0.6
-    rows = []
     cases = []
-    for label, shape in (("24 Mpx photo", (4000, 6000)), ("photo = ROI + 20 px", (side + 20, side + 20))):
+    for label, shape in photos:
         photo = np.zeros(shape + (3,), np.float32)
         mask = np.zeros(shape, bool)
         y0, x0 = (shape[0] - side) // 2, (shape[1] - side) // 2
         photo[y0:y0 + side, x0:x0 + side] = np.where(disc, shade_small, 0.02)[..., None]
         mask[y0:y0 + side, x0:x0 + side] = disc
         cases.append((label, photo, mask))
-    base = None
     for label, photo, mask in cases:
         for refine in (True, False):
             t, res = time_median(lambda: estimate_normals(photo, mask, lighting=light, refine=refine),
                                  repeats=repeats, warmup=1)
             stages = res.report["seconds"]
             base = base or t
-            rows.append([label, "yes" if refine else "no", f"{int(mask.sum())}", f"{t:.3f}",
+            rows.append([f"{side}x{side}", label, "yes" if refine else "no", f"{int(mask.sum())}", f"{t:.3f}",
                          f"{t / base:.2f}x", f"{stages['inflate']:.3f}", f"{stages.get('refine', 0.0):.3f}",
                          f"{stages['albedo']:.3f}"])
-    print(f"\ntime of estimate_normals, 0.25-Mpx ROI ({side}x{side} box), median of {repeats}")
-    print(format_table(["photo", "refine", "mask px", "s", "vs first", "inflate s", "refine s", "albedo s"], rows))
+    return base
 
 
 def picture(data, photo, results, path):

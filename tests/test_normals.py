@@ -152,7 +152,7 @@ def test_energy_gradient_matches_finite_differences():
     d = np.array([0.3, 0.4, 0.8])
     data = {"g0x": rng.normal(0, 0.5, n), "g0y": rng.normal(0, 0.5, n), "Y": rng.uniform(0.1, 0.9, n),
             "w": rng.uniform(0.5, 1.0, n), "A": np.full(n, 0.05), "G": 0.8, "d": d / np.linalg.norm(d)}
-    settings = RefineSettings(prior=0.3, smooth=1.5, tau=0.05)
+    settings = RefineSettings(prior=0.3, smooth=1.5, tau=0.05, darker=0.3)  # one-sided loss
     x = rng.normal(0, 0.3, n)
     E, g = RF.energy_and_gradient(x, (Dx, Dy, L), data, settings)
     for k in rng.choice(n, 8, replace=False):
@@ -217,10 +217,34 @@ def test_default_refinement_corrects_a_bump_on_the_ball():
     albedo = np.repeat(np.where(mask[..., None], 0.7, 0.0), 3, axis=2).astype(np.float32)
     photo = shade(albedo, truth.astype(np.float32), light)
     res = estimate_normals(photo, mask, lighting=light)
-    assert res.report["refinement"]["height_scale"] == 1.0
+    assert res.report["refinement"]["height_scale"] == pytest.approx(1.0, abs=0.02)  # the ball's own
     before = angular_error(res.inflated, truth, mask).mean()
     after = angular_error(res.rgbn.normals, truth, mask).mean()
     assert after < 0.97 * before, (before, after)  # the default is cautious (see the README)
+
+
+@pytest.mark.slow
+def test_default_finds_the_height_of_a_flatter_painted_object():
+    """A dome 0.7 times as high as the round inflation, painted with dark stripes."""
+    n, radius = 140, 60.0
+    mask, dx, dy, r2 = disc(n, radius)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        base = np.where(mask, -0.7 / np.sqrt(np.maximum(radius**2 - r2, 1e-9)), 0.0)
+    truth = INF.gradient_to_normals(base * dx, base * dy, mask)
+    light = Lighting(ambient=[0.03] * 3, direction=[-0.2, 0.45, 0.87], intensity=0.9)
+    stripes = np.sin((dx + 0.6 * dy) / 6.0) > 0.4
+    albedo = np.where(mask[..., None], np.where(stripes[..., None], [0.3, 0.3, 0.3], [0.8, 0.8, 0.75]),
+                      0.0).astype(np.float32)
+    photo = shade(albedo, truth.astype(np.float32), light)
+    res = estimate_normals(photo, mask, lighting=light)
+    before = angular_error(res.inflated, truth, mask).mean()
+    after = angular_error(res.rgbn.normals, truth, mask).mean()
+    assert res.report["refinement"]["height_scale"] == pytest.approx(0.7, abs=0.08)
+    assert after < 0.3 * before, (before, after)
+    # the search never goes above the inflation's own height, and can be switched off
+    kept = estimate_normals(photo, mask, lighting=light, settings=RefineSettings(scales=None))
+    assert kept.report["refinement"]["height_scale"] == 1.0
+    assert angular_error(kept.rgbn.normals, truth, mask).mean() < before
 
 
 def test_light_from_strokes_on_the_inflated_surface():

@@ -876,6 +876,9 @@ def _add_normals(sub):
                    help="inflation profile: round (a disc gives a sphere), flat, or an exponent in (0, 1]")
     p.add_argument("--height-scale", type=float, default=1.0, help="multiplies the inflated height")
     p.add_argument("--no-refine", action="store_true", help="keep the silhouette's normals (no shading step)")
+    p.add_argument("--keep-height", action="store_true",
+                   help="keep the inflated height (by default the shading chooses a scale of it between\n"
+                   "0.5 and 1: flatter objects than round are common, deeper ones rare)")
     p.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
                    help="encoding of an 8/16-bit photo (default: srgb; .npy/.exr are linear)")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
@@ -891,8 +894,8 @@ def _run_normals(args) -> int:
     from . import sketch as sk
     from .buffers import read_colour, read_mask
     from .errors import InputError
-    from .normals import estimate_normals, load_curves, save_normals_result
     from .light import Lighting
+    from .normals import RefineSettings, estimate_normals, load_curves, save_normals_result
 
     try:
         profile = float(args.profile)
@@ -926,6 +929,7 @@ def _run_normals(args) -> int:
             res = estimate_normals(photo, mask, lighting=lighting, light_strokes=strokes,
                                    saturated=saturated, profile=profile, height_scale=args.height_scale,
                                    refine=not args.no_refine, curves=curves, encoding=encoding,
+                                   settings=RefineSettings(scales=None) if args.keep_height else None,
                                    progress=_stderr_progress if mask.sum() >= _PROGRESS_PIXELS else None)
         except InputError as exc:
             # library errors name parameters; say which file they are about

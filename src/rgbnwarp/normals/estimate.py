@@ -33,6 +33,7 @@ _CURVE_FACTOR = {"ridge": 1.25, "crease": 0.8}
 
 _MIN_PIXELS = 16
 _RIM_NZ = 0.5  # data weight (n_z / _RIM_NZ)² below this n_z of the inflated normal
+_BRIGHT_LIMIT = 1.0  # grey above this times the level x (ambient + intensity): a highlight
 _SHADE_FLOOR = 0.15  # shading below this fraction of (ambient + intensity): albedo from neighbours
 
 
@@ -407,9 +408,19 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (g = 1 for an estimated light)
     model0 = amb_grey + light.intensity * np.maximum((n0 * d).sum(-1), 0.0)
     gain = float((weights * grey * model0).sum() / max((weights * model0 * model0).sum(), 1e-300))
+    for _ in range(10 if settings.darker < 1 else 0):
+        # the level of the bright envelope: a pixel darker than the model may be paint or a cast
+        # shadow and counts `darker` times, one brighter cannot be either (same loss as refine.py)
+        a = weights * np.where(grey < gain * model0, settings.darker, 1.0)
+        gain = float((a * grey * model0).sum() / max((a * model0 * model0).sum(), 1e-300))
     if not gain > 0:
         raise LightingError("the photo does not brighten where the light faces the inflated surface: "
                             "check the light (direction toward the light, OpenGL frame)")
+    # a pixel brighter than any Lambertian normal could make it is a highlight: no data there
+    bright = mr & (grey > _BRIGHT_LIMIT * gain * (amb_grey + light.intensity))
+    if bright.any():
+        bright = cv2.dilate(bright.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        weights[bright] = 0.0
     info = {"ran": False}
     nr, zr = n0, z0
     if refine:

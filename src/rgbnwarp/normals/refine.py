@@ -11,15 +11,29 @@ and the grey model is the diffuse part of the paper's shading model (section 4),
 with ``A`` the ambient term and ``G`` the light's intensity times the grey albedo.
 The energy is
 
-    E(δ) = Σ_p w_p φ((model_p − Y_p) / G) / Σ w  +  λ_g δᵀ L δ / N  +  λ_s |L δ|² / N
+    E(δ) = Σ_p w_p a(e_p) φ(e_p) / Σ w  +  λ_g δᵀ L δ / N  +  λ_s |L δ|² / N,
+    e_p = (model_p − Y_p) / G,
 
 minimised by Gauss–Newton (iteratively reweighted for the robust loss,
 the first step's Hessian factorised once and used as the preconditioner of a few
 CG iterations in the later steps, backtracking on E), where φ is the Charbonnier
-loss (scale τ) that lets albedo edges and highlights
-the model cannot explain stay in the residue, ``L`` is the Dirichlet ``−Δ`` (so
-``δᵀ L δ = Σ |∇δ|²``: a prior that keeps the normals near the inflated ones) and
-``|L δ|²`` keeps the correction smooth.
+loss (scale τ) that lets albedo edges and highlights the model cannot explain
+stay in the residue, ``L`` is the Dirichlet ``−Δ`` (so ``δᵀ L δ = Σ |∇δ|²``: a
+prior that keeps the normals near the inflated ones) and ``|L δ|²`` keeps the
+correction smooth.
+
+Why the loss is one-sided, ``a(e) = darker`` (< 1) where the photo is darker
+than the model and 1 where it is brighter: with one grey albedo for the whole
+object, darker paint and cast shadows look like surface turned away from the
+light, and a symmetric fit reads them as shape (on DiLiGenT cat and pot1 the
+residual at the *true* normals is nearly as large as at the inflated ones, and a
+symmetric fit of the height scale picks a steeper, worse surface). Paint and
+shadows only ever darken a pixel; a pixel brighter than the model is shape (or a
+highlight, which the caller excludes). The same loss picks the global height
+scale first (``RefineSettings.scales``), searched only below the inflation's
+own height: the round profile is already exact for a sphere or a cylinder, and
+objects deeper than their round inflation are rare, while flatter ones (reliefs,
+faces, the DiLiGenT cat and pot) are common.
 
 Conventions: arrays ``[row, col]``; normals in the OpenGL frame (x right,
 y up, z toward the viewer); d from the surface to the light.
@@ -52,12 +66,18 @@ class RefineSettings:
         Gauss–Newton iterations (0: the height scale only).
     scales : (float, float) or None
         Range searched for the global height scale before the per-pixel step
-        (default None: keep the inflated height; on DiLiGenT the search chose
-        worse scales for ball and cat than the inflation's own).
+        (default (0.5, 1): at most the inflation's own height, down to half of
+        it); None keeps the inflated height. Searched up to 2, it picks 1.1 for
+        the DiLiGenT ball, whose inflation is exact at 1 (its glaze falls off
+        faster than Lambert's cosine): 1.8–2.2° instead of 0.7°.
+    darker : float
+        Weight of the data term where the photo is darker than the model
+        (paint, shadows), against 1 where it is brighter; 1: a symmetric loss.
     """
 
-    def __init__(self, prior=0.2, smooth=2.0, tau=0.05, max_iter=10, scales=None):
+    def __init__(self, prior=0.2, smooth=2.0, tau=0.05, max_iter=10, scales=(0.5, 1.0), darker=0.2):
         self.scales = (float(scales[0]), float(scales[1])) if scales else None
+        self.darker = float(darker)
         self.prior = float(prior)
         self.smooth = float(smooth)
         self.tau = float(tau)
@@ -65,6 +85,7 @@ class RefineSettings:
 
     def to_dict(self):
         return {"prior": self.prior, "smooth": self.smooth, "tau": self.tau, "max_iter": self.max_iter,
+                "darker": self.darker,
                 "scales": None if self.scales is None else list(self.scales)}
 
 
@@ -131,8 +152,8 @@ def energy_and_gradient(delta, ops, data, settings):
     e = (data["A"] + G * np.where(lit, c, 0.0) - data["Y"]) / G
     tau = settings.tau
     root = np.sqrt(1.0 + (e / tau) ** 2)
-    w = data["w"]
-    wsum = float(w.sum())
+    wsum = float(data["w"].sum())
+    w = data["w"] * np.where(e > 0, settings.darker, 1.0)
     E_data = float((w * tau * tau * (root - 1.0)).sum()) / wsum
     de = w * (e / root) / wsum  # φ'(e) = e / sqrt(1 + (e/τ)²)
     de = np.where(lit, de, 0.0)
@@ -266,7 +287,7 @@ def _linearise(delta, ops, data, settings):
     s3 = s2 * s
     a_p = np.where(lit, -dx / s - u * p / s3, 0.0)
     a_q = np.where(lit, dy / s - u * q / s3, 0.0)
-    omega = data["w"] / (float(data["w"].sum()) * np.sqrt(1.0 + (e / settings.tau) ** 2))
+    omega = data["w"] * np.where(e > 0, settings.darker, 1.0) / (float(data["w"].sum()) * np.sqrt(1.0 + (e / settings.tau) ** 2))
     return a_p, a_q, omega
 
 
