@@ -605,6 +605,32 @@ def test_estimate_normals_from_a_silhouette(client, files):
     assert empty.status_code == 422 and "mask: is empty" in empty.json()["error"]
 
 
+def test_estimate_normals_from_a_painted_mask(client, files):
+    """The editor's silhouette brush sends its mask as a base64 PNG (RGBA, object opaque)."""
+    import base64
+
+    session = client.app.state.session
+    session.open_files(files["shaded"])
+    _, normals, _ = sphere_rgbn()
+    h, w = normals.shape[:2]
+    yy, xx = np.mgrid[:h, :w]
+    disc = (xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2 < (0.45 * min(h, w)) ** 2
+    rgba = np.zeros((h, w, 4), np.uint8)
+    rgba[disc] = (255, 220, 60, 255)  # BGRA: the page's cyan paint
+    rgba[0, 0] = (255, 255, 255, 40)  # faint paint (alpha under one half) is not the object
+    png = base64.b64encode(cv2.imencode(".png", rgba)[1].tobytes()).decode()
+    resp = client.post("/api/normals/estimate", json={"mask_png": png}, headers=H)
+    assert resp.status_code == 200, resp.text
+    np.testing.assert_array_equal(session.rgbn.mask, disc)
+    small = base64.b64encode(cv2.imencode(".png", rgba[:10, :10])[1].tobytes()).decode()
+    for body, words in (({"mask_png": small}, f"mask_png: is 10x10 but the picture is {w}x{h}"),
+                        ({"mask_png": "not base64!"}, "mask_png: is not base64"),
+                        ({"mask_png": base64.b64encode(b"GIF89a").decode()}, "mask_png: is not a PNG picture"),
+                        ({"mask_png": png, "silhouette": [[1, 1], [5, 1], [5, 5]]}, "not both")):
+        bad = client.post("/api/normals/estimate", json=body, headers=H)
+        assert bad.status_code == 422 and words in bad.json()["error"], bad.text
+
+
 # -- work is never lost, what is shown is true (issue 16) -------------------------------------------
 
 

@@ -24,6 +24,8 @@ token, 404 for unknown things, 413 for oversized uploads):
 ``GET /api/sketch/current``               ``{seq, sketch}``: the page's last sketch (``rgbnwarp.notebook``)
 ``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
+``POST /api/normals/estimate``            ``{mask_png | silhouette, sketch?, profile?, refine?}``: no normal
+                                          map -> estimated normals and albedo become the open RGBN image
 
 Results are kept per page: the page sends a random client id of its own (header
 ``X-RGBNWarp-Client``) with previews and Apply, so that two tabs never push out
@@ -299,10 +301,11 @@ def create_app(session: EditorSession, token: str | None = None, *,
     @api.post("/normals/estimate")
     def normals_estimate(body: dict):
         if not isinstance(body, dict):
-            raise _Refused(422, "the request must be a JSON object (optional 'silhouette', 'sketch')")
+            raise _Refused(422, "the request must be a JSON object (optional 'silhouette' or 'mask_png', "
+                                "'sketch')")
         return session.estimate_normals(body.get("silhouette"), body.get("sketch"),
                                         profile=body.get("profile") or "round",
-                                        refine=body.get("refine", True))
+                                        refine=body.get("refine", True), mask_png=body.get("mask_png"))
 
     app.include_router(api)
     return app

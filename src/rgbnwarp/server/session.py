@@ -528,7 +528,7 @@ class EditorSession:
 
     # -- no normal map: estimate one (rgbnwarp.normals) --------------------------------
 
-    def estimate_normals(self, silhouette=None, sketch=None, *, profile="round", refine=True):
+    def estimate_normals(self, silhouette=None, sketch=None, *, profile="round", refine=True, mask_png=None):
         """Replace the open picture's albedo and normals by ones estimated from a silhouette.
 
         Parameters
@@ -536,6 +536,10 @@ class EditorSession:
         silhouette : (N, 2) list of pixel (x, y), optional
             Closed outline of the object, full-resolution pixels; default: the
             open picture's mask (which must then mark the object, not everything).
+        mask_png : str, optional
+            The silhouette painted on the page (the editor's silhouette brush): a
+            base64 PNG of the picture's size, object where it is opaque and bright
+            (alpha and grey above one half). Instead of ``silhouette``.
         sketch : dict, optional
             A sketch (JSON object form) whose light strokes give the light;
             without strokes, pixels are chosen by brightness.
@@ -551,7 +555,11 @@ class EditorSession:
 
         rgbn = self.require_open()
         h, w = rgbn.shape
-        if silhouette is not None:
+        if mask_png is not None and silhouette is not None:
+            raise InputError("give the silhouette as an outline or as a painted mask (mask_png), not both")
+        if mask_png is not None:
+            mask = _painted_mask(mask_png, w, h)
+        elif silhouette is not None:
             pts = np.asarray(silhouette, dtype=np.float64)
             if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.isfinite(pts).all():
                 raise InputError("silhouette: needs at least 3 finite (x, y) points of the object's outline")
@@ -983,3 +991,29 @@ def render_view(res, view):
         region = cv2.erode(moved.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         return V.det_heat(base, det, region)
     raise NotFound("view", view)
+
+
+def _painted_mask(data, width, height):
+    """The silhouette brush's mask from its base64 PNG (the picture's size): (H, W) bool."""
+    import base64
+    import binascii
+
+    if not isinstance(data, str):
+        raise InputError("mask_png: must be a base64 PNG string (the painted silhouette)")
+    if data.startswith("data:"):
+        data = data.split(",", 1)[-1]
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except (binascii.Error, ValueError):
+        raise InputError("mask_png: is not base64; send the painted silhouette as a base64 PNG") from None
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError("mask_png: is not a PNG picture; send the painted silhouette as a base64 PNG")
+    if img.shape[0] != height or img.shape[1] != width:
+        raise InputError(f"mask_png: is {img.shape[1]}x{img.shape[0]} but the picture is {width}x{height}; "
+                         "paint the silhouette on this picture")
+    top = 255.0 if img.dtype == np.uint8 else 65535.0
+    if img.ndim == 2:
+        return img > 0.5 * top
+    alpha = img[..., 3] if img.shape[2] == 4 else np.full(img.shape[:2], top)
+    return (alpha > 0.5 * top) & (img[..., :3].max(axis=2) > 0.5 * top)

@@ -50,6 +50,9 @@ const ed = {
   maxUpload: 0,             // the server's upload limit (bytes)
 };
 window.rgbnwarpEditor = ed;   // for the browser tests and for debugging from the console
+// Add-on panels (static/normals.js) draw over the picture and may take the pointer through these.
+const addons = { overlays: [], pointer: null, render, openSession };
+window.rgbnwarpAddons = addons;
 
 const state = () => ed.draft || ed.history.present;
 const sketchText = (s = state()) => JSON.stringify(M.toSketch(s));
@@ -173,6 +176,7 @@ function draw() {
   ctx.filter = ev ? `brightness(${Math.pow(2, ev / 2.2).toFixed(4)})` : "none";
   if (bg) ctx.drawImage(bg, 0, 0, W, H);
   ctx.filter = "none";
+  for (const f of addons.overlays) f(ctx, dpr);
   if (bg !== ed.original && ed.result && ed.moves.length && ed.moves[0].seq <= ed.result.seq) {
     // these moves are on screen once this frame is painted: timed at the next frame's start
     const shown = ed.moves.filter((m) => m.seq <= ed.result.seq);
@@ -736,6 +740,7 @@ canvas.addEventListener("pointerdown", (e) => {
   const ip = V.screenToImage(ed.view, sp[0], sp[1]);
   if (e.button === 1 || ed.tool === "pan" || ed.spaceDown) { ed.gesture = { kind: "pan", last: sp }; return; }
   if (e.button !== 0) return;
+  if (addons.pointer && addons.pointer.down(ip)) { ed.gesture = { kind: "addon" }; render(); return; }
   const tol = 8 / ed.view.scale;
   if (ed.tool === "erase") {
     ed.gesture = { kind: "erase" };
@@ -768,9 +773,10 @@ canvas.addEventListener("pointermove", (e) => {
   const ip = V.screenToImage(ed.view, sp[0], sp[1]);
   if (!g) {
     ed.hover = ip;
-    if (ed.tool === "highlight" || ed.tool === "midtone") render();
+    if (ed.tool === "highlight" || ed.tool === "midtone" || addons.pointer) render();
     return;
   }
+  if (g.kind === "addon") { addons.pointer.move(ip); render(); return; }
   const timed = () => {  // a move that changes the previewed sketch: timed until it is painted
     ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp });
     if (ed.moves.length > 1000) ed.moves.shift();
@@ -807,6 +813,7 @@ function endGesture() {
   ed.gesture = null;
   if (!g) return;
   if (g.kind === "pan") { render(); return; }
+  if (g.kind === "addon") { if (addons.pointer) addons.pointer.up(); render(); return; }
   if (g.kind === "draw" && g.tool !== "split") {
     commit(M.applyStroke(ed.history.present, g.tool, g.points, { closeDistance: 10 / ed.view.scale }));
   } else {
