@@ -307,3 +307,16 @@ def test_bad_inputs_get_one_clear_error():
         estimate_normals(photo, np.pad(np.ones((2, 2), bool), ((0, 38), (0, 48))))
     with pytest.raises(InputError, match="height_scale must be a finite number > 0"):
         estimate_normals(photo, mask, height_scale=0)
+
+
+def test_albedo_where_one_channel_has_no_ambient_light():
+    """A shadowed pixel under a light with no ambient red: no division warning, albedo capped."""
+    n, radius = 60, 24.0
+    mask, dx, dy, r2 = disc(n, radius)
+    truth = sphere_normals(dx, dy, r2, radius, mask).astype(np.float32)
+    light = Lighting(ambient=[0.0, 0.5, 0.5], direction=[0.9, 0.0, 0.436], intensity=0.8)
+    albedo = np.where(mask[..., None], np.float32(0.6), np.float32(0.0)) * np.ones(3, np.float32)
+    photo = shade(albedo, truth, light)
+    res = estimate_normals(photo, mask, lighting=light, refine=False)  # warnings are errors here
+    assert np.isfinite(res.rgbn.albedo).all()
+    assert res.rgbn.albedo.max() <= 1.0

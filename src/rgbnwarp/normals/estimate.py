@@ -336,7 +336,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     Pixel ``(x, y)`` = (column, row), y down; normals in the OpenGL frame
     (x right, y up, z toward the viewer); light directions from the surface to
     the light. The albedo is ``(photo − specular) / (ambient + i max(n·d, 0))``
-    per channel, taken from neighbouring pixels where the shading is below 15 %
+    per channel, taken from neighbouring pixels where any channel's shading is below 15 %
     of its range or the photo is clipped, capped at 4 times the median, and clamped to [0, 1] (the light's
     ambient and intensity are scaled so that the 99.5th percentile fits);
     whatever the model cannot explain is in ``residue``.
@@ -552,7 +552,8 @@ def _albedo(ir, n, mr, sr, light, gain):
     amb = np.asarray(light.ambient, np.float32)
     shading = amb[None, None, :] + np.float32(light.intensity) * facing[..., None]
     floor = _SHADE_FLOOR * (float(light.ambient.mean()) + light.intensity)
-    reliable = mr & ~sr & (float(amb.mean()) + light.intensity * facing >= floor)
+    # every channel's shading above the floor (a channel without ambient light is 0 in shadow)
+    reliable = mr & ~sr & (float(amb.min()) + light.intensity * facing >= floor)
     num = ir
     if light.specular > 0:
         spec = _specular(n, light).astype(np.float32)[..., None]
