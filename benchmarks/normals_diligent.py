@@ -200,12 +200,31 @@ def _speed_rows(side, photos, repeats, rows, base):
             rows.append([f"{side}x{side}", label, "yes" if refine else "no", f"{int(mask.sum())}", f"{t:.3f}",
                          f"{t / base:.2f}x", f"{stages['inflate']:.3f}", f"{stages.get('refine', 0.0):.3f}",
                          f"{stages['albedo']:.3f}"])
+    if side >= 500:
+        # a peer in the same run (its time follows the machine's load): SciPy's direct sparse solve
+        # of the same mask's 5-point Poisson system
+        import scipy.sparse as sps
+        import scipy.sparse.linalg as spl
+
+        d = sps.diags([np.full(side, 2.0), np.full(side - 1, -1.0), np.full(side - 1, -1.0)], [0, 1, -1])
+        eye = sps.identity(side)
+        keep = np.flatnonzero(disc.ravel())
+        A = (sps.kron(eye, d) + sps.kron(d, eye)).tocsr()[keep][:, keep].tocsc()
+        b = np.full(keep.size, 4.0)
+        t, _ = time_median(lambda: spl.spsolve(A, b), repeats=repeats, warmup=1)
+        rows.append([f"{side}x{side}", "peer: scipy spsolve of its Poisson system", "-", f"{keep.size}",
+                     f"{t:.3f}", f"{t / base:.2f}x", "", "", ""])
     return base
 
 
+ERROR_TOP = 45.0  # degrees shown as the top of the error colour scale
+PANEL = 150  # picture panel height (pixels)
+
+
 def picture(data, photo, results, path):
-    """Before/after: photo | silhouette normals | refined | ground truth | albedo, one row per object."""
-    from rgbnwarp.buffers import linear_to_srgb8, write_image
+    """Before/after: photo | silhouette normals | refined | ground truth | their errors | albedo, one row
+    per object (light from the strokes; error 0 to ERROR_TOP degrees, viridis)."""
+    from rgbnwarp.buffers import ImageEncoding, linear_to_srgb8, write_image
 
     def norm8(n, mask):
         out = np.rint((np.clip(n, -1, 1) + 1) * 127.5).astype(np.uint8)
@@ -218,24 +237,34 @@ def picture(data, photo, results, path):
         res = results.get((obj, "strokes")) or results[obj, "calibrated"]
         disp = img / max(float(np.percentile(img[mask], 99.5)), 1e-6)
         albedo = res.rgbn.albedo / max(float(np.percentile(res.rgbn.albedo[mask], 99.5)), 1e-6)
+        def error8(n):
+            e = np.zeros(mask.shape)
+            e[mask] = angular_error(n, gt, mask)
+            out = cv2.applyColorMap(np.clip(e / ERROR_TOP * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+            out = out[..., ::-1].copy()  # OpenCV's BGR -> RGB
+            out[~mask] = 0
+            return out
+
         panels = [linear_to_srgb8(np.clip(disp, 0, 1)), norm8(res.inflated, mask), norm8(res.rgbn.normals, mask),
-                  norm8(gt, mask), linear_to_srgb8(np.clip(albedo, 0, 1))]
-        h = 200
+                  norm8(gt, mask), error8(res.inflated), error8(res.rgbn.normals),
+                  linear_to_srgb8(np.clip(albedo, 0, 1))]
+        h = PANEL
         panels = [cv2.resize(p, (int(round(p.shape[1] * h / p.shape[0])), h), interpolation=cv2.INTER_AREA)
                   for p in panels]
         rows.append(panels)
-    widths = [max(r[k].shape[1] for r in rows) for k in range(5)]
-    labels = ["photo", "silhouette", "refined", "ground truth", "albedo"]
-    canvas = np.full((24 + 200 * len(rows) + 4 * len(rows), sum(widths) + 4 * 5, 3), 255, np.uint8)
+    labels = ["photo", "silhouette", "refined", "ground truth", "error: silhouette", "error: refined",
+              "albedo"]
+    widths = [max(r[k].shape[1] for r in rows) for k in range(len(labels))]
+    canvas = np.full((22 + (PANEL + 4) * len(rows), sum(widths) + 4 * len(labels), 3), 255, np.uint8)
     x = 0
-    for k in range(5):
-        cv2.putText(canvas, labels[k], (x + 4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    for k in range(len(labels)):
+        cv2.putText(canvas, labels[k], (x + 4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
         for i, r in enumerate(rows):
-            y = 24 + i * 204
-            canvas[y:y + 200, x:x + r[k].shape[1]] = r[k]
+            y = 22 + i * (PANEL + 4)
+            off = (widths[k] - r[k].shape[1]) // 2  # narrower objects centred in their column
+            canvas[y:y + PANEL, x + off:x + off + r[k].shape[1]] = r[k]
         x += widths[k] + 4
-    write_image(path, canvas.astype(np.float32) / 255.0, __import__("rgbnwarp.buffers", fromlist=["x"]).ImageEncoding(
-        "uint8", "linear", 3, ".png"))
+    write_image(path, canvas.astype(np.float32) / 255.0, ImageEncoding("uint8", "linear", 3, ".png"))
     print(f"\nwrote {path}")
 
 
@@ -245,8 +274,12 @@ def main(argv=None):
     p.add_argument("--photo", default="008", help="photo number (default 008)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--speed-only", action="store_true", help="only the timing table")
     p.add_argument("--picture", metavar="PNG", help="also write the before/after picture (docs/normals.png)")
     args = p.parse_args(argv)
+    if args.speed_only:
+        speed(args.repeats)
+        return
     data = data_folder(args.data)
     results = accuracy(data, args.photo)
     relit_warp(data, args.photo, results)
