@@ -196,7 +196,8 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
         Height correction (0 outside the mask), added to ``scale`` times the
         inflated height.
     info : dict
-        ``height_scale`` (the global scale found), iterations, data term before/after (weighted RMS of the relative residual).
+        ``height_scale`` (the global scale found), iterations, data term
+        before/after (weighted RMS of the relative residual), factorisations and CG iterations.
     """
     settings = settings or RefineSettings()
     L, index, rows, cols, _ = _laplacian(mask)
@@ -287,7 +288,8 @@ def _linearise(delta, ops, data, settings):
     s3 = s2 * s
     a_p = np.where(lit, -dx / s - u * p / s3, 0.0)
     a_q = np.where(lit, dy / s - u * q / s3, 0.0)
-    omega = data["w"] * np.where(e > 0, settings.darker, 1.0) / (float(data["w"].sum()) * np.sqrt(1.0 + (e / settings.tau) ** 2))
+    side = np.where(e > 0, settings.darker, 1.0)  # the one-sided weight a(e) of the module docstring
+    omega = data["w"] * side / (float(data["w"].sum()) * np.sqrt(1.0 + (e / settings.tau) ** 2))
     return a_p, a_q, omega
 
 
