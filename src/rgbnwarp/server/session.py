@@ -571,7 +571,8 @@ class EditorSession:
         strokes = self.sketch_from_json(sketch).light if sketch is not None else None
         res = estimate_normals(rgbn.shaded, mask, light_strokes=strokes, saturated=rgbn.saturated,
                                profile=profile, refine=bool(refine), encoding=rgbn.encoding)
-        info = self.open_rgbn(res.rgbn, f"{self.name or 'picture'} (estimated normals)")
+        base = (self.name or "picture").removesuffix(" (estimated normals)")  # estimating again
+        info = self.open_rgbn(res.rgbn, f"{base} (estimated normals)")
         report = dict(res.report)
         report["lighting"] = {k: v for k, v in report["lighting"].items() if k != "diagnostics"}
         info["normals_report"] = report

@@ -71,11 +71,14 @@ function status(text, cls = "muted") {
   el.className = `${cls} wrap`;
 }
 
-/** The mask canvas of the open picture (a new, empty one when the picture's size changed). */
+/** Which picture a mask belongs to: its size and name (an estimate keeps the photo's mask). */
+const pictureKey = (s) => `${s.width}x${s.height}:${String(s.name).replace(/ \(estimated normals\)$/, "")}`;
+
+/** The mask canvas of the open picture (a new, empty one for another picture). */
 function maskCanvas() {
   const s = ed.session;
   if (!s) return null;
-  const key = `${s.width}x${s.height}`;
+  const key = pictureKey(s);
   if (!nm.canvas || nm.key !== key) {
     nm.canvas = document.createElement("canvas");
     nm.canvas.width = s.width;
@@ -129,7 +132,7 @@ const brush = {
 };
 
 A.overlays.push((ctx) => {
-  if (!nm.canvas || !ed.session || nm.key !== `${ed.session.width}x${ed.session.height}`) return;
+  if (!nm.canvas || !ed.session || nm.key !== pictureKey(ed.session)) return;
   // the mask shows while the brush is on (and until the first estimate, so it is not forgotten)
   if (nm.active || (nm.painted && !ed.session.has_normals)) {
     ctx.save();
