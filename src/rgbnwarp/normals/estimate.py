@@ -405,7 +405,8 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     weights = (mr & ~sr & (spec0 < 0.1 * max(light.intensity, 1e-12))).astype(np.float64)
     # near the outline the shading of a pixel mixes grazing slopes and the background: trust it less
     weights *= np.clip(n0[..., 2] / _RIM_NZ, 0.0, 1.0) ** 2
-    # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (g = 1 for an estimated light)
+    # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (about 1 for a light
+    # estimated from this photo, a given light's level otherwise)
     model0 = amb_grey + light.intensity * np.maximum((n0 * d).sum(-1), 0.0)
     gain = float((weights * grey * model0).sum() / max((weights * model0 * model0).sum(), 1e-300))
     for _ in range(10 if settings.darker < 1 else 0):
