@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rgbnwarp import light
+from rgbnwarp import light as SH
 from rgbnwarp.errors import RGBNWarpError
 from rgbnwarp.sketch import load as load_sketch
 
@@ -84,7 +84,7 @@ def run(data: Path, objects):
                 continue
             albedo, normals, radiance, saturated, light = loaded
             strokes = load_sketch(path).light
-            highlight, midtone = shading.stroke_masks(strokes, radiance.shape[:2])
+            highlight, midtone = SH.stroke_masks(strokes, radiance.shape[:2])
             cells = {}
             cue = "-"
             elapsed = 0.0
@@ -94,7 +94,7 @@ def run(data: Path, objects):
                     options = {"method": "paper"} if method == "paper" else {}
                     if method == "even":
                         options["highlight_weight"] = 1.0
-                    est = shading.estimate_lighting(albedo, normals, radiance, highlight, midtone,
+                    est = SH.estimate_lighting(albedo, normals, radiance, highlight, midtone,
                                                     saturated=saturated, **options)
                     if method == "joint":
                         elapsed = 1e3 * (time.perf_counter() - t0)
@@ -110,7 +110,7 @@ def run(data: Path, objects):
                         # the paper's light comes from the midtones alone: score its direction even
                         # when its specular step rejects the highlight stroke (marked *)
                         try:
-                            retry = shading.estimate_lighting(
+                            retry = SH.estimate_lighting(
                                 albedo, normals, radiance, np.zeros_like(highlight), midtone & ~highlight,
                                 saturated=saturated, method="paper")
                         except RGBNWarpError:

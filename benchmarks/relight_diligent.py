@@ -79,16 +79,16 @@ def run(data: Path, objects):
             rgbn = RGBNImage(albedo.astype(np.float32), normals.astype(np.float32),
                              radiance.astype(np.float32), mask, saturated=sat_j)
             strokes = load_sketch(path).light
-            hl, mt = shading.stroke_pixels(strokes, rgbn.shape)
-            est = shading.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=mask,
+            hl, mt = light.stroke_pixels(strokes, rgbn.shape)
+            est = light.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=mask,
                                             saturated=sat_j)
-            residue = shading.residue(rgbn.shaded, rgbn.albedo, rgbn.normals, est)
+            residue = light.residue(rgbn.shaded, rgbn.albedo, rgbn.normals, est)
             for k, (_, _, photo_k, sat_k, light_k) in targets.items():
                 if k == j:
                     continue
                 res = warp(rgbn, Sketch([], strokes), lighting=est, light=az_el(light_k), fill="none")
                 new = res.new_lighting
-                model = shading.shade(rgbn.albedo, rgbn.normals, new)
+                model = light.shade(rgbn.albedo, rgbn.normals, new)
                 oracle = albedo * np.maximum(normals @ light_k, 0.0)[..., None]
                 sel = mask & ~sat_j & ~sat_k
                 selc = np.repeat(sel[..., None], 3, axis=2)
