@@ -418,6 +418,44 @@ def test_real_data_estimate_from_drawn_strokes(data_dir):
     assert angle(est.direction, light) < 3.0
 
 
+def test_ambient_is_no_more_than_the_attached_shadows_show():
+    # A midtone stroke whose response is flatter than Lambertian (I = rho (0.3 + 0.7 n.l) under
+    # it: baked-in shading, interreflection) fits a large ambient with a weaker light; the
+    # picture's attached shadows are black, so the ambient is capped at what they show (0) and
+    # the light keeps its strength.
+    albedo, n, inside = sphere()
+    light = Lighting(ambient=[0, 0, 0], direction=[0.7, 0.1, 0.7], intensity=1.0)
+    img = shade(albedo, n, light).astype(np.float64)
+    dn = n @ light.direction
+    midtone = inside & (dn > 0.35) & (dn < 0.9)
+    img[midtone] = albedo[midtone] * (0.3 + 0.7 * dn[midtone])[:, None]
+    assert (inside & (dn < -0.2)).sum() > 900  # shadows the picture sample sees
+    est = estimate_lighting(albedo, n, img, np.zeros_like(midtone), midtone, mask=inside)
+    assert est.diagnostics["shadow"]["ambient_ceiling"] == pytest.approx([0, 0, 0], abs=1e-12)
+    np.testing.assert_allclose(est.ambient, 0.0, atol=1e-9)
+    # the light is not traded for ambient: between the true intensity and the stroke's own
+    # least squares value for I = rho i n.l (the robust fit leans toward the stroke's lit end)
+    x, y = (albedo[midtone] * dn[midtone][:, None]).ravel(), img[midtone].ravel()
+    assert 1.0 <= est.intensity <= float(x @ y / (x @ x)) + 1e-9
+
+
+@pytest.mark.data
+def test_real_data_ambient_under_a_top_light_is_what_the_shadows_show(data_dir):
+    # DiLiGenT cat 068 (a top light; the midtone stroke's response is flatter than the
+    # picture's): the ambient came out 0.29 with intensity 0.68; its attached shadows are black
+    from pathlib import Path
+
+    from rgbnwarp.light import stroke_pixels
+    from rgbnwarp.sketch import load
+
+    sketch = load(Path(__file__).resolve().parents[1] / "benchmarks" / "sketches" / "cat_068.json")
+    albedo, n, img, sat, light, mask = _diligent(data_dir, "cat", "068")
+    hl, mid = stroke_pixels(sketch.light, img.shape[:2])
+    est = estimate_lighting(albedo, n, img, hl, mid, mask=mask, saturated=sat)
+    assert np.all(est.ambient <= 0.02)
+    assert 0.9 <= est.intensity <= 1.1  # photos divided by their calibrated intensities
+
+
 # -- estimation from stroke pixels: cost that does not grow with the picture -----------
 
 

@@ -320,7 +320,7 @@ def _tangent_basis(d):
 
 
 def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_channel, n_scale=None,
-               weights=None, fixed_direction=False):
+               weights=None, fixed_direction=False, ambient_hi=None):
     """Robust non-linear least squares of the full model over the given pixel groups.
 
     groups: list of (rho, n, I, censored) with censored (N,) bool: saturated
@@ -329,7 +329,8 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     term. The robust scale is taken from the first ``n_scale`` pixels (the
     strokes; attached-shadow pixels fit almost exactly and would shrink it).
     ``weights`` (N,) multiply each pixel's residuals (and Jacobian rows);
-    ``fixed_direction`` keeps d at d0 and fits the other parameters only.
+    ``fixed_direction`` keeps d at d0 and fits the other parameters only;
+    ``ambient_hi`` (3,) bounds the ambient from above (default: unbounded).
     The direction is parametrised in the tangent plane of ``d0`` (no pole).
     Solved by the compiled bounded Levenberg–Marquardt ``_kernels.joint_lm_kernel``
     (its SciPy ``least_squares`` twin is ``tests/naive.py: joint_fit``).
@@ -356,7 +357,7 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     # a fixed direction keeps its tangent-plane offsets at 0 (lo = hi): d stays d0
     step = 0.0 if fixed_direction else np.inf
     lo = [np.zeros(3) if nonnegative else np.full(3, -np.inf), [0.0, -step, -step]]
-    hi = [np.full(3, np.inf), [np.inf, step, step]]
+    hi = [np.full(3, np.inf) if ambient_hi is None else np.asarray(ambient_hi, float), [np.inf, step, step]]
     if specular:
         K0 = np.atleast_1d(np.asarray(K0, float))
         x0 += [K0[:3] if per_channel else [float(K0.mean())], [math.log(alpha0)]]
@@ -795,7 +796,9 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in starts],
                          highlight_weight=highlight_weight if hl is not None else None,
                          refit_with_direction_fixed=bool(refit))
-    diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS}
+    diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS,
+                      "ambient_ceiling": None if best.get("ambient_ceiling") is None
+                      else [float(v) for v in best["ambient_ceiling"]]}
     if hl is None:
         diag["highlight"]["note"] = "no highlight stroke: specular term off"
         return a, intensity, d, 0.0, 1.0, None
@@ -839,6 +842,15 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
                 groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
                 wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
         n_shadow = 0 if shadow is None else len(shadow[0])
+        ceiling = None
+        if shadow is not None:
+            # what the attached shadows show is all the ambient there is: the robust fit gives a
+            # coherent group of dark pixels a bounded pull, and a midtone stroke whose response is
+            # flatter than the picture's (baked-in shading, interreflection, normal error) would
+            # otherwise buy a large ambient with a smaller intensity (DiLiGenT cat under top
+            # lights: 0.09-0.29 against ~0 in its shadows), which a new light then shows as a
+            # washed-out, low-contrast relight. The ceiling is the shadows' median I / rho.
+            ceiling = _shadow_ambient(p_rho[sel], p_I[sel])
         if shadow is None and prior > 0:
             # no attached shadow to measure the ambient (a light near the view, a small pool):
             # the midtones alone trade ambient against intensity, so a weak prior pulls the
@@ -852,6 +864,11 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             n_a = n_m if shadow is None else np.vstack([n_m, shadow[1]])
             I_a = I_m if shadow is None else np.vstack([I_m, shadow[2]])
             a, intensity, _ = _ambient_intensity(rho_a, n_a, I_a, d, nonnegative=nonneg, robust=False)
+            if ceiling is not None and np.any(a > ceiling):
+                # the intensity for the capped ambient (least squares over the same pixels)
+                a = np.minimum(a, ceiling)
+                dn_a = np.maximum(n_a @ d, 0.0)[:, None] * rho_a
+                intensity = float(np.sum(dn_a * (I_a - rho_a * a)) / max(np.sum(dn_a * dn_a), 1e-300))
             if not intensity > 0:
                 return None
             if hl is not None:
@@ -869,7 +886,8 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             weights = None
         a, intensity, d, K_fit, alpha_fit, info = _joint_fit(
             groups, a, intensity, d, K, alpha if alpha is not None else 1.0, nonnegative=nonneg, robust=robust,
-            per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction)
+            per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction,
+            ambient_hi=ceiling)
         if hl is not None:
             K, alpha = (K_fit if specular_color else np.repeat(K_fit, 3)), alpha_fit
         if not intensity > 0:
@@ -884,7 +902,18 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     scale = info.get("f_scale", 1.0) if robust else 1.0
     score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0))) if robust else float(np.sum(r**2))
     return {"params": (a, intensity, d, K if K is not None else np.zeros(3), alpha if alpha is not None else 1.0),
-            "info": info, "score": score, "n_shadow": n_shadow}
+            "info": info, "score": score, "n_shadow": n_shadow, "ambient_ceiling": ceiling}
+
+
+def _shadow_ambient(rho, I):
+    """Per channel, the median of ``I / rho`` over attached-shadow pixels (``rho > 1e-3``):
+    the ambient those pixels show (at least 0); +inf for a channel with fewer than 10 of them."""
+    out = np.full(3, np.inf)
+    for c in range(3):
+        ok = rho[:, c] > 1e-3
+        if ok.sum() >= 10:
+            out[c] = max(float(np.median(I[ok, c] / rho[ok, c])), 0.0)
+    return out
 
 
 def _group_residual(group, a, intensity, d, K, alpha):
