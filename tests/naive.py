@@ -183,6 +183,25 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color):
     return out
 
 
+def warp_split_deform(split, known, F, region, origin):
+    """Twin of the split part of ``transport._kernels.warp_step_buffers_kernel`` (with_split)
+    and ``paste_split_kernel``: the (H, W, 12) split sampled at W from the known corners
+    (weights renormalised; where they carry >= 1/2 and W is inside), the neutral split
+    (ratios 1, additive 0) elsewhere, pasted on ``region``; float64."""
+    m, _ = _window_map(F, np.zeros(F.shape[:2] + (2, 2)), origin)
+    kn = np.asarray(known, dtype=np.float64)[..., None]
+    wsum = bilinear_deform(kn, m)[..., 0]
+    ok = ~_outside(m, kn.shape[:2]) & (wsum >= 0.5)
+    neutral = np.array([1.0] * 9 + [0.0] * 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        warped = np.where(ok[..., None], bilinear_deform(split * kn, m) / wsum[..., None], neutral)
+    out = np.array(split, dtype=np.float64)
+    h, w = region.shape
+    x0, y0 = origin
+    out[y0:y0 + h, x0:x0 + w][region] = warped[region]
+    return out
+
+
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 
 

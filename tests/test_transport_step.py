@@ -102,6 +102,57 @@ def test_fused_relit_step_matches_the_numpy_twin(rng):
         np.testing.assert_allclose(getattr(dst, name), twin[name], atol=2e-6, rtol=0, err_msg=name)
 
 
+def _split_of(src, lighting):
+    from rgbnwarp import light as SH
+
+    return SH.split_residue(src.color, src.albedo, src.normals, lighting, src.known)
+
+
+@pytest.mark.parametrize("prev_is_color", [True, False])
+def test_fused_split_equals_the_separate_split_step(rng, prev_is_color):
+    """The residue split carried in the step's pass has the bits of warp_split_step (known
+    corners only, neutral where nothing known is read), and the other buffers are unchanged."""
+    src, lighting = relit_scene(rng)
+    F, J, region = step_inputs(rng)
+    origin = (12, 9)
+    split = _split_of(src, lighting)
+    want = T.warp_split_step(split.copy(), src.known, F, region, origin=origin)
+    plain, fused = src.copy(), src.copy()
+    T.warp_relit_step(src, plain, F, J, region, origin=origin, prev_is_color=prev_is_color)
+    got = split.copy()
+    T.warp_relit_step(src, fused, F, J, region, origin=origin, prev_is_color=prev_is_color, split=got)
+    assert got.tobytes() == want.tobytes()
+    for name in T.step._BUFFER_NAMES:
+        assert getattr(fused, name).tobytes() == getattr(plain, name).tobytes(), name
+    # both transported and neutral pixels of Λ are exercised, and off Λ the split is untouched
+    win = got[9:31, 12:42][region]
+    neutral = (win == T.step.NEUTRAL_SPLIT).all(axis=1)
+    assert neutral.sum() > 20 and (~neutral).sum() > 100
+    off = np.ones(src.known.shape, bool)
+    off[9:31, 12:42][region] = False
+    assert got[off].tobytes() == split[off].tobytes()
+
+
+def test_fused_split_matches_the_numpy_twin(rng):
+    src, lighting = relit_scene(rng)
+    F, J, region = step_inputs(rng)
+    origin = (12, 9)
+    split = _split_of(src, lighting)
+    twin = naive.warp_split_deform(split, src.known, F, region, origin)
+    T.warp_relit_step(src, src.copy(), F, J, region, origin=origin, split=split)
+    np.testing.assert_allclose(split, twin, atol=2e-6, rtol=0)
+
+
+def test_fused_split_refuses_a_bad_split(rng):
+    src, lighting = relit_scene(rng)
+    F, J, region = step_inputs(rng)
+    with pytest.raises(InputError, match=r"split must be a writable C-contiguous float32 array of "
+                                         r"shape \(40, 50, 12\) \(light.split_residue\), got float64"):
+        T.warp_relit_step(src, src.copy(), F, J, region, split=np.ones((40, 50, 12)))
+    with pytest.raises(InputError, match=r"got float32 \(40, 50, 3\)"):
+        T.warp_relit_step(src, src.copy(), F, J, region, split=np.ones((40, 50, 3), np.float32))
+
+
 def test_fused_relit_step_refuses_aliased_or_bad_buffers(rng):
     src, lighting = relit_scene(rng)
     F, J, region = step_inputs(rng)

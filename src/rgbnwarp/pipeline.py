@@ -20,8 +20,7 @@ before:
 Step 3 runs as a compiled pass over Λ's pixels only
 (:func:`rgbnwarp.transport.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
 in colour-only mode) that reads the previous state and writes straight into the
-output pictures, the split is transported beside it
-(:func:`rgbnwarp.transport.warp_split_step`), and step 4 is one compiled pass too.
+output pictures and the residue split, and step 4 is one compiled pass too.
 
 Every option of a warp is one :class:`WarpOptions`, built by every front end.
 
@@ -585,10 +584,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
             # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
             # det(DW) for the fold-over count (paper section 6)
             if relit_mode:
+                # (the residue split is transported in the same pass, in place)
                 outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region,
                                                                origin=(x0, y0),
-                                                               prev_is_color=prev_is_color)
-                split = D.warp_split_step(split, src.known, F, region, origin=(x0, y0))
+                                                               prev_is_color=prev_is_color,
+                                                               split=split)
                 clock.start("relight", f"{tag}: relighting the warped buffers")
                 SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                                  out=buf.result, region=region, origin=(x0, y0))

@@ -7,8 +7,9 @@ Call chain::
                 warp_masked(ρ, known, W)               known corners only (albedo, residue)
                 warp_normals(n, W, dw)                 g*(x) = g(W(x)) · DW(x)
                 fold_count(dw), fold_warning           det(DW) ≤ 0
-    step.py     start -> warp_relit_step / warp_split_step / warp_step_colors
+    step.py     start -> warp_relit_step (+ the residue split) / warp_step_colors
                                                        one fused pass per pipeline step
+                warp_split_step                        the split alone (unfused)
 
 Public: the names below; ``_kernels.py`` holds the compiled loops (private; NumPy twins in
 ``tests/naive.py``).

@@ -271,17 +271,25 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
 # known corners' unit normals are blended, renormalised and carried by
 # g* = g(W) . DW (warp_normal). Same operations, order and precision as
 # warp_colors, warp_masked and warp_normals on identity_map + F, then paste.
+# With with_split, the residue split (light.split_residue, 12 channels) is
+# carried like the residue -- the known corners' weights, renormalised, neutral
+# (ratios 1, additive 0) where albedo and residue are not known -- into the
+# window scratch w_split, which paste_split_kernel then writes into the split
+# (the split is read at the corners, so it cannot be written in the same pass).
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, known, F, J, x0, y0,
                              region, min_weight, d_color, d_result, d_albedo, d_residue,
-                             d_normals, d_known, outside, det_min, n_folded):
+                             d_normals, d_known, outside, det_min, n_folded, split, w_split,
+                             with_split, neutral):
     """Transport of every buffer of a relit step over window pixels with
     region[r, c] != 0 (see above); d_result gets the warped previous result
     (``prev``, sampled only when use_prev, else the colour sample), which
     relight_region_kernel then replaces where d_known. outside, det_min,
-    n_folded as in warp_step_color_kernel."""
+    n_folded as in warp_step_color_kernel. When with_split: w_split[r, c] (window
+    scratch, (ho, wo, 12)) = split at W(x) from the known corners, ``neutral`` (12,)
+    where the residue is not known (not written off the region)."""
     h, w = color.shape[0], color.shape[1]
     ho, wo = region.shape[0], region.shape[1]
     for r in nb.prange(ho):
@@ -331,6 +339,10 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                       + k10 * normals[yb, xa, 1] + k11 * normals[yb, xb, 1])
                 n2 = (k00 * normals[ya, xa, 2] + k01 * normals[ya, xb, 2]
                       + k10 * normals[yb, xa, 2] + k11 * normals[yb, xb, 2])
+                if with_split:
+                    for k in range(split.shape[2]):
+                        w_split[r, c, k] = (k00 * split[ya, xa, k] + k01 * split[ya, xb, k]
+                                            + k10 * split[yb, xa, k] + k11 * split[yb, xb, k]) * inv
                 norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
                 if norm > 1e-12:
                     ax, ay, az = warp_normal(n0 / norm, n1 / norm, n2 / norm, j00, j01, j10, j11)
@@ -341,6 +353,9 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                 for k in range(3):
                     d_albedo[Y, X, k] = 0.0
                     d_residue[Y, X, k] = 0.0
+                if with_split:
+                    for k in range(split.shape[2]):
+                        w_split[r, c, k] = neutral[k]
             d_normals[Y, X, 0] = nx
             d_normals[Y, X, 1] = ny
             d_normals[Y, X, 2] = nz
@@ -349,3 +364,14 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                 d_result[Y, X, k] = pw[k]
         det_min[r] = mn
         n_folded[r] = nf
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def paste_split_kernel(w_split, region, x0, y0, split):
+    """split[y0 + r, x0 + c, :] = w_split[r, c, :] where region[r, c] != 0."""
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        for c in range(wo):
+            if region[r, c] != 0:
+                for k in range(split.shape[2]):
+                    split[y0 + r, x0 + c, k] = w_split[r, c, k]

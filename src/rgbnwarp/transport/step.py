@@ -9,9 +9,10 @@ precision, so the same bits.
 Call chain::
 
     start(shaded, albedo, normals, mask, lighting)     -> (src, dst) RelitBuffers
-    warp_relit_step(src, dst, F, DF, Λ, origin)        colour, result, albedo, residue,
-                                                       normals (through DW), known
-    warp_split_step(split, known, F, Λ, origin)        the residue split (light.split_residue)
+    warp_relit_step(src, dst, F, DF, Λ, origin,        colour, result, albedo, residue,
+                    split=)                            normals (through DW), known, and the
+                                                       residue split (light.split_residue)
+    warp_split_step(split, known, F, Λ, origin)        the split alone (unfused; the reference)
     warp_step_colors(src, dst, F, DF, Λ, origin)       colour-only mode
 
 Public: everything in ``__all__``.
@@ -183,7 +184,7 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
-                    prev_is_color=False):
+                    prev_is_color=False, split=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -211,6 +212,11 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     prev_is_color : bool
         The previous result equals the colour warp (no relit step yet): the
         colour sample is used for it, and ``src.result`` is not read.
+    split : (H, W, 12) float32 C-contiguous array, optional
+        The residue split (:func:`rgbnwarp.light.split_residue`) before the
+        step, transported over Λ in place in the same pass: the bits of
+        :func:`warp_split_step` with ``src.known`` (known corners only, neutral
+        where nothing known is read).
 
     Returns
     -------
@@ -234,10 +240,26 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     outside = np.empty(reg.shape, np.bool_)
     det_min = np.empty(reg.shape[0])
     n_folded = np.empty(reg.shape[0], np.int64)
+    with_split = split is not None
+    if with_split:
+        want = shape + (len(NEUTRAL_SPLIT),)
+        if not (isinstance(split, np.ndarray) and split.shape == want and split.dtype == np.float32
+                and split.flags.c_contiguous and split.flags.writeable):
+            raise InputError(f"split must be a writable C-contiguous float32 array of shape {want} "
+                             f"(light.split_residue), got {getattr(split, 'dtype', type(split).__name__)} "
+                             f"{np.shape(split)}")
+        for n in _BUFFER_NAMES:
+            if np.may_share_memory(split, getattr(dst, n)) or np.may_share_memory(split, getattr(src, n)):
+                raise InputError(f"split shares memory with src.{n} or dst.{n}: pass its own array")
+        w_split = np.empty(reg.shape + (want[2],), np.float32)  # the window's new split
+    else:
+        split = w_split = np.empty((1, 1, len(NEUTRAL_SPLIT)), np.float32)  # not read
     _parallel.run(K.warp_step_buffers_kernel, src.color, src.result, not prev_is_color, src.albedo,
                 src.residue, src.normals, src.known, F, J, x0, y0, reg, 0.5, dst.color,
                 dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
-                n_folded)
+                n_folded, split, w_split, with_split, NEUTRAL_SPLIT)
+    if with_split:
+        _parallel.run(K.paste_split_kernel, w_split, reg, x0, y0, split)
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
