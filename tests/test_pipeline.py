@@ -431,6 +431,25 @@ def test_the_first_relit_state_is_copies_and_the_masked_residue(scene):
     np.testing.assert_allclose(src.residue, twin, atol=1e-6, rtol=0)
 
 
+def test_the_first_relit_state_writes_the_residue_split_in_the_same_pass(scene):
+    """transport.start(split=): the split is split_residue's, bit for bit, and the rest of the
+    state is what it is without it."""
+    from rgbnwarp.errors import InputError
+    from rgbnwarp.transport import start as _relit_start
+
+    rgbn, lighting, _ = scene
+    split = np.full(rgbn.shape + (SH.SPLIT_CHANNELS,), np.nan, np.float32)
+    src, out = _relit_start(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, lighting, split=split)
+    want = SH.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, rgbn.mask)
+    assert split.tobytes() == want.tobytes()
+    src0, out0 = _relit_start(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, lighting)
+    for name in ("color", "result", "albedo", "residue", "normals", "known"):
+        assert getattr(out, name).tobytes() == getattr(out0, name).tobytes(), name
+    assert src.residue.tobytes() == src0.residue.tobytes()
+    with pytest.raises(InputError, match=r"split: needs a writable C-contiguous float32 array of shape"):
+        _relit_start(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, lighting, split=split[:, :, :3])
+
+
 @pytest.mark.slow
 def test_no_negative_pixel_on_real_photos(data_dir):
     """DiLiGenT ball, cat, pot1 with drawn light strokes: a warp that bulges the object and a

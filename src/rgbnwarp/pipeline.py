@@ -525,10 +525,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         # Step 1 reads the inputs themselves (and the residue) and writes into the outputs,
         # which are the only full-size copies made, all in one pass with the residue; a
         # later step reads a snapshot of the state before it.
-        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting)
+        # the residue split (ratios of the model's terms + an additive part) is what relights;
+        # split_residue's values, written by the same pass
+        split = np.empty(shaded.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
+        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting, split=split)
         color = buf.color
-        # the residue split (ratios of the model's terms + an additive part) is what relights
-        split = SH.split_residue(shaded, albedo0, normals0, lighting, mask0)
     else:
         src_color, color = shaded, shaded.copy()
     prev_is_color = True  # until the first relit step, result == color

@@ -71,11 +71,12 @@ def residue_kernel(shaded, albedo, normals, params, out):
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
-                      normals1, known1, residue1):
+                      normals1, known1, residue1, split, with_split):
     """The first state of a relit warp in one pass over the picture: residue0 and residue1
-    = R = residue_kernel's value where mask != 0, exactly 0 elsewhere; color, result = shaded; albedo1, normals1, known1 =
-    copies of albedo, normals, mask (all outputs preallocated, so the pages are first
-    touched by both threads, not by one memcpy after another)."""
+    = R = residue_kernel's value where mask != 0, exactly 0 elsewhere; color, result = shaded;
+    albedo1, normals1, known1 = copies of albedo, normals, mask; when with_split, split =
+    split_residue_kernel's value (all outputs preallocated, so the pages are first touched
+    by both threads, not by one memcpy after another)."""
     height, width = albedo.shape[0], albedo.shape[1]
     for r in nb.prange(height):
         for col in range(width):
@@ -93,6 +94,8 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
                 _residue_px(shaded, albedo, normals, params, r, col, residue0)
             for ch in range(3):
                 residue1[r, col, ch] = residue0[r, col, ch]
+            if with_split:
+                _split_px(shaded, albedo, normals, m, params, r, col, split)
 
 
 # -- light estimation: the joint fit (paper section 4, rgbnwarp.light.estimate) --------
@@ -375,68 +378,74 @@ def _f32_step(x, up):
     return box[0]
 
 
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _split_px(shaded, albedo, normals, m, params, r, c, split):
+    """split[r, c] as above where m != 0; ratios 1 and e = 0 elsewhere (no model)."""
+    if m == 0:
+        for ch in range(3):
+            split[r, c, ch] = 1.0
+            split[r, c, 3 + ch] = 1.0
+            split[r, c, 6 + ch] = 1.0
+            split[r, c, 9 + ch] = 0.0
+        return
+    dn, lobe = _shade_terms(np.float64(normals[r, c, 0]), np.float64(normals[r, c, 1]),
+                            np.float64(normals[r, c, 2]), params)
+    for ch in range(3):
+        amb, dire, spec = _terms(albedo, normals, params, r, c, ch, dn, lobe)
+        I = np.float64(shaded[r, c, ch])
+        model = amb + dire + spec
+        ra = 1.0
+        rd = 1.0
+        rs = 1.0
+        if I < model:
+            rest = I - model  # < 0
+            if spec > _TINY_TERM:
+                take = max(rest, -spec)
+                rs = (spec + take) / spec
+                rest -= take
+            if dire > _TINY_TERM:
+                take = max(rest, -dire)
+                rd = (dire + take) / dire
+                rest -= take
+            if amb > _TINY_TERM:
+                take = max(rest, -amb)
+                ra = (amb + take) / amb
+        elif spec > _TINY_TERM and model > 0.0:
+            # the lobe's share of the excess moves with the lobe (at most doubling it:
+            # beyond, the excess is not the lobe's error); the rest is additive
+            rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
+        if I <= 0.0:
+            # black (8-bit zeros, deep shadow): the ratio of every term present is 0,
+            # exactly (a term that is 0 keeps ratio 1: a new light may still light it)
+            if amb != 0.0:
+                ra = 0.0
+            if dire != 0.0:
+                rd = 0.0
+            if spec != 0.0:
+                rs = 0.0
+        split[r, c, ch] = np.float32(ra)
+        split[r, c, 3 + ch] = np.float32(rd)
+        split[r, c, 6 + ch] = np.float32(rs)
+        v = _split_value(split, r, c, ch, amb, dire, spec)
+        target = shaded[r, c, ch]
+        split[r, c, 9 + ch] = np.float32(np.float64(target) - v)
+        # float32(v + e), rounded once from float64 as relight_split_kernel does, must
+        # give the input back: the float32 difference can miss by an ulp, which a
+        # neighbour of it fixes (one always does: e's spacing is at most the input's)
+        for _ in range(8):
+            back = np.float32(v + np.float64(split[r, c, 9 + ch]))
+            if back == target:
+                break
+            split[r, c, 9 + ch] = _f32_step(split[r, c, 9 + ch], back < target)
+
+
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def split_residue_kernel(shaded, albedo, normals, mask, params, split):
-    """split[r, c] as above where mask != 0; ratios 1 and e = shaded elsewhere (no model)."""
+    """split[r, c] as above where mask != 0; ratios 1 and e = 0 elsewhere (no model)."""
     height, width = albedo.shape[0], albedo.shape[1]
     for r in nb.prange(height):
         for c in range(width):
-            if mask[r, c] == 0:
-                for ch in range(3):
-                    split[r, c, ch] = 1.0
-                    split[r, c, 3 + ch] = 1.0
-                    split[r, c, 6 + ch] = 1.0
-                    split[r, c, 9 + ch] = 0.0
-                continue
-            dn, lobe = _shade_terms(np.float64(normals[r, c, 0]), np.float64(normals[r, c, 1]),
-                                    np.float64(normals[r, c, 2]), params)
-            for ch in range(3):
-                amb, dire, spec = _terms(albedo, normals, params, r, c, ch, dn, lobe)
-                I = np.float64(shaded[r, c, ch])
-                model = amb + dire + spec
-                ra = 1.0
-                rd = 1.0
-                rs = 1.0
-                if I < model:
-                    rest = I - model  # < 0
-                    if spec > _TINY_TERM:
-                        take = max(rest, -spec)
-                        rs = (spec + take) / spec
-                        rest -= take
-                    if dire > _TINY_TERM:
-                        take = max(rest, -dire)
-                        rd = (dire + take) / dire
-                        rest -= take
-                    if amb > _TINY_TERM:
-                        take = max(rest, -amb)
-                        ra = (amb + take) / amb
-                elif spec > _TINY_TERM and model > 0.0:
-                    # the lobe's share of the excess moves with the lobe (at most doubling it:
-                    # beyond, the excess is not the lobe's error); the rest is additive
-                    rs = min(1.0 + (I - model) / model, _MAX_SPEC_RATIO)
-                if I <= 0.0:
-                    # black (8-bit zeros, deep shadow): the ratio of every term present is 0,
-                    # exactly (a term that is 0 keeps ratio 1: a new light may still light it)
-                    if amb != 0.0:
-                        ra = 0.0
-                    if dire != 0.0:
-                        rd = 0.0
-                    if spec != 0.0:
-                        rs = 0.0
-                split[r, c, ch] = np.float32(ra)
-                split[r, c, 3 + ch] = np.float32(rd)
-                split[r, c, 6 + ch] = np.float32(rs)
-                v = _split_value(split, r, c, ch, amb, dire, spec)
-                target = shaded[r, c, ch]
-                split[r, c, 9 + ch] = np.float32(np.float64(target) - v)
-                # float32(v + e), rounded once from float64 as relight_split_kernel does, must
-                # give the input back: the float32 difference can miss by an ulp, which a
-                # neighbour of it fixes (one always does: e's spacing is at most the input's)
-                for _ in range(8):
-                    back = np.float32(v + np.float64(split[r, c, 9 + ch]))
-                    if back == target:
-                        break
-                    split[r, c, 9 + ch] = _f32_step(split[r, c, 9 + ch], back < target)
+            _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)

@@ -444,7 +444,7 @@ def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, car
     return out
 
 
-def relit_start(shaded, albedo, normals, mask, lighting: Lighting):
+def relit_start(shaded, albedo, normals, mask, lighting: Lighting, *, split=None):
     """The residue and copies of every buffer a relit warp starts from, in one compiled pass.
 
     Parameters
@@ -453,6 +453,8 @@ def relit_start(shaded, albedo, normals, mask, lighting: Lighting):
     mask : (H, W) bool C-contiguous array
         Where albedo and normals are known.
     lighting : Lighting
+    split : (H, W, 12) float32 C-contiguous array, optional
+        Written in the same pass with :func:`split_residue`'s values (the same bits).
 
     Returns
     -------
@@ -469,8 +471,18 @@ def relit_start(shaded, albedo, normals, mask, lighting: Lighting):
 
     residue0, color, result, albedo1, residue1, normals1 = (new() for _ in range(6))
     known1 = np.empty(mask.shape, bool)
+    with_split = split is not None
+    if with_split:
+        want = shaded.shape[:2] + (SPLIT_CHANNELS,)
+        if not (isinstance(split, np.ndarray) and split.shape == want and split.dtype == np.float32
+                and split.flags.c_contiguous and split.flags.writeable):
+            raise InputError(f"split: needs a writable C-contiguous float32 array of shape {want}, "
+                             f"got {getattr(split, 'dtype', type(split).__name__)} {np.shape(split)}")
+    else:
+        split = np.empty((1, 1, SPLIT_CHANNELS), np.float32)  # not written
     _parallel.run(_kernels.relit_init_kernel, shaded, albedo, normals, mask.view(np.uint8),
-                  lighting.params(), residue0, color, result, albedo1, normals1, known1, residue1)
+                  lighting.params(), residue0, color, result, albedo1, normals1, known1, residue1,
+                  split, with_split)
     return residue0, (color, result, albedo1, residue1, normals1, known1)
 
 

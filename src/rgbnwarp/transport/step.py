@@ -296,7 +296,7 @@ def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
     return split
 
 
-def start(shaded, albedo, normals, mask, lighting):
+def start(shaded, albedo, normals, mask, lighting, *, split=None):
     """The state before the first relit step (what it reads) and the outputs it writes into.
 
     The residue R = I − shade(ρ, n) where albedo and normals are known, exactly 0
@@ -309,6 +309,8 @@ def start(shaded, albedo, normals, mask, lighting):
     mask : (H, W) bool C-contiguous array
         Where albedo and normals are known.
     lighting : rgbnwarp.light.Lighting
+    split : (H, W, 12) float32 C-contiguous array, optional
+        Receives the residue split (:func:`rgbnwarp.light.split_residue`) in the same pass.
 
     Returns
     -------
@@ -316,5 +318,5 @@ def start(shaded, albedo, normals, mask, lighting):
         ``src`` holds the inputs themselves (colour and result both ``shaded``)
         and the residue; ``out`` holds copies of all of them.
     """
-    residue0, copies = relit_start(shaded, albedo, normals, mask, lighting)
+    residue0, copies = relit_start(shaded, albedo, normals, mask, lighting, split=split)
     return RelitBuffers(shaded, shaded, albedo, residue0, normals, mask), RelitBuffers(*copies)
