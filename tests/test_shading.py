@@ -476,6 +476,24 @@ def test_stroke_pixels_match_the_masks_and_a_brute_force_painting():
     assert hl.dtype == np.int64 and np.all(np.diff(hl) > 0)
 
 
+@pytest.mark.parametrize("radius", [0.4, 1.0, 2.5, 7.0])
+def test_compiled_stroke_painting_matches_brute_force_on_random_strokes(rng, radius):
+    # stroke_pixels (each piece against its own box) against naive.paint_stroke_mask
+    # (every pixel against every segment): strokes crossing the border, leaving the picture,
+    # single points and repeated points
+    from rgbnwarp.light import stroke_pixels
+
+    shape = (37, 53)
+    strokes = [rng.uniform([-10, -10], [63, 47], size=(int(rng.integers(1, 7)), 2)) for _ in range(5)]
+    strokes.append(np.array([[20.0, 10.0], [20.0, 10.0], [30.5, 12.25]]))
+    strokes = [s for s in strokes if naive.paint_stroke_mask(shape, s, radius).any()]
+    hl, _ = stroke_pixels(LightStrokes(strokes, [], radius), shape)
+    want = np.zeros(shape, bool)
+    for s in strokes:
+        want |= naive.paint_stroke_mask(shape, s, radius)
+    np.testing.assert_array_equal(hl, np.flatnonzero(want))
+
+
 def test_index_lists_and_masks_give_the_same_light():
     albedo, n, img, hl, mid, light = scene()
     none = np.zeros(hl.shape, bool)
