@@ -12,10 +12,11 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     together by robust (soft-L1) non-linear least squares of the full model
     over both strokes. Saturated highlight pixels enter as one-sided
     (censored) residuals: the true value is at least the clipped one. The
-    ambient is kept honest twice: it is bounded at 0, and the pixels of the
+    ambient is kept honest three times: it is bounded at 0; the pixels of the
     picture that lie in attached shadow for the current light (``n.d < -0.2``)
     join the fit, where the model is ``rho a`` alone, so the ambient cannot
-    trade against the light. The highlight stroke's residuals are weighted
+    trade against the light; and it is at most the lower quartile of those
+    pixels' ``I / rho`` (diagnostics: ``shadow.ambient_ceiling``). The highlight stroke's residuals are weighted
     30 times a midtone pixel's (``highlight_weight``): the midtone equations
     carry the albedo buffer's own multiplicative errors, which more pixels do
     not average out, while the lobe's position pins ``h = normalize(d + v)``;
@@ -730,6 +731,11 @@ def _estimate_paper(rho_m, n_m, I_m, hl, nonneg, robust, specular_color, diag):
 
 
 _SHADOW_COS = -0.2
+# the ambient's ceiling: this quantile of I / rho over the attached shadows. A uniform ambient lights
+# every shadowed pixel; light that some shadows show and others do not is local (interreflection,
+# normal errors at the silhouette), and a new light does not carry it: the lower quartile is what
+# they share (DiLiGenT relighting over 55 degrees, cat: median 1.02x the oracle, quartile 0.96x).
+_SHADOW_AMBIENT_Q = 0.25
 # n.d below _SHADOW_COS: attached shadow, safely away from the terminator
 _MAX_SHADOW = 256  # attached-shadow pixels fitted at most, weighted to stand for up to _SHADOW_EQUIV
 _SHADOW_EQUIV = 1500
@@ -798,7 +804,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                          refit_with_direction_fixed=bool(refit))
     diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS,
                       "ambient_ceiling": None if best.get("ambient_ceiling") is None
-                      else [float(v) for v in best["ambient_ceiling"]]}
+                      else [float(v) if np.isfinite(v) else None for v in best["ambient_ceiling"]]}
     if hl is None:
         diag["highlight"]["note"] = "no highlight stroke: specular term off"
         return a, intensity, d, 0.0, 1.0, None
@@ -849,7 +855,7 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             # flatter than the picture's (baked-in shading, interreflection, normal error) would
             # otherwise buy a large ambient with a smaller intensity (DiLiGenT cat under top
             # lights: 0.09-0.29 against ~0 in its shadows), which a new light then shows as a
-            # washed-out, low-contrast relight. The ceiling is the shadows' median I / rho.
+            # washed-out, low-contrast relight. The ceiling is the shadows' lower quartile of I / rho.
             ceiling = _shadow_ambient(p_rho[sel], p_I[sel])
         if shadow is None and prior > 0:
             # no attached shadow to measure the ambient (a light near the view, a small pool):
@@ -906,13 +912,14 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
 
 
 def _shadow_ambient(rho, I):
-    """Per channel, the median of ``I / rho`` over attached-shadow pixels (``rho > 1e-3``):
-    the ambient those pixels show (at least 0); +inf for a channel with fewer than 10 of them."""
+    """Per channel, the ``_SHADOW_AMBIENT_Q`` quantile of ``I / rho`` over attached-shadow pixels
+    (``rho > 1e-3``): the ambient they all show (at least 0); +inf for a channel with fewer
+    than 10 of them."""
     out = np.full(3, np.inf)
     for c in range(3):
         ok = rho[:, c] > 1e-3
         if ok.sum() >= 10:
-            out[c] = max(float(np.median(I[ok, c] / rho[ok, c])), 0.0)
+            out[c] = max(float(np.quantile(I[ok, c] / rho[ok, c], _SHADOW_AMBIENT_Q)), 0.0)
     return out
 
 
