@@ -15,7 +15,8 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     ambient is kept honest three times: it is bounded at 0; the pixels of the
     picture that lie in attached shadow for the current light (``n.d < -0.2``)
     join the fit, where the model is ``rho a`` alone, so the ambient cannot
-    trade against the light; and it is at most the lower quartile of those
+    trade against the light; and in the fit that sets ambient and intensity
+    (the last one, direction fixed) it is at most the lower quartile of those
     pixels' ``I / rho`` (diagnostics: ``shadow.ambient_ceiling``). The highlight stroke's residuals are weighted
     30 times a midtone pixel's (``highlight_weight``): the midtone equations
     carry the albedo buffer's own multiplicative errors, which more pixels do
@@ -731,12 +732,12 @@ def _estimate_paper(rho_m, n_m, I_m, hl, nonneg, robust, specular_color, diag):
 
 
 _SHADOW_COS = -0.2
+# n.d below _SHADOW_COS: attached shadow, safely away from the terminator
 # the ambient's ceiling: this quantile of I / rho over the attached shadows. A uniform ambient lights
 # every shadowed pixel; light that some shadows show and others do not is local (interreflection,
 # normal errors at the silhouette), and a new light does not carry it: the lower quartile is what
-# they share (DiLiGenT relighting over 55 degrees, cat: median 1.02x the oracle, quartile 0.96x).
+# they share (DiLiGenT relighting over 55 degrees, cat: median 1.06x the oracle, quartile 0.97x).
 _SHADOW_AMBIENT_Q = 0.25
-# n.d below _SHADOW_COS: attached shadow, safely away from the terminator
 _MAX_SHADOW = 256  # attached-shadow pixels fitted at most, weighted to stand for up to _SHADOW_EQUIV
 _SHADOW_EQUIV = 1500
 _AMBIENT_PRIOR = 4.0  # weight of the ambient's prior (toward 0) against the midtone stroke's
@@ -773,23 +774,28 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         starts.append(("midtone least squares", l_ls / np.linalg.norm(l_ls)))
     if not starts:
         return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
-    # one round from every start; the best one is refined with its shadows re-selected
+    # one round from every start; the best one is refined with its shadows re-selected. The
+    # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
+    # ambient trading against the light; in the direction fits it moved the direction instead
+    # (cat 068: 4.2 -> 8.8 degrees)
+    refit = hl is not None and highlight_weight != 1.0
     best = None
     for name, d0 in starts:
         fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
-                           highlight_weight=highlight_weight, group_weights=group_weights)
+                           highlight_weight=highlight_weight, group_weights=group_weights,
+                           cap_ambient=not refit)
         if fit is None:
             continue
         if best is None or fit["score"] < best["score"]:
             best = dict(fit, start=name)
     if best is not None:
         refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
-                               highlight_weight=highlight_weight, group_weights=group_weights)
+                               highlight_weight=highlight_weight, group_weights=group_weights,
+                               cap_ambient=not refit)
         if refined is not None:
             best = dict(refined, start=best["start"])
     if best is None:
         return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
-    refit = hl is not None and highlight_weight != 1.0
     if refit:
         # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
         # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
@@ -817,9 +823,10 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
 
 
 def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, highlight_weight=1.0,
-                  fixed_direction=False, group_weights=(1.0, 1.0)):
+                  fixed_direction=False, group_weights=(1.0, 1.0), cap_ambient=True):
     """From one starting direction: linear ambient and intensity, log-linear lobe,
-    then joint fits, re-selecting the attached-shadow pixels for the current light."""
+    then joint fits, re-selecting the attached-shadow pixels for the current light;
+    ``cap_ambient``: the ambient at most the shadows' ceiling (``_shadow_ambient``)."""
     rho_m, n_m, I_m = mid
     d = d0
     K = alpha = None
@@ -849,7 +856,7 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
                 wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
         n_shadow = 0 if shadow is None else len(shadow[0])
         ceiling = None
-        if shadow is not None:
+        if shadow is not None and cap_ambient:
             # what the attached shadows show is all the ambient there is: the robust fit gives a
             # coherent group of dark pixels a bounded pull, and a midtone stroke whose response is
             # flatter than the picture's (baked-in shading, interreflection, normal error) would
