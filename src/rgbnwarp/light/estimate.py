@@ -17,17 +17,17 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     join the fit, where the model is ``rho a`` alone, so the ambient cannot
     trade against the light; and in the fit that sets ambient and intensity
     (the last one, direction fixed) it is at most the lower quartile of those
-    pixels' ``I / rho`` (diagnostics: ``shadow.ambient_ceiling``). The highlight stroke's residuals are weighted
-    30 times a midtone pixel's (``highlight_weight``): the midtone equations
-    carry the albedo buffer's own multiplicative errors, which more pixels do
-    not average out, while the lobe's position pins ``h = normalize(d + v)``;
-    so the highlight sets the direction. The start whose fit explains the
-    strokes better (in the same weighted cost) is refined once more with the
-    shadow pixels re-selected; then, with that direction fixed, ambient,
-    intensity and lobe are fitted again with every pixel weighted alike, so
-    that the midtones set the ambient and the intensity. A noiseless
-    Blinn–Phong render is recovered exactly (any weight leaves the exact
-    solution exact).
+    pixels' ``I / rho`` (diagnostics: ``shadow.ambient_ceiling``). The
+    highlight stroke's residuals are weighted 30 times a midtone pixel's
+    (``highlight_weight``): the midtone equations carry the albedo buffer's
+    own multiplicative errors, which more pixels do not average out, while the
+    lobe's position pins ``h = normalize(d + v)``; so the highlight sets the
+    direction. The start whose fit explains the strokes better (in the same
+    weighted cost) is refined once more with the shadow pixels re-selected;
+    then, with that direction fixed, ambient, intensity and lobe are fitted
+    again with every pixel weighted alike, so that the midtones set the
+    ambient and the intensity. A noiseless Blinn–Phong render is recovered
+    exactly (any weight leaves the exact solution exact).
 ``"paper"``
     The paper's two linear steps: least squares in the six unknowns
     ``(a, l = i d)`` on the midtones, then ``log k_s + alpha log(h.n) = log S``
