@@ -20,8 +20,7 @@ before:
 Step 3 runs as a compiled pass over Λ's pixels only
 (:func:`rgbnwarp.transport.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
 in colour-only mode) that reads the previous state and writes straight into the
-output pictures, the split is transported beside it
-(:func:`rgbnwarp.transport.warp_split_step`), and step 4 is one compiled pass too.
+output pictures and the residue split, and step 4 is one compiled pass too.
 
 Every option of a warp is one :class:`WarpOptions`, built by every front end.
 
@@ -526,10 +525,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         # Step 1 reads the inputs themselves (and the residue) and writes into the outputs,
         # which are the only full-size copies made, all in one pass with the residue; a
         # later step reads a snapshot of the state before it.
-        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting)
+        # the residue split (ratios of the model's terms + an additive part) is what relights;
+        # split_residue's values, written by the same pass
+        split = np.empty(shaded.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
+        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting, split=split)
         color = buf.color
-        # the residue split (ratios of the model's terms + an additive part) is what relights
-        split = SH.split_residue(shaded, albedo0, normals0, lighting, mask0)
     else:
         src_color, color = shaded, shaded.copy()
     prev_is_color = True  # until the first relit step, result == color
@@ -585,10 +585,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
             # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
             # det(DW) for the fold-over count (paper section 6)
             if relit_mode:
+                # (the residue split is transported in the same pass, in place)
                 outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region,
                                                                origin=(x0, y0),
-                                                               prev_is_color=prev_is_color)
-                split = D.warp_split_step(split, src.known, F, region, origin=(x0, y0))
+                                                               prev_is_color=prev_is_color,
+                                                               split=split)
                 clock.start("relight", f"{tag}: relighting the warped buffers")
                 SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                                  out=buf.result, region=region, origin=(x0, y0))

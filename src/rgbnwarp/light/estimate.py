@@ -12,20 +12,22 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     together by robust (soft-L1) non-linear least squares of the full model
     over both strokes. Saturated highlight pixels enter as one-sided
     (censored) residuals: the true value is at least the clipped one. The
-    ambient is kept honest twice: it is bounded at 0, and the pixels of the
+    ambient is kept honest three times: it is bounded at 0; the pixels of the
     picture that lie in attached shadow for the current light (``n.d < -0.2``)
     join the fit, where the model is ``rho a`` alone, so the ambient cannot
-    trade against the light. The highlight stroke's residuals are weighted
-    30 times a midtone pixel's (``highlight_weight``): the midtone equations
-    carry the albedo buffer's own multiplicative errors, which more pixels do
-    not average out, while the lobe's position pins ``h = normalize(d + v)``;
-    so the highlight sets the direction. The start whose fit explains the
-    strokes better (in the same weighted cost) is refined once more with the
-    shadow pixels re-selected; then, with that direction fixed, ambient,
-    intensity and lobe are fitted again with every pixel weighted alike, so
-    that the midtones set the ambient and the intensity. A noiseless
-    Blinn–Phong render is recovered exactly (any weight leaves the exact
-    solution exact).
+    trade against the light; and in the fit that sets ambient and intensity
+    (the last one, direction fixed) it is at most the lower quartile of those
+    pixels' ``I / rho`` (diagnostics: ``shadow.ambient_ceiling``). The
+    highlight stroke's residuals are weighted 30 times a midtone pixel's
+    (``highlight_weight``): the midtone equations carry the albedo buffer's
+    own multiplicative errors, which more pixels do not average out, while the
+    lobe's position pins ``h = normalize(d + v)``; so the highlight sets the
+    direction. The start whose fit explains the strokes better (in the same
+    weighted cost) is refined once more with the shadow pixels re-selected;
+    then, with that direction fixed, ambient, intensity and lobe are fitted
+    again with every pixel weighted alike, so that the midtones set the
+    ambient and the intensity. A noiseless Blinn–Phong render is recovered
+    exactly (any weight leaves the exact solution exact).
 ``"paper"``
     The paper's two linear steps: least squares in the six unknowns
     ``(a, l = i d)`` on the midtones, then ``log k_s + alpha log(h.n) = log S``
@@ -320,7 +322,7 @@ def _tangent_basis(d):
 
 
 def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_channel, n_scale=None,
-               weights=None, fixed_direction=False):
+               weights=None, fixed_direction=False, ambient_hi=None):
     """Robust non-linear least squares of the full model over the given pixel groups.
 
     groups: list of (rho, n, I, censored) with censored (N,) bool: saturated
@@ -329,7 +331,8 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     term. The robust scale is taken from the first ``n_scale`` pixels (the
     strokes; attached-shadow pixels fit almost exactly and would shrink it).
     ``weights`` (N,) multiply each pixel's residuals (and Jacobian rows);
-    ``fixed_direction`` keeps d at d0 and fits the other parameters only.
+    ``fixed_direction`` keeps d at d0 and fits the other parameters only;
+    ``ambient_hi`` (3,) bounds the ambient from above (default: unbounded).
     The direction is parametrised in the tangent plane of ``d0`` (no pole).
     Solved by the compiled bounded Levenberg–Marquardt ``_kernels.joint_lm_kernel``
     (its SciPy ``least_squares`` twin is ``tests/naive.py: joint_fit``).
@@ -356,7 +359,7 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     # a fixed direction keeps its tangent-plane offsets at 0 (lo = hi): d stays d0
     step = 0.0 if fixed_direction else np.inf
     lo = [np.zeros(3) if nonnegative else np.full(3, -np.inf), [0.0, -step, -step]]
-    hi = [np.full(3, np.inf), [np.inf, step, step]]
+    hi = [np.full(3, np.inf) if ambient_hi is None else np.asarray(ambient_hi, float), [np.inf, step, step]]
     if specular:
         K0 = np.atleast_1d(np.asarray(K0, float))
         x0 += [K0[:3] if per_channel else [float(K0.mean())], [math.log(alpha0)]]
@@ -730,6 +733,11 @@ def _estimate_paper(rho_m, n_m, I_m, hl, nonneg, robust, specular_color, diag):
 
 _SHADOW_COS = -0.2
 # n.d below _SHADOW_COS: attached shadow, safely away from the terminator
+# the ambient's ceiling: this quantile of I / rho over the attached shadows. A uniform ambient lights
+# every shadowed pixel; light that some shadows show and others do not is local (interreflection,
+# normal errors at the silhouette), and a new light does not carry it: the lower quartile is what
+# they share (DiLiGenT relighting over 55 degrees, cat: median 1.06x the oracle, quartile 0.97x).
+_SHADOW_AMBIENT_Q = 0.25
 _MAX_SHADOW = 256  # attached-shadow pixels fitted at most, weighted to stand for up to _SHADOW_EQUIV
 _SHADOW_EQUIV = 1500
 _AMBIENT_PRIOR = 4.0  # weight of the ambient's prior (toward 0) against the midtone stroke's
@@ -766,23 +774,28 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         starts.append(("midtone least squares", l_ls / np.linalg.norm(l_ls)))
     if not starts:
         return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
-    # one round from every start; the best one is refined with its shadows re-selected
+    # one round from every start; the best one is refined with its shadows re-selected. The
+    # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
+    # ambient trading against the light; in the direction fits it moved the direction instead
+    # (cat 068: 4.2 -> 8.8 degrees)
+    refit = hl is not None and highlight_weight != 1.0
     best = None
     for name, d0 in starts:
         fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
-                           highlight_weight=highlight_weight, group_weights=group_weights)
+                           highlight_weight=highlight_weight, group_weights=group_weights,
+                           cap_ambient=not refit)
         if fit is None:
             continue
         if best is None or fit["score"] < best["score"]:
             best = dict(fit, start=name)
     if best is not None:
         refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
-                               highlight_weight=highlight_weight, group_weights=group_weights)
+                               highlight_weight=highlight_weight, group_weights=group_weights,
+                               cap_ambient=not refit)
         if refined is not None:
             best = dict(refined, start=best["start"])
     if best is None:
         return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
-    refit = hl is not None and highlight_weight != 1.0
     if refit:
         # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
         # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
@@ -795,7 +808,9 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in starts],
                          highlight_weight=highlight_weight if hl is not None else None,
                          refit_with_direction_fixed=bool(refit))
-    diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS}
+    diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS,
+                      "ambient_ceiling": None if best.get("ambient_ceiling") is None
+                      else [float(v) if np.isfinite(v) else None for v in best["ambient_ceiling"]]}
     if hl is None:
         diag["highlight"]["note"] = "no highlight stroke: specular term off"
         return a, intensity, d, 0.0, 1.0, None
@@ -808,9 +823,10 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
 
 
 def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, highlight_weight=1.0,
-                  fixed_direction=False, group_weights=(1.0, 1.0)):
+                  fixed_direction=False, group_weights=(1.0, 1.0), cap_ambient=True):
     """From one starting direction: linear ambient and intensity, log-linear lobe,
-    then joint fits, re-selecting the attached-shadow pixels for the current light."""
+    then joint fits, re-selecting the attached-shadow pixels for the current light;
+    ``cap_ambient``: the ambient at most the shadows' ceiling (``_shadow_ambient``)."""
     rho_m, n_m, I_m = mid
     d = d0
     K = alpha = None
@@ -839,6 +855,15 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
                 groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
                 wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
         n_shadow = 0 if shadow is None else len(shadow[0])
+        ceiling = None
+        if shadow is not None and cap_ambient:
+            # what the attached shadows show is all the ambient there is: the robust fit gives a
+            # coherent group of dark pixels a bounded pull, and a midtone stroke whose response is
+            # flatter than the picture's (baked-in shading, interreflection, normal error) would
+            # otherwise buy a large ambient with a smaller intensity (DiLiGenT cat under top
+            # lights: 0.09-0.29 against ~0 in its shadows), which a new light then shows as a
+            # washed-out, low-contrast relight. The ceiling is the shadows' lower quartile of I / rho.
+            ceiling = _shadow_ambient(p_rho[sel], p_I[sel])
         if shadow is None and prior > 0:
             # no attached shadow to measure the ambient (a light near the view, a small pool):
             # the midtones alone trade ambient against intensity, so a weak prior pulls the
@@ -852,6 +877,11 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             n_a = n_m if shadow is None else np.vstack([n_m, shadow[1]])
             I_a = I_m if shadow is None else np.vstack([I_m, shadow[2]])
             a, intensity, _ = _ambient_intensity(rho_a, n_a, I_a, d, nonnegative=nonneg, robust=False)
+            if ceiling is not None and np.any(a > ceiling):
+                # the intensity for the capped ambient (least squares over the same pixels)
+                a = np.minimum(a, ceiling)
+                dn_a = np.maximum(n_a @ d, 0.0)[:, None] * rho_a
+                intensity = float(np.sum(dn_a * (I_a - rho_a * a)) / max(np.sum(dn_a * dn_a), 1e-300))
             if not intensity > 0:
                 return None
             if hl is not None:
@@ -869,7 +899,8 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             weights = None
         a, intensity, d, K_fit, alpha_fit, info = _joint_fit(
             groups, a, intensity, d, K, alpha if alpha is not None else 1.0, nonnegative=nonneg, robust=robust,
-            per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction)
+            per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction,
+            ambient_hi=ceiling)
         if hl is not None:
             K, alpha = (K_fit if specular_color else np.repeat(K_fit, 3)), alpha_fit
         if not intensity > 0:
@@ -884,7 +915,19 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     scale = info.get("f_scale", 1.0) if robust else 1.0
     score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0))) if robust else float(np.sum(r**2))
     return {"params": (a, intensity, d, K if K is not None else np.zeros(3), alpha if alpha is not None else 1.0),
-            "info": info, "score": score, "n_shadow": n_shadow}
+            "info": info, "score": score, "n_shadow": n_shadow, "ambient_ceiling": ceiling}
+
+
+def _shadow_ambient(rho, I):
+    """Per channel, the ``_SHADOW_AMBIENT_Q`` quantile of ``I / rho`` over attached-shadow pixels
+    (``rho > 1e-3``): the ambient they all show (at least 0); +inf for a channel with fewer
+    than 10 of them."""
+    out = np.full(3, np.inf)
+    for c in range(3):
+        ok = rho[:, c] > 1e-3
+        if ok.sum() >= 10:
+            out[c] = max(float(np.quantile(I[ok, c] / rho[ok, c], _SHADOW_AMBIENT_Q)), 0.0)
+    return out
 
 
 def _group_residual(group, a, intensity, d, K, alpha):
