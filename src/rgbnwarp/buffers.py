@@ -585,14 +585,14 @@ def _encode(array, encoding: ImageEncoding):
     return encode_codes(arr, encoding.dtype, top, srgb)
 
 
-def _png_params(png_compression):
+def png_params(png_compression):
     """cv2.imwrite parameters of a PNG compression level (None: OpenCV's speed setting)."""
     if png_compression is None:
         return []
     if isinstance(png_compression, bool) or not isinstance(png_compression, (int, np.integer)) \
             or not 0 <= png_compression <= 9:
-        raise InputError(f"png_compression must be an integer level from 0 (fastest, largest) to "
-                         f"9 (smallest, slowest), got {png_compression!r}")
+        raise InputError(f"png_compression={png_compression!r}: must be an integer level from 0 (fastest, largest) to "
+                         "9 (smallest, slowest)")
     return [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
 
 
@@ -614,7 +614,7 @@ def write_stored(path: Path, stored, *, png_compression=None) -> None:
     speed setting (level 1), several times faster than 9 for files a few percent larger.
     """
     suffix = _suffix(path)
-    params = _png_params(png_compression) if suffix == ".png" else []
+    params = png_params(png_compression) if suffix == ".png" else []
     stored = np.asarray(stored)
     if suffix == ".npy":
         with atomic_path(path) as tmp:

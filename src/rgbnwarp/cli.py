@@ -232,10 +232,9 @@ _PARAMETER_FLAGS = {
     "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
     "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
     "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
-    "sphere": "--sphere/--sphere-mask",
+    "sphere": "--sphere/--sphere-mask", "memory_limit": "--memory-limit",
+    "png_compression": "--png-compression",
 }
-_PARAMETER_FLAGS.update({"memory_limit": "--memory-limit",
-                         "png_compression": "--png-compression"})  # big pictures (issue 19)
 
 
 def _flags_for_parameters(message):
@@ -669,9 +668,9 @@ def _run_warp(args) -> int:
     check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        from .buffers import _png_params, header_size
+        from .buffers import png_params, header_size
 
-        _png_params(args.png_compression)  # a bad level is refused before the work
+        png_params(args.png_compression)  # a bad level is refused before the work
         big = _big_input(args.shaded, header_size)
         if big:
             _stderr_progress("reading the inputs")

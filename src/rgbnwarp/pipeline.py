@@ -770,7 +770,7 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
 
     enc = res.encoding
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
-    B._png_params(png_compression)  # refused before anything is written
+    B.png_params(png_compression)  # refused before anything is written
     z = {} if png_compression is None else {"png_compression": png_compression}
     jobs = {
         "result.png": lambda p: B.write_image(p, res.result, png, **z),
