@@ -172,6 +172,6 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith(
         "--tile 0: must be a positive whole number or None")
     assert main(argv + ["--png-compression", "10"]) == 2
-    assert "--png-compression must be an integer level from 0" in capsys.readouterr().err
+    assert "--png-compression 10: must be an integer level from 0" in capsys.readouterr().err
     assert main(argv + ["--tile", "32", "--png-compression", "9"]) == 0
     assert (tmp_path / "out" / "result.png").is_file()
