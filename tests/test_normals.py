@@ -220,7 +220,7 @@ def test_default_refinement_corrects_a_bump_on_the_ball():
     assert res.report["refinement"]["height_scale"] == pytest.approx(1.0, abs=0.02)  # the ball's own
     before = angular_error(res.inflated, truth, mask).mean()
     after = angular_error(res.rgbn.normals, truth, mask).mean()
-    assert after < 0.97 * before, (before, after)  # the default is cautious (see the README)
+    assert after < 0.97 * before, (before, after)  # the default is cautious (see benchmarks/README.md, "One photo, no normal map")
 
 
 @pytest.mark.slow

@@ -467,7 +467,7 @@ def estimate_lighting(
         toward 0 with this weight (times the midtone stroke's). 0 switches it
         off (a noiseless render is then recovered exactly; with it, the
         ambient is biased low when no shadow is in sight). Chosen on the
-        DiLiGenT relighting benchmark (1 and 4 tried; README).
+        DiLiGenT relighting benchmark (1 and 4 tried; benchmarks/README.md).
     highlight_weight : float, optional
         ("joint" only; default 30) weight of a highlight-stroke pixel's
         residual against a midtone pixel's in the joint fit (its square in the
