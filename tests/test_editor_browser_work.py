@@ -168,8 +168,9 @@ def test_enter_applies_wherever_the_focus_is(page, editor):
     page.keyboard.press(" ")  # Space is the pan key; it does not click the button either
     assert state(page) == drawn
     page.locator("#brush").fill("3")
-    page.locator("#brush").press("Enter")  # the value is taken, then applied
-    page.wait_for_function("window.rgbnwarpEditor.history.present.light.brush_radius === 3")
+    page.locator("#brush").press("Enter")  # the value is taken (3 screen px), then applied
+    page.wait_for_function("() => { const e = window.rgbnwarpEditor; "
+                           "return e.history.present.light.brush_radius === Math.round(300 / e.view.scale) / 100; }")
     wait_for_result(page, "full")
 
 
@@ -267,6 +268,65 @@ def test_dragging_a_handle_on_L_updates_the_preview(page, editor):
     page.mouse.up()
     tip = np.array(state(page)["steps"][0]["target"][-1])
     assert distance_to_loop(tip, roi) < 0.05 and not np.allclose(tip, moved[-1])
+
+
+def test_skeleton_sources_have_handles_that_bend_with_the_fall_off(page, editor):
+    expose_to_sketch(page)
+    step, _ = draw_demo(page, light=False)
+    sk = step.skeletons[0]
+    draw(page, "k", sk.source)
+    draw(page, "k", sk.target)
+    wait_for_result(page, "preview")
+    page.locator("#canvas").focus()
+    page.keyboard.press("g")
+    handles = page.evaluate("""async () => { const M = await import('/static/model.js'); const e = window.rgbnwarpEditor;
+        return M.handles(e.history.present.steps[0], 60 / e.view.scale); }""")
+    ends = [h for h in handles if h["kind"] == "source" and h["end"] == "end"]
+    assert len(ends) == 1 and any(h["kind"] == "source" and h["end"] is None for h in handles)
+    source = np.array(state(page)["steps"][0]["skeletons"][0]["source"])
+    target = np.array(state(page)["steps"][0]["skeletons"][0]["target"])
+    before = page.evaluate("window.rgbnwarpEditor.result.sketchText")
+    grab = to_screen(page, [ends[0]["point"]])[0]
+    page.mouse.move(*grab)
+    page.mouse.down()
+    page.mouse.move(grab[0], grab[1] + 12, steps=4)
+    page.wait_for_function("b => { const e = window.rgbnwarpEditor; return e.gesture && e.result.sketchText !== b "
+                           "&& !e.inFlight; }", arg=before, timeout=120_000)
+    page.mouse.up()
+    moved = np.array(state(page)["steps"][0]["skeletons"][0]["source"])
+    scale = page.evaluate("window.rgbnwarpEditor.view.scale")
+    shift = moved[:, 1] - source[:, 1]
+    assert shift[-1] == pytest.approx(12 / scale, abs=0.05)  # the end follows the pen
+    np.testing.assert_array_equal(moved[0], source[0])  # the far end stays
+    # the bend: the shift falls off along the curve, smoothly, from the dragged end to nothing
+    assert np.all(np.diff(shift) >= -0.011)
+    assert np.sum((shift > 0.05 * shift[-1]) & (shift < 0.95 * shift[-1])) >= 3
+    np.testing.assert_array_equal(np.array(state(page)["steps"][0]["skeletons"][0]["target"]), target)
+    wait_for_result(page, "preview")
+
+
+def test_brush_radius_is_in_screen_pixels_at_any_zoom(page, editor):
+    expose_to_sketch(page)
+    _, strokes = demo_curves()
+    page.locator("#brush").fill("8")
+    page.locator("#brush").press("Tab")
+    fitted = page.evaluate("window.rgbnwarpEditor.view.scale")
+    draw(page, "h", strokes.highlight[0])
+    radius = state(page)["light"]["brush_radius"]
+    assert radius == pytest.approx(8 / fitted, abs=0.006)
+    assert f"= {radius:g} image px" in page.locator("#brush-image").inner_text()
+    page.keyboard.press("+")
+    page.keyboard.press("+")  # zoomed in 1.25² times: the same brush is fewer image pixels
+    zoomed = page.evaluate("window.rgbnwarpEditor.view.scale")
+    assert zoomed == pytest.approx(1.5625 * fitted)
+    draw(page, "m", strokes.midtone[0])
+    assert state(page)["light"]["brush_radius"] == pytest.approx(8 / zoomed, abs=0.006)
+    # the tolerances are screen pixels too: the eraser takes a stroke 6 screen px away at this zoom
+    page.keyboard.press("0")
+    mid = np.asarray(strokes.midtone[0], float)
+    off = mid[len(mid) // 2] + [0, 6 / fitted]
+    draw(page, "e", [off])
+    assert state(page)["light"]["midtone"] == []
 
 
 def distance_to_loop(p, loop):

@@ -445,7 +445,8 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit):
                         inputs=inputs)
 
 
-def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes) -> WarpResult:
+def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,
+         **changes) -> WarpResult:
     """Warp (and relight) an RGBN image by a sketch.
 
     Parameters
@@ -462,6 +463,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         sketch's strokes.
     progress : callable, optional
         Called with a short text as each stage starts.
+    initial_split : (H, W, 12) float32 array, optional
+        :func:`rgbnwarp.light.split_residue` of this picture under
+        ``lighting``, for a caller that warps one picture under one light many
+        times (the editor's live preview keeps it): copied, never modified, so
+        the result is the one computed without it. Needs ``lighting``.
     **changes
         Any :class:`WarpOptions` field (``relight=False``, ``fill="ns"``,
         ``light=(azimuth, elevation)``, ``field_step=1``, ``tile=1024``, ...), applied
@@ -497,6 +503,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
     sketch = as_sketch(sketch)
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
+    if initial_split is not None and lighting is None:
+        raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
         raise InputError("the sketch has no warping steps; draw at least one step (roi and target), "
                          "or give a new light=(azimuth, elevation) to relight only")
@@ -526,9 +534,16 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, **changes)
         # which are the only full-size copies made, all in one pass with the residue; a
         # later step reads a snapshot of the state before it.
         # the residue split (ratios of the model's terms + an additive part) is what relights;
-        # split_residue's values, written by the same pass
-        split = np.empty(shaded.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
-        src, buf = D.start(shaded, albedo0, normals0, mask0, lighting, split=split)
+        # split_residue's values, written by the same pass (or a caller's copy of them)
+        if initial_split is None:
+            split = np.empty(shaded.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
+            src, buf = D.start(shaded, albedo0, normals0, mask0, lighting, split=split)
+        else:
+            split = np.array(initial_split, dtype=np.float32, order="C")  # transported in place below
+            if split.shape != (h, w, SH.SPLIT_CHANNELS):
+                raise InputError(f"initial_split must have shape {(h, w, SH.SPLIT_CHANNELS)} (the "
+                                 f"picture's split_residue), got {split.shape}")
+            src, buf = D.start(shaded, albedo0, normals0, mask0, lighting)
         color = buf.color
     else:
         src_color, color = shaded, shaded.copy()

@@ -32,10 +32,17 @@ def is_loopback(host: str) -> bool:
 
 
 def bind(host: str, port: int) -> socket.socket:
-    """A listening socket on ``host:port`` (port 0: any free port)."""
+    """A listening socket on ``host:port`` (port 0: any free port).
+
+    The socket is made with ``proto=IPPROTO_TCP``: asyncio turns Nagle's
+    algorithm off (``TCP_NODELAY``) only on connections whose socket says so,
+    and with Nagle on, an answer smaller than one segment waits for the
+    client's delayed ACK of its headers (about 40 ms a preview).
+    """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
         sock.bind((host, port))
     except OSError:

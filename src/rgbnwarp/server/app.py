@@ -22,10 +22,16 @@ token, 404 for unknown things, 413 for oversized uploads):
 ``POST /api/sketch/parse``                sketch file text -> ``{sketch, problems}``
 ``POST /api/sketch/save``                 ``{sketch}`` -> canonical ``{text, filename, path}``
 ``GET /api/sketch/current``               ``{seq, sketch}``: the page's last sketch (``rgbnwarp.notebook``)
-``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?}`` -> result
+``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?, image_format?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
 ``POST /api/normals/estimate``            ``{mask_png | silhouette, sketch?, profile?, refine?}``: no normal
                                           map -> estimated normals and albedo become the open RGBN image
+
+A result is JSON with the view's PNG (base64); with ``"image_format": "raw"``
+(the page's live preview: nothing to encode or decode) it is one binary frame
+(``application/octet-stream``): a little-endian uint32 N, N bytes of UTF-8 JSON
+(the same object without ``png``, plus ``width`` and ``height``), then the
+picture's ``height * width * 4`` bytes of 8-bit sRGB RGBA, rows top to bottom.
 
 Results are kept per page: the page sends a random client id of its own (header
 ``X-RGBNWarp-Client``) with previews and Apply, so that two tabs never push out
@@ -37,11 +43,16 @@ from __future__ import annotations
 
 import base64
 import hmac
+import json
 import secrets
+import struct
 from pathlib import Path
+
+import numpy as np
 
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -266,21 +277,50 @@ def create_app(session: EditorSession, token: str | None = None, *,
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in direction)):
             raise _Refused(422, "light_direction: needs a list of three numbers [x, y, z] (normal "
                            f"frame: x right, y up, z toward the viewer), got {str(direction)[:40]}")
+        image_format = body.get("image_format") or "png"
+        if image_format not in ("png", "raw"):
+            raise _Refused(422, f"image_format: 'png' or 'raw', got {str(image_format)[:20]!r}")
         res, data = session.compute(body.get("sketch"), kind=kind, view=view,
-                                    light_direction=direction, client=client or "default")
+                                    light_direction=direction, client=client or "default",
+                                    image_format=image_format)
         lighting = res.lighting.to_dict() if res.lighting is not None else None
         if lighting is not None:
             lighting.pop("diagnostics", None)
-        return {
+        answer = {
             "result_id": res.id, "kind": kind, "view": view if view in VIEW_NAMES else "result",
-            "scale": round(min(res.scale), 4), "png": base64.b64encode(data).decode("ascii"),
+            "scale": round(min(res.scale), 4),
             "report": res.report, "lighting": lighting, "problems": [],
             "notes": list(res.notes) + list(res.report.get("warnings", [])),
         }
+        if image_format == "png":
+            answer["png"] = base64.b64encode(data).decode("ascii")
+            return answer
+        h, w = data.shape[:2]
+        answer.update(width=w, height=h)
+        head = json.dumps(answer, default=str, allow_nan=False).encode("utf-8")
+        rgba = np.empty((h, w, 4), np.uint8)
+        rgba[:, :, :3] = data
+        rgba[:, :, 3] = 255
+        return Response(b"".join([struct.pack("<I", len(head)), head, rgba.data]),
+                        media_type="application/octet-stream", headers={"Cache-Control": "no-store"})
 
     @api.post("/preview")
-    def preview(body: dict, request: Request):
-        return compute(body, "preview", request.headers.get(CLIENT_HEADER))
+    async def preview(request: Request):
+        try:
+            body = json.loads(await request.body())
+        except (ValueError, UnicodeDecodeError):
+            raise _Refused(422, "the request body is not readable JSON (numbers must be ordinary "
+                           "numbers of pixels, brackets nested reasonably)") from None
+        client = request.headers.get(CLIENT_HEADER)
+        # A preview takes milliseconds: when nothing else computes, it runs right here on the
+        # event loop's thread, which saves two thread switches (each a wait for a core on a
+        # busy machine); else it waits for the session in a worker thread, as Apply does.
+        if session.try_hold():
+            try:
+                return compute(body, "preview", client)
+            finally:
+                session.release()
+        return await run_in_threadpool(compute, body, "preview", client)
 
     @api.post("/apply")
     def apply(body: dict, request: Request):

@@ -8,14 +8,17 @@ sending the request to having the whole answer (JSON with the preview PNG):
 
 - ``http``: from a Python client over one keep-alive connection;
 - ``browser`` (``--browser``): from a page in Debian's Chromium, with the
-  editor's own request and decoding code (``static/net.js``: fetch, JSON,
-  base64, PNG decode to an ImageBitmap);
+  editor's own request and decoding code (``static/net.js``: fetch, the binary
+  frame of JSON and RGBA pixels, an ImageBitmap of them);
 - ``pointer -> painted frame`` (``--browser``): the editor page itself, L's
   middle handle dragged with the mouse (a move every ``--interval`` ms, as a
   hand does); for each pointer event, the time from the event to the start of
   the frame after the first painted frame whose preview includes it (the page
   keeps these times, ``window.rgbnwarpEditor.latencies``). This is what a user
   sees, with the one-request-in-flight queueing included.
+
+The server runs in a process of its own, as ``rgbnwarp edit`` does: the
+clients (the Python one, Playwright's driver) never share its interpreter.
 
 ``--load N`` (default 1) keeps N CPU cores busy (plain Python loops in other
 processes) during the whole run, so that the figure holds on a machine that is
@@ -86,6 +89,34 @@ def _sketches(shape, n):
     return out
 
 
+def _serve(shape, side):
+    """The child process: open the demo scene, serve it, print ``{port, token, preview}`` as one
+    line and serve until stdin closes (the parent went away)."""
+    from .session import EditorSession
+
+    session = EditorSession(preview_side=side)
+    session.open_rgbn(_scene(shape), f"demo {shape[1]}x{shape[0]}")
+    server, thread, sock, token = _start(session)
+    sh, sw = session.small.shape
+    print(json.dumps({"port": sock.getsockname()[1], "token": token, "preview": [sw, sh]}), flush=True)
+    sys.stdin.read()
+    server.should_exit = True
+    thread.join(20)
+    sock.close()
+    session.close()
+
+
+def _spawn_server(shape, side):
+    proc = subprocess.Popen([sys.executable, "-m", "rgbnwarp.server.latency", "--serve",
+                             f"{shape[1]}x{shape[0]}", "--preview-size", str(side)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if not line:
+        proc.wait()
+        raise SystemExit("the editor server of the measurement did not start (see above)")
+    return proc, json.loads(line)
+
+
 def _start(session):
     import uvicorn
 
@@ -127,9 +158,8 @@ async ([sketches, warmup]) => {
   const rtt = [], server = [];
   for (let i = 0; i < sketches.length; i++) {
     const t0 = performance.now();
-    const r = await net.api('/api/preview', { method: 'POST', json: { sketch: sketches[i], view: 'result' } });
-    const data = await r.json();
-    await net.pngToBitmap(data.png);
+    const r = await net.api('/api/preview', { method: 'POST', json: { sketch: sketches[i], view: 'result', image_format: 'raw' } });
+    const { data } = await net.readFrame(r);
     if (i >= warmup) { rtt.push(performance.now() - t0); server.push(data.report.server_ms); }
   }
   return [rtt, server];
@@ -206,21 +236,22 @@ def main(argv=None):
     parser.add_argument("--preview-size", type=int, default=None,
                         help="longer side of the preview picture (default: the editor's)")
     parser.add_argument("--browser", action="store_true", help="also time from Chromium (Playwright)")
+    parser.add_argument("--serve", metavar="WxH", help=argparse.SUPPRESS)  # the server's own process
     args = parser.parse_args(argv)
 
-    from .session import DEFAULT_PREVIEW_SIDE, PREVIEW_FIELD_STEP, EditorSession
+    from .session import DEFAULT_PREVIEW_SIDE, PREVIEW_FIELD_STEP
 
     side = args.preview_size or DEFAULT_PREVIEW_SIDE
+    if args.serve:
+        w, h = (int(v) for v in args.serve.split("x"))
+        _serve((h, w), side)
+        return 0
     shape = (args.height or args.size, args.width or args.size)
     if args.browser and not Path(CHROMIUM).exists():
         raise SystemExit(f"--browser needs Debian's Chromium at {CHROMIUM}")
-    session = EditorSession(preview_side=side)
-    rgbn = _scene(shape)
-    session.open_rgbn(rgbn, f"demo {shape[1]}x{shape[0]}")
-    del rgbn
+    proc, started = _spawn_server(shape, side)
+    port, token = started["port"], started["token"]
     busy = _busy_cores(max(0, args.load))
-    server, thread, sock, token = _start(session)
-    port = sock.getsockname()[1]
     n = args.warmup + args.repeat
     loads = [os.getloadavg()[0]]
     try:
@@ -238,14 +269,16 @@ def main(argv=None):
                      _row("pointer -> painted frame", painted)]
         loads.append(os.getloadavg()[0])
     finally:
-        for proc in busy:
+        for p in busy:
+            p.kill()
+            p.wait()
+        proc.stdin.close()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-        server.should_exit = True
-        thread.join(20)
-        sock.close()
-        session.close()
-    sh, sw = session.small.shape
+    sw, sh = started["preview"]
     print(f"preview latency, demo scene {shape[1]}x{shape[0]}, preview picture {sw}x{sh}, "
           f"field step {PREVIEW_FIELD_STEP}, {args.load} busy core(s) in the background, "
           f"load average {min(loads):.1f}-{max(loads):.1f} (ms)")

@@ -18,6 +18,7 @@ keeps pixel areas (not pixel centres) aligned.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import shutil
@@ -205,6 +206,7 @@ class Result:
     report: dict
     notes: list = dataclasses.field(default_factory=list)
     pictures: dict = dataclasses.field(default_factory=dict)  # view name -> PNG bytes
+    arrays: dict = dataclasses.field(default_factory=dict)    # view name -> (H, W, 3) uint8 picture
     inverse_map: object = None  # (H, W, 2) composed W, computed for the grid / det views
 
 
@@ -251,6 +253,7 @@ class EditorSession:
         self.restored_from = None           # the autosave file the current work was read from at start
         self._picture_folder = None         # where pictures named by the user live (autosave goes there)
         self._light_cache = {}
+        self._split_cache = (None, None)    # (Lighting, split_residue of the preview copy under it)
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
         self._page_sketch = (-1, None)  # (seq, sketch JSON object) the page sent last
@@ -273,6 +276,14 @@ class EditorSession:
                 warp(rgbn, demo_sketch(shape))
         finally:
             self.warming = False
+
+    def try_hold(self):
+        """Take the session's lock when it is free (True), without waiting; :meth:`release` gives
+        it back. The server runs a preview on its event loop's thread only when it gets it."""
+        return self._lock.acquire(blocking=False)
+
+    def release(self):
+        self._lock.release()
 
     def close(self):
         """Delete the session's temporary folder (uploads, demo scene)."""
@@ -300,6 +311,7 @@ class EditorSession:
             self._results.clear()
             self._clients.clear()
             self._light_cache.clear()
+            self._split_cache = (None, None)
             self.current = None  # the work of the old picture stays in its autosave file
             self._page_sketch = (-1, None)
             self.restored_from = None
@@ -639,7 +651,7 @@ class EditorSession:
         return self._light_cache[key]
 
     def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
-                client=DEFAULT_CLIENT):
+                client=DEFAULT_CLIENT, image_format="png"):
         """Run the pipeline on the preview copy (kind="preview") or the full picture ("full").
 
         Parameters
@@ -660,10 +672,14 @@ class EditorSession:
             and the others keep their light.
         client : str
             The page (browser tab) asking: each keeps its own results.
+        image_format : {"png", "raw"}
+            How ``view`` comes back: PNG bytes, or (``"raw"``, what the page's
+            live preview asks for: no encoding and no decoding) the 8-bit sRGB
+            picture itself.
 
         Returns
         -------
-        (Result, png bytes of ``view``)
+        (Result, png bytes of ``view``) or (Result, (H, W, 3) uint8 picture of ``view``)
 
         Notes
         -----
@@ -706,9 +722,12 @@ class EditorSession:
                 run_sketch = scale_sketch(sk, scale) if scale != (1.0, 1.0) else sk
                 lighting = estimate
                 options = {"field_step": PREVIEW_FIELD_STEP}
+                if relight:
+                    # the preview copy's residue split under this light, kept while the light is
+                    options["initial_split"] = self._preview_split(estimate)
             else:
                 work, scale, run_sketch, lighting, options = rgbn, (1.0, 1.0), sk, estimate, {}
-            with warnings.catch_warnings(record=True) as caught:
+            with warnings.catch_warnings(record=True) as caught, _serial_kernels(kind == "preview"):
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
                     curves = _curve_options(self.curve_options, scale)
@@ -722,6 +741,7 @@ class EditorSession:
                         relight = False  # as for the preview: the warp still shows, colour-only
                         extra_warnings.append(f"light not estimated, colours warped only: "
                                               f"{' '.join(str(exc).split())}")
+                        options.pop("initial_split", None)
                         out = pipeline.warp(work, run_sketch, self.options, relight=False,
                                             curve_options=curves, **options)
                 else:
@@ -741,9 +761,23 @@ class EditorSession:
             res = Result(rid, kind, scale, work, out, sk, run_sketch, options.get("field_step"),
                          out.new_lighting or out.lighting, report, notes)
             self._keep(client, res)
-            png = self.view_png(rid, view if view in VIEW_NAMES else "result")
+            view = view if view in VIEW_NAMES else "result"
+            data = self.view_picture(rid, view) if image_format == "raw" else self.view_png(rid, view)
             report["server_ms"] = 1000.0 * (time.perf_counter() - t0)
-            return res, png
+            return res, data
+
+    def _preview_split(self, lighting):
+        """:func:`rgbnwarp.light.split_residue` of the preview copy under ``lighting`` (cached:
+        it depends on the picture and the light only, and every preview needs it)."""
+        from .. import light as SH
+
+        cached, split = self._split_cache
+        if cached is not lighting:
+            small = self.small
+            with _serial_kernels(True):
+                split = SH.split_residue(small.shaded, small.albedo, small.normals, lighting, small.mask)
+            self._split_cache = (lighting, split)
+        return split
 
     def _fold_news(self, client, sk, out):
         """A warning when the full result folds but this page's last preview of the same sketch did not.
@@ -790,16 +824,28 @@ class EditorSession:
             raise NotFound("result", rid)
         return res
 
-    def view_png(self, rid, view):
-        """PNG bytes of one view of a kept result."""
+    def view_picture(self, rid, view):
+        """The (H, W, 3) uint8 sRGB picture of one view of a kept result (kept with a preview)."""
         # Under the session's lock: the grid and det(DW) views run the pipeline, and
         # every pipeline call of a session runs one at a time.
         with self._lock:
             res = self.get_result(rid)
             if view not in VIEW_NAMES:
                 raise NotFound("view", view)
+            picture = res.arrays.get(view)
+            if picture is None:
+                with _serial_kernels(res.kind == "preview"):
+                    picture = render_view(res, view)
+                if res.kind == "preview":  # small; a full-resolution one is kept as PNG only
+                    res.arrays[view] = picture
+            return picture
+
+    def view_png(self, rid, view):
+        """PNG bytes of one view of a kept result."""
+        with self._lock:
+            res = self.get_result(rid)
             if view not in res.pictures:
-                res.pictures[view] = V.png_bytes(render_view(res, view), fast=res.kind == "preview")
+                res.pictures[view] = V.png_bytes(self.view_picture(rid, view), fast=res.kind == "preview")
             return res.pictures[view]
 
     def export(self, rid, name):
@@ -860,6 +906,30 @@ class UploadTooLarge(InputError):
         size = f"{limit / 2**20:.0f} MiB" if limit >= 2**20 else f"{limit} bytes"
         super().__init__(f"{slot} upload is larger than the limit of {size}; start the editor "
                          "with a larger --max-upload-mb, or open the files from the command line")
+
+
+@contextlib.contextmanager
+def _serial_kernels(serial):
+    """Numba's parallel kernels on one thread, for this thread only, while ``serial`` holds.
+
+    A preview works on a copy of at most ``preview_side`` pixels a side: its
+    kernels take a few milliseconds, and on a machine whose other cores are
+    busy (the browser drawing, other programs) the waits of a parallel region
+    for its slowest thread cost more than the region itself (measured: a 512²
+    demo preview under one busy core, 27 ms of CPU on one thread, 81 ms on
+    two). Apply keeps every thread.
+    """
+    if not serial:
+        yield
+        return
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
 
 
 def _curve_options(options, scale):

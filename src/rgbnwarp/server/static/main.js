@@ -7,7 +7,7 @@
 // pixel centres at integers); view.js converts to and from the screen.
 
 import * as M from "./model.js";
-import { api, pngToBitmap } from "./net.js";
+import { api, pngToBitmap, readFrame } from "./net.js";
 import * as V from "./view.js";
 
 const $ = (sel) => document.querySelector(sel);
@@ -192,14 +192,19 @@ function draw() {
   ctx.strokeRect(0, 0, W, H);
   if (($("#show-curves").checked || ed.gesture) && !ed.before) drawCurves(state(), dpr);
   drawMarkers(dpr);
-  const el = $("#view-source");
   const why = originalReason();
-  if (why) el.textContent = why;
-  else if (ed.shown !== "original" && ed.result) {
-    el.textContent = previewText(ed.result);
-    if (ed.result.sketchText !== sketchText(ed.history.present)) el.textContent += " (out of date)";
-  } else el.textContent = "";
-  $("#zoom").textContent = `${Math.round(100 * v.scale)} %`;
+  let source = why;
+  if (!why && ed.shown !== "original" && ed.result) {
+    source = previewText(ed.result);
+    if (ed.result.sketchText !== sketchText(ed.history.present)) source += " (out of date)";
+  }
+  // written only when they change: a write costs a style and layout pass every frame
+  setText($("#view-source"), source);
+  setText($("#zoom"), `${Math.round(100 * v.scale)} %`);
+}
+
+function setText(el, text) {
+  if (el.textContent !== text) el.textContent = text;
 }
 
 /** Numbered rings at the positions the problems name, e.g. "(113.1, 5.4)". */
@@ -266,6 +271,12 @@ function arrows(points, color, px) {
 
 const handleSpacing = () => 60 / ed.view.scale;  // handles about 60 screen px apart at any zoom
 
+// The light brush is set in screen pixels, so that it feels the same at any zoom; the
+// sketch file holds one radius in image pixels for all light strokes (light.brush_radius),
+// which painting a stroke (or changing the setting) sets to the brush at the current zoom.
+const brushScreen = () => Math.min(200, Math.max(0.5, parseFloat($("#brush").value) || 4));
+const brushImage = () => Math.max(0.05, Math.round(100 * brushScreen() / ed.view.scale) / 100);
+
 function drawCurves(s, dpr) {
   const v = ed.view;
   // Curves are drawn in image coordinates: shift by half a pixel so that the
@@ -306,19 +317,25 @@ function drawCurves(s, dpr) {
       const r = (h.end ? 5 : 4) * px;
       ctx.beginPath();
       if (h.end) ctx.rect(h.point[0] - r, h.point[1] - r, 2 * r, 2 * r); else ctx.arc(h.point[0], h.point[1], r, 0, 2 * Math.PI);
-      ctx.fillStyle = hot ? "#ffffff" : (h.kind === "roi" ? COLORS.roi : h.kind === "target" ? COLORS.target : COLORS.skeleton);
-      ctx.strokeStyle = "rgba(0,0,0,0.85)"; ctx.lineWidth = 1.5 * px; ctx.fill(); ctx.stroke();
+      if (h.kind === "source") {
+        // a source's handles are hollow, like its dashed line: the part of the picture a skeleton reads
+        ctx.fillStyle = hot ? "#ffffff" : "rgba(0,0,0,0.55)"; ctx.strokeStyle = COLORS.source; ctx.lineWidth = 2 * px;
+      } else {
+        ctx.fillStyle = hot ? "#ffffff" : (h.kind === "roi" ? COLORS.roi : h.kind === "target" ? COLORS.target : COLORS.skeleton);
+        ctx.strokeStyle = "rgba(0,0,0,0.85)"; ctx.lineWidth = 1.5 * px;
+      }
+      ctx.fill(); ctx.stroke();
     }
   }
   if (ed.hover && !ed.gesture && (ed.tool === "highlight" || ed.tool === "midtone")) {
     // the brush: the width the stroke will have, at any zoom
-    ctx.beginPath(); ctx.arc(ed.hover[0], ed.hover[1], Math.max(s.light.brush_radius, px), 0, 2 * Math.PI);
+    ctx.beginPath(); ctx.arc(ed.hover[0], ed.hover[1], Math.max(brushImage(), px), 0, 2 * Math.PI);
     ctx.strokeStyle = "rgba(255,255,255,0.8)"; ctx.lineWidth = px; ctx.stroke();
   }
   const g = ed.gesture;
   if (g && g.kind === "draw" && g.points.length > 1) {
     ctx.strokeStyle = COLORS[g.tool] || "#fff"; ctx.lineWidth = 2 * px;
-    if (g.tool === "highlight" || g.tool === "midtone") ctx.lineWidth = Math.max(2 * s.light.brush_radius, 2 * px);
+    if (g.tool === "highlight" || g.tool === "midtone") ctx.lineWidth = Math.max(2 * brushImage(), 2 * px);
     path(g.points, false); ctx.stroke();
   }
 }
@@ -351,7 +368,9 @@ function refreshPanels() {
     custom.textContent = `near (${f.contains.map((v) => v.toFixed(0)).join(", ")})`;
     fixed.value = "contains";
   }
-  $("#brush").value = s.light.brush_radius;
+  const r = s.light.brush_radius;
+  setText($("#brush-image"), `= ${+r.toFixed(2)} image px in the sketch`
+    + (s.light.highlight.length + s.light.midtone.length ? " (one radius for all light strokes)" : ""));
   $("#btn-undo").disabled = !M.canUndo(ed.history);
   $("#btn-redo").disabled = !M.canRedo(ed.history);
   document.querySelectorAll("#tools button").forEach((b) => b.setAttribute("aria-pressed", String(b.dataset.tool === ed.tool)));
@@ -511,9 +530,12 @@ async function runCompute(kind, s) {
   const seq = ed.moveSeq;
   const t0 = performance.now();
   try {
-    const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: requestBody(s) });
-    const data = await res.json();
-    const bitmap = await pngToBitmap(data.png);
+    const body = requestBody(s);
+    if (kind === "preview") body.image_format = "raw";  // RGBA bytes: no PNG to encode and decode
+    const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: body });
+    let data, bitmap;
+    if (kind === "preview") ({ data, bitmap } = await readFrame(res));
+    else { data = await res.json(); bitmap = await pngToBitmap(data.png); }
     const ms = performance.now() - t0;
     if (kind === "preview") {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
@@ -658,6 +680,9 @@ async function openSession(data) {
   }
   ed.history = M.createHistory(start);
   ed.view = V.fitView(data.width, data.height, canvas.clientWidth, canvas.clientHeight);
+  if (start.light.highlight.length + start.light.midtone.length) {
+    $("#brush").value = String(Math.min(200, Math.max(0.5, Math.round(2 * start.light.brush_radius * ed.view.scale) / 2)));
+  }
   ed.fitted = true;
   document.title = `rgbnwarp — ${data.name}`;
   ed.problems = data.problems || [];
@@ -814,7 +839,10 @@ function endGesture() {
   if (!g) return;
   if (g.kind === "pan") { render(); return; }
   if (g.kind === "addon") { if (addons.pointer) addons.pointer.up(); render(); return; }
-  if (g.kind === "draw" && g.tool !== "split") {
+  if (g.kind === "draw" && (g.tool === "highlight" || g.tool === "midtone")) {
+    const next = M.applyStroke(ed.history.present, g.tool, g.points);
+    commit(next === ed.history.present ? next : M.setBrushRadius(next, brushImage()));
+  } else if (g.kind === "draw" && g.tool !== "split") {
     commit(M.applyStroke(ed.history.present, g.tool, g.points, { closeDistance: 10 / ed.view.scale }));
   } else {
     commit(ed.draft || ed.history.present);
@@ -890,7 +918,12 @@ $("#show-curves").addEventListener("change", render);
 $("#btn-add-step").addEventListener("click", () => commit(M.addStep(ed.history.present)));
 $("#btn-del-step").addEventListener("click", () => commit(M.removeStep(ed.history.present, ed.history.present.active)));
 $("#fixed").addEventListener("change", (e) => { if (e.target.value !== "contains") commit(M.setFixed(ed.history.present, ed.history.present.active, e.target.value)); });
-$("#brush").addEventListener("change", (e) => commit(M.setBrushRadius(ed.history.present, parseFloat(e.target.value))));
+$("#brush").addEventListener("change", () => {
+  const s = ed.history.present;
+  // the strokes drawn take the new radius at this zoom; without strokes only the next ones do
+  if (s.light.highlight.length + s.light.midtone.length) commit(M.setBrushRadius(s, brushImage()));
+  else render();
+});
 document.querySelectorAll('#views input[name="view"]').forEach((r) => r.addEventListener("change", () => showView(r.value)));
 
 // Light widget: drag to choose a new light direction (global relighting).

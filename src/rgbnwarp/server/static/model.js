@@ -256,9 +256,12 @@ function withCurve(step, ref, points) {
 
 /**
  * The handles of the active step, in image pixels: the ends of L and of the
- * skeletons' target curves, and points spread along L, the ROI and the
- * skeleton targets every `spacing` px of arc (at least one per curve).
- * Each is {kind, index, point, end}: `end` is "start", "end" or null.
+ * skeletons' curves (targets and sources), and points spread along L, the ROI
+ * and the skeleton curves every `spacing` px of arc (at least one per curve).
+ * Each is {kind, index, point, end}: `end` is "start", "end" or null; kind is
+ * "roi", "target", "skeleton" (a pair's target curve) or "source" (its source).
+ * A source's handles come after its target's, so that where the two coincide
+ * (a joint that stays) the target is the one picked up.
  */
 export function handles(step, spacing) {
   const out = [];
@@ -290,6 +293,13 @@ export function handles(step, spacing) {
       along({ kind: "skeleton", index: i }, sk.target, false);
       out.push({ kind: "skeleton", index: i, end: "start", point: sk.target[0] });
       out.push({ kind: "skeleton", index: i, end: "end", point: sk.target[sk.target.length - 1] });
+    }
+  });
+  step.skeletons.forEach((sk, i) => {
+    if (sk.source.length > 1) {
+      along({ kind: "source", index: i }, sk.source, false);
+      out.push({ kind: "source", index: i, end: "start", point: sk.source[0] });
+      out.push({ kind: "source", index: i, end: "end", point: sk.source[sk.source.length - 1] });
     }
   });
   return out;

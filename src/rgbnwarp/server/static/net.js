@@ -42,3 +42,17 @@ export function decodeBase64(b64) {
 export function pngToBitmap(b64) {
   return createImageBitmap(new Blob([decodeBase64(b64)], { type: "image/png" }));
 }
+
+/**
+ * The answer of a preview asked for with image_format "raw" (one binary frame, see
+ * rgbnwarp.server.app): {data, bitmap}, data being the JSON part. The picture comes
+ * as RGBA bytes, so that neither side spends time on an image codec.
+ */
+export async function readFrame(res) {
+  const buf = await res.arrayBuffer();
+  const n = new DataView(buf).getUint32(0, true);
+  const data = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const pixels = new Uint8ClampedArray(buf, 4 + n, data.width * data.height * 4);
+  const bitmap = await createImageBitmap(new ImageData(pixels, data.width, data.height));
+  return { data, bitmap };
+}
