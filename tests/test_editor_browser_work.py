@@ -272,10 +272,10 @@ def test_dragging_a_handle_on_L_updates_the_preview(page, editor):
 
 def test_skeleton_sources_have_handles_that_bend_with_the_fall_off(page, editor):
     expose_to_sketch(page)
-    step, _ = draw_demo(page, light=False)
-    sk = step.skeletons[0]
-    draw(page, "k", sk.source)
-    draw(page, "k", sk.target)
+    draw_demo(page, light=False)
+    # a limb turned about its upper end (the joint): source and target start together
+    draw(page, "k", [[188, 85], [188, 125], [188, 165]])
+    draw(page, "k", [[188, 85], [200, 124], [214, 162]])
     wait_for_result(page, "preview")
     page.locator("#canvas").focus()
     page.keyboard.press("g")
@@ -289,13 +289,15 @@ def test_skeleton_sources_have_handles_that_bend_with_the_fall_off(page, editor)
     grab = to_screen(page, [ends[0]["point"]])[0]
     page.mouse.move(*grab)
     page.mouse.down()
-    page.mouse.move(grab[0], grab[1] + 12, steps=4)
+    page.mouse.move(grab[0] - 12, grab[1], steps=4)
     page.wait_for_function("b => { const e = window.rgbnwarpEditor; return e.gesture && e.result.sketchText !== b "
                            "&& !e.inFlight; }", arg=before, timeout=120_000)
+    if SHOTS:
+        page.locator("#canvas").screenshot(path=str(SHOTS / "editor-skeleton-handles.png"))
     page.mouse.up()
     moved = np.array(state(page)["steps"][0]["skeletons"][0]["source"])
     scale = page.evaluate("window.rgbnwarpEditor.view.scale")
-    shift = moved[:, 1] - source[:, 1]
+    shift = source[:, 0] - moved[:, 0]
     assert shift[-1] == pytest.approx(12 / scale, abs=0.05)  # the end follows the pen
     np.testing.assert_array_equal(moved[0], source[0])  # the far end stays
     # the bend: the shift falls off along the curve, smoothly, from the dragged end to nothing

@@ -187,3 +187,37 @@ def test_sketch_round_trip_unchanged(opened):
     head, _ = read_frame(r.content)
     res = opened.app.state.session.get_result(head["result_id"])
     assert res.sketch == S.loads(json.dumps(lit_sketch()))
+
+
+@pytest.mark.slow
+def test_latency_tool_prints_its_table(capsys):
+    """The measurement itself runs (without the browser: that part is the README's command)."""
+    from rgbnwarp.server import latency
+
+    assert latency.main(["--size", "64", "--repeat", "2", "--warmup", "1", "--load", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "preview latency, demo scene 64x64, preview picture 64x64" in out
+    assert "| http round trip" in out and "|   of which server" in out
+
+
+def test_a_light_the_strokes_cannot_give_is_not_estimated_again_each_preview(session, files, tmp_path,  # noqa: F811
+                                                                           monkeypatch):
+    from fastapi.testclient import TestClient
+
+    mask = np.zeros((48, 64), np.uint8)
+    cv2.circle(mask, (32, 24), 20, 255, -1)
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    session.open_files(files["shaded"], files["albedo"], files["normals"], tmp_path / "mask.png")
+    client = TestClient(create_app(session, TOKEN), base_url="http://127.0.0.1")
+    calls = []
+    real = SH.estimate_lighting
+    monkeypatch.setattr(SH, "estimate_lighting", lambda *a, **k: calls.append(1) or real(*a, **k))
+    sk = lit_sketch()
+    sk["light"]["midtone"] = [[[1, 1], [3, 1]]]  # in the corner, off the mask
+    words = []
+    for _ in range(3):
+        r = client.post("/api/preview", json={"sketch": sk, "image_format": "raw"}, headers=H)
+        head, _ = read_frame(r.content)
+        assert head["report"]["mode"] == "color"
+        words.append([w for w in head["report"]["warnings"] if w.startswith("light not estimated")])
+    assert len(calls) == 1 and words[0] and words[0] == words[1] == words[2]

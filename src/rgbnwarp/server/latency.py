@@ -113,6 +113,8 @@ def _spawn_server(shape, side):
     line = proc.stdout.readline()
     if not line:
         proc.wait()
+        proc.stdin.close()
+        proc.stdout.close()
         raise SystemExit("the editor server of the measurement did not start (see above)")
     return proc, json.loads(line)
 
@@ -278,6 +280,7 @@ def main(argv=None):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        proc.stdout.close()
     sw, sh = started["preview"]
     print(f"preview latency, demo scene {shape[1]}x{shape[0]}, preview picture {sw}x{sh}, "
           f"field step {PREVIEW_FIELD_STEP}, {args.load} busy core(s) in the background, "

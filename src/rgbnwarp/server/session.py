@@ -645,10 +645,16 @@ class EditorSession:
         key = sketch_mod.dumps(sketch_mod.Sketch([], light))
         if key not in self._light_cache:
             hl, mt = SH.stroke_pixels(light, rgbn.shape)
-            est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt,
-                                       mask=rgbn.mask, saturated=rgbn.saturated)
+            try:
+                est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt,
+                                           mask=rgbn.mask, saturated=rgbn.saturated)
+            except LightingError as exc:
+                est = exc  # kept too: every preview with these strokes would try again
             self._light_cache = {key: est}  # one entry: strokes change, old estimates are stale
-        return self._light_cache[key]
+        est = self._light_cache[key]
+        if isinstance(est, LightingError):
+            raise est.with_traceback(None)
+        return est
 
     def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
                 client=DEFAULT_CLIENT, image_format="png"):

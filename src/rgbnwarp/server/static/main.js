@@ -521,7 +521,10 @@ function setBusy(text) {
   busy.hidden = !text;
 }
 
+let computeSerial = 0;  // the newest request; an older one's ending leaves the busy state to it
+
 async function runCompute(kind, s) {
+  const serial = ++computeSerial;
   ed.inFlight = true; ed.dirty = false;
   const what = ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…"
     : (kind === "full" ? "computing at full resolution…" : "computing the preview…");
@@ -537,6 +540,12 @@ async function runCompute(kind, s) {
     if (kind === "preview") ({ data, bitmap } = await readFrame(res));
     else { data = await res.json(); bitmap = await pngToBitmap(data.png); }
     const ms = performance.now() - t0;
+    if (kind === "preview" && ed.dirty) {
+      // the pen moved meanwhile: ask for the next preview now, so that the server computes it
+      // while this one is put on screen (nothing below waits, so the answers stay in order)
+      ed.inFlight = false;
+      schedulePreview();
+    }
     if (kind === "preview") {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
       if (ed.timings.length > 100) ed.timings.shift();
@@ -557,12 +566,14 @@ async function runCompute(kind, s) {
     ed.invalid = err.status === 422;
     if (ed.invalid) showReport(null, undefined, "the sketch has problems (see Problems): the original is shown");
   } finally {
-    ed.inFlight = false;
     clearTimeout(busyTimer);
-    setBusy(ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…" : "");
+    if (serial === computeSerial) {
+      ed.inFlight = false;
+      setBusy(ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…" : "");
+    }
     showProblems();
     render();
-    if (ed.dirty) schedulePreview();
+    if (serial === computeSerial && ed.dirty) schedulePreview();
   }
 }
 
