@@ -125,6 +125,12 @@ window.addEventListener("pagehide", () => {
 
 const canvas = $("#canvas");
 const ctx = canvas.getContext("2d");
+// The picture is drawn on a canvas of its own under #canvas (the curves, handles and markers),
+// and only when it changes: scaling it onto the screen costs several times what the curves do,
+// and a drag redraws the curves at every pointer move.
+const picture = $("#picture");
+const pctx = picture.getContext("2d");
+let pictureKey = null;  // what the picture canvas shows (bitmap, view, exposure, size)
 let frame = 0;
 
 function render() {
@@ -133,8 +139,9 @@ function render() {
 
 function resizeCanvas() {
   const dpr = window.devicePixelRatio || 1;
-  canvas.width = Math.max(1, Math.round(canvas.clientWidth * dpr));
-  canvas.height = Math.max(1, Math.round(canvas.clientHeight * dpr));
+  canvas.width = picture.width = Math.max(1, Math.round(canvas.clientWidth * dpr));
+  canvas.height = picture.height = Math.max(1, Math.round(canvas.clientHeight * dpr));
+  pictureKey = null;
   render();
 }
 
@@ -159,6 +166,7 @@ function draw() {
   ctx.setTransform(1, 0, 0, 1, 0, 0);
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!ed.session) {
+    if (pictureKey !== null) { pctx.setTransform(1, 0, 0, 1, 0, 0); pctx.clearRect(0, 0, picture.width, picture.height); pictureKey = null; }
     ctx.fillStyle = "#777";
     ctx.font = `${14 * dpr}px system-ui`;
     ctx.fillText("Open pictures (O) or the demo scene to start.", 20 * dpr, 30 * dpr);
@@ -166,17 +174,28 @@ function draw() {
   }
   const { width: W, height: H } = ed.session;
   const v = ed.view;
-  ctx.setTransform(dpr * v.scale, 0, 0, dpr * v.scale, dpr * v.tx, dpr * v.ty);
   const bg = backgroundBitmap();
   ed.drawn = bg === ed.original ? "original" : ed.shown;  // what the canvas shows (tests wait on it)
-  // Show pixels as squares when zoomed in on a full-resolution picture; smooth a reduced preview.
-  ctx.imageSmoothingEnabled = v.scale < 4 || (bg && bg.width < W);
   const ev = parseFloat($("#exposure").value) || 0;
-  // display exposure: sRGB codes times 2^(ev/2.2) is about linear light times 2^ev
-  ctx.filter = ev ? `brightness(${Math.pow(2, ev / 2.2).toFixed(4)})` : "none";
-  if (bg) ctx.drawImage(bg, 0, 0, W, H);
-  ctx.filter = "none";
-  for (const f of addons.overlays) f(ctx, dpr);
+  const key = [bg, v.scale, v.tx, v.ty, ev, W, H];
+  if (!pictureKey || key.some((k, i) => k !== pictureKey[i])) {
+    pictureKey = key;
+    pctx.setTransform(1, 0, 0, 1, 0, 0);
+    pctx.clearRect(0, 0, picture.width, picture.height);
+    pctx.setTransform(dpr * v.scale, 0, 0, dpr * v.scale, dpr * v.tx, dpr * v.ty);
+    // Show pixels as squares when zoomed in on a full-resolution picture; smooth a reduced preview.
+    pctx.imageSmoothingEnabled = v.scale < 4 || (bg && bg.width < W);
+    // display exposure: sRGB codes times 2^(ev/2.2) is about linear light times 2^ev
+    pctx.filter = ev ? `brightness(${Math.pow(2, ev / 2.2).toFixed(4)})` : "none";
+    if (bg) pctx.drawImage(bg, 0, 0, W, H);
+    pctx.filter = "none";
+    pctx.strokeStyle = "#555";
+    pctx.lineWidth = 1 / v.scale;
+    pctx.strokeRect(0, 0, W, H);
+  }
+  ctx.setTransform(dpr * v.scale, 0, 0, dpr * v.scale, dpr * v.tx, dpr * v.ty);
+  ctx.imageSmoothingEnabled = v.scale < 4 || (bg && bg.width < W);
+  for (const f of addons.overlays) f(ctx, dpr);  // over the picture, under the curves
   if (bg !== ed.original && ed.result && ed.moves.length && ed.moves[0].seq <= ed.result.seq) {
     // these moves are on screen once this frame is painted: timed at the next frame's start
     const shown = ed.moves.filter((m) => m.seq <= ed.result.seq);
@@ -187,9 +206,6 @@ function draw() {
       if (ed.latencies.length > 1000) ed.latencies.splice(0, ed.latencies.length - 1000);
     });
   }
-  ctx.strokeStyle = "#555";
-  ctx.lineWidth = 1 / v.scale;
-  ctx.strokeRect(0, 0, W, H);
   if (($("#show-curves").checked || ed.gesture) && !ed.before) drawCurves(state(), dpr);
   drawMarkers(dpr);
   const why = originalReason();
