@@ -160,6 +160,9 @@ def test_preview_kernels_run_on_one_thread_and_apply_on_all(opened, monkeypatch)
     opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).raise_for_status()
     opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=H).raise_for_status()
     assert seen == [1, threads]
+    monkeypatch.setattr(session_mod, "SERIAL_PREVIEW_PIXELS", 100)  # a preview copy larger than that
+    opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).raise_for_status()
+    assert seen[-1] == threads
     with session_mod._serial_kernels(True):
         assert numba.get_num_threads() == 1
     assert numba.get_num_threads() == threads  # given back

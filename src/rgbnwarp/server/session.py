@@ -55,6 +55,9 @@ DEFAULT_PREVIEW_SIDE = 256
 # Coarse-grid step of the field in the preview (pixels of the reduced picture);
 # the full-resolution Apply uses the pipeline's default, like the CLI.
 PREVIEW_FIELD_STEP = 2
+# Previews of at most this many pixels run their compiled kernels on one thread (see
+# _serial_kernels); larger ones (a --preview-size of 1000 and more) use every core.
+SERIAL_PREVIEW_PIXELS = 512 * 512
 # Results are kept per client (one browser tab each): its newest full-resolution
 # result and its newest previews, for the most recently active tabs. One tab's
 # work never pushes out another's (up to _KEEP_CLIENTS tabs).
@@ -733,7 +736,7 @@ class EditorSession:
                     options["initial_split"] = self._preview_split(estimate)
             else:
                 work, scale, run_sketch, lighting, options = rgbn, (1.0, 1.0), sk, estimate, {}
-            with warnings.catch_warnings(record=True) as caught, _serial_kernels(kind == "preview"):
+            with warnings.catch_warnings(record=True) as caught, _serial_kernels(kind == "preview" and self._small_preview()):
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
                     curves = _curve_options(self.curve_options, scale)
@@ -772,6 +775,11 @@ class EditorSession:
             report["server_ms"] = 1000.0 * (time.perf_counter() - t0)
             return res, data
 
+    def _small_preview(self):
+        """Whether the preview copy is small enough for its kernels to run on one thread."""
+        h, w = self.small.shape
+        return h * w <= SERIAL_PREVIEW_PIXELS
+
     def _preview_split(self, lighting):
         """:func:`rgbnwarp.light.split_residue` of the preview copy under ``lighting`` (cached:
         it depends on the picture and the light only, and every preview needs it)."""
@@ -780,7 +788,7 @@ class EditorSession:
         cached, split = self._split_cache
         if cached is not lighting:
             small = self.small
-            with _serial_kernels(True):
+            with _serial_kernels(self._small_preview()):
                 split = SH.split_residue(small.shaded, small.albedo, small.normals, lighting, small.mask)
             self._split_cache = (lighting, split)
         return split
@@ -840,7 +848,7 @@ class EditorSession:
                 raise NotFound("view", view)
             picture = res.arrays.get(view)
             if picture is None:
-                with _serial_kernels(res.kind == "preview"):
+                with _serial_kernels(res.kind == "preview" and self._small_preview()):
                     picture = render_view(res, view)
                 if res.kind == "preview":  # small; a full-resolution one is kept as PNG only
                     res.arrays[view] = picture
@@ -923,7 +931,8 @@ def _serial_kernels(serial):
     busy (the browser drawing, other programs) the waits of a parallel region
     for its slowest thread cost more than the region itself (measured: a 512²
     demo preview under one busy core, 27 ms of CPU on one thread, 81 ms on
-    two). Apply keeps every thread.
+    two). Apply keeps every thread, and so does a preview copy larger than
+    :data:`SERIAL_PREVIEW_PIXELS`.
     """
     if not serial:
         yield
