@@ -200,7 +200,7 @@ def test_latency_tool_prints_its_table(capsys):
     assert latency.main(["--size", "64", "--repeat", "2", "--warmup", "1", "--load", "0"]) == 0
     out = capsys.readouterr().out
     assert "preview latency, demo scene 64x64, preview picture 64x64" in out
-    assert "| http round trip" in out and "|   of which server" in out
+    assert "| http round trip" in out and "|   of which server" in out and "|   server CPU time" in out
 
 
 def test_a_light_the_strokes_cannot_give_is_not_estimated_again_each_preview(session, files, tmp_path,  # noqa: F811

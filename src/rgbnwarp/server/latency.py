@@ -6,7 +6,9 @@ page sends while L is being drawn: the whole sketch with the target curve moved
 a little further out every time (so nothing is served from a cache). Timed from
 sending the request to having the whole answer (JSON with the preview PNG):
 
-- ``http``: from a Python client over one keep-alive connection;
+- ``http``: from a Python client over one keep-alive connection (with the
+  server's CPU time for each request: on a loaded machine the wall times also
+  hold the waits for a core, the CPU time does not);
 - ``browser`` (``--browser``): from a page in Debian's Chromium, with the
   editor's own request and decoding code (``static/net.js``: fetch, the binary
   frame of JSON and RGBA pixels, an ImageBitmap of them);
@@ -35,6 +37,7 @@ import http.client
 import json
 import os
 import statistics
+import struct
 import subprocess
 import sys
 import threading
@@ -136,9 +139,9 @@ def _start(session):
 
 def _http_times(port, token, sketches, warmup):
     conn = http.client.HTTPConnection("127.0.0.1", port, timeout=600)
-    rtt, server_ms = [], []
+    rtt, server_ms, server_cpu = [], [], []
     for i, sk in enumerate(sketches):
-        body = json.dumps({"sketch": sk, "view": "result"})
+        body = json.dumps({"sketch": sk, "view": "result", "image_format": "raw"})  # as the page asks
         t0 = time.perf_counter()
         conn.request("POST", "/api/preview", body=body,
                      headers={"Content-Type": "application/json", "X-RGBNWarp-Token": token})
@@ -148,10 +151,13 @@ def _http_times(port, token, sketches, warmup):
         if resp.status != 200:
             raise SystemExit(f"preview failed ({resp.status}): {data[:300]!r}")
         if i >= warmup:
+            (n,) = struct.unpack("<I", data[:4])
+            report = json.loads(data[4:4 + n])["report"]
             rtt.append(1000 * (t1 - t0))
-            server_ms.append(json.loads(data)["report"]["server_ms"])
+            server_ms.append(report["server_ms"])
+            server_cpu.append(report["server_cpu_ms"])
     conn.close()
-    return rtt, server_ms
+    return rtt, server_ms, server_cpu
 
 
 _BROWSER_LOOP = """
@@ -258,8 +264,8 @@ def main(argv=None):
     loads = [os.getloadavg()[0]]
     try:
         rows = []
-        rtt, srv = _http_times(port, token, _sketches(shape, n), args.warmup)
-        rows += [_row("http round trip", rtt), _row("  of which server", srv)]
+        rtt, srv, cpu = _http_times(port, token, _sketches(shape, n), args.warmup)
+        rows += [_row("http round trip", rtt), _row("  of which server", srv), _row("  server CPU time", cpu)]
         if args.browser:
             from .. import sketch as S
 

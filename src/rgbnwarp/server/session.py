@@ -698,7 +698,7 @@ class EditorSession:
         cannot be estimated from the strokes (e.g. a midtone stroke off the mask),
         with the estimator's words as a warning, so that the warp still shows.
         """
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with self._lock:
             rgbn = self.require_open()
             sk = self.sketch_from_json(sketch_obj)
@@ -773,6 +773,9 @@ class EditorSession:
             view = view if view in VIEW_NAMES else "result"
             data = self.view_picture(rid, view) if image_format == "raw" else self.view_png(rid, view)
             report["server_ms"] = 1000.0 * (time.perf_counter() - t0)
+            # the server process's CPU time meanwhile (every thread): what the request cost, on a
+            # machine where the wall time also holds the waits for a core
+            report["server_cpu_ms"] = 1000.0 * (time.process_time() - c0)
             return res, data
 
     def _small_preview(self):
