@@ -27,11 +27,13 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-f
 # Set RGBNWARP_SCREENSHOTS to a folder (e.g. docs/) to keep screenshots of the editor.
 SHOTS = Path(os.environ["RGBNWARP_SCREENSHOTS"]) if os.environ.get("RGBNWARP_SCREENSHOTS") else None
 
-pytestmark = [
+#: The marks of every browser test module (``pytestmark = BROWSER``).
+BROWSER = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
                        "(apt-get install chromium); no browser is downloaded"),
 ]
+pytestmark = BROWSER
 
 
 # -- fixtures -------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+    BROWSER,
     CHROMIUM,
     SHOTS,
     Editor,
@@ -24,11 +25,7 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
     wait_for_result,
 )
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
-                       "(apt-get install chromium); no browser is downloaded"),
-]
+pytestmark = BROWSER
 
 PAINTED = """() => { const c = window.rgbnwarpNormals.canvas; if (!c) return null;
     const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+    BROWSER,
     ARGS,
     CHROMIUM,
     Editor,
@@ -18,12 +19,7 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
     wait_for_result,
 )
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.slow,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
-                       "(apt-get install chromium); no browser is downloaded"),
-]
+pytestmark = [*BROWSER, pytest.mark.slow]
 
 SHAPE = (1920, 2560)
 

@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+    BROWSER,
     ARGS,
     CHROMIUM,
     SHOTS,
@@ -29,11 +30,7 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
     wait_for_result,
 )
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
-                       "(apt-get install chromium); no browser is downloaded"),
-]
+pytestmark = BROWSER
 
 CURRENT = "JSON.stringify(window.__toSketch(window.rgbnwarpEditor.history.present))"
 
