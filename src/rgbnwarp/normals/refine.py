@@ -126,6 +126,24 @@ def difference_operators(index, rows, cols):
     return mats[0], mats[1]
 
 
+def _model(delta, ops, data):
+    """The shading model at δ: slopes ``p, q``, ``s2 = 1 + p² + q²``, ``s = sqrt(s2)``, the
+    unnormalised ``u = n·d · s``, where the pixel is lit, and the relative residual
+    ``e = (model − Y) / G`` (one place for energy, linearisation and RMS)."""
+    Dx, Dy = ops[0], ops[1]
+    p = data["g0x"] + Dx @ delta
+    q = data["g0y"] + Dy @ delta
+    dx, dy, dz = data["d"]
+    s2 = 1.0 + p * p + q * q
+    s = np.sqrt(s2)
+    u = -p * dx + q * dy + dz
+    c = u / s
+    lit = c > 0
+    G = data["G"]
+    e = (data["A"] + G * np.where(lit, c, 0.0) - data["Y"]) / G
+    return p, q, s2, s, u, lit, e
+
+
 def energy_and_gradient(delta, ops, data, settings):
     """E(δ) and ∂E/∂δ of the module docstring (float64).
 
@@ -140,16 +158,8 @@ def energy_and_gradient(delta, ops, data, settings):
     settings : RefineSettings
     """
     Dx, Dy, L = ops
-    p = data["g0x"] + Dx @ delta
-    q = data["g0y"] + Dy @ delta
-    dx, dy, dz = data["d"]
-    s2 = 1.0 + p * p + q * q
-    s = np.sqrt(s2)
-    u = -p * dx + q * dy + dz
-    c = u / s
-    lit = c > 0
-    G = data["G"]
-    e = (data["A"] + G * np.where(lit, c, 0.0) - data["Y"]) / G
+    p, q, s2, s, u, lit, e = _model(delta, ops, data)
+    dx, dy, _ = data["d"]
     tau = settings.tau
     root = np.sqrt(1.0 + (e / tau) ** 2)
     wsum = float(data["w"].sum())
@@ -275,16 +285,8 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
 
 def _linearise(delta, ops, data, settings):
     """∂e/∂p, ∂e/∂q and the IRLS weights ω = w / (W sqrt(1 + (e/τ)²)) at δ."""
-    Dx, Dy, _ = ops
-    p = data["g0x"] + Dx @ delta
-    q = data["g0y"] + Dy @ delta
-    dx, dy, dz = data["d"]
-    s2 = 1.0 + p * p + q * q
-    s = np.sqrt(s2)
-    u = -p * dx + q * dy + dz
-    c = u / s
-    lit = c > 0
-    e = (data["A"] + data["G"] * np.where(lit, c, 0.0) - data["Y"]) / data["G"]
+    p, q, s2, s, u, lit, e = _model(delta, ops, data)
+    dx, dy, _ = data["d"]
     s3 = s2 * s
     a_p = np.where(lit, -dx / s - u * p / s3, 0.0)
     a_q = np.where(lit, dy / s - u * q / s3, 0.0)
@@ -295,11 +297,6 @@ def _linearise(delta, ops, data, settings):
 
 def _rms(delta, ops, data):
     """Weighted RMS of the relative residual ``(model − Y)/G``."""
-    Dx, Dy, _ = ops
-    p = data["g0x"] + Dx @ delta
-    q = data["g0y"] + Dy @ delta
-    dx, dy, dz = data["d"]
-    c = (-p * dx + q * dy + dz) / np.sqrt(1.0 + p * p + q * q)
-    e = (data["A"] + data["G"] * np.maximum(c, 0.0) - data["Y"]) / data["G"]
+    e = _model(delta, ops, data)[-1]
     w = data["w"]
     return float(np.sqrt((w * e * e).sum() / max(w.sum(), 1e-300)))
