@@ -1,4 +1,5 @@
-"""Small helpers shared by the benchmark scripts: median-of-repeats timing and a plain table.
+"""Small helpers shared by the benchmark scripts: median-of-repeats timing, a plain table, and
+where the DiLiGenT data is.
 
 Benchmarks print tables; they never assert. Run them on an otherwise idle machine and re-run
 when numbers look noisy (the medians hide single hiccups, not a busy neighbour).
@@ -6,8 +7,22 @@ when numbers look noisy (the medians hide single hiccups, not a busy neighbour).
 
 from __future__ import annotations
 
+import os
 import statistics
+import sys
 import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def data_folder(arg):
+    """The DiLiGenT folder: ``arg`` (``--data``), ``$RGBNWARP_DATA`` or ``../shared/data``; exits
+    with a message when none holds the data."""
+    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
+        if path and (Path(path) / "ball" / "normal_gt.npy").is_file():
+            return Path(path)
+    sys.exit("DiLiGenT data not found: pass --data DIR or set RGBNWARP_DATA")
 
 
 def time_runs(fn, repeats=5, warmup=1):

@@ -37,7 +37,6 @@ The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the check
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -49,17 +48,10 @@ from rgbnwarp import buffers
 from rgbnwarp.capture import SphereCircle, photometric_stereo, resolve_inputs, sphere_light
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import format_table  # noqa: E402
+from _common import data_folder, format_table  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 OBJECTS = ("ball", "cat", "pot1", "ball_full16")
-
-
-def data_folder(arg):
-    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
-        if path and (Path(path) / "ball" / "normal_gt.npy").is_file():
-            return Path(path)
-    sys.exit("DiLiGenT data not found: pass --data DIR or set RGBNWARP_DATA")
 
 
 def errors(normals, gt, gt_mask, solved):

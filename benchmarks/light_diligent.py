@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import statistics
 import sys
 import time
@@ -32,15 +31,11 @@ from rgbnwarp import light as SH
 from rgbnwarp.errors import RGBNWarpError
 from rgbnwarp.sketch import load as load_sketch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import data_folder  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 OBJECTS = ("ball", "cat", "pot1", "ball_full16")
-
-
-def data_folder(arg):
-    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
-        if path and (Path(path) / "ball" / "normal_gt.npy").is_file():
-            return Path(path)
-    sys.exit("DiLiGenT data not found: pass --data DIR or set RGBNWARP_DATA")
 
 
 def load_photo(folder: Path, photo: str):

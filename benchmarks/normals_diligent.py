@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -49,7 +48,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _common import format_table, time_median  # noqa: E402
+from _common import data_folder, format_table, time_median  # noqa: E402
 from rgbnwarp.buffers import RGBNImage  # noqa: E402
 from rgbnwarp.constraints import build_constraints  # noqa: E402
 from rgbnwarp.normals import RefineSettings, angular_error, estimate_normals  # noqa: E402
@@ -60,13 +59,6 @@ from rgbnwarp.sketch import load as load_sketch  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 OBJECTS = ("ball", "cat", "pot1")
-
-
-def data_folder(arg):
-    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
-        if path and (Path(path) / "ball" / "normal_gt.npy").is_file():
-            return Path(path)
-    sys.exit("DiLiGenT data not found: pass --data DIR or set RGBNWARP_DATA")
 
 
 def load_photo(folder: Path, photo: str):

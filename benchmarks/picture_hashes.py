@@ -49,7 +49,6 @@ for name, n, nh, px in BP.CASES[:3]:
 data = Path(sys.argv[sys.argv.index("--data") + 1]) if "--data" in sys.argv else Path(
     os.environ.get("RGBNWARP_DATA") or HERE.parent.parent / "shared" / "data")
 if (data / "cat").is_dir():
-    from rgbnwarp import buffers as B
     from rgbnwarp import sketch as S
     import light_diligent as LD
     from rgbnwarp.buffers import RGBNImage
