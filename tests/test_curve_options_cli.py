@@ -103,4 +103,4 @@ def test_editor_preview_scales_pixel_options_but_not_density():
     assert _curve_options(opts, (0.25, 0.25)) == {"snap_distance": 2.5, "spacing": 1.0, "density": 2.0}
     from rgbnwarp.pipeline import WarpOptions
 
-    assert EditorSession(options=WarpOptions(**opts)).curve_options == opts
+    assert EditorSession(options=WarpOptions(**opts)).options.curve_options == opts

@@ -237,7 +237,6 @@ class EditorSession:
         # the warp options every preview and Apply start from (the page's controls change
         # relight and the new light); curve lengths in full-resolution pixels (_curve_options)
         self.options = WarpOptions.build(options)
-        self.curve_options = self.options.curve_options
         self.max_upload_bytes = int(max_upload_bytes)
         self.max_pixels = max_pixels
         self.preview_side = int(preview_side)
@@ -739,7 +738,7 @@ class EditorSession:
             with warnings.catch_warnings(record=True) as caught, _serial_kernels(kind == "preview" and self._small_preview()):
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
-                    curves = _curve_options(self.curve_options, scale)
+                    curves = _curve_options(self.options.curve_options, scale)
                     try:
                         out = pipeline.warp(work, run_sketch, self.options, lighting=lighting,
                                             relight=relight, light=light, curve_options=curves,
