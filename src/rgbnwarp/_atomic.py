@@ -75,6 +75,12 @@ def _describe(path: Path) -> str:
     return "a folder" if path.is_dir() and not path.is_symlink() else "a file"
 
 
+def _lead(label):
+    """What goes before the folder in a message: ``out=`` (a parameter, ``out=results``; the CLI
+    shows ``--out results``) or a label and a space (``frame folder results``)."""
+    return label if label.endswith("=") else label + " "
+
+
 def check_output_folder(out, owned, *, protect=(), label="out="):
     """Refuse an output folder whose replacement would lose something.
 
@@ -98,7 +104,7 @@ def check_output_folder(out, owned, *, protect=(), label="out="):
     """
     from .errors import InputError
 
-    head = label if label.endswith("=") else label + " "  # "out=results" or "frame folder results"
+    head = _lead(label)
     if not str(out).strip():
         raise InputError(f"{head}'': give the name of the output folder")
     out = Path(out)
@@ -179,10 +185,11 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="out=", threads=1
     dict
         ``{name: Path}`` of every file written.
     """
-    head = label if label.endswith("=") else label + " "
     import shutil
 
     from .errors import InputError, RGBNWarpError
+
+    head = _lead(label)
 
     check_output_folder(out, set(owned) | set(write_jobs), protect=protect, label=label)
     out = Path(out)
