@@ -43,11 +43,28 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
+_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width")
+
+
+def _help_defaults():
+    """The library's defaults that help texts name as ``{field_tol}``: read from the library
+    (one source), only when help is shown (importing the field loads Numba)."""
+    from .field import COARSE_STEP
+    from .pipeline import WarpOptions
+
+    o = WarpOptions()
+    return {"coarse_step": COARSE_STEP, "field_tol": o.field_tol, "exact_pixels": o.exact_pixels,
+            "seam_width": o.seam_width}
+
+
 class _Formatter(argparse.RawDescriptionHelpFormatter):
-    """Keep hand-wrapped descriptions; show a default only where there is one worth showing."""
+    """Keep hand-wrapped descriptions; show a default only where there is one worth showing;
+    fill in the library's defaults (``{field_tol}``) only when help is printed."""
 
     def _get_help_string(self, action):
         text = action.help or ""
+        if any("{" + k in text for k in _HELP_DEFAULTS):
+            text = text.format(**_help_defaults())
         if "%(default)" in text or action.default in (None, False, argparse.SUPPRESS):
             return text
         if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
@@ -100,37 +117,19 @@ def _add_warp_options(p, *, every_frame=False):
     g = p.add_argument_group("field evaluation")
     g.add_argument("--field-step", type=int, metavar="N",
                    help="evaluate the field every N pixels and upsample (1: exact; default: exact "
-                   f"for windows up to --exact-pixels, else {_coarse_step()})")
-    g.add_argument("--field-tol", type=float, metavar="PX", default=None,
-                   help=f"largest error of the coarse field before a cell is evaluated exactly "
-                   f"(default {_grid_tol():g} px)")
-    g.add_argument("--exact-pixels", type=int, metavar="N", default=_exact_pixels(),
-                   help="windows up to N pixels get the exact field (default %(default)s)")
-    g.add_argument("--seam-width", type=float, metavar="PX", default=2.0,
-                   help="fall-off of the seam mask along L (default %(default)s px)")
+                   "for windows up to --exact-pixels, else {coarse_step})")
+    g.add_argument("--field-tol", type=float, metavar="PX",
+                   help="largest error of the coarse field before a cell is evaluated exactly "
+                   "(default {field_tol:g} px)")
+    g.add_argument("--exact-pixels", type=int, metavar="N",
+                   help="windows up to N pixels get the exact field (default {exact_pixels})")
+    g.add_argument("--seam-width", type=float, metavar="PX",
+                   help="fall-off of the seam mask along L (default {seam_width:g} px)")
     g.add_argument("--tile", type=int, metavar="PX",
                    help="stream each step in tiles of PX pixels (field, transport and relighting "
                    "one tile at a time): the same pictures, memory bounded by the tile; for "
                    "regions of several megapixels (1024 is a good size)")
     _add_curve_options(p)
-
-
-def _coarse_step():
-    from .field import COARSE_STEP
-
-    return COARSE_STEP
-
-
-def _grid_tol():
-    from .field import GRID_TOL
-
-    return GRID_TOL
-
-
-def _exact_pixels():
-    from .pipeline import EXACT_PIXELS
-
-    return EXACT_PIXELS
 
 
 def _warp_options(args):
@@ -140,9 +139,9 @@ def _warp_options(args):
     return WarpOptions(relight=not args.no_relight, fill=args.fill,
                        light=_parse_light(args.light) if args.light else None,
                        light_method=args.light_method, specular_color=args.specular_color,
-                       field_step=args.field_step, field_tol=args.field_tol,
-                       exact_pixels=args.exact_pixels, seam_width=args.seam_width, tile=args.tile,
-                       **_curve_options(args))
+                       field_step=args.field_step, tile=args.tile, **_curve_options(args),
+                       **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width")
+                          if getattr(args, k) is not None})
 
 
 # -- subcommands -------------------------------------------------------------
