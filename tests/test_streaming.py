@@ -123,33 +123,81 @@ def test_the_estimate_bounds_what_a_warp_allocates(scene):
 
 # -- no whole-picture temporaries for a small ROI ------------------------------------------------
 
-# Bytes per picture pixel a relit warp with a small ROI may allocate (tracemalloc): its outputs
-# (result, colour warp, albedo, residue, normals: 5 x 12; residue split 48; alpha 4; known,
-# uncovered 1 each = 114) plus the residue the first step reads (12) and the constraints'
-# full-size masks; no float64 picture-sized array, no second copy of any buffer.
-SMALL_ROI_BYTES_PER_PIXEL = 134
+# Bytes per picture pixel a relit warp with a small ROI may allocate (tracemalloc): the
+# constraints' full-size masks (Λ and Γ, 1 B/px each, and their rasterising) and nothing else
+# picture-sized -- the state, the residue and its split are the box's (about 3.5 B/px measured
+# on 6 Mpx). Before issue 19 it was 126 B/px.
+SMALL_ROI_BYTES_PER_PIXEL = 6
+# save_result of that warp: the PNG codes of the files written at the same time (at most
+# 4 threads: 16-bit RGB is 6 B/px each, plus a 2 B/px channel swap), no float copy of any
+# output (was 37 B/px on top of the warp's outputs).
+SMALL_ROI_SAVE_BYTES_PER_PIXEL = 36
 
 
-@pytest.mark.slow
-def test_small_roi_on_8_mpx_allocates_no_whole_picture_temporaries():
+def _big_scene(h, w):
     small, lighting = render_scene((240, 320))
-    h, w = 2000, 4000
     albedo = np.zeros((h, w, 3), np.float32)
     normals = np.zeros((h, w, 3), np.float32)
     shaded = np.full((h, w, 3), 0.4, np.float32)
     mask = np.zeros((h, w), bool)
     albedo[:240, :320], normals[:240, :320] = small.albedo, small.normals
     shaded[:240, :320], mask[:240, :320] = small.shaded, small.mask
-    rgbn = RGBNImage(albedo, normals, shaded, mask=mask)
-    sketch = demo_sketch((240, 320))
+    return RGBNImage(albedo, normals, shaded, mask=mask), lighting, demo_sketch((240, 320))
+
+
+@pytest.mark.slow
+def test_small_roi_on_8_mpx_allocates_no_whole_picture_temporaries(tmp_path):
+    from rgbnwarp.pipeline import save_result
+
+    h, w = 2000, 4000
+    rgbn, lighting, sketch = _big_scene(h, w)
     tracemalloc.start()
     try:
         res = warp(rgbn, sketch, lighting=lighting, fill="telea")
         _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        save_result(res, tmp_path / "out")
+        _, save_peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert res.report["steps"][0]["target_pixels"] < 40_000
     assert peak <= SMALL_ROI_BYTES_PER_PIXEL * h * w, f"{peak / (h * w):.1f} B/px"
+    assert save_peak <= SMALL_ROI_SAVE_BYTES_PER_PIXEL * h * w, f"{save_peak / (h * w):.1f} B/px"
+    box = res.report["box"]
+    assert box["width"] * box["height"] < 0.05 * h * w
+    assert res.pending("result")  # nothing was made full-size
+
+
+def test_a_windowed_result_is_the_whole_picture_warp(tmp_path, monkeypatch):
+    """A small ROI on a larger canvas: the result holds the box only, reads as the full
+    arrays of the same warp with the state over the whole picture, and writes the same
+    files."""
+    import cv2
+
+    from rgbnwarp import pipeline as P
+
+    rgbn, lighting, sketch = _big_scene(600, 700)
+    two = Sketch(steps=[sketch.steps[0], sketch.steps[0]], light=sketch.light)
+    for kw in ({}, {"relight": False}, {"tile": 40}, {"fill": "ns"}):
+        res = warp(rgbn, two, lighting=lighting, **kw)
+        assert isinstance(res, P.WindowedResult)
+        P.save_result(res, tmp_path / "lazy")
+        with monkeypatch.context() as m:  # the state over the whole picture: plain arrays
+            grow = P._WarpState.ensure
+            m.setattr(P._WarpState, "ensure",
+                      lambda self, need: grow(self, (0, 0, self.shape[1], self.shape[0])))
+            full = warp(rgbn, two, lighting=lighting, **kw)
+        assert not isinstance(full, P.WindowedResult)
+        P.save_result(full, tmp_path / "full")
+        _same(res, full)
+        # outside the box: the input's own values (the residue: zero off the mask)
+        b = res.report["box"]
+        assert b["x"] + b["width"] < 700 or b["y"] + b["height"] < 600
+        np.testing.assert_array_equal(res.result[590:, 690:], rgbn.shaded[590:, 690:])
+        for f in sorted(p.name for p in (tmp_path / "full").iterdir() if p.suffix == ".png"):
+            a = cv2.imread(str(tmp_path / "lazy" / f), cv2.IMREAD_UNCHANGED)
+            want = cv2.imread(str(tmp_path / "full" / f), cv2.IMREAD_UNCHANGED)
+            assert a.dtype == want.dtype and np.array_equal(a, want), f
 
 
 def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):

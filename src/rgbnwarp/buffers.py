@@ -607,11 +607,13 @@ def _swap_red_blue(arr):
     return np.ascontiguousarray(arr[:, :, ::-1] if arr.shape[2] == 3 else arr[:, :, [2, 1, 0, 3]])
 
 
-def write_stored(path: Path, stored, *, png_compression=None) -> None:
+def write_stored(path: Path, stored, *, png_compression=None, bgr=False) -> None:
     """Write stored values (RGB order) to ``path`` atomically, by suffix.
 
     ``png_compression``: zlib level of PNG files, 0-9; None (default) is OpenCV's
     speed setting (level 1), several times faster than 9 for files a few percent larger.
+    ``bgr``: ``stored`` is an integer array already in OpenCV's order (BGR), written as it
+    is (no swapped copy).
     """
     suffix = _suffix(path)
     params = png_params(png_compression) if suffix == ".png" else []
@@ -643,7 +645,7 @@ def write_stored(path: Path, stored, *, png_compression=None) -> None:
     if stored.ndim == 3:
         if stored.shape[2] == 1:
             stored = stored[:, :, 0]
-        else:
+        elif not bgr:
             stored = _swap_red_blue(stored)
     stored = np.ascontiguousarray(stored)
     with atomic_path(path) as tmp:
@@ -674,17 +676,30 @@ def write_image(path, array, encoding=None, *, png_compression=None) -> None:
         PNG zlib level 0-9 (see :func:`write_stored`; default: fast).
     """
     path = Path(path)
-    suffix = _suffix(path)
+    write_stored(path, image_codes(path, array, encoding), png_compression=png_compression)
+
+
+def _file_encoding(path, encoding):
+    """The encoding :func:`write_image` writes ``path`` in, given the one asked for."""
+    suffix = _suffix(Path(path))
     if suffix in (".npy", ".exr"):
-        encoding = LINEAR_FLOAT
-    elif encoding is None:
-        encoding = ImageEncoding("uint8", "srgb", 3, suffix)
-    elif encoding.is_float and suffix in (".png", ".jpg", ".jpeg"):
-        encoding = ImageEncoding("uint16" if suffix == ".png" else "uint8", "srgb",
-                                 encoding.channels, suffix)
-    elif suffix in (".jpg", ".jpeg") and encoding.dtype != "uint8":
-        encoding = ImageEncoding("uint8", encoding.colorspace, encoding.channels, suffix)
-    write_stored(path, _encode(array, encoding), png_compression=png_compression)
+        return LINEAR_FLOAT
+    if encoding is None:
+        return ImageEncoding("uint8", "srgb", 3, suffix)
+    if encoding.is_float and suffix in (".png", ".jpg", ".jpeg"):
+        return ImageEncoding("uint16" if suffix == ".png" else "uint8", "srgb",
+                             encoding.channels, suffix)
+    if suffix in (".jpg", ".jpeg") and encoding.dtype != "uint8":
+        return ImageEncoding("uint8", encoding.colorspace, encoding.channels, suffix)
+    return encoding
+
+
+def image_codes(path, array, encoding=None):
+    """The stored values :func:`write_image` writes for ``array`` into ``path`` (integer
+    codes, or float32 for float files), pixel by pixel: the codes of a crop are the crop of
+    the codes, so a picture can be written as codes of its parts
+    (:func:`rgbnwarp.pipeline.save_result` of a windowed result)."""
+    return _encode(array, _file_encoding(path, encoding))
 
 
 def _as_3d(arr):
@@ -765,14 +780,22 @@ def write_normals(path, normals, *, normals_y="up", encoding=None, png_compressi
             n[:, :, 1] *= -1.0
         write_stored(path, n)
         return
+    stored = normal_codes(path, n, normals_y=normals_y, encoding=encoding)
+    write_stored(path, stored, png_compression=png_compression)
+
+
+def normal_codes(path, normals, *, normals_y="up", encoding=None):
+    """The integer codes :func:`write_normals` writes for ``normals`` into an 8/16-bit
+    ``path`` (``(n + 1) / 2``, 0 for unknown), pixel by pixel like :func:`image_codes`."""
+    suffix = _suffix(Path(path))
     dtype = "uint8" if suffix in (".jpg", ".jpeg") else "uint16"
     if encoding is not None and not encoding.is_float and suffix not in (".jpg", ".jpeg"):
         dtype = encoding.dtype
     from ._codec import encode_normal_codes
 
     # one compiled pass: rint((clip(n, -1, 1) + 1) / 2 * top), 0 for unknown (zero) vectors
-    stored = encode_normal_codes(n, np.dtype(dtype), CODE_TOP[dtype], normals_y == "down")
-    write_stored(path, stored, png_compression=png_compression)
+    return encode_normal_codes(np.asarray(normals), np.dtype(dtype), CODE_TOP[dtype],
+                               normals_y == "down")
 
 
 def read_mask(path, *, max_pixels=None):
@@ -802,11 +825,15 @@ def write_mask(path, mask, *, png_compression=None) -> None:
     if _suffix(path) == ".npy":
         write_stored(path, arr.astype(np.float32) if arr.dtype != np.bool_ else arr)
         return
+    write_stored(path, mask_codes(arr), png_compression=png_compression)
+
+
+def mask_codes(mask):
+    """The 8-bit codes :func:`write_mask` writes (pixel by pixel like :func:`image_codes`)."""
+    arr = np.asarray(mask)
     if arr.dtype == np.bool_:
-        stored = arr.view(np.uint8) * np.uint8(255)  # the same codes, without float copies
-    else:
-        stored = np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8)
-    write_stored(path, stored, png_compression=png_compression)
+        return arr.view(np.uint8) * np.uint8(255)  # the same codes, without float copies
+    return np.rint(np.clip(arr.astype(np.float32), 0, 1) * 255).astype(np.uint8)
 
 
 # -- the RGBN image ---------------------------------------------------------------------

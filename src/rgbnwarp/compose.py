@@ -29,7 +29,7 @@ import numpy as np
 from .errors import InputError
 from .transport import window_slices
 
-__all__ = ["FILL_METHODS", "paste", "seam_mask", "fill_uncovered"]
+__all__ = ["FILL_METHODS", "paste", "seam_mask", "fill_uncovered", "fill_margin"]
 
 
 FILL_METHODS = ("telea", "ns", "none")
@@ -134,6 +134,12 @@ def seam_mask(shape, polylines=(), *, outside=None, width=2.0, closed=False):
     return alpha
 
 
+def fill_margin(radius=5.0) -> int:
+    """Pixels around Γ's bounding box that :func:`fill_uncovered` reads (and only those):
+    a picture cropped to hold that box padded by this margin fills to the same bits."""
+    return int(np.ceil(radius)) + 10
+
+
 def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, exclude=None,
                    noise=True, seed=0):
     """Fill Γ (what the object no longer covers) by OpenCV inpainting, from the background side.
@@ -191,7 +197,7 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, ex
         return out
     flag = cv2.INPAINT_TELEA if method == "telea" else cv2.INPAINT_NS
     rows, cols = np.nonzero(mask)
-    pad = int(np.ceil(radius)) + 10
+    pad = fill_margin(radius)
     r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, img.shape[0])
     c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, img.shape[1])
     m = mask[r0:r1, c0:c1]

@@ -61,7 +61,7 @@ from ._jsonsafe import jsonable
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
-__all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
+__all__ = ["WarpOptions", "WarpResult", "WindowedResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -422,14 +422,17 @@ def estimate_light(rgbn, strokes, options=None):
                                 specular_color=opt.specular_color)
 
 
-def _guard_memory(rgbn, sketch, relit, tile, memory_limit):
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None):
     """Refuse, before any work, a warp whose estimated peak exceeds the memory available
     (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
     its ROI, target and skeleton points."""
     from .streaming import check_memory
 
+    from .streaming import BOX_MARGIN
+
     h, w = rgbn.shape
     windows = []
+    box = None  # what the warp changes: the windows with a margin for reading and filling
     for step in sketch.steps:
         pts = [np.asarray(step.roi, float).reshape(-1, 2), np.asarray(step.target, float).reshape(-1, 2)]
         for sk in getattr(step, "skeletons", None) or ():
@@ -439,10 +442,13 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit):
         x0, y0 = max(int(np.floor(p[:, 0].min())), 0), max(int(np.floor(p[:, 1].min())), 0)
         x1, y1 = min(int(np.ceil(p[:, 0].max())) + 1, w), min(int(np.ceil(p[:, 1].max())) + 1, h)
         windows.append((max(y1 - y0, 0), max(x1 - x0, 0)))
+        box = _union(box, _pad_box((x0, y0, x1, y1), BOX_MARGIN, (h, w)))
+    if box is None or light is not None:  # global relighting changes the whole picture
+        box = (0, 0, w, h)
     inputs = sum(a.size * 4 for a in (rgbn.shaded, rgbn.albedo, rgbn.normals)
                  if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
-                        inputs=inputs)
+                        inputs=inputs, box=(box[3] - box[1], box[2] - box[0]))
 
 
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,
@@ -515,10 +521,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
 
-    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit)  # before any work
+    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
 
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
+    albedo0 = normals0 = mask0 = None
     if relit_mode:
         if lighting is None:
             clock.start("light", "estimating light and material from the strokes")
@@ -526,34 +533,30 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         elif not isinstance(lighting, SH.Lighting):
             raise InputError(f"lighting must be a rgbnwarp.light.Lighting, got "
                              f"{type(lighting).__name__}")
-        clock.start("residue", "residue of the shading model")
         albedo0 = np.ascontiguousarray(rgbn.albedo, dtype=np.float32)
         normals0 = np.ascontiguousarray(rgbn.normals, dtype=np.float32)
         mask0 = np.ascontiguousarray(rgbn.mask, dtype=bool)
-        # Step 1 reads the inputs themselves (and the residue) and writes into the outputs,
-        # which are the only full-size copies made, all in one pass with the residue; a
-        # later step reads a snapshot of the state before it.
-        # the residue split (ratios of the model's terms + an additive part) is what relights;
-        # split_residue's values, written by the same pass (or a caller's copy of them)
-        if initial_split is None:
-            split = np.empty(shaded.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
-            src, buf = D.start(shaded, albedo0, normals0, mask0, lighting, split=split)
-        else:
-            split = np.array(initial_split, dtype=np.float32, order="C")  # transported in place below
-            if split.shape != (h, w, SH.SPLIT_CHANNELS):
+        if initial_split is not None:
+            initial_split = np.asarray(initial_split)
+            if initial_split.shape != (h, w, SH.SPLIT_CHANNELS):
                 raise InputError(f"initial_split must have shape {(h, w, SH.SPLIT_CHANNELS)} (the "
-                                 f"picture's split_residue), got {split.shape}")
-            src, buf = D.start(shaded, albedo0, normals0, mask0, lighting)
-        color = buf.color
-    else:
-        src_color, color = shaded, shaded.copy()
+                                 f"picture's split_residue), got {initial_split.shape}")
+    # Everything a warp changes lies in a box of the picture (Λ's windows, what the steps
+    # read, the fill's and the seam's margins): the state is held over that box only
+    # (_WarpState), made there from the inputs -- the residue R = I - shade(ρ, n) and its
+    # split (ratios of the model's terms + an additive part, what relights), in one pass --
+    # and the outside stays the input's, shared, not copied.
+    state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, relit_mode)
+    if new_dir is not None:  # global mode relights every known pixel: the box is the picture
+        clock.start("residue", "residue of the shading model")
+        state.ensure((0, 0, w, h))
     prev_is_color = True  # until the first relit step, result == color
-    alpha = np.zeros((h, w), np.float32)
-    uncovered = np.zeros((h, w), bool)
     steps_report = []
     build_kwargs = opt.curve_options
     if tile is not None:
         from .streaming import step_tiled
+    fill_pad = C.fill_margin()
+    seam_pad = int(math.ceil(seam_width)) + 2
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
@@ -572,11 +575,26 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         gstep = field_step if field_step is not None else auto_field_step(win[0] * win[1],
                                                                           opt.exact_pixels)
         region = region_full[y0:y1, x0:x1]
+        gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
+        # the box this step writes, blends and fills (plus, below, what it reads)
+        need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
+        if gamma_full.any():
+            need = _union(need, _pad_box(_bbox(gamma_full), fill_pad, (h, w)))
+        state.step = index
+        grid = None
+        if tile is None:
+            clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
+                                 f"(step {gstep})")
+            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+            F, J = grid
+            need = _union(need, D.read_box(F, region, origin=(x0, y0), image_shape=(h, w)))
+        if state.box is None or not _inside(need, state.box):
+            clock.start("residue", f"{tag}: residue of the shading model over the step's box")
+            state.ensure(need)
         if index:  # a later step reads a snapshot of the state before it
-            if relit_mode:
-                src = buf.copy()
-            else:
-                src_color = color.copy()
+            state.snapshot()
+        bx, by = state.origin
+        box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
         if tile is not None:
             # streamed: field, transport and relighting one tile at a time, the same bits
             # (rgbnwarp.streaming); the field never exists for the whole window
@@ -584,58 +602,58 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                                         f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
             outside, min_det, n_folded, err_f, err_j = step_tiled(
                 fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
-                src=src if relit_mode else None, buf=buf if relit_mode else None,
-                split=split if relit_mode else None, prev_is_color=prev_is_color,
-                src_color=None if relit_mode else src_color, color=color, lighting=lighting,
-                tol=opt.field_tol)
+                prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state)
             grid_errors = (err_f, err_j)
             prev_is_color = prev_is_color and not relit_mode
         else:
-            clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
-                                 f"(step {gstep})")
-            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
-            F, J = grid
             grid_errors = (grid.max_error_px, grid.max_jacobian_error)
             clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
             # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
             # det(DW) for the fold-over count (paper section 6)
             if relit_mode:
                 # (the residue split is transported in the same pass, in place)
-                outside, min_det, n_folded = D.warp_relit_step(src, buf, F, J, region,
+                outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                                origin=(x0, y0),
                                                                prev_is_color=prev_is_color,
-                                                               split=split)
+                                                               split=state.split, **box_kw)
                 clock.start("relight", f"{tag}: relighting the warped buffers")
-                SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
-                                 out=buf.result, region=region, origin=(x0, y0))
+                buf = state.buf
+                SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
+                                 out=buf.result, region=region, origin=(x0 - bx, y0 - by))
                 prev_is_color = False
             else:
-                outside, min_det, n_folded = D.warp_step_colors(src_color, color, F, J, region,
-                                                                origin=(x0, y0))
+                outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
+                                                                region, origin=(x0, y0), **box_kw)
             del F, J, grid
         D.fold_warning(min_det, n_folded, stacklevel=2)
+        bx, by = state.origin  # (a tiled step may have grown the box)
+        box = state.box
+        alpha, uncovered, color = state.alpha, state.uncovered, state.color
 
         clock.start("compose", f"{tag}: seam mask")
         curves = cons.curves
         # the seam is L (the moving boundary); the fixed arc joins with C¹ continuity. L lies
         # on Λ's boundary, so the window of Λ padded by the fall-off width holds the whole mask.
-        pad = int(math.ceil(seam_width)) + 2
-        sx0, sy0 = max(x0 - pad, 0), max(y0 - pad, 0)
-        sx1, sy1 = min(x1 + pad, w), min(y1 + pad, h)
+        sx0, sy0, sx1, sy1 = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
         out_win = np.zeros((sy1 - sy0, sx1 - sx0), bool)
         out_win[y0 - sy0:y1 - sy0, x0 - sx0:x1 - sx0] = outside  # False off Λ
         seam = C.seam_mask(out_win.shape, [curves.target - (sx0, sy0)], outside=out_win,
                            width=seam_width, closed=bool(curves.closed))
-        np.maximum(alpha[sy0:sy1, sx0:sx1], seam, out=alpha[sy0:sy1, sx0:sx1])
+        a_win = alpha[sy0 - by:sy1 - by, sx0 - bx:sx1 - bx]
+        np.maximum(a_win, seam, out=a_win)
 
-        gamma = cons.uncovered  # Γ = Ω − Λ (already without Λ)
+        gamma = np.ascontiguousarray(_crop(gamma_full, box))
+        region_box = _crop(region_full, box)
         n_gamma = int(np.count_nonzero(gamma))
         clock.start("fill", f"{tag}: filling the uncovered region ({n_gamma} px, {fill})")
         if n_gamma:
-            # from the background side only (the object now covers Λ), with its grain
-            C.fill_uncovered(color, gamma, fill, out=color, exclude=region_full, seed=index)
+            # from the background side only (the object now covers Λ), with its grain; the
+            # box holds Γ's fill window (compose.fill_margin), so the same bits as on the
+            # whole picture
+            C.fill_uncovered(color, gamma, fill, out=color, exclude=region_box, seed=index)
             if relit_mode:
-                C.fill_uncovered(buf.result, gamma, fill, out=buf.result, exclude=region_full,
+                buf = state.buf
+                C.fill_uncovered(buf.result, gamma, fill, out=buf.result, exclude=region_box,
                                  seed=index)
                 gx0, gy0, gx1, gy1 = _bbox(gamma)
                 g_win = (slice(gy0, gy1), slice(gx0, gx1))
@@ -644,8 +662,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                 buf.albedo[g_win][g] = 0.0
                 buf.residue[g_win][g] = 0.0
                 buf.normals[g_win][g] = 0.0
-                split[g_win][g] = SH.NEUTRAL_SPLIT
-        uncovered &= ~region_full
+                state.split[g_win][g] = SH.NEUTRAL_SPLIT
+        uncovered &= ~region_box
         uncovered |= gamma
         clock.stop()
         steps_report.append({
@@ -668,20 +686,17 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             "read_outside_pixels": int(np.count_nonzero(outside)),
             "notes": list(getattr(cons, "notes", [])),
         })
+        del cons, region_full, gamma_full
 
-    if relit_mode:
-        result, albedo, residue, normals, known = (buf.result, buf.albedo, buf.residue, buf.normals,
-                                                   buf.known)
-    else:
-        result, albedo, residue, normals, known = color, None, None, None, np.zeros((h, w), bool)
     new_lighting = None
     if new_dir is not None:
+        buf = state.buf
         clock.start("relight", "relighting the whole picture under the new light")
         new_lighting = dataclasses.replace(lighting, direction=new_dir, diagnostics=None)
         # the known region is relit (the rest of a masked picture is kept); the old light's
         # shadows and rim lights are carried in proportion to how close the new light is
-        SH.relight_split(albedo, normals, split, new_lighting, known=known,
-                         carry=SH.light_change_carry(lighting, new_lighting), out=result)
+        SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
+                         carry=SH.light_change_carry(lighting, new_lighting), out=buf.result)
     clock.stop()
 
     min_dets = [s["min_det"] for s in steps_report]
@@ -696,19 +711,242 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         "n_hermite": int(sum(s["n_hermite"] for s in steps_report)),
         "min_det": float(min(min_dets)) if min_dets else None,
         "folded_pixels": int(sum(s["folded_pixels"] for s in steps_report)),
-        "uncovered_pixels": int(uncovered.sum()),
+        "uncovered_pixels": int(state.uncovered.sum()),
         "fill": fill,
+        "box": dict(zip(("x", "y", "width", "height"),
+                        (state.box[0], state.box[1], state.box[2] - state.box[0],
+                         state.box[3] - state.box[1]))),
         "seconds": {k: round(v, 6) for k, v in clock.times.items()},
         "seconds_total": round(time.perf_counter() - t_total, 6),
     }
     if report["min_det"] is not None and not math.isfinite(report["min_det"]):
         report["min_det"] = None
+    return _result(state, rgbn, lighting if relit_mode else None, new_lighting, _jsonable(report))
+
+
+# -- the warp's state over a box of the picture -----------------------------------------
+
+def _union(a, b):
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+
+def _pad_box(box, pad, shape):
+    h, w = shape
+    return (max(box[0] - pad, 0), max(box[1] - pad, 0), min(box[2] + pad, w), min(box[3] + pad, h))
+
+
+def _inside(inner, outer):
+    return (outer is not None and inner[0] >= outer[0] and inner[1] >= outer[1]
+            and inner[2] <= outer[2] and inner[3] <= outer[3])
+
+
+def _crop(a, box):
+    return a[box[1]:box[3], box[0]:box[2]]
+
+
+class _WarpState:
+    """What a warp changes, held over a box of the picture that grows as steps need it.
+
+    Outside ``box`` every buffer is the input's own (colour and result the shaded picture,
+    albedo, normals and known the inputs, the residue and its split those of the original,
+    alpha 0, nothing uncovered), so only the box is stored: the memory and the work are
+    the region's, not the picture's. Everything per pixel (the residue, its split, the
+    relighting) gives the same bits on a box as on the picture; the transport reads the
+    box with the picture's coordinates (``box_origin``/``image_shape`` of
+    :func:`rgbnwarp.transport.warp_relit_step`); the box holds every pixel a step reads
+    (:func:`rgbnwarp.transport.read_box`), writes, fills and blends.
+    """
+
+    def __init__(self, shaded, albedo, normals, mask, lighting, initial_split, relit):
+        self.shaded, self.albedo, self.normals, self.mask = shaded, albedo, normals, mask
+        self.lighting, self.initial_split, self.relit = lighting, initial_split, relit
+        self.shape = shaded.shape[:2]
+        self.box = None
+        self.src = self.buf = self.split = self.src_color = self.color = None
+        self.alpha = self.uncovered = None
+        self.step = 0  # index of the step running (0: src is the original itself)
+
+    @property
+    def origin(self):
+        return self.box[0], self.box[1]
+
+    def original(self, box):
+        """(src, out, split) of the original picture over ``box``: relit, ``out`` holds
+        copies (:func:`rgbnwarp.transport.start`); colour only, (src, copy, None)."""
+        from . import light as SH
+
+        sh = np.ascontiguousarray(_crop(self.shaded, box))
+        if not self.relit:
+            return sh, sh.copy(), None
+        al, nr, mk = (np.ascontiguousarray(_crop(a, box)) for a in (self.albedo, self.normals,
+                                                                     self.mask))
+        if self.initial_split is None:
+            split = np.empty(sh.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
+            src, out = D.start(sh, al, nr, mk, self.lighting, split=split)
+        else:
+            split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
+            src, out = D.start(sh, al, nr, mk, self.lighting)
+        return src, out, split
+
+    def ensure(self, need):
+        """Grow the box to hold ``need`` = (x0, y0, x1, y1); the state outside the old box is
+        the original's, so the new part is made from the inputs and the old box pasted in."""
+        if _inside(need, self.box):
+            return False
+        new = _union(self.box, need)
+        old, ob = self, self.box
+        src0, buf, split = self.original(new)
+
+        def paste(dst, a):
+            _crop(dst, (ob[0] - new[0], ob[1] - new[1], ob[2] - new[0], ob[3] - new[1]))[...] = a
+
+        if ob is None:
+            alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
+            uncovered = np.zeros(alpha.shape, bool)
+            src = src0
+        else:
+            alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
+            uncovered = np.zeros(alpha.shape, bool)
+            paste(alpha, old.alpha)
+            paste(uncovered, old.uncovered)
+            if self.relit:
+                for name in D.RelitBuffers.__dataclass_fields__:
+                    paste(getattr(buf, name), getattr(old.buf, name))
+                paste(split, old.split)
+            else:
+                paste(buf, old.color)
+            if self.step == 0:
+                src = src0
+            else:  # a later step's snapshot of the state before it, grown the same way
+                _, src, _ = self.original(new)
+                if self.relit:
+                    for name in D.RelitBuffers.__dataclass_fields__:
+                        paste(getattr(src, name), getattr(old.src, name))
+                else:
+                    paste(src, old.src_color)
+        self.box, self.alpha, self.uncovered = new, alpha, uncovered
+        if self.relit:
+            self.src, self.buf, self.split, self.color = src, buf, split, buf.color
+        else:
+            self.src_color, self.color = src, buf
+        return True
+
+    def snapshot(self):
+        """A later step reads a copy of the state before it."""
+        if self.relit:
+            self.src = self.buf.copy()
+        else:
+            self.src_color = self.color.copy()
+
+
+class _Lazy:
+    """A WarpResult field held as the input's picture with the warp's box pasted in,
+    made into a full array only when it is read (then kept)."""
+
+    def __init__(self, name):
+        self.name = name
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        d = obj.__dict__
+        if self.name not in d:
+            d[self.name] = obj._materialise(self.name)
+        return d[self.name]
+
+    def __set__(self, obj, value):
+        if value is not _PENDING:
+            obj.__dict__[self.name] = value
+
+
+_PENDING = object()
+_LAZY_FIELDS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+                "uncovered", "known", "residue_split")
+
+
+class WindowedResult(WarpResult):
+    """A :class:`WarpResult` whose pictures are held as the input plus the box the warp
+    changed (``report["box"]``): every field reads as the full array (made on first use,
+    then kept), and :func:`save_result` writes the files straight from the input and the
+    box, so a small region on a big picture costs memory in proportion to the region.
+    """
+
+    def __init__(self, state, rgbn, lighting, new_lighting, report):
+        self._state = state
+        relit = state.relit
+        super().__init__(
+            result=_PENDING, color_warp=_PENDING,
+            warped_albedo=_PENDING if relit else None, warped_normals=_PENDING if relit else None,
+            residue=_PENDING if relit else None, alpha=_PENDING, uncovered=_PENDING,
+            known=_PENDING, lighting=lighting, new_lighting=new_lighting, report=report,
+            encoding=rgbn.encoding, residue_split=_PENDING if relit else None,
+            original=state.shaded)
+
+    def pending(self, name):
+        """True while field ``name`` is still held as input + box (not made full yet)."""
+        return name in _LAZY_FIELDS and name not in self.__dict__
+
+    def parts(self, name):
+        """``(outside, box, window)`` of a pending field: the full-size picture outside the
+        box (an input array, None for zeros, or a callable ``rows(r0, r1)`` for the
+        original's residue and split, made band by band), the box (x0, y0, x1, y1), and
+        the window's values."""
+        s = self._state
+        relit = s.relit
+        win = {"result": s.buf.result if relit else s.color, "color_warp": s.color,
+               "alpha": s.alpha, "uncovered": s.uncovered,
+               "known": s.buf.known if relit else np.zeros(s.alpha.shape, bool)}
+        base = {"result": s.shaded, "color_warp": s.shaded, "alpha": None, "uncovered": None,
+                "known": s.mask if relit else None}
+        if relit:
+            win.update(warped_albedo=s.buf.albedo, warped_normals=s.buf.normals,
+                       residue=s.buf.residue, residue_split=s.split)
+            base.update(warped_albedo=s.albedo, warped_normals=s.normals,
+                        residue=lambda r0, r1: s.original((0, r0, s.shape[1], r1))[0].residue,
+                        residue_split=(s.initial_split if s.initial_split is not None else
+                                       (lambda r0, r1: s.original((0, r0, s.shape[1], r1))[2])))
+        return base[name], s.box, win[name]
+
+    def _materialise(self, name):
+        outside, box, window = self.parts(name)
+        h, w = self._state.shape
+        full = np.zeros((h, w) + window.shape[2:], window.dtype)
+        if callable(outside):
+            for r0 in range(0, h, _BAND):
+                r1 = min(r0 + _BAND, h)
+                full[r0:r1] = outside(r0, r1)
+        elif outside is not None:
+            full[...] = outside
+        _crop(full, box)[...] = window
+        return full
+
+
+for _n in _LAZY_FIELDS:
+    setattr(WindowedResult, _n, _Lazy(_n))
+del _n
+
+_BAND = 256  # rows of the original's residue and split made at a time
+
+
+def _result(state, rgbn, lighting, new_lighting, report):
+    """The WarpResult of a warp's state: plain full arrays when the box is the picture,
+    else a WindowedResult (the input plus the box)."""
+    h, w = state.shape
+    if state.box != (0, 0, w, h):
+        return WindowedResult(state, rgbn, lighting, new_lighting, report)
+    relit = state.relit
+    buf = state.buf
     return WarpResult(
-        result=result, color_warp=color, warped_albedo=albedo, warped_normals=normals,
-        residue=residue, alpha=alpha, uncovered=uncovered, known=known,
-        lighting=lighting if relit_mode else None, new_lighting=new_lighting,
-        report=_jsonable(report), encoding=rgbn.encoding,
-        residue_split=split if relit_mode else None, original=shaded)
+        result=buf.result if relit else state.color, color_warp=state.color,
+        warped_albedo=buf.albedo if relit else None, warped_normals=buf.normals if relit else None,
+        residue=buf.residue if relit else None, alpha=state.alpha, uncovered=state.uncovered,
+        known=buf.known if relit else np.zeros((h, w), bool), lighting=lighting,
+        new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
+        residue_split=state.split if relit else None, original=state.shaded)
 
 
 # -- writing the outputs ---------------------------------------------------------------
@@ -725,6 +963,30 @@ OUTPUT_NAMES = frozenset(
     + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                             "warped_normals", "residue")]
     + ["report.json"])
+
+
+def _windowed_codes(res, name, encode):
+    """The stored codes of a WindowedResult's field, made from the input's picture outside
+    the box (band by band when it is computed) and the box's values, never the full float
+    array."""
+    outside, box, window = res.parts(name)
+    inner = encode(window)
+    h, w = res._state.shape
+    if outside is None:
+        codes = np.zeros((h, w) + inner.shape[2:], inner.dtype)
+    elif callable(outside):
+        codes = np.empty((h, w) + inner.shape[2:], inner.dtype)
+        for r0 in range(0, h, _BAND):
+            r1 = min(r0 + _BAND, h)
+            codes[r0:r1] = encode(outside(r0, r1))
+    else:
+        codes = encode(outside)
+    _crop(codes, box)[...] = inner
+    if codes.ndim == 3 and codes.shape[2] in (3, 4):  # to OpenCV's order in place (BGR)
+        red = codes[:, :, 0].copy()
+        codes[:, :, 0] = codes[:, :, 2]
+        codes[:, :, 2] = red
+    return codes
 
 
 def _locked(lock, fn, path):
@@ -787,18 +1049,35 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
     B.png_params(png_compression)  # refused before anything is written
     z = {} if png_compression is None else {"png_compression": png_compression}
+    res_enc = B.ImageEncoding("uint16", "linear", 3, ".png")
+    windowed = isinstance(res, WindowedResult)
     jobs = {
         "result.png": lambda p: B.write_image(p, res.result, png, **z),
         "color_warp.png": lambda p: B.write_image(p, res.color_warp, png, **z),
         "alpha.png": lambda p: B.write_mask(p, res.alpha, **z),
         "uncovered.png": lambda p: B.write_mask(p, res.uncovered, **z),
     }
-    if res.warped_albedo is not None:
+    has_buffers = res.warped_albedo is not None if not windowed else res._state.relit
+    if has_buffers:
         jobs["warped_albedo.png"] = lambda p: B.write_image(p, res.warped_albedo, png, **z)
         jobs["warped_normals.png"] = lambda p: B.write_normals(p, res.warped_normals,
                                                                normals_y=normals_y, **z)
-        jobs["residue.png"] = lambda p: B.write_image(
-            p, 0.5 + res.residue, B.ImageEncoding("uint16", "linear", 3, ".png"), **z)
+        jobs["residue.png"] = lambda p: B.write_image(p, 0.5 + res.residue, res_enc, **z)
+    if windowed:
+        # the outside straight from the input (its codes, the box's pasted in): no full-size
+        # float copy of any output
+        codes = {"result": lambda p, a: B.image_codes(p, a, png),
+                 "color_warp": lambda p, a: B.image_codes(p, a, png),
+                 "alpha": lambda p, a: B.mask_codes(a),
+                 "uncovered": lambda p, a: B.mask_codes(a)}
+        if has_buffers:
+            codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
+                         warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
+                         residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
+        for name, fn in codes.items():
+            if res.pending(name):
+                jobs[f"{name}.png"] = (lambda n, f: lambda p: B.write_stored(
+                    p, _windowed_codes(res, n, lambda a: f(p, a)), bgr=True, **z))(name, fn)
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
                   "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}

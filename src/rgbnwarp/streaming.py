@@ -46,8 +46,8 @@ class MemoryLimitError(InputError):
     """The warp would need more memory than is available (raised before any work)."""
 
 
-def step_tiled(fld, window, gstep, origin, tile, region, *, relit, src=None, buf=None, split=None,
-               prev_is_color=True, src_color=None, color=None, lighting=None, tol=None):
+def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_is_color=True,
+               lighting=None, tol=None):
     """One warp step of :func:`rgbnwarp.pipeline.warp`, field and transport tile by tile.
 
     Parameters
@@ -62,13 +62,13 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, src=None, buf
     region : (h, w) bool array
         Λ inside the window.
     relit : bool
-        Relit step (``src``, ``buf``, ``split``, ``prev_is_color``, ``lighting``) or colour
-        only (``src_color``, ``color``).
-    src, buf : rgbnwarp.transport.RelitBuffers
-        The state before the step (read) and the one written in place.
-    split : (H, W, 12) float32 array
-        The residue split, transported in place (the tiles read it as it was before the
-        step: the new values are written once every tile has read).
+        Relit step (``prev_is_color``, ``lighting``) or colour only.
+    state : the pipeline's warp state
+        The buffers over a box of the picture (``src``, ``buf``, ``split`` or
+        ``src_color``, ``color``; ``box``), grown by ``state.ensure(box)`` when a tile reads
+        beyond it (:func:`rgbnwarp.transport.read_box`). The split is transported in place
+        (the tiles read it as it was before the step: the new values are written once every
+        tile has read).
     tol : float, optional
         The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
 
@@ -88,6 +88,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, src=None, buf
     h, w = int(window[0]), int(window[1])
     x0, y0 = int(origin[0]), int(origin[1])
     region = np.asarray(region, dtype=bool)
+    shape = state.shape
     # tiles that hold no pixel of Λ are skipped: a cumulative count answers in O(1) per tile
     counts = np.zeros((h + 1, w + 1), np.int64)
     np.cumsum(np.cumsum(region, axis=0), axis=1, out=counts[1:, 1:])
@@ -98,54 +99,67 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, src=None, buf
     outside = np.zeros((h, w), bool)
     min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
     evaluated = []
-    pending = []  # (flat picture indices, split values) of each tile, written after all read
-    if relit:
-        known_f = src.known.astype(np.float32)  # once per step, not once per tile
-        img_w = split.shape[1]
+    pending = []  # (picture rows, columns, split values) of each tile, written after all read
+    known_f = None
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
                                                     tile=tile, skip=empty, **kw):
         F, J = grid
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
+        reads = D.read_box(F, reg, origin=t_origin, image_shape=shape)
+        if reads is not None and state.ensure(reads):
+            known_f = None  # the box grew: the arrays are new
+        box_kw = {"box_origin": state.origin, "image_shape": shape}
         if relit:
-            out_t, md, nf = D.warp_relit_step(src, buf, F, J, reg, origin=t_origin,
-                                              prev_is_color=prev_is_color)
+            out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
+                                              prev_is_color=prev_is_color, **box_kw)
+            if known_f is None:
+                known_f = state.src.known.astype(np.float32)  # once per box, not per tile
             # the split as warp_split_step transports it (known corners, neutral elsewhere)
             inverse = D.identity_map(reg.shape, t_origin)
             inverse += F
-            warped, ok = D.warp_masked(split, known_f, inverse, region=reg)
+            warped, ok = D.warp_masked(state.split, known_f, inverse, region=reg, **box_kw)
             warped[~ok] = SH.NEUTRAL_SPLIT
             rr, cc = np.nonzero(reg)
-            pending.append(((rr + t_origin[1]) * img_w + (cc + t_origin[0]), warped[rr, cc]))
+            pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
             del inverse, warped, ok
         else:
-            out_t, md, nf = D.warp_step_colors(src_color, color, F, J, reg, origin=t_origin)
+            out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
+                                               origin=t_origin, **box_kw)
         outside[r0:r1, c0:c1] = out_t
         min_det, n_folded = min(min_det, md), n_folded + nf
         err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
         evaluated.append((r0, r1, c0, c1))
         del F, J, grid
     if relit:
+        bx, by = state.origin
+        split = state.split
+        bw = split.shape[1]
         flat = split.reshape(-1, split.shape[2])
-        for idx, values in pending:
-            flat[idx] = values
+        for rows, cols, values in pending:
+            flat[(rows - by) * bw + (cols - bx)] = values
         pending.clear()
+        buf = state.buf
         for r0, r1, c0, c1 in evaluated:
             SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                              out=buf.result, region=region[r0:r1, c0:c1],
-                             origin=(x0 + c0, y0 + r0))
+                             origin=(x0 + c0 - bx, y0 + r0 - by))
     return outside, min_det, n_folded, err_f, err_j
 
 
 # -- the memory guard -----------------------------------------------------------------------
 
-# Bytes per picture pixel that a warp allocates beyond its inputs (measured with
-# tracemalloc on the demo scene scaled up; see tests/test_streaming.py): the output state
-# (colour, result, albedo, residue, normals float32 RGB + known), the residue the first step
-# reads, the residue split (12 float32), alpha, Γ and the constraints' full-size masks.
-_PICTURE_RELIT = 5 * 12 + 1 + 12 + 48 + 4 + 1 + 6
-_PICTURE_COLOUR = 12 + 4 + 1 + 6
+# Bytes a warp allocates beyond its inputs (measured with tracemalloc on the demo scene
+# scaled up; see tests/test_streaming.py). Per picture pixel: only the constraints'
+# full-size masks (Λ, Γ and their rasterising); the rest is per pixel of the box the warp
+# changes (pipeline._WarpState: Λ's windows, what they read, the fill's and seam's
+# margins): the inputs cropped to it (37), the state (colour, result, albedo, residue,
+# normals float32 RGB + known: 61), the residue the first step reads (12), the residue
+# split (12 float32), alpha and Γ.
+_PICTURE = 4
+_BOX_RELIT = 37 + 5 * 12 + 1 + 12 + 48 + 4 + 1
+_BOX_COLOUR = 12 + 12 + 4 + 1
 # a later step reads a snapshot of the state before it
 _SNAPSHOT_RELIT = 5 * 12 + 1
 _SNAPSHOT_COLOUR = 12
@@ -155,11 +169,13 @@ _SNAPSHOT_COLOUR = 12
 _WINDOW_FIELD = 48 + 40
 _WINDOW_RELIT = 16 + 48 + 8 + 4
 # per pixel of Λ in a tiled relit step: the split values kept until every tile has read
-_REGION_TILED = 48 + 8
+_REGION_TILED = 48 + 16
 _BASE = 64 << 20  # interpreter, kernels, small arrays
+#: Pixels the estimate pads each window by for what a step reads and fills around it.
+BOX_MARGIN = 32
 
 
-def estimate_peak(shape, windows, *, relit, tile=None, inputs=0):
+def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None):
     """Bytes a warp will hold at its peak, beyond what is already allocated.
 
     Parameters
@@ -175,19 +191,22 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0):
     inputs : int
         Bytes of input copies the warp itself makes (0 when the buffers are float32
         already).
+    box : (h, w), optional
+        The box of the picture the warp changes (every window with what it reads and fills
+        around it); default: the whole picture (global relighting; or unknown).
 
     Returns
     -------
     dict
-        ``{"total", "picture", "field"}`` in bytes: the whole-picture part and the largest
-        step's window (or tile) part.
+        ``{"total", "picture", "field"}`` in bytes: the part held for the whole warp (the
+        picture's masks, the box's buffers) and the largest step's window (or tile) part.
     """
     h, w = int(shape[0]), int(shape[1])
     n = h * w
-    per_px = _PICTURE_RELIT if relit else _PICTURE_COLOUR
-    picture = n * per_px + inputs
+    nb = n if box is None else min(int(box[0]) * int(box[1]), n)
+    picture = n * _PICTURE + nb * (_BOX_RELIT if relit else _BOX_COLOUR) + inputs
     if len(windows) > 1:
-        picture += n * (_SNAPSHOT_RELIT if relit else _SNAPSHOT_COLOUR)
+        picture += nb * (_SNAPSHOT_RELIT if relit else _SNAPSHOT_COLOUR)
     step_peak = 0
     for wh, ww in windows:
         npx = int(wh) * int(ww)
@@ -245,12 +264,12 @@ def _gb(nbytes):
     return f"{nbytes / 1e9:.2f} GB" if nbytes < 10e9 else f"{nbytes / 1e9:.0f} GB"
 
 
-def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0):
+def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0, box=None):
     """Refuse a warp that will not fit, before any work, with what fits and how to tile.
 
     Parameters
     ----------
-    shape, windows, relit, tile, inputs :
+    shape, windows, relit, tile, inputs, box :
         As in :func:`estimate_peak`.
     memory_limit : int, float, str or None
         Bytes the warp may use (``"8G"``, ``"500M"`` and plain numbers of bytes are
@@ -270,7 +289,7 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
         ``memory_limit`` is not a size.
     """
     limit = parse_size(memory_limit) if memory_limit is not None else available_memory()
-    est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs)
+    est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs, box=box)
     est["limit"] = limit
     if not limit or est["total"] <= limit:
         return est
@@ -279,7 +298,7 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
             f"picture's buffers, {_gb(est['field'])} for the field and transport of the largest "
             f"window{'' if tile is None else f' in tiles of {tile} px'}) but "
             f"{_gb(limit)} are available (memory_limit)")
-    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs)
+    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs, box=box)
     if (tile is None or tile > SUGGESTED_TILE) and tiled["total"] <= limit:
         fix = (f"pass tile={SUGGESTED_TILE} (about {_gb(tiled['total'])}, the same pictures), "
                "or draw a smaller ROI")

@@ -21,10 +21,10 @@ DW = I + DF (of the map); normals in the OpenGL frame.
 
 from .deform import (MIN_NZ, fold_count, fold_warning, gradients_to_normals, identity_map, map_dw,
                      normals_to_gradients, warp_colors, warp_masked, warp_normals)
-from .step import (RelitBuffers, start, warp_relit_step, warp_split_step, warp_step_colors,
-                   window_slices)
+from .step import (RelitBuffers, read_box, start, warp_relit_step, warp_split_step,
+                   warp_step_colors, window_slices)
 
 __all__ = ["MIN_NZ", "identity_map", "map_dw", "normals_to_gradients", "gradients_to_normals",
            "warp_colors", "warp_masked", "warp_normals", "fold_count", "fold_warning",
            "RelitBuffers", "start", "warp_relit_step", "warp_split_step", "warp_step_colors",
-           "window_slices"]
+           "window_slices", "read_box"]

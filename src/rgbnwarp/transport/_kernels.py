@@ -128,15 +128,19 @@ def bilinear_kernel(src, maps, where, out, outside):
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
-def bilinear_known_kernel(src, known, maps, where, out, wsum):
+def bilinear_known_kernel(src, known, maps, where, out, wsum, h, w, bx, by, bad):
     """Bilinear sampling that uses only ``known`` corners, renormalising their weights.
 
     wsum[r, c] receives the summed weight of the known corners (0: none known).
-    Pixels with where[r, c] == 0 are skipped (zero weight).
+    Pixels with where[r, c] == 0 are skipped (zero weight). src and known cover the box
+    at (bx, by) of an (h, w) picture (maps are in the picture's pixels); a row that would
+    read outside the box gets bad[r] = 1.
     """
-    h, w, nch = src.shape[0], src.shape[1], src.shape[2]
+    nch = src.shape[2]
+    sh, sw = src.shape[0], src.shape[1]
     ho, wo = maps.shape[0], maps.shape[1]
     for r in nb.prange(ho):
+        bad[r] = 0
         for c in range(wo):
             if where[r, c] == 0:
                 wsum[r, c] = 0.0
@@ -144,6 +148,16 @@ def bilinear_known_kernel(src, known, maps, where, out, wsum):
                     out[r, c, k] = 0.0
                 continue
             x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(maps[r, c, 0], maps[r, c, 1], h, w)
+            x0 -= bx
+            x1 -= bx
+            y0 -= by
+            y1 -= by
+            if x0 < 0 or y0 < 0 or x1 >= sw or y1 >= sh:
+                bad[r] = 1
+                wsum[r, c] = 0.0
+                for k in range(nch):
+                    out[r, c, k] = 0.0
+                continue
             w00 = (1.0 - fx) * (1.0 - fy) * known[y0, x0]
             w01 = fx * (1.0 - fy) * known[y0, x1]
             w10 = (1.0 - fx) * fy * known[y1, x0]
@@ -240,26 +254,40 @@ def _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf):
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
-def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_folded):
+def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_folded,
+                           h, w, bx, by, bad):
     """Colour-only step: dst[y0 + r, x0 + c] = src bilinearly at W for window pixels
     with region[r, c] != 0; outside[r, c] flags reads beyond the half-pixel border
     (False off the region); det_min[r], n_folded[r]: per-row min det(DW) and
-    count of det(DW) <= 0 over the region (inf, 0 for an empty row)."""
-    h, w, nch = src.shape[0], src.shape[1], src.shape[2]
+    count of det(DW) <= 0 over the region (inf, 0 for an empty row).
+
+    src and dst cover the box at (bx, by) of an (h, w) picture (the whole picture: 0, 0
+    and its shape): W, its corners and the clamping are the picture's, the indices the
+    box's; a row that would read outside the box gets bad[r] = 1 (nothing read)."""
+    nch = src.shape[2]
+    sh, sw = src.shape[0], src.shape[1]
     ho, wo = region.shape[0], region.shape[1]
     for r in nb.prange(ho):
         mn = np.inf
         nf = 0
+        bad[r] = 0
         for c in range(wo):
             outside[r, c] = False
             if region[r, c] == 0:
                 continue
             (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
              out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
+            xa -= bx
+            xb -= bx
+            ya -= by
+            yb -= by
+            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+                bad[r] = 1
+                continue
             outside[r, c] = out_
             for k in range(nch):
-                dst[y0 + r, x0 + c, k] = (w00 * src[ya, xa, k] + w01 * src[ya, xb, k]
-                                          + w10 * src[yb, xa, k] + w11 * src[yb, xb, k])
+                dst[y0 + r - by, x0 + c - bx, k] = (w00 * src[ya, xa, k] + w01 * src[ya, xb, k]
+                                                    + w10 * src[yb, xa, k] + w11 * src[yb, xb, k])
         det_min[r] = mn
         n_folded[r] = nf
 
@@ -282,29 +310,38 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
 def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, known, F, J, x0, y0,
                              region, min_weight, d_color, d_result, d_albedo, d_residue,
                              d_normals, d_known, outside, det_min, n_folded, split, w_split,
-                             with_split, neutral):
+                             with_split, neutral, h, w, bx, by, bad):
     """Transport of every buffer of a relit step over window pixels with
     region[r, c] != 0 (see above); d_result gets the warped previous result
     (``prev``, sampled only when use_prev, else the colour sample), which
     relight_region_kernel then replaces where d_known. outside, det_min,
     n_folded as in warp_step_color_kernel. When with_split: w_split[r, c] (window
     scratch, (ho, wo, 12)) = split at W(x) from the known corners, ``neutral`` (12,)
-    where the residue is not known (not written off the region)."""
-    h, w = color.shape[0], color.shape[1]
+    where the residue is not known (not written off the region). Every buffer covers the
+    box at (bx, by) of an (h, w) picture, as in warp_step_color_kernel (bad likewise)."""
+    sh, sw = color.shape[0], color.shape[1]
     ho, wo = region.shape[0], region.shape[1]
     for r in nb.prange(ho):
         mn = np.inf
         nf = 0
+        bad[r] = 0
         cw = np.empty(3, np.float32)
         pw = np.empty(3, np.float32)
         for c in range(wo):
             outside[r, c] = False
             if region[r, c] == 0:
                 continue
-            Y = y0 + r
-            X = x0 + c
+            Y = y0 + r - by
+            X = x0 + c - bx
             (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
              out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
+            xa -= bx
+            xb -= bx
+            ya -= by
+            yb -= by
+            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+                bad[r] = 1
+                continue
             outside[r, c] = out_
             for k in range(3):
                 cw[k] = (w00 * color[ya, xa, k] + w01 * color[ya, xb, k]
@@ -375,3 +412,27 @@ def paste_split_kernel(w_split, region, x0, y0, split):
             if region[r, c] != 0:
                 for k in range(split.shape[2]):
                     split[y0 + r, x0 + c, k] = w_split[r, c, k]
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def read_box_kernel(F, region, x0, y0, h, w, rows):
+    """Per window row r: rows[r] = (min x, max x, min y, max y) of the bilinear corners
+    that a step's W = x + F reads at the region's pixels (_bilinear_corners in an (h, w)
+    picture, the same clamping); (w, -1, h, -1) for a row without region pixels."""
+    ho, wo = region.shape[0], region.shape[1]
+    for r in nb.prange(ho):
+        ax, bx_, ay, by_ = w, -1, h, -1
+        for c in range(wo):
+            if region[r, c] == 0:
+                continue
+            mx = np.float64(x0 + c) + F[r, c, 0]
+            my = np.float64(y0 + r) + F[r, c, 1]
+            xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(mx, my, h, w)
+            ax = min(ax, xa)
+            bx_ = max(bx_, xb)
+            ay = min(ay, ya)
+            by_ = max(by_, yb)
+        rows[r, 0] = ax
+        rows[r, 1] = bx_
+        rows[r, 2] = ay
+        rows[r, 3] = by_

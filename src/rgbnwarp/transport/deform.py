@@ -224,7 +224,7 @@ def warp_colors(image, inverse_map, *, region=None):
     return (out[:, :, 0] if flat else out), outside
 
 
-def warp_masked(image, known, inverse_map, *, region=None):
+def warp_masked(image, known, inverse_map, *, region=None, box_origin=(0, 0), image_shape=None):
     """Bilinear transport of a buffer known only where ``known`` is True.
 
     Only known corners contribute (their weights renormalised), so that a
@@ -237,6 +237,10 @@ def warp_masked(image, known, inverse_map, *, region=None):
     inverse_map : (Ho, Wo, 2) float array of (x, y)
     region : (Ho, Wo) bool array, optional
         Output pixels to compute; the others are zero and not known.
+    box_origin, image_shape : (x, y) and (H, W), optional
+        ``image`` and ``known`` cover only the box at ``box_origin`` of a picture of
+        ``image_shape`` (the map is in the picture's pixels): the same bits as on the
+        whole picture as long as the box holds every corner read (else InputError).
 
     Returns
     -------
@@ -257,7 +261,12 @@ def warp_masked(image, known, inverse_map, *, region=None):
     m = _map_array(inverse_map)
     out = np.empty(m.shape[:2] + (img.shape[2],), np.float32)
     wsum = np.empty(m.shape[:2], np.float64)
-    K.bilinear_known_kernel(img, kn, m, _where(region, m.shape[:2]), out, wsum)
+    from .step import _box, _refuse_bad
+
+    bx, by, H, W, _, _ = _box(box_origin, image_shape, img.shape[:2])
+    bad = np.empty(m.shape[0], np.uint8)
+    K.bilinear_known_kernel(img, kn, m, _where(region, m.shape[:2]), out, wsum, H, W, bx, by, bad)
+    _refuse_bad(bad)
     known_out = wsum >= 0.5
     out[~known_out] = 0.0
     return out, known_out

@@ -35,7 +35,7 @@ from . import _kernels as K
 from .deform import identity_map, warp_masked
 
 __all__ = ["RelitBuffers", "start", "warp_relit_step", "warp_split_step", "warp_step_colors",
-           "window_slices"]
+           "window_slices", "read_box"]
 
 
 def window_slices(shape, origin, image_shape):
@@ -51,8 +51,65 @@ def window_slices(shape, origin, image_shape):
     return slice(y0, y0 + h), slice(x0, x0 + w)
 
 
+def _box(box_origin, image_shape, shape):
+    """(bx, by, H, W, h, w) of buffers of ``shape`` (h, w) covering the box at ``box_origin`` of a picture
+    of ``image_shape`` (None: the buffers are the whole picture)."""
+    bx, by = (int(v) for v in box_origin)
+    if image_shape is None:
+        if bx or by:
+            raise InputError("box_origin needs image_shape (the whole picture's (H, W))")
+        return 0, 0, int(shape[0]), int(shape[1]), int(shape[0]), int(shape[1])
+    H, W = int(image_shape[0]), int(image_shape[1])
+    if bx < 0 or by < 0 or by + shape[0] > H or bx + shape[1] > W:
+        raise InputError(f"buffers of {shape[1]}x{shape[0]} at box_origin=(x={bx}, y={by}) do not "
+                         f"fit inside the {W}x{H} picture (image_shape)")
+    return bx, by, H, W, int(shape[0]), int(shape[1])
+
+
+def _refuse_bad(bad):
+    if bad.any():
+        raise InputError("W(x) reads outside the buffers' box: the box must hold every pixel "
+                         "the step reads (rgbnwarp.transport.read_box)")
+
+
+def read_box(displacement, region, *, origin=(0, 0), image_shape):
+    """The box of picture pixels a warp step reads: the bilinear corners of W(x) = x + F(x)
+    over Λ, as the step kernels clamp them.
+
+    Parameters
+    ----------
+    displacement : (h, w, 2) float array
+        F over the window at ``origin`` = (x0, y0).
+    region : (h, w) bool array
+        Λ inside the window.
+    image_shape : (H, W)
+        The picture.
+
+    Returns
+    -------
+    (x0, y0, x1, y1) or None
+        The half-open box (None when Λ is empty); a step whose buffers cover it (at
+        ``box_origin`` = (x0, y0)) reads nothing else.
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+    F = np.ascontiguousarray(displacement, dtype=np.float64)
+    reg = np.ascontiguousarray(np.asarray(region, dtype=bool)).view(np.uint8)
+    if F.ndim != 3 or F.shape[2] != 2 or reg.shape != F.shape[:2]:
+        raise InputError(f"displacement (h, w, 2) and region (h, w) must match, got {F.shape} and "
+                         f"{reg.shape}")
+    H, W = int(image_shape[0]), int(image_shape[1])
+    rows = np.empty((reg.shape[0], 4), np.int64)
+    _parallel.run(K.read_box_kernel, F, reg, int(origin[0]), int(origin[1]), H, W, rows)
+    if not len(rows) or rows[:, 1].max() < 0:
+        return None
+    return (int(rows[:, 0].min()), int(rows[:, 2].min()), int(rows[:, 1].max()) + 1,
+            int(rows[:, 3].max()) + 1)
+
+
 def _step_inputs(displacement, jacobian, region, origin, image_shape):
-    """Check the field window arrays of one warp step; returns (F, J, region uint8, x0, y0)."""
+    """Check the field window arrays of one warp step; returns (F, J, region uint8, x0, y0)
+    (``image_shape``: :func:`_box` of the buffers)."""
     F = np.asarray(displacement)
     J = np.asarray(jacobian)
     if F.ndim != 3 or F.shape[2] != 2:
@@ -65,8 +122,10 @@ def _step_inputs(displacement, jacobian, region, origin, image_shape):
     if reg.shape != F.shape[:2] or reg.dtype != np.bool_:
         raise InputError(f"region must be a boolean (H, W) array like the displacement "
                          f"{F.shape[:2]}, got {reg.dtype} {reg.shape}")
-    rows, cols = window_slices(F.shape[:2], origin, image_shape)
-    x0, y0 = cols.start, rows.start
+    bx, by, H, W, bh, bw = image_shape
+    window_slices(F.shape[:2], origin, (H, W))  # inside the picture (the message says so)
+    rows, cols = window_slices(F.shape[:2], (int(origin[0]) - bx, int(origin[1]) - by), (bh, bw))
+    x0, y0 = cols.start + bx, rows.start + by
     return (np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(J, dtype=np.float64),
             np.ascontiguousarray(reg).view(np.uint8), x0, y0)
 
@@ -81,7 +140,8 @@ def _out_buffer(dst, shape, name):
     return dst
 
 
-def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0)):
+def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0),
+                     box_origin=(0, 0), image_shape=None):
     """One warp step of a colour picture, written in place: ``dst = src ∘ W`` on Λ.
 
     The pipeline's colour transport, fused: for the window pixels where
@@ -106,6 +166,11 @@ def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0))
         Λ inside the window.
     origin : (x0, y0)
         Pixel of the window's top-left pixel centre.
+    box_origin, image_shape : (x, y) and (H, W), optional
+        ``src`` and ``dst`` cover only the box at ``box_origin`` of a picture of
+        ``image_shape`` (default: they are the whole picture): W(x), its clamping and
+        ``outside`` are the picture's, so the same bits as on the whole picture, as long
+        as the box holds the window and :func:`read_box` (else InputError).
 
     Returns
     -------
@@ -126,12 +191,16 @@ def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0))
     d = _out_buffer(dst, np.shape(src), "dst")
     if np.may_share_memory(s, d):
         raise InputError("src and dst must be different arrays (dst is written while src is read)")
-    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, s.shape)
+    box = _box(box_origin, image_shape, s.shape)
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box)
     outside = np.empty(reg.shape, np.bool_)
     det_min = np.empty(reg.shape[0])
     n_folded = np.empty(reg.shape[0], np.int64)
+    bad = np.empty(reg.shape[0], np.uint8)
     _parallel.run(K.warp_step_color_kernel, s, F, J, x0, y0, reg,
-              d[:, :, None] if flat else d, outside, det_min, n_folded)
+                  d[:, :, None] if flat else d, outside, det_min, n_folded, box[2], box[3],
+                  box[0], box[1], bad)
+    _refuse_bad(bad)
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
@@ -184,7 +253,7 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
-                    prev_is_color=False, split=None):
+                    prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -217,6 +286,9 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
         step, transported over Λ in place in the same pass: the bits of
         :func:`warp_split_step` with ``src.known`` (known corners only, neutral
         where nothing known is read).
+    box_origin, image_shape : optional
+        Every buffer (and ``split``) covers only this box of the picture, as in
+        :func:`warp_step_colors`.
 
     Returns
     -------
@@ -236,10 +308,12 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
             if np.may_share_memory(getattr(dst, n), getattr(src, m)):
                 raise InputError(f"dst.{n} shares memory with src.{m}; dst is written while src "
                                  "is read: pass copies")
-    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, shape)
+    box = _box(box_origin, image_shape, shape)
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box)
     outside = np.empty(reg.shape, np.bool_)
     det_min = np.empty(reg.shape[0])
     n_folded = np.empty(reg.shape[0], np.int64)
+    bad = np.empty(reg.shape[0], np.uint8)
     with_split = split is not None
     if with_split:
         want = shape + (len(NEUTRAL_SPLIT),)
@@ -257,9 +331,11 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     _parallel.run(K.warp_step_buffers_kernel, src.color, src.result, not prev_is_color, src.albedo,
                 src.residue, src.normals, src.known, F, J, x0, y0, reg, 0.5, dst.color,
                 dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
-                n_folded, split, w_split, with_split, NEUTRAL_SPLIT)
+                n_folded, split, w_split, with_split, NEUTRAL_SPLIT, box[2], box[3], box[0],
+                box[1], bad)
+    _refuse_bad(bad)
     if with_split:
-        _parallel.run(K.paste_split_kernel, w_split, reg, x0, y0, split)
+        _parallel.run(K.paste_split_kernel, w_split, reg, x0 - box[0], y0 - box[1], split)
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
