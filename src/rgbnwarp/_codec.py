@@ -350,3 +350,25 @@ def renormalise(normals, mask):
     with _LOCK:
         _renormalise(normals, np.ascontiguousarray(mask, dtype=np.bool_), bad)
     return int(bad.sum())
+
+
+# -- channel order -------------------------------------------------------------------------
+# OpenCV reads and writes BGR(A); the pictures are RGB(A). A swapped copy is one more
+# picture-sized array per file (144 MB for a 24-Mpx 16-bit RGB picture), so the first and
+# third channels are exchanged in place.
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _swap_rb(flat):
+    for i in nb.prange(flat.shape[0]):
+        v = flat[i, 0]
+        flat[i, 0] = flat[i, 2]
+        flat[i, 2] = v
+
+
+def swap_red_blue_inplace(arr):
+    """Exchange channels 0 and 2 of a C-contiguous (H, W, 3 or 4) array in place (RGB(A) <->
+    BGR(A)); returns ``arr``."""
+    with _LOCK:
+        _swap_rb(arr.reshape(-1, arr.shape[2]))
+    return arr

@@ -507,8 +507,11 @@ def read_raw(path, max_pixels):
         raise ImageFileError(f"{path}: cannot decode as {content[1:].upper()} (damaged or not an "
                              "image file); export it again")
     _check_pixels(path, arr.shape[0], arr.shape[1], limit)
-    if arr.ndim == 3:
-        arr = _swap_red_blue(arr)
+    if arr.ndim == 3 and arr.shape[2] in (3, 4):
+        from ._codec import swap_red_blue_inplace
+
+        # cv2's own new array: swapped in place, not copied
+        arr = swap_red_blue_inplace(np.ascontiguousarray(arr))
     if arr.dtype == np.uint8:
         kind = "uint8"
     elif arr.dtype == np.uint16:
@@ -815,7 +818,8 @@ def read_mask(path, *, max_pixels=None):
     if kind == "bool":
         return raw.any(axis=2)
     colour = raw[:, :, :3] if raw.shape[2] == 4 else raw
-    return (colour.astype(np.float32) > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
+    # compared as stored (no float copy of the picture): the same as its float32 values > half
+    return (colour > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
 
 
 def write_mask(path, mask, *, png_compression=None) -> None:
@@ -919,9 +923,10 @@ class RGBNImage:
                                      f"{self.shaded.shape}: all buffers must be the same size")
             _validate_normals(self.normals, self.mask, self.sources.get("normals", "normals"),
                               self.sources.get("mask"))
-            outside = ~self.mask
-            self.albedo[outside] = 0.0
-            self.normals[outside] = 0.0
+            # zero outside the mask in place (boolean indexing made picture-sized index arrays)
+            outside = ~self.mask[:, :, None]
+            np.copyto(self.albedo, 0.0, where=outside)
+            np.copyto(self.normals, 0.0, where=outside)
 
     @property
     def shape(self):

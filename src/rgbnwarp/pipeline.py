@@ -792,6 +792,15 @@ class _WarpState:
             src, out = D.start(sh, al, nr, mk, self.lighting)
         return src, out, split
 
+    def residue_rows(self, r0, r1):
+        """The original's residue on rows r0:r1 (what the state holds outside the box)."""
+        from . import light as SH
+
+        rows = slice(r0, r1)
+        res = SH.residue(self.shaded[rows], self.albedo[rows], self.normals[rows], self.lighting)
+        np.copyto(res, 0.0, where=~self.mask[rows, :, None])  # exactly 0 where unknown
+        return res
+
     def ensure(self, need):
         """Grow the box to hold ``need`` = (x0, y0, x1, y1); the state outside the old box is
         the original's, so the new part is made from the inputs and the old box pasted in."""
@@ -906,7 +915,7 @@ class WindowedResult(WarpResult):
             win.update(warped_albedo=s.buf.albedo, warped_normals=s.buf.normals,
                        residue=s.buf.residue, residue_split=s.split)
             base.update(warped_albedo=s.albedo, warped_normals=s.normals,
-                        residue=lambda r0, r1: s.original((0, r0, s.shape[1], r1))[0].residue,
+                        residue=s.residue_rows,
                         residue_split=(s.initial_split if s.initial_split is not None else
                                        (lambda r0, r1: s.original((0, r0, s.shape[1], r1))[2])))
         return base[name], s.box, win[name]
@@ -929,7 +938,7 @@ for _n in _LAZY_FIELDS:
     setattr(WindowedResult, _n, _Lazy(_n))
 del _n
 
-_BAND = 256  # rows of the original's residue and split made at a time
+_BAND = 64  # rows of the original's residue and split made at a time
 
 
 def _result(state, rgbn, lighting, new_lighting, report):
@@ -983,9 +992,9 @@ def _windowed_codes(res, name, encode):
         codes = encode(outside)
     _crop(codes, box)[...] = inner
     if codes.ndim == 3 and codes.shape[2] in (3, 4):  # to OpenCV's order in place (BGR)
-        red = codes[:, :, 0].copy()
-        codes[:, :, 0] = codes[:, :, 2]
-        codes[:, :, 2] = red
+        from ._codec import swap_red_blue_inplace
+
+        swap_red_blue_inplace(codes)
     return codes
 
 
