@@ -124,7 +124,15 @@ def main(argv=None):
     ap.add_argument("--width", type=int, default=6000)
     ap.add_argument("--height", type=int, default=4000)
     ap.add_argument("--repeat", type=int, default=1, help="runs per case (median shown)")
+    ap.add_argument("--cases", default="small,large,tiled",
+                    help="comma-separated: small, large, tiled (default all three; the "
+                         "tiled = untiled check needs large and tiled)")
+    ap.add_argument("--memory-limit", default=None,
+                    help="passed to every warp (e.g. 8G: the 100-Mpx target)")
     args = ap.parse_args(argv)
+    wanted = set(args.cases.split(","))
+    if not wanted or wanted - {"small", "large", "tiled"}:
+        ap.error("--cases: give small, large and/or tiled")
     w, h = args.width, args.height
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
     py = sys.executable
@@ -134,8 +142,10 @@ def main(argv=None):
         small_sk, large_sk = sketches(tmp, small, w, h)
         base = [py, "-m", "rgbnwarp", "warp", "--albedo", inputs["albedo"], "--normals",
                 inputs["normals"], "--shaded", inputs["shaded"], "--mask", inputs["mask"]]
-        cases = [("small ROI", small_sk, []), ("large ROI", large_sk, []),
-                 ("large ROI, --tile 1024", large_sk, ["--tile", "1024"])]
+        limit = [] if args.memory_limit is None else ["--memory-limit", args.memory_limit]
+        cases = [(n, sk, e + limit) for key, n, sk, e in (
+            ("small", "small ROI", small_sk, []), ("large", "large ROI", large_sk, []),
+            ("tiled", "large ROI, --tile 1024", large_sk, ["--tile", "1024"])) if key in wanted]
         rows = []
         for name, sk, extra in cases:
             out = tmp / name.replace(" ", "_").replace(",", "")
@@ -147,7 +157,7 @@ def main(argv=None):
             rows.append((name, out, statistics.median(r[0] for r in runs),
                          max(r[1] for r in runs), report))
         # the peer: read the same inputs, write the same seven PNGs (arrays as cv2 reads them)
-        small_out = rows[0][1]
+        small_out = rows[0][1]  # the peer writes the first case's outputs
         arrays = []
         for o in OUTPUTS:
             a = cv2.imread(str(small_out / f"{o}.png"), cv2.IMREAD_UNCHANGED)
@@ -161,9 +171,12 @@ def main(argv=None):
                                         ",".join(arrays), str(tmp)]))
         t_peer = statistics.median(r[0] for r in peer_runs)
         t_peer_io = statistics.median(float(r[2].strip()) for r in peer_runs)
-        same = all(np.array_equal(cv2.imread(str(rows[1][1] / f"{o}.png"), cv2.IMREAD_UNCHANGED),
-                                  cv2.imread(str(rows[2][1] / f"{o}.png"), cv2.IMREAD_UNCHANGED))
-                   for o in OUTPUTS)
+        same = None
+        if {"large", "tiled"} <= wanted:
+            a, b = (r[1] for r in rows if r[0].startswith("large ROI"))
+            same = all(np.array_equal(cv2.imread(str(a / f"{o}.png"), cv2.IMREAD_UNCHANGED),
+                                      cv2.imread(str(b / f"{o}.png"), cv2.IMREAD_UNCHANGED))
+                       for o in OUTPUTS)
 
     print(f"rgbnwarp scale benchmark: {w}x{h} ({w * h / 1e6:.0f} Mpx) RGBN PNGs, "
           f"{os.cpu_count()} CPUs, median of {args.repeat}; load average "
@@ -182,7 +195,10 @@ def main(argv=None):
         print(f"| {name:24} | {st['target_pixels']:>10} | {win:>11} | {t:>7.1f} | "
               f"{t / t_peer:>5.1f}x | {rss / 1e9:>11.2f} | {rep['seconds_total']:>8.1f} | "
               f"{slow:40} |")
-    print(f"tiled pictures identical to untiled: {'yes' if same else 'NO'}")
+    if same is not None:
+        print(f"tiled pictures identical to untiled: {'yes' if same else 'NO'}")
+    if args.memory_limit is not None:
+        print(f"every warp ran with --memory-limit {args.memory_limit}")
 
 
 if __name__ == "__main__":

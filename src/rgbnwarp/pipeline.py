@@ -779,11 +779,11 @@ class _WarpState:
         copies (:func:`rgbnwarp.transport.start`); colour only, (src, copy, None)."""
         from . import light as SH
 
-        sh = np.ascontiguousarray(_crop(self.shaded, box))
+        # the inputs' crops are views (read only): the box's copies are the outputs' alone
+        sh = _crop(self.shaded, box)
         if not self.relit:
-            return sh, sh.copy(), None
-        al, nr, mk = (np.ascontiguousarray(_crop(a, box)) for a in (self.albedo, self.normals,
-                                                                     self.mask))
+            return sh, np.array(sh, order="C"), None
+        al, nr, mk = (_crop(a, box) for a in (self.albedo, self.normals, self.mask))
         if self.initial_split is None:
             split = np.empty(sh.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
             src, out = D.start(sh, al, nr, mk, self.lighting, split=split)

@@ -187,7 +187,7 @@ def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     flat = s.ndim == 2
     if s.ndim not in (2, 3):
         raise InputError(f"src must have shape (H, W) or (H, W, C), got {s.shape}")
-    s = np.ascontiguousarray(s[:, :, None] if flat else s, dtype=np.float32)
+    s = np.asarray(s[:, :, None] if flat else s, dtype=np.float32)  # a view is read as it is
     d = _out_buffer(dst, np.shape(src), "dst")
     if np.may_share_memory(s, d):
         raise InputError("src and dst must be different arrays (dst is written while src is read)")
@@ -244,9 +244,11 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
         a = getattr(buf, n)
         want = shape if n == "known" else shape + (3,)
         dtype = np.bool_ if n == "known" else np.float32
+        # what is only read may be a view (a crop of the inputs); what is written is whole
         if not (isinstance(a, np.ndarray) and a.shape == want and a.dtype == dtype
-                and a.flags.c_contiguous and (a.flags.writeable or not writable)):
-            raise InputError(f"{name}.{n} must be a C-contiguous {np.dtype(dtype).name} array of "
+                and (a.flags.c_contiguous and a.flags.writeable or not writable)):
+            raise InputError(f"{name}.{n} must be a{' C-contiguous' if writable else 'n'} "
+                             f"{np.dtype(dtype).name} array of "
                              f"shape {want}{' (written in place)' if writable else ''}, got "
                              f"{getattr(a, 'dtype', type(a).__name__)} {np.shape(a)}")
     return shape
