@@ -218,10 +218,14 @@ def test_progress_on_stderr_for_large_images(inputs, tmp_path, capsys, monkeypat
 def test_a_failure_while_writing_leaves_nothing(inputs, tmp_path, capsys, monkeypatch):
     from rgbnwarp.errors import ImageFileError
 
-    def broken(path, mask):
-        raise ImageFileError(f"{path}: disk full")
+    write_stored = B.write_stored
 
-    monkeypatch.setattr(B, "write_mask", broken)
+    def broken(path, stored, **kw):  # every file goes through write_stored; the mask fails
+        if Path(path).name == "alpha.png":
+            raise ImageFileError(f"{path}: disk full")
+        write_stored(path, stored, **kw)
+
+    monkeypatch.setattr(B, "write_stored", broken)
     assert main(args_for(inputs, tmp_path / "out")) == 2
     assert "disk full" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

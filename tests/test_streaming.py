@@ -223,3 +223,32 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
     assert "--png-compression 10: must be an integer level from 0" in capsys.readouterr().err
     assert main(argv + ["--tile", "32", "--png-compression", "9"]) == 0
     assert (tmp_path / "out" / "result.png").is_file()
+
+
+def test_cli_refuses_from_the_headers_before_decoding(tmp_path, capsys, monkeypatch):
+    import rgbnwarp.buffers as B
+    from rgbnwarp.buffers import save_rgbn
+    from rgbnwarp.cli import main
+    from rgbnwarp.pipeline import WarpOptions, check_warp_memory
+    from rgbnwarp.sketch import save
+
+    rgbn, _ = render_scene((120, 160))
+    paths = save_rgbn(rgbn, tmp_path)
+    save(demo_sketch((120, 160)), tmp_path / "sketch.json")
+    argv = ["warp", "--albedo", str(paths["albedo"]), "--normals", str(paths["normals"]),
+            "--shaded", str(paths["shaded"]), "--mask", str(paths["mask"]),
+            "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / "out")]
+
+    def decoded(*a, **k):
+        raise AssertionError("the files were decoded")
+
+    monkeypatch.setattr(B, "load_rgbn", decoded)
+    assert main(argv + ["--memory-limit", "1M"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ") and "(--memory-limit)" in err
+    assert not (tmp_path / "out").exists()
+    # the estimate from the header holds the buffers' loading and the outputs' writing too
+    sk = demo_sketch((120, 160))
+    before = check_warp_memory((120, 160), sk, WarpOptions(memory_limit="off"))
+    after = check_warp_memory((120, 160), sk, WarpOptions(memory_limit="off", relight=False))
+    assert before["total"] > after["total"] > estimate_peak((120, 160), [], relit=False)["total"]

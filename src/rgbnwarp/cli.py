@@ -671,6 +671,15 @@ def _run_warp(args) -> int:
 
         png_params(args.png_compression)  # a bad level is refused before the work
         big = _big_input(args.shaded, header_size)
+        from pathlib import Path
+
+        size = header_size(Path(args.shaded), Path(args.shaded).suffix.lower())
+        if size:  # a picture that will not fit is refused from its header, before decoding
+            from .pipeline import check_warp_memory
+
+            with _naming_sketch(args.sketch):
+                check_warp_memory(size, sk.load(args.sketch), options,
+                                  relit=args.albedo is not None)
         if big:
             _stderr_progress("reading the inputs")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,

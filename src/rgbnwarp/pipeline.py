@@ -61,7 +61,7 @@ from ._jsonsafe import jsonable
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
-__all__ = ["WarpOptions", "WarpResult", "WindowedResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
+__all__ = ["WarpOptions", "WarpResult", "WindowedResult", "warp", "check_warp_memory", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -422,15 +422,15 @@ def estimate_light(rgbn, strokes, options=None):
                                 specular_color=opt.specular_color)
 
 
-def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None):
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None):
     """Refuse, before any work, a warp whose estimated peak exceeds the memory available
     (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
-    its ROI, target and skeleton points."""
-    from .streaming import check_memory
+    its ROI, target and skeleton points, and the box the warp changes by those windows
+    padded by ``streaming.BOX_MARGIN`` (the whole picture for a new light). ``shape`` and
+    ``inputs`` (bytes) instead of ``rgbn``: the check before the buffers are loaded."""
+    from .streaming import BOX_MARGIN, check_memory
 
-    from .streaming import BOX_MARGIN
-
-    h, w = rgbn.shape
+    h, w = rgbn.shape if shape is None else (int(shape[0]), int(shape[1]))
     windows = []
     box = None  # what the warp changes: the windows with a margin for reading and filling
     for step in sketch.steps:
@@ -442,13 +442,54 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None):
         x0, y0 = max(int(np.floor(p[:, 0].min())), 0), max(int(np.floor(p[:, 1].min())), 0)
         x1, y1 = min(int(np.ceil(p[:, 0].max())) + 1, w), min(int(np.ceil(p[:, 1].max())) + 1, h)
         windows.append((max(y1 - y0, 0), max(x1 - x0, 0)))
-        box = _union(box, _pad_box((x0, y0, x1, y1), BOX_MARGIN, (h, w)))
+        if x1 > x0 and y1 > y0:
+            box = _union(box, _pad_box((x0, y0, x1, y1), BOX_MARGIN, (h, w)))
     if box is None or light is not None:  # global relighting changes the whole picture
         box = (0, 0, w, h)
-    inputs = sum(a.size * 4 for a in (rgbn.shaded, rgbn.albedo, rgbn.normals)
-                 if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
+    if inputs is None:
+        inputs = sum(a.size * 4 for a in (rgbn.shaded, rgbn.albedo, rgbn.normals)
+                     if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
                         inputs=inputs, box=(box[3] - box[1], box[2] - box[0]))
+
+
+def check_warp_memory(shape, sketch, options=None, *, relit=True):
+    """Refuse a warp of a picture of ``shape`` that will not fit, before its files are read.
+
+    For a command-line run: the estimate of :func:`rgbnwarp.streaming.check_memory` plus
+    what loading the buffers (:func:`rgbnwarp.buffers.load_rgbn`: float32 RGB per buffer,
+    the masks, one file's codes while it is decoded) and writing the outputs
+    (:func:`save_result`: the PNG codes of the files written at once) will hold, so that a
+    picture too big is refused from the files' headers in one line, not after seconds of
+    decoding.
+
+    Parameters
+    ----------
+    shape : (H, W)
+        From the shaded file's header (:func:`rgbnwarp.buffers.header_size`).
+    sketch : rgbnwarp.sketch.Sketch or path
+    options : WarpOptions, optional
+        ``tile``, ``memory_limit``, ``light`` and ``relight`` are used.
+    relit : bool
+        Albedo and normals are given (with ``options.relight``: a relit warp).
+
+    Returns
+    -------
+    dict
+        :func:`rgbnwarp.streaming.check_memory`'s estimate.
+
+    Raises
+    ------
+    rgbnwarp.streaming.MemoryLimitError
+    """
+    from .streaming import LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
+
+    opt = WarpOptions() if options is None else options
+    relit = bool(relit and opt.relight)
+    n = int(shape[0]) * int(shape[1])
+    extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
+    return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
+                         shape=shape, inputs=extra)
 
 
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,

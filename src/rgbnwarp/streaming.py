@@ -171,6 +171,12 @@ _WINDOW_RELIT = 16 + 48 + 8 + 4
 # per pixel of Λ in a tiled relit step: the split values kept until every tile has read
 _REGION_TILED = 48 + 16
 _BASE = 64 << 20  # interpreter, kernels, small arrays
+#: Bytes per picture pixel that loading the buffers holds (:func:`rgbnwarp.buffers.load_rgbn`:
+#: float32 RGB shaded, albedo, normals; the saturated mask and the mask; one file's 16-bit
+#: codes while it is decoded), relit or colour only, and that writing the outputs holds
+#: (:func:`rgbnwarp.pipeline.save_result`: two files' 16-bit RGB codes at once).
+LOAD_BYTES_PER_PIXEL = {"relit": 3 * 12 + 2 + 6, "colour": 12 + 1 + 6}
+SAVE_BYTES_PER_PIXEL = 12
 #: Pixels the estimate pads each window by for what a step reads and fills around it.
 BOX_MARGIN = 32
 
