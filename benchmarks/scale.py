@@ -135,6 +135,8 @@ def main(argv=None):
         ap.error("--cases: give small, large and/or tiled")
     w, h = args.width, args.height
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    # pictures over the decompression-bomb guard's default (50 Mpx) are let through
+    env["RGBNWARP_MAX_PIXELS"] = str(max(w * h, int(env.get("RGBNWARP_MAX_PIXELS") or 0)))
     py = sys.executable
     with tempfile.TemporaryDirectory(prefix="rgbnwarp-scale-") as tmp:
         tmp = Path(tmp)

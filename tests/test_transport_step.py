@@ -167,3 +167,65 @@ def test_fused_relit_step_refuses_aliased_or_bad_buffers(rng):
         T.warp_relit_step(src, src.copy(), F, J, region, origin=(30, 0))
     with pytest.raises(InputError, match=r"window 30x22 at \(x=0, y=30\) does not fit"):
         T.warp_relit_step(src, src.copy(), F, J, region, origin=(0, 30))
+
+
+def _corners_box(F, region, origin, shape):
+    """NumPy twin of read_box: the bilinear corners _bilinear_corners gives, over Λ."""
+    h, w = shape
+    rr, cc = np.nonzero(region)
+    x = origin[0] + cc + F[rr, cc, 0]
+    y = origin[1] + rr + F[rr, cc, 1]
+    xs, ys = np.clip(x, 0.0, w - 1.0), np.clip(y, 0.0, h - 1.0)
+    xa = np.minimum(np.floor(xs).astype(int), max(w - 2, 0))
+    ya = np.minimum(np.floor(ys).astype(int), max(h - 2, 0))
+    xb, yb = np.minimum(xa + 1, w - 1), np.minimum(ya + 1, h - 1)
+    return int(xa.min()), int(ya.min()), int(xb.max()) + 1, int(yb.max()) + 1
+
+
+@pytest.mark.parametrize("relit", [True, False])
+def test_a_step_on_a_box_of_the_picture_gives_the_whole_picture_bits(rng, relit):
+    """Buffers covering only a box (read_box's, padded) at box_origin: the bits of the
+    whole-picture step, pixel for pixel, the outside flags included."""
+    from rgbnwarp.light import split_residue
+
+    src, lighting = relit_scene(rng)
+    F = rng.normal(0.0, 1.5, size=(12, 14, 2))
+    J = rng.normal(0.0, 0.2, size=(12, 14, 2, 2))
+    region = rng.random((12, 14)) > 0.2
+    origin = (30, 26)  # near the bottom-right edge: clamped reads and outside flags
+    F[-1, -1] = [15.0, 15.0]
+    region[-1, -1] = True
+    shape = src.color.shape[:2]
+    reads = T.read_box(F, region, origin=origin, image_shape=shape)
+    assert reads == _corners_box(F, region, origin, shape)
+    x0, y0 = min(reads[0], origin[0]), min(reads[1], origin[1])
+    x1, y1 = max(reads[2], origin[0] + 14), max(reads[3], origin[1] + 12)
+    box = (slice(y0, y1), slice(x0, x1))
+    kw = {"box_origin": (x0, y0), "image_shape": shape}
+    if relit:
+        split = np.ascontiguousarray(split_residue(src.color, src.albedo, src.normals, lighting,
+                                                   mask=src.known), np.float32)
+        dst, split_full = src.copy(), split.copy()
+        want = T.warp_relit_step(src, dst, F, J, region, origin=origin, split=split_full)
+        bsrc = T.RelitBuffers(*(getattr(src, n)[box] for n in ("color", "result", "albedo",
+                                                                "residue", "normals", "known")))
+        bdst = T.RelitBuffers(*(np.ascontiguousarray(getattr(src, n)[box]) for n in
+                                ("color", "result", "albedo", "residue", "normals", "known")))
+        bsplit = np.ascontiguousarray(split[box])
+        got = T.warp_relit_step(bsrc, bdst, F, J, region, origin=origin, split=bsplit, **kw)
+        for n in ("color", "result", "albedo", "residue", "normals", "known"):
+            assert getattr(bdst, n).tobytes() == getattr(dst, n)[box].tobytes(), n
+        assert bsplit.tobytes() == split_full[box].tobytes()
+    else:
+        dst = src.color.copy()
+        want = T.warp_step_colors(src.color, dst, F, J, region, origin=origin)
+        bdst = np.ascontiguousarray(src.color[box])
+        got = T.warp_step_colors(src.color[box], bdst, F, J, region, origin=origin, **kw)
+        assert bdst.tobytes() == dst[box].tobytes()
+    assert want[0].any() and np.array_equal(got[0], want[0]) and got[1:] == want[1:]
+    # a box that misses what W reads is refused, nothing read out of bounds
+    small = (slice(origin[1], origin[1] + 12), slice(origin[0], origin[0] + 14))
+    b = np.ascontiguousarray(src.color[small])
+    with pytest.raises(InputError, match="reads outside the buffers' box"):
+        T.warp_step_colors(src.color[small], b, F + 5.0, J, region, origin=origin,
+                           box_origin=(origin[0], origin[1]), image_shape=shape)

@@ -24,6 +24,15 @@ output pictures and the residue split, and step 4 is one compiled pass too.
 
 Every option of a warp is one :class:`WarpOptions`, built by every front end.
 
+Memory and work are the region's, not the picture's (issue 19): the state a warp carries
+(colours, result, albedo, residue, normals, known, the residue split, alpha, Γ) is held
+over the box it changes -- Λ's windows, what W reads (:func:`rgbnwarp.transport.read_box`),
+the fill's and the seam's margins -- grown as steps need it (``_WarpState``), and the rest
+of the picture is the input's own, shared: the result is a :class:`WindowedResult` whose
+fields become full arrays only when read, and :func:`save_result` writes the files from
+the input's codes with the box's pasted in. The same pictures to the bit as a state over
+the whole picture (tests/test_streaming.py).
+
 The light and material are estimated once, on the original buffers, from the
 sketch's highlight and midtone strokes (or given as ``lighting``); the residue
 ``R = I − shade(ρ, n)`` (reported) and its split
@@ -106,6 +115,9 @@ class WarpResult:
 
     In a notebook the result displays itself (:mod:`rgbnwarp.display`):
     input | colour-only | relit | residue, and the report's key figures.
+
+    :func:`warp` returns a :class:`WindowedResult` (a subclass) when it changed only a box
+    of the picture: the same fields, made full-size when first read.
     """
 
     result: np.ndarray

@@ -20,6 +20,9 @@ pictures bit for bit. Only one tile's F and DF (48 B/px of the tile) exist at a 
 the untiled step holds them for the whole window; tiles without a pixel of Λ are not
 evaluated at all.
 
+The state a warp carries is the pipeline's, over the box it changes; a tile that reads
+beyond that box grows it (``state.ensure``) before it is transported.
+
 Public: :func:`step_tiled`, :func:`estimate_peak`, :func:`check_memory`,
 :func:`available_memory`, :class:`MemoryLimitError`.
 

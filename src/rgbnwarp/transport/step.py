@@ -210,7 +210,8 @@ def _min_det(det_min):
 
 @dataclass
 class RelitBuffers:
-    """The full-size state a relit warp step reads (the previous one) and writes.
+    """The state a relit warp step reads (the previous one) and writes: over the whole
+    picture, or over a box of it (``box_origin``/``image_shape`` of :func:`warp_relit_step`).
 
     Attributes
     ----------
