@@ -740,6 +740,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             "notes": list(getattr(cons, "notes", [])),
         })
         del cons, region_full, gamma_full
+    state.src = state.src_color = None  # what the steps read is not kept with the result
 
     new_lighting = None
     if new_dir is not None:
@@ -844,6 +845,17 @@ class _WarpState:
             split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
             src, out = D.start(sh, al, nr, mk, self.lighting)
         return src, out, split
+
+    def original_split(self, box):
+        """(split, known as float32) of the original over ``box``: what the first step reads
+        (:func:`rgbnwarp.light.split_residue`, the values the state starts from)."""
+        from . import light as SH
+
+        known = np.ascontiguousarray(_crop(self.mask, box), dtype=np.float32)
+        if self.initial_split is not None:
+            return np.ascontiguousarray(_crop(self.initial_split, box), dtype=np.float32), known
+        return SH.split_residue(*(_crop(a, box) for a in (self.shaded, self.albedo, self.normals)),
+                                self.lighting, mask=_crop(self.mask, box)), known
 
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""

@@ -93,7 +93,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     region = np.asarray(region, dtype=bool)
     shape = state.shape
     # tiles that hold no pixel of Λ are skipped: a cumulative count answers in O(1) per tile
-    counts = np.zeros((h + 1, w + 1), np.int64)
+    counts = np.zeros((h + 1, w + 1), np.int64 if h * w >= 2**31 else np.int32)
     np.cumsum(np.cumsum(region, axis=0), axis=1, out=counts[1:, 1:])
 
     def empty(r0, r1, c0, c1):
@@ -103,6 +103,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
     evaluated = []
     pending = []  # (picture rows, columns, split values) of each tile, written after all read
+    # (a later step: the split it reads is the one it writes)
     known_f = None
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
@@ -117,15 +118,27 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         if relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
                                               prev_is_color=prev_is_color, **box_kw)
-            if known_f is None:
-                known_f = state.src.known.astype(np.float32)  # once per box, not per tile
             # the split as warp_split_step transports it (known corners, neutral elsewhere)
             inverse = D.identity_map(reg.shape, t_origin)
             inverse += F
-            warped, ok = D.warp_masked(state.split, known_f, inverse, region=reg, **box_kw)
-            warped[~ok] = SH.NEUTRAL_SPLIT
             rr, cc = np.nonzero(reg)
-            pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
+            if state.step == 0 and reads is not None:
+                # the first step reads the original's split: made over the tile's read box
+                # from the inputs (per pixel, the same bits), so the new values go straight
+                # into the state -- no copy of the split is read while it is written
+                src_split, src_known = state.original_split(reads)
+                warped, ok = D.warp_masked(src_split, src_known, inverse, region=reg,
+                                           box_origin=reads[:2], image_shape=shape)
+                warped[~ok] = SH.NEUTRAL_SPLIT
+                bx, by = state.origin
+                state.split[rr + t_origin[1] - by, cc + t_origin[0] - bx] = warped[rr, cc]
+                del src_split, src_known
+            else:
+                if known_f is None:
+                    known_f = state.src.known.astype(np.float32)  # once per box, not per tile
+                warped, ok = D.warp_masked(state.split, known_f, inverse, region=reg, **box_kw)
+                warped[~ok] = SH.NEUTRAL_SPLIT
+                pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
             del inverse, warped, ok
         else:
             out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
