@@ -347,3 +347,35 @@ def test_save_rgbn_writes_what_load_rgbn_reads(tmp_path):
     np.testing.assert_allclose(back.shaded, scene.shaded, atol=2 / 255)
     inside = scene.mask
     assert np.degrees(np.arccos(np.clip((back.normals * scene.normals).sum(-1)[inside], -1, 1))).max() < 1.0
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("channels", [None, 1, 3, 4])
+def test_png_written_in_bands_reads_back_the_same_codes(tmp_path, dtype, channels):
+    import cv2
+
+    from rgbnwarp.buffers import read_raw, write_png_bands
+
+    rng = np.random.default_rng(7)
+    top = np.iinfo(dtype).max
+    shape = (37, 29) if channels is None else (37, 29, channels)
+    codes = rng.integers(0, top + 1, size=shape, dtype=dtype)
+    codes[5:9] = top  # runs the filter and the deflate see
+    path = tmp_path / "bands.png"
+    write_png_bands(path, codes.shape[:2], lambda r0, r1: codes[r0:r1], band_rows=8,
+                    png_compression=6)
+    got = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    want = codes
+    if channels in (3, 4):
+        got = cv2.cvtColor(got, cv2.COLOR_BGR2RGB if channels == 3 else cv2.COLOR_BGRA2RGBA)
+    if channels == 1:
+        want = codes[:, :, 0]
+    assert got.dtype == dtype and np.array_equal(got, want)
+    if channels == 3:  # and through the project's own reader (RGB order)
+        raw, kind, _ = read_raw(path, None)
+        assert kind == np.dtype(dtype).name and np.array_equal(raw, codes)
+    assert [p.name for p in tmp_path.iterdir()] == ["bands.png"]  # atomic: no temporary left
+    with pytest.raises(InputError, match="png_compression=10"):
+        write_png_bands(tmp_path / "x.png", codes.shape[:2], lambda r0, r1: codes[r0:r1],
+                        png_compression=10)
+    assert not (tmp_path / "x.png").exists()

@@ -128,10 +128,10 @@ def test_the_estimate_bounds_what_a_warp_allocates(scene):
 # picture-sized -- the state, the residue and its split are the box's (about 3.5 B/px measured
 # on 6 Mpx). Before issue 19 it was 126 B/px.
 SMALL_ROI_BYTES_PER_PIXEL = 6
-# save_result of that warp: the PNG codes of the files written at the same time (at most
-# 4 threads: 16-bit RGB is 6 B/px each, plus a 2 B/px channel swap), no float copy of any
-# output (was 37 B/px on top of the warp's outputs).
-SMALL_ROI_SAVE_BYTES_PER_PIXEL = 36
+# save_result of that warp: the files are written a band of rows at a time from the input and
+# the box (buffers.write_png_bands), so nothing picture-sized at all (2.2 B/px measured: the
+# masks' full-size codes are the largest; was 37 B/px on top of the warp's full-size outputs).
+SMALL_ROI_SAVE_BYTES_PER_PIXEL = 4
 
 
 def _big_scene(h, w):

@@ -1039,28 +1039,28 @@ OUTPUT_NAMES = frozenset(
     + ["report.json"])
 
 
-def _windowed_codes(res, name, encode):
-    """The stored codes of a WindowedResult's field, made from the input's picture outside
-    the box (band by band when it is computed) and the box's values, never the full float
-    array."""
+def _windowed_bands(res, name, encode):
+    """``bands(r0, r1)``: the stored codes of rows r0:r1 of a WindowedResult's field, made
+    from the input's picture outside the box (computed band by band where it is not stored)
+    and the box's values, for :func:`rgbnwarp.buffers.write_png_bands`: no full-size array."""
     outside, box, window = res.parts(name)
-    inner = encode(window)
-    h, w = res._state.shape
-    if outside is None:
-        codes = np.zeros((h, w) + inner.shape[2:], inner.dtype)
-    elif callable(outside):
-        codes = np.empty((h, w) + inner.shape[2:], inner.dtype)
-        for r0 in range(0, h, _BAND):
-            r1 = min(r0 + _BAND, h)
-            codes[r0:r1] = encode(outside(r0, r1))
-    else:
-        codes = encode(outside)
-    _crop(codes, box)[...] = inner
-    if codes.ndim == 3 and codes.shape[2] in (3, 4):  # to OpenCV's order in place (BGR)
-        from ._codec import swap_red_blue_inplace
+    bx0, by0, bx1, by1 = box
+    w = res._state.shape[1]
 
-        swap_red_blue_inplace(codes)
-    return codes
+    def bands(r0, r1):
+        if outside is None:
+            probe = encode(window[:1, :1])
+            codes = np.zeros((r1 - r0, w) + probe.shape[2:], probe.dtype)
+        elif callable(outside):
+            codes = encode(outside(r0, r1))
+        else:
+            codes = encode(outside[r0:r1])
+        y0, y1 = max(r0, by0), min(r1, by1)
+        if y0 < y1:
+            codes[y0 - r0:y1 - r0, bx0:bx1] = encode(window[y0 - by0:y1 - by0])
+        return codes
+
+    return bands
 
 
 def _locked(lock, fn, path):
@@ -1112,6 +1112,11 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     ``warped_normals`` is a 16-bit ``(n + 1) / 2`` map (black = unknown);
     ``residue.png`` stores ``0.5 + R`` as 16-bit linear; ``alpha`` and
     ``uncovered`` are 8-bit masks.
+
+    A :class:`WindowedResult`'s PNGs are written a band of rows at a time
+    (:func:`rgbnwarp.buffers.write_png_bands`) from the input's picture and the box's
+    values, so writing holds no picture-sized array; the codes are those of the full
+    arrays, to the bit.
     """
     import json
 
@@ -1148,10 +1153,11 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
             codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
                          warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
                          residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
+        shape = res._state.shape
         for name, fn in codes.items():
             if res.pending(name):
-                jobs[f"{name}.png"] = (lambda n, f: lambda p: B.write_stored(
-                    p, _windowed_codes(res, n, lambda a: f(p, a)), bgr=True, **z))(name, fn)
+                jobs[f"{name}.png"] = (lambda n, f: lambda p: B.write_png_bands(
+                    p, shape, _windowed_bands(res, n, lambda a: f(p, a)), **z))(name, fn)
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
                   "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}
