@@ -70,7 +70,8 @@ from ._jsonsafe import jsonable
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
-__all__ = ["WarpOptions", "WarpResult", "WindowedResult", "warp", "check_warp_memory", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS"]
+__all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS",
+           "WindowedResult", "check_warp_memory"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -641,10 +642,12 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
             F, J = grid
             need = _union(need, D.read_box(F, region, origin=(x0, y0), image_shape=(h, w)))
+        if index:  # a later step reads a snapshot of the state before it (taken below)
+            state.src = state.src_color = None
         if state.box is None or not _inside(need, state.box):
             clock.start("residue", f"{tag}: residue of the shading model over the step's box")
             state.ensure(need)
-        if index:  # a later step reads a snapshot of the state before it
+        if index:
             state.snapshot()
         bx, by = state.origin
         box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
@@ -895,6 +898,8 @@ class _WarpState:
                 paste(buf, old.color)
             if self.step == 0:
                 src = src0
+            elif (old.src if self.relit else old.src_color) is None:
+                src = None  # a snapshot is taken next (snapshot())
             else:  # a later step's snapshot of the state before it, grown the same way
                 _, src, _ = self.original(new)
                 if self.relit:
