@@ -610,13 +610,11 @@ def _swap_red_blue(arr):
     return np.ascontiguousarray(arr[:, :, ::-1] if arr.shape[2] == 3 else arr[:, :, [2, 1, 0, 3]])
 
 
-def write_stored(path: Path, stored, *, png_compression=None, bgr=False) -> None:
+def write_stored(path: Path, stored, *, png_compression=None) -> None:
     """Write stored values (RGB order) to ``path`` atomically, by suffix.
 
     ``png_compression``: zlib level of PNG files, 0-9; None (default) is OpenCV's
     speed setting (level 1), several times faster than 9 for files a few percent larger.
-    ``bgr``: ``stored`` is an integer array already in OpenCV's order (BGR), written as it
-    is (no swapped copy).
     """
     suffix = _suffix(path)
     params = png_params(png_compression) if suffix == ".png" else []
@@ -648,7 +646,7 @@ def write_stored(path: Path, stored, *, png_compression=None, bgr=False) -> None
     if stored.ndim == 3:
         if stored.shape[2] == 1:
             stored = stored[:, :, 0]
-        elif not bgr:
+        else:
             stored = _swap_red_blue(stored)
     stored = np.ascontiguousarray(stored)
     with atomic_path(path) as tmp:
@@ -683,46 +681,58 @@ def write_png_bands(path, shape, bands, *, png_compression=None, band_rows=64) -
     stream (``zlib`` releases the GIL, so files written in threads compress side by side);
     any PNG reader gives back the codes exactly. Memory: one band and its bytes.
     """
-    import zlib
-
     path = Path(path)
     h, w = int(shape[0]), int(shape[1])
     params = png_params(png_compression)  # refused before anything is written
     level = 1 if not params else params[1]
 
-    def chunk(fh, kind, data):
-        fh.write(struct.pack(">I", len(data)) + kind + data)
-        fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF))
-
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(b"\x89PNG\r\n\x1a\n")
-            z = zlib.compressobj(level)
-            prev = None
-            for r0 in range(0, h, band_rows):
-                r1 = min(r0 + band_rows, h)
-                band = np.asarray(bands(r0, r1))
-                if band.ndim == 2:
-                    band = band[:, :, None]
-                if prev is None:  # the header, from the first band
-                    channels, depth = band.shape[2], {np.dtype(np.uint8): 8,
-                                                      np.dtype(np.uint16): 16}[band.dtype]
-                    colour = {1: 0, 2: 4, 3: 2, 4: 6}[channels]
-                    chunk(fh, b"IHDR", struct.pack(">IIBBBBB", w, h, depth, colour, 0, 0, 0))
-                    prev = np.zeros(w * channels * depth // 8, np.uint8)
-                raw = np.ascontiguousarray(band, dtype=">u2" if depth == 16 else np.uint8)
-                raw = raw.view(np.uint8).reshape(r1 - r0, -1)
-                rows = np.empty((r1 - r0, raw.shape[1] + 1), np.uint8)
-                rows[:, 0] = 2  # "Up": each byte minus the one above it, modulo 256
-                np.subtract(raw[0], prev, out=rows[0, 1:])
-                np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
-                prev = raw[-1].copy()
-                data = z.compress(rows.data)
-                if data:
-                    chunk(fh, b"IDAT", data)
-                del band, raw, rows
-            chunk(fh, b"IDAT", z.flush())
-            chunk(fh, b"IEND", b"")
+        try:
+            with open(tmp, "wb") as fh:
+                _png_stream(fh, h, w, bands, level, band_rows)
+        except OSError as exc:  # as write_stored says it (a full disk, a read-only folder)
+            raise ImageFileError(f"{path}: cannot write ({exc.strerror or exc}; the disk may be "
+                                 "full, or the folder is missing or not writable)") from None
+
+
+def _png_chunk(fh, kind, data):
+    import zlib
+
+    fh.write(struct.pack(">I", len(data)) + kind + data)
+    fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF))
+
+
+def _png_stream(fh, h, w, bands, level, band_rows):
+    """The PNG of :func:`write_png_bands` into an open binary file."""
+    import zlib
+
+    fh.write(b"\x89PNG\r\n\x1a\n")
+    z = zlib.compressobj(level)
+    prev = None
+    for r0 in range(0, h, band_rows):
+        r1 = min(r0 + band_rows, h)
+        band = np.asarray(bands(r0, r1))
+        if band.ndim == 2:
+            band = band[:, :, None]
+        if prev is None:  # the header, from the first band
+            channels = band.shape[2]
+            depth = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}[band.dtype]
+            colour = {1: 0, 2: 4, 3: 2, 4: 6}[channels]  # grey, grey+alpha, RGB, RGBA
+            _png_chunk(fh, b"IHDR", struct.pack(">IIBBBBB", w, h, depth, colour, 0, 0, 0))
+            prev = np.zeros(w * channels * depth // 8, np.uint8)
+        raw = np.ascontiguousarray(band, dtype=">u2" if depth == 16 else np.uint8)
+        raw = raw.view(np.uint8).reshape(r1 - r0, -1)
+        rows = np.empty((r1 - r0, raw.shape[1] + 1), np.uint8)
+        rows[:, 0] = 2  # "Up": each byte minus the one above it, modulo 256
+        np.subtract(raw[0], prev, out=rows[0, 1:])
+        np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
+        prev = raw[-1].copy()
+        data = z.compress(rows.data)
+        if data:
+            _png_chunk(fh, b"IDAT", data)
+        del band, raw, rows
+    _png_chunk(fh, b"IDAT", z.flush())
+    _png_chunk(fh, b"IEND", b"")
 
 
 def write_image(path, array, encoding=None, *, png_compression=None) -> None:
