@@ -218,14 +218,15 @@ def test_progress_on_stderr_for_large_images(inputs, tmp_path, capsys, monkeypat
 def test_a_failure_while_writing_leaves_nothing(inputs, tmp_path, capsys, monkeypatch):
     from rgbnwarp.errors import ImageFileError
 
-    write_stored = B.write_stored
+    def breaking(write):
+        def broken(path, *args, **kw):  # the mask fails, whichever writer writes it
+            if Path(path).name == "alpha.png":
+                raise ImageFileError(f"{path}: disk full")
+            write(path, *args, **kw)
+        return broken
 
-    def broken(path, stored, **kw):  # every file goes through write_stored; the mask fails
-        if Path(path).name == "alpha.png":
-            raise ImageFileError(f"{path}: disk full")
-        write_stored(path, stored, **kw)
-
-    monkeypatch.setattr(B, "write_stored", broken)
+    for name in ("write_stored", "write_png_bands"):
+        monkeypatch.setattr(B, name, breaking(getattr(B, name)))
     assert main(args_for(inputs, tmp_path / "out")) == 2
     assert "disk full" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
