@@ -1135,34 +1135,36 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     z = {} if png_compression is None else {"png_compression": png_compression}
     res_enc = B.ImageEncoding("uint16", "linear", 3, ".png")
     windowed = isinstance(res, WindowedResult)
-    jobs = {
-        "result.png": lambda p: B.write_image(p, res.result, png, **z),
-        "color_warp.png": lambda p: B.write_image(p, res.color_warp, png, **z),
-        "alpha.png": lambda p: B.write_mask(p, res.alpha, **z),
-        "uncovered.png": lambda p: B.write_mask(p, res.uncovered, **z),
-    }
-    has_buffers = res.warped_albedo is not None if not windowed else res._state.relit
+    has_buffers = res._state.relit if windowed else res.warped_albedo is not None
+    # every PNG is written a band of rows at a time (buffers.write_png_bands), from the full
+    # arrays or, for a WindowedResult's fields still held as input + box, from the input's
+    # codes with the box's pasted in: the same bytes either way, no picture-sized copy
+    codes = {"result": lambda p, a: B.image_codes(p, a, png),
+             "color_warp": lambda p, a: B.image_codes(p, a, png),
+             "alpha": lambda p, a: B.mask_codes(a),
+             "uncovered": lambda p, a: B.mask_codes(a)}
     if has_buffers:
-        jobs["warped_albedo.png"] = lambda p: B.write_image(p, res.warped_albedo, png, **z)
-        jobs["warped_normals.png"] = lambda p: B.write_normals(p, res.warped_normals,
-                                                               normals_y=normals_y, **z)
-        jobs["residue.png"] = lambda p: B.write_image(p, 0.5 + res.residue, res_enc, **z)
-    if windowed:
-        # the outside straight from the input (its codes, the box's pasted in): no full-size
-        # float copy of any output
-        codes = {"result": lambda p, a: B.image_codes(p, a, png),
-                 "color_warp": lambda p, a: B.image_codes(p, a, png),
-                 "alpha": lambda p, a: B.mask_codes(a),
-                 "uncovered": lambda p, a: B.mask_codes(a)}
-        if has_buffers:
-            codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
-                         warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
-                         residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
-        shape = res._state.shape
-        for name, fn in codes.items():
-            if res.pending(name):
-                jobs[f"{name}.png"] = (lambda n, f: lambda p: B.write_png_bands(
-                    p, shape, _windowed_bands(res, n, lambda a: f(p, a)), **z))(name, fn)
+        codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
+                     warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
+                     residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
+
+    def png_job(name, encode):
+        def job(path):
+            if windowed and res.pending(name):
+                shape = res._state.shape
+                bands = _windowed_bands(res, name, lambda a: encode(path, a))
+            else:
+                arr = np.asarray(getattr(res, name))
+                want = 2 if name in ("alpha", "uncovered") else 3
+                if arr.ndim != want or (want == 3 and arr.shape[2] != 3):
+                    raise InputError(f"{name}: expected an array of shape (H, W{', 3' * (want == 3)}), "
+                                     f"got {arr.shape}")
+                shape = arr.shape[:2]
+                bands = (lambda a: lambda r0, r1: encode(path, a[r0:r1]))(arr)
+            B.write_png_bands(path, shape, bands, **z)
+        return job
+
+    jobs = {f"{name}.png": png_job(name, fn) for name, fn in codes.items()}
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
                   "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}
