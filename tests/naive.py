@@ -325,12 +325,78 @@ def split_residue(shaded, albedo, normals, lighting, mask):
     return out
 
 
-def relight_split(albedo, normals, split, lighting, known, carry=(1.0, 1.0)):
+def view_gain(normals, gain):
+    """g = c max(n_z, 0.05)^q, (H, W, 1)."""
+    nz = np.maximum(np.asarray(normals, np.float64)[..., 2], 0.05)
+    return (gain[0] * nz ** gain[1])[..., None]
+
+
+def relight_split(albedo, normals, split, lighting, known, carry=(1.0, 1.0), visibility=None, gain=None):
     """Twin of ``_kernels.relight_split_kernel`` (zeros where not known)."""
     A, D, S = model_terms(albedo, normals, lighting)
+    if visibility is not None:
+        V = np.asarray(visibility, np.float64)[..., None]
+        D, S = D * V, S * V
+    if gain is not None:
+        D = D * view_gain(normals, gain)
     r = split[..., :9].astype(np.float64)
     r = 1.0 + carry[0] * (r - 1.0)
     value = r[..., 0:3] * A + r[..., 3:6] * D + r[..., 6:9] * S
     out = np.maximum(value + carry[1] * split[..., 9:12].astype(np.float64), 0.0).astype(np.float32)
     out[~known] = 0.0
     return out
+
+
+def unshadow_split(split, visibility, normals=None, gain=None):
+    """Twin of ``_kernels.unshadow_split_kernel`` (a new array)."""
+    out = split.astype(np.float64).copy()
+    V = np.asarray(visibility, np.float64)[..., None]
+    r = out[..., 3:9]
+    deficit = (V < 1.0) & (r < 1.0)
+    measured = deficit & (V > 0) & (r < V)
+    unknown = deficit & ~measured
+    r = np.where(measured, r / np.where(V > 0, V, 1.0), r)
+    r = np.where(unknown, 1.0, r)
+    if gain is not None:
+        known = np.abs(np.asarray(normals)).sum(-1) > 0
+        g = np.where(known[..., None], view_gain(normals, gain), 1.0)
+        r[..., 0:3] = np.where(unknown[..., 0:3], r[..., 0:3], r[..., 0:3] / g)
+    out[..., 3:9] = r
+    return out.astype(np.float32)
+
+
+def horizon_visibility(z, mask, direction, beta):
+    """Twin of ``_kernels.horizon_visibility_kernel``: every pixel marched at once, t = 1, 2, ...
+    px toward the light, the steepest occluder with four known corners kept."""
+    H, W = z.shape
+    d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    flat = np.hypot(d[0], d[1])
+    out = np.ones((H, W))
+    if flat < 1e-9:
+        return out.astype(np.float32)
+    ux, uy = d[0] / flat, -d[1] / flat
+    elev = np.arctan2(d[2], flat)
+    rise = np.tan(elev)
+    zmax = z[mask].max()
+    rr, cc = np.nonzero(mask)
+    z0 = z[rr, cc]
+    best = np.full(rr.size, -np.inf)
+    alive = np.ones(rr.size, bool)
+    for t in range(1, H + W + 2):
+        x = cc + t * ux
+        y = rr + t * uy
+        alive &= (x >= 0) & (y >= 0) & (x <= W - 1) & (y <= H - 1) & (z0 + t * rise <= zmax)
+        if not alive.any():
+            break
+        xi = np.clip(np.floor(np.where(alive, x, 0)).astype(int), 0, max(W - 2, 0))
+        yi = np.clip(np.floor(np.where(alive, y, 0)).astype(int), 0, max(H - 2, 0))
+        x1, y1 = np.minimum(xi + 1, W - 1), np.minimum(yi + 1, H - 1)
+        corners = mask[yi, xi] & mask[yi, x1] & mask[y1, xi] & mask[y1, x1]
+        fx, fy = x - xi, y - yi
+        zq = ((z[yi, xi] * (1 - fx) + z[yi, x1] * fx) * (1 - fy) + (z[y1, xi] * (1 - fx) + z[y1, x1] * fx) * fy)
+        s = np.where(alive & corners, (zq - z0) / t, -np.inf)
+        best = np.maximum(best, s)
+    v = np.where(np.isfinite(best), np.clip(0.5 + (elev - np.arctan(np.where(np.isfinite(best), best, 0.0)))
+                                            / (2 * beta), 0.0, 1.0), 1.0)
+    out[rr, cc] = v
+    return out.astype(np.float32)

@@ -9,6 +9,10 @@ Call chain::
     residue / split_residue(I, ρ, n, lighting)       model.py     R = I − shade; its split
     relight_split(ρ∘W, n*, split∘W, lighting)        model.py     the relit step
     relit_start(I, ρ, n, mask, lighting)             model.py     R and the copies a warp starts from
+    height_from_normals(n, mask)                     shadows.py   the surface, integrated
+      -> visibility(n, mask, d, height=)             shadows.py   cast shadows of a light, (H, W)
+    direct_gain(I, ρ, n, lighting, mask=, V_old)     model.py     the direct ratio's light-free part
+    unshadow_split(split, V_old, gain)               model.py     old shadows (and the gain) out of it
 
 Public: the names below. ``_kernels.py`` holds the compiled loops (private; NumPy twins in
 ``tests/naive.py``).
@@ -20,9 +24,11 @@ right, y up, z toward the viewer), directions from the surface to the light, vie
 
 from .estimate import DEFAULT_METHOD, METHODS, estimate_lighting
 from .model import (NEUTRAL_SPLIT, SPLIT_CHANNELS, Lighting, light_change_carry, relight_split,
-                    relit_start, residue, shade, split_residue)
+                    relit_start, residue, shade, split_residue, unshadow_split, direct_gain)
 from .strokes import stroke_masks, stroke_pixels
+from .shadows import height_from_normals, visibility
 
 __all__ = ["Lighting", "shade", "residue", "split_residue", "relight_split", "relit_start",
            "light_change_carry", "estimate_lighting", "stroke_pixels", "stroke_masks", "METHODS",
-           "DEFAULT_METHOD", "SPLIT_CHANNELS", "NEUTRAL_SPLIT"]
+           "DEFAULT_METHOD", "SPLIT_CHANNELS", "NEUTRAL_SPLIT", "height_from_normals", "visibility",
+           "unshadow_split", "direct_gain"]

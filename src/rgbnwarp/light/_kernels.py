@@ -448,13 +448,25 @@ def split_residue_kernel(shaded, albedo, normals, mask, params, split):
             _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
 
 
+NZ_MIN = 0.05  # n_z floor of the view gain (87 degrees: the slope limit of the height field)
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _view_gain(nz, gain_c, gain_q):
+    """g = gain_c max(n_z, NZ_MIN)^gain_q: the direct light's smooth, light-independent gain."""
+    return gain_c * max(nz, NZ_MIN) ** gain_q
+
+
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
-                         out):
-    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' D + r_s' S + e')) for window pixels
-    with region != 0 and known, where r' = 1 + carry_d (r - 1) for each ratio and
+                         vis, with_vis, gain_c, gain_q, out):
+    """out[y0 + r, x0 + c] = max(0, float32(r_a' A + r_d' V g D + r_s' V S + e')) for window
+    pixels with region != 0 and known, where r' = 1 + carry_d (r - 1) for each ratio and
     e' = carry_e e (a new light carries a share of what the old one's photo showed:
-    shadowing, a lobe's error, rim lights; 1 and 1 for the same light). Other pixels untouched."""
+    shadowing, a lobe's error, rim lights; 1 and 1 for the same light); V = vis[Y, X] the
+    light's visibility when with_vis (cast shadows), else 1; g = gain_c max(n_z, NZ_MIN)^gain_q
+    the direct light's view gain, skipped (not multiplied by 1) for (1, 0). Other pixels
+    untouched."""
     ho, wo = region.shape[0], region.shape[1]
     for r in nb.prange(ho):
         Y = y0 + r
@@ -464,6 +476,12 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
                 continue
             dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
                                     np.float64(normals[Y, X, 2]), params)
+            if with_vis:  # a cast shadow hides the direct light and its lobe
+                seen = np.float64(vis[Y, X])
+                dn *= seen
+                lobe *= seen
+            if gain_c != 1.0 or gain_q != 0.0:
+                dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
             for k in range(3):
                 amb, dire, spec = _terms(albedo, normals, params, Y, X, k, dn, lobe)
                 if carry_d == 1.0:
@@ -475,3 +493,79 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
                     v = ra * amb + rd * dire + rs * spec
                 total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
                 out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
+
+
+# -- cast shadows (rgbnwarp.light.shadows) ---------------------------------------
+# The light's visibility over a height field z (pixel units, z toward the viewer, [row, col]):
+# from each known pixel, march toward the light in the image plane and keep the steepest
+# occluder, s = max_t (z(p + t u) - z(p)) / t, t = 1, 2, ... px; the occluder's elevation
+# atan(s) against the light's, atan2(d_z, |d_xy|), gives the visible fraction of a light disc
+# of angular radius beta: clip(1/2 + (elev_light - atan s) / (2 beta), 0, 1). Occluders are
+# bilinear samples whose four corners are known (off the mask nothing occludes: it is not
+# modelled); the march stops at the box or once the ray is above the highest known point.
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def horizon_visibility_kernel(z, mask, zmax, ux, uy, rise, elev, beta, out):
+    """out[r, c] = the visible fraction of the light at known pixels (1 elsewhere); (ux, uy):
+    the unit step toward the light in (col, row); rise = tan(elev) (the ray's climb per px)."""
+    height, width = z.shape
+    for r in nb.prange(height):
+        for c in range(width):
+            out[r, c] = 1.0
+            if mask[r, c] == 0:
+                continue
+            z0 = z[r, c]
+            best = -np.inf
+            t = 1.0
+            while True:
+                x = c + t * ux
+                y = r + t * uy
+                if x < 0.0 or y < 0.0 or x > width - 1 or y > height - 1:
+                    break
+                if z0 + t * rise > zmax:
+                    break
+                xi = min(int(x), width - 2) if width > 1 else 0
+                yi = min(int(y), height - 2) if height > 1 else 0
+                x1 = min(xi + 1, width - 1)
+                y1 = min(yi + 1, height - 1)
+                if mask[yi, xi] != 0 and mask[yi, x1] != 0 and mask[y1, xi] != 0 and mask[y1, x1] != 0:
+                    fx = x - xi
+                    fy = y - yi
+                    zq = ((z[yi, xi] * (1.0 - fx) + z[yi, x1] * fx) * (1.0 - fy)
+                          + (z[y1, xi] * (1.0 - fx) + z[y1, x1] * fx) * fy)
+                    s = (zq - z0) / t
+                    if s > best:
+                        best = s
+                t += 1.0
+            if best > -np.inf:
+                v = 0.5 + (elev - np.arctan(best)) / (2.0 * beta)
+                out[r, c] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def unshadow_split_kernel(split, vis, normals, gain_c, gain_q):
+    """Divide the direct and lobe ratios below 1 by the old light's visibility, at most 1
+    (and 1 where nothing was visible): the ratio of what the old light's visible part shows;
+    then the direct ratios (of known pixels: non-zero normals) by the view gain g, unless
+    (gain_c, gain_q) = (1, 0): what the gain does not explain."""
+    height, width = vis.shape
+    with_gain = gain_c != 1.0 or gain_q != 0.0
+    for r in nb.prange(height):
+        for c in range(width):
+            v = np.float64(vis[r, c])
+            known = normals[r, c, 0] != 0.0 or normals[r, c, 1] != 0.0 or normals[r, c, 2] != 0.0
+            g = _view_gain(np.float64(normals[r, c, 2]), gain_c, gain_q) if with_gain and known else 1.0
+            for k in range(3, 9):
+                ratio = np.float64(split[r, c, k])
+                unknown = False
+                if v < 1.0 and ratio < 1.0:
+                    if v > 0.0 and ratio < v:
+                        ratio = ratio / v
+                    else:
+                        ratio = 1.0  # nothing seen: the gain's guess stands (ratio 1 of g D)
+                        unknown = True
+                if k < 6 and g != 1.0 and not unknown:
+                    ratio = ratio / g
+                if v < 1.0 or (k < 6 and g != 1.0):
+                    split[r, c, k] = np.float32(ratio)

@@ -44,6 +44,8 @@ __all__ = [
     "relit_start",
     "relight_split",
     "light_change_carry",
+    "unshadow_split",
+    "direct_gain",
 ]
 
 _VIEW = np.array([0.0, 0.0, 1.0])
@@ -394,8 +396,8 @@ def split_residue(shaded, albedo, normals, lighting: Lighting, mask=None):
 
 
 def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, carry=(1.0, 1.0),
-                  out=None, region=None, origin=(0, 0)):
-    """Relight with the split residue: ``max(0, r_a A + r_d D + r_s S + e)`` (paper section 7).
+                  out=None, region=None, origin=(0, 0), visibility=None, direct_gain=None):
+    """Relight with the split residue: ``max(0, r_a A + r_d V g D + r_s V S + e)`` (paper section 7).
 
     Parameters
     ----------
@@ -416,6 +418,16 @@ def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, car
         Written in place (default: a new array of zeros).
     region : (h, w) bool array, optional
         Only this window (at ``origin`` = (x0, y0)) is relit; default: all.
+    visibility : (H, W) float array in [0, 1], optional
+        ``V``: the share of ``lighting``'s light each pixel sees (cast shadows,
+        :func:`rgbnwarp.light.visibility`); it scales the direct light and the lobe. Default:
+        1 everywhere (the bits of a call without it). Under a new light, give the split
+        :func:`unshadow_split` of the old light's visibility, so that the old cast shadows
+        are not carried as well.
+    direct_gain : (float, float), optional
+        ``(c, q)``: the direct light times ``g = c max(n_z, 0.05)^q``, the smooth,
+        light-independent part of the direct ratio (:func:`direct_gain`); give the split
+        :func:`unshadow_split` with the same gain. Default: none (``g = 1``, the same bits).
 
     Returns
     -------
@@ -438,10 +450,153 @@ def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, car
     cd, ce = (float(v) for v in carry)
     if not (0.0 <= cd <= 1.0 and 0.0 <= ce <= 1.0):
         raise InputError(f"carry: both shares must be in [0, 1], got {carry!r}")
+    if visibility is None:
+        vis, with_vis = np.ones((1, 1), np.float32), False  # not read
+    else:
+        vis, with_vis = _visibility_map(visibility, "visibility", shape), True
+    gc, gq = _gain(direct_gain)
     _kernels.relight_split_kernel(_f32(albedo), _f32(normals), np.ascontiguousarray(split, np.float32),
                                   np.ascontiguousarray(known), region, int(origin[0]), int(origin[1]),
-                                  lighting.params(), cd, ce, out)
+                                  lighting.params(), cd, ce, vis, with_vis, gc, gq, out)
     return out
+
+
+def _gain(direct_gain):
+    if direct_gain is None:
+        return 1.0, 0.0
+    try:
+        gc, gq = (float(v) for v in direct_gain)
+    except (TypeError, ValueError):
+        raise InputError(f"direct_gain: needs two numbers (c, q), got {direct_gain!r}") from None
+    if not (math.isfinite(gc) and math.isfinite(gq) and gc > 0):
+        raise InputError(f"direct_gain: needs c > 0 and a finite q, got {direct_gain!r}")
+    return gc, gq
+
+
+def _visibility_map(visibility, name, shape):
+    arr = np.asarray(visibility)
+    if arr.shape != tuple(shape):
+        raise InputError(f"{name}: needs shape {tuple(shape)} (the picture's), got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.floating) or not np.all((arr >= 0) & (arr <= 1)):
+        raise InputError(f"{name}: needs floats in [0, 1] (rgbnwarp.light.visibility), "
+                         f"got dtype {arr.dtype}")
+    return np.ascontiguousarray(arr, np.float32)
+
+
+def unshadow_split(split, visibility, *, normals=None, direct_gain=None):
+    """The split's direct and lobe ratios relative to the part of the light a pixel saw.
+
+    Parameters
+    ----------
+    split : (H, W, 12) float32 array
+        :func:`split_residue` under a light; changed in place.
+    visibility : (H, W) float array in [0, 1]
+        That light's visibility (:func:`rgbnwarp.light.visibility`).
+    normals : (H, W, 3) float array, optional
+        The normals the split was made with; needed with ``direct_gain``.
+    direct_gain : (float, float), optional
+        ``(c, q)`` of :func:`direct_gain`: the measured direct ratios are divided by
+        ``g = c max(n_z, 0.05)^q`` too (what the gain does not explain stays), those the
+        shadow hid stay 1 (the gain's guess).
+
+    Returns
+    -------
+    (H, W, 12) float32: ``split`` itself. A direct or lobe ratio ``r < 1`` (a deficit) becomes
+    ``min(r / V, 1)``, and 1 where ``V = 0``: a pixel in the old light's cast shadow says
+    nothing about how bright the surface is under another light, so its darkness is not
+    carried; what is darker than its visible part (albedo error, an over-predicted lobe) still
+    is. Excess ratios (> 1) and the ambient's, and the additive part, are unchanged. Only for
+    a new light: under the old one, :func:`relight_split` of the changed split with the same
+    visibility gives back the input only where the visibility was right.
+    """
+    split = np.asarray(split)
+    if not (isinstance(split, np.ndarray) and split.ndim == 3 and split.shape[2] == SPLIT_CHANNELS
+            and split.dtype == np.float32 and split.flags.c_contiguous and split.flags.writeable):
+        raise InputError(f"split: needs a writable C-contiguous float32 (H, W, {SPLIT_CHANNELS}) array "
+                         f"(split_residue), got {split.dtype} {split.shape}")
+    vis = _visibility_map(visibility, "visibility", split.shape[:2])
+    gc, gq = _gain(direct_gain)
+    if direct_gain is not None and normals is None:
+        raise InputError("unshadow_split: direct_gain needs the normals the split was made with (normals=)")
+    n = np.zeros((1, 1, 3), np.float32) if normals is None else _f32(_image3(normals, "normals", split.shape[:2]))
+    _kernels.unshadow_split_kernel(split, vis, n, gc, gq)
+    return split
+
+
+_GAIN_SAMPLES = 4096  # pixels the gain is fitted on at most (a seeded subsample)
+_GAIN_LIT = 0.3  # n.d at least (72 degrees): well lit, away from the terminator's normal errors
+_GAIN_Q = (-1.0, 1.0)  # q is kept in this range
+_GAIN_C = (0.5, 2.0)
+
+
+def direct_gain(shaded, albedo, normals, lighting: Lighting, *, mask, visibility=None, saturated=None,
+                seed=0):
+    """The smooth, light-independent part of the direct light's ratio: ``g = c n_z^q``.
+
+    The direct ratio ``r_d`` of :func:`split_residue` mixes what belongs to the old light
+    (its cast shadows, its falloff) with what does not: an error of the estimated intensity
+    (a new light of global mode keeps it) and an error that varies with the viewing angle
+    (an albedo or reflectance off at grazing view; the view does not change when the light
+    does). The second kind is fitted here, as ``log(I_direct / D) = log c + q log n_z`` over
+    well-lit (``n . d >= 0.3``), visible, unsaturated pixels, weighted by ``D`` (the noise
+    of a log ratio falls with the signal), on a seeded subsample of at most 4096 of them.
+
+    Parameters
+    ----------
+    shaded, albedo, normals : (H, W, 3) float arrays
+        As in :func:`split_residue`.
+    lighting : Lighting
+        The light the photo was taken under (estimated).
+    mask : (H, W) bool array
+        Where albedo and normals are known.
+    visibility : (H, W) float array, optional
+        That light's visibility (:func:`rgbnwarp.light.visibility`); pixels below 0.999 are
+        not used. Default: all visible.
+    saturated : (H, W) bool array, optional
+        Clipped pixels (not used).
+    seed : int
+        Of the subsample.
+
+    Returns
+    -------
+    (float, float)
+        ``(c, q)``, ``c`` in [0.5, 2], ``q`` in [-1, 1]; ``(1, 0)`` (no gain) with fewer than
+        50 usable pixels.
+    """
+    shaded = _image3(shaded, "shaded")
+    shape = shaded.shape[:2]
+    albedo = _image3(albedo, "albedo", shape)
+    normals = _image3(normals, "normals", shape)
+    ok = _mask(mask, "mask", shape).copy()
+    if saturated is not None:
+        ok &= ~_mask(saturated, "saturated", shape)
+    if visibility is not None:
+        ok &= _visibility_map(visibility, "visibility", shape) >= 0.999
+    idx = np.flatnonzero(ok)
+    if idx.size > 4 * _GAIN_SAMPLES:  # a coarse draw first: the n.d test needs the normals
+        idx = np.sort(np.random.default_rng(seed).choice(idx, 4 * _GAIN_SAMPLES, replace=False))
+    n = normals.reshape(-1, 3)[idx].astype(np.float64)
+    rho = albedo.reshape(-1, 3)[idx].astype(np.float64)
+    I = shaded.reshape(-1, 3)[idx].astype(np.float64)
+    dn = n @ lighting.direction
+    lit = dn >= _GAIN_LIT
+    n, rho, I, dn = n[lit], rho[lit], I[lit], dn[lit]
+    if len(dn) > _GAIN_SAMPLES:
+        keep = np.sort(np.random.default_rng(seed + 1).choice(len(dn), _GAIN_SAMPLES, replace=False))
+        n, rho, I, dn = n[keep], rho[keep], I[keep], dn[keep]
+    p = lighting.params()
+    hn = np.maximum(n @ lighting.half_vector, 0.0)
+    lobe = np.where(hn > p[13], hn ** lighting.shininess, 0.0)
+    D = (rho * lighting.intensity * dn[:, None]).sum(1)
+    seen = (I - rho * lighting.ambient - lobe[:, None] * p[10:13]).sum(1)
+    use = (D > 1e-6) & (seen > 0) & (n[:, 2] > 0)
+    if use.sum() < 50:
+        return 1.0, 0.0
+    y = np.log(seen[use] / D[use])
+    X = np.c_[np.ones(use.sum()), np.log(np.maximum(n[use, 2], _kernels.NZ_MIN))]
+    w = D[use]
+    coef, *_ = np.linalg.lstsq(X * w[:, None], y * w, rcond=None)
+    return (float(np.clip(math.exp(coef[0]), *_GAIN_C)), float(np.clip(coef[1], *_GAIN_Q)))
 
 
 def relit_start(shaded, albedo, normals, mask, lighting: Lighting, *, split=None):

@@ -1,0 +1,231 @@
+"""Cast shadows (rgbnwarp.light.shadows), the old light's shadows out of the residue split, the
+direct light's view gain, and global relighting with them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rgbnwarp import light as SH
+from rgbnwarp.buffers import RGBNImage
+from rgbnwarp.errors import InputError
+from rgbnwarp.light import Lighting, _kernels as K
+from rgbnwarp.light.shadows import LIGHT_RADIUS_DEG
+from rgbnwarp.pipeline import warp
+from rgbnwarp.sketch import LightStrokes, Sketch
+
+import naive
+
+
+STROKES = LightStrokes(midtone=[[(20.0, 20.0), (40.0, 20.0)]])  # not read: the light is given
+
+
+def direction(azimuth, elevation):
+    a, e = math.radians(azimuth), math.radians(elevation)
+    return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+
+
+def bump_scene(size=(120, 160), height=30.0, sigma=7.0, centre=(60.0, 90.0)):
+    """A Gaussian bump on a flat plate: height z (pixel units, [row, col]) and its normals."""
+    rows, cols = np.mgrid[0:size[0], 0:size[1]].astype(np.float64)
+    z = height * np.exp(-((rows - centre[0]) ** 2 + (cols - centre[1]) ** 2) / (2 * sigma**2))
+    dz_dx = np.gradient(z, axis=1)
+    dz_drow = np.gradient(z, axis=0)
+    n = np.stack([-dz_dx, dz_drow, np.ones_like(z)], axis=-1)  # dz/dx = -nx/nz, dz/drow = +ny/nz
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return z, n
+
+
+def analytic_shadow(size, d, height=30.0, sigma=7.0, centre=(60.0, 90.0), step=0.05):
+    """Whether the plate pixel (z = 0 there) sees the light: a fine march on the analytic bump."""
+    flat = math.hypot(d[0], d[1])
+    ux, uy, rise = d[0] / flat, -d[1] / flat, d[2] / flat
+    rows, cols = np.mgrid[0:size[0], 0:size[1]].astype(np.float64)
+    z0 = height * np.exp(-((rows - centre[0]) ** 2 + (cols - centre[1]) ** 2) / (2 * sigma**2))
+    shadow = np.zeros(size, bool)
+    for t in np.arange(step, 4 * sigma + math.hypot(*size), step):
+        r, c = rows + t * uy, cols + t * ux
+        zq = height * np.exp(-((r - centre[0]) ** 2 + (c - centre[1]) ** 2) / (2 * sigma**2))
+        shadow |= zq > z0 + t * rise
+        if z0.min() + t * rise > height:
+            break
+    return shadow
+
+
+def test_height_from_normals_gives_back_the_surface():
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    got = SH.height_from_normals(n, mask)
+    want = z - z.mean()
+    assert np.abs(got - want).max() < 0.5  # of a 30 px bump (central differences, no clamp)
+    # two parts: each gets mean 0 of its own; nothing outside
+    mask[:, 70:72] = False
+    got = SH.height_from_normals(n, mask)
+    assert got[~mask].max() == 0 and abs(got[:, :70].mean()) < 1e-9 and abs(got[:, 72:].mean()) < 1e-9
+
+
+def test_a_known_cast_shadow_is_reproduced():
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    d = direction(0.0, 25.0)  # from the right, low: the bump's shadow falls to its left
+    want = analytic_shadow(z.shape, d)
+    plate = z < 0.05  # the plate around the bump
+    for height in (z, None):  # the exact surface, and the one integrated from the normals
+        V = SH.visibility(n, mask, d, height=height)
+        got = V < 0.5
+        wrong = (got != want) & plate
+        assert want[plate].sum() > 400
+        assert wrong.sum() < 0.05 * want[plate].sum(), (wrong.sum(), want[plate].sum())
+        assert V[60, 35:62].max() == 0.0 and V[60, 130:].min() == 1.0  # deep in the shadow; the lit side
+        assert V[10, :].min() == 1.0  # beside the shadow
+
+
+def test_the_light_facing_side_and_a_frontal_light_see_everything():
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    dn = n @ direction(0.0, 25.0)
+    V = SH.visibility(n, mask, direction(0.0, 25.0), height=z)
+    # the bump's own light side is not shadowed by the surface it lies on (however steep)
+    cols = np.arange(z.shape[1])[None, :].repeat(z.shape[0], 0)
+    front = (cols >= 90) & (dn > math.sin(math.radians(3 * LIGHT_RADIUS_DEG)))
+    assert front.sum() > 5000 and V[front].min() > 0.999
+    np.testing.assert_array_equal(SH.visibility(n, mask, [0.0, 0.0, 1.0]), 1.0)
+
+
+def test_horizon_kernel_matches_its_naive_twin(rng):
+    z, n = bump_scene(size=(50, 70), height=15.0, sigma=5.0, centre=(25.0, 40.0))
+    z = z + 0.5 * rng.standard_normal(z.shape)
+    mask = np.ones(z.shape, bool)
+    mask[5:12, 10:30] = False  # a hole: nothing there occludes
+    mask[:, -3:] = False
+    beta = math.radians(2.0)
+    for d in (direction(0.0, 25.0), direction(130.0, 40.0), direction(-100.0, 10.0), direction(45.0, -20.0)):
+        flat = math.hypot(d[0], d[1])
+        elev = math.atan2(d[2], flat)
+        got = np.empty(z.shape, np.float32)
+        K.horizon_visibility_kernel(z, mask.view(np.uint8), float(z[mask].max()), d[0] / flat, -d[1] / flat,
+                                    math.tan(elev), elev, beta, got)
+        np.testing.assert_allclose(got, naive.horizon_visibility(z, mask, d, beta), atol=1e-6)
+
+
+def test_large_pictures_work_on_a_downsampled_grid(monkeypatch):
+    from rgbnwarp.light import shadows
+
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    d = direction(0.0, 25.0)
+    full = SH.visibility(n, mask, d)
+    monkeypatch.setattr(shadows, "WORK_PIXELS", z.size // 4)  # a factor of 2
+    small = SH.visibility(n, mask, d)
+    plate = z < 0.05
+    assert np.mean((small < 0.5) != (full < 0.5)) < 0.01
+    assert np.abs(small - full)[plate].mean() < 0.02
+    h = SH.height_from_normals(n, mask)
+    np.testing.assert_allclose(h, z - z.mean(), atol=1.5)
+
+
+def split_inputs(rng):
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    albedo = np.clip(0.5 + 0.1 * rng.standard_normal(z.shape + (3,)), 0.05, 1).astype(np.float32)
+    old = Lighting(ambient=[0.03, 0.03, 0.04], direction=direction(0.0, 25.0), intensity=0.9, specular=0.3,
+                   shininess=30.0)
+    V_old = SH.visibility(n, mask, old.direction, height=z)
+    img = SH.relight_split(albedo, n, np.tile(SH.NEUTRAL_SPLIT, z.shape + (1,)), old, visibility=V_old)
+    return z, n.astype(np.float32), mask, albedo, img, old, V_old
+
+
+def test_unshadow_and_relight_match_their_naive_twins(rng):
+    z, n, mask, albedo, img, old, V_old = split_inputs(rng)
+    split = SH.split_residue(img * (1 + 0.05 * rng.standard_normal(img.shape)).astype(np.float32), albedo, n,
+                             old, mask)
+    for gain in (None, (0.9, -0.3)):
+        got = SH.unshadow_split(split.copy(), V_old, normals=n, direct_gain=gain)
+        np.testing.assert_allclose(got, naive.unshadow_split(split, V_old, n, gain), rtol=1e-6, atol=1e-7)
+        new = Lighting(ambient=old.ambient, direction=direction(150.0, 40.0), intensity=0.9, specular=0.3,
+                       shininess=30.0)
+        V_new = SH.visibility(n, mask, new.direction, height=z)
+        for carry in ((1.0, 1.0), (0.3, 0.1)):
+            np.testing.assert_allclose(
+                SH.relight_split(albedo, n, got, new, carry=carry, visibility=V_new, direct_gain=gain),
+                naive.relight_split(albedo, n, got, new, mask, carry, V_new, gain), atol=3e-6)
+    # no visibility and no gain: the same bits as before they existed
+    np.testing.assert_array_equal(SH.relight_split(albedo, n, split, old, visibility=None, direct_gain=None),
+                                  SH.relight_split(albedo, n, split, old))
+
+
+def test_the_old_cast_shadow_is_not_carried_and_the_new_one_is_made(rng):
+    # rendered with the model times the true visibility: relighting to another light must give
+    # that light's render (its own cast shadow, none of the old one's), also from the normals alone
+    z, n, mask, albedo, img, old, V_old = split_inputs(rng)
+    rgbn = RGBNImage(albedo, n, img, mask)
+    new_dir = direction(150.0, 40.0)
+    new = Lighting(ambient=old.ambient, direction=new_dir, intensity=0.9, specular=0.3, shininess=30.0)
+    res = warp(rgbn, Sketch([], STROKES), lighting=old, light=new_dir, fill="none")
+    V_new = SH.visibility(n, mask, new_dir)
+    want = SH.relight_split(albedo, n, np.tile(SH.NEUTRAL_SPLIT, z.shape + (1,)), new, visibility=V_new)
+    old_shadow = (V_old < 0.01) & (V_new > 0.99)
+    new_shadow = (V_new < 0.01) & (n @ new_dir > 0.2)
+    assert old_shadow.sum() > 300 and new_shadow.sum() > 100
+    err = np.abs(res.result - want).max(-1)
+    assert err[old_shadow].max() < 1e-4  # lit now: the old darkness is gone
+    assert err[new_shadow].max() < 1e-4  # the new shadow is there
+    assert err.mean() < 1e-4
+    # without the shadow model the old shadow would stay dark at a small light change
+    near = Lighting(ambient=old.ambient, direction=direction(20.0, 25.0), intensity=0.9)
+    split = SH.split_residue(img, albedo, n, old, mask)
+    plain = SH.relight_split(albedo, n, split, near, carry=SH.light_change_carry(old, near))
+    moved = (V_old < 0.01) & (SH.visibility(n, mask, near.direction) > 0.99) & (n @ near.direction > 0.3)
+    assert moved.sum() > 50
+    res = warp(rgbn, Sketch([], STROKES), lighting=old, light=near.direction, fill="none")
+    assert (res.result - plain).min(-1)[moved].mean() > 0.1
+
+
+def test_same_light_gives_the_picture_back_exactly(rng):
+    z, n, mask, albedo, img, old, V_old = split_inputs(rng)
+    rgbn = RGBNImage(albedo, n, img, mask)
+    res = warp(rgbn, Sketch([], STROKES), lighting=old, light=old.direction, fill="none")
+    np.testing.assert_array_equal(res.result, img)
+    assert res.report["direct_gain"] is None
+
+
+def test_direct_gain_recovers_a_view_dependent_albedo_error(rng):
+    z, n, mask, albedo, img, old, V_old = split_inputs(rng)
+    c, q = 0.85, -0.4
+    # the albedo buffer misses a factor c n_z^q of the direct light (the photo has it)
+    photo = SH.relight_split(albedo, n, np.tile(SH.NEUTRAL_SPLIT, z.shape + (1,)), old, visibility=V_old,
+                             direct_gain=(c, q))
+    got = SH.direct_gain(photo, albedo, n, old, mask=mask, visibility=V_old)
+    np.testing.assert_allclose(got, (c, q), atol=2e-3)
+    np.testing.assert_allclose(SH.direct_gain(img, albedo, n, old, mask=mask, visibility=V_old), (1.0, 0.0),
+                               atol=1e-6)
+    # fewer than 50 usable pixels: no gain
+    few = np.zeros_like(mask)
+    few[0, :10] = True
+    assert SH.direct_gain(photo, albedo, n, old, mask=few) == (1.0, 0.0)
+
+
+def test_errors():
+    z, n = bump_scene(size=(20, 30))
+    mask = np.ones(z.shape, bool)
+    with pytest.raises(InputError, match=r"direction: needs a non-zero 3-vector toward the light"):
+        SH.visibility(n, mask, [0, 0, 0])
+    with pytest.raises(InputError, match=r"mask: needs a bool array of shape \(20, 30\)"):
+        SH.visibility(n, mask.astype(np.uint8), [0, 0, 1])
+    with pytest.raises(InputError, match=r"height: needs shape \(20, 30\)"):
+        SH.visibility(n, mask, [1, 0, 1], height=np.zeros((3, 3)))
+    split = np.tile(SH.NEUTRAL_SPLIT, z.shape + (1,))
+    light = Lighting(ambient=[0, 0, 0], direction=[0, 0, 1], intensity=1.0)
+    albedo = np.full(z.shape + (3,), 0.5, np.float32)
+    with pytest.raises(InputError, match=r"visibility: needs shape \(20, 30\)"):
+        SH.relight_split(albedo, n, split, light, visibility=np.ones((2, 2)))
+    with pytest.raises(InputError, match=r"visibility: needs floats in \[0, 1\]"):
+        SH.relight_split(albedo, n, split, light, visibility=np.full(z.shape, 2.0))
+    with pytest.raises(InputError, match=r"direct_gain: needs c > 0"):
+        SH.relight_split(albedo, n, split, light, direct_gain=(0.0, 1.0))
+    with pytest.raises(InputError, match=r"direct_gain needs the normals"):
+        SH.unshadow_split(split.copy(), np.ones(z.shape), direct_gain=(1.0, 0.1))
+    with pytest.raises(InputError, match=r"split: needs a writable C-contiguous float32"):
+        SH.unshadow_split(split.astype(np.float64), np.ones(z.shape))
