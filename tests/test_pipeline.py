@@ -241,12 +241,23 @@ def test_global_mode_relights_everything_under_a_new_light(scene):
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
     out = ~cons.target_region
     # outside Λ nothing moved: the split residue relit under the new light, carrying what the
-    # light change keeps (the model's values up to that share of the residue)
+    # light change keeps (the model's values up to that share of the residue), without the old
+    # light's cast shadows and with the new one's (of the warped surface)
     split = SH.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, rgbn.mask)
+    seen0 = SH.visibility(rgbn.normals, rgbn.mask, lighting.direction)
+    gain = SH.direct_gain(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, mask=rgbn.mask,
+                          visibility=seen0, saturated=rgbn.saturated)
+    assert res.report["direct_gain"] == list(gain)
+    np.testing.assert_allclose(gain, (1.0, 0.0), atol=1e-3)  # the model's own render: no gain
+    SH.unshadow_split(split, seen0, normals=rgbn.normals, direct_gain=gain)
+    seen = SH.visibility(res.warped_normals, res.known, new.direction)
+    assert (seen[out] < 0.5).sum() > 100  # the ball casts a shadow on the backdrop
     expect = SH.relight_split(rgbn.albedo, rgbn.normals, split, new,
-                              carry=SH.light_change_carry(lighting, new))
+                              carry=SH.light_change_carry(lighting, new), visibility=seen,
+                              direct_gain=gain)
     np.testing.assert_array_equal(res.result[out], expect[out])
-    np.testing.assert_allclose(res.result[out], SH.shade(rgbn.albedo, rgbn.normals, new)[out], atol=3e-3)
+    lit = out & (seen == 1)
+    np.testing.assert_allclose(res.result[lit], SH.shade(rgbn.albedo, rgbn.normals, new)[lit], atol=3e-3)
     assert np.abs(res.result - rgbn.shaded).max(axis=2)[out].mean() > 0.01
     assert res.result.min() >= 0
 

@@ -505,6 +505,15 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
                          shape=shape, inputs=extra)
 
 
+def _light_changes(lighting, new_dir):
+    """Whether global mode's new light is not the estimated one (the same light relights
+    with the split alone, which gives the picture back)."""
+    from . import light as SH
+
+    new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
+    return SH.light_change_carry(lighting, new) != (1.0, 1.0)
+
+
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,
          **changes) -> WarpResult:
     """Warp (and relight) an RGBN image by a sketch.
@@ -576,6 +585,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                          "with relight=True")
 
     _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
+    gain = None  # global mode's direct gain (light.direct_gain), when the light changes
 
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
@@ -604,6 +614,20 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     if new_dir is not None:  # global mode relights every known pixel: the box is the picture
         clock.start("residue", "residue of the shading model")
         state.ensure((0, 0, w, h))
+        if _light_changes(lighting, new_dir):
+            # a pixel in the old light's cast shadow says nothing about how bright it is under
+            # the new one; its darkness leaves the direct ratios, and so does their smooth part
+            # that no light change alters (carried in full as the direct gain). The steps relight
+            # with this split too, but the new light relights every known pixel at the end.
+            # (A streamed first step reads the original's split, state.original_split: inside
+            # its Λ the old light's shadows stay in the ratios at the carried share. The surface
+            # is integrated once: light.visibility remembers it for the relight below.)
+            clock.start("shadows", "cast shadows of the old light")
+            seen0 = SH.visibility(normals0, mask0, lighting.direction)
+            gain = SH.direct_gain(shaded, albedo0, normals0, lighting, mask=mask0, visibility=seen0,
+                                  saturated=rgbn.saturated)
+            SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=gain)
+            del seen0
     prev_is_color = True  # until the first relit step, result == color
     steps_report = []
     build_kwargs = opt.curve_options
@@ -751,9 +775,13 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         clock.start("relight", "relighting the whole picture under the new light")
         new_lighting = dataclasses.replace(lighting, direction=new_dir, diagnostics=None)
         # the known region is relit (the rest of a masked picture is kept); the old light's
-        # shadows and rim lights are carried in proportion to how close the new light is
+        # shadows and rim lights are carried in proportion to how close the new light is, and
+        # the new light's cast shadows come from the surface integrated from the normals
+        changes = _light_changes(lighting, new_dir)
+        seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if changes else None
         SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
-                         carry=SH.light_change_carry(lighting, new_lighting), out=buf.result)
+                         carry=SH.light_change_carry(lighting, new_lighting), out=buf.result,
+                         visibility=seen, direct_gain=gain if changes else None)
     clock.stop()
 
     min_dets = [s["min_det"] for s in steps_report]
@@ -763,6 +791,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                   "encoding": rgbn.encoding.to_dict()},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
         "new_lighting": new_lighting.to_dict() if new_lighting is not None else None,
+        "direct_gain": list(gain) if gain is not None else None,
         "steps": steps_report,
         "n_values": int(sum(s["n_values"] for s in steps_report)),
         "n_hermite": int(sum(s["n_hermite"] for s in steps_report)),
