@@ -400,3 +400,25 @@ def horizon_visibility(z, mask, direction, beta):
                                             / (2 * beta), 0.0, 1.0), 1.0)
     out[rr, cc] = v
     return out.astype(np.float32)
+
+
+def pcg(M, b, x, iterations):
+    """Twin of ``_kernels.pcg_csr_kernel``: Jacobi-preconditioned CG, a fixed number of steps."""
+    inv = 1.0 / M.diagonal()
+    x = np.array(x, np.float64)
+    r = b - M @ x
+    z = inv * r
+    p = z.copy()
+    rz = float(r @ z)
+    for _ in range(iterations):
+        if rz <= 0:
+            break
+        q = M @ p
+        alpha = rz / float(p @ q)
+        x = x + alpha * p
+        r = r - alpha * q
+        z = inv * r
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return x

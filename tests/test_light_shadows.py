@@ -229,3 +229,33 @@ def test_errors():
         SH.unshadow_split(split.copy(), np.ones(z.shape), direct_gain=(1.0, 0.1))
     with pytest.raises(InputError, match=r"split: needs a writable C-contiguous float32"):
         SH.unshadow_split(split.astype(np.float64), np.ones(z.shape))
+
+
+def test_pcg_kernel_matches_its_naive_twin(rng):
+    import scipy.sparse as sp
+
+    n = 300
+    lap = sp.diags([-np.ones(n - 1), 2.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    M = (lap + sp.diags(rng.uniform(0.01, 0.1, n))).tocsr()
+    b = rng.standard_normal(n)
+    x0 = rng.standard_normal(n)
+    for steps in (0, 1, 7, 40):
+        x = x0.copy()
+        scratch = [np.empty(n) for _ in range(4)]
+        K.pcg_csr_kernel(M.indptr.astype(np.int64), M.indices.astype(np.int64), M.data, b, x, steps, *scratch)
+        np.testing.assert_allclose(x, naive.pcg(M, b, x0, steps), rtol=1e-9, atol=1e-9)
+
+
+def test_the_two_grid_height_matches_the_direct_solve(monkeypatch):
+    from rgbnwarp.light import shadows
+
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    mask[:8, :20] = False
+    direct = SH.height_from_normals(n, mask)
+    monkeypatch.setattr(shadows, "DIRECT_PIXELS", z.size // 16)  # coarse grid 1/4, then CG
+    two_grid = SH.height_from_normals(n, mask)
+    assert np.abs(two_grid - direct)[mask].max() < 0.3  # of a 30 px bump
+    V0 = SH.visibility(n, mask, direction(0.0, 25.0), height=direct)
+    V1 = SH.visibility(n, mask, direction(0.0, 25.0), height=two_grid)
+    assert np.mean((V0 < 0.5) != (V1 < 0.5)) < 0.003

@@ -569,3 +569,48 @@ def unshadow_split_kernel(split, vis, normals, gain_c, gain_q):
                     ratio = ratio / g
                 if v < 1.0 or (k < 6 and g != 1.0):
                     split[r, c, k] = np.float32(ratio)
+
+
+@nb.njit(cache=True, fastmath=False)
+def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
+    """Jacobi-preconditioned conjugate gradients on the CSR matrix (indptr, indices, data),
+    ``iterations`` steps from x (updated in place); r, z, p, q: scratch of b's length. Stops
+    early when the preconditioned residual is 0."""
+    n = b.shape[0]
+    inv = np.empty(n)
+    for i in range(n):
+        d = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            if indices[k] == i:
+                d += data[k]
+        inv[i] = 1.0 / d
+    rz = 0.0
+    for i in range(n):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k] * x[indices[k]]
+        r[i] = b[i] - s
+        z[i] = inv[i] * r[i]
+        p[i] = z[i]
+        rz += r[i] * z[i]
+    for _ in range(iterations):
+        if rz <= 0.0:
+            break
+        pq = 0.0
+        for i in range(n):
+            s = 0.0
+            for k in range(indptr[i], indptr[i + 1]):
+                s += data[k] * p[indices[k]]
+            q[i] = s
+            pq += p[i] * s
+        alpha = rz / pq
+        rz_new = 0.0
+        for i in range(n):
+            x[i] += alpha * p[i]
+            r[i] -= alpha * q[i]
+            z[i] = inv[i] * r[i]
+            rz_new += r[i] * z[i]
+        beta = rz_new / rz
+        for i in range(n):
+            p[i] = z[i] + beta * p[i]
+        rz = rz_new

@@ -70,24 +70,37 @@ def _work_grid(normals, mask):
     n = np.asarray(normals[box], np.float64) * mask[box][..., None]
     m = mask[box]
     factor = max(1, int(math.ceil(math.sqrt(m.size / WORK_PIXELS))))
-    if factor > 1:
-        size = (max(1, -(-m.shape[1] // factor)), max(1, -(-m.shape[0] // factor)))
-        pad = ((0, size[1] * factor - m.shape[0]), (0, size[0] * factor - m.shape[1]))
-        n = np.pad(n, pad + ((0, 0),))
-        frac = np.pad(m.astype(np.float64), pad)
-        n = n.reshape(size[1], factor, size[0], factor, 3).mean((1, 3))
-        frac = frac.reshape(size[1], factor, size[0], factor).mean((1, 3))
-        m = frac >= 0.5
-        length = np.linalg.norm(n, axis=-1)
-        m &= length > 1e-6
-        n = np.where(m[..., None], n / np.maximum(length, 1e-12)[..., None], 0.0)
+    n, m = _downsample(n, m, factor)
     return n, m, box, factor
+
+
+#: Unknowns up to which the height is solved directly; a larger grid starts conjugate gradients
+#: from the solution of a grid coarsened to at most this many box pixels (two-grid: the direct
+#: solve of 2^18 unknowns took seconds, the editor's previews need a fraction of one).
+DIRECT_PIXELS = 1 << 15
+_CG_ITER = 60  # fine-grid CG steps after the coarse start (smooths what the coarse grid lacks)
+
+
+def _downsample(n, m, factor):
+    """Block means of the normals (renormalised) and a half-covered mask, 1/factor size."""
+    if factor == 1:
+        return n, m
+    size = (max(1, -(-m.shape[1] // factor)), max(1, -(-m.shape[0] // factor)))
+    pad = ((0, size[1] * factor - m.shape[0]), (0, size[0] * factor - m.shape[1]))
+    n = np.pad(n * m[..., None], pad + ((0, 0),))
+    frac = np.pad(m.astype(np.float64), pad)
+    n = n.reshape(size[1], factor, size[0], factor, 3).mean((1, 3))
+    frac = frac.reshape(size[1], factor, size[0], factor).mean((1, 3))
+    length = np.linalg.norm(n, axis=-1)
+    small = (frac >= 0.5) & (length > 1e-6)
+    return np.where(small[..., None], n / np.maximum(length, 1e-12)[..., None], 0.0), small
 
 
 def _integrate(n, m):
     """Least-squares height of the slopes on the work grid: every pair of 4-neighbours inside
     ``m`` asks ``z_q - z_p`` = the mean slope of the two along that edge (free boundary);
-    mean 0 over each connected part (a tiny ridge fixes the constant)."""
+    mean 0 over each connected part (a tiny ridge fixes the constant). Beyond DIRECT_PIXELS
+    unknowns: CG (Jacobi-preconditioned) from the coarse grid's solution."""
     nz = np.maximum(n[..., 2], 1.0 / math.sqrt(1.0 + MAX_SLOPE**2))
     gx = -n[..., 0] / nz
     gy = n[..., 1] / nz
@@ -110,9 +123,16 @@ def _integrate(n, m):
     A = sp.vstack(blocks).tocsr()
     b = np.concatenate(rhs)
     normal = (A.T @ A + 1e-8 * sp.identity(rows.size)).tocsc()
-    solve = spla.splu(normal, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
-    z = solve.solve(A.T @ b)
+    if rows.size <= DIRECT_PIXELS:
+        solve = spla.splu(normal, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                          options={"SymmetricMode": True})
+        z = solve.solve(A.T @ b)
+    else:
+        factor = int(2 ** math.ceil(math.log2(math.sqrt(m.size / DIRECT_PIXELS))))
+        coarse = _integrate(*_downsample(n, m, factor)) * factor  # in this grid's pixels
+        start = cv2.resize(coarse, (coarse.shape[1] * factor, coarse.shape[0] * factor),
+                           interpolation=cv2.INTER_LINEAR)[:m.shape[0], :m.shape[1]]
+        z = _pcg(normal.tocsr(), A.T @ b, start[rows, cols], _CG_ITER)
     out = np.zeros(m.shape)
     out[rows, cols] = z
     count, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=4)
@@ -120,6 +140,16 @@ def _integrate(n, m):
         part = labels == label
         out[part] -= out[part].mean()
     return out
+
+
+def _pcg(M, b, x, iterations):
+    """Jacobi-preconditioned CG on the sparse SPD ``M``, a fixed number of steps (compiled)."""
+    M = sp.csr_matrix(M)
+    x = np.array(x, np.float64)
+    scratch = [np.empty_like(x) for _ in range(4)]
+    _kernels.pcg_csr_kernel(M.indptr.astype(np.int64), M.indices.astype(np.int64), M.data.astype(np.float64),
+                            np.ascontiguousarray(b, np.float64), x, int(iterations), *scratch)
+    return x
 
 
 def height_from_normals(normals, mask):
