@@ -15,7 +15,11 @@ Baselines in the same run, on the same pixels:
 - additive residue: the model plus the residue ``I - model`` carried as it is (how the
   global mode relit before the residue split);
 - oracle: a Lambertian render with the calibrated light of photo k and the LS albedo
-  (``albedo * max(n . l_k, 0)``): the light is known exactly, no specular, no residue.
+  (``albedo * max(n . l_k, 0)``): the light is known exactly, no specular, no residue;
+- oracle x V (for reference): the oracle times the pipeline's cast-shadow visibility of the
+  calibrated light (``rgbnwarp.light.visibility``);
+- pipeline, no gain: the pipeline's cast shadows without the direct gain
+  (``rgbnwarp.light.direct_gain``), i.e. how much of the pipeline's figure the shadows give.
 
 Targets k: every eighth photo (001, 009, ..., 089); pairs are grouped by the angle between the
 two calibrated lights (under / at least 55 degrees). The table gives the mean over the pairs
@@ -83,6 +87,10 @@ def run(data: Path, objects):
             est = light.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=mask,
                                             saturated=sat_j)
             residue = light.residue(rgbn.shaded, rgbn.albedo, rgbn.normals, est)
+            height = light.height_from_normals(rgbn.normals, mask)
+            seen_j = light.visibility(rgbn.normals, mask, est.direction, height=height)
+            no_gain = light.unshadow_split(light.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, est, mask),
+                                           seen_j)
             for k, (_, _, photo_k, sat_k, light_k) in targets.items():
                 if k == j:
                     continue
@@ -90,6 +98,10 @@ def run(data: Path, objects):
                 new = res.new_lighting
                 model = light.shade(rgbn.albedo, rgbn.normals, new)
                 oracle = albedo * np.maximum(normals @ light_k, 0.0)[..., None]
+                seen_k = light.visibility(rgbn.normals, mask, new.direction, height=height)
+                shadows_only = light.relight_split(rgbn.albedo, rgbn.normals, no_gain, new, known=mask,
+                                                   carry=light.light_change_carry(est, new), visibility=seen_k,
+                                                   out=rgbn.shaded.copy())
                 sel = mask & ~sat_j & ~sat_k
                 selc = np.repeat(sel[..., None], 3, axis=2)
                 scores = {
@@ -99,6 +111,8 @@ def run(data: Path, objects):
                                                 photo_k, selc),
                     "pipeline": rel_mae(res.result, photo_k, selc),
                     "oracle": rel_mae(oracle, photo_k, selc),
+                    "oracle x V": rel_mae(oracle * seen_k[..., None], photo_k, selc),
+                    "no gain": rel_mae(shadows_only, photo_k, selc),
                     "negative": int((res.result[mask] < 0).sum()),
                     "negative additive": int(((model + residue)[mask] < 0).sum()),
                 }
@@ -116,14 +130,14 @@ def run(data: Path, objects):
     print()
     print("relative mean absolute error against photo k (mean over pairs), DiLiGenT, global mode")
     head = (f"| {'object':6} | {'light change':12} | {'pairs':>5} | {'no relight':>10} | {'model alone':>11} | "
-            f"{'additive residue':>16} | {'pipeline':>8} | {'oracle':>6} | {'pipeline / oracle':>17} | "
-            f"{'negative px':>11} | {'negative px, additive':>21} |")
+            f"{'additive residue':>16} | {'pipeline, no gain':>17} | {'pipeline':>8} | {'oracle':>6} | "
+            f"{'oracle x V':>10} | {'pipeline / oracle':>17} | {'negative px':>11} | {'negative px, additive':>21} |")
     print(head)
     print("|" + "|".join("-" * len(c) for c in head.split("|")[1:-1]) + "|")
     for obj, name, count, m, neg, neg_add in rows:
         print(f"| {obj:6} | {name:12} | {count:>5} | {m['no relight']:>10.3f} | {m['model alone']:>11.3f} | "
-              f"{m['additive residue']:>16.3f} | {m['pipeline']:>8.3f} | {m['oracle']:>6.3f} | "
-              f"{m['pipeline'] / m['oracle']:>16.3f}x | {neg:>11} | {neg_add:>21} |")
+              f"{m['additive residue']:>16.3f} | {m['no gain']:>17.3f} | {m['pipeline']:>8.3f} | {m['oracle']:>6.3f} | "
+              f"{m['oracle x V']:>10.3f} | {m['pipeline'] / m['oracle']:>16.3f}x | {neg:>11} | {neg_add:>21} |")
 
 
 def main(argv=None):
