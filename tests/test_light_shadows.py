@@ -259,3 +259,42 @@ def test_the_two_grid_height_matches_the_direct_solve(monkeypatch):
     V0 = SH.visibility(n, mask, direction(0.0, 25.0), height=direct)
     V1 = SH.visibility(n, mask, direction(0.0, 25.0), height=two_grid)
     assert np.mean((V0 < 0.5) != (V1 < 0.5)) < 0.003
+
+
+def test_real_photo_relit_with_cast_shadows_beats_the_oracle_and_the_model(data_dir):
+    # cat, photo 024 relit under photo 089's calibrated light (71 degrees away): the cat's head
+    # and paw cast shadows on its body that the local model does not know
+    import sys
+    from pathlib import Path
+
+    from rgbnwarp.sketch import load as load_sketch
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks"
+    sys.path.insert(0, str(bench))
+    from light_diligent import load_photo
+
+    albedo, normals, radiance, sat_j, _ = load_photo(data_dir / "cat", "024")
+    _, _, photo_k, sat_k, light_k = load_photo(data_dir / "cat", "089")
+    mask = np.linalg.norm(normals, axis=-1) > 0
+    rgbn = RGBNImage(albedo.astype(np.float32), normals.astype(np.float32), radiance.astype(np.float32), mask,
+                     saturated=sat_j)
+    strokes = load_sketch(bench / "sketches" / "cat_024.json").light
+    hl, mt = SH.stroke_pixels(strokes, rgbn.shape)
+    est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=mask, saturated=sat_j)
+    res = warp(rgbn, Sketch([], strokes), lighting=est, light=light_k, fill="none")
+    sel = np.repeat((mask & ~sat_j & ~sat_k)[..., None], 3, axis=2)
+
+    def err(x):
+        return float(np.abs(x - photo_k)[sel].sum() / np.abs(photo_k)[sel].sum())
+
+    oracle = albedo * np.maximum(normals @ light_k, 0.0)[..., None]
+    model = SH.shade(rgbn.albedo, rgbn.normals, res.new_lighting)
+    assert err(res.result) < 0.95 * err(oracle) and err(res.result) < 0.95 * err(model)  # 0.90x, 0.91x
+    assert res.result[mask].min() >= 0
+    # the shadows it casts are in the photo: the predicted cast shadow is dark there
+    seen = SH.visibility(rgbn.normals, mask, light_k)
+    cast = mask & (seen < 0.01) & (normals @ light_k > 0.2) & ~sat_k
+    assert cast.sum() > 200
+    lit = mask & (seen > 0.99) & (normals @ light_k > 0.2) & ~sat_k
+    assert np.median(photo_k[cast].mean(-1)) < 0.25 * np.median(photo_k[lit].mean(-1))
+    np.testing.assert_array_equal(res.result[~mask], rgbn.shaded[~mask])
