@@ -298,3 +298,23 @@ def test_real_photo_relit_with_cast_shadows_beats_the_oracle_and_the_model(data_
     lit = mask & (seen > 0.99) & (normals @ light_k > 0.2) & ~sat_k
     assert np.median(photo_k[cast].mean(-1)) < 0.25 * np.median(photo_k[lit].mean(-1))
     np.testing.assert_array_equal(res.result[~mask], rgbn.shaded[~mask])
+
+
+def test_the_surface_of_the_same_normals_is_integrated_once(monkeypatch):
+    from rgbnwarp.light import shadows
+
+    z, n = bump_scene(size=(40, 50), height=10.0, sigma=4.0, centre=(20.0, 25.0))
+    mask = np.ones(z.shape, bool)
+    calls = []
+    real = shadows._integrate
+    monkeypatch.setattr(shadows, "_integrate", lambda *a: calls.append(1) or real(*a))
+    first = SH.height_from_normals(n, mask)
+    first[:] = 0.0  # the caller's copy: the remembered one is not changed
+    again = SH.height_from_normals(n, mask)
+    assert len(calls) == 1 and np.abs(again).max() > 1
+    SH.visibility(n, mask, direction(0.0, 30.0))
+    assert len(calls) == 1
+    n2 = n.copy()
+    n2[5, 5] = [0.0, 0.0, 1.0]  # another surface
+    SH.height_from_normals(n2, mask)
+    assert len(calls) == 2

@@ -19,7 +19,10 @@ the camera is orthographic, so a height is in pixel units and ``dz/dx = -n_x/n_z
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 
 import cv2
 import numpy as np
@@ -152,6 +155,32 @@ def _pcg(M, b, x, iterations):
     return x
 
 
+_CACHE = OrderedDict()  # digest of a work grid's normals and mask -> its heights (read-only)
+_CACHE_SIZE = 4
+_CACHE_LOCK = threading.Lock()
+
+
+def _integrate_cached(n, m):
+    """:func:`_integrate`, remembered for the last few work grids (by content): the editor relights
+    the same picture under one light after another, and the surface does not change."""
+    digest = hashlib.blake2b(digest_size=20)
+    for part in (np.asarray(m.shape, np.int64), np.array([MAX_SLOPE, DIRECT_PIXELS, _CG_ITER], np.float64),
+                 np.ascontiguousarray(m), np.ascontiguousarray(n, np.float64)):
+        digest.update(part.tobytes())
+    key = digest.digest()
+    with _CACHE_LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+    z = _integrate(n, m)
+    z.flags.writeable = False
+    with _CACHE_LOCK:
+        _CACHE[key] = z
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return z
+
+
 def height_from_normals(normals, mask):
     """The surface's height, integrated from its normals in the least-squares sense.
 
@@ -180,7 +209,7 @@ def height_from_normals(normals, mask):
     if not mask.any():
         return out
     n, m, box, factor = _work_grid(normals, mask)
-    z = _integrate(n, m) * factor if m.any() else np.zeros(m.shape)
+    z = _integrate_cached(n, m) * factor if m.any() else np.zeros(m.shape)
     if factor > 1:
         rows, cols = box[0].stop - box[0].start, box[1].stop - box[1].start
         z = cv2.resize(z, (z.shape[1] * factor, z.shape[0] * factor),
@@ -248,7 +277,7 @@ def visibility(normals, mask, direction, *, height=None):
     else:
         # on the work grid (its own heights, in its pixels: the slopes do not change)
         n, m, _, _ = _work_grid(normals, mask)
-        small = _march(_integrate(n, m), m, d)
+        small = _march(_integrate_cached(n, m), m, d)
         rows, cols = box[0].stop - box[0].start, box[1].stop - box[1].start
         big = cv2.resize(small, (small.shape[1] * factor, small.shape[0] * factor),
                          interpolation=cv2.INTER_LINEAR)[:rows, :cols]
