@@ -622,15 +622,14 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             # the new one; its darkness leaves the direct ratios, and so does their smooth part
             # that no light change alters (carried in full as the direct gain). The steps relight
             # with this split too, but the new light relights every known pixel at the end.
-            # (A streamed first step reads the original's split, state.original_split: inside
-            # its Λ the old light's shadows stay in the ratios at the carried share. The surface
-            # is integrated once: light.visibility remembers it for the relight below.)
+            # (A streamed first step reads the original's split, state.original_split, which
+            # does the same. The surface is integrated once: light.visibility remembers it.)
             clock.start("shadows", "cast shadows of the old light")
             seen0 = SH.visibility(normals0, mask0, lighting.direction)
             gain = SH.direct_gain(shaded, albedo0, normals0, lighting, mask=mask0, visibility=seen0,
                                   saturated=rgbn.saturated)
             SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=gain)
-            del seen0
+            state.unshadow = (seen0, gain)
     prev_is_color = True  # until the first relit step, result == color
     steps_report = []
     build_kwargs = opt.curve_options
@@ -858,6 +857,7 @@ class _WarpState:
         self.src = self.buf = self.split = self.src_color = self.color = None
         self.alpha = self.uncovered = None
         self.step = 0  # index of the step running (0: src is the original itself)
+        self.unshadow = None  # (old light's visibility, direct gain) the original split is taken by
 
     @property
     def origin(self):
@@ -888,9 +888,14 @@ class _WarpState:
 
         known = np.ascontiguousarray(_crop(self.mask, box), dtype=np.float32)
         if self.initial_split is not None:
-            return np.ascontiguousarray(_crop(self.initial_split, box), dtype=np.float32), known
-        return SH.split_residue(*(_crop(a, box) for a in (self.shaded, self.albedo, self.normals)),
-                                self.lighting, mask=_crop(self.mask, box)), known
+            split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
+        else:
+            split = SH.split_residue(*(_crop(a, box) for a in (self.shaded, self.albedo, self.normals)),
+                                     self.lighting, mask=_crop(self.mask, box))
+        if self.unshadow is not None:  # global mode under a changed light (see warp)
+            seen, gain = self.unshadow
+            SH.unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
+        return split, known
 
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
