@@ -52,6 +52,72 @@ def test_tiled_warp_gives_the_untiled_pictures_bit_for_bit(scene, field_step):
     _same(warp(rgbn.shaded, two, field_step=field_step, fill="none", tile=24), colour_want)
 
 
+def _shrink(sketch, shape):
+    """The demo's step shrinking the ball's right side instead of bulging it: Γ not empty."""
+    from rgbnwarp.sketch import Step
+
+    st = sketch.steps[0]
+    c = np.array([140.0, 122.0]) * (shape[1] / 320)
+    moving = st.roi[:41]
+    target = c + (moving - c) * np.array([0.8, 1.0])
+    target[0], target[-1] = moving[0], moving[-1]
+    return Sketch(steps=[Step(roi=st.roi, target=target, fixed=st.fixed)], light=sketch.light)
+
+
+@pytest.mark.parametrize("field_step", [1, 8])
+def test_a_one_step_tiled_warp_relights_block_by_block_and_gives_the_untiled_pictures(
+        scene, field_step, monkeypatch):
+    """One step, tiled: each block of rows is relit as soon as it is transported and the
+    residue split is never held over the box; it is made again, to the bit, when read."""
+    import rgbnwarp.streaming as ST
+
+    rgbn, lighting, sketch = scene
+    monkeypatch.setattr(ST, "SPLIT_ROWS", 5)  # many blocks per tile
+    for sk in (sketch, _shrink(sketch, rgbn.shape)):
+        want = warp(rgbn, sk, lighting=lighting, field_step=field_step)
+        got = warp(rgbn, sk, lighting=lighting, field_step=field_step, tile=40)
+        assert got._state.split is None and got.pending("residue_split")
+        _same(got, want)
+        assert got.report["uncovered_pixels"] == want.report["uncovered_pixels"]
+    assert want.report["uncovered_pixels"] > 1000  # the shrink uncovers Γ (neutral split there)
+    # a kept initial split, and a state over the whole picture (a plain WarpResult whose
+    # split is made when read)
+    from rgbnwarp import light as SH
+    from rgbnwarp import pipeline as P
+
+    init = SH.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, mask=rgbn.mask)
+    _same(warp(rgbn, sketch, lighting=lighting, initial_split=init, tile=40), want_demo := warp(
+        rgbn, sketch, lighting=lighting))
+    grow = P._WarpState.ensure
+    monkeypatch.setattr(P._WarpState, "ensure",
+                        lambda self, need: grow(self, (0, 0, self.shape[1], self.shape[0])))
+    full = warp(rgbn, sketch, lighting=lighting, tile=40)
+    assert not isinstance(full, P.WindowedResult) and full._state.split is None
+    _same(full, want_demo)
+
+
+def test_a_one_step_tiled_warp_holds_no_split_over_its_box():
+    """tracemalloc: the state of a one-step tiled warp is the box's buffers without the
+    residue split (the untiled warp holds it, and the window's field)."""
+    shape = (900, 1200)
+    rgbn, lighting = render_scene(shape)
+    sketch = demo_sketch(shape)
+    peaks = {}
+    for tile in (None, 64):
+        tracemalloc.start()
+        try:
+            res = warp(rgbn, sketch, lighting=lighting, tile=tile, memory_limit="off")
+            _, peaks[tile] = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+    box = res.report["box"]["width"] * res.report["box"]["height"]
+    # the box's state: 78 B/px (colour, result, albedo, residue, normals, known, the residue
+    # the step reads, alpha, Γ), the picture's masks (4 B per picture px, 16 per box px
+    # here) and one tile's field and transport: 103 B/px measured (175 with the split held)
+    assert peaks[64] <= 120 * box, f"{peaks[64] / box:.0f} B per box pixel"
+    assert peaks[64] < 0.6 * peaks[None]
+
+
 def test_tiled_global_relight_is_the_untiled_one(scene):
     rgbn, lighting, sketch = scene
     want = warp(rgbn, sketch, lighting=lighting, light=(30, 50))

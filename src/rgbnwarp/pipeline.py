@@ -31,7 +31,9 @@ the fill's and the seam's margins -- grown as steps need it (``_WarpState``), an
 of the picture is the input's own, shared: the result is a :class:`WindowedResult` whose
 fields become full arrays only when read, and :func:`save_result` writes the files from
 the input's codes with the box's pasted in. The same pictures to the bit as a state over
-the whole picture (tests/test_streaming.py).
+the whole picture (tests/test_streaming.py). A one-step warp with ``tile`` holds no residue
+split at all: each block of rows is relit as soon as it is transported
+(:func:`rgbnwarp.streaming.step_tiled`), and ``residue_split`` is made again when read.
 
 The light and material are estimated once, on the original buffers, from the
 sketch's highlight and midtone strokes (or given as ``lighting``); the residue
@@ -113,7 +115,9 @@ class WarpResult:
     residue_split : (H, W, 12) float32 or None
         The transported residue split (:func:`rgbnwarp.light.split_residue`)
         that relit the result (``residue`` is the plain ``I - model``, for
-        looking at).
+        looking at). A one-step warp with ``tile`` relights block by block and
+        does not keep it: it is made again (the field evaluated again, the same
+        bits) when first read.
     original : (H, W, 3) float32 or None
         The shaded input itself (not a copy), for comparison.
 
@@ -466,7 +470,8 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=
         inputs = sum(a.size * 4 for a in (rgbn.shaded, rgbn.albedo, rgbn.normals)
                      if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
-                        inputs=inputs, box=(box[3] - box[1], box[2] - box[0]))
+                        inputs=inputs, box=(box[3] - box[1], box[2] - box[0]),
+                        keep_split=True if light is not None else None)
 
 
 def check_warp_memory(shape, sketch, options=None, *, relit=True):
@@ -613,7 +618,12 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     # (_WarpState), made there from the inputs -- the residue R = I - shade(ρ, n) and its
     # split (ratios of the model's terms + an additive part, what relights), in one pass --
     # and the outside stays the input's, shared, not copied.
-    state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, relit_mode)
+    # A one-step tiled warp relights each block of rows as it is transported, so the
+    # residue split (48 B/px) is never held over the box: made again when it is read
+    # (_WarpState.transported_split). Later steps and a new light read the state's.
+    keep_split = not (tile is not None and len(sketch.steps) == 1 and new_dir is None)
+    state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, relit_mode,
+                       keep_split=keep_split)
     if new_dir is not None:  # global mode relights every known pixel: the box is the picture
         clock.start("residue", "residue of the shading model")
         state.ensure((0, 0, w, h))
@@ -687,6 +697,9 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                 prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state)
             grid_errors = (err_f, err_j)
             prev_is_color = prev_is_color and not relit_mode
+            if relit_mode and state.split is None:  # how to make the split when it is read
+                state.split_recipe = (fld, win, gstep, (x0, y0), tile, region.copy(),
+                                      opt.field_tol)  # (Λ's window, not the picture's mask)
         else:
             grid_errors = (grid.max_error_px, grid.max_jacobian_error)
             clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
@@ -744,7 +757,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                 buf.albedo[g_win][g] = 0.0
                 buf.residue[g_win][g] = 0.0
                 buf.normals[g_win][g] = 0.0
-                state.split[g_win][g] = SH.NEUTRAL_SPLIT
+                if state.split is not None:  # (else made neutral there when it is read)
+                    state.split[g_win][g] = SH.NEUTRAL_SPLIT
         uncovered &= ~region_box
         uncovered |= gamma
         clock.stop()
@@ -849,9 +863,14 @@ class _WarpState:
     (:func:`rgbnwarp.transport.read_box`), writes, fills and blends.
     """
 
-    def __init__(self, shaded, albedo, normals, mask, lighting, initial_split, relit):
+    def __init__(self, shaded, albedo, normals, mask, lighting, initial_split, relit, *,
+                 keep_split=True):
         self.shaded, self.albedo, self.normals, self.mask = shaded, albedo, normals, mask
         self.lighting, self.initial_split, self.relit = lighting, initial_split, relit
+        # False: the residue split is not held (``split`` None; a one-step tiled warp relights
+        # block by block); ``split_recipe`` says how transported_split makes it again
+        self.keep_split = keep_split
+        self.split_recipe = None
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
@@ -873,7 +892,10 @@ class _WarpState:
         if not self.relit:
             return sh, np.array(sh, order="C"), None
         al, nr, mk = (_crop(a, box) for a in (self.albedo, self.normals, self.mask))
-        if self.initial_split is None:
+        if not self.keep_split:
+            split = None
+            src, out = D.start(sh, al, nr, mk, self.lighting)
+        elif self.initial_split is None:
             split = np.empty(sh.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
             src, out = D.start(sh, al, nr, mk, self.lighting, split=split)
         else:
@@ -930,7 +952,8 @@ class _WarpState:
             if self.relit:
                 for name in D.RelitBuffers.__dataclass_fields__:
                     paste(getattr(buf, name), getattr(old.buf, name))
-                paste(split, old.split)
+                if split is not None:
+                    paste(split, old.split)
             else:
                 paste(buf, old.color)
             if self.step == 0:
@@ -950,6 +973,21 @@ class _WarpState:
         else:
             self.src_color, self.color = src, buf
         return True
+
+    def transported_split(self):
+        """The residue split over the box after the warp, for a state that did not hold it
+        (a one-step tiled warp): the original's, transported over Λ
+        (:func:`rgbnwarp.streaming.first_step_split`, the field evaluated again) and neutral
+        on Γ, as the pipeline's fill leaves it -- the bits of the split the state would hold."""
+        from . import light as SH
+        from .streaming import first_step_split
+
+        if self.split is not None:
+            return self.split
+        fld, win, gstep, origin, tile, region, tol = self.split_recipe
+        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol)
+        split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
+        return split
 
     def snapshot(self):
         """A later step reads a copy of the state before it."""
@@ -1020,11 +1058,13 @@ class WindowedResult(WarpResult):
                 "known": s.mask if relit else None}
         if relit:
             win.update(warped_albedo=s.buf.albedo, warped_normals=s.buf.normals,
-                       residue=s.buf.residue, residue_split=s.split)
+                       residue=s.buf.residue)
+            if name == "residue_split":  # made now when the state does not hold it
+                win["residue_split"] = s.transported_split()
             base.update(warped_albedo=s.albedo, warped_normals=s.normals,
                         residue=s.residue_rows,
                         residue_split=(s.initial_split if s.initial_split is not None else
-                                       (lambda r0, r1: s.original((0, r0, s.shape[1], r1))[2])))
+                                       (lambda r0, r1: s.original_split((0, r0, s.shape[1], r1))[0])))
         return base[name], s.box, win[name]
 
     def _materialise(self, name):
@@ -1048,6 +1088,21 @@ del _n
 _BAND = 64  # rows of the original's residue and split made at a time
 
 
+class _SplitOnRead(WarpResult):
+    """A WarpResult of the whole picture whose ``residue_split`` is made when first read
+    (a one-step tiled warp does not hold it: :meth:`_WarpState.transported_split`)."""
+
+    def __init__(self, state, **fields):
+        self._state = state
+        super().__init__(residue_split=_PENDING, **fields)
+
+    def _materialise(self, name):
+        return self._state.transported_split()
+
+
+_SplitOnRead.residue_split = _Lazy("residue_split")
+
+
 def _result(state, rgbn, lighting, new_lighting, report):
     """The WarpResult of a warp's state: plain full arrays when the box is the picture,
     else a WindowedResult (the input plus the box)."""
@@ -1056,6 +1111,13 @@ def _result(state, rgbn, lighting, new_lighting, report):
         return WindowedResult(state, rgbn, lighting, new_lighting, report)
     relit = state.relit
     buf = state.buf
+    if relit and state.split is None:  # the split made when it is read
+        return _SplitOnRead(
+            state, result=buf.result, color_warp=state.color, warped_albedo=buf.albedo,
+            warped_normals=buf.normals, residue=buf.residue, alpha=state.alpha,
+            uncovered=state.uncovered, known=buf.known, lighting=lighting,
+            new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
+            original=state.shaded)
     return WarpResult(
         result=buf.result if relit else state.color, color_warp=state.color,
         warped_albedo=buf.albedo if relit else None, warped_normals=buf.normals if relit else None,

@@ -7,8 +7,13 @@ Call chain (from :func:`rgbnwarp.pipeline.warp` with ``tile=``)::
         field.tiling.iter_tiles            F, DF of the padded, aligned tile (the same bits)
         transport.warp_relit_step          colours, result, albedo, residue, normals, known
           (or transport.warp_step_colors)  ... at the tile's origin, in place
-        transport.warp_masked              the residue split of the tile (kept, Λ only)
-      write the split back, then light.relight_split tile by tile
+        transport.warp_masked              the residue split of the tile, SPLIT_ROWS rows at
+                                           a time; first step: made from the inputs over
+                                           each block's read box only
+        (one step: light.relight_split     each block relit at once; no split kept)
+      (else) write the split back, then light.relight_split tile by tile
+
+    first_step_split(...)                  that split again, when a caller reads it
 
     estimate_peak(shape, windows, ...)     bytes a warp will hold at its peak (the guard)
     check_memory(...)                      refuse, in one line, what will not fit
@@ -18,12 +23,14 @@ wider than the refinement rule's reach), so every pixel gets the F and DF of the
 window to the bit, and every later operation is per pixel: a tiled warp gives the untiled
 pictures bit for bit. Only one tile's F and DF (48 B/px of the tile) exist at a time, where
 the untiled step holds them for the whole window; tiles without a pixel of Λ are not
-evaluated at all.
+evaluated at all. A one-step warp does not hold the residue split (48 B/px) over its box
+either: the first step reads the original's, made from the inputs block by block, and each
+block is relit as soon as it is transported (relighting is per pixel: the same bits).
 
 The state a warp carries is the pipeline's, over the box it changes; a tile that reads
 beyond that box grows it (``state.ensure``) before it is transported.
 
-Public: :func:`step_tiled`, :func:`estimate_peak`, :func:`check_memory`,
+Public: :func:`step_tiled`, :func:`first_step_split`, :func:`estimate_peak`, :func:`check_memory`,
 :func:`available_memory`, :class:`MemoryLimitError`.
 
 Conventions: pixel (x, y) = (column, row), y down; a window's ``origin`` (x0, y0) is its
@@ -38,7 +45,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["step_tiled", "estimate_peak", "check_memory", "available_memory",
+__all__ = ["step_tiled", "first_step_split", "estimate_peak", "check_memory", "available_memory",
            "MemoryLimitError", "SUGGESTED_TILE"]
 
 SUGGESTED_TILE = 1024
@@ -71,7 +78,9 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         ``src_color``, ``color``; ``box``), grown by ``state.ensure(box)`` when a tile reads
         beyond it (:func:`rgbnwarp.transport.read_box`). The split is transported in place
         (the tiles read it as it was before the step: the new values are written once every
-        tile has read).
+        tile has read). A first step over a state whose ``split`` is None (a one-step warp)
+        relights each block of rows as soon as it is transported and keeps no split
+        (:func:`first_step_split` makes it again).
     tol : float, optional
         The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
 
@@ -92,12 +101,10 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     x0, y0 = int(origin[0]), int(origin[1])
     region = np.asarray(region, dtype=bool)
     shape = state.shape
-    # tiles that hold no pixel of Λ are skipped: a cumulative count answers in O(1) per tile
-    counts = np.zeros((h + 1, w + 1), np.int64 if h * w >= 2**31 else np.int32)
-    np.cumsum(np.cumsum(region, axis=0), axis=1, out=counts[1:, 1:])
-
+    # tiles that hold no pixel of Λ are skipped (one look at each tile's Λ: one pass over the
+    # window in all, and no window-sized table of counts)
     def empty(r0, r1, c0, c1):
-        return counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0] == 0
+        return not region[r0:r1, c0:c1].any()
 
     outside = np.zeros((h, w), bool)
     min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
@@ -105,6 +112,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     pending = []  # (picture rows, columns, split values) of each tile, written after all read
     # (a later step: the split it reads is the one it writes)
     known_f = None
+    local_split = relit and state.split is None  # each block relit as it goes (one step)
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
                                                     tile=tile, skip=empty, **kw):
@@ -119,27 +127,31 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
                                               prev_is_color=prev_is_color, **box_kw)
             # the split as warp_split_step transports it (known corners, neutral elsewhere)
-            inverse = D.identity_map(reg.shape, t_origin)
-            inverse += F
-            rr, cc = np.nonzero(reg)
-            if state.step == 0 and reads is not None:
-                # the first step reads the original's split: made over the tile's read box
-                # from the inputs (per pixel, the same bits), so the new values go straight
-                # into the state -- no copy of the split is read while it is written
-                src_split, src_known = state.original_split(reads)
-                warped, ok = D.warp_masked(src_split, src_known, inverse, region=reg,
-                                           box_origin=reads[:2], image_shape=shape)
-                warped[~ok] = SH.NEUTRAL_SPLIT
+            if state.step == 0:
+                # the first step reads the original's split: made from the inputs over each
+                # block's read box (per pixel, the same bits), so the new values go straight
+                # into the state -- no copy of the split is read while it is written -- or,
+                # when the state holds no split (a one-step warp), relight the block at once
+                # and keep nothing: the split never exists beyond a block of rows
                 bx, by = state.origin
-                state.split[rr + t_origin[1] - by, cc + t_origin[0] - bx] = warped[rr, cc]
-                del src_split, src_known
+                for b0, breg, warped in _first_split_blocks(state, F, reg, t_origin):
+                    ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
+                    xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
+                    if state.split is not None:
+                        state.split[ys, xs][breg] = warped[breg]
+                    else:
+                        _relight_block(state.buf, warped, breg, ys, xs, lighting)
+                    del warped
             else:
+                rr, cc = np.nonzero(reg)
+                inverse = D.identity_map(reg.shape, t_origin)
+                inverse += F
                 if known_f is None:
                     known_f = state.src.known.astype(np.float32)  # once per box, not per tile
                 warped, ok = D.warp_masked(state.split, known_f, inverse, region=reg, **box_kw)
                 warped[~ok] = SH.NEUTRAL_SPLIT
                 pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
-            del inverse, warped, ok
+                del inverse, warped, ok
         else:
             out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
                                                origin=t_origin, **box_kw)
@@ -148,7 +160,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
         evaluated.append((r0, r1, c0, c1))
         del F, J, grid
-    if relit:
+    if relit and not local_split:
         bx, by = state.origin
         split = state.split
         bw = split.shape[1]
@@ -162,6 +174,84 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
                              out=buf.result, region=region[r0:r1, c0:c1],
                              origin=(x0 + c0 - bx, y0 + r0 - by))
     return outside, min_det, n_folded, err_f, err_j
+
+
+#: Rows of a tile whose residue split is made, transported and (one step) relit at a time.
+SPLIT_ROWS = 128
+
+
+def _first_split_blocks(state, F, reg, t_origin):
+    """The first step's residue split over a tile's Λ, ``SPLIT_ROWS`` rows at a time.
+
+    Yields ``(b0, region, warped)``: the block's first row in the tile, Λ in it and the
+    split transported there (:func:`rgbnwarp.transport.warp_masked` of the original's
+    split, made from the inputs over the block's read box only; neutral where nothing
+    known is read) -- per pixel the bits of the split transported over the whole window.
+    """
+    from . import light as SH
+    from . import transport as D
+
+    for b0 in range(0, reg.shape[0], SPLIT_ROWS):
+        b1 = min(b0 + SPLIT_ROWS, reg.shape[0])
+        breg = reg[b0:b1]
+        b_origin = (t_origin[0], t_origin[1] + b0)
+        reads = D.read_box(F[b0:b1], breg, origin=b_origin, image_shape=state.shape)
+        if reads is None:  # no pixel of Λ in these rows
+            continue
+        src_split, src_known = state.original_split(reads)
+        inverse = D.identity_map(breg.shape, b_origin)
+        inverse += F[b0:b1]
+        warped, ok = D.warp_masked(src_split, src_known, inverse, region=breg,
+                                   box_origin=reads[:2], image_shape=state.shape)
+        del src_split, src_known, inverse
+        warped[~ok] = SH.NEUTRAL_SPLIT
+        yield b0, breg, warped
+
+
+def _relight_block(buf, split, region, ys, xs, lighting):
+    """Relight the box's rows ``ys``, columns ``xs`` where ``region`` (Λ) and known, from
+    the block's own split (:func:`rgbnwarp.light.relight_split`, per pixel: the bits of
+    relighting the whole window once every tile is transported)."""
+    from . import light as SH
+
+    out = np.ascontiguousarray(buf.result[ys, xs])  # the block's result (a copy unless whole rows)
+    SH.relight_split(buf.albedo[ys, xs], buf.normals[ys, xs], split, lighting,
+                     known=buf.known[ys, xs], out=out, region=region)
+    if not np.shares_memory(out, buf.result):
+        buf.result[ys, xs] = out
+
+
+def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=None):
+    """The residue split after a first step streamed by :func:`step_tiled` over a state
+    that holds none: the original's over ``state.box``, Λ's pixels transported.
+
+    The field is evaluated again tile by tile (the same bits), so the split of a one-step
+    tiled warp costs its memory and time only when it is asked for
+    (``WarpResult.residue_split``).
+
+    Returns
+    -------
+    (bh, bw, 12) float32 array over ``state.box``.
+    """
+    from .field import tiling
+
+    h, w = int(window[0]), int(window[1])
+    x0, y0 = int(origin[0]), int(origin[1])
+    region = np.asarray(region, dtype=bool)
+    bx, by = state.origin
+    split, _ = state.original_split(state.box)
+    kw = {} if tol is None else {"tol": tol}
+    for (r0, r1, c0, c1), grid in tiling.iter_tiles(
+            fld, (h, w), gstep, origin=(x0, y0), tile=tile,
+            skip=lambda r0, r1, c0, c1: not region[r0:r1, c0:c1].any(), **kw):  # as step_tiled
+        reg = np.ascontiguousarray(region[r0:r1, c0:c1])
+        t_origin = (x0 + c0, y0 + r0)
+        for b0, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin):
+            ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
+            xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
+            split[ys, xs][breg] = warped[breg]
+        del grid
+    return split
 
 
 # -- the memory guard -----------------------------------------------------------------------
@@ -186,6 +276,8 @@ _WINDOW_FIELD = 48 + 40
 _WINDOW_RELIT = 16 + 48 + 8 + 4
 # per pixel of Λ in a tiled relit step: the split values kept until every tile has read
 _REGION_TILED = 48 + 16
+# the residue split over the box (not held by a one-step tiled warp: step_tiled)
+_SPLIT = 48
 _BASE = 64 << 20  # interpreter, kernels, small arrays
 #: Bytes per picture pixel that loading the buffers holds (:func:`rgbnwarp.buffers.load_rgbn`:
 #: float32 RGB shaded, albedo, normals; the saturated mask and the mask; one file's 16-bit
@@ -197,7 +289,7 @@ SAVE_BYTES_PER_PIXEL = 12
 BOX_MARGIN = 32
 
 
-def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None):
+def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None, keep_split=None):
     """Bytes a warp will hold at its peak, beyond what is already allocated.
 
     Parameters
@@ -216,6 +308,9 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None):
     box : (h, w), optional
         The box of the picture the warp changes (every window with what it reads and fills
         around it); default: the whole picture (global relighting; or unknown).
+    keep_split : bool, optional
+        The state holds the residue split over the box; default: unless a single step is
+        tiled (it relights block by block; a new light reads the split: pass True).
 
     Returns
     -------
@@ -226,7 +321,11 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None):
     h, w = int(shape[0]), int(shape[1])
     n = h * w
     nb = n if box is None else min(int(box[0]) * int(box[1]), n)
+    if keep_split is None:
+        keep_split = tile is None or len(windows) != 1
     picture = n * _PICTURE + nb * (_BOX_RELIT if relit else _BOX_COLOUR) + inputs
+    if relit and not keep_split:
+        picture -= nb * _SPLIT
     if len(windows) > 1:
         picture += nb * (_SNAPSHOT_RELIT if relit else _SNAPSHOT_COLOUR)
     step_peak = 0
@@ -237,8 +336,8 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None):
         else:
             t = int(tile) + 2 * 48  # padded by the refinement halo
             part = min(npx, t * t) * (_WINDOW_FIELD + (_WINDOW_RELIT if relit else 0)) * 2
-            part += npx * (1 + 8)  # the window's Λ, outside and tile counts
-            if relit:
+            part += npx * 2  # the window's Λ and outside
+            if relit and keep_split:
                 part += npx * _REGION_TILED
         step_peak = max(step_peak, part)
     return {"total": _BASE + picture + step_peak, "picture": picture, "field": step_peak}
@@ -286,12 +385,13 @@ def _gb(nbytes):
     return f"{nbytes / 1e9:.2f} GB" if nbytes < 10e9 else f"{nbytes / 1e9:.0f} GB"
 
 
-def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0, box=None):
+def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0, box=None,
+                 keep_split=None):
     """Refuse a warp that will not fit, before any work, with what fits and how to tile.
 
     Parameters
     ----------
-    shape, windows, relit, tile, inputs, box :
+    shape, windows, relit, tile, inputs, box, keep_split :
         As in :func:`estimate_peak`.
     memory_limit : int, float, str or None
         Bytes the warp may use (``"8G"``, ``"500M"`` and plain numbers of bytes are
@@ -311,7 +411,8 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
         ``memory_limit`` is not a size.
     """
     limit = parse_size(memory_limit) if memory_limit is not None else available_memory()
-    est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs, box=box)
+    est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs, box=box,
+                        keep_split=keep_split)
     est["limit"] = limit
     if not limit or est["total"] <= limit:
         return est
@@ -320,7 +421,8 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
             f"picture's buffers, {_gb(est['field'])} for the field and transport of the largest "
             f"window{'' if tile is None else f' in tiles of {tile} px'}) but "
             f"{_gb(limit)} are available (memory_limit)")
-    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs, box=box)
+    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs, box=box,
+                          keep_split=keep_split)
     if (tile is None or tile > SUGGESTED_TILE) and tiled["total"] <= limit:
         fix = (f"pass tile={SUGGESTED_TILE} (about {_gb(tiled['total'])}, the same pictures), "
                "or draw a smaller ROI")

@@ -130,9 +130,12 @@ def iter_tiles(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GR
                 continue
             F, J, err = _tile_field(field, shape, step, origin, r0, r1, c0, c1, halo, tol,
                                     jacobian)
-            yield (r0, r1, c0, c1), GridField(
-                F, J, step, (origin[0] + c0, origin[1] + r0),
-                float(err[0, 0, 0]) if step > 1 else 0.0, float(err[0, 0, 1]) if step > 1 else 0.0)
+            grid = GridField(F, J, step, (origin[0] + c0, origin[1] + r0),
+                             float(err[0, 0, 0]) if step > 1 else 0.0,
+                             float(err[0, 0, 1]) if step > 1 else 0.0)
+            del F, J  # the caller's tile only: not held here while the next one is made
+            yield (r0, r1, c0, c1), grid
+            del grid
 
 
 def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=GRID_TOL,
