@@ -231,6 +231,30 @@ def test_nan_normals_inside_the_mask_are_refused(rng):
         B.RGBNImage(np.ones((4, 4, 3)), n, np.ones((4, 4, 3)) * 0.5)
 
 
+def test_decoded_normals_are_validated_once_and_unknown_ones_in_the_mask_refused(tmp_path):
+    """load_rgbn keeps read_normals' unit vectors as decoded (renormalised once, in the
+    decoding pass; not a second time in RGBNImage) and still refuses a mask that holds a
+    pixel the normal map does not know."""
+    from rgbnwarp.demo import render_scene
+
+    rgbn, _ = render_scene((60, 80))
+    paths = B.save_rgbn(rgbn, tmp_path)
+    n, known, _ = B.read_normals(paths["normals"])
+    img = B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], paths["mask"])
+    m = img.mask
+    assert m.any() and not m.all()
+    assert img.normals[m].tobytes() == n[m].tobytes()  # the decoder's bits
+    np.testing.assert_allclose(np.linalg.norm(img.normals[m].astype(np.float64), axis=1), 1.0,
+                               atol=1e-6)
+    assert not img.normals[~m].any()
+    white = tmp_path / "white.png"
+    cv2.imwrite(str(white), np.full(m.shape, 255, np.uint8))
+    bad = int(np.count_nonzero(~known))
+    with pytest.raises(InputError, match=rf"^normals '.*normals\.png': {bad} pixels have zero or "
+                                         r"NaN normals inside the mask mask '.*white\.png'"):
+        B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], white)
+
+
 def test_size_and_channel_mismatch_names_both_files(tmp_path, rng):
     write_rgbn(tmp_path, rng)
     np.save(tmp_path / "big.npy", np.zeros((8, 7, 3), np.float32))

@@ -920,6 +920,10 @@ def mask_codes(mask):
 # Arrays load_rgbn made itself (by id while it builds the image): RGBNImage keeps them
 # instead of copying (a caller's arrays are copied, since the image changes its own).
 _OWNED: set = set()
+# Normals load_rgbn decoded with read_normals (by id while it builds the image) and where they
+# are known: already unit vectors (renormalised once, in the decoding pass), so RGBNImage only
+# checks the mask against ``known`` instead of renormalising them a second time.
+_UNIT: dict = {}
 
 
 def _float_image(name, value, channels=3):
@@ -996,7 +1000,7 @@ class RGBNImage:
                     raise InputError(f"{name} has shape {arr.shape} but shaded has "
                                      f"{self.shaded.shape}: all buffers must be the same size")
             _validate_normals(self.normals, self.mask, self.sources.get("normals", "normals"),
-                              self.sources.get("mask"))
+                              self.sources.get("mask"), known=_UNIT.get(id(self.normals)))
             # zero outside the mask in place (boolean indexing made picture-sized index arrays)
             outside = ~self.mask[:, :, None]
             np.copyto(self.albedo, 0.0, where=outside)
@@ -1018,11 +1022,17 @@ class RGBNImage:
         return rgbn_png(self)
 
 
-def _validate_normals(normals, mask, name, mask_name=None):
-    """Renormalise in place; raise on zero or NaN normals inside the mask."""
+def _validate_normals(normals, mask, name, mask_name=None, known=None):
+    """Renormalise in place; raise on zero or NaN normals inside the mask. ``known``: the
+    normals are read_normals' unit vectors, known there (zero elsewhere): only checked."""
     from ._codec import renormalise
 
-    if normals.dtype == np.float32 and normals.flags.c_contiguous and normals.shape[2] == 3:
+    if known is not None and known.shape == mask.shape:
+        # decoded unit vectors: one validation per buffer (the decoding pass renormalised
+        # them); a masked pixel the map does not know is the only way to fail
+        if not np.any(mask > known):
+            return
+    elif normals.dtype == np.float32 and normals.flags.c_contiguous and normals.shape[2] == 3:
         # one compiled pass (the same values as below); the slow path only to name the error
         if not renormalise(normals, mask):
             return
@@ -1110,6 +1120,7 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         raise InputError("albedo and normals go together: give both (RGBN image) or neither "
                          "(plain picture, colour-only warping)")
     sources = {}
+    unit = None
     shaded_img, enc, s_label, sat = _load_colour("shaded", shaded, colorspace, max_pixels)
     shaded_img = _drop_alpha(shaded_img)
     h, w = shaded_img.shape[:2]
@@ -1122,6 +1133,7 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         if isinstance(normals, (str, os.PathLike)):
             n_img, known, _ = read_normals(normals, normals_y=normals_y, max_pixels=max_pixels)
             n_label = f"normals '{normals}'"
+            unit = (n_img, known)
         else:
             n_img = _as_3d(np.array(normals, dtype=np.float32))
             if normals_y == "down" and n_img.shape[-1] == 3:
@@ -1160,11 +1172,15 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
                             (buffers.get("normals"), normals))
            if a is not None and isinstance(src, (str, os.PathLike))]
     _OWNED.update(id(a) for a in own)
+    if unit is not None and buffers["normals"] is unit[0]:
+        _UNIT[id(unit[0])] = unit[1]
     try:
         return RGBNImage(buffers.get("albedo"), buffers.get("normals"), shaded_img, mask=mask,
                          saturated=sat, encoding=enc, sources=sources)
     finally:
         _OWNED.difference_update(id(a) for a in own)
+        if unit is not None:
+            _UNIT.pop(id(unit[0]), None)
 
 
 def _refuse_non_finite(label, image, mask):
