@@ -198,6 +198,17 @@ def test_a_step_on_a_box_of_the_picture_gives_the_whole_picture_bits(rng, relit)
     shape = src.color.shape[:2]
     reads = T.read_box(F, region, origin=origin, image_shape=shape)
     assert reads == _corners_box(F, region, origin, shape)
+    # the boxes of blocks of rows, from the same pass: each block's own (None without Λ)
+    region_b = region.copy()
+    region_b[5:10] = False
+    box, blocks = T.read_box(F, region_b, origin=origin, image_shape=shape, block_rows=5)
+    assert box == _corners_box(F, region_b, origin, shape) and len(blocks) == 3
+    assert blocks[1] is None
+    for k in (0, 2):
+        o = (origin[0], origin[1] + 5 * k)
+        assert blocks[k] == _corners_box(F[5 * k:5 * k + 5], region_b[5 * k:5 * k + 5], o, shape)
+    with pytest.raises(InputError, match=r"^block_rows=0: must be a positive number of rows$"):
+        T.read_box(F, region, origin=origin, image_shape=shape, block_rows=0)
     x0, y0 = min(reads[0], origin[0]), min(reads[1], origin[1])
     x1, y1 = max(reads[2], origin[0] + 14), max(reads[3], origin[1] + 12)
     box = (slice(y0, y1), slice(x0, x1))

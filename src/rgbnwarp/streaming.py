@@ -119,7 +119,8 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         F, J = grid
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
-        reads = D.read_box(F, reg, origin=t_origin, image_shape=shape)
+        reads, blocks = D.read_box(F, reg, origin=t_origin, image_shape=shape,
+                                   block_rows=SPLIT_ROWS)
         if reads is not None and state.ensure(reads):
             known_f = None  # the box grew: the arrays are new
         box_kw = {"box_origin": state.origin, "image_shape": shape}
@@ -134,7 +135,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
                 # when the state holds no split (a one-step warp), relight the block at once
                 # and keep nothing: the split never exists beyond a block of rows
                 bx, by = state.origin
-                for b0, breg, warped in _first_split_blocks(state, F, reg, t_origin):
+                for b0, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
                     ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
                     xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
                     if state.split is not None:
@@ -180,8 +181,9 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
 SPLIT_ROWS = 128
 
 
-def _first_split_blocks(state, F, reg, t_origin):
-    """The first step's residue split over a tile's Λ, ``SPLIT_ROWS`` rows at a time.
+def _first_split_blocks(state, F, reg, t_origin, blocks):
+    """The first step's residue split over a tile's Λ, ``SPLIT_ROWS`` rows at a time
+    (``blocks``: what each block reads, :func:`rgbnwarp.transport.read_box`).
 
     Yields ``(b0, region, warped)``: the block's first row in the tile, Λ in it and the
     split transported there (:func:`rgbnwarp.transport.warp_masked` of the original's
@@ -191,13 +193,12 @@ def _first_split_blocks(state, F, reg, t_origin):
     from . import light as SH
     from . import transport as D
 
-    for b0 in range(0, reg.shape[0], SPLIT_ROWS):
+    for b0, reads in zip(range(0, reg.shape[0], SPLIT_ROWS), blocks):
+        if reads is None:  # no pixel of Λ in these rows
+            continue
         b1 = min(b0 + SPLIT_ROWS, reg.shape[0])
         breg = reg[b0:b1]
         b_origin = (t_origin[0], t_origin[1] + b0)
-        reads = D.read_box(F[b0:b1], breg, origin=b_origin, image_shape=state.shape)
-        if reads is None:  # no pixel of Λ in these rows
-            continue
         src_split, src_known = state.original_split(reads)
         inverse = D.identity_map(breg.shape, b_origin)
         inverse += F[b0:b1]
@@ -233,6 +234,7 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
     -------
     (bh, bw, 12) float32 array over ``state.box``.
     """
+    from . import transport as D
     from .field import tiling
 
     h, w = int(window[0]), int(window[1])
@@ -246,7 +248,10 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
             skip=lambda r0, r1, c0, c1: not region[r0:r1, c0:c1].any(), **kw):  # as step_tiled
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
-        for b0, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin):
+        _, blocks = D.read_box(grid.displacement, reg, origin=t_origin, image_shape=state.shape,
+                               block_rows=SPLIT_ROWS)
+        for b0, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin,
+                                                    blocks):
             ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
             xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
             split[ys, xs][breg] = warped[breg]

@@ -72,7 +72,7 @@ def _refuse_bad(bad):
                          "the step reads (rgbnwarp.transport.read_box)")
 
 
-def read_box(displacement, region, *, origin=(0, 0), image_shape):
+def read_box(displacement, region, *, origin=(0, 0), image_shape, block_rows=None):
     """The box of picture pixels a warp step reads: the bilinear corners of W(x) = x + F(x)
     over Λ, as the step kernels clamp them.
 
@@ -84,12 +84,18 @@ def read_box(displacement, region, *, origin=(0, 0), image_shape):
         Λ inside the window.
     image_shape : (H, W)
         The picture.
+    block_rows : int, optional
+        Also give the box of each block of that many window rows (from the same pass).
 
     Returns
     -------
     (x0, y0, x1, y1) or None
         The half-open box (None when Λ is empty); a step whose buffers cover it (at
         ``box_origin`` = (x0, y0)) reads nothing else.
+    blocks : list of (x0, y0, x1, y1) or None
+        With ``block_rows`` only (the result is then ``(box, blocks)``): the box that rows
+        ``k * block_rows`` to ``(k + 1) * block_rows`` of the window read, None for a block
+        without a pixel of Λ.
 
     Conventions: pixel (x, y) = (column, row), y down.
     """
@@ -101,6 +107,16 @@ def read_box(displacement, region, *, origin=(0, 0), image_shape):
     H, W = int(image_shape[0]), int(image_shape[1])
     rows = np.empty((reg.shape[0], 4), np.int64)
     _parallel.run(K.read_box_kernel, F, reg, int(origin[0]), int(origin[1]), H, W, rows)
+    if block_rows is None:
+        return _rows_box(rows)
+    k = int(block_rows)
+    if k < 1:
+        raise InputError(f"block_rows={block_rows!r}: must be a positive number of rows")
+    return _rows_box(rows), [_rows_box(rows[b:b + k]) for b in range(0, len(rows), k)]
+
+
+def _rows_box(rows):
+    """The box of read_box_kernel's per-row boxes (None when no row holds Λ)."""
     if not len(rows) or rows[:, 1].max() < 0:
         return None
     return (int(rows[:, 0].min()), int(rows[:, 2].min()), int(rows[:, 1].max()) + 1,
