@@ -30,7 +30,8 @@ token, 404 for unknown things, 413 for oversized uploads):
 A result is JSON with the view's PNG (base64); with ``"image_format": "raw"``
 (the page's live preview: nothing to encode or decode) it is one binary frame
 (``application/octet-stream``): a little-endian uint32 N, N bytes of UTF-8 JSON
-(the same object without ``png``, plus ``width`` and ``height``), then the
+(the same object without ``png``, plus ``width`` and ``height``; its report also
+``server_clock``: [received, answered], Unix ms), then the
 picture's ``height * width * 4`` bytes of 8-bit sRGB RGBA, rows top to bottom.
 
 Results are kept per page: the page sends a random client id of its own (header
@@ -46,6 +47,7 @@ import hmac
 import json
 import secrets
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -267,7 +269,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
     def sketch_current_get():
         return session.page_sketch()
 
-    def compute(body: dict, kind: str, client: str | None):
+    def compute(body: dict, kind: str, client: str | None, received: float | None = None):
         if not isinstance(body, dict):
             raise _Refused(422, "the request must be a JSON object with a 'sketch'")
         view = body.get("view") or "result"
@@ -297,6 +299,10 @@ def create_app(session: EditorSession, token: str | None = None, *,
             return answer
         h, w = data.shape[:2]
         answer.update(width=w, height=h)
+        if received is not None:
+            # when the request came in and when its answer was ready (Unix ms): the page splits
+            # its round trip with them (rgbnwarp.server.latency; the clocks are one machine's)
+            answer["report"]["server_clock"] = [received, 1000.0 * time.time()]
         head = json.dumps(answer, default=str, allow_nan=False).encode("utf-8")
         rgba = np.empty((h, w, 4), np.uint8)
         rgba[:, :, :3] = data
@@ -306,6 +312,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
 
     @api.post("/preview")
     async def preview(request: Request):
+        received = 1000.0 * time.time()
         try:
             body = json.loads(await request.body())
         except (ValueError, UnicodeDecodeError):
@@ -317,10 +324,10 @@ def create_app(session: EditorSession, token: str | None = None, *,
         # busy machine); else it waits for the session in a worker thread, as Apply does.
         if session.try_hold():
             try:
-                return compute(body, "preview", client)
+                return compute(body, "preview", client, received)
             finally:
                 session.release()
-        return await run_in_threadpool(compute, body, "preview", client)
+        return await run_in_threadpool(compute, body, "preview", client, received)
 
     @api.post("/apply")
     def apply(body: dict, request: Request):

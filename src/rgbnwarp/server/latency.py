@@ -17,7 +17,13 @@ sending the request to having the whole answer (JSON with the preview PNG):
   hand does); for each pointer event, the time from the event to the start of
   the frame after the first painted frame whose preview includes it (the page
   keeps these times, ``window.rgbnwarpEditor.latencies``). This is what a user
-  sees, with the one-request-in-flight queueing included.
+  sees, with the one-request-in-flight queueing included. The rows below it split
+  that time (medians of each part, so they need not add up): ``dispatch`` (event to
+  the page's handler), ``queue`` (waiting for the preview in flight), ``request``
+  (until the answer's headers: ``up`` to the server's handler, ``server_wall`` there,
+  ``server`` of it in the session's computation, ``down`` back), ``body``, ``decode``
+  (JSON and bitmap), ``handle`` (the page's panels), ``to_draw`` (until the frame
+  that draws it), ``paint`` (until the next frame starts).
 
 The server runs in a process of its own, as ``rgbnwarp edit`` does: the
 clients (the Python one, Playwright's driver) never share its interpreter.
@@ -214,9 +220,15 @@ def _browser_times(url, sketches, warmup, moves, interval_ms, sketch_text):
                                "&& e.moves.length === 0; }", timeout=600_000)
         page.wait_for_timeout(100)
         painted = page.evaluate("window.rgbnwarpEditor.latencies.slice()")
+        split = page.evaluate("window.rgbnwarpEditor.breakdown.slice()")
         page.mouse.up()
         browser.close()
-    return rtt, server_ms, painted[warmup:]
+    return rtt, server_ms, painted[warmup:], split[warmup:]
+
+
+_PHASES = ("dispatch", "queue", "request", "up", "server_wall", "server", "down", "body", "decode", "handle", "to_draw", "paint")
+"""The page's split of a move's latency (``phases`` in static/main.js), in the order they happen;
+``server`` is the part of ``request`` the server computed."""
 
 
 def _busy_cores(n):
@@ -271,10 +283,13 @@ def main(argv=None):
 
             text = json.dumps(_sketches(shape, 1)[0])
             S.loads(text)
-            rtt, srv, painted = _browser_times(f"http://127.0.0.1:{port}/?token={token}",
-                                               _sketches(shape, n), args.warmup, args.moves, args.interval, text)
+            rtt, srv, painted, split = _browser_times(f"http://127.0.0.1:{port}/?token={token}",
+                                                      _sketches(shape, n), args.warmup, args.moves,
+                                                      args.interval, text)
             rows += [_row("browser round trip", rtt), _row("  of which server", srv),
                      _row("pointer -> painted frame", painted)]
+            if split:
+                rows += [_row(f"  {name}", [b[name] for b in split]) for name in _PHASES]
         loads.append(os.getloadavg()[0])
     finally:
         for p in busy:

@@ -46,6 +46,7 @@ const ed = {
   moveSeq: 0,               // pointer moves that change the sketch, counted
   moves: [],                // [{seq, t}] such moves not yet shown in a painted result
   latencies: [],            // ms from such a move to the first painted frame showing it (rgbnwarp.server.latency)
+  breakdown: [],            // for each such move, where those ms went (phases below; rgbnwarp.server.latency)
   timings: [],              // the last preview round trips (ms, client-side) and server times
   maxUpload: 0,             // the server's upload limit (bytes)
 };
@@ -200,10 +201,15 @@ function draw() {
     // these moves are on screen once this frame is painted: timed at the next frame's start
     const shown = ed.moves.filter((m) => m.seq <= ed.result.seq);
     ed.moves = ed.moves.filter((m) => m.seq > ed.result.seq);
+    const times = ed.result.times, drawn = performance.now();
     requestAnimationFrame(() => {
       const now = performance.now();
-      for (const m of shown) ed.latencies.push(now - m.t);
+      for (const m of shown) {
+        ed.latencies.push(now - m.t);
+        if (times) ed.breakdown.push(phases(m, times, drawn, now));
+      }
       if (ed.latencies.length > 1000) ed.latencies.splice(0, ed.latencies.length - 1000);
+      if (ed.breakdown.length > 1000) ed.breakdown.splice(0, ed.breakdown.length - 1000);
     });
   }
   if (($("#show-curves").checked || ed.gesture) && !ed.before) drawCurves(state(), dpr);
@@ -217,6 +223,22 @@ function draw() {
   // written only when they change: a write costs a style and layout pass every frame
   setText($("#view-source"), source);
   setText($("#zoom"), `${Math.round(100 * v.scale)} %`);
+}
+
+/**
+ * Where the time from a pointer move to the painted frame showing it went (ms): `dispatch` (event
+ * to its handler), `queue` (handler to this preview's request: the wait for the one in flight),
+ * `request` (building and sending it until the answer's headers; `server` of it computed),
+ * `body` (the rest of the bytes), `decode` (the frame's JSON and bitmap), `handle` (the page's
+ * state and panels), `to_draw` (until the frame that draws it), `paint` (drawing and painting it).
+ */
+function phases(m, t, drawn, painted) {
+  return {
+    total: painted - m.t, dispatch: m.h - m.t, queue: t.start - m.h, request: t.headers - t.start,
+    server: t.server_ms, up: t.up, server_wall: t.server_wall, down: t.down,
+    body: t.body - t.headers, decode: t.decoded - t.body,
+    handle: t.handled - t.decoded, to_draw: drawn - t.handled, paint: painted - drawn,
+  };
 }
 
 function setText(el, text) {
@@ -545,15 +567,18 @@ async function runCompute(kind, s) {
   const what = ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…"
     : (kind === "full" ? "computing at full resolution…" : "computing the preview…");
   const busyTimer = setTimeout(() => setBusy(what), kind === "full" ? 0 : 200);
+  const t0 = performance.now();
+  const times = kind === "preview" ? { start: t0 } : null;  // phases of this preview (see phases())
   const text = sketchText(s);
   const seq = ed.moveSeq;
-  const t0 = performance.now();
   try {
     const body = requestBody(s);
     if (kind === "preview") body.image_format = "raw";  // RGBA bytes: no PNG to encode and decode
+    if (times) times.sent = performance.now();
     const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: body });
+    if (times) times.headers = performance.now();
     let data, bitmap;
-    if (kind === "preview") ({ data, bitmap } = await readFrame(res));
+    if (kind === "preview") ({ data, bitmap } = await readFrame(res, times));
     else { data = await res.json(); bitmap = await pngToBitmap(data.png); }
     const ms = performance.now() - t0;
     if (kind === "preview" && ed.dirty) {
@@ -566,7 +591,15 @@ async function runCompute(kind, s) {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
       if (ed.timings.length > 100) ed.timings.shift();
     }
-    ed.result = { id: data.result_id, kind, scale: data.scale, sketchText: text, views: new Map([[data.view, bitmap]]), report: data.report, seq };
+    if (times) {
+      times.server_ms = data.report.server_ms;
+      const clock = data.report.server_clock;  // [received, answered] (Unix ms, the server's clock)
+      if (clock) {
+        const at = (ms) => ms - performance.timeOrigin;
+        times.up = at(clock[0]) - times.sent; times.server_wall = clock[1] - clock[0]; times.down = times.headers - at(clock[1]);
+      }
+    }
+    ed.result = { id: data.result_id, kind, scale: data.scale, sketchText: text, views: new Map([[data.view, bitmap]]), report: data.report, seq, times };
     ed.lighting = data.lighting;
     ed.problems = data.problems || [];
     ed.notes = data.notes || [];
@@ -574,6 +607,7 @@ async function runCompute(kind, s) {
     ed.applied = kind === "full";
     showLighting();
     showReport(data.report, ms);
+    if (times) times.handled = performance.now();
   } catch (err) {
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
     if (kind === "full") ed.problems = ed.problems.map((p) => `Apply: ${p}`);
@@ -830,7 +864,7 @@ canvas.addEventListener("pointermove", (e) => {
   }
   if (g.kind === "addon") { addons.pointer.move(ip); render(); return; }
   const timed = () => {  // a move that changes the previewed sketch: timed until it is painted
-    ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp });
+    ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp, h: performance.now() });
     if (ed.moves.length > 1000) ed.moves.shift();
   };
   if (g.kind === "pan") {

@@ -46,13 +46,16 @@ export function pngToBitmap(b64) {
 /**
  * The answer of a preview asked for with image_format "raw" (one binary frame, see
  * rgbnwarp.server.app): {data, bitmap}, data being the JSON part. The picture comes
- * as RGBA bytes, so that neither side spends time on an image codec.
+ * as RGBA bytes, so that neither side spends time on an image codec. `times`, when
+ * given, gets `body` (all bytes received) and `decoded` (the bitmap made), performance.now() ms.
  */
-export async function readFrame(res) {
+export async function readFrame(res, times = null) {
   const buf = await res.arrayBuffer();
+  if (times) times.body = performance.now();
   const n = new DataView(buf).getUint32(0, true);
   const data = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
   const pixels = new Uint8ClampedArray(buf, 4 + n, data.width * data.height * 4);
   const bitmap = await createImageBitmap(new ImageData(pixels, data.width, data.height));
+  if (times) times.decoded = performance.now();
   return { data, bitmap };
 }
