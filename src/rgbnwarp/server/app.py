@@ -56,6 +56,7 @@ from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import InputError, RGBNWarpError, SketchError
@@ -96,6 +97,27 @@ def _host_name(header: str) -> str:
     return header.rsplit(":", 1)[0] if header.count(":") == 1 else header
 
 
+class _HostCheck:
+    """ASGI middleware: 403 for a request whose ``Host`` header names none of ``allowed``.
+
+    Plain ASGI rather than ``@app.middleware("http")``: that form runs every request
+    through extra tasks and streams, a few hundred microseconds each on a busy machine,
+    and a live preview pays them at every pointer move.
+    """
+
+    def __init__(self, app, allowed):
+        self.app, self.allowed = app, allowed
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and _host_name(Headers(scope=scope).get("host", "")) not in self.allowed:
+            response = _error(403, "this editor answers only requests addressed to "
+                              + ", ".join(sorted(self.allowed))
+                              + " (Host header); open the URL the editor printed")
+            await response(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+
 def create_app(session: EditorSession, token: str | None = None, *,
                allowed_hosts=LOCAL_HOSTS, frame_ancestors: str = "'none'") -> FastAPI:
     """The FastAPI application serving one editor session.
@@ -126,15 +148,8 @@ def create_app(session: EditorSession, token: str | None = None, *,
     # The page's files, fixed when the app is made: requests name one of them or get 404.
     static = {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _TYPES}
 
-    allowed = None if allowed_hosts is None else {h.lower() for h in allowed_hosts}
-
-    @app.middleware("http")
-    async def _check_host(request, call_next):
-        if allowed is not None and _host_name(request.headers.get("host", "")) not in allowed:
-            return _error(403, "this editor answers only requests addressed to "
-                          + ", ".join(sorted(allowed))
-                          + " (Host header); open the URL the editor printed")
-        return await call_next(request)
+    if allowed_hosts is not None:
+        app.add_middleware(_HostCheck, allowed={h.lower() for h in allowed_hosts})
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request, exc):
@@ -182,7 +197,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return _error(500, f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
                       "this is a bug of rgbnwarp, please report it with the steps that led to it")
 
-    def check_token(request: Request):
+    async def check_token(request: Request):  # async: a plain def would run in a worker thread
         given = request.headers.get(TOKEN_HEADER) or request.query_params.get("token")
         if not given:
             raise _Refused(401, "missing access token: open the URL the editor printed (it ends in ?token=...)")
