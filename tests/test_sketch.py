@@ -319,3 +319,17 @@ def test_svg_problems(tmp_path):
     bad.write_text("<svg><path id='roi'")
     with pytest.raises(SketchError, match=r"bad\.svg: cannot parse the SVG \(ParseError"):
         sk.from_svg(bad)
+
+
+def test_distinct_point_count_agrees_with_unique():
+    from rgbnwarp.sketch.model import _has_distinct
+
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        n = int(rng.integers(1, 7))
+        pts = rng.integers(0, 3, (n, 2)).astype(np.float64)  # many repeats
+        if rng.random() < 0.2:
+            pts[rng.random(n) < 0.5] = -0.0 if rng.random() < 0.5 else 0.0  # -0 and 0 are one point
+        distinct = len(np.unique(pts, axis=0))
+        for k in range(0, 6):
+            assert _has_distinct(pts, k) == (distinct >= k), (pts, k)

@@ -234,6 +234,25 @@ def target_is_closed(step: Step) -> bool:
 # -- validation ----------------------------------------------------------------
 
 
+def _has_distinct(pts, k):
+    """Whether the (N, 2) finite ``pts`` hold at least ``k`` distinct points.
+
+    ``len(np.unique(pts, axis=0)) >= k``, without sorting for the small ``k`` the checks
+    use (a live preview validates every sketch it draws).
+    """
+    if k > 3:
+        return len(np.unique(pts, axis=0)) >= k
+    if k <= 1:
+        return len(pts) >= k
+    other = (pts != pts[0]).any(axis=1)
+    if not other.any():
+        return False
+    if k == 2:
+        return True
+    third = other & (pts != pts[int(np.argmax(other))]).any(axis=1)
+    return bool(third.any())
+
+
 def _curve_problems(name, pts, min_points, problems, shape=None):
     """Append the problems of one polyline; return True when it is usable."""
     if not isinstance(pts, np.ndarray) or pts.ndim != 2 or pts.shape[1:] != (2,):
@@ -247,8 +266,8 @@ def _curve_problems(name, pts, min_points, problems, shape=None):
         i = int(np.argmax(bad))
         problems.append(f"{name}[{i}]: is NaN or infinite; every coordinate must be a finite number")
         return False
-    distinct = len(np.unique(pts, axis=0))
-    if distinct < min_points:
+    if not _has_distinct(pts, min_points):
+        distinct = len(np.unique(pts, axis=0))
         problems.append(
             f"{name}: needs at least {min_points} distinct points, got {distinct}"
         )
