@@ -619,3 +619,87 @@ def test_malformed_step_is_reported_before_geometry():
 def test_summary_text():
     text = cv.summarize(__import__("rgbnwarp.sketch", fromlist=["Sketch"]).Sketch([Step(_circle(), _bump())]), SHAPE)
     assert "steps[0]: open L, fixed arc: auto" in text and "value samples" in text
+
+
+# -- the remembered curves of a live preview (constraints.build._Recent) ----------------
+
+
+def _drag_steps(n=4):
+    """A demo step and copies with only the middle of L moved (the ends, ROI and skeletons kept)."""
+    from rgbnwarp.demo import demo_sketch
+
+    step = demo_sketch((256, 256)).steps[0]
+    out = []
+    for k in range(n):
+        t = step.target.copy()
+        m = len(t)
+        w = np.clip(1 - np.abs(np.arange(m) - m / 2) / (m / 4), 0, None)
+        t[:, 0] += 1.5 * k * w
+        out.append(Step(step.roi.copy(), t, [Skeleton(s.source.copy(), s.target.copy()) for s in step.skeletons],
+                        step.split_points.copy(), step.fixed))
+    return out
+
+
+def _constraint_arrays(c):
+    cur = c.curves
+    return [c.points, c.displacements, c.fixed, c.target_region, c.source_region, c.uncovered,
+            cur.roi, cur.target, cur.moving_arc, cur.fixed_arc, cur.target_boundary, cur.splits,
+            *[a for pair in cur.skeletons for a in pair]]
+
+
+def test_remembered_curves_give_the_same_constraints_as_computing_them_again(monkeypatch):
+    from rgbnwarp.constraints import build
+
+    steps = _drag_steps()
+    monkeypatch.setattr(build, "_RECENT", build._Recent(size=0))  # nothing remembered
+    fresh = [_constraint_arrays(cv.build_constraints(s, (256, 256))) for s in steps]
+    monkeypatch.setattr(build, "_RECENT", build._Recent())
+    for _ in range(2):  # the second round reads everything it can from the cache
+        again = [_constraint_arrays(cv.build_constraints(s, (256, 256))) for s in steps]
+        for a, b in zip(fresh, again):
+            assert len(a) == len(b)
+            for x, y in zip(a, b):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+    assert len(build._RECENT._items) > 0
+
+
+def test_changing_a_result_does_not_change_the_next_one(monkeypatch):
+    from rgbnwarp.constraints import build
+
+    monkeypatch.setattr(build, "_RECENT", build._Recent())
+    step = _drag_steps(1)[0]
+    first = cv.build_constraints(step, (256, 256))
+    expected = [a.copy() for a in _constraint_arrays(first)]
+    for a in _constraint_arrays(first):  # a caller scribbling over what it got
+        a[...] = 0
+    second = cv.build_constraints(step, (256, 256))
+    for x, y in zip(expected, _constraint_arrays(second)):
+        assert np.array_equal(x, y)
+
+
+def test_recent_keeps_only_the_last_few_and_caches_no_failure():
+    from rgbnwarp.constraints import build
+
+    recent = build._Recent(size=2)
+    calls = []
+    for k in (1, 2, 1, 3, 1):
+        assert recent.get(k, lambda k=k: calls.append(k) or k * 10) == k * 10
+    assert calls == [1, 2, 3]  # 1 was kept (used again before 3 came), 2 was pushed out
+    assert list(recent._items) == [3, 1]
+    with pytest.raises(ZeroDivisionError):
+        recent.get(4, lambda: 1 / 0)
+    assert 4 not in recent._items
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_arc_length_and_area_are_the_plain_formulas(closed, rng):
+    from rgbnwarp.constraints._polyline import arc_length, signed_area
+
+    for n in (0, 1, 2, 7, 300):
+        pts = rng.normal(0, 50, (n, 2))
+        ring = np.vstack([pts, pts[:1]]) if closed else pts
+        plain = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ring, axis=0).T))])
+        assert np.array_equal(arc_length(pts, closed), plain)
+        if n:
+            x, y = pts[:, 0], pts[:, 1]
+            assert signed_area(pts) == 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

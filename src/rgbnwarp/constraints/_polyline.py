@@ -54,15 +54,24 @@ def arc_length(points, closed=False):
     """
     pts = np.asarray(points, dtype=np.float64)
     if closed:
-        pts = np.vstack([pts, pts[:1]])
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    return np.concatenate([[0.0], np.cumsum(seg)])
+        pts = np.concatenate([pts, pts[:1]])
+    # (the plain form's values, with fewer temporaries: every curve step calls this often)
+    out = np.zeros(max(len(pts), 1))
+    if len(pts) > 1:
+        d = pts[1:] - pts[:-1]
+        np.cumsum(np.hypot(d[:, 0], d[:, 1]), out=out[1:])
+    return out
+
+
+def _next(a):
+    """``np.roll(a, -1, axis=0)`` (the same values, without its generality's cost)."""
+    return np.concatenate([a[1:], a[:1]])
 
 
 def signed_area(points):
     """Shoelace area of a closed polygon; positive = clockwise on screen (y down)."""
     x, y = points[:, 0], points[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    return 0.5 * float(np.sum(x * _next(y) - _next(x) * y))
 
 
 def point_at(points, s, closed=False):

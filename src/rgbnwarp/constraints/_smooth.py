@@ -88,7 +88,9 @@ def reverse_subdivide(points, closed=False):
         m = n // 2
         e, o = f[0::2], f[1::2]
         # (Pᵀf)_j = 3/4 f_2j + 1/8 (f_2j-2 + f_2j+2) + 1/2 (f_2j-1 + f_2j+1), indices mod n
-        rhs = 0.75 * e + 0.125 * (np.roll(e, 1, axis=0) + np.roll(e, -1, axis=0)) + 0.5 * (o + np.roll(o, 1, axis=0))
+        e_prev, o_prev = np.concatenate([e[-1:], e[:-1]]), np.concatenate([o[-1:], o[:-1]])  # np.roll(., 1)
+        e_next = np.concatenate([e[1:], e[:1]])  # np.roll(., -1)
+        rhs = 0.75 * e + 0.125 * (e_prev + e_next) + 0.5 * (o + o_prev)
         spec = np.fft.rfft(rhs, axis=0) / _closed_normal_eigenvalues(m)[:, None]
         return np.fft.irfft(spec, n=m, axis=0)
     from scipy.linalg.lapack import dpbsv

@@ -42,6 +42,8 @@ fixed arc is Λ^b, clockwise.
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -298,6 +300,73 @@ class WarpConstraints:
 
 def _fmt(p):
     return f"({p[0]:.1f}, {p[1]:.1f})"
+
+
+# -- the curves that did not change since the last call ---------------------------------
+
+
+class _Recent:
+    """The last few results of pure curve computations, keyed by their exact inputs.
+
+    A live preview builds the constraints of nearly the same step at every pointer
+    move, and most of a step (the ROI smoothed from L's feet, the skeletons, the
+    ROI's pixels) does not change while one curve is dragged: these are computed
+    once and handed out as copies, so that a result is the same, to the bit, as
+    computing it again, and a caller that changes it changes nothing here.
+    """
+
+    def __init__(self, size=8):
+        self.size = size
+        self._items = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key, make):
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                return hit
+        value = make()  # outside the lock; an exception caches nothing
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return value
+
+
+_RECENT = _Recent()
+
+
+def _array_key(a):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return a.shape, a.tobytes()
+
+
+def _smooth_recent(points, closed, supersample):
+    """:func:`smooth` of ``points`` (a copy of the remembered one when they did not change)."""
+    key = ("smooth", _array_key(points), bool(closed), float(supersample))
+    return _RECENT.get(key, lambda: smooth(points, closed=closed, supersample=supersample)).copy()
+
+
+def _raster_recent(polygon, shape):
+    """:func:`rasterize_polygon` of ``polygon`` (a copy of the remembered mask when unchanged)."""
+    key = ("raster", _array_key(polygon), int(shape[0]), int(shape[1]))
+    return _RECENT.get(key, lambda: rasterize_polygon(polygon, shape)).copy()
+
+
+def _roi_loop(R, sp, sq, supersample, where):
+    """The ROI smoothed from L's feet: ``(loop, roi)`` as ``_SmoothLoop`` and ``_simple_roi`` give them.
+
+    ``loop`` is shared with later calls (read only: :class:`_Candidate` cuts new arrays
+    from it); ``roi`` is the caller's copy.
+    """
+    def make():
+        loop = _SmoothLoop(R, (sp, sq), supersample)
+        return loop, _simple_roi(loop.dense, where)
+
+    key = ("roi_loop", _array_key(R), float(sp), float(sq), float(supersample))
+    loop, roi = _RECENT.get(key, make)
+    return loop, roi.copy()
 
 
 def _snap_end(L, roi, end, lengths, where, name="start"):
@@ -566,7 +635,7 @@ def build_constraints(
     closed = target_is_closed(step, lengths)
     if closed:
         ss = lengths.supersample
-        roi = _simple_roi(smooth(step.roi, closed=True, supersample=ss), where)
+        roi = _simple_roi(_smooth_recent(step.roi, True, ss), where)
         L = smooth(step.target, closed=True, supersample=ss)
         _check_simple_target(L, True, where)
         if signed_area(L) < 0:
@@ -581,8 +650,7 @@ def build_constraints(
         except CurveError:
             _simple_roi(smooth(R, closed=True, supersample=lengths.supersample), where)  # redraw a crossing ROI first
             raise
-        loop = _SmoothLoop(R, (sp, sq), lengths.supersample)
-        roi = _simple_roi(loop.dense, where)
+        loop, roi = _roi_loop(R, sp, sq, lengths.supersample, where)
         curves, L = _split_roi(step, loop, roi, L_raw, lengths, where)
         moving, moving_closed = curves.moving_arc, False
 
@@ -616,7 +684,7 @@ def build_constraints(
     y, c, kinds = _check_close(y, c, kinds, np.concatenate(curve_ids), fixed, lengths.close, where)
 
     target_region = rasterize_polygon(curves.target_boundary, (h, w))
-    source_region = rasterize_polygon(roi, (h, w))
+    source_region = _raster_recent(roi, (h, w))
     return WarpConstraints(
         points=y,
         displacements=c - y,
@@ -688,7 +756,8 @@ def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, w
     """
     snap, ss = lengths.snap, lengths.supersample
     skel_y, skel_c = [], []
-    skeletons = [(smooth(sk.source, supersample=ss), smooth(sk.target, supersample=ss)) for sk in step.skeletons]
+    skeletons = [(_smooth_recent(sk.source, False, ss), _smooth_recent(sk.target, False, ss))
+                 for sk in step.skeletons]
     curves.skeletons = list(skeletons)
     # ends: source ends against the moving curve and the fixed arc, target ends against L and the fixed arc
     ends_src = np.array([src[e] for src, _ in skeletons for e in (0, -1)]).reshape(-1, 2)
