@@ -598,10 +598,8 @@ class EditorSession:
         """Parse and validate sketch JSON text against the open picture's size.
 
         ``source`` (a file name) is prefixed to the error's message, not to its problems."""
-        sk = sketch_mod.loads(text, source=source)
         shape = self.rgbn.shape if self.rgbn is not None else None
-        sketch_mod.validate(sk, shape)
-        return sk
+        return sketch_mod.loads(text, source=source, shape=shape)  # one validation, with the size
 
     def sketch_from_json(self, obj):
         if not isinstance(obj, dict):
@@ -644,7 +642,11 @@ class EditorSession:
         from .. import light as SH
 
         rgbn = self.require_open()
-        key = sketch_mod.dumps(sketch_mod.Sketch([], light))
+        # the strokes' exact values (their canonical text, which costs a validation, is no
+        # better a key: equal text means equal values)
+        key = (float(light.brush_radius),) + tuple(
+            (kind, np.asarray(s, dtype=np.float64).tobytes()) for kind in ("highlight", "midtone")
+            for s in getattr(light, kind))
         if key not in self._light_cache:
             hl, mt = SH.stroke_pixels(light, rgbn.shape)
             try:

@@ -132,8 +132,11 @@ def _parse(data, problems):
     return Sketch(steps, light)
 
 
-def loads(text: str, *, source=None) -> Sketch:
+def loads(text: str, *, source=None, shape=None) -> Sketch:
     """Parse a sketch from JSON text and validate it.
+
+    ``shape`` (H, W), when given, is the picture's size, passed on to :func:`validate`
+    (points far outside it are reported too, in the same pass).
 
     Raises
     ------
@@ -163,7 +166,7 @@ def loads(text: str, *, source=None) -> Sketch:
     sketch = _parse(data, problems)
     if sketch is not None and not problems:
         try:
-            validate(sketch, source=source)
+            validate(sketch, shape, source=source)
         except SketchError as exc:
             problems += exc.problems
     if problems:
