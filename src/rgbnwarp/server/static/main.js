@@ -429,6 +429,8 @@ function namedPoint(text) {
 
 const COORDS = /\((-?\d+(?:\.\d+)?),\s*(-?\d+(?:\.\d+)?)\)/g;
 
+let shownProblems = null;  // the items the list shows (JSON)
+
 function showProblems() {
   const warnings = ed.result && !ed.invalid && drawable(state()) ? (ed.result.report.warnings || []) : [];
   const items = [
@@ -455,14 +457,24 @@ function showProblems() {
   }
   const ul = $("#problems");
   render();
+  // every preview calls this: the list is rebuilt (a style and layout pass) only when it changes
+  const key = JSON.stringify(items);
+  if (key === shownProblems) return;
+  shownProblems = key;
   if (items.length === 0) { const li = document.createElement("li"); li.className = "muted"; li.textContent = "none"; ul.replaceChildren(li); return; }
   ul.replaceChildren(...items.map(({ t, cls }) => { const li = document.createElement("li"); li.className = cls; li.textContent = t; return li; }));
 }
 
 function fmt(x, d = 3) { return typeof x === "number" ? x.toFixed(d) : String(x); }
 
+let shownLighting = null;  // what the table and the widget show (JSON)
+
 function showLighting() {
   const L = ed.lighting;
+  // every preview brings the lighting back: redrawn (the widget pixel by pixel) only when it changes
+  const key = JSON.stringify([L, ed.lightOverride]);
+  if (key === shownLighting) return;
+  shownLighting = key;
   const rows = [];
   if (L) {
     const d = ed.lightOverride || L.direction;
@@ -560,6 +572,7 @@ function setBusy(text) {
 }
 
 let computeSerial = 0;  // the newest request; an older one's ending leaves the busy state to it
+let shownSerial = 0;    // the request whose answer is shown
 
 async function runCompute(kind, s) {
   const serial = ++computeSerial;
@@ -577,16 +590,21 @@ async function runCompute(kind, s) {
     if (times) times.sent = performance.now();
     const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: body });
     if (times) times.headers = performance.now();
+    if (kind === "preview") {
+      if (rawPending) applyRawMove();  // a move that came meanwhile: in the next preview
+      if (ed.dirty) {
+        // the pen moved meanwhile: ask for the next preview as soon as this answer's headers are
+        // in, so that the server computes it while this one's pixels arrive and are drawn
+        ed.inFlight = false;
+        schedulePreview();
+      }
+    }
     let data, bitmap;
     if (kind === "preview") ({ data, bitmap } = await readFrame(res, times));
     else { data = await res.json(); bitmap = await pngToBitmap(data.png); }
     const ms = performance.now() - t0;
-    if (kind === "preview" && ed.dirty) {
-      // the pen moved meanwhile: ask for the next preview now, so that the server computes it
-      // while this one is put on screen (nothing below waits, so the answers stay in order)
-      ed.inFlight = false;
-      schedulePreview();
-    }
+    if (serial < shownSerial) return;  // a newer answer is on screen already (not seen: they come in order)
+    shownSerial = serial;
     if (kind === "preview") {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
       if (ed.timings.length > 100) ed.timings.shift();
@@ -623,6 +641,7 @@ async function runCompute(kind, s) {
     }
     showProblems();
     render();
+    if (serial === computeSerial && rawPending) applyRawMove();
     if (serial === computeSerial && ed.dirty) schedulePreview();
   }
 }
@@ -853,8 +872,40 @@ canvas.addEventListener("pointerdown", (e) => {
   render();
 });
 
+// A move that changes the previewed sketch is taken from pointerrawupdate where the browser has
+// it (Chromium, on http://localhost): it comes as the input arrives, while pointermove waits for
+// the next frame, so the preview can be asked for up to a frame sooner. While a preview is in
+// flight only the latest such move is kept; it is applied when the answer comes (and the next
+// preview is asked for with it), or by the pointermove that follows it, whichever is first.
+const previewGesture = (g) => g && (g.kind === "handle" || g.kind === "edit" || (g.kind === "draw" && g.tool === "target"));
+let rawPending = null;  // {clientX, clientY, timeStamp} of the latest raw move not applied yet
+
+canvas.addEventListener("pointerrawupdate", (e) => {
+  if (!previewGesture(ed.gesture)) return;
+  rawPending = { clientX: e.clientX, clientY: e.clientY, timeStamp: e.timeStamp, handled: performance.now() };
+  if (!ed.inFlight) applyRawMove();  // the server is free: ask now, not at the next frame
+});
+
+function applyRawMove() {
+  const e = rawPending;
+  rawPending = null;
+  if (e && previewGesture(ed.gesture)) pointerMoved(e);
+}
+
 canvas.addEventListener("pointermove", (e) => {
   const g = ed.gesture;
+  if (previewGesture(g)) {
+    applyRawMove();
+    // the same position as the last move applied (its raw twin): nothing new
+    if (g.client && g.client[0] === e.clientX && g.client[1] === e.clientY) return;
+  }
+  pointerMoved(e);
+});
+
+/** A pointer move (an event, or a raw move's {clientX, clientY, timeStamp, handled}). */
+function pointerMoved(e) {
+  const g = ed.gesture;
+  if (g) g.client = [e.clientX, e.clientY];
   const sp = eventPoint(e);
   const ip = V.screenToImage(ed.view, sp[0], sp[1]);
   if (!g) {
@@ -864,7 +915,7 @@ canvas.addEventListener("pointermove", (e) => {
   }
   if (g.kind === "addon") { addons.pointer.move(ip); render(); return; }
   const timed = () => {  // a move that changes the previewed sketch: timed until it is painted
-    ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp, h: performance.now() });
+    ed.moves.push({ seq: ++ed.moveSeq, t: e.timeStamp, h: e.handled || performance.now() });
     if (ed.moves.length > 1000) ed.moves.shift();
   };
   if (g.kind === "pan") {
@@ -892,9 +943,10 @@ canvas.addEventListener("pointermove", (e) => {
     }
   }
   render();
-});
+}
 
 function endGesture() {
+  applyRawMove();  // where the pointer was last
   const g = ed.gesture;
   ed.gesture = null;
   if (!g) return;
@@ -910,7 +962,7 @@ function endGesture() {
   }
 }
 canvas.addEventListener("pointerup", endGesture);
-canvas.addEventListener("pointercancel", () => { ed.gesture = null; ed.draft = null; render(); });
+canvas.addEventListener("pointercancel", () => { ed.gesture = null; ed.draft = null; rawPending = null; render(); });
 
 canvas.addEventListener("wheel", (e) => {
   e.preventDefault();
@@ -956,7 +1008,7 @@ window.addEventListener("keydown", (e) => {
   else if (k === "+" || k === "=") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 1.25); ed.fitted = false; render(); }
   else if (k === "-") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 0.8); ed.fitted = false; render(); }
   else if (k === "o") $("#open-dialog").showModal();
-  else if (k === "escape" && ed.gesture) { ed.gesture = null; ed.draft = null; render(); }
+  else if (k === "escape" && ed.gesture) { ed.gesture = null; ed.draft = null; rawPending = null; render(); }
 });
 window.addEventListener("keyup", (e) => {
   if (e.key === " ") { ed.spaceDown = false; if (isButtonLike(e.target)) e.preventDefault(); }
