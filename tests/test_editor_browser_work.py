@@ -267,6 +267,40 @@ def test_dragging_a_handle_on_L_updates_the_preview(page, editor):
     assert distance_to_loop(tip, roi) < 0.05 and not np.allclose(tip, moved[-1])
 
 
+def test_a_fast_drag_ends_on_a_preview_of_the_last_move_each_move_timed_once(page, editor):
+    """Moves taken from pointerrawupdate while a preview is in flight: none lost, none counted twice."""
+    expose_to_sketch(page)
+    draw_demo(page)
+    wait_for_result(page, "preview")
+    page.locator("#canvas").focus()
+    page.keyboard.press("g")
+    handles = page.evaluate("""async () => { const M = await import('/static/model.js'); const e = window.rgbnwarpEditor;
+        return M.handles(e.history.present.steps[0], 60 / e.view.scale); }""")
+    on_l = [h for h in handles if h["kind"] == "target" and h["end"] is None]
+    grab = to_screen(page, [on_l[len(on_l) // 2]["point"]])[0]
+    page.mouse.move(*grab)
+    page.mouse.down()
+    timed = page.evaluate("window.rgbnwarpEditor.latencies.length + window.rgbnwarpEditor.moves.length")
+    for k in range(1, 25):  # as fast as the driver goes: most moves come while a preview is in flight
+        page.mouse.move(grab[0] + 0.5 * k, grab[1] + 0.25 * k)
+    page.wait_for_function("() => { const e = window.rgbnwarpEditor; return !e.inFlight && !e.dirty "
+                           "&& e.moves.length === 0; }", timeout=120_000)
+    # still dragging: the preview on screen is the one of the last position
+    assert page.evaluate(f"window.rgbnwarpEditor.result.sketchText === JSON.stringify(window.__toSketch("
+                         "window.rgbnwarpEditor.draft))")
+    e = page.evaluate("""() => { const e = window.rgbnwarpEditor;
+        return { n: e.latencies.length, split: e.breakdown.slice(-24), last: e.latencies.slice(-24) }; }""")
+    # each move timed at most once (the browser may merge moves that come within one frame)
+    assert 0 < e["n"] - timed <= 24
+    for b, total in zip(e["split"][-(e["n"] - timed):], e["last"][-(e["n"] - timed):]):
+        assert b["total"] == pytest.approx(total)
+        assert min(b["dispatch"], b["queue"], b["request"], b["body"], b["decode"], b["paint"]) >= 0
+        assert b["request"] >= b["server"] > 0
+    page.mouse.up()
+    wait_for_result(page, "preview")
+    assert page.evaluate(f"window.rgbnwarpEditor.result.sketchText === {CURRENT}")
+
+
 def test_skeleton_sources_have_handles_that_bend_with_the_fall_off(page, editor):
     expose_to_sketch(page)
     draw_demo(page, light=False)
