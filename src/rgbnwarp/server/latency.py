@@ -21,7 +21,8 @@ sending the request to having the whole answer (JSON with the preview PNG):
   that time (medians of each part, so they need not add up): ``dispatch`` (event to
   the page's handler), ``queue`` (waiting for the preview in flight), ``request``
   (until the answer's headers: ``up`` to the server's handler, ``server_wall`` there,
-  ``server`` of it in the session's computation, ``down`` back), ``body``, ``decode``
+  ``server`` of it in the session's computation, using ``server_cpu`` of CPU time,
+  ``down`` back), ``body``, ``decode``
   (JSON and bitmap), ``handle`` (the page's panels), ``to_draw`` (until the frame
   that draws it), ``paint`` (until the next frame starts).
 
@@ -226,7 +227,7 @@ def _browser_times(url, sketches, warmup, moves, interval_ms, sketch_text):
     return rtt, server_ms, painted[warmup:], split[warmup:]
 
 
-_PHASES = ("dispatch", "queue", "request", "up", "server_wall", "server", "down", "body", "decode", "handle", "to_draw", "paint")
+_PHASES = ("dispatch", "queue", "request", "up", "server_wall", "server", "server_cpu", "down", "body", "decode", "handle", "to_draw", "paint")
 """The page's split of a move's latency (``phases`` in static/main.js), in the order they happen;
 ``server`` is the part of ``request`` the server computed."""
 

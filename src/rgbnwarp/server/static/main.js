@@ -228,14 +228,15 @@ function draw() {
 /**
  * Where the time from a pointer move to the painted frame showing it went (ms): `dispatch` (event
  * to its handler), `queue` (handler to this preview's request: the wait for the one in flight),
- * `request` (building and sending it until the answer's headers; `server` of it computed),
+ * `request` (building and sending it until the answer's headers; `server` of it computed, using
+ * `server_cpu` of the server's CPU),
  * `body` (the rest of the bytes), `decode` (the frame's JSON and bitmap), `handle` (the page's
  * state and panels), `to_draw` (until the frame that draws it), `paint` (drawing and painting it).
  */
 function phases(m, t, drawn, painted) {
   return {
     total: painted - m.t, dispatch: m.h - m.t, queue: t.start - m.h, request: t.headers - t.start,
-    server: t.server_ms, up: t.up, server_wall: t.server_wall, down: t.down,
+    server: t.server_ms, server_cpu: t.server_cpu_ms, up: t.up, server_wall: t.server_wall, down: t.down,
     body: t.body - t.headers, decode: t.decoded - t.body,
     handle: t.handled - t.decoded, to_draw: drawn - t.handled, paint: painted - drawn,
   };
@@ -611,6 +612,7 @@ async function runCompute(kind, s) {
     }
     if (times) {
       times.server_ms = data.report.server_ms;
+      times.server_cpu_ms = data.report.server_cpu_ms;
       const clock = data.report.server_clock;  // [received, answered] (Unix ms, the server's clock)
       if (clock) {
         const at = (ms) => ms - performance.timeOrigin;
@@ -627,6 +629,7 @@ async function runCompute(kind, s) {
     showReport(data.report, ms);
     if (times) times.handled = performance.now();
   } catch (err) {
+    if (kind === "preview" && serial !== computeSerial) return;  // stale: the newer request tells
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
     if (kind === "full") ed.problems = ed.problems.map((p) => `Apply: ${p}`);
     ed.notes = [];
