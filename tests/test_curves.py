@@ -703,3 +703,33 @@ def test_arc_length_and_area_are_the_plain_formulas(closed, rng):
         if n:
             x, y = pts[:, 0], pts[:, 1]
             assert signed_area(pts) == 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+@pytest.mark.parametrize("same", [False, True])
+def test_crossings_sweep_finds_what_testing_every_pair_finds(same, rng):
+    """The x sweep of the broad phase against the exact test on every pair of segments."""
+    from rgbnwarp.constraints._polyline import _crossings, _intersect, _segments
+
+    found = 0
+    for trial in range(30):
+        n = int(rng.integers(70, 160))  # more than 4096 pairs: the sweep, not the brute force
+        a = np.cumsum(rng.normal(0, 1.5, (n, 2)), axis=0)
+        b = a if same else np.cumsum(rng.normal(0, 1.5, (n + 7, 2)), axis=0) + rng.normal(0, 3, 2)
+        closed = bool(trial % 2)
+        got = _crossings(a, closed, b, closed, same=same)
+        a0, a1 = _segments(a, closed)
+        b0, b1 = _segments(b, closed)
+        ia, ib = (x.ravel() for x in np.meshgrid(np.arange(len(a0)), np.arange(len(b0)), indexing="ij"))
+        if same:
+            gap = np.abs(ia - ib)
+            if closed:
+                gap = np.minimum(gap, len(a0) - gap)
+            keep = (ia < ib) & (gap > 1)
+            ia, ib = ia[keep], ib[keep]
+        ok, pts = _intersect(a0[ia], a1[ia], b0[ib], b1[ib])
+        want = [(int(i), int(j)) for i, j in zip(ia[ok], ib[ok])]
+        assert [(i, j) for _, i, j in got] == sorted(want)
+        for (p, i, j), q in zip(got, pts[ok][np.lexsort((ib[ok], ia[ok]))]):
+            assert np.array_equal(p, q)
+        found += len(got)
+    assert found > 30  # random walks cross: the comparison is not of empty lists

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 # -- basic geometry ------------------------------------------------------------
@@ -182,12 +181,35 @@ def _intersect(a0, a1, b0, b1):
     return ok, a0 + np.where(ok, t, 0)[:, None] * r
 
 
+def _near_pairs(p, q, r):
+    """Index pairs ``(i, j)`` with ``|p_i - q_j| <= r`` (and a few more a hair farther), ordered by i.
+
+    A sweep over x: ``q`` sorted by x, each ``p_i`` paired with the ``q`` in ``[x_i - r,
+    x_i + r]``, then the pairs farther than ``r`` dropped. For the short segments of the
+    processed curves (``r`` well below the curves' extent) a slab holds a handful of points,
+    and this costs a fraction of building k-d trees.
+    """
+    order = np.argsort(q[:, 0], kind="stable")
+    xs = q[order, 0]
+    lo = np.searchsorted(xs, p[:, 0] - r, side="left")
+    hi = np.searchsorted(xs, p[:, 0] + r, side="right")
+    cnt = hi - lo
+    total = int(cnt.sum())
+    ia = np.repeat(np.arange(len(p), dtype=np.int64), cnt)
+    start = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+    ib = order[start + np.arange(total, dtype=np.int64)]
+    d = p[ia] - q[ib]
+    # (a little looser than r: only the exact crossing test decides; this only keeps its work small)
+    near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= r * r * (1.0 + 1e-9) + 1e-12
+    return ia[near], ib[near]
+
+
 def _crossings(a, a_closed, b, b_closed, *, same=False):
     """Crossing points between two polylines (or one with itself when ``same``).
 
     Broad phase: segment midpoints closer than the mean of the two longest
-    segments (a superset of the crossing pairs), found with a k-d tree;
-    then the exact proper-crossing test on those pairs.
+    segments (a superset of the crossing pairs), found by a sweep over x
+    (:func:`_near_pairs`); then the exact proper-crossing test on those pairs.
 
     Returns
     -------
@@ -204,13 +226,9 @@ def _crossings(a, a_closed, b, b_closed, *, same=False):
     if len(a0) * len(b0) <= 4096:
         ia, ib = (x.ravel() for x in np.meshgrid(np.arange(len(a0)), np.arange(len(b0)), indexing="ij"))
     else:
-        ta = cKDTree((a0 + a1) / 2)
+        ia, ib = _near_pairs((a0 + a1) / 2, (b0 + b1) / 2, r)
         if same:
-            pairs = ta.query_pairs(r, output_type="ndarray")
-        else:
-            sdm = ta.sparse_distance_matrix(cKDTree((b0 + b1) / 2), r, output_type="ndarray")
-            pairs = np.column_stack([sdm["i"], sdm["j"]])
-        ia, ib = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+            ia, ib = ia[ia < ib], ib[ia < ib]
     if same:
         n = len(a0)
         gap = np.abs(ia - ib)
