@@ -326,7 +326,7 @@ def test_distinct_point_count_agrees_with_unique():
 
     rng = np.random.default_rng(3)
     for _ in range(400):
-        n = int(rng.integers(1, 7))
+        n = int(rng.integers(0, 7))
         pts = rng.integers(0, 3, (n, 2)).astype(np.float64)  # many repeats
         if rng.random() < 0.2:
             pts[rng.random(n) < 0.5] = -0.0 if rng.random() < 0.5 else 0.0  # -0 and 0 are one point

@@ -22,9 +22,9 @@ sending the request to having the whole answer (JSON with the preview PNG):
   the page's handler), ``queue`` (waiting for the preview in flight), ``request``
   (until the answer's headers: ``up`` to the server's handler, ``server_wall`` there,
   ``server`` of it in the session's computation, using ``server_cpu`` of CPU time,
-  ``down`` back), ``body``, ``decode``
-  (JSON and bitmap), ``handle`` (the page's panels), ``to_draw`` (until the frame
-  that draws it), ``paint`` (until the next frame starts).
+  ``down`` back), ``body``, ``decode`` (JSON and bitmap), ``handle`` (the page's
+  panels), ``to_draw`` (until the frame that draws it), ``paint`` (until the next
+  frame starts).
 
 The server runs in a process of its own, as ``rgbnwarp edit`` does: the
 clients (the Python one, Playwright's driver) never share its interpreter.
@@ -227,7 +227,8 @@ def _browser_times(url, sketches, warmup, moves, interval_ms, sketch_text):
     return rtt, server_ms, painted[warmup:], split[warmup:]
 
 
-_PHASES = ("dispatch", "queue", "request", "up", "server_wall", "server", "server_cpu", "down", "body", "decode", "handle", "to_draw", "paint")
+_PHASES = ("dispatch", "queue", "request", "up", "server_wall", "server", "server_cpu", "down", "body",
+           "decode", "handle", "to_draw", "paint")
 """The page's split of a move's latency (``phases`` in static/main.js), in the order they happen;
 ``server`` is the part of ``request`` the server computed."""
 
@@ -289,8 +290,10 @@ def main(argv=None):
                                                       args.interval, text)
             rows += [_row("browser round trip", rtt), _row("  of which server", srv),
                      _row("pointer -> painted frame", painted)]
-            if split:
-                rows += [_row(f"  {name}", [b[name] for b in split]) for name in _PHASES]
+            for name in _PHASES:
+                values = [b[name] for b in split if isinstance(b.get(name), (int, float))]
+                if values:
+                    rows.append(_row(f"  {name}", values))
         loads.append(os.getloadavg()[0])
     finally:
         for p in busy:

@@ -642,8 +642,8 @@ class EditorSession:
         from .. import light as SH
 
         rgbn = self.require_open()
-        # the strokes' exact values (their canonical text, which costs a validation, is no
-        # better a key: equal text means equal values)
+        # keyed by the strokes' exact values (their canonical text costs a validation and
+        # says no more)
         key = (float(light.brush_radius),) + tuple(
             (kind, np.asarray(s, dtype=np.float64).tobytes()) for kind in ("highlight", "midtone")
             for s in getattr(light, kind))

@@ -242,7 +242,7 @@ def _has_distinct(pts, k):
     """
     if k > 3:
         return len(np.unique(pts, axis=0)) >= k
-    if k <= 1:
+    if k <= 1 or len(pts) == 0:
         return len(pts) >= k
     other = (pts != pts[0]).any(axis=1)
     if not other.any():
