@@ -7,7 +7,7 @@ Call chain (from :func:`rgbnwarp.pipeline.warp` with ``tile=``)::
         field.tiling.iter_tiles            F, DF of the padded, aligned tile (the same bits)
         transport.warp_relit_step          colours, result, albedo, residue, normals, known
           (or transport.warp_step_colors)  ... at the tile's origin, in place
-        transport.warp_masked              the residue split of the tile, SPLIT_ROWS rows at
+        transport.split_window             the residue split of the tile, SPLIT_ROWS rows at
                                            a time; first step: made from the inputs over
                                            each block's read box only
         (one step: light.relight_split     each block relit at once; no split kept)
@@ -145,14 +145,11 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
                     del warped
             else:
                 rr, cc = np.nonzero(reg)
-                inverse = D.identity_map(reg.shape, t_origin)
-                inverse += F
                 if known_f is None:
                     known_f = state.src.known.astype(np.float32)  # once per box, not per tile
-                warped, ok = D.warp_masked(state.split, known_f, inverse, region=reg, **box_kw)
-                warped[~ok] = SH.NEUTRAL_SPLIT
+                warped = D.split_window(state.split, known_f, F, reg, origin=t_origin, **box_kw)
                 pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
-                del inverse, warped, ok
+                del warped
         else:
             out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
                                                origin=t_origin, **box_kw)
@@ -186,11 +183,10 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
     (``blocks``: what each block reads, :func:`rgbnwarp.transport.read_box`).
 
     Yields ``(b0, region, warped)``: the block's first row in the tile, Λ in it and the
-    split transported there (:func:`rgbnwarp.transport.warp_masked` of the original's
+    split transported there (:func:`rgbnwarp.transport.split_window` of the original's
     split, made from the inputs over the block's read box only; neutral where nothing
     known is read) -- per pixel the bits of the split transported over the whole window.
     """
-    from . import light as SH
     from . import transport as D
 
     for b0, reads in zip(range(0, reg.shape[0], SPLIT_ROWS), blocks):
@@ -200,12 +196,9 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
         breg = reg[b0:b1]
         b_origin = (t_origin[0], t_origin[1] + b0)
         src_split, src_known = state.original_split(reads)
-        inverse = D.identity_map(breg.shape, b_origin)
-        inverse += F[b0:b1]
-        warped, ok = D.warp_masked(src_split, src_known, inverse, region=breg,
-                                   box_origin=reads[:2], image_shape=state.shape)
-        del src_split, src_known, inverse
-        warped[~ok] = SH.NEUTRAL_SPLIT
+        warped = D.split_window(src_split, src_known, F[b0:b1], breg, origin=b_origin,
+                                box_origin=reads[:2], image_shape=state.shape)
+        del src_split, src_known
         yield b0, breg, warped
 
 

@@ -9,7 +9,7 @@ Call chain::
                 fold_count(dw), fold_warning           det(DW) ≤ 0
     step.py     start -> warp_relit_step (+ the residue split) / warp_step_colors
                                                        one fused pass per pipeline step
-                warp_split_step                        the split alone (unfused)
+                warp_split_step, split_window          the split alone (unfused)
 
 Public: the names below; ``_kernels.py`` holds the compiled loops (private; NumPy twins in
 ``tests/naive.py``).
@@ -21,10 +21,10 @@ DW = I + DF (of the map); normals in the OpenGL frame.
 
 from .deform import (MIN_NZ, fold_count, fold_warning, gradients_to_normals, identity_map, map_dw,
                      normals_to_gradients, warp_colors, warp_masked, warp_normals)
-from .step import (RelitBuffers, read_box, start, warp_relit_step, warp_split_step,
+from .step import (RelitBuffers, read_box, split_window, start, warp_relit_step, warp_split_step,
                    warp_step_colors, window_slices)
 
 __all__ = ["MIN_NZ", "identity_map", "map_dw", "normals_to_gradients", "gradients_to_normals",
            "warp_colors", "warp_masked", "warp_normals", "fold_count", "fold_warning",
-           "RelitBuffers", "start", "warp_relit_step", "warp_split_step", "warp_step_colors",
+           "RelitBuffers", "start", "warp_relit_step", "warp_split_step", "split_window", "warp_step_colors",
            "window_slices", "read_box"]

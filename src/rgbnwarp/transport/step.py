@@ -13,6 +13,7 @@ Call chain::
                     split=)                            normals (through DW), known, and the
                                                        residue split (light.split_residue)
     warp_split_step(split, known, F, Λ, origin)        the split alone (unfused; the reference)
+      split_window(...)                                the window it writes (also per tile)
     warp_step_colors(src, dst, F, DF, Λ, origin)       colour-only mode
 
 Public: everything in ``__all__``.
@@ -34,8 +35,8 @@ from ..light import NEUTRAL_SPLIT, relit_start
 from . import _kernels as K
 from .deform import identity_map, warp_masked
 
-__all__ = ["RelitBuffers", "start", "warp_relit_step", "warp_split_step", "warp_step_colors",
-           "window_slices", "read_box"]
+__all__ = ["RelitBuffers", "start", "warp_relit_step", "warp_split_step", "split_window",
+           "warp_step_colors", "window_slices", "read_box"]
 
 
 def window_slices(shape, origin, image_shape):
@@ -383,12 +384,41 @@ def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
 
     region = np.asarray(region, dtype=bool)
     rows, cols = window_slices(region.shape, origin, split.shape)
-    inverse = identity_map(region.shape, origin)
-    inverse += np.asarray(displacement, np.float64)
-    warped, ok = warp_masked(split, known, inverse, region=region)
-    warped[~ok] = NEUTRAL_SPLIT
+    warped = split_window(split, known, displacement, region, origin=origin)
     split[rows, cols][region] = warped[region]
     return split
+
+
+def split_window(split, known, displacement, region, *, origin=(0, 0), box_origin=(0, 0),
+                 image_shape=None):
+    """The residue split transported over a window's Λ, as :func:`warp_split_step` writes it.
+
+    Parameters
+    ----------
+    split : (Hb, Wb, 12) float32 array
+        The split before the step over a box of the picture at ``box_origin`` (the whole
+        picture by default; ``image_shape`` then is its shape), read only.
+    known : (Hb, Wb) bool or float array
+        Where it is known, over the same box.
+    displacement : (h, w, 2) float array
+        F over the window at ``origin`` = (x0, y0) (W(x) = x + F(x)).
+    region : (h, w) bool array
+        Λ inside the window.
+
+    Returns
+    -------
+    (h, w, 12) float32: the split at W(x) from the known corners
+    (:func:`rgbnwarp.transport.warp_masked`), neutral where nothing known is read.
+
+    Conventions: pixel (x, y) = (column, row), y down; ``box_origin`` and ``origin`` in the
+    picture's pixels.
+    """
+    inverse = identity_map(region.shape, origin)
+    inverse += np.asarray(displacement, np.float64)
+    warped, ok = warp_masked(split, known, inverse, region=region, box_origin=box_origin,
+                             image_shape=image_shape)
+    warped[~ok] = NEUTRAL_SPLIT
+    return warped
 
 
 def start(shaded, albedo, normals, mask, lighting, *, split=None):
