@@ -318,3 +318,40 @@ def test_cli_refuses_from_the_headers_before_decoding(tmp_path, capsys, monkeypa
     before = check_warp_memory((120, 160), sk, WarpOptions(memory_limit="off"))
     after = check_warp_memory((120, 160), sk, WarpOptions(memory_limit="off", relight=False))
     assert before["total"] > after["total"] > estimate_peak((120, 160), [], relit=False)["total"]
+
+
+@pytest.mark.parametrize("relit", [True, False])
+def test_a_later_steps_snapshot_grows_with_the_box(scene, relit):
+    # a tile of a later step that reads beyond the box grows it while the step's snapshot of
+    # the state before it exists: the grown snapshot is the old one inside the old box and the
+    # original outside it, as the outputs are
+    from rgbnwarp import pipeline as P
+    from rgbnwarp import transport as D
+
+    rgbn, lighting, _ = scene
+    arrays = (rgbn.albedo, rgbn.normals, rgbn.mask) if relit else (None, None, None)
+    state = P._WarpState(rgbn.shaded, *arrays, lighting if relit else None, None, relit)
+    state.ensure((150, 100, 230, 180))
+    state.step = 1
+    state.snapshot()
+    names = list(D.RelitBuffers.__dataclass_fields__) if relit else [None]
+
+    def part(obj, name):
+        return obj if name is None else getattr(obj, name)
+
+    for name in names:  # what the steps before wrote, in the snapshot and in the outputs
+        for obj, k in ((state.src if relit else state.src_color, 7), (state.buf if relit else state.color, 5)):
+            a = part(obj, name)
+            a[...] = (np.arange(a.size) % k).reshape(a.shape).astype(a.dtype)
+    old_src = {n: part(state.src if relit else state.src_color, n).copy() for n in names}
+    old_out = {n: part(state.buf if relit else state.color, n).copy() for n in names}
+    grown = (120, 60, 260, 220)
+    assert state.ensure(grown)
+    _, fresh, _ = state.original(grown)
+    inner = (slice(40, 120), slice(30, 110))  # the old box inside the grown one
+    for name in names:
+        for obj, old in ((state.src if relit else state.src_color, old_src),
+                         (state.buf if relit else state.color, old_out)):
+            want = part(fresh, name).copy()
+            want[inner] = old[name]
+            assert part(obj, name).tobytes() == want.tobytes(), name

@@ -594,6 +594,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
 
     _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
     gain = None  # global mode's direct gain (light.direct_gain), when the light changes
+    changes = False  # global mode's new light is not the estimated one
 
     # -- light and material (paper section 4), once on the original ------------------
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
@@ -627,7 +628,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     if new_dir is not None:  # global mode relights every known pixel: the box is the picture
         clock.start("residue", "residue of the shading model")
         state.ensure((0, 0, w, h))
-        if _light_changes(lighting, new_dir):
+        changes = _light_changes(lighting, new_dir)
+        if changes:
             # a pixel in the old light's cast shadow says nothing about how bright it is under
             # the new one; its darkness leaves the direct ratios, and so does their smooth part
             # that no light change alters (carried in full as the direct gain). The steps relight
@@ -793,7 +795,6 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         # the known region is relit (the rest of a masked picture is kept); the old light's
         # shadows and rim lights are carried in proportion to how close the new light is, and
         # the new light's cast shadows come from the surface integrated from the normals
-        changes = _light_changes(lighting, new_dir)
         seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if changes else None
         SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
                          carry=SH.light_change_carry(lighting, new_lighting), out=buf.result,
@@ -936,37 +937,36 @@ class _WarpState:
         new = _union(self.box, need)
         old, ob = self, self.box
         src0, buf, split = self.original(new)
+        alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
+        uncovered = np.zeros(alpha.shape, bool)
 
         def paste(dst, a):
             _crop(dst, (ob[0] - new[0], ob[1] - new[1], ob[2] - new[0], ob[3] - new[1]))[...] = a
 
-        if ob is None:
-            alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
-            uncovered = np.zeros(alpha.shape, bool)
-            src = src0
-        else:
-            alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
-            uncovered = np.zeros(alpha.shape, bool)
-            paste(alpha, old.alpha)
-            paste(uncovered, old.uncovered)
+        def paste_state(dst, state):
             if self.relit:
                 for name in D.RelitBuffers.__dataclass_fields__:
-                    paste(getattr(buf, name), getattr(old.buf, name))
-                if split is not None:
-                    paste(split, old.split)
+                    paste(getattr(dst, name), getattr(state, name))
             else:
-                paste(buf, old.color)
-            if self.step == 0:
-                src = src0
-            elif (old.src if self.relit else old.src_color) is None:
-                src = None  # a snapshot is taken next (snapshot())
-            else:  # a later step's snapshot of the state before it, grown the same way
-                _, src, _ = self.original(new)
-                if self.relit:
-                    for name in D.RelitBuffers.__dataclass_fields__:
-                        paste(getattr(src, name), getattr(old.src, name))
-                else:
-                    paste(src, old.src_color)
+                paste(dst, state)
+
+        if ob is None or self.step == 0:
+            src = src0
+        elif (old.src if self.relit else old.src_color) is None:
+            src = None  # a snapshot is taken next (snapshot())
+        else:
+            # a later step's snapshot of the state before it, grown the same way: outside the
+            # old box it is the original's, which the new outputs hold before the old box is
+            # pasted into them
+            src = buf.copy()
+        if ob is not None:
+            paste(alpha, old.alpha)
+            paste(uncovered, old.uncovered)
+            paste_state(buf, old.buf if self.relit else old.color)
+            if self.relit and split is not None:
+                paste(split, old.split)
+            if src is not None and src is not src0:
+                paste_state(src, old.src if self.relit else old.src_color)
         self.box, self.alpha, self.uncovered = new, alpha, uncovered
         if self.relit:
             self.src, self.buf, self.split, self.color = src, buf, split, buf.color
