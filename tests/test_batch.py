@@ -19,6 +19,7 @@ import pytest
 from rgbnwarp import batch as BT
 from rgbnwarp import buffers as B
 from rgbnwarp import sketch as S
+from rgbnwarp._recent import Recent
 from rgbnwarp.cli import main
 from rgbnwarp.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError
@@ -389,7 +390,7 @@ def test_frames_of_one_picture_and_strokes_estimate_the_light_once(frames_dir, t
         return real(*args, **kwargs)
 
     monkeypatch.setattr(light, "estimate_lighting", counting)
-    monkeypatch.setattr(BT, "_LIGHT_CACHE", {})
+    monkeypatch.setattr(BT, "_LIGHT_CACHE", Recent(8))  # nothing remembered yet
     frame = BT.read_manifest(frames_dir / "manifest.csv", sketch=None)[0]
     first = BT.process_frame(frame, tmp_path / "a")
     second = BT.process_frame(BT.Frame(**{**frame.__dict__, "name": "again"}), tmp_path / "a")

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import _atomic
+from ._recent import Recent
 from .errors import InputError, LightingError, RGBNWarpError, SketchError
 from .pipeline import WarpOptions
 
@@ -483,8 +484,7 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     return outcome
 
 
-_LIGHT_CACHE: dict = {}  # (picture identity, strokes) -> Lighting, per worker process
-_LIGHT_CACHE_SIZE = 8
+_LIGHT_CACHE = Recent(8)  # (picture identity, strokes) -> Lighting, per worker process
 
 
 def _cached_lighting(frame, options, rgbn, drawing):
@@ -511,13 +511,7 @@ def _cached_lighting(frame, options, rgbn, drawing):
         files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
     key = (tuple(files), options.colorspace, options.normals_y, options.warp.light_method,
            options.warp.specular_color, S.dumps(S.Sketch([], strokes)))
-    hit = _LIGHT_CACHE.pop(key, None)
-    if hit is None:
-        hit = estimate_light(rgbn, strokes, options.warp)
-    _LIGHT_CACHE[key] = hit  # most recently used last
-    while len(_LIGHT_CACHE) > _LIGHT_CACHE_SIZE:
-        _LIGHT_CACHE.pop(next(iter(_LIGHT_CACHE)))
-    return hit
+    return _LIGHT_CACHE.get(key, lambda: estimate_light(rgbn, strokes, options.warp))
 
 
 def _worker_address():

@@ -42,13 +42,12 @@ fixed arc is Λ^b, clockwise.
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._recent import Recent as _Recent
 from ..errors import CurveError
 from ..sketch import SNAP_FRACTION, Step, step_problems
 from ._polyline import (_closed_points, _crossings, _dedup, _sub_arc, arc_length, point_at, project,
@@ -305,35 +304,11 @@ def _fmt(p):
 # -- the curves that did not change since the last call ---------------------------------
 
 
-class _Recent:
-    """The last few results of pure curve computations, keyed by their exact inputs.
-
-    A live preview builds the constraints of nearly the same step at every pointer
-    move, and most of a step (the ROI smoothed from L's feet, the skeletons, the
-    ROI's pixels) does not change while one curve is dragged: these are computed
-    once and handed out as copies, so that a result is the same, to the bit, as
-    computing it again, and a caller that changes it changes nothing here.
-    """
-
-    def __init__(self, size=8):
-        self.size = size
-        self._items = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key, make):
-        with self._lock:
-            hit = self._items.get(key)
-            if hit is not None:
-                self._items.move_to_end(key)
-                return hit
-        value = make()  # outside the lock; an exception caches nothing
-        with self._lock:
-            self._items[key] = value
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return value
-
-
+# A live preview builds the constraints of nearly the same step at every pointer move, and
+# most of a step (the ROI smoothed from L's feet, the skeletons, the ROI's pixels) does not
+# change while one curve is dragged: these are remembered by their exact inputs and handed
+# out as copies, so that a result is the same, to the bit, as computing it again, and a
+# caller that changes it changes nothing here.
 _RECENT = _Recent()
 
 

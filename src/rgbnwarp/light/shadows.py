@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import hashlib
 import math
-import threading
-from collections import OrderedDict
 
 import cv2
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .._recent import Recent
 from ..errors import InputError
 from . import _kernels
 
@@ -155,9 +154,7 @@ def _pcg(M, b, x, iterations):
     return x
 
 
-_CACHE = OrderedDict()  # digest of a work grid's normals and mask -> its heights (read-only)
-_CACHE_SIZE = 4
-_CACHE_LOCK = threading.Lock()
+_HEIGHTS = Recent(4)  # digest of a work grid's normals and mask -> its heights (read-only)
 
 
 def _integrate_cached(n, m):
@@ -167,18 +164,13 @@ def _integrate_cached(n, m):
     for part in (np.asarray(m.shape, np.int64), np.array([MAX_SLOPE, DIRECT_PIXELS, _CG_ITER], np.float64),
                  np.ascontiguousarray(m), np.ascontiguousarray(n, np.float64)):
         digest.update(part.tobytes())
-    key = digest.digest()
-    with _CACHE_LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
-    z = _integrate(n, m)
-    z.flags.writeable = False
-    with _CACHE_LOCK:
-        _CACHE[key] = z
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return z
+
+    def make():
+        z = _integrate(n, m)
+        z.flags.writeable = False
+        return z
+
+    return _HEIGHTS.get(digest.digest(), make)
 
 
 def height_from_normals(normals, mask):
