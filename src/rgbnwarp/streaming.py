@@ -134,10 +134,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
                 # into the state -- no copy of the split is read while it is written -- or,
                 # when the state holds no split (a one-step warp), relight the block at once
                 # and keep nothing: the split never exists beyond a block of rows
-                bx, by = state.origin
-                for b0, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
-                    ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
-                    xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
+                for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
                     if state.split is not None:
                         state.split[ys, xs][breg] = warped[breg]
                     else:
@@ -182,13 +179,14 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
     """The first step's residue split over a tile's Λ, ``SPLIT_ROWS`` rows at a time
     (``blocks``: what each block reads, :func:`rgbnwarp.transport.read_box`).
 
-    Yields ``(b0, region, warped)``: the block's first row in the tile, Λ in it and the
-    split transported there (:func:`rgbnwarp.transport.split_window` of the original's
+    Yields ``(ys, xs, region, warped)``: the block's rows and columns in the state's box,
+    Λ in it and the split transported there (:func:`rgbnwarp.transport.split_window` of the original's
     split, made from the inputs over the block's read box only; neutral where nothing
     known is read) -- per pixel the bits of the split transported over the whole window.
     """
     from . import transport as D
 
+    bx, by = state.origin
     for b0, reads in zip(range(0, reg.shape[0], SPLIT_ROWS), blocks):
         if reads is None:  # no pixel of Λ in these rows
             continue
@@ -199,7 +197,9 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
         warped = D.split_window(src_split, src_known, F[b0:b1], breg, origin=b_origin,
                                 box_origin=reads[:2], image_shape=state.shape)
         del src_split, src_known
-        yield b0, breg, warped
+        ys = slice(b_origin[1] - by, b_origin[1] - by + breg.shape[0])
+        xs = slice(b_origin[0] - bx, b_origin[0] - bx + breg.shape[1])
+        yield ys, xs, breg, warped
 
 
 def _relight_block(buf, split, region, ys, xs, lighting):
@@ -233,7 +233,6 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
     h, w = int(window[0]), int(window[1])
     x0, y0 = int(origin[0]), int(origin[1])
     region = np.asarray(region, dtype=bool)
-    bx, by = state.origin
     split, _ = state.original_split(state.box)
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(
@@ -243,10 +242,8 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
         t_origin = (x0 + c0, y0 + r0)
         _, blocks = D.read_box(grid.displacement, reg, origin=t_origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
-        for b0, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin,
-                                                    blocks):
-            ys = slice(t_origin[1] + b0 - by, t_origin[1] + b0 - by + breg.shape[0])
-            xs = slice(t_origin[0] - bx, t_origin[0] - bx + breg.shape[1])
+        for ys, xs, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin,
+                                                        blocks):
             split[ys, xs][breg] = warped[breg]
         del grid
     return split
