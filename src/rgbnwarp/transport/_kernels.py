@@ -242,15 +242,21 @@ def _det_update(mn, nf, j00, j01, j10, j11):
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
-def _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf):
+def _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw):
     """At window pixel (r, c) of a step: W and DW, the row's det(DW) update, W's bilinear
-    corners and weights in an (h, w) source. Returns (mn, nf, DW entries, corners, weights,
-    outside)."""
+    corners (clamped in the (h, w) picture, then indexed in the (sh, sw) box at (bx, by)) and
+    weights. Returns (mn, nf, DW entries, corners, weights, outside, fits): ``fits`` is False
+    when a corner lies outside the box (nothing may be read)."""
     mx, my, j00, j01, j10, j11 = _step_map(F, J, r, c, x0, y0)
     mn, nf = _det_update(mn, nf, j00, j01, j10, j11)
     xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(mx, my, h, w)
+    xa -= bx
+    xb -= bx
+    ya -= by
+    yb -= by
+    fits = not (xa < 0 or ya < 0 or xb >= sw or yb >= sh)
     return (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy),
-            (1.0 - fx) * fy, fx * fy, out_)
+            (1.0 - fx) * fy, fx * fy, out_, fits)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -276,12 +282,8 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
             if region[r, c] == 0:
                 continue
             (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
-             out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
-            xa -= bx
-            xb -= bx
-            ya -= by
-            yb -= by
-            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+             out_, fits) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw)
+            if not fits:
                 bad[r] = 1
                 continue
             outside[r, c] = out_
@@ -334,12 +336,8 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
             Y = y0 + r - by
             X = x0 + c - bx
             (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
-             out_) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf)
-            xa -= bx
-            xb -= bx
-            ya -= by
-            yb -= by
-            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+             out_, fits) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw)
+            if not fits:
                 bad[r] = 1
                 continue
             outside[r, c] = out_
