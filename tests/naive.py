@@ -86,6 +86,20 @@ def catmull_rom_upsample(G, step, shape):
     return out
 
 
+# -- curves: the closed target's cyclic alignment (paper section 5.1) ----------
+
+
+def shift_costs(roi, y, offsets):
+    """(N,) cost of each start k: sum over samples j of |roi[(k + o_j) mod N] - y_j|^2 - |y_j|^2,
+    one rolled copy of the ROI per sample (``constraints._kernels.shift_cost_kernel``)."""
+    roi = np.asarray(roi, dtype=np.float64)
+    sq = np.einsum("ij,ij->i", roi, roi)
+    cost = np.zeros(len(roi))
+    for o, yj in zip(offsets, y):
+        cost += np.roll(sq, -o) - 2 * (np.roll(roi, -o, axis=0) @ yj)
+    return cost
+
+
 # -- deform: colour and normal transport (paper section 6) ---------------------
 
 

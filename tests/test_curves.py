@@ -733,3 +733,24 @@ def test_crossings_sweep_finds_what_testing_every_pair_finds(same, rng):
             assert np.array_equal(p, q)
         found += len(got)
     assert found > 30  # random walks cross: the comparison is not of empty lists
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_shift_cost_kernel_equals_rolling_the_roi(seed):
+    """The closed L's start search (constraints._kernels) against its NumPy twin: the same
+    costs to 1e-12 relative and the same best start, on jittered loops of any vertex count."""
+    from naive import shift_costs
+    from rgbnwarp.constraints import _kernels
+
+    rng = np.random.default_rng(seed)
+    N, n = int(rng.integers(5, 900)), int(rng.integers(3, 300))
+    t = np.linspace(0, 2 * np.pi, N, endpoint=False)
+    roi = np.c_[200 + 80 * np.cos(t), 150 + 60 * np.sin(t)] + rng.normal(0, 2, (N, 2))
+    s = rng.uniform(0, 2 * np.pi) + np.linspace(0, 2 * np.pi, n, endpoint=False)
+    y = np.c_[210 + 90 * np.cos(s), 140 + 55 * np.sin(s)]
+    offsets = np.round(np.arange(n) * (N / n)).astype(np.int64) % N
+    want = shift_costs(roi, y, offsets)
+    got = np.empty(N)
+    _kernels.shift_cost_kernel(roi, np.einsum("ij,ij->i", roi, roi), y, offsets, got)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
+    assert int(np.argmin(got)) == int(np.argmin(want))

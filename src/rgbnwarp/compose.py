@@ -26,6 +26,7 @@ import math
 import cv2
 import numpy as np
 
+from ._box import mask_box
 from .errors import InputError
 from .transport import window_slices
 
@@ -196,10 +197,10 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, ex
     if method == "none" or not mask.any():
         return out
     flag = cv2.INPAINT_TELEA if method == "telea" else cv2.INPAINT_NS
-    rows, cols = np.nonzero(mask)
+    bx0, by0, bx1, by1 = mask_box(mask)
     pad = fill_margin(radius)
-    r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, img.shape[0])
-    c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, img.shape[1])
+    r0, r1 = max(by0 - pad, 0), min(by1 + pad, img.shape[0])
+    c0, c1 = max(bx0 - pad, 0), min(bx1 + pad, img.shape[1])
     m = mask[r0:r1, c0:c1]
     hole = m.copy()
     if exclude is not None:

@@ -71,6 +71,7 @@ import numpy as np
 
 from . import compose as C
 from . import transport as D
+from ._box import mask_box
 from ._jsonsafe import jsonable
 from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
@@ -230,12 +231,6 @@ class _Clock:
         if self._stage is not None:
             self.times[self._stage] = self.times.get(self._stage, 0.0) + time.perf_counter() - self._t
             self._stage = None
-
-
-def _bbox(mask):
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
 _CURVE_KEYS = ("snap_distance", "spacing", "fixed_spacing", "density")
@@ -662,7 +657,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                            f"{cons.n_hermite} Hermite)")
         fixed = cons.fixed if len(cons.fixed) else None
         fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
-        x0, y0, x1, y1 = _bbox(region_full)
+        x0, y0, x1, y1 = mask_box(region_full)
         win = (y1 - y0, x1 - x0)
         gstep = field_step if field_step is not None else auto_field_step(win[0] * win[1],
                                                                           opt.exact_pixels)
@@ -671,7 +666,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         # the box this step writes, blends and fills (plus, below, what it reads)
         need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
         if gamma_full.any():
-            need = _union(need, _pad_box(_bbox(gamma_full), fill_pad, (h, w)))
+            need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
         state.step = index
         grid = None
         if tile is None:
@@ -752,7 +747,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
                 buf = state.buf
                 C.fill_uncovered(buf.result, gamma, fill, out=buf.result, exclude=region_box,
                                  seed=index)
-                gx0, gy0, gx1, gy1 = _bbox(gamma)
+                gx0, gy0, gx1, gy1 = mask_box(gamma)
                 g_win = (slice(gy0, gy1), slice(gx0, gx1))
                 g = gamma[g_win]
                 buf.known[g_win][g] = False

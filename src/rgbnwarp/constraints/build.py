@@ -48,6 +48,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .._recent import Recent as _Recent
+from . import _kernels
 from ..errors import CurveError
 from ..sketch import SNAP_FRACTION, Step, step_problems
 from ._polyline import (_closed_points, _crossings, _dedup, _sub_arc, arc_length, point_at, project,
@@ -493,9 +494,9 @@ def _best_shift(L, roi, spacing):
     offsets = np.round(np.arange(n) * (N / n)).astype(np.int64)
     # sum_j |roi[k + o_j] - y_j|^2 = const + sum_j |roi[k + o_j]|^2 - 2 roi[k + o_j] . y_j
     sq = np.einsum("ij,ij->i", roi, roi)
-    cost = np.zeros(N)
-    for o, yj in zip(offsets, y):
-        cost += np.roll(sq, -o) - 2 * (np.roll(roi, -o, axis=0) @ yj)
+    cost = np.empty(N)
+    _kernels.shift_cost_kernel(np.ascontiguousarray(roi, dtype=np.float64), sq,
+                               np.ascontiguousarray(y, dtype=np.float64), offsets % N, cost)
     return float(arc_length(roi, True)[int(np.argmin(cost))])
 
 

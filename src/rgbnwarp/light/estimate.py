@@ -111,13 +111,24 @@ def _gather(albedo, normals, shaded, saturated, idx, shape):
     rho = np.maximum(np.asarray(albedo[rows, cols], dtype=np.float64), 0.0)
     nrm = np.asarray(normals[rows, cols], dtype=np.float64)
     img = np.asarray(shaded[rows, cols], dtype=np.float64)
-    length = np.linalg.norm(nrm, axis=-1)
+    # per channel, not reductions over the last axis: numpy's short-axis reductions cost ~40 us
+    # each here, a third of the estimate's Python time (same values: a norm over three
+    # channels adds them in this order)
+    nx, ny, nz = nrm[:, 0], nrm[:, 1], nrm[:, 2]
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
     zero_normal = ~(length > 1e-6)
-    nonfinite = ~np.isfinite(img).all(-1) | ~np.isfinite(rho).all(-1) | ~np.isfinite(nrm).all(-1)
+    finite = np.ones(len(idx), bool)
+    for arr in (img, rho, nrm):
+        for ch in range(3):
+            finite &= np.isfinite(arr[:, ch])
     n_unit = np.where(zero_normal[:, None], 0.0, nrm / np.where(zero_normal, 1.0, length)[:, None])
-    sat = (img >= 1.0).any(-1) if saturated is None else saturated[rows, cols]
+    if saturated is None:
+        sat = (img[:, 0] >= 1.0) | (img[:, 1] >= 1.0) | (img[:, 2] >= 1.0)
+    else:
+        sat = saturated[rows, cols]
+    zero_albedo = (rho[:, 0] <= 1e-8) & (rho[:, 1] <= 1e-8) & (rho[:, 2] <= 1e-8)
     return {"index": idx, "rho": rho, "n": n_unit, "I": img, "zero_normal": zero_normal,
-            "nonfinite": nonfinite, "zero_albedo": rho.max(-1) <= 1e-8, "saturated": sat}
+            "nonfinite": ~finite, "zero_albedo": zero_albedo, "saturated": sat}
 
 
 def _select(group, extra, counts):

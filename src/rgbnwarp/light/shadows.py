@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .._box import mask_box
 from .._recent import Recent
 from ..errors import InputError
 from . import _kernels
@@ -61,9 +62,8 @@ def _check(normals, mask):
 
 
 def _box(mask):
-    rows = np.flatnonzero(mask.any(1))
-    cols = np.flatnonzero(mask.any(0))
-    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+    x0, y0, x1, y1 = mask_box(mask)
+    return slice(y0, y1), slice(x0, x1)
 
 
 def _work_grid(normals, mask):

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .. import light as S
+from .._box import mask_box
 from ..buffers import LINEAR_FLOAT, RGBNImage
 from ..errors import InputError, LightingError
 from . import inflate as INF
@@ -143,7 +144,7 @@ def _check_inputs(shaded, mask, saturated):
     if count < _MIN_PIXELS:
         raise InputError(f"mask: holds only {count} pixels; paint the whole object (at least "
                          f"{_MIN_PIXELS} pixels)")
-    r0, r1, c0, c1 = _bbox(m)  # the values are checked on the mask's box only (a small ROI of a big photo)
+    c0, r0, c1, r1 = mask_box(m)  # the values are checked on the mask's box only (a small ROI of a big photo)
     inside = img[r0:r1, c0:c1][m[r0:r1, c0:c1]]
     if not np.isfinite(inside).all():
         raise InputError("shaded: holds NaN or infinite values inside the mask; fix the picture")
@@ -158,12 +159,6 @@ def _check_inputs(shaded, mask, saturated):
         raise InputError("shaded: is black everywhere inside the mask, so there is no shading to use; "
                          "check that the mask belongs to this photo")
     return img, m, sat, (r0, r1, c0, c1)
-
-
-def _bbox(mask):
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
-    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def _crop(arr, box, pad, fill=0):
