@@ -7,8 +7,10 @@ when numbers look noisy (the medians hide single hiccups, not a busy neighbour).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -75,3 +77,16 @@ def format_table(headers, rows):
 def _numberish(text):
     t = text.strip().rstrip("x%").replace("e-", "").replace("e+", "").replace(".", "").replace(",", "")
     return t.lstrip("-").isdigit()
+
+
+@contextlib.contextmanager
+def busy_cores(n):
+    """Keep ``n`` CPU cores busy (plain Python loops in other processes) while the block runs:
+    what a user's machine with one other busy program looks like."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(0, n))]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()

@@ -30,7 +30,10 @@ estimation included, and >= 8x faster than the SciPy colour-only warp; the
 estimate alone <= 15 ms at 556k pixels and <= 30 ms at 24 Mpx;
 ``rgbnwarp demo`` <= 3 s.
 
-Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick] [--no-scaling]
+``--load 1`` keeps one core busy (a plain Python loop in another process) during every
+measurement, the SciPy peer's included: what a user with one other busy program waits for.
+
+Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick] [--no-scaling] [--load N]
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
+
+from _common import busy_cores  # noqa: E402
 
 from rgbnwarp import constraints as CV  # noqa: E402
 from rgbnwarp import light as SH  # noqa: E402
@@ -195,11 +200,18 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=7, help="runs per measurement (the median is shown)")
     ap.add_argument("--quick", action="store_true", help="only the largest case, no demo timing")
     ap.add_argument("--no-scaling", action="store_true", help="skip the light-estimation scaling table")
+    ap.add_argument("--load", type=int, default=0, help="busy cores in the background during the run")
     args = ap.parse_args(argv)
+    with busy_cores(args.load):
+        run(args)
+
+
+def run(args):
     cases = CASES[-1:] if args.quick else CASES
     rep = args.repeat
 
-    print(f"rgbnwarp pipeline benchmark: {os.cpu_count()} CPUs, median of {rep}; {load_average()}")
+    print(f"rgbnwarp pipeline benchmark: {os.cpu_count()} CPUs, median of {rep}, {args.load} busy "
+          f"core(s) in the background; {load_average()}")
     # compile / load the cached kernels once, outside the timings
     rgbn0, light0 = render_scene()
     warp(rgbn0, demo_sketch(), lighting=light0, fill="none")
