@@ -562,14 +562,12 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     >>> res.report["mode"], res.result.shape, res.report["folded_pixels"]
     ('relit', (120, 160, 3), 0)
     """
-    from . import constraints as CV
     from . import light as SH
     from . import sketch as S
-    from .field import HBRBFField
 
     t_total = time.perf_counter()
     opt = WarpOptions.build(options, **changes)
-    fill, field_step, seam_width, tile = opt.fill, opt.field_step, opt.seam_width, opt.tile
+    fill, tile = opt.fill, opt.tile
     clock = _Clock(progress)
     rgbn = as_rgbn(rgbn)
     sketch = as_sketch(sketch)
@@ -639,147 +637,20 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             state.unshadow = (seen0, gain)
     prev_is_color = True  # until the first relit step, result == color
     steps_report = []
-    build_kwargs = opt.curve_options
-    if tile is not None:
-        from .streaming import step_tiled
     fill_pad = C.fill_margin()
-    seam_pad = int(math.ceil(seam_width)) + 2
+    seam_pad = int(math.ceil(opt.seam_width)) + 2
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
-        clock.start("constraints", f"{tag}: curves and constraint samples")
-        cons = CV.build_constraints(step, (h, w), step_index=index, **build_kwargs)
-        region_full = cons.target_region
-        if not region_full.any():
-            raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
-                              "larger target curve"])
-        clock.start("fit", f"{tag}: fitting the field ({cons.n_values} samples, "
-                           f"{cons.n_hermite} Hermite)")
-        fixed = cons.fixed if len(cons.fixed) else None
-        fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
-        x0, y0, x1, y1 = mask_box(region_full)
-        win = (y1 - y0, x1 - x0)
-        gstep = field_step if field_step is not None else auto_field_step(win[0] * win[1],
-                                                                          opt.exact_pixels)
-        region = region_full[y0:y1, x0:x1]
-        gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
-        # the box this step writes, blends and fills (plus, below, what it reads)
-        need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
-        if gamma_full.any():
-            need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
-        state.step = index
-        grid = None
-        if tile is None:
-            clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
-                                 f"(step {gstep})")
-            grid = fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
-            F, J = grid
-            need = _union(need, D.read_box(F, region, origin=(x0, y0), image_shape=(h, w)))
-        if index:  # a later step reads a snapshot of the state before it (taken below)
-            state.src = state.src_color = None
-        if state.box is None or not _inside(need, state.box):
-            clock.start("residue", f"{tag}: residue of the shading model over the step's box")
-            state.ensure(need)
-        if index:
-            state.snapshot()
-        bx, by = state.origin
-        box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
-        if tile is not None:
-            # streamed: field, transport and relighting one tile at a time, the same bits
-            # (rgbnwarp.streaming); the field never exists for the whole window
-            clock.start("field+deform", f"{tag}: field, transport and relighting of "
-                                        f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-            outside, min_det, n_folded, err_f, err_j = step_tiled(
-                fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
-                prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state)
-            grid_errors = (err_f, err_j)
-            prev_is_color = prev_is_color and not relit_mode
-            if relit_mode and state.split is None:  # how to make the split when it is read
-                state.split_recipe = (fld, win, gstep, (x0, y0), tile, region.copy(),
-                                      opt.field_tol)  # (Λ's window, not the picture's mask)
-        else:
-            grid_errors = (grid.max_error_px, grid.max_jacobian_error)
-            clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
-            # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
-            # det(DW) for the fold-over count (paper section 6)
-            if relit_mode:
-                # (the residue split is transported in the same pass, in place)
-                outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
-                                                               origin=(x0, y0),
-                                                               prev_is_color=prev_is_color,
-                                                               split=state.split, **box_kw)
-                clock.start("relight", f"{tag}: relighting the warped buffers")
-                buf = state.buf
-                SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
-                                 out=buf.result, region=region, origin=(x0 - bx, y0 - by))
-                prev_is_color = False
-            else:
-                outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
-                                                                region, origin=(x0, y0), **box_kw)
-            del F, J, grid
-        D.fold_warning(min_det, n_folded, stacklevel=2)
-        bx, by = state.origin  # (a tiled step may have grown the box)
-        box = state.box
-        alpha, uncovered, color = state.alpha, state.uncovered, state.color
-
-        clock.start("compose", f"{tag}: seam mask")
-        curves = cons.curves
-        # the seam is L (the moving boundary); the fixed arc joins with C¹ continuity. L lies
-        # on Λ's boundary, so the window of Λ padded by the fall-off width holds the whole mask.
-        sx0, sy0, sx1, sy1 = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
-        out_win = np.zeros((sy1 - sy0, sx1 - sx0), bool)
-        out_win[y0 - sy0:y1 - sy0, x0 - sx0:x1 - sx0] = outside  # False off Λ
-        seam = C.seam_mask(out_win.shape, [curves.target - (sx0, sy0)], outside=out_win,
-                           width=seam_width, closed=bool(curves.closed))
-        a_win = alpha[sy0 - by:sy1 - by, sx0 - bx:sx1 - bx]
-        np.maximum(a_win, seam, out=a_win)
-
-        gamma = np.ascontiguousarray(_crop(gamma_full, box))
-        region_box = _crop(region_full, box)
-        n_gamma = int(np.count_nonzero(gamma))
-        clock.start("fill", f"{tag}: filling the uncovered region ({n_gamma} px, {fill})")
-        if n_gamma:
-            # from the background side only (the object now covers Λ), with its grain; the
-            # box holds Γ's fill window (compose.fill_margin), so the same bits as on the
-            # whole picture
-            C.fill_uncovered(color, gamma, fill, out=color, exclude=region_box, seed=index)
-            if relit_mode:
-                buf = state.buf
-                C.fill_uncovered(buf.result, gamma, fill, out=buf.result, exclude=region_box,
-                                 seed=index)
-                gx0, gy0, gx1, gy1 = mask_box(gamma)
-                g_win = (slice(gy0, gy1), slice(gx0, gx1))
-                g = gamma[g_win]
-                buf.known[g_win][g] = False
-                buf.albedo[g_win][g] = 0.0
-                buf.residue[g_win][g] = 0.0
-                buf.normals[g_win][g] = 0.0
-                if state.split is not None:  # (else made neutral there when it is read)
-                    state.split[g_win][g] = SH.NEUTRAL_SPLIT
-        uncovered &= ~region_box
-        uncovered |= gamma
-        clock.stop()
-        steps_report.append({
-            "step": index,
-            "closed": bool(curves.closed),
-            "fixed_arc": getattr(curves, "fixed_choice", ""),
-            "n_values": int(cons.n_values),
-            "n_hermite": int(cons.n_hermite),
-            "n_samples_on_target": int(len(cons.points)),
-            "target_pixels": int(np.count_nonzero(region)),
-            "uncovered_pixels": n_gamma,
-            "window": {"x": x0, "y": y0, "width": win[1], "height": win[0]},
-            "field_step": gstep,
-            "field_tile": tile,
-            "field_grid_max_error_px": float(grid_errors[0]),
-            "field_grid_max_jacobian_error": float(grid_errors[1]),
-            "fit": _jsonable(getattr(fld, "report", None)),
-            "min_det": min_det,
-            "folded_pixels": n_folded,
-            "read_outside_pixels": int(np.count_nonzero(outside)),
-            "notes": list(getattr(cons, "notes", [])),
-        })
-        del cons, region_full, gamma_full
+        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad)
+        moved = _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting,
+                                prev_is_color)
+        prev_is_color = moved.prev_is_color
+        D.fold_warning(moved.min_det, moved.n_folded, stacklevel=2)
+        n_gamma = _step_compose(state, geo, moved.outside, index, tag, opt, clock, relit_mode,
+                                seam_pad)
+        steps_report.append(_step_report(index, geo, moved, n_gamma, tile))
+        del geo, moved
     state.src = state.src_color = None  # what the steps read is not kept with the result
 
     new_lighting = None
@@ -820,6 +691,198 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     if report["min_det"] is not None and not math.isfinite(report["min_det"]):
         report["min_det"] = None
     return _result(state, rgbn, lighting if relit_mode else None, new_lighting, _jsonable(report))
+
+
+# -- one warping step (paper sections 5-7), as warp() runs it ---------------------------
+
+@dataclasses.dataclass
+class _StepGeometry:
+    """A step's constraints and field, Λ's window and the box the step needs."""
+
+    cons: object  # constraints.Constraints
+    fld: object  # field.HBRBFField
+    window: tuple  # (x0, y0, x1, y1) of Λ
+    win: tuple  # (h, w) of the window
+    gstep: int  # the field's grid step
+    region: np.ndarray  # Λ in the window
+    region_full: np.ndarray  # Λ in the picture
+    gamma_full: np.ndarray  # Γ = Ω − Λ in the picture
+    need: tuple  # (x0, y0, x1, y1) the step writes, blends and fills
+
+
+@dataclasses.dataclass
+class _StepMotion:
+    """What a step's transport reports."""
+
+    outside: np.ndarray  # (h, w) bool: Λ's pixels whose W(x) read beyond the picture
+    min_det: float
+    n_folded: int
+    grid_errors: tuple  # (max |F| error px, max |DF| error) of the field's grid
+    prev_is_color: bool  # the result still equals the colour warp
+
+
+def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad):
+    """Constraints (paper section 5.1), the fitted field (5.2), Λ's window and the box the
+    step writes, blends and fills (what it reads is added once the field is known)."""
+    from . import constraints as CV
+    from .field import HBRBFField
+
+    h, w = shape
+    clock.start("constraints", f"{tag}: curves and constraint samples")
+    cons = CV.build_constraints(step, (h, w), step_index=index, **opt.curve_options)
+    region_full = cons.target_region
+    if not region_full.any():
+        raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
+                          "larger target curve"])
+    clock.start("fit", f"{tag}: fitting the field ({cons.n_values} samples, "
+                       f"{cons.n_hermite} Hermite)")
+    fixed = cons.fixed if len(cons.fixed) else None
+    fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
+    x0, y0, x1, y1 = mask_box(region_full)
+    win = (y1 - y0, x1 - x0)
+    gstep = opt.field_step if opt.field_step is not None else auto_field_step(win[0] * win[1],
+                                                                              opt.exact_pixels)
+    gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
+    need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
+    if gamma_full.any():
+        need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
+    return _StepGeometry(cons, fld, (x0, y0, x1, y1), win, gstep, region_full[y0:y1, x0:x1],
+                         region_full, gamma_full, need)
+
+
+def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, prev_is_color):
+    """The field over Λ's window, the state grown to hold what the step reads, and the
+    transport of every buffer (paper section 6) with the relighting of Λ (section 7)."""
+    from . import light as SH
+
+    h, w = state.shape
+    x0, y0 = geo.window[:2]
+    win, gstep, region, tile = geo.win, geo.gstep, geo.region, opt.tile
+    need = geo.need
+    state.step = index
+    grid = None
+    if tile is None:
+        clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
+                             f"(step {gstep})")
+        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+        F, J = grid
+        need = _union(need, D.read_box(F, region, origin=(x0, y0), image_shape=(h, w)))
+    if index:  # a later step reads a snapshot of the state before it (taken below)
+        state.src = state.src_color = None
+    if state.box is None or not _inside(need, state.box):
+        clock.start("residue", f"{tag}: residue of the shading model over the step's box")
+        state.ensure(need)
+    if index:
+        state.snapshot()
+    bx, by = state.origin
+    box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
+    if tile is not None:
+        from .streaming import step_tiled
+
+        # streamed: field, transport and relighting one tile at a time, the same bits
+        # (rgbnwarp.streaming); the field never exists for the whole window
+        clock.start("field+deform", f"{tag}: field, transport and relighting of "
+                                    f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
+        outside, min_det, n_folded, err_f, err_j = step_tiled(
+            geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
+            prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state)
+        if relit_mode and state.split is None:  # how to make the split when it is read
+            state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
+                                  opt.field_tol)  # (Λ's window, not the picture's mask)
+        return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
+                           prev_is_color and not relit_mode)
+    grid_errors = (grid.max_error_px, grid.max_jacobian_error)
+    clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
+    # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
+    # det(DW) for the fold-over count (paper section 6)
+    if not relit_mode:
+        outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
+                                                        region, origin=(x0, y0), **box_kw)
+        return _StepMotion(outside, min_det, n_folded, grid_errors, prev_is_color)
+    # (the residue split is transported in the same pass, in place)
+    outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
+                                                   origin=(x0, y0), prev_is_color=prev_is_color,
+                                                   split=state.split, **box_kw)
+    del F, J, grid
+    clock.start("relight", f"{tag}: relighting the warped buffers")
+    buf = state.buf
+    SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
+                     out=buf.result, region=region, origin=(x0 - bx, y0 - by))
+    return _StepMotion(outside, min_det, n_folded, grid_errors, False)
+
+
+def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_pad):
+    """The seam's blend weights (paper section 5.3) and Γ's fill; returns Γ's pixel count."""
+    from . import light as SH
+
+    h, w = state.shape
+    x0, y0, x1, y1 = geo.window
+    bx, by = state.origin  # (a tiled step may have grown the box)
+    box = state.box
+    alpha, color = state.alpha, state.color
+    clock.start("compose", f"{tag}: seam mask")
+    curves = geo.cons.curves
+    # the seam is L (the moving boundary); the fixed arc joins with C¹ continuity. L lies
+    # on Λ's boundary, so the window of Λ padded by the fall-off width holds the whole mask.
+    sx0, sy0, sx1, sy1 = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
+    out_win = np.zeros((sy1 - sy0, sx1 - sx0), bool)
+    out_win[y0 - sy0:y1 - sy0, x0 - sx0:x1 - sx0] = outside  # False off Λ
+    seam = C.seam_mask(out_win.shape, [curves.target - (sx0, sy0)], outside=out_win,
+                       width=opt.seam_width, closed=bool(curves.closed))
+    a_win = alpha[sy0 - by:sy1 - by, sx0 - bx:sx1 - bx]
+    np.maximum(a_win, seam, out=a_win)
+
+    gamma = np.ascontiguousarray(_crop(geo.gamma_full, box))
+    region_box = _crop(geo.region_full, box)
+    n_gamma = int(np.count_nonzero(gamma))
+    clock.start("fill", f"{tag}: filling the uncovered region ({n_gamma} px, {opt.fill})")
+    if n_gamma:
+        # from the background side only (the object now covers Λ), with its grain; the
+        # box holds Γ's fill window (compose.fill_margin), so the same bits as on the
+        # whole picture
+        C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box, seed=index)
+        if relit_mode:
+            buf = state.buf
+            C.fill_uncovered(buf.result, gamma, opt.fill, out=buf.result, exclude=region_box,
+                             seed=index)
+            gx0, gy0, gx1, gy1 = mask_box(gamma)
+            g_win = (slice(gy0, gy1), slice(gx0, gx1))
+            g = gamma[g_win]
+            buf.known[g_win][g] = False
+            buf.albedo[g_win][g] = 0.0
+            buf.residue[g_win][g] = 0.0
+            buf.normals[g_win][g] = 0.0
+            if state.split is not None:  # (else made neutral there when it is read)
+                state.split[g_win][g] = SH.NEUTRAL_SPLIT
+    state.uncovered &= ~region_box
+    state.uncovered |= gamma
+    clock.stop()
+    return n_gamma
+
+
+def _step_report(index, geo, moved, n_gamma, tile):
+    """The step's entry of the warp's report."""
+    cons, (x0, y0, _, _), win = geo.cons, geo.window, geo.win
+    return {
+        "step": index,
+        "closed": bool(cons.curves.closed),
+        "fixed_arc": getattr(cons.curves, "fixed_choice", ""),
+        "n_values": int(cons.n_values),
+        "n_hermite": int(cons.n_hermite),
+        "n_samples_on_target": int(len(cons.points)),
+        "target_pixels": int(np.count_nonzero(geo.region)),
+        "uncovered_pixels": n_gamma,
+        "window": {"x": x0, "y": y0, "width": win[1], "height": win[0]},
+        "field_step": geo.gstep,
+        "field_tile": tile,
+        "field_grid_max_error_px": float(moved.grid_errors[0]),
+        "field_grid_max_jacobian_error": float(moved.grid_errors[1]),
+        "fit": _jsonable(getattr(geo.fld, "report", None)),
+        "min_det": moved.min_det,
+        "folded_pixels": moved.n_folded,
+        "read_outside_pixels": int(np.count_nonzero(moved.outside)),
+        "notes": list(getattr(cons, "notes", [])),
+    }
 
 
 # -- the warp's state over a box of the picture -----------------------------------------
