@@ -266,6 +266,32 @@ def test_a_windowed_result_is_the_whole_picture_warp(tmp_path, monkeypatch):
             assert a.dtype == want.dtype and np.array_equal(a, want), f
 
 
+def test_dataclasses_replace_works_on_box_held_results(tmp_path):
+    """dataclasses.replace on a WindowedResult (and a one-step tiled result, whose split is
+    made when read) gives a plain result with every field as read, the changed one new."""
+    import dataclasses
+
+    from rgbnwarp import pipeline as P
+
+    rgbn, lighting, sketch = _big_scene(600, 700)
+    for kw in ({}, {"tile": 40}):
+        res = warp(rgbn, sketch, lighting=lighting, **kw)
+        assert type(res) is not P.WarpResult  # held as input + box, or with a split made on read
+        marked = res.result.copy()
+        marked[0, 0] = 7.0
+        new = dataclasses.replace(res, result=marked)
+        assert type(new) is type(res)
+        np.testing.assert_array_equal(new.result, marked)
+        for name in ("color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+                     "uncovered", "known", "residue_split"):
+            np.testing.assert_array_equal(getattr(new, name), getattr(res, name), err_msg=name)
+        assert new.report == res.report and new.lighting == res.lighting
+        if isinstance(new, P.WindowedResult):
+            assert not new.pending("result") and not new.pending("residue_split")
+        P.save_result(new, tmp_path / f"out{len(kw)}")
+        assert (tmp_path / f"out{len(kw)}" / "result.png").is_file()
+
+
 def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
     from rgbnwarp.buffers import save_rgbn
     from rgbnwarp.cli import main

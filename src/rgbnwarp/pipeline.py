@@ -1087,7 +1087,12 @@ class WindowedResult(WarpResult):
     box, so a small region on a big picture costs memory in proportion to the region.
     """
 
-    def __init__(self, state, rgbn, lighting, new_lighting, report):
+    def __init__(self, state=None, rgbn=None, lighting=None, new_lighting=None, report=None,
+                 **fields):
+        if fields:  # dataclasses.replace(): every field given, as a plain WarpResult's
+            self._state = None
+            super().__init__(lighting=lighting, new_lighting=new_lighting, report=report, **fields)
+            return
         self._state = state
         relit = state.relit
         super().__init__(
@@ -1150,8 +1155,11 @@ class _SplitOnRead(WarpResult):
     """A WarpResult of the whole picture whose ``residue_split`` is made when first read
     (a one-step tiled warp does not hold it: :meth:`_WarpState.transported_split`)."""
 
-    def __init__(self, state, **fields):
+    def __init__(self, state=None, **fields):
         self._state = state
+        if state is None:  # dataclasses.replace(): every field given
+            super().__init__(**fields)
+            return
         super().__init__(residue_split=_PENDING, **fields)
 
     def _materialise(self, name):
@@ -1291,7 +1299,7 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     B.png_params(png_compression)  # refused before anything is written
     z = {} if png_compression is None else {"png_compression": png_compression}
     res_enc = B.ImageEncoding("uint16", "linear", 3, ".png")
-    windowed = isinstance(res, WindowedResult)
+    windowed = isinstance(res, WindowedResult) and res._state is not None
     has_buffers = res._state.relit if windowed else res.warped_albedo is not None
     # every PNG is written a band of rows at a time (buffers.write_png_bands), from the full
     # arrays or, for a WindowedResult's fields still held as input + box, from the input's
