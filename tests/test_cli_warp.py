@@ -137,7 +137,8 @@ def bad_cases(inputs, tmp):
          r"--light 'north': expected AZIMUTH,ELEVATION in degrees"),
         ("albedo without normals", no_albedo, r"--albedo and --normals go together"),
         ("out is a file", with_("--out", tmp / "afile"), r"afile: exists and is not a folder"),
-        ("pixel limit", with_("", None), r"over the limit of 1,000 pixels .*RGBNWARP_MAX_PIXELS"),
+        ("pixel limit", with_("", None), r"over the limit of 1,000 pixels \(a guard against "
+         r"decompression bombs\); raise it with the environment variable RGBNWARP_MAX_PIXELS$"),
     ]
 
 

@@ -245,6 +245,9 @@ def _flags_for_parameters(message):
     """
     import re
 
+    # the pixel limit has no flag: on the command line it is raised by its environment variable
+    message = message.replace("raise it with max_pixels=... or the environment variable",
+                              "raise it with the environment variable")
     message = re.sub(r"(?<![\w.-])relight=(False|True)\b",
                      lambda m: "--no-relight" if m.group(1) == "False" else "relighting on", message)
 
