@@ -754,3 +754,9 @@ def test_shift_cost_kernel_equals_rolling_the_roi(seed):
     _kernels.shift_cost_kernel(roi, np.einsum("ij,ij->i", roi, roi), y, offsets, got)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9 * np.abs(want).max())
     assert int(np.argmin(got)) == int(np.argmin(want))
+
+
+def test_the_curves_squeeze_limit_is_the_fields_close_sheet_limit():
+    from rgbnwarp.field import CLOSE_SHEET_SQUEEZE
+
+    assert cv.SQUEEZE_RATIO == CLOSE_SHEET_SQUEEZE

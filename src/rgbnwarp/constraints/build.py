@@ -48,7 +48,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .._recent import Recent as _Recent
-from . import _kernels
 from ..errors import CurveError
 from ..sketch import SNAP_FRACTION, Step, step_problems
 from ._polyline import (_closed_points, _crossings, _dedup, _sub_arc, arc_length, point_at, project,
@@ -84,7 +83,10 @@ CLOSE_DISTANCE = 1 / 100
 MIN_TARGET_SAMPLES = 36
 #: Neighbouring samples along one curve whose sources are more than this many
 #: times farther apart than they are squeeze the source onto the target so
-#: hard that the field is near-singular there (close sheets along a curve).
+#: hard that the field is near-singular there (close sheets along a curve): the
+#: field's own close-sheet limit (:data:`rgbnwarp.field.CLOSE_SHEET_SQUEEZE`), so the
+#: curves refuse what the field would warn of (a test keeps them equal; not imported,
+#: so that the curves load without the field's compiled kernels).
 SQUEEZE_RATIO = 8.0
 #: Most constraint samples one step may ask for (the field's dense solve grows
 #: as the cube of the count; the paper's Table 1 uses 46-155).
@@ -495,6 +497,8 @@ def _best_shift(L, roi, spacing):
     # sum_j |roi[k + o_j] - y_j|^2 = const + sum_j |roi[k + o_j]|^2 - 2 roi[k + o_j] . y_j
     sq = np.einsum("ij,ij->i", roi, roi)
     cost = np.empty(N)
+    from . import _kernels  # (here: the curve checks load without Numba)
+
     _kernels.shift_cost_kernel(np.ascontiguousarray(roi, dtype=np.float64), sq,
                                np.ascontiguousarray(y, dtype=np.float64), offsets % N, cost)
     return float(arc_length(roi, True)[int(np.argmin(cost))])
