@@ -15,7 +15,16 @@ Heavy modules are imported lazily so that ``import rgbnwarp`` stays cheap.
 
 from __future__ import annotations
 
+import os as _os
+
 __version__ = "0.1.0"
+
+# Numba's OpenMP threads sleep while they wait for work instead of spinning: with another
+# program busy on one of the cores, GNU OpenMP's default spin made a warp 2-4x slower (the
+# spinning thread takes the core the late one needs; benchmarks/README.md, "Threads"), and
+# on an idle machine both cost the same. Read when OpenMP starts (the first parallel kernel);
+# a value the user set is kept.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 _LAZY = {
     "warp": ("rgbnwarp.pipeline", "warp"),
