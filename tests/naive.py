@@ -186,7 +186,7 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color):
     else:
         L = lighting
         relit = blinn_phong_shade(albedo_w, normals_w, L.ambient, L.direction, L.intensity,
-                                  L.specular, L.shininess, L.specular_color) + residue_w
+                                  L.specular, L.shininess, L.specular_color, L.color) + residue_w
         result_w = np.where(known_w[..., None], relit, prev_w)
     out = {k: np.array(v, dtype=np.float64 if k != "known" else bool) for k, v in src.items()}
     h, w = region.shape
@@ -219,9 +219,10 @@ def warp_split_deform(split, known, F, region, origin):
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 
 
-def blinn_phong_shade(albedo, normals, ambient, direction, intensity, specular, shininess, specular_color=None):
-    """rho a + rho i max(d.n, 0) + k_s s i max(h.n, 0)^alpha, h = normalize(d + v), float64;
-    a zero normal gives rho a only."""
+def blinn_phong_shade(albedo, normals, ambient, direction, intensity, specular, shininess, specular_color=None,
+                      color=None):
+    """rho a + rho i l max(d.n, 0) + k_s s i max(h.n, 0)^alpha, h = normalize(d + v), float64,
+    l the light's colour (None: white); a zero normal gives rho a only."""
     rho = np.asarray(albedo, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     d = np.asarray(direction, dtype=np.float64)
@@ -229,10 +230,11 @@ def blinn_phong_shade(albedo, normals, ambient, direction, intensity, specular, 
     h = d + np.array([0.0, 0.0, 1.0])
     h = h / np.linalg.norm(h)
     s = np.ones(3) if specular_color is None else np.asarray(specular_color, dtype=np.float64)
+    col = np.ones(3) if color is None else np.asarray(color, dtype=np.float64)
     known = np.any(n != 0, axis=-1)[..., None]
     diffuse = np.maximum(n @ d, 0.0)[..., None]
     lobe = np.maximum(n @ h, 0.0)[..., None] ** shininess
-    out = rho * np.asarray(ambient) + known * (rho * intensity * diffuse + specular * intensity * s * lobe)
+    out = rho * np.asarray(ambient) + known * (rho * intensity * col * diffuse + specular * intensity * s * lobe)
     return out
 
 
@@ -241,16 +243,17 @@ def residue_masked_shading(shaded, albedo, normals, mask, lighting):
     elsewhere (float64)."""
     L = lighting
     model = blinn_phong_shade(albedo, normals, L.ambient, L.direction, L.intensity, L.specular,
-                              L.shininess, L.specular_color)
+                              L.shininess, L.specular_color, L.color)
     return np.where(np.asarray(mask)[..., None], np.asarray(shaded, np.float64) - model, 0.0)
 
 
 # -- light estimation: the joint fit (paper section 4) --------------------------
 
 
-def joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel):
+def joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel, colour=None):
     """Twin of ``_kernels.joint_lm_kernel``: the same bounded (soft-L1) least squares by
-    SciPy's ``least_squares`` (trf, numerical Jacobian). Returns the fitted x (P,)."""
+    SciPy's ``least_squares`` (trf, numerical Jacobian), the light's colour ``colour`` (3,)
+    held on the direct term (None: white). Returns the fitted x (P,)."""
     import math
 
     from scipy.optimize import least_squares
@@ -260,7 +263,8 @@ def joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specul
     def residuals(x):
         u = d0 + x[4] * e1 + x[5] * e2
         d = u / np.linalg.norm(u)
-        r = rho * (x[None, 0:3] + x[3] * np.maximum(n @ d, 0.0)[:, None]) - I
+        col = np.ones(3) if colour is None else np.asarray(colour, float)
+        r = rho * (x[None, 0:3] + x[3] * np.maximum(n @ d, 0.0)[:, None] * col[None, :]) - I
         if specular:
             h = (d + [0.0, 0.0, 1.0]) / np.linalg.norm(d + [0.0, 0.0, 1.0])
             lobe = np.maximum(n @ h, 0.0) ** math.exp(x[6 + nK])
@@ -303,7 +307,8 @@ def paint_stroke_mask(shape, pts, radius):
 
 
 def model_terms(albedo, normals, lighting):
-    """(ambient, direct, specular) terms of the Blinn-Phong model, float64 (H, W, 3) each."""
+    """(ambient, direct, specular) terms of the Blinn-Phong model, float64 (H, W, 3) each; the
+    direct term times the light's colour."""
     rho = np.asarray(albedo, np.float64)
     n = np.asarray(normals, np.float64)
     zero = ~(np.abs(n).sum(-1) > 0)
@@ -311,7 +316,8 @@ def model_terms(albedo, normals, lighting):
     hn = n @ lighting.half_vector
     p = lighting.params()
     lobe = np.where(zero | ~(hn > p[13]), 0.0, np.maximum(hn, 0.0) ** lighting.shininess)
-    return rho * lighting.ambient, rho * dn[..., None], lobe[..., None] * p[10:13]
+    col = np.ones(3) if lighting.color is None else np.asarray(lighting.color, np.float64)
+    return rho * lighting.ambient, rho * dn[..., None] * col, lobe[..., None] * p[10:13]
 
 
 def split_residue(shaded, albedo, normals, lighting, mask):
@@ -436,3 +442,30 @@ def pcg(M, b, x, iterations):
         p = z + (rz_new / rz) * p
         rz = rz_new
     return x
+
+
+def light_colour_fit(rho, dn, y, w, cens, lo, hi, scale):
+    """Twin of ``_kernels.light_colour_kernel``: per channel, (a_c, i_c) minimising the soft-L1
+    (scale > 0; least squares for scale <= 0) cost of r = w (rho_c (a_c + i_c dn) - y_c),
+    one-sided where censored, over lo_c <= a_c <= hi_c, i_c >= 0, by SciPy's bounded
+    L-BFGS-B from a few starts. Returns (a (3,), i (3,), cost (3,))."""
+    from scipy.optimize import minimize
+
+    a_out, i_out, c_out = np.zeros(3), np.zeros(3), np.zeros(3)
+    for c in range(3):
+        def cost(x, c=c):
+            r = w * (rho[:, c] * (x[0] + x[1] * dn) - y[:, c])
+            r = np.where(cens.astype(bool) & (r > 0), 0.0, r)
+            if scale > 0:
+                return float(2 * scale * scale * np.sum(np.sqrt(1 + (r / scale) ** 2) - 1))
+            return float(np.sum(r * r))
+        bounds = [(None if not np.isfinite(lo[c]) else lo[c], None if not np.isfinite(hi[c]) else hi[c]),
+                  (0.0, None)]
+        best = None
+        for x0 in ([min(max(0.0, lo[c]), hi[c]), 1.0], [min(max(0.1, lo[c]), hi[c]), 0.5]):
+            res = minimize(cost, x0, method="L-BFGS-B", bounds=bounds,
+                           options={"ftol": 1e-15, "gtol": 1e-13, "maxiter": 5000})
+            if best is None or res.fun < best.fun:
+                best = res
+        a_out[c], i_out[c], c_out[c] = best.x[0], best.x[1], best.fun
+    return a_out, i_out, c_out

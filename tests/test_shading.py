@@ -547,9 +547,10 @@ def test_long_strokes_are_fitted_on_a_weighted_subsample(rng):
     assert_close_to_truth(est, light, deg=1.0, rel_i=0.05, abs_a=0.02, rel_spec=0.3)
 
 
-@pytest.mark.parametrize("robust,specular,per_channel", [(True, True, False), (False, True, True),
-                                                         (True, False, False)])
-def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_channel):
+@pytest.mark.parametrize("robust,specular,per_channel,colour", [
+    (True, True, False, None), (False, True, True, None), (True, False, False, None),
+    (True, True, False, (0.8, 0.95, 1.25)), (False, False, False, (1.2, 1.0, 0.8))])
+def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_channel, colour):
     from rgbnwarp.light import _kernels as K
     from rgbnwarp.light.estimate import _tangent_basis
 
@@ -560,7 +561,8 @@ def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_
     rho = rng.uniform(0.2, 0.8, (N, 3))
     d_true = np.array([0.3, 0.4, 0.85]) / np.linalg.norm([0.3, 0.4, 0.85])
     h = (d_true + [0, 0, 1]) / np.linalg.norm(d_true + [0, 0, 1])
-    I = rho * (0.05 + 0.8 * np.maximum(n @ d_true, 0))[:, None]
+    col = np.ones(3) if colour is None else np.asarray(colour, float)
+    I = rho * (0.05 + 0.8 * np.maximum(n @ d_true, 0)[:, None] * col)  # the light's colour, held
     if specular:
         I += 0.4 * (np.maximum(n @ h, 0) ** 30)[:, None] * [1.0, 0.9, 0.8]
     I += 0.01 * rng.standard_normal(I.shape)
@@ -578,10 +580,11 @@ def test_joint_lm_kernel_matches_scipy_least_squares(rng, robust, specular, per_
     fscale = 0.03 if robust else 0.0
     x = x0.copy()
     info = np.zeros(4)
-    K.joint_lm_kernel(rho, n, I, cens.astype(np.uint8), wts, d0, e1, e2, nK, specular, x, lo, hi, fscale,
+    K.joint_lm_kernel(rho, n, I, cens.astype(np.uint8), wts, d0, e1, e2, nK, specular, col, x, lo, hi, fscale,
                       200, 1e-12, np.empty(3 * N), np.empty((3 * N, P)), info)
     assert info[3] == 1.0
-    want = naive.joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel)
+    want = naive.joint_fit_scipy(rho, n, I, cens, wts, d0, e1, e2, x0, lo, hi, fscale, specular, per_channel,
+                                 colour)
     np.testing.assert_allclose(x, want, rtol=1e-5, atol=1e-6)
 
 

@@ -109,6 +109,11 @@ def _add_warp_options(p, *, every_frame=False):
     p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
                    help="relight the whole known region under a new light (degrees: azimuth from "
                    "+x toward +y up, elevation toward the viewer; needs albedo and normals)")
+    p.add_argument("--light-color", metavar="R,G,B",
+                   help="with --light: the new light's colour, a factor per channel on its direct "
+                   "(diffuse) light, e.g. 1,0.9,0.75 for a warm light (not normalised: 0.5,0.5,0.5 "
+                   "halves it); default: the estimated light's colour (white unless the strokes "
+                   "show a coloured light)")
     p.add_argument("--method", choices=("joint", "paper"), default="joint", dest="light_method",
                    help="how the light is estimated from the strokes (joint: robust fit of the whole "
                    "model; paper: the paper's two linear steps)")
@@ -138,6 +143,7 @@ def _warp_options(args):
 
     return WarpOptions(relight=not args.no_relight, fill=args.fill,
                        light=_parse_light(args.light) if args.light else None,
+                       light_color=_parse_light_color(args.light_color) if args.light_color else None,
                        light_method=args.light_method, specular_color=args.specular_color,
                        field_step=args.field_step, tile=args.tile, **_curve_options(args),
                        **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width")
@@ -227,7 +233,7 @@ _PARAMETER_FLAGS = {
     "density": "--density", "field_step": "--field-step", "field_tol": "--field-tol",
     "exact_pixels": "--exact-pixels", "seam_width": "--seam-width", "tile": "--tile",
     "light_method": "--method", "specular_color": "--specular-color", "fill": "--fill",
-    "light": "--light", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
+    "light": "--light", "light_color": "--light-color", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
     "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
     "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
     "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
@@ -507,6 +513,8 @@ def _lighting_summary(result) -> str:
         f"light direction   ({x:+.4f}, {y:+.4f}, {z:+.4f})  azimuth {az:.1f} deg, elevation {el:.1f} deg",
         f"intensity         {result.intensity:.4f}",
         "ambient (RGB)     " + ", ".join(f"{v:.4f}" for v in result.ambient),
+        "light colour      " + ("white" if result.color is None else ", ".join(f"{v:.3f}" for v in result.color))
+        + (f"  ({d['light_color']['why']})" if d.get("light_color", {}).get("why") else ""),
         f"specular k_s      {result.specular:.4f}",
         f"shininess alpha   {result.shininess:.2f}",
     ]
@@ -585,6 +593,24 @@ def _parse_light(text):
     return az, el
 
 
+def _parse_light_color(text):
+    """(r, g, b) from ``--light-color R,G,B``, checked by the pipeline's rule and reported with
+    the text as typed."""
+    from .errors import InputError
+    from .pipeline import _light_color
+
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        values = tuple(float(v) for v in parts)
+        _light_color(values)
+    except (ValueError, InputError):
+        raise InputError(f"--light-color {text!r}: expected R,G,B, three finite numbers >= 0 and not "
+                         "all 0, e.g. 1,0.9,0.75") from None
+    return values
+
+
 def _refuse_overwriting(output, *inputs):
     """Refuse an output path that names one of the command's own inputs (it would be lost)."""
     import os
@@ -631,7 +657,9 @@ def _warp_summary(res, out, written) -> str:
         az, el = res.lighting.azimuth_elevation
         lines.append(f"light: azimuth {az:.1f} deg, elevation {el:.1f} deg, intensity "
                      f"{res.lighting.intensity:.3g}, k_s {res.lighting.specular:.3g}, "
-                     f"shininess {res.lighting.shininess:.3g}")
+                     f"shininess {res.lighting.shininess:.3g}"
+                     + ("" if res.lighting.color is None
+                        else ", colour " + ",".join(f"{v:.3g}" for v in res.lighting.color)))
     min_det = rep.get("min_det")
     lines.append(f"samples: {rep['n_values']} ({rep['n_hermite']} Hermite); smallest det(DW) "
                  f"{'n/a' if min_det is None else f'{min_det:.3g}'}; folded pixels "
@@ -1114,15 +1142,16 @@ _COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batc
 
 
 def _glue_negative_values(argv):
-    """``--light -30,40`` -> ``--light=-30,40``: argparse takes a value starting with '-' for
-    an option; a number is meant here (the azimuth of a light from the left)."""
+    """``--light -30,40`` -> ``--light=-30,40`` (and ``--light-color``): argparse takes a value
+    starting with '-' for an option; a number is meant here (the azimuth of a light from the
+    left; a negative colour gets its own message)."""
     import re
 
     out = []
     i = 0
     while i < len(argv):
-        if argv[i] == "--light" and i + 1 < len(argv) and re.match(r"^-[0-9.]", argv[i + 1]):
-            out.append(f"--light={argv[i + 1]}")
+        if argv[i] in ("--light", "--light-color") and i + 1 < len(argv) and re.match(r"^-[0-9.]", argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
             continue
         out.append(argv[i])

@@ -375,7 +375,9 @@ def warp_result_html(res):
         if light is not None:
             az, el = light.azimuth_elevation
             rows.append((label, f"az {az:.1f}°, el {el:.1f}°, i {light.intensity:.3g}, "
-                                f"k_s {light.specular:.3g}, α {light.shininess:.3g}"))
+                                f"k_s {light.specular:.3g}, α {light.shininess:.3g}, colour "
+                                + ("white" if light.color is None
+                                   else " ".join(f"{v:.3g}" for v in light.color))))
     if "seconds_total" in rep:
         rows.append(("seconds", _fmt(float(rep["seconds_total"]), 3)))
     warnings = [n for s in steps for n in s.get("notes", [])]
@@ -633,7 +635,8 @@ def lighting_picture(lighting, *, side=256):
     Returns
     -------
     (side + 40, side, 3) uint8 RGB array
-        The sphere (albedo 0.8, the full model: ambient, diffuse, specular),
+        The sphere (albedo 0.8, the full model: ambient, diffuse in the light's
+        colour, specular),
         the light's direction projected on the image plane as a yellow dot
         (a hollow ring when the light is behind the sphere, ``d_z < 0``) joined
         to the centre, and a caption with azimuth, elevation, intensity,

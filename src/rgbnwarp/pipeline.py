@@ -266,6 +266,10 @@ class WarpOptions:
         Global mode: relight the known region under this new light direction (unit, OpenGL
         frame, toward the light). Given as a direction ``(x, y, z)`` or as ``(azimuth,
         elevation)`` in degrees (:func:`light_direction`); stored as the unit direction.
+    light_color : (3,) tuple of float or None
+        Global mode only: the new light's colour (a factor per channel on its direct term,
+        :attr:`rgbnwarp.light.Lighting.color`; not normalised, so (0.5, 0.5, 0.5) halves the
+        light). None: the estimated light's colour (white unless the strokes asked for one).
     light_method : {"joint", "paper"}
         How the light is estimated from the strokes (:func:`rgbnwarp.light.estimate_lighting`).
     specular_color : bool
@@ -313,6 +317,7 @@ class WarpOptions:
     relight: bool = True
     fill: str = "telea"
     light: tuple | None = None
+    light_color: tuple | None = None
     light_method: str = "joint"
     specular_color: bool = False
     field_step: int | None = None
@@ -343,6 +348,11 @@ class WarpOptions:
         put("specular_color", bool(self.specular_color))
         if self.light is not None:
             put("light", tuple(float(v) for v in _direction(self.light)))
+        if self.light_color is not None:
+            if self.light is None:
+                raise InputError(f"light_color={self.light_color!r}: colours global mode's new light; "
+                                 "give light=(azimuth, elevation) too")
+            put("light_color", _light_color(self.light_color))
         put("field_step", _positive("field_step", self.field_step, none=True, integer=True))
         put("field_tol", GRID_TOL if self.field_tol is None else _positive("field_tol", self.field_tol))
         put("exact_pixels", _positive("exact_pixels", self.exact_pixels, integer=True))
@@ -399,6 +409,18 @@ def _direction(light):
         raise InputError(f"light={light!r}: must be (azimuth, elevation) in degrees or a direction "
                          "(x, y, z) of three finite numbers, not all zero")
     return v / n
+
+
+def _light_color(value):
+    """(r, g, b) floats, finite, >= 0, not all 0."""
+    try:
+        values = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(f"light_color={value!r}: must be three numbers (r, g, b)") from None
+    if len(values) != 3 or not all(math.isfinite(v) and v >= 0 for v in values) or not any(values):
+        raise InputError(f"light_color={value!r}: must be three finite numbers (r, g, b) >= 0, "
+                         "not all 0")
+    return values
 
 
 def estimate_light(rgbn, strokes, options=None):
@@ -658,6 +680,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         buf = state.buf
         clock.start("relight", "relighting the whole picture under the new light")
         new_lighting = dataclasses.replace(lighting, direction=new_dir, diagnostics=None)
+        if opt.light_color is not None:  # else the estimated light's colour
+            new_lighting = dataclasses.replace(new_lighting, color=np.array(opt.light_color))
         # the known region is relit (the rest of a masked picture is kept); the old light's
         # shadows and rim lights are carried in proportion to how close the new light is, and
         # the new light's cast shadows come from the surface integrated from the normals

@@ -19,9 +19,11 @@ import numpy as np  # noqa: F401
 
 
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
-# params (float64, length 14): ambient a (3), light l = i*d (3), half vector h (3),
-# shininess alpha, specular colour K_c = k_s * i * specular_color_c (3), and the h.n below which
-# the lobe is taken as 0 (h.n^alpha under float32's smallest normal; inf without a specular term).
+# params (float64, length 17): ambient a (3), light l = i*d (3), half vector h (3),
+# shininess alpha, specular colour K_c = k_s * i * specular_color_c (3), the h.n below which
+# the lobe is taken as 0 (h.n^alpha under float32's smallest normal; inf without a specular term),
+# and the light's colour (3), a factor on the direct term only (rho * dn * p[14 + ch]: ones for a
+# white light, and a product with 1.0 is exact, so white keeps the bits of no factor).
 # A zero normal gives the ambient term only (unknown pixels, DESIGN.md).
 
 
@@ -46,7 +48,7 @@ def shade_kernel(albedo, normals, params, out):
                                     np.float64(normals[r, col, 2]), params)
             for ch in range(3):
                 rho = np.float64(albedo[r, col, ch])
-                out[r, col, ch] = rho * params[ch] + rho * dn + params[10 + ch] * lobe
+                out[r, col, ch] = rho * params[ch] + rho * dn * params[14 + ch] + params[10 + ch] * lobe
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
@@ -56,7 +58,7 @@ def _residue_px(shaded, albedo, normals, params, r, col, out):
                             np.float64(normals[r, col, 2]), params)
     for ch in range(3):
         rho = np.float64(albedo[r, col, ch])
-        model = np.float32(rho * params[ch] + rho * dn + params[10 + ch] * lobe)
+        model = np.float32(rho * params[ch] + rho * dn * params[14 + ch] + params[10 + ch] * lobe)
         out[r, col, ch] = shaded[r, col, ch] - model
 
 
@@ -110,13 +112,14 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
 # (soft-L1, scale s > 0): cost 0.5 s^2 sum 2(sqrt(1 + r^2/s^2) - 1), solved by
 # Gauss-Newton steps on the loss: gradient weights rho'(z), curvature weights
 # rho'(z) + 2 z rho''(z) (SciPy's scaling), z = r^2/s^2, damped and accepted
-# only when the cost decreases.
+# only when the cost decreases. col (3,): the light's colour, held, on the direct term (ones: white,
+# the bits of no factor).
 # Bounds: variables at a bound whose gradient points outward are held; steps
 # are clipped into the box; hi - lo < 1e-9 holds a variable fixed.
 
 
 @nb.njit(cache=True, fastmath=False)
-def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, want_jac):
+def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, want_jac):
     """Residuals r (3N) and, when want_jac, the Jacobian J (3N, P) at x."""
     N = rho.shape[0]
     P = x.shape[0]
@@ -166,7 +169,7 @@ def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, want_ja
             Kc = 0.0
             if specular:
                 Kc = x[6 + c] if nK == 3 else x[6]
-            model = rho[j, c] * (ac + inten * dnp) + Kc * lobe
+            model = rho[j, c] * (ac + inten * dnp * col[c]) + Kc * lobe
             res = wt * (model - I[j, c])
             clamp = cens[j] != 0 and res > 0.0
             r[row] = 0.0 if clamp else res
@@ -177,11 +180,11 @@ def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, want_ja
             if clamp:
                 continue
             J[row, c] = wt * rho[j, c]
-            J[row, 3] = wt * rho[j, c] * dnp
+            J[row, 3] = wt * rho[j, c] * dnp * col[c]
             for k in range(2):
                 g = 0.0
                 if lit:
-                    g = rho[j, c] * inten * (nx * dd[k, 0] + ny * dd[k, 1] + nz * dd[k, 2])
+                    g = rho[j, c] * inten * col[c] * (nx * dd[k, 0] + ny * dd[k, 1] + nz * dd[k, 2])
                 if on:
                     g += Kc * lobe_d * (nx * dh[k, 0] + ny * dh[k, 1] + nz * dh[k, 2])
                 J[row, 4 + k] = wt * g
@@ -205,17 +208,17 @@ def _robust_cost(r, fscale):
 
 
 @nb.njit(cache=True, fastmath=False)
-def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, fscale, max_iter,
+def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, hi, fscale, max_iter,
                     tol, r, J, info):
     """Bounded (robust) Levenberg–Marquardt of the joint light fit, x updated in place.
 
-    rho, n, I (N, 3) float64; cens (N,) uint8; wts (N,) float64; d0, e1, e2 (3,);
+    rho, n, I (N, 3) float64; cens (N,) uint8; wts (N,) float64; d0, e1, e2, col (3,);
     x, lo, hi (P,); fscale > 0: soft-L1 with that scale, 0: plain least squares;
     r (3N,), J (3N, P) scratch. info (4,) receives cost, evaluations, iterations
     and 1.0 when converged (relative cost decrease or step below tol)."""
     P = x.shape[0]
     M = r.shape[0]
-    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, True)
     nfev = 1
     cost = _robust_cost(r, fscale)
     lam = 1e-3
@@ -302,7 +305,7 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, f
                 xn[k] = min(max(x[k] + step[k], lo[k]), hi[k]) if free[k] else x[k]
                 if abs(xn[k] - x[k]) > tol * (abs(x[k]) + tol):
                     small = False
-            _joint_eval(xn, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+            _joint_eval(xn, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, False)
             nfev += 1
             cost_new = _robust_cost(r, fscale)
             if cost_new <= cost:
@@ -323,18 +326,126 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, f
             if lam >= 1e12:
                 converged = True
             break
-        _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, True)
+        _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, True)
         if converged:
             break
-    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+    _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, False)
     info[0] = _robust_cost(r, fscale)
     info[1] = nfev
     info[2] = it
     info[3] = 1.0 if converged else 0.0
 
 
+# -- the light's colour (rgbnwarp.light.estimate._light_colour) -------------------------
+# With the direction, the lobe and the shininess held, each channel c is a two-unknown problem
+# in (a_c, i_c): r_j = w_j (rho_jc (a_c + i_c dn_j) - y_jc), y the picture less the lobe, one-sided
+# where censored (a clipped pixel above the model is no error), the soft-L1 cost of the joint fit
+# (scale > 0; plain least squares for scale <= 0) under lo_c <= a_c <= hi_c, i_c >= 0. Solved by
+# iteratively reweighted least squares (the quadratic majorant of the soft-L1 cost at the current
+# residuals, weights 1 / sqrt(1 + r^2 / s^2)), each step a bounded 2x2 solve, accepted only while
+# the cost does not rise.
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _q2(Saa, Sai, Sii, ba, bi, a, i):
+    return Saa * a * a + 2.0 * Sai * a * i + Sii * i * i - 2.0 * ba * a - 2.0 * bi * i
+
+
+@nb.njit(cache=True, fastmath=False)
+def _box_2x2(Saa, Sai, Sii, ba, bi, lo, hi):
+    """argmin of _q2 over lo <= a <= hi, i >= 0 (convex): the free optimum where feasible, else
+    the best of the optima along the edges a = lo, a = hi (where finite) and i = 0."""
+    det = Saa * Sii - Sai * Sai
+    if det > 1e-14 * max(Saa * Sii, 1e-300):
+        a = (ba * Sii - bi * Sai) / det
+        i = (Saa * bi - Sai * ba) / det
+        if lo <= a <= hi and i >= 0.0:
+            return a, i
+    best_a = 0.0
+    best_i = 0.0
+    best_q = np.inf
+    for k in range(2):
+        edge = lo if k == 0 else hi
+        if not np.isfinite(edge):
+            continue
+        i = (bi - Sai * edge) / Sii if Sii > 0.0 else 0.0
+        i = max(i, 0.0)
+        q = _q2(Saa, Sai, Sii, ba, bi, edge, i)
+        if q < best_q:
+            best_a, best_i, best_q = edge, i, q
+    a = ba / Saa if Saa > 0.0 else 0.0
+    a = min(max(a, lo), hi)
+    if not np.isfinite(a):
+        a = lo if np.isfinite(lo) else (hi if np.isfinite(hi) else 0.0)
+    q = _q2(Saa, Sai, Sii, ba, bi, a, 0.0)
+    if q < best_q:
+        best_a, best_i = a, 0.0
+    return best_a, best_i
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _colour_cost(rho, dn, y, w, cens, c, a, i, scale):
+    cost = 0.0
+    for j in range(rho.shape[0]):
+        r = w[j] * (rho[j, c] * (a + i * dn[j]) - y[j, c])
+        if cens[j] != 0 and r > 0.0:
+            r = 0.0
+        if scale > 0.0:
+            cost += 2.0 * scale * scale * (np.sqrt(1.0 + r * r / (scale * scale)) - 1.0)
+        else:
+            cost += r * r
+    return cost
+
+
+@nb.njit(cache=True, fastmath=False)
+def light_colour_kernel(rho, dn, y, w, cens, lo, hi, scale, max_iter, a, i, cost):
+    """Per channel c, (a[c], i[c]) from the start given in a, i (updated in place); rho, y (N, 3),
+    dn, w (N,) float64, cens (N,) uint8, lo, hi (3,); cost (2, 3) receives each channel's cost
+    at the start and at the end."""
+    N = rho.shape[0]
+    for c in range(3):
+        ac = a[c]
+        ic = i[c]
+        cur = _colour_cost(rho, dn, y, w, cens, c, ac, ic, scale)
+        cost[0, c] = cur
+        for _ in range(max_iter):
+            Saa = 0.0
+            Sai = 0.0
+            Sii = 0.0
+            ba = 0.0
+            bi = 0.0
+            for j in range(N):
+                rr = rho[j, c]
+                r = w[j] * (rr * (ac + ic * dn[j]) - y[j, c])
+                if cens[j] != 0 and r >= 0.0:
+                    continue  # a clipped pixel above the model: no error, no weight
+                og = w[j] * w[j]
+                if scale > 0.0:
+                    og /= np.sqrt(1.0 + r * r / (scale * scale))
+                rd = rr * dn[j]
+                Saa += og * rr * rr
+                Sai += og * rr * rd
+                Sii += og * rd * rd
+                ba += og * rr * y[j, c]
+                bi += og * rd * y[j, c]
+            an, inn = _box_2x2(Saa, Sai, Sii, ba, bi, lo[c], hi[c])
+            new = _colour_cost(rho, dn, y, w, cens, c, an, inn, scale)
+            if not new <= cur:
+                break
+            moved = max(abs(an - ac), abs(inn - ic))
+            ac = an
+            ic = inn
+            cur = new
+            if moved <= 1e-12 * (abs(ic) + 1e-300):
+                break
+        a[c] = ac
+        i[c] = ic
+        cost[1, c] = cur
+
+
 # -- the residue split (paper section 7, rgbnwarp.light.split_residue) -------
-# The model's three terms at a pixel: ambient A_c = rho_c a_c, direct D_c = rho_c max(l.n, 0),
+# The model's three terms at a pixel: ambient A_c = rho_c a_c, direct D_c = rho_c max(l.n, 0) col_c
+# (col the light's colour, params[14:17]),
 # specular S_c = K_c max(h.n, 0)^alpha. split (H, W, 12) float32 holds, per channel, the
 # ratios (r_a, r_d, r_s) of the three terms and the additive part e:
 #   I = r_a A + r_d D + r_s S + e.
@@ -353,7 +464,7 @@ _MAX_SPEC_RATIO = 2.0
 @nb.njit(cache=True, fastmath=False, inline="always")
 def _terms(albedo, normals, params, Y, X, ch, dn, lobe):
     rho = np.float64(albedo[Y, X, ch])
-    return rho * params[ch], rho * dn, params[10 + ch] * lobe
+    return rho * params[ch], rho * dn * params[14 + ch], params[10 + ch] * lobe
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")

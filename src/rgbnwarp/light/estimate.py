@@ -27,7 +27,13 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     then, with that direction fixed, ambient, intensity and lobe are fitted
     again with every pixel weighted alike, so that the midtones set the
     ambient and the intensity. A noiseless Blinn–Phong render is recovered
-    exactly (any weight leaves the exact solution exact).
+    exactly (any weight leaves the exact solution exact). Last, the light's
+    colour (``light_color``): per channel ambient and intensity with the
+    direction and the lobe held, kept only where it explains the strokes
+    better than two free parameters would by chance and is more than a 2 %
+    tint; a kept colour is held while direction and lobe are fitted once more
+    (a white render keeps the white fit's bits; a coloured one is recovered to
+    about 1e-4).
 ``"paper"``
     The paper's two linear steps: least squares in the six unknowns
     ``(a, l = i d)`` on the midtones, then ``log k_s + alpha log(h.n) = log S``
@@ -333,7 +339,7 @@ def _tangent_basis(d):
 
 
 def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_channel, n_scale=None,
-               weights=None, fixed_direction=False, ambient_hi=None):
+               weights=None, fixed_direction=False, ambient_hi=None, colour=None):
     """Robust non-linear least squares of the full model over the given pixel groups.
 
     groups: list of (rho, n, I, censored) with censored (N,) bool: saturated
@@ -343,7 +349,8 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     strokes; attached-shadow pixels fit almost exactly and would shrink it).
     ``weights`` (N,) multiply each pixel's residuals (and Jacobian rows);
     ``fixed_direction`` keeps d at d0 and fits the other parameters only;
-    ``ambient_hi`` (3,) bounds the ambient from above (default: unbounded).
+    ``ambient_hi`` (3,) bounds the ambient from above (default: unbounded);
+    ``colour`` (3,): the light's colour, held, on the direct term (None: white).
     The direction is parametrised in the tangent plane of ``d0`` (no pole).
     Solved by the compiled bounded Levenberg–Marquardt ``_kernels.joint_lm_kernel``
     (its SciPy ``least_squares`` twin is ``tests/naive.py: joint_fit``).
@@ -358,6 +365,7 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
     specular = K0 is not None
     nK = (3 if per_channel else 1) if specular else 0
     d0 = np.asarray(d0, dtype=np.float64)
+    col = np.ones(3) if colour is None else np.ascontiguousarray(colour, dtype=np.float64)
 
     def unpack(x):
         d = d0 + x[4] * e1 + x[5] * e2
@@ -385,7 +393,7 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
 
     def solve(x, scale):
         x = x.copy()
-        _kernels.joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, x, lo, hi, scale,
+        _kernels.joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, hi, scale,
                                  200, 1e-11, r, J, info_arr)
         return x, r.copy(), info_arr.copy()
 
@@ -394,7 +402,7 @@ def _joint_fit(groups, a0, i0, d0, K0, alpha0, *, nonnegative, robust, per_chann
         # the scale from the starting point, pass 2 from pass 1's fit
         rows = 3 * (len(rho) if n_scale is None else n_scale)
         floor = 1e-3 * float(np.median(np.abs(I[: rows // 3]))) + 1e-12
-        _kernels._joint_eval(x0, rho, n, I, cens, wts, d0, e1, e2, nK, specular, r, J, False)
+        _kernels._joint_eval(x0, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, False)
         f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(r[:rows]))), floor)
         x, fun, info1 = solve(x0, f_scale)
         f_scale = max(3.0 * 1.4826 * float(np.median(np.abs(fun[:rows]))), floor)
@@ -424,6 +432,7 @@ def estimate_lighting(
     specular_color: bool = False,
     highlight_weight: float | None = None,
     ambient_prior: float | None = None,
+    light_color: bool | None = None,
 ) -> Lighting:
     """Estimate the light and the material from highlight and midtone pixels.
 
@@ -479,6 +488,19 @@ def estimate_lighting(
         off (a noiseless render is then recovered exactly; with it, the
         ambient is biased low when no shadow is in sight). Chosen on the
         DiLiGenT relighting benchmark (1 and 4 tried; benchmarks/README.md).
+    light_color : bool, optional
+        ("joint" only) the light's colour per channel (:attr:`Lighting.color`, mean 1):
+        fitted with the direction, the lobe and the shininess of the last fit held, as
+        per-channel ambient and intensity by robust least squares (the ambient's bounds,
+        ceiling included, per channel). None (default): kept only where the data ask for
+        it -- it lowers the fit's robust cost by more than two extra parameters would by
+        chance (the chi-square quantile with 2 degrees of freedom at 1e-3, 13.8, times the
+        strokes' robust residual variance) and a channel departs from the mean by at least
+        2 % (the data see the product of albedo and light colour, and a smaller tint is within
+        an albedo buffer's colour balance); otherwise white (None) with the
+        white fit's parameters unchanged, so a white render keeps its bits. True: always
+        fitted and kept; False: white. Diagnostics ``light_color``: the fitted colour, the
+        decision and why.
     highlight_weight : float, optional
         ("joint" only; default 30) weight of a highlight-stroke pixel's
         residual against a midtone pixel's in the joint fit (its square in the
@@ -522,6 +544,10 @@ def estimate_lighting(
         raise InputError(f"highlight_weight must be a finite number > 0, got {highlight_weight!r}")
     if highlight_weight is not None and method == "paper":
         raise InputError("highlight_weight needs method='joint'; the paper's estimator weights every pixel alike")
+    if light_color is not None and not isinstance(light_color, (bool, np.bool_)):
+        raise InputError(f"light_color must be None, True or False, got {light_color!r}")
+    if light_color and method == "paper":
+        raise InputError("light_color=True needs method='joint'; the paper's estimator has a white light")
     if shadows and method == "paper":
         raise InputError("shadows=True needs method='joint'; the paper's estimator uses the strokes only")
 
@@ -615,6 +641,8 @@ def estimate_lighting(
             hl_fit = take(hl, hl_sel)
         a, intensity, direction, ks, alpha, colour, keep = _estimate_paper(
             rho_m, n_m, I_m, hl_fit, nonneg, robust, specular_color, diag)
+        light_colour = None
+        diag["light_color"] = {"mode": "white", "kept": False, "why": "the paper's estimator has a white light"}
     else:
         pool = None
         if shadows:
@@ -635,9 +663,9 @@ def estimate_lighting(
             rho_h, n_h, I_h = take(hl, hl_sel)
             hl_data = (rho_h, n_h, I_h, hl["saturated"][hl_sel], hl_unsat[hl_sel])
             diag["highlight"]["fitted"] = int(len(hl_sel))
-        a, intensity, direction, ks, alpha, colour = _estimate_joint(
+        a, intensity, direction, ks, alpha, colour, light_colour = _estimate_joint(
             (rho_m, n_m, I_m), hl_data, pool, nonneg, robust, specular_color, diag, highlight_weight=hl_weight,
-            group_weights=(mid_w, hl_w, prior))
+            group_weights=(mid_w, hl_w, prior), light_color=light_color)
         keep = np.ones(len(rho_m), dtype=bool)
     if not intensity > 0:
         raise LightingError(
@@ -657,15 +685,15 @@ def estimate_lighting(
         )
 
     lighting = Lighting(ambient=a, direction=direction, intensity=intensity, specular=max(ks, 0.0),
-                        shininess=alpha, specular_color=colour, diagnostics=None)
+                        shininess=alpha, specular_color=colour, diagnostics=None, color=light_colour)
     K = lighting.params()[10:13]
-    res_m = _model(rho_m, n_m, a, l, K, alpha) - I_m
+    res_m = _model(rho_m, n_m, a, l, K, alpha, light_colour) - I_m
     # (the fitted pixels stand for every usable one; the trimming's share applies to all of them)
     diag["midtone"]["used"] = int(mid_keep.sum()) if keep.all() else int(round(keep.mean() * mid_keep.sum()))
     diag["midtone"]["residual_rms"] = float(np.sqrt((res_m[keep] ** 2).mean()))
     if hl_any:
         rho_h, n_h, I_h = take(hl, hl_unsat)
-        res_h = _model(rho_h, n_h, a, l, K, alpha) - I_h
+        res_h = _model(rho_h, n_h, a, l, K, alpha, light_colour) - I_h
         diag["highlight"]["used"] = int(hl_unsat.sum()) + (int(hl_sat.sum()) if method == "joint" else 0)
         diag["highlight"]["residual_rms"] = float(np.sqrt((res_h**2).mean()))
     else:
@@ -762,7 +790,7 @@ _HIGHLIGHT_WEIGHT = 30.0
 
 
 def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlight_weight=1.0,
-                    group_weights=(1.0, 1.0)):
+                    group_weights=(1.0, 1.0), light_color=None):
     """Default estimator: highlight cue and midtone least squares as starting
     directions, each refined by the robust joint fit (midtones + highlight +
     attached-shadow pixels for the ambient) with the highlight's residuals
@@ -770,7 +798,9 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     best wins, and its direction is kept for a last unweighted fit of ambient,
     intensity and lobe. ``group_weights`` (midtone, highlight): per-pixel
     residual weights of subsampled strokes (scalars or arrays); ``pool`` is
-    ((rho, n, I), pixels of the picture each pool pixel stands for) or None."""
+    ((rho, n, I), pixels of the picture each pool pixel stands for) or None. ``light_color``:
+    :func:`_light_colour` on the last fit (None: where the data ask for it, True: always,
+    False: white). Returns (a, i, d, k_s, alpha, specular colour, light colour)."""
     rho_m, n_m, I_m = mid
     starts = []
     if hl is not None:
@@ -784,7 +814,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     if np.linalg.norm(l_ls) > 0:
         starts.append(("midtone least squares", l_ls / np.linalg.norm(l_ls)))
     if not starts:
-        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
+        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
     # one round from every start; the best one is refined with its shadows re-selected. The
     # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
     # ambient trading against the light; in the direction fits it moved the direction instead
@@ -806,7 +836,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         if refined is not None:
             best = dict(refined, start=best["start"])
     if best is None:
-        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None
+        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
     if refit:
         # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
         # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
@@ -815,7 +845,36 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                              fixed_direction=True, group_weights=group_weights)
         if even is not None:
             best = dict(even, start=best["start"])
-    a, intensity, d, K, alpha = best["params"]
+    a, intensity, light_colour = _light_colour(best, nonneg, robust, light_color, diag)
+    if light_colour is not None:
+        # the white fit's direction and lobe leaned to make up for the colour: fitted again with
+        # it held (as the white ones were, from the white fit's values), then the colour again
+        for k in range(_COLOUR_REFITS):
+            start = best
+            init = (a, intensity, best["params"][3], best["params"][4])
+            d = best["params"][2]
+            if refit:
+                lean = _joint_rounds(mid, hl, pool, d, nonneg, robust, specular_color, rounds=1,
+                                     highlight_weight=highlight_weight, group_weights=group_weights,
+                                     cap_ambient=False, colour=light_colour, init=init)
+                if lean is None:
+                    break
+                d = lean["params"][2]
+                init = (lean["params"][0], lean["params"][1], lean["params"][3], lean["params"][4])
+            fit = _joint_rounds(mid, hl, pool, d, nonneg, robust, specular_color, rounds=1,
+                                fixed_direction=refit, group_weights=group_weights, colour=light_colour,
+                                init=init)
+            if fit is None:
+                break
+            a2, i2, c2 = _light_colour(fit, nonneg, robust, True, {}, start_colour=light_colour)
+            if c2 is None:
+                break
+            moved = float(np.max(np.abs(c2 - light_colour)))
+            best, a, intensity, light_colour = dict(fit, start=start["start"]), a2, i2, c2
+            diag["light_color"].update(fitted=light_colour, ambient=a, intensity=intensity, refits=k + 1)
+            if moved < 1e-9:
+                break
+    _, _, d, K, alpha = best["params"]
     diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in starts],
                          highlight_weight=highlight_weight if hl is not None else None,
                          refit_with_direction_fixed=bool(refit))
@@ -824,20 +883,23 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                       else [float(v) if np.isfinite(v) else None for v in best["ambient_ceiling"]]}
     if hl is None:
         diag["highlight"]["note"] = "no highlight stroke: specular term off"
-        return a, intensity, d, 0.0, 1.0, None
+        return a, intensity, d, 0.0, 1.0, None, light_colour
     if "cue_direction" in diag["highlight"]:
         diag["highlight"]["cue_angle_deg"] = _angle_deg(diag["highlight"]["cue_direction"], d)
     if specular_color:
         mean = float(np.mean(K))
-        return a, intensity, d, mean / intensity if intensity > 0 else 0.0, alpha, (K / mean if mean > 0 else None)
-    return a, intensity, d, float(K[0]) / intensity if intensity > 0 else 0.0, alpha, None
+        return (a, intensity, d, mean / intensity if intensity > 0 else 0.0, alpha,
+                (K / mean if mean > 0 else None), light_colour)
+    return a, intensity, d, float(K[0]) / intensity if intensity > 0 else 0.0, alpha, None, light_colour
 
 
 def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, highlight_weight=1.0,
-                  fixed_direction=False, group_weights=(1.0, 1.0), cap_ambient=True):
+                  fixed_direction=False, group_weights=(1.0, 1.0), cap_ambient=True, colour=None, init=None):
     """From one starting direction: linear ambient and intensity, log-linear lobe,
     then joint fits, re-selecting the attached-shadow pixels for the current light;
-    ``cap_ambient``: the ambient at most the shadows' ceiling (``_shadow_ambient``)."""
+    ``cap_ambient``: the ambient at most the shadows' ceiling (``_shadow_ambient``);
+    ``colour``: the light's colour, held (None: white); ``init`` (a, i, K, alpha): start
+    from these instead of the linear fits."""
     rho_m, n_m, I_m = mid
     d = d0
     K = alpha = None
@@ -883,7 +945,11 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             rho_p = np.median(rho_m, axis=0)[None, :]
             groups.append((rho_p, -np.asarray(d0, float)[None, :], np.zeros((1, 3)), np.zeros(1, bool)))
             wlist.append(np.full(1, math.sqrt(prior * float(np.sum(w_mid ** 2)))))
-        if round_ == 0:
+        if round_ == 0 and init is not None:
+            a, intensity, K, alpha = init
+            a = np.minimum(a, ceiling) if ceiling is not None else a
+            K = None if hl is None else K
+        elif round_ == 0:
             rho_a = rho_m if shadow is None else np.vstack([rho_m, shadow[0]])
             n_a = n_m if shadow is None else np.vstack([n_m, shadow[1]])
             I_a = I_m if shadow is None else np.vstack([I_m, shadow[2]])
@@ -911,7 +977,7 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
         a, intensity, d, K_fit, alpha_fit, info = _joint_fit(
             groups, a, intensity, d, K, alpha if alpha is not None else 1.0, nonnegative=nonneg, robust=robust,
             per_channel=specular_color, n_scale=n_strokes, weights=weights, fixed_direction=fixed_direction,
-            ambient_hi=ceiling)
+            ambient_hi=ceiling, colour=colour)
         if hl is not None:
             K, alpha = (K_fit if specular_color else np.repeat(K_fit, 3)), alpha_fit
         if not intensity > 0:
@@ -921,12 +987,14 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
     if hl is not None:
         strokes.append((hl[0], hl[1], hl[2], hl[3]))
     sw = [w_mid] + ([w_hl * highlight_weight] if hl is not None else [])
-    r = np.concatenate([(_group_residual(g, a, intensity, d, K, alpha) * sw[j][:, None]).ravel()
+    r = np.concatenate([(_group_residual(g, a, intensity, d, K, alpha, colour) * sw[j][:, None]).ravel()
                         for j, g in enumerate(strokes)])
     scale = info.get("f_scale", 1.0) if robust else 1.0
     score = float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0))) if robust else float(np.sum(r**2))
     return {"params": (a, intensity, d, K if K is not None else np.zeros(3), alpha if alpha is not None else 1.0),
-            "info": info, "score": score, "n_shadow": n_shadow, "ambient_ceiling": ceiling}
+            "info": info, "score": score, "n_shadow": n_shadow, "ambient_ceiling": ceiling,
+            # the last fit's pixels, for the light's colour (_light_colour)
+            "groups": groups, "weights": weights, "n_strokes": n_strokes}
 
 
 def _shadow_ambient(rho, I):
@@ -941,9 +1009,99 @@ def _shadow_ambient(rho, I):
     return out
 
 
-def _group_residual(group, a, intensity, d, K, alpha):
+def _group_residual(group, a, intensity, d, K, alpha, colour=None):
     rho, n, I, cens = group
     K = np.zeros(3) if K is None else np.broadcast_to(np.asarray(K, float), (3,))
-    r = _model(rho, n, a, intensity * d, K, alpha if alpha is not None else 1.0) - I
+    r = _model(rho, n, a, intensity * d, K, alpha if alpha is not None else 1.0, colour) - I
     r[cens] = np.minimum(r[cens], 0.0)
     return r
+
+
+# -- the light's colour --------------------------------------------------------------
+# A light of one intensity for all channels that is in truth coloured (a bluish sky, a warm lamp)
+# makes the fit buy the missing direct light of one channel with its ambient (a dark photo under
+# a bluish light: ambient (0.00, 0.08, 0.31)). With the direction, the lobe and the shininess of
+# the last fit held, ambient and intensity of each channel are a two-unknown linear problem; the
+# colour is the intensities over their mean. Kept where the data ask for it: a colour lowers the
+# (robust) cost by more than two free parameters would by chance, i.e. more than the chi-square
+# quantile with two degrees of freedom at 1e-3 (-2 ln 1e-3 = 13.8) times the strokes' residual
+# variance (the cost is a sum of squares where residuals are small), and departs from grey by
+# more than an albedo buffer's colour balance: the data see rho_c * colour_c only, so a light's
+# tint and a colour cast of the albedo are one and the same, and the significance test alone
+# takes any systematic misfit for a colour (the demo's bluish bounce light: 0.6 %; DiLiGenT
+# ball 044: 1.7 %, pot1 020: 5.2 %, whose white fit put 0.016 of ambient in red alone).
+# Otherwise the white fit is returned unchanged (a white render keeps its bits).
+_COLOUR_CHI2 = -2.0 * math.log(1e-3)
+_COLOUR_VISIBLE = 0.02  # |colour_c - 1| at least this in some channel
+_COLOUR_ITER = 12  # IRLS rounds at most (the soft-L1 cost falls at every one)
+_COLOUR_REFITS = 1  # direction-and-lobe fits with a kept colour held (then the colour again): one
+# takes a noiseless render's 25 % colour error of the direction (1 degree) to 1e-3 degrees for 3 ms; each
+# further one divides the error by ~25 for as much again
+
+
+def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
+    """The light's colour on the last fit's pixels (``fit``: :func:`_joint_rounds`' result).
+
+    Per channel c, ambient a_c and intensity i_c of ``rho_c (a_c + i_c max(d.n, 0)) + K_c lobe``
+    by iteratively reweighted least squares of the fit's (soft-L1, weighted, censored) cost, d,
+    K and alpha held; the ambient within the fit's bounds (>= 0, at most the shadows' ceiling).
+    Returns (ambient, intensity, colour or None): the white fit's own ambient and intensity
+    unless the colour is kept (``mode``: None where the data ask for it, True always, False
+    never; see the module's notes above); ``start_colour``: the colour ``fit`` was made with
+    (None: white). Records ``diag["light_color"]``."""
+    a, intensity, d, K, alpha = fit["params"]
+    out = {"mode": {None: "auto", True: "fit", False: "white"}[mode], "fitted": None, "kept": False}
+    diag["light_color"] = out
+    if mode is False:
+        out["why"] = "light_color=False: white"
+        return a, intensity, None
+    groups = fit["groups"]
+    rho = np.vstack([g[0] for g in groups])
+    n = np.vstack([g[1] for g in groups])
+    I = np.vstack([g[2] for g in groups])
+    cens = np.concatenate([g[3] for g in groups])
+    w = np.ones(len(rho)) if fit["weights"] is None else np.asarray(fit["weights"], float)
+    scale = float(fit["info"].get("f_scale", 1.0)) if robust else 0.0
+    h = d + _VIEW
+    h = h / np.linalg.norm(h)
+    dn = np.ascontiguousarray(np.maximum(n @ d, 0.0))
+    hn = np.maximum(n @ h, 0.0)
+    y = np.ascontiguousarray(I - np.asarray(K, float)[None, :] * (hn ** alpha)[:, None])  # less the lobe
+    lo = np.zeros(3) if nonneg else np.full(3, -np.inf)
+    ceiling = fit.get("ambient_ceiling")
+    hi = np.full(3, np.inf) if ceiling is None else np.asarray(ceiling, float)
+    a_c = np.array(a, float)
+    i_c = float(intensity) * (np.ones(3) if start_colour is None else np.asarray(start_colour, float))
+    costs = np.zeros((2, 3))
+    _kernels.light_colour_kernel(np.ascontiguousarray(rho, float), dn, y, np.ascontiguousarray(w),
+                                 cens.astype(np.uint8), lo, hi, scale, _COLOUR_ITER, a_c, i_c, costs)
+    cost_white, cost = float(costs[0].sum()), float(costs[1].sum())
+    mean = float(i_c.mean())
+    if not (mean > 0 and np.all(np.isfinite(i_c)) and np.all(np.isfinite(a_c))):
+        out["why"] = "the per-channel fit has no light: white"
+        return a, intensity, None
+    colour = i_c / mean
+    m = fit["n_strokes"]
+    strokes = w[:m, None] * (rho[:m] * (a_c[None, :] + dn[:m, None] * i_c[None, :]) - y[:m])
+    strokes = np.where(cens[:m, None] & (strokes > 0), 0.0, strokes)
+    sigma2 = (1.4826 * float(np.median(np.abs(strokes)))) ** 2
+    threshold = _COLOUR_CHI2 * sigma2
+    departure = float(np.max(np.abs(colour - 1.0)))
+    out.update(fitted=colour, ambient=a_c, intensity=mean, ambient_white=np.asarray(a, float),
+               intensity_white=float(intensity), cost_white=cost_white, cost_color=cost,
+               chance_threshold=threshold, departure=departure)
+    if mode is True:
+        keep, why = True, "light_color=True: fitted"
+    elif not cost_white - cost > threshold:
+        keep, why = False, (f"white: the colour lowers the cost by {cost_white - cost:.3g}, not more than "
+                            f"two parameters would by chance ({threshold:.3g})")
+    elif departure < _COLOUR_VISIBLE:
+        keep, why = False, (f"white: the colour departs from grey by {departure:.2%} only (< 2 %, within "
+                            "an albedo's colour balance)")
+    else:
+        keep, why = True, (f"coloured: the colour lowers the cost by {cost_white - cost:.3g} > "
+                           f"{threshold:.3g} (chance) and departs from grey by {departure:.1%}")
+    out["kept"], out["why"] = keep, why
+    if not keep:
+        return a, intensity, None
+    return a_c, mean, colour

@@ -2,12 +2,13 @@
 
 The shading model (paper section 4) is, per pixel and colour channel c,
 
-    I_c = rho_c a_c + rho_c i max(d.n, 0) + k_s s_c i max(h.n, 0)^alpha
+    I_c = rho_c a_c + rho_c i l_c max(d.n, 0) + k_s s_c i max(h.n, 0)^alpha
 
 with albedo ``rho``, unit normal ``n``, ambient ``a`` (RGB), light direction ``d``
-(unit, from the surface to the light), light intensity ``i``, specular
+(unit, from the surface to the light), light intensity ``i``, light colour ``l``
+(RGB, a factor on the direct term only; all ones, white, unless fitted), specular
 coefficient ``k_s``, shininess ``alpha``, specular colour ``s`` (all ones unless
-fitted) and half vector ``h = normalize(d + v)``, ``v = (0, 0, 1)``.
+fitted: the lobe's colour) and half vector ``h = normalize(d + v)``, ``v = (0, 0, 1)``.
 
 Conventions: normals and directions are in the OpenGL frame (x right, y up,
 z toward the viewer), the viewer is at ``v = (0, 0, 1)`` (orthographic); stroke
@@ -55,7 +56,10 @@ _VIEW = np.array([0.0, 0.0, 1.0])
 
 
 def _vec3(value, name):
-    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):  # (text in a JSON file)
+        raise InputError(f"Lighting.{name}: needs 3 finite numbers, got {value!r}") from None
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise InputError(f"Lighting.{name}: needs 3 finite numbers, got {value!r}")
     return arr
@@ -85,6 +89,11 @@ class Lighting:
         Blinn–Phong exponent ``alpha`` (> 0).
     specular_color : (3,) float array or None
         Per-channel specular colour ``s`` (mean 1 when fitted); None means white.
+    color : (3,) float array or None
+        The light's colour ``l`` per channel, a factor on the direct (diffuse) term only:
+        ``rho_c (a_c + i l_c max(d.n, 0))`` (the lobe's colour is ``specular_color``).
+        Finite, >= 0, not all 0; mean 1 when fitted (the intensity keeps the brightness);
+        None means white (1, 1, 1), with the bits of a light without it.
     diagnostics : dict or None
         What the estimator used, excluded and why, and the residuals.
     """
@@ -96,6 +105,7 @@ class Lighting:
     shininess: float = 1.0
     specular_color: np.ndarray | None = None
     diagnostics: dict | None = field(default=None, compare=False)
+    color: np.ndarray | None = None
 
     def __post_init__(self):
         self.ambient = _vec3(self.ambient, "ambient")
@@ -120,15 +130,22 @@ class Lighting:
             raise InputError(f"Lighting.shininess: must be > 0, got {self.shininess}")
         if self.specular_color is not None:
             self.specular_color = _vec3(self.specular_color, "specular_color")
+        if self.color is not None:
+            self.color = _vec3(self.color, "color")
+            if np.any(self.color < 0) or not np.any(self.color > 0):
+                raise InputError(f"Lighting.color: needs 3 numbers >= 0, not all 0 (None: white), "
+                                 f"got {self.color.tolist()}")
 
     def __eq__(self, other):
         """Equal parameters to 1e-12 relative (JSON round trips and renormalising the
         direction may move the last bit); the diagnostics are not compared."""
         if not isinstance(other, Lighting):
             return NotImplemented
-        same_colour = (self.specular_color is None and other.specular_color is None) or (
-            self.specular_color is not None and other.specular_color is not None
-            and np.allclose(self.specular_color, other.specular_color, rtol=1e-12, atol=0))
+        def same(u, v):
+            return (u is None and v is None) or (
+                u is not None and v is not None and np.allclose(u, v, rtol=1e-12, atol=0))
+
+        same_colour = same(self.specular_color, other.specular_color) and same(self.color, other.color)
         mine = np.r_[self.ambient, self.direction, self.intensity, self.specular, self.shininess]
         theirs = np.r_[other.ambient, other.direction, other.intensity, other.specular, other.shininess]
         return bool(np.allclose(mine, theirs, rtol=1e-12, atol=1e-300)) and same_colour
@@ -165,8 +182,9 @@ class Lighting:
         return math.degrees(math.atan2(dy, dx)), math.degrees(math.asin(max(-1.0, min(1.0, dz))))
 
     def params(self) -> np.ndarray:
-        """(14,) float64 parameter block of the compiled shading kernels."""
-        p = np.zeros(14)
+        """(17,) float64 parameter block of the compiled shading kernels (layout in
+        ``_kernels.py``; ``[14:17]`` the light's colour, ones when white)."""
+        p = np.zeros(17)
         p[0:3] = self.ambient
         p[3:6] = self.light
         p[6:9] = self.half_vector
@@ -175,12 +193,13 @@ class Lighting:
         p[10:13] = self.specular * self.intensity * colour
         # below this h.n the lobe h.n^alpha < 1e-38 (float32's smallest normal): the kernels skip the power
         p[13] = math.exp(-87.0 / self.shininess) if np.any(p[10:13] != 0) else np.inf
+        p[14:17] = 1.0 if self.color is None else self.color
         return p
 
     # JSON form (what `rgbnwarp estimate-light --json` prints and `warp --lighting` reads)
     def to_dict(self) -> dict:
         """JSON-ready dict with keys ambient, direction, intensity, specular,
-        shininess, specular_color (or None) and diagnostics."""
+        shininess, specular_color (or None), color (or None: white) and diagnostics."""
         return {
             "ambient": [float(v) for v in self.ambient],
             "direction": [float(v) for v in self.direction],
@@ -188,12 +207,14 @@ class Lighting:
             "specular": float(self.specular),
             "shininess": float(self.shininess),
             "specular_color": None if self.specular_color is None else [float(v) for v in self.specular_color],
+            "color": None if self.color is None else [float(v) for v in self.color],
             "diagnostics": _jsonable(self.diagnostics) if self.diagnostics is not None else None,
         }
 
     @classmethod
     def from_dict(cls, data, *, source=None) -> "Lighting":
-        """Build a Lighting from :meth:`to_dict`'s form; ``source`` names the input in errors."""
+        """Build a Lighting from :meth:`to_dict`'s form; ``source`` names the input in errors.
+        A missing or null ``color`` is white (files written before the light had a colour)."""
         where = f"{source}: " if source else ""
         if not isinstance(data, dict):
             raise InputError(f"{where}lighting must be a JSON object, got {type(data).__name__}")
@@ -202,7 +223,8 @@ class Lighting:
             raise InputError(
                 f"{where}lighting is missing {', '.join(missing)}; write it with 'rgbnwarp estimate-light --json'"
             )
-        known = {"ambient", "direction", "intensity", "specular", "shininess", "specular_color", "diagnostics"}
+        known = {"ambient", "direction", "intensity", "specular", "shininess", "specular_color", "color",
+                 "diagnostics"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise InputError(f"{where}lighting has unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
@@ -214,6 +236,7 @@ class Lighting:
                 specular=data.get("specular", 0.0),
                 shininess=data.get("shininess", 1.0),
                 specular_color=data.get("specular_color"),
+                color=data.get("color"),
                 diagnostics=data.get("diagnostics"),
             )
         except InputError as exc:
@@ -298,8 +321,8 @@ def shade(albedo, normals, lighting: Lighting):
     Returns
     -------
     (H, W, 3) float32
-        ``rho a + rho i max(d.n, 0) + k_s s i max(h.n, 0)^alpha``, computed in
-        float64 per pixel and stored as float32.
+        ``rho a + rho i l max(d.n, 0) + k_s s i max(h.n, 0)^alpha`` (``l`` the light's
+        colour), computed in float64 per pixel and stored as float32.
 
     Examples
     --------
@@ -369,7 +392,7 @@ def split_residue(shaded, albedo, normals, lighting: Lighting, mask=None):
     -------
     (H, W, 12) float32
         Per channel c, with the model's terms ambient ``A = rho a``, direct
-        ``D = rho i max(d.n, 0)`` and specular ``S = k_s s i max(h.n, 0)^alpha``:
+        ``D = rho i l max(d.n, 0)`` (``l`` the light's colour) and specular ``S = k_s s i max(h.n, 0)^alpha``:
         ``[..., c]`` the ambient's ratio, ``[..., 3 + c]`` the direct light's
         (visibility: shadowing, occlusion, albedo error), ``[..., 6 + c]`` the
         lobe's, ``[..., 9 + c]`` the additive part ``e``, with
@@ -587,7 +610,10 @@ def direct_gain(shaded, albedo, normals, lighting: Lighting, *, mask, visibility
     p = lighting.params()
     hn = np.maximum(n @ lighting.half_vector, 0.0)
     lobe = np.where(hn > p[13], hn ** lighting.shininess, 0.0)
-    D = (rho * lighting.intensity * dn[:, None]).sum(1)
+    D = rho * lighting.intensity * dn[:, None]
+    if lighting.color is not None:
+        D = D * lighting.color
+    D = D.sum(1)
     seen = (I - rho * lighting.ambient - lobe[:, None] * p[10:13]).sum(1)
     use = (D > 1e-6) & (seen > 0) & (n[:, 2] > 0)
     if use.sum() < 50:
@@ -648,15 +674,17 @@ def light_change_carry(old, new) -> tuple[float, float]:
     photographed under: the closer the new light to the old, the more of them
     stays. Returns ``(c^4, c^8)`` with ``c = max(cos(angle), 0)`` between the
     two light directions: 1 for the same light, 0.11 and 0.01 at 55 degrees,
-    0 at 90 or more. The exponents were chosen on the DiLiGenT relighting
+    0 at 90 or more. The lights' colours do not enter: a ratio of the direct term is
+    carried to a light of another colour as it is. The exponents were chosen on the DiLiGenT relighting
     benchmark (``benchmarks/relight_diligent.py``; 2, 4, 8 were tried).
     """
     c = float(np.clip(np.dot(old.direction, new.direction), 0.0, 1.0))
     return c ** 4, c ** 8
 
 
-def _model(rho, n, ambient, light, K, alpha):
-    """Float64 model on a few pixels: rho (N,3), n (N,3); K (3,) = k_s i s."""
+def _model(rho, n, ambient, light, K, alpha, color=None):
+    """Float64 model on a few pixels: rho (N,3), n (N,3); K (3,) = k_s i s; color (3,) the
+    light's colour on the direct term (None: white, the bits of no factor)."""
     intensity = float(np.linalg.norm(light))
     d = light / intensity if intensity > 0 else np.zeros(3)
     h = d + _VIEW
@@ -664,4 +692,5 @@ def _model(rho, n, ambient, light, K, alpha):
     h = h / hn_len if hn_len > 1e-12 else np.zeros(3)
     dn = np.maximum(n @ light, 0.0)
     hn = np.maximum(n @ h, 0.0)
-    return rho * (ambient[None, :] + dn[:, None]) + K[None, :] * (hn**alpha)[:, None]
+    direct = dn[:, None] if color is None else dn[:, None] * np.asarray(color, float)[None, :]
+    return rho * (ambient[None, :] + direct) + K[None, :] * (hn**alpha)[:, None]

@@ -546,10 +546,14 @@ def _albedo(ir, n, mr, sr, light, gain):
     n32 = n.astype(np.float32)
     facing = np.maximum(n32 @ d, 0.0)
     amb = np.asarray(light.ambient, np.float32)
-    shading = amb[None, None, :] + np.float32(light.intensity) * facing[..., None]
+    direct = np.float32(light.intensity) * facing[..., None]
+    if light.color is not None:  # the light's colour, on its direct term only (white: no factor)
+        direct = direct * np.asarray(light.color, np.float32)[None, None, :]
+    shading = amb[None, None, :] + direct
     floor = _SHADE_FLOOR * (float(light.ambient.mean()) + light.intensity)
     # every channel's shading above the floor (a channel without ambient light is 0 in shadow)
-    reliable = mr & ~sr & (float(amb.min()) + light.intensity * facing >= floor)
+    weakest = light.intensity if light.color is None else light.intensity * float(np.min(light.color))
+    reliable = mr & ~sr & (float(amb.min()) + weakest * facing >= floor)
     num = ir
     if light.specular > 0:
         spec = _specular(n, light).astype(np.float32)[..., None]
@@ -594,7 +598,7 @@ def _albedo(ir, n, mr, sr, light, gain):
         light_out = S.Lighting(ambient=light.ambient * scale, direction=light.direction,
                                intensity=light.intensity * scale, specular=light.specular * scale,
                                shininess=light.shininess, specular_color=light.specular_color,
-                               diagnostics=light.diagnostics)
+                               diagnostics=light.diagnostics, color=light.color)
     info = {"reliable_pixels": int(reliable.sum()), "filled_pixels": int(missing.sum()),
             "scale": scale, "clipped_pixels": int((filled[mr] > scale).any(-1).sum())}
     return albedo.astype(np.float32), light_out, info

@@ -484,6 +484,8 @@ function showLighting() {
     rows.push(["direction d", d.map((a) => fmt(a, 2)).join(" ")]);
     rows.push(["az / elev.", `${fmt(az, 1)}° / ${fmt(el, 1)}°`]);
     rows.push(["intensity i", fmt(L.intensity)]);
+    // the light's colour (a factor on the direct light; absent or null: white)
+    rows.push(["light colour", L.color ? L.color.map((c) => fmt(c, 2)).join(" ") : "white"]);
     rows.push(["specular k_s", fmt(L.specular)]);
     rows.push(["shininess α", fmt(L.shininess, 1)]);
   } else rows.push(["", "draw a highlight (H) and a midtone (M) stroke"]);
