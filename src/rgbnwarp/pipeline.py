@@ -47,8 +47,8 @@ Modes
 - *colour-only*: a plain picture (no albedo/normals) or ``relight=False``:
   the same C¹ field warps the colours only.
 - *global*: ``light=(azimuth, elevation)`` (or a direction): the known region (all of it, or
-  the mask's) is relit under a new light, with the same material and the
-  residue split carried over (:func:`rgbnwarp.light.split_residue`); the
+  the mask's) is relit under a new light (of the estimated light's colour, or
+  ``light_color``), with the same material and the residue split carried over (:func:`rgbnwarp.light.split_residue`); the
   rest of a masked picture is kept. The new light casts shadows over the surface
   integrated from the normals (:func:`rgbnwarp.light.visibility`), the old
   light's leave the split (:func:`rgbnwarp.light.unshadow_split`), and the direct
@@ -532,7 +532,8 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
 
 def _light_changes(lighting, new_dir):
     """Whether global mode's new light is not the estimated one (the same light relights
-    with the split alone, which gives the picture back)."""
+    with the split alone, which gives the picture back). Its direction decides: a new colour
+    (``light_color``) casts the same shadows, and the split's ratios carry over as they are."""
     from . import light as SH
 
     new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
