@@ -48,8 +48,8 @@ Modes
   the same C¹ field warps the colours only.
 - *global*: ``light=(azimuth, elevation)`` (or a direction): the known region (all of it, or
   the mask's) is relit under a new light (of the estimated light's colour, or
-  ``light_color``), with the same material and the residue split carried over (:func:`rgbnwarp.light.split_residue`); the
-  rest of a masked picture is kept. The new light casts shadows over the surface
+  ``light_color``), with the same material and the residue split carried over
+  (:func:`rgbnwarp.light.split_residue`); the rest of a masked picture is kept. The new light casts shadows over the surface
   integrated from the normals (:func:`rgbnwarp.light.visibility`), the old
   light's leave the split (:func:`rgbnwarp.light.unshadow_split`), and the direct
   ratio's light-independent part is carried in full (:func:`rgbnwarp.light.direct_gain`).
