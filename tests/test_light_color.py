@@ -141,6 +141,42 @@ def test_coloured_light_kernels_match_their_twins(rng):
                                                             gain), atol=3e-6)
 
 
+def test_direct_gain_and_carry_under_a_coloured_light(rng):
+    # a photo whose direct light has a view gain c n_z^q, taken under a coloured light: the gain is
+    # measured against the coloured direct term (white, the colour would read as a gain)
+    albedo, n = buffers(rng, (60, 80))
+    n[0, :5] = [0.0, 0.0, 1.0]
+    mask = np.ones(albedo.shape[:2], bool)
+    old = Lighting(ambient=[0.03, 0.03, 0.04], direction=[0.2, 0.3, 0.93], intensity=0.9, color=(1.4, 1.2, 1.0))
+    photo = SH.relight_split(albedo, n, np.tile(SH.NEUTRAL_SPLIT, mask.shape + (1,)), old,
+                             direct_gain=(0.85, -0.4))
+    np.testing.assert_allclose(SH.direct_gain(photo, albedo, n, old, mask=mask), (0.85, -0.4), atol=1e-4)
+    white = Lighting(ambient=old.ambient, direction=old.direction, intensity=0.9)
+    assert SH.direct_gain(photo, albedo, n, white, mask=mask)[0] > 1.0  # the colour, read as a gain
+    plain = SH.relight_split(albedo, n, np.tile(SH.NEUTRAL_SPLIT, mask.shape + (1,)), old)
+    np.testing.assert_allclose(SH.direct_gain(plain, albedo, n, old, mask=mask), (1.0, 0.0), atol=1e-6)
+    # what a new light carries depends on the directions only
+    new = Lighting(ambient=old.ambient, direction=[-0.4, 0.2, 0.89], intensity=0.9)
+    recoloured = Lighting(ambient=old.ambient, direction=new.direction, intensity=0.9, color=(0.7, 1.0, 1.3))
+    assert SH.light_change_carry(old, new) == SH.light_change_carry(old, recoloured) != (1.0, 1.0)
+
+
+def test_single_photo_albedo_divides_by_the_coloured_shading():
+    from rgbnwarp.normals.estimate import _albedo
+
+    albedo, n, inside = sphere()
+    albedo = (0.8 * albedo / albedo.max()).astype(np.float32)
+    light = Lighting(ambient=[0.05, 0.05, 0.05], direction=[0.3, 0.2, 0.93], intensity=0.9, color=BLUISH)
+    photo = shade(albedo, n, light)
+    got, light_out, info = _albedo(photo, n.astype(np.float32), inside, np.zeros_like(inside), light, 1.0)
+    lit = inside & (n @ light.direction > 0.3)
+    np.testing.assert_allclose(got[lit], albedo[lit], atol=1e-5)
+    np.testing.assert_array_equal(light_out.color, light.color)
+    white = Lighting(ambient=light.ambient, direction=light.direction, intensity=0.9)
+    assert np.abs(_albedo(photo, n.astype(np.float32), inside, np.zeros_like(inside), white, 1.0)[0][lit]
+                  - albedo[lit]).max() > 0.05
+
+
 def test_light_colour_kernel_matches_a_scipy_minimisation(rng):
     N = 300
     rho = rng.uniform(0.1, 0.9, (N, 3))

@@ -144,13 +144,14 @@ def test_unshadow_and_relight_match_their_naive_twins(rng):
     for gain in (None, (0.9, -0.3)):
         got = SH.unshadow_split(split.copy(), V_old, normals=n, direct_gain=gain)
         np.testing.assert_allclose(got, naive.unshadow_split(split, V_old, n, gain), rtol=1e-6, atol=1e-7)
-        new = Lighting(ambient=old.ambient, direction=direction(150.0, 40.0), intensity=0.9, specular=0.3,
-                       shininess=30.0)
-        V_new = SH.visibility(n, mask, new.direction, height=z)
-        for carry in ((1.0, 1.0), (0.3, 0.1)):
-            np.testing.assert_allclose(
-                SH.relight_split(albedo, n, got, new, carry=carry, visibility=V_new, direct_gain=gain),
-                naive.relight_split(albedo, n, got, new, mask, carry, V_new, gain), atol=3e-6)
+        for colour in (None, (1.2, 1.0, 0.7)):  # white, and a warm light (Lighting.color)
+            new = Lighting(ambient=old.ambient, direction=direction(150.0, 40.0), intensity=0.9, specular=0.3,
+                           shininess=30.0, color=colour)
+            V_new = SH.visibility(n, mask, new.direction, height=z)
+            for carry in ((1.0, 1.0), (0.3, 0.1)):
+                np.testing.assert_allclose(
+                    SH.relight_split(albedo, n, got, new, carry=carry, visibility=V_new, direct_gain=gain),
+                    naive.relight_split(albedo, n, got, new, mask, carry, V_new, gain), atol=3e-6)
     # no visibility and no gain: the same bits as before they existed
     np.testing.assert_array_equal(SH.relight_split(albedo, n, split, old, visibility=None, direct_gain=None),
                                   SH.relight_split(albedo, n, split, old))

@@ -330,7 +330,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     -----------
     Pixel ``(x, y)`` = (column, row), y down; normals in the OpenGL frame
     (x right, y up, z toward the viewer); light directions from the surface to
-    the light. The albedo is ``(photo − specular) / (ambient + i max(n·d, 0))``
+    the light. The albedo is ``(photo − specular) / (ambient + i l max(n·d, 0))`` (``l`` the light's colour)
     per channel, taken from neighbouring pixels where any channel's shading is below 15 %
     of its range or the photo is clipped, capped at 4 times the median, and clamped to [0, 1] (the light's
     ambient and intensity are scaled so that the 99.5th percentile fits);
