@@ -217,7 +217,7 @@ def test_a_white_noiseless_render_comes_back_white_with_the_old_parameters():
     assert why["mode"] == "auto" and why["kept"] is False and why["why"].startswith("white: ")
     np.testing.assert_allclose(why["fitted"], 1.0, atol=1e-6)
     assert white.diagnostics["light_color"] == {"mode": "white", "fitted": None, "kept": False,
-                                                "why": "light_color=False: white"}
+                                                "why": "white, as asked"}
     forced = estimate_lighting(albedo, n, img, hl, mid, saturated=sat, light_color=True)
     assert forced.diagnostics["light_color"]["kept"] is True
     np.testing.assert_allclose(forced.color, 1.0, atol=1e-6)
@@ -436,3 +436,28 @@ def test_estimate_light_shows_the_colour(tmp_path, capsys):
     data = json.loads(capsys.readouterr().out)
     np.testing.assert_allclose(data["color"], BLUISH, atol=0.02)
     assert data["diagnostics"]["light_color"]["kept"] is True
+    # --fit-light-color never: a white light, the ambient taking the blue (the issue's symptom)
+    assert main(args + ["--fit-light-color", "never"]) == 0
+    out = capsys.readouterr().out
+    assert "light colour      white  (white, as asked)" in out
+    assert main(args + ["--fit-light-color", "always", "--method", "paper"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["rgbnwarp: error: --fit-light-color always needs --method joint; the paper's "
+                   "estimator has a white light"]
+
+
+def test_warp_options_fit_light_color_reaches_the_estimate(coloured):
+    """WarpOptions.fit_light_color is the estimate's light_color (warp() estimates with it);
+    --fit-light-color maps onto it, and the paper's method refuses True with flags named."""
+    from rgbnwarp.pipeline import estimate_light
+
+    rgbn, light, sketch = coloured
+    auto = estimate_light(rgbn, sketch.light)
+    assert auto.color is not None
+    assert estimate_light(rgbn, sketch.light, WarpOptions(fit_light_color=False)).color is None
+    assert estimate_light(rgbn, sketch.light, WarpOptions(fit_light_color=True)).color is not None
+    with pytest.raises(InputError, match=r"fit_light_color='yes': must be None \(where the strokes "
+                                         r"ask for a colour\), True or False"):
+        WarpOptions(fit_light_color="yes")
+    with pytest.raises(InputError, match=r"fit_light_color=True needs light_method='joint'"):
+        WarpOptions(fit_light_color=True, light_method="paper")

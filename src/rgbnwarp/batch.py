@@ -510,7 +510,7 @@ def _cached_lighting(frame, options, rgbn, drawing):
         st = os.stat(path)
         files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
     key = (tuple(files), options.colorspace, options.normals_y, options.warp.light_method,
-           options.warp.specular_color, S.dumps(S.Sketch([], strokes)))
+           options.warp.specular_color, options.warp.fit_light_color, S.dumps(S.Sketch([], strokes)))
     return _LIGHT_CACHE.get(key, lambda: estimate_light(rgbn, strokes, options.warp))
 
 

@@ -119,6 +119,7 @@ def _add_warp_options(p, *, every_frame=False):
                    "model; paper: the paper's two linear steps)")
     p.add_argument("--specular-color", action="store_true",
                    help="fit a per-channel specular colour")
+    _add_fit_light_color(p)
     g = p.add_argument_group("field evaluation")
     g.add_argument("--field-step", type=int, metavar="N",
                    help="evaluate the field every N pixels and upsample (1: exact; default: exact "
@@ -137,6 +138,27 @@ def _add_warp_options(p, *, every_frame=False):
     _add_curve_options(p)
 
 
+_FIT_LIGHT_COLOR = {"auto": None, "always": True, "never": False}
+
+
+def _add_fit_light_color(p):
+    p.add_argument("--fit-light-color", choices=tuple(_FIT_LIGHT_COLOR), default="auto",
+                   help="the light's colour from the strokes: 'auto' keeps a fitted colour only "
+                   "where it explains the strokes significantly better and tints a channel by 2 %% "
+                   "or more (default); 'always' keeps it; 'never' fits a white light (joint method)")
+
+
+def _fit_light_color(args, method):
+    """The estimator's light_color for ``--fit-light-color`` (refused with the paper's method
+    here, so that the message names the flags: the library's says light_color=)."""
+    from .errors import InputError
+
+    if args.fit_light_color == "always" and method == "paper":
+        raise InputError("--fit-light-color always needs --method joint; the paper's estimator "
+                         "has a white light")
+    return _FIT_LIGHT_COLOR[args.fit_light_color]
+
+
 def _warp_options(args):
     """The rgbnwarp.pipeline.WarpOptions of a command line (checked; errors name the flags)."""
     from .pipeline import WarpOptions
@@ -145,6 +167,7 @@ def _warp_options(args):
                        light=_parse_light(args.light) if args.light else None,
                        light_color=_parse_light_color(args.light_color) if args.light_color else None,
                        light_method=args.light_method, specular_color=args.specular_color,
+                       fit_light_color=_fit_light_color(args, args.light_method),
                        field_step=args.field_step, tile=args.tile, **_curve_options(args),
                        **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width")
                           if getattr(args, k) is not None})
@@ -233,6 +256,7 @@ _PARAMETER_FLAGS = {
     "density": "--density", "field_step": "--field-step", "field_tol": "--field-tol",
     "exact_pixels": "--exact-pixels", "seam_width": "--seam-width", "tile": "--tile",
     "light_method": "--method", "specular_color": "--specular-color", "fill": "--fill",
+    "fit_light_color": "--fit-light-color",
     "light": "--light", "light_color": "--light-color", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
     "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
     "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
@@ -467,6 +491,7 @@ def _add_estimate_light(sub):
     p.add_argument("--method", choices=["joint", "paper"], default="joint",
                    help="'joint': highlight cue + robust joint fit (default); 'paper': the paper's least squares")
     p.add_argument("--specular-color", action="store_true", help="fit a per-channel specular colour")
+    _add_fit_light_color(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_run_estimate_light)
 
@@ -480,6 +505,7 @@ def _run_estimate_light(args) -> int:
     from .sketch import load as load_sketch
     from .sketch import validate
 
+    fit_colour = _fit_light_color(args, args.method)
     sketch = load_sketch(args.sketch)
     light = sketch.light
     if light is None or not (light.highlight or light.midtone):
@@ -496,7 +522,7 @@ def _run_estimate_light(args) -> int:
         normals[~image.mask] = 0.0  # unknown normals are never used
         result = estimate_lighting(image.albedo, normals, image.shaded, highlight, midtone,
                                    saturated=image.saturated, method=args.method,
-                                   specular_color=args.specular_color)
+                                   specular_color=args.specular_color, light_color=fit_colour)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
         return 0

@@ -274,6 +274,10 @@ class WarpOptions:
         How the light is estimated from the strokes (:func:`rgbnwarp.light.estimate_lighting`).
     specular_color : bool
         Also fit a per-channel specular colour.
+    fit_light_color : bool or None
+        Whether the estimate fits a colour for the light (``light_color`` of
+        :func:`rgbnwarp.light.estimate_lighting`): None, where the strokes ask for one; True,
+        always; False, a white light.
     field_step : int or None
         Lattice spacing of the field's evaluation (1: exact at every pixel); None:
         :func:`auto_field_step` of each window with ``exact_pixels``.
@@ -320,6 +324,7 @@ class WarpOptions:
     light_color: tuple | None = None
     light_method: str = "joint"
     specular_color: bool = False
+    fit_light_color: bool | None = None
     field_step: int | None = None
     field_tol: float | None = None
     exact_pixels: int = EXACT_PIXELS
@@ -346,6 +351,14 @@ class WarpOptions:
         if self.light_method not in METHODS:
             raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
         put("specular_color", bool(self.specular_color))
+        if self.fit_light_color is not None:
+            if not isinstance(self.fit_light_color, (bool, np.bool_)):
+                raise InputError(f"fit_light_color={self.fit_light_color!r}: must be None (where the "
+                                 "strokes ask for a colour), True or False")
+            if self.fit_light_color and self.light_method == "paper":
+                raise InputError("fit_light_color=True needs light_method='joint'; the paper's "
+                                 "estimator has a white light")
+            put("fit_light_color", bool(self.fit_light_color))
         if self.light is not None:
             put("light", tuple(float(v) for v in _direction(self.light)))
         if self.light_color is not None:
@@ -433,7 +446,7 @@ def estimate_light(rgbn, strokes, options=None):
     strokes : rgbnwarp.sketch.LightStrokes or None
         The sketch's highlight and midtone strokes.
     options : WarpOptions, optional
-        ``light_method`` and ``specular_color`` are used.
+        ``light_method``, ``specular_color`` and ``fit_light_color`` are used.
 
     Returns
     -------
@@ -456,7 +469,7 @@ def estimate_light(rgbn, strokes, options=None):
     hl, mt = SH.stroke_pixels(strokes, rgbn.shape)
     return SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
                                 saturated=rgbn.saturated, method=opt.light_method,
-                                specular_color=opt.specular_color)
+                                specular_color=opt.specular_color, light_color=opt.fit_light_color)
 
 
 def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None):

@@ -1053,7 +1053,7 @@ def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
     out = {"mode": {None: "auto", True: "fit", False: "white"}[mode], "fitted": None, "kept": False}
     diag["light_color"] = out
     if mode is False:
-        out["why"] = "light_color=False: white"
+        out["why"] = "white, as asked"
         return a, intensity, None
     groups = fit["groups"]
     rho = np.vstack([g[0] for g in groups])
@@ -1091,7 +1091,7 @@ def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
                intensity_white=float(intensity), cost_white=cost_white, cost_color=cost,
                chance_threshold=threshold, departure=departure)
     if mode is True:
-        keep, why = True, "light_color=True: fitted"
+        keep, why = True, "fitted and kept, as asked"
     elif not cost_white - cost > threshold:
         keep, why = False, (f"white: the colour lowers the cost by {cost_white - cost:.3g}, not more than "
                             f"two parameters would by chance ({threshold:.3g})")
