@@ -259,6 +259,9 @@ async () => {
   out.pixelCentre = V.imageToScreen({ scale: 4, tx: 0, ty: 0 }, 0, 0);
   out.discUp = V.discToDirection(0, -1);  // top of the widget = light from above (y up)
   out.discBack = V.directionToDisc([0.6, 0.0, 0.8]);
+  out.sphereWhite = [V.sphereShade(0, null), V.sphereShade(1, null)];
+  out.sphereWarm = V.sphereShade(0.5, [1.2, 1.0, 0.7]);
+  out.sphereClipped = V.sphereShade(1, [1.5, 1.0, 1.0]);
   return out;
 }
 """
@@ -282,6 +285,9 @@ def test_stroke_model_and_view_math(page):
     assert out["pixelCentre"] == [2, 2]
     np.testing.assert_allclose(out["discUp"], [0, 1, 0], atol=1e-12)
     np.testing.assert_allclose(out["discBack"], [0.6, 0.0])
+    # the light widget's sphere: grey for a white light, tinted by a coloured one's direct light
+    assert out["sphereWhite"] == [[40, 40, 40], [240, 240, 240]]
+    assert out["sphereWarm"] == [160, 140, 110] and out["sphereClipped"] == [255, 240, 240]
 
 
 # -- the whole use: draw, preview, apply, undo/redo, save, and the CLI agrees ------------------------

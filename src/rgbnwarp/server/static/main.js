@@ -502,16 +502,17 @@ function showLighting() {
 function drawLightWidget() {
   const c = $("#light-widget"), g = c.getContext("2d"), r = c.width / 2 - 4, cx = c.width / 2, cy = c.height / 2;
   g.clearRect(0, 0, c.width, c.height);
-  // A lit sphere as the widget's background shows where the light comes from.
+  // A lit sphere as the widget's background shows where the light comes from, in its colour.
   const d = ed.lightOverride || (ed.lighting && ed.lighting.direction);
+  const colour = ed.lighting && ed.lighting.color;
   const img = g.createImageData(c.width, c.height);
   for (let y = 0; y < c.height; y++) for (let x = 0; x < c.width; x++) {
     const u = (x - cx) / r, w = (y - cy) / r, rr = u * u + w * w, o = 4 * (y * c.width + x);
     if (rr > 1) continue;
     const n = [u, -w, Math.sqrt(1 - rr)];
     const lam = d ? Math.max(0, n[0] * d[0] + n[1] * d[1] + n[2] * d[2]) : n[2];
-    const v = Math.round(40 + 200 * lam);
-    img.data[o] = img.data[o + 1] = img.data[o + 2] = v; img.data[o + 3] = 255;
+    const [cr, cg, cb] = V.sphereShade(lam, colour);
+    img.data[o] = cr; img.data[o + 1] = cg; img.data[o + 2] = cb; img.data[o + 3] = 255;
   }
   g.putImageData(img, 0, 0);
   const dot = (dir, color) => {

@@ -57,3 +57,13 @@ export function azimuthElevation(d) {
   const el = (Math.asin(Math.max(-1, Math.min(1, d[2] / n))) * 180) / Math.PI;
   return [(az + 360) % 360, el];
 }
+
+/**
+ * The light widget's sphere at one point: 8-bit [r, g, b] for the direct light's cosine
+ * `lam` (>= 0) under a light of colour `color` ([r, g, b] factors on the direct light;
+ * null: white). A grey base stands for the ambient, so the unlit side stays visible.
+ */
+export function sphereShade(lam, color) {
+  const c = color || [1, 1, 1];
+  return c.map((k) => Math.min(255, Math.round(40 + 200 * lam * k)));
+}
