@@ -56,6 +56,12 @@ def _residue_px(shaded, albedo, normals, params, r, col, out):
     """out[r, col] = shaded - float32(Blinn–Phong) at one pixel, in float32."""
     dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
                             np.float64(normals[r, col, 2]), params)
+    _residue_at(shaded, albedo, params, r, col, dn, lobe, out)
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _residue_at(shaded, albedo, params, r, col, dn, lobe, out):
+    """_residue_px with the pixel's (max(l.n, 0), lobe) given."""
     for ch in range(3):
         rho = np.float64(albedo[r, col, ch])
         model = np.float32(rho * params[ch] + rho * dn * params[14 + ch] + params[10 + ch] * lobe)
@@ -92,12 +98,17 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
             if m == 0:
                 for ch in range(3):
                     residue0[r, col, ch] = 0.0
+                if with_split:
+                    _split_px(shaded, albedo, normals, m, params, r, col, split)
             else:
-                _residue_px(shaded, albedo, normals, params, r, col, residue0)
+                # the model's terms once for the residue and its split (the same values)
+                dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
+                                        np.float64(normals[r, col, 2]), params)
+                _residue_at(shaded, albedo, params, r, col, dn, lobe, residue0)
+                if with_split:
+                    _split_at(shaded, albedo, params, r, col, dn, lobe, split)
             for ch in range(3):
                 residue1[r, col, ch] = residue0[r, col, ch]
-            if with_split:
-                _split_px(shaded, albedo, normals, m, params, r, col, split)
 
 
 # -- light estimation: the joint fit (paper section 4, rgbnwarp.light.estimate) --------
@@ -462,7 +473,7 @@ _MAX_SPEC_RATIO = 2.0
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
-def _terms(albedo, normals, params, Y, X, ch, dn, lobe):
+def _terms(albedo, params, Y, X, ch, dn, lobe):
     rho = np.float64(albedo[Y, X, ch])
     return rho * params[ch], rho * dn * params[14 + ch], params[10 + ch] * lobe
 
@@ -501,8 +512,14 @@ def _split_px(shaded, albedo, normals, m, params, r, c, split):
         return
     dn, lobe = _shade_terms(np.float64(normals[r, c, 0]), np.float64(normals[r, c, 1]),
                             np.float64(normals[r, c, 2]), params)
+    _split_at(shaded, albedo, params, r, c, dn, lobe, split)
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _split_at(shaded, albedo, params, r, c, dn, lobe, split):
+    """_split_px at a known pixel, its (max(l.n, 0), lobe) given."""
     for ch in range(3):
-        amb, dire, spec = _terms(albedo, normals, params, r, c, ch, dn, lobe)
+        amb, dire, spec = _terms(albedo, params, r, c, ch, dn, lobe)
         I = np.float64(shaded[r, c, ch])
         model = amb + dire + spec
         ra = 1.0
@@ -594,7 +611,7 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
             if gain_c != 1.0 or gain_q != 0.0:
                 dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
             for k in range(3):
-                amb, dire, spec = _terms(albedo, normals, params, Y, X, k, dn, lobe)
+                amb, dire, spec = _terms(albedo, params, Y, X, k, dn, lobe)
                 if carry_d == 1.0:
                     v = _split_value(split, Y, X, k, amb, dire, spec)
                 else:
