@@ -319,3 +319,58 @@ def test_the_surface_of_the_same_normals_is_integrated_once(monkeypatch):
     n2[5, 5] = [0.0, 0.0, 1.0]  # another surface
     SH.height_from_normals(n2, mask)
     assert len(calls) == 2
+
+
+def test_a_light_s_shadows_are_marched_once_and_the_key_holds_the_mask(monkeypatch):
+    """visibility() remembers its march per surface and light: the same call marches once and
+    gives the same values; a new light, or a known pixel with a zero normal (the same work grid,
+    another march mask), marches again and equals the march without the memory."""
+    from rgbnwarp.light import shadows
+
+    z, n = bump_scene()
+    mask = np.ones(z.shape, bool)
+    marches = []
+    real = shadows._march
+    monkeypatch.setattr(shadows, "_march", lambda *a: marches.append(1) or real(*a))
+    d = direction(200.0, 25.0)
+    first = SH.visibility(n, mask, d)
+    first[:] = 0.5  # the caller's copy: the remembered one is not changed
+    again = SH.visibility(n, mask, d)
+    assert len(marches) == 1 and again.min() == 0.0 and again.max() == 1.0
+    np.testing.assert_array_equal(again, SH.visibility(n, mask, d, height=SH.height_from_normals(n, mask)))
+    SH.visibility(n, mask, direction(20.0, 25.0))
+    assert len(marches) == 3  # (the call with height= marches without the memory)
+    holed = n.copy()
+    holed[60, 80] = 0.0  # known, no normal: left out of the work grid, still in the march's mask
+    got = SH.visibility(holed, mask, d)
+    assert len(marches) == 4
+    np.testing.assert_array_equal(got, SH.visibility(holed, mask, d, height=SH.height_from_normals(holed, mask)))
+    unmasked = mask.copy()
+    unmasked[60, 80] = False  # the same work grid (and heights); the march reads the mask
+    got = SH.visibility(holed, unmasked, d)
+    assert len(marches) == 6
+    np.testing.assert_array_equal(got, SH.visibility(holed, unmasked, d,
+                                                     height=SH.height_from_normals(holed, unmasked)))
+
+
+def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
+    """The products run in parallel, the dot products in one order: the same bits on 1 thread."""
+    import numba
+    import scipy.sparse as sp
+
+    n = 5000
+    lap = sp.diags([-np.ones(n - 1), 2.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
+    M = (lap + sp.diags(rng.uniform(0.01, 0.1, n))).tocsr()
+    b, x0 = rng.standard_normal(n), rng.standard_normal(n)
+    runs = []
+    threads = numba.get_num_threads()
+    for count in sorted({1, threads}):
+        numba.set_num_threads(count)
+        try:
+            x = x0.copy()
+            K.pcg_csr_kernel(M.indptr.astype(np.int64), M.indices.astype(np.int64), M.data, b, x, 30,
+                             *[np.empty(n) for _ in range(4)])
+        finally:
+            numba.set_num_threads(threads)
+        runs.append(x)
+    assert all(np.array_equal(runs[0], x) for x in runs)

@@ -699,11 +699,23 @@ def unshadow_split_kernel(split, vis, normals, gain_c, gain_q):
                     split[r, c, k] = np.float32(ratio)
 
 
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def _csr_times(indptr, indices, data, v, out):
+    """out = M v for the CSR matrix M, rows in parallel (each row's sum in its own order)."""
+    for i in nb.prange(out.shape[0]):
+        s = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            s += data[k] * v[indices[k]]
+        out[i] = s
+
+
 @nb.njit(cache=True, fastmath=False)
 def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
     """Jacobi-preconditioned conjugate gradients on the CSR matrix (indptr, indices, data),
     ``iterations`` steps from x (updated in place); r, z, p, q: scratch of b's length. Stops
-    early when the preconditioned residual is 0."""
+    early when the preconditioned residual is 0. The products M p run on every core
+    (_csr_times); the dot products stay in one sequential order, so the result does not
+    depend on the number of threads."""
     n = b.shape[0]
     inv = np.empty(n)
     for i in range(n):
@@ -713,11 +725,9 @@ def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
                 d += data[k]
         inv[i] = 1.0 / d
     rz = 0.0
+    _csr_times(indptr, indices, data, x, q)
     for i in range(n):
-        s = 0.0
-        for k in range(indptr[i], indptr[i + 1]):
-            s += data[k] * x[indices[k]]
-        r[i] = b[i] - s
+        r[i] = b[i] - q[i]
         z[i] = inv[i] * r[i]
         p[i] = z[i]
         rz += r[i] * z[i]
@@ -725,12 +735,9 @@ def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
         if rz <= 0.0:
             break
         pq = 0.0
+        _csr_times(indptr, indices, data, p, q)
         for i in range(n):
-            s = 0.0
-            for k in range(indptr[i], indptr[i + 1]):
-                s += data[k] * p[indices[k]]
-            q[i] = s
-            pq += p[i] * s
+            pq += p[i] * q[i]
         alpha = rz / pq
         rz_new = 0.0
         for i in range(n):

@@ -157,20 +157,29 @@ def _pcg(M, b, x, iterations):
 _HEIGHTS = Recent(4)  # digest of a work grid's normals and mask -> its heights (read-only)
 
 
-def _integrate_cached(n, m):
-    """:func:`_integrate`, remembered for the last few work grids (by content): the editor relights
-    the same picture under one light after another, and the surface does not change."""
+def _digest(n, m):
+    """The work grid's content and the integration's settings, as a key of :data:`_HEIGHTS`."""
     digest = hashlib.blake2b(digest_size=20)
     for part in (np.asarray(m.shape, np.int64), np.array([MAX_SLOPE, DIRECT_PIXELS, _CG_ITER], np.float64),
                  np.ascontiguousarray(m), np.ascontiguousarray(n, np.float64)):
         digest.update(part.tobytes())
+    return digest.digest()
+
+
+def _integrate_cached(n, m, key=None):
+    """:func:`_integrate`, remembered for the last few work grids (by content, ``key``: their
+    :func:`_digest`): the editor relights the same picture under one light after another, and
+    the surface does not change."""
 
     def make():
         z = _integrate(n, m)
         z.flags.writeable = False
         return z
 
-    return _HEIGHTS.get(digest.digest(), make)
+    return _HEIGHTS.get(_digest(n, m) if key is None else key, make)
+
+
+_SEEN = Recent(8)  # (surface digest, march mask, light) -> its visibility on the work grid (read-only)
 
 
 def height_from_normals(normals, mask):
@@ -261,15 +270,34 @@ def visibility(normals, mask, direction, *, height=None):
         return out
     box = _box(mask)
     factor = max(1, int(math.ceil(math.sqrt(mask[box].size / WORK_PIXELS))))
-    if factor == 1:
-        z = height_from_normals(normals, mask) if height is None else np.asarray(height, np.float64)
+    if factor == 1 and height is not None:
+        z = np.asarray(height, np.float64)
         if z.shape != mask.shape:
             raise InputError(f"height: needs shape {mask.shape}, got {z.shape}")
         out[box] = _march(z[box], mask[box], d)
+        return out
+    # on the work grid (its own heights, in its pixels: the slopes do not change), the surface
+    # integrated once and its shadows marched once per light, both remembered by content: the
+    # editor relights one picture under one light after another, and global mode asks for the
+    # old light's shadows at every call. At full size the march reads the mask itself (the work
+    # grid's leaves out known pixels with a zero normal), which the key then holds too.
+    n, m, _, _ = _work_grid(normals, mask)
+    key = _digest(n, m)
+    z = _integrate_cached(n, m, key) if m.any() else np.zeros(m.shape)
+    reach = np.ascontiguousarray(mask[box]) if factor == 1 else m
+    light = np.r_[d, LIGHT_RADIUS_DEG].tobytes()
+    if factor == 1:
+        key += hashlib.blake2b(reach.tobytes(), digest_size=16).digest()
+
+    def march():
+        seen = _march(z, reach, d)
+        seen.flags.writeable = False
+        return seen
+
+    small = _SEEN.get(key + light, march)
+    if factor == 1:
+        out[box] = small
     else:
-        # on the work grid (its own heights, in its pixels: the slopes do not change)
-        n, m, _, _ = _work_grid(normals, mask)
-        small = _march(_integrate_cached(n, m), m, d)
         rows, cols = box[0].stop - box[0].start, box[1].stop - box[1].start
         big = cv2.resize(small, (small.shape[1] * factor, small.shape[0] * factor),
                          interpolation=cv2.INTER_LINEAR)[:rows, :cols]
