@@ -18,6 +18,7 @@ checkout (see /work/shared/data/README.md for the conventions).
 from __future__ import annotations
 
 import argparse
+import inspect
 import math
 import statistics
 import sys
@@ -38,8 +39,20 @@ HERE = Path(__file__).resolve().parent
 OBJECTS = ("ball", "cat", "pot1", "ball_full16")
 
 
-def load_photo(folder: Path, photo: str):
-    """albedo, normals (zero outside the mask), radiance, saturated, calibrated light."""
+def light_colour(folder: Path, photo: str):
+    """Photo's calibrated light colour: its RGB intensity over the intensity's mean (mean 1)."""
+    intensities = np.loadtxt(folder / "light_intensities.txt")[int(photo) - 1]
+    return intensities / intensities.mean()
+
+
+def load_photo(folder: Path, photo: str, *, keep_colour=False):
+    """albedo, normals (zero outside the mask), radiance, saturated, calibrated light.
+
+    The radiance is the photo divided by its light's RGB intensity (neutral light), or with
+    ``keep_colour`` by the mean of the three intensities: the light's colour
+    (:func:`light_colour`) stays in the photo, the LS albedo (fitted from divided photos) is
+    neutral, so an estimator that fits a light colour should find the calibrated one.
+    """
     raw = cv2.imread(str(folder / f"{photo}.png"), cv2.IMREAD_UNCHANGED)
     if raw is None:
         return None
@@ -48,6 +61,8 @@ def load_photo(folder: Path, photo: str):
     row = int(photo) - 1  # line k of the light files is photo k (filenames.txt)
     intensities = np.loadtxt(folder / "light_intensities.txt")[row]
     light = np.loadtxt(folder / "light_directions.txt")[row]
+    if keep_colour:
+        intensities = intensities.mean()
     radiance = raw.astype(np.float64) / top / intensities
     saturated = (raw >= top).any(-1)
     mask = cv2.imread(str(folder / "mask.png"), cv2.IMREAD_GRAYSCALE) > 0
@@ -132,12 +147,143 @@ def run(data: Path, objects):
         print(f"{obj:<12} {count:>6} {joint:>16.2f} {even:>11.2f} {paper:>10.2f}")
 
 
+# the colour's API (rgbnwarp.light: Lighting.color, estimate_lighting(light_color=...)); without
+# it only the colour-blind estimate of coloured photos is measured (the "before" figure)
+COLOUR_API = "light_color" in inspect.signature(SH.estimate_lighting).parameters
+WHITE = np.ones(3)
+
+
+def colour_error(color, calibrated):
+    """Largest |estimated - calibrated| over the channels, in % of the mean (both mean 1;
+    None is white)."""
+    return 100.0 * float(np.abs((WHITE if color is None else np.asarray(color)) - calibrated).max())
+
+
+def _rgb(v):
+    return "white" if v is None else "/".join(f"{x:.3f}" for x in v)
+
+
+def run_colour(data: Path, objects):
+    """The light's colour, estimated from photos that keep it (divided by the mean intensity).
+
+    Per photo with strokes: the default estimate of the divided photo (as in :func:`run`), then
+    of the photo that keeps the colour with a white light (``light_color=False``: the estimator
+    before the colour), the default (``light_color=None``: a colour where the data ask for it)
+    and a colour always fitted (``light_color=True``); and the default on the divided photo,
+    whose colour should be white. Failed estimates count as 90 degrees and are left out of the
+    colour and ambient figures.
+    """
+    variants = ("divided", "white", "default", "fit", "divided colour")
+    options = {"divided": {}, "white": {"light_color": False}, "default": {"light_color": None},
+               "fit": {"light_color": True}, "divided colour": {"light_color": None}}
+    if not COLOUR_API:
+        print("\n(rgbnwarp.light has no light colour yet: only the white estimates are measured)")
+        variants = ("divided", "white")
+        options = {"divided": {}, "white": {}}
+    summary = []
+    for obj in objects:
+        files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
+        if not files or not (data / obj).is_dir():
+            continue
+        print(f"\n{obj}: light colour (photos divided by the mean intensity keep it)")
+        print(f"{'photo':>6} {'calibrated':>17} {'default':>17} {'fit':>17} {'Δ% default':>10} {'Δ% fit':>7} "
+              f"{'divided':>17}  direction error: divided / white / default / fit")
+        rows = []
+        for path in files:
+            photo = path.stem.split("_")[-1]
+            divided = load_photo(data / obj, photo)
+            if divided is None:
+                continue
+            kept = load_photo(data / obj, photo, keep_colour=True)
+            calibrated = light_colour(data / obj, photo)
+            strokes = load_sketch(path).light
+            light = divided[4]
+            highlight, midtone = SH.stroke_masks(strokes, divided[2].shape[:2])
+            row = {"calibrated": calibrated}
+            for name in variants:
+                albedo, normals, radiance, saturated, _ = divided if name.startswith("divided") else kept
+                try:
+                    est = SH.estimate_lighting(albedo, normals, radiance, highlight, midtone,
+                                                    saturated=saturated, **options[name])
+                except RGBNWarpError as exc:
+                    print(f"   ({name} on {photo}: {exc})")
+                    row[name] = None
+                    continue
+                row[name] = (angle_deg(est.direction, light), est.ambient.copy(), getattr(est, "color", None))
+            rows.append(row)
+
+            def cell(name, what):
+                if name not in row:
+                    return "n/a"
+                if row[name] is None:
+                    return "failed"
+                if what == "colour":
+                    return _rgb(row[name][2])
+                if what == "error":
+                    return f"{colour_error(row[name][2], calibrated):.1f}"
+                return f"{row[name][0]:.2f}"
+
+            dirs = " / ".join(cell(name, "direction") for name in ("divided", "white", "default", "fit"))
+            divided_colour = cell("divided colour", "colour")
+            print(f"{photo:>6} {_rgb(calibrated):>17} {cell('default', 'colour'):>17} {cell('fit', 'colour'):>17} "
+                  f"{cell('default', 'error'):>10} {cell('fit', 'error'):>7} {divided_colour:>17}  {dirs}")
+        summary.append((obj, rows))
+
+    def med(values):
+        return statistics.median(values) if values else float("nan")
+
+    print("\nlight colour from photos that keep it: max |Δ| over the channels against the calibrated "
+          "colour (intensity / its mean), % of the mean; median and largest over the photos")
+    print(f"{'object':<12} {'photos':>6} {'kept (default)':>14} {'default, median':>15} {'default, max':>12} "
+          f"{'fit, median':>11} {'fit, max':>8} {'divided: kept':>13} {'divided: max Δ from white':>25}")
+    for obj, rows in summary:
+        if not COLOUR_API:
+            print(f"{obj:<12} {len(rows):>6} {'n/a':>14}")
+            continue
+        err = {name: [colour_error(r[name][2], r["calibrated"]) for r in rows if r[name] is not None]
+               for name in ("default", "fit")}
+        kept = sum(1 for r in rows if r["default"] is not None and r["default"][2] is not None)
+        div = [r["divided colour"][2] for r in rows if r["divided colour"] is not None]
+        div_kept = sum(1 for c in div if c is not None)
+        div_err = max((colour_error(c, WHITE) for c in div), default=float("nan"))
+        print(f"{obj:<12} {len(rows):>6} {kept:>8} of {len(rows):<3} {med(err['default']):>15.2f} "
+              f"{max(err['default'], default=float('nan')):>12.2f} {med(err['fit']):>11.2f} "
+              f"{max(err['fit'], default=float('nan')):>8.2f} {div_kept:>7} of {len(div):<3} {div_err:>25.2f}")
+
+    print("\nangular error of the light direction, median per object (degrees; a failed estimate counts 90)")
+    print(f"{'object':<12} {'divided (default)':>17} {'colour kept, white':>18} {'colour kept, default':>20} "
+          f"{'colour kept, fit':>16}")
+    for obj, rows in summary:
+        cells = []
+        for name in ("divided", "white", "default", "fit"):
+            if name not in variants:
+                cells.append("n/a")
+                continue
+            cells.append(f"{med([90.0 if r[name] is None else r[name][0] for r in rows]):.2f}")
+        print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
+
+    print("\nambient per channel (R/G/B), median per object")
+    print(f"{'object':<12} {'divided (default)':>17} {'colour kept, white':>18} {'colour kept, default':>20} "
+          f"{'colour kept, fit':>16}")
+    for obj, rows in summary:
+        cells = []
+        for name in ("divided", "white", "default", "fit"):
+            amb = [r[name][1] for r in rows if r.get(name) is not None]
+            cells.append("n/a" if not amb else "/".join(f"{x:.3f}" for x in np.median(amb, axis=0)))
+        print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("objects", nargs="*", default=list(OBJECTS))
     parser.add_argument("--data", default=None)
+    parser.add_argument("--colour", action="store_true",
+                        help="the light colour from photos that keep it, instead of the direction table")
     args = parser.parse_args(argv)
-    run(data_folder(args.data), args.objects)
+    if args.colour:
+        run_colour(data_folder(args.data), args.objects)
+    else:
+        run(data_folder(args.data), args.objects)
 
 
 if __name__ == "__main__":
