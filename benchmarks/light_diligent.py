@@ -45,6 +45,19 @@ def light_colour(folder: Path, photo: str):
     return intensities / intensities.mean()
 
 
+def photo_colour(albedo, normals, radiance, saturated, light):
+    """The colour the photo itself shows against the albedo under its calibrated light: per
+    channel the median ratio of the radiance to ``albedo * n.l`` over the well-lit
+    (``n.l >= 0.3``), unsaturated pixels of the mask whose albedo is not near black, over its
+    mean (a median: highlights and the ball's specular spots baked into the LS albedo stay out).
+    On a photo that keeps its colour it is the calibrated colour times what the LS albedo's
+    colour is off by: about the floor of an estimate's error against the calibrated colour."""
+    dn = normals @ light
+    use = (dn >= 0.3) & ~saturated & (np.abs(normals).sum(-1) > 0) & (albedo.min(-1) > 0.02)
+    ratio = np.median(radiance[use] / (albedo[use] * dn[use, None]), axis=0)
+    return ratio / ratio.mean()
+
+
 def load_photo(folder: Path, photo: str, *, keep_colour=False):
     """albedo, normals (zero outside the mask), radiance, saturated, calibrated light.
 
@@ -199,7 +212,7 @@ def run_colour(data: Path, objects):
             strokes = load_sketch(path).light
             light = divided[4]
             highlight, midtone = SH.stroke_masks(strokes, divided[2].shape[:2])
-            row = {"calibrated": calibrated}
+            row = {"calibrated": calibrated, "photo": photo_colour(*kept)}
             for name in variants:
                 albedo, normals, radiance, saturated, _ = divided if name.startswith("divided") else kept
                 try:
@@ -234,11 +247,15 @@ def run_colour(data: Path, objects):
 
     print("\nlight colour from photos that keep it: max |Δ| over the channels against the calibrated "
           "colour (intensity / its mean), % of the mean; median and largest over the photos")
-    print(f"{'object':<12} {'photos':>6} {'kept (default)':>14} {'default, median':>15} {'default, max':>12} "
-          f"{'fit, median':>11} {'fit, max':>8} {'divided: kept':>13} {'divided: max Δ from white':>25}")
+    print("(photo's own: the colour the photo shows against the LS albedo under the calibrated light, "
+          "photo_colour(); divided: the default on the divided photos, whose light is white)")
+    print(f"{'object':<12} {'photos':>6} {'photo own, median':>17} {'kept (default)':>14} {'default, median':>15} "
+          f"{'default, max':>12} {'fit, median':>11} {'fit, max':>8} {'divided: kept':>13} "
+          f"{'divided: max Δ from white':>25}")
     for obj, rows in summary:
+        own = med([colour_error(r["photo"], r["calibrated"]) for r in rows])
         if not COLOUR_API:
-            print(f"{obj:<12} {len(rows):>6} {'n/a':>14}")
+            print(f"{obj:<12} {len(rows):>6} {own:>17.2f} {'n/a':>14}")
             continue
         err = {name: [colour_error(r[name][2], r["calibrated"]) for r in rows if r[name] is not None]
                for name in ("default", "fit")}
@@ -246,7 +263,7 @@ def run_colour(data: Path, objects):
         div = [r["divided colour"][2] for r in rows if r["divided colour"] is not None]
         div_kept = sum(1 for c in div if c is not None)
         div_err = max((colour_error(c, WHITE) for c in div), default=float("nan"))
-        print(f"{obj:<12} {len(rows):>6} {kept:>8} of {len(rows):<3} {med(err['default']):>15.2f} "
+        print(f"{obj:<12} {len(rows):>6} {own:>17.2f} {kept:>8} of {len(rows):<3} {med(err['default']):>15.2f} "
               f"{max(err['default'], default=float('nan')):>12.2f} {med(err['fit']):>11.2f} "
               f"{max(err['fit'], default=float('nan')):>8.2f} {div_kept:>7} of {len(div):<3} {div_err:>25.2f}")
 
