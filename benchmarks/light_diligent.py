@@ -9,7 +9,17 @@ default estimator, for the same estimator with every pixel weighted alike
 (``highlight_weight=1``, the default before the highlight was weighted), and
 for the paper's plain least squares, in the same run.
 
-    .venv/bin/python benchmarks/light_diligent.py [--data DIR] [OBJECT ...]
+    .venv/bin/python benchmarks/light_diligent.py [--data DIR] [--colour] [OBJECT ...]
+
+``--colour``: the light's colour instead (:func:`run_colour`). DiLiGenT's lights are coloured
+and calibrated; a photo divided by the mean of its three intensities keeps the colour, which the
+estimator should find (``light_color=None``, the default, and ``light_color=True``). Per object:
+the colour's error against the calibrated one (intensity / its mean; largest channel, in % of
+the mean), how often it was kept, the colour the photo shows against the LS albedo under the
+calibrated light (the floor of that error), the default's colour on the divided photos (white
+light), and the direction error and the ambient per channel of the divided photo, the
+coloured photo with a white light (``light_color=False``, the estimator before the colour) and
+with the colour.
 
 The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the
 checkout (see /work/shared/data/README.md for the conventions).

@@ -26,7 +26,14 @@ two calibrated lights (under / at least 55 degrees). The table gives the mean ov
 of each group, the ratio of the pipeline to the oracle, and the negative pixels of the
 pipeline's results (there must be none).
 
-    .venv/bin/python benchmarks/relight_diligent.py [--data DIR] [OBJECT ...]
+    .venv/bin/python benchmarks/relight_diligent.py [--data DIR] [--colour] [OBJECT ...]
+
+``--colour``: the colour group instead (:func:`run_colour`): the photos divided by the mean of
+their intensities keep the light's colour; photo j is relit under photo k's calibrated
+direction and colour (``light_color=`` k's intensity / its mean) and compared with photo k,
+the oracle rendered with k's colour; baselines in the same run: a white light estimated and
+kept (``light_color=False``: photo j's colour only in the carried ratios), the same relit with
+k's colour, and the oracle without a colour.
 """
 
 from __future__ import annotations
