@@ -11,7 +11,7 @@ The photos are among those where the colour comes out right (the benchmark's per
 cat 002, 010, 011, 024 and pot1 001, 002, 010, 011. Not tested, because the estimate is wrong
 there: where the white fit of a coloured photo turns the light into a broad white lobe (cat 068,
 pot1 008, 024, 068: exponent 1-4, an intensity 0.33-0.75 of the divided photo's 0.8-1.0), the
-colour fitted after it, with that lobe held, is 8-30 % off or refused (benchmarks/README.md).
+colour fitted after it (the refit that follows keeps that lobe) is 8-30 % off or refused (benchmarks/README.md).
 """
 
 from __future__ import annotations
