@@ -28,7 +28,6 @@ checkout (see /work/shared/data/README.md for the conventions).
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import statistics
 import sys
@@ -170,9 +169,6 @@ def run(data: Path, objects):
         print(f"{obj:<12} {count:>6} {joint:>16.2f} {even:>11.2f} {paper:>10.2f}")
 
 
-# the colour's API (rgbnwarp.light: Lighting.color, estimate_lighting(light_color=...)); without
-# it only the colour-blind estimate of coloured photos is measured (the "before" figure)
-COLOUR_API = "light_color" in inspect.signature(SH.estimate_lighting).parameters
 WHITE = np.ones(3)
 
 
@@ -199,10 +195,6 @@ def run_colour(data: Path, objects):
     variants = ("divided", "white", "default", "fit", "divided colour")
     options = {"divided": {}, "white": {"light_color": False}, "default": {"light_color": None},
                "fit": {"light_color": True}, "divided colour": {"light_color": None}}
-    if not COLOUR_API:
-        print("\n(rgbnwarp.light has no light colour yet: only the white estimates are measured)")
-        variants = ("divided", "white")
-        options = {"divided": {}, "white": {}}
     summary = []
     for obj in objects:
         files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
@@ -232,12 +224,10 @@ def run_colour(data: Path, objects):
                     print(f"   ({name} on {photo}: {exc})")
                     row[name] = None
                     continue
-                row[name] = (angle_deg(est.direction, light), est.ambient.copy(), getattr(est, "color", None))
+                row[name] = (angle_deg(est.direction, light), est.ambient.copy(), est.color)
             rows.append(row)
 
             def cell(name, what):
-                if name not in row:
-                    return "n/a"
                 if row[name] is None:
                     return "failed"
                 if what == "colour":
@@ -264,9 +254,6 @@ def run_colour(data: Path, objects):
           f"{'divided: max Δ from white':>25}")
     for obj, rows in summary:
         own = med([colour_error(r["photo"], r["calibrated"]) for r in rows])
-        if not COLOUR_API:
-            print(f"{obj:<12} {len(rows):>6} {own:>17.2f} {'n/a':>14}")
-            continue
         err = {name: [colour_error(r[name][2], r["calibrated"]) for r in rows if r[name] is not None]
                for name in ("default", "fit")}
         kept = sum(1 for r in rows if r["default"] is not None and r["default"][2] is not None)
@@ -283,9 +270,6 @@ def run_colour(data: Path, objects):
     for obj, rows in summary:
         cells = []
         for name in ("divided", "white", "default", "fit"):
-            if name not in variants:
-                cells.append("n/a")
-                continue
             cells.append(f"{med([90.0 if r[name] is None else r[name][0] for r in rows]):.2f}")
         print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
 
@@ -295,8 +279,8 @@ def run_colour(data: Path, objects):
     for obj, rows in summary:
         cells = []
         for name in ("divided", "white", "default", "fit"):
-            amb = [r[name][1] for r in rows if r.get(name) is not None]
-            cells.append("n/a" if not amb else "/".join(f"{x:.3f}" for x in np.median(amb, axis=0)))
+            amb = [r[name][1] for r in rows if r[name] is not None]
+            cells.append("-" if not amb else "/".join(f"{x:.3f}" for x in np.median(amb, axis=0)))
         print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
 
 

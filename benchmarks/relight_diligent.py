@@ -39,7 +39,6 @@ k's colour, and the oracle without a colour.
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import sys
 from pathlib import Path
@@ -195,11 +194,6 @@ def run(data: Path, objects):
     _print_table("relative mean absolute error against photo k (mean over pairs), DiLiGenT, global mode", rows)
 
 
-# the colour's API (Lighting.color, estimate_lighting(light_color=...), warp(light_color=...));
-# without it only the white-light pipeline is measured on coloured photos (the "before" figure)
-COLOUR_API = "light_color" in inspect.signature(light.estimate_lighting).parameters
-
-
 def run_colour(data: Path, objects):
     """The colour group: photos divided by the mean of their intensities (the light's colour
     kept), photo j relit under photo k's calibrated direction and colour, against photo k.
@@ -211,10 +205,7 @@ def run_colour(data: Path, objects):
     split's ratios: how the pipeline relit coloured photos before the light had a colour); the
     same white estimate relit with photo k's colour; and the oracle without a colour.
     """
-    white = {"light_color": False} if COLOUR_API else {}
-    estimates = [{"light_color": None}, white] if COLOUR_API else [white]
-    if not COLOUR_API:
-        print("(rgbnwarp has no light colour yet: the pipeline column is the white light's)")
+    estimates = [{"light_color": None}, {"light_color": False}]
     rows = []
     for obj in objects:
         folder = data / obj
@@ -229,16 +220,11 @@ def run_colour(data: Path, objects):
             for k, (_, _, photo_k, sat_k, light_k, colour_k) in targets.items():
                 if k == j:
                     continue
-                scores, selc = _scores(p, photo_k, sat_k, light_k, colour_k=colour_k,
-                                       new_colour=colour_k if COLOUR_API else None)
-                if COLOUR_API:
-                    est_w = p["ests"][1]
-                    for key, changes in (("white", {}), ("white, k's colour", {"light_color": tuple(colour_k)})):
-                        res = warp(p["rgbn"], Sketch([], p["strokes"]), lighting=est_w, light=az_el(light_k),
-                                   fill="none", **changes)
-                        scores[key] = rel_mae(res.result, photo_k, selc)
-                else:
-                    scores["white"] = scores["pipeline"]
+                scores, selc = _scores(p, photo_k, sat_k, light_k, colour_k=colour_k, new_colour=colour_k)
+                for key, changes in (("white", {}), ("white, k's colour", {"light_color": tuple(colour_k)})):
+                    res = warp(p["rgbn"], Sketch([], p["strokes"]), lighting=p["ests"][1], light=az_el(light_k),
+                               fill="none", **changes)
+                    scores[key] = rel_mae(res.result, photo_k, selc)
                 oracle_white = p["albedo"] * np.maximum(p["normals"] @ light_k, 0.0)[..., None]
                 scores["oracle, white"] = rel_mae(oracle_white, photo_k, selc)
                 groups[_group(p["light"], light_k)].append(scores)
