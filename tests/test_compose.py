@@ -125,3 +125,30 @@ def test_gamma_fill_takes_the_background_side_and_its_grain():
     assert halo[gamma].mean() > 1.2 * want_mean.mean()
     # seeded: the same call gives the same pixels
     np.testing.assert_array_equal(C.fill_uncovered(image, gamma, "telea", exclude=new), out)
+
+
+@pytest.mark.parametrize("method", ["telea", "ns"])
+def test_fill_also_fills_each_picture_as_its_own_call(method):
+    """also=: the colour warp and the relit result share Γ's geometry; each picture comes out
+    bit for bit as its own call fills it (its own values, the same seeded grain), a grey
+    (H, W) picture too; a bad extra picture is refused before anything is written."""
+    rng = np.random.default_rng(11)
+    h, w = 90, 120
+    yy, xx = np.mgrid[0:h, 0:w]
+    old = (xx - 60) ** 2 + (yy - 45) ** 2 < 35 ** 2
+    new = (xx - 60) ** 2 + (yy - 45) ** 2 < 24 ** 2
+    gamma = old & ~new
+    pictures = [(0.3 + 0.05 * rng.standard_normal((h, w, 3))).astype(np.float32) for _ in range(2)]
+    pictures.append((0.5 + 0.05 * rng.standard_normal((h, w))).astype(np.float32))
+    for p in pictures:
+        p[new] = 0.8
+    want = [C.fill_uncovered(p, gamma, method, exclude=new, seed=3) for p in pictures]
+    got = [p.copy() for p in pictures]
+    C.fill_uncovered(got[0], gamma, method, out=got[0], exclude=new, seed=3, also=got[1:])
+    for g, wnt in zip(got, want):
+        assert g.tobytes() == wnt.tobytes()
+    keep = pictures[0].copy()
+    with pytest.raises(InputError, match=r"fill_uncovered\(also=\.\.\.\)\[0\] must be a writable float32 "
+                                         r"array of size 90x120 \(filled in place\), got float64"):
+        C.fill_uncovered(keep, gamma, method, out=keep, exclude=new, also=[np.zeros((h, w, 3))])
+    assert keep.tobytes() == pictures[0].tobytes()

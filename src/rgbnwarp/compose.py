@@ -142,7 +142,7 @@ def fill_margin(radius=5.0) -> int:
 
 
 def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, exclude=None,
-                   noise=True, seed=0):
+                   noise=True, seed=0, also=()):
     """Fill Γ (what the object no longer covers) by OpenCV inpainting, from the background side.
 
     Parameters
@@ -167,6 +167,10 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, ex
         Gaussian noise with the per-channel standard deviation of the known
         background around Γ after a 5x5 blur is taken off (seeded by ``seed``),
         so the filled patch is as grainy as what surrounds it.
+    also : sequence of (H, W, C) float32 arrays
+        More pictures of the same size filled in place the same way, each as its own
+        call would fill it (its own values, grain seeded by ``seed``): Γ's window, the
+        exclusion's nearest-background map and the grain's ring are made once for all.
 
     Returns
     -------
@@ -194,70 +198,99 @@ def fill_uncovered(image, uncovered, method="telea", *, radius=5.0, out=None, ex
     elif out is not image or img is not image:
         raise InputError("fill_uncovered(out=...) must be the image itself, a float32 array "
                          "(in-place fill)")
+    also = list(also)
+    for k, other in enumerate(also):
+        if not (isinstance(other, np.ndarray) and other.dtype == np.float32 and other.shape[:2] == mask.shape
+                and other.flags.writeable):
+            raise InputError(f"fill_uncovered(also=...)[{k}] must be a writable float32 array of "
+                             f"size {mask.shape[0]}x{mask.shape[1]} (filled in place), got "
+                             f"{getattr(other, 'dtype', type(other).__name__)} {np.shape(other)}")
     if method == "none" or not mask.any():
         return out
-    flag = cv2.INPAINT_TELEA if method == "telea" else cv2.INPAINT_NS
-    bx0, by0, bx1, by1 = mask_box(mask)
-    pad = fill_margin(radius)
-    r0, r1 = max(by0 - pad, 0), min(by1 + pad, img.shape[0])
-    c0, c1 = max(bx0 - pad, 0), min(bx1 + pad, img.shape[1])
-    m = mask[r0:r1, c0:c1]
-    hole = m.copy()
-    if exclude is not None:
-        hole |= exclude[r0:r1, c0:c1]  # the object is no source: only the background feeds Γ
-    sub_mask = hole.astype(np.uint8) * 255
-    flat = img.ndim == 2
-    sub = img[r0:r1, c0:c1]
-    if flat:
-        sub = sub[:, :, None]
-    filled = np.empty_like(sub)
-    source = sub_mask == 0
-    if not source.any():  # nothing to take the fill from: keep the plain inpainting of Γ
-        sub_mask = m.astype(np.uint8) * 255
-        source = ~m
-    feed = sub
-    if exclude is not None and source.any() and (hole & ~m).any():
-        # The object must not feed Γ, but inpainting all of it costs what Λ's size does (150 ms
-        # on a 0.3-Mpx case): give its pixels the colour of the nearest background pixel instead
-        # (one exact distance transform) and inpaint Γ alone, from background colours only.
-        from scipy.ndimage import distance_transform_edt
+    plan = _FillPlan(mask, exclude, radius, img.shape[:2])
+    for target in (out, *also):
+        plan.fill(target, cv2.INPAINT_TELEA if method == "telea" else cv2.INPAINT_NS, noise, seed)
+    return out
 
-        # (smoothed over the background alone, so that Γ's fill is as smooth as Telea's own and
-        # the grain added below is the background's, not twice it)
-        iy, ix = distance_transform_edt(hole, return_distances=False, return_indices=True)
-        w8 = source.astype(np.float32)
-        den = cv2.blur(w8, (7, 7))
-        smooth = np.stack([cv2.blur(np.ascontiguousarray(sub[:, :, k]) * w8, (7, 7)) for k in range(sub.shape[2])],
-                          axis=2) / np.maximum(den, 1e-6)[:, :, None]
-        feed = sub.copy()
-        obj = hole & ~m
-        feed[obj] = smooth[iy[obj], ix[obj]]
-        sub_mask = m.astype(np.uint8) * 255
-    for k in range(sub.shape[2]):
-        # 16-bit codes over the window's value range: OpenCV 5's Telea gives garbage on
-        # float32 input, and 1/65535 of the range is far below anything visible.
-        chan = feed[:, :, k]
-        lo = float(chan[source].min()) if source.any() else 0.0
-        hi = float(chan[source].max()) if source.any() else 1.0
-        scale = (hi - lo) / 65535.0 if hi > lo else 1.0
-        codes = np.rint(np.clip((chan - lo) / scale, 0, 65535)).astype(np.uint16)
-        res = cv2.inpaint(codes, sub_mask, float(radius), flag)
-        filled[:, :, k] = res.astype(np.float32) * np.float32(scale) + np.float32(lo)
-    if noise:
+
+class _FillPlan:
+    """What :func:`fill_uncovered` derives from Γ and the exclusion alone (not from a picture):
+    the window, the inpainting mask, the source pixels, the object's nearest background pixel
+    and the grain's ring; :meth:`fill` fills one picture with it."""
+
+    def __init__(self, mask, exclude, radius, shape):
+        bx0, by0, bx1, by1 = mask_box(mask)
+        pad = fill_margin(radius)
+        r0, r1 = max(by0 - pad, 0), min(by1 + pad, shape[0])
+        c0, c1 = max(bx0 - pad, 0), min(bx1 + pad, shape[1])
+        self.window, self.radius = (slice(r0, r1), slice(c0, c1)), float(radius)
+        m = self.m = mask[r0:r1, c0:c1]
+        hole = m.copy()
+        if exclude is not None:
+            hole |= exclude[r0:r1, c0:c1]  # the object is no source: only the background feeds Γ
+        sub_mask = hole.astype(np.uint8) * 255
+        source = sub_mask == 0
+        if not source.any():  # nothing to take the fill from: keep the plain inpainting of Γ
+            sub_mask = m.astype(np.uint8) * 255
+            source = ~m
+        self.source = source
+        self.nearest = None
+        if exclude is not None and source.any() and (hole & ~m).any():
+            # The object must not feed Γ, but inpainting all of it costs what Λ's size does (150 ms
+            # on a 0.3-Mpx case): give its pixels the colour of the nearest background pixel instead
+            # (one exact distance transform) and inpaint Γ alone, from background colours only.
+            from scipy.ndimage import distance_transform_edt
+
+            iy, ix = distance_transform_edt(hole, return_distances=False, return_indices=True)
+            obj = hole & ~m
+            w8 = source.astype(np.float32)
+            self.nearest = (obj, iy[obj], ix[obj], w8, np.maximum(cv2.blur(w8, (7, 7)), 1e-6))
+            sub_mask = m.astype(np.uint8) * 255
+        self.sub_mask = sub_mask
+        self.ring = None
         # the background's fine texture: what a 5x5 blur takes off it, in a ring around Γ
         near = cv2.dilate(m.astype(np.uint8), np.ones((17, 17), np.uint8)) > 0
         ring = near & source
         ring_in = cv2.erode(source.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         ring &= ring_in
         if ring.sum() >= 16:
+            self.ring = ring
+
+    def fill(self, out, flag, noise, seed):
+        """Fill Γ in ``out`` (a float32 picture) in place."""
+        m, source = self.m, self.source
+        flat = out.ndim == 2
+        sub = out[self.window]
+        if flat:
+            sub = sub[:, :, None]
+        filled = np.empty_like(sub)
+        feed = sub
+        if self.nearest is not None:
+            # (smoothed over the background alone, so that Γ's fill is as smooth as Telea's own and
+            # the grain added below is the background's, not twice it)
+            obj, iy, ix, w8, den = self.nearest
+            smooth = np.stack([cv2.blur(np.ascontiguousarray(sub[:, :, k]) * w8, (7, 7))
+                               for k in range(sub.shape[2])], axis=2) / den[:, :, None]
+            feed = sub.copy()
+            feed[obj] = smooth[iy, ix]
+        for k in range(sub.shape[2]):
+            # 16-bit codes over the window's value range: OpenCV 5's Telea gives garbage on
+            # float32 input, and 1/65535 of the range is far below anything visible.
+            chan = feed[:, :, k]
+            lo = float(chan[source].min()) if source.any() else 0.0
+            hi = float(chan[source].max()) if source.any() else 1.0
+            scale = (hi - lo) / 65535.0 if hi > lo else 1.0
+            codes = np.rint(np.clip((chan - lo) / scale, 0, 65535)).astype(np.uint16)
+            res = cv2.inpaint(codes, self.sub_mask, self.radius, flag)
+            filled[:, :, k] = res.astype(np.float32) * np.float32(scale) + np.float32(lo)
+        if noise and self.ring is not None:
             rng = np.random.default_rng(seed)
             for k in range(sub.shape[2]):
                 chan = np.where(source, sub[:, :, k], filled[:, :, k]).astype(np.float32)
                 fine = chan - cv2.blur(chan, (5, 5))
                 # a 5x5 box mean removes 1/25 of white noise's variance: undo that
-                sd = float(np.std(fine[ring])) * math.sqrt(25.0 / 24.0)
+                sd = float(np.std(fine[self.ring])) * math.sqrt(25.0 / 24.0)
                 grain = rng.standard_normal(int(m.sum())).astype(np.float32) * np.float32(sd)
                 filled[:, :, k][m] += grain
-    view = out[r0:r1, c0:c1]
-    view[m] = (filled[:, :, 0] if flat else filled)[m]
-    return out
+        view = out[self.window]
+        view[m] = (filled[:, :, 0] if flat else filled)[m]

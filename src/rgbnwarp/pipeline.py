@@ -878,11 +878,11 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
         # from the background side only (the object now covers Λ), with its grain; the
         # box holds Γ's fill window (compose.fill_margin), so the same bits as on the
         # whole picture
-        C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box, seed=index)
+        # (the relit result the same way as the colour warp, from one geometry)
+        C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box, seed=index,
+                         also=(state.buf.result,) if relit_mode else ())
         if relit_mode:
             buf = state.buf
-            C.fill_uncovered(buf.result, gamma, opt.fill, out=buf.result, exclude=region_box,
-                             seed=index)
             gx0, gy0, gx1, gy1 = mask_box(gamma)
             g_win = (slice(gy0, gy1), slice(gx0, gx1))
             g = gamma[g_win]
