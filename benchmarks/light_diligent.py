@@ -99,12 +99,17 @@ def angle_deg(u, v):
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
-def run(data: Path, objects):
-    summary = []
+def sketched(data: Path, objects):
+    """(object, its data folder, its sketch files) for the objects with both, in order."""
     for obj in objects:
         files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
-        if not files or not (data / obj).is_dir():
-            continue
+        if files and (data / obj).is_dir():
+            yield obj, data / obj, files
+
+
+def run(data: Path, objects):
+    summary = []
+    for obj, _, files in sketched(data, objects):
         print(f"\n{obj}")
         print(f"{'photo':>6} {'calibrated light':>26} {'joint (default)':>16} {'unweighted':>11} {'paper LS':>10} "
               f"{'highlight cue':>14} {'ms':>6}")
@@ -196,10 +201,7 @@ def run_colour(data: Path, objects):
     options = {"divided": {}, "white": {"light_color": False}, "default": {"light_color": None},
                "fit": {"light_color": True}, "divided colour": {"light_color": None}}
     summary = []
-    for obj in objects:
-        files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
-        if not files or not (data / obj).is_dir():
-            continue
+    for obj, _, files in sketched(data, objects):
         print(f"\n{obj}: light colour (photos divided by the mean intensity keep it)")
         print(f"{'photo':>6} {'calibrated':>17} {'default':>17} {'fit':>17} {'Δ% default':>10} {'Δ% fit':>7} "
               f"{'divided':>17}  direction error: divided / white / default / fit")

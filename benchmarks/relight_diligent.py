@@ -49,7 +49,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "src"))
 
-from light_diligent import data_folder, light_colour, load_photo  # noqa: E402
+from light_diligent import data_folder, light_colour, load_photo, sketched  # noqa: E402
 
 from rgbnwarp import light  # noqa: E402
 from rgbnwarp.buffers import RGBNImage  # noqa: E402
@@ -175,11 +175,7 @@ def _print_table(title, rows, extra=()):
 
 def run(data: Path, objects):
     rows = []
-    for obj in objects:
-        folder = data / obj
-        files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
-        if not files or not folder.is_dir():
-            continue
+    for obj, folder, files in sketched(data, objects):
         targets = {k: load_photo(folder, k) for k in TARGETS}
         groups = {"< 55°": [], ">= 55°": []}
         for path in files:
@@ -207,11 +203,7 @@ def run_colour(data: Path, objects):
     """
     estimates = [{"light_color": None}, {"light_color": False}]
     rows = []
-    for obj in objects:
-        folder = data / obj
-        files = sorted(HERE.glob(f"sketches/{obj}_[0-9][0-9][0-9].json"))
-        if not files or not folder.is_dir():
-            continue
+    for obj, folder, files in sketched(data, objects):
         targets = {k: load_photo(folder, k, keep_colour=True) + (light_colour(folder, k),) for k in TARGETS}
         groups = {"< 55°": [], ">= 55°": []}
         for path in files:
