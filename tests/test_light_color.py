@@ -461,3 +461,21 @@ def test_warp_options_fit_light_color_reaches_the_estimate(coloured):
         WarpOptions(fit_light_color="yes")
     with pytest.raises(InputError, match=r"fit_light_color=True needs light_method='joint'"):
         WarpOptions(fit_light_color=True, light_method="paper")
+
+
+def test_single_photo_normals_read_a_given_colour_s_brightness():
+    """estimate_normals with a given lighting: a grey colour (0.5, 0.5, 0.5) at intensity 2 is the
+    same light as white at intensity 1, so the refined normals and the albedo are the same (the
+    grey model of the refinement takes the colour's mean, not the intensity alone)."""
+    from rgbnwarp.normals import estimate_normals
+
+    albedo, n, inside = sphere()
+    albedo = (0.6 * albedo / albedo.max()).astype(np.float32)
+    white = Lighting(ambient=[0.05, 0.05, 0.05], direction=[0.3, 0.2, 0.93], intensity=1.0)
+    photo = shade(albedo, n, white)
+    grey = Lighting(ambient=white.ambient, direction=white.direction, intensity=2.0, color=(0.5, 0.5, 0.5))
+    np.testing.assert_array_equal(shade(albedo, n, grey), photo)  # the same light
+    a = estimate_normals(photo, inside, lighting=white)
+    b = estimate_normals(photo, inside, lighting=grey)
+    np.testing.assert_allclose(b.rgbn.normals, a.rgbn.normals, atol=1e-5)
+    np.testing.assert_allclose(b.rgbn.albedo, a.rgbn.albedo, atol=1e-5)

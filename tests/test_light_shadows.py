@@ -303,6 +303,10 @@ def test_real_photo_relit_with_cast_shadows_beats_the_oracle_and_the_model(data_
 
 def test_the_surface_of_the_same_normals_is_integrated_once(monkeypatch):
     from rgbnwarp.light import shadows
+    from rgbnwarp._recent import Recent
+
+    monkeypatch.setattr(shadows, "_HEIGHTS", Recent(4))  # (nothing remembered from other tests)
+    monkeypatch.setattr(shadows, "_SEEN", Recent(8))
 
     z, n = bump_scene(size=(40, 50), height=10.0, sigma=4.0, centre=(20.0, 25.0))
     mask = np.ones(z.shape, bool)
@@ -321,12 +325,15 @@ def test_the_surface_of_the_same_normals_is_integrated_once(monkeypatch):
     assert len(calls) == 2
 
 
-def test_a_light_s_shadows_are_marched_once_and_the_key_holds_the_mask(monkeypatch):
+def test_a_light_s_shadows_are_marched_once_per_surface_and_light(monkeypatch):
     """visibility() remembers its march per surface and light: the same call marches once and
-    gives the same values; a new light, or a known pixel with a zero normal (the same work grid,
-    another march mask), marches again and equals the march without the memory."""
+    gives the same values; a new light, other normals, or another mask with the same normals
+    march again, each equal to the march without the memory."""
+    from rgbnwarp._recent import Recent
     from rgbnwarp.light import shadows
 
+    monkeypatch.setattr(shadows, "_SEEN", Recent(8))  # (nothing remembered from other tests)
+    monkeypatch.setattr(shadows, "_HEIGHTS", Recent(4))
     z, n = bump_scene()
     mask = np.ones(z.shape, bool)
     marches = []
@@ -341,18 +348,19 @@ def test_a_light_s_shadows_are_marched_once_and_the_key_holds_the_mask(monkeypat
     SH.visibility(n, mask, direction(20.0, 25.0))
     assert len(marches) == 3  # (the call with height= marches without the memory)
     holed = n.copy()
-    holed[60, 80] = 0.0  # known, no normal: left out of the work grid, still in the march's mask
+    holed[60, 80] = 0.0  # a known pixel without a normal: another surface
     got = SH.visibility(holed, mask, d)
     assert len(marches) == 4
     np.testing.assert_array_equal(got, SH.visibility(holed, mask, d, height=SH.height_from_normals(holed, mask)))
     unmasked = mask.copy()
-    unmasked[60, 80] = False  # the same work grid (and heights); the march reads the mask
+    unmasked[60, 80] = False  # the same normals, another mask (the march reads it)
     got = SH.visibility(holed, unmasked, d)
     assert len(marches) == 6
     np.testing.assert_array_equal(got, SH.visibility(holed, unmasked, d,
                                                      height=SH.height_from_normals(holed, unmasked)))
 
 
+@pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
 def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
     """The products run in parallel, the dot products in one order: the same bits on 1 thread."""
     import numba
@@ -364,7 +372,7 @@ def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
     b, x0 = rng.standard_normal(n), rng.standard_normal(n)
     runs = []
     threads = numba.get_num_threads()
-    for count in sorted({1, threads}):
+    for count in (1, 2):
         numba.set_num_threads(count)
         try:
             x = x0.copy()
@@ -373,4 +381,4 @@ def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
         finally:
             numba.set_num_threads(threads)
         runs.append(x)
-    assert all(np.array_equal(runs[0], x) for x in runs)
+    assert len(runs) == 2 and np.array_equal(runs[0], runs[1])

@@ -179,7 +179,7 @@ def _integrate_cached(n, m, key=None):
     return _HEIGHTS.get(_digest(n, m) if key is None else key, make)
 
 
-_SEEN = Recent(8)  # (surface digest, march mask, light) -> its visibility on the work grid (read-only)
+_SEEN = Recent(8)  # (work grid's digest, light) -> its visibility on the work grid (read-only)
 
 
 def height_from_normals(normals, mask):
@@ -276,25 +276,20 @@ def visibility(normals, mask, direction, *, height=None):
             raise InputError(f"height: needs shape {mask.shape}, got {z.shape}")
         out[box] = _march(z[box], mask[box], d)
         return out
-    # on the work grid (its own heights, in its pixels: the slopes do not change), the surface
-    # integrated once and its shadows marched once per light, both remembered by content: the
-    # editor relights one picture under one light after another, and global mode asks for the
-    # old light's shadows at every call. At full size the march reads the mask itself (the work
-    # grid's leaves out known pixels with a zero normal), which the key then holds too.
+    # on the work grid (its own heights, in its pixels: the slopes do not change; at full size the
+    # box's normals and mask themselves), the surface integrated once and its shadows marched once
+    # per light, both remembered by the grid's content: the editor relights one picture under one
+    # light after another, and global mode asks for the old light's shadows at every call
     n, m, _, _ = _work_grid(normals, mask)
     key = _digest(n, m)
     z = _integrate_cached(n, m, key) if m.any() else np.zeros(m.shape)
-    reach = np.ascontiguousarray(mask[box]) if factor == 1 else m
-    light = np.r_[d, LIGHT_RADIUS_DEG].tobytes()
-    if factor == 1:
-        key += hashlib.blake2b(reach.tobytes(), digest_size=16).digest()
 
     def march():
-        seen = _march(z, reach, d)
+        seen = _march(z, m, d)
         seen.flags.writeable = False
         return seen
 
-    small = _SEEN.get(key + light, march)
+    small = _SEEN.get(key + np.r_[d, LIGHT_RADIUS_DEG].tobytes(), march)
     if factor == 1:
         out[box] = small
     else:

@@ -396,13 +396,14 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
 
     d = np.asarray(light.direction, np.float64)
     amb_grey = (albedo0 * light.ambient[None, None, :]).mean(axis=2)  # A of the grey model
+    i_grey = _grey_intensity(light)
     spec0 = _specular(n0, light)
-    weights = (mr & ~sr & (spec0 < 0.1 * max(light.intensity, 1e-12))).astype(np.float64)
+    weights = (mr & ~sr & (spec0 < 0.1 * max(i_grey, 1e-12))).astype(np.float64)
     # near the outline the shading of a pixel mixes grazing slopes and the background: trust it less
     weights *= np.clip(n0[..., 2] / _RIM_NZ, 0.0, 1.0) ** 2
     # the albedo level: photo ≈ g (A + i max(n·d, 0)) on the usable pixels (about 1 for a light
     # estimated from this photo, a given light's level otherwise)
-    model0 = amb_grey + light.intensity * np.maximum((n0 * d).sum(-1), 0.0)
+    model0 = amb_grey + i_grey * np.maximum((n0 * d).sum(-1), 0.0)
     gain = float((weights * grey * model0).sum() / max((weights * model0 * model0).sum(), 1e-300))
     for _ in range(10 if settings.darker < 1 else 0):
         # the level of the bright envelope: a pixel darker than the model may be paint or a cast
@@ -413,7 +414,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         raise LightingError("the photo does not brighten where the light faces the inflated surface: "
                             "check the light (direction toward the light, OpenGL frame)")
     # a pixel brighter than any Lambertian normal could make it is a highlight: no data there
-    bright = mr & (grey > _BRIGHT_LIMIT * gain * (amb_grey + light.intensity))
+    bright = mr & (grey > _BRIGHT_LIMIT * gain * (amb_grey + i_grey))
     if bright.any():
         bright = cv2.dilate(bright.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
         weights[bright] = 0.0
@@ -425,8 +426,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         say(f"refining by the shading (grid 1/{factor})")
         mw, gwx, gwy, Yw, ww, aw = _work_grid(mr, factor, exponent, height_scale, curves, offset,
                                               grey, weights, amb_grey, (h, g0x, g0y))
-        delta_w, info = refine_height(mw, gwx, gwy, Yw, ww, gain * aw, gain * light.intensity, d,
-                                      settings)
+        delta_w, info = refine_height(mw, gwx, gwy, Yw, ww, gain * aw, gain * i_grey, d, settings)
         info["ran"] = True
         info["grid_factor"] = factor
         delta = _upsample(delta_w, factor, mr.shape) * factor  # heights scale with the pixel size
@@ -540,6 +540,12 @@ def _blur(a, sigma):
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
+def _grey_intensity(light):
+    """The direct light's grey level: the intensity times its colour's mean (1 for a fitted
+    colour, but a given lighting file's colour need not be normalised)."""
+    return light.intensity if light.color is None else light.intensity * float(np.mean(light.color))
+
+
 def _albedo(ir, n, mr, sr, light, gain):
     """Photo / shading per channel; unreliable pixels from their neighbours; clamped."""
     d = np.asarray(light.direction, np.float32)
@@ -550,7 +556,7 @@ def _albedo(ir, n, mr, sr, light, gain):
     if light.color is not None:  # the light's colour, on its direct term only (white: no factor)
         direct = direct * np.asarray(light.color, np.float32)[None, None, :]
     shading = amb[None, None, :] + direct
-    floor = _SHADE_FLOOR * (float(light.ambient.mean()) + light.intensity)
+    floor = _SHADE_FLOOR * (float(light.ambient.mean()) + _grey_intensity(light))
     # every channel's shading above the floor (a channel without ambient light is 0 in shadow)
     weakest = light.intensity if light.color is None else light.intensity * float(np.min(light.color))
     reliable = mr & ~sr & (float(amb.min()) + weakest * facing >= floor)
