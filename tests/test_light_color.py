@@ -216,6 +216,9 @@ def test_a_white_noiseless_render_comes_back_white_with_the_old_parameters():
     why = est.diagnostics["light_color"]
     assert why["mode"] == "auto" and why["kept"] is False and why["why"].startswith("white: ")
     np.testing.assert_allclose(why["fitted"], 1.0, atol=1e-6)
+    # the colour looked at before any lobe is white too, so nothing was held (the white path alone)
+    assert why["early"]["held"] is False and why["early"]["departure"] < 0.02
+    assert "path_costs" not in why
     assert white.diagnostics["light_color"] == {"mode": "white", "fitted": None, "kept": False,
                                                 "why": "white, as asked"}
     forced = estimate_lighting(albedo, n, img, hl, mid, saturated=sat, light_color=True)
@@ -232,6 +235,10 @@ def test_a_coloured_light_is_recovered(lobe, noise):
     lc = est.diagnostics["light_color"]
     assert lc["kept"] is True and lc["why"].startswith("coloured: "), lc
     assert lc["refits"] == 1  # direction and lobe fitted again with the colour held, once
+    # the colour before any lobe (midtones, attached shadows, the starting direction) is close
+    # already (measured within 0.0002-0.005) and held from the start
+    assert lc["early"]["held"] is True
+    np.testing.assert_allclose(lc["early"]["colour"], BLUISH, atol=0.01)
     assert est.color.mean() == pytest.approx(1.0, abs=1e-12)
     # noiseless: what the white fit's lean leaves after one refit (1e-4); with noise of 0.002: close
     tol = dict(col=3e-4, amb=5e-4, rel_i=1e-3, deg=5e-3, rel_s=5e-3) if noise == 0 else \

@@ -8,10 +8,10 @@ divided per channel has a white light. Tolerances are measured with
 ``benchmarks/light_diligent.py --colour`` (benchmarks/README.md, "Light colour on real photos").
 
 The photos are among those where the colour comes out right (the benchmark's per-photo table):
-cat 002, 010, 011, 024 and pot1 001, 002, 010, 011. Not tested, because the estimate is wrong
-there: where the white fit of a coloured photo turns the light into a broad white lobe (cat 068,
-pot1 008, 024, 068: exponent 1-4, an intensity 0.33-0.75 of the divided photo's 0.8-1.0), the
-colour fitted after it (the refit that follows keeps that lobe) is 8-30 % off or refused (benchmarks/README.md).
+cat 002, 010, 011, 024 and pot1 001, 002, 010, 011; and the four where the white fit of a coloured
+photo turns the light into a broad white lobe (cat 068, pot1 008, 024, 068), so that a colour
+fitted after it was 8-30 % off or refused, which the colour estimated before any lobe and held
+through the fits puts right (benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -101,3 +101,33 @@ def test_pot1_divided_per_channel_keeps_only_its_albedo_tint(data_dir, photo):
     assert np.abs(est.color - 1.0).max() < 0.06
     assert np.sign(est.color[0] - 1.0) == np.sign(own[0] - 1.0) == 1.0
     assert np.sign(est.color[2] - 1.0) == np.sign(own[2] - 1.0) == -1.0
+
+
+BROAD_LOBE = [("cat", "068"), ("pot1", "008"), ("pot1", "024"), ("pot1", "068")]
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("obj, photo", BROAD_LOBE)
+def test_a_colour_held_from_the_start_keeps_the_light_from_turning_into_a_broad_white_lobe(data_dir, obj, photo):
+    divided, _ = _estimate(data_dir, obj, photo, keep_colour=False)
+    # the symptom: white, the light becomes a broad lobe of about half the divided photo's intensity
+    # (measured: exponent 1.0-4.2, intensity 0.42-0.63 of the divided photo's), and a colour fitted
+    # after it kept that lobe (8-30 % off, or refused on pot1 068)
+    white, _ = _estimate(data_dir, obj, photo, keep_colour=True, light_color=False)
+    assert white.shininess < 5 and white.intensity < 0.7 * divided.intensity
+    est, own = _estimate(data_dir, obj, photo, keep_colour=True)
+    lc = est.diagnostics["light_color"]
+    assert lc["early"]["held"] is True and lc["early"]["departure"] > 0.1  # measured 15-31 %
+    costs = lc["path_costs"]  # the held path won, clearly (measured 0.62-0.93 of the white path's cost)
+    assert costs["held from the start"] < 0.95 * costs["white first"]
+    assert est.color is not None
+    calibrated = light_colour(data_dir / obj, photo)
+    # measured 0.3 % (cat), 5.6-6.2 % (pot1, whose LS albedo is tinted: the photo's own colour is
+    # 1.8-3.6 % off the calibrated one), against the photo's own 0.6 % and 2.6-4.0 %
+    assert np.abs(est.color - calibrated).max() < (0.01 if obj == "cat" else 0.07)
+    assert np.abs(est.color - own).max() < (0.01 if obj == "cat" else 0.05)
+    # the light is the divided photo's again, with a lobe like its own (measured: intensity within
+    # 0.3-3.6 %, exponent 13-182 against 15-196), and no ambient bought with it
+    assert est.intensity == pytest.approx(divided.intensity, rel=0.05)
+    assert est.shininess > 10
+    assert np.all(est.ambient <= 0.005)

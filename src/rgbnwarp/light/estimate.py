@@ -27,13 +27,21 @@ Estimation (:func:`estimate_lighting`) offers two methods:
     then, with that direction fixed, ambient, intensity and lobe are fitted
     again with every pixel weighted alike, so that the midtones set the
     ambient and the intensity. A noiseless Blinn–Phong render is recovered
-    exactly (any weight leaves the exact solution exact). Last, the light's
-    colour (``light_color``): per channel ambient and intensity with the
-    direction and the lobe held, kept only where it explains the strokes
-    better than two free parameters would by chance and is more than a 2 %
-    tint; a kept colour is held while direction and lobe are fitted once more
-    (a white render keeps the white fit's bits; a coloured one is recovered to
-    about 1e-4).
+    exactly (any weight leaves the exact solution exact). The light's colour
+    (``light_color``) is looked at twice. First, before any lobe: per channel
+    ambient and intensity on the midtones and the attached shadows for the
+    first starting direction (linear, robust). A light that is more than a 2 %
+    tint there is estimated a second time with that colour held through every
+    fit above (a white light can turn a coloured one into a broad white lobe,
+    which a colour fitted after it keeps), and that estimate replaces the
+    white one where it explains the strokes clearly better (cost at most
+    0.95 of the white path's). Last, on each path: with the direction and the
+    lobe held, per channel ambient and intensity, kept only where the colour
+    explains the strokes better than two free parameters would by chance and
+    is more than a 2 % tint. A kept colour is held while direction and lobe
+    are fitted once more (a white render, whose colour before the lobe is
+    within 2 %, takes the white path alone and keeps its bits; a coloured one
+    is recovered to about 1e-4).
 ``"paper"``
     The paper's two linear steps: least squares in the six unknowns
     ``(a, l = i d)`` on the midtones, then ``log k_s + alpha log(h.n) = log S``
@@ -800,7 +808,9 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     residual weights of subsampled strokes (scalars or arrays); ``pool`` is
     ((rho, n, I), pixels of the picture each pool pixel stands for) or None. ``light_color``:
     :func:`_light_colour` on the last fit (None: where the data ask for it, True: always,
-    False: white). Returns (a, i, d, k_s, alpha, specular colour, light colour)."""
+    False: white); unless False, the colour before any lobe (:func:`_colour_start`) may also
+    be held from the start (module notes). Returns (a, i, d, k_s, alpha, specular colour,
+    light colour)."""
     rho_m, n_m, I_m = mid
     starts = []
     if hl is not None:
@@ -815,38 +825,41 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         starts.append(("midtone least squares", l_ls / np.linalg.norm(l_ls)))
     if not starts:
         return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
-    # one round from every start; the best one is refined with its shadows re-selected. The
-    # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
-    # ambient trading against the light; in the direction fits it moved the direction instead
-    # (cat 068: 4.2 -> 8.8 degrees)
     refit = hl is not None and highlight_weight != 1.0
-    best = None
-    for name, d0 in starts:
-        fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
-                           highlight_weight=highlight_weight, group_weights=group_weights,
-                           cap_ambient=not refit)
-        if fit is None:
-            continue
-        if best is None or fit["score"] < best["score"]:
-            best = dict(fit, start=name)
-    if best is not None:
-        refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
-                               highlight_weight=highlight_weight, group_weights=group_weights,
-                               cap_ambient=not refit)
-        if refined is not None:
-            best = dict(refined, start=best["start"])
-    if best is None:
-        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
-    if refit:
-        # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
-        # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
-        # set the ambient and the intensity
-        even = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=1,
-                             fixed_direction=True, group_weights=group_weights)
-        if even is not None:
-            best = dict(even, start=best["start"])
-    a, intensity, light_colour = _light_colour(best, nonneg, robust, light_color, diag)
-    if light_colour is not None:
+
+    def white_or_held(colour):
+        """The fits that choose direction and lobe, the light's colour held (None: white)."""
+        # one round from every start; the best one is refined with its shadows re-selected. The
+        # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
+        # ambient trading against the light; in the direction fits it moved the direction instead
+        # (cat 068: 4.2 -> 8.8 degrees)
+        best = None
+        for name, d0 in starts:
+            fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
+                                highlight_weight=highlight_weight, group_weights=group_weights,
+                                cap_ambient=not refit, colour=colour)
+            if fit is None:
+                continue
+            if best is None or fit["score"] < best["score"]:
+                best = dict(fit, start=name)
+        if best is not None:
+            refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
+                                    highlight_weight=highlight_weight, group_weights=group_weights,
+                                    cap_ambient=not refit, colour=colour)
+            if refined is not None:
+                best = dict(refined, start=best["start"])
+        if best is not None and refit:
+            # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
+            # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
+            # set the ambient and the intensity
+            even = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=1,
+                                 fixed_direction=True, group_weights=group_weights, colour=colour)
+            if even is not None:
+                best = dict(even, start=best["start"])
+        return best
+
+    def refits(best, a, intensity, light_colour, record):
+        """A kept colour: direction and lobe fitted again with it held, then the colour again."""
         # the white fit's direction and lobe leaned to make up for the colour: fitted again with
         # it held (as the white ones were, from the white fit's values), then the colour again
         for k in range(_COLOUR_REFITS):
@@ -871,9 +884,42 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                 break
             moved = float(np.max(np.abs(c2 - light_colour)))
             best, a, intensity, light_colour = dict(fit, start=start["start"]), a2, i2, c2
-            diag["light_color"].update(fitted=light_colour, ambient=a, intensity=intensity, refits=k + 1)
+            record.update(fitted=light_colour, ambient=a, intensity=intensity, refits=k + 1)
             if moved < 1e-9:
                 break
+        return best, a, intensity, light_colour
+
+    # the light's colour before any lobe (see _colour_start): a clearly coloured light is also
+    # held through the fits that choose direction and lobe, which a white light can bend into a
+    # broad white lobe to make up for the colour (DiLiGenT cat 068, pot1 008, 024, 068); of that
+    # and the white path, the estimate that explains the strokes better wins. A white-looking
+    # light takes the white path alone, unchanged
+    early = None if light_color is False else _colour_start(mid, pool, starts[0][1], nonneg, group_weights)
+    held = None if early is None or early["departure"] < _COLOUR_VISIBLE else early["colour"]
+    best = white_or_held(None)
+    if best is None:
+        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
+    a, intensity, light_colour = _light_colour(best, nonneg, robust, light_color, diag)
+    if light_colour is not None:
+        best, a, intensity, light_colour = refits(best, a, intensity, light_colour, diag["light_color"])
+    if held is not None:
+        other = white_or_held(held)
+        record = {}
+        if other is not None:
+            a2, i2, c2 = _light_colour(other, nonneg, robust, light_color, record, start_colour=held)
+            if c2 is not None:
+                other, a2, i2, c2 = refits(other, a2, i2, c2, record["light_color"])
+                scale = float(best["info"].get("f_scale", 1.0)) if robust else 0.0
+                mine = _stroke_cost(best, a, intensity, light_colour, scale)
+                theirs = _stroke_cost(other, a2, i2, c2, scale)
+                paths = {"white first": mine, "held from the start": theirs}
+                if theirs < _HELD_GAIN * mine:
+                    best, a, intensity, light_colour = other, a2, i2, c2
+                    diag["light_color"] = dict(record["light_color"])
+                diag["light_color"]["path_costs"] = paths
+    if early is not None:
+        diag["light_color"]["early"] = {"colour": early["colour"], "departure": early["departure"],
+                                        "held": held is not None}
     _, _, d, K, alpha = best["params"]
     diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in starts],
                          highlight_weight=highlight_weight if hl is not None else None,
@@ -953,23 +999,30 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             rho_a = rho_m if shadow is None else np.vstack([rho_m, shadow[0]])
             n_a = n_m if shadow is None else np.vstack([n_m, shadow[1]])
             I_a = I_m if shadow is None else np.vstack([I_m, shadow[2]])
-            a, intensity, _ = _ambient_intensity(rho_a, n_a, I_a, d, nonnegative=nonneg, robust=False)
+            # a held colour c: rho_c (a_c + i c_c dn) = (rho_c c_c) (a_c / c_c + i dn), the white
+            # linear fits on the albedo times the colour (white: the albedo itself, the old bits)
+            col = None if colour is None else np.asarray(colour, float)
+            tint = (lambda r: r) if col is None else (lambda r: r * col[None, :])
+            a, intensity, _ = _ambient_intensity(tint(rho_a), n_a, I_a, d, nonnegative=nonneg, robust=False)
+            if col is not None:
+                a = a * col
             if ceiling is not None and np.any(a > ceiling):
                 # the intensity for the capped ambient (least squares over the same pixels)
                 a = np.minimum(a, ceiling)
-                dn_a = np.maximum(n_a @ d, 0.0)[:, None] * rho_a
+                dn_a = np.maximum(n_a @ d, 0.0)[:, None] * tint(rho_a)
                 intensity = float(np.sum(dn_a * (I_a - rho_a * a)) / max(np.sum(dn_a * dn_a), 1e-300))
             if not intensity > 0:
                 return None
             if hl is not None:
                 unsat = hl[4]
-                fit = _loglinear_specular(hl[0][unsat], hl[1][unsat], hl[2][unsat], a, intensity * d,
-                                          per_channel=specular_color)
+                fit = _loglinear_specular(tint(hl[0][unsat]), hl[1][unsat], hl[2][unsat],
+                                          a if col is None else a / col, intensity * d, per_channel=specular_color)
                 if fit is not None and fit[1] > 0:
-                    ks, alpha, colour = fit[0], float(np.clip(fit[1], *_ALPHA_RANGE)), fit[2]
-                    K = ks * intensity * (colour if colour is not None else np.ones(3))
+                    ks, alpha, spec = fit[0], float(np.clip(fit[1], *_ALPHA_RANGE)), fit[2]
+                    K = ks * intensity * (spec if spec is not None else np.ones(3))
                 else:
-                    excess = hl[2] - hl[0] * (a[None, :] + intensity * np.maximum(hl[1] @ d, 0.0)[:, None])
+                    direct = intensity * np.maximum(hl[1] @ d, 0.0)[:, None]
+                    excess = hl[2] - hl[0] * (a[None, :] + (direct if col is None else direct * col[None, :]))
                     K, alpha = np.full(3, max(float(excess[unsat].max()), 1e-6)), 50.0
         weights = np.concatenate(wlist)
         if np.all(weights == 1.0):
@@ -1031,12 +1084,103 @@ def _group_residual(group, a, intensity, d, K, alpha, colour=None):
 # takes any systematic misfit for a colour (the demo's bluish bounce light: 0.6 %; DiLiGenT
 # ball 044: 1.7 %, pot1 020: 5.2 %, whose white fit put 0.016 of ambient in red alone).
 # Otherwise the white fit is returned unchanged (a white render keeps its bits).
+#
+# The estimate with the colour held from the start replaces the white path's where it explains the
+# strokes clearly better: its cost (one soft-L1 scale for both) at most this share of the white
+# path's. Two estimates of about equal cost are two optima of the same data; the white path's is
+# the one the rest of the estimator was tuned on. DiLiGenT (light_diligent.py --colour): the four
+# photos whose white path took a broad white lobe 0.62-0.93, the divided photos (a white light,
+# the albedo's tint held) 0.98-1.36, the other coloured photos 0.99-1.00
+_HELD_GAIN = 0.95
 _COLOUR_CHI2 = -2.0 * math.log(1e-3)
 _COLOUR_VISIBLE = 0.02  # |colour_c - 1| at least this in some channel
 _COLOUR_ITER = 12  # IRLS rounds at most (the soft-L1 cost falls at every one)
 _COLOUR_REFITS = 1  # direction-and-lobe fits with a kept colour held (then the colour again): one
 # takes a noiseless render's 25 % colour error of the direction (1 degree) to 1e-3 degrees for 3 ms; each
 # further one divides the error by ~25 for as much again
+
+
+def _colour_start(mid, pool, d, nonneg, group_weights):
+    """The light's colour before any lobe is chosen, for the starting direction ``d``.
+
+    Per channel c, ambient a_c and intensity i_c of ``rho_c (a_c + i_c max(d.n, 0))`` on the
+    midtone stroke and the picture's attached shadows for ``d`` (as :func:`_joint_rounds` selects
+    and weights them; the ambient within [0, the shadows' ceiling]), by least squares, then
+    soft-L1 with three robust sigmas of its midtone residuals (``light_colour_kernel``, no lobe).
+    The highlight stroke stays out: a lobe is what a white fit trades against a colour (DiLiGenT
+    cat 068, pot1 008, 024, 068). The shading's shape is the same in every channel, so a few
+    degrees of error in ``d`` scale the channels alike and leave their ratio. Returns
+    {"colour": (3,) mean 1, "departure": max |colour - 1|} or None (no light in some channel)."""
+    rho_m, n_m, I_m = mid
+    parts = [(rho_m, n_m, I_m, np.broadcast_to(np.asarray(group_weights[0], float), (len(rho_m),)))]
+    hi = np.full(3, np.inf)
+    if pool is not None:
+        (p_rho, p_n, p_I), stands_for = pool
+        sel = (p_n @ d) < _SHADOW_COS
+        if sel.sum() >= 10 and sel.sum() * stands_for >= 30:
+            shadow = _subsample((p_rho[sel], p_n[sel], p_I[sel]), _MAX_SHADOW)
+            equiv = min(float(sel.sum()) * stands_for, _SHADOW_EQUIV)
+            parts.append((*shadow, np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0])))))
+            hi = _shadow_ambient(p_rho[sel], p_I[sel])
+    rho = np.ascontiguousarray(np.vstack([q[0] for q in parts]), dtype=np.float64)
+    n = np.vstack([q[1] for q in parts])
+    I = np.ascontiguousarray(np.vstack([q[2] for q in parts]), dtype=np.float64)
+    w = np.ascontiguousarray(np.concatenate([q[3] for q in parts]), dtype=np.float64)
+    dn = np.ascontiguousarray(np.maximum(n @ np.asarray(d, float), 0.0))
+    cens = np.zeros(len(rho), np.uint8)
+    lo = np.zeros(3) if nonneg else np.full(3, -np.inf)
+    a, i, cost = np.minimum(np.maximum(np.zeros(3), lo), hi), np.zeros(3), np.zeros((2, 3))
+    _kernels.light_colour_kernel(rho, dn, I, w, cens, lo, hi, 0.0, _COLOUR_ITER, a, i, cost)
+    m = len(rho_m)
+    r = w[:m, None] * (rho[:m] * (a[None, :] + dn[:m, None] * i[None, :]) - I[:m])
+    scale = max(3.0 * 1.4826 * float(np.median(np.abs(r))), 1e-3 * float(np.median(np.abs(I[:m]))) + 1e-12)
+    _kernels.light_colour_kernel(rho, dn, I, w, cens, lo, hi, scale, _COLOUR_ITER, a, i, cost)
+    mean = float(i.mean())
+    if not (mean > 0 and np.all(np.isfinite(i)) and np.all(i > 0)):
+        return None
+    colour = i / mean
+    return {"colour": colour, "departure": float(np.max(np.abs(colour - 1.0)))}
+
+
+def _stroke_cost(fit, a, intensity, colour, scale):
+    """The strokes' (weighted, censored) cost of ``fit``'s direction and lobe with ambient ``a``,
+    intensity and colour (None: white): soft-L1 at ``scale`` (> 0), else the sum of squares,
+    so that two fits compare at one scale."""
+    m = fit["n_strokes"]
+    rho = np.vstack([g[0] for g in fit["groups"]])[:m]
+    n = np.vstack([g[1] for g in fit["groups"]])[:m]
+    I = np.vstack([g[2] for g in fit["groups"]])[:m]
+    cens = np.concatenate([g[3] for g in fit["groups"]])[:m]
+    _, _, d, K, alpha = fit["params"]
+    r = _model(rho, n, np.asarray(a, float), intensity * d, np.asarray(K, float), alpha, colour) - I
+    if fit["weights"] is not None:
+        r = r * np.asarray(fit["weights"], float)[:m, None]
+    r[cens] = np.minimum(r[cens], 0.0)
+    if scale > 0:
+        return float(np.sum(2.0 * scale * scale * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0)))
+    return float(np.sum(r * r))
+
+
+def _white_cost(rho, n, y, cens, w, d, lo, hi, scale):
+    """The light_colour_kernel's cost of the best white light for the same pixels, lobe and
+    direction: ambient a_c per channel and one intensity (``joint_lm_kernel``, direction and
+    lobe held; its cost is half the colour kernel's)."""
+    e1, e2 = _tangent_basis(d)
+    x = np.zeros(6)
+    x[:3] = np.minimum(np.maximum(0.0, lo), hi)
+    dn = np.maximum(n @ d, 0.0)
+    den = float(np.sum((w[:, None] * rho * dn[:, None]) ** 2))
+    x[3] = max(float(np.sum((w[:, None] ** 2) * rho * dn[:, None] * y)) / max(den, 1e-300), 0.0)
+    xlo = np.concatenate([lo, [0.0, 0.0, 0.0]])
+    xhi = np.concatenate([hi, [np.inf, 0.0, 0.0]])
+    r = np.empty(3 * len(rho))
+    J = np.empty((3 * len(rho), 6))
+    info = np.zeros(4)
+    _kernels.joint_lm_kernel(np.ascontiguousarray(rho, float), np.ascontiguousarray(n, float),
+                             np.ascontiguousarray(y, float), cens, np.ascontiguousarray(w, float),
+                             np.asarray(d, float), e1, e2, 0, False, np.ones(3), x, xlo, xhi,
+                             scale, 200, 1e-11, r, J, info)
+    return 2.0 * float(info[0])
 
 
 def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
@@ -1048,7 +1192,8 @@ def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
     Returns (ambient, intensity, colour or None): the white fit's own ambient and intensity
     unless the colour is kept (``mode``: None where the data ask for it, True always, False
     never; see the module's notes above); ``start_colour``: the colour ``fit`` was made with
-    (None: white). Records ``diag["light_color"]``."""
+    (None: white; with one, the white light the colour must beat is the best one for the
+    fit's lobe, :func:`_white_cost`). Records ``diag["light_color"]``."""
     a, intensity, d, K, alpha = fit["params"]
     out = {"mode": {None: "auto", True: "fit", False: "white"}[mode], "fitted": None, "kept": False}
     diag["light_color"] = out
@@ -1076,6 +1221,9 @@ def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
     _kernels.light_colour_kernel(np.ascontiguousarray(rho, float), dn, y, np.ascontiguousarray(w),
                                  cens.astype(np.uint8), lo, hi, scale, _COLOUR_ITER, a_c, i_c, costs)
     cost_white, cost = float(costs[0].sum()), float(costs[1].sum())
+    if start_colour is not None and mode is None:
+        # the fit was made with a colour held: the white light to beat is the best one for its lobe
+        cost_white = _white_cost(rho, n, y, cens.astype(np.uint8), w, d, lo, hi, scale)
     mean = float(i_c.mean())
     if not (mean > 0 and np.all(np.isfinite(i_c)) and np.all(np.isfinite(a_c))):
         out["why"] = "the per-channel fit has no light: white"
