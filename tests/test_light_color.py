@@ -486,3 +486,33 @@ def test_single_photo_normals_read_a_given_colour_s_brightness():
     b = estimate_normals(photo, inside, lighting=grey)
     np.testing.assert_allclose(b.rgbn.normals, a.rgbn.normals, atol=1e-5)
     np.testing.assert_allclose(b.rgbn.albedo, a.rgbn.albedo, atol=1e-5)
+
+
+
+def test_cli_warp_fit_light_color(cli_inputs, tmp_path, capsys):
+    """warp --fit-light-color: 'never' estimates a white light from the strokes (the report's
+    lighting has no colour), the default keeps the warm one; 'always' with --method paper exits 2
+    with one line naming the flags; --light-color '' is an error, not ignored."""
+    argv = [a for a in cli_args(cli_inputs, tmp_path / "x") if a]
+    i = argv.index("--lighting")
+    base = argv[:i] + argv[i + 2:argv.index("--out")] + ["--light", "150,40"]  # estimated from the strokes
+    for name, extra, want_colour in (("auto", [], True), ("never", ["--fit-light-color", "never"], False)):
+        assert main(base + ["--out", str(tmp_path / name), *extra]) == 0, capsys.readouterr()
+        rep = json.loads((tmp_path / name / "report.json").read_text())
+        assert (rep["lighting"]["color"] is not None) == want_colour, name
+    for extra, message in ((["--fit-light-color", "always", "--method", "paper"],
+                            "rgbnwarp: error: --fit-light-color always needs --method joint; the paper's "
+                            "estimator has a white light"),
+                           (["--light-color="],
+                            "rgbnwarp: error: --light-color '': expected R,G,B, three finite numbers >= 0 "
+                            "and not all 0, e.g. 1,0.9,0.75")):
+        capsys.readouterr()
+        assert main(base + ["--out", str(tmp_path / "bad"), *extra]) == 2
+        assert capsys.readouterr().err.strip().splitlines() == [message]
+        assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("bad", ["123", b"123", {1: 0, 2: 0, 3: 0}])
+def test_light_color_refuses_iterables_that_are_not_three_numbers(bad):
+    with pytest.raises(InputError, match=r"light_color=.*: must be three numbers \(r, g, b\)"):
+        WarpOptions(light=(30.0, 40.0), light_color=bad)

@@ -266,17 +266,24 @@ def test_a_windowed_result_is_the_whole_picture_warp(tmp_path, monkeypatch):
             assert a.dtype == want.dtype and np.array_equal(a, want), f
 
 
-def test_dataclasses_replace_works_on_box_held_results(tmp_path):
-    """dataclasses.replace on a WindowedResult (and a one-step tiled result, whose split is
-    made when read) gives a plain result with every field as read, the changed one new."""
+def test_dataclasses_replace_works_on_box_held_results(tmp_path, monkeypatch):
+    """dataclasses.replace on a WindowedResult (and a one-step tiled result over the whole
+    picture, whose split is made when read) gives a result of the same class with every field
+    as read, the changed one new."""
     import dataclasses
 
     from rgbnwarp import pipeline as P
 
     rgbn, lighting, sketch = _big_scene(600, 700)
-    for kw in ({}, {"tile": 40}):
-        res = warp(rgbn, sketch, lighting=lighting, **kw)
-        assert type(res) is not P.WarpResult  # held as input + box, or with a split made on read
+    grow = P._WarpState.ensure
+    for kw, whole, kind in (({}, False, P.WindowedResult), ({"tile": 40}, False, P.WindowedResult),
+                            ({"tile": 40}, True, P._SplitOnRead)):
+        with monkeypatch.context() as m:
+            if whole:  # the state over the whole picture: the split is made when read
+                m.setattr(P._WarpState, "ensure",
+                          lambda self, need: grow(self, (0, 0, self.shape[1], self.shape[0])))
+            res = warp(rgbn, sketch, lighting=lighting, **kw)
+        assert type(res) is kind
         marked = res.result.copy()
         marked[0, 0] = 7.0
         new = dataclasses.replace(res, result=marked)
@@ -288,8 +295,8 @@ def test_dataclasses_replace_works_on_box_held_results(tmp_path):
         assert new.report == res.report and new.lighting == res.lighting
         if isinstance(new, P.WindowedResult):
             assert not new.pending("result") and not new.pending("residue_split")
-        P.save_result(new, tmp_path / f"out{len(kw)}")
-        assert (tmp_path / f"out{len(kw)}" / "result.png").is_file()
+        P.save_result(new, tmp_path / f"out{len(kw)}{whole}")
+        assert (tmp_path / f"out{len(kw)}{whole}" / "result.png").is_file()
 
 
 def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):

@@ -21,9 +21,10 @@ __version__ = "0.1.0"
 
 # Numba's OpenMP threads sleep while they wait for work instead of spinning: with another
 # program busy on one of the cores, GNU OpenMP's default spin made a warp 2-4x slower (the
-# spinning thread takes the core the late one needs; benchmarks/README.md, "Threads"), and
-# on an idle machine both cost the same. Read when OpenMP starts (the first parallel kernel);
-# a value the user set is kept.
+# spinning thread takes the core the late one needs; benchmarks/README.md, 2026-12-24), and
+# on an idle machine both cost the same. libgomp reads it when it is loaded (Numba loads it at
+# the first parallel kernel), so a program that loaded OpenMP before importing rgbnwarp keeps
+# its own policy; a value the user set is kept, and child processes inherit it.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 _LAZY = {

@@ -164,8 +164,9 @@ def _warp_options(args):
     from .pipeline import WarpOptions
 
     return WarpOptions(relight=not args.no_relight, fill=args.fill,
-                       light=_parse_light(args.light) if args.light else None,
-                       light_color=_parse_light_color(args.light_color) if args.light_color else None,
+                       light=_parse_light(args.light) if args.light is not None else None,
+                       light_color=(_parse_light_color(args.light_color) if args.light_color is not None
+                                    else None),
                        light_method=args.light_method, specular_color=args.specular_color,
                        fit_light_color=_fit_light_color(args, args.light_method),
                        field_step=args.field_step, tile=args.tile, **_curve_options(args),

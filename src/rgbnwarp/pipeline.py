@@ -426,6 +426,8 @@ def _direction(light):
 
 def _light_color(value):
     """(r, g, b) floats, finite, >= 0, not all 0."""
+    if isinstance(value, (str, bytes, dict)):  # (iterable, but not three numbers)
+        raise InputError(f"light_color={value!r}: must be three numbers (r, g, b)")
     try:
         values = tuple(float(v) for v in value)
     except (TypeError, ValueError):
