@@ -745,6 +745,24 @@ def _ambient_intensity(rho, n, I, d, *, nonnegative, robust):
     return x[:3], float(x[3]), keep
 
 
+def _attached_shadows(pool, d):
+    """The picture sample's attached shadows for the light direction ``d`` (``n.d`` below
+    _SHADOW_COS), or None when too few: ((rho, n, I) subsampled to _MAX_SHADOW, their residual
+    weights -- the group weighs what up to _SHADOW_EQUIV picture pixels would -- and (rho, I)
+    of every selected pixel, for the ambient's ceiling). ``pool``: ((rho, n, I), pixels of the
+    picture each sample pixel stands for) or None."""
+    if pool is None:
+        return None
+    (p_rho, p_n, p_I), stands_for = pool
+    sel = (p_n @ d) < _SHADOW_COS
+    if not (sel.sum() >= 10 and sel.sum() * stands_for >= 30):
+        return None
+    shadow = _subsample((p_rho[sel], p_n[sel], p_I[sel]), _MAX_SHADOW)
+    equiv = min(float(sel.sum()) * stands_for, _SHADOW_EQUIV)
+    weights = np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0])))
+    return shadow, weights, (p_rho[sel], p_I[sel])
+
+
 def _subsample(arrays, limit):
     """Every k-th row so that at most ``limit`` remain (deterministic)."""
     count = len(arrays[0])
@@ -964,15 +982,11 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             wlist.append(w_hl * highlight_weight)
         n_strokes = sum(len(g[0]) for g in groups)
         shadow = None
-        if pool is not None:
-            (p_rho, p_n, p_I), stands_for = pool
-            sel = (p_n @ d) < _SHADOW_COS
-            if sel.sum() >= 10 and sel.sum() * stands_for >= 30:
-                shadow = _subsample((p_rho[sel], p_n[sel], p_I[sel]), _MAX_SHADOW)
-                # the shadow group weighs what up to _SHADOW_EQUIV picture pixels would
-                equiv = min(float(sel.sum()) * stands_for, _SHADOW_EQUIV)
-                groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
-                wlist.append(np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0]))))
+        attached = _attached_shadows(pool, d)
+        if attached is not None:
+            shadow, w_shadow, selected = attached
+            groups.append((*shadow, np.zeros(len(shadow[0]), bool)))
+            wlist.append(w_shadow)
         n_shadow = 0 if shadow is None else len(shadow[0])
         ceiling = None
         if shadow is not None and cap_ambient:
@@ -982,7 +996,7 @@ def _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=3, h
             # otherwise buy a large ambient with a smaller intensity (DiLiGenT cat under top
             # lights: 0.09-0.29 against ~0 in its shadows), which a new light then shows as a
             # washed-out, low-contrast relight. The ceiling is the shadows' lower quartile of I / rho.
-            ceiling = _shadow_ambient(p_rho[sel], p_I[sel])
+            ceiling = _shadow_ambient(*selected)
         if shadow is None and prior > 0:
             # no attached shadow to measure the ambient (a light near the view, a small pool):
             # the midtones alone trade ambient against intensity, so a weak prior pulls the
@@ -1114,14 +1128,11 @@ def _colour_start(mid, pool, d, nonneg, group_weights):
     rho_m, n_m, I_m = mid
     parts = [(rho_m, n_m, I_m, np.broadcast_to(np.asarray(group_weights[0], float), (len(rho_m),)))]
     hi = np.full(3, np.inf)
-    if pool is not None:
-        (p_rho, p_n, p_I), stands_for = pool
-        sel = (p_n @ d) < _SHADOW_COS
-        if sel.sum() >= 10 and sel.sum() * stands_for >= 30:
-            shadow = _subsample((p_rho[sel], p_n[sel], p_I[sel]), _MAX_SHADOW)
-            equiv = min(float(sel.sum()) * stands_for, _SHADOW_EQUIV)
-            parts.append((*shadow, np.full(len(shadow[0]), math.sqrt(max(equiv, 1.0) / len(shadow[0])))))
-            hi = _shadow_ambient(p_rho[sel], p_I[sel])
+    attached = _attached_shadows(pool, d)
+    if attached is not None:
+        shadow, w_shadow, selected = attached
+        parts.append((*shadow, w_shadow))
+        hi = _shadow_ambient(*selected)
     rho = np.ascontiguousarray(np.vstack([q[0] for q in parts]), dtype=np.float64)
     n = np.vstack([q[1] for q in parts])
     I = np.ascontiguousarray(np.vstack([q[2] for q in parts]), dtype=np.float64)
