@@ -266,24 +266,24 @@ def run_colour(data: Path, objects):
               f"{max(err['default'], default=float('nan')):>12.2f} {med(err['fit']):>11.2f} "
               f"{max(err['fit'], default=float('nan')):>8.2f} {div_kept:>7} of {len(div):<3} {div_err:>25.2f}")
 
-    print("\nangular error of the light direction, median per object (degrees; a failed estimate counts 90)")
-    print(f"{'object':<12} {'divided (default)':>17} {'colour kept, white':>18} {'colour kept, default':>20} "
-          f"{'colour kept, fit':>16}")
-    for obj, rows in summary:
-        cells = []
-        for name in ("divided", "white", "default", "fit"):
-            cells.append(f"{med([90.0 if r[name] is None else r[name][0] for r in rows]):.2f}")
-        print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
+    def by_variant(title, cell):
+        print(f"\n{title}")
+        print(f"{'object':<12} {'divided (default)':>17} {'colour kept, white':>18} {'colour kept, default':>20} "
+              f"{'colour kept, fit':>16}")
+        for obj, rows in summary:
+            cells = [cell(rows, name) for name in ("divided", "white", "default", "fit")]
+            print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
 
-    print("\nambient per channel (R/G/B), median per object")
-    print(f"{'object':<12} {'divided (default)':>17} {'colour kept, white':>18} {'colour kept, default':>20} "
-          f"{'colour kept, fit':>16}")
-    for obj, rows in summary:
-        cells = []
-        for name in ("divided", "white", "default", "fit"):
-            amb = [r[name][1] for r in rows if r[name] is not None]
-            cells.append("-" if not amb else "/".join(f"{x:.3f}" for x in np.median(amb, axis=0)))
-        print(f"{obj:<12} {cells[0]:>17} {cells[1]:>18} {cells[2]:>20} {cells[3]:>16}")
+    def direction(rows, name):
+        return f"{med([90.0 if r[name] is None else r[name][0] for r in rows]):.2f}"
+
+    def ambient(rows, name):
+        amb = [r[name][1] for r in rows if r[name] is not None]
+        return "-" if not amb else "/".join(f"{x:.3f}" for x in np.median(amb, axis=0))
+
+    by_variant("angular error of the light direction, median per object (degrees; a failed estimate "
+               "counts 90)", direction)
+    by_variant("ambient per channel (R/G/B), median per object", ambient)
 
 
 def main(argv=None):
