@@ -238,10 +238,11 @@ def run(args):
         t_light, _, _ = median_of(lambda: estimate(rgbn, sketch.light), rep, warmup=1)
         step = res.report["steps"][0]
         cons = CV.build_constraints(sketch.steps[0], shape, **opts)
-        n_scipy = max(1, min(rep, 3))
-        t_scipy, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, step["window"]), n_scipy)
+        # the peer as ours: the median of as many runs, after one warm-up
+        t_scipy, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, step["window"]), rep,
+                                  warmup=1)
         everything = {"x": 0, "y": 0, "width": shape[1], "height": shape[0]}
-        t_full, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, everything), n_scipy)
+        t_full, _, _ = median_of(lambda: scipy_colour_warp(rgbn.shaded, cons, everything), rep, warmup=1)
         # the peer must really warp: its Λ differs from the input and agrees with ours
         theirs = scipy_colour_warp(rgbn.shaded, cons, step["window"])
         ours = warp(rgbn, sketch, relight=False, fill="none", curve_options=opts).result
