@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import naive
+from demo_scenes import full_rgbn
 from rgbnwarp import light as SH
-from rgbnwarp.buffers import RGBNImage
 from rgbnwarp.cli import main
-from rgbnwarp.demo import demo_sketch, render_scene
+from rgbnwarp.demo import demo_sketch
 from rgbnwarp.errors import InputError
 from rgbnwarp.light import Lighting, estimate_lighting, shade
 from rgbnwarp.light import _kernels as K
@@ -294,14 +294,8 @@ def test_light_color_option_errors():
 @pytest.fixture(scope="module")
 def coloured():
     """The demo's buffers, known everywhere, rendered under a warm light; its sketch."""
-    rgbn, lighting = render_scene()
-    normals = rgbn.normals.copy()
-    normals[~rgbn.mask] = [0.0, 0.0, 1.0]
-    albedo = rgbn.albedo.copy()
-    albedo[~rgbn.mask] = [0.4, 0.45, 0.5]
-    light = Lighting(ambient=lighting.ambient, direction=lighting.direction, intensity=lighting.intensity,
-                     specular=lighting.specular, shininess=lighting.shininess, color=[1.15, 1.0, 0.85])
-    return RGBNImage(albedo, normals, shade(albedo, normals, light)), light, demo_sketch()
+    rgbn, light = full_rgbn(color=[1.15, 1.0, 0.85])
+    return rgbn, light, demo_sketch()
 
 
 def test_a_relit_warp_under_a_coloured_light_matches_the_twin(coloured):

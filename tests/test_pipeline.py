@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import naive
+from demo_scenes import full_rgbn
 from rgbnwarp import constraints as CV
 from rgbnwarp import transport as D
 from rgbnwarp import light as SH
@@ -217,17 +218,6 @@ def test_light_strokes_are_used_when_no_lighting_is_given(scene):
     angle = np.degrees(np.arccos(np.clip(np.dot(res.lighting.direction, lighting.direction), -1, 1)))
     assert angle < 5
     assert res.report["lighting"]["diagnostics"] is not None
-
-
-def full_rgbn():
-    """Albedo and normals known everywhere: the ball on a flat backdrop, rendered by the model."""
-    rgbn, lighting = render_scene()
-    normals = rgbn.normals.copy()
-    normals[~rgbn.mask] = [0.0, 0.0, 1.0]
-    albedo = rgbn.albedo.copy()
-    albedo[~rgbn.mask] = [0.4, 0.45, 0.5]
-    shaded = SH.shade(albedo, normals, lighting)
-    return RGBNImage(albedo, normals, shaded), lighting
 
 
 def test_global_mode_relights_everything_under_a_new_light(scene):

@@ -1,0 +1,22 @@
+"""Scenes built from the package's demo that several test modules share."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from rgbnwarp.buffers import RGBNImage
+from rgbnwarp.demo import render_scene
+from rgbnwarp.light import shade
+
+
+def full_rgbn(color=None):
+    """Albedo and normals known everywhere: the demo's ball on a flat backdrop, rendered by the
+    model under the demo's light, of colour ``color`` (None: white). Returns (rgbn, lighting)."""
+    rgbn, lighting = render_scene()
+    normals = rgbn.normals.copy()
+    normals[~rgbn.mask] = [0.0, 0.0, 1.0]
+    albedo = rgbn.albedo.copy()
+    albedo[~rgbn.mask] = [0.4, 0.45, 0.5]
+    if color is not None:
+        lighting = dataclasses.replace(lighting, color=color)
+    return RGBNImage(albedo, normals, shade(albedo, normals, lighting)), lighting
