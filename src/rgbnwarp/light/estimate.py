@@ -1153,19 +1153,24 @@ def _colour_start(mid, pool, d, nonneg, group_weights):
     return {"colour": colour, "departure": float(np.max(np.abs(colour - 1.0)))}
 
 
+def _fit_pixels(fit):
+    """(rho, n, I, censored, weights) of every pixel of a :func:`_joint_rounds` fit, its groups
+    stacked (the strokes first, ``fit["n_strokes"]`` of them); weights 1 where it had none."""
+    groups = fit["groups"]
+    rho = np.vstack([g[0] for g in groups])
+    w = np.ones(len(rho)) if fit["weights"] is None else np.asarray(fit["weights"], float)
+    return (rho, np.vstack([g[1] for g in groups]), np.vstack([g[2] for g in groups]),
+            np.concatenate([g[3] for g in groups]), w)
+
+
 def _stroke_cost(fit, a, intensity, colour, scale):
     """The strokes' (weighted, censored) cost of ``fit``'s direction and lobe with ambient ``a``,
     intensity and colour (None: white): soft-L1 at ``scale`` (> 0), else the sum of squares,
     so that two fits compare at one scale."""
     m = fit["n_strokes"]
-    rho = np.vstack([g[0] for g in fit["groups"]])[:m]
-    n = np.vstack([g[1] for g in fit["groups"]])[:m]
-    I = np.vstack([g[2] for g in fit["groups"]])[:m]
-    cens = np.concatenate([g[3] for g in fit["groups"]])[:m]
+    rho, n, I, cens, w = (v[:m] for v in _fit_pixels(fit))
     _, _, d, K, alpha = fit["params"]
-    r = _model(rho, n, np.asarray(a, float), intensity * d, np.asarray(K, float), alpha, colour) - I
-    if fit["weights"] is not None:
-        r = r * np.asarray(fit["weights"], float)[:m, None]
+    r = (_model(rho, n, np.asarray(a, float), intensity * d, np.asarray(K, float), alpha, colour) - I) * w[:, None]
     r[cens] = np.minimum(r[cens], 0.0)
     if scale > 0:
         return float(np.sum(2.0 * scale * scale * (np.sqrt(1.0 + (r / scale) ** 2) - 1.0)))
@@ -1211,12 +1216,7 @@ def _light_colour(fit, nonneg, robust, mode, diag, start_colour=None):
     if mode is False:
         out["why"] = "white, as asked"
         return a, intensity, None
-    groups = fit["groups"]
-    rho = np.vstack([g[0] for g in groups])
-    n = np.vstack([g[1] for g in groups])
-    I = np.vstack([g[2] for g in groups])
-    cens = np.concatenate([g[3] for g in groups])
-    w = np.ones(len(rho)) if fit["weights"] is None else np.asarray(fit["weights"], float)
+    rho, n, I, cens, w = _fit_pixels(fit)
     scale = float(fit["info"].get("f_scale", 1.0)) if robust else 0.0
     h = d + _VIEW
     h = h / np.linalg.norm(h)
