@@ -261,20 +261,18 @@ def test_special_files_are_named_as_such(tmp_path, monkeypatch):
 
 
 def test_unreadable_image_says_permission_denied(tmp_path, monkeypatch):
-    import builtins
-
     import cv2
 
     path = tmp_path / "locked.png"
     cv2.imwrite(str(path), np.zeros((4, 4, 3), np.uint8))
-    real_open = builtins.open
+    real_open = os.open
 
     def deny(file, *args, **kwargs):  # what a mode-000 file gives a non-root user
         if str(file) == str(path):
             raise PermissionError(13, "Permission denied", str(file))
         return real_open(file, *args, **kwargs)
 
-    monkeypatch.setattr(builtins, "open", deny)
+    monkeypatch.setattr(os, "open", deny)  # the readers open without blocking, through os.open
     with pytest.raises(ImageFileError, match="permission denied; make the file readable"):
         B.read_image(path)
 

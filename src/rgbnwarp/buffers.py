@@ -39,7 +39,6 @@ import os
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 import struct  # noqa: E402
-import sys  # noqa: E402
 import warnings  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -232,176 +231,239 @@ def _check_pixels(path, height, width, limit):
             f"max_pixels=... or the environment variable {MAX_PIXELS_ENV}")
 
 
-def header_size(path: Path, suffix: str):
-    """(height, width) from the file header without decoding, or None when unknown."""
+def _open_regular(path: Path):
+    """``(open binary file, size)`` of the regular file at ``path``.
+
+    Folders, missing files, broken links, devices, FIFOs and sockets are refused before
+    anything is read: the file is opened without blocking (a FIFO with no writer would
+    block an ordinary open; /dev/zero never ends) and its type checked on the open file.
+    """
+    import stat
+
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(1 << 16)
-            if suffix == ".png":
-                if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-                    width, height = struct.unpack(">II", head[16:24])
-                    return height, width
-                return None
-            if suffix in (".jpg", ".jpeg"):
-                return _jpeg_size(fh, head)
-            if suffix in (".tif", ".tiff"):
-                return _tiff_size(fh, head)
-    except OSError:
-        return None
-    return None
-
-
-def _jpeg_size(fh, head):
-    if head[:2] != b"\xff\xd8":
-        return None
-    fh.seek(2)
-    for _ in range(10000):  # markers before the frame header; a damaged file ends the scan
-        byte = fh.read(1)
-        while byte and byte != b"\xff":
-            byte = fh.read(1)
-        while byte == b"\xff":
-            byte = fh.read(1)
-        if not byte:
-            return None
-        marker = byte[0]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            continue
-        if marker == 0xD9:  # end of image before any frame header
-            return None
-        raw = fh.read(2)
-        if len(raw) < 2:
-            return None
-        length = struct.unpack(">H", raw)[0]
-        if length < 2:
-            return None
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            data = fh.read(5)
-            if len(data) < 5:
-                return None
-            height, width = struct.unpack(">HH", data[1:5])
-            return height, width
-        fh.seek(length - 2, 1)
-    return None
-
-
-def _tiff_size(fh, head):
-    if head[:4] == b"II*\x00":
-        end = "<"
-    elif head[:4] == b"MM\x00*":
-        end = ">"
-    else:
-        return None  # BigTIFF or not TIFF: checked after decoding
-    fh.seek(struct.unpack(end + "I", head[4:8])[0])
-    raw = fh.read(2)
-    if len(raw) < 2:
-        return None
-    count = struct.unpack(end + "H", raw)[0]
-    size = {}
-    for _ in range(count):
-        entry = fh.read(12)
-        if len(entry) < 12:
-            return None
-        tag, typ = struct.unpack(end + "HH", entry[:4])
-        if tag in (256, 257):
-            fmt = end + ("H" if typ == 3 else "I")
-            size[tag] = struct.unpack(fmt, entry[8:10] if typ == 3 else entry[8:12])[0]
-    if 256 in size and 257 in size:
-        return size[257], size[256]
-    return None
-
-
-def _sniff(head: bytes):
-    """The file type of some leading bytes (``".png"``, ...), or None when unrecognised."""
-    if head[:8] == b"\x89PNG\r\n\x1a\n":
-        return ".png"
-    if head[:3] == b"\xff\xd8\xff":
-        return ".jpg"
-    if head[:4] in (b"II*\x00", b"MM\x00*"):
-        return ".tif"
-    if head[:4] in (b"II+\x00", b"MM\x00+"):
-        return ".bigtiff"
-    if head[:6] == b"\x93NUMPY":
-        return ".npy"
-    if head[:4] == b"\x76\x2f\x31\x01":
-        return ".exr"
-    return None
-
-
-def _tiff_samples(fh, head):
-    """SamplesPerPixel (tag 277) of the first TIFF directory, 1 when absent, None when unreadable."""
-    end = "<" if head[:2] == b"II" else ">"
-    try:
-        fh.seek(struct.unpack(end + "I", head[4:8])[0])
-        count = struct.unpack(end + "H", fh.read(2))[0]
-        for _ in range(count):
-            entry = fh.read(12)
-            tag, typ = struct.unpack(end + "HH", entry[:4])
-            if tag == 277:
-                return struct.unpack(end + "H", entry[8:10])[0] if typ == 3 else \
-                    struct.unpack(end + "I", entry[8:12])[0]
-    except (struct.error, OSError):
-        return None
-    return 1
-
-
-def _open_checked(path: Path):
-    """The first 64 KiB of ``path``; refuse folders, devices, FIFOs and unreadable files."""
-    if path.is_dir():
+        st = os.stat(path)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            raise ImageFileError(f"{path}: is a symbolic link to a missing file; check the "
+                                 "path") from None
+        raise ImageFileError(f"{path}: no such file; check the path") from None
+    except PermissionError:
+        raise ImageFileError(f"{path}: permission denied (a folder on the path cannot be "
+                             "searched); check the path and its permissions") from None
+    except (OSError, ValueError) as exc:
+        raise ImageFileError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})"
+                             ) from None
+    if stat.S_ISDIR(st.st_mode):
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
-    if not path.exists():
-        if path.is_symlink():
-            raise ImageFileError(f"{path}: is a symbolic link to a missing file; check the path")
-        raise ImageFileError(f"{path}: no such file; check the path")
-    if not path.is_file():  # stat only: opening a FIFO would block, /dev/zero never ends
-        raise ImageFileError(f"{path}: is not a regular file (a device, FIFO or socket"
-                             f"{', through a symbolic link' if path.is_symlink() else ''}); give "
-                             "an image file")
+    if not stat.S_ISREG(st.st_mode):
+        raise _not_regular(path)
     try:
-        with open(path, "rb") as fh:
-            return fh.read(1 << 16)
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except PermissionError:
         raise ImageFileError(f"{path}: permission denied; make the file readable "
                              f"(chmod u+r {path}) or copy it somewhere readable") from None
     except OSError as exc:
         raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):  # replaced between the two looks
+        os.close(fd)
+        raise _not_regular(path)
+    return os.fdopen(fd, "rb"), st.st_size
 
 
-_STDERR_LOCK = __import__("threading").Lock()
+def _not_regular(path):
+    return ImageFileError(f"{path}: is not a regular file (a device, FIFO or socket"
+                          f"{', through a symbolic link' if os.path.islink(path) else ''}); give "
+                          "an image file")
 
 
-def _imread_strict(path: Path):
-    """``cv2.imread`` that treats anything the decoder prints as damage (truncated files).
+def _read_exactly(fh, path, n):
+    try:
+        return fh.read(n)
+    except OSError as exc:
+        raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
-    libjpeg decodes a truncated file with a grey bottom half and only prints
-    "Premature end of JPEG file"; libpng prints its complaints before OpenCV
-    gives up. The C libraries write to file descriptor 2, so it is redirected
-    for the call and whatever they wrote becomes the error message.
+
+_KIND_NAMES = {".png": "PNG", ".jpg": "JPEG", ".tif": "TIFF", ".exr": "OpenEXR", ".npy": ".npy"}
+
+
+def _content(path: Path, suffix: str, head: bytes, size: int) -> str:
+    """The file type from the content's first bytes, refusing names that contradict it."""
+    from ._formats import sniff
+
+    content = sniff(head)
+    if size == 0:
+        raise ImageFileError(f"{path}: is empty (0 bytes); export it again")
+    if content is None:
+        raise ImageFileError(f"{path}: cannot decode as {suffix[1:].upper()}: its content is not "
+                             "PNG, JPEG, TIFF, OpenEXR or .npy, whatever its name (damaged or not "
+                             "an image file); convert it to one of those")
+    if content != suffix and {content, suffix} != {".jpg", ".jpeg"} \
+            and {content, suffix} != {".tif", ".tiff"}:
+        if ".npy" in (content, suffix) or ".exr" in (content, suffix):
+            raise ImageFileError(f"{path}: named {suffix} but holds {content[1:].upper()} data; "
+                                 "rename it to match its content")
+    return content
+
+
+def _parse_header(path, src, content):
+    """:func:`rgbnwarp._formats.read_header` with the path and the fix in its errors."""
+    from ._formats import FormatError, read_header
+
+    try:
+        return read_header(src, content)
+    except FormatError as exc:
+        raise ImageFileError(f"{path}: cannot read the image size from its "
+                             f"{_KIND_NAMES[content]} header: the file {exc}; export it "
+                             "again") from None
+
+
+def _npy_header(path, fh):
+    from ._formats import Header
+
+    try:
+        fmt = np.lib.format
+        version = fmt.read_magic(fh)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read(fh)
+    except Exception as exc:  # noqa: BLE001 - NumPy raises several kinds for a bad header
+        raise ImageFileError(f"{path}: cannot read as a NumPy .npy array "
+                             f"({' '.join(str(exc).split())[:160]})") from None
+    if len(shape) not in (2, 3):
+        return Header(".npy", 0, 0, None, None, {"shape": shape, "dtype": dtype})
+    return Header(".npy", shape[0], shape[1], shape[2] if len(shape) == 3 else 1, None,
+                  {"shape": shape, "dtype": dtype})
+
+
+def image_header(path):
+    """What an image file's header declares, read without decoding (never blocks).
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.png``, ``.jpg``, ``.tif``, ``.exr`` or ``.npy`` file (the type is taken
+        from the content).
+
+    Returns
+    -------
+    rgbnwarp._formats.Header
+        ``kind``, ``height``, ``width`` (and ``samples``, ``bits`` where the format
+        says).
+
+    Raises
+    ------
+    ImageFileError
+        A missing, non-regular or unreadable file, an unknown type, a short or damaged
+        header (the message names the file).
     """
-    import tempfile
+    from ._formats import Source
 
-    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+    path = Path(path)
+    suffix = _suffix(path)
+    fh, size = _open_regular(path)
+    with fh:
+        head = _read_exactly(fh, path, 1 << 16)
+        content = _content(path, suffix, head, size)
+        if content == ".npy":
+            fh.seek(0)
+            return _npy_header(path, fh)
         try:
-            sys.stderr.flush()
-        except (AttributeError, ValueError, OSError):
-            pass
-        saved = os.dup(2)
-        os.dup2(sink.fileno(), 2)
+            return _parse_header(path, Source(fh=fh, size=size), content)
+        except OSError as exc:
+            raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+
+
+def header_size(path: Path, suffix: str | None = None):
+    """(height, width) from the file header without decoding, or None when it is unknown or
+    unreadable (never raises, never blocks: the readers give the error). ``suffix`` is
+    ignored (the content decides; kept for callers that pass it)."""
+    try:
+        header = image_header(path)
+    except (InputError, OSError):
+        return None
+    return (header.height, header.width) if header.height else None
+
+
+def _check_file_size(path, size, header):
+    """Refuse a file far larger than any encoding of the picture its header declares
+    (it would be read whole before decoding)."""
+    samples = header.samples or 4
+    bits = header.bits or 32
+    raw = header.height * (header.width * samples * bits // 8 + 1)
+    allowed = 2 * raw + (256 << 20)
+    if size > allowed:
+        raise ImageFileError(f"{path}: is {size / 2**20:,.0f} MB, far more than any "
+                             f"{_KIND_NAMES[header.kind]} encoding of the "
+                             f"{header.width}x{header.height} picture its header declares; the "
+                             "file is damaged or holds other data: export it again")
+
+
+class _FileBytes:
+    """The whole of an open file as a buffer: read for small files, memory-mapped for large
+    ones (no copy of a big photo's bytes). Use as a context manager."""
+
+    MAP_FROM = 1 << 20
+
+    def __init__(self, fh, path, size):
+        self.map = None
         try:
-            arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        except cv2.error as exc:
-            arr, failure = None, " ".join(str(exc).split())
-        else:
-            failure = None
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        sink.seek(0)
-        said = " ".join(sink.read(2000).decode("utf-8", "replace").split())
-    if said:
-        raise ImageFileError(f"{path}: the decoder reports a damaged file ({said[:200]}); the file "
-                             "is probably truncated or corrupt: export it again")
-    if failure:
-        raise ImageFileError(f"{path}: cannot decode ({failure})")
+            if size >= self.MAP_FROM:
+                import mmap
+
+                self.map = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_READ)
+                self.data = self.map
+            else:
+                fh.seek(0)
+                self.data = fh.read()
+        except (OSError, ValueError) as exc:
+            raise ImageFileError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})"
+                                 ) from None
+        if len(self.data) != size:
+            raise ImageFileError(f"{path}: changed while it was read; read it again when it "
+                                 "is complete")
+
+    def __enter__(self):
+        return self.data
+
+    def __exit__(self, *exc):
+        self.data = None
+        if self.map is not None:
+            try:
+                self.map.close()
+            except BufferError:  # a view is still referenced (an exception's frame): GC closes it
+                pass
+
+
+def _check_whole(path, data, header):
+    """Refuse a truncated or damaged file from its structure (:mod:`rgbnwarp._formats`)."""
+    from ._formats import FormatError, check_structure
+
+    try:
+        check_structure(data, header)
+    except FormatError as exc:
+        raise ImageFileError(f"{path}: cannot decode as {_KIND_NAMES[header.kind]}: the file "
+                             f"{exc}; export it again") from None
+
+
+def _decode(path: Path, data, header):
+    """Decode a whole, checked PNG/JPEG/TIFF file's bytes with OpenCV (as stored, BGR order).
+
+    Damage is found from the file's structure (:func:`_check_whole`, before this) and from the
+    decoder's own answer (None or an exception); nothing is read from file descriptor 2,
+    which any thread may write to.
+    """
+    kind = _KIND_NAMES[header.kind]
+    buf = np.frombuffer(data, np.uint8)
+    try:
+        arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise ImageFileError(f"{path}: cannot decode as {kind} "
+                             f"({' '.join(str(exc).split())[:200]}); export it again") from None
+    finally:
+        del buf
+    if arr is None:
+        raise ImageFileError(f"{path}: cannot decode as {kind}: the decoder refused it (damaged, "
+                             "truncated or an unsupported variant of the format); export it again")
     return arr
 
 
@@ -427,16 +489,11 @@ def _exr_module(path):
     return OpenEXR
 
 
-def _read_exr(path: Path, limit: int):
+def _read_exr(path: Path, header):
     OpenEXR = _exr_module(path)
     try:
-        with OpenEXR.File(str(path), header_only=True) as f:
-            (x0, y0), (x1, y1) = f.header()["dataWindow"]
-        _check_pixels(path, y1 - y0 + 1, x1 - x0 + 1, limit)
         with OpenEXR.File(str(path)) as f:  # the pixel arrays live only while the file is open
             channels = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
-    except ImageFileError:
-        raise
     except Exception as exc:  # the bindings raise plain RuntimeError/OSError
         raise ImageFileError(f"{path}: cannot read as OpenEXR ({exc})") from None
     for key in ("RGBA", "RGB", "Y"):
@@ -451,29 +508,36 @@ def _read_exr(path: Path, limit: int):
 def read_raw(path, max_pixels):
     """Read a file as stored: (array as stored, dtype name, suffix). Colour order RGB.
 
-    The format is taken from the file's content (its first bytes), not its name,
-    and the size and channel count in its header are checked against the pixel
-    limit before anything is decoded.
+    The format is taken from the file's content (its first bytes), not its name; the size
+    and channel count in its header are checked against the pixel limit before anything is
+    decoded, and the file's structure (:mod:`rgbnwarp._formats`) before the decoder sees it.
     """
+    from ._formats import Source
+
     path = Path(path)
     if path.is_dir():
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
     suffix = _suffix(path)
-    head = _open_checked(path)
     limit = max_pixels_limit(max_pixels)
-    content = _sniff(head)
-    if content is None:
-        raise ImageFileError(f"{path}: cannot decode as {suffix[1:].upper()}: its content is not "
-                             "PNG, JPEG, TIFF, OpenEXR or .npy, whatever its name (damaged or not "
-                             "an image file); convert it to one of those")
-    if content == ".bigtiff":
-        raise ImageFileError(f"{path}: is a BigTIFF file, which is not supported; save it as an "
-                             "ordinary TIFF, PNG, OpenEXR or .npy")
-    if content != suffix and {content, suffix} != {".jpg", ".jpeg"} \
-            and {content, suffix} != {".tif", ".tiff"}:
-        if ".npy" in (content, suffix) or ".exr" in (content, suffix):
-            raise ImageFileError(f"{path}: named {suffix} but holds {content[1:].upper()} data; "
-                                 "rename it to match its content")
+    fh, size = _open_regular(path)
+    with fh:
+        head = _read_exactly(fh, path, 1 << 16)
+        content = _content(path, suffix, head, size)
+        if content == ".exr":
+            _exr_module(path)  # the missing package is the first thing to say
+        if content != ".npy":
+            try:
+                header = _parse_header(path, Source(fh=fh, size=size), content)
+            except OSError as exc:
+                raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+            _check_pixels(path, header.height, header.width, limit)
+            if content == ".tif" and not 1 <= (header.samples or 0) <= 4:
+                raise ImageFileError(f"{path}: TIFF has {header.samples} samples per pixel; "
+                                     "expected 1 (grey), 3 (RGB) or 4 (RGBA)")
+            _check_file_size(path, size, header)
+            with _FileBytes(fh, path, size) as data:
+                _check_whole(path, data, header)
+                arr = None if content == ".exr" else _decode(path, data, header)
     if content == ".npy":
         try:
             arr = np.load(path, mmap_mode="r", allow_pickle=False)
@@ -490,22 +554,7 @@ def read_raw(path, max_pixels):
                                  "float32 or float64 (or bool for a mask)")
         return np.array(arr, dtype=np.float32), "float32", suffix
     if content == ".exr":
-        return _read_exr(path, limit), "float32", suffix
-    size = header_size(path, content)
-    if size is None:
-        raise ImageFileError(f"{path}: cannot read the image size from its {content[1:].upper()} "
-                             "header (damaged file?); export it again")
-    _check_pixels(path, size[0], size[1], limit)
-    if content == ".tif":
-        with open(path, "rb") as fh:
-            samples = _tiff_samples(fh, head)
-        if samples is None or not 1 <= samples <= 4:
-            raise ImageFileError(f"{path}: TIFF has {samples if samples else 'an unreadable number of'}"
-                                 " samples per pixel; expected 1 (grey), 3 (RGB) or 4 (RGBA)")
-    arr = _imread_strict(path)
-    if arr is None:
-        raise ImageFileError(f"{path}: cannot decode as {content[1:].upper()} (damaged or not an "
-                             "image file); export it again")
+        return _read_exr(path, header), "float32", suffix
     _check_pixels(path, arr.shape[0], arr.shape[1], limit)
     if arr.ndim == 3 and arr.shape[2] in (3, 4):
         from ._codec import swap_red_blue_inplace
