@@ -258,8 +258,10 @@ def test_decoded_normals_are_validated_once_and_unknown_ones_in_the_mask_refused
 def test_size_and_channel_mismatch_names_both_files(tmp_path, rng):
     write_rgbn(tmp_path, rng)
     np.save(tmp_path / "big.npy", np.zeros((8, 7, 3), np.float32))
-    with pytest.raises(InputError, match=r"albedo '.*big\.npy' has shape 8x7x3 but shaded "
-                                         r"'.*shaded\.png' has 6x7x3"):
+    # found from the headers, before anything is decoded
+    with pytest.raises(InputError, match=r"albedo '.*big\.npy' has shape 8x7 but shaded "
+                                         r"'.*shaded\.png' has 6x7 \(rows x columns, from the "
+                                         r"files' headers\)"):
         B.load_rgbn(tmp_path / "big.npy", tmp_path / "normals.png", tmp_path / "shaded.png")
     np.save(tmp_path / "grey.npy", np.zeros((6, 7), np.float32))
     with pytest.raises(InputError, match=r"albedo '.*grey\.npy' has shape 6x7x1 but shaded "

@@ -122,7 +122,7 @@ def bad_cases(inputs, tmp):
         ("broken image", with_("--albedo", tmp / "broken.png"), r"broken\.png: cannot decode as PNG"),
         ("unsupported type", with_("--albedo", tmp / "afile"), r"unsupported file type"),
         ("size mismatch", with_("--albedo", tmp / "small.png"),
-         r"albedo '.*small\.png' has shape 100x100x3 but shaded '.*shaded\.png' has 240x320x3"),
+         r"albedo '.*small\.png' has shape 100x100(x3)? but shaded '.*shaded\.png' has 240x320"),
         ("normals channels", with_("--normals", tmp / "grey_normals.png"),
          r"grey_normals\.png: a normal map needs 3 channels"),
         ("zero normal in mask", with_("--normals", tmp / "holes.png"),

@@ -393,7 +393,7 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
     suffix = path.suffix.lower()
     pictures = np.stack([to_display(f) for f in frames])
     try:
-        with atomic_path(path) as tmp:
+        with atomic_path(path, error=lambda why: f"-o {path}: cannot write the animation ({why})") as tmp:
             if suffix == ".gif":
                 # Pillow directly, as imageio's Pillow plugin would: a failed write (a full
                 # disk) then raises once, instead of being retried and printed by a finaliser

@@ -10,10 +10,16 @@ processes by default, or an existing cluster (``scheduler="tcp://HOST:PORT"``).
 Guarantees
 ----------
 - **Atomic frames.** A frame's files are written into a hidden staging folder
-  ``OUT/.NAME.*.part`` beside the final one and the folder is renamed to
-  ``OUT/NAME`` only when every file is written, so ``OUT/NAME`` exists only
-  when the frame is complete. :func:`frame_is_complete` (what ``--resume``
-  checks) also requires a readable ``report.json`` in it.
+  beside the final one, which takes ``OUT/NAME``'s place only when every file is
+  written (:func:`rgbnwarp.pipeline.save_result`, one directory operation), so
+  ``OUT/NAME`` holds a complete frame, the earlier one or none, even when a worker
+  is killed. :func:`frame_is_complete` (what ``--resume`` checks) also reads the
+  frame's ``report.json`` and checks every picture is a whole PNG of the report's size.
+- **One batch per output folder.** A batch holds ``OUT``'s lock
+  (:func:`rgbnwarp._atomic.output_lock`) from start to end: a second batch into the
+  same folder is refused at once, naming the first one's pid. Before any frame runs,
+  what an interrupted batch left (staging folders, a frame killed mid-publish) is
+  recovered or removed.
 - **Failures stay local.** A frame whose inputs are bad (unreadable picture,
   wrong sizes, bad sketch, nothing to relight with) is reported with its name,
   its manifest row and the error message, and the other frames still finish.
@@ -22,8 +28,7 @@ Guarantees
   times); a frame rewritten after a retry replaces the earlier copy whole.
 
 Workers must see the manifest's files under the same paths (paths are made
-absolute on the submitting machine) and have rgbnwarp installed; one batch
-should write into a given output folder at a time.
+absolute on the submitting machine) and have rgbnwarp installed.
 """
 
 from __future__ import annotations
@@ -32,12 +37,10 @@ import contextlib
 import csv
 import glob
 import logging
-import json
 import os
 import re
 import shutil
 import sys
-import tempfile
 import time
 import uuid
 import warnings
@@ -370,59 +373,50 @@ def frame_is_complete(folder) -> bool:
     It must hold a ``report.json`` that reads as a JSON object and every picture
     that such a run writes (``result.png``, ``color_warp.png``, ``alpha.png``,
     ``uncovered.png``, and for relit or relighted frames ``warped_albedo.png``,
-    ``warped_normals.png``, ``residue.png``), each a non-empty file.
+    ``warped_normals.png``, ``residue.png``), each a whole PNG file (its chunks and
+    checksums intact, up to its end marker) of the size the report gives.
     """
+    from . import _formats
+    from ._jsonsafe import JSONTextError
+    from ._jsonsafe import loads as json_loads
+
     folder = Path(folder)
     try:
-        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError):
+        if (folder / "report.json").stat().st_size > 16 << 20:
+            return False
+        report = json_loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, JSONTextError):
         return False
     if not isinstance(report, dict):
         return False
+    image = report.get("image") if isinstance(report.get("image"), dict) else {}
+    size = (image.get("height"), image.get("width"))
     names = _CORE_FILES + (_RGBN_FILES if report.get("mode") != "color" else ())
     for name in names:
+        path = folder / name
         try:
-            st = os.stat(folder / name)
-        except OSError:
+            if path.is_symlink() or not path.is_file():
+                return False
+            data = path.read_bytes()
+            src = _formats.Source(data)
+            if _formats.sniff(data[:8]) != ".png":
+                return False
+            header = _formats.read_header(src, ".png")
+            _formats.check_structure(data, header)
+        except (OSError, _formats.FormatError):
             return False
-        if not (st.st_size > 0 and (folder / name).is_file()):
+        if None not in size and (header.height, header.width) != size:
             return False
     return True
 
 
 def _publish(res, dest: Path, options: FrameOptions):
-    """Write the outputs into a staging folder beside ``dest``, then rename it to ``dest``."""
+    """Write the frame's outputs into ``dest`` all or nothing (staged beside it, then put in
+    its place in one step: :func:`rgbnwarp.pipeline.save_result`)."""
     from .pipeline import save_result
 
-    parent = dest.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=parent))
-    try:
-        try:
-            save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
-        except InputError as exc:  # name the frame's folder, not the hidden staging one
-            raise type(exc)(str(exc).replace(str(stage), str(dest))) from None
-        from ._atomic import check_output_folder
-        from .pipeline import OUTPUT_NAMES
-
-        check_output_folder(dest, OUTPUT_NAMES, label="frame folder")  # replaced whole below
-        os.chmod(stage, 0o777 & ~_atomic.umask())  # mkdtemp's folders are private; frames are not
-        for _ in range(8):
-            try:
-                os.rename(stage, dest)
-                return
-            except OSError:
-                if not dest.exists():
-                    raise
-            # an earlier copy (a run without --resume, a retried task): swap it out whole
-            old = parent / f".{dest.name}.{uuid.uuid4().hex}.old.part"
-            with contextlib.suppress(FileNotFoundError):
-                os.rename(dest, old)
-                shutil.rmtree(old, ignore_errors=True)
-        raise OSError(f"{dest}: another process keeps writing this frame folder")
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
+    save_result(res, dest, float_arrays=options.float_arrays, normals_y=options.normals_y,
+                label="frame folder")
 
 
 def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> FrameOutcome:
@@ -672,10 +666,13 @@ def _check_frame_folders(frames, out: Path, manifest=None):
 
 
 def _clean_stale(out: Path, names):
-    """Remove staging folders an interrupted run left (``.NAME.*.part``) for these frames."""
+    """Recover or remove what an interrupted run left for these frames: its staging folders
+    (:func:`rgbnwarp._atomic.recover`, and ``.NAME.*.part`` of earlier versions). Called
+    holding the batch's lock on ``out``."""
     for name in names:
+        _atomic.recover(out / name)
         for stale in out.glob(f".{glob.escape(name)}.*.part"):
-            if stale.is_dir():
+            if stale.is_dir() and ".rgbnwarp" not in stale.name:
                 shutil.rmtree(stale, ignore_errors=True)
 
 
@@ -727,26 +724,31 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
     if not str(out).strip():
         raise InputError("out='': give the name of the output folder")
     out = Path(out)
+    _atomic.check_name(out, "out=")
     if out.exists() and not out.is_dir():
         raise InputError(f"out={out}: exists and is not a folder; choose a folder name")
     _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
-    outcomes = {}
-    todo = []
-    for f in frames:
-        if resume and frame_is_complete(out / f.name):
-            outcomes[f.index] = FrameOutcome(f.name, f.index, "skipped", message="", where=f.where)
-        else:
-            todo.append(f)
     n_workers = 0
+    created = not out.exists()
     with contextlib.ExitStack() as stack:
+        # one batch per output folder, from the first check to the last frame
+        stack.enter_context(_atomic.output_lock(out, label="out="))
+        if out.is_dir():
+            _clean_stale(out, [f.name for f in frames])
+            _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
+        outcomes = {}
+        todo = []
+        for f in frames:
+            if resume and frame_is_complete(out / f.name):
+                outcomes[f.index] = FrameOutcome(f.name, f.index, "skipped", message="", where=f.where)
+            else:
+                todo.append(f)
         if todo and client is None:
             client = stack.enter_context(dask_client(workers, scheduler))
-        created = not out.exists()
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"out={out}: cannot create the folder ({exc.strerror})") from None
-        _clean_stale(out, [f.name for f in frames])
         bar = stack.enter_context(tqdm(total=len(frames), initial=len(frames) - len(todo),
                                        unit="frame", file=sys.stderr, disable=not progress,
                                        desc="rgbnwarp batch", dynamic_ncols=True))
@@ -755,9 +757,9 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
                 on_frame(outcome)
         if todo:
             n_workers = _submit_all(client, todo, out, options, outcomes, bar, on_frame)
-    _clean_stale(out, [f.name for f in frames])
-    if created and not any(out.iterdir()):
-        out.rmdir()  # every frame failed: leave no empty output folder behind
+        _clean_stale(out, [f.name for f in frames])
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # every frame failed: leave no empty output folder behind
     ordered = [outcomes[f.index] for f in frames]
     return BatchReport(ordered, out, time.perf_counter() - t0, n_workers)
 

@@ -384,6 +384,49 @@ def header_size(path: Path, suffix: str | None = None):
     return (header.height, header.width) if header.height else None
 
 
+def check_headers(files, *, max_pixels=None):
+    """Refuse, from their headers alone (nothing decoded), inputs that are damaged, over the
+    pixel limit, or not all of one size.
+
+    Parameters
+    ----------
+    files : dict
+        ``{label: path or None}`` in the order to compare (the first file given is the
+        reference), e.g. ``{"shaded 'a.png'": "a.png", "mask 'm.png'": "m.png"}``; arrays
+        and None are skipped.
+    max_pixels : int, optional
+
+    Returns
+    -------
+    (H, W) of the reference, or None when no file was given.
+
+    Raises
+    ------
+    ImageFileError, InputError
+    """
+    limit = max_pixels_limit(max_pixels)
+    ref = None
+    for label, path in files.items():
+        if not isinstance(path, (str, os.PathLike)):
+            continue
+        header = image_header(path)
+        if not header.height:  # a .npy of another rank: its reader says what is wrong
+            continue
+        _check_pixels(path, header.height, header.width, limit)
+        if ref is None:
+            ref = (label, header)
+            continue
+        h, w, rh, rw = header.height, header.width, ref[1].height, ref[1].width
+        if (h, w) != (rh, rw):
+            if label.startswith("mask"):
+                raise InputError(f"{label} is {w}x{h} but {ref[0]} is {rw}x{rh}: all buffers "
+                                 "must be the same size")
+            raise InputError(f"{label} has shape {h}x{w} but {ref[0]} has {rh}x{rw} (rows x "
+                             "columns, from the files' headers): all buffers must be the same "
+                             "size")
+    return None if ref is None else (ref[1].height, ref[1].width)
+
+
 def _check_file_size(path, size, header):
     """Refuse a file far larger than any encoding of the picture its header declares
     (it would be read whole before decoding)."""
@@ -515,7 +558,7 @@ def read_raw(path, max_pixels):
     from ._formats import Source
 
     path = Path(path)
-    if path.is_dir():
+    if os.path.isdir(path):
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
     suffix = _suffix(path)
     limit = max_pixels_limit(max_pixels)
@@ -698,14 +741,19 @@ def write_stored(path: Path, stored, *, png_compression=None) -> None:
         else:
             stored = _swap_red_blue(stored)
     stored = np.ascontiguousarray(stored)
+    # encoded in memory, then written by Python: a full disk is an OSError with its reason
+    # (atomic_path reports it), not a "libpng error: Write Error" printed by the encoder
+    ext = ".jpg" if suffix in (".jpg", ".jpeg") else ".tif" if suffix in (".tif", ".tiff") else suffix
+    try:
+        ok, encoded = cv2.imencode(ext, stored, params)
+    except cv2.error as exc:
+        raise ImageFileError(f"{path}: cannot write ({' '.join(str(exc).split())})") from None
+    if not ok:
+        raise ImageFileError(f"{path}: cannot encode {stored.dtype} values of shape "
+                             f"{stored.shape} as {suffix[1:].upper()}")
     with atomic_path(path) as tmp:
-        try:
-            ok = cv2.imwrite(str(tmp), stored, params)
-        except cv2.error as exc:
-            raise ImageFileError(f"{path}: cannot write ({' '.join(str(exc).split())})") from None
-        if not ok:
-            raise ImageFileError(f"{path}: cannot write (the disk may be full, or the folder is "
-                                 "missing or not writable)")
+        with open(tmp, "wb") as fh:
+            fh.write(memoryview(encoded))
 
 
 def write_png_bands(path, shape, bands, *, png_compression=None, band_rows=64) -> None:
@@ -1170,6 +1218,10 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
                          "(plain picture, colour-only warping)")
     sources = {}
     unit = None
+    # every file's header first: a damaged or mismatched input fails before any is decoded
+    check_headers({f"{name} '{value}'": value for name, value in
+                   (("shaded", shaded), ("albedo", albedo), ("normals", normals), ("mask", mask))},
+                  max_pixels=max_pixels)
     shaded_img, enc, s_label, sat = _load_colour("shaded", shaded, colorspace, max_pixels)
     shaded_img = _drop_alpha(shaded_img)
     h, w = shaded_img.shape[:2]

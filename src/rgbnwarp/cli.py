@@ -695,14 +695,6 @@ def _warp_summary(res, out, written) -> str:
     return "\n".join(lines)
 
 
-def _big_input(path, header_size):
-    """Whether the picture at ``path`` is big enough for progress lines (from its header)."""
-    from pathlib import Path
-
-    size = header_size(Path(path), Path(path).suffix.lower())  # None when unknown
-    return bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
-
-
 def _run_warp(args) -> int:
     import warnings
 
@@ -718,26 +710,34 @@ def _run_warp(args) -> int:
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
-    from ._atomic import check_output_folder
+    from ._atomic import claim_output
     from .pipeline import OUTPUT_NAMES
 
     protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
-    check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
-    with warnings.catch_warnings(record=True) as caught:
+    # the folder is locked, recovered and checked before the work, and held until published
+    with claim_output(args.out, OUTPUT_NAMES, protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        from .buffers import png_params, header_size
+        from .buffers import check_headers, png_params
 
         png_params(args.png_compression)  # a bad level is refused before the work
-        big = _big_input(args.shaded, header_size)
-        from pathlib import Path
-
-        size = header_size(Path(args.shaded), Path(args.shaded).suffix.lower())
-        if size:  # a picture that will not fit is refused from its header, before decoding
+        # every input's header first (damaged, over the pixel limit, sizes that differ), then
+        # a picture that will not fit is refused from its size, before anything is decoded
+        size = check_headers({f"{name} '{path}'": path for name, path in
+                              (("shaded", args.shaded), ("albedo", args.albedo),
+                               ("normals", args.normals), ("mask", args.mask))})
+        if size:
             from .pipeline import check_warp_memory
+            from .streaming import MemoryLimitError
 
             with _naming_sketch(args.sketch):
-                check_warp_memory(size, sk.load(args.sketch), options,
-                                  relit=args.albedo is not None)
+                try:
+                    check_warp_memory(size, sk.load(args.sketch), options,
+                                      relit=args.albedo is not None)
+                except MemoryLimitError as exc:
+                    raise MemoryLimitError(f"--shaded {args.shaded} ({size[1]}x{size[0]}): "
+                                           f"{exc}") from None
+        big = bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
         if big:
             _stderr_progress("reading the inputs")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -968,14 +968,31 @@ def _run_normals(args) -> int:
         profile = args.profile
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
-    with warnings.catch_warnings(record=True) as caught:
+    from ._atomic import claim_output
+    from .buffers import check_headers
+    from .normals import check_normals_memory
+    from .normals.io import OWNED_FILES
+
+    protect = [args.shaded, args.mask, args.sketch, args.lighting, args.curves]
+    # the folder is locked, recovered and checked before the work, and held until published
+    with claim_output(args.out, OWNED_FILES, protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        # the headers first: damaged files and sizes that differ fail before any decoding
+        size = check_headers({f"--shaded {args.shaded}": args.shaded})
+        msize = check_headers({f"--mask {args.mask}": args.mask})
+        if size and msize and size != msize:
+            raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
+                             f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
+                             "photo, the same size")
+        mask = read_mask(args.mask)
+        if size:  # a run that would not fit is refused before the photo is decoded
+            check_normals_memory(size, mask, label=f"--mask {args.mask}")
         photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
         if photo.shape[2] == 4:
             photo = photo[:, :, :3]
         if photo.shape[2] not in (1, 3):
             raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB or grey")
-        mask = read_mask(args.mask)
         if mask.shape != photo.shape[:2]:
             raise InputError(f"--mask {args.mask}: is {mask.shape[1]}x{mask.shape[0]} but --shaded "
                              f"{args.shaded} is {photo.shape[1]}x{photo.shape[0]}: give the mask of this "
@@ -1003,7 +1020,8 @@ def _run_normals(args) -> int:
                 if text.startswith(name):
                     text = flag + text[len(name):]
             raise InputError(text) from None
-        written = save_normals_result(res, args.out, float_arrays=args.float_arrays)
+        written = save_normals_result(res, args.out, float_arrays=args.float_arrays,
+                                      protect=protect)
     _print_warnings(caught)
     rep = res.report
     ref = rep["refinement"]
@@ -1091,15 +1109,16 @@ def _run_capture(args) -> int:
     if not any(cache.glob("_kernels.*.nbi")):
         print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
               "(first run only; takes up to a minute)", file=sys.stderr)
-    from ._atomic import check_output_folder
+    from ._atomic import claim_output
     from .capture import OWNED_FILES
 
     owned = OWNED_FILES
     protect = [*args.inputs, *(x for x in (args.lights, args.intensities, args.mask, args.sphere_mask) if x)]
-    check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     options = RobustOptions(dark=args.dark, bright=args.bright)
     sphere = SphereCircle.parse(args.sphere) if args.sphere else None
-    with warnings.catch_warnings(record=True) as caught:
+    # locked, recovered and checked before the work, held until the outputs are published
+    with claim_output(args.out, owned, protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cap, written = capture_files(args.inputs, args.out, lights=args.lights,
                                      intensities=args.intensities, mask=args.mask,
@@ -1223,6 +1242,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("rgbnwarp: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print("rgbnwarp: error: out of memory; free memory, or give smaller pictures (or, for "
+              "'warp', a --tile)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1279,13 +1279,13 @@ def _locked(lock, fn, path):
 
 
 def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None,
-                protect=(), png_compression=None, threads=None):
+                protect=(), png_compression=None, threads=None, label="out="):
     """Write a WarpResult's pictures and ``report.json`` into the folder ``out``.
 
-    All files are first written into a staging folder and moved in only when
-    every one of them succeeded, so an error leaves no partial output; the
-    earlier run's files are replaced all together (stale ones removed), so the
-    folder holds exactly this run's files. A folder that holds anything else
+    All files are first written into a staging folder, which takes the folder's place
+    only when every one of them succeeded (:func:`rgbnwarp._atomic.publish_files`: one
+    directory operation, so an error or a kill leaves the earlier outputs or the new ones,
+    never a mix); the folder then holds exactly this run's files. A folder that holds anything else
     (files not in :data:`OUTPUT_NAMES` or ``extra``, or one of ``protect``) is
     refused before anything is written.
 
@@ -1309,6 +1309,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
         setting (level 1).
     threads : int, optional
         Files written at the same time (default: one per core, at most 4).
+    label : str
+        How the folder is named in messages (``out=``; ``frame folder`` in a batch).
 
     Returns
     -------
@@ -1389,4 +1391,4 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
 
         threads = min(4, os.cpu_count() or 1)
     return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
-                                 threads=threads)
+                                 threads=threads, label=label)

@@ -123,6 +123,26 @@ def _rows(name, value, count, labels):
     return _check_rows(arr, labels, "directions" if name == "lights" else "intensities")
 
 
+def _nothing_solved(bad, labels):
+    """Why no pixel got a normal (all saturated, or all dark), naming the worst photos."""
+    P, K = bad.shape
+    sat = (bad == _kernels.SATURATED).mean(axis=0)
+    dark = (bad == _kernels.DARK).mean(axis=0)
+    over = sat.sum() >= dark.sum()
+    frac = sat if over else dark
+    worst = np.argsort(-frac, kind="stable")[:3]
+    named = ", ".join(f"{labels[k]} ({100 * frac[k]:.0f}%)" for k in worst)
+    n_full = int((frac >= 0.999).sum())
+    what = "saturated (the top code)" if over else "black (code 0)"
+    fix = ("the photos are over-exposed: retake them with a shorter exposure, or give a mask of "
+           "the pixels that are not saturated" if over else
+           "the photos are too dark: retake them with a longer exposure, or give a mask of the "
+           "lit object")
+    return (f"no pixel could be solved: every one of the {P:,} mask pixels has fewer than 3 "
+            f"usable observations of the {K} photos; {n_full} of the photos are {what} at "
+            f"nearly every pixel, the most: {named}; {fix}")
+
+
 def photometric_stereo(images, lights, intensities=None, mask=None, *, method="robust",
                        options=None, shaded=None, colorspace=None, quantization="round",
                        sphere=None, labels=None, light_rows=None,
@@ -263,6 +283,8 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
     H, W = mask_in.shape
     solved = np.linalg.norm(est["normals"], axis=1) > 0.5
     P = solved.size
+    if P and not solved.any():
+        raise InputError(_nothing_solved(bad, labels))
     rows, cols = np.nonzero(mask_in)
     final_mask = np.zeros((H, W), bool)
     final_mask[rows[solved], cols[solved]] = True

@@ -23,9 +23,9 @@ Public: :func:`estimate_normals`, :class:`NormalsResult`, :class:`Curve`,
 from .estimate import (CURVE_KINDS, WORK_PIXELS, Curve, NormalsResult, angular_error,
                        auto_light_masks, estimate_normals)
 from .inflate import PROFILES
-from .io import load_curves, save_normals_result
+from .io import check_normals_memory, load_curves, save_normals_result
 from .refine import RefineSettings
 
 __all__ = ["estimate_normals", "NormalsResult", "Curve", "CURVE_KINDS", "auto_light_masks",
            "save_normals_result", "load_curves", "RefineSettings", "angular_error", "PROFILES",
-           "WORK_PIXELS"]
+           "WORK_PIXELS", "check_normals_memory"]

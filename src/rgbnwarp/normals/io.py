@@ -25,17 +25,70 @@ from pathlib import Path
 import numpy as np
 
 from .. import buffers as B
-from .._atomic import atomic_write_text
+from .._atomic import atomic_write_text, publish_files
 from ..errors import InputError
 from .estimate import CURVE_KINDS, Curve
 
-__all__ = ["load_curves", "save_normals_result", "CURVES_FORMAT", "OUTPUT_FILES"]
+__all__ = ["load_curves", "save_normals_result", "check_normals_memory", "CURVES_FORMAT",
+           "OUTPUT_FILES", "OWNED_FILES"]
 
 CURVES_FORMAT = "rgbnwarp.normals-curves"
 
 #: Files :func:`save_normals_result` writes (PNG names; ``float_arrays`` adds .npy copies).
 OUTPUT_FILES = ("shaded.png", "albedo.png", "normals.png", "mask.png", "inflated_normals.png",
                 "residue.png", "lighting.json", "report.json")
+
+#: Every file a normals run may leave in its folder (the ``.npy`` copies of ``float_arrays``);
+#: a folder holding any other file is refused (it is replaced whole).
+OWNED_FILES = frozenset(OUTPUT_FILES) | {"albedo.npy", "normals.npy", "residue.npy"}
+
+# Peak memory of a normals run, measured with /usr/bin/time on rendered spheres (photos of
+# 0.25 to 9 Mpx, boxes of 0.2 to 4 Mpx): the interpreter and kernels, the photo's decoded
+# buffers (per photo pixel) and the inflation, lighting and refinement on the mask's box
+# (per box pixel).
+_BASE_BYTES = 260 << 20
+_PHOTO_BYTES = 48
+_BOX_BYTES = 300
+
+
+def check_normals_memory(shape, mask, *, label="mask", available=None):
+    """Refuse a normals run that will not fit in memory, before the photo is decoded.
+
+    Parameters
+    ----------
+    shape : (H, W)
+        The photo's size (from its header).
+    mask : (H, W) bool array
+        The object's silhouette (its bounding box sets the work).
+    label : str
+        How the mask is named in the message.
+    available : int, optional
+        Bytes available (default: :func:`rgbnwarp.streaming.available_memory`).
+
+    Returns
+    -------
+    int
+        The estimate, in bytes.
+
+    Raises
+    ------
+    InputError
+        With the estimate, what is available, and how to make it fit.
+    """
+    from .._box import mask_box
+    from ..streaming import available_memory
+
+    box = mask_box(np.asarray(mask, bool))
+    bw, bh = (box[2] - box[0], box[3] - box[1]) if box is not None else (0, 0)
+    need = _BASE_BYTES + _PHOTO_BYTES * int(shape[0]) * int(shape[1]) + _BOX_BYTES * bh * bw
+    free = available_memory() if available is None else available
+    if free and need > free:
+        scale = max(0.05, ((free - _BASE_BYTES) / max(need - _BASE_BYTES, 1)) ** 0.5)
+        raise InputError(f"{label}: the object's box is {bw}x{bh} pixels in a {shape[1]}x{shape[0]} "
+                         f"photo; estimating its normals needs about {need / 1e9:.1f} GB but "
+                         f"{free / 1e9:.1f} GB are available: scale the photo and the mask down "
+                         f"to about {100 * scale:.0f}% (or free memory)")
+    return need
 
 
 def load_curves(path):
@@ -79,14 +132,20 @@ def load_curves(path):
     return out
 
 
-def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up"):
-    """Write a :class:`NormalsResult` as an RGBN folder (each file atomically).
+def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up",
+                        protect=(), label="out="):
+    """Write a :class:`NormalsResult` as an RGBN folder, all or nothing.
+
+    The files are staged and the folder replaced in one step
+    (:func:`rgbnwarp._atomic.publish_files`): an error or a kill leaves the earlier
+    folder or the new one. A folder holding files other than :data:`OWNED_FILES`, or one
+    of ``protect``, is refused before anything is written.
 
     Parameters
     ----------
     result : NormalsResult
     folder : str or Path
-        Created if needed; existing files of the same names are replaced.
+        Created if needed; an earlier normals run's folder is replaced whole.
     encoding : ImageEncoding, optional
         For ``shaded.png`` and ``albedo.png`` (default: the photo's encoding,
         as PNG: 8- or 16-bit, sRGB or linear as the photo was).
@@ -94,6 +153,10 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
         Also write float32 ``.npy`` copies of albedo, normals and residue.
     normals_y : {"up", "down"}
         ``"down"`` writes DirectX normal maps.
+    protect : sequence of paths
+        The run's inputs (the photo, the mask, ...): never replaced.
+    label : str
+        How the folder is named in messages.
 
     Returns
     -------
@@ -121,9 +184,4 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     if float_arrays:
         for name, arr in (("albedo", rgbn.albedo), ("normals", rgbn.normals), ("residue", result.residue)):
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
-    written = {}
-    for name, job in jobs.items():
-        path = folder / name
-        job(path)
-        written[name] = path
-    return written
+    return publish_files(folder, jobs, OWNED_FILES, protect=protect, label=label)
