@@ -296,7 +296,9 @@ def _in_place(target: Path) -> bool:
 
 
 def _lock_path(target: Path) -> Path:
-    if _in_place(target):
+    """Beside the folder (where it can be written), so that every run finds the same lock
+    whatever its current folder; inside it where its parent is read-only."""
+    if target.is_dir() and not os.access(target.parent, os.W_OK | os.X_OK):
         return target / ".rgbnwarp.lock"
     return target.parent / (_tag(target) + ".lock")
 

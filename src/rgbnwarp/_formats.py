@@ -148,8 +148,7 @@ _SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 
 
 def _jpeg_header(src):
     if src.size < 4:
-        raise FormatError(f"is {src.size} bytes long, too short for a JPEG file: the file is "
-                          "(truncated)")
+        raise FormatError(f"is {src.size} bytes long, too short for a JPEG file (truncated)")
     pos = 2
     while True:
         # a marker: 0xFF (any number of fill bytes), then its code
@@ -196,6 +195,9 @@ _TIFF_MAX_VALUES = 1 << 24  # strips or tiles of one picture (16 M: far beyond a
 
 
 def _tiff_header(src):
+    if src.size < 8:
+        raise FormatError(f"is {src.size} bytes long, shorter than a TIFF header (8 bytes; "
+                          "truncated)")
     head = src.read(0, 8, "the TIFF header")
     order = "<" if head[:2] == b"II" else ">"
     (magic,) = struct.unpack(order + "H", head[2:4])
@@ -264,6 +266,9 @@ _EXR_MAX_HEADER = 1 << 24
 
 
 def _exr_header(src):
+    if src.size < 8:
+        raise FormatError(f"is {src.size} bytes long, shorter than an OpenEXR header (8 bytes; "
+                          "truncated)")
     (flags,) = struct.unpack("<I", src.read(4, 4, "the OpenEXR version field"))
     if flags & 0xFF != 2:
         raise FormatError(f"has OpenEXR version {flags & 0xFF}; version 2 is supported")

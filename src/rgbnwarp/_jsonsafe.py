@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-__all__ = ["JSONTextError", "loads", "jsonable"]
+__all__ = ["JSONTextError", "loads", "jsonable", "read_text", "MAX_TEXT_BYTES"]
 
 
 def jsonable(value, *, max_array=None, nonfinite="string"):
@@ -93,3 +93,43 @@ def loads(text):
                             "more than about a thousand levels)") from None
     except (ValueError, TypeError) as exc:
         raise JSONTextError(f"not valid JSON ({' '.join(str(exc).split())[:120]})") from None
+
+
+MAX_TEXT_BYTES = 64 << 20
+"""Largest text file :func:`read_text` reads (a light file, manifest or curves file)."""
+
+
+def read_text(path, what):
+    """The UTF-8 text of a small regular file; one clear error for anything else (a folder,
+    a FIFO, which would block, an enormous file, bytes that are not UTF-8)."""
+    import os
+    import stat
+    from pathlib import Path
+
+    from .errors import InputError
+
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {what}; check the path") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: is not a regular file; give the {what} itself")
+    if st.st_size > MAX_TEXT_BYTES:
+        raise InputError(f"{path}: is {st.st_size / 2**20:.0f} MB, far too large for a {what}")
+    try:  # opened without blocking and checked again: a FIFO swapped in would block a read
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise InputError(f"{path}: is not a regular file; give the {what} itself")
+            data = fh.read(MAX_TEXT_BYTES + 1)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise InputError(f"{path}: line {line} is not UTF-8 text (byte 0x{data[exc.start]:02x}); "
+                         f"save the {what} as UTF-8") from None

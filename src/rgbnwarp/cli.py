@@ -319,6 +319,7 @@ def _run_sketch_from_svg(args) -> int:
         h, w = _image_shape(args.image)
         size = (w, h)
     _refuse_overwriting(args.output, args.svg, args.image)
+    _refuse_replacing_non_sketch(args.output)
     drawing = sk.from_svg(args.svg, image_size=size)
     sk.save(drawing, args.output)
     n_light = 0 if drawing.light is None else len(drawing.light.highlight) + len(drawing.light.midtone)
@@ -648,6 +649,44 @@ def _refuse_overwriting(output, *inputs):
         if item and os.path.exists(item) and os.path.exists(output) and os.path.samefile(item, output):
             raise InputError(f"-o {output}: is also an input of this command ({item}) and would be "
                              "overwritten; write to another file")
+
+
+def _refuse_replacing_non_sketch(output):
+    """A sketch file is written over an existing file only when that file is a sketch too
+    (``"format": "rgbnwarp.sketch"``): a picture or notes given by mistake are kept."""
+    import os
+    import stat
+
+    from ._atomic import check_name
+    from ._jsonsafe import JSONTextError, loads
+    from .errors import InputError
+
+    check_name(output, "-o ")
+    try:
+        st = os.stat(output)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError(f"-o {output}: cannot be checked ({exc.strerror}); choose another "
+                         "file name") from None
+    why = None
+    if stat.S_ISDIR(st.st_mode):
+        why = "is a folder"
+    elif not stat.S_ISREG(st.st_mode):
+        why = "is not a regular file"
+    elif st.st_size > 64 << 20:
+        why = "is a large file, not a sketch"
+    else:
+        try:
+            with open(output, "rb") as fh:
+                data = loads(fh.read().decode("utf-8"))
+            if not (isinstance(data, dict) and data.get("format") == "rgbnwarp.sketch"):
+                why = "holds JSON that is not a sketch (no \"format\": \"rgbnwarp.sketch\")"
+        except (OSError, UnicodeDecodeError, JSONTextError):
+            why = "exists and is not a sketch file (not JSON)"
+    if why:
+        raise InputError(f"-o {output}: {why}, and writing the sketch would replace it; choose "
+                         "a new file name (or remove the file first)")
 
 
 @contextlib.contextmanager

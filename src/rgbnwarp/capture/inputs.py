@@ -31,7 +31,6 @@ Colour is decoded to linear light (8/16-bit files are sRGB unless
 from __future__ import annotations
 
 import csv
-import json
 import os
 import tempfile
 import warnings
@@ -89,6 +88,21 @@ class CaptureInputs:
 # -- light files ------------------------------------------------------------------------
 
 
+def _read_text(path, what):
+    from .._jsonsafe import read_text
+
+    return read_text(path, what)
+
+
+def _json(text, path):
+    from .._jsonsafe import JSONTextError, loads
+
+    try:
+        return loads(text)
+    except JSONTextError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
 def _numbers(text_rows, path, width, what):
     """Parse rows of numbers; error naming the file and row on a bad one."""
     out = []
@@ -130,19 +144,11 @@ def read_light_rows(path, *, kind="directions"):
         a negative or zero intensity (naming the row).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such light file; check the path")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read the light file ({exc})") from None
+    text = _read_text(path, "light file")
     width = (3,) if kind == "directions" else (1, 3)
     what = "a light direction x y z" if kind == "directions" else "a light intensity"
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        data = _json(text, path)
         if isinstance(data, dict) and isinstance(data.get("lights"), list):
             key = "direction" if kind == "directions" else "intensity"
             try:
@@ -153,9 +159,10 @@ def read_light_rows(path, *, kind="directions"):
             raise InputError(f"{path}: expected a JSON list of rows (or a lights.json with 'lights')")
         rows = []
         for i, item in enumerate(data, start=1):
-            item = [item] if isinstance(item, (int, float)) else item
-            if not isinstance(item, list) or not all(isinstance(v, (int, float)) for v in item):
-                raise InputError(f"{path} row {i}: {item!r} is not {what}")
+            item = [item] if isinstance(item, (int, float)) and not isinstance(item, bool) else item
+            if not isinstance(item, list) or not all(isinstance(v, (int, float))
+                                                     and not isinstance(v, bool) for v in item):
+                raise InputError(f"{path} row {i}: {_short(item)} is not {what}")
             rows.append((i, " ".join(repr(float(v)) for v in item)))
     else:
         rows = []
@@ -192,6 +199,11 @@ def _check_rows(values, labels, kind):
     return values
 
 
+def _short(value):
+    text = repr(value)
+    return text if len(text) <= 80 else text[:60] + "..." + text[-10:]
+
+
 def _fmt(row):
     return "(" + ", ".join(f"{v:g}" for v in row) + ")"
 
@@ -224,17 +236,11 @@ def read_manifest(path):
     path = Path(path)
     base = path.parent
     suffix = path.suffix.lower()
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read the manifest ({exc})") from None
+    text = _read_text(path, "manifest")
     mask = colorspace = None
     entries = []
     if suffix == ".json":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        data = _json(text, path)
         if isinstance(data, dict):
             mask = data.get("mask")
             colorspace = data.get("colorspace")
@@ -277,7 +283,7 @@ def read_manifest(path):
             raise InputError(f"{label}: has no 'file'")
         if (not isinstance(direction, list) or len(direction) != 3
                 or not all(isinstance(v, (int, float)) for v in direction)):
-            raise InputError(f"{label}: 'direction' must be 3 numbers [x, y, z], got {direction!r}")
+            raise InputError(f"{label}: 'direction' must be 3 numbers [x, y, z], got {_short(direction)}")
         if isinstance(inten, (int, float)):
             inten = [inten] * 3
         if (not isinstance(inten, list) or len(inten) != 3
@@ -308,11 +314,24 @@ def _photo_files(folder):
     return found
 
 
+def _photo_names(names_file):
+    """The photo names of a DiLiGenT ``filenames.txt``, one a line."""
+    names = []
+    for i, line in enumerate(_read_text(names_file, "photo list").splitlines(), start=1):
+        name = line.strip()
+        if not name:
+            continue
+        if "\x00" in name or name in (".", ".."):
+            raise InputError(f"{names_file} line {i}: {_short(name)} is not the name of a photo "
+                             "in this folder")
+        names.append(name)
+    return names
+
+
 def _diligent(folder, lights, intensities):
     folder = Path(folder)
     names_file = folder / "filenames.txt"
-    names = [ln.strip() for ln in names_file.read_text(encoding="utf-8-sig").splitlines()
-             if ln.strip()]
+    names = _photo_names(names_file)
     if not names:
         raise InputError(f"{names_file}: lists no photos")
     dir_file = Path(lights) if lights else folder / "light_directions.txt"
@@ -422,8 +441,7 @@ def resolve_inputs(inputs, *, lights=None, intensities=None, mask=None, calibrat
 
 
 def _diligent_photos_only(folder):
-    names = [ln.strip() for ln in (folder / "filenames.txt").read_text(encoding="utf-8-sig")
-             .splitlines() if ln.strip()]
+    names = _photo_names(folder / "filenames.txt")
     photos = [folder / n for n in names if (folder / n).is_file()]
     mask = folder / "mask.png"
     return CaptureInputs(photos, None, None, mask if mask.is_file() else None, "linear",

@@ -99,14 +99,13 @@ def load_curves(path):
     InputError
         Unreadable file, wrong format or version, a bad curve (named by index).
     """
+    from .._jsonsafe import JSONTextError, loads, read_text
+
+    text = read_text(path, "curves file")
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the curves file ({exc.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        data = loads(text)
+    except JSONTextError as exc:
+        raise InputError(f"{path}: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != CURVES_FORMAT:
         raise InputError(f"{path}: is not a curves file (needs \"format\": \"{CURVES_FORMAT}\")")
     if data.get("version") != 1:
