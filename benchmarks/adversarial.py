@@ -859,5 +859,585 @@ def main(argv=None) -> int:
     return 0 if tally["ok"] == len(results) else 1
 
 
+# == issue 26, helper rel-io: files, formats and outputs ======================================
+# (one block: the decoder blocker, data loss, resource exhaustion, silent wrong results,
+# tracebacks and messages of the files pass; "custom" cases run their own check)
+
+
+IO_CASES_FROM = len(CASES)  # the cases below are this block's (run them alone with --io)
+
+
+def custom_case(category):
+    """A case whose ``run(tmp)`` returns ``(status, note)`` itself (status one of OUTCOMES)."""
+    def register(fn):
+        CASES.append(Case(fn.__name__.removeprefix("case_").replace("_", "-"), fn, "custom", category))
+        return fn
+    return register
+
+
+_run_case_before_io = run_case
+
+
+def run_case(c: Case) -> Outcome:  # noqa: F811 - extends the runner with the custom kind
+    if c.kind != "custom":
+        return _run_case_before_io(c)
+    tmp = Path(tempfile.mkdtemp(prefix=f"rgbnwarp-adv-{c.name}-"))
+    t0 = time.perf_counter()
+    try:
+        status, note = c.build(tmp)["run"](tmp)
+        return Outcome(c.name, status, time.perf_counter() - t0, note, c.category)
+    except subprocess.TimeoutExpired:
+        return Outcome(c.name, "hang", time.perf_counter() - t0, "ran past its time limit", c.category)
+    except Exception as exc:  # noqa: BLE001 - a broken case is reported, not fatal
+        return Outcome(c.name, "traceback", time.perf_counter() - t0,
+                       f"harness: {type(exc).__name__}: {exc}", c.category)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _io_run(args, tmp, *, env=None, timeout=TIME_LIMIT, cwd=None, preexec=None):
+    e = base_env(tmp)
+    e.update(env or {})
+    return subprocess.run(cli([str(a) for a in args]), cwd=cwd or tmp, env=e, capture_output=True,
+                          text=True, timeout=timeout, preexec_fn=preexec)
+
+
+def _io_verdict(proc, words=(), expect="error", only_ours=True):
+    """Status of a finished command: its exit, its one line, the words it must hold."""
+    err = proc.stderr
+    if "Traceback" in err or proc.returncode not in (0, 2):
+        tail = " | ".join(err.strip().splitlines()[-2:])
+        return "traceback", f"exit {proc.returncode}: {tail[:200]}"
+    errors = [ln for ln in err.splitlines() if ln.startswith("rgbnwarp: error:")]
+    if expect == "success":
+        if proc.returncode != 0:
+            return "silent wrong", (errors[0] if errors else err)[:200]
+        return "ok", "succeeded"
+    if proc.returncode != 2 or len(errors) != 1:
+        return "silent wrong", f"exit {proc.returncode}, no one-line error"
+    others = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("rgbnwarp: ")]
+    if any(w not in errors[0] for w in words) or (only_ours and others):
+        return "unclear", (errors[0] + (f" | also: {others[0]}" if others else ""))[:220]
+    return "ok", errors[0][17:120]
+
+
+def io_photos(folder: Path, count=12, shape=(40, 48), value=None, bits=8):
+    """A DiLiGenT-layout capture of a lit sphere cap under ``count`` lights (``value``: every
+    pixel of every photo that code instead, e.g. saturated)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    h, w = shape
+    yy, xx = np.mgrid[:h, :w].astype(np.float64)
+    x, y = (xx - w / 2) / (0.6 * w), -(yy - h / 2) / (0.6 * h)
+    z = np.sqrt(np.clip(1.5 - x * x - y * y, 0.05, None))
+    n = np.stack([x, y, z], -1) / np.linalg.norm(np.stack([x, y, z], -1), axis=-1, keepdims=True)
+    k = np.arange(count)
+    el, az = np.radians(40 + 35 * (k % 3) / 2), np.radians(360 * k / count)
+    lights = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+    top = 255 if bits == 8 else 65535
+    names = []
+    for i, light in enumerate(lights):
+        img = np.clip(0.8 * np.clip(n @ light, 0, None), 0, 1)[..., None] * [0.9, 0.7, 0.5]
+        codes = np.rint(img * top).astype(np.uint8 if bits == 8 else np.uint16)
+        if value is not None:
+            codes[:] = value
+        names.append(f"{i + 1:03d}.png")
+        B.write_stored(folder / names[-1], codes)
+    (folder / "filenames.txt").write_text("\n".join(names) + "\n")
+    np.savetxt(folder / "light_directions.txt", lights, fmt="%.8f")
+    return folder
+
+
+def short_file(path: Path, kind):
+    data = {"png20": b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR\x00\x00\x00\x40\x00\x00",
+            "png8": b"\x89PNG\r\n\x1a\n", "tif5": b"II*\x00\x08", "jpg3": b"\xff\xd8\xff",
+            "exr6": b"v/1\x01\x02\x00"}[kind]
+    path.write_bytes(data)
+    return path
+
+
+def tiff_declaring(path: Path, width, height, *, types=(16, 16), big=False):
+    """A small TIFF whose width and height fields have the given TIFF types (16: LONG8, 3:
+    SHORT, 4: LONG), or a BigTIFF, declaring width x height over an 8x8 strip."""
+    import struct
+
+    order, n_entries = "<", 8
+    codes = {1: "B", 3: "H", 4: "I", 16: "Q"}
+    entry, inline = (20, 8) if big else (12, 4)
+    head = b"II" + (struct.pack("<HHHQ", 43, 8, 0, 16) if big else struct.pack("<HI", 42, 8))
+    extra_at = len(head) + (8 if big else 2) + n_entries * entry + (8 if big else 4)
+    extra, entries = b"", b""
+    strip = b"\x80" * 64
+    fields = [(256, types[0], width), (257, types[1], height), (258, 3, 8), (259, 3, 1), (262, 3, 1),
+              (273, 16 if big else 4, None), (277, 3, 1), (279, 16 if big else 4, len(strip))]
+    strip_at = extra_at + sum(8 for _, t, _ in fields if struct.calcsize(codes[t]) > inline)
+    for tag, typ, value in fields:
+        value = strip_at if value is None else value
+        raw = struct.pack(order + codes[typ], value)
+        if len(raw) > inline:
+            field = struct.pack(order + ("Q" if big else "I"), extra_at + len(extra))
+            extra += raw
+        else:
+            field = raw.ljust(inline, b"\0")
+        entries += struct.pack(order + "HH" + ("Q" if big else "I"), tag, typ, 1) + field
+    ifd = struct.pack(order + ("Q" if big else "H"), n_entries) + entries + b"\0" * (8 if big else 4)
+    path.write_bytes(head + ifd + extra + strip)
+    return path
+
+
+# -- the blocker: valid photos refused while progress lines print -------------------------------
+
+
+@custom_case("blocker")
+def case_capture_96_photos_with_progress_lines(tmp):
+    def run(tmp):
+        io_photos(tmp / "photos", count=96, shape=(48, 56))
+        proc = _io_run(["capture", tmp / "photos", "--out", tmp / "o"], tmp, timeout=300)
+        status, note = _io_verdict(proc, expect="success")
+        if status != "ok":
+            return status, note
+        if "read 48/96 photos" not in proc.stderr:
+            return "unclear", "the progress lines did not show"
+        return "ok", "96 photos read, progress lines shown"
+    return dict(run=run)
+
+
+# -- data loss ------------------------------------------------------------------------------------
+
+
+def _normals_inputs(tmp):
+    rgbn = write_scene(tmp)
+    B.write_image(tmp / "photo.png", rgbn.shaded, rgbn.encoding)
+    return ["--shaded", tmp / "photo.png", "--mask", tmp / "mask.png", "--sketch", tmp / "sketch.json"]
+
+
+@case("data loss")
+def case_normals_out_capture_folder(tmp):
+    args = _normals_inputs(tmp)
+    io_photos(tmp / "photos")
+    subprocess.run(cli(["capture", str(tmp / "photos"), "--out", str(tmp / "cap")]), capture_output=True,
+                   env=base_env(tmp), timeout=300)
+    return dict(args=["normals", *map(str, args), "--out", str(tmp / "cap")], expect="error",
+                words=["did not write"], guard=[tmp / "cap"])
+
+
+@case("data loss")
+def case_normals_out_photo_folder(tmp):
+    args = _normals_inputs(tmp)
+    return dict(args=["normals", *map(str, args), "--out", str(tmp)], expect="error",
+                words=["--out"], guard=[tmp])
+
+
+for _what in ("picture", "notes"):
+    def _make(tmp, what=_what):
+        (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                                   '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+                                   '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+        if what == "picture":
+            out = tmp / "pic.png"
+            B.write_stored(out, np.zeros((8, 8, 3), np.uint8))
+        else:
+            out = tmp / "notes.json"
+            out.write_text('{"todo": "warp the ball"}\n')
+        return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(out)], expect="error",
+                    words=["not a sketch", "would replace it"])
+    _make.__name__ = f"case_from_svg_over_{_what}"
+    case("data loss")(_make)
+
+
+def _warp_twice_killed(point, mode=None):
+    def run(tmp):
+        write_scene(tmp)
+        out = tmp / "o"
+        proc = _io_run(["warp", *inputs(tmp), "--out", out], tmp)
+        if proc.returncode != 0:
+            return "traceback", proc.stderr[-200:]
+        (out / "again").mkdir()
+        (out / "again" / "keep.txt").write_text("mine")
+        old = digest_tree(out)
+        env = {"RGBNWARP_TEST_KILL_AT": point}
+        proc = _io_run(["warp", *inputs(tmp), "--out", out, "--no-relight"], tmp, env=env,
+                       cwd=out if mode == "in place" else None)
+        if proc.returncode == 0:  # no kill points: an earlier version, not all or nothing
+            return "data loss", "the publish moves files one by one (no kill point to test)"
+        if proc.returncode != -9:
+            return "traceback", f"exit {proc.returncode}: {proc.stderr[-160:]}"
+        def outputs(tree):
+            return {k: v for k, v in tree.items() if not k.startswith("again/")}
+        now = digest_tree(out) if out.exists() else {}
+        new_names = {"alpha.png", "color_warp.png", "report.json", "result.png", "uncovered.png"}
+        mixed = outputs(now) != outputs(old) and set(outputs(now)) != new_names
+        if mixed and mode != "in place":
+            return "data loss", f"after the kill the folder holds {sorted(now)}"
+        # the sub-folder moves with the folder; killed between the swap and its move it waits
+        # in the hidden earlier folder, where the next run finds it
+        kept = [out / "again" / "keep.txt", *tmp.glob(".o.*.rgbnwarp-*/again/keep.txt")]
+        if not any(k.exists() for k in kept):
+            return "data loss", "the folder's sub-folder again/ is gone"
+        new_names = new_names | {"again/keep.txt"}
+        proc = _io_run(["warp", *inputs(tmp), "--out", out, "--no-relight"], tmp)
+        if proc.returncode != 0:
+            return "traceback", proc.stderr[-200:]
+        left = [p.name for d in (tmp, out) for p in d.iterdir() if ".rgbnwarp" in p.name]
+        if left:
+            return "silent wrong", f"the next run left {left}"
+        if set(digest_tree(out)) != new_names:
+            return "data loss", f"the next run gave {sorted(digest_tree(out))}"
+        return "ok", "old or new after the kill; the next run recovered and cleaned up"
+    return run
+
+
+for _point, _mode in (("staged", None), ("exchanged", None), ("carried", None), ("ready", "in place"),
+                      ("moved-first", "in place")):
+    def _make(tmp, point=_point, mode=_mode):
+        return dict(run=_warp_twice_killed(point, mode))
+    _make.__name__ = f"case_warp_killed_at_{_point.replace('-', '_')}" + ("_in_place" if _mode else "")
+    custom_case("data loss")(_make)
+
+
+@case("data loss")
+def case_earlier_versions_leftovers_cleaned(tmp):
+    write_scene(tmp)
+    out = tmp / "o"
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(out)]), capture_output=True, env=base_env(tmp))
+    (out / ".rgbnwarp.abc123.old").mkdir()
+    (out / ".rgbnwarp.abc123.old" / "result.png").write_bytes((out / "result.png").read_bytes())
+    (out / ".rgbnwarp.def456.part").mkdir()
+
+    def check():
+        left = [p.name for p in out.iterdir() if ".rgbnwarp" in p.name]
+        return f"left {left}" if left else None
+    return dict(args=["warp", *inputs(tmp), "--out", str(out)], expect="success", check=check, guard=[])
+
+
+# -- silent wrong results ------------------------------------------------------------------------
+
+
+@custom_case("silent wrong")
+def case_batch_two_runs_into_one_out(tmp):
+    def run(tmp):
+        readme_layout(tmp, 2)
+        args = cli(["batch", "m.csv", "--out", "out", "--no-progress", "--workers", "1"])
+        first = subprocess.Popen(args, cwd=tmp, env=base_env(tmp), stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        lock = list(tmp.glob(".out.*.rgbnwarp.lock"))
+        for _ in range(300):  # until the first run holds the folder
+            lock = list(tmp.glob(".out.*.rgbnwarp.lock"))
+            if lock or first.poll() is not None:
+                break
+            time.sleep(0.05)
+        second = subprocess.run(args, cwd=tmp, env=base_env(tmp), capture_output=True, text=True,
+                                timeout=TIME_LIMIT)
+        out1, err1 = first.communicate(timeout=TIME_LIMIT)
+        from rgbnwarp.batch import frame_is_complete
+
+        whole = all(frame_is_complete(tmp / "out" / f"f{i:03d}") for i in range(2))
+        if not whole:
+            return "silent wrong", "a frame folder is not complete"
+        if first.returncode == 0 and second.returncode == 0:
+            return "silent wrong", "both runs exited 0" + ("" if lock else " (no lock seen)")
+        status, note = _io_verdict(second, words=["another rgbnwarp run", "is writing this folder"])
+        if first.returncode != 0:
+            return "silent wrong", f"the first run failed: {err1[-160:]}"
+        return status, note
+    return dict(run=run)
+
+
+@case("silent wrong")
+def case_capture_all_saturated(tmp):
+    io_photos(tmp / "photos", value=255)
+    return dict(args=["capture", str(tmp / "photos"), "--out", str(tmp / "o")], expect="error",
+                words=["no pixel could be solved", "saturated", "shorter exposure"])
+
+
+for _how in ("garbage", "truncated"):
+    def _make(tmp, how=_how):
+        readme_layout(tmp, 1)
+        out = tmp / "out"
+        subprocess.run(cli(["batch", str(tmp / "m.csv"), "--out", str(out), "--no-progress", "--workers",
+                            "1"]), capture_output=True, env=base_env(tmp))
+        png = out / "f000" / "result.png"
+        data = png.read_bytes()
+        png.write_bytes(os.urandom(4000) if how == "garbage" else data[: len(data) // 2])
+
+        def check():
+            try:
+                B.read_image(png)
+            except Exception as exc:  # noqa: BLE001
+                return f"resumed from a {how} result.png ({exc})"
+            return None
+        return dict(args=["batch", str(tmp / "m.csv"), "--out", str(out), "--resume", "--no-progress",
+                          "--workers", "1"], expect="success", check=check, guard=[])
+    _make.__name__ = f"case_batch_resume_{_how}_png"
+    case("silent wrong")(_make)
+
+
+# -- resource exhaustion and hangs -----------------------------------------------------------------
+
+
+for _label, _types, _big, _size in (("long8", (16, 16), False, (30000, 30000)),
+                                    ("short_long", (3, 4), False, (65000, 30000)),
+                                    ("bigtiff", (16, 16), True, (30000, 30000))):
+    def _make(tmp, types=_types, big=_big, size=_size):
+        write_scene(tmp)
+        tiff_declaring(tmp / "b.tif", *size, types=types, big=big)
+        return dict(args=["warp", *inputs(tmp, shaded=tmp / "b.tif"), "--out", str(tmp / "o")],
+                    expect="error", words=["b.tif", "over the limit"], max_rss_mb=600)
+    _make.__name__ = f"case_tiff_{_label}_declaring_a_bomb"
+    case("resource")(_make)
+
+
+@custom_case("resource")
+def case_normals_26_mpx_mask_memory(tmp):
+    def run(tmp):
+        import resource
+
+        h, w = 5000, 5200
+        mask = np.zeros((h, w), np.uint8)
+        mask[100:-100, 100:-100] = 255
+        B.write_stored(tmp / "m.png", mask)
+        photo = np.full((h, w, 3), 90, np.uint8)
+        photo[100:-100, 100:-100] = 170
+        B.write_stored(tmp / "p.png", photo)
+        del mask, photo
+
+        def limit():
+            os.setsid()
+            resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, 3 << 30))
+        proc = _io_run(["normals", "--shaded", tmp / "p.png", "--mask", tmp / "m.png", "--out", tmp / "o"],
+                       tmp, preexec=limit, timeout=300)
+        return _io_verdict(proc, words=["m.png", "needs about", "GB are available"])
+    return dict(run=run)
+
+
+@case("resource")
+def case_warp_size_mismatch_from_headers(tmp):
+    write_scene(tmp)
+    B.write_stored(tmp / "big.png", np.zeros((7000, 7000, 3), np.uint8))
+    return dict(args=["warp", *inputs(tmp, albedo=tmp / "big.png"), "--out", str(tmp / "o")], expect="error",
+                words=["big.png", "from the files' headers"], max_rss_mb=400)
+
+
+for _cmd, _flag in (("normals", "--shaded"), ("normals", "--mask"), ("capture", "photo"),
+                    ("capture", "--lights"), ("from-svg", "--image")):
+    def _make(tmp, cmd=_cmd, flag=_flag):
+        os.mkfifo(tmp / ("pipe.txt" if flag == "--lights" else "pipe.png"))
+        fifo = tmp / ("pipe.txt" if flag == "--lights" else "pipe.png")
+        if cmd == "normals":
+            args = _normals_inputs(tmp)
+            args[args.index(flag) + 1] = fifo
+            args = ["normals", *args, "--out", tmp / "o"]
+        elif cmd == "capture":
+            folder = io_photos(tmp / "photos")
+            photos = sorted(folder.glob("*.png"))
+            if flag == "photo":
+                rows = np.loadtxt(folder / "light_directions.txt")[:6]
+                np.savetxt(tmp / "six.txt", rows)
+                args = ["capture", *photos[:5], fifo, "--lights", tmp / "six.txt"]
+            else:
+                args = ["capture", *photos, "--lights", fifo]
+            args += ["--out", tmp / "o"]
+        else:
+            (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                                       '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+                                       '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+            args = ["sketch", "from-svg", tmp / "d.svg", "--image", fifo, "-o", tmp / "k.json"]
+        return dict(args=[str(a) for a in args], expect="error", words=["not a regular file"], time_limit=60)
+    _make.__name__ = f"case_fifo_as_{_cmd.replace('-', '_')}_{_flag.strip('-')}"
+    case("hang")(_make)
+
+
+# -- tracebacks ----------------------------------------------------------------------------------------
+
+
+for _kind in ("png20", "png8", "tif5", "jpg3", "exr6"):
+    for _role in ("shaded", "albedo", "normals", "mask"):
+        def _make(tmp, kind=_kind, role=_role):
+            write_scene(tmp)
+            bad = short_file(tmp / f"short.{kind[:3]}", kind)
+            kw = {role: bad} if role != "mask" else {}
+            args = inputs(tmp, **kw)
+            if role == "mask":
+                args[args.index("--mask") + 1] = str(bad)
+            return dict(args=["warp", *args, "--out", str(tmp / "o")], expect="error",
+                        words=[f"short.{kind[:3]}"])
+        _make.__name__ = f"case_short_{_kind}_as_warp_{_role}"
+        case("traceback")(_make)
+
+for _kind in ("png20", "tif5"):
+    for _cmd in ("normals", "capture", "estimate-light", "sketch-check", "from-svg", "batch"):
+        def _make(tmp, kind=_kind, cmd=_cmd):
+            bad = tmp / f"short.{kind[:3]}"
+            if cmd == "normals":
+                args = _normals_inputs(tmp)
+                short_file(bad, kind)
+                args = ["normals", *args[:1], bad, *args[2:], "--out", tmp / "o"]
+            elif cmd == "capture":
+                folder = io_photos(tmp / "photos")
+                short_file(folder / "005.png", kind)
+                bad = folder / "005.png"
+                args = ["capture", folder, "--out", tmp / "o"]
+            elif cmd == "estimate-light":
+                write_scene(tmp)
+                short_file(bad, kind)
+                args = ["estimate-light", *inputs(tmp, shaded=bad)]
+            elif cmd == "batch":
+                readme_layout(tmp, 2)
+                short_file(tmp / "f001" / "shaded.png", kind)
+                bad = "f001"
+                args = ["batch", tmp / "m.csv", "--out", tmp / "o", "--no-progress", "--workers", "1"]
+            else:
+                write_scene(tmp)
+                short_file(bad, kind)
+                (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                                           '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+                                           '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+                args = (["sketch", "check", tmp / "sketch.json", "--image", bad] if cmd == "sketch-check"
+                        else ["sketch", "from-svg", tmp / "d.svg", "--image", bad, "-o", tmp / "k.json"])
+            return dict(args=[str(a) for a in args], expect="error", words=[Path(str(bad)).name])
+        _make.__name__ = f"case_short_{_kind}_in_{_cmd.replace('-', '_')}"
+        case("traceback")(_make)
+
+
+@case("traceback", kind="editor")
+def case_editor_upload_short_png(tmp):
+    def run(tmp):
+        client, session = editor_client(tmp)
+        try:
+            r = client.put("/api/upload/shaded?filename=s.png",
+                           content=b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR\x00\x00\x00\x40\x00\x00")
+            if r.status_code == 200:
+                r = client.post("/api/open/upload", json={})
+            return r.status_code, r.text[:200]
+        finally:
+            session.close()
+    return dict(run=run, expect_status=422)
+
+
+for _what in ("deep", "huge"):
+    for _where in ("lights", "manifest"):
+        def _make(tmp, what=_what, where=_where):
+            folder = io_photos(tmp / "photos")
+            photos = sorted(folder.glob("*.png"))
+            bad = ("[" * 100_000 + "]" * 100_000) if what == "deep" else None
+            if where == "lights":
+                rows = np.loadtxt(folder / "light_directions.txt").tolist()
+                text = bad or json.dumps(rows).replace(str(rows[0][2]), "9" * 5000, 1)
+                (tmp / "l.json").write_text(text)
+                args = ["capture", *map(str, photos), "--lights", str(tmp / "l.json")]
+                name = "l.json"
+            else:
+                rows = np.loadtxt(folder / "light_directions.txt").tolist()
+                entries = [{"file": p.name, "direction": d} for p, d in zip(photos, rows)]
+                text = bad or json.dumps({"photos": entries}).replace(str(rows[0][2]), "9" * 5000, 1)
+                (folder / "m.json").write_text(text)
+                args = ["capture", str(folder / "m.json")]
+                name = "m.json"
+            return dict(args=[*args, "--out", str(tmp / "o")], expect="error", words=[name])
+        _make.__name__ = f"case_capture_{_where}_{_what}"
+        case("traceback")(_make)
+
+
+@case("traceback")
+def case_capture_filenames_not_utf8(tmp):
+    folder = io_photos(tmp / "photos")
+    (folder / "filenames.txt").write_bytes(b"001.png\n\xff\xfe\xfa.png\n")
+    return dict(args=["capture", str(folder), "--out", str(tmp / "o")], expect="error",
+                words=["filenames.txt", "not UTF-8"])
+
+
+@case("traceback")
+def case_from_svg_full_disk(tmp):
+    (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                               '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+                               '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+    return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")], expect="error",
+                words=["k.json", "cannot write"], not_words=[".part"], fsize=100)
+
+
+@case("traceback")
+def case_normals_float_full_disk(tmp):
+    args = _normals_inputs(tmp)
+
+    def check():
+        return "a partial output folder was left" if (tmp / "o").exists() else None
+    return dict(args=["normals", *map(str, args), "--float", "--out", str(tmp / "o")], expect="error",
+                words=[str(tmp / "o")], not_words=[".part"], fsize=20_000, only_our_lines=True,
+                check=check)
+
+
+for _cmd in ("warp", "normals", "capture", "from-svg"):
+    def _make(tmp, cmd=_cmd):
+        long = "n" * 300
+        if cmd == "warp":
+            write_scene(tmp)
+            args = ["warp", *inputs(tmp), "--out", str(tmp / long)]
+        elif cmd == "normals":
+            args = ["normals", *map(str, _normals_inputs(tmp)), "--out", str(tmp / long)]
+        elif cmd == "capture":
+            args = ["capture", str(io_photos(tmp / "photos")), "--out", str(tmp / long)]
+        else:
+            (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+                                       '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+                                       '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+            args = ["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / (long + ".json"))]
+        return dict(args=args, expect="error", words=["over the file system's limit"])
+    _make.__name__ = f"case_name_too_long_{_cmd.replace('-', '_')}"
+    case("traceback")(_make)
+
+
+# -- messages -------------------------------------------------------------------------------------------
+
+
+@case("unclear")
+def case_100_byte_file_declaring_100000_squared(tmp):
+    import struct
+    import zlib
+
+    write_scene(tmp)
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)
+    (tmp / "tiny.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+                                   + chunk(b"IDAT", zlib.compress(b"\0" * 10)) + chunk(b"IEND", b""))
+    return dict(args=["warp", *inputs(tmp, shaded=tmp / "tiny.png"), "--out", str(tmp / "o")],
+                expect="error", words=["tiny.png", "100000x100000"])
+
+
+for _ext in ("exr", "tif", "png"):
+    def _make(tmp, ext=_ext):
+        rgbn = write_scene(tmp)
+        full = tmp / f"full.{ext}"
+        if ext == "exr":
+            B.write_image(full, rgbn.shaded)
+        else:
+            B.write_image(full, rgbn.shaded, B.ImageEncoding("uint8", "srgb", 3, f".{ext}"))
+        data = full.read_bytes()
+        (tmp / f"cut.{ext}").write_bytes(data[: len(data) * 2 // 3])
+        return dict(args=["warp", *inputs(tmp, shaded=tmp / f"cut.{ext}"), "--out", str(tmp / "o")],
+                    expect="error", words=[f"cut.{ext}"], only_our_lines=True)
+    _make.__name__ = f"case_decoder_noise_truncated_{_ext}"
+    case("unclear")(_make)
+
+
+@case("unclear")
+def case_png_write_error_noise(tmp):
+    args = _normals_inputs(tmp)
+    return dict(args=["normals", *map(str, args), "--out", str(tmp / "o")], expect="error",
+                words=["cannot write"], fsize=3_000, only_our_lines=True)
+
+
+@custom_case("unclear")
+def case_batch_worker_killed_stays_quiet(tmp):
+    def run(tmp):
+        readme_layout(tmp, 1)
+        proc = _io_run(["batch", "m.csv", "--out", "out", "--no-progress", "--workers", "1"], tmp,
+                       env={"RGBNWARP_TEST_KILL_AT": "staged"}, timeout=300)
+        return _io_verdict(proc, words=["died"])
+    return dict(run=run)
+
+# == end of issue 26, helper rel-io =============================================================
+
+
 if __name__ == "__main__":
     sys.exit(main())

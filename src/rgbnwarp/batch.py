@@ -561,14 +561,15 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     # the workers instead of each starting one thread per core.
     numba_threads = str(max(1, (os.cpu_count() or 1) // n))
     kwargs = {"env": {"NUMBA_NUM_THREADS": numba_threads, "OPENBLAS_NUM_THREADS": "1"}} if processes else {}
-    # silence_logs: the cluster's own INFO/WARNING chatter (shutdown, cancelled tasks on
-    # Ctrl-C) is not the user's business; frame failures are reported by the batch itself.
+    # silence_logs: the cluster's own chatter (shutdown, cancelled tasks on Ctrl-C, and the
+    # ERROR lines and tracebacks of a worker that died and whose frame was retried) is not
+    # the user's business; frame failures are reported by the batch itself, one line each.
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.CRITICAL + 1)  # a failed start is reported below, in one line
     try:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                               dashboard_address=":0", silence_logs=logging.ERROR, **kwargs)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL, **kwargs)
     except Exception as exc:  # noqa: BLE001 - distributed raises many kinds here
         raise InputError(f"cannot start a local Dask cluster of {n} worker(s) "
                          f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]}); try fewer "
@@ -642,6 +643,14 @@ def _connect(scheduler):
         raise exc
     raise InputError(f"scheduler={scheduler}: did not answer as a Dask scheduler "
                      f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); {hint}") from None
+
+
+def _task_failure(exc):
+    """One line for a frame's task that raised outside :func:`process_frame`'s own reports."""
+    if type(exc).__name__ == "KilledWorker":
+        return ("the worker process running it died each time it was tried (killed, or out of "
+                "memory); run it alone with 'rgbnwarp warp' to see why")
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
 
 
 def _check_frame_folders(frames, out: Path, manifest=None):
@@ -781,9 +790,8 @@ def _submit_all(client, todo, out, options, outcomes, bar, on_frame):
             if fut.status == "finished":
                 outcome = fut.result()
             else:
-                exc = fut.exception()
                 outcome = FrameOutcome(frame.name, frame.index, "failed", where=frame.where,
-                                       message=f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+                                       message=_task_failure(fut.exception()))
             if outcome.worker:
                 seen_workers.add(outcome.worker)
             outcomes[frame.index] = outcome

@@ -890,7 +890,7 @@ def _run_batch(args) -> int:
     if failed:
         which = "; ".join(f"{f.name} ({f.where}): {f.message}" for f in failed)
         rest = (f"The other frames are in {args.out}/; fix the failed ones and rerun with --resume"
-                if len(failed) < len(report.frames) else "No frame was written; fix them and rerun")
+                if len(failed) < len(report.frames) else "No frame was written by this run; fix them and rerun")
         raise InputError(f"batch: {len(failed)} of {len(report.frames)} frame(s) failed: {which}. {rest}")
     return 0
 

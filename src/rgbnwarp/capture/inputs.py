@@ -557,10 +557,10 @@ def photo_size(source, max_pixels=None):
     """(H, W) from a file header (None when the format has none) or an array."""
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise ImageFileError(f"{path}: no such photo; check the path")
-        suffix = path.suffix.lower()
-        return buffers.header_size(path, suffix) if suffix in _PHOTO_SUFFIXES else None
+        # the header only (a FIFO, a damaged or short file, a bomb: refused before decoding)
+        return buffers.check_headers({str(path): path}, max_pixels=max_pixels)
     arr = np.asarray(source)
     return tuple(arr.shape[:2]) if arr.ndim >= 2 else None
 
