@@ -420,3 +420,512 @@ def test_each_command_killed_while_publishing_leaves_the_old_or_the_new_folder(s
     assert set(_digests(folder)) == set(old) and (folder / "again" / "keep.txt").exists()
     assert not [p.name for d in (out.parent, out, folder) for p in d.iterdir()
                 if ".rgbnwarp" in p.name]
+
+
+# -- TIFF headers of every integer type, BigTIFF -------------------------------------------
+
+
+_TIFF_CODES = {1: "B", 3: "H", 4: "I", 5: "Q", 16: "Q"}  # 5 (RATIONAL): 8 bytes
+
+
+def tiff_bytes(pixels, *, big=False, order="<", types=None, declare=None):
+    """An uncompressed TIFF of uint8 ``pixels`` (H, W, C) in one strip; ``types`` maps a tag to
+    the TIFF integer type of its field (3 SHORT, 4 LONG, 16 LONG8), ``declare`` overrides values."""
+    types = types or {}
+    h, w, c = pixels.shape
+    data = np.ascontiguousarray(pixels, np.uint8).tobytes()
+    fields = {256: [w], 257: [h], 258: [8] * c, 259: [1], 262: [2 if c >= 3 else 1], 273: [0],
+              277: [c], 278: [h], 279: [len(data)]}
+    for tag, value in (declare or {}).items():
+        fields[tag] = [value]
+    tags = sorted(fields)
+    entry, inline, word = (20, 8, "Q") if big else (12, 4, "I")
+    head = (b"II" if order == "<" else b"MM") + (struct.pack(order + "HHHQ", 43, 8, 0, 16) if big
+                                              else struct.pack(order + "HI", 42, 8))
+    extra_at = len(head) + (8 if big else 2) + len(tags) * entry + (8 if big else 4)
+
+    def typ(tag):
+        return types.get(tag, 16 if big and tag in (273, 279) else 4 if tag in (256, 257, 273, 278, 279)
+                         else 3)
+
+    def layout(strip_at):
+        entries, extra = b"", b""
+        for tag in tags:
+            vals = [strip_at] if tag == 273 else fields[tag]
+            raw = struct.pack(order + _TIFF_CODES[typ(tag)] * len(vals), *vals)
+            if len(raw) <= inline:
+                value = raw.ljust(inline, b"\0")
+            else:
+                value = struct.pack(order + word, extra_at + len(extra))
+                extra += raw
+            entries += struct.pack(order + "HH" + word, tag, typ(tag), len(vals)) + value
+        return entries, extra
+
+    _, extra = layout(0)
+    entries, extra = layout(extra_at + len(extra))
+    ifd = struct.pack(order + ("Q" if big else "H"), len(tags)) + entries + b"\0" * (8 if big else 4)
+    return head + ifd + extra + data
+
+
+@pytest.mark.parametrize("variant", [
+    {}, {"order": ">"}, {"big": True}, {"big": True, "order": ">"},
+    {"types": {256: 16, 257: 16}}, {"types": {256: 3, 257: 4}}, {"types": {256: 1, 257: 3}},
+    {"types": {278: 3, 279: 16}}])
+def test_tiff_headers_of_every_integer_type_read_the_right_size(tmp_path, variant):
+    px = _picture((30, 40, 3))
+    path = tmp_path / "t.tif"
+    path.write_bytes(tiff_bytes(px, **variant))
+    assert B.header_size(path) == (30, 40)
+    raw, kind, _ = B.read_raw(path, None)
+    assert kind == "uint8" and np.array_equal(raw, px)
+
+
+@pytest.mark.parametrize("variant,size", [
+    ({"types": {256: 16, 257: 16}}, (30000, 30000)),  # LONG8 in a classic TIFF (issue 26)
+    ({"types": {256: 3, 257: 4}}, (65000, 30000)),  # a SHORT width with a LONG height
+    ({"big": True}, (30000, 30000))])
+def test_a_tiff_declaring_a_bomb_in_any_field_type_is_refused_before_decoding(tmp_path, monkeypatch,
+                                                                             variant, size):
+    path = tmp_path / "bomb.tif"
+    path.write_bytes(tiff_bytes(_picture((8, 8, 1)), declare={256: size[0], 257: size[1]}, **variant))
+    assert path.stat().st_size < 8000
+    monkeypatch.setattr(cv2, "imdecode", lambda *a: pytest.fail("decoded"))
+    with pytest.raises(ImageFileError, match=rf"bomb\.tif: image is {size[0]}x{size[1]} = "
+                                             r"[\d,]+ pixels, over the limit"):
+        B.read_image(path)
+
+
+def test_damaged_tiff_structures_are_refused(tmp_path):
+    px = _picture((30, 40, 3))
+    good = tiff_bytes(px)
+    path = tmp_path / "t.tif"
+    path.write_bytes(good[:-100])  # the strip's end is cut off
+    with pytest.raises(ImageFileError, match=r"t\.tif: cannot decode as TIFF: the file has "
+                                             r"TIFF strip 0 \(bytes [\d,]+ to [\d,]+\) past the end"):
+        B.read_image(path)
+    path.write_bytes(tiff_bytes(px, declare={279: 100}))  # a strip shorter than its rows
+    with pytest.raises(ImageFileError, match=r"has uncompressed TIFF strip 0 of 100 bytes where "
+                                             r"its size needs 3,600"):
+        B.read_image(path)
+    path.write_bytes(tiff_bytes(px, declare={258: 8})[:8] + b"\xff\xff" + b"\0" * 40)
+    with pytest.raises(ImageFileError, match=r"t\.tif: cannot read the image size"):
+        B.read_image(path)
+    path.write_bytes(tiff_bytes(px, types={256: 5}))  # a RATIONAL width
+    with pytest.raises(ImageFileError, match=r"TIFF field ImageWidth stored as type 5, not an "
+                                             r"integer"):
+        B.read_image(path)
+
+
+# -- short and damaged files, any format, any input -------------------------------------------
+
+
+SHORT = {"png20.png": b"\x89PNG\r\n\x1a\n\x00\x00\x00\x0dIHDR\x00\x00\x00\x40\x00\x00",
+         "png8.png": b"\x89PNG\r\n\x1a\n", "tif5.tif": b"II*\x00\x08", "jpg3.jpg": b"\xff\xd8\xff",
+         "exr6.exr": b"v/1\x01\x02\x00", "empty.png": b"",
+         "noidat.png": b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR"
+         + struct.pack(">IIBBBBB", 4, 4, 8, 2, 0, 0, 0)
+         + struct.pack(">I", zlib.crc32(b"IHDR" + struct.pack(">IIBBBBB", 4, 4, 8, 2, 0, 0, 0)))
+         + struct.pack(">I", 0) + b"IEND" + struct.pack(">I", zlib.crc32(b"IEND"))}
+
+
+@pytest.mark.parametrize("name", sorted(SHORT))
+def test_short_files_are_one_error_naming_the_file(tmp_path, name, capfd):
+    path = tmp_path / name
+    path.write_bytes(SHORT[name])
+    assert B.header_size(path) == ((4, 4) if name == "noidat.png" else None)
+    for reader in (B.read_image, B.read_mask, B.read_normals):
+        with pytest.raises(ImageFileError, match=rf"{name.replace('.', r'[.]')}: (cannot read the "
+                                                 r"image size|cannot decode|is empty)"):
+            reader(path)
+    assert capfd.readouterr().err == ""
+
+
+def _fifo(tmp_path, name="pipe.png"):
+    path = tmp_path / name
+    os.mkfifo(path)
+    return path
+
+
+def _never_blocks(fn, *args):
+    """Run ``fn(*args)`` in a thread; fail (instead of hanging the suite) if it blocks."""
+    box = {}
+
+    def call():
+        try:
+            box["value"] = fn(*args)
+        except Exception as exc:  # noqa: BLE001 - handed back to the test
+            box["error"] = exc
+    thread = threading.Thread(target=call, daemon=True)
+    thread.start()
+    thread.join(20)
+    assert not thread.is_alive(), f"{fn.__name__} blocked on a FIFO"
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
+def test_a_fifo_is_refused_before_anything_is_read(tmp_path):
+    from rgbnwarp._jsonsafe import read_text
+
+    fifo = _fifo(tmp_path)
+    assert _never_blocks(B.header_size, fifo) is None
+    for fn in (B.read_image, B.image_header):
+        with pytest.raises(ImageFileError, match=r"pipe\.png: is not a regular file \(a device, "
+                                                 r"FIFO or socket\)"):
+            _never_blocks(fn, fifo)
+    with pytest.raises(InputError, match=r"pipe\.txt: is not a regular file; give the light file"):
+        _never_blocks(read_text, _fifo(tmp_path, "pipe.txt"), "light file")
+
+
+def test_a_file_far_larger_than_its_picture_is_not_read_whole(tmp_path):
+    path = tmp_path / "fat.png"
+    _write(path, _picture((4, 4, 3)))
+    with open(path, "ab") as fh:
+        fh.truncate(400 << 20)  # sparse: 400 MB of nothing after the picture
+    with pytest.raises(ImageFileError, match=r"fat\.png: is 400 MB, far more than any PNG "
+                                             r"encoding of the 4x4 picture its header declares"):
+        B.read_image(path)
+
+
+def test_sizes_are_compared_from_the_headers_before_any_file_is_decoded(tmp_path, monkeypatch):
+    rgbn, _ = render_scene(SHAPE)
+    B.write_image(tmp_path / "shaded.png", rgbn.shaded, rgbn.encoding)
+    B.write_normals(tmp_path / "normals.png", rgbn.normals)
+    _write(tmp_path / "big.png", np.zeros((6000, 5000, 3), np.uint8))
+    monkeypatch.setattr(cv2, "imdecode", lambda *a: pytest.fail("a file was decoded"))
+    with pytest.raises(InputError, match=r"albedo '.*big\.png' has shape 6000x5000 but shaded "
+                                         r"'.*shaded\.png' has 64x64 \(rows x columns, from the "
+                                         r"files' headers\)"):
+        B.load_rgbn(tmp_path / "big.png", tmp_path / "normals.png", tmp_path / "shaded.png")
+    with pytest.raises(InputError, match=r"mask '.*big\.png' is 5000x6000 but shaded "
+                                         r"'.*shaded\.png' is 64x64"):
+        B.load_rgbn(None, None, tmp_path / "shaded.png", tmp_path / "big.png")
+
+
+# -- writing: full disks, long names, no encoder chatter ----------------------------------------
+
+
+def _full_disk(monkeypatch, folder):
+    """Every file opened for writing under ``folder`` fails as a full disk does."""
+    import builtins
+    import errno
+
+    real = builtins.open
+
+    class Full:
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self.fh, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+    def fake(file, mode="r", *args, **kwargs):
+        fh = real(file, mode, *args, **kwargs)
+        if "w" in mode and str(file).startswith(str(folder)):
+            return Full(fh)
+        return fh
+    monkeypatch.setattr(builtins, "open", fake)
+
+
+def test_a_full_disk_is_one_error_and_leaves_nothing(tmp_path, monkeypatch, capfd):
+    from rgbnwarp._atomic import atomic_write_text, publish_files
+
+    out = tmp_path / "disk"
+    out.mkdir()
+    (out / "keep.json").write_text("old")
+    _full_disk(monkeypatch, out)
+    with pytest.raises(InputError, match=r"keep\.json: cannot write \(No space left on device\); "
+                                         r"nothing was written there"):
+        atomic_write_text(out / "keep.json", "new")
+    with pytest.raises(InputError, match=r"a\.png: cannot write \(No space left on device\)"):
+        B.write_image(out / "a.png", np.zeros((8, 8, 3), np.float32))
+    with pytest.raises(InputError, match=r"folder/a\.npy: cannot write \(No space left"):
+        publish_files(out / "folder", {"a.npy": lambda p: B.write_image(p, np.zeros((4, 4, 3)))},
+                      {"a.npy"})
+    assert sorted(p.name for p in out.iterdir()) == ["keep.json"]
+    assert (out / "keep.json").read_text() == "old"
+    assert capfd.readouterr().err == ""  # no "libpng error: Write Error"
+
+
+def test_sketch_from_svg_on_a_full_disk_is_one_line(tmp_path, monkeypatch, capsys):
+    (tmp_path / "d.svg").write_text(SVG)
+    _full_disk(monkeypatch, tmp_path / "o")
+    (tmp_path / "o").mkdir()
+    assert main(["sketch", "from-svg", str(tmp_path / "d.svg"), "-o", str(tmp_path / "o" / "k.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "k.json: cannot write (No space left on device)" in err
+    assert not list((tmp_path / "o").iterdir())
+
+
+SVG = ('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+       '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+       '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+
+
+def test_names_over_the_file_systems_limit_are_refused_before_the_work(tmp_path, capsys):
+    from rgbnwarp._atomic import atomic_write_text, publish_files
+
+    long = "n" * 300
+    with pytest.raises(InputError, match=r"a name in it is 305 bytes long, over the file system's "
+                                         r"limit of 255 bytes; choose a shorter name"):
+        atomic_write_text(tmp_path / f"{long}.json", "x")
+    with pytest.raises(InputError, match=r"out=.*: a name in it is 300 bytes"):
+        publish_files(tmp_path / long, {"a.txt": lambda p: p.write_text("x")}, {"a.txt"})
+    near = "m" * 250 + ".json"  # fits, though its temporary name would not at full length
+    atomic_write_text(tmp_path / near, "x")
+    assert (tmp_path / near).read_text() == "x"
+    (tmp_path / "d.svg").write_text(SVG)
+    assert main(["sketch", "from-svg", str(tmp_path / "d.svg"), "-o", str(tmp_path / f"{long}.json")]) == 2
+    assert "-o " in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["d.svg", near])
+
+
+# -- data loss: normals' folder, from-svg's output ------------------------------------------------
+
+
+@pytest.fixture
+def photo(tmp_path):
+    rgbn, _ = render_scene(SHAPE)
+    B.write_image(tmp_path / "photo.png", rgbn.shaded, rgbn.encoding)
+    B.write_mask(tmp_path / "mask.png", rgbn.mask)
+    S.save(demo_sketch(SHAPE), tmp_path / "sketch.json")
+    return tmp_path
+
+
+def _tree(folder):
+    import hashlib
+
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _normals_args(folder, out):
+    return ["normals", "--shaded", str(folder / "photo.png"), "--mask", str(folder / "mask.png"),
+            "--sketch", str(folder / "sketch.json"), "--out", str(out)]
+
+
+def _one_line(capsys, *words):
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("rgbnwarp: error:")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def test_normals_never_writes_into_the_photos_folder_or_a_capture_folder(photo, capsys):
+    before = _tree(photo)
+    assert main(_normals_args(photo, photo)) == 2  # the photo's own folder: mask.png is an input
+    _one_line(capsys, "--out", "which this command did not write")
+    capture = photo / "cap"
+    capture.mkdir()
+    for name in ("albedo.png", "normals.png", "shaded.png", "mask.png", "report.json", "lights.json",
+                 "preview.png"):
+        (capture / name).write_bytes(b"from capture " + name.encode())
+    before = _tree(photo)
+    assert main(_normals_args(photo, capture)) == 2
+    _one_line(capsys, "lights.json (a file), preview.png (a file)", "did not write")
+    assert _tree(photo) == before
+    (photo / "only_mask").mkdir()
+    os.link(photo / "mask.png", photo / "only_mask" / "mask.png")  # the input itself, hard-linked
+    assert main(_normals_args(photo, photo / "only_mask")) == 2
+    _one_line(capsys, "its mask.png is an input of this command")
+    assert _tree(photo) == {**before, "only_mask/mask.png": before["mask.png"]}
+
+
+@pytest.mark.slow
+def test_normals_replaces_its_own_folder_whole(photo, capsys):
+    out = photo / "est"
+    assert main([*_normals_args(photo, out), "--float"]) == 0
+    assert {p.name for p in out.iterdir()} >= {"albedo.npy", "normals.npy"}
+    assert main(_normals_args(photo, out)) == 0  # again, without --float: the .npy files go
+    capsys.readouterr()
+    from rgbnwarp.normals.io import OUTPUT_FILES
+
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)
+
+
+@pytest.mark.parametrize("existing", ["picture", "notes", "folder", "other-json"])
+def test_from_svg_never_replaces_a_file_that_is_not_a_sketch(tmp_path, capsys, existing):
+    (tmp_path / "d.svg").write_text(SVG)
+    target = tmp_path / ("pic.png" if existing == "picture" else "k.json")
+    if existing == "picture":
+        _write(target, _picture((8, 8, 3)))
+    elif existing == "notes":
+        target.write_text("remember: the ball needs a bigger bulge\n")
+    elif existing == "folder":
+        target.mkdir()
+    else:
+        target.write_text(json.dumps({"format": "rgbnwarp.lights", "lights": []}))
+    before = _tree(tmp_path)
+    assert main(["sketch", "from-svg", str(tmp_path / "d.svg"), "-o", str(target)]) == 2
+    _one_line(capsys, f"-o {target}", "would replace it")
+    assert _tree(tmp_path) == before
+    # an earlier sketch is replaced as before
+    S.save(demo_sketch(SHAPE), tmp_path / "old.json")
+    assert main(["sketch", "from-svg", str(tmp_path / "d.svg"), "-o", str(tmp_path / "old.json")]) == 0
+    assert len(S.load(tmp_path / "old.json").steps) == 1
+
+
+# -- capture: every pixel saturated; its readers of light files and manifests -----------------
+
+
+def test_capture_with_every_photo_saturated_is_an_error_naming_photos_and_fix():
+    from rgbnwarp.capture import photometric_stereo
+
+    lights = np.array([[0.3, 0.2, 0.93], [-0.4, 0.1, 0.91], [0.1, -0.5, 0.86], [0.5, 0.5, 0.7]])
+    photos = [np.full((20, 24, 3), 255, np.uint8) for _ in lights]
+    photos[2][:, :, 1] = 254  # one channel below the top code is still a saturated pixel
+    with pytest.raises(InputError, match=r"no pixel could be solved: every one of the 480 mask "
+                                         r"pixels has fewer than 3 usable observations of the 4 "
+                                         r"photos; 4 of the photos are saturated \(the top code\) "
+                                         r"at nearly every pixel, the most: images\[0\] \(100%\).*"
+                                         r"retake them with a shorter exposure"):
+        photometric_stereo(photos, lights)
+
+
+@pytest.fixture
+def photos_dir(tmp_path):
+    import capture_scenes as CS
+
+    lights = CS.lights_ring(6, elevations=(45.0, 70.0))
+    _, n, albedo = CS.bumps((20, 24))
+    CS.write_diligent(tmp_path / "photos", CS.render(n, albedo, lights), lights)
+    return tmp_path / "photos", lights
+
+
+@pytest.mark.parametrize("what", ["deep", "huge", "bool", "fifo", "not-utf8"])
+def test_light_files_and_manifests_say_what_is_wrong_in_one_line(photos_dir, what):
+    from rgbnwarp.capture.inputs import read_light_rows, read_manifest
+
+    folder, lights = photos_dir
+    rows = lights.tolist()
+    entries = [{"file": f"{k + 1:03d}.png", "direction": d} for k, d in enumerate(rows)]
+    texts = {"deep": "[" * 100_000 + "]" * 100_000,
+             "huge": json.dumps(rows).replace(repr(rows[0][2]), "9" * 5000, 1),
+             "bool": json.dumps([[True, 0, 1]] + rows[1:])}
+    words = {"deep": "nested too deeply", "huge": r"row 1: \(.*, inf\) is not finite",
+             "bool": r"row 1: \[True, 0, 1\] is not a light direction", "fifo": "is not a regular file",
+             "not-utf8": r"line 1 is not UTF-8 text \(byte 0xff\)"}
+    path = folder / "l.json"
+    if what == "fifo":
+        os.mkfifo(path)
+    elif what == "not-utf8":
+        path.write_bytes(b"\xff\xfe[1, 2, 3]")
+    else:
+        path.write_text(texts[what])
+    with pytest.raises(InputError, match=rf"l\.json.*{words[what]}"):
+        _never_blocks(read_light_rows, path)
+    if what in ("deep", "huge"):
+        manifest = folder / "m.json"
+        text = texts[what] if what == "deep" else json.dumps({"photos": entries}).replace(
+            repr(rows[0][2]), "9" * 5000, 1)
+        manifest.write_text(text)
+        with pytest.raises(InputError, match=rf"m\.json.*{'nested too deeply' if what == 'deep' else 'not finite'}"):
+            read_manifest(manifest)
+
+
+def test_a_filenames_txt_that_is_not_utf8_is_one_error(photos_dir, tmp_path, capsys):
+    folder, _ = photos_dir
+    (folder / "filenames.txt").write_bytes(b"001.png\n002.png\n\xe9t\xe9.png\n")
+    assert main(["capture", str(folder), "--out", str(tmp_path / "o")]) == 2
+    _one_line(capsys, "filenames.txt: line 3 is not UTF-8 text (byte 0xe9); save the photo list as UTF-8")
+    assert not (tmp_path / "o").exists()
+
+
+# -- batch: one run per folder; --resume checks what it keeps ------------------------------------
+
+
+def test_a_second_batch_into_the_same_folder_is_refused_at_once(scene, tmp_path):
+    from rgbnwarp.batch import run_batch
+
+    out = tmp_path / "out"
+    holder = _holder(out, 60)  # what a first batch holds while it runs
+    try:
+        with pytest.raises(InputError, match=rf"out={out}: another rgbnwarp run \(pid {holder.pid} "
+                                             r"on .*\) is writing this folder"):
+            run_batch(scene / "m.csv", out, workers=1, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+        holder.stdout.close()
+
+
+def test_resume_keeps_only_frames_whose_pictures_are_whole(tmp_path):
+    from rgbnwarp.batch import frame_is_complete
+
+    frame = tmp_path / "f0"
+    frame.mkdir()
+    report = {"mode": "color", "image": {"width": 16, "height": 12}}
+    (frame / "report.json").write_text(json.dumps(report))
+    for name in ("result.png", "color_warp.png", "alpha.png", "uncovered.png"):
+        _write(frame / name, _picture((12, 16, 3)))
+    assert frame_is_complete(frame)
+    good = (frame / "result.png").read_bytes()
+    for bad in (os.urandom(len(good)), good[: len(good) // 2], b"\x89PNG\r\n\x1a\n" + os.urandom(200),
+                good[:-20] + bytes(20)):
+        (frame / "result.png").write_bytes(bad)
+        assert not frame_is_complete(frame)
+    _write(frame / "result.png", _picture((12, 15, 3)))  # a whole PNG of another size
+    assert not frame_is_complete(frame)
+    (frame / "result.png").write_bytes(good)
+    (frame / "report.json").write_text("[" * 100_000)
+    assert not frame_is_complete(frame)
+
+
+# -- memory: normals refuses a run that will not fit, before decoding the photo ---------------
+
+
+def test_normals_memory_is_checked_from_the_mask_before_the_photo_is_decoded(tmp_path, monkeypatch,
+                                                                          capsys):
+    from rgbnwarp import streaming
+    from rgbnwarp.normals import check_normals_memory
+
+    mask = np.zeros((5000, 5200), bool)
+    mask[100:-100, 100:-100] = True
+    need = check_normals_memory((5000, 5200), mask, available=1 << 50)
+    assert 7e9 < need < 9e9  # about 300 bytes per pixel of the object's box
+    with pytest.raises(InputError, match=r"m: the object's box is 5000x4800 pixels in a 5200x5000 "
+                                         r"photo; estimating its normals needs about [\d.]+ GB but "
+                                         r"2\.1 GB are available: scale the photo and the mask down "
+                                         r"to about \d+%"):
+        check_normals_memory((5000, 5200), mask, label="m", available=2_147_483_648)
+    B.write_mask(tmp_path / "m.png", mask)
+    _write(tmp_path / "p.png", np.full((5000, 5200, 3), 128, np.uint8))
+    monkeypatch.setattr(streaming, "available_memory", lambda: 2 << 30)
+    real = B.read_colour
+    monkeypatch.setattr(B, "read_colour", lambda *a, **k: pytest.fail("the photo was decoded"))
+    assert main(["normals", "--shaded", str(tmp_path / "p.png"), "--mask", str(tmp_path / "m.png"),
+                 "--out", str(tmp_path / "o")]) == 2
+    _one_line(capsys, "--mask", "m.png: the object's box is 5000x4800", "GB are available")
+    assert not (tmp_path / "o").exists()
+    del real
+
+
+# -- messages: the file is named; no decoder prints its own lines --------------------------------
+
+
+def test_a_tiny_file_declaring_a_huge_picture_is_named_in_the_cli_error(tmp_path, capsys):
+    rgbn, _ = render_scene(SHAPE)
+    B.write_image(tmp_path / "albedo.png", rgbn.albedo, rgbn.encoding)
+    B.write_normals(tmp_path / "normals.png", rgbn.normals)
+    S.save(demo_sketch(SHAPE), tmp_path / "sketch.json")
+    ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)
+    (tmp_path / "tiny.png").write_bytes(
+        b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+        + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+    assert (tmp_path / "tiny.png").stat().st_size < 100
+    assert main(["warp", "--albedo", str(tmp_path / "albedo.png"), "--normals",
+                 str(tmp_path / "normals.png"), "--shaded", str(tmp_path / "tiny.png"), "--sketch",
+                 str(tmp_path / "sketch.json"), "--out", str(tmp_path / "o")]) == 2
+    _one_line(capsys, "tiny.png: image is 100000x100000", "over the limit",
+              "the environment variable RGBNWARP_MAX_PIXELS")

@@ -585,6 +585,7 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="out=", threads=1
     """
     owned = set(owned) | set(write_jobs)
     out = Path(out)
+    check_name(out, _lead(label))
     for name in write_jobs:
         check_name(out / name)
     with claim_output(out, owned, protect=protect, label=label):

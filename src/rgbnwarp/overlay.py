@@ -244,6 +244,13 @@ def write_overlay(path, image):
 
     if Path(path).suffix.lower() not in (".png", ".jpg", ".jpeg", ".tif", ".tiff"):
         raise ImageFileError(f"{path}: the overlay is a picture; name it .png, .jpg or .tif")
+    # encoded in memory, written by Python: a full disk is one error naming the file, not a
+    # "libpng error: Write Error" printed by the encoder
+    suffix = Path(path).suffix.lower()
+    ok, encoded = cv2.imencode(".jpg" if suffix == ".jpeg" else ".tif" if suffix == ".tiff" else suffix,
+                               image)
+    if not ok:
+        raise ImageFileError(f"{path}: cannot encode the overlay; use a .png or .jpg name")
     with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), image):
-            raise ImageFileError(f"{path}: cannot write the overlay; use a .png or .jpg name in a writable folder")
+        with open(tmp, "wb") as fh:
+            fh.write(memoryview(encoded))
