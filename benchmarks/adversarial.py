@@ -990,14 +990,17 @@ def tiff_declaring(path: Path, width, height, *, types=(16, 16), big=False):
 @custom_case("blocker")
 def case_capture_96_photos_with_progress_lines(tmp):
     def run(tmp):
+        # three runs: the refusal came at random (14 of 24 runs), whenever a progress line was
+        # printed while a photo was being decoded
         io_photos(tmp / "photos", count=96, shape=(48, 56))
-        proc = _io_run(["capture", tmp / "photos", "--out", tmp / "o"], tmp, timeout=300)
-        status, note = _io_verdict(proc, expect="success")
-        if status != "ok":
-            return status, note
-        if "read 48/96 photos" not in proc.stderr:
-            return "unclear", "the progress lines did not show"
-        return "ok", "96 photos read, progress lines shown"
+        for k in range(3):
+            proc = _io_run(["capture", tmp / "photos", "--out", tmp / f"o{k}"], tmp, timeout=300)
+            status, note = _io_verdict(proc, expect="success")
+            if status != "ok":
+                return status, f"run {k + 1} of 3: {note}"
+            if "read 48/96 photos" not in proc.stderr:
+                return "unclear", "the progress lines did not show"
+        return "ok", "3 x 96 photos read, progress lines shown"
     return dict(run=run)
 
 

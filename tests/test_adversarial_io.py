@@ -317,6 +317,8 @@ def test_a_stale_pid_lock_is_taken_over_where_flock_is_missing(tmp_path, monkeyp
     monkeypatch.setattr(fcntl, "flock", no_flock)
     out = tmp_path / "o"
     lock = _atomic._lock_path(_atomic._target(out))
+    _atomic.publish_files(out, {"a.txt": lambda p: p.write_text("w")}, {"a.txt"})  # no lock yet
+    assert (out / "a.txt").read_text() == "w" and not lock.exists()
     import socket
 
     lock.write_text(f"999999999 {socket.gethostname()} 2026-01-01T00:00:00\n")  # no such pid

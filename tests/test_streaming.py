@@ -312,7 +312,9 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
             "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / "out")]
     assert main(argv + ["--memory-limit", "2M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ")
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ")
     assert "(--memory-limit)" in err and "raise --memory-limit to at least" in err
     assert not (tmp_path / "out").exists()
     assert main(argv + ["--tile", "0"]) == 2
@@ -344,7 +346,9 @@ def test_cli_refuses_from_the_headers_before_decoding(tmp_path, capsys, monkeypa
     monkeypatch.setattr(B, "load_rgbn", decoded)
     assert main(argv + ["--memory-limit", "1M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ") and "(--memory-limit)" in err
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ") and "(--memory-limit)" in err
     assert not (tmp_path / "out").exists()
     # the estimate from the header holds the buffers' loading and the outputs' writing too
     sk = demo_sketch((120, 160))

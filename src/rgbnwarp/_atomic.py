@@ -315,7 +315,10 @@ def output_lock(out, *, label="out="):
     InputError
         Another process holds it (the message names its pid, host and start time).
     """
-    import fcntl
+    try:
+        import fcntl
+    except ImportError:  # no flock on this system: the pid-file rule below
+        fcntl = None
 
     from .errors import InputError
 
@@ -351,6 +354,8 @@ def output_lock(out, *, label="out="):
             raise InputError(f"{head}{out}: cannot create its lock file {path} "
                              f"({_strerror(exc)}); check that the folder is writable") from None
         try:
+            if fcntl is None:
+                raise OSError(errno.ENOSYS, "no flock on this system")
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             owner = os.read(fd, 200).decode("utf-8", "replace").split()
@@ -360,6 +365,9 @@ def output_lock(out, *, label="out="):
             raise InputError(f"{head}{out}: another rgbnwarp run ({who}) is writing this folder; "
                              "wait for it to finish, or choose another folder") from None
         except OSError as exc:  # a file system without locks: pid-file rule instead
+            if os.fstat(fd).st_size == 0:  # only just created, by this open: not an owner's
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
             os.close(fd)
             fd = _pid_lock(path, head, out, exc)
             break
