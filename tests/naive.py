@@ -469,3 +469,160 @@ def light_colour_fit(rho, dn, y, w, cens, lo, hi, scale):
                 best = res
         a_out[c], i_out[c], c_out[c] = best.x[0], best.x[1], best.fun
     return a_out, i_out, c_out
+
+
+# -- files: the compressed-data walks of rgbnwarp._codec (issue 26) ------------------------------
+
+
+def jpeg_scan_status(data, start, end, n_mcus, blocks, tables, restart):
+    """Twin of ``_codec.check_jpeg_scan``: is one sequential JPEG scan whole? 0 whole, else
+    damaged. Unstuffs the scan into restart intervals of bits, decodes every symbol with a
+    dictionary of the canonical Huffman codes, and checks every interval is used up exactly.
+
+    ``blocks``: ``[(dc table id, ac table id)]`` of one MCU; ``tables``: ``{(class, id):
+    (counts, values)}`` as in a DHT segment."""
+    codes = {}
+    for key, (counts, values) in tables.items():
+        code, k, book = 0, 0, {}
+        for length in range(1, 17):
+            for _ in range(int(counts[length - 1])):
+                book[(length, code)] = int(values[k])
+                code += 1
+                k += 1
+            code <<= 1
+        codes[key] = book
+    # the intervals between restart markers, unstuffed, and the marker number after each
+    intervals, cur, i = [], [], start
+    data = bytes(data)
+    while i < end:
+        b = data[i]
+        if b != 0xFF:
+            cur.append(b)
+            i += 1
+            continue
+        while i + 1 < end and data[i + 1] == 0xFF:  # fill bytes
+            i += 1
+        nb = data[i + 1] if i + 1 < end else None
+        if nb == 0x00:  # a stuffed 0xFF
+            cur.append(0xFF)
+            i += 2
+        elif nb is not None and 0xD0 <= nb <= 0xD7:
+            intervals.append((cur, nb - 0xD0))
+            cur, i = [], i + 2
+        else:
+            i += 1
+    intervals.append((cur, None))
+    per = restart if restart > 0 else n_mcus
+    groups = [min(per, n_mcus - g) for g in range(0, n_mcus, per)]
+    for g, count in enumerate(groups):
+        if g >= len(intervals):
+            return 2
+        payload, marker = intervals[g]
+        if g + 1 < len(groups) and marker != g % 8:
+            return 4
+        bits = "".join(f"{b:08b}" for b in payload)
+        pos = 0
+
+        def symbol(book):
+            nonlocal pos
+            for length in range(1, 17):
+                if pos + length > len(bits):
+                    raise EOFError
+                value = book.get((length, int(bits[pos:pos + length], 2)))
+                if value is not None:
+                    pos += length
+                    return value
+            raise ValueError
+
+        try:
+            for _ in range(count):
+                for dc, ac in blocks:
+                    s = symbol(codes[(0, dc)])
+                    if s > 16 or pos + s > len(bits):
+                        raise ValueError if s > 16 else EOFError
+                    pos += s
+                    k = 1
+                    while k < 64:
+                        rs = symbol(codes[(1, ac)])
+                        r, s = rs >> 4, rs & 15
+                        if s:
+                            k += r
+                            if pos + s > len(bits):
+                                raise EOFError
+                            pos += s
+                        elif r == 15:
+                            k += 15
+                        else:
+                            break
+                        k += 1
+        except ValueError:
+            return 1
+        except EOFError:
+            return 2
+        if (len(bits) - pos) // 8:  # whole bytes left over
+            return 3
+    return 0
+
+
+def lzw_decode(data, expected):
+    """Twin of ``_codec.check_lzw``: decode a TIFF LZW strip with a table of byte strings;
+    (0 whole or 1 damaged or 2 short, the decoded bytes). Stops at ``expected`` bytes as
+    libtiff does."""
+    bits = "".join(f"{b:08b}" for b in bytes(data))
+    pos, width, table, prev, out = 0, 9, None, None, b""
+
+    def reset():
+        return {i: bytes([i]) for i in range(256)}, 258
+
+    table, nxt = reset()
+    while pos + width <= len(bits) and len(out) < expected:
+        code = int(bits[pos:pos + width], 2)
+        pos += width
+        if code == 257:
+            break
+        if code == 256:
+            (table, nxt), width, prev = reset(), 9, None
+            continue
+        if prev is None:
+            if code > 255:
+                return 1, len(out)
+            out += table[code]
+            prev = table[code]
+            continue
+        if code in table:
+            entry = table[code]
+        elif code == nxt:
+            entry = prev + prev[:1]
+        else:
+            return 1, len(out)
+        if nxt > 5118:
+            return 1, len(out)
+        table[nxt] = prev + entry[:1]
+        nxt += 1
+        if nxt >= (1 << width) - 1 and width < 12:
+            width += 1
+        out += entry
+        prev = entry
+    return (0 if len(out) >= expected else 2), len(out)
+
+
+def packbits_decode(data, expected):
+    """Twin of ``_codec.check_packbits``: decode a PackBits strip; 0 if it gives exactly
+    ``expected`` bytes, else damaged."""
+    data, out, i = bytes(data), bytearray(), 0
+    while len(out) < expected:
+        if i >= len(data):
+            return 2
+        n = data[i] if data[i] < 128 else data[i] - 256
+        i += 1
+        if n >= 0:
+            if i + n + 1 > len(data):
+                return 2
+            out += data[i:i + n + 1]
+            i += n + 1
+        elif n != -128:
+            if i >= len(data):
+                return 2
+            out += bytes([data[i]]) * (1 - n)
+            i += 1
+    return 0 if len(out) == expected else 3

@@ -931,3 +931,147 @@ def test_a_tiny_file_declaring_a_huge_picture_is_named_in_the_cli_error(tmp_path
                  str(tmp_path / "sketch.json"), "--out", str(tmp_path / "o")]) == 2
     _one_line(capsys, "tiny.png: image is 100000x100000", "over the limit",
               "the environment variable RGBNWARP_MAX_PIXELS")
+
+
+# -- the compressed-data walks against their twins (tests/naive.py) ---------------------------
+
+
+def _jpegs():
+    """JPEGs of the encoders at hand: OpenCV and Pillow, grey and colour, every subsampling,
+    optimised tables, restart intervals, sizes that are not multiples of a block."""
+    import io
+
+    from PIL import Image
+
+    out = []
+    for h, w in ((1, 1), (9, 7), (40, 56), (37, 61)):
+        y, x = np.mgrid[:h, :w]
+        img = (128 + 60 * np.sin(x / 5.0)[..., None] * np.cos(y / 3.0)[..., None]
+               + RNG.normal(0, 25, (h, w, 3))).clip(0, 255).astype(np.uint8)
+        for grey in (False, True):
+            a = img[:, :, 0] if grey else img
+            for params in ([], [cv2.IMWRITE_JPEG_QUALITY, 100], [cv2.IMWRITE_JPEG_OPTIMIZE, 1],
+                           [cv2.IMWRITE_JPEG_RST_INTERVAL, 2]):
+                out.append(cv2.imencode(".jpg", a, params)[1].tobytes())
+            for sub in ((0, 1, 2, "4:2:2") if not grey else (0,)):
+                buf = io.BytesIO()
+                Image.fromarray(a).save(buf, "JPEG", quality=80, subsampling=sub, optimize=True)
+                out.append(buf.getvalue())
+    return out
+
+
+def _both_jpeg_walks(data):
+    from rgbnwarp import _codec, _formats as F
+    import naive
+
+    a, frame, scans = F._jpeg_segments(data)
+    results = []
+    for body, tables, restart, start, stop in scans:
+        n_mcus, dc, ac = F._jpeg_scan_layout(frame, body, tables)
+        fast, _ = _codec.check_jpeg_scan(a, start, stop, n_mcus, np.array(dc, np.int32),
+                                         np.array(ac, np.int32), *F._huffman_arrays(tables), restart)
+        slow = naive.jpeg_scan_status(a, start, stop, n_mcus, list(zip(dc, [x - 4 for x in ac])),
+                                      tables, restart)
+        results.append((int(fast), slow))
+    return results
+
+
+def test_the_jpeg_walk_agrees_with_its_twin_on_whole_and_damaged_scans():
+    from rgbnwarp._formats import FormatError
+
+    damaged = agree = 0
+    for data in _jpegs():
+        assert all(r == (0, 0) for r in _both_jpeg_walks(data))  # whole files are whole
+        for _ in range(6):
+            bad = bytearray(data)
+            sos = bad.index(b"\xff\xda")
+            k = int(RNG.integers(sos + 14, len(bad) - 2)) if len(bad) > sos + 20 else len(bad) - 3
+            bad[k] ^= 1 << int(RNG.integers(8))
+            try:
+                pairs = _both_jpeg_walks(bytes(bad))
+            except FormatError:
+                continue  # the markers broke: refused before any walk
+            damaged += any(f != 0 for f, _ in pairs)
+            agree += all((f != 0) == (s != 0) for f, s in pairs)
+            assert all((f != 0) == (s != 0) for f, s in pairs), pairs
+    assert damaged > 20 and agree > 20
+
+
+def _tiff_strips(compression, shape, dtype=np.uint8):
+    from rgbnwarp import _formats as F
+
+    img = _picture(shape, dtype)
+    data = cv2.imencode(".tif", img, [cv2.IMWRITE_TIFF_COMPRESSION, compression])[1].tobytes()
+    header = F.read_header(F.Source(data), ".tif")
+    f = header.info["fields"]
+    rowbytes = shape[1] * (shape[2] if len(shape) == 3 else 1) * np.dtype(dtype).itemsize
+    rps = int(f[278][0]) if 278 in f else shape[0]
+    strips = []
+    for k, (off, cnt) in enumerate(zip(f[273].tolist(), f[279].tolist())):
+        rows = min(rps, shape[0] - k * rps)
+        strips.append((data, off, cnt, rows * rowbytes))
+    return strips
+
+
+@pytest.mark.parametrize("compression", [5, 32773])
+def test_the_lzw_and_packbits_walks_agree_with_their_twins(compression):
+    from rgbnwarp import _codec
+    import naive
+
+    twin = naive.lzw_decode if compression == 5 else naive.packbits_decode
+    fast_walk = _codec.check_lzw if compression == 5 else _codec.check_packbits
+    seen_bad = 0
+    for shape, dtype in (((1, 1), np.uint8), ((33, 47, 3), np.uint8), ((20, 30, 3), np.uint16),
+                         ((64, 80), np.uint16)):
+        for data, off, cnt, want in _tiff_strips(compression, shape, dtype):
+            a = np.frombuffer(data, np.uint8)
+            status, _ = fast_walk(a, off, off + cnt, want)
+            slow = twin(data[off:off + cnt], want)
+            slow = slow[0] if isinstance(slow, tuple) else slow
+            assert status == 0 and slow == 0
+            for _ in range(10):
+                bad = bytearray(data)
+                k = off + int(RNG.integers(cnt))
+                bad[k] = int(RNG.integers(256))
+                cut = int(RNG.integers(1, cnt + 1))
+                b = np.frombuffer(bytes(bad), np.uint8)
+                fast, _ = fast_walk(b, off, off + cut, want)
+                slow = twin(bytes(bad[off:off + cut]), want)
+                slow = slow[0] if isinstance(slow, tuple) else slow
+                assert (fast == 0) == (slow == 0), (shape, k, cut, fast, slow)
+                seen_bad += fast != 0
+    assert seen_bad > 10
+
+
+@pytest.mark.parametrize("compression", [5, 8, 32773])
+def test_damaged_compressed_tiff_data_is_refused_though_opencv_decodes_it(tmp_path, compression):
+    """OpenCV turns a TIFF with damaged LZW, Deflate or PackBits data into a picture (it only
+    logs the codec's complaint); the structure check refuses it, naming the strip."""
+    img = np.tile(np.arange(0, 240, 3, dtype=np.uint8)[None, :, None], (60, 1, 3))
+    data = cv2.imencode(".tif", img, [cv2.IMWRITE_TIFF_COMPRESSION, compression])[1].tobytes()
+    from rgbnwarp import _formats as F
+
+    f = F.read_header(F.Source(data), ".tif").info["fields"]
+    off, cnt = int(f[273][0]), int(f[279][0])
+    bad = bytearray(data)
+    bad[off + cnt // 3:off + cnt // 3 + 6] = b"\xff\x00\xff\x00\xff\x00"
+    (tmp_path / "bad.tif").write_bytes(bytes(bad))
+    assert cv2.imdecode(np.frombuffer(bytes(bad), np.uint8), cv2.IMREAD_UNCHANGED) is not None
+    with pytest.raises(ImageFileError, match=r"bad\.tif: cannot decode as TIFF: the file has "
+                                             r"(damaged (LZW|Deflate|PackBits) data in TIFF strip 0|"
+                                             r"TIFF strip 0 whose \w+ data gives)"):
+        B.read_image(tmp_path / "bad.tif")
+
+
+def test_a_jpeg_damaged_inside_its_image_data_is_refused(tmp_path, capfd):
+    full = _write(tmp_path / "full.jpg", _picture((64, 80, 3)))
+    data = bytearray(full.read_bytes())
+    sos = data.index(b"\xff\xda")
+    k = (sos + len(data)) // 2
+    data[k:k + 40] = bytes(RNG.integers(0, 255, 40, dtype=np.uint8))  # no 0xFF: markers intact
+    (tmp_path / "bad.jpg").write_bytes(bytes(data))
+    with pytest.raises(ImageFileError, match=r"bad\.jpg: cannot decode as JPEG: the file has "
+                                             r"damaged JPEG image data \((a bad Huffman code|image "
+                                             r"data (that ends|left over)).*near byte [\d,]+\)"):
+        B.read_image(tmp_path / "bad.jpg")
+    assert capfd.readouterr().err == ""

@@ -372,3 +372,209 @@ def swap_red_blue_inplace(arr):
     with _LOCK:
         _swap_rb(arr.reshape(-1, arr.shape[2]))
     return arr
+
+
+# -- compressed data checks (rgbnwarp._formats: damage found before a decoder sees it) ------------
+# OpenCV decodes a TIFF whose LZW or PackBits data is damaged into a picture (it only logs the
+# codec's complaint) and libjpeg decodes a JPEG with a bad Huffman code with a warning on fd 2:
+# these walks of the compressed data find what those decoders complain about, without decoding.
+# Each returns a status (0: whole) and the byte where it stopped; tests/naive.py has their twins.
+
+OK, BAD_CODE, SHORT, EXTRA, BAD_RESTART = 0, 1, 2, 3, 4
+
+
+@nb.njit(cache=True, nogil=True)
+def check_jpeg_scan(data, start, end, n_mcus, dc_table, ac_table, lut_len, lut_val, mincode,
+                    maxcode, valptr, huffval, restart):
+    """Walk the Huffman codes of one sequential JPEG scan (``data[start:end]``; ``dc_table`` and
+    ``ac_table`` give the tables of each block of an MCU). Returns ``(status, byte)``: a bad
+    code, data that ends before the last MCU, bytes left over after it (or before a restart
+    marker), or a restart marker missing or out of order, as libjpeg would warn about them.
+
+    The bits come through a 64-bit buffer of whole bytes (0xFF 0x00 unstuffed, fill bytes
+    skipped, as libjpeg reads them); codes of up to 9 bits are found by table (``lut_len``,
+    ``lut_val``: length and symbol of every 9-bit prefix), longer ones by JPEG F.2.2.3's walk.
+    One loop decodes every symbol of a block: the DC category (table ``dc_table[b]``), then
+    the AC run/size pairs (``ac_table[b]``) up to the end of block.
+    """
+    pos = start
+    buf = np.uint64(0)
+    nbits = 0
+    n_rst = 0
+    n_blocks = dc_table.shape[0]
+    for m in range(n_mcus):
+        if restart > 0 and m > 0 and m % restart == 0:
+            if nbits >= 8:  # whole bytes unused before the restart marker
+                return EXTRA, pos
+            nbits = 0
+            while pos + 1 < end and data[pos] == 0xFF and data[pos + 1] == 0xFF:
+                pos += 1
+            if pos >= end or data[pos] != 0xFF:
+                return (EXTRA if pos < end else BAD_RESTART), pos
+            if pos + 1 >= end or data[pos + 1] != 0xD0 + (n_rst % 8):
+                return BAD_RESTART, pos
+            pos += 2
+            n_rst += 1
+        for b in range(n_blocks):
+            t = dc_table[b]
+            k = 0  # 0: the DC symbol comes next; 1..63: the next AC coefficient
+            while True:
+                if nbits < 32:  # refill whole bytes, up to the next marker
+                    while nbits <= 56 and pos < end:
+                        byte = data[pos]
+                        if byte == 0xFF:
+                            q = pos + 1
+                            while q < end and data[q] == 0xFF:
+                                q += 1
+                            if q >= end or data[q] != 0:
+                                break  # a marker (RST or the scan's end)
+                            pos = q + 1
+                        else:
+                            pos += 1
+                        buf = (buf << np.uint64(8)) | np.uint64(byte)
+                        nbits += 8
+                if nbits >= 9:
+                    peek = np.int64((buf >> np.uint64(nbits - 9)) & np.uint64(511))
+                else:  # near a marker: zeros after the last bits (as libjpeg pads)
+                    peek = np.int64((buf << np.uint64(9 - nbits)) & np.uint64(511))
+                size = lut_len[t, peek]
+                if size > 0:
+                    if size > nbits:
+                        return SHORT, pos
+                    sym = lut_val[t, peek]
+                    nbits -= size
+                else:
+                    length = 9
+                    while True:
+                        length += 1
+                        if length > 16:
+                            return BAD_CODE, pos
+                        if length > nbits:
+                            return SHORT, pos
+                        code = np.int64((buf >> np.uint64(nbits - length))
+                                        & np.uint64((1 << length) - 1))
+                        if code <= maxcode[t, length]:
+                            break
+                    sym = huffval[t, valptr[t, length] + code - mincode[t, length]]
+                    nbits -= length
+                if k == 0:
+                    extra = sym
+                    if extra > 16:
+                        return BAD_CODE, pos
+                    k = 1
+                    t = ac_table[b]
+                else:
+                    r = sym >> 4
+                    extra = sym & 15
+                    if extra == 0 and r != 15:
+                        break  # end of block
+                    k += r + 1
+                if extra:
+                    if nbits < extra:
+                        while nbits <= 56 and pos < end:
+                            byte = data[pos]
+                            if byte == 0xFF:
+                                q = pos + 1
+                                while q < end and data[q] == 0xFF:
+                                    q += 1
+                                if q >= end or data[q] != 0:
+                                    break
+                                pos = q + 1
+                            else:
+                                pos += 1
+                            buf = (buf << np.uint64(8)) | np.uint64(byte)
+                            nbits += 8
+                        if nbits < extra:
+                            return SHORT, pos
+                    nbits -= extra
+                if k >= 64:
+                    break
+    if nbits >= 8:  # after the last code: whole bytes unused...
+        return EXTRA, pos
+    while pos < end:  # ...or anything but fill bytes (and a restart marker) before the marker
+        if data[pos] != 0xFF:
+            return EXTRA, pos
+        if pos + 1 < end and 0xD0 <= data[pos + 1] <= 0xD7:
+            pos += 1
+        pos += 1
+    return OK, pos
+
+
+@nb.njit(cache=True, nogil=True)
+def check_lzw(data, start, end, expected):
+    """Walk a TIFF LZW strip (MSB-first codes of 9-12 bits, Clear 256, EOI 257, the table grown
+    one code early): a code not yet in the table, a table overflow, or fewer bytes than
+    ``expected`` is damage. Returns ``(status, decoded bytes)``."""
+    lengths = np.zeros(5120, np.int64)  # libtiff's table: 4096 codes and 1024 of slack
+    for i in range(256):
+        lengths[i] = 1
+    width = 9
+    nxt = 258
+    prev = -1
+    out = 0
+    bitpos = start * 8
+    limit = end * 8
+    while out < expected:  # libtiff stops when the strip is full
+        if bitpos + width > limit:
+            break  # no EOI: whole if the data is all there
+        i = bitpos >> 3  # the code lies in three bytes from here (12 bits + 7 of offset)
+        v = np.int64(data[i]) << 16
+        if i + 1 < end:
+            v |= np.int64(data[i + 1]) << 8
+        if i + 2 < end:
+            v |= np.int64(data[i + 2])
+        code = (v >> (24 - (bitpos & 7) - width)) & ((1 << width) - 1)
+        bitpos += width
+        if code == 257:
+            break
+        if code == 256:
+            width = 9
+            nxt = 258
+            prev = -1
+            continue
+        if prev < 0:
+            if code > 255:
+                return BAD_CODE, out
+            out += 1
+            prev = code
+            continue
+        if code < nxt:
+            size = lengths[code]
+        elif code == nxt:
+            size = lengths[prev] + 1
+        else:
+            return BAD_CODE, out  # "using code not yet in table"
+        if nxt > 5118:
+            return BAD_CODE, out  # the table overflows (no Clear came)
+        lengths[nxt] = lengths[prev] + 1
+        nxt += 1
+        if nxt >= (1 << width) - 1 and width < 12:
+            width += 1
+        out += size
+        prev = code
+    return (OK if out >= expected else SHORT), out
+
+
+@nb.njit(cache=True, nogil=True)
+def check_packbits(data, start, end, expected):
+    """Walk a TIFF PackBits strip: it must give exactly ``expected`` bytes before its data ends.
+    Returns ``(status, decoded bytes)``."""
+    i = start
+    out = 0
+    while out < expected:
+        if i >= end:
+            return SHORT, out
+        n = np.int64(data[i])
+        i += 1
+        if n < 128:  # n + 1 literal bytes
+            if i + n + 1 > end:
+                return SHORT, out
+            out += n + 1
+            i += n + 1
+        elif n > 128:  # one byte repeated 257 - n times
+            if i + 1 > end:
+                return SHORT, out
+            out += 257 - n
+            i += 1
+    # a run past the strip's end: libtiff discards it "to avoid buffer overrun"
+    return (OK if out == expected else EXTRA), out

@@ -370,6 +370,17 @@ def _png_structure(data):
 
 
 def _jpeg_structure(data):
+    a, frame, scans = _jpeg_segments(data)
+    if frame is not None and frame[0] in (0xC0, 0xC1):  # sequential Huffman: walk every code
+        for body, tabs, rst, start, stop in scans:
+            _jpeg_scan(a, frame, body, tabs, rst, start, stop)
+
+
+def _jpeg_segments(data):
+    """Walk a JPEG's marker segments up to its end marker: ``(bytes as uint8, frame, scans)``;
+    ``frame`` = (SOF marker, height, width, {component: (h, v)}), each scan = (its header,
+    the Huffman tables in force, the restart interval, the first byte of its entropy-coded
+    data, the byte of the marker that ends it)."""
     a = np.frombuffer(data, np.uint8)
     n = a.size
     # candidate markers in entropy-coded data: 0xFF followed by neither a stuffed 0x00, a
@@ -378,7 +389,7 @@ def _jpeg_structure(data):
     nxt = a[ff + 1]
     markers = ff[~((nxt == 0x00) | (nxt == 0xFF) | ((nxt >= 0xD0) & (nxt <= 0xD7)))]
     pos = 2
-    scans = 0
+    tables, frame, restart, scans = {}, None, 0, []
     while True:
         if pos + 1 >= n:
             raise FormatError("ends without the JPEG end-of-image marker (truncated)")
@@ -393,7 +404,7 @@ def _jpeg_structure(data):
         if marker == 0xD9:
             if not scans:
                 raise FormatError("holds no image data (no JPEG scan)")
-            return
+            break
         if marker == 0x01 or 0xD0 <= marker <= 0xD7:
             continue
         if marker < 0xC0 or marker == 0xD8:
@@ -405,14 +416,129 @@ def _jpeg_structure(data):
         if length < 2 or pos + length > n:
             raise FormatError(f"has a JPEG segment at byte {pos - 2:,} running past the end of the "
                               "file (truncated)")
+        body = a[pos + 2:pos + length]
         pos += length
-        if marker == 0xDA:  # a scan: entropy-coded data up to the next marker
-            scans += 1
+        if marker == 0xC4:
+            _jpeg_tables(body, tables)
+        elif marker in _SOF and frame is None:
+            frame = _jpeg_frame(marker, body)
+        elif marker == 0xDD and body.size >= 2:
+            restart = (int(body[0]) << 8) | int(body[1])
+        elif marker == 0xDA:  # a scan: entropy-coded data up to the next marker
             k = int(np.searchsorted(markers, pos))
             if k >= markers.size:
                 raise FormatError("ends inside its image data, without the JPEG end-of-image "
                                   "marker (truncated)")
+            scans.append((body, dict(tables), restart, pos, int(markers[k])))
             pos = int(markers[k])
+    return a, frame, scans
+
+
+def _jpeg_tables(body, tables):
+    """The Huffman tables of a DHT segment into ``tables`` ({(class, id): (counts, values)})."""
+    i = 0
+    while i < body.size:
+        if i + 17 > body.size:
+            raise FormatError("has a damaged JPEG Huffman table")
+        tc, th = int(body[i]) >> 4, int(body[i]) & 15
+        counts = body[i + 1:i + 17].astype(np.int64)
+        total = int(counts.sum())
+        if tc > 1 or th > 3 or total > 256 or i + 17 + total > body.size:
+            raise FormatError("has a damaged JPEG Huffman table")
+        tables[(tc, th)] = (counts, body[i + 17:i + 17 + total].astype(np.int32))
+        i += 17 + total
+
+
+def _jpeg_frame(marker, body):
+    if body.size < 6:
+        raise FormatError("has a damaged JPEG frame header")
+    height = (int(body[1]) << 8) | int(body[2])
+    width = (int(body[3]) << 8) | int(body[4])
+    comps = {}
+    for c in range(int(body[5])):
+        j = 6 + 3 * c
+        if j + 3 > body.size:
+            raise FormatError("has a damaged JPEG frame header")
+        comps[int(body[j])] = (int(body[j + 1]) >> 4, int(body[j + 1]) & 15)
+    if not comps or any(not (1 <= h <= 4 and 1 <= v <= 4) for h, v in comps.values()):
+        raise FormatError("has impossible JPEG sampling factors (damaged)")
+    return marker, height, width, comps
+
+
+def _huffman_arrays(tables):
+    """The 4 DC (rows 0-3) and 4 AC (rows 4-7) Huffman tables as arrays: a 9-bit lookahead
+    table (code length and symbol of every 9-bit prefix that starts a code of up to 9 bits,
+    length 0 otherwise) and JPEG F.2.2.3's mincode/maxcode/valptr/huffval for longer codes."""
+    lut_len = np.zeros((8, 512), np.int32)
+    lut_val = np.zeros((8, 512), np.int32)
+    mincode = np.zeros((8, 17), np.int32)
+    maxcode = np.full((8, 18), -1, np.int32)
+    valptr = np.zeros((8, 17), np.int32)
+    huffval = np.zeros((8, 256), np.int32)
+    for (tc, th), (counts, values) in tables.items():
+        t = 4 * tc + th
+        code = k = 0
+        for length in range(1, 17):
+            count = int(counts[length - 1])
+            if count:
+                valptr[t, length], mincode[t, length] = k, code
+                if length <= 9:
+                    for j in range(count):
+                        lo = (code + j) << (9 - length)
+                        lut_len[t, lo:lo + (1 << (9 - length))] = length
+                        lut_val[t, lo:lo + (1 << (9 - length))] = values[k + j]
+                code += count
+                k += count
+                maxcode[t, length] = code - 1
+                if code > (1 << length):
+                    raise FormatError("has an impossible JPEG Huffman table (damaged)")
+            code <<= 1
+        huffval[t, :values.size] = values
+    return lut_len, lut_val, mincode, maxcode, valptr, huffval
+
+
+_JPEG_PROBLEMS = {1: "a bad Huffman code", 2: "image data that ends before its last block",
+                  3: "image data left over after its last block",
+                  4: "a missing or misplaced restart marker"}
+
+
+def _jpeg_scan(a, frame, body, tables, restart, start, stop):
+    """Walk one sequential scan's Huffman codes (rgbnwarp._codec.check_jpeg_scan)."""
+    from . import _codec
+
+    n_mcus, dc, ac = _jpeg_scan_layout(frame, body, tables)
+    status, where = _codec.check_jpeg_scan(a, start, stop, n_mcus, np.array(dc, np.int32),
+                                           np.array(ac, np.int32), *_huffman_arrays(tables),
+                                           restart)
+    if status:
+        raise FormatError(f"has damaged JPEG image data ({_JPEG_PROBLEMS[status]}, near byte "
+                          f"{int(where):,})")
+
+
+def _jpeg_scan_layout(frame, body, tables):
+    """``(MCUs, DC table of each block of an MCU, AC table (4 + id) of each)`` of a scan."""
+    _, height, width, comps = frame
+    if body.size < 1 or body.size < 1 + 2 * int(body[0]) + 3:
+        raise FormatError("has a damaged JPEG scan header")
+    ns = int(body[0])
+    hmax = max(h for h, _ in comps.values())
+    vmax = max(v for _, v in comps.values())
+    dc, ac = [], []
+    for c in range(ns):
+        cid, sel = int(body[1 + 2 * c]), int(body[2 + 2 * c])
+        if cid not in comps or (0, sel >> 4) not in tables or (1, sel & 15) not in tables:
+            raise FormatError("has a JPEG scan whose component or Huffman table is not defined "
+                              "(damaged)")
+        h, v = comps[cid]
+        blocks = 1 if ns == 1 else h * v
+        dc += [sel >> 4] * blocks
+        ac += [4 + (sel & 15)] * blocks
+    if ns == 1:
+        h, v = comps[int(body[1])]
+        n_mcus = (-(-(-(-width * h // hmax)) // 8)) * (-(-(-(-height * v // vmax)) // 8))
+    else:
+        n_mcus = -(-width // (8 * hmax)) * -(-height // (8 * vmax))
+    return n_mcus, dc, ac
 
 
 def _tiff_structure(data, header):
@@ -465,6 +591,40 @@ def _tiff_structure(data, header):
         k = int(np.argmax(counts < expected))
         raise FormatError(f"has uncompressed TIFF {what} {k} of {int(counts[k]):,} bytes where "
                           f"its size needs {int(expected[k]):,} (truncated or damaged)")
+    if compression in _TIFF_CHECKED:
+        _tiff_data(data, compression, what, offsets, counts, expected)
+
+
+# TIFF compressions whose data is walked (OpenCV decodes damaged data of these into a picture,
+# logging only the codec's complaint): LZW, PackBits, Deflate (Adobe and the old code)
+_TIFF_CHECKED = {5: "LZW", 32773: "PackBits", 8: "Deflate", 32946: "Deflate"}
+
+
+def _tiff_data(data, compression, what, offsets, counts, expected):
+    a = np.frombuffer(data, np.uint8)
+    name = _TIFF_CHECKED[compression]
+    for k, (off, cnt, want) in enumerate(zip(offsets.tolist(), counts.tolist(), expected.tolist())):
+        if compression in (8, 32946):
+            try:
+                got = len(zlib.decompress(memoryview(data)[off:off + cnt]))
+                status = 0 if got >= want else 2
+            except zlib.error:
+                status, got = 1, 0
+        else:
+            from . import _codec
+
+            if compression == 5:
+                if cnt >= 2 and a[off] == 0 and a[off + 1] & 1:
+                    continue  # libtiff's old-style LZW (least significant bit first): not walked
+                status, got = _codec.check_lzw(a, off, off + cnt, want)
+            else:
+                status, got = _codec.check_packbits(a, off, off + cnt, want)
+        if status in (1, 3):
+            raise FormatError(f"has damaged {name} data in TIFF {what} {k} (bytes {off:,} to "
+                              f"{off + cnt:,})")
+        if status:
+            raise FormatError(f"has TIFF {what} {k} whose {name} data gives {int(got):,} of its "
+                              f"{want:,} bytes (truncated or damaged)")
 
 
 def _exr_structure(data, header):
