@@ -578,3 +578,22 @@ def check_packbits(data, start, end, expected):
             i += 1
     # a run past the strip's end: libtiff discards it "to avoid buffer overrun"
     return (OK if out == expected else EXTRA), out
+
+
+@nb.njit(cache=True, nogil=True)
+def check_strips(data, offsets, counts, expected, lzw):
+    """:func:`check_lzw` (``lzw``) or :func:`check_packbits` of every strip or tile; returns
+    ``(status, index, decoded bytes)`` of the first damaged one, ``(OK, -1, 0)`` when whole.
+    Old-style LZW strips (least significant bit first: 0x00 then an odd byte) are skipped."""
+    for k in range(offsets.shape[0]):
+        off = offsets[k]
+        end = off + counts[k]
+        if lzw:
+            if counts[k] >= 2 and data[off] == 0 and (data[off + 1] & 1):
+                continue
+            status, got = check_lzw(data, off, end, expected[k])
+        else:
+            status, got = check_packbits(data, off, end, expected[k])
+        if status != OK:
+            return status, k, got
+    return OK, -1, 0

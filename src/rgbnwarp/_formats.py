@@ -601,30 +601,30 @@ _TIFF_CHECKED = {5: "LZW", 32773: "PackBits", 8: "Deflate", 32946: "Deflate"}
 
 
 def _tiff_data(data, compression, what, offsets, counts, expected):
-    a = np.frombuffer(data, np.uint8)
     name = _TIFF_CHECKED[compression]
-    for k, (off, cnt, want) in enumerate(zip(offsets.tolist(), counts.tolist(), expected.tolist())):
-        if compression in (8, 32946):
+    if compression in (8, 32946):
+        for k, (off, cnt, want) in enumerate(zip(offsets.tolist(), counts.tolist(),
+                                                 expected.tolist())):
             try:
                 got = len(zlib.decompress(memoryview(data)[off:off + cnt]))
                 status = 0 if got >= want else 2
             except zlib.error:
                 status, got = 1, 0
-        else:
-            from . import _codec
+            if status:
+                break
+    else:
+        from . import _codec
 
-            if compression == 5:
-                if cnt >= 2 and a[off] == 0 and a[off + 1] & 1:
-                    continue  # libtiff's old-style LZW (least significant bit first): not walked
-                status, got = _codec.check_lzw(a, off, off + cnt, want)
-            else:
-                status, got = _codec.check_packbits(a, off, off + cnt, want)
-        if status in (1, 3):
-            raise FormatError(f"has damaged {name} data in TIFF {what} {k} (bytes {off:,} to "
-                              f"{off + cnt:,})")
-        if status:
-            raise FormatError(f"has TIFF {what} {k} whose {name} data gives {int(got):,} of its "
-                              f"{want:,} bytes (truncated or damaged)")
+        status, k, got = _codec.check_strips(np.frombuffer(data, np.uint8), offsets, counts,
+                                             expected.astype(np.int64), compression == 5)
+    if not status:
+        return
+    off, cnt, want = int(offsets[k]), int(counts[k]), int(expected[k])
+    if status in (1, 3):
+        raise FormatError(f"has damaged {name} data in TIFF {what} {k} (bytes {off:,} to "
+                          f"{off + cnt:,})")
+    raise FormatError(f"has TIFF {what} {k} whose {name} data gives {int(got):,} of its "
+                      f"{want:,} bytes (truncated or damaged)")
 
 
 def _exr_structure(data, header):
