@@ -21,13 +21,15 @@ Conventions
   ``>= 1.0`` for float files) in any colour channel.
 
 Supported files: ``.png`` (8/16-bit), ``.jpg``/``.jpeg`` (8-bit), ``.tif``/``.tiff``
-(8/16-bit, 32-bit float), ``.exr`` (half/float, through the ``OpenEXR`` Python
-package: the ``opencv-python-headless`` wheels are built without OpenEXR), and
-``.npy`` (float arrays; masks may be bool).
+(8/16-bit, 32-bit float; classic TIFF and BigTIFF), ``.exr`` (half/float, through the
+``OpenEXR`` Python package: the ``opencv-python-headless`` wheels are built without
+OpenEXR), and ``.npy`` (float arrays; masks may be bool).
 
 Images larger than a pixel limit are refused before they are decoded
 (decompression bombs): the limit is ``max_pixels`` or, when that is not given,
 the environment variable ``RGBNWARP_MAX_PIXELS``, else :data:`DEFAULT_MAX_PIXELS`.
+A truncated or damaged file is refused from its structure before it is decoded
+(:mod:`rgbnwarp._formats`; docs/files.md), never from what a decoder prints.
 """
 
 from __future__ import annotations
