@@ -1435,7 +1435,8 @@ def case_batch_worker_killed_stays_quiet(tmp):
     def run(tmp):
         readme_layout(tmp, 1)
         proc = _io_run(["batch", "m.csv", "--out", "out", "--no-progress", "--workers", "1"], tmp,
-                       env={"RGBNWARP_TEST_KILL_AT": "staged"}, timeout=300)
+                       env={"RGBNWARP_TEST_KILL_AT": "staged",
+                            "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}, timeout=300)
         return _io_verdict(proc, words=["died"])
     return dict(run=run)
 

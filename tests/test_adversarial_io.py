@@ -375,6 +375,9 @@ def _run(args, kill=None, cwd=None):
     env.pop("RGBNWARP_TEST_KILL_AT", None)
     if kill:
         env["RGBNWARP_TEST_KILL_AT"] = kill
+        # a batch's killed worker is not replaced to run the frame again (each retry would be
+        # killed the same way, and a worker takes long to start on a busy machine)
+        env["DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES"] = "0"
     return subprocess.run([sys.executable, "-m", "rgbnwarp", *args], env=env, cwd=cwd,
                           capture_output=True, text=True, timeout=600)
 
