@@ -1078,3 +1078,19 @@ def test_a_jpeg_damaged_inside_its_image_data_is_refused(tmp_path, capfd):
                                              r"data (that ends|left over)).*near byte [\d,]+\)"):
         B.read_image(tmp_path / "bad.jpg")
     assert capfd.readouterr().err == ""
+
+
+def test_a_files_own_problem_is_said_before_sizes_are_compared(tmp_path):
+    """A TIFF of 3000 samples or a .npy of 3000 channels beside inputs of another size: the
+    file's own problem comes first (it is what to fix), from the header alone."""
+    rgbn, _ = render_scene(SHAPE)
+    B.write_image(tmp_path / "albedo.png", rgbn.albedo, rgbn.encoding)
+    B.write_normals(tmp_path / "normals.png", rgbn.normals)
+    (tmp_path / "s.tif").write_bytes(tiff_bytes(_picture((24, 32, 1)), declare={277: 3000}))
+    with pytest.raises(ImageFileError, match=r"s\.tif: TIFF has 3000 samples per pixel; expected 1"):
+        B.load_rgbn(tmp_path / "albedo.png", tmp_path / "normals.png", tmp_path / "s.tif")
+    arr = np.lib.format.open_memmap(tmp_path / "wide.npy", mode="w+", dtype=np.float32,
+                                    shape=(24, 32, 3000))
+    del arr
+    with pytest.raises(ImageFileError, match=r"wide\.npy: \.npy array has shape \(24, 32, 3000\)"):
+        B.load_rgbn(tmp_path / "albedo.png", tmp_path / "normals.png", tmp_path / "wide.npy")

@@ -331,7 +331,7 @@ def _npy_header(path, fh):
     except Exception as exc:  # noqa: BLE001 - NumPy raises several kinds for a bad header
         raise ImageFileError(f"{path}: cannot read as a NumPy .npy array "
                              f"({' '.join(str(exc).split())[:160]})") from None
-    if len(shape) not in (2, 3):
+    if len(shape) < 2:
         return Header(".npy", 0, 0, None, None, {"shape": shape, "dtype": dtype})
     return Header(".npy", shape[0], shape[1], shape[2] if len(shape) == 3 else 1, None,
                   {"shape": shape, "dtype": dtype})
@@ -383,7 +383,21 @@ def header_size(path: Path, suffix: str | None = None):
         header = image_header(path)
     except (InputError, OSError):
         return None
-    return (header.height, header.width) if header.height else None
+    return (header.height, header.width) if header.height else None  # 0: a 0-d or 1-d .npy
+
+
+def _check_header(path, header, limit):
+    """What one file's header alone refuses: the pixel limit, a TIFF's samples per pixel, a
+    .npy array's shape (before anything is decoded, and before sizes are compared)."""
+    if header.kind == ".npy":
+        shape = header.info["shape"]
+        if len(shape) not in (2, 3) or (len(shape) == 3 and not 1 <= shape[2] <= 4):
+            raise ImageFileError(f"{path}: .npy array has shape {tuple(shape)}; expected (H, W) "
+                                 "or (H, W, C) with C = 1, 3 or 4")
+    _check_pixels(path, header.height, header.width, limit)
+    if header.kind == ".tif" and not 1 <= (header.samples or 0) <= 4:
+        raise ImageFileError(f"{path}: TIFF has {header.samples} samples per pixel; "
+                             "expected 1 (grey), 3 (RGB) or 4 (RGBA)")
 
 
 def check_headers(files, *, max_pixels=None):
@@ -412,9 +426,7 @@ def check_headers(files, *, max_pixels=None):
         if not isinstance(path, (str, os.PathLike)):
             continue
         header = image_header(path)
-        if not header.height:  # a .npy of another rank: its reader says what is wrong
-            continue
-        _check_pixels(path, header.height, header.width, limit)
+        _check_header(path, header, limit)
         if ref is None:
             ref = (label, header)
             continue
@@ -575,10 +587,7 @@ def read_raw(path, max_pixels):
                 header = _parse_header(path, Source(fh=fh, size=size), content)
             except OSError as exc:
                 raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-            _check_pixels(path, header.height, header.width, limit)
-            if content == ".tif" and not 1 <= (header.samples or 0) <= 4:
-                raise ImageFileError(f"{path}: TIFF has {header.samples} samples per pixel; "
-                                     "expected 1 (grey), 3 (RGB) or 4 (RGBA)")
+            _check_header(path, header, limit)
             _check_file_size(path, size, header)
             with _FileBytes(fh, path, size) as data:
                 _check_whole(path, data, header)
