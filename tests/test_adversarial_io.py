@@ -552,7 +552,8 @@ def _fifo(tmp_path, name="pipe.png"):
 
 
 def _never_blocks(fn, *args):
-    """Run ``fn(*args)`` in a thread; fail (instead of hanging the suite) if it blocks."""
+    """Run ``fn(*args)`` in a thread; fail (instead of hanging the suite) if it blocks. Not a
+    timing: the calls take microseconds; a FIFO that blocks them blocks them forever."""
     box = {}
 
     def call():
@@ -562,7 +563,7 @@ def _never_blocks(fn, *args):
             box["error"] = exc
     thread = threading.Thread(target=call, daemon=True)
     thread.start()
-    thread.join(20)
+    thread.join(120)
     assert not thread.is_alive(), f"{fn.__name__} blocked on a FIFO"
     if "error" in box:
         raise box["error"]
