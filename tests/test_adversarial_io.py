@@ -1095,3 +1095,20 @@ def test_a_files_own_problem_is_said_before_sizes_are_compared(tmp_path):
     del arr
     with pytest.raises(ImageFileError, match=r"wide\.npy: \.npy array has shape \(24, 32, 3000\)"):
         B.load_rgbn(tmp_path / "albedo.png", tmp_path / "normals.png", tmp_path / "wide.npy")
+
+
+def test_an_openexr_with_damaged_zip_data_is_refused(tmp_path, capfd):
+    """OpenEXR's bindings decode a damaged ZIP chunk without a word; its zlib checksum says."""
+    y, x = np.mgrid[:48, :64]
+    smooth = np.stack([np.sin(x / 9.0), np.cos(y / 7.0), (x + y) / 120.0], -1).astype(np.float32)
+    B.write_image(tmp_path / "good.exr", smooth)
+    data = bytearray((tmp_path / "good.exr").read_bytes())
+    k = len(data) * 2 // 3
+    data[k:k + 8] = bytes((b ^ 0x5A) for b in data[k:k + 8])
+    (tmp_path / "bad.exr").write_bytes(bytes(data))
+    with pytest.raises(ImageFileError, match=r"bad\.exr: cannot decode as OpenEXR: the file has "
+                                             r"damaged ZIP data in OpenEXR chunk \d+"):
+        B.read_image(tmp_path / "bad.exr")
+    got, _ = B.read_image(tmp_path / "good.exr")
+    assert np.array_equal(got, smooth)
+    assert capfd.readouterr().err == ""

@@ -298,7 +298,7 @@ def _exr_header(src):
         (size,) = struct.unpack("<i", src.read(pos, 4, f"the OpenEXR attribute {name}"))
         if size < 0:
             raise FormatError(f"has the OpenEXR attribute {name} of negative size (damaged)")
-        if name in ("dataWindow", "compression", "chunkCount"):
+        if name in ("dataWindow", "compression", "chunkCount", "channels"):
             attrs[name] = (typ, src.read(pos + 4, size, f"the OpenEXR attribute {name}"))
         else:
             src.read(pos + 4, size, f"the OpenEXR attribute {name}")  # it must lie in the file
@@ -310,7 +310,8 @@ def _exr_header(src):
     _positive(width, height)
     compression = attrs["compression"][1][0] if "compression" in attrs else None
     info = {"table": pos, "scanline": not (tiled or deep or multi), "compression": compression,
-            "y0": y0}
+            "y0": y0, "channels": _exr_channels(attrs["channels"][1]) if "channels" in attrs
+            else None}
     return Header(".exr", height, width, None, None, info)
 
 
@@ -627,6 +628,21 @@ def _tiff_data(data, compression, what, offsets, counts, expected):
                       f"{want:,} bytes (truncated or damaged)")
 
 
+def _exr_channels(raw):
+    """[(bytes per sample, x sampling, y sampling)] of an OpenEXR ``chlist`` attribute."""
+    out, i = [], 0
+    while i < len(raw) and raw[i] != 0:
+        end = raw.find(b"\x00", i)
+        if end < 0 or end + 17 > len(raw):
+            raise FormatError("has a damaged OpenEXR channel list")
+        ptype, _, xs, ys = struct.unpack("<iB3xii", raw[end + 1:end + 17])
+        if ptype not in (0, 1, 2) or xs < 1 or ys < 1:
+            raise FormatError("has a damaged OpenEXR channel list")
+        out.append((2 if ptype == 1 else 4, xs, ys))
+        i = end + 17
+    return out
+
+
 def _exr_structure(data, header):
     info = header.info
     lines = _EXR_LINES.get(info["compression"])
@@ -645,3 +661,16 @@ def _exr_structure(data, header):
         if size < 0 or offset + 8 + size > src.size:
             raise FormatError(f"has OpenEXR chunk {k} (rows from {y}) running past the end of "
                               f"the file, {src.size:,} bytes (truncated)")
+        if info["compression"] in (2, 3) and info["channels"]:
+            # ZIP chunks are zlib streams (with a checksum); a chunk that would not shrink is
+            # stored as it is: OpenEXR decodes damaged ZIP data without a word
+            rows = min(lines, header.height - k * lines)
+            raw = sum(-(-header.width // xs) * -(-rows // ys) * nbytes
+                      for nbytes, xs, ys in info["channels"])
+            if size < raw:
+                try:
+                    got = len(zlib.decompress(memoryview(data)[offset + 8:offset + 8 + size]))
+                except zlib.error:
+                    got = -1
+                if got != raw:
+                    raise FormatError(f"has damaged ZIP data in OpenEXR chunk {k} (rows from {y})")
