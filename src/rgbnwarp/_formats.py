@@ -8,16 +8,19 @@ OpenEXR file before a decoder sees it:
   different sizes are refused before any of them is decoded;
 - :func:`check_structure`: whether the file is whole. A truncated or damaged file is
   refused here, from the format's own structure (PNG's chunk lengths and CRC-32
-  checksums and its IEND chunk; JPEG's marker segments and its end-of-image marker;
-  TIFF's strips or tiles lying inside the file, at their full length for uncompressed
-  data; OpenEXR's offset table and chunk leaders), instead of from what a decoder prints
-  on file descriptor 2 (which any thread may write to, so it cannot say which file is
-  damaged).
+  checksums and its IEND chunk; JPEG's marker segments, its end-of-image marker and, for
+  sequential Huffman scans, every code; TIFF's strips or tiles lying inside the file, at
+  their full length for uncompressed data, and the data of LZW, PackBits and Deflate
+  strips; OpenEXR's offset table, chunk leaders and ZIP checksums), instead of from what a
+  decoder prints on file descriptor 2 (which any thread may write to, so it cannot say
+  which file is damaged).
 
-A decoder may still refuse a file that passes (cv2.imdecode returns None or raises, and
-buffers says so); what no structure protects is not detected: JPEG and TIFF data have no
-checksum, so a JPEG damaged inside its compressed data without breaking its markers
-decodes with visible artefacts (libjpeg then prints a "Corrupt JPEG data" warning).
+The compressed-data walks (compiled, in :mod:`rgbnwarp._codec`) find what libjpeg and
+libtiff complain about when they decode (and then decode anyway: OpenCV returns the
+picture); a decoder may still refuse a file that passes (cv2.imdecode returns None or
+raises, and buffers says so). What no structure protects is not detected: data without a
+checksum that still decodes to valid codes (a JPEG's entropy-coded data, PackBits literals,
+uncompressed samples), and the scans of progressive JPEGs, whose markers alone are checked.
 
 Errors are :class:`FormatError`, whose text says what is wrong in a few words; the
 caller prefixes the path and the fix.
