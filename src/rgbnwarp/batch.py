@@ -63,8 +63,9 @@ __all__ = [
     "run_batch",
 ]
 
-COLUMNS = ("albedo", "normals", "shaded", "sketch", "mask", "name")
-"""Manifest columns (the first four are required; ``sketch`` may come from ``sketch=``)."""
+COLUMNS = ("albedo", "normals", "shaded", "sketch", "mask", "name", "folder")
+"""Manifest columns (the first four are required, or come from ``folder``; ``sketch`` may
+come from ``sketch=``)."""
 
 REQUIRED_COLUMNS = ("albedo", "normals", "shaded", "sketch")
 
@@ -84,12 +85,15 @@ class Frame:
         Position in the manifest (0-based).
     name : str
         Output folder name (``OUT/NAME``).
-    albedo, normals, shaded, sketch : str
-        Absolute paths of the inputs.
-    mask : str or None
-        Absolute path of the mask, if any.
+    albedo, normals, shaded, sketch : str or OraLayer
+        Absolute paths of the inputs (or layers of an ``.ora`` file, found in a
+        ``folder``: :class:`rgbnwarp.openraster.OraLayer`).
+    mask : str, OraLayer or None
+        The mask, if any.
     where : str
         Where the entry is in the manifest, for messages (``row 3``, ``frames[2]``).
+    normals_y : {"up", "down"} or None
+        What the row's folder says of its normal map (``report.json``), if anything.
     """
 
     index: int
@@ -100,6 +104,7 @@ class Frame:
     sketch: str
     mask: str | None = None
     where: str = ""
+    normals_y: str | None = None
 
 
 @dataclass(frozen=True)
@@ -113,10 +118,13 @@ class FrameOptions:
     colorspace : {"srgb", "linear", None}
         Encoding of 8/16-bit pictures (None: by file type, see
         :func:`rgbnwarp.buffers.load_rgbn`).
-    normals_y : {"up", "down"}
-        Frame of the normal maps (and of the written ``warped_normals``).
+    normals_y : {"up", "down"} or None
+        Frame of the normal maps (and of the written ``warped_normals``); None: what a
+        frame's folder says (:attr:`Frame.normals_y`), else ``"up"``.
     float_arrays : bool
         Also write float32 ``.npy`` outputs.
+    layers : bool
+        Also write each frame's ``layers.ora`` (:func:`rgbnwarp.openraster.save_layers`).
     lighting : str or None
         Path of a light and material JSON (``rgbnwarp estimate-light --json``)
         used for every frame instead of each frame's strokes.
@@ -124,9 +132,10 @@ class FrameOptions:
 
     warp: WarpOptions = field(default_factory=WarpOptions)
     colorspace: str | None = None
-    normals_y: str = "up"
+    normals_y: str | None = None
     float_arrays: bool = False
     lighting: str | None = None
+    layers: bool = False
 
 
 @dataclass
@@ -221,8 +230,10 @@ def read_manifest(path, *, sketch=None) -> list:
         list of frame objects, or ``{"frames": [...], ...}`` whose other keys
         (any column, e.g. one ``"sketch"``) are defaults for every frame.
         Columns: ``albedo``, ``normals``, ``shaded``, ``sketch`` (required),
-        ``mask`` and ``name`` (optional). Relative paths are relative to the
-        manifest's folder.
+        ``mask``, ``name`` and ``folder`` (optional): a folder (or ``.ora`` file)
+        whose pictures and ``sketch.json`` are found by name
+        (:func:`rgbnwarp.inputs.resolve_inputs`) gives the columns the row leaves
+        empty. Relative paths are relative to the manifest's folder.
     sketch : str or Path, optional
         One sketch for every frame (relative to the current folder); frames
         may then leave ``sketch`` out, and a frame's own ``sketch`` wins.
@@ -230,8 +241,9 @@ def read_manifest(path, *, sketch=None) -> list:
     Returns
     -------
     list of Frame
-        In manifest order. ``name`` defaults to the shaded file's stem
-        (characters other than letters, digits, ``.``, ``_``, ``-`` become ``_``).
+        In manifest order. ``name`` defaults to the folder's name, else the
+        shaded file's stem (characters other than letters, digits, ``.``, ``_``, ``-``
+        become ``_``).
 
     Raises
     ------
@@ -270,10 +282,26 @@ def read_manifest(path, *, sketch=None) -> list:
         except TypeError:
             problems.append(f"{where}: every value must be a text (a path or a name)")
             continue
-        missing = [k for k in REQUIRED_COLUMNS if not cells[k] and not (k == "sketch" and default_sketch)]
+        paths = {k: resolve(cells[k]) if cells[k] else None
+                 for k in ("albedo", "normals", "shaded", "sketch", "mask")}
+        normals_y = None
+        if cells["folder"]:
+            from .inputs import resolve_inputs
+
+            try:
+                found = resolve_inputs(resolve(cells["folder"]), **paths)
+            except InputError as exc:
+                problems.append(f"{where}: {exc}")
+                continue
+            # .ora layers stay OraLayer objects (they travel to the workers as they are)
+            paths = {k: (v if v is None or hasattr(v, "read_stored") else str(v))
+                     for k, v in found.as_dict().items()}
+            normals_y = found.normals_y
+        missing = [k for k in REQUIRED_COLUMNS if not paths[k] and not (k == "sketch" and default_sketch)]
         if missing:
             hint = " (or give one sketch for all with sketch=)" if "sketch" in missing else ""
-            problems.append(f"{where}: missing {', '.join(missing)}{hint}")
+            held = " (its folder holds none)" if cells["folder"] else ""
+            problems.append(f"{where}: missing {', '.join(missing)}{held}{hint}")
             continue
         name = cells["name"]
         if name:
@@ -282,7 +310,8 @@ def read_manifest(path, *, sketch=None) -> list:
                                 "letters, digits, '.', '_', '-' (it becomes a folder name)")
                 continue
         else:
-            name = re.sub(r"[^A-Za-z0-9._-]", "_", Path(cells["shaded"]).stem).lstrip("._-") or f"frame{index}"
+            stem = Path(cells["folder"]).stem if cells["folder"] else Path(cells["shaded"]).stem
+            name = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip("._-") or f"frame{index}"
             name = name[:200]
         if name in seen:
             problems.append(f"{where}: name {name!r} repeats {seen[name]}; give each frame a distinct "
@@ -290,10 +319,9 @@ def read_manifest(path, *, sketch=None) -> list:
             continue
         seen[name] = where
         frames.append(Frame(
-            index=index, name=name, albedo=resolve(cells["albedo"]), normals=resolve(cells["normals"]),
-            shaded=resolve(cells["shaded"]),
-            sketch=resolve(cells["sketch"]) if cells["sketch"] else default_sketch,
-            mask=resolve(cells["mask"]) if cells["mask"] else None, where=where))
+            index=index, name=name, albedo=paths["albedo"], normals=paths["normals"],
+            shaded=paths["shaded"], sketch=paths["sketch"] or default_sketch,
+            mask=paths["mask"], where=where, normals_y=normals_y))
     if problems:
         more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
         raise InputError(f"manifest {path}: " + "; ".join(problems[:5]) + more)
@@ -390,16 +418,23 @@ def frame_is_complete(folder) -> bool:
     return True
 
 
-def _publish(res, dest: Path, options: FrameOptions):
+def _publish(res, dest: Path, options: FrameOptions, normals_y="up"):
     """Write the outputs into a staging folder beside ``dest``, then rename it to ``dest``."""
     from .pipeline import save_result
+
+    extra = None
+    if options.layers:
+        from .openraster import save_layers
+
+        extra = {"layers.ora": lambda p: save_layers(res, p, normals_y=normals_y)}
 
     parent = dest.parent
     parent.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=parent))
     try:
         try:
-            save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
+            save_result(res, stage, float_arrays=options.float_arrays, normals_y=normals_y,
+                        extra=extra)
         except InputError as exc:  # name the frame's folder, not the hidden staging one
             raise type(exc)(str(exc).replace(str(stage), str(dest))) from None
         from ._atomic import check_output_folder
@@ -452,11 +487,12 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     t0 = time.perf_counter()
     worker = _worker_address()
     outcome = FrameOutcome(frame.name, frame.index, "done", worker=worker, where=frame.where)
+    normals_y = _normals_y(frame, options)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             rgbn = load_rgbn(frame.albedo, frame.normals, frame.shaded, frame.mask,
-                             colorspace=options.colorspace, normals_y=options.normals_y)
+                             colorspace=options.colorspace, normals_y=normals_y)
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
             try:
@@ -470,7 +506,7 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
                 raise
             except LightingError as exc:
                 raise LightingError(f"{frame.sketch}: {exc}") from None
-            _publish(res, Path(out) / frame.name, options)
+            _publish(res, Path(out) / frame.name, options, normals_y)
         except RGBNWarpError as exc:
             outcome.status, outcome.message = "failed", " ".join(str(exc).split())
         except OSError as exc:
@@ -483,6 +519,11 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     outcome.warnings = [" ".join(str(w.message).split()) for w in caught]
     outcome.seconds = time.perf_counter() - t0
     return outcome
+
+
+def _normals_y(frame, options):
+    """The y axis of a frame's normal map: the batch's option, else its folder's, else up."""
+    return options.normals_y or getattr(frame, "normals_y", None) or "up"
 
 
 _LIGHT_CACHE = Recent(8)  # (picture identity, strokes) -> Lighting, per worker process
@@ -509,8 +550,9 @@ def _cached_lighting(frame, options, rgbn, drawing):
             files.append(None)
             continue
         st = os.stat(path)
-        files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
-    key = (tuple(files), options.colorspace, options.normals_y, options.warp.light_method,
+        # str(): a layer of an .ora file is named with its file and layer
+        files.append((os.path.realpath(path), str(path), st.st_size, st.st_mtime_ns))
+    key = (tuple(files), options.colorspace, _normals_y(frame, options), options.warp.light_method,
            options.warp.specular_color, options.warp.fit_light_color, S.dumps(S.Sketch([], strokes)))
     return _LIGHT_CACHE.get(key, lambda: estimate_light(rgbn, strokes, options.warp, warn=False))
 

@@ -453,8 +453,11 @@ def read_raw(path, max_pixels):
 
     The format is taken from the file's content (its first bytes), not its name,
     and the size and channel count in its header are checked against the pixel
-    limit before anything is decoded.
+    limit before anything is decoded. A layer of an OpenRaster file
+    (:class:`rgbnwarp.openraster.OraLayer`) is read from its archive the same way.
     """
+    if hasattr(path, "read_stored"):  # a layer of an .ora file: its codes, as a PNG's
+        return path.read_stored(max_pixels)
     path = Path(path)
     if path.is_dir():
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
@@ -881,7 +884,9 @@ def read_mask(path, *, max_pixels=None):
     Parameters
     ----------
     path : str or Path
-        Any supported image (white = inside), or a bool/float ``.npy``.
+        Any supported image (white = inside), or a bool/float ``.npy``. With an alpha
+        channel the pixel must also be more than half opaque (a mask painted white on a
+        transparent layer, whatever colour its transparent pixels store).
 
     Returns
     -------
@@ -893,7 +898,11 @@ def read_mask(path, *, max_pixels=None):
         return raw.any(axis=2)
     colour = raw[:, :, :3] if raw.shape[2] == 4 else raw
     # compared as stored (no float copy of the picture): the same as its float32 values > half
-    return (colour > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
+    half = 0.5 * CODE_TOP.get(kind, 1.0)
+    inside = (colour > half).any(axis=2)
+    if raw.shape[2] == 4:
+        inside &= raw[:, :, 3] > half
+    return inside
 
 
 def write_mask(path, mask, *, png_compression=None) -> None:

@@ -79,21 +79,58 @@ def _add_encoding_options(p):
     """--colorspace and --normals-y: how the input files are encoded (DESIGN.md conventions)."""
     p.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
                    help="encoding of 8/16-bit colour files (default: srgb; .npy/.exr are linear)")
-    p.add_argument("--normals-y", choices=("up", "down"), default="up",
-                   help="y axis of the normal map: up (OpenGL) or down (DirectX)")
+    p.add_argument("--normals-y", choices=("up", "down"), default=None,
+                   help="y axis of the normal map: up (OpenGL) or down (DirectX); outputs follow "
+                   "it (default: up, or what a FOLDER's report.json says)")
+
+
+_FOLDER_HELP = ("a folder (or .ora file) holding the pictures, found by name: shaded, albedo, "
+                "normals, mask (input_*, *_albedo, *_n, *_normal, ...; see docs/folders.md) and "
+                "sketch.json; the flags below override what it gives")
 
 
 def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSON)"):
     """The RGBN input files, the sketch and their encoding, the same for every command."""
-    p.add_argument("--albedo", metavar="A", required=buffers_required,
+    p.add_argument("folder", nargs="?", metavar="FOLDER", help=_FOLDER_HELP)
+    p.add_argument("--albedo", metavar="A",
                    help="diffuse albedo image" + ("" if buffers_required else
                                                  " (omit with --normals for a plain picture: colour-only warp)"))
-    p.add_argument("--normals", metavar="N", required=buffers_required,
-                   help="normal map: (n+1)/2 PNG/TIFF or float .npy/.exr")
-    p.add_argument("--shaded", metavar="S", required=True, help="the shaded photo")
+    p.add_argument("--normals", metavar="N", help="normal map: (n+1)/2 PNG/TIFF or float .npy/.exr")
+    p.add_argument("--shaded", metavar="S", help="the shaded photo (required without FOLDER)")
     p.add_argument("--mask", metavar="M", help="where albedo and normals are known (white)")
-    p.add_argument("--sketch", metavar="K", required=True, help=sketch_help)
+    p.add_argument("--sketch", metavar="K", help=sketch_help + " (default: FOLDER's sketch.json)")
+    p.set_defaults(buffers_required=buffers_required)
     _add_encoding_options(p)
+
+
+def _resolve_inputs(args, *, need_sketch=True):
+    """Fill args.shaded/albedo/normals/mask/sketch/normals_y from FOLDER and the flags (one
+    resolver for every command: rgbnwarp.inputs); returns the InputFiles."""
+    from .errors import InputError
+    from .inputs import resolve_inputs
+
+    folder = getattr(args, "folder", None)
+    if folder is None:
+        missing = [f for f, v in (("--shaded", args.shaded), ("--sketch", args.sketch or not need_sketch))
+                   if not v]
+        if missing:
+            raise InputError(f"give a FOLDER, or the pictures with --shaded (and --albedo, "
+                             f"--normals): missing {' and '.join(missing)}")
+        if (args.albedo is None) != (args.normals is None):
+            raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
+                             "(plain picture, colour-only warp)")
+    found = resolve_inputs(folder, shaded=args.shaded, albedo=args.albedo, normals=args.normals,
+                           mask=args.mask, sketch=args.sketch)
+    args.shaded, args.albedo, args.normals, args.mask = (found.shaded, found.albedo, found.normals,
+                                                         found.mask)
+    args.sketch = found.sketch
+    args.normals_y = args.normals_y or found.normals_y or "up"
+    if need_sketch and args.sketch is None:
+        raise InputError(f"{folder}: holds no sketch.json; give the sketch with --sketch K")
+    if getattr(args, "buffers_required", False) and args.albedo is None:
+        raise InputError(f"{folder or args.shaded}: needs albedo and normals (an RGBN image); "
+                         "give them with --albedo and --normals")
+    return found
 
 
 def _add_warp_options(p, *, every_frame=False):
@@ -264,6 +301,7 @@ _PARAMETER_FLAGS = {
     "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
     "sphere": "--sphere/--sphere-mask", "memory_limit": "--memory-limit",
     "png_compression": "--png-compression",
+    "names": "--names", "stem": "--stem", "layers": "--layers", "normals_y": "--normals-y",
 }
 
 
@@ -388,8 +426,9 @@ def _add_edit(sub):
         "first line printed.",
         formatter_class=_Formatter,
     )
-    p.add_argument("folder", nargs="?", help="folder holding shaded.*, albedo.*, normals.* "
-                   "(optional mask.*, sketch.json), e.g. the inputs written by 'rgbnwarp demo'")
+    p.add_argument("folder", nargs="?", help="folder (or .ora file) holding shaded.*, albedo.*, "
+                   "normals.* (optional mask.*, sketch.json; more names in docs/folders.md), e.g. "
+                   "what 'rgbnwarp demo' or 'capture' writes; the flags below override it")
     p.add_argument("--albedo", help="albedo picture")
     p.add_argument("--normals", help="normal map (OpenGL frame unless --normals-y down)")
     p.add_argument("--shaded", help="shaded picture (alone: colour-only warping)")
@@ -418,12 +457,12 @@ def _run_edit(args) -> int:
     from pathlib import Path
 
     from .errors import InputError
+    from .inputs import resolve_inputs
     from .server import EditorSession, serve
-    from .server.session import find_inputs
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
-    if sum(bool(x) for x in (args.folder, args.demo, any(named))) > 1:
-        raise InputError("edit: give a FOLDER, or --albedo/--normals/--shaded, or --demo, not several")
+    if args.demo and (args.folder or any(named)):
+        raise InputError("edit: give a FOLDER (and --albedo/--normals/--shaded), or --demo, not several")
     if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
             or args.preview_size < 16:
         raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
@@ -432,13 +471,15 @@ def _run_edit(args) -> int:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
     sketch_path = args.sketch
     files = None
-    if args.folder:
-        files = find_inputs(args.folder)
-        sketch_path = sketch_path or files["sketch"]
-    elif any(named):
-        if not args.shaded:
+    normals_y = args.normals_y or "up"
+    if args.folder or any(named):
+        if not args.folder and not args.shaded:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
-        files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
+        found = resolve_inputs(args.folder, shaded=args.shaded, albedo=args.albedo,
+                               normals=args.normals, mask=args.mask, sketch=args.sketch)
+        files = found.as_dict()
+        sketch_path = found.sketch
+        normals_y = args.normals_y or found.normals_y or "up"
     if sketch_path:
         # Save writes the sketch back here: never over a picture or one of the inputs
         suffix = Path(sketch_path).suffix.lower()
@@ -457,7 +498,7 @@ def _run_edit(args) -> int:
     try:
         if files is not None:
             session.open_files(files["shaded"], files["albedo"], files["normals"], files["mask"],
-                               colorspace=args.colorspace, normals_y=args.normals_y,
+                               colorspace=args.colorspace, normals_y=normals_y,
                                name=Path(files["shaded"]).name)
         elif args.demo:
             session.open_demo()
@@ -507,6 +548,7 @@ def _run_estimate_light(args) -> int:
     from .sketch import load as load_sketch
     from .sketch import validate
 
+    _resolve_inputs(args)
     fit_colour = _fit_light_color(args, args.method)
     sketch = load_sketch(args.sketch)
     light = sketch.light
@@ -591,9 +633,37 @@ def _add_warp(sub):
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
+    _add_layers_option(p)
     _add_warp_options(p)
     _add_big_picture_options(p)
     p.set_defaults(func=_run_warp)
+
+
+def _add_layers_option(p, what="the result"):
+    p.add_argument("--layers", metavar="FILE.ora",
+                   help=f"also write {what} as an OpenRaster file for Krita/GIMP: original, "
+                   "colour-only warp, relit result, seam and uncovered masks, warped normals "
+                   "(see docs/layers.md)")
+
+
+def _layers_target(path, out, protect):
+    """(path, name inside ``out`` or None) of --layers, checked before the work."""
+    from pathlib import Path
+
+    from .errors import InputError
+
+    if path is None:
+        return None, None
+    target = Path(path)
+    if target.suffix.lower() != ".ora":
+        raise InputError(f"--layers {path}: an OpenRaster file's name ends in .ora; give e.g. "
+                         f"{target.with_suffix('.ora').name}")
+    if target.is_dir():
+        raise InputError(f"--layers {path}: is a folder; give the .ora file to write")
+    _refuse_overwriting(str(target), *protect, flag="--layers")
+    if out is not None and target.parent.resolve() == Path(out).resolve():
+        return target, target.name  # written with the folder's files, all together
+    return target, None
 
 
 def _add_big_picture_options(p):
@@ -649,7 +719,7 @@ def _parse_light_color(text):
     return values
 
 
-def _refuse_overwriting(output, *inputs):
+def _refuse_overwriting(output, *inputs, flag="-o"):
     """Refuse an output path that names one of the command's own inputs (it would be lost)."""
     import os
 
@@ -657,7 +727,7 @@ def _refuse_overwriting(output, *inputs):
 
     for item in inputs:
         if item and os.path.exists(item) and os.path.exists(output) and os.path.samefile(item, output):
-            raise InputError(f"-o {output}: is also an input of this command ({item}) and would be "
+            raise InputError(f"{flag} {output}: is also an input of this command ({item}) and would be "
                              "overwritten; write to another file")
 
 
@@ -723,9 +793,7 @@ def _run_warp(args) -> int:
     from .pipeline import save_result, warp
     from .light import Lighting
 
-    if (args.albedo is None) != (args.normals is None):
-        raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
-                         "(plain picture, colour-only warp)")
+    _resolve_inputs(args)
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
@@ -733,7 +801,9 @@ def _run_warp(args) -> int:
     from .pipeline import OUTPUT_NAMES
 
     protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
-    check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
+    layers, layers_name = _layers_target(args.layers, args.out, protect)
+    owned = OUTPUT_NAMES | ({layers_name} if layers_name else set())
+    check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         from .buffers import png_params, header_size
@@ -761,11 +831,22 @@ def _run_warp(args) -> int:
                        progress=_stderr_progress if big else None)
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
+        from .openraster import save_layers
+
+        def write_layers(path):
+            return save_layers(res, path, normals_y=args.normals_y,
+                               png_compression=args.png_compression)
+
         written = save_result(res, args.out, float_arrays=args.float_arrays,
                               normals_y=args.normals_y, protect=protect,
-                              png_compression=args.png_compression)
+                              png_compression=args.png_compression,
+                              extra={layers_name: write_layers} if layers_name else None)
+        if layers is not None and not layers_name:
+            write_layers(layers)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
+    if layers is not None:
+        print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
     return 0
 
 
@@ -780,6 +861,7 @@ def _add_demo(sub):
         formatter_class=_Formatter,
     )
     p.add_argument("--out", metavar="DIR", default="rgbnwarp-demo", help="output folder")
+    _add_layers_option(p, "the demo's warp")
     p.set_defaults(func=_run_demo)
 
 
@@ -791,15 +873,16 @@ def _run_demo(args) -> int:
 
     if not args.out.strip():
         raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
+    layers, _ = _layers_target(args.layers, None, ())
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res, written = run_demo(args.out)
+        res, written = run_demo(args.out, layers=layers)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     print(f"side-by-side picture: {written['demo.png']}")
-    print(f"rerun it yourself: rgbnwarp warp --albedo {args.out}/input_albedo.png --normals "
-          f"{args.out}/input_normals.png --shaded {args.out}/input_shaded.png --mask "
-          f"{args.out}/input_mask.png --sketch {args.out}/sketch.json --out {args.out}/again")
+    if layers is not None:
+        print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
+    print(f"rerun it yourself: rgbnwarp warp {args.out} --out {args.out}/again")
     return 0
 
 
@@ -836,6 +919,8 @@ def _add_batch(sub):
                    help="skip frames whose output folder is already complete")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
+    p.add_argument("--layers", action="store_true",
+                   help="also write each frame's layers.ora (OpenRaster, see docs/layers.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     _add_encoding_options(p)
     _add_frame_options(p)
@@ -853,6 +938,7 @@ def _run_batch(args) -> int:
         Lighting.load(args.lighting)  # a bad file fails here, not once per frame
     options = FrameOptions(warp=_warp_options(args), colorspace=args.colorspace,
                            normals_y=args.normals_y, float_arrays=args.float_arrays,
+                           layers=args.layers,
                            lighting=str(Path(args.lighting).resolve()) if args.lighting else None)
     report = run_batch(args.manifest, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, options=options, sketch=args.sketch,
@@ -885,6 +971,7 @@ def _add_animate(sub):
     p.add_argument("--fps", type=float, default=12.0, help="frames per second")
     p.add_argument("-o", "--output", required=True, metavar="anim.gif|anim.mp4",
                    help="animation file to write (.gif or .mp4)")
+    _add_layers_option(p, "the last frame")
     _add_frame_options(p)
     p.set_defaults(func=_run_animate)
 
@@ -897,15 +984,13 @@ def _run_animate(args) -> int:
     from . import sketch as sk
     from .light import Lighting
     from .buffers import load_rgbn
-    from .errors import InputError
 
-    if (args.albedo is None) != (args.normals is None):
-        raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
-                         "(plain picture, colour-only warp)")
+    _resolve_inputs(args)
     options = _warp_options(args)
     out = A.check_output(args.output, args.fps)
-    _refuse_overwriting(args.output, args.albedo, args.normals, args.shaded, args.mask, args.sketch,
-                        args.lighting)
+    inputs = (args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting)
+    _refuse_overwriting(args.output, *inputs)
+    layers, _ = _layers_target(args.layers, None, (*inputs, args.output))
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -921,6 +1006,10 @@ def _run_animate(args) -> int:
             anim = A.animate(rgbn, drawing, args.frames, options, lighting=lighting, client=client,
                              progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
+        if layers is not None:
+            from .openraster import save_layers
+
+            save_layers(anim.final, layers, normals_y=args.normals_y)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]
     print(f"wrote {out}: {len(anim.frames)} frames of {w}x{h} at {args.fps:g} fps "
@@ -963,7 +1052,41 @@ def _add_normals(sub):
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy albedo, normals and residue")
+    _add_normal_map_options(p)
     p.set_defaults(func=_run_normals)
+
+
+def _add_normal_map_options(p):
+    """--normals-y, --names, --stem of the commands that write RGBN folders (capture, normals)."""
+    from .inputs import NAME_STYLES
+
+    g = p.add_argument_group(
+        "normal maps for game engines",
+        "Tangent-space maps in either convention; the folder's report.json records it and\n"
+        "'rgbnwarp edit/warp FOLDER' read the maps that way (see docs/folders.md).")
+    g.add_argument("--normals-y", choices=("up", "down"), default="up",
+                   help="y axis of the written normal maps: up = OpenGL (Unity, Godot, Blender), "
+                   "down = DirectX (Unreal Engine)")
+    g.add_argument("--names", choices=NAME_STYLES, default="rgbnwarp",
+                   help="file names: rgbnwarp (shaded.png, albedo.png, normals.png, mask.png), "
+                   "stem_normal (STEM.png, STEM_albedo.png, STEM_normal.png, STEM_mask.png) or "
+                   "stem_n (... STEM_n.png, the _N of Unreal-style names)")
+    g.add_argument("--stem", metavar="NAME", help="STEM of the engine-style names (default: the "
+                   "photo's name; for capture, the input folder's or manifest's name)")
+
+
+def _name_options(args, default_stem):
+    """(names, stem) of --names/--stem; the stem checked now (before the work)."""
+    from .errors import InputError
+    from .inputs import output_names
+
+    if args.stem and args.names == "rgbnwarp":
+        raise InputError("--stem names engine-style files: give it with --names stem_normal or "
+                         "--names stem_n")
+    stem = args.stem or default_stem
+    if args.names != "rgbnwarp" and stem is not None:
+        output_names(args.names, stem)
+    return args.names, stem
 
 
 def _run_normals(args) -> int:
@@ -982,6 +1105,9 @@ def _run_normals(args) -> int:
         profile = args.profile
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
+    from pathlib import Path
+
+    names, stem = _name_options(args, Path(args.shaded).stem)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
@@ -1017,7 +1143,8 @@ def _run_normals(args) -> int:
                 if text.startswith(name):
                     text = flag + text[len(name):]
             raise InputError(text) from None
-        written = save_normals_result(res, args.out, float_arrays=args.float_arrays)
+        written = save_normals_result(res, args.out, float_arrays=args.float_arrays,
+                                      normals_y=args.normals_y, names=names, stem=stem)
     _print_warnings(caught)
     rep = res.report
     ref = rep["refinement"]
@@ -1031,6 +1158,11 @@ def _run_normals(args) -> int:
     roi = rep["roi"]
     lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
                  f"pixels; {rep['seconds']['total']:.2f} s")
+    if args.normals_y == "down" or names != "rgbnwarp":
+        from .inputs import output_names
+
+        lines.append(f"normal map: {output_names(names, stem)['normals']}.png, "
+                     f"{'DirectX (y down)' if args.normals_y == 'down' else 'OpenGL (y up)'}")
     lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
                                                       and not encoding.is_float else ""))
     print("\n".join(lines))
@@ -1091,6 +1223,7 @@ def _add_capture(sub):
                    help="factor for albedo.png (auto: 99.9th percentile to 1); lights.json compensates")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays (albedo, normals, shaded, residual)")
+    _add_normal_map_options(p)
     p.set_defaults(func=_run_capture)
 
 
@@ -1106,9 +1239,14 @@ def _run_capture(args) -> int:
         print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
               "(first run only; takes up to a minute)", file=sys.stderr)
     from ._atomic import check_output_folder
-    from .capture import OWNED_FILES
+    from .capture import default_stem, owned_files
 
-    owned = OWNED_FILES
+    names, stem = _name_options(args, None)
+    if names != "rgbnwarp" and stem is None:
+        shaded_name = args.shaded if args.shaded and not str(args.shaded).isdigit() else None
+        stem = default_stem(args.inputs, shaded_name)
+        _name_options(args, stem)  # checked now, before the work
+    owned = owned_files(names, stem)
     protect = [*args.inputs, *(x for x in (args.lights, args.intensities, args.mask, args.sphere_mask) if x)]
     check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     options = RobustOptions(dark=args.dark, bright=args.bright)
@@ -1121,7 +1259,8 @@ def _run_capture(args) -> int:
                                      method=args.method, options=options, shaded=args.shaded,
                                      sphere=sphere, sphere_mask=args.sphere_mask,
                                      float_arrays=args.float_arrays, albedo_scale=args.albedo_scale,
-                                     progress=_stderr_progress)
+                                     progress=_stderr_progress, normals_y=args.normals_y,
+                                     names=names, stem=stem)
     _print_warnings(caught)
     rep = cap.report
     obs = rep["observations"]

@@ -205,7 +205,7 @@ def side_by_side(original, sketch, color_warp, result, residue, *, gain=4.0):
     return np.concatenate(strip, axis=1)[:, :, ::-1].copy()
 
 
-def run_demo(out="rgbnwarp-demo", *, progress=None):
+def run_demo(out="rgbnwarp-demo", *, progress=None, layers=None):
     """Render the scene, warp and relight it, write every output and the comparison picture.
 
     Parameters
@@ -214,6 +214,10 @@ def run_demo(out="rgbnwarp-demo", *, progress=None):
         Output folder.
     progress : callable, optional
         Passed to :func:`rgbnwarp.pipeline.warp`.
+    layers : str or Path, optional
+        Also write the warp as an OpenRaster file there
+        (:func:`rgbnwarp.openraster.save_layers`); inside ``out`` it is written with the
+        folder's other files, all together.
 
     Returns
     -------
@@ -225,6 +229,7 @@ def run_demo(out="rgbnwarp-demo", *, progress=None):
     """
     from . import buffers as B
     from . import sketch as S
+    from .openraster import save_layers
     from .pipeline import save_result, warp
 
     import shutil
@@ -242,5 +247,10 @@ def run_demo(out="rgbnwarp-demo", *, progress=None):
         extra = {src.name: (lambda p, src=src: shutil.copyfile(src, p)) for src in files.values()}
         extra["demo.png"] = lambda p: B.write_stored(p, picture)
         extra["sketch.json"] = lambda p: S.save(sketch, p)
+        inside = layers is not None and Path(layers).parent.resolve() == Path(out).resolve()
+        if inside:
+            extra[Path(layers).name] = lambda p: save_layers(res, p)
         written = save_result(res, Path(out), extra=extra)
+        if layers is not None and not inside:
+            save_layers(res, layers)
     return res, written

@@ -1248,14 +1248,15 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
                 "uncovered")
 
 
-#: Every file name :func:`save_result` may write (without ``extra``); an output folder holding
+#: Every file name :func:`save_result` may write (without ``extra``; ``layers.ora`` is the
+#: OpenRaster file ``--layers`` and ``batch --layers`` add); an output folder holding
 #: anything else is somebody else's and is refused rather than replaced.
 OUTPUT_NAMES = frozenset(
     [f"{n}.png" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                           "warped_normals", "residue")]
     + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                             "warped_normals", "residue")]
-    + ["report.json"])
+    + ["report.json", "layers.ora"])
 
 
 def _windowed_bands(res, name, encode):
@@ -1306,7 +1307,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     float_arrays : bool
         Also write float32 ``.npy`` arrays of every output.
     normals_y : {"up", "down"}
-        Frame of the written normal map (``"down"``: DirectX).
+        Frame of the written normal maps, ``warped_normals.png`` and ``.npy`` (``"down"``:
+        DirectX); give the input's, so that the output follows its convention.
     extra : dict, optional
         ``{file name: callable(path)}`` for more files to write the same way
         (the demo's picture, for example).
@@ -1387,6 +1389,9 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
                           warped_normals=res.warped_normals)
         for name, arr in arrays.items():
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+        if "warped_normals" in arrays:  # in the input's frame, like warped_normals.png
+            jobs["warped_normals.npy"] = lambda p: B.write_normals(p, res.warped_normals,
+                                                                   normals_y=normals_y)
     from ._codec import _LOCK
 
     for name, fn in (extra or {}).items():

@@ -52,7 +52,8 @@ from .sphere import SphereCalibrator, SphereCircle, circle_from_mask, sphere_lig
 
 __all__ = ["photometric_stereo", "Capture", "capture_files", "write_capture", "RobustOptions",
            "resolve_inputs", "read_light_rows", "read_manifest", "CaptureInputs", "SphereCircle",
-           "circle_from_mask", "sphere_light", "integrability", "OUTPUT_FILES", "OWNED_FILES"]
+           "circle_from_mask", "sphere_light", "integrability", "OUTPUT_FILES", "OWNED_FILES",
+           "owned_files", "default_stem"]
 
 #: Files ``write_capture`` writes (plus ``.npy`` copies with ``float_arrays``).
 OUTPUT_FILES = ("albedo.png", "normals.png", "shaded.png", "mask.png", "lights.json",
@@ -382,7 +383,17 @@ def _preview(cap, scale):
     return row
 
 
-def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress=None):
+def owned_files(names="rgbnwarp", stem=None):
+    """Every name a capture with these file names may leave in its folder (:data:`OWNED_FILES`
+    and the engine-style names of :func:`rgbnwarp.inputs.output_names`)."""
+    from ..inputs import output_names
+
+    n = output_names(names, stem)
+    return OWNED_FILES | {f"{n[s]}{x}" for s in n for x in (".png", ".npy")}
+
+
+def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress=None,
+                  normals_y="up", names="rgbnwarp", stem=None):
     """Write a :class:`Capture` as a folder ``rgbnwarp edit FOLDER`` and ``rgbnwarp warp`` open.
 
     Parameters
@@ -400,6 +411,11 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
         percentile of its largest channel to 1, so the 16-bit PNG keeps its
         precision; the light intensities in ``lights.json`` are divided by it,
         so ``shaded ≈ albedo_file × intensity_file × max(n·l, 0)`` still holds.
+    normals_y : {"up", "down"}
+        y axis of the written normal maps (``"down"``: DirectX), recorded in the report
+        (``"normals_y"``), which ``rgbnwarp warp/edit FOLDER`` follow.
+    names, stem : str
+        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`).
 
     Returns
     -------
@@ -412,23 +428,28 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     command reads by default), ``normals.png`` stores ``(n + 1) / 2`` in 16 bits,
     ``mask.png`` 0/255.
     """
+    from ..inputs import output_names
+
     out = Path(out)
+    buffers._check_normals_y(normals_y)
+    n = output_names(names, stem)
     rgbn = cap.rgbn
     scale = _albedo_scale(rgbn.albedo, rgbn.mask, albedo_scale)
     albedo = rgbn.albedo * np.float32(scale)
     files = {
-        "albedo.png": lambda p: buffers.write_image(p, albedo, _PNG16_SRGB),
-        "normals.png": lambda p: buffers.write_normals(p, rgbn.normals),
-        "shaded.png": lambda p: buffers.write_image(p, rgbn.shaded, _PNG16_SRGB),
-        "mask.png": lambda p: buffers.write_mask(p, rgbn.mask),
+        f"{n['albedo']}.png": lambda p: buffers.write_image(p, albedo, _PNG16_SRGB),
+        f"{n['normals']}.png": lambda p: buffers.write_normals(p, rgbn.normals, normals_y=normals_y),
+        f"{n['shaded']}.png": lambda p: buffers.write_image(p, rgbn.shaded, _PNG16_SRGB),
+        f"{n['mask']}.png": lambda p: buffers.write_mask(p, rgbn.mask),
         "preview.png": lambda p: buffers.write_image(
             p, _preview(cap, scale), buffers.ImageEncoding("uint8", "linear", 3, ".png")),
     }
     if float_arrays:
         files.update({
-            "albedo.npy": lambda p: buffers.write_image(p, albedo),
-            "normals.npy": lambda p: buffers.write_normals(p, rgbn.normals),
-            "shaded.npy": lambda p: buffers.write_image(p, rgbn.shaded),
+            f"{n['albedo']}.npy": lambda p: buffers.write_image(p, albedo),
+            f"{n['normals']}.npy": lambda p: buffers.write_normals(p, rgbn.normals,
+                                                                    normals_y=normals_y),
+            f"{n['shaded']}.npy": lambda p: buffers.write_image(p, rgbn.shaded),
             "residual.npy": lambda p: buffers.write_mask(p, cap.residual),
         })
     lights = {
@@ -441,21 +462,31 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
                     "intensity": [float(v) / scale for v in i]}
                    for lbl, d, i in zip(cap.labels, cap.directions, cap.intensities)],
     }
-    report = dict(cap.report, albedo_scale=scale,
+    report = dict(cap.report, albedo_scale=scale, normals_y=normals_y, names=names,
                   files=sorted([*files, "lights.json", "report.json"]))
     files["lights.json"] = lambda p: p.write_text(json.dumps(lights, indent=2) + "\n")
     files["report.json"] = lambda p: p.write_text(json.dumps(report, indent=2) + "\n")
     # staged and moved in all together, as every command's outputs (rgbnwarp._atomic)
-    written = publish_files(out, files, OWNED_FILES, label="out=")
+    written = publish_files(out, files, owned_files(names, stem), label="out=")
     if progress:
         progress(f"wrote {len(written)} files to {out}")
     return written
 
 
+def default_stem(inputs, shaded_name=None):
+    """The common file name of engine-style outputs: one input folder's or manifest's name,
+    else the shaded photo's (its file stem), else ``"capture"``."""
+    if len(inputs) == 1 and (Path(inputs[0]).is_dir() or Path(inputs[0]).suffix.lower()
+                             in (".json", ".csv")):
+        return Path(inputs[0]).resolve().stem
+    return Path(shaded_name).stem if shaded_name else "capture"
+
+
 def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colorspace=None,
                   quantization="round", method="robust", options=None, shaded=None, sphere=None,
                   sphere_mask=None, float_arrays=False, albedo_scale="auto", max_pixels=None,
-                  memory_limit=DEFAULT_MEMORY_LIMIT, progress=None):
+                  memory_limit=DEFAULT_MEMORY_LIMIT, progress=None, normals_y="up",
+                  names="rgbnwarp", stem=None):
     """Photometric stereo from files to an output folder (what ``rgbnwarp capture`` runs).
 
     Parameters
@@ -474,6 +505,9 @@ def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colo
     sphere : SphereCircle, optional
     sphere_mask : str or Path, optional
         Mask of the mirror sphere (its circle is measured from it).
+    normals_y, names, stem :
+        The written normal maps' y axis and the buffers' file names (:func:`write_capture`);
+        ``stem`` defaults to the input folder's or manifest's name, else the shaded photo's.
     Other parameters as in :func:`photometric_stereo` and :func:`write_capture`.
 
     Returns
@@ -490,16 +524,16 @@ def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colo
     ci = resolve_inputs(inputs, lights=lights, intensities=intensities, mask=mask,
                         calibrate=sphere is not None)
     space = colorspace or ci.colorspace
-    names = [p.name for p in ci.photos]
+    photo_names = [p.name for p in ci.photos]
     shaded_index = None
     if shaded is not None:
         text = str(shaded)
-        if text in names:
-            shaded_index = names.index(text)
-        elif text.isdigit() and 1 <= int(text) <= len(names):
+        if text in photo_names:
+            shaded_index = photo_names.index(text)
+        elif text.isdigit() and 1 <= int(text) <= len(photo_names):
             shaded_index = int(text) - 1
         else:
-            raise InputError(f"shaded photo {text!r}: not one of the {len(names)} photos (give its "
+            raise InputError(f"shaded photo {text!r}: not one of the {len(photo_names)} photos (give its "
                              "file name or its number, 1 to the count)")
     m = None
     if ci.mask is not None:
@@ -509,16 +543,18 @@ def capture_files(inputs, out, *, lights=None, intensities=None, mask=None, colo
         if out.exists() and p.resolve().parent == out.resolve():
             raise InputError(f"{out}: holds the input photos; write the capture to another folder")
     # before the work: an existing folder may hold only an earlier capture's files, none an input
-    owned = OWNED_FILES
+    if names != "rgbnwarp" and stem is None:
+        stem = default_stem(inputs, photo_names[shaded_index] if shaded_index is not None else None)
+    owned = owned_files(names, stem)
     protect = [*ci.photos, *(x for x in (ci.mask, lights, intensities, sphere_mask) if x)]
     check_output_folder(out, owned, protect=protect, label="out=")
     cap = photometric_stereo([str(p) for p in ci.photos], ci.directions, ci.intensities, m,
                              method=method, options=options, shaded=shaded_index,
                              colorspace=space, quantization=quantization, sphere=sphere,
-                             labels=names, light_rows=ci.rows, memory_limit=memory_limit,
+                             labels=photo_names, light_rows=ci.rows, memory_limit=memory_limit,
                              max_pixels=max_pixels, progress=progress)
     cap.report["inputs"] = {"source": ci.source, "mask": str(ci.mask) if ci.mask else None,
                             "colorspace": space or "srgb"}
     written = write_capture(cap, out, float_arrays=float_arrays, albedo_scale=albedo_scale,
-                            progress=None)
+                            progress=None, normals_y=normals_y, names=names, stem=stem)
     return cap, written

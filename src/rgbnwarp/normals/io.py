@@ -79,7 +79,8 @@ def load_curves(path):
     return out
 
 
-def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up"):
+def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up",
+                        names="rgbnwarp", stem=None):
     """Write a :class:`NormalsResult` as an RGBN folder (each file atomically).
 
     Parameters
@@ -93,7 +94,13 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     float_arrays : bool
         Also write float32 ``.npy`` copies of albedo, normals and residue.
     normals_y : {"up", "down"}
-        ``"down"`` writes DirectX normal maps.
+        ``"down"`` writes DirectX normal maps (``.png`` and ``.npy``); the report records it
+        (``"normals_y"``), and ``rgbnwarp edit/warp FOLDER`` read the maps that way.
+    names, stem : str
+        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`):
+        ``"rgbnwarp"`` (default), or ``"stem_normal"`` / ``"stem_n"`` with ``stem``
+        (``STEM.png``, ``STEM_albedo.png``, ``STEM_normal.png`` or ``STEM_n.png``,
+        ``STEM_mask.png``).
 
     Returns
     -------
@@ -106,21 +113,28 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     enc = encoding or result.rgbn.encoding
     png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
                           enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
+    from ..inputs import output_names
+
+    B._check_normals_y(normals_y)
+    n = output_names(names, stem)
     rgbn = result.rgbn
+    report = dict(result.report, normals_y=normals_y, names=names)
     jobs = {
-        "shaded.png": lambda p: B.write_image(p, rgbn.shaded, png),
-        "albedo.png": lambda p: B.write_image(p, rgbn.albedo, png),
-        "normals.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
-        "mask.png": lambda p: B.write_mask(p, rgbn.mask),
+        f"{n['shaded']}.png": lambda p: B.write_image(p, rgbn.shaded, png),
+        f"{n['albedo']}.png": lambda p: B.write_image(p, rgbn.albedo, png),
+        f"{n['normals']}.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
+        f"{n['mask']}.png": lambda p: B.write_mask(p, rgbn.mask),
         "inflated_normals.png": lambda p: B.write_normals(p, result.inflated, normals_y=normals_y),
         "residue.png": lambda p: B.write_image(p, np.clip(result.residue + 0.5, 0.0, 1.0),
                                                B.ImageEncoding("uint8", "linear", 3, ".png")),
         "lighting.json": lambda p: result.lighting.save(p),
-        "report.json": lambda p: atomic_write_text(p, json.dumps(result.report, indent=2) + "\n"),
+        "report.json": lambda p: atomic_write_text(p, json.dumps(report, indent=2) + "\n"),
     }
     if float_arrays:
-        for name, arr in (("albedo", rgbn.albedo), ("normals", rgbn.normals), ("residue", result.residue)):
+        for name, arr in ((n["albedo"], rgbn.albedo), ("residue", result.residue)):
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+        # in the frame of the PNG map, so that both copies read back the same with one normals_y
+        jobs[f"{n['normals']}.npy"] = lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y)
     written = {}
     for name, job in jobs.items():
         path = folder / name

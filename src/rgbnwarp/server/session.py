@@ -37,6 +37,7 @@ from .. import sketch as sketch_mod
 from .._atomic import atomic_write_text
 from .._jsonsafe import jsonable
 from ..errors import InputError, LightingError, RGBNWarpError, RGBNWarpWarning, SketchError
+from ..inputs import find_inputs  # noqa: F401 - the one resolver, re-exported (rgbnwarp.inputs)
 from . import checks
 from . import views as V
 
@@ -67,61 +68,6 @@ _KEEP_CLIENTS = 4
 DEFAULT_CLIENT = "default"
 #: Largest current-sketch record the page may store (JSON text, bytes).
 MAX_CURRENT_BYTES = 16 * 1024 * 1024
-
-# File stems recognised in a folder given to `rgbnwarp edit FOLDER`, in order of preference.
-_STEMS = {
-    "shaded": ("shaded", "input_shaded", "image", "photo", "input"),
-    "albedo": ("albedo", "input_albedo", "albedo_ls"),
-    "normals": ("normals", "input_normals", "normal", "normal_gt", "normal_map"),
-    "mask": ("mask", "input_mask"),
-}
-
-
-def find_inputs(folder):
-    """The buffers of an RGBN image in ``folder``, by file name.
-
-    Parameters
-    ----------
-    folder : str or Path
-        Holds ``shaded.*`` (or ``input_shaded``/``image``/``photo``/``input``), and
-        optionally ``albedo.*``, ``normals.*`` (or ``normal``/``normal_gt``) and
-        ``mask.*`` (each also as ``input_*``, the names ``rgbnwarp demo`` writes), in
-        any supported image format, plus optionally ``sketch.json``.
-
-    Returns
-    -------
-    dict
-        ``{"shaded": Path, "albedo": Path | None, "normals": Path | None,
-        "mask": Path | None, "sketch": Path | None}``.
-
-    Raises
-    ------
-    InputError
-        When the folder does not exist or holds no shaded picture.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(f"{folder}: is not a folder; give a folder holding shaded.png, albedo.png "
-                         "and normals.png, or name the files with --shaded/--albedo/--normals")
-    found = {}
-    for slot, stems in _STEMS.items():
-        found[slot] = None
-        for stem in stems:
-            for suffix in buffers.IMAGE_SUFFIXES:
-                path = folder / f"{stem}{suffix}"
-                if path.is_file():
-                    found[slot] = path
-                    break
-            if found[slot]:
-                break
-    if found["shaded"] is None:
-        raise InputError(f"{folder}: holds no shaded picture (shaded.png, image.png, ...); name it "
-                         "with --shaded, or give --albedo, --normals and --shaded")
-    if (found["albedo"] is None) != (found["normals"] is None):
-        found["albedo"] = found["normals"] = None  # a lone buffer cannot be used: colour-only
-    sk = folder / "sketch.json"
-    found["sketch"] = sk if sk.is_file() else None
-    return found
 
 
 def _resize(array, size, interpolation=cv2.INTER_AREA):
@@ -254,6 +200,7 @@ class EditorSession:
         self.current = None                 # the page's work: {"sketch", "state", "saved_text"} (see set_current)
         self.restored_from = None           # the autosave file the current work was read from at start
         self._picture_folder = None         # where pictures named by the user live (autosave goes there)
+        self.normals_y = "up"               # y axis of the open normal map: exports follow it
         self._light_cache = {}
         self._split_cache = (None, None)    # (Lighting, split_residue of the preview copy under it)
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
@@ -299,6 +246,7 @@ class EditorSession:
         rgbn = buffers.load_rgbn(albedo, normals, shaded, mask, colorspace=colorspace,
                                  normals_y=normals_y, max_pixels=self.max_pixels)
         info = self.open_rgbn(rgbn, name or Path(shaded).name)
+        self.normals_y = normals_y
         folder = Path(shaded).resolve().parent
         # pictures the session wrote itself (uploads, the demo) have no folder of the user's
         self._picture_folder = None if folder.is_relative_to(self._workdir.resolve()) else folder
@@ -314,6 +262,7 @@ class EditorSession:
             self._clients.clear()
             self._light_cache.clear()
             self._split_cache = (None, None)
+            self.normals_y = "up"  # open_files sets the file's
             self.current = None  # the work of the old picture stays in its autosave file
             self._page_sketch = (-1, None)
             self.restored_from = None
@@ -890,7 +839,7 @@ class EditorSession:
             raise InputError("export needs the full-resolution result: press Apply first")
         folder = Path(tempfile.mkdtemp(dir=self._workdir, prefix="export-"))
         try:
-            written = save_result(res.warp, folder / "out",
+            written = save_result(res.warp, folder / "out", normals_y=self.normals_y,
                                   extra={"sketch.json": lambda p: sketch_mod.save(res.sketch, p)})
             if name != "all":
                 path = written.get(f"{name}.png")
