@@ -486,7 +486,8 @@ def _run_edit(args) -> int:
         if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
             raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
-        for item in (files or {}).values():
+        pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
+        for item in pictures.values():
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
                 raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
