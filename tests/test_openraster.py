@@ -331,3 +331,30 @@ def test_a_transparent_mask_layer_reads_by_its_alpha(tmp_path):
     # the same for an RGBA PNG file
     cv2.imwrite(str(tmp_path / "m.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
     np.testing.assert_array_equal(B.read_mask(tmp_path / "m.png"), expect)
+
+
+def test_a_failing_layer_writer_stops_the_others_and_leaves_nothing(tmp_path, monkeypatch):
+    import rgbnwarp.buffers as buffers
+
+    real = buffers._png_stream
+    calls = {"n": 0}
+
+    def flaky(fh, h, w, bands, level, band_rows):
+        calls["n"] += 1
+        if calls["n"] == 2:  # the second layer's writer: a full disk after one band
+            bands(0, band_rows)
+            raise OSError(28, "No space left on device")
+        return real(fh, h, w, bands, level, band_rows)
+
+    monkeypatch.setattr(buffers, "_png_stream", flaky)
+    rgba = np.zeros((300, 40, 4), np.uint8)
+    layers = [Layer(f"l{k}", lambda r0, r1: rgba[r0:r1], visible=False) for k in range(4)]
+    with pytest.raises(ImageFileError, match=r"cannot write \(No space left on device"):
+        write_ora(tmp_path / "full.ora", (300, 40), layers)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(buffers, "_png_stream", real)
+    # no visible layer: the merged image is transparent
+    path = write_ora(tmp_path / "hidden.ora", (300, 40), layers)
+    with zipfile.ZipFile(path) as zf:
+        merged = cv2.imdecode(np.frombuffer(zf.read("mergedimage.png"), np.uint8), cv2.IMREAD_UNCHANGED)
+    assert merged.shape == (300, 40, 4) and not merged.any()

@@ -390,7 +390,7 @@ def test_edit_on_another_host_warns(files):
 def test_edit_bad_arguments_exit_2_with_one_line(files, tmp_path):
     for args, message in (
         (["--albedo", str(files["albedo"])], "--shaded is required"),
-        ([str(tmp_path), "--shaded", str(files["shaded"])], "not several"),
+        ([str(tmp_path), "--demo"], "not several"),  # a FOLDER with --shaded: the flag overrides
         ([str(tmp_path / "nowhere")], "is not a folder"),
         (["--port", "70000"], "is not a port number"),
     ):

@@ -27,6 +27,7 @@ reads as zero (black colour, unknown normal, outside the mask).
 from __future__ import annotations
 
 import os
+import shutil
 import struct
 import zipfile
 from dataclasses import dataclass
@@ -123,18 +124,23 @@ def write_ora(path, shape, layers, *, png_compression=None):
     params = B.png_params(png_compression)  # refused before anything is written
     level = 1 if not params else params[1]
     names = [f"data/{k:03d}.png" for k in range(len(layers))]
+    import tempfile
+
     with atomic_path(path) as tmp:
         try:
-            with zipfile.ZipFile(tmp, "w") as zf:
+            with tempfile.TemporaryDirectory(prefix=f".{path.stem}.", suffix=".part",
+                                             dir=tmp.parent) as parts, \
+                    zipfile.ZipFile(tmp, "w") as zf:
+                merged = _layer_pngs(Path(parts), h, w, layers, level)
                 # the first member, uncompressed, no extra field (the specification's magic)
                 info = zipfile.ZipInfo("mimetype", date_time=(2026, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_STORED
                 zf.writestr(info, MIMETYPE)
                 zf.writestr(_info("stack.xml", zipfile.ZIP_DEFLATED), _stack_xml(h, w, layers, names))
-                for layer, name in zip(layers, names):
-                    with zf.open(_info(name, zipfile.ZIP_STORED), "w", force_zip64=True) as fh:
-                        B._png_stream(fh, h, w, layer.rows, level, _BAND)
-                merged = _merge(h, w, [ly for ly in layers if ly.visible])
+                for k, name in enumerate(names):
+                    with open(Path(parts) / f"{k:03d}.png", "rb") as src, \
+                            zf.open(_info(name, zipfile.ZIP_STORED), "w", force_zip64=True) as fh:
+                        shutil.copyfileobj(src, fh, 1 << 20)
                 with zf.open(_info("mergedimage.png", zipfile.ZIP_STORED), "w", force_zip64=True) as fh:
                     B._png_stream(fh, h, w, lambda r0, r1: merged[r0:r1], level, _BAND)
                 thumb = _thumbnail(merged)
@@ -168,23 +174,86 @@ def _stack_xml(h, w, layers, names) -> bytes:
     return "\n".join(lines).encode("utf-8")
 
 
-def _merge(h, w, visible):
-    """8-bit RGBA composite of the visible layers (top first), src-over, straight alpha."""
-    out = np.zeros((h, w, 4), np.uint8)
-    for r0 in range(0, h, _BAND):
-        r1 = min(r0 + _BAND, h)
-        colour = np.zeros((r1 - r0, w, 3), np.float32)  # premultiplied
-        alpha = np.zeros((r1 - r0, w, 1), np.float32)
-        for layer in reversed(visible):  # bottom to top
-            codes = np.asarray(layer.rows(r0, r1))
-            top = np.float32(255.0 if codes.dtype == np.uint8 else 65535.0)
-            a = codes[:, :, 3:4].astype(np.float32) / top
-            colour = codes[:, :, :3].astype(np.float32) / top * a + colour * (1.0 - a)
-            alpha = a + alpha * (1.0 - a)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            straight = np.where(alpha > 0, colour / alpha, 0.0)
-        out[r0:r1, :, :3] = np.rint(np.clip(straight, 0, 1) * 255)
-        out[r0:r1, :, 3:] = np.rint(np.clip(alpha, 0, 1) * 255)
+class _Stopped(Exception):
+    """The band producer stopped early (its own error, or another layer's)."""
+
+
+_STOP = object()
+
+
+def _layer_pngs(folder, h, w, layers, level):
+    """Write each layer's PNG into ``folder/NNN.png``, computing every band of every layer once,
+    and return the 8-bit merged picture of the visible ones.
+
+    The bands are made here, one after the other (the encoders are compiled and share the
+    cores); each layer's PNG is deflated in a thread of its own (zlib releases the GIL), fed
+    through a short queue, so memory stays a few bands per layer.
+    """
+    import queue
+    import threading
+
+    from . import buffers as B
+
+    queues = [queue.Queue(maxsize=2) for _ in layers]
+    errors = [None] * len(layers)
+
+    def consume(k):
+        def bands(r0, r1):
+            item = queues[k].get()
+            if item is _STOP:
+                raise _Stopped
+            return item
+
+        try:
+            with open(folder / f"{k:03d}.png", "wb") as fh:
+                B._png_stream(fh, h, w, bands, level, _BAND)
+        except _Stopped:
+            return
+        except BaseException as exc:  # noqa: BLE001 - raised by the caller below
+            errors[k] = exc
+            while queues[k].get() is not _STOP:  # keep the producer from blocking
+                pass
+
+    threads = [threading.Thread(target=consume, args=(k,), name=f"rgbnwarp-ora-{k}", daemon=True)
+               for k in range(len(layers))]
+    for t in threads:
+        t.start()
+    merged = np.zeros((h, w, 4), np.uint8)
+    try:
+        for r0 in range(0, h, _BAND):
+            r1 = min(r0 + _BAND, h)
+            codes = [np.asarray(layer.rows(r0, r1)) for layer in layers]
+            for q, c in zip(queues, codes):
+                q.put(c)
+            merged[r0:r1] = _merge_band([c for c, ly in zip(codes, layers) if ly.visible], r1 - r0, w)
+            if any(e is not None for e in errors):
+                break
+    finally:
+        for q in queues:
+            q.put(_STOP)
+        for t in threads:
+            t.join()
+    for exc in errors:
+        if exc is not None:
+            raise exc
+    return merged
+
+
+def _merge_band(visible, n, w):
+    """8-bit RGBA src-over composite of the visible layers' codes of one band (top first),
+    straight alpha, on the stored (encoded) values as editors composite them."""
+    colour = np.zeros((n, w, 3), np.float32)  # premultiplied
+    alpha = np.zeros((n, w, 1), np.float32)
+    for codes in reversed(visible):  # bottom to top
+        top = np.float32(255.0 if codes.dtype == np.uint8 else 65535.0)
+        a = codes[:, :, 3:4].astype(np.float32) / top
+        colour = codes[:, :, :3].astype(np.float32) / top * a + colour * (1.0 - a)
+        alpha = a + alpha * (1.0 - a)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        straight = np.where(alpha > 0, colour / alpha, 0.0)
+    out = np.empty((n, w, 4), np.uint8)
+    out[:, :, :3] = np.rint(np.clip(straight, 0, 1) * 255)
+    out[:, :, 3:] = np.rint(np.clip(alpha, 0, 1) * 255)
     return out
 
 
