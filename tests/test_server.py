@@ -391,7 +391,7 @@ def test_edit_bad_arguments_exit_2_with_one_line(files, tmp_path):
     for args, message in (
         (["--albedo", str(files["albedo"])], "--shaded is required"),
         ([str(tmp_path), "--demo"], "not several"),  # a FOLDER with --shaded: the flag overrides
-        ([str(tmp_path / "nowhere")], "is not a folder"),
+        ([str(tmp_path / "nowhere")], "nowhere: no such folder or file"),
         (["--port", "70000"], "is not a port number"),
     ):
         proc = subprocess.run([sys.executable, "-m", "rgbnwarp", "edit", "--no-browser", *args],
