@@ -489,7 +489,7 @@ def _run_edit(args) -> int:
     if sketch_path:
         # Save writes the sketch back here: never over a picture or one of the inputs
         suffix = Path(sketch_path).suffix.lower()
-        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv", ".ora"):
             raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
         pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
