@@ -333,6 +333,13 @@ class WarpOptions:
         Curve processing (:func:`rgbnwarp.constraints.build_constraints`, which checks them
         against each step's ROI): sample density relative to the default (in (0, 1000]), or
         explicit pixel lengths; by default every length is relative to the step's ROI.
+    depth : {"scale", "keep"}
+        How the height changes with the warp when the normals are transported
+        (:mod:`rgbnwarp.transport.depth`, docs/depth.md): ``"scale"`` (default), the height
+        above the region's base follows the local stretch, det(DW)^(-1/2) (a part grown or
+        shrunk uniformly keeps its shape and its shading); ``"keep"``, the paper's rule, the
+        height is carried (a stretched part flattens, a squeezed one steepens: right for a
+        stretch meant to keep the depth). Relit steps only.
 
     Bounds (docs/limits.md): what needs no picture is checked here (``tile`` at least
     :data:`MIN_TILE`, ``light_color`` at most :data:`MAX_LIGHT_COLOR` per channel, ``density``
@@ -375,6 +382,7 @@ class WarpOptions:
     spacing: float | None = None
     fixed_spacing: float | None = None
     snap_distance: float | None = None
+    depth: str = "scale"
 
     def __post_init__(self):
         from .field import GRID_TOL
@@ -390,6 +398,9 @@ class WarpOptions:
             raise InputError(f"fill={self.fill!r}: must be one of {', '.join(C.FILL_METHODS)}")
         if self.light_method not in METHODS:
             raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
+        if self.depth not in D.DEPTH_MODES:
+            raise InputError(f"depth={self.depth!r}: must be one of {', '.join(D.DEPTH_MODES)} "
+                             "(keep: the height is carried; scale: it follows the stretch)")
         put("specular_color", bool(self.specular_color))
         if self.fit_light_color is not None:
             if not isinstance(self.fit_light_color, (bool, np.bool_)):
@@ -578,7 +589,8 @@ def _check_lengths(opt, shape):
                          f"use tiles of at least {least} px (1024 is a good size)")
 
 
-def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None):
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None,
+                  depth="scale"):
     """Refuse, before any work, a warp whose estimated peak exceeds the memory available
     (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
     its ROI, target and skeleton points, and the box the warp changes by those windows
@@ -607,7 +619,7 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=
                      if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
                         inputs=inputs, box=(box[3] - box[1], box[2] - box[0]),
-                        keep_split=True if light is not None else None)
+                        keep_split=True if light is not None else None, depth=depth)
 
 
 def check_warp_memory(shape, sketch, options=None, *, relit=True):
@@ -647,7 +659,7 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     n = int(shape[0]) * int(shape[1])
     extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
     return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
-                         shape=shape, inputs=extra)
+                         shape=shape, inputs=extra, depth=opt.depth)
 
 
 def _light_changes(lighting, new_dir):
@@ -729,7 +741,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
 
-    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
+    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light,
+                  depth=opt.depth)  # before any work
     gain = None  # global mode's direct gain (light.direct_gain), when the light changes
     changes = False  # global mode's new light is not the estimated one
 
@@ -816,6 +829,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
+        "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict()},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
@@ -868,6 +882,7 @@ class _StepMotion:
     n_folded: int
     grid_errors: tuple  # (max |F| error px, max |DF| error) of the field's grid
     prev_is_color: bool  # the result still equals the colour warp
+    depth: dict | None = None  # the scale depth model's relief and Hessian error (its report)
 
 
 def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False):
@@ -994,11 +1009,13 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     win, gstep, region, tile = geo.win, geo.gstep, geo.region, opt.tile
     need = geo.need
     state.step = index
+    scale = relit_mode and opt.depth == "scale"  # the scale depth model needs F's Hessian
     grid = None
     if tile is None:
         clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
                              f"(step {gstep})")
-        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol,
+                               **({"hessian": True} if scale else {}))
         F, J = grid
         reads = region if geo.layer is None else region | geo.layer.band
         need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
@@ -1009,6 +1026,10 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         state.ensure(need)
     if index:
         state.snapshot()
+    height = None
+    if scale:
+        clock.start("height", f"{tag}: the surface's height for the scale depth model")
+        height = _step_height(state, geo)
     bx, by = state.origin
     box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
     if tile is not None:
@@ -1018,15 +1039,15 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         # (rgbnwarp.streaming); the field never exists for the whole window
         clock.start("field+deform", f"{tag}: field, transport and relighting of "
                                     f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-        outside, min_det, n_folded, err_f, err_j = step_tiled(
+        outside, min_det, n_folded, err_f, err_j, err_h = step_tiled(
             geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
             prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state,
-            layer=geo.layer)
+            height=height, layer=geo.layer)
         if relit_mode and state.split is None:  # how to make the split when it is read
             state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
-                                  opt.field_tol)  # (Λ's window, not the picture's mask)
+                                  opt.field_tol, height is not None)  # (Λ's window, not the picture's mask)
         return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
-                           prev_is_color and not relit_mode)
+                           prev_is_color and not relit_mode, _depth_report(height, err_h))
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
     if geo.layer is not None:
         from .streaming import band_layer
@@ -1034,7 +1055,8 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         # the soft band beyond L first, while the state is the one before the step
         clock.start("outline", f"{tag}: the warped band beyond L ({len(geo.layer)} px)")
         band_layer(state, geo.layer, F, J, (x0, y0), relit=relit_mode,
-                   prev_is_color=prev_is_color, lighting=lighting)
+                   prev_is_color=prev_is_color, lighting=lighting, hessian=grid.hessian,
+                   height=height)
     clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
@@ -1045,13 +1067,37 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     # (the residue split is transported in the same pass, in place)
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=prev_is_color,
-                                                   split=state.split, **box_kw)
+                                                   split=state.split, hessian=grid.hessian,
+                                                   height=height, **box_kw)
+    depth = _depth_report(height, grid.max_hessian_error)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
     SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
                      out=buf.result, region=region, origin=(x0 - bx, y0 - by))
-    return _StepMotion(outside, min_det, n_folded, grid_errors, False)
+    return _StepMotion(outside, min_det, n_folded, grid_errors, False, depth)
+
+
+def _step_height(state, geo):
+    """The relief the scale depth model reads in this step (:func:`rgbnwarp.transport.source_height`):
+    the step's source normals (the state before it) over Ω's padded box, the base along Ω's
+    boundary and the fixed arc. The box is Ω's, not the state's, so a tiled step reads the
+    same relief."""
+    box = D.height_box(geo.cons.source_region, state.shape)
+    if box is None:
+        return None
+    normals, known = state.source_normals(box)
+    return D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
+                           origin=box[:2], fixed=geo.cons.curves.fixed_arc)
+
+
+def _depth_report(height, hessian_error):
+    """A scale-depth step's report entry (None in keep mode)."""
+    if height is None:
+        return None
+    out = height.to_dict()
+    out["field_grid_max_hessian_error"] = float(hessian_error)
+    return out
 
 
 def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_pad):
@@ -1151,6 +1197,7 @@ def _step_report(index, geo, moved, n_gamma, tile):
         # L's feet: the angle L leaves the ROI at, det(DW) beside each foot, and how far that
         # end of L was blended into the ROI so the warp does not fold there (docs/curves.md)
         "feet": _jsonable(list(getattr(cons, "feet", []))),
+        **({"depth": moved.depth} if moved.depth is not None else {}),
     }
 
 
@@ -1247,6 +1294,22 @@ class _WarpState:
             SH.unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
         return split, known
 
+    def source_normals(self, box):
+        """(normals, known) over ``box`` as the running step reads them: the state it reads
+        (``src``) inside the state's box, the input's outside it (where no step changed a
+        thing). Copies."""
+        normals = np.array(_crop(self.normals, box), dtype=np.float32, order="C")
+        known = np.array(_crop(self.mask, box), dtype=bool, order="C")
+        ob = self.box
+        if self.src is not None and ob is not None:
+            ov = (max(box[0], ob[0]), max(box[1], ob[1]), min(box[2], ob[2]), min(box[3], ob[3]))
+            if ov[0] < ov[2] and ov[1] < ov[3]:
+                dst = (ov[0] - box[0], ov[1] - box[1], ov[2] - box[0], ov[3] - box[1])
+                src = (ov[0] - ob[0], ov[1] - ob[1], ov[2] - ob[0], ov[3] - ob[1])
+                _crop(normals, dst)[...] = _crop(self.src.normals, src)
+                _crop(known, dst)[...] = _crop(self.src.known, src)
+        return normals, known
+
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
         from . import light as SH
@@ -1313,8 +1376,9 @@ class _WarpState:
 
         if self.split is not None:
             return self.split
-        fld, win, gstep, origin, tile, region, tol = self.split_recipe
-        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol)
+        fld, win, gstep, origin, tile, region, tol, hessian = self.split_recipe
+        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
+                                 hessian=hessian)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
         return split
 
