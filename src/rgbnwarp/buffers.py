@@ -344,7 +344,7 @@ def image_header(path):
     ----------
     path : str or Path
         A ``.png``, ``.jpg``, ``.tif``, ``.exr`` or ``.npy`` file (the type is taken
-        from the content).
+        from the content), or a layer of an ``.ora`` file (:class:`rgbnwarp.openraster.OraLayer`).
 
     Returns
     -------
@@ -358,6 +358,8 @@ def image_header(path):
         A missing, non-regular or unreadable file, an unknown type, a short or damaged
         header (the message names the file).
     """
+    if hasattr(path, "read_stored"):  # a layer of an .ora file: the canvas its stack declares
+        return path.header()
     from ._formats import Source
 
     path = Path(path)
@@ -568,7 +570,11 @@ def read_raw(path, max_pixels):
     The format is taken from the file's content (its first bytes), not its name; the size
     and channel count in its header are checked against the pixel limit before anything is
     decoded, and the file's structure (:mod:`rgbnwarp._formats`) before the decoder sees it.
+    A layer of an OpenRaster file (:class:`rgbnwarp.openraster.OraLayer`) is read from its
+    archive the same way.
     """
+    if hasattr(path, "read_stored"):  # a layer of an .ora file: its codes, as a PNG's
+        return path.read_stored(max_pixels)
     from ._formats import Source
 
     path = Path(path)
@@ -989,7 +995,9 @@ def read_mask(path, *, max_pixels=None):
     Parameters
     ----------
     path : str or Path
-        Any supported image (white = inside), or a bool/float ``.npy``.
+        Any supported image (white = inside), or a bool/float ``.npy``. With an alpha
+        channel the pixel must also be more than half opaque (a mask painted white on a
+        transparent layer, whatever colour its transparent pixels store).
 
     Returns
     -------
@@ -1003,7 +1011,11 @@ def read_mask(path, *, max_pixels=None):
     if kind == "float32":  # NaN > 0.5 is False: a NaN mask would lose its pixels silently
         _refuse_non_finite(f"mask '{path}'", colour, None)
     # compared as stored (no float copy of the picture): the same as its float32 values > half
-    return (colour > 0.5 * CODE_TOP.get(kind, 1.0)).any(axis=2)
+    half = 0.5 * CODE_TOP.get(kind, 1.0)
+    inside = (colour > half).any(axis=2)
+    if raw.shape[2] == 4:
+        inside &= raw[:, :, 3] > half
+    return inside
 
 
 def write_mask(path, mask, *, png_compression=None) -> None:

@@ -30,7 +30,7 @@ from ..errors import InputError
 from .estimate import CURVE_KINDS, Curve
 
 __all__ = ["load_curves", "save_normals_result", "check_normals_memory", "CURVES_FORMAT",
-           "OUTPUT_FILES", "OWNED_FILES"]
+           "OUTPUT_FILES", "OWNED_FILES", "owned_files"]
 
 CURVES_FORMAT = "rgbnwarp.normals-curves"
 
@@ -41,6 +41,14 @@ OUTPUT_FILES = ("shaded.png", "albedo.png", "normals.png", "mask.png", "inflated
 #: Every file a normals run may leave in its folder (the ``.npy`` copies of ``float_arrays``);
 #: a folder holding any other file is refused (it is replaced whole).
 OWNED_FILES = frozenset(OUTPUT_FILES) | {"albedo.npy", "normals.npy", "residue.npy"}
+
+def owned_files(names="rgbnwarp", stem=None):
+    """Every name a normals run with these file names may leave in its folder (:data:`OWNED_FILES`
+    and the engine-style names of :func:`rgbnwarp.inputs.output_names`)."""
+    from ..inputs import owned_names
+
+    return owned_names(OWNED_FILES, names, stem)
+
 
 # Peak memory of a normals run, measured with /usr/bin/time on rendered spheres (photos of
 # 0.25 to 9 Mpx, boxes of 0.2 to 4 Mpx): the interpreter and kernels, the photo's decoded
@@ -132,13 +140,13 @@ def load_curves(path):
 
 
 def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up",
-                        protect=(), label="out="):
+                        names="rgbnwarp", stem=None, protect=(), label="out="):
     """Write a :class:`NormalsResult` as an RGBN folder, all or nothing.
 
     The files are staged and the folder replaced in one step
     (:func:`rgbnwarp._atomic.publish_files`): an error or a kill leaves the earlier
-    folder or the new one. A folder holding files other than :data:`OWNED_FILES`, or one
-    of ``protect``, is refused before anything is written.
+    folder or the new one. A folder holding files other than :data:`OWNED_FILES` (or this
+    run's own names), or one of ``protect``, is refused before anything is written.
 
     Parameters
     ----------
@@ -151,7 +159,13 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     float_arrays : bool
         Also write float32 ``.npy`` copies of albedo, normals and residue.
     normals_y : {"up", "down"}
-        ``"down"`` writes DirectX normal maps.
+        ``"down"`` writes DirectX normal maps (``.png`` and ``.npy``); the report records it
+        (``"normals_y"``), and ``rgbnwarp edit/warp FOLDER`` read the maps that way.
+    names, stem : str
+        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`):
+        ``"rgbnwarp"`` (default), or ``"stem_normal"`` / ``"stem_n"`` with ``stem``
+        (``STEM.png``, ``STEM_albedo.png``, ``STEM_normal.png`` or ``STEM_n.png``,
+        ``STEM_mask.png``).
     protect : sequence of paths
         The run's inputs (the photo, the mask, ...): never replaced.
     label : str
@@ -168,19 +182,26 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     enc = encoding or result.rgbn.encoding
     png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
                           enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
+    from ..inputs import output_names
+
+    B._check_normals_y(normals_y)
+    n = output_names(names, stem)
     rgbn = result.rgbn
+    report = dict(result.report, normals_y=normals_y, names=names)
     jobs = {
-        "shaded.png": lambda p: B.write_image(p, rgbn.shaded, png),
-        "albedo.png": lambda p: B.write_image(p, rgbn.albedo, png),
-        "normals.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
-        "mask.png": lambda p: B.write_mask(p, rgbn.mask),
+        f"{n['shaded']}.png": lambda p: B.write_image(p, rgbn.shaded, png),
+        f"{n['albedo']}.png": lambda p: B.write_image(p, rgbn.albedo, png),
+        f"{n['normals']}.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
+        f"{n['mask']}.png": lambda p: B.write_mask(p, rgbn.mask),
         "inflated_normals.png": lambda p: B.write_normals(p, result.inflated, normals_y=normals_y),
         "residue.png": lambda p: B.write_image(p, np.clip(result.residue + 0.5, 0.0, 1.0),
                                                B.ImageEncoding("uint8", "linear", 3, ".png")),
         "lighting.json": lambda p: result.lighting.save(p),
-        "report.json": lambda p: atomic_write_text(p, json.dumps(result.report, indent=2) + "\n"),
+        "report.json": lambda p: atomic_write_text(p, json.dumps(report, indent=2) + "\n"),
     }
     if float_arrays:
-        for name, arr in (("albedo", rgbn.albedo), ("normals", rgbn.normals), ("residue", result.residue)):
+        for name, arr in ((n["albedo"], rgbn.albedo), ("residue", result.residue)):
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+        # in the frame of the PNG map, so that both copies read back the same with one normals_y
+        jobs[f"{n['normals']}.npy"] = lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y)
     return publish_files(folder, jobs, OWNED_FILES, protect=protect, label=label)
