@@ -1159,12 +1159,22 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
         clock.start("outline", f"{tag}: blending the soft outline ({len(layer)} px)")
         layer.blend(color, layer.color, (bx, by))  # (the colour warp: as colour-only mode's)
         if relit_mode:
-            # the relit picture only over what is not known: a blended pixel's buffers could
-            # not relight it, so a later step or a new light take it as a picture (known
-            # False), as they do the background; where the mask says object lies under the
-            # band it stays hard
-            layer.keep_hard(state.buf.known[layer.rows - by, layer.cols - bx])
+            # over background the relit result is blended as a picture; over object (both the
+            # layer and the picture under it known) the buffers are blended and the split made
+            # to relight them to the blended result (compose.object_band), so later steps and
+            # a new light keep the soft edge; over object the layer does not cover it stays hard
+            from .compose.object_band import blend_object_band, object_band_pixels
+
+            under_known = state.buf.known[layer.rows - by, layer.cols - bx]
+            over_object = object_band_pixels(layer, under_known)
+            layer.keep_hard(under_known & ~over_object)
+            layer.carry = np.where(over_object, np.float32(0.0), layer.carry)
             layer.blend(state.buf.result, layer.result, (bx, by))
+            _, split_values = blend_object_band(layer, state.buf, state.split,
+                                                 state.lighting, (bx, by))
+            if state.split is None and split_values.size:  # (transported_split writes them)
+                state.split_patches.append((layer.rows[over_object], layer.cols[over_object],
+                                            split_values))
         ys, xs = layer.rows - by, layer.cols - bx
         cov[ys, xs] = layer.alpha + (np.float32(1.0) - layer.alpha) * cov[ys, xs]
     clock.stop()
@@ -1246,6 +1256,7 @@ class _WarpState:
         # block by block); ``split_recipe`` says how transported_split makes it again
         self.keep_split = keep_split
         self.split_recipe = None
+        self.split_patches = []  # (rows, cols, split) of blended band pixels (compose.object_band)
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
@@ -1380,6 +1391,9 @@ class _WarpState:
         split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
                                  hessian=hessian)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
+        bx, by = self.origin
+        for rows, cols, values in self.split_patches:  # the band blended over the object
+            split[rows - by, cols - bx] = values
         return split
 
     def snapshot(self):

@@ -284,6 +284,10 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
             _relight_block(buf, warped, band, wys, wxs, lighting)
     layer.color[k] = buf.color[ys, xs]
     layer.result[k] = buf.result[ys, xs]
+    # the layer's buffers too: where the band lies over object they are blended, not the result
+    from .compose.object_band import record_layer_buffers
+
+    record_layer_buffers(layer, k, buf, ys, xs)
     for n in names:
         getattr(buf, n)[ys, xs] = kept[n]
 
