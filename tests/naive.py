@@ -478,7 +478,8 @@ def polyline_distance(pts, closed, shape, origin, reach):
     """Twin of ``compose._kernels.polyline_distance_kernel``: for every pixel centre of the
     window, the distance to every segment (brute force), the smallest one (the first segment
     on ties) if within ``reach`` (else inf), and |components| of the unit vector from its
-    nearest point to the centre (the segment's normal when on it)."""
+    nearest point to the centre (the segment's normal when on it; 0 where none is within
+    ``reach``)."""
     pts = np.asarray(pts, np.float64)
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -497,7 +498,7 @@ def polyline_distance(pts, closed, shape, origin, reach):
         lo_x, hi_x = np.floor(min(p[0], q[0]) - reach), np.ceil(max(p[0], q[0]) + reach)
         lo_y, hi_y = np.floor(min(p[1], q[1]) - reach), np.ceil(max(p[1], q[1]) + reach)
         seen = (cx >= lo_x) & (cx <= hi_x) & (cy >= lo_y) & (cy <= hi_y)
-        win = seen & (d < best)
+        win = seen & (d <= reach) & (d < best)
         best = np.where(win, d, best)
         on = d <= 1e-12
         nx = np.where(on, abs(e[1]) / np.sqrt(l2) if l2 > 0 else 1.0, np.abs(dx) / np.where(on, 1.0, d))
@@ -695,21 +696,67 @@ def harmonic_fill(values, kind):
     return out
 
 
-def band_means(index, rows, cols, g, values, under):
-    """Twin of ``compose._kernels.band_means_kernel``: each pixel's neighbourhood gathered and
-    weighted plainly."""
+def band_means(band_rows, band_cols, rows, cols, g, values, under):
+    """Twin of ``compose._kernels.band_means_kernel``: each listed pixel's neighbourhood
+    gathered from the band's pixels (``band_rows``, ``band_cols``: one per row of
+    ``values``/``under``) by brute force and weighted plainly."""
     R = (len(g) - 1) // 2
-    h, w = index.shape
+    band_rows, band_cols = np.asarray(band_rows), np.asarray(band_cols)
     ml, mu = np.zeros((len(rows), values.shape[1])), np.zeros((len(rows), values.shape[1]))
     for i, (r, c) in enumerate(zip(rows, cols)):
-        wsum, al, au = 0.0, np.zeros(values.shape[1]), np.zeros(values.shape[1])
-        for dy in range(-R, R + 1):
-            for dx in range(-R, R + 1):
-                y, x = r + dy, c + dx
-                if 0 <= y < h and 0 <= x < w and index[y, x] >= 0:
-                    wt = g[dy + R] * g[dx + R]
-                    wsum += wt
-                    al += wt * values[index[y, x]]
-                    au += wt * under[index[y, x]]
-        ml[i], mu[i] = al / wsum, au / wsum
+        near = np.flatnonzero((np.abs(band_rows - r) <= R) & (np.abs(band_cols - c) <= R))
+        wt = g[band_rows[near] - r + R] * g[band_cols[near] - c + R]
+        ml[i] = (wt[:, None] * values[near]).sum(axis=0) / wt.sum()
+        mu[i] = (wt[:, None] * under[near]).sum(axis=0) / wt.sum()
     return ml, mu
+
+
+def band_pixels(pts, closed, box, region, rim, reach, pad):
+    """Twin of ``compose._kernels.band_pixels_kernel``: the box's distances to L by
+    :func:`polyline_distance` (brute force), the coverage by the public
+    ``compose.outline.half_plane_coverage`` (itself checked against polygon clipping) and
+    the carry's smoothstep written out; the pixels outside ``region`` within ``pad`` whose
+    coverage or carry is above 0, in row order. Returns (rows, cols, alpha, carry), box
+    indices."""
+    from rgbnwarp.compose.outline import half_plane_coverage
+
+    x0, y0, x1, y1 = box
+    inside = np.asarray(region)[y0:y1, x0:x1]
+    dist, ax, ay = polyline_distance(pts, closed, inside.shape, (x0, y0), pad)
+    out = ~inside & (dist <= pad)
+    alpha = np.where(out & (dist <= rim + 1.0),
+                     half_plane_coverage(rim - np.minimum(dist, 1e9), ax, ay), 0.0).astype(np.float32)
+    if reach > 0:
+        q = np.clip((reach - dist) / (0.5 * reach), 0.0, 1.0)
+        carry = np.where(out, q * q * (3.0 - 2.0 * q), 0.0).astype(np.float32)
+    else:
+        carry = np.zeros(inside.shape, np.float32)
+    rr, cc = np.nonzero(out & ((alpha > 0) | (carry > 0)))
+    return rr, cc, alpha[rr, cc], carry[rr, cc]
+
+
+def near_field(arc, arc_closed, target, closed, box, source, region, reach, far):
+    """Twin of ``compose._kernels.near_field_kernel``: brute-force distances to the arc and
+    to L (:func:`polyline_distance`); the box pixels in neither ``source`` nor ``region``
+    within ``reach`` of the arc and at least 1 px farther from L (taken as 1e9 beyond
+    ``far``) than from it, in row order (box indices)."""
+    x0, y0, x1, y1 = box
+    free = ~(np.asarray(source)[y0:y1, x0:x1] | np.asarray(region)[y0:y1, x0:x1])
+    d_arc = polyline_distance(arc, arc_closed, free.shape, (x0, y0), reach)[0]
+    d_l = polyline_distance(target, closed, free.shape, (x0, y0), far)[0]
+    d_l = np.where(d_l <= far, d_l, 1e9)
+    return np.nonzero(free & (d_arc <= reach) & (d_l - np.where(d_arc <= reach, d_arc, 0.0) >= 1.0))
+
+
+def outline_blend(values, under, alpha, carry, at, mean_l, mean_u):
+    """Twin of ``compose._kernels.blend_kernel``: the soft outline's composite in float32
+    NumPy arithmetic (the coverage blend, then the carried pixels' gain where the layer's
+    local mean is darker, else the added difference of the means)."""
+    one = np.float32(1.0)
+    a = alpha[:, None]
+    out = a * values + (one - a) * under
+    c = carry[at, None]
+    dark = mean_l < mean_u
+    gain = one + c * (mean_l / np.where(dark, mean_u, one) - one)
+    out[at] = np.where(dark, out[at] * gain, out[at] + c * (mean_l - mean_u))
+    return out

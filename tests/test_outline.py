@@ -241,16 +241,155 @@ def test_coverage_is_saved_with_the_float_arrays(tmp_path):
         assert res.report["outline"] == C.RIM and res.report["steps"][0]["outline_pixels"] > 100
 
 
+def _threads():
+    import numba
+
+    return numba.config.NUMBA_NUM_THREADS
+
+
+def _band(rng, shape=(23, 31), p=0.3):
+    band = rng.random(shape) < p
+    return np.nonzero(band)
+
+
 def test_band_means_kernel_equals_its_numpy_twin(rng):
-    band = rng.random((23, 31)) < 0.3
-    index = np.full(band.shape, -1, np.int32)
-    rr, cc = np.nonzero(band)
-    index[rr, cc] = np.arange(rr.size)
+    rr, cc = _band(rng)
+    rr, cc = rr + 40, cc + 7  # (picture rows and columns: the band's first row is not 0)
     values, under = rng.random((rr.size, 3)), rng.random((rr.size, 3))
     g = np.exp(-0.5 * np.arange(-3, 4) ** 2.0)
     at = rng.choice(rr.size, size=40, replace=False)
+    y0 = int(rr[0])
+    row_start = np.searchsorted(rr, np.arange(y0, int(rr[-1]) + 2))
     ml, mu = np.empty((40, 3)), np.empty((40, 3))
-    K.band_means_kernel(index, rr[at].astype(np.int64), cc[at].astype(np.int64), g, values, under, ml, mu)
-    wl, wu = naive.band_means(index, rr[at], cc[at], g, values, under)
+    taps = len(g) ** 2
+    K.band_means_kernel(row_start, cc.astype(np.int64), y0, rr[at].astype(np.int64),
+                        cc[at].astype(np.int64), g, values, under, ml, mu,
+                        np.empty((_threads(), taps), np.int64), np.empty((_threads(), taps)))
+    wl, wu = naive.band_means(rr, cc, rr[at], cc[at], g, values, under)
     np.testing.assert_allclose(ml, wl, rtol=0, atol=1e-14)
     np.testing.assert_allclose(mu, wu, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_band_pixels_kernel_equals_its_numpy_twin(rng, closed):
+    shape = (70, 90)
+    t = np.linspace(0, 2 * np.pi, 41)[:-1]
+    pts = np.c_[45 + 25 * np.cos(t) + rng.normal(0, 0.7, t.size), 35 + 18 * np.sin(t)]
+    if not closed:
+        pts = pts[:28]
+    region = np.zeros(shape, bool)
+    region[20:50, 25:60] = True
+    for rim, reach in ((2.0, 5.0), (1.3, 0.0), (0.6, 3.5)):
+        pad = float(int(math.ceil(max(rim + 1.0, reach))) + 1)
+        box = (5, 3, 88, 69)
+        h, w = box[3] - box[1], box[2] - box[0]
+        rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
+        alpha, carry = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
+        scratch = np.empty((_threads(), 3, K.STRIP, w))
+        n = K.band_pixels_kernel(pts, closed, box[0], box[1], h, w, region, rim, reach, pad, rows,
+                                 cols, alpha, carry, scratch)
+        wr, wc, wa, wk = naive.band_pixels(pts, closed, box, region, rim, reach, pad)
+        assert n == wr.size > 100
+        np.testing.assert_array_equal(rows[:n], wr)
+        np.testing.assert_array_equal(cols[:n], wc)
+        np.testing.assert_allclose(alpha[:n], wa, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(carry[:n], wk, rtol=0, atol=1e-7)
+
+
+def test_outline_band_is_the_coverage_and_the_carry_beyond_lambda():
+    """outline_band's sparse band: outline_coverage and carry_weight (the public, window-
+    sized functions) at every pixel outside Λ where either is above 0, and nowhere else."""
+    shape = (80, 100)
+    t = np.linspace(0, 2 * np.pi, 200)[:-1]
+    L = np.c_[50 + 22 * np.cos(t), 40 + 15 * np.sin(t)]
+    region = rasterize_polygon(L, shape)
+    band = C.outline_band(L, region, closed=True)
+    cov = C.outline_coverage(L, region, rim=C.RIM, closed=True)
+    dist = polyline_distance(L, shape, reach=C.REACH + 4, closed=True)[0]
+    carry = C.carry_weight(np.where(region, np.inf, dist), C.RIM, C.REACH)
+    want = ~region & ((cov > 0) | (carry > 0))
+    rr, cc = np.nonzero(want)
+    np.testing.assert_array_equal(band.rows, rr)
+    np.testing.assert_array_equal(band.cols, cc)
+    np.testing.assert_array_equal(band.alpha, cov[rr, cc])
+    np.testing.assert_array_equal(band.carry, carry[rr, cc])
+    assert band.box == (cc.min(), rr.min(), cc.max() + 1, rr.max() + 1)
+    assert C.outline_band(L, region, rim=0.0) is None
+    with pytest.raises(InputError, match=r"curve must be an \(N, 2\) array"):
+        C.outline_band(L[:1], region)
+
+
+def test_near_field_kernel_equals_its_numpy_twin(rng):
+    shape = (60, 80)
+    arc = np.c_[np.linspace(10, 70, 30), 30 + 6 * np.sin(np.linspace(0, 3, 30))]
+    L = arc + [0.0, -4.0] + rng.normal(0, 0.3, arc.shape)
+    source = np.zeros(shape, bool)
+    source[5:30, 10:70] = True
+    region = np.zeros(shape, bool)
+    region[5:24, 12:66] = True
+    box = (2, 10, 79, 50)
+    h, w = box[3] - box[1], box[2] - box[0]
+    for reach in (5.0, 2.5):
+        rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
+        n = K.near_field_kernel(arc, False, L, False, box[0], box[1], h, w, source, region, reach,
+                                reach + 1.0, rows, cols, np.empty((_threads(), 4, K.STRIP, w)))
+        wr, wc = naive.near_field(arc, False, L, False, box, source, region, reach, reach + 1.0)
+        assert n == wr.size > 20
+        np.testing.assert_array_equal(rows[:n], wr)
+        np.testing.assert_array_equal(cols[:n], wc)
+    got = C.near_field(arc, L, source, region)
+    assert got is not None and not (source | region)[got].any()
+    assert C.near_field(None, L, source, region) is None
+
+
+def test_blend_kernel_equals_its_numpy_twin(rng):
+    n = 300
+    values = rng.random((n, 3)).astype(np.float32)
+    under = rng.random((n, 3)).astype(np.float32)
+    alpha = rng.random(n).astype(np.float32)
+    carry = np.where(rng.random(n) < 0.5, rng.random(n), 0.0).astype(np.float32)
+    at = np.flatnonzero(carry > 0)
+    ml = rng.random((at.size, 3)).astype(np.float32)
+    mu = rng.random((at.size, 3)).astype(np.float32) + np.float32(0.01)
+    picture = np.zeros((2 * n, 3), np.float32)
+    flat = rng.permutation(2 * n)[:n]
+    out = np.empty((n, 3), np.float32)
+    K.blend_kernel(picture, flat, values, under, alpha, carry, at, ml, mu, out)
+    want = naive.outline_blend(values, under, alpha, carry, at, ml, mu)
+    np.testing.assert_allclose(out, want, rtol=2e-7, atol=0)
+    np.testing.assert_array_equal(picture[flat], out)
+    assert not picture[np.setdiff1d(np.arange(2 * n), flat)].any()
+
+
+def test_outline_layer_refuses_a_band_out_of_row_order():
+    with pytest.raises(InputError, match="in row order"):
+        C.OutlineLayer([3, 2], [0, 0], [0.5, 0.5], (0, 0), (5, 5), False)
+    with pytest.raises(InputError, match=r"one value per band pixel \(2\)"):
+        C.OutlineLayer([2, 3], [0, 0], [0.5], (0, 0), (5, 5), False)
+
+
+@pytest.mark.parametrize("sx", [1.2, 0.8])
+def test_a_new_light_relights_the_soft_band_beyond_l(sx):
+    """Global mode: the band beyond L where the layer's buffers are known is relit under the
+    new light (pipeline._relight_layers), close to the same warp of the scene rendered under
+    that light; before, it kept the old light's shading (3-5x further off)."""
+    import dataclasses
+
+    from rgbnwarp import constraints as CV
+
+    shape, centre, r = (120, 160), (80.0, 60.0), 30.0
+    bg = OS.backdrop(shape)
+    d2 = np.array([0.55, -0.2, 0.81]) / np.linalg.norm([0.55, -0.2, 0.81])
+    light2 = dataclasses.replace(OS.LIGHT, direction=list(d2))
+    src, _, sketch, _ = OS.edit(bg, centre, r, sx, 1.0)
+    src2, _ = OS.render(bg, centre, (r, r, r), light=light2)
+    new = warp(src, sketch, lighting=OS.LIGHT, light=tuple(d2))
+    old = warp(src, sketch, lighting=OS.LIGHT)
+    ref = warp(src2, sketch, lighting=light2)
+    lam = CV.build_constraints(sketch.steps[0], shape).target_region
+    band = (new.coverage > 0) & ~lam & ~new.known
+    moved = band & (np.abs(new.result - old.result).max(axis=2) > 1e-6)
+    assert moved.sum() > 0.15 * band.sum()
+    err_new = np.abs(new.result - ref.result)[moved].mean()
+    err_old = np.abs(old.result - ref.result)[moved].mean()
+    assert err_new < 0.006 and err_new < 0.4 * err_old

@@ -752,8 +752,8 @@ def test_new_light_on_a_masked_picture_relights_the_known_pixels(client, tmp_pat
     old = session.get_result(plain["result_id"]).warp
     known = new.known
     # outside the known pixels nothing changes (but for the soft outline along L, whose
-    # rim the step relit under the old light with the split the new light reads: within
-    # the layer's reach of L); inside: what `rgbnwarp warp --light` gives
+    # layer is relit under the new light too: within the layer's reach of L); inside: what
+    # `rgbnwarp warp --light` gives
     from rgbnwarp import compose as C
     from rgbnwarp import constraints as CV
     from rgbnwarp.compose.outline import polyline_distance

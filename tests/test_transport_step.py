@@ -240,3 +240,41 @@ def test_a_step_on_a_box_of_the_picture_gives_the_whole_picture_bits(rng, relit)
     with pytest.raises(InputError, match="reads outside the buffers' box"):
         T.warp_step_colors(src.color[small], b, F + 5.0, J, region, origin=origin,
                            box_origin=(origin[0], origin[1]), image_shape=shape)
+
+
+@pytest.mark.parametrize("relit", [True, False])
+def test_a_band_is_transported_in_the_same_pass_but_not_counted(rng, relit):
+    """``band=``: the band's pixels get the bits of a step over Λ ∪ band (the split too),
+    while ``outside``, ``min_det`` and ``n_folded`` are Λ's alone (the soft outline's band
+    beyond L, compose.outline, rides in Λ's pass)."""
+    src, lighting = relit_scene(rng)
+    F, J, region = step_inputs(rng)
+    band = ~region & (rng.random(region.shape) < 0.7)
+    band[2, 2:5] = True  # (folds in the band are not counted)
+    region[2, 2:5] = False
+    band[0, :2], region[0, :2] = True, False  # (nor its reads beyond the picture)
+    origin = (12, 9)
+    both, alone = region | band, region
+    if relit:
+        split0 = _split_of(src, lighting)
+        runs = {}
+        for name, reg, kw in (("both", both, {}), ("alone", alone, {}), ("band", region, {"band": band})):
+            dst, split = src.copy(), split0.copy()
+            runs[name] = (T.warp_relit_step(src, dst, F, J, reg, origin=origin, split=split, **kw),
+                          dst, split)
+        for name in ("color", "result", "albedo", "residue", "normals", "known"):
+            assert getattr(runs["band"][1], name).tobytes() == getattr(runs["both"][1], name).tobytes(), name
+        assert runs["band"][2].tobytes() == runs["both"][2].tobytes()
+    else:
+        runs = {}
+        for name, reg, kw in (("both", both, {}), ("alone", alone, {}), ("band", region, {"band": band})):
+            dst = src.color.copy()
+            runs[name] = (T.warp_step_colors(src.color, dst, F, J, reg, origin=origin, **kw), dst)
+        assert runs["band"][1].tobytes() == runs["both"][1].tobytes()
+    (o_b, md_b, nf_b), (o_a, md_a, nf_a) = runs["band"][0], runs["alone"][0]
+    np.testing.assert_array_equal(o_b, o_a)
+    assert (md_b, nf_b) == (md_a, nf_a) and nf_b < runs["both"][0][2]
+    assert runs["both"][0][0][band].any() and not o_b[band].any()
+    with pytest.raises(InputError, match=r"band must be a boolean \(H, W\) array like the region"):
+        T.warp_step_colors(src.color, src.color.copy(), F, J, region, origin=origin,
+                           band=band[:-1])

@@ -706,6 +706,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
         geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad, relit_mode)
+        if new_dir is not None and geo.layer is not None:
+            geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
         moved = _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting,
                                 prev_is_color)
         prev_is_color = moved.prev_is_color
@@ -727,9 +729,11 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         # shadows and rim lights are carried in proportion to how close the new light is, and
         # the new light's cast shadows come from the surface integrated from the normals
         seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if changes else None
+        carry = SH.light_change_carry(lighting, new_lighting)
         SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
-                         carry=SH.light_change_carry(lighting, new_lighting), out=buf.result,
-                         visibility=seen, direct_gain=gain if changes else None)
+                         carry=carry, out=buf.result, visibility=seen,
+                         direct_gain=gain if changes else None)
+        _relight_layers(state, new_lighting, carry, seen, gain if changes else None)
     clock.stop()
 
     min_dets = [s["min_det"] for s in steps_report]
@@ -808,9 +812,10 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
     fixed = cons.fixed if len(cons.fixed) else None
     fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
     window = mask_box(region_full)
-    band = _outline_band(cons.curves, region_full, opt.outline)
+    closed = bool(cons.curves.closed)
+    band = C.outline_band(cons.curves.target, region_full, rim=opt.outline, closed=closed)
     if band is not None:
-        window = _union(window, band[2])
+        window = _union(window, band.box)
     x0, y0, x1, y1 = window
     win = (y1 - y0, x1 - x0)
     gstep = opt.field_step if opt.field_step is not None else auto_field_step(win[0] * win[1],
@@ -820,87 +825,21 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
         # the object's near field just outside its old outline (its soft rim, the start of its
         # contact shadow) moves with it, carried by the layer beyond L: its old place is
         # uncovered too, and refilled from the background beyond it
-        near = _near_field(cons.curves, cons.source_region | region_full, C.REACH)
+        arc = cons.curves.roi if closed else cons.curves.moving_arc
+        near = C.near_field(arc, cons.curves.target, cons.source_region, region_full,
+                            closed=closed)
         if near is not None:
-            gamma_full = gamma_full | near
+            gamma_full = gamma_full.copy()
+            gamma_full[near] = True
     need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
     if gamma_full.any():
         need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
     layer = None
     if band is not None:
-        # the band in the field's window (a translation keeps np.nonzero's order)
-        cov, carry, (bx0, by0, bx1, by1) = band
-        on = np.zeros(win, bool)
-        reach = (cov > 0) | (carry > 0)
-        on[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] = reach
-        layer = C.OutlineLayer(on, cov[reach], (x0, y0), relit, carry=carry[reach])
+        layer = C.OutlineLayer(band.rows, band.cols, band.alpha, (x0, y0), win, relit,
+                               carry=band.carry)
     return _StepGeometry(cons, fld, (x0, y0, x1, y1), win, gstep, region_full[y0:y1, x0:x1],
                          region_full, gamma_full, need, layer)
-
-
-def _near_field(curves, covered, reach):
-    """Pixels outside ``covered`` (Ω ∪ Λ) within ``reach`` px of the moving arc (the ROI for a
-    closed L) and at least a pixel farther from L: the object's old near field, which its
-    layer carries beyond L; None if none."""
-    arc = curves.roi if curves.closed else curves.moving_arc
-    if arc is None or not reach > 0:
-        return None
-    arc = np.asarray(arc, dtype=np.float64)
-    h, w = covered.shape
-    pad = int(math.ceil(reach)) + 1
-    bx0, by0 = max(int(math.floor(arc[:, 0].min())) - pad, 0), max(int(math.floor(arc[:, 1].min())) - pad, 0)
-    bx1 = min(int(math.ceil(arc[:, 0].max())) + pad + 1, w)
-    by1 = min(int(math.ceil(arc[:, 1].max())) + pad + 1, h)
-    if bx1 <= bx0 or by1 <= by0:
-        return None
-    from .compose.outline import polyline_distance
-
-    shape = (by1 - by0, bx1 - bx0)
-    closed = bool(curves.closed)
-    dist = polyline_distance(arc, shape, origin=(bx0, by0), reach=reach, closed=closed)[0]
-    # only where the outline moved in, past the pixel, by more than a pixel: there the layer
-    # has carried the near field away (nothing moved: nothing is uncovered)
-    to_l = polyline_distance(curves.target, shape, origin=(bx0, by0), reach=reach + 2.0,
-                             closed=closed)[0]
-    near = dist <= reach
-    win = near & ~covered[by0:by1, bx0:bx1] & (np.minimum(to_l, 1e9) - np.where(near, dist, 0.0) >= 1.0)
-    if not win.any():
-        return None
-    near = np.zeros((h, w), bool)
-    near[by0:by1, bx0:bx1] = win
-    return near
-
-
-def _outline_band(curves, region_full, rim, reach=None):
-    """The pixels beyond L that the warped picture reaches (compose.outline_coverage and
-    compose.carry_weight) and their box: ``(coverage, carry, (x0, y0, x1, y1))`` over the
-    box (both 0 off the band), or None."""
-    if not rim > 0:
-        return None
-    reach = C.REACH if reach is None else reach
-    h, w = region_full.shape
-    L = np.asarray(curves.target, dtype=np.float64)
-    pad = int(math.ceil(max(rim + 1.0, reach))) + 1
-    bx0 = max(int(math.floor(L[:, 0].min())) - pad, 0)
-    by0 = max(int(math.floor(L[:, 1].min())) - pad, 0)
-    bx1 = min(int(math.ceil(L[:, 0].max())) + pad + 1, w)
-    by1 = min(int(math.ceil(L[:, 1].max())) + pad + 1, h)
-    if bx1 <= bx0 or by1 <= by0:
-        return None
-    inside = region_full[by0:by1, bx0:bx1]
-    from .compose.outline import polyline_distance
-
-    closed = bool(curves.closed)
-    cov = C.outline_coverage(L, inside, rim=rim, closed=closed, origin=(bx0, by0))
-    cov[inside] = 0.0  # (Λ is the layer's anyway: the band is what lies beyond it)
-    dist = polyline_distance(L, inside.shape, origin=(bx0, by0), reach=pad, closed=closed)[0]
-    carry = C.carry_weight(np.where(inside, np.inf, dist), rim, reach)
-    box = mask_box((cov > 0) | (carry > 0))
-    if box is None:
-        return None
-    cx0, cy0, cx1, cy1 = box
-    crop = (slice(cy0, cy1), slice(cx0, cx1))
-    return cov[crop], carry[crop], (bx0 + cx0, by0 + cy0, bx0 + cx1, by0 + cy1)
 
 
 def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, prev_is_color):
@@ -947,30 +886,45 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
                            prev_is_color and not relit_mode)
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
-    if geo.layer is not None:
-        from .streaming import band_layer
+    layer = geo.layer
+    band = held = None
+    if layer is not None:
+        from .streaming import band_hold
 
-        # the soft band beyond L first, while the state is the one before the step
-        clock.start("outline", f"{tag}: the warped band beyond L ({len(geo.layer)} px)")
-        band_layer(state, geo.layer, F, J, (x0, y0), relit=relit_mode,
-                   prev_is_color=prev_is_color, lighting=lighting)
+        # the soft band beyond L is transported (and relit) in Λ's pass, not counted in its
+        # folds; its values are then taken into the layer and the state put back there
+        band, held = layer.band, band_hold(state, layer, relit_mode)
     clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
     if not relit_mode:
         outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
-                                                        region, origin=(x0, y0), **box_kw)
+                                                        region, origin=(x0, y0), band=band,
+                                                        **box_kw)
+        _band_take(state, layer, held, False, clock, tag)
         return _StepMotion(outside, min_det, n_folded, grid_errors, prev_is_color)
     # (the residue split is transported in the same pass, in place)
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=prev_is_color,
-                                                   split=state.split, **box_kw)
+                                                   split=state.split, band=band, **box_kw)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
     SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
-                     out=buf.result, region=region, origin=(x0 - bx, y0 - by))
+                     out=buf.result, region=region if band is None else region | band,
+                     origin=(x0 - bx, y0 - by))
+    _band_take(state, layer, held, True, clock, tag)
     return _StepMotion(outside, min_det, n_folded, grid_errors, False)
+
+
+def _band_take(state, layer, held, relit, clock, tag):
+    """The transported band's values into its layer, the state's put back (streaming.band_take)."""
+    if layer is None:
+        return
+    from .streaming import band_take
+
+    clock.start("outline", f"{tag}: the warped band beyond L ({len(layer)} px)")
+    band_take(state, layer, held, relit)
 
 
 def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_pad):
@@ -1030,18 +984,72 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
     layer = geo.layer
     if layer is not None and len(layer):
         clock.start("outline", f"{tag}: blending the soft outline ({len(layer)} px)")
-        layer.blend(color, layer.color, (bx, by))  # (the colour warp: as colour-only mode's)
-        if relit_mode:
-            # the relit picture only over what is not known: a blended pixel's buffers could
-            # not relight it, so a later step or a new light take it as a picture (known
-            # False), as they do the background; where the mask says object lies under the
-            # band it stays hard
-            layer.keep_hard(state.buf.known[layer.rows - by, layer.cols - bx])
-            layer.blend(state.buf.result, layer.result, (bx, by))
-        ys, xs = layer.rows - by, layer.cols - bx
-        cov[ys, xs] = layer.alpha + (np.float32(1.0) - layer.alpha) * cov[ys, xs]
+        if not relit_mode:
+            layer.blend(color, layer.color, (bx, by))
+        else:
+            # the colour warp as colour-only mode's; the relit picture only over what is not
+            # known: a blended pixel's buffers could not relight it, so a later step takes it
+            # as a picture (known False), as it does the background (a new light relights the
+            # layer itself at the end: _relight_layers); where the mask says object lies
+            # under the band it stays hard
+            flat = layer.flat((bx, by), box[2] - box[0])
+            layer.blend_relit(color, state.buf.result, state.buf.known.reshape(-1)[flat], (bx, by))
+            if layer.buffers is not None:
+                layer.release()
+                state.layers.append(layer)
+        flat = layer.flat((bx, by), box[2] - box[0])
+        cf = cov.reshape(-1)
+        cf[flat] = layer.alpha + (np.float32(1.0) - layer.alpha) * cf[flat]
     clock.stop()
     return n_gamma
+
+
+def _relight_layers(state, lighting, carry, seen, gain):
+    """Global mode: each step's soft band beyond L relit under the new light as the known
+    pixels are (its own transported buffers and split, ``carry``, the cast shadows ``seen``
+    of the known pixel nearest to each band pixel, the direct ``gain``) and blended again
+    over what lay under it, at the band pixels that no later step wrote over and that are
+    not known (those the final relighting has relit)."""
+    from . import light as SH
+
+    if not state.layers:
+        return
+    buf = state.buf
+    bw = state.box[2] - state.box[0]
+    result = buf.result.reshape(-1, 3)
+    known = buf.known.reshape(-1)
+    for layer in state.layers:
+        b = layer.buffers
+        flat = layer.flat(state.origin, bw)
+        todo = ~known[flat] & np.all(result[flat] == layer.written, axis=1)
+        if not todo.any():
+            continue
+        vals = layer.result.copy()
+        vis = None if seen is None else _nearest_known(seen, buf.known, layer, state.origin)[None]
+        SH.relight_split(b["albedo"][None], b["normals"][None], b["split"][None], lighting,
+                         known=b["known"][None], carry=carry, out=vals[None], visibility=vis,
+                         direct_gain=gain)
+        out = layer.composite(vals, layer.under)
+        result[flat[todo]] = out[todo]
+        layer.release()
+
+
+def _nearest_known(values, known, layer, origin, pad=8):
+    """``values`` ((H, W) over the state's box at ``origin``) at the known pixel nearest to
+    each of the layer's band pixels: (n,) (1 where none is near)."""
+    from scipy.ndimage import distance_transform_edt
+
+    bx, by = origin
+    x0, y0, x1, y1 = (int(layer.cols.min()) - bx, int(layer.rows.min()) - by,
+                      int(layer.cols.max()) + 1 - bx, int(layer.rows.max()) + 1 - by)
+    h, w = known.shape
+    x0, y0, x1, y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+    sub = known[y0:y1, x0:x1]
+    if not sub.any():
+        return np.ones(len(layer), np.float32)
+    iy, ix = distance_transform_edt(~sub, return_distances=False, return_indices=True)
+    r, c = layer.rows - by - y0, layer.cols - bx - x0
+    return np.ascontiguousarray(values[y0:y1, x0:x1][iy[r, c], ix[r, c]], dtype=np.float32)
 
 
 def _step_report(index, geo, moved, n_gamma, tile):
@@ -1124,6 +1132,7 @@ class _WarpState:
         self.alpha = self.uncovered = self.coverage = None
         self.step = 0  # index of the step running (0: src is the original itself)
         self.unshadow = None  # (old light's visibility, direct gain) the original split is taken by
+        self.layers = []  # global mode: each step's soft band, relit under the new light at the end
 
     @property
     def origin(self):

@@ -136,7 +136,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
             band_layer(state, layer, F, J, t_origin, relit=relit, prev_is_color=prev_is_color,
-                       lighting=lighting, window=(r0, c0), tiled=True)
+                       lighting=lighting, window=(r0, c0))
         if relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
                                               prev_is_color=prev_is_color, **box_kw)
@@ -196,31 +196,100 @@ def _union(a, b):
     return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
 
 
-def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0),
-               tiled=False):
+_BAND_BUFFERS = ("color", "result", "albedo", "residue", "normals", "known")
+
+
+def _rows_of(a):
+    """A C-contiguous box array as (pixels, channels) (or (pixels,)): a view."""
+    return a.reshape((-1,) + a.shape[2:])
+
+
+def _put_rows(a, flat, values):
+    """``a``'s pixels ``flat`` (a C-contiguous box array's flat indices) set to ``values``
+    ((n, channels) or (n,)): each pixel's channels moved as one item (several times faster
+    than a fancy assignment of rows)."""
+    item = np.dtype((np.void, a.dtype.itemsize * (a.shape[2] if a.ndim == 3 else 1)))
+    dst = a.reshape(a.shape[0] * a.shape[1], -1).view(item).reshape(-1)
+    src = np.ascontiguousarray(values, dtype=a.dtype).reshape(len(flat), -1).view(item).reshape(-1)
+    np.put(dst, flat, src)
+
+
+def band_hold(state, layer, relit, at=None, split=True):
+    """The state's values at the band's pixels (``at``: some of them, indices), before a
+    transport writes them there: what :func:`band_take` puts back (the residue split's too
+    with ``split``, when the transport writes it).
+
+    Returns ``(at, flat, kept)``: the band pixels' indices, their flat indices in the state's
+    box and the buffers' (and the residue split's) values there (takes of C-ordered rows,
+    not fancy 2-D indexing: a tenth of its cost)."""
+    flat = layer.flat(state.origin, state.box[2] - state.box[0])
+    if at is not None:
+        flat = flat[at]
+    if not relit:
+        return at, flat, {"color": _rows_of(state.color).take(flat, axis=0)}
+    kept = {n: _rows_of(getattr(state.buf, n)).take(flat, axis=0) for n in _BAND_BUFFERS}
+    if split and state.split is not None:
+        kept["split"] = _rows_of(state.split).take(flat, axis=0)
+    return at, flat, kept
+
+
+def band_take(state, layer, held, relit, split=None):
+    """After the transport (and the relighting) of the band: its values into ``layer``
+    (``color``, ``result``; global mode also its ``buffers``, the transported residue split
+    from the state's or ``split``, (n, 12)), and the state's values held by
+    :func:`band_hold` put back, so that what lies under the layer stays the picture before
+    the step."""
+    at, flat, kept = held
+    sel = slice(None) if at is None else at
+    if not relit:
+        layer.color[sel] = _rows_of(state.color).take(flat, axis=0)
+        _put_rows(state.color, flat, kept["color"])
+        return
+    buf = state.buf
+    layer.color[sel] = _rows_of(buf.color).take(flat, axis=0)
+    layer.result[sel] = _rows_of(buf.result).take(flat, axis=0)
+    if layer.buffers is not None:
+        # (global mode: what relights the layer under the new light at the end)
+        b = layer.buffers
+        for n, width in (("albedo", 3), ("normals", 3), ("known", 0), ("split", 12)):
+            if n not in b:
+                b[n] = np.zeros((len(layer), width) if width else len(layer),
+                                bool if n == "known" else np.float32)
+        for n in ("albedo", "normals", "known"):
+            b[n][sel] = _rows_of(getattr(buf, n)).take(flat, axis=0)
+        if split is not None:
+            b["split"][sel] = split
+        elif state.split is not None:
+            b["split"][sel] = _rows_of(state.split).take(flat, axis=0)
+    for n, v in kept.items():
+        _put_rows(state.split if n == "split" else getattr(buf, n), flat, v)
+
+
+def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0)):
     """The warped values of the soft band beyond L (:class:`rgbnwarp.compose.OutlineLayer`)
-    over one window of the field, the state left as it was.
+    over one tile of :func:`step_tiled`, the state left as it was.
 
     The band's pixels are transported and relit exactly as Λ's would be (the same kernels,
     per pixel: the same bits tiled or not) into the state, their values are taken into
-    ``layer.color`` (and ``layer.result``), and the state's buffers there are put back:
-    what lies under the layer stays the picture before the step (or becomes Γ's fill),
-    and the layer is blended over it afterwards (:meth:`OutlineLayer.blend`).
+    ``layer.color`` (and ``layer.result``), and the state's buffers there are put back
+    (:func:`band_hold`, :func:`band_take`): what lies under the layer stays the picture
+    before the step (or becomes Γ's fill), and the layer is blended over it afterwards
+    (:meth:`OutlineLayer.blend`). (An untiled step transports the band in Λ's own pass:
+    ``band=`` of :func:`rgbnwarp.transport.warp_relit_step`.)
 
     Parameters
     ----------
     state : the pipeline's warp state, holding the box the band reads (``state.ensure``).
     layer : OutlineLayer
     F, J : (h, w, 2) and (h, w, 2, 2) float arrays
-        The field and its Jacobian over the window (a tile) at ``origin``.
+        The field and its Jacobian over the tile at ``origin``.
     window : (r0, c0)
-        The window's offset in the layer's (field window's) frame.
-    tiled : bool
-        A tile of :func:`step_tiled`: the residue split the band reads is the original's
-        made from the inputs (the first step; earlier tiles have written theirs) or the
-        state's (later steps: written once every tile has read).
+        The tile's offset in the layer's (field window's) frame.
 
-    Must run before the step's own transport of Λ: both read the state before the step.
+    The residue split the band reads is the original's made from the inputs (the first
+    step; earlier tiles have written theirs) or the state's (later steps: written once every
+    tile has read). Must run before the tile's own transport of Λ: both read the state
+    before the step.
     """
     from . import transport as D
 
@@ -230,48 +299,38 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
     rr, cc = np.nonzero(band)
     if not rr.size:
         return
-    k = layer.index[rr + r0, cc + c0]
+    k = layer.positions(rr + origin[1], cc + origin[0])
     bx, by = state.origin
-    ys, xs = rr + origin[1] - by, cc + origin[0] - bx
     box_kw = {"box_origin": (bx, by), "image_shape": state.shape}
     if not relit:
-        kept = state.color[ys, xs]
+        held = band_hold(state, layer, False, at=k)
         D.warp_step_colors(state.src_color, state.color, F, J, band, origin=origin, **box_kw)
-        layer.color[k] = state.color[ys, xs]
-        state.color[ys, xs] = kept
+        band_take(state, layer, held, False)
         return
     buf = state.buf
-    names = ("color", "result", "albedo", "residue", "normals", "known")
-    kept = {n: getattr(buf, n)[ys, xs] for n in names}
-    if not tiled and state.split is not None:
-        # untiled: the band is transported before Λ, so the state's split is still the one
-        # before the step; it is put back too
-        kept_split = state.split[ys, xs]
-        D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
-                          split=state.split, **box_kw)
-        from . import light as SH
-
-        SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
-                         out=buf.result, region=band, origin=(origin[0] - bx, origin[1] - by))
-        state.split[ys, xs] = kept_split
+    # (the tiles' split is written once every tile has read: the band's is not written)
+    held = band_hold(state, layer, True, at=k, split=False)
+    D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
+                      **box_kw)
+    split = None if layer.buffers is None else np.empty((rr.size, 12), np.float32)
+    if state.step == 0:
+        _, blocks = D.read_box(F, band, origin=origin, image_shape=state.shape,
+                               block_rows=SPLIT_ROWS)
+        for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks):
+            _relight_block(buf, warped, breg, bys, bxs, lighting)
+            if split is not None:
+                b0 = bys.start - (origin[1] - by)
+                sel = (rr >= b0) & (rr < b0 + breg.shape[0])
+                split[sel] = warped[rr[sel] - b0, cc[sel]]
     else:
-        D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
-                          **box_kw)
-        if state.step == 0:
-            _, blocks = D.read_box(F, band, origin=origin, image_shape=state.shape,
-                                   block_rows=SPLIT_ROWS)
-            for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks):
-                _relight_block(buf, warped, breg, bys, bxs, lighting)
-        else:
-            warped = D.split_window(state.split, state.src.known.astype(np.float32), F, band,
-                                    origin=origin, **box_kw)
-            wys = slice(origin[1] - by, origin[1] - by + h)
-            wxs = slice(origin[0] - bx, origin[0] - bx + w)
-            _relight_block(buf, warped, band, wys, wxs, lighting)
-    layer.color[k] = buf.color[ys, xs]
-    layer.result[k] = buf.result[ys, xs]
-    for n in names:
-        getattr(buf, n)[ys, xs] = kept[n]
+        warped = D.split_window(state.split, state.src.known.astype(np.float32), F, band,
+                                origin=origin, **box_kw)
+        wys = slice(origin[1] - by, origin[1] - by + h)
+        wxs = slice(origin[0] - bx, origin[0] - bx + w)
+        _relight_block(buf, warped, band, wys, wxs, lighting)
+        if split is not None:
+            split[:] = warped[rr, cc]
+    band_take(state, layer, held, True, split=split)
 
 
 def _first_split_blocks(state, F, reg, t_origin, blocks):

@@ -20,20 +20,23 @@ import numpy as np  # noqa: E402
 
 # -- outline: distance of pixel centres to a polyline ---------------------------------------
 # Serial over the segments (each writes the pixels near it, and neighbours overlap); the
-# work is the band's, a few pixels around each segment, not the window's.
+# work is the band's, a few pixels around each segment, not the window's. The band and the
+# near field take it a strip of rows at a time into small arrays used again (fresh box-sized
+# arrays cost more to touch than the distances do to compute).
 
 
-@nb.njit(cache=True, fastmath=False)
-def polyline_distance_kernel(pts, closed, x0, y0, reach, dist, ax, ay):
-    """For every pixel centre (x0 + c, y0 + r) of the window within ``reach`` of a segment
-    of ``pts`` ((N, 2) float64 (x, y); ``closed``: the last point joins the first), the
-    smallest distance to the polyline (``dist``, (h, w) float64, set to inf by the caller)
-    and the absolute components (``ax``, ``ay``) of the unit vector from the nearest point
-    to the centre (the segment's normal when the centre lies on it). Ties keep the first
-    segment."""
-    h, w = dist.shape
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _distance_rows(pts, closed, x0, y0, reach, ra, rb, dist, ax, ay, skip_a, skip_b, nskip):
+    """polyline_distance_kernel over the window rows ra:rb only, into ``dist``, ``ax``, ``ay``
+    whose row 0 is window row ``ra`` (the same bits, row for row, as over the whole
+    window); the window pixels where ``skip_a`` (``nskip`` >= 1) or ``skip_b`` (2) ((h, w)
+    bool, window rows) is True are left as they are (no caller reads them)."""
+    h = rb - ra
+    w = dist.shape[1]
     n = pts.shape[0]
     nseg = n if closed else n - 1
+    # (margins far above the roots' rounding: a skipped visit could not have won)
+    lim = reach * reach * (1.0 + 1e-9)
     for s in range(nseg):
         px, py = pts[s, 0], pts[s, 1]
         e = s + 1
@@ -45,12 +48,20 @@ def polyline_distance_kernel(pts, closed, x0, y0, reach, dist, ax, ay):
         l2 = ex * ex + ey * ey
         c0 = max(int(np.floor(min(px, qx) - reach)) - x0, 0)
         c1 = min(int(np.ceil(max(px, qx) + reach)) - x0 + 1, w)
-        r0 = max(int(np.floor(min(py, qy) - reach)) - y0, 0)
-        r1 = min(int(np.ceil(max(py, qy) + reach)) - y0 + 1, h)
+        r0 = max(int(np.floor(min(py, qy) - reach)) - y0 - ra, 0)
+        r1 = min(int(np.ceil(max(py, qy) + reach)) - y0 - ra + 1, h)
         for r in range(r0, r1):
-            cy = np.float64(y0 + r)
+            cy = np.float64(y0 + ra + r)
             for c in range(c0, c1):
+                if nskip > 0 and (skip_a[ra + r, c] or nskip > 1 and skip_b[ra + r, c]):
+                    continue
                 cx = np.float64(x0 + c)
+                # the distance to the segment's line, a lower bound, first (no division):
+                # farther than reach or than the pixel's best, the segment cannot win
+                cr = (cx - px) * ey - (cy - py) * ex
+                best = dist[r, c]
+                if cr * cr > min(lim, best * best) * l2 * (1.0 + 1e-9):
+                    continue
                 t = 0.0
                 if l2 > 0.0:
                     t = ((cx - px) * ex + (cy - py) * ey) / l2
@@ -60,8 +71,11 @@ def polyline_distance_kernel(pts, closed, x0, y0, reach, dist, ax, ay):
                         t = 1.0
                 dx = cx - (px + t * ex)
                 dy = cy - (py + t * ey)
-                d = np.sqrt(dx * dx + dy * dy)
-                if d < dist[r, c]:
+                d2 = dx * dx + dy * dy
+                if d2 > lim or d2 > best * best * (1.0 + 1e-9):
+                    continue
+                d = np.sqrt(d2)
+                if d <= reach and d < best:
                     dist[r, c] = d
                     if d > 1e-12:
                         ax[r, c] = abs(dx) / d
@@ -73,6 +87,169 @@ def polyline_distance_kernel(pts, closed, x0, y0, reach, dist, ax, ay):
                     else:
                         ax[r, c] = 1.0
                         ay[r, c] = 0.0
+
+
+@nb.njit(cache=True, fastmath=False)
+def polyline_distance_kernel(pts, closed, x0, y0, reach, dist, ax, ay):
+    """For every pixel centre (x0 + c, y0 + r) of the window within ``reach`` of a segment
+    of ``pts`` ((N, 2) float64 (x, y); ``closed``: the last point joins the first), the
+    smallest distance to the polyline (``dist``, (h, w) float64, set to inf by the caller;
+    left so where no segment is within ``reach``) and the absolute components (``ax``,
+    ``ay``) of the unit vector from the nearest point to the centre (the segment's normal
+    when the centre lies on it). Ties keep the first segment. (A squared distance that
+    cannot beat the pixel's best nor lie within ``reach`` skips the root: most visits.)"""
+    none = np.zeros((1, 1), np.bool_)
+    _distance_rows(pts, closed, x0, y0, reach, 0, dist.shape[0], dist, ax, ay, none, none, 0)
+
+
+#: Rows of the strips the band and the near field are computed in (each thread's strip
+#: arrays stay small enough to be reused, not fresh memory every call).
+STRIP = 16
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _half_plane(t, ax, ay):
+    """compose.outline.half_plane_coverage at one pixel, operation for operation."""
+    a = max(ax, ay)
+    b = min(ax, ay)
+    a = max(a, 1e-12)
+    lo = 0.5 * (a + b)
+    mid = 0.5 * (a - b)
+    thin = b < 1e-9
+    bb = 1.0 if thin else b
+    if t <= -lo:
+        out = 0.0
+    elif t >= lo:
+        out = 1.0
+    elif thin:
+        out = t / a + 0.5
+    elif t <= -mid:
+        u = t + lo
+        out = u * u / (2.0 * a * bb)
+    elif t < mid:
+        out = 0.5 * b / a + (t + mid) / a
+    else:
+        u = lo - t
+        out = 1.0 - u * u / (2.0 * a * bb)
+    return min(max(out, 0.0), 1.0)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _compact(counts, cap, a):
+    """Move each strip's ``counts[s]`` entries of ``a`` (written from s * cap on) down to
+    follow the previous strips' (row order kept); returns the total."""
+    n = 0
+    for s in range(counts.shape[0]):
+        start = s * cap
+        for q in range(counts[s]):
+            a[n] = a[start + q]
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def band_pixels_kernel(pts, closed, x0, y0, h, w, region, rim, reach, pad, rows, cols, alpha,
+                       carry, scratch):
+    """The band beyond L (``pts``, as polyline_distance_kernel) in the (h, w) box at picture
+    pixel (x0, y0): every pixel not in ``region`` (Λ, the picture's (H, W) bool) whose
+    distance to L is at most ``pad`` and whose coverage or carry is above 0, in row order,
+    into ``rows``, ``cols`` (box indices), ``alpha`` and ``carry`` (float32, sized for the
+    box); returns their count. Coverage: :func:`_half_plane` of ``rim - d`` within
+    ``rim + 1`` of L (else 0); carry: compose.outline.carry_weight's smoothstep, 1 up to
+    ``reach / 2``, 0 from ``reach`` on (none when ``reach`` is not above 0). The distance
+    is taken :data:`STRIP` rows at a time (polyline_distance_kernel's bits), the strips in
+    parallel, each thread in its own ``scratch`` ((threads, 3, STRIP, w) float64)."""
+    near = rim + 1.0
+    nstrip = (h + STRIP - 1) // STRIP
+    cap = STRIP * w
+    counts = np.zeros(nstrip, np.int64)
+    inside = region[y0:y0 + h, x0:x0 + w]
+    for s in nb.prange(nstrip):
+        t = nb.get_thread_id()
+        dist = scratch[t, 0]
+        ax = scratch[t, 1]
+        ay = scratch[t, 2]
+        ra = s * STRIP
+        rb = min(ra + STRIP, h)
+        dist[:] = np.inf  # (ax, ay are read only where a distance was written)
+        _distance_rows(pts, closed, x0, y0, pad, ra, rb, dist, ax, ay, inside, inside, 1)
+        n = s * cap
+        for i in range(rb - ra):
+            r = ra + i
+            for c in range(w):
+                if inside[r, c]:
+                    continue
+                d = dist[i, c]
+                if not d <= pad:
+                    continue
+                a = np.float32(0.0)
+                if d <= near:
+                    a = np.float32(_half_plane(rim - d, ax[i, c], ay[i, c]))
+                k = np.float32(0.0)
+                if reach > 0.0:
+                    q = (reach - d) / (0.5 * reach)
+                    q = min(max(q, 0.0), 1.0)
+                    k = np.float32(q * q * (3.0 - 2.0 * q))
+                if a > 0.0 or k > 0.0:
+                    rows[n] = r
+                    cols[n] = c
+                    alpha[n] = a
+                    carry[n] = k
+                    n += 1
+        counts[s] = n - s * cap
+    for a in (alpha, carry):
+        _compact(counts, cap, a)
+    _compact(counts, cap, cols)
+    return _compact(counts, cap, rows)
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def near_field_kernel(arc, arc_closed, target, closed, x0, y0, h, w, source, region, reach, far,
+                      rows, cols, scratch):
+    """The object's old near field in the (h, w) box at picture pixel (x0, y0): the pixels
+    within ``reach`` of the polyline ``arc`` (the moving arc), in neither ``source`` (Ω) nor
+    ``region`` (Λ) (the picture's (H, W) bool arrays), and at least 1 px farther from
+    ``target`` (L) than from the arc, in row order into ``rows``, ``cols`` (box indices);
+    returns their count. The distance to L is taken up to ``far`` (>= reach + 1: farther is
+    far enough), only in strips that hold a candidate; both :data:`STRIP` rows at a time
+    (polyline_distance_kernel's bits), the strips in parallel (``scratch``: (threads, 4,
+    STRIP, w) float64)."""
+    nstrip = (h + STRIP - 1) // STRIP
+    cap = STRIP * w
+    counts = np.zeros(nstrip, np.int64)
+    src = source[y0:y0 + h, x0:x0 + w]
+    reg = region[y0:y0 + h, x0:x0 + w]
+    for s in nb.prange(nstrip):
+        t = nb.get_thread_id()
+        d_arc = scratch[t, 0]
+        d_l = scratch[t, 1]
+        sx = scratch[t, 2]
+        sy = scratch[t, 3]
+        ra = s * STRIP
+        rb = min(ra + STRIP, h)
+        d_arc[:] = np.inf
+        _distance_rows(arc, arc_closed, x0, y0, reach, ra, rb, d_arc, sx, sy, src, reg, 2)
+        some = False
+        for i in range(rb - ra):
+            for c in range(w):
+                if d_arc[i, c] <= reach and not (src[ra + i, c] or reg[ra + i, c]):
+                    some = True
+        n = s * cap
+        if some:
+            d_l[:] = np.inf
+            _distance_rows(target, closed, x0, y0, far, ra, rb, d_l, sx, sy, src, reg, 2)
+            for i in range(rb - ra):
+                for c in range(w):
+                    d = d_arc[i, c]
+                    if d <= reach and not (src[ra + i, c] or reg[ra + i, c]):
+                        tl = d_l[i, c] if d_l[i, c] <= far else 1e9
+                        if tl - d >= 1.0:
+                            rows[n] = ra + i
+                            cols[n] = c
+                            n += 1
+        counts[s] = n - s * cap
+    _compact(counts, cap, cols)
+    return _compact(counts, cap, rows)
 
 
 # -- fill: the membrane (Laplace) fill of Γ, relaxed level by level -------------------------
@@ -306,37 +483,87 @@ def prolong_add_kernel(ce, ck, u, kind):
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
-def band_means_kernel(index, rows, cols, g, values, under, mean_l, mean_u):
-    """For each listed pixel i at window (rows[i], cols[i]) (mean_l, mean_u: one row each): the
-    means of ``values`` and ``under`` ((n, C), one row per band pixel) over the band pixels
-    j = index[r + dy, c + dx] >= 0 within the Gaussian's reach,
-    weighted g[dy + R] g[dx + R] (``g`` of length 2R + 1) and normalised by the weights the
-    band holds (dy outer, dx inner, in increasing order)."""
+def band_means_kernel(row_start, bcols, y0, rows, cols, g, values, under, mean_l, mean_u,
+                      scratch_j, scratch_w):
+    """For each listed pixel i at picture (rows[i], cols[i]) (mean_l, mean_u: one row each):
+    the means of ``values`` and ``under`` ((n, C), one row per band pixel) over the band's
+    pixels within the Gaussian's reach, weighted g[dy + R] g[dx + R] (``g`` of length
+    2R + 1) and normalised by the weights the band holds (dy outer, dx inner, in increasing
+    order). The band's pixels are in row order: those of picture row y0 + k are
+    row_start[k]:row_start[k + 1], their columns ``bcols`` increasing (a binary search
+    finds each row's first one in reach: no window-sized table). Each pixel's neighbours
+    and weights are gathered first (``scratch_j``, ``scratch_w``: a row of (2R + 1)^2 per
+    thread of the pool), then each channel summed over them in that order in a register."""
     nch = values.shape[1]
-    h, w = index.shape
+    nrows = row_start.shape[0] - 1
     R = (g.shape[0] - 1) // 2
     for i in nb.prange(rows.shape[0]):
+        t = nb.get_thread_id()
+        js = scratch_j[t]
+        ws = scratch_w[t]
         r = rows[i]
         c = cols[i]
+        m = 0
         wsum = 0.0
-        al = np.zeros(nch)
-        au = np.zeros(nch)
         for dy in range(-R, R + 1):
-            y = r + dy
-            if y < 0 or y >= h:
+            iy = r + dy - y0
+            if iy < 0 or iy >= nrows:
                 continue
-            for dx in range(-R, R + 1):
-                x = c + dx
-                if x < 0 or x >= w:
-                    continue
-                j = index[y, x]
-                if j < 0:
-                    continue
-                wt = g[dy + R] * g[dx + R]
+            lo = row_start[iy]
+            hi = row_start[iy + 1]
+            while lo < hi:  # the first pixel of the row at column >= c - R
+                mid = (lo + hi) // 2
+                if bcols[mid] < c - R:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            gy = g[dy + R]
+            j = lo
+            end = row_start[iy + 1]
+            while j < end and bcols[j] <= c + R:
+                wt = gy * g[bcols[j] - c + R]
                 wsum += wt
-                for k in range(nch):
-                    al[k] += wt * values[j, k]
-                    au[k] += wt * under[j, k]
+                js[m] = j
+                ws[m] = wt
+                m += 1
+                j += 1
         for k in range(nch):
-            mean_l[i, k] = al[k] / wsum
-            mean_u[i, k] = au[k] / wsum
+            al = 0.0
+            au = 0.0
+            for q in range(m):
+                al += ws[q] * values[js[q], k]
+                au += ws[q] * under[js[q], k]
+            mean_l[i, k] = al / wsum
+            mean_u[i, k] = au / wsum
+
+
+# -- outline: the layer blended over the picture under it ------------------------------------
+
+
+@nb.njit(cache=True, fastmath=False)
+def blend_kernel(picture, flat, values, under, alpha, carry, at, mean_l, mean_u, out):
+    """The soft outline's composite at the band's pixels, in float32 as NumPy's arithmetic of
+    compose.outline.OutlineLayer.composite: out[i] = alpha[i] values[i] + (1 − alpha[i])
+    under[i]; at the carried pixels at[q] (the rows q of ``mean_l``, ``mean_u``), with
+    c = carry[at[q]]: out · (1 + c (m_l / m_u − 1)) where m_l < m_u, else
+    out + c (m_l − m_u); then picture[flat[i]] = out[i] (``picture``: (P, C) rows)."""
+    one = np.float32(1.0)
+    n, nch = values.shape
+    for i in range(n):
+        a = alpha[i]
+        b = one - a
+        for k in range(nch):
+            out[i, k] = a * values[i, k] + b * under[i, k]
+    for q in range(at.shape[0]):
+        i = at[q]
+        c = carry[i]
+        for k in range(nch):
+            ml = mean_l[q, k]
+            mu = mean_u[q, k]
+            if ml < mu:
+                out[i, k] = out[i, k] * (one + c * (ml / mu - one))
+            else:
+                out[i, k] = out[i, k] + c * (ml - mu)
+    for i in range(n):
+        for k in range(nch):
+            picture[flat[i], k] = out[i, k]

@@ -13,8 +13,9 @@ the layer (the original, or Γ's fill) shows through beyond it:
 Inside Λ the coverage is 1 (the layer alone, as before), and beyond the band it is 0 (the
 under picture, bit for bit). The fixed arc needs no band: the field is C¹ with F = 0 there.
 
-Public: :func:`outline_coverage`, :func:`half_plane_coverage`, :class:`OutlineLayer`,
-:data:`RIM`.
+Public: :func:`outline_coverage`, :func:`half_plane_coverage`, :func:`carry_weight`,
+:func:`outline_band` (the band a step's layer reaches, sparse), :func:`near_field`,
+:class:`OutlineLayer`, :data:`RIM`, :data:`REACH`.
 
 Conventions: pixel (x, y) = (column, row), y down, the centre of pixel ``[r, c]`` at
 (x=c, y=r), its footprint the unit square around it; polylines (N, 2) float (x, y); a
@@ -31,7 +32,7 @@ from ..errors import InputError
 from . import _kernels as K
 
 __all__ = ["RIM", "REACH", "outline_coverage", "half_plane_coverage", "carry_weight",
-           "OutlineLayer"]
+           "outline_band", "near_field", "OutlineBand", "OutlineLayer"]
 
 RIM = 2.0
 """Pixels the warped layer reaches beyond L by default: the photo's own edge is 1-2 px soft
@@ -175,18 +176,166 @@ def carry_weight(dist, rim, reach):
     return (t * t * (3.0 - 2.0 * t)).astype(np.float32)
 
 
-class OutlineLayer:
-    """The warped layer of one step beyond L: its band of pixels, their coverage and the
-    warped values the transport leaves there (:func:`rgbnwarp.streaming.band_layer`).
+class OutlineBand:
+    """The band beyond L that a step's warped layer reaches (:func:`outline_band`).
+
+    Attributes
+    ----------
+    rows, cols : (n,) int64 arrays
+        Its pixels in the picture, in row order (``np.nonzero``'s).
+    alpha : (n,) float32 array
+        Their coverage (:func:`outline_coverage`'s values).
+    carry : (n,) float32 array
+        How much of the layer's smooth shading reaches them (:func:`carry_weight`).
+    box : (x0, y0, x1, y1)
+        The pixels' bounding box (half-open).
+    """
+
+    def __init__(self, rows, cols, alpha, carry):
+        self.rows, self.cols, self.alpha, self.carry = rows, cols, alpha, carry
+        self.box = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
+
+    def __len__(self):
+        return int(self.rows.size)
+
+
+def _scratch(k, w):
+    """Each pool thread's ``k`` strip arrays of ``w`` columns (the strip kernels')."""
+    import numba
+
+    return np.empty((numba.config.NUMBA_NUM_THREADS, k, K.STRIP, w))
+
+
+def _curve_box(pts, pad, shape):
+    """The box of a polyline's points padded by ``pad`` px, in an (H, W) picture, or None."""
+    h, w = shape
+    x0 = max(int(math.floor(pts[:, 0].min())) - pad, 0)
+    y0 = max(int(math.floor(pts[:, 1].min())) - pad, 0)
+    x1 = min(int(math.ceil(pts[:, 0].max())) + pad + 1, w)
+    y1 = min(int(math.ceil(pts[:, 1].max())) + pad + 1, h)
+    return None if x1 <= x0 or y1 <= y0 else (x0, y0, x1, y1)
+
+
+def outline_band(curve, region, *, rim=RIM, reach=REACH, closed=False):
+    """The pixels beyond L that a step's warped layer reaches, with their coverage and carry.
 
     Parameters
     ----------
-    band : (h, w) bool array
-        Pixels of the field's window outside Λ that the layer reaches.
+    curve : (N, 2) float array
+        L in pixel (x, y), the new outline (N >= 2).
+    region : (H, W) bool array
+        Λ in the picture.
+    rim : float
+        The coverage's rim (px, :func:`outline_coverage`); 0: no band.
+    reach : float
+        Where the carry of the layer's smooth shading ends (px beyond L, :func:`carry_weight`).
+    closed : bool
+        L closes on itself.
+
+    Returns
+    -------
+    OutlineBand or None
+        The pixels outside Λ whose coverage or carry is above 0 -- the values of
+        :func:`outline_coverage` and :func:`carry_weight` there, bit for bit -- or None
+        when there are none.
+
+    Notes
+    -----
+    One compiled pass (``compose._kernels.band_pixels_kernel``) over L's box padded by the
+    farther of the two reaches, a strip of rows at a time: the work is the band's and a
+    comparison per pixel of the box, with no box-sized array.
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+    if not rim > 0:
+        return None
+    pts = np.ascontiguousarray(curve, dtype=np.float64)
+    region = np.asarray(region, dtype=bool)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
+        raise InputError(f"curve must be an (N, 2) array of N >= 2 finite (x, y) points, got "
+                         f"shape {pts.shape}")
+    pad = int(math.ceil(max(rim + 1.0, reach))) + 1
+    box = _curve_box(pts, pad, region.shape)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    region = np.ascontiguousarray(region)
+    # (sized for the box, touched only as far as the band goes)
+    rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
+    alpha, carry = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
+    n = K.band_pixels_kernel(pts, bool(closed), x0, y0, h, w, region, float(rim), float(reach),
+                             float(pad), rows, cols, alpha, carry, _scratch(3, w))
+    if not n:
+        return None
+    return OutlineBand(rows[:n] + y0, cols[:n] + x0, alpha[:n].copy(), carry[:n].copy())
+
+
+def near_field(arc, target, source, region, *, reach=REACH, closed=False):
+    """The object's old near field: pixels just outside its old outline that its layer
+    carries beyond L, so that their old place is uncovered too (and refilled).
+
+    Parameters
+    ----------
+    arc : (M, 2) float array or None
+        The moving arc of the ROI (the whole ROI for a closed L), pixel (x, y).
+    target : (N, 2) float array
+        L, pixel (x, y).
+    source, region : (H, W) bool arrays
+        Ω and Λ (the pixels they cover are not the near field).
+    reach : float
+        How far from the arc (px).
+    closed : bool
+        The arc and L close on themselves.
+
+    Returns
+    -------
+    (rows, cols) int64 arrays or None
+        The pixels not covered, within ``reach`` of the arc and at least a pixel farther
+        from L than from it (only where the outline moved in, past the pixel), in row
+        order; None if none.
+
+    Notes
+    -----
+    One compiled pass over the arc's box (``compose._kernels.near_field_kernel``), a strip
+    of rows at a time; the distance to L only in strips that hold a candidate pixel.
+
+    Conventions: pixel (x, y) = (column, row), y down.
+    """
+    if arc is None or not reach > 0:
+        return None
+    pts = np.ascontiguousarray(arc, dtype=np.float64)
+    source, region = np.asarray(source, dtype=bool), np.asarray(region, dtype=bool)
+    box = _curve_box(pts, int(math.ceil(reach)) + 1, region.shape)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    rows, cols = np.empty(h * w, np.int64), np.empty(h * w, np.int64)
+    # (a pixel farther from L than reach + 1 is a pixel 1 px farther from it than from the arc)
+    n = K.near_field_kernel(pts, bool(closed), np.ascontiguousarray(target, dtype=np.float64),
+                            bool(closed), x0, y0, h, w, np.ascontiguousarray(source),
+                            np.ascontiguousarray(region), float(reach), float(reach) + 1.0, rows,
+                            cols, _scratch(4, w))
+    if not n:
+        return None
+    return rows[:n] + y0, cols[:n] + x0
+
+
+class OutlineLayer:
+    """The warped layer of one step beyond L: its band of pixels, their coverage and the
+    warped values the transport leaves there.
+
+    Parameters
+    ----------
+    rows, cols : (n,) int arrays
+        The band's pixels in the picture, in row order (:class:`OutlineBand`).
     alpha : (n,) float32 array
-        Their coverage (:func:`outline_coverage`), in the order of ``np.nonzero(band)``.
+        Their coverage (:func:`outline_coverage`).
     origin : (x0, y0)
-        The window's top-left pixel.
+        The top-left pixel of the field's window, which holds the band.
+    shape : (h, w)
+        The window's size.
     relit : bool
         Keep the relit result's values besides the colour warp's.
     carry : (n,) float32 array, optional
@@ -195,31 +344,64 @@ class OutlineLayer:
 
     Attributes
     ----------
-    rows, cols : (n,) int arrays
-        The band's pixels in the picture.
+    band : (h, w) bool array
+        The band in the window.
     color, result : (n, 3) float32 arrays
         The layer's colour warp and (relit) result there, NaN until transported.
+    buffers : dict or None
+        Global mode (set to ``{}`` to ask for them): the layer's transported ``albedo``,
+        ``normals``, residue ``split`` and ``known`` at the band, to relight it under the
+        new light at the end (:meth:`relight`).
     """
 
-    def __init__(self, band, alpha, origin, relit, carry=None):
-        self.band = np.asarray(band, dtype=bool)
+    def __init__(self, rows, cols, alpha, origin, shape, relit, carry=None):
+        self.rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        self.cols = np.asarray(cols, dtype=np.int64).reshape(-1)
         self.origin = (int(origin[0]), int(origin[1]))
-        rr, cc = np.nonzero(self.band)
+        n = self.rows.size
         self.alpha = np.asarray(alpha, dtype=np.float32).reshape(-1)
-        self.carry = (np.zeros(rr.size, np.float32) if carry is None
+        self.carry = (np.zeros(n, np.float32) if carry is None
                       else np.asarray(carry, dtype=np.float32).reshape(-1))
-        if self.alpha.shape != rr.shape or self.carry.shape != rr.shape:
-            raise InputError(f"alpha and carry need {rr.size} values (the band's pixels), got "
-                             f"{self.alpha.size} and {self.carry.size}")
+        if self.alpha.shape != (n,) or self.carry.shape != (n,) or self.cols.shape != (n,):
+            raise InputError(f"rows, cols, alpha and carry need one value per band pixel ({n}), "
+                             f"got {self.cols.size}, {self.alpha.size} and {self.carry.size}")
         self.carry = np.maximum(self.carry - self.alpha, 0.0)  # (the coverage's share is taken)
-        self.rows, self.cols = rr + self.origin[1], cc + self.origin[0]
-        self.index = np.full(self.band.shape, -1, np.int32)  # (a window-sized map: 4 B/px)
-        self.index[rr, cc] = np.arange(rr.size, dtype=np.int32)
-        self.color = np.full((rr.size, 3), np.nan, np.float32)
-        self.result = np.full((rr.size, 3), np.nan, np.float32) if relit else None
+        self.band = np.zeros((int(shape[0]), int(shape[1])), bool)
+        self.band[self.rows - self.origin[1], self.cols - self.origin[0]] = True
+        if n and not np.all(np.diff(self.rows * _KEY + self.cols) > 0):
+            raise InputError("rows and cols must list the band's pixels once each, in row order")
+        self._row_start = None
+        self.color = np.full((n, 3), np.nan, np.float32)
+        self.result = np.full((n, 3), np.nan, np.float32) if relit else None
+        self.buffers = None
+        self.under = self.written = None  # global mode: the relit picture's, at the blend
 
     def __len__(self):
         return int(self.rows.size)
+
+    def _rows(self):
+        """The band's first row and each of its rows' first pixel (row order): (y0, (m + 1,)
+        offsets)."""
+        if self._row_start is None:
+            y0 = int(self.rows[0]) if len(self) else 0
+            y1 = int(self.rows[-1]) + 1 if len(self) else 0
+            self._row_start = (y0, np.searchsorted(self.rows, np.arange(y0, y1 + 1)))
+        return self._row_start
+
+    def positions(self, rows, cols):
+        """Where the pixels (``rows``, ``cols``, picture; all in the band) are in it."""
+        key = self.rows * _KEY + self.cols
+        return np.searchsorted(key, np.asarray(rows, np.int64) * _KEY + np.asarray(cols, np.int64))
+
+    def release(self):
+        """Drop the window-sized mask (a layer kept for a new light at the end keeps only
+        its band's values)."""
+        self.band = None
+
+    def flat(self, box_origin, width):
+        """The band's pixels as flat indices of a C-ordered box of ``width`` columns at
+        ``box_origin`` (x, y)."""
+        return (self.rows - int(box_origin[1])) * int(width) + (self.cols - int(box_origin[0]))
 
     def keep_hard(self, where):
         """No coverage and no carry at the band's pixels where ``where`` ((n,) bool) is True:
@@ -244,13 +426,57 @@ class OutlineLayer:
         neither picture is, and a gain only ever darkens: over a black background the
         layer's light is added, not multiplied.
         """
-        ys, xs = self.rows - int(box_origin[1]), self.cols - int(box_origin[0])
-        under = picture[ys, xs]
+        flat = self.flat(box_origin, picture.shape[1])
+        rows = _pixel_rows(picture)
+        self._blend_into(rows, flat, values, rows.take(flat, axis=0))
+
+    def blend_relit(self, color, result, hard, box_origin=(0, 0)):
+        """:meth:`blend` of the colour warp over ``color``, then :meth:`keep_hard` of ``hard``,
+        then :meth:`blend` of the relit result over ``result``: the same bits, with the local
+        means of both pictures gathered in one pass (:meth:`means` over their channels side
+        by side; the relit blend's carried pixels are some of the colour one's)."""
+        flat = self.flat(box_origin, color.shape[1])
+        color_rows, result_rows = _pixel_rows(color), _pixel_rows(result)
+        under_c, under_r = color_rows.take(flat, axis=0), result_rows.take(flat, axis=0)
+        at = np.flatnonzero(self.carry > 0)
+        means = None
+        if at.size:
+            means = self.means(np.concatenate([self.color, self.result], axis=1),
+                               np.concatenate([under_c, under_r], axis=1), at)
+        self._blend_into(color_rows, flat, self.color, under_c, at, None if means is None else
+                         (means[0][:, :3], means[1][:, :3]))
+        self.keep_hard(hard)
+        if means is not None:
+            still = self.carry[at] > 0
+            at, means = at[still], (means[0][still, 3:], means[1][still, 3:])
+        out = self._blend_into(result_rows, flat, self.result, under_r, at, means)
+        if self.buffers is not None:
+            self.under, self.written = under_r, out
+
+    def _blend_into(self, rows, flat, values, under, at=None, means=None):
+        """:meth:`composite` written into the picture's ``rows`` at ``flat`` in one compiled
+        pass (``compose._kernels.blend_kernel``, the same bits); returns the values."""
+        if at is None:
+            at = np.flatnonzero(self.carry > 0)
+        if means is None:
+            means = self.means(values, under, at) if at.size else (np.zeros((0, values.shape[1]), np.float32),) * 2
+        out = np.empty(values.shape, np.float32)
+        K.blend_kernel(rows, flat, np.ascontiguousarray(values, np.float32),
+                       np.ascontiguousarray(under, np.float32), self.alpha, self.carry, at,
+                       np.ascontiguousarray(means[0], np.float32),
+                       np.ascontiguousarray(means[1], np.float32), out)
+        return out
+
+    def composite(self, values, under, at=None, means=None):
+        """The blended values ((n, C) float32) of the layer's ``values`` over ``under`` (both
+        (n, C)), as :meth:`blend` writes them; ``at`` and ``means``: the carried pixels and
+        their local means when already gathered."""
         a = self.alpha[:, None]
         out = a * values + (np.float32(1.0) - a) * under
-        at = np.flatnonzero(self.carry > 0)
+        if at is None:
+            at = np.flatnonzero(self.carry > 0)
         if at.size:
-            mean_l, mean_u = self._means(values, under, at)
+            mean_l, mean_u = self.means(values, under, at) if means is None else means
             c = self.carry[at, None]
             # darker (a shadow) as a gain, which keeps the grain under it and stays >= 0;
             # brighter (a rim light) as the added difference of the means, which is bounded
@@ -258,23 +484,44 @@ class OutlineLayer:
             dark = mean_l < mean_u
             gain = np.float32(1.0) + c * (mean_l / np.where(dark, mean_u, np.float32(1.0)) - np.float32(1.0))
             out[at] = np.where(dark, out[at] * gain, out[at] + c * (mean_l - mean_u))
-        picture[ys, xs] = out
+        return out
 
-    def _means(self, values, under, at):
-        """Gaussian means (sigma :data:`CARRY_SIGMA`, to 3 sigma) of the layer and of the
-        picture under it at the band's pixels ``at`` (indices), over the band (normalised by
-        the weight it holds; ``compose._kernels.band_means_kernel``: the band's work, not its
-        box's)."""
+    def means(self, values, under, at):
+        """Gaussian means (sigma :data:`CARRY_SIGMA`, to 3 sigma) of the layer's ``values``
+        and of the picture ``under`` it ((n, C) each) at the band's pixels ``at``
+        (indices), over the band (normalised by the weight it holds;
+        ``compose._kernels.band_means_kernel``: the band's work, not its box's). Each
+        channel's means are its own (channels side by side give each one's bits)."""
         from .. import _parallel
 
         reach = int(np.ceil(3 * CARRY_SIGMA))
         d = np.arange(-reach, reach + 1, dtype=np.float64)
         g = np.exp(-0.5 * (d / CARRY_SIGMA) ** 2)
-        rr = (self.rows[at] - self.origin[1]).astype(np.int64)
-        cc = (self.cols[at] - self.origin[0]).astype(np.int64)
+        y0, row_start = self._rows()
         vals = np.ascontiguousarray(np.nan_to_num(values, nan=0.0), dtype=np.float64)
         und = np.ascontiguousarray(under, dtype=np.float64)
         mean_l = np.empty((at.size, vals.shape[1]))
         mean_u = np.empty((at.size, vals.shape[1]))
-        _parallel.run(K.band_means_kernel, self.index, rr, cc, g, vals, und, mean_l, mean_u)
+        import numba
+
+        taps = len(g) * len(g)
+        threads = numba.config.NUMBA_NUM_THREADS
+        _parallel.run(K.band_means_kernel, row_start, self.cols, y0, self.rows[at], self.cols[at],
+                      g, vals, und, mean_l, mean_u, np.empty((threads, taps), np.int64),
+                      np.empty((threads, taps)), chunk=MEANS_CHUNK)
         return (np.maximum(mean_l, 0.0).astype(np.float32), np.maximum(mean_u, 0.0).astype(np.float32))
+
+
+MEANS_CHUNK = 256
+"""Band pixels per dynamic chunk of the means kernel (a few microseconds of work each)."""
+
+_KEY = 1 << 32  # (row, col) -> one sortable key
+
+
+def _pixel_rows(picture):
+    """An (H, W, C) C-contiguous picture as (H W, C): a view (blend writes through it)."""
+    if not (isinstance(picture, np.ndarray) and picture.ndim == 3 and picture.flags.c_contiguous
+            and picture.flags.writeable):
+        raise InputError("the picture to blend over must be a writable C-contiguous (H, W, C) "
+                         "array (blended in place)")
+    return picture.reshape(-1, picture.shape[2])

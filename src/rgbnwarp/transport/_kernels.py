@@ -265,7 +265,9 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
     """Colour-only step: dst[y0 + r, x0 + c] = src bilinearly at W for window pixels
     with region[r, c] != 0; outside[r, c] flags reads beyond the half-pixel border
     (False off the region); det_min[r], n_folded[r]: per-row min det(DW) and
-    count of det(DW) <= 0 over the region (inf, 0 for an empty row).
+    count of det(DW) <= 0 over the region (inf, 0 for an empty row). ``region`` holds
+    codes: bit 1 Λ, bit 2 pixels transported alike but neither counted nor flagged in
+    ``outside`` (the soft band beyond L, compose.outline).
 
     src and dst cover the box at (bx, by) of an (h, w) picture (the whole picture: 0, 0
     and its shape): W, its corners and the clamping are the picture's, the indices the
@@ -281,12 +283,15 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
             outside[r, c] = False
             if region[r, c] == 0:
                 continue
-            (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
+            (mp, nq, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
              out_, fits) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw)
+            counted = (region[r, c] & 1) != 0  # (code 2: the band beyond L, not counted)
+            if counted:
+                mn, nf = mp, nq
             if not fits:
                 bad[r] = 1
                 continue
-            outside[r, c] = out_
+            outside[r, c] = out_ and counted
             for k in range(nch):
                 dst[y0 + r - by, x0 + c - bx, k] = (w00 * src[ya, xa, k] + w01 * src[ya, xb, k]
                                                     + w10 * src[yb, xa, k] + w11 * src[yb, xb, k])
@@ -317,7 +322,7 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
     region[r, c] != 0 (see above); d_result gets the warped previous result
     (``prev``, sampled only when use_prev, else the colour sample), which
     relight_region_kernel then replaces where d_known. outside, det_min,
-    n_folded as in warp_step_color_kernel. When with_split: w_split[r, c] (window
+    n_folded as in warp_step_color_kernel (its region codes too). When with_split: w_split[r, c] (window
     scratch, (ho, wo, 12)) = split at W(x) from the known corners, ``neutral`` (12,)
     where the residue is not known (not written off the region). Every buffer covers the
     box at (bx, by) of an (h, w) picture, as in warp_step_color_kernel (bad likewise)."""
@@ -335,12 +340,15 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                 continue
             Y = y0 + r - by
             X = x0 + c - bx
-            (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
+            (mp, nq, j00, j01, j10, j11, xa, xb, ya, yb, w00, w01, w10, w11,
              out_, fits) = _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw)
+            counted = (region[r, c] & 1) != 0  # (code 2: the band beyond L, not counted)
+            if counted:
+                mn, nf = mp, nq
             if not fits:
                 bad[r] = 1
                 continue
-            outside[r, c] = out_
+            outside[r, c] = out_ and counted
             for k in range(3):
                 cw[k] = (w00 * color[ya, xa, k] + w01 * color[ya, xb, k]
                          + w10 * color[yb, xa, k] + w11 * color[yb, xb, k])

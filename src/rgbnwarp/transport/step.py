@@ -124,9 +124,10 @@ def _rows_box(rows):
             int(rows[:, 3].max()) + 1)
 
 
-def _step_inputs(displacement, jacobian, region, origin, image_shape):
+def _step_inputs(displacement, jacobian, region, origin, image_shape, band=None):
     """Check the field window arrays of one warp step; returns (F, J, region uint8, x0, y0)
-    (``image_shape``: :func:`_box` of the buffers)."""
+    (``image_shape``: :func:`_box` of the buffers; ``band``: pixels transported with the
+    region but not counted, code 2 in the kernels' region)."""
     F = np.asarray(displacement)
     J = np.asarray(jacobian)
     if F.ndim != 3 or F.shape[2] != 2:
@@ -143,8 +144,15 @@ def _step_inputs(displacement, jacobian, region, origin, image_shape):
     window_slices(F.shape[:2], origin, (H, W))  # inside the picture (the message says so)
     rows, cols = window_slices(F.shape[:2], (int(origin[0]) - bx, int(origin[1]) - by), (bh, bw))
     x0, y0 = cols.start + bx, rows.start + by
+    codes = np.ascontiguousarray(reg).view(np.uint8)
+    if band is not None:
+        b = np.asarray(band)
+        if b.shape != reg.shape or b.dtype != np.bool_:
+            raise InputError(f"band must be a boolean (H, W) array like the region {reg.shape}, got "
+                             f"{b.dtype} {b.shape}")
+        codes = codes | (np.ascontiguousarray(b).view(np.uint8) << 1)  # (1: Λ, 2: the band)
     return (np.ascontiguousarray(F, dtype=np.float64), np.ascontiguousarray(J, dtype=np.float64),
-            np.ascontiguousarray(reg).view(np.uint8), x0, y0)
+            codes, x0, y0)
 
 
 def _out_buffer(dst, shape, name):
@@ -158,7 +166,7 @@ def _out_buffer(dst, shape, name):
 
 
 def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0),
-                     box_origin=(0, 0), image_shape=None):
+                     box_origin=(0, 0), image_shape=None, band=None):
     """One warp step of a colour picture, written in place: ``dst = src ∘ W`` on Λ.
 
     The pipeline's colour transport, fused: for the window pixels where
@@ -188,6 +196,10 @@ def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0),
         ``image_shape`` (default: they are the whole picture): W(x), its clamping and
         ``outside`` are the picture's, so the same bits as on the whole picture, as long
         as the box holds the window and :func:`read_box` (else InputError).
+    band : (h, w) bool array, optional
+        More window pixels transported in the same pass, the same way, but left out of
+        ``outside``, ``min_det`` and ``n_folded`` (the soft band beyond L that the pipeline
+        takes out of ``dst`` and puts back, :mod:`rgbnwarp.compose.outline`).
 
     Returns
     -------
@@ -209,7 +221,7 @@ def warp_step_colors(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     if np.may_share_memory(s, d):
         raise InputError("src and dst must be different arrays (dst is written while src is read)")
     box = _box(box_origin, image_shape, s.shape)
-    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box)
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box, band)
     outside = np.empty(reg.shape, np.bool_)
     det_min = np.empty(reg.shape[0])
     n_folded = np.empty(reg.shape[0], np.int64)
@@ -273,7 +285,8 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
-                    prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None):
+                    prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None,
+                    band=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -309,6 +322,9 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     box_origin, image_shape : optional
         Every buffer (and ``split``) covers only this box of the picture, as in
         :func:`warp_step_colors`.
+    band : (h, w) bool array, optional
+        More window pixels transported (the split too) in the same pass but not counted,
+        as in :func:`warp_step_colors`.
 
     Returns
     -------
@@ -329,7 +345,7 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                 raise InputError(f"dst.{n} shares memory with src.{m}; dst is written while src "
                                  "is read: pass copies")
     box = _box(box_origin, image_shape, shape)
-    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box)
+    F, J, reg, x0, y0 = _step_inputs(displacement, jacobian, region, origin, box, band)
     outside = np.empty(reg.shape, np.bool_)
     det_min = np.empty(reg.shape[0])
     n_folded = np.empty(reg.shape[0], np.int64)
