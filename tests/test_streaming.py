@@ -106,7 +106,9 @@ def test_a_one_step_tiled_warp_holds_no_split_over_its_box():
     for tile in (None, 64):
         tracemalloc.start()
         try:
-            res = warp(rgbn, sketch, lighting=lighting, tile=tile, memory_limit="off")
+            # (depth="keep": the scale model's relief over Ω's box is counted in test_depth.py)
+            res = warp(rgbn, sketch, lighting=lighting, tile=tile, memory_limit="off",
+                       depth="keep")
             _, peaks[tile] = tracemalloc.get_traced_memory()
         finally:
             tracemalloc.stop()
@@ -177,10 +179,11 @@ def test_the_estimate_bounds_what_a_warp_allocates(scene):
     rgbn, lighting, sketch = scene
     from rgbnwarp.pipeline import _guard_memory
 
-    est = _guard_memory(rgbn, sketch, True, None, "off")
+    # (depth="keep": the scale model's own share is measured in test_depth.py)
+    est = _guard_memory(rgbn, sketch, True, None, "off", depth="keep")
     tracemalloc.start()
     try:
-        warp(rgbn, sketch, lighting=lighting, memory_limit="off")
+        warp(rgbn, sketch, lighting=lighting, memory_limit="off", depth="keep")
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -313,7 +316,9 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
             "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / "out")]
     assert main(argv + ["--memory-limit", "2M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ")
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ")
     assert "(--memory-limit)" in err and "raise --memory-limit to at least" in err
     assert not (tmp_path / "out").exists()
     assert main(argv + ["--tile", "0"]) == 2
@@ -345,7 +350,9 @@ def test_cli_refuses_from_the_headers_before_decoding(tmp_path, capsys, monkeypa
     monkeypatch.setattr(B, "load_rgbn", decoded)
     assert main(argv + ["--memory-limit", "1M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ") and "(--memory-limit)" in err
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ") and "(--memory-limit)" in err
     assert not (tmp_path / "out").exists()
     # the estimate from the header holds the buffers' loading and the outputs' writing too
     sk = demo_sketch((120, 160))

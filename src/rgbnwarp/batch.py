@@ -10,10 +10,16 @@ processes by default, or an existing cluster (``scheduler="tcp://HOST:PORT"``).
 Guarantees
 ----------
 - **Atomic frames.** A frame's files are written into a hidden staging folder
-  ``OUT/.NAME.*.part`` beside the final one and the folder is renamed to
-  ``OUT/NAME`` only when every file is written, so ``OUT/NAME`` exists only
-  when the frame is complete. :func:`frame_is_complete` (what ``--resume``
-  checks) also requires a readable ``report.json`` in it.
+  beside the final one, which takes ``OUT/NAME``'s place only when every file is
+  written (:func:`rgbnwarp.pipeline.save_result`, one directory operation), so
+  ``OUT/NAME`` holds a complete frame, the earlier one or none, even when a worker
+  is killed. :func:`frame_is_complete` (what ``--resume`` checks) also reads the
+  frame's ``report.json`` and checks every picture is a whole PNG of the report's size.
+- **One batch per output folder.** A batch holds ``OUT``'s lock
+  (:func:`rgbnwarp._atomic.output_lock`) from start to end: a second batch into the
+  same folder is refused at once, naming the first one's pid. Before any frame runs,
+  what an interrupted batch left (staging folders, a frame killed mid-publish) is
+  recovered or removed.
 - **Failures stay local.** A frame whose inputs are bad (unreadable picture,
   wrong sizes, bad sketch, nothing to relight with) is reported with its name,
   its manifest row and the error message, and the other frames still finish.
@@ -22,8 +28,7 @@ Guarantees
   times); a frame rewritten after a retry replaces the earlier copy whole.
 
 Workers must see the manifest's files under the same paths (paths are made
-absolute on the submitting machine) and have rgbnwarp installed; one batch
-should write into a given output folder at a time.
+absolute on the submitting machine) and have rgbnwarp installed.
 """
 
 from __future__ import annotations
@@ -32,12 +37,10 @@ import contextlib
 import csv
 import glob
 import logging
-import json
 import os
 import re
 import shutil
 import sys
-import tempfile
 import time
 import uuid
 import warnings
@@ -63,8 +66,9 @@ __all__ = [
     "run_batch",
 ]
 
-COLUMNS = ("albedo", "normals", "shaded", "sketch", "mask", "name")
-"""Manifest columns (the first four are required; ``sketch`` may come from ``sketch=``)."""
+COLUMNS = ("albedo", "normals", "shaded", "sketch", "mask", "name", "folder")
+"""Manifest columns (the first four are required, or come from ``folder``; ``sketch`` may
+come from ``sketch=``)."""
 
 REQUIRED_COLUMNS = ("albedo", "normals", "shaded", "sketch")
 
@@ -84,12 +88,15 @@ class Frame:
         Position in the manifest (0-based).
     name : str
         Output folder name (``OUT/NAME``).
-    albedo, normals, shaded, sketch : str
-        Absolute paths of the inputs.
-    mask : str or None
-        Absolute path of the mask, if any.
+    albedo, normals, shaded, sketch : str or OraLayer
+        Absolute paths of the inputs (or layers of an ``.ora`` file, found in a
+        ``folder``: :class:`rgbnwarp.openraster.OraLayer`).
+    mask : str, OraLayer or None
+        The mask, if any.
     where : str
         Where the entry is in the manifest, for messages (``row 3``, ``frames[2]``).
+    normals_y : {"up", "down"} or None
+        What the row's folder says of its normal map (``report.json``), if anything.
     """
 
     index: int
@@ -100,6 +107,7 @@ class Frame:
     sketch: str
     mask: str | None = None
     where: str = ""
+    normals_y: str | None = None
 
 
 @dataclass(frozen=True)
@@ -113,10 +121,13 @@ class FrameOptions:
     colorspace : {"srgb", "linear", None}
         Encoding of 8/16-bit pictures (None: by file type, see
         :func:`rgbnwarp.buffers.load_rgbn`).
-    normals_y : {"up", "down"}
-        Frame of the normal maps (and of the written ``warped_normals``).
+    normals_y : {"up", "down"} or None
+        Frame of the normal maps (and of the written ``warped_normals``); None: what a
+        frame's folder says (:attr:`Frame.normals_y`), else ``"up"``.
     float_arrays : bool
         Also write float32 ``.npy`` outputs.
+    layers : bool
+        Also write each frame's ``layers.ora`` (:func:`rgbnwarp.openraster.save_layers`).
     lighting : str or None
         Path of a light and material JSON (``rgbnwarp estimate-light --json``)
         used for every frame instead of each frame's strokes.
@@ -124,9 +135,10 @@ class FrameOptions:
 
     warp: WarpOptions = field(default_factory=WarpOptions)
     colorspace: str | None = None
-    normals_y: str = "up"
+    normals_y: str | None = None
     float_arrays: bool = False
     lighting: str | None = None
+    layers: bool = False
 
 
 @dataclass
@@ -221,8 +233,10 @@ def read_manifest(path, *, sketch=None) -> list:
         list of frame objects, or ``{"frames": [...], ...}`` whose other keys
         (any column, e.g. one ``"sketch"``) are defaults for every frame.
         Columns: ``albedo``, ``normals``, ``shaded``, ``sketch`` (required),
-        ``mask`` and ``name`` (optional). Relative paths are relative to the
-        manifest's folder.
+        ``mask``, ``name`` and ``folder`` (optional): a folder (or ``.ora`` file)
+        whose pictures and ``sketch.json`` are found by name
+        (:func:`rgbnwarp.inputs.resolve_inputs`) gives the columns the row leaves
+        empty. Relative paths are relative to the manifest's folder.
     sketch : str or Path, optional
         One sketch for every frame (relative to the current folder); frames
         may then leave ``sketch`` out, and a frame's own ``sketch`` wins.
@@ -230,8 +244,9 @@ def read_manifest(path, *, sketch=None) -> list:
     Returns
     -------
     list of Frame
-        In manifest order. ``name`` defaults to the shaded file's stem
-        (characters other than letters, digits, ``.``, ``_``, ``-`` become ``_``).
+        In manifest order. ``name`` defaults to the folder's name, else the
+        shaded file's stem (characters other than letters, digits, ``.``, ``_``, ``-``
+        become ``_``).
 
     Raises
     ------
@@ -270,10 +285,26 @@ def read_manifest(path, *, sketch=None) -> list:
         except TypeError:
             problems.append(f"{where}: every value must be a text (a path or a name)")
             continue
-        missing = [k for k in REQUIRED_COLUMNS if not cells[k] and not (k == "sketch" and default_sketch)]
+        paths = {k: resolve(cells[k]) if cells[k] else None
+                 for k in ("albedo", "normals", "shaded", "sketch", "mask")}
+        normals_y = None
+        if cells["folder"]:
+            from .inputs import resolve_inputs
+
+            try:
+                found = resolve_inputs(resolve(cells["folder"]), **paths)
+            except InputError as exc:
+                problems.append(f"{where}: {exc}")
+                continue
+            # .ora layers stay OraLayer objects (they travel to the workers as they are)
+            paths = {k: (v if v is None or hasattr(v, "read_stored") else str(v))
+                     for k, v in found.as_dict().items()}
+            normals_y = found.normals_y
+        missing = [k for k in REQUIRED_COLUMNS if not paths[k] and not (k == "sketch" and default_sketch)]
         if missing:
             hint = " (or give one sketch for all with sketch=)" if "sketch" in missing else ""
-            problems.append(f"{where}: missing {', '.join(missing)}{hint}")
+            held = " (its folder holds none)" if cells["folder"] else ""
+            problems.append(f"{where}: missing {', '.join(missing)}{held}{hint}")
             continue
         name = cells["name"]
         if name:
@@ -282,7 +313,8 @@ def read_manifest(path, *, sketch=None) -> list:
                                 "letters, digits, '.', '_', '-' (it becomes a folder name)")
                 continue
         else:
-            name = re.sub(r"[^A-Za-z0-9._-]", "_", Path(cells["shaded"]).stem).lstrip("._-") or f"frame{index}"
+            stem = Path(cells["folder"]).stem if cells["folder"] else Path(cells["shaded"]).stem
+            name = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip("._-") or f"frame{index}"
             name = name[:200]
         if name in seen:
             problems.append(f"{where}: name {name!r} repeats {seen[name]}; give each frame a distinct "
@@ -290,10 +322,9 @@ def read_manifest(path, *, sketch=None) -> list:
             continue
         seen[name] = where
         frames.append(Frame(
-            index=index, name=name, albedo=resolve(cells["albedo"]), normals=resolve(cells["normals"]),
-            shaded=resolve(cells["shaded"]),
-            sketch=resolve(cells["sketch"]) if cells["sketch"] else default_sketch,
-            mask=resolve(cells["mask"]) if cells["mask"] else None, where=where))
+            index=index, name=name, albedo=paths["albedo"], normals=paths["normals"],
+            shaded=paths["shaded"], sketch=paths["sketch"] or default_sketch,
+            mask=paths["mask"], where=where, normals_y=normals_y))
     if problems:
         more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
         raise InputError(f"manifest {path}: " + "; ".join(problems[:5]) + more)
@@ -370,59 +401,56 @@ def frame_is_complete(folder) -> bool:
     It must hold a ``report.json`` that reads as a JSON object and every picture
     that such a run writes (``result.png``, ``color_warp.png``, ``alpha.png``,
     ``uncovered.png``, and for relit or relighted frames ``warped_albedo.png``,
-    ``warped_normals.png``, ``residue.png``), each a non-empty file.
+    ``warped_normals.png``, ``residue.png``), each a whole PNG file (its chunks and
+    checksums intact, up to its end marker) of the size the report gives.
     """
+    from . import _formats
+    from ._jsonsafe import JSONTextError
+    from ._jsonsafe import loads as json_loads
+
     folder = Path(folder)
     try:
-        report = json.loads((folder / "report.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError):
+        if (folder / "report.json").stat().st_size > 16 << 20:
+            return False
+        report = json_loads((folder / "report.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, JSONTextError):
         return False
     if not isinstance(report, dict):
         return False
+    image = report.get("image") if isinstance(report.get("image"), dict) else {}
+    size = (image.get("height"), image.get("width"))
     names = _CORE_FILES + (_RGBN_FILES if report.get("mode") != "color" else ())
     for name in names:
+        path = folder / name
         try:
-            st = os.stat(folder / name)
-        except OSError:
+            if path.is_symlink() or not path.is_file():
+                return False
+            data = path.read_bytes()
+            src = _formats.Source(data)
+            if _formats.sniff(data[:8]) != ".png":
+                return False
+            header = _formats.read_header(src, ".png")
+            _formats.check_structure(data, header)
+        except (OSError, _formats.FormatError):
             return False
-        if not (st.st_size > 0 and (folder / name).is_file()):
+        if None not in size and (header.height, header.width) != size:
             return False
     return True
 
 
-def _publish(res, dest: Path, options: FrameOptions):
-    """Write the outputs into a staging folder beside ``dest``, then rename it to ``dest``."""
+def _publish(res, dest: Path, options: FrameOptions, normals_y="up"):
+    """Write the frame's outputs into ``dest`` all or nothing (staged beside it, then put in
+    its place in one step: :func:`rgbnwarp.pipeline.save_result`), with ``layers.ora`` when
+    the batch asks for layers."""
     from .pipeline import save_result
 
-    parent = dest.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=parent))
-    try:
-        try:
-            save_result(res, stage, float_arrays=options.float_arrays, normals_y=options.normals_y)
-        except InputError as exc:  # name the frame's folder, not the hidden staging one
-            raise type(exc)(str(exc).replace(str(stage), str(dest))) from None
-        from ._atomic import check_output_folder
-        from .pipeline import OUTPUT_NAMES
+    extra = None
+    if options.layers:
+        from .openraster import save_layers
 
-        check_output_folder(dest, OUTPUT_NAMES, label="frame folder")  # replaced whole below
-        os.chmod(stage, 0o777 & ~_atomic.umask())  # mkdtemp's folders are private; frames are not
-        for _ in range(8):
-            try:
-                os.rename(stage, dest)
-                return
-            except OSError:
-                if not dest.exists():
-                    raise
-            # an earlier copy (a run without --resume, a retried task): swap it out whole
-            old = parent / f".{dest.name}.{uuid.uuid4().hex}.old.part"
-            with contextlib.suppress(FileNotFoundError):
-                os.rename(dest, old)
-                shutil.rmtree(old, ignore_errors=True)
-        raise OSError(f"{dest}: another process keeps writing this frame folder")
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
+        extra = {"layers.ora": lambda p: save_layers(res, p, normals_y=normals_y)}
+    save_result(res, dest, float_arrays=options.float_arrays, normals_y=normals_y,
+                extra=extra, label="frame folder")
 
 
 def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> FrameOutcome:
@@ -452,11 +480,12 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     t0 = time.perf_counter()
     worker = _worker_address()
     outcome = FrameOutcome(frame.name, frame.index, "done", worker=worker, where=frame.where)
+    normals_y = _normals_y(frame, options)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             rgbn = load_rgbn(frame.albedo, frame.normals, frame.shaded, frame.mask,
-                             colorspace=options.colorspace, normals_y=options.normals_y)
+                             colorspace=options.colorspace, normals_y=normals_y)
             drawing = S.load(frame.sketch)
             lighting = Lighting.load(options.lighting) if options.lighting else None
             try:
@@ -470,7 +499,7 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
                 raise
             except LightingError as exc:
                 raise LightingError(f"{frame.sketch}: {exc}") from None
-            _publish(res, Path(out) / frame.name, options)
+            _publish(res, Path(out) / frame.name, options, normals_y)
         except RGBNWarpError as exc:
             outcome.status, outcome.message = "failed", " ".join(str(exc).split())
         except OSError as exc:
@@ -483,6 +512,11 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     outcome.warnings = [" ".join(str(w.message).split()) for w in caught]
     outcome.seconds = time.perf_counter() - t0
     return outcome
+
+
+def _normals_y(frame, options):
+    """The y axis of a frame's normal map: the batch's option, else its folder's, else up."""
+    return options.normals_y or getattr(frame, "normals_y", None) or "up"
 
 
 _LIGHT_CACHE = Recent(8)  # (picture identity, strokes) -> Lighting, per worker process
@@ -509,8 +543,9 @@ def _cached_lighting(frame, options, rgbn, drawing):
             files.append(None)
             continue
         st = os.stat(path)
-        files.append((os.path.realpath(path), st.st_size, st.st_mtime_ns))
-    key = (tuple(files), options.colorspace, options.normals_y, options.warp.light_method,
+        # str(): a layer of an .ora file is named with its file and layer
+        files.append((os.path.realpath(path), str(path), st.st_size, st.st_mtime_ns))
+    key = (tuple(files), options.colorspace, _normals_y(frame, options), options.warp.light_method,
            options.warp.specular_color, options.warp.fit_light_color, S.dumps(S.Sketch([], strokes)))
     return _LIGHT_CACHE.get(key, lambda: estimate_light(rgbn, strokes, options.warp, warn=False))
 
@@ -536,6 +571,12 @@ def _worker_address():
 # -- the cluster -----------------------------------------------------------------------
 
 
+def max_local_workers() -> int:
+    """Most worker processes :func:`dask_client` starts on this machine: 4 per CPU core (at
+    least 8); more only wait for the cores, each with its own memory (docs/limits.md)."""
+    return max(8, 4 * (os.cpu_count() or 1))
+
+
 @contextlib.contextmanager
 def dask_client(workers=None, scheduler=None, *, processes=True):
     """A ``distributed.Client``: on an existing scheduler, or on a new LocalCluster.
@@ -559,7 +600,8 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     Raises
     ------
     InputError
-        When the scheduler cannot be reached, or ``workers`` is not positive.
+        When the scheduler cannot be reached, or ``workers`` is not positive or more than
+        :func:`max_local_workers`.
     """
     from distributed import Client, LocalCluster
 
@@ -573,18 +615,24 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
     n = workers if workers is not None else min(os.cpu_count() or 1, 8)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise InputError(f"workers={workers}: must be a positive whole number")
+    most = max_local_workers()
+    if n > most:  # each is a process of its own: a million would never start
+        raise InputError(f"workers={workers}: at most {most} worker processes on this machine (4 per "
+                         f"CPU core, {os.cpu_count() or 1} cores); for more, start a Dask cluster "
+                         "and give scheduler=")
     # One thread per worker; the pipeline's parallel (Numba) loops share the cores between
     # the workers instead of each starting one thread per core.
     numba_threads = str(max(1, (os.cpu_count() or 1) // n))
     kwargs = {"env": {"NUMBA_NUM_THREADS": numba_threads, "OPENBLAS_NUM_THREADS": "1"}} if processes else {}
-    # silence_logs: the cluster's own INFO/WARNING chatter (shutdown, cancelled tasks on
-    # Ctrl-C) is not the user's business; frame failures are reported by the batch itself.
+    # silence_logs: the cluster's own chatter (shutdown, cancelled tasks on Ctrl-C, and the
+    # ERROR lines and tracebacks of a worker that died and whose frame was retried) is not
+    # the user's business; frame failures are reported by the batch itself, one line each.
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.CRITICAL + 1)  # a failed start is reported below, in one line
     try:
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                               dashboard_address=":0", silence_logs=logging.ERROR, **kwargs)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL, **kwargs)
     except Exception as exc:  # noqa: BLE001 - distributed raises many kinds here
         raise InputError(f"cannot start a local Dask cluster of {n} worker(s) "
                          f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]}); try fewer "
@@ -660,6 +708,14 @@ def _connect(scheduler):
                      f"({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); {hint}") from None
 
 
+def _task_failure(exc):
+    """One line for a frame's task that raised outside :func:`process_frame`'s own reports."""
+    if type(exc).__name__ == "KilledWorker":
+        return ("the worker process running it died each time it was tried (killed, or out of "
+                "memory); run it alone with 'rgbnwarp warp' to see why")
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+
+
 def _check_frame_folders(frames, out: Path, manifest=None):
     """Refuse, before any work, frame folders that hold or replace the batch's own inputs."""
     from ._atomic import check_output_folder
@@ -682,10 +738,13 @@ def _check_frame_folders(frames, out: Path, manifest=None):
 
 
 def _clean_stale(out: Path, names):
-    """Remove staging folders an interrupted run left (``.NAME.*.part``) for these frames."""
+    """Recover or remove what an interrupted run left for these frames: its staging folders
+    (:func:`rgbnwarp._atomic.recover`, and ``.NAME.*.part`` of earlier versions). Called
+    holding the batch's lock on ``out``."""
     for name in names:
+        _atomic.recover(out / name)
         for stale in out.glob(f".{glob.escape(name)}.*.part"):
-            if stale.is_dir():
+            if stale.is_dir() and ".rgbnwarp" not in stale.name:
                 shutil.rmtree(stale, ignore_errors=True)
 
 
@@ -737,26 +796,31 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
     if not str(out).strip():
         raise InputError("out='': give the name of the output folder")
     out = Path(out)
+    _atomic.check_name(out, "out=")
     if out.exists() and not out.is_dir():
         raise InputError(f"out={out}: exists and is not a folder; choose a folder name")
     _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
-    outcomes = {}
-    todo = []
-    for f in frames:
-        if resume and frame_is_complete(out / f.name):
-            outcomes[f.index] = FrameOutcome(f.name, f.index, "skipped", message="", where=f.where)
-        else:
-            todo.append(f)
     n_workers = 0
+    created = not out.exists()
     with contextlib.ExitStack() as stack:
+        # one batch per output folder, from the first check to the last frame
+        stack.enter_context(_atomic.output_lock(out, label="out="))
+        if out.is_dir():
+            _clean_stale(out, [f.name for f in frames])
+            _check_frame_folders(frames, out, None if isinstance(manifest, list) else manifest)
+        outcomes = {}
+        todo = []
+        for f in frames:
+            if resume and frame_is_complete(out / f.name):
+                outcomes[f.index] = FrameOutcome(f.name, f.index, "skipped", message="", where=f.where)
+            else:
+                todo.append(f)
         if todo and client is None:
             client = stack.enter_context(dask_client(workers, scheduler))
-        created = not out.exists()
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(f"out={out}: cannot create the folder ({exc.strerror})") from None
-        _clean_stale(out, [f.name for f in frames])
         bar = stack.enter_context(tqdm(total=len(frames), initial=len(frames) - len(todo),
                                        unit="frame", file=sys.stderr, disable=not progress,
                                        desc="rgbnwarp batch", dynamic_ncols=True))
@@ -765,9 +829,9 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
                 on_frame(outcome)
         if todo:
             n_workers = _submit_all(client, todo, out, options, outcomes, bar, on_frame)
-    _clean_stale(out, [f.name for f in frames])
-    if created and not any(out.iterdir()):
-        out.rmdir()  # every frame failed: leave no empty output folder behind
+        _clean_stale(out, [f.name for f in frames])
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # every frame failed: leave no empty output folder behind
     ordered = [outcomes[f.index] for f in frames]
     return BatchReport(ordered, out, time.perf_counter() - t0, n_workers)
 
@@ -789,9 +853,8 @@ def _submit_all(client, todo, out, options, outcomes, bar, on_frame):
             if fut.status == "finished":
                 outcome = fut.result()
             else:
-                exc = fut.exception()
                 outcome = FrameOutcome(frame.name, frame.index, "failed", where=frame.where,
-                                       message=f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+                                       message=_task_failure(fut.exception()))
             if outcome.worker:
                 seen_workers.add(outcome.worker)
             outcomes[frame.index] = outcome

@@ -79,7 +79,7 @@ from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
 __all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS",
-           "WindowedResult", "check_warp_memory"]
+           "WindowedResult", "check_warp_memory", "strokes_give_light"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -198,12 +198,18 @@ def _jsonable(value):
 
 def as_rgbn(rgbn):
     """``rgbn`` as an RGBNImage: an RGBNImage itself, or a plain (H, W, 3) picture wrapped as a
-    colour-only one; anything else is refused with an InputError naming ``rgbn``."""
+    colour-only one; anything else is refused with an InputError naming ``rgbn``.
+
+    A plain picture is checked as :class:`rgbnwarp.buffers.RGBNImage` checks every buffer
+    (the file readers' rules): linear floats, finite; integer codes are refused with the
+    conversion to make (``rgbnwarp.buffers.srgb_to_linear(arr / 255)`` for 8-bit sRGB)."""
+    from .buffers import _float_values
+
     if isinstance(rgbn, RGBNImage):
         return rgbn
     arr = np.asarray(rgbn)
     if arr.ndim == 3 and arr.shape[2] in (1, 3):
-        return RGBNImage(None, None, arr)
+        return RGBNImage(None, None, _float_values("rgbn (a plain picture)", arr))
     raise InputError("rgbn must be an RGBNImage (rgbnwarp.buffers.load_rgbn) or a plain (H, W, 3) "
                      f"picture, got {type(rgbn).__name__} {getattr(arr, 'shape', '')}")
 
@@ -242,6 +248,18 @@ class _Clock:
 
 
 _CURVE_KEYS = ("snap_distance", "spacing", "fixed_spacing", "density")
+
+#: Smallest ``tile`` (pixels a side): each tile evaluates the field over a halo around it,
+#: so below this a tile is mostly halo (docs/limits.md).
+MIN_TILE = 16
+#: Most tiles ``tile`` may cut the picture into: each costs a few milliseconds of its own
+#: (its halo, its lattice), so a 1-px tile over a photo would run for hours (docs/limits.md).
+MAX_TILES = 16384
+#: Largest factor of ``light_color`` per channel: the new light's direct term at 100 times
+#: the estimated light's already saturates every pixel it reaches (docs/limits.md).
+MAX_LIGHT_COLOR = 100.0
+#: Largest ``density`` of the curve processing (as :func:`rgbnwarp.constraints.curve_lengths`).
+MAX_DENSITY = 1000.0
 
 
 def _positive(name, value, *, none=False, integer=False):
@@ -313,8 +331,23 @@ class WarpOptions:
         with a MemoryLimitError saying what fits and which ``tile`` to pass.
     density, spacing, fixed_spacing, snap_distance : float or None
         Curve processing (:func:`rgbnwarp.constraints.build_constraints`, which checks them
-        against each step's ROI): sample density relative to the default, or explicit pixel
-        lengths; by default every length is relative to the step's ROI.
+        against each step's ROI): sample density relative to the default (in (0, 1000]), or
+        explicit pixel lengths; by default every length is relative to the step's ROI.
+    depth : {"scale", "keep"}
+        How the height changes with the warp when the normals are transported
+        (:mod:`rgbnwarp.transport.depth`, docs/depth.md): ``"scale"`` (default), the height
+        above the region's base follows the local stretch, det(DW)^(-1/2) (a part grown or
+        shrunk uniformly keeps its shape and its shading); ``"keep"``, the paper's rule, the
+        height is carried (a stretched part flattens, a squeezed one steepens: right for a
+        stretch meant to keep the depth). Relit steps only.
+
+    Bounds (docs/limits.md): what needs no picture is checked here (``tile`` at least
+    :data:`MIN_TILE`, ``light_color`` at most :data:`MAX_LIGHT_COLOR` per channel, ``density``
+    at most 1000); lengths are checked against the picture by :func:`warp` and
+    :func:`check_warp_memory` (``field_step`` and ``seam_width`` at most the picture's longer
+    side, ``tile`` cutting it into at most :data:`MAX_TILES` tiles) and against each step's curves by the curve processing (the samples ``spacing``
+    and ``fixed_spacing`` ask for, at most :data:`rgbnwarp.constraints.MAX_SAMPLES` a step;
+    ``snap_distance`` at most the step's size).
 
     Examples
     --------
@@ -324,7 +357,7 @@ class WarpOptions:
     >>> [round(v, 3) for v in WarpOptions(light=(90.0, 30.0)).light]  # (azimuth, elevation)
     [0.0, 0.866, 0.5]
     >>> WarpOptions(density=2).curve_options
-    {'density': 2}
+    {'density': 2.0}
     >>> WarpOptions(fill="smudge")
     Traceback (most recent call last):
     ...
@@ -349,6 +382,7 @@ class WarpOptions:
     spacing: float | None = None
     fixed_spacing: float | None = None
     snap_distance: float | None = None
+    depth: str = "scale"
 
     def __post_init__(self):
         from .field import GRID_TOL
@@ -364,6 +398,9 @@ class WarpOptions:
             raise InputError(f"fill={self.fill!r}: must be one of {', '.join(C.FILL_METHODS)}")
         if self.light_method not in METHODS:
             raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
+        if self.depth not in D.DEPTH_MODES:
+            raise InputError(f"depth={self.depth!r}: must be one of {', '.join(D.DEPTH_MODES)} "
+                             "(keep: the height is carried; scale: it follows the stretch)")
         put("specular_color", bool(self.specular_color))
         if self.fit_light_color is not None:
             if not isinstance(self.fit_light_color, (bool, np.bool_)):
@@ -391,6 +428,18 @@ class WarpOptions:
                              "outline) to 16")
         put("outline", float(self.outline))
         put("tile", _positive("tile", self.tile, none=True, integer=True))
+        if self.tile is not None and self.tile < MIN_TILE:
+            raise InputError(f"tile={self.tile}: tiles must be at least {MIN_TILE} px a side (each "
+                             "tile evaluates the field over a halo around it); 1024 is a good size")
+        d = self.density
+        if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(float(d)) and 0 < d <= MAX_DENSITY):
+            # the curve processing's words (constraints.curve_lengths), here before any work
+            raise InputError(f"density: must be a number in (0, {MAX_DENSITY:g}] (a factor on the default "
+                             f"number of samples), got {d!r}")
+        put("density", float(d))
+        for name in ("spacing", "fixed_spacing", "snap_distance"):
+            put(name, _positive(name, getattr(self, name), none=True))
         if self.memory_limit is not None:
             from .streaming import parse_size
 
@@ -455,7 +504,27 @@ def _light_color(value):
     if len(values) != 3 or not all(math.isfinite(v) and v >= 0 for v in values) or not any(values):
         raise InputError(f"light_color={value!r}: must be three finite numbers (r, g, b) >= 0, "
                          "not all 0")
+    if max(values) > MAX_LIGHT_COLOR:
+        raise InputError(f"light_color={value!r}: each factor must be at most {MAX_LIGHT_COLOR:g} "
+                         "(a factor on the estimated light's direct term; 100 already saturates "
+                         "every lit pixel)")
     return values
+
+
+def strokes_give_light(strokes) -> bool:
+    """Whether light strokes are enough to estimate the light from: at least one midtone stroke.
+
+    Highlight strokes are optional (without them the specular term is off,
+    :func:`rgbnwarp.light.estimate_lighting`). The one rule of every front end:
+    :func:`warp` relights an RGBN image by its sketch's strokes when it holds one (and
+    :func:`estimate_light` refuses strokes without), the editor warps the colours only
+    until one is drawn.
+
+    Parameters
+    ----------
+    strokes : rgbnwarp.sketch.LightStrokes or None
+    """
+    return strokes is not None and len(strokes.midtone) > 0
 
 
 def estimate_light(rgbn, strokes, options=None, *, warn=True):
@@ -485,11 +554,13 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
     from . import light as SH
 
     opt = WarpOptions() if options is None else options
-    if strokes is None or not (strokes.highlight or strokes.midtone):
+    if not strokes_give_light(strokes):
+        drawn = "has highlight strokes but no midtone stroke" if strokes is not None and strokes.highlight \
+            else "has no light strokes"
         raise LightingError(
-            "relighting needs the light: draw highlight and midtone strokes in the sketch, "
-            "or give lighting= (a Lighting, or the JSON of 'rgbnwarp estimate-light "
-            "--json'); or warp the colours only (relight=False)")
+            f"relighting needs the light, and the sketch {drawn}: draw a midtone stroke (and "
+            "highlight strokes for the gloss), or give lighting= (a Lighting, or the JSON of "
+            "'rgbnwarp estimate-light --json'); or warp the colours only (relight=False)")
     # stroke pixel lists (one per stroke, so that the confidence's warnings name the stroke) and
     # the known mask read at them: the cost is the strokes'
     hl, mt = SH.stroke_pixels(strokes, rgbn.shape, per_stroke=True)
@@ -499,7 +570,27 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
                                 warn=warn)
 
 
-def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None):
+def _check_lengths(opt, shape):
+    """Refuse the options whose pixel lengths a picture of ``shape`` (H, W) cannot hold:
+    ``field_step`` and ``seam_width`` at most its longer side (a lattice or a fall-off longer
+    than the picture means nothing, and their cost grows with them, not with the picture)."""
+    side = max(int(shape[0]), int(shape[1]))
+    h, w = int(shape[0]), int(shape[1])
+    if opt.field_step is not None and opt.field_step > side:
+        raise InputError(f"field_step={opt.field_step}: is larger than the {w}x{h} picture; the "
+                         f"lattice's step must be at most {side} px (the default lattice is 8 px)")
+    if opt.seam_width > side:
+        raise InputError(f"seam_width={opt.seam_width:g}: is wider than the {w}x{h} picture; the "
+                         f"seam's fall-off must be at most {side} px (default 2 px)")
+    if opt.tile is not None and math.ceil(h / opt.tile) * math.ceil(w / opt.tile) > MAX_TILES:
+        least = next(t for t in range(opt.tile, side + 1)
+                     if math.ceil(h / t) * math.ceil(w / t) <= MAX_TILES)
+        raise InputError(f"tile={opt.tile}: cuts the {w}x{h} picture into more than {MAX_TILES} tiles; "
+                         f"use tiles of at least {least} px (1024 is a good size)")
+
+
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None,
+                  depth="scale"):
     """Refuse, before any work, a warp whose estimated peak exceeds the memory available
     (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
     its ROI, target and skeleton points, and the box the warp changes by those windows
@@ -528,7 +619,7 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=
                      if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
                         inputs=inputs, box=(box[3] - box[1], box[2] - box[0]),
-                        keep_split=True if light is not None else None)
+                        keep_split=True if light is not None else None, depth=depth)
 
 
 def check_warp_memory(shape, sketch, options=None, *, relit=True):
@@ -563,11 +654,12 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     from .streaming import LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
 
     opt = WarpOptions() if options is None else options
+    _check_lengths(opt, shape)
     relit = bool(relit and opt.relight)
     n = int(shape[0]) * int(shape[1])
     extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
     return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
-                         shape=shape, inputs=extra)
+                         shape=shape, inputs=extra, depth=opt.depth)
 
 
 def _light_changes(lighting, new_dir):
@@ -636,6 +728,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     sketch = as_sketch(sketch)
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
+    _check_lengths(opt, (h, w))
     if initial_split is not None and lighting is None:
         raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
@@ -648,7 +741,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
 
-    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
+    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light,
+                  depth=opt.depth)  # before any work
     gain = None  # global mode's direct gain (light.direct_gain), when the light changes
     changes = False  # global mode's new light is not the estimated one
 
@@ -739,6 +833,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
+        "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict()},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
@@ -791,6 +886,7 @@ class _StepMotion:
     n_folded: int
     grid_errors: tuple  # (max |F| error px, max |DF| error) of the field's grid
     prev_is_color: bool  # the result still equals the colour warp
+    depth: dict | None = None  # the scale depth model's relief and Hessian error (its report)
 
 
 def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False):
@@ -852,11 +948,13 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     win, gstep, region, tile = geo.win, geo.gstep, geo.region, opt.tile
     need = geo.need
     state.step = index
+    scale = relit_mode and opt.depth == "scale"  # the scale depth model needs F's Hessian
     grid = None
     if tile is None:
         clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
                              f"(step {gstep})")
-        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol,
+                               **({"hessian": True} if scale else {}))
         F, J = grid
         reads = region if geo.layer is None else region | geo.layer.band
         need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
@@ -867,6 +965,10 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         state.ensure(need)
     if index:
         state.snapshot()
+    height = None
+    if scale:
+        clock.start("height", f"{tag}: the surface's height for the scale depth model")
+        height = _step_height(state, geo)
     bx, by = state.origin
     box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
     if tile is not None:
@@ -876,15 +978,15 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         # (rgbnwarp.streaming); the field never exists for the whole window
         clock.start("field+deform", f"{tag}: field, transport and relighting of "
                                     f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-        outside, min_det, n_folded, err_f, err_j = step_tiled(
+        outside, min_det, n_folded, err_f, err_j, err_h = step_tiled(
             geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
             prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state,
-            layer=geo.layer)
+            height=height, layer=geo.layer)
         if relit_mode and state.split is None:  # how to make the split when it is read
             state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
-                                  opt.field_tol)  # (Λ's window, not the picture's mask)
+                                  opt.field_tol, height is not None)  # (Λ's window, not the picture's mask)
         return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
-                           prev_is_color and not relit_mode)
+                           prev_is_color and not relit_mode, _depth_report(height, err_h))
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
     layer = geo.layer
     band = held = None
@@ -906,7 +1008,9 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     # (the residue split is transported in the same pass, in place)
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=prev_is_color,
-                                                   split=state.split, band=band, **box_kw)
+                                                   split=state.split, band=band,
+                                                   hessian=grid.hessian, height=height, **box_kw)
+    depth = _depth_report(height, grid.max_hessian_error)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
@@ -914,7 +1018,29 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
                      out=buf.result, region=region if band is None else region | band,
                      origin=(x0 - bx, y0 - by))
     _band_take(state, layer, held, True, clock, tag)
-    return _StepMotion(outside, min_det, n_folded, grid_errors, False)
+    return _StepMotion(outside, min_det, n_folded, grid_errors, False, depth)
+
+
+def _step_height(state, geo):
+    """The relief the scale depth model reads in this step (:func:`rgbnwarp.transport.source_height`):
+    the step's source normals (the state before it) over Ω's padded box, the base along Ω's
+    boundary and the fixed arc. The box is Ω's, not the state's, so a tiled step reads the
+    same relief."""
+    box = D.height_box(geo.cons.source_region, state.shape)
+    if box is None:
+        return None
+    normals, known = state.source_normals(box)
+    return D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
+                           origin=box[:2], fixed=geo.cons.curves.fixed_arc)
+
+
+def _depth_report(height, hessian_error):
+    """A scale-depth step's report entry (None in keep mode)."""
+    if height is None:
+        return None
+    out = height.to_dict()
+    out["field_grid_max_hessian_error"] = float(hessian_error)
+    return out
 
 
 def _band_take(state, layer, held, relit, clock, tag):
@@ -1078,6 +1204,7 @@ def _step_report(index, geo, moved, n_gamma, tile):
         # L's feet: the angle L leaves the ROI at, det(DW) beside each foot, and how far that
         # end of L was blended into the ROI so the warp does not fold there (docs/curves.md)
         "feet": _jsonable(list(getattr(cons, "feet", []))),
+        **({"depth": moved.depth} if moved.depth is not None else {}),
     }
 
 
@@ -1175,6 +1302,22 @@ class _WarpState:
             SH.unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
         return split, known
 
+    def source_normals(self, box):
+        """(normals, known) over ``box`` as the running step reads them: the state it reads
+        (``src``) inside the state's box, the input's outside it (where no step changed a
+        thing). Copies."""
+        normals = np.array(_crop(self.normals, box), dtype=np.float32, order="C")
+        known = np.array(_crop(self.mask, box), dtype=bool, order="C")
+        ob = self.box
+        if self.src is not None and ob is not None:
+            ov = (max(box[0], ob[0]), max(box[1], ob[1]), min(box[2], ob[2]), min(box[3], ob[3]))
+            if ov[0] < ov[2] and ov[1] < ov[3]:
+                dst = (ov[0] - box[0], ov[1] - box[1], ov[2] - box[0], ov[3] - box[1])
+                src = (ov[0] - ob[0], ov[1] - ob[1], ov[2] - ob[0], ov[3] - ob[1])
+                _crop(normals, dst)[...] = _crop(self.src.normals, src)
+                _crop(known, dst)[...] = _crop(self.src.known, src)
+        return normals, known
+
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
         from . import light as SH
@@ -1241,8 +1384,9 @@ class _WarpState:
 
         if self.split is not None:
             return self.split
-        fld, win, gstep, origin, tile, region, tol = self.split_recipe
-        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol)
+        fld, win, gstep, origin, tile, region, tol, hessian = self.split_recipe
+        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
+                                 hessian=hessian)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
         return split
 
@@ -1399,14 +1543,15 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
                 "uncovered")
 
 
-#: Every file name :func:`save_result` may write (without ``extra``); an output folder holding
+#: Every file name :func:`save_result` may write (without ``extra``; ``layers.ora`` is the
+#: OpenRaster file ``--layers`` and ``batch --layers`` add); an output folder holding
 #: anything else is somebody else's and is refused rather than replaced.
 OUTPUT_NAMES = frozenset(
     [f"{n}.png" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                           "warped_normals", "residue")]
     + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                             "warped_normals", "residue", "coverage")]
-    + ["report.json"])
+    + ["report.json", "layers.ora"])
 
 
 def _windowed_bands(res, name, encode):
@@ -1439,13 +1584,13 @@ def _locked(lock, fn, path):
 
 
 def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None,
-                protect=(), png_compression=None, threads=None):
+                protect=(), png_compression=None, threads=None, label="out="):
     """Write a WarpResult's pictures and ``report.json`` into the folder ``out``.
 
-    All files are first written into a staging folder and moved in only when
-    every one of them succeeded, so an error leaves no partial output; the
-    earlier run's files are replaced all together (stale ones removed), so the
-    folder holds exactly this run's files. A folder that holds anything else
+    All files are first written into a staging folder, which takes the folder's place
+    only when every one of them succeeded (:func:`rgbnwarp._atomic.publish_files`: one
+    directory operation, so an error or a kill leaves the earlier outputs or the new ones,
+    never a mix); the folder then holds exactly this run's files. A folder that holds anything else
     (files not in :data:`OUTPUT_NAMES` or ``extra``, or one of ``protect``) is
     refused before anything is written.
 
@@ -1457,7 +1602,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     float_arrays : bool
         Also write float32 ``.npy`` arrays of every output.
     normals_y : {"up", "down"}
-        Frame of the written normal map (``"down"``: DirectX).
+        Frame of the written normal maps, ``warped_normals.png`` and ``.npy`` (``"down"``:
+        DirectX); give the input's, so that the output follows its convention.
     extra : dict, optional
         ``{file name: callable(path)}`` for more files to write the same way
         (the demo's picture, for example).
@@ -1469,6 +1615,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
         setting (level 1).
     threads : int, optional
         Files written at the same time (default: one per core, at most 4).
+    label : str
+        How the folder is named in messages (``out=``; ``frame folder`` in a batch).
 
     Returns
     -------
@@ -1540,6 +1688,9 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
                           warped_normals=res.warped_normals)
         for name, arr in arrays.items():
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+        if "warped_normals" in arrays:  # in the input's frame, like warped_normals.png
+            jobs["warped_normals.npy"] = lambda p: B.write_normals(p, res.warped_normals,
+                                                                   normals_y=normals_y)
     from ._codec import _LOCK
 
     for name, fn in (extra or {}).items():
@@ -1551,4 +1702,4 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
 
         threads = min(4, os.cpu_count() or 1)
     return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
-                                 threads=threads)
+                                 threads=threads, label=label)

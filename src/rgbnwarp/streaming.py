@@ -57,7 +57,7 @@ class MemoryLimitError(InputError):
 
 
 def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_is_color=True,
-               lighting=None, tol=None, layer=None):
+               lighting=None, tol=None, height=None, layer=None):
     """One warp step of :func:`rgbnwarp.pipeline.warp`, field and transport tile by tile.
 
     Parameters
@@ -83,6 +83,10 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         (:func:`first_step_split` makes it again).
     tol : float, optional
         The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
+    height : rgbnwarp.transport.SourceHeight, optional
+        The scale depth model's relief (relit steps): each tile's second derivatives are
+        evaluated with it (``iter_tiles(hessian=True)``, the untiled bits) and the normals
+        follow it (:func:`rgbnwarp.transport.warp_relit_step`).
     layer : rgbnwarp.compose.OutlineLayer, optional
         The soft band beyond L (in the same window): each tile's part is transported first
         (:func:`band_layer`), while the state is still the one before the step.
@@ -93,8 +97,9 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         Λ's pixels whose W(x) read beyond the picture.
     min_det : float
     n_folded : int
-    max_error_px, max_jacobian_error : float
-        The largest over the evaluated tiles' own error samples.
+    max_error_px, max_jacobian_error, max_hessian_error : float
+        The largest over the evaluated tiles' own error samples (the Hessian's 0.0 without
+        ``height``).
     """
     from . import light as SH
     from . import transport as D
@@ -111,7 +116,8 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         return not (region[r0:r1, c0:c1].any() or band is not None and band[r0:r1, c0:c1].any())
 
     outside = np.zeros((h, w), bool)
-    min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
+    min_det, n_folded, err_f, err_j, err_h = math.inf, 0, 0.0, 0.0, 0.0
+    with_depth = relit and height is not None
     evaluated = []
     pending = []  # (picture rows, columns, split values) of each tile, written after all read
     # (a later step: the split it reads is the one it writes)
@@ -119,7 +125,8 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     local_split = relit and state.split is None  # each block relit as it goes (one step)
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
-                                                    tile=tile, skip=empty, **kw):
+                                                    tile=tile, skip=empty, hessian=with_depth,
+                                                    **kw):
         F, J = grid
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
@@ -136,10 +143,12 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
             band_layer(state, layer, F, J, t_origin, relit=relit, prev_is_color=prev_is_color,
-                       lighting=lighting, window=(r0, c0))
+                       lighting=lighting, window=(r0, c0), hessian=grid.hessian,
+                       height=height if with_depth else None)
         if relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
-                                              prev_is_color=prev_is_color, **box_kw)
+                                              prev_is_color=prev_is_color, hessian=grid.hessian,
+                                              height=height if with_depth else None, **box_kw)
             # the split as warp_split_step transports it (known corners, neutral elsewhere)
             if state.step == 0:
                 # the first step reads the original's split: made from the inputs over each
@@ -166,6 +175,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         outside[r0:r1, c0:c1] = out_t
         min_det, n_folded = min(min_det, md), n_folded + nf
         err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
+        err_h = max(err_h, grid.max_hessian_error)
         evaluated.append((r0, r1, c0, c1))
         del F, J, grid
     if relit and not local_split:
@@ -181,7 +191,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
             SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                              out=buf.result, region=region[r0:r1, c0:c1],
                              origin=(x0 + c0 - bx, y0 + r0 - by))
-    return outside, min_det, n_folded, err_f, err_j
+    return outside, min_det, n_folded, err_f, err_j, err_h
 
 
 #: Rows of a tile whose residue split is made, transported and (one step) relit at a time.
@@ -265,7 +275,8 @@ def band_take(state, layer, held, relit, split=None):
         _put_rows(state.split if n == "split" else getattr(buf, n), flat, v)
 
 
-def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0)):
+def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0),
+               hessian=None, height=None):
     """The warped values of the soft band beyond L (:class:`rgbnwarp.compose.OutlineLayer`)
     over one tile of :func:`step_tiled`, the state left as it was.
 
@@ -285,6 +296,10 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
         The field and its Jacobian over the tile at ``origin``.
     window : (r0, c0)
         The tile's offset in the layer's (field window's) frame.
+    hessian, height : optional
+        The scale depth model, as Λ's transport has it
+        (:func:`rgbnwarp.transport.warp_relit_step`): the tile's second derivatives and the
+        step's relief.
 
     The residue split the band reads is the original's made from the inputs (the first
     step; earlier tiles have written theirs) or the state's (later steps: written once every
@@ -311,7 +326,7 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
     # (the tiles' split is written once every tile has read: the band's is not written)
     held = band_hold(state, layer, True, at=k, split=False)
     D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
-                      **box_kw)
+                      hessian=hessian, height=height, **box_kw)
     split = None if layer.buffers is None else np.empty((rr.size, 12), np.float32)
     if state.step == 0:
         _, blocks = D.read_box(F, band, origin=origin, image_shape=state.shape,
@@ -373,11 +388,12 @@ def _relight_block(buf, split, region, ys, xs, lighting):
         buf.result[ys, xs] = out
 
 
-def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=None):
+def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=None, hessian=False):
     """The residue split after a first step streamed by :func:`step_tiled` over a state
     that holds none: the original's over ``state.box``, Λ's pixels transported.
 
-    The field is evaluated again tile by tile (the same bits), so the split of a one-step
+    The field is evaluated again tile by tile (the same bits: ``hessian`` as the step had it,
+    since the second derivatives' tolerance refines cells too), so the split of a one-step
     tiled warp costs its memory and time only when it is asked for
     (``WarpResult.residue_split``).
 
@@ -394,7 +410,7 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
     split, _ = state.original_split(state.box)
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(
-            fld, (h, w), gstep, origin=(x0, y0), tile=tile,
+            fld, (h, w), gstep, origin=(x0, y0), tile=tile, hessian=hessian,
             skip=lambda r0, r1, c0, c1: not region[r0:r1, c0:c1].any(), **kw):  # as step_tiled
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
@@ -430,6 +446,12 @@ _WINDOW_FIELD = 48 + 40
 _WINDOW_RELIT = 16 + 48 + 8 + 4
 # per pixel of Λ in a tiled relit step: the split values kept until every tile has read
 _REGION_TILED = 48 + 16
+# the scale depth model (transport.depth): per window (or tile) pixel the field's Hessian and
+# its lattice (48 + 8), per pixel of the relief's box (about the window) the normals read,
+# the height, the relief and the integration's work (measured: +61 B per window pixel at
+# 0.5 Mpx untiled, +50 tiled; tracemalloc, tests/test_depth.py)
+_WINDOW_HESSIAN = 48 + 8
+_HEIGHT_BOX = 64
 # the residue split over the box (not held by a one-step tiled warp: step_tiled)
 _SPLIT = 48
 _BASE = 64 << 20  # interpreter, kernels, small arrays
@@ -443,7 +465,8 @@ SAVE_BYTES_PER_PIXEL = 12
 BOX_MARGIN = 32
 
 
-def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None, keep_split=None):
+def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None, keep_split=None,
+                  depth="scale"):
     """Bytes a warp will hold at its peak, beyond what is already allocated.
 
     Parameters
@@ -465,6 +488,9 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None, keep_
     keep_split : bool, optional
         The state holds the residue split over the box; default: unless a single step is
         tiled (it relights block by block; a new light reads the split: pass True).
+    depth : {"scale", "keep"}
+        The depth model (``scale``, the warp's default, also holds the field's Hessian and a
+        step's relief).
 
     Returns
     -------
@@ -483,16 +509,20 @@ def estimate_peak(shape, windows, *, relit, tile=None, inputs=0, box=None, keep_
     if len(windows) > 1:
         picture += nb * (_SNAPSHOT_RELIT if relit else _SNAPSHOT_COLOUR)
     step_peak = 0
+    scale = relit and depth == "scale"
+    field = _WINDOW_FIELD + (_WINDOW_HESSIAN if scale else 0)
     for wh, ww in windows:
         npx = int(wh) * int(ww)
         if tile is None:
-            part = npx * (_WINDOW_FIELD + (_WINDOW_RELIT if relit else 0))
+            part = npx * (field + (_WINDOW_RELIT if relit else 0))
         else:
             t = int(tile) + 2 * 48  # padded by the refinement halo
-            part = min(npx, t * t) * (_WINDOW_FIELD + (_WINDOW_RELIT if relit else 0)) * 2
+            part = min(npx, t * t) * (field + (_WINDOW_RELIT if relit else 0)) * 2
             part += npx * 2  # the window's Λ and outside
             if relit and keep_split:
                 part += npx * _REGION_TILED
+        if scale:
+            part += npx * _HEIGHT_BOX
         step_peak = max(step_peak, part)
     return {"total": _BASE + picture + step_peak, "picture": picture, "field": step_peak}
 
@@ -540,12 +570,12 @@ def _gb(nbytes):
 
 
 def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0, box=None,
-                 keep_split=None):
+                 keep_split=None, depth="scale"):
     """Refuse a warp that will not fit, before any work, with what fits and how to tile.
 
     Parameters
     ----------
-    shape, windows, relit, tile, inputs, box, keep_split :
+    shape, windows, relit, tile, inputs, box, keep_split, depth :
         As in :func:`estimate_peak`.
     memory_limit : int, float, str or None
         Bytes the warp may use (``"8G"``, ``"500M"`` and plain numbers of bytes are
@@ -566,7 +596,7 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
     """
     limit = parse_size(memory_limit) if memory_limit is not None else available_memory()
     est = estimate_peak(shape, windows, relit=relit, tile=tile, inputs=inputs, box=box,
-                        keep_split=keep_split)
+                        keep_split=keep_split, depth=depth)
     est["limit"] = limit
     if not limit or est["total"] <= limit:
         return est
@@ -576,7 +606,7 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
             f"window{'' if tile is None else f' in tiles of {tile} px'}) but "
             f"{_gb(limit)} are available (memory_limit)")
     tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs, box=box,
-                          keep_split=keep_split)
+                          keep_split=keep_split, depth=depth)
     if (tile is None or tile > SUGGESTED_TILE) and tiled["total"] <= limit:
         fix = (f"pass tile={SUGGESTED_TILE} (about {_gb(tiled['total'])}, the same pictures), "
                "or draw a smaller ROI")

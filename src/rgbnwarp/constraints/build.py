@@ -680,6 +680,9 @@ def _assemble(step, L, closed, moving, moving_closed, curves, roi, lengths, wher
     ``curves`` is updated in place (splits, skeletons) and becomes the result's.
     """
     h, w = shape
+    # before anything is sampled: a spacing far below the curves' lengths (``spacing=1e-9``)
+    # would otherwise allocate its samples first
+    _check_sample_budget(L, closed, curves, lengths, where)
     split_l, split_m, notes_split = _boundary_splits(step, L, closed, moving, moving_closed, curves, lengths, where)
     notes += notes_split
     skel_y, skel_c = _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, where,
@@ -693,7 +696,6 @@ def _assemble(step, L, closed, moving, moving_closed, curves, roi, lengths, wher
         split_l = np.array([0.0])
         split_m = np.array([_best_shift(L, roi, lengths.spacing)])
 
-    _check_sample_budget(L, closed, curves, lengths, where)
     spacing_l = lengths.target_spacing(arc_length(L, closed)[-1])
     y, c = _pair_segments(L, moving, split_l, split_m, spacing_l, closed, skip_first=not closed)
     kinds = ["boundary"] * len(y)

@@ -25,17 +25,78 @@ from pathlib import Path
 import numpy as np
 
 from .. import buffers as B
-from .._atomic import atomic_write_text
+from .._atomic import atomic_write_text, publish_files
 from ..errors import InputError
 from .estimate import CURVE_KINDS, Curve
 
-__all__ = ["load_curves", "save_normals_result", "CURVES_FORMAT", "OUTPUT_FILES"]
+__all__ = ["load_curves", "save_normals_result", "check_normals_memory", "CURVES_FORMAT",
+           "OUTPUT_FILES", "OWNED_FILES", "owned_files"]
 
 CURVES_FORMAT = "rgbnwarp.normals-curves"
 
 #: Files :func:`save_normals_result` writes (PNG names; ``float_arrays`` adds .npy copies).
 OUTPUT_FILES = ("shaded.png", "albedo.png", "normals.png", "mask.png", "inflated_normals.png",
                 "residue.png", "lighting.json", "report.json")
+
+#: Every file a normals run may leave in its folder (the ``.npy`` copies of ``float_arrays``);
+#: a folder holding any other file is refused (it is replaced whole).
+OWNED_FILES = frozenset(OUTPUT_FILES) | {"albedo.npy", "normals.npy", "residue.npy"}
+
+def owned_files(names="rgbnwarp", stem=None):
+    """Every name a normals run with these file names may leave in its folder (:data:`OWNED_FILES`
+    and the engine-style names of :func:`rgbnwarp.inputs.output_names`)."""
+    from ..inputs import owned_names
+
+    return owned_names(OWNED_FILES, names, stem)
+
+
+# Peak memory of a normals run, measured with /usr/bin/time on rendered spheres (photos of
+# 0.25 to 9 Mpx, boxes of 0.2 to 4 Mpx): the interpreter and kernels, the photo's decoded
+# buffers (per photo pixel) and the inflation, lighting and refinement on the mask's box
+# (per box pixel).
+_BASE_BYTES = 260 << 20
+_PHOTO_BYTES = 48
+_BOX_BYTES = 300
+
+
+def check_normals_memory(shape, mask, *, label="mask", available=None):
+    """Refuse a normals run that will not fit in memory, before the photo is decoded.
+
+    Parameters
+    ----------
+    shape : (H, W)
+        The photo's size (from its header).
+    mask : (H, W) bool array
+        The object's silhouette (its bounding box sets the work).
+    label : str
+        How the mask is named in the message.
+    available : int, optional
+        Bytes available (default: :func:`rgbnwarp.streaming.available_memory`).
+
+    Returns
+    -------
+    int
+        The estimate, in bytes.
+
+    Raises
+    ------
+    InputError
+        With the estimate, what is available, and how to make it fit.
+    """
+    from .._box import mask_box
+    from ..streaming import available_memory
+
+    box = mask_box(np.asarray(mask, bool))
+    bw, bh = (box[2] - box[0], box[3] - box[1]) if box is not None else (0, 0)
+    need = _BASE_BYTES + _PHOTO_BYTES * int(shape[0]) * int(shape[1]) + _BOX_BYTES * bh * bw
+    free = available_memory() if available is None else available
+    if free and need > free:
+        scale = max(0.05, ((free - _BASE_BYTES) / max(need - _BASE_BYTES, 1)) ** 0.5)
+        raise InputError(f"{label}: the object's box is {bw}x{bh} pixels in a {shape[1]}x{shape[0]} "
+                         f"photo; estimating its normals needs about {need / 1e9:.1f} GB but "
+                         f"{free / 1e9:.1f} GB are available: scale the photo and the mask down "
+                         f"to about {100 * scale:.0f}% (or free memory)")
+    return need
 
 
 def load_curves(path):
@@ -46,14 +107,13 @@ def load_curves(path):
     InputError
         Unreadable file, wrong format or version, a bad curve (named by index).
     """
+    from .._jsonsafe import JSONTextError, loads, read_text
+
+    text = read_text(path, "curves file")
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the curves file ({exc.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        data = loads(text)
+    except JSONTextError as exc:
+        raise InputError(f"{path}: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != CURVES_FORMAT:
         raise InputError(f"{path}: is not a curves file (needs \"format\": \"{CURVES_FORMAT}\")")
     if data.get("version") != 1:
@@ -79,21 +139,37 @@ def load_curves(path):
     return out
 
 
-def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up"):
-    """Write a :class:`NormalsResult` as an RGBN folder (each file atomically).
+def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up",
+                        names="rgbnwarp", stem=None, protect=(), label="out="):
+    """Write a :class:`NormalsResult` as an RGBN folder, all or nothing.
+
+    The files are staged and the folder replaced in one step
+    (:func:`rgbnwarp._atomic.publish_files`): an error or a kill leaves the earlier
+    folder or the new one. A folder holding files other than :data:`OWNED_FILES` (or this
+    run's own names), or one of ``protect``, is refused before anything is written.
 
     Parameters
     ----------
     result : NormalsResult
     folder : str or Path
-        Created if needed; existing files of the same names are replaced.
+        Created if needed; an earlier normals run's folder is replaced whole.
     encoding : ImageEncoding, optional
         For ``shaded.png`` and ``albedo.png`` (default: the photo's encoding,
         as PNG: 8- or 16-bit, sRGB or linear as the photo was).
     float_arrays : bool
         Also write float32 ``.npy`` copies of albedo, normals and residue.
     normals_y : {"up", "down"}
-        ``"down"`` writes DirectX normal maps.
+        ``"down"`` writes DirectX normal maps (``.png`` and ``.npy``); the report records it
+        (``"normals_y"``), and ``rgbnwarp edit/warp FOLDER`` read the maps that way.
+    names, stem : str
+        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`):
+        ``"rgbnwarp"`` (default), or ``"stem_normal"`` / ``"stem_n"`` with ``stem``
+        (``STEM.png``, ``STEM_albedo.png``, ``STEM_normal.png`` or ``STEM_n.png``,
+        ``STEM_mask.png``).
+    protect : sequence of paths
+        The run's inputs (the photo, the mask, ...): never replaced.
+    label : str
+        How the folder is named in messages.
 
     Returns
     -------
@@ -106,24 +182,26 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     enc = encoding or result.rgbn.encoding
     png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
                           enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
+    from ..inputs import output_names
+
+    B._check_normals_y(normals_y)
+    n = output_names(names, stem)
     rgbn = result.rgbn
+    report = dict(result.report, normals_y=normals_y, names=names)
     jobs = {
-        "shaded.png": lambda p: B.write_image(p, rgbn.shaded, png),
-        "albedo.png": lambda p: B.write_image(p, rgbn.albedo, png),
-        "normals.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
-        "mask.png": lambda p: B.write_mask(p, rgbn.mask),
+        f"{n['shaded']}.png": lambda p: B.write_image(p, rgbn.shaded, png),
+        f"{n['albedo']}.png": lambda p: B.write_image(p, rgbn.albedo, png),
+        f"{n['normals']}.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
+        f"{n['mask']}.png": lambda p: B.write_mask(p, rgbn.mask),
         "inflated_normals.png": lambda p: B.write_normals(p, result.inflated, normals_y=normals_y),
         "residue.png": lambda p: B.write_image(p, np.clip(result.residue + 0.5, 0.0, 1.0),
                                                B.ImageEncoding("uint8", "linear", 3, ".png")),
         "lighting.json": lambda p: result.lighting.save(p),
-        "report.json": lambda p: atomic_write_text(p, json.dumps(result.report, indent=2) + "\n"),
+        "report.json": lambda p: atomic_write_text(p, json.dumps(report, indent=2) + "\n"),
     }
     if float_arrays:
-        for name, arr in (("albedo", rgbn.albedo), ("normals", rgbn.normals), ("residue", result.residue)):
+        for name, arr in ((n["albedo"], rgbn.albedo), ("residue", result.residue)):
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
-    written = {}
-    for name, job in jobs.items():
-        path = folder / name
-        job(path)
-        written[name] = path
-    return written
+        # in the frame of the PNG map, so that both copies read back the same with one normals_y
+        jobs[f"{n['normals']}.npy"] = lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y)
+    return publish_files(folder, jobs, OWNED_FILES, protect=protect, label=label)

@@ -37,6 +37,7 @@ from .. import sketch as sketch_mod
 from .._atomic import atomic_write_text
 from .._jsonsafe import jsonable
 from ..errors import InputError, LightingError, RGBNWarpError, RGBNWarpWarning, SketchError
+from ..inputs import find_inputs  # noqa: F401 - the one resolver, re-exported (rgbnwarp.inputs)
 from . import checks
 from . import views as V
 
@@ -67,61 +68,6 @@ _KEEP_CLIENTS = 4
 DEFAULT_CLIENT = "default"
 #: Largest current-sketch record the page may store (JSON text, bytes).
 MAX_CURRENT_BYTES = 16 * 1024 * 1024
-
-# File stems recognised in a folder given to `rgbnwarp edit FOLDER`, in order of preference.
-_STEMS = {
-    "shaded": ("shaded", "input_shaded", "image", "photo", "input"),
-    "albedo": ("albedo", "input_albedo", "albedo_ls"),
-    "normals": ("normals", "input_normals", "normal", "normal_gt", "normal_map"),
-    "mask": ("mask", "input_mask"),
-}
-
-
-def find_inputs(folder):
-    """The buffers of an RGBN image in ``folder``, by file name.
-
-    Parameters
-    ----------
-    folder : str or Path
-        Holds ``shaded.*`` (or ``input_shaded``/``image``/``photo``/``input``), and
-        optionally ``albedo.*``, ``normals.*`` (or ``normal``/``normal_gt``) and
-        ``mask.*`` (each also as ``input_*``, the names ``rgbnwarp demo`` writes), in
-        any supported image format, plus optionally ``sketch.json``.
-
-    Returns
-    -------
-    dict
-        ``{"shaded": Path, "albedo": Path | None, "normals": Path | None,
-        "mask": Path | None, "sketch": Path | None}``.
-
-    Raises
-    ------
-    InputError
-        When the folder does not exist or holds no shaded picture.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(f"{folder}: is not a folder; give a folder holding shaded.png, albedo.png "
-                         "and normals.png, or name the files with --shaded/--albedo/--normals")
-    found = {}
-    for slot, stems in _STEMS.items():
-        found[slot] = None
-        for stem in stems:
-            for suffix in buffers.IMAGE_SUFFIXES:
-                path = folder / f"{stem}{suffix}"
-                if path.is_file():
-                    found[slot] = path
-                    break
-            if found[slot]:
-                break
-    if found["shaded"] is None:
-        raise InputError(f"{folder}: holds no shaded picture (shaded.png, image.png, ...); name it "
-                         "with --shaded, or give --albedo, --normals and --shaded")
-    if (found["albedo"] is None) != (found["normals"] is None):
-        found["albedo"] = found["normals"] = None  # a lone buffer cannot be used: colour-only
-    sk = folder / "sketch.json"
-    found["sketch"] = sk if sk.is_file() else None
-    return found
 
 
 def _resize(array, size, interpolation=cv2.INTER_AREA):
@@ -254,6 +200,7 @@ class EditorSession:
         self.current = None                 # the page's work: {"sketch", "state", "saved_text"} (see set_current)
         self.restored_from = None           # the autosave file the current work was read from at start
         self._picture_folder = None         # where pictures named by the user live (autosave goes there)
+        self.normals_y = "up"               # y axis of the open normal map: exports follow it
         self._light_cache = {}
         self._split_cache = (None, None)    # (Lighting, split_residue of the preview copy under it)
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
@@ -279,14 +226,6 @@ class EditorSession:
         finally:
             self.warming = False
 
-    def try_hold(self):
-        """Take the session's lock when it is free (True), without waiting; :meth:`release` gives
-        it back. The server runs a preview on its event loop's thread only when it gets it."""
-        return self._lock.acquire(blocking=False)
-
-    def release(self):
-        self._lock.release()
-
     def close(self):
         """Delete the session's temporary folder (uploads, demo scene)."""
         shutil.rmtree(self._workdir, ignore_errors=True)
@@ -299,6 +238,7 @@ class EditorSession:
         rgbn = buffers.load_rgbn(albedo, normals, shaded, mask, colorspace=colorspace,
                                  normals_y=normals_y, max_pixels=self.max_pixels)
         info = self.open_rgbn(rgbn, name or Path(shaded).name)
+        self.normals_y = normals_y
         folder = Path(shaded).resolve().parent
         # pictures the session wrote itself (uploads, the demo) have no folder of the user's
         self._picture_folder = None if folder.is_relative_to(self._workdir.resolve()) else folder
@@ -314,6 +254,7 @@ class EditorSession:
             self._clients.clear()
             self._light_cache.clear()
             self._split_cache = (None, None)
+            self.normals_y = "up"  # open_files sets the file's
             self.current = None  # the work of the old picture stays in its autosave file
             self._page_sketch = (-1, None)
             self.restored_from = None
@@ -507,6 +448,7 @@ class EditorSession:
             # pipeline.warp(light=...) needs albedo and normals everywhere; with a mask the
             # editor relights the known pixels only (see compute)
             "global_relight": bool(rgbn.has_normals and rgbn.mask.all()),
+            "depth": self.options.depth,  # the depth model the page's menu starts with
             "encoding": rgbn.encoding.to_dict(),
             "preview_size": [sw, sh],
             "sketch": self.initial_sketch,
@@ -572,7 +514,7 @@ class EditorSession:
         if mask_png is not None and silhouette is not None:
             raise InputError("give the silhouette as an outline or as a painted mask (mask_png), not both")
         if mask_png is not None:
-            mask = _painted_mask(mask_png, w, h)
+            mask = _painted_mask(mask_png, w, h, self.max_pixels)
         elif silhouette is not None:
             pts = np.asarray(silhouette, dtype=np.float64)
             if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.isfinite(pts).all():
@@ -639,8 +581,6 @@ class EditorSession:
         mask, saturated pixels flagged), and its cost is the strokes', not the
         picture's.
         """
-        from .. import light as SH
-
         rgbn = self.require_open()
         # keyed by the strokes' exact values (their canonical text costs a validation and
         # says no more)
@@ -648,11 +588,12 @@ class EditorSession:
             (kind, np.asarray(s, dtype=np.float64).tobytes()) for kind in ("highlight", "midtone")
             for s in getattr(light, kind))
         if key not in self._light_cache:
-            hl, mt = SH.stroke_pixels(light, rgbn.shape, per_stroke=True)
+            from ..pipeline import estimate_light
+
             try:
-                # its warnings are the problem list's (compute), once per preview, not once per estimate
-                est = SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt,
-                                           mask=rgbn.mask, saturated=rgbn.saturated, warn=False)
+                # what rgbnwarp warp calls; its warnings are the problem list's (compute), once
+                # per preview, not once per estimate
+                est = estimate_light(rgbn, light, self.options, warn=False)
             except LightingError as exc:
                 est = exc  # kept too: every preview with these strokes would try again
             self._light_cache = {key: est}  # one entry: strokes change, old estimates are stale
@@ -662,7 +603,7 @@ class EditorSession:
         return est
 
     def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
-                client=DEFAULT_CLIENT, image_format="png"):
+                client=DEFAULT_CLIENT, image_format="png", depth=None):
         """Run the pipeline on the preview copy (kind="preview") or the full picture ("full").
 
         Parameters
@@ -687,6 +628,9 @@ class EditorSession:
             How ``view`` comes back: PNG bytes, or (``"raw"``, what the page's
             live preview asks for: no encoding and no decoding) the 8-bit sRGB
             picture itself.
+        depth : {"keep", "scale"}, optional
+            The depth model (:attr:`rgbnwarp.pipeline.WarpOptions.depth`, the page's menu);
+            default the session's options'.
 
         Returns
         -------
@@ -694,7 +638,8 @@ class EditorSession:
 
         Notes
         -----
-        Without highlight and midtone strokes there is no light to relight with;
+        Without a midtone stroke there is no light to relight with
+        (:func:`rgbnwarp.pipeline.strokes_give_light`, the rule of ``rgbnwarp warp``);
         the editor then warps the colours only (``relight=False``, the CLI's
         ``--no-relight``) and says so in ``Result.notes``; the same when the light
         cannot be estimated from the strokes (e.g. a midtone stroke off the mask),
@@ -706,12 +651,15 @@ class EditorSession:
             sk = self.sketch_from_json(sketch_obj)
             from .. import pipeline
 
+            base = self.options if depth is None else self.options.replace(depth=depth)  # checked
+
             notes, extra_warnings = [], checks.sketch_warnings(sk)
-            strokes = sk.light is not None and bool(sk.light.highlight) and bool(sk.light.midtone)
+            # the pipeline's rule (rgbnwarp warp relights by the same strokes)
+            strokes = pipeline.strokes_give_light(sk.light)
             relight = rgbn.has_normals and strokes
             if rgbn.has_normals and not strokes:
-                notes.append("colour-only warp: draw a highlight stroke (H) and a midtone stroke (M) "
-                             "to relight the result")
+                notes.append("colour-only warp: draw a midtone stroke (M), and a highlight stroke (H) "
+                             "for the gloss, to relight the result")
             estimate = None
             # preview and Apply share one estimate (the pipeline's own call, cached)
             if relight:
@@ -730,7 +678,7 @@ class EditorSession:
             if light_direction is not None:
                 if not relight:
                     raise InputError("relighting under a new light needs the estimated light: draw "
-                                     "a highlight and a midtone stroke first")
+                                     "a midtone stroke (and a highlight stroke) first")
                 light = unit_direction(light_direction)
             if kind == "preview":
                 work, scale = self.small, self.small_scale
@@ -747,7 +695,7 @@ class EditorSession:
                 if sk.steps or light is not None:
                     curves = _curve_options(self.options.curve_options, scale)
                     try:
-                        out = pipeline.warp(work, run_sketch, self.options, lighting=lighting,
+                        out = pipeline.warp(work, run_sketch, base, lighting=lighting,
                                             relight=relight, light=light, curve_options=curves,
                                             **options)
                     except LightingError as exc:
@@ -757,7 +705,7 @@ class EditorSession:
                         extra_warnings.append(f"light not estimated, colours warped only: "
                                               f"{' '.join(str(exc).split())}")
                         options.pop("initial_split", None)
-                        out = pipeline.warp(work, run_sketch, self.options, relight=False,
+                        out = pipeline.warp(work, run_sketch, base, relight=False,
                                             curve_options=curves, **options)
                 else:
                     out = unwarped(work, estimate if relight else None)
@@ -890,7 +838,7 @@ class EditorSession:
             raise InputError("export needs the full-resolution result: press Apply first")
         folder = Path(tempfile.mkdtemp(dir=self._workdir, prefix="export-"))
         try:
-            written = save_result(res.warp, folder / "out",
+            written = save_result(res.warp, folder / "out", normals_y=self.normals_y,
                                   extra={"sketch.json": lambda p: sketch_mod.save(res.sketch, p)})
             if name != "all":
                 path = written.get(f"{name}.png")
@@ -1029,6 +977,7 @@ def pipeline_report(out):
     summary = {
         "size": list(np.asarray(out.result).shape[:2][::-1]),
         "mode": rep.get("mode"),
+        "depth": rep.get("depth"),
         "samples": f"{rep.get('n_values', 0)}, {rep.get('n_hermite', 0)}" if steps else None,
         "min_det": rep.get("min_det"),
         "folded": rep.get("folded_pixels"),
@@ -1088,10 +1037,16 @@ def render_view(res, view):
     raise NotFound("view", view)
 
 
-def _painted_mask(data, width, height):
-    """The silhouette brush's mask from its base64 PNG (the picture's size): (H, W) bool."""
+def _painted_mask(data, width, height, max_pixels=None):
+    """The silhouette brush's mask from its base64 PNG (the picture's size): (H, W) bool.
+
+    The PNG's size is read from its header and checked (the picture's size, and the
+    pixel limit of every picture, :func:`rgbnwarp.buffers.max_pixels_limit`) before it
+    is decoded: a few bytes can declare a picture of gigabytes.
+    """
     import base64
     import binascii
+    import struct
 
     if not isinstance(data, str):
         raise InputError("mask_png: must be a base64 PNG string (the painted silhouette)")
@@ -1101,6 +1056,17 @@ def _painted_mask(data, width, height):
         raw = base64.b64decode(data, validate=True)
     except (binascii.Error, ValueError):
         raise InputError("mask_png: is not base64; send the painted silhouette as a base64 PNG") from None
+    # signature, then the IHDR chunk: length 13, b"IHDR", width, height (big-endian)
+    if len(raw) < 24 or raw[:8] != b"\x89PNG\r\n\x1a\n" or raw[12:16] != b"IHDR":
+        raise InputError("mask_png: is not a PNG picture; send the painted silhouette as a base64 PNG")
+    pw, ph = struct.unpack(">II", raw[16:24])
+    limit = buffers.max_pixels_limit(max_pixels)
+    if pw * ph > limit:
+        raise InputError(f"mask_png: declares {pw}x{ph} pixels, over the limit of {limit:,} pixels of "
+                         "every picture; paint the silhouette on this picture")
+    if (pw, ph) != (width, height):
+        raise InputError(f"mask_png: is {pw}x{ph} but the picture is {width}x{height}; "
+                         "paint the silhouette on this picture")
     img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError("mask_png: is not a PNG picture; send the painted silhouette as a base64 PNG")
