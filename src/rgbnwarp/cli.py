@@ -43,7 +43,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
-_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth")
+_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth", "outline")
 
 
 def _help_defaults():
@@ -54,7 +54,7 @@ def _help_defaults():
 
     o = WarpOptions()
     return {"coarse_step": COARSE_STEP, "field_tol": o.field_tol, "exact_pixels": o.exact_pixels,
-            "seam_width": o.seam_width, "depth": o.depth}
+            "seam_width": o.seam_width, "depth": o.depth, "outline": o.outline}
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -163,6 +163,7 @@ def _add_warp_options(p, *, every_frame=False):
                    "paper's: the height is kept, a stretched part flattens, a squeezed one "
                    "steepens) or scale (the height follows the local stretch: a part grown or "
                    "shrunk keeps its shape and shading); default: {depth} (docs/depth.md)")
+    _add_outline_option(p)
     g = p.add_argument_group("field evaluation")
     g.add_argument("--field-step", type=int, metavar="N",
                    help="evaluate the field every N pixels and upsample (1: exact; default: exact "
@@ -179,6 +180,13 @@ def _add_warp_options(p, *, every_frame=False):
                    "one tile at a time): the same pictures, memory bounded by the tile; for "
                    "regions of several megapixels (1024 is a good size)")
     _add_curve_options(p)
+
+
+def _add_outline_option(p, what="how far"):
+    p.add_argument("--outline", type=float, metavar="PX", default=None,
+                   help=f"{what} the warped picture reaches beyond the new outline L, its coverage "
+                   "falling softly to 0 (pixels, 0 to 16; 0: the hard outline of the target "
+                   "region's pixels); default: {outline:g} (docs/compose.md)")
 
 
 _FIT_LIGHT_COLOR = {"auto": None, "always": True, "never": False}
@@ -214,7 +222,7 @@ def _warp_options(args):
                        fit_light_color=_fit_light_color(args, args.light_method),
                        field_step=args.field_step, tile=args.tile, **_curve_options(args),
                        **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width",
-                                                         "depth")
+                                                         "depth", "outline")
                           if getattr(args, k, None) is not None})
 
 
@@ -301,7 +309,7 @@ _PARAMETER_FLAGS = {
     "density": "--density", "field_step": "--field-step", "field_tol": "--field-tol",
     "exact_pixels": "--exact-pixels", "seam_width": "--seam-width", "tile": "--tile",
     "light_method": "--method", "specular_color": "--specular-color", "fill": "--fill",
-    "fit_light_color": "--fit-light-color", "depth": "--depth",
+    "fit_light_color": "--fit-light-color", "depth": "--depth", "outline": "--outline",
     "light": "--light", "light_color": "--light-color", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
     "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
     "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
@@ -459,6 +467,7 @@ def _add_edit(sub):
     p.add_argument("--depth", choices=("keep", "scale"), default=None,
                    help="the depth model the page starts with (its 'depth' menu changes it; "
                    "default: {depth}; docs/depth.md)")
+    _add_outline_option(p, "in every preview and Apply: how far")
     _add_curve_options(p)
     p.set_defaults(func=_run_edit)
 
@@ -467,7 +476,8 @@ def _edit_options(args):
     from .pipeline import WarpOptions
 
     return WarpOptions(**_curve_options(args),
-                       **({"depth": args.depth} if args.depth is not None else {}))
+                       **{k: getattr(args, k) for k in ("depth", "outline")
+                          if getattr(args, k) is not None})
 
 
 def _run_edit(args) -> int:
@@ -1037,7 +1047,9 @@ def _add_animate(sub):
     _add_rgbn_inputs(p)
     p.add_argument("--frames", type=int, default=24, help="number of frames (at least 2)")
     p.add_argument("--fps", type=float, default=12.0, help="frames per second")
-    p.add_argument("-o", "--output", required=True, metavar="anim.gif|anim.mp4",
+    # (--out as the other commands spell it: an abbreviation of --output no longer is one,
+    # with --outline beside it)
+    p.add_argument("-o", "--output", "--out", required=True, metavar="anim.gif|anim.mp4",
                    help="animation file to write (.gif or .mp4)")
     _add_layers_option(p, "the last frame")
     _add_frame_options(p)
