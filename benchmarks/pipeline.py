@@ -33,7 +33,7 @@ estimate alone <= 15 ms at 556k pixels and <= 30 ms at 24 Mpx;
 ``--load 1`` keeps one core busy (a plain Python loop in another process) during every
 measurement, the SciPy peer's included: what a user with one other busy program waits for.
 
-Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick] [--no-scaling] [--load N]
+Run:  .venv/bin/python benchmarks/pipeline.py [--repeat N] [--quick] [--no-scaling] [--load N] [--fill F]
 """
 
 from __future__ import annotations
@@ -201,6 +201,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="only the largest case, no demo timing")
     ap.add_argument("--no-scaling", action="store_true", help="skip the light-estimation scaling table")
     ap.add_argument("--load", type=int, default=0, help="busy cores in the background during the run")
+    ap.add_argument("--fill", default="telea", choices=("telea", "membrane", "ns", "none"),
+                    help="Γ's fill in every timed warp (default telea, as the tables before "
+                    "2026-12-24; the library's default is membrane)")
     args = ap.parse_args(argv)
     with busy_cores(args.load):
         run(args)
@@ -211,7 +214,7 @@ def run(args):
     rep = args.repeat
 
     print(f"rgbnwarp pipeline benchmark: {os.cpu_count()} CPUs, median of {rep}, {args.load} busy "
-          f"core(s) in the background; {load_average()}")
+          f"core(s) in the background, fill={args.fill}; {load_average()}")
     # compile / load the cached kernels once, outside the timings
     rgbn0, light0 = render_scene()
     warp(rgbn0, demo_sketch(), lighting=light0, fill="none")
@@ -228,12 +231,12 @@ def run(args):
         shape = scaled_shape(pixels)
         rgbn, lighting = render_scene(shape)
         sketch, opts = case_sketch(shape, n_samples, n_hermite)
-        t_warp, res, reports = median_of(lambda: warp(rgbn, sketch, lighting=lighting, fill="telea",
+        t_warp, res, reports = median_of(lambda: warp(rgbn, sketch, lighting=lighting, fill=args.fill,
                                                       curve_options=opts), rep, warmup=1,
                                          keep=lambda r: r.report)
-        t_est, _, _ = median_of(lambda: warp(rgbn, sketch, fill="telea", curve_options=opts), rep,
+        t_est, _, _ = median_of(lambda: warp(rgbn, sketch, fill=args.fill, curve_options=opts), rep,
                                 warmup=1)
-        t_colour, _, _ = median_of(lambda: warp(rgbn, sketch, relight=False, fill="telea",
+        t_colour, _, _ = median_of(lambda: warp(rgbn, sketch, relight=False, fill=args.fill,
                                              curve_options=opts), rep, warmup=1)
         t_light, _, _ = median_of(lambda: estimate(rgbn, sketch.light), rep, warmup=1)
         step = res.report["steps"][0]
