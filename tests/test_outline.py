@@ -393,3 +393,21 @@ def test_a_new_light_relights_the_soft_band_beyond_l(sx):
     err_new = np.abs(new.result - ref.result)[moved].mean()
     err_old = np.abs(old.result - ref.result)[moved].mean()
     assert err_new < 0.006 and err_new < 0.4 * err_old
+
+
+def test_a_new_light_over_the_band_is_the_same_tiled_and_over_two_steps():
+    """Global mode: each step's band relit under the new light gives the same bits tiled as
+    untiled (the tiles' band_layer keeps the layer's buffers and split as Λ's pass does)."""
+    from rgbnwarp.sketch import Sketch
+
+    shape, centre, r = (80, 100), (50.0, 40.0), 20.0
+    src, _, sk, _ = OS.edit(OS.backdrop(shape), centre, r, 1.2, 1.0, margin=-1.0)
+    two = Sketch(steps=[sk.steps[0], sk.steps[0]])
+    for sketch in (sk, two):
+        want = warp(src, sketch, lighting=OS.LIGHT, light=(-40.0, 35.0))
+        got = warp(src, sketch, lighting=OS.LIGHT, light=(-40.0, 35.0), tile=24)
+        plain = warp(src, sketch, lighting=OS.LIGHT)
+        for n in ("result", "color_warp", "coverage", "known", "uncovered"):
+            assert getattr(got, n).tobytes() == getattr(want, n).tobytes(), n
+        band = (want.coverage > 0) & (want.coverage < 1) & ~want.known
+        assert not np.array_equal(want.result[band], plain.result[band])
