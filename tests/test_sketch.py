@@ -202,11 +202,11 @@ def test_dumps_refuses_invalid_sketch():
         sk.dumps(Sketch([Step(_circle(), [[np.nan, 1.0], [2.0, 3.0]])]))
 
 
-def test_readme_example_loads_and_builds():
+def test_documented_example_loads_and_builds():
     import re
 
-    text = (Path(__file__).parents[1] / "README.md").read_text()
-    section = text.split("<!-- section:sketch -->")[1].split("<!-- /section:sketch -->")[0]
+    text = (Path(__file__).parents[1] / "docs" / "formats.md").read_text(encoding="utf-8")
+    section = text.split("## The sketch file (JSON, version 1)")[1].split("\n## ")[0]
     example = re.search(r"```json\n(.*?)```", section, re.S).group(1)
     s = sk.loads(example)
     wc = build_constraints(s.steps[0], (240, 320))

@@ -238,7 +238,7 @@ def _add_sketch(sub):
         "from-svg",
         help="convert an SVG drawing (Inkscape, Illustrator) to a sketch file",
         description="Paths are picked by id or inkscape:label: roi, target, skeleton-source-N / "
-        "skeleton-target-N, and names starting with highlight, midtone or split (see the README).",
+        "skeleton-target-N, and names starting with highlight, midtone or split (see docs/formats.md).",
         formatter_class=_Formatter,
     )
     q.add_argument("svg", help="the SVG drawing")
@@ -602,7 +602,7 @@ def _run_estimate_light(args) -> int:
 
 
 def _lighting_summary(result) -> str:
-    """Readable summary of an estimated Lighting (see the README for azimuth/elevation)."""
+    """Readable summary of an estimated Lighting (azimuth/elevation: docs/conventions.md)."""
     d = result.diagnostics or {}
     az, el = result.azimuth_elevation
     x, y, z = result.direction
@@ -1107,7 +1107,7 @@ def _add_normals(sub):
     light.add_argument("--sketch", metavar="K", help="sketch file whose light strokes give the light")
     light.add_argument("--lighting", metavar="FILE",
                        help="known light (JSON, as 'rgbnwarp estimate-light --json' writes)")
-    p.add_argument("--curves", metavar="C", help="ridge / crease / fixed-height curves (JSON, see README)")
+    p.add_argument("--curves", metavar="C", help="ridge / crease / fixed-height curves (JSON, see docs/normals.md)")
     p.add_argument("--profile", default="round",
                    help="inflation profile: round (a disc gives a sphere), flat, or an exponent in (0, 1]")
     p.add_argument("--height-scale", type=float, default=1.0, help="multiplies the inflated height")

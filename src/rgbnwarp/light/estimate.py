@@ -931,7 +931,7 @@ _AMBIENT_PRIOR = 4.0  # weight of the ambient's prior (toward 0) against the mid
 # which do not average out over more pixels; the lobe's position under the highlight stroke pins
 # h = normalize(d + v). Weighted equally per pixel, the 4-15x more numerous midtone pixels decide
 # the direction; weighted 30x, the highlight does and the midtones set ambient and intensity.
-# Chosen from a scan over the DiLiGenT benchmark (3, 10, 20, 30, 50, 100); see the README.
+# Chosen from a scan over the DiLiGenT benchmark (3, 10, 20, 30, 50, 100); see benchmarks/README.md.
 _HIGHLIGHT_WEIGHT = 30.0
 
 

@@ -1,5 +1,5 @@
-"""The sketch's JSON form (``"format": "rgbnwarp.sketch"``, ``"version": 1``; README, "The sketch
-file"): :func:`loads` and :func:`dumps` round-trip exactly (floats as Python's shortest
+"""The sketch's JSON form (``"format": "rgbnwarp.sketch"``, ``"version": 1``; docs/formats.md, "The
+sketch file"): :func:`loads` and :func:`dumps` round-trip exactly (floats as Python's shortest
 round-trip ``repr``); every problem of a file is reported at once with its JSON path.
 
 Conventions: points are pixel (x, y) = (column, row), y down.

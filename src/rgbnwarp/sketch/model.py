@@ -10,7 +10,7 @@ Conventions: every point array is ``(N, 2)`` float64 in pixel coordinates
 ``(x=col, y=row)``.
 
 The JSON form (``"format": "rgbnwarp.sketch"``, ``"version": 1``) is described
-in the README's "The sketch file" section. :func:`loads` and :func:`dumps` round-trip
+in docs/formats.md, "The sketch file". :func:`loads` and :func:`dumps` round-trip
 exactly (floats are written with Python's shortest round-trip ``repr``).
 """
 

@@ -1,0 +1,55 @@
+"""The README's before/after picture: a rendered scene, the demo's edit, three panels.
+
+    original (with the sketch) | colour-only warp | relit
+
+The scene is the bundled demo's (:func:`rgbnwarp.demo.render_scene`: a glossy, textured ball
+rendered with the package's own Blinn–Phong model plus a rim darkening and a bounce light the
+model does not know), rendered larger than the demo, and edited with the demo's sketch scaled to
+that size (:func:`rgbnwarp.demo.demo_sketch`) less its skeleton: the ball's right side bulged,
+the light estimated from the sketch's strokes, as ``rgbnwarp warp`` does. Without the skeleton:
+with it and the default depth model (``depth="scale"``) the relit result shows a pinched spot
+where the skeleton starts (its source and target start 0.02 r apart and then stretch by 1.6x);
+``depth="keep"`` has no pinch. That is a finding about the demo's sketch, left for its owner. Rendered, so the picture may be shared
+(the DiLiGenT photos may not be redistributed).
+
+    .venv/bin/python benchmarks/readme_picture.py [--out docs/readme.png] [--height 270]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def make(height=270):
+    """Return the picture, (height + 28, 3 * width, 3) uint8 RGB, width = height * 4 / 3."""
+    from rgbnwarp.demo import demo_sketch, render_scene, side_by_side
+    from rgbnwarp.pipeline import warp
+
+    shape = (int(height), int(round(height * 4 / 3)))
+    rgbn, _ = render_scene(shape)
+    sketch = demo_sketch(shape)
+    sketch = dataclasses.replace(sketch, steps=[dataclasses.replace(s, skeletons=[]) for s in sketch.steps])
+    res = warp(rgbn, sketch)
+    strip = side_by_side(rgbn.shaded, sketch, res.color_warp, res.result, res.residue)
+    return strip[:, : 3 * shape[1]]  # the residue panel is the demo's, not the README's
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="docs/readme.png")
+    p.add_argument("--height", type=int, default=270, help="scene height in pixels")
+    args = p.parse_args(argv)
+    pic = make(args.height)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), np.ascontiguousarray(pic[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    print(f"{out}: {pic.shape[1]}x{pic.shape[0]} px, {out.stat().st_size / 1024:.0f} KB")
+
+
+if __name__ == "__main__":
+    main()
