@@ -34,16 +34,17 @@ BUFFERS = ("albedo", "residue", "normals", "known")
 """The warped buffers of the layer kept at the band's pixels (besides colour and result)."""
 
 
-def record_layer_buffers(layer, k, buf, ys, xs):
-    """Keep the layer's warped buffers at band pixels ``k`` (indices into the layer) that lie
-    at the box's rows ``ys``, columns ``xs`` of ``buf``, before the state is put back
-    (:func:`rgbnwarp.streaming.band_layer`); allocated on the first call (NaN / False)."""
-    if getattr(layer, "buffers", None) is None:
+def record_layer_buffers(layer, at, values):
+    """Keep the layer's warped buffers at band pixels ``at`` (indices into the layer, or a
+    slice), ``values`` a dict of :data:`BUFFERS` ((n, 3) float32, known (n,) bool), before
+    the state is put back (:func:`rgbnwarp.streaming.band_take`); allocated on the first
+    call (NaN / False)."""
+    if getattr(layer, "object_buffers", None) is None:
         n = len(layer)
-        layer.buffers = {name: np.full((n, 3), np.nan, np.float32) for name in BUFFERS[:3]}
-        layer.buffers["known"] = np.zeros(n, bool)
+        layer.object_buffers = {name: np.full((n, 3), np.nan, np.float32) for name in BUFFERS[:3]}
+        layer.object_buffers["known"] = np.zeros(n, bool)
     for name in BUFFERS:
-        layer.buffers[name][k] = getattr(buf, name)[ys, xs]
+        layer.object_buffers[name][at] = values[name]
 
 
 def blend_buffers(alpha, layer, under):
@@ -92,7 +93,7 @@ def blend_object_band(layer, buf, split, lighting, box_origin=(0, 0)):
     buf : rgbnwarp.transport buffers
         The state over a box at ``box_origin`` (x0, y0): ``result`` must already hold the
         blended relit result at the band's pixels (``a · layer + (1 − a) · under``, what
-        ``OutlineLayer.blend`` writes with no carry there).
+        ``OutlineLayer.blend_relit`` writes there).
     split : (h, w, 12) float32 array or None
         The state's residue split over the same box, written in place; None where the state
         does not hold it (the values are returned).
@@ -115,7 +116,7 @@ def blend_object_band(layer, buf, split, lighting, box_origin=(0, 0)):
         return where, np.empty((0, SH.SPLIT_CHANNELS), np.float32)
     py, px = ys[at], xs[at]
     under = {name: getattr(buf, name)[py, px] for name in ("albedo", "residue", "normals")}
-    mine = {name: layer.buffers[name][at] for name in ("albedo", "residue", "normals")}
+    mine = {name: layer.object_buffers[name][at] for name in ("albedo", "residue", "normals")}
     blended = blend_buffers(layer.alpha[at], mine, under)
     for name, values in blended.items():
         getattr(buf, name)[py, px] = values
@@ -131,7 +132,7 @@ def blend_object_band(layer, buf, split, lighting, box_origin=(0, 0)):
 def object_band_pixels(layer, under_known):
     """(n,) bool: the band's pixels the layer covers where both it and the picture under it
     are known object (``under_known``: the state's known mask at the band's pixels)."""
-    buffers = getattr(layer, "buffers", None)
+    buffers = getattr(layer, "object_buffers", None)
     if buffers is None:
         return np.zeros(len(layer), bool)
     return np.asarray(under_known, bool) & buffers["known"] & (layer.alpha > 0)
