@@ -1126,7 +1126,14 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
 
             under_known = state.buf.known.reshape(-1)[flat]
             over_object = object_band_pixels(layer, under_known)
+            at = flat[over_object]
+            under = state.buf.result.reshape(-1, 3)[at]
             layer.blend_relit(color, state.buf.result, under_known & ~over_object, (bx, by))
+            # over object the coverage blend alone (no carried shading: the buffers carry
+            # the layer's shading there, and the carry's gain drew the band's staircase again)
+            a = layer.alpha[over_object, None]
+            state.buf.result.reshape(-1, 3)[at] = (a * layer.result[over_object]
+                                                   + (np.float32(1.0) - a) * under)
             _, split_values = blend_object_band(layer, state.buf, state.split, state.lighting,
                                                 (bx, by))
             if state.split is None and split_values.size:  # (transported_split writes them)
