@@ -553,6 +553,69 @@ def pcg(M, b, x, iterations):
     return x
 
 
+def height_least_squares(n, m, max_slope):
+    """Twin of ``_kernels.mg_pcg_kernel`` (through ``shadows.integrate_multigrid``): the heights
+    whose 4-neighbour differences inside ``m`` best match the mean slope of each pair, by a dense
+    least-squares solve (SciPy's lsqr on the edge equations), mean 0 over each 4-connected part."""
+    import scipy.ndimage as ndi
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    nz = np.maximum(n[..., 2], 1.0 / np.sqrt(1.0 + max_slope ** 2))
+    gx, gy = -n[..., 0] / nz, n[..., 1] / nz
+    slope = np.hypot(gx, gy)
+    shrink = np.where(slope > max_slope, max_slope / np.maximum(slope, 1e-300), 1.0)
+    gx, gy = gx * shrink, gy * shrink
+    index = -np.ones(m.shape, int)
+    index[m] = np.arange(int(m.sum()))
+    rows, cols, vals, b = [], [], [], []
+    h, w = m.shape
+    for r in range(h):
+        for c in range(w):
+            for dr, dc, g in ((0, 1, gx), (1, 0, gy)):
+                r2, c2 = r + dr, c + dc
+                if r2 < h and c2 < w and m[r, c] and m[r2, c2]:
+                    e = len(b)
+                    rows += [e, e]
+                    cols += [index[r2, c2], index[r, c]]
+                    vals += [1.0, -1.0]
+                    b.append(0.5 * (g[r, c] + g[r2, c2]))
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(b), int(m.sum())))
+    z = np.zeros(m.shape)
+    z[m] = spla.lsqr(A, np.array(b), atol=1e-14, btol=1e-14, iter_lim=100000)[0]
+    labels, count = ndi.label(m)  # 4-connected
+    for k in range(1, count + 1):
+        z[labels == k] -= z[labels == k].mean()
+    return z
+
+
+def coarse_laplacian_weights(wx, wy):
+    """Twin of ``_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
+    the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) under the 2x2
+    aggregation P, read back as its coarse right/below edge weights and diagonal."""
+    import scipy.sparse as sp
+
+    h, w = wx.shape
+    idx = np.arange(h * w).reshape(h, w)
+    i, j, v = [], [], []
+    for a, b, wt in ((idx[:, :-1], idx[:, 1:], wx[:, :-1]), (idx[:-1], idx[1:], wy[:-1])):
+        i += [a.ravel(), b.ravel()]
+        j += [b.ravel(), a.ravel()]
+        v += [wt.ravel(), wt.ravel()]
+    W = sp.csr_matrix((np.concatenate(v), (np.concatenate(i), np.concatenate(j))), shape=(h * w, h * w))
+    L = sp.diags(np.asarray(W.sum(1)).ravel()) - W
+    hc, wc = -(-h // 2), -(-w // 2)
+    agg = ((np.arange(h)[:, None] // 2) * wc + np.arange(w)[None, :] // 2).ravel()
+    P = sp.csr_matrix((np.ones(h * w), (np.arange(h * w), agg)), shape=(h * w, hc * wc))
+    C = (P.T @ L @ P).toarray()
+    cidx = np.arange(hc * wc).reshape(hc, wc)
+    cx = np.zeros((hc, wc))
+    cy = np.zeros((hc, wc))
+    cx[:, :-1] = -C[cidx[:, :-1].ravel(), cidx[:, 1:].ravel()].reshape(hc, wc - 1)
+    cy[:-1] = -C[cidx[:-1].ravel(), cidx[1:].ravel()].reshape(hc - 1, wc)
+    return cx, cy, np.diag(C).reshape(hc, wc)
+
+
 def light_colour_fit(rho, dn, y, w, cens, lo, hi, scale):
     """Twin of ``_kernels.light_colour_kernel``: per channel, (a_c, i_c) minimising the soft-L1
     (scale > 0; least squares for scale <= 0) cost of r = w (rho_c (a_c + i_c dn) - y_c),

@@ -382,3 +382,86 @@ def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
             numba.set_num_threads(threads)
         runs.append(x)
     assert len(runs) == 2 and np.array_equal(runs[0], runs[1])
+
+
+def _mg_levels(wx0, wy0):
+    from rgbnwarp.light import shadows
+
+    h, w = wx0.shape
+    shapes = [(h, w)]
+    while max(shapes[-1]) > shadows.MG_COARSE:
+        shapes.append((-(-shapes[-1][0] // 2), -(-shapes[-1][1] // 2)))
+    shapes = np.array(shapes, np.int64)
+    pad = w + 1
+    off = (pad + np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])])).astype(np.int64)
+    total = int(off[-1]) + pad
+    wx, wy = np.zeros(total), np.zeros(total)
+    wx[pad:pad + h * w] = wx0.ravel()
+    wy[pad:pad + h * w] = wy0.ravel()
+    dg, inv = np.zeros(total), np.zeros(total)
+    K.mg_levels_kernel(shapes, off, wx, wy, dg, inv)
+    return shapes, off, wx, wy, dg, inv
+
+
+def test_the_multigrid_levels_are_the_galerkin_coarse_operators():
+    rng = np.random.default_rng(3)
+    h, w = 13, 10  # odd: the last coarse row aggregates one fine row
+    m = rng.random((h, w)) > 0.2
+    wx0 = np.zeros((h, w))
+    wy0 = np.zeros((h, w))
+    wx0[:, :-1] = m[:, :-1] & m[:, 1:]
+    wy0[:-1] = m[:-1] & m[1:]
+    shapes, off, wx, wy, dg, inv = _mg_levels(wx0, wy0)
+    fx, fy = wx0, wy0
+    for k in range(1, len(shapes)):
+        cx, cy, cd = naive.coarse_laplacian_weights(fx, fy)
+        hc, wc = shapes[k]
+        got = lambda a: a[off[k]:off[k + 1]].reshape(hc, wc)  # noqa: E731
+        np.testing.assert_array_equal(got(wx), cx)
+        np.testing.assert_array_equal(got(wy), cy)
+        np.testing.assert_array_equal(got(dg), cd)
+        np.testing.assert_array_equal(got(inv), np.where(cd > 0, 1.0 / np.where(cd > 0, cd, 1.0), 0.0))
+        fx, fy = cx, cy
+    assert shapes[-1].max() <= 4 and np.all(dg[:off[0]] == 0) and np.all(wx[off[-1]:] == 0)
+
+
+def test_the_multigrid_height_is_the_least_squares_height():
+    from rgbnwarp.light import shadows
+
+    rng = np.random.default_rng(5)
+    z, n = bump_scene(size=(37, 45), height=12.0, sigma=6.0, centre=(18.0, 22.0))
+    n = n + 0.05 * rng.standard_normal(n.shape)  # not integrable: a real least squares
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n[5, 5] = (0.99, 0.0, 0.01)  # steeper than MAX_SLOPE: clamped alike
+    n[5, 5] /= np.linalg.norm(n[5, 5])
+    mask = np.ones(z.shape, bool)
+    mask[:6, :9] = False
+    mask[20, :] = False  # two 4-connected parts, each of mean 0
+    mask[30:33, 40:43] = False
+    got, steps = shadows.integrate_multigrid(n, mask)
+    want = naive.height_least_squares(n, mask, shadows.MAX_SLOPE)
+    assert 0 < steps < shadows.MG_MAX_ITER
+    np.testing.assert_allclose(got, want, atol=1e-6)  # heights up to 12 px
+    assert np.all(got[~mask] == 0)
+    assert shadows._relative_residual(n, mask, got) <= shadows.MG_TOL
+    # the direct solve's heights (its 1e-8 ridge aside), and the public entry
+    np.testing.assert_allclose(shadows._integrate(n, mask), want, atol=1e-4)
+    public = SH.height_from_normals(n, mask, solver="multigrid")
+    np.testing.assert_allclose(public, want, atol=1e-6)
+
+
+def test_the_multigrid_solver_falls_back_to_the_direct_solve_when_cg_stops_short(monkeypatch):
+    from rgbnwarp.light import shadows
+
+    z, n = bump_scene(size=(40, 50), height=10.0, sigma=6.0, centre=(20.0, 25.0))
+    mask = np.ones(z.shape, bool)
+    monkeypatch.setattr(shadows, "MG_MAX_ITER", 1)  # stops far from MG_TOL
+    monkeypatch.setattr(shadows, "_HEIGHTS", shadows.Recent(4))
+    got = SH.height_from_normals(n, mask, solver="multigrid")
+    np.testing.assert_array_equal(got, shadows._integrate(n, mask) * 1.0)
+
+
+def test_an_unknown_solver_is_refused():
+    z, n = bump_scene(size=(20, 20))
+    with pytest.raises(InputError, match=r"solver: needs 'direct' or 'multigrid', got 'lu'"):
+        SH.height_from_normals(n, np.ones(z.shape, bool), solver="lu")

@@ -749,3 +749,171 @@ def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
         for i in range(n):
             p[i] = z[i] + beta * p[i]
         rz = rz_new
+
+
+# -- the height's least squares by multigrid-preconditioned CG -----------------------------
+# The integrator's normal equations are a graph Laplacian on the mask's 4-neighbour edges
+# (free boundary). Levels are stacked in one flat array: level k is an (h_k, w_k) grid at
+# offset off[k]; wx (wy) holds the weight of the edge to the right (below) neighbour, 0 where
+# there is none. The flat arrays carry w_0 + 1 zero entries before level 0 and after the last
+# level, so every pixel reads its 4 neighbours without a branch (a missing one has weight 0
+# and a finite value). A coarse cell aggregates 2x2 fine cells (piecewise-constant
+# prolongation P); its operator is P^T L P, again a weighted graph Laplacian (the fine edges
+# between two aggregates summed), so every level is the same kind of grid and the V-cycle
+# (forward Gauss-Seidel down, backward up, symmetric sweeps at the bottom) is symmetric: a
+# valid CG preconditioner. ``dg`` is the diagonal, ``inv`` 1/dg (0 off the mask: those
+# pixels stay 0).
+
+
+@nb.njit(cache=True, fastmath=False)
+def mg_levels_kernel(shapes, off, wx, wy, dg, inv):
+    """Fill the coarse levels' edge weights and every level's diagonal ``dg`` and ``inv``
+    (1/diagonal, 0 where the diagonal is 0) from level 0's edge weights. ``shapes`` (K, 2)
+    int64; ``off`` (K + 1,) int64 offsets into the flat arrays."""
+    for k in range(shapes.shape[0]):
+        h, w = shapes[k, 0], shapes[k, 1]
+        o = off[k]
+        if k > 0:
+            hf, wf = shapes[k - 1, 0], shapes[k - 1, 1]
+            of = off[k - 1]
+            for i in range(h):
+                for j in range(w):
+                    sx = 0.0
+                    sy = 0.0
+                    for a in range(2):
+                        fi = 2 * i + a
+                        fj = 2 * j + 1  # the fine edges from column 2j+1 to 2j+2
+                        if fi < hf and fj + 1 < wf:
+                            sx += wx[of + fi * wf + fj]
+                        fj = 2 * j + a
+                        fi = 2 * i + 1
+                        if fi + 1 < hf and fj < wf:
+                            sy += wy[of + fi * wf + fj]
+                    wx[o + i * w + j] = sx if j + 1 < w else 0.0
+                    wy[o + i * w + j] = sy if i + 1 < h else 0.0
+        for i in range(h):
+            for j in range(w):
+                p = o + i * w + j
+                d = wx[p] + wy[p]
+                if j > 0:
+                    d += wx[p - 1]
+                if i > 0:
+                    d += wy[p - w]
+                dg[p] = d
+                inv[p] = 1.0 / d if d > 0.0 else 0.0
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _mg_neighbours(wx, wy, x, p, w):
+    """Sum of the edge weights times x over the 4 neighbours of flat pixel p (row length w)."""
+    return wx[p] * x[p + 1] + wy[p] * x[p + w] + wx[p - 1] * x[p - 1] + wy[p - w] * x[p - w]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_residual(n, w, o, wx, wy, dg, x, b, out):
+    """out = b - L x on one level of n pixels at offset o."""
+    for p in range(o, o + n):
+        out[p] = b[p] - dg[p] * x[p] + _mg_neighbours(wx, wy, x, p, w)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_sweep(n, w, o, wx, wy, inv, x, b, forward):
+    """One Gauss-Seidel sweep on one level, lexicographic (forward) or reversed."""
+    if forward:
+        for p in range(o, o + n):
+            x[p] = (b[p] + _mg_neighbours(wx, wy, x, p, w)) * inv[p]
+    else:
+        for p in range(o + n - 1, o - 1, -1):
+            x[p] = (b[p] + _mg_neighbours(wx, wy, x, p, w)) * inv[p]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost):
+    """x = M b on level 0 (one symmetric V-cycle from x = 0); b, x, r span every level."""
+    K = shapes.shape[0]
+    for p in range(off[0], off[1]):
+        x[p] = 0.0
+    for k in range(K - 1):
+        o = off[k]
+        h, w = shapes[k, 0], shapes[k, 1]
+        for _ in range(sweeps):
+            _mg_sweep(h * w, w, o, wx, wy, inv, x, b, True)
+        _mg_residual(h * w, w, o, wx, wy, dg, x, b, r)
+        wc = shapes[k + 1, 1]
+        oc = off[k + 1]
+        for p in range(oc, off[k + 2]):
+            b[p] = 0.0
+            x[p] = 0.0
+        for i in range(h):
+            for j in range(w):
+                b[oc + (i // 2) * wc + j // 2] += r[o + i * w + j]  # restriction = P^T
+    o = off[K - 1]
+    h, w = shapes[K - 1, 0], shapes[K - 1, 1]
+    for _ in range(coarse_sweeps):
+        _mg_sweep(h * w, w, o, wx, wy, inv, x, b, True)
+        _mg_sweep(h * w, w, o, wx, wy, inv, x, b, False)
+    for k in range(K - 2, -1, -1):
+        o = off[k]
+        h, w = shapes[k, 0], shapes[k, 1]
+        wc = shapes[k + 1, 1]
+        oc = off[k + 1]
+        for i in range(h):
+            for j in range(w):
+                p = o + i * w + j
+                if inv[p] != 0.0:
+                    x[p] += boost * x[oc + (i // 2) * wc + j // 2]  # prolongation P
+        for _ in range(sweeps):
+            _mg_sweep(h * w, w, o, wx, wy, inv, x, b, False)
+
+
+@nb.njit(cache=True, fastmath=False)
+def mg_pcg_kernel(shapes, off, wx, wy, dg, inv, rhs, z, tol, max_iter, sweeps, coarse_sweeps,
+                  boost, b, x, r, res, d, q):
+    """Solve L z = rhs on level 0 by CG preconditioned with one V-cycle, from the start ``z``
+    (updated in place), until |residual| <= tol |rhs| or ``max_iter`` steps; returns the
+    steps. rhs, z, res, d, q: level 0's pixels at the same offsets as the flat arrays (their
+    pads 0); b, x, r: scratch over every level, 0 in the pads. Sequential."""
+    o, n = off[0], off[1] - off[0]
+    w = shapes[0, 1]
+    _mg_residual(n, w, o, wx, wy, dg, z, rhs, res)
+    bnorm = 0.0
+    for p in range(o, o + n):
+        bnorm += rhs[p] * rhs[p]
+    bnorm = np.sqrt(bnorm)
+    if bnorm == 0.0:
+        return 0
+    for p in range(o, o + n):
+        b[p] = res[p]
+    _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost)
+    rz = 0.0
+    for p in range(o, o + n):
+        d[p] = x[p]
+        rz += res[p] * x[p]
+    it = 0
+    while it < max_iter:
+        rnorm = 0.0
+        for p in range(o, o + n):
+            rnorm += res[p] * res[p]
+        if np.sqrt(rnorm) <= tol * bnorm or rz <= 0.0:
+            break
+        dq = 0.0
+        for p in range(o, o + n):  # q = L d
+            q[p] = dg[p] * d[p] - _mg_neighbours(wx, wy, d, p, w)
+            dq += d[p] * q[p]
+        if not dq > 0.0:
+            break
+        alpha = rz / dq
+        for p in range(o, o + n):
+            z[p] += alpha * d[p]
+            res[p] -= alpha * q[p]
+            b[p] = res[p]
+        _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost)
+        rz_new = 0.0
+        for p in range(o, o + n):
+            rz_new += res[p] * x[p]
+        beta = rz_new / rz
+        rz = rz_new
+        for p in range(o, o + n):
+            d[p] = x[p] + beta * d[p]
+        it += 1
+    return it

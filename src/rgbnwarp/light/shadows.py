@@ -100,17 +100,22 @@ def _downsample(n, m, factor):
     return np.where(small[..., None], n / np.maximum(length, 1e-12)[..., None], 0.0), small
 
 
-def _integrate(n, m):
-    """Least-squares height of the slopes on the work grid: every pair of 4-neighbours inside
-    ``m`` asks ``z_q - z_p`` = the mean slope of the two along that edge (free boundary);
-    mean 0 over each connected part (a tiny ridge fixes the constant). Beyond DIRECT_PIXELS
-    unknowns: CG (Jacobi-preconditioned) from the coarse grid's solution."""
+def _slopes(n):
+    """(dz/dx, dz/drow) of the normals, clamped at :data:`MAX_SLOPE`."""
     nz = np.maximum(n[..., 2], 1.0 / math.sqrt(1.0 + MAX_SLOPE**2))
     gx = -n[..., 0] / nz
     gy = n[..., 1] / nz
     slope = np.hypot(gx, gy)
     shrink = np.where(slope > MAX_SLOPE, MAX_SLOPE / np.maximum(slope, 1e-300), 1.0)
-    gx, gy = gx * shrink, gy * shrink
+    return gx * shrink, gy * shrink
+
+
+def _integrate(n, m):
+    """Least-squares height of the slopes on the work grid: every pair of 4-neighbours inside
+    ``m`` asks ``z_q - z_p`` = the mean slope of the two along that edge (free boundary);
+    mean 0 over each connected part (a tiny ridge fixes the constant). Beyond DIRECT_PIXELS
+    unknowns: CG (Jacobi-preconditioned) from the coarse grid's solution."""
+    gx, gy = _slopes(n)
     index = -np.ones(m.shape, np.int64)
     rows, cols = np.nonzero(m)
     index[rows, cols] = np.arange(rows.size)
@@ -168,23 +173,26 @@ def _digest(n, m):
     return digest.digest()
 
 
-def _integrate_cached(n, m, key=None):
-    """:func:`_integrate`, remembered for the last few work grids (by content, ``key``: their
-    :func:`_digest`): the editor relights the same picture under one light after another, and
-    the surface does not change."""
+def _integrate_cached(n, m, key=None, solver="direct"):
+    """:func:`_integrate` (``solver="multigrid"``: :func:`_integrate_mg`), remembered for the
+    last few work grids (by content, ``key``: their :func:`_digest`): the editor relights the
+    same picture under one light after another, and the surface does not change."""
 
     def make():
-        z = _integrate(n, m)
+        z = _integrate(n, m) if solver == "direct" else _integrate_mg(n, m)
         z.flags.writeable = False
         return z
 
-    return _HEIGHTS.get(_digest(n, m) if key is None else key, make)
+    key = _digest(n, m) if key is None else key
+    if solver != "direct":
+        key += b"multigrid" + np.array([MG_TOL, MG_SWEEPS, MG_COARSE, MG_COARSE_SWEEPS, MG_BOOST]).tobytes()
+    return _HEIGHTS.get(key, make)
 
 
 _SEEN = Recent(8)  # (work grid's digest, light) -> its visibility on the work grid (read-only)
 
 
-def height_from_normals(normals, mask, *, work_pixels=None):
+def height_from_normals(normals, mask, *, work_pixels=None, solver="direct"):
     """The surface's height, integrated from its normals in the least-squares sense.
 
     Parameters
@@ -197,6 +205,11 @@ def height_from_normals(normals, mask, *, work_pixels=None):
         Largest work grid (box pixels) integrated at full resolution (default
         :data:`WORK_PIXELS`; the scale depth model, :mod:`rgbnwarp.transport.depth`, asks for
         a smaller one).
+    solver : {"direct", "multigrid"}
+        How the least squares is solved: a sparse factorisation (up to ``DIRECT_PIXELS``
+        unknowns; beyond, a coarse start and a fixed number of CG steps), or
+        :func:`integrate_multigrid` (multigrid-preconditioned CG to a relative residual of
+        :data:`MG_TOL`, at any size; several times faster; the scale depth model's).
 
     Returns
     -------
@@ -212,11 +225,13 @@ def height_from_normals(normals, mask, *, work_pixels=None):
     frame's y up); the camera is orthographic.
     """
     normals, mask = _check(normals, mask)
+    if solver not in ("direct", "multigrid"):
+        raise InputError(f"solver: needs 'direct' or 'multigrid', got {solver!r}")
     out = np.zeros(mask.shape)
     if not mask.any():
         return out
     n, m, box, factor = _work_grid(normals, mask, None if work_pixels is None else int(work_pixels))
-    z = _integrate_cached(n, m) * factor if m.any() else np.zeros(m.shape)
+    z = _integrate_cached(n, m, solver=solver) * factor if m.any() else np.zeros(m.shape)
     if factor > 1:
         rows, cols = box[0].stop - box[0].start, box[1].stop - box[1].start
         z = cv2.resize(z, (z.shape[1] * factor, z.shape[0] * factor),
@@ -304,3 +319,108 @@ def visibility(normals, mask, direction, *, height=None):
                          interpolation=cv2.INTER_LINEAR)[:rows, :cols]
         out[box] = np.where(mask[box], np.clip(big, 0.0, 1.0), 1.0)
     return out
+
+
+#: Relative residual at which :func:`integrate_multigrid` stops (|L z - b| <= tol |b|).
+MG_TOL = 1e-8
+MG_MAX_ITER = 200
+MG_SWEEPS = 1  # Gauss-Seidel sweeps before and after each coarse-grid correction
+MG_COARSE = 4  # levels are halved until the coarsest is at most this many pixels a side
+MG_COARSE_SWEEPS = 20
+MG_BOOST = 1.8  # the coarse correction's factor: a piecewise-constant P's coarse operator is
+# about twice too stiff (measured on the Shell's work grid: 37 CG steps at 1, 14 at 1.7)
+#: A solve whose relative residual misses MG_TOL by more than this factor (CG stopped on a
+#: breakdown) is done again directly.
+MG_FALLBACK = 1e3
+
+
+def _integrate_mg(n, m):
+    """:func:`integrate_multigrid` at :data:`MG_TOL`, the direct :func:`_integrate` where it
+    did not converge."""
+    z, _ = integrate_multigrid(n, m)
+    if _relative_residual(n, m, z) > MG_FALLBACK * MG_TOL:
+        return _integrate(n, m)
+    return z
+
+
+def _relative_residual(n, m, z):
+    """|A^T (A z - b)| / |A^T b| of the integrator's least squares at ``z``."""
+    gx, gy = _slopes(np.asarray(n, np.float64))
+    ex = m[:, :-1] & m[:, 1:]
+    ey = m[:-1, :] & m[1:, :]
+    ux = np.where(ex, 0.5 * (gx[:, :-1] + gx[:, 1:]), 0.0)
+    uy = np.where(ey, 0.5 * (gy[:-1, :] + gy[1:, :]), 0.0)
+    rx = np.where(ex, z[:, 1:] - z[:, :-1] - ux, 0.0)
+    ry = np.where(ey, z[1:, :] - z[:-1, :] - uy, 0.0)
+    res = np.zeros(m.shape)
+    rhs = np.zeros(m.shape)
+    for out, ax, ay in ((res, rx, ry), (rhs, ux, uy)):
+        out[:, 1:] += ax
+        out[:, :-1] -= ax
+        out[1:, :] += ay
+        out[:-1, :] -= ay
+    return float(np.linalg.norm(res) / max(np.linalg.norm(rhs), 1e-300))
+
+
+def integrate_multigrid(n, m, *, tol=MG_TOL):
+    """The least-squares height of :func:`_integrate` (the same normal equations: every pair of
+    4-neighbours inside ``m`` asks ``z_q - z_p`` = their mean slope, free boundary, mean 0 over
+    each 4-connected part), solved by CG preconditioned with a multigrid V-cycle (compiled,
+    ``_kernels.mg_pcg_kernel``) to a relative residual ``tol`` instead of a sparse
+    factorisation: O(pixels) per step and a few tens of steps.
+
+    Parameters
+    ----------
+    n : (h, w, 3) float array
+        Unit normals (OpenGL frame), used where ``m``.
+    m : (h, w) bool array
+        Where they are known.
+    tol : float
+        Relative residual at which CG stops.
+
+    Returns
+    -------
+    z : (h, w) float64
+        Heights in pixels (0 off ``m``).
+    iterations : int
+        CG steps taken.
+
+    Conventions: ``dz/dx = -n_x / n_z``, ``dz/drow = +n_y / n_z``.
+    """
+    h, w = m.shape
+    gx, gy = _slopes(np.asarray(n, np.float64))
+    ex = m[:, :-1] & m[:, 1:]  # edges to the right neighbour
+    ey = m[:-1, :] & m[1:, :]
+    sx = np.where(ex, 0.5 * (gx[:, :-1] + gx[:, 1:]), 0.0)
+    sy = np.where(ey, 0.5 * (gy[:-1, :] + gy[1:, :]), 0.0)
+    rhs = np.zeros((h, w))  # A^T b: each edge pushes its slope into its far end, pulls the near
+    rhs[:, 1:] += sx
+    rhs[:, :-1] -= sx
+    rhs[1:, :] += sy
+    rhs[:-1, :] -= sy
+    shapes = [(h, w)]
+    while max(shapes[-1]) > MG_COARSE:
+        shapes.append((-(-shapes[-1][0] // 2), -(-shapes[-1][1] // 2)))
+    shapes = np.array(shapes, np.int64)
+    pad = w + 1  # zeros before and after the levels: every neighbour read is in the array
+    off = (pad + np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])])).astype(np.int64)
+    total = int(off[-1]) + pad
+    level0 = slice(pad, pad + h * w)
+    wx, wy, flat_rhs = np.zeros(total), np.zeros(total), np.zeros(total)
+    wx[level0] = np.pad(ex, ((0, 0), (0, 1))).ravel()
+    wy[level0] = np.pad(ey, ((0, 1), (0, 0))).ravel()
+    flat_rhs[level0] = rhs.ravel()
+    dg, inv = np.zeros(total), np.zeros(total)
+    _kernels.mg_levels_kernel(shapes, off, wx, wy, dg, inv)
+    z = np.zeros(total)
+    scratch = [np.zeros(total) for _ in range(6)]  # finite everywhere: the pads are read
+    it = _kernels.mg_pcg_kernel(shapes, off, wx, wy, dg, inv, flat_rhs, z, float(tol), MG_MAX_ITER,
+                                MG_SWEEPS, MG_COARSE_SWEEPS, MG_BOOST, *scratch)
+    z = z[level0].reshape(h, w)
+    z[~m] = 0.0
+    count, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=4)
+    if count > 1:
+        sums = np.bincount(labels.ravel(), z.ravel(), count)
+        sizes = np.bincount(labels.ravel(), None, count)
+        z -= np.where(m, (sums / np.maximum(sizes, 1))[labels], 0.0)
+    return z, int(it)

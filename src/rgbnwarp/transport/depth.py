@@ -80,6 +80,12 @@ integrated on a grid downsampled to about this many pixels (:func:`rgbnwarp.ligh
 blurs the silhouette's last pixels: by 2, the pushed-out dome's error went from 0.0020 to
 0.0033 (benchmarks/depth_truth.py, radius 80)."""
 
+RELIEF_SOLVER = "multigrid"
+"""How the relief's least squares is solved (:func:`rgbnwarp.light.height_from_normals`'s
+``solver``): multigrid-preconditioned CG to a relative residual of 1e-8, which gives the
+sparse factorisation's heights within about 1e-4 px in a fraction of its time
+(benchmarks/README.md, 2026-12-24, depth2)."""
+
 HEIGHT_MARGIN = 2
 """Pixels around Ω's bounding box over which the relief is integrated (W's reads overshoot
 the ROI by a fraction of a pixel at its boundary)."""
@@ -327,7 +333,8 @@ def source_height(normals, known, source_region, *, origin=(0, 0), fixed=None):
     arc = None if fixed is None else np.asarray(fixed, np.float64).reshape(-1, 2)
     digest = hashlib.blake2b(digest_size=20)
     for part in (np.asarray(n.shape, np.int64), np.asarray(origin, np.int64),
-                 np.array([RELIEF_PIXELS], np.int64), np.ascontiguousarray(kn),
+                 np.array([RELIEF_PIXELS], np.int64), np.frombuffer(RELIEF_SOLVER.encode(), np.uint8),
+                 np.ascontiguousarray(kn),
                  np.ascontiguousarray(reg), np.ascontiguousarray(n, np.float32)):
         digest.update(part.tobytes())
     # the height above the plane depends on the ROI, the membrane on the fixed arc too (L's
@@ -347,7 +354,7 @@ def _above_plane(n, kn, reg, origin):
     plane, border mask, Ω ∩ known) of a step's source: what does not depend on L."""
     from ..light import height_from_normals
 
-    z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS)
+    z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS, solver=RELIEF_SOLVER)
     domain = reg & kn
     border, sx, sy = _border(reg, kn)
     rows, cols, zb, ox, oy = _boundary_heights(z, n, border, sx, sy)
