@@ -589,6 +589,25 @@ def height_least_squares(n, m, max_slope):
     return z
 
 
+def block_normals(n, m, factor):
+    """Twin of ``_kernels.block_normals_kernel``: block means of the masked normals (the far
+    edges padded with unknown pixels), renormalised, kept where half the block is known and
+    the mean is not ~0."""
+    H, W = m.shape
+    h, w = -(-H // factor), -(-W // factor)
+    out = np.zeros((h, w, 3))
+    small = np.zeros((h, w), bool)
+    for i in range(h):
+        for j in range(w):
+            blk = (slice(i * factor, (i + 1) * factor), slice(j * factor, (j + 1) * factor))
+            mean = (n[blk] * m[blk][..., None]).sum((0, 1)) / factor ** 2
+            length = np.linalg.norm(mean)
+            if m[blk].sum() / factor ** 2 >= 0.5 and length > 1e-6:
+                small[i, j] = True
+                out[i, j] = mean / length
+    return out, small
+
+
 def coarse_laplacian_weights(wx, wy):
     """Twin of ``_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
     the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) under the 2x2

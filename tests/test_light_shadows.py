@@ -465,3 +465,26 @@ def test_an_unknown_solver_is_refused():
     z, n = bump_scene(size=(20, 20))
     with pytest.raises(InputError, match=r"solver: needs 'direct' or 'multigrid', got 'lu'"):
         SH.height_from_normals(n, np.ones(z.shape, bool), solver="lu")
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_compiled_work_grid_is_the_block_means_of_the_normals(dtype):
+    from rgbnwarp.light import shadows
+
+    rng = np.random.default_rng(8)
+    n = rng.standard_normal((50, 41, 3)).astype(dtype)  # 50 x 41: the last blocks are partial
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    mask = rng.random((50, 41)) > 0.3
+    mask[:, :2] = False
+    n[10:13, 10:13] = (0.0, 0.0, 1.0)
+    n[10:13, 13:16] = (0.0, 0.0, -1.0)  # opposite normals side by side: blocks with short means
+    for work in (50 * 41 // 9, 50 * 41 // 16 + 1):  # factor 3 and 4 (over mask's box)
+        fast, small, box, factor = shadows._work_grid(n, mask, work, compiled=True)
+        want_n, want_m = naive.block_normals(np.where(mask[..., None], n, 0)[box].astype(np.float64),
+                                             mask[box], factor)
+        slow, slow_m, _, _ = shadows._work_grid(n, mask, work)
+        assert factor in (3, 4)
+        np.testing.assert_array_equal(small, want_m)
+        np.testing.assert_allclose(fast, want_n, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(small, slow_m)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)

@@ -917,3 +917,48 @@ def mg_pcg_kernel(shapes, off, wx, wy, dg, inv, rhs, z, tol, max_iter, sweeps, c
             d[p] = x[p] + beta * d[p]
         it += 1
     return it
+
+
+@nb.njit(cache=True, fastmath=False)
+def block_normals_kernel(n, m, factor, out, small):
+    """The integrator's work grid downsampled by ``factor`` (one pass over the box): per block
+    of factor x factor pixels (the box's far edges padded with unknown pixels), the mean of the
+    known normals (unknown ones count as 0) renormalised, kept (``small``) where at least half
+    the block is known and the mean is not ~0; 0 elsewhere. ``n`` (H, W, 3) float32/64, ``m``
+    (H, W) bool, ``out`` (h, w, 3) float64, ``small`` (h, w) bool with h = ceil(H / factor)."""
+    H, W = m.shape
+    h, w = small.shape
+    area = float(factor * factor)
+    for i in range(h):
+        for j in range(w):
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            count = 0
+            for a in range(factor):
+                r = i * factor + a
+                if r >= H:
+                    break
+                for b in range(factor):
+                    c = j * factor + b
+                    if c >= W:
+                        break
+                    if m[r, c]:
+                        sx += n[r, c, 0]
+                        sy += n[r, c, 1]
+                        sz += n[r, c, 2]
+                        count += 1
+            sx /= area
+            sy /= area
+            sz /= area
+            length = np.sqrt(sx * sx + sy * sy + sz * sz)
+            keep = count / area >= 0.5 and length > 1e-6
+            small[i, j] = keep
+            if keep:
+                out[i, j, 0] = sx / length
+                out[i, j, 1] = sy / length
+                out[i, j, 2] = sz / length
+            else:
+                out[i, j, 0] = 0.0
+                out[i, j, 1] = 0.0
+                out[i, j, 2] = 0.0

@@ -66,14 +66,23 @@ def _box(mask):
     return slice(y0, y1), slice(x0, x1)
 
 
-def _work_grid(normals, mask, work_pixels=None):
+def _work_grid(normals, mask, work_pixels=None, compiled=False):
     """Normals and mask on the box, downsampled by an integer factor to <= ``work_pixels``
-    (default :data:`WORK_PIXELS`)."""
+    (default :data:`WORK_PIXELS`); ``compiled``: the downsampling in one compiled pass
+    (``_kernels.block_normals_kernel``: the same block means up to rounding)."""
     work_pixels = WORK_PIXELS if work_pixels is None else work_pixels
     box = _box(mask)
-    n = np.asarray(normals[box], np.float64) * mask[box][..., None]
     m = mask[box]
     factor = max(1, int(math.ceil(math.sqrt(m.size / work_pixels))))
+    if compiled and factor > 1:
+        size = (-(-m.shape[0] // factor), -(-m.shape[1] // factor))
+        n, small = np.empty(size + (3,)), np.empty(size, bool)
+        raw = normals[box]
+        if raw.dtype not in (np.float32, np.float64):
+            raw = raw.astype(np.float64)
+        _kernels.block_normals_kernel(raw, np.ascontiguousarray(m), factor, n, small)
+        return n, small, box, factor
+    n = np.asarray(normals[box], np.float64) * m[..., None]
     n, m = _downsample(n, m, factor)
     return n, m, box, factor
 
@@ -230,7 +239,8 @@ def height_from_normals(normals, mask, *, work_pixels=None, solver="direct"):
     out = np.zeros(mask.shape)
     if not mask.any():
         return out
-    n, m, box, factor = _work_grid(normals, mask, None if work_pixels is None else int(work_pixels))
+    n, m, box, factor = _work_grid(normals, mask, None if work_pixels is None else int(work_pixels),
+                                   compiled=solver == "multigrid")
     z = _integrate_cached(n, m, solver=solver) * factor if m.any() else np.zeros(m.shape)
     if factor > 1:
         rows, cols = box[0].stop - box[0].start, box[1].stop - box[1].start

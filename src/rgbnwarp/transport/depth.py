@@ -268,6 +268,8 @@ def _gradient(m, domain):
     """(h, w, 2) central differences (d/dx, d/drow) of ``m`` inside ``domain`` (one-sided at
     its edge, 0 where a pixel has no neighbour in it along an axis)."""
     g = np.zeros(m.shape + (2,))
+    if not m.any():  # no membrane (a closed L, or the plane meets the fixed arc): no bend
+        return g
     pad = np.pad(m, 1)
     dpad = np.pad(domain, 1)
     for axis, (a, b) in enumerate((((1, 0), (1, 2)), ((0, 1), (2, 1)))):
