@@ -608,10 +608,11 @@ def block_normals(n, m, factor):
     return out, small
 
 
-def coarse_laplacian_weights(wx, wy):
+def coarse_laplacian_weights(wx, wy, ground, factor=2):
     """Twin of ``_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
-    the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) under the 2x2
-    aggregation P, read back as its coarse right/below edge weights and diagonal."""
+    the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) and weights to a
+    fixed 0 ``ground`` under the factor x factor aggregation P, read back as its coarse
+    right/below edge weights, diagonal and ground (row sums)."""
     import scipy.sparse as sp
 
     h, w = wx.shape
@@ -622,17 +623,18 @@ def coarse_laplacian_weights(wx, wy):
         j += [b.ravel(), a.ravel()]
         v += [wt.ravel(), wt.ravel()]
     W = sp.csr_matrix((np.concatenate(v), (np.concatenate(i), np.concatenate(j))), shape=(h * w, h * w))
-    L = sp.diags(np.asarray(W.sum(1)).ravel()) - W
-    hc, wc = -(-h // 2), -(-w // 2)
-    agg = ((np.arange(h)[:, None] // 2) * wc + np.arange(w)[None, :] // 2).ravel()
+    L = sp.diags(np.asarray(W.sum(1)).ravel() + ground.ravel()) - W
+    hc, wc = -(-h // factor), -(-w // factor)
+    agg = ((np.arange(h)[:, None] // factor) * wc + np.arange(w)[None, :] // factor).ravel()
     P = sp.csr_matrix((np.ones(h * w), (np.arange(h * w), agg)), shape=(h * w, hc * wc))
     C = (P.T @ L @ P).toarray()
     cidx = np.arange(hc * wc).reshape(hc, wc)
     cx = np.zeros((hc, wc))
     cy = np.zeros((hc, wc))
     cx[:, :-1] = -C[cidx[:, :-1].ravel(), cidx[:, 1:].ravel()].reshape(hc, wc - 1)
-    cy[:-1] = -C[cidx[:-1].ravel(), cidx[1:].ravel()].reshape(hc - 1, wc)
-    return cx, cy, np.diag(C).reshape(hc, wc)
+    if hc > 1:
+        cy[:-1] = -C[cidx[:-1].ravel(), cidx[1:].ravel()].reshape(hc - 1, wc)
+    return cx, cy, np.diag(C).reshape(hc, wc), C.sum(1).reshape(hc, wc)
 
 
 def light_colour_fit(rho, dn, y, w, cens, lo, hi, scale):

@@ -384,7 +384,7 @@ def test_the_pcg_kernel_does_not_depend_on_the_threads(rng):
     assert len(runs) == 2 and np.array_equal(runs[0], runs[1])
 
 
-def _mg_levels(wx0, wy0):
+def _mg_levels(wx0, wy0, g0):
     from rgbnwarp.light import shadows
 
     h, w = wx0.shape
@@ -398,9 +398,11 @@ def _mg_levels(wx0, wy0):
     wx, wy = np.zeros(total), np.zeros(total)
     wx[pad:pad + h * w] = wx0.ravel()
     wy[pad:pad + h * w] = wy0.ravel()
+    g = np.zeros(total)
+    g[pad:pad + h * w] = g0.ravel()
     dg, inv = np.zeros(total), np.zeros(total)
-    K.mg_levels_kernel(shapes, off, wx, wy, dg, inv)
-    return shapes, off, wx, wy, dg, inv
+    K.mg_levels_kernel(shapes, off, wx, wy, g, dg, inv)
+    return shapes, off, wx, wy, g, dg, inv
 
 
 def test_the_multigrid_levels_are_the_galerkin_coarse_operators():
@@ -411,17 +413,20 @@ def test_the_multigrid_levels_are_the_galerkin_coarse_operators():
     wy0 = np.zeros((h, w))
     wx0[:, :-1] = m[:, :-1] & m[:, 1:]
     wy0[:-1] = m[:-1] & m[1:]
-    shapes, off, wx, wy, dg, inv = _mg_levels(wx0, wy0)
-    fx, fy = wx0, wy0
+    g0 = np.where(rng.random((h, w)) > 0.7, rng.integers(1, 3, (h, w)), 0).astype(np.float64)  # Dirichlet
+    shapes, off, wx, wy, g, dg, inv = _mg_levels(wx0, wy0, g0)
+    fx, fy, fg = wx0, wy0, g0
+    np.testing.assert_array_equal(dg[off[0]:off[1]].reshape(h, w), naive.coarse_laplacian_weights(fx, fy, fg, 1)[2])
     for k in range(1, len(shapes)):
-        cx, cy, cd = naive.coarse_laplacian_weights(fx, fy)
+        cx, cy, cd, cg = naive.coarse_laplacian_weights(fx, fy, fg)
         hc, wc = shapes[k]
         got = lambda a: a[off[k]:off[k + 1]].reshape(hc, wc)  # noqa: E731
         np.testing.assert_array_equal(got(wx), cx)
         np.testing.assert_array_equal(got(wy), cy)
         np.testing.assert_array_equal(got(dg), cd)
+        np.testing.assert_array_equal(got(g), cg)
         np.testing.assert_array_equal(got(inv), np.where(cd > 0, 1.0 / np.where(cd > 0, cd, 1.0), 0.0))
-        fx, fy = cx, cy
+        fx, fy, fg = cx, cy, cg
     assert shapes[-1].max() <= 4 and np.all(dg[:off[0]] == 0) and np.all(wx[off[-1]:] == 0)
 
 
@@ -459,6 +464,32 @@ def test_the_multigrid_solver_falls_back_to_the_direct_solve_when_cg_stops_short
     monkeypatch.setattr(shadows, "_HEIGHTS", shadows.Recent(4))
     got = SH.height_from_normals(n, mask, solver="multigrid")
     np.testing.assert_array_equal(got, shadows._integrate(n, mask) * 1.0)
+
+
+def test_the_multigrid_solves_a_dirichlet_problem():
+    from rgbnwarp.light import shadows
+
+    rng = np.random.default_rng(11)
+    h, w = 23, 31
+    wx = np.zeros((h, w))
+    wy = np.zeros((h, w))
+    wx[:, :-1] = rng.random((h, w - 1)) + 0.5  # any positive weights
+    wy[:-1] = rng.random((h - 1, w)) + 0.5
+    ground = np.where(rng.random((h, w)) > 0.8, 1.0, 0.0)
+    ground[0, 0] = 1.0
+    rhs = rng.standard_normal((h, w))
+    z, steps = shadows.solve_grid_laplacian(wx, wy, ground, rhs, tol=1e-12)
+    # the same operator assembled densely
+    idx = np.arange(h * w).reshape(h, w)
+    L = np.diag(ground.ravel())
+    for a, b, wt in ((idx[:, :-1], idx[:, 1:], wx[:, :-1]), (idx[:-1], idx[1:], wy[:-1])):
+        for i, j, v in zip(a.ravel(), b.ravel(), wt.ravel()):
+            L[i, j] -= v
+            L[j, i] -= v
+            L[i, i] += v
+            L[j, j] += v
+    np.testing.assert_allclose(z.ravel(), np.linalg.solve(L, rhs.ravel()), rtol=0, atol=1e-9)
+    assert 0 < steps < shadows.MG_MAX_ITER
 
 
 def test_an_unknown_solver_is_refused():

@@ -766,10 +766,11 @@ def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
 
 
 @nb.njit(cache=True, fastmath=False)
-def mg_levels_kernel(shapes, off, wx, wy, dg, inv):
-    """Fill the coarse levels' edge weights and every level's diagonal ``dg`` and ``inv``
-    (1/diagonal, 0 where the diagonal is 0) from level 0's edge weights. ``shapes`` (K, 2)
-    int64; ``off`` (K + 1,) int64 offsets into the flat arrays."""
+def mg_levels_kernel(shapes, off, wx, wy, ground, dg, inv):
+    """Fill the coarse levels' edge weights and ``ground`` (a weight to a fixed 0: a
+    Dirichlet neighbour; 0 for the free boundary) and every level's diagonal ``dg`` and
+    ``inv`` (1/diagonal, 0 where the diagonal is 0) from level 0's. ``shapes`` (K, 2) int64;
+    ``off`` (K + 1,) int64 offsets into the flat arrays."""
     for k in range(shapes.shape[0]):
         h, w = shapes[k, 0], shapes[k, 1]
         o = off[k]
@@ -791,10 +792,14 @@ def mg_levels_kernel(shapes, off, wx, wy, dg, inv):
                             sy += wy[of + fi * wf + fj]
                     wx[o + i * w + j] = sx if j + 1 < w else 0.0
                     wy[o + i * w + j] = sy if i + 1 < h else 0.0
+                    ground[o + i * w + j] = 0.0
+            for fi in range(hf):
+                for fj in range(wf):
+                    ground[o + (fi // 2) * w + fj // 2] += ground[of + fi * wf + fj]
         for i in range(h):
             for j in range(w):
                 p = o + i * w + j
-                d = wx[p] + wy[p]
+                d = wx[p] + wy[p] + ground[p]
                 if j > 0:
                     d += wx[p - 1]
                 if i > 0:

@@ -344,6 +344,54 @@ MG_BOOST = 1.8  # the coarse correction's factor: a piecewise-constant P's coars
 MG_FALLBACK = 1e3
 
 
+def solve_grid_laplacian(wx, wy, ground, rhs, *, tol=MG_TOL):
+    """Solve ``L z = rhs`` for a weighted graph Laplacian on a pixel grid by CG preconditioned
+    with a multigrid V-cycle (``_kernels.mg_pcg_kernel``), from z = 0.
+
+    Parameters
+    ----------
+    wx, wy : (h, w) float arrays
+        Weight of the edge from each pixel to its right (``wx``) and lower (``wy``) neighbour,
+        0 where there is none (the last column's ``wx``, the last row's ``wy`` must be 0).
+    ground : (h, w) float array or None
+        Weight of each pixel's edges to a fixed 0 (Dirichlet neighbours, whose values the
+        caller has moved into ``rhs``); None: none (a free boundary).
+    rhs : (h, w) float array
+        Right-hand side; 0 at pixels without edges (they stay 0).
+    tol : float
+        Relative residual at which CG stops.
+
+    Returns
+    -------
+    z : (h, w) float64
+    iterations : int
+
+    Conventions: arrays ``[row, col]``.
+    """
+    h, w = rhs.shape
+    shapes = [(h, w)]
+    while max(shapes[-1]) > MG_COARSE:
+        shapes.append((-(-shapes[-1][0] // 2), -(-shapes[-1][1] // 2)))
+    shapes = np.array(shapes, np.int64)
+    pad = w + 1  # zeros before and after the levels: every neighbour read is in the array
+    off = (pad + np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])])).astype(np.int64)
+    total = int(off[-1]) + pad
+    level0 = slice(pad, pad + h * w)
+    flat_wx, flat_wy, flat_g, flat_rhs = (np.zeros(total) for _ in range(4))
+    flat_wx[level0] = np.asarray(wx, np.float64).ravel()
+    flat_wy[level0] = np.asarray(wy, np.float64).ravel()
+    if ground is not None:
+        flat_g[level0] = np.asarray(ground, np.float64).ravel()
+    flat_rhs[level0] = np.asarray(rhs, np.float64).ravel()
+    dg, inv = np.zeros(total), np.zeros(total)
+    _kernels.mg_levels_kernel(shapes, off, flat_wx, flat_wy, flat_g, dg, inv)
+    z = np.zeros(total)
+    scratch = [np.zeros(total) for _ in range(6)]  # finite everywhere: the pads are read
+    it = _kernels.mg_pcg_kernel(shapes, off, flat_wx, flat_wy, dg, inv, flat_rhs, z, float(tol),
+                                MG_MAX_ITER, MG_SWEEPS, MG_COARSE_SWEEPS, MG_BOOST, *scratch)
+    return z[level0].reshape(h, w), int(it)
+
+
 def _integrate_mg(n, m):
     """:func:`integrate_multigrid` at :data:`MG_TOL`, the direct :func:`_integrate` where it
     did not converge."""
@@ -408,25 +456,8 @@ def integrate_multigrid(n, m, *, tol=MG_TOL):
     rhs[:, :-1] -= sx
     rhs[1:, :] += sy
     rhs[:-1, :] -= sy
-    shapes = [(h, w)]
-    while max(shapes[-1]) > MG_COARSE:
-        shapes.append((-(-shapes[-1][0] // 2), -(-shapes[-1][1] // 2)))
-    shapes = np.array(shapes, np.int64)
-    pad = w + 1  # zeros before and after the levels: every neighbour read is in the array
-    off = (pad + np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])])).astype(np.int64)
-    total = int(off[-1]) + pad
-    level0 = slice(pad, pad + h * w)
-    wx, wy, flat_rhs = np.zeros(total), np.zeros(total), np.zeros(total)
-    wx[level0] = np.pad(ex, ((0, 0), (0, 1))).ravel()
-    wy[level0] = np.pad(ey, ((0, 1), (0, 0))).ravel()
-    flat_rhs[level0] = rhs.ravel()
-    dg, inv = np.zeros(total), np.zeros(total)
-    _kernels.mg_levels_kernel(shapes, off, wx, wy, dg, inv)
-    z = np.zeros(total)
-    scratch = [np.zeros(total) for _ in range(6)]  # finite everywhere: the pads are read
-    it = _kernels.mg_pcg_kernel(shapes, off, wx, wy, dg, inv, flat_rhs, z, float(tol), MG_MAX_ITER,
-                                MG_SWEEPS, MG_COARSE_SWEEPS, MG_BOOST, *scratch)
-    z = z[level0].reshape(h, w)
+    z, it = solve_grid_laplacian(np.pad(ex, ((0, 0), (0, 1))).astype(np.float64),
+                                 np.pad(ey, ((0, 1), (0, 0))).astype(np.float64), None, rhs, tol=tol)
     z[~m] = 0.0
     count, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=4)
     if count > 1:

@@ -204,64 +204,36 @@ def _membrane(values, border, domain):
     """The harmonic function on ``domain`` taking ``values`` on its ``border`` pixels (a
     membrane stretched over them: 4 m = the sum of the 4-neighbours inside); 0 off the domain.
 
-    Up to :data:`MEMBRANE_PIXELS` unknowns a sparse direct solve; beyond, the solution on a
-    grid coarsened by 2 (again until it fits), upsampled bilinearly, with the border's own
-    values kept (the membrane only carries what the base plane misses along the fixed arc:
-    a smooth correction; its error is a fraction of a pixel of relief)."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
+    Solved at full size by multigrid-preconditioned CG (:func:`rgbnwarp.light.shadows.solve_grid_laplacian`)
+    to a relative residual of :data:`MEMBRANE_TOL`: the border's values are the Dirichlet
+    data, each inner pixel's border neighbours its ``ground``. (Before 2026-12-24: a sparse
+    direct solve up to 2^12 unknowns, a coarsened grid beyond.)"""
+    from ..light.shadows import solve_grid_laplacian
 
     out = np.zeros(domain.shape)
     out[border] = values[border]
     inner = domain & ~border
-    n = int(np.count_nonzero(inner))
-    if n == 0 or not np.any(out):
+    if not inner.any() or not np.any(out):
         return out
-    if n > MEMBRANE_PIXELS:
-        return _coarse_membrane(out, border, domain, inner)
-    index = -np.ones(domain.shape, np.int64)
-    rows, cols = np.nonzero(inner)
-    index[rows, cols] = np.arange(n)
-    A = [sp.coo_matrix((np.full(n, 4.0), (np.arange(n), np.arange(n))), shape=(n, n))]
-    rhs = np.zeros(n)
-    for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
-        rr, cc = rows + dr, cols + dc  # inside the domain (an inner pixel's neighbours are)
-        j = index[rr, cc]
-        free = j >= 0
-        A.append(sp.coo_matrix((-np.ones(int(free.sum())), (np.arange(n)[free], j[free])), shape=(n, n)))
-        rhs[~free] += out[rr[~free], cc[~free]]
-    M = sum(A[1:], A[0]).tocsc()
-    out[rows, cols] = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                options={"SymmetricMode": True}).solve(rhs)
+    h, w = domain.shape
+    wx = np.zeros((h, w))
+    wy = np.zeros((h, w))
+    wx[:, :-1] = inner[:, :-1] & inner[:, 1:]
+    wy[:-1] = inner[:-1] & inner[1:]
+    # an inner pixel's 4 neighbours are in the domain: those not inner are border pixels
+    fixed = np.pad(np.where(inner, 0.0, out), 1)
+    near = fixed[1:-1, :-2] + fixed[1:-1, 2:] + fixed[:-2, 1:-1] + fixed[2:, 1:-1]
+    ipad = np.pad(inner, 1).astype(np.float64)
+    ground = 4.0 - (ipad[1:-1, :-2] + ipad[1:-1, 2:] + ipad[:-2, 1:-1] + ipad[2:, 1:-1])
+    m, _ = solve_grid_laplacian(wx, wy, np.where(inner, ground, 0.0), np.where(inner, near, 0.0),
+                                tol=MEMBRANE_TOL)
+    out[inner] = m[inner]
     return out
 
 
-#: Unknowns up to which the membrane is solved directly at full size.
-MEMBRANE_PIXELS = 1 << 12
-
-
-def _coarse_membrane(out, border, domain, inner):
-    """:func:`_membrane` on a grid coarsened by 2 (block means of the border values), upsampled,
-    the border's own values kept."""
-    import cv2
-
-    h, w = domain.shape
-    ch, cw = -(-h // 2), -(-w // 2)
-    pad = ((0, 2 * ch - h), (0, 2 * cw - w))
-
-    def blocks(a):
-        return np.pad(a, pad).reshape(ch, 2, cw, 2)
-
-    bsum = blocks(np.where(border, out, 0.0)).sum((1, 3))
-    bcnt = blocks(border.astype(np.float64)).sum((1, 3))
-    cdom = blocks(domain).any((1, 3))
-    cborder = cdom & (bcnt > 0)
-    coarse = _membrane(np.where(cborder, bsum / np.maximum(bcnt, 1.0), 0.0), cborder, cdom)
-    # upsampled from the domain's coarse cells only (normalised: the zeros beyond do not pull)
-    up = lambda a: cv2.resize(a, (2 * cw, 2 * ch), interpolation=cv2.INTER_LINEAR)[:h, :w]  # noqa: E731
-    weight = up(cdom.astype(np.float64))
-    full = up(np.where(cdom, coarse, 0.0)) / np.maximum(weight, 1e-12)
-    return np.where(border, out, np.where(inner, full, 0.0))
+#: Relative residual at which the membrane's solve stops (a few more CG steps than the
+#: relief's: its values are a boundary's, kept to about 1e-9 of their range).
+MEMBRANE_TOL = 1e-12
 
 
 def _gradient(m, domain):
