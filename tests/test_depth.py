@@ -584,7 +584,7 @@ def test_scale_joins_the_fixed_arc_with_c1_continuity():
 
 @pytest.mark.parametrize("side", [60, 240])
 def test_the_membrane_is_harmonic_and_keeps_its_boundary_values(side):
-    from rgbnwarp.transport.depth import _membrane
+    from rgbnwarp.transport.depth import MEMBRANE_PIXELS, _membrane
 
     yy, xx = np.mgrid[0:side, 0:side].astype(np.float64)
     dom = (xx - side / 2) ** 2 + (yy - side / 2) ** 2 < (0.45 * side) ** 2
@@ -594,4 +594,5 @@ def test_the_membrane_is_harmonic_and_keeps_its_boundary_values(side):
     f = 0.1 * xx - 0.05 * yy + 0.002 * (xx * xx - yy * yy)  # harmonic
     m = _membrane(np.where(border, f, 0.0), border, dom)
     assert np.array_equal(m[border], f[border]) and np.all(m[~dom] == 0)
-    assert np.abs(m - f)[dom].max() <= 1e-9 * np.ptp(f[dom])  # at full size, any size
+    tol = 1e-9 if inner.sum() <= MEMBRANE_PIXELS else 0.01 * np.ptp(f[dom])  # coarse beyond
+    assert np.abs(m - f)[dom].max() <= tol

@@ -204,17 +204,23 @@ def _membrane(values, border, domain):
     """The harmonic function on ``domain`` taking ``values`` on its ``border`` pixels (a
     membrane stretched over them: 4 m = the sum of the 4-neighbours inside); 0 off the domain.
 
-    Solved at full size by multigrid-preconditioned CG (:func:`rgbnwarp.light.shadows.solve_grid_laplacian`)
-    to a relative residual of :data:`MEMBRANE_TOL`: the border's values are the Dirichlet
-    data, each inner pixel's border neighbours its ``ground``. (Before 2026-12-24: a sparse
-    direct solve up to 2^12 unknowns, a coarsened grid beyond.)"""
+    Up to :data:`MEMBRANE_PIXELS` unknowns solved by multigrid-preconditioned CG
+    (:func:`rgbnwarp.light.shadows.solve_grid_laplacian`, the border's values as Dirichlet
+    data) to a relative residual of :data:`MEMBRANE_TOL` (until 2026-12-24 a sparse direct
+    solve: the same membrane to ~1e-12); beyond, the solution on a grid coarsened by 2 (again
+    until it fits), upsampled bilinearly, with the border's own values kept (the membrane only
+    carries what the base plane misses along the fixed arc: a smooth correction; its error is
+    a fraction of a pixel of relief)."""
     from ..light.shadows import solve_grid_laplacian
 
     out = np.zeros(domain.shape)
     out[border] = values[border]
     inner = domain & ~border
-    if not inner.any() or not np.any(out):
+    n = int(np.count_nonzero(inner))
+    if n == 0 or not np.any(out):
         return out
+    if n > MEMBRANE_PIXELS:
+        return _coarse_membrane(out, border, domain, inner)
     h, w = domain.shape
     wx = np.zeros((h, w))
     wy = np.zeros((h, w))
@@ -231,9 +237,35 @@ def _membrane(values, border, domain):
     return out
 
 
-#: Relative residual at which the membrane's solve stops (a few more CG steps than the
-#: relief's: its values are a boundary's, kept to about 1e-9 of their range).
+#: Unknowns up to which the membrane is solved at full size.
+MEMBRANE_PIXELS = 1 << 12
+
+#: Relative residual at which the membrane's solve stops.
 MEMBRANE_TOL = 1e-12
+
+
+def _coarse_membrane(out, border, domain, inner):
+    """:func:`_membrane` on a grid coarsened by 2 (block means of the border values), upsampled,
+    the border's own values kept."""
+    import cv2
+
+    h, w = domain.shape
+    ch, cw = -(-h // 2), -(-w // 2)
+    pad = ((0, 2 * ch - h), (0, 2 * cw - w))
+
+    def blocks(a):
+        return np.pad(a, pad).reshape(ch, 2, cw, 2)
+
+    bsum = blocks(np.where(border, out, 0.0)).sum((1, 3))
+    bcnt = blocks(border.astype(np.float64)).sum((1, 3))
+    cdom = blocks(domain).any((1, 3))
+    cborder = cdom & (bcnt > 0)
+    coarse = _membrane(np.where(cborder, bsum / np.maximum(bcnt, 1.0), 0.0), cborder, cdom)
+    # upsampled from the domain's coarse cells only (normalised: the zeros beyond do not pull)
+    up = lambda a: cv2.resize(a, (2 * cw, 2 * ch), interpolation=cv2.INTER_LINEAR)[:h, :w]  # noqa: E731
+    weight = up(cdom.astype(np.float64))
+    full = up(np.where(cdom, coarse, 0.0)) / np.maximum(weight, 1e-12)
+    return np.where(border, out, np.where(inner, full, 0.0))
 
 
 def _gradient(m, domain):
