@@ -416,7 +416,8 @@ def test_the_multigrid_levels_are_the_galerkin_coarse_operators():
     g0 = np.where(rng.random((h, w)) > 0.7, rng.integers(1, 3, (h, w)), 0).astype(np.float64)  # Dirichlet
     shapes, off, wx, wy, g, dg, inv = _mg_levels(wx0, wy0, g0)
     fx, fy, fg = wx0, wy0, g0
-    np.testing.assert_array_equal(dg[off[0]:off[1]].reshape(h, w), naive.coarse_laplacian_weights(fx, fy, fg, 1)[2])
+    level0 = naive.coarse_laplacian_weights(fx, fy, fg, 1)  # factor 1: level 0's own diagonal
+    np.testing.assert_array_equal(dg[off[0]:off[1]].reshape(h, w), level0[2])
     for k in range(1, len(shapes)):
         cx, cy, cd, cg = naive.coarse_laplacian_weights(fx, fy, fg)
         hc, wc = shapes[k]
