@@ -43,18 +43,28 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
-_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width")
+_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "snap_distance",
+                  "spacing", "fixed_spacing")
 
 
-def _help_defaults():
-    """The library's defaults that help texts name as ``{field_tol}``: read from the library
-    (one source), only when help is shown (importing the field loads Numba)."""
-    from .field import COARSE_STEP
-    from .pipeline import WarpOptions
+def _help_defaults(text):
+    """The library's defaults that ``text`` names as ``{field_tol}``: read from the library
+    (one source), only when help is shown and only from the modules it needs (the field and
+    the pipeline load Numba, the curve processing SciPy; ``--version`` and ``--help`` load
+    neither)."""
+    out = {}
+    if any("{" + k in text for k in ("coarse_step", "field_tol", "exact_pixels", "seam_width")):
+        from .field import COARSE_STEP
+        from .pipeline import WarpOptions
 
-    o = WarpOptions()
-    return {"coarse_step": COARSE_STEP, "field_tol": o.field_tol, "exact_pixels": o.exact_pixels,
-            "seam_width": o.seam_width}
+        o = WarpOptions()
+        out.update(coarse_step=COARSE_STEP, field_tol=o.field_tol, exact_pixels=o.exact_pixels,
+                   seam_width=o.seam_width)
+    if any("{" + k in text for k in ("snap_distance", "spacing", "fixed_spacing")):
+        from . import constraints as CV
+
+        out.update(snap_distance=CV.SNAP_DISTANCE, spacing=CV.SPACING, fixed_spacing=CV.FIXED_SPACING)
+    return out
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -64,7 +74,7 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action):
         text = action.help or ""
         if any("{" + k in text for k in _HELP_DEFAULTS):
-            text = text.format(**_help_defaults())
+            text = text.format(**_help_defaults(text))
         if "%(default)" in text or action.default in (None, False, argparse.SUPPRESS):
             return text
         if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
@@ -222,9 +232,8 @@ def _add_sketch(sub):
 
 
 def _add_curve_options(q):
-    """Options of rgbnwarp.constraints.build_constraints; by default every length is relative to the ROI."""
-    from . import constraints as CV
-
+    """Options of rgbnwarp.constraints.build_constraints; by default every length is relative to the ROI
+    (_Formatter fills in their defaults when help is printed)."""
     g = q.add_argument_group(
         "curve processing",
         "By default every length is a fraction of the step's size (the square root of the\n"
@@ -234,11 +243,11 @@ def _add_curve_options(q):
                    "does not change)")
     g.add_argument("--snap-distance", type=float, metavar="PX",
                    help="largest distance (px) of L's ends, split points and skeleton ends from the "
-                   f"boundary (default: {CV.SNAP_DISTANCE:.3g} x the step size)")
+                   "boundary (default: {snap_distance:.3g} x the step size)")
     g.add_argument("--spacing", type=float, metavar="PX", help="sample spacing along L and the "
-                   f"skeletons, in px (default: {CV.SPACING:.3g} x the step size)")
+                   "skeletons, in px (default: {spacing:.3g} x the step size)")
     g.add_argument("--fixed-spacing", type=float, metavar="PX", help="sample spacing along the fixed "
-                   f"arc, in px (default: {CV.FIXED_SPACING:.3g} x the step size)")
+                   "arc, in px (default: {fixed_spacing:.3g} x the step size)")
 
 
 def _curve_options(args):
