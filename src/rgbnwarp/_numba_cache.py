@@ -65,15 +65,18 @@ _DONE = False
 
 
 def ensure(package_dir) -> None:
-    """Apply :func:`choose` to this process (environment and, if loaded, Numba's config); once."""
+    """Apply :func:`choose` to this process (environment and, if loaded, Numba's config), then
+    install the compile note (:func:`rgbnwarp._compiling.install_note`); once."""
     global NOTE, _DONE
     if _DONE:
         return
     _DONE = True
     folder, NOTE = choose(package_dir)
-    if folder is None:
-        return
-    os.environ["NUMBA_CACHE_DIR"] = folder
-    config = sys.modules.get("numba.core.config")
-    if config is not None:
-        config.CACHE_DIR = folder
+    if folder is not None:
+        os.environ["NUMBA_CACHE_DIR"] = folder
+        config = sys.modules.get("numba.core.config")
+        if config is not None:
+            config.CACHE_DIR = folder
+    from . import _compiling
+
+    _compiling.install_note()  # imports numba, so after the folder is chosen

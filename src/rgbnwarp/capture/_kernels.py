@@ -12,9 +12,14 @@ code, so the observation says "shadow or nearly", not a number).
 from __future__ import annotations
 
 import math
+from pathlib import Path as _Path
 
-import numba as nb
-import numpy as np
+from .. import _numba_cache
+
+_numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 
 #: Flag values of the ``bad`` array.
 USABLE, SATURATED, DARK = 0, 1, 2

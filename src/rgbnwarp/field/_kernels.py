@@ -20,6 +20,8 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
+from .._compiling import declared  # noqa: E402
+
 
 # -- field: Hermite–Birkhoff RBF evaluation (paper section 5.2) ----------------
 #
@@ -395,7 +397,10 @@ def _start_sums(acc, bx, poly):
         acc[5, p] = poly[1, 1]
 
 
-@nb.njit(cache=True, fastmath=False)
+# _field_points_block and _field_grid_row have one signature each: the parallel callers pass
+# their prange index as uint64, the serial ones an int64 (a compile of the whole tile each).
+@declared("void(f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], i8)",
+          cache=True, fastmath=False)
 def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
     """Points blk*_FIELD_BLOCK ... of q (N, 2) into F (N, 2), J (N, 2, 2)."""
     inv_s = norm[2]
@@ -416,7 +421,8 @@ def _field_points_block(q, norm, vals, herm, poly, F, J, blk):
     _field_store(acc, m, inv_s, F, J, start)
 
 
-@nb.njit(cache=True, fastmath=False)
+@declared("void(f8, f8, f8, i8, f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "
+          "i8)", cache=True, fastmath=False)
 def _field_grid_row(x0, y0, step, width, norm, vals, herm, poly, F, J, row):
     """Row ``row`` of the lattice x = x0 + step * col, y = y0 + step * row
     (flat pixel n = row * width + col), in blocks of _FIELD_BLOCK pixels that

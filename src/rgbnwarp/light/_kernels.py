@@ -17,6 +17,8 @@ _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache sett
 import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 
+from .._compiling import declared  # noqa: E402
+
 
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 # params (float64, length 17): ambient a (3), light l = i*d (3), half vector h (3),
@@ -129,7 +131,10 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
 # are clipped into the box; hi - lo < 1e-9 holds a variable fixed.
 
 
-@nb.njit(cache=True, fastmath=False)
+# One signature: joint_lm_kernel passes want_jac as the literals True and False, each of which
+# would otherwise be a compile of its own (as long as the fit's), besides the wrapper's bool.
+@declared("void(f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], u1[::1], f8[::1], f8[::1], f8[::1], "
+          "f8[::1], i8, b1, f8[::1], f8[::1], f8[:, ::1], b1)", cache=True, fastmath=False)
 def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, want_jac):
     """Residuals r (3N) and, when want_jac, the Jacobian J (3N, P) at x."""
     N = rho.shape[0]
@@ -233,8 +238,6 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, 
     nfev = 1
     cost = _robust_cost(r, fscale)
     lam = 1e-3
-    H = np.empty((P, P))
-    g = np.empty(P)
     gr = np.empty(M)
     Js = np.empty((M, P))
     A = np.empty((P, P))
@@ -259,8 +262,10 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, 
             sh = np.sqrt(oh)
             for k in range(P):
                 Js[row, k] = sh * J[row, k]
-        H[:, :] = Js.T @ Js
-        g[:] = J.T @ gr
+        # new arrays, not H[:, :] = ...: a slice assignment compiles Numba's shape-mismatch
+        # message (string formatting), ~5 s of the first run for the same products
+        H = Js.T @ Js
+        g = J.T @ gr
         gmax = 0.0
         for k in range(P):
             fixed = hi[k] - lo[k] < 1e-9

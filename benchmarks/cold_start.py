@@ -1,0 +1,280 @@
+"""First-run (cold kernel cache) and warm times of the commands a new user runs first.
+
+    python benchmarks/cold_start.py [--repeat 3] [--cases version,help,demo,...] [--data DIR]
+
+Each case runs in a fresh process (``benchmarks/_cold_child.py``) with ``NUMBA_CACHE_DIR`` set
+to a new empty folder ("cold": every kernel the command needs is compiled, as on a fresh
+install), then again with the folder the cold run filled ("warm": the kernels are loaded from
+Numba's on-disk cache). Wall and CPU seconds (user + system of the child) are medians of
+``--repeat`` such pairs; on a shared machine the CPU seconds are the steadier figure. The second
+table lists what was compiled (outermost compiles: a kernel calling another non-inlined kernel
+includes that one's compile), one row per kernel with the number of type specialisations.
+
+Cases: ``version`` (``rgbnwarp --version``), ``help`` (``rgbnwarp --help``), ``demo``
+(``rgbnwarp demo``), ``warp`` (``rgbnwarp warp`` on the demo's input files), ``capture``
+(``rgbnwarp capture`` on DiLiGenT's cat, 96 photos), ``light`` (a global light change from
+Python: ``rgbnwarp.warp(scene, Sketch([], strokes), light=(150, 40))`` on the demo scene, the
+light estimated from its strokes), ``edit`` (``rgbnwarp edit --demo``: from the start of the
+process to the answer of the first ``/api/preview``). ``--keep`` leaves the cache folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import http.client
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from _common import format_table  # noqa: E402
+
+CHILD = str(HERE / "_cold_child.py")
+
+LIGHT_CODE = """
+import rgbnwarp
+from rgbnwarp.demo import demo_sketch, render_scene
+from rgbnwarp.sketch import Sketch
+scene, _ = render_scene()
+res = rgbnwarp.warp(scene, Sketch([], demo_sketch().light), light=(150.0, 40.0))
+assert res.result.shape == scene.shaded.shape
+"""
+
+CASES = ("version", "help", "demo", "warp", "warp-global", "capture", "light", "edit")
+PLANNED = ("demo", "warp", "warp-global", "capture", "edit")
+"""The cases whose kernels --record-plans writes into rgbnwarp._kernel_plans (as plans of
+the same name, which the command line picks: see rgbnwarp.cli._plan_name)."""
+
+
+def _data(arg):
+    for path in (arg, os.environ.get("RGBNWARP_DATA"), HERE.parent.parent / "shared" / "data"):
+        if path and (Path(path) / "cat" / "filenames.txt").is_file():
+            return Path(path)
+    return None
+
+
+def _command(case, work, data):
+    """(child arguments, cwd) for one case."""
+    cli = ["-m", "rgbnwarp"]
+    if case == "version":
+        return cli + ["--version"]
+    if case == "help":
+        return cli + ["--help"]
+    if case == "demo":
+        return cli + ["demo", "--out", str(work / "out")]
+    if case in ("warp", "warp-global"):
+        d = work.parent / "demo-inputs"
+        return cli + ["warp", "--albedo", str(d / "input_albedo.png"), "--normals",
+                      str(d / "input_normals.png"), "--shaded", str(d / "input_shaded.png"),
+                      "--mask", str(d / "input_mask.png"), "--sketch", str(d / "sketch.json"),
+                      "--out", str(work / "out")] + (["--light", "150,40"] if case == "warp-global" else [])
+    if case == "capture":
+        return cli + ["capture", str(data / "cat"), "--out", str(work / "out")]
+    if case == "light":
+        return ["-c", LIGHT_CODE]
+    if case == "edit":
+        return cli + ["edit", "--demo", "--no-browser", "--sketch", str(work / "sketch.json")]
+    raise ValueError(case)
+
+
+def _first_preview(proc):
+    """Wait for the editor's URL, ask for one preview of the demo sketch; the time it answered."""
+    from urllib.parse import parse_qs, urlparse
+
+    from rgbnwarp import sketch as S
+    from rgbnwarp.demo import demo_sketch
+
+    url = urlparse(proc.stdout.readline().strip())
+    token = parse_qs(url.query)["token"][0]
+    body = json.dumps({"sketch": json.loads(S.dumps(demo_sketch())), "view": "result",
+                       "image_format": "raw"})
+    conn = http.client.HTTPConnection(url.hostname, url.port, timeout=900)
+    conn.request("POST", "/api/preview", body=body,
+                 headers={"Content-Type": "application/json", "X-RGBNWarp-Token": token})
+    resp = conn.getresponse()
+    data = resp.read()
+    done = time.perf_counter()
+    conn.close()
+    if resp.status != 200:
+        raise SystemExit(f"edit: the first preview failed ({resp.status}): {data[:300]!r}")
+    return done
+
+
+def run_once(case, cache, work, data, env):
+    """One fresh process: (wall s, CPU s of the child, its log)."""
+    import threading
+
+    work.mkdir(parents=True, exist_ok=True)
+    log = work / "log.json"
+    env = dict(env, NUMBA_CACHE_DIR=str(cache))
+    argv = [sys.executable, CHILD, str(log), *_command(case, work, data)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, cwd=work, env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err = []
+    reader = threading.Thread(target=lambda: err.append(proc.stderr.read()), daemon=True)
+    reader.start()
+    if case == "edit":
+        t1 = _first_preview(proc)
+        proc.send_signal(2)  # SIGINT: the editor stops as on Ctrl-C, and the child writes its log
+    proc.stdout.read()
+    # os.wait4 rather than Popen.wait: it gives the child's own CPU time
+    _, status, usage = os.wait4(proc.pid, 0)
+    if case != "edit":
+        t1 = time.perf_counter()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    reader.join()
+    proc.stdout.close()
+    proc.stderr.close()
+    if proc.returncode != 0:
+        raise SystemExit(f"{case}: the command failed (status {proc.returncode}):\n{err[0][-3000:]}")
+    with open(log) as f:
+        info = json.load(f)
+    info["stderr"] = err[0]
+    return t1 - t0, usage.ru_utime + usage.ru_stime, info
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeat", type=int, default=3, help="cold/warm pairs per case (medians shown)")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
+    ap.add_argument("--data", help="DiLiGenT folder (default $RGBNWARP_DATA or ../shared/data)")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary folders")
+    ap.add_argument("--json", metavar="FILE", help="also write every run's figures as JSON")
+    ap.add_argument("--record-plans", metavar="FILE", help="write the kernels the cases "
+                    f"{', '.join(PLANNED)} compiled (cold runs, in order) as rgbnwarp's plans "
+                    "(src/rgbnwarp/_kernel_plans.py)")
+    ap.add_argument("--src", metavar="DIR", help="run the commands on the rgbnwarp package in DIR "
+                    "(a checkout's src/, put first on PYTHONPATH) instead of the installed one: "
+                    "another version measured in the same session")
+    args = ap.parse_args(argv)
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}")
+    data = _data(args.data)
+    if "capture" in cases and data is None:
+        print("capture: DiLiGenT data not found (--data or RGBNWARP_DATA); skipped", file=sys.stderr)
+        cases.remove("capture")
+    env = dict(os.environ)
+    env.pop("NUMBA_DISABLE_JIT", None)
+    if args.src:
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(args.src).resolve())] + (
+            [env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    root = Path(tempfile.mkdtemp(prefix="rgbnwarp-cold-"))
+    if "warp" in cases or "warp-global" in cases:
+        # the warp's inputs: the demo's input files, written once with a cache of their own
+        from rgbnwarp.demo import run_demo
+
+        run_demo(root / "demo-inputs")
+    runs = {c: {"cold": [], "warm": []} for c in cases}
+    notes = {}
+    try:
+        for r in range(args.repeat):
+            for case in cases:
+                cache = root / f"cache-{case}-{r}"
+                cache.mkdir()
+                for kind in ("cold", "warm"):
+                    load = os.getloadavg()[0]
+                    wall, cpu, info = run_once(case, cache, root / f"{case}-{r}-{kind}", data, env)
+                    info.update(wall=wall, cpu=cpu, load=load)
+                    runs[case][kind].append(info)
+                    lines = [ln for ln in info["stderr"].splitlines() if "compil" in ln]
+                    notes.setdefault((case, kind), lines)
+                    print(f"  {case:8s} {kind}: {wall:6.2f} s wall, {cpu:6.2f} s CPU, "
+                          f"{sum(1 for e in info['compiles'] if e['depth'] == 0)} compiles, "
+                          f"load {load:.1f}", file=sys.stderr, flush=True)
+    finally:
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+        else:
+            print(f"kept {root}", file=sys.stderr)
+
+    med = statistics.median
+    rows = []
+    for case in cases:
+        cold, warm = runs[case]["cold"], runs[case]["warm"]
+        top = [sum(e["cpu"] for e in i["compiles"] if e["depth"] == 0) for i in cold]
+        rows.append([case, f"{med(i['wall'] for i in cold):.2f}", f"{med(i['cpu'] for i in cold):.2f}",
+                     f"{med(i['wall'] for i in warm):.2f}", f"{med(i['cpu'] for i in warm):.2f}",
+                     str(len([e for e in cold[0]["compiles"] if e["depth"] == 0])),
+                     f"{med(top):.2f}", f"{med(i['load'] for i in cold + warm):.1f}",
+                     " ".join(cold[0]["imported"]) or "-"])
+    print(format_table(["case", "cold wall s", "cold CPU s", "warm wall s", "warm CPU s",
+                        "compiles", "compiling CPU s", "load avg", "heavy modules imported"], rows))
+    print()
+    krows = []
+    for case in cases:
+        per = {}
+        for i in runs[case]["cold"]:
+            for e in i["compiles"]:
+                per.setdefault((e["kernel"], e["args"]), []).append(e)
+        kernels = {}
+        for (kernel, sig), es in per.items():
+            k = kernels.setdefault(kernel, {"sigs": 0, "s": 0.0, "depth": es[0]["depth"],
+                                            "parallel": es[0]["parallel"]})
+            k["sigs"] += 1
+            k["s"] += med(e["cpu"] for e in es)
+            k["depth"] = min(k["depth"], min(e["depth"] for e in es))
+        for kernel, k in sorted(kernels.items(), key=lambda kv: -kv[1]["s"]):
+            krows.append([case, kernel.replace("rgbnwarp.", ""), str(k["sigs"]),
+                          "yes" if k["parallel"] else "", "" if k["depth"] == 0 else "inside",
+                          f"{k['s']:.2f}"])
+    print(format_table(["case", "kernel compiled (cold)", "specialisations", "parallel",
+                        "nested", "CPU s (sum)"], krows))
+    shown = [(c, k, ln) for (c, k), lines in notes.items() for ln in lines[:3]]
+    if shown:
+        print()
+        print("what the commands said on stderr about compiling:")
+        for case, kind, line in shown:
+            print(f"  {case} {kind}: {line}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(runs, indent=1, default=str))
+    if args.record_plans:
+        write_plans(args.record_plans, {c: runs[c] for c in cases if c in PLANNED})
+
+
+def write_plans(path, runs):
+    """The plans module: per case, the rgbnwarp kernels its cold runs compiled at the top level
+    (called from Python), in the order of their first compile, with the median CPU seconds;
+    then any kernel the warm run called that the cold run compiled inside another (cost 0)."""
+    med = statistics.median
+    lines = ['"""Which kernels each command compiles on its first run, in the order it needs them, with',
+             "their argument types and the CPU seconds each took to compile (rgbnwarp._compiling).",
+             "",
+             "Written by ``benchmarks/cold_start.py --record-plans`` (cold runs of the commands);",
+             "``tests/test_compiling.py`` checks that each command still calls exactly these kernels.",
+             '"""', "", "PLANS = {"]
+    for case, kinds in runs.items():
+        order, cost = [], {}
+        for info in kinds["cold"]:
+            for e in sorted(info["compiles"], key=lambda e: e["start"]):
+                if e["depth"] or not e["module"].startswith("rgbnwarp") or e["spelled"] is None:
+                    continue
+                key = (e["module"], e["name"], e["spelled"])
+                if key not in cost:
+                    order.append(key)
+                cost.setdefault(key, []).append(e["cpu"])
+        for m, n, a in kinds["warm"][0]["called"]:
+            if a is not None and (m, n, a) not in cost:
+                order.append((m, n, a))
+                cost[(m, n, a)] = [0.0]
+        lines.append(f"    {case!r}: [")
+        for key in order:
+            lines.append(f"        ({key[0]!r}, {key[1]!r},")
+            lines.append(f"         {key[2]!r}, {med(cost[key]):.2f}),")
+        lines.append("    ],")
+    lines.append("}")
+    Path(path).write_text("\n".join(lines) + "\n")
+    print(f"wrote {path}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

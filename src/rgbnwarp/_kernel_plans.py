@@ -1,0 +1,3 @@
+"""Which kernels each command compiles on its first run (see rgbnwarp._compiling)."""
+
+PLANS = {}
