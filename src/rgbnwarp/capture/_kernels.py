@@ -62,7 +62,9 @@ def _solve3(A, rhs, out):
     return True
 
 
-@nb.njit(cache=True, inline="always")
+# _weighted_fit and _reweight are functions of their own, not inlined: robust_ps calls them
+# three and two times, and each inlined copy was typed and lowered anew (a third of its compile).
+@nb.njit(cache=True)
 def _weighted_fit(g, w, lights, A, rhs, out):
     """b minimising sum_k w_k (g_k - b . l_k)^2 into ``out``; False when singular."""
     for i in range(3):
@@ -81,7 +83,7 @@ def _weighted_fit(g, w, lights, A, rhs, out):
     return _solve3(A, rhs, out)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True)
 def _reweight(g, window, lights, b, cauchy, tau, w):
     """Cauchy weights on the window's residuals, zero where n . l <= tau (attached shadow)."""
     rho = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
@@ -111,146 +113,156 @@ def robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, a
     The rank band is ``[ceil(lo nv), ceil(hi nv))`` of the nv usable
     observations, widened to at least ``min_band`` ranks (>= 3).
     """
-    P, K = bad.shape
-    for p in nb.prange(P):
-        g = np.empty(K)
-        val = np.empty(K)
-        idx = np.empty(K, np.int64)
-        window = np.zeros(K, np.uint8)
-        rank = np.full(K, -1, np.int64)
-        use = np.zeros(K, np.uint8)
-        w = np.zeros(K)
-        A = np.empty((3, 3))
-        rhs = np.empty(3)
-        b = np.empty(3)
-        b2 = np.empty(3)
+    # the pixel's work is a function of its own: Numba types and lowers a parfor's body twice
+    # (the kernel, then its gufunc), a call costs little twice; int64 p: one specialisation
+    for p in nb.prange(bad.shape[0]):
+        _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, albedo,
+                      counts, resid, np.int64(p))
+
+
+@nb.njit(cache=True)
+def _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, albedo, counts,
+                  resid, p):
+    """Pixel ``p`` of :func:`robust_ps`."""
+    K = bad.shape[1]
+    g = np.empty(K)
+    val = np.empty(K)
+    idx = np.empty(K, np.int64)
+    window = np.zeros(K, np.uint8)
+    rank = np.full(K, -1, np.int64)
+    use = np.zeros(K, np.uint8)
+    w = np.zeros(K)
+    A = np.empty((3, 3))
+    rhs = np.empty(3)
+    b = np.empty(3)
+    b2 = np.empty(3)
+    nv = 0
+    n_sat = 0
+    n_dark = 0
+    for k in range(K):
+        g[k] = (np.float64(obs[p, k, 0]) + np.float64(obs[p, k, 1])
+                + np.float64(obs[p, k, 2])) / 3.0
+        f = bad[p, k]
+        if f == 0:
+            val[nv] = g[k]
+            idx[nv] = k
+            use[k] = 1
+            nv += 1
+        elif f == 1:
+            n_sat += 1
+        else:
+            n_dark += 1
+    if nv < 3:
+        # a nearly black pixel: read its zero codes as values (0) rather than give up
         nv = 0
-        n_sat = 0
-        n_dark = 0
         for k in range(K):
-            g[k] = (np.float64(obs[p, k, 0]) + np.float64(obs[p, k, 1])
-                    + np.float64(obs[p, k, 2])) / 3.0
-            f = bad[p, k]
-            if f == 0:
+            if bad[p, k] != 1:
                 val[nv] = g[k]
                 idx[nv] = k
                 use[k] = 1
                 nv += 1
-            elif f == 1:
-                n_sat += 1
-            else:
-                n_dark += 1
-        if nv < 3:
-            # a nearly black pixel: read its zero codes as values (0) rather than give up
-            nv = 0
-            for k in range(K):
-                if bad[p, k] != 1:
-                    val[nv] = g[k]
-                    idx[nv] = k
-                    use[k] = 1
-                    nv += 1
-            n_dark = 0
-        counts[p, C_SATURATED] = n_sat
-        ok = nv >= 3
-        start = 0
-        stop = 0
-        if ok:
-            order = np.argsort(val[:nv], kind="mergesort")
-            for r in range(nv):
-                rank[idx[order[r]]] = r
-            # Order statistics: the darkest ranks are (cast or attached) shadow,
-            # the brightest carry highlights and interreflections.
-            start = int(math.ceil(lo * nv))
-            stop = int(math.ceil(hi * nv))
-            if stop > nv:
-                stop = nv
-            if stop - start < min_band:
-                # few photos: widen the band upward, then downward, to min_band ranks
-                stop = min(nv, start + min_band)
-                start = max(0, stop - min_band)
-            for r in range(start, stop):
-                window[idx[order[r]]] = 1
-                w[idx[order[r]]] = 1.0
-            ok = _weighted_fit(g, w, lights, A, rhs, b)
-            if not ok:
-                # the window's lights are (nearly) coplanar: fall back on every usable one
-                for r in range(nv):
-                    window[idx[r]] = 1
-                    w[idx[r]] = 1.0
-                start = 0
-                stop = nv
-                ok = _weighted_fit(g, w, lights, A, rhs, b)
-            if ok:
-                ok = b[0] * b[0] + b[1] * b[1] + b[2] * b[2] > 0.0
+        n_dark = 0
+    counts[p, C_SATURATED] = n_sat
+    ok = nv >= 3
+    start = 0
+    stop = 0
+    if ok:
+        order = np.argsort(val[:nv], kind="mergesort")
+        for r in range(nv):
+            rank[idx[order[r]]] = r
+        # Order statistics: the darkest ranks are (cast or attached) shadow,
+        # the brightest carry highlights and interreflections.
+        start = int(math.ceil(lo * nv))
+        stop = int(math.ceil(hi * nv))
+        if stop > nv:
+            stop = nv
+        if stop - start < min_band:
+            # few photos: widen the band upward, then downward, to min_band ranks
+            stop = min(nv, start + min_band)
+            start = max(0, stop - min_band)
+        for r in range(start, stop):
+            window[idx[order[r]]] = 1
+            w[idx[order[r]]] = 1.0
+        ok = _weighted_fit(g, w, lights, A, rhs, b)
         if not ok:
-            for i in range(3):
-                normals[p, i] = 0.0
-                albedo[p, i] = 0.0
-            counts[p, C_INLIER] = 0
-            counts[p, C_SHADOW] = n_dark
-            counts[p, C_BRIGHT] = 0
-            resid[p] = np.nan
-            continue
-        for it in range(iters):
-            _reweight(g, window, lights, b, cauchy, tau, w)
-            if not _weighted_fit(g, w, lights, A, rhs, b2):
-                break  # too few lit observations left: keep the previous fit
-            if not b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2] > 0.0:
-                break
-            for i in range(3):
-                b[i] = b2[i]
+            # the window's lights are (nearly) coplanar: fall back on every usable one
+            for r in range(nv):
+                window[idx[r]] = 1
+                w[idx[r]] = 1.0
+            start = 0
+            stop = nv
+            ok = _weighted_fit(g, w, lights, A, rhs, b)
+        if ok:
+            ok = b[0] * b[0] + b[1] * b[1] + b[2] * b[2] > 0.0
+    if not ok:
+        for i in range(3):
+            normals[p, i] = 0.0
+            albedo[p, i] = 0.0
+        counts[p, C_INLIER] = 0
+        counts[p, C_SHADOW] = n_dark
+        counts[p, C_BRIGHT] = 0
+        resid[p] = np.nan
+        return
+    for it in range(iters):
         _reweight(g, window, lights, b, cauchy, tau, w)
-        rho = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
-        n0 = b[0] / rho
-        n1 = b[1] / rho
-        n2 = b[2] / rho
-        normals[p, 0] = n0
-        normals[p, 1] = n1
-        normals[p, 2] = n2
-        num0 = 0.0
-        num1 = 0.0
-        num2 = 0.0
-        den = 0.0
-        n_in = 0
-        n_shadow = n_dark
-        n_bright = 0
-        ss = 0.0
-        for k in range(K):
-            if use[k] == 0:
-                continue
-            nl = n0 * lights[k, 0] + n1 * lights[k, 1] + n2 * lights[k, 2]
-            if window[k] == 0:
-                # outside the rank window: below it shadow, above it highlight
-                if rank[k] < start:
-                    n_shadow += 1
-                else:
-                    n_bright += 1
-                continue
-            wk = w[k]
-            num0 += wk * obs[p, k, 0] * nl
-            num1 += wk * obs[p, k, 1] * nl
-            num2 += wk * obs[p, k, 2] * nl
-            den += wk * nl * nl
-            r = g[k] - rho * nl
-            if wk >= 0.5:
-                n_in += 1
-                ss += r * r
-            elif nl <= tau or r < 0.0:
+        if not _weighted_fit(g, w, lights, A, rhs, b2):
+            break  # too few lit observations left: keep the previous fit
+        if not b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2] > 0.0:
+            break
+        for i in range(3):
+            b[i] = b2[i]
+    _reweight(g, window, lights, b, cauchy, tau, w)
+    rho = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    n0 = b[0] / rho
+    n1 = b[1] / rho
+    n2 = b[2] / rho
+    normals[p, 0] = n0
+    normals[p, 1] = n1
+    normals[p, 2] = n2
+    num0 = 0.0
+    num1 = 0.0
+    num2 = 0.0
+    den = 0.0
+    n_in = 0
+    n_shadow = n_dark
+    n_bright = 0
+    ss = 0.0
+    for k in range(K):
+        if use[k] == 0:
+            continue
+        nl = n0 * lights[k, 0] + n1 * lights[k, 1] + n2 * lights[k, 2]
+        if window[k] == 0:
+            # outside the rank window: below it shadow, above it highlight
+            if rank[k] < start:
                 n_shadow += 1
             else:
                 n_bright += 1
-        if den > 0.0:
-            albedo[p, 0] = num0 / den
-            albedo[p, 1] = num1 / den
-            albedo[p, 2] = num2 / den
+            continue
+        wk = w[k]
+        num0 += wk * obs[p, k, 0] * nl
+        num1 += wk * obs[p, k, 1] * nl
+        num2 += wk * obs[p, k, 2] * nl
+        den += wk * nl * nl
+        r = g[k] - rho * nl
+        if wk >= 0.5:
+            n_in += 1
+            ss += r * r
+        elif nl <= tau or r < 0.0:
+            n_shadow += 1
         else:
-            albedo[p, 0] = 0.0
-            albedo[p, 1] = 0.0
-            albedo[p, 2] = 0.0
-        counts[p, C_INLIER] = n_in
-        counts[p, C_SHADOW] = n_shadow
-        counts[p, C_BRIGHT] = n_bright
-        resid[p] = math.sqrt(ss / n_in) / rho if n_in > 0 else np.nan
+            n_bright += 1
+    if den > 0.0:
+        albedo[p, 0] = num0 / den
+        albedo[p, 1] = num1 / den
+        albedo[p, 2] = num2 / den
+    else:
+        albedo[p, 0] = 0.0
+        albedo[p, 1] = 0.0
+        albedo[p, 2] = 0.0
+    counts[p, C_INLIER] = n_in
+    counts[p, C_SHADOW] = n_shadow
+    counts[p, C_BRIGHT] = n_bright
+    resid[p] = math.sqrt(ss / n_in) / rho if n_in > 0 else np.nan
 
 
 @nb.njit(cache=True, nogil=True)

@@ -20,6 +20,13 @@ import numpy as np  # noqa: F401
 from .._compiling import declared  # noqa: E402
 
 
+# Parallel kernels: the big ones are a prange over rows that calls a serial row function
+# (``_<name>_row``). Numba types and lowers a parfor's body twice (in the kernel, then in the
+# gufunc it makes of it), which made them the slowest compiles of a first run; a call costs
+# little twice. The row index goes in as int64 (prange hands out uint64 in the gufunc), so
+# the row function is compiled once. The arithmetic is the same, pixel for pixel.
+
+
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 # params (float64, length 17): ambient a (3), light l = i*d (3), half vector h (3),
 # shininess alpha, specular colour K_c = k_s * i * specular_color_c (3), the h.n below which
@@ -87,30 +94,37 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
     albedo1, normals1, known1 = copies of albedo, normals, mask; when with_split, split =
     split_residue_kernel's value (all outputs preallocated, so the pages are first touched
     by both threads, not by one memcpy after another)."""
-    height, width = albedo.shape[0], albedo.shape[1]
-    for r in nb.prange(height):
-        for col in range(width):
-            m = mask[r, col]
-            known1[r, col] = m
+    for r in nb.prange(albedo.shape[0]):
+        _relit_init_row(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
+                        normals1, known1, residue1, split, with_split, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _relit_init_row(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
+                    normals1, known1, residue1, split, with_split, r):
+    """Row ``r`` of :func:`relit_init_kernel` (see "Parallel kernels" above)."""
+    for col in range(albedo.shape[1]):
+        m = mask[r, col]
+        known1[r, col] = m
+        for ch in range(3):
+            color[r, col, ch] = shaded[r, col, ch]
+            result[r, col, ch] = shaded[r, col, ch]
+            albedo1[r, col, ch] = albedo[r, col, ch]
+            normals1[r, col, ch] = normals[r, col, ch]
+        if m == 0:
             for ch in range(3):
-                color[r, col, ch] = shaded[r, col, ch]
-                result[r, col, ch] = shaded[r, col, ch]
-                albedo1[r, col, ch] = albedo[r, col, ch]
-                normals1[r, col, ch] = normals[r, col, ch]
-            if m == 0:
-                for ch in range(3):
-                    residue0[r, col, ch] = 0.0
-                if with_split:
-                    _split_px(shaded, albedo, normals, m, params, r, col, split)
-            else:
-                # the model's terms once for the residue and its split (the same values)
-                dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
-                                        np.float64(normals[r, col, 2]), params)
-                _residue_at(shaded, albedo, params, r, col, dn, lobe, residue0)
-                if with_split:
-                    _split_at(shaded, albedo, params, r, col, dn, lobe, split)
-            for ch in range(3):
-                residue1[r, col, ch] = residue0[r, col, ch]
+                residue0[r, col, ch] = 0.0
+            if with_split:
+                _split_px(shaded, albedo, normals, m, params, r, col, split)
+        else:
+            # the model's terms once for the residue and its split (the same values)
+            dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
+                                    np.float64(normals[r, col, 2]), params)
+            _residue_at(shaded, albedo, params, r, col, dn, lobe, residue0)
+            if with_split:
+                _split_at(shaded, albedo, params, r, col, dn, lobe, split)
+        for ch in range(3):
+            residue1[r, col, ch] = residue0[r, col, ch]
 
 
 # -- light estimation: the joint fit (paper section 4, rgbnwarp.light.estimate) --------
@@ -575,10 +589,15 @@ def _split_at(shaded, albedo, params, r, c, dn, lobe, split):
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def split_residue_kernel(shaded, albedo, normals, mask, params, split):
     """split[r, c] as above where mask != 0; ratios 1 and e = 0 elsewhere (no model)."""
-    height, width = albedo.shape[0], albedo.shape[1]
-    for r in nb.prange(height):
-        for c in range(width):
-            _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
+    for r in nb.prange(albedo.shape[0]):
+        _split_residue_row(shaded, albedo, normals, mask, params, split, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _split_residue_row(shaded, albedo, normals, mask, params, split, r):
+    """Row ``r`` of :func:`split_residue_kernel` (see "Parallel kernels" above)."""
+    for c in range(albedo.shape[1]):
+        _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
 
 
 NZ_MIN = 0.05  # n_z floor of the view gain (87 degrees: the slope limit of the height field)
@@ -600,32 +619,39 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
     light's visibility when with_vis (cast shadows), else 1; g = gain_c max(n_z, NZ_MIN)^gain_q
     the direct light's view gain, skipped (not multiplied by 1) for (1, 0). Other pixels
     untouched."""
-    ho, wo = region.shape[0], region.shape[1]
-    for r in nb.prange(ho):
-        Y = y0 + r
-        for c in range(wo):
-            X = x0 + c
-            if region[r, c] == 0 or not known[Y, X]:
-                continue
-            dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
-                                    np.float64(normals[Y, X, 2]), params)
-            if with_vis:  # a cast shadow hides the direct light and its lobe
-                seen = np.float64(vis[Y, X])
-                dn *= seen
-                lobe *= seen
-            if gain_c != 1.0 or gain_q != 0.0:
-                dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
-            for k in range(3):
-                amb, dire, spec = _terms(albedo, params, Y, X, k, dn, lobe)
-                if carry_d == 1.0:
-                    v = _split_value(split, Y, X, k, amb, dire, spec)
-                else:
-                    ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
-                    rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
-                    rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
-                    v = ra * amb + rd * dire + rs * spec
-                total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
-                out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
+    for r in nb.prange(region.shape[0]):
+        _relight_split_row(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                           vis, with_vis, gain_c, gain_q, out, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _relight_split_row(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                       vis, with_vis, gain_c, gain_q, out, r):
+    """Window row ``r`` of :func:`relight_split_kernel` (see "Parallel kernels" above)."""
+    Y = y0 + r
+    for c in range(region.shape[1]):
+        X = x0 + c
+        if region[r, c] == 0 or not known[Y, X]:
+            continue
+        dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
+                                np.float64(normals[Y, X, 2]), params)
+        if with_vis:  # a cast shadow hides the direct light and its lobe
+            seen = np.float64(vis[Y, X])
+            dn *= seen
+            lobe *= seen
+        if gain_c != 1.0 or gain_q != 0.0:
+            dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
+        for k in range(3):
+            amb, dire, spec = _terms(albedo, params, Y, X, k, dn, lobe)
+            if carry_d == 1.0:
+                v = _split_value(split, Y, X, k, amb, dire, spec)
+            else:
+                ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
+                rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
+                rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
+                v = ra * amb + rd * dire + rs * spec
+            total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
+            out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
 
 
 # -- cast shadows (rgbnwarp.light.shadows) ---------------------------------------
@@ -642,38 +668,44 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
 def horizon_visibility_kernel(z, mask, zmax, ux, uy, rise, elev, beta, out):
     """out[r, c] = the visible fraction of the light at known pixels (1 elsewhere); (ux, uy):
     the unit step toward the light in (col, row); rise = tan(elev) (the ray's climb per px)."""
+    for r in nb.prange(z.shape[0]):
+        _horizon_visibility_row(z, mask, zmax, ux, uy, rise, elev, beta, out, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _horizon_visibility_row(z, mask, zmax, ux, uy, rise, elev, beta, out, r):
+    """Row ``r`` of :func:`horizon_visibility_kernel` (see "Parallel kernels" above)."""
     height, width = z.shape
-    for r in nb.prange(height):
-        for c in range(width):
-            out[r, c] = 1.0
-            if mask[r, c] == 0:
-                continue
-            z0 = z[r, c]
-            best = -np.inf
-            t = 1.0
-            while True:
-                x = c + t * ux
-                y = r + t * uy
-                if x < 0.0 or y < 0.0 or x > width - 1 or y > height - 1:
-                    break
-                if z0 + t * rise > zmax:
-                    break
-                xi = min(int(x), width - 2) if width > 1 else 0
-                yi = min(int(y), height - 2) if height > 1 else 0
-                x1 = min(xi + 1, width - 1)
-                y1 = min(yi + 1, height - 1)
-                if mask[yi, xi] != 0 and mask[yi, x1] != 0 and mask[y1, xi] != 0 and mask[y1, x1] != 0:
-                    fx = x - xi
-                    fy = y - yi
-                    zq = ((z[yi, xi] * (1.0 - fx) + z[yi, x1] * fx) * (1.0 - fy)
-                          + (z[y1, xi] * (1.0 - fx) + z[y1, x1] * fx) * fy)
-                    s = (zq - z0) / t
-                    if s > best:
-                        best = s
-                t += 1.0
-            if best > -np.inf:
-                v = 0.5 + (elev - np.arctan(best)) / (2.0 * beta)
-                out[r, c] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+    for c in range(width):
+        out[r, c] = 1.0
+        if mask[r, c] == 0:
+            continue
+        z0 = z[r, c]
+        best = -np.inf
+        t = 1.0
+        while True:
+            x = c + t * ux
+            y = r + t * uy
+            if x < 0.0 or y < 0.0 or x > width - 1 or y > height - 1:
+                break
+            if z0 + t * rise > zmax:
+                break
+            xi = min(int(x), width - 2) if width > 1 else 0
+            yi = min(int(y), height - 2) if height > 1 else 0
+            x1 = min(xi + 1, width - 1)
+            y1 = min(yi + 1, height - 1)
+            if mask[yi, xi] != 0 and mask[yi, x1] != 0 and mask[y1, xi] != 0 and mask[y1, x1] != 0:
+                fx = x - xi
+                fy = y - yi
+                zq = ((z[yi, xi] * (1.0 - fx) + z[yi, x1] * fx) * (1.0 - fy)
+                      + (z[y1, xi] * (1.0 - fx) + z[y1, x1] * fx) * fy)
+                s = (zq - z0) / t
+                if s > best:
+                    best = s
+            t += 1.0
+        if best > -np.inf:
+            v = 0.5 + (elev - np.arctan(best)) / (2.0 * beta)
+            out[r, c] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -682,26 +714,31 @@ def unshadow_split_kernel(split, vis, normals, gain_c, gain_q):
     (and 1 where nothing was visible): the ratio of what the old light's visible part shows;
     then the direct ratios (of known pixels: non-zero normals) by the view gain g, unless
     (gain_c, gain_q) = (1, 0): what the gain does not explain."""
-    height, width = vis.shape
+    for r in nb.prange(vis.shape[0]):
+        _unshadow_split_row(split, vis, normals, gain_c, gain_q, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _unshadow_split_row(split, vis, normals, gain_c, gain_q, r):
+    """Row ``r`` of :func:`unshadow_split_kernel` (see "Parallel kernels" above)."""
     with_gain = gain_c != 1.0 or gain_q != 0.0
-    for r in nb.prange(height):
-        for c in range(width):
-            v = np.float64(vis[r, c])
-            known = normals[r, c, 0] != 0.0 or normals[r, c, 1] != 0.0 or normals[r, c, 2] != 0.0
-            g = _view_gain(np.float64(normals[r, c, 2]), gain_c, gain_q) if with_gain and known else 1.0
-            for k in range(3, 9):
-                ratio = np.float64(split[r, c, k])
-                unknown = False
-                if v < 1.0 and ratio < 1.0:
-                    if v > 0.0 and ratio < v:
-                        ratio = ratio / v
-                    else:
-                        ratio = 1.0  # nothing seen: the gain's guess stands (ratio 1 of g D)
-                        unknown = True
-                if k < 6 and g != 1.0 and not unknown:
-                    ratio = ratio / g
-                if v < 1.0 or (k < 6 and g != 1.0):
-                    split[r, c, k] = np.float32(ratio)
+    for c in range(vis.shape[1]):
+        v = np.float64(vis[r, c])
+        known = normals[r, c, 0] != 0.0 or normals[r, c, 1] != 0.0 or normals[r, c, 2] != 0.0
+        g = _view_gain(np.float64(normals[r, c, 2]), gain_c, gain_q) if with_gain and known else 1.0
+        for k in range(3, 9):
+            ratio = np.float64(split[r, c, k])
+            unknown = False
+            if v < 1.0 and ratio < 1.0:
+                if v > 0.0 and ratio < v:
+                    ratio = ratio / v
+                else:
+                    ratio = 1.0  # nothing seen: the gain's guess stands (ratio 1 of g D)
+                    unknown = True
+            if k < 6 and g != 1.0 and not unknown:
+                ratio = ratio / g
+            if v < 1.0 or (k < 6 and g != 1.0):
+                split[r, c, k] = np.float32(ratio)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
