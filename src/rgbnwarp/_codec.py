@@ -2,7 +2,8 @@
 
 ``buffers._encode`` (every picture written) and ``buffers.linear_to_srgb8`` (pictures
 shown to people) call :func:`encode_codes`; it never validates (they do). One pass
-over the values, both cores, no float64 temporaries: the NumPy formulation
+over the values, both cores (one for a small picture, see :func:`_kernel`), no float64
+temporaries: the NumPy formulation
 (``linear_to_srgb`` in float64, then a float64 multiply and ``rint``) made four
 picture-sized temporaries and took ~7 s per 24-Mpx RGB picture (issue 19).
 
@@ -25,10 +26,19 @@ import threading  # noqa: E402
 import numba as nb  # noqa: E402
 import numpy as np  # noqa: E402
 
+from . import _parallel  # noqa: E402
+
 # Outputs are written from several threads at once (pipeline.save_result); Numba's
 # "workqueue" threading layer aborts on concurrent parallel calls, so the compiled passes
 # run one at a time (each uses every core) while the PNG encoders run side by side.
 _LOCK = threading.RLock()  # re-entrant: a locked caller job may encode
+
+
+def _kernel(kernel, pixels):
+    """The pass for a picture of ``pixels`` pixels: the parallel one, or its serial twin up to
+    rgbnwarp._parallel.SERIAL_PIXELS (a pass takes a millisecond or two there, and the serial
+    twin compiles in half the time on a first run)."""
+    return _parallel.serial(kernel) if pixels <= _parallel.SERIAL_PIXELS else kernel
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -70,7 +80,11 @@ def _srgb_code(v, top):
 # codes to the bit at a fraction of a power's cost.
 _SHIFT = 12
 _ONE_BITS = 0x3F800000  # float32 1.0
-_TABLE_MIN = 1 << 16  # values from which the table pays for itself (built once per top code)
+_TABLE_MIN = 1 << 16  # values from which the table pays for itself once it is built
+# values from which building it (~6 ms of CPU, 262k codes by the formula) pays on the first
+# picture: measured, formula / table with its build, 2.4 / 6.3 ms at 230k values, 10.8 / 7.8 ms
+# at 1M, 44 / 12.5 ms at 4M (benchmarks/README.md, 2026-12-24 cold start)
+_TABLE_BUILD_MIN = 1 << 20
 
 
 @nb.njit(parallel=True, cache=True)
@@ -153,12 +167,14 @@ def encode_codes(values, dtype, top, srgb):
     with _LOCK:
         # the table is 5x faster than the formula for 8-bit codes (measured on 72M values);
         # for 16-bit codes its bisection costs what the power does
-        if srgb and top <= 255 and src.size >= _TABLE_MIN:
+        pixels = src.size // 3
+        if srgb and top <= 255 and src.size >= _TABLE_MIN and (
+                float(top) in _TABLES or src.size >= _TABLE_BUILD_MIN):
             bucket, thresholds = _tables(float(top))
-            _encode_srgb_table(src.reshape(-1).view(np.int32), out.reshape(-1), float(top),
-                               bucket, thresholds)
+            _kernel(_encode_srgb_table, pixels)(src.reshape(-1).view(np.int32), out.reshape(-1),
+                                                float(top), bucket, thresholds)
         else:
-            _encode_flat(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
+            _kernel(_encode_flat, pixels)(src.reshape(-1), out.reshape(-1), float(top), bool(srgb))
     return out
 
 
@@ -207,7 +223,8 @@ def encode_normal_codes(normals, dtype, top, flip_y):
     src = np.ascontiguousarray(normals, dtype=np.float32)
     out = np.empty(src.shape, dtype=dtype)
     with _LOCK:
-        _encode_normals(src.reshape(-1, 3), out.reshape(-1, 3), float(top), bool(flip_y))
+        _kernel(_encode_normals, src.size // 3)(src.reshape(-1, 3), out.reshape(-1, 3), float(top),
+                                                bool(flip_y))
     return out
 
 
@@ -253,8 +270,8 @@ def decode_colour(raw, lut, top):
     out = np.empty(raw.shape, np.float32)
     sat = np.empty(raw.shape[:2], np.bool_)
     with _LOCK:
-        _decode_lut(raw, np.ascontiguousarray(lut, np.float32), int(top), np.float32(top), out,
-                    sat)
+        _kernel(_decode_lut, raw.shape[0] * raw.shape[1])(
+            raw, np.ascontiguousarray(lut, np.float32), int(top), np.float32(top), out, sat)
     return out, sat
 
 
@@ -319,7 +336,8 @@ def decode_normals(raw, top, flip_y):
     far = np.empty(raw.shape[0], np.int64)
     scale = float(np.float32(2.0 / top)) if top is not None else 1.0
     with _LOCK:
-        _decode_normals(raw, scale, top is not None, bool(flip_y), out, known, far)
+        _kernel(_decode_normals, raw.shape[0] * raw.shape[1])(raw, scale, top is not None,
+                                                              bool(flip_y), out, known, far)
     return out, known, int(far.sum())
 
 
@@ -348,7 +366,8 @@ def renormalise(normals, mask):
     returns the number of masked pixels with zero or non-finite normals (left as they are)."""
     bad = np.empty(normals.shape[0], np.int64)
     with _LOCK:
-        _renormalise(normals, np.ascontiguousarray(mask, dtype=np.bool_), bad)
+        _kernel(_renormalise, normals.shape[0] * normals.shape[1])(
+            normals, np.ascontiguousarray(mask, dtype=np.bool_), bad)
     return int(bad.sum())
 
 
@@ -370,5 +389,5 @@ def swap_red_blue_inplace(arr):
     """Exchange channels 0 and 2 of a C-contiguous (H, W, 3 or 4) array in place (RGB(A) <->
     BGR(A)); returns ``arr``."""
     with _LOCK:
-        _swap_rb(arr.reshape(-1, arr.shape[2]))
+        _kernel(_swap_rb, arr.shape[0] * arr.shape[1])(arr.reshape(-1, arr.shape[2]))
     return arr

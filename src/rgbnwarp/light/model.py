@@ -339,7 +339,7 @@ def shade(albedo, normals, lighting: Lighting):
     albedo = _image3(albedo, "albedo")
     normals = _image3(normals, "normals", albedo.shape[:2])
     out = np.empty(albedo.shape, dtype=np.float32)
-    _kernels.shade_kernel(_f32(albedo), _f32(normals), lighting.params(), out)
+    _parallel.run(_kernels.shade_kernel, _f32(albedo), _f32(normals), lighting.params(), out)
     return out
 
 
@@ -367,7 +367,8 @@ def residue(shaded, albedo, normals, lighting: Lighting):
     albedo = _image3(albedo, "albedo", shaded.shape[:2])
     normals = _image3(normals, "normals", shaded.shape[:2])
     out = np.empty(shaded.shape, dtype=np.float32)
-    _kernels.residue_kernel(_f32(shaded), _f32(albedo), _f32(normals), lighting.params(), out)
+    _parallel.run(_kernels.residue_kernel, _f32(shaded), _f32(albedo), _f32(normals), lighting.params(),
+                  out)
     return out
 
 
@@ -416,7 +417,8 @@ def split_residue(shaded, albedo, normals, lighting: Lighting, mask=None):
     m = np.ones(shaded.shape[:2], np.uint8) if mask is None else \
         np.ascontiguousarray(_mask(mask, "mask", shaded.shape[:2])).view(np.uint8)
     out = np.empty(shaded.shape[:2] + (SPLIT_CHANNELS,), dtype=np.float32)
-    _kernels.split_residue_kernel(_f32(shaded), _f32(albedo), _f32(normals), m, lighting.params(), out)
+    _parallel.run(_kernels.split_residue_kernel, _f32(shaded), _f32(albedo), _f32(normals), m,
+                  lighting.params(), out)
     return out
 
 
@@ -480,9 +482,9 @@ def relight_split(albedo, normals, split, lighting: Lighting, *, known=None, car
     else:
         vis, with_vis = _visibility_map(visibility, "visibility", shape), True
     gc, gq = _gain(direct_gain)
-    _kernels.relight_split_kernel(_f32(albedo), _f32(normals), np.ascontiguousarray(split, np.float32),
-                                  np.ascontiguousarray(known), region, int(origin[0]), int(origin[1]),
-                                  lighting.params(), cd, ce, vis, with_vis, gc, gq, out)
+    _parallel.run(_kernels.relight_split_kernel, _f32(albedo), _f32(normals),
+                  np.ascontiguousarray(split, np.float32), np.ascontiguousarray(known), region,
+                  int(origin[0]), int(origin[1]), lighting.params(), cd, ce, vis, with_vis, gc, gq, out)
     return out
 
 
@@ -544,7 +546,7 @@ def unshadow_split(split, visibility, *, normals=None, direct_gain=None):
     if direct_gain is not None and normals is None:
         raise InputError("unshadow_split: direct_gain needs the normals the split was made with (normals=)")
     n = np.zeros((1, 1, 3), np.float32) if normals is None else _f32(_image3(normals, "normals", split.shape[:2]))
-    _kernels.unshadow_split_kernel(split, vis, n, gc, gq)
+    _parallel.run(_kernels.unshadow_split_kernel, split, vis, n, gc, gq)
     return split
 
 

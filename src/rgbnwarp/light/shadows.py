@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .. import _parallel
 from .._box import mask_box
 from .._recent import Recent
 from ..errors import InputError
@@ -228,8 +229,11 @@ def _march(z, m, direction):
     ux, uy = d[0] / flat, -d[1] / flat  # toward the light in (col, row): rows go down
     elev = math.atan2(d[2], flat)
     zmax = float(z[m].max())
-    _kernels.horizon_visibility_kernel(np.ascontiguousarray(z, np.float64), np.ascontiguousarray(m).view(np.uint8),
-                                       zmax, ux, uy, math.tan(elev), elev, math.radians(LIGHT_RADIUS_DEG), out)
+    z = np.ascontiguousarray(z, np.float64)
+    if not z.flags.writeable:  # one specialisation: the kernel is compiled for writable arrays
+        z = z.copy()
+    _parallel.run(_kernels.horizon_visibility_kernel, z, np.ascontiguousarray(m).view(np.uint8), zmax,
+                  ux, uy, math.tan(elev), elev, math.radians(LIGHT_RADIUS_DEG), out)
     return out
 
 
