@@ -101,6 +101,7 @@ _depth = 0              # nesting of Numba's compile events (a kernel compiling 
 _current = None         # (stage, start time) of the outermost compile in progress
 _timer = None
 _quiet = 0              # > 0 while a caller has said itself what is being compiled
+_expected = set()       # kernels a plan's line has announced (id of their dispatchers)
 STREAM = None
 """Where the line goes (None: ``sys.stderr`` at the time)."""
 
@@ -139,7 +140,7 @@ def _on_start(dispatcher):
             return
         stage = _stage(dispatcher)
         _current = (stage, time.perf_counter())
-        if stage in _noted or _quiet:
+        if stage in _noted or _quiet or id(dispatcher) in _expected:
             return
         # said once the stage's compiling in this process passes NOTE_AFTER seconds
         _timer = threading.Timer(max(0.0, NOTE_AFTER - _spent.get(stage, 0.0)), _say, args=(stage,))
@@ -208,6 +209,9 @@ class quiet:
 # taken (its ".done" file, or the helper's exit: then it compiles it itself). Anything the plan
 # does not name is compiled as usual; a helper that fails or is missing only costs time.
 
+SERIAL_SUFFIX = "__serial"
+"""How rgbnwarp._parallel.serial names a kernel's serial twin."""
+
 HELPER_ENV = "RGBNWARP_COMPILE_HELPER"
 """Set to 0 to compile everything in the command's own process."""
 
@@ -253,7 +257,12 @@ class _Entry:
     def dispatcher(self):
         import importlib
 
-        return getattr(importlib.import_module(self.module), self.name)
+        module = importlib.import_module(self.module)
+        if self.name.endswith(SERIAL_SUFFIX):  # a kernel's serial twin (rgbnwarp._parallel.serial)
+            from ._parallel import serial
+
+            return serial(getattr(module, self.name[: -len(SERIAL_SUFFIX)]))
+        return getattr(module, self.name)
 
     def signature(self, disp):
         """What ``disp.compile`` is given (the cache is keyed by it, as Numba's own calls give it)."""
@@ -427,15 +436,24 @@ def prepare(name, *, helper=None, say=True):
     seconds = estimate(missing, helper)
     if seconds < NOTE_AFTER:
         return None
-    global _quiet
-    with _lock:
-        _quiet += 1  # this line says it for the whole command
+    _announce(missing)
     if say:
         _print(f"rgbnwarp: compiling {len(missing)} kernels for this machine, once (first run only; "
                f"about {max(1, round(seconds))} s)...")
     if not helper:
         return Prepared(missing, None, None)
     return _start_helper(missing)
+
+
+def _announce(entries):
+    """The stage notes stay quiet for these kernels (a line has said they are compiled)."""
+    for e in entries:
+        try:
+            disp = e.dispatcher()
+        except Exception:
+            continue
+        with _lock:
+            _expected.add(id(disp))
 
 
 def _start_helper(missing):

@@ -55,6 +55,7 @@ def pixels(args) -> int:
 
 
 _TWINS: dict = {}
+SUFFIX = "__serial"
 
 
 def serial(kernel):
@@ -64,9 +65,9 @@ def serial(kernel):
     twin = _TWINS.get(kernel)
     if twin is None:
         fn = kernel.py_func
-        copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "__serial",
+        copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + SUFFIX,
                                   fn.__defaults__, fn.__closure__)
-        copy.__qualname__ = fn.__qualname__ + "__serial"
+        copy.__qualname__ = fn.__qualname__ + SUFFIX
         copy.__doc__ = fn.__doc__
         options = {k: v for k, v in kernel.targetoptions.items()
                    if k not in ("parallel", "nopython", "boundscheck")}
