@@ -74,22 +74,35 @@ def test_relit_unwarped_buffers_plus_residue_reproduce_the_input(scene):
 
 
 def test_outside_the_target_region_the_result_is_bit_identical(scene, demo_run):
+    # (but for the soft band beyond L, where the warped picture's coverage falls to 0: no
+    # farther from L than the rim and half a pixel's diagonal)
+    from rgbnwarp.compose import RIM
+    from rgbnwarp.compose.outline import polyline_distance
+
+    # (its low frequencies, a contact shadow, reach REACH px as a gain)
+    from rgbnwarp.compose import REACH
+
     rgbn, _, sketch = scene
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
-    outside = ~cons.target_region
+    band = (demo_run.coverage > 0) & ~cons.target_region
+    dist = polyline_distance(cons.curves.target, rgbn.shape, reach=REACH + 1.0)[0]
+    assert band.sum() > 100 and np.all(dist[band] < RIM + 0.71)
+    outside = ~cons.target_region & (dist > REACH + 0.71)
     assert demo_run.result[outside].tobytes() == rgbn.shaded[outside].tobytes()
     assert demo_run.color_warp[outside].tobytes() == rgbn.shaded[outside].tobytes()
     changed = np.abs(demo_run.result - rgbn.shaded).max(axis=2) > 1e-3
     assert changed.sum() > 0.5 * cons.target_region.sum()
 
 
-def test_no_seam_on_the_fixed_arc(scene, demo_run):
+def test_no_seam_on_the_fixed_arc(scene):
     # Across the fixed arc Ω₁^b the field is C¹ with F = 0 and DF = 0 there, so
     # the warped height gradient g* = g(W)·DW meets the original one on the arc:
     # the deviation of the warped normals (and of the relit colour) from the
     # original grows from zero with the distance d into Λ. Measure it at
-    # d = 1..5 px and extrapolate (quadratic fit) to the arc, d = 0.
-    rgbn, _, sketch = scene
+    # d = 1..5 px and extrapolate (quadratic fit) to the arc, d = 0. (The paper's rule,
+    # depth="keep"; the scale model's join: tests/test_depth.py.)
+    rgbn, lighting, sketch = scene
+    demo_run = warp(rgbn, sketch, lighting=lighting, fill="none", depth="keep")
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
     arc = cons.curves.fixed_arc
     tangent = np.gradient(arc, axis=0)
@@ -157,11 +170,23 @@ def test_uncovered_region_is_reported_and_filled(scene):
     cons = CV.build_constraints(shrink.steps[0], rgbn.shape)
     gamma = cons.uncovered & ~cons.target_region
     assert gamma.sum() > 200
-    np.testing.assert_array_equal(res.uncovered, gamma)
-    assert not res.known[gamma].any()
-    untouched = ~cons.target_region & ~gamma
+    # Γ, and the near field the object left just outside the ROI (refilled: the layer
+    # carries it beyond L)
+    from rgbnwarp.compose import REACH
+    from rgbnwarp.compose.outline import polyline_distance
+
+    assert np.all(res.uncovered[gamma])
+    extra = res.uncovered & ~gamma
+    to_arc = polyline_distance(cons.curves.moving_arc, rgbn.shape, reach=REACH + 1)[0]
+    assert extra.sum() > 50 and not (extra & cons.source_region).any()
+    assert np.all(to_arc[extra] <= REACH)
+    assert not res.known[res.uncovered].any()
+    to_l = polyline_distance(cons.curves.target, rgbn.shape, reach=REACH + 1)[0]
+    untouched = ~cons.target_region & ~res.uncovered & (to_l > REACH + 0.71)
     assert res.result[untouched].tobytes() == rgbn.shaded[untouched].tobytes()
-    assert res_none.result[gamma].tobytes() == rgbn.shaded[gamma].tobytes()
+    kept = gamma & (to_l > REACH + 0.71)  # (the soft outline reaches into Γ)
+    assert kept.sum() > 0.4 * gamma.sum()
+    assert res_none.result[kept].tobytes() == rgbn.shaded[kept].tobytes()
     # the fill continues the backdrop rather than the ball's ghost
     backdrop = rgbn.shaded[~rgbn.mask].mean(axis=0)
     assert np.abs(res.result[gamma].mean(axis=0) - backdrop).max() < np.abs(
@@ -269,10 +294,10 @@ def test_global_mode_on_a_masked_picture_relights_the_known_region_and_keeps_the
 def test_pipeline_errors(scene):
     rgbn, lighting, sketch = scene
     no_light = Sketch(steps=sketch.steps)
-    with pytest.raises(LightingError, match=r"relighting needs the light: draw highlight and midtone "
-                                            r"strokes .*lighting=.*relight=False"):
+    with pytest.raises(LightingError, match=r"relighting needs the light, and the sketch has no light "
+                                            r"strokes: draw a midtone stroke .*lighting=.*relight=False"):
         warp(rgbn, no_light)
-    with pytest.raises(InputError, match=r"fill='smear': must be one of telea, ns, none"):
+    with pytest.raises(InputError, match=r"fill='smear': must be one of membrane, telea, ns, none"):
         warp(rgbn, sketch, lighting=lighting, fill="smear")
     with pytest.raises(InputError, match=r"field_step=0: must be a positive whole number or None"):
         warp(rgbn, sketch, lighting=lighting, field_step=0)
@@ -336,7 +361,12 @@ def test_diligent_ball_end_to_end(data_dir):
     res = warp(rgbn, sketch, fill="none")
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
     lam = cons.target_region
-    assert res.result[~lam].tobytes() == rgbn.shaded[~lam].tobytes()
+    from rgbnwarp.compose import REACH
+    from rgbnwarp.compose.outline import polyline_distance
+
+    far = polyline_distance(cons.curves.target, rgbn.shape, reach=REACH + 1)[0] > REACH + 0.71
+    keep = ~lam & far & ~res.uncovered  # (beyond the soft outline and the old near field)
+    assert res.result[keep].tobytes() == rgbn.shaded[keep].tobytes()
     assert res.report["folded_pixels"] == 0
     # the light found from the strokes points to the left, like the photo's
     assert res.lighting.direction[0] < -0.3

@@ -16,7 +16,7 @@ from rgbnwarp.sketch import Sketch
 from rgbnwarp.streaming import (MemoryLimitError, check_memory, estimate_peak, parse_size)
 
 OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
-           "uncovered", "known", "residue_split")
+           "uncovered", "known", "residue_split", "coverage")
 
 
 @pytest.fixture(scope="module")
@@ -106,14 +106,17 @@ def test_a_one_step_tiled_warp_holds_no_split_over_its_box():
     for tile in (None, 64):
         tracemalloc.start()
         try:
-            res = warp(rgbn, sketch, lighting=lighting, tile=tile, memory_limit="off")
+            # (depth="keep": the scale model's relief over Ω's box is counted in test_depth.py)
+            res = warp(rgbn, sketch, lighting=lighting, tile=tile, memory_limit="off",
+                       depth="keep")
             _, peaks[tile] = tracemalloc.get_traced_memory()
         finally:
             tracemalloc.stop()
     box = res.report["box"]["width"] * res.report["box"]["height"]
-    # the box's state: 78 B/px (colour, result, albedo, residue, normals, known, the residue
-    # the step reads, alpha, Γ), the picture's masks (4 B per picture px, 16 per box px
-    # here) and one tile's field and transport: 103 B/px measured (175 with the split held)
+    # the box's state: 82 B/px (colour, result, albedo, residue, normals, known, the residue
+    # the step reads, alpha, Γ, the coverage), the picture's masks (6 B per picture px, 24 per
+    # box px here), one tile's field and transport and the soft outline's band: 113 B/px
+    # measured (107 with outline=0; 175 with the split held)
     assert peaks[64] <= 120 * box, f"{peaks[64] / box:.0f} B per box pixel"
     assert peaks[64] < 0.6 * peaks[None]
 
@@ -176,10 +179,11 @@ def test_the_estimate_bounds_what_a_warp_allocates(scene):
     rgbn, lighting, sketch = scene
     from rgbnwarp.pipeline import _guard_memory
 
-    est = _guard_memory(rgbn, sketch, True, None, "off")
+    # (depth="keep": the scale model's own share is measured in test_depth.py)
+    est = _guard_memory(rgbn, sketch, True, None, "off", depth="keep")
     tracemalloc.start()
     try:
-        warp(rgbn, sketch, lighting=lighting, memory_limit="off")
+        warp(rgbn, sketch, lighting=lighting, memory_limit="off", depth="keep")
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -312,7 +316,9 @@ def test_cli_refuses_what_will_not_fit_with_flags_and_exit_2(tmp_path, capsys):
             "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / "out")]
     assert main(argv + ["--memory-limit", "2M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ")
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ")
     assert "(--memory-limit)" in err and "raise --memory-limit to at least" in err
     assert not (tmp_path / "out").exists()
     assert main(argv + ["--tile", "0"]) == 2
@@ -344,7 +350,9 @@ def test_cli_refuses_from_the_headers_before_decoding(tmp_path, capsys, monkeypa
     monkeypatch.setattr(B, "load_rgbn", decoded)
     assert main(argv + ["--memory-limit", "1M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert err.startswith("rgbnwarp: error: a 160x120 warp needs about ") and "(--memory-limit)" in err
+    # the shaded file is named (issue 26), then the estimate
+    assert err.startswith(f"rgbnwarp: error: --shaded {paths['shaded']} (160x120): a 160x120 warp "
+                          "needs about ") and "(--memory-limit)" in err
     assert not (tmp_path / "out").exists()
     # the estimate from the header holds the buffers' loading and the outputs' writing too
     sk = demo_sketch((120, 160))

@@ -43,8 +43,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
-_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "snap_distance",
-                  "spacing", "fixed_spacing")
+_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth",
+                  "snap_distance", "spacing", "fixed_spacing")
 
 
 def _help_defaults(text):
@@ -53,13 +53,13 @@ def _help_defaults(text):
     the pipeline load Numba, the curve processing SciPy; ``--version`` and ``--help`` load
     neither)."""
     out = {}
-    if any("{" + k in text for k in ("coarse_step", "field_tol", "exact_pixels", "seam_width")):
+    if any("{" + k in text for k in ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth")):
         from .field import COARSE_STEP
         from .pipeline import WarpOptions
 
         o = WarpOptions()
         out.update(coarse_step=COARSE_STEP, field_tol=o.field_tol, exact_pixels=o.exact_pixels,
-                   seam_width=o.seam_width)
+                   seam_width=o.seam_width, depth=o.depth)
     if any("{" + k in text for k in ("snap_distance", "spacing", "fixed_spacing")):
         from . import constraints as CV
 
@@ -89,21 +89,58 @@ def _add_encoding_options(p):
     """--colorspace and --normals-y: how the input files are encoded (DESIGN.md conventions)."""
     p.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
                    help="encoding of 8/16-bit colour files (default: srgb; .npy/.exr are linear)")
-    p.add_argument("--normals-y", choices=("up", "down"), default="up",
-                   help="y axis of the normal map: up (OpenGL) or down (DirectX)")
+    p.add_argument("--normals-y", choices=("up", "down"), default=None,
+                   help="y axis of the normal map: up (OpenGL) or down (DirectX); outputs follow "
+                   "it (default: up, or what a FOLDER's report.json says)")
+
+
+_FOLDER_HELP = ("a folder (or .ora file) holding the pictures, found by name: shaded, albedo, "
+                "normals, mask (input_*, *_albedo, *_n, *_normal, ...; see docs/folders.md) and "
+                "sketch.json; the flags below override what it gives")
 
 
 def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSON)"):
     """The RGBN input files, the sketch and their encoding, the same for every command."""
-    p.add_argument("--albedo", metavar="A", required=buffers_required,
+    p.add_argument("folder", nargs="?", metavar="FOLDER", help=_FOLDER_HELP)
+    p.add_argument("--albedo", metavar="A",
                    help="diffuse albedo image" + ("" if buffers_required else
                                                  " (omit with --normals for a plain picture: colour-only warp)"))
-    p.add_argument("--normals", metavar="N", required=buffers_required,
-                   help="normal map: (n+1)/2 PNG/TIFF or float .npy/.exr")
-    p.add_argument("--shaded", metavar="S", required=True, help="the shaded photo")
+    p.add_argument("--normals", metavar="N", help="normal map: (n+1)/2 PNG/TIFF or float .npy/.exr")
+    p.add_argument("--shaded", metavar="S", help="the shaded photo (required without FOLDER)")
     p.add_argument("--mask", metavar="M", help="where albedo and normals are known (white)")
-    p.add_argument("--sketch", metavar="K", required=True, help=sketch_help)
+    p.add_argument("--sketch", metavar="K", help=sketch_help + " (default: FOLDER's sketch.json)")
+    p.set_defaults(buffers_required=buffers_required)
     _add_encoding_options(p)
+
+
+def _resolve_inputs(args, *, need_sketch=True):
+    """Fill args.shaded/albedo/normals/mask/sketch/normals_y from FOLDER and the flags (one
+    resolver for every command: rgbnwarp.inputs); returns the InputFiles."""
+    from .errors import InputError
+    from .inputs import resolve_inputs
+
+    folder = getattr(args, "folder", None)
+    if folder is None:
+        missing = [f for f, v in (("--shaded", args.shaded), ("--sketch", args.sketch or not need_sketch))
+                   if not v]
+        if missing:
+            raise InputError(f"give a FOLDER, or the pictures with --shaded (and --albedo, "
+                             f"--normals): missing {' and '.join(missing)}")
+        if (args.albedo is None) != (args.normals is None):
+            raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
+                             "(plain picture, colour-only warp)")
+    found = resolve_inputs(folder, shaded=args.shaded, albedo=args.albedo, normals=args.normals,
+                           mask=args.mask, sketch=args.sketch)
+    args.shaded, args.albedo, args.normals, args.mask = (found.shaded, found.albedo, found.normals,
+                                                         found.mask)
+    args.sketch = found.sketch
+    args.normals_y = args.normals_y or found.normals_y or "up"
+    if need_sketch and args.sketch is None:
+        raise InputError(f"{folder}: holds no sketch.json; give the sketch with --sketch K")
+    if getattr(args, "buffers_required", False) and args.albedo is None:
+        raise InputError(f"{folder or args.shaded}: needs albedo and normals (an RGBN image); "
+                         "give them with --albedo and --normals")
+    return found
 
 
 def _add_warp_options(p, *, every_frame=False):
@@ -114,8 +151,9 @@ def _add_warp_options(p, *, every_frame=False):
                    help="light and material JSON (from 'rgbnwarp estimate-light --json')"
                    + (" for every frame" if every_frame else "")
                    + " instead of estimating them from the sketch's strokes")
-    p.add_argument("--fill", choices=("telea", "ns", "none"), default="telea",
-                   help="how to fill what the object no longer covers (OpenCV inpainting)")
+    p.add_argument("--fill", choices=("membrane", "telea", "ns", "none"), default="membrane",
+                   help="how to fill what the object no longer covers: the background's gradients "
+                   "and texture continued (membrane), OpenCV inpainting (telea, ns) or none")
     p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
                    help="relight the whole known region under a new light (degrees: azimuth from "
                    "+x toward +y up, elevation toward the viewer; needs albedo and normals)")
@@ -130,6 +168,11 @@ def _add_warp_options(p, *, every_frame=False):
     p.add_argument("--specular-color", action="store_true",
                    help="fit a per-channel specular colour")
     _add_fit_light_color(p)
+    p.add_argument("--depth", choices=("keep", "scale"), default=None,
+                   help="how the height follows the warp when the normals are carried: keep (the "
+                   "paper's: the height is kept, a stretched part flattens, a squeezed one "
+                   "steepens) or scale (the height follows the local stretch: a part grown or "
+                   "shrunk keeps its shape and shading); default: {depth} (docs/depth.md)")
     g = p.add_argument_group("field evaluation")
     g.add_argument("--field-step", type=int, metavar="N",
                    help="evaluate the field every N pixels and upsample (1: exact; default: exact "
@@ -180,8 +223,9 @@ def _warp_options(args):
                        light_method=args.light_method, specular_color=args.specular_color,
                        fit_light_color=_fit_light_color(args, args.light_method),
                        field_step=args.field_step, tile=args.tile, **_curve_options(args),
-                       **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width")
-                          if getattr(args, k) is not None})
+                       **{k: getattr(args, k) for k in ("field_tol", "exact_pixels", "seam_width",
+                                                         "depth")
+                          if getattr(args, k, None) is not None})
 
 
 # -- subcommands -------------------------------------------------------------
@@ -266,13 +310,15 @@ _PARAMETER_FLAGS = {
     "density": "--density", "field_step": "--field-step", "field_tol": "--field-tol",
     "exact_pixels": "--exact-pixels", "seam_width": "--seam-width", "tile": "--tile",
     "light_method": "--method", "specular_color": "--specular-color", "fill": "--fill",
-    "fit_light_color": "--fit-light-color",
+    "fit_light_color": "--fit-light-color", "depth": "--depth",
     "light": "--light", "light_color": "--light-color", "lighting": "--lighting", "albedo": "--albedo", "normals": "--normals",
     "shaded": "--shaded", "mask": "--mask", "sketch": "--sketch", "out": "--out",
     "frames": "--frames", "fps": "--fps", "workers": "--workers", "scheduler": "--scheduler",
     "image_size": "--image", "lights": "--lights", "intensities": "--intensities",
     "sphere": "--sphere/--sphere-mask", "memory_limit": "--memory-limit",
-    "png_compression": "--png-compression",
+    "png_compression": "--png-compression", "height_scale": "--height-scale",
+    "allow_hosts": "--allow-host",
+    "names": "--names", "stem": "--stem", "layers": "--layers", "normals_y": "--normals-y",
 }
 
 
@@ -328,6 +374,7 @@ def _run_sketch_from_svg(args) -> int:
         h, w = _image_shape(args.image)
         size = (w, h)
     _refuse_overwriting(args.output, args.svg, args.image)
+    _refuse_replacing_non_sketch(args.output)
     drawing = sk.from_svg(args.svg, image_size=size)
     sk.save(drawing, args.output)
     n_light = 0 if drawing.light is None else len(drawing.light.highlight) + len(drawing.light.midtone)
@@ -397,8 +444,9 @@ def _add_edit(sub):
         "first line printed.",
         formatter_class=_Formatter,
     )
-    p.add_argument("folder", nargs="?", help="folder holding shaded.*, albedo.*, normals.* "
-                   "(optional mask.*, sketch.json), e.g. the inputs written by 'rgbnwarp demo'")
+    p.add_argument("folder", nargs="?", help="folder (or .ora file) holding shaded.*, albedo.*, "
+                   "normals.* (optional mask.*, sketch.json; more names in docs/folders.md), e.g. "
+                   "what 'rgbnwarp demo' or 'capture' writes; the flags below override it")
     p.add_argument("--albedo", help="albedo picture")
     p.add_argument("--normals", help="normal map (OpenGL frame unless --normals-y down)")
     p.add_argument("--shaded", help="shaded picture (alone: colour-only warping)")
@@ -409,10 +457,17 @@ def _add_edit(sub):
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on (others than loopback "
                    "make your pictures reachable from the network)")
     p.add_argument("--port", type=int, default=0, help="port (0: any free port)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="another name of this machine the page may be opened under (repeatable); "
+                   "the editor answers only requests addressed to loopback, the --host address and, "
+                   "with --host 0.0.0.0, this machine's names and addresses")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
     p.add_argument("--max-upload-mb", type=float, default=64.0, help="largest picture the page may upload")
     p.add_argument("--preview-size", type=int, default=256,
                    help="longer side (pixels) of the reduced picture used by the live preview")
+    p.add_argument("--depth", choices=("keep", "scale"), default=None,
+                   help="the depth model the page starts with (its 'depth' menu changes it; "
+                   "default: {depth}; docs/depth.md)")
     _add_curve_options(p)
     p.set_defaults(func=_run_edit)
 
@@ -420,19 +475,20 @@ def _add_edit(sub):
 def _edit_options(args):
     from .pipeline import WarpOptions
 
-    return WarpOptions(**_curve_options(args))
+    return WarpOptions(**_curve_options(args),
+                       **({"depth": args.depth} if args.depth is not None else {}))
 
 
 def _run_edit(args) -> int:
     from pathlib import Path
 
     from .errors import InputError
+    from .inputs import resolve_inputs
     from .server import EditorSession, serve
-    from .server.session import find_inputs
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
-    if sum(bool(x) for x in (args.folder, args.demo, any(named))) > 1:
-        raise InputError("edit: give a FOLDER, or --albedo/--normals/--shaded, or --demo, not several")
+    if args.demo and (args.folder or any(named)):
+        raise InputError("edit: give a FOLDER (and --albedo/--normals/--shaded), or --demo, not several")
     if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
             or args.preview_size < 16:
         raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
@@ -441,20 +497,23 @@ def _run_edit(args) -> int:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
     sketch_path = args.sketch
     files = None
-    if args.folder:
-        files = find_inputs(args.folder)
-        sketch_path = sketch_path or files["sketch"]
-    elif any(named):
-        if not args.shaded:
+    normals_y = args.normals_y or "up"
+    if args.folder or any(named):
+        if not args.folder and not args.shaded:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
-        files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
+        found = resolve_inputs(args.folder, shaded=args.shaded, albedo=args.albedo,
+                               normals=args.normals, mask=args.mask, sketch=args.sketch)
+        files = found.as_dict()
+        sketch_path = found.sketch
+        normals_y = args.normals_y or found.normals_y or "up"
     if sketch_path:
         # Save writes the sketch back here: never over a picture or one of the inputs
         suffix = Path(sketch_path).suffix.lower()
-        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv", ".ora"):
             raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
-        for item in (files or {}).values():
+        pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
+        for item in pictures.values():
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
                 raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
@@ -466,7 +525,7 @@ def _run_edit(args) -> int:
     try:
         if files is not None:
             session.open_files(files["shaded"], files["albedo"], files["normals"], files["mask"],
-                               colorspace=args.colorspace, normals_y=args.normals_y,
+                               colorspace=args.colorspace, normals_y=normals_y,
                                name=Path(files["shaded"]).name)
         elif args.demo:
             session.open_demo()
@@ -476,11 +535,15 @@ def _run_edit(args) -> int:
         session.close()
         raise
     try:
-        return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser)
+        return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser,
+                     allow_hosts=args.allow_host)
     except OSError as exc:
         session.close()
         raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
                          "choose another --port or --host") from None
+    except RGBNWarpError:
+        session.close()
+        raise
     except KeyboardInterrupt:
         return 0
 
@@ -516,6 +579,7 @@ def _run_estimate_light(args) -> int:
     from .sketch import load as load_sketch
     from .sketch import validate
 
+    _resolve_inputs(args)
     fit_colour = _fit_light_color(args, args.method)
     sketch = load_sketch(args.sketch)
     light = sketch.light
@@ -593,16 +657,46 @@ def _add_warp(sub):
         "the deformed region with the light estimated from the sketch's strokes (or --lighting),\n"
         "add the residue back and compose it over the untouched rest. Without --albedo/--normals\n"
         "the colours alone are warped. Writes result, color_warp, warped_albedo, warped_normals,\n"
-        "residue, alpha, uncovered (.png; --float adds float32 .npy) and report.json into --out.",
+        "residue, alpha, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
+        "--layers adds an OpenRaster file for Krita/GIMP. The pictures and the sketch come from a\n"
+        "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
+    _add_layers_option(p)
     _add_warp_options(p)
     _add_big_picture_options(p)
     p.set_defaults(func=_run_warp)
+
+
+def _add_layers_option(p, what="the result"):
+    p.add_argument("--layers", metavar="FILE.ora",
+                   help=f"also write {what} as an OpenRaster file for Krita/GIMP: original, "
+                   "colour-only warp, relit result, seam and uncovered masks, warped normals "
+                   "(see docs/layers.md)")
+
+
+def _layers_target(path, out, protect):
+    """(path, name inside ``out`` or None) of --layers, checked before the work."""
+    from pathlib import Path
+
+    from .errors import InputError
+
+    if path is None:
+        return None, None
+    target = Path(path)
+    if target.suffix.lower() != ".ora":
+        raise InputError(f"--layers {path}: an OpenRaster file's name ends in .ora; give e.g. "
+                         f"{target.with_suffix('.ora').name}")
+    if target.is_dir():
+        raise InputError(f"--layers {path}: is a folder; give the .ora file to write")
+    _refuse_overwriting(str(target), *protect, flag="--layers")
+    if out is not None and target.parent.resolve() == Path(out).resolve():
+        return target, target.name  # written with the folder's files, all together
+    return target, None
 
 
 def _add_big_picture_options(p):
@@ -651,14 +745,20 @@ def _parse_light_color(text):
         if len(parts) != 3:
             raise ValueError
         values = tuple(float(v) for v in parts)
+    except ValueError:
+        raise InputError(f"--light-color {text!r}: expected R,G,B, three finite numbers >= 0 and not "
+                         "all 0, e.g. 1,0.9,0.75") from None
+    try:
         _light_color(values)
-    except (ValueError, InputError):
+    except InputError as exc:
+        if "at most" in str(exc):  # the bound on a factor: the library's words
+            raise InputError(f"--light-color {text!r}: {str(exc).split(': ', 1)[-1]}") from None
         raise InputError(f"--light-color {text!r}: expected R,G,B, three finite numbers >= 0 and not "
                          "all 0, e.g. 1,0.9,0.75") from None
     return values
 
 
-def _refuse_overwriting(output, *inputs):
+def _refuse_overwriting(output, *inputs, flag="-o"):
     """Refuse an output path that names one of the command's own inputs (it would be lost)."""
     import os
 
@@ -666,8 +766,46 @@ def _refuse_overwriting(output, *inputs):
 
     for item in inputs:
         if item and os.path.exists(item) and os.path.exists(output) and os.path.samefile(item, output):
-            raise InputError(f"-o {output}: is also an input of this command ({item}) and would be "
+            raise InputError(f"{flag} {output}: is also an input of this command ({item}) and would be "
                              "overwritten; write to another file")
+
+
+def _refuse_replacing_non_sketch(output):
+    """A sketch file is written over an existing file only when that file is a sketch too
+    (``"format": "rgbnwarp.sketch"``): a picture or notes given by mistake are kept."""
+    import os
+    import stat
+
+    from ._atomic import check_name
+    from ._jsonsafe import JSONTextError, loads
+    from .errors import InputError
+
+    check_name(output, "-o ")
+    try:
+        st = os.stat(output)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError(f"-o {output}: cannot be checked ({exc.strerror}); choose another "
+                         "file name") from None
+    why = None
+    if stat.S_ISDIR(st.st_mode):
+        why = "is a folder"
+    elif not stat.S_ISREG(st.st_mode):
+        why = "is not a regular file"
+    elif st.st_size > 64 << 20:
+        why = "is a large file, not a sketch"
+    else:
+        try:
+            with open(output, "rb") as fh:
+                data = loads(fh.read().decode("utf-8"))
+            if not (isinstance(data, dict) and data.get("format") == "rgbnwarp.sketch"):
+                why = "holds JSON that is not a sketch (no \"format\": \"rgbnwarp.sketch\")"
+        except (OSError, UnicodeDecodeError, JSONTextError):
+            why = "exists and is not a sketch file (not JSON)"
+    if why:
+        raise InputError(f"-o {output}: {why}, and writing the sketch would replace it; choose "
+                         "a new file name (or remove the file first)")
 
 
 @contextlib.contextmanager
@@ -721,14 +859,6 @@ def _warp_summary(res, out, written) -> str:
     return "\n".join(lines)
 
 
-def _big_input(path, header_size):
-    """Whether the picture at ``path`` is big enough for progress lines (from its header)."""
-    from pathlib import Path
-
-    size = header_size(Path(path), Path(path).suffix.lower())  # None when unknown
-    return bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
-
-
 def _run_warp(args) -> int:
     import warnings
 
@@ -738,32 +868,40 @@ def _run_warp(args) -> int:
     from .pipeline import save_result, warp
     from .light import Lighting
 
-    if (args.albedo is None) != (args.normals is None):
-        raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
-                         "(plain picture, colour-only warp)")
+    _resolve_inputs(args)
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
-    from ._atomic import check_output_folder
+    from ._atomic import claim_output
     from .pipeline import OUTPUT_NAMES
 
     protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
-    check_output_folder(args.out, OUTPUT_NAMES, protect=protect)  # before the work, not after
-    with warnings.catch_warnings(record=True) as caught:
+    layers, layers_name = _layers_target(args.layers, args.out, protect)
+    owned = OUTPUT_NAMES | ({layers_name} if layers_name else set())
+    # the folder is locked, recovered and checked before the work, and held until published
+    with claim_output(args.out, owned, protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        from .buffers import png_params, header_size
+        from .buffers import check_headers, png_params
 
         png_params(args.png_compression)  # a bad level is refused before the work
-        big = _big_input(args.shaded, header_size)
-        from pathlib import Path
-
-        size = header_size(Path(args.shaded), Path(args.shaded).suffix.lower())
-        if size:  # a picture that will not fit is refused from its header, before decoding
+        # every input's header first (damaged, over the pixel limit, sizes that differ), then
+        # a picture that will not fit is refused from its size, before anything is decoded
+        size = check_headers({f"{name} '{path}'": path for name, path in
+                              (("shaded", args.shaded), ("albedo", args.albedo),
+                               ("normals", args.normals), ("mask", args.mask))})
+        if size:
             from .pipeline import check_warp_memory
+            from .streaming import MemoryLimitError
 
             with _naming_sketch(args.sketch):
-                check_warp_memory(size, sk.load(args.sketch), options,
-                                  relit=args.albedo is not None)
+                try:
+                    check_warp_memory(size, sk.load(args.sketch), options,
+                                      relit=args.albedo is not None)
+                except MemoryLimitError as exc:
+                    raise MemoryLimitError(f"--shaded {args.shaded} ({size[1]}x{size[0]}): "
+                                           f"{exc}") from None
+        big = bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
         if big:
             _stderr_progress("reading the inputs")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -776,11 +914,22 @@ def _run_warp(args) -> int:
                        progress=_stderr_progress if big else None)
         if big:
             _stderr_progress(f"writing the outputs to {args.out}")
+        from .openraster import save_layers
+
+        def write_layers(path):
+            return save_layers(res, path, normals_y=args.normals_y,
+                               png_compression=args.png_compression)
+
         written = save_result(res, args.out, float_arrays=args.float_arrays,
                               normals_y=args.normals_y, protect=protect,
-                              png_compression=args.png_compression)
+                              png_compression=args.png_compression,
+                              extra={layers_name: write_layers} if layers_name else None)
+        if layers is not None and not layers_name:
+            write_layers(layers)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
+    if layers is not None:
+        print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
     return 0
 
 
@@ -795,6 +944,7 @@ def _add_demo(sub):
         formatter_class=_Formatter,
     )
     p.add_argument("--out", metavar="DIR", default="rgbnwarp-demo", help="output folder")
+    _add_layers_option(p, "the demo's warp")
     p.set_defaults(func=_run_demo)
 
 
@@ -806,15 +956,16 @@ def _run_demo(args) -> int:
 
     if not args.out.strip():
         raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
+    layers, _ = _layers_target(args.layers, None, ())
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res, written = run_demo(args.out)
+        res, written = run_demo(args.out, layers=layers)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     print(f"side-by-side picture: {written['demo.png']}")
-    print(f"rerun it yourself: rgbnwarp warp --albedo {args.out}/input_albedo.png --normals "
-          f"{args.out}/input_normals.png --shaded {args.out}/input_shaded.png --mask "
-          f"{args.out}/input_mask.png --sketch {args.out}/sketch.json --out {args.out}/again")
+    if layers is not None:
+        print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
+    print(f"rerun it yourself: rgbnwarp warp {args.out} --out {args.out}/again")
     return 0
 
 
@@ -851,6 +1002,8 @@ def _add_batch(sub):
                    help="skip frames whose output folder is already complete")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays of every output")
+    p.add_argument("--layers", action="store_true",
+                   help="also write each frame's layers.ora (OpenRaster, see docs/layers.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     _add_encoding_options(p)
     _add_frame_options(p)
@@ -868,6 +1021,7 @@ def _run_batch(args) -> int:
         Lighting.load(args.lighting)  # a bad file fails here, not once per frame
     options = FrameOptions(warp=_warp_options(args), colorspace=args.colorspace,
                            normals_y=args.normals_y, float_arrays=args.float_arrays,
+                           layers=args.layers,
                            lighting=str(Path(args.lighting).resolve()) if args.lighting else None)
     report = run_batch(args.manifest, args.out, workers=args.workers, scheduler=args.scheduler,
                        resume=args.resume, options=options, sketch=args.sketch,
@@ -880,7 +1034,7 @@ def _run_batch(args) -> int:
     if failed:
         which = "; ".join(f"{f.name} ({f.where}): {f.message}" for f in failed)
         rest = (f"The other frames are in {args.out}/; fix the failed ones and rerun with --resume"
-                if len(failed) < len(report.frames) else "No frame was written; fix them and rerun")
+                if len(failed) < len(report.frames) else "No frame was written by this run; fix them and rerun")
         raise InputError(f"batch: {len(failed)} of {len(report.frames)} frame(s) failed: {which}. {rest}")
     return 0
 
@@ -900,6 +1054,7 @@ def _add_animate(sub):
     p.add_argument("--fps", type=float, default=12.0, help="frames per second")
     p.add_argument("-o", "--output", required=True, metavar="anim.gif|anim.mp4",
                    help="animation file to write (.gif or .mp4)")
+    _add_layers_option(p, "the last frame")
     _add_frame_options(p)
     p.set_defaults(func=_run_animate)
 
@@ -912,15 +1067,13 @@ def _run_animate(args) -> int:
     from . import sketch as sk
     from .light import Lighting
     from .buffers import load_rgbn
-    from .errors import InputError
 
-    if (args.albedo is None) != (args.normals is None):
-        raise InputError("--albedo and --normals go together: give both (RGBN image) or neither "
-                         "(plain picture, colour-only warp)")
+    _resolve_inputs(args)
     options = _warp_options(args)
     out = A.check_output(args.output, args.fps)
-    _refuse_overwriting(args.output, args.albedo, args.normals, args.shaded, args.mask, args.sketch,
-                        args.lighting)
+    inputs = (args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting)
+    _refuse_overwriting(args.output, *inputs)
+    layers, _ = _layers_target(args.layers, None, (*inputs, args.output))
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -936,6 +1089,10 @@ def _run_animate(args) -> int:
             anim = A.animate(rgbn, drawing, args.frames, options, lighting=lighting, client=client,
                              progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
         A.write_animation(out, anim.frames, fps=args.fps)
+        if layers is not None:
+            from .openraster import save_layers
+
+            save_layers(anim.final, layers, normals_y=args.normals_y)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]
     print(f"wrote {out}: {len(anim.frames)} frames of {w}x{h} at {args.fps:g} fps "
@@ -978,7 +1135,41 @@ def _add_normals(sub):
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy albedo, normals and residue")
+    _add_normal_map_options(p)
     p.set_defaults(func=_run_normals)
+
+
+def _add_normal_map_options(p):
+    """--normals-y, --names, --stem of the commands that write RGBN folders (capture, normals)."""
+    from .inputs import NAME_STYLES
+
+    g = p.add_argument_group(
+        "normal maps for game engines",
+        "Tangent-space maps in either convention; the folder's report.json records it and\n"
+        "'rgbnwarp edit/warp FOLDER' read the maps that way (see docs/folders.md).")
+    g.add_argument("--normals-y", choices=("up", "down"), default="up",
+                   help="y axis of the written normal maps: up = OpenGL (Unity, Godot, Blender), "
+                   "down = DirectX (Unreal Engine)")
+    g.add_argument("--names", choices=NAME_STYLES, default="rgbnwarp",
+                   help="file names: rgbnwarp (shaded.png, albedo.png, normals.png, mask.png), "
+                   "stem_normal (STEM.png, STEM_albedo.png, STEM_normal.png, STEM_mask.png) or "
+                   "stem_n (... STEM_n.png, the _N of Unreal-style names)")
+    g.add_argument("--stem", metavar="NAME", help="STEM of the engine-style names (default: the "
+                   "photo's name; for capture, the input folder's or manifest's name)")
+
+
+def _name_options(args, default_stem):
+    """(names, stem) of --names/--stem; the stem checked now (before the work)."""
+    from .errors import InputError
+    from .inputs import output_names
+
+    if args.stem and args.names == "rgbnwarp":
+        raise InputError("--stem names engine-style files: give it with --names stem_normal or "
+                         "--names stem_n")
+    stem = args.stem or default_stem
+    if args.names != "rgbnwarp" and stem is not None:
+        output_names(args.names, stem)
+    return args.names, stem
 
 
 def _run_normals(args) -> int:
@@ -997,14 +1188,34 @@ def _run_normals(args) -> int:
         profile = args.profile
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
-    with warnings.catch_warnings(record=True) as caught:
+    from pathlib import Path
+
+    from ._atomic import claim_output
+    from .buffers import check_headers
+    from .normals import check_normals_memory
+    from .normals.io import owned_files
+
+    names, stem = _name_options(args, Path(args.shaded).stem)
+    protect = [args.shaded, args.mask, args.sketch, args.lighting, args.curves]
+    # the folder is locked, recovered and checked before the work, and held until published
+    with claim_output(args.out, owned_files(names, stem), protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        # the headers first: damaged files and sizes that differ fail before any decoding
+        size = check_headers({f"--shaded {args.shaded}": args.shaded})
+        msize = check_headers({f"--mask {args.mask}": args.mask})
+        if size and msize and size != msize:
+            raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
+                             f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
+                             "photo, the same size")
+        mask = read_mask(args.mask)
+        if size:  # a run that would not fit is refused before the photo is decoded
+            check_normals_memory(size, mask, label=f"--mask {args.mask}")
         photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
         if photo.shape[2] == 4:
             photo = photo[:, :, :3]
         if photo.shape[2] not in (1, 3):
             raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB or grey")
-        mask = read_mask(args.mask)
         if mask.shape != photo.shape[:2]:
             raise InputError(f"--mask {args.mask}: is {mask.shape[1]}x{mask.shape[0]} but --shaded "
                              f"{args.shaded} is {photo.shape[1]}x{photo.shape[0]}: give the mask of this "
@@ -1032,7 +1243,9 @@ def _run_normals(args) -> int:
                 if text.startswith(name):
                     text = flag + text[len(name):]
             raise InputError(text) from None
-        written = save_normals_result(res, args.out, float_arrays=args.float_arrays)
+        written = save_normals_result(res, args.out, float_arrays=args.float_arrays,
+                                      normals_y=args.normals_y, names=names, stem=stem,
+                                      protect=protect)
     _print_warnings(caught)
     rep = res.report
     ref = rep["refinement"]
@@ -1046,6 +1259,11 @@ def _run_normals(args) -> int:
     roi = rep["roi"]
     lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
                  f"pixels; {rep['seconds']['total']:.2f} s")
+    if args.normals_y == "down" or names != "rgbnwarp":
+        from .inputs import output_names
+
+        lines.append(f"normal map: {output_names(names, stem)['normals']}.png, "
+                     f"{'DirectX (y down)' if args.normals_y == 'down' else 'OpenGL (y up)'}")
     lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
                                                       and not encoding.is_float else ""))
     print("\n".join(lines))
@@ -1106,6 +1324,7 @@ def _add_capture(sub):
                    help="factor for albedo.png (auto: 99.9th percentile to 1); lights.json compensates")
     p.add_argument("--float", action="store_true", dest="float_arrays",
                    help="also write float32 .npy arrays (albedo, normals, shaded, residual)")
+    _add_normal_map_options(p)
     p.set_defaults(func=_run_capture)
 
 
@@ -1120,15 +1339,21 @@ def _run_capture(args) -> int:
     if not any(cache.glob("_kernels.*.nbi")):
         print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
               "(first run only; takes up to a minute)", file=sys.stderr)
-    from ._atomic import check_output_folder
-    from .capture import OWNED_FILES
+    from ._atomic import claim_output
+    from .capture import default_stem, owned_files
 
-    owned = OWNED_FILES
+    names, stem = _name_options(args, None)
+    if names != "rgbnwarp" and stem is None:
+        shaded_name = args.shaded if args.shaded and not str(args.shaded).isdigit() else None
+        stem = default_stem(args.inputs, shaded_name)
+        _name_options(args, stem)  # checked now, before the work
+    owned = owned_files(names, stem)
     protect = [*args.inputs, *(x for x in (args.lights, args.intensities, args.mask, args.sphere_mask) if x)]
-    check_output_folder(args.out, owned, protect=protect)  # before the work, not after
     options = RobustOptions(dark=args.dark, bright=args.bright)
     sphere = SphereCircle.parse(args.sphere) if args.sphere else None
-    with warnings.catch_warnings(record=True) as caught:
+    # locked, recovered and checked before the work, held until the outputs are published
+    with claim_output(args.out, owned, protect=protect), \
+            warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cap, written = capture_files(args.inputs, args.out, lights=args.lights,
                                      intensities=args.intensities, mask=args.mask,
@@ -1136,7 +1361,8 @@ def _run_capture(args) -> int:
                                      method=args.method, options=options, shaded=args.shaded,
                                      sphere=sphere, sphere_mask=args.sphere_mask,
                                      float_arrays=args.float_arrays, albedo_scale=args.albedo_scale,
-                                     progress=_stderr_progress)
+                                     progress=_stderr_progress, normals_y=args.normals_y,
+                                     names=names, stem=stem)
     _print_warnings(caught)
     rep = cap.report
     obs = rep["observations"]
@@ -1252,6 +1478,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("rgbnwarp: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print("rgbnwarp: error: out of memory; free memory, or give smaller pictures (or, for "
+              "'warp', a --tile)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

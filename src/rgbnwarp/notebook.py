@@ -69,6 +69,10 @@ class Editor:
     frame_ancestors : str
         CSP sources allowed to frame the page (default :data:`LOCAL_FRAME_ANCESTORS`;
         add your notebook server's origin when it is not local).
+    options : rgbnwarp.pipeline.WarpOptions, optional
+        The warp options the previews and Apply start from (the page's controls change some).
+    depth : {"keep", "scale"}, optional
+        The depth model the page's menu starts with (over ``options``; docs/depth.md).
 
     Attributes
     ----------
@@ -87,12 +91,12 @@ class Editor:
     _open: "weakref.WeakSet[Editor]"
 
     def __init__(self, rgbn, sketch=None, *, name="notebook", height=760, port=0,
-                 preview_side=256, frame_ancestors=LOCAL_FRAME_ANCESTORS):
+                 preview_side=256, frame_ancestors=LOCAL_FRAME_ANCESTORS, options=None, depth=None):
         import uvicorn
 
         from . import sketch as S
-        from .pipeline import as_rgbn, as_sketch
-        from .server import bind, create_app
+        from .pipeline import WarpOptions, as_rgbn, as_sketch
+        from .server import bind, create_app, server_config
         from .server.session import EditorSession
 
         rgbn = as_rgbn(rgbn)
@@ -106,7 +110,8 @@ class Editor:
         self.height = height
         self._closed = False
         self._last = None
-        self.session = EditorSession(preview_side=preview_side)
+        opts = WarpOptions.build(options, **({} if depth is None else {"depth": depth}))  # checked
+        self.session = EditorSession(preview_side=preview_side, options=opts)
         try:
             self.session.open_rgbn(rgbn, str(name))
             if sketch is not None:
@@ -117,8 +122,7 @@ class Editor:
                 raise InputError(f"port {port}: cannot listen on 127.0.0.1 ({exc.strerror}); choose "
                                  "another port, or 0 for any free one") from None
             self._app = create_app(self.session, frame_ancestors=frame_ancestors)
-            self._server = uvicorn.Server(uvicorn.Config(self._app, log_level="warning", access_log=False,
-                                                         lifespan="off"))
+            self._server = uvicorn.Server(server_config(self._app))  # the editor's timeouts and limits
             self._thread = threading.Thread(target=self._run, name="rgbnwarp-editor", daemon=True)
             self._error = None
             self._thread.start()

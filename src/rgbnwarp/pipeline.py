@@ -12,10 +12,12 @@ before:
 4. inside Λ the warped buffers are relit with the estimated light and the
    warped residue split (:func:`rgbnwarp.light.relight_split`: ratios of the
    model's terms plus an additive part, never negative); outside Λ the previous
-   picture is kept bit for bit;
-5. Γ = Ω − Λ (what the object no longer covers) is filled by inpainting from
-   the background side, and the seam mask is extended along L and where W read
-   outside the picture.
+   picture is kept bit for bit, but for a band ``outline`` px wide beyond L where the
+   warped picture reaches, its coverage falling softly to 0 (:mod:`rgbnwarp.compose.outline`:
+   the new outline as soft as the photo's own edges);
+5. Γ = Ω − Λ (what the object no longer covers) is filled from the background
+   around it (:func:`rgbnwarp.compose.fill_uncovered`), the band is blended over it, and
+   the seam mask is extended along L and where W read outside the picture.
 
 Step 3 runs as a compiled pass over Λ's pixels only
 (:func:`rgbnwarp.transport.warp_relit_step`; :func:`rgbnwarp.transport.warp_step_colors`
@@ -77,7 +79,7 @@ from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
 __all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS",
-           "WindowedResult", "check_warp_memory"]
+           "WindowedResult", "check_warp_memory", "strokes_give_light"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -102,6 +104,11 @@ class WarpResult:
     uncovered : (H, W) bool
         Γ: what the deformed objects no longer cover (filled in ``result``
         unless ``fill="none"``).
+    coverage : (H, W) float32
+        How much of each pixel the warped pictures cover (:mod:`rgbnwarp.compose.outline`):
+        1 on the target regions, falling to 0 over the soft band beyond each new outline L,
+        0 on Γ and where nothing moved; ``result = coverage · layer + (1 − coverage) ·
+        under`` along L. The alpha of the new outline for a picture with transparency.
     known : (H, W) bool
         Where the warped albedo and normals are known.
     lighting : Lighting or None
@@ -143,6 +150,7 @@ class WarpResult:
     encoding: object = LINEAR_FLOAT
     residue_split: np.ndarray | None = None
     original: np.ndarray | None = field(default=None, repr=False)
+    coverage: np.ndarray | None = None
 
     def _repr_png_(self):
         from .display import warp_result_png
@@ -190,12 +198,18 @@ def _jsonable(value):
 
 def as_rgbn(rgbn):
     """``rgbn`` as an RGBNImage: an RGBNImage itself, or a plain (H, W, 3) picture wrapped as a
-    colour-only one; anything else is refused with an InputError naming ``rgbn``."""
+    colour-only one; anything else is refused with an InputError naming ``rgbn``.
+
+    A plain picture is checked as :class:`rgbnwarp.buffers.RGBNImage` checks every buffer
+    (the file readers' rules): linear floats, finite; integer codes are refused with the
+    conversion to make (``rgbnwarp.buffers.srgb_to_linear(arr / 255)`` for 8-bit sRGB)."""
+    from .buffers import _float_values
+
     if isinstance(rgbn, RGBNImage):
         return rgbn
     arr = np.asarray(rgbn)
     if arr.ndim == 3 and arr.shape[2] in (1, 3):
-        return RGBNImage(None, None, arr)
+        return RGBNImage(None, None, _float_values("rgbn (a plain picture)", arr))
     raise InputError("rgbn must be an RGBNImage (rgbnwarp.buffers.load_rgbn) or a plain (H, W, 3) "
                      f"picture, got {type(rgbn).__name__} {getattr(arr, 'shape', '')}")
 
@@ -235,6 +249,18 @@ class _Clock:
 
 _CURVE_KEYS = ("snap_distance", "spacing", "fixed_spacing", "density")
 
+#: Smallest ``tile`` (pixels a side): each tile evaluates the field over a halo around it,
+#: so below this a tile is mostly halo (docs/limits.md).
+MIN_TILE = 16
+#: Most tiles ``tile`` may cut the picture into: each costs a few milliseconds of its own
+#: (its halo, its lattice), so a 1-px tile over a photo would run for hours (docs/limits.md).
+MAX_TILES = 16384
+#: Largest factor of ``light_color`` per channel: the new light's direct term at 100 times
+#: the estimated light's already saturates every pixel it reaches (docs/limits.md).
+MAX_LIGHT_COLOR = 100.0
+#: Largest ``density`` of the curve processing (as :func:`rgbnwarp.constraints.curve_lengths`).
+MAX_DENSITY = 1000.0
+
 
 def _positive(name, value, *, none=False, integer=False):
     if value is None and none:
@@ -260,8 +286,13 @@ class WarpOptions:
     ----------
     relight : bool
         False: warp the colours only, even when albedo and normals are given.
-    fill : {"telea", "ns", "none"}
-        How Γ = Ω − Λ (what the object no longer covers) is filled.
+    fill : {"membrane", "telea", "ns", "none"}
+        How Γ = Ω − Λ (what the object no longer covers) is filled
+        (:func:`rgbnwarp.compose.fill_uncovered`): the background's gradients and texture
+        continued (``membrane``, the default), OpenCV inpainting, or not at all.
+    outline : float
+        How far beyond the new outline L the warped picture reaches, softly (px; 0: the
+        hard composite of Λ's pixels; :mod:`rgbnwarp.compose.outline`).
     light : (3,) tuple of float or None
         Global mode: relight the known region under this new light direction (unit, OpenGL
         frame, toward the light). Given as a direction ``(x, y, z)`` or as ``(azimuth,
@@ -300,8 +331,23 @@ class WarpOptions:
         with a MemoryLimitError saying what fits and which ``tile`` to pass.
     density, spacing, fixed_spacing, snap_distance : float or None
         Curve processing (:func:`rgbnwarp.constraints.build_constraints`, which checks them
-        against each step's ROI): sample density relative to the default, or explicit pixel
-        lengths; by default every length is relative to the step's ROI.
+        against each step's ROI): sample density relative to the default (in (0, 1000]), or
+        explicit pixel lengths; by default every length is relative to the step's ROI.
+    depth : {"scale", "keep"}
+        How the height changes with the warp when the normals are transported
+        (:mod:`rgbnwarp.transport.depth`, docs/depth.md): ``"scale"`` (default), the height
+        above the region's base follows the local stretch, det(DW)^(-1/2) (a part grown or
+        shrunk uniformly keeps its shape and its shading); ``"keep"``, the paper's rule, the
+        height is carried (a stretched part flattens, a squeezed one steepens: right for a
+        stretch meant to keep the depth). Relit steps only.
+
+    Bounds (docs/limits.md): what needs no picture is checked here (``tile`` at least
+    :data:`MIN_TILE`, ``light_color`` at most :data:`MAX_LIGHT_COLOR` per channel, ``density``
+    at most 1000); lengths are checked against the picture by :func:`warp` and
+    :func:`check_warp_memory` (``field_step`` and ``seam_width`` at most the picture's longer
+    side, ``tile`` cutting it into at most :data:`MAX_TILES` tiles) and against each step's curves by the curve processing (the samples ``spacing``
+    and ``fixed_spacing`` ask for, at most :data:`rgbnwarp.constraints.MAX_SAMPLES` a step;
+    ``snap_distance`` at most the step's size).
 
     Examples
     --------
@@ -311,15 +357,16 @@ class WarpOptions:
     >>> [round(v, 3) for v in WarpOptions(light=(90.0, 30.0)).light]  # (azimuth, elevation)
     [0.0, 0.866, 0.5]
     >>> WarpOptions(density=2).curve_options
-    {'density': 2}
+    {'density': 2.0}
     >>> WarpOptions(fill="smudge")
     Traceback (most recent call last):
     ...
-    rgbnwarp.errors.InputError: fill='smudge': must be one of telea, ns, none
+    rgbnwarp.errors.InputError: fill='smudge': must be one of membrane, telea, ns, none
     """
 
     relight: bool = True
-    fill: str = "telea"
+    fill: str = C.DEFAULT_FILL
+    outline: float = C.RIM
     light: tuple | None = None
     light_color: tuple | None = None
     light_method: str = "joint"
@@ -335,6 +382,7 @@ class WarpOptions:
     spacing: float | None = None
     fixed_spacing: float | None = None
     snap_distance: float | None = None
+    depth: str = "scale"
 
     def __post_init__(self):
         from .field import GRID_TOL
@@ -350,6 +398,9 @@ class WarpOptions:
             raise InputError(f"fill={self.fill!r}: must be one of {', '.join(C.FILL_METHODS)}")
         if self.light_method not in METHODS:
             raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
+        if self.depth not in D.DEPTH_MODES:
+            raise InputError(f"depth={self.depth!r}: must be one of {', '.join(D.DEPTH_MODES)} "
+                             "(keep: the height is carried; scale: it follows the stretch)")
         put("specular_color", bool(self.specular_color))
         if self.fit_light_color is not None:
             if not isinstance(self.fit_light_color, (bool, np.bool_)):
@@ -370,7 +421,25 @@ class WarpOptions:
         put("field_tol", GRID_TOL if self.field_tol is None else _positive("field_tol", self.field_tol))
         put("exact_pixels", _positive("exact_pixels", self.exact_pixels, integer=True))
         put("seam_width", _positive("seam_width", self.seam_width))
+        if not (isinstance(self.outline, (int, float, np.integer, np.floating))
+                and not isinstance(self.outline, bool) and math.isfinite(self.outline)
+                and 0 <= self.outline <= 16):
+            raise InputError(f"outline={self.outline!r}: must be a number of pixels from 0 (a hard "
+                             "outline) to 16")
+        put("outline", float(self.outline))
         put("tile", _positive("tile", self.tile, none=True, integer=True))
+        if self.tile is not None and self.tile < MIN_TILE:
+            raise InputError(f"tile={self.tile}: tiles must be at least {MIN_TILE} px a side (each "
+                             "tile evaluates the field over a halo around it); 1024 is a good size")
+        d = self.density
+        if isinstance(d, (bool, np.bool_)) or not isinstance(d, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(float(d)) and 0 < d <= MAX_DENSITY):
+            # the curve processing's words (constraints.curve_lengths), here before any work
+            raise InputError(f"density: must be a number in (0, {MAX_DENSITY:g}] (a factor on the default "
+                             f"number of samples), got {d!r}")
+        put("density", float(d))
+        for name in ("spacing", "fixed_spacing", "snap_distance"):
+            put(name, _positive(name, getattr(self, name), none=True))
         if self.memory_limit is not None:
             from .streaming import parse_size
 
@@ -435,7 +504,27 @@ def _light_color(value):
     if len(values) != 3 or not all(math.isfinite(v) and v >= 0 for v in values) or not any(values):
         raise InputError(f"light_color={value!r}: must be three finite numbers (r, g, b) >= 0, "
                          "not all 0")
+    if max(values) > MAX_LIGHT_COLOR:
+        raise InputError(f"light_color={value!r}: each factor must be at most {MAX_LIGHT_COLOR:g} "
+                         "(a factor on the estimated light's direct term; 100 already saturates "
+                         "every lit pixel)")
     return values
+
+
+def strokes_give_light(strokes) -> bool:
+    """Whether light strokes are enough to estimate the light from: at least one midtone stroke.
+
+    Highlight strokes are optional (without them the specular term is off,
+    :func:`rgbnwarp.light.estimate_lighting`). The one rule of every front end:
+    :func:`warp` relights an RGBN image by its sketch's strokes when it holds one (and
+    :func:`estimate_light` refuses strokes without), the editor warps the colours only
+    until one is drawn.
+
+    Parameters
+    ----------
+    strokes : rgbnwarp.sketch.LightStrokes or None
+    """
+    return strokes is not None and len(strokes.midtone) > 0
 
 
 def estimate_light(rgbn, strokes, options=None, *, warn=True):
@@ -465,11 +554,13 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
     from . import light as SH
 
     opt = WarpOptions() if options is None else options
-    if strokes is None or not (strokes.highlight or strokes.midtone):
+    if not strokes_give_light(strokes):
+        drawn = "has highlight strokes but no midtone stroke" if strokes is not None and strokes.highlight \
+            else "has no light strokes"
         raise LightingError(
-            "relighting needs the light: draw highlight and midtone strokes in the sketch, "
-            "or give lighting= (a Lighting, or the JSON of 'rgbnwarp estimate-light "
-            "--json'); or warp the colours only (relight=False)")
+            f"relighting needs the light, and the sketch {drawn}: draw a midtone stroke (and "
+            "highlight strokes for the gloss), or give lighting= (a Lighting, or the JSON of "
+            "'rgbnwarp estimate-light --json'); or warp the colours only (relight=False)")
     # stroke pixel lists (one per stroke, so that the confidence's warnings name the stroke) and
     # the known mask read at them: the cost is the strokes'
     hl, mt = SH.stroke_pixels(strokes, rgbn.shape, per_stroke=True)
@@ -479,7 +570,27 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
                                 warn=warn)
 
 
-def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None):
+def _check_lengths(opt, shape):
+    """Refuse the options whose pixel lengths a picture of ``shape`` (H, W) cannot hold:
+    ``field_step`` and ``seam_width`` at most its longer side (a lattice or a fall-off longer
+    than the picture means nothing, and their cost grows with them, not with the picture)."""
+    side = max(int(shape[0]), int(shape[1]))
+    h, w = int(shape[0]), int(shape[1])
+    if opt.field_step is not None and opt.field_step > side:
+        raise InputError(f"field_step={opt.field_step}: is larger than the {w}x{h} picture; the "
+                         f"lattice's step must be at most {side} px (the default lattice is 8 px)")
+    if opt.seam_width > side:
+        raise InputError(f"seam_width={opt.seam_width:g}: is wider than the {w}x{h} picture; the "
+                         f"seam's fall-off must be at most {side} px (default 2 px)")
+    if opt.tile is not None and math.ceil(h / opt.tile) * math.ceil(w / opt.tile) > MAX_TILES:
+        least = next(t for t in range(opt.tile, side + 1)
+                     if math.ceil(h / t) * math.ceil(w / t) <= MAX_TILES)
+        raise InputError(f"tile={opt.tile}: cuts the {w}x{h} picture into more than {MAX_TILES} tiles; "
+                         f"use tiles of at least {least} px (1024 is a good size)")
+
+
+def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=None, inputs=None,
+                  depth="scale"):
     """Refuse, before any work, a warp whose estimated peak exceeds the memory available
     (:func:`rgbnwarp.streaming.check_memory`); each step's window is bounded by the box of
     its ROI, target and skeleton points, and the box the warp changes by those windows
@@ -508,7 +619,7 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=
                      if a is not None and (a.dtype != np.float32 or not a.flags.c_contiguous))
     return check_memory((h, w), windows, relit=relit, tile=tile, memory_limit=memory_limit,
                         inputs=inputs, box=(box[3] - box[1], box[2] - box[0]),
-                        keep_split=True if light is not None else None)
+                        keep_split=True if light is not None else None, depth=depth)
 
 
 def check_warp_memory(shape, sketch, options=None, *, relit=True):
@@ -543,11 +654,12 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     from .streaming import LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
 
     opt = WarpOptions() if options is None else options
+    _check_lengths(opt, shape)
     relit = bool(relit and opt.relight)
     n = int(shape[0]) * int(shape[1])
     extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
     return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
-                         shape=shape, inputs=extra)
+                         shape=shape, inputs=extra, depth=opt.depth)
 
 
 def _light_changes(lighting, new_dir):
@@ -616,6 +728,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     sketch = as_sketch(sketch)
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
+    _check_lengths(opt, (h, w))
     if initial_split is not None and lighting is None:
         raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
@@ -628,7 +741,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
 
-    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light)  # before any work
+    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light,
+                  depth=opt.depth)  # before any work
     gain = None  # global mode's direct gain (light.direct_gain), when the light changes
     changes = False  # global mode's new light is not the estimated one
 
@@ -680,12 +794,12 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             state.unshadow = (seen0, gain)
     prev_is_color = True  # until the first relit step, result == color
     steps_report = []
-    fill_pad = C.fill_margin()
+    fill_pad = C.fill_margin(fill)
     seam_pad = int(math.ceil(opt.seam_width)) + 2
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
-        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad)
+        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad, relit_mode)
         moved = _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting,
                                 prev_is_color)
         prev_is_color = moved.prev_is_color
@@ -715,6 +829,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
+        "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict()},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
@@ -728,6 +843,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         "folded_pixels": int(sum(s["folded_pixels"] for s in steps_report)),
         "uncovered_pixels": int(state.uncovered.sum()),
         "fill": fill,
+        "outline": opt.outline,
         "box": dict(zip(("x", "y", "width", "height"),
                         (state.box[0], state.box[1], state.box[2] - state.box[0],
                          state.box[3] - state.box[1]))),
@@ -752,8 +868,9 @@ class _StepGeometry:
     gstep: int  # the field's grid step
     region: np.ndarray  # Λ in the window
     region_full: np.ndarray  # Λ in the picture
-    gamma_full: np.ndarray  # Γ = Ω − Λ in the picture
+    gamma_full: np.ndarray  # Γ = Ω − Λ in the picture, with the object's old near field
     need: tuple  # (x0, y0, x1, y1) the step writes, blends and fills
+    layer: object = None  # compose.OutlineLayer: the band beyond L the warped picture covers
 
 
 @dataclasses.dataclass
@@ -765,11 +882,13 @@ class _StepMotion:
     n_folded: int
     grid_errors: tuple  # (max |F| error px, max |DF| error) of the field's grid
     prev_is_color: bool  # the result still equals the colour warp
+    depth: dict | None = None  # the scale depth model's relief and Hessian error (its report)
 
 
-def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad):
-    """Constraints (paper section 5.1), the fitted field (5.2), Λ's window and the box the
-    step writes, blends and fills (what it reads is added once the field is known)."""
+def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False):
+    """Constraints (paper section 5.1), the fitted field (5.2), the field's window (Λ and the
+    soft band beyond L) and the box the step writes, blends and fills (what it reads is added
+    once the field is known)."""
     from . import constraints as CV
     from .field import HBRBFField
 
@@ -784,16 +903,100 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad):
                        f"{cons.n_hermite} Hermite)")
     fixed = cons.fixed if len(cons.fixed) else None
     fld = HBRBFField.fit(cons.points, cons.displacements, fixed)
-    x0, y0, x1, y1 = mask_box(region_full)
+    window = mask_box(region_full)
+    band = _outline_band(cons.curves, region_full, opt.outline)
+    if band is not None:
+        window = _union(window, band[2])
+    x0, y0, x1, y1 = window
     win = (y1 - y0, x1 - x0)
     gstep = opt.field_step if opt.field_step is not None else auto_field_step(win[0] * win[1],
                                                                               opt.exact_pixels)
     gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
+    if band is not None:
+        # the object's near field just outside its old outline (its soft rim, the start of its
+        # contact shadow) moves with it, carried by the layer beyond L: its old place is
+        # uncovered too, and refilled from the background beyond it
+        near = _near_field(cons.curves, cons.source_region | region_full, C.REACH)
+        if near is not None:
+            gamma_full = gamma_full | near
     need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
     if gamma_full.any():
         need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
+    layer = None
+    if band is not None:
+        # the band in the field's window (a translation keeps np.nonzero's order)
+        cov, carry, (bx0, by0, bx1, by1) = band
+        on = np.zeros(win, bool)
+        reach = (cov > 0) | (carry > 0)
+        on[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] = reach
+        layer = C.OutlineLayer(on, cov[reach], (x0, y0), relit, carry=carry[reach])
     return _StepGeometry(cons, fld, (x0, y0, x1, y1), win, gstep, region_full[y0:y1, x0:x1],
-                         region_full, gamma_full, need)
+                         region_full, gamma_full, need, layer)
+
+
+def _near_field(curves, covered, reach):
+    """Pixels outside ``covered`` (Ω ∪ Λ) within ``reach`` px of the moving arc (the ROI for a
+    closed L) and at least a pixel farther from L: the object's old near field, which its
+    layer carries beyond L; None if none."""
+    arc = curves.roi if curves.closed else curves.moving_arc
+    if arc is None or not reach > 0:
+        return None
+    arc = np.asarray(arc, dtype=np.float64)
+    h, w = covered.shape
+    pad = int(math.ceil(reach)) + 1
+    bx0, by0 = max(int(math.floor(arc[:, 0].min())) - pad, 0), max(int(math.floor(arc[:, 1].min())) - pad, 0)
+    bx1 = min(int(math.ceil(arc[:, 0].max())) + pad + 1, w)
+    by1 = min(int(math.ceil(arc[:, 1].max())) + pad + 1, h)
+    if bx1 <= bx0 or by1 <= by0:
+        return None
+    from .compose.outline import polyline_distance
+
+    shape = (by1 - by0, bx1 - bx0)
+    closed = bool(curves.closed)
+    dist = polyline_distance(arc, shape, origin=(bx0, by0), reach=reach, closed=closed)[0]
+    # only where the outline moved in, past the pixel, by more than a pixel: there the layer
+    # has carried the near field away (nothing moved: nothing is uncovered)
+    to_l = polyline_distance(curves.target, shape, origin=(bx0, by0), reach=reach + 2.0,
+                             closed=closed)[0]
+    near = dist <= reach
+    win = near & ~covered[by0:by1, bx0:bx1] & (np.minimum(to_l, 1e9) - np.where(near, dist, 0.0) >= 1.0)
+    if not win.any():
+        return None
+    near = np.zeros((h, w), bool)
+    near[by0:by1, bx0:bx1] = win
+    return near
+
+
+def _outline_band(curves, region_full, rim, reach=None):
+    """The pixels beyond L that the warped picture reaches (compose.outline_coverage and
+    compose.carry_weight) and their box: ``(coverage, carry, (x0, y0, x1, y1))`` over the
+    box (both 0 off the band), or None."""
+    if not rim > 0:
+        return None
+    reach = C.REACH if reach is None else reach
+    h, w = region_full.shape
+    L = np.asarray(curves.target, dtype=np.float64)
+    pad = int(math.ceil(max(rim + 1.0, reach))) + 1
+    bx0 = max(int(math.floor(L[:, 0].min())) - pad, 0)
+    by0 = max(int(math.floor(L[:, 1].min())) - pad, 0)
+    bx1 = min(int(math.ceil(L[:, 0].max())) + pad + 1, w)
+    by1 = min(int(math.ceil(L[:, 1].max())) + pad + 1, h)
+    if bx1 <= bx0 or by1 <= by0:
+        return None
+    inside = region_full[by0:by1, bx0:bx1]
+    from .compose.outline import polyline_distance
+
+    closed = bool(curves.closed)
+    cov = C.outline_coverage(L, inside, rim=rim, closed=closed, origin=(bx0, by0))
+    cov[inside] = 0.0  # (Λ is the layer's anyway: the band is what lies beyond it)
+    dist = polyline_distance(L, inside.shape, origin=(bx0, by0), reach=pad, closed=closed)[0]
+    carry = C.carry_weight(np.where(inside, np.inf, dist), rim, reach)
+    box = mask_box((cov > 0) | (carry > 0))
+    if box is None:
+        return None
+    cx0, cy0, cx1, cy1 = box
+    crop = (slice(cy0, cy1), slice(cx0, cx1))
+    return cov[crop], carry[crop], (bx0 + cx0, by0 + cy0, bx0 + cx1, by0 + cy1)
 
 
 def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, prev_is_color):
@@ -806,13 +1009,16 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     win, gstep, region, tile = geo.win, geo.gstep, geo.region, opt.tile
     need = geo.need
     state.step = index
+    scale = relit_mode and opt.depth == "scale"  # the scale depth model needs F's Hessian
     grid = None
     if tile is None:
         clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
                              f"(step {gstep})")
-        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
+        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol,
+                               **({"hessian": True} if scale else {}))
         F, J = grid
-        need = _union(need, D.read_box(F, region, origin=(x0, y0), image_shape=(h, w)))
+        reads = region if geo.layer is None else region | geo.layer.band
+        need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
     if index:  # a later step reads a snapshot of the state before it (taken below)
         state.src = state.src_color = None
     if state.box is None or not _inside(need, state.box):
@@ -820,6 +1026,10 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         state.ensure(need)
     if index:
         state.snapshot()
+    height = None
+    if scale:
+        clock.start("height", f"{tag}: the surface's height for the scale depth model")
+        height = _step_height(state, geo)
     bx, by = state.origin
     box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
     if tile is not None:
@@ -829,15 +1039,24 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         # (rgbnwarp.streaming); the field never exists for the whole window
         clock.start("field+deform", f"{tag}: field, transport and relighting of "
                                     f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-        outside, min_det, n_folded, err_f, err_j = step_tiled(
+        outside, min_det, n_folded, err_f, err_j, err_h = step_tiled(
             geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
-            prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state)
+            prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state,
+            height=height, layer=geo.layer)
         if relit_mode and state.split is None:  # how to make the split when it is read
             state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
-                                  opt.field_tol)  # (Λ's window, not the picture's mask)
+                                  opt.field_tol, height is not None)  # (Λ's window, not the picture's mask)
         return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
-                           prev_is_color and not relit_mode)
+                           prev_is_color and not relit_mode, _depth_report(height, err_h))
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
+    if geo.layer is not None:
+        from .streaming import band_layer
+
+        # the soft band beyond L first, while the state is the one before the step
+        clock.start("outline", f"{tag}: the warped band beyond L ({len(geo.layer)} px)")
+        band_layer(state, geo.layer, F, J, (x0, y0), relit=relit_mode,
+                   prev_is_color=prev_is_color, lighting=lighting, hessian=grid.hessian,
+                   height=height)
     clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
@@ -848,13 +1067,37 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     # (the residue split is transported in the same pass, in place)
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=prev_is_color,
-                                                   split=state.split, **box_kw)
+                                                   split=state.split, hessian=grid.hessian,
+                                                   height=height, **box_kw)
+    depth = _depth_report(height, grid.max_hessian_error)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
     SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
                      out=buf.result, region=region, origin=(x0 - bx, y0 - by))
-    return _StepMotion(outside, min_det, n_folded, grid_errors, False)
+    return _StepMotion(outside, min_det, n_folded, grid_errors, False, depth)
+
+
+def _step_height(state, geo):
+    """The relief the scale depth model reads in this step (:func:`rgbnwarp.transport.source_height`):
+    the step's source normals (the state before it) over Ω's padded box, the base along Ω's
+    boundary and the fixed arc. The box is Ω's, not the state's, so a tiled step reads the
+    same relief."""
+    box = D.height_box(geo.cons.source_region, state.shape)
+    if box is None:
+        return None
+    normals, known = state.source_normals(box)
+    return D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
+                           origin=box[:2], fixed=geo.cons.curves.fixed_arc)
+
+
+def _depth_report(height, hessian_error):
+    """A scale-depth step's report entry (None in keep mode)."""
+    if height is None:
+        return None
+    out = height.to_dict()
+    out["field_grid_max_hessian_error"] = float(hessian_error)
+    return out
 
 
 def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_pad):
@@ -880,14 +1123,18 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
 
     gamma = np.ascontiguousarray(_crop(geo.gamma_full, box))
     region_box = _crop(geo.region_full, box)
+    if relit_mode:
+        # what the mask says is object beyond Ω is not the near field of the part that moved
+        gamma &= ~(state.buf.known & ~_crop(geo.cons.source_region, box))
     n_gamma = int(np.count_nonzero(gamma))
     clock.start("fill", f"{tag}: filling the uncovered region ({n_gamma} px, {opt.fill})")
     if n_gamma:
-        # from the background side only (the object now covers Λ), with its grain; the
-        # box holds Γ's fill window (compose.fill_margin), so the same bits as on the
-        # whole picture
+        # from the background only: not the object that now covers Λ, nor (where enough
+        # background is left) what the mask says is object; the box holds Γ's fill window
+        # (compose.fill_margin), so the same bits as on the whole picture
         # (the relit result the same way as the colour warp, from one geometry)
-        C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box, seed=index,
+        C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box,
+                         avoid=state.buf.known if relit_mode else None, seed=index,
                          also=(state.buf.result,) if relit_mode else ())
         if relit_mode:
             buf = state.buf
@@ -902,6 +1149,24 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
                 state.split[g_win][g] = SH.NEUTRAL_SPLIT
     state.uncovered &= ~region_box
     state.uncovered |= gamma
+    # the soft outline: the warped band beyond L over what lies under it (the picture before
+    # the step, or Γ's fill), in linear light; the coverage records how much is the layers'
+    cov = state.coverage
+    cov[gamma] = 0.0
+    cov[region_box] = 1.0
+    layer = geo.layer
+    if layer is not None and len(layer):
+        clock.start("outline", f"{tag}: blending the soft outline ({len(layer)} px)")
+        layer.blend(color, layer.color, (bx, by))  # (the colour warp: as colour-only mode's)
+        if relit_mode:
+            # the relit picture only over what is not known: a blended pixel's buffers could
+            # not relight it, so a later step or a new light take it as a picture (known
+            # False), as they do the background; where the mask says object lies under the
+            # band it stays hard
+            layer.keep_hard(state.buf.known[layer.rows - by, layer.cols - bx])
+            layer.blend(state.buf.result, layer.result, (bx, by))
+        ys, xs = layer.rows - by, layer.cols - bx
+        cov[ys, xs] = layer.alpha + (np.float32(1.0) - layer.alpha) * cov[ys, xs]
     clock.stop()
     return n_gamma
 
@@ -917,6 +1182,7 @@ def _step_report(index, geo, moved, n_gamma, tile):
         "n_hermite": int(cons.n_hermite),
         "n_samples_on_target": int(len(cons.points)),
         "target_pixels": int(np.count_nonzero(geo.region)),
+        "outline_pixels": len(geo.layer) if geo.layer is not None else 0,
         "uncovered_pixels": n_gamma,
         "window": {"x": x0, "y": y0, "width": win[1], "height": win[0]},
         "field_step": geo.gstep,
@@ -928,6 +1194,10 @@ def _step_report(index, geo, moved, n_gamma, tile):
         "folded_pixels": moved.n_folded,
         "read_outside_pixels": int(np.count_nonzero(moved.outside)),
         "notes": list(getattr(cons, "notes", [])),
+        # L's feet: the angle L leaves the ROI at, det(DW) beside each foot, and how far that
+        # end of L was blended into the ROI so the warp does not fold there (docs/curves.md)
+        "feet": _jsonable(list(getattr(cons, "feet", []))),
+        **({"depth": moved.depth} if moved.depth is not None else {}),
     }
 
 
@@ -979,7 +1249,7 @@ class _WarpState:
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
-        self.alpha = self.uncovered = None
+        self.alpha = self.uncovered = self.coverage = None
         self.step = 0  # index of the step running (0: src is the original itself)
         self.unshadow = None  # (old light's visibility, direct gain) the original split is taken by
 
@@ -1024,6 +1294,22 @@ class _WarpState:
             SH.unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
         return split, known
 
+    def source_normals(self, box):
+        """(normals, known) over ``box`` as the running step reads them: the state it reads
+        (``src``) inside the state's box, the input's outside it (where no step changed a
+        thing). Copies."""
+        normals = np.array(_crop(self.normals, box), dtype=np.float32, order="C")
+        known = np.array(_crop(self.mask, box), dtype=bool, order="C")
+        ob = self.box
+        if self.src is not None and ob is not None:
+            ov = (max(box[0], ob[0]), max(box[1], ob[1]), min(box[2], ob[2]), min(box[3], ob[3]))
+            if ov[0] < ov[2] and ov[1] < ov[3]:
+                dst = (ov[0] - box[0], ov[1] - box[1], ov[2] - box[0], ov[3] - box[1])
+                src = (ov[0] - ob[0], ov[1] - ob[1], ov[2] - ob[0], ov[3] - ob[1])
+                _crop(normals, dst)[...] = _crop(self.src.normals, src)
+                _crop(known, dst)[...] = _crop(self.src.known, src)
+        return normals, known
+
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
         from . import light as SH
@@ -1043,6 +1329,7 @@ class _WarpState:
         src0, buf, split = self.original(new)
         alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
         uncovered = np.zeros(alpha.shape, bool)
+        coverage = np.zeros(alpha.shape, np.float32)
 
         def paste(dst, a):
             _crop(dst, (ob[0] - new[0], ob[1] - new[1], ob[2] - new[0], ob[3] - new[1]))[...] = a
@@ -1066,12 +1353,13 @@ class _WarpState:
         if ob is not None:
             paste(alpha, old.alpha)
             paste(uncovered, old.uncovered)
+            paste(coverage, old.coverage)
             paste_state(buf, old.buf if self.relit else old.color)
             if self.relit and split is not None:
                 paste(split, old.split)
             if src is not None and src is not src0:
                 paste_state(src, old.src if self.relit else old.src_color)
-        self.box, self.alpha, self.uncovered = new, alpha, uncovered
+        self.box, self.alpha, self.uncovered, self.coverage = new, alpha, uncovered, coverage
         if self.relit:
             self.src, self.buf, self.split, self.color = src, buf, split, buf.color
         else:
@@ -1088,8 +1376,9 @@ class _WarpState:
 
         if self.split is not None:
             return self.split
-        fld, win, gstep, origin, tile, region, tol = self.split_recipe
-        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol)
+        fld, win, gstep, origin, tile, region, tol, hessian = self.split_recipe
+        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
+                                 hessian=hessian)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
         return split
 
@@ -1123,7 +1412,7 @@ class _Lazy:
 
 _PENDING = object()
 _LAZY_FIELDS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
-                "uncovered", "known", "residue_split")
+                "uncovered", "known", "residue_split", "coverage")
 
 
 class WindowedResult(WarpResult):
@@ -1147,7 +1436,7 @@ class WindowedResult(WarpResult):
             residue=_PENDING if relit else None, alpha=_PENDING, uncovered=_PENDING,
             known=_PENDING, lighting=lighting, new_lighting=new_lighting, report=report,
             encoding=rgbn.encoding, residue_split=_PENDING if relit else None,
-            original=state.shaded)
+            original=state.shaded, coverage=_PENDING)
 
     def pending(self, name):
         """True while field ``name`` is still held as input + box (not made full yet)."""
@@ -1161,10 +1450,10 @@ class WindowedResult(WarpResult):
         s = self._state
         relit = s.relit
         win = {"result": s.buf.result if relit else s.color, "color_warp": s.color,
-               "alpha": s.alpha, "uncovered": s.uncovered,
+               "alpha": s.alpha, "uncovered": s.uncovered, "coverage": s.coverage,
                "known": s.buf.known if relit else np.zeros(s.alpha.shape, bool)}
         base = {"result": s.shaded, "color_warp": s.shaded, "alpha": None, "uncovered": None,
-                "known": s.mask if relit else None}
+                "coverage": None, "known": s.mask if relit else None}
         if relit:
             win.update(warped_albedo=s.buf.albedo, warped_normals=s.buf.normals,
                        residue=s.buf.residue)
@@ -1229,14 +1518,15 @@ def _result(state, rgbn, lighting, new_lighting, report):
             warped_normals=buf.normals, residue=buf.residue, alpha=state.alpha,
             uncovered=state.uncovered, known=buf.known, lighting=lighting,
             new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
-            original=state.shaded)
+            original=state.shaded, coverage=state.coverage)
     return WarpResult(
         result=buf.result if relit else state.color, color_warp=state.color,
         warped_albedo=buf.albedo if relit else None, warped_normals=buf.normals if relit else None,
         residue=buf.residue if relit else None, alpha=state.alpha, uncovered=state.uncovered,
         known=buf.known if relit else np.zeros((h, w), bool), lighting=lighting,
         new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
-        residue_split=state.split if relit else None, original=state.shaded)
+        residue_split=state.split if relit else None, original=state.shaded,
+        coverage=state.coverage)
 
 
 # -- writing the outputs ---------------------------------------------------------------
@@ -1245,14 +1535,15 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
                 "uncovered")
 
 
-#: Every file name :func:`save_result` may write (without ``extra``); an output folder holding
+#: Every file name :func:`save_result` may write (without ``extra``; ``layers.ora`` is the
+#: OpenRaster file ``--layers`` and ``batch --layers`` add); an output folder holding
 #: anything else is somebody else's and is refused rather than replaced.
 OUTPUT_NAMES = frozenset(
     [f"{n}.png" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
                           "warped_normals", "residue")]
     + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
-                            "warped_normals", "residue")]
-    + ["report.json"])
+                            "warped_normals", "residue", "coverage")]
+    + ["report.json", "layers.ora"])
 
 
 def _windowed_bands(res, name, encode):
@@ -1285,13 +1576,13 @@ def _locked(lock, fn, path):
 
 
 def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", extra=None,
-                protect=(), png_compression=None, threads=None):
+                protect=(), png_compression=None, threads=None, label="out="):
     """Write a WarpResult's pictures and ``report.json`` into the folder ``out``.
 
-    All files are first written into a staging folder and moved in only when
-    every one of them succeeded, so an error leaves no partial output; the
-    earlier run's files are replaced all together (stale ones removed), so the
-    folder holds exactly this run's files. A folder that holds anything else
+    All files are first written into a staging folder, which takes the folder's place
+    only when every one of them succeeded (:func:`rgbnwarp._atomic.publish_files`: one
+    directory operation, so an error or a kill leaves the earlier outputs or the new ones,
+    never a mix); the folder then holds exactly this run's files. A folder that holds anything else
     (files not in :data:`OUTPUT_NAMES` or ``extra``, or one of ``protect``) is
     refused before anything is written.
 
@@ -1303,7 +1594,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     float_arrays : bool
         Also write float32 ``.npy`` arrays of every output.
     normals_y : {"up", "down"}
-        Frame of the written normal map (``"down"``: DirectX).
+        Frame of the written normal maps, ``warped_normals.png`` and ``.npy`` (``"down"``:
+        DirectX); give the input's, so that the output follows its convention.
     extra : dict, optional
         ``{file name: callable(path)}`` for more files to write the same way
         (the demo's picture, for example).
@@ -1315,6 +1607,8 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
         setting (level 1).
     threads : int, optional
         Files written at the same time (default: one per core, at most 4).
+    label : str
+        How the folder is named in messages (``out=``; ``frame folder`` in a batch).
 
     Returns
     -------
@@ -1379,11 +1673,16 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
                   "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}
+        if res.coverage is not None:  # the warped layers' coverage (the new outline's alpha)
+            arrays["coverage"] = res.coverage
         if res.warped_albedo is not None:
             arrays.update(warped_albedo=res.warped_albedo, residue=res.residue,
                           warped_normals=res.warped_normals)
         for name, arr in arrays.items():
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+        if "warped_normals" in arrays:  # in the input's frame, like warped_normals.png
+            jobs["warped_normals.npy"] = lambda p: B.write_normals(p, res.warped_normals,
+                                                                   normals_y=normals_y)
     from ._codec import _LOCK
 
     for name, fn in (extra or {}).items():
@@ -1395,4 +1694,4 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
 
         threads = min(4, os.cpu_count() or 1)
     return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
-                                 threads=threads)
+                                 threads=threads, label=label)
