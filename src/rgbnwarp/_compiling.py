@@ -121,14 +121,10 @@ def _say(stage):
 
 
 def _print(line):
-    """One line on stderr, never while another thread decodes a picture (buffers._imread_strict
-    takes what lands on file descriptor 2 meanwhile for the decoder's complaint)."""
-    buffers = sys.modules.get("rgbnwarp.buffers")
-    guard = getattr(buffers, "_STDERR_LOCK", None) or threading.Lock()
+    """One line on stderr (a closed stream: the note is not worth an error)."""
     try:
-        with guard:
-            print(line, file=STREAM or sys.stderr, flush=True)
-    except (OSError, ValueError):  # a closed stream: the note is not worth an error
+        print(line, file=STREAM or sys.stderr, flush=True)
+    except (OSError, ValueError):
         pass
 
 

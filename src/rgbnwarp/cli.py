@@ -826,13 +826,7 @@ def _naming_sketch(sketch_path):
 
 
 def _stderr_progress(message):
-    # never while another thread decodes a picture: buffers._imread_strict reads what lands on
-    # file descriptor 2 during the decode as the decoder's complaint ("damaged file"), and
-    # capture prints its progress while its reader thread decodes the next photo
-    from .buffers import _STDERR_LOCK
-
-    with _STDERR_LOCK:
-        print(f"rgbnwarp: {message}", file=sys.stderr, flush=True)
+    print(f"rgbnwarp: {message}", file=sys.stderr, flush=True)
 
 
 def _print_warnings(caught):
