@@ -107,8 +107,13 @@ def _write():
     heavy = [m for m in ("numpy", "scipy", "numba", "cv2", "dask", "distributed", "fastapi",
                          "uvicorn", "svgelements", "imageio", "llvmlite", "OpenEXR")
              if m in sys.modules]
+    import resource
+
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     with open(LOG, "w") as f:
-        json.dump({"compiles": EVENTS, "imported": heavy, "called": _called()}, f)
+        # own: the command's process; helper: its compile helper (a reaped child), when it had one
+        json.dump({"compiles": EVENTS, "imported": heavy, "called": _called(),
+                   "own_cpu": own.ru_utime + own.ru_stime, "helper_cpu": kids.ru_utime + kids.ru_stime}, f)
 
 
 sys.meta_path.insert(0, _Hook())

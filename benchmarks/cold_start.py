@@ -165,6 +165,8 @@ def main(argv=None):
         cases.remove("capture")
     env = dict(os.environ)
     env.pop("NUMBA_DISABLE_JIT", None)
+    if args.record_plans:  # every kernel compiled in the command's own process, where it is seen
+        env["RGBNWARP_COMPILE_HELPER"] = "0"
     if args.src:
         env["PYTHONPATH"] = os.pathsep.join([str(Path(args.src).resolve())] + (
             [env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))

@@ -45,20 +45,3 @@ def test_unknown_command_exits_2():
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-
-
-def test_first_run_compilation_is_announced_only_without_a_cache(tmp_path, monkeypatch, capsys):
-    from rgbnwarp import cli
-
-    monkeypatch.setattr(cli, "__file__", str(tmp_path / "cli.py"))
-    cli._announce_first_compilation()
-    assert "compiling the per-pixel kernels" in capsys.readouterr().err
-    for stage in ("field", "transport"):
-        (tmp_path / stage / "__pycache__").mkdir(parents=True)
-        (tmp_path / stage / "__pycache__" / "_kernels.k-1.py311.nbi").write_bytes(b"")
-    cli._announce_first_compilation()
-    assert "compiling the per-pixel kernels" in capsys.readouterr().err  # light's still missing
-    (tmp_path / "light" / "__pycache__").mkdir(parents=True)
-    (tmp_path / "light" / "__pycache__" / "_kernels.k-1.py311.nbi").write_bytes(b"")
-    cli._announce_first_compilation()
-    assert capsys.readouterr().err == ""

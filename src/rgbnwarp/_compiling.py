@@ -214,13 +214,14 @@ HELPER_ENV = "RGBNWARP_COMPILE_HELPER"
 
 def spell(argtypes) -> str:
     """Numba argument types as the plan writes them: ``"(f4[:, :, ::1], i8, b1)"``."""
-    return "(" + ", ".join(_spell(t) for t in argtypes) + ")"
+    parts = [_spell(t) for t in argtypes]
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
 
 def _spell(t):
     from numba.core import types
 
-    if isinstance(t, types.Array) and t.layout in "CA" and t.aligned and not t.readonly:
+    if isinstance(t, types.Array) and t.layout in "CA" and t.aligned and t.mutable:
         dims = [":"] * t.ndim
         if t.layout == "C":
             dims[-1] = "::1"
@@ -530,6 +531,20 @@ def precompile(names=None, *, stream=None):
     finally:
         prepared.close()
     return len(missing), time.perf_counter() - t0
+
+
+def cache_folders(names=None):
+    """The folders Numba's on-disk cache keeps the kernels of the plans ``names`` in."""
+    import os
+
+    out = set()
+    for name in names or plans():
+        for e in plan(name):
+            try:
+                out.add(os.path.dirname(e.dispatcher()._cache._cache_path))
+            except Exception:
+                pass
+    return sorted(out)
 
 
 def prepare_entries(missing, helper=None):

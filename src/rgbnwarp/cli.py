@@ -1375,7 +1375,47 @@ def _run_capture(args) -> int:
     return 0
 
 
-_SUBCOMMANDS = [_add_demo, _add_warp, _add_edit, _add_sketch, _add_estimate_light, _add_capture, _add_normals, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
+def _add_compile(sub):
+    p = sub.add_parser(
+        "compile",
+        help="compile the kernels now, once (what a first run would compile)",
+        description="Compile the kernels of the given commands (all of them when none is given)\n"
+        "into Numba's on-disk cache, in two processes where two cores are free, so that their\n"
+        "first run loads them instead (docs/install.md). Kernels already cached are skipped.",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("commands", nargs="*", metavar="COMMAND",
+                   help="demo, warp, warp-global (warp --light), capture, edit (default: all)")
+    p.set_defaults(func=_run_compile)
+
+
+def _run_compile(args) -> int:
+    from . import _compiling
+    from .errors import InputError
+
+    known = _compiling.plans()
+    unknown = [c for c in args.commands if c not in known]
+    if unknown:
+        raise InputError(f"compile: no compile plan for {', '.join(unknown)}; choose from "
+                         f"{', '.join(known)} (or none: all of them)")
+    with _compiling.quiet():
+        count, seconds = _compiling.precompile(args.commands or None)
+    folders = _compiling.cache_folders(args.commands or None)
+    where = folders[0] if len(folders) == 1 else f"{len(folders)} folders under {_common_parent(folders)}"
+    if count:
+        print(f"compiled {count} kernels in {seconds:.1f} s; cached in {where}")
+    else:
+        print(f"every kernel was compiled already; cached in {where}")
+    return 0
+
+
+def _common_parent(folders):
+    import os
+
+    return os.path.commonpath(folders) if folders else "?"
+
+
+_SUBCOMMANDS = [_add_demo, _add_warp, _add_edit, _add_sketch, _add_estimate_light, _add_capture, _add_normals, _add_batch, _add_animate, _add_compile]  # list of _add_<name> functions, in the order shown by --help
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1398,23 +1438,14 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"rgbnwarp: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
-def _announce_first_compilation() -> None:
-    """Say so when the compiled kernels have no on-disk cache yet (the first run compiles them).
-
-    Numba writes its cache beside each stage's ``_kernels.py`` (``field/``, ``transport/``,
-    ``light/``; or in a per-user folder when that is not writable, in which case this note
-    may show once more than needed). The note shows while any of them has none.
-    """
-    from pathlib import Path
-
-    root = Path(__file__).parent
-    caches = [root / stage / "__pycache__" for stage in ("field", "transport", "light")]
-    if not all(any(cache.glob("_kernels.*.nbi")) for cache in caches):
-        print("rgbnwarp: compiling the per-pixel kernels for this machine "
-              "(first run only; takes 10-60 s)", file=sys.stderr)
+def _plan_name(args):
+    """The compile plan of this command (rgbnwarp._kernel_plans; None: none recorded)."""
+    if args.func is _run_warp:
+        return "warp-global" if getattr(args, "light", None) is not None else "warp"
+    return {_run_demo: "demo", _run_capture: "capture", _run_edit: "edit"}.get(args.func)
 
 
-_COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit, _run_normals}
+_COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit, _run_normals, _run_compile}
 
 
 def _glue_negative_values(argv):
@@ -1451,19 +1482,22 @@ def main(argv=None) -> int:
     if not hasattr(args, "func"):
         parser.print_help()
         return 0
-    if args.func in _COMPUTING:
-        _announce_first_compilation()
+    prepared = None
     try:
         if args.func in _COMPUTING:
             from pathlib import Path
 
-            from . import _numba_cache
+            from . import _compiling, _numba_cache
 
             _numba_cache.ensure(Path(__file__).parent)  # may move the kernels' cache
             NOTE = _numba_cache.NOTE
 
             if NOTE:
                 print(f"rgbnwarp: note: {NOTE}", file=sys.stderr)
+            # a first run: one line saying what is compiled, and a second process compiling
+            # the command's kernels on the other core (rgbnwarp._compiling.prepare)
+            name = _plan_name(args)
+            prepared = _compiling.prepare(name) if name else None
         return int(args.func(args) or 0)
     except RGBNWarpError as exc:
         message = _flags_for_parameters(" ".join(str(exc).split()))
@@ -1476,6 +1510,9 @@ def main(argv=None) -> int:
         print("rgbnwarp: error: out of memory; free memory, or give smaller pictures (or, for "
               "'warp', a --tile)", file=sys.stderr)
         return 2
+    finally:
+        if prepared is not None:
+            prepared.close()
 
 
 if __name__ == "__main__":  # pragma: no cover
