@@ -6,7 +6,11 @@ Each case runs in a fresh process (``benchmarks/_cold_child.py``) with ``NUMBA_C
 to a new empty folder ("cold": every kernel the command needs is compiled, as on a fresh
 install), then again with the folder the cold run filled ("warm": the kernels are loaded from
 Numba's on-disk cache). Wall and CPU seconds (user + system of the child) are medians of
-``--repeat`` such pairs; on a shared machine the CPU seconds are the steadier figure. The second
+``--repeat`` such pairs; on a shared machine the CPU seconds are the steadier figure ("command":
+the command's own process, "helper": the compile helper rgbnwarp._compiling.prepare started
+beside it; their sum is the "CPU s" column). With ``NUMBA_CACHE_DIR`` set Numba reads and
+writes that folder only, never the package's ``__pycache__``: a cold run compiles everything
+whatever the checkout's own cache holds. The second
 table lists what was compiled (outermost compiles: a kernel calling another non-inlined kernel
 includes that one's compile), one row per kernel with the number of type specialisations.
 
@@ -206,11 +210,12 @@ def main(argv=None):
         top = [sum(e["cpu"] for e in i["compiles"] if e["depth"] == 0) for i in cold]
         rows.append([case, f"{med(i['wall'] for i in cold):.2f}", f"{med(i['cpu'] for i in cold):.2f}",
                      f"{med(i['wall'] for i in warm):.2f}", f"{med(i['cpu'] for i in warm):.2f}",
+                     _cpu(cold, "own_cpu"), _cpu(cold, "helper_cpu"),
                      str(len([e for e in cold[0]["compiles"] if e["depth"] == 0])),
                      f"{med(top):.2f}", f"{med(i['load'] for i in cold + warm):.1f}",
                      " ".join(cold[0]["imported"]) or "-"])
     print(format_table(["case", "cold wall s", "cold CPU s", "warm wall s", "warm CPU s",
-                        "compiles", "compiling CPU s", "load avg", "heavy modules imported"], rows))
+                        "cold CPU s: command", "cold CPU s: helper", "compiles", "compiling CPU s", "load avg", "heavy modules imported"], rows))
     print()
     krows = []
     for case in cases:
@@ -241,6 +246,14 @@ def main(argv=None):
         Path(args.json).write_text(json.dumps(runs, indent=1, default=str))
     if args.record_plans:
         write_plans(args.record_plans, {c: runs[c] for c in cases if c in PLANNED})
+
+
+def _cpu(infos, key):
+    """Median of one CPU figure of the child's log ("-" where an older log has none)."""
+    import statistics
+
+    values = [i[key] for i in infos if i.get(key) is not None]
+    return f"{statistics.median(values):.2f}" if values else "-"
 
 
 def write_plans(path, runs):

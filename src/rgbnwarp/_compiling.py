@@ -221,7 +221,10 @@ def spell(argtypes) -> str:
 def _spell(t):
     from numba.core import types
 
-    if isinstance(t, types.Array) and t.layout in "CA" and t.aligned and t.mutable:
+    if isinstance(t, types.Array) and t.layout in "CA" and t.aligned and not t.mutable:
+        # a read-only view (np.broadcast_to, a constant table): Numba's own constructor
+        return f"Array({_spell(t.dtype)}, {t.ndim}, {t.layout!r}, readonly=True)"
+    if isinstance(t, types.Array) and t.layout in "CA" and t.aligned:
         dims = [":"] * t.ndim
         if t.layout == "C":
             dims[-1] = "::1"
