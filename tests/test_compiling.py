@@ -125,7 +125,9 @@ def test_quiet_and_announced_kernels_keep_the_note_silent(monkeypatch):
 
 
 @pytest.mark.parametrize("text", ["(float32[:, :, ::1], int64, b1)",
-                                  "(float64[::1], uint8[:, ::1], float64[:, :], int32)"])
+                                  "(float64[::1], uint8[:, ::1], float64[:, :], int32)",
+                                  "(Array(float64, 2, 'C', readonly=True), uint8[::1])",
+                                  "(b1[:, ::1],)"])
 def test_plan_argument_types_spell_back(text):
     assert _compiling.spell(_compiling.parse(text)) == text
 
@@ -187,3 +189,12 @@ def test_a_first_run_says_what_it_compiles_and_shares_it_with_a_helper(tmp_path)
     assert "rgbnwarp: compiling 2 kernels for this machine, once (first run only; about 3 s)" in proc.stderr
     # the plan's line says it for these kernels: no stage note besides
     assert "compiling the curve kernels" not in proc.stderr
+
+
+def test_the_compile_command_names_its_plans_on_a_wrong_one(capsys):
+    from rgbnwarp.cli import main
+
+    assert main(["compile", "demo", "no-such-command"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "no compile plan for no-such-command; choose from demo, warp, warp-global, capture" in err
