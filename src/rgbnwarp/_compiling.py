@@ -538,13 +538,11 @@ def precompile(names=None, *, stream=None):
 
 def cache_folders(names=None):
     """The folders Numba's on-disk cache keeps the kernels of the plans ``names`` in."""
-    import os
-
     out = set()
     for name in names or plans():
         for e in plan(name):
             try:
-                out.add(os.path.dirname(e.dispatcher()._cache._cache_path))
+                out.add(e.dispatcher()._cache._cache_path)
             except Exception:
                 pass
     return sorted(out)
