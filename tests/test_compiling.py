@@ -198,3 +198,14 @@ def test_the_compile_command_names_its_plans_on_a_wrong_one(capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "no compile plan for no-such-command; choose from demo, warp, warp-global, capture" in err
+
+
+def test_every_kernel_module_has_a_stage_name_for_the_note():
+    import pkgutil
+
+    import rgbnwarp
+
+    modules = [m.name for m in pkgutil.walk_packages(rgbnwarp.__path__, "rgbnwarp.")
+               if m.name.rsplit(".", 1)[-1] in ("_kernels", "_codec")]
+    assert "rgbnwarp.compose._kernels" in modules
+    assert [m for m in modules if m not in _compiling._STAGES] == []

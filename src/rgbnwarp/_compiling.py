@@ -29,6 +29,7 @@ _STAGES = {
     "rgbnwarp.capture._kernels": "photometric-stereo",
     "rgbnwarp.normals._kernels": "normal-map",
     "rgbnwarp.constraints._kernels": "curve",
+    "rgbnwarp.compose._kernels": "outline",
     "rgbnwarp._codec": "picture-encoding",
 }
 
@@ -108,7 +109,7 @@ STREAM = None
 
 def _stage(dispatcher):
     module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
-    return _STAGES.get(module, "compiled")
+    return _STAGES.get(module, "other")
 
 
 def _say(stage):
