@@ -265,7 +265,7 @@ def write_plans(path, runs):
              "their argument types and the CPU seconds each took to compile (rgbnwarp._compiling).",
              "",
              "Written by ``benchmarks/cold_start.py --record-plans`` (cold runs of the commands);",
-             "``tests/test_compiling.py`` checks that each command still calls exactly these kernels.",
+             "``tests/test_compiling.py`` checks that every entry names a kernel the package has.",
              '"""', "", "PLANS = {"]
     for case, kinds in runs.items():
         order, cost = [], {}
