@@ -187,10 +187,10 @@ def case_warp_partial_output_alpha_folder(tmp):
     write_scene(tmp)
     o = tmp / "o"
     subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
-    (o / "alpha.png").unlink()
-    (o / "alpha.png").mkdir()
+    (o / "seam.png").unlink()
+    (o / "seam.png").mkdir()
     return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="error",
-                words=["alpha.png (a folder)"], guard=[o])
+                words=["seam.png (a folder)"], guard=[o])
 
 
 @case("data loss")
@@ -201,7 +201,7 @@ def case_relit_then_no_relight_same_out(tmp):
 
     def check():
         names = sorted(p.name for p in o.iterdir())
-        want = ["alpha.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
+        want = ["seam.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
         return None if names == want else f"folder holds {names}"
     return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="success", check=check,
                 guard=[])
@@ -979,7 +979,7 @@ def case_editor_mask_png_bomb(tmp, proc, port, token):
 
 @case("silent wrong", kind="editor")
 def case_editor_duplicate_key_in_request(tmp):
-    body = '{"sketch": ' + sketch_text() + ', "view": "result", "view": "alpha"}'
+    body = '{"sketch": ' + sketch_text() + ', "view": "result", "view": "seam"}'
     return _editor_case("POST", "/api/preview", body, 422)
 
 
@@ -1527,7 +1527,7 @@ def _warp_twice_killed(point, mode=None):
         def outputs(tree):
             return {k: v for k, v in tree.items() if not k.startswith("again/")}
         now = digest_tree(out) if out.exists() else {}
-        new_names = {"alpha.png", "color_warp.png", "report.json", "result.png", "uncovered.png"}
+        new_names = {"seam.png", "color_warp.png", "report.json", "result.png", "uncovered.png"}
         mixed = outputs(now) != outputs(old) and set(outputs(now)) != new_names
         if mixed and mode != "in place":
             return "data loss", f"after the kill the folder holds {sorted(now)}"

@@ -38,7 +38,7 @@ def scene(shape):
     h, w = shape
     res = WarpResult(result=rgbn.shaded, color_warp=rgbn.shaded, warped_albedo=rgbn.albedo,
                      warped_normals=rgbn.normals, residue=np.zeros_like(rgbn.shaded),
-                     alpha=np.zeros((h, w), np.float32), uncovered=np.zeros((h, w), bool),
+                     seam=np.zeros((h, w), np.float32), uncovered=np.zeros((h, w), bool),
                      known=rgbn.mask, lighting=lighting, report={"mode": "relit"},
                      original=rgbn.shaded)
     return rgbn, lighting, sketch, res

@@ -129,14 +129,14 @@ def outputs_min(res):
     colour warp, albedo, seam, coverage, the split's ratios) and the count of non-finite
     values in every output array."""
     lo, bad = np.inf, 0
-    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "coverage", "residue_split"):
         a = getattr(res, name)
         if a is None:
             continue
         a = np.asarray(a, np.float64)
         bad += int((~np.isfinite(a)).sum())
-        if name in ("result", "color_warp", "warped_albedo", "alpha", "coverage"):
+        if name in ("result", "color_warp", "warped_albedo", "seam", "coverage"):
             lo = min(lo, float(a.min()))
         elif name == "residue_split":
             lo = min(lo, float(a[..., :9].min()))

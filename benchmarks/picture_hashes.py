@@ -25,7 +25,9 @@ def h(res):
     out = {}
     for k in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
               "uncovered", "known", "residue_split", "coverage"):
-        v = getattr(res, k, None)
+        # (the seam mask was WarpResult.alpha; hashed under its old label so that the table
+        # compares with earlier versions')
+        v = getattr(res, "seam" if k == "alpha" else k, None)
         if v is not None:
             out[k] = hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()[:16]
     return hashlib.sha256(json.dumps(out, sort_keys=True).encode()).hexdigest()[:16]

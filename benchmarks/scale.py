@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO / "src"))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
            "uncovered")
 
 

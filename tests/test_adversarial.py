@@ -100,18 +100,18 @@ def test_output_folder_holds_exactly_one_runs_files(scene, tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["mode"] == "color"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["alpha.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
+    assert names == ["seam.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
 
 
 def test_output_folder_is_replaced_all_or_none(scene, tmp_path, capsys):
     out = tmp_path / "o"
     assert main(warp_args(scene, out)) == 0
-    (out / "alpha.png").unlink()
-    (out / "alpha.png").mkdir()
+    (out / "seam.png").unlink()
+    (out / "seam.png").mkdir()
     before = _tree(out)
     assert main(warp_args(scene, out, "--no-relight")) == 2
-    _one_line_error(capsys, "alpha.png (a folder)")
-    assert _tree(out) == before and (out / "alpha.png").is_dir()
+    _one_line_error(capsys, "seam.png (a folder)")
+    assert _tree(out) == before and (out / "seam.png").is_dir()
 
 
 def test_empty_out_is_refused(scene, capsys):

@@ -250,7 +250,7 @@ def test_an_earlier_versions_leftovers_are_cleaned_up(tmp_path):
     out = tmp_path / "o"
     (out / ".rgbnwarp.k3j2.old").mkdir(parents=True)
     (out / ".rgbnwarp.k3j2.part").mkdir()
-    (out / ".rgbnwarp.k3j2.part" / "alpha.png").write_bytes(b"half")
+    (out / ".rgbnwarp.k3j2.part" / "seam.png").write_bytes(b"half")
     for name in ("result.png", "report.json"):
         (out / ".rgbnwarp.k3j2.old" / name).write_text(f"old {name}")
     (out / "result.png").write_text("new result.png")  # moved in before the kill
@@ -873,7 +873,7 @@ def test_resume_keeps_only_frames_whose_pictures_are_whole(tmp_path):
     frame.mkdir()
     report = {"mode": "color", "image": {"width": 16, "height": 12}}
     (frame / "report.json").write_text(json.dumps(report))
-    for name in ("result.png", "color_warp.png", "alpha.png", "uncovered.png"):
+    for name in ("result.png", "color_warp.png", "seam.png", "uncovered.png"):
         _write(frame / name, _picture((12, 16, 3)))
     assert frame_is_complete(frame)
     good = (frame / "result.png").read_bytes()

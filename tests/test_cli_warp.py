@@ -19,7 +19,7 @@ from rgbnwarp.demo import demo_sketch, render_scene
 
 REPO = Path(__file__).resolve().parents[1]
 OUTPUTS = ["result.png", "color_warp.png", "warped_albedo.png", "warped_normals.png", "residue.png",
-           "alpha.png", "uncovered.png", "report.json"]
+           "seam.png", "uncovered.png", "report.json"]
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_warp_writes_every_output_in_the_input_encoding(inputs, tmp_path, capsys
     exact = np.load(out / "result.npy")
     np.testing.assert_allclose(result, np.clip(exact, 0, 1), atol=2e-4)
     shaded, _ = B.read_image(inputs / "shaded.png")
-    alpha = np.load(out / "alpha.npy")
+    alpha = np.load(out / "seam.npy")
     assert alpha.max() == 1.0 and 0 < (alpha > 0).mean() < 0.05
     changed = np.abs(exact - shaded).max(axis=2) > 0
     assert 0 < changed.sum() < changed.size / 2
@@ -221,7 +221,7 @@ def test_a_failure_while_writing_leaves_nothing(inputs, tmp_path, capsys, monkey
 
     def breaking(write):
         def broken(path, *args, **kw):  # the mask fails, whichever writer writes it
-            if Path(path).name == "alpha.png":
+            if Path(path).name == "seam.png":
                 raise ImageFileError(f"{path}: disk full")
             write(path, *args, **kw)
         return broken

@@ -277,7 +277,7 @@ def test_the_relief_of_a_dome_rises_from_its_outline():
 
 # -- the pipeline: every path ---------------------------------------------------------------
 
-OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
            "uncovered", "known", "residue_split")
 
 

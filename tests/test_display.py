@@ -94,7 +94,7 @@ def _fake_result(image):
     n = np.zeros_like(image)
     n[..., 2] = 1
     return WarpResult(result=image, color_warp=image, warped_albedo=image, warped_normals=n,
-                      residue=np.zeros_like(image), alpha=np.zeros((h, w), np.float32),
+                      residue=np.zeros_like(image), seam=np.zeros((h, w), np.float32),
                       uncovered=np.zeros((h, w), bool), known=np.ones((h, w), bool), original=image)
 
 
@@ -259,7 +259,7 @@ def test_light_behind_is_a_ring():
 
 def test_to_picture_kinds_and_errors(scene):
     _, _, _, res = scene
-    pic = DP.to_picture(res.result, res.warped_normals, res.residue, res.alpha,
+    pic = DP.to_picture(res.result, res.warped_normals, res.residue, res.seam,
                         kind=["color", "normals", "residue", "mask"], titles=list("abcd"))
     img = decode(pic._repr_png_())
     assert img.shape[1] <= DP.MAX_SIDE

@@ -376,7 +376,7 @@ def test_every_view_and_problems_in_words(page, editor):
     wait_for_result(page, "preview")
 
     shown = {}
-    for view in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for view in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "uncovered", "grid", "jacobian"):
         page.locator(f'#views input[value="{view}"]').check()
         page.wait_for_function("v => window.rgbnwarpEditor.result.views.has(v) && window.rgbnwarpEditor.drawn === v",

@@ -176,11 +176,11 @@ def test_the_contact_shadow_moves_with_the_object(margin):
 
 # -- never a value below 0, never NaN --------------------------------------------------------
 
-LIGHT_OUTPUTS = ("result", "color_warp", "warped_albedo", "alpha", "coverage")
+LIGHT_OUTPUTS = ("result", "color_warp", "warped_albedo", "seam", "coverage")
 
 
 def _check_outputs(res):
-    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "coverage", "residue_split"):
         a = getattr(res, name)
         if a is None:

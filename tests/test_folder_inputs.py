@@ -58,7 +58,7 @@ def named(scene, *extra):
 
 
 def same_outputs(a: Path, b: Path, names=("result.png", "color_warp.png", "warped_normals.png",
-                                          "alpha.png", "uncovered.png")):
+                                          "seam.png", "uncovered.png")):
     for name in names:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     ra, rb = (json.loads((p / "report.json").read_text()) for p in (a, b))

@@ -45,7 +45,7 @@ def test_names_of_each_slot(name, slot, tier):
 
 
 @pytest.mark.parametrize("name", ["result", "color_warp", "warped_albedo", "warped_normals",
-                                  "warped normals", "inflated_normals", "residue", "alpha", "seam",
+                                  "warped normals", "inflated_normals", "residue", "seam", "seam",
                                   "uncovered", "demo", "preview", "original", "001", "_n", "rock"])
 def test_outputs_and_unknown_names_fill_no_slot(name):
     assert candidate_slot(name) is None
@@ -54,7 +54,7 @@ def test_outputs_and_unknown_names_fill_no_slot(name):
 def test_the_demo_folder_with_its_outputs(tmp_path):
     folder = folder_with(tmp_path, "input_shaded.png", "input_albedo.png", "input_normals.png",
                          "input_mask.png", "sketch.json", "result.png", "warped_albedo.png",
-                         "warped_normals.png", "color_warp.png", "alpha.png", "demo.png")
+                         "warped_normals.png", "color_warp.png", "seam.png", "demo.png")
     found = resolve_inputs(folder)
     assert names_of(found) == {"shaded": "input_shaded.png", "albedo": "input_albedo.png",
                                "normals": "input_normals.png", "mask": "input_mask.png",

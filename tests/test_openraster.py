@@ -112,7 +112,7 @@ def test_layers_round_trip_the_pixels_of_the_outputs(warped, tmp_path):
     np.testing.assert_array_equal(layers["original"][:, :, :3],
                                   B.image_codes(Path("x.png"), res.original, res.encoding))
     # masks: white, the mask in alpha (the seam's soft values kept)
-    for layer, field in (("seam", res.alpha), ("uncovered", res.uncovered)):
+    for layer, field in (("seam", res.seam), ("uncovered", res.uncovered)):
         arr = layers[layer]
         assert (arr[:, :, :3] == top).all()
         np.testing.assert_array_equal(arr[:, :, 3], np.rint(np.clip(np.asarray(field, np.float64), 0, 1) * top))

@@ -212,7 +212,7 @@ def test_tiled_and_multi_step_warps_keep_the_outline_bit_for_bit():
     src, _, sk1, _ = OS.edit(OS.backdrop(shape), centre, r, 0.85, 1.0, margin=0.0)
     _, _, sk2, _ = OS.edit(OS.backdrop(shape), centre, 0.85 * r, 1.0, 1.1, margin=2.0)
     two = Sketch(steps=[sk1.steps[0], sk2.steps[0]])
-    names = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    names = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
              "uncovered", "known", "residue_split", "coverage")
     for picture, kw in ((src, {"lighting": OS.LIGHT}), (src.shaded, {})):
         for sketch in (sk1, two):

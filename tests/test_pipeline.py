@@ -135,9 +135,9 @@ def test_seam_mask_lies_along_l(scene, demo_run):
     rgbn, _, sketch = scene
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
     on_l = np.rint(cons.curves.target).astype(int)
-    assert np.all(demo_run.alpha[on_l[:, 1], on_l[:, 0]] > 0.4)
+    assert np.all(demo_run.seam[on_l[:, 1], on_l[:, 0]] > 0.4)
     fixed = np.rint(cons.curves.fixed_arc[5:-5]).astype(int)
-    assert np.all(demo_run.alpha[fixed[:, 1], fixed[:, 0]] == 0)
+    assert np.all(demo_run.seam[fixed[:, 1], fixed[:, 0]] == 0)
 
 
 def test_relighting_differs_from_the_colour_warp_where_the_shape_changed(scene, demo_run):
@@ -406,7 +406,7 @@ def test_tiled_field_evaluation_gives_the_same_pictures(scene):
     rgbn, lighting, sketch = scene
     want = warp(rgbn, sketch, lighting=lighting, fill="telea", field_step=4)
     got = warp(rgbn, sketch, lighting=lighting, fill="telea", field_step=4, tile=40)
-    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "uncovered", "known"):
         assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), name
     window = got.report["steps"][0]["window"]

@@ -430,7 +430,7 @@ def test_preview_runs_on_a_reduced_copy_and_every_view_renders(opened):
     import base64
 
     assert decode_png(base64.b64decode(data["png"])).shape[:2] == (24, 32)
-    for view in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for view in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "uncovered", "grid", "jacobian"):
         r = opened.get(f"/api/view/{data['result_id']}/{view}.png", headers=H)
         assert r.status_code == 200 and r.headers["content-type"] == "image/png"
@@ -467,7 +467,7 @@ def test_apply_and_export_give_the_files_the_pipeline_writes(opened, tmp_path):
 
     names = set(zipfile.ZipFile(io.BytesIO(r.content)).namelist())
     assert {"result.png", "color_warp.png", "warped_albedo.png", "warped_normals.png", "residue.png",
-            "alpha.png", "uncovered.png", "report.json", "sketch.json"} <= names
+            "seam.png", "uncovered.png", "report.json", "sketch.json"} <= names
     assert opened.get(f"/api/export/{rid}/..%2f..%2fsession.py", headers=H).status_code == 404
 
 

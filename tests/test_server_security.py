@@ -123,7 +123,7 @@ def test_within_the_limit_the_api_still_answers(opened):
 
 
 def test_duplicate_keys_in_a_request_are_refused_by_name(opened):
-    body = '{"sketch": ' + json.dumps(lit_sketch()) + ', "view": "result", "view": "alpha"}'
+    body = '{"sketch": ' + json.dumps(lit_sketch()) + ', "view": "result", "view": "seam"}'
     r = opened.post("/api/preview", content=body, headers={**H, "Content-Type": "application/json"})
     assert r.status_code == 422 and "the key 'view' appears twice" in r.json()["error"]
 

@@ -15,7 +15,7 @@ from rgbnwarp.pipeline import warp
 from rgbnwarp.sketch import Sketch
 from rgbnwarp.streaming import (MemoryLimitError, check_memory, estimate_peak, parse_size)
 
-OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
            "uncovered", "known", "residue_split", "coverage")
 
 
@@ -293,7 +293,7 @@ def test_dataclasses_replace_works_on_box_held_results(tmp_path, monkeypatch):
         new = dataclasses.replace(res, result=marked)
         assert type(new) is type(res)
         np.testing.assert_array_equal(new.result, marked)
-        for name in ("color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+        for name in ("color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                      "uncovered", "known", "residue_split"):
             np.testing.assert_array_equal(getattr(new, name), getattr(res, name), err_msg=name)
         assert new.report == res.report and new.lighting == res.lighting

@@ -141,6 +141,6 @@ def test_pipeline_with_tiled_field_gives_the_same_picture(monkeypatch):
     monkeypatch.setattr(HBRBFField, "on_grid", tiled)
     got = warp(rgbn, sketch, field_step=field_step)
     assert calls and max(calls[0]) > 16  # more than one tile
-    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+    for name in ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                  "uncovered", "known"):
         assert np.array_equal(getattr(got, name), getattr(want, name)), name

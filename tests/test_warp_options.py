@@ -71,7 +71,7 @@ def test_options_and_keywords_give_the_same_warp(scene):
     a = warp(rgbn, sketch, opts, lighting=lighting)
     b = warp(rgbn, sketch, lighting=lighting, fill="ns", field_step=2, seam_width=3.0,
              curve_options={"density": 1.5})
-    for name in ("result", "color_warp", "alpha", "uncovered", "warped_normals"):
+    for name in ("result", "color_warp", "seam", "uncovered", "warped_normals"):
         assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
     # keywords apply over the options
     c = warp(rgbn, sketch, opts, lighting=lighting, fill="telea")

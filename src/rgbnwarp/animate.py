@@ -53,6 +53,7 @@ class Animation:
     ----------
     frames : list of (H, W, 3) float32 arrays
         Linear pictures; ``frames[0]`` is the input, ``frames[-1]`` the full warp's result.
+        (H, W, 4) straight RGBA for a picture with an alpha channel (docs/rgba.md).
     times : (N,) float array
         The growth ``t`` of each frame, 0 to 1.
     final : rgbnwarp.pipeline.WarpResult
@@ -225,7 +226,15 @@ def _frame_result(rgbn, sketch, lighting, options):
     from .pipeline import warp
 
     res = warp(rgbn, sketch, options, lighting=lighting)
-    return res.result, res.report
+    return _with_opacity(res.result, res.opacity), res.report
+
+
+def _with_opacity(picture, opacity):
+    """A frame: the picture, with its alpha as a fourth channel when it has one."""
+    if opacity is None:
+        return picture
+    return np.concatenate([np.asarray(picture, np.float32),
+                           np.asarray(opacity, np.float32)[:, :, None]], axis=2)
 
 
 def animate(rgbn, sketch, frames=24, options=None, *, lighting=None, client=None, progress=None,
@@ -320,7 +329,8 @@ def animate(rgbn, sketch, frames=24, options=None, *, lighting=None, client=None
         results = [got[i] for i in range(1, frames - 1)]
     if progress is not None:
         progress(frames, frames)
-    pictures = [rgbn.shaded.copy()] + [r for r, _ in results] + [final.result]
+    pictures = ([_with_opacity(rgbn.shaded.copy(), rgbn.alpha)] + [r for r, _ in results]
+                + [_with_opacity(final.result, final.opacity)])
     return Animation(pictures, times, final, [{}] + [rep for _, rep in results] + [final.report])
 
 
@@ -370,7 +380,9 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
     path : str or Path
         ``.gif`` or ``.mp4``.
     frames : sequence of (H, W, 3) float arrays
-        Linear pictures.
+        Linear pictures; (H, W, 4) straight RGBA keeps its transparency in a GIF (a pixel
+        at least half opaque is shown) and is composited over black in an MP4, which has
+        no alpha.
     fps : float
         Frames per second.
     loop : bool
@@ -393,7 +405,16 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
 
     path = check_output(path, fps)
     suffix = path.suffix.lower()
-    pictures = np.stack([to_display(f) for f in frames])
+    frames = [np.asarray(f) for f in frames]
+    rgba = bool(frames) and frames[0].ndim == 3 and frames[0].shape[2] == 4
+    if rgba and suffix == ".gif":
+        pictures = np.stack([np.concatenate(
+            [to_display(f[:, :, :3]),
+             np.where(f[:, :, 3:] >= 0.5, np.uint8(255), np.uint8(0))], axis=2) for f in frames])
+    elif rgba:
+        pictures = np.stack([to_display(f[:, :, :3] * f[:, :, 3:]) for f in frames])
+    else:
+        pictures = np.stack([to_display(f) for f in frames])
     try:
         with atomic_path(path, error=lambda why: f"-o {path}: cannot write the animation ({why})") as tmp:
             if suffix == ".gif":
@@ -404,7 +425,8 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
                 images = [Image.fromarray(p) for p in pictures]
                 with open(tmp, "wb") as fh:
                     images[0].save(fh, format="GIF", save_all=True, append_images=images[1:],
-                                   duration=1000.0 / fps, loop=0 if loop else 1)
+                                   duration=1000.0 / fps, loop=0 if loop else 1,
+                                   **({"disposal": 2} if rgba else {}))
             else:
                 h, w = pictures.shape[1:3]
                 pictures = np.pad(pictures, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")

@@ -391,7 +391,7 @@ def _json_entries(path, text):
 # -- one frame (runs on a worker) ------------------------------------------------------
 
 
-_CORE_FILES = ("result.png", "color_warp.png", "alpha.png", "uncovered.png")
+_CORE_FILES = ("result.png", "color_warp.png", "seam.png", "uncovered.png")
 _RGBN_FILES = ("warped_albedo.png", "warped_normals.png", "residue.png")
 
 
@@ -399,7 +399,7 @@ def frame_is_complete(folder) -> bool:
     """Whether ``folder`` holds a finished frame.
 
     It must hold a ``report.json`` that reads as a JSON object and every picture
-    that such a run writes (``result.png``, ``color_warp.png``, ``alpha.png``,
+    that such a run writes (``result.png``, ``color_warp.png``, ``seam.png``,
     ``uncovered.png``, and for relit or relighted frames ``warped_albedo.png``,
     ``warped_normals.png``, ``residue.png``), each a whole PNG file (its chunks and
     checksums intact, up to its end marker) of the size the report gives.

@@ -1125,14 +1125,22 @@ class RGBNImage:
     normals : (H, W, 3) float32 array or None
         Unit normals, zero outside ``mask``. None together with ``albedo``.
     shaded : (H, W, 3) float32 array
-        The photo I, linear.
+        The photo I, linear, straight (not premultiplied). An (H, W, 4) array is RGBA: its
+        fourth channel becomes ``alpha``.
     mask : (H, W) bool array, optional
-        Where albedo and normals are known; all True when not given.
+        Where albedo and normals are known; all True when not given (``alpha > 0`` for a
+        picture with an alpha channel).
     saturated : (H, W) bool array, optional
         Stored top code in any channel of ``shaded``; computed from
         ``shaded >= 1`` when not given.
     encoding : ImageEncoding, optional
         How ``shaded`` was stored (outputs are written the same way).
+    sources : dict, optional
+        Labels of the files the buffers came from, for messages.
+    alpha : (H, W) float array, optional
+        The picture's opacity in [0, 1] (a sprite's transparency), straight: colours are
+        not multiplied by it. None for an opaque picture. A warp carries it with the
+        colours and writes RGBA outputs (docs/rgba.md).
 
     Conventions: normals in the OpenGL frame (x right, y up, z toward the viewer).
     """
@@ -1144,6 +1152,7 @@ class RGBNImage:
     saturated: np.ndarray | None = None
     encoding: ImageEncoding = field(default=LINEAR_FLOAT)
     sources: dict = field(default_factory=dict, repr=False)
+    alpha: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         # The one check of buffers given as arrays (the library's way in), with the file
@@ -1151,17 +1160,25 @@ class RGBNImage:
         # or infinity in the photo (nor in the albedo where it is used), masks without NaN.
         # Buffers load_rgbn decoded itself were checked as they were read.
         given = self.shaded
+        if np.ndim(given) == 3 and np.shape(given)[2] == 4:  # RGBA: the alpha is split off
+            rgba = _float_values("shaded", given)
+            if self.alpha is None:
+                self.alpha = rgba[:, :, 3]
+            given = rgba[:, :, :3]
         grey = np.ndim(given) == 2 or (np.ndim(given) == 3 and np.shape(given)[2] == 1)
         self.shaded = _float_image("shaded", given)
         h, w = self.shaded.shape[:2]
         if id(given) not in _OWNED:
             _refuse_non_finite("shaded", self.shaded, None)
+        if self.alpha is not None:
+            self.alpha = _alpha_values(self.sources.get("alpha", "alpha"), self.alpha, (h, w))
         if (self.albedo is None) != (self.normals is None):
             raise InputError("albedo and normals go together: give both (RGBN image) or neither "
                              "(plain picture, colour-only warping)")
         mask_given = self.mask is not None
         if self.mask is None:
-            self.mask = np.ones((h, w), bool)
+            # a sprite's albedo and normals are known where it is there at all
+            self.mask = np.ones((h, w), bool) if self.alpha is None else self.alpha > 0
         self.mask = _mask_values("mask", self.mask)
         if self.mask.shape != (h, w):
             raise InputError(f"mask has shape {self.mask.shape} but shaded is {h}x{w}")
@@ -1172,6 +1189,8 @@ class RGBNImage:
             raise InputError(f"saturated has shape {self.saturated.shape} but shaded is {h}x{w}")
         if self.albedo is not None:
             given_albedo = self.albedo
+            if np.ndim(given_albedo) == 3 and np.shape(given_albedo)[2] == 4:
+                given_albedo = np.asarray(given_albedo)[:, :, :3]  # the picture's alpha is shaded's
             self.albedo = _float_image("albedo", given_albedo)
             self.normals = _float_image("normals", self.normals, normals=True)
             for name in ("albedo", "normals"):
@@ -1199,6 +1218,11 @@ class RGBNImage:
         return self.shaded.shape[:2]
 
     @property
+    def has_alpha(self) -> bool:
+        """Whether the picture has an alpha channel (False: opaque)."""
+        return self.alpha is not None
+
+    @property
     def has_normals(self) -> bool:
         """Whether albedo and normals are present (False: a plain picture)."""
         return self.normals is not None
@@ -1211,6 +1235,21 @@ class RGBNImage:
 
 #: Rec. 709 luminance weights of linear RGB: the grey of a grey photo of a coloured object.
 LUMINANCE = (0.2126, 0.7152, 0.0722)
+
+
+def _alpha_values(name, value, shape):
+    """An alpha channel as a (H, W) float32 array in [0, 1]; refused (naming ``name``) when it
+    is not the picture's size, not finite, or outside [0, 1]."""
+    arr = np.asarray(_float_values(name, value), dtype=np.float32)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.shape != tuple(shape):
+        raise InputError(f"{name} has shape {arr.shape} but the picture is {shape[0]}x{shape[1]}: "
+                         "give one opacity per pixel, (H, W)")
+    if not np.isfinite(arr).all() or arr.min(initial=0.0) < 0.0 or arr.max(initial=0.0) > 1.0:
+        raise InputError(f"{name}: opacity must be finite and in [0, 1] (0 transparent, 1 opaque); "
+                         "clip or rescale it")
+    return np.ascontiguousarray(arr)
 
 
 def _grey_albedo(albedo, sources):
@@ -1338,12 +1377,16 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
                    (("shaded", shaded), ("albedo", albedo), ("normals", normals), ("mask", mask))},
                   max_pixels=max_pixels)
     shaded_img, enc, s_label, sat = _load_colour("shaded", shaded, colorspace, max_pixels)
-    shaded_img = _drop_alpha(shaded_img)
+    # the picture's transparency is the shaded file's alpha channel (docs/rgba.md); an
+    # albedo's alpha says the same about the same sprite and is not needed beside it
+    shaded_img, opacity = _split_alpha(shaded_img)
+    if opacity is not None:
+        sources["alpha"] = f"{s_label} (its alpha channel)"
     h, w = shaded_img.shape[:2]
     buffers = {}
     if albedo is not None:
         a_img, a_enc, a_label, _ = _load_colour("albedo", albedo, colorspace, max_pixels)
-        a_img = _drop_alpha(a_img)
+        a_img, _ = _split_alpha(a_img)
         # a grey photo goes with an RGB albedo (documented; grey is repeated to RGB below)
         _same_size(a_label, a_img, s_label, shaded_img, channels=shaded_img.shape[2] != 1)
         if isinstance(normals, (str, os.PathLike)):
@@ -1394,7 +1437,7 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         _UNIT[id(unit[0])] = unit[1]
     try:
         return RGBNImage(buffers.get("albedo"), buffers.get("normals"), shaded_img, mask=mask,
-                         saturated=sat, encoding=enc, sources=sources)
+                         saturated=sat, encoding=enc, sources=sources, alpha=opacity)
     finally:
         _OWNED.difference_update(id(a) for a in own)
         if unit is not None:
@@ -1413,8 +1456,12 @@ def _refuse_non_finite(label, image, mask):
                          "fill those pixels")
 
 
-def _drop_alpha(img):
-    return img[:, :, :3] if img.shape[2] == 4 else img
+def _split_alpha(img):
+    """(colour (H, W, C), alpha (H, W) or None) of a decoded picture: RGBA's fourth channel
+    apart (a copy, so the colour stays a view of the decoded array)."""
+    if img.shape[2] in (2, 4):  # grey + alpha, RGBA
+        return img[:, :, :-1], np.ascontiguousarray(img[:, :, -1])
+    return img, None
 
 
 def _same_size(label_a, a, label_b, b, channels=False):

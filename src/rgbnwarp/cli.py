@@ -648,7 +648,7 @@ def _add_warp(sub):
         "the deformed region with the light estimated from the sketch's strokes (or --lighting),\n"
         "add the residue back and compose it over the untouched rest. Without --albedo/--normals\n"
         "the colours alone are warped. Writes result, color_warp, warped_albedo, warped_normals,\n"
-        "residue, alpha, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
+        "residue, seam, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
         "--layers adds an OpenRaster file for Krita/GIMP. The pictures and the sketch come from a\n"
         "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.",
         formatter_class=_Formatter,

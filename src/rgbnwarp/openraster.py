@@ -315,7 +315,8 @@ def result_layers(res, *, normals_y="up"):
     ==================  ==========  ==========================================================
     seam                hidden      the seam mask: white, alpha = the mask (a selection)
     uncovered           hidden      Γ, what the object no longer covers: white, alpha = Γ
-    result              visible     the relit result (selected: the active layer)
+    result              visible     the relit result (selected: the active layer); a picture
+                                    with an alpha channel keeps it on the colour layers
     colour-only warp    hidden      the colours warped without relighting (relit warps)
     warped normals      hidden      ``(n + 1) / 2``, transparent where unknown (relit warps)
     original            visible     the input picture, under the result
@@ -356,13 +357,23 @@ def result_layers(res, *, normals_y="up"):
     dt = np.dtype(depth)
     where = Path("layer.png")
 
-    def colour(name, src=None):
+    def colour(name, src=None, src_alpha=None):
         rows = _field_rows(res, name) if src is None else (lambda r0, r1: src[r0:r1])
+        # a picture with an alpha channel: the warped one on the warp's layers, the input's
+        # on the original (straight colour, as OpenRaster stores it); else opaque
+        if src is None and res.opacity is not None:
+            alpha_rows = _field_rows(res, "opacity")
+        elif src is not None and src_alpha is not None:
+            alpha_rows = (lambda r0, r1: src_alpha[r0:r1])
+        else:
+            alpha_rows = None
 
         def coded(r0, r1):
             codes = B.image_codes(where, rows(r0, r1), png)
-            # opaque; an RGBA input's alpha goes here once pictures carry one
-            return _with_alpha(codes, np.full(codes.shape[:2], top, dt))
+            if alpha_rows is None:
+                return _with_alpha(codes, np.full(codes.shape[:2], top, dt))
+            a = np.asarray(alpha_rows(r0, r1), dtype=np.float32)
+            return _with_alpha(codes, np.rint(np.clip(a, 0, 1) * top).astype(dt))
 
         return coded
 
@@ -389,13 +400,17 @@ def result_layers(res, *, normals_y="up"):
         return coded
 
     relit = res.warped_normals is not None
-    layers = [Layer(LAYER_NAMES["seam"], mask("alpha"), visible=False),
+    layers = [Layer(LAYER_NAMES["seam"], mask("seam"), visible=False),
               Layer(LAYER_NAMES["uncovered"], mask("uncovered"), visible=False),
               Layer(LAYER_NAMES["result"], colour("result"), visible=True, selected=True)]
     if relit:
         layers += [Layer(LAYER_NAMES["color_warp"], colour("color_warp"), visible=False),
                    Layer(LAYER_NAMES["warped_normals"], normals(), visible=False)]
-    layers.append(Layer(LAYER_NAMES["original"], colour(None, np.asarray(res.original)), visible=True))
+    original_alpha = getattr(res, "original_opacity", None)
+    layers.append(Layer(LAYER_NAMES["original"],
+                        colour(None, np.asarray(res.original),
+                               None if original_alpha is None else np.asarray(original_alpha)),
+                        visible=True))
     return layers
 
 

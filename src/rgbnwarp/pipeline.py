@@ -79,7 +79,7 @@ from .buffers import LINEAR_FLOAT, RGBNImage
 from .errors import CurveError, InputError, LightingError
 
 __all__ = ["WarpOptions", "WarpResult", "warp", "estimate_light", "auto_field_step", "light_direction", "EXACT_PIXELS",
-           "WindowedResult", "check_warp_memory", "strokes_give_light"]
+           "WindowedResult", "check_warp_memory", "strokes_give_light", "premultiplied"]
 
 #: Windows of at most this many pixels get the exact field (step 1); larger ones the coarse
 #: lattice with refinement (:func:`auto_field_step`).
@@ -93,14 +93,16 @@ class WarpResult:
     Attributes
     ----------
     result : (H, W, 3) float32
-        The final picture, linear.
+        The final picture, linear (straight: not multiplied by ``opacity``).
     color_warp : (H, W, 3) float32
         The plain colour warp of the shaded picture, for comparison.
     warped_albedo, warped_normals, residue : (H, W, 3) float32 or None
         The warped buffers (None in colour-only mode); normals are zero where
         unknown; ``residue`` is the transported R.
-    alpha : (H, W) float32
-        Seam mask in [0, 1] (along L and where W read outside the picture).
+    seam : (H, W) float32
+        Seam mask in [0, 1] (along L and where W read outside the picture): where the
+        composite may break and a user may refine it. Not the picture's transparency
+        (that is ``opacity``); written as ``seam.png``.
     uncovered : (H, W) bool
         Γ: what the deformed objects no longer cover (filled in ``result``
         unless ``fill="none"``).
@@ -128,6 +130,15 @@ class WarpResult:
         bits) when first read.
     original : (H, W, 3) float32 or None
         The shaded input itself (not a copy), for comparison.
+    opacity : (H, W) float32 or None
+        The picture's alpha, warped (docs/rgba.md), for an input with an alpha channel
+        (:attr:`rgbnwarp.buffers.RGBNImage.alpha`); None for an opaque one. Carried with the
+        colours (premultiplied, so that transparent pixels' colours do not bleed), times
+        ``coverage`` along the new outline, and Γ's filled like its colours: transparent
+        where the background was. ``result``, ``color_warp``, ``warped_albedo`` and
+        ``residue`` are straight (divided by it; 0 where it is 0).
+    original_opacity : (H, W) float32 or None
+        The input's alpha itself (not a copy), beside ``original``.
 
     In a notebook the result displays itself (:mod:`rgbnwarp.display`):
     input | colour-only | relit | residue, and the report's key figures.
@@ -141,7 +152,7 @@ class WarpResult:
     warped_albedo: np.ndarray | None
     warped_normals: np.ndarray | None
     residue: np.ndarray | None
-    alpha: np.ndarray
+    seam: np.ndarray
     uncovered: np.ndarray
     known: np.ndarray
     lighting: object = None
@@ -151,6 +162,8 @@ class WarpResult:
     residue_split: np.ndarray | None = None
     original: np.ndarray | None = field(default=None, repr=False)
     coverage: np.ndarray | None = None
+    opacity: np.ndarray | None = None
+    original_opacity: np.ndarray | None = field(default=None, repr=False)
 
     def _repr_png_(self):
         from .display import warp_result_png
@@ -208,10 +221,23 @@ def as_rgbn(rgbn):
     if isinstance(rgbn, RGBNImage):
         return rgbn
     arr = np.asarray(rgbn)
-    if arr.ndim == 3 and arr.shape[2] in (1, 3):
+    if arr.ndim == 3 and arr.shape[2] in (1, 3, 4):  # (4: RGBA, straight)
         return RGBNImage(None, None, _float_values("rgbn (a plain picture)", arr))
     raise InputError("rgbn must be an RGBNImage (rgbnwarp.buffers.load_rgbn) or a plain (H, W, 3) "
-                     f"picture, got {type(rgbn).__name__} {getattr(arr, 'shape', '')}")
+                     f"or RGBA (H, W, 4) picture, got {type(rgbn).__name__} {getattr(arr, 'shape', '')}")
+
+
+def premultiplied(rgbn):
+    """``(shaded, albedo)`` of an RGBNImage as a warp reads them: multiplied by its alpha
+    (new arrays) when it has one, else its own (albedo None for a plain picture).
+
+    A caller that passes ``initial_split`` to :func:`warp` for a picture with an alpha channel
+    makes it from these (:func:`rgbnwarp.light.split_residue`)."""
+    shaded, albedo = rgbn.shaded, rgbn.albedo
+    if rgbn.alpha is None:
+        return shaded, albedo
+    a = np.asarray(rgbn.alpha, np.float32)[:, :, None]
+    return shaded * a, None if albedo is None else albedo * a
 
 
 def as_sketch(sketch):
@@ -694,7 +720,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         :func:`rgbnwarp.light.split_residue` of this picture under
         ``lighting``, for a caller that warps one picture under one light many
         times (the editor's live preview keeps it): copied, never modified, so
-        the result is the one computed without it. Needs ``lighting``.
+        the result is the one computed without it. Needs ``lighting``. For a picture
+        with an alpha channel, of its premultiplied buffers (:func:`premultiplied`).
     **changes
         Any :class:`WarpOptions` field (``relight=False``, ``fill="ns"``,
         ``light=(azimuth, elevation)``, ``field_step=1``, ``tile=1024``, ...), applied
@@ -773,8 +800,18 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     # residue split (48 B/px) is never held over the box: made again when it is read
     # (_WarpState.transported_split). Later steps and a new light read the state's.
     keep_split = not (tile is not None and len(sketch.steps) == 1 and new_dir is None)
+    straight = opacity = None
+    if rgbn.alpha is not None:
+        # a picture with an alpha channel is warped and relit premultiplied (docs/rgba.md):
+        # a transparent pixel's colour, whatever it holds, is 0 and does not bleed into the
+        # bilinear samples, the fill or the soft outline; the outputs are divided back
+        opacity = np.ascontiguousarray(rgbn.alpha, dtype=np.float32)
+        straight = (shaded, albedo0)
+        shaded = shaded * opacity[:, :, None]
+        if albedo0 is not None:
+            albedo0 = albedo0 * opacity[:, :, None]  # (as premultiplied(rgbn) makes them)
     state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, relit_mode,
-                       keep_split=keep_split)
+                       keep_split=keep_split, opacity=opacity, straight=straight)
     if new_dir is not None:  # global mode relights every known pixel: the box is the picture
         clock.start("residue", "residue of the shading model")
         state.ensure((0, 0, w, h))
@@ -788,8 +825,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             # does the same. The surface is integrated once: light.visibility remembers it.)
             clock.start("shadows", "cast shadows of the old light")
             seen0 = SH.visibility(normals0, mask0, lighting.direction)
-            gain = SH.direct_gain(shaded, albedo0, normals0, lighting, mask=mask0, visibility=seen0,
-                                  saturated=rgbn.saturated)
+            gain = SH.direct_gain(*(straight or (shaded, albedo0)), normals0, lighting, mask=mask0,
+                                  visibility=seen0, saturated=rgbn.saturated)  # (straight colours)
             SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=gain)
             state.unshadow = (seen0, gain)
     prev_is_color = True  # until the first relit step, result == color
@@ -799,7 +836,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
 
     for index, step in enumerate(sketch.steps):
         tag = f"step {index + 1}/{len(sketch.steps)}"
-        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad, relit_mode)
+        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad, relit_mode,
+                             opacity=straight is not None)
         moved = _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting,
                                 prev_is_color)
         prev_is_color = moved.prev_is_color
@@ -831,7 +869,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
         "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
-                  "encoding": rgbn.encoding.to_dict()},
+                  "encoding": rgbn.encoding.to_dict(),
+                  **({"alpha": True} if rgbn.alpha is not None else {})},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
         "light_confidence": SH.confidence_summary(lighting) if lighting is not None and relit_mode else None,
         "new_lighting": new_lighting.to_dict() if new_lighting is not None else None,
@@ -885,7 +924,8 @@ class _StepMotion:
     depth: dict | None = None  # the scale depth model's relief and Hessian error (its report)
 
 
-def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False):
+def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False,
+                   opacity=False):
     """Constraints (paper section 5.1), the fitted field (5.2), the field's window (Λ and the
     soft band beyond L) and the box the step writes, blends and fills (what it reads is added
     once the field is known)."""
@@ -930,6 +970,8 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
         reach = (cov > 0) | (carry > 0)
         on[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] = reach
         layer = C.OutlineLayer(on, cov[reach], (x0, y0), relit, carry=carry[reach])
+        if opacity:  # the picture's alpha there, transported with the band (streaming.band_layer)
+            layer.opacity = np.full((len(layer), 1), np.nan, np.float32)
     return _StepGeometry(cons, fld, (x0, y0, x1, y1), win, gstep, region_full[y0:y1, x0:x1],
                          region_full, gamma_full, need, layer)
 
@@ -1020,7 +1062,7 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         reads = region if geo.layer is None else region | geo.layer.band
         need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
     if index:  # a later step reads a snapshot of the state before it (taken below)
-        state.src = state.src_color = None
+        state.src = state.src_color = state.ta_src = None
     if state.box is None or not _inside(need, state.box):
         clock.start("residue", f"{tag}: residue of the shading model over the step's box")
         state.ensure(need)
@@ -1058,6 +1100,8 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
                    prev_is_color=prev_is_color, lighting=lighting, hessian=grid.hessian,
                    height=height)
     clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
+    if state.ta is not None:  # the picture's alpha, bilinear like the (premultiplied) colours
+        D.warp_step_colors(state.ta_src, state.ta, F, J, region, origin=(x0, y0), **box_kw)
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
     if not relit_mode:
@@ -1108,7 +1152,7 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
     x0, y0, x1, y1 = geo.window
     bx, by = state.origin  # (a tiled step may have grown the box)
     box = state.box
-    alpha, color = state.alpha, state.color
+    seam_state, color = state.seam, state.color
     clock.start("compose", f"{tag}: seam mask")
     curves = geo.cons.curves
     # the seam is L (the moving boundary); the fixed arc joins with C¹ continuity. L lies
@@ -1118,7 +1162,7 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
     out_win[y0 - sy0:y1 - sy0, x0 - sx0:x1 - sx0] = outside  # False off Λ
     seam = C.seam_mask(out_win.shape, [curves.target - (sx0, sy0)], outside=out_win,
                        width=opt.seam_width, closed=bool(curves.closed))
-    a_win = alpha[sy0 - by:sy1 - by, sx0 - bx:sx1 - bx]
+    a_win = seam_state[sy0 - by:sy1 - by, sx0 - bx:sx1 - bx]
     np.maximum(a_win, seam, out=a_win)
 
     gamma = np.ascontiguousarray(_crop(geo.gamma_full, box))
@@ -1133,9 +1177,11 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
         # background is left) what the mask says is object; the box holds Γ's fill window
         # (compose.fill_margin), so the same bits as on the whole picture
         # (the relit result the same way as the colour warp, from one geometry)
+        # (the picture's alpha filled the same way: transparent where the background is)
         C.fill_uncovered(color, gamma, opt.fill, out=color, exclude=region_box,
                          avoid=state.buf.known if relit_mode else None, seed=index,
-                         also=(state.buf.result,) if relit_mode else ())
+                         also=((state.buf.result,) if relit_mode else ())
+                         + ((state.ta,) if state.ta is not None else ()))
         if relit_mode:
             buf = state.buf
             gx0, gy0, gx1, gy1 = mask_box(gamma)
@@ -1157,6 +1203,11 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
     layer = geo.layer
     if layer is not None and len(layer):
         clock.start("outline", f"{tag}: blending the soft outline ({len(layer)} px)")
+        ys, xs = layer.rows - by, layer.cols - bx
+        if state.ta is not None:
+            # over a transparent background the object's near field has nothing to fall on:
+            # what the layer carries beyond its coverage goes as the under picture is opaque
+            layer.carry = layer.carry * state.ta[ys, xs, 0]
         layer.blend(color, layer.color, (bx, by))  # (the colour warp: as colour-only mode's)
         if relit_mode:
             # the relit picture only over what is not known: a blended pixel's buffers could
@@ -1165,8 +1216,10 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
             # band it stays hard
             layer.keep_hard(state.buf.known[layer.rows - by, layer.cols - bx])
             layer.blend(state.buf.result, layer.result, (bx, by))
-        ys, xs = layer.rows - by, layer.cols - bx
         cov[ys, xs] = layer.alpha + (np.float32(1.0) - layer.alpha) * cov[ys, xs]
+        if state.ta is not None:  # the new outline's coverage times the layer's own alpha
+            a = layer.alpha[:, None]
+            state.ta[ys, xs] = a * layer.opacity + (np.float32(1.0) - a) * state.ta[ys, xs]
     clock.stop()
     return n_gamma
 
@@ -1239,8 +1292,14 @@ class _WarpState:
     """
 
     def __init__(self, shaded, albedo, normals, mask, lighting, initial_split, relit, *,
-                 keep_split=True):
+                 keep_split=True, opacity=None, straight=None):
         self.shaded, self.albedo, self.normals, self.mask = shaded, albedo, normals, mask
+        # a picture with an alpha channel: ``shaded`` and ``albedo`` are premultiplied,
+        # ``straight`` the inputs' own (shaded, albedo); ``ta`` the alpha over the box,
+        # (h, w, 1), transported and filled like the colours, ``ta_src`` what a step reads
+        self.opacity = opacity
+        self.original_shaded, self.original_albedo = straight if straight is not None else (shaded, albedo)
+        self.ta = self.ta_src = None
         self.lighting, self.initial_split, self.relit = lighting, initial_split, relit
         # False: the residue split is not held (``split`` None; a one-step tiled warp relights
         # block by block); ``split_recipe`` says how transported_split makes it again
@@ -1249,7 +1308,7 @@ class _WarpState:
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
-        self.alpha = self.uncovered = self.coverage = None
+        self.seam = self.uncovered = self.coverage = None
         self.step = 0  # index of the step running (0: src is the original itself)
         self.unshadow = None  # (old light's visibility, direct gain) the original split is taken by
 
@@ -1327,9 +1386,9 @@ class _WarpState:
         new = _union(self.box, need)
         old, ob = self, self.box
         src0, buf, split = self.original(new)
-        alpha = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
-        uncovered = np.zeros(alpha.shape, bool)
-        coverage = np.zeros(alpha.shape, np.float32)
+        seam = np.zeros((new[3] - new[1], new[2] - new[0]), np.float32)
+        uncovered = np.zeros(seam.shape, bool)
+        coverage = np.zeros(seam.shape, np.float32)
 
         def paste(dst, a):
             _crop(dst, (ob[0] - new[0], ob[1] - new[1], ob[2] - new[0], ob[3] - new[1]))[...] = a
@@ -1350,8 +1409,19 @@ class _WarpState:
             # old box it is the original's, which the new outputs hold before the old box is
             # pasted into them
             src = buf.copy()
+        ta = ta_src = None
+        if self.opacity is not None:
+            ta = np.array(_crop(self.opacity, new)[:, :, None], dtype=np.float32, order="C")
+            if ob is None or self.step == 0:
+                ta_src = _crop(self.opacity, new)[:, :, None]  # (a view: read only)
+            elif old.ta_src is not None:
+                ta_src = ta.copy()  # (the state before the step, pasted below)
         if ob is not None:
-            paste(alpha, old.alpha)
+            if ta is not None:
+                paste(ta, old.ta)
+                if ta_src is not None and self.step > 0:
+                    paste(ta_src, old.ta_src)
+            paste(seam, old.seam)
             paste(uncovered, old.uncovered)
             paste(coverage, old.coverage)
             paste_state(buf, old.buf if self.relit else old.color)
@@ -1359,7 +1429,8 @@ class _WarpState:
                 paste(split, old.split)
             if src is not None and src is not src0:
                 paste_state(src, old.src if self.relit else old.src_color)
-        self.box, self.alpha, self.uncovered, self.coverage = new, alpha, uncovered, coverage
+        self.box, self.seam, self.uncovered, self.coverage = new, seam, uncovered, coverage
+        self.ta, self.ta_src = ta, ta_src
         if self.relit:
             self.src, self.buf, self.split, self.color = src, buf, split, buf.color
         else:
@@ -1388,6 +1459,8 @@ class _WarpState:
             self.src = self.buf.copy()
         else:
             self.src_color = self.color.copy()
+        if self.ta is not None:
+            self.ta_src = self.ta.copy()
 
 
 class _Lazy:
@@ -1411,8 +1484,8 @@ class _Lazy:
 
 
 _PENDING = object()
-_LAZY_FIELDS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
-                "uncovered", "known", "residue_split", "coverage")
+_LAZY_FIELDS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
+                "uncovered", "known", "residue_split", "coverage", "opacity")
 
 
 class WindowedResult(WarpResult):
@@ -1433,10 +1506,12 @@ class WindowedResult(WarpResult):
         super().__init__(
             result=_PENDING, color_warp=_PENDING,
             warped_albedo=_PENDING if relit else None, warped_normals=_PENDING if relit else None,
-            residue=_PENDING if relit else None, alpha=_PENDING, uncovered=_PENDING,
+            residue=_PENDING if relit else None, seam=_PENDING, uncovered=_PENDING,
             known=_PENDING, lighting=lighting, new_lighting=new_lighting, report=report,
             encoding=rgbn.encoding, residue_split=_PENDING if relit else None,
-            original=state.shaded, coverage=_PENDING)
+            original=state.original_shaded, coverage=_PENDING,
+            opacity=_PENDING if state.opacity is not None else None,
+            original_opacity=state.opacity)
 
     def pending(self, name):
         """True while field ``name`` is still held as input + box (not made full yet)."""
@@ -1450,9 +1525,9 @@ class WindowedResult(WarpResult):
         s = self._state
         relit = s.relit
         win = {"result": s.buf.result if relit else s.color, "color_warp": s.color,
-               "alpha": s.alpha, "uncovered": s.uncovered, "coverage": s.coverage,
-               "known": s.buf.known if relit else np.zeros(s.alpha.shape, bool)}
-        base = {"result": s.shaded, "color_warp": s.shaded, "alpha": None, "uncovered": None,
+               "seam": s.seam, "uncovered": s.uncovered, "coverage": s.coverage,
+               "known": s.buf.known if relit else np.zeros(s.seam.shape, bool)}
+        base = {"result": s.shaded, "color_warp": s.shaded, "seam": None, "uncovered": None,
                 "coverage": None, "known": s.mask if relit else None}
         if relit:
             win.update(warped_albedo=s.buf.albedo, warped_normals=s.buf.normals,
@@ -1463,6 +1538,9 @@ class WindowedResult(WarpResult):
                         residue=s.residue_rows,
                         residue_split=(s.initial_split if s.initial_split is not None else
                                        (lambda r0, r1: s.original_split((0, r0, s.shape[1], r1))[0])))
+        if s.opacity is not None:
+            return _straight_parts(s, name, base[name], win[name]) if name != "opacity" else (
+                s.opacity, s.box, s.ta[:, :, 0])
         return base[name], s.box, win[name]
 
     def _materialise(self, name):
@@ -1512,26 +1590,66 @@ def _result(state, rgbn, lighting, new_lighting, report):
         return WindowedResult(state, rgbn, lighting, new_lighting, report)
     relit = state.relit
     buf = state.buf
-    if relit and state.split is None:  # the split made when it is read
-        return _SplitOnRead(
-            state, result=buf.result, color_warp=state.color, warped_albedo=buf.albedo,
-            warped_normals=buf.normals, residue=buf.residue, alpha=state.alpha,
-            uncovered=state.uncovered, known=buf.known, lighting=lighting,
-            new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
-            original=state.shaded, coverage=state.coverage)
-    return WarpResult(
+    fields = dict(
         result=buf.result if relit else state.color, color_warp=state.color,
         warped_albedo=buf.albedo if relit else None, warped_normals=buf.normals if relit else None,
-        residue=buf.residue if relit else None, alpha=state.alpha, uncovered=state.uncovered,
+        residue=buf.residue if relit else None, seam=state.seam, uncovered=state.uncovered,
         known=buf.known if relit else np.zeros((h, w), bool), lighting=lighting,
         new_lighting=new_lighting, report=report, encoding=rgbn.encoding,
-        residue_split=state.split if relit else None, original=state.shaded,
-        coverage=state.coverage)
+        original=state.original_shaded, coverage=state.coverage,
+        original_opacity=state.opacity)
+    if state.opacity is not None:  # the premultiplied state divided by the warped alpha
+        a = state.ta[:, :, 0]
+        for name in _PREMULTIPLIED:
+            if fields[name] is not None:
+                fields[name] = _unpremultiply(fields[name], a)
+        fields["opacity"] = np.ascontiguousarray(a)
+    if relit and state.split is None:  # the split made when it is read
+        return _SplitOnRead(state, **fields)
+    return WarpResult(residue_split=state.split if relit else None, **fields)
+
+
+#: The fields a warp of a picture with an alpha channel holds premultiplied (colour times
+#: alpha) while it runs, and gives straight.
+_PREMULTIPLIED = ("result", "color_warp", "warped_albedo", "residue")
+
+#: Below this opacity a pixel's colour is not divided out (0): nothing of it is seen, and
+#: the quotient of two vanishing numbers would be noise.
+_MIN_OPACITY = 1e-6
+
+
+def _unpremultiply(values, alpha):
+    """Straight colour ``values / alpha`` ((h, w, 3) by (h, w)) where ``alpha`` is at least
+    :data:`_MIN_OPACITY`, 0 elsewhere; a new float32 array."""
+    a = np.asarray(alpha, dtype=np.float32)[:, :, None]
+    out = np.zeros(np.shape(values), np.float32)
+    np.divide(values, a, out=out, where=a >= np.float32(_MIN_OPACITY))
+    return out
+
+
+def _straight_parts(s, name, base, window):
+    """:meth:`WindowedResult.parts` of a picture with an alpha channel: the premultiplied
+    fields straight (the input's straight pictures outside the box, 0 where transparent;
+    the box's divided by its warped alpha), the others as they are."""
+    if name not in _PREMULTIPLIED:
+        return base, s.box, window
+    a_box = s.ta[:, :, 0]
+    if name in ("result", "color_warp", "warped_albedo"):
+        full = s.original_albedo if name == "warped_albedo" else s.original_shaded
+
+        def rows(r0, r1):
+            # the input's own straight values outside the box (not re-divided: bit for bit)
+            return np.where(s.opacity[r0:r1, :, None] > 0, full[r0:r1], np.float32(0.0))
+    else:  # the residue, made from the premultiplied inputs band by band
+
+        def rows(r0, r1):
+            return _unpremultiply(base(r0, r1), s.opacity[r0:r1])
+    return rows, s.box, _unpremultiply(window, a_box)
 
 
 # -- writing the outputs ---------------------------------------------------------------
 
-OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                 "uncovered")
 
 
@@ -1539,9 +1657,9 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
 #: OpenRaster file ``--layers`` and ``batch --layers`` add); an output folder holding
 #: anything else is somebody else's and is refused rather than replaced.
 OUTPUT_NAMES = frozenset(
-    [f"{n}.png" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
+    [f"{n}.png" for n in ("result", "color_warp", "seam", "uncovered", "warped_albedo",
                           "warped_normals", "residue")]
-    + [f"{n}.npy" for n in ("result", "color_warp", "alpha", "uncovered", "warped_albedo",
+    + [f"{n}.npy" for n in ("result", "color_warp", "seam", "uncovered", "warped_albedo",
                             "warped_normals", "residue", "coverage")]
     + ["report.json", "layers.ora"])
 
@@ -1567,6 +1685,30 @@ def _windowed_bands(res, name, encode):
             codes[y0 - r0:y1 - r0, bx0:bx1] = encode(window[y0 - by0:y1 - by0])
         return codes
 
+    return bands
+
+
+#: The outputs that carry the picture's alpha as a fourth channel (RGBA files) when it has one.
+RGBA_OUTPUTS = ("result", "color_warp", "warped_albedo")
+
+
+def _with_alpha(res, name, encode):
+    """``bands(r0, r1)`` of an RGBA output: rows of field ``name`` (straight) with the warped
+    alpha beside them, encoded together (the alpha stored linear); from the full arrays, or
+    from a WindowedResult's input and box without a picture-sized array."""
+    def rows(field, r0, r1):
+        if not (isinstance(res, WindowedResult) and res._state is not None and res.pending(field)):
+            return np.asarray(getattr(res, field))[r0:r1]
+        outside, (bx0, by0, bx1, by1), window = res.parts(field)
+        vals = np.array(outside(r0, r1) if callable(outside) else outside[r0:r1], np.float32)
+        y0, y1 = max(r0, by0), min(r1, by1)
+        if y0 < y1:
+            vals[y0 - r0:y1 - r0, bx0:bx1] = window[y0 - by0:y1 - by0]
+        return vals
+
+    def bands(r0, r1):
+        return encode(np.concatenate([rows(name, r0, r1), rows("opacity", r0, r1)[:, :, None]],
+                                     axis=2))
     return bands
 
 
@@ -1620,8 +1762,10 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     ``result``, ``color_warp`` and ``warped_albedo`` use the shaded input's
     encoding and bit depth (float inputs give 16-bit sRGB PNGs);
     ``warped_normals`` is a 16-bit ``(n + 1) / 2`` map (black = unknown);
-    ``residue.png`` stores ``0.5 + R`` as 16-bit linear; ``alpha`` and
-    ``uncovered`` are 8-bit masks.
+    ``residue.png`` stores ``0.5 + R`` as 16-bit linear; ``seam`` and
+    ``uncovered`` are 8-bit masks. A picture with an alpha channel (``res.opacity``) gives
+    RGBA ``result``, ``color_warp`` and ``warped_albedo`` files, PNG and ``.npy``
+    (straight colour, the alpha stored linear; docs/rgba.md).
 
     A :class:`WindowedResult`'s PNGs are written a band of rows at a time
     (:func:`rgbnwarp.buffers.write_png_bands`) from the input's picture and the box's
@@ -1646,21 +1790,26 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     # codes with the box's pasted in: the same bytes either way, no picture-sized copy
     codes = {"result": lambda p, a: B.image_codes(p, a, png),
              "color_warp": lambda p, a: B.image_codes(p, a, png),
-             "alpha": lambda p, a: B.mask_codes(a),
+             "seam": lambda p, a: B.mask_codes(a),
              "uncovered": lambda p, a: B.mask_codes(a)}
     if has_buffers:
         codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
                      warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
                      residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
 
+    rgba = res.opacity is not None if not windowed else res._state.opacity is not None
+
     def png_job(name, encode):
         def job(path):
-            if windowed and res.pending(name):
+            if rgba and name in RGBA_OUTPUTS:
+                shape = res._state.shape if windowed else np.shape(res.opacity)
+                bands = _with_alpha(res, name, lambda a: encode(path, a))
+            elif windowed and res.pending(name):
                 shape = res._state.shape
                 bands = _windowed_bands(res, name, lambda a: encode(path, a))
             else:
                 arr = np.asarray(getattr(res, name))
-                want = 2 if name in ("alpha", "uncovered") else 3
+                want = 2 if name in ("seam", "uncovered") else 3
                 if arr.ndim != want or (want == 3 and arr.shape[2] != 3):
                     raise InputError(f"{name}: expected an array of shape (H, W{', 3' * (want == 3)}), "
                                      f"got {arr.shape}")
@@ -1672,12 +1821,16 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     jobs = {f"{name}.png": png_job(name, fn) for name, fn in codes.items()}
     if float_arrays:
         arrays = {"result": res.result, "color_warp": res.color_warp,
-                  "alpha": res.alpha, "uncovered": res.uncovered.astype(np.float32)}
+                  "seam": res.seam, "uncovered": res.uncovered.astype(np.float32)}
         if res.coverage is not None:  # the warped layers' coverage (the new outline's alpha)
             arrays["coverage"] = res.coverage
         if res.warped_albedo is not None:
             arrays.update(warped_albedo=res.warped_albedo, residue=res.residue,
                           warped_normals=res.warped_normals)
+        if rgba:  # straight RGBA, as the PNGs
+            for name in RGBA_OUTPUTS:
+                if name in arrays:
+                    arrays[name] = np.concatenate([arrays[name], res.opacity[:, :, None]], axis=2)
         for name, arr in arrays.items():
             jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
         if "warped_normals" in arrays:  # in the input's frame, like warped_normals.png

@@ -172,6 +172,8 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         else:
             out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
                                                origin=t_origin, **box_kw)
+        if getattr(state, "ta", None) is not None:  # the picture's alpha (pipeline._WarpState)
+            D.warp_step_colors(state.ta_src, state.ta, F, J, reg, origin=t_origin, **box_kw)
         outside[r0:r1, c0:c1] = out_t
         min_det, n_folded = min(min_det, md), n_folded + nf
         err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
@@ -248,6 +250,11 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
     bx, by = state.origin
     ys, xs = rr + origin[1] - by, cc + origin[0] - bx
     box_kw = {"box_origin": (bx, by), "image_shape": state.shape}
+    if getattr(state, "ta", None) is not None:  # the picture's alpha, carried by the layer too
+        kept = state.ta[ys, xs]
+        D.warp_step_colors(state.ta_src, state.ta, F, J, band, origin=origin, **box_kw)
+        layer.opacity[k] = state.ta[ys, xs]
+        state.ta[ys, xs] = kept
     if not relit:
         kept = state.color[ys, xs]
         D.warp_step_colors(state.src_color, state.color, F, J, band, origin=origin, **box_kw)

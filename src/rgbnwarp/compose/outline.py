@@ -199,6 +199,9 @@ class OutlineLayer:
         The band's pixels in the picture.
     color, result : (n, 3) float32 arrays
         The layer's colour warp and (relit) result there, NaN until transported.
+    opacity : (n, 1) float32 array or None
+        The picture's own alpha carried there, for a picture with an alpha channel (the
+        pipeline makes it; None otherwise).
     """
 
     def __init__(self, band, alpha, origin, relit, carry=None):
@@ -217,6 +220,7 @@ class OutlineLayer:
         self.index[rr, cc] = np.arange(rr.size, dtype=np.int32)
         self.color = np.full((rr.size, 3), np.nan, np.float32)
         self.result = np.full((rr.size, 3), np.nan, np.float32) if relit else None
+        self.opacity = None
 
     def __len__(self):
         return int(self.rows.size)

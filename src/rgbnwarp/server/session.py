@@ -44,10 +44,10 @@ from . import views as V
 __all__ = ["EditorSession", "Result", "VIEW_NAMES", "EXPORT_NAMES", "UPLOAD_SLOTS", "find_inputs"]
 
 #: Views the page can show of a result.
-VIEW_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+VIEW_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
               "uncovered", "grid", "jacobian")
 #: Buffers exported as files (the same names as ``rgbnwarp warp`` writes).
-EXPORT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
+EXPORT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
                 "uncovered")
 UPLOAD_SLOTS = ("shaded", "albedo", "normals", "mask")
 
@@ -92,19 +92,34 @@ def reduce_rgbn(rgbn, max_side):
     if factor <= 1.0:
         return rgbn, (1.0, 1.0)
     size = (max(1, round(w / factor)), max(1, round(h / factor)))
-    shaded = _resize(rgbn.shaded, size)
+    opacity = None
+    if rgbn.alpha is not None:  # averaged premultiplied: transparent pixels' colours do not bleed
+        opacity = _resize(rgbn.alpha, size)
+        shaded = _straight(_resize(rgbn.shaded * rgbn.alpha[:, :, None], size), opacity)
+    else:
+        shaded = _resize(rgbn.shaded, size)
     mask = _resize(rgbn.mask.astype(np.float32), size) > 0.5
     saturated = _resize(rgbn.saturated.astype(np.float32), size) > 0
     albedo = normals = None
     if rgbn.has_normals:
-        albedo = _resize(rgbn.albedo, size)
+        albedo = (_resize(rgbn.albedo, size) if opacity is None else
+                  _straight(_resize(rgbn.albedo * rgbn.alpha[:, :, None], size), opacity))
         normals = _resize(rgbn.normals, size)
         norm = np.linalg.norm(normals, axis=2)
         mask &= norm > 1e-3
         normals[~mask] = 0.0
     small = buffers.RGBNImage(albedo, normals, shaded, mask=mask, saturated=saturated,
-                              encoding=rgbn.encoding)
+                              encoding=rgbn.encoding,
+                              alpha=None if opacity is None else np.clip(opacity, 0.0, 1.0))
     return small, (size[0] / w, size[1] / h)
+
+
+def _straight(premultiplied, opacity):
+    """Straight colour of an averaged premultiplied picture (0 where nothing is opaque)."""
+    a = np.asarray(opacity, np.float32)[:, :, None]
+    out = np.zeros(premultiplied.shape, np.float32)
+    np.divide(premultiplied, a, out=out, where=a > 1e-6)
+    return out
 
 
 def scale_sketch(sk, scale):
@@ -746,7 +761,11 @@ class EditorSession:
         if cached is not lighting:
             small = self.small
             with _serial_kernels(self._small_preview()):
-                split = SH.split_residue(small.shaded, small.albedo, small.normals, lighting, small.mask)
+                # (of the premultiplied picture a warp of a picture with an alpha channel reads)
+                from ..pipeline import premultiplied
+
+                shaded, albedo = premultiplied(small)
+                split = SH.split_residue(shaded, albedo, small.normals, lighting, small.mask)
             self._split_cache = (lighting, split)
         return split
 
@@ -939,10 +958,10 @@ def unwarped(rgbn, lighting):
         res = residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting)
         res[~rgbn.mask] = 0.0
     return WarpResult(result=rgbn.shaded, color_warp=rgbn.shaded, warped_albedo=rgbn.albedo,
-                      warped_normals=rgbn.normals, residue=res, alpha=np.zeros((h, w), np.float32),
+                      warped_normals=rgbn.normals, residue=res, seam=np.zeros((h, w), np.float32),
                       uncovered=np.zeros((h, w), bool), known=rgbn.mask, lighting=lighting,
                       report={"mode": "none", "lighting": lighting.to_dict() if lighting else None},
-                      encoding=rgbn.encoding)
+                      encoding=rgbn.encoding, opacity=rgbn.alpha)
 
 
 def coordinate_map(res):
@@ -1014,8 +1033,8 @@ def render_view(res, view):
     base = V.srgb8(out.result)
     if view in ("warped_albedo", "warped_normals", "residue"):
         return base  # a colour-only warp has none of these: show the result
-    if view == "alpha":
-        return V.mask_over(base, out.alpha, color=(80, 200, 255))
+    if view == "seam":
+        return V.mask_over(base, out.seam, color=(80, 200, 255))
     if view == "uncovered":
         return V.mask_over(base, out.uncovered)
     from ..transport import identity_map, map_dw

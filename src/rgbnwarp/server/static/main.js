@@ -729,7 +729,7 @@ async function ensureApplied() {
 async function exportPng(all) {
   if (!(await ensureApplied())) return;
   const r = ed.result;
-  const exportable = ["result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha", "uncovered"];
+  const exportable = ["result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam", "uncovered"];
   const name = all ? "all" : (exportable.includes(ed.shown) ? ed.shown : "result");
   try {
     const res = await api(`/api/export/${r.id}/${name}`);
