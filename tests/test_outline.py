@@ -235,7 +235,7 @@ def test_coverage_is_saved_with_the_float_arrays(tmp_path):
     written = save_result(res, tmp_path / "out", float_arrays=True)
     got = np.load(written["coverage.npy"])
     np.testing.assert_array_equal(got, res.coverage)
-    assert "coverage.png" not in written  # (the picture's alpha is issue 27's)
+    assert "coverage.png" not in written  # (a picture's own alpha goes into RGBA outputs: docs/rgba.md)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert res.report["outline"] == C.RIM and res.report["steps"][0]["outline_pixels"] > 100

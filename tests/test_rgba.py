@@ -120,8 +120,7 @@ def test_grey_and_alpha_png_is_read_as_grey_with_alpha(tmp_path):
     pic = rgba_picture()
     grey = np.rint(pic[:, :, 1] * 255).astype(np.uint8)
     alpha = np.rint(pic[:, :, 3] * 255).astype(np.uint8)
-    ok, data = cv2.imencode(".png", np.stack([grey, grey, grey, alpha], axis=2))
-    # cv2 writes 4 channels; a grey+alpha PNG made by PNG's own colour type 4:
+    # a grey + alpha PNG (PNG colour type 4)
     B.write_png_bands(tmp_path / "ga.png", grey.shape, lambda r0, r1: np.stack([grey, alpha], 2)[r0:r1])
     rgbn = B.load_rgbn(None, None, tmp_path / "ga.png")
     assert rgbn.has_alpha
@@ -388,5 +387,41 @@ def test_editor_export_of_an_rgba_sprite_is_rgba(sprite_files, tmp_path):
         assert name == "seam.png"
         preview, _ = session.compute(sk, kind="preview")
         assert preview.warp.opacity is not None
+    finally:
+        session.close()
+
+
+def test_a_file_whose_alpha_is_out_of_range_is_refused_naming_it(tmp_path, capsys):
+    from rgbnwarp.cli import main
+
+    pic = rgba_picture()
+    pic[0, 0, 3] = 1.5
+    np.save(tmp_path / "bad.npy", pic)
+    with pytest.raises(InputError, match=r"shaded '.*bad\.npy' \(its alpha channel\): opacity must be "
+                                         r"finite and in \[0, 1\]"):
+        B.load_rgbn(None, None, tmp_path / "bad.npy")
+    sk = S.Sketch(steps=[S.Step(roi=np.array([[10.0, 6], [22, 6], [22, 18], [10, 18]]),
+                                target=np.array([[22.0, 6], [27, 12], [22, 18]]))])
+    S.save(sk, tmp_path / "sk.json")
+    rc = main(["warp", "--shaded", str(tmp_path / "bad.npy"), "--sketch", str(tmp_path / "sk.json"),
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "its alpha channel" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_editor_shows_a_sprite_over_a_checkerboard(sprite_files, tmp_path):
+    from rgbnwarp.server.session import EditorSession, render_view
+
+    f = sprite_files
+    session = EditorSession(sketch_path=tmp_path / "e" / "sketch.json")
+    try:
+        session.open_files(f / "shaded.png", f / "albedo.png", f / "normals.png", f / "mask.png")
+        res, _ = session.compute(json.loads((f / "sketch.json").read_text()), kind="full")
+        pic = render_view(res, "result")
+        assert pic.shape == SHAPE + (3,) and pic.dtype == np.uint8
+        # transparent: the two greys of the board; opaque: the result's own colour
+        assert len({tuple(pic[0, 0]), tuple(pic[0, 8])}) == 2
+        np.testing.assert_array_equal(pic[60, 60], B.linear_to_srgb8(np.clip(res.warp.result[60:61, 60:61], 0, 1))[0, 0])
     finally:
         session.close()

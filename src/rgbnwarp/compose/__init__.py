@@ -11,7 +11,7 @@ Three masks go with the result:
 
 - ``coverage``, the warped layers' coverage (:func:`outline_coverage`): 1 on Λ, falling to 0
   over the band beyond L with the exact area of each pixel inside Λ grown by the rim.
-- ``alpha``, the seam mask (:func:`seam_mask`): where the composite may break and a
+- ``seam``, the seam mask (:func:`seam_mask`): where the composite may break and a
   user may want to blend. It is 1 on the moving boundary L (the fixed arc joins with
   C¹ continuity and needs nothing) and where the warp read outside the picture,
   falling linearly to 0 over ``width`` pixels.

@@ -1019,13 +1019,25 @@ def fill_holes(mask):
     return pad[1:-1, 1:-1] != 2
 
 
+def _over_checker(picture, opacity, cell=8):
+    """A picture with an alpha channel shown over a grey checkerboard, as editors show
+    transparency (linear light); an opaque one (``opacity`` None) as it is."""
+    if opacity is None:
+        return picture
+    h, w = opacity.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    board = np.where((yy // cell + xx // cell) % 2 == 0, np.float32(0.21), np.float32(0.46))
+    a = np.asarray(opacity, np.float32)[:, :, None]
+    return np.asarray(picture, np.float32) * a + board[:, :, None] * (np.float32(1.0) - a)
+
+
 def render_view(res, view):
     """The (H, W, 3) uint8 picture of one view of a result."""
     out = res.warp
     if view in ("result", "color_warp"):
-        return V.srgb8(getattr(out, view))
+        return V.srgb8(_over_checker(getattr(out, view), out.opacity))
     if view == "warped_albedo" and out.warped_albedo is not None:
-        return V.srgb8(out.warped_albedo)
+        return V.srgb8(_over_checker(out.warped_albedo, out.opacity))
     if view == "warped_normals" and out.warped_normals is not None:
         return V.normals8(out.warped_normals)
     if view == "residue" and out.residue is not None:
