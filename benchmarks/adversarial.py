@@ -201,7 +201,7 @@ def case_relit_then_no_relight_same_out(tmp):
 
     def check():
         names = sorted(p.name for p in o.iterdir())
-        want = ["seam.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
+        want = ["color_warp.png", "report.json", "result.png", "seam.png", "uncovered.png"]
         return None if names == want else f"folder holds {names}"
     return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="success", check=check,
                 guard=[])

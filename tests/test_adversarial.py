@@ -100,7 +100,7 @@ def test_output_folder_holds_exactly_one_runs_files(scene, tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["mode"] == "color"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["seam.png", "color_warp.png", "report.json", "result.png", "uncovered.png"]
+    assert names == ["color_warp.png", "report.json", "result.png", "seam.png", "uncovered.png"]
 
 
 def test_output_folder_is_replaced_all_or_none(scene, tmp_path, capsys):

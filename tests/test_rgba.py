@@ -425,3 +425,21 @@ def test_the_editor_shows_a_sprite_over_a_checkerboard(sprite_files, tmp_path):
         np.testing.assert_array_equal(pic[60, 60], B.linear_to_srgb8(np.clip(res.warp.result[60:61, 60:61], 0, 1))[0, 0])
     finally:
         session.close()
+
+
+def test_an_ora_layer_is_a_sprite_only_when_it_is_transparent_somewhere(tmp_path):
+    from rgbnwarp.openraster import Layer, layer_sources, write_ora
+
+    pic = rgba_picture()
+    codes8 = B.image_codes(tmp_path / "x.png", pic, B.ImageEncoding("uint8", "srgb", 4, ".png"))
+    opaque = codes8.copy()
+    opaque[:, :, 3] = 255
+    path = write_ora(tmp_path / "s.ora", pic.shape[:2],
+                     [Layer("sprite", lambda r0, r1: codes8[r0:r1]),
+                      Layer("solid", lambda r0, r1: opaque[r0:r1])])
+    layers = {ly.name: ly for ly in layer_sources(path)}
+    sprite = B.load_rgbn(None, None, layers["sprite"])
+    assert sprite.has_alpha
+    np.testing.assert_array_equal(sprite.alpha, codes8[:, :, 3] / np.float32(255))
+    # every layer of an OpenRaster file is RGBA by the format: a fully opaque one is opaque
+    assert not B.load_rgbn(None, None, layers["solid"]).has_alpha

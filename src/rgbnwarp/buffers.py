@@ -1380,6 +1380,10 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
     # the picture's transparency is the shaded file's alpha channel (docs/rgba.md); an
     # albedo's alpha says the same about the same sprite and is not needed beside it
     shaded_img, opacity = _split_alpha(shaded_img)
+    if opacity is not None and hasattr(shaded, "read_stored") and bool(np.all(opacity == 1.0)):
+        # an OpenRaster layer is RGBA by the format's rule: a fully opaque one is an opaque
+        # picture (as the same codes in an RGB file), not a sprite
+        opacity = None
     if opacity is not None:
         sources["alpha"] = f"{s_label} (its alpha channel)"
     h, w = shaded_img.shape[:2]

@@ -650,7 +650,9 @@ def _add_warp(sub):
         "the colours alone are warped. Writes result, color_warp, warped_albedo, warped_normals,\n"
         "residue, seam, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
         "--layers adds an OpenRaster file for Krita/GIMP. The pictures and the sketch come from a\n"
-        "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.",
+        "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.\n"
+        "A --shaded picture with an alpha channel (a sprite) is warped with its transparency and\n"
+        "gives RGBA result, color_warp and warped_albedo files (docs/rgba.md).",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
