@@ -443,3 +443,27 @@ def test_an_ora_layer_is_a_sprite_only_when_it_is_transparent_somewhere(tmp_path
     np.testing.assert_array_equal(sprite.alpha, codes8[:, :, 3] / np.float32(255))
     # every layer of an OpenRaster file is RGBA by the format: a fully opaque one is opaque
     assert not B.load_rgbn(None, None, layers["solid"]).has_alpha
+
+
+def test_a_two_step_sketch_carries_the_alpha_through_both(scene):
+    """The second step reads the first's warped alpha (a snapshot, as it reads the colours)."""
+    rgbn, lighting, alpha = scene
+    push, pull = demo_sketch(SHAPE), shrink_sketch()
+    both = S.Sketch(steps=[pull.steps[0], push.steps[0]], light=push.light)
+    sprite = RGBNImage(rgbn.albedo, rgbn.normals, rgbn.shaded, mask=rgbn.mask, alpha=alpha)
+    res = P.warp(sprite, both, lighting=lighting)
+    tiled = P.warp(sprite, both, lighting=lighting, tile=48)
+    np.testing.assert_array_equal(res.opacity, tiled.opacity)
+    np.testing.assert_array_equal(res.result, tiled.result)
+    opaque = P.warp(rgbn, both, lighting=lighting)
+    solid = res.opacity == 1.0
+    np.testing.assert_allclose(res.result[solid], opaque.result[solid], atol=1e-6)
+    # the second step's Λ carries the first step's alpha: as a picture of that alpha warped
+    # by the second step alone
+    first = P.warp(sprite, S.Sketch(steps=both.steps[:1], light=push.light), lighting=lighting)
+    grey = np.repeat(np.asarray(first.opacity)[:, :, None], 3, axis=2)
+    second = P.warp(grey, S.Sketch(steps=both.steps[1:]), relight=False)
+    on = (res.coverage == 1.0) & ~np.asarray(res.uncovered)
+    on &= np.asarray(second.coverage) == 1.0
+    assert on.sum() > 500
+    np.testing.assert_allclose(res.opacity[on], second.result[:, :, 0][on], atol=1e-6)
