@@ -43,18 +43,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
-_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth", "outline")
+_HELP_DEFAULTS = ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth", "outline",
+                  "snap_distance", "spacing", "fixed_spacing")
 
 
-def _help_defaults():
-    """The library's defaults that help texts name as ``{field_tol}``: read from the library
-    (one source), only when help is shown (importing the field loads Numba)."""
-    from .field import COARSE_STEP
-    from .pipeline import WarpOptions
+def _help_defaults(text):
+    """The library's defaults that ``text`` names as ``{field_tol}``: read from the library
+    (one source), only when help is shown and only from the modules it needs (the field and
+    the pipeline load Numba, the curve processing SciPy; ``--version`` and ``--help`` load
+    neither)."""
+    out = {}
+    if any("{" + k in text for k in ("coarse_step", "field_tol", "exact_pixels", "seam_width", "depth",
+                                      "outline")):
+        from .field import COARSE_STEP
+        from .pipeline import WarpOptions
 
-    o = WarpOptions()
-    return {"coarse_step": COARSE_STEP, "field_tol": o.field_tol, "exact_pixels": o.exact_pixels,
-            "seam_width": o.seam_width, "depth": o.depth, "outline": o.outline}
+        o = WarpOptions()
+        out.update(coarse_step=COARSE_STEP, field_tol=o.field_tol, exact_pixels=o.exact_pixels,
+                   seam_width=o.seam_width, depth=o.depth, outline=o.outline)
+    if any("{" + k in text for k in ("snap_distance", "spacing", "fixed_spacing")):
+        from . import constraints as CV
+
+        out.update(snap_distance=CV.SNAP_DISTANCE, spacing=CV.SPACING, fixed_spacing=CV.FIXED_SPACING)
+    return out
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -64,7 +75,7 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action):
         text = action.help or ""
         if any("{" + k in text for k in _HELP_DEFAULTS):
-            text = text.format(**_help_defaults())
+            text = text.format(**_help_defaults(text))
         if "%(default)" in text or action.default in (None, False, argparse.SUPPRESS):
             return text
         if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
@@ -274,9 +285,8 @@ def _add_sketch(sub):
 
 
 def _add_curve_options(q):
-    """Options of rgbnwarp.constraints.build_constraints; by default every length is relative to the ROI."""
-    from . import constraints as CV
-
+    """Options of rgbnwarp.constraints.build_constraints; by default every length is relative to the ROI
+    (_Formatter fills in their defaults when help is printed)."""
     g = q.add_argument_group(
         "curve processing",
         "By default every length is a fraction of the step's size (the square root of the\n"
@@ -286,11 +296,11 @@ def _add_curve_options(q):
                    "does not change)")
     g.add_argument("--snap-distance", type=float, metavar="PX",
                    help="largest distance (px) of L's ends, split points and skeleton ends from the "
-                   f"boundary (default: {CV.SNAP_DISTANCE:.3g} x the step size)")
+                   "boundary (default: {snap_distance:.3g} x the step size)")
     g.add_argument("--spacing", type=float, metavar="PX", help="sample spacing along L and the "
-                   f"skeletons, in px (default: {CV.SPACING:.3g} x the step size)")
+                   "skeletons, in px (default: {spacing:.3g} x the step size)")
     g.add_argument("--fixed-spacing", type=float, metavar="PX", help="sample spacing along the fixed "
-                   f"arc, in px (default: {CV.FIXED_SPACING:.3g} x the step size)")
+                   "arc, in px (default: {fixed_spacing:.3g} x the step size)")
 
 
 def _curve_options(args):
@@ -658,9 +668,11 @@ def _add_warp(sub):
         "the deformed region with the light estimated from the sketch's strokes (or --lighting),\n"
         "add the residue back and compose it over the untouched rest. Without --albedo/--normals\n"
         "the colours alone are warped. Writes result, color_warp, warped_albedo, warped_normals,\n"
-        "residue, alpha, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
+        "residue, seam, uncovered (.png; --float adds float32 .npy) and report.json into --out;\n"
         "--layers adds an OpenRaster file for Krita/GIMP. The pictures and the sketch come from a\n"
-        "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.",
+        "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.\n"
+        "A --shaded picture with an alpha channel (a sprite) is warped with its transparency and\n"
+        "gives RGBA result, color_warp and warped_albedo files (docs/rgba.md).",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
@@ -1328,16 +1340,8 @@ def _add_capture(sub):
 def _run_capture(args) -> int:
     import warnings
 
-    from pathlib import Path
-
-    from .capture import RobustOptions, SphereCircle, capture_files
-
-    cache = Path(__file__).with_name("capture") / "__pycache__"
-    if not any(cache.glob("_kernels.*.nbi")):
-        print("rgbnwarp: compiling the photometric-stereo kernels for this machine "
-              "(first run only; takes up to a minute)", file=sys.stderr)
     from ._atomic import claim_output
-    from .capture import default_stem, owned_files
+    from .capture import RobustOptions, SphereCircle, capture_files, default_stem, owned_files
 
     names, stem = _name_options(args, None)
     if names != "rgbnwarp" and stem is None:
@@ -1378,7 +1382,47 @@ def _run_capture(args) -> int:
     return 0
 
 
-_SUBCOMMANDS = [_add_demo, _add_warp, _add_edit, _add_sketch, _add_estimate_light, _add_capture, _add_normals, _add_batch, _add_animate]  # list of _add_<name> functions, in the order shown by --help
+def _add_compile(sub):
+    p = sub.add_parser(
+        "compile",
+        help="compile the kernels now, once (what a first run would compile)",
+        description="Compile the kernels of the given commands (all of them when none is given)\n"
+        "into Numba's on-disk cache, in two processes where two cores are free, so that their\n"
+        "first run loads them instead (docs/install.md). Kernels already cached are skipped.",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("commands", nargs="*", metavar="COMMAND",
+                   help="demo, warp, warp-global (warp --light), capture, edit (default: all)")
+    p.set_defaults(func=_run_compile)
+
+
+def _run_compile(args) -> int:
+    from . import _compiling
+    from .errors import InputError
+
+    known = _compiling.plans()
+    unknown = [c for c in args.commands if c not in known]
+    if unknown:
+        raise InputError(f"compile: no compile plan for {', '.join(unknown)}; choose from "
+                         f"{', '.join(known)} (or none: all of them)")
+    with _compiling.quiet():
+        count, seconds = _compiling.precompile(args.commands or None)
+    folders = _compiling.cache_folders(args.commands or None)
+    where = folders[0] if len(folders) == 1 else f"{len(folders)} folders under {_common_parent(folders)}"
+    if count:
+        print(f"compiled {count} kernels in {seconds:.1f} s; cached in {where}")
+    else:
+        print(f"every kernel was compiled already; cached in {where}")
+    return 0
+
+
+def _common_parent(folders):
+    import os
+
+    return os.path.commonpath(folders) if folders else "?"
+
+
+_SUBCOMMANDS = [_add_demo, _add_warp, _add_edit, _add_sketch, _add_estimate_light, _add_capture, _add_normals, _add_batch, _add_animate, _add_compile]  # list of _add_<name> functions, in the order shown by --help
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1401,23 +1445,14 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
     print(f"rgbnwarp: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
-def _announce_first_compilation() -> None:
-    """Say so when the compiled kernels have no on-disk cache yet (the first run compiles them).
-
-    Numba writes its cache beside each stage's ``_kernels.py`` (``field/``, ``transport/``,
-    ``light/``; or in a per-user folder when that is not writable, in which case this note
-    may show once more than needed). The note shows while any of them has none.
-    """
-    from pathlib import Path
-
-    root = Path(__file__).parent
-    caches = [root / stage / "__pycache__" for stage in ("field", "transport", "light")]
-    if not all(any(cache.glob("_kernels.*.nbi")) for cache in caches):
-        print("rgbnwarp: compiling the per-pixel kernels for this machine "
-              "(first run only; takes 10-60 s)", file=sys.stderr)
+def _plan_name(args):
+    """The compile plan of this command (rgbnwarp._kernel_plans; None: none recorded)."""
+    if args.func is _run_warp:
+        return "warp-global" if getattr(args, "light", None) is not None else "warp"
+    return {_run_demo: "demo", _run_capture: "capture", _run_edit: "edit"}.get(args.func)
 
 
-_COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit, _run_normals}
+_COMPUTING = {_run_capture, _run_warp, _run_demo, _run_estimate_light, _run_batch, _run_animate, _run_edit, _run_normals, _run_compile}
 
 
 def _glue_negative_values(argv):
@@ -1454,19 +1489,22 @@ def main(argv=None) -> int:
     if not hasattr(args, "func"):
         parser.print_help()
         return 0
-    if args.func in _COMPUTING:
-        _announce_first_compilation()
+    prepared = None
     try:
         if args.func in _COMPUTING:
             from pathlib import Path
 
-            from . import _numba_cache
+            from . import _compiling, _numba_cache
 
             _numba_cache.ensure(Path(__file__).parent)  # may move the kernels' cache
             NOTE = _numba_cache.NOTE
 
             if NOTE:
                 print(f"rgbnwarp: note: {NOTE}", file=sys.stderr)
+            # a first run: one line saying what is compiled, and a second process compiling
+            # the command's kernels on the other core (rgbnwarp._compiling.prepare)
+            name = _plan_name(args)
+            prepared = _compiling.prepare(name) if name else None
         return int(args.func(args) or 0)
     except RGBNWarpError as exc:
         message = _flags_for_parameters(" ".join(str(exc).split()))
@@ -1479,6 +1517,9 @@ def main(argv=None) -> int:
         print("rgbnwarp: error: out of memory; free memory, or give smaller pictures (or, for "
               "'warp', a --tile)", file=sys.stderr)
         return 2
+    finally:
+        if prepared is not None:
+            prepared.close()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -352,6 +352,9 @@ class OutlineLayer:
         Global mode (set to ``{}`` to ask for them): the layer's transported ``albedo``,
         ``normals``, residue ``split`` and ``known`` at the band, to relight it under the
         new light at the end (:meth:`relight`).
+    opacity : (n, 1) float32 array or None
+        The picture's own alpha carried there, for a picture with an alpha channel (the
+        pipeline makes it; None otherwise).
     """
 
     def __init__(self, rows, cols, alpha, origin, shape, relit, carry=None):
@@ -375,6 +378,7 @@ class OutlineLayer:
         self.result = np.full((n, 3), np.nan, np.float32) if relit else None
         self.buffers = None
         self.under = self.written = None  # global mode: the relit picture's, at the blend
+        self.opacity = None
 
     def __len__(self):
         return int(self.rows.size)

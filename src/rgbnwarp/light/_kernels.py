@@ -17,6 +17,15 @@ _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache sett
 import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 
+from .._compiling import declared  # noqa: E402
+
+
+# Parallel kernels: the big ones are a prange over rows that calls a serial row function
+# (``_<name>_row``). Numba types and lowers a parfor's body twice (in the kernel, then in the
+# gufunc it makes of it), which made them the slowest compiles of a first run; a call costs
+# little twice. The row index goes in as int64 (prange hands out uint64 in the gufunc), so
+# the row function is compiled once. The arithmetic is the same, pixel for pixel.
+
 
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 # params (float64, length 17): ambient a (3), light l = i*d (3), half vector h (3),
@@ -85,30 +94,37 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
     albedo1, normals1, known1 = copies of albedo, normals, mask; when with_split, split =
     split_residue_kernel's value (all outputs preallocated, so the pages are first touched
     by both threads, not by one memcpy after another)."""
-    height, width = albedo.shape[0], albedo.shape[1]
-    for r in nb.prange(height):
-        for col in range(width):
-            m = mask[r, col]
-            known1[r, col] = m
+    for r in nb.prange(albedo.shape[0]):
+        _relit_init_row(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
+                        normals1, known1, residue1, split, with_split, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _relit_init_row(shaded, albedo, normals, mask, params, residue0, color, result, albedo1,
+                    normals1, known1, residue1, split, with_split, r):
+    """Row ``r`` of :func:`relit_init_kernel` (see "Parallel kernels" above)."""
+    for col in range(albedo.shape[1]):
+        m = mask[r, col]
+        known1[r, col] = m
+        for ch in range(3):
+            color[r, col, ch] = shaded[r, col, ch]
+            result[r, col, ch] = shaded[r, col, ch]
+            albedo1[r, col, ch] = albedo[r, col, ch]
+            normals1[r, col, ch] = normals[r, col, ch]
+        if m == 0:
             for ch in range(3):
-                color[r, col, ch] = shaded[r, col, ch]
-                result[r, col, ch] = shaded[r, col, ch]
-                albedo1[r, col, ch] = albedo[r, col, ch]
-                normals1[r, col, ch] = normals[r, col, ch]
-            if m == 0:
-                for ch in range(3):
-                    residue0[r, col, ch] = 0.0
-                if with_split:
-                    _split_px(shaded, albedo, normals, m, params, r, col, split)
-            else:
-                # the model's terms once for the residue and its split (the same values)
-                dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
-                                        np.float64(normals[r, col, 2]), params)
-                _residue_at(shaded, albedo, params, r, col, dn, lobe, residue0)
-                if with_split:
-                    _split_at(shaded, albedo, params, r, col, dn, lobe, split)
-            for ch in range(3):
-                residue1[r, col, ch] = residue0[r, col, ch]
+                residue0[r, col, ch] = 0.0
+            if with_split:
+                _split_px(shaded, albedo, normals, m, params, r, col, split)
+        else:
+            # the model's terms once for the residue and its split (the same values)
+            dn, lobe = _shade_terms(np.float64(normals[r, col, 0]), np.float64(normals[r, col, 1]),
+                                    np.float64(normals[r, col, 2]), params)
+            _residue_at(shaded, albedo, params, r, col, dn, lobe, residue0)
+            if with_split:
+                _split_at(shaded, albedo, params, r, col, dn, lobe, split)
+        for ch in range(3):
+            residue1[r, col, ch] = residue0[r, col, ch]
 
 
 # -- light estimation: the joint fit (paper section 4, rgbnwarp.light.estimate) --------
@@ -129,7 +145,10 @@ def relit_init_kernel(shaded, albedo, normals, mask, params, residue0, color, re
 # are clipped into the box; hi - lo < 1e-9 holds a variable fixed.
 
 
-@nb.njit(cache=True, fastmath=False)
+# One signature: joint_lm_kernel passes want_jac as the literals True and False, each of which
+# would otherwise be a compile of its own (as long as the fit's), besides the wrapper's bool.
+@declared("void(f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], u1[::1], f8[::1], f8[::1], f8[::1], "
+          "f8[::1], i8, b1, f8[::1], f8[::1], f8[:, ::1], b1)", cache=True, fastmath=False)
 def _joint_eval(x, rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, r, J, want_jac):
     """Residuals r (3N) and, when want_jac, the Jacobian J (3N, P) at x."""
     N = rho.shape[0]
@@ -233,8 +252,6 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, 
     nfev = 1
     cost = _robust_cost(r, fscale)
     lam = 1e-3
-    H = np.empty((P, P))
-    g = np.empty(P)
     gr = np.empty(M)
     Js = np.empty((M, P))
     A = np.empty((P, P))
@@ -259,8 +276,10 @@ def joint_lm_kernel(rho, n, I, cens, wts, d0, e1, e2, nK, specular, col, x, lo, 
             sh = np.sqrt(oh)
             for k in range(P):
                 Js[row, k] = sh * J[row, k]
-        H[:, :] = Js.T @ Js
-        g[:] = J.T @ gr
+        # new arrays, not H[:, :] = ...: a slice assignment compiles Numba's shape-mismatch
+        # message (string formatting), ~5 s of the first run for the same products
+        H = Js.T @ Js
+        g = J.T @ gr
         gmax = 0.0
         for k in range(P):
             fixed = hi[k] - lo[k] < 1e-9
@@ -570,10 +589,15 @@ def _split_at(shaded, albedo, params, r, c, dn, lobe, split):
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def split_residue_kernel(shaded, albedo, normals, mask, params, split):
     """split[r, c] as above where mask != 0; ratios 1 and e = 0 elsewhere (no model)."""
-    height, width = albedo.shape[0], albedo.shape[1]
-    for r in nb.prange(height):
-        for c in range(width):
-            _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
+    for r in nb.prange(albedo.shape[0]):
+        _split_residue_row(shaded, albedo, normals, mask, params, split, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _split_residue_row(shaded, albedo, normals, mask, params, split, r):
+    """Row ``r`` of :func:`split_residue_kernel` (see "Parallel kernels" above)."""
+    for c in range(albedo.shape[1]):
+        _split_px(shaded, albedo, normals, mask[r, c], params, r, c, split)
 
 
 NZ_MIN = 0.05  # n_z floor of the view gain (87 degrees: the slope limit of the height field)
@@ -595,32 +619,39 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
     light's visibility when with_vis (cast shadows), else 1; g = gain_c max(n_z, NZ_MIN)^gain_q
     the direct light's view gain, skipped (not multiplied by 1) for (1, 0). Other pixels
     untouched."""
-    ho, wo = region.shape[0], region.shape[1]
-    for r in nb.prange(ho):
-        Y = y0 + r
-        for c in range(wo):
-            X = x0 + c
-            if region[r, c] == 0 or not known[Y, X]:
-                continue
-            dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
-                                    np.float64(normals[Y, X, 2]), params)
-            if with_vis:  # a cast shadow hides the direct light and its lobe
-                seen = np.float64(vis[Y, X])
-                dn *= seen
-                lobe *= seen
-            if gain_c != 1.0 or gain_q != 0.0:
-                dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
-            for k in range(3):
-                amb, dire, spec = _terms(albedo, params, Y, X, k, dn, lobe)
-                if carry_d == 1.0:
-                    v = _split_value(split, Y, X, k, amb, dire, spec)
-                else:
-                    ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
-                    rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
-                    rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
-                    v = ra * amb + rd * dire + rs * spec
-                total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
-                out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
+    for r in nb.prange(region.shape[0]):
+        _relight_split_row(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                           vis, with_vis, gain_c, gain_q, out, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _relight_split_row(albedo, normals, split, known, region, x0, y0, params, carry_d, carry_e,
+                       vis, with_vis, gain_c, gain_q, out, r):
+    """Window row ``r`` of :func:`relight_split_kernel` (see "Parallel kernels" above)."""
+    Y = y0 + r
+    for c in range(region.shape[1]):
+        X = x0 + c
+        if region[r, c] == 0 or not known[Y, X]:
+            continue
+        dn, lobe = _shade_terms(np.float64(normals[Y, X, 0]), np.float64(normals[Y, X, 1]),
+                                np.float64(normals[Y, X, 2]), params)
+        if with_vis:  # a cast shadow hides the direct light and its lobe
+            seen = np.float64(vis[Y, X])
+            dn *= seen
+            lobe *= seen
+        if gain_c != 1.0 or gain_q != 0.0:
+            dn *= _view_gain(np.float64(normals[Y, X, 2]), gain_c, gain_q)
+        for k in range(3):
+            amb, dire, spec = _terms(albedo, params, Y, X, k, dn, lobe)
+            if carry_d == 1.0:
+                v = _split_value(split, Y, X, k, amb, dire, spec)
+            else:
+                ra = 1.0 + carry_d * (np.float64(split[Y, X, k]) - 1.0)
+                rd = 1.0 + carry_d * (np.float64(split[Y, X, 3 + k]) - 1.0)
+                rs = 1.0 + carry_d * (np.float64(split[Y, X, 6 + k]) - 1.0)
+                v = ra * amb + rd * dire + rs * spec
+            total = np.float32(v + carry_e * np.float64(split[Y, X, 9 + k]))
+            out[Y, X, k] = total if total > 0.0 else np.float32(0.0)
 
 
 # -- cast shadows (rgbnwarp.light.shadows) ---------------------------------------
@@ -637,38 +668,44 @@ def relight_split_kernel(albedo, normals, split, known, region, x0, y0, params, 
 def horizon_visibility_kernel(z, mask, zmax, ux, uy, rise, elev, beta, out):
     """out[r, c] = the visible fraction of the light at known pixels (1 elsewhere); (ux, uy):
     the unit step toward the light in (col, row); rise = tan(elev) (the ray's climb per px)."""
+    for r in nb.prange(z.shape[0]):
+        _horizon_visibility_row(z, mask, zmax, ux, uy, rise, elev, beta, out, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _horizon_visibility_row(z, mask, zmax, ux, uy, rise, elev, beta, out, r):
+    """Row ``r`` of :func:`horizon_visibility_kernel` (see "Parallel kernels" above)."""
     height, width = z.shape
-    for r in nb.prange(height):
-        for c in range(width):
-            out[r, c] = 1.0
-            if mask[r, c] == 0:
-                continue
-            z0 = z[r, c]
-            best = -np.inf
-            t = 1.0
-            while True:
-                x = c + t * ux
-                y = r + t * uy
-                if x < 0.0 or y < 0.0 or x > width - 1 or y > height - 1:
-                    break
-                if z0 + t * rise > zmax:
-                    break
-                xi = min(int(x), width - 2) if width > 1 else 0
-                yi = min(int(y), height - 2) if height > 1 else 0
-                x1 = min(xi + 1, width - 1)
-                y1 = min(yi + 1, height - 1)
-                if mask[yi, xi] != 0 and mask[yi, x1] != 0 and mask[y1, xi] != 0 and mask[y1, x1] != 0:
-                    fx = x - xi
-                    fy = y - yi
-                    zq = ((z[yi, xi] * (1.0 - fx) + z[yi, x1] * fx) * (1.0 - fy)
-                          + (z[y1, xi] * (1.0 - fx) + z[y1, x1] * fx) * fy)
-                    s = (zq - z0) / t
-                    if s > best:
-                        best = s
-                t += 1.0
-            if best > -np.inf:
-                v = 0.5 + (elev - np.arctan(best)) / (2.0 * beta)
-                out[r, c] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+    for c in range(width):
+        out[r, c] = 1.0
+        if mask[r, c] == 0:
+            continue
+        z0 = z[r, c]
+        best = -np.inf
+        t = 1.0
+        while True:
+            x = c + t * ux
+            y = r + t * uy
+            if x < 0.0 or y < 0.0 or x > width - 1 or y > height - 1:
+                break
+            if z0 + t * rise > zmax:
+                break
+            xi = min(int(x), width - 2) if width > 1 else 0
+            yi = min(int(y), height - 2) if height > 1 else 0
+            x1 = min(xi + 1, width - 1)
+            y1 = min(yi + 1, height - 1)
+            if mask[yi, xi] != 0 and mask[yi, x1] != 0 and mask[y1, xi] != 0 and mask[y1, x1] != 0:
+                fx = x - xi
+                fy = y - yi
+                zq = ((z[yi, xi] * (1.0 - fx) + z[yi, x1] * fx) * (1.0 - fy)
+                      + (z[y1, xi] * (1.0 - fx) + z[y1, x1] * fx) * fy)
+                s = (zq - z0) / t
+                if s > best:
+                    best = s
+            t += 1.0
+        if best > -np.inf:
+            v = 0.5 + (elev - np.arctan(best)) / (2.0 * beta)
+            out[r, c] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -677,26 +714,31 @@ def unshadow_split_kernel(split, vis, normals, gain_c, gain_q):
     (and 1 where nothing was visible): the ratio of what the old light's visible part shows;
     then the direct ratios (of known pixels: non-zero normals) by the view gain g, unless
     (gain_c, gain_q) = (1, 0): what the gain does not explain."""
-    height, width = vis.shape
+    for r in nb.prange(vis.shape[0]):
+        _unshadow_split_row(split, vis, normals, gain_c, gain_q, np.int64(r))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _unshadow_split_row(split, vis, normals, gain_c, gain_q, r):
+    """Row ``r`` of :func:`unshadow_split_kernel` (see "Parallel kernels" above)."""
     with_gain = gain_c != 1.0 or gain_q != 0.0
-    for r in nb.prange(height):
-        for c in range(width):
-            v = np.float64(vis[r, c])
-            known = normals[r, c, 0] != 0.0 or normals[r, c, 1] != 0.0 or normals[r, c, 2] != 0.0
-            g = _view_gain(np.float64(normals[r, c, 2]), gain_c, gain_q) if with_gain and known else 1.0
-            for k in range(3, 9):
-                ratio = np.float64(split[r, c, k])
-                unknown = False
-                if v < 1.0 and ratio < 1.0:
-                    if v > 0.0 and ratio < v:
-                        ratio = ratio / v
-                    else:
-                        ratio = 1.0  # nothing seen: the gain's guess stands (ratio 1 of g D)
-                        unknown = True
-                if k < 6 and g != 1.0 and not unknown:
-                    ratio = ratio / g
-                if v < 1.0 or (k < 6 and g != 1.0):
-                    split[r, c, k] = np.float32(ratio)
+    for c in range(vis.shape[1]):
+        v = np.float64(vis[r, c])
+        known = normals[r, c, 0] != 0.0 or normals[r, c, 1] != 0.0 or normals[r, c, 2] != 0.0
+        g = _view_gain(np.float64(normals[r, c, 2]), gain_c, gain_q) if with_gain and known else 1.0
+        for k in range(3, 9):
+            ratio = np.float64(split[r, c, k])
+            unknown = False
+            if v < 1.0 and ratio < 1.0:
+                if v > 0.0 and ratio < v:
+                    ratio = ratio / v
+                else:
+                    ratio = 1.0  # nothing seen: the gain's guess stands (ratio 1 of g D)
+                    unknown = True
+            if k < 6 and g != 1.0 and not unknown:
+                ratio = ratio / g
+            if v < 1.0 or (k < 6 and g != 1.0):
+                split[r, c, k] = np.float32(ratio)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -749,3 +791,221 @@ def pcg_csr_kernel(indptr, indices, data, b, x, iterations, r, z, p, q):
         for i in range(n):
             p[i] = z[i] + beta * p[i]
         rz = rz_new
+
+
+# -- the height's least squares by multigrid-preconditioned CG -----------------------------
+# The integrator's normal equations are a graph Laplacian on the mask's 4-neighbour edges
+# (free boundary). Levels are stacked in one flat array: level k is an (h_k, w_k) grid at
+# offset off[k]; wx (wy) holds the weight of the edge to the right (below) neighbour, 0 where
+# there is none. The flat arrays carry w_0 + 1 zero entries before level 0 and after the last
+# level, so every pixel reads its 4 neighbours without a branch (a missing one has weight 0
+# and a finite value). A coarse cell aggregates 2x2 fine cells (piecewise-constant
+# prolongation P); its operator is P^T L P, again a weighted graph Laplacian (the fine edges
+# between two aggregates summed), so every level is the same kind of grid and the V-cycle
+# (forward Gauss-Seidel down, backward up, symmetric sweeps at the bottom) is symmetric: a
+# valid CG preconditioner. ``dg`` is the diagonal, ``inv`` 1/dg (0 off the mask: those
+# pixels stay 0).
+
+
+@nb.njit(cache=True, fastmath=False)
+def mg_levels_kernel(shapes, off, wx, wy, ground, dg, inv):
+    """Fill the coarse levels' edge weights and ``ground`` (a weight to a fixed 0: a
+    Dirichlet neighbour; 0 for the free boundary) and every level's diagonal ``dg`` and
+    ``inv`` (1/diagonal, 0 where the diagonal is 0) from level 0's. ``shapes`` (K, 2) int64;
+    ``off`` (K + 1,) int64 offsets into the flat arrays."""
+    for k in range(shapes.shape[0]):
+        h, w = shapes[k, 0], shapes[k, 1]
+        o = off[k]
+        if k > 0:
+            hf, wf = shapes[k - 1, 0], shapes[k - 1, 1]
+            of = off[k - 1]
+            for i in range(h):
+                for j in range(w):
+                    sx = 0.0
+                    sy = 0.0
+                    for a in range(2):
+                        fi = 2 * i + a
+                        fj = 2 * j + 1  # the fine edges from column 2j+1 to 2j+2
+                        if fi < hf and fj + 1 < wf:
+                            sx += wx[of + fi * wf + fj]
+                        fj = 2 * j + a
+                        fi = 2 * i + 1
+                        if fi + 1 < hf and fj < wf:
+                            sy += wy[of + fi * wf + fj]
+                    wx[o + i * w + j] = sx if j + 1 < w else 0.0
+                    wy[o + i * w + j] = sy if i + 1 < h else 0.0
+                    ground[o + i * w + j] = 0.0
+            for fi in range(hf):
+                for fj in range(wf):
+                    ground[o + (fi // 2) * w + fj // 2] += ground[of + fi * wf + fj]
+        for i in range(h):
+            for j in range(w):
+                p = o + i * w + j
+                d = wx[p] + wy[p] + ground[p]
+                if j > 0:
+                    d += wx[p - 1]
+                if i > 0:
+                    d += wy[p - w]
+                dg[p] = d
+                inv[p] = 1.0 / d if d > 0.0 else 0.0
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _mg_neighbours(wx, wy, x, p, w):
+    """Sum of the edge weights times x over the 4 neighbours of flat pixel p (row length w)."""
+    return wx[p] * x[p + 1] + wy[p] * x[p + w] + wx[p - 1] * x[p - 1] + wy[p - w] * x[p - w]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_residual(n, w, o, wx, wy, dg, x, b, out):
+    """out = b - L x on one level of n pixels at offset o."""
+    for p in range(o, o + n):
+        out[p] = b[p] - dg[p] * x[p] + _mg_neighbours(wx, wy, x, p, w)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_sweep(n, w, o, wx, wy, inv, x, b, forward):
+    """One Gauss-Seidel sweep on one level, lexicographic (forward) or reversed."""
+    if forward:
+        for p in range(o, o + n):
+            x[p] = (b[p] + _mg_neighbours(wx, wy, x, p, w)) * inv[p]
+    else:
+        for p in range(o + n - 1, o - 1, -1):
+            x[p] = (b[p] + _mg_neighbours(wx, wy, x, p, w)) * inv[p]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost):
+    """x = M b on level 0 (one symmetric V-cycle from x = 0); b, x, r span every level."""
+    K = shapes.shape[0]
+    for p in range(off[0], off[1]):
+        x[p] = 0.0
+    for k in range(K - 1):
+        o = off[k]
+        h, w = shapes[k, 0], shapes[k, 1]
+        for _ in range(sweeps):
+            _mg_sweep(h * w, w, o, wx, wy, inv, x, b, True)
+        _mg_residual(h * w, w, o, wx, wy, dg, x, b, r)
+        wc = shapes[k + 1, 1]
+        oc = off[k + 1]
+        for p in range(oc, off[k + 2]):
+            b[p] = 0.0
+            x[p] = 0.0
+        for i in range(h):
+            for j in range(w):
+                b[oc + (i // 2) * wc + j // 2] += r[o + i * w + j]  # restriction = P^T
+    o = off[K - 1]
+    h, w = shapes[K - 1, 0], shapes[K - 1, 1]
+    for _ in range(coarse_sweeps):
+        _mg_sweep(h * w, w, o, wx, wy, inv, x, b, True)
+        _mg_sweep(h * w, w, o, wx, wy, inv, x, b, False)
+    for k in range(K - 2, -1, -1):
+        o = off[k]
+        h, w = shapes[k, 0], shapes[k, 1]
+        wc = shapes[k + 1, 1]
+        oc = off[k + 1]
+        for i in range(h):
+            for j in range(w):
+                p = o + i * w + j
+                if inv[p] != 0.0:
+                    x[p] += boost * x[oc + (i // 2) * wc + j // 2]  # prolongation P
+        for _ in range(sweeps):
+            _mg_sweep(h * w, w, o, wx, wy, inv, x, b, False)
+
+
+@nb.njit(cache=True, fastmath=False)
+def mg_pcg_kernel(shapes, off, wx, wy, dg, inv, rhs, z, tol, max_iter, sweeps, coarse_sweeps,
+                  boost, b, x, r, res, d, q):
+    """Solve L z = rhs on level 0 by CG preconditioned with one V-cycle, from the start ``z``
+    (updated in place), until |residual| <= tol |rhs| or ``max_iter`` steps; returns the
+    steps. rhs, z, res, d, q: level 0's pixels at the same offsets as the flat arrays (their
+    pads 0); b, x, r: scratch over every level, 0 in the pads. Sequential."""
+    o, n = off[0], off[1] - off[0]
+    w = shapes[0, 1]
+    _mg_residual(n, w, o, wx, wy, dg, z, rhs, res)
+    bnorm = 0.0
+    for p in range(o, o + n):
+        bnorm += rhs[p] * rhs[p]
+    bnorm = np.sqrt(bnorm)
+    if bnorm == 0.0:
+        return 0
+    for p in range(o, o + n):
+        b[p] = res[p]
+    _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost)
+    rz = 0.0
+    for p in range(o, o + n):
+        d[p] = x[p]
+        rz += res[p] * x[p]
+    it = 0
+    while it < max_iter:
+        rnorm = 0.0
+        for p in range(o, o + n):
+            rnorm += res[p] * res[p]
+        if np.sqrt(rnorm) <= tol * bnorm or rz <= 0.0:
+            break
+        dq = 0.0
+        for p in range(o, o + n):  # q = L d
+            q[p] = dg[p] * d[p] - _mg_neighbours(wx, wy, d, p, w)
+            dq += d[p] * q[p]
+        if not dq > 0.0:
+            break
+        alpha = rz / dq
+        for p in range(o, o + n):
+            z[p] += alpha * d[p]
+            res[p] -= alpha * q[p]
+            b[p] = res[p]
+        _mg_vcycle(shapes, off, wx, wy, dg, inv, b, x, r, sweeps, coarse_sweeps, boost)
+        rz_new = 0.0
+        for p in range(o, o + n):
+            rz_new += res[p] * x[p]
+        beta = rz_new / rz
+        rz = rz_new
+        for p in range(o, o + n):
+            d[p] = x[p] + beta * d[p]
+        it += 1
+    return it
+
+
+@nb.njit(cache=True, fastmath=False)
+def block_normals_kernel(n, m, factor, out, small):
+    """The integrator's work grid downsampled by ``factor`` (one pass over the box): per block
+    of factor x factor pixels (the box's far edges padded with unknown pixels), the mean of the
+    known normals (unknown ones count as 0) renormalised, kept (``small``) where at least half
+    the block is known and the mean is not ~0; 0 elsewhere. ``n`` (H, W, 3) float32/64, ``m``
+    (H, W) bool, ``out`` (h, w, 3) float64, ``small`` (h, w) bool with h = ceil(H / factor)."""
+    H, W = m.shape
+    h, w = small.shape
+    area = float(factor * factor)
+    for i in range(h):
+        for j in range(w):
+            sx = 0.0
+            sy = 0.0
+            sz = 0.0
+            count = 0
+            for a in range(factor):
+                r = i * factor + a
+                if r >= H:
+                    break
+                for b in range(factor):
+                    c = j * factor + b
+                    if c >= W:
+                        break
+                    if m[r, c]:
+                        sx += n[r, c, 0]
+                        sy += n[r, c, 1]
+                        sz += n[r, c, 2]
+                        count += 1
+            sx /= area
+            sy /= area
+            sz /= area
+            length = np.sqrt(sx * sx + sy * sy + sz * sz)
+            keep = count / area >= 0.5 and length > 1e-6
+            small[i, j] = keep
+            if keep:
+                out[i, j, 0] = sx / length
+                out[i, j, 1] = sy / length
+                out[i, j, 2] = sz / length
+            else:
+                out[i, j, 0] = 0.0
+                out[i, j, 1] = 0.0
+                out[i, j, 2] = 0.0

@@ -80,6 +80,12 @@ integrated on a grid downsampled to about this many pixels (:func:`rgbnwarp.ligh
 blurs the silhouette's last pixels: by 2, the pushed-out dome's error went from 0.0020 to
 0.0033 (benchmarks/depth_truth.py, radius 80)."""
 
+RELIEF_SOLVER = "multigrid"
+"""How the relief's least squares is solved (:func:`rgbnwarp.light.height_from_normals`'s
+``solver``): multigrid-preconditioned CG to a relative residual of 1e-8, which gives the
+sparse factorisation's heights within about 1e-4 px in a fraction of its time
+(benchmarks/README.md, 2026-12-24, depth2)."""
+
 HEIGHT_MARGIN = 2
 """Pixels around Ω's bounding box over which the relief is integrated (W's reads overshoot
 the ROI by a fraction of a pixel at its boundary)."""
@@ -198,12 +204,14 @@ def _membrane(values, border, domain):
     """The harmonic function on ``domain`` taking ``values`` on its ``border`` pixels (a
     membrane stretched over them: 4 m = the sum of the 4-neighbours inside); 0 off the domain.
 
-    Up to :data:`MEMBRANE_PIXELS` unknowns a sparse direct solve; beyond, the solution on a
-    grid coarsened by 2 (again until it fits), upsampled bilinearly, with the border's own
-    values kept (the membrane only carries what the base plane misses along the fixed arc:
-    a smooth correction; its error is a fraction of a pixel of relief)."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
+    Up to :data:`MEMBRANE_PIXELS` unknowns solved by multigrid-preconditioned CG
+    (:func:`rgbnwarp.light.shadows.solve_grid_laplacian`, the border's values as Dirichlet
+    data) to a relative residual of :data:`MEMBRANE_TOL` (until 2026-12-24 a sparse direct
+    solve: the same membrane to ~1e-12); beyond, the solution on a grid coarsened by 2 (again
+    until it fits), upsampled bilinearly, with the border's own values kept (the membrane only
+    carries what the base plane misses along the fixed arc: a smooth correction; its error is
+    a fraction of a pixel of relief)."""
+    from ..light.shadows import solve_grid_laplacian
 
     out = np.zeros(domain.shape)
     out[border] = values[border]
@@ -213,25 +221,27 @@ def _membrane(values, border, domain):
         return out
     if n > MEMBRANE_PIXELS:
         return _coarse_membrane(out, border, domain, inner)
-    index = -np.ones(domain.shape, np.int64)
-    rows, cols = np.nonzero(inner)
-    index[rows, cols] = np.arange(n)
-    A = [sp.coo_matrix((np.full(n, 4.0), (np.arange(n), np.arange(n))), shape=(n, n))]
-    rhs = np.zeros(n)
-    for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
-        rr, cc = rows + dr, cols + dc  # inside the domain (an inner pixel's neighbours are)
-        j = index[rr, cc]
-        free = j >= 0
-        A.append(sp.coo_matrix((-np.ones(int(free.sum())), (np.arange(n)[free], j[free])), shape=(n, n)))
-        rhs[~free] += out[rr[~free], cc[~free]]
-    M = sum(A[1:], A[0]).tocsc()
-    out[rows, cols] = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                options={"SymmetricMode": True}).solve(rhs)
+    h, w = domain.shape
+    wx = np.zeros((h, w))
+    wy = np.zeros((h, w))
+    wx[:, :-1] = inner[:, :-1] & inner[:, 1:]
+    wy[:-1] = inner[:-1] & inner[1:]
+    # an inner pixel's 4 neighbours are in the domain: those not inner are border pixels
+    fixed = np.pad(np.where(inner, 0.0, out), 1)
+    near = fixed[1:-1, :-2] + fixed[1:-1, 2:] + fixed[:-2, 1:-1] + fixed[2:, 1:-1]
+    ipad = np.pad(inner, 1).astype(np.float64)
+    ground = 4.0 - (ipad[1:-1, :-2] + ipad[1:-1, 2:] + ipad[:-2, 1:-1] + ipad[2:, 1:-1])
+    m, _ = solve_grid_laplacian(wx, wy, np.where(inner, ground, 0.0), np.where(inner, near, 0.0),
+                                tol=MEMBRANE_TOL)
+    out[inner] = m[inner]
     return out
 
 
-#: Unknowns up to which the membrane is solved directly at full size.
+#: Unknowns up to which the membrane is solved at full size.
 MEMBRANE_PIXELS = 1 << 12
+
+#: Relative residual at which the membrane's solve stops.
+MEMBRANE_TOL = 1e-12
 
 
 def _coarse_membrane(out, border, domain, inner):
@@ -262,6 +272,8 @@ def _gradient(m, domain):
     """(h, w, 2) central differences (d/dx, d/drow) of ``m`` inside ``domain`` (one-sided at
     its edge, 0 where a pixel has no neighbour in it along an axis)."""
     g = np.zeros(m.shape + (2,))
+    if not m.any():  # no membrane (a closed L, or the plane meets the fixed arc): no bend
+        return g
     pad = np.pad(m, 1)
     dpad = np.pad(domain, 1)
     for axis, (a, b) in enumerate((((1, 0), (1, 2)), ((0, 1), (2, 1)))):
@@ -327,7 +339,8 @@ def source_height(normals, known, source_region, *, origin=(0, 0), fixed=None):
     arc = None if fixed is None else np.asarray(fixed, np.float64).reshape(-1, 2)
     digest = hashlib.blake2b(digest_size=20)
     for part in (np.asarray(n.shape, np.int64), np.asarray(origin, np.int64),
-                 np.array([RELIEF_PIXELS], np.int64), np.ascontiguousarray(kn),
+                 np.array([RELIEF_PIXELS], np.int64), np.frombuffer(RELIEF_SOLVER.encode(), np.uint8),
+                 np.ascontiguousarray(kn),
                  np.ascontiguousarray(reg), np.ascontiguousarray(n, np.float32)):
         digest.update(part.tobytes())
     # the height above the plane depends on the ROI, the membrane on the fixed arc too (L's
@@ -347,7 +360,7 @@ def _above_plane(n, kn, reg, origin):
     plane, border mask, Ω ∩ known) of a step's source: what does not depend on L."""
     from ..light import height_from_normals
 
-    z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS)
+    z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS, solver=RELIEF_SOLVER)
     domain = reg & kn
     border, sx, sy = _border(reg, kn)
     rows, cols, zb, ox, oy = _boundary_heights(z, n, border, sx, sy)
