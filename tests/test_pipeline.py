@@ -254,8 +254,12 @@ def test_global_mode_relights_everything_under_a_new_light(scene):
     np.testing.assert_allclose(new.direction, light_direction(150, 40))
     assert new.specular == lighting.specular and new.shininess == lighting.shininess
     cons = CV.build_constraints(sketch.steps[0], rgbn.shape)
-    out = ~cons.target_region
-    # outside Λ nothing moved: the split residue relit under the new light, carrying what the
+    # the soft band beyond L (coverage > 0) blends the warped layer's buffers over the object's
+    # (tests/test_object_band.py); beyond it nothing moved
+    band = ~cons.target_region & (res.coverage > 0)
+    assert 0 < band.sum() < 0.05 * (~cons.target_region).sum()
+    out = ~cons.target_region & ~band
+    # outside Λ and its band nothing moved: the split residue relit under the new light, carrying what the
     # light change keeps (the model's values up to that share of the residue), without the old
     # light's cast shadows and with the new one's (of the warped surface)
     split = SH.split_residue(rgbn.shaded, rgbn.albedo, rgbn.normals, lighting, rgbn.mask)
