@@ -43,7 +43,7 @@ def test_check_and_warp_agree_on_the_snapping_distance(scene, tmp_path, capsys):
     # without the option both refuse, naming the flag (not the library's parameter)
     assert main(["sketch", "check", str(scene / "far.json")]) == 2
     err = capsys.readouterr().err
-    assert "the start of L is" in err and "--snap-distance" in err and "snap_distance" not in err
+    assert "the start of L (" in err and "--snap-distance" in err and "snap_distance" not in err
     assert main(_warp_args(scene, tmp_path / "a")) == 2
     assert "raise --snap-distance" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()

@@ -498,9 +498,9 @@ def test_fixed_none_makes_open_l_a_full_object_deformation():
 def test_end_too_far_names_the_distance():
     L = _bump()
     L[0] = CENTRE + (L[0] - CENTRE) * 1.2
-    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the start of L is 20\.\d px from the ROI boundary \(snap_distance 11\.1 px\); redraw L so that it starts on the ROI, or raise snap_distance"):
+    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the start of L \(\d+\.\d, \d+\.\d\) is 20\.\d px from the ROI boundary \(snap_distance 11\.1 px\); redraw L so that it starts on the ROI, or raise snap_distance"):
         cv.build_constraints(Step(_circle(), L), SHAPE)
-    with pytest.raises(CurveError, match=r"steps\[3\]\.target: the start of L is 20\.\d px"):
+    with pytest.raises(CurveError, match=r"steps\[3\]\.target: the start of L \(.*\) is 20\.\d px"):
         cv.build_constraints(Step(_circle(), L), SHAPE, step_index=3)
     cv.build_constraints(Step(_circle(), L), SHAPE, snap_distance=25.0)
 

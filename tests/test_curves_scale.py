@@ -253,9 +253,10 @@ def test_near_ends_away_from_the_roi_close_l_and_on_the_roi_keep_it_open():
     th = np.linspace(-0.6, 0.6, 50)
     bump = np.c_[160 + 60 * np.cos(th) * (1 + 0.3 * np.cos(th * 2.6)), 120 + 45 * np.sin(th)]
     assert not cv.target_is_closed(Step(roi, bump))
-    # a loop drawn with far-apart ends is open (and then its ends must reach the ROI)
+    # a loop drawn with far-apart ends is open (and then its ends must reach the ROI); the end off
+    # the ROI is the drawn last point, named so although the orientation rule turns L round
     assert not cv.target_is_closed(Step(roi, big[:150]))
-    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the start of L is .* px from the ROI boundary"):
+    with pytest.raises(CurveError, match=r"steps\[0\]\.target: the end of L \(157\.6, 65\.0\) is .* px from the ROI boundary"):
         cv.build_constraints(Step(roi, big[:150]), (240, 320))
     assert cv.target_is_closed(Step(roi, bump, fixed="none"))
 

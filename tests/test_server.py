@@ -711,7 +711,7 @@ def test_uploads_and_the_demo_are_not_autosaved_to_disk(client, session):
     try:
         s.open_demo()
         assert s.autosave_path is None
-        assert s.set_current({"sketch": a_sketch()}) == {"autosaved": None}
+        assert s.set_current({"sketch": a_sketch()})["autosaved"] is None
         assert s.info()["current"]["sketch"] == a_sketch()
     finally:
         s.close()

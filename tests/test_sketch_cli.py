@@ -70,7 +70,7 @@ def test_check_reports_bad_files(tmp_path, capsys):
     assert code == 2 and err.count("\n") == 1
     assert "v.json: 2 problems: sketch: unknown key 'x'" in err and "version: 7 is not supported" in err
     code, _, err = _run(capsys, "sketch", "check", str(_bad_sketch(tmp_path)))
-    assert code == 2 and "steps[0].target: the start of L is" in err and err.count("\n") == 1
+    assert code == 2 and "steps[0].target: the start of L (" in err and err.count("\n") == 1
 
 
 def test_show_writes_an_overlay(tmp_path, capsys):

@@ -414,6 +414,26 @@ def _edit_options(args):
     return WarpOptions(**_curve_options(args))
 
 
+def _edit_files_said(session):
+    """What `rgbnwarp edit` tells the terminal at start: the files it will write, the autosave it restored."""
+    lines = []
+    auto = session.autosave_path
+    if session.restored_from:
+        lines.append(f"restored unsaved work from {session.restored_from} (newer than "
+                     + (f"{session.sketch_path}" if session.sketch_path and session.sketch_path.exists()
+                        else "the sketch file") + "); Save keeps it")
+    if session.sketch_path is not None:
+        lines.append(f"Save writes {session.sketch_path.resolve()}; unsaved work is autosaved to "
+                     f"{auto.resolve()}")
+    elif auto is not None:
+        lines.append(f"no sketch file (--sketch): Save downloads the sketch; unsaved work is autosaved "
+                     f"to {auto.resolve()}")
+    elif session.rgbn is not None:
+        lines.append("no sketch file (--sketch): Save downloads the sketch; unsaved work is kept while "
+                     "the editor runs")
+    return lines
+
+
 def _run_edit(args) -> int:
     from pathlib import Path
 
@@ -430,28 +450,35 @@ def _run_edit(args) -> int:
                          "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
+    from .server.session import sketch_file_problem
+
     sketch_path = args.sketch
     files = None
     if args.folder:
         files = find_inputs(args.folder)
-        sketch_path = sketch_path or files["sketch"]
+        # a folder's own sketch.json (the demo writes one): opened, and Save writes it back
+        sketch_path = sketch_path or files["sketch"] or Path(args.folder) / "sketch.json"
     elif any(named):
         if not args.shaded:
             raise InputError("edit: --shaded is required with --albedo/--normals/--mask")
         files = {"shaded": args.shaded, "albedo": args.albedo, "normals": args.normals, "mask": args.mask}
     if sketch_path:
-        # Save writes the sketch back here: never over a picture or one of the inputs
+        # Save writes the sketch back here: never over a picture, an input or any other file
+        flag = "--sketch " if args.sketch else ""
         suffix = Path(sketch_path).suffix.lower()
-        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv"):
-            raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv",
+                      ".webp", ".bmp", ".gif"):
+            raise InputError(f"edit: {flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
-        for item in (files or {}).values():
+        for slot in ("shaded", "albedo", "normals", "mask"):
+            item = (files or {}).get(slot)
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
-                raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
+                raise InputError(f"edit: {flag}{sketch_path}: is also the input {item}; Save "
                                  "would replace it; give another sketch file")
-        if Path(sketch_path).exists() and not Path(sketch_path).is_file():
-            raise InputError(f"edit: --sketch {sketch_path}: is not a regular file; give a .json file")
+        problem = sketch_file_problem(sketch_path)
+        if problem:
+            raise InputError(f"edit: {flag}{problem}")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, options=_edit_options(args))
     try:
@@ -466,6 +493,8 @@ def _run_edit(args) -> int:
     except BaseException:
         session.close()
         raise
+    for line in _edit_files_said(session):
+        print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:
         return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser)
     except OSError as exc:
@@ -687,6 +716,11 @@ def _warp_summary(res, out, written) -> str:
                      f"shininess {res.lighting.shininess:.3g}"
                      + ("" if res.lighting.color is None
                         else ", colour " + ",".join(f"{v:.3g}" for v in res.lighting.color)))
+    if getattr(res, "new_lighting", None) is not None:
+        az, el = res.new_lighting.azimuth_elevation
+        lines.append(f"new light: azimuth {az:.1f} deg, elevation {el:.1f} deg"
+                     + (" (the sketch's new_light; --light overrides it)"
+                        if rep.get("new_light_from") == "sketch" else ""))
     min_det = rep.get("min_det")
     lines.append(f"samples: {rep['n_values']} ({rep['n_hermite']} Hermite); smallest det(DW) "
                  f"{'n/a' if min_det is None else f'{min_det:.3g}'}; folded pixels "

@@ -46,7 +46,8 @@ Modes
 - *relit* (default): an RGBN image, relit under the estimated light.
 - *colour-only*: a plain picture (no albedo/normals) or ``relight=False``:
   the same C¹ field warps the colours only.
-- *global*: ``light=(azimuth, elevation)`` (or a direction): the known region (all of it, or
+- *global*: ``light=(azimuth, elevation)`` (or a direction; else the sketch's ``new_light``,
+  which the editor's light widget sets): the known region (all of it, or
   the mask's) is relit under a new light (of the estimated light's colour, or
   ``light_color``), with the same material and the residue split carried over
   (:func:`rgbnwarp.light.split_residue`); the rest of a masked picture is kept. The new light casts shadows over the surface
@@ -541,7 +542,9 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     relit = bool(relit and opt.relight)
     n = int(shape[0]) * int(shape[1])
     extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
-    return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
+    sketch = as_sketch(sketch)
+    light = opt.light if opt.light is not None else (sketch.new_light if relit else None)
+    return _guard_memory(None, sketch, relit, opt.tile, opt.memory_limit, light,
                          shape=shape, inputs=extra)
 
 
@@ -553,6 +556,29 @@ def _light_changes(lighting, new_dir):
 
     new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
     return SH.light_change_carry(lighting, new) != (1.0, 1.0)
+
+
+def _sketch_new_light(opt, sketch, rgbn):
+    """The options with the sketch's ``new_light`` when they give none; and where the new light
+    comes from (``"options"``, ``"sketch"`` or None).
+
+    An explicit ``light=`` (the CLI's ``--light``) wins over the sketch's. A
+    colour-only warp cannot relight: the sketch's light is then left out, with
+    a warning (an explicit ``light=`` is refused by :func:`warp` instead).
+    """
+    if opt.light is not None:
+        return opt, "options"
+    if sketch.new_light is None:
+        return opt, None
+    if not (opt.relight and rgbn.has_normals):
+        import warnings
+
+        from .errors import RGBNWarpWarning
+
+        warnings.warn("the sketch's new_light is not used: a colour-only warp (no albedo and normals, "
+                      "or relight=False) cannot relight", RGBNWarpWarning, stacklevel=3)
+        return opt, None
+    return WarpOptions.build(opt, light=tuple(float(v) for v in sketch.new_light)), "sketch"
 
 
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,
@@ -572,7 +598,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         Light and material to relight with; default: estimated from the
         sketch's strokes.
     progress : callable, optional
-        Called with a short text as each stage starts.
+        Called with a short text as each stage starts (an exception it raises,
+        e.g. to cancel, stops the warp there and reaches the caller).
     initial_split : (H, W, 12) float32 array, optional
         :func:`rgbnwarp.light.split_residue` of this picture under
         ``lighting``, for a caller that warps one picture under one light many
@@ -611,6 +638,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     sketch = as_sketch(sketch)
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
+    opt, new_light_from = _sketch_new_light(opt, sketch, rgbn)
     if initial_split is not None and lighting is None:
         raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
@@ -710,6 +738,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
+        "new_light_from": new_light_from,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict()},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,

@@ -232,6 +232,7 @@ class ProcessedCurves:
     splits : (K, 2, 2) float array, corresponding split positions
         ``[k, 0]`` on L (or Λ^b) and ``[k, 1]`` on the moving arc (or the ROI).
     fixed_choice : str, how the fixed arc was chosen (for reports).
+    pins : (P, 2, 2) float array, the pins ``[k, 0]`` target and ``[k, 1]`` source.
     """
 
     roi: np.ndarray
@@ -243,6 +244,7 @@ class ProcessedCurves:
     skeletons: list = field(default_factory=list)
     splits: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
     fixed_choice: str = ""
+    pins: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
 
 
 @dataclass
@@ -266,7 +268,7 @@ class WarpConstraints:
         Γ = Ω − Λ.
     curves : ProcessedCurves
     kinds : (M,) str array
-        ``"boundary"`` or ``"skeleton"`` for each value sample.
+        ``"boundary"``, ``"skeleton"`` or ``"pin"`` for each value sample.
     notes : list of str
         Things worth telling the user that are not errors.
     lengths : CurveLengths
@@ -350,10 +352,12 @@ def _roi_loop(R, sp, sq, supersample, where):
 def _snap_end(L, roi, end, lengths, where, name="start"):
     """Make one end of L land on the ROI: trim an overshoot or bend a shortfall.
 
-    ``end`` is 0 (start) or -1 (end). Returns the new L.
+    ``end`` is 0 (first point) or -1 (last point); ``name`` is what the user calls
+    that end in messages (``"start"`` or ``"end"`` as drawn: :func:`_feet` may have
+    turned L round). Returns the new L.
     """
     if end == -1:
-        return _snap_end(L[::-1], roi, 0, lengths, where, name="end")[::-1]
+        return _snap_end(L[::-1], roi, 0, lengths, where, name=name)[::-1]
     snap = lengths.snap
     cum = arc_length(L)
     # Overshoot: L crosses the ROI within the snapping distance of its end.
@@ -367,7 +371,7 @@ def _snap_end(L, roi, end, lengths, where, name="start"):
     if d > snap:
         raise CurveError(
             [
-                f"{where}.target: the {name} of L is {d:.1f} px from the ROI boundary "
+                f"{where}.target: the {name} of L {_fmt(L[0])} is {d:.1f} px from the ROI boundary "
                 f"(snap_distance {snap:.1f} px); redraw L so that it {name}s on the ROI, "
                 "or raise snap_distance"
             ]
@@ -638,6 +642,8 @@ def build_constraints(
     notes += notes_split
     skel_y, skel_c = _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, where,
                                        split_l, split_m)
+    pin_y, pin_c = _pin_samples(step, roi, curves.target_boundary, where)
+    curves.pins = np.stack([pin_y, pin_c], axis=1).reshape(-1, 2, 2)
     split_l, split_m = _ordered_splits(split_l, split_m, closed, where)
     curves.splits = np.stack(
         [point_at(L, split_l, closed=closed), point_at(moving, split_m, closed=moving_closed)], axis=1
@@ -656,6 +662,11 @@ def build_constraints(
         y = np.vstack([y, *skel_y])
         c = np.vstack([c, *skel_c])
         kinds += ["skeleton"] * sum(len(s) for s in skel_y)
+    if len(pin_y):
+        # each pin is a curve of its own (one sample): two pins close together must agree
+        curve_ids.append(np.arange(len(pin_y)) + len(skel_y) + 1)
+        y, c = np.vstack([y, pin_y]), np.vstack([c, pin_c])
+        kinds += ["pin"] * len(pin_y)
     kinds = np.array(kinds)
     if curves.fixed_arc is not None:
         fixed = resample(curves.fixed_arc, lengths.fixed_spacing)
@@ -795,6 +806,40 @@ def _skeleton_samples(step, L, closed, moving, moving_closed, curves, lengths, w
     return skel_y, skel_c
 
 
+def _inside(polygon, pts):
+    """Whether each of the (N, 2) ``pts`` lies inside the closed ``polygon`` (even-odd rule)."""
+    a = np.asarray(polygon, dtype=np.float64)
+    b = np.roll(a, -1, axis=0)
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    straddle = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        at = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (b[None, :, 1] - a[None, :, 1])
+    return (np.sum(straddle & (x < at), axis=1) % 2) == 1
+
+
+def _pin_samples(step, roi, target_boundary, where):
+    """The pins' value samples ``(y, c)``: ``W(target) = source``, one skeleton sample each.
+
+    A pin's source must lie inside the ROI (Ω) and its target inside the
+    deformed region Λ: the field is used inside Λ only, and a pin outside
+    would bend it there for nothing the picture shows.
+    """
+    if not step.pins:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    src = np.array([p.source for p in step.pins], dtype=np.float64).reshape(-1, 2)
+    tgt = np.array([p.target for p in step.pins], dtype=np.float64).reshape(-1, 2)
+    problems = []
+    for k in np.flatnonzero(~_inside(roi, src)):
+        problems.append(f"{where}.pins[{k}]: its source {_fmt(src[k])} lies outside the ROI; "
+                        "put pins inside the region to deform")
+    for k in np.flatnonzero(~_inside(target_boundary, tgt)):
+        problems.append(f"{where}.pins[{k}]: its target {_fmt(tgt[k])} lies outside the deformed "
+                        "region (inside L and the fixed arc); move it inside")
+    if problems:
+        raise CurveError(problems)
+    return tgt, src
+
+
 def _ordered_splits(split_l, split_m, closed, where):
     """Sort the splits along the moving curve; they must run the same way along L."""
     order = np.argsort(split_m, kind="stable")
@@ -819,6 +864,7 @@ def _check_sample_budget(L, closed, curves, lengths, where):
     """Refuse, before sampling, a step that would ask for more than :data:`MAX_SAMPLES` samples."""
     n = arc_length(L, closed)[-1] / lengths.target_spacing(arc_length(L, closed)[-1])
     n += sum(max(arc_length(a)[-1], arc_length(b)[-1]) for a, b in curves.skeletons) / lengths.spacing
+    n += len(curves.pins)
     if curves.fixed_arc is not None:
         n += arc_length(curves.fixed_arc)[-1] / lengths.fixed_spacing
     if n > MAX_SAMPLES:
@@ -883,6 +929,9 @@ def _check_close(y, c, kinds, curve_ids, fixed, close, where):
             if labels[i] == labels[j] == "boundary":
                 fix = ("a long stretch of the ROI is squeezed onto a short piece of L; add split points "
                        "or redraw L so that its pieces are not much shorter than the arcs they replace")
+            elif "pin" in (labels[i], labels[j]):
+                fix = (f"keep pins at least {close:.2g} px from L, the skeletons, the fixed arc and each "
+                       "other, or move them alike")
             else:
                 fix = f"keep L, the skeletons and the fixed arc at least {close:.2g} px apart"
             raise CurveError(
@@ -1027,10 +1076,12 @@ def _feet(step, R, lengths, where):
     L = _dedup(step.target)
     perim = arc_length(R, True)[-1]
     _, s_raw, _ = project(R, L[[0, -1]], closed=True)
+    names = ("start", "end")  # of L as drawn: messages name the end the user drew
     if (s_raw[1] - s_raw[0]) % perim > 0.5 * perim:
         L = L[::-1].copy()
-    L = _snap_end(L, R, 0, lengths, where)
-    L = _snap_end(L, R, -1, lengths, where)
+        names = ("end", "start")
+    L = _snap_end(L, R, 0, lengths, where, name=names[0])
+    L = _snap_end(L, R, -1, lengths, where, name=names[1])
     _, s, feet = project(R, np.vstack([L[0], L[-1]]), closed=True)
     L[0], L[-1] = feet[0], feet[1]
     sp, sq = float(s[0]), float(s[1])
@@ -1133,6 +1184,7 @@ def canvas_shape(sketch, margin=16, max_pixels=None):
     pts = [np.zeros((1, 2))]
     for step in sketch.steps:
         pts += [step.roi, step.target] + [a for s in step.skeletons for a in (s.source, s.target)]
+        pts += [a for p in step.pins for a in (p.source, p.target)]
     if sketch.light is not None:
         pts += list(sketch.light.highlight) + list(sketch.light.midtone)
     allp = np.vstack([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in pts])
@@ -1180,7 +1232,9 @@ def summarize(sketch, shape=None, **options):
         lines.append(
             f"steps[{i}]: {kind}; L {arc_length(cur.target, cur.closed)[-1]:.0f} px, "
             f"ROI {arc_length(cur.roi, True)[-1]:.0f} px; {len(wc.points)} value samples "
-            f"({int(np.sum(wc.kinds == 'skeleton'))} on skeletons), {len(wc.fixed)} fixed; "
+            f"({int(np.sum(wc.kinds == 'skeleton'))} on skeletons"
+            + (f", {int(np.sum(wc.kinds == 'pin'))} pin(s)" if np.any(wc.kinds == 'pin') else "")
+            + f"), {len(wc.fixed)} fixed; "
             f"{len(cur.splits)} split pair(s); regions: source {int(wc.source_region.sum())} px, "
             f"target {int(wc.target_region.sum())} px, uncovered {int(wc.uncovered.sum())} px"
         )
@@ -1191,4 +1245,9 @@ def summarize(sketch, shape=None, **options):
             f"light: {len(li.highlight)} highlight and {len(li.midtone)} midtone stroke(s), "
             f"brush radius {li.brush_radius:g} px"
         )
+    if sketch.new_light is not None:
+        d = np.asarray(sketch.new_light, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        lines.append(f"new light: direction ({d[0]:.3f}, {d[1]:.3f}, {d[2]:.3f}) (relights the whole "
+                     "result; --light overrides it)")
     return "\n".join(lines)

@@ -13,14 +13,20 @@ with status 422 for a problem the user can fix, 401/403 for a missing/wrong
 token, 404 for unknown things, 413 for oversized uploads):
 
 ``GET /api/session``                      what is open (size, name, sketch from --sketch, the current work)
-``PUT /api/sketch/current``               ``{sketch, state, saved_text, seq}``: the page's work (autosaved)
+``PUT /api/sketch/current``               ``{sketch, state, saved_text, seq, base}``: the page's work (autosaved);
+                                          409 ``{revision, writer}`` when another tab changed it since ``base``
 ``GET /api/image/{layer}.png``            input layer: original, albedo, normals, mask
 ``POST /api/open/demo``                   open the bundled demo scene
 ``POST /api/upload/reset``                forget earlier uploads
 ``PUT /api/upload/{slot}?filename=N``     raw file body; slot: shaded, albedo, normals, mask
 ``POST /api/open/upload``                 ``{colorspace, normals_y}``: open the uploads
 ``POST /api/sketch/parse``                sketch file text -> ``{sketch, problems}``
-``POST /api/sketch/save``                 ``{sketch}`` -> canonical ``{text, filename, path}``
+``POST /api/sketch/save``                 ``{sketch, base?}`` -> canonical ``{text, filename, path}`` (path: the
+                                          file written, null when there is none: the page downloads)
+``GET /api/sketch/revision``              ``{revision, writer}``: the work's revision (another tab's change)
+``POST /api/jobs/apply``                  Apply's body -> ``{id, state, stage, fraction, ...}``: Apply in a thread
+``GET /api/jobs/{id}``                    its progress; once done its ``answer`` (what ``/api/apply`` returns)
+``POST /api/jobs/{id}/cancel``            stop it at the pipeline's next stage
 ``GET /api/sketch/current``               ``{seq, sketch}``: the page's last sketch (``rgbnwarp.notebook``)
 ``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?, image_format?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
@@ -60,7 +66,7 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..errors import InputError, RGBNWarpError, SketchError
-from .session import VIEW_NAMES, EditorSession, NotFound, UploadTooLarge
+from .session import VIEW_NAMES, EditorSession, NotFound, UploadTooLarge, WorkConflict
 
 __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER"]
 
@@ -186,6 +192,11 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return _error(422, "the request must be a JSON object (for a preview: {\"sketch\": <the "
                       "sketch file's object>})")
 
+    @app.exception_handler(WorkConflict)
+    async def _conflict(request, exc):
+        return JSONResponse({"error": str(exc), "problems": [], "revision": exc.revision,
+                             "writer": exc.writer}, status_code=409, headers={"Cache-Control": "no-store"})
+
     @app.exception_handler(NotFound)
     async def _unknown(request, exc):
         return _error(404, f"not found: {exc.name}")
@@ -270,13 +281,18 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return {"sketch": session.sketch_to_json(sk), "problems": []}
 
     @api.put("/sketch/current")
-    def sketch_current(body: dict):
-        return session.set_current(body)
+    def sketch_current(body: dict, request: Request):
+        return session.set_current(body, client=request.headers.get(CLIENT_HEADER), base=body.get("base"))
+
+    @api.get("/sketch/revision")
+    def sketch_revision():
+        return {"revision": session.revision, "writer": session.writer}
 
     @api.post("/sketch/save")
-    def sketch_save(body: dict):
+    def sketch_save(body: dict, request: Request):
         sk = session.sketch_from_json(body.get("sketch"))
-        text, written = session.save_sketch(sk)
+        text, written = session.save_sketch(sk, client=request.headers.get(CLIENT_HEADER),
+                                            base=body.get("base"))
         name = session.sketch_path.name if session.sketch_path else "sketch.json"
         return {"text": text, "filename": name, "path": written, "problems": []}
 
@@ -284,7 +300,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
     def sketch_current_get():
         return session.page_sketch()
 
-    def compute(body: dict, kind: str, client: str | None, received: float | None = None):
+    def compute(body: dict, kind: str, client: str | None, received: float | None = None, progress=None):
         if not isinstance(body, dict):
             raise _Refused(422, "the request must be a JSON object with a 'sketch'")
         view = body.get("view") or "result"
@@ -299,7 +315,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
             raise _Refused(422, f"image_format: 'png' or 'raw', got {str(image_format)[:20]!r}")
         res, data = session.compute(body.get("sketch"), kind=kind, view=view,
                                     light_direction=direction, client=client or "default",
-                                    image_format=image_format)
+                                    image_format=image_format, progress=progress)
         lighting = res.lighting.to_dict() if res.lighting is not None else None
         if lighting is not None:
             lighting.pop("diagnostics", None)
@@ -347,6 +363,45 @@ def create_app(session: EditorSession, token: str | None = None, *,
     @api.post("/apply")
     def apply(body: dict, request: Request):
         return compute(body, "full", request.headers.get(CLIENT_HEADER))
+
+    # -- Apply as a job: progress, cancel (rgbnwarp.server.jobs) ------------------------
+
+    def describe_error(exc):
+        """(status, message, problems) of an exception, as the handlers above answer it."""
+        if isinstance(exc, _Refused):
+            return exc.status, str(exc), exc.problems
+        if isinstance(exc, RGBNWarpError):
+            problems = exc.problems if isinstance(exc, SketchError) else [str(exc)]
+            return (413 if isinstance(exc, UploadTooLarge) else 422), " ".join(str(exc).split()), problems
+        if isinstance(exc, NotFound):
+            return 404, f"not found: {exc.name}", []
+        message = (f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
+                   "this is a bug of rgbnwarp, please report it with the steps that led to it")
+        return 500, message, [message]
+
+    @api.post("/jobs/apply")
+    def apply_job(body: dict, request: Request):
+        client = request.headers.get(CLIENT_HEADER)
+        session.require_open()
+        job = session.jobs.start(lambda progress: compute(body, "full", client, progress=progress),
+                                 describe_error)
+        return job.status(with_answer=False)
+
+    def get_job(job_id):
+        job = session.jobs.get(job_id)
+        if job is None:
+            raise NotFound("job", job_id)
+        return job
+
+    @api.get("/jobs/{job_id}")
+    def job_status(job_id: str):
+        return get_job(job_id).status()
+
+    @api.post("/jobs/{job_id}/cancel")
+    def job_cancel(job_id: str):
+        job = get_job(job_id)
+        job.cancel()
+        return job.status(with_answer=False)
 
     @api.get("/view/{rid}/{view}.png")
     def view_png(rid: str, view: str):

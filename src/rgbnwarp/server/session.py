@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import re
 import shutil
 import tempfile
 import threading
@@ -40,7 +41,8 @@ from ..errors import InputError, LightingError, RGBNWarpError, RGBNWarpWarning, 
 from . import checks
 from . import views as V
 
-__all__ = ["EditorSession", "Result", "VIEW_NAMES", "EXPORT_NAMES", "UPLOAD_SLOTS", "find_inputs"]
+__all__ = ["EditorSession", "Result", "VIEW_NAMES", "EXPORT_NAMES", "UPLOAD_SLOTS", "find_inputs",
+           "sketch_file_problem", "WorkConflict", "page_words"]
 
 #: Views the page can show of a result.
 VIEW_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "alpha",
@@ -124,6 +126,121 @@ def find_inputs(folder):
     return found
 
 
+#: Largest file Save or the autosave will read to tell whether it is a sketch (bytes).
+_SKETCH_PROBE_BYTES = 64 * 1024 * 1024
+
+
+def sketch_file_problem(path):
+    """Why the editor must not write over ``path``, or None when it may.
+
+    It may when nothing is there, when the file is empty, or when it holds a
+    sketch (a JSON object with ``"format": "rgbnwarp.sketch"``, valid or not: a
+    sketch with problems is still the user's sketch, and Save writes a better
+    one). Anything else (notes, a picture, a sketch file's folder) is the user's
+    and is never replaced.
+
+    Returns
+    -------
+    str or None
+        The reason, naming the path and the fix.
+    """
+    from .._jsonsafe import JSONTextError
+    from .._jsonsafe import loads as json_loads
+
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        return None
+    if not path.is_file():
+        return (f"{path}: is not a regular file (a folder, FIFO or device); the editor writes the "
+                "sketch only to a sketch file (.json)")
+    size = path.stat().st_size
+    if size == 0:
+        return None
+    what = f"{path}: exists and is not a sketch file"
+    fix = ("; the editor never replaces it. Download the sketch instead, or start the editor with "
+           "--sketch naming a new .json file")
+    if size > _SKETCH_PROBE_BYTES:
+        return f"{what} (it is {size / 2**20:.0f} MiB)" + fix
+    try:
+        data = json_loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, JSONTextError, ValueError, RecursionError):
+        return f"{what} (it is not JSON text)" + fix
+    except OSError as exc:
+        return f"{path}: cannot be read ({exc.strerror or exc}); the editor does not write over it"
+    if not isinstance(data, dict) or data.get("format") != sketch_mod.FORMAT:
+        return f"{what} (JSON without \"format\": \"{sketch_mod.FORMAT}\")" + fix
+    return None
+
+
+class WorkConflict(Exception):
+    """Another page (browser tab) changed the work since this page read it (HTTP 409).
+
+    Attributes
+    ----------
+    revision : int
+        The work's revision now.
+    writer : str
+        Who made it (a page's client id, or ``"(opened pictures)"``).
+    """
+
+    def __init__(self, revision, writer):
+        super().__init__("another tab changed this work since this page read it: load its version "
+                         "or keep this tab's (the page asks)")
+        self.revision, self.writer = revision, writer
+
+
+#: The writer of a revision made by opening other pictures (not a page's change of the sketch).
+OPENED = "(opened pictures)"
+
+_COORD = re.compile(r"\((-?\d+(?:\.\d+)?), (-?\d+(?:\.\d+)?)\)")
+_LENGTH = re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)( px)\b")
+_COUNT = re.compile(r"(?<![\w.])(\d+) pixels\b")
+# library words (parameters of rgbnwarp.constraints) -> what to do on the page
+_PAGE_WORDS = (
+    (re.compile(r", or raise snap_distance\b"), ", or drag that end onto the ROI (Handles, G)"),
+    (re.compile(r"\(snap_distance (\S+ px)\)"), r"(snapping distance \1)"),
+    (re.compile(r"; raise spacing \(now [^)]*\) and fixed_spacing \(now [^)]*\) or lower density"),
+     "; draw a smaller ROI and shorter curves, or split the deformation into more steps (+ step)"),
+    (re.compile(r"\bsnap_distance\b"), "the snapping distance"),
+)
+
+
+def _decimals(text):
+    return len(text.split(".", 1)[1]) if "." in text else 0
+
+
+def page_words(text, scale=(1.0, 1.0)):
+    """A library message as the page shows it: in full-picture pixels, and what to do on the page.
+
+    A preview runs on a copy reduced by ``scale = (sx, sy)``: its messages'
+    positions ``(x, y)`` are mapped back (``x = (x' + 0.5) / sx - 0.5``, the
+    inverse of :func:`scale_sketch`), lengths ``N px`` are divided by the mean
+    factor and counts ``N pixels`` by the area factor (then "about"). Words
+    naming the library's parameters become what to do on the page.
+    """
+    sx, sy = float(scale[0]), float(scale[1])
+    if (sx, sy) != (1.0, 1.0):
+        mean = 0.5 * (sx + sy)
+
+        def coord(m):
+            x = (float(m.group(1)) + 0.5) / sx - 0.5
+            y = (float(m.group(2)) + 0.5) / sy - 0.5
+            return f"({x:.1f}, {y:.1f})"
+
+        def length(m):
+            return f"{float(m.group(1)) / mean:.{max(1, _decimals(m.group(1)))}f}{m.group(2)}"
+
+        def count(m):
+            return f"about {round(int(m.group(1)) / (sx * sy))} pixels"
+
+        text = _COORD.sub(coord, text)
+        text = _LENGTH.sub(length, text)
+        text = _COUNT.sub(count, text)
+    for pattern, words in _PAGE_WORDS:
+        text = pattern.sub(words, text)
+    return text
+
+
 def _resize(array, size, interpolation=cv2.INTER_AREA):
     return cv2.resize(np.ascontiguousarray(array), size, interpolation=interpolation)
 
@@ -165,7 +282,7 @@ def scale_sketch(sk, scale):
     """The sketch with every curve mapped into a picture scaled by ``(sx, sy)``.
 
     Uses ``x' = (x + 0.5) sx - 0.5`` so that pixel areas stay aligned; the light
-    brush radius is scaled by the mean factor. ``fixed`` point choices move too.
+    brush radius is scaled by the mean factor. ``fixed`` point choices and pins move too.
     """
     sx, sy = scale
     factor = np.array([sx, sy])
@@ -183,6 +300,7 @@ def scale_sketch(sk, scale):
             pts(st.roi), pts(st.target),
             [sketch_mod.Skeleton(pts(k.source), pts(k.target)) for k in st.skeletons],
             pts(st.split_points), fixed,
+            [sketch_mod.Pin(pts(p.source)[0], pts(p.target)[0]) for p in st.pins],
         ))
     light = None
     if sk.light is not None:
@@ -190,7 +308,7 @@ def scale_sketch(sk, scale):
             [pts(s) for s in sk.light.highlight], [pts(s) for s in sk.light.midtone],
             sk.light.brush_radius * 0.5 * (sx + sy),
         )
-    return sketch_mod.Sketch(steps, light)
+    return sketch_mod.Sketch(steps, light, sk.new_light)  # a direction: the same at any scale
 
 
 @dataclasses.dataclass
@@ -247,6 +365,10 @@ class EditorSession:
         self.initial_sketch = None
         self.initial_problems = []
         self._lock = threading.RLock()
+        # the page's work (current, revision, autosave): its own lock, so that an autosave or a
+        # Save never waits for an Apply that holds the computing lock
+        self._meta = threading.RLock()
+        self._autosave_checked = None
         self._results = {}                  # result id -> Result
         self._clients = OrderedDict()       # client id -> [result ids], least recently active first
         self._serial = 0
@@ -259,6 +381,13 @@ class EditorSession:
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
         self._page_sketch = (-1, None)  # (seq, sketch JSON object) the page sent last
+        # The work's revision: +1 at every change a page sends and when other pictures are
+        # opened; with who made it, so that a page working on an older one is told (WorkConflict).
+        self.revision = 0
+        self.writer = None
+        from .jobs import JobTable
+
+        self.jobs = JobTable()              # Apply runs (progress, cancel): rgbnwarp.server.jobs
 
     # -- lifetime ------------------------------------------------------------------
 
@@ -318,6 +447,9 @@ class EditorSession:
             self._page_sketch = (-1, None)
             self.restored_from = None
             self._picture_folder = None
+            # a page still working on the old picture must hear of it before it writes again
+            self.revision += 1
+            self.writer = OPENED
         return self.info()
 
     def load_initial_sketch(self):
@@ -348,7 +480,17 @@ class EditorSession:
             return self._picture_folder / "sketch.autosave.json"
         return None
 
-    def set_current(self, record):
+    def check_revision(self, client, base):
+        """Raise :class:`WorkConflict` when ``client`` works on revision ``base`` but another page
+        (or opening other pictures) made a newer one. ``base`` None: no check (Python callers)."""
+        if base is None:
+            return
+        if isinstance(base, bool) or not isinstance(base, int):
+            raise InputError(f"base: the revision the page works on must be an integer, got {base!r}")
+        if base != self.revision and self.writer not in (None, client):
+            raise WorkConflict(self.revision, self.writer)
+
+    def set_current(self, record, *, client=None, base=None):
         """Keep the page's current work and autosave its sketch (atomically).
 
         Parameters
@@ -361,11 +503,25 @@ class EditorSession:
             is lost by reloading, and :meth:`page_sketch` gives the sketch to Python
             (:class:`rgbnwarp.notebook.Editor`). A record older (by ``seq``) than one
             already kept is ignored: changes may arrive out of order.
+        client : str, optional
+            The page sending it (its client id).
+        base : int, optional
+            The revision the page's work started from (:attr:`revision` when it
+            read the work or last wrote it).
 
         Returns
         -------
         dict
-            ``{"autosaved": path or None}``.
+            ``{"autosaved": path or None, "revision": int}``.
+
+        Raises
+        ------
+        WorkConflict
+            When another page changed the work since revision ``base``: nothing is
+            written (the page offers to load the other's version or keep its own,
+            which it then sends with ``base`` = the new revision).
+        InputError
+            When the autosave file exists and is not a sketch (it is never replaced).
         """
         self.require_open()
         if not isinstance(record, dict) or not isinstance(record.get("sketch"), dict):
@@ -377,15 +533,24 @@ class EditorSession:
         if len(text) > MAX_CURRENT_BYTES:
             raise InputError(f"current sketch: larger than {MAX_CURRENT_BYTES // 2**20} MiB; save it to a file")
         path = self.autosave_path
-        with self._lock:
+        with self._meta:
+            shown = str(path) if path is not None else None
             last = self._page_sketch[0]
-            if seq is not None and seq < last:
-                return {"autosaved": str(path) if path is not None else None}
-            self._page_sketch = (seq if seq is not None else last + 1, record["sketch"])
-            self.current = {k: record.get(k) for k in ("sketch", "state", "saved_text")}
+            if seq is not None and seq < last and self.writer == client:
+                return {"autosaved": shown, "revision": self.revision}
+            self.check_revision(client, base)
+            if path is not None and path != self._autosave_checked:
+                problem = sketch_file_problem(path)
+                if problem:
+                    raise InputError(f"autosave: {problem}")
+                self._autosave_checked = path
             if path is not None:
                 atomic_write_text(path, json.dumps(record["sketch"], indent=1) + "\n")
-        return {"autosaved": str(path) if path is not None else None}
+            self._page_sketch = (seq if seq is not None else last + 1, record["sketch"])
+            self.current = {k: record.get(k) for k in ("sketch", "state", "saved_text")}
+            self.revision += 1
+            self.writer = client
+            return {"autosaved": shown, "revision": self.revision}
 
     def restore_autosave(self):
         """Take up the work autosaved by an earlier run when it is newer than the sketch file.
@@ -497,7 +662,8 @@ class EditorSession:
         rgbn, small = self.rgbn, self.small
         if rgbn is None:
             return {"open": False, "max_upload_bytes": self.max_upload_bytes,
-                    "problems": self.initial_problems, "warming": self.warming}
+                    "problems": self.initial_problems, "warming": self.warming,
+                    "revision": self.revision, "writer": self.writer}
         h, w = rgbn.shape
         sh, sw = small.shape
         autosave = self.autosave_path
@@ -510,8 +676,10 @@ class EditorSession:
             "encoding": rgbn.encoding.to_dict(),
             "preview_size": [sw, sh],
             "sketch": self.initial_sketch,
-            "sketch_path": str(self.sketch_path) if self.sketch_path else None,
+            "sketch_path": str(self.sketch_path.resolve()) if self.sketch_path else None,
             "current": self.current,
+            "revision": self.revision,
+            "writer": self.writer,
             "autosave_path": str(autosave) if autosave is not None else None,
             "restored_from": self.restored_from,
             "warming": self.warming,
@@ -618,13 +786,33 @@ class EditorSession:
             obj = self.initial_sketch
         return {"seq": seq, "sketch": obj}
 
-    def save_sketch(self, sk):
-        """Canonical text of ``sk``; written to the user-named sketch file when there is one."""
+    def save_sketch(self, sk, *, client=None, base=None):
+        """Canonical text of ``sk``; written to the user-named sketch file when there is one.
+
+        Returns
+        -------
+        (str, str or None)
+            The text, and the path it was written to (None: no sketch file, the
+            page offers the text as a download).
+
+        Raises
+        ------
+        InputError
+            When the sketch file exists and is not a sketch (:func:`sketch_file_problem`):
+            it is never replaced.
+        WorkConflict
+            When another page changed the work since revision ``base``.
+        """
         text = sketch_mod.dumps(sk)
         written = None
-        if self.sketch_path is not None:
-            sketch_mod.save(sk, self.sketch_path)
-            written = str(self.sketch_path)
+        with self._meta:
+            self.check_revision(client, base)
+            if self.sketch_path is not None:
+                problem = sketch_file_problem(self.sketch_path)
+                if problem:
+                    raise InputError(f"Save: {problem}")
+                atomic_write_text(self.sketch_path, text)
+                written = str(self.sketch_path.resolve())
         return text, written
 
     # -- computing -----------------------------------------------------------------------
@@ -661,7 +849,33 @@ class EditorSession:
         return est
 
     def compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
-                client=DEFAULT_CLIENT, image_format="png"):
+                client=DEFAULT_CLIENT, image_format="png", progress=None):
+        """Run the pipeline on the preview copy (kind="preview") or the full picture ("full").
+
+        Every message (errors, warnings, notes) is in the page's words
+        (:func:`page_words`): full-picture pixels, what to do on the page.
+        See :meth:`_compute` for the parameters; ``progress`` is passed on to
+        :func:`rgbnwarp.pipeline.warp` (an exception it raises stops the run).
+        """
+        scale = self.small_scale if kind == "preview" else (1.0, 1.0)
+        try:
+            res, data = self._compute(sketch_obj, kind=kind, view=view, light_direction=light_direction,
+                                      client=client, image_format=image_format, progress=progress)
+        except SketchError as exc:
+            raise type(exc)([page_words(p, scale) for p in exc.problems], exc.source) from None
+        except (InputError, LightingError) as exc:
+            words = page_words(str(exc), scale)
+            if words == str(exc):
+                raise
+            raise type(exc)(words) from None
+        report = res.report
+        report["warnings"] = [page_words(w, scale) for w in report.get("warnings", [])]
+        report["notes"] = [page_words(n, scale) for n in report.get("notes") or []]
+        res.notes[:] = [page_words(n, scale) for n in res.notes]
+        return res, data
+
+    def _compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
+                 client=DEFAULT_CLIENT, image_format="png", progress=None):
         """Run the pipeline on the preview copy (kind="preview") or the full picture ("full").
 
         Parameters
@@ -677,9 +891,10 @@ class EditorSession:
         light_direction : (3,) floats, optional
             Global mode: relight the whole picture under this direction (normal
             frame: x right, y up, z toward the viewer), passed on as
-            ``light=(azimuth, elevation)``. On a picture with a mask (albedo and
-            normals known only inside it), the pipeline relights the known pixels
-            and the others keep their light.
+            ``light=(azimuth, elevation)``; default: the sketch's ``new_light``
+            (what the page's light widget sets), as ``rgbnwarp warp`` uses it.
+            On a picture with a mask (albedo and normals known only inside it),
+            the pipeline relights the known pixels and the others keep their light.
         client : str
             The page (browser tab) asking: each keeps its own results.
         image_format : {"png", "raw"}
@@ -722,6 +937,13 @@ class EditorSession:
                     extra_warnings.append(f"light not estimated, colours warped only: "
                                           f"{' '.join(str(exc).split())}")
             light = None
+            from_sketch = light_direction is None and sk.new_light is not None
+            if from_sketch:  # the light the page's widget set, as `rgbnwarp warp --sketch` uses it
+                light_direction = [float(v) for v in sk.new_light]
+                if not rgbn.has_normals:
+                    notes.append("the sketch's new light is not used: this picture has no albedo and "
+                                 "normals to relight")
+                    light_direction = None
             if light_direction is not None:
                 if not relight:
                     raise InputError("relighting under a new light needs the estimated light: draw "
@@ -737,6 +959,8 @@ class EditorSession:
                     options["initial_split"] = self._preview_split(estimate)
             else:
                 work, scale, run_sketch, lighting, options = rgbn, (1.0, 1.0), sk, estimate, {}
+            if run_sketch.new_light is not None:  # passed as light= above (or left out, said so)
+                run_sketch = dataclasses.replace(run_sketch, new_light=None)
             with warnings.catch_warnings(record=True) as caught, _serial_kernels(kind == "preview" and self._small_preview()):
                 warnings.simplefilter("always", RGBNWarpWarning)
                 if sk.steps or light is not None:
@@ -744,7 +968,7 @@ class EditorSession:
                     try:
                         out = pipeline.warp(work, run_sketch, self.options, lighting=lighting,
                                             relight=relight, light=light, curve_options=curves,
-                                            **options)
+                                            progress=progress, **options)
                     except LightingError as exc:
                         if not relight or light is not None:
                             raise
@@ -753,7 +977,7 @@ class EditorSession:
                                               f"{' '.join(str(exc).split())}")
                         options.pop("initial_split", None)
                         out = pipeline.warp(work, run_sketch, self.options, relight=False,
-                                            curve_options=curves, **options)
+                                            curve_options=curves, progress=progress, **options)
                 else:
                     out = unwarped(work, estimate if relight else None)
                     notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")

@@ -16,9 +16,9 @@ Conventions (README, "Conventions"): every point array is (N, 2) float64 pixel (
 
 from ._json import dumps, load, loads, save
 from ._svg import SVG_FLATTEN_PX, from_svg
-from .model import (FIXED_CHOICES, FORMAT, SNAP_FRACTION, VERSION, LightStrokes, Sketch, Skeleton,
+from .model import (FIXED_CHOICES, FORMAT, SNAP_FRACTION, VERSION, LightStrokes, Pin, Sketch, Skeleton,
                     Step, step_problems, target_is_closed, validate)
 
-__all__ = ["Sketch", "Step", "Skeleton", "LightStrokes", "load", "loads", "dumps", "save",
+__all__ = ["Sketch", "Step", "Skeleton", "Pin", "LightStrokes", "load", "loads", "dumps", "save",
            "validate", "step_problems", "target_is_closed", "from_svg", "FORMAT", "VERSION",
            "FIXED_CHOICES", "SNAP_FRACTION", "SVG_FLATTEN_PX"]

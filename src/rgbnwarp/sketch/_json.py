@@ -14,7 +14,7 @@ import numpy as np
 
 from .._atomic import atomic_write_text
 from ..errors import SketchError
-from .model import FORMAT, VERSION, LightStrokes, Sketch, Skeleton, Step, validate
+from .model import FORMAT, VERSION, LightStrokes, Pin, Sketch, Skeleton, Step, validate
 
 
 # -- JSON ------------------------------------------------------------------------
@@ -49,8 +49,37 @@ def _check_keys(obj, name, allowed, required, problems):
     return True
 
 
-_STEP_KEYS = ("roi", "target", "skeletons", "split_points", "fixed")
+_STEP_KEYS = ("roi", "target", "skeletons", "split_points", "fixed", "pins")
 _LIGHT_KEYS = ("highlight", "midtone", "brush_radius")
+_TOP_KEYS = ("format", "version", "steps", "light", "new_light")
+
+
+def _is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _parse_point(value, name, problems):
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value)):
+        problems.append(f"{name}: must be one [x, y] number pair")
+        return None
+    return np.array(value, dtype=np.float64)
+
+
+def _parse_pins(value, where, problems):
+    """The optional ``pins`` of a step: ``[{"source": [x, y], "target": [x, y]}, ...]``."""
+    if not isinstance(value, list):
+        problems.append(f"{where}.pins: must be a list of {{source, target}} objects")
+        return []
+    pins = []
+    for k, pin in enumerate(value):
+        name = f"{where}.pins[{k}]"
+        if not _check_keys(pin, name, ("source", "target"), ("source", "target"), problems):
+            continue
+        src = _parse_point(pin.get("source"), f"{name}.source", problems) if "source" in pin else None
+        tgt = _parse_point(pin.get("target"), f"{name}.target", problems) if "target" in pin else None
+        if src is not None and tgt is not None:
+            pins.append(Pin(src, tgt))
+    return pins
 
 
 def _parse_step(obj, where, problems):
@@ -73,6 +102,7 @@ def _parse_step(obj, where, problems):
             if src is not None and tgt is not None:
                 skeletons.append(Skeleton(src, tgt))
     split = _parse_points(obj.get("split_points", []), f"{where}.split_points", problems)
+    pins = _parse_pins(obj.get("pins", []), where, problems)
     fixed = obj.get("fixed", "auto")
     if isinstance(fixed, dict):
         pt = fixed.get("contains")
@@ -87,14 +117,14 @@ def _parse_step(obj, where, problems):
         problems.append(f'{where}.fixed: must be a string or {{"contains": [x, y]}}')
     if len(problems) > n0:
         return None
-    return Step(roi, target, skeletons, split, fixed)
+    return Step(roi, target, skeletons, split, fixed, pins)
 
 
 def _parse(data, problems):
     if not isinstance(data, dict):
         problems.append("sketch: the file must hold a JSON object")
         return None
-    _check_keys(data, "sketch", ("format", "version", "steps", "light"), ("format", "version"), problems)
+    _check_keys(data, "sketch", _TOP_KEYS, ("format", "version"), problems)
     if "format" in data and data["format"] != FORMAT:
         problems.append(f"format: expected {FORMAT!r}, got {data['format']!r}; is this a sketch file?")
     if "version" in data and (data["version"] != VERSION or isinstance(data["version"], bool)):
@@ -129,7 +159,17 @@ def _parse(data, problems):
             problems.append(f"light.brush_radius: must be a number of pixels, got {r!r}")
             r = 2.0
         light = LightStrokes(strokes["highlight"], strokes["midtone"], float(r))
-    return Sketch(steps, light)
+    new_light = None
+    raw = data.get("new_light")
+    if raw is not None and _check_keys(raw, "new_light", ("direction",), ("direction",), problems):
+        d = raw.get("direction")
+        if "direction" in raw:
+            if isinstance(d, list) and len(d) == 3 and all(_is_number(v) for v in d):
+                new_light = np.array(d, dtype=np.float64)
+            else:
+                problems.append("new_light.direction: must be three numbers [x, y, z] (normal frame: "
+                                "x right, y up, z toward the viewer; toward the light)")
+    return Sketch(steps, light, new_light)
 
 
 def loads(text: str, *, source=None, shape=None) -> Sketch:
@@ -196,6 +236,11 @@ def _num(v) -> str:
     return json.dumps(float(v))
 
 
+def _pt(p) -> str:
+    p = np.asarray(p).reshape(2)
+    return f"[{_num(p[0])}, {_num(p[1])}]"
+
+
 def _pts(a) -> str:
     return "[" + ", ".join(f"[{_num(p[0])}, {_num(p[1])}]" for p in np.asarray(a).reshape(-1, 2)) + "]"
 
@@ -224,22 +269,29 @@ def dumps(sketch: Sketch) -> str:
             f'      "target": {_pts(step.target)},',
             f'      "skeletons": [{sks}],',
             f'      "split_points": {_pts(step.split_points)},',
+        ]
+        if step.pins:  # optional: a sketch without pins is written as before
+            pins = ", ".join(f'{{"source": {_pt(p.source)}, "target": {_pt(p.target)}}}' for p in step.pins)
+            lines.append(f'      "pins": [{pins}],')
+        lines += [
             f'      "fixed": {fixed}',
             "    }" + ("," if i + 1 < len(sketch.steps) else ""),
         ]
-    if sketch.light is None:
-        lines += ["  ]", "}"]
-    else:
+    tail = []
+    if sketch.light is not None:
         li = sketch.light
-        lines += [
-            "  ],",
-            '  "light": {',
-            '    "highlight": [' + ", ".join(_pts(s) for s in li.highlight) + "],",
-            '    "midtone": [' + ", ".join(_pts(s) for s in li.midtone) + "],",
-            f'    "brush_radius": {_num(li.brush_radius)}',
-            "  }",
-            "}",
-        ]
+        tail.append(
+            '  "light": {\n'
+            '    "highlight": [' + ", ".join(_pts(s) for s in li.highlight) + "],\n"
+            '    "midtone": [' + ", ".join(_pts(s) for s in li.midtone) + "],\n"
+            f'    "brush_radius": {_num(li.brush_radius)}\n'
+            "  }")
+    if sketch.new_light is not None:
+        d = np.asarray(sketch.new_light).reshape(3)
+        tail.append(f'  "new_light": {{"direction": [{_num(d[0])}, {_num(d[1])}, {_num(d[2])}]}}')
+    lines.append("  ]" + ("," if tail else ""))
+    lines += [",\n".join(tail)] if tail else []
+    lines.append("}")
     return "\n".join(lines) + "\n"
 
 

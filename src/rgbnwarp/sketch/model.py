@@ -2,8 +2,9 @@
 
 A sketch holds what the user drew (paper, section 5.1): per warping step the
 boundary of the region of interest Ω^b (``roi``), the curve L (``target``),
-optional skeleton pairs and split points, and which arc of the ROI stays fixed;
-plus the highlight and midtone strokes used to estimate light (section 4).
+optional skeleton pairs, split points and pins, and which arc of the ROI stays
+fixed; plus the highlight and midtone strokes used to estimate light (section 4)
+and, optionally, a new light to relight the whole result under (global mode).
 
 Conventions: every point array is ``(N, 2)`` float64 in pixel coordinates
 ``(x, y)`` = (column, row), y down; the centre of pixel ``[row, col]`` is at
@@ -30,6 +31,7 @@ __all__ = [
     "FIXED_CHOICES",
     "SNAP_FRACTION",
     "Skeleton",
+    "Pin",
     "Step",
     "LightStrokes",
     "Sketch",
@@ -106,6 +108,45 @@ class Skeleton:
         return _same_points(self.source, other.source) and _same_points(self.target, other.target)
 
 
+def _as_point(value):
+    """``value`` as a (2,) float64 array when it looks like one point (else unchanged)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return value
+    return arr
+
+
+@dataclass(eq=False)
+class Pin:
+    """A point pin: one point of the picture carried to a place of the result (or held still).
+
+    A pin is one skeleton sample (paper, section 5.2): the field reads the
+    output position ``target`` from the input position ``source``, ``W(target) =
+    source``. A pin that holds still has ``source == target``. Both lie inside the
+    step's ROI (the source) and inside the deformed region Λ (the target).
+
+    Parameters
+    ----------
+    source : (2,) float array
+        Pixel ``(x, y)`` in the input picture.
+    target : (2,) float array
+        Pixel ``(x, y)`` in the deformed picture.
+    """
+
+    source: np.ndarray
+    target: np.ndarray
+
+    def __post_init__(self):
+        self.source = _as_point(self.source)
+        self.target = _as_point(self.target)
+
+    def __eq__(self, other):
+        if not isinstance(other, Pin):
+            return NotImplemented
+        return _same_points(self.source, other.source) and _same_points(self.target, other.target)
+
+
 @dataclass(eq=False)
 class Step:
     """One warping step (paper, section 5.1).
@@ -129,6 +170,8 @@ class Step:
         replacement by L changes the least area), ``"shorter"``,
         ``"longer"``, ``"none"`` (nothing fixed: L is treated as closed, a
         full-object deformation), or an ``(x, y)`` point: the arc nearer it.
+    pins : list of Pin
+        Optional point pins inside the ROI (each one skeleton sample).
     """
 
     roi: np.ndarray
@@ -136,6 +179,7 @@ class Step:
     skeletons: list = field(default_factory=list)
     split_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     fixed: object = "auto"
+    pins: list = field(default_factory=list)
 
     def __post_init__(self):
         self.roi = _as_points(self.roi)
@@ -147,6 +191,7 @@ class Step:
             except (TypeError, ValueError):
                 pass
         self.skeletons = list(self.skeletons)
+        self.pins = list(self.pins)
 
     def __eq__(self, other):
         if not isinstance(other, Step):
@@ -157,6 +202,7 @@ class Step:
             and _same_points(self.split_points, other.split_points)
             and self.fixed == other.fixed
             and self.skeletons == other.skeletons
+            and self.pins == other.pins
         )
 
 
@@ -195,18 +241,36 @@ class LightStrokes:
 
 @dataclass(eq=False)
 class Sketch:
-    """A whole sketch: warping steps (run in order) and optional light strokes."""
+    """A whole sketch: warping steps (run in order), optional light strokes and a new light.
+
+    Parameters
+    ----------
+    steps : list of Step
+    light : LightStrokes, optional
+    new_light : (3,) float array, optional
+        A direction to relight the whole result under (global mode, the
+        pipeline's ``light=``), as the editor's light widget sets it.
+        Conventions: normal frame (x right, y up, z toward the viewer), from the
+        surface toward the light; need not be unit length (it is normalised
+        where it is used). An explicit ``light=`` option (the CLI's ``--light``)
+        overrides it.
+    """
 
     steps: list = field(default_factory=list)
     light: LightStrokes | None = None
+    new_light: object = None
 
     def __post_init__(self):
         self.steps = list(self.steps)
+        if self.new_light is not None:
+            self.new_light = _as_point(self.new_light)
 
     def __eq__(self, other):
         if not isinstance(other, Sketch):
             return NotImplemented
-        return self.steps == other.steps and self.light == other.light
+        same_light = (self.new_light is None) == (other.new_light is None) and (
+            self.new_light is None or _same_points(self.new_light, other.new_light))
+        return self.steps == other.steps and self.light == other.light and same_light
 
     def show(self, image=None, *, step=None):
         """The curves over ``image`` as a picture a notebook displays (:func:`rgbnwarp.display.sketch_picture`)."""
@@ -386,7 +450,24 @@ def step_problems(step, where, shape=None):
         bad = ~np.isfinite(sp).all(axis=1)
         if bad.any():
             problems.append(f"{where}.split_points[{int(np.argmax(bad))}]: is NaN or infinite")
+    if not isinstance(step.pins, list):
+        problems.append(f"{where}.pins: must be a list")
+    else:
+        for k, pin in enumerate(step.pins):
+            name = f"{where}.pins[{k}]"
+            if not isinstance(pin, Pin):
+                problems.append(f"{name}: must be a Pin")
+                continue
+            for part in ("source", "target"):
+                _curve_problems(f"{name}.{part}", _one_point(getattr(pin, part)), 1, problems, shape)
     return problems
+
+
+def _one_point(value):
+    """A pin's point as the (1, 2) polyline :func:`_curve_problems` checks (else unchanged)."""
+    if isinstance(value, np.ndarray) and value.shape == (2,):
+        return value.reshape(1, 2)
+    return value
 
 
 def _light_problems(light, shape=None):
@@ -433,6 +514,12 @@ def validate(sketch: Sketch, shape=None, *, source=None) -> None:
         problems += _light_problems(sketch.light, shape)
         if isinstance(sketch.light, LightStrokes):
             light_strokes = len(sketch.light.highlight) + len(sketch.light.midtone)
+    if sketch.new_light is not None:
+        d = sketch.new_light
+        if not (isinstance(d, np.ndarray) and d.shape == (3,) and np.isfinite(d).all()
+                and float(np.linalg.norm(d)) > 1e-9):
+            problems.append("new_light.direction: must be three finite numbers [x, y, z], not all 0 "
+                            "(normal frame: x right, y up, z toward the viewer; toward the light)")
     if not sketch.steps and light_strokes == 0:
         problems.append("sketch: has no steps and no light strokes; draw a warping step or light strokes")
     for i, step in enumerate(sketch.steps):
