@@ -348,11 +348,19 @@ def test_draw_preview_apply_undo_save_and_the_cli_agrees(page, editor, demo_dir,
     assert (diff[inside] > 2).mean() > 0.2
     assert diff[~touched].max() == 0
 
+    # Save writes the sketch file the editor was started with and says where; nothing downloads
+    page.locator("#canvas").focus()
+    page.keyboard.press("Control+s")
+    saved = tmp_path / "saved.json"
+    page.wait_for_function("document.querySelector('#save-state').textContent.startsWith('saved to ')")
+    assert page.locator("#save-state").inner_text() == f"saved to {saved.resolve()}"
+    assert f"saved to {saved.resolve()}" in page.locator("#problems").inner_text()
+    # Download is a copy of the same text (and is not called saved)
     with page.expect_download() as dl:
-        page.keyboard.press("Control+s")
-    saved = tmp_path / "downloaded_sketch.json"
-    dl.value.save_as(saved)
-    assert saved.read_text() == (tmp_path / "saved.json").read_text()
+        page.locator("#btn-download").click()
+    copy = tmp_path / "downloaded_sketch.json"
+    dl.value.save_as(copy)
+    assert copy.read_text() == saved.read_text()
 
     out = tmp_path / "cli"
     proc = subprocess.run(

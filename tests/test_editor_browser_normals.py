@@ -187,3 +187,50 @@ def test_estimate_errors_reach_the_panel(photo_page):
     assert "mask: holds only 9 pixels" in text
     assert page.locator("#normals-status").get_attribute("class").startswith("error")
     assert not page.evaluate("window.rgbnwarpEditor.session.has_normals")
+
+
+def test_after_estimate_the_normals_view_shows_the_estimated_normals(photo_page, photo_editor, demo_dir):
+    """Right after Estimate (nothing drawn, no light strokes) "normals" in View shows them."""
+    from rgbnwarp import buffers as B
+
+    page, session = photo_page, photo_editor.session
+    truth_mask = B.read_mask(demo_dir / "input_mask.png")
+    rows, cols = np.nonzero(truth_mask)
+    cy, cx = rows.mean(), cols.mean()
+    R = np.sqrt(truth_mask.sum() / np.pi)
+    scale = page.evaluate("window.rgbnwarpEditor.view.scale")
+    page.locator("#canvas").focus()
+    page.keyboard.press("n")
+    page.locator("#sil-radius").fill(str(round(10 * scale)))
+    page.locator("#sil-radius").dispatch_event("change")
+    page.locator("#canvas").focus()
+    inner = R - 10
+    for y in np.arange(cy - inner, cy + inner + 1, 8.0):
+        half = np.sqrt(max(inner**2 - (y - cy) ** 2, 0.0))
+        drag(page, [(cx - half, y), (cx + half, y)])
+    page.locator("#btn-estimate").click()
+    page.wait_for_function("window.rgbnwarpEditor.session.has_normals && !window.rgbnwarpNormals.busy",
+                           timeout=120_000)
+    status = page.locator("#normals-status").inner_text()
+    assert '"normals" in View shows them' in status
+    page.locator('#views input[value="warped_normals"]').check()
+    page.wait_for_function("window.rgbnwarpEditor.drawn === 'input normals'", timeout=60_000)
+    assert page.locator("#view-source").inner_text() == "input normals: nothing to warp yet"
+    # the canvas shows the estimated normals' colours, (n + 1) / 2, where the object is
+    page.wait_for_timeout(200)
+    shot = cv2.cvtColor(cv2.imdecode(np.frombuffer(page.locator("#picture").screenshot(), np.uint8),
+                                     cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    v = page.evaluate("window.rgbnwarpEditor.view")
+    dpr = shot.shape[1] / page.locator("#picture").bounding_box()["width"]
+    n = session.rgbn.normals
+    for dx, dy in ((0, 0), (0.5, 0), (-0.5, 0.2), (0.1, -0.5)):
+        x, y = int(round(cx + dx * inner)), int(round(cy + dy * inner))
+        sx = int((v["tx"] + (x + 0.5) * v["scale"]) * dpr)
+        sy = int((v["ty"] + (y + 0.5) * v["scale"]) * dpr)
+        want = np.rint((np.clip(n[y, x], -1, 1) + 1) * 127.5)
+        np.testing.assert_allclose(shot[sy, sx].astype(float), want, atol=12)
+    # the albedo view shows the estimated albedo, the original view the photo
+    page.locator('#views input[value="warped_albedo"]').check()
+    page.wait_for_function("window.rgbnwarpEditor.drawn === 'input albedo'", timeout=60_000)
+    page.locator('#views input[value="original"]').check()
+    page.wait_for_function("window.rgbnwarpEditor.drawn === 'original'")

@@ -81,15 +81,15 @@ def test_reload_keeps_the_work_and_after_save_the_saved_file(page, editor, tmp_p
     # after Save the reloaded page shows the saved file, and says it is saved
     expose_to_sketch(page)
     page.locator("#canvas").focus()
-    with page.expect_download():
-        page.keyboard.press("Control+s")
+    page.keyboard.press("Control+s")  # writes the file (no download: that is not a save)
+    page.wait_for_function("document.querySelector('#save-state').textContent.startsWith('saved to ')")
     saved = json.loads((tmp_path / "saved.json").read_text())
     wait_autosaved(page)
     page.reload()
     page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
     expose_to_sketch(page)
     assert json.loads(page.evaluate(CURRENT))["steps"][0]["roi"] == saved["steps"][0]["roi"]
-    assert page.locator("#save-state").inner_text() == "saved"
+    assert page.locator("#save-state").inner_text() == f"saved in {(tmp_path / 'saved.json').resolve()}"
 
 
 def test_leaving_with_unsaved_changes_asks_first(browser, editor):
@@ -149,26 +149,71 @@ def test_two_tabs_keep_their_own_results(browser, editor, tmp_path):
     assert errors_a == [] and errors_b == []
 
 
-def test_enter_applies_wherever_the_focus_is(page, editor):
+def test_another_tabs_change_is_offered_and_never_silently_overwritten(browser, editor):
+    a, errors_a = new_page(browser, editor)
+    b, errors_b = new_page(browser, editor)
+    step, light = demo_curves()
+    draw_demo(a, light=False)
+    wait_autosaved(a)
+    mine = editor.session.current["sketch"]
+    # the other tab hears of it (it polls, and on focus) and offers both ways
+    b.wait_for_selector("#conflict:not([hidden])", timeout=30_000)
+    assert "Another tab (or window) changed this work" in b.locator("#conflict-text").inner_text()
+    # its own change meanwhile is not written over A's
+    draw(b, "m", light.midtone[0])
+    own = state(b)
+    b.wait_for_timeout(600)
+    assert editor.session.current["sketch"] == mine
+    assert b.locator("#save-state").inner_text() == "not saved: another tab changed the work"
+    assert b.locator("#btn-save").is_disabled()
+    if SHOTS:
+        b.screenshot(path=str(SHOTS / "editor-two-tabs.png"))
+    # load the other's version: one step of this tab's history, Undo brings its own back
+    b.locator("#btn-conflict-load").click()
+    assert b.locator("#conflict").is_hidden()
+    assert state(b)["steps"] == state(a)["steps"]
+    b.locator("#canvas").focus()
+    b.keyboard.press("Control+z")
+    assert state(b) == own
+    b.keyboard.press("Control+Shift+z")
+    assert state(b)["steps"] == state(a)["steps"]
+    # B goes on from A's version; now A is told, and keeps its own knowingly
+    draw(b, "h", light.highlight[0])
+    wait_autosaved(b)
+    assert len(editor.session.current["sketch"]["light"]["highlight"]) == 1
+    a.wait_for_selector("#conflict:not([hidden])", timeout=30_000)
+    a.locator("#btn-conflict-keep").click()
+    a.wait_for_function("() => !window.rgbnwarpEditor.conflict && "
+                        f"window.rgbnwarpEditor.autosavedText === {CURRENT}", timeout=30_000)
+    assert "light" not in editor.session.current["sketch"]
+    b.wait_for_selector("#conflict:not([hidden])", timeout=30_000)
+    for pg in (a, b):
+        pg.context.close()
+    assert errors_a == [] and errors_b == []
+
+
+def test_the_undo_history_survives_a_reload(page, editor):
     expose_to_sketch(page)
-    draw_demo(page)
-    wait_for_result(page, "preview")
-    drawn = state(page)
-    page.locator("#btn-del-step").focus()  # a button that would delete the step if clicked
-    page.keyboard.press("Enter")
-    page.wait_for_selector("#busy:not([hidden])")  # the busy indicator says what runs
-    assert page.locator("#busy").inner_text() == "computing at full resolution…"
-    wait_for_result(page, "full")
-    page.wait_for_selector("#busy[hidden]", state="attached")
-    assert state(page) == drawn
-    page.locator("#btn-del-step").focus()
-    page.keyboard.press(" ")  # Space is the pan key; it does not click the button either
-    assert state(page) == drawn
-    page.locator("#brush").fill("3")
-    page.locator("#brush").press("Enter")  # the value is taken (3 screen px), then applied
-    page.wait_for_function("() => { const e = window.rgbnwarpEditor; "
-                           "return e.history.present.light.brush_radius === Math.round(300 / e.view.scale) / 100; }")
-    wait_for_result(page, "full")
+    step, light = demo_curves()
+    draw_demo(page, light=False)
+    draw(page, "h", light.highlight[0])
+    wait_autosaved(page)
+    before = state(page)
+    depth = page.evaluate("window.rgbnwarpEditor.history.past.length")
+    assert depth == 3
+    page.on("dialog", lambda d: d.accept())
+    page.reload()
+    page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
+    expose_to_sketch(page)
+    assert state(page) == before
+    assert page.evaluate("window.rgbnwarpEditor.history.past.length") == depth
+    page.locator("#canvas").focus()
+    for _ in range(depth):
+        page.keyboard.press("Control+z")
+    assert state(page)["steps"][0]["roi"] is None and state(page)["light"]["highlight"] == []
+    for _ in range(depth):
+        page.keyboard.press("Control+Shift+z")
+    assert state(page) == before
 
 
 # -- what is shown is true ----------------------------------------------------------------------

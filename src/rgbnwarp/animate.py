@@ -164,7 +164,7 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
         When a step's curves cannot be processed (the message names the step).
     """
     from .constraints import build_constraints, project
-    from .sketch import Sketch, Step
+    from .sketch import Pin, Sketch, Step
 
     per_step = []
     for index, step in enumerate(sketch.steps):
@@ -212,8 +212,11 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
             steps.append(Step(roi=step.roi.copy(), target=target,
                               skeletons=_grown_skeletons(step.skeletons, t, lengths.supersample),
                               split_points=np.asarray(new_splits, dtype=np.float64).reshape(-1, 2),
-                              fixed=fixed))
-        out.append(Sketch(steps=steps, light=sketch.light))
+                              fixed=fixed,
+                              # a pin goes from where it is to where it is dragged, as L does
+                              pins=[Pin(p.source, (1.0 - t) * p.source + t * p.target)
+                                    for p in step.pins]))
+        out.append(Sketch(steps=steps, light=sketch.light, new_light=sketch.new_light))
     return out
 
 

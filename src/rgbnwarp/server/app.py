@@ -21,8 +21,9 @@ token, 404 for unknown things, 413 for oversized uploads):
 ``PUT /api/upload/{slot}?filename=N``     raw file body; slot: shaded, albedo, normals, mask
 ``POST /api/open/upload``                 ``{colorspace, normals_y}``: open the uploads
 ``POST /api/sketch/parse``                sketch file text -> ``{sketch, problems}``
-``POST /api/sketch/save``                 ``{sketch, base?}`` -> canonical ``{text, filename, path}`` (path: the
-                                          file written, null when there is none: the page downloads)
+``POST /api/sketch/save``                 ``{sketch, base?, download?}`` -> canonical ``{text, filename, path}``
+                                          (path: the file written; null when there is none, or with
+                                          ``download``: nothing written, the page downloads the text)
 ``GET /api/sketch/revision``              ``{revision, writer}``: the work's revision (another tab's change)
 ``POST /api/jobs/apply``                  Apply's body -> ``{id, state, stage, fraction, ...}``: Apply in a thread
 ``GET /api/jobs/{id}``                    its progress; once done its ``answer`` (what ``/api/apply`` returns)
@@ -291,8 +292,11 @@ def create_app(session: EditorSession, token: str | None = None, *,
     @api.post("/sketch/save")
     def sketch_save(body: dict, request: Request):
         sk = session.sketch_from_json(body.get("sketch"))
-        text, written = session.save_sketch(sk, client=request.headers.get(CLIENT_HEADER),
-                                            base=body.get("base"))
+        if body.get("download") is True:  # the canonical text only: the page downloads it
+            text, written = session.sketch_text(sk), None
+        else:
+            text, written = session.save_sketch(sk, client=request.headers.get(CLIENT_HEADER),
+                                                base=body.get("base"))
         name = session.sketch_path.name if session.sketch_path else "sketch.json"
         return {"text": text, "filename": name, "path": written, "problems": []}
 

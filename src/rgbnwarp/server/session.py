@@ -786,6 +786,11 @@ class EditorSession:
             obj = self.initial_sketch
         return {"seq": seq, "sketch": obj}
 
+    @staticmethod
+    def sketch_text(sk):
+        """The canonical sketch file text of ``sk`` (validated), nothing written."""
+        return sketch_mod.dumps(sk)
+
     def save_sketch(self, sk, *, client=None, base=None):
         """Canonical text of ``sk``; written to the user-named sketch file when there is one.
 
@@ -862,7 +867,9 @@ class EditorSession:
             res, data = self._compute(sketch_obj, kind=kind, view=view, light_direction=light_direction,
                                       client=client, image_format=image_format, progress=progress)
         except SketchError as exc:
-            raise type(exc)([page_words(p, scale) for p in exc.problems], exc.source) from None
+            problems = self._full_picture_problems(sketch_obj, exc) if kind == "preview" else None
+            raise type(exc)([page_words(p, scale) for p in exc.problems] if problems is None
+                            else [page_words(p) for p in problems], exc.source) from None
         except (InputError, LightingError) as exc:
             words = page_words(str(exc), scale)
             if words == str(exc):
@@ -873,6 +880,24 @@ class EditorSession:
         report["notes"] = [page_words(n, scale) for n in report.get("notes") or []]
         res.notes[:] = [page_words(n, scale) for n in res.notes]
         return res, data
+
+    def _full_picture_problems(self, sketch_obj, exc):
+        """The curve problems of the full picture's steps when a preview's curves failed (its words
+        exactly, as Apply would say them: the curves cost milliseconds), or None."""
+        from ..constraints import build_constraints
+        from ..errors import CurveError
+
+        if not isinstance(exc, CurveError) or self.rgbn is None:
+            return None
+        try:
+            sk = self.sketch_from_json(sketch_obj)
+            for i, step in enumerate(sk.steps):
+                build_constraints(step, self.rgbn.shape, step_index=i, **self.options.curve_options)
+        except CurveError as full:
+            return list(full.problems)
+        except RGBNWarpError:
+            return None
+        return None
 
     def _compute(self, sketch_obj, *, kind="preview", view="result", light_direction=None,
                  client=DEFAULT_CLIENT, image_format="png", progress=None):

@@ -7,13 +7,13 @@
 // pixel centres at integers); view.js converts to and from the screen.
 
 import * as M from "./model.js";
-import { api, pngToBitmap, readFrame } from "./net.js";
+import { CLIENT, TOKEN, api, pngToBitmap, readFrame } from "./net.js";
 import * as V from "./view.js";
 
 const $ = (sel) => document.querySelector(sel);
-const TOOLS = { r: "roi", l: "target", g: "edit", k: "skeleton", p: "split", h: "highlight", m: "midtone", e: "erase" };
+const TOOLS = { r: "roi", l: "target", g: "edit", k: "skeleton", p: "split", i: "pin", h: "highlight", m: "midtone", e: "erase" };
 const COLORS = {
-  roi: "#ffd54a", target: "#39d0ff", source: "#ff9e40", skeleton: "#ff9e40", split: "#ffffff",
+  roi: "#ffd54a", target: "#39d0ff", source: "#ff9e40", skeleton: "#ff9e40", split: "#ffffff", pin: "#ff5cf0",
   highlight: "rgba(255,120,220,0.55)", midtone: "rgba(90,230,120,0.55)", inactive: "rgba(200,200,200,0.35)",
 };
 
@@ -31,7 +31,7 @@ const ed = {
   result: null,             // {id, kind: preview|full, sketchText, views: Map(name -> bitmap), report}
   shown: "result",          // the chosen view
   lighting: null,           // estimated lighting (dict from the server)
-  lightOverride: null,      // [x, y, z] chosen in the widget
+  lastNewLight: null,       // the last direction chosen in the widget (ticking the box again takes it)
   problems: [],             // the server's words for what is wrong with the sketch
   notes: [],                // what the server said about the last result (modes, warnings)
   inFlight: false, dirty: false,
@@ -49,6 +49,15 @@ const ed = {
   breakdown: [],            // for each such move, where those ms went (phases below; rgbnwarp.server.latency)
   timings: [],              // the last preview round trips (ms, client-side) and server times
   maxUpload: 0,             // the server's upload limit (bytes)
+  selected: null,           // the element Delete removes: {kind, step, index} (model.removeElement)
+  tip: null,                // a word on what the last gesture did not do (a too short stroke)
+  revision: 0,              // the server's revision of the work this page started from
+  conflict: null,           // another tab changed the work: {revision, writer, session?}
+  applyJob: null,           // the Apply running: {id, state, stage, fraction, seconds, cancelling}
+  cancelGen: 0,             // bumped when a gesture is cancelled: its previews in flight are dropped
+  downloadedText: null,     // sketch text last downloaded (a download is not a save)
+  savedPath: null,          // the file Save last wrote
+  layers: new Map(),        // input buffers shown by the views of warped ones before a warp: name -> bitmap
 };
 window.rgbnwarpEditor = ed;   // for the browser tests and for debugging from the console
 // Add-on panels (static/normals.js) draw over the picture and may take the pointer through these.
@@ -70,6 +79,7 @@ function commit(next) {
 
 function changed() {
   ed.applied = false;
+  showLighting();  // the new light is part of the work: undo and redo move the widget's dot
   refreshPanels();
   render();
   schedulePreview();
@@ -86,40 +96,134 @@ let autosaveTimer = 0;
 let pushSeq = 0;
 function autosaveBody() {
   pushSeq = Math.max(pushSeq + 1, Date.now() * 1000);
-  return { seq: pushSeq, sketch: M.toSketch(ed.history.present), state: ed.history.present, saved_text: ed.savedText };
+  return { seq: pushSeq, sketch: M.toSketch(ed.history.present), state: ed.history.present, saved_text: ed.savedText,
+           base: ed.revision };
 }
 function scheduleAutosave() {
   if (!ed.session) return;
   clearTimeout(autosaveTimer);
   autosaveTimer = setTimeout(autosave, 250);
+  keepHistory();
 }
 async function autosave() {
   autosaveTimer = 0;
+  if (ed.conflict) { refreshSaveState(); return; }  // nothing is written over the other tab's work until the user chose
   const text = sketchText(ed.history.present);
   try {
-    await api("/api/sketch/current", { method: "PUT", json: autosaveBody() });
+    const res = await (await api("/api/sketch/current", { method: "PUT", json: autosaveBody() })).json();
+    ed.revision = Math.max(ed.revision, res.revision);
     ed.autosavedText = text;
   } catch (err) {
-    ed.problems = [`autosave: ${err.message}`];
-    showProblems();
+    if (err.status === 409) otherTabChanged(err.detail);
+    else { ed.problems = [`autosave: ${err.message}`]; showProblems(); }
   }
+  keepHistory();
   refreshSaveState();
 }
+
+// The undo history survives reloading the page: kept in this tab's sessionStorage (packed: the
+// states share their curves), read back by openSession when the work on the server is the same.
+const historyKey = () => ed.session && `rgbnwarp.history:${TOKEN}:${ed.session.name}:${ed.session.width}x${ed.session.height}`;
+function keepHistory() {
+  const key = historyKey();
+  if (!key) return;
+  let h = ed.history;
+  for (;;) {
+    try { sessionStorage.setItem(key, JSON.stringify(M.packHistory(h))); return; } catch (_) { /* full: keep less */ }
+    if (!h.past.length && !h.future.length) return;
+    h = { ...h, past: h.past.slice(Math.ceil(h.past.length / 2)), future: h.future.slice(0, Math.floor(h.future.length / 2)) };
+  }
+}
+function keptHistory() {
+  const key = historyKey();
+  try { const raw = key && sessionStorage.getItem(key); return raw ? M.unpackHistory(JSON.parse(raw)) : null; } catch (_) { return null; }
+}
+
 const unsaved = () => ed.session && ed.savedText !== null && sketchText(ed.history.present) !== ed.savedText;
 function refreshSaveState() {
   const el = $("#save-state");
   if (!ed.session) { el.textContent = ""; return; }
+  const text = sketchText(ed.history.present);
   const where = ed.session.autosave_path ? "autosaved" : "kept by the editor (uploads have no folder to autosave into)";
-  el.textContent = !unsaved() ? "saved" : (ed.autosavedText === sketchText(ed.history.present) ? `not saved (${where})` : "not saved");
+  let words;
+  if (!unsaved()) {
+    words = ed.savedPath ? `saved to ${ed.savedPath}`
+      : (M.isEmpty(ed.history.present) ? "nothing drawn yet" : `saved in ${ed.session.sketch_path}`);
+  }
+  else if (ed.downloadedText === text) words = "downloaded, not saved by the editor";
+  else words = ed.autosavedText === text ? `not saved (${where})` : "not saved";
+  if (ed.conflict) words = "not saved: another tab changed the work";
+  setText(el, words);
   el.title = ed.session.autosave_path ? `autosave: ${ed.session.autosave_path}` : "";
 }
 window.addEventListener("beforeunload", (e) => {
-  if (!unsaved()) return;
+  if (!unsaved() || ed.downloadedText === sketchText(ed.history.present)) return;
   e.preventDefault();
   e.returnValue = "";  // Chromium shows its own words: leave the page with unsaved changes?
 });
 window.addEventListener("pagehide", () => {
-  if (ed.session && autosaveTimer) { clearTimeout(autosaveTimer); api("/api/sketch/current", { method: "PUT", json: autosaveBody(), keepalive: true }).catch(() => {}); }
+  keepHistory();
+  if (ed.session && autosaveTimer && !ed.conflict) { clearTimeout(autosaveTimer); api("/api/sketch/current", { method: "PUT", json: autosaveBody(), keepalive: true }).catch(() => {}); }
+});
+
+// -- two tabs on one editor: another tab's change is offered, never silently overwritten ---------
+
+async function checkRevision() {
+  if (!ed.session || ed.conflict || document.hidden) return;
+  try {
+    const r = await (await api("/api/sketch/revision")).json();
+    if (r.revision > ed.revision && r.writer !== CLIENT) otherTabChanged(r);
+  } catch (_) { /* the server is gone: the next call says so */ }
+}
+setInterval(checkRevision, 1500);
+document.addEventListener("visibilitychange", checkRevision);
+window.addEventListener("focus", checkRevision);
+
+async function otherTabChanged(r) {
+  if (ed.conflict) return;
+  let info = null;
+  try { info = await (await api("/api/session")).json(); } catch (_) { /* said below */ }
+  if (ed.conflict || !info || info.revision <= ed.revision) return;
+  const samePicture = info.open && ed.session && info.name === ed.session.name
+    && info.width === ed.session.width && info.height === ed.session.height;
+  const cur = info.current;
+  if (samePicture && cur && cur.sketch && JSON.stringify(cur.sketch) === sketchText(ed.history.present)) {
+    ed.revision = info.revision;  // the other tab holds what this one holds (it loaded this tab's version)
+    return;
+  }
+  ed.conflict = { revision: info.revision, writer: r && r.writer, info, samePicture };
+  $("#conflict-text").textContent = samePicture
+    ? "Another tab (or window) changed this work. Load its version (Undo then goes back to this tab's), or keep this tab's and write it over the other's."
+    : `Another tab opened ${info.open ? info.name : "nothing"}; this tab's work belongs to ${ed.session.name}. Load what the other tab opened, or keep this page as it is (nothing of it is written until you reload).`;
+  $("#btn-conflict-keep").hidden = !samePicture;
+  $("#conflict").hidden = false;
+  refreshSaveState();
+  refreshPanels();
+}
+
+$("#btn-conflict-load").addEventListener("click", async () => {
+  const c = ed.conflict;
+  if (!c) return;
+  $("#conflict").hidden = true;
+  ed.conflict = null;
+  if (!c.samePicture) { await openSession(c.info); return; }
+  const cur = c.info.current;
+  const theirs = cur && cur.state && Array.isArray(cur.state.steps) ? M.normalizeState(cur.state)
+    : (cur && cur.sketch ? M.fromSketch(cur.sketch) : M.emptyState());
+  ed.revision = c.info.revision;
+  if (cur && typeof cur.saved_text === "string") ed.savedText = cur.saved_text;
+  ed.selected = null;
+  commit(theirs);  // one step in this tab's history: Undo brings this tab's work back
+  ed.notes = ["loaded the other tab's version; Undo goes back to this tab's"];
+  showProblems();
+});
+$("#btn-conflict-keep").addEventListener("click", async () => {
+  const c = ed.conflict;
+  if (!c) return;
+  $("#conflict").hidden = true;
+  ed.conflict = null;
+  ed.revision = c.revision;  // written over the other's, knowingly
+  await autosave();
 });
 
 // -- rendering ---------------------------------------------------------------------
@@ -146,18 +250,44 @@ function resizeCanvas() {
   render();
 }
 
-/** Why the canvas shows the original instead of a result, or "" when it shows the result. */
+// Views of the warped buffers show the input's own buffer while nothing is warped (after a
+// normals estimate, "normals" shows the estimated normals at once).
+const INPUT_LAYER = { warped_albedo: "albedo", warped_normals: "normals" };
+
+/** Why the canvas shows the original (or an input buffer) instead of a result, or "". */
 function originalReason() {
   if (ed.before) return "before (release \\ or B for after)";
   if (ed.shown === "original") return "";
-  if (!drawable(state())) return "original: nothing to warp yet";
-  if (ed.invalid) return "original: the sketch has problems (see Problems)";
-  if (!ed.result) return "original: computing…";
+  const what = inputLayer() ? `input ${inputLayer()}` : "original";
+  if (!drawable(state())) return `${what}: nothing to warp yet`;
+  if (ed.invalid) return `${what}: the sketch has problems (see Problems)`;
+  if (!ed.result) return `${what}: computing…`;
   return "";
 }
 
+/** The input buffer the chosen view shows while there is no result ("albedo", "normals"), or null. */
+function inputLayer() {
+  const name = INPUT_LAYER[ed.shown];
+  return name && ed.session && ed.session.has_normals ? name : null;
+}
+
+function layerBitmap(name) {
+  if (!ed.layers.has(name)) {
+    ed.layers.set(name, null);  // asked for once per picture
+    const session = ed.session;
+    api(`/api/image/${name}.png`).then((r) => r.blob()).then(createImageBitmap).then((b) => {
+      if (ed.session === session) { ed.layers.set(name, b); render(); }
+    }).catch((err) => { ed.problems = [err.message]; showProblems(); });
+  }
+  return ed.layers.get(name);
+}
+
 function backgroundBitmap() {
-  if (ed.shown === "original" || !ed.result || originalReason()) return ed.original;
+  if (ed.before || ed.shown === "original") return ed.original;
+  if (!ed.result || originalReason()) {
+    const layer = inputLayer();
+    return (layer && layerBitmap(layer)) || ed.original;
+  }
   return ed.result.views.get(ed.shown) || ed.original;
 }
 
@@ -168,7 +298,7 @@ function draw() {
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!ed.session) {
     if (pictureKey !== null) { pctx.setTransform(1, 0, 0, 1, 0, 0); pctx.clearRect(0, 0, picture.width, picture.height); pictureKey = null; }
-    ctx.fillStyle = "#777";
+    ctx.fillStyle = "#a8acb3";
     ctx.font = `${14 * dpr}px system-ui`;
     ctx.fillText("Open pictures (O) or the demo scene to start.", 20 * dpr, 30 * dpr);
     return;
@@ -176,7 +306,8 @@ function draw() {
   const { width: W, height: H } = ed.session;
   const v = ed.view;
   const bg = backgroundBitmap();
-  ed.drawn = bg === ed.original ? "original" : ed.shown;  // what the canvas shows (tests wait on it)
+  // what the canvas shows (tests wait on it)
+  ed.drawn = bg === ed.original ? "original" : ([...ed.layers].find(([, b]) => b === bg) || [])[0] ? `input ${[...ed.layers].find(([, b]) => b === bg)[0]}` : ed.shown;
   const ev = parseFloat($("#exposure").value) || 0;
   const key = [bg, v.scale, v.tx, v.ty, ev, W, H];
   if (!pictureKey || key.some((k, i) => k !== pictureKey[i])) {
@@ -197,7 +328,7 @@ function draw() {
   ctx.setTransform(dpr * v.scale, 0, 0, dpr * v.scale, dpr * v.tx, dpr * v.ty);
   ctx.imageSmoothingEnabled = v.scale < 4 || (bg && bg.width < W);
   for (const f of addons.overlays) f(ctx, dpr);  // over the picture, under the curves
-  if (bg !== ed.original && ed.result && ed.moves.length && ed.moves[0].seq <= ed.result.seq) {
+  if (bg !== ed.original && !ed.drawn.startsWith("input") && ed.result && ed.moves.length && ed.moves[0].seq <= ed.result.seq) {
     // these moves are on screen once this frame is painted: timed at the next frame's start
     const shown = ed.moves.filter((m) => m.seq <= ed.result.seq);
     ed.moves = ed.moves.filter((m) => m.seq > ed.result.seq);
@@ -347,7 +478,20 @@ function drawCurves(s, dpr) {
       ctx.beginPath(); ctx.arc(q[0], q[1], 4 * px, 0, 2 * Math.PI);
       ctx.fillStyle = color(COLORS.split); ctx.strokeStyle = "rgba(0,0,0,0.8)"; ctx.lineWidth = 1.5 * px; ctx.fill(); ctx.stroke();
     }
+    // pins: a filled disc where the point goes; a moved one also a ring where it comes from
+    for (const q of st.pins || []) {
+      const moved = Math.hypot(q.target[0] - q.source[0], q.target[1] - q.source[1]) > 1e-9;
+      if (moved) {
+        path([q.source, q.target], false); outlined(color(COLORS.pin), 1.5 * px, px, [3 * px, 3 * px]);
+        ctx.beginPath(); ctx.arc(q.source[0], q.source[1], 4 * px, 0, 2 * Math.PI);
+        ctx.lineWidth = 2 * px; ctx.strokeStyle = color(COLORS.pin); ctx.stroke();
+      }
+      ctx.beginPath(); ctx.arc(q.target[0], q.target[1], 5 * px, 0, 2 * Math.PI);
+      ctx.fillStyle = color(COLORS.pin); ctx.strokeStyle = "rgba(0,0,0,0.85)"; ctx.lineWidth = 1.5 * px; ctx.fill(); ctx.stroke();
+      ctx.beginPath(); ctx.arc(q.target[0], q.target[1], 1.5 * px, 0, 2 * Math.PI); ctx.fillStyle = "#000"; ctx.fill();
+    }
   });
+  drawSelected(s, px);
   if (ed.tool === "edit") {
     // handles of the active step: squares on L's and the skeletons' ends, discs along the curves
     const g = ed.gesture;
@@ -379,6 +523,23 @@ function drawCurves(s, dpr) {
   }
 }
 
+/** The selected element (Delete removes it): a white dashed outline over it. */
+function drawSelected(s, px) {
+  const e = ed.selected;
+  if (!e || ed.before) return;
+  const st = e.step >= 0 ? s.steps[e.step] : null;
+  const curves = [];
+  if (e.kind === "roi" && st && st.roi) curves.push([st.roi, true]);
+  else if (e.kind === "target" && st && st.target) curves.push([st.target, st.target_closed]);
+  else if ((e.kind === "skeleton" || e.kind === "source") && st && st.skeletons[e.index]) {
+    curves.push([st.skeletons[e.index].source, false], [st.skeletons[e.index].target, false]);
+  } else if ((e.kind === "highlight" || e.kind === "midtone") && s.light[e.kind][e.index]) curves.push([s.light[e.kind][e.index], false]);
+  for (const [pts, closed] of curves) { path(pts, closed); outlined("#ffffff", 1.5 * px, px, [6 * px, 4 * px]); }
+  const dot = (q) => { ctx.beginPath(); ctx.arc(q[0], q[1], 8 * px, 0, 2 * Math.PI); ctx.setLineDash([3 * px, 2 * px]); ctx.strokeStyle = "#ffffff"; ctx.lineWidth = 1.5 * px; ctx.stroke(); ctx.setLineDash([]); };
+  if (e.kind === "pin" && st && st.pins[e.index]) dot(st.pins[e.index].target);
+  if (e.kind === "split" && st && st.split_points[e.index]) dot(st.split_points[e.index]);
+}
+
 // -- panels ------------------------------------------------------------------------
 
 function refreshPanels() {
@@ -393,6 +554,7 @@ function refreshPanels() {
     } else parts.push("empty: draw the ROI");
     if (st.skeletons.length) parts.push(`${st.skeletons.length} skeleton${st.skeletons.length > 1 ? "s" : ""}`);
     if (st.split_points.length) parts.push(`${st.split_points.length} split`);
+    if (st.pins && st.pins.length) parts.push(`${st.pins.length} pin${st.pins.length > 1 ? "s" : ""}`);
     li.textContent = parts.join(", ");
     li.className = k === s.active ? "active" : "";
     li.addEventListener("click", () => commit(M.selectStep(ed.history.present, k)));
@@ -413,18 +575,40 @@ function refreshPanels() {
   $("#btn-undo").disabled = !M.canUndo(ed.history);
   $("#btn-redo").disabled = !M.canRedo(ed.history);
   document.querySelectorAll("#tools button").forEach((b) => b.setAttribute("aria-pressed", String(b.dataset.tool === ed.tool)));
+  // nothing open: nothing to apply, save or export (the Normals panel disables its Estimate)
+  const none = !ed.session;
+  const running = !!(ed.applyJob && ed.applyJob.state === "running");
+  $("#btn-apply").disabled = none || running;
+  $("#btn-apply").setAttribute("aria-busy", String(running));
+  $("#btn-save").disabled = none || !!ed.conflict;
+  $("#btn-save").title = ed.conflict ? "Another tab changed the work: load its version or keep this tab's first"
+    : (ed.session && ed.session.sketch_path ? `Save the sketch to ${ed.session.sketch_path} (Ctrl+S)`
+      : "No sketch file was named (rgbnwarp edit --sketch FILE): Save downloads the sketch (Ctrl+S)");
+  $("#btn-save").textContent = ed.session && !ed.session.sketch_path ? "Download sketch" : "Save";
+  $("#btn-download").disabled = none;
+  $("#btn-download").hidden = !(ed.session && ed.session.sketch_path);
+  for (const id of ["#btn-export", "#btn-export-all", "#btn-load", "#btn-fit", "#btn-add-step", "#btn-del-step"]) $(id).disabled = none;
+  $("#relight-global").checked = !!s.new_light;
+  $("#relight-global").disabled = none;
+  $("#btn-light-reset").disabled = none || !s.new_light;
   showProblems();
+  refreshSaveState();
 }
 
 /** A point of the element a problem names ("steps[0].target: the start of L ..."), or null. */
 function namedPoint(text) {
-  const m = /steps\[(\d+)\]\.(roi|target|skeletons\[(\d+)\]|split_points\[(\d+)\])/.exec(text);
-  const st = m && ed.history.present.steps.filter((s) => s.roi || s.target || s.skeletons.length || s.split_points.length)[+m[1]];
+  const m = /steps\[(\d+)\]\.(roi|target|skeletons\[(\d+)\]|split_points\[(\d+)\]|pins\[(\d+)\])/.exec(text);
+  // the file's steps are the drawn ones (model.toSketch leaves empty steps out)
+  const st = m && ed.history.present.steps.filter((s) => s.roi || s.target || s.skeletons.length || s.split_points.length
+    || (s.pins && s.pins.length) || s.pending_source)[+m[1]];
   if (!st) return null;
-  const ends = (pts) => (pts && pts.length ? (/\bend\b/.test(text) && !/\bstart\b/.test(text) ? pts[pts.length - 1] : pts[0]) : null);
+  // "the end of L", "the source's end", "both ends": the end the words name, as drawn
+  const named = /\b(start|end)s?\b/.exec(text);
+  const ends = (pts) => (pts && pts.length ? (named && named[1] === "end" ? pts[pts.length - 1] : pts[0]) : null);
   if (m[2] === "roi") return st.roi ? st.roi[0] : null;
   if (m[2] === "target") return ends(st.target);
   if (m[3] !== undefined) { const sk = st.skeletons[+m[3]]; return sk ? ends(/source/.test(text) && !/target/.test(text) ? sk.source : sk.target) : null; }
+  if (m[5] !== undefined) { const q = (st.pins || [])[+m[5]]; return q ? (/\bsource\b/.test(text) ? q.source : q.target) : null; }
   return st.split_points[+m[4]] || null;
 }
 
@@ -435,6 +619,7 @@ let shownProblems = null;  // the items the list shows (JSON)
 function showProblems() {
   const warnings = ed.result && !ed.invalid && drawable(state()) ? (ed.result.report.warnings || []) : [];
   const items = [
+    ...(ed.tip ? [{ t: ed.tip, cls: "hint" }] : []),
     ...ed.problems.map((t) => ({ t, cls: "error" })),
     ...warnings.map((t) => ({ t: `warning: ${t}`, cls: "warning" })),
     ...M.localHints(state()).map((t) => ({ t, cls: "hint" })),
@@ -473,12 +658,13 @@ let shownLighting = null;  // what the table and the widget show (JSON)
 function showLighting() {
   const L = ed.lighting;
   // every preview brings the lighting back: redrawn (the widget pixel by pixel) only when it changes
-  const key = JSON.stringify([L, ed.lightOverride]);
+  const chosen = state().new_light;
+  const key = JSON.stringify([L, chosen]);
   if (key === shownLighting) return;
   shownLighting = key;
   const rows = [];
   if (L) {
-    const d = ed.lightOverride || L.direction;
+    const d = chosen || L.direction;
     const [az, el] = V.azimuthElevation(d);
     rows.push(["ambient a", L.ambient.map((a) => fmt(a, 2)).join(" ")]);
     rows.push(["direction d", d.map((a) => fmt(a, 2)).join(" ")]);
@@ -503,7 +689,8 @@ function drawLightWidget() {
   const c = $("#light-widget"), g = c.getContext("2d"), r = c.width / 2 - 4, cx = c.width / 2, cy = c.height / 2;
   g.clearRect(0, 0, c.width, c.height);
   // A lit sphere as the widget's background shows where the light comes from, in its colour.
-  const d = ed.lightOverride || (ed.lighting && ed.lighting.direction);
+  const chosen = state().new_light;
+  const d = chosen || (ed.lighting && ed.lighting.direction);
   const colour = ed.lighting && ed.lighting.color;
   const img = g.createImageData(c.width, c.height);
   for (let y = 0; y < c.height; y++) for (let x = 0; x < c.width; x++) {
@@ -521,7 +708,7 @@ function drawLightWidget() {
     g.strokeStyle = "#000"; g.stroke();
   };
   if (ed.lighting) dot(ed.lighting.direction, "#ffd54a");
-  if (ed.lightOverride) dot(ed.lightOverride, "#4aa3ff");
+  if (chosen) dot(chosen, "#4aa3ff");
 }
 
 function showReport(report, roundTripMs, why) {
@@ -546,9 +733,8 @@ function showReport(report, roundTripMs, why) {
 function requestBody(s) {
   const g = ed.gesture;
   if (g && g.kind === "draw" && g.tool === "target") s = M.completeTargetForPreview(s, 12 / ed.view.scale);
-  const body = { sketch: M.toSketch(s), view: ed.shown === "original" ? "result" : ed.shown };
-  if (ed.lightOverride && $("#relight-global").checked) body.light_direction = ed.lightOverride;
-  return body;
+  // the new light travels in the sketch (new_light), as the saved file holds it
+  return { sketch: M.toSketch(s), view: ed.shown === "original" ? "result" : ed.shown };
 }
 
 function drawable(s) {
@@ -564,7 +750,8 @@ function schedulePreview() {
     showProblems(); render(); return;
   }
   if (!$("#live").checked) return;
-  if (ed.inFlight) { ed.dirty = true; return; }
+  // one computation at a time: previews wait while a preview or Apply runs
+  if (ed.inFlight || (ed.applyJob && ed.applyJob.state === "running")) { ed.dirty = true; return; }
   runCompute("preview", s);
 }
 
@@ -580,10 +767,12 @@ let shownSerial = 0;    // the request whose answer is shown
 
 async function runCompute(kind, s) {
   const serial = ++computeSerial;
+  const gen = ed.cancelGen;  // a cancelled gesture's previews are not shown when they come
   ed.inFlight = true; ed.dirty = false;
   const what = ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…"
     : (kind === "full" ? "computing at full resolution…" : "computing the preview…");
-  const busyTimer = setTimeout(() => setBusy(what), kind === "full" ? 0 : 200);
+  const busyTimer = kind === "full" ? 0 : setTimeout(() => setBusy(what), 200);
+  if (kind === "full") setBusy(what);
   const t0 = performance.now();
   const times = kind === "preview" ? { start: t0 } : null;  // phases of this preview (see phases())
   const text = sketchText(s);
@@ -592,7 +781,8 @@ async function runCompute(kind, s) {
     const body = requestBody(s);
     if (kind === "preview") body.image_format = "raw";  // RGBA bytes: no PNG to encode and decode
     if (times) times.sent = performance.now();
-    const res = await api(`/api/${kind === "full" ? "apply" : "preview"}`, { method: "POST", json: body });
+    const res = kind === "full" ? await applyJob(body) : await api("/api/preview", { method: "POST", json: body });
+    if (kind === "full" && !res) return;  // cancelled: the canvas keeps what it showed
     if (times) times.headers = performance.now();
     if (kind === "preview") {
       if (rawPending) applyRawMove();  // a move that came meanwhile: in the next preview
@@ -605,9 +795,10 @@ async function runCompute(kind, s) {
     }
     let data, bitmap;
     if (kind === "preview") ({ data, bitmap } = await readFrame(res, times));
-    else { data = await res.json(); bitmap = await pngToBitmap(data.png); }
+    else { data = res; bitmap = await pngToBitmap(data.png); }
     const ms = performance.now() - t0;
     if (serial < shownSerial) return;  // a newer answer is on screen already (not seen: they come in order)
+    if (gen !== ed.cancelGen) return;  // the gesture it showed was cancelled (Escape)
     shownSerial = serial;
     if (kind === "preview") {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
@@ -653,9 +844,68 @@ async function runCompute(kind, s) {
 }
 
 async function apply() {
-  if (!ed.session) return;
-  while (ed.inFlight) await new Promise((r) => setTimeout(r, 20));
-  await runCompute("full", ed.history.present);
+  if (!ed.session || (ed.applyJob && ed.applyJob.state === "running")) return;
+  ed.applyJob = { state: "running", stage: "waiting for the preview", fraction: 0, seconds: 0 };  // disabled at once
+  showApplyProgress();
+  try {
+    while (ed.inFlight) await new Promise((r) => setTimeout(r, 20));
+    await runCompute("full", ed.history.present);
+  } finally {
+    // (a request refused before the job started leaves the placeholder running)
+    if (ed.applyJob && ed.applyJob.state === "running") ed.applyJob = { ...ed.applyJob, state: "failed" };
+    showApplyProgress();
+  }
+}
+
+/**
+ * Apply as a job on the server (POST /api/jobs/apply): its progress is polled and shown, the
+ * Cancel button stops it. Resolves to Apply's answer, or null when it was cancelled; throws the
+ * server's error (an ApiError, as a refused request would) when it failed.
+ */
+async function applyJob(body) {
+  let job = await (await api("/api/jobs/apply", { method: "POST", json: body })).json();
+  ed.applyJob = job;
+  showApplyProgress();
+  try {
+    while (job.state === "running") {
+      await new Promise((r) => setTimeout(r, 100));
+      job = await (await api(`/api/jobs/${job.id}`)).json();
+      if (ed.applyJob && ed.applyJob.cancelling && job.state === "running") job.cancelling = true;
+      ed.applyJob = job;
+      showApplyProgress();
+    }
+  } finally {
+    if (ed.applyJob === job || (ed.applyJob && ed.applyJob.id === job.id)) ed.applyJob = { ...job, state: job.state === "running" ? "failed" : job.state };
+    showApplyProgress();
+  }
+  if (job.state === "done") return job.answer;
+  if (job.state === "cancelled") { ed.notes = ["Apply cancelled: the canvas shows what it showed before"]; showProblems(); return null; }
+  const err = new Error(job.error || "Apply failed");
+  err.problems = job.problems; err.status = job.status;
+  throw err;
+}
+
+/** The progress bar and the Cancel button of a running Apply; the Apply button is disabled meanwhile. */
+function showApplyProgress() {
+  const job = ed.applyJob, running = !!(job && job.state === "running");
+  $("#apply-progress").hidden = !running;
+  $("#btn-cancel-apply").hidden = !running;
+  $("#btn-cancel-apply").disabled = !running || !!job.cancelling;
+  if (running) {
+    $("#apply-bar").value = job.fraction || 0;
+    setText($("#apply-stage"), job.cancelling ? "cancelling…" : `${job.stage} (${(job.seconds || 0).toFixed(1)} s)`);
+    setBusy(job.cancelling ? "cancelling Apply…" : `Apply: ${Math.round(100 * (job.fraction || 0))} % — ${job.stage}`);
+  }
+  $("#btn-apply").disabled = !ed.session || running;
+  $("#btn-apply").setAttribute("aria-busy", String(running));
+}
+
+async function cancelApply() {
+  const job = ed.applyJob;
+  if (!job || job.state !== "running" || !job.id) return;
+  ed.applyJob = { ...job, cancelling: true };
+  showApplyProgress();
+  try { await api(`/api/jobs/${job.id}/cancel`, { method: "POST" }); } catch (err) { ed.problems = [err.message]; showProblems(); }
 }
 
 /** After a light change: at full resolution when the shown result was Apply's, else a preview. */
@@ -690,20 +940,40 @@ function download(blob, name) {
   setTimeout(() => URL.revokeObjectURL(a.href), 10000);
 }
 
-async function saveSketch() {
+/**
+ * Save: the server writes the sketch file it was started with (--sketch, or FOLDER/sketch.json)
+ * and the page says where. Without one, the sketch is downloaded, and the page says that it is
+ * downloaded, not saved. `download` true downloads in any case (a copy; not a save either).
+ */
+async function saveSketch(download_ = false) {
+  if (!ed.session) return;
+  if (ed.conflict && !download_) return;  // the other tab's change first (the banner asks)
+  const text = sketchText(ed.history.present);
   try {
-    const res = await api("/api/sketch/save", { method: "POST", json: { sketch: M.toSketch(ed.history.present) } });
-    const data = await res.json();
-    download(new Blob([data.text], { type: "application/json" }), data.filename || "sketch.json");
-    ed.problems = data.problems || [];
-    ed.savedText = sketchText(ed.history.present);
-    // at once, not debounced: a reload right after Save must find the saved state on the server
-    clearTimeout(autosaveTimer);
-    ed.autosavedText = null;
-    await autosave();
+    if (download_ || !ed.session.sketch_path) {
+      // the server's canonical text (validated), nothing written on its side
+      const canonical = await (await api("/api/sketch/save", { method: "POST", json: { sketch: M.toSketch(ed.history.present), download: true } })).json();
+      download(new Blob([canonical.text], { type: "application/json" }), canonical.filename || "sketch.json");
+      ed.downloadedText = text;
+      ed.problems = [];
+      ed.notes = [`downloaded ${canonical.filename || "sketch.json"} to the browser's downloads; the editor saved no file`];
+    } else {
+      const res = await api("/api/sketch/save", { method: "POST", json: { sketch: M.toSketch(ed.history.present), base: ed.revision } });
+      const data = await res.json();
+      ed.problems = data.problems || [];
+      ed.savedText = text;
+      ed.savedPath = data.path;
+      ed.notes = [`saved to ${data.path}`];
+      // at once, not debounced: a reload right after Save must find the saved state on the server
+      clearTimeout(autosaveTimer);
+      ed.autosavedText = null;
+      await autosave();
+    }
   } catch (err) {
-    ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
+    if (err.status === 409) otherTabChanged(err.detail);
+    ed.problems = err.problems && err.problems.length ? err.problems.map((p) => `Save: ${p}`) : [`Save: ${err.message}`];
   }
+  refreshSaveState();
   showProblems();
 }
 
@@ -746,12 +1016,19 @@ async function openSession(data) {
   // Everything about the new picture changes at once (no await below this line).
   ed.session = data;
   ed.original = original;
+  ed.layers = new Map();
   ed.result = null;
   ed.lighting = null;
-  ed.lightOverride = null;
+  ed.lastNewLight = null;
   ed.notes = [];
+  ed.selected = null;
+  ed.tip = null;
+  ed.conflict = null;
+  $("#conflict").hidden = true;
+  ed.savedPath = null;
+  ed.downloadedText = null;
+  ed.revision = data.revision || 0;
   ed.maxUpload = data.max_upload_bytes;
-  $("#relight-global").checked = false;
   const fixed = $("#fixed");
   fixed.replaceChildren(...(data.fixed_choices || ["auto"]).map((c) => { const o = document.createElement("option"); o.value = o.textContent = String(c); return o; }));
   const opened = data.sketch ? M.fromSketch(data.sketch) : M.emptyState();
@@ -760,11 +1037,16 @@ async function openSession(data) {
   const cur = data.current;
   if (cur && (cur.state || cur.sketch)) {
     // the work this page (or another tab, or an earlier run) left: reloading loses nothing
-    start = cur.state && Array.isArray(cur.state.steps) ? cur.state : M.fromSketch(cur.sketch);
+    start = cur.state && Array.isArray(cur.state.steps) ? M.normalizeState(cur.state) : M.fromSketch(cur.sketch);
     if (typeof cur.saved_text === "string") ed.savedText = cur.saved_text;
     ed.autosavedText = sketchText(start);
   }
-  ed.history = M.createHistory(start);
+  // this tab's undo history, kept across a reload; when the work changed meanwhile (another tab,
+  // an autosave restored), the work is one more step on top of it, so Undo still goes back
+  const kept = keptHistory();
+  if (kept && sketchText(kept.present) === sketchText(start)) ed.history = { ...kept, present: { ...kept.present, active: Math.min(kept.present.active, kept.present.steps.length - 1) } };
+  else if (kept && !M.isEmpty(kept.present)) ed.history = M.commit(kept, start);
+  else ed.history = M.createHistory(start);
   ed.view = V.fitView(data.width, data.height, canvas.clientWidth, canvas.clientHeight);
   if (start.light.highlight.length + start.light.midtone.length) {
     $("#brush").value = String(Math.min(200, Math.max(0.5, Math.round(2 * start.light.brush_radius * ed.view.scale) / 2)));
@@ -773,12 +1055,27 @@ async function openSession(data) {
   document.title = `rgbnwarp — ${data.name}`;
   ed.problems = data.problems || [];
   ed.invalid = false;
-  if (data.restored_from) ed.notes = [`restored the unsaved work autosaved in ${data.restored_from}; Save keeps it`];
+  // said until the user has seen it (OK), not only until the first preview
+  if (data.restored_from) showNotice(`Restored the unsaved work autosaved in ${data.restored_from} (newer than the sketch file); Save keeps it.`);
+  else showNotice(null);
   showLighting();
   showReport(null);
   changed();
   if (data.warming) watchWarmUp();
 }
+
+/** A note that stays until the user dismisses it (OK; this tab then does not show it again); null hides it. */
+function showNotice(text) {
+  const seen = text && sessionStorage.getItem(`rgbnwarp.seen:${TOKEN}:${text}`);
+  $("#notice-text").textContent = seen ? "" : (text || "");
+  $("#notice").hidden = !text || !!seen;
+}
+$("#btn-notice-ok").addEventListener("click", () => {
+  const text = $("#notice-text").textContent;
+  try { sessionStorage.setItem(`rgbnwarp.seen:${TOKEN}:${text}`, "1"); } catch (_) { /* it shows again after a reload */ }
+  showNotice(null);
+  $("#canvas").focus();
+});
 
 /** While the server loads its compiled kernels, say so (a first preview waits for it). */
 async function watchWarmUp() {
@@ -843,6 +1140,25 @@ function eventPoint(e) {
   return [e.clientX - r.left, e.clientY - r.top];
 }
 
+const SHORT_STROKE = 24;  // screen px: a shorter ROI or L stroke never replaces the curve (it reshapes it, or is ignored)
+const GRAB = 10;          // screen px: how near a curve or pin the pointer must be to take it
+
+/** The element a drawn stroke made (what Delete removes right after drawing it). */
+function drawnElement(tool, s) {
+  const k = s.active, st = s.steps[k];
+  if (tool === "roi" || tool === "target") return { kind: tool, step: k, index: 0 };
+  if (tool === "skeleton") return st.pending_source ? { kind: "pending_source", step: k, index: 0 } : { kind: "skeleton", step: k, index: st.skeletons.length - 1 };
+  if (tool === "split") return { kind: "split", step: k, index: st.split_points.length - 1 };
+  if (tool === "highlight" || tool === "midtone") return { kind: tool, step: -1, index: s.light[tool].length - 1 };
+  return null;
+}
+
+/** The fall-off reach of a drag along a curve: a quarter of it (at least GRAB screen px). */
+function dragRadius(step, grab) {
+  const c = M.curveOf(step, grab);
+  return Math.max(GRAB / ed.view.scale, 0.25 * (M.strokeLength(c.points) + (c.closed ? Math.hypot(c.points[0][0] - c.points[c.points.length - 1][0], c.points[0][1] - c.points[c.points.length - 1][1]) : 0)));
+}
+
 canvas.addEventListener("pointerdown", (e) => {
   if (!ed.session) return;
   canvas.focus();
@@ -852,29 +1168,52 @@ canvas.addEventListener("pointerdown", (e) => {
   if (e.button === 1 || ed.tool === "pan" || ed.spaceDown) { ed.gesture = { kind: "pan", last: sp }; return; }
   if (e.button !== 0) return;
   if (addons.pointer && addons.pointer.down(ip)) { ed.gesture = { kind: "addon" }; render(); return; }
-  const tol = 8 / ed.view.scale;
+  ed.tip = null;
+  const before = ed.result;  // what the canvas shows: Escape puts it back
+  const tol = 8 / ed.view.scale, grabTol = GRAB / ed.view.scale;
+  const present = ed.history.present, step = present.steps[present.active];
   if (ed.tool === "erase") {
     ed.gesture = { kind: "erase" };
-    ed.draft = M.eraseAt(ed.history.present, ip, tol);
-  } else if (ed.tool === "edit") {
-    const step = ed.history.present.steps[ed.history.present.active];
-    // a handle under the pointer (10 screen px), else the nearest point of L
-    const h = M.handleAt(step, ip, handleSpacing(), 10 / ed.view.scale);
-    if (h) {
-      const c = M.curveOf(step, h);
-      const len = M.strokeLength(c.points);
-      ed.gesture = { kind: "handle", handle: h, anchor: h.end ? h.point : ip,
-                     radius: Math.max(10, (h.end ? 0.5 : 0.25) * len) };
-      if (!h.end) ed.gesture.anchor = h.point;
-      ed.gesture.start = ip;
+    ed.draft = M.eraseAt(present, ip, tol);
+  } else if (ed.tool === "edit" || ed.tool === "pin") {
+    const pin = M.pinAt(step, ip, grabTol);
+    if (pin >= 0) {
+      ed.gesture = { kind: "pin", index: pin, start: ip, from: step.pins[pin].target };
+      ed.selected = { kind: "pin", step: present.active, index: pin };
+    } else if (ed.tool === "pin") {
+      const added = M.addPin(present, ip);
+      if (added === present) { ed.tip = "a pin holds a point of the region: put it inside the ROI (draw the ROI first, R)"; showProblems(); return; }
+      const index = added.steps[added.active].pins.length - 1;
+      ed.draft = added;
+      // press and drag: the new pin goes where the pointer does; a click leaves it holding still
+      ed.gesture = { kind: "pin", index, start: ip, from: ip, base: added };
+      ed.selected = { kind: "pin", step: present.active, index };
+      schedulePreview();
     } else {
-      if (!step.target) return;
-      ed.gesture = { kind: "edit", anchor: ip, radius: Math.max(10, 0.25 * M.strokeLength(step.target)) };
+      // any point of L, the ROI or a skeleton (ends: as ends, snapping onto the ROI)
+      const grab = M.grabCurve(step, ip, grabTol, null, 1.5 / ed.view.scale);
+      if (!grab) { ed.selected = null; render(); return; }
+      ed.selected = { kind: grab.kind, step: present.active, index: grab.index };
+      if (grab.end) {
+        const c = M.curveOf(step, grab).points;
+        const tip = grab.end === "start" ? c[0] : c[c.length - 1];
+        ed.gesture = { kind: "handle", handle: { kind: grab.kind, index: grab.index, end: grab.end, point: tip }, anchor: tip,
+                       radius: Math.max(10, 0.5 * M.strokeLength(c)), start: ip };
+      } else {
+        ed.gesture = { kind: "grab", grab, start: ip, radius: dragRadius(step, grab) };
+      }
     }
   } else {
     ed.gesture = { kind: "draw", tool: ed.tool, points: [ip] };
-    if (ed.tool === "split") { ed.draft = M.applyStroke(ed.history.present, "split", [ip], { snap: tol }); }
+    if (ed.tool === "split") { ed.draft = M.applyStroke(present, "split", [ip], { snap: tol }); }
+    if (ed.tool === "roi" || ed.tool === "target") {
+      // a short stroke that starts on the curve it would replace reshapes it there instead
+      const g = M.grabCurve(step, ip, grabTol, [ed.tool], 1.5 / ed.view.scale);
+      if (g && !g.end) ed.gesture.onCurve = { grab: g, radius: dragRadius(step, g) };
+      else if (g) ed.gesture.onCurve = { end: g };
+    }
   }
+  if (ed.gesture) ed.gesture.before = before;
   render();
 });
 
@@ -883,7 +1222,8 @@ canvas.addEventListener("pointerdown", (e) => {
 // the next frame, so the preview can be asked for up to a frame sooner. While a preview is in
 // flight only the latest such move is kept; it is applied when the answer comes (and the next
 // preview is asked for with it), or by the pointermove that follows it, whichever is first.
-const previewGesture = (g) => g && (g.kind === "handle" || g.kind === "edit" || (g.kind === "draw" && g.tool === "target"));
+const previewGesture = (g) => g && (g.kind === "handle" || g.kind === "grab" || g.kind === "pin"
+  || (g.kind === "draw" && (g.tool === "target" || (g.tool === "roi" && g.onCurve))));
 let rawPending = null;  // {clientX, clientY, timeStamp} of the latest raw move not applied yet
 
 canvas.addEventListener("pointerrawupdate", (e) => {
@@ -907,6 +1247,17 @@ canvas.addEventListener("pointermove", (e) => {
   }
   pointerMoved(e);
 });
+
+/** The draft of a short ROI / L stroke that started on that curve: the curve reshaped there. */
+function shortStrokeDraft(g, ip) {
+  const present = ed.history.present;
+  const d = [ip[0] - g.points[0][0], ip[1] - g.points[0][1]];
+  if (g.onCurve.grab) return M.dragAt(present, g.onCurve.grab, d, g.onCurve.radius);
+  const end = g.onCurve.end;
+  const c = M.curveOf(present.steps[present.active], end).points;
+  const tip = end.end === "start" ? c[0] : c[c.length - 1];
+  return M.dragCurve(present, end, tip, d, Math.max(10, 0.5 * M.strokeLength(c)), { end: end.end, snap: 12 / ed.view.scale });
+}
 
 /** A pointer move (an event, or a raw move's {clientX, clientY, timeStamp, handled}). */
 function pointerMoved(e) {
@@ -933,18 +1284,34 @@ function pointerMoved(e) {
                            { end: g.handle.end, snap: 12 / ed.view.scale });
     timed();
     schedulePreview();
-  } else if (g.kind === "erase") {
-    ed.draft = M.eraseAt(ed.draft, ip, 8 / ed.view.scale);
-  } else if (g.kind === "edit") {
-    ed.draft = M.dragTarget(ed.history.present, g.anchor, [ip[0] - g.anchor[0], ip[1] - g.anchor[1]], g.radius);
+  } else if (g.kind === "grab") {
+    ed.draft = M.dragAt(ed.history.present, g.grab, [ip[0] - g.start[0], ip[1] - g.start[1]], g.radius);
     timed();
     schedulePreview();
+  } else if (g.kind === "pin") {
+    g.moved = g.moved || Math.hypot(ip[0] - g.start[0], ip[1] - g.start[1]) * ed.view.scale > 2;
+    if (g.moved) {
+      ed.draft = M.movePin(g.base || ed.history.present, g.index, [g.from[0] + ip[0] - g.start[0], g.from[1] + ip[1] - g.start[1]]);
+      timed();
+      schedulePreview();
+    }
+  } else if (g.kind === "erase") {
+    ed.draft = M.eraseAt(ed.draft, ip, 8 / ed.view.scale);
   } else if (g.kind === "draw" && g.tool !== "split") {
     g.points.push(ip);
-    if (g.tool === "target") {
+    const screenLength = M.strokeLength(g.points) * ed.view.scale;
+    if (g.onCurve && screenLength < SHORT_STROKE) {
+      // so far a small drag on the curve: shown as the reshaped curve, not as a new stub
+      ed.draft = shortStrokeDraft(g, ip);
+      timed();
+      schedulePreview();
+    } else if (g.tool === "target") {
       // Live preview while L is drawn: the draft state holds the partial curve.
       ed.draft = M.applyStroke(ed.history.present, "target", g.points, { closeDistance: 10 / ed.view.scale });
       timed();
+      schedulePreview();
+    } else if (g.onCurve) {
+      ed.draft = null;  // a new ROI is being drawn: the old one stays until it is done
       schedulePreview();
     }
   }
@@ -958,17 +1325,62 @@ function endGesture() {
   if (!g) return;
   if (g.kind === "pan") { render(); return; }
   if (g.kind === "addon") { if (addons.pointer) addons.pointer.up(); render(); return; }
+  const present = ed.history.present;
   if (g.kind === "draw" && (g.tool === "highlight" || g.tool === "midtone")) {
-    const next = M.applyStroke(ed.history.present, g.tool, g.points);
-    commit(next === ed.history.present ? next : M.setBrushRadius(next, brushImage()));
+    const next = M.applyStroke(present, g.tool, g.points);
+    commit(next === present ? next : M.setBrushRadius(next, brushImage()));
+    if (next !== present) ed.selected = drawnElement(g.tool, ed.history.present);
+  } else if (g.kind === "draw" && (g.tool === "roi" || g.tool === "target")) {
+    const what = M.shortStroke(M.strokeLength(g.points) * ed.view.scale, SHORT_STROKE, !!g.onCurve);
+    if (what === "drag") {
+      commit(shortStrokeDraft(g, g.points[g.points.length - 1]));
+    } else if (what === "ignore") {
+      ed.draft = null;
+      const name = g.tool === "roi" ? "ROI" : "L";
+      ed.tip = `a stroke this short (${Math.round(M.strokeLength(g.points) * ed.view.scale)} screen px) is not a new ${name}: `
+        + (g.tool === "roi" ? "draw a closed loop around the region" : "draw L from the ROI boundary to the boundary")
+        + `, or drag the ${name} with Handles (G)`;
+      ed.cancelGen++;  // the stub's previews in flight are not shown
+      if (g.before !== ed.result && g.before && g.before.sketchText === sketchText(present)) ed.result = g.before;
+      commit(present);
+      schedulePreview();
+    } else {
+      const next = M.applyStroke(present, g.tool, g.points, { closeDistance: 10 / ed.view.scale });
+      commit(next);
+      if (next !== present) ed.selected = drawnElement(g.tool, next);
+    }
   } else if (g.kind === "draw" && g.tool !== "split") {
-    commit(M.applyStroke(ed.history.present, g.tool, g.points, { closeDistance: 10 / ed.view.scale }));
+    const next = M.applyStroke(present, g.tool, g.points, { closeDistance: 10 / ed.view.scale });
+    commit(next);
+    if (next !== present) ed.selected = drawnElement(g.tool, next);
   } else {
-    commit(ed.draft || ed.history.present);
+    const next = ed.draft || present;
+    commit(next);
+    if (g.kind === "draw" && g.tool === "split" && next !== present) ed.selected = drawnElement("split", next);
   }
+  render();
 }
 canvas.addEventListener("pointerup", endGesture);
-canvas.addEventListener("pointercancel", () => { ed.gesture = null; ed.draft = null; rawPending = null; render(); });
+canvas.addEventListener("pointercancel", () => cancelGesture());
+
+/**
+ * Cancel the gesture in progress (Escape, a cancelled pointer, Ctrl+Z during a drag): the sketch
+ * stays as it was, and the canvas shows its result again, not the cancelled draft's.
+ */
+function cancelGesture() {
+  const g = ed.gesture;
+  if (!g) return false;
+  ed.gesture = null; ed.draft = null; rawPending = null;
+  ed.cancelGen++;  // previews of the draft still in flight are dropped when they come
+  ed.moves = [];
+  const text = sketchText(ed.history.present);
+  if (g.before && g.before.sketchText === text) ed.result = g.before;  // what it showed before the gesture
+  else if (ed.result && ed.result.sketchText !== text) { ed.result = null; }
+  if (!ed.result || ed.result.sketchText !== text) schedulePreview();
+  showProblems();
+  render();
+  return true;
+}
 
 canvas.addEventListener("wheel", (e) => {
   e.preventDefault();
@@ -985,49 +1397,65 @@ function fit() {
 }
 
 const dialogOpen = () => [...document.querySelectorAll("dialog")].some((d) => d.open);
-const isButtonLike = (t) => t instanceof HTMLButtonElement
-  || (t instanceof HTMLInputElement && ["checkbox", "radio", "button", "range"].includes(t.type));
+
+function undoRedo(redo) {
+  // during a drag Ctrl+Z cancels the drag: it must not undo the steps under it
+  if (cancelGesture()) return;
+  ed.history = redo ? M.redo(ed.history) : M.undo(ed.history);
+  ed.selected = null;
+  changed();
+}
 
 window.addEventListener("keydown", (e) => {
   if (dialogOpen()) return;
+  const onCanvas = e.target === canvas;
+  const typing = (e.target instanceof HTMLInputElement && ["text", "number"].includes(e.target.type))
+    || e.target instanceof HTMLSelectElement || e.target instanceof HTMLTextAreaElement;
+  // a focused control (button, checkbox, radio, link) takes Enter and Space itself, as everywhere;
+  // Enter applies only when the canvas (or nothing) has the focus
+  const control = !onCanvas && e.target !== document.body && e.target instanceof HTMLElement && !typing;
   if (e.key === "Enter" && !e.ctrlKey && !e.metaKey && !e.altKey) {
-    // Enter applies wherever the focus is; the focused button must not also be clicked
-    e.preventDefault();
-    if (e.target instanceof HTMLInputElement && e.target.type === "number") e.target.blur();  // commits the value
-    apply();
+    if (onCanvas || e.target === document.body) { e.preventDefault(); apply(); }
+    else if (e.target instanceof HTMLInputElement && e.target.type === "number") e.target.blur();  // commits the value
     return;
   }
-  if (e.key === " " && isButtonLike(e.target)) e.preventDefault();  // Space pans; it must not click buttons
-  const typing = (e.target instanceof HTMLInputElement && ["text", "number"].includes(e.target.type))
-    || e.target instanceof HTMLSelectElement;
-  if (typing) return;
+  if (typing || (control && (e.key === " " || e.key === "Enter"))) return;
   const k = e.key.toLowerCase();
   const mod = e.ctrlKey || e.metaKey;
-  if (mod && k === "z") { e.preventDefault(); ed.history = e.shiftKey ? M.redo(ed.history) : M.undo(ed.history); changed(); }
-  else if (mod && k === "y") { e.preventDefault(); ed.history = M.redo(ed.history); changed(); }
+  if (mod && k === "z") { e.preventDefault(); undoRedo(e.shiftKey); }
+  else if (mod && k === "y") { e.preventDefault(); undoRedo(true); }
   else if (mod && k === "s") { e.preventDefault(); saveSketch(); }
   else if (mod) return;
-  else if (k === " ") { ed.spaceDown = true; e.preventDefault(); }
+  else if (k === " ") { if (onCanvas || e.target === document.body) { ed.spaceDown = true; e.preventDefault(); } }
+  else if (k === "escape") { if (ed.gesture) { e.preventDefault(); cancelGesture(); } }
+  else if (k === "delete" || k === "backspace") {
+    if (!ed.session || ed.gesture || !ed.selected) return;
+    e.preventDefault();
+    const next = M.removeElement(ed.history.present, ed.selected);
+    ed.selected = null;
+    commit(next);
+  }
   else if (k === "\\" || k === "b") { if (!ed.before) { ed.before = true; render(); } }
   else if (TOOLS[k]) setTool(TOOLS[k]);
   else if (k === "0") fit();
   else if (k === "+" || k === "=") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 1.25); ed.fitted = false; render(); }
   else if (k === "-") { ed.view = V.zoomAt(ed.view, canvas.clientWidth / 2, canvas.clientHeight / 2, 0.8); ed.fitted = false; render(); }
   else if (k === "o") $("#open-dialog").showModal();
-  else if (k === "escape" && ed.gesture) { ed.gesture = null; ed.draft = null; rawPending = null; render(); }
 });
 window.addEventListener("keyup", (e) => {
-  if (e.key === " ") { ed.spaceDown = false; if (isButtonLike(e.target)) e.preventDefault(); }
+  if (e.key === " ") ed.spaceDown = false;
   if (e.key === "\\" || e.key.toLowerCase() === "b") { ed.before = false; render(); }
 });
 window.addEventListener("blur", () => { if (ed.before) { ed.before = false; render(); } });
 
 document.querySelectorAll("#tools button").forEach((b) => b.addEventListener("click", () => setTool(b.dataset.tool)));
-$("#btn-undo").addEventListener("click", () => { ed.history = M.undo(ed.history); changed(); });
-$("#btn-redo").addEventListener("click", () => { ed.history = M.redo(ed.history); changed(); });
+$("#btn-undo").addEventListener("click", () => undoRedo(false));
+$("#btn-redo").addEventListener("click", () => undoRedo(true));
 $("#btn-fit").addEventListener("click", fit);
 $("#btn-apply").addEventListener("click", apply);
-$("#btn-save").addEventListener("click", saveSketch);
+$("#btn-cancel-apply").addEventListener("click", cancelApply);
+$("#btn-save").addEventListener("click", () => saveSketch());
+$("#btn-download").addEventListener("click", () => saveSketch(true));
 $("#btn-load").addEventListener("click", () => $("#sketch-file").click());
 $("#btn-export").addEventListener("click", (e) => exportPng(e.shiftKey));
 $("#btn-export-all").addEventListener("click", () => exportPng(true));
@@ -1045,7 +1473,8 @@ $("#brush").addEventListener("change", () => {
 });
 document.querySelectorAll('#views input[name="view"]').forEach((r) => r.addEventListener("change", () => showView(r.value)));
 
-// Light widget: drag to choose a new light direction (global relighting).
+// Light widget: drag to choose a new light direction (global relighting). The direction is part of
+// the work (the sketch's new_light): the drag is a draft, its end one step of the history.
 const widget = $("#light-widget");
 function widgetDirection(e) {
   const r = widget.getBoundingClientRect(), rad = widget.width / 2 - 4;
@@ -1054,19 +1483,72 @@ function widgetDirection(e) {
 let widgetDrag = false;
 // (On a picture with a mask the server relights the pixels inside it; the others keep their light.)
 widget.addEventListener("pointerdown", (e) => {
+  if (!ed.session || ed.gesture) return;
   if (!ed.lighting) {
     ed.problems = ["draw a highlight (H) and a midtone (M) stroke first: the new light keeps the estimated material"];
     showProblems();
     return;
   }
   widget.setPointerCapture(e.pointerId); widgetDrag = true; ed.wasApplied = ed.applied;
-  ed.lightOverride = widgetDirection(e); $("#relight-global").checked = true; showLighting(); schedulePreview();
+  ed.draft = M.setNewLight(ed.history.present, widgetDirection(e));
+  showLighting(); schedulePreview(); render();
 });
-widget.addEventListener("pointermove", (e) => { if (!widgetDrag) return; ed.lightOverride = widgetDirection(e); showLighting(); schedulePreview(); });
+widget.addEventListener("pointermove", (e) => {
+  if (!widgetDrag) return;
+  ed.draft = M.setNewLight(ed.history.present, widgetDirection(e));
+  showLighting(); schedulePreview();
+});
 // during the drag previews follow the pen; at its end a result that was Apply's is computed again at full resolution
-widget.addEventListener("pointerup", () => { if (widgetDrag) { widgetDrag = false; if (ed.applied || ed.wasApplied) { ed.wasApplied = false; apply(); } } });
-$("#relight-global").addEventListener("change", lightChanged);
-$("#btn-light-reset").addEventListener("click", () => { ed.lightOverride = null; $("#relight-global").checked = false; showLighting(); lightChanged(); });
+widget.addEventListener("pointerup", () => {
+  if (!widgetDrag) return;
+  widgetDrag = false;
+  const next = ed.draft || ed.history.present;
+  if (next.new_light) ed.lastNewLight = next.new_light;
+  const wasApplied = ed.applied || ed.wasApplied;
+  ed.wasApplied = false;
+  commit(next);
+  if (wasApplied) apply();
+});
+widget.addEventListener("pointercancel", () => { if (widgetDrag) { widgetDrag = false; ed.draft = null; showLighting(); schedulePreview(); } });
+// the light widget from the keyboard: arrows move the light (5° a press)
+widget.tabIndex = 0;
+widget.addEventListener("keydown", (e) => {
+  const steps = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, 1], ArrowDown: [0, -1] };
+  if (!steps[e.key] || !ed.lighting) return;
+  e.preventDefault();
+  const d = ed.history.present.new_light || ed.lighting.direction;
+  let [az, el] = V.azimuthElevation(d);
+  const [dx, dy] = steps[e.key];
+  if (dx) az += 5 * dx; else el = Math.max(0, Math.min(90, el + 5 * dy));
+  const r = (Math.PI / 180);
+  const dir = [Math.cos(el * r) * Math.cos(az * r), Math.cos(el * r) * Math.sin(az * r), Math.sin(el * r)];
+  ed.lastNewLight = dir;
+  const wasApplied = ed.applied;
+  commit(M.setNewLight(ed.history.present, dir));
+  if (wasApplied) apply();
+});
+function relightToggled() {
+  const on = $("#relight-global").checked;
+  const present = ed.history.present;
+  if (on && !ed.lighting) {
+    $("#relight-global").checked = false;
+    ed.problems = ["draw a highlight (H) and a midtone (M) stroke first: the new light keeps the estimated material"];
+    showProblems();
+    return;
+  }
+  const dir = on ? (ed.lastNewLight || ed.lighting.direction) : null;
+  if (!on && present.new_light) ed.lastNewLight = present.new_light;
+  const wasApplied = ed.applied;
+  commit(M.setNewLight(present, dir));
+  if (wasApplied) apply();
+}
+$("#relight-global").addEventListener("change", relightToggled);
+$("#btn-light-reset").addEventListener("click", () => {
+  const wasApplied = ed.applied;
+  ed.lastNewLight = null;
+  commit(M.setNewLight(ed.history.present, null));
+  if (wasApplied) apply();
+});
 
 // Opening pictures: dialog, or drag-and-drop on the page.
 $("#btn-open").addEventListener("click", () => $("#open-dialog").showModal());

@@ -7,13 +7,15 @@
 //
 // A state is
 //   { steps: [Step, ...], active: index of the step being drawn,
-//     light: { highlight: [stroke, ...], midtone: [stroke, ...], brush_radius } }
+//     light: { highlight: [stroke, ...], midtone: [stroke, ...], brush_radius },
+//     new_light: null | [x, y, z] (the light widget's direction: relight the whole result) }
 // and a Step is
 //   { roi: stroke | null, target: stroke | null, target_closed: bool,
 //     skeletons: [{source, target}], pending_source: stroke | null,
-//     split_points: [[x, y], ...], fixed: "auto" | ... }
+//     split_points: [[x, y], ...], pins: [{source: [x, y], target: [x, y]}], fixed: "auto" | ... }
 // where a stroke is an array of [x, y] points. `pending_source` holds a skeleton's
-// source curve until its target is drawn; it is not part of the sketch file.
+// source curve until its target is drawn; it is not part of the sketch file. A pin is one
+// skeleton sample: the picture at `source` is carried to `target` (equal: it holds still).
 
 export const FORMAT = "rgbnwarp.sketch";
 export const VERSION = 1;
@@ -22,13 +24,13 @@ export const VERSION = 1;
 export function emptyStep() {
   return {
     roi: null, target: null, target_closed: false, skeletons: [],
-    pending_source: null, split_points: [], fixed: "auto",
+    pending_source: null, split_points: [], pins: [], fixed: "auto",
   };
 }
 
-/** The state of an empty sketch: one empty step, no light strokes. */
+/** The state of an empty sketch: one empty step, no light strokes, no new light. */
 export function emptyState(brushRadius = 2.0) {
-  return { steps: [emptyStep()], active: 0, light: { highlight: [], midtone: [], brush_radius: brushRadius } };
+  return { steps: [emptyStep()], active: 0, light: { highlight: [], midtone: [], brush_radius: brushRadius }, new_light: null };
 }
 
 function replaceStep(state, index, step) {
@@ -169,7 +171,7 @@ export function applyStroke(state, tool, rawPoints, { closeDistance = 4, snap = 
 /**
  * Every erasable element of the state with its distance to p, nearest first.
  * Elements are {kind, step, index, distance}; kind is one of roi, target,
- * skeleton, pending_source, split, highlight, midtone.
+ * skeleton, pending_source, split, pin, highlight, midtone.
  */
 export function elementsNear(state, p) {
   const found = [];
@@ -182,6 +184,10 @@ export function elementsNear(state, p) {
     }));
     if (s.pending_source) found.push({ kind: "pending_source", step: k, index: 0, distance: polylineDistance(p, s.pending_source) });
     s.split_points.forEach((q, i) => found.push({ kind: "split", step: k, index: i, distance: Math.hypot(p[0] - q[0], p[1] - q[1]) }));
+    (s.pins || []).forEach((q, i) => found.push({
+      kind: "pin", step: k, index: i,
+      distance: Math.min(Math.hypot(p[0] - q.target[0], p[1] - q.target[1]), Math.hypot(p[0] - q.source[0], p[1] - q.source[1])),
+    }));
   });
   for (const kind of ["highlight", "midtone"]) {
     state.light[kind].forEach((st, i) => found.push({ kind, step: -1, index: i, distance: polylineDistance(p, st) }));
@@ -198,20 +204,89 @@ export function elementsNear(state, p) {
 export function eraseAt(state, p, tolerance) {
   const hits = elementsNear(state, p).filter((e) => e.distance <= tolerance && (e.step === -1 || e.step === state.active));
   if (hits.length === 0) return state;
-  const e = hits[0];
+  return removeElement(state, hits[0]);
+}
+
+/**
+ * The state without one element ({kind, step, index} as elementsNear gives them;
+ * kind "source" is a skeleton pair's source: the pair goes). Unchanged when there is no such element.
+ */
+export function removeElement(state, e) {
+  if (!e) return state;
   if (e.kind === "highlight" || e.kind === "midtone") {
+    if (!state.light[e.kind][e.index]) return state;
     const list = state.light[e.kind].filter((_, i) => i !== e.index);
     return { ...state, light: { ...state.light, [e.kind]: list } };
   }
   const s = state.steps[e.step];
+  if (!s) return state;
+  const has = {
+    roi: !!s.roi, target: !!s.target, skeleton: !!s.skeletons[e.index], source: !!s.skeletons[e.index],
+    pending_source: !!s.pending_source, split: !!s.split_points[e.index], pin: !!(s.pins || [])[e.index],
+  };
+  if (!has[e.kind]) return state;
+  const pairs = s.skeletons.filter((_, i) => i !== e.index);
   const edits = {
     roi: { roi: null },
     target: { target: null, target_closed: false },
-    skeleton: { skeletons: s.skeletons.filter((_, i) => i !== e.index) },
+    skeleton: { skeletons: pairs },
+    source: { skeletons: pairs },
     pending_source: { pending_source: null },
     split: { split_points: s.split_points.filter((_, i) => i !== e.index) },
+    pin: { pins: s.pins.filter((_, i) => i !== e.index) },
   };
   return replaceStep(state, e.step, { ...s, ...edits[e.kind] });
+}
+
+// -- pins: points held still or carried (one skeleton sample each) ---------------------
+
+/** Whether p lies inside the closed polygon `pts` (even-odd rule). */
+export function insidePolygon(p, pts) {
+  if (!pts || pts.length < 3) return false;
+  let inside = false;
+  for (let i = 0, j = pts.length - 1; i < pts.length; j = i++) {
+    const a = pts[i], b = pts[j];
+    if ((a[1] > p[1]) !== (b[1] > p[1]) && p[0] < a[0] + ((p[1] - a[1]) * (b[0] - a[0])) / (b[1] - a[1])) inside = !inside;
+  }
+  return inside;
+}
+
+/** The active step with a pin that holds p still (source = target = p), or the state
+ * unchanged when p is not inside the step's ROI (a pin holds a point of the region). */
+export function addPin(state, p) {
+  const step = activeStep(state);
+  if (!insidePolygon(p, step.roi)) return state;
+  const q = [round2(p[0]), round2(p[1])];
+  return replaceStep(state, state.active, { ...step, pins: [...(step.pins || []), { source: q, target: q }] });
+}
+
+/** The active step with pin `index` carried to `target` (its source stays). */
+export function movePin(state, index, target) {
+  const step = activeStep(state);
+  const pin = (step.pins || [])[index];
+  if (!pin) return state;
+  const pins = step.pins.slice();
+  pins[index] = { source: pin.source, target: [round2(target[0]), round2(target[1])] };
+  return replaceStep(state, state.active, { ...step, pins });
+}
+
+/** The index of the active step's pin whose target (or source) lies within `tolerance` of p, or -1. */
+export function pinAt(step, p, tolerance) {
+  let best = -1, bd = Infinity;
+  (step.pins || []).forEach((q, i) => {
+    const d = Math.min(Math.hypot(p[0] - q.target[0], p[1] - q.target[1]), Math.hypot(p[0] - q.source[0], p[1] - q.source[1]) + 1e-6);
+    if (d <= tolerance && d < bd) { best = i; bd = d; }
+  });
+  return best;
+}
+
+// -- the new light (global relighting), part of the work --------------------------------
+
+/** The state with the new light's direction (null: relight under the estimated light only). */
+export function setNewLight(state, direction) {
+  const d = direction ? direction.map((v) => Math.round(v * 1e6) / 1e6) : null;
+  const same = (state.new_light || null) === d || (state.new_light && d && state.new_light.every((v, i) => v === d[i]));
+  return same ? state : { ...state, new_light: d };
 }
 
 /**
@@ -355,6 +430,155 @@ export function dragCurve(state, ref, anchor, delta, radius, { end = null, snap 
   return replaceStep(state, state.active, withCurve(step, ref, moved));
 }
 
+// -- grabbing any point of a curve (direct manipulation, as in Puppet Warp) -------------------
+
+const GRAB_ORDER = { target: 0, skeleton: 1, roi: 2, source: 3 };
+
+/**
+ * The point of the active step's curves nearest to p within `tolerance` px, or null:
+ * {kind, index, point, i, t, end, distance}: the point lies on segment i (vertex i to the next) at
+ * t in [0, 1]; `end` is "start" / "end" when it is within `tolerance` of an open curve's end
+ * (L, a skeleton's target or source), else null. `kinds` limits the curves looked at. On a tie
+ * L wins over a skeleton, which wins over the ROI (L's feet lie on the ROI). A point within
+ * `vertexSnap` px of a vertex is that vertex.
+ */
+export function grabCurve(step, p, tolerance, kinds = null, vertexSnap = 0) {
+  const curves = [];
+  if (step.roi && step.roi.length > 2) curves.push({ kind: "roi", index: 0, points: step.roi, closed: true });
+  if (step.target && step.target.length > 1) curves.push({ kind: "target", index: 0, points: step.target, closed: step.target_closed });
+  step.skeletons.forEach((sk, i) => {
+    if (sk.target.length > 1) curves.push({ kind: "skeleton", index: i, points: sk.target, closed: false });
+    if (sk.source.length > 1) curves.push({ kind: "source", index: i, points: sk.source, closed: false });
+  });
+  let best = null;
+  for (const c of curves) {
+    if (kinds && !kinds.includes(c.kind)) continue;
+    const pts = c.points, n = pts.length, segs = c.closed ? n : n - 1;
+    for (let i = 0; i < segs; i++) {
+      const a = pts[i], b = pts[(i + 1) % n];
+      const dx = b[0] - a[0], dy = b[1] - a[1], len2 = dx * dx + dy * dy;
+      const t = len2 > 0 ? Math.max(0, Math.min(1, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2)) : 0;
+      const q = [a[0] + t * dx, a[1] + t * dy];
+      const d = Math.hypot(p[0] - q[0], p[1] - q[1]);
+      if (d > tolerance) continue;
+      if (!best || d < best.distance - 1e-9 || (Math.abs(d - best.distance) <= 1e-9 && GRAB_ORDER[c.kind] < GRAB_ORDER[best.kind])) {
+        best = { kind: c.kind, index: c.index, point: q, i, t, end: null, distance: d, closed: c.closed };
+      }
+    }
+  }
+  // the ends of open curves come first (an end of L lies on the ROI: grabbing it there means L's end)
+  for (const c of curves) {
+    if (c.closed || (kinds && !kinds.includes(c.kind))) continue;
+    const pts = c.points, n = pts.length;
+    for (const [end, q, i, t] of [["start", pts[0], 0, 0], ["end", pts[n - 1], n - 2, 1]]) {
+      const d = Math.hypot(p[0] - q[0], p[1] - q[1]);
+      if (d > tolerance) continue;
+      if (!best || d - 0.5 * tolerance < best.distance || (best.end && d < best.distance)) {
+        best = { kind: c.kind, index: c.index, point: q.slice(), i, t, end, distance: d, closed: false };
+      }
+    }
+  }
+  if (best && best.end) return best;
+  if (best && vertexSnap > 0) {
+    // within `vertexSnap` px of a vertex: that vertex (no new point between two close ones)
+    const pts = curveOf(step, best).points, n = pts.length;
+    const a = pts[best.i], b = pts[(best.i + 1) % n];
+    const da = Math.hypot(best.point[0] - a[0], best.point[1] - a[1]), db = Math.hypot(best.point[0] - b[0], best.point[1] - b[1]);
+    if (Math.min(da, db) <= vertexSnap) { best.t = da <= db ? 0 : 1; best.point = (da <= db ? a : b).slice(); }
+  }
+  if (best && !best.closed) {
+    const pts = curveOf(step, best).points;
+    const a = pts[0], z = pts[pts.length - 1];
+    const da = Math.hypot(p[0] - a[0], p[1] - a[1]), dz = Math.hypot(p[0] - z[0], p[1] - z[1]);
+    if (Math.min(da, dz) <= tolerance) best.end = da <= dz ? "start" : "end";
+  }
+  return best;
+}
+
+/** Arc positions (px from the first point) of a polyline's vertices; closed: plus the closing side. */
+function arcPositions(pts, closed) {
+  const s = [0];
+  for (let i = 1; i < pts.length; i++) s.push(s[i - 1] + Math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]));
+  const total = s[s.length - 1] + (closed && pts.length > 1 ? Math.hypot(pts[0][0] - pts[pts.length - 1][0], pts[0][1] - pts[pts.length - 1][1]) : 0);
+  return { s, total };
+}
+
+const falloff = (d, r) => (d >= r ? 0 : 0.5 * (1 + Math.cos((Math.PI * d) / r)));
+
+/**
+ * Drag the point of a curve that `grab` (grabCurve) names by `delta`: the point follows the pen
+ * exactly (it becomes a vertex of the curve when it lies between two), and the curve around it
+ * bends with a cosine fall-off measured along the curve that reaches zero `radius` px away. The
+ * ends of an open curve stay where they are (the fall-off is shortened to reach them no sooner);
+ * drag an end itself with dragCurve. When the ROI is dragged, L's ends that lie on it go with it,
+ * so that L still starts and ends on the ROI.
+ */
+export function dragAt(state, grab, delta, radius) {
+  const step = activeStep(state);
+  const c = curveOf(step, grab);
+  if (!c || !(radius > 0)) return state;
+  const n = c.points.length;
+  let pts = c.points, k;
+  if (grab.t <= 1e-6) k = grab.i;
+  else if (grab.t >= 1 - 1e-6) k = (grab.i + 1) % n;
+  else {
+    pts = [...pts.slice(0, grab.i + 1), [round2(grab.point[0]), round2(grab.point[1])], ...pts.slice(grab.i + 1)];
+    k = grab.i + 1;
+  }
+  const { s, total } = arcPositions(pts, c.closed);
+  let r = radius;
+  if (c.closed) r = Math.min(r, 0.5 * total);
+  else r = Math.max(1e-6, Math.min(r, s[k], total - s[k]));
+  const dist = (j) => {
+    const d = Math.abs(s[j] - s[k]);
+    return c.closed ? Math.min(d, total - d) : d;
+  };
+  const moved = pts.map((q, j) => {
+    const w = j === k ? 1 : falloff(dist(j), r);
+    return w > 0 ? [round2(q[0] + w * delta[0]), round2(q[1] + w * delta[1])] : q;
+  });
+  let next = withCurve(step, grab, moved);
+  if (grab.kind === "roi" && step.target && !step.target_closed) {
+    // L's feet on the ROI move as the ROI does where they stand
+    let L = step.target;
+    for (const e of ["start", "end"]) {
+      const tip = e === "start" ? L[0] : L[L.length - 1];
+      const hit = projectOnPolyline(tip, pts, true);
+      if (hit.distance > 0.5) continue;
+      // the arc position of the foot: along the segment it projects onto
+      let best = { d: Infinity, sf: 0 };
+      for (let j = 0; j < pts.length; j++) {
+        const a = pts[j], b = pts[(j + 1) % pts.length];
+        const seg = Math.hypot(b[0] - a[0], b[1] - a[1]);
+        const sd = segmentDistance(tip, a, b);
+        if (sd < best.d) {
+          const t = seg > 0 ? Math.max(0, Math.min(1, ((tip[0] - a[0]) * (b[0] - a[0]) + (tip[1] - a[1]) * (b[1] - a[1])) / (seg * seg))) : 0;
+          best = { d: sd, sf: s[j] + t * seg };
+        }
+      }
+      const d0 = Math.abs(best.sf - s[k]);
+      const w = falloff(Math.min(d0, total - d0), r);
+      if (w <= 0) continue;
+      const lenL = strokeLength(L);
+      L = dragCurve({ ...state, steps: state.steps.map((st, i) => (i === state.active ? { ...next, target: L } : st)) },
+        { kind: "target", index: 0 }, tip, [w * delta[0], w * delta[1]], Math.max(1e-6, 0.25 * lenL), { end: e }).steps[state.active].target;
+    }
+    next = { ...next, target: L };
+  }
+  return replaceStep(state, state.active, next);
+}
+
+/**
+ * What a short stroke of the ROI or L tool means, so that a small drag never replaces a whole
+ * curve: `length` is the stroke's length and `short` the length below which it is not a new
+ * curve (both px). Returns "draw" (a new curve), "drag" (it started on the curve: reshape it
+ * there) or "ignore".
+ */
+export function shortStroke(length, short, startedOnCurve) {
+  if (length >= short) return "draw";
+  return startedOnCurve ? "drag" : "ignore";
+}
+
 /**
  * Split points of a step counted by what they lie nearer to: {roi, target}.
  * The library pairs each split on the moving part of the ROI with one on L.
@@ -415,12 +639,14 @@ export function setBrushRadius(state, r) {
 }
 
 function stepIsEmpty(s) {
-  return !s.roi && !s.target && s.skeletons.length === 0 && s.split_points.length === 0 && !s.pending_source;
+  return !s.roi && !s.target && s.skeletons.length === 0 && s.split_points.length === 0 && !s.pending_source
+    && !(s.pins && s.pins.length);
 }
 
-/** Whether the state has anything drawn at all. */
+/** Whether the state has anything drawn at all (or a new light chosen). */
 export function isEmpty(state) {
-  return state.steps.every(stepIsEmpty) && state.light.highlight.length === 0 && state.light.midtone.length === 0;
+  return state.steps.every(stepIsEmpty) && state.light.highlight.length === 0 && state.light.midtone.length === 0
+    && !state.new_light;
 }
 
 /**
@@ -440,6 +666,7 @@ export function toSketch(state) {
     }
     out.skeletons = s.skeletons.map((sk) => ({ source: sk.source, target: sk.target }));
     out.split_points = s.split_points;
+    if (s.pins && s.pins.length) out.pins = s.pins.map((q) => ({ source: q.source, target: q.target }));
     out.fixed = s.fixed;
     return out;
   });
@@ -448,6 +675,7 @@ export function toSketch(state) {
   if (l.highlight.length || l.midtone.length) {
     sketch.light = { highlight: l.highlight, midtone: l.midtone, brush_radius: l.brush_radius };
   }
+  if (state.new_light) sketch.new_light = { direction: state.new_light };
   return sketch;
 }
 
@@ -467,15 +695,74 @@ export function fromSketch(sketch) {
       skeletons: (s.skeletons || []).map((sk) => ({ source: sk.source, target: sk.target })),
       pending_source: null,
       split_points: (s.split_points || []).map((p) => [p[0], p[1]]),
+      pins: (s.pins || []).map((q) => ({ source: [q.source[0], q.source[1]], target: [q.target[0], q.target[1]] })),
       fixed: s.fixed === undefined ? "auto" : s.fixed,
     };
   });
   if (steps.length === 0) steps.push(emptyStep());
   const l = sketch.light || {};
+  const d = sketch.new_light && sketch.new_light.direction;
   return {
     steps, active: 0,
     light: { highlight: l.highlight || [], midtone: l.midtone || [], brush_radius: l.brush_radius || 2.0 },
+    new_light: Array.isArray(d) && d.length === 3 ? d.slice() : null,
   };
+}
+
+/**
+ * A state from an older page (or an autosave) with every field today's states have: steps
+ * without pins get an empty list, a state without new_light gets null.
+ */
+export function normalizeState(state) {
+  return {
+    ...state,
+    steps: state.steps.map((st) => (Array.isArray(st.pins) ? st : { ...st, pins: [] })),
+    new_light: Array.isArray(state.new_light) ? state.new_light : null,
+  };
+}
+
+// -- the history across a reload: states share their curves, and so does the packed form -----
+
+/**
+ * A JSON-ready form of `history` that writes each curve (an array of points) and each object
+ * once however many states share it (the states of a history share everything that did not
+ * change): {root, table}, where an interned value is written as {"$": index into table}.
+ */
+export function packHistory(history) {
+  const ids = new Map(), table = [];
+  const isPoint = (v) => Array.isArray(v) && v.length <= 3 && v.every((x) => typeof x === "number");
+  const enc = (v) => {
+    if (v === null || typeof v !== "object" || isPoint(v)) return v;
+    if (ids.has(v)) return { $: ids.get(v) };
+    const id = table.length;
+    ids.set(v, id);
+    table.push(null);
+    table[id] = Array.isArray(v) ? v.map(enc) : Object.fromEntries(Object.entries(v).map(([k, x]) => [k, enc(x)]));
+    return { $: id };
+  };
+  const root = enc({ past: history.past, present: history.present, future: history.future });
+  return { root, table, limit: history.limit };
+}
+
+/** The history packHistory packed (shared values shared again). */
+export function unpackHistory(packed) {
+  const out = new Array(packed.table.length);
+  const dec = (v) => {
+    if (v === null || typeof v !== "object") return v;
+    if (!Array.isArray(v) && typeof v.$ === "number" && Object.keys(v).length === 1) {
+      const id = v.$;
+      if (out[id] === undefined) {
+        const raw = packed.table[id];
+        out[id] = Array.isArray(raw) ? [] : {};
+        const value = Array.isArray(raw) ? raw.map(dec) : Object.fromEntries(Object.entries(raw).map(([k, x]) => [k, dec(x)]));
+        if (Array.isArray(raw)) out[id].push(...value); else Object.assign(out[id], value);
+      }
+      return out[id];
+    }
+    return Array.isArray(v) ? v.slice() : v;
+  };
+  const h = dec(packed.root);
+  return { past: h.past.map(normalizeState), present: normalizeState(h.present), future: h.future.map(normalizeState), limit: packed.limit || 200 };
 }
 
 // -- history: one entry per committed stroke ---------------------------------

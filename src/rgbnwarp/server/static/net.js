@@ -11,7 +11,9 @@ export const TOKEN = new URLSearchParams(location.search).get("token") || "";
 export const CLIENT = Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, "0")).join("");
 
 export class ApiError extends Error {
-  constructor(message, problems, status) { super(message); this.problems = problems || []; this.status = status; }
+  constructor(message, problems, status, detail) {
+    super(message); this.problems = problems || []; this.status = status; this.detail = detail || {};
+  }
 }
 
 /** fetch() with the token; throws ApiError with the server's words when the answer is not OK. */
@@ -24,7 +26,7 @@ export async function api(path, { method = "GET", json, body, headers = {}, keep
     let detail = {};
     try { detail = await res.json(); } catch (_) { /* not JSON */ }
     const message = detail.error || (typeof detail.detail === "string" ? detail.detail : `${res.status} ${res.statusText}`);
-    throw new ApiError(message, detail.problems, res.status);
+    throw new ApiError(message, detail.problems, res.status, detail);
   }
   return res;
 }

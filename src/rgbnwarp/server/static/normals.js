@@ -231,7 +231,7 @@ window.addEventListener("keydown", (e) => {
   if (typing || e.ctrlKey || e.metaKey || e.altKey || [...document.querySelectorAll("dialog")].some((d) => d.open)) return;
   const k = e.key.toLowerCase();
   if (k === "n") setActive(!nm.active);
-  else if ("rlgkphe".includes(k) && k.length === 1 && nm.active) setActive(false);
+  else if ("rlgkpihe".includes(k) && k.length === 1 && nm.active) setActive(false);
 });
 // the hint follows the open picture (main.js names each one in the page's title)
 new MutationObserver(hint).observe(document.querySelector("title"), { childList: true, characterData: true, subtree: true });
