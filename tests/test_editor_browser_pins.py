@@ -37,6 +37,13 @@ pytestmark = BROWSER
 CURRENT = "JSON.stringify(window.__toSketch(window.rgbnwarpEditor.history.present))"
 
 
+def distance_to_loop(p, loop):
+    a, b = loop, np.roll(loop, -1, axis=0)
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-12), 0, 1)
+    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
+
+
 def drag(page, a, b, steps=6):
     """Press at image point a, move to image point b, release (the mouse, as a hand)."""
     pa, pb = to_screen(page, [a, b])
@@ -71,6 +78,7 @@ def test_any_point_of_the_roi_and_of_L_follows_the_pen(page, editor):
     page.keyboard.press("g")
     s0 = state(page)["steps"][0]
     roi0, L0 = np.array(s0["roi"]), np.array(s0["target"])
+    L_first = L0
     # a point of the fixed (left) side of the ROI, between two of its vertices, away from L's feet
     k = int(np.argmin(roi0[:, 0]))
     grab = 0.5 * (roi0[k] + roi0[(k + 1) % len(roi0)])
@@ -78,13 +86,22 @@ def test_any_point_of_the_roi_and_of_L_follows_the_pen(page, editor):
     drag(page, grab, grab + delta)
     roi1 = np.array(state(page)["steps"][0]["roi"])
     # the grabbed point follows the pen exactly (a new vertex, or the vertex under the pen)
-    assert np.min(np.hypot(*(roi1 - (grab + delta)).T)) < 0.6 / scale(page) + 0.02
+    assert np.min(np.hypot(*(roi1 - (grab + delta)).T)) < 1.6 / scale(page)  # the vertex under the pen (within 1.5 screen px), or the point itself
     assert len(roi1) in (len(roi0), len(roi0) + 1)
-    far = np.hypot(*(roi0 - grab).T) > 0.4 * np.ptp(roi0[:, 1])
+    # the fall-off reaches a quarter of the ROI's length along it, each way; beyond, nothing moves
+    seg = np.hypot(*np.diff(np.vstack([roi0, roi0[:1]]), axis=0).T)
+    perimeter, cum = seg.sum(), np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    along = np.abs(cum - (cum[k] + 0.5 * seg[k]))
+    far = np.minimum(along, perimeter - along) > 0.251 * perimeter
     assert far.sum() > 10
     kept = {tuple(p) for p in roi1.tolist()}
     assert all(tuple(p) in kept for p in roi0[far].tolist())  # the far side of the ROI stays
-    np.testing.assert_array_equal(np.array(state(page)["steps"][0]["target"]), L0)  # L's feet are not there
+    # L's feet go with the ROI where it moves them: L still starts and ends on it
+    L_after = np.array(state(page)["steps"][0]["target"])
+    for end in (L_after[0], L_after[-1]):
+        assert distance_to_loop(end, roi1) < 0.05
+    assert np.max(np.hypot(*(L_after[[0, -1]] - L0[[0, -1]]).T)) <= np.hypot(*delta) + 0.01
+    L0 = L_after
     wait_for_result(page, "preview")
 
     # a point in the middle of L, not a handle: it follows, L's ends stay on the ROI
@@ -92,7 +109,7 @@ def test_any_point_of_the_roi_and_of_L_follows_the_pen(page, editor):
     d2 = np.array([11.0, -3.0]) / scale(page)
     drag(page, mid, mid + d2)
     L1 = np.array(state(page)["steps"][0]["target"])
-    assert np.min(np.hypot(*(L1 - (mid + d2)).T)) < 0.6 / scale(page) + 0.02
+    assert np.min(np.hypot(*(L1 - (mid + d2)).T)) < 1.6 / scale(page)  # the vertex under the pen (within 1.5 screen px), or the point itself
     np.testing.assert_array_equal(L1[[0, -1]], L0[[0, -1]])
     assert len(state(page)["steps"][0]["roi"]) == len(roi1)
     # one history step per drag
@@ -100,6 +117,7 @@ def test_any_point_of_the_roi_and_of_L_follows_the_pen(page, editor):
     np.testing.assert_array_equal(np.array(state(page)["steps"][0]["target"]), L0)
     page.keyboard.press("Control+z")
     np.testing.assert_array_equal(np.array(state(page)["steps"][0]["roi"]), roi0)
+    np.testing.assert_array_equal(np.array(state(page)["steps"][0]["target"]), L_first)
 
 
 def test_a_small_drag_in_L_mode_reshapes_L_and_never_replaces_it(page, editor):
@@ -116,7 +134,7 @@ def test_a_small_drag_in_L_mode_reshapes_L_and_never_replaces_it(page, editor):
     assert len(L1) >= len(L0) > 20
     np.testing.assert_array_equal(L1[[0, -1]], L0[[0, -1]])
     assert np.max(np.hypot(*(L1[: len(L0)] - L0[: len(L1)]).T)) > 0 or len(L1) == len(L0) + 1
-    assert np.min(np.hypot(*(L1 - (on_l + [6.0 / scale(page), 0.0])).T)) < 0.6 / scale(page) + 0.02
+    assert np.min(np.hypot(*(L1 - (on_l + [6.0 / scale(page), 0.0])).T)) < 1.6 / scale(page)  # the vertex under the pen (within 1.5 screen px), or the point itself
     # a 6-px stroke away from L does nothing but say why
     drag(page, [60.0, 60.0], np.array([60.0, 60.0]) + np.array([6.0, 0.0]) / scale(page), steps=3)
     np.testing.assert_array_equal(np.array(state(page)["steps"][0]["target"]), L1)

@@ -204,3 +204,14 @@ def test_warp_sketch_with_a_new_light_and_pins_and_light_overrides_it(tmp_path, 
     report = json.loads((tmp_path / "b" / "report.json").read_text())
     assert report["new_light_from"] == "options"
     np.testing.assert_allclose(report["new_lighting"]["direction"][2], np.sin(np.radians(45)), atol=1e-9)
+
+
+def test_a_tiny_closed_L_the_pen_left_is_refused_at_once_as_a_squeeze():
+    # the editor's old 6-px stroke: a 4-point L whose ends are 2 px apart, away from the ROI, is a
+    # closed L; the whole ROI squeezed onto it gave millions of sample pairs to check one by one
+    stub = np.array([[200.0, 200.0], [200.7, 200.0], [201.3, 200.0], [202.0, 200.0]])
+    step = Step(_circle(), stub)
+    assert cv.target_is_closed(step)
+    with pytest.raises(CurveError, match=r"close sheets: .*a long stretch of the ROI is squeezed onto a short "
+                                         r"piece of L"):
+        cv.build_constraints(step, SHAPE)

@@ -894,6 +894,26 @@ class _Distances:
         return (float(self.dl[k]), float(self.sl[k]), float(self.dm[k]), float(self.sm[k]), float(self.df[k]))
 
 
+def _close_pairs(tree, y, c, curve_ids, close):
+    """The sample pairs within ``close`` in ascending order; a squeezed pair of neighbours first.
+
+    Neighbours along one curve (sample k and k + 1) that a squeeze makes bad come
+    first, found in O(N): a closed L a few pixels across (a stub the pen left)
+    pairs the whole ROI with samples a fraction of a pixel apart, whose pairs
+    within ``close`` number millions; the check stops at the first bad one.
+    """
+    if len(y) > 1:
+        same = (curve_ids[1:] == curve_ids[:-1]) & (curve_ids[1:] >= 0)
+        dy = np.hypot(*(y[1:] - y[:-1]).T)
+        dc = np.hypot(*(c[1:] - c[:-1]).T)
+        squeezed = np.flatnonzero(same & (dy <= close) & (dc > SQUEEZE_RATIO * np.maximum(dy, 1e-300)))
+        if len(squeezed):
+            k = int(squeezed[0])
+            yield k, k + 1
+    pairs = tree.query_pairs(close, output_type="ndarray").reshape(-1, 2)
+    yield from (tuple(int(v) for v in p) for p in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))])
+
+
 def _check_close(y, c, kinds, curve_ids, fixed, close, where):
     """Drop exact duplicates; raise on samples closer than ``close`` px that move incompatibly.
 
@@ -914,7 +934,7 @@ def _check_close(y, c, kinds, curve_ids, fixed, close, where):
     feet = {len(y), len(y) + len(fixed) - 1} if len(fixed) else set()
     tree = cKDTree(pts)
     drop = set()
-    for i, j in sorted(tree.query_pairs(close)):
+    for i, j in _close_pairs(tree, y, c, curve_ids, close):
         d = float(np.hypot(*(pts[i] - pts[j])))
         jump = float(np.hypot(*(disp[i] - disp[j])))
         same_curve = ids[i] == ids[j] >= 0  # both on L, or both on one skeleton

@@ -824,6 +824,7 @@ async function runCompute(kind, s) {
     if (times) times.handled = performance.now();
   } catch (err) {
     if (kind === "preview" && serial !== computeSerial) return;  // stale: the newer request tells
+    if (gen !== ed.cancelGen) return;  // the cancelled gesture's problems are not the sketch's
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
     if (kind === "full") ed.problems = ed.problems.map((p) => `Apply: ${p}`);
     ed.notes = [];
@@ -1343,6 +1344,7 @@ function endGesture() {
       ed.cancelGen++;  // the stub's previews in flight are not shown
       if (g.before !== ed.result && g.before && g.before.sketchText === sketchText(present)) ed.result = g.before;
       commit(present);
+      showProblems();
       schedulePreview();
     } else {
       const next = M.applyStroke(present, g.tool, g.points, { closeDistance: 10 / ed.view.scale });
@@ -1401,6 +1403,7 @@ const dialogOpen = () => [...document.querySelectorAll("dialog")].some((d) => d.
 function undoRedo(redo) {
   // during a drag Ctrl+Z cancels the drag: it must not undo the steps under it
   if (cancelGesture()) return;
+  if (widgetDrag) { widgetDrag = false; ed.draft = null; showLighting(); schedulePreview(); return; }
   ed.history = redo ? M.redo(ed.history) : M.undo(ed.history);
   ed.selected = null;
   changed();
