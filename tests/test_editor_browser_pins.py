@@ -63,8 +63,11 @@ def scale(page):
 
 
 def picture(page):
-    """The canvas as the user sees it (the picture and the curves), as an array."""
-    return decode(page.locator("#canvas").screenshot())
+    """What the picture canvas shows (under the curves), as an array."""
+    import base64
+
+    url = page.evaluate("document.querySelector('#picture').toDataURL('image/png')")
+    return decode(base64.b64decode(url.split(",", 1)[1]))
 
 
 # -- drag any point ---------------------------------------------------------------------------------
@@ -302,7 +305,7 @@ def test_a_problem_marker_sits_on_the_end_of_L_it_names(page, editor, reverse):
     name = "start" if reverse else "end"
     end = drawn[0] if reverse else drawn[-1]
     assert np.hypot(*(end - off)) < 1.0  # the drawn end, as the mouse put it
-    assert f"the {name} of L ({end[0]:.1f}, {end[1]:.1f}) is" in text, text
+    assert f"the {name} of L ({end[0]:.1f}, {end[1]:.1f}) [1] is" in text, text  # [1]: its marker
     assert "snap_distance" not in text and "--" not in text
     markers = page.evaluate("window.rgbnwarpEditor.markers")
     np.testing.assert_allclose(markers[0]["point"], end, atol=0.06)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from rgbnwarp import sketch as sk
 from rgbnwarp.constraints import build_constraints
 from rgbnwarp.errors import SketchError
-from rgbnwarp.sketch import LightStrokes, Skeleton, Sketch, Step
+from rgbnwarp.sketch import LightStrokes, Pin, Skeleton, Sketch, Step
 
 DATA = Path(__file__).parent / "data" / "sketch"
 
@@ -59,7 +59,8 @@ def sketches(draw):
         fixed = draw(st.one_of(st.sampled_from(["auto", "shorter", "longer"]), st.tuples(finite, finite)))
         skels = [Skeleton(curve(2, 5), curve(2, 5)) for _ in range(draw(st.integers(0, 2)))]
         split = curve(0, 3).reshape(-1, 2)
-        step = Step(roi, curve(2, 8), skels, split, fixed)
+        pins = [Pin(*curve(2, 2)) for _ in range(draw(st.integers(0, 2)))]
+        step = Step(roi, curve(2, 8), skels, split, fixed, pins)
         if sk.target_is_closed(step):  # arc choices need an open L
             step.fixed = "auto"
         steps.append(step)
@@ -70,7 +71,10 @@ def sketches(draw):
             [curve(1, 4) for _ in range(draw(st.integers(0, 2)))],
             draw(st.floats(0.1, 20)),
         )
-    return Sketch(steps, light)
+    new_light = np.array(draw(st.tuples(finite, finite, finite))) if draw(st.booleans()) else None
+    if new_light is not None and np.linalg.norm(new_light) < 1e-6:
+        new_light = None
+    return Sketch(steps, light, new_light)
 
 
 @settings(max_examples=40, deadline=None)

@@ -1415,10 +1415,10 @@ window.addEventListener("keydown", (e) => {
   const typing = (e.target instanceof HTMLInputElement && ["text", "number"].includes(e.target.type))
     || e.target instanceof HTMLSelectElement || e.target instanceof HTMLTextAreaElement;
   // a focused control (button, checkbox, radio, link) takes Enter and Space itself, as everywhere;
-  // Enter applies only when the canvas (or nothing) has the focus
+  // Enter applies only when the canvas has the focus
   const control = !onCanvas && e.target !== document.body && e.target instanceof HTMLElement && !typing;
   if (e.key === "Enter" && !e.ctrlKey && !e.metaKey && !e.altKey) {
-    if (onCanvas || e.target === document.body) { e.preventDefault(); apply(); }
+    if (onCanvas) { e.preventDefault(); apply(); }
     else if (e.target instanceof HTMLInputElement && e.target.type === "number") e.target.blur();  // commits the value
     return;
   }
