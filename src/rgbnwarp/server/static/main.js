@@ -717,6 +717,7 @@ function showReport(report, roundTripMs, why) {
   const add = (k, v) => { if (v !== undefined && v !== null) lines.push(`${k}: ${v}`); };
   add("computed", ed.result ? previewText(ed.result) : "");
   add("mode", report.mode);
+  add("depth", report.depth);
   add("size", report.size ? report.size.join(" × ") : undefined);
   add("samples (value, Hermite)", report.samples);
   add("min det(DW)", typeof report.min_det === "number" ? fmt(report.min_det) : report.min_det);
@@ -734,7 +735,9 @@ function requestBody(s) {
   const g = ed.gesture;
   if (g && g.kind === "draw" && g.tool === "target") s = M.completeTargetForPreview(s, 12 / ed.view.scale);
   // the new light travels in the sketch (new_light), as the saved file holds it
-  return { sketch: M.toSketch(s), view: ed.shown === "original" ? "result" : ed.shown };
+  const body = { sketch: M.toSketch(s), view: ed.shown === "original" ? "result" : ed.shown };
+  body.depth = $("#depth").value;  // the depth model (previews and Apply alike)
+  return body;
 }
 
 function drawable(s) {
@@ -1030,6 +1033,7 @@ async function openSession(data) {
   ed.downloadedText = null;
   ed.revision = data.revision || 0;
   ed.maxUpload = data.max_upload_bytes;
+  $("#depth").value = data.depth === "scale" ? "scale" : "keep";  // the session's default (--depth)
   const fixed = $("#fixed");
   fixed.replaceChildren(...(data.fixed_choices || ["auto"]).map((c) => { const o = document.createElement("option"); o.value = o.textContent = String(c); return o; }));
   const opened = data.sketch ? M.fromSketch(data.sketch) : M.emptyState();
@@ -1552,6 +1556,7 @@ $("#btn-light-reset").addEventListener("click", () => {
   commit(M.setNewLight(ed.history.present, null));
   if (wasApplied) apply();
 });
+$("#depth").addEventListener("change", lightChanged);
 
 // Opening pictures: dialog, or drag-and-drop on the page.
 $("#btn-open").addEventListener("click", () => $("#open-dialog").showModal());
