@@ -38,6 +38,7 @@ Results are kept per page: the page sends a random client id of its own (header
 ``X-RGBNWarp-Client``) with previews and Apply, so that two tabs never push out
 each other's results.
 ``GET /api/export/{result}/{name}``       PNG of a buffer, or ``all``: a zip
+``/api/gpu/...``                          the GPU live preview's plan and buffers (:mod:`.coefficients`)
 """
 
 from __future__ import annotations
@@ -369,5 +370,8 @@ def create_app(session: EditorSession, token: str | None = None, *,
                                         profile=body.get("profile") or "round",
                                         refine=body.get("refine", True), mask_png=body.get("mask_png"))
 
+    from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
+
+    add_routes(api, session)
     app.include_router(api)
     return app

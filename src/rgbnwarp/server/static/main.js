@@ -6,6 +6,7 @@
 // Conventions: model points are image pixels [x, y] (x = column, y = row down,
 // pixel centres at integers); view.js converts to and from the screen.
 
+import { createGpuPreview } from "./gpu.js";
 import * as M from "./model.js";
 import { api, pngToBitmap, readFrame } from "./net.js";
 import * as V from "./view.js";
@@ -134,6 +135,35 @@ const pctx = picture.getContext("2d");
 let pictureKey = null;  // what the picture canvas shows (bitmap, view, exposure, size)
 let frame = 0;
 
+// The live preview at the displayed resolution, drawn on the GPU (static/gpu.js, a canvas of its
+// own over #picture); null without WebGL2, and the server's reduced preview is used instead.
+const gpu = createGpuPreview(ed, picture, { render, onPlan: gpuPlan, onError: gpuError });
+ed.gpu = gpu;
+/** A plan of the GPU preview came: the page's state as a preview's answer sets it (runCompute). */
+function gpuPlan(plan, seq, text) {
+  const st = plan.step;
+  const report = { mode: plan.mode, size: [plan.width, plan.height], server_ms: plan.server_ms,
+                   samples: st ? `${st.n_values}, ${st.n_hermite}` : null, min_det: st ? st.min_det : null,
+                   folded: st ? st.folded_nodes : null, warnings: plan.warnings };
+  // (no views: the page's canvas shows the original under the GPU's, which draws what changed)
+  ed.result = { id: null, kind: "gpu", scale: 1, sketchText: text, views: new Map(), report, seq };
+  ed.lighting = plan.lighting_dict;
+  ed.problems = [];
+  ed.notes = [...plan.notes, ...plan.warnings];
+  ed.invalid = false;
+  ed.applied = false;
+  showLighting();
+  showReport(report, plan.times.answered - plan.times.start);
+  showProblems();
+}
+function gpuError(err) {
+  ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
+  ed.notes = [];
+  ed.invalid = err.status === 422;
+  if (ed.invalid) showReport(null, undefined, "the sketch has problems (see Problems): the original is shown");
+  showProblems();
+}
+
 function render() {
   if (!frame) frame = requestAnimationFrame(draw);
 }
@@ -178,6 +208,7 @@ function draw() {
   const bg = backgroundBitmap();
   ed.drawn = bg === ed.original ? "original" : ed.shown;  // what the canvas shows (tests wait on it)
   const ev = parseFloat($("#exposure").value) || 0;
+  if (gpu && gpu.draw(!!ed.result && ed.result.kind === "gpu" && !originalReason() && ed.shown === "result", v, Math.pow(2, ev / 2.2))) ed.drawn = "gpu";
   const key = [bg, v.scale, v.tx, v.ty, ev, W, H];
   if (!pictureKey || key.some((k, i) => k !== pictureKey[i])) {
     pictureKey = key;
@@ -264,6 +295,7 @@ function drawMarkers(dpr) {
 
 function previewText(r) {
   if (r.kind === "full") return "full resolution";
+  if (r.kind === "gpu") return "GPU preview at the displayed resolution";
   return r.scale < 1 ? `preview at ${Math.round(100 * r.scale)} %` : "preview";
 }
 
@@ -564,6 +596,7 @@ function schedulePreview() {
     showProblems(); render(); return;
   }
   if (!$("#live").checked) return;
+  if (gpu && ed.shown === "result" && gpu.request(requestBody(s), ed.moveSeq, sketchText(s))) return;
   if (ed.inFlight) { ed.dirty = true; return; }
   runCompute("preview", s);
 }
@@ -665,6 +698,7 @@ function lightChanged() {
 
 async function showView(name) {
   ed.shown = name;
+  if (ed.result && ed.result.kind === "gpu" && name !== "original" && name !== "result") { schedulePreview(); render(); return; }
   if (ed.result && name !== "original" && !ed.result.views.has(name)) {
     const r = ed.result;
     try {

@@ -1,0 +1,1133 @@
+// The live preview at the displayed resolution, on the GPU (WebGL2): issue 28, docs/editor-gpu.md.
+//
+// The server fits the field of the step being edited (server/coefficients.py, a few ms) and sends
+// its coefficients with Λ's and Ω's polygons and the light; the picture's buffers come once, reduced
+// by a power of two f to about the screen's resolution. Per frame, in fragment shaders:
+//   lattice  the field F and its Jacobian DF, exactly (float32), at the nodes of a lattice over Λ's
+//            visible part (about 8 screen px apart), as rgbnwarp.field evaluates them;
+//   stencil  Λ and Ω rasterised from their polygons at the screen's pixel centres (even-odd rule);
+//   Λ        per screen pixel: F and DF upsampled (Catmull-Rom, as field.on_grid), W = x + F, the
+//            buffers read at W (colour bilinearly; albedo, the residue split and normals from the
+//            known corners only, normals carried by g(W) DW), relit as light.relight_split does;
+//   Γ        Ω − Λ: the server's fill (compose.fill_uncovered) once it has sent it for this sketch,
+//            else a push-pull fill from the background around it;
+//   elsewhere the picture (under a new light: relit, known pixels only).
+// The residue split (light.split_residue) is made once per picture and light by a shader too.
+// A sketch of several steps reads the state after every step but the last from the server
+// (/api/gpu/state, its pipeline's result reduced the same way), kept while those steps stay.
+//
+// Conventions: image points are pixel (x, y), centres at integers (README "Conventions"); a texel
+// [j, i] of the reduced buffers covers pixels [j f, (j + 1) f) x [i f, (i + 1) f), its centre at
+// x = (i + 0.5) f - 0.5; normals x right, y up, z to the viewer; colour linear until the output,
+// which is 8-bit sRGB like the server's views.
+
+import { api } from "./net.js";
+
+const UNKNOWN = [0, 0, 0, 0];  // the split where nothing is known (premultiplied by known)
+const LATTICE_SCREEN_PX = 6;   // screen pixels between lattice nodes (at most LATTICE_MAX_PX image px)
+const LATTICE_MAX_PX = 16;
+const COEF_WIDTH = 1024;       // texels per row of the coefficient table
+const SETTLE_MS = 150;         // no new plan for this long with the pen up: the exact Γ fill is fetched
+
+const HEAD = `#version 300 es
+precision highp float; precision highp int; precision highp sampler2D;
+`;
+
+const VS = `#version 300 es
+in vec2 aPos;
+uniform vec4 uXform;  // clip = aPos * uXform.xy + uXform.zw
+void main() { gl_Position = vec4(aPos * uXform.xy + uXform.zw, 0.0, 1.0); }
+`;
+
+// -- shared GLSL: the shading model and the split (light/_kernels.py) --------------------------
+
+const GLSL_LIGHT = `
+uniform float uP[17];  // Lighting.params(): ambient 0-2, l = i d 3-5, h 6-8, alpha 9, K 10-12, lobe cut 13, colour 14-16
+// (max(l.n, 0), lobe) of _shade_terms; (0, 0) for a zero normal
+vec2 shadeTerms(vec3 n) {
+  if (n == vec3(0.0)) return vec2(0.0);
+  float dn = uP[3] * n.x + uP[4] * n.y + uP[5] * n.z;
+  float hn = uP[6] * n.x + uP[7] * n.y + uP[8] * n.z;
+  float lobe = hn > uP[13] ? pow(hn, uP[9]) : 0.0;
+  return vec2(max(dn, 0.0), lobe);
+}
+vec3 ambientTerm(vec3 rho) { return rho * vec3(uP[0], uP[1], uP[2]); }
+vec3 directTerm(vec3 rho, float dn) { return rho * dn * vec3(uP[14], uP[15], uP[16]); }
+vec3 lobeTerm(float lobe) { return vec3(uP[10], uP[11], uP[12]) * lobe; }
+`;
+
+// relight_split_kernel: max(0, r_a' A + r_d' g D + r_s' S + e') with r' = 1 + c_d (r - 1), e' = c_e e
+// (no branches: SwiftShader, Chromium's software GL, runs both sides of every branch)
+const GLSL_RELIGHT = GLSL_LIGHT + `
+uniform vec2 uCarry;  // (c_d, c_e)
+uniform vec2 uGain;   // (c, q) of the direct light's view gain (GAIN only)
+vec3 relight(vec3 rho, vec3 n, vec4 s0, vec4 s1, vec4 s2) {
+  float dn = max(uP[3] * n.x + uP[4] * n.y + uP[5] * n.z, 0.0);
+  float hn = uP[6] * n.x + uP[7] * n.y + uP[8] * n.z;
+  float lobe = hn > uP[13] ? pow(max(hn, 1e-30), uP[9]) : 0.0;
+#if GAIN
+  dn *= uGain.x * pow(max(n.z, 0.05), uGain.y);
+#endif
+  vec3 amb = ambientTerm(rho), dir = directTerm(rho, dn), spec = lobeTerm(lobe);
+  vec3 ra = 1.0 + uCarry.x * (s0.rgb - 1.0), rd = 1.0 + uCarry.x * (s1.rgb - 1.0), rs = 1.0 + uCarry.x * (s2.rgb - 1.0);
+  return max(ra * amb + rd * dir + rs * spec + uCarry.y * vec3(s0.a, s1.a, s2.a), 0.0);
+}
+`;
+
+// -- passes --------------------------------------------------------------------------------------
+
+// The residue split of the reduced picture (split_residue_kernel), with global mode's
+// unshadow_split_kernel when the light changes.
+const FS_SPLIT = HEAD + GLSL_LIGHT + `
+uniform sampler2D uColour, uAlbedo, uNormals, uVis;
+uniform vec3 uUnshadow;  // (on, gain c, gain q)
+uniform float uGainOn;
+layout(location = 0) out vec4 o0;
+layout(location = 1) out vec4 o1;
+layout(location = 2) out vec4 o2;
+void main() {
+  ivec2 p = ivec2(gl_FragCoord.xy);
+  vec4 c = texelFetch(uColour, p, 0);
+  if (c.a < 0.5) { o0 = vec4(0.0); o1 = o0; o2 = o0; return; }  // (premultiplied by known: see sampleState)
+  vec3 rho = texelFetch(uAlbedo, p, 0).rgb, n = texelFetch(uNormals, p, 0).xyz;
+  vec2 t = shadeTerms(n);
+  vec3 A = ambientTerm(rho), D = directTerm(rho, t.x), S = lobeTerm(t.y);
+  vec3 ra, rd, rs, e;
+  for (int ch = 0; ch < 3; ch++) {
+    float amb = A[ch], dire = D[ch], spec = S[ch], I = c[ch], model = amb + dire + spec;
+    float a = 1.0, d = 1.0, s = 1.0;
+    if (I < model) {
+      float rest = I - model;
+      if (spec > 1e-9) { float take = max(rest, -spec); s = (spec + take) / spec; rest -= take; }
+      if (dire > 1e-9) { float take = max(rest, -dire); d = (dire + take) / dire; rest -= take; }
+      if (amb > 1e-9) { float take = max(rest, -amb); a = (amb + take) / amb; }
+    } else if (spec > 1e-9 && model > 0.0) {
+      s = min(1.0 + (I - model) / model, 2.0);
+    }
+    if (I <= 0.0) { if (amb != 0.0) a = 0.0; if (dire != 0.0) d = 0.0; if (spec != 0.0) s = 0.0; }
+    ra[ch] = a; rd[ch] = d; rs[ch] = s;
+    e[ch] = I - (a * amb + d * dire + s * spec);
+  }
+  if (uUnshadow.x > 0.5) {
+    float v = texelFetch(uVis, p, 0).r;
+    float g = uGainOn > 0.5 ? uUnshadow.y * pow(max(n.z, 0.05), uUnshadow.z) : 1.0;
+    for (int ch = 0; ch < 3; ch++) {
+      float r = rd[ch]; bool unknown = false;
+      if (v < 1.0 && r < 1.0) { if (v > 0.0 && r < v) r = r / v; else { r = 1.0; unknown = true; } }
+      if (g != 1.0 && !unknown) r = r / g;
+      rd[ch] = r;
+      float q = rs[ch];
+      if (v < 1.0 && q < 1.0) { if (v > 0.0 && q < v) q = q / v; else q = 1.0; }
+      rs[ch] = q;
+    }
+  }
+  o0 = vec4(ra, e.r); o1 = vec4(rd, e.g); o2 = vec4(rs, e.b);
+}
+`;
+
+// F and DF (pixel units) at the lattice nodes: the Hermite–Birkhoff RBF sum of
+// rgbnwarp.field._kernels in float32, in the field's normalised coordinates.
+const FS_LATTICE = HEAD + `
+uniform sampler2D uCoef;  // values: (ux, uy, w0, w1); Hermite: (ux, uy, a0, a1), (B00, B01, B10, B11)
+uniform int uNV, uNH;
+uniform vec4 uGrid;       // (u0x, u0y, du, inv_s): node (i, j) at u0 + (i, j) du (normalised)
+uniform vec3 uPolyX, uPolyY;
+layout(location = 0) out vec4 oA;
+layout(location = 1) out vec4 oB;
+vec4 coef(int k) { return texelFetch(uCoef, ivec2(k % ${COEF_WIDTH}, k / ${COEF_WIDTH}), 0); }
+void main() {
+  vec2 u = uGrid.xy + floor(gl_FragCoord.xy) * uGrid.z;
+  float F0 = dot(uPolyX, vec3(u, 1.0)), F1 = dot(uPolyY, vec3(u, 1.0));
+  float j00 = uPolyX.x, j01 = uPolyX.y, j10 = uPolyY.x, j11 = uPolyY.y;
+  for (int k = 0; k < uNV; k++) {
+    vec4 c = coef(k);
+    vec2 d = u - c.xy;
+    float r2 = dot(d, d), r = sqrt(r2), r3 = r2 * r;
+    F0 += c.z * r3; F1 += c.w * r3;
+    vec2 g = 3.0 * r * d;
+    j00 += c.z * g.x; j01 += c.z * g.y; j10 += c.w * g.x; j11 += c.w * g.y;
+  }
+  for (int k = 0; k < uNH; k++) {
+    vec4 c = coef(uNV + 2 * k), b = coef(uNV + 2 * k + 1);
+    vec2 d = u - c.xy;
+    float r2 = dot(d, d) + 1e-30, r = sqrt(r2);
+    float bd0 = b.x * d.x + b.y * d.y, bd1 = b.z * d.x + b.w * d.y;
+    F0 += r * (c.z * r2 - bd0); F1 += r * (c.w * r2 - bd1);
+    float s0 = (3.0 * c.z * r2 - bd0) / r, s1 = (3.0 * c.w * r2 - bd1) / r;
+    j00 += s0 * d.x - r * b.x; j01 += s0 * d.y - r * b.y;
+    j10 += s1 * d.x - r * b.z; j11 += s1 * d.y - r * b.w;
+  }
+  float inv = uGrid.w;
+  oA = vec4(F0, F1, j00 * inv, j01 * inv);
+  oB = vec4(j10 * inv, j11 * inv, 0.0, 0.0);
+}
+`;
+
+// Screen pixel -> image point, the state sampled with the transport kernels' rules
+// (transport/_kernels.py: _bilinear_corners, warp_step_buffers_kernel), output encoding.
+// Variants are compiled with #defines (MODE: 0 colour only, 1 relit, 2 a new light; BUFFERS,
+// PREV_IS_COLOUR, LAT_LINEAR, GAIN, HAVE_FILL) rather than branched on uniforms.
+const GLSL_SCREEN = `
+uniform vec4 uImg;      // image x = dev.x * uImg.x + uImg.y, y = dev.y * uImg.z + uImg.w (dev: device px, top left)
+uniform float uCanvasH;
+uniform vec2 uSize;     // the picture (W, H)
+uniform float uInvF;    // 1 / f
+uniform vec2 uTexel;    // 1 / (f * the reduced buffers' size): texture coordinates of image points
+uniform sampler2D uC, uR, uA, uN, uS0, uS1, uS2;  // state: colour+known, result, albedo, normals, split
+uniform float uExposure;  // sRGB factor (the page's display exposure)
+out vec4 oColor;
+vec2 imagePoint() {
+  vec2 dev = vec2(gl_FragCoord.x, uCanvasH - gl_FragCoord.y);
+  return vec2(dev.x * uImg.x + uImg.y, dev.y * uImg.z + uImg.w);
+}
+struct Sample { vec3 colour; vec3 result; vec3 albedo; vec3 normal; vec4 s0; vec4 s1; vec4 s2; bool known; };
+// The state at x, as warp_step_buffers_kernel reads it: colour and result bilinearly; albedo,
+// normals and the split from the known corners only (those carrying at least half the weight),
+// renormalised. The textures hold albedo, normals and split multiplied by known (0 or 1) and
+// colour's alpha is known, so the hardware's bilinear filter gives the sums of the known corners'
+// weighted values and weights in one fetch each; clamped to the edge texels as the kernel clamps.
+Sample sampleState(vec2 x) {
+  vec2 uv = (x + 0.5) * uTexel;
+  Sample s;
+  vec4 c = texture(uC, uv);
+  s.colour = c.rgb;
+#if PREV_IS_COLOUR
+  s.result = c.rgb;
+#else
+  s.result = texture(uR, uv).rgb;
+#endif
+#if BUFFERS
+  bool inside = x.x >= -0.5 && x.x <= uSize.x - 0.5 && x.y >= -0.5 && x.y <= uSize.y - 0.5;
+  float inv = 1.0 / max(c.a, 1e-6);
+  s.albedo = texture(uA, uv).rgb * inv;
+  s.s0 = texture(uS0, uv) * inv; s.s1 = texture(uS1, uv) * inv; s.s2 = texture(uS2, uv) * inv;
+  vec3 n = texture(uN, uv).xyz;
+  float len = length(n);
+  s.known = inside && c.a >= 0.5 && len > 1e-12;
+  s.normal = n / max(len, 1e-30);
+#endif
+  return s;
+}
+// sRGB encoding; above the linear segment a fit in v, v^(1/2), v^(1/4), v^(1/8) (three square roots,
+// cheaper than pow in software GL) within 0.011 of an 8-bit code of the exact curve
+vec3 srgb(vec3 v) {
+  v = clamp(v, 0.0, 1.0);
+  vec3 s1 = sqrt(v), s2 = sqrt(s1), s3 = sqrt(s2);
+  vec3 hi = -0.017576233 * v + 0.642405127 * s1 + 0.712065846 * s2 - 0.336851632 * s3;
+  return mix(hi, 12.92 * v, vec3(lessThanEqual(v, vec3(0.0031308))));
+}
+void emit(vec3 linear) { oColor = vec4(clamp(srgb(linear) * uExposure, 0.0, 1.0), 1.0); }
+`;
+
+const FS_IDENTITY = GLSL_SCREEN + GLSL_RELIGHT + `
+void main() {
+  Sample s = sampleState(imagePoint());
+#if MODE == 2
+  emit(s.known ? relight(s.albedo, s.normal, s.s0, s.s1, s.s2) : s.result);
+#else
+  emit(s.result);
+#endif
+}
+`;
+
+const FS_WARP = GLSL_SCREEN + GLSL_RELIGHT + `
+uniform sampler2D uLatA, uLatB;
+uniform vec4 uLat;      // (x0, y0, 1/h, 0): node (i, j) at (x0, y0) + (i, j) h
+uniform vec2 uLatSize;  // the lattice textures' size (texels)
+void main() {
+  vec2 x = imagePoint();
+  vec2 g = (x - uLat.xy) * uLat.z;
+  // F and DF between the nodes: bilinear (the lattice is dense enough: docs/editor-gpu.md)
+#if LAT_LINEAR
+  vec4 A = texture(uLatA, (g + 0.5) / uLatSize);
+  vec2 B = texture(uLatB, (g + 0.5) / uLatSize).xy;
+#else
+  ivec2 i = ivec2(floor(g)); vec2 f = g - vec2(i);
+  vec4 A = mix(mix(texelFetch(uLatA, i, 0), texelFetch(uLatA, i + ivec2(1, 0), 0), f.x),
+               mix(texelFetch(uLatA, i + ivec2(0, 1), 0), texelFetch(uLatA, i + ivec2(1, 1), 0), f.x), f.y);
+  vec2 B = mix(mix(texelFetch(uLatB, i, 0).xy, texelFetch(uLatB, i + ivec2(1, 0), 0).xy, f.x),
+               mix(texelFetch(uLatB, i + ivec2(0, 1), 0).xy, texelFetch(uLatB, i + ivec2(1, 1), 0).xy, f.x), f.y);
+#endif
+  Sample s = sampleState(x + A.xy);  // W = x + F
+#if MODE == 0
+  emit(s.colour);
+#else
+  // g* = g(W) DW for g = (-nx/nz, ny/nz), DW = I + DF, homogeneous (warp_normal)
+  vec3 n = s.normal;
+  float ax = n.x * (1.0 + A.z) - n.y * B.x;
+  float ay = -n.x * A.w + n.y * (1.0 + B.y);
+  float len = sqrt(ax * ax + ay * ay + n.z * n.z);
+  vec3 lit = relight(s.albedo, vec3(ax, ay, n.z) / max(len, 1e-30), s.s0, s.s1, s.s2);
+  emit(s.known && len > 1e-12 ? lit : s.result);
+#endif
+}
+`;
+
+// Γ: the server's fill (texels of the reduced picture over Γ's box: mean colour of Γ's pixels,
+// their share), else the push-pull fill of the screen's background.
+const FS_FILL = GLSL_SCREEN + `
+uniform sampler2D uFill, uPull;
+uniform ivec4 uFillBox;  // texel box (x0, y0, x1, y1)
+uniform vec4 uPullBox;   // device px of the push-pull texture: (x0, y0, 1/width, 1/height)
+void main() {
+  vec2 x = imagePoint();
+#if HAVE_FILL
+  vec2 t = (x + 0.5) * uInvF - 0.5 - vec2(uFillBox.xy);
+  ivec2 n = uFillBox.zw - uFillBox.xy;
+  vec2 tc = clamp(t, vec2(0.0), vec2(n - 1));
+  ivec2 a = min(ivec2(floor(tc)), max(n - 2, ivec2(0))), b = min(a + 1, n - 1);
+  vec2 f = tc - vec2(a);
+  vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
+  vec4 c0 = texelFetch(uFill, a, 0), c1 = texelFetch(uFill, ivec2(b.x, a.y), 0);
+  vec4 c2 = texelFetch(uFill, ivec2(a.x, b.y), 0), c3 = texelFetch(uFill, b, 0);
+  vec4 ww = w * vec4(c0.a, c1.a, c2.a, c3.a);
+  float s = ww.x + ww.y + ww.z + ww.w;
+  if (s > 1e-6) { emit((ww.x * c0.rgb + ww.y * c1.rgb + ww.z * c2.rgb + ww.w * c3.rgb) / s); return; }
+#endif
+  vec2 dev = vec2(gl_FragCoord.x, uCanvasH - gl_FragCoord.y);
+  vec2 uv = (dev - uPullBox.xy) * uPullBox.zw;
+  emit(texture(uPull, vec2(uv.x, 1.0 - uv.y)).rgb);  // (the pyramid's rows go up, as GL's)
+}
+`;
+
+// push-pull: the background (a = 1) of the picture around Γ, reduced 2x2 at a time, then filled
+// back level by level: a fill smooth across Γ and exact on the background.
+const FS_PULL_BASE = GLSL_SCREEN + `
+uniform vec4 uBase;  // device px of the texture's texel (0, 0) and device px per texel
+uniform float uBaseH;
+void main() {
+  vec2 dev = uBase.xy + (vec2(gl_FragCoord.x, uBaseH - gl_FragCoord.y) - 0.5) * uBase.z + 0.5 * uBase.z;
+  vec2 x = vec2(dev.x * uImg.x + uImg.y, dev.y * uImg.z + uImg.w);
+  oColor = vec4(sampleState(x).result, 1.0);
+}
+`;
+const FS_DOWN = HEAD + `
+uniform sampler2D uSrc;
+out vec4 oColor;
+void main() {
+  ivec2 p = 2 * ivec2(gl_FragCoord.xy), n = textureSize(uSrc, 0) - 1;
+  vec4 s = texelFetch(uSrc, min(p, n), 0) + texelFetch(uSrc, min(p + ivec2(1, 0), n), 0)
+         + texelFetch(uSrc, min(p + ivec2(0, 1), n), 0) + texelFetch(uSrc, min(p + ivec2(1, 1), n), 0);
+  oColor = 0.25 * s;
+}
+`;
+const FS_UP = HEAD + `
+uniform sampler2D uFine, uCoarse;  // this level's premultiplied (rgb a, a); the filled level above
+uniform bool uTop;
+out vec4 oColor;
+void main() {
+  vec4 c = texelFetch(uFine, ivec2(gl_FragCoord.xy), 0);
+  if (uTop) { oColor = vec4(c.a > 0.0 ? c.rgb / c.a : vec3(0.0), 1.0); return; }
+  vec3 up = texture(uCoarse, gl_FragCoord.xy / vec2(textureSize(uFine, 0))).rgb;
+  oColor = vec4(c.rgb + (1.0 - c.a) * up, 1.0);
+}
+`;
+const FS_FLAT = HEAD + `
+out vec4 oColor;
+uniform vec4 uValue;
+void main() { oColor = uValue; }
+`;
+
+// -- WebGL helpers -----------------------------------------------------------------------------
+
+function compile(gl, fs) {
+  const prog = gl.createProgram();
+  for (const [type, src] of [[gl.VERTEX_SHADER, VS], [gl.FRAGMENT_SHADER, fs]]) {
+    const sh = gl.createShader(type);
+    gl.shaderSource(sh, src);
+    gl.compileShader(sh);
+    if (!gl.getShaderParameter(sh, gl.COMPILE_STATUS)) throw new Error(`shader: ${gl.getShaderInfoLog(sh)}`);
+    gl.attachShader(prog, sh);
+  }
+  gl.bindAttribLocation(prog, 0, "aPos");
+  gl.linkProgram(prog);
+  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) throw new Error(`program: ${gl.getProgramInfoLog(prog)}`);
+  const loc = {};
+  const n = gl.getProgramParameter(prog, gl.ACTIVE_UNIFORMS);
+  for (let i = 0; i < n; i++) {
+    const info = gl.getActiveUniform(prog, i);
+    const name = info.name.replace(/\[0\]$/, "");
+    loc[name] = gl.getUniformLocation(prog, info.name);
+  }
+  return { prog, loc };
+}
+
+function texture(gl, w, h, internal, format, type, data = null, filter = gl.NEAREST) {
+  const t = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, t);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+  gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+  gl.texImage2D(gl.TEXTURE_2D, 0, internal, w, h, 0, format, type, data);
+  t.width = w; t.height = h;
+  return t;
+}
+
+const half = (gl, w, h, data = null, filter) => texture(gl, w, h, gl.RGBA16F, gl.RGBA, gl.HALF_FLOAT, data, filter);
+// The state is float32: SwiftShader (Chromium's software GL) filters float32 textures about twice
+// as fast as float16 ones (benchmarks/README.md, 2026-12-24); the server sends float16, widened here.
+const full = (gl, w, h, data = null, filter) => texture(gl, w, h, gl.RGBA32F, gl.RGBA, gl.FLOAT, data && widen(data), filter);
+
+let HALVES = null;  // float16 bits -> value
+function widen(bits) {
+  if (!HALVES) {
+    HALVES = new Float32Array(65536);
+    for (let b = 0; b < 65536; b++) {
+      const s = b & 0x8000 ? -1 : 1, e = (b >> 10) & 0x1f, m = b & 0x3ff;
+      HALVES[b] = e === 0 ? s * m * 2 ** -24 : e === 31 ? (m ? NaN : s * Infinity) : s * (1 + m / 1024) * 2 ** (e - 15);
+    }
+  }
+  const out = new Float32Array(bits.length);
+  for (let i = 0; i < bits.length; i++) out[i] = HALVES[bits[i]];
+  return out;
+}
+
+function framebuffer(gl, textures, stencil = null) {
+  const fb = gl.createFramebuffer();
+  gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+  textures.forEach((t, i) => gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0 + i, gl.TEXTURE_2D, t, 0));
+  if (stencil) gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_STENCIL_ATTACHMENT, gl.RENDERBUFFER, stencil);
+  gl.drawBuffers(textures.map((_, i) => gl.COLOR_ATTACHMENT0 + i));
+  const ok = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  if (!ok) throw new Error("framebuffer incomplete (float render targets are needed)");
+  return fb;
+}
+
+/** {header, arrays: {name: Uint16Array of (h, w, 4) float16}} of a binary frame (coefficients.frame). */
+export function parseFrame(buf) {
+  const n = new DataView(buf).getUint32(0, true);
+  const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const start = 4 + n, arrays = {};
+  for (const t of header.textures) arrays[t.name] = new Uint16Array(buf, start + t.offset, t.bytes / 2);
+  return { header, arrays };
+}
+
+/**
+ * A closed polygon with the vertices dropped that lie within `tol` of the chord of their
+ * neighbours (Douglas–Peucker, iterative): the regions are rasterised from a few dozen triangles
+ * instead of a thousand (a software rasteriser's set-up per triangle costs more than its pixels).
+ */
+export function simplify(points, tol) {
+  const n = points.length;
+  if (n <= 8) return points;
+  // split the loop at its first point and the point farthest from it
+  let far = 0, best = -1;
+  for (let i = 1; i < n; i++) {
+    const d = (points[i][0] - points[0][0]) ** 2 + (points[i][1] - points[0][1]) ** 2;
+    if (d > best) { best = d; far = i; }
+  }
+  const keep = new Uint8Array(n);
+  keep[0] = keep[far] = 1;
+  const stack = [[0, far], [far, n]];
+  const t2 = tol * tol;
+  while (stack.length) {
+    const [a, b] = stack.pop();
+    const pa = points[a], pb = points[b % n];
+    const dx = pb[0] - pa[0], dy = pb[1] - pa[1], len2 = dx * dx + dy * dy;
+    let idx = -1, dmax = t2;
+    for (let i = a + 1; i < b; i++) {
+      const px = points[i][0] - pa[0], py = points[i][1] - pa[1];
+      const c = px * dy - py * dx;
+      const d = len2 > 0 ? (c * c) / len2 : px * px + py * py;
+      if (d > dmax) { dmax = d; idx = i; }
+    }
+    if (idx >= 0) { keep[idx] = 1; stack.push([a, idx], [idx, b]); }
+  }
+  return points.filter((_, i) => keep[i]);
+}
+
+/** Largest power of two f (1 to 64) whose reduced picture still has a texel per screen pixel. */
+export function factorFor(scale) {
+  let f = 1;
+  while (f < 64 && 1 / (2 * f) >= scale * 0.999) f *= 2;
+  return f;
+}
+
+/** The new light's numbers in JS (pipeline.warp's global mode): Lighting.params() with the
+ *  direction replaced, and light_change_carry. `p` is the estimate's params, `d` the new direction. */
+export function newLight(p, d) {
+  const n = Math.hypot(d[0], d[1], d[2]) || 1, dir = d.map((v) => v / n);
+  const inten = Math.hypot(p[3], p[4], p[5]);
+  const old = inten > 0 ? [p[3] / inten, p[4] / inten, p[5] / inten] : [0, 0, 1];
+  const hv = [dir[0], dir[1], dir[2] + 1], hl = Math.hypot(...hv);
+  const q = p.slice();
+  for (let k = 0; k < 3; k++) { q[3 + k] = inten * dir[k]; q[6 + k] = hl > 1e-12 ? hv[k] / hl : 0; }
+  const c = Math.min(1, Math.max(0, old[0] * dir[0] + old[1] * dir[1] + old[2] * dir[2]));
+  return { params: q, carry: [c ** 4, c ** 8] };
+}
+
+// -- the preview -----------------------------------------------------------------------------
+
+/**
+ * The GPU preview of one editor page. `hooks`: {onPlan(plan, sketchText, seq), onError(err, seq),
+ * render()} tell the page what the server said; `picture` is the 2-D canvas the GPU's own canvas
+ * is laid over. Returns null where WebGL2 with float render targets is missing (the page then
+ * keeps the server's preview).
+ */
+export function createGpuPreview(ed, picture, hooks) {
+  const canvas = document.createElement("canvas");
+  canvas.id = "gpu-picture";
+  const gl = canvas.getContext("webgl2", { stencil: true, depth: false, antialias: false, alpha: true,
+                                            premultipliedAlpha: true, preserveDrawingBuffer: false });
+  if (!gl || !gl.getExtension("EXT_color_buffer_float")) return null;
+  const floatLinear = !!gl.getExtension("OES_texture_float_linear");
+  let P;
+  const variants = new Map();
+  try {
+    P = { split: compile(gl, FS_SPLIT), lattice: compile(gl, FS_LATTICE), down: compile(gl, FS_DOWN),
+          up: compile(gl, FS_UP), flat: compile(gl, FS_FLAT) };
+    variant("warp", { MODE: 1, BUFFERS: 1, LAT_LINEAR: 1 });  // (the others compile when first drawn)
+  } catch (err) {
+    console.warn(`GPU preview off: ${err.message}`);
+    return null;
+  }
+  // the screen passes' variants, compiled on first use: SwiftShader runs both sides of a branch
+  function variant(name, defines) {
+    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, HAVE_FILL: 0, ...defines };
+    const key = name + JSON.stringify(all);
+    if (!variants.has(key)) {
+      const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE }[name];
+      const defs = Object.entries(all).map(([k, v]) => `#define ${k} ${v}\n`).join("");
+      variants.set(key, compile(gl, HEAD + defs + src));
+    }
+    return variants.get(key);
+  }
+  for (const [k, v] of Object.entries({ position: "absolute", inset: "0", width: "100%", height: "100%",
+                                        pointerEvents: "none", visibility: "hidden" })) canvas.style[k] = v;
+  picture.after(canvas);
+
+  const quad = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, quad);
+  gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 1, -1, -1, 1, 1, 1]), gl.STATIC_DRAW);
+  const polyBuf = gl.createBuffer();
+  const vao = gl.createVertexArray();
+  gl.bindVertexArray(vao);
+  gl.enableVertexAttribArray(0);
+
+  const g = {
+    canvas, gl,
+    buffers: null,       // {factor, width, height, tw, th, colour, albedo, normals, hasNormals}
+    loading: null,       // the factor being fetched
+    split: null,         // {key, s0, s1, s2}: the split of the reduced picture under a light
+    vis: null,           // {key, tex, gain}: the old light's visibility (global mode)
+    prefix: null,        // {key, factor, state textures}
+    prefixLoading: null,
+    plan: null,          // the last plan the server sent, with its sketch text
+    lightDir: null,      // the new light of the frame (global mode), null otherwise
+    fill: null,          // {text, factor, box, tex}: the server's fill of the last step's Γ
+    fillLoading: null,
+    inFlight: false, pending: null, // one plan request at a time; the newest body waits
+    shown: false,        // the GPU canvas shows the picture
+    lattice: null, coef: null, stencilRb: null, pull: [],
+    frames: [],          // [{seq, t}] painted frames (for the benchmark)
+    errors: [],
+  };
+
+  // -- textures of the picture and the light ---------------------------------------------
+
+  async function loadBuffers(factor, session) {
+    if (g.loading === factor && g.loadingFor === session) return;
+    g.loading = factor;
+    g.loadingFor = session;
+    try {
+      const res = await api(`/api/gpu/buffers?factor=${factor}`);
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      if (g.loading !== factor || g.loadingFor !== session || ed.session !== session) return;
+      const [, , tw, th] = header.box;
+      const old = g.buffers;
+      g.plan = null;
+      g.buffers = { session, factor, width: header.width, height: header.height, tw, th, hasNormals: header.has_normals,
+                    colour: full(gl, tw, th, arrays.colour, gl.LINEAR), albedo: full(gl, tw, th, arrays.albedo, gl.LINEAR),
+                    normals: full(gl, tw, th, arrays.normals, gl.LINEAR) };
+      if (old) for (const k of ["colour", "albedo", "normals"]) gl.deleteTexture(old[k]);
+      dropSplit(); dropPrefix(); dropFill();
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`buffers: ${err.message}`);
+    } finally {
+      if (g.loading === factor) g.loading = null;
+    }
+  }
+
+  function dropSplit() {
+    if (g.split) for (const k of ["s0", "s1", "s2"]) gl.deleteTexture(g.split[k]);
+    g.split = null;
+  }
+  function dropPrefix() {
+    if (g.prefix) for (const t of Object.values(g.prefix.tex)) gl.deleteTexture(t);
+    g.prefix = null;
+  }
+  function dropFill() {
+    if (g.fill && g.fill.tex) gl.deleteTexture(g.fill.tex);
+    g.fill = null;
+  }
+
+  /** The split of the reduced picture under the plan's light (remade when the light changes). */
+  function ensureSplit(plan, unshadow) {
+    const b = g.buffers;
+    const key = `${plan.light_key}|${unshadow ? g.vis.key : ""}|${b.factor}`;
+    if (g.split && g.split.key === key) return g.split;
+    dropSplit();
+    const s = { key, s0: full(gl, b.tw, b.th, null, gl.LINEAR), s1: full(gl, b.tw, b.th, null, gl.LINEAR),
+                s2: full(gl, b.tw, b.th, null, gl.LINEAR) };
+    const fb = framebuffer(gl, [s.s0, s.s1, s.s2]);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+    gl.viewport(0, 0, b.tw, b.th);
+    use(P.split, { uP: plan.lighting, uUnshadow: [unshadow ? 1 : 0, ...(unshadow ? plan.gain : [1, 0])],
+                   uGainOn: unshadow ? 1 : 0 },
+        { uColour: b.colour, uAlbedo: b.albedo, uNormals: b.normals, uVis: unshadow ? g.vis.tex : b.colour });
+    gl.disable(gl.STENCIL_TEST);
+    drawQuad([1, 1, 0, 0]);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.deleteFramebuffer(fb);
+    g.split = s;
+    return s;
+  }
+
+  async function loadVisibility(body, key) {
+    if (g.visLoading === key) return;
+    g.visLoading = key;
+    try {
+      const res = await api("/api/gpu/unshadow", { method: "POST", json: { sketch: body.sketch, factor: g.buffers.factor } });
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      const [, , w, h] = header.box;
+      if (g.vis) gl.deleteTexture(g.vis.tex);
+      g.vis = { key, factor: header.factor, gain: header.gain, tex: full(gl, w, h, arrays.visibility) };
+      const p = g.plan;  // a prefix waits for the split it is merged over
+      if (p && p.prefix_key && g.body) loadPrefix(g.body, p);
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`unshadow: ${err.message}`);
+    } finally {
+      if (g.visLoading === key) g.visLoading = null;
+    }
+  }
+
+  /** The state the last step reads: the picture's own, or the server's after the steps before it. */
+  function state(plan) {
+    const b = g.buffers;
+    if (plan.prefix_key && g.prefix && g.prefix.key === plan.prefix_key && g.prefix.factor === b.factor) {
+      return { ...g.prefix.tex, prevIsColour: false, box: g.prefix.imageBox };
+    }
+    const split = plan.mode === "color" || plan.mode === "none" || !plan.lighting
+      ? neutralSplit() : ensureSplit(plan, plan.unshadow);
+    return { C: b.colour, R: b.colour, A: b.albedo, N: b.normals, S0: split.s0, S1: split.s1, S2: split.s2,
+             prevIsColour: true };
+  }
+
+  let neutral = null;
+  function neutralSplit() {
+    if (!neutral) {
+      neutral = { s0: full(gl, 1, 1, new Uint16Array([0, 0, 0, 0])) };
+      neutral.s1 = neutral.s0; neutral.s2 = neutral.s0;
+    }
+    return neutral;
+  }
+
+  async function loadPrefix(body, plan) {
+    const key = `${plan.prefix_key}|${g.buffers.factor}`;
+    if (g.prefixLoading === key) return;
+    if (plan.unshadow && !(g.vis && g.vis.key === plan.light_key && g.vis.factor === g.buffers.factor)) return;
+    g.prefixLoading = key;
+    try {
+      const factor = g.buffers.factor;
+      const res = await api("/api/gpu/state", { method: "POST", json: { ...body, factor } });
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      if (!g.buffers || g.buffers.factor !== factor) return;
+      const b = g.buffers;
+      const base = state({ ...plan, prefix_key: null });  // the picture's own, under this light
+      const [x0, y0, x1, y1] = header.box;
+      const tex = {};
+      const names = { C: "colour", R: "result", A: "albedo", N: "normals", S0: "split0", S1: "split1", S2: "split2" };
+      for (const [k, name] of Object.entries(names)) {
+        tex[k] = full(gl, b.tw, b.th, null, gl.LINEAR);
+        copyTexture(base[k], tex[k]);
+        const data = arrays[name];
+        if (data && x1 > x0 && y1 > y0) {
+          gl.bindTexture(gl.TEXTURE_2D, tex[k]);
+          gl.texSubImage2D(gl.TEXTURE_2D, 0, x0, y0, x1 - x0, y1 - y0, gl.RGBA, gl.FLOAT, widen(data));
+        }
+      }
+      dropPrefix();
+      const f = factor;  // the image pixels of the box's texels
+      g.prefix = { key: plan.prefix_key, factor, tex,
+                   imageBox: [x0 * f, y0 * f, Math.min(x1 * f, b.width) - 1, Math.min(y1 * f, b.height) - 1] };
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`state: ${err.message}`);
+      hooks.onError(err, -1);
+    } finally {
+      if (g.prefixLoading === key) g.prefixLoading = null;
+    }
+  }
+
+  function copyTexture(src, dst) {
+    const a = framebuffer(gl, [src]), b = framebuffer(gl, [dst]);
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, a);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, b);
+    if (src.width === dst.width && src.height === dst.height) {
+      gl.blitFramebuffer(0, 0, src.width, src.height, 0, 0, dst.width, dst.height, gl.COLOR_BUFFER_BIT, gl.NEAREST);
+    } else {  // a 1x1 constant (the neutral split): filled
+      gl.bindFramebuffer(gl.FRAMEBUFFER, b);
+      gl.viewport(0, 0, dst.width, dst.height);
+      use(P.flat, { uValue: UNKNOWN });
+      gl.disable(gl.STENCIL_TEST);
+      drawQuad([1, 1, 0, 0]);
+    }
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, null);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.deleteFramebuffer(a); gl.deleteFramebuffer(b);
+  }
+
+  async function loadFill(body, text) {
+    if (g.fillLoading === text) return;
+    g.fillLoading = text;
+    try {
+      const factor = g.buffers.factor;
+      const res = await api("/api/gpu/fill", { method: "POST", json: { ...body, factor } });
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      const [x0, y0, x1, y1] = header.box;
+      dropFill();
+      g.fill = { text, factor, box: header.box,
+                 tex: x1 > x0 && y1 > y0 ? full(gl, x1 - x0, y1 - y0, arrays.fill) : null };
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`fill: ${err.message}`);
+    } finally {
+      if (g.fillLoading === text) g.fillLoading = null;
+    }
+  }
+
+  // -- drawing helpers -------------------------------------------------------------------------
+
+  let units = 0, current = null;
+  function use(prog, uniforms = {}, textures = {}) {
+    gl.useProgram(prog.prog);
+    current = prog;
+    units = 0;
+    for (const [name, t] of Object.entries(textures)) {
+      const loc = prog.loc[name];
+      if (loc === undefined || loc === null) continue;
+      gl.activeTexture(gl.TEXTURE0 + units);
+      gl.bindTexture(gl.TEXTURE_2D, t);
+      gl.uniform1i(loc, units++);
+    }
+    for (const [name, v] of Object.entries(uniforms)) {
+      const loc = prog.loc[name];
+      if (loc === undefined || loc === null) continue;
+      const info = typeof v;
+      if (info === "boolean") gl.uniform1i(loc, v ? 1 : 0);
+      else if (info === "number") gl.uniform1f(loc, v);
+      else if (v.int) (v.length === 2 ? gl.uniform2iv : v.length === 4 ? gl.uniform4iv : gl.uniform1iv).call(gl, loc, v);
+      else if (name === "uP") gl.uniform1fv(loc, v.map((x) => (x === null ? Infinity : x)));
+      else [, gl.uniform1fv, gl.uniform2fv, gl.uniform3fv, gl.uniform4fv][v.length].call(gl, loc, v);
+    }
+  }
+  const ints = (...v) => Object.assign(v, { int: true });
+  const int1 = (prog, name, v) => { const loc = prog.loc[name]; if (loc) gl.uniform1i(loc, v); };
+
+  function drawQuad(xform) {
+    gl.bindBuffer(gl.ARRAY_BUFFER, quad);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+    gl.uniform4fv(current.loc.uXform, xform);
+    gl.drawArrays(gl.TRIANGLE_STRIP, 0, 4);
+  }
+
+  /** Clip transform of a rectangle in device px (x0, y0, x1, y1; y down) on a target of w x h. */
+  const rectXform = (r, w, h) => {
+    const cx = (r[0] + r[2]) / 2, cy = (r[1] + r[3]) / 2;
+    return [(r[2] - r[0]) / w, -(r[3] - r[1]) / h, 2 * cx / w - 1, 1 - 2 * cy / h];
+  };
+
+  function polygon(points, xform) {
+    const data = new Float32Array(points.length * 2);
+    points.forEach((p, i) => { data[2 * i] = p[0]; data[2 * i + 1] = p[1]; });
+    gl.bindBuffer(gl.ARRAY_BUFFER, polyBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, data, gl.STREAM_DRAW);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+    use(P.flat, { uValue: [0, 0, 0, 0] });
+    gl.uniform4fv(P.flat.loc.uXform, xform);
+    gl.drawArrays(gl.TRIANGLE_FAN, 0, points.length);
+  }
+
+  /** Λ (stencil bit 1) and Ω (bit 2, where Γ = Ω − Λ is not empty) at the target's pixel
+   *  centres, even-odd; the polygons simplified to a tenth of a screen pixel. */
+  function stencilRegions(step, imgXform, perImagePx) {
+    const tol = 0.1 / perImagePx;
+    if (!step.simple || step.simple.tol !== tol) {
+      step.simple = { tol, lambda: simplify(step.lambda, tol), omega: step.gamma ? simplify(step.omega, tol) : null };
+    }
+    gl.enable(gl.STENCIL_TEST);
+    gl.colorMask(false, false, false, false);
+    gl.stencilFunc(gl.ALWAYS, 0, 0xff);
+    gl.stencilOp(gl.KEEP, gl.KEEP, gl.INVERT);
+    gl.stencilMask(1);
+    polygon(step.simple.lambda, imgXform);
+    gl.stencilMask(2);
+    if (step.simple.omega) polygon(step.simple.omega, imgXform);
+    gl.stencilMask(0xff);
+    gl.colorMask(true, true, true, true);
+    gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+  }
+
+  function coefficients(step) {
+    const nv = step.values.length, nh = step.hermite.length, n = nv + 2 * nh;
+    const w = Math.min(COEF_WIDTH, Math.max(1, n)), h = Math.max(1, Math.ceil(n / COEF_WIDTH));
+    const data = new Float32Array(w * h * 4);
+    step.values.forEach((v, k) => data.set(v, 4 * k));
+    step.hermite.forEach((v, k) => { data.set(v.slice(0, 4), 4 * (nv + 2 * k)); data.set(v.slice(4, 8), 4 * (nv + 2 * k + 1)); });
+    if (g.coef) gl.deleteTexture(g.coef);
+    g.coef = texture(gl, w, h, gl.RGBA32F, gl.RGBA, gl.FLOAT, data);
+    return { nv, nh };
+  }
+
+  /** F and DF at the nodes of a lattice over the visible part of Λ's window (image px box). */
+  function lattice(step, box, spacing) {
+    const h = spacing;
+    const x0 = box[0] - h, y0 = box[1] - h;
+    const nx = Math.ceil((box[2] - box[0]) / h) + 3, ny = Math.ceil((box[3] - box[1]) / h) + 3;
+    if (!g.lattice || g.lattice.nx < nx || g.lattice.ny < ny) {
+      if (g.lattice) { gl.deleteTexture(g.lattice.a); gl.deleteTexture(g.lattice.b); gl.deleteFramebuffer(g.lattice.fb); }
+      const W = Math.max(nx, g.lattice ? g.lattice.nx : 0), H = Math.max(ny, g.lattice ? g.lattice.ny : 0);
+      const filter = floatLinear ? gl.LINEAR : gl.NEAREST;
+      const a = texture(gl, W, H, gl.RGBA32F, gl.RGBA, gl.FLOAT, null, filter);
+      const b = texture(gl, W, H, gl.RGBA32F, gl.RGBA, gl.FLOAT, null, filter);
+      g.lattice = { a, b, nx: W, ny: H, fb: framebuffer(gl, [a, b]) };
+    }
+    const { nv, nh } = g.coefCount;
+    const [cx, cy, inv] = step.norm;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, g.lattice.fb);
+    gl.viewport(0, 0, nx, ny);
+    gl.disable(gl.STENCIL_TEST);
+    use(P.lattice, { uGrid: [(x0 - cx) * inv, (y0 - cy) * inv, h * inv, inv], uPolyX: step.poly[0], uPolyY: step.poly[1] },
+        { uCoef: g.coef });
+    int1(P.lattice, "uNV", nv); int1(P.lattice, "uNH", nh);
+    drawQuad([1, 1, 0, 0]);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    return { x0, y0, h, nx, ny };
+  }
+
+  function stencilBuffer(w, h) {
+    const rb = gl.createRenderbuffer();
+    gl.bindRenderbuffer(gl.RENDERBUFFER, rb);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH24_STENCIL8, w, h);
+    return rb;
+  }
+
+  /** The push-pull fill of Γ's box (device px rect r): a texture over r at half resolution. */
+  function pushPull(r, common, st, step, view) {
+    const w = Math.max(1, Math.ceil((r[2] - r[0]) / 2)), h = Math.max(1, Math.ceil((r[3] - r[1]) / 2));
+    const levels = [];
+    let lw = w, lh = h;
+    for (;;) { levels.push([lw, lh]); if (lw === 1 && lh === 1) break; lw = Math.ceil(lw / 2); lh = Math.ceil(lh / 2); }
+    const key = `${w}x${h}`;
+    if (g.pullKey !== key) {
+      for (const p of g.pull) {
+        gl.deleteTexture(p.down); gl.deleteTexture(p.up); gl.deleteFramebuffer(p.fbDown); gl.deleteFramebuffer(p.fbUp);
+        if (p.rb) gl.deleteRenderbuffer(p.rb);
+      }
+      g.pull = levels.map(([a, b], i) => {
+        const down = half(gl, a, b), up = half(gl, a, b, null, gl.LINEAR), rb = i === 0 ? stencilBuffer(a, b) : null;
+        return { w: a, h: b, down, up, rb, fbDown: framebuffer(gl, [down], rb), fbUp: framebuffer(gl, [up]) };
+      });
+      g.pullKey = key;
+    }
+    // level 0: the picture where it is background (outside Λ and Ω), transparent elsewhere
+    const L0 = g.pull[0];
+    gl.bindFramebuffer(gl.FRAMEBUFFER, L0.fbDown);
+    gl.viewport(0, 0, w, h);
+    gl.clearColor(0, 0, 0, 0); gl.clearStencil(0);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
+    stencilRegions(step, imageXform(view, w, h, [r[0], r[1]], 2), view.scale * view.dpr);
+    gl.stencilFunc(gl.EQUAL, 0, 3);
+    use(variant("base", { PREV_IS_COLOUR: common.uPrevIsColour ? 1 : 0 }), { ...common, uBase: [r[0], r[1], 2, 0], uBaseH: h }, st);
+    drawQuad([1, 1, 0, 0]);
+    gl.disable(gl.STENCIL_TEST);
+    for (let i = 1; i < g.pull.length; i++) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, g.pull[i].fbDown);
+      gl.viewport(0, 0, g.pull[i].w, g.pull[i].h);
+      use(P.down, {}, { uSrc: g.pull[i - 1].down });
+      drawQuad([1, 1, 0, 0]);
+    }
+    const top = g.pull[g.pull.length - 1];
+    gl.bindFramebuffer(gl.FRAMEBUFFER, top.fbUp);
+    gl.viewport(0, 0, 1, 1);
+    use(P.up, { uTop: true }, { uFine: top.down, uCoarse: top.down });
+    drawQuad([1, 1, 0, 0]);
+    for (let i = g.pull.length - 2; i >= 0; i--) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, g.pull[i].fbUp);
+      gl.viewport(0, 0, g.pull[i].w, g.pull[i].h);
+      use(P.up, { uTop: false }, { uFine: g.pull[i].down, uCoarse: g.pull[i + 1].up });
+      drawQuad([1, 1, 0, 0]);
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    return { tex: L0.up, box: [r[0], r[1], 1 / (2 * w), 1 / (2 * h)] };
+  }
+
+  /** Clip transform of image points on a w x h target whose pixel (0, 0) is at device `origin`,
+   *  `per` device px per target pixel. */
+  function imageXform(view, w, h, origin = [0, 0], per = 1) {
+    const k = view.scale * view.dpr / per;
+    const ox = ((0.5 * view.scale + view.tx) * view.dpr - origin[0]) / per;
+    const oy = ((0.5 * view.scale + view.ty) * view.dpr - origin[1]) / per;
+    return [2 * k / w, -2 * k / h, 2 * ox / w - 1, 1 - 2 * oy / h];
+  }
+
+  // -- one frame -------------------------------------------------------------------------------
+
+  /**
+   * Draw the current plan for `view` ({scale, tx, ty} CSS px, dpr) on a w x h target (the GPU
+   * canvas, or the framebuffer bound by the caller). Returns false when something it needs is
+   * missing (the buffers, the light's visibility, the prefix state).
+   */
+  function render(view, w, h, exposure, target = null, opaque = false) {
+    const plan = g.plan, b = g.buffers;
+    if (!plan || !b || b.width !== plan.width || b.height !== plan.height) return false;
+    const global = plan.mode === "global";
+    const unshadow = global && plan.unshadow;
+    if (unshadow && (!g.vis || g.vis.key !== plan.light_key || g.vis.factor !== b.factor)) return false;
+    if (plan.prefix_key && !(g.prefix && g.prefix.key === plan.prefix_key && g.prefix.factor === b.factor)) return false;
+    const st = state(plan);
+    const mode = plan.mode === "color" ? 0 : global ? 2 : plan.mode === "none" ? 0 : 1;
+    const k = 1 / (view.scale * view.dpr);
+    const common = {
+      uImg: [k, -view.tx / view.scale - 0.5, k, -view.ty / view.scale - 0.5], uCanvasH: h,
+      uSize: [b.width, b.height], uInvF: 1 / b.factor, uTexel: [1 / (b.factor * b.tw), 1 / (b.factor * b.th)], uExposure: exposure,
+      uP: global ? plan.new_lighting : (plan.lighting || new Array(17).fill(0)),
+      uCarry: global ? plan.carry : [1, 1], uGain: unshadow ? plan.gain : [1, 0],
+      uPrevIsColour: st.prevIsColour,
+    };
+    const defs = { MODE: mode, PREV_IS_COLOUR: st.prevIsColour ? 1 : 0, GAIN: unshadow ? 1 : 0 };
+    const tex = { uC: st.C, uR: st.R, uA: st.A, uN: st.N, uS0: st.S0, uS1: st.S1, uS2: st.S2 };
+    const imgX = imageXform(view, w, h);
+    // device px rectangle of an image box (x0, y0, x1, y1), clipped to the target
+    const devRect = (bx) => {
+      const s = view.scale * view.dpr;
+      const r = [(bx[0] + view.tx / view.scale) * s, (bx[1] + view.ty / view.scale) * s,
+                 (bx[2] + 1 + view.tx / view.scale) * s, (bx[3] + 1 + view.ty / view.scale) * s];
+      return [Math.max(0, Math.floor(r[0])), Math.max(0, Math.floor(r[1])), Math.min(w, Math.ceil(r[2])), Math.min(h, Math.ceil(r[3]))];
+    };
+    const pic = devRect([0, 0, b.width - 1, b.height - 1]);
+    const step = plan.step;
+    let pull = null, lat = null;
+    if (step && mode >= 0) {
+      // the lattice over Λ's window where it is on screen
+      const vis = [Math.max(step.window[0], (0 - view.tx) / view.scale - 1), Math.max(step.window[1], (0 - view.ty) / view.scale - 1),
+                   Math.min(step.window[2], (w / view.dpr - view.tx) / view.scale + 1), Math.min(step.window[3], (h / view.dpr - view.ty) / view.scale + 1)];
+      if (vis[2] > vis[0] && vis[3] > vis[1]) {
+        const spacing = Math.min(LATTICE_MAX_PX, LATTICE_SCREEN_PX / (view.scale * view.dpr));
+        if (g.coefFor !== step) { g.coefCount = coefficients(step); g.coefFor = step; }
+        lat = lattice(step, vis, spacing);
+      }
+      const haveFill = g.fill && g.fill.text === plan.sketchText && g.fill.factor === b.factor && g.fill.tex;
+      if (step.gamma && !haveFill) {
+        const r = devRect([step.gamma[0] - 1, step.gamma[1] - 1, step.gamma[2], step.gamma[3]]);
+        if (r[2] > r[0] && r[3] > r[1]) pull = pushPull([r[0] - 8, r[1] - 8, r[2] + 8, r[3] + 8], common, tex, step, view);
+      }
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, target);
+    gl.viewport(0, 0, w, h);
+    gl.clearColor(0, 0, 0, 0); gl.clearStencil(0);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
+    if (step) stencilRegions(step, imgX, view.scale * view.dpr);
+    else gl.disable(gl.STENCIL_TEST);
+    // everything but Λ and Γ: the picture, which the page's own canvas under this one shows
+    // (left transparent), except under a new light (every known pixel relit), over the box the
+    // steps before the last one changed, and for an opaque picture (readPixels)
+    const idRect = global || opaque ? pic : (st.box ? devRect(st.box) : null);
+    if (idRect && idRect[2] > idRect[0] && idRect[3] > idRect[1]) {
+      if (step) gl.stencilFunc(gl.EQUAL, 0, 3);
+      use(variant("identity", { ...defs, BUFFERS: mode === 2 ? 1 : 0 }), common, tex);
+      drawQuad(rectXform(idRect, w, h));
+    }
+    if (step && lat) {
+      gl.stencilFunc(gl.EQUAL, 1, 1);
+      use(variant("warp", { ...defs, BUFFERS: mode === 0 ? 0 : 1, LAT_LINEAR: floatLinear ? 1 : 0 }), { ...common, uLat: [lat.x0, lat.y0, 1 / lat.h, 0],
+                    uLatSize: [g.lattice.nx, g.lattice.ny] },
+          { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b });
+      const win = step.window;  // (half-open: x1, y1 exclusive; a pixel of margin for the polygon)
+      drawQuad(rectXform(devRect([win[0] - 1, win[1] - 1, win[2], win[3]]), w, h));
+    }
+    if (step && step.gamma) {
+      gl.stencilFunc(gl.EQUAL, 2, 3);
+      const f = g.fill && g.fill.text === plan.sketchText && g.fill.factor === b.factor ? g.fill : null;
+      const fb = f && f.tex ? f.box : [0, 0, 1, 1];
+      use(variant("fill", { ...defs, HAVE_FILL: f && f.tex ? 1 : 0 }), { ...common, uFillBox: ints(...fb), uPullBox: pull ? pull.box : [0, 0, 1, 1] },
+          { ...tex, uFill: f && f.tex ? f.tex : st.C, uPull: pull ? pull.tex : st.C });
+      const gb = step.gamma;
+      drawQuad(rectXform(devRect([gb[0] - 1, gb[1] - 1, gb[2], gb[3]]), w, h));
+    }
+    gl.disable(gl.STENCIL_TEST);
+    return true;
+  }
+
+  // -- the page's side -------------------------------------------------------------------------
+
+  /** Whether the GPU draws previews of this page now (else the server's preview is used). */
+  function ready() {
+    return !!g.buffers && !!ed.session && g.buffers.session === ed.session;
+  }
+
+  /** The picture opened (or the view zoomed): fetch the buffers at the resolution the view needs. */
+  function opened() {
+    if (!ed.session) return;
+    const want = factorFor(ed.view.scale * (window.devicePixelRatio || 1));
+    const b = g.buffers, same = b && b.session === ed.session;
+    if (same && b.factor <= want) return;  // (a finer one than needed is kept)
+    const session = ed.session;
+    loadBuffers(want, session);
+  }
+
+  /**
+   * Draw the preview of `body` ({sketch, light_direction?}): the server's plan is asked for
+   * (one at a time; the newest body waits), or, when only the light moved, made here. Returns
+   * false when the GPU cannot (the page asks the server for its preview).
+   */
+  function request(body, seq, pageText) {
+    if (!ready()) return false;
+    const text = JSON.stringify(body.sketch);
+    const p = g.plan;
+    const light = body.light_direction || null;
+    if (p && p.sketchText === text && light && p.mode === "global") {
+      // only the new light moved: its numbers are made here (global mode keeps the estimate's
+      // material and the old light's unshadowed split: pipeline.warp)
+      const nl = newLight(p.lighting, light);
+      if ((nl.carry.join() !== "1,1") === !!p.unshadow) {
+        g.plan = { ...p, new_lighting: nl.params, carry: nl.carry, seq, pageText };
+        hooks.onPlan(g.plan, seq, pageText);
+        hooks.render();
+        return true;
+      }
+    }
+    if (g.inFlight) { g.pending = { body, seq, pageText }; return true; }
+    send(body, seq, pageText);
+    return true;
+  }
+
+  async function send(body, seq, pageText) {
+    g.inFlight = true;
+    const text = JSON.stringify(body.sketch);
+    const t0 = performance.now();
+    try {
+      const res = await api("/api/gpu/plan", { method: "POST", json: { sketch: body.sketch, light_direction: body.light_direction } });
+      const plan = await res.json();
+      plan.sketchText = text;
+      plan.pageText = pageText;
+      plan.seq = seq;
+      plan.times = { start: t0, answered: performance.now() };
+      if (plan.unshadow && !(g.vis && g.vis.key === plan.light_key && g.vis.factor === g.buffers.factor)) loadVisibility(body, plan.light_key);
+      if (plan.prefix_key && !(g.prefix && g.prefix.key === plan.prefix_key && g.prefix.factor === g.buffers.factor)) loadPrefix(body, plan);
+      g.plan = plan;
+      g.body = body;
+      hooks.onPlan(plan, seq, pageText);
+    } catch (err) {
+      hooks.onError(err, seq);
+    } finally {
+      g.inFlight = false;
+      const next = g.pending;
+      g.pending = null;
+      if (next) send(next.body, next.seq, next.pageText);
+      else setTimeout(settle, SETTLE_MS);
+      hooks.render();
+    }
+  }
+
+  /** The pen is up and no plan is coming: the server's exact Γ fill of this sketch. */
+  function settle() {
+    const p = g.plan;
+    if (g.inFlight || g.pending || ed.gesture || !p || !p.step || !p.step.gamma || !g.body) return;
+    if (!(g.fill && g.fill.text === p.sketchText && g.fill.factor === g.buffers.factor)) loadFill(g.body, p.sketchText);
+  }
+
+  /**
+   * Called from the page's draw(): show the GPU's picture (true) or hide the GPU canvas
+   * (false: the 2-D picture canvas shows what the page chose).
+   */
+  function draw(show, view, exposure) {
+    const dpr = window.devicePixelRatio || 1;
+    opened();
+    if (show && ready()) {
+      const w = picture.width, h = picture.height;
+      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis];
+      if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
+      if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+      const t = performance.now();
+      let ok = false;
+      try {
+        ok = render({ ...view, dpr }, w, h, exposure);
+      } catch (err) {
+        g.errors.push(`render: ${err.message}`);
+      }
+      if (ok) {
+        g.key = key;
+        const drawn = performance.now(), plan = g.plan;
+        g.frames.push({ seq: plan.seq, t, ms: drawn - t });
+        if (g.frames.length > 1000) g.frames.shift();
+        canvas.style.visibility = "visible";
+        g.shown = true;
+        timeMoves(plan, t, drawn);
+        return true;
+      }
+      if (g.shown && g.key && g.key[8] === g.buffers) return true;  // the last frame stays until this one can be drawn
+    }
+    if (g.shown) { canvas.style.visibility = "hidden"; g.shown = false; }
+    g.key = null;
+    return false;
+  }
+
+  /** The pointer moves this frame shows are on screen once it is painted: timed at the next
+   *  frame's start, as the page times its server previews (main.js draw(), phases()). */
+  function timeMoves(plan, started, drawn) {
+    const seq = plan.seq;
+    if (!ed.moves.length || ed.moves[0].seq > seq) return;
+    const shown = ed.moves.filter((m) => m.seq <= seq);
+    ed.moves = ed.moves.filter((m) => m.seq > seq);
+    const t = plan.times;
+    requestAnimationFrame(() => {
+      const now = performance.now();
+      for (const m of shown) {
+        ed.latencies.push(now - m.t);
+        ed.breakdown.push({ total: now - m.t, dispatch: m.h - m.t, queue: t.start - m.h, request: t.answered - t.start,
+                            server: plan.server_ms, server_cpu: plan.server_cpu_ms, to_draw: started - t.answered,
+                            render: drawn - started, paint: now - drawn });
+      }
+      if (ed.latencies.length > 1000) ed.latencies.splice(0, ed.latencies.length - 1000);
+      if (ed.breakdown.length > 1000) ed.breakdown.splice(0, ed.breakdown.length - 1000);
+    });
+  }
+
+  /** 8-bit RGBA pixels of the preview for `view` on a w x h target, rows top to bottom (tests);
+   *  opaque: the whole picture drawn (else, as on screen, only what differs from the original). */
+  function readPixels(view, w, h, exposure = 1, opaque = true) {
+    const rb = gl.createRenderbuffer();
+    gl.bindRenderbuffer(gl.RENDERBUFFER, rb);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.RGBA8, w, h);
+    const srb = stencilBuffer(w, h);
+    const fb = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.RENDERBUFFER, rb);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_STENCIL_ATTACHMENT, gl.RENDERBUFFER, srb);
+    const out = new Uint8Array(w * h * 4);
+    try {
+      if (!render({ ...view, dpr: 1 }, w, h, exposure, fb, opaque)) return null;
+      gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+      gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, out);
+    } finally {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      gl.deleteFramebuffer(fb);
+      gl.deleteRenderbuffer(rb);
+      gl.deleteRenderbuffer(srb);
+    }
+    const flipped = new Uint8Array(w * h * 4);
+    for (let y = 0; y < h; y++) flipped.set(out.subarray((h - 1 - y) * w * 4, (h - y) * w * 4), y * w * 4);
+    return flipped;
+  }
+
+  return { g, ready, opened, request, draw, readPixels,
+           busy: () => g.inFlight || !!g.loading || !!g.prefixLoading || !!g.fillLoading || !!g.visLoading,
+           plan: () => g.plan };
+}
