@@ -15,7 +15,8 @@ Routes (mounted by :func:`add_routes` on the session's ``/api`` router, so with 
                                      every step but the last, over the box those steps changed
 ``POST /api/gpu/fill``               ``{sketch, light_direction?, factor}`` -> binary: the last step's
                                      Γ filled as the pipeline fills it (compose.fill_uncovered)
-``GET  /api/gpu/unshadow?factor=F``  global mode: the estimated light's visibility reduced by F
+``POST /api/gpu/unshadow``           ``{sketch, factor}``: global mode, the estimated light's visibility
+``POST /api/gpu/shadow``             ``{sketch, light_direction}``: the new light's cast shadows
 
 A binary answer is one frame: a little-endian uint32 N, N bytes of UTF-8 JSON padded with spaces
 to a multiple of 8 bytes with the four (the header:
@@ -279,7 +280,6 @@ def plan(session, sketch_obj, light_direction=None):
     """
     from .. import constraints as CV
     from .. import light as SH
-    from .._box import mask_box
     from ..field import HBRBFField
     from . import checks
 
@@ -318,12 +318,13 @@ def plan(session, sketch_obj, light_direction=None):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RGBNWarpWarning)
             cons = CV.build_constraints(step, (h, w), step_index=index, **session.options.curve_options)
-            if not cons.target_region.any():
+            window = _region_box(cons.target_region, cons.curves.target_boundary)
+            if window is None:
                 raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
                                   "larger target curve"])
             fld = HBRBFField.fit(cons.points, cons.displacements,
                                  cons.fixed if len(cons.fixed) else None)
-        x0, y0, x1, y1 = mask_box(cons.target_region)
+        x0, y0, x1, y1 = window
         herm = fld._herm
         out["step"] = {
             "index": index,
@@ -332,11 +333,11 @@ def plan(session, sketch_obj, light_direction=None):
             "values": fld._vals[:, :4].tolist(),
             "hermite": np.concatenate([herm[:, :4], herm[:, 6:10]], axis=1).tolist(),
             "poly": fld._poly.tolist(),
-            "lambda": np.round(cons.curves.target_boundary, 3).tolist(),
-            "omega": np.round(cons.curves.roi, 3).tolist(),
+            "lambda": np.round(cons.curves.target_boundary, 2).tolist(),
+            "omega": np.round(cons.curves.roi, 2).tolist(),
             "window": [int(x0), int(y0), int(x1), int(y1)],
             # Γ's box (None when the step uncovers nothing): where the page fills
-            "gamma": [int(v) for v in mask_box(cons.uncovered)] if cons.uncovered.any() else None,
+            "gamma": _region_box(cons.uncovered, cons.curves.roi),
             "n_values": int(cons.n_values),
             "n_hermite": int(cons.n_hermite),
             **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
@@ -359,6 +360,23 @@ def plan(session, sketch_obj, light_direction=None):
     out["server_ms"] = 1000.0 * (time.perf_counter() - t0)
     out["server_cpu_ms"] = 1000.0 * (time.process_time() - c0)
     return out
+
+
+def _region_box(mask, polygon):
+    """mask_box of a region rasterised from ``polygon`` (its pixels lie in the polygon's bounding
+    box), looked for in that box only: a full-resolution mask is not scanned at every move."""
+    from .._box import mask_box
+
+    h, w = mask.shape
+    lo, hi = np.floor(polygon.min(axis=0)).astype(int), np.ceil(polygon.max(axis=0)).astype(int) + 1
+    bx0, by0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+    bx1, by1 = min(int(hi[0]), w), min(int(hi[1]), h)
+    if bx1 <= bx0 or by1 <= by0:
+        return None
+    box = mask_box(mask[by0:by1, bx0:bx1])
+    if box is None:
+        return None
+    return [box[0] + bx0, box[1] + by0, box[2] + bx0, box[3] + by0]
 
 
 def _fold_check(fld, region, window):
@@ -408,6 +426,55 @@ def unshadow_map(session, sketch_obj, factor):
     return frame({"kind": "unshadow", "width": w, "height": h, "factor": f,
                   "box": [0, 0, v.shape[1], v.shape[0]], "gain": [float(g) for g in gain],
                   "light_key": _light_key(estimate)}, {"visibility": tex})
+
+
+def shadow_map(session, sketch_obj, light_direction):
+    """Global mode's new light's cast shadows over the warped picture, as :func:`rgbnwarp.pipeline.warp`
+    casts them: the visibility (:func:`rgbnwarp.light.visibility`) of the warped normals, computed on
+    the picture reduced to the grid the visibility itself works on (at most
+    :data:`rgbnwarp.light.shadows.WORK_PIXELS` pixels of the mask's box; the picture itself below
+    that, where these are the pipeline's own). One frame: a texture ``visibility`` = (V, V, V, 1)
+    at that reduction (``factor`` in the header). What the page relights with once a light drag
+    rests; while it moves, its frames have no cast shadows of the new light."""
+    import dataclasses
+    import math
+
+    from .. import light as SH
+    from .. import pipeline
+    from .._box import mask_box
+    from ..buffers import RGBNImage
+    from ..light.shadows import WORK_PIXELS
+    from .session import _curve_options, scale_sketch
+
+    rgbn = session.require_open()
+    sk = session.sketch_from_json(sketch_obj)
+    relight, estimate, new_dir, _, _ = _light_of(session, sk, light_direction)
+    if new_dir is None:
+        raise InputError("shadows: give light_direction, the new light (global relighting)")
+    h, w = rgbn.shape
+    changes = tuple(SH.light_change_carry(estimate, dataclasses.replace(estimate, direction=new_dir))) != (1.0, 1.0)
+    box = mask_box(rgbn.mask)
+    if not changes or box is None:
+        return frame({"kind": "shadow", "width": w, "height": h, "factor": 1, "box": [0, 0, 0, 0]}, {})
+    f = max(1, int(math.ceil(math.sqrt((box[2] - box[0]) * (box[3] - box[1]) / WORK_PIXELS))))
+    if f == 1:
+        small, run = rgbn, sk
+    else:
+        bufs = reduce_buffers(rgbn.shaded, rgbn.albedo, rgbn.normals, rgbn.mask, f)
+        known = bufs["colour"][:, :, 3] > 0.5
+        small = RGBNImage(bufs["albedo"][:, :, :3], bufs["normals"][:, :, :3], bufs["colour"][:, :, :3],
+                          mask=known, encoding=rgbn.encoding)
+        run = scale_sketch(sk, (1.0 / f, 1.0 / f))
+    with session._lock, warnings.catch_warnings():
+        warnings.simplefilter("ignore", RGBNWarpWarning)
+        res = pipeline.warp(small, run, session.options, lighting=estimate, light=tuple(new_dir),
+                            curve_options=_curve_options(session.options.curve_options, (1.0 / f, 1.0 / f)))
+    # (the pipeline has just computed this: remembered by the surface and the light)
+    seen = SH.visibility(res.warped_normals, res.known, new_dir)
+    tex = np.repeat(seen[:, :, None], 4, axis=2).astype(np.float32)
+    tex[:, :, 3] = 1.0
+    return frame({"kind": "shadow", "width": w, "height": h, "factor": f,
+                  "box": [0, 0, seen.shape[1], seen.shape[0]]}, {"visibility": tex})
 
 
 def _prefix_result(session, sk, relight, estimate, new_dir):
@@ -603,7 +670,9 @@ def add_routes(api, session):
     @api.post("/gpu/plan")
     def gpu_plan(body: dict):
         body = _body(body)
-        return plan(session, body.get("sketch"), _direction(body))
+        # (encoded here: FastAPI's own encoder walks every number of the lists first)
+        return Response(json.dumps(plan(session, body.get("sketch"), _direction(body)), allow_nan=False),
+                        media_type="application/json", headers={"Cache-Control": "no-store"})
 
     @api.post("/gpu/state")
     def gpu_state(body: dict):
@@ -614,6 +683,11 @@ def add_routes(api, session):
     def gpu_fill(body: dict):
         body = _body(body)
         return binary(gamma_fill(session, body.get("sketch"), _direction(body), body.get("factor")))
+
+    @api.post("/gpu/shadow")
+    def gpu_shadow(body: dict):
+        body = _body(body)
+        return binary(shadow_map(session, body.get("sketch"), _direction(body)))
 
     @api.post("/gpu/unshadow")
     def gpu_unshadow(body: dict):

@@ -61,10 +61,17 @@ vec3 lobeTerm(float lobe) { return vec3(uP[10], uP[11], uP[12]) * lobe; }
 const GLSL_RELIGHT = GLSL_LIGHT + `
 uniform vec2 uCarry;  // (c_d, c_e)
 uniform vec2 uGain;   // (c, q) of the direct light's view gain (GAIN only)
-vec3 relight(vec3 rho, vec3 n, vec4 s0, vec4 s1, vec4 s2) {
+uniform sampler2D uShadow;    // the new light's visibility V (SHADOW only)
+uniform vec2 uShadowTexel;    // 1 / (its reduction * its size)
+// (x: the image point relit; V is the warped picture's, at x)
+vec3 relight(vec3 rho, vec3 n, vec4 s0, vec4 s1, vec4 s2, vec2 x) {
   float dn = max(uP[3] * n.x + uP[4] * n.y + uP[5] * n.z, 0.0);
   float hn = uP[6] * n.x + uP[7] * n.y + uP[8] * n.z;
   float lobe = hn > uP[13] ? pow(max(hn, 1e-30), uP[9]) : 0.0;
+#if SHADOW
+  float v = texture(uShadow, (x + 0.5) * uShadowTexel).r;
+  dn *= v; lobe *= v;
+#endif
 #if GAIN
   dn *= uGain.x * pow(max(n.z, 0.05), uGain.y);
 #endif
@@ -221,9 +228,10 @@ void emit(vec3 linear) { oColor = vec4(clamp(srgb(linear) * uExposure, 0.0, 1.0)
 
 const FS_IDENTITY = GLSL_SCREEN + GLSL_RELIGHT + `
 void main() {
-  Sample s = sampleState(imagePoint());
+  vec2 x = imagePoint();
+  Sample s = sampleState(x);
 #if MODE == 2
-  emit(s.known ? relight(s.albedo, s.normal, s.s0, s.s1, s.s2) : s.result);
+  emit(s.known ? relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x) : s.result);
 #else
   emit(s.result);
 #endif
@@ -257,7 +265,7 @@ void main() {
   float ax = n.x * (1.0 + A.z) - n.y * B.x;
   float ay = -n.x * A.w + n.y * (1.0 + B.y);
   float len = sqrt(ax * ax + ay * ay + n.z * n.z);
-  vec3 lit = relight(s.albedo, vec3(ax, ay, n.z) / max(len, 1e-30), s.s0, s.s1, s.s2);
+  vec3 lit = relight(s.albedo, vec3(ax, ay, n.z) / max(len, 1e-30), s.s0, s.s1, s.s2, x);
   emit(s.known && len > 1e-12 ? lit : s.result);
 #endif
 }
@@ -462,8 +470,9 @@ export function newLight(p, d) {
 // -- the preview -----------------------------------------------------------------------------
 
 /**
- * The GPU preview of one editor page. `hooks`: {onPlan(plan, sketchText, seq), onError(err, seq),
- * render()} tell the page what the server said; `picture` is the 2-D canvas the GPU's own canvas
+ * The GPU preview of one editor page. `hooks`: {onPlan(plan, seq, sketchText), onError(err, seq),
+ * render(), again() (ask for the preview of the current sketch again)} tell the page what the
+ * server said; `picture` is the 2-D canvas the GPU's own canvas
  * is laid over. Returns null where WebGL2 with float render targets is missing (the page then
  * keeps the server's preview).
  */
@@ -486,7 +495,7 @@ export function createGpuPreview(ed, picture, hooks) {
   }
   // the screen passes' variants, compiled on first use: SwiftShader runs both sides of a branch
   function variant(name, defines) {
-    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, HAVE_FILL: 0, ...defines };
+    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, ...defines };
     const key = name + JSON.stringify(all);
     if (!variants.has(key)) {
       const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE }[name];
@@ -518,6 +527,8 @@ export function createGpuPreview(ed, picture, hooks) {
     plan: null,          // the last plan the server sent, with its sketch text
     lightDir: null,      // the new light of the frame (global mode), null otherwise
     fill: null,          // {text, factor, box, tex}: the server's fill of the last step's Γ
+    shadow: null,        // {key, factor, tex}: the new light's cast shadows (global mode, once it rests)
+    light: null,         // the new light of the newest request (global mode)
     fillLoading: null,
     inFlight: false, pending: null, // one plan request at a time; the newest body waits
     shown: false,        // the GPU canvas shows the picture
@@ -544,7 +555,7 @@ export function createGpuPreview(ed, picture, hooks) {
                     normals: full(gl, tw, th, arrays.normals, gl.LINEAR) };
       if (old) for (const k of ["colour", "albedo", "normals"]) gl.deleteTexture(old[k]);
       dropSplit(); dropPrefix(); dropFill();
-      hooks.render();
+      hooks.again();  // the picture the server previewed meanwhile: now drawn here
     } catch (err) {
       g.errors.push(`buffers: ${err.message}`);
     } finally {
@@ -560,6 +571,26 @@ export function createGpuPreview(ed, picture, hooks) {
     if (g.prefix) for (const t of Object.values(g.prefix.tex)) gl.deleteTexture(t);
     g.prefix = null;
   }
+  const shadowKey = (plan, light) => `${plan.sketchText}|${JSON.stringify(light)}`;
+
+  async function loadShadow(body, key) {
+    if (g.shadowLoading === key) return;
+    g.shadowLoading = key;
+    try {
+      const res = await api("/api/gpu/shadow", { method: "POST", json: { sketch: body.sketch, light_direction: body.light_direction } });
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      const [, , w, h] = header.box;
+      if (g.shadow && g.shadow.tex) gl.deleteTexture(g.shadow.tex);
+      g.shadow = { key, factor: header.factor, size: [w, h],
+                   tex: w > 0 && h > 0 ? full(gl, w, h, arrays.visibility, gl.LINEAR) : null };
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`shadow: ${err.message}`);
+    } finally {
+      if (g.shadowLoading === key) g.shadowLoading = null;
+    }
+  }
+
   function dropFill() {
     if (g.fill && g.fill.tex) gl.deleteTexture(g.fill.tex);
     g.fill = null;
@@ -901,8 +932,12 @@ export function createGpuPreview(ed, picture, hooks) {
       uCarry: global ? plan.carry : [1, 1], uGain: unshadow ? plan.gain : [1, 0],
       uPrevIsColour: st.prevIsColour,
     };
-    const defs = { MODE: mode, PREV_IS_COLOUR: st.prevIsColour ? 1 : 0, GAIN: unshadow ? 1 : 0 };
+    // the new light's cast shadows, once the server has sent them for this sketch and light
+    const shadow = unshadow && g.light && g.shadow && g.shadow.tex && g.shadow.key === shadowKey(plan, g.light) ? g.shadow : null;
+    if (shadow) common.uShadowTexel = [1 / (shadow.factor * shadow.size[0]), 1 / (shadow.factor * shadow.size[1])];
+    const defs = { MODE: mode, PREV_IS_COLOUR: st.prevIsColour ? 1 : 0, GAIN: unshadow ? 1 : 0, SHADOW: shadow ? 1 : 0 };
     const tex = { uC: st.C, uR: st.R, uA: st.A, uN: st.N, uS0: st.S0, uS1: st.S1, uS2: st.S2 };
+    if (shadow) tex.uShadow = shadow.tex;
     const imgX = imageXform(view, w, h);
     // device px rectangle of an image box (x0, y0, x1, y1), clipped to the target
     const devRect = (bx) => {
@@ -998,11 +1033,15 @@ export function createGpuPreview(ed, picture, hooks) {
       const nl = newLight(p.lighting, light);
       if ((nl.carry.join() !== "1,1") === !!p.unshadow) {
         g.plan = { ...p, new_lighting: nl.params, carry: nl.carry, seq, pageText };
+        g.light = light;
+        const mine = g.plan;
+        setTimeout(() => settle(mine), SETTLE_MS);
         hooks.onPlan(g.plan, seq, pageText);
         hooks.render();
         return true;
       }
     }
+    g.light = light;
     if (g.inFlight) { g.pending = { body, seq, pageText }; return true; }
     send(body, seq, pageText);
     return true;
@@ -1037,10 +1076,17 @@ export function createGpuPreview(ed, picture, hooks) {
   }
 
   /** The pen is up and no plan is coming: the server's exact Γ fill of this sketch. */
-  function settle() {
+  function settle(seen) {
     const p = g.plan;
-    if (g.inFlight || g.pending || ed.gesture || !p || !p.step || !p.step.gamma || !g.body) return;
-    if (!(g.fill && g.fill.text === p.sketchText && g.fill.factor === g.buffers.factor)) loadFill(g.body, p.sketchText);
+    if (g.inFlight || g.pending || ed.gesture || !p || !g.body) return;
+    if (seen !== undefined && seen !== p) return;  // the light moved since: its own timer comes
+    if (p.step && p.step.gamma && !(g.fill && g.fill.text === p.sketchText && g.fill.factor === g.buffers.factor)) {
+      loadFill(g.body, p.sketchText);
+    }
+    if (p.mode === "global" && p.unshadow && g.light) {
+      const key = shadowKey(p, g.light);
+      if (!(g.shadow && g.shadow.key === key)) loadShadow({ sketch: g.body.sketch, light_direction: g.light }, key);
+    }
   }
 
   /**
@@ -1052,7 +1098,7 @@ export function createGpuPreview(ed, picture, hooks) {
     opened();
     if (show && ready()) {
       const w = picture.width, h = picture.height;
-      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis];
+      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow];
       if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
       if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
       const t = performance.now();
@@ -1128,6 +1174,6 @@ export function createGpuPreview(ed, picture, hooks) {
   }
 
   return { g, ready, opened, request, draw, readPixels,
-           busy: () => g.inFlight || !!g.loading || !!g.prefixLoading || !!g.fillLoading || !!g.visLoading,
+           busy: () => g.inFlight || !!g.loading || !!g.prefixLoading || !!g.fillLoading || !!g.visLoading || !!g.shadowLoading,
            plan: () => g.plan };
 }
