@@ -15,6 +15,9 @@ server's 256-px preview). In each:
   second: distinct pictures painted during the drag over its duration;
 - **light**: the light widget dragged the same way (global relighting), updates per second.
 
+The GPU page runs twice: as it is (a drag whose frames take more than 24 ms is drawn at half
+resolution until it rests) and with ``?gpu_res=full`` (every frame at the displayed resolution).
+
 ``--load N`` keeps N cores busy meanwhile (``python -c 'while True: pass'``), as the latency
 tool does. Prints one table per size; never asserts. Timings on a shared machine scatter with
 the other work on it: compare the two columns of one run, not runs with each other.
@@ -34,6 +37,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from rgbnwarp.server import latency as LT  # noqa: E402
+
+KINDS = ("gpu", "gpu-full", "server")
+NAMES = {"gpu": "GPU preview", "gpu-full": "GPU, full resolution always (?gpu_res=full)",
+         "server": "server preview (no WebGL2)"}
 
 NO_WEBGL2 = """
 (() => { const get = HTMLCanvasElement.prototype.getContext;
@@ -66,12 +73,13 @@ def _updates(frames, t0, t1):
     return n / max((t1 - t0) / 1000.0, 1e-9)
 
 
-def _run_page(browser, url, sketch_text, gpu, args):
+def _run_page(browser, url, sketch_text, kind, args):
     ctx = browser.new_context(viewport={"width": 1280, "height": 800}, bypass_csp=True)
+    gpu = kind != "server"
     if not gpu:
         ctx.add_init_script(NO_WEBGL2)
     page = ctx.new_page()
-    page.goto(url)
+    page.goto(url + ("&gpu_res=full" if kind == "gpu-full" else ""))
     page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null", timeout=600_000)
     has_gpu = page.evaluate("!!window.rgbnwarpEditor.gpu")
     if gpu:
@@ -123,6 +131,8 @@ def _run_page(browser, url, sketch_text, gpu, args):
     out["light_ups"] = _updates(page.evaluate("window.__frames.slice()"), t0, t1)
     page.mouse.up()
     out["errors"] = page.evaluate("window.rgbnwarpEditor.gpu ? window.rgbnwarpEditor.gpu.g.errors.slice() : []")
+    out["half"] = page.evaluate("window.rgbnwarpEditor.gpu ? window.rgbnwarpEditor.gpu.g.frames.filter((f) => f.res < 1).length : 0")
+    out["gpu_frames"] = page.evaluate("window.rgbnwarpEditor.gpu ? window.rgbnwarpEditor.gpu.g.frames.length : 0")
     ctx.close()
     return out
 
@@ -134,7 +144,7 @@ def main(argv=None):
     parser.add_argument("--moves", type=int, default=60, help="timed pointer moves per drag")
     parser.add_argument("--warmup", type=int, default=10, help="untimed first moves")
     parser.add_argument("--interval", type=float, default=16.0, help="ms between pointer moves")
-    parser.add_argument("--only", choices=("gpu", "server"), default=None, help="measure one of the two")
+    parser.add_argument("--only", choices=KINDS, default=None, help="measure one of the three")
     parser.add_argument("--json", default=None, help="also write the raw figures to this file")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
@@ -153,9 +163,9 @@ def main(argv=None):
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=LT.CHROMIUM, args=LT.CHROMIUM_ARGS)
                 runs = {}
-                for kind in ("gpu", "server"):
+                for kind in KINDS:
                     if args.only in (None, kind):
-                        runs[kind] = _run_page(browser, url, text, kind == "gpu", args)
+                        runs[kind] = _run_page(browser, url, text, kind, args)
                 browser.close()
             loads.append(os.getloadavg()[0])
         finally:
@@ -169,8 +179,7 @@ def main(argv=None):
         print(f"\n{w}x{h}, window 1280x800, {args.load} busy core(s), load average "
               f"{min(loads):.1f}-{max(loads):.1f}; ms unless said")
         cols = list(runs)
-        print("| figure | " + " | ".join(f"{'GPU preview' if c == 'gpu' else 'server preview (no WebGL2)'}"
-                                         for c in cols) + " |")
+        print("| figure | " + " | ".join(NAMES[c] for c in cols) + " |")
         print("|---|" + "---|" * len(cols))
 
         def row(name, fn):
@@ -180,6 +189,7 @@ def main(argv=None):
         row("moves timed", lambda r: str(len(r["latency"])))
         row("updates/s while dragging", lambda r: "%.1f" % r["drag_ups"])
         row("light widget updates/s", lambda r: "%.1f" % r["light_ups"])
+        row("GPU frames at half resolution", lambda r: f"{r['half']} of {r['gpu_frames']}" if r["gpu"] else "")
         names = sorted({k for r in runs.values() for b in r["breakdown"] for k in b if k != "total"})
         for k in names:
             row(f"  {k}", lambda r, k=k: "%.1f" % _median_p90([b[k] for b in r["breakdown"]

@@ -60,9 +60,11 @@ def demo_dir(tmp_path_factory):
 
 
 class Editor:
-    """A running editor server (in a thread) and its URL."""
+    """A running editor server (in a thread) and its URL; the page's live preview is the
+    server's (``preview="server"``, what these tests check) or the GPU's (``preview="gpu"``:
+    tests/test_editor_browser_gpu.py)."""
 
-    def __init__(self, session):
+    def __init__(self, session, preview="server"):
         import uvicorn
 
         from rgbnwarp.server import bind, create_app
@@ -76,7 +78,7 @@ class Editor:
         while not self.server.started:
             time.sleep(0.02)
         self.base = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.url = f"{self.base}/?token={self.app.state.token}"
+        self.url = f"{self.base}/?token={self.app.state.token}" + ("&preview=server" if preview == "server" else "")
 
     def stop(self):
         self.server.should_exit = True

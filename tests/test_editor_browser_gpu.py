@@ -140,7 +140,7 @@ def gpu_editor():
     def open_(rgbn):
         session = EditorSession()
         session.open_rgbn(rgbn, "picture")
-        ed = Editor(session)
+        ed = Editor(session, preview="gpu")
         started.append(ed)
         return ed
 

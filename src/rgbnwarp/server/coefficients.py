@@ -333,8 +333,8 @@ def plan(session, sketch_obj, light_direction=None):
             "values": fld._vals[:, :4].tolist(),
             "hermite": np.concatenate([herm[:, :4], herm[:, 6:10]], axis=1).tolist(),
             "poly": fld._poly.tolist(),
-            "lambda": np.round(cons.curves.target_boundary, 2).tolist(),
-            "omega": np.round(cons.curves.roi, 2).tolist(),
+            "lambda": cons.curves.target_boundary.tolist(),  # (exact: rasterize_polygon's)
+            "omega": cons.curves.roi.tolist(),
             "window": [int(x0), int(y0), int(x1), int(y1)],
             # Γ's box (None when the step uncovers nothing): where the page fills
             "gamma": _region_box(cons.uncovered, cons.curves.roi),

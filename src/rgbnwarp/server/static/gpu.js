@@ -28,6 +28,11 @@ const LATTICE_SCREEN_PX = 6;   // screen pixels between lattice nodes (at most L
 const LATTICE_MAX_PX = 16;
 const COEF_WIDTH = 1024;       // texels per row of the coefficient table
 const SETTLE_MS = 150;         // no new plan for this long with the pen up: the exact Γ fill is fetched
+// A frame that takes longer than this from drawing to the next frame (software GL: SwiftShader
+// shades on the CPU) makes the frames of a drag half the resolution (a quarter of the pixels),
+// until the drag rests; with ?gpu_res=full in the URL never.
+const LIVE_BUDGET_MS = 24;
+const FULL_ONLY = typeof location !== "undefined" && new URLSearchParams(location.search).get("gpu_res") === "full";
 
 const HEAD = `#version 300 es
 precision highp float; precision highp int; precision highp sampler2D;
@@ -533,7 +538,11 @@ export function createGpuPreview(ed, picture, hooks) {
     inFlight: false, pending: null, // one plan request at a time; the newest body waits
     shown: false,        // the GPU canvas shows the picture
     lattice: null, coef: null, stencilRb: null, pull: [],
-    frames: [],          // [{seq, t}] painted frames (for the benchmark)
+    frames: [],          // [{seq, t, ms, res}] drawn frames (for the benchmark)
+    res: 1,              // the resolution of the last frame (1, or 0.5 while a slow drag runs)
+    paints: { 1: [], 0.5: [] },  // recent times from drawing a frame to the next one, by resolution
+    slow: false,         // frames at full resolution take longer than LIVE_BUDGET_MS
+    lastRequest: -1e9,   // when the page last asked for a preview (a drag or the light moving)
     errors: [],
   };
 
@@ -661,6 +670,7 @@ export function createGpuPreview(ed, picture, hooks) {
   async function loadPrefix(body, plan) {
     const key = `${plan.prefix_key}|${g.buffers.factor}`;
     if (g.prefixLoading === key) return;
+    if (g.prefixLoading) { g.prefixNext = [body, plan]; return; }  // one at a time: the newest waits
     if (plan.unshadow && !(g.vis && g.vis.key === plan.light_key && g.vis.factor === g.buffers.factor)) return;
     g.prefixLoading = key;
     try {
@@ -692,6 +702,9 @@ export function createGpuPreview(ed, picture, hooks) {
       hooks.onError(err, -1);
     } finally {
       if (g.prefixLoading === key) g.prefixLoading = null;
+      const next = g.prefixNext;
+      g.prefixNext = null;
+      if (next && next[1] === g.plan) loadPrefix(...next);
     }
   }
 
@@ -1024,6 +1037,17 @@ export function createGpuPreview(ed, picture, hooks) {
    */
   function request(body, seq, pageText) {
     if (!ready()) return false;
+    // The GPU draws the last step over the server's result of the steps before it: while those
+    // change (a drag of an earlier step), the server's preview follows them faster than their
+    // result could be made and sent each time
+    const steps = (body.sketch && body.sketch.steps) || [];
+    const prefix = steps.length > 1 ? JSON.stringify(steps.slice(0, -1)) : null;
+    const changing = prefix !== null && prefix !== g.prefixText && prefix !== g.lastPrefix;
+    g.lastPrefix = prefix;
+    if (changing && g.prefixText !== undefined) return false;
+    if (prefix !== null) g.prefixText = prefix;
+    g.lastRequest = performance.now();
+    setTimeout(hooks.render, SETTLE_MS + 10);  // (a drag that rests is drawn again at full resolution)
     const text = JSON.stringify(body.sketch);
     const p = g.plan;
     const light = body.light_direction || null;
@@ -1097,25 +1121,29 @@ export function createGpuPreview(ed, picture, hooks) {
     const dpr = window.devicePixelRatio || 1;
     opened();
     if (show && ready()) {
-      const w = picture.width, h = picture.height;
+      const moving = performance.now() - g.lastRequest < SETTLE_MS;
+      const res = moving && g.slow && !FULL_ONLY ? 0.5 : 1;
+      const w = Math.max(1, Math.round(picture.width * res)), h = Math.max(1, Math.round(picture.height * res));
       const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow];
       if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
       if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
       const t = performance.now();
       let ok = false;
       try {
-        ok = render({ ...view, dpr }, w, h, exposure);
+        ok = render({ ...view, dpr: dpr * res }, w, h, exposure);
       } catch (err) {
         g.errors.push(`render: ${err.message}`);
       }
       if (ok) {
         g.key = key;
+        g.res = res;
         const drawn = performance.now(), plan = g.plan;
-        g.frames.push({ seq: plan.seq, t, ms: drawn - t });
+        g.frames.push({ seq: plan.seq, t, ms: drawn - t, res });
         if (g.frames.length > 1000) g.frames.shift();
         canvas.style.visibility = "visible";
         g.shown = true;
         timeMoves(plan, t, drawn);
+        requestAnimationFrame(() => paced(res, performance.now() - t));
         return true;
       }
       if (g.shown && g.key && g.key[8] === g.buffers) return true;  // the last frame stays until this one can be drawn
@@ -1123,6 +1151,17 @@ export function createGpuPreview(ed, picture, hooks) {
     if (g.shown) { canvas.style.visibility = "hidden"; g.shown = false; }
     g.key = null;
     return false;
+  }
+
+  /** A frame's time from drawing to the next frame: whether full-resolution frames keep up. */
+  function paced(res, ms) {
+    const list = g.paints[res];
+    list.push(ms);
+    if (list.length > 5) list.shift();
+    const median = [...list].sort((a, b) => a - b)[list.length >> 1];
+    if (res === 1 && list.length >= 3) g.slow = median > LIVE_BUDGET_MS;
+    // at half resolution a quarter of the pixels: full resolution again once four of these fit
+    if (res === 0.5 && list.length >= 3 && 4 * median < LIVE_BUDGET_MS) { g.slow = false; g.paints[1] = []; }
   }
 
   /** The pointer moves this frame shows are on screen once it is painted: timed at the next

@@ -136,8 +136,10 @@ let pictureKey = null;  // what the picture canvas shows (bitmap, view, exposure
 let frame = 0;
 
 // The live preview at the displayed resolution, drawn on the GPU (static/gpu.js, a canvas of its
-// own over #picture); null without WebGL2, and the server's reduced preview is used instead.
-const gpu = createGpuPreview(ed, picture, { render, onPlan: gpuPlan, onError: gpuError, again: () => schedulePreview() });
+// own over #picture); null without WebGL2 or with ?preview=server in the URL, and the server's
+// reduced preview is used instead.
+const gpu = new URLSearchParams(location.search).get("preview") === "server" ? null
+  : createGpuPreview(ed, picture, { render, onPlan: gpuPlan, onError: gpuError, again: () => schedulePreview() });
 ed.gpu = gpu;
 /** A plan of the GPU preview came: the page's state as a preview's answer sets it (runCompute). */
 function gpuPlan(plan, seq, text) {
