@@ -13,7 +13,10 @@ server's 256-px preview). In each:
   painted frame that shows it (the page's own ``ed.latencies``, as ``rgbnwarp.server.latency``
   measures), its median and p90, the page's split of it (``ed.breakdown``), and the updates per
   second: distinct pictures painted during the drag over its duration;
-- **light**: the light widget dragged the same way (global relighting), updates per second.
+- **light**: the light widget dragged the same way (global relighting), updates per second;
+- **CPU per update**: the CPU time the server and Chromium's processes used during the drag
+  (``/proc``, user + system), over the pictures painted: what a machine's free cores bound the
+  updates per second by, whatever else runs on it (the wall times above do not say that).
 
 The GPU page runs twice: as it is (a drag whose frames take more than 24 ms is drawn at half
 resolution until it rests) and with ``?gpu_res=full`` (every frame at the displayed resolution).
@@ -61,11 +64,48 @@ SETTLED = ("() => { const e = window.rgbnwarpEditor; return e.result && !e.inFli
            "&& e.moves.length === 0 && (!e.gpu || !e.gpu.busy()); }")
 
 
+def _cpu_seconds(root):
+    """CPU seconds (user + system) of the processes under ``root``, by kind: Chromium's GPU
+    process (SwiftShader shades there), its renderer, the rest (browser, network, ...)."""
+    rows = []
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                with open(f"/proc/{name}/stat") as fh:
+                    st = fh.read().rsplit(")", 1)[1].split()
+                with open(f"/proc/{name}/cmdline", "rb") as fh:
+                    args = fh.read().decode(errors="replace")
+            except OSError:
+                continue
+            rows.append((int(name), int(st[1]), (int(st[11]) + int(st[12])) / os.sysconf("SC_CLK_TCK"), args))
+    kids = {}
+    for pid, ppid, _, _ in rows:
+        kids.setdefault(ppid, []).append(pid)
+    tree, stack = {root}, [root]
+    while stack:
+        for c in kids.get(stack.pop(), []):
+            tree.add(c)
+            stack.append(c)
+    out = {"gpu": 0.0, "renderer": 0.0, "other": 0.0}
+    for pid, _, cpu, args in rows:
+        if pid in tree and "chromium" in args:  # (not the server, the busy loops, the driver)
+            kind = "gpu" if "--type=gpu-process" in args else "renderer" if "--type=renderer" in args else "other"
+            out[kind] += cpu
+    return out
+
+
 def _median_p90(values):
     v = sorted(values)
     if not v:
         return float("nan"), float("nan")
     return statistics.median(v), v[min(len(v) - 1, int(round(0.9 * (len(v) - 1))))]
+
+
+def _proc_cpu(pid):
+    """CPU seconds of one process (the editor's server)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        st = fh.read().rsplit(")", 1)[1].split()
+    return (int(st[11]) + int(st[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _updates(frames, t0, t1):
@@ -101,12 +141,17 @@ def _run_page(browser, url, sketch_text, kind, args):
     page.evaluate("() => { const e = window.rgbnwarpEditor; e.latencies.length = 0; e.breakdown.length = 0; }")
     page.evaluate(SAMPLER)
     t0 = page.evaluate("performance.now()")
+    c0, s0 = _cpu_seconds(os.getpid()), _proc_cpu(args.server_pid)
     for k in range(args.moves):
         t = time.perf_counter()
         page.mouse.move(x + 0.5 * ((k + args.warmup) % 40), y)
         time.sleep(max(0.0, args.interval / 1000 - (time.perf_counter() - t)))
     t1 = page.evaluate("performance.now()")
     page.wait_for_function(SETTLED, timeout=600_000)
+    c1, s1 = _cpu_seconds(os.getpid()), _proc_cpu(args.server_pid)
+    frames = sum(1 for t in page.evaluate("window.__frames.slice()") if t >= t0)
+    out["cpu"] = {k: 1000 * (c1[k] - c0[k]) / max(frames, 1) for k in c1}
+    out["cpu"]["server"] = 1000 * (s1 - s0) / max(frames, 1)
     page.wait_for_timeout(100)
     out["latency"] = page.evaluate("window.rgbnwarpEditor.latencies.slice()")
     out["breakdown"] = page.evaluate("window.rgbnwarpEditor.breakdown.slice()")
@@ -155,6 +200,7 @@ def main(argv=None):
     for size in args.sizes.split(","):
         w, h = (int(v) for v in size.lower().split("x"))
         proc, started = LT._spawn_server((h, w), DEFAULT_PREVIEW_SIDE)
+        args.server_pid = proc.pid
         url = f"http://127.0.0.1:{started['port']}/?token={started['token']}"
         text = json.dumps(LT._sketches((h, w), 1)[0])
         busy = LT._busy_cores(max(0, args.load))
@@ -190,6 +236,10 @@ def main(argv=None):
         row("updates/s while dragging", lambda r: "%.1f" % r["drag_ups"])
         row("light widget updates/s", lambda r: "%.1f" % r["light_ups"])
         row("GPU frames at half resolution", lambda r: f"{r['half']} of {r['gpu_frames']}" if r["gpu"] else "")
+        for k, name in (("server", "server"), ("gpu", "Chromium GPU process"), ("renderer", "Chromium renderer"),
+                        ("other", "Chromium, other")):
+            row(f"CPU ms per update, {name}", lambda r, k=k: "%.1f" % r["cpu"][k])
+        row("CPU ms per update, all", lambda r: "%.1f" % sum(r["cpu"].values()))
         names = sorted({k for r in runs.values() for b in r["breakdown"] for k in b if k != "total"})
         for k in names:
             row(f"  {k}", lambda r, k=k: "%.1f" % _median_p90([b[k] for b in r["breakdown"]

@@ -27,6 +27,7 @@ const UNKNOWN = [0, 0, 0, 0];  // the split where nothing is known (premultiplie
 const LATTICE_SCREEN_PX = 6;   // screen pixels between lattice nodes (at most LATTICE_MAX_PX image px)
 const LATTICE_MAX_PX = 16;
 const COEF_WIDTH = 1024;       // texels per row of the coefficient table
+const MAX_TEXELS = 8 << 20;    // the reduced picture's texels at most (six float32 RGBA textures: 0.8 GB)
 const SETTLE_MS = 150;         // no new plan for this long with the pen up: the exact Γ fill is fetched
 // A frame that takes longer than this from drawing to the next frame (software GL: SwiftShader
 // shades on the CPU) makes the frames of a drag half the resolution (a quarter of the pixels),
@@ -335,6 +336,16 @@ void main() {
   oColor = vec4(c.rgb + (1.0 - c.a) * up, 1.0);
 }
 `;
+// the half-resolution frame over the canvas (premultiplied: transparent stays transparent)
+const FS_COPY = HEAD + `
+uniform sampler2D uSrc;  // drawn with the view's pixel (0, 0) at its top left, half the canvas's pixels
+uniform float uCanvasH;
+out vec4 oColor;
+void main() {
+  vec2 n = vec2(textureSize(uSrc, 0));
+  oColor = texture(uSrc, vec2(gl_FragCoord.x / (2.0 * n.x), 1.0 - (uCanvasH - gl_FragCoord.y) / (2.0 * n.y)));
+}
+`;
 const FS_FLAT = HEAD + `
 out vec4 oColor;
 uniform vec4 uValue;
@@ -492,7 +503,7 @@ export function createGpuPreview(ed, picture, hooks) {
   const variants = new Map();
   try {
     P = { split: compile(gl, FS_SPLIT), lattice: compile(gl, FS_LATTICE), down: compile(gl, FS_DOWN),
-          up: compile(gl, FS_UP), flat: compile(gl, FS_FLAT) };
+          up: compile(gl, FS_UP), flat: compile(gl, FS_FLAT), copy: compile(gl, FS_COPY) };
     variant("warp", { MODE: 1, BUFFERS: 1, LAT_LINEAR: 1 });  // (the others compile when first drawn)
   } catch (err) {
     console.warn(`GPU preview off: ${err.message}`);
@@ -523,21 +534,20 @@ export function createGpuPreview(ed, picture, hooks) {
 
   const g = {
     canvas, gl,
-    buffers: null,       // {factor, width, height, tw, th, colour, albedo, normals, hasNormals}
+    buffers: null,       // {session, factor, width, height, tw, th, colour, albedo, normals, hasNormals}
     loading: null,       // the factor being fetched
     split: null,         // {key, s0, s1, s2}: the split of the reduced picture under a light
     vis: null,           // {key, tex, gain}: the old light's visibility (global mode)
     prefix: null,        // {key, factor, state textures}
     prefixLoading: null,
     plan: null,          // the last plan the server sent, with its sketch text
-    lightDir: null,      // the new light of the frame (global mode), null otherwise
     fill: null,          // {text, factor, box, tex}: the server's fill of the last step's Γ
     shadow: null,        // {key, factor, tex}: the new light's cast shadows (global mode, once it rests)
     light: null,         // the new light of the newest request (global mode)
     fillLoading: null,
     inFlight: false, pending: null, // one plan request at a time; the newest body waits
     shown: false,        // the GPU canvas shows the picture
-    lattice: null, coef: null, stencilRb: null, pull: [],
+    lattice: null, coef: null, pull: [],
     frames: [],          // [{seq, t, ms, res}] drawn frames (for the benchmark)
     res: 1,              // the resolution of the last frame (1, or 0.5 while a slow drag runs)
     paints: { 1: [], 0.5: [] },  // recent times from drawing a frame to the next one, by resolution
@@ -558,7 +568,6 @@ export function createGpuPreview(ed, picture, hooks) {
       if (g.loading !== factor || g.loadingFor !== session || ed.session !== session) return;
       const [, , tw, th] = header.box;
       const old = g.buffers;
-      g.plan = null;
       g.buffers = { session, factor, width: header.width, height: header.height, tw, th, hasNormals: header.has_normals,
                     colour: full(gl, tw, th, arrays.colour, gl.LINEAR), albedo: full(gl, tw, th, arrays.albedo, gl.LINEAR),
                     normals: full(gl, tw, th, arrays.normals, gl.LINEAR) };
@@ -1023,7 +1032,10 @@ export function createGpuPreview(ed, picture, hooks) {
   /** The picture opened (or the view zoomed): fetch the buffers at the resolution the view needs. */
   function opened() {
     if (!ed.session) return;
-    const want = factorFor(ed.view.scale * (window.devicePixelRatio || 1));
+    const { width: W, height: H } = ed.session, most = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+    let want = factorFor(ed.view.scale * (window.devicePixelRatio || 1));
+    while (want < 64 && (Math.ceil(W / want) * Math.ceil(H / want) > MAX_TEXELS
+                         || Math.ceil(W / want) > most || Math.ceil(H / want) > most)) want *= 2;
     const b = g.buffers, same = b && b.session === ed.session;
     if (same && b.factor <= want) return;  // (a finer one than needed is kept)
     const session = ed.session;
@@ -1115,22 +1127,29 @@ export function createGpuPreview(ed, picture, hooks) {
 
   /**
    * Called from the page's draw(): show the GPU's picture (true) or hide the GPU canvas
-   * (false: the 2-D picture canvas shows what the page chose).
+   * (false: the 2-D picture canvas shows what the page chose). `text`: the page's current sketch
+   * (JSON of the file form), to notice a change no preview was asked for.
    */
-  function draw(show, view, exposure) {
+  function draw(show, view, exposure, text) {
     const dpr = window.devicePixelRatio || 1;
     opened();
+    if (show && g.plan && text !== undefined && text !== g.plan.pageText && !g.inFlight && !g.pending
+        && g.askedFor !== text) {
+      // the sketch changed without a preview asked for (a stroke cancelled): ask once
+      g.askedFor = text;
+      hooks.again();
+    }
     if (show && ready()) {
       const moving = performance.now() - g.lastRequest < SETTLE_MS;
       const res = moving && g.slow && !FULL_ONLY ? 0.5 : 1;
-      const w = Math.max(1, Math.round(picture.width * res)), h = Math.max(1, Math.round(picture.height * res));
-      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow];
+      const w = picture.width, h = picture.height;
+      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow, res];
       if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
       if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
       const t = performance.now();
       let ok = false;
       try {
-        ok = render({ ...view, dpr: dpr * res }, w, h, exposure);
+        ok = res === 1 ? render({ ...view, dpr }, w, h, exposure) : renderHalf(view, dpr, w, h, exposure);
       } catch (err) {
         g.errors.push(`render: ${err.message}`);
       }
@@ -1151,6 +1170,27 @@ export function createGpuPreview(ed, picture, hooks) {
     if (g.shown) { canvas.style.visibility = "hidden"; g.shown = false; }
     g.key = null;
     return false;
+  }
+
+  /** A frame at half resolution: drawn into a texture of half the canvas's size, then laid over
+   *  the canvas with the hardware's bilinear filter (the canvas itself keeps its size: resizing
+   *  it reallocates its buffers and waits for the GPU). */
+  function renderHalf(view, dpr, w, h, exposure) {
+    const hw = Math.max(1, Math.ceil(w / 2)), hh = Math.max(1, Math.ceil(h / 2));
+    if (!g.half || g.half.w !== hw || g.half.h !== hh) {
+      if (g.half) { gl.deleteTexture(g.half.tex); gl.deleteRenderbuffer(g.half.rb); gl.deleteFramebuffer(g.half.fb); }
+      const tex = texture(gl, hw, hh, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, null, gl.LINEAR), rb = stencilBuffer(hw, hh);
+      g.half = { w: hw, h: hh, tex, rb, fb: framebuffer(gl, [tex], rb) };
+    }
+    if (!render({ ...view, dpr: dpr / 2 }, hw, hh, exposure, g.half.fb)) return false;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.viewport(0, 0, w, h);
+    gl.disable(gl.STENCIL_TEST);
+    gl.clearColor(0, 0, 0, 0);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    use(P.copy, { uCanvasH: h }, { uSrc: g.half.tex });
+    drawQuad([1, 1, 0, 0]);
+    return true;
   }
 
   /** A frame's time from drawing to the next frame: whether full-resolution frames keep up. */

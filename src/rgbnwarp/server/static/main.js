@@ -210,7 +210,8 @@ function draw() {
   const bg = backgroundBitmap();
   ed.drawn = bg === ed.original ? "original" : ed.shown;  // what the canvas shows (tests wait on it)
   const ev = parseFloat($("#exposure").value) || 0;
-  if (gpu && gpu.draw(!!ed.result && ed.result.kind === "gpu" && !originalReason() && ed.shown === "result", v, Math.pow(2, ev / 2.2))) ed.drawn = "gpu";
+  if (gpu && gpu.draw(!!ed.result && ed.result.kind === "gpu" && !originalReason() && ed.shown === "result", v,
+                      Math.pow(2, ev / 2.2), sketchText(state()))) ed.drawn = "gpu";
   const key = [bg, v.scale, v.tx, v.ty, ev, W, H];
   if (!pictureKey || key.some((k, i) => k !== pictureKey[i])) {
     pictureKey = key;
@@ -297,7 +298,7 @@ function drawMarkers(dpr) {
 
 function previewText(r) {
   if (r.kind === "full") return "full resolution";
-  if (r.kind === "gpu") return "GPU preview at the displayed resolution";
+  if (r.kind === "gpu") return gpu && gpu.g.res < 1 ? "GPU preview, half resolution while dragging" : "GPU preview at the displayed resolution";
   return r.scale < 1 ? `preview at ${Math.round(100 * r.scale)} %` : "preview";
 }
 
