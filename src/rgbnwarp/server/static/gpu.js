@@ -986,6 +986,13 @@ export function createGpuPreview(ed, picture, hooks) {
         if (r[2] > r[0] && r[3] > r[1]) pull = pushPull([r[0] - 8, r[1] - 8, r[2] + 8, r[3] + 8], common, tex, step, view);
       }
     }
+    // the part of the target drawn on (device px), for a half-resolution frame's copy
+    g.drawnRect = null;
+    const grow = (r) => {
+      if (r[2] <= r[0] || r[3] <= r[1]) return;
+      const d = g.drawnRect;
+      g.drawnRect = d ? [Math.min(d[0], r[0]), Math.min(d[1], r[1]), Math.max(d[2], r[2]), Math.max(d[3], r[3])] : r.slice();
+    };
     gl.bindFramebuffer(gl.FRAMEBUFFER, target);
     gl.viewport(0, 0, w, h);
     gl.clearColor(0, 0, 0, 0); gl.clearStencil(0);
@@ -1000,6 +1007,7 @@ export function createGpuPreview(ed, picture, hooks) {
       if (step) gl.stencilFunc(gl.EQUAL, 0, 3);
       use(variant("identity", { ...defs, BUFFERS: mode === 2 ? 1 : 0 }), common, tex);
       drawQuad(rectXform(idRect, w, h));
+      grow(idRect);
     }
     if (step && lat) {
       gl.stencilFunc(gl.EQUAL, 1, 1);
@@ -1007,7 +1015,9 @@ export function createGpuPreview(ed, picture, hooks) {
                     uLatSize: [g.lattice.nx, g.lattice.ny] },
           { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b });
       const win = step.window;  // (half-open: x1, y1 exclusive; a pixel of margin for the polygon)
-      drawQuad(rectXform(devRect([win[0] - 1, win[1] - 1, win[2], win[3]]), w, h));
+      const r = devRect([win[0] - 1, win[1] - 1, win[2], win[3]]);
+      drawQuad(rectXform(r, w, h));
+      grow(r);
     }
     if (step && step.gamma) {
       gl.stencilFunc(gl.EQUAL, 2, 3);
@@ -1016,7 +1026,9 @@ export function createGpuPreview(ed, picture, hooks) {
       use(variant("fill", { ...defs, HAVE_FILL: f && f.tex ? 1 : 0 }), { ...common, uFillBox: ints(...fb), uPullBox: pull ? pull.box : [0, 0, 1, 1] },
           { ...tex, uFill: f && f.tex ? f.tex : st.C, uPull: pull ? pull.tex : st.C });
       const gb = step.gamma;
-      drawQuad(rectXform(devRect([gb[0] - 1, gb[1] - 1, gb[2], gb[3]]), w, h));
+      const r = devRect([gb[0] - 1, gb[1] - 1, gb[2], gb[3]]);
+      drawQuad(rectXform(r, w, h));
+      grow(r);
     }
     gl.disable(gl.STENCIL_TEST);
     return true;
@@ -1188,8 +1200,11 @@ export function createGpuPreview(ed, picture, hooks) {
     gl.disable(gl.STENCIL_TEST);
     gl.clearColor(0, 0, 0, 0);
     gl.clear(gl.COLOR_BUFFER_BIT);
-    use(P.copy, { uCanvasH: h }, { uSrc: g.half.tex });
-    drawQuad([1, 1, 0, 0]);
+    const d = g.drawnRect;  // (only what was drawn: a pass over the whole canvas costs as much)
+    if (d) {
+      use(P.copy, { uCanvasH: h }, { uSrc: g.half.tex });
+      drawQuad(rectXform([2 * d[0], 2 * d[1], Math.min(w, 2 * d[2]), Math.min(h, 2 * d[3])], w, h));
+    }
     return true;
   }
 
