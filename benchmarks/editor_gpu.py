@@ -18,8 +18,9 @@ server's 256-px preview). In each:
   (``/proc``, user + system), over the pictures painted: what a machine's free cores bound the
   updates per second by, whatever else runs on it (the wall times above do not say that).
 
-The GPU page runs twice: as it is (a drag whose frames take more than 24 ms is drawn at half
-resolution until it rests) and with ``?gpu_res=full`` (every frame at the displayed resolution).
+The GPU page runs twice: as it is (every frame at the displayed resolution) and with
+``?gpu_res=auto`` (a drag whose frames take more than 24 ms is drawn at half resolution until it
+rests).
 
 ``--load N`` keeps N cores busy meanwhile (``python -c 'while True: pass'``), as the latency
 tool does. Prints one table per size; never asserts. Timings on a shared machine scatter with
@@ -41,8 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from rgbnwarp.server import latency as LT  # noqa: E402
 
-KINDS = ("gpu", "gpu-full", "server")
-NAMES = {"gpu": "GPU preview", "gpu-full": "GPU, full resolution always (?gpu_res=full)",
+KINDS = ("gpu", "gpu-auto", "server")
+NAMES = {"gpu": "GPU preview", "gpu-auto": "GPU, half resolution while slow (?gpu_res=auto)",
          "server": "server preview (no WebGL2)"}
 
 NO_WEBGL2 = """
@@ -119,7 +120,7 @@ def _run_page(browser, url, sketch_text, kind, args):
     if not gpu:
         ctx.add_init_script(NO_WEBGL2)
     page = ctx.new_page()
-    page.goto(url + ("&gpu_res=full" if kind == "gpu-full" else ""))
+    page.goto(url + ("&gpu_res=auto" if kind == "gpu-auto" else ""))
     page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null", timeout=600_000)
     has_gpu = page.evaluate("!!window.rgbnwarpEditor.gpu")
     if gpu:

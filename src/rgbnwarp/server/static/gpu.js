@@ -29,11 +29,12 @@ const LATTICE_MAX_PX = 16;
 const COEF_WIDTH = 1024;       // texels per row of the coefficient table
 const MAX_TEXELS = 8 << 20;    // the reduced picture's texels at most (six float32 RGBA textures: 0.8 GB)
 const SETTLE_MS = 150;         // no new plan for this long with the pen up: the exact Γ fill is fetched
-// A frame that takes longer than this from drawing to the next frame (software GL: SwiftShader
-// shades on the CPU) makes the frames of a drag half the resolution (a quarter of the pixels),
-// until the drag rests; with ?gpu_res=full in the URL never.
+// Every frame is drawn at the displayed resolution. With ?gpu_res=auto in the URL, a frame that
+// takes longer than LIVE_BUDGET_MS from drawing to the next frame (software GL: SwiftShader shades
+// on the CPU) makes the frames of a drag half the resolution (a quarter of the pixels) until the
+// drag rests (measured: benchmarks/README.md, 2026-12-24; on the shared machine it did not help).
 const LIVE_BUDGET_MS = 24;
-const FULL_ONLY = typeof location !== "undefined" && new URLSearchParams(location.search).get("gpu_res") === "full";
+const AUTO_RES = typeof location !== "undefined" && new URLSearchParams(location.search).get("gpu_res") === "auto";
 
 const HEAD = `#version 300 es
 precision highp float; precision highp int; precision highp sampler2D;
@@ -1071,7 +1072,7 @@ export function createGpuPreview(ed, picture, hooks) {
     if (changing && g.prefixText !== undefined) return false;
     if (prefix !== null) g.prefixText = prefix;
     g.lastRequest = performance.now();
-    setTimeout(hooks.render, SETTLE_MS + 10);  // (a drag that rests is drawn again at full resolution)
+    if (AUTO_RES) setTimeout(hooks.render, SETTLE_MS + 10);  // (a drag that rests: full resolution again)
     const text = JSON.stringify(body.sketch);
     const p = g.plan;
     const light = body.light_direction || null;
@@ -1153,7 +1154,7 @@ export function createGpuPreview(ed, picture, hooks) {
     }
     if (show && ready()) {
       const moving = performance.now() - g.lastRequest < SETTLE_MS;
-      const res = moving && g.slow && !FULL_ONLY ? 0.5 : 1;
+      const res = moving && g.slow && AUTO_RES ? 0.5 : 1;
       const w = picture.width, h = picture.height;
       const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow, res];
       if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
@@ -1174,7 +1175,7 @@ export function createGpuPreview(ed, picture, hooks) {
         canvas.style.visibility = "visible";
         g.shown = true;
         timeMoves(plan, t, drawn);
-        requestAnimationFrame(() => paced(res, performance.now() - t));
+        if (AUTO_RES) requestAnimationFrame(() => paced(res, performance.now() - t));
         return true;
       }
       if (g.shown && g.key && g.key[8] === g.buffers) return true;  // the last frame stays until this one can be drawn
