@@ -8,6 +8,10 @@ resampled to that scale: 8-bit sRGB codes over the deformed region (every displa
 Λ ∪ Γ of a step touches), within 2/255 on average and 8/255 at the 99th percentile. Under a new
 light the frame compared is the one after the drag rests, with the new light's cast shadows
 (which the server computes then; the live frames before it have none).
+
+The shaders carry the normals by the paper's rule, the ``keep`` depth model: these sessions use
+it (``WarpOptions(depth="keep")``); under the default ``scale`` model a relit step is the
+server's preview (tested below).
 """
 
 from __future__ import annotations
@@ -137,8 +141,10 @@ def gpu_editor():
 
     started = []
 
-    def open_(rgbn):
-        session = EditorSession()
+    def open_(rgbn, depth="keep"):
+        from rgbnwarp.pipeline import WarpOptions
+
+        session = EditorSession(options=WarpOptions(depth=depth))
         session.open_rgbn(rgbn, "picture")
         ed = Editor(session, preview="gpu")
         started.append(ed)
@@ -172,10 +178,14 @@ def load_sketch(page, sk):
 
 
 def set_light(page, direction):
-    """The light widget's new light, as a drag of it leaves it (global relighting on)."""
-    page.evaluate("""d => { const e = window.rgbnwarpEditor; e.lightOverride = d;
-        const box = document.querySelector('#relight-global'); box.checked = true;
-        box.dispatchEvent(new Event('change')); }""", list(direction))
+    """The light widget's new light, as a drag of it leaves it: the sketch's new_light (a step of
+    the history), global relighting on."""
+    page.evaluate("""d => { const e = window.rgbnwarpEditor; e.lastNewLight = d;
+        const box = document.querySelector('#relight-global');
+        if (box.checked) { box.checked = false; box.dispatchEvent(new Event('change')); }
+        box.checked = true; box.dispatchEvent(new Event('change')); }""", list(direction))
+    page.wait_for_function("d => { const n = window.rgbnwarpEditor.history.present.new_light; "
+                           "return n && n.every((v, i) => Math.abs(v - d[i]) < 1e-12); }", arg=list(direction))
 
 
 def gpu_picture(page, shape, scale):
@@ -298,6 +308,29 @@ def test_without_webgl2_the_page_keeps_the_server_preview(browser, gpu_editor):
     load_sketch(page, sketch_for("demo", shape))
     page.wait_for_function("""() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result
         && e.result.kind === 'preview' && e.drawn === 'result'; }""", timeout=120_000)
+    assert page.errors == []
+    context.close()
+
+
+def test_a_relit_step_under_the_scale_depth_model_is_the_servers_preview(browser, gpu_editor):
+    from rgbnwarp.demo import render_scene
+
+    shape = (240, 320)
+    rgbn, _ = render_scene(shape)
+    ed = gpu_editor(rgbn, depth="scale")
+    context, page = open_page(browser, ed)
+    assert page.evaluate("window.rgbnwarpEditor.gpu !== null")
+    assert page.locator("#depth").input_value() == "scale"
+    load_sketch(page, sketch_for("demo", shape))
+    server_preview = """() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result
+        && e.result.kind === 'preview' && e.drawn === 'result'; }"""
+    page.wait_for_function(server_preview, timeout=120_000)
+    assert "scale depth model" in page.evaluate("window.rgbnwarpEditor.gpu.g.why")
+    # the keep model is the GPU's again
+    page.select_option("#depth", "keep")
+    page.wait_for_function(GPU_DRAWN, timeout=300_000)
+    page.select_option("#depth", "scale")
+    page.wait_for_function(server_preview, timeout=120_000)
     assert page.errors == []
     context.close()
 

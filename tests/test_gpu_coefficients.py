@@ -94,7 +94,9 @@ def test_a_frame_holds_the_header_and_float16_arrays_aligned():
 def session():
     from rgbnwarp.demo import render_scene
 
-    s = EditorSession()
+    from rgbnwarp.pipeline import WarpOptions
+
+    s = EditorSession(options=WarpOptions(depth="keep"))  # the shaders' depth model
     s.open_rgbn(render_scene(SHAPE)[0], "demo")
     yield s
     s.close()
@@ -180,6 +182,34 @@ def test_a_new_light_in_the_plan_is_global_modes(session):
     assert tuple(p["gain"]) == tuple(gain)
 
 
+def test_the_sketchs_new_light_is_the_plans_without_a_light_direction(session):
+    obj = demo_obj()
+    d = [-0.3, 0.5, 0.81]
+    given = G.plan(session, obj, d)
+    from_sketch = G.plan(session, dict(obj, new_light={"direction": d}))
+    assert from_sketch["mode"] == "global"
+    assert from_sketch["new_lighting"] == given["new_lighting"] and from_sketch["carry"] == given["carry"]
+
+
+def test_a_relit_step_under_the_scale_depth_model_is_declined():
+    """The shaders carry the normals as the keep model does: under scale (the pipeline's default)
+    the plan says so and the page shows the server's preview; a colour-only step is drawn."""
+    from rgbnwarp.demo import render_scene
+
+    s = EditorSession()  # the default depth model, scale
+    s.open_rgbn(render_scene(SHAPE)[0], "demo")
+    try:
+        p = G.plan(s, demo_obj())
+        assert p["gpu"] is False and "scale depth model" in p["why"] and "step" not in p
+        assert G.plan(s, demo_obj(), depth="keep")["gpu"] is True
+        colour = G.plan(s, dict(demo_obj(), light=None))
+        assert colour["gpu"] is True and colour["mode"] == "color"
+        with pytest.raises(InputError, match="depth: 'keep' or 'scale', got 'flat'"):
+            G.plan(s, demo_obj(), depth="flat")
+    finally:
+        s.close()
+
+
 def test_plan_errors_name_the_input(session):
     obj = demo_obj()
     no_light = dict(obj, light=None)
@@ -208,9 +238,21 @@ def test_the_gamma_fill_is_the_pipelines(session):
     tex = np.frombuffer(data, "<f2", offset=4 + n).reshape(y1 - y0, x1 - x0, 4).astype(np.float32)
     res, _ = session.compute(obj, kind="full")
     g = cons.uncovered[y0:y1, x0:x1]
-    np.testing.assert_allclose(tex[g, :3], res.warp.result[y0:y1, x0:x1][g], rtol=2e-3, atol=1e-4)
-    np.testing.assert_array_equal(tex[:, :, 3] > 0, g)
-    assert G.plan(session, obj)["step"]["gamma"] == [x0, y0, x1, y1]
+    filled = tex[:, :, 3] > 0
+    # Γ off the object (and the object's old near field beyond Ω: the soft outline's, pipeline)
+    assert filled[g & ~session.rgbn.mask[y0:y1, x0:x1]].all() and filled.sum() >= g.sum()
+    # the fill as Apply has it where the soft outline's layer (compose.outline, beyond L) does
+    # not cover it: the GPU draws no such layer (docs/editor-gpu.md, Limits)
+    bare = filled & (res.warp.coverage[y0:y1, x0:x1] == 0)
+    assert bare.sum() > 0.3 * filled.sum()
+    from rgbnwarp.buffers import linear_to_srgb8
+
+    diff = np.abs(linear_to_srgb8(tex[:, :, :3]).astype(int)
+                  - linear_to_srgb8(res.warp.result[y0:y1, x0:x1]).astype(int)).max(axis=2)[bare]
+    # the 8-bit codes the page shows: the browser test's bounds (the fill reads a Γ grown by
+    # the near field as the pipeline's does; Telea's march over it is not the pipeline's bit for bit)
+    assert diff.mean() <= 2.0 and np.percentile(diff, 99) <= 8.0, (diff.mean(), np.percentile(diff, 99))
+    assert list(G.plan(session, obj)["step"]["gamma"]) == [x0, y0, x1, y1]
 
 
 def test_the_state_before_the_last_step_is_the_pipelines(session):
@@ -230,7 +272,8 @@ def test_the_state_before_the_last_step_is_the_pipelines(session):
     x0, y0, x1, y1 = head["box"]
     arrays = {t["name"]: np.frombuffer(data, "<f2", count=t["bytes"] // 2, offset=4 + n + t["offset"])
               .reshape(y1 - y0, x1 - x0, 4).astype(np.float32) for t in head["textures"]}
-    ref = pipeline.warp(session.rgbn, S.Sketch([st], sk.light), lighting=session.estimated_lighting(sk.light))
+    ref = pipeline.warp(session.rgbn, S.Sketch([st], sk.light), lighting=session.estimated_lighting(sk.light),
+                        depth="keep")
     colour = G.block_mean(ref.color_warp, 2)[y0:y1, x0:x1]
     np.testing.assert_allclose(arrays["colour"][:, :, :3], colour, rtol=2e-3, atol=1e-4)
     known = arrays["colour"][:, :, 3] > 0.5
@@ -259,3 +302,7 @@ def test_the_routes_answer_with_the_token(session):
         assert head["box"] == [0, 0, 80, 60] and head["factor"] == 2
         r = client.post("/api/gpu/plan", json={"sketch": demo_obj(), "light_direction": [1, 2]}, headers=h)
         assert r.status_code == 422 and "light_direction" in r.json()["error"]
+        # read as every route of the app reads JSON: a key given twice is refused
+        r = client.post("/api/gpu/plan", content=b'{"sketch": {}, "sketch": {}}',
+                        headers={**h, "Content-Type": "application/json"})
+        assert r.status_code == 422 and "not readable JSON" in r.json()["error"]

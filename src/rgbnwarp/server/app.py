@@ -599,6 +599,6 @@ def create_app(session: EditorSession, token: str | None = None, *,
 
     from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
 
-    add_routes(api, session)
+    add_routes(api, session, _read_json)
     app.include_router(api)
     return app

@@ -41,6 +41,7 @@ import time
 import warnings
 
 import numpy as np
+from starlette.requests import Request  # (at module level: FastAPI resolves the routes' annotations here)
 
 from .. import sketch as sketch_mod
 from ..errors import CurveError, InputError, LightingError, RGBNWarpWarning
@@ -166,16 +167,18 @@ def frame(header, arrays):
 def _light_of(session, sk, light_direction):
     """(relight, estimate, new direction or None, notes, warnings) for a sketch, as
     :meth:`EditorSession.compute` decides them: relit with highlight and midtone strokes on a
-    picture with normals, colour-only otherwise (a light the strokes cannot give is a warning)."""
+    picture with normals, colour-only otherwise (a light the strokes cannot give is a warning).
+    Without ``light_direction`` the sketch's ``new_light`` (the light widget's) is the new light."""
+    from ..pipeline import strokes_give_light
     from .session import unit_direction
 
     rgbn = session.rgbn
     notes, extra = [], []
-    strokes = sk.light is not None and bool(sk.light.highlight) and bool(sk.light.midtone)
+    strokes = strokes_give_light(sk.light)
     relight = rgbn.has_normals and strokes
     if rgbn.has_normals and not strokes:
-        notes.append("colour-only warp: draw a highlight stroke (H) and a midtone stroke (M) "
-                     "to relight the result")
+        notes.append("colour-only warp: draw a midtone stroke (M), and a highlight stroke (H) "
+                     "for the gloss, to relight the result")
     estimate = None
     if relight:
         try:
@@ -184,6 +187,12 @@ def _light_of(session, sk, light_direction):
             relight = False
             extra.append(f"light not estimated, colours warped only: {' '.join(str(exc).split())}")
     new_dir = None
+    if light_direction is None and sk.new_light is not None:
+        if rgbn.has_normals:
+            light_direction = [float(v) for v in sk.new_light]
+        else:
+            notes.append("the sketch's new light is not used: this picture has no albedo and "
+                         "normals to relight")
     if light_direction is not None:
         if not relight:
             raise InputError("relighting under a new light needs the estimated light: draw "
@@ -245,7 +254,7 @@ def _unshadow(session, lighting):
 
 # -- the plan of a live frame ----------------------------------------------------------------
 
-def plan(session, sketch_obj, light_direction=None):
+def plan(session, sketch_obj, light_direction=None, depth=None):
     """What the GPU needs to draw the result of a sketch: the last step's field, regions and light.
 
     Parameters
@@ -255,12 +264,17 @@ def plan(session, sketch_obj, light_direction=None):
         The sketch file's JSON object (full-resolution pixels).
     light_direction : (3,) floats, optional
         Global mode's new light (normal frame, toward the light), as in
-        :meth:`EditorSession.compute`.
+        :meth:`EditorSession.compute`; default the sketch's ``new_light``.
+    depth : {"keep", "scale"}, optional
+        The depth model (:attr:`rgbnwarp.pipeline.WarpOptions.depth`); default the session's.
+        The shaders carry the normals by the paper's rule (``keep``) only: a relit step under
+        ``scale`` needs the field's Hessian and the integrated height, so the answer is then
+        ``{"gpu": false, "why": ...}`` and the page shows the server's preview.
 
     Returns
     -------
     dict (JSON-ready)
-        ``mode`` ("relit", "color", "global" or "none"); ``lighting`` (the 17 numbers of
+        ``gpu`` (true: the GPU can draw it); ``mode`` ("relit", "color", "global" or "none"); ``lighting`` (the 17 numbers of
         :meth:`rgbnwarp.light.Lighting.params`) and ``lighting_dict``; in global mode
         ``new_lighting``, ``carry`` (:func:`rgbnwarp.light.light_change_carry`), ``gain``
         (:func:`rgbnwarp.light.direct_gain`, or null) and ``unshadow`` (whether the split
@@ -288,8 +302,12 @@ def plan(session, sketch_obj, light_direction=None):
     sk = session.sketch_from_json(sketch_obj)
     h, w = rgbn.shape
     relight, estimate, new_dir, notes, extra = _light_of(session, sk, light_direction)
+    if relight and sk.steps and _depth(session, depth) == "scale":
+        return {"gpu": False, "mode": "relit", "width": w, "height": h,
+                "why": "the scale depth model is drawn by the server's preview (the GPU carries the "
+                       "normals as the keep model does)"}
     extra = checks.sketch_warnings(sk) + extra
-    out = {"mode": "relit" if relight else "color", "width": w, "height": h,
+    out = {"gpu": True, "mode": "relit" if relight else "color", "width": w, "height": h,
            "lighting": _params(estimate) if relight else None,
            "lighting_dict": None, "step": None, "prefix_key": None, "new_lighting": None,
            "carry": [1.0, 1.0], "gain": None, "unshadow": False, "light_key": _light_key(estimate)}
@@ -337,7 +355,7 @@ def plan(session, sketch_obj, light_direction=None):
             "omega": cons.curves.roi.tolist(),
             "window": [int(x0), int(y0), int(x1), int(y1)],
             # Γ's box (None when the step uncovers nothing): where the page fills
-            "gamma": _region_box(cons.uncovered, cons.curves.roi),
+            "gamma": _gamma_box(session, cons),
             "n_values": int(cons.n_values),
             "n_hermite": int(cons.n_hermite),
             **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
@@ -360,6 +378,29 @@ def plan(session, sketch_obj, light_direction=None):
     out["server_ms"] = 1000.0 * (time.perf_counter() - t0)
     out["server_cpu_ms"] = 1000.0 * (time.process_time() - c0)
     return out
+
+
+def _gamma(session, cons):
+    """Γ as the pipeline fills it: Ω − Λ and, with a soft outline, the object's old near field
+    (pipeline._step_geometry)."""
+    from .. import compose as C
+    from ..pipeline import _near_field
+
+    gamma = cons.uncovered
+    if session.options.outline > 0:
+        near = _near_field(cons.curves, cons.source_region | cons.target_region, C.REACH)
+        if near is not None:
+            gamma = gamma | near
+    return gamma
+
+
+def _gamma_box(session, cons):
+    """The box of :func:`_gamma` (None when the step uncovers nothing)."""
+    from .._box import mask_box
+
+    if session.options.outline > 0:
+        return mask_box(_gamma(session, cons))
+    return _region_box(cons.uncovered, cons.curves.roi)
 
 
 def _region_box(mask, polygon):
@@ -477,7 +518,7 @@ def shadow_map(session, sketch_obj, light_direction):
                   "box": [0, 0, seen.shape[1], seen.shape[0]]}, {"visibility": tex})
 
 
-def _prefix_result(session, sk, relight, estimate, new_dir):
+def _prefix_result(session, sk, relight, estimate, new_dir, depth=None):
     """The pipeline's result of every step but the last (kept while the prefix stays).
 
     In global mode only whether the light changes matters to what the last step reads (the
@@ -492,14 +533,15 @@ def _prefix_result(session, sk, relight, estimate, new_dir):
     prefix = sketch_mod.Sketch(list(sk.steps[:-1]), sk.light)
     changes = new_dir is not None and tuple(SH.light_change_carry(
         estimate, dataclasses.replace(estimate, direction=new_dir))) != (1.0, 1.0)
-    key = (id(session.rgbn), json.dumps([sketch_mod.dumps(prefix), relight, changes]))
+    options = session.options.replace(depth=_depth(session, depth))
+    key = (id(session.rgbn), json.dumps([sketch_mod.dumps(prefix), relight, changes, options.depth]))
     cache = _cache(session)
     with cache.lock:
         if cache.prefix[0] == key:
             return cache.prefix[1]
     with session._lock, warnings.catch_warnings():
         warnings.simplefilter("ignore", RGBNWarpWarning)  # the plan reports them
-        res = pipeline.warp(session.rgbn, prefix, session.options, lighting=estimate, relight=relight,
+        res = pipeline.warp(session.rgbn, prefix, options, lighting=estimate, relight=relight,
                             light=tuple(new_dir) if changes else None,
                             curve_options=_curve_options(session.options.curve_options, (1.0, 1.0)))
     with cache.lock:
@@ -529,7 +571,7 @@ def _aligned(box, f, shape):
     return (tx0, ty0, max(tx1, tx0), max(ty1, ty0)), (tx0 * f, ty0 * f, min(tx1 * f, w), min(ty1 * f, h))
 
 
-def prefix_state(session, sketch_obj, light_direction, factor):
+def prefix_state(session, sketch_obj, light_direction, factor, depth=None):
     """The state after every step but the last, reduced by ``factor``, over the box those steps
     changed (outside it the state is the picture's own): textures ``colour`` (colour warp,
     known), ``result`` (RGB, 0), ``albedo``, ``normals`` and ``split0..2`` (the residue split's
@@ -541,7 +583,7 @@ def prefix_state(session, sketch_obj, light_direction, factor):
     if len(sk.steps) < 2:
         raise InputError("the state before the last step needs a sketch of two steps or more")
     relight, estimate, new_dir, _, _ = _light_of(session, sk, light_direction)
-    res = _prefix_result(session, sk, relight, estimate, new_dir)
+    res = _prefix_result(session, sk, relight, estimate, new_dir, depth)
     h, w = rgbn.shape
     colour, box = _field_box(res, "color_warp")
     tbox, pbox = _aligned(box, f, (h, w))
@@ -580,7 +622,7 @@ def prefix_state(session, sketch_obj, light_direction, factor):
                   "relit": bool(relight)}, arrays)
 
 
-def gamma_fill(session, sketch_obj, light_direction, factor):
+def gamma_fill(session, sketch_obj, light_direction, factor, depth=None):
     """The last step's Γ filled as :func:`rgbnwarp.pipeline.warp` fills it, reduced by
     ``factor`` over Γ's box: a texture ``fill`` = (mean filled colour over a texel's Γ pixels,
     the share of its pixels in Γ). Empty (``box`` of zero size) when the step uncovers nothing."""
@@ -601,31 +643,36 @@ def gamma_fill(session, sketch_obj, light_direction, factor):
         warnings.simplefilter("ignore", RGBNWarpWarning)
         cons = CV.build_constraints(sk.steps[index], (h, w), step_index=index,
                                     **session.options.curve_options)
-    gamma = cons.uncovered
+    gamma = _gamma(session, cons)
     if not gamma.any() or session.options.fill == "none":
         return frame(header, {})
     gx0, gy0, gx1, gy1 = mask_box(gamma)
     pad = C.fill_margin()
     win = (max(gx0 - pad, 0), max(gy0 - pad, 0), min(gx1 + pad, w), min(gy1 + pad, h))
     sl = (slice(win[1], win[3]), slice(win[0], win[2]))
-    if index:
-        res = _prefix_result(session, sk, relight, estimate, new_dir)
+    res = _prefix_result(session, sk, relight, estimate, new_dir, depth) if index else None
 
-        def window(name):
+    def window(name, background):
+        full = np.array(background[sl], dtype=np.float32 if background.dtype != bool else bool)
+        if res is not None:
             arr, b = _field_box(res, name)
-            full = np.array(rgbn.shaded[sl], dtype=np.float32)
             ix0, iy0 = max(win[0], b[0]), max(win[1], b[1])
             ix1, iy1 = min(win[2], b[2]), min(win[3], b[3])
             if ix1 > ix0 and iy1 > iy0:
                 full[iy0 - win[1]:iy1 - win[1], ix0 - win[0]:ix1 - win[0]] = \
                     arr[iy0 - b[1]:iy1 - b[1], ix0 - b[0]:ix1 - b[0]]
-            return full
-        picture = window("result" if relight else "color_warp")
-    else:
-        picture = np.array(rgbn.shaded[sl], dtype=np.float32)
-    g = np.ascontiguousarray(gamma[sl])
+        return full
+
+    picture = window("result" if relight else "color_warp", rgbn.shaded)
+    g = np.array(gamma[sl])  # (a copy: cut down below)
+    known = None
+    if relight:
+        # as pipeline._step_compose: what the mask says is object beyond Ω is not filled, and
+        # the fill reads the background only
+        known = np.ascontiguousarray(window("known", rgbn.mask))
+        g &= ~(known & ~cons.source_region[sl])
     C.fill_uncovered(picture, g, session.options.fill, out=picture,
-                     exclude=np.ascontiguousarray(cons.target_region[sl]), seed=index)
+                     exclude=np.ascontiguousarray(cons.target_region[sl]), avoid=known, seed=index)
     tbox, pbox = _aligned((gx0, gy0, gx1, gy1), f, (h, w))
     # the texels that hold a pixel of Γ: grow the aligned box outward
     tbox = (gx0 // f, gy0 // f, -(-gx1 // f), -(-gy1 // f))
@@ -649,14 +696,21 @@ def _direction(body):
     return d
 
 
-def _body(body):
-    if not isinstance(body, dict):
-        raise InputError("the request must be a JSON object with a 'sketch'")
-    return body
+def _depth(session, depth):
+    """The depth model a request names (None: the session's), checked."""
+    if depth is None:
+        return session.options.depth
+    if depth not in ("keep", "scale"):
+        raise InputError(f"depth: 'keep' or 'scale', got {str(depth)[:20]!r}")
+    return depth
 
 
-def add_routes(api, session):
-    """Mount the GPU preview's routes on the ``/api`` router of :func:`rgbnwarp.server.create_app`."""
+def add_routes(api, session, read_json):
+    """Mount the GPU preview's routes on the ``/api`` router of :func:`rgbnwarp.server.create_app`.
+
+    ``read_json``: the app's reader of a request's JSON object (its checks); every route's work
+    runs in a worker thread, never on the event loop's."""
+    from fastapi.concurrency import run_in_threadpool
     from fastapi.responses import Response
 
     def binary(data):
@@ -667,29 +721,34 @@ def add_routes(api, session):
     def gpu_buffers(factor: str = "1"):
         return binary(picture_frame(session, factor))
 
-    @api.post("/gpu/plan")
-    def gpu_plan(body: dict):
-        body = _body(body)
+    def plan_json(body):
         # (encoded here: FastAPI's own encoder walks every number of the lists first)
-        return Response(json.dumps(plan(session, body.get("sketch"), _direction(body)), allow_nan=False),
+        return Response(json.dumps(plan(session, body.get("sketch"), _direction(body), body.get("depth")),
+                                   allow_nan=False),
                         media_type="application/json", headers={"Cache-Control": "no-store"})
 
+    @api.post("/gpu/plan")
+    async def gpu_plan(request: Request):
+        return await run_in_threadpool(plan_json, await read_json(request))
+
     @api.post("/gpu/state")
-    def gpu_state(body: dict):
-        body = _body(body)
-        return binary(prefix_state(session, body.get("sketch"), _direction(body), body.get("factor")))
+    async def gpu_state(request: Request):
+        body = await read_json(request)
+        return binary(await run_in_threadpool(prefix_state, session, body.get("sketch"), _direction(body),
+                                              body.get("factor"), body.get("depth")))
 
     @api.post("/gpu/fill")
-    def gpu_fill(body: dict):
-        body = _body(body)
-        return binary(gamma_fill(session, body.get("sketch"), _direction(body), body.get("factor")))
+    async def gpu_fill(request: Request):
+        body = await read_json(request)
+        return binary(await run_in_threadpool(gamma_fill, session, body.get("sketch"), _direction(body),
+                                              body.get("factor"), body.get("depth")))
 
     @api.post("/gpu/shadow")
-    def gpu_shadow(body: dict):
-        body = _body(body)
-        return binary(shadow_map(session, body.get("sketch"), _direction(body)))
+    async def gpu_shadow(request: Request):
+        body = await read_json(request)
+        return binary(await run_in_threadpool(shadow_map, session, body.get("sketch"), _direction(body)))
 
     @api.post("/gpu/unshadow")
-    def gpu_unshadow(body: dict):
-        body = _body(body)
-        return binary(unshadow_map(session, body.get("sketch"), body.get("factor")))
+    async def gpu_unshadow(request: Request):
+        body = await read_json(request)
+        return binary(await run_in_threadpool(unshadow_map, session, body.get("sketch"), body.get("factor")))

@@ -1062,6 +1062,9 @@ export function createGpuPreview(ed, picture, hooks) {
    */
   function request(body, seq, pageText) {
     if (!ready()) return false;
+    // a sketch the shaders cannot draw as Apply would (a relit step under the scale depth model:
+    // coefficients.plan) is the server's to preview, until the depth, the strokes or the picture change
+    if (g.declined !== undefined && g.declined === declineKey(body)) return false;
     // The GPU draws the last step over the server's result of the steps before it: while those
     // change (a drag of an earlier step), the server's preview follows them faster than their
     // result could be made and sent each time
@@ -1073,9 +1076,9 @@ export function createGpuPreview(ed, picture, hooks) {
     if (prefix !== null) g.prefixText = prefix;
     g.lastRequest = performance.now();
     if (AUTO_RES) setTimeout(hooks.render, SETTLE_MS + 10);  // (a drag that rests: full resolution again)
-    const text = JSON.stringify(body.sketch);
+    const text = shapeText(body.sketch);
     const p = g.plan;
-    const light = body.light_direction || null;
+    const light = body.light_direction || (body.sketch && body.sketch.new_light && body.sketch.new_light.direction) || null;
     if (p && p.sketchText === text && light && p.mode === "global") {
       // only the new light moved: its numbers are made here (global mode keeps the estimate's
       // material and the old light's unshadowed split: pipeline.warp)
@@ -1098,11 +1101,19 @@ export function createGpuPreview(ed, picture, hooks) {
 
   async function send(body, seq, pageText) {
     g.inFlight = true;
-    const text = JSON.stringify(body.sketch);
+    const text = shapeText(body.sketch);
     const t0 = performance.now();
     try {
-      const res = await api("/api/gpu/plan", { method: "POST", json: { sketch: body.sketch, light_direction: body.light_direction } });
+      const res = await api("/api/gpu/plan", { method: "POST", json: { sketch: body.sketch, light_direction: body.light_direction, depth: body.depth } });
       const plan = await res.json();
+      if (plan.gpu === false) {
+        g.declined = declineKey(body);
+        g.why = plan.why;
+        g.pending = null;
+        hooks.again();  // (the server's preview of this sketch)
+        return;
+      }
+      g.declined = undefined;
       plan.sketchText = text;
       plan.pageText = pageText;
       plan.seq = seq;
@@ -1122,6 +1133,17 @@ export function createGpuPreview(ed, picture, hooks) {
       else setTimeout(settle, SETTLE_MS);
       hooks.render();
     }
+  }
+
+  /** The sketch as far as the plan's field and regions go: the new light is left out (it moves alone). */
+  function shapeText(sketch) {
+    return JSON.stringify(sketch ? { ...sketch, new_light: undefined } : sketch);
+  }
+
+  /** What decides whether the server declines to plan a sketch for the GPU (plan.gpu false). */
+  function declineKey(body) {
+    const sk = body.sketch || {};
+    return JSON.stringify([ed.session, body.depth || null, sk.light || null, (sk.steps || []).length > 0]);
   }
 
   /** The pen is up and no plan is coming: the server's exact Γ fill of this sketch. */
