@@ -178,14 +178,29 @@ def load_sketch(page, sk):
 
 
 def set_light(page, direction):
-    """The light widget's new light, as a drag of it leaves it: the sketch's new_light (a step of
-    the history), global relighting on."""
-    page.evaluate("""d => { const e = window.rgbnwarpEditor; e.lastNewLight = d;
-        const box = document.querySelector('#relight-global');
-        if (box.checked) { box.checked = false; box.dispatchEvent(new Event('change')); }
-        box.checked = true; box.dispatchEvent(new Event('change')); }""", list(direction))
+    """Drag the light widget to ``direction`` (unit, normal frame), as a user does: the sketch's
+    new_light, one step of the history. Returns the direction the page holds (the widget's pixel)."""
+    widget = page.locator("#light-widget")
+    widget.scroll_into_view_if_needed()
+    size = page.evaluate("[document.querySelector('#light-widget').width, document.querySelector('#light-widget').height]")
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    rad = size[0] / 2 - 4
+
+    def point():  # (measured again at each move: the panel's text above it may change meanwhile)
+        box = widget.bounding_box()
+        return box["x"] + size[0] / 2 + d[0] * rad, box["y"] + size[1] / 2 - d[1] * rad
+
+    page.mouse.move(*point())
+    page.mouse.down()
+    x, y = point()
+    page.mouse.move(x + 0.3, y, steps=2)
+    page.mouse.move(*point(), steps=2)
+    page.mouse.up()
     page.wait_for_function("d => { const n = window.rgbnwarpEditor.history.present.new_light; "
-                           "return n && n.every((v, i) => Math.abs(v - d[i]) < 1e-12); }", arg=list(direction))
+                           "return !!n && n[0] * d[0] + n[1] * d[1] + n[2] * d[2] > 0.999; }", arg=list(d))
+    held = page.evaluate("window.rgbnwarpEditor.history.present.new_light")
+    assert np.dot(held, d) > 0.999
+    return held
 
 
 def gpu_picture(page, shape, scale):
@@ -256,9 +271,8 @@ def test_gpu_preview_of_a_glossy_scene_under_a_new_light(browser, gpu_editor):
     context, page = open_page(browser, ed)
     load_sketch(page, glossy_sketch(lighting, geometry))
     page.wait_for_function(GPU_DRAWN, timeout=300_000)
-    new = [-0.55, 0.25, 0.80]
-    set_light(page, new)
-    mean, p99, res = compare(page, ed.session, shape, 1.0, light=new)
+    set_light(page, [-0.55, 0.25, 0.80])
+    mean, p99, res = compare(page, ed.session, shape, 1.0)  # (Apply under the sketch's new_light)
     plan = page.evaluate("window.rgbnwarpEditor.gpu.g.plan")
     assert plan["mode"] == "global" and plan["unshadow"]
     assert res.warp.report["mode"] == "global"
@@ -267,8 +281,7 @@ def test_gpu_preview_of_a_glossy_scene_under_a_new_light(browser, gpu_editor):
     from rgbnwarp.server.coefficients import plan as server_plan
 
     sent = page.evaluate("window.rgbnwarpEditor.gpu.g.plan.times.start")
-    further = [-0.65, 0.1, 0.75]
-    set_light(page, further)
+    further = set_light(page, [-0.65, 0.1, 0.75])
     page.wait_for_function("() => window.rgbnwarpEditor.gpu.g.plan.new_lighting[4] < 0.12")
     here = page.evaluate("window.rgbnwarpEditor.gpu.g.plan")
     assert here["times"]["start"] == sent
@@ -289,9 +302,8 @@ def test_gpu_preview_of_a_masked_picture_under_a_new_light(browser, gpu_editor):
     context, page = open_page(browser, ed)
     load_sketch(page, sketch_for("demo", shape))
     page.wait_for_function(GPU_DRAWN, timeout=300_000)
-    new = [0.2, 0.6, 0.77]
-    set_light(page, new)
-    mean, p99, _ = compare(page, ed.session, shape, 1.0, light=new)
+    set_light(page, [0.2, 0.6, 0.77])
+    mean, p99, _ = compare(page, ed.session, shape, 1.0)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
     context.close()
 
