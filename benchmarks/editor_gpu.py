@@ -22,6 +22,10 @@ The GPU page runs twice: as it is (every frame at the displayed resolution) and 
 ``?gpu_res=auto`` (a drag whose frames take more than 24 ms is drawn at half resolution until it
 rests).
 
+The server's session uses the ``keep`` depth model (``--depth``): the shaders carry the normals
+by the paper's rule, and under ``scale`` (the pipeline's default) the page previews a relit step
+on the server.
+
 ``--load N`` keeps N cores busy meanwhile (``python -c 'while True: pass'``), as the latency
 tool does. Prints one table per size; never asserts. Timings on a shared machine scatter with
 the other work on it: compare the two columns of one run, not runs with each other.
@@ -192,6 +196,9 @@ def main(argv=None):
     parser.add_argument("--interval", type=float, default=16.0, help="ms between pointer moves")
     parser.add_argument("--only", choices=KINDS, default=None, help="measure one of the three")
     parser.add_argument("--json", default=None, help="also write the raw figures to this file")
+    parser.add_argument("--depth", choices=("keep", "scale"), default="keep",
+                        help="the session's depth model: the GPU draws a relit step under keep only "
+                             "(under scale, the pipeline's default, the page shows the server's preview)")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
@@ -200,7 +207,7 @@ def main(argv=None):
     raw = {}
     for size in args.sizes.split(","):
         w, h = (int(v) for v in size.lower().split("x"))
-        proc, started = LT._spawn_server((h, w), DEFAULT_PREVIEW_SIDE)
+        proc, started = LT._spawn_server((h, w), DEFAULT_PREVIEW_SIDE, args.depth)
         args.server_pid = proc.pid
         url = f"http://127.0.0.1:{started['port']}/?token={started['token']}"
         text = json.dumps(LT._sketches((h, w), 1)[0])
@@ -223,7 +230,7 @@ def main(argv=None):
             proc.wait(60)
             proc.stdout.close()
         raw[size] = runs
-        print(f"\n{w}x{h}, window 1280x800, {args.load} busy core(s), load average "
+        print(f"\n{w}x{h}, window 1280x800, depth {args.depth}, {args.load} busy core(s), load average "
               f"{min(loads):.1f}-{max(loads):.1f}; ms unless said")
         cols = list(runs)
         print("| figure | " + " | ".join(NAMES[c] for c in cols) + " |")

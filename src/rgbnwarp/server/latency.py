@@ -99,12 +99,15 @@ def _sketches(shape, n):
     return out
 
 
-def _serve(shape, side):
+def _serve(shape, side, depth=None):
     """The child process: open the demo scene, serve it, print ``{port, token, preview}`` as one
-    line and serve until stdin closes (the parent went away)."""
+    line and serve until stdin closes (the parent went away). ``depth``: the session's depth
+    model (default the pipeline's)."""
+    from ..pipeline import WarpOptions
     from .session import EditorSession
 
-    session = EditorSession(preview_side=side)
+    session = EditorSession(preview_side=side,
+                            options=WarpOptions(depth=depth) if depth else None)
     session.open_rgbn(_scene(shape), f"demo {shape[1]}x{shape[0]}")
     server, thread, sock, token = _start(session)
     sh, sw = session.small.shape
@@ -116,9 +119,10 @@ def _serve(shape, side):
     session.close()
 
 
-def _spawn_server(shape, side):
+def _spawn_server(shape, side, depth=None):
     proc = subprocess.Popen([sys.executable, "-m", "rgbnwarp.server.latency", "--serve",
-                             f"{shape[1]}x{shape[0]}", "--preview-size", str(side)],
+                             f"{shape[1]}x{shape[0]}", "--preview-size", str(side)]
+                            + (["--depth", depth] if depth else []),
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if not line:
@@ -259,6 +263,7 @@ def main(argv=None):
                         help="longer side of the preview picture (default: the editor's)")
     parser.add_argument("--browser", action="store_true", help="also time from Chromium (Playwright)")
     parser.add_argument("--serve", metavar="WxH", help=argparse.SUPPRESS)  # the server's own process
+    parser.add_argument("--depth", choices=("keep", "scale"), default=None, help=argparse.SUPPRESS)  # (its depth model)
     args = parser.parse_args(argv)
 
     from .session import DEFAULT_PREVIEW_SIDE, PREVIEW_FIELD_STEP
@@ -266,7 +271,7 @@ def main(argv=None):
     side = args.preview_size or DEFAULT_PREVIEW_SIDE
     if args.serve:
         w, h = (int(v) for v in args.serve.split("x"))
-        _serve((h, w), side)
+        _serve((h, w), side, args.depth)
         return 0
     shape = (args.height or args.size, args.width or args.size)
     if args.browser and not Path(CHROMIUM).exists():
