@@ -171,7 +171,9 @@ def test_another_tabs_change_is_offered_and_never_silently_overwritten(browser, 
     # load the other's version: one step of this tab's history, Undo brings its own back
     b.locator("#btn-conflict-load").click()
     assert b.locator("#conflict").is_hidden()
-    assert state(b)["steps"] == state(a)["steps"]
+    b.wait_for_function("s => JSON.stringify(window.rgbnwarpEditor.history.present.steps) === s",
+                        arg=json.dumps(state(a)["steps"], separators=(",", ":")), timeout=30_000)
+    assert state(b)["steps"] == state(a)["steps"]  # the work as it is now, not as first heard of
     b.locator("#canvas").focus()
     b.keyboard.press("Control+z")
     assert state(b) == own

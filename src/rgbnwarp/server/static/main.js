@@ -207,11 +207,14 @@ $("#btn-conflict-load").addEventListener("click", async () => {
   if (!c) return;
   $("#conflict").hidden = true;
   ed.conflict = null;
-  if (!c.samePicture) { await openSession(c.info); return; }
-  const cur = c.info.current;
+  // the work as it is now: the other tab may have gone on since this one first heard of it
+  let info = c.info;
+  try { info = await (await api("/api/session")).json(); } catch (_) { /* the version first heard of */ }
+  if (!c.samePicture) { await openSession(info); return; }
+  const cur = info.current;
   const theirs = cur && cur.state && Array.isArray(cur.state.steps) ? M.normalizeState(cur.state)
     : (cur && cur.sketch ? M.fromSketch(cur.sketch) : M.emptyState());
-  ed.revision = c.info.revision;
+  ed.revision = info.revision;
   if (cur && typeof cur.saved_text === "string") ed.savedText = cur.saved_text;
   ed.selected = null;
   commit(theirs);  // one step in this tab's history: Undo brings this tab's work back
