@@ -63,9 +63,11 @@ def demo_dir(tmp_path_factory):
 
 
 class Editor:
-    """A running editor server (in a thread) and its URL."""
+    """A running editor server (in a thread) and its URL; the page's live preview is the
+    server's (``preview="server"``, what these tests check) or the GPU's (``preview="gpu"``:
+    tests/test_editor_browser_gpu.py)."""
 
-    def __init__(self, session):
+    def __init__(self, session, preview="server"):
         import uvicorn
 
         from rgbnwarp.server import bind, create_app
@@ -79,7 +81,7 @@ class Editor:
         while not self.server.started:
             time.sleep(0.02)
         self.base = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.url = f"{self.base}/?token={self.app.state.token}"
+        self.url = f"{self.base}/?token={self.app.state.token}" + ("&preview=server" if preview == "server" else "")
 
     def stop(self):
         self.server.should_exit = True
@@ -353,11 +355,19 @@ def test_draw_preview_apply_undo_save_and_the_cli_agrees(page, editor, demo_dir,
     assert (diff[inside] > 2).mean() > 0.2
     assert diff[~touched].max() == 0
 
+    # Save writes the sketch file the editor was started with and says where; nothing downloads
+    page.locator("#canvas").focus()
+    page.keyboard.press("Control+s")
+    saved = tmp_path / "saved.json"
+    page.wait_for_function("document.querySelector('#save-state').textContent.startsWith('saved to ')")
+    assert page.locator("#save-state").inner_text() == f"saved to {saved.resolve()}"
+    assert f"saved to {saved.resolve()}" in page.locator("#problems").inner_text()
+    # Download is a copy of the same text (and is not called saved)
     with page.expect_download() as dl:
-        page.keyboard.press("Control+s")
-    saved = tmp_path / "downloaded_sketch.json"
-    dl.value.save_as(saved)
-    assert saved.read_text() == (tmp_path / "saved.json").read_text()
+        page.locator("#btn-download").click()
+    copy = tmp_path / "downloaded_sketch.json"
+    dl.value.save_as(copy)
+    assert copy.read_text() == saved.read_text()
 
     out = tmp_path / "cli"
     proc = subprocess.run(

@@ -22,14 +22,21 @@ token or a refused Host/Origin, 404 for unknown things, 408 for a body that stop
 arriving, 413 for oversized bodies and uploads):
 
 ``GET /api/session``                      what is open (size, name, sketch from --sketch, the current work)
-``PUT /api/sketch/current``               ``{sketch, state, saved_text, seq}``: the page's work (autosaved)
+``PUT /api/sketch/current``               ``{sketch, state, saved_text, seq, base}``: the page's work (autosaved);
+                                          409 ``{revision, writer}`` when another tab changed it since ``base``
 ``GET /api/image/{layer}.png``            input layer: original, albedo, normals, mask
 ``POST /api/open/demo``                   open the bundled demo scene
 ``POST /api/upload/reset``                forget earlier uploads
 ``PUT /api/upload/{slot}?filename=N``     raw file body; slot: shaded, albedo, normals, mask
 ``POST /api/open/upload``                 ``{colorspace, normals_y}``: open the uploads
 ``POST /api/sketch/parse``                sketch file text -> ``{sketch, problems}``
-``POST /api/sketch/save``                 ``{sketch}`` -> canonical ``{text, filename, path}``
+``POST /api/sketch/save``                 ``{sketch, base?, download?}`` -> canonical ``{text, filename, path}``
+                                          (path: the file written; null when there is none, or with
+                                          ``download``: nothing written, the page downloads the text)
+``GET /api/sketch/revision``              ``{revision, writer}``: the work's revision (another tab's change)
+``POST /api/jobs/apply``                  Apply's body -> ``{id, state, stage, fraction, ...}``: Apply in a thread
+``GET /api/jobs/{id}``                    its progress; once done its ``answer`` (what ``/api/apply`` returns)
+``POST /api/jobs/{id}/cancel``            stop it at the pipeline's next stage
 ``GET /api/sketch/current``               ``{seq, sketch}``: the page's last sketch (``rgbnwarp.notebook``)
 ``POST /api/preview`` / ``/api/apply``    ``{sketch, view, light_direction?, image_format?}`` -> result
 ``GET /api/view/{result}/{view}.png``     one view of a kept result
@@ -47,6 +54,7 @@ Results are kept per page: the page sends a random client id of its own (header
 ``X-RGBNWarp-Client``) with previews and Apply, so that two tabs never push out
 each other's results.
 ``GET /api/export/{result}/{name}``       PNG of a buffer, or ``all``: a zip
+``/api/gpu/...``                          the GPU live preview's plan and buffers (:mod:`.coefficients`)
 """
 
 from __future__ import annotations
@@ -75,7 +83,7 @@ from starlette.requests import ClientDisconnect
 from .._jsonsafe import JSONTextError
 from .._jsonsafe import loads as json_loads
 from ..errors import InputError, RGBNWarpError, SketchError
-from .session import VIEW_NAMES, EditorSession, NotFound, UploadTooLarge
+from .session import VIEW_NAMES, EditorSession, NotFound, UploadTooLarge, WorkConflict
 
 __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER", "LOCAL_HOSTS", "MAX_REQUEST_BYTES",
            "BODY_IDLE_TIMEOUT", "RequestTooLarge", "RequestTimedOut"]
@@ -363,6 +371,11 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return _error(422, "the request must be a JSON object (for a preview: {\"sketch\": <the "
                       "sketch file's object>})")
 
+    @app.exception_handler(WorkConflict)
+    async def _conflict(request, exc):
+        return JSONResponse({"error": str(exc), "problems": [], "revision": exc.revision,
+                             "writer": exc.writer}, status_code=409, headers={"Cache-Control": "no-store"})
+
     @app.exception_handler(NotFound)
     async def _unknown(request, exc):
         return _error(404, f"not found: {exc.name}")
@@ -435,25 +448,36 @@ def create_app(session: EditorSession, token: str | None = None, *,
     async def sketch_parse(request: Request):
         return await run_in_threadpool(parse_text, await request.body())
 
+    def set_current(body, client):
+        return session.set_current(body, client=client, base=body.get("base"))
+
     @api.put("/sketch/current")
     async def sketch_current(request: Request):
-        return await run_in_threadpool(session.set_current, await _read_json(request))
+        return await run_in_threadpool(set_current, await _read_json(request),
+                                       request.headers.get(CLIENT_HEADER))
 
-    def save(body):
+    @api.get("/sketch/revision")
+    def sketch_revision():
+        return {"revision": session.revision, "writer": session.writer}
+
+    def save(body, client):
         sk = session.sketch_from_json(body.get("sketch"))
-        text, written = session.save_sketch(sk)
+        if body.get("download") is True:  # the canonical text only: the page downloads it
+            text, written = session.sketch_text(sk), None
+        else:
+            text, written = session.save_sketch(sk, client=client, base=body.get("base"))
         name = session.sketch_path.name if session.sketch_path else "sketch.json"
         return {"text": text, "filename": name, "path": written, "problems": []}
 
     @api.post("/sketch/save")
     async def sketch_save(request: Request):
-        return await run_in_threadpool(save, await _read_json(request))
+        return await run_in_threadpool(save, await _read_json(request), request.headers.get(CLIENT_HEADER))
 
     @api.get("/sketch/current")
     def sketch_current_get():
         return session.page_sketch()
 
-    def compute(body: dict, kind: str, client: str | None, received: float | None = None):
+    def compute(body: dict, kind: str, client: str | None, received: float | None = None, progress=None):
         if not isinstance(body, dict):
             raise _Refused(422, "the request must be a JSON object with a 'sketch'")
         view = body.get("view") or "result"
@@ -471,7 +495,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
             raise _Refused(422, f"depth: 'keep' or 'scale', got {str(depth)[:20]!r}")
         res, data = session.compute(body.get("sketch"), kind=kind, view=view,
                                     light_direction=direction, client=client or "default",
-                                    image_format=image_format, depth=depth)
+                                    image_format=image_format, depth=depth, progress=progress)
         lighting = res.lighting.to_dict() if res.lighting is not None else None
         if lighting is not None:
             lighting.pop("diagnostics", None)
@@ -511,6 +535,48 @@ def create_app(session: EditorSession, token: str | None = None, *,
         body = await _read_json(request)
         return await run_in_threadpool(compute, body, "full", request.headers.get(CLIENT_HEADER))
 
+    # -- Apply as a job: progress, cancel (rgbnwarp.server.jobs) ------------------------
+
+    def describe_error(exc):
+        """(status, message, problems) of an exception, as the handlers above answer it."""
+        if isinstance(exc, _Refused):
+            return exc.status, str(exc), exc.problems
+        if isinstance(exc, RGBNWarpError):
+            problems = exc.problems if isinstance(exc, SketchError) else [str(exc)]
+            return (413 if isinstance(exc, UploadTooLarge) else 422), " ".join(str(exc).split()), problems
+        if isinstance(exc, NotFound):
+            return 404, f"not found: {exc.name}", []
+        message = (f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
+                   "this is a bug of rgbnwarp, please report it with the steps that led to it")
+        return 500, message, [message]
+
+    def start_apply(body, client):
+        session.require_open()
+        job = session.jobs.start(lambda progress: compute(body, "full", client, progress=progress),
+                                 describe_error)
+        return job.status(with_answer=False)
+
+    @api.post("/jobs/apply")
+    async def apply_job(request: Request):
+        body = await _read_json(request)
+        return await run_in_threadpool(start_apply, body, request.headers.get(CLIENT_HEADER))
+
+    def get_job(job_id):
+        job = session.jobs.get(job_id)
+        if job is None:
+            raise NotFound("job", job_id)
+        return job
+
+    @api.get("/jobs/{job_id}")
+    def job_status(job_id: str):
+        return get_job(job_id).status()
+
+    @api.post("/jobs/{job_id}/cancel")
+    def job_cancel(job_id: str):
+        job = get_job(job_id)
+        job.cancel()
+        return job.status(with_answer=False)
+
     @api.get("/view/{rid}/{view}.png")
     def view_png(rid: str, view: str):
         return png(session.view_png(rid, view))
@@ -531,5 +597,8 @@ def create_app(session: EditorSession, token: str | None = None, *,
                                              profile=body.get("profile") or "round",
                                              refine=body.get("refine", True), mask_png=body.get("mask_png")))
 
+    from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
+
+    add_routes(api, session, _read_json)
     app.include_router(api)
     return app
