@@ -985,17 +985,9 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
     win = (y1 - y0, x1 - x0)
     gstep = opt.field_step if opt.field_step is not None else auto_field_step(win[0] * win[1],
                                                                               opt.exact_pixels)
-    gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
-    if band is not None:
-        # the object's near field just outside its old outline (its soft rim, the start of its
-        # contact shadow) moves with it, carried by the layer beyond L: its old place is
-        # uncovered too, and refilled from the background beyond it
-        arc = cons.curves.roi if closed else cons.curves.moving_arc
-        near = C.near_field(arc, cons.curves.target, cons.source_region, region_full,
-                            closed=closed)
-        if near is not None:
-            gamma_full = gamma_full.copy()
-            gamma_full[near] = True
+    # Γ = Ω − Λ, and with a band the object's old near field (its soft rim, the start of its
+    # contact shadow), which the layer beyond L carries: refilled from the background beyond it
+    gamma_full = C.uncovered_area(cons, soft=band is not None)
     need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
     if gamma_full.any():
         need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))

@@ -38,11 +38,11 @@ from ..errors import InputError
 from ..transport import window_slices
 from .fill import DEFAULT_FILL, FILL_METHODS, fill_margin, fill_uncovered, membrane
 from .outline import (REACH, RIM, OutlineBand, OutlineLayer, carry_weight, half_plane_coverage,
-                      near_field, outline_band, outline_coverage)
+                      near_field, outline_band, outline_coverage, uncovered_area)
 
 __all__ = ["FILL_METHODS", "DEFAULT_FILL", "RIM", "paste", "seam_mask", "fill_uncovered",
            "fill_margin", "membrane", "outline_coverage", "half_plane_coverage", "carry_weight",
-           "OutlineLayer", "OutlineBand", "outline_band", "near_field", "REACH"]
+           "OutlineLayer", "OutlineBand", "outline_band", "near_field", "uncovered_area", "REACH"]
 
 
 def paste(base, patch, region, *, origin=(0, 0), out=None):

@@ -32,7 +32,7 @@ from ..errors import InputError
 from . import _kernels as K
 
 __all__ = ["RIM", "REACH", "outline_coverage", "half_plane_coverage", "carry_weight",
-           "outline_band", "near_field", "OutlineBand", "OutlineLayer"]
+           "outline_band", "near_field", "uncovered_area", "OutlineBand", "OutlineLayer"]
 
 RIM = 2.0
 """Pixels the warped layer reaches beyond L by default: the photo's own edge is 1-2 px soft
@@ -529,3 +529,35 @@ def _pixel_rows(picture):
         raise InputError("the picture to blend over must be a writable C-contiguous (H, W, C) "
                          "array (blended in place)")
     return picture.reshape(-1, picture.shape[2])
+
+
+def uncovered_area(cons, *, soft=True):
+    """Γ of a step as the warp fills it: Ω − Λ and, with a soft outline, the object's old
+    near field (the pixels :func:`near_field` gives: the layer beyond L carries them, so their
+    old place is uncovered too).
+
+    Parameters
+    ----------
+    cons : rgbnwarp.constraints.Constraints
+        The step's constraints (regions and processed curves).
+    soft : bool
+        Whether the step has a soft outline band (``WarpOptions.outline > 0`` and a band in
+        the picture).
+
+    Returns
+    -------
+    (H, W) bool array
+        ``cons.uncovered`` itself when nothing is added.
+    """
+    gamma = cons.uncovered
+    if not soft:
+        return gamma
+    closed = bool(cons.curves.closed)
+    arc = cons.curves.roi if closed else cons.curves.moving_arc
+    near = near_field(arc, cons.curves.target, cons.source_region, cons.target_region,
+                      closed=closed)
+    if near is None:
+        return gamma
+    gamma = gamma.copy()
+    gamma[near] = True
+    return gamma

@@ -382,16 +382,10 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
 
 def _gamma(session, cons):
     """Γ as the pipeline fills it: Ω − Λ and, with a soft outline, the object's old near field
-    (pipeline._step_geometry)."""
+    (:func:`rgbnwarp.compose.uncovered_area`)."""
     from .. import compose as C
-    from ..pipeline import _near_field
 
-    gamma = cons.uncovered
-    if session.options.outline > 0:
-        near = _near_field(cons.curves, cons.source_region | cons.target_region, C.REACH)
-        if near is not None:
-            gamma = gamma | near
-    return gamma
+    return C.uncovered_area(cons, soft=session.options.outline > 0)
 
 
 def _gamma_box(session, cons):
