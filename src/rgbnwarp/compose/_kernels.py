@@ -147,6 +147,40 @@ def _compact(counts, cap, a):
     return n
 
 
+@nb.njit(cache=True, fastmath=False)
+def _band_strip(pts, closed, x0, y0, w, inside, rim, reach, pad, ra, rb, n, rows, cols, alpha,
+                carry, dist, ax, ay):
+    """One strip (rows ra..rb of the box) of :func:`band_pixels_kernel`, written from entry
+    ``n`` on; returns the next free entry. A plain function, not inlined: the parallel loop
+    around it is then typed and lowered small (compiling a parfor body costs twice its size)."""
+    near = rim + 1.0
+    dist[:] = np.inf  # (ax, ay are read only where a distance was written)
+    _distance_rows(pts, closed, x0, y0, pad, ra, rb, dist, ax, ay, inside, inside, 1)
+    for i in range(rb - ra):
+        r = ra + i
+        for c in range(w):
+            if inside[r, c]:
+                continue
+            d = dist[i, c]
+            if not d <= pad:
+                continue
+            a = np.float32(0.0)
+            if d <= near:
+                a = np.float32(_half_plane(rim - d, ax[i, c], ay[i, c]))
+            k = np.float32(0.0)
+            if reach > 0.0:
+                q = (reach - d) / (0.5 * reach)
+                q = min(max(q, 0.0), 1.0)
+                k = np.float32(q * q * (3.0 - 2.0 * q))
+            if a > 0.0 or k > 0.0:
+                rows[n] = r
+                cols[n] = c
+                alpha[n] = a
+                carry[n] = k
+                n += 1
+    return n
+
+
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def band_pixels_kernel(pts, closed, x0, y0, h, w, region, rim, reach, pad, rows, cols, alpha,
                        carry, scratch):
@@ -159,48 +193,49 @@ def band_pixels_kernel(pts, closed, x0, y0, h, w, region, rim, reach, pad, rows,
     ``reach / 2``, 0 from ``reach`` on (none when ``reach`` is not above 0). The distance
     is taken :data:`STRIP` rows at a time (polyline_distance_kernel's bits), the strips in
     parallel, each thread in its own ``scratch`` ((threads, 3, STRIP, w) float64)."""
-    near = rim + 1.0
     nstrip = (h + STRIP - 1) // STRIP
     cap = STRIP * w
     counts = np.zeros(nstrip, np.int64)
     inside = region[y0:y0 + h, x0:x0 + w]
     for s in nb.prange(nstrip):
         t = nb.get_thread_id()
-        dist = scratch[t, 0]
-        ax = scratch[t, 1]
-        ay = scratch[t, 2]
         ra = s * STRIP
-        rb = min(ra + STRIP, h)
-        dist[:] = np.inf  # (ax, ay are read only where a distance was written)
-        _distance_rows(pts, closed, x0, y0, pad, ra, rb, dist, ax, ay, inside, inside, 1)
-        n = s * cap
-        for i in range(rb - ra):
-            r = ra + i
-            for c in range(w):
-                if inside[r, c]:
-                    continue
-                d = dist[i, c]
-                if not d <= pad:
-                    continue
-                a = np.float32(0.0)
-                if d <= near:
-                    a = np.float32(_half_plane(rim - d, ax[i, c], ay[i, c]))
-                k = np.float32(0.0)
-                if reach > 0.0:
-                    q = (reach - d) / (0.5 * reach)
-                    q = min(max(q, 0.0), 1.0)
-                    k = np.float32(q * q * (3.0 - 2.0 * q))
-                if a > 0.0 or k > 0.0:
-                    rows[n] = r
-                    cols[n] = c
-                    alpha[n] = a
-                    carry[n] = k
-                    n += 1
+        n = _band_strip(pts, closed, x0, y0, w, inside, rim, reach, pad, ra, min(ra + STRIP, h),
+                        s * cap, rows, cols, alpha, carry, scratch[t, 0], scratch[t, 1],
+                        scratch[t, 2])
         counts[s] = n - s * cap
     for a in (alpha, carry):
         _compact(counts, cap, a)
     _compact(counts, cap, cols)
     return _compact(counts, cap, rows)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _near_strip(arc, arc_closed, target, closed, x0, y0, w, src, reg, reach, far, ra, rb, n,
+                rows, cols, d_arc, d_l, sx, sy):
+    """One strip (rows ra..rb of the box) of :func:`near_field_kernel`, written from entry
+    ``n`` on; returns the next free entry (not inlined: see :func:`_band_strip`)."""
+    d_arc[:] = np.inf
+    _distance_rows(arc, arc_closed, x0, y0, reach, ra, rb, d_arc, sx, sy, src, reg, 2)
+    some = False
+    for i in range(rb - ra):
+        for c in range(w):
+            if d_arc[i, c] <= reach and not (src[ra + i, c] or reg[ra + i, c]):
+                some = True
+    if not some:
+        return n
+    d_l[:] = np.inf
+    _distance_rows(target, closed, x0, y0, far, ra, rb, d_l, sx, sy, src, reg, 2)
+    for i in range(rb - ra):
+        for c in range(w):
+            d = d_arc[i, c]
+            if d <= reach and not (src[ra + i, c] or reg[ra + i, c]):
+                tl = d_l[i, c] if d_l[i, c] <= far else 1e9
+                if tl - d >= 1.0:
+                    rows[n] = ra + i
+                    cols[n] = c
+                    n += 1
+    return n
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -221,32 +256,10 @@ def near_field_kernel(arc, arc_closed, target, closed, x0, y0, h, w, source, reg
     reg = region[y0:y0 + h, x0:x0 + w]
     for s in nb.prange(nstrip):
         t = nb.get_thread_id()
-        d_arc = scratch[t, 0]
-        d_l = scratch[t, 1]
-        sx = scratch[t, 2]
-        sy = scratch[t, 3]
         ra = s * STRIP
-        rb = min(ra + STRIP, h)
-        d_arc[:] = np.inf
-        _distance_rows(arc, arc_closed, x0, y0, reach, ra, rb, d_arc, sx, sy, src, reg, 2)
-        some = False
-        for i in range(rb - ra):
-            for c in range(w):
-                if d_arc[i, c] <= reach and not (src[ra + i, c] or reg[ra + i, c]):
-                    some = True
-        n = s * cap
-        if some:
-            d_l[:] = np.inf
-            _distance_rows(target, closed, x0, y0, far, ra, rb, d_l, sx, sy, src, reg, 2)
-            for i in range(rb - ra):
-                for c in range(w):
-                    d = d_arc[i, c]
-                    if d <= reach and not (src[ra + i, c] or reg[ra + i, c]):
-                        tl = d_l[i, c] if d_l[i, c] <= far else 1e9
-                        if tl - d >= 1.0:
-                            rows[n] = ra + i
-                            cols[n] = c
-                            n += 1
+        n = _near_strip(arc, arc_closed, target, closed, x0, y0, w, src, reg, reach, far, ra,
+                        min(ra + STRIP, h), s * cap, rows, cols, scratch[t, 0], scratch[t, 1],
+                        scratch[t, 2], scratch[t, 3])
         counts[s] = n - s * cap
     _compact(counts, cap, cols)
     return _compact(counts, cap, rows)
