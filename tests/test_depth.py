@@ -596,3 +596,51 @@ def test_the_membrane_is_harmonic_and_keeps_its_boundary_values(side):
     assert np.array_equal(m[border], f[border]) and np.all(m[~dom] == 0)
     tol = 1e-9 if inner.sum() <= MEMBRANE_PIXELS else 0.01 * np.ptp(f[dom])  # coarse beyond
     assert np.abs(m - f)[dom].max() <= tol
+
+
+def test_the_distance_to_the_fixed_arc_is_to_its_segments():
+    from rgbnwarp.transport.depth import _distance_to_arc
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 1.2, 9)
+    arc = np.stack([40 + 30 * np.cos(t), 50 + 30 * np.sin(t)], 1)  # sparse: 4 px apart
+    p = np.stack([rng.uniform(30, 75, 400), rng.uniform(45, 85, 400)], 1)
+    s = np.linspace(0, 1, 4001)[:, None, None]
+    dense = (arc[:-1] + s * (arc[1:] - arc[:-1])).reshape(-1, 2)  # every segment, 1 ms of a px
+    brute = np.hypot(*(p[:, None, :] - dense[None]).transpose(2, 0, 1)).min(1)
+    got = _distance_to_arc(p, arc)
+    near = brute < 3.0  # where the fixed border is decided (k nearest samples suffice there)
+    assert near.sum() > 20
+    assert np.abs(got - brute)[near].max() < 2e-3
+    assert np.all(got >= brute - 2e-3)
+
+
+def test_the_demo_relief_has_no_spike_along_the_fixed_arc():
+    """The demo's fixed arc crosses pixel rows on a staircase: a border pixel whose missing
+    neighbour lies across the arc can sit just over 1 px from the arc's samples (1.004 px on
+    the demo). Left out of the fixed border it kept the plane's relief, 18 px beside 0-6 px
+    around it: a bright dot in the relit demo. The relief now varies by at most about the
+    surface's own slope between neighbours there."""
+    from rgbnwarp import demo
+    from rgbnwarp.constraints import build_constraints
+    from rgbnwarp.transport.depth import _distance_to_arc, height_box, source_height
+
+    scene, _ = demo.render_scene()
+    cons = build_constraints(demo.demo_sketch().steps[0], demo.SHAPE)
+    x0, y0, x1, y1 = height_box(cons.source_region, demo.SHAPE)
+    n = np.ascontiguousarray(scene.normals[y0:y1, x0:x1], np.float64)
+    kn = np.ascontiguousarray(scene.mask[y0:y1, x0:x1])
+    ht = source_height(n, kn, np.ascontiguousarray(cons.source_region[y0:y1, x0:x1]),
+                       origin=(x0, y0), fixed=cons.curves.fixed_arc)
+    dom = ht.known.astype(bool)
+    rr, cc = np.nonzero(dom)
+    d = _distance_to_arc(np.stack([cc + x0, rr + y0], 1).astype(np.float64), cons.curves.fixed_arc)
+    near = np.zeros_like(dom)
+    near[rr[d <= 3.0], cc[d <= 3.0]] = True
+    near &= n[..., 2] > 0.5  # away from the ball's silhouette (its rim is steep by nature)
+    rel = ht.relief
+    jumps = np.r_[np.abs(np.diff(rel, axis=1))[near[:, 1:] & near[:, :-1]],
+                  np.abs(np.diff(rel, axis=0))[near[1:] & near[:-1]]]
+    assert jumps.size > 300
+    # the surface's own slope there is below 1.8 (nz > 0.5), plus the membrane's step
+    assert jumps.max() < 3.0, jumps.max()

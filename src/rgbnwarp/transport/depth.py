@@ -338,8 +338,34 @@ def source_height(normals, known, source_region, *, origin=(0, 0), fixed=None):
     return _RECENT.get(digest.digest(), lambda: _source_height(above, origin, arc))
 
 
-#: Border pixels within this distance (px) of the fixed arc are the fixed border.
-FIXED_PX = 1.0
+#: Border pixels within this distance (px) of the fixed arc (of its segments) are the fixed
+#: border. A border pixel whose missing 4-neighbour lies across the arc has its centre within
+#: 1 px of the ROI's polygon (Ω holds the pixels whose centre is inside it); the quarter pixel
+#: more is slack for the processed arc's departure from the drawn polygon. A fixed-border
+#: pixel left out keeps the plane's relief, a one-pixel spike of the relief (18 px beside
+#: 0-6 px on the demo: a bright dot after relighting).
+FIXED_PX = 1.25
+
+
+def _distance_to_arc(points, arc):
+    """(N,) distance from ``points`` (N, 2) to the polyline ``arc`` (K, 2): to its segments,
+    not to its samples (a sample-only distance overshoots by up to a quarter of the spacing)."""
+    from scipy.spatial import cKDTree
+
+    k = min(4, len(arc))
+    _, idx = cKDTree(arc).query(points, k=k)
+    idx = np.asarray(idx).reshape(len(points), k)
+    best = np.full(len(points), np.inf)
+    for j in range(k):
+        for a_i, b_i in ((idx[:, j] - 1, idx[:, j]), (idx[:, j], idx[:, j] + 1)):
+            a_i = np.clip(a_i, 0, len(arc) - 1)
+            b_i = np.clip(b_i, 0, len(arc) - 1)
+            a, b = arc[a_i], arc[b_i]
+            ab = b - a
+            ll = np.einsum("ij,ij->i", ab, ab)
+            t = np.clip(np.einsum("ij,ij->i", points - a, ab) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+            best = np.minimum(best, np.hypot(*(a + t[:, None] * ab - points).T))
+    return best
 
 
 def _above_plane(n, kn, reg, origin):
@@ -370,9 +396,7 @@ def _source_height(above, origin, arc):
     # not move, and the plane's elsewhere
     miss = np.zeros((h, w))
     if arc is not None and len(arc) and rows.size:
-        from scipy.spatial import cKDTree
-
-        d, _ = cKDTree(arc - origin).query(np.stack([cols, rows], 1).astype(np.float64))
+        d = _distance_to_arc(np.stack([cols, rows], 1).astype(np.float64), arc - origin)
         on = d <= FIXED_PX
         miss[rows[on], cols[on]] = zb[on]
     m = _membrane(miss, border, domain)
