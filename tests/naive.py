@@ -553,6 +553,90 @@ def pcg(M, b, x, iterations):
     return x
 
 
+def height_least_squares(n, m, max_slope):
+    """Twin of ``_kernels.mg_pcg_kernel`` (through ``shadows.integrate_multigrid``): the heights
+    whose 4-neighbour differences inside ``m`` best match the mean slope of each pair, by a dense
+    least-squares solve (SciPy's lsqr on the edge equations), mean 0 over each 4-connected part."""
+    import scipy.ndimage as ndi
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    nz = np.maximum(n[..., 2], 1.0 / np.sqrt(1.0 + max_slope ** 2))
+    gx, gy = -n[..., 0] / nz, n[..., 1] / nz
+    slope = np.hypot(gx, gy)
+    shrink = np.where(slope > max_slope, max_slope / np.maximum(slope, 1e-300), 1.0)
+    gx, gy = gx * shrink, gy * shrink
+    index = -np.ones(m.shape, int)
+    index[m] = np.arange(int(m.sum()))
+    rows, cols, vals, b = [], [], [], []
+    h, w = m.shape
+    for r in range(h):
+        for c in range(w):
+            for dr, dc, g in ((0, 1, gx), (1, 0, gy)):
+                r2, c2 = r + dr, c + dc
+                if r2 < h and c2 < w and m[r, c] and m[r2, c2]:
+                    e = len(b)
+                    rows += [e, e]
+                    cols += [index[r2, c2], index[r, c]]
+                    vals += [1.0, -1.0]
+                    b.append(0.5 * (g[r, c] + g[r2, c2]))
+    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(b), int(m.sum())))
+    z = np.zeros(m.shape)
+    z[m] = spla.lsqr(A, np.array(b), atol=1e-14, btol=1e-14, iter_lim=100000)[0]
+    labels, count = ndi.label(m)  # 4-connected
+    for k in range(1, count + 1):
+        z[labels == k] -= z[labels == k].mean()
+    return z
+
+
+def block_normals(n, m, factor):
+    """Twin of ``_kernels.block_normals_kernel``: block means of the masked normals (the far
+    edges padded with unknown pixels), renormalised, kept where half the block is known and
+    the mean is not ~0."""
+    H, W = m.shape
+    h, w = -(-H // factor), -(-W // factor)
+    out = np.zeros((h, w, 3))
+    small = np.zeros((h, w), bool)
+    for i in range(h):
+        for j in range(w):
+            blk = (slice(i * factor, (i + 1) * factor), slice(j * factor, (j + 1) * factor))
+            mean = (n[blk] * m[blk][..., None]).sum((0, 1)) / factor ** 2
+            length = np.linalg.norm(mean)
+            if m[blk].sum() / factor ** 2 >= 0.5 and length > 1e-6:
+                small[i, j] = True
+                out[i, j] = mean / length
+    return out, small
+
+
+def coarse_laplacian_weights(wx, wy, ground, factor=2):
+    """Twin of ``_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
+    the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) and weights to a
+    fixed 0 ``ground`` under the factor x factor aggregation P, read back as its coarse
+    right/below edge weights, diagonal and ground (row sums)."""
+    import scipy.sparse as sp
+
+    h, w = wx.shape
+    idx = np.arange(h * w).reshape(h, w)
+    i, j, v = [], [], []
+    for a, b, wt in ((idx[:, :-1], idx[:, 1:], wx[:, :-1]), (idx[:-1], idx[1:], wy[:-1])):
+        i += [a.ravel(), b.ravel()]
+        j += [b.ravel(), a.ravel()]
+        v += [wt.ravel(), wt.ravel()]
+    W = sp.csr_matrix((np.concatenate(v), (np.concatenate(i), np.concatenate(j))), shape=(h * w, h * w))
+    L = sp.diags(np.asarray(W.sum(1)).ravel() + ground.ravel()) - W
+    hc, wc = -(-h // factor), -(-w // factor)
+    agg = ((np.arange(h)[:, None] // factor) * wc + np.arange(w)[None, :] // factor).ravel()
+    P = sp.csr_matrix((np.ones(h * w), (np.arange(h * w), agg)), shape=(h * w, hc * wc))
+    C = (P.T @ L @ P).toarray()
+    cidx = np.arange(hc * wc).reshape(hc, wc)
+    cx = np.zeros((hc, wc))
+    cy = np.zeros((hc, wc))
+    cx[:, :-1] = -C[cidx[:, :-1].ravel(), cidx[:, 1:].ravel()].reshape(hc, wc - 1)
+    if hc > 1:
+        cy[:-1] = -C[cidx[:-1].ravel(), cidx[1:].ravel()].reshape(hc - 1, wc)
+    return cx, cy, np.diag(C).reshape(hc, wc), C.sum(1).reshape(hc, wc)
+
+
 def light_colour_fit(rho, dn, y, w, cens, lo, hi, scale):
     """Twin of ``_kernels.light_colour_kernel``: per channel, (a_c, i_c) minimising the soft-L1
     (scale > 0; least squares for scale <= 0) cost of r = w (rho_c (a_c + i_c dn) - y_c),
@@ -587,7 +671,8 @@ def polyline_distance(pts, closed, shape, origin, reach):
     """Twin of ``compose._kernels.polyline_distance_kernel``: for every pixel centre of the
     window, the distance to every segment (brute force), the smallest one (the first segment
     on ties) if within ``reach`` (else inf), and |components| of the unit vector from its
-    nearest point to the centre (the segment's normal when on it)."""
+    nearest point to the centre (the segment's normal when on it; 0 where none is within
+    ``reach``)."""
     pts = np.asarray(pts, np.float64)
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -606,7 +691,7 @@ def polyline_distance(pts, closed, shape, origin, reach):
         lo_x, hi_x = np.floor(min(p[0], q[0]) - reach), np.ceil(max(p[0], q[0]) + reach)
         lo_y, hi_y = np.floor(min(p[1], q[1]) - reach), np.ceil(max(p[1], q[1]) + reach)
         seen = (cx >= lo_x) & (cx <= hi_x) & (cy >= lo_y) & (cy <= hi_y)
-        win = seen & (d < best)
+        win = seen & (d <= reach) & (d < best)
         best = np.where(win, d, best)
         on = d <= 1e-12
         nx = np.where(on, abs(e[1]) / np.sqrt(l2) if l2 > 0 else 1.0, np.abs(dx) / np.where(on, 1.0, d))
@@ -804,24 +889,71 @@ def harmonic_fill(values, kind):
     return out
 
 
-def band_means(index, rows, cols, g, values, under):
-    """Twin of ``compose._kernels.band_means_kernel``: each pixel's neighbourhood gathered and
-    weighted plainly."""
+def band_means(band_rows, band_cols, rows, cols, g, values, under):
+    """Twin of ``compose._kernels.band_means_kernel``: each listed pixel's neighbourhood
+    gathered from the band's pixels (``band_rows``, ``band_cols``: one per row of
+    ``values``/``under``) by brute force and weighted plainly."""
     R = (len(g) - 1) // 2
-    h, w = index.shape
+    band_rows, band_cols = np.asarray(band_rows), np.asarray(band_cols)
     ml, mu = np.zeros((len(rows), values.shape[1])), np.zeros((len(rows), values.shape[1]))
     for i, (r, c) in enumerate(zip(rows, cols)):
-        wsum, al, au = 0.0, np.zeros(values.shape[1]), np.zeros(values.shape[1])
-        for dy in range(-R, R + 1):
-            for dx in range(-R, R + 1):
-                y, x = r + dy, c + dx
-                if 0 <= y < h and 0 <= x < w and index[y, x] >= 0:
-                    wt = g[dy + R] * g[dx + R]
-                    wsum += wt
-                    al += wt * values[index[y, x]]
-                    au += wt * under[index[y, x]]
-        ml[i], mu[i] = al / wsum, au / wsum
+        near = np.flatnonzero((np.abs(band_rows - r) <= R) & (np.abs(band_cols - c) <= R))
+        wt = g[band_rows[near] - r + R] * g[band_cols[near] - c + R]
+        ml[i] = (wt[:, None] * values[near]).sum(axis=0) / wt.sum()
+        mu[i] = (wt[:, None] * under[near]).sum(axis=0) / wt.sum()
     return ml, mu
+
+
+def band_pixels(pts, closed, box, region, rim, reach, pad):
+    """Twin of ``compose._kernels.band_pixels_kernel``: the box's distances to L by
+    :func:`polyline_distance` (brute force), the coverage by the public
+    ``compose.outline.half_plane_coverage`` (itself checked against polygon clipping) and
+    the carry's smoothstep written out; the pixels outside ``region`` within ``pad`` whose
+    coverage or carry is above 0, in row order. Returns (rows, cols, alpha, carry), box
+    indices."""
+    from rgbnwarp.compose.outline import half_plane_coverage
+
+    x0, y0, x1, y1 = box
+    inside = np.asarray(region)[y0:y1, x0:x1]
+    dist, ax, ay = polyline_distance(pts, closed, inside.shape, (x0, y0), pad)
+    out = ~inside & (dist <= pad)
+    alpha = np.where(out & (dist <= rim + 1.0),
+                     half_plane_coverage(rim - np.minimum(dist, 1e9), ax, ay), 0.0).astype(np.float32)
+    if reach > 0:
+        q = np.clip((reach - dist) / (0.5 * reach), 0.0, 1.0)
+        carry = np.where(out, q * q * (3.0 - 2.0 * q), 0.0).astype(np.float32)
+    else:
+        carry = np.zeros(inside.shape, np.float32)
+    rr, cc = np.nonzero(out & ((alpha > 0) | (carry > 0)))
+    return rr, cc, alpha[rr, cc], carry[rr, cc]
+
+
+def near_field(arc, arc_closed, target, closed, box, source, region, reach, far):
+    """Twin of ``compose._kernels.near_field_kernel``: brute-force distances to the arc and
+    to L (:func:`polyline_distance`); the box pixels in neither ``source`` nor ``region``
+    within ``reach`` of the arc and at least 1 px farther from L (taken as 1e9 beyond
+    ``far``) than from it, in row order (box indices)."""
+    x0, y0, x1, y1 = box
+    free = ~(np.asarray(source)[y0:y1, x0:x1] | np.asarray(region)[y0:y1, x0:x1])
+    d_arc = polyline_distance(arc, arc_closed, free.shape, (x0, y0), reach)[0]
+    d_l = polyline_distance(target, closed, free.shape, (x0, y0), far)[0]
+    d_l = np.where(d_l <= far, d_l, 1e9)
+    return np.nonzero(free & (d_arc <= reach) & (d_l - np.where(d_arc <= reach, d_arc, 0.0) >= 1.0))
+
+
+def outline_blend(values, under, alpha, carry, at, mean_l, mean_u):
+    """Twin of ``compose._kernels.blend_kernel``: the soft outline's composite in float32
+    NumPy arithmetic (the coverage blend, then the carried pixels' gain where the layer's
+    local mean is darker, else the added difference of the means)."""
+    one = np.float32(1.0)
+    a = alpha[:, None]
+    out = a * values + (one - a) * under
+    c = carry[at, None]
+    dark = mean_l < mean_u
+    gain = one + c * (mean_l / np.where(dark, mean_u, one) - one)
+    out[at] = np.where(dark, out[at] * gain, out[at] + c * (mean_l - mean_u))
+    return out
+
 
 # -- files: the compressed-data walks of rgbnwarp._codec (issue 26) ------------------------------
 
