@@ -995,8 +995,7 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     if tile is None:
         clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
                              f"(step {gstep})")
-        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol,
-                               **({"hessian": True} if scale else {}))
+        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
         F, J = grid
         reads = region if geo.layer is None else region | geo.layer.band
         need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
@@ -1020,15 +1019,15 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
         # (rgbnwarp.streaming); the field never exists for the whole window
         clock.start("field+deform", f"{tag}: field, transport and relighting of "
                                     f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-        outside, min_det, n_folded, err_f, err_j, err_h = step_tiled(
+        outside, min_det, n_folded, err_f, err_j = step_tiled(
             geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
             prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state,
             height=height, layer=geo.layer)
         if relit_mode and state.split is None:  # how to make the split when it is read
             state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
-                                  opt.field_tol, height is not None)  # (Λ's window, not the picture's mask)
+                                  opt.field_tol, False)  # (Λ's window, not the picture's mask)
         return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
-                           prev_is_color and not relit_mode, _depth_report(height, err_h))
+                           prev_is_color and not relit_mode, _depth_report(height))
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
     layer = geo.layer
     band = held = None
@@ -1053,8 +1052,8 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=prev_is_color,
                                                    split=state.split, band=band,
-                                                   hessian=grid.hessian, height=height, **box_kw)
-    depth = _depth_report(height, grid.max_hessian_error)
+                                                   height=height, **box_kw)
+    depth = _depth_report(height)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
@@ -1088,16 +1087,16 @@ def _step_height(state, geo):
     if box is None:
         return None
     normals, known = state.source_normals(box)
-    return D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
-                           origin=box[:2], fixed=geo.cons.curves.fixed_arc)
+    height = D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
+                             origin=box[:2], fixed=geo.cons.curves.fixed_arc)
+    return height.with_stretch(geo.fld, geo.window, geo.cons.source_region)  # s, ∇s low-passed
 
 
-def _depth_report(height, hessian_error):
+def _depth_report(height):
     """A scale-depth step's report entry (None in keep mode)."""
     if height is None:
         return None
     out = height.to_dict()
-    out["field_grid_max_hessian_error"] = float(hessian_error)
     return out
 
 

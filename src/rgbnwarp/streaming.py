@@ -84,9 +84,9 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     tol : float, optional
         The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
     height : rgbnwarp.transport.SourceHeight, optional
-        The scale depth model's relief (relit steps): each tile's second derivatives are
-        evaluated with it (``iter_tiles(hessian=True)``, the untiled bits) and the normals
-        follow it (:func:`rgbnwarp.transport.warp_relit_step`).
+        The scale depth model's relief (relit steps), with its stretch (``height.stretch``,
+        read per tile: the untiled bits): the normals follow it
+        (:func:`rgbnwarp.transport.warp_relit_step`).
     layer : rgbnwarp.compose.OutlineLayer, optional
         The soft band beyond L (in the same window): each tile's part is transported first
         (:func:`band_layer`), while the state is still the one before the step.
@@ -97,9 +97,8 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         Λ's pixels whose W(x) read beyond the picture.
     min_det : float
     n_folded : int
-    max_error_px, max_jacobian_error, max_hessian_error : float
-        The largest over the evaluated tiles' own error samples (the Hessian's 0.0 without
-        ``height``).
+    max_error_px, max_jacobian_error : float
+        The largest over the evaluated tiles' own error samples.
     """
     from . import light as SH
     from . import transport as D
@@ -116,7 +115,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         return not (region[r0:r1, c0:c1].any() or band is not None and band[r0:r1, c0:c1].any())
 
     outside = np.zeros((h, w), bool)
-    min_det, n_folded, err_f, err_j, err_h = math.inf, 0, 0.0, 0.0, 0.0
+    min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
     with_depth = relit and height is not None
     evaluated = []
     pending = []  # (picture rows, columns, split values) of each tile, written after all read
@@ -125,7 +124,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     local_split = relit and state.split is None  # each block relit as it goes (one step)
     kw = {} if tol is None else {"tol": tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
-                                                    tile=tile, skip=empty, hessian=with_depth,
+                                                    tile=tile, skip=empty,
                                                     **kw):
         F, J = grid
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
@@ -143,11 +142,11 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
             band_layer(state, layer, F, J, t_origin, relit=relit, prev_is_color=prev_is_color,
-                       lighting=lighting, window=(r0, c0), hessian=grid.hessian,
+                       lighting=lighting, window=(r0, c0),
                        height=height if with_depth else None)
         if relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
-                                              prev_is_color=prev_is_color, hessian=grid.hessian,
+                                              prev_is_color=prev_is_color,
                                               height=height if with_depth else None, **box_kw)
             # the split as warp_split_step transports it (known corners, neutral elsewhere)
             if state.step == 0:
@@ -177,7 +176,6 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
         outside[r0:r1, c0:c1] = out_t
         min_det, n_folded = min(min_det, md), n_folded + nf
         err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
-        err_h = max(err_h, grid.max_hessian_error)
         evaluated.append((r0, r1, c0, c1))
         del F, J, grid
     if relit and not local_split:
@@ -193,7 +191,7 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
             SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
                              out=buf.result, region=region[r0:r1, c0:c1],
                              origin=(x0 + c0 - bx, y0 + r0 - by))
-    return outside, min_det, n_folded, err_f, err_j, err_h
+    return outside, min_det, n_folded, err_f, err_j
 
 
 #: Rows of a tile whose residue split is made, transported and (one step) relit at a time.
@@ -278,7 +276,7 @@ def band_take(state, layer, held, relit, split=None):
 
 
 def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0),
-               hessian=None, height=None):
+               height=None):
     """The warped values of the soft band beyond L (:class:`rgbnwarp.compose.OutlineLayer`)
     over one tile of :func:`step_tiled`, the state left as it was.
 
@@ -298,9 +296,9 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
         The field and its Jacobian over the tile at ``origin``.
     window : (r0, c0)
         The tile's offset in the layer's (field window's) frame.
-    hessian, height : optional
+    height : optional
         The scale depth model, as Λ's transport has it
-        (:func:`rgbnwarp.transport.warp_relit_step`): the tile's second derivatives and the
+        (:func:`rgbnwarp.transport.warp_relit_step`): the
         step's relief.
 
     The residue split the band reads is the original's made from the inputs (the first
@@ -334,7 +332,7 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
     # (the tiles' split is written once every tile has read: the band's is not written)
     held = band_hold(state, layer, True, at=k, split=False)
     D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
-                      hessian=hessian, height=height, **box_kw)
+                      height=height, **box_kw)
     split = None if layer.buffers is None else np.empty((rr.size, 12), np.float32)
     if state.step == 0:
         _, blocks = D.read_box(F, band, origin=origin, image_shape=state.shape,

@@ -63,29 +63,19 @@ def warp_normal(nx, ny, nz, j00, j01, j10, j11):
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
-def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, hs, r, c, rel, mx, my, px, py, min_det):
+def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px, py):
     """The scale depth model's normal (rgbnwarp.transport.depth): the normal of
-    z* = P + m o W + s (rho o W), s = det(DW)^(-1/2), for the base plane P (gradient p =
-    (px, py)), the base's membrane m (gradient (mx, my) read at W) and the relief rho = rel
-    (read at W): G = p + (s (g - p) - (s - 1) grad m) . DW + rho grad s. In the homogeneous
-    form of warp_normal (the normal times n_z / s; no division by n_z), with q = 1/s =
-    sqrt(det) and t = grad log s = -grad det / (2 det), u = (-nx, ny) - nz (p + (1 - q) grad m):
-    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q); det is taken at
-    least ``min_det`` (folds). hs[r, c] = (F_k,xx, F_k,xy, F_k,yy) for k = 0, 1 (so that
-    d(DW_00)/dx = F0xx, d(DW_01)/dx = F0xy, ...). Zeros when undefined."""
-    f0xx = hs[r, c, 0, 0]
-    f0xy = hs[r, c, 0, 1]
-    f0yy = hs[r, c, 0, 2]
-    f1xx = hs[r, c, 1, 0]
-    f1xy = hs[r, c, 1, 1]
-    f1yy = hs[r, c, 1, 2]
-    det = j00 * j11 - j01 * j10
-    ddx = f0xx * j11 + j00 * f1xy - f0xy * j10 - j01 * f1xx  # d det / dx
-    ddy = f0xy * j11 + j00 * f1yy - f0yy * j10 - j01 * f1xy  # d det / drow
-    dc = det if det > min_det else min_det
-    q = np.sqrt(dc)
-    tx = -0.5 * ddx / dc
-    ty = -0.5 * ddy / dc
+    z* = P + m o W + s (rho o W), for the base plane P (gradient p = (px, py)), the base's
+    membrane m (gradient (mx, my) read at W) and the relief rho = rel (read at W):
+    G = p + (s (g - p) - (s - 1) grad m) . DW + rho grad s. s and grad s are the low-passed
+    stretch's (depth.Stretch): st[r, c] = (q, t_x, t_y), q = 1/s, t = grad log s. In the
+    homogeneous form of warp_normal (the normal times n_z / s; no division by n_z), with
+    u = (-nx, ny) - nz (p + (1 - q) grad m):
+    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). Zeros when
+    undefined."""
+    q = st[r, c, 0]
+    tx = st[r, c, 1]
+    ty = st[r, c, 2]
     u0 = -nx - nz * (px + (1.0 - q) * mx)
     u1 = ny - nz * (py + (1.0 - q) * my)
     ax = -nz * q * px - (u0 * j00 + u1 * j10) - nz * rel * tx
@@ -241,12 +231,12 @@ def bilinear_known_kernel(src, known, maps, where, out, wsum, h, w, bx, by, bad)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
-def warp_normals_kernel(normals, known, maps, jac, where, min_weight, out, with_depth, hs, zrel,
-                        zg, zk, zx0, zy0, px, py, min_det):
+def warp_normals_kernel(normals, known, maps, jac, where, min_weight, out, with_depth, st, zrel,
+                        zg, zk, zx0, zy0, px, py):
     """Fused normal transport (paper section 6): interpolate the unit normals of the
     known corners at W(x), renormalise, apply g* = g . DW(x) (row vector times
     jac[r, c]) through warp_normal (with_depth: the scale depth model, warp_normal_scale,
-    with hs (Ho, Wo, 2, 3) and the relief box zrel, zg, zk at (zx0, zy0)). Unknown or
+    with the stretch st (Ho, Wo, 3) and the relief box zrel, zg, zk at (zx0, zy0)). Unknown or
     where[r, c] == 0 -> 0."""
     h, w = normals.shape[0], normals.shape[1]
     ho, wo = maps.shape[0], maps.shape[1]
@@ -277,7 +267,7 @@ def warp_normals_kernel(normals, known, maps, jac, where, min_weight, out, with_
                 rel, mx, my = height_at(zrel, zg, zk, zx0, zy0, maps[r, c, 0], maps[r, c, 1], h, w)
                 nx, ny, nz = warp_normal_scale(n0 / norm, n1 / norm, n2 / norm, jac[r, c, 0, 0],
                                                jac[r, c, 0, 1], jac[r, c, 1, 0], jac[r, c, 1, 1],
-                                               hs, r, c, rel, mx, my, px, py, min_det)
+                                               st, r, c, rel, mx, my, px, py)
             else:
                 nx, ny, nz = warp_normal(n0 / norm, n1 / norm, n2 / norm, jac[r, c, 0, 0],
                                          jac[r, c, 0, 1], jac[r, c, 1, 0], jac[r, c, 1, 1])
@@ -390,8 +380,8 @@ def warp_step_color_kernel(src, F, J, x0, y0, region, dst, outside, det_min, n_f
 def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, known, F, J, x0, y0,
                              region, min_weight, d_color, d_result, d_albedo, d_residue,
                              d_normals, d_known, outside, det_min, n_folded, split, w_split,
-                             with_split, neutral, h, w, bx, by, bad, with_depth, hs, zrel, zg,
-                             zk, zx0, zy0, px, py, min_det):
+                             with_split, neutral, h, w, bx, by, bad, with_depth, st, zrel, zg,
+                             zk, zx0, zy0, px, py):
     """Transport of every buffer of a relit step over window pixels with
     region[r, c] != 0 (see above); d_result gets the warped previous result
     (``prev``, sampled only when use_prev, else the colour sample), which
@@ -401,7 +391,7 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
     where the residue is not known (not written off the region). Every buffer covers the
     box at (bx, by) of an (h, w) picture, as in warp_step_color_kernel (bad likewise).
     When with_depth: the normals follow the scale depth model (warp_normal_scale) with the
-    window's second derivatives hs (ho, wo, 2, 3) and the relief box zrel, zg, zk at picture
+    window's low-passed stretch st (ho, wo, 3) and the relief box zrel, zg, zk at picture
     pixel (zx0, zy0) (height_at); else the paper's rule (warp_normal), bit for bit."""
     sh, sw = color.shape[0], color.shape[1]
     ho, wo = region.shape[0], region.shape[1]
@@ -469,8 +459,7 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                         mx, my = _step_map(F, J, r, c, x0, y0)[:2]
                         rel, gmx, gmy = height_at(zrel, zg, zk, zx0, zy0, mx, my, h, w)
                         ax, ay, az = warp_normal_scale(n0 / norm, n1 / norm, n2 / norm, j00, j01,
-                                                       j10, j11, hs, r, c, rel, gmx, gmy, px, py,
-                                                       min_det)
+                                                       j10, j11, st, r, c, rel, gmx, gmy, px, py)
                     else:
                         ax, ay, az = warp_normal(n0 / norm, n1 / norm, n2 / norm, j00, j01, j10,
                                                  j11)

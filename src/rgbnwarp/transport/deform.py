@@ -272,8 +272,8 @@ def warp_masked(image, known, inverse_map, *, region=None, box_origin=(0, 0), im
     return out, known_out
 
 
-def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None, hessian=None,
-                 height=None):
+def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None, stretch=None,
+                 height=None, origin=(0, 0)):
     """Warp normals as height gradients: ``g*(x) = g(W(x)) · DW(x)`` (paper section 6).
 
     Parameters
@@ -290,12 +290,16 @@ def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None, hess
         Where the normals are known; default: where they are non-zero.
     region : (Ho, Wo) bool array, optional
         Output pixels to compute; the others are zero (unknown).
-    hessian : (Ho, Wo, 2, 3) float array, optional
-        Second derivatives of W (those of F, ``GridField.hessian``), with ``height``.
+    stretch : (Ho, Wo, 3) float array, optional
+        With ``height``: (√det, ∂log s/∂x, ∂log s/∂row) per output pixel, s the scale model's
+        stretch; None: ``height.stretch`` (:class:`rgbnwarp.transport.Stretch`, the low-passed
+        one) read at the output pixels.
     height : SourceHeight, optional
         The scale depth model (:mod:`rgbnwarp.transport.depth`): the height above the base
         follows det(DW)^(-1/2), with the relief of :func:`source_height` read at W(x).
         None: the paper's rule (``keep``).
+    origin : (int, int)
+        The picture pixel (x0, y0) of output pixel [0, 0] (where ``height.stretch`` is read).
 
     Returns
     -------
@@ -333,7 +337,7 @@ def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None, hess
             raise InputError(f"known mask has shape {kn.shape} but normals are {n.shape[:2]}")
     from .depth import kernel_args
 
-    depth = kernel_args(height, hessian, m.shape[:2])
+    depth = kernel_args(height, stretch, origin, m.shape[:2])
     out = np.empty(m.shape[:2] + (3,), np.float32)
     K.warp_normals_kernel(n, np.ascontiguousarray(kn, dtype=np.float32), m, jac,
                           _where(region, m.shape[:2]), 0.5, out, *depth)

@@ -62,8 +62,8 @@ import numpy as np
 from .._recent import Recent
 from ..errors import InputError
 
-__all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "SourceHeight", "source_height",
-           "height_box"]
+__all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "SourceHeight",
+           "Stretch", "source_height", "height_box"]
 
 DEPTH_MODES = ("keep", "scale")
 """``keep``: the paper's rule, the height carried (``z ∘ W``). ``scale`` (the pipeline's
@@ -85,6 +85,18 @@ RELIEF_SOLVER = "multigrid"
 ``solver``): multigrid-preconditioned CG to a relative residual of 1e-8, which gives the
 sparse factorisation's heights within about 1e-4 px in a fraction of its time
 (benchmarks/README.md, 2026-12-24, depth2)."""
+
+STRETCH_SIGMA = 0.04
+"""σ of the Gaussian that low-passes ``log s`` (:class:`Stretch`), as a fraction of √area(Ω).
+det(DW) has a sharp extremum at each skeleton end (on the demo it falls from 1.05 to 0.63
+between two samples 3.7 px apart): ρ ∇s swings there and the exact model draws a cone (9.3°
+between neighbouring normals, keep 0.9°). At 0.04 √area that is 2°, the exact model's normals
+move 0.35° on average, and every truth stays within 0.003 (benchmarks/README.md, 2026-12-24,
+pinch2)."""
+
+STRETCH_NODES = 1 << 16
+"""Most lattice nodes a :class:`Stretch` evaluates the field at: its spacing is σ/2, or wider
+where the window would need more (a tiny Ω in a wide window)."""
 
 HEIGHT_MARGIN = 2
 """Pixels around Ω's bounding box over which the relief is integrated (W's reads overshoot
@@ -110,6 +122,9 @@ class SourceHeight:
         The base plane ``P(x, y) = base[0] + base[1] x + base[2] y`` (picture pixels).
     n_border : int
         Border pixels the base was fitted to.
+    stretch : Stretch or None
+        The step's low-passed stretch (:meth:`with_stretch`), where the transport reads s and
+        ∇s; None until the step's field is known.
     """
 
     relief: np.ndarray
@@ -118,11 +133,18 @@ class SourceHeight:
     origin: tuple
     base: np.ndarray
     n_border: int
+    stretch: "Stretch | None" = None  # the step's Stretch (with_stretch); the kernels read s and ∇s there
+
+    def with_stretch(self, field, window, region):
+        """This relief with the :class:`Stretch` of ``field`` over ``window`` for Ω = ``region``."""
+        import dataclasses
+
+        return dataclasses.replace(self, stretch=Stretch(field, window, int(np.count_nonzero(region))))
 
     def to_dict(self):
-        """JSON-ready summary (the base plane, the box and the border's size)."""
+        """JSON-ready summary (the base plane, the box, the border's size, the stretch's σ)."""
         h, w = self.relief.shape
-        return {"base": [float(v) for v in self.base], "n_border": int(self.n_border),
+        return {**({} if self.stretch is None else {"stretch_sigma_px": self.stretch.sigma}),"base": [float(v) for v in self.base], "n_border": int(self.n_border),
                 "box": {"x": int(self.origin[0]), "y": int(self.origin[1]), "width": w, "height": h},
                 "max_relief_px": float(np.abs(self.relief).max()) if self.relief.size else 0.0}
 
@@ -423,25 +445,125 @@ def _source_height(above, origin, arc):
     return out
 
 
-def kernel_args(height, hessian, shape):
-    """The depth arguments of the transport kernels: (with_depth, hessian, relief, bend, known,
-    x0, y0, px, py, min_det), stand-ins when ``height`` is None (keep: not read)."""
+def kernel_args(height, stretch, origin, shape):
+    """The depth arguments of the transport kernels: (with_depth, stretch, relief, bend, known,
+    x0, y0, px, py), stand-ins when ``height`` is None (keep: not read). ``stretch``:
+    an explicit (h, w, 3) array of (√det, ∇log s) per window pixel, or None for
+    ``height.stretch`` sampled over the window at ``origin``."""
     if height is None:
-        return (False, _NO_HESSIAN, _NO_RELIEF, _NO_BEND, _NO_KNOWN, 0, 0, 0.0, 0.0, MIN_DET)
+        return (False, _NO_STRETCH, _NO_RELIEF, _NO_BEND, _NO_KNOWN, 0, 0, 0.0, 0.0)
     if not isinstance(height, SourceHeight):
         raise InputError(f"height must be a rgbnwarp.transport.SourceHeight "
                          f"(rgbnwarp.transport.source_height), got {type(height).__name__}")
-    hs = np.asarray(hessian) if hessian is not None else None
-    if hs is None or hs.shape != tuple(shape) + (2, 3):
-        raise InputError(f"hessian must have shape {tuple(shape) + (2, 3)} (the field's second "
-                         f"derivatives over the window, GridField.hessian) with height=, got "
-                         f"{None if hs is None else hs.shape}")
-    return (True, np.ascontiguousarray(hs, dtype=np.float64), height.relief, height.bend,
+    if stretch is None:
+        if height.stretch is None:
+            raise InputError("height has no stretch: pass height.with_stretch(field, window, region) "
+                             "or stretch= (the (h, w, 3) sqrt(det) and grad log s per window pixel)")
+        st = height.stretch.sample(origin, shape)
+    else:
+        st = np.asarray(stretch)
+        if st.shape != tuple(shape) + (3,):
+            raise InputError(f"stretch must have shape {tuple(shape) + (3,)} (sqrt(det), d log s/dx, "
+                             f"d log s/drow per window pixel), got {st.shape}")
+    return (True, np.ascontiguousarray(st, dtype=np.float64), height.relief, height.bend,
             height.known, int(height.origin[0]), int(height.origin[1]), float(height.base[1]),
-            float(height.base[2]), MIN_DET)
+            float(height.base[2]))
 
 
-_NO_HESSIAN = np.zeros((1, 1, 2, 3))
+_NO_STRETCH = np.zeros((1, 1, 3))
 _NO_RELIEF = np.zeros((1, 1))
 _NO_BEND = np.zeros((1, 1, 2))
 _NO_KNOWN = np.zeros((1, 1), np.uint8)
+
+
+def _catmull_rom(u):
+    """Lattice index i and the 4 weights (value, d/du) of the Catmull-Rom spline at u (any
+    shape): the taps i - 1 .. i + 2. C¹, exact on quadratics' values at the nodes."""
+    i = np.floor(u)
+    f = u - i
+    f2, f3 = f * f, f * f * f
+    w = ((-f3 + 2.0 * f2 - f) * 0.5, (3.0 * f3 - 5.0 * f2 + 2.0) * 0.5,
+         (-3.0 * f3 + 4.0 * f2 + f) * 0.5, (f3 - f2) * 0.5)
+    d = ((-3.0 * f2 + 4.0 * f - 1.0) * 0.5, (9.0 * f2 - 10.0 * f) * 0.5,
+         (-9.0 * f2 + 8.0 * f + 1.0) * 0.5, (3.0 * f2 - 2.0 * f) * 0.5)
+    return i.astype(np.int64), w, d
+
+
+class Stretch:
+    """The scale model's stretch, low-passed: ``log s = −½ log det(DW)`` smoothed by a Gaussian
+    of σ = :data:`STRETCH_SIGMA` · √area(Ω), on one lattice over a step's window.
+
+    det(DW) is evaluated exactly (``field.evaluate``, no second derivatives) at the nodes of a
+    lattice of spacing σ/2 anchored at picture pixel (0, 0), over the window padded by the
+    Gaussian's reach; the smoothed ``log s`` is read at each pixel by a Catmull-Rom spline
+    with its analytic gradient, so s and ∇s are consistent and C¹. A pixel's values depend on
+    its picture position only: a tile reads the bits the whole window does.
+
+    Parameters
+    ----------
+    field : HBRBFField
+        The step's field (``evaluate(q)`` gives DF at (N, 2) pixel positions).
+    window : (x0, y0, x1, y1) ints
+        The step's window (picture pixels, end exclusive).
+    area : int
+        Pixels of Ω (the step's source region), which sets σ.
+
+    Conventions: pixel (x, y) = (column, row), y down; ∇ = (d/dx, d/drow).
+    """
+
+    def __init__(self, field, window, area):
+        x0, y0, x1, y1 = (int(v) for v in window)
+        if x1 <= x0 or y1 <= y0:
+            raise InputError(f"window {window!r} is empty: pass (x0, y0, x1, y1) with x1 > x0, y1 > y0")
+        self.sigma = STRETCH_SIGMA * float(np.sqrt(max(int(area), 1)))
+        self.window = (x0, y0, x1, y1)
+        reach = 4.0 * self.sigma  # the Gaussian's taps, and 2 nodes for the spline
+        span = (x1 - x0 + 2 * reach) * (y1 - y0 + 2 * reach)
+        self.spacing = hl = max(0.5 * self.sigma, float(np.sqrt(span / STRETCH_NODES)))
+        k = int(np.ceil(reach / hl))
+        taps = np.exp(-0.5 * (np.arange(-k, k + 1) * hl / self.sigma) ** 2)
+        taps /= taps.sum()
+        # nodes whose smoothed value a pixel of the window reads, and k more on each side
+        i0, i1 = int(np.floor(x0 / hl)) - 1, int(np.floor((x1 - 1) / hl)) + 2
+        j0, j1 = int(np.floor(y0 / hl)) - 1, int(np.floor((y1 - 1) / hl)) + 2
+        xs = np.arange(i0 - k, i1 + k + 1) * hl
+        ys = np.arange(j0 - k, j1 + k + 1) * hl
+        q = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), -1)
+        _, J = field.evaluate(q.reshape(-1, 2))
+        det = (1.0 + J[:, 0, 0]) * (1.0 + J[:, 1, 1]) - J[:, 0, 1] * J[:, 1, 0]
+        ls = (-0.5 * np.log(np.maximum(det, MIN_DET))).reshape(q.shape[:2])
+        # separable, each output the same sum in the same order wherever it lies
+        n = 2 * k + 1
+        sx = sum(taps[m] * ls[:, m:ls.shape[1] - n + 1 + m] for m in range(n))
+        self._lattice = np.ascontiguousarray(sum(taps[m] * sx[m:sx.shape[0] - n + 1 + m] for m in range(n)))
+        self._node0 = (i0, j0)  # the lattice index of _lattice[0, 0], in x and in rows
+
+    def sample(self, origin, shape):
+        """(h, w, 3) float64: (√det̃ = 1/s̃, ∂log s̃/∂x, ∂log s̃/∂row) at the picture pixels
+        (x0 + c, y0 + r) of a window or tile with top-left pixel ``origin`` = (x0, y0)."""
+        h, w = int(shape[0]), int(shape[1])
+        x0, y0 = int(origin[0]), int(origin[1])
+        if x0 < self.window[0] or y0 < self.window[1] or x0 + w > self.window[2] or y0 + h > self.window[3]:
+            raise InputError(f"the pixels at origin {origin!r}, shape {shape!r} are outside the "
+                             f"stretch's window {self.window}: sample within the step's window")
+        hl = self.spacing
+        ix, wx, dx = _catmull_rom((x0 + np.arange(w)) / hl)
+        iy, wy, dy = _catmull_rom((y0 + np.arange(h)) / hl)
+        ix -= self._node0[0] + 1
+        iy -= self._node0[1] + 1
+        L = self._lattice
+        v = np.zeros((h, w))
+        gx = np.zeros((h, w))
+        gy = np.zeros((h, w))
+        for a in range(4):
+            rows = L[iy + a]
+            for b in range(4):
+                vals = rows[:, ix + b]
+                v += (wy[a][:, None] * wx[b][None, :]) * vals
+                gx += (wy[a][:, None] * dx[b][None, :]) * vals
+                gy += (dy[a][:, None] * wx[b][None, :]) * vals
+        out = np.empty((h, w, 3))
+        out[..., 0] = np.exp(-v)
+        out[..., 1] = gx / hl
+        out[..., 2] = gy / hl
+        return out

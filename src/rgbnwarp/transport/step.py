@@ -287,7 +287,7 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                     prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None,
-                    band=None, hessian=None, height=None):
+                    band=None, stretch=None, height=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -326,14 +326,15 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     band : (h, w) bool array, optional
         More window pixels transported (the split too) in the same pass but not counted,
         as in :func:`warp_step_colors`.
-    hessian : (h, w, 2, 3) float array, optional
-        The field's second derivatives over the window (``GridField.hessian``); with
-        ``height``.
+    stretch : (h, w, 3) float array, optional
+        With ``height``: (√det, ∂log s/∂x, ∂log s/∂row) per window pixel; None (the
+        pipeline's way): ``height.stretch`` (:class:`rgbnwarp.transport.Stretch`) read at the
+        window's pixels, the same bits for a tile as for the whole window.
     height : SourceHeight, optional
         The scale depth model (:mod:`rgbnwarp.transport.depth`): the normals follow
-        ``z* = P + m ∘ W + s · ρ ∘ W``, s = det(DW)^(-1/2), with the relief ρ and base of
-        :func:`source_height` (read at W(x)) and ``∇det(DW)`` from ``hessian``. None: the
-        paper's rule (``keep``), bit for bit.
+        ``z* = P + m ∘ W + s · ρ ∘ W``, s the low-passed det(DW)^(-1/2), with the relief ρ and
+        base of :func:`source_height` (read at W(x)). None: the paper's rule (``keep``), bit
+        for bit.
 
     Returns
     -------
@@ -373,7 +374,7 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
         w_split = np.empty(reg.shape + (want[2],), np.float32)  # the window's new split
     else:
         split = w_split = np.empty((1, 1, len(NEUTRAL_SPLIT)), np.float32)  # not read
-    depth = kernel_args(height, hessian, reg.shape)
+    depth = kernel_args(height, stretch, (x0, y0), reg.shape)
     _parallel.run(K.warp_step_buffers_kernel, src.color, src.result, not prev_is_color, src.albedo,
                 src.residue, src.normals, src.known, F, J, x0, y0, reg, 0.5, dst.color,
                 dst.result, dst.albedo, dst.residue, dst.normals, dst.known, outside, det_min,
