@@ -168,13 +168,11 @@ def warp_normals_deform(normals, inverse_map, jacobian):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def scale_normals(n, jac, hessian, relief, base, bend=None):
-    """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
-    s = det(DW)^(-1/2) (det at least MIN_DET), grad s by the chain rule through the Hessian,
-    G = p + (s (g - p) - (s - 1) bend) DW + relief grad s with g = (-nx, ny)/nz, then
-    (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
-    DW, ``hessian`` (..., 2, 3), ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's
-    gradient, default 0) read at W, ``base`` (3,). Float64."""
+def exact_stretch(jac, hessian):
+    """The scale model's exact stretch, plainly: (q, t_x, t_y) with q = 1/s = sqrt(det(DW))
+    (det at least MIN_DET) and t = grad log s = -grad det / (2 det) by the chain rule through
+    the Hessian ``hessian`` (..., 2, 3) = (F_k,xx, F_k,xy, F_k,yy); ``jac`` (..., 2, 2) DW.
+    (The pipeline low-passes log s instead: ``transport.Stretch``, :func:`smoothed_log_s`.)"""
     from rgbnwarp.transport.depth import MIN_DET
 
     a, b = jac[..., 0, 0], jac[..., 0, 1]
@@ -187,8 +185,38 @@ def scale_normals(n, jac, hessian, relief, base, bend=None):
     ddet = (f0[..., 0, :] * d[..., None] + a[..., None] * f1[..., 1, :]
             - f0[..., 1, :] * c[..., None] - b[..., None] * f1[..., 0, :])
     dc = np.maximum(det, MIN_DET)
-    s = dc ** -0.5
-    grad_s = -0.5 * s[..., None] * ddet / dc[..., None]
+    return np.concatenate([np.sqrt(dc)[..., None], -0.5 * ddet / dc[..., None]], -1)
+
+
+def smoothed_log_s(field, points, sigma, step=0.5):
+    """The low-passed log s at picture positions ``points`` (N, 2), plainly: the Gaussian
+    (``sigma`` px) weighted mean of -1/2 log max(det(I + DF), MIN_DET) over a fine square
+    lattice (spacing ``step`` px, to 4 sigma) around each point."""
+    from rgbnwarp.transport.depth import MIN_DET
+
+    k = int(np.ceil(4 * sigma / step))
+    off = np.arange(-k, k + 1) * step
+    ox, oy = np.meshgrid(off, off)
+    wts = np.exp(-(ox ** 2 + oy ** 2) / (2 * sigma ** 2))
+    out = np.empty(len(points))
+    for i, (x, y) in enumerate(np.asarray(points, np.float64)):
+        q = np.stack([x + ox.ravel(), y + oy.ravel()], 1)
+        J = field.evaluate(q)[1]
+        det = (1 + J[:, 0, 0]) * (1 + J[:, 1, 1]) - J[:, 0, 1] * J[:, 1, 0]
+        out[i] = (wts.ravel() * -0.5 * np.log(np.maximum(det, MIN_DET))).sum() / wts.sum()
+    return out
+
+
+def scale_normals(n, jac, stretch, relief, base, bend=None):
+    """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
+    with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the
+    pipeline's low-passed ``transport.Stretch``, or :func:`exact_stretch`), grad s = s t,
+    G = p + (s (g - p) - (s - 1) bend) DW + relief grad s with g = (-nx, ny)/nz, then
+    (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
+    DW, ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's gradient, default 0)
+    read at W, ``base`` (3,). Float64."""
+    s = 1.0 / stretch[..., 0]
+    grad_s = s[..., None] * stretch[..., 1:3]
     g = np.stack([-n[..., 0] / n[..., 2], n[..., 1] / n[..., 2]], -1)
     p = np.asarray(base[1:3], np.float64)
     bend = np.zeros(g.shape) if bend is None else bend
@@ -255,7 +283,7 @@ def warp_step_colors_deform(src, F, J, region, origin):
     return dst, _outside(m, src.shape[:2]) & region, det.min(), int((det <= 0).sum())
 
 
-def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, hessian=None,
+def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, stretch=None,
                            height=None):
     """Twin of ``transport._kernels.warp_step_buffers_kernel`` (float64), relit when
     ``lighting`` is given (None: the kernel's own output, the warped previous result).
@@ -266,7 +294,7 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, h
     normals blended, normalised and carried by the gradient rule in homogeneous form
     (n_x J00 - n_y J10, -n_x J01 + n_y J11, n_z), normalised; relit by Blinn-Phong plus the
     residue where known, the warped previous result elsewhere. Returns the new dict.
-    With ``hessian`` (h, w, 2, 3) and ``height`` (a SourceHeight): the normals of the scale
+    With ``stretch`` (h, w, 3) and ``height`` (a SourceHeight): the normals of the scale
     depth model (:func:`scale_normals`, the relief read by :func:`relief_at`).
     """
     m, jac = _window_map(F, J, origin)
@@ -287,7 +315,7 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, h
         else:
             rel = relief_at(height.relief, height.known, height.origin, m, kn.shape[:2])
             bend = relief_at(height.bend, height.known, height.origin, m, kn.shape[:2])
-            a = scale_normals(n, jac, hessian, rel, height.base, bend)
+            a = scale_normals(n, jac, stretch, rel, height.base, bend)
     known_w = ok & np.isfinite(a).all(axis=-1)
     normals_w = np.where(known_w[..., None], a, 0.0)
     if lighting is None:

@@ -145,7 +145,8 @@ def test_scale_normals_are_those_of_the_warped_height_by_finite_differences():
     height = T.SourceHeight(relief, bend, np.ones((h, w), np.uint8), (0, 0), base, 0)
     region = np.zeros((h, w), bool)
     region[12:-12, 12:-12] = True
-    got = T.warp_normals(n, m, dw, region=region, hessian=hess, height=height)
+    st = naive.exact_stretch(dw, hess)  # the exact s and grad s: the model's formula checked
+    got = T.warp_normals(n, m, dw, region=region, stretch=st, height=height)
 
     def zstar(x, y):
         Wx, Wy = map_of(x, y)
@@ -171,7 +172,7 @@ def test_scale_normals_are_those_of_the_warped_height_by_finite_differences():
     rel = naive.relief_at(relief, np.ones((h, w)), (0, 0), m, (h, w))
     nw = naive.bilinear_deform(n, m)
     nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
-    twin = naive.scale_normals(nw, dw, hess, rel, base)
+    twin = naive.scale_normals(nw, dw, st, rel, base)
     assert np.abs(got[region] - twin[region]).max() < 2e-6
 
 
@@ -181,9 +182,10 @@ def test_scale_keeps_the_normals_of_a_uniform_scale_and_of_the_identity():
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     height = T.SourceHeight(z_of(xx, yy) - 7.0, np.zeros((h, w, 2)), np.ones((h, w), np.uint8), (0, 0),
                             np.array([7.0, 0, 0]), 0)
-    hess = np.zeros((h, w, 2, 3))
+    flat = np.zeros((h, w, 3))
+    flat[..., 0] = 1.0
     ident = T.identity_map((h, w))
-    got = T.warp_normals(n, ident, np.broadcast_to(np.eye(2), (h, w, 2, 2)), hessian=hess, height=height)
+    got = T.warp_normals(n, ident, np.broadcast_to(np.eye(2), (h, w, 2, 2)), stretch=flat, height=height)
     assert np.abs(got - n).max() < 1e-6
     # grown by k about a centre: W = c + (x - c) / k reads pixel centres where k divides the offsets
     k = 2.0
@@ -191,7 +193,8 @@ def test_scale_keeps_the_normals_of_a_uniform_scale_and_of_the_identity():
     m = c + (np.stack([xx, yy], -1) - c) / k
     dw = np.broadcast_to(np.eye(2) / k, (h, w, 2, 2))
     region = (np.abs(xx - 40) % 2 == 0) & (np.abs(yy - 34) % 2 == 0)
-    got = T.warp_normals(n, m, dw, region=region, hessian=hess, height=height)
+    flat[..., 0] = 1.0 / k  # q = 1/s = sqrt(det(I / k)), no gradient
+    got = T.warp_normals(n, m, dw, region=region, stretch=flat, height=height)
     src = n[m[..., 1][region].astype(int), m[..., 0][region].astype(int)]
     assert np.abs(got[region] - src).max() < 1e-6  # the same shape, k times bigger
     keep = T.warp_normals(n, m, dw, region=region)
@@ -205,11 +208,11 @@ def test_silhouettes_and_folds_give_finite_unit_normals():
     n[3:, :] = [0.0, 0.6, 0.8]
     m = T.identity_map((h, w))
     dw = np.broadcast_to(np.array([[0.5, 0.3], [-0.2, -0.4]]), (h, w, 2, 2))  # det < 0: folds
-    hess = np.full((h, w, 2, 3), 0.7)
+    st = naive.exact_stretch(dw, np.full((h, w, 2, 3), 0.7))  # det clamped at MIN_DET
     relief = np.full((h, w), 30.0)
     height = T.SourceHeight(relief, np.full((h, w, 2), 0.2), np.ones((h, w), np.uint8), (0, 0),
                             np.array([0.0, 0.4, -0.3]), 0)
-    out = T.warp_normals(n, m, dw, hessian=hess, height=height)
+    out = T.warp_normals(n, m, dw, stretch=st, height=height)
     assert np.isfinite(out).all()
     assert np.allclose(np.linalg.norm(out, axis=-1), 1.0, atol=1e-6)
     assert np.all(out[:3, :, 2] == 0.0)  # a silhouette stays a silhouette, the relief term vanishes
@@ -221,10 +224,12 @@ def test_depth_arguments_are_checked():
     m = T.identity_map((4, 4))
     height = T.SourceHeight(np.zeros((4, 4)), np.zeros((4, 4, 2)), np.ones((4, 4), np.uint8), (0, 0),
                             np.zeros(3), 0)
-    with pytest.raises(InputError, match=r"hessian must have shape \(4, 4, 2, 3\)"):
+    with pytest.raises(InputError, match=r"height has no stretch: pass height.with_stretch"):
         T.warp_normals(n, m, height=height)
+    with pytest.raises(InputError, match=r"stretch must have shape \(4, 4, 3\)"):
+        T.warp_normals(n, m, stretch=np.zeros((4, 4, 2, 3)), height=height)
     with pytest.raises(InputError, match="height must be a rgbnwarp.transport.SourceHeight"):
-        T.warp_normals(n, m, hessian=np.zeros((4, 4, 2, 3)), height={"relief": 0})
+        T.warp_normals(n, m, stretch=np.zeros((4, 4, 3)), height={"relief": 0})
 
 
 # -- the relief and its base plane ----------------------------------------------------------
@@ -247,7 +252,8 @@ def test_the_base_plane_of_a_tilted_plane_is_the_plane_and_its_relief_zero():
     region = np.zeros((h, w), bool)
     region[15:-15, 15:-15] = True
     sh0 = T.SourceHeight(sh.relief, sh.bend, sh.known, (0, 0), np.array([0.0, *sh.base[1:]]), 0)  # (b0 unread)
-    out = T.warp_normals(n.astype(np.float32), m, dw, region=region, hessian=hess, height=sh0)
+    out = T.warp_normals(n.astype(np.float32), m, dw, region=region, stretch=naive.exact_stretch(dw, hess),
+                         height=sh0)
     assert np.abs(out[region] - n[region]).max() < 5e-3  # (the boundary's sub-pixel steps)
     keep = T.warp_normals(n.astype(np.float32), m, dw, region=region)
     assert np.abs(keep[region] - n[region]).max() > 0.02
@@ -350,7 +356,8 @@ def test_scale_on_the_coarse_lattice_is_close_to_exact(demo):
     k = exact.known & coarse.known
     ang = np.degrees(np.arccos(np.clip((exact.warped_normals * coarse.warped_normals).sum(-1), -1, 1)))[k]
     assert ang.max() < 1.0 and ang.mean() < 0.05
-    assert coarse.report["steps"][0]["depth"]["field_grid_max_hessian_error"] > 0
+    sigma = coarse.report["steps"][0]["depth"]["stretch_sigma_px"]
+    assert sigma == exact.report["steps"][0]["depth"]["stretch_sigma_px"] > 1.0
 
 
 def test_fused_scale_step_matches_the_separate_functions_and_the_twin(rng):
@@ -361,7 +368,7 @@ def test_fused_scale_step_matches_the_separate_functions_and_the_twin(rng):
     shape = (22, 30)
     F = rng.normal(0.0, 1.0, size=shape + (2,))
     J = rng.normal(0.0, 0.1, size=shape + (2, 2))
-    H = rng.normal(0.0, 0.01, size=shape + (2, 3))
+    H = naive.exact_stretch(J + np.eye(2), rng.normal(0.0, 0.01, size=shape + (2, 3)))
     region = rng.random(shape) > 0.25
     origin = (12, 9)
     box = (5, 3, 45, 38)
@@ -369,14 +376,14 @@ def test_fused_scale_step_matches_the_separate_functions_and_the_twin(rng):
     sh = T.source_height(src.normals[y0:y1, x0:x1], src.known[y0:y1, x0:x1],
                          src.known[y0:y1, x0:x1].copy(), origin=(x0, y0))
     dst = src.copy()
-    T.warp_relit_step(src, dst, F, J, region, origin=origin, hessian=H, height=sh)
+    T.warp_relit_step(src, dst, F, J, region, origin=origin, stretch=H, height=sh)
     m = T.identity_map(shape, origin=origin) + F
     normals_w = T.warp_normals(src.normals, m, J + np.eye(2), known=src.known, region=region,
-                               hessian=H, height=sh)
+                               stretch=H, height=sh)
     win = dst.normals[9:31, 12:42]
     assert win[region].tobytes() == normals_w[region].tobytes()
     twin = naive.warp_relit_step_deform({n: getattr(src, n) for n in T.step._BUFFER_NAMES}, F, J,
-                                        region, origin, None, prev_is_color=False, hessian=H,
+                                        region, origin, None, prev_is_color=False, stretch=H,
                                         height=sh)
     np.testing.assert_array_equal(dst.known, twin["known"])
     np.testing.assert_allclose(dst.normals, twin["normals"], atol=2e-6, rtol=0)
@@ -644,3 +651,96 @@ def test_the_demo_relief_has_no_spike_along_the_fixed_arc():
     assert jumps.size > 300
     # the surface's own slope there is below 1.8 (nz > 0.5), plus the membrane's step
     assert jumps.max() < 3.0, jumps.max()
+
+
+# -- the low-passed stretch (transport.Stretch) ----------------------------------------------
+
+
+class _UniformScale:
+    """A field that grows everything by k (DF = (1/k - 1) I): det(DW) = 1/k², s = k."""
+
+    def __init__(self, k):
+        self.k = k
+
+    def evaluate(self, q):
+        q = np.asarray(q, np.float64)
+        J = np.zeros(q.shape[:-1] + (2, 2))
+        J[..., 0, 0] = J[..., 1, 1] = 1.0 / self.k - 1.0
+        return np.zeros_like(q), J
+
+
+def test_the_stretch_of_a_uniform_scale_is_its_factor_and_flat():
+    st = T.Stretch(_UniformScale(2.0), (3, 5, 40, 30), 900)
+    got = st.sample((3, 5), (25, 37))
+    assert np.allclose(got[..., 0], 0.5, rtol=0, atol=1e-12)
+    assert np.abs(got[..., 1:]).max() < 1e-12
+    assert st.sigma == pytest.approx(T.depth.STRETCH_SIGMA * 30.0)
+
+
+def test_the_stretch_is_the_gaussian_low_pass_of_log_s_and_its_gradient(field):
+    """Against the plain Gaussian mean of log s over a fine lattice (naive.smoothed_log_s),
+    value and gradient (central differences of the plain mean), at pixels of the window."""
+    window = (-20, -25, 30, 20)
+    area = 40 * 40  # σ = 1.6 px
+    st = T.Stretch(field, window, area)
+    got = st.sample(window[:2], (window[3] - window[1], window[2] - window[0]))
+    rng = np.random.default_rng(3)
+    rr = rng.integers(0, got.shape[0], 12)
+    cc = rng.integers(0, got.shape[1], 12)
+    pts = np.stack([cc + window[0], rr + window[1]], 1).astype(np.float64)
+    want = naive.smoothed_log_s(field, pts, st.sigma)
+    e = 0.25
+    gx = (naive.smoothed_log_s(field, pts + [e, 0], st.sigma) - naive.smoothed_log_s(field, pts - [e, 0], st.sigma)) / (2 * e)
+    gy = (naive.smoothed_log_s(field, pts + [0, e], st.sigma) - naive.smoothed_log_s(field, pts - [0, e], st.sigma)) / (2 * e)
+    val = -np.log(got[rr, cc, 0])
+    scale = np.abs(want).max()
+    assert scale > 0.01  # the field stretches there
+    # the lattice (σ/2) and its Catmull-Rom reading against the plain mean
+    assert np.abs(val - want).max() < 0.01 * scale, np.abs(val - want).max()
+    gscale = np.abs(np.r_[gx, gy]).max()
+    assert np.abs(got[rr, cc, 1] - gx).max() < 0.05 * gscale
+    assert np.abs(got[rr, cc, 2] - gy).max() < 0.05 * gscale
+
+
+def test_the_stretch_gives_a_tile_the_bits_of_the_window_and_of_a_wider_window(field):
+    window = (-20, -25, 30, 20)
+    st = T.Stretch(field, window, 1600)
+    whole = st.sample(window[:2], (45, 50))
+    for (x0, y0, h, w) in [(-20, -25, 7, 9), (0, 3, 17, 30), (29, 19, 1, 1)]:
+        part = st.sample((x0, y0), (h, w))
+        r0, c0 = y0 - window[1], x0 - window[0]
+        assert part.tobytes() == whole[r0:r0 + h, c0:c0 + w].tobytes()
+    # the lattice is anchored at picture pixel (0, 0): a window that holds this one reads the
+    # same values at the same pixels (a band's wider window, a tile's)
+    wider = T.Stretch(field, (-31, -40, 44, 26), 1600).sample((-20, -25), (45, 50))
+    assert wider.tobytes() == whole.tobytes()
+    with pytest.raises(InputError, match=r"outside the stretch's window"):
+        st.sample((25, 0), (5, 10))
+
+
+def _largest_neighbour_angle(n):
+    n = np.asarray(n, np.float64)
+    ok = np.linalg.norm(n, axis=-1) > 0.5
+    out = np.zeros(n.shape[:2])
+    for a, b, oa, ob, sl in [(n[:, :-1], n[:, 1:], ok[:, :-1], ok[:, 1:], (slice(None), slice(0, -1))),
+                             (n[:-1], n[1:], ok[:-1], ok[1:], (slice(0, -1), slice(None)))]:
+        ang = np.degrees(np.arccos(np.clip((a * b).sum(-1), -1, 1)))
+        out[sl] = np.maximum(out[sl], np.where(oa & ob, ang, 0.0))
+    return out
+
+
+def test_scale_has_no_cone_at_the_skeleton_ends_of_the_demo():
+    """det(DW) has a sharp minimum at the demo skeleton's start (between two samples 3.7 px
+    apart): with the exact ∇s, ρ ∇s drew a cone there (9.3° between neighbouring normals;
+    keep 0.9°). With the low-passed stretch (σ = STRETCH_SIGMA √area(Ω)) it is 3.4°: within a
+    small factor of keep's."""
+    from rgbnwarp import demo
+    from rgbnwarp.pipeline import warp
+
+    scene, _ = demo.render_scene()
+    sk = demo.demo_sketch()
+    start = (slice(110, 135), slice(160, 181))  # around the skeleton's first sample (168, 122)
+    keep = _largest_neighbour_angle(warp(scene, sk, depth="keep").warped_normals)[start].max()
+    scale = _largest_neighbour_angle(warp(scene, sk, depth="scale").warped_normals)[start].max()
+    assert 0.3 < keep < 2.0
+    assert scale < 4.0 * keep, (scale, keep)  # (exact ∇s: 10x)

@@ -86,13 +86,14 @@ RELIEF_SOLVER = "multigrid"
 sparse factorisation's heights within about 1e-4 px in a fraction of its time
 (benchmarks/README.md, 2026-12-24, depth2)."""
 
-STRETCH_SIGMA = 0.04
+STRETCH_SIGMA = 0.025
 """σ of the Gaussian that low-passes ``log s`` (:class:`Stretch`), as a fraction of √area(Ω).
 det(DW) has a sharp extremum at each skeleton end (on the demo it falls from 1.05 to 0.63
-between two samples 3.7 px apart): ρ ∇s swings there and the exact model draws a cone (9.3°
-between neighbouring normals, keep 0.9°). At 0.04 √area that is 2°, the exact model's normals
-move 0.35° on average, and every truth stays within 0.003 (benchmarks/README.md, 2026-12-24,
-pinch2)."""
+between two samples 3.7 px apart): ρ ∇s swings there and the exact model drew a cone (9.3°
+between neighbouring normals, keep 0.9°). The larger σ, the flatter the cone (0.02: 4.2°,
+0.025: 3.4°, 0.04: 2.0°) but the further from the exact model where it is the truth: the
+pushed dome's error is 0.00298 at 0.025 and 0.00304 at 0.03, over the 0.003 every mode keeps
+on its own truth (benchmarks/README.md, 2026-12-24, pinch2)."""
 
 STRETCH_NODES = 1 << 16
 """Most lattice nodes a :class:`Stretch` evaluates the field at: its spacing is σ/2, or wider
@@ -551,17 +552,23 @@ class Stretch:
         iy, wy, dy = _catmull_rom((y0 + np.arange(h)) / hl)
         ix -= self._node0[0] + 1
         iy -= self._node0[1] + 1
-        L = self._lattice
-        v = np.zeros((h, w))
-        gx = np.zeros((h, w))
-        gy = np.zeros((h, w))
-        for a in range(4):
-            rows = L[iy + a]
-            for b in range(4):
-                vals = rows[:, ix + b]
-                v += (wy[a][:, None] * wx[b][None, :]) * vals
-                gx += (wy[a][:, None] * dx[b][None, :]) * vals
-                gy += (dy[a][:, None] * wx[b][None, :]) * vals
+        # separable: along x on the lattice rows the pixels read, then along rows (each value
+        # the same sums in the same order for a tile as for the window)
+        L = self._lattice[iy[0]:iy[-1] + 4]
+        iy -= iy[0]
+        ax = wx[0][None, :] * L[:, ix]
+        dxl = dx[0][None, :] * L[:, ix]
+        for b in range(1, 4):
+            vals = L[:, ix + b]
+            ax += wx[b][None, :] * vals
+            dxl += dx[b][None, :] * vals
+        v = wy[0][:, None] * ax[iy]
+        gx = wy[0][:, None] * dxl[iy]
+        gy = dy[0][:, None] * ax[iy]
+        for a in range(1, 4):
+            v += wy[a][:, None] * ax[iy + a]
+            gx += wy[a][:, None] * dxl[iy + a]
+            gy += dy[a][:, None] * ax[iy + a]
         out = np.empty((h, w, 3))
         out[..., 0] = np.exp(-v)
         out[..., 1] = gx / hl
