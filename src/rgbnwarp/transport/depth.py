@@ -13,8 +13,10 @@ its shading). Its gradient, with ``p = ∇P`` and g = ∇z read at W,
 
     ∇z* = p + (s · (g − p) − (s − 1) ∇m) · DW + ρ · ∇s,     ∇s = −s ∇det(DW) / (2 det(DW)),
 
-needs the second derivatives of the field (``∇det``; :meth:`rgbnwarp.field.HBRBFField.hessian`)
-and the height itself (integrated from the step's source normals with
+takes s from a low-passed stretch (:class:`Stretch`: ``log s`` smoothed by a Gaussian of
+σ = :data:`STRETCH_SIGMA` · √area(Ω) on one lattice over the step's window, from DF alone, and
+read with its analytic gradient; exact where the stretch is uniform, and without the cone the
+exact ``∇s`` draws at a skeleton's end) and the height itself (integrated from the step's source normals with
 :func:`rgbnwarp.light.height_from_normals`, the project's one integrator). The compiled rule is
 ``transport._kernels.warp_normal_scale``, in the homogeneous form of the paper's rule: the
 normal times ``n_z / s``, which needs no division by ``n_z``, so silhouettes (``n_z = 0``) stay
@@ -42,11 +44,12 @@ Choices (docs/depth.md gives the measurements):
   :data:`HEIGHT_MARGIN` pixels (what W reads: Λ maps onto Ω), read at W from Ω's known pixels
   only; the same box for a tiled and an untiled step, so both give the same bits. A read
   outside it, or with less than half its bilinear weight on those pixels, has no relief.
-- **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) in s and ∇s, so a fold
-  gives finite normals (it is reported and warned about as in ``keep``).
+- **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) before the low-pass, so
+  a fold gives finite normals (it is reported and warned about as in ``keep``).
 
 Public: :data:`DEPTH_MODES`, :data:`MIN_DET`, :data:`HEIGHT_MARGIN`, :data:`RELIEF_PIXELS`,
-:class:`SourceHeight`, :func:`source_height`, :func:`height_box`.
+:data:`STRETCH_SIGMA`, :class:`SourceHeight`, :class:`Stretch`, :func:`source_height`,
+:func:`height_box`.
 
 Conventions: pixel (x, y) = (column, row), y down; heights in pixels toward the viewer;
 ``∂z/∂x = −n_x/n_z``, ``∂z/∂row = +n_y/n_z`` (normals in the OpenGL frame, y up).
