@@ -490,6 +490,26 @@ def _edit_options(args):
                           if getattr(args, k) is not None})
 
 
+def _edit_files_said(session):
+    """What `rgbnwarp edit` tells the terminal at start: the files it will write, the autosave it restored."""
+    lines = []
+    auto = session.autosave_path
+    if session.restored_from:
+        lines.append(f"restored unsaved work from {session.restored_from} (newer than "
+                     + (f"{session.sketch_path}" if session.sketch_path and session.sketch_path.exists()
+                        else "the sketch file") + "); Save keeps it")
+    if session.sketch_path is not None:
+        lines.append(f"Save writes {session.sketch_path.resolve()}; unsaved work is autosaved to "
+                     f"{auto.resolve()}")
+    elif auto is not None:
+        lines.append(f"no sketch file (--sketch): Save downloads the sketch; unsaved work is autosaved "
+                     f"to {auto.resolve()}")
+    elif session.rgbn is not None:
+        lines.append("no sketch file (--sketch): Save downloads the sketch; unsaved work is kept while "
+                     "the editor runs")
+    return lines
+
+
 def _run_edit(args) -> int:
     from pathlib import Path
 
@@ -506,6 +526,8 @@ def _run_edit(args) -> int:
                          "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
+    from .server.session import sketch_file_problem
+
     sketch_path = args.sketch
     files = None
     normals_y = args.normals_y or "up"
@@ -516,21 +538,27 @@ def _run_edit(args) -> int:
                                normals=args.normals, mask=args.mask, sketch=args.sketch)
         files = found.as_dict()
         sketch_path = found.sketch
+        if sketch_path is None and args.folder and Path(args.folder).is_dir():
+            # a folder without a sketch: Save writes FOLDER/sketch.json (the one the folder is read with)
+            sketch_path = Path(args.folder) / "sketch.json"
         normals_y = args.normals_y or found.normals_y or "up"
     if sketch_path:
-        # Save writes the sketch back here: never over a picture or one of the inputs
+        # Save writes the sketch back here: never over a picture, an input or any other file
+        flag = "--sketch " if args.sketch else ""
         suffix = Path(sketch_path).suffix.lower()
-        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv", ".ora"):
-            raise InputError(f"edit: --sketch {sketch_path}: is a {suffix[1:].upper()} file, and "
+        if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv",
+                      ".webp", ".bmp", ".gif", ".ora"):
+            raise InputError(f"edit: {flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
         pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
         for item in pictures.values():
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
-                raise InputError(f"edit: --sketch {sketch_path}: is also the input {item}; Save "
+                raise InputError(f"edit: {flag}{sketch_path}: is also the input {item}; Save "
                                  "would replace it; give another sketch file")
-        if Path(sketch_path).exists() and not Path(sketch_path).is_file():
-            raise InputError(f"edit: --sketch {sketch_path}: is not a regular file; give a .json file")
+        problem = sketch_file_problem(sketch_path)
+        if problem:
+            raise InputError(f"edit: {flag}{problem}")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, options=_edit_options(args))
     try:
@@ -545,6 +573,8 @@ def _run_edit(args) -> int:
     except BaseException:
         session.close()
         raise
+    for line in _edit_files_said(session):
+        print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:
         return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser,
                      allow_hosts=args.allow_host)
@@ -858,6 +888,11 @@ def _warp_summary(res, out, written) -> str:
                      f"shininess {res.lighting.shininess:.3g}"
                      + ("" if res.lighting.color is None
                         else ", colour " + ",".join(f"{v:.3g}" for v in res.lighting.color)))
+    if getattr(res, "new_lighting", None) is not None:
+        az, el = res.new_lighting.azimuth_elevation
+        lines.append(f"new light: azimuth {az:.1f} deg, elevation {el:.1f} deg"
+                     + (" (the sketch's new_light; --light overrides it)"
+                        if rep.get("new_light_from") == "sketch" else ""))
     min_det = rep.get("min_det")
     lines.append(f"samples: {rep['n_values']} ({rep['n_hermite']} Hermite); smallest det(DW) "
                  f"{'n/a' if min_det is None else f'{min_det:.3g}'}; folded pixels "

@@ -48,7 +48,8 @@ Modes
 - *relit* (default): an RGBN image, relit under the estimated light.
 - *colour-only*: a plain picture (no albedo/normals) or ``relight=False``:
   the same C¹ field warps the colours only.
-- *global*: ``light=(azimuth, elevation)`` (or a direction): the known region (all of it, or
+- *global*: ``light=(azimuth, elevation)`` (or a direction; else the sketch's ``new_light``,
+  which the editor's light widget sets): the known region (all of it, or
   the mask's) is relit under a new light (of the estimated light's colour, or
   ``light_color``), with the same material and the residue split carried over
   (:func:`rgbnwarp.light.split_residue`); the rest of a masked picture is kept. The new light casts shadows over the surface
@@ -684,7 +685,9 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     relit = bool(relit and opt.relight)
     n = int(shape[0]) * int(shape[1])
     extra = n * (LOAD_BYTES_PER_PIXEL["relit" if relit else "colour"] + SAVE_BYTES_PER_PIXEL)
-    return _guard_memory(None, as_sketch(sketch), relit, opt.tile, opt.memory_limit, opt.light,
+    sketch = as_sketch(sketch)
+    light = opt.light if opt.light is not None else (sketch.new_light if relit else None)
+    return _guard_memory(None, sketch, relit, opt.tile, opt.memory_limit, light,
                          shape=shape, inputs=extra, depth=opt.depth)
 
 
@@ -696,6 +699,29 @@ def _light_changes(lighting, new_dir):
 
     new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
     return SH.light_change_carry(lighting, new) != (1.0, 1.0)
+
+
+def _sketch_new_light(opt, sketch, rgbn):
+    """The options with the sketch's ``new_light`` when they give none; and where the new light
+    comes from (``"options"``, ``"sketch"`` or None).
+
+    An explicit ``light=`` (the CLI's ``--light``) wins over the sketch's. A
+    colour-only warp cannot relight: the sketch's light is then left out, with
+    a warning (an explicit ``light=`` is refused by :func:`warp` instead).
+    """
+    if opt.light is not None:
+        return opt, "options"
+    if sketch.new_light is None:
+        return opt, None
+    if not (opt.relight and rgbn.has_normals):
+        import warnings
+
+        from .errors import RGBNWarpWarning
+
+        warnings.warn("the sketch's new_light is not used: a colour-only warp (no albedo and normals, "
+                      "or relight=False) cannot relight", RGBNWarpWarning, stacklevel=3)
+        return opt, None
+    return WarpOptions.build(opt, light=tuple(float(v) for v in sketch.new_light)), "sketch"
 
 
 def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_split=None,
@@ -715,7 +741,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         Light and material to relight with; default: estimated from the
         sketch's strokes.
     progress : callable, optional
-        Called with a short text as each stage starts.
+        Called with a short text as each stage starts (an exception it raises,
+        e.g. to cancel, stops the warp there and reaches the caller).
     initial_split : (H, W, 12) float32 array, optional
         :func:`rgbnwarp.light.split_residue` of this picture under
         ``lighting``, for a caller that warps one picture under one light many
@@ -756,6 +783,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     h, w = rgbn.shape
     S.validate(sketch, (h, w))
     _check_lengths(opt, (h, w))
+    opt, new_light_from = _sketch_new_light(opt, sketch, rgbn)
     if initial_split is not None and lighting is None:
         raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
@@ -871,6 +899,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
+        "new_light_from": new_light_from,
         "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict(),
@@ -956,17 +985,9 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
     win = (y1 - y0, x1 - x0)
     gstep = opt.field_step if opt.field_step is not None else auto_field_step(win[0] * win[1],
                                                                               opt.exact_pixels)
-    gamma_full = cons.uncovered  # Γ = Ω − Λ (already without Λ)
-    if band is not None:
-        # the object's near field just outside its old outline (its soft rim, the start of its
-        # contact shadow) moves with it, carried by the layer beyond L: its old place is
-        # uncovered too, and refilled from the background beyond it
-        arc = cons.curves.roi if closed else cons.curves.moving_arc
-        near = C.near_field(arc, cons.curves.target, cons.source_region, region_full,
-                            closed=closed)
-        if near is not None:
-            gamma_full = gamma_full.copy()
-            gamma_full[near] = True
+    # Γ = Ω − Λ, and with a band the object's old near field (its soft rim, the start of its
+    # contact shadow), which the layer beyond L carries: refilled from the background beyond it
+    gamma_full = C.uncovered_area(cons, soft=band is not None)
     need = _pad_box((x0, y0, x1, y1), seam_pad, (h, w))
     if gamma_full.any():
         need = _union(need, _pad_box(mask_box(gamma_full), fill_pad, (h, w)))
@@ -1177,13 +1198,30 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
         if not relit_mode:
             layer.blend(color, layer.color, (bx, by))
         else:
-            # the colour warp as colour-only mode's; the relit picture only over what is not
-            # known: a blended pixel's buffers could not relight it, so a later step takes it
-            # as a picture (known False), as it does the background (a new light relights the
-            # layer itself at the end: _relight_layers); where the mask says object lies
-            # under the band it stays hard
+            # the colour warp as colour-only mode's; over what is not known the relit picture
+            # is blended as a picture (known False: a later step takes it as one; a new light
+            # relights the layer itself at the end: _relight_layers)
             flat = layer.flat((bx, by), box[2] - box[0])
-            layer.blend_relit(color, state.buf.result, state.buf.known.reshape(-1)[flat], (bx, by))
+            # over object (both the layer and the picture under it known) the relit result is
+            # blended too, and the buffers with it, their split made to relight them to it
+            # (compose.object_band): later steps and a new light keep the soft edge
+            from .compose.object_band import blend_object_band, object_band_pixels
+
+            under_known = state.buf.known.reshape(-1)[flat]
+            over_object = object_band_pixels(layer, under_known)
+            at = flat[over_object]
+            under = state.buf.result.reshape(-1, 3)[at]
+            layer.blend_relit(color, state.buf.result, under_known & ~over_object, (bx, by))
+            # over object the coverage blend alone (no carried shading: the buffers carry
+            # the layer's shading there, and the carry's gain drew the band's staircase again)
+            a = layer.alpha[over_object, None]
+            state.buf.result.reshape(-1, 3)[at] = (a * layer.result[over_object]
+                                                   + (np.float32(1.0) - a) * under)
+            _, split_values = blend_object_band(layer, state.buf, state.split, state.lighting,
+                                                (bx, by))
+            if state.split is None and split_values.size:  # (transported_split writes them)
+                state.split_patches.append((layer.rows[over_object], layer.cols[over_object],
+                                            split_values))
             if layer.buffers is not None:
                 layer.release()
                 state.layers.append(layer)
@@ -1327,6 +1365,7 @@ class _WarpState:
         # block by block); ``split_recipe`` says how transported_split makes it again
         self.keep_split = keep_split
         self.split_recipe = None
+        self.split_patches = []  # (rows, cols, split) of blended band pixels (compose.object_band)
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
@@ -1474,6 +1513,9 @@ class _WarpState:
         split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
                                  hessian=hessian)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
+        bx, by = self.origin
+        for rows, cols, values in self.split_patches:  # the band blended over the object
+            split[rows - by, cols - bx] = values
         return split
 
     def snapshot(self):

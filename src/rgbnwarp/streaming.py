@@ -258,6 +258,10 @@ def band_take(state, layer, held, relit, split=None):
     buf = state.buf
     layer.color[sel] = _rows_of(buf.color).take(flat, axis=0)
     layer.result[sel] = _rows_of(buf.result).take(flat, axis=0)
+    # the layer's buffers too: where the band lies over object they are blended (compose.object_band)
+    from .compose.object_band import BUFFERS, record_layer_buffers
+
+    record_layer_buffers(layer, sel, {n: _rows_of(getattr(buf, n)).take(flat, axis=0) for n in BUFFERS})
     if layer.buffers is not None:
         # (global mode: what relights the layer under the new light at the end)
         b = layer.buffers
