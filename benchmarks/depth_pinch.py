@@ -5,11 +5,14 @@ Measures, with the step's own fitted field evaluated exactly at every pixel and 
 
 - the skeleton's start (the cone-like dimple of the relit demo), with log s exact and
   low-passed (Gaussian, sigma a fraction of sqrt(area of the ROI)), and keep's for reference;
-- the fixed arc's staircase pixel (156, 129), the relief read there.
+- the fixed arc's staircase pixel (156, 129), the relief read there;
+- with ``--built``: the pipeline's own scale normals (the low-passed stretch,
+  ``transport.Stretch``) at the skeleton's start for several ``STRETCH_SIGMA``, and keep's
+  (2026-12-24, helper pinch2).
 
 Usage::
 
-    python benchmarks/depth_pinch.py
+    python benchmarks/depth_pinch.py [--built [FRACTION ...]]
 
 Conventions: pixel (x, y) = (column, row), y down; normals in the OpenGL frame.
 """
@@ -106,5 +109,46 @@ def run():
     print(f"relief read at the staircase pixel (156, 129): {rel[129 - Y0, 156 - X0]:.2f} px")
 
 
+def _neighbour_angles(n):
+    n = np.asarray(n, np.float64)
+    ok = np.linalg.norm(n, axis=-1) > 0.5
+    out = np.zeros(n.shape[:2])
+    for sl, a, b, oa, ob in [((slice(None), slice(0, -1)), n[:, :-1], n[:, 1:], ok[:, :-1], ok[:, 1:]),
+                             ((slice(0, -1), slice(None)), n[:-1], n[1:], ok[:-1], ok[1:])]:
+        ang = np.degrees(np.arccos(np.clip((a * b).sum(-1), -1, 1)))
+        out[sl] = np.maximum(out[sl], np.where(oa & ob, ang, 0.0))
+    return out
+
+
+def built(fractions):
+    """The pipeline's normals (demo, one step) at the skeleton's start: keep, and scale for
+    each STRETCH_SIGMA in ``fractions``."""
+    import warnings
+
+    from rgbnwarp.pipeline import warp
+
+    scene, _ = demo.render_scene()
+    sk = demo.demo_sketch()
+    start = (slice(110, 135), slice(160, 181))
+    kept = D.STRETCH_SIGMA
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        print(f"{'normals (pipeline, demo)':40s} | largest neighbour angle at the skeleton start")
+        n = warp(scene, sk, depth="keep").warped_normals
+        print(f"{'keep':40s} | {_neighbour_angles(n)[start].max():.2f}")
+        try:
+            for fr in fractions:
+                D.STRETCH_SIGMA = fr
+                n = warp(scene, sk, depth="scale").warped_normals
+                print(f"{'scale, STRETCH_SIGMA = %.3f' % fr:40s} | {_neighbour_angles(n)[start].max():.2f}")
+        finally:
+            D.STRETCH_SIGMA = kept
+
+
 if __name__ == "__main__":
-    run()
+    import sys
+
+    if len(sys.argv) > 1 and sys.argv[1] == "--built":
+        built([float(v) for v in sys.argv[2:]] or [0.01, 0.02, 0.025, 0.03, 0.04, 0.06])
+    else:
+        run()
