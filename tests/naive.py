@@ -207,6 +207,22 @@ def smoothed_log_s(field, points, sigma, step=0.5):
     return out
 
 
+def stretch_sample(lattice, ix, wx, dx, iy, wy, dy, hl):
+    """Twin of ``transport._kernels.stretch_sample_kernel``: the Catmull-Rom spline through
+    ``lattice`` and its gradient at the pixels (rows iy, columns ix; 4 taps each, weights
+    (h, 4) / (w, 4)), as (exp(-v), dv/dx, dv/drow) (h, w, 3), plainly."""
+    v = np.zeros((len(iy), len(ix)))
+    gx = np.zeros_like(v)
+    gy = np.zeros_like(v)
+    for a in range(4):
+        for b in range(4):
+            t = lattice[np.ix_(iy + a, ix + b)]
+            v += wy[:, a, None] * wx[None, :, b] * t
+            gx += wy[:, a, None] * dx[None, :, b] * t
+            gy += dy[:, a, None] * wx[None, :, b] * t
+    return np.stack([np.exp(-v), gx / hl, gy / hl], -1)
+
+
 def scale_normals(n, jac, stretch, relief, base, bend=None):
     """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
     with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the

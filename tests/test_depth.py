@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import naive
+from rgbnwarp import _parallel
 from rgbnwarp import transport as T
 from rgbnwarp.errors import InputError
 from rgbnwarp.field import HBRBFField, _kernels
@@ -700,6 +701,25 @@ def test_the_stretch_is_the_gaussian_low_pass_of_log_s_and_its_gradient(field):
     gscale = np.abs(np.r_[gx, gy]).max()
     assert np.abs(got[rr, cc, 1] - gx).max() < 0.05 * gscale
     assert np.abs(got[rr, cc, 2] - gy).max() < 0.05 * gscale
+
+
+def test_the_stretch_kernel_matches_its_numpy_twin(field):
+    from rgbnwarp.transport import _kernels as K
+    from rgbnwarp.transport.depth import _catmull_rom
+
+    st = T.Stretch(field, (-20, -25, 30, 20), 1600)
+    lat = st._lattice
+    rng = np.random.default_rng(5)
+    x = np.sort(rng.uniform(0, (lat.shape[1] - 3) * st.spacing, 13))
+    y = np.sort(rng.uniform(0, (lat.shape[0] - 3) * st.spacing, 11))
+    ix, wx, dx = _catmull_rom(x / st.spacing)
+    iy, wy, dy = _catmull_rom(y / st.spacing)
+    args = (lat, ix, np.stack(wx, 1), np.stack(dx, 1), iy, np.stack(wy, 1), np.stack(dy, 1), st.spacing)
+    want = naive.stretch_sample(*args)
+    for kernel in (K.stretch_sample_kernel, _parallel.serial(K.stretch_sample_kernel)):
+        got = np.empty((11, 13, 3))
+        kernel(*args, got)
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
 
 
 def test_the_stretch_gives_a_tile_the_bits_of_the_window_and_of_a_wider_window(field):

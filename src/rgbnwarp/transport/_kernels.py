@@ -516,3 +516,36 @@ def read_box_kernel(F, region, x0, y0, h, w, rows):
         rows[r, 1] = bx_
         rows[r, 2] = ay
         rows[r, 3] = by_
+
+
+# -- depth: the low-passed stretch read at pixels (transport.depth.Stretch) ---------------
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def stretch_sample_kernel(lat, ix, wx, dx, iy, wy, dy, hl, out):
+    """out[r, c] = (exp(-v), d v/dx, d v/drow) of the Catmull-Rom spline v through the
+    lattice ``lat`` (ny, nx) at output pixel (r, c): taps lat[iy[r] + a, ix[c] + b] (a, b in
+    0..3) with the weights wx[c, b] wy[r, a] (value), dx[c, b] wy[r, a] and wx[c, b] dy[r, a]
+    (the derivatives per lattice step, divided by the spacing ``hl``). Along x first, then
+    along rows, each pixel alone: a tile's pixels get the window's bits."""
+    h, w = out.shape[0], out.shape[1]
+    for r in nb.prange(h):
+        j = iy[r]
+        for c in range(w):
+            i = ix[c]
+            v = 0.0
+            gx = 0.0
+            gy = 0.0
+            for a in range(4):
+                sv = 0.0
+                sd = 0.0
+                for b in range(4):
+                    t = lat[j + a, i + b]
+                    sv += wx[c, b] * t
+                    sd += dx[c, b] * t
+                v += wy[r, a] * sv
+                gx += wy[r, a] * sd
+                gy += dy[r, a] * sv
+            out[r, c, 0] = np.exp(-v)
+            out[r, c, 1] = gx / hl
+            out[r, c, 2] = gy / hl

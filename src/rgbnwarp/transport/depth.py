@@ -555,25 +555,11 @@ class Stretch:
         iy, wy, dy = _catmull_rom((y0 + np.arange(h)) / hl)
         ix -= self._node0[0] + 1
         iy -= self._node0[1] + 1
-        # separable: along x on the lattice rows the pixels read, then along rows (each value
-        # the same sums in the same order for a tile as for the window)
-        L = self._lattice[iy[0]:iy[-1] + 4]
-        iy -= iy[0]
-        ax = wx[0][None, :] * L[:, ix]
-        dxl = dx[0][None, :] * L[:, ix]
-        for b in range(1, 4):
-            vals = L[:, ix + b]
-            ax += wx[b][None, :] * vals
-            dxl += dx[b][None, :] * vals
-        v = wy[0][:, None] * ax[iy]
-        gx = wy[0][:, None] * dxl[iy]
-        gy = dy[0][:, None] * ax[iy]
-        for a in range(1, 4):
-            v += wy[a][:, None] * ax[iy + a]
-            gx += wy[a][:, None] * dxl[iy + a]
-            gy += dy[a][:, None] * ax[iy + a]
+        from .. import _parallel
+        from . import _kernels as K
+
         out = np.empty((h, w, 3))
-        out[..., 0] = np.exp(-v)
-        out[..., 1] = gx / hl
-        out[..., 2] = gy / hl
+        _parallel.run(K.stretch_sample_kernel, self._lattice, ix, np.ascontiguousarray(np.stack(wx, 1)),
+                      np.ascontiguousarray(np.stack(dx, 1)), iy, np.ascontiguousarray(np.stack(wy, 1)),
+                      np.ascontiguousarray(np.stack(dy, 1)), float(hl), out)
         return out
