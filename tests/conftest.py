@@ -16,6 +16,16 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
+# A clean checkout compiles every kernel during the run: the first-run compile lines would land
+# in the outputs the tests compare (the tests of those lines turn them back on).
+os.environ.setdefault("RGBNWARP_COMPILE_NOTES", "0")
+
+
+@pytest.fixture
+def compile_notes(monkeypatch):
+    """The compile lines on, as a user's first run prints them."""
+    monkeypatch.setenv("RGBNWARP_COMPILE_NOTES", "1")
+
 
 def find_data_dir():
     """Return the DiLiGenT data folder, or None when it is absent."""

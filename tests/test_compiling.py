@@ -59,7 +59,7 @@ def _wait_for(out, seconds=10.0):
     return out.getvalue()
 
 
-def test_the_note_names_the_stage_once_compiling_passes_the_limit(monkeypatch):
+def test_the_note_names_the_stage_once_compiling_passes_the_limit(monkeypatch, compile_notes):
     out = io.StringIO()
     monkeypatch.setattr(_compiling, "STREAM", out)
     monkeypatch.setattr(_compiling, "NOTE_AFTER", 0.05)
@@ -79,7 +79,7 @@ def test_the_note_names_the_stage_once_compiling_passes_the_limit(monkeypatch):
     assert out.getvalue() == ""
 
 
-def test_a_short_compile_says_nothing(monkeypatch):
+def test_a_short_compile_says_nothing(monkeypatch, compile_notes):
     out = io.StringIO()
     monkeypatch.setattr(_compiling, "STREAM", out)
     monkeypatch.setattr(_compiling, "NOTE_AFTER", 0.5)
@@ -91,7 +91,7 @@ def test_a_short_compile_says_nothing(monkeypatch):
     assert 0.0 <= _compiling._spent["field"] < 0.5
 
 
-def test_numba_compiles_reach_the_note(monkeypatch):
+def test_numba_compiles_reach_the_note(monkeypatch, compile_notes):
     import numba
 
     seen = []
@@ -103,7 +103,7 @@ def test_numba_compiles_reach_the_note(monkeypatch):
     assert seen[0] is k and seen[-1] == "end"
 
 
-def test_quiet_and_announced_kernels_keep_the_note_silent(monkeypatch):
+def test_quiet_and_announced_kernels_keep_the_note_silent(monkeypatch, compile_notes):
     out = io.StringIO()
     monkeypatch.setattr(_compiling, "STREAM", out)
     monkeypatch.setattr(_compiling, "NOTE_AFTER", 0.0)
@@ -179,7 +179,7 @@ def test_a_first_run_says_what_it_compiles_and_shares_it_with_a_helper(tmp_path)
 
     if not hasattr(NK, "prolong_add"):
         pytest.skip("the normal-map kernels changed names")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), RGBNWARP_COMPILE_NOTES="1")
     env.pop("NUMBA_DISABLE_JIT", None)
     proc = subprocess.run([sys.executable, "-c", HELPER_RUN], capture_output=True, text=True,
                           env=env, timeout=600, check=False)

@@ -22,6 +22,10 @@ import time
 NOTE_AFTER = 1.0
 """Seconds of compiling after which the line is printed."""
 
+NOTES_ENV = "RGBNWARP_COMPILE_NOTES"
+"""Set to 0 to print no compile line (the test suite does: a first run's compiling would
+otherwise add lines to the output the tests compare)."""
+
 _STAGES = {
     "rgbnwarp.field._kernels": "field",
     "rgbnwarp.transport._kernels": "transport",
@@ -123,6 +127,10 @@ def _say(stage):
 
 def _print(line):
     """One line on stderr (a closed stream: the note is not worth an error)."""
+    import os
+
+    if os.environ.get(NOTES_ENV, "1") == "0":
+        return
     try:
         print(line, file=STREAM or sys.stderr, flush=True)
     except (OSError, ValueError):
