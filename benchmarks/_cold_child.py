@@ -74,7 +74,7 @@ class _Hook(importlib.abc.MetaPathFinder):
 
 def _spelled(args):
     try:
-        from rgbnwarp._compiling import spell
+        from rgbnwarp._shared.compiling import spell
 
         return spell(args)
     except Exception:  # an older rgbnwarp (no _compiling) or an argument the plan cannot spell

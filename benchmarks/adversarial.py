@@ -45,9 +45,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from rgbnwarp import buffers as B  # noqa: E402
+from rgbnwarp import io as B  # noqa: E402
 from rgbnwarp import sketch as S  # noqa: E402
-from rgbnwarp.demo import demo_sketch, render_scene  # noqa: E402
+from rgbnwarp.apps.demo import demo_sketch, render_scene  # noqa: E402
 
 SHAPE = (64, 64)
 TIME_LIMIT = 90.0
@@ -649,7 +649,7 @@ def case_grey_photo_rgb_albedo(tmp):
 
 
 def editor_client(tmp):
-    from rgbnwarp.server import EditorSession, create_app
+    from rgbnwarp.apps.server import EditorSession, create_app
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -734,8 +734,8 @@ def case_editor_second_upload_same_slot(tmp):
 
 
 # == issue 26, helper rel-api: options, parsing, the Python API, the editor server's security ==================
-# (one block; helper rel-io appends another. Each case stands for its class; tests/test_server_security.py and
-# tests/test_input_bounds.py pin the same behaviour.)
+# (one block; helper rel-io appends another. Each case stands for its class; tests/apps/test_server_security.py and
+# tests/warp/test_input_bounds.py pin the same behaviour.)
 
 
 def _http(port, lines, body=b"", timeout=60.0):
@@ -986,7 +986,7 @@ def case_editor_duplicate_key_in_request(tmp):
 @case("silent wrong", kind="editor")
 def case_editor_apply_midtone_only_relights_like_warp(tmp):
     def run(tmp):
-        from rgbnwarp.pipeline import warp
+        from rgbnwarp.warp.run import warp
 
         client, session = editor_client(tmp)
         try:
@@ -1137,7 +1137,7 @@ def _api_case(category, words, expect_error=True):
 
 @_api_case("silent wrong", ["uint8", "srgb_to_linear"])
 def case_api_uint8_array(tmp):
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     rgbn, _ = render_scene(SHAPE)
     return warp((np.clip(rgbn.shaded, 0, 1) * 255).astype(np.uint8), demo_sketch(SHAPE)).report["mode"]
@@ -1145,7 +1145,7 @@ def case_api_uint8_array(tmp):
 
 @_api_case("silent wrong", ["NaN or infinite"])
 def case_api_nan_in_shaded(tmp):
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     rgbn, _ = render_scene(SHAPE)
     shaded = rgbn.shaded.copy()
@@ -1591,7 +1591,7 @@ def case_batch_two_runs_into_one_out(tmp):
         second = subprocess.run(args, cwd=tmp, env=base_env(tmp), capture_output=True, text=True,
                                 timeout=TIME_LIMIT)
         out1, err1 = first.communicate(timeout=TIME_LIMIT)
-        from rgbnwarp.batch import frame_is_complete
+        from rgbnwarp.apps.batch import frame_is_complete
 
         whole = all(frame_is_complete(tmp / "out" / f"f{i:03d}") for i in range(2))
         if not whole:

@@ -3,11 +3,11 @@
 The frames are the demo scene (rendered by the package) at ``--size`` with the
 shading and albedo varied per frame, written as 8-bit PNGs with one sketch for
 all. Every configuration does the same work per frame: load the buffers, run
-``rgbnwarp.pipeline.warp``, write the outputs of ``rgbnwarp warp``.
+``rgbnwarp.warp.warp``, write the outputs of ``rgbnwarp warp``.
 
-- *loop*: :func:`rgbnwarp.batch.process_frame` called frame after frame in
+- *loop*: :func:`rgbnwarp.apps.batch.process_frame` called frame after frame in
   this process (no Dask);
-- *batch, N workers*: :func:`rgbnwarp.batch.run_batch` on a LocalCluster of N
+- *batch, N workers*: :func:`rgbnwarp.apps.batch.run_batch` on a LocalCluster of N
   worker processes (one thread each) started beforehand; its start-up time is
   shown on its own row.
 
@@ -38,10 +38,10 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from _common import format_table, time_median  # noqa: E402
 
-from rgbnwarp import batch as BT  # noqa: E402
-from rgbnwarp import buffers as B  # noqa: E402
+from rgbnwarp.apps import batch as BT  # noqa: E402
+from rgbnwarp import io as B  # noqa: E402
 from rgbnwarp import sketch as S  # noqa: E402
-from rgbnwarp.demo import demo_sketch, render_scene  # noqa: E402
+from rgbnwarp.apps.demo import demo_sketch, render_scene  # noqa: E402
 
 
 def make_frames(root: Path, n, shape):

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbnwarp import buffers
+from rgbnwarp import io as buffers
 from rgbnwarp.capture import SphereCircle, photometric_stereo, resolve_inputs, sphere_light
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -113,8 +113,8 @@ def docs_preview(path):
     import shutil
     import tempfile
 
-    from rgbnwarp.cli import main as cli
-    from rgbnwarp.demo import render_scene
+    from rgbnwarp.apps.cli import main as cli
+    from rgbnwarp.apps.demo import render_scene
 
     rgbn, _ = render_scene()
     lights = []

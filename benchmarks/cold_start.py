@@ -7,7 +7,7 @@ to a new empty folder ("cold": every kernel the command needs is compiled, as on
 install), then again with the folder the cold run filled ("warm": the kernels are loaded from
 Numba's on-disk cache). Wall and CPU seconds (user + system of the child) are medians of
 ``--repeat`` such pairs; on a shared machine the CPU seconds are the steadier figure ("command":
-the command's own process, "helper": the compile helper rgbnwarp._compiling.prepare started
+the command's own process, "helper": the compile helper rgbnwarp._shared.compiling.prepare started
 beside it; their sum is the "CPU s" column). With ``NUMBA_CACHE_DIR`` set Numba reads and
 writes that folder only, never the package's ``__pycache__``: a cold run compiles everything
 whatever the checkout's own cache holds. The second
@@ -44,7 +44,7 @@ CHILD = str(HERE / "_cold_child.py")
 
 LIGHT_CODE = """
 import rgbnwarp
-from rgbnwarp.demo import demo_sketch, render_scene
+from rgbnwarp.apps.demo import demo_sketch, render_scene
 from rgbnwarp.sketch import Sketch
 scene, _ = render_scene()
 res = rgbnwarp.warp(scene, Sketch([], demo_sketch().light), light=(150.0, 40.0))
@@ -53,7 +53,7 @@ assert res.result.shape == scene.shaded.shape
 
 CASES = ("version", "help", "demo", "warp", "warp-global", "capture", "light", "edit")
 PLANNED = ("demo", "warp", "warp-global", "capture", "edit")
-"""The cases whose kernels --record-plans writes into rgbnwarp._kernel_plans (as plans of
+"""The cases whose kernels --record-plans writes into rgbnwarp._shared.kernel_plans (as plans of
 the same name, which the command line picks: see rgbnwarp.cli._plan_name)."""
 
 
@@ -93,7 +93,7 @@ def _first_preview(proc):
     from urllib.parse import parse_qs, urlparse
 
     from rgbnwarp import sketch as S
-    from rgbnwarp.demo import demo_sketch
+    from rgbnwarp.apps.demo import demo_sketch
 
     url = urlparse(proc.stdout.readline().strip())
     token = parse_qs(url.query)["token"][0]
@@ -177,7 +177,7 @@ def main(argv=None):
     root = Path(tempfile.mkdtemp(prefix="rgbnwarp-cold-"))
     if "warp" in cases or "warp-global" in cases:
         # the warp's inputs: the demo's input files, written once with a cache of their own
-        from rgbnwarp.demo import run_demo
+        from rgbnwarp.apps.demo import run_demo
 
         run_demo(root / "demo-inputs")
     runs = {c: {"cold": [], "warm": []} for c in cases}
@@ -262,10 +262,10 @@ def write_plans(path, runs):
     then any kernel the warm run called that the cold run compiled inside another (cost 0)."""
     med = statistics.median
     lines = ['"""Which kernels each command compiles on its first run, in the order it needs them, with',
-             "their argument types and the CPU seconds each took to compile (rgbnwarp._compiling).",
+             "their argument types and the CPU seconds each took to compile (rgbnwarp._shared.compiling).",
              "",
              "Written by ``benchmarks/cold_start.py --record-plans`` (cold runs of the commands);",
-             "``tests/test_compiling.py`` checks that every entry names a kernel the package has.",
+             "``tests/_shared/test_compiling.py`` checks that every entry names a kernel the package has.",
              '"""', "", "PLANS = {"]
     for case, kinds in runs.items():
         order, cost = [], {}

@@ -28,7 +28,7 @@ Run:  .venv/bin/python benchmarks/curves.py [--repeats 15] [--previous /tmp/curv
 
 from __future__ import annotations
 
-import rgbnwarp.constraints._polyline  # noqa: F401 (private helpers under test)
+import rgbnwarp._shared.polyline  # noqa: F401 (private helpers under test)
 import argparse
 import contextlib
 import importlib.util
@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import format_table, time_runs  # noqa: E402
 
 from rgbnwarp import constraints as cv  # noqa: E402
-from rgbnwarp.demo import demo_sketch  # noqa: E402
+from rgbnwarp.apps.demo import demo_sketch  # noqa: E402
 from rgbnwarp.sketch import Step  # noqa: E402
 
 
@@ -173,8 +173,8 @@ def plain_project(curve, q, closed=False):
 def plain_crossings(a, a_closed, b, b_closed, *, same=False):
     from scipy.spatial import cKDTree
 
-    a0, a1 = rgbnwarp.constraints._polyline._segments(a, a_closed)
-    b0, b1 = rgbnwarp.constraints._polyline._segments(b, b_closed)
+    a0, a1 = rgbnwarp._shared.polyline._segments(a, a_closed)
+    b0, b1 = rgbnwarp._shared.polyline._segments(b, b_closed)
     if len(a0) == 0 or len(b0) == 0:
         return []
     la, lb = np.hypot(*(a1 - a0).T), np.hypot(*(b1 - b0).T)
@@ -192,7 +192,7 @@ def plain_crossings(a, a_closed, b, b_closed, *, same=False):
         ia, ib = ia[keep], ib[keep]
     if len(ia) == 0:
         return []
-    ok, pts = rgbnwarp.constraints._polyline._intersect(a0[ia], a1[ia], b0[ib], b1[ib])
+    ok, pts = rgbnwarp._shared.polyline._intersect(a0[ia], a1[ia], b0[ib], b1[ib])
     k = np.flatnonzero(ok)
     k = k[np.lexsort((ib[k], ia[k]))]
     return [(pts[j], int(ia[j]), int(ib[j])) for j in k]

@@ -2,10 +2,10 @@
 decoder's answer, against the earlier reader that watched file descriptor 2.
 
 ``rgbnwarp capture`` reads every photo of a capture (96 for DiLiGenT) through
-:func:`rgbnwarp.buffers.read_raw`. The earlier reader pointed file descriptor 2 at a temporary
+:func:`rgbnwarp.io.read_raw`. The earlier reader pointed file descriptor 2 at a temporary
 file around ``cv2.imread`` and took anything written there as damage (which refused valid
 photos whenever another thread printed); the reader now reads the file, checks its structure
-(:mod:`rgbnwarp._formats`: PNG chunks and CRCs up to IEND, JPEG markers up to EOI, TIFF strips
+(:mod:`rgbnwarp.io._formats`: PNG chunks and CRCs up to IEND, JPEG markers up to EOI, TIFF strips
 inside the file) and decodes the bytes with ``cv2.imdecode``. Three readers are timed on the
 same files in one run (median of ``--repeat`` passes over every photo, after a warm-up):
 
@@ -38,8 +38,8 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import data_folder, format_table  # noqa: E402
 
-from rgbnwarp import buffers as B  # noqa: E402
-from rgbnwarp import _formats as F  # noqa: E402
+from rgbnwarp import io as B  # noqa: E402
+from rgbnwarp.io import _formats as F  # noqa: E402
 
 _LOCK = threading.Lock()
 

@@ -36,8 +36,8 @@ def load(data, obj, photo):
     import light_diligent as LD
 
     from rgbnwarp import sketch as S
-    from rgbnwarp.buffers import RGBNImage
-    from rgbnwarp.pipeline import estimate_light
+    from rgbnwarp.io.image import RGBNImage
+    from rgbnwarp.warp.run import estimate_light
 
     al, nr, rad, sat, _ = LD.load_photo(data / obj, photo)
     mask = np.any(nr != 0, axis=-1)
@@ -117,7 +117,7 @@ def interior(res, erode=3):
 def main(argv=None):
     from _common import data_folder
 
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data")
@@ -166,7 +166,7 @@ def _box(sketch, pad=12):
 
 def _strip(path, panels, zoom, exposure=2.0):
     """input | ... panels side by side, sRGB with ``exposure`` (the photos are dark), zoomed."""
-    from rgbnwarp.buffers import linear_to_srgb8
+    from rgbnwarp.io.colour import linear_to_srgb8
 
     path.parent.mkdir(parents=True, exist_ok=True)
     pic = np.concatenate([linear_to_srgb8(np.clip(exposure * np.asarray(p), 0, 1)) for p in panels], 1)

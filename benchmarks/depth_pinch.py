@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from rgbnwarp import demo
+from rgbnwarp.apps import demo
 from rgbnwarp.constraints import build_constraints
 from rgbnwarp.field import HBRBFField
 from rgbnwarp.transport import depth as D
@@ -125,7 +125,7 @@ def built(fractions):
     each STRETCH_SIGMA in ``fractions``."""
     import warnings
 
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     scene, _ = demo.render_scene()
     sk = demo.demo_sketch()

@@ -33,7 +33,7 @@ sys.path[:0] = [src, bench]
 import rgbnwarp  # this tree's, before pipeline.py puts benchmarks/../src first
 assert os.path.dirname(rgbnwarp.__file__) == os.path.join(src, "rgbnwarp"), rgbnwarp.__file__
 import pipeline as B
-from rgbnwarp.pipeline import WarpOptions, warp
+from rgbnwarp.warp import WarpOptions, warp
 import rgbnwarp.light.shadows as S
 import rgbnwarp.transport.depth as TD
 cases = {}

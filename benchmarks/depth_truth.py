@@ -46,7 +46,7 @@ BAND_PX = 2.5
 
 def lighting():
     from rgbnwarp.light import Lighting
-    from rgbnwarp.pipeline import light_direction
+    from rgbnwarp.warp.options import light_direction
 
     return Lighting(ambient=np.array([0.10, 0.10, 0.11]), direction=light_direction(35.0, 45.0),
                     intensity=0.85, specular=0.35, shininess=40.0)
@@ -117,7 +117,7 @@ class Scene:
     def render(self, on, albedo, normals, light):
         """(RGBN image, coverage) from fine-sample buffers: the object where ``on``, the
         plane elsewhere (normals up)."""
-        from rgbnwarp.buffers import RGBNImage
+        from rgbnwarp.io.image import RGBNImage
 
         p = self.fine_points()
         up = np.zeros(p.shape[:2] + (3,))
@@ -280,7 +280,7 @@ def case(name, radius, light):
 
 def run(radius=40.0, cases=CASES, field_step=None, tile=None, pictures=None, figure=None):
     """Rows (case, truth of, keep, scale, colour-only, band keep, band scale, band colour, px)."""
-    from rgbnwarp import pipeline as P
+    from rgbnwarp import warp as P
 
     light = lighting()
     rows = []
@@ -315,7 +315,7 @@ def _crop_row(name, scene, truth, out, zoom=2):
     """truth | keep | scale | colour-only around the object, and their |error| x8 below."""
     import cv2
 
-    from rgbnwarp.buffers import linear_to_srgb8
+    from rgbnwarp.io.colour import linear_to_srgb8
 
     rx, ry = int(1.32 * scene.R), int(1.15 * scene.R)
     cx, cy = int(round(scene.c[0])), int(round(scene.c[1]))
@@ -349,7 +349,7 @@ def _figure(path, rows):
 def _pictures(folder, name, img, truth, out, where):
     import cv2
 
-    from rgbnwarp.buffers import linear_to_srgb8
+    from rgbnwarp.io.colour import linear_to_srgb8
 
     folder.mkdir(parents=True, exist_ok=True)
     panels = [img.shaded, truth.shaded, out["keep"].result, out["scale"].result, out["keep"].color_warp]

@@ -30,8 +30,8 @@ from _common import format_table, time_median  # noqa: E402
 
 
 def scene(shape):
-    from rgbnwarp.demo import demo_sketch, render_scene
-    from rgbnwarp.pipeline import WarpResult
+    from rgbnwarp.apps.demo import demo_sketch, render_scene
+    from rgbnwarp.warp.result import WarpResult
 
     rgbn, lighting = render_scene(shape)
     sketch = demo_sketch(shape)
@@ -47,7 +47,7 @@ def scene(shape):
 def main():
     import cv2
 
-    from rgbnwarp.buffers import linear_to_srgb8
+    from rgbnwarp.io.colour import linear_to_srgb8
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--big", default="4000x3000", help="WIDTHxHEIGHT of the large scene")

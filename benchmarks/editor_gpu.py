@@ -2,7 +2,7 @@
 
     python benchmarks/editor_gpu.py [--sizes 640x480,2560x1920] [--load 1] [--moves 60]
 
-For each picture size a real editor server (``rgbnwarp.server.latency``'s: its own process, the
+For each picture size a real editor server (``rgbnwarp.apps.server.latency``'s: its own process, the
 demo scene) is driven by Debian's Chromium (its WebGL2 is SwiftShader: the GPU is emulated on the
 CPU) in a 1280x800 window, twice in the same run: the page as it is (the GPU preview) and the
 page with WebGL2 taken away (``getContext('webgl2')`` answers null, so the page falls back on the
@@ -10,7 +10,7 @@ server's 256-px preview). In each:
 
 - **drag**: L's middle handle dragged with the mouse, a move every ``--interval`` ms (as a hand
   does); for each move, the time from the pointer event to the start of the frame after the first
-  painted frame that shows it (the page's own ``ed.latencies``, as ``rgbnwarp.server.latency``
+  painted frame that shows it (the page's own ``ed.latencies``, as ``rgbnwarp.apps.server.latency``
   measures), its median and p90, the page's split of it (``ed.breakdown``), and the updates per
   second: distinct pictures painted during the drag over its duration;
 - **light**: the light widget dragged the same way (global relighting), updates per second;
@@ -44,7 +44,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from rgbnwarp.server import latency as LT  # noqa: E402
+from rgbnwarp.apps.server import latency as LT  # noqa: E402
 
 KINDS = ("gpu", "gpu-auto", "server")
 NAMES = {"gpu": "GPU preview", "gpu-auto": "GPU, half resolution while slow (?gpu_res=auto)",
@@ -202,7 +202,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
-    from rgbnwarp.server.session import DEFAULT_PREVIEW_SIDE
+    from rgbnwarp.apps.server.session import DEFAULT_PREVIEW_SIDE
 
     raw = {}
     for size in args.sizes.split(","):

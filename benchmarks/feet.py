@@ -151,7 +151,7 @@ def family(args):
 
 
 def cost(args):
-    from rgbnwarp.demo import demo_sketch
+    from rgbnwarp.apps.demo import demo_sketch
 
     demo = demo_sketch((240, 320)).steps[0]
     steep, shape, _ = family_step("circle", theta_p=150.0, theta_q=150.0, outward=True)
@@ -176,15 +176,17 @@ def causes(args):
     import contextlib
 
     import rgbnwarp.constraints.build as B
+    import rgbnwarp.constraints.roi as R
 
     @contextlib.contextmanager
-    def patched(name, value):
-        old = getattr(B, name)
-        setattr(B, name, value)
+    def patched(name, value, module=None):
+        module = module or B
+        old = getattr(module, name)
+        setattr(module, name, value)
         try:
             yield
         finally:
-            setattr(B, name, old)
+            setattr(module, name, old)
 
     def reach(fraction):
         # the unit-speed pairing's blend at the feet over `fraction` of the size instead of l/4
@@ -238,7 +240,7 @@ def causes(args):
             L[0], L[-1] = self.loop.at(np.array([self.rp, self.rq]))
             return L
 
-        return patched("_Candidate", type("C", (B._Candidate,), {"_target": target}))
+        return patched("_Candidate", type("C", (R._Candidate,), {"_target": target}), R)
 
     SIZE = [0.0]
     rows = []
@@ -271,7 +273,7 @@ def causes(args):
 
 def _demo_step(theta, shape=(480, 640)):
     """The demo ball's step with L leaving its ROI at ``theta`` degrees (outward bulge)."""
-    from rgbnwarp.demo import demo_sketch
+    from rgbnwarp.apps.demo import demo_sketch
     from rgbnwarp.sketch import Sketch, Step
 
     sk = demo_sketch(shape)
@@ -308,9 +310,9 @@ def pictures(args):
     import cv2
 
     import rgbnwarp.constraints as C
-    from rgbnwarp import pipeline as P
-    from rgbnwarp.buffers import linear_to_srgb8
-    from rgbnwarp.demo import render_scene
+    from rgbnwarp import warp as P
+    from rgbnwarp.io.colour import linear_to_srgb8
+    from rgbnwarp.apps.demo import render_scene
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -18,10 +18,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from rgbnwarp import buffers as B
-from rgbnwarp.demo import demo_sketch, render_scene
-from rgbnwarp.openraster import save_layers
-from rgbnwarp.pipeline import save_result, warp
+from rgbnwarp import io as B
+from rgbnwarp.apps.demo import demo_sketch, render_scene
+from rgbnwarp.io.openraster import save_layers
+from rgbnwarp.io.result import save_result
+from rgbnwarp.warp.run import warp
 
 
 def timed(fn, repeat):

@@ -54,9 +54,9 @@ from light_diligent import angle_deg, data_folder, load_photo, sketched  # noqa:
 from relight_diligent import az_el, rel_mae  # noqa: E402
 
 from rgbnwarp import light as SH  # noqa: E402
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
 from rgbnwarp.errors import RGBNWarpError, RGBNWarpWarning  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.sketch import LightStrokes, Sketch, load as load_sketch  # noqa: E402
 
 OBJECTS = ("ball", "cat", "pot1")

@@ -31,7 +31,7 @@ channel over the mask):
   on the input's own silhouette (mask edge, +-2.5 px); above 1 the new outline is harder
   than the photo's edges.
 
-Options of :class:`rgbnwarp.pipeline.WarpOptions` pass through generically: ``--opt KEY=VALUE``
+Options of :class:`rgbnwarp.warp.WarpOptions` pass through generically: ``--opt KEY=VALUE``
 (repeatable; the value is read as JSON where it parses, else as a string), e.g. ``--opt
 depth=scale --opt fill=ns``.
 
@@ -60,10 +60,11 @@ sys.path.insert(0, str(HERE))
 
 from light_diligent import data_folder, load_photo  # noqa: E402
 
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
 from rgbnwarp.constraints import build_constraints  # noqa: E402
 from rgbnwarp.errors import RGBNWarpWarning  # noqa: E402
-from rgbnwarp.pipeline import WarpOptions, warp  # noqa: E402
+from rgbnwarp.warp.options import WarpOptions  # noqa: E402
+from rgbnwarp.warp.run import warp
 from rgbnwarp.sketch import load as load_sketch  # noqa: E402
 
 #: case -> (object, photo, what the edit is)

@@ -20,7 +20,7 @@ per-pixel step alone.
 Then the relit warp on the ball: one bulge step built around the ball (its right
 side pushed out, left arc fixed) with the strokes above, warped once with the
 ground-truth normals and the least-squares albedo and once with the estimated
-normals and albedo (strokes light), both by ``rgbnwarp.pipeline.warp`` from the
+normals and albedo (strokes light), both by ``rgbnwarp.warp.warp`` from the
 same photo; the table gives the mean absolute difference of the two results
 inside Λ (linear).
 
@@ -49,10 +49,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from _common import data_folder, format_table, time_median  # noqa: E402
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
 from rgbnwarp.constraints import build_constraints  # noqa: E402
 from rgbnwarp.normals import RefineSettings, angular_error, estimate_normals  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.light import Lighting  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402
 from rgbnwarp.sketch import load as load_sketch  # noqa: E402
@@ -216,7 +216,8 @@ PANEL = 150  # picture panel height (pixels)
 def picture(data, photo, results, path):
     """Before/after: photo | silhouette normals | refined | ground truth | their errors | albedo, one row
     per object (light from the strokes; error 0 to ERROR_TOP degrees, viridis)."""
-    from rgbnwarp.buffers import ImageEncoding, linear_to_srgb8, write_image
+    from rgbnwarp.io.colour import ImageEncoding, linear_to_srgb8
+    from rgbnwarp.io.files import write_image
 
     def norm8(n, mask):
         out = np.rint((np.clip(n, -1, 1) + 1) * 127.5).astype(np.uint8)

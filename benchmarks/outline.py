@@ -53,8 +53,9 @@ import outline_scenes as OS  # noqa: E402
 from _common import data_folder  # noqa: E402
 
 from rgbnwarp import constraints as CV  # noqa: E402
-from rgbnwarp.buffers import RGBNImage, linear_to_srgb8  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
+from rgbnwarp.io.colour import linear_to_srgb8
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402
 
 warnings.simplefilter("ignore")

@@ -43,7 +43,7 @@ def _cases():
     sys.path.insert(0, str(HERE))
     import pipeline as BP  # benchmarks/pipeline.py: the Shell case
 
-    from rgbnwarp.demo import render_scene
+    from rgbnwarp.apps.demo import render_scene
     from rgbnwarp.sketch import Sketch, Step
 
     name, n, nh, px = BP.CASES[-1]
@@ -54,7 +54,7 @@ def _cases():
     yield "Shell, global", rgbn, sketch, {"curve_options": opts, "light": (-30.0, 40.0)}
     demo, _ = render_scene()
     base = BP.demo_sketch()
-    cx, cy, r = 140.0, 122.0, 88.0  # the demo ball (rgbnwarp.demo)
+    cx, cy, r = 140.0, 122.0, 88.0  # the demo ball (rgbnwarp.apps.demo)
     t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
     roi = np.stack([cx + (r + 6) * np.cos(t), cy + (r + 6) * np.sin(t)], axis=1)
     L = np.stack([cx + 0.8 * (r + 6) * np.cos(t), cy + (r + 6) * np.sin(t)], axis=1)
@@ -66,7 +66,7 @@ def fill_cpu(rgbn, sketch, kw, repeat):
     """CPU time (median, s) of Γ's fill alone, ``membrane`` and ``telea``, on the inputs the
     warp gives it (the colour warp and the relit result, filled together)."""
     from rgbnwarp import compose as C
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     seen, fill = {}, C.fill_uncovered
 
@@ -95,7 +95,7 @@ def fill_cpu(rgbn, sketch, kw, repeat):
 def measure(repeat):
     """This process's tree: {case: (warp s, {stage: s}, Γ px, band px, warp CPU s, {fill: CPU
     s})}, medians of ``repeat`` after a warm-up."""
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.warp.run import warp
 
     out = {}
     for name, rgbn, sketch, kw in _cases():

@@ -17,8 +17,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 warnings.simplefilter("ignore")
-import rgbnwarp.pipeline as P
-from rgbnwarp.demo import render_scene, demo_sketch
+import rgbnwarp.warp as P
+from rgbnwarp.apps.demo import render_scene, demo_sketch
 import pipeline as BP   # benchmarks/pipeline.py
 
 def h(res):
@@ -53,7 +53,7 @@ data = Path(sys.argv[sys.argv.index("--data") + 1]) if "--data" in sys.argv else
 if (data / "cat").is_dir():
     from rgbnwarp import sketch as S
     import light_diligent as LD
-    from rgbnwarp.buffers import RGBNImage
+    from rgbnwarp.io.image import RGBNImage
     for obj, photo in (("cat", "001"), ("pot1", "020")):
         al, nr, rad, sat, _ = LD.load_photo(data / obj, photo)
         mask = np.any(nr != 0, axis=-1)

@@ -59,8 +59,8 @@ from _common import busy_cores  # noqa: E402
 
 from rgbnwarp import constraints as CV  # noqa: E402
 from rgbnwarp import light as SH  # noqa: E402
-from rgbnwarp.demo import SHAPE, demo_sketch, render_scene  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.apps.demo import SHAPE, demo_sketch, render_scene  # noqa: E402
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, Step  # noqa: E402
 
 # (name, samples, Hermite, pixels) from the paper's Table 1
@@ -136,7 +136,7 @@ def estimate(rgbn, strokes):
 
 def framed(rgbn, factor):
     """The scene inside a frame ``factor`` times as wide and high (unknown outside it)."""
-    from rgbnwarp.buffers import RGBNImage
+    from rgbnwarp.io.image import RGBNImage
 
     h, w = rgbn.shape
     H, W = h * factor, w * factor

@@ -2,10 +2,10 @@
 
     original (with the sketch) | colour-only warp | relit
 
-The scene is the bundled demo's (:func:`rgbnwarp.demo.render_scene`: a glossy, textured ball
+The scene is the bundled demo's (:func:`rgbnwarp.apps.demo.render_scene`: a glossy, textured ball
 rendered with the package's own Blinn–Phong model plus a rim darkening and a bounce light the
 model does not know), rendered larger than the demo, and edited with the demo's sketch scaled to
-that size (:func:`rgbnwarp.demo.demo_sketch`) less its skeleton: the ball's right side bulged,
+that size (:func:`rgbnwarp.apps.demo.demo_sketch`) less its skeleton: the ball's right side bulged,
 the light estimated from the sketch's strokes, as ``rgbnwarp warp`` does. Without the skeleton:
 with it and the default depth model (``depth="scale"``) the relit result shows a pinched spot
 where the skeleton starts (its source and target start 0.02 r apart and then stretch by 1.6x);
@@ -27,8 +27,8 @@ import numpy as np
 
 def make(height=270):
     """Return the picture, (height + 28, 3 * width, 3) uint8 RGB, width = height * 4 / 3."""
-    from rgbnwarp.demo import demo_sketch, render_scene, side_by_side
-    from rgbnwarp.pipeline import warp
+    from rgbnwarp.apps.demo import demo_sketch, render_scene, side_by_side
+    from rgbnwarp.warp.run import warp
 
     shape = (int(height), int(round(height * 4 / 3)))
     rgbn, _ = render_scene(shape)

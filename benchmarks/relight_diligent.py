@@ -52,8 +52,8 @@ sys.path.insert(0, str(HERE.parent / "src"))
 from light_diligent import data_folder, light_colour, load_photo, sketched  # noqa: E402
 
 from rgbnwarp import light  # noqa: E402
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, load as load_sketch  # noqa: E402
 
 OBJECTS = ("ball", "cat", "pot1")

@@ -20,8 +20,8 @@ import relight_diligent as RB  # noqa: E402
 from light_diligent import data_folder, load_photo  # noqa: E402
 
 from rgbnwarp import light  # noqa: E402
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
-from rgbnwarp.pipeline import warp  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
+from rgbnwarp.warp.run import warp  # noqa: E402
 from rgbnwarp.sketch import Sketch, load as load_sketch  # noqa: E402
 
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

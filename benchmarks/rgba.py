@@ -13,9 +13,9 @@ import warnings
 import numpy as np
 
 warnings.simplefilter("ignore")
-from rgbnwarp import pipeline as P  # noqa: E402
-from rgbnwarp.buffers import RGBNImage  # noqa: E402
-from rgbnwarp.demo import demo_sketch, render_scene  # noqa: E402
+from rgbnwarp import warp as P  # noqa: E402
+from rgbnwarp.io.image import RGBNImage  # noqa: E402
+from rgbnwarp.apps.demo import demo_sketch, render_scene  # noqa: E402
 
 
 def main():

@@ -43,8 +43,8 @@ OUTPUTS = ("result", "color_warp", "warped_albedo", "warped_normals", "residue",
 
 def make_inputs(folder: Path, width, height):
     """The demo scene rendered small and upscaled (stored codes) to width x height PNGs."""
-    from rgbnwarp.buffers import save_rgbn
-    from rgbnwarp.demo import render_scene
+    from rgbnwarp.io.rgbn import save_rgbn
+    from rgbnwarp.apps.demo import render_scene
 
     small = (240 * 2, 320 * 2)
     rgbn, _ = render_scene(small)
@@ -62,7 +62,7 @@ def make_inputs(folder: Path, width, height):
 
 def sketches(folder: Path, small, width, height):
     """(small-ROI sketch path, large-ROI sketch path): the demo's, scaled to the big picture."""
-    from rgbnwarp.demo import demo_sketch
+    from rgbnwarp.apps.demo import demo_sketch
     from rgbnwarp.sketch import save
 
     big = demo_sketch((height, width))

@@ -21,7 +21,7 @@ SHAPE = (240, 320)
 
 
 def soft_alpha(mask):
-    """The mask's coverage, softened at the rim (as tests/test_rgba.py makes it)."""
+    """The mask's coverage, softened at the rim (as tests/warp/test_rgba.py makes it)."""
     a = cv2.GaussianBlur(mask.astype(np.float32), (5, 5), 0.8)
     a = np.where(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0, 1.0, a)
     return np.clip(a, 0.0, 1.0).astype(np.float32)
@@ -40,10 +40,10 @@ def pulled_in(sketch):
 
 
 def main():
-    from rgbnwarp import buffers as B
-    from rgbnwarp import pipeline as P
-    from rgbnwarp.buffers import RGBNImage
-    from rgbnwarp.demo import demo_sketch, render_scene
+    from rgbnwarp import io as B
+    from rgbnwarp import warp as P
+    from rgbnwarp.io.image import RGBNImage
+    from rgbnwarp.apps.demo import demo_sketch, render_scene
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "docs" / "rgba.png"))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from rgbnwarp import buffers as B
+from rgbnwarp import io as B
 
 
 def lights_ring(count=24, elevations=(35.0, 55.0, 75.0), seed=3):

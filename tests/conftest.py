@@ -9,11 +9,15 @@ and skips with a clear reason when neither exists.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+# The test files live in tests/<package>/; their shared helpers (naive.py, the scenes)
+# stay here, importable by name from every folder.
+sys.path.insert(0, str(Path(__file__).parent))
 REPO = Path(__file__).resolve().parents[1]
 
 # A clean checkout compiles every kernel during the run: the first-run compile lines would land

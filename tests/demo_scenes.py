@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from rgbnwarp.buffers import RGBNImage
-from rgbnwarp.demo import render_scene
+from rgbnwarp.io.image import RGBNImage
+from rgbnwarp.apps.demo import render_scene
 from rgbnwarp.light import shade
 
 

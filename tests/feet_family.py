@@ -1,5 +1,5 @@
 """Open Ls that leave the ROI at a chosen angle (issue 25, "no folds at L's feet"), shared by
-tests/test_feet.py and benchmarks/feet.py, and the pipeline's own measure of folds.
+tests/constraints/test_feet.py and benchmarks/feet.py, and the pipeline's own measure of folds.
 
 An L of the family starts on the ROI at P, leaves it at ``theta_p`` degrees from the ROI's
 tangent toward the moving arc (turned out of the ROI for an outward bulge, into it for an
@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from rgbnwarp import constraints as cv
-from rgbnwarp.constraints._polyline import _crossings, self_intersections
+from rgbnwarp._shared.polyline import _crossings, self_intersections
 from rgbnwarp.sketch import Step
 
 #: ROI shapes of the family.
@@ -128,14 +128,14 @@ def family_step(kind, scale=1.0, phase=0.0, mid=0.0, half=0.9, theta_p=90.0, the
 
 def pipeline_folds(cons, options=None):
     """det(DW) over Λ as the pipeline measures it: the field fitted to ``cons``, evaluated over
-    Λ's window at the pipeline's grid step (:func:`rgbnwarp.pipeline.auto_field_step`), and
+    Λ's window at the pipeline's grid step (:func:`rgbnwarp.warp.auto_field_step`), and
     :func:`rgbnwarp.transport.fold_count` over Λ.
 
     Returns (min_det, n_folded, det window, (x0, y0) of the window).
     """
-    from rgbnwarp._box import mask_box
+    from rgbnwarp._shared.box import mask_box
     from rgbnwarp.field import HBRBFField
-    from rgbnwarp.pipeline import auto_field_step
+    from rgbnwarp.warp.options import auto_field_step
     from rgbnwarp.transport import fold_count
 
     fld = HBRBFField.fit(cons.points, cons.displacements, cons.fixed if len(cons.fixed) else None)

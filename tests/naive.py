@@ -999,7 +999,7 @@ def outline_blend(values, under, alpha, carry, at, mean_l, mean_u):
     return out
 
 
-# -- files: the compressed-data walks of rgbnwarp._codec (issue 26) ------------------------------
+# -- files: the compressed-data walks of rgbnwarp.io._codec (issue 26) ------------------------------
 
 
 def jpeg_scan_status(data, start, end, n_mcus, blocks, tables, restart):

@@ -1,7 +1,7 @@
 """Rendered 3-D truth for the soft outline and Γ's fill (issue 25): an ellipsoid on a backdrop
 with its contact shadow, rendered 4x supersampled, before and after an edit.
 
-Shared by tests/test_outline.py, tests/test_fill.py and benchmarks/outline.py.
+Shared by tests/compose/test_outline.py, tests/compose/test_fill.py and benchmarks/outline.py.
 
 Conventions: pixel (x, y) = (column, row), y down, pixel ``[r, c]`` the unit square around
 (x=c, y=r); normals in the OpenGL frame (x right, y up, z to the viewer).
@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rgbnwarp.buffers import RGBNImage
+from rgbnwarp.io.image import RGBNImage
 from rgbnwarp.light import Lighting, shade
 from rgbnwarp.sketch import Sketch, Step
 

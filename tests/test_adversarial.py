@@ -15,10 +15,10 @@ import os
 import numpy as np
 import pytest
 
-from rgbnwarp import buffers as B
+from rgbnwarp import io as B
 from rgbnwarp import sketch as S
-from rgbnwarp.cli import main
-from rgbnwarp.demo import demo_sketch, render_scene
+from rgbnwarp.apps.cli import main
+from rgbnwarp.apps.demo import demo_sketch, render_scene
 from rgbnwarp.errors import ImageFileError, InputError, RGBNWarpWarning, SketchError
 
 SHAPE = (64, 64)
@@ -120,7 +120,7 @@ def test_empty_out_is_refused(scene, capsys):
 
 
 def test_write_failure_names_the_output_not_a_staging_folder(tmp_path):
-    from rgbnwarp._atomic import publish_files
+    from rgbnwarp._shared.atomic import publish_files
 
     def fails(path):
         raise ImageFileError(f"{path}: cannot write (No space left on device)")
@@ -318,7 +318,7 @@ def test_deeply_nested_json_is_a_one_line_error(tmp_path):
     with pytest.raises(SketchError, match="nested too deeply"):
         S.loads(deep, source="k.json")
     (tmp_path / "m.json").write_text(deep)
-    from rgbnwarp.batch import read_manifest
+    from rgbnwarp.apps.batch import read_manifest
 
     with pytest.raises(InputError, match="manifest .*m.json: not readable JSON: nested too deeply"):
         read_manifest(tmp_path / "m.json")
@@ -350,7 +350,7 @@ def test_sketch_that_is_a_fifo_or_a_picture_is_refused_without_blocking(tmp_path
 def editor(tmp_path):
     import warnings
 
-    from rgbnwarp.server import EditorSession, create_app
+    from rgbnwarp.apps.server import EditorSession, create_app
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r".*starlette\.testclient.*httpx2", category=UserWarning)
@@ -491,7 +491,7 @@ def test_gif_write_failure_is_one_error_without_a_traceback(tmp_path):
     code = ("import resource, signal, numpy as np\n"
             "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
             "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))  # a full disk, as it looks\n"
-            "from rgbnwarp import animate as A\n"
+            "from rgbnwarp.apps import animate as A\n"
             "from rgbnwarp.errors import InputError\n"
             "frames = [np.random.default_rng(i).random((96, 96, 3)).astype(np.float32) for i in range(8)]\n"
             "try:\n"
@@ -548,7 +548,7 @@ def test_batch_empty_out_is_refused(tmp_path, capsys):
 
 
 def test_resume_does_not_skip_a_frame_with_a_missing_picture(scene, tmp_path):
-    from rgbnwarp.batch import frame_is_complete
+    from rgbnwarp.apps.batch import frame_is_complete
 
     out = tmp_path / "f"
     assert main(warp_args(scene, out)) == 0
@@ -568,7 +568,7 @@ def test_resume_does_not_skip_a_frame_with_a_missing_picture(scene, tmp_path):
     ("tls://127.0.0.1:8786", "transport is not supported"), ("tcp://127.0.0.1:99999", "port 1 to 65535"),
     ("tcp://127.0.0.1", "tcp://HOST:PORT"), ("127.0.0.1:8786", "tcp://HOST:PORT")])
 def test_bad_scheduler_addresses_are_one_line_errors(address, words):
-    from rgbnwarp.batch import dask_client
+    from rgbnwarp.apps.batch import dask_client
 
     with pytest.raises(InputError, match=words):
         with dask_client(scheduler=address):
@@ -607,8 +607,8 @@ def _server(kind):
                                          ("http", "did not answer as a Dask scheduler")])
 @pytest.mark.slow
 def test_scheduler_that_is_not_dask_is_a_bounded_one_line_error(kind, words, monkeypatch):
-    from rgbnwarp import batch
-    from rgbnwarp.batch import dask_client
+    from rgbnwarp.apps import batch
+    from rgbnwarp.apps.batch import dask_client
 
     monkeypatch.setattr(batch, "HANDSHAKE_TIMEOUT", 2.0)
     srv, held = _server(kind)
@@ -625,7 +625,7 @@ def test_scheduler_that_is_not_dask_is_a_bounded_one_line_error(kind, words, mon
 def test_local_cluster_that_cannot_start_is_one_line(monkeypatch):
     import distributed
 
-    from rgbnwarp.batch import dask_client
+    from rgbnwarp.apps.batch import dask_client
 
     def broken(*args, **kwargs):
         raise OSError(28, "No space left on device")
@@ -789,7 +789,7 @@ def test_light_stroke_errors_name_the_sketch_file(scene, tmp_path, capsys):
 
 
 def test_unwritable_numba_cache_falls_back_to_a_private_folder(tmp_path, monkeypatch):
-    from rgbnwarp import _numba_cache
+    from rgbnwarp._shared import numba_cache as _numba_cache
 
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -830,7 +830,7 @@ def test_full_disk_during_warp_names_the_output_and_changes_nothing(scene, tmp_p
     code = ("import resource, signal, sys\n"
             "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
             "resource.setrlimit(resource.RLIMIT_FSIZE, (2000, 2000))  # a full disk, as it looks\n"
-            "from rgbnwarp.cli import main\n"
+            "from rgbnwarp.apps.cli import main\n"
             f"sys.exit(main({warp_args(scene, out, '--no-relight')!r}))\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 2, proc.stderr

@@ -71,7 +71,7 @@ def test_internal_reference_pattern():
 
 
 def _every_action():
-    from rgbnwarp.cli import build_parser
+    from rgbnwarp.apps.cli import build_parser
 
     def walk(parser, path):
         for action in parser._actions:

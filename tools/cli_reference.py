@@ -1,7 +1,7 @@
 """Write docs/cli.md, the reference of every ``rgbnwarp`` command, from the real parsers.
 
 Every subcommand's description, usage line and option table are read from
-:func:`rgbnwarp.cli.build_parser`, so the page says what ``rgbnwarp COMMAND --help`` says.
+:func:`rgbnwarp.apps.cli.build_parser`, so the page says what ``rgbnwarp COMMAND --help`` says.
 ``tests/test_docs.py`` regenerates the page and compares: after changing a flag, run
 
     .venv/bin/python tools/cli_reference.py            # rewrites docs/cli.md
@@ -93,7 +93,7 @@ def _section(path, parser, summary):
 
 def render():
     """The text of docs/cli.md."""
-    from rgbnwarp.cli import build_parser
+    from rgbnwarp.apps.cli import build_parser
 
     root = build_parser()
     commands = list(_subparsers(root))

@@ -5,10 +5,12 @@ The package has one subpackage per stage of the method (see the README's
 ``constraints`` (curves to the field's samples, paper section 5.1), ``field`` (the
 Hermite–Birkhoff RBF warping field, 5.2), ``transport`` (colours, albedo, residue and
 normals carried through W, 6), ``light`` (the shading model, the estimate from two
-strokes and the residue, 4 and 7); ``compose`` makes the seam and fills what the
-object uncovers, and ``pipeline`` runs them (``WarpOptions``, ``warp``). ``capture``
-and ``normals`` make RGBN buffers from photos; ``cli``, ``batch``, ``animate`` and
-``server`` are front ends.
+strokes and the residue, 4 and 7) and ``compose`` (the seam, the soft outline and the fill
+of what the object uncovers, 7); ``warp`` runs them (``WarpOptions``, ``warp``). ``capture``
+and ``normals`` make RGBN buffers from photos; ``io`` reads and writes every file
+(``RGBNImage``, ``load_rgbn``, ``save_result``); ``display`` draws pictures for notebooks;
+``apps`` holds the front ends (``cli``, ``server``, ``batch``, ``animate``, ``notebook``,
+``demo``); ``_shared`` small helpers.
 
 Heavy modules are imported lazily so that ``import rgbnwarp`` stays cheap.
 """
@@ -28,25 +30,27 @@ __version__ = "0.1.0"
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 _LAZY = {
-    "warp": ("rgbnwarp.pipeline", "warp"),
-    "WarpResult": ("rgbnwarp.pipeline", "WarpResult"),
-    "RGBNImage": ("rgbnwarp.buffers", "RGBNImage"),
+    "WarpResult": ("rgbnwarp.warp", "WarpResult"),
+    "RGBNImage": ("rgbnwarp.io", "RGBNImage"),
     "HBRBFField": ("rgbnwarp.field", "HBRBFField"),
     "Lighting": ("rgbnwarp.light", "Lighting"),
 }
 
-__all__ = ["__version__", *_LAZY]
+__all__ = ["__version__", "warp", *_LAZY]
 
 
-#: Submodules reachable as attributes without their own import (``rgbnwarp.notebook.Editor``).
-_SUBMODULES = ("display", "notebook")
+#: Submodules reachable as attributes without their own import (``rgbnwarp.apps.notebook.Editor``).
+_SUBMODULES = ("warp", "display", "io", "notebook")
+
+#: Where a submodule of the flat layout lives now.
+_SUBMODULE_PATHS = {"notebook": "rgbnwarp.apps.notebook"}
 
 
 def __getattr__(name):
     if name in _SUBMODULES:
         import importlib
 
-        return importlib.import_module(f"rgbnwarp.{name}")
+        return importlib.import_module(_SUBMODULE_PATHS.get(name, f"rgbnwarp.{name}"))
     if name in _LAZY:
         import importlib
 

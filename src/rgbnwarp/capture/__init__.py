@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import buffers
-from .._atomic import check_output_folder, publish_files
+from .. import io as buffers
+from .._shared.atomic import check_output_folder, publish_files
 from ..errors import InputError
 from . import _kernels
 from .estimate import RobustOptions, check_lights, estimate_ls, estimate_robust, integrability
@@ -407,8 +407,8 @@ def _preview(cap, scale):
 
 def owned_files(names="rgbnwarp", stem=None):
     """Every name a capture with these file names may leave in its folder (:data:`OWNED_FILES`
-    and the engine-style names of :func:`rgbnwarp.inputs.output_names`)."""
-    from ..inputs import owned_names
+    and the engine-style names of :func:`rgbnwarp.io.inputs.output_names`)."""
+    from ..io.inputs import owned_names
 
     return owned_names(OWNED_FILES, names, stem)
 
@@ -422,7 +422,7 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     cap : Capture
     out : str or Path
         Output folder. Every file is written into a staging folder and moved in only
-        when all succeeded (:func:`rgbnwarp._atomic.publish_files`): an error leaves the
+        when all succeeded (:func:`rgbnwarp._shared.atomic.publish_files`): an error leaves the
         folder as it was.
     float_arrays : bool
         Also write ``albedo.npy``, ``normals.npy``, ``shaded.npy`` (float32) and
@@ -436,7 +436,7 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
         y axis of the written normal maps (``"down"``: DirectX), recorded in the report
         (``"normals_y"``), which ``rgbnwarp warp/edit FOLDER`` follow.
     names, stem : str
-        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`).
+        File names of the four buffers (:func:`rgbnwarp.io.inputs.output_names`).
 
     Returns
     -------
@@ -449,10 +449,10 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     command reads by default), ``normals.png`` stores ``(n + 1) / 2`` in 16 bits,
     ``mask.png`` 0/255.
     """
-    from ..inputs import output_names
+    from ..io.inputs import output_names
 
     out = Path(out)
-    buffers._check_normals_y(normals_y)
+    buffers.colour._check_normals_y(normals_y)
     n = output_names(names, stem)
     rgbn = cap.rgbn
     scale = _albedo_scale(rgbn.albedo, rgbn.mask, albedo_scale)
@@ -487,7 +487,7 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
                   files=sorted([*files, "lights.json", "report.json"]))
     files["lights.json"] = lambda p: p.write_text(json.dumps(lights, indent=2) + "\n")
     files["report.json"] = lambda p: p.write_text(json.dumps(report, indent=2) + "\n")
-    # staged and moved in all together, as every command's outputs (rgbnwarp._atomic)
+    # staged and moved in all together, as every command's outputs (rgbnwarp._shared.atomic)
     written = publish_files(out, files, owned_files(names, stem), label="out=")
     if progress:
         progress(f"wrote {len(written)} files to {out}")

@@ -2,7 +2,7 @@
 
 Same rules as the stages' own ``_kernels`` modules (e.g. :mod:`rgbnwarp.field._kernels`): plain loops writing into arrays the
 caller preallocated, no validation, ``cache=True``; each kernel has a slow
-NumPy twin in ``tests/test_capture_kernels.py`` that the tests compare with.
+NumPy twin in ``tests/capture/test_capture_kernels.py`` that the tests compare with.
 
 Observation flags (``bad``): 0 usable, 1 saturated (top code in a channel),
 2 censored dark (code 0 in a channel: the true value is anywhere below one
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from pathlib import Path as _Path
 
-from .. import _numba_cache
+from .._shared import numba_cache as _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import buffers
+from .. import io as buffers
 from ..errors import ImageFileError, InputError, RGBNWarpWarning
 from . import _kernels
 
@@ -89,13 +89,13 @@ class CaptureInputs:
 
 
 def _read_text(path, what):
-    from .._jsonsafe import read_text
+    from .._shared.jsonsafe import read_text
 
     return read_text(path, what)
 
 
 def _json(text, path):
-    from .._jsonsafe import JSONTextError, loads
+    from .._shared.jsonsafe import JSONTextError, loads
 
     try:
         return loads(text)

@@ -29,7 +29,7 @@ import math
 import cv2
 import numpy as np
 
-from .._box import mask_box
+from .._shared.box import mask_box
 from ..errors import InputError
 from . import _kernels as K
 
@@ -188,7 +188,7 @@ def membrane(values, kind, *, sweeps=SWEEPS, coarse_sweeps=COARSE_SWEEPS, cycles
     residual summed onto twice the spacing, its correction solved there and added back
     bilinearly, relaxed before and after): the coarse levels carry the low frequencies that
     relaxation alone would take thousands of sweeps to spread. Within 1e-3 of the data's
-    range of the discrete harmonic solution (a sparse direct solve, tests/test_fill.py);
+    range of the discrete harmonic solution (a sparse direct solve, tests/compose/test_fill.py);
     never outside the data's range (the maximum principle).
     """
     kind = np.ascontiguousarray(kind, dtype=np.uint8)

@@ -37,7 +37,7 @@ BUFFERS = ("albedo", "residue", "normals", "known")
 def record_layer_buffers(layer, at, values):
     """Keep the layer's warped buffers at band pixels ``at`` (indices into the layer, or a
     slice), ``values`` a dict of :data:`BUFFERS` ((n, 3) float32, known (n,) bool), before
-    the state is put back (:func:`rgbnwarp.streaming.band_take`); allocated on the first
+    the state is put back (:func:`rgbnwarp.warp.band_take`); allocated on the first
     call (NaN / False)."""
     if getattr(layer, "object_buffers", None) is None:
         n = len(layer)

@@ -107,7 +107,7 @@ def outline_coverage(curve, inside, *, rim=RIM, closed=False, origin=(0, 0)):
         half-plane ``rim - d`` deep along the direction to the nearest point of L
         (:func:`half_plane_coverage`): for ``rim >= sqrt(2)/2`` the exact area coverage of
         Λ grown by ``rim`` along a straight stretch of L, and within 0.01 of it along
-        curves of radius >= 3 px (tests/test_outline.py); 0 farther than ``rim + 0.71``.
+        curves of radius >= 3 px (tests/compose/test_outline.py); 0 farther than ``rim + 0.71``.
 
     Conventions: pixel (x, y) = (column, row); the footprint of pixel ``[r, c]`` is the
     unit square centred on (x0 + c, y0 + r).
@@ -496,7 +496,7 @@ class OutlineLayer:
         (indices), over the band (normalised by the weight it holds;
         ``compose._kernels.band_means_kernel``: the band's work, not its box's). Each
         channel's means are its own (channels side by side give each one's bits)."""
-        from .. import _parallel
+        from .._shared import parallel as _parallel
 
         reach = int(np.ceil(3 * CARRY_SIGMA))
         d = np.arange(-reach, reach + 1, dtype=np.float64)

@@ -21,13 +21,13 @@ last point and oriented clockwise on screen; every length is a fraction of the s
 unless given in pixels.
 """
 
-from ._polyline import (arc_length, point_at, project, rasterize_polygon, resample,
-                        self_intersections, signed_area)
+from .._shared.polyline import (arc_length,
+    point_at, project, rasterize_polygon, resample, self_intersections, signed_area)
 from ._smooth import LEVELS, SUPERSAMPLE, reverse_subdivide, smooth, subdivide
-from .build import (CLOSE_DISTANCE, FIXED_SPACING, MAX_SAMPLES, MIN_TARGET_SAMPLES, SNAP_DISTANCE,
-                    SPACING, SQUEEZE_RATIO, CurveLengths, ProcessedCurves, WarpConstraints,
-                    build_constraints, canvas_shape, curve_lengths, step_size, summarize,
-                    target_is_closed)
+from .curves import (CLOSE_DISTANCE,
+    FIXED_SPACING, MAX_SAMPLES, MIN_TARGET_SAMPLES, SNAP_DISTANCE, SPACING, SQUEEZE_RATIO,
+    CurveLengths, ProcessedCurves, WarpConstraints, curve_lengths, step_size, target_is_closed)
+from .build import build_constraints, canvas_shape, summarize
 
 __all__ = ["build_constraints", "WarpConstraints", "ProcessedCurves", "CurveLengths",
            "curve_lengths", "step_size", "target_is_closed", "canvas_shape", "summarize",

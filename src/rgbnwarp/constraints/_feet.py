@@ -3,7 +3,7 @@ the field does not fold there (issue 25; docs/curves.md, "L's feet").
 
 Why the field folds there. At a foot P the fixed arc's last Hermite sample asks for F = 0 and
 DF = 0, so DW(P) = I (section 5.1's C¹ border), and the C¹ join makes L leave P along the ROI
-(:meth:`rgbnwarp.constraints.build._Candidate._target`). An L drawn to leave the ROI at an
+(:meth:`rgbnwarp.constraints.roi._Candidate._target`). An L drawn to leave the ROI at an
 angle θ therefore turns by θ within the smoothing's reach of P, a few hundredths of the
 step's size, and beyond that an outward L overhangs the fixed arc (a horn) while an inward
 one runs beside it (a sliver). The interpolant is smooth at the scale of its samples (L's
@@ -44,7 +44,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import CurveError
-from ._polyline import _unit, arc_length, point_at, rasterize_polygon, resample, self_intersections
+from .._shared.polyline import (_unit,
+    arc_length, point_at, rasterize_polygon, resample, self_intersections)
 
 __all__ = ["FOOT_BLENDS", "FOOT_BLEND_MAX", "FOOT_REACH", "FOOT_DET", "FOOT_LATTICE", "FOOT_SCREEN", "FOOT_TIP", "FOOT_WHOLE",
            "FOOT_HANDLE", "blend_feet", "blend_end", "foot_tangents", "leaving_angle"]
@@ -218,7 +219,7 @@ def _blend(L, blends, tangents, supersample):
 
 def _loops(L, fixed_arc, supersample):
     """Where Λ^b = L + fixed arc crosses itself (L crossing itself or the fixed arc), away from
-    the feet themselves (as :func:`rgbnwarp.constraints.build._split_roi` counts them)."""
+    the feet themselves (as :func:`rgbnwarp.constraints.roi._split_roi` counts them)."""
     hits = self_intersections(np.vstack([L, fixed_arc[1:-1]]), closed=True)
     if not len(hits):
         return hits

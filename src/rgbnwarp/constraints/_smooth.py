@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 
-from ._polyline import _closed_points, _dedup, _sub_arc, _unit, arc_length, point_at, resample, signed_area
+from .._shared.polyline import (_closed_points,
+    _dedup, _sub_arc, _unit, arc_length, point_at, resample, signed_area)
 
 # Fewest coarse points kept after the reduction (smaller curves are
 # supersampled more finely instead, so that a tiny loop does not collapse).

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path as _Path
 
-from .. import _numba_cache
+from .._shared import numba_cache as _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 
@@ -20,7 +20,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from .._compiling import declared  # noqa: E402
+from .._shared.compiling import declared  # noqa: E402
 
 
 # -- field: Hermite–Birkhoff RBF evaluation (paper section 5.2) ----------------
@@ -78,7 +78,7 @@ from .._compiling import declared  # noqa: E402
 _FIELD_BLOCK = 256  # pixels per block (a multiple of _LANES)
 _LANES = 8  # doubles per vector register
 _TINY = 1e-300
-# The wrappers in rgbnwarp.field launch these through rgbnwarp._parallel.run with
+# The wrappers in rgbnwarp.field launch these through rgbnwarp._shared.parallel.run with
 # chunks of _parallel.BLOCKS iterations (see there why).
 
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field as dc_field
 import numpy as np
 
 from ..errors import FieldError, InputError, RGBNWarpWarning
-from .. import _parallel
+from .._shared import parallel as _parallel
 from . import _kernels
 from ._grid import (CHECK_EVERY, GRID_TOL, HESSIAN_TOL, _cell_pixels, _check_origin, _check_shape, _check_step, _dilate,
                     _error_sample, _grid_errors, _near_cells, catmull_rom_weights)

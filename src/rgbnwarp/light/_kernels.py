@@ -10,14 +10,14 @@ from __future__ import annotations
 
 from pathlib import Path as _Path
 
-from .. import _numba_cache
+from .._shared import numba_cache as _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 
 import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 
-from .._compiling import declared  # noqa: E402
+from .._shared.compiling import declared  # noqa: E402
 
 
 # Parallel kernels: the big ones are a prange over rows that calls a serial row function

@@ -30,10 +30,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-from .. import _parallel
-from .._jsonsafe import jsonable
+from .._shared import parallel as _parallel
+from .._shared.jsonsafe import jsonable
 from ..errors import InputError, LightingError
 from . import _kernels
+from .._shared.pictures import draw
 
 __all__ = [
     "Lighting",
@@ -154,8 +155,7 @@ class Lighting:
 
     def _repr_png_(self):
         """Notebook display: a lit sphere, the light marked (:func:`rgbnwarp.display.lighting_picture`)."""
-        from ..display import lighting_png
-        return lighting_png(self)
+        return draw("lighting_png", self)
 
     # derived quantities
     @property
@@ -246,7 +246,7 @@ class Lighting:
 
     def save(self, path) -> None:
         """Write :meth:`to_dict` as JSON to ``path`` (atomically)."""
-        from .._atomic import atomic_write_text
+        from .._shared.atomic import atomic_write_text
 
         atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
@@ -255,7 +255,7 @@ class Lighting:
         """Read a lighting JSON file written by :meth:`save` or ``estimate-light --json``."""
         import os  # noqa: PLC0415
 
-        from .._jsonsafe import JSONTextError, loads  # noqa: PLC0415
+        from .._shared.jsonsafe import JSONTextError, loads  # noqa: PLC0415
 
         if os.path.exists(path) and not os.path.isfile(path):  # a FIFO would block forever
             raise InputError(f"{path}: is not a regular file; give the lighting JSON file")

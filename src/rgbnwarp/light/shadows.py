@@ -27,9 +27,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .. import _parallel
-from .._box import mask_box
-from .._recent import Recent
+from .._shared import parallel as _parallel
+from .._shared.box import mask_box
+from .._shared.recent import Recent
 from ..errors import InputError
 from . import _kernels
 

@@ -6,14 +6,14 @@ side, so vectors are full box images that are 0 off ``free``.
 
 Plain loops writing into arrays the caller preallocated; no validation (the wrappers in
 :mod:`rgbnwarp.normals.inflate` validate, allocate and document); ``cache=True``; every
-kernel has a NumPy twin in ``tests/test_normals_kernels.py``.
+kernel has a NumPy twin in ``tests/normals/test_normals_kernels.py``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path as _Path
 
-from .. import _numba_cache
+from .._shared import numba_cache as _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 

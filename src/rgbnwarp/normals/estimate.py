@@ -15,8 +15,9 @@ import cv2
 import numpy as np
 
 from .. import light as S
-from .._box import mask_box
-from ..buffers import LINEAR_FLOAT, RGBNImage
+from .._shared.box import mask_box
+from ..io.colour import LINEAR_FLOAT
+from ..io.image import RGBNImage
 from ..errors import InputError, LightingError
 from . import inflate as INF
 from .refine import RefineSettings, refine_height

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import buffers as B
-from .._atomic import atomic_write_text, publish_files
+from .. import io as B
+from .._shared.atomic import atomic_write_text, publish_files
 from ..errors import InputError
 from .estimate import CURVE_KINDS, Curve
 
@@ -44,8 +44,8 @@ OWNED_FILES = frozenset(OUTPUT_FILES) | {"albedo.npy", "normals.npy", "residue.n
 
 def owned_files(names="rgbnwarp", stem=None):
     """Every name a normals run with these file names may leave in its folder (:data:`OWNED_FILES`
-    and the engine-style names of :func:`rgbnwarp.inputs.output_names`)."""
-    from ..inputs import owned_names
+    and the engine-style names of :func:`rgbnwarp.io.inputs.output_names`)."""
+    from ..io.inputs import owned_names
 
     return owned_names(OWNED_FILES, names, stem)
 
@@ -71,7 +71,7 @@ def check_normals_memory(shape, mask, *, label="mask", available=None):
     label : str
         How the mask is named in the message.
     available : int, optional
-        Bytes available (default: :func:`rgbnwarp.streaming.available_memory`).
+        Bytes available (default: :func:`rgbnwarp.warp.available_memory`).
 
     Returns
     -------
@@ -83,8 +83,8 @@ def check_normals_memory(shape, mask, *, label="mask", available=None):
     InputError
         With the estimate, what is available, and how to make it fit.
     """
-    from .._box import mask_box
-    from ..streaming import available_memory
+    from .._shared.box import mask_box
+    from ..warp.memory import available_memory
 
     box = mask_box(np.asarray(mask, bool))
     bw, bh = (box[2] - box[0], box[3] - box[1]) if box is not None else (0, 0)
@@ -107,7 +107,7 @@ def load_curves(path):
     InputError
         Unreadable file, wrong format or version, a bad curve (named by index).
     """
-    from .._jsonsafe import JSONTextError, loads, read_text
+    from .._shared.jsonsafe import JSONTextError, loads, read_text
 
     text = read_text(path, "curves file")
     try:
@@ -144,7 +144,7 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     """Write a :class:`NormalsResult` as an RGBN folder, all or nothing.
 
     The files are staged and the folder replaced in one step
-    (:func:`rgbnwarp._atomic.publish_files`): an error or a kill leaves the earlier
+    (:func:`rgbnwarp._shared.atomic.publish_files`): an error or a kill leaves the earlier
     folder or the new one. A folder holding files other than :data:`OWNED_FILES` (or this
     run's own names), or one of ``protect``, is refused before anything is written.
 
@@ -162,7 +162,7 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
         ``"down"`` writes DirectX normal maps (``.png`` and ``.npy``); the report records it
         (``"normals_y"``), and ``rgbnwarp edit/warp FOLDER`` read the maps that way.
     names, stem : str
-        File names of the four buffers (:func:`rgbnwarp.inputs.output_names`):
+        File names of the four buffers (:func:`rgbnwarp.io.inputs.output_names`):
         ``"rgbnwarp"`` (default), or ``"stem_normal"`` / ``"stem_n"`` with ``stem``
         (``STEM.png``, ``STEM_albedo.png``, ``STEM_normal.png`` or ``STEM_n.png``,
         ``STEM_mask.png``).
@@ -182,9 +182,9 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     enc = encoding or result.rgbn.encoding
     png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
                           enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
-    from ..inputs import output_names
+    from ..io.inputs import output_names
 
-    B._check_normals_y(normals_y)
+    B.colour._check_normals_y(normals_y)
     n = output_names(names, stem)
     rgbn = result.rgbn
     report = dict(result.report, normals_y=normals_y, names=names)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text
+from .._shared.atomic import atomic_write_text
 from ..errors import SketchError
 from .model import FORMAT, VERSION, LightStrokes, Pin, Sketch, Skeleton, Step, validate
 
@@ -195,8 +195,8 @@ def loads(text: str, *, source=None, shape=None) -> Sketch:
     ...
     rgbnwarp.errors.SketchError: steps[0]: missing key 'target'
     """
-    from .._jsonsafe import JSONTextError
-    from .._jsonsafe import loads as json_loads
+    from .._shared.jsonsafe import JSONTextError
+    from .._shared.jsonsafe import loads as json_loads
 
     try:
         data = json_loads(text)

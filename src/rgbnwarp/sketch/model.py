@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SketchError
+from .._shared.pictures import draw
+from .._shared.polyline import self_intersections, signed_area
 
 
 __all__ = [
@@ -281,12 +283,10 @@ class Sketch:
 
     def show(self, image=None, *, step=None):
         """The curves over ``image`` as a picture a notebook displays (:func:`rgbnwarp.display.sketch_picture`)."""
-        from ..display import sketch_picture
-        return sketch_picture(self, image, step=step)
+        return draw("sketch_picture", self, image, step=step)
 
     def _repr_png_(self):
-        from ..display import sketch_png
-        return sketch_png(self)
+        return draw("sketch_png", self)
 
 
 def target_is_closed(step: Step) -> bool:
@@ -361,7 +361,6 @@ def _curve_problems(name, pts, min_points, problems, shape=None):
 
 def _roi_crossing(roi):
     """A point where the closed ROI polyline crosses itself, or None."""
-    from ..constraints import self_intersections  # constraints imports this module
 
     if len(roi) < 4 or not np.all(np.isfinite(roi)):
         return None
@@ -385,7 +384,6 @@ def step_problems(step, where, shape=None):
     list of str
         Empty when the step is usable. Conventions: points are pixel (x, y).
     """
-    from ..constraints import signed_area  # constraints imports this module
 
     problems = []
     if not isinstance(step, Step):

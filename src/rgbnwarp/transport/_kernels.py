@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path as _Path
 
-from .. import _numba_cache
+from .._shared import numba_cache as _numba_cache
 
 _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache settings
 

@@ -261,7 +261,7 @@ def warp_masked(image, known, inverse_map, *, region=None, box_origin=(0, 0), im
     m = _map_array(inverse_map)
     out = np.empty(m.shape[:2] + (img.shape[2],), np.float32)
     wsum = np.empty(m.shape[:2], np.float64)
-    from .step import _box, _refuse_bad
+    from ._window import _box, _refuse_bad
 
     bx, by, H, W, _, _ = _box(box_origin, image_shape, img.shape[:2])
     bad = np.empty(m.shape[0], np.uint8)

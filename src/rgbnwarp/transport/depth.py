@@ -62,7 +62,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._recent import Recent
+from .._shared.recent import Recent
 from ..errors import InputError
 
 __all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "SourceHeight",
@@ -156,7 +156,7 @@ class SourceHeight:
 def height_box(source_region, shape):
     """The box (x0, y0, x1, y1) over which a step's relief is integrated: Ω's bounding box
     padded by :data:`HEIGHT_MARGIN`, inside the picture of ``shape``; None when Ω is empty."""
-    from .._box import mask_box
+    from .._shared.box import mask_box
 
     region = np.asarray(source_region, dtype=bool)
     if not region.any():
@@ -555,7 +555,7 @@ class Stretch:
         iy, wy, dy = _catmull_rom((y0 + np.arange(h)) / hl)
         ix -= self._node0[0] + 1
         iy -= self._node0[1] + 1
-        from .. import _parallel
+        from .._shared import parallel as _parallel
         from . import _kernels as K
 
         out = np.empty((h, w, 3))

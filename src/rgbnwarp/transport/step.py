@@ -26,18 +26,18 @@ normals in the OpenGL frame; a window's ``origin`` = (x0, y0) is its top-left pi
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 import numpy as np
-
-from .. import _parallel
+from .._shared import parallel as _parallel
 from ..errors import InputError
 from ..light import NEUTRAL_SPLIT, relit_start
 from . import _kernels as K
 from .deform import identity_map, warp_masked
 from .depth import kernel_args
+# (imports of the other parts of the former module)
+from ._window import _box, _refuse_bad
 
-__all__ = ["RelitBuffers", "start", "warp_relit_step", "warp_split_step", "split_window",
-           "warp_step_colors", "window_slices", "read_box"]
+
+__all__ = ['RelitBuffers', 'start', 'warp_relit_step', 'warp_split_step', 'split_window', 'warp_step_colors', 'window_slices', 'read_box']
 
 
 def window_slices(shape, origin, image_shape):
@@ -51,27 +51,6 @@ def window_slices(shape, origin, image_shape):
         raise InputError(f"window {w}x{h} at (x={x0}, y={y0}) does not fit inside the "
                          f"{image_shape[1]}x{image_shape[0]} image")
     return slice(y0, y0 + h), slice(x0, x0 + w)
-
-
-def _box(box_origin, image_shape, shape):
-    """(bx, by, H, W, h, w) of buffers of ``shape`` (h, w) covering the box at ``box_origin`` of a picture
-    of ``image_shape`` (None: the buffers are the whole picture)."""
-    bx, by = (int(v) for v in box_origin)
-    if image_shape is None:
-        if bx or by:
-            raise InputError("box_origin needs image_shape (the whole picture's (H, W))")
-        return 0, 0, int(shape[0]), int(shape[1]), int(shape[0]), int(shape[1])
-    H, W = int(image_shape[0]), int(image_shape[1])
-    if bx < 0 or by < 0 or by + shape[0] > H or bx + shape[1] > W:
-        raise InputError(f"buffers of {shape[1]}x{shape[0]} at box_origin=(x={bx}, y={by}) do not "
-                         f"fit inside the {W}x{H} picture (image_shape)")
-    return bx, by, H, W, int(shape[0]), int(shape[1])
-
-
-def _refuse_bad(bad):
-    if bad.any():
-        raise InputError("W(x) reads outside the buffers' box: the box must hold every pixel "
-                         "the step reads (rgbnwarp.transport.read_box)")
 
 
 def read_box(displacement, region, *, origin=(0, 0), image_shape, block_rows=None):

@@ -1,0 +1,1 @@
+"""Small helpers every package may use: atomic output, boxes, JSON, caches, parallel loops, the Numba cache folder, polyline geometry, the pixel limit, the picture registry and the table of deferred imports."""

@@ -1,0 +1,1 @@
+"""The front ends: the command line (``cli``), the editor's server (``server``), ``batch``, ``animate``, the notebook editor (``notebook``) and the demo scene (``demo``). They parse, call the packages' public faces and report."""
