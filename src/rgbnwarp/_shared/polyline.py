@@ -350,3 +350,9 @@ def rasterize_polygon(polygon, shape):
     inside = np.repeat(runs, np.diff(bounds)).reshape(rhi - rlo, bw)
     mask[rlo:rhi, clo:chi] = inside[:, : chi - clo]
     return mask
+
+
+def _raw_curve(points, closed):
+    """A drawn curve as :func:`smooth` reads it: no repeated points (nor a repeated last one)."""
+    pts = _dedup(points)
+    return _closed_points(pts) if closed else pts

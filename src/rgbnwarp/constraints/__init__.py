@@ -24,9 +24,10 @@ unless given in pixels.
 from .._shared.polyline import (arc_length,
     point_at, project, rasterize_polygon, resample, self_intersections, signed_area)
 from ._smooth import LEVELS, SUPERSAMPLE, reverse_subdivide, smooth, subdivide
-from .curves import (CLOSE_DISTANCE,
-    FIXED_SPACING, MAX_SAMPLES, MIN_TARGET_SAMPLES, SNAP_DISTANCE, SPACING, SQUEEZE_RATIO,
-    CurveLengths, ProcessedCurves, WarpConstraints, curve_lengths, step_size, target_is_closed)
+from ..sketch.lengths import (CLOSE_DISTANCE,
+    FIXED_SPACING, MIN_TARGET_SAMPLES, SNAP_DISTANCE, SPACING, CurveLengths, curve_lengths,
+    step_size, target_is_closed)
+from .curves import MAX_SAMPLES, SQUEEZE_RATIO, ProcessedCurves, WarpConstraints
 from .build import build_constraints, canvas_shape, summarize
 
 __all__ = ["build_constraints", "WarpConstraints", "ProcessedCurves", "CurveLengths",

@@ -10,8 +10,9 @@ import math
 
 import numpy as np
 
-from .._shared.polyline import (_closed_points,
+from .._shared.polyline import (_raw_curve, _closed_points,
     _dedup, _sub_arc, _unit, arc_length, point_at, resample, signed_area)
+from ..sketch.lengths import SUPERSAMPLE
 
 # Fewest coarse points kept after the reduction (smaller curves are
 # supersampled more finely instead, so that a tiny loop does not collapse).
@@ -24,9 +25,6 @@ _MIN_COARSE_OPEN = 4  # intervals
 _NORMAL_DIAG, _NORMAL_OFF1, _NORMAL_OFF2 = 35 / 32, 7 / 16, 1 / 64
 
 
-#: Supersampling spacing before smoothing (fraction of the step size), paper
-#: section 5.1; the smoothing drops detail below ``2**LEVELS`` times this.
-SUPERSAMPLE = 1 / 200
 #: Levels of reverse subdivision (each halves the point count).
 LEVELS = 4
 
@@ -184,10 +182,6 @@ def smooth(points, closed=False, *, levels=LEVELS, supersample=None, spacing=Non
     return resample(rebuilt, supersample if spacing is None else spacing, closed)
 
 
-def _raw_curve(points, closed):
-    """A drawn curve as :func:`smooth` reads it: no repeated points (nor a repeated last one)."""
-    pts = _dedup(points)
-    return _closed_points(pts) if closed else pts
 
 
 def _rebuild(pts, closed, levels, supersample):

@@ -58,7 +58,8 @@ from .._shared.polyline import (arc_length,
 from ._smooth import LEVELS, _SmoothLoop, smooth
 from ._feet import blend_feet as _blend_feet
 # (imports of the other parts of the former module)
-from .curves import MAX_SAMPLES, ProcessedCurves, SQUEEZE_RATIO, WarpConstraints, _fmt, curve_lengths, target_is_closed
+from .curves import MAX_SAMPLES, ProcessedCurves, SQUEEZE_RATIO, WarpConstraints, _fmt
+from ..sketch.lengths import curve_lengths, target_is_closed
 
 from .roi import _bend_start, _canonical_roi, _check_simple_target, _feet, _simple_roi, _split_roi
 

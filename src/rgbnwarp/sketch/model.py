@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import SketchError
 from .._shared.pictures import draw
 from .._shared.polyline import self_intersections, signed_area
+from .lengths import SNAP_FRACTION, target_is_closed as closed_rule
 
 
 __all__ = [
@@ -50,11 +51,6 @@ VERSION = 1
 #: the arc nearer that point stays fixed (JSON ``{"contains": [x, y]}``).
 FIXED_CHOICES = ("auto", "shorter", "longer", "none")
 
-#: Default snapping distance, as a fraction of the step's size (the square
-#: root of the area its ROI encloses): L's ends, split points and skeleton ends
-#: within it of a boundary are moved onto it, and an L whose ends are within
-#: it of each other (away from the ROI) is closed. See :mod:`rgbnwarp.constraints`.
-SNAP_FRACTION = 1 / 16
 
 #: Most warping steps one sketch may hold. Each step is a warp of its own (curves, a
 #: field fitted and evaluated, the buffers transported), run in order, and the editor
@@ -297,8 +293,6 @@ def target_is_closed(step: Step) -> bool:
     coincide, or when they are near each other and L does not run from the
     ROI to the ROI.
     """
-    from ..constraints import target_is_closed as closed_rule
-
     return closed_rule(step)
 
 
