@@ -170,27 +170,12 @@ def unwarped(rgbn, lighting):
 
 
 def coordinate_map(res):
-    """The composed inverse map W of all steps of a result, (H, W, 2) of (x, y).
-
-    Obtained by warping a picture whose channels are the pixel coordinates
-    themselves with the same sketch, in colour-only mode and without filling:
-    bilinear interpolation reproduces linear functions exactly, so each output
-    pixel holds the source position it reads, through every step in order.
-    """
-    from ... import warp as pipeline
+    """The composed inverse map W of all steps of a result, (H, W, 2) of (x, y)
+    (:func:`rgbnwarp.warp.inverse_map`; kept with the result once made)."""
+    from ...warp.maps import inverse_map
 
     if res.inverse_map is None:
-        h, w = res.rgbn.shape
-        coords = np.zeros((h, w, 3), np.float32)
-        coords[:, :, 0] = np.arange(w, dtype=np.float32)[None, :]
-        coords[:, :, 1] = np.arange(h, dtype=np.float32)[:, None]
-        if res.run_sketch.steps:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RGBNWarpWarning)  # folds are reported with the result
-                out = pipeline.warp(coords, res.run_sketch, relight=False, fill="none",
-                                    field_step=res.field_step)
-            coords = out.color_warp
-        res.inverse_map = np.ascontiguousarray(coords[:, :, :2], dtype=np.float64)
+        res.inverse_map = inverse_map(res.run_sketch, res.rgbn.shape, field_step=res.field_step)
     return res.inverse_map
 
 
