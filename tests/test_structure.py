@@ -1,0 +1,43 @@
+"""The package's layout (benchmarks/structure.py): no import cycle, counting the imports made
+inside functions, and no module over 900 lines."""
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import structure  # noqa: E402 - benchmarks/structure.py
+
+M = structure.measure(ROOT / "src" / "rgbnwarp")
+
+
+def test_the_package_has_no_import_cycle():
+    cycles = [" -> ".join(c) for g in M["groups"] for c in g["cycles"]]
+    assert not cycles, "import cycles:\n" + "\n".join(cycles)
+
+
+#: Modules still over 900 lines, each with what keeps it so. A module that grows past 900 fails
+#: here; one listed that shrank below fails too (take it off the list).
+OVER_900 = {
+    "rgbnwarp.light._kernels": "the light stage's compiled kernels, named module by module in the "
+                               "compile plans (_shared/kernel_plans.py): cutting it moves their cache",
+    "rgbnwarp.apps.server.session": "one class, EditorSession (over 800 lines of methods): cutting a "
+                                    "class is not a move of whole definitions",
+}
+
+
+def test_no_module_is_over_900_lines():
+    big = {k: n for k, n in M["sizes"].items() if n > 900}
+    assert set(big) <= set(OVER_900), {k: n for k, n in big.items() if k not in OVER_900}
+    assert set(OVER_900) <= set(big), f"no longer over 900 lines: {set(OVER_900) - set(big)}"
+
+
+def test_the_measure_sees_a_cycle_and_an_import_inside_a_function(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\n")
+    (pkg / "b.py").write_text("def f():\n    from . import a\n    return a\n")
+    m = structure.measure(pkg)
+    assert [g["modules"] for g in m["groups"]] == [["pkg.a", "pkg.b"]]
+    assert [(i.importer, i.function) for i, _ in m["inner"]] == [("pkg.b", "f")]
