@@ -181,7 +181,7 @@ def _run_edit(args) -> int:
 
     from ..errors import InputError
     from ..io.inputs import resolve_inputs
-    from .server import EditorSession, serve
+    from .server import EditorSession, allowed_hosts_for, serve
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
     if args.demo and (args.folder or any(named)):
@@ -192,6 +192,7 @@ def _run_edit(args) -> int:
                          "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
+    allowed_hosts_for(args.host, args.allow_host)  # a bad --allow-host before anything is said
     from .server.session import sketch_file_problem
 
     sketch_path = args.sketch
