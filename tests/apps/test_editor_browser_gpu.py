@@ -231,10 +231,19 @@ def compare(page, session, shape, scale, light=None):
     res, _ = session.compute(obj, kind="full", light_direction=light)
     apply = linear_to_srgb8(resampled(res.warp.result, size))
     sk = session.sketch_from_json(obj)
+    from rgbnwarp.compose import REACH
+
     region = np.zeros(size, bool)
+    near_l = np.ones(size, np.uint8)  # 0 on every step's L, at display scale
+    k = size[1] / shape[1]
     for i, step in enumerate(sk.steps):
         cons = CV.build_constraints(step, shape, step_index=i)
         region |= resampled(cons.target_region | cons.uncovered, size) > 0
+        pts = np.round(cons.curves.target * k).astype(np.int32)
+        cv2.polylines(near_l, [pts], bool(cons.curves.closed), 0, 1)
+    # the soft band along L (coverage, carried shading, the band blended into the buffers) is
+    # not drawn on the GPU (docs/editor-gpu.md, Limits): the agreement is measured beyond it
+    region &= cv2.distanceTransform(near_l, cv2.DIST_L2, 3) > (REACH + 1.0) * k
     assert region.sum() > 1000
     diff = np.abs(gpu.astype(int) - apply.astype(int)).max(axis=2)[region]
     return float(diff.mean()), float(np.percentile(diff, 99)), res
