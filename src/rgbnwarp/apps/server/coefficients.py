@@ -166,38 +166,11 @@ def frame(header, arrays):
 
 def _light_of(session, sk, light_direction):
     """(relight, estimate, new direction or None, notes, warnings) for a sketch, as
-    :meth:`EditorSession.compute` decides them: relit with highlight and midtone strokes on a
-    picture with normals, colour-only otherwise (a light the strokes cannot give is a warning).
-    Without ``light_direction`` the sketch's ``new_light`` (the light widget's) is the new light."""
-    from ...warp.options import strokes_give_light
+    :meth:`EditorSession.light_plan` decides them for the previews and Apply."""
     from .rendering import unit_direction
 
-    rgbn = session.rgbn
-    notes, extra = [], []
-    strokes = strokes_give_light(sk.light)
-    relight = rgbn.has_normals and strokes
-    if rgbn.has_normals and not strokes:
-        notes.append("colour-only warp: draw a midtone stroke (M), and a highlight stroke (H) "
-                     "for the gloss, to relight the result")
-    estimate = None
-    if relight:
-        try:
-            estimate = session.estimated_lighting(sk.light)
-        except LightingError as exc:
-            relight = False
-            extra.append(f"light not estimated, colours warped only: {' '.join(str(exc).split())}")
-    new_dir = None
-    if light_direction is None and sk.new_light is not None:
-        if rgbn.has_normals:
-            light_direction = [float(v) for v in sk.new_light]
-        else:
-            notes.append("the sketch's new light is not used: this picture has no albedo and "
-                         "normals to relight")
-    if light_direction is not None:
-        if not relight:
-            raise InputError("relighting under a new light needs the estimated light: draw "
-                             "a highlight and a midtone stroke first")
-        new_dir = np.array(unit_direction(light_direction))
+    relight, estimate, direction, notes, extra = session.light_plan(sk, light_direction)
+    new_dir = np.array(unit_direction(direction)) if direction is not None else None
     return relight, estimate, new_dir, notes, extra
 
 

@@ -721,6 +721,61 @@ class EditorSession:
 
     # -- computing -----------------------------------------------------------------------
 
+    def light_plan(self, sk, light_direction=None):
+        """Whether a sketch relights the open picture, and under which new light: the
+        pipeline's rule (:func:`rgbnwarp.warp.options.strokes_give_light`: relit with a
+        midtone stroke on a picture with normals, colour-only otherwise), shared by the
+        previews, Apply and the GPU plan.
+
+        Parameters
+        ----------
+        sk : rgbnwarp.sketch.Sketch
+        light_direction : (3,) float sequence, optional
+            The new light asked for; without it the sketch's ``new_light`` (the light
+            widget's) where the picture has normals.
+
+        Returns
+        -------
+        (relight, estimate, light_direction or None, notes, warnings)
+            ``estimate`` the strokes' :class:`~rgbnwarp.light.Lighting` (None when not
+            relit); ``warnings`` the estimate's confidence warnings, or why there is none
+            (a stroke the estimator cannot use colour-warps the sketch instead).
+
+        Raises
+        ------
+        InputError
+            A new light without strokes that give the light.
+        """
+        from ...light import confidence_warnings
+        from ...warp.options import strokes_give_light
+
+        rgbn = self.rgbn
+        notes, warnings = [], []
+        relight = rgbn.has_normals and strokes_give_light(sk.light)
+        if rgbn.has_normals and not relight:
+            notes.append("colour-only warp: draw a midtone stroke (M), and a highlight stroke (H) "
+                         "for the gloss, to relight the result")
+        estimate = None
+        if relight:  # preview, Apply and the GPU share one estimate (the pipeline's call, cached)
+            try:
+                estimate = self.estimated_lighting(sk.light)
+                warnings += confidence_warnings(estimate)  # the stroke to redraw, when unsure
+            except LightingError as exc:  # a stroke it cannot use must not stop the preview
+                relight = False
+                warnings.append(f"light not estimated, colours warped only: "
+                                f"{' '.join(str(exc).split())}")
+        if light_direction is None and sk.new_light is not None:
+            # the light the page's widget set, as `rgbnwarp warp --sketch` uses it
+            if rgbn.has_normals:
+                light_direction = [float(v) for v in sk.new_light]
+            else:
+                notes.append("the sketch's new light is not used: this picture has no albedo and "
+                             "normals to relight")
+        if light_direction is not None and not relight:
+            raise InputError("relighting under a new light needs the estimated light: draw "
+                             "a midtone stroke (and a highlight stroke) first")
+        return relight, estimate, light_direction, notes, warnings
+
     def estimated_lighting(self, light):
         """Light and material estimated from ``light`` strokes on the full picture (cached).
 
@@ -851,40 +906,9 @@ class EditorSession:
 
             base = self.options if depth is None else self.options.replace(depth=depth)  # checked
 
-            notes, extra_warnings = [], checks.sketch_warnings(sk)
-            # the pipeline's rule (rgbnwarp warp relights by the same strokes)
-            strokes = pipeline.strokes_give_light(sk.light)
-            relight = rgbn.has_normals and strokes
-            if rgbn.has_normals and not strokes:
-                notes.append("colour-only warp: draw a midtone stroke (M), and a highlight stroke (H) "
-                             "for the gloss, to relight the result")
-            estimate = None
-            # preview and Apply share one estimate (the pipeline's own call, cached)
-            if relight:
-                try:
-                    estimate = self.estimated_lighting(sk.light)
-                    # a light the strokes leave unsure of: the stroke to redraw, on the problem list
-                    from ...light import confidence_warnings
-
-                    extra_warnings += confidence_warnings(estimate)
-                except LightingError as exc:
-                    # A stroke the estimator cannot use must not stop the warp preview.
-                    relight = False
-                    extra_warnings.append(f"light not estimated, colours warped only: "
-                                          f"{' '.join(str(exc).split())}")
-            light = None
-            from_sketch = light_direction is None and sk.new_light is not None
-            if from_sketch:  # the light the page's widget set, as `rgbnwarp warp --sketch` uses it
-                light_direction = [float(v) for v in sk.new_light]
-                if not rgbn.has_normals:
-                    notes.append("the sketch's new light is not used: this picture has no albedo and "
-                                 "normals to relight")
-                    light_direction = None
-            if light_direction is not None:
-                if not relight:
-                    raise InputError("relighting under a new light needs the estimated light: draw "
-                                     "a midtone stroke (and a highlight stroke) first")
-                light = unit_direction(light_direction)
+            relight, estimate, light_direction, notes, more = self.light_plan(sk, light_direction)
+            extra_warnings = checks.sketch_warnings(sk) + more
+            light = unit_direction(light_direction) if light_direction is not None else None
             if kind == "preview":
                 work, scale = self.small, self.small_scale
                 run_sketch = scale_sketch(sk, scale) if scale != (1.0, 1.0) else sk
