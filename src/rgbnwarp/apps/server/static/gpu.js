@@ -748,9 +748,13 @@ export function createGpuPreview(ed, picture, hooks) {
       dropFill();
       g.fill = { text, factor, box: header.box,
                  tex: x1 > x0 && y1 > y0 ? full(gl, x1 - x0, y1 - y0, arrays.fill) : null };
+      g.fillFailures = 0;
       hooks.render();
     } catch (err) {
       g.errors.push(`fill: ${err.message}`);
+      g.fillFailures = (g.fillFailures || 0) + 1;
+      const p = g.plan;  // asked again a few times (a busy server), while the sketch is the same
+      if (g.fillFailures <= 3 && p) setTimeout(() => settle(p), 4 * SETTLE_MS);
     } finally {
       if (g.fillLoading === text) g.fillLoading = null;
     }
@@ -1149,8 +1153,11 @@ export function createGpuPreview(ed, picture, hooks) {
   /** The pen is up and no plan is coming: the server's exact Γ fill of this sketch. */
   function settle(seen) {
     const p = g.plan;
-    if (g.inFlight || g.pending || ed.gesture || !p || !g.body) return;
     if (seen !== undefined && seen !== p) return;  // the light moved since: its own timer comes
+    // a request still running when the timer fires: look again once it has had time to end
+    // (returning would leave the exact fill unasked until something else changes)
+    if ((g.inFlight || g.pending) && !ed.gesture && p) { setTimeout(() => settle(p), SETTLE_MS); return; }
+    if (g.inFlight || g.pending || ed.gesture || !p || !g.body) return;
     if (p.step && p.step.gamma && !(g.fill && g.fill.text === p.sketchText && g.fill.factor === g.buffers.factor)) {
       loadFill(g.body, p.sketchText);
     }
