@@ -128,7 +128,9 @@ def test_a_wide_seam_costs_the_picture_not_the_square_of_its_width():
     cv2.polylines(seeds, [np.rint(line * 16).astype(np.int32).reshape(-1, 1, 2)], False, 255, 1,
                   cv2.LINE_8, 4)
     dist = cv2.distanceTransform(np.where(seeds > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    np.testing.assert_array_equal(wide, np.clip(1 - dist / np.float32(64.0), 0, 1).astype(np.float32))
+    # the same values to an ulp (OpenCV's transform may take another SIMD/thread path per call)
+    np.testing.assert_allclose(wide, np.clip(1 - dist / np.float32(64.0), 0, 1).astype(np.float32),
+                               rtol=0, atol=2e-7)
     assert seam_mask((4000, 6000), [line * 50], width=6000.0).shape == (4000, 6000)
 
 
