@@ -127,6 +127,10 @@ EXAMPLES = [
     dict(kind="blob", scale=1.0, density=0.5, theta_p=153.69800131827685, theta_q=51.21484914194944, outward=False,
          depth=0.20374850478582476, lead=0.13506693784784266, mid=0.5549305512974891, half=0.9812328566036097,
          phase=2.5499947293597645),
+    # an inward L whose field, once the start foot was blended, folded on L itself 0.5 of the
+    # size from that foot, between the lattice points inside Λ (CI, 2026-12-24)
+    dict(kind="blob", scale=0.5, density=2.0, theta_p=140.0, theta_q=103.0, outward=False, depth=0.1875,
+         lead=0.0625, mid=1.875, half=1.125, phase=3.75),
 ]
 
 
@@ -144,6 +148,7 @@ def test_no_folds_at_the_feet_of_steep_ls(case):
 @given(steep_drawings())
 @example(EXAMPLES[3])
 @example(EXAMPLES[4])
+@example(EXAMPLES[5])
 def test_no_folds_at_the_feet_of_steep_ls_many(case):
     _check_family_case(case)
 

@@ -77,6 +77,8 @@ FOOT_WHOLE = 2
 #: replaces, when L doubles back and the chord is short), plus a quarter of that per 180
 #: degrees the cubic turns (a hairpin's cubic needs longer handles to stay round).
 FOOT_HANDLE = 0.25
+#: Longer handles tried, in order, at the longest blend when a foot still folds there.
+FOOT_ROUNDER = (0.35, 0.5)
 _HANDLE_ARC = 0.5
 _TURN_HANDLE = 0.25
 #: Where, as fractions of the blend length, the cubic may join L.
@@ -205,15 +207,16 @@ def blend_end(L, tangent, b, supersample, handle=FOOT_HANDLE):
     return np.vstack([bez[:-1], L[k:]]), float(cum[k])
 
 
-def _blend(L, blends, tangents, supersample):
-    """L with both ends blended (``blends`` = the longest blends, px, at its start and end).
+def _blend(L, blends, tangents, supersample, handles=(FOOT_HANDLE, FOOT_HANDLE)):
+    """L with both ends blended (``blends`` = the longest blends, px, at its start and end;
+    ``handles`` their cubics' handle fractions).
 
     Returns (L, the blend lengths used), or (None, None) when L is too short.
     """
-    out, b0 = blend_end(L, tangents[0], blends[0], supersample)
+    out, b0 = blend_end(L, tangents[0], blends[0], supersample, handles[0])
     if out is None:
         return None, None
-    out, b1 = blend_end(out[::-1].copy(), tangents[1], blends[1], supersample)
+    out, b1 = blend_end(out[::-1].copy(), tangents[1], blends[1], supersample, handles[1])
     return (None, None) if out is None else (out[::-1].copy(), (b0, b1))
 
 
@@ -268,9 +271,14 @@ def _foot_folds(cons, feet, reach, spacing, whole=True):
     rows, cols = np.mgrid[int(lo[1]):int(hi[1]) + 1, int(lo[0]):int(hi[0]) + 1]
     if whole:
         jobs.append([(feet[0], h, -lo, rows, cols, np.ones(rows.shape, bool))])
+    # Λ^b's outline itself, four times finer than the lattice beside the feet: the field can
+    # fold on L while every lattice point inside stays unfolded, and the pipeline's pixels come
+    # arbitrarily close to L
+    rim = resample(np.vstack([boundary, boundary[:1]]), spacing / 4)
+    rim_at = [rim[np.hypot(*(rim - p).T) <= reach] for p in feet] + [rim]
     out = []
-    for parts in jobs:
-        pts = []
+    for j, parts in enumerate(jobs):
+        pts = [rim_at[j]]
         for p, h, offset, rows, cols, keep in parts:
             # Λ^b in lattice units: lattice point (i, j) at "pixel centre" (i, j) + offset
             inside = rasterize_polygon((boundary - p) / h + offset, keep.shape) & keep
@@ -417,9 +425,9 @@ def blend_feet(base, problem, curves, assemble, lengths):
             need[k] = True
         best = None
 
-    def attempt(targets):
+    def attempt(targets, handles=(FOOT_HANDLE, FOOT_HANDLE)):
         """Build and check L blended by ``targets`` (px per foot); (checks, trial, blends) or None."""
-        L, blends = _blend(L0, targets, tangents, ss)
+        L, blends = _blend(L0, targets, tangents, ss, handles)
         if L is None or not _within_blends(L, L0, blends, ss):
             return None
         loops = _loops(L, fixed_arc, ss)
@@ -475,6 +483,21 @@ def blend_feet(base, problem, curves, assemble, lengths):
             if got is not None and all(done(got[0], k) for k in (0, 1)):
                 best = (_score(got[0], got[2]), got[1], got[2], got[0])
                 tried = [t + (b > 0) for t, b in zip(tried, back)]
+
+    # a foot still folding at the longest blend: the same blend with rounder cubics (longer
+    # handles spread the turn that a hairpin's short blend packs beside the foot)
+    if best is not None and not all(done(best[3], k) for k in (0, 1)):
+        for handle in FOOT_ROUNDER:
+            handles = tuple(handle if rung[k] >= 0 and not done(best[3], k) else FOOT_HANDLE for k in (0, 1))
+            targets = tuple(ladder[r] if r >= 0 else 0.0 for r in rung)
+            got = attempt(targets, handles)
+            tried = [t + (h != FOOT_HANDLE) for t, h in zip(tried, handles)]
+            if got is None:
+                continue
+            if _score(got[0], got[2]) < best[0]:
+                best = (_score(got[0], got[2]), got[1], got[2], got[0])
+            if all(done(best[3], k) for k in (0, 1)):
+                break
 
     if best is None:
         raise problem
