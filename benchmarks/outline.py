@@ -18,7 +18,11 @@ Tables
    over a flat fill's (the mean of the background around Γ), its grain (std of what a
    Gaussian of sigma 1 px takes off) and its chroma grain (the same on R − G and
    B − (R + G)/2) over the surrounding background's, the smallest value of every output
-   array, and the fill's time (median of ``--repeat``).
+   array, and the fill's time (median of ``--repeat``). Beside the error: the structure
+   error (the same with the grain under 1.5 px taken off both pictures) and, on the rendered
+   backdrops, the ideal's (the true background's structure with another draw of its grain:
+   what the best fill that is as grainy as its surroundings scores, since no fill can know
+   the grain pixel by pixel).
 3. **DiLiGenT objects squeezed** (pot1 as in issue 25, cat, ball): Γ's mean against the
    background around it, its chroma grain, and the negative or non-finite values of every
    output array; and the width of the photo's own edge (10-90 % rise across the outline)
@@ -27,7 +31,7 @@ Tables
 ``--pictures DIR`` writes the zooms (8x on the outline, 4x on Γ) of the rendered truth, the
 hard and soft composites and the TPS warp, and of the photos.
 
-Run:  .venv/bin/python benchmarks/outline.py [--data DIR] [--repeat N] [--pictures DIR] [--quick]
+Run:  .venv/bin/python benchmarks/outline.py [--data DIR] [--repeat N] [--pictures DIR] [--quick] [--tables 1,2,3]
 
 Timings are wall-clock medians on whatever machine runs it (shared machines are noisy).
 """
@@ -105,6 +109,22 @@ def grain(a, where):
     return float(np.mean([highpass(a[..., k])[where].std() for k in range(a.shape[2])]))
 
 
+#: Scale (px) below which a background counts as grain in the structure error.
+STRUCTURE_SIGMA = 1.5
+
+
+def ideal_ratio(truth, other, res, picture, mask):
+    """Error over a flat fill's of the best fill that keeps the background's grain: the true
+    background's structure with the grain of another draw of the same backdrop (``other``)."""
+    G = np.asarray(res.uncovered)
+    cov = np.asarray(res.coverage)
+    dil = lambda m, k: cv2.dilate(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0  # noqa: E731
+    ring = dil(G, 25) & ~dil(G, 5) & ~(cov > 0) & ~mask
+    flat = np.asarray(picture, np.float64)[ring].mean(axis=0)
+    t = np.asarray(truth, np.float64)[G]
+    return float(np.abs(np.asarray(other, np.float64)[G] - t).mean() / np.abs(flat - t).mean())
+
+
 def gamma_stats(res, picture, mask, truth=None):
     """Γ's figures: error over a flat fill's (with ``truth``), grain and chroma grain over
     the background around Γ's. ``picture`` is the input, ``mask`` the object's."""
@@ -118,6 +138,12 @@ def gamma_stats(res, picture, mask, truth=None):
     if truth is not None:
         flat = picture[ring].mean(axis=0)
         out["error_ratio"] = float(np.abs(result - truth)[G].mean() / np.abs(flat - truth[G]).mean())
+        # the same with the grain taken off both (a Gaussian of STRUCTURE_SIGMA px): a fill
+        # cannot know the background's grain pixel by pixel, only its structure and its level
+        low = lambda a: np.stack([cv2.GaussianBlur(np.asarray(a, np.float64)[..., k], (0, 0), STRUCTURE_SIGMA)  # noqa: E731
+                                  for k in range(a.shape[2])], axis=-1)
+        lt = low(truth)[G]
+        out["structure_ratio"] = float(np.abs(low(result)[G] - lt).mean() / np.abs(flat - lt).mean())
     out["noise_ratio"] = grain(result, inner) / grain(picture, ring)
     out["chroma_ratio"] = grain(opponent(result), inner) / grain(opponent(picture), ring)
     out["mean"] = float(result[G].mean())
@@ -234,10 +260,16 @@ def photo_backgrounds(data):
 def gamma_table(data, repeat, quick, pictures):
     print("\n2. Γ against a known background (an ellipsoid squeezed to 0.8 of its width, its "
           "contact shadow inside the ROI; relit)")
-    print(f"{'background':18s} {'fill':9s} {'error/flat':>10s} {'grain':>6s} {'chroma':>7s} "
-          f"{'min out':>8s} {'non-finite':>10s} {'fill ms':>8s}")
+    print("   error/flat: mean abs error over Γ against the true background, over a flat fill's; "
+          f"structure: the same with the grain (under {STRUCTURE_SIGMA} px) taken off both; ideal: "
+          "error/flat of the true background's structure with another draw of its grain (the best a "
+          "fill as grainy as its surroundings can do; rendered backdrops only)")
+    print(f"{'background':18s} {'fill':9s} {'error/flat':>10s} {'structure':>9s} {'ideal':>6s} {'grain':>6s} "
+          f"{'chroma':>7s} {'min out':>8s} {'non-finite':>10s} {'fill ms':>8s}")
     backgrounds = {"rendered": OS.backdrop((160, 200)),
                    "rendered, 3% grain": OS.backdrop((160, 200), texture=0.03)}
+    others = {"rendered": OS.backdrop((160, 200), seed=4),
+              "rendered, 3% grain": OS.backdrop((160, 200), seed=4, texture=0.03)}
     backgrounds.update(photo_backgrounds(data))
     rows = []
     for bname, bg in backgrounds.items():
@@ -246,10 +278,13 @@ def gamma_table(data, repeat, quick, pictures):
         for fill in FILLS:
             ms, res = timed_fill(lambda: warp(src, sketch, lighting=OS.LIGHT, fill=fill), repeat)
             st = gamma_stats(res, src.shaded, src.mask, truth.shaded)
+            if bname in others:
+                st["ideal_ratio"] = ideal_ratio(truth.shaded, others[bname], res, src.shaded, src.mask)
             lo, bad = outputs_min(res)
             rows.append((bname, fill, st, lo, bad, ms))
-            print(f"{bname:18s} {fill:9s} {st['error_ratio']:10.2f} {st['noise_ratio']:6.2f} "
-                  f"{st['chroma_ratio']:7.2f} {lo:8.4f} {bad:10d} {ms*1e3:8.1f}")
+            ideal = f"{st['ideal_ratio']:6.2f}" if "ideal_ratio" in st else f"{'-':>6s}"
+            print(f"{bname:18s} {fill:9s} {st['error_ratio']:10.2f} {st['structure_ratio']:9.2f} {ideal} "
+                  f"{st['noise_ratio']:6.2f} {st['chroma_ratio']:7.2f} {lo:8.4f} {bad:10d} {ms*1e3:8.1f}")
             if pictures and fill == "membrane":
                 tel = warp(src, sketch, lighting=OS.LIGHT, fill="telea", outline=0.0)
                 tps = tps_warp(src.shaded, sketch.steps[0], src.shape)
@@ -438,16 +473,20 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--pictures", type=Path, help="write the zooms into this folder")
     ap.add_argument("--quick", action="store_true", help="one case of each table")
+    ap.add_argument("--tables", default="1,2,3", help="which tables to print (comma-separated, default all)")
     args = ap.parse_args(argv)
+    tables = {t.strip() for t in args.tables.split(",")}
     try:
         data = data_folder(args.data)
     except SystemExit:
         data = None
         print("(no DiLiGenT data: tables 2's photos and 3 are left out)")
     t = time.perf_counter()
-    band_table(args.quick, args.pictures)
-    gamma_table(data, args.repeat, args.quick, args.pictures)
-    if data is not None:
+    if "1" in tables:
+        band_table(args.quick, args.pictures)
+    if "2" in tables:
+        gamma_table(data, args.repeat, args.quick, args.pictures)
+    if data is not None and "3" in tables:
         diligent_table(data, args.quick, args.pictures)
     print(f"\n({time.perf_counter() - t:.0f} s)")
 

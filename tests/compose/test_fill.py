@@ -110,12 +110,21 @@ def test_gamma_looks_like_a_known_background(texture, error_ratio):
     squeezed to 0.8 of its width: Γ's error against the true background at most
     ``error_ratio`` of a flat fill's (0.8 and under where the gradient outweighs the grain:
     benchmarks/outline.py, table 2), its grain and its chroma grain within 1.5x the
-    surrounding background's; OpenCV's inpainting (telea) has chroma grain ten times it."""
+    surrounding background's; OpenCV's inpainting (telea) has chroma grain ten times it. With
+    the grain taken off both pictures, at most 0.8 of a flat fill's; pixel by pixel, no worse
+    than the true background's structure with another draw of its grain."""
     src, truth, sketch = _gamma_case(OS.backdrop((160, 200), texture=texture))
     res = warp(src, sketch, lighting=OS.LIGHT)
     s = _stats(res, src, truth)
     assert s["gamma_px"] > 1500
     assert s["error_ratio"] <= error_ratio
+    assert s["structure_ratio"] <= 0.8  # the background's structure, its grain taken off
+    # no fill as grainy as its surroundings does better pixel by pixel than the true
+    # background's structure with another draw of its grain: the fill is at that floor or under
+    from outline import ideal_ratio
+
+    ideal = ideal_ratio(truth.shaded, OS.backdrop((160, 200), seed=4, texture=texture), res, src.shaded, src.mask)
+    assert s["error_ratio"] <= ideal, (s, ideal)
     assert 1 / 1.5 <= s["noise_ratio"] <= 1.5 and 1 / 1.5 <= s["chroma_ratio"] <= 1.5, s
     old = _stats(warp(src, sketch, lighting=OS.LIGHT, fill="telea"), src, truth)
     assert old["chroma_ratio"] > 10
@@ -124,8 +133,9 @@ def test_gamma_looks_like_a_known_background(texture, error_ratio):
 @pytest.mark.data
 def test_gamma_looks_like_a_photographed_background(data_dir):
     """The same object over real photographed backgrounds (DiLiGenT ball_full16's table and
-    its edge, the mean of its 12 photos): error at most 0.8 of a flat fill's, grain and
-    chroma grain within 1.5x."""
+    its edge, the mean of its 12 photos): error at most 0.8 of a flat fill's (0.85 on the
+    cloth, whose grain outweighs its gradient), at most 0.8 with the grain taken off, grain
+    and chroma grain within 1.5x."""
     import sys
     from pathlib import Path
 
@@ -133,10 +143,12 @@ def test_gamma_looks_like_a_photographed_background(data_dir):
     from outline import photo_backgrounds
 
     backgrounds = photo_backgrounds(data_dir)
-    for name in ("photo: table", "photo: table edge"):
+    for name in ("photo: table", "photo: table edge", "photo: cloth"):
         src, truth, sketch = _gamma_case(backgrounds[name])
         s = _stats(warp(src, sketch, lighting=OS.LIGHT), src, truth)
-        assert s["error_ratio"] <= 0.8, (name, s)
+        # the cloth's grain outweighs its gradient: 0.82 pixel by pixel (benchmarks/outline.py)
+        assert s["error_ratio"] <= (0.85 if name == "photo: cloth" else 0.8), (name, s)
+        assert s["structure_ratio"] <= 0.8, (name, s)
         assert 1 / 1.5 <= s["noise_ratio"] <= 1.5 and 1 / 1.5 <= s["chroma_ratio"] <= 1.5, (name, s)
 
 
