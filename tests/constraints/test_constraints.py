@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rgbnwarp import constraints as cv
-from rgbnwarp.errors import CurveError
+from rgbnwarp.errors import CurveError, InputError
 from rgbnwarp.sketch import Skeleton, Step
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -760,3 +760,39 @@ def test_the_curves_squeeze_limit_is_the_fields_close_sheet_limit():
     from rgbnwarp.field import CLOSE_SHEET_SQUEEZE
 
     assert cv.SQUEEZE_RATIO == CLOSE_SHEET_SQUEEZE
+
+
+@pytest.mark.parametrize("kind", ["open", "open with a split", "closed"])
+def test_pair_curves_is_the_pairing_of_the_samples(kind):
+    """At the samples' own spacing, pair_curves gives the boundary samples themselves (and, for
+    an open L, the feet they leave out); finer, its points lie on L and on the moving curve."""
+    roi = _circle()
+    if kind == "closed":
+        t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+        L = np.column_stack([200 + 115 * np.cos(t), 200 + 95 * np.sin(t)])
+        step = Step(roi, L)
+    elif kind == "open":
+        step = Step(roi, _bump(a=0.3, half=0.6))
+    else:
+        split = np.array([[300.0, 200.0], [330.0, 200.0]])
+        step = Step(roi, _bump(a=0.3, half=0.6), split_points=split)
+    wc = cv.build_constraints(step, SHAPE)
+    L = wc.curves.target
+    closed = bool(wc.curves.closed)
+    spacing = wc.lengths.target_spacing(cv.arc_length(L, closed)[-1])
+    on_l, on_m = cv.pair_curves(wc, spacing)
+    b = wc.kinds == "boundary"
+    y, c = wc.points[b], wc.sources[b]
+    if not closed:
+        np.testing.assert_array_equal(on_l[[0, -1]], L[[0, -1]])
+        np.testing.assert_array_equal(on_m[[0, -1]], wc.curves.moving_arc[[0, -1]])
+        on_l, on_m = on_l[1:-1], on_m[1:-1]
+    np.testing.assert_allclose(on_l, y, atol=1e-9)
+    np.testing.assert_allclose(on_m, c, atol=1e-9)
+    fine_l, fine_m = cv.pair_curves(wc, 0.25 * spacing)
+    M = wc.curves.roi if closed else wc.curves.moving_arc
+    assert len(fine_l) > 3 * len(on_l)
+    assert cv.project(L, fine_l, closed=closed)[0].max() < 1e-6
+    assert cv.project(M, fine_m, closed=closed)[0].max() < 1e-6
+    with pytest.raises(InputError, match="spacing must be a positive number"):
+        cv.pair_curves(wc, 0.0)

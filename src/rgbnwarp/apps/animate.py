@@ -3,9 +3,9 @@
 The sketch's deformation is grown from none to full: at time ``t`` in [0, 1]
 every step's target curve is ``(1 − t) · A + t · L``, where A is the step's
 processed moving arc (Ω₂^b; the whole ROI for a closed L) and L its processed
-target curve, paired by uniform arc length between corresponding split
-positions (the same pairing :func:`rgbnwarp.constraints.build_constraints` uses for
-the constraint samples, paper section 5.1); skeleton targets likewise move
+target curve, paired as the constraint samples are (uniform in arc length
+between corresponding split positions, unit speed at L's feet, paper section
+5.1; :func:`rgbnwarp.constraints.pair_curves`); skeleton targets likewise move
 from their source to their target. The fixed arc is pinned to the full
 deformation's, so it cannot switch sides on the way. Each intermediate sketch
 is warped and relit by :func:`rgbnwarp.warp.warp` with the light and
@@ -72,59 +72,6 @@ class Animation:
 
 
 
-def _uniform(curve, s0, s1, n, closed, endpoint):
-    from ..constraints import point_at
-
-    f = np.linspace(0.0, 1.0, n + 1) if endpoint else np.arange(n) / n
-    return point_at(curve, s0 + f * (s1 - s0), closed=closed)
-
-
-def _closed_shift(L, M):
-    """Arc position on the closed M that best pairs with the start of the closed L (least squares)."""
-    from ..constraints import arc_length, point_at
-
-    ll, lm = arc_length(L, True)[-1], arc_length(M, True)[-1]
-    n = max(8, int(math.ceil(max(ll, lm) / 2.0)))
-    y = point_at(L, np.arange(n) * ll / n, closed=True)
-    cand = point_at(M, np.arange(2 * n) * lm / (2 * n), closed=True)  # every candidate start
-    cost = np.zeros(2 * n)
-    for k in range(n):
-        cost += ((np.roll(cand, -2 * k, axis=0) - y[k]) ** 2).sum(axis=1)
-    return float(np.argmin(cost)) * lm / (2 * n)
-
-
-def _paired_curves(curves, dense):
-    """Corresponding points (on L, on the moving curve) of one step's processed curves."""
-    from ..constraints import arc_length, project
-
-    closed = bool(curves.closed)
-    L = curves.target
-    M = curves.roi if closed else curves.moving_arc
-    ll, lm = arc_length(L, closed)[-1], arc_length(M, closed)[-1]
-    splits = np.asarray(curves.splits, dtype=np.float64).reshape(-1, 2, 2)
-    sl = project(L, splits[:, 0], closed=closed)[1] if len(splits) else np.zeros(0)
-    sm = project(M, splits[:, 1], closed=closed)[1] if len(splits) else np.zeros(0)
-    order = np.argsort(sm, kind="stable")
-    sl, sm = sl[order], sm[order]
-    if not closed:
-        bl = np.concatenate([[0.0], sl, [ll]])
-        bm = np.concatenate([[0.0], sm, [lm]])
-    else:
-        if not len(sl):
-            sl, sm = np.array([0.0]), np.array([_closed_shift(L, M)])
-        # cyclic order from the first split, one lap in all
-        sl = sl[0] + np.mod(sl - sl[0], ll)
-        bl = np.concatenate([sl, [sl[0] + ll]])
-        bm = np.concatenate([sm, [sm[0] + lm]])
-    ys, cs = [], []
-    for k in range(len(bl) - 1):
-        n = max(2, int(math.ceil(max(bl[k + 1] - bl[k], bm[k + 1] - bm[k]) / dense)))
-        last = k == len(bl) - 2 and not closed
-        ys.append(_uniform(L, bl[k], bl[k + 1], n, closed, last))
-        cs.append(_uniform(M, bm[k], bm[k + 1], n, closed, last))
-    return np.vstack(ys), np.vstack(cs)
-
-
 def _grown_skeletons(skeletons, t, dense):
     from ..constraints import arc_length, point_at
     from ..sketch import Skeleton
@@ -164,14 +111,14 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
     CurveError
         When a step's curves cannot be processed (the message names the step).
     """
-    from ..constraints import build_constraints, project
+    from ..constraints import build_constraints, pair_curves, project
     from ..sketch import Pin, Sketch, Step
 
     per_step = []
     for index, step in enumerate(sketch.steps):
         cons = build_constraints(step, shape, step_index=index, **(curve_options or {}))
         curves = cons.curves
-        on_l, on_m = _paired_curves(curves, cons.lengths.supersample)
+        on_l, on_m = pair_curves(cons, cons.lengths.supersample)
         moving = curves.roi if curves.closed else curves.moving_arc
         # explicit split points: those on the moving arc stay, those on L move with their pair
         splits = np.asarray(step.split_points, dtype=np.float64).reshape(-1, 2)

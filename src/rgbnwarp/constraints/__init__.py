@@ -9,6 +9,8 @@ Call chain::
       rasterize_polygon(polygon, shape)              _polyline.py  Λ and Ω, pixel-centre rule
       blend_feet(...)                                _feet.py    L's steep feet blended into the ROI
                                                                  where the field folds beside them
+    pair_curves(cons, spacing)                       build.py    L and the moving curve paired as
+                                                                 the samples are (animate)
     summarize(sketch, shape) / canvas_shape(sketch)  build.py    reports for the CLI
 
 Public: the names below. ``_polyline.py``, ``_smooth.py`` and ``_feet.py`` are private
@@ -28,9 +30,9 @@ from ..sketch.lengths import (CLOSE_DISTANCE,
     FIXED_SPACING, MIN_TARGET_SAMPLES, SNAP_DISTANCE, SPACING, CurveLengths, curve_lengths,
     step_size, target_is_closed)
 from .curves import MAX_SAMPLES, SQUEEZE_RATIO, ProcessedCurves, WarpConstraints
-from .build import build_constraints, canvas_shape, summarize
+from .build import build_constraints, canvas_shape, pair_curves, summarize
 
-__all__ = ["build_constraints", "WarpConstraints", "ProcessedCurves", "CurveLengths",
+__all__ = ["build_constraints", "pair_curves", "WarpConstraints", "ProcessedCurves", "CurveLengths",
            "curve_lengths", "step_size", "target_is_closed", "canvas_shape", "summarize",
            "smooth", "reverse_subdivide", "subdivide", "arc_length", "point_at", "project",
            "resample", "self_intersections", "signed_area", "rasterize_polygon", "SUPERSAMPLE",

@@ -51,7 +51,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 from .._shared.recent import Recent as _Recent
-from ..errors import CurveError
+from ..errors import CurveError, InputError
 from ..sketch import Step, step_problems
 from .._shared.polyline import (arc_length,
     point_at, project, rasterize_polygon, resample, signed_area)
@@ -200,6 +200,47 @@ def _pair_segments(L, M, splits_l, splits_m, spacing, closed, skip_first):
         ys.append(point_at(L, l0 + f * (l1 - l0), closed=closed))
         cs.append(point_at(M, m0 + mu(f * (l1 - l0)), closed=closed))
     return np.vstack(ys), np.vstack(cs)
+
+
+def pair_curves(cons, spacing):
+    """Corresponding points on L and on the moving curve, paired as the step's samples are.
+
+    The same arc-length pairing between the same splits as the boundary samples of
+    :func:`build_constraints` (unit speed at L's feet, section 5.1), sampled every ``spacing``
+    px along L instead of the samples' spacing: what animates L from the moving curve
+    (``rgbnwarp animate``) without pairing the curves again.
+
+    Parameters
+    ----------
+    cons : WarpConstraints
+        A step's constraints.
+    spacing : float
+        Arc length between successive points on L (px), > 0.
+
+    Returns
+    -------
+    on_l, on_m : (N, 2) float arrays
+        ``on_l[k]`` on L and ``on_m[k]`` its partner on the moving arc (the ROI for a closed L).
+        An open L's points run from foot to foot, both included; a closed L's once round,
+        without repeating the first.
+
+    Conventions
+    -----------
+    Pixel ``(x, y)``, y down.
+    """
+    curves = cons.curves
+    if curves.pairing is None:
+        raise InputError("cons: these constraints hold no pairing (build them with build_constraints)")
+    if not (spacing > 0 and math.isfinite(spacing)):
+        raise InputError(f"spacing must be a positive number of pixels, got {spacing!r}")
+    closed = bool(curves.closed)
+    L = curves.target
+    M = curves.roi if closed else curves.moving_arc
+    split_l, split_m = curves.pairing
+    on_l, on_m = _pair_segments(L, M, split_l, split_m, float(spacing), closed, skip_first=False)
+    if not closed:  # the foot Q ends the last segment
+        on_l, on_m = np.vstack([on_l, L[-1:]]), np.vstack([on_m, M[-1:]])
+    return on_l, on_m
 
 
 def _best_shift(L, roi, spacing):
@@ -367,6 +408,7 @@ def _assemble(step, L, closed, moving, moving_closed, curves, roi, lengths, wher
         # no split: anchor the pairing at the cyclic shift that best aligns the loops
         split_l = np.array([0.0])
         split_m = np.array([_best_shift(L, roi, lengths.spacing)])
+    curves.pairing = (np.asarray(split_l, np.float64).copy(), np.asarray(split_m, np.float64).copy())
 
     spacing_l = lengths.target_spacing(arc_length(L, closed)[-1])
     y, c = _pair_segments(L, moving, split_l, split_m, spacing_l, closed, skip_first=not closed)

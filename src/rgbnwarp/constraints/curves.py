@@ -45,6 +45,10 @@ class ProcessedCurves:
         ``[k, 0]`` on L (or Λ^b) and ``[k, 1]`` on the moving arc (or the ROI).
     fixed_choice : str, how the fixed arc was chosen (for reports).
     pins : (P, 2, 2) float array, the pins ``[k, 0]`` target and ``[k, 1]`` source.
+    pairing : (split_l, split_m), the arc positions on L and on the moving curve that the
+        samples are paired between (the splits in order; for a closed L without splits, L's
+        start and the best-aligned start on the ROI), set with the samples; see
+        :func:`rgbnwarp.constraints.pair_curves`.
     """
 
     roi: np.ndarray
@@ -57,6 +61,7 @@ class ProcessedCurves:
     splits: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
     fixed_choice: str = ""
     pins: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    pairing: tuple | None = None
 
 
 @dataclass
