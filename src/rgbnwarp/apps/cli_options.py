@@ -406,7 +406,7 @@ def _parse_light_color(text):
     """(r, g, b) from ``--light-color R,G,B``, checked by the pipeline's rule and reported with
     the text as typed."""
     from ..errors import InputError
-    from ..warp.options import _light_color
+    from ..warp import check_light_color
 
     parts = text.split(",")
     try:
@@ -417,7 +417,7 @@ def _parse_light_color(text):
         raise InputError(f"--light-color {text!r}: expected R,G,B, three finite numbers >= 0 and not "
                          "all 0, e.g. 1,0.9,0.75") from None
     try:
-        _light_color(values)
+        check_light_color(values)
     except InputError as exc:
         if "at most" in str(exc):  # the bound on a factor: the library's words
             raise InputError(f"--light-color {text!r}: {str(exc).split(': ', 1)[-1]}") from None

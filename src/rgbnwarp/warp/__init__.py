@@ -83,14 +83,14 @@ from __future__ import annotations
 
 import sys
 
-from .options import EXACT_PIXELS, light_direction, auto_field_step, MIN_TILE, MAX_TILES, MAX_LIGHT_COLOR, MAX_DENSITY, WarpOptions, strokes_give_light
+from .options import EXACT_PIXELS, light_direction, auto_field_step, MIN_TILE, MAX_TILES, MAX_LIGHT_COLOR, MAX_DENSITY, WarpOptions, strokes_give_light, check_light_color
 from .result import WarpResult, WindowedResult
 from .run import as_rgbn, as_sketch, estimate_light, check_warp_memory, warp, premultiplied
 from .tiled import step_tiled, SPLIT_ROWS, band_layer, first_step_split, band_hold, band_take
 from .maps import inverse_map
 from .memory import SUGGESTED_TILE, MemoryLimitError, LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL, BOX_MARGIN, estimate_peak, available_memory, check_memory, parse_size
 
-__all__ = ['inverse_map', 'EXACT_PIXELS', 'light_direction', 'auto_field_step', 'MIN_TILE', 'MAX_TILES', 'MAX_LIGHT_COLOR', 'MAX_DENSITY', 'WarpOptions', 'strokes_give_light', 'WarpResult', 'WindowedResult', 'as_rgbn', 'as_sketch', 'estimate_light', 'check_warp_memory', 'warp', 'premultiplied', 'step_tiled', 'SPLIT_ROWS', 'band_layer', 'first_step_split', 'band_hold', 'band_take', 'SUGGESTED_TILE', 'MemoryLimitError', 'LOAD_BYTES_PER_PIXEL', 'SAVE_BYTES_PER_PIXEL', 'BOX_MARGIN', 'estimate_peak', 'available_memory', 'check_memory', 'parse_size']
+__all__ = ['inverse_map', 'EXACT_PIXELS', 'light_direction', 'auto_field_step', 'MIN_TILE', 'MAX_TILES', 'MAX_LIGHT_COLOR', 'MAX_DENSITY', 'WarpOptions', 'strokes_give_light', 'check_light_color', 'WarpResult', 'WindowedResult', 'as_rgbn', 'as_sketch', 'estimate_light', 'check_warp_memory', 'warp', 'premultiplied', 'step_tiled', 'SPLIT_ROWS', 'band_layer', 'first_step_split', 'band_hold', 'band_take', 'SUGGESTED_TILE', 'MemoryLimitError', 'LOAD_BYTES_PER_PIXEL', 'SAVE_BYTES_PER_PIXEL', 'BOX_MARGIN', 'estimate_peak', 'available_memory', 'check_memory', 'parse_size']
 
 
 class _CallableModule(type(sys.modules[__name__])):

@@ -228,7 +228,7 @@ class WarpOptions:
             if self.light is None:
                 raise InputError(f"light_color={self.light_color!r}: colours global mode's new light; "
                                  "give light=(azimuth, elevation) too")
-            put("light_color", _light_color(self.light_color))
+            put("light_color", check_light_color(self.light_color))
         put("field_step", _positive("field_step", self.field_step, none=True, integer=True))
         put("field_tol", GRID_TOL if self.field_tol is None else _positive("field_tol", self.field_tol))
         put("exact_pixels", _positive("exact_pixels", self.exact_pixels, integer=True))
@@ -305,8 +305,8 @@ def _direction(light):
     return v / n
 
 
-def _light_color(value):
-    """(r, g, b) floats, finite, >= 0, not all 0."""
+def check_light_color(value):
+    """``value`` as (r, g, b) floats, checked: finite, >= 0, not all 0, each at most :data:`MAX_LIGHT_COLOR` (the one rule of every front end for a light colour)."""
     if isinstance(value, (str, bytes, dict)):  # (iterable, but not three numbers)
         raise InputError(f"light_color={value!r}: must be three numbers (r, g, b)")
     try:
