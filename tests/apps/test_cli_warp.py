@@ -254,3 +254,20 @@ def test_global_light_on_a_masked_picture_and_a_negative_azimuth_without_equals(
     assert report["mode"] == "global"
     d = report["new_lighting"]["direction"]
     assert abs(np.degrees(np.arctan2(d[1], d[0])) + 30) < 1e-6
+
+
+def test_a_folder_an_earlier_version_wrote_is_replaced_and_a_strangers_is_refused(inputs, tmp_path, capsys):
+    # earlier versions called the seam mask alpha: their folders are still ours to replace
+    out = tmp_path / "out"
+    assert main(args_for(inputs, out, "--float")) == 0
+    (out / "seam.png").rename(out / "alpha.png")
+    (out / "seam.npy").rename(out / "alpha.npy")
+    assert main(args_for(inputs, out)) == 0
+    names = {p.name for p in out.iterdir()}
+    assert "seam.png" in names and not names & {"alpha.png", "alpha.npy"}
+    capsys.readouterr()
+    (out / "notes.txt").write_text("mine")
+    assert main(args_for(inputs, out)) == 2
+    err = capsys.readouterr().err
+    assert "notes.txt" in err and "which this command did not write" in err
+    assert (out / "notes.txt").read_text() == "mine"

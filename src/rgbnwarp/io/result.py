@@ -13,15 +13,19 @@ OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "resi
                 "uncovered")
 
 
+#: Names that earlier versions wrote and this one does not (the seam mask was ``alpha``):
+#: a folder an earlier version wrote is still this writer's to replace, whole.
+LEGACY_NAMES = frozenset(["alpha.png", "alpha.npy"])
+
 #: Every file name :func:`save_result` may write (without ``extra``; ``layers.ora`` is the
-#: OpenRaster file ``--layers`` and ``batch --layers`` add); an output folder holding
-#: anything else is somebody else's and is refused rather than replaced.
+#: OpenRaster file ``--layers`` and ``batch --layers`` add), and :data:`LEGACY_NAMES`; an
+#: output folder holding anything else is somebody else's and is refused rather than replaced.
 OUTPUT_NAMES = frozenset(
     [f"{n}.png" for n in ("result", "color_warp", "seam", "uncovered", "warped_albedo",
                           "warped_normals", "residue")]
     + [f"{n}.npy" for n in ("result", "color_warp", "seam", "uncovered", "warped_albedo",
                             "warped_normals", "residue", "coverage")]
-    + ["report.json", "layers.ora"])
+    + ["report.json", "layers.ora"]) | LEGACY_NAMES
 
 
 def _windowed_bands(res, name, encode):
