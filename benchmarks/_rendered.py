@@ -30,6 +30,7 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 from capture_scenes import cast_shadow  # noqa: E402
 
 from rgbnwarp.light import Lighting, shade  # noqa: E402
+from rgbnwarp.sketch import LightStrokes  # noqa: E402
 
 FLOOR_ALBEDO = (0.30, 0.31, 0.33)
 RIM_DARKENING = 0.15  # photo x (1 - 0.15 (1 - sqrt(n_z))): outside the model
@@ -72,16 +73,17 @@ def _gauss(x, y, cx, cy, sx, sy):
     return np.exp(-0.5 * (((x - cx) / sx) ** 2 + ((y - cy) / sy) ** 2))
 
 
-def ball(size=200):
-    """A sphere (radius 0.42 size) with a longitude/latitude checker: DiLiGenT's ball's role."""
+def ball(size=200, texture=False):
+    """A sphere (radius 0.42 size), plain cream (DiLiGenT's ball's role) or with a
+    longitude/latitude checker (``texture``)."""
     y, x = np.mgrid[0:size, 0:size].astype(np.float64)
     c, r = size / 2.0, 0.42 * size
     u, v = (x - c) / r, (y - c) / r
     g = 1.0 - u * u - v * v
     nz = np.sqrt(np.clip(g, 0, 1))
     lon, lat = np.arctan2(u, nz + 1e-9), np.arcsin(np.clip(-v, -1, 1))
-    t = 0.5 + 0.5 * np.tanh(6 * np.sin(7 * lon)) * np.tanh(6 * np.sin(6 * lat))
-    albedo = t[..., None] * np.array([0.72, 0.32, 0.12]) + (1 - t[..., None]) * np.array([0.80, 0.75, 0.62])
+    t = 0.5 + 0.5 * np.tanh(6 * np.sin(7 * lon)) * np.tanh(6 * np.sin(6 * lat)) if texture else np.zeros_like(g)
+    albedo = t[..., None] * np.array([0.72, 0.32, 0.12]) + (1 - t[..., None]) * np.array([0.80, 0.72, 0.56])
     return _object("ball", g, -2 * u / r, -2 * v / r, r, np.zeros_like(g), albedo)
 
 
@@ -168,3 +170,21 @@ def render(scene, lighting: Lighting):
     rim = 1.0 - RIM_DARKENING * (1.0 - np.sqrt(np.clip(scene.normals[..., 2], 0, 1)))
     photo = photo * np.where(scene.mask, rim, 1.0)[..., None]
     return np.clip(photo, 0.0, 1.0).astype(np.float32), lit
+
+
+def truth_strokes(scene, lighting, lit, saturated, spacing=14):
+    """Strokes a user would place by eye, placed with the render's truth: a dot on the peak of
+    the highlight and dots on a grid over the lit, unclipped mid-tones (0.3 <= n.l <= 0.8)."""
+    n = scene.normals.astype(np.float64)
+    d = lighting.direction
+    half = (d + [0.0, 0.0, 1.0]) / np.linalg.norm(d + [0.0, 0.0, 1.0])
+    ok = scene.mask & lit & ~saturated
+    nh = np.where(ok, n @ half, -1.0)
+    row, col = np.unravel_index(int(np.argmax(nh)), nh.shape)
+    nl = n @ d
+    mid = ok & (nl >= 0.3) & (nl <= 0.8)
+    grid = np.zeros_like(mid)
+    grid[spacing // 2::spacing, spacing // 2::spacing] = True
+    rr, cc = np.nonzero(mid & grid)
+    return LightStrokes(highlight=[[[float(col), float(row)]]],
+                        midtone=[[[float(c), float(r)]] for r, c in zip(rr, cc)], brush_radius=2.0)

@@ -1,4 +1,5 @@
-"""Single-photo normals on real data (DiLiGenT ball, cat, pot1): accuracy, relit warp, speed.
+"""Single-photo normals on real data (DiLiGenT ball, cat, pot1): accuracy, relit warp, speed;
+and on rendered objects with known normals (``--scene rendered``: the docs' picture).
 
 For each object, one photo (``--photo``, default 008) divided by its light
 intensity, and the mask as given: the mean (and median) angular error of the
@@ -31,8 +32,14 @@ should not matter), a small ROI (160 x 160) in the 24-Mpx photo, and the
 silhouette step alone (``refine=False``), all in the same run.
 
     .venv/bin/python benchmarks/normals_diligent.py [--data DIR] [--photo 008] [--repeats 3]
+    PYTHONPATH=src:benchmarks python benchmarks/normals_diligent.py --scene rendered --picture docs/normals.png
 
 The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the checkout.
+``--picture`` of the data must be written outside docs/: the DiLiGenT photos may not be
+redistributed. ``--scene rendered`` needs no data: the same table and picture on rendered
+objects with known normals (``benchmarks/_rendered.py``: a plain ball, a sitting figure with
+relief and painted spots, a pot with a collar, a knob, ribs and painted bands), the light given
+(the render's own) or from strokes placed with the render's truth; the picture is docs/normals.png.
 """
 
 from __future__ import annotations
@@ -213,9 +220,12 @@ ERROR_TOP = 45.0  # degrees shown as the top of the error colour scale
 PANEL = 150  # picture panel height (pixels)
 
 
-def picture(data, photo, results, path):
+def picture(items, path):
     """Before/after: photo | silhouette normals | refined | ground truth | their errors | albedo, one row
-    per object (light from the strokes; error 0 to ERROR_TOP degrees, viridis)."""
+    per object (error 0 to ERROR_TOP degrees, viridis).
+
+    ``items``: (photo (H, W, 3) linear, mask (H, W), ground-truth normals (H, W, 3),
+    ``NormalsResult``) per row."""
     from rgbnwarp.io.colour import ImageEncoding, linear_to_srgb8
     from rgbnwarp.io.files import write_image
 
@@ -225,9 +235,7 @@ def picture(data, photo, results, path):
         return out
 
     rows = []
-    for obj in OBJECTS:
-        img, _, mask, _, gt, _ = load_photo(data / obj, photo)
-        res = results.get((obj, "strokes")) or results[obj, "calibrated"]
+    for img, mask, gt, res in items:
         disp = img / max(float(np.percentile(img[mask], 99.5)), 1e-6)
         albedo = res.rgbn.albedo / max(float(np.percentile(res.rgbn.albedo[mask], 99.5)), 1e-6)
         def error8(n):
@@ -240,14 +248,14 @@ def picture(data, photo, results, path):
 
         panels = [linear_to_srgb8(np.clip(disp, 0, 1)), norm8(res.inflated, mask), norm8(res.rgbn.normals, mask),
                   norm8(gt, mask), error8(res.inflated), error8(res.rgbn.normals),
-                  linear_to_srgb8(np.clip(albedo, 0, 1))]
+                  linear_to_srgb8(np.clip(albedo, 0, 1) * mask[..., None])]
         h = PANEL
         panels = [cv2.resize(p, (int(round(p.shape[1] * h / p.shape[0])), h), interpolation=cv2.INTER_AREA)
                   for p in panels]
         rows.append(panels)
     labels = ["photo", "silhouette", "refined", "ground truth", "error: silhouette", "error: refined",
               "albedo"]
-    widths = [max(r[k].shape[1] for r in rows) for k in range(len(labels))]
+    widths = [max(max(r[k].shape[1] for r in rows), 8 * len(labels[k]) + 8) for k in range(len(labels))]
     canvas = np.full((22 + (PANEL + 4) * len(rows), sum(widths) + 4 * len(labels), 3), 255, np.uint8)
     x = 0
     for k in range(len(labels)):
@@ -257,8 +265,68 @@ def picture(data, photo, results, path):
             off = (widths[k] - r[k].shape[1]) // 2  # narrower objects centred in their column
             canvas[y:y + PANEL, x + off:x + off + r[k].shape[1]] = r[k]
         x += widths[k] + 4
-    write_image(path, canvas.astype(np.float32) / 255.0, ImageEncoding("uint8", "linear", 3, ".png"))
-    print(f"\nwrote {path}")
+    write_image(path, canvas.astype(np.float32) / 255.0, ImageEncoding("uint8", "linear", 3, ".png"),
+                png_compression=9)
+    print(f"\nwrote {path} ({canvas.shape[1]}x{canvas.shape[0]}, {Path(path).stat().st_size / 1024:.0f} KB)")
+
+
+def diligent_picture(data, photo, results, path):
+    items = []
+    for obj in OBJECTS:
+        img, _, mask, _, gt, _ = load_photo(data / obj, photo)
+        items.append((img, mask, gt, results.get((obj, "strokes")) or results[obj, "calibrated"]))
+    picture(items, path)
+
+
+RENDERED_LIGHT = dict(direction_az_el=(100.0, 60.0), ambient=[0.04, 0.04, 0.045], intensity=0.9,
+                      specular=0.2, shininess=40.0)
+
+
+def rendered(path=None):
+    """The accuracy table (and the picture) on rendered objects with known normals
+    (``benchmarks/_rendered.py``: a plain ball, a figure, a pot; Blinn-Phong with cast shadows and
+    a rim darkening the model does not know), lit from above (azimuth 100, elevation 60 degrees).
+    The light is given (the render's own, as a calibrated one) or estimated from strokes placed
+    with the render's truth (``truth_strokes``); the picture shows the given light's rows."""
+    import _rendered as R
+
+    az, el = RENDERED_LIGHT["direction_az_el"]
+    lighting = Lighting(direction=R.direction(az, el), **{k: v for k, v in RENDERED_LIGHT.items()
+                                                           if k != "direction_az_el"})
+    rows, items = [], []
+    for scene in (R.ball(), R.figure(), R.pot()):
+        img, lit = R.render(scene, lighting)
+        sat = (img >= 1).any(-1)
+        mask, gt = scene.mask, scene.normals
+        sources = {"given": {"lighting": lighting},
+                   "strokes": {"light_strokes": R.truth_strokes(scene, lighting, lit, sat)}}
+        for name, kw in sources.items():
+            t0 = time.perf_counter()
+            res = estimate_normals(img, mask, saturated=sat, **kw)
+            seconds = time.perf_counter() - t0
+            e0 = angular_error(res.inflated, gt, mask)
+            e1 = angular_error(res.rgbn.normals, gt, mask)
+            kept = estimate_normals(img, mask, saturated=sat, settings=RefineSettings(scales=None), **kw)
+            e2 = angular_error(kept.rgbn.normals, gt, mask)
+            rows.append([scene.name, name, f"{angle(res.lighting.direction, lighting.direction):.1f}",
+                         f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
+                         f"{e1.mean() - e0.mean():+.2f}", f"{res.report['refinement']['height_scale']:.2f}",
+                         f"{e2.mean():.2f}", f"{seconds:.2f}"])
+            if name == "given":
+                items.append((img, mask, gt, res))
+    print(f"\nnormals from one rendered photo (light from azimuth {az:.0f}, elevation {el:.0f} degrees), "
+          "mean/median angular error vs the render's normals (degrees)")
+    print(format_table(["object", "light", "light err", "silhouette", "median", "refined", "median",
+                        "change", "scale", "kept height", "s"], rows))
+    if path:
+        picture(items, path)
+
+
+def _outside_docs(parser, path):
+    docs = (HERE.parent / "docs").resolve()
+    if docs == Path(path).resolve().parent or docs in Path(path).resolve().parents:
+        parser.error("--picture: the DiLiGenT photos may not be redistributed, so their picture does not "
+                     "belong in docs/; write it elsewhere, or use --scene rendered for the docs' picture")
 
 
 def main(argv=None):
@@ -268,16 +336,24 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-speed", action="store_true")
     p.add_argument("--speed-only", action="store_true", help="only the timing table")
-    p.add_argument("--picture", metavar="PNG", help="also write the before/after picture (docs/normals.png)")
+    p.add_argument("--picture", metavar="PNG", help="also write the before/after picture")
+    p.add_argument("--scene", choices=("diligent", "rendered"), default="diligent",
+                   help="diligent (default): the tables on the data; rendered: the table and the picture "
+                        "(docs/normals.png) on rendered objects with known normals, no data needed")
     args = p.parse_args(argv)
     if args.speed_only:
         speed(args.repeats)
         return
+    if args.scene == "rendered":
+        rendered(args.picture)
+        return
+    if args.picture:
+        _outside_docs(p, args.picture)
     data = data_folder(args.data)
     results = accuracy(data, args.photo)
     relit_warp(data, args.photo, results)
     if args.picture:
-        picture(data, args.photo, results, args.picture)
+        diligent_picture(data, args.photo, results, args.picture)
     if not args.skip_speed:
         speed(args.repeats)
 

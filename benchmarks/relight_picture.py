@@ -36,7 +36,7 @@ from light_diligent import data_folder, load_photo  # noqa: E402
 from rgbnwarp import light  # noqa: E402
 from rgbnwarp.io.image import RGBNImage  # noqa: E402
 from rgbnwarp.warp.run import warp  # noqa: E402
-from rgbnwarp.sketch import LightStrokes, Sketch, load as load_sketch  # noqa: E402
+from rgbnwarp.sketch import Sketch, load as load_sketch  # noqa: E402
 
 DOCS = HERE.parent / "docs"
 WIDTH = 1100  # the picture's width; five panels a row
@@ -57,12 +57,12 @@ def tone_row(panels, mask, scale):
 
 def relight(rgbn, strokes, saturated, light_k):
     """Photo j (``rgbn``) relit under ``light_k`` by the pipeline, with the light and material
-    estimated from ``strokes``. Returns (pipeline result, model alone)."""
+    estimated from ``strokes``. Returns (pipeline result, model alone, the estimated lighting)."""
     hl, mt = light.stroke_pixels(strokes, rgbn.shape)
     est = light.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
                                   saturated=saturated)
     res = warp(rgbn, Sketch([], strokes), lighting=est, light=RB.az_el(light_k), fill="none")
-    return res.result, light.shade(rgbn.albedo, rgbn.normals, res.new_lighting)
+    return res.result, light.shade(rgbn.albedo, rgbn.normals, res.new_lighting), est
 
 
 def diligent_rows(data):
@@ -75,7 +75,7 @@ def diligent_rows(data):
         rgbn = RGBNImage(albedo.astype(np.float32), normals.astype(np.float32), rad.astype(np.float32), mask,
                          saturated=sj)
         strokes = load_sketch(HERE / "sketches" / f"{obj}_{j}.json").light
-        result, model = relight(rgbn, strokes, sj, lk)
+        result, model, _ = relight(rgbn, strokes, sj, lk)
         oracle = albedo * np.maximum(normals @ lk, 0)[..., None]
         sel = np.repeat((mask & ~sj & ~sk)[..., None], 3, 2)
         e = lambda x: RB.rel_mae(x, pk, sel)  # noqa: E731
@@ -84,24 +84,6 @@ def diligent_rows(data):
         panels = tone_row([rad, pk, oracle, model, result], mask, np.percentile(pk[mask], 99.5))
         rows.append((panels, labels))
     return rows
-
-
-def truth_strokes(scene, lighting, lit, saturated, spacing=14):
-    """Strokes a user would place by eye, placed with the render's truth: a dot on the peak of
-    the highlight and dots on a grid over the lit, unclipped mid-tones (0.3 <= n.l <= 0.8)."""
-    n = scene.normals.astype(np.float64)
-    d = lighting.direction
-    half = (d + [0.0, 0.0, 1.0]) / np.linalg.norm(d + [0.0, 0.0, 1.0])
-    ok = scene.mask & lit & ~saturated
-    nh = np.where(ok, n @ half, -1.0)
-    row, col = np.unravel_index(int(np.argmax(nh)), nh.shape)
-    nl = n @ d
-    mid = ok & (nl >= 0.3) & (nl <= 0.8)
-    grid = np.zeros_like(mid)
-    grid[spacing // 2::spacing, spacing // 2::spacing] = True
-    rr, cc = np.nonzero(mid & grid)
-    return LightStrokes(highlight=[[[float(col), float(row)]]],
-                        midtone=[[[float(c), float(r)]] for r, c in zip(rr, cc)], brush_radius=2.0)
 
 
 def rendered_rows():
@@ -117,14 +99,15 @@ def rendered_rows():
         sj, sk = (pj >= 1).any(-1), (pk >= 1).any(-1)
         mask = scene.mask
         rgbn = RGBNImage(scene.albedo, scene.normals, pj, mask, saturated=sj)
-        strokes = truth_strokes(scene, light_j, lit_j, sj)
-        result, model = relight(rgbn, strokes, sj, light_k.direction)
+        strokes = R.truth_strokes(scene, light_j, lit_j, sj)
+        result, model, est = relight(rgbn, strokes, sj, light_k.direction)
         n = scene.normals.astype(np.float64)
         oracle = scene.albedo * (light_k.ambient + light_k.intensity * np.maximum(n @ light_k.direction, 0)[..., None])
         sel = np.repeat((mask & ~sj & ~sk)[..., None], 3, 2)
         e = lambda x: RB.rel_mae(x, pk, sel)  # noqa: E731
         print(f"{name}: light j az {az_j:.0f} el {el_j:.0f} -> k az {az_k:.0f} el {el_k:.0f} "
-              f"({RB.angle_deg(light_j.direction, light_k.direction):.0f} deg apart); relative MAE vs photo k: "
+              f"({RB.angle_deg(light_j.direction, light_k.direction):.0f} deg apart; estimated light j "
+              f"{RB.angle_deg(est.direction, light_j.direction):.1f} deg off); relative MAE vs photo k: "
               f"photo j {e(pj):.3f}, oracle {e(oracle):.3f}, model alone {e(model):.3f}, "
               f"pipeline {e(result):.3f}; pipeline/oracle {e(result) / e(oracle):.2f}; "
               f"negative pixels {int((result[mask] < 0).sum())}")
