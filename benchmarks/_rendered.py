@@ -1,6 +1,6 @@
 """Rendered objects with known 3-D truth for the documentation's pictures (docs/normals.png,
 docs/relight_shadows.png), so that no picture in the repository is made from the DiLiGenT
-photos (their licence does not allow copies).
+photos (their licence does not clearly allow copies: they are used in tests and benchmarks only).
 
 Each object is a height field over the floor, seen from straight above: ``z = depth *
 sqrt(g) + relief``, where ``g > 0`` is the silhouette (so the outline is an occluding contour,
@@ -8,7 +8,8 @@ as on a real object) and ``relief`` is a smooth field of bumps and grooves that 
 the outline. Photos are the package's Blinn-Phong model (:func:`rgbnwarp.light.shade`) times
 a cast-shadow test marched through the height field (``tests/capture_scenes.cast_shadow``:
 the object shadows itself and the floor), plus a darkening toward the outline that the model
-does not know (as a real surface's falloff at grazing view).
+does not know (as a real surface's falloff at grazing view). :func:`truth_strokes` places light
+strokes with the render's truth, where a user would place them by eye.
 
 Conventions: pixel (x, y) = (column, row), y down; heights in pixels; normals in the OpenGL
 frame (x right, y up, z to the viewer): ``n ∝ (-dz/dx, +dz/drow, 1)``; light directions from
