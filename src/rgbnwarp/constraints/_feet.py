@@ -425,101 +425,146 @@ def blend_feet(base, problem, curves, assemble, lengths):
             need[k] = True
         best = None
 
-    def attempt(targets, handles=(FOOT_HANDLE, FOOT_HANDLE)):
+    search = _Search(L0, curves, assemble, tangents, feet, reach, spacing, ss, need, ladder, best)
+    search.climb()
+    search.halfway_back()
+    search.rounder()
+    if search.best is None:
+        raise problem
+    _, chosen, blends, checks = search.best
+    chosen.feet = _entries(first, checks, blends, chosen, L0, feet, sides, problem, tuple(search.tried),
+                           length, ss)
+    chosen.notes += [_note(e) for e in chosen.feet if e["blend_px"] > 0 or e["folded_before"]]
+    return chosen
+
+
+def _note(e):
+    """The report's line for a foot that was blended, or that folds and no blend helped."""
+    head = (f"L's {e['end']} at ({e['at'][0]:.1f}, {e['at'][1]:.1f}) leaves the ROI at "
+            f"{e['leaves_at_deg']:.0f} degrees ({e['side']})")
+    if e["blend_px"] > 0:
+        why = (f"smallest det(DW) beside it {_fmt_det(e['min_det_before'])} -> {_fmt_det(e['min_det'])}"
+               if e["problem_before"] is None else
+               f"else: {e['problem_before']}; now smallest det(DW) beside it {_fmt_det(e['min_det'])}")
+        return (f"{head}: blended into the ROI over {e['blend_px']:.1f} px "
+                f"({100 * e['blend_fraction_of_target']:.0f} % of L; the outline moves by at most "
+                f"{e['departure_px']:.1f} px) so that the warp does not fold there ({why})")
+    return (f"{head} and the warp folds beside it (smallest det(DW) {_fmt_det(e['min_det_before'])}); "
+            f"no blend into the ROI up to {100 * FOOT_BLEND_MAX:.0f} % of L removed the folds: "
+            "redraw that end of L to leave the ROI less steeply")
+
+
+@dataclasses.dataclass
+class _Search:
+    """The blends tried at L's feet, and the best so far: ``best`` is (score, constraints,
+    blends, checks) or None, ``need`` which feet still fold, ``rung`` each foot's place on
+    ``ladder`` (-1: not blended), ``tried`` how many blends each foot was given."""
+
+    L0: np.ndarray
+    curves: object
+    assemble: object
+    tangents: tuple
+    feet: list
+    reach: float
+    spacing: float
+    ss: float
+    need: list
+    ladder: list
+    best: tuple | None
+    rung: list = dataclasses.field(default_factory=lambda: [-1, -1])
+    tried: list = dataclasses.field(default_factory=lambda: [0, 0])
+
+    def attempt(self, targets, handles=(FOOT_HANDLE, FOOT_HANDLE)):
         """Build and check L blended by ``targets`` (px per foot); (checks, trial, blends) or None."""
-        L, blends = _blend(L0, targets, tangents, ss, handles)
+        L0, ss, fixed_arc = self.L0, self.ss, self.curves.fixed_arc
+        L, blends = _blend(L0, targets, self.tangents, ss, handles)
         if L is None or not _within_blends(L, L0, blends, ss):
             return None
         loops = _loops(L, fixed_arc, ss)
         if len(loops):  # the other foot may loop too (beside a foot, section 5.1 counts none)
             for q in loops:
-                d = [float(np.hypot(*(q - f))) for f in feet]
-                if min(d) <= reach:
-                    need[int(np.argmin(d))] = True
+                d = [float(np.hypot(*(q - f))) for f in self.feet]
+                if min(d) <= self.reach:
+                    self.need[int(np.argmin(d))] = True
             return None
-        new_curves = dataclasses.replace(curves, target=L, target_boundary=np.vstack([L, fixed_arc[1:-1]]),
+        new_curves = dataclasses.replace(self.curves, target=L, target_boundary=np.vstack([L, fixed_arc[1:-1]]),
                                          skeletons=[], splits=np.zeros((0, 2, 2)))
         try:
-            trial = assemble(L, new_curves)
+            trial = self.assemble(L, new_curves)
         except CurveError:
             return None
-        checks = _foot_folds(trial, feet, reach, spacing)
+        checks = _foot_folds(trial, self.feet, self.reach, self.spacing)
         return None if checks is None else (checks, trial, blends)
 
+    @staticmethod
     def done(checks, k):
-        # a foot is done once det(DW) beside it reaches FOOT_DET and Λ folds nowhere (a steep
-        # foot can fold Λ beyond its own disc)
+        """Whether foot ``k`` is done: det(DW) beside it reaches FOOT_DET and Λ folds nowhere (a
+        steep foot can fold Λ beyond its own disc)."""
         return checks[k].n_folded == 0 and checks[k].min_det >= FOOT_DET and checks[2].n_folded == 0
 
-    rung = [-1, -1]
-    tried = [0, 0]
-    while True:
-        advanced = False
-        for k in (0, 1):
-            if need[k] and rung[k] + 1 < len(ladder):
-                rung[k] += 1
-                tried[k] += 1
-                advanced = True
-        if not advanced:
-            break
-        got = attempt(tuple(ladder[r] if r >= 0 else 0.0 for r in rung))
-        if got is None:
-            continue
-        checks, trial, blends = got
-        if best is None or _score(checks, blends) < best[0]:
-            best = (_score(checks, blends), trial, blends, checks)
-        # (a foot that folds once the other is blended needs its blend too: when section 5.1's
-        # own L was refused, nothing was known of it)
-        need = [checks[k].n_folded > 0 or (need[k] and not done(checks, k)) for k in (0, 1)]
-        if not any(need):
-            break
-    # the ladder climbs by half each rung: once it succeeds, one rung halfway back (the
-    # geometric mean) is tried, and kept when it succeeds too
-    if best is not None and all(done(best[3], k) for k in (0, 1)):
-        back = [math.sqrt(ladder[r - 1] * ladder[r]) if r > 0 and best[2][k] > 0 else best[2][k]
-                for k, r in enumerate(rung)]
-        if back != list(best[2]):
-            got = attempt(tuple(back))
-            if got is not None and all(done(got[0], k) for k in (0, 1)):
-                best = (_score(got[0], got[2]), got[1], got[2], got[0])
-                tried = [t + (b > 0) for t, b in zip(tried, back)]
+    def all_done(self, checks):
+        return all(self.done(checks, k) for k in (0, 1))
 
-    # a foot still folding at the longest blend: the same blend with rounder cubics (longer
-    # handles spread the turn that a hairpin's short blend packs beside the foot)
-    if best is not None and not all(done(best[3], k) for k in (0, 1)):
-        for handle in FOOT_ROUNDER:
-            handles = tuple(handle if rung[k] >= 0 and not done(best[3], k) else FOOT_HANDLE for k in (0, 1))
-            targets = tuple(ladder[r] if r >= 0 else 0.0 for r in rung)
-            got = attempt(targets, handles)
-            tried = [t + (h != FOOT_HANDLE) for t, h in zip(tried, handles)]
+    def keep(self, got, always=False):
+        """Keep ``got`` (an :meth:`attempt`) as the best when it scores better (or ``always``)."""
+        checks, trial, blends = got
+        if always or self.best is None or _score(checks, blends) < self.best[0]:
+            self.best = (_score(checks, blends), trial, blends, checks)
+
+    def targets(self):
+        return tuple(self.ladder[r] if r >= 0 else 0.0 for r in self.rung)
+
+    def climb(self):
+        """Each foot that folds climbs the ladder a rung at a time, until none folds."""
+        while True:
+            advanced = False
+            for k in (0, 1):
+                if self.need[k] and self.rung[k] + 1 < len(self.ladder):
+                    self.rung[k] += 1
+                    self.tried[k] += 1
+                    advanced = True
+            if not advanced:
+                return
+            got = self.attempt(self.targets())
             if got is None:
                 continue
-            if _score(got[0], got[2]) < best[0]:
-                best = (_score(got[0], got[2]), got[1], got[2], got[0])
-            if all(done(best[3], k) for k in (0, 1)):
-                break
+            self.keep(got)
+            checks = got[0]
+            # (a foot that folds once the other is blended needs its blend too: when section
+            # 5.1's own L was refused, nothing was known of it)
+            self.need = [checks[k].n_folded > 0 or (self.need[k] and not self.done(checks, k)) for k in (0, 1)]
+            if not any(self.need):
+                return
 
-    if best is None:
-        raise problem
-    _, chosen, blends, checks = best
-    chosen.feet = _entries(first, checks, blends, chosen, L0, feet, sides, problem, tuple(tried), length, ss)
-    for e in chosen.feet:
-        head = (f"L's {e['end']} at ({e['at'][0]:.1f}, {e['at'][1]:.1f}) leaves the ROI at "
-                f"{e['leaves_at_deg']:.0f} degrees ({e['side']})")
-        if e["blend_px"] > 0:
-            why = (f"smallest det(DW) beside it {_fmt_det(e['min_det_before'])} -> {_fmt_det(e['min_det'])}"
-                   if e["problem_before"] is None else
-                   f"else: {e['problem_before']}; now smallest det(DW) beside it {_fmt_det(e['min_det'])}")
-            chosen.notes.append(
-                f"{head}: blended into the ROI over {e['blend_px']:.1f} px "
-                f"({100 * e['blend_fraction_of_target']:.0f} % of L; the outline moves by at most "
-                f"{e['departure_px']:.1f} px) so that the warp does not fold there ({why})")
-        elif e["folded_before"]:
-            chosen.notes.append(
-                f"{head} and the warp folds beside it (smallest det(DW) {_fmt_det(e['min_det_before'])}); "
-                f"no blend into the ROI up to {100 * FOOT_BLEND_MAX:.0f} % of L removed the folds: "
-                "redraw that end of L to leave the ROI less steeply")
-    return chosen
+    def halfway_back(self):
+        """The ladder climbs by half each rung: once it succeeds, one rung halfway back (the
+        geometric mean) is tried, and kept when it succeeds too."""
+        if self.best is None or not self.all_done(self.best[3]):
+            return
+        ladder, blends = self.ladder, self.best[2]
+        back = [math.sqrt(ladder[r - 1] * ladder[r]) if r > 0 and blends[k] > 0 else blends[k]
+                for k, r in enumerate(self.rung)]
+        if back != list(blends):
+            got = self.attempt(tuple(back))
+            if got is not None and self.all_done(got[0]):
+                self.keep(got, always=True)
+                self.tried = [t + (b > 0) for t, b in zip(self.tried, back)]
+
+    def rounder(self):
+        """A foot still folding at the longest blend: the same blend with rounder cubics (longer
+        handles spread the turn that a hairpin's short blend packs beside the foot)."""
+        if self.best is None or self.all_done(self.best[3]):
+            return
+        for handle in FOOT_ROUNDER:
+            handles = tuple(handle if self.rung[k] >= 0 and not self.done(self.best[3], k) else FOOT_HANDLE
+                            for k in (0, 1))
+            got = self.attempt(self.targets(), handles)
+            self.tried = [t + (h != FOOT_HANDLE) for t, h in zip(self.tried, handles)]
+            if got is None:
+                continue
+            self.keep(got)
+            if self.all_done(self.best[3]):
+                return
 
 
 def _entries(first, checks, blends, chosen, L0, feet, sides, problem, tried, length, ss):
