@@ -20,7 +20,7 @@ from rgbnwarp import sketch as S
 from rgbnwarp.io.image import RGBNImage
 from rgbnwarp.apps.demo import demo_sketch, render_scene
 from rgbnwarp.errors import InputError
-from rgbnwarp.io.result import OUTPUT_NAMES, save_result
+from rgbnwarp.io.result import LEGACY_NAMES, OUTPUT_NAMES, save_result
 
 SHAPE = (120, 160)
 
@@ -269,7 +269,8 @@ def test_an_opaque_picture_writes_rgb_and_the_seam_is_seam_png(scene, sketch, tm
     assert "seam.png" in written and "seam.npy" in written
     assert not (tmp_path / "o" / "alpha.png").exists()
     assert codes(written["result.png"]).shape[2] == 3
-    assert "seam.png" in OUTPUT_NAMES and "alpha.png" not in OUTPUT_NAMES
+    # alpha.png is only the old name of the seam mask: an earlier version's folder is replaced whole
+    assert "seam.png" in OUTPUT_NAMES and "alpha.png" not in written and "alpha.png" in LEGACY_NAMES
     np.testing.assert_array_equal(cv2.imread(str(written["seam.png"]), cv2.IMREAD_UNCHANGED),
                                   B.mask_codes(res.seam))
 

@@ -142,16 +142,42 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     from .. import io as B
     from .._shared.atomic import atomic_write_text
 
+    B.png_params(png_compression)  # refused before anything is written
+    jobs = _png_jobs(res, normals_y, png_compression)
+    if float_arrays:
+        jobs.update(_array_jobs(res, normals_y))
+    from ._codec import _LOCK
+
+    for name, fn in (extra or {}).items():
+        # a caller's job may run compiled kernels too: one at a time (see rgbnwarp.io._codec)
+        jobs[name] = (lambda f: lambda p: _locked(_LOCK, f, p))(fn)
+    jobs["report.json"] = lambda p: atomic_write_text(p, json.dumps(res.report, indent=2) + "\n")
+    if threads is None:
+        import os
+
+        threads = min(4, os.cpu_count() or 1)
+    return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
+                                 threads=threads, label=label)
+
+
+def _is_rgba(res):
+    windowed = isinstance(res, WindowedResult) and res._state is not None
+    return res.opacity is not None if not windowed else res._state.opacity is not None
+
+
+def _png_jobs(res, normals_y, png_compression):
+    """``{file name: job(path)}`` of the result's PNGs, each written a band of rows at a time
+    (:func:`rgbnwarp.io.write_png_bands`) from the full arrays or, for a WindowedResult's fields
+    still held as input + box, from the input's codes with the box's pasted in: the same bytes
+    either way, no picture-sized copy."""
+    from .. import io as B
+
     enc = res.encoding
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
-    B.png_params(png_compression)  # refused before anything is written
     z = {} if png_compression is None else {"png_compression": png_compression}
     res_enc = B.ImageEncoding("uint16", "linear", 3, ".png")
     windowed = isinstance(res, WindowedResult) and res._state is not None
     has_buffers = res._state.relit if windowed else res.warped_albedo is not None
-    # every PNG is written a band of rows at a time (buffers.write_png_bands), from the full
-    # arrays or, for a WindowedResult's fields still held as input + box, from the input's
-    # codes with the box's pasted in: the same bytes either way, no picture-sized copy
     codes = {"result": lambda p, a: B.image_codes(p, a, png),
              "color_warp": lambda p, a: B.image_codes(p, a, png),
              "seam": lambda p, a: B.mask_codes(a),
@@ -160,8 +186,7 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
         codes.update(warped_albedo=lambda p, a: B.image_codes(p, a, png),
                      warped_normals=lambda p, a: B.normal_codes(p, a, normals_y=normals_y),
                      residue=lambda p, a: B.image_codes(p, 0.5 + a, res_enc))
-
-    rgba = res.opacity is not None if not windowed else res._state.opacity is not None
+    rgba = _is_rgba(res)
 
     def png_job(name, encode):
         def job(path):
@@ -182,33 +207,27 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
             B.write_png_bands(path, shape, bands, **z)
         return job
 
-    jobs = {f"{name}.png": png_job(name, fn) for name, fn in codes.items()}
-    if float_arrays:
-        arrays = {"result": res.result, "color_warp": res.color_warp,
-                  "seam": res.seam, "uncovered": res.uncovered.astype(np.float32)}
-        if res.coverage is not None:  # the warped layers' coverage (the new outline's alpha)
-            arrays["coverage"] = res.coverage
-        if res.warped_albedo is not None:
-            arrays.update(warped_albedo=res.warped_albedo, residue=res.residue,
-                          warped_normals=res.warped_normals)
-        if rgba:  # straight RGBA, as the PNGs
-            for name in RGBA_OUTPUTS:
-                if name in arrays:
-                    arrays[name] = np.concatenate([arrays[name], res.opacity[:, :, None]], axis=2)
-        for name, arr in arrays.items():
-            jobs[f"{name}.npy"] = (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
-        if "warped_normals" in arrays:  # in the input's frame, like warped_normals.png
-            jobs["warped_normals.npy"] = lambda p: B.write_normals(p, res.warped_normals,
-                                                                   normals_y=normals_y)
-    from ._codec import _LOCK
+    return {f"{name}.png": png_job(name, fn) for name, fn in codes.items()}
 
-    for name, fn in (extra or {}).items():
-        # a caller's job may run compiled kernels too: one at a time (see rgbnwarp.io._codec)
-        jobs[name] = (lambda f: lambda p: _locked(_LOCK, f, p))(fn)
-    jobs["report.json"] = lambda p: atomic_write_text(p, json.dumps(res.report, indent=2) + "\n")
-    if threads is None:
-        import os
 
-        threads = min(4, os.cpu_count() or 1)
-    return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
-                                 threads=threads, label=label)
+def _array_jobs(res, normals_y):
+    """``{file name: job(path)}`` of the float32 ``.npy`` arrays (straight RGBA where the PNGs
+    are; the normals in the input's frame, like ``warped_normals.png``)."""
+    from .. import io as B
+
+    arrays = {"result": res.result, "color_warp": res.color_warp,
+              "seam": res.seam, "uncovered": res.uncovered.astype(np.float32)}
+    if res.coverage is not None:  # the warped layers' coverage (the new outline's alpha)
+        arrays["coverage"] = res.coverage
+    if res.warped_albedo is not None:
+        arrays.update(warped_albedo=res.warped_albedo, residue=res.residue,
+                      warped_normals=res.warped_normals)
+    if _is_rgba(res):
+        for name in RGBA_OUTPUTS:
+            if name in arrays:
+                arrays[name] = np.concatenate([arrays[name], res.opacity[:, :, None]], axis=2)
+    jobs = {f"{name}.npy": (lambda a: lambda p: B.write_image(p, np.asarray(a, np.float32)))(arr)
+            for name, arr in arrays.items()}
+    if "warped_normals" in arrays:
+        jobs["warped_normals.npy"] = lambda p: B.write_normals(p, res.warped_normals, normals_y=normals_y)
+    return jobs
