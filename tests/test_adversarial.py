@@ -623,14 +623,12 @@ def test_scheduler_that_is_not_dask_is_a_bounded_one_line_error(kind, words, mon
 
 
 def test_local_cluster_that_cannot_start_is_one_line(monkeypatch):
-    import distributed
-
     from rgbnwarp.apps.batch import dask_client
 
     def broken(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(distributed, "LocalCluster", broken)
+    monkeypatch.setattr("rgbnwarp.apps.batch.LocalCluster", broken)
     with pytest.raises(InputError, match="cannot start a local Dask cluster of 1 worker"):
         with dask_client(workers=1):
             pass

@@ -18,6 +18,7 @@ Heavy modules are imported lazily so that ``import rgbnwarp`` stays cheap.
 from __future__ import annotations
 
 import os as _os
+import importlib
 
 __version__ = "0.1.0"
 
@@ -48,12 +49,8 @@ _SUBMODULE_PATHS = {"notebook": "rgbnwarp.apps.notebook"}
 
 def __getattr__(name):
     if name in _SUBMODULES:
-        import importlib
-
         return importlib.import_module(_SUBMODULE_PATHS.get(name, f"rgbnwarp.{name}"))
     if name in _LAZY:
-        import importlib
-
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(module), attr)
     raise AttributeError(f"module 'rgbnwarp' has no attribute {name!r}")

@@ -36,6 +36,8 @@ import time
 import uuid
 import zlib
 from pathlib import Path
+import ctypes
+from ..errors import InputError, RGBNWarpError
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_folder",
            "publish_files", "output_lock", "claim_output", "recover", "check_name"]
@@ -67,8 +69,6 @@ def check_name(path, head=""):
     ------
     InputError
     """
-    from ..errors import InputError
-
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     probe = folder
@@ -112,8 +112,6 @@ def atomic_path(path, suffix=None, *, error=None):
         The folder cannot be written, the name is too long, or writing fails (a full
         disk): the message names ``path`` and the system's reason; nothing is left behind.
     """
-    from ..errors import InputError
-
     path = Path(path)
     check_name(path)
     if not path.name or os.path.isdir(path):
@@ -224,8 +222,6 @@ def check_output_folder(out, owned, *, protect=(), label="out="):
     ------
     InputError
     """
-    from ..errors import InputError
-
     head = _lead(label)
     if not str(out).strip():
         raise InputError(f"{head}'': give the name of the output folder")
@@ -320,8 +316,6 @@ def output_lock(out, *, label="out="):
     except ImportError:  # no flock on this system: the pid-file rule below
         fcntl = None
 
-    from ..errors import InputError
-
     head = _lead(label)
     target = _target(Path(out))
     created = _missing_ancestors(target.parent)
@@ -400,8 +394,6 @@ def output_lock(out, *, label="out="):
 def _pid_lock(path, head, out, why):
     """Exclusive creation of the lock file holding our pid (where ``flock`` is unavailable);
     a lock whose pid is not running on this host is stale and taken over."""
-    from ..errors import InputError
-
     host = socket.gethostname() or "?"
     for _ in range(3):
         try:
@@ -550,8 +542,6 @@ def _run_jobs(stage, write_jobs, threads):
 def _exchange(a: Path, b: Path) -> bool:
     """Swap two directory entries in one step (Linux ``renameat2`` with ``RENAME_EXCHANGE``);
     False where the system or the file system has no such operation."""
-    import ctypes
-
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         fn = libc.renameat2
@@ -607,8 +597,6 @@ def publish_files(out, write_jobs, owned, *, protect=(), label="out=", threads=1
 
 def _job_errors(stage, out, head):
     """A context that turns a write job's failure into an error naming ``out``."""
-    from ..errors import InputError, RGBNWarpError
-
     @contextlib.contextmanager
     def ctx():
         try:
@@ -626,8 +614,6 @@ def _job_errors(stage, out, head):
 
 
 def _publish_folder(out, target: Path, write_jobs, threads, label):
-    from ..errors import InputError
-
     head = _lead(label)
     parent = target.parent
     ident = uuid.uuid4().hex[:12]
@@ -682,8 +668,6 @@ def _publish_folder(out, target: Path, write_jobs, threads, label):
 
 
 def _publish_in_place(out, target: Path, write_jobs, owned, threads, label):
-    from ..errors import InputError
-
     head = _lead(label)
     ident = uuid.uuid4().hex[:12]
     stage = target / f".rgbnwarp-{ident}.part"

@@ -18,6 +18,15 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import importlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from numba.core import config, event, sigutils, types
+from numba.core.registry import CPUDispatcher
+from .parallel import serial
 
 NOTE_AFTER = 1.0
 """Seconds of compiling after which the line is printed."""
@@ -48,8 +57,6 @@ def declared(signature, **options):
     **options
         ``numba.njit`` options (``cache=True``, ``fastmath=False``, ...).
     """
-    from numba.core import config
-
     def wrap(fn):
         if config.DISABLE_JIT:
             return fn
@@ -71,7 +78,6 @@ def _declared_class():
     """The dispatcher class of :func:`declared` (made once Numba is loaded)."""
     if _DECLARED:
         return _DECLARED[0]
-    from numba.core.registry import CPUDispatcher
 
     class Declared(CPUDispatcher):
         """A CPU dispatcher that compiles its declared signature and no other."""
@@ -127,8 +133,6 @@ def _say(stage):
 
 def _print(line):
     """One line on stderr (a closed stream: the note is not worth an error)."""
-    import os
-
     if os.environ.get(NOTES_ENV, "1") == "0":
         return
     try:
@@ -176,7 +180,6 @@ def install_note():
     if _installed:
         return
     _installed = True
-    from numba.core import event
 
     class _Listener(event.Listener):
         def on_start(self, ev):
@@ -228,8 +231,6 @@ def spell(argtypes) -> str:
 
 
 def _spell(t):
-    from numba.core import types
-
     if isinstance(t, types.Array) and t.layout in "CA" and t.aligned and not t.mutable:
         # a read-only view (np.broadcast_to, a constant table): Numba's own constructor
         return f"Array({_spell(t.dtype)}, {t.ndim}, {t.layout!r}, readonly=True)"
@@ -247,8 +248,6 @@ def _spell(t):
 
 def parse(text):
     """The argument types (a tuple of Numba types) :func:`spell` wrote as ``text``."""
-    from numba.core import sigutils
-
     args, _ = sigutils.normalize_signature(text)
     return tuple(args)
 
@@ -264,11 +263,8 @@ class _Entry:
         return f"{self.module}.{self.name}"
 
     def dispatcher(self):
-        import importlib
-
         module = importlib.import_module(self.module)
         if self.name.endswith(SERIAL_SUFFIX):  # a kernel's serial twin (rgbnwarp._shared.parallel.serial)
-            from .parallel import serial
 
             return serial(getattr(module, self.name[: -len(SERIAL_SUFFIX)]))
         return getattr(module, self.name)
@@ -321,14 +317,10 @@ class _Claims:
         self.ours = set()
 
     def _path(self, key, suffix):
-        import os
-
         return os.path.join(self.folder, key + suffix)
 
     def claim(self, key):
         """True when this process compiles ``key`` (it has it, or just took it)."""
-        import os
-
         if key in self.ours:
             return True
         try:
@@ -349,8 +341,6 @@ class _Claims:
 
     def wait(self, key, limit=600.0):
         """Until the other process has compiled ``key``, has exited, or ``limit`` seconds passed."""
-        import os
-
         end = time.monotonic() + limit
         while not os.path.exists(self._path(key, ".done")) and time.monotonic() < end:
             if self.helper is not None and self.helper.poll() is not None:
@@ -381,8 +371,6 @@ def _hook(disp, key, claims):
 
 
 def _cores():
-    import os
-
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
@@ -397,8 +385,6 @@ class Prepared:
 
     def close(self):
         """Stop the helper (if still compiling) and remove the claim folder."""
-        import shutil
-
         if self.helper is not None:
             if self.helper.poll() is None:
                 self.helper.kill()
@@ -429,8 +415,6 @@ def prepare(name, *, helper=None, say=True):
     whose ``close()`` the caller calls when the command is done. ``helper`` None: a second
     process when this one may use two cores and ``$RGBNWARP_COMPILE_HELPER`` is not 0.
     """
-    import os
-
     entries = plan(name)
     if not entries:
         return None
@@ -466,11 +450,6 @@ def _announce(entries):
 
 
 def _start_helper(missing):
-    import os
-    import subprocess
-    import tempfile
-    from pathlib import Path
-
     folder = tempfile.mkdtemp(prefix="rgbnwarp-compile-")
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
@@ -495,8 +474,6 @@ def _start_helper(missing):
 
 def _helper_main(argv):
     """The helper process: compile the given kernels, claim by claim, until the parent is gone."""
-    import os
-
     folder, rows = argv[0], argv[1:]
 
     def watch_parent():
@@ -559,8 +536,6 @@ def cache_folders(names=None):
 
 def prepare_entries(missing, helper=None):
     """:func:`prepare`'s helper for a given list of entries (``--precompile``)."""
-    import os
-
     if helper is None:
         helper = _cores() >= 2 and os.environ.get(HELPER_ENV, "1") != "0"
     return _start_helper(missing) if helper else Prepared(missing, None, None)

@@ -22,6 +22,10 @@ import json
 import math
 
 import numpy as np
+import os
+import stat
+from pathlib import Path
+from ..errors import InputError
 
 __all__ = ["JSONTextError", "loads", "jsonable", "read_text", "MAX_TEXT_BYTES"]
 
@@ -129,12 +133,6 @@ MAX_TEXT_BYTES = 64 << 20
 def read_text(path, what):
     """The UTF-8 text of a small regular file; one clear error for anything else (a folder,
     a FIFO, which would block, an enormous file, bytes that are not UTF-8)."""
-    import os
-    import stat
-    from pathlib import Path
-
-    from ..errors import InputError
-
     path = Path(path)
     try:
         st = os.stat(path)

@@ -15,6 +15,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from . import compiling as _compiling
 
 NOTE = None
 """Why the cache folder was moved (None when it was not)."""
@@ -77,6 +78,5 @@ def ensure(package_dir) -> None:
         config = sys.modules.get("numba.core.config")
         if config is not None:
             config.CACHE_DIR = folder
-    from . import compiling as _compiling
 
     _compiling.install_note()  # imports numba, so after the folder is chosen

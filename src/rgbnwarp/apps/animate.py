@@ -31,6 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, RGBNWarpError
+import imageio.v3 as iio
+from PIL import Image
+from distributed import as_completed
+from .. import sketch as S
+from .._shared.atomic import atomic_path
+from ..constraints import arc_length, build_constraints, pair_curves, point_at, project
+from ..io.colour import linear_to_srgb8
+from ..io.image import RGBNImage
+from ..sketch import Pin, Skeleton, Sketch, Step
+from ..warp.options import WarpOptions
+from ..warp.run import as_rgbn, warp
 
 #: Frames are kept in memory (float32 RGB) until the file is written; refuse more than this.
 MAX_FRAMES_BYTES = 4 * 2**30
@@ -73,9 +84,6 @@ class Animation:
 
 
 def _grown_skeletons(skeletons, t, dense):
-    from ..constraints import arc_length, point_at
-    from ..sketch import Skeleton
-
     out = []
     for sk in skeletons:
         ls, lt = arc_length(sk.source)[-1], arc_length(sk.target)[-1]
@@ -111,9 +119,6 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
     CurveError
         When a step's curves cannot be processed (the message names the step).
     """
-    from ..constraints import build_constraints, pair_curves, project
-    from ..sketch import Pin, Sketch, Step
-
     per_step = []
     for index, step in enumerate(sketch.steps):
         cons = build_constraints(step, shape, step_index=index, **(curve_options or {}))
@@ -173,8 +178,6 @@ def grow_sketches(sketch, shape, times, *, curve_options=None):
 
 def _frame_result(rgbn, sketch, lighting, options):
     """One intermediate frame (a task when run on Dask): the relit picture and its report."""
-    from ..warp.run import warp
-
     res = warp(rgbn, sketch, options, lighting=lighting)
     return _with_opacity(res.result, res.opacity), res.report
 
@@ -219,18 +222,11 @@ def animate(rgbn, sketch, frames=24, options=None, *, lighting=None, client=None
         As :func:`rgbnwarp.warp.warp`; an intermediate frame's failure
         names the frame.
     """
-    from .. import sketch as S
-    from ..io.image import RGBNImage
-    from ..warp.options import WarpOptions
-    from ..warp.run import warp
-
     options = WarpOptions.build(options, **changes)
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 2:
         raise InputError(f"frames={frames}: need at least 2 frames (the input and the full warp)")
     frames = int(frames)
     if not isinstance(rgbn, RGBNImage):
-        from ..warp.run import as_rgbn
-
         rgbn = as_rgbn(rgbn)  # a plain picture, checked as warp checks it
     h, w = rgbn.shape
     need = frames * h * w * 3 * 4  # every frame is held as float32 RGB until it is written
@@ -263,8 +259,6 @@ def animate(rgbn, sketch, frames=24, options=None, *, lighting=None, client=None
                                     frames))
             tick()
     else:
-        from distributed import as_completed
-
         shared = client.scatter(rgbn, broadcast=True)
         futs = [client.submit(_frame_result, shared, sk, lighting, options, pure=False)
                 for sk in middle]
@@ -299,8 +293,6 @@ def _checked(fn, i, frames):
 
 def to_display(picture):
     """8-bit sRGB (H, W, 3) uint8 of a linear picture (clipped to [0, 1])."""
-    from ..io.colour import linear_to_srgb8
-
     return linear_to_srgb8(picture)
 
 
@@ -350,10 +342,6 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
     repeated edge row or column). Use ``rgbnwarp batch`` or the library for
     exact per-frame pictures.
     """
-    import imageio.v3 as iio
-
-    from .._shared.atomic import atomic_path
-
     path = check_output(path, fps)
     suffix = path.suffix.lower()
     frames = [np.asarray(f) for f in frames]
@@ -371,7 +359,6 @@ def write_animation(path, frames, *, fps=12.0, loop=True):
             if suffix == ".gif":
                 # Pillow directly, as imageio's Pillow plugin would: a failed write (a full
                 # disk) then raises once, instead of being retried and printed by a finaliser
-                from PIL import Image
 
                 images = [Image.fromarray(p) for p in pictures]
                 with open(tmp, "wb") as fh:

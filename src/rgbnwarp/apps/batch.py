@@ -51,6 +51,20 @@ from .._shared import atomic as _atomic
 from .._shared.recent import Recent
 from ..errors import InputError, LightingError, RGBNWarpError, SketchError
 from ..warp.options import WarpOptions
+import threading
+from distributed import as_completed, Client, LocalCluster
+from tqdm import tqdm
+from .. import sketch as S
+from .._shared.atomic import check_output_folder
+from .._shared.jsonsafe import JSONTextError, loads as json_loads
+from ..errors import RGBNWarpWarning
+from ..io import _formats
+from ..io.inputs import resolve_inputs
+from ..io.openraster import save_layers
+from ..io.result import OUTPUT_NAMES, save_result
+from ..io.rgbn import load_rgbn
+from ..light import confidence_warnings, Lighting
+from ..warp.run import estimate_light, warp
 
 __all__ = [
     "COLUMNS",
@@ -289,8 +303,6 @@ def read_manifest(path, *, sketch=None) -> list:
                  for k in ("albedo", "normals", "shaded", "sketch", "mask")}
         normals_y = None
         if cells["folder"]:
-            from ..io.inputs import resolve_inputs
-
             try:
                 found = resolve_inputs(resolve(cells["folder"]), **paths)
             except InputError as exc:
@@ -362,9 +374,6 @@ def _csv_entries(path, text):
 
 
 def _json_entries(path, text):
-    from .._shared.jsonsafe import JSONTextError
-    from .._shared.jsonsafe import loads as json_loads
-
     try:
         data = json_loads(text)
     except JSONTextError as exc:
@@ -404,10 +413,6 @@ def frame_is_complete(folder) -> bool:
     ``warped_normals.png``, ``residue.png``), each a whole PNG file (its chunks and
     checksums intact, up to its end marker) of the size the report gives.
     """
-    from ..io import _formats
-    from .._shared.jsonsafe import JSONTextError
-    from .._shared.jsonsafe import loads as json_loads
-
     folder = Path(folder)
     try:
         if (folder / "report.json").stat().st_size > 16 << 20:
@@ -442,12 +447,8 @@ def _publish(res, dest: Path, options: FrameOptions, normals_y="up"):
     """Write the frame's outputs into ``dest`` all or nothing (staged beside it, then put in
     its place in one step: :func:`rgbnwarp.io.result.save_result`), with ``layers.ora`` when
     the batch asks for layers."""
-    from ..io.result import save_result
-
     extra = None
     if options.layers:
-        from ..io.openraster import save_layers
-
         extra = {"layers.ora": lambda p: save_layers(res, p, normals_y=normals_y)}
     save_result(res, dest, float_arrays=options.float_arrays, normals_y=normals_y,
                 extra=extra, label="frame folder")
@@ -472,11 +473,6 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     -------
     FrameOutcome
     """
-    from .. import sketch as S
-    from ..io.rgbn import load_rgbn
-    from ..warp.run import warp
-    from ..light import Lighting
-
     t0 = time.perf_counter()
     worker = _worker_address()
     outcome = FrameOutcome(frame.name, frame.index, "done", worker=worker, where=frame.where)
@@ -530,9 +526,6 @@ def _cached_lighting(frame, options, rgbn, drawing):
     files' paths, sizes and modification times, the decoding options and the
     strokes' JSON. None when the sketch has no light strokes (``warp`` then
     says what is missing)."""
-    from .. import sketch as S
-    from ..warp.run import estimate_light
-
     strokes = drawing.light
     if strokes is None or not (strokes.highlight or strokes.midtone):
         return None
@@ -552,9 +545,6 @@ def _cached_lighting(frame, options, rgbn, drawing):
 
 def _warn_unsure(lighting):
     """The estimate's confidence warnings (a stroke to redraw) as RGBNWarpWarning."""
-    from ..errors import RGBNWarpWarning
-    from ..light import confidence_warnings
-
     for text in confidence_warnings(lighting):
         warnings.warn(text, RGBNWarpWarning, stacklevel=2)
 
@@ -603,8 +593,6 @@ def dask_client(workers=None, scheduler=None, *, processes=True):
         When the scheduler cannot be reached, or ``workers`` is not positive or more than
         :func:`max_local_workers`.
     """
-    from distributed import Client, LocalCluster
-
     if scheduler:
         client = _connect(scheduler)
         try:
@@ -664,10 +652,6 @@ def _connect(scheduler):
     connection is therefore made in a helper thread that is abandoned when it
     takes too long, and every failure becomes one line.
     """
-    import threading
-
-    from distributed import Client
-
     m = _ADDRESS_RE.match(str(scheduler))
     if not m or not 1 <= int(m.group(2)) <= 65535:
         scheme = str(scheduler).split("://", 1)[0] + "://" if "://" in str(scheduler) else ""
@@ -718,9 +702,6 @@ def _task_failure(exc):
 
 def _check_frame_folders(frames, out: Path, manifest=None):
     """Refuse, before any work, frame folders that hold or replace the batch's own inputs."""
-    from .._shared.atomic import check_output_folder
-    from ..io.result import OUTPUT_NAMES
-
     inputs = [p for f in frames for p in (f.albedo, f.normals, f.shaded, f.sketch, f.mask) if p]
     if manifest is not None:
         inputs.append(str(manifest))
@@ -789,8 +770,6 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
         Passed on after the pending frames are cancelled; completed frames stay
         (run again with ``resume=True``).
     """
-    from tqdm import tqdm
-
     t0 = time.perf_counter()
     frames = manifest if isinstance(manifest, list) else read_manifest(manifest, sketch=sketch)
     if not str(out).strip():
@@ -838,8 +817,6 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
 
 def _submit_all(client, todo, out, options, outcomes, bar, on_frame):
     """Submit one task per frame, collect the outcomes as they finish; return the worker count."""
-    from distributed import as_completed
-
     run_id = uuid.uuid4().hex[:8]
     futures = {}
     for f in todo:

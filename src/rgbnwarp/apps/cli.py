@@ -19,6 +19,10 @@ from ..errors import RGBNWarpError
 from .cli_commands import _add_animate, _add_batch, _add_capture, _add_compile, _add_demo, _add_edit, _add_estimate_light, _add_normals, _add_sketch, _add_warp, _plan_name, _run_animate, _run_batch, _run_capture, _run_compile, _run_demo, _run_edit, _run_estimate_light, _run_normals, _run_warp
 
 from .cli_options import _Formatter, _Parser, _flags_for_parameters
+import os
+import re
+import warnings
+from pathlib import Path
 
 
 DESCRIPTION = """\
@@ -69,8 +73,6 @@ def _glue_negative_values(argv):
     """``--light -30,40`` -> ``--light=-30,40`` (and ``--light-color``): argparse takes a value
     starting with '-' for an option; a number is meant here (the azimuth of a light from the
     left; a negative colour gets its own message)."""
-    import re
-
     out = []
     i = 0
     while i < len(argv):
@@ -88,10 +90,8 @@ def main(argv=None) -> int:
     # The package's linear algebra is small (systems of a few hundred unknowns, light fits);
     # OpenBLAS threads only contend for the cores there: on a busy 2-core machine they made
     # `rgbnwarp demo` 2x slower and the field's solve 100x. Set before NumPy is imported.
-    import os
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    import warnings
 
     warnings.showwarning = _show_warning
     parser = build_parser()
@@ -102,8 +102,6 @@ def main(argv=None) -> int:
     prepared = None
     try:
         if args.func in _COMPUTING:
-            from pathlib import Path
-
             from .._shared import compiling as _compiling, numba_cache as _numba_cache
 
             _numba_cache.ensure(Path(__file__).parent.parent)  # may move the kernels' cache

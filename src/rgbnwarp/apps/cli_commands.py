@@ -10,6 +10,18 @@ import sys
 from ..errors import RGBNWarpError
 # (imports of the other parts of the former module)
 from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _stderr_progress, _warp_options, _warp_summary
+import json
+import os
+import warnings
+from pathlib import Path
+from .._shared.atomic import claim_output
+from ..errors import InputError, RGBNWarpWarning
+from ..io.files import read_colour
+from ..io.headers import check_headers
+from ..io.inputs import output_names, resolve_inputs
+from ..io.maps import read_mask
+from ..io.png import png_params
+from ..io.rgbn import load_rgbn
 
 
 def _add_sketch(sub):
@@ -85,7 +97,6 @@ def _run_sketch_check(args) -> int:
 def _run_sketch_show(args) -> int:
     from .. import sketch as sk
     from ..constraints import build_constraints
-    from ..errors import InputError
     from ..display.overlay import backdrop_from_file, draw_constraints, write_overlay
 
     _refuse_overwriting(args.output, args.sketch, args.image)
@@ -177,10 +188,6 @@ def _edit_files_said(session):
 
 
 def _run_edit(args) -> int:
-    from pathlib import Path
-
-    from ..errors import InputError
-    from ..io.inputs import resolve_inputs
     from .server import EditorSession, allowed_hosts_for, serve
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
@@ -275,11 +282,6 @@ def _add_estimate_light(sub):
 
 
 def _run_estimate_light(args) -> int:
-    import json
-    import warnings
-
-    from ..io.rgbn import load_rgbn
-    from ..errors import InputError, RGBNWarpWarning
     from ..light import confidence_warnings, estimate_lighting, stroke_pixels
     from ..sketch import load as load_sketch
     from ..sketch import validate
@@ -344,11 +346,7 @@ def _add_warp(sub):
 
 
 def _run_warp(args) -> int:
-    import warnings
-
     from .. import sketch as sk
-    from ..io.rgbn import load_rgbn
-    from ..errors import InputError
     from ..io.result import save_result
     from ..warp.run import warp
     from ..light import Lighting
@@ -357,7 +355,6 @@ def _run_warp(args) -> int:
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
-    from .._shared.atomic import claim_output
     from ..io.result import OUTPUT_NAMES
 
     protect = [args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting]
@@ -367,8 +364,6 @@ def _run_warp(args) -> int:
     with claim_output(args.out, owned, protect=protect), \
             warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        from ..io.headers import check_headers
-        from ..io.png import png_params
 
         png_params(args.png_compression)  # a bad level is refused before the work
         # every input's header first (damaged, over the pixel limit, sizes that differ), then
@@ -435,10 +430,7 @@ def _add_demo(sub):
 
 
 def _run_demo(args) -> int:
-    import warnings
-
     from .demo import run_demo
-    from ..errors import InputError
 
     if not args.out.strip():
         raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
@@ -484,11 +476,8 @@ def _add_batch(sub):
 
 
 def _run_batch(args) -> int:
-    from pathlib import Path
-
     from .batch import FrameOptions, run_batch
     from ..light import Lighting
-    from ..errors import InputError
 
     if args.lighting:
         Lighting.load(args.lighting)  # a bad file fails here, not once per frame
@@ -535,13 +524,9 @@ def _add_animate(sub):
 
 
 def _run_animate(args) -> int:
-    import contextlib
-    import warnings
-
     from . import animate as A
     from .. import sketch as sk
     from ..light import Lighting
-    from ..io.rgbn import load_rgbn
 
     _resolve_inputs(args)
     options = _warp_options(args)
@@ -612,13 +597,7 @@ def _add_normals(sub):
 
 
 def _run_normals(args) -> int:
-    import os
-    import warnings
-
     from .. import sketch as sk
-    from ..io.files import read_colour
-    from ..io.maps import read_mask
-    from ..errors import InputError
     from ..light import Lighting
     from ..normals import RefineSettings, estimate_normals, load_curves, save_normals_result
 
@@ -628,10 +607,7 @@ def _run_normals(args) -> int:
         profile = args.profile
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out}: exists and is not a folder; give a folder for the outputs")
-    from pathlib import Path
 
-    from .._shared.atomic import claim_output
-    from ..io.headers import check_headers
     from ..normals import check_normals_memory
     from ..normals.io import owned_files
 
@@ -700,8 +676,6 @@ def _run_normals(args) -> int:
     lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
                  f"pixels; {rep['seconds']['total']:.2f} s")
     if args.normals_y == "down" or names != "rgbnwarp":
-        from ..io.inputs import output_names
-
         lines.append(f"normal map: {output_names(names, stem)['normals']}.png, "
                      f"{'DirectX (y down)' if args.normals_y == 'down' else 'OpenGL (y up)'}")
     lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
@@ -766,9 +740,6 @@ def _add_capture(sub):
 
 
 def _run_capture(args) -> int:
-    import warnings
-
-    from .._shared.atomic import claim_output
     from ..capture import RobustOptions, SphereCircle, capture_files, default_stem, owned_files
 
     names, stem = _name_options(args, None)
@@ -826,7 +797,6 @@ def _add_compile(sub):
 
 def _run_compile(args) -> int:
     from .._shared import compiling as _compiling
-    from ..errors import InputError
 
     known = _compiling.plans()
     unknown = [c for c in args.commands if c not in known]
@@ -845,8 +815,6 @@ def _run_compile(args) -> int:
 
 
 def _common_parent(folders):
-    import os
-
     return os.path.commonpath(folders) if folders else "?"
 
 

@@ -7,6 +7,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+import os
+import re
+import stat
+from pathlib import Path
+from .._shared.atomic import check_name
+from ..errors import CurveError, InputError, LightingError, SketchError
+from ..io.files import read_image
+from ..io.inputs import NAME_STYLES, output_names, resolve_inputs
 
 
 class _Parser(argparse.ArgumentParser):
@@ -87,9 +95,6 @@ def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSO
 def _resolve_inputs(args, *, need_sketch=True):
     """Fill args.shaded/albedo/normals/mask/sketch/normals_y from FOLDER and the flags (one
     resolver for every command: rgbnwarp.io.inputs); returns the InputFiles."""
-    from ..errors import InputError
-    from ..io.inputs import resolve_inputs
-
     folder = getattr(args, "folder", None)
     if folder is None:
         missing = [f for f, v in (("--shaded", args.shaded), ("--sketch", args.sketch or not need_sketch))
@@ -183,8 +188,6 @@ def _add_fit_light_color(p):
 def _fit_light_color(args, method):
     """The estimator's light_color for ``--fit-light-color`` (refused with the paper's method
     here, so that the message names the flags: the library's says light_color=)."""
-    from ..errors import InputError
-
     if args.fit_light_color == "always" and method == "paper":
         raise InputError("--fit-light-color always needs --method joint; the paper's estimator "
                          "has a white light")
@@ -261,8 +264,6 @@ def _flags_for_parameters(message):
     ``relight=False`` becomes ``--no-relight``, and underscored names standing alone
     (``snap_distance``) and the curve options ``spacing`` and ``density`` become their flags.
     """
-    import re
-
     # the pixel limit has no flag: on the command line it is raised by its environment variable
     message = message.replace("raise it with max_pixels=... or the environment variable",
                               "raise it with the environment variable")
@@ -283,7 +284,6 @@ def _flags_for_parameters(message):
 def _canvas(drawing):
     """canvas_shape of a sketch given without its picture; the error then names --image."""
     from ..constraints import canvas_shape
-    from ..errors import CurveError
 
     try:
         return canvas_shape(drawing)
@@ -293,8 +293,6 @@ def _canvas(drawing):
 
 def _image_shape(path):
     """(H, W) of a picture, read through rgbnwarp.io."""
-    from ..io.files import read_image
-
     return read_image(path)[0].shape[:2]
 
 
@@ -349,10 +347,6 @@ def _add_layers_option(p, what="the result"):
 
 def _layers_target(path, out, protect):
     """(path, name inside ``out`` or None) of --layers, checked before the work."""
-    from pathlib import Path
-
-    from ..errors import InputError
-
     if path is None:
         return None, None
     target = Path(path)
@@ -384,7 +378,6 @@ def _add_big_picture_options(p):
 def _parse_light(text):
     """(azimuth, elevation) from ``--light AZ,EL``, checked by the pipeline's one rule
     (:func:`rgbnwarp.warp.light_direction`) and reported with the text as typed."""
-    from ..errors import InputError
     from ..warp.options import light_direction
 
     parts = text.split(",")
@@ -405,7 +398,6 @@ def _parse_light(text):
 def _parse_light_color(text):
     """(r, g, b) from ``--light-color R,G,B``, checked by the pipeline's rule and reported with
     the text as typed."""
-    from ..errors import InputError
     from ..warp import check_light_color
 
     parts = text.split(",")
@@ -428,10 +420,6 @@ def _parse_light_color(text):
 
 def _refuse_overwriting(output, *inputs, flag="-o"):
     """Refuse an output path that names one of the command's own inputs (it would be lost)."""
-    import os
-
-    from ..errors import InputError
-
     for item in inputs:
         if item and os.path.exists(item) and os.path.exists(output) and os.path.samefile(item, output):
             raise InputError(f"{flag} {output}: is also an input of this command ({item}) and would be "
@@ -441,12 +429,7 @@ def _refuse_overwriting(output, *inputs, flag="-o"):
 def _refuse_replacing_non_sketch(output):
     """A sketch file is written over an existing file only when that file is a sketch too
     (``"format": "rgbnwarp.sketch"``): a picture or notes given by mistake are kept."""
-    import os
-    import stat
-
-    from .._shared.atomic import check_name
     from .._shared.jsonsafe import JSONTextError, loads
-    from ..errors import InputError
 
     check_name(output, "-o ")
     try:
@@ -479,8 +462,6 @@ def _refuse_replacing_non_sketch(output):
 @contextlib.contextmanager
 def _naming_sketch(sketch_path):
     """Errors from curve processing and light strokes name the sketch file they came from."""
-    from ..errors import LightingError, SketchError
-
     try:
         yield
     except SketchError as exc:
@@ -538,8 +519,6 @@ def _add_frame_options(p):
 
 def _add_normal_map_options(p):
     """--normals-y, --names, --stem of the commands that write RGBN folders (capture, normals)."""
-    from ..io.inputs import NAME_STYLES
-
     g = p.add_argument_group(
         "normal maps for game engines",
         "Tangent-space maps in either convention; the folder's report.json records it and\n"
@@ -557,9 +536,6 @@ def _add_normal_map_options(p):
 
 def _name_options(args, default_stem):
     """(names, stem) of --names/--stem; the stem checked now (before the work)."""
-    from ..errors import InputError
-    from ..io.inputs import output_names
-
     if args.stem and args.names == "rgbnwarp":
         raise InputError("--stem names engine-style files: give it with --names stem_normal or "
                          "--names stem_n")

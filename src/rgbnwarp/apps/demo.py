@@ -21,6 +21,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import shutil
+import tempfile
+from .. import io as B, sketch as S
+from ..io.colour import ImageEncoding, linear_to_srgb8, srgb_to_linear
+from ..io.image import RGBNImage
+from ..io.openraster import save_layers
+from ..io.result import save_result
+from ..light import Lighting, shade
+from ..sketch import LightStrokes, Skeleton, Sketch, Step
+from ..warp.options import light_direction
+from ..warp.run import warp
 
 __all__ = ["SHAPE", "LIGHTING", "render_scene", "demo_sketch", "side_by_side", "run_demo"]
 
@@ -39,9 +50,6 @@ _AZIMUTH, _ELEVATION = 35.0, 50.0
 
 
 def _lighting():
-    from ..warp.options import light_direction
-    from ..light import Lighting
-
     spec = dict(LIGHTING)
     spec["direction"] = light_direction(_AZIMUTH, _ELEVATION)
     return Lighting(**spec)
@@ -58,10 +66,6 @@ def render_scene(shape=SHAPE):
     lighting : Lighting
         The light and material it was rendered with.
     """
-    from ..io.colour import ImageEncoding, linear_to_srgb8, srgb_to_linear
-    from ..io.image import RGBNImage
-    from ..light import shade
-
     h, w = shape
     sy, sx = h / SHAPE[0], w / SHAPE[1]
     cx, cy, r = _CENTRE[0] * sx, _CENTRE[1] * sy, _RADIUS * min(sx, sy)
@@ -118,8 +122,6 @@ def demo_sketch(shape=SHAPE):
     -------
     rgbnwarp.sketch.Sketch
     """
-    from ..sketch import LightStrokes, Sketch, Skeleton, Step
-
     h, w = shape
     sy, sx = h / SHAPE[0], w / SHAPE[1]
     s = min(sx, sy)
@@ -156,8 +158,6 @@ def demo_sketch(shape=SHAPE):
 
 def _to_display(linear):
     """8-bit sRGB copy of a linear picture (for OpenCV drawing)."""
-    from ..io.colour import linear_to_srgb8
-
     return np.ascontiguousarray(linear_to_srgb8(linear)[:, :, ::-1])  # BGR
 
 
@@ -228,15 +228,6 @@ def run_demo(out="rgbnwarp-demo", *, progress=None, layers=None):
         buffers (``input_*.png``, ``sketch.json``, so ``rgbnwarp warp`` can be run
         on them) and ``demo.png``.
     """
-    from .. import io as B
-    from .. import sketch as S
-    from ..io.openraster import save_layers
-    from ..io.result import save_result
-    from ..warp.run import warp
-
-    import shutil
-    import tempfile
-
     scene, _ = render_scene()
     sketch = demo_sketch()
     with tempfile.TemporaryDirectory(prefix="rgbnwarp-demo-") as tmp:

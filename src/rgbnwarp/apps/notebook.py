@@ -36,6 +36,12 @@ import urllib.request
 import weakref
 
 from ..errors import InputError
+import uvicorn
+from .server import bind, create_app, server_config
+from .server.session import EditorSession
+from .. import sketch as S
+from ..warp.options import WarpOptions
+from ..warp.run import as_rgbn, as_sketch
 
 __all__ = ["Editor", "LOCAL_FRAME_ANCESTORS"]
 
@@ -92,14 +98,6 @@ class Editor:
 
     def __init__(self, rgbn, sketch=None, *, name="notebook", height=760, port=0,
                  preview_side=256, frame_ancestors=LOCAL_FRAME_ANCESTORS, options=None, depth=None):
-        import uvicorn
-
-        from .. import sketch as S
-        from ..warp.options import WarpOptions
-        from ..warp.run import as_rgbn, as_sketch
-        from .server import bind, create_app, server_config
-        from .server.session import EditorSession
-
         rgbn = as_rgbn(rgbn)
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise InputError(f"port must be a port number (0 to 65535; 0: any free port), got {port!r}")
@@ -178,8 +176,6 @@ class Editor:
             When the drawing is not a usable sketch yet (say, an ROI without a
             target curve), with the problems the page also lists.
         """
-        from .. import sketch as S
-
         obj = self._fetch() if not self._closed else self.session.page_sketch()
         data = obj.get("sketch")
         if not isinstance(data, dict) or not (data.get("steps") or data.get("light")):

@@ -46,6 +46,8 @@ from scipy.spatial import cKDTree
 from ..errors import CurveError
 from .._shared.polyline import (_unit,
     arc_length, point_at, rasterize_polygon, resample, self_intersections)
+from ..errors import FieldError
+from ..field import HBRBFField
 
 __all__ = ["FOOT_BLENDS", "FOOT_BLEND_MAX", "FOOT_REACH", "FOOT_DET", "FOOT_LATTICE", "FOOT_SCREEN", "FOOT_TIP", "FOOT_WHOLE",
            "FOOT_HANDLE", "blend_feet", "blend_end", "foot_tangents", "leaving_angle"]
@@ -245,9 +247,6 @@ def _foot_folds(cons, feet, reach, spacing, whole=True):
     last left out when ``whole`` is False), or None when the field cannot be fitted (the
     pipeline then reports why).
     """
-    from ..errors import FieldError
-    from ..field import HBRBFField  # (here: the curve checks load without the field's kernels)
-
     fixed = cons.fixed if len(cons.fixed) else None
     try:
         with warnings.catch_warnings():

@@ -13,6 +13,7 @@ import numpy as np
 from .._shared.polyline import (_raw_curve, _closed_points,
     _dedup, _sub_arc, _unit, arc_length, point_at, resample, signed_area)
 from ..sketch.lengths import SUPERSAMPLE
+from scipy.linalg.lapack import dpbsv
 
 # Fewest coarse points kept after the reduction (smaller curves are
 # supersampled more finely instead, so that a tiny loop does not collapse).
@@ -92,7 +93,6 @@ def reverse_subdivide(points, closed=False):
         rhs = 0.75 * e + 0.125 * (e_prev + e_next) + 0.5 * (o + o_prev)
         spec = np.fft.rfft(rhs, axis=0) / _closed_normal_eigenvalues(m)[:, None]
         return np.fft.irfft(spec, n=m, axis=0)
-    from scipy.linalg.lapack import dpbsv
 
     m = (n + 1) // 2
     c = np.empty((m, 2))

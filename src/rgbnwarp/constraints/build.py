@@ -62,6 +62,7 @@ from .curves import MAX_SAMPLES, ProcessedCurves, SQUEEZE_RATIO, WarpConstraints
 from ..sketch.lengths import curve_lengths, target_is_closed
 
 from .roi import _bend_start, _canonical_roi, _check_simple_target, _feet, _simple_roi, _split_roi
+from .._shared.limits import max_pixels_limit
 
 
 __all__ = ['build_constraints', 'canvas_shape', 'summarize']
@@ -726,8 +727,6 @@ def canvas_shape(sketch, margin=16, max_pixels=None):
         (:func:`rgbnwarp._shared.limits.max_pixels_limit`): the masks are rasterised
         over it, so a sketch drawn far from the origin needs its picture.
     """
-    from .._shared.limits import max_pixels_limit
-
     pts = [np.zeros((1, 2))]
     for step in sketch.steps:
         pts += [step.roi, step.target] + [a for s in step.skeletons for a in (s.source, s.target)]

@@ -13,6 +13,7 @@ from .._shared.polyline import (_crossings,
 from ._smooth import LEVELS, _raw_curve, _SmoothLoop
 # (imports of the other parts of the former module)
 from .curves import ProcessedCurves, _fmt
+from ._feet import FOOT_BLEND_MAX
 
 
 def _snap_end(L, roi, end, lengths, where, name="start"):
@@ -340,8 +341,6 @@ def _split_roi(step, loop, roi, L, lengths, where, lenient=False):
 def _beside_feet(L, points, lengths):
     """Whether every point (on ``L``) lies within the longest blend of a foot of L
     (:data:`~rgbnwarp.constraints._feet.FOOT_BLEND_MAX` of L's length along it)."""
-    from ._feet import FOOT_BLEND_MAX
-
     cum = arc_length(L)
     _, s, _ = project(L, np.asarray(points, dtype=np.float64).reshape(-1, 2))
     return bool(np.all(np.minimum(s, cum[-1] - s) <= FOOT_BLEND_MAX * cum[-1]))

@@ -16,6 +16,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pathlib import Path
+import cv2
+from .._shared.atomic import atomic_path
+from ..errors import ImageFileError
+from ..io.colour import linear_to_srgb8
+from ..io.files import read_image
 
 __all__ = ["backdrop_from_file", "draw_constraints", "write_overlay"]
 
@@ -45,11 +51,6 @@ def backdrop_from_file(path, colorspace=None):
     photometric-stereo photos, which would otherwise be drawn dark) and encodes
     it to 8-bit sRGB; linear HDR images are scaled by their 99.5th percentile.
     """
-    import cv2
-
-    from ..io.colour import linear_to_srgb8
-    from ..io.files import read_image
-
     image, _ = read_image(path, colorspace=colorspace)
     rgb = image[:, :, :3] if image.shape[2] >= 3 else np.repeat(image[:, :, :1], 3, axis=2)
     top = float(np.percentile(rgb, 99.5)) if rgb.size else 1.0
@@ -61,8 +62,6 @@ def backdrop_from_file(path, colorspace=None):
 def draw_polyline(img, pts, color, thickness, scale, closed=False):
     """Draw a polyline of pixel (x, y) points into ``img`` (BGR, in place), anti-aliased, at
     ``scale`` times its coordinates (sub-pixel precision via OpenCV's shift)."""
-    import cv2
-
     if pts is None or len(pts) < 2:
         return
     shift = 4
@@ -71,8 +70,6 @@ def draw_polyline(img, pts, color, thickness, scale, closed=False):
 
 
 def _fill(img, mask, color, alpha):
-    import cv2
-
     m = cv2.resize(mask.astype(np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
     tint = np.empty_like(img)
     tint[:] = color
@@ -95,8 +92,6 @@ def draw_constraints(constraints, backdrop=None, *, scale=None):
     -------
     (H * scale, W * scale, 3) uint8 BGR array
     """
-    import cv2
-
     h, w = constraints.target_region.shape
     if backdrop is None:
         backdrop = np.full((h, w, 3), 40, np.uint8)
@@ -145,8 +140,6 @@ def blank_overlay(backdrop, shape, scale=None):
     """The upscaled, slightly darkened backdrop (or a dark canvas) that the drawings go on.
 
     Returns (image, scale) with ``scale`` as :func:`draw_constraints` picks it."""
-    import cv2
-
     h, w = shape
     if backdrop is None:
         backdrop = np.full((h, w, 3), 40, np.uint8)
@@ -170,8 +163,6 @@ def draw_light_strokes(img, light, scale):
 
     Conventions: stroke points are pixel (x, y) = (column, row), y down.
     """
-    import cv2
-
     if light is None:
         return img
     width = max(1, int(round(2 * float(light.brush_radius) * scale)))
@@ -191,8 +182,6 @@ def draw_light_strokes(img, light, scale):
 
 
 def _legend(img, constraints):
-    import cv2
-
     cur = constraints.curves
     rows = [
         ("source only: uncovered (ROI minus target)", _COLORS["source"], "fill"),
@@ -236,13 +225,6 @@ def _legend(img, constraints):
 
 def write_overlay(path, image):
     """Write a BGR uint8 picture atomically (format from the suffix)."""
-    import cv2
-
-    from .._shared.atomic import atomic_path
-    from ..errors import ImageFileError
-
-    from pathlib import Path
-
     if Path(path).suffix.lower() not in (".png", ".jpg", ".jpeg", ".tif", ".tiff"):
         raise ImageFileError(f"{path}: the overlay is a picture; name it .png, .jpg or .tif")
     # encoded in memory, written by Python: a full disk is one error naming the file, not a

@@ -8,6 +8,14 @@ import html
 import math
 import cv2
 import numpy as np
+import base64
+from .overlay import backdrop_from_file, draw_constraints, draw_polyline, write_overlay
+from .. import sketch as S
+from ..constraints import build_constraints
+from ..errors import InputError
+from ..io.colour import linear_to_srgb8
+from ..io.image import RGBNImage
+from ..light import shade
 
 
 __all__ = ['MAX_SIDE', 'PANEL_SIDE', 'Picture', 'png_bytes', 'to_picture', 'warp_result_picture', 'warp_result_png', 'warp_result_html', 'rgbn_picture', 'rgbn_png', 'sketch_picture', 'sketch_png', 'lighting_picture', 'lighting_png']
@@ -77,8 +85,6 @@ class Picture:
 
     def save(self, path):
         """Write the picture (``.png``, ``.jpg`` or ``.tif``, atomically)."""
-        from .overlay import write_overlay
-
         write_overlay(path, cv2.cvtColor(self.rgb, cv2.COLOR_RGB2BGR))
 
 
@@ -132,8 +138,6 @@ def _resized(array, scale):
 
 def _linear8(image, exposure=None):
     """Linear float (H, W, 3) -> 8-bit sRGB RGB; ``exposure`` None: 1, or 1/p99.5 for HDR buffers."""
-    from ..io.colour import linear_to_srgb8
-
     img = np.asarray(image, dtype=np.float32)
     if img.ndim == 2:
         img = img[:, :, None]
@@ -218,8 +222,6 @@ def to_picture(*buffers, kind="color", titles=None, side=SINGLE_SIDE):
     InputError
         For an unknown kind or a buffer that is not an image.
     """
-    from ..errors import InputError
-
     if not buffers:
         raise InputError("to_picture: give at least one buffer")
     kinds = [kind] * len(buffers) if isinstance(kind, str) else list(kind)
@@ -320,8 +322,6 @@ def warp_result_html(res):
         smallest det(DW), folded and uncovered pixels, fit and grid errors,
         the light used (and the new one in global mode), seconds.
     """
-    import base64
-
     rep = res.report or {}
     steps = rep.get("steps") or []
     h, w = np.asarray(res.result).shape[:2]
@@ -401,8 +401,6 @@ def _backdrop(image, side=None):
     With ``side``, linear buffers are reduced to the display size before they are encoded
     (a 12-megapixel picture costs tens of milliseconds, not seconds). None passes as (None, None).
     """
-    from ..io.image import RGBNImage
-
     if image is None:
         return None, None
     linear = None
@@ -424,15 +422,11 @@ def _backdrop(image, side=None):
 
 def _array_backdrop(image):
     if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__"):
-        from .overlay import backdrop_from_file
-
         return cv2.cvtColor(backdrop_from_file(image), cv2.COLOR_BGR2RGB)
     arr = np.asarray(image)
     if arr.ndim == 2:
         arr = arr[:, :, None]
     if arr.ndim != 3 or arr.shape[2] not in (1, 3, 4):
-        from ..errors import InputError
-
         raise InputError(f"image must be an (H, W, 3) picture, an RGBNImage, a WarpResult or a "
                          f"file path, got shape {arr.shape}")
     arr = np.repeat(arr, 3, axis=2) if arr.shape[2] == 1 else arr[:, :, :3]
@@ -458,8 +452,6 @@ def _extent(sketch):
 
 def _draw_curves(img, sketch, scale):
     """The sketch's curves as drawn (BGR, in place), like the editor: ROI, L, skeletons, strokes."""
-    from .overlay import draw_polyline
-
     t = 2 if max(img.shape[:2]) >= 400 else 1
     if sketch.light is not None:
         brush = max(1, int(round(2 * sketch.light.brush_radius * scale)))
@@ -538,18 +530,12 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
     InputError
         For an image that is not a picture, or ``step`` out of range.
     """
-    from .. import sketch as S
-    from ..errors import InputError
-
     side = int(min(side, MAX_SIDE))
     shape, back = _backdrop(image, None if step is not None else side)
     light = sketch.light
     if sketch.steps or (light is not None and (light.highlight or light.midtone)):
         S.validate(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
     if step is not None:
-        from ..constraints import build_constraints
-        from .overlay import draw_constraints
-
         if back is None:
             raise InputError("step: drawing what the system understood needs the picture; pass image=")
         if not isinstance(step, (int, np.integer)) or not 0 <= step < len(sketch.steps):
@@ -606,8 +592,6 @@ def lighting_picture(lighting, *, side=256):
     Conventions: the sphere's normals are in the OpenGL frame, so a light up
     and to the right (azimuth 45°) is marked up and to the right.
     """
-    from ..light import shade
-
     side = int(min(max(side, 96), MAX_SIDE))
     r = side / 2 - 6
     c = (side - 1) / 2

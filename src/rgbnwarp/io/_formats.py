@@ -33,6 +33,7 @@ import zlib
 from typing import NamedTuple
 
 import numpy as np
+from . import _codec
 
 __all__ = ["FormatError", "Header", "sniff", "read_header", "check_structure", "Source"]
 
@@ -508,8 +509,6 @@ _JPEG_PROBLEMS = {1: "a bad Huffman code", 2: "image data that ends before its l
 
 def _jpeg_scan(a, frame, body, tables, restart, start, stop):
     """Walk one sequential scan's Huffman codes (rgbnwarp.io._codec.check_jpeg_scan)."""
-    from . import _codec
-
     n_mcus, dc, ac = _jpeg_scan_layout(frame, body, tables)
     status, where = _codec.check_jpeg_scan(a, start, stop, n_mcus, np.array(dc, np.int32),
                                            np.array(ac, np.int32), *_huffman_arrays(tables),
@@ -617,8 +616,6 @@ def _tiff_data(data, compression, what, offsets, counts, expected):
             if status:
                 break
     else:
-        from . import _codec
-
         status, k, got = _codec.check_strips(np.frombuffer(data, np.uint8), offsets, counts,
                                              expected.astype(np.int64), compression == 5)
     if not status:

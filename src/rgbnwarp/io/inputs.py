@@ -49,6 +49,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
+import re
+from .headers import IMAGE_SUFFIXES
 
 __all__ = ["SLOTS", "InputFiles", "resolve_inputs", "find_inputs", "candidate_slot", "NAME_STYLES",
            "output_names", "owned_names"]
@@ -195,8 +197,6 @@ def _ora_entries(path, max_pixels):
 
 
 def _folder_entries(folder: Path, max_pixels):
-    from .headers import IMAGE_SUFFIXES
-
     try:
         names = sorted(os.listdir(folder))
     except OSError as exc:
@@ -390,7 +390,6 @@ def output_names(style="rgbnwarp", stem=None) -> dict:
     if style == "rgbnwarp":
         return {slot: slot for slot in SLOTS}
     text = str(stem or "").strip()
-    import re
 
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,150}", text):
         raise InputError(f"stem={stem!r}: the files' common name must start with a letter or digit "

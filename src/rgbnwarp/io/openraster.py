@@ -39,6 +39,15 @@ import numpy as np
 
 from ..errors import ImageFileError, InputError
 from .._shared.limits import _check_pixels
+import queue
+import tempfile
+import threading
+import cv2
+from ._formats import Header
+from .colour import ImageEncoding
+from .. import io as B
+from .._shared.atomic import atomic_path
+from ..warp.result import WindowedResult
 
 __all__ = ["MIMETYPE", "THUMBNAIL_SIDE", "Layer", "OraImage", "StackLayer", "OraLayer",
            "write_ora", "read_stack", "layer_sources", "result_layers", "save_layers",
@@ -112,9 +121,6 @@ def write_ora(path, shape, layers, *, png_compression=None):
     ``Thumbnails/thumbnail.png`` is it reduced by area averaging (premultiplied) to at
     most :data:`THUMBNAIL_SIDE` pixels on the longer side, never enlarged.
     """
-    from .. import io as B
-    from .._shared.atomic import atomic_path
-
     path = Path(path)
     if path.suffix.lower() != ".ora":
         raise InputError(f"layers={path}: an OpenRaster file's name ends in .ora; give e.g. "
@@ -125,7 +131,6 @@ def write_ora(path, shape, layers, *, png_compression=None):
     params = B.png_params(png_compression)  # refused before anything is written
     level = 1 if not params else params[1]
     names = [f"data/{k:03d}.png" for k in range(len(layers))]
-    import tempfile
 
     with atomic_path(path) as tmp:
         try:
@@ -190,11 +195,6 @@ def _layer_pngs(folder, h, w, layers, level):
     cores); each layer's PNG is deflated in a thread of its own (zlib releases the GIL), fed
     through a short queue, so memory stays a few bands per layer.
     """
-    import queue
-    import threading
-
-    from .. import io as B
-
     queues = [queue.Queue(maxsize=2) for _ in layers]
     errors = [None] * len(layers)
 
@@ -259,8 +259,6 @@ def _merge_band(visible, n, w):
 
 
 def _thumbnail(merged):
-    import cv2
-
     h, w = merged.shape[:2]
     f = min(1.0, THUMBNAIL_SIDE / max(h, w))
     size = (max(1, round(w * f)), max(1, round(h * f)))
@@ -281,8 +279,6 @@ def _thumbnail(merged):
 def _field_rows(res, name):
     """``rows(r0, r1)`` of a result's field (float or bool), without making a full copy of a
     :class:`~rgbnwarp.warp.WindowedResult`'s field that is still held as input + box."""
-    from ..warp.result import WindowedResult
-
     if isinstance(res, WindowedResult) and res._state is not None and res.pending(name):
         outside, (x0, y0, x1, y1), window = res.parts(name)
         w = res._state.shape[1]
@@ -344,9 +340,6 @@ def result_layers(res, *, normals_y="up"):
     same codes as ``result.png``); the normals layer is in the OpenGL frame unless
     ``normals_y="down"``.
     """
-    from .. import io as B
-    from .colour import ImageEncoding
-
     if res.original is None:
         raise InputError("res: this WarpResult has no original picture (original=None); "
                          "the layers need it: use the result of rgbnwarp.warp.warp")
@@ -525,8 +518,6 @@ def read_stack(path, *, max_pixels=None):
         Not a Zip archive, a ``mimetype`` that is not OpenRaster's, a missing or
         malformed ``stack.xml``, a canvas over the pixel limit.
     """
-    from .. import io as B
-
     path = Path(path)
     with _open_zip(path) as zf:
         names = set(zf.namelist())
@@ -635,8 +626,6 @@ class OraLayer(os.PathLike):
     def header(self, max_pixels=None):
         """What the file's ``stack.xml`` declares for this layer: a :class:`rgbnwarp.io._formats.Header`
         with the canvas size and four samples (RGBA), read without decoding any picture."""
-        from ._formats import Header
-
         image = read_stack(self.ora, max_pixels=max_pixels)
         return Header(".png", image.height, image.width, 4, None, {})
 
@@ -646,10 +635,6 @@ class OraLayer(os.PathLike):
         Outside the layer's own rectangle the canvas is transparent; a fully transparent
         pixel's colour is zero. What :func:`rgbnwarp.io.read_raw` returns for a file.
         """
-        import cv2
-
-        from .. import io as B
-
         limit = B.max_pixels_limit(max_pixels)
         image = read_stack(self.ora, max_pixels=max_pixels)
         if not 0 <= self.index < len(image.layers) or image.layers[self.index].name != self.name:

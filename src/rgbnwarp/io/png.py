@@ -8,6 +8,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from .._shared.atomic import atomic_path  # noqa: E402
 from ..errors import ImageFileError, InputError
+import zlib
 
 
 def png_params(png_compression):
@@ -58,16 +59,12 @@ def write_png_bands(path, shape, bands, *, png_compression=None, band_rows=64) -
 
 
 def _png_chunk(fh, kind, data):
-    import zlib
-
     fh.write(struct.pack(">I", len(data)) + kind + data)
     fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF))
 
 
 def _png_stream(fh, h, w, bands, level, band_rows):
     """The PNG of :func:`write_png_bands` into an open binary file."""
-    import zlib
-
     fh.write(b"\x89PNG\r\n\x1a\n")
     z = zlib.compressobj(level)
     prev = None

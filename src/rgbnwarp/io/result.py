@@ -7,6 +7,12 @@ import numpy as np
 from ..errors import InputError
 # (imports of the other parts of the former module)
 from ..warp.result import WarpResult, WindowedResult
+import json
+import os
+from ._codec import _LOCK
+from .. import io as B
+from .._shared import atomic as _atomic
+from .._shared.atomic import atomic_write_text
 
 
 OUTPUT_NAMES = ("result", "color_warp", "warped_albedo", "warped_normals", "residue", "seam",
@@ -136,25 +142,16 @@ def save_result(res: WarpResult, out, *, float_arrays=False, normals_y="up", ext
     values, so writing holds no picture-sized array; the codes are those of the full
     arrays, to the bit.
     """
-    import json
-
-    from .._shared import atomic as _atomic
-    from .. import io as B
-    from .._shared.atomic import atomic_write_text
-
     B.png_params(png_compression)  # refused before anything is written
     jobs = _png_jobs(res, normals_y, png_compression)
     if float_arrays:
         jobs.update(_array_jobs(res, normals_y))
-    from ._codec import _LOCK
 
     for name, fn in (extra or {}).items():
         # a caller's job may run compiled kernels too: one at a time (see rgbnwarp.io._codec)
         jobs[name] = (lambda f: lambda p: _locked(_LOCK, f, p))(fn)
     jobs["report.json"] = lambda p: atomic_write_text(p, json.dumps(res.report, indent=2) + "\n")
     if threads is None:
-        import os
-
         threads = min(4, os.cpu_count() or 1)
     return _atomic.publish_files(out, jobs, OUTPUT_NAMES | set(jobs), protect=protect,
                                  threads=threads, label=label)
@@ -170,8 +167,6 @@ def _png_jobs(res, normals_y, png_compression):
     (:func:`rgbnwarp.io.write_png_bands`) from the full arrays or, for a WindowedResult's fields
     still held as input + box, from the input's codes with the box's pasted in: the same bytes
     either way, no picture-sized copy."""
-    from .. import io as B
-
     enc = res.encoding
     png = B.ImageEncoding(enc.dtype, enc.colorspace, 3, ".png") if not enc.is_float else enc
     z = {} if png_compression is None else {"png_compression": png_compression}
@@ -213,8 +208,6 @@ def _png_jobs(res, normals_y, png_compression):
 def _array_jobs(res, normals_y):
     """``{file name: job(path)}`` of the float32 ``.npy`` arrays (straight RGBA where the PNGs
     are; the normals in the input's frame, like ``warped_normals.png``)."""
-    from .. import io as B
-
     arrays = {"result": res.result, "color_warp": res.color_warp,
               "seam": res.seam, "uncovered": res.uncovered.astype(np.float32)}
     if res.coverage is not None:  # the warped layers' coverage (the new outline's alpha)
