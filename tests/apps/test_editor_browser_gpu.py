@@ -9,9 +9,8 @@ resampled to that scale: 8-bit sRGB codes over the deformed region (every displa
 light the frame compared is the one after the drag rests, with the new light's cast shadows
 (which the server computes then; the live frames before it have none).
 
-The shaders carry the normals by the paper's rule, the ``keep`` depth model: these sessions use
-it (``WarpOptions(depth="keep")``); under the default ``scale`` model a relit step is the
-server's preview (tested below).
+These sessions use the ``keep`` depth model (``WarpOptions(depth="keep")``, the paper's rule);
+the default ``scale`` model is compared the same way in tests/apps/test_editor_browser_gpu_depth.py.
 """
 
 from __future__ import annotations
@@ -329,29 +328,6 @@ def test_without_webgl2_the_page_keeps_the_server_preview(browser, gpu_editor):
     load_sketch(page, sketch_for("demo", shape))
     page.wait_for_function("""() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result
         && e.result.kind === 'preview' && e.drawn === 'result'; }""", timeout=120_000)
-    assert page.errors == []
-    context.close()
-
-
-def test_a_relit_step_under_the_scale_depth_model_is_the_servers_preview(browser, gpu_editor):
-    from rgbnwarp.apps.demo import render_scene
-
-    shape = (240, 320)
-    rgbn, _ = render_scene(shape)
-    ed = gpu_editor(rgbn, depth="scale")
-    context, page = open_page(browser, ed)
-    assert page.evaluate("window.rgbnwarpEditor.gpu !== null")
-    assert page.locator("#depth").input_value() == "scale"
-    load_sketch(page, sketch_for("demo", shape))
-    server_preview = """() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result
-        && e.result.kind === 'preview' && e.drawn === 'result'; }"""
-    page.wait_for_function(server_preview, timeout=120_000)
-    assert "scale depth model" in page.evaluate("window.rgbnwarpEditor.gpu.g.why")
-    # the keep model is the GPU's again
-    page.select_option("#depth", "keep")
-    page.wait_for_function(GPU_DRAWN, timeout=300_000)
-    page.select_option("#depth", "scale")
-    page.wait_for_function(server_preview, timeout=120_000)
     assert page.errors == []
     context.close()
 

@@ -191,23 +191,166 @@ def test_the_sketchs_new_light_is_the_plans_without_a_light_direction(session):
     assert from_sketch["new_lighting"] == given["new_lighting"] and from_sketch["carry"] == given["carry"]
 
 
-def test_a_relit_step_under_the_scale_depth_model_is_declined():
-    """The shaders carry the normals as the keep model does: under scale (the pipeline's default)
-    the plan says so and the page shows the server's preview; a colour-only step is drawn."""
+# -- the scale depth model ----------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def scale_session():
     from rgbnwarp.apps.demo import render_scene
 
     s = EditorSession()  # the default depth model, scale
     s.open_rgbn(render_scene(SHAPE)[0], "demo")
-    try:
-        p = G.plan(s, demo_obj())
-        assert p["gpu"] is False and "scale depth model" in p["why"] and "step" not in p
-        assert G.plan(s, demo_obj(), depth="keep")["gpu"] is True
-        colour = G.plan(s, dict(demo_obj(), light=None))
-        assert colour["gpu"] is True and colour["mode"] == "color"
-        with pytest.raises(InputError, match="depth: 'keep' or 'scale', got 'flat'"):
-            G.plan(s, demo_obj(), depth="flat")
-    finally:
-        s.close()
+    yield s
+    s.close()
+
+
+def pipeline_heights(monkeypatch, session, obj):
+    """Apply's result of ``obj`` and the relief of each of its steps (transport.SourceHeight with
+    its Stretch) as the pipeline computed them (warp.step._step_height, watched)."""
+    import rgbnwarp.warp.step as WS
+
+    seen = []
+    real = WS._step_height
+
+    def watch(state, geo):
+        out = real(state, geo)
+        seen.append(out)
+        return out
+
+    monkeypatch.setattr(WS, "_step_height", watch)
+    res, _ = session.compute(obj, kind="full")
+    monkeypatch.undo()
+    return res, seen
+
+
+def plan_stretch(depth, points):
+    """(1/s, d log s/dx, d log s/drow) at pixel points (N, 2) from the plan's lattice, by the
+    shader's Catmull-Rom (static/gpu.js stretchAt), in float64."""
+    import base64
+
+    nx, ny = depth["size"]
+    lat = np.frombuffer(base64.b64decode(depth["lattice"]), "<f4").reshape(ny, nx).astype(np.float64)
+    h = depth["spacing"]
+    u = np.asarray(points, float) / h
+    i = np.floor(u)
+    f = u - i
+    o = i.astype(int) - (np.asarray(depth["node0"]) + 1)
+
+    def value(t):
+        return 0.5 * np.stack([-t**3 + 2 * t**2 - t, 3 * t**3 - 5 * t**2 + 2, -3 * t**3 + 4 * t**2 + t, t**3 - t**2], 1)
+
+    def slope(t):
+        return 0.5 * np.stack([-3 * t**2 + 4 * t - 1, 9 * t**2 - 10 * t, -9 * t**2 + 8 * t + 1, 3 * t**2 - 2 * t], 1)
+
+    wx, dx, wy, dy = value(f[:, 0]), slope(f[:, 0]), value(f[:, 1]), slope(f[:, 1])
+    taps = lat[o[:, 1, None, None] + np.arange(4)[None, :, None], o[:, 0, None, None] + np.arange(4)[None, None, :]]
+    v = np.einsum("na,nb,nab->n", wy, wx, taps)
+    gx = np.einsum("na,nb,nab->n", wy, dx, taps) / h
+    gy = np.einsum("na,nb,nab->n", dy, wx, taps) / h
+    return np.stack([np.exp(-v), gx, gy], 1)
+
+
+def relief_texture(data):
+    (n,) = struct.unpack("<I", data[:4])
+    head = json.loads(data[4:4 + n])
+    x0, y0, x1, y1 = head["box"]
+    tex = None
+    if x1 > x0:
+        tex = np.frombuffer(data, "<f2", offset=4 + n).reshape(y1 - y0, x1 - x0, 4).astype(np.float64)
+    return head, tex
+
+
+def test_under_the_scale_depth_model_the_plans_stretch_is_the_pipelines(monkeypatch, scale_session):
+    """The plan's stretch lattice is the one Apply's step builds (over the pipeline's window, with
+    the soft outline's band), and the shader's spline through it gives Stretch.sample's values."""
+    obj = demo_obj()
+    p = G.plan(scale_session, obj)
+    assert p["gpu"] is True and p["mode"] == "relit"
+    depth = p["step"]["depth"]
+    res, heights = pipeline_heights(monkeypatch, scale_session, obj)
+    assert res.warp.report["steps"][0]["depth"]["stretch_sigma_px"] == pytest.approx(depth["sigma"], rel=1e-12)
+    stretch = heights[0].stretch
+    lattice, node0, spacing = stretch.nodes()
+    assert (list(node0), spacing) == (depth["node0"], depth["spacing"])
+    assert depth["size"] == [lattice.shape[1], lattice.shape[0]]
+    x0, y0, x1, y1 = stretch.window
+    rng = np.random.default_rng(3)
+    q = np.stack([rng.integers(x0, x1, 400), rng.integers(y0, y1, 400)], 1)
+    ref = np.stack([stretch.sample((int(x), int(y)), (1, 1))[0, 0] for x, y in q])
+    got = plan_stretch(depth, q)
+    # (the lattice travels as float32)
+    np.testing.assert_allclose(got[:, 0], ref[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(got[:, 1:], ref[:, 1:], atol=1e-6 / spacing)
+    assert np.abs(ref[:, 1:]).max() > 1e-3  # (the stretch does vary over the window)
+    # keep, and a colour-only step, carry no depth
+    assert "depth" not in G.plan(scale_session, obj, depth="keep")["step"]
+    assert "depth" not in G.plan(scale_session, dict(obj, light=None))["step"]
+    with pytest.raises(InputError, match="depth: 'keep' or 'scale', got 'flat'"):
+        G.plan(scale_session, obj, depth="flat")
+
+
+@pytest.mark.parametrize("f", [1, 2])
+def test_the_relief_frame_is_the_pipelines(monkeypatch, scale_session, f):
+    """The relief frame holds the SourceHeight Apply's step reads (relief, the membrane's
+    gradient, known; the base plane), at f = 1 to float16, and at f = 2 as the block means
+    over the known pixels (the normals' rule); its key is the plan's."""
+    obj = demo_obj()
+    _, heights = pipeline_heights(monkeypatch, scale_session, obj)
+    hp = heights[0]
+    head, tex = relief_texture(G.relief_map(scale_session, obj, None, f))
+    assert head["key"] == G.plan(scale_session, obj)["step"]["depth"]["relief_key"]
+    np.testing.assert_array_equal(head["base"], hp.base)
+    x0, y0 = hp.origin
+    hz, wz = hp.relief.shape
+    tx0, ty0, tx1, ty1 = head["box"]
+    # one texel of unknown around the relief's box
+    assert (tx0, ty0) == (x0 // f - 1, y0 // f - 1) and (tx1, ty1) == (-(-(x0 + wz) // f) + 1, -(-(y0 + hz) // f) + 1)
+    assert not tex[[0, -1], :, 3].any() and not tex[:, [0, -1], 3].any()
+    big = np.zeros(((ty1 - ty0) * f, (tx1 - tx0) * f, 3))
+    kn = np.zeros(big.shape[:2], bool)
+    oy, ox = y0 - ty0 * f, x0 - tx0 * f
+    big[oy:oy + hz, ox:ox + wz, 0] = hp.relief
+    big[oy:oy + hz, ox:ox + wz, 1:] = hp.bend
+    kn[oy:oy + hz, ox:ox + wz] = hp.known.view(bool)
+    known = naive_block_mean(kn.astype(float), f) > 0.5
+    np.testing.assert_array_equal(tex[:, :, 3], known)
+    ref = naive_block_mean(big, f, kn)
+    np.testing.assert_allclose(tex[known, :3], ref[known], rtol=1e-3, atol=1e-5)
+    assert not tex[~known].any()
+    assert np.abs(ref[known, 0]).max() > 1.0  # (a relief of pixels, not zeros)
+
+
+def test_the_relief_of_a_later_step_is_read_from_the_steps_before(monkeypatch, scale_session):
+    """The second step's relief is integrated from the first step's warped normals (its Ω overlaps
+    what the first moved), as in Apply; the key follows the prefix."""
+    from rgbnwarp.apps.demo import demo_sketch
+
+    sk = demo_sketch(SHAPE)
+    st = sk.steps[0]
+    centre = st.roi.mean(axis=0)
+    small = S.Step(centre + (st.roi - centre) * 0.5, centre + (st.roi - centre) * 0.6, [], [], "auto")
+    obj = json.loads(S.dumps(S.Sketch([st, small], sk.light)))
+    _, heights = pipeline_heights(monkeypatch, scale_session, obj)
+    hp = heights[1]
+    mine, _ = G.step_relief(scale_session, obj)
+    np.testing.assert_array_equal(mine.relief, hp.relief)
+    np.testing.assert_array_equal(mine.bend, hp.bend)
+    np.testing.assert_array_equal(mine.base, hp.base)
+    # not the picture's own normals' relief
+    alone = json.loads(S.dumps(S.Sketch([small], sk.light)))
+    assert not np.array_equal(G.step_relief(scale_session, alone)[0].relief, hp.relief)
+    p = G.plan(scale_session, obj)
+    head, _ = relief_texture(G.relief_map(scale_session, obj, None, 1))
+    assert head["key"] == p["step"]["depth"]["relief_key"]
+    assert head["key"] != G.plan(scale_session, alone)["step"]["depth"]["relief_key"]
+
+
+def test_the_relief_needs_a_relit_step(scale_session):
+    with pytest.raises(InputError, match="the relief is read by a relit step only"):
+        G.relief_map(scale_session, dict(demo_obj(), light=None), None, 1)
+    with pytest.raises(InputError, match="the relief of the last step needs a sketch with a step"):
+        G.relief_map(scale_session, dict(demo_obj(), steps=[]), None, 1)
+    with pytest.raises(InputError, match=r"factor='3': must be a power of two"):
+        G.relief_map(scale_session, demo_obj(), None, "3")
 
 
 def test_plan_errors_name_the_input(session):
@@ -300,6 +443,11 @@ def test_the_routes_answer_with_the_token(session):
         (n,) = struct.unpack("<I", r.content[:4])
         head = json.loads(r.content[4:4 + n])
         assert head["box"] == [0, 0, 80, 60] and head["factor"] == 2
+        r = client.post("/api/gpu/relief", json={"sketch": demo_obj(), "factor": 2, "depth": "scale"}, headers=h)
+        assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+        (n,) = struct.unpack("<I", r.content[:4])
+        assert json.loads(r.content[4:4 + n])["kind"] == "relief"
+        assert client.post("/api/gpu/relief", json={"sketch": demo_obj(), "factor": 2}).status_code == 401
         r = client.post("/api/gpu/plan", json={"sketch": demo_obj(), "light_direction": [1, 2]}, headers=h)
         assert r.status_code == 422 and "light_direction" in r.json()["error"]
         # read as every route of the app reads JSON: a key given twice is refused

@@ -542,6 +542,29 @@ class Stretch:
         self._lattice = np.ascontiguousarray(sum(taps[m] * sx[m:sx.shape[0] - n + 1 + m] for m in range(n)))
         self._node0 = (i0, j0)  # the lattice index of _lattice[0, 0], in x and in rows
 
+    def nodes(self):
+        """The smoothed lattice :meth:`sample` reads, for a reader of its own (the editor's GPU
+        preview evaluates the same spline per screen pixel).
+
+        Returns
+        -------
+        lattice : (ny, nx) float64 array (read-only view)
+            The smoothed ``log s`` at the nodes: ``lattice[j, i]`` at picture pixel
+            ``((i0 + i) h, (j0 + j) h)``.
+        node0 : (int, int)
+            (i0, j0), the lattice index of ``lattice[0, 0]``.
+        spacing : float
+            h, picture pixels between nodes.
+
+        Notes
+        -----
+        At a pixel x the spline's taps are ``lattice[.., floor(x / h) - i0 - 1 + b]``, b in 0..3,
+        weighted by :func:`_catmull_rom` of ``x / h`` (as along rows).
+        """
+        view = self._lattice.view()
+        view.flags.writeable = False
+        return view, self._node0, self.spacing
+
     def sample(self, origin, shape):
         """(h, w, 3) float64: (√det̃ = 1/s̃, ∂log s̃/∂x, ∂log s̃/∂row) at the picture pixels
         (x0 + c, y0 + r) of a window or tile with top-left pixel ``origin`` = (x0, y0)."""

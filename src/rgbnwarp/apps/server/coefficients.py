@@ -17,6 +17,8 @@ Routes (mounted by :func:`add_routes` on the session's ``/api`` router, so with 
                                      Γ filled as the pipeline fills it (compose.fill_uncovered)
 ``POST /api/gpu/unshadow``           ``{sketch, factor}``: global mode, the estimated light's visibility
 ``POST /api/gpu/shadow``             ``{sketch, light_direction}``: the new light's cast shadows
+``POST /api/gpu/relief``             ``{sketch, light_direction?, factor, depth?}`` -> binary: the last
+                                     step's relief under the scale depth model (its source height)
 
 A binary answer is one frame: a little-endian uint32 N, N bytes of UTF-8 JSON padded with spaces
 to a multiple of 8 bytes with the four (the header:
@@ -47,7 +49,7 @@ from ... import sketch as sketch_mod
 from ...errors import CurveError, InputError, LightingError, RGBNWarpWarning
 
 __all__ = ["block_mean", "reduce_buffers", "plan", "prefix_state", "gamma_fill", "unshadow_map",
-           "add_routes", "MAX_FACTOR"]
+           "step_relief", "relief_map", "add_routes", "MAX_FACTOR"]
 
 #: Largest reduction the page may ask for (a picture 64 times wider than the screen).
 MAX_FACTOR = 64
@@ -240,14 +242,13 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
         :meth:`EditorSession.compute`; default the sketch's ``new_light``.
     depth : {"keep", "scale"}, optional
         The depth model (:attr:`rgbnwarp.warp.WarpOptions.depth`); default the session's.
-        The shaders carry the normals by the paper's rule (``keep``) only: a relit step under
-        ``scale`` needs the field's Hessian and the integrated height, so the answer is then
-        ``{"gpu": false, "why": ...}`` and the page shows the server's preview.
+        Under ``scale`` a relit step's plan has ``step.depth`` (:func:`_depth_plan`: the
+        step's low-passed stretch and the key of its relief, which :func:`relief_map` sends).
 
     Returns
     -------
     dict (JSON-ready)
-        ``gpu`` (true: the GPU can draw it); ``mode`` ("relit", "color", "global" or "none"); ``lighting`` (the 17 numbers of
+        ``gpu`` (true: the GPU draws it); ``mode`` ("relit", "color", "global" or "none"); ``lighting`` (the 17 numbers of
         :meth:`rgbnwarp.light.Lighting.params`) and ``lighting_dict``; in global mode
         ``new_lighting``, ``carry`` (:func:`rgbnwarp.light.light_change_carry`), ``gain``
         (:func:`rgbnwarp.light.direct_gain`, or null) and ``unshadow`` (whether the split
@@ -275,10 +276,7 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
     sk = session.sketch_from_json(sketch_obj)
     h, w = rgbn.shape
     relight, estimate, new_dir, notes, extra = _light_of(session, sk, light_direction)
-    if relight and sk.steps and _depth(session, depth) == "scale":
-        return {"gpu": False, "mode": "relit", "width": w, "height": h,
-                "why": "the scale depth model is drawn by the server's preview (the GPU carries the "
-                       "normals as the keep model does)"}
+    scale = relight and _depth(session, depth) == "scale"
     extra = checks.sketch_warnings(sk) + extra
     out = {"gpu": True, "mode": "relit" if relight else "color", "width": w, "height": h,
            "lighting": _params(estimate) if relight else None,
@@ -336,6 +334,8 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
         if index:
             prefix = sketch_mod.Sketch(list(sk.steps[:index]), sk.light)
             out["prefix_key"] = json.dumps([sketch_mod.dumps(prefix), relight, out["unshadow"]])
+        if scale:
+            out["step"]["depth"] = _depth_plan(session, cons, fld, out["prefix_key"])
         notes += list(getattr(cons, "notes", []))
         if out["step"]["folded_nodes"]:
             extra.append(f"the warp folds over near {out['step']['folded_nodes']} points of a "
@@ -400,6 +400,156 @@ def _fold_check(fld, region, window):
     J = fld.jacobian(q)
     det = (1.0 + J[:, 0, 0]) * (1.0 + J[:, 1, 1]) - J[:, 0, 1] * J[:, 1, 0]
     return {"min_det": float(det.min()), "folded_nodes": int(np.count_nonzero(det <= 0))}
+
+
+# -- the scale depth model (transport.depth) --------------------------------------------------
+
+def _step_window(session, cons):
+    """Λ's window as the pipeline's step takes it (warp.step._step_geometry): Λ's box and the
+    soft outline's band beyond L. The stretch's lattice spacing depends on it."""
+    from ... import compose as C
+
+    x0, y0, x1, y1 = _region_box(cons.target_region, cons.curves.target_boundary)
+    band = C.outline_band(cons.curves.target, cons.target_region, rim=session.options.outline,
+                          closed=bool(cons.curves.closed))
+    if band is not None:
+        bx0, by0, bx1, by1 = band.box
+        x0, y0, x1, y1 = min(x0, bx0), min(y0, by0), max(x1, bx1), max(y1, by1)
+    return int(x0), int(y0), int(x1), int(y1)
+
+
+def _relief_key(cons, prefix_key):
+    """What a step's relief (transport.source_height) is computed from: the state before the
+    step (the prefix), Ω and the fixed arc."""
+    import hashlib
+
+    digest = hashlib.blake2b(digest_size=12)
+    digest.update(json.dumps(prefix_key).encode())
+    digest.update(np.ascontiguousarray(cons.source_region).view(np.uint8).tobytes())
+    arc = cons.curves.fixed_arc
+    digest.update(b"" if arc is None else np.ascontiguousarray(arc, np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def _depth_plan(session, cons, fld, prefix_key):
+    """A relit step's scale depth model for the page (the plan's ``step.depth``).
+
+    The low-passed stretch (:class:`rgbnwarp.transport.Stretch`, over the pipeline's window) as
+    its smoothed lattice of ``log s`` (``lattice``: base64 of (ny, nx) little-endian float32,
+    row-major; ``node0`` its index, ``spacing`` in picture pixels), which the page reads with
+    the same Catmull-Rom spline and gradient per screen pixel; ``relief_key``: what the step's
+    relief is computed from (the page asks :func:`relief_map` for it when the key changes: not
+    while only L moves)."""
+    import base64
+
+    from ... import transport as D
+
+    stretch = D.Stretch(fld, _step_window(session, cons), int(np.count_nonzero(cons.source_region)))
+    lattice, node0, spacing = stretch.nodes()
+    ny, nx = lattice.shape
+    return {"spacing": float(spacing), "node0": [int(node0[0]), int(node0[1])], "size": [int(nx), int(ny)],
+            "lattice": base64.b64encode(np.ascontiguousarray(lattice, "<f4").tobytes()).decode("ascii"),
+            "sigma": float(stretch.sigma), "relief_key": _relief_key(cons, prefix_key)}
+
+
+def _source_normals(session, res, box):
+    """(normals, known) over ``box`` as the last step reads them (warp.state.source_normals):
+    the prefix's result ``res`` where its steps changed the state, the picture's elsewhere."""
+    rgbn = session.rgbn
+    x0, y0, x1, y1 = box
+    normals = np.array(rgbn.normals[y0:y1, x0:x1], dtype=np.float32, order="C")
+    known = np.array(rgbn.mask[y0:y1, x0:x1], dtype=bool, order="C")
+    if res is None:
+        return normals, known
+    for name, dst in (("warped_normals", normals), ("known", known)):
+        arr, b = _field_box(res, name)
+        ix0, iy0, ix1, iy1 = max(x0, b[0]), max(y0, b[1]), min(x1, b[2]), min(y1, b[3])
+        if ix1 > ix0 and iy1 > iy0:
+            dst[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = arr[iy0 - b[1]:iy1 - b[1], ix0 - b[0]:ix1 - b[0]]
+    return normals, known
+
+
+def step_relief(session, sketch_obj, light_direction=None, depth=None):
+    """The relief the last step of a sketch reads under the scale depth model
+    (:func:`rgbnwarp.transport.source_height`, as warp.step._step_height computes it), with its
+    constraints; (None, cons) when Ω is empty."""
+    from ... import constraints as CV
+    from ... import transport as D
+
+    rgbn = session.require_open()
+    sk = session.sketch_from_json(sketch_obj)
+    if not sk.steps:
+        raise InputError("the relief of the last step needs a sketch with a step")
+    relight, estimate, new_dir, _, _ = _light_of(session, sk, light_direction)
+    if not relight:
+        raise InputError("the relief is read by a relit step only: draw a highlight and a midtone "
+                         "stroke first (or open a picture with normals)")
+    h, w = rgbn.shape
+    index = len(sk.steps) - 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RGBNWarpWarning)
+        cons = CV.build_constraints(sk.steps[index], (h, w), step_index=index,
+                                    **session.options.curve_options)
+    box = D.height_box(cons.source_region, (h, w))
+    if box is None:
+        return None, cons
+    res = _prefix_result(session, sk, relight, estimate, new_dir, depth) if index else None
+    normals, known = _source_normals(session, res, box)
+    x0, y0, x1, y1 = box
+    height = D.source_height(normals, known, np.ascontiguousarray(cons.source_region[y0:y1, x0:x1]),
+                             origin=(x0, y0), fixed=cons.curves.fixed_arc)
+    return height, cons
+
+
+def relief_map(session, sketch_obj, light_direction, factor, depth=None):
+    """The last step's relief (:func:`step_relief`) reduced by ``factor``, as one frame: a
+    texture ``relief`` = (ρ, ∂m/∂x, ∂m/∂row, 1) times known over the relief's box, one texel of
+    unknown around it (block means over the known pixels, known where more than half are, as
+    the normals); the header's ``base`` is the base plane (b0, bx, by), ``key`` the plan's
+    ``relief_key``."""
+    f = _factor(factor)
+    rgbn = session.require_open()
+    sk = session.sketch_from_json(sketch_obj)
+    if len(sk.steps) > 1:
+        prefix = sketch_mod.Sketch(list(sk.steps[:-1]), sk.light)
+        relight, _, new_dir, _, _ = _light_of(session, sk, light_direction)
+        unshadow = bool(new_dir is not None and _changes_light(session, sk, new_dir))
+        prefix_key = json.dumps([sketch_mod.dumps(prefix), relight, unshadow])
+    else:
+        prefix_key = None
+    height, cons = step_relief(session, sketch_obj, light_direction, depth)
+    h, w = rgbn.shape
+    header = {"kind": "relief", "width": w, "height": h, "factor": f, "box": [0, 0, 0, 0],
+              "base": [0.0, 0.0, 0.0], "key": _relief_key(cons, prefix_key)}
+    if height is None:
+        return frame(header, {})
+    x0, y0 = height.origin
+    hz, wz = height.relief.shape
+    tbox = (x0 // f - 1, y0 // f - 1, -(-(x0 + wz) // f) + 1, -(-(y0 + hz) // f) + 1)
+    # the texels' pixels (some beyond the picture: unknown), the relief's box inside them
+    ph, pw = (tbox[3] - tbox[1]) * f, (tbox[2] - tbox[0]) * f
+    ox, oy = x0 - tbox[0] * f, y0 - tbox[1] * f
+    vals = np.zeros((ph, pw, 3))
+    kn = np.zeros((ph, pw), bool)
+    vals[oy:oy + hz, ox:ox + wz, 0] = height.relief
+    vals[oy:oy + hz, ox:ox + wz, 1:] = height.bend
+    kn[oy:oy + hz, ox:ox + wz] = height.known.view(bool)
+    k = block_mean(kn.astype(np.float32), f) > 0.5
+    tex = np.zeros((tbox[3] - tbox[1], tbox[2] - tbox[0], 4), np.float32)
+    tex[:, :, :3] = np.where(k[:, :, None], block_mean(vals, f, weight=kn), 0.0)
+    tex[:, :, 3] = k
+    return frame({**header, "box": [int(v) for v in tbox], "base": [float(v) for v in height.base]},
+                 {"relief": tex})
+
+
+def _changes_light(session, sk, new_dir):
+    """Whether global mode's new light changes the light (the plan's ``unshadow``)."""
+    import dataclasses
+
+    from ... import light as SH
+
+    _, estimate, _, _, _ = _light_of(session, sk, None)
+    return tuple(SH.light_change_carry(estimate, dataclasses.replace(estimate, direction=new_dir))) != (1.0, 1.0)
 
 
 # -- buffers, the state before the last step, Γ's fill ---------------------------------------
@@ -709,6 +859,12 @@ def add_routes(api, session, read_json):
     async def gpu_fill(request: Request):
         body = await read_json(request)
         return binary(await run_in_threadpool(gamma_fill, session, body.get("sketch"), _direction(body),
+                                              body.get("factor"), body.get("depth")))
+
+    @api.post("/gpu/relief")
+    async def gpu_relief(request: Request):
+        body = await read_json(request)
+        return binary(await run_in_threadpool(relief_map, session, body.get("sketch"), _direction(body),
                                               body.get("factor"), body.get("depth")))
 
     @api.post("/gpu/shadow")

@@ -245,7 +245,52 @@ void main() {
 }
 `;
 
-const FS_WARP = GLSL_SCREEN + GLSL_RELIGHT + `
+// The scale depth model (transport/depth.py, warp_normal_scale): the low-passed stretch s at x
+// (depth.Stretch: the smoothed log s on its lattice, read by the same Catmull-Rom spline and its
+// gradient), the relief and the base membrane's gradient at W (SourceHeight, reduced like the
+// normals: multiplied by known), the base plane's slopes.
+const GLSL_DEPTH = `
+#if DEPTH
+uniform sampler2D uStretch;  // (R) the smoothed log s, lattice[j, i] at texel (i, j)
+uniform vec4 uStretchGrid;   // (1 / h, i0 + 1, j0 + 1, 0): the spline's first tap at floor(x / h) - (i0 + 1)
+uniform sampler2D uRelief;   // (rho, dm/dx, dm/drow, 1) * known, texels of the reduced picture
+uniform vec4 uReliefBox;     // (first texel x, y, 1 / width, 1 / height)
+uniform vec2 uPlane;         // the base plane's (d/dx, d/drow)
+// Catmull-Rom weights of the taps i - 1 .. i + 2 at fraction f (value; d/du): depth._catmull_rom
+vec4 crValue(float f) {
+  float f2 = f * f, f3 = f2 * f;
+  return 0.5 * vec4(-f3 + 2.0 * f2 - f, 3.0 * f3 - 5.0 * f2 + 2.0, -3.0 * f3 + 4.0 * f2 + f, f3 - f2);
+}
+vec4 crSlope(float f) {
+  float f2 = f * f;
+  return 0.5 * vec4(-3.0 * f2 + 4.0 * f - 1.0, 9.0 * f2 - 10.0 * f, -9.0 * f2 + 8.0 * f + 1.0, 3.0 * f2 - 2.0 * f);
+}
+// (1 / s, d log s / dx, d log s / drow) at image point x: stretch_sample_kernel
+vec3 stretchAt(vec2 x) {
+  vec2 u = x * uStretchGrid.x, i = floor(u), f = u - i;
+  ivec2 o = ivec2(i) - ivec2(uStretchGrid.yz), last = textureSize(uStretch, 0) - 1;
+  vec4 wx = crValue(f.x), dx = crSlope(f.x), wy = crValue(f.y), dy = crSlope(f.y);
+  float v = 0.0, gx = 0.0, gy = 0.0;
+  for (int a = 0; a < 4; a++) {
+    vec4 t = vec4(texelFetch(uStretch, clamp(o + ivec2(0, a), ivec2(0), last), 0).r,
+                  texelFetch(uStretch, clamp(o + ivec2(1, a), ivec2(0), last), 0).r,
+                  texelFetch(uStretch, clamp(o + ivec2(2, a), ivec2(0), last), 0).r,
+                  texelFetch(uStretch, clamp(o + ivec2(3, a), ivec2(0), last), 0).r);
+    float sv = dot(wx, t), sd = dot(dx, t);
+    v += wy[a] * sv; gx += wy[a] * sd; gy += dy[a] * sv;
+  }
+  return vec3(exp(-v), gx * uStretchGrid.x, gy * uStretchGrid.x);
+}
+// (relief, dm/dx, dm/drow) at W from the known texels (height_at: none where they carry less
+// than half the weight)
+vec3 reliefAt(vec2 w) {
+  vec4 z = texture(uRelief, ((w + 0.5) * uInvF - uReliefBox.xy) * uReliefBox.zw);
+  return z.a >= 0.5 ? z.rgb / z.a : vec3(0.0);
+}
+#endif
+`;
+
+const FS_WARP = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + `
 uniform sampler2D uLatA, uLatB;
 uniform vec4 uLat;      // (x0, y0, 1/h, 0): node (i, j) at (x0, y0) + (i, j) h
 uniform vec2 uLatSize;  // the lattice textures' size (texels)
@@ -263,16 +308,29 @@ void main() {
   vec2 B = mix(mix(texelFetch(uLatB, i, 0).xy, texelFetch(uLatB, i + ivec2(1, 0), 0).xy, f.x),
                mix(texelFetch(uLatB, i + ivec2(0, 1), 0).xy, texelFetch(uLatB, i + ivec2(1, 1), 0).xy, f.x), f.y);
 #endif
-  Sample s = sampleState(x + A.xy);  // W = x + F
+  vec2 W = x + A.xy;
+  Sample s = sampleState(W);
 #if MODE == 0
   emit(s.colour);
 #else
-  // g* = g(W) DW for g = (-nx/nz, ny/nz), DW = I + DF, homogeneous (warp_normal)
   vec3 n = s.normal;
-  float ax = n.x * (1.0 + A.z) - n.y * B.x;
-  float ay = -n.x * A.w + n.y * (1.0 + B.y);
-  float len = sqrt(ax * ax + ay * ay + n.z * n.z);
-  vec3 lit = relight(s.albedo, vec3(ax, ay, n.z) / max(len, 1e-30), s.s0, s.s1, s.s2, x);
+  float j00 = 1.0 + A.z, j01 = A.w, j10 = B.x, j11 = 1.0 + B.y;  // DW = I + DF
+#if DEPTH
+  // z* = P + m(W) + s rho(W), homogeneous (the normal times n_z / s: warp_normal_scale)
+  vec3 st = stretchAt(x), z = reliefAt(W);
+  float q = st.x;
+  float u0 = -n.x - n.z * (uPlane.x + (1.0 - q) * z.y), u1 = n.y - n.z * (uPlane.y + (1.0 - q) * z.z);
+  float ax = -n.z * q * uPlane.x - (u0 * j00 + u1 * j10) - n.z * z.x * st.y;
+  float ay = n.z * q * uPlane.y + (u0 * j01 + u1 * j11) + n.z * z.x * st.z;
+  float az = n.z * q;
+#else
+  // g* = g(W) DW for g = (-nx/nz, ny/nz), homogeneous (warp_normal)
+  float ax = n.x * j00 - n.y * j10;
+  float ay = -n.x * j01 + n.y * j11;
+  float az = n.z;
+#endif
+  float len = sqrt(ax * ax + ay * ay + az * az);
+  vec3 lit = relight(s.albedo, vec3(ax, ay, az) / max(len, 1e-30), s.s0, s.s1, s.s2, x);
   emit(s.known && len > 1e-12 ? lit : s.result);
 #endif
 }
@@ -512,7 +570,7 @@ export function createGpuPreview(ed, picture, hooks) {
   }
   // the screen passes' variants, compiled on first use: SwiftShader runs both sides of a branch
   function variant(name, defines) {
-    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, ...defines };
+    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, DEPTH: 0, ...defines };
     const key = name + JSON.stringify(all);
     if (!variants.has(key)) {
       const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE }[name];
@@ -546,6 +604,9 @@ export function createGpuPreview(ed, picture, hooks) {
     shadow: null,        // {key, factor, tex}: the new light's cast shadows (global mode, once it rests)
     light: null,         // the new light of the newest request (global mode)
     fillLoading: null,
+    relief: null,        // {key, factor, box, base, tex}: the last step's relief (scale depth model)
+    reliefLoading: null,
+    stretch: null,       // {of: the plan's step, tex}: its low-passed stretch's lattice
     inFlight: false, pending: null, // one plan request at a time; the newest body waits
     shown: false,        // the GPU canvas shows the picture
     lattice: null, coef: null, pull: [],
@@ -573,7 +634,7 @@ export function createGpuPreview(ed, picture, hooks) {
                     colour: full(gl, tw, th, arrays.colour, gl.LINEAR), albedo: full(gl, tw, th, arrays.albedo, gl.LINEAR),
                     normals: full(gl, tw, th, arrays.normals, gl.LINEAR) };
       if (old) for (const k of ["colour", "albedo", "normals"]) gl.deleteTexture(old[k]);
-      dropSplit(); dropPrefix(); dropFill();
+      dropSplit(); dropPrefix(); dropFill(); dropRelief();
       hooks.again();  // the picture the server previewed meanwhile: now drawn here
     } catch (err) {
       g.errors.push(`buffers: ${err.message}`);
@@ -608,6 +669,49 @@ export function createGpuPreview(ed, picture, hooks) {
     } finally {
       if (g.shadowLoading === key) g.shadowLoading = null;
     }
+  }
+
+  function dropRelief() {
+    if (g.relief && g.relief.tex) gl.deleteTexture(g.relief.tex);
+    g.relief = null;
+  }
+
+  /** The last step's relief under the scale depth model (coefficients.relief_map), fetched when
+   *  the plan's relief_key changes (Ω, the fixed arc, the steps before: not while L alone moves). */
+  async function loadRelief(body, plan) {
+    const factor = g.buffers.factor, key = `${plan.step.depth.relief_key}|${factor}`;
+    if (g.reliefLoading === key) return;
+    if (g.reliefLoading) { g.reliefNext = [body, plan]; return; }  // one at a time: the newest waits
+    g.reliefLoading = key;
+    try {
+      const res = await api("/api/gpu/relief", { method: "POST", json: { ...body, factor } });
+      const { header, arrays } = parseFrame(await res.arrayBuffer());
+      if (!g.buffers || g.buffers.factor !== factor) return;
+      const [x0, y0, x1, y1] = header.box;
+      dropRelief();
+      g.relief = { key: header.key, factor, box: header.box, base: header.base,
+                   tex: x1 > x0 && y1 > y0 ? full(gl, x1 - x0, y1 - y0, arrays.relief, gl.LINEAR) : null };
+      hooks.render();
+    } catch (err) {
+      g.errors.push(`relief: ${err.message}`);
+      hooks.onError(err, -1);
+    } finally {
+      if (g.reliefLoading === key) g.reliefLoading = null;
+      const next = g.reliefNext;
+      g.reliefNext = null;
+      if (next && next[1] === g.plan) loadRelief(...next);
+    }
+  }
+  const haveRelief = (plan) => g.relief && g.relief.key === plan.step.depth.relief_key && g.relief.factor === g.buffers.factor;
+
+  /** The step's stretch lattice as an R32F texture (made once per plan's step). */
+  function stretchTexture(step) {
+    if (g.stretch && g.stretch.of === step) return g.stretch.tex;
+    if (g.stretch) gl.deleteTexture(g.stretch.tex);
+    const d = step.depth, bytes = Uint8Array.from(atob(d.lattice), (c) => c.charCodeAt(0));
+    const tex = texture(gl, d.size[0], d.size[1], gl.R32F, gl.RED, gl.FLOAT, new Float32Array(bytes.buffer));
+    g.stretch = { of: step, tex };
+    return tex;
   }
 
   function dropFill() {
@@ -949,6 +1053,8 @@ export function createGpuPreview(ed, picture, hooks) {
     const unshadow = global && plan.unshadow;
     if (unshadow && (!g.vis || g.vis.key !== plan.light_key || g.vis.factor !== b.factor)) return false;
     if (plan.prefix_key && !(g.prefix && g.prefix.key === plan.prefix_key && g.prefix.factor === b.factor)) return false;
+    const depth = plan.step && plan.step.depth && plan.mode !== "color" ? plan.step.depth : null;
+    if (depth && !haveRelief(plan)) return false;
     const st = state(plan);
     const mode = plan.mode === "color" ? 0 : global ? 2 : plan.mode === "none" ? 0 : 1;
     const k = 1 / (view.scale * view.dpr);
@@ -1016,9 +1122,19 @@ export function createGpuPreview(ed, picture, hooks) {
     }
     if (step && lat) {
       gl.stencilFunc(gl.EQUAL, 1, 1);
-      use(variant("warp", { ...defs, BUFFERS: mode === 0 ? 0 : 1, LAT_LINEAR: floatLinear ? 1 : 0 }), { ...common, uLat: [lat.x0, lat.y0, 1 / lat.h, 0],
-                    uLatSize: [g.lattice.nx, g.lattice.ny] },
-          { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b });
+      const warpTex = { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b };
+      const warpUni = { ...common, uLat: [lat.x0, lat.y0, 1 / lat.h, 0], uLatSize: [g.lattice.nx, g.lattice.ny] };
+      const scaled = !!(depth && g.relief.tex);  // (a relief box with no texel: Ω is empty)
+      if (scaled) {
+        warpTex.uStretch = stretchTexture(step);
+        warpTex.uRelief = g.relief.tex;
+        const rb = g.relief.box;
+        Object.assign(warpUni, { uStretchGrid: [1 / depth.spacing, depth.node0[0] + 1, depth.node0[1] + 1, 0],
+                                 uReliefBox: [rb[0], rb[1], 1 / (rb[2] - rb[0]), 1 / (rb[3] - rb[1])],
+                                 uPlane: [g.relief.base[1], g.relief.base[2]] });
+      }
+      use(variant("warp", { ...defs, BUFFERS: mode === 0 ? 0 : 1, LAT_LINEAR: floatLinear ? 1 : 0, DEPTH: scaled && mode !== 0 ? 1 : 0 }),
+          warpUni, warpTex);
       const win = step.window;  // (half-open: x1, y1 exclusive; a pixel of margin for the polygon)
       const r = devRect([win[0] - 1, win[1] - 1, win[2], win[3]]);
       drawQuad(rectXform(r, w, h));
@@ -1066,9 +1182,6 @@ export function createGpuPreview(ed, picture, hooks) {
    */
   function request(body, seq, pageText) {
     if (!ready()) return false;
-    // a sketch the shaders cannot draw as Apply would (a relit step under the scale depth model:
-    // coefficients.plan) is the server's to preview, until the depth, the strokes or the picture change
-    if (g.declined !== undefined && g.declined === declineKey(body)) return false;
     // The GPU draws the last step over the server's result of the steps before it: while those
     // change (a drag of an earlier step), the server's preview follows them faster than their
     // result could be made and sent each time
@@ -1110,20 +1223,13 @@ export function createGpuPreview(ed, picture, hooks) {
     try {
       const res = await api("/api/gpu/plan", { method: "POST", json: { sketch: body.sketch, light_direction: body.light_direction, depth: body.depth } });
       const plan = await res.json();
-      if (plan.gpu === false) {
-        g.declined = declineKey(body);
-        g.why = plan.why;
-        g.pending = null;
-        hooks.again();  // (the server's preview of this sketch)
-        return;
-      }
-      g.declined = undefined;
       plan.sketchText = text;
       plan.pageText = pageText;
       plan.seq = seq;
       plan.times = { start: t0, answered: performance.now() };
       if (plan.unshadow && !(g.vis && g.vis.key === plan.light_key && g.vis.factor === g.buffers.factor)) loadVisibility(body, plan.light_key);
       if (plan.prefix_key && !(g.prefix && g.prefix.key === plan.prefix_key && g.prefix.factor === g.buffers.factor)) loadPrefix(body, plan);
+      if (plan.step && plan.step.depth && !haveRelief(plan)) loadRelief(body, plan);
       g.plan = plan;
       g.body = body;
       hooks.onPlan(plan, seq, pageText);
@@ -1142,12 +1248,6 @@ export function createGpuPreview(ed, picture, hooks) {
   /** The sketch as far as the plan's field and regions go: the new light is left out (it moves alone). */
   function shapeText(sketch) {
     return JSON.stringify(sketch ? { ...sketch, new_light: undefined } : sketch);
-  }
-
-  /** What decides whether the server declines to plan a sketch for the GPU (plan.gpu false). */
-  function declineKey(body) {
-    const sk = body.sketch || {};
-    return JSON.stringify([ed.session, body.depth || null, sk.light || null, (sk.steps || []).length > 0]);
   }
 
   /** The pen is up and no plan is coming: the server's exact Γ fill of this sketch. */
@@ -1185,7 +1285,7 @@ export function createGpuPreview(ed, picture, hooks) {
       const moving = performance.now() - g.lastRequest < SETTLE_MS;
       const res = moving && g.slow && AUTO_RES ? 0.5 : 1;
       const w = picture.width, h = picture.height;
-      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow, res];
+      const key = [g.plan, view.scale, view.tx, view.ty, dpr, exposure, w, h, g.buffers, g.prefix, g.fill, g.vis, g.shadow, res, g.relief];
       if (g.shown && g.key && key.every((k, i) => k === g.key[i])) return true;  // the canvas keeps its frame
       if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
       const t = performance.now();
@@ -1298,6 +1398,7 @@ export function createGpuPreview(ed, picture, hooks) {
   }
 
   return { g, ready, opened, request, draw, readPixels,
-           busy: () => g.inFlight || !!g.loading || !!g.prefixLoading || !!g.fillLoading || !!g.visLoading || !!g.shadowLoading,
+           busy: () => g.inFlight || !!g.loading || !!g.prefixLoading || !!g.fillLoading || !!g.visLoading || !!g.shadowLoading
+                 || !!g.reliefLoading,
            plan: () => g.plan };
 }
