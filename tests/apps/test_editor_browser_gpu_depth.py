@@ -127,7 +127,9 @@ def test_a_drag_of_l_alone_asks_for_the_relief_once(browser, gpu_editor):
     centre = target.mean(axis=0)
     target = target + 0.06 * (target - centre) * bump[:, None]
     moved = S.Sketch([S.Step(roi=step.roi, target=target, fixed=step.fixed, skeletons=step.skeletons)], sk.light)
+    before = page.evaluate("window.rgbnwarpEditor.gpu.g.plan.sketchText")
     load_sketch(page, moved)
+    page.wait_for_function("t => window.rgbnwarpEditor.gpu.g.plan.sketchText !== t", arg=before, timeout=120_000)
     second, _ = gpu_picture(page, shape, 1.0)
     assert page.evaluate("window.rgbnwarpEditor.gpu.g.relief.key") == key
     assert len(asked) == 1, asked

@@ -8,13 +8,17 @@
 //   stencil  Λ and Ω rasterised from their polygons at the screen's pixel centres (even-odd rule);
 //   Λ        per screen pixel: F and DF upsampled (Catmull-Rom, as field.on_grid), W = x + F, the
 //            buffers read at W (colour bilinearly; albedo, the residue split and normals from the
-//            known corners only, normals carried by g(W) DW), relit as light.relight_split does;
+//            known corners only, normals carried by g(W) DW, or under the scale depth model by
+//            warp_normal_scale with the step's stretch and relief), relit as light.relight_split does;
 //   Γ        Ω − Λ: the server's fill (compose.fill_uncovered) once it has sent it for this sketch,
 //            else a push-pull fill from the background around it;
 //   elsewhere the picture (under a new light: relit, known pixels only).
 // The residue split (light.split_residue) is made once per picture and light by a shader too.
 // A sketch of several steps reads the state after every step but the last from the server
 // (/api/gpu/state, its pipeline's result reduced the same way), kept while those steps stay.
+// Under the scale depth model the plan carries the step's low-passed stretch (its lattice of log s)
+// and /api/gpu/relief the step's relief (transport.source_height), kept while Ω, the fixed arc and
+// the steps before stay.
 //
 // Conventions: image points are pixel (x, y), centres at integers (README "Conventions"); a texel
 // [j, i] of the reduced buffers covers pixels [j f, (j + 1) f) x [i f, (i + 1) f), its centre at
