@@ -255,7 +255,7 @@ void main() {
 // normals: multiplied by known), the base plane's slopes.
 const GLSL_DEPTH = `
 #if DEPTH
-uniform sampler2D uStretch;  // (R) the smoothed log s, lattice[j, i] at texel (i, j)
+uniform sampler2D uStretch;  // the smoothed log s, lattice[j, i .. i + 3] at texel (i, j): a row's 4 taps in one fetch
 uniform vec4 uStretchGrid;   // (1 / h, i0 + 1, j0 + 1, 0): the spline's first tap at floor(x / h) - (i0 + 1)
 uniform sampler2D uRelief;   // (rho, dm/dx, dm/drow, 1) * known, texels of the reduced picture
 uniform vec4 uReliefBox;     // (first texel x, y, 1 / width, 1 / height)
@@ -276,10 +276,7 @@ vec3 stretchAt(vec2 x) {
   vec4 wx = crValue(f.x), dx = crSlope(f.x), wy = crValue(f.y), dy = crSlope(f.y);
   float v = 0.0, gx = 0.0, gy = 0.0;
   for (int a = 0; a < 4; a++) {
-    vec4 t = vec4(texelFetch(uStretch, clamp(o + ivec2(0, a), ivec2(0), last), 0).r,
-                  texelFetch(uStretch, clamp(o + ivec2(1, a), ivec2(0), last), 0).r,
-                  texelFetch(uStretch, clamp(o + ivec2(2, a), ivec2(0), last), 0).r,
-                  texelFetch(uStretch, clamp(o + ivec2(3, a), ivec2(0), last), 0).r);
+    vec4 t = texelFetch(uStretch, clamp(o + ivec2(0, a), ivec2(0), last), 0);
     float sv = dot(wx, t), sd = dot(dx, t);
     v += wy[a] * sv; gx += wy[a] * sd; gy += dy[a] * sv;
   }
@@ -708,12 +705,20 @@ export function createGpuPreview(ed, picture, hooks) {
   }
   const haveRelief = (plan) => g.relief && g.relief.key === plan.step.depth.relief_key && g.relief.factor === g.buffers.factor;
 
-  /** The step's stretch lattice as an R32F texture (made once per plan's step). */
+  /** The step's stretch lattice as a texture (made once per plan's step): texel (i, j) holds
+   *  lattice[j, i .. i + 3] (the last of a row repeated past its end), so that the spline's four
+   *  taps along x are one fetch (software GL pays per fetch: 4 instead of 16 per pixel). */
   function stretchTexture(step) {
     if (g.stretch && g.stretch.of === step) return g.stretch.tex;
     if (g.stretch) gl.deleteTexture(g.stretch.tex);
     const d = step.depth, bytes = Uint8Array.from(atob(d.lattice), (c) => c.charCodeAt(0));
-    const tex = texture(gl, d.size[0], d.size[1], gl.R32F, gl.RED, gl.FLOAT, new Float32Array(bytes.buffer));
+    const lat = new Float32Array(bytes.buffer), [nx, ny] = d.size, packed = new Float32Array(nx * ny * 4);
+    for (let j = 0; j < ny; j++) {
+      for (let i = 0; i < nx; i++) {
+        for (let b = 0; b < 4; b++) packed[4 * (j * nx + i) + b] = lat[j * nx + Math.min(i + b, nx - 1)];
+      }
+    }
+    const tex = texture(gl, nx, ny, gl.RGBA32F, gl.RGBA, gl.FLOAT, packed);
     g.stretch = { of: step, tex };
     return tex;
   }
