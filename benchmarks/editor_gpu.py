@@ -22,9 +22,9 @@ The GPU page runs twice: as it is (every frame at the displayed resolution) and 
 ``?gpu_res=auto`` (a drag whose frames take more than 24 ms is drawn at half resolution until it
 rests).
 
-The server's session uses the ``keep`` depth model (``--depth``): the shaders carry the normals
-by the paper's rule, and under ``scale`` (the pipeline's default) the page previews a relit step
-on the server.
+The server's session uses the ``keep`` depth model unless ``--depth scale`` (the pipeline's
+default) is given; the GPU draws both (until 2026-12-24 a relit step under ``scale`` was the
+server's preview).
 
 ``--load N`` keeps N cores busy meanwhile (``python -c 'while True: pass'``), as the latency
 tool does. Prints one table per size; never asserts. Timings on a shared machine scatter with
@@ -197,8 +197,7 @@ def main(argv=None):
     parser.add_argument("--only", choices=KINDS, default=None, help="measure one of the three")
     parser.add_argument("--json", default=None, help="also write the raw figures to this file")
     parser.add_argument("--depth", choices=("keep", "scale"), default="keep",
-                        help="the session's depth model: the GPU draws a relit step under keep only "
-                             "(under scale, the pipeline's default, the page shows the server's preview)")
+                        help="the session's depth model (scale: the pipeline's default); the GPU draws both")
     args = parser.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
