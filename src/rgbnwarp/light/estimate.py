@@ -61,6 +61,8 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
+
 import numpy as np
 from ..errors import InputError, LightingError, RGBNWarpWarning
 from . import confidence as _confidence
@@ -249,12 +251,10 @@ def estimate_lighting(
         The linear shaded picture.
     highlight, midtone : (H, W) bool arrays or (N,) int arrays, or lists of them
         Pixels under the strokes: masks (:func:`stroke_masks`) or flat pixel
-        indices ``row * W + col`` (:func:`stroke_pixels`, which costs what the
-        strokes cost, not what the picture does). Pixels in both count as
-        highlight. An empty highlight switches the specular term off. A list
-        (or tuple) of masks or index arrays gives the strokes one by one
-        (``stroke_pixels(light, shape, per_stroke=True)``): the fit uses their
-        union, the same estimate, and the confidence's warnings name the
+        indices ``row * W + col`` (:func:`stroke_pixels`). Pixels in both count
+        as highlight; an empty highlight switches the specular term off. A list
+        gives the strokes one by one (``stroke_pixels(light, shape,
+        per_stroke=True)``): the fit uses their union and the warnings name the
         stroke (``light.highlight[0]``).
     saturated : (H, W) bool array, optional
         Clipped pixels (top code in any channel). Default: ``shaded >= 1`` in
@@ -264,9 +264,8 @@ def estimate_lighting(
         Where albedo and normals are known; stroke pixels outside it are not
         used, nor are the picture's. Default: every pixel.
     method : {"joint", "paper"}
-        ``"joint"`` (default): highlight-direction cue + robust joint fit of
-        the full model over both strokes; ``"paper"``: the paper's midtone
-        least squares in (a, l) then the log-linear specular fit.
+        ``"joint"`` (default): robust joint fit of the full model over both
+        strokes; ``"paper"``: the paper's two linear steps (module docstring).
     nonnegative_ambient : bool, optional
         Keep the ambient >= 0 (bounded least squares). Default: True for
         "joint", False for "paper" (as published).
@@ -275,45 +274,35 @@ def estimate_lighting(
         ("paper": iterative trimming; "joint": soft-L1 loss). Default: True for
         "joint", False for "paper".
     shadows : bool, optional
-        ("joint" only; default True) also fit the pixels of the whole image
-        that lie in attached shadow for the current light (``n.d < -0.2``,
-        outside the strokes, not clipped): there the model is ``rho a``, so
-        they measure the ambient that the midtones alone trade against the
-        light. Ignored when no such pixel exists. They come from a seeded
-        sample of the picture of bounded size (as does the brightness of its
-        lit parts, against which a midtone stroke in shadow is told), and
-        strokes longer than a few hundred pixels are fitted on a seeded
-        subsample weighted for the pixels it stands for, so the cost of an
-        estimate does not grow with the picture or the brush.
+        ("joint" only; default True) also fit the picture's pixels in attached
+        shadow for the current light (``n.d < -0.2``, off the strokes, not
+        clipped), where the model is ``rho a``: they measure the ambient. They
+        come from a seeded picture sample of bounded size, and long strokes are
+        fitted on a weighted seeded subsample: the cost does not grow with the
+        picture or the brush.
     specular_color : bool
         Fit a per-channel specular colour (mean 1) instead of a white one.
     ambient_prior : float, optional
-        ("joint" only; default 4) where no attached-shadow pixel measures the
-        ambient (a light near the view), the midtones alone trade ambient
-        against intensity and tend to inflate the ambient: a prior pulls it
-        toward 0 with this weight (times the midtone stroke's). 0 switches it
-        off (a noiseless render is then recovered exactly; with it, the
-        ambient is biased low when no shadow is in sight). Chosen on the
-        DiLiGenT relighting benchmark (1 and 4 tried; benchmarks/README.md).
+        ("joint" only; default 4) weight (times the midtone stroke's) of a
+        prior pulling the ambient toward 0 where no shadow pixel measures it;
+        0 switches it off (a noiseless render is then recovered exactly).
+        Chosen on the DiLiGenT relighting benchmark (benchmarks/README.md).
     light_color : bool, optional
-        ("joint" only) the light's colour per channel (:attr:`Lighting.color`, mean 1):
-        fitted with the direction, the lobe and the shininess of the last fit held, as
-        per-channel ambient and intensity by robust least squares (the ambient's bounds,
-        ceiling included, per channel). None (default): kept only where the data ask for
-        it -- it lowers the fit's robust cost by more than two extra parameters would by
-        chance (the chi-square quantile with 2 degrees of freedom at 1e-3, 13.8, times the
-        strokes' robust residual variance) and a channel departs from the mean by at least
-        2 % (the data see the product of albedo and light colour, and a smaller tint is within
-        an albedo buffer's colour balance); otherwise white (None) with the
-        white fit's parameters unchanged, so a white render keeps its bits. True: always
-        fitted and kept; False: white. Diagnostics ``light_color``: the fitted colour, the
-        decision and why.
+        ("joint" only) the light's colour per channel (:attr:`Lighting.color`,
+        mean 1), fitted with direction and lobe held. None (default): kept only
+        where it lowers the robust cost by more than two free parameters would
+        by chance and tints by more than 2 % (else white, with the white fit's
+        bits); True: always; False: white. Why, and the diagnostics
+        ``light_color``: the module's docstring and docs/lighting.md.
     highlight_weight : float, optional
         ("joint" only; default 30) weight of a highlight-stroke pixel's
         residual against a midtone pixel's in the joint fit (its square in the
         cost). Large values let the lobe's position under the highlight stroke
         set the direction, which is robust to errors of the albedo buffer under
         the midtones; 1 weights every pixel alike.
+    warn : bool
+        Issue the confidence's warnings as :class:`RGBNWarpWarning` (they are
+        in ``diagnostics["confidence"]`` either way).
 
     Returns
     -------
@@ -326,11 +315,100 @@ def estimate_lighting(
     ------
     LightingError
         Masks of the wrong shape; too few usable pixels under a stroke; a
-        midtone stroke in shadow, or off the object; a highlight stroke whose
-        pixels are all saturated, that shows no highlight, or that puts the
-        midtones in shadow when they alone show a light. The message says
-        which stroke to redraw and why.
+        midtone stroke in shadow or off the object; a highlight stroke all
+        saturated, without a highlight, or that puts the midtones in shadow
+        when they alone show a light. The message names the stroke to redraw.
     """
+    opts = _settings(method, nonnegative_ambient, robust, shadows, specular_color, highlight_weight,
+                     ambient_prior, light_color)
+    st = _prepare(opts, albedo, normals, shaded, highlight, midtone, saturated, mask)
+    diag, hl, mid_fit = st.diag, st.hl, st.mid_fit
+    hl_name = _hl_name(st.strokes.named, st.strokes.hl_strokes)
+    if opts.method == "paper":
+        fit = _fit_paper(mid_fit, hl, opts, diag, st.rng)
+    else:
+        pool = _shadow_pool(st.sample, st.known, st.hl_idx, st.mt_idx) if opts.shadows else None
+        fit = _fit_joint(mid_fit, st.mid_w, hl, pool, opts, diag, st.rng, hl_name)
+    _check_fit(fit, mid_fit, hl, opts, diag, hl_name)
+    lighting = fit.lighting()
+    _residual_diagnostics(lighting, fit, mid_fit, st.mid_keep, hl, opts, diag)
+    lighting.diagnostics = diag
+    hl_groups = _highlight_groups(st.pic, st.strokes, st.cover) if hl.any else None
+    diag["confidence"] = _confidence.assess(
+        lighting, mid_fit, hl_groups, st.cover,
+        midtone_only=fit.midtone_only if opts.method == "joint" and hl.any else None, named=st.strokes.named)
+    for text in diag["confidence"]["warnings"] if warn else ():
+        warnings.warn(text, RGBNWarpWarning, stacklevel=2)
+    return lighting
+
+
+@dataclass
+class _Stage:
+    """The pixels an estimate fits, read and checked once: what its steps pass along."""
+
+    pic: "_Picture"
+    strokes: "_Strokes"
+    cover: list          # confidence.coverage of every stroke, before the mask
+    hl_idx: np.ndarray   # the strokes' pixels on the object
+    mt_idx: np.ndarray
+    diag: dict
+    rng: np.random.Generator
+    mid_keep: np.ndarray  # usable midtone pixels
+    hl: "_Highlight"
+    mid_fit: tuple        # (rho, n, I) of the fitted midtone subsample
+    mid_w: np.ndarray     # and the residual weight of each
+    sample: dict          # the picture sample
+    known: np.ndarray     # its known, unclipped pixels
+
+
+def _prepare(opts, albedo, normals, shaded, highlight, midtone, saturated, mask):
+    """Check the inputs, gather the strokes' usable pixels and the picture sample; LightingError on a bad stroke."""
+    pic, strokes = _read_inputs(albedo, normals, shaded, highlight, midtone, saturated, mask)
+    # what each stroke covers, before the mask drops its pixels off the object
+    cover = _coverage(pic.albedo, pic.normals, pic.shaded, pic.saturated, pic.mask, pic.shape,
+                      strokes.hl_strokes, strokes.mt_strokes, strokes.named)
+    if pic.mask is not None and len(strokes.mt_idx) and not _at(pic.mask, strokes.mt_idx, pic.shape).any():
+        # (not "covers no pixel of the image": it does, only none of the object's)
+        raise LightingError(f"midtone stroke: lies off the object (none of its {len(strokes.mt_idx)} pixels is "
+                            "inside the mask of known pixels); redraw it on the object's lit, matte part")
+    hl_idx, mt_idx = pic.on_object(strokes.hl_idx), pic.on_object(strokes.mt_idx)
+    rng = np.random.default_rng(_SEED)
+    diag = {"method": opts.method, "nonnegative_ambient": opts.nonneg, "robust": opts.robust,
+            "shadows": opts.shadows, "specular_color": opts.specular_color, "midtone": {}, "highlight": {}}
+    # Everything below reads the stroke pixels (and a bounded, seeded sample of the picture
+    # for the two global statistics), never the whole picture: the cost does not grow with it.
+    mid = pic.gather(mt_idx)
+    hl = _Highlight(pic.gather(hl_idx))
+    mid_keep = _usable_midtones(mid, mt_idx, hl_idx, diag)
+    if hl.any:
+        hl.select(diag)
+    # long strokes (a large picture, a wide brush) are fitted on a bounded, seeded subsample,
+    # each kept pixel weighted for the ones it stands for (sqrt of the count: residuals are weighted)
+    mid_sel, mid_w = _stroke_sample(np.flatnonzero(mid_keep), None, _MAX_MIDTONE, rng)
+    mid_fit = _take(mid, mid_sel)
+    diag["midtone"]["fitted"] = int(len(mid_sel))
+    sample = _picture_sample(pic.albedo, pic.normals, pic.shaded, pic.saturated, pic.mask, pic.shape, rng)
+    known = _check_midtone_lit(sample, mid_fit, diag)
+    return _Stage(pic, strokes, cover, hl_idx, mt_idx, diag, rng, mid_keep, hl, mid_fit, mid_w, sample, known)
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """The estimate's options, resolved to the method's defaults and checked."""
+
+    method: str
+    nonneg: bool
+    robust: bool
+    shadows: bool
+    specular_color: bool
+    hl_weight: float
+    prior: float
+    light_color: bool | None  # as given: None lets the data decide
+
+
+def _settings(method, nonnegative_ambient, robust, shadows, specular_color, highlight_weight,
+              ambient_prior, light_color):
+    """Resolve the options of :func:`estimate_lighting` to the method's defaults; InputError if one is bad."""
     if method not in METHODS:
         raise InputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     nonneg = (method == "joint") if nonnegative_ambient is None else bool(nonnegative_ambient)
@@ -358,38 +436,63 @@ def estimate_lighting(
         raise InputError("light_color=True needs method='joint'; the paper's estimator has a white light")
     if shadows and method == "paper":
         raise InputError("shadows=True needs method='joint'; the paper's estimator uses the strokes only")
+    return _Settings(method, nonneg, robust, shadows, bool(specular_color), hl_weight, prior, light_color)
 
+
+@dataclass(frozen=True)
+class _Picture:
+    """The checked buffers; read at lists of pixels only."""
+
+    albedo: np.ndarray
+    normals: np.ndarray
+    shaded: np.ndarray
+    saturated: np.ndarray | None
+    mask: np.ndarray | None
+    shape: tuple
+
+    def gather(self, idx):
+        """:func:`_gather` of these buffers at the flat pixel indices ``idx``."""
+        return _gather(self.albedo, self.normals, self.shaded, self.saturated, idx, self.shape)
+
+    def on_object(self, idx):
+        """The indices of ``idx`` inside the mask of known pixels (all without a mask)."""
+        return idx if self.mask is None else idx[_at(self.mask, idx, self.shape)]
+
+
+@dataclass(frozen=True)
+class _Strokes:
+    """The strokes as sorted unique flat indices: one by one, and the union of each kind."""
+
+    hl_strokes: list
+    mt_strokes: list
+    named: bool  # given one by one, so that warnings name ``light.highlight[k]``
+    hl_idx: np.ndarray
+    mt_idx: np.ndarray
+
+
+def _read_inputs(albedo, normals, shaded, highlight, midtone, saturated, mask):
+    """Check the buffers and the strokes (in the order the errors are documented) and wrap them."""
     shaded = _image3(shaded, "shaded")
     shape = shaded.shape[:2]
     albedo = _image3(albedo, "albedo", shape)
     normals = _image3(normals, "normals", shape)
     hl_strokes, hl_named = _stroke_lists(highlight, "highlight", shape)
     mt_strokes, mt_named = _stroke_lists(midtone, "midtone", shape)
-    named = hl_named and mt_named
-    hl_idx, mt_idx = _union(hl_strokes), _union(mt_strokes)
+    strokes = _Strokes(hl_strokes, mt_strokes, hl_named and mt_named, _union(hl_strokes), _union(mt_strokes))
     if saturated is not None:
         saturated = _mask(saturated, "saturated", shape)
     if mask is not None:
         mask = _mask(mask, "mask", shape)
-    # what each stroke covers, before the mask drops its pixels off the object
-    cover = _coverage(albedo, normals, shaded, saturated, mask, shape, hl_strokes, mt_strokes, named)
-    if mask is not None and len(mt_idx) and not _at(mask, mt_idx, shape).any():
-        # (not "covers no pixel of the image": it does, only none of the object's)
-        raise LightingError(f"midtone stroke: lies off the object (none of its {len(mt_idx)} pixels is inside "
-                            "the mask of known pixels); redraw it on the object's lit, matte part")
-    if mask is not None:
-        hl_idx = hl_idx[_at(mask, hl_idx, shape)]
-        mt_idx = mt_idx[_at(mask, mt_idx, shape)]
-    rng = np.random.default_rng(_SEED)
+    return _Picture(albedo, normals, shaded, saturated, mask, shape), strokes
 
-    diag = {"method": method, "nonnegative_ambient": nonneg, "robust": robust, "shadows": shadows,
-            "specular_color": bool(specular_color), "midtone": {}, "highlight": {}}
 
-    # Everything below reads the stroke pixels (and a bounded, seeded sample of the picture
-    # for the two global statistics), never the whole picture: the cost does not grow with it.
-    mid = _gather(albedo, normals, shaded, saturated, mt_idx, shape)
-    hl = _gather(albedo, normals, shaded, saturated, hl_idx, shape)
-    # midtones: drop what the highlight stroke covers, and clipped pixels
+def _take(group, sel):
+    """(rho, n, I) of a gathered group at the positions ``sel``."""
+    return group["rho"][sel], group["n"][sel], group["I"][sel]
+
+
+def _usable_midtones(mid, mt_idx, hl_idx, diag):
+    """Which midtone pixels are fitted (not under the highlight stroke, not clipped); LightingError if too few."""
     mid_keep = _select(mid, [("under the highlight stroke", _in_sorted(mt_idx, hl_idx)),
                              ("saturated", mid["saturated"])], diag["midtone"])
     if len(mt_idx) == 0:
@@ -405,31 +508,41 @@ def estimate_lighting(
             f"midtone stroke: too few usable pixels ({int(mid_keep.sum())} of {len(mt_idx)}; {why}); "
             f"need at least {_MIN_MIDTONE}: draw it longer on a lit, matte area"
         )
+    return mid_keep
 
-    hl_any = len(hl_idx) > 0
-    if hl_any:
-        hl_valid = _select(hl, [], diag["highlight"])
-        if not hl_valid.any():
+
+class _Highlight:
+    """The highlight stroke's gathered pixels and which of them are usable, clipped or not."""
+
+    def __init__(self, group):
+        self.group = group
+        self.any = len(group["index"]) > 0  # an empty highlight switches the specular term off
+        self.valid = self.sat = self.unsat = None
+
+    def select(self, diag):
+        """Flag the usable pixels; LightingError when none is, or when all usable ones are clipped."""
+        hl, count = self.group, len(self.group["index"])
+        self.valid = _select(hl, [], diag["highlight"])
+        if not self.valid.any():
             raise LightingError(
-                f"highlight stroke: all {len(hl_idx)} pixels under it have zero (unknown) normals "
+                f"highlight stroke: all {count} pixels under it have zero (unknown) normals "
                 "or zero albedo; redraw it on the object's glossy spot"
             )
-        hl_sat = hl_valid & hl["saturated"]
-        hl_unsat = hl_valid & ~hl["saturated"]
-        if not hl_unsat.any():
+        self.sat = self.valid & hl["saturated"]
+        self.unsat = self.valid & ~hl["saturated"]
+        if not self.unsat.any():
             raise LightingError(
-                f"highlight stroke: every one of its {int(hl_valid.sum())} usable pixels is saturated, so k_s and "
+                f"highlight stroke: every one of its {int(self.valid.sum())} usable pixels is saturated, so k_s and "
                 "alpha cannot be measured; extend it past the clipped spot onto the glow around it"
             )
-        diag["highlight"]["saturated"] = int(hl_sat.sum())
+        diag["highlight"]["saturated"] = int(self.sat.sum())
 
-    # long strokes (a large picture, a wide brush) are fitted on a bounded, seeded subsample,
-    # each kept pixel weighted for the ones it stands for (sqrt of the count: residuals are weighted)
-    mid_sel, mid_w = _stroke_sample(np.flatnonzero(mid_keep), None, _MAX_MIDTONE, rng)
-    rho_m, n_m, I_m = mid["rho"][mid_sel], mid["n"][mid_sel], mid["I"][mid_sel]
-    diag["midtone"]["fitted"] = int(len(mid_sel))
-    # a midtone stroke far darker (relative to its albedo) than the lit parts of the picture is in shadow
-    sample = _picture_sample(albedo, normals, shaded, saturated, mask, shape, rng)
+
+def _check_midtone_lit(sample, mid_fit, diag):
+    """LightingError when the midtones are far darker, for their albedo, than the picture's lit parts.
+
+    Returns which pixels of the picture sample are known and unclipped (the shadow pool's candidates)."""
+    rho_m, _, I_m = mid_fit
     known = ~(sample["zero_normal"] | sample["nonfinite"] | sample["saturated"])
     asum = sample["rho"].sum(-1)
     # (near-black albedo would make I / rho explode: compare pixels of ordinary albedo only)
@@ -446,124 +559,147 @@ def estimate_lighting(
             f"midtone stroke: lies in shadow (its pixels are {100 * ratio_mid / ratio_img:.0f}% as bright, for their "
             "albedo, as the lit parts of the picture); redraw it on an area the light reaches"
         )
+    return known
 
-    def take(group, sel):
-        return group["rho"][sel], group["n"][sel], group["I"][sel]
 
-    midtone_only = None
-    if method == "paper":
-        # the paper's linear steps use every stroke pixel (up to the bound), equally weighted
-        hl_fit = None
-        if hl_any:
-            hl_sel, _ = _stroke_sample(np.flatnonzero(hl_unsat), None, _MAX_HIGHLIGHT, rng)
-            hl_fit = take(hl, hl_sel)
-        a, intensity, direction, ks, alpha, colour, keep = _estimate_paper(
-            rho_m, n_m, I_m, hl_fit, nonneg, robust, specular_color, diag)
-        light_colour = None
-        diag["light_color"] = {"mode": "white", "kept": False, "why": "the paper's estimator has a white light"}
-    else:
-        pool = None
-        if shadows:
-            in_strokes = _in_sorted(sample["index"], hl_idx) | _in_sorted(sample["index"], mt_idx)
-            ok = known & ~in_strokes & (sample["rho"].min(-1) > 0.02)
-            pool = (sample["rho"][ok], sample["n"][ok], sample["I"][ok])
-            # the sample stands for this many pool pixels of the picture (the old, whole-picture
-            # pool was capped at 20000): the shadow group keeps that weight whatever its size
-            pool_total = float(ok.mean()) * float(sample["population"])
-            pool = (pool, min(pool_total, 20000.0) / max(int(ok.sum()), 1))
-        hl_data = None
-        hl_w = 1.0
-        if hl_any:
-            valid = np.flatnonzero(hl_valid)
-            # the brightest pixels (relative to the albedo) hold the lobe: keep all of them
-            e = hl["I"][valid].sum(-1) / np.maximum(hl["rho"][valid].sum(-1), 1e-12)
-            hl_sel, hl_w = _stroke_sample(valid, e, _MAX_HIGHLIGHT, rng)
-            rho_h, n_h, I_h = take(hl, hl_sel)
-            hl_data = (rho_h, n_h, I_h, hl["saturated"][hl_sel], hl_unsat[hl_sel])
-            diag["highlight"]["fitted"] = int(len(hl_sel))
-        a, intensity, direction, ks, alpha, colour, light_colour = _estimate_joint(
-            (rho_m, n_m, I_m), hl_data, pool, nonneg, robust, specular_color, diag, highlight_weight=hl_weight,
-            group_weights=(mid_w, hl_w, prior), light_color=light_color)
-        keep = np.ones(len(rho_m), dtype=bool)
-        if hl_data is not None:
-            # the same estimator on the midtones alone: whether the highlight agrees with them
-            midtone_only = _midtone_only((rho_m, n_m, I_m), pool, nonneg, robust, mid_w, prior, light_color)
-            lit = intensity > 0 and float(((n_m @ direction) > 0.02).mean()) >= 0.5
-            if not lit and midtone_only[0] is not None:
-                alone = midtone_only[0]
-                az, el = alone.azimuth_elevation
-                raise LightingError(
-                    f"{_hl_name(named, hl_strokes)}: contradicts the midtone strokes: with it the fitted light "
-                    f"leaves the midtones in shadow, while they alone show a light at azimuth {az:.0f} deg, "
-                    f"elevation {el:.0f} deg; redraw the highlight on the object's brightest glossy spot (where "
-                    "the light mirrors toward the viewer), or remove it")
-    if not intensity > 0:
+@dataclass
+class _Fit:
+    """What either estimator found; ``keep`` marks the midtone pixels its trimming kept."""
+
+    a: np.ndarray
+    intensity: float
+    direction: np.ndarray
+    ks: float
+    alpha: float
+    colour: np.ndarray | None
+    light_colour: np.ndarray | None
+    keep: np.ndarray
+    midtone_only: tuple | None = None  # ("joint" with a highlight) the midtones' own estimate
+
+    def lighting(self):
+        """The fitted :class:`Lighting`, without diagnostics (a negative k_s clipped to 0)."""
+        return Lighting(ambient=self.a, direction=self.direction, intensity=self.intensity,
+                        specular=max(self.ks, 0.0), shininess=self.alpha, specular_color=self.colour,
+                        diagnostics=None, color=self.light_colour)
+
+
+def _fit_paper(mid_fit, hl, opts, diag, rng):
+    """The paper's two linear steps, on every stroke pixel up to the bound, equally weighted."""
+    hl_fit = None
+    if hl.any:
+        hl_sel, _ = _stroke_sample(np.flatnonzero(hl.unsat), None, _MAX_HIGHLIGHT, rng)
+        hl_fit = _take(hl.group, hl_sel)
+    a, intensity, direction, ks, alpha, colour, keep = _estimate_paper(
+        *mid_fit, hl_fit, opts.nonneg, opts.robust, opts.specular_color, diag)
+    diag["light_color"] = {"mode": "white", "kept": False, "why": "the paper's estimator has a white light"}
+    return _Fit(a, intensity, direction, ks, alpha, colour, None, keep)
+
+
+def _shadow_pool(sample, known, hl_idx, mt_idx):
+    """The picture sample's pixels off the strokes that may lie in attached shadow, and their weight."""
+    in_strokes = _in_sorted(sample["index"], hl_idx) | _in_sorted(sample["index"], mt_idx)
+    ok = known & ~in_strokes & (sample["rho"].min(-1) > 0.02)
+    pool = (sample["rho"][ok], sample["n"][ok], sample["I"][ok])
+    # the sample stands for this many pool pixels of the picture (the old, whole-picture
+    # pool was capped at 20000): the shadow group keeps that weight whatever its size
+    pool_total = float(ok.mean()) * float(sample["population"])
+    return pool, min(pool_total, 20000.0) / max(int(ok.sum()), 1)
+
+
+def _fit_joint(mid_fit, mid_w, hl, pool, opts, diag, rng, hl_name):
+    """The joint estimator; with a highlight, also on the midtones alone, which must see a light too."""
+    hl_data = None
+    hl_w = 1.0
+    if hl.any:
+        valid = np.flatnonzero(hl.valid)
+        g = hl.group
+        # the brightest pixels (relative to the albedo) hold the lobe: keep all of them
+        e = g["I"][valid].sum(-1) / np.maximum(g["rho"][valid].sum(-1), 1e-12)
+        hl_sel, hl_w = _stroke_sample(valid, e, _MAX_HIGHLIGHT, rng)
+        hl_data = _take(g, hl_sel) + (g["saturated"][hl_sel], hl.unsat[hl_sel])
+        diag["highlight"]["fitted"] = int(len(hl_sel))
+    a, intensity, direction, ks, alpha, colour, light_colour = _estimate_joint(
+        mid_fit, hl_data, pool, opts.nonneg, opts.robust, opts.specular_color, diag,
+        highlight_weight=opts.hl_weight, group_weights=(mid_w, hl_w, opts.prior), light_color=opts.light_color)
+    fit = _Fit(a, intensity, direction, ks, alpha, colour, light_colour, np.ones(len(mid_fit[0]), dtype=bool))
+    if hl_data is not None:
+        # the same estimator on the midtones alone: whether the highlight agrees with them
+        fit.midtone_only = _midtone_only(mid_fit, pool, opts.nonneg, opts.robust, mid_w, opts.prior,
+                                         opts.light_color)
+        lit = intensity > 0 and float(((mid_fit[1] @ direction) > 0.02).mean()) >= 0.5
+        if not lit and fit.midtone_only[0] is not None:
+            az, el = fit.midtone_only[0].azimuth_elevation
+            raise LightingError(
+                f"{hl_name}: contradicts the midtone strokes: with it the fitted light "
+                f"leaves the midtones in shadow, while they alone show a light at azimuth {az:.0f} deg, "
+                f"elevation {el:.0f} deg; redraw the highlight on the object's brightest glossy spot (where "
+                "the light mirrors toward the viewer), or remove it")
+    return fit
+
+
+def _check_fit(fit, mid_fit, hl, opts, diag, hl_name):
+    """LightingError when the fitted light shows no shading, leaves the midtones dark, or peaks off the stroke."""
+    if not fit.intensity > 0:
         raise LightingError(
             "midtone stroke: shows no shading from a light (fitted intensity is 0): it lies in shadow or on a "
             "flat area; redraw it on a lit area whose brightness varies"
         )
-
-    l = intensity * direction
     # a midtone stroke that the fitted light does not reach is in shadow
-    facing = (n_m @ direction) > 0.02
+    facing = (mid_fit[1] @ fit.direction) > 0.02
     diag["midtone"]["facing_light"] = int(facing.sum())
     # (the paper's unconstrained light may point anywhere; only the joint fit's verdict is trusted)
-    if method == "joint" and facing.mean() < 0.5:
+    if opts.method == "joint" and facing.mean() < 0.5:
         raise LightingError(
             f"midtone stroke: {int((~facing).sum())} of its {len(facing)} usable pixels face away from the estimated "
             "light (it lies in shadow); redraw it on an area the light reaches"
         )
-
-    if hl_any and method == "joint":
+    if hl.any and opts.method == "joint":
         # a lobe fitted beside the stroke, peaking where none of its pixels is: a new light shows it
         # as a spot up to 1e135 times brighter than white (DiLiGenT, highlight strokes moved 10 px)
-        top = float(np.max(hl["I"][hl_valid])) if hl_valid.any() else 0.0
-        peak = float(ks) * intensity * (1.0 if colour is None else float(np.max(colour)))
+        top = float(np.max(hl.group["I"][hl.valid])) if hl.valid.any() else 0.0
+        peak = float(fit.ks) * fit.intensity * (1.0 if fit.colour is None else float(np.max(fit.colour)))
         if not (math.isfinite(peak) and peak <= _confidence.LOBE_PEAK_ABSURD * max(top, 1e-12)):
             raise LightingError(
-                f"{_hl_name(named, hl_strokes)}: the fitted highlight peaks outside it, far brighter than any "
+                f"{hl_name}: the fitted highlight peaks outside it, far brighter than any "
                 "pixel under it (its k_s is {:.3g}); redraw the stroke across the whole glossy spot, its "
-                "brightest pixels included".format(ks))
-    lighting = Lighting(ambient=a, direction=direction, intensity=intensity, specular=max(ks, 0.0),
-                        shininess=alpha, specular_color=colour, diagnostics=None, color=light_colour)
+                "brightest pixels included".format(fit.ks))
+
+
+def _residual_diagnostics(lighting, fit, mid_fit, mid_keep, hl, opts, diag):
+    """Pixels used and residual RMS per stroke (and overall) of the fitted model, into ``diag``."""
+    rho_m, n_m, I_m = mid_fit
+    l = fit.intensity * fit.direction
+    keep = fit.keep
     K = lighting.params()[10:13]
-    res_m = _model(rho_m, n_m, a, l, K, alpha, light_colour) - I_m
+    res_m = _model(rho_m, n_m, fit.a, l, K, fit.alpha, fit.light_colour) - I_m
     # (the fitted pixels stand for every usable one; the trimming's share applies to all of them)
     diag["midtone"]["used"] = int(mid_keep.sum()) if keep.all() else int(round(keep.mean() * mid_keep.sum()))
     diag["midtone"]["residual_rms"] = float(np.sqrt((res_m[keep] ** 2).mean()))
-    if hl_any:
-        rho_h, n_h, I_h = take(hl, hl_unsat)
-        res_h = _model(rho_h, n_h, a, l, K, alpha, light_colour) - I_h
-        diag["highlight"]["used"] = int(hl_unsat.sum()) + (int(hl_sat.sum()) if method == "joint" else 0)
+    if hl.any:
+        rho_h, n_h, I_h = _take(hl.group, hl.unsat)
+        res_h = _model(rho_h, n_h, fit.a, l, K, fit.alpha, fit.light_colour) - I_h
+        diag["highlight"]["used"] = int(hl.unsat.sum()) + (int(hl.sat.sum()) if opts.method == "joint" else 0)
         diag["highlight"]["residual_rms"] = float(np.sqrt((res_h**2).mean()))
     else:
         diag["highlight"]["used"] = 0
-    all_res = res_m[keep].ravel() if not hl_any else np.concatenate([res_m[keep].ravel(), res_h.ravel()])
+    all_res = res_m[keep].ravel() if not hl.any else np.concatenate([res_m[keep].ravel(), res_h.ravel()])
     diag["residual_rms"] = float(np.sqrt((all_res**2).mean()))
-    if hl_any and alpha >= 0.999 * _ALPHA_RANGE[1]:
+    if hl.any and fit.alpha >= 0.999 * _ALPHA_RANGE[1]:
         diag["highlight"]["note"] = f"shininess reached its upper bound {_ALPHA_RANGE[1]:g}: the lobe is sharper"
     diag["pixels_used"] = diag["midtone"]["used"] + diag["highlight"]["used"]
-    lighting.diagnostics = diag
-    hl_groups = None
-    if hl_any:
-        # each highlight stroke's usable pixels (all of them: the checks look for the lobe's peak)
-        hl_groups = []
-        for c, idx in zip([c for c in cover if "highlight" in c["stroke"]], hl_strokes):
-            if mask is not None:
-                idx = idx[_at(mask, idx, shape)]
-            g = _gather(albedo, normals, shaded, saturated, idx, shape)
-            ok = ~(g["zero_normal"] | g["nonfinite"] | g["zero_albedo"])
-            if ok.any():
-                hl_groups.append((g["rho"][ok], g["n"][ok], g["I"][ok], g["saturated"][ok]))
-            elif c["known"]:
-                hl_groups.append((np.zeros((0, 3)),) * 3 + (np.zeros(0, bool),))
-    diag["confidence"] = _confidence.assess(
-        lighting, (rho_m, n_m, I_m), hl_groups, cover,
-        midtone_only=midtone_only if method == "joint" and hl_any else None, named=named)
-    if warn:
-        for text in diag["confidence"]["warnings"]:
-            warnings.warn(text, RGBNWarpWarning, stacklevel=2)
-    return lighting
+
+
+def _highlight_groups(pic, strokes, cover):
+    """Each highlight stroke's usable pixels (all of them: the confidence checks look for the lobe's peak)."""
+    hl_groups = []
+    for c, idx in zip([c for c in cover if "highlight" in c["stroke"]], strokes.hl_strokes):
+        g = pic.gather(pic.on_object(idx))
+        ok = ~(g["zero_normal"] | g["nonfinite"] | g["zero_albedo"])
+        if ok.any():
+            hl_groups.append((g["rho"][ok], g["n"][ok], g["I"][ok], g["saturated"][ok]))
+        elif c["known"]:
+            hl_groups.append((np.zeros((0, 3)),) * 3 + (np.zeros(0, bool),))
+    return hl_groups
 
 
 def _stroke_lists(pixels, name, shape):
