@@ -65,13 +65,17 @@ Layout of the package (one call of :func:`warp`)::
 
     warp(rgbn, sketch, **options)                       run.py
       WarpOptions(**options)  -> checked once           options.py
-      estimate_light / the lighting given               run.py -> rgbnwarp.light
-      _WarpState(rgbn)        -> the box state          state.py
-      for every step of the sketch:
+      _Run: the checked inputs, passed stage to stage   run.py
+      _start_state: estimate_light, _WarpState(rgbn)    run.py -> rgbnwarp.light, state.py
+      (global mode) _unshadow_globally                  run.py -> rgbnwarp.light
+      for every step of the sketch, one StepContext:
         _step_geometry        -> constraints, field     step.py -> constraints, field
-        _step_transport       -> in the box, or tiled   step.py -> transport, tiled.py
+        _step_transport       -> a strategy:            step.py -> transport
+          _transport_box        (the field over Λ's window at once)
+          _transport_tiled      (tile=: step_tiled(ctx))  tiled.py
         _step_compose         -> outline, fill, seam    step.py -> compose, light
         _step_report                                    step.py
+      (global mode) _relight_globally, then _report     run.py
       _result(state)          -> WarpResult / WindowedResult     result.py
     check_warp_memory / check_memory / estimate_peak    run.py, memory.py
 

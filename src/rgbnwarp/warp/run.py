@@ -20,7 +20,7 @@ from .result import WarpResult, _jsonable, _result
 
 from .state import _WarpState, _pad_box, _union
 
-from .step import _step_compose, _step_geometry, _step_report, _step_transport
+from .step import StepContext, _step_compose, _step_geometry, _step_report, _step_transport
 
 
 __all__ = ['warp', 'estimate_light', 'check_warp_memory', 'premultiplied']
@@ -288,43 +288,90 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     >>> res.report["mode"], res.result.shape, res.report["folded_pixels"]
     ('relit', (120, 160, 3), 0)
     """
-    from .. import light as SH
     from .. import sketch as S
 
     t_total = time.perf_counter()
     opt = WarpOptions.build(options, **changes)
-    fill, tile = opt.fill, opt.tile
-    clock = _Clock(progress)
     rgbn = as_rgbn(rgbn)
     sketch = as_sketch(sketch)
-    h, w = rgbn.shape
-    S.validate(sketch, (h, w))
-    _check_lengths(opt, (h, w))
+    S.validate(sketch, rgbn.shape)
+    _check_lengths(opt, rgbn.shape)
     opt, new_light_from = _sketch_new_light(opt, sketch, rgbn)
+    run = _Run(opt, rgbn, sketch, _Clock(progress), *_modes(opt, sketch, rgbn, lighting, initial_split),
+               new_light_from)
+    _guard_memory(rgbn, sketch, run.relit, opt.tile, opt.memory_limit, opt.light,
+                  depth=opt.depth)  # before any work
+    _start_state(run, lighting, initial_split)
+    if run.new_dir is not None:  # global mode relights every known pixel: the box is the picture
+        _unshadow_globally(run)
+    state, clock = run.state, run.clock
+    prev_is_color = True  # until the first relit step, result == color
+    steps_report = []
+    for index, step in enumerate(sketch.steps):
+        ctx = StepContext(state, opt, clock, index, f"step {index + 1}/{len(sketch.steps)}", run.relit,
+                          run.lighting, prev_is_color, int(math.ceil(opt.seam_width)) + 2,
+                          C.fill_margin(opt.fill), opacity=run.straight is not None)
+        ctx.geo = _step_geometry(ctx, step)
+        if run.new_dir is not None and ctx.geo.layer is not None:
+            ctx.geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
+        moved = _step_transport(ctx)
+        prev_is_color = moved.prev_is_color
+        D.fold_warning(moved.min_det, moved.n_folded, stacklevel=2)
+        n_gamma = _step_compose(ctx, moved.outside)
+        steps_report.append(_step_report(ctx, moved, n_gamma))
+        del ctx, moved
+    state.src = state.src_color = None  # what the steps read is not kept with the result
+    new_lighting = _relight_globally(run) if run.new_dir is not None else None
+    clock.stop()
+    report = _report(run, steps_report, new_lighting, t_total)
+    return _result(state, rgbn, run.lighting if run.relit else None, new_lighting, _jsonable(report))
+
+
+@dataclasses.dataclass
+class _Run:
+    """One warp's checked inputs and what its stages derive from them, passed from stage to stage."""
+
+    opt: WarpOptions
+    rgbn: RGBNImage
+    sketch: object  # sketch.Sketch
+    clock: _Clock
+    relit: bool  # relit mode: albedo and normals, with relight=True
+    new_dir: np.ndarray | None  # global mode's new light direction
+    new_light_from: str | None
+    lighting: object = None  # light.Lighting (relit mode)
+    state: _WarpState | None = None
+    straight: tuple | None = None  # a picture with alpha: the inputs' own (shaded, albedo)
+    gain: object = None  # global mode's direct gain (light.direct_gain), when the light changes
+    changes: bool = False  # global mode's new light is not the estimated one
+
+
+def _modes(opt, sketch, rgbn, lighting, initial_split):
+    """(relit mode, the new light's direction or None); InputError for a combination that cannot run."""
     if initial_split is not None and lighting is None:
         raise InputError("initial_split needs the lighting it was computed under (lighting=)")
     if not sketch.steps and opt.light is None:
         raise InputError("the sketch has no warping steps; draw at least one step (roi and target), "
                          "or give a new light=(azimuth, elevation) to relight only")
-
     relit_mode = opt.relight and rgbn.has_normals
     new_dir = np.array(opt.light) if opt.light is not None else None
     if opt.light is not None and not relit_mode:
         raise InputError("a new light= relights the picture and needs albedo= and normals=, "
                          "with relight=True")
+    return relit_mode, new_dir
 
-    _guard_memory(rgbn, sketch, relit_mode, tile, opt.memory_limit, opt.light,
-                  depth=opt.depth)  # before any work
-    gain = None  # global mode's direct gain (light.direct_gain), when the light changes
-    changes = False  # global mode's new light is not the estimated one
 
-    # -- light and material (paper section 4), once on the original ------------------
+def _start_state(run, lighting, initial_split):
+    """Light and material (paper section 4), once on the original, and the box state made from the inputs."""
+    from .. import light as SH
+
+    rgbn, opt, clock = run.rgbn, run.opt, run.clock
+    h, w = rgbn.shape
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
     albedo0 = normals0 = mask0 = None
-    if relit_mode:
+    if run.relit:
         if lighting is None:
             clock.start("light", "estimating light and material from the strokes")
-            lighting = estimate_light(rgbn, sketch.light, opt)
+            lighting = estimate_light(rgbn, run.sketch.light, opt)
         elif not isinstance(lighting, SH.Lighting):
             raise InputError(f"lighting must be a rgbnwarp.light.Lighting, got "
                              f"{type(lighting).__name__}")
@@ -336,6 +383,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             if initial_split.shape != (h, w, SH.SPLIT_CHANNELS):
                 raise InputError(f"initial_split must have shape {(h, w, SH.SPLIT_CHANNELS)} (the "
                                  f"picture's split_residue), got {initial_split.shape}")
+    run.lighting = lighting
     # Everything a warp changes lies in a box of the picture (Λ's windows, what the steps
     # read, the fill's and the seam's margins): the state is held over that box only
     # (_WarpState), made there from the inputs -- the residue R = I - shade(ρ, n) and its
@@ -344,79 +392,80 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     # A one-step tiled warp relights each block of rows as it is transported, so the
     # residue split (48 B/px) is never held over the box: made again when it is read
     # (_WarpState.transported_split). Later steps and a new light read the state's.
-    keep_split = not (tile is not None and len(sketch.steps) == 1 and new_dir is None)
-    straight = opacity = None
+    keep_split = not (opt.tile is not None and len(run.sketch.steps) == 1 and run.new_dir is None)
+    opacity = None
     if rgbn.alpha is not None:
         # a picture with an alpha channel is warped and relit premultiplied (docs/rgba.md):
         # a transparent pixel's colour, whatever it holds, is 0 and does not bleed into the
         # bilinear samples, the fill or the soft outline; the outputs are divided back
         opacity = np.ascontiguousarray(rgbn.alpha, dtype=np.float32)
-        straight = (shaded, albedo0)
+        run.straight = (shaded, albedo0)
         shaded = shaded * opacity[:, :, None]
         if albedo0 is not None:
             albedo0 = albedo0 * opacity[:, :, None]  # (as premultiplied(rgbn) makes them)
-    state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, relit_mode,
-                       keep_split=keep_split, opacity=opacity, straight=straight)
-    if new_dir is not None:  # global mode relights every known pixel: the box is the picture
-        clock.start("residue", "residue of the shading model")
-        state.ensure((0, 0, w, h))
-        changes = _light_changes(lighting, new_dir)
-        if changes:
-            # a pixel in the old light's cast shadow says nothing about how bright it is under
-            # the new one; its darkness leaves the direct ratios, and so does their smooth part
-            # that no light change alters (carried in full as the direct gain). The steps relight
-            # with this split too, but the new light relights every known pixel at the end.
-            # (A streamed first step reads the original's split, state.original_split, which
-            # does the same. The surface is integrated once: light.visibility remembers it.)
-            clock.start("shadows", "cast shadows of the old light")
-            seen0 = SH.visibility(normals0, mask0, lighting.direction)
-            gain = SH.direct_gain(*(straight or (shaded, albedo0)), normals0, lighting, mask=mask0,
-                                  visibility=seen0, saturated=rgbn.saturated)  # (straight colours)
-            SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=gain)
-            state.unshadow = (seen0, gain)
-    prev_is_color = True  # until the first relit step, result == color
-    steps_report = []
-    fill_pad = C.fill_margin(fill)
-    seam_pad = int(math.ceil(opt.seam_width)) + 2
+    run.state = _WarpState(shaded, albedo0, normals0, mask0, lighting, initial_split, run.relit,
+                           keep_split=keep_split, opacity=opacity, straight=run.straight)
 
-    for index, step in enumerate(sketch.steps):
-        tag = f"step {index + 1}/{len(sketch.steps)}"
-        geo = _step_geometry(step, index, tag, (h, w), opt, clock, seam_pad, fill_pad, relit_mode,
-                             opacity=straight is not None)
-        if new_dir is not None and geo.layer is not None:
-            geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
-        moved = _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting,
-                                prev_is_color)
-        prev_is_color = moved.prev_is_color
-        D.fold_warning(moved.min_det, moved.n_folded, stacklevel=2)
-        n_gamma = _step_compose(state, geo, moved.outside, index, tag, opt, clock, relit_mode,
-                                seam_pad)
-        steps_report.append(_step_report(index, geo, moved, n_gamma, tile))
-        del geo, moved
-    state.src = state.src_color = None  # what the steps read is not kept with the result
 
-    new_lighting = None
-    if new_dir is not None:
-        buf = state.buf
-        clock.start("relight", "relighting the whole picture under the new light")
-        new_lighting = dataclasses.replace(lighting, direction=new_dir, diagnostics=None)
-        if opt.light_color is not None:  # else the estimated light's colour
-            new_lighting = dataclasses.replace(new_lighting, color=np.array(opt.light_color))
-        # the known region is relit (the rest of a masked picture is kept); the old light's
-        # shadows and rim lights are carried in proportion to how close the new light is, and
-        # the new light's cast shadows come from the surface integrated from the normals
-        seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if changes else None
-        carry = SH.light_change_carry(lighting, new_lighting)
-        SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
-                         carry=carry, out=buf.result, visibility=seen,
-                         direct_gain=gain if changes else None)
-        _relight_layers(state, new_lighting, carry, seen, gain if changes else None)
-    clock.stop()
+def _unshadow_globally(run):
+    """Global mode: the state over the whole picture, and the old light's cast shadows taken out of its split."""
+    from .. import light as SH
 
+    state, lighting, clock = run.state, run.lighting, run.clock
+    h, w = run.rgbn.shape
+    clock.start("residue", "residue of the shading model")
+    state.ensure((0, 0, w, h))
+    run.changes = _light_changes(lighting, run.new_dir)
+    if run.changes:
+        # a pixel in the old light's cast shadow says nothing about how bright it is under
+        # the new one; its darkness leaves the direct ratios, and so does their smooth part
+        # that no light change alters (carried in full as the direct gain). The steps relight
+        # with this split too, but the new light relights every known pixel at the end.
+        # (A streamed first step reads the original's split, state.original_split, which
+        # does the same. The surface is integrated once: light.visibility remembers it.)
+        clock.start("shadows", "cast shadows of the old light")
+        normals0, mask0 = state.normals, state.mask
+        seen0 = SH.visibility(normals0, mask0, lighting.direction)
+        run.gain = SH.direct_gain(*(run.straight or (state.shaded, state.albedo)), normals0, lighting,
+                                  mask=mask0, visibility=seen0, saturated=run.rgbn.saturated)  # (straight colours)
+        SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=run.gain)
+        state.unshadow = (seen0, run.gain)
+
+
+def _relight_globally(run):
+    """Global mode, after the steps: every known pixel (and each step's soft band) relit under the new light."""
+    from .. import light as SH
+
+    state, lighting, opt, gain = run.state, run.lighting, run.opt, run.gain
+    buf = state.buf
+    run.clock.start("relight", "relighting the whole picture under the new light")
+    new_lighting = dataclasses.replace(lighting, direction=run.new_dir, diagnostics=None)
+    if opt.light_color is not None:  # else the estimated light's colour
+        new_lighting = dataclasses.replace(new_lighting, color=np.array(opt.light_color))
+    # the known region is relit (the rest of a masked picture is kept); the old light's
+    # shadows and rim lights are carried in proportion to how close the new light is, and
+    # the new light's cast shadows come from the surface integrated from the normals
+    seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if run.changes else None
+    carry = SH.light_change_carry(lighting, new_lighting)
+    SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
+                     carry=carry, out=buf.result, visibility=seen,
+                     direct_gain=gain if run.changes else None)
+    _relight_layers(state, new_lighting, carry, seen, gain if run.changes else None)
+    return new_lighting
+
+
+def _report(run, steps_report, new_lighting, t_total):
+    """The warp's report: the mode, the image, the lights, each step's entry and the totals."""
+    from .. import light as SH
+
+    rgbn, opt, state, lighting = run.rgbn, run.opt, run.state, run.lighting
+    relit_mode, new_dir = run.relit, run.new_dir
+    h, w = rgbn.shape
+    gain = run.gain
     min_dets = [s["min_det"] for s in steps_report]
     report = {
         "mode": "global" if new_dir is not None else ("relit" if relit_mode else "color"),
-        "new_light_from": new_light_from,
+        "new_light_from": run.new_light_from,
         "depth": opt.depth if relit_mode else None,
         "image": {"width": w, "height": h, "known_pixels": int(rgbn.mask.sum()) if relit_mode else 0,
                   "encoding": rgbn.encoding.to_dict(),
@@ -431,17 +480,17 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         "min_det": float(min(min_dets)) if min_dets else None,
         "folded_pixels": int(sum(s["folded_pixels"] for s in steps_report)),
         "uncovered_pixels": int(state.uncovered.sum()),
-        "fill": fill,
+        "fill": opt.fill,
         "outline": opt.outline,
         "box": dict(zip(("x", "y", "width", "height"),
                         (state.box[0], state.box[1], state.box[2] - state.box[0],
                          state.box[3] - state.box[1]))),
-        "seconds": {k: round(v, 6) for k, v in clock.times.items()},
+        "seconds": {k: round(v, 6) for k, v in run.clock.times.items()},
         "seconds_total": round(time.perf_counter() - t_total, 6),
     }
     if report["min_det"] is not None and not math.isfinite(report["min_det"]):
         report["min_det"] = None
-    return _result(state, rgbn, lighting if relit_mode else None, new_lighting, _jsonable(report))
+    return report
 
 
 def _relight_layers(state, lighting, carry, seen, gain):

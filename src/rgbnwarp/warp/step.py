@@ -47,15 +47,46 @@ class _StepMotion:
     depth: dict | None = None  # the scale depth model's relief and Hessian error (its report)
 
 
-def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, relit=False,
-                   opacity=False):
+@dataclasses.dataclass
+class StepContext:
+    """One warp step's inputs: the run's options, the box state and the values derived from them.
+
+    Every stage of the step (:func:`_step_geometry`, :func:`_step_transport`,
+    :func:`_step_compose`, :func:`_step_report`) reads it; the transport's strategy --
+    in the box, or tile by tile (:func:`rgbnwarp.warp.tiled.step_tiled`) -- is chosen from
+    ``opt.tile`` and reads the same context, so tiling adds no argument list of its own.
+    """
+
+    state: object  # state._WarpState: the buffers over the box the warp changes
+    opt: object  # options.WarpOptions
+    clock: object  # run._Clock: seconds per stage, progress
+    index: int  # the step's index in the sketch
+    tag: str  # "step i/n", for the progress texts
+    relit: bool  # relit mode (albedo and normals), else colour only
+    lighting: object  # light.Lighting (relit mode)
+    prev_is_color: bool  # the result still equals the colour warp before this step
+    seam_pad: int  # the seam's fall-off width, whole pixels, with a margin
+    fill_pad: int  # compose.fill_margin of the fill
+    opacity: bool = False  # the picture has an alpha channel
+    geo: _StepGeometry | None = None  # set by _step_geometry
+    height: object = None  # transport.SourceHeight of the scale depth model, during the transport
+
+    @property
+    def origin(self):
+        """(x0, y0): the top-left pixel of Λ's window."""
+        return self.geo.window[:2]
+
+
+def _step_geometry(ctx, step):
     """Constraints (paper section 5.1), the fitted field (5.2), the field's window (Λ and the
     soft band beyond L) and the box the step writes, blends and fills (what it reads is added
     once the field is known)."""
     from .. import constraints as CV
     from ..field import HBRBFField
 
-    h, w = shape
+    h, w = ctx.state.shape
+    index, tag, opt, clock = ctx.index, ctx.tag, ctx.opt, ctx.clock
+    seam_pad, fill_pad, relit, opacity = ctx.seam_pad, ctx.fill_pad, ctx.relit, ctx.opacity
     clock.start("constraints", f"{tag}: curves and constraint samples")
     cons = CV.build_constraints(step, (h, w), step_index=index, **opt.curve_options)
     region_full = cons.target_region
@@ -91,54 +122,71 @@ def _step_geometry(step, index, tag, shape, opt, clock, seam_pad, fill_pad, reli
                          region_full, gamma_full, need, layer)
 
 
-def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, prev_is_color):
+def _step_transport(ctx):
     """The field over Λ's window, the state grown to hold what the step reads, and the
-    transport of every buffer (paper section 6) with the relighting of Λ (section 7)."""
-    from .. import light as SH
+    transport of every buffer (paper section 6) with the relighting of Λ (section 7), in the
+    box or (``opt.tile``) tile by tile."""
+    ctx.state.step = ctx.index
+    if ctx.opt.tile is None:
+        moved = _transport_box(ctx)
+    else:
+        # (what a tile reads is known tile by tile: step_tiled grows the box as it goes)
+        _ready_state(ctx, ctx.geo.need)
+        moved = _transport_tiled(ctx)
+    ctx.height = None  # (the relief is the transport's only)
+    return moved
 
-    h, w = state.shape
-    x0, y0 = geo.window[:2]
-    win, gstep, region, tile = geo.win, geo.gstep, geo.region, opt.tile
-    need = geo.need
-    state.step = index
-    scale = relit_mode and opt.depth == "scale"  # the scale depth model needs F's Hessian
-    grid = None
-    if tile is None:
-        clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
-                             f"(step {gstep})")
-        grid = geo.fld.on_grid(win, gstep, origin=(x0, y0), tol=opt.field_tol)
-        F, J = grid
-        reads = region if geo.layer is None else region | geo.layer.band
-        need = _union(need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w)))
+
+def _ready_state(ctx, need):
+    """The state grown to hold ``need``, a later step's snapshot of it, and the step's relief."""
+    state, index = ctx.state, ctx.index
     if index:  # a later step reads a snapshot of the state before it (taken below)
         state.src = state.src_color = state.ta_src = None
     if state.box is None or not _inside(need, state.box):
-        clock.start("residue", f"{tag}: residue of the shading model over the step's box")
+        ctx.clock.start("residue", f"{ctx.tag}: residue of the shading model over the step's box")
         state.ensure(need)
     if index:
         state.snapshot()
-    height = None
-    if scale:
-        clock.start("height", f"{tag}: the surface's height for the scale depth model")
-        height = _step_height(state, geo)
+    if ctx.relit and ctx.opt.depth == "scale":  # the scale depth model needs F's Hessian
+        ctx.clock.start("height", f"{ctx.tag}: the surface's height for the scale depth model")
+        ctx.height = _step_height(state, ctx.geo)
+
+
+def _transport_tiled(ctx):
+    """The tiled strategy: field, transport and relighting one tile at a time, the same bits
+    (:mod:`rgbnwarp.warp`); the field never exists for the whole window."""
+    from .tiled import step_tiled
+
+    geo, state, opt = ctx.geo, ctx.state, ctx.opt
+    win = geo.win
+    ctx.clock.start("field+deform", f"{ctx.tag}: field, transport and relighting of "
+                                    f"{win[1]}x{win[0]} px in tiles of {opt.tile} px (step {geo.gstep})")
+    outside, min_det, n_folded, err_f, err_j = step_tiled(ctx)
+    if ctx.relit and state.split is None:  # how to make the split when it is read
+        state.split_recipe = (geo.fld, win, geo.gstep, ctx.origin, opt.tile, geo.region.copy(),
+                              opt.field_tol, False)  # (Λ's window, not the picture's mask)
+    return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
+                       ctx.prev_is_color and not ctx.relit, _depth_report(ctx.height))
+
+
+def _transport_box(ctx):
+    """The strategy in the box: the field over the whole window, then one compiled pass over Λ
+    (and the soft band beyond L) writes every buffer, and Λ is relit."""
+    from .. import light as SH
+
+    state, geo, opt, clock, tag = ctx.state, ctx.geo, ctx.opt, ctx.clock, ctx.tag
+    h, w = state.shape
+    x0, y0 = ctx.origin
+    win, region = geo.win, geo.region
+    clock.start("field", f"{tag}: evaluating the field on {win[1]}x{win[0]} px "
+                         f"(step {geo.gstep})")
+    grid = geo.fld.on_grid(win, geo.gstep, origin=(x0, y0), tol=opt.field_tol)
+    F, J = grid
+    reads = region if geo.layer is None else region | geo.layer.band
+    _ready_state(ctx, _union(geo.need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w))))
+    height = ctx.height
     bx, by = state.origin
     box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
-    if tile is not None:
-        from .tiled import step_tiled
-
-        # streamed: field, transport and relighting one tile at a time, the same bits
-        # (rgbnwarp.warp); the field never exists for the whole window
-        clock.start("field+deform", f"{tag}: field, transport and relighting of "
-                                    f"{win[1]}x{win[0]} px in tiles of {tile} px (step {gstep})")
-        outside, min_det, n_folded, err_f, err_j = step_tiled(
-            geo.fld, win, gstep, (x0, y0), tile, region, relit=relit_mode,
-            prev_is_color=prev_is_color, lighting=lighting, tol=opt.field_tol, state=state,
-            height=height, layer=geo.layer)
-        if relit_mode and state.split is None:  # how to make the split when it is read
-            state.split_recipe = (geo.fld, win, gstep, (x0, y0), tile, region.copy(),
-                                  opt.field_tol, False)  # (Λ's window, not the picture's mask)
-        return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
-                           prev_is_color and not relit_mode, _depth_report(height))
     grid_errors = (grid.max_error_px, grid.max_jacobian_error)
     layer = geo.layer
     band = held = None
@@ -147,28 +195,28 @@ def _step_transport(state, geo, index, tag, opt, clock, relit_mode, lighting, pr
 
         # the soft band beyond L is transported (and relit) in Λ's pass, not counted in its
         # folds; its values are then taken into the layer and the state put back there
-        band, held = layer.band, band_hold(state, layer, relit_mode)
+        band, held = layer.band, band_hold(state, layer, ctx.relit)
     clock.start("deform", f"{tag}: transporting colours and buffers (Λ only)")
     if state.ta is not None:  # the picture's alpha, bilinear like the (premultiplied) colours
         _transport_opacity(state, layer, band, F, J, region, (x0, y0), box_kw)
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
-    if not relit_mode:
+    if not ctx.relit:
         outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
                                                         region, origin=(x0, y0), band=band,
                                                         **box_kw)
         _band_take(state, layer, held, False, clock, tag)
-        return _StepMotion(outside, min_det, n_folded, grid_errors, prev_is_color)
+        return _StepMotion(outside, min_det, n_folded, grid_errors, ctx.prev_is_color)
     # (the residue split is transported in the same pass, in place)
     outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
-                                                   origin=(x0, y0), prev_is_color=prev_is_color,
+                                                   origin=(x0, y0), prev_is_color=ctx.prev_is_color,
                                                    split=state.split, band=band,
                                                    height=height, **box_kw)
     depth = _depth_report(height)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
-    SH.relight_split(buf.albedo, buf.normals, state.split, lighting, known=buf.known,
+    SH.relight_split(buf.albedo, buf.normals, state.split, ctx.lighting, known=buf.known,
                      out=buf.result, region=region if band is None else region | band,
                      origin=(x0 - bx, y0 - by))
     _band_take(state, layer, held, True, clock, tag)
@@ -221,10 +269,12 @@ def _band_take(state, layer, held, relit, clock, tag):
     band_take(state, layer, held, relit)
 
 
-def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_pad):
+def _step_compose(ctx, outside):
     """The seam's blend weights (paper section 5.3) and Γ's fill; returns Γ's pixel count."""
     from .. import light as SH
 
+    state, geo, index, tag, opt, clock = ctx.state, ctx.geo, ctx.index, ctx.tag, ctx.opt, ctx.clock
+    relit_mode, seam_pad = ctx.relit, ctx.seam_pad
     h, w = state.shape
     x0, y0, x1, y1 = geo.window
     bx, by = state.origin  # (a tiled step may have grown the box)
@@ -326,8 +376,9 @@ def _step_compose(state, geo, outside, index, tag, opt, clock, relit_mode, seam_
     return n_gamma
 
 
-def _step_report(index, geo, moved, n_gamma, tile):
+def _step_report(ctx, moved, n_gamma):
     """The step's entry of the warp's report."""
+    index, geo, tile = ctx.index, ctx.geo, ctx.opt.tile
     cons, (x0, y0, _, _), win = geo.cons, geo.window, geo.win
     return {
         "step": index,

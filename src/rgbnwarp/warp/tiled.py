@@ -11,40 +11,28 @@ import numpy as np
 __all__ = ['step_tiled', 'first_step_split']
 
 
-def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_is_color=True,
-               lighting=None, tol=None, height=None, layer=None):
-    """One warp step of :func:`rgbnwarp.warp.warp`, field and transport tile by tile.
+def step_tiled(ctx):
+    """One warp step of :func:`rgbnwarp.warp.warp`, field and transport tile by tile: the
+    tiled strategy of the step runner (:class:`rgbnwarp.warp.step.StepContext`).
 
     Parameters
     ----------
-    fld : rgbnwarp.field.HBRBFField
-    window : (h, w)
-        Size of Λ's window; ``origin`` = (x0, y0) its top-left pixel.
-    gstep : int
-        Field lattice step (``on_grid``'s ``step``).
-    tile : int
-        Tile side in pixels.
-    region : (h, w) bool array
-        Λ inside the window.
-    relit : bool
-        Relit step (``prev_is_color``, ``lighting``) or colour only.
-    state : the pipeline's warp state
-        The buffers over a box of the picture (``src``, ``buf``, ``split`` or
+    ctx : rgbnwarp.warp.step.StepContext
+        The step: its geometry (``ctx.geo``: the field, Λ's window of size ``win`` at
+        ``ctx.origin``, the lattice step ``gstep``, Λ in the window ``region``, the soft
+        band beyond L ``layer``), the options (tile side ``opt.tile``, the field's refinement
+        tolerance ``opt.field_tol``), relit or colour only (``relit``, ``prev_is_color``,
+        ``lighting``), the scale depth model's relief (``height``: the normals follow it,
+        its stretch read per tile: the untiled bits) and the state.
+
+        The state holds the buffers over a box of the picture (``src``, ``buf``, ``split`` or
         ``src_color``, ``color``; ``box``), grown by ``state.ensure(box)`` when a tile reads
         beyond it (:func:`rgbnwarp.transport.read_box`). The split is transported in place
         (the tiles read it as it was before the step: the new values are written once every
         tile has read). A first step over a state whose ``split`` is None (a one-step warp)
         relights each block of rows as soon as it is transported and keeps no split
-        (:func:`first_step_split` makes it again).
-    tol : float, optional
-        The field's refinement tolerance (``on_grid``'s ``tol``; default the field's).
-    height : rgbnwarp.transport.SourceHeight, optional
-        The scale depth model's relief (relit steps), with its stretch (``height.stretch``,
-        read per tile: the untiled bits): the normals follow it
-        (:func:`rgbnwarp.transport.warp_relit_step`).
-    layer : rgbnwarp.compose.OutlineLayer, optional
-        The soft band beyond L (in the same window): each tile's part is transported first
-        (:func:`band_layer`), while the state is still the one before the step.
+        (:func:`first_step_split` makes it again). Each tile's part of the band is
+        transported first (:func:`band_layer`), while the state is still the one before the step.
 
     Returns
     -------
@@ -55,98 +43,133 @@ def step_tiled(fld, window, gstep, origin, tile, region, *, relit, state, prev_i
     max_error_px, max_jacobian_error : float
         The largest over the evaluated tiles' own error samples.
     """
-    from .. import light as SH
-    from .. import transport as D
     from ..field import tiling
 
-    h, w = int(window[0]), int(window[1])
-    x0, y0 = int(origin[0]), int(origin[1])
-    region = np.asarray(region, dtype=bool)
-    shape = state.shape
-    band = layer.band if layer is not None else None
-    # tiles that hold no pixel of Λ (or of the band) are skipped (one look at each tile's Λ:
-    # one pass over the window in all, and no window-sized table of counts)
-    def empty(r0, r1, c0, c1):
-        return not (region[r0:r1, c0:c1].any() or band is not None and band[r0:r1, c0:c1].any())
-
-    outside = np.zeros((h, w), bool)
-    min_det, n_folded, err_f, err_j = math.inf, 0, 0.0, 0.0
-    with_depth = relit and height is not None
-    evaluated = []
-    pending = []  # (picture rows, columns, split values) of each tile, written after all read
-    # (a later step: the split it reads is the one it writes)
-    known_f = None
-    local_split = relit and state.split is None  # each block relit as it goes (one step)
+    tiles = _TiledPass(ctx)
+    tol = ctx.opt.field_tol
     kw = {} if tol is None else {"tol": tol}
-    for (r0, r1, c0, c1), grid in tiling.iter_tiles(fld, (h, w), gstep, origin=(x0, y0),
-                                                    tile=tile, skip=empty,
-                                                    **kw):
+    for (r0, r1, c0, c1), grid in tiling.iter_tiles(ctx.geo.fld, (tiles.h, tiles.w), ctx.geo.gstep,
+                                                    origin=(tiles.x0, tiles.y0), tile=ctx.opt.tile,
+                                                    skip=tiles.empty, **kw):
+        tiles.transport(r0, r1, c0, c1, grid)
+        del grid
+    if ctx.relit and not tiles.local_split:
+        tiles.write_split_and_relight()
+    return tiles.outside, tiles.min_det, tiles.n_folded, tiles.err_f, tiles.err_j
+
+
+class _TiledPass:
+    """One tiled step's pass over its tiles, and what it gathers from them: the outside
+    mask, the folds, the field's errors, the tiles evaluated and (a later relit step) the
+    split values, written once every tile has read."""
+
+    def __init__(self, ctx):
+        geo = ctx.geo
+        self.state, self.layer, self.relit = ctx.state, geo.layer, ctx.relit
+        self.prev_is_color, self.lighting = ctx.prev_is_color, ctx.lighting
+        self.height = ctx.height if ctx.relit else None
+        self.h, self.w = int(geo.win[0]), int(geo.win[1])
+        self.x0, self.y0 = int(ctx.origin[0]), int(ctx.origin[1])
+        self.region = np.asarray(geo.region, dtype=bool)
+        self.band = self.layer.band if self.layer is not None else None
+        self.outside = np.zeros((self.h, self.w), bool)
+        self.min_det, self.n_folded, self.err_f, self.err_j = math.inf, 0, 0.0, 0.0
+        self.evaluated = []
+        self.pending = []  # (picture rows, columns, split values) of each tile, written after all read
+        # (a later step: the split it reads is the one it writes)
+        self.known_f = None
+        self.local_split = self.relit and self.state.split is None  # each block relit as it goes (one step)
+
+    def empty(self, r0, r1, c0, c1):
+        """Whether a tile holds no pixel of Λ (or of the band): skipped (one look at each tile's
+        Λ: one pass over the window in all, and no window-sized table of counts)."""
+        band = self.band
+        return not (self.region[r0:r1, c0:c1].any() or band is not None and band[r0:r1, c0:c1].any())
+
+    def transport(self, r0, r1, c0, c1, grid):
+        """One tile: the state grown to what it reads, its band, then Λ's transport (and split)."""
+        from .. import transport as D
+
+        state = self.state
+        shape = state.shape
         F, J = grid
-        reg = np.ascontiguousarray(region[r0:r1, c0:c1])
-        t_origin = (x0 + c0, y0 + r0)
+        reg = np.ascontiguousarray(self.region[r0:r1, c0:c1])
+        t_origin = (self.x0 + c0, self.y0 + r0)
         reads, blocks = D.read_box(F, reg, origin=t_origin, image_shape=shape,
                                    block_rows=SPLIT_ROWS)
-        t_band = None if band is None else band[r0:r1, c0:c1]
+        t_band = None if self.band is None else self.band[r0:r1, c0:c1]
         if t_band is not None and t_band.any():
             reads = _union(reads, D.read_box(F, np.ascontiguousarray(t_band), origin=t_origin,
                                              image_shape=shape))
         else:
             t_band = None
         if reads is not None and state.ensure(reads):
-            known_f = None  # the box grew: the arrays are new
+            self.known_f = None  # the box grew: the arrays are new
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
-            band_layer(state, layer, F, J, t_origin, relit=relit, prev_is_color=prev_is_color,
-                       lighting=lighting, window=(r0, c0),
-                       height=height if with_depth else None)
-        if relit:
+            band_layer(state, self.layer, F, J, t_origin, relit=self.relit,
+                       prev_is_color=self.prev_is_color, lighting=self.lighting, window=(r0, c0),
+                       height=self.height)
+        if self.relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
-                                              prev_is_color=prev_is_color,
-                                              height=height if with_depth else None, **box_kw)
-            # the split as warp_split_step transports it (known corners, neutral elsewhere)
-            if state.step == 0:
-                # the first step reads the original's split: made from the inputs over each
-                # block's read box (per pixel, the same bits), so the new values go straight
-                # into the state -- no copy of the split is read while it is written -- or,
-                # when the state holds no split (a one-step warp), relight the block at once
-                # and keep nothing: the split never exists beyond a block of rows
-                for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
-                    if state.split is not None:
-                        state.split[ys, xs][breg] = warped[breg]
-                    else:
-                        _relight_block(state.buf, warped, breg, ys, xs, lighting)
-                    del warped
-            else:
-                rr, cc = np.nonzero(reg)
-                if known_f is None:
-                    known_f = state.src.known.astype(np.float32)  # once per box, not per tile
-                warped = D.split_window(state.split, known_f, F, reg, origin=t_origin, **box_kw)
-                pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
-                del warped
+                                              prev_is_color=self.prev_is_color,
+                                              height=self.height, **box_kw)
+            self._split(F, reg, t_origin, blocks, box_kw)
         else:
             out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
                                                origin=t_origin, **box_kw)
-        if getattr(state, "ta", None) is not None:  # the picture's alpha (pipeline._WarpState)
+        if getattr(state, "ta", None) is not None:  # the picture's alpha (warp.state._WarpState)
             D.warp_step_colors(state.ta_src, state.ta, F, J, reg, origin=t_origin, **box_kw)
-        outside[r0:r1, c0:c1] = out_t
-        min_det, n_folded = min(min_det, md), n_folded + nf
-        err_f, err_j = max(err_f, grid.max_error_px), max(err_j, grid.max_jacobian_error)
-        evaluated.append((r0, r1, c0, c1))
-        del F, J, grid
-    if relit and not local_split:
+        self.outside[r0:r1, c0:c1] = out_t
+        self.min_det, self.n_folded = min(self.min_det, md), self.n_folded + nf
+        self.err_f = max(self.err_f, grid.max_error_px)
+        self.err_j = max(self.err_j, grid.max_jacobian_error)
+        self.evaluated.append((r0, r1, c0, c1))
+
+    def _split(self, F, reg, t_origin, blocks, box_kw):
+        """The tile's residue split as warp_split_step transports it (known corners, neutral
+        elsewhere): into the state (first step), relit at once (no split held), or pending."""
+        from .. import transport as D
+
+        state = self.state
+        if state.step == 0:
+            # the first step reads the original's split: made from the inputs over each
+            # block's read box (per pixel, the same bits), so the new values go straight
+            # into the state -- no copy of the split is read while it is written -- or,
+            # when the state holds no split (a one-step warp), relight the block at once
+            # and keep nothing: the split never exists beyond a block of rows
+            for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
+                if state.split is not None:
+                    state.split[ys, xs][breg] = warped[breg]
+                else:
+                    _relight_block(state.buf, warped, breg, ys, xs, self.lighting)
+                del warped
+            return
+        rr, cc = np.nonzero(reg)
+        if self.known_f is None:
+            self.known_f = state.src.known.astype(np.float32)  # once per box, not per tile
+        warped = D.split_window(state.split, self.known_f, F, reg, origin=t_origin, **box_kw)
+        self.pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
+        del warped
+
+    def write_split_and_relight(self):
+        """A relit step holding the split: the pending split values written, then every
+        evaluated tile's Λ relit from it."""
+        from .. import light as SH
+
+        state = self.state
         bx, by = state.origin
         split = state.split
         bw = split.shape[1]
         flat = split.reshape(-1, split.shape[2])
-        for rows, cols, values in pending:
+        for rows, cols, values in self.pending:
             flat[(rows - by) * bw + (cols - bx)] = values
-        pending.clear()
+        self.pending.clear()
         buf = state.buf
-        for r0, r1, c0, c1 in evaluated:
-            SH.relight_split(buf.albedo, buf.normals, split, lighting, known=buf.known,
-                             out=buf.result, region=region[r0:r1, c0:c1],
-                             origin=(x0 + c0 - bx, y0 + r0 - by))
-    return outside, min_det, n_folded, err_f, err_j
+        for r0, r1, c0, c1 in self.evaluated:
+            SH.relight_split(buf.albedo, buf.normals, split, self.lighting, known=buf.known,
+                             out=buf.result, region=self.region[r0:r1, c0:c1],
+                             origin=(self.x0 + c0 - bx, self.y0 + r0 - by))
 
 
 #: Rows of a tile whose residue split is made, transported and (one step) relit at a time.
