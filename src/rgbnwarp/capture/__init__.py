@@ -209,7 +209,54 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
     lights from the surface toward the light, orthographic view ``(0, 0, 1)``.
     """
     t0 = time.perf_counter()
-    images = list(images)
+    req = _request(list(images), lights, intensities, mask, method, quantization, shaded, sphere,
+                   labels, light_rows)
+    images, K, labels = req.images, req.K, req.labels
+    if sphere is not None:
+        req.mask = _without_sphere(req.mask, sphere, images[0], colorspace, max_pixels, labels[0])
+    if progress:
+        progress(f"reading {K} photos")
+    stack = read_stack(images, req.intensities, req.mask, labels=labels, colorspace=colorspace,
+                       quantization=quantization,
+                       shaded_index=-1 if req.shaded_index is None else req.shaded_index,
+                       memory_limit=memory_limit, max_pixels=max_pixels, progress=progress,
+                       on_photo=req.calibrator)
+    t_read = time.perf_counter()
+    try:
+        solve = _solve(stack, req, method, options, progress, colorspace, max_pixels)
+    finally:
+        stack.close()
+    t_est = solve.t_est
+    maps = _maps(solve, K, labels)
+    rgbn = buffers.RGBNImage(maps.albedo, maps.normals, solve.shaded_img, mask=maps.final_mask,
+                             saturated=solve.shaded_sat, encoding=solve.encoding)
+    report = _report(req, solve, maps, method, quantization, stack.on_disk)
+    report["seconds"] = {"read": t_read - t0, "estimate": t_est - t_read,
+                         "total": time.perf_counter() - t0}
+    if req.calibrator is not None:
+        report["sphere"] = req.calibrator.report()
+    return Capture(rgbn, report, np.asarray(req.directions, float), req.intensities, list(labels),
+                   maps.residual, maps.outlier_map)
+
+
+@dataclass
+class _Request:
+    """A capture's checked arguments, and the lights once the sphere has calibrated them."""
+
+    images: list
+    K: int
+    labels: list
+    light_rows: list
+    directions: np.ndarray | None  # (K, 3); None until the mirror sphere gives them
+    intensities: np.ndarray  # (K, 3)
+    mask: np.ndarray | None
+    calibrator: SphereCalibrator | None
+    shaded_index: int | None
+
+
+def _request(images, lights, intensities, mask, method, quantization, shaded, sphere, labels,
+             light_rows):
+    """Check the arguments of :func:`photometric_stereo` (InputError naming the one to fix)."""
     K = len(images)
     if method not in ("robust", "ls"):
         raise InputError(f"method must be 'robust' or 'ls', got {method!r}")
@@ -239,53 +286,82 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
     shaded_index = shaded
     if shaded_index is None and directions is not None:
         shaded_index = int(np.argmax(directions[:, 2]))
-    if sphere is not None:
-        size = None
-        if m is None:
-            first = decode_photo(images[0], colorspace=colorspace, max_pixels=max_pixels,
-                                 label=labels[0])[0]
-            size = first.shape[:2]
-            m = np.ones(size, bool)
-        yy, xx = np.mgrid[:m.shape[0], :m.shape[1]]
-        disk = (xx - sphere.cx) ** 2 + (yy - sphere.cy) ** 2 <= (1.05 * sphere.r + 1) ** 2
-        m = m & ~disk
+    return _Request(images, K, labels, light_rows, directions, inten, m, calibrator, shaded_index)
+
+
+def _without_sphere(m, sphere, first_image, colorspace, max_pixels, first_label):
+    """The mask without the mirror sphere's disk (every pixel of the first photo without a mask)."""
+    if m is None:
+        first = decode_photo(first_image, colorspace=colorspace, max_pixels=max_pixels,
+                             label=first_label)[0]
+        m = np.ones(first.shape[:2], bool)
+    yy, xx = np.mgrid[:m.shape[0], :m.shape[1]]
+    disk = (xx - sphere.cx) ** 2 + (yy - sphere.cy) ** 2 <= (1.05 * sphere.r + 1) ** 2
+    return m & ~disk
+
+
+@dataclass
+class _Solved:
+    """What the estimation read off the photo stack (before it is closed)."""
+
+    est: dict  # estimate_robust / estimate_ls: per masked pixel
+    cond: float  # the light set's condition number
+    opts: RobustOptions
+    shaded_img: np.ndarray
+    shaded_sat: np.ndarray
+    bad: np.ndarray  # (P, K) observation classes
+    encoding: object
+    mask_in: np.ndarray
+    t_est: float
+
+
+def _solve(stack, req, method, options, progress, colorspace, max_pixels):
+    """Normals and albedo of the stack's pixels, and the shaded picture (the photo most frontal
+    unless chosen); the sphere's lights into ``req`` first."""
+    if req.calibrator is not None:
+        req.directions = req.calibrator.directions
+        req.light_rows = [f"{lbl} (mirror sphere)" for lbl in req.labels]
+    directions = req.directions
+    cond = check_lights(directions, req.light_rows)
     if progress:
-        progress(f"reading {K} photos")
-    stack = read_stack(images, inten, m, labels=labels, colorspace=colorspace,
-                       quantization=quantization,
-                       shaded_index=-1 if shaded_index is None else shaded_index,
-                       memory_limit=memory_limit, max_pixels=max_pixels, progress=progress,
-                       on_photo=calibrator)
-    t_read = time.perf_counter()
-    try:
-        if calibrator is not None:
-            directions = calibrator.directions
-            light_rows = [f"{lbl} (mirror sphere)" for lbl in labels]
-        cond = check_lights(directions, light_rows)
-        if progress:
-            progress(f"estimating normals and albedo ({method}) on {stack.bad.shape[0]:,} pixels")
-        opts = options or RobustOptions()
-        est = (estimate_robust(stack, directions, opts, progress) if method == "robust"
-               else estimate_ls(stack, directions))
-        t_est = time.perf_counter()
-        if shaded_index is None:
-            shaded_index = int(np.argmax(directions[:, 2]))
-        if stack.shaded is not None:
-            shaded_img, shaded_sat = stack.shaded, stack.shaded_saturated
-        else:
-            shaded_img, shaded_sat, _, _ = decode_photo(images[shaded_index], colorspace=colorspace,
-                                                        max_pixels=max_pixels,
-                                                        label=labels[shaded_index])
-        bad = np.asarray(stack.bad)
-        encoding = stack.encoding
-        mask_in = stack.mask
-    finally:
-        stack.close()
+        progress(f"estimating normals and albedo ({method}) on {stack.bad.shape[0]:,} pixels")
+    opts = options or RobustOptions()
+    est = (estimate_robust(stack, directions, opts, progress) if method == "robust"
+           else estimate_ls(stack, directions))
+    t_est = time.perf_counter()
+    if req.shaded_index is None:
+        req.shaded_index = int(np.argmax(directions[:, 2]))
+    if stack.shaded is not None:
+        shaded_img, shaded_sat = stack.shaded, stack.shaded_saturated
+    else:
+        k = req.shaded_index
+        shaded_img, shaded_sat, _, _ = decode_photo(req.images[k], colorspace=colorspace,
+                                                    max_pixels=max_pixels, label=req.labels[k])
+    return _Solved(est, cond, opts, shaded_img, shaded_sat, np.asarray(stack.bad), stack.encoding,
+                   stack.mask, t_est)
+
+
+@dataclass
+class _Maps:
+    """The per-pixel results on the picture's grid."""
+
+    final_mask: np.ndarray  # (H, W) the solved pixels
+    normals: np.ndarray
+    albedo: np.ndarray
+    residual: np.ndarray
+    outlier_map: np.ndarray
+    solved: np.ndarray  # (P,) of the masked pixels
+    counts: np.ndarray  # (P, 4) inliers, shadowed, saturated, bright outliers
+    outliers: np.ndarray  # (P,)
+
+
+def _maps(solve, K, labels):
+    """The masked pixels' estimates put on the picture's grid; InputError when none is solved."""
+    est, mask_in = solve.est, solve.mask_in
     H, W = mask_in.shape
     solved = np.linalg.norm(est["normals"], axis=1) > 0.5
-    P = solved.size
-    if P and not solved.any():
-        raise InputError(_nothing_solved(bad, labels))
+    if solved.size and not solved.any():
+        raise InputError(_nothing_solved(solve.bad, labels))
     rows, cols = np.nonzero(mask_in)
     final_mask = np.zeros((H, W), bool)
     final_mask[rows[solved], cols[solved]] = True
@@ -301,20 +377,27 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
     outliers = counts[:, 1] + counts[:, 2] + counts[:, 3]
     outlier_map = np.full((H, W), np.nan, np.float32)
     outlier_map[rows, cols] = outliers / K
-    rgbn = buffers.RGBNImage(albedo, normals, shaded_img, mask=final_mask, saturated=shaded_sat,
-                             encoding=encoding)
-    res_ok = est["residual"][solved]
+    return _Maps(final_mask, normals, albedo, residual, outlier_map, solved, counts, outliers)
+
+
+def _report(req, solve, maps, method, quantization, on_disk):
+    """The capture's report (without its times and the sphere's entry)."""
+    K, labels, directions = req.K, req.labels, req.directions
+    H, W = solve.mask_in.shape
+    solved, counts, outliers, bad = maps.solved, maps.counts, maps.outliers, solve.bad
+    P = solved.size
+    res_ok = solve.est["residual"][solved]
     res_ok = res_ok[np.isfinite(res_ok)]
     total = P * K
-    report = {
+    return {
         "format": "rgbnwarp.capture.report", "version": 1,
         "photos": K, "width": W, "height": H,
         "mask_pixels": int(P), "solved_pixels": int(solved.sum()),
         "unsolved_pixels": int(P - solved.sum()),
-        "method": method, "options": opts.to_dict() if method == "robust" else {},
-        "colorspace": encoding.colorspace, "quantization": quantization,
-        "lights": {"source": "mirror sphere" if calibrator is not None else "given",
-                   "condition_number": float(cond)},
+        "method": method, "options": solve.opts.to_dict() if method == "robust" else {},
+        "colorspace": solve.encoding.colorspace, "quantization": quantization,
+        "lights": {"source": "mirror sphere" if req.calibrator is not None else "given",
+                   "condition_number": float(solve.cond)},
         "observations": {
             "total": int(total),
             "inliers": int(counts[:, 0].sum()),
@@ -341,17 +424,11 @@ def photometric_stereo(images, lights, intensities=None, mask=None, *, method="r
             "median": float(np.median(outliers / K)) if P else None,
             "p95": float(np.percentile(outliers / K, 95)) if P else None,
         },
-        "integrability": integrability(normals, final_mask),
-        "shaded_photo": {"index": int(shaded_index), "photo": labels[shaded_index],
-                         "direction": [float(v) for v in directions[shaded_index]]},
-        "stack_on_disk": bool(stack.on_disk),
-        "seconds": {"read": t_read - t0, "estimate": t_est - t_read,
-                    "total": time.perf_counter() - t0},
+        "integrability": integrability(maps.normals, maps.final_mask),
+        "shaded_photo": {"index": int(req.shaded_index), "photo": labels[req.shaded_index],
+                         "direction": [float(v) for v in directions[req.shaded_index]]},
+        "stack_on_disk": bool(on_disk),
     }
-    if calibrator is not None:
-        report["sphere"] = calibrator.report()
-    return Capture(rgbn, report, np.asarray(directions, float), inten, list(labels), residual,
-                   outlier_map)
 
 
 # -- files ------------------------------------------------------------------------------
