@@ -174,7 +174,25 @@ def assess(lighting, mid, hl, strokes, *, midtone_only=None, named=True):
                           "midtone_error_max": MIDTONE_ERROR_MAX,
                           "shade_min": SHADE_MIN}}
 
-    # -- coverage: strokes off the object, or on clipped pixels only
+    _coverage_warnings(strokes, named, warnings)
+    if hl:
+        out["highlight"] = _highlight_checks(lighting, hl, h, K, strokes, named, warnings)
+    if midtone_only is not None:
+        out["agreement"] = _agreement(midtone_only, mid, res, d, strokes, named, warnings)
+    # -- the midtones alone set the direction: do they cover more than one shade
+    if not hl and out["midtone"]["ndotl_range"] < SHADE_MIN:
+        warnings.append(f"{'the midtone strokes' if named else 'a midtone stroke'}: cover about one shade "
+                        f"(n.l varies by {out['midtone']['ndotl_range']:.2f} under them) and there is no "
+                        "highlight stroke, so the light's direction is a guess: draw a midtone stroke across "
+                        "the shading, from the lit side toward the shadow, or a highlight stroke on the "
+                        "glossy spot")
+    if warnings:
+        out["level"] = "low"
+    return out
+
+
+def _coverage_warnings(strokes, named, warnings):
+    """Warnings for strokes off the object (all of them, or more than ``1 - COVER_MIN``)."""
     for s in strokes:
         name = s["stroke"] if named else ("the highlight stroke" if "highlight" in s["stroke"]
                                           else "a midtone stroke")
@@ -190,78 +208,70 @@ def assess(lighting, mid, hl, strokes, *, midtone_only=None, named=True):
             warnings.append(f"{name}: {s['pixels'] - s['known']} of its {s['pixels']} pixels lie off "
                             "the object (unknown normals); only the rest was used: redraw it on the object")
 
-    # -- the highlight: does the stroke hold the lobe's peak, and is the lobe sane
-    if hl:
-        per = []
-        for s, group in zip([t for t in strokes if "highlight" in t["stroke"] and t["known"] > 0], hl):
-            h_rho, h_n, h_I, h_sat = group
-            if not len(h_rho):
-                continue
-            dif, lob, _, _ = _model_parts(h_rho, h_n, lighting)
-            peak_angle = math.degrees(math.acos(max(-1.0, min(1.0, float((h_n @ h).max())))))
-            S = (h_I - dif).mean(1)
-            L = lob.mean(1)
-            free = ~h_sat
-            corr = None
-            if free.sum() >= 3 and np.std(S[free]) > 0 and np.std(L[free]) > 0:
-                corr = float(np.corrcoef(S[free], L[free])[0, 1])
-            top = max(float(h_I.max()), 1e-12)
-            ratio = float(K.max()) / top
-            excess = float(np.percentile(S / np.maximum((h_rho * lighting.intensity).mean(1), 1e-12), 90))
-            per.append({"stroke": s["stroke"], "peak_angle_deg": peak_angle, "lobe_corr": corr,
-                        "lobe_peak_ratio": ratio, "excess": excess})
-            name = s["stroke"] if named else "the highlight stroke"
-            if ratio > LOBE_PEAK_MAX:
-                warnings.append(f"{name}: the fitted highlight peaks outside it, {ratio:.3g} times "
-                                "brighter than any pixel under it (a new light would show it as a blown-out "
-                                "spot); redraw the stroke across the whole glossy spot, its brightest "
-                                "pixels included")
-            elif peak_angle > PEAK_DEG:
-                warnings.append(f"{name}: does not look like a highlight under the fitted light (no pixel "
-                                f"under it faces within {peak_angle:.0f} deg of the mirror direction, "
-                                f"where a highlight would be); it may lie on a matte or white area: "
-                                "redraw it on the object's brightest glossy spot")
-            elif ratio < LOBE_PEAK_MIN or excess <= EXCESS_MIN:
-                warnings.append(f"{name}: shows no highlight under the fitted light (its brightest pixels "
-                                "are no brighter than the diffuse shading there"
-                                + (", and the fit leaves the lobe out" if ratio < LOBE_PEAK_MIN else "")
-                                + "); it may lie on a matte or white area: redraw it on the object's "
-                                "brightest glossy spot")
-        out["highlight"] = per
 
-    # -- the highlight against the midtones
-    if midtone_only is not None:
-        alone, why = midtone_only
-        hl_name = "light.highlight[0]" if named and len([t for t in strokes if "highlight" in t["stroke"]]) == 1 \
-            else "the highlight stroke"
-        if alone is not None:
-            dif_m, lob_m, _, _ = _model_parts(rho, n, alone)
-            err_alone = float(np.median(np.abs(dif_m + lob_m - I)))
-            err_est = float(np.median(np.abs(res)))
-            angle = _angle(alone.direction, d)
-            ratio = err_est / max(err_alone, 1e-12)
-            out["agreement"] = {"angle_deg": angle, "midtone_error_ratio": ratio,
-                                "midtones_alone": [float(v) for v in alone.direction]}
-            contradicts = ((angle > AGREE_DEG and ratio > AGREE_ERROR)
-                           or (angle > AGREE_MIN_DEG and ratio > MIDTONE_ERROR_MAX))
-            if contradicts and not any(hl_name in w for w in warnings):
-                warnings.append(f"{hl_name} and the midtone strokes disagree: the midtones alone give a "
-                                f"light {angle:.0f} deg away that fits them {ratio:.1f} times better; "
-                                "redraw the highlight on the object's brightest glossy spot, or check that "
-                                "the midtone strokes lie on lit, matte parts of one material")
-        else:
-            out["agreement"] = {"angle_deg": None, "midtone_error_ratio": None, "midtones_alone": None,
-                                "why": why}
-    # -- the midtones alone set the direction: do they cover more than one shade
-    if not hl and out["midtone"]["ndotl_range"] < SHADE_MIN:
-        warnings.append(f"{'the midtone strokes' if named else 'a midtone stroke'}: cover about one shade "
-                        f"(n.l varies by {out['midtone']['ndotl_range']:.2f} under them) and there is no "
-                        "highlight stroke, so the light's direction is a guess: draw a midtone stroke across "
-                        "the shading, from the lit side toward the shadow, or a highlight stroke on the "
-                        "glossy spot")
-    if warnings:
-        out["level"] = "low"
-    return out
+def _highlight_checks(lighting, hl, h, K, strokes, named, warnings):
+    """Per highlight stroke: does it hold the lobe's peak, and is the lobe sane (figures; warnings)."""
+    per = []
+    for s, group in zip([t for t in strokes if "highlight" in t["stroke"] and t["known"] > 0], hl):
+        h_rho, h_n, h_I, h_sat = group
+        if not len(h_rho):
+            continue
+        dif, lob, _, _ = _model_parts(h_rho, h_n, lighting)
+        peak_angle = math.degrees(math.acos(max(-1.0, min(1.0, float((h_n @ h).max())))))
+        S = (h_I - dif).mean(1)
+        L = lob.mean(1)
+        free = ~h_sat
+        corr = None
+        if free.sum() >= 3 and np.std(S[free]) > 0 and np.std(L[free]) > 0:
+            corr = float(np.corrcoef(S[free], L[free])[0, 1])
+        top = max(float(h_I.max()), 1e-12)
+        ratio = float(K.max()) / top
+        excess = float(np.percentile(S / np.maximum((h_rho * lighting.intensity).mean(1), 1e-12), 90))
+        per.append({"stroke": s["stroke"], "peak_angle_deg": peak_angle, "lobe_corr": corr,
+                    "lobe_peak_ratio": ratio, "excess": excess})
+        name = s["stroke"] if named else "the highlight stroke"
+        if ratio > LOBE_PEAK_MAX:
+            warnings.append(f"{name}: the fitted highlight peaks outside it, {ratio:.3g} times "
+                            "brighter than any pixel under it (a new light would show it as a blown-out "
+                            "spot); redraw the stroke across the whole glossy spot, its brightest "
+                            "pixels included")
+        elif peak_angle > PEAK_DEG:
+            warnings.append(f"{name}: does not look like a highlight under the fitted light (no pixel "
+                            f"under it faces within {peak_angle:.0f} deg of the mirror direction, "
+                            f"where a highlight would be); it may lie on a matte or white area: "
+                            "redraw it on the object's brightest glossy spot")
+        elif ratio < LOBE_PEAK_MIN or excess <= EXCESS_MIN:
+            warnings.append(f"{name}: shows no highlight under the fitted light (its brightest pixels "
+                            "are no brighter than the diffuse shading there"
+                            + (", and the fit leaves the lobe out" if ratio < LOBE_PEAK_MIN else "")
+                            + "); it may lie on a matte or white area: redraw it on the object's "
+                            "brightest glossy spot")
+    return per
+
+
+def _agreement(midtone_only, mid, res, d, strokes, named, warnings):
+    """The highlight against the midtones: the midtones' own light, its angle to the estimate
+    and how much better it fits them (a warning when they contradict the highlight)."""
+    rho, n, I = mid
+    alone, why = midtone_only
+    hl_name = "light.highlight[0]" if named and len([t for t in strokes if "highlight" in t["stroke"]]) == 1 \
+        else "the highlight stroke"
+    if alone is None:
+        return {"angle_deg": None, "midtone_error_ratio": None, "midtones_alone": None, "why": why}
+    dif_m, lob_m, _, _ = _model_parts(rho, n, alone)
+    err_alone = float(np.median(np.abs(dif_m + lob_m - I)))
+    err_est = float(np.median(np.abs(res)))
+    angle = _angle(alone.direction, d)
+    ratio = err_est / max(err_alone, 1e-12)
+    contradicts = ((angle > AGREE_DEG and ratio > AGREE_ERROR)
+                   or (angle > AGREE_MIN_DEG and ratio > MIDTONE_ERROR_MAX))
+    if contradicts and not any(hl_name in w for w in warnings):
+        warnings.append(f"{hl_name} and the midtone strokes disagree: the midtones alone give a "
+                        f"light {angle:.0f} deg away that fits them {ratio:.1f} times better; "
+                        "redraw the highlight on the object's brightest glossy spot, or check that "
+                        "the midtone strokes lie on lit, matte parts of one material")
+    return {"angle_deg": angle, "midtone_error_ratio": ratio,
+            "midtones_alone": [float(v) for v in alone.direction]}
 
 
 def confidence_warnings(lighting):

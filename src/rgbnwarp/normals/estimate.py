@@ -346,6 +346,66 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     t0 = time.perf_counter()
     img, m, sat, box = _check_inputs(shaded, mask, saturated)
     exponent = INF.profile_exponent(profile)
+    height_scale = _checked_height_scale(height_scale)
+    if lighting is not None and not isinstance(lighting, S.Lighting):
+        raise InputError(f"lighting must be an rgbnwarp.light.Lighting, got {type(lighting).__name__}")
+    curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
+    settings = settings or RefineSettings()
+    roi = _Roi.of(img, m, sat, box)
+    mr = roi.m
+
+    say(f"inflating the silhouette ({int(mr.sum())} pixels)")
+    t = time.perf_counter()
+    h, z0, g0x, g0y, hmax, fixed_info = _inflate(mr, exponent, height_scale, curves, roi.offset)
+    n0 = INF.gradient_to_normals(g0x, g0y, mr)
+    clock["inflate"] = time.perf_counter() - t
+
+    # light: given, from the strokes, or from pixels chosen by brightness
+    t = time.perf_counter()
+    say("estimating the light")
+    albedo0 = roi.albedo0()
+    source, light = _first_light(roi, n0, albedo0, lighting, light_strokes)
+    clock["light"] = time.perf_counter() - t
+
+    fit = _shading_level(roi, n0, albedo0, light, settings)
+    info = {"ran": False}
+    nr, zr = n0, z0
+    if refine:
+        t = time.perf_counter()
+        nr, zr, info = _refine(roi, fit, (h, z0, g0x, g0y), n0, exponent, height_scale, curves,
+                               settings, say)
+        clock["refine"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    say("dividing the photo by the shading (albedo)")
+    albedo, light_out, albedo_info = _albedo(roi.img, nr, mr, roi.sat, light, fit.gain)
+    clock["albedo"] = time.perf_counter() - t
+
+    rgbn = _trusted_rgbn(roi.place(albedo, 3), roi.place(nr, 3), img, m, roi.sat_full,
+                         encoding or LINEAR_FLOAT)
+    small = S.residue(roi.img, albedo, nr.astype(np.float32), light_out)  # on the ROI only
+    small[~mr] = 0.0
+    res = roi.place(small, 3)
+    clock["total"] = time.perf_counter() - t0
+    report = {
+        "roi": {"x": box[2], "y": box[0], "width": box[3] - box[2], "height": box[1] - box[0],
+                "mask_pixels": int(m.sum())},
+        "profile": {"name": profile if isinstance(profile, str) else None, "exponent": exponent,
+                    "height_scale": height_scale, "hmax": hmax},
+        "curves": fixed_info,
+        "light_source": source,
+        "lighting": light_out.to_dict(),
+        "albedo_gain": fit.gain,
+        "refinement": {**info, "settings": settings.to_dict()} if refine else {"ran": False},
+        "albedo": albedo_info,
+        "seconds": clock,
+    }
+    return NormalsResult(rgbn=rgbn, lighting=light_out, inflated=roi.place(n0, 3),
+                         height=roi.place(zr, 0), residue=res, report=report)
+
+
+def _checked_height_scale(height_scale):
+    """``height_scale`` as a float in (0, MAX_HEIGHT_SCALE]; InputError otherwise."""
     try:
         height_scale = float(height_scale)
     except (TypeError, ValueError):
@@ -356,53 +416,90 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
         raise InputError(f"height_scale must be a number in (0, {MAX_HEIGHT_SCALE:g}] (1: a disc gives "
                          f"the hemisphere; {MAX_HEIGHT_SCALE:g} is already a needle), "
                          f"got {height_scale!r}")
-    if lighting is not None and not isinstance(lighting, S.Lighting):
-        raise InputError(f"lighting must be an rgbnwarp.light.Lighting, got {type(lighting).__name__}")
-    curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
-    settings = settings or RefineSettings()
-    H, W = m.shape
-    pad = 1
-    offset = (box[2] - pad, box[0] - pad)  # (x, y) of the ROI grid's pixel [0, 0]
-    mr = _crop(m, box, pad, False)
-    ir = _crop(img, box, pad, 0.0)
-    if sat is None:
-        sr = (ir >= 1.0).any(axis=2)
-        sat = np.zeros((H, W), bool)
-        r0, r1, c0, c1 = box
-        sat[r0:r1, c0:c1] = sr[pad:pad + r1 - r0, pad:pad + c1 - c0]
-    else:
-        sr = _crop(sat, box, pad, False)
-    grey = ir.mean(axis=2).astype(np.float64)
+    return height_scale
 
-    say(f"inflating the silhouette ({int(mr.sum())} pixels)")
-    t = time.perf_counter()
-    h, z0, g0x, g0y, hmax, fixed_info = _inflate(mr, exponent, height_scale, curves, offset)
-    n0 = INF.gradient_to_normals(g0x, g0y, mr)
-    clock["inflate"] = time.perf_counter() - t
 
-    # light: given, from the strokes, or from pixels chosen by brightness
-    t = time.perf_counter()
-    say("estimating the light")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        chroma = np.where(grey[..., None] > 1e-6, ir / grey[..., None], 1.0)  # mean 1 over RGB
-    albedo0 = np.where(mr[..., None], chroma, 0.0)
-    if lighting is not None:
-        source = "given"
-        light = lighting
-    else:
-        if light_strokes is not None and (light_strokes.midtone or light_strokes.highlight):
-            source = "strokes"
-            hl, mid = S.stroke_masks(light_strokes, (H, W))
-            hl, mid = _crop(hl, box, pad, False) & mr, _crop(mid, box, pad, False) & mr
-            if not mid.any():
-                raise LightingError("light.midtone: no midtone stroke touches the mask; draw one on "
-                                    "the object's lit, matte part")
+@dataclass
+class _Roi:
+    """The mask's bounding box padded by one pixel, where all the work is done, and its buffers."""
+
+    box: tuple  # (r0, r1, c0, c1) of the mask in the picture
+    pad: int
+    shape: tuple  # (H, W) of the picture
+    offset: tuple  # (x, y) of the ROI grid's pixel [0, 0]
+    m: np.ndarray  # the mask on the ROI
+    img: np.ndarray  # the photo on the ROI (0 beyond the picture)
+    sat: np.ndarray  # the clipped pixels on the ROI
+    sat_full: np.ndarray  # and on the picture
+    grey: np.ndarray  # the photo's grey values (mean of RGB), float64
+
+    @classmethod
+    def of(cls, img, m, sat, box, pad=1):
+        """The ROI of ``box``; without ``sat``, the clipped pixels are those >= 1 in any channel."""
+        H, W = m.shape
+        offset = (box[2] - pad, box[0] - pad)
+        mr = _crop(m, box, pad, False)
+        ir = _crop(img, box, pad, 0.0)
+        if sat is None:
+            sr = (ir >= 1.0).any(axis=2)
+            sat = np.zeros((H, W), bool)
+            r0, r1, c0, c1 = box
+            sat[r0:r1, c0:c1] = sr[pad:pad + r1 - r0, pad:pad + c1 - c0]
         else:
-            source = "auto"
-            hl, mid = auto_light_masks(grey, mr, sr)
-        light = _estimate_light(albedo0, n0, ir, hl, mid, sr)
-    clock["light"] = time.perf_counter() - t
+            sr = _crop(sat, box, pad, False)
+        grey = ir.mean(axis=2).astype(np.float64)
+        return cls(box, pad, (H, W), offset, mr, ir, sr, sat, grey)
 
+    def place(self, small, channels):
+        """A full-size float32 buffer, zero off the ROI, holding the ROI's values ``small``."""
+        H, W = self.shape
+        pad = self.pad
+        full = np.zeros((H, W) + ((channels,) if channels else ()), np.float32)
+        r0, r1, c0, c1 = self.box
+        full[r0:r1, c0:c1] = small[pad:pad + r1 - r0, pad:pad + c1 - c0]
+        return full
+
+    def albedo0(self):
+        """The first albedo: the photo's chromaticity (mean 1 over RGB) on the mask."""
+        grey, ir = self.grey, self.img
+        with np.errstate(invalid="ignore", divide="ignore"):
+            chroma = np.where(grey[..., None] > 1e-6, ir / grey[..., None], 1.0)  # mean 1 over RGB
+        return np.where(self.m[..., None], chroma, 0.0)
+
+
+def _first_light(roi, n0, albedo0, lighting, light_strokes):
+    """(where the light comes from, the light): given, from the strokes, or from pixels chosen by
+    brightness, estimated with the inflated normals ``n0`` and the first albedo ``albedo0``."""
+    mr, box, pad = roi.m, roi.box, roi.pad
+    if lighting is not None:
+        return "given", lighting
+    if light_strokes is not None and (light_strokes.midtone or light_strokes.highlight):
+        source = "strokes"
+        hl, mid = S.stroke_masks(light_strokes, roi.shape)
+        hl, mid = _crop(hl, box, pad, False) & mr, _crop(mid, box, pad, False) & mr
+        if not mid.any():
+            raise LightingError("light.midtone: no midtone stroke touches the mask; draw one on "
+                                "the object's lit, matte part")
+    else:
+        source = "auto"
+        hl, mid = auto_light_masks(roi.grey, mr, roi.sat)
+    return source, _estimate_light(albedo0, n0, roi.img, hl, mid, roi.sat)
+
+
+@dataclass
+class _Level:
+    """The grey shading model under the first light and the albedo's level fitted to the photo."""
+
+    d: np.ndarray  # the light's direction
+    amb_grey: np.ndarray  # A of the grey model, per pixel
+    i_grey: float  # the grey intensity
+    weights: np.ndarray  # how much each ROI pixel's shading is trusted
+    gain: float  # photo ≈ gain (A + i max(n·d, 0))
+
+
+def _shading_level(roi, n0, albedo0, light, settings):
+    """The albedo level under the inflated normals, and the pixels whose shading is data."""
+    mr, sr, grey = roi.m, roi.sat, roi.grey
     d = np.asarray(light.direction, np.float64)
     amb_grey = (albedo0 * light.ambient[None, None, :]).mean(axis=2)  # A of the grey model
     i_grey = _grey_intensity(light)
@@ -427,59 +524,30 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     if bright.any():
         bright = cv2.dilate(bright.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
         weights[bright] = 0.0
-    info = {"ran": False}
-    nr, zr = n0, z0
-    if refine:
-        t = time.perf_counter()
-        factor = max(1, int(math.ceil(math.sqrt(mr.sum() / WORK_PIXELS))))
-        say(f"refining by the shading (grid 1/{factor})")
-        mw, gwx, gwy, Yw, ww, aw = _work_grid(mr, factor, exponent, height_scale, curves, offset,
-                                              grey, weights, amb_grey, (h, g0x, g0y))
-        delta_w, info = refine_height(mw, gwx, gwy, Yw, ww, gain * aw, gain * i_grey, d, settings)
-        info["ran"] = True
-        info["grid_factor"] = factor
-        delta = _upsample(delta_w, factor, mr.shape) * factor  # heights scale with the pixel size
-        delta[~mr] = 0.0
-        dx, dy = INF.height_gradient(delta, mr)
-        k = info["height_scale"]
-        nr = INF.gradient_to_normals(k * g0x + dx, k * g0y + dy, mr)
-        zr = k * z0 + delta
-        cos = np.einsum("ij,ij->i", nr[mr], n0[mr])  # both unit on the mask
-        info["mean_change_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
-        clock["refine"] = time.perf_counter() - t
+    return _Level(d, amb_grey, i_grey, weights, gain)
 
-    t = time.perf_counter()
-    say("dividing the photo by the shading (albedo)")
-    albedo, light_out, albedo_info = _albedo(ir, nr, mr, sr, light, gain)
-    clock["albedo"] = time.perf_counter() - t
 
-    # full-size buffers
-    def place(small, channels):
-        full = np.zeros((H, W) + ((channels,) if channels else ()), np.float32)
-        r0, r1, c0, c1 = box
-        full[r0:r1, c0:c1] = small[pad:pad + r1 - r0, pad:pad + c1 - c0]
-        return full
-
-    rgbn = _trusted_rgbn(place(albedo, 3), place(nr, 3), img, m, sat, encoding or LINEAR_FLOAT)
-    small = S.residue(ir, albedo, nr.astype(np.float32), light_out)  # on the ROI only
-    small[~mr] = 0.0
-    res = place(small, 3)
-    clock["total"] = time.perf_counter() - t0
-    report = {
-        "roi": {"x": box[2], "y": box[0], "width": box[3] - box[2], "height": box[1] - box[0],
-                "mask_pixels": int(m.sum())},
-        "profile": {"name": profile if isinstance(profile, str) else None, "exponent": exponent,
-                    "height_scale": height_scale, "hmax": hmax},
-        "curves": fixed_info,
-        "light_source": source,
-        "lighting": light_out.to_dict(),
-        "albedo_gain": gain,
-        "refinement": {**info, "settings": settings.to_dict()} if refine else {"ran": False},
-        "albedo": albedo_info,
-        "seconds": clock,
-    }
-    return NormalsResult(rgbn=rgbn, lighting=light_out, inflated=place(n0, 3), height=place(zr, 0),
-                         residue=res, report=report)
+def _refine(roi, fit, inflated, n0, exponent, height_scale, curves, settings, say):
+    """The shading refinement on a work grid of bounded size: (normals, height, its report)."""
+    h, z0, g0x, g0y = inflated
+    mr = roi.m
+    factor = max(1, int(math.ceil(math.sqrt(mr.sum() / WORK_PIXELS))))
+    say(f"refining by the shading (grid 1/{factor})")
+    mw, gwx, gwy, Yw, ww, aw = _work_grid(mr, factor, exponent, height_scale, curves, roi.offset,
+                                          roi.grey, fit.weights, fit.amb_grey, (h, g0x, g0y))
+    delta_w, info = refine_height(mw, gwx, gwy, Yw, ww, fit.gain * aw, fit.gain * fit.i_grey, fit.d,
+                                  settings)
+    info["ran"] = True
+    info["grid_factor"] = factor
+    delta = _upsample(delta_w, factor, mr.shape) * factor  # heights scale with the pixel size
+    delta[~mr] = 0.0
+    dx, dy = INF.height_gradient(delta, mr)
+    k = info["height_scale"]
+    nr = INF.gradient_to_normals(k * g0x + dx, k * g0y + dy, mr)
+    zr = k * z0 + delta
+    cos = np.einsum("ij,ij->i", nr[mr], n0[mr])  # both unit on the mask
+    info["mean_change_deg"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+    return nr, zr, info
 
 
 def _trusted_rgbn(albedo, normals, shaded, mask, saturated, encoding):
