@@ -339,8 +339,37 @@ def from_svg(path, *, image_size=None) -> Sketch:
         raise SketchError(["no such SVG file; check the path"], src) from None
     except Exception as exc:  # svgelements raises assorted parser errors
         raise SketchError([f"cannot parse the SVG ({type(exc).__name__}: {exc})"], src) from None
-    elements = list(svg.elements())
-    images = [e for e in elements if isinstance(e, se.Image)]
+    rect, natural = _picture_rect(svg, se, src)
+    size = natural if image_size is None else (float(image_size[0]), float(image_size[1]))
+    sx, sy = size[0] / rect[2], size[1] / rect[3]
+
+    def to_px(p):
+        return np.column_stack([(p[:, 0] - rect[0]) * sx - 0.5, (p[:, 1] - rect[1]) * sy - 0.5])
+
+    curves = _named_curves(_named_shapes(svg, se), se, to_px, max(sx, sy), src)
+    problems = []
+    steps = _steps(curves, problems, src)
+    light = None
+    if "highlight" in curves or "midtone" in curves:
+        light = LightStrokes(
+            [s for s, _ in curves.get("highlight", [])], [s for s, _ in curves.get("midtone", [])]
+        )
+    if problems:
+        raise SketchError(problems, src)
+    sketch = Sketch(steps, light)
+    if not steps and light is None:
+        raise SketchError(
+            ["found no paths named roi, target, highlight… or midtone… (by id or inkscape:label)"], src
+        )
+    shape = (int(round(size[1])), int(round(size[0])))
+    validate(sketch, shape, source=src)
+    return sketch
+
+
+def _picture_rect(svg, se, src):
+    """The picture's rectangle in the drawing (x, y, width, height: the first ``<image>``, else
+    the page) and its natural size in pixels; SketchError when it has no finite area."""
+    images = [e for e in svg.elements() if isinstance(e, se.Image)]
     if images:
         im = images[0]
         m = im.transform
@@ -356,12 +385,11 @@ def from_svg(path, *, image_size=None) -> Sketch:
     if not all(math.isfinite(v) for v in (*rect, *natural)) or rect[2] <= 0 or rect[3] <= 0:
         raise SketchError(["the picture's rectangle (image element or page) has no area, or no finite "
                            "size"], src)
-    size = natural if image_size is None else (float(image_size[0]), float(image_size[1]))
-    sx, sy = size[0] / rect[2], size[1] / rect[3]
+    return rect, natural
 
-    def to_px(p):
-        return np.column_stack([(p[:, 0] - rect[0]) * sx - 0.5, (p[:, 1] - rect[1]) * sy - 0.5])
 
+def _named_shapes(svg, se):
+    """{name: [shape, ...]} of the drawing's named shapes, in document order."""
     found = {}
 
     def walk(group, inherited):
@@ -374,7 +402,12 @@ def from_svg(path, *, image_size=None) -> Sketch:
                 found.setdefault(name, []).append(child)
 
     walk(svg, None)
-    problems = []
+    return found
+
+
+def _named_curves(found, se, to_px, scale, src):
+    """{name: [(points in pixels, closed), ...]}: every named shape flattened (a ``split`` circle:
+    its centre), within one budget of points; SketchError for broken path data."""
     curves = {}
     budget = [SVG_MAX_POINTS]
     for name, elems in found.items():
@@ -392,64 +425,62 @@ def from_svg(path, *, image_size=None) -> Sketch:
                     raise SketchError([f"{name}: the path data (d attribute) of {label!r} is broken "
                                        f"({why}); fix the path in the drawing program"], src)
                 try:
-                    subs.extend(_flatten(e, to_px, max(sx, sy), budget, name))
+                    subs.extend(_flatten(e, to_px, scale, budget, name))
                 except ValueError as exc:
                     raise SketchError([str(exc)], src) from None
         curves[name] = subs
+    return curves
+
+
+def _steps(curves, problems, src):
+    """The one step the curves name (none without roi and target), its problems into ``problems``."""
     steps = []
-    if "roi" in curves or "target" in curves:
-        for name in ("roi", "target"):
-            if len(curves.get(name, [])) != 1:
-                problems.append(
-                    f"{name}: expected one path named {name!r}, found {len(curves.get(name, []))} "
-                    "(sub)paths; label exactly one"
-                )
-        skeletons = []
-        long = [n for n in curves if _SKELETON_RE.match(n) and len(_SKELETON_RE.match(n).group(2))
-                > _MAX_SKELETON_DIGITS]
-        if long:
-            raise SketchError([f"{long[0][:40]}...: a skeleton's number has "
-                               f"{len(_SKELETON_RE.match(long[0]).group(2))} digits (at most "
-                               f"{_MAX_SKELETON_DIGITS}); number the skeletons 1, 2, 3, ..."], src)
-        numbers = sorted({int(_SKELETON_RE.match(n).group(2)) for n in curves if _SKELETON_RE.match(n)})
-        for n in numbers:
-            parts = {}
-            for part in ("source", "target"):
-                subs = curves.get(f"skeleton-{part}-{n}", [])
-                if len(subs) != 1:
-                    problems.append(
-                        f"skeleton-{part}-{n}: expected one path, found {len(subs)}; every skeleton "
-                        "needs exactly one source and one target path"
-                    )
-                else:
-                    parts[part] = subs[0][0]
-            if len(parts) == 2:
-                skeletons.append(Skeleton(parts["source"], parts["target"]))
-        if not problems:
-            target, closed = curves["target"][0]
-            if closed and len(target) > 1 and np.hypot(*(target[0] - target[-1])) > 1e-9:
-                target = np.vstack([target, target[:1]])  # a closed SVG path: its ends coincide
-            split = [p for sub, _ in curves.get("split", []) for p in sub]
-            steps.append(
-                Step(
-                    roi=curves["roi"][0][0],
-                    target=target,
-                    skeletons=skeletons,
-                    split_points=np.array(split, dtype=np.float64).reshape(-1, 2),
-                )
+    if not ("roi" in curves or "target" in curves):
+        return steps
+    for name in ("roi", "target"):
+        if len(curves.get(name, [])) != 1:
+            problems.append(
+                f"{name}: expected one path named {name!r}, found {len(curves.get(name, []))} "
+                "(sub)paths; label exactly one"
             )
-    light = None
-    if "highlight" in curves or "midtone" in curves:
-        light = LightStrokes(
-            [s for s, _ in curves.get("highlight", [])], [s for s, _ in curves.get("midtone", [])]
+    skeletons = _skeletons(curves, problems, src)
+    if not problems:
+        target, closed = curves["target"][0]
+        if closed and len(target) > 1 and np.hypot(*(target[0] - target[-1])) > 1e-9:
+            target = np.vstack([target, target[:1]])  # a closed SVG path: its ends coincide
+        split = [p for sub, _ in curves.get("split", []) for p in sub]
+        steps.append(
+            Step(
+                roi=curves["roi"][0][0],
+                target=target,
+                skeletons=skeletons,
+                split_points=np.array(split, dtype=np.float64).reshape(-1, 2),
+            )
         )
-    if problems:
-        raise SketchError(problems, src)
-    sketch = Sketch(steps, light)
-    if not steps and light is None:
-        raise SketchError(
-            ["found no paths named roi, target, highlight… or midtone… (by id or inkscape:label)"], src
-        )
-    shape = (int(round(size[1])), int(round(size[0])))
-    validate(sketch, shape, source=src)
-    return sketch
+    return steps
+
+
+def _skeletons(curves, problems, src):
+    """The skeletons ``skeleton-source-N`` / ``skeleton-target-N`` in the order of N."""
+    skeletons = []
+    long = [n for n in curves if _SKELETON_RE.match(n) and len(_SKELETON_RE.match(n).group(2))
+            > _MAX_SKELETON_DIGITS]
+    if long:
+        raise SketchError([f"{long[0][:40]}...: a skeleton's number has "
+                           f"{len(_SKELETON_RE.match(long[0]).group(2))} digits (at most "
+                           f"{_MAX_SKELETON_DIGITS}); number the skeletons 1, 2, 3, ..."], src)
+    numbers = sorted({int(_SKELETON_RE.match(n).group(2)) for n in curves if _SKELETON_RE.match(n)})
+    for n in numbers:
+        parts = {}
+        for part in ("source", "target"):
+            subs = curves.get(f"skeleton-{part}-{n}", [])
+            if len(subs) != 1:
+                problems.append(
+                    f"skeleton-{part}-{n}: expected one path, found {len(subs)}; every skeleton "
+                    "needs exactly one source and one target path"
+                )
+            else:
+                parts[part] = subs[0][0]
+        if len(parts) == 2:
+            skeletons.append(Skeleton(parts["source"], parts["target"]))
+    return skeletons
