@@ -363,6 +363,36 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     False: white); unless False, the colour before any lobe (:func:`_colour_start`) may also
     be held from the start (module notes). Returns (a, i, d, k_s, alpha, specular colour,
     light colour)."""
+    starts, a_ls = _joint_starts(mid, hl, nonneg, diag)
+    if not starts:
+        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
+    job = _JointFit(mid, hl, pool, nonneg, robust, specular_color, highlight_weight, group_weights,
+                    starts)
+    # the light's colour before any lobe (see _colour_start): a clearly coloured light is also
+    # held through the fits that choose direction and lobe, which a white light can bend into a
+    # broad white lobe to make up for the colour (DiLiGenT cat 068, pot1 008, 024, 068); of that
+    # and the white path, the estimate that explains the strokes better wins. A white-looking
+    # light takes the white path alone, unchanged
+    early = None if light_color is False else _colour_start(mid, pool, starts[0][1], nonneg, group_weights)
+    held = None if early is None or early["departure"] < _COLOUR_VISIBLE else early["colour"]
+    best = job.white_or_held(None)
+    if best is None:
+        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
+    a, intensity, light_colour = _light_colour(best, nonneg, robust, light_color, diag)
+    if light_colour is not None:
+        best, a, intensity, light_colour = job.refits(best, a, intensity, light_colour, diag["light_color"])
+    if held is not None:
+        best, a, intensity, light_colour = job.held_path(held, (best, a, intensity, light_colour),
+                                                         light_color, diag)
+    if early is not None:
+        diag["light_color"]["early"] = {"colour": early["colour"], "departure": early["departure"],
+                                        "held": held is not None}
+    return _joint_result(best, a, intensity, light_colour, job, diag)
+
+
+def _joint_starts(mid, hl, nonneg, diag):
+    """The joint fit's starting directions (the highlight's cue, the midtones' least squares),
+    and the least squares' ambient (the answer when no start exists)."""
     rho_m, n_m, I_m = mid
     starts = []
     if hl is not None:
@@ -375,42 +405,54 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
     diag["midtone"]["condition"] = cond
     if np.linalg.norm(l_ls) > 0:
         starts.append(("midtone least squares", l_ls / np.linalg.norm(l_ls)))
-    if not starts:
-        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
-    refit = hl is not None and highlight_weight != 1.0
+    return starts, a_ls
 
-    def white_or_held(colour):
+
+class _JointFit:
+    """The fits of :func:`_estimate_joint` on one set of strokes: the data and the options they share."""
+
+    def __init__(self, mid, hl, pool, nonneg, robust, specular_color, highlight_weight, group_weights,
+                 starts):
+        self.mid, self.hl, self.pool = mid, hl, pool
+        self.nonneg, self.robust, self.specular_color = nonneg, robust, specular_color
+        self.highlight_weight, self.group_weights, self.starts = highlight_weight, group_weights, starts
+        # the highlight weighted: its direction is kept for a last fit with every pixel alike
+        self.refit = hl is not None and highlight_weight != 1.0
+
+    def rounds(self, d0, rounds, weighted, **kw):
+        """:func:`_joint_rounds` from direction ``d0``, the highlight weighted or (False) not."""
+        if weighted:
+            kw["highlight_weight"] = self.highlight_weight
+        return _joint_rounds(self.mid, self.hl, self.pool, d0, self.nonneg, self.robust,
+                             self.specular_color, rounds=rounds, group_weights=self.group_weights, **kw)
+
+    def white_or_held(self, colour):
         """The fits that choose direction and lobe, the light's colour held (None: white)."""
         # one round from every start; the best one is refined with its shadows re-selected. The
         # ambient's ceiling enters the last fit only, where the direction is fixed: there it stops the
         # ambient trading against the light; in the direction fits it moved the direction instead
         # (cat 068: 4.2 -> 8.8 degrees)
         best = None
-        for name, d0 in starts:
-            fit = _joint_rounds(mid, hl, pool, d0, nonneg, robust, specular_color, rounds=1,
-                                highlight_weight=highlight_weight, group_weights=group_weights,
-                                cap_ambient=not refit, colour=colour)
+        for name, d0 in self.starts:
+            fit = self.rounds(d0, 1, True, cap_ambient=not self.refit, colour=colour)
             if fit is None:
                 continue
             if best is None or fit["score"] < best["score"]:
                 best = dict(fit, start=name)
         if best is not None:
-            refined = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=2,
-                                    highlight_weight=highlight_weight, group_weights=group_weights,
-                                    cap_ambient=not refit, colour=colour)
+            refined = self.rounds(best["params"][2], 2, True, cap_ambient=not self.refit, colour=colour)
             if refined is not None:
                 best = dict(refined, start=best["start"])
-        if best is not None and refit:
+        if best is not None and self.refit:
             # the weighted fit sets the direction; with it fixed, ambient, intensity and lobe are fitted
             # again with every pixel weighted alike, so that the midtones (not the few highlight pixels)
             # set the ambient and the intensity
-            even = _joint_rounds(mid, hl, pool, best["params"][2], nonneg, robust, specular_color, rounds=1,
-                                 fixed_direction=True, group_weights=group_weights, colour=colour)
+            even = self.rounds(best["params"][2], 1, False, fixed_direction=True, colour=colour)
             if even is not None:
                 best = dict(even, start=best["start"])
         return best
 
-    def refits(best, a, intensity, light_colour, record):
+    def refits(self, best, a, intensity, light_colour, record):
         """A kept colour: direction and lobe fitted again with it held, then the colour again."""
         # the white fit's direction and lobe leaned to make up for the colour: fitted again with
         # it held (as the white ones were, from the white fit's values), then the colour again
@@ -418,20 +460,16 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
             start = best
             init = (a, intensity, best["params"][3], best["params"][4])
             d = best["params"][2]
-            if refit:
-                lean = _joint_rounds(mid, hl, pool, d, nonneg, robust, specular_color, rounds=1,
-                                     highlight_weight=highlight_weight, group_weights=group_weights,
-                                     cap_ambient=False, colour=light_colour, init=init)
+            if self.refit:
+                lean = self.rounds(d, 1, True, cap_ambient=False, colour=light_colour, init=init)
                 if lean is None:
                     break
                 d = lean["params"][2]
                 init = (lean["params"][0], lean["params"][1], lean["params"][3], lean["params"][4])
-            fit = _joint_rounds(mid, hl, pool, d, nonneg, robust, specular_color, rounds=1,
-                                fixed_direction=refit, group_weights=group_weights, colour=light_colour,
-                                init=init)
+            fit = self.rounds(d, 1, False, fixed_direction=self.refit, colour=light_colour, init=init)
             if fit is None:
                 break
-            a2, i2, c2 = _light_colour(fit, nonneg, robust, True, {}, start_colour=light_colour)
+            a2, i2, c2 = _light_colour(fit, self.nonneg, self.robust, True, {}, start_colour=light_colour)
             if c2 is None:
                 break
             moved = float(np.max(np.abs(c2 - light_colour)))
@@ -441,27 +479,17 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                 break
         return best, a, intensity, light_colour
 
-    # the light's colour before any lobe (see _colour_start): a clearly coloured light is also
-    # held through the fits that choose direction and lobe, which a white light can bend into a
-    # broad white lobe to make up for the colour (DiLiGenT cat 068, pot1 008, 024, 068); of that
-    # and the white path, the estimate that explains the strokes better wins. A white-looking
-    # light takes the white path alone, unchanged
-    early = None if light_color is False else _colour_start(mid, pool, starts[0][1], nonneg, group_weights)
-    held = None if early is None or early["departure"] < _COLOUR_VISIBLE else early["colour"]
-    best = white_or_held(None)
-    if best is None:
-        return a_ls, 0.0, np.array([0.0, 0.0, 1.0]), 0.0, 1.0, None, None
-    a, intensity, light_colour = _light_colour(best, nonneg, robust, light_color, diag)
-    if light_colour is not None:
-        best, a, intensity, light_colour = refits(best, a, intensity, light_colour, diag["light_color"])
-    if held is not None:
-        other = white_or_held(held)
+    def held_path(self, held, white, light_color, diag):
+        """The estimate with the early colour ``held`` from the start, where it explains the
+        strokes clearly better than the ``white`` path's (best, a, intensity, light colour)."""
+        best, a, intensity, light_colour = white
+        other = self.white_or_held(held)
         record = {}
         if other is not None:
-            a2, i2, c2 = _light_colour(other, nonneg, robust, light_color, record, start_colour=held)
+            a2, i2, c2 = _light_colour(other, self.nonneg, self.robust, light_color, record, start_colour=held)
             if c2 is not None:
-                other, a2, i2, c2 = refits(other, a2, i2, c2, record["light_color"])
-                scale = float(best["info"].get("f_scale", 1.0)) if robust else 0.0
+                other, a2, i2, c2 = self.refits(other, a2, i2, c2, record["light_color"])
+                scale = float(best["info"].get("f_scale", 1.0)) if self.robust else 0.0
                 mine = _stroke_cost(best, a, intensity, light_colour, scale)
                 theirs = _stroke_cost(other, a2, i2, c2, scale)
                 paths = {"white first": mine, "held from the start": theirs}
@@ -469,13 +497,16 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
                     best, a, intensity, light_colour = other, a2, i2, c2
                     diag["light_color"] = dict(record["light_color"])
                 diag["light_color"]["path_costs"] = paths
-    if early is not None:
-        diag["light_color"]["early"] = {"colour": early["colour"], "departure": early["departure"],
-                                        "held": held is not None}
+        return best, a, intensity, light_colour
+
+
+def _joint_result(best, a, intensity, light_colour, job, diag):
+    """The winning fit's diagnostics, and (a, i, d, k_s, alpha, specular colour, light colour)."""
+    hl, highlight_weight = job.hl, job.highlight_weight
     _, _, d, K, alpha = best["params"]
-    diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in starts],
+    diag["joint"] = dict(best["info"], start=best["start"], starts=[s[0] for s in job.starts],
                          highlight_weight=highlight_weight if hl is not None else None,
-                         refit_with_direction_fixed=bool(refit))
+                         refit_with_direction_fixed=bool(job.refit))
     diag["shadow"] = {"used": best["n_shadow"], "cos_threshold": _SHADOW_COS,
                       "ambient_ceiling": None if best.get("ambient_ceiling") is None
                       else [float(v) if np.isfinite(v) else None for v in best["ambient_ceiling"]]}
@@ -484,7 +515,7 @@ def _estimate_joint(mid, hl, pool, nonneg, robust, specular_color, diag, highlig
         return a, intensity, d, 0.0, 1.0, None, light_colour
     if "cue_direction" in diag["highlight"]:
         diag["highlight"]["cue_angle_deg"] = _angle_deg(diag["highlight"]["cue_direction"], d)
-    if specular_color:
+    if job.specular_color:
         mean = float(np.mean(K))
         return (a, intensity, d, mean / intensity if intensity > 0 else 0.0, alpha,
                 (K / mean if mean > 0 else None), light_colour)
