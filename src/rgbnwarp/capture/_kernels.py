@@ -121,21 +121,10 @@ def robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, a
 
 
 @nb.njit(cache=True)
-def _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, albedo, counts,
-                  resid, p):
-    """Pixel ``p`` of :func:`robust_ps`."""
+def _grey_values(obs, bad, p, g, val, idx, use):
+    """Pixel ``p``'s grey values ``g`` (K,), and the usable ones (``val``, their photos ``idx``,
+    flagged in ``use``); returns (usable count, saturated count, dark count)."""
     K = bad.shape[1]
-    g = np.empty(K)
-    val = np.empty(K)
-    idx = np.empty(K, np.int64)
-    window = np.zeros(K, np.uint8)
-    rank = np.full(K, -1, np.int64)
-    use = np.zeros(K, np.uint8)
-    w = np.zeros(K)
-    A = np.empty((3, 3))
-    rhs = np.empty(3)
-    b = np.empty(3)
-    b2 = np.empty(3)
     nv = 0
     n_sat = 0
     n_dark = 0
@@ -162,56 +151,38 @@ def _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normal
                 use[k] = 1
                 nv += 1
         n_dark = 0
-    counts[p, C_SATURATED] = n_sat
-    ok = nv >= 3
-    start = 0
-    stop = 0
-    if ok:
-        order = np.argsort(val[:nv], kind="mergesort")
-        for r in range(nv):
-            rank[idx[order[r]]] = r
-        # Order statistics: the darkest ranks are (cast or attached) shadow,
-        # the brightest carry highlights and interreflections.
-        start = int(math.ceil(lo * nv))
-        stop = int(math.ceil(hi * nv))
-        if stop > nv:
-            stop = nv
-        if stop - start < min_band:
-            # few photos: widen the band upward, then downward, to min_band ranks
-            stop = min(nv, start + min_band)
-            start = max(0, stop - min_band)
-        for r in range(start, stop):
-            window[idx[order[r]]] = 1
-            w[idx[order[r]]] = 1.0
-        ok = _weighted_fit(g, w, lights, A, rhs, b)
-        if not ok:
-            # the window's lights are (nearly) coplanar: fall back on every usable one
-            for r in range(nv):
-                window[idx[r]] = 1
-                w[idx[r]] = 1.0
-            start = 0
-            stop = nv
-            ok = _weighted_fit(g, w, lights, A, rhs, b)
-        if ok:
-            ok = b[0] * b[0] + b[1] * b[1] + b[2] * b[2] > 0.0
-    if not ok:
-        for i in range(3):
-            normals[p, i] = 0.0
-            albedo[p, i] = 0.0
-        counts[p, C_INLIER] = 0
-        counts[p, C_SHADOW] = n_dark
-        counts[p, C_BRIGHT] = 0
-        resid[p] = np.nan
-        return
-    for it in range(iters):
-        _reweight(g, window, lights, b, cauchy, tau, w)
-        if not _weighted_fit(g, w, lights, A, rhs, b2):
-            break  # too few lit observations left: keep the previous fit
-        if not b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2] > 0.0:
-            break
-        for i in range(3):
-            b[i] = b2[i]
-    _reweight(g, window, lights, b, cauchy, tau, w)
+    return nv, n_sat, n_dark
+
+
+@nb.njit(cache=True)
+def _rank_window(val, idx, nv, lo, hi, min_band, rank, window, w):
+    """Rank the ``nv`` usable values (``rank`` per photo) and put the band of ranks
+    [start, stop) in the window, weight 1; returns (start, stop)."""
+    order = np.argsort(val[:nv], kind="mergesort")
+    for r in range(nv):
+        rank[idx[order[r]]] = r
+    # Order statistics: the darkest ranks are (cast or attached) shadow,
+    # the brightest carry highlights and interreflections.
+    start = int(math.ceil(lo * nv))
+    stop = int(math.ceil(hi * nv))
+    if stop > nv:
+        stop = nv
+    if stop - start < min_band:
+        # few photos: widen the band upward, then downward, to min_band ranks
+        stop = min(nv, start + min_band)
+        start = max(0, stop - min_band)
+    for r in range(start, stop):
+        window[idx[order[r]]] = 1
+        w[idx[order[r]]] = 1.0
+    return start, stop
+
+
+@nb.njit(cache=True)
+def _classify(obs, lights, g, use, window, rank, w, b, start, n_dark, tau, p, normals, albedo,
+              counts, resid):
+    """Pixel ``p``'s outputs from its final fit ``b`` = rho n and weights ``w``: the normal, the
+    weighted colour albedo, each observation's class and the inlier residual."""
+    K = g.shape[0]
     rho = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
     n0 = b[0] / rho
     n1 = b[1] / rho
@@ -263,6 +234,60 @@ def _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normal
     counts[p, C_SHADOW] = n_shadow
     counts[p, C_BRIGHT] = n_bright
     resid[p] = math.sqrt(ss / n_in) / rho if n_in > 0 else np.nan
+
+
+@nb.njit(cache=True)
+def _robust_pixel(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, albedo, counts,
+                  resid, p):
+    """Pixel ``p`` of :func:`robust_ps`."""
+    K = bad.shape[1]
+    g = np.empty(K)
+    val = np.empty(K)
+    idx = np.empty(K, np.int64)
+    window = np.zeros(K, np.uint8)
+    rank = np.full(K, -1, np.int64)
+    use = np.zeros(K, np.uint8)
+    w = np.zeros(K)
+    A = np.empty((3, 3))
+    rhs = np.empty(3)
+    b = np.empty(3)
+    b2 = np.empty(3)
+    nv, n_sat, n_dark = _grey_values(obs, bad, p, g, val, idx, use)
+    counts[p, C_SATURATED] = n_sat
+    ok = nv >= 3
+    start = 0
+    if ok:
+        start, _ = _rank_window(val, idx, nv, lo, hi, min_band, rank, window, w)
+        ok = _weighted_fit(g, w, lights, A, rhs, b)
+        if not ok:
+            # the window's lights are (nearly) coplanar: fall back on every usable one
+            for r in range(nv):
+                window[idx[r]] = 1
+                w[idx[r]] = 1.0
+            start = 0
+            ok = _weighted_fit(g, w, lights, A, rhs, b)
+        if ok:
+            ok = b[0] * b[0] + b[1] * b[1] + b[2] * b[2] > 0.0
+    if not ok:
+        for i in range(3):
+            normals[p, i] = 0.0
+            albedo[p, i] = 0.0
+        counts[p, C_INLIER] = 0
+        counts[p, C_SHADOW] = n_dark
+        counts[p, C_BRIGHT] = 0
+        resid[p] = np.nan
+        return
+    for it in range(iters):
+        _reweight(g, window, lights, b, cauchy, tau, w)
+        if not _weighted_fit(g, w, lights, A, rhs, b2):
+            break  # too few lit observations left: keep the previous fit
+        if not b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2] > 0.0:
+            break
+        for i in range(3):
+            b[i] = b2[i]
+    _reweight(g, window, lights, b, cauchy, tau, w)
+    _classify(obs, lights, g, use, window, rank, w, b, start, n_dark, tau, p, normals, albedo,
+              counts, resid)
 
 
 @nb.njit(cache=True, nogil=True)
