@@ -240,6 +240,32 @@ def _fmt(p):
     return f"({p[0]:.6g}, {p[1]:.6g})"
 
 
+def _check_off_one_line(Y):
+    """FieldError when the (normalised) value samples Y all lie on one line: without gradient
+    constraints the linear part is fixed by the value samples alone."""
+    sv = np.linalg.svd(Y - Y.mean(axis=0), compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        raise FieldError(
+            f"all {Y.shape[0]} value samples lie on one line, so the field's linear part is undetermined; "
+            "add a sample off that line or fixed samples (e.g. the fixed ROI boundary)"
+        )
+
+
+def _constraint_residuals(field, M, K):
+    """The fitted field's misses of its constraints, measured with the evaluation kernel itself:
+    (|F - target| per value and Hermite sample, max |DF| per Hermite sample, their maxima)."""
+    q = np.concatenate([field.points, field.fixed])
+    F = np.empty((q.shape[0], 2))
+    J = np.empty((q.shape[0], 2, 2))
+    _eval_points(q, field._norm, field._vals, field._herm, field._poly, F, J)
+    target = np.concatenate([field.displacements, field.fixed_displacements])
+    vres = np.sqrt(((F - target) ** 2).sum(axis=1))
+    jres = np.abs(J[M:]).reshape(K, 4).max(axis=1) if K else np.zeros(0)
+    max_v = float(vres.max()) if vres.size else 0.0
+    max_j = float(jres.max()) if jres.size else 0.0
+    return vres, jres, max_v, max_j
+
+
 class HBRBFField:
     """A fitted C^1 displacement field F: R^2 -> R^2 (paper section 5.2).
 
@@ -330,14 +356,7 @@ class HBRBFField:
         Y = U[vidx]
         Xn = U[hidx]
         if K == 0:
-            # Without gradient constraints the linear part is fixed by the value
-            # samples alone: they must not all lie on one line.
-            sv = np.linalg.svd(Y - Y.mean(axis=0), compute_uv=False)
-            if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
-                raise FieldError(
-                    f"all {M} value samples lie on one line, so the field's linear part is undetermined; "
-                    "add a sample off that line or fixed samples (e.g. the fixed ROI boundary)"
-                )
+            _check_off_one_line(Y)
 
         closest_pair, offending, sheet_warning = _close_sheets(
             allp, alld, labels, idx, dist[np.ix_(idx, idx)], ddist[np.ix_(idx, idx)], scale)
@@ -352,16 +371,7 @@ class HBRBFField:
         self._norm = np.array([centre[0], centre[1], 1.0 / scale])
         self._vals, self._herm, self._poly = _pack(Y, Xn, coef, M, K)
 
-        # Constraint residuals measured with the evaluation kernel itself.
-        q = np.concatenate([self.points, self.fixed])
-        F = np.empty((q.shape[0], 2))
-        J = np.empty((q.shape[0], 2, 2))
-        _eval_points(q, self._norm, self._vals, self._herm, self._poly, F, J)
-        target = np.concatenate([self.displacements, self.fixed_displacements])
-        vres = np.sqrt(((F - target) ** 2).sum(axis=1))
-        jres = np.abs(J[M:]).reshape(K, 4).max(axis=1) if K else np.zeros(0)
-        max_v = float(vres.max()) if vres.size else 0.0
-        max_j = float(jres.max()) if jres.size else 0.0
+        vres, jres, max_v, max_j = _constraint_residuals(self, M, K)
         if not (max_v <= RESIDUAL_MAX and max_j <= RESIDUAL_MAX):
             raise FieldError(
                 f"the field's linear system is ill-conditioned: the fitted field misses its constraints by "
@@ -558,6 +568,13 @@ class HBRBFField:
             Hs = self._hessian_grid_exact(x0, y0, 1, H, W) if hessian else None
             return GridField(F, J, 1, (x0, y0), 0.0, 0.0, Hs, 0.0)
 
+        F, J, Hs = self._upsampled(x0, y0, step, H, W, jacobian, hessian)
+        ef, ej, eh = self._check_and_refine(F, J, Hs, x0, y0, step, tol)
+        return GridField(F, J, step, (x0, y0), ef, ej, Hs, eh)
+
+    def _upsampled(self, x0, y0, step, H, W, jacobian, hessian):
+        """F, J (and the Hessian, or None) of the window: exact on the lattice with one ring of
+        nodes outside, Catmull–Rom upsampled to every pixel."""
         Hl = (H - 1) // step + 4
         Wl = (W - 1) // step + 4
         GF, GJ = self._grid_exact(x0 - step, y0 - step, step, Hl, Wl)
@@ -580,7 +597,14 @@ class HBRBFField:
             _parallel.run(_kernels.cubic_upsample, GH.reshape(Hl, Wl, 6), w, w, Hs.reshape(H, W, 6),
                           chunk=_parallel.BLOCKS)
             del GH
+        return F, J, Hs
 
+    def _check_and_refine(self, F, J, Hs, x0, y0, step, tol):
+        """Measure the upsampled window against the exact field (cell centres and a pixel sample)
+        and, with ``tol``, evaluate exactly every pixel of the cells that miss it (and their
+        neighbours), in place; returns the largest remaining errors of F, J and the Hessian."""
+        H, W = F.shape[:2]
+        hessian = Hs is not None
         # Cell-centre check. The cubic's error concentrates near the samples
         # (the field is only C^1 at Hermite samples, C^2 at value samples), so
         # every cell within NEAR_PX of a sample is checked at its centre pixel,
@@ -628,8 +652,7 @@ class HBRBFField:
                     Hs[rr, rc] = Hx[: rr.size]
                     eh[done] = 0.0
                     eh = np.concatenate([eh, np.abs(Hs[gr, gc] - Hx[rr.size :]).reshape(-1, 6).max(axis=1)])
-        return GridField(F, J, step, (x0, y0), float(ef.max()), float(ej.max()), Hs,
-                         float(eh.max()) if hessian else 0.0)
+        return float(ef.max()), float(ej.max()), float(eh.max()) if hessian else 0.0
 
     def _eval_pixels(self, rows, cols, x0, y0):
         """Exact F (n, 2), J (n, 2, 2) at window pixels (rows, cols); no validation."""
