@@ -539,7 +539,7 @@ def unshadow_split(split, visibility, normals=None, gain=None):
 
 
 def horizon_visibility(z, mask, direction, beta):
-    """Twin of ``_kernels.horizon_visibility_kernel``: every pixel marched at once, t = 1, 2, ...
+    """Twin of ``_shadow_kernels.horizon_visibility_kernel``: every pixel marched at once, t = 1, 2, ...
     px toward the light, the steepest occluder with four known corners kept."""
     H, W = z.shape
     d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
@@ -576,7 +576,7 @@ def horizon_visibility(z, mask, direction, beta):
 
 
 def pcg(M, b, x, iterations):
-    """Twin of ``_kernels.pcg_csr_kernel``: Jacobi-preconditioned CG, a fixed number of steps."""
+    """Twin of ``_shadow_kernels.pcg_csr_kernel``: Jacobi-preconditioned CG, a fixed number of steps."""
     inv = 1.0 / M.diagonal()
     x = np.array(x, np.float64)
     r = b - M @ x
@@ -598,7 +598,7 @@ def pcg(M, b, x, iterations):
 
 
 def height_least_squares(n, m, max_slope):
-    """Twin of ``_kernels.mg_pcg_kernel`` (through ``shadows.integrate_multigrid``): the heights
+    """Twin of ``_shadow_kernels.mg_pcg_kernel`` (through ``shadows.integrate_multigrid``): the heights
     whose 4-neighbour differences inside ``m`` best match the mean slope of each pair, by a dense
     least-squares solve (SciPy's lsqr on the edge equations), mean 0 over each 4-connected part."""
     import scipy.ndimage as ndi
@@ -634,7 +634,7 @@ def height_least_squares(n, m, max_slope):
 
 
 def block_normals(n, m, factor):
-    """Twin of ``_kernels.block_normals_kernel``: block means of the masked normals (the far
+    """Twin of ``_shadow_kernels.block_normals_kernel``: block means of the masked normals (the far
     edges padded with unknown pixels), renormalised, kept where half the block is known and
     the mean is not ~0."""
     H, W = m.shape
@@ -653,7 +653,7 @@ def block_normals(n, m, factor):
 
 
 def coarse_laplacian_weights(wx, wy, ground, factor=2):
-    """Twin of ``_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
+    """Twin of ``_shadow_kernels.mg_levels_kernel``'s coarse level: the Galerkin operator P^T L P of
     the graph Laplacian with right/below edge weights ``wx``, ``wy`` (h, w) and weights to a
     fixed 0 ``ground`` under the factor x factor aggregation P, read back as its coarse
     right/below edge weights, diagonal and ground (row sums)."""

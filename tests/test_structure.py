@@ -1,5 +1,5 @@
 """The package's layout (benchmarks/structure.py): no import cycle, counting the imports made
-inside functions, and no module over 900 lines."""
+inside functions, no module over 900 lines and no function over 120."""
 import sys
 from pathlib import Path
 
@@ -19,8 +19,6 @@ def test_the_package_has_no_import_cycle():
 #: Modules still over 900 lines, each with what keeps it so. A module that grows past 900 fails
 #: here; one listed that shrank below fails too (take it off the list).
 OVER_900 = {
-    "rgbnwarp.light._kernels": "the light stage's compiled kernels, named module by module in the "
-                               "compile plans (_shared/kernel_plans.py): cutting it moves their cache",
     "rgbnwarp.apps.server.session": "one class, EditorSession (over 800 lines of methods): cutting a "
                                     "class is not a move of whole definitions",
 }
@@ -30,6 +28,24 @@ def test_no_module_is_over_900_lines():
     big = {k: n for k, n in M["sizes"].items() if n > 900}
     assert set(big) <= set(OVER_900), {k: n for k, n in big.items() if k not in OVER_900}
     assert set(OVER_900) <= set(big), f"no longer over 900 lines: {set(OVER_900) - set(big)}"
+
+
+#: Functions still over 120 lines, each with what keeps it so (the house rule is 120). One that
+#: grows past 120 fails here; one listed that shrank to 120 or less fails too (take it off).
+OVER_120 = {
+    "rgbnwarp.apps.server.app.create_app": "the server's routes, one closure each (apps/server/ "
+                                           "is another issue's work)",
+    "rgbnwarp.constraints._feet.blend_feet": "L's feet (another issue's work in constraints/_feet.py)",
+    "rgbnwarp.io.result.save_result": "the file writer (io/ is another issue's work)",
+    "rgbnwarp.apps.server.coefficients.plan": "the editor's GPU plan (apps/server/ is another "
+                                              "issue's work)",
+}
+
+
+def test_no_function_is_over_120_lines():
+    long = {name: n for n, name, _, _ in M["functions"] if n > 120}
+    assert set(long) <= set(OVER_120), {k: n for k, n in long.items() if k not in OVER_120}
+    assert set(OVER_120) <= set(long), f"no longer over 120 lines: {set(OVER_120) - set(long)}"
 
 
 def test_the_measure_sees_a_cycle_and_an_import_inside_a_function(tmp_path):

@@ -206,6 +206,7 @@ def test_every_kernel_module_has_a_stage_name_for_the_note():
     import rgbnwarp
 
     modules = [m.name for m in pkgutil.walk_packages(rgbnwarp.__path__, "rgbnwarp.")
-               if m.name.rsplit(".", 1)[-1] in ("_kernels", "_codec")]
+               if m.name.rsplit(".", 1)[-1].endswith("_kernels") or m.name.endswith("._codec")]
     assert "rgbnwarp.compose._kernels" in modules
+    assert "rgbnwarp.light._shadow_kernels" in modules
     assert [m for m in modules if m not in _compiling._STAGES] == []

@@ -11,7 +11,7 @@ import pytest
 from rgbnwarp import light as SH
 from rgbnwarp.io.image import RGBNImage
 from rgbnwarp.errors import InputError
-from rgbnwarp.light import Lighting, _kernels as K
+from rgbnwarp.light import Lighting, _shadow_kernels as K
 from rgbnwarp.light.shadows import LIGHT_RADIUS_DEG
 from rgbnwarp.warp.run import warp
 from rgbnwarp.sketch import LightStrokes, Sketch

@@ -30,6 +30,7 @@ _STAGES = {
     "rgbnwarp.field._kernels": "field",
     "rgbnwarp.transport._kernels": "transport",
     "rgbnwarp.light._kernels": "light",
+    "rgbnwarp.light._shadow_kernels": "light",
     "rgbnwarp.capture._kernels": "photometric-stereo",
     "rgbnwarp.normals._kernels": "normal-map",
     "rgbnwarp.constraints._kernels": "curve",

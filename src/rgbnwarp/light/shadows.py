@@ -8,7 +8,7 @@ Both need to know what the surface hides from a light::
     height_from_normals(n, mask)          least-squares integration of the normals' slopes
                                           (Neumann: the silhouette is free), on a work grid
                                           of at most WORK_PIXELS box pixels
-      -> visibility(n, mask, d, height=)  horizon march toward the light (_kernels.py):
+      -> visibility(n, mask, d, height=)  horizon march toward the light (_shadow_kernels.py):
                                           the visible share of a small light disc, (H, W)
 
 Conventions (README, "Conventions"): arrays ``[row, col]``; normals and light directions in the
@@ -31,7 +31,7 @@ from .._shared import parallel as _parallel
 from .._shared.box import mask_box
 from .._shared.recent import Recent
 from ..errors import InputError
-from . import _kernels
+from . import _shadow_kernels
 
 __all__ = ["height_from_normals", "visibility", "WORK_PIXELS", "MAX_SLOPE", "LIGHT_RADIUS_DEG"]
 
@@ -70,7 +70,7 @@ def _box(mask):
 def _work_grid(normals, mask, work_pixels=None, compiled=False):
     """Normals and mask on the box, downsampled by an integer factor to <= ``work_pixels``
     (default :data:`WORK_PIXELS`); ``compiled``: the downsampling in one compiled pass
-    (``_kernels.block_normals_kernel``: the same block means up to rounding)."""
+    (``_shadow_kernels.block_normals_kernel``: the same block means up to rounding)."""
     work_pixels = WORK_PIXELS if work_pixels is None else work_pixels
     box = _box(mask)
     m = mask[box]
@@ -81,7 +81,7 @@ def _work_grid(normals, mask, work_pixels=None, compiled=False):
         raw = normals[box]
         if raw.dtype not in (np.float32, np.float64):
             raw = raw.astype(np.float64)
-        _kernels.block_normals_kernel(raw, np.ascontiguousarray(m), factor, n, small)
+        _shadow_kernels.block_normals_kernel(raw, np.ascontiguousarray(m), factor, n, small)
         return n, small, box, factor
     n = np.asarray(normals[box], np.float64) * m[..., None]
     n, m = _downsample(n, m, factor)
@@ -166,7 +166,7 @@ def _pcg(M, b, x, iterations):
     M = sp.csr_matrix(M)
     x = np.array(x, np.float64)
     scratch = [np.empty_like(x) for _ in range(4)]
-    _kernels.pcg_csr_kernel(M.indptr.astype(np.int64), M.indices.astype(np.int64), M.data.astype(np.float64),
+    _shadow_kernels.pcg_csr_kernel(M.indptr.astype(np.int64), M.indices.astype(np.int64), M.data.astype(np.float64),
                             np.ascontiguousarray(b, np.float64), x, int(iterations), *scratch)
     return x
 
@@ -263,7 +263,7 @@ def _march(z, m, direction):
     z = np.ascontiguousarray(z, np.float64)
     if not z.flags.writeable:  # one specialisation: the kernel is compiled for writable arrays
         z = z.copy()
-    _parallel.run(_kernels.horizon_visibility_kernel, z, np.ascontiguousarray(m).view(np.uint8), zmax,
+    _parallel.run(_shadow_kernels.horizon_visibility_kernel, z, np.ascontiguousarray(m).view(np.uint8), zmax,
                   ux, uy, math.tan(elev), elev, math.radians(LIGHT_RADIUS_DEG), out)
     return out
 
@@ -350,7 +350,7 @@ MG_FALLBACK = 1e3
 
 def solve_grid_laplacian(wx, wy, ground, rhs, *, tol=MG_TOL):
     """Solve ``L z = rhs`` for a weighted graph Laplacian on a pixel grid by CG preconditioned
-    with a multigrid V-cycle (``_kernels.mg_pcg_kernel``), from z = 0.
+    with a multigrid V-cycle (``_shadow_kernels.mg_pcg_kernel``), from z = 0.
 
     Parameters
     ----------
@@ -388,10 +388,10 @@ def solve_grid_laplacian(wx, wy, ground, rhs, *, tol=MG_TOL):
         flat_g[level0] = np.asarray(ground, np.float64).ravel()
     flat_rhs[level0] = np.asarray(rhs, np.float64).ravel()
     dg, inv = np.zeros(total), np.zeros(total)
-    _kernels.mg_levels_kernel(shapes, off, flat_wx, flat_wy, flat_g, dg, inv)
+    _shadow_kernels.mg_levels_kernel(shapes, off, flat_wx, flat_wy, flat_g, dg, inv)
     z = np.zeros(total)
     scratch = [np.zeros(total) for _ in range(6)]  # finite everywhere: the pads are read
-    it = _kernels.mg_pcg_kernel(shapes, off, flat_wx, flat_wy, dg, inv, flat_rhs, z, float(tol),
+    it = _shadow_kernels.mg_pcg_kernel(shapes, off, flat_wx, flat_wy, dg, inv, flat_rhs, z, float(tol),
                                 MG_MAX_ITER, MG_SWEEPS, MG_COARSE_SWEEPS, MG_BOOST, *scratch)
     return z[level0].reshape(h, w), int(it)
 
@@ -428,7 +428,7 @@ def integrate_multigrid(n, m, *, tol=MG_TOL):
     """The least-squares height of :func:`_integrate` (the same normal equations: every pair of
     4-neighbours inside ``m`` asks ``z_q - z_p`` = their mean slope, free boundary, mean 0 over
     each 4-connected part), solved by CG preconditioned with a multigrid V-cycle (compiled,
-    ``_kernels.mg_pcg_kernel``) to a relative residual ``tol`` instead of a sparse
+    ``_shadow_kernels.mg_pcg_kernel``) to a relative residual ``tol`` instead of a sparse
     factorisation: O(pixels) per step and a few tens of steps.
 
     Parameters
