@@ -202,9 +202,7 @@ class _WarpState:
 
         if self.split is not None:
             return self.split
-        fld, win, gstep, origin, tile, region, tol, hessian = self.split_recipe
-        split = first_step_split(fld, win, gstep, origin, tile, region, state=self, tol=tol,
-                                 hessian=hessian)
+        split = first_step_split(self.split_recipe, self)
         split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
         bx, by = self.origin
         for rows, cols, values in self.split_patches:  # the band blended over the object

@@ -155,7 +155,7 @@ def _ready_state(ctx, need):
 def _transport_tiled(ctx):
     """The tiled strategy: field, transport and relighting one tile at a time, the same bits
     (:mod:`rgbnwarp.warp`); the field never exists for the whole window."""
-    from .tiled import step_tiled
+    from .tiled import SplitRecipe, step_tiled
 
     geo, state, opt = ctx.geo, ctx.state, ctx.opt
     win = geo.win
@@ -163,8 +163,9 @@ def _transport_tiled(ctx):
                                     f"{win[1]}x{win[0]} px in tiles of {opt.tile} px (step {geo.gstep})")
     outside, min_det, n_folded, err_f, err_j = step_tiled(ctx)
     if ctx.relit and state.split is None:  # how to make the split when it is read
-        state.split_recipe = (geo.fld, win, geo.gstep, ctx.origin, opt.tile, geo.region.copy(),
-                              opt.field_tol, False)  # (Λ's window, not the picture's mask)
+        # (Λ's window, not the picture's mask)
+        state.split_recipe = SplitRecipe(geo.fld, win, geo.gstep, ctx.origin, opt.tile,
+                                         geo.region.copy(), opt.field_tol, False)
     return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
                        ctx.prev_is_color and not ctx.relit, _depth_report(ctx.height))
 

@@ -5,10 +5,12 @@ first step's split of the photo.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+
 import numpy as np
 
 
-__all__ = ['step_tiled', 'first_step_split']
+__all__ = ['step_tiled', 'first_step_split', 'SplitRecipe']
 
 
 def step_tiled(ctx):
@@ -65,6 +67,7 @@ class _TiledPass:
 
     def __init__(self, ctx):
         geo = ctx.geo
+        self.ctx = ctx
         self.state, self.layer, self.relit = ctx.state, geo.layer, ctx.relit
         self.prev_is_color, self.lighting = ctx.prev_is_color, ctx.lighting
         self.height = ctx.height if ctx.relit else None
@@ -107,9 +110,7 @@ class _TiledPass:
             self.known_f = None  # the box grew: the arrays are new
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
-            band_layer(state, self.layer, F, J, t_origin, relit=self.relit,
-                       prev_is_color=self.prev_is_color, lighting=self.lighting, window=(r0, c0),
-                       height=self.height)
+            band_layer(self.ctx, F, J, t_origin, window=(r0, c0))
         if self.relit:
             out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
                                               prev_is_color=self.prev_is_color,
@@ -257,8 +258,7 @@ def band_take(state, layer, held, relit, split=None):
         _put_rows(state.split if n == "split" else getattr(buf, n), flat, v)
 
 
-def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, window=(0, 0),
-               height=None):
+def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     """The warped values of the soft band beyond L (:class:`rgbnwarp.compose.OutlineLayer`)
     over one tile of :func:`step_tiled`, the state left as it was.
 
@@ -272,16 +272,15 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
 
     Parameters
     ----------
-    state : the pipeline's warp state, holding the box the band reads (``state.ensure``).
-    layer : OutlineLayer
+    ctx : rgbnwarp.warp.step.StepContext
+        The step: its state, holding the box the band reads (``state.ensure``), the layer
+        (``ctx.geo.layer``, an OutlineLayer), relit or colour only (``relit``,
+        ``prev_is_color``, ``lighting``) and the scale depth model's relief (``height``, as
+        Λ's transport has it: :func:`rgbnwarp.transport.warp_relit_step`).
     F, J : (h, w, 2) and (h, w, 2, 2) float arrays
         The field and its Jacobian over the tile at ``origin``.
     window : (r0, c0)
         The tile's offset in the layer's (field window's) frame.
-    height : optional
-        The scale depth model, as Λ's transport has it
-        (:func:`rgbnwarp.transport.warp_relit_step`): the
-        step's relief.
 
     The residue split the band reads is the original's made from the inputs (the first
     step; earlier tiles have written theirs) or the state's (later steps: written once every
@@ -290,6 +289,8 @@ def band_layer(state, layer, F, J, origin, *, relit, prev_is_color, lighting, wi
     """
     from .. import transport as D
 
+    state, layer, relit, lighting = ctx.state, ctx.geo.layer, ctx.relit, ctx.lighting
+    prev_is_color, height = ctx.prev_is_color, ctx.height if ctx.relit else None
     r0, c0 = window
     h, w = F.shape[:2]
     band = np.ascontiguousarray(layer.band[r0:r0 + h, c0:c0 + w])
@@ -376,9 +377,25 @@ def _relight_block(buf, split, region, ys, xs, lighting):
         buf.result[ys, xs] = out
 
 
-def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=None, hessian=False):
+@dataclass(frozen=True)
+class SplitRecipe:
+    """How :func:`first_step_split` makes again the residue split of a one-step tiled warp
+    (``_WarpState.split_recipe``): the step's field, Λ's window and the tiling it was run with."""
+
+    fld: object  # field.HBRBFField
+    window: tuple  # (h, w) of Λ's window
+    gstep: int  # the field's lattice step
+    origin: tuple  # (x0, y0) of the window
+    tile: int
+    region: np.ndarray  # (h, w) Λ in the window (a copy)
+    tol: float | None = None  # the field's refinement tolerance
+    hessian: bool = False  # the second derivatives were evaluated (they refine cells too)
+
+
+def first_step_split(recipe, state):
     """The residue split after a first step streamed by :func:`step_tiled` over a state
-    that holds none: the original's over ``state.box``, Λ's pixels transported.
+    that holds none: the original's over ``state.box``, Λ's pixels transported, as ``recipe``
+    (a :class:`SplitRecipe`) says.
 
     The field is evaluated again tile by tile (the same bits: ``hessian`` as the step had it,
     since the second derivatives' tolerance refines cells too), so the split of a one-step
@@ -392,13 +409,13 @@ def first_step_split(fld, window, gstep, origin, tile, region, *, state, tol=Non
     from .. import transport as D
     from ..field import tiling
 
-    h, w = int(window[0]), int(window[1])
-    x0, y0 = int(origin[0]), int(origin[1])
-    region = np.asarray(region, dtype=bool)
+    h, w = int(recipe.window[0]), int(recipe.window[1])
+    x0, y0 = int(recipe.origin[0]), int(recipe.origin[1])
+    region = np.asarray(recipe.region, dtype=bool)
     split, _ = state.original_split(state.box)
-    kw = {} if tol is None else {"tol": tol}
+    kw = {} if recipe.tol is None else {"tol": recipe.tol}
     for (r0, r1, c0, c1), grid in tiling.iter_tiles(
-            fld, (h, w), gstep, origin=(x0, y0), tile=tile, hessian=hessian,
+            recipe.fld, (h, w), recipe.gstep, origin=(x0, y0), tile=recipe.tile, hessian=recipe.hessian,
             skip=lambda r0, r1, c0, c1: not region[r0:r1, c0:c1].any(), **kw):  # as step_tiled
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
