@@ -120,7 +120,9 @@ def robust_ps(obs, bad, lights, lo, hi, min_band, cauchy, tau, iters, normals, a
                       counts, resid, np.int64(p))
 
 
-@nb.njit(cache=True)
+# The steps of _robust_pixel are inlined into it (inline="always"), so that a first run
+# compiles one function, as before the split (benchmarks/README.md, arch3).
+@nb.njit(cache=True, inline="always")
 def _grey_values(obs, bad, p, g, val, idx, use):
     """Pixel ``p``'s grey values ``g`` (K,), and the usable ones (``val``, their photos ``idx``,
     flagged in ``use``); returns (usable count, saturated count, dark count)."""
@@ -154,7 +156,7 @@ def _grey_values(obs, bad, p, g, val, idx, use):
     return nv, n_sat, n_dark
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _rank_window(val, idx, nv, lo, hi, min_band, rank, window, w):
     """Rank the ``nv`` usable values (``rank`` per photo) and put the band of ranks
     [start, stop) in the window, weight 1; returns (start, stop)."""
@@ -177,7 +179,7 @@ def _rank_window(val, idx, nv, lo, hi, min_band, rank, window, w):
     return start, stop
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _classify(obs, lights, g, use, window, rank, w, b, start, n_dark, tau, p, normals, albedo,
               counts, resid):
     """Pixel ``p``'s outputs from its final fit ``b`` = rho n and weights ``w``: the normal, the

@@ -239,7 +239,9 @@ def _robust_cost(r, fscale):
     return cost
 
 
-@nb.njit(cache=True, fastmath=False)
+# The steps of joint_lm_kernel are inlined into it (inline="always"): as separate functions
+# each took its own compile, about a second more on a first run (benchmarks/README.md, arch3).
+@nb.njit(cache=True, fastmath=False, inline="always")
 def _loss_weights(r, J, fscale, gr, Js):
     """gr = the loss's gradient weight times r, Js = J scaled by the square root of its
     curvature weight, row by row (plain least squares: r and J themselves)."""
@@ -258,7 +260,7 @@ def _loss_weights(r, J, fscale, gr, Js):
             Js[row, k] = sh * J[row, k]
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, inline="always")
 def _free_variables(x, lo, hi, g, free):
     """Mark in ``free`` the variables neither fixed (lo = hi) nor held at a bound by the
     gradient; returns the largest |g| over them."""
@@ -273,7 +275,7 @@ def _free_variables(x, lo, hi, g, free):
     return gmax
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, inline="always")
 def _damped_step(H, g, free, lam, A, b, step):
     """Solve (H + lam diag(H)) step = -g on the free variables by Cholesky (A, b scratch; the
     fixed ones get step 0); False when the matrix is not positive definite."""
@@ -312,7 +314,7 @@ def _damped_step(H, g, free, lam, A, b, step):
     return True
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, inline="always")
 def _trial_point(x, step, free, lo, hi, tol, xn):
     """xn = x + step on the free variables, clipped to the bounds; True when no variable
     moves by more than tol relative to itself."""
