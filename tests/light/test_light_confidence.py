@@ -306,7 +306,7 @@ def test_the_cli_prints_the_warning_that_names_the_stroke(cli_files, capsys):
 def test_the_editor_lists_the_warning_as_a_problem(tmp_path):
     import cv2
 
-    sys.path.insert(0, str(REPO / "tests"))
+    sys.path.insert(0, str(REPO / "tests" / "apps"))  # (a test module, not a package)
     from test_server import H, TOKEN, lit_sketch, sphere_rgbn
 
     from rgbnwarp.apps.server import EditorSession, create_app

@@ -4,7 +4,8 @@
 module: an import stays inside a function only where it is a fallback (try/except) or
 where moving it up would make a start-up load a third-party package it does not load now
 (``rgbnwarp --version``, each command's ``--help``, ``rgbnwarp sketch check``, ``import
-rgbnwarp``; measured in fresh interpreters). ``<computed>`` is an ``importlib`` load by
+rgbnwarp``; measured in fresh interpreters by tools/hoist_imports.py, which moves the
+others and writes this table). ``<computed>`` is an ``importlib`` load by
 name. ``benchmarks/structure.py --check`` (and tests/test_structure.py) fail on an inner
 import this table does not list, and on an entry no import matches.
 """
@@ -36,12 +37,12 @@ DEFERRED = {
         'rgbnwarp._shared.compiling': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.apps.animate': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, distributed, dask, imageio, PIL, llvmlite',
         'rgbnwarp.apps.batch': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, distributed, dask, tqdm, llvmlite',
-        'rgbnwarp.apps.demo': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not rgbnwarp.apps.demo',
+        'rgbnwarp.apps.demo': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.apps.server': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, fastapi, llvmlite',
         'rgbnwarp.capture': 'the name owned_files means different things in different functions of rgbnwarp.apps.cli_commands',
-        'rgbnwarp.constraints': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not scipy',
-        'rgbnwarp.display.overlay': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not rgbnwarp.display, rgbnwarp.display.overlay, rgbnwarp.display.pictures',
-        'rgbnwarp.io.openraster': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not rgbnwarp.io.openraster',
+        'rgbnwarp.constraints': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
+        'rgbnwarp.display.overlay': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
+        'rgbnwarp.io.openraster': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.io.result': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.light': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.normals': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite; the name owned_files means different things in different functions of rgbnwarp.apps.cli_commands',
@@ -51,7 +52,7 @@ DEFERRED = {
     },
     'rgbnwarp.apps.cli_options': {
         'rgbnwarp._shared.jsonsafe': '`rgbnwarp --version` loads rgbnwarp.apps.cli_options, and not rgbnwarp._shared.jsonsafe',
-        'rgbnwarp.constraints': '`rgbnwarp --version` loads rgbnwarp.apps.cli_options, and not scipy',
+        'rgbnwarp.constraints': '`rgbnwarp --version` loads rgbnwarp.apps.cli_options, and not numba, scipy, llvmlite',
         'rgbnwarp.field': '`rgbnwarp --version` loads rgbnwarp.apps.cli_options, and not numba, scipy, llvmlite',
         'rgbnwarp.warp': '`rgbnwarp --version` loads rgbnwarp.apps.cli_options, and not numba, scipy, llvmlite',
     },
@@ -61,6 +62,9 @@ DEFERRED = {
     'rgbnwarp.constraints.build': {
         'rgbnwarp.constraints._kernels': '`rgbnwarp warp --help` loads rgbnwarp.constraints.build, and not rgbnwarp.constraints._kernels',
     },
+    'rgbnwarp.field._kernels': {
+        'llvmlite': 'guarded by try/except (a fallback when it fails)',
+    },
     'rgbnwarp.io.colour': {
         'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.colour, and not numba, scipy, llvmlite',
     },
@@ -68,9 +72,29 @@ DEFERRED = {
         'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.image, and not numba, scipy, llvmlite',
     },
     'rgbnwarp.io.inputs': {
-        'rgbnwarp.io.openraster': '`rgbnwarp --version` loads rgbnwarp.io.inputs, and not rgbnwarp.io.openraster',
+        'rgbnwarp.io.openraster': '`rgbnwarp --version` loads rgbnwarp.io.inputs, and not numba, scipy, llvmlite',
     },
     'rgbnwarp.io.maps': {
         'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.maps, and not numba, scipy, llvmlite',
+    },
+    'rgbnwarp.light._fits': {
+        'scipy.optimize': '`rgbnwarp warp --help` loads rgbnwarp.light._fits, and not _decimal, _moduleTNC, decimal ...',
+    },
+    'rgbnwarp.sketch._svg': {
+        'svgelements': '`rgbnwarp warp --help` loads rgbnwarp.sketch._svg, and not svgelements',
+        'xml.etree.ElementTree': '`rgbnwarp warp --help` loads rgbnwarp.sketch._svg, and not xml.etree.ElementTree',
+    },
+    'rgbnwarp.warp.memory': {
+        'resource': 'guarded by try/except (a fallback when it fails)',
+    },
+    'rgbnwarp.warp.run': {
+        'scipy.ndimage': '`rgbnwarp warp --help` loads rgbnwarp.warp.run, and not _ni_label, scipy._lib.doccer, scipy.ndimage ...',
+    },
+    'rgbnwarp.warp.step': {
+        'rgbnwarp.compose.object_band': '`rgbnwarp warp --help` loads rgbnwarp.warp.step, and not rgbnwarp.compose.object_band',
+    },
+    'rgbnwarp.warp.tiled': {
+        'rgbnwarp.compose.object_band': '`rgbnwarp warp --help` loads rgbnwarp.warp.tiled, and not rgbnwarp.compose.object_band',
+        'rgbnwarp.field.tiling': '`rgbnwarp warp --help` loads rgbnwarp.warp.tiled, and not dask',
     },
 }

@@ -49,6 +49,9 @@ from .estimate import RobustOptions, check_lights, estimate_ls, estimate_robust,
 from .inputs import (DEFAULT_MEMORY_LIMIT, CaptureInputs, decode_photo, read_light_rows,
                      read_manifest, read_stack, resolve_inputs)
 from .sphere import SphereCalibrator, SphereCircle, circle_from_mask, sphere_light
+import cv2
+from .inputs import _check_rows
+from ..io.inputs import output_names, owned_names
 
 __all__ = ["photometric_stereo", "Capture", "capture_files", "write_capture", "RobustOptions",
            "resolve_inputs", "read_light_rows", "read_manifest", "CaptureInputs", "SphereCircle",
@@ -119,7 +122,6 @@ def _rows(name, value, count, labels):
     if len(arr) != count:
         raise InputError(f"{name} has {len(arr)} rows but there are {count} photos; give one row "
                          "per photo, in the same order")
-    from .inputs import _check_rows
 
     return _check_rows(arr, labels, "directions" if name == "lights" else "intensities")
 
@@ -460,8 +462,6 @@ PREVIEW_RESIDUAL_TOP = 0.1
 def _preview(cap, scale):
     """shaded | albedo | normals | residual (0 black .. PREVIEW_RESIDUAL_TOP of the albedo
     white-hot), 8-bit display values in [0, 1]."""
-    import cv2
-
     rgbn = cap.rgbn
     m = rgbn.mask
     shaded = buffers.linear_to_srgb(np.clip(rgbn.shaded, 0, 1))
@@ -485,8 +485,6 @@ def _preview(cap, scale):
 def owned_files(names="rgbnwarp", stem=None):
     """Every name a capture with these file names may leave in its folder (:data:`OWNED_FILES`
     and the engine-style names of :func:`rgbnwarp.io.inputs.output_names`)."""
-    from ..io.inputs import owned_names
-
     return owned_names(OWNED_FILES, names, stem)
 
 
@@ -526,8 +524,6 @@ def write_capture(cap, out, *, float_arrays=False, albedo_scale="auto", progress
     command reads by default), ``normals.png`` stores ``(n + 1) / 2`` in 16 bits,
     ``mask.png`` 0/255.
     """
-    from ..io.inputs import output_names
-
     out = Path(out)
     buffers.colour._check_normals_y(normals_y)
     n = output_names(names, stem)

@@ -42,6 +42,9 @@ import numpy as np
 from .. import io as buffers
 from ..errors import ImageFileError, InputError, RGBNWarpWarning
 from . import _kernels
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from .._shared.jsonsafe import JSONTextError, loads, read_text
 
 __all__ = ["CaptureInputs", "resolve_inputs", "read_light_rows", "read_manifest",
            "PhotoStack", "read_stack", "DEFAULT_MEMORY_LIMIT"]
@@ -89,14 +92,10 @@ class CaptureInputs:
 
 
 def _read_text(path, what):
-    from .._shared.jsonsafe import read_text
-
     return read_text(path, what)
 
 
 def _json(text, path):
-    from .._shared.jsonsafe import JSONTextError, loads
-
     try:
         return loads(text)
     except JSONTextError as exc:
@@ -682,9 +681,6 @@ def _prefetch(photos, max_pixels, labels, depth=2):
     decoded while this one is gathered into the stack; at most ``depth + 1``
     decoded photos exist at a time (memory stays bounded).
     """
-    from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
-
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgbnwarp-decode") as pool:
         pending = deque()
         nxt = 0

@@ -38,6 +38,7 @@ from .._shared import parallel as _parallel
 from . import _kernels
 from ._grid import (CHECK_EVERY, GRID_TOL, HESSIAN_TOL, _cell_pixels, _check_origin, _check_shape, _check_step, _dilate,
                     _error_sample, _grid_errors, _near_cells, catmull_rom_weights)
+from scipy.linalg import lapack
 
 
 __all__ = [
@@ -802,8 +803,6 @@ def _solve(A, rhs, conflict):
     """Bunch–Kaufman LDLᵀ of the symmetric system (``dsytrf``), its reciprocal condition
     (``dsycon``) and the solution for both right-hand sides (``dsytrs``); a singular system
     is a FieldError naming ``conflict`` (the steepest pair of samples)."""
-    from scipy.linalg import lapack
-
     anorm = float(np.abs(A).sum(axis=0).max())
     # The blocked (level-3) factorisation needs the optimal workspace; the
     # default minimal one falls back to the unblocked code, ~30x slower here.

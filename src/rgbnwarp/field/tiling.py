@@ -36,6 +36,8 @@ import numpy as np
 from ..errors import InputError
 from ._grid import GRID_TOL, _check_origin, _check_shape, _check_step, tile_alignment, tile_halo
 from .hbrbf import GridField
+import dask
+import dask.array as da
 
 __all__ = ["DEFAULT_TILE", "tile_grid", "iter_tiles", "field_blocks", "field_on_grid"]
 
@@ -174,9 +176,6 @@ def field_blocks(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol=
         With ``hessian`` only (the result is then a 5-tuple): the second derivatives
         (``on_grid(hessian=True)``'s bits) and each tile's measured Hessian error.
     """
-    import dask
-    import dask.array as da
-
     shape, step, origin, halo, layout = _tiles(shape, step, origin, tile)
     field = dask.delayed(field, pure=True)  # into the graph once, not once per tile
     blocks = {"F": [], "J": [], "err": []}
@@ -229,8 +228,6 @@ def field_on_grid(field, shape, step=1, *, origin=(0, 0), tile=DEFAULT_TILE, tol
     rgbnwarp.field.GridField
         ``max_error_px`` / ``max_jacobian_error``: the largest over the tiles.
     """
-    import dask
-
     parts = field_blocks(field, shape, step, origin=origin, tile=tile, tol=tol, jacobian=jacobian,
                          hessian=hessian)
     F, J, err, *second = dask.compute(*parts, **_scheduler_kwargs(scheduler))

@@ -35,6 +35,9 @@ from .._shared.jsonsafe import jsonable
 from ..errors import InputError, LightingError
 from . import _kernels
 from .._shared.pictures import draw
+import os
+from .._shared.atomic import atomic_write_text
+from .._shared.jsonsafe import JSONTextError, loads
 
 __all__ = [
     "Lighting",
@@ -246,17 +249,11 @@ class Lighting:
 
     def save(self, path) -> None:
         """Write :meth:`to_dict` as JSON to ``path`` (atomically)."""
-        from .._shared.atomic import atomic_write_text
-
         atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path) -> "Lighting":
         """Read a lighting JSON file written by :meth:`save` or ``estimate-light --json``."""
-        import os  # noqa: PLC0415
-
-        from .._shared.jsonsafe import JSONTextError, loads  # noqa: PLC0415
-
         if os.path.exists(path) and not os.path.isfile(path):  # a FIFO would block forever
             raise InputError(f"{path}: is not a regular file; give the lighting JSON file")
         try:

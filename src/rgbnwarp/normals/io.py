@@ -28,6 +28,10 @@ from .. import io as B
 from .._shared.atomic import atomic_write_text, publish_files
 from ..errors import InputError
 from .estimate import CURVE_KINDS, Curve
+from .._shared.box import mask_box
+from .._shared.jsonsafe import JSONTextError, loads, read_text
+from ..io.inputs import output_names, owned_names
+from ..warp.memory import available_memory
 
 __all__ = ["load_curves", "save_normals_result", "check_normals_memory", "CURVES_FORMAT",
            "OUTPUT_FILES", "OWNED_FILES", "owned_files"]
@@ -45,8 +49,6 @@ OWNED_FILES = frozenset(OUTPUT_FILES) | {"albedo.npy", "normals.npy", "residue.n
 def owned_files(names="rgbnwarp", stem=None):
     """Every name a normals run with these file names may leave in its folder (:data:`OWNED_FILES`
     and the engine-style names of :func:`rgbnwarp.io.inputs.output_names`)."""
-    from ..io.inputs import owned_names
-
     return owned_names(OWNED_FILES, names, stem)
 
 
@@ -83,9 +85,6 @@ def check_normals_memory(shape, mask, *, label="mask", available=None):
     InputError
         With the estimate, what is available, and how to make it fit.
     """
-    from .._shared.box import mask_box
-    from ..warp.memory import available_memory
-
     box = mask_box(np.asarray(mask, bool))
     bw, bh = (box[2] - box[0], box[3] - box[1]) if box is not None else (0, 0)
     need = _BASE_BYTES + _PHOTO_BYTES * int(shape[0]) * int(shape[1]) + _BOX_BYTES * bh * bw
@@ -107,8 +106,6 @@ def load_curves(path):
     InputError
         Unreadable file, wrong format or version, a bad curve (named by index).
     """
-    from .._shared.jsonsafe import JSONTextError, loads, read_text
-
     text = read_text(path, "curves file")
     try:
         data = loads(text)
@@ -182,7 +179,6 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     enc = encoding or result.rgbn.encoding
     png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
                           enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
-    from ..io.inputs import output_names
 
     B.colour._check_normals_y(normals_y)
     n = output_names(names, stem)

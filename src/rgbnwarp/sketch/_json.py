@@ -15,6 +15,7 @@ import numpy as np
 from .._shared.atomic import atomic_write_text
 from ..errors import SketchError
 from .model import FORMAT, VERSION, LightStrokes, Pin, Sketch, Skeleton, Step, validate
+from .._shared.jsonsafe import JSONTextError, loads as json_loads
 
 
 # -- JSON ------------------------------------------------------------------------
@@ -195,9 +196,6 @@ def loads(text: str, *, source=None, shape=None) -> Sketch:
     ...
     rgbnwarp.errors.SketchError: steps[0]: missing key 'target'
     """
-    from .._shared.jsonsafe import JSONTextError
-    from .._shared.jsonsafe import loads as json_loads
-
     try:
         data = json_loads(text)
     except JSONTextError as exc:

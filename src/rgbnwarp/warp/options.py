@@ -11,6 +11,9 @@ import numpy as np
 from .. import compose as C
 from .. import transport as D
 from ..errors import InputError
+from .memory import parse_size
+from ..field import COARSE_STEP, GRID_TOL
+from ..light import METHODS
 
 
 __all__ = ['WarpOptions', 'auto_field_step', 'light_direction', 'EXACT_PIXELS', 'strokes_give_light']
@@ -47,8 +50,6 @@ def auto_field_step(n_pixels: int, exact_pixels: int = EXACT_PIXELS) -> int:
     upsampling with exact re-evaluation of the cells that miss by more than
     0.005 px; the error it measured is reported (``max_error_px``).
     """
-    from ..field import COARSE_STEP
-
     return 1 if n_pixels <= exact_pixels else COARSE_STEP
 
 
@@ -197,9 +198,6 @@ class WarpOptions:
     depth: str = "scale"
 
     def __post_init__(self):
-        from ..field import GRID_TOL
-        from ..light import METHODS
-
         def put(name, value):
             object.__setattr__(self, name, value)
 
@@ -253,8 +251,6 @@ class WarpOptions:
         for name in ("spacing", "fixed_spacing", "snap_distance"):
             put(name, _positive(name, getattr(self, name), none=True))
         if self.memory_limit is not None:
-            from .memory import parse_size
-
             put("memory_limit", parse_size(self.memory_limit))
 
     @property

@@ -21,6 +21,11 @@ from .result import WarpResult, _jsonable, _result
 from .state import _WarpState, _pad_box, _union
 
 from .step import StepContext, _step_compose, _step_geometry, _step_report, _step_transport
+import warnings
+from .memory import BOX_MARGIN, check_memory, LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
+from .. import light as SH, sketch as S
+from ..errors import RGBNWarpWarning
+from ..io.image import _float_values
 
 
 __all__ = ['warp', 'estimate_light', 'check_warp_memory', 'premultiplied']
@@ -33,8 +38,6 @@ def as_rgbn(rgbn):
     A plain picture is checked as :class:`rgbnwarp.io.RGBNImage` checks every buffer
     (the file readers' rules): linear floats, finite; integer codes are refused with the
     conversion to make (``rgbnwarp.io.srgb_to_linear(arr / 255)`` for 8-bit sRGB)."""
-    from ..io.image import _float_values
-
     if isinstance(rgbn, RGBNImage):
         return rgbn
     arr = np.asarray(rgbn)
@@ -59,8 +62,6 @@ def premultiplied(rgbn):
 
 def as_sketch(sketch):
     """``sketch`` as a Sketch: a Sketch itself, or the sketch file at a path."""
-    from .. import sketch as S
-
     if isinstance(sketch, (str, Path)):
         return S.load(sketch)
     if not isinstance(sketch, S.Sketch):
@@ -114,8 +115,6 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
     LightingError
         No strokes, or too few usable pixels under them.
     """
-    from .. import light as SH
-
     opt = WarpOptions() if options is None else options
     if not strokes_give_light(strokes):
         drawn = "has highlight strokes but no midtone stroke" if strokes is not None and strokes.highlight \
@@ -140,8 +139,6 @@ def _guard_memory(rgbn, sketch, relit, tile, memory_limit, light=None, *, shape=
     its ROI, target and skeleton points, and the box the warp changes by those windows
     padded by ``streaming.BOX_MARGIN`` (the whole picture for a new light). ``shape`` and
     ``inputs`` (bytes) instead of ``rgbn``: the check before the buffers are loaded."""
-    from .memory import BOX_MARGIN, check_memory
-
     h, w = rgbn.shape if shape is None else (int(shape[0]), int(shape[1]))
     windows = []
     box = None  # what the warp changes: the windows with a margin for reading and filling
@@ -195,8 +192,6 @@ def check_warp_memory(shape, sketch, options=None, *, relit=True):
     ------
     rgbnwarp.warp.MemoryLimitError
     """
-    from .memory import LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
-
     opt = WarpOptions() if options is None else options
     _check_lengths(opt, shape)
     relit = bool(relit and opt.relight)
@@ -212,8 +207,6 @@ def _light_changes(lighting, new_dir):
     """Whether global mode's new light is not the estimated one (the same light relights
     with the split alone, which gives the picture back). Its direction decides: a new colour
     (``light_color``) casts the same shadows, and the split's ratios carry over as they are."""
-    from .. import light as SH
-
     new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
     return SH.light_change_carry(lighting, new) != (1.0, 1.0)
 
@@ -231,10 +224,6 @@ def _sketch_new_light(opt, sketch, rgbn):
     if sketch.new_light is None:
         return opt, None
     if not (opt.relight and rgbn.has_normals):
-        import warnings
-
-        from ..errors import RGBNWarpWarning
-
         warnings.warn("the sketch's new_light is not used: a colour-only warp (no albedo and normals, "
                       "or relight=False) cannot relight", RGBNWarpWarning, stacklevel=3)
         return opt, None
@@ -288,8 +277,6 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     >>> res.report["mode"], res.result.shape, res.report["folded_pixels"]
     ('relit', (120, 160, 3), 0)
     """
-    from .. import sketch as S
-
     t_total = time.perf_counter()
     opt = WarpOptions.build(options, **changes)
     rgbn = as_rgbn(rgbn)
@@ -362,8 +349,6 @@ def _modes(opt, sketch, rgbn, lighting, initial_split):
 
 def _start_state(run, lighting, initial_split):
     """Light and material (paper section 4), once on the original, and the box state made from the inputs."""
-    from .. import light as SH
-
     rgbn, opt, clock = run.rgbn, run.opt, run.clock
     h, w = rgbn.shape
     shaded = np.ascontiguousarray(rgbn.shaded, dtype=np.float32)
@@ -409,8 +394,6 @@ def _start_state(run, lighting, initial_split):
 
 def _unshadow_globally(run):
     """Global mode: the state over the whole picture, and the old light's cast shadows taken out of its split."""
-    from .. import light as SH
-
     state, lighting, clock = run.state, run.lighting, run.clock
     h, w = run.rgbn.shape
     clock.start("residue", "residue of the shading model")
@@ -434,8 +417,6 @@ def _unshadow_globally(run):
 
 def _relight_globally(run):
     """Global mode, after the steps: every known pixel (and each step's soft band) relit under the new light."""
-    from .. import light as SH
-
     state, lighting, opt, gain = run.state, run.lighting, run.opt, run.gain
     buf = state.buf
     run.clock.start("relight", "relighting the whole picture under the new light")
@@ -456,8 +437,6 @@ def _relight_globally(run):
 
 def _report(run, steps_report, new_lighting, t_total):
     """The warp's report: the mode, the image, the lights, each step's entry and the totals."""
-    from .. import light as SH
-
     rgbn, opt, state, lighting = run.rgbn, run.opt, run.state, run.lighting
     relit_mode, new_dir = run.relit, run.new_dir
     h, w = rgbn.shape
@@ -499,8 +478,6 @@ def _relight_layers(state, lighting, carry, seen, gain):
     of the known pixel nearest to each band pixel, the direct ``gain``) and blended again
     over what lay under it, at the band pixels that no later step wrote over and that are
     not known (those the final relighting has relit)."""
-    from .. import light as SH
-
     if not state.layers:
         return
     buf = state.buf

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from .. import compose as C
 from .. import transport as D
+from .tiled import first_step_split
+from .. import light as SH
 
 
 def _union(a, b):
@@ -74,8 +76,6 @@ class _WarpState:
     def original(self, box):
         """(src, out, split) of the original picture over ``box``: relit, ``out`` holds
         copies (:func:`rgbnwarp.transport.start`); colour only, (src, copy, None)."""
-        from .. import light as SH
-
         # the inputs' crops are views (read only): the box's copies are the outputs' alone
         sh = _crop(self.shaded, box)
         if not self.relit:
@@ -95,8 +95,6 @@ class _WarpState:
     def original_split(self, box):
         """(split, known as float32) of the original over ``box``: what the first step reads
         (:func:`rgbnwarp.light.split_residue`, the values the state starts from)."""
-        from .. import light as SH
-
         known = np.ascontiguousarray(_crop(self.mask, box), dtype=np.float32)
         if self.initial_split is not None:
             split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
@@ -126,8 +124,6 @@ class _WarpState:
 
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
-        from .. import light as SH
-
         rows = slice(r0, r1)
         res = SH.residue(self.shaded[rows], self.albedo[rows], self.normals[rows], self.lighting)
         np.copyto(res, 0.0, where=~self.mask[rows, :, None])  # exactly 0 where unknown
@@ -197,9 +193,6 @@ class _WarpState:
         (a one-step tiled warp): the original's, transported over Λ
         (:func:`rgbnwarp.warp.first_step_split`, the field evaluated again) and neutral
         on Γ, as the pipeline's fill leaves it -- the bits of the split the state would hold."""
-        from .. import light as SH
-        from .tiled import first_step_split
-
         if self.split is not None:
             return self.split
         split = first_step_split(self.split_recipe, self)

@@ -17,6 +17,9 @@ from .options import auto_field_step
 from .result import _jsonable
 
 from .state import _crop, _inside, _pad_box, _union
+from .tiled import band_hold, band_take, SplitRecipe, step_tiled
+from .. import constraints as CV, light as SH
+from ..field import HBRBFField
 
 
 @dataclasses.dataclass
@@ -81,9 +84,6 @@ def _step_geometry(ctx, step):
     """Constraints (paper section 5.1), the fitted field (5.2), the field's window (Λ and the
     soft band beyond L) and the box the step writes, blends and fills (what it reads is added
     once the field is known)."""
-    from .. import constraints as CV
-    from ..field import HBRBFField
-
     h, w = ctx.state.shape
     index, tag, opt, clock = ctx.index, ctx.tag, ctx.opt, ctx.clock
     seam_pad, fill_pad, relit, opacity = ctx.seam_pad, ctx.fill_pad, ctx.relit, ctx.opacity
@@ -155,8 +155,6 @@ def _ready_state(ctx, need):
 def _transport_tiled(ctx):
     """The tiled strategy: field, transport and relighting one tile at a time, the same bits
     (:mod:`rgbnwarp.warp`); the field never exists for the whole window."""
-    from .tiled import SplitRecipe, step_tiled
-
     geo, state, opt = ctx.geo, ctx.state, ctx.opt
     win = geo.win
     ctx.clock.start("field+deform", f"{ctx.tag}: field, transport and relighting of "
@@ -173,8 +171,6 @@ def _transport_tiled(ctx):
 def _transport_box(ctx):
     """The strategy in the box: the field over the whole window, then one compiled pass over Λ
     (and the soft band beyond L) writes every buffer, and Λ is relit."""
-    from .. import light as SH
-
     state, geo, opt, clock, tag = ctx.state, ctx.geo, ctx.opt, ctx.clock, ctx.tag
     h, w = state.shape
     x0, y0 = ctx.origin
@@ -192,8 +188,6 @@ def _transport_box(ctx):
     layer = geo.layer
     band = held = None
     if layer is not None:
-        from .tiled import band_hold
-
         # the soft band beyond L is transported (and relit) in Λ's pass, not counted in its
         # folds; its values are then taken into the layer and the state put back there
         band, held = layer.band, band_hold(state, layer, ctx.relit)
@@ -264,7 +258,6 @@ def _band_take(state, layer, held, relit, clock, tag):
     """The transported band's values into its layer, the state's put back (streaming.band_take)."""
     if layer is None:
         return
-    from .tiled import band_take
 
     clock.start("outline", f"{tag}: the warped band beyond L ({len(layer)} px)")
     band_take(state, layer, held, relit)
@@ -272,8 +265,6 @@ def _band_take(state, layer, held, relit, clock, tag):
 
 def _step_compose(ctx, outside):
     """The seam's blend weights (paper section 5.3) and Γ's fill; returns Γ's pixel count."""
-    from .. import light as SH
-
     state, geo, index, tag, opt, clock = ctx.state, ctx.geo, ctx.index, ctx.tag, ctx.opt, ctx.clock
     relit_mode, seam_pad = ctx.relit, ctx.seam_pad
     h, w = state.shape

@@ -8,6 +8,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from .. import light as SH, transport as D
 
 
 __all__ = ['step_tiled', 'first_step_split', 'SplitRecipe']
@@ -91,8 +92,6 @@ class _TiledPass:
 
     def transport(self, r0, r1, c0, c1, grid):
         """One tile: the state grown to what it reads, its band, then Λ's transport (and split)."""
-        from .. import transport as D
-
         state = self.state
         shape = state.shape
         F, J = grid
@@ -130,8 +129,6 @@ class _TiledPass:
     def _split(self, F, reg, t_origin, blocks, box_kw):
         """The tile's residue split as warp_split_step transports it (known corners, neutral
         elsewhere): into the state (first step), relit at once (no split held), or pending."""
-        from .. import transport as D
-
         state = self.state
         if state.step == 0:
             # the first step reads the original's split: made from the inputs over each
@@ -156,8 +153,6 @@ class _TiledPass:
     def write_split_and_relight(self):
         """A relit step holding the split: the pending split values written, then every
         evaluated tile's Λ relit from it."""
-        from .. import light as SH
-
         state = self.state
         bx, by = state.origin
         split = state.split
@@ -287,8 +282,6 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     tile has read). Must run before the tile's own transport of Λ: both read the state
     before the step.
     """
-    from .. import transport as D
-
     state, layer, relit, lighting = ctx.state, ctx.geo.layer, ctx.relit, ctx.lighting
     prev_is_color, height = ctx.prev_is_color, ctx.height if ctx.relit else None
     r0, c0 = window
@@ -346,8 +339,6 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
     split, made from the inputs over the block's read box only; neutral where nothing
     known is read) -- per pixel the bits of the split transported over the whole window.
     """
-    from .. import transport as D
-
     bx, by = state.origin
     for b0, reads in zip(range(0, reg.shape[0], SPLIT_ROWS), blocks):
         if reads is None:  # no pixel of Λ in these rows
@@ -368,8 +359,6 @@ def _relight_block(buf, split, region, ys, xs, lighting):
     """Relight the box's rows ``ys``, columns ``xs`` where ``region`` (Λ) and known, from
     the block's own split (:func:`rgbnwarp.light.relight_split`, per pixel: the bits of
     relighting the whole window once every tile is transported)."""
-    from .. import light as SH
-
     out = np.ascontiguousarray(buf.result[ys, xs])  # the block's result (a copy unless whole rows)
     SH.relight_split(buf.albedo[ys, xs], buf.normals[ys, xs], split, lighting,
                      known=buf.known[ys, xs], out=out, region=region)
@@ -406,7 +395,6 @@ def first_step_split(recipe, state):
     -------
     (bh, bw, 12) float32 array over ``state.box``.
     """
-    from .. import transport as D
     from ..field import tiling
 
     h, w = int(recipe.window[0]), int(recipe.window[1])
