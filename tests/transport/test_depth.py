@@ -766,3 +766,118 @@ def test_scale_has_no_cone_at_the_skeleton_ends_of_the_demo():
     scale = _largest_neighbour_angle(warp(scene, sk, depth="scale").warped_normals)[start].max()
     assert 0.3 < keep < 2.0
     assert scale < 4.0 * keep, (scale, keep)  # (exact ∇s: 10x)
+
+
+# -- a moving arc drawn across the surface (issue 25: the cat's belly pushed over a crease) --
+
+
+def _hill_across_the_roi():
+    """A hill on a tilted plane and a ROI (a disc) whose lower half, the moving arc, runs over
+    the hill (a cut through the surface, as the cat's ROI crosses its belly) and along the
+    mask's edge on the right (a silhouette): normals, known, Ω, the fixed arc (the disc's upper
+    half) and the height."""
+    h, w = 80, 90
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = 20.0 * np.exp(-((xx - 35) ** 2 + (yy - 60) ** 2) / (2 * 8.0 ** 2)) + 0.2 * xx  # on the arc
+    gy, gx = np.gradient(z)
+    n = np.stack([-gx, gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    known = xx < 60  # the object's outline, a silhouette through the ROI's right side
+    n[~known] = 0.0
+    roi = (xx - 45) ** 2 + (yy - 42) ** 2 < 24.0 ** 2
+    t = np.linspace(math.pi, 2 * math.pi, 90)  # the upper half: rows above the centre
+    arc = np.stack([45 + 24 * np.cos(t), 42 + 24 * np.sin(t)], 1)
+    return n.astype(np.float32), known, roi, arc, z
+
+
+def test_the_relief_is_zero_where_a_moving_arc_cuts_through_the_surface():
+    """With a fixed arc, the border pixels of Ω whose missing neighbours are known (the moving
+    arc across the surface) take the membrane: no relief there, which s would scale into a
+    cliff at L. Silhouette border pixels keep the plane's relief (a grown part rises from its
+    outline), and a closed L (no fixed arc) keeps the base plane alone."""
+    n, known, roi, arc, _ = _hill_across_the_roi()
+    open_ = T.source_height(n, known, roi, fixed=arc)
+    closed = T.source_height(n, known, roi)
+    inner, seen = np.pad(roi & known, 1), np.pad(known, 1)
+    border = np.zeros_like(roi)
+    edge = np.zeros_like(roi)  # a missing 4-neighbour is not known: a silhouette
+    for dy, dx in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+        sl = np.s_[1 + dy:inner.shape[0] - 1 + dy, 1 + dx:inner.shape[1] - 1 + dx]
+        missing = roi & known & ~inner[sl]
+        border |= missing
+        edge |= missing & ~seen[sl]
+    cut = border & ~edge
+    lower = np.zeros_like(roi)
+    lower[46:] = True  # the moving arc (rows below the fixed half and its feet)
+    on_cut = cut & lower
+    silhouette = border & ~cut & lower
+    assert on_cut.sum() > 25 and silhouette.sum() > 10
+    # the plane misses the cut by several px; the membrane takes it (smoothed along the cut)
+    assert np.abs(closed.relief[on_cut]).mean() > 3.0
+    assert np.abs(open_.relief[on_cut]).mean() < 0.15 * np.abs(closed.relief[on_cut]).mean()
+    assert np.abs(open_.relief[on_cut]).max() < 2.0
+    # a silhouette's relief is the plane's (the membrane is 0 there)
+    np.testing.assert_allclose(open_.relief[silhouette], closed.relief[silhouette], atol=1e-9)
+    assert not closed.bend.any()  # closed: no membrane
+
+
+def test_scale_carries_the_slopes_where_no_relief_is_read():
+    """Where W reads outside Ω's known pixels (the band beyond L) the surface is not the part:
+    s = 1, G = p + (g - p) DW, not the part's slopes times s."""
+    z_of, _, n, m, dw, hess, base = _synthetic()
+    h, w = n.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    relief = z_of(xx, yy) - (base[0] + base[1] * xx + base[2] * yy)
+    part = np.where(xx < 36, 1, 0).astype(np.uint8)  # Ω's known pixels: the left part only
+    height = T.SourceHeight(relief * part, np.zeros((h, w, 2)), part, (0, 0), base, 0)
+    region = np.zeros((h, w), bool)
+    region[12:-12, 12:-12] = True
+    st = naive.exact_stretch(dw, hess)
+    st[..., 0] = 1.0 / 1.6  # s = 1.6: a part grown as next to a pushed L
+    got = T.warp_normals(n, m, dw, region=region, stretch=st, height=height)
+    nw = naive.bilinear_deform(n.astype(np.float64), m)
+    nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
+    outside = region & (m[..., 0] > 37)  # every corner of the read beyond the part
+    inside = region & (m[..., 0] < 34)
+    assert outside.sum() > 200 and inside.sum() > 200
+    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
+    p = base[1:3]
+    G = p + np.einsum("...i,...ij->...j", g - p, dw)
+    want = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
+    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    assert np.abs(got[outside] - want[outside]).max() < 2e-6
+    # the part itself is scaled as before (the twin), and scaling the outside would differ
+    rel, has = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w), True)
+    assert has[inside].all() and not has[outside].any()
+    twin = naive.scale_normals(nw, dw, st, rel, base, has=has)
+    assert np.abs(got[region] - twin[region]).max() < 2e-6
+    scaled = naive.scale_normals(nw, dw, st, rel, base)
+    assert np.degrees(np.arccos(np.clip((scaled[outside] * want[outside]).sum(-1), -1, 1))).mean() > 3.0
+
+
+@pytest.mark.data
+def test_a_belly_pushed_over_a_crease_is_not_shaded_dark_along_l(data_dir):
+    """DiLiGenT's cat, the montage's belly pushed down over a crease (benchmarks/montage.py):
+    within 2.5 px of L the relit edit stays as close to the colour-only warp as keep's (the
+    paper's rule) does, and is not darker on the whole. Before the fix the plane's miss at
+    the moving arc (−15..+7 px of relief) was scaled by s (up to 3.3 next to L): mean
+    |relit − colour-only| 0.055 of white there (keep 0.022), 0.041 darker."""
+    sys.path.insert(0, str(BENCH))
+    import montage as M
+    from rgbnwarp.constraints import build_constraints
+    from rgbnwarp.warp.run import warp
+
+    rgbn, sketch = M.load_case(data_dir, "cat_belly_down")
+    white = float(np.percentile(rgbn.shaded[rgbn.mask].max(-1), 99.9))
+    band = M._band(build_constraints(sketch.steps[0], rgbn.shape).curves.target, rgbn.shape, M.BAND_PX)
+    diff = {}
+    import warnings
+
+    for depth in ("keep", "scale"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = warp(rgbn, sketch, depth=depth)
+        diff[depth] = (np.asarray(res.result, np.float64) - res.color_warp)[band] / white
+    scale_abs, keep_abs = np.abs(diff["scale"]).mean(), np.abs(diff["keep"]).mean()
+    assert scale_abs <= 1.25 * keep_abs, (scale_abs, keep_abs)
+    assert diff["scale"].mean() > -0.01, diff["scale"].mean()

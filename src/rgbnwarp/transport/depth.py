@@ -36,19 +36,25 @@ Choices (docs/depth.md gives the measurements):
   too high. A plane so that a tilted flat surface stays (nearly) flat under any warp. Fewer
   than three border pixels, or all on one line: a constant, their mean.
 - **The membrane** m is the harmonic function over Ω ∩ known that takes, on the border pixels
-  along the fixed arc, what the plane misses there (and 0 on the rest of the boundary). It
-  makes the relief 0 where the part joins what does not move, so that the scaled height meets
-  it with C¹ continuity (there s = 1 and W = x, but ∇s ≠ 0: a relief left there would be a
-  crease), and W carries it as the paper carries the height. A closed L has no fixed arc: m = 0.
+  along the fixed arc, what the plane misses there, and 0 at a silhouette. It makes the relief
+  0 where the part joins what does not move, so that the scaled height meets it with C¹
+  continuity (there s = 1 and W = x, but ∇s ≠ 0: a relief left there would be a crease), and
+  W carries it as the paper carries the height. With a fixed arc it also takes the plane's
+  miss where the moving arc cuts through the surface (border pixels whose missing neighbours
+  are known: the surface goes on beyond the ROI), smoothed along the cut
+  (:data:`CUT_PASSES`): left in the relief, that miss is scaled by s where s peaks, at L, a
+  cliff that shaded the band along L dark. A closed L has no membrane (m = 0), so a uniform
+  growth stays exact.
 - **Where the relief comes from**: the height over Ω's bounding box padded by
   :data:`HEIGHT_MARGIN` pixels (what W reads: Λ maps onto Ω), read at W from Ω's known pixels
   only; the same box for a tiled and an untiled step, so both give the same bits. A read
-  outside it, or with less than half its bilinear weight on those pixels, has no relief.
+  outside it, or with less than half its bilinear weight on those pixels, has no relief, and
+  its slopes are not the part's: s = 1 there (the band beyond L reads past the moving arc).
 - **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) before the low-pass, so
   a fold gives finite normals (it is reported and warned about as in ``keep``).
 
 Public: :data:`DEPTH_MODES`, :data:`MIN_DET`, :data:`HEIGHT_MARGIN`, :data:`RELIEF_PIXELS`,
-:data:`STRETCH_SIGMA`, :class:`SourceHeight`, :class:`Stretch`, :func:`source_height`,
+:data:`STRETCH_SIGMA`, :data:`CUT_PASSES`, :class:`SourceHeight`, :class:`Stretch`, :func:`source_height`,
 :func:`height_box`.
 
 Conventions: pixel (x, y) = (column, row), y down; heights in pixels toward the viewer;
@@ -65,7 +71,7 @@ import numpy as np
 from .._shared.recent import Recent
 from ..errors import InputError
 
-__all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "SourceHeight",
+__all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "CUT_PASSES", "SourceHeight",
            "Stretch", "source_height", "height_box"]
 
 DEPTH_MODES = ("keep", "scale")
@@ -169,23 +175,30 @@ def height_box(source_region, shape):
 
 def _border(region, known):
     """The border of ``region & known``: pixels with a 4-neighbour outside it (the box's
-    outside counts), and the step (sx, sy) from each to the digital boundary, half a pixel
+    outside counts), the step (sx, sy) from each to the digital boundary, half a pixel
     along the mean of the directions toward the missing neighbours (1/2 across a straight
-    edge, 0.35 px across a diagonal staircase)."""
+    edge, 0.35 px across a diagonal staircase), and the cut: the border pixels whose every
+    missing neighbour is known (outside the ROI on the same surface, not beyond a silhouette
+    or the box)."""
     inner = np.pad(region & known, 1)
+    seen = np.pad(known, 1)
     core = inner[1:-1, 1:-1]
     sx = np.zeros(core.shape)
     sy = np.zeros(core.shape)
     count = np.zeros(core.shape)
-    for nb, dx, dy in ((inner[1:-1, :-2], -1, 0), (inner[1:-1, 2:], 1, 0),
-                       (inner[:-2, 1:-1], 0, -1), (inner[2:, 1:-1], 0, 1)):
+    edge = np.zeros(core.shape, bool)  # a missing neighbour is not known (or beyond the box)
+    for (nb, nk), dx, dy in (((inner[1:-1, :-2], seen[1:-1, :-2]), -1, 0),
+                             ((inner[1:-1, 2:], seen[1:-1, 2:]), 1, 0),
+                             ((inner[:-2, 1:-1], seen[:-2, 1:-1]), 0, -1),
+                             ((inner[2:, 1:-1], seen[2:, 1:-1]), 0, 1)):
         missing = core & ~nb
         sx += dx * missing
         sy += dy * missing
         count += missing
+        edge |= missing & ~nk
     border = count > 0
     scale = 0.5 / np.maximum(count, 1.0)
-    return border, sx * scale, sy * scale
+    return border, sx * scale, sy * scale, border & ~edge
 
 
 def _boundary_heights(z, normals, border, sx, sy):
@@ -334,7 +347,9 @@ def source_height(normals, known, source_region, *, origin=(0, 0), fixed=None):
     fixed : (K, 2) float array, optional
         The step's fixed arc (picture pixels (x, y), densely sampled: the processed curve
         ``curves.fixed_arc``); None for a closed L. The relief is made 0 along it (the
-        membrane), so that the scaled height joins what does not move with C¹ continuity.
+        membrane), so that the scaled height joins what does not move with C¹ continuity,
+        and (smoothed) where the moving arc cuts through the surface (known pixels beyond Ω),
+        so that s does not scale the plane's miss there into a cliff at L.
 
     Returns
     -------
@@ -409,12 +424,12 @@ def _distance_to_arc(points, arc):
 
 def _above_plane(n, kn, reg, origin):
     """(height above the base plane, the plane, border rows, cols, boundary heights above the
-    plane, border mask, Ω ∩ known) of a step's source: what does not depend on L."""
+    plane, border mask, Ω ∩ known, the cut) of a step's source: what does not depend on L."""
     from ..light import height_from_normals
 
     z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS, solver=RELIEF_SOLVER)
     domain = reg & kn
-    border, sx, sy = _border(reg, kn)
+    border, sx, sy, cut = _border(reg, kn)
     rows, cols, zb, ox, oy = _boundary_heights(z, n, border, sx, sy)
     base = _fit_base(rows, cols, zb, ox, oy, origin)
     h, w = kn.shape
@@ -422,18 +437,49 @@ def _above_plane(n, kn, reg, origin):
     z -= base[1] * np.arange(w)[None, :]
     z -= base[2] * np.arange(h)[:, None]
     zb = zb - (base[0] + base[1] * (cols + origin[0]) + base[2] * (rows + origin[1]))
-    for a in (z, border, domain, zb):
+    for a in (z, border, domain, zb, cut):
         a.flags.writeable = False
-    return z, base, rows, cols, zb, border, domain
+    return z, base, rows, cols, zb, border, domain, cut
+
+
+#: Passes of a 3x3 mean among a cut's border pixels that smooth its boundary heights: the
+#: half-pixel step to the digital boundary alternates along a staircase (by up to half the
+#: slope difference, ~1 px on the cat's crease), and s, up to 3 next to L, would draw that
+#: jitter as dark and bright pixels along L. 6 passes are a Gaussian of σ = 2 px along the
+#: cut; 2 left the streaks, 16 blurred the cut's own shape (benchmarks/README.md, crease).
+CUT_PASSES = 6
+
+
+def _cut_values(zb, rows, cols, cut):
+    """(h, w): the boundary heights above the plane ``zb`` at the border pixels (rows, cols)
+    that lie on the cut, smoothed along it (:data:`CUT_PASSES` normalised 3x3 means over
+    the cut's pixels alone); 0 elsewhere."""
+    import cv2
+
+    h, w = cut.shape
+    vals = np.zeros((h, w))
+    on = cut[rows, cols]
+    if not on.any():
+        return vals
+    vals[rows[on], cols[on]] = zb[on]
+    wgt = cut.astype(np.float64)
+    den = cv2.boxFilter(wgt, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    for _ in range(CUT_PASSES):
+        num = cv2.boxFilter(vals, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        vals = np.where(cut, num / np.maximum(den, 1.0), 0.0)
+    return vals
 
 
 def _source_height(above, origin, arc):
-    z, base, rows, cols, zb, border, domain = above
+    z, base, rows, cols, zb, border, domain, cut = above
     h, w = z.shape
-    # what the plane misses along the fixed arc (0 along the rest of the boundary), spread
-    # over Ω by a membrane that W carries: the relief is 0 where the part joins what does
-    # not move, and the plane's elsewhere
-    miss = np.zeros((h, w))
+    # what the plane misses along the fixed arc, and with a fixed arc also where the moving
+    # arc cuts through the surface (0 at a silhouette), spread over Ω by a membrane that W
+    # carries: the relief is 0 where the part meets surface that is not part of it. Left in
+    # the relief, a cut's miss (the cat's belly: -15..+7 px) is scaled by s at L, where the
+    # stretch peaks: a cliff that shades the band along L dark (benchmarks/README.md,
+    # 2026-12-24, crease)
+    miss = _cut_values(zb, rows, cols, cut) if arc is not None else np.zeros((h, w))
     if arc is not None and len(arc) and rows.size:
         d = _distance_to_arc(np.stack([cols, rows], 1).astype(np.float64), arc - origin)
         on = d <= FIXED_PX
