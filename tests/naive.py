@@ -223,18 +223,15 @@ def stretch_sample(lattice, ix, wx, dx, iy, wy, dy, hl):
     return np.stack([np.exp(-v), gx / hl, gy / hl], -1)
 
 
-def scale_normals(n, jac, stretch, relief, base, bend=None, has=None):
+def scale_normals(n, jac, stretch, relief, base, bend=None):
     """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
     with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the
     pipeline's low-passed ``transport.Stretch``, or :func:`exact_stretch`), grad s = s t,
     G = p + (s (g - p) - (s - 1) bend) DW + relief grad s with g = (-nx, ny)/nz, then
     (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
     DW, ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's gradient, default 0)
-    read at W, ``base`` (3,); ``has`` (...,) bool, where a relief was read (default
-    everywhere): elsewhere s = 1 (the surface is not the part's). Float64."""
+    read at W, ``base`` (3,). Float64."""
     s = 1.0 / stretch[..., 0]
-    if has is not None:
-        s = np.where(has, s, 1.0)
     grad_s = s[..., None] * stretch[..., 1:3]
     g = np.stack([-n[..., 0] / n[..., 2], n[..., 1] / n[..., 2]], -1)
     p = np.asarray(base[1:3], np.float64)
@@ -245,15 +242,14 @@ def scale_normals(n, jac, stretch, relief, base, bend=None, has=None):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def relief_at(relief, known, origin, m, shape, with_ok=False):
+def relief_at(relief, known, origin, m, shape):
     """The relief box (``SourceHeight``; ``relief`` (bh, bw) or (bh, bw, C)) read at W = m
     (..., 2) from its known corners (bilinear, renormalised; 0 with less than half the weight
-    or outside the picture or box). ``with_ok``: also the (...,) bool of where it was read."""
+    or outside the picture or box)."""
     relief = np.asarray(relief, np.float64)
     if relief.ndim == 3:
-        out = np.stack([relief_at(relief[..., k], known, origin, m, shape)
-                        for k in range(relief.shape[2])], -1)
-        return (out, relief_at(relief[..., 0], known, origin, m, shape, True)[1]) if with_ok else out
+        return np.stack([relief_at(relief[..., k], known, origin, m, shape)
+                         for k in range(relief.shape[2])], -1)
     h, w = shape
     rel = np.zeros(m.shape[:-1])
     box = np.zeros((h, w))
@@ -275,7 +271,7 @@ def relief_at(relief, known, origin, m, shape, with_ok=False):
     ok = (wk >= 0.5) & corners_in & ~_outside(m, (h, w))
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = np.where(ok, num / wk, 0.0)
-    return (rel, ok) if with_ok else rel
+    return rel
 
 
 def _window_map(F, J, origin):
@@ -333,9 +329,9 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, s
                           -n[..., 0] * jac[..., 0, 1] + n[..., 1] * jac[..., 1, 1], n[..., 2]], axis=-1)
             a = a / np.linalg.norm(a, axis=-1, keepdims=True)
         else:
-            rel, has = relief_at(height.relief, height.known, height.origin, m, kn.shape[:2], True)
+            rel = relief_at(height.relief, height.known, height.origin, m, kn.shape[:2])
             bend = relief_at(height.bend, height.known, height.origin, m, kn.shape[:2])
-            a = scale_normals(n, jac, stretch, rel, height.base, bend, has)
+            a = scale_normals(n, jac, stretch, rel, height.base, bend)
     known_w = ok & np.isfinite(a).all(axis=-1)
     normals_w = np.where(known_w[..., None], a, 0.0)
     if lighting is None:

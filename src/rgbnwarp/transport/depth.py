@@ -48,8 +48,7 @@ Choices (docs/depth.md gives the measurements):
 - **Where the relief comes from**: the height over Ω's bounding box padded by
   :data:`HEIGHT_MARGIN` pixels (what W reads: Λ maps onto Ω), read at W from Ω's known pixels
   only; the same box for a tiled and an untiled step, so both give the same bits. A read
-  outside it, or with less than half its bilinear weight on those pixels, has no relief, and
-  its slopes are not the part's: s = 1 there (the band beyond L reads past the moving arc).
+  outside it, or with less than half its bilinear weight on those pixels, has no relief.
 - **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) before the low-pass, so
   a fold gives finite normals (it is reported and warned about as in ``keep``).
 
