@@ -223,15 +223,18 @@ def stretch_sample(lattice, ix, wx, dx, iy, wy, dy, hl):
     return np.stack([np.exp(-v), gx / hl, gy / hl], -1)
 
 
-def scale_normals(n, jac, stretch, relief, base, bend=None):
+def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None):
     """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
     with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the
     pipeline's low-passed ``transport.Stretch``, or :func:`exact_stretch`), grad s = s t,
     G = p + (s (g - p) - (s - 1) bend) DW + relief grad s with g = (-nx, ny)/nz, then
     (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
     DW, ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's gradient, default 0)
-    read at W, ``base`` (3,). Float64."""
+    read at W, ``base`` (3,); ``beyond`` (...,) bool: where W reads the surface beyond the
+    cut (:func:`relief_at`), s = 1. Float64."""
     s = 1.0 / stretch[..., 0]
+    if beyond is not None:
+        s = np.where(beyond, 1.0, s)
     grad_s = s[..., None] * stretch[..., 1:3]
     g = np.stack([-n[..., 0] / n[..., 2], n[..., 1] / n[..., 2]], -1)
     p = np.asarray(base[1:3], np.float64)
@@ -242,10 +245,18 @@ def scale_normals(n, jac, stretch, relief, base, bend=None):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def relief_at(relief, known, origin, m, shape):
+def relief_at(relief, known, origin, m, shape, beyond=False):
     """The relief box (``SourceHeight``; ``relief`` (bh, bw) or (bh, bw, C)) read at W = m
-    (..., 2) from its known corners (bilinear, renormalised; 0 with less than half the weight
-    or outside the picture or box)."""
+    (..., 2) from its known corners (``known == 1``; bilinear, renormalised; 0 with less than
+    half the weight or outside the picture or box). ``beyond``: instead, the (...,) bool of
+    where such a read has at least half its weight on ``known == 2`` (the surface beyond an
+    open L's cut)."""
+    known = np.asarray(known)
+    if beyond:
+        inside = relief_at(np.ones(np.shape(known)), known, origin, m, shape) > 0
+        far = relief_at(np.ones(np.shape(known)), (known == 2).astype(np.uint8), origin, m, shape) > 0
+        return far & ~inside
+    known = (known == 1).astype(np.float64)
     relief = np.asarray(relief, np.float64)
     if relief.ndim == 3:
         return np.stack([relief_at(relief[..., k], known, origin, m, shape)
@@ -331,7 +342,8 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, s
         else:
             rel = relief_at(height.relief, height.known, height.origin, m, kn.shape[:2])
             bend = relief_at(height.bend, height.known, height.origin, m, kn.shape[:2])
-            a = scale_normals(n, jac, stretch, rel, height.base, bend)
+            far = relief_at(None, height.known, height.origin, m, kn.shape[:2], beyond=True)
+            a = scale_normals(n, jac, stretch, rel, height.base, bend, far)
     known_w = ok & np.isfinite(a).all(axis=-1)
     normals_w = np.where(known_w[..., None], a, 0.0)
     if lighting is None:

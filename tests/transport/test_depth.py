@@ -821,6 +821,48 @@ def test_the_relief_is_zero_where_a_moving_arc_cuts_through_the_surface():
     assert not closed.bend.any()  # closed: no membrane
 
 
+def test_beyond_an_open_ls_cut_the_slopes_are_carried():
+    """Where W reads the surface beyond an open L's cut (known pixels outside Ω: the band
+    beyond L), that surface is not the part: s = 1, G = p + (g - p) DW. A closed L has no cut
+    (its band keeps the part's scaled slopes, continuous across its edge)."""
+    n, known, roi, arc, _ = _hill_across_the_roi()
+    open_ = T.source_height(n, known, roi, fixed=arc)
+    closed = T.source_height(n, known, roi)
+    assert set(np.unique(open_.known)) == {0, 1, 2} and set(np.unique(closed.known)) == {0, 1}
+    np.testing.assert_array_equal(open_.known == 1, roi & known)
+    np.testing.assert_array_equal(open_.known == 2, known & ~roi)
+    z_of, _, n2, m, dw, hess, base = _synthetic()
+    h, w = n2.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    relief = z_of(xx, yy) - (base[0] + base[1] * xx + base[2] * yy)
+    part = np.where(xx < 36, 1, 2).astype(np.uint8)  # the part on the left, the surface beyond
+    height = T.SourceHeight(relief * (part == 1), np.zeros((h, w, 2)), part, (0, 0), base, 0)
+    region = np.zeros((h, w), bool)
+    region[12:-12, 12:-12] = True
+    st = naive.exact_stretch(dw, hess)
+    st[..., 0] = 1.0 / 1.6  # s = 1.6: a part grown as next to a pushed L
+    got = T.warp_normals(n2, m, dw, region=region, stretch=st, height=height)
+    nw = naive.bilinear_deform(n2.astype(np.float64), m)
+    nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
+    outside = region & (m[..., 0] > 37)  # every corner of the read beyond the part
+    assert outside.sum() > 200
+    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
+    p = base[1:3]
+    G = p + np.einsum("...i,...ij->...j", g - p, dw)
+    want = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
+    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    assert np.abs(got[outside] - want[outside]).max() < 2e-6
+    rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
+    far = naive.relief_at(None, height.known, (0, 0), m, (h, w), beyond=True)
+    assert far[outside].all() and not far[region & (m[..., 0] < 34)].any()
+    twin = naive.scale_normals(nw, dw, st, rel, base, beyond=far)
+    assert np.abs(got[region] - twin[region]).max() < 2e-6
+    # without the cut (a closed L's box: 0 beyond) the slopes there are scaled, as before
+    closed_h = T.SourceHeight(height.relief, height.bend, (part == 1).astype(np.uint8), (0, 0), base, 0)
+    scaled = T.warp_normals(n2, m, dw, region=region, stretch=st, height=closed_h)
+    assert np.degrees(np.arccos(np.clip((scaled[outside] * want[outside]).sum(-1), -1, 1))).mean() > 3.0
+
+
 @pytest.mark.data
 def test_a_belly_pushed_over_a_crease_is_not_shaded_dark_along_l(data_dir):
     """DiLiGenT's cat, the montage's belly pushed down over a crease (benchmarks/montage.py):

@@ -63,7 +63,7 @@ def warp_normal(nx, ny, nz, j00, j01, j10, j11):
 
 
 @nb.njit(cache=True, fastmath=False, inline="always")
-def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px, py):
+def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px, py, has):
     """The scale depth model's normal (rgbnwarp.transport.depth): the normal of
     z* = P + m o W + s (rho o W), for the base plane P (gradient p = (px, py)), the base's
     membrane m (gradient (mx, my) read at W) and the relief rho = rel (read at W):
@@ -71,9 +71,10 @@ def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px,
     stretch's (depth.Stretch): st[r, c] = (q, t_x, t_y), q = 1/s, t = grad log s. In the
     homogeneous form of warp_normal (the normal times n_z / s; no division by n_z), with
     u = (-nx, ny) - nz (p + (1 - q) grad m):
-    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). Zeros when
-    undefined."""
-    q = st[r, c, 0]
+    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). has == 0
+    (height_at: W reads the surface beyond an open L's cut, not the part): s = 1, its slopes
+    carried. Zeros when undefined."""
+    q = st[r, c, 0] if has > 0.0 else 1.0
     tx = st[r, c, 1]
     ty = st[r, c, 2]
     u0 = -nx - nz * (px + (1.0 - q) * mx)
@@ -89,12 +90,13 @@ def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px,
 
 @nb.njit(cache=True, fastmath=False, inline="always")
 def height_at(z, zg, zk, zx0, zy0, x, y, h, w):
-    """(relief, d m/dx, d m/drow) at W = (x, y), bilinear from the known corners of the relief
-    box (rgbnwarp.transport.depth): ``z`` (hz, wz) the relief and ``zg`` (hz, wz, 2) the base
-    membrane's gradient at picture pixels (zx0 + col, zy0 + row), ``zk`` (hz, wz) uint8 where
-    they are known; corners clamped in the (h, w) picture as every sample is. Zeros where W is
-    outside the picture or the box, or the known corners carry less than half the weight (no
-    relief: no slope term)."""
+    """(relief, d m/dx, d m/drow, has) at W = (x, y), bilinear from the known corners of the
+    relief box (rgbnwarp.transport.depth): ``z`` (hz, wz) the relief and ``zg`` (hz, wz, 2) the
+    base membrane's gradient at picture pixels (zx0 + col, zy0 + row), ``zk`` (hz, wz) uint8
+    codes, 1 where they are known, 2 on the surface beyond an open L's cut; corners clamped in
+    the (h, w) picture as every sample is. Zeros where W is outside the picture or the box, or
+    the known corners carry less than half the weight (no relief: no slope term); has = 0 when
+    the corners beyond the cut carry at least half of it (s = 1 there), else 1."""
     xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(x, y, h, w)
     xa -= zx0
     xb -= zx0
@@ -102,18 +104,20 @@ def height_at(z, zg, zk, zx0, zy0, x, y, h, w):
     yb -= zy0
     hz, wz = z.shape[0], z.shape[1]
     if out_ or xa < 0 or ya < 0 or xb >= wz or yb >= hz:
-        return 0.0, 0.0, 0.0
-    w00 = (1.0 - fx) * (1.0 - fy) * zk[ya, xa]
-    w01 = fx * (1.0 - fy) * zk[ya, xb]
-    w10 = (1.0 - fx) * fy * zk[yb, xa]
-    w11 = fx * fy * zk[yb, xb]
+        return 0.0, 0.0, 0.0, 1.0
+    w00 = (1.0 - fx) * (1.0 - fy) * (zk[ya, xa] == 1)
+    w01 = fx * (1.0 - fy) * (zk[ya, xb] == 1)
+    w10 = (1.0 - fx) * fy * (zk[yb, xa] == 1)
+    w11 = fx * fy * (zk[yb, xb] == 1)
     s = w00 + w01 + w10 + w11
     if s < 0.5:
-        return 0.0, 0.0, 0.0
+        wb = ((1.0 - fx) * (1.0 - fy) * (zk[ya, xa] == 2) + fx * (1.0 - fy) * (zk[ya, xb] == 2)
+              + (1.0 - fx) * fy * (zk[yb, xa] == 2) + fx * fy * (zk[yb, xb] == 2))
+        return 0.0, 0.0, 0.0, (0.0 if wb >= 0.5 else 1.0)
     inv = 1.0 / s
     return ((w00 * z[ya, xa] + w01 * z[ya, xb] + w10 * z[yb, xa] + w11 * z[yb, xb]) * inv,
             (w00 * zg[ya, xa, 0] + w01 * zg[ya, xb, 0] + w10 * zg[yb, xa, 0] + w11 * zg[yb, xb, 0]) * inv,
-            (w00 * zg[ya, xa, 1] + w01 * zg[ya, xb, 1] + w10 * zg[yb, xa, 1] + w11 * zg[yb, xb, 1]) * inv)
+            (w00 * zg[ya, xa, 1] + w01 * zg[ya, xb, 1] + w10 * zg[yb, xa, 1] + w11 * zg[yb, xb, 1]) * inv, 1.0)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
@@ -264,10 +268,10 @@ def warp_normals_kernel(normals, known, maps, jac, where, min_weight, out, with_
             if norm <= 1e-12:
                 continue
             if with_depth:
-                rel, mx, my = height_at(zrel, zg, zk, zx0, zy0, maps[r, c, 0], maps[r, c, 1], h, w)
+                rel, mx, my, has = height_at(zrel, zg, zk, zx0, zy0, maps[r, c, 0], maps[r, c, 1], h, w)
                 nx, ny, nz = warp_normal_scale(n0 / norm, n1 / norm, n2 / norm, jac[r, c, 0, 0],
                                                jac[r, c, 0, 1], jac[r, c, 1, 0], jac[r, c, 1, 1],
-                                               st, r, c, rel, mx, my, px, py)
+                                               st, r, c, rel, mx, my, px, py, has)
             else:
                 nx, ny, nz = warp_normal(n0 / norm, n1 / norm, n2 / norm, jac[r, c, 0, 0],
                                          jac[r, c, 0, 1], jac[r, c, 1, 0], jac[r, c, 1, 1])
@@ -457,9 +461,9 @@ def warp_step_buffers_kernel(color, prev, use_prev, albedo, residue, normals, kn
                 if norm > 1e-12:
                     if with_depth:
                         mx, my = _step_map(F, J, r, c, x0, y0)[:2]
-                        rel, gmx, gmy = height_at(zrel, zg, zk, zx0, zy0, mx, my, h, w)
+                        rel, gmx, gmy, has = height_at(zrel, zg, zk, zx0, zy0, mx, my, h, w)
                         ax, ay, az = warp_normal_scale(n0 / norm, n1 / norm, n2 / norm, j00, j01,
-                                                       j10, j11, st, r, c, rel, gmx, gmy, px, py)
+                                                       j10, j11, st, r, c, rel, gmx, gmy, px, py, has)
                     else:
                         ax, ay, az = warp_normal(n0 / norm, n1 / norm, n2 / norm, j00, j01, j10,
                                                  j11)

@@ -48,7 +48,9 @@ Choices (docs/depth.md gives the measurements):
 - **Where the relief comes from**: the height over Ω's bounding box padded by
   :data:`HEIGHT_MARGIN` pixels (what W reads: Λ maps onto Ω), read at W from Ω's known pixels
   only; the same box for a tiled and an untiled step, so both give the same bits. A read
-  outside it, or with less than half its bilinear weight on those pixels, has no relief.
+  outside it, or with less than half its bilinear weight on those pixels, has no relief; with
+  a fixed arc, a read on the known surface beyond the cut (the band beyond L) also takes s = 1:
+  that surface is not the part, so its slopes are carried, not scaled.
 - **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) before the low-pass, so
   a fold gives finite normals (it is reported and warned about as in ``keep``).
 
@@ -124,7 +126,9 @@ class SourceHeight:
         ``∇m`` (d/dx, d/drow): the gradient of the membrane part of the base (0 where not
         known).
     known : (h, w) uint8 C-contiguous array
-        Where the relief is known: Ω ∩ the source's known normals.
+        1 where the relief is known: Ω ∩ the source's known normals; 2 (an open L only) on the
+        surface beyond its cut, the known pixels outside Ω, which is not the part: a read
+        there has no relief and s = 1 (its slopes carried); 0 elsewhere.
     origin : (int, int)
         (x0, y0): the picture pixel of the box's top-left pixel.
     base : (3,) float64 array
@@ -436,9 +440,10 @@ def _above_plane(n, kn, reg, origin):
     z -= base[1] * np.arange(w)[None, :]
     z -= base[2] * np.arange(h)[:, None]
     zb = zb - (base[0] + base[1] * (cols + origin[0]) + base[2] * (rows + origin[1]))
-    for a in (z, border, domain, zb, cut):
+    beyond = kn & ~reg
+    for a in (z, border, domain, zb, cut, beyond):
         a.flags.writeable = False
-    return z, base, rows, cols, zb, border, domain, cut
+    return z, base, rows, cols, zb, border, domain, cut, beyond
 
 
 #: Passes of a 3x3 mean among a cut's border pixels that smooth its boundary heights: the
@@ -469,8 +474,17 @@ def _cut_values(zb, rows, cols, cut):
     return vals
 
 
+def _known_codes(domain, beyond, cut):
+    """The relief box's uint8 codes (:class:`SourceHeight`'s ``known``): 1 on Ω ∩ known, 2 on
+    the known surface beyond Ω when the step has a cut (an open L), 0 elsewhere."""
+    out = domain.astype(np.uint8)
+    if cut:
+        out[beyond] = 2
+    return out
+
+
 def _source_height(above, origin, arc):
-    z, base, rows, cols, zb, border, domain, cut = above
+    z, base, rows, cols, zb, border, domain, cut, beyond = above
     h, w = z.shape
     # what the plane misses along the fixed arc, and with a fixed arc also where the moving
     # arc cuts through the surface (0 at a silhouette), spread over Ω by a membrane that W
@@ -487,7 +501,7 @@ def _source_height(above, origin, arc):
     relief = np.where(domain, z - m, 0.0)
     out = SourceHeight(np.ascontiguousarray(relief, np.float64),
                        np.ascontiguousarray(_gradient(m, domain), np.float64),
-                       np.ascontiguousarray(domain).view(np.uint8), origin, base,
+                       np.ascontiguousarray(_known_codes(domain, beyond, arc is not None)), origin, base,
                        int(rows.size))
     for a in (out.relief, out.bend, out.known):
         a.flags.writeable = False
