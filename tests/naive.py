@@ -844,22 +844,30 @@ def restrict(res, kind):
     return cb, ck
 
 
+def _coarse_corners(ck, r, c):
+    """The coarse cells (yy, xx) and bilinear weights of fine pixel (r, c)'s read at
+    ((r + 0.5) / 2 - 0.5, (c + 0.5) / 2 - 0.5), keeping the cells inside ``ck`` whose kind is
+    not 0 and whose weight is positive (the read of both ``refine`` and ``prolong_add``)."""
+    H, W = ck.shape
+    y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
+    y0, x0 = int(np.floor(y)), int(np.floor(x))
+    return [(yy, xx, wy * wx)
+            for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0))
+            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0))
+            if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0]
+
+
 def prolong_add(ce, ck, u, kind):
     """Twin of ``compose._kernels.prolong_add_kernel``: free pixels gain the coarse correction
     bilinearly (cell-centred) over the cells that are part of the problem (fixed ones adding
     0), renormalised; the holding cell's where none is."""
     u = np.array(u, np.float64)
-    H, W = ck.shape
     for r, c in zip(*np.nonzero(kind == 2)):
-        y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
-        y0, x0 = int(np.floor(y)), int(np.floor(x))
         acc, tot = np.zeros(u.shape[2]), 0.0
-        for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0)):
-            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0)):
-                if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0:
-                    tot += wy * wx
-                    if ck[yy, xx] == 2:
-                        acc += wy * wx * ce[yy, xx]
+        for yy, xx, wgt in _coarse_corners(ck, r, c):
+            tot += wgt
+            if ck[yy, xx] == 2:
+                acc += wgt * ce[yy, xx]
         if tot > 0:
             u[r, c] += acc / tot
         elif ck[r // 2, c // 2] == 2:
@@ -888,16 +896,11 @@ def refine(cu, ck, u, kind):
     """Twin of ``compose._kernels.refine_kernel``: bilinear (cell-centred) over the coarse
     cells that are part of the problem, renormalised; the holding cell where none is."""
     u = np.array(u, np.float64)
-    H, W = ck.shape
     for r, c in zip(*np.nonzero(kind == 2)):
-        y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
-        y0, x0 = int(np.floor(y)), int(np.floor(x))
         acc, tot = np.zeros(u.shape[2]), 0.0
-        for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0)):
-            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0)):
-                if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0:
-                    acc += wy * wx * cu[yy, xx]
-                    tot += wy * wx
+        for yy, xx, wgt in _coarse_corners(ck, r, c):
+            acc += wgt * cu[yy, xx]
+            tot += wgt
         u[r, c] = acc / tot if tot > 0 else cu[r // 2, c // 2]
     return u
 

@@ -374,42 +374,56 @@ def coarsen_kernel(u, kind, cu, ck):
                 ck[R, Cc] = 0
 
 
+# (a helper inlined into both kernels: Numba's IR inlining keeps them as fast as the loops
+# written out, with the bounds tests where LLVM sees them guard the reads)
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _masked_bilinear(src, ck, r, c, least, acc):
+    """The coarse grid's bilinear read at fine pixel (r, c)'s centre, ((r + 0.5) / 2 − 0.5,
+    (c + 0.5) / 2 − 0.5), over the cells whose ``ck`` ((H, W)) is not 0: returns the sum of
+    their weights and adds weight x ``src`` ((H, W, nch)) into ``acc`` ((nch,)) for those
+    whose ``ck`` is at least ``least`` (1: all of them; 2: the free ones); corners
+    (dy outer, dx inner) in increasing order."""
+    H, W = ck.shape
+    y = (r + 0.5) * 0.5 - 0.5
+    x = (c + 0.5) * 0.5 - 0.5
+    y0 = int(np.floor(y))
+    x0 = int(np.floor(x))
+    fy = y - y0
+    fx = x - x0
+    tot = 0.0
+    for dy in range(2):
+        yy = y0 + dy
+        wy = fy if dy else 1.0 - fy
+        if yy < 0 or yy >= H:
+            continue
+        for dx in range(2):
+            xx = x0 + dx
+            wx = fx if dx else 1.0 - fx
+            if xx < 0 or xx >= W or ck[yy, xx] == 0:
+                continue
+            wgt = wy * wx
+            if wgt <= 0.0:
+                continue
+            tot += wgt
+            if ck[yy, xx] >= least:
+                for k in range(acc.shape[0]):
+                    acc[k] += wgt * src[yy, xx, k]
+    return tot
+
+
 @nb.njit(cache=True, fastmath=False)
 def refine_kernel(cu, ck, u, kind):
     """One pyramid level down: every free pixel (r, c) of ``u`` gets the coarse solution
     bilinearly at ((r + 0.5) / 2 − 0.5, (c + 0.5) / 2 − 0.5), from the coarse cells whose
     ``ck`` is not 0 (weights renormalised), or the value of the cell holding it when none is."""
     h, w, nch = u.shape
-    H, W = ck.shape
     for r in range(h):
         for c in range(w):
             if kind[r, c] != 2:
                 continue
-            y = (r + 0.5) * 0.5 - 0.5
-            x = (c + 0.5) * 0.5 - 0.5
-            y0 = int(np.floor(y))
-            x0 = int(np.floor(x))
-            fy = y - y0
-            fx = x - x0
-            tot = 0.0
             for k in range(nch):
                 u[r, c, k] = 0.0
-            for dy in range(2):
-                yy = y0 + dy
-                wy = fy if dy else 1.0 - fy
-                if yy < 0 or yy >= H:
-                    continue
-                for dx in range(2):
-                    xx = x0 + dx
-                    wx = fx if dx else 1.0 - fx
-                    if xx < 0 or xx >= W or ck[yy, xx] == 0:
-                        continue
-                    wgt = wy * wx
-                    if wgt <= 0.0:
-                        continue
-                    tot += wgt
-                    for k in range(nch):
-                        u[r, c, k] += wgt * cu[yy, xx, k]
+            tot = _masked_bilinear(cu, ck, r, c, 1, u[r, c])
             if tot > 0.0:
                 for k in range(nch):
                     u[r, c, k] /= tot
@@ -455,36 +469,12 @@ def prolong_add_kernel(ce, ck, u, kind):
     ((r + 0.5) / 2 − 0.5, (c + 0.5) / 2 − 0.5), from the coarse cells whose ``ck`` is not 0
     (fixed cells' correction is 0; weights renormalised), the holding cell's when none is."""
     h, w, nch = u.shape
-    H, W = ck.shape
     for r in range(h):
         for c in range(w):
             if kind[r, c] != 2:
                 continue
-            y = (r + 0.5) * 0.5 - 0.5
-            x = (c + 0.5) * 0.5 - 0.5
-            y0 = int(np.floor(y))
-            x0 = int(np.floor(x))
-            fy = y - y0
-            fx = x - x0
-            tot = 0.0
             acc = np.zeros(nch)
-            for dy in range(2):
-                yy = y0 + dy
-                wy = fy if dy else 1.0 - fy
-                if yy < 0 or yy >= H:
-                    continue
-                for dx in range(2):
-                    xx = x0 + dx
-                    wx = fx if dx else 1.0 - fx
-                    if xx < 0 or xx >= W or ck[yy, xx] == 0:
-                        continue
-                    wgt = wy * wx
-                    if wgt <= 0.0:
-                        continue
-                    tot += wgt
-                    if ck[yy, xx] == 2:
-                        for k in range(nch):
-                            acc[k] += wgt * ce[yy, xx, k]
+            tot = _masked_bilinear(ce, ck, r, c, 2, acc)
             for k in range(nch):
                 if tot > 0.0:
                     u[r, c, k] += acc[k] / tot
