@@ -15,7 +15,7 @@ from .._shared.limits import _check_pixels, max_pixels_limit
 
 from .colour import CODE_TOP, ImageEncoding, LINEAR_FLOAT, _check_colorspace, _decode_lut
 
-from .headers import _FileBytes, _KIND_NAMES, _check_file_size, _check_header, _check_whole, _content, _open_regular, _parse_header, _read_exactly, _suffix
+from .headers import _FileBytes, _KIND_NAMES, _check_file_size, _check_header, _check_whole, _parse_header, _sniffed, _suffix
 
 from .png import png_params
 
@@ -88,24 +88,16 @@ def read_raw(path, max_pixels):
     """
     if hasattr(path, "read_stored"):  # a layer of an .ora file: its codes, as a PNG's
         return path.read_stored(max_pixels)
-    from ._formats import Source
-
     path = Path(path)
     if os.path.isdir(path):
         raise ImageFileError(f"{path}: is a folder; give the image file inside it")
     suffix = _suffix(path)
     limit = max_pixels_limit(max_pixels)
-    fh, size = _open_regular(path)
-    with fh:
-        head = _read_exactly(fh, path, 1 << 16)
-        content = _content(path, suffix, head, size)
+    with _sniffed(path, suffix) as (fh, size, content):
         if content == ".exr":
             _exr_module(path)  # the missing package is the first thing to say
         if content != ".npy":
-            try:
-                header = _parse_header(path, Source(fh=fh, size=size), content)
-            except OSError as exc:
-                raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+            header = _parse_header(path, fh, size, content)
             _check_header(path, header, limit)
             _check_file_size(path, size, header)
             with _FileBytes(fh, path, size) as data:

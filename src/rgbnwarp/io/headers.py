@@ -4,6 +4,7 @@ files only, read whole or refused.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
@@ -90,16 +91,30 @@ def _content(path: Path, suffix: str, head: bytes, size: int) -> str:
     return content
 
 
-def _parse_header(path, src, content):
-    """:func:`rgbnwarp.io._formats.read_header` with the path and the fix in its errors."""
-    from ._formats import FormatError, read_header
+@contextlib.contextmanager
+def _sniffed(path: Path, suffix: str):
+    """The regular file at ``path`` (its name's ``suffix`` from :func:`_suffix`), open, with
+    what its content says it is: yields ``(fh, size, content)``, the open binary file, its
+    size in bytes and its kind from its first 64 KiB (:func:`_content`); closed after."""
+    fh, size = _open_regular(path)
+    with fh:
+        head = _read_exactly(fh, path, 1 << 16)
+        yield fh, size, _content(path, suffix, head, size)
+
+
+def _parse_header(path, fh, size, content):
+    """:func:`rgbnwarp.io._formats.read_header` of the open file ``fh`` (``size`` bytes, of
+    kind ``content``, not .npy), with the path and the fix in its errors."""
+    from ._formats import FormatError, Source, read_header
 
     try:
-        return read_header(src, content)
+        return read_header(Source(fh=fh, size=size), content)
     except FormatError as exc:
         raise ImageFileError(f"{path}: cannot read the image size from its "
                              f"{_KIND_NAMES[content]} header: the file {exc}; export it "
                              "again") from None
+    except OSError as exc:
+        raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
 
 
 def _npy_header(path, fh):
@@ -142,21 +157,12 @@ def image_header(path):
     """
     if hasattr(path, "read_stored"):  # a layer of an .ora file: the canvas its stack declares
         return path.header()
-    from ._formats import Source
-
     path = Path(path)
-    suffix = _suffix(path)
-    fh, size = _open_regular(path)
-    with fh:
-        head = _read_exactly(fh, path, 1 << 16)
-        content = _content(path, suffix, head, size)
+    with _sniffed(path, _suffix(path)) as (fh, size, content):
         if content == ".npy":
             fh.seek(0)
             return _npy_header(path, fh)
-        try:
-            return _parse_header(path, Source(fh=fh, size=size), content)
-        except OSError as exc:
-            raise ImageFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        return _parse_header(path, fh, size, content)
 
 
 def header_size(path: Path, suffix: str | None = None):
