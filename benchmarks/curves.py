@@ -119,31 +119,15 @@ def plain_reverse_subdivide(points, closed=False):
 
 
 def plain_rasterize_polygon(polygon, shape):
+    # the library's scanline spans, summed over the full image (the fast one fills only the
+    # polygon's bounding box)
     h, w = int(shape[0]), int(shape[1])
     mask = np.zeros((h, w), dtype=bool)
-    p = np.asarray(polygon, dtype=np.float64)
-    if len(p) < 3 or h == 0 or w == 0:
+    spans = rgbnwarp._shared.polyline._polygon_spans(polygon, h, w)
+    if spans is None:
         return mask
-    a, b = p, np.roll(p, -1, axis=0)
-    y0, y1 = a[:, 1], b[:, 1]
-    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
-    r0 = np.clip(np.ceil(lo), 0, h).astype(np.int64)
-    r1 = np.clip(np.ceil(hi), 0, h).astype(np.int64)
-    counts = np.maximum(r1 - r0, 0)
-    if counts.sum() == 0:
-        return mask
-    edge = np.repeat(np.arange(len(p)), counts)
-    rows = np.concatenate([np.arange(s, e) for s, e in zip(r0, r1) if e > s]).astype(np.float64)
-    ea, eb = a[edge], b[edge]
-    t = (rows - ea[:, 1]) / (eb[:, 1] - ea[:, 1])
-    xs = ea[:, 0] + t * (eb[:, 0] - ea[:, 0])
-    order = np.lexsort((xs, rows))
-    rows, xs = rows[order].astype(np.int64), xs[order]
+    rr, c0, c1 = spans
     diff = np.zeros((h, w + 1), dtype=np.int32)
-    start, end = xs[0::2], xs[1::2]
-    rr = rows[0::2]
-    c0 = np.clip(np.ceil(start), 0, w).astype(np.int64)
-    c1 = np.clip(np.ceil(end), 0, w).astype(np.int64)
     np.add.at(diff, (rr, c0), 1)
     np.add.at(diff, (rr, c1), -1)
     mask[:] = np.cumsum(diff, axis=1)[:, :w] > 0

@@ -285,6 +285,51 @@ def _sub_arc(curve, s0, s1, closed=True, *, positions=False, cum=None):
 # -- rasterisation -----------------------------------------------------------------
 
 
+def _polygon_spans(polygon, h, w):
+    """The runs of pixel centres inside a closed polygon (even-odd rule), row by row.
+
+    Parameters
+    ----------
+    polygon : (N, 2) float array
+        Vertices in pixel ``(x, y)``; the last joins the first.
+    h, w : int
+        The picture's size (both > 0 for any span).
+
+    Returns
+    -------
+    (rows, c0, c1) : three (K,) int64 arrays, or None
+        Row ``rows[k]`` is inside for the columns ``c0[k] <= c < c1[k]`` (clipped to
+        ``[0, w]``), sorted by row then column; None when fewer than 3 vertices, an empty
+        picture or no row ``0 <= r < h`` meets the polygon. Conventions: a scanline at each
+        row's centre meets the edges half-open in y (:func:`rasterize_polygon`).
+    """
+    p = np.asarray(polygon, dtype=np.float64)
+    if len(p) < 3 or h == 0 or w == 0:
+        return None
+    a, b = p, np.roll(p, -1, axis=0)
+    y0, y1 = a[:, 1], b[:, 1]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    r0 = np.clip(np.ceil(lo), 0, h).astype(np.int64)
+    r1 = np.clip(np.ceil(hi), 0, h).astype(np.int64)  # rows r with lo <= r < hi
+    counts = np.maximum(r1 - r0, 0)
+    total = int(counts.sum())
+    if total == 0:
+        return None
+    edge = np.repeat(np.arange(len(p)), counts)
+    first = np.cumsum(counts) - counts
+    rows = (r0[edge] + (np.arange(total) - first[edge])).astype(np.float64)
+    ea, eb = a[edge], b[edge]
+    t = (rows - ea[:, 1]) / (eb[:, 1] - ea[:, 1])
+    xs = ea[:, 0] + t * (eb[:, 0] - ea[:, 0])
+    order = np.lexsort((xs, rows))
+    rows, xs = rows[order].astype(np.int64), xs[order]
+    # crossings come in pairs per row under the even-odd rule
+    start, end = xs[0::2], xs[1::2]
+    c0 = np.clip(np.ceil(start), 0, w).astype(np.int64)
+    c1 = np.clip(np.ceil(end), 0, w).astype(np.int64)
+    return rows[0::2], c0, c1
+
+
 def rasterize_polygon(polygon, shape):
     """Pixels whose centre lies inside a closed polygon (even-odd rule).
 
@@ -308,31 +353,10 @@ def rasterize_polygon(polygon, shape):
     """
     h, w = int(shape[0]), int(shape[1])
     mask = np.zeros((h, w), dtype=bool)
-    p = np.asarray(polygon, dtype=np.float64)
-    if len(p) < 3 or h == 0 or w == 0:
+    spans = _polygon_spans(polygon, h, w)
+    if spans is None:
         return mask
-    a, b = p, np.roll(p, -1, axis=0)
-    y0, y1 = a[:, 1], b[:, 1]
-    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
-    r0 = np.clip(np.ceil(lo), 0, h).astype(np.int64)
-    r1 = np.clip(np.ceil(hi), 0, h).astype(np.int64)  # rows r with lo <= r < hi
-    counts = np.maximum(r1 - r0, 0)
-    total = int(counts.sum())
-    if total == 0:
-        return mask
-    edge = np.repeat(np.arange(len(p)), counts)
-    first = np.cumsum(counts) - counts
-    rows = (r0[edge] + (np.arange(total) - first[edge])).astype(np.float64)
-    ea, eb = a[edge], b[edge]
-    t = (rows - ea[:, 1]) / (eb[:, 1] - ea[:, 1])
-    xs = ea[:, 0] + t * (eb[:, 0] - ea[:, 0])
-    order = np.lexsort((xs, rows))
-    rows, xs = rows[order].astype(np.int64), xs[order]
-    # crossings come in pairs per row under the even-odd rule
-    start, end = xs[0::2], xs[1::2]
-    rr = rows[0::2]
-    c0 = np.clip(np.ceil(start), 0, w).astype(np.int64)
-    c1 = np.clip(np.ceil(end), 0, w).astype(np.int64)
+    rr, c0, c1 = spans
     rlo, rhi = int(rr.min()), int(rr.max()) + 1
     clo, chi = int(c0.min()), int(c1.max())
     if chi <= clo:
