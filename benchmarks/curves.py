@@ -192,14 +192,23 @@ PLAIN = {
 
 @contextlib.contextmanager
 def plain_primitives():
-    saved = {name: getattr(cv, name) for name in PLAIN}
+    # swapped in every module that holds the name (since the stages became packages the
+    # callers import the primitives by name; the package's own copy alone changes nothing)
+    import rgbnwarp.constraints._feet
+    import rgbnwarp.constraints._smooth
+    import rgbnwarp.constraints.build
+    import rgbnwarp.constraints.roi
+
+    mods = (cv, rgbnwarp.constraints.build, rgbnwarp.constraints.roi,
+            rgbnwarp.constraints._smooth, rgbnwarp.constraints._feet, rgbnwarp._shared.polyline)
+    saved = [(m, name, vars(m)[name]) for m in mods for name in PLAIN if name in vars(m)]
     try:
-        for name, fn in PLAIN.items():
-            setattr(cv, name, fn)
+        for m, name, _ in saved:
+            setattr(m, name, PLAIN[name])
         yield
     finally:
-        for name, fn in saved.items():
-            setattr(cv, name, fn)
+        for m, name, fn in saved:
+            setattr(m, name, fn)
 
 
 def load_previous(path):
