@@ -101,6 +101,36 @@ def inputs(folder: Path, shaded=None, sketch=None, albedo=None, normals=None, ma
     return args + (["--mask", str(folder / "mask.png")] if mask else [])
 
 
+def warp_case(tmp, words=None, *flags, expect="error", out=None, **more):
+    """The case of one ``rgbnwarp warp`` of the scene in ``tmp``: :func:`inputs` (``shaded``,
+    ``sketch``, ``albedo``, ``normals`` in ``more`` replace the scene's files), ``--out``
+    (``out``, else tmp/o), then ``flags``; refused saying ``words`` unless ``expect`` says
+    otherwise. The other keys of ``more`` go into the case as they are."""
+    files = {k: more.pop(k) for k in ("shaded", "sketch", "albedo", "normals") if k in more}
+    spec = dict(args=["warp", *inputs(tmp, **files), "--out", str(tmp / "o" if out is None else out), *flags],
+                expect=expect, **more)
+    if words is not None:
+        spec["words"] = words
+    return spec
+
+
+def warp_once(tmp, out):
+    """Warp the scene in ``tmp`` into ``out`` first (the earlier run a case starts from)."""
+    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(out)]), capture_output=True, env=base_env(tmp))
+
+
+def batch_once(tmp, out):
+    """Run the manifest tmp/m.csv (:func:`readme_layout`) into ``out`` first."""
+    subprocess.run(cli(["batch", str(tmp / "m.csv"), "--out", str(out), "--no-progress", "--workers", "1"]),
+                   capture_output=True, env=base_env(tmp))
+
+
+#: A small valid drawing for ``sketch from-svg``: a rectangle ROI and an L on its right side.
+SQUARE_SVG = ('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
+              '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
+              '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+
+
 def sketch_text(**step):
     d = {"format": "rgbnwarp.sketch", "version": 1,
          "steps": [{"roi": [[20, 15], [44, 15], [44, 45], [20, 45]], "target": [[44, 20], [54, 30], [44, 40]]}]}
@@ -120,26 +150,24 @@ def digest_tree(folder: Path):
 @case("data loss")
 def case_warp_out_dot_beside_inputs(tmp):
     write_scene(tmp)
-    return dict(args=["warp", *inputs(tmp), "--out", "."], cwd=tmp, expect="error", words=["did not write"])
+    return warp_case(tmp, ["did not write"], out=".", cwd=tmp)
 
 
 @case("data loss")
 def case_warp_out_over_its_input(tmp):
     write_scene(tmp)
     o = tmp / "o"
-    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
-    return dict(args=["warp", *inputs(tmp, shaded=o / "result.png"), "--out", str(o)], expect="error",
-                words=["is an input of this command"], guard=[o])
+    warp_once(tmp, o)
+    return warp_case(tmp, ["is an input of this command"], shaded=o / "result.png", out=o, guard=[o])
 
 
 @case("data loss")
 def case_warp_out_hard_linked_input(tmp):
     write_scene(tmp)
     o = tmp / "o"
-    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    warp_once(tmp, o)
     os.link(o / "result.png", tmp / "linked.png")
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "linked.png"), "--out", str(o)], expect="error",
-                words=["is an input of this command"], guard=[o])
+    return warp_case(tmp, ["is an input of this command"], shaded=tmp / "linked.png", out=o, guard=[o])
 
 
 def readme_layout(tmp, n=2):
@@ -186,25 +214,23 @@ def case_edit_sketch_is_a_picture(tmp):
 def case_warp_partial_output_alpha_folder(tmp):
     write_scene(tmp)
     o = tmp / "o"
-    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    warp_once(tmp, o)
     (o / "seam.png").unlink()
     (o / "seam.png").mkdir()
-    return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="error",
-                words=["seam.png (a folder)"], guard=[o])
+    return warp_case(tmp, ["seam.png (a folder)"], "--no-relight", out=o, guard=[o])
 
 
 @case("data loss")
 def case_relit_then_no_relight_same_out(tmp):
     write_scene(tmp)
     o = tmp / "o"
-    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(o)]), capture_output=True, env=base_env(tmp))
+    warp_once(tmp, o)
 
     def check():
         names = sorted(p.name for p in o.iterdir())
         want = ["color_warp.png", "report.json", "result.png", "seam.png", "uncovered.png"]
         return None if names == want else f"folder holds {names}"
-    return dict(args=["warp", *inputs(tmp), "--out", str(o), "--no-relight"], expect="success", check=check,
-                guard=[])
+    return warp_case(tmp, None, "--no-relight", out=o, expect="success", check=check, guard=[])
 
 
 # -- silent wrong results ---------------------------------------------------------------------------
@@ -218,14 +244,13 @@ def npy_scene(tmp, which=None, value=np.nan):
             arr[30, 40, 1] = value
         np.save(tmp / f"{name}.npy", arr)
     np.save(tmp / "normals.npy", rgbn.normals)
-    return inputs(tmp, shaded=tmp / "shaded.npy", albedo=tmp / "albedo.npy", normals=tmp / "normals.npy")
+    return dict(shaded=tmp / "shaded.npy", albedo=tmp / "albedo.npy", normals=tmp / "normals.npy")
 
 
 for _which in ("shaded", "albedo"):
     for _value, _label in ((np.nan, "nan"), (np.inf, "inf")):
         def _make(tmp, which=_which, value=_value):
-            return dict(args=["warp", *npy_scene(tmp, which, value), "--out", str(tmp / "o")], expect="error",
-                        words=["NaN or infinite", "x=40, y=30", f"{which}.npy"])
+            return warp_case(tmp, ["NaN or infinite", "x=40, y=30", f"{which}.npy"], **npy_scene(tmp, which, value))
         _make.__name__ = f"case_{_label}_in_{_which}_npy"
         case("silent wrong")(_make)
 
@@ -236,8 +261,7 @@ def case_nan_in_float_tiff(tmp):
     arr = rgbn.shaded.copy()
     arr[10, 12] = np.nan
     B.write_image(tmp / "shaded.tif", arr, B.ImageEncoding("float32", "linear", 3, ".tif"))
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "shaded.tif"), "--out", str(tmp / "o")],
-                expect="error", words=["NaN or infinite", "x=12, y=10"])
+    return warp_case(tmp, ["NaN or infinite", "x=12, y=10"], shaded=tmp / "shaded.tif")
 
 
 for _kind in ("jpg", "png"):
@@ -249,31 +273,29 @@ for _kind in ("jpg", "png"):
         cv2.imwrite(str(tmp / f"full.{kind}"), (rng.random(SHAPE + (3,)) * 255).astype(np.uint8))
         data = (tmp / f"full.{kind}").read_bytes()
         (tmp / f"cut.{kind}").write_bytes(data[: len(data) // 2])
-        return dict(args=["warp", *inputs(tmp, shaded=tmp / f"cut.{kind}"), "--out", str(tmp / "o")],
-                    expect="error", words=[f"cut.{kind}"], only_our_lines=True)
+        return warp_case(tmp, [f"cut.{kind}"], shaded=tmp / f"cut.{kind}", only_our_lines=True)
     _make.__name__ = f"case_truncated_{_kind}"
     case("silent wrong")(_make)
 
 
 @case("silent wrong")
 def case_bool_npy_albedo(tmp):
-    args = npy_scene(tmp)
+    files = npy_scene(tmp)
     np.save(tmp / "albedo.npy", np.ones(SHAPE + (3,), bool))
-    return dict(args=["warp", *args, "--out", str(tmp / "o")], expect="error", words=["bool array"])
+    return warp_case(tmp, ["bool array"], **files)
 
 
 @case("silent wrong")
 def case_out_empty_string(tmp):
     write_scene(tmp)
-    return dict(args=["warp", *inputs(tmp), "--out", ""], cwd=tmp, expect="error", words=["--out ''"])
+    return warp_case(tmp, ["--out ''"], out="", cwd=tmp)
 
 
 @case("silent wrong")
 def case_batch_resume_missing_result(tmp):
     readme_layout(tmp, 1)
     out = tmp / "out"
-    subprocess.run(cli(["batch", str(tmp / "m.csv"), "--out", str(out), "--no-progress", "--workers", "1"]),
-                   capture_output=True, env=base_env(tmp))
+    batch_once(tmp, out)
     (out / "f000" / "result.png").unlink()
 
     def check():
@@ -366,9 +388,8 @@ for _role in ("sketch", "shaded", "lighting"):
         fifo = tmp / ("pipe.json" if role != "shaded" else "pipe.png")
         os.mkfifo(fifo)
         extra = ["--lighting", str(fifo)] if role == "lighting" else []
-        args = inputs(tmp, sketch=fifo if role == "sketch" else None, shaded=fifo if role == "shaded" else None)
-        return dict(args=["warp", *args, *extra, "--out", str(tmp / "o")], expect="error",
-                    words=["not a regular file"])
+        files = {role: fifo} if role != "lighting" else {}
+        return warp_case(tmp, ["not a regular file"], *extra, **files)
     _make.__name__ = f"case_fifo_as_{_role}"
     case("hang")(_make)
 
@@ -384,8 +405,7 @@ def case_fifo_as_manifest(tmp):
 def case_dev_zero_symlink(tmp):
     write_scene(tmp)
     (tmp / "zero.png").symlink_to("/dev/zero")
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "zero.png"), "--out", str(tmp / "o")], expect="error",
-                words=["not a regular file", "symbolic link"])
+    return warp_case(tmp, ["not a regular file", "symbolic link"], shaded=tmp / "zero.png")
 
 
 # -- resource exhaustion -------------------------------------------------------------------------------
@@ -407,16 +427,14 @@ def bomb_tiff(path, width, height, samples=1):
 def case_tiff_bomb_named_png(tmp):
     write_scene(tmp)
     bomb_tiff(tmp / "b.png", 30000, 30000)
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "b.png"), "--out", str(tmp / "o")], expect="error",
-                words=["over the limit"], max_rss_mb=1500)
+    return warp_case(tmp, ["over the limit"], shaded=tmp / "b.png", max_rss_mb=1500)
 
 
 @case("resource")
 def case_tiff_3000_samples(tmp):
     write_scene(tmp)
     bomb_tiff(tmp / "s.tif", 320, 240, samples=3000)
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "s.tif"), "--out", str(tmp / "o")], expect="error",
-                words=["samples per pixel"], max_rss_mb=1500)
+    return warp_case(tmp, ["samples per pixel"], shaded=tmp / "s.tif", max_rss_mb=1500)
 
 
 @case("resource")
@@ -424,8 +442,7 @@ def case_sparse_npy_3000_channels(tmp):
     write_scene(tmp)
     arr = np.lib.format.open_memmap(tmp / "wide.npy", mode="w+", dtype=np.float32, shape=(240, 320, 3000))
     del arr
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "wide.npy"), "--out", str(tmp / "o")], expect="error",
-                words=["(240, 320, 3000)"], max_rss_mb=1500)
+    return warp_case(tmp, ["(240, 320, 3000)"], shaded=tmp / "wide.npy", max_rss_mb=1500)
 
 
 def strokes_sketch(tmp, highlight, midtone):
@@ -494,8 +511,7 @@ for _digits in (401, 5001):
                 d["steps"][0]["fixed"] = {"contains": [123456.5, 3]}
                 text = json.dumps(d).replace("123456.5", big)
             (tmp / "k.json").write_text(text)
-            return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")],
-                        expect="error", words=["k.json"])
+            return warp_case(tmp, ["k.json"], sketch=tmp / "k.json")
         _make.__name__ = f"case_huge_int_{_digits}_{_where}"
         case("traceback")(_make)
 
@@ -504,8 +520,7 @@ for _digits in (401, 5001):
 def case_deep_nesting_sketch(tmp):
     write_scene(tmp)
     (tmp / "k.json").write_text("[" * 200_000 + "]" * 200_000)
-    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
-                words=["nested too deeply"])
+    return warp_case(tmp, ["nested too deeply"], sketch=tmp / "k.json")
 
 
 for _what in ("huge", "deep"):
@@ -514,8 +529,7 @@ for _what in ("huge", "deep"):
         text = ('{"ambient": [0, 0, 0], "direction": [0, 0, ' + "9" * 5001 + '], "intensity": 1}'
                 if what == "huge" else "[" * 200_000 + "]" * 200_000)
         (tmp / "l.json").write_text(text)
-        return dict(args=["warp", *inputs(tmp), "--lighting", str(tmp / "l.json"), "--out", str(tmp / "o")],
-                    expect="error", words=["l.json"])
+        return warp_case(tmp, ["l.json"], "--lighting", str(tmp / "l.json"))
     _make.__name__ = f"case_lighting_{_what}"
     case("traceback")(_make)
 
@@ -579,9 +593,8 @@ def case_local_cluster_cannot_start(tmp):
 def case_unwritable_numba_cache(tmp):
     write_scene(tmp)
     (tmp / "blocker").write_text("")
-    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="success",
-                env={"NUMBA_CACHE_DIR": str(tmp / "blocker" / "cache")}, note_words=["rgbnwarp: note:"],
-                time_limit=400)
+    return warp_case(tmp, None, expect="success", env={"NUMBA_CACHE_DIR": str(tmp / "blocker" / "cache")},
+                     note_words=["rgbnwarp: note:"], time_limit=400)
 
 
 # -- unclear messages ----------------------------------------------------------------------------------------
@@ -594,8 +607,7 @@ def case_curve_error_names_sketch(tmp):
     d["steps"][0]["target"] = [[300.0, 300.0], [310.0, 310.0]]
     d["steps"][0]["skeletons"] = []
     (tmp / "mine.json").write_text(json.dumps(d))
-    return dict(args=["warp", *inputs(tmp, sketch=tmp / "mine.json"), "--out", str(tmp / "o")], expect="error",
-                words=["mine.json"])
+    return warp_case(tmp, ["mine.json"], sketch=tmp / "mine.json")
 
 
 @case("unclear")
@@ -603,30 +615,27 @@ def case_mode_000_image(tmp):
     write_scene(tmp)
     os.chmod(tmp / "shaded.png", 0)
     # root reads mode-000 files; without CAP_DAC_OVERRIDE it is refused like any other user
-    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="error",
-                words=["permission denied"], no_dac=True)
+    return warp_case(tmp, ["permission denied"], no_dac=True)
 
 
 @case("unclear")
 def case_full_disk_names_output(tmp):
     write_scene(tmp)
-    return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o")], expect="error", words=[str(tmp / "o")],
-                not_words=[".part"], fsize=2_000)
+    return warp_case(tmp, [str(tmp / "o")], not_words=[".part"], fsize=2_000)
 
 
 @case("unclear")
 def case_bool_normals(tmp):
-    args = npy_scene(tmp)
+    files = npy_scene(tmp)
     np.save(tmp / "normals.npy", np.ones(SHAPE + (3,), bool))
-    return dict(args=["warp", *args, "--out", str(tmp / "o")], expect="error", words=["normal map holds float"])
+    return warp_case(tmp, ["normal map holds float"], **files)
 
 
 @case("unclear")
 def case_bow_tie_roi(tmp):
     write_scene(tmp)
     (tmp / "k.json").write_text(sketch_text(roi=[[20, 15], [44, 45], [44, 15], [20, 45]]))
-    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
-                words=["crosses itself"])
+    return warp_case(tmp, ["crosses itself"], sketch=tmp / "k.json")
 
 
 @case("unclear")
@@ -642,7 +651,7 @@ def case_broken_svg_path(tmp):
 def case_grey_photo_rgb_albedo(tmp):
     rgbn = write_scene(tmp)
     B.write_image(tmp / "grey.png", rgbn.shaded.mean(axis=2), B.ImageEncoding("uint8", "srgb", 1, ".png"))
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "grey.png"), "--out", str(tmp / "o")], expect="success")
+    return warp_case(tmp, None, shaded=tmp / "grey.png", expect="success")
 
 
 # -- the editor (in-process) -----------------------------------------------------------------------------------
@@ -1015,8 +1024,7 @@ for _flags, _words in ((["--spacing", "1e-9"], "--spacing"), (["--fixed-spacing"
                        (["--memory-limit", "-5"], "--memory-limit")):
     def _make(tmp, flags=_flags, words=_words):
         write_scene(tmp)
-        return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o"), *flags], expect="error", words=[words],
-                    time_limit=60)
+        return warp_case(tmp, [words], *flags, time_limit=60)
     _make.__name__ = "case_option_" + "_".join(f.strip("-").replace("-", "_") for f in _flags[-2:-1]) + "_extreme"
     case("resource")(_make)
 
@@ -1024,7 +1032,7 @@ for _flags in (["--field-tol", "1e-300"], ["--field-tol", "1e300"], ["--exact-pi
                ["--snap-distance", "1e-300"], ["--tile", "16"]):
     def _make(tmp, flags=_flags):
         write_scene(tmp)
-        return dict(args=["warp", *inputs(tmp), "--out", str(tmp / "o"), *flags], expect="success", time_limit=60)
+        return warp_case(tmp, None, *flags, expect="success", time_limit=60)
     _make.__name__ = f"case_option_{_flags[0].strip('-').replace('-', '_')}_{_flags[1].replace('-', 'm')}_runs"
     case("resource")(_make)
 
@@ -1049,8 +1057,7 @@ def case_sketch_3000_steps(tmp):
     d = json.loads((tmp / "sketch.json").read_text())
     d["steps"] = d["steps"] * 3000
     (tmp / "k.json").write_text(json.dumps(d))
-    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
-                words=["3000 warping steps"], time_limit=60)
+    return warp_case(tmp, ["3000 warping steps"], sketch=tmp / "k.json", time_limit=60)
 
 
 # -- lenient parsing ---------------------------------------------------------------------------------------------
@@ -1061,8 +1068,7 @@ def case_duplicate_key_in_sketch(tmp):
     write_scene(tmp)
     text = (tmp / "sketch.json").read_text().rstrip().rstrip("}") + ', "steps": []}'
     (tmp / "k.json").write_text(text)
-    return dict(args=["warp", *inputs(tmp, sketch=tmp / "k.json"), "--out", str(tmp / "o")], expect="error",
-                words=["'steps' appears twice", "k.json"])
+    return warp_case(tmp, ["'steps' appears twice", "k.json"], sketch=tmp / "k.json")
 
 
 @case("silent wrong")
@@ -1072,8 +1078,7 @@ def case_duplicate_key_in_lighting(tmp):
 
     _, lighting = render_scene(SHAPE)
     (tmp / "l.json").write_text(json.dumps(lighting.to_dict())[:-1] + ', "intensity": 9.0}')
-    return dict(args=["warp", *inputs(tmp), "--lighting", str(tmp / "l.json"), "--out", str(tmp / "o")],
-                expect="error", words=["'intensity' appears twice", "l.json"])
+    return warp_case(tmp, ["'intensity' appears twice", "l.json"], "--lighting", str(tmp / "l.json"))
 
 
 @case("silent wrong")
@@ -1492,9 +1497,7 @@ def case_normals_out_photo_folder(tmp):
 
 for _what in ("picture", "notes"):
     def _make(tmp, what=_what):
-        (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
-                                   '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
-                                   '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+        (tmp / "d.svg").write_text(SQUARE_SVG)
         if what == "picture":
             out = tmp / "pic.png"
             B.write_stored(out, np.zeros((8, 8, 3), np.uint8))
@@ -1561,7 +1564,7 @@ for _point, _mode in (("staged", None), ("exchanged", None), ("carried", None), 
 def case_earlier_versions_leftovers_cleaned(tmp):
     write_scene(tmp)
     out = tmp / "o"
-    subprocess.run(cli(["warp", *inputs(tmp), "--out", str(out)]), capture_output=True, env=base_env(tmp))
+    warp_once(tmp, out)
     (out / ".rgbnwarp.abc123.old").mkdir()
     (out / ".rgbnwarp.abc123.old" / "result.png").write_bytes((out / "result.png").read_bytes())
     (out / ".rgbnwarp.def456.part").mkdir()
@@ -1569,7 +1572,7 @@ def case_earlier_versions_leftovers_cleaned(tmp):
     def check():
         left = [p.name for p in out.iterdir() if ".rgbnwarp" in p.name]
         return f"left {left}" if left else None
-    return dict(args=["warp", *inputs(tmp), "--out", str(out)], expect="success", check=check, guard=[])
+    return warp_case(tmp, None, out=out, expect="success", check=check, guard=[])
 
 
 # -- silent wrong results ------------------------------------------------------------------------
@@ -1616,8 +1619,7 @@ for _how in ("garbage", "truncated"):
     def _make(tmp, how=_how):
         readme_layout(tmp, 1)
         out = tmp / "out"
-        subprocess.run(cli(["batch", str(tmp / "m.csv"), "--out", str(out), "--no-progress", "--workers",
-                            "1"]), capture_output=True, env=base_env(tmp))
+        batch_once(tmp, out)
         png = out / "f000" / "result.png"
         data = png.read_bytes()
         png.write_bytes(os.urandom(4000) if how == "garbage" else data[: len(data) // 2])
@@ -1643,8 +1645,7 @@ for _label, _types, _big, _size in (("long8", (16, 16), False, (30000, 30000)),
     def _make(tmp, types=_types, big=_big, size=_size):
         write_scene(tmp)
         tiff_declaring(tmp / "b.tif", *size, types=types, big=big)
-        return dict(args=["warp", *inputs(tmp, shaded=tmp / "b.tif"), "--out", str(tmp / "o")],
-                    expect="error", words=["b.tif", "over the limit"], max_rss_mb=600)
+        return warp_case(tmp, ["b.tif", "over the limit"], shaded=tmp / "b.tif", max_rss_mb=600)
     _make.__name__ = f"case_tiff_{_label}_declaring_a_bomb"
     case("resource")(_make)
 
@@ -1676,8 +1677,7 @@ def case_normals_26_mpx_mask_memory(tmp):
 def case_warp_size_mismatch_from_headers(tmp):
     write_scene(tmp)
     B.write_stored(tmp / "big.png", np.zeros((7000, 7000, 3), np.uint8))
-    return dict(args=["warp", *inputs(tmp, albedo=tmp / "big.png"), "--out", str(tmp / "o")], expect="error",
-                words=["big.png", "from the files' headers"], max_rss_mb=400)
+    return warp_case(tmp, ["big.png", "from the files' headers"], albedo=tmp / "big.png", max_rss_mb=400)
 
 
 for _cmd, _flag in (("normals", "--shaded"), ("normals", "--mask"), ("capture", "photo"),
@@ -1700,9 +1700,7 @@ for _cmd, _flag in (("normals", "--shaded"), ("normals", "--mask"), ("capture", 
                 args = ["capture", *photos, "--lights", fifo]
             args += ["--out", tmp / "o"]
         else:
-            (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
-                                       '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
-                                       '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+            (tmp / "d.svg").write_text(SQUARE_SVG)
             args = ["sketch", "from-svg", tmp / "d.svg", "--image", fifo, "-o", tmp / "k.json"]
         return dict(args=[str(a) for a in args], expect="error", words=["not a regular file"], time_limit=60)
     _make.__name__ = f"case_fifo_as_{_cmd.replace('-', '_')}_{_flag.strip('-')}"
@@ -1751,9 +1749,7 @@ for _kind in ("png20", "tif5"):
             else:
                 write_scene(tmp)
                 short_file(bad, kind)
-                (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
-                                           '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
-                                           '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+                (tmp / "d.svg").write_text(SQUARE_SVG)
                 args = (["sketch", "check", tmp / "sketch.json", "--image", bad] if cmd == "sketch-check"
                         else ["sketch", "from-svg", tmp / "d.svg", "--image", bad, "-o", tmp / "k.json"])
             return dict(args=[str(a) for a in args], expect="error", words=[Path(str(bad)).name])
@@ -1810,9 +1806,7 @@ def case_capture_filenames_not_utf8(tmp):
 
 @case("traceback")
 def case_from_svg_full_disk(tmp):
-    (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
-                               '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
-                               '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+    (tmp / "d.svg").write_text(SQUARE_SVG)
     return dict(args=["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / "k.json")], expect="error",
                 words=["k.json", "cannot write"], not_words=[".part"], fsize=100)
 
@@ -1839,9 +1833,7 @@ for _cmd in ("warp", "normals", "capture", "from-svg"):
         elif cmd == "capture":
             args = ["capture", str(io_photos(tmp / "photos")), "--out", str(tmp / long)]
         else:
-            (tmp / "d.svg").write_text('<svg xmlns="http://www.w3.org/2000/svg" width="80" height="60">'
-                                       '<path id="roi" d="M 20 15 L 60 15 L 60 45 L 20 45 Z"/>'
-                                       '<path id="target" d="M 60 20 L 70 30 L 60 40"/></svg>')
+            (tmp / "d.svg").write_text(SQUARE_SVG)
             args = ["sketch", "from-svg", str(tmp / "d.svg"), "-o", str(tmp / (long + ".json"))]
         return dict(args=args, expect="error", words=["over the file system's limit"])
     _make.__name__ = f"case_name_too_long_{_cmd.replace('-', '_')}"
@@ -1863,8 +1855,7 @@ def case_100_byte_file_declaring_100000_squared(tmp):
     ihdr = struct.pack(">IIBBBBB", 100000, 100000, 8, 2, 0, 0, 0)
     (tmp / "tiny.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
                                    + chunk(b"IDAT", zlib.compress(b"\0" * 10)) + chunk(b"IEND", b""))
-    return dict(args=["warp", *inputs(tmp, shaded=tmp / "tiny.png"), "--out", str(tmp / "o")],
-                expect="error", words=["tiny.png", "100000x100000"])
+    return warp_case(tmp, ["tiny.png", "100000x100000"], shaded=tmp / "tiny.png")
 
 
 for _ext in ("exr", "tif", "png"):
@@ -1877,8 +1868,7 @@ for _ext in ("exr", "tif", "png"):
             B.write_image(full, rgbn.shaded, B.ImageEncoding("uint8", "srgb", 3, f".{ext}"))
         data = full.read_bytes()
         (tmp / f"cut.{ext}").write_bytes(data[: len(data) * 2 // 3])
-        return dict(args=["warp", *inputs(tmp, shaded=tmp / f"cut.{ext}"), "--out", str(tmp / "o")],
-                    expect="error", words=[f"cut.{ext}"], only_our_lines=True)
+        return warp_case(tmp, [f"cut.{ext}"], shaded=tmp / f"cut.{ext}", only_our_lines=True)
     _make.__name__ = f"case_decoder_noise_truncated_{_ext}"
     case("unclear")(_make)
 
