@@ -214,6 +214,16 @@ def _as_points(name, value, *, allow_empty=False):
     return np.ascontiguousarray(arr)
 
 
+def _query(q):
+    """``(leading shape, (N, 2) contiguous float64)`` of the query positions ``q`` ((..., 2),
+    pixel (x, y)), or InputError naming ``q``."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim < 1 or q.shape[-1] != 2:
+        raise InputError(f"q: expected an (N, 2) array of pixel positions (x, y), got shape {q.shape}")
+    flat = np.ascontiguousarray(q.reshape(-1, 2))
+    if not np.isfinite(flat).all():
+        raise InputError("q: contains NaN or inf; pass finite pixel positions")
+    return q.shape[:-1], flat
 
 
 # Below this many pixel x sample pairs (~0.5 ms on one core) a batch of points
@@ -221,16 +231,20 @@ def _as_points(name, value, *, allow_empty=False):
 _SERIAL_PAIRS = 500_000
 
 
-def _eval_points(q, norm, vals, herm, poly, F, J):
+def _serial(q, vals, herm):
+    """Whether the batch of points q is small enough for one thread (see _SERIAL_PAIRS)."""
+    return q.shape[0] * (vals.shape[0] + 2 * herm.shape[0]) < _SERIAL_PAIRS
 
-    if q.shape[0] * (vals.shape[0] + 2 * herm.shape[0]) < _SERIAL_PAIRS:
+
+def _eval_points(q, norm, vals, herm, poly, F, J):
+    if _serial(q, vals, herm):
         _kernels.field_eval_points_serial(q, norm, vals, herm, poly, F, J)
     else:
         _parallel.run(_kernels.field_eval_points, q, norm, vals, herm, poly, F, J, chunk=_parallel.BLOCKS)
 
 
 def _hessian_points(q, norm, vals, herm, out):
-    if q.shape[0] * (vals.shape[0] + 2 * herm.shape[0]) < _SERIAL_PAIRS:
+    if _serial(q, vals, herm):
         _kernels.field_hessian_points_serial(q, norm, vals, herm, out)
     else:
         _parallel.run(_kernels.field_hessian_points, q, norm, vals, herm, out, chunk=_parallel.BLOCKS)
@@ -410,13 +424,7 @@ class HBRBFField:
         J : (N, 2, 2) float64 array
             ``J[n, i, j] = dF_i/dx_j`` (analytic).
         """
-        q = np.asarray(q, dtype=np.float64)
-        if q.ndim < 1 or q.shape[-1] != 2:
-            raise InputError(f"q: expected an (N, 2) array of pixel positions (x, y), got shape {q.shape}")
-        lead = q.shape[:-1]
-        flat = np.ascontiguousarray(q.reshape(-1, 2))
-        if not np.isfinite(flat).all():
-            raise InputError("q: contains NaN or inf; pass finite pixel positions")
+        lead, flat = _query(q)
         F = np.empty((flat.shape[0], 2))
         J = np.empty((flat.shape[0], 2, 2))
         _eval_points(flat, self._norm, self._vals, self._herm, self._poly, F, J)
@@ -454,13 +462,7 @@ class HBRBFField:
 
         Conventions: pixel (x, y) = (column, row), y down.
         """
-        q = np.asarray(q, dtype=np.float64)
-        if q.ndim < 1 or q.shape[-1] != 2:
-            raise InputError(f"q: expected an (N, 2) array of pixel positions (x, y), got shape {q.shape}")
-        lead = q.shape[:-1]
-        flat = np.ascontiguousarray(q.reshape(-1, 2))
-        if not np.isfinite(flat).all():
-            raise InputError("q: contains NaN or inf; pass finite pixel positions")
+        lead, flat = _query(q)
         out = np.empty((flat.shape[0], 2, 3))
         _hessian_points(flat, self._norm, *self._hessian_tables, out)
         return out.reshape(*lead, 2, 3)
