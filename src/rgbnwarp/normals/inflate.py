@@ -71,6 +71,18 @@ def factorize_spd(A):
                      options={"SymmetricMode": True})
 
 
+def _neighbour(index, rows, cols, dr, dc):
+    """The neighbour (row + dr, col + dc) of each pixel (rows, cols): ``(rr, cc, inside, j)``,
+    its row and column, whether it lies inside ``index`` ((H, W)) and its unknown number
+    there (−1 outside or where ``index`` holds −1)."""
+    h, w = index.shape
+    rr, cc = rows + dr, cols + dc
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    j = np.full(rows.size, -1, dtype=np.int64)
+    j[inside] = index[rr[inside], cc[inside]]
+    return rr, cc, inside, j
+
+
 def _laplacian(mask, fixed=None):
     """5-point ``−Δ`` on the free pixels of ``mask`` (SPD); the neighbours that are
     outside or ``fixed`` are Dirichlet nodes. Returns (A, index image, rows, cols,
@@ -84,10 +96,7 @@ def _laplacian(mask, fixed=None):
     r_i, c_i, v_i = [np.arange(n)], [np.arange(n)], [np.full(n, 4.0)]
     fr, fc = [], []
     for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        rr, cc = rows + dr, cols + dc
-        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-        j = np.full(n, -1, dtype=np.int64)
-        j[inside] = index[rr[inside], cc[inside]]
+        rr, cc, inside, j = _neighbour(index, rows, cols, dr, dc)
         ok = j >= 0
         r_i.append(np.nonzero(ok)[0])
         c_i.append(j[ok])

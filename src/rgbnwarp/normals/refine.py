@@ -46,7 +46,7 @@ import scipy.optimize as so
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .inflate import _laplacian, factorize_spd
+from .inflate import _laplacian, _neighbour, factorize_spd
 
 __all__ = ["refine_height", "RefineSettings", "difference_operators", "energy_and_gradient"]
 
@@ -107,16 +107,12 @@ def difference_operators(index, rows, cols):
     Dx, Dy : (N, N) sparse CSR matrices
         ``(D_x δ)_k = (δ[r, c+1] − δ[r, c−1]) / 2`` and the same along rows.
     """
-    h, w = index.shape
     n = rows.size
     mats = []
     for dr, dc in ((0, 1), (1, 0)):
         r_, c_, v_ = [], [], []
         for sign in (1, -1):
-            rr, cc = rows + sign * dr, cols + sign * dc
-            inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-            j = np.full(n, -1, dtype=np.int64)
-            j[inside] = index[rr[inside], cc[inside]]
+            j = _neighbour(index, rows, cols, sign * dr, sign * dc)[3]
             ok = j >= 0
             r_.append(np.nonzero(ok)[0])
             c_.append(j[ok])
