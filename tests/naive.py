@@ -826,6 +826,11 @@ def membrane_residual(u, kind, b):
     return np.where((kind == 2)[..., None], b - (n[..., None] * u - s), 0.0)
 
 
+def _children(R, C, h, w):
+    """The fine pixels (r, c) of coarse cell (R, C) inside an (h, w) level (the 2x2 block)."""
+    return [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+
+
 def restrict(res, kind):
     """Twin of ``compose._kernels.restrict_kernel`` (loops)."""
     h, w = kind.shape
@@ -833,7 +838,7 @@ def restrict(res, kind):
     cb, ck = np.zeros((H, W, res.shape[2])), np.zeros((H, W), np.uint8)
     for R in range(H):
         for C in range(W):
-            cells = [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+            cells = _children(R, C, h, w)
             for r, c in cells:
                 if kind[r, c] == 2:
                     cb[R, C] += res[r, c]
@@ -882,7 +887,7 @@ def coarsen(u, kind):
     cu, ck = np.zeros((H, W, u.shape[2])), np.zeros((H, W), np.uint8)
     for R in range(H):
         for C in range(W):
-            cells = [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+            cells = _children(R, C, h, w)
             fixed = [u[r, c] for r, c in cells if kind[r, c] == 1]
             if fixed:
                 ck[R, C] = 1
