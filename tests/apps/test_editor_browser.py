@@ -11,12 +11,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
-import threading
-import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,183 +20,27 @@ import pytest
 
 from rgbnwarp.compose.outline import REACH
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# Set RGBNWARP_SCREENSHOTS to a folder (e.g. docs/) to keep screenshots of the editor.
-SHOTS = Path(os.environ["RGBNWARP_SCREENSHOTS"]) if os.environ.get("RGBNWARP_SCREENSHOTS") else None
+from _browser import (
+    BROWSER,
+    SHOTS,
+    Editor,
+    decode,
+    drag_light_widget,
+    draw,
+    draw_demo,
+    expose_to_sketch,
+    fetch_view,
+    open_page,
+    polygon_mask,
+    state,
+    to_screen,
+    wait_for_result,
+)
+# The fixtures and helpers are _browser.py's (the fixtures every module's through conftest.py);
+# these names stay importable from here, where browser test modules imported them before.
+from _browser import ARGS, CHROMIUM, blank_page, browser, demo_curves, demo_dir, editor, page  # noqa: F401
 
-#: The marks of every browser test module (``pytestmark = BROWSER``).
-BROWSER = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
-                       "(apt-get install chromium); no browser is downloaded"),
-]
 pytestmark = BROWSER
-
-
-# -- fixtures -------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory):
-    """The demo's files (``rgbnwarp demo --out DIR``): input buffers, its sketch, its outputs."""
-    from rgbnwarp.apps.demo import run_demo
-
-    out = tmp_path_factory.mktemp("demo")
-    run_demo(out)
-    return out
-
-
-class Editor:
-    """A running editor server (in a thread) and its URL; the page's live preview is the
-    server's (``preview="server"``, what these tests check) or the GPU's (``preview="gpu"``:
-    tests/apps/test_editor_browser_gpu.py)."""
-
-    def __init__(self, session, preview="server"):
-        import uvicorn
-
-        from rgbnwarp.apps.server import bind, create_app
-
-        self.session = session
-        self.app = create_app(session)
-        self.sock = bind("127.0.0.1", 0)
-        self.server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="off"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
-        self.thread.start()
-        while not self.server.started:
-            time.sleep(0.02)
-        self.base = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.url = f"{self.base}/?token={self.app.state.token}" + ("&preview=server" if preview == "server" else "")
-
-    def stop(self):
-        self.server.should_exit = True
-        self.thread.join(20)
-        self.sock.close()
-        self.session.close()
-
-
-@pytest.fixture
-def editor(demo_dir, tmp_path):
-    """The editor opened on the demo's input buffers, saving its sketch to tmp_path/saved.json."""
-    from rgbnwarp.apps.server import EditorSession
-
-    session = EditorSession(sketch_path=tmp_path / "saved.json")
-    session.open_files(demo_dir / "input_shaded.png", demo_dir / "input_albedo.png",
-                       demo_dir / "input_normals.png", demo_dir / "input_mask.png")
-    ed = Editor(session)
-    yield ed
-    ed.stop()
-
-
-@pytest.fixture
-def page(browser, editor):
-    context = browser.new_context(viewport={"width": 1360, "height": 820}, accept_downloads=True,
-                                  bypass_csp=True)  # Playwright evaluates strings; the page never does
-    pg = context.new_page()
-    errors = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    pg.goto(editor.url)
-    pg.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
-    yield pg
-    context.close()
-    assert errors == [], f"JavaScript errors on the page: {errors}"
-
-
-# -- drawing helpers --------------------------------------------------------------------------
-
-
-def to_screen(page, points):
-    """Image pixel (x, y) -> page coordinates, through the editor's own view transform."""
-    box = page.locator("#canvas").bounding_box()
-    v = page.evaluate("window.rgbnwarpEditor.view")
-    pts = np.asarray(points, dtype=float)
-    return np.stack([box["x"] + v["tx"] + (pts[:, 0] + 0.5) * v["scale"],
-                     box["y"] + v["ty"] + (pts[:, 1] + 0.5) * v["scale"]], axis=1)
-
-
-def draw(page, tool_key, points, spacing=3.0):
-    """Press the tool's key and drag the mouse through ``points`` (image pixels)."""
-    page.locator("#canvas").focus()
-    page.keyboard.press(tool_key)
-    pts = to_screen(page, points)
-    # resample so that consecutive mouse events are a few screen pixels apart, like a hand
-    dense = [pts[0]]
-    for a, b in zip(pts[:-1], pts[1:]):
-        n = max(1, int(np.hypot(*(b - a)) / spacing))
-        dense += [a + (b - a) * k / n for k in range(1, n + 1)]
-    page.mouse.move(*dense[0])
-    page.mouse.down()
-    for p in dense[1:]:
-        page.mouse.move(*p)
-    page.mouse.up()
-
-
-def state(page):
-    return page.evaluate("window.rgbnwarpEditor.history.present")
-
-
-def wait_for_result(page, kind):
-    """Wait until the page shows a result of ``kind`` computed from the current sketch."""
-    page.wait_for_function(
-        """kind => { const e = window.rgbnwarpEditor;
-             return !e.inFlight && e.result && e.result.kind === kind &&
-                    e.result.sketchText === JSON.stringify(window.__toSketch(e.history.present)); }""",
-        arg=kind, timeout=120_000)
-
-
-def expose_to_sketch(page):
-    page.evaluate("import('/static/model.js').then(m => { window.__toSketch = m.toSketch; })")
-    page.wait_for_function("typeof window.__toSketch === 'function'")
-
-
-def fetch_view(page, view):
-    """PNG bytes of one view of the page's current result, fetched by the page itself."""
-    return bytes(page.evaluate("""async view => { const e = window.rgbnwarpEditor;
-        const token = new URLSearchParams(location.search).get('token');
-        const r = await fetch(`/api/view/${e.result.id}/${view}.png`, {headers: {'X-RGBNWarp-Token': token}});
-        return Array.from(new Uint8Array(await r.arrayBuffer())); }""", view))
-
-
-def decode(data):
-    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-
-
-def polygon_mask(shape, *polylines):
-    mask = np.zeros(shape, np.uint8)
-    for pl in polylines:
-        cv2.fillPoly(mask, [np.rint(np.asarray(pl) * 16).astype(np.int32)], 1, shift=4)
-    return mask.astype(bool)
-
-
-def demo_curves():
-    from rgbnwarp.apps.demo import demo_sketch
-
-    sk = demo_sketch()
-    return sk.steps[0], sk.light
-
-
-def draw_demo(page, *, target=True, light=True):
-    """Draw the demo sketch's ROI (closed by hand), L and light strokes with the mouse."""
-    step, strokes = demo_curves()
-    draw(page, "r", np.vstack([step.roi, step.roi[:1]]))
-    if target:
-        draw(page, "l", step.target)
-    if light:
-        draw(page, "h", strokes.highlight[0])
-        for stroke in strokes.midtone:
-            draw(page, "m", stroke)
-    return step, strokes
 
 
 # -- the stroke model, run in the browser -------------------------------------------------------
@@ -518,10 +358,7 @@ def test_skeleton_split_erase_zoom_and_pan(page, editor):
 
 def test_light_widget_relights_the_whole_picture(browser, sphere_editor):
     ed, lighting = sphere_editor
-    context = browser.new_context(viewport={"width": 1360, "height": 820}, bypass_csp=True)
-    pg = context.new_page()
-    pg.goto(ed.url)
-    pg.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
+    context, pg, _ = open_page(browser, ed.url)
     expose_to_sketch(pg)
     hv = lighting.half_vector
     peak = np.array([100 + 70 * hv[0], 80 - 70 * hv[1]])
@@ -532,11 +369,7 @@ def test_light_widget_relights_the_whole_picture(browser, sphere_editor):
     est = pg.evaluate("window.rgbnwarpEditor.lighting")
     np.testing.assert_allclose(est["direction"], lighting.direction, atol=0.05)
 
-    box = pg.locator("#light-widget").bounding_box()
-    pg.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
-    pg.mouse.down()
-    pg.mouse.move(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.5, steps=4)
-    pg.mouse.up()
+    drag_light_widget(pg, 0.2, 0.5)
     pg.wait_for_function("() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result "
                          "&& e.result.report.mode === 'global' && !e.dirty; }", timeout=120_000)
     d = pg.evaluate("window.rgbnwarpEditor.lighting.direction")
@@ -550,21 +383,6 @@ def test_light_widget_relights_the_whole_picture(browser, sphere_editor):
     if SHOTS:
         pg.screenshot(path=str(SHOTS / "editor-relight.png"))
     context.close()
-
-
-@pytest.fixture
-def blank_page(browser):
-    """A page on an editor started with nothing open (it shows the Open dialog)."""
-    from rgbnwarp.apps.server import EditorSession
-
-    ed = Editor(EditorSession())
-    context = browser.new_context(viewport={"width": 1200, "height": 800}, bypass_csp=True)
-    pg = context.new_page()
-    pg.goto(ed.url)
-    pg.wait_for_selector("#open-dialog[open]")
-    yield pg
-    context.close()
-    ed.stop()
 
 
 def test_open_demo_scene_from_the_page(blank_page):

@@ -6,32 +6,25 @@ role and a label; focus is visible; busy and problems are live regions; every te
 at least 4.5:1 (computed in the browser from the page's own colours); there is a heading. With
 nothing open Apply, Save, Export and Estimate are disabled; Apply shows progress, is disabled
 while it runs and can be cancelled; the restored-autosave note stays until seen.
-Fixtures and drawing helpers are tests/apps/test_editor_browser.py's; nothing is downloaded.
+Fixtures and drawing helpers are tests/apps/_browser.py's; nothing is downloaded.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 
-import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
-    ARGS,
+from _browser import (
     BROWSER,
-    CHROMIUM,
     SHOTS,
     Editor,
-    blank_page,
-    browser,
-    demo_dir,
+    demo_session,
     draw,
     draw_demo,
-    editor,
     expose_to_sketch,
-    page,
+    open_page,
     state,
     wait_for_result,
 )
@@ -245,7 +238,6 @@ def test_apply_shows_progress_is_disabled_while_it_runs_and_can_be_cancelled(pag
 
 def test_the_restored_autosave_note_stays_until_seen(browser, demo_dir, tmp_path):
     from rgbnwarp import sketch as S
-    from rgbnwarp.apps.server import EditorSession
 
     sketch = tmp_path / "mine.json"
     S.save(S.load(demo_dir / "sketch.json"), sketch)
@@ -255,17 +247,12 @@ def test_the_restored_autosave_note_stays_until_seen(browser, demo_dir, tmp_path
     auto.write_text(json.dumps(doc))
     t = time.time()
     os.utime(sketch, (t - 100, t - 100))
-    session = EditorSession(sketch_path=sketch)
-    session.open_files(demo_dir / "input_shaded.png", demo_dir / "input_albedo.png",
-                       demo_dir / "input_normals.png", demo_dir / "input_mask.png")
+    session = demo_session(demo_dir, sketch_path=sketch)
     session.load_initial_sketch()
     session.restore_autosave()
     ed = Editor(session)
     try:
-        context = browser.new_context(viewport={"width": 1360, "height": 820}, bypass_csp=True)
-        page = context.new_page()
-        page.goto(ed.url)
-        page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
+        context, page, _ = open_page(browser, ed.url)
         expose_to_sketch(page)
         note = page.locator("#notice")
         assert note.is_visible() and str(auto) in note.inner_text()

@@ -16,16 +16,11 @@ server's preview (tested below).
 
 from __future__ import annotations
 
-import json
-
 import cv2
 import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
-    BROWSER,
-    Editor,
-    browser,
-)
+import _browser
+from _browser import BROWSER, Editor, expose_to_sketch
 
 pytestmark = BROWSER
 
@@ -156,16 +151,9 @@ def gpu_editor():
 
 
 def open_page(browser, ed, *, webgl2=True, viewport=(1280, 800)):
-    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}, bypass_csp=True)
-    if not webgl2:
-        context.add_init_script(NO_WEBGL2)
-    page = context.new_page()
-    errors = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(ed.url)
-    page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null", timeout=120_000)
-    page.evaluate("import('/static/model.js').then(m => { window.__toSketch = m.toSketch; })")
-    page.wait_for_function("typeof window.__toSketch === 'function'")
+    context, page, errors = _browser.open_page(browser, ed.url, viewport=viewport, timeout=120_000,
+                                               init_script=None if webgl2 else NO_WEBGL2)
+    expose_to_sketch(page)
     page.errors = errors
     return context, page
 

@@ -10,16 +10,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+from _browser import (
     BROWSER,
-    CHROMIUM,
+    READY,
     SHOTS,
     Editor,
-    browser,
     demo_curves,
-    demo_dir,
     draw,
     expose_to_sketch,
+    mouse_through,
+    open_page,
     state,
     to_screen,
     wait_for_result,
@@ -48,12 +48,7 @@ def photo_editor(demo_dir, tmp_path):
 
 @pytest.fixture
 def photo_page(browser, photo_editor):
-    context = browser.new_context(viewport={"width": 1360, "height": 820}, bypass_csp=True)
-    pg = context.new_page()
-    errors = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    pg.goto(photo_editor.url)
-    pg.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null && window.rgbnwarpNormals")
+    context, pg, errors = open_page(browser, photo_editor.url, ready=f"{READY} && window.rgbnwarpNormals")
     expose_to_sketch(pg)
     yield pg
     context.close()
@@ -65,12 +60,7 @@ def painted(page, shape):
 
 
 def drag(page, points):
-    pts = to_screen(page, points)
-    page.mouse.move(*pts[0])
-    page.mouse.down()
-    for p in pts[1:]:
-        page.mouse.move(*p)
-    page.mouse.up()
+    mouse_through(page, to_screen(page, points))
 
 
 def click_at(page, point):

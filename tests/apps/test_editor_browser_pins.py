@@ -4,7 +4,7 @@ Drag any point of the ROI or L; a short stroke never replaces a curve; pins hold
 carry them (and `rgbnwarp warp --sketch` gives Apply's result); Delete removes the selected
 curve; Escape and Ctrl+Z during a drag put the canvas back; problem markers sit on the end they
 name; the light chosen on the sphere is undoable, saved and used by the command line.
-Fixtures and drawing helpers are tests/apps/test_editor_browser.py's; nothing is downloaded.
+Fixtures and drawing helpers are tests/apps/_browser.py's; nothing is downloaded.
 """
 
 from __future__ import annotations
@@ -15,33 +15,22 @@ import sys
 
 import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+from _browser import (
     BROWSER,
+    CURRENT,
     SHOTS,
-    browser,
     decode,
     demo_curves,
-    demo_dir,
+    distance_to_loop,
     draw,
     draw_demo,
-    editor,
     expose_to_sketch,
-    page,
     state,
     to_screen,
     wait_for_result,
 )
 
 pytestmark = BROWSER
-
-CURRENT = "JSON.stringify(window.__toSketch(window.rgbnwarpEditor.history.present))"
-
-
-def distance_to_loop(p, loop):
-    a, b = loop, np.roll(loop, -1, axis=0)
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-12), 0, 1)
-    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
 
 
 def drag(page, a, b, steps=6):

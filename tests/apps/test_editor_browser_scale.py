@@ -9,15 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
-    BROWSER,
-    ARGS,
-    CHROMIUM,
-    Editor,
-    browser,
-    draw,
-    wait_for_result,
-)
+from _browser import BROWSER, Editor, draw, expose_to_sketch, open_page, wait_for_result
 
 pytestmark = [*BROWSER, pytest.mark.slow]
 
@@ -40,12 +32,8 @@ def big_editor():
 def test_preview_and_apply_agree_at_2560x1920_and_apply_does_not_fold(browser, big_editor):
     from rgbnwarp.apps.demo import demo_sketch
 
-    context = browser.new_context(viewport={"width": 1360, "height": 820}, bypass_csp=True)
-    page = context.new_page()
-    page.goto(big_editor.url)
-    page.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
-    page.evaluate("import('/static/model.js').then(m => { window.__toSketch = m.toSketch; })")
-    page.wait_for_function("typeof window.__toSketch === 'function'")
+    context, page, _ = open_page(browser, big_editor.url)
+    expose_to_sketch(page)
 
     sk = demo_sketch(SHAPE)
     step, light = sk.steps[0], sk.light

@@ -1,7 +1,7 @@
 """The editor in Chromium: work is never lost, what is shown is true, direct manipulation.
 
 Each test drives the page with the mouse and keyboard the way a user does (see
-tests/apps/test_editor_browser.py for the fixtures and drawing helpers, reused here).
+tests/apps/_browser.py for the fixtures and drawing helpers, reused here).
 They skip when /usr/bin/chromium is absent; nothing is downloaded.
 """
 
@@ -11,20 +11,17 @@ import json
 
 import numpy as np
 import pytest
-from test_editor_browser import (  # noqa: F401 - fixtures are used by name
+from _browser import (
     BROWSER,
-    ARGS,
-    CHROMIUM,
+    CURRENT,
     SHOTS,
-    Editor,
-    browser,
     demo_curves,
-    demo_dir,
+    distance_to_loop,
+    drag_light_widget,
     draw,
     draw_demo,
-    editor,
     expose_to_sketch,
-    page,
+    open_page,
     state,
     to_screen,
     wait_for_result,
@@ -32,17 +29,9 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
 
 pytestmark = BROWSER
 
-CURRENT = "JSON.stringify(window.__toSketch(window.rgbnwarpEditor.history.present))"
-
 
 def new_page(browser, editor, **options):
-    context = browser.new_context(viewport={"width": 1360, "height": 820}, accept_downloads=True,
-                                  bypass_csp=True, **options)
-    pg = context.new_page()
-    errors = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    pg.goto(editor.url)
-    pg.wait_for_function("window.rgbnwarpEditor && window.rgbnwarpEditor.session !== null")
+    _, pg, errors = open_page(browser, editor.url, accept_downloads=True, **options)
     expose_to_sketch(pg)
     return pg, errors
 
@@ -273,15 +262,20 @@ def test_reversed_skeleton_is_flagged_by_name_and_drawn_with_arrows(page, editor
 # -- direct manipulation -------------------------------------------------------------------------
 
 
-def test_dragging_a_handle_on_L_updates_the_preview(page, editor):
-    expose_to_sketch(page)
-    step, _ = draw_demo(page)
-    wait_for_result(page, "preview")
+def grab_handles(page):
+    """Take the grab tool (G on the canvas): the first step's handles, and those inside L."""
     page.locator("#canvas").focus()
     page.keyboard.press("g")
     handles = page.evaluate("""async () => { const M = await import('/static/model.js'); const e = window.rgbnwarpEditor;
         return M.handles(e.history.present.steps[0], 60 / e.view.scale); }""")
-    on_l = [h for h in handles if h["kind"] == "target" and h["end"] is None]
+    return handles, [h for h in handles if h["kind"] == "target" and h["end"] is None]
+
+
+def test_dragging_a_handle_on_L_updates_the_preview(page, editor):
+    expose_to_sketch(page)
+    step, _ = draw_demo(page)
+    wait_for_result(page, "preview")
+    handles, on_l = grab_handles(page)
     assert len(on_l) >= 3 and any(h["kind"] == "roi" for h in handles)
     grab = to_screen(page, [on_l[len(on_l) // 2]["point"]])[0]
     target = np.array(state(page)["steps"][0]["target"])
@@ -319,11 +313,7 @@ def test_a_fast_drag_ends_on_a_preview_of_the_last_move_each_move_timed_once(pag
     expose_to_sketch(page)
     draw_demo(page)
     wait_for_result(page, "preview")
-    page.locator("#canvas").focus()
-    page.keyboard.press("g")
-    handles = page.evaluate("""async () => { const M = await import('/static/model.js'); const e = window.rgbnwarpEditor;
-        return M.handles(e.history.present.steps[0], 60 / e.view.scale); }""")
-    on_l = [h for h in handles if h["kind"] == "target" and h["end"] is None]
+    _, on_l = grab_handles(page)
     grab = to_screen(page, [on_l[len(on_l) // 2]["point"]])[0]
     page.mouse.move(*grab)
     page.mouse.down()
@@ -409,13 +399,6 @@ def test_brush_radius_is_in_screen_pixels_at_any_zoom(page, editor):
     assert state(page)["light"]["midtone"] == []
 
 
-def distance_to_loop(p, loop):
-    a, b = loop, np.roll(loop, -1, axis=0)
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-12), 0, 1)
-    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
-
-
 def test_zoom_is_shown_the_view_refits_on_resize_and_exposure_brightens(page, editor):
     zoom = page.locator("#zoom").inner_text()
     scale = page.evaluate("window.rgbnwarpEditor.view.scale")
@@ -442,11 +425,7 @@ def test_new_light_keeps_a_full_result_full_and_works_on_masked_pictures(page, e
     draw_demo(page)
     page.locator("#btn-apply").click()
     wait_for_result(page, "full")
-    box = page.locator("#light-widget").bounding_box()
-    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
-    page.mouse.down()
-    page.mouse.move(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.45, steps=4)
-    page.mouse.up()
+    drag_light_widget(page, 0.2, 0.45)
     page.wait_for_function("() => { const e = window.rgbnwarpEditor; return !e.inFlight && !e.dirty && e.result "
                            "&& e.result.kind === 'full' && e.result.report.mode === 'global'; }", timeout=120_000)
     assert page.evaluate("window.rgbnwarpEditor.lighting.direction")[0] < -0.3

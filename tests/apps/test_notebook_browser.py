@@ -14,34 +14,17 @@ import http.server
 import json
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+import _browser
+from _browser import BROWSER, draw
 from rgbnwarp import sketch as S
 from rgbnwarp.apps.demo import demo_sketch, render_scene
 from rgbnwarp.apps.notebook import Editor
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium "
-                       "(apt-get install chromium); no browser is downloaded"),
-]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
+pytestmark = BROWSER
 
 
 class Notebook:
@@ -104,26 +87,6 @@ def wait_for(predicate, what="the page", tries=600):
     pytest.fail(f"{what} did not get there")
 
 
-def draw(page, frame, key, points, spacing=3.0):
-    """Press the tool's key in the framed editor and drag the mouse through ``points`` (image px)."""
-    frame.locator("#canvas").focus()
-    page.keyboard.press(key)
-    box = frame.locator("#canvas").bounding_box()  # in the notebook page's coordinates
-    v = frame.evaluate("() => window.rgbnwarpEditor.view")
-    pts = np.asarray(points, dtype=float)
-    pts = np.stack([box["x"] + v["tx"] + (pts[:, 0] + 0.5) * v["scale"],
-                    box["y"] + v["ty"] + (pts[:, 1] + 0.5) * v["scale"]], axis=1)
-    dense = [pts[0]]
-    for a, b in zip(pts[:-1], pts[1:]):
-        n = max(1, int(np.hypot(*(b - a)) / spacing))
-        dense += [a + (b - a) * k / n for k in range(1, n + 1)]
-    page.mouse.move(*dense[0])
-    page.mouse.down()
-    for p in dense[1:]:
-        page.mouse.move(*p)
-    page.mouse.up()
-
-
 def test_sketch_loaded_in_the_framed_page_comes_back_as_a_sketch(framed, tmp_path):
     ed, page, frame = framed
     want = demo_sketch()
@@ -145,10 +108,10 @@ def test_sketch_drawn_in_the_framed_page_comes_back_and_warps(framed, rgbn):
     roi = np.vstack([moving, [[cx - 10, cy + 60], [cx - 20, cy], [cx - 10, cy - 60]], moving[:1]])
     bulge = r + 3 + 30 * np.cos(a * 1.5) ** 2
     target = np.stack([cx + bulge * np.cos(a), cy + bulge * np.sin(a)], axis=1)
-    draw(page, frame, "r", roi)
-    draw(page, frame, "l", target)
-    draw(page, frame, "h", [[160, 100], [170, 106]])
-    draw(page, frame, "m", [[100, 150], [90, 120], [100, 90]])
+    draw(page, "r", roi, frame=frame)
+    draw(page, "l", target, frame=frame)
+    draw(page, "h", [[160, 100], [170, 106]], frame=frame)
+    draw(page, "m", [[100, 150], [90, 120], [100, 90]], frame=frame)
     got = wait_for(lambda: (sk := ed.sketch).light is not None and sk.light.midtone and sk,
                    "the drawn sketch")
     assert len(got.steps) == 1 and len(got.light.highlight) == 1 and len(got.light.midtone) == 1
@@ -178,20 +141,12 @@ def test_sketch_drawn_in_the_framed_page_comes_back_and_warps(framed, rgbn):
 
 def test_rgbnwarp_edit_page_refuses_to_be_framed(browser, rgbn):
     """The command-line editor keeps frame-ancestors 'none': a notebook cannot frame it."""
-    import uvicorn
-
-    from rgbnwarp.apps.server import EditorSession, bind, create_app
+    from rgbnwarp.apps.server import EditorSession
 
     session = EditorSession()
     session.open_rgbn(rgbn, "demo")
-    app = create_app(session)
-    sock = bind("127.0.0.1", 0)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    wait_for(lambda: server.started, "the server")
-    url = f"http://127.0.0.1:{sock.getsockname()[1]}/?token={app.state.token}"
-    nb = Notebook(f"<iframe src='{url}' width='100%' height='600'></iframe>")
+    ed = _browser.Editor(session, preview=None)
+    nb = Notebook(f"<iframe src='{ed.url}' width='100%' height='600'></iframe>")
     context = browser.new_context()
     try:
         page = context.new_page()
@@ -204,7 +159,4 @@ def test_rgbnwarp_edit_page_refuses_to_be_framed(browser, rgbn):
     finally:
         context.close()
         nb.close()
-        server.should_exit = True
-        thread.join(20)
-        sock.close()
-        session.close()
+        ed.stop()
