@@ -838,6 +838,11 @@ def membrane_residual(u, kind, b):
     return np.where((kind == 2)[..., None], b - (n[..., None] * u - s), 0.0)
 
 
+def _children(R, C, h, w):
+    """The fine pixels (r, c) of coarse cell (R, C) inside an (h, w) level (the 2x2 block)."""
+    return [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+
+
 def restrict(res, kind):
     """Twin of ``compose._kernels.restrict_kernel`` (loops)."""
     h, w = kind.shape
@@ -845,7 +850,7 @@ def restrict(res, kind):
     cb, ck = np.zeros((H, W, res.shape[2])), np.zeros((H, W), np.uint8)
     for R in range(H):
         for C in range(W):
-            cells = [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+            cells = _children(R, C, h, w)
             for r, c in cells:
                 if kind[r, c] == 2:
                     cb[R, C] += res[r, c]
@@ -856,22 +861,30 @@ def restrict(res, kind):
     return cb, ck
 
 
+def _coarse_corners(ck, r, c):
+    """The coarse cells (yy, xx) and bilinear weights of fine pixel (r, c)'s read at
+    ((r + 0.5) / 2 - 0.5, (c + 0.5) / 2 - 0.5), keeping the cells inside ``ck`` whose kind is
+    not 0 and whose weight is positive (the read of both ``refine`` and ``prolong_add``)."""
+    H, W = ck.shape
+    y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
+    y0, x0 = int(np.floor(y)), int(np.floor(x))
+    return [(yy, xx, wy * wx)
+            for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0))
+            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0))
+            if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0]
+
+
 def prolong_add(ce, ck, u, kind):
     """Twin of ``compose._kernels.prolong_add_kernel``: free pixels gain the coarse correction
     bilinearly (cell-centred) over the cells that are part of the problem (fixed ones adding
     0), renormalised; the holding cell's where none is."""
     u = np.array(u, np.float64)
-    H, W = ck.shape
     for r, c in zip(*np.nonzero(kind == 2)):
-        y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
-        y0, x0 = int(np.floor(y)), int(np.floor(x))
         acc, tot = np.zeros(u.shape[2]), 0.0
-        for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0)):
-            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0)):
-                if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0:
-                    tot += wy * wx
-                    if ck[yy, xx] == 2:
-                        acc += wy * wx * ce[yy, xx]
+        for yy, xx, wgt in _coarse_corners(ck, r, c):
+            tot += wgt
+            if ck[yy, xx] == 2:
+                acc += wgt * ce[yy, xx]
         if tot > 0:
             u[r, c] += acc / tot
         elif ck[r // 2, c // 2] == 2:
@@ -886,7 +899,7 @@ def coarsen(u, kind):
     cu, ck = np.zeros((H, W, u.shape[2])), np.zeros((H, W), np.uint8)
     for R in range(H):
         for C in range(W):
-            cells = [(r, c) for r in (2 * R, 2 * R + 1) for c in (2 * C, 2 * C + 1) if r < h and c < w]
+            cells = _children(R, C, h, w)
             fixed = [u[r, c] for r, c in cells if kind[r, c] == 1]
             if fixed:
                 ck[R, C] = 1
@@ -900,16 +913,11 @@ def refine(cu, ck, u, kind):
     """Twin of ``compose._kernels.refine_kernel``: bilinear (cell-centred) over the coarse
     cells that are part of the problem, renormalised; the holding cell where none is."""
     u = np.array(u, np.float64)
-    H, W = ck.shape
     for r, c in zip(*np.nonzero(kind == 2)):
-        y, x = (r + 0.5) * 0.5 - 0.5, (c + 0.5) * 0.5 - 0.5
-        y0, x0 = int(np.floor(y)), int(np.floor(x))
         acc, tot = np.zeros(u.shape[2]), 0.0
-        for yy, wy in ((y0, 1 - (y - y0)), (y0 + 1, y - y0)):
-            for xx, wx in ((x0, 1 - (x - x0)), (x0 + 1, x - x0)):
-                if 0 <= yy < H and 0 <= xx < W and ck[yy, xx] != 0 and wy * wx > 0:
-                    acc += wy * wx * cu[yy, xx]
-                    tot += wy * wx
+        for yy, xx, wgt in _coarse_corners(ck, r, c):
+            acc += wgt * cu[yy, xx]
+            tot += wgt
         u[r, c] = acc / tot if tot > 0 else cu[r // 2, c // 2]
     return u
 
