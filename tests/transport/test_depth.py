@@ -18,7 +18,8 @@ from rgbnwarp import transport as T
 from rgbnwarp.errors import InputError
 from rgbnwarp.field import HBRBFField, _kernels
 from rgbnwarp.field.tiling import iter_tiles
-from test_field import sketch_samples
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "field"))  # (a test module, not a package)
+from test_field import sketch_samples  # noqa: E402
 
 BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
 
