@@ -893,7 +893,6 @@ def test_resume_keeps_only_frames_whose_pictures_are_whole(tmp_path):
 
 def test_normals_memory_is_checked_from_the_mask_before_the_photo_is_decoded(tmp_path, monkeypatch,
                                                                           capsys):
-    from rgbnwarp import warp as streaming
     from rgbnwarp.normals import check_normals_memory
 
     mask = np.zeros((5000, 5200), bool)
@@ -907,9 +906,11 @@ def test_normals_memory_is_checked_from_the_mask_before_the_photo_is_decoded(tmp
         check_normals_memory((5000, 5200), mask, label="m", available=2_147_483_648)
     B.write_mask(tmp_path / "m.png", mask)
     _write(tmp_path / "p.png", np.full((5000, 5200, 3), 128, np.uint8))
-    monkeypatch.setattr(streaming.memory, "available_memory", lambda: 2 << 30)
+    # (patched where the normals' check and the command bind them)
+    monkeypatch.setattr("rgbnwarp.normals.io.available_memory", lambda: 2 << 30)
     real = B.read_colour
-    monkeypatch.setattr(B.files, "read_colour", lambda *a, **k: pytest.fail("the photo was decoded"))
+    for where in ("rgbnwarp.io.files", "rgbnwarp.io.rgbn", "rgbnwarp.apps.cli_commands"):
+        monkeypatch.setattr(f"{where}.read_colour", lambda *a, **k: pytest.fail("the photo was decoded"))
     assert main(["normals", "--shaded", str(tmp_path / "p.png"), "--mask", str(tmp_path / "m.png"),
                  "--out", str(tmp_path / "o")]) == 2
     _one_line(capsys, "--mask", "m.png: the object's box is 5000x4800", "GB are available")

@@ -46,7 +46,7 @@ DEFERRED = {
         'rgbnwarp.io.result': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.light': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.normals': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite; the name owned_files means different things in different functions of rgbnwarp.apps.cli_commands',
-        'rgbnwarp.sketch': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not rgbnwarp._shared.polyline, rgbnwarp.sketch, rgbnwarp.sketch._json ...',
+        'rgbnwarp.sketch': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not rgbnwarp._shared.jsonsafe, rgbnwarp._shared.polyline, rgbnwarp.sketch ...',
         'rgbnwarp.warp.memory': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.warp.run': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
     },
@@ -59,6 +59,9 @@ DEFERRED = {
     'rgbnwarp.apps.notebook': {
         'IPython.display': 'guarded by try/except (a fallback when it fails)',
     },
+    'rgbnwarp.compose.fill': {
+        'scipy.ndimage': '`rgbnwarp warp --help` loads rgbnwarp.compose.fill, and not _ni_label, scipy._lib.doccer, scipy.ndimage ...',
+    },
     'rgbnwarp.constraints.build': {
         'rgbnwarp.constraints._kernels': '`rgbnwarp warp --help` loads rgbnwarp.constraints.build, and not rgbnwarp.constraints._kernels',
     },
@@ -67,6 +70,14 @@ DEFERRED = {
     },
     'rgbnwarp.io.colour': {
         'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.colour, and not numba, scipy, llvmlite',
+    },
+    'rgbnwarp.io.files': {
+        'OpenEXR': 'guarded by try/except (a fallback when it fails)',
+        'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.files, and not numba, scipy, llvmlite',
+    },
+    'rgbnwarp.io.headers': {
+        'mmap': '`rgbnwarp --version` loads rgbnwarp.io.headers, and not mmap',
+        'rgbnwarp.io._formats': '`rgbnwarp --version` loads rgbnwarp.io.headers, and not numba, scipy, llvmlite',
     },
     'rgbnwarp.io.image': {
         'rgbnwarp.io._codec': '`rgbnwarp --version` loads rgbnwarp.io.image, and not numba, scipy, llvmlite',

@@ -32,6 +32,7 @@ import numpy as np
 from .._shared.box import mask_box
 from ..errors import InputError
 from . import _kernels as K
+from scipy.spatial import cKDTree
 
 __all__ = ["FILL_METHODS", "DEFAULT_FILL", "fill_uncovered", "fill_margin", "membrane"]
 
@@ -306,8 +307,6 @@ class _MembranePlan:
     def _layout(self, seed):
         """Where each texture patch goes (on a grid every p/2 over Γ) and where it comes from
         (a random one of the ring's patches nearest to it: local texture, not one repeated)."""
-        from scipy.spatial import cKDTree
-
         m, p, half = self.m, PATCH, PATCH // 2
         # patch centres whose whole patch is background 2 px in from its edge (where the local
         # mean is the background's own); a patch spans rows cy - p/2 .. cy + p/2 - 1

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from .. import light as SH
 
 __all__ = ["BUFFERS", "record_layer_buffers", "blend_buffers", "blend_object_band",
            "object_band_pixels"]
@@ -106,8 +107,6 @@ def blend_object_band(layer, buf, split, lighting, box_origin=(0, 0)):
         The band's pixels blended (the layer covers some of them, and both the layer and
         the picture under it are known object) and the split written there.
     """
-    from .. import light as SH
-
     ys = layer.rows - int(box_origin[1])
     xs = layer.cols - int(box_origin[0])
     where = object_band_pixels(layer, buf.known[ys, xs])

@@ -30,6 +30,8 @@ import numpy as np
 
 from ..errors import InputError
 from . import _kernels as K
+import numba
+from .._shared import parallel as _parallel
 
 __all__ = ["RIM", "REACH", "outline_coverage", "half_plane_coverage", "carry_weight",
            "outline_band", "near_field", "uncovered_area", "OutlineBand", "OutlineLayer"]
@@ -201,8 +203,6 @@ class OutlineBand:
 
 def _scratch(k, w):
     """Each pool thread's ``k`` strip arrays of ``w`` columns (the strip kernels')."""
-    import numba
-
     return np.empty((numba.config.NUMBA_NUM_THREADS, k, K.STRIP, w))
 
 
@@ -496,8 +496,6 @@ class OutlineLayer:
         (indices), over the band (normalised by the weight it holds;
         ``compose._kernels.band_means_kernel``: the band's work, not its box's). Each
         channel's means are its own (channels side by side give each one's bits)."""
-        from .._shared import parallel as _parallel
-
         reach = int(np.ceil(3 * CARRY_SIGMA))
         d = np.arange(-reach, reach + 1, dtype=np.float64)
         g = np.exp(-0.5 * (d / CARRY_SIGMA) ** 2)
@@ -506,7 +504,6 @@ class OutlineLayer:
         und = np.ascontiguousarray(under, dtype=np.float64)
         mean_l = np.empty((at.size, vals.shape[1]))
         mean_u = np.empty((at.size, vals.shape[1]))
-        import numba
 
         taps = len(g) * len(g)
         threads = numba.config.NUMBA_NUM_THREADS

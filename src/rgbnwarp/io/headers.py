@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 from ..errors import ImageFileError, InputError
 # (imports of the other parts of the former module)
 from .._shared.limits import _check_pixels, max_pixels_limit
+import stat
 
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy")
@@ -23,8 +24,6 @@ def _open_regular(path: Path):
     anything is read: the file is opened without blocking (a FIFO with no writer would
     block an ordinary open; /dev/zero never ends) and its type checked on the open file.
     """
-    import stat
-
     try:
         st = os.stat(path)
     except FileNotFoundError:

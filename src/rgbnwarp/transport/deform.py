@@ -42,6 +42,8 @@ import numpy as np
 
 from . import _kernels as K
 from ..errors import InputError, RGBNWarpWarning
+from ._window import _box, _refuse_bad
+from .depth import kernel_args
 
 __all__ = [
     "MIN_NZ",
@@ -261,7 +263,6 @@ def warp_masked(image, known, inverse_map, *, region=None, box_origin=(0, 0), im
     m = _map_array(inverse_map)
     out = np.empty(m.shape[:2] + (img.shape[2],), np.float32)
     wsum = np.empty(m.shape[:2], np.float64)
-    from ._window import _box, _refuse_bad
 
     bx, by, H, W, _, _ = _box(box_origin, image_shape, img.shape[:2])
     bad = np.empty(m.shape[0], np.uint8)
@@ -335,7 +336,6 @@ def warp_normals(normals, inverse_map, dw=None, *, known=None, region=None, stre
         kn = np.asarray(known, dtype=bool)
         if kn.shape != n.shape[:2]:
             raise InputError(f"known mask has shape {kn.shape} but normals are {n.shape[:2]}")
-    from .depth import kernel_args
 
     depth = kernel_args(height, stretch, origin, m.shape[:2])
     out = np.empty(m.shape[:2] + (3,), np.float32)

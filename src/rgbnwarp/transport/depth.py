@@ -71,6 +71,14 @@ import numpy as np
 
 from .._shared.recent import Recent
 from ..errors import InputError
+import dataclasses
+import cv2
+from scipy.spatial import cKDTree
+from . import _kernels as K
+from .._shared import parallel as _parallel
+from .._shared.box import mask_box
+from ..light import height_from_normals
+from ..light.shadows import MAX_SLOPE, solve_grid_laplacian
 
 __all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "CUT_PASSES", "SourceHeight",
            "Stretch", "source_height", "height_box"]
@@ -150,8 +158,6 @@ class SourceHeight:
 
     def with_stretch(self, field, window, region):
         """This relief with the :class:`Stretch` of ``field`` over ``window`` for Ω = ``region``."""
-        import dataclasses
-
         return dataclasses.replace(self, stretch=Stretch(field, window, int(np.count_nonzero(region))))
 
     def to_dict(self):
@@ -165,8 +171,6 @@ class SourceHeight:
 def height_box(source_region, shape):
     """The box (x0, y0, x1, y1) over which a step's relief is integrated: Ω's bounding box
     padded by :data:`HEIGHT_MARGIN`, inside the picture of ``shape``; None when Ω is empty."""
-    from .._shared.box import mask_box
-
     region = np.asarray(source_region, dtype=bool)
     if not region.any():
         return None
@@ -210,8 +214,6 @@ def _boundary_heights(z, normals, border, sx, sy):
     1 + sin² of its tilt: a border facing the viewer continues linearly; a steep one is taken
     for the foot of a silhouette, which rises as a vertical tangent does (``z = 2 δ ∂z/∂δ``
     at a distance δ: twice the linear step)."""
-    from ..light.shadows import MAX_SLOPE
-
     rows, cols = np.nonzero(border)
     n = np.asarray(normals[rows, cols], np.float64)
     nz = np.maximum(n[:, 2], 1.0 / np.sqrt(1.0 + MAX_SLOPE ** 2))
@@ -253,8 +255,6 @@ def _membrane(values, border, domain):
     until it fits), upsampled bilinearly, with the border's own values kept (the membrane only
     carries what the base plane misses along the fixed arc: a smooth correction; its error is
     a fraction of a pixel of relief)."""
-    from ..light.shadows import solve_grid_laplacian
-
     out = np.zeros(domain.shape)
     out[border] = values[border]
     inner = domain & ~border
@@ -289,8 +289,6 @@ MEMBRANE_TOL = 1e-12
 def _coarse_membrane(out, border, domain, inner):
     """:func:`_membrane` on a grid coarsened by 2 (block means of the border values), upsampled,
     the border's own values kept."""
-    import cv2
-
     h, w = domain.shape
     ch, cw = -(-h // 2), -(-w // 2)
     pad = ((0, 2 * ch - h), (0, 2 * cw - w))
@@ -407,8 +405,6 @@ FIXED_PX = 1.25
 def _distance_to_arc(points, arc):
     """(N,) distance from ``points`` (N, 2) to the polyline ``arc`` (K, 2): to its segments,
     not to its samples (a sample-only distance overshoots by up to a quarter of the spacing)."""
-    from scipy.spatial import cKDTree
-
     k = min(4, len(arc))
     _, idx = cKDTree(arc).query(points, k=k)
     idx = np.asarray(idx).reshape(len(points), k)
@@ -428,8 +424,6 @@ def _distance_to_arc(points, arc):
 def _above_plane(n, kn, reg, origin):
     """(height above the base plane, the plane, border rows, cols, boundary heights above the
     plane, border mask, Ω ∩ known, the cut) of a step's source: what does not depend on L."""
-    from ..light import height_from_normals
-
     z = height_from_normals(n, kn, work_pixels=RELIEF_PIXELS, solver=RELIEF_SOLVER)
     domain = reg & kn
     border, sx, sy, cut = _border(reg, kn)
@@ -458,8 +452,6 @@ def _cut_values(zb, rows, cols, cut):
     """(h, w): the boundary heights above the plane ``zb`` at the border pixels (rows, cols)
     that lie on the cut, smoothed along it (:data:`CUT_PASSES` normalised 3x3 means over
     the cut's pixels alone); 0 elsewhere."""
-    import cv2
-
     h, w = cut.shape
     vals = np.zeros((h, w))
     on = cut[rows, cols]
@@ -637,8 +629,6 @@ class Stretch:
         iy, wy, dy = _catmull_rom((y0 + np.arange(h)) / hl)
         ix -= self._node0[0] + 1
         iy -= self._node0[1] + 1
-        from .._shared import parallel as _parallel
-        from . import _kernels as K
 
         out = np.empty((h, w, 3))
         _parallel.run(K.stretch_sample_kernel, self._lattice, ix, np.ascontiguousarray(np.stack(wx, 1)),
