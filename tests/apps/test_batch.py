@@ -389,7 +389,7 @@ def test_frames_of_one_picture_and_strokes_estimate_the_light_once(frames_dir, t
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(light, "estimate_lighting", counting)
+    monkeypatch.setattr("rgbnwarp.warp.run.estimate_lighting", counting)  # (where the warp binds it)
     monkeypatch.setattr(BT, "_LIGHT_CACHE", Recent(8))  # nothing remembered yet
     frame = BT.read_manifest(frames_dir / "manifest.csv", sketch=None)[0]
     first = BT.process_frame(frame, tmp_path / "a")

@@ -214,7 +214,8 @@ def test_a_light_the_strokes_cannot_give_is_not_estimated_again_each_preview(ses
     client = TestClient(create_app(session, TOKEN), base_url="http://127.0.0.1")
     calls = []
     real = SH.estimate_lighting
-    monkeypatch.setattr(SH, "estimate_lighting", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr("rgbnwarp.warp.run.estimate_lighting",  # (where the warp binds it)
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
     sk = lit_sketch()
     sk["light"]["midtone"] = [[[1, 1], [3, 1]]]  # in the corner, off the mask
     words = []

@@ -576,7 +576,7 @@ def test_apply_reuses_the_previews_light_estimate(opened, monkeypatch):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(light, "estimate_lighting", counting)
+    monkeypatch.setattr("rgbnwarp.warp.run.estimate_lighting", counting)  # (where the warp binds it)
     preview = opened.post("/api/preview", json={"sketch": lit_sketch()}, headers=H).json()
     applied = opened.post("/api/apply", json={"sketch": lit_sketch()}, headers=H).json()
     assert len(calls) == 1

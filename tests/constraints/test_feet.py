@@ -373,7 +373,8 @@ def test_warp_report_says_what_changed_at_the_feet(monkeypatch):
     assert sum("blended into the ROI" in n for n in rep["steps"][0]["notes"]) == 2
     json.loads(json.dumps(rep, allow_nan=False))  # report.json stays strict JSON
     # section 5.1 alone folds there, and the pipeline says so
-    monkeypatch.setattr(cv, "build_constraints", functools.partial(cv.build_constraints, blend_feet=False))
+    monkeypatch.setattr("rgbnwarp.warp.step.build_constraints",  # (where the warp binds it)
+                        functools.partial(cv.build_constraints, blend_feet=False))
     with pytest.warns(Warning, match="the warp folds over"):
         before = P.warp(scene, sketch).report
     assert before["folded_pixels"] > 0 and before["steps"][0]["feet"] == []

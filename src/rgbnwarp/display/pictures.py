@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import base64
 from .overlay import backdrop_from_file, draw_constraints, draw_polyline, write_overlay
-from .. import sketch as S
+from ..sketch import validate as validate_sketch
 from ..constraints import build_constraints
 from ..errors import InputError
 from ..io.colour import linear_to_srgb8
@@ -534,7 +534,7 @@ def sketch_picture(sketch, image=None, *, step=None, side=SINGLE_SIDE):
     shape, back = _backdrop(image, None if step is not None else side)
     light = sketch.light
     if sketch.steps or (light is not None and (light.highlight or light.midtone)):
-        S.validate(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
+        validate_sketch(sketch, shape)  # (an empty sketch is no sketch file, but it can be shown)
     if step is not None:
         if back is None:
             raise InputError("step: drawing what the system understood needs the picture; pass image=")

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .. import light as S
+from ..light import Lighting, estimate_lighting, residue as light_residue, stroke_masks
 from .._shared.box import mask_box
 from ..io.colour import LINEAR_FLOAT
 from ..io.image import RGBNImage
@@ -104,7 +104,7 @@ class NormalsResult:
     """
 
     rgbn: RGBNImage
-    lighting: S.Lighting
+    lighting: Lighting
     inflated: np.ndarray
     height: np.ndarray
     residue: np.ndarray
@@ -226,11 +226,11 @@ def auto_light_masks(grey, mask, saturated):
 def _estimate_light(albedo0, normals0, img, highlight, midtone, saturated):
     """The joint estimator; without a usable highlight, once more with none."""
     try:
-        return S.estimate_lighting(albedo0, normals0, img, highlight, midtone, saturated=saturated)
+        return estimate_lighting(albedo0, normals0, img, highlight, midtone, saturated=saturated)
     except LightingError:
         if not highlight.any():
             raise
-    return S.estimate_lighting(albedo0, normals0, img, np.zeros_like(highlight), midtone,
+    return estimate_lighting(albedo0, normals0, img, np.zeros_like(highlight), midtone,
                                saturated=saturated)
 
 
@@ -347,7 +347,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     img, m, sat, box = _check_inputs(shaded, mask, saturated)
     exponent = INF.profile_exponent(profile)
     height_scale = _checked_height_scale(height_scale)
-    if lighting is not None and not isinstance(lighting, S.Lighting):
+    if lighting is not None and not isinstance(lighting, Lighting):
         raise InputError(f"lighting must be an rgbnwarp.light.Lighting, got {type(lighting).__name__}")
     curves = [c if isinstance(c, Curve) else Curve(**c) for c in (curves or [])]
     settings = settings or RefineSettings()
@@ -383,7 +383,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
 
     rgbn = _trusted_rgbn(roi.place(albedo, 3), roi.place(nr, 3), img, m, roi.sat_full,
                          encoding or LINEAR_FLOAT)
-    small = S.residue(roi.img, albedo, nr.astype(np.float32), light_out)  # on the ROI only
+    small = light_residue(roi.img, albedo, nr.astype(np.float32), light_out)  # on the ROI only
     small[~mr] = 0.0
     res = roi.place(small, 3)
     clock["total"] = time.perf_counter() - t0
@@ -475,7 +475,7 @@ def _first_light(roi, n0, albedo0, lighting, light_strokes):
         return "given", lighting
     if light_strokes is not None and (light_strokes.midtone or light_strokes.highlight):
         source = "strokes"
-        hl, mid = S.stroke_masks(light_strokes, roi.shape)
+        hl, mid = stroke_masks(light_strokes, roi.shape)
         hl, mid = _crop(hl, box, pad, False) & mr, _crop(mid, box, pad, False) & mr
         if not mid.any():
             raise LightingError("light.midtone: no midtone stroke touches the mask; draw one on "
@@ -678,7 +678,7 @@ def _albedo(ir, n, mr, sr, light, gain):
     albedo[~mr] = 0.0
     light_out = light
     if scale != 1.0:
-        light_out = S.Lighting(ambient=light.ambient * scale, direction=light.direction,
+        light_out = Lighting(ambient=light.ambient * scale, direction=light.direction,
                                intensity=light.intensity * scale, specular=light.specular * scale,
                                shininess=light.shininess, specular_color=light.specular_color,
                                diagnostics=light.diagnostics, color=light.color)

@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 import numpy as np
 from .. import compose as C
-from .. import transport as D
+from ..transport import DEPTH_MODES
 from ..errors import InputError
 from .memory import parse_size
 from ..field import COARSE_STEP, GRID_TOL
@@ -208,8 +208,8 @@ class WarpOptions:
             raise InputError(f"fill={self.fill!r}: must be one of {', '.join(C.FILL_METHODS)}")
         if self.light_method not in METHODS:
             raise InputError(f"light_method={self.light_method!r}: must be one of {', '.join(METHODS)}")
-        if self.depth not in D.DEPTH_MODES:
-            raise InputError(f"depth={self.depth!r}: must be one of {', '.join(D.DEPTH_MODES)} "
+        if self.depth not in DEPTH_MODES:
+            raise InputError(f"depth={self.depth!r}: must be one of {', '.join(DEPTH_MODES)} "
                              "(keep: the height is carried; scale: it follows the stretch)")
         put("specular_color", bool(self.specular_color))
         if self.fit_light_color is not None:

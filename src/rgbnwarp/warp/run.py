@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 import numpy as np
 from .. import compose as C
-from .. import transport as D
+from ..transport import fold_warning
 from ..io.image import RGBNImage
 from ..errors import InputError, LightingError
 # (imports of the other parts of the former module)
@@ -23,7 +23,9 @@ from .state import _WarpState, _pad_box, _union
 from .step import StepContext, _step_compose, _step_geometry, _step_report, _step_transport
 import warnings
 from .memory import BOX_MARGIN, check_memory, LOAD_BYTES_PER_PIXEL, SAVE_BYTES_PER_PIXEL
-from .. import light as SH, sketch as S
+from ..light import (Lighting, SPLIT_CHANNELS, confidence_summary, direct_gain, estimate_lighting,
+                     light_change_carry, relight_split, stroke_pixels, unshadow_split, visibility)
+from ..sketch import Sketch, load as load_sketch, validate as validate_sketch
 from ..errors import RGBNWarpWarning
 from ..io.image import _float_values
 
@@ -63,8 +65,8 @@ def premultiplied(rgbn):
 def as_sketch(sketch):
     """``sketch`` as a Sketch: a Sketch itself, or the sketch file at a path."""
     if isinstance(sketch, (str, Path)):
-        return S.load(sketch)
-    if not isinstance(sketch, S.Sketch):
+        return load_sketch(sketch)
+    if not isinstance(sketch, Sketch):
         raise InputError(f"sketch must be a rgbnwarp.sketch.Sketch or a path to a sketch file, got "
                          f"{type(sketch).__name__}")
     return sketch
@@ -125,8 +127,8 @@ def estimate_light(rgbn, strokes, options=None, *, warn=True):
             "'rgbnwarp estimate-light --json'); or warp the colours only (relight=False)")
     # stroke pixel lists (one per stroke, so that the confidence's warnings name the stroke) and
     # the known mask read at them: the cost is the strokes'
-    hl, mt = SH.stroke_pixels(strokes, rgbn.shape, per_stroke=True)
-    return SH.estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
+    hl, mt = stroke_pixels(strokes, rgbn.shape, per_stroke=True)
+    return estimate_lighting(rgbn.albedo, rgbn.normals, rgbn.shaded, hl, mt, mask=rgbn.mask,
                                 saturated=rgbn.saturated, method=opt.light_method,
                                 specular_color=opt.specular_color, light_color=opt.fit_light_color,
                                 warn=warn)
@@ -207,8 +209,8 @@ def _light_changes(lighting, new_dir):
     """Whether global mode's new light is not the estimated one (the same light relights
     with the split alone, which gives the picture back). Its direction decides: a new colour
     (``light_color``) casts the same shadows, and the split's ratios carry over as they are."""
-    new = SH.Lighting(lighting.ambient, new_dir, lighting.intensity)
-    return SH.light_change_carry(lighting, new) != (1.0, 1.0)
+    new = Lighting(lighting.ambient, new_dir, lighting.intensity)
+    return light_change_carry(lighting, new) != (1.0, 1.0)
 
 
 def _sketch_new_light(opt, sketch, rgbn):
@@ -281,7 +283,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     opt = WarpOptions.build(options, **changes)
     rgbn = as_rgbn(rgbn)
     sketch = as_sketch(sketch)
-    S.validate(sketch, rgbn.shape)
+    validate_sketch(sketch, rgbn.shape)
     _check_lengths(opt, rgbn.shape)
     opt, new_light_from = _sketch_new_light(opt, sketch, rgbn)
     run = _Run(opt, rgbn, sketch, _Clock(progress), *_modes(opt, sketch, rgbn, lighting, initial_split),
@@ -303,7 +305,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             ctx.geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
         moved = _step_transport(ctx)
         prev_is_color = moved.prev_is_color
-        D.fold_warning(moved.min_det, moved.n_folded, stacklevel=2)
+        fold_warning(moved.min_det, moved.n_folded, stacklevel=2)
         n_gamma = _step_compose(ctx, moved.outside)
         steps_report.append(_step_report(ctx, moved, n_gamma))
         del ctx, moved
@@ -357,7 +359,7 @@ def _start_state(run, lighting, initial_split):
         if lighting is None:
             clock.start("light", "estimating light and material from the strokes")
             lighting = estimate_light(rgbn, run.sketch.light, opt)
-        elif not isinstance(lighting, SH.Lighting):
+        elif not isinstance(lighting, Lighting):
             raise InputError(f"lighting must be a rgbnwarp.light.Lighting, got "
                              f"{type(lighting).__name__}")
         albedo0 = np.ascontiguousarray(rgbn.albedo, dtype=np.float32)
@@ -365,8 +367,8 @@ def _start_state(run, lighting, initial_split):
         mask0 = np.ascontiguousarray(rgbn.mask, dtype=bool)
         if initial_split is not None:
             initial_split = np.asarray(initial_split)
-            if initial_split.shape != (h, w, SH.SPLIT_CHANNELS):
-                raise InputError(f"initial_split must have shape {(h, w, SH.SPLIT_CHANNELS)} (the "
+            if initial_split.shape != (h, w, SPLIT_CHANNELS):
+                raise InputError(f"initial_split must have shape {(h, w, SPLIT_CHANNELS)} (the "
                                  f"picture's split_residue), got {initial_split.shape}")
     run.lighting = lighting
     # Everything a warp changes lies in a box of the picture (Λ's windows, what the steps
@@ -408,10 +410,10 @@ def _unshadow_globally(run):
         # does the same. The surface is integrated once: light.visibility remembers it.)
         clock.start("shadows", "cast shadows of the old light")
         normals0, mask0 = state.normals, state.mask
-        seen0 = SH.visibility(normals0, mask0, lighting.direction)
-        run.gain = SH.direct_gain(*(run.straight or (state.shaded, state.albedo)), normals0, lighting,
+        seen0 = visibility(normals0, mask0, lighting.direction)
+        run.gain = direct_gain(*(run.straight or (state.shaded, state.albedo)), normals0, lighting,
                                   mask=mask0, visibility=seen0, saturated=run.rgbn.saturated)  # (straight colours)
-        SH.unshadow_split(state.split, seen0, normals=normals0, direct_gain=run.gain)
+        unshadow_split(state.split, seen0, normals=normals0, direct_gain=run.gain)
         state.unshadow = (seen0, run.gain)
 
 
@@ -426,9 +428,9 @@ def _relight_globally(run):
     # the known region is relit (the rest of a masked picture is kept); the old light's
     # shadows and rim lights are carried in proportion to how close the new light is, and
     # the new light's cast shadows come from the surface integrated from the normals
-    seen = SH.visibility(buf.normals, buf.known, new_lighting.direction) if run.changes else None
-    carry = SH.light_change_carry(lighting, new_lighting)
-    SH.relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
+    seen = visibility(buf.normals, buf.known, new_lighting.direction) if run.changes else None
+    carry = light_change_carry(lighting, new_lighting)
+    relight_split(buf.albedo, buf.normals, state.split, new_lighting, known=buf.known,
                      carry=carry, out=buf.result, visibility=seen,
                      direct_gain=gain if run.changes else None)
     _relight_layers(state, new_lighting, carry, seen, gain if run.changes else None)
@@ -450,7 +452,7 @@ def _report(run, steps_report, new_lighting, t_total):
                   "encoding": rgbn.encoding.to_dict(),
                   **({"alpha": True} if rgbn.alpha is not None else {})},
         "lighting": lighting.to_dict() if lighting is not None and relit_mode else None,
-        "light_confidence": SH.confidence_summary(lighting) if lighting is not None and relit_mode else None,
+        "light_confidence": confidence_summary(lighting) if lighting is not None and relit_mode else None,
         "new_lighting": new_lighting.to_dict() if new_lighting is not None else None,
         "direct_gain": list(gain) if gain is not None else None,
         "steps": steps_report,
@@ -492,7 +494,7 @@ def _relight_layers(state, lighting, carry, seen, gain):
             continue
         vals = layer.result.copy()
         vis = None if seen is None else _nearest_known(seen, buf.known, layer, state.origin)[None]
-        SH.relight_split(b["albedo"][None], b["normals"][None], b["split"][None], lighting,
+        relight_split(b["albedo"][None], b["normals"][None], b["split"][None], lighting,
                          known=b["known"][None], carry=carry, out=vals[None], visibility=vis,
                          direct_gain=gain)
         out = layer.composite(vals, layer.under)

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 from .. import compose as C
-from .. import transport as D
+from ..transport import RelitBuffers, start as start_buffers
 from .tiled import first_step_split
-from .. import light as SH
+from ..light import NEUTRAL_SPLIT, SPLIT_CHANNELS, residue as light_residue, split_residue, unshadow_split
 
 
 def _union(a, b):
@@ -83,13 +83,13 @@ class _WarpState:
         al, nr, mk = (_crop(a, box) for a in (self.albedo, self.normals, self.mask))
         if not self.keep_split:
             split = None
-            src, out = D.start(sh, al, nr, mk, self.lighting)
+            src, out = start_buffers(sh, al, nr, mk, self.lighting)
         elif self.initial_split is None:
-            split = np.empty(sh.shape[:2] + (SH.SPLIT_CHANNELS,), np.float32)
-            src, out = D.start(sh, al, nr, mk, self.lighting, split=split)
+            split = np.empty(sh.shape[:2] + (SPLIT_CHANNELS,), np.float32)
+            src, out = start_buffers(sh, al, nr, mk, self.lighting, split=split)
         else:
             split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
-            src, out = D.start(sh, al, nr, mk, self.lighting)
+            src, out = start_buffers(sh, al, nr, mk, self.lighting)
         return src, out, split
 
     def original_split(self, box):
@@ -99,11 +99,11 @@ class _WarpState:
         if self.initial_split is not None:
             split = np.array(_crop(self.initial_split, box), dtype=np.float32, order="C")
         else:
-            split = SH.split_residue(*(_crop(a, box) for a in (self.shaded, self.albedo, self.normals)),
+            split = split_residue(*(_crop(a, box) for a in (self.shaded, self.albedo, self.normals)),
                                      self.lighting, mask=_crop(self.mask, box))
         if self.unshadow is not None:  # global mode under a changed light (see warp)
             seen, gain = self.unshadow
-            SH.unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
+            unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
         return split, known
 
     def source_normals(self, box):
@@ -125,7 +125,7 @@ class _WarpState:
     def residue_rows(self, r0, r1):
         """The original's residue on rows r0:r1 (what the state holds outside the box)."""
         rows = slice(r0, r1)
-        res = SH.residue(self.shaded[rows], self.albedo[rows], self.normals[rows], self.lighting)
+        res = light_residue(self.shaded[rows], self.albedo[rows], self.normals[rows], self.lighting)
         np.copyto(res, 0.0, where=~self.mask[rows, :, None])  # exactly 0 where unknown
         return res
 
@@ -146,7 +146,7 @@ class _WarpState:
 
         def paste_state(dst, state):
             if self.relit:
-                for name in D.RelitBuffers.__dataclass_fields__:
+                for name in RelitBuffers.__dataclass_fields__:
                     paste(getattr(dst, name), getattr(state, name))
             else:
                 paste(dst, state)
@@ -196,7 +196,7 @@ class _WarpState:
         if self.split is not None:
             return self.split
         split = first_step_split(self.split_recipe, self)
-        split[self.uncovered] = SH.NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
+        split[self.uncovered] = NEUTRAL_SPLIT  # one step: what is uncovered is its Γ
         bx, by = self.origin
         for rows, cols, values in self.split_patches:  # the band blended over the object
             split[rows - by, cols - bx] = values

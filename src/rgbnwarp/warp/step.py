@@ -8,7 +8,7 @@ import dataclasses
 from dataclasses import field
 import numpy as np
 from .. import compose as C
-from .. import transport as D
+from ..transport import height_box, read_box, source_height, warp_relit_step, warp_step_colors
 from .._shared.box import mask_box
 from ..errors import CurveError
 # (imports of the other parts of the former module)
@@ -18,7 +18,8 @@ from .result import _jsonable
 
 from .state import _crop, _inside, _pad_box, _union
 from .tiled import band_hold, band_take, SplitRecipe, step_tiled
-from .. import constraints as CV, light as SH
+from ..constraints import build_constraints
+from ..light import NEUTRAL_SPLIT, relight_split
 from ..field import HBRBFField
 
 
@@ -88,7 +89,7 @@ def _step_geometry(ctx, step):
     index, tag, opt, clock = ctx.index, ctx.tag, ctx.opt, ctx.clock
     seam_pad, fill_pad, relit, opacity = ctx.seam_pad, ctx.fill_pad, ctx.relit, ctx.opacity
     clock.start("constraints", f"{tag}: curves and constraint samples")
-    cons = CV.build_constraints(step, (h, w), step_index=index, **opt.curve_options)
+    cons = build_constraints(step, (h, w), step_index=index, **opt.curve_options)
     region_full = cons.target_region
     if not region_full.any():
         raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
@@ -180,7 +181,7 @@ def _transport_box(ctx):
     grid = geo.fld.on_grid(win, geo.gstep, origin=(x0, y0), tol=opt.field_tol)
     F, J = grid
     reads = region if geo.layer is None else region | geo.layer.band
-    _ready_state(ctx, _union(geo.need, D.read_box(F, reads, origin=(x0, y0), image_shape=(h, w))))
+    _ready_state(ctx, _union(geo.need, read_box(F, reads, origin=(x0, y0), image_shape=(h, w))))
     height = ctx.height
     bx, by = state.origin
     box_kw = {"box_origin": (bx, by), "image_shape": (h, w)}
@@ -197,13 +198,13 @@ def _transport_box(ctx):
     # one compiled pass over Λ writes every buffer in place: W = x + F, DW = I + DF,
     # det(DW) for the fold-over count (paper section 6)
     if not ctx.relit:
-        outside, min_det, n_folded = D.warp_step_colors(state.src_color, state.color, F, J,
+        outside, min_det, n_folded = warp_step_colors(state.src_color, state.color, F, J,
                                                         region, origin=(x0, y0), band=band,
                                                         **box_kw)
         _band_take(state, layer, held, False, clock, tag)
         return _StepMotion(outside, min_det, n_folded, grid_errors, ctx.prev_is_color)
     # (the residue split is transported in the same pass, in place)
-    outside, min_det, n_folded = D.warp_relit_step(state.src, state.buf, F, J, region,
+    outside, min_det, n_folded = warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=ctx.prev_is_color,
                                                    split=state.split, band=band,
                                                    height=height, **box_kw)
@@ -211,7 +212,7 @@ def _transport_box(ctx):
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
-    SH.relight_split(buf.albedo, buf.normals, state.split, ctx.lighting, known=buf.known,
+    relight_split(buf.albedo, buf.normals, state.split, ctx.lighting, known=buf.known,
                      out=buf.result, region=region if band is None else region | band,
                      origin=(x0 - bx, y0 - by))
     _band_take(state, layer, held, True, clock, tag)
@@ -226,7 +227,7 @@ def _transport_opacity(state, layer, band, F, J, region, origin, box_kw):
     if band is not None:
         flat = layer.flat(state.origin, state.box[2] - state.box[0])
         kept = ta[flat]
-    D.warp_step_colors(state.ta_src, state.ta, F, J, region, origin=origin, band=band, **box_kw)
+    warp_step_colors(state.ta_src, state.ta, F, J, region, origin=origin, band=band, **box_kw)
     if band is not None:
         layer.opacity[:] = ta[flat]
         ta[flat] = kept
@@ -237,11 +238,11 @@ def _step_height(state, geo):
     the step's source normals (the state before it) over Ω's padded box, the base along Ω's
     boundary and the fixed arc. The box is Ω's, not the state's, so a tiled step reads the
     same relief."""
-    box = D.height_box(geo.cons.source_region, state.shape)
+    box = height_box(geo.cons.source_region, state.shape)
     if box is None:
         return None
     normals, known = state.source_normals(box)
-    height = D.source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
+    height = source_height(normals, known, np.ascontiguousarray(_crop(geo.cons.source_region, box)),
                              origin=box[:2], fixed=geo.cons.curves.fixed_arc)
     return height.with_stretch(geo.fld, geo.window, geo.cons.source_region)  # s, ∇s low-passed
 
@@ -311,7 +312,7 @@ def _step_compose(ctx, outside):
             buf.residue[g_win][g] = 0.0
             buf.normals[g_win][g] = 0.0
             if state.split is not None:  # (else made neutral there when it is read)
-                state.split[g_win][g] = SH.NEUTRAL_SPLIT
+                state.split[g_win][g] = NEUTRAL_SPLIT
     state.uncovered &= ~region_box
     state.uncovered |= gamma
     # the soft outline: the warped band beyond L over what lies under it (the picture before

@@ -8,7 +8,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from .. import light as SH, transport as D
+from ..light import relight_split
+from ..transport import read_box, split_window, warp_relit_step, warp_step_colors
 
 
 __all__ = ['step_tiled', 'first_step_split', 'SplitRecipe']
@@ -97,11 +98,11 @@ class _TiledPass:
         F, J = grid
         reg = np.ascontiguousarray(self.region[r0:r1, c0:c1])
         t_origin = (self.x0 + c0, self.y0 + r0)
-        reads, blocks = D.read_box(F, reg, origin=t_origin, image_shape=shape,
+        reads, blocks = read_box(F, reg, origin=t_origin, image_shape=shape,
                                    block_rows=SPLIT_ROWS)
         t_band = None if self.band is None else self.band[r0:r1, c0:c1]
         if t_band is not None and t_band.any():
-            reads = _union(reads, D.read_box(F, np.ascontiguousarray(t_band), origin=t_origin,
+            reads = _union(reads, read_box(F, np.ascontiguousarray(t_band), origin=t_origin,
                                              image_shape=shape))
         else:
             t_band = None
@@ -111,15 +112,15 @@ class _TiledPass:
         if t_band is not None:
             band_layer(self.ctx, F, J, t_origin, window=(r0, c0))
         if self.relit:
-            out_t, md, nf = D.warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
+            out_t, md, nf = warp_relit_step(state.src, state.buf, F, J, reg, origin=t_origin,
                                               prev_is_color=self.prev_is_color,
                                               height=self.height, **box_kw)
             self._split(F, reg, t_origin, blocks, box_kw)
         else:
-            out_t, md, nf = D.warp_step_colors(state.src_color, state.color, F, J, reg,
+            out_t, md, nf = warp_step_colors(state.src_color, state.color, F, J, reg,
                                                origin=t_origin, **box_kw)
         if getattr(state, "ta", None) is not None:  # the picture's alpha (warp.state._WarpState)
-            D.warp_step_colors(state.ta_src, state.ta, F, J, reg, origin=t_origin, **box_kw)
+            warp_step_colors(state.ta_src, state.ta, F, J, reg, origin=t_origin, **box_kw)
         self.outside[r0:r1, c0:c1] = out_t
         self.min_det, self.n_folded = min(self.min_det, md), self.n_folded + nf
         self.err_f = max(self.err_f, grid.max_error_px)
@@ -146,7 +147,7 @@ class _TiledPass:
         rr, cc = np.nonzero(reg)
         if self.known_f is None:
             self.known_f = state.src.known.astype(np.float32)  # once per box, not per tile
-        warped = D.split_window(state.split, self.known_f, F, reg, origin=t_origin, **box_kw)
+        warped = split_window(state.split, self.known_f, F, reg, origin=t_origin, **box_kw)
         self.pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
         del warped
 
@@ -163,7 +164,7 @@ class _TiledPass:
         self.pending.clear()
         buf = state.buf
         for r0, r1, c0, c1 in self.evaluated:
-            SH.relight_split(buf.albedo, buf.normals, split, self.lighting, known=buf.known,
+            relight_split(buf.albedo, buf.normals, split, self.lighting, known=buf.known,
                              out=buf.result, region=self.region[r0:r1, c0:c1],
                              origin=(self.x0 + c0 - bx, self.y0 + r0 - by))
 
@@ -296,22 +297,22 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     if getattr(state, "ta", None) is not None:  # the picture's alpha, carried by the layer too
         ys, xs = rr + origin[1] - by, cc + origin[0] - bx
         kept = state.ta[ys, xs]
-        D.warp_step_colors(state.ta_src, state.ta, F, J, band, origin=origin, **box_kw)
+        warp_step_colors(state.ta_src, state.ta, F, J, band, origin=origin, **box_kw)
         layer.opacity[k] = state.ta[ys, xs]
         state.ta[ys, xs] = kept
     if not relit:
         held = band_hold(state, layer, False, at=k)
-        D.warp_step_colors(state.src_color, state.color, F, J, band, origin=origin, **box_kw)
+        warp_step_colors(state.src_color, state.color, F, J, band, origin=origin, **box_kw)
         band_take(state, layer, held, False)
         return
     buf = state.buf
     # (the tiles' split is written once every tile has read: the band's is not written)
     held = band_hold(state, layer, True, at=k, split=False)
-    D.warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
+    warp_relit_step(state.src, buf, F, J, band, origin=origin, prev_is_color=prev_is_color,
                       height=height, **box_kw)
     split = None if layer.buffers is None else np.empty((rr.size, 12), np.float32)
     if state.step == 0:
-        _, blocks = D.read_box(F, band, origin=origin, image_shape=state.shape,
+        _, blocks = read_box(F, band, origin=origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
         for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks):
             _relight_block(buf, warped, breg, bys, bxs, lighting)
@@ -320,7 +321,7 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
                 sel = (rr >= b0) & (rr < b0 + breg.shape[0])
                 split[sel] = warped[rr[sel] - b0, cc[sel]]
     else:
-        warped = D.split_window(state.split, state.src.known.astype(np.float32), F, band,
+        warped = split_window(state.split, state.src.known.astype(np.float32), F, band,
                                 origin=origin, **box_kw)
         wys = slice(origin[1] - by, origin[1] - by + h)
         wxs = slice(origin[0] - bx, origin[0] - bx + w)
@@ -347,7 +348,7 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
         breg = reg[b0:b1]
         b_origin = (t_origin[0], t_origin[1] + b0)
         src_split, src_known = state.original_split(reads)
-        warped = D.split_window(src_split, src_known, F[b0:b1], breg, origin=b_origin,
+        warped = split_window(src_split, src_known, F[b0:b1], breg, origin=b_origin,
                                 box_origin=reads[:2], image_shape=state.shape)
         del src_split, src_known
         ys = slice(b_origin[1] - by, b_origin[1] - by + breg.shape[0])
@@ -360,7 +361,7 @@ def _relight_block(buf, split, region, ys, xs, lighting):
     the block's own split (:func:`rgbnwarp.light.relight_split`, per pixel: the bits of
     relighting the whole window once every tile is transported)."""
     out = np.ascontiguousarray(buf.result[ys, xs])  # the block's result (a copy unless whole rows)
-    SH.relight_split(buf.albedo[ys, xs], buf.normals[ys, xs], split, lighting,
+    relight_split(buf.albedo[ys, xs], buf.normals[ys, xs], split, lighting,
                      known=buf.known[ys, xs], out=out, region=region)
     if not np.shares_memory(out, buf.result):
         buf.result[ys, xs] = out
@@ -407,7 +408,7 @@ def first_step_split(recipe, state):
             skip=lambda r0, r1, c0, c1: not region[r0:r1, c0:c1].any(), **kw):  # as step_tiled
         reg = np.ascontiguousarray(region[r0:r1, c0:c1])
         t_origin = (x0 + c0, y0 + r0)
-        _, blocks = D.read_box(grid.displacement, reg, origin=t_origin, image_shape=state.shape,
+        _, blocks = read_box(grid.displacement, reg, origin=t_origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
         for ys, xs, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin,
                                                         blocks):
