@@ -8,6 +8,7 @@ import contextlib
 import math
 import sys
 from ..errors import RGBNWarpError
+from .._shared.choices import DEFAULT_LIGHT_METHOD, DEPTH_MODES, LIGHT_METHODS
 # (imports of the other parts of the former module)
 from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _stderr_progress, _warp_options, _warp_summary
 import json
@@ -159,7 +160,7 @@ def _add_edit(sub):
     p.add_argument("--max-upload-mb", type=float, default=64.0, help="largest picture the page may upload")
     p.add_argument("--preview-size", type=int, default=256,
                    help="longer side (pixels) of the reduced picture used by the live preview")
-    p.add_argument("--depth", choices=("keep", "scale"), default=None,
+    p.add_argument("--depth", choices=DEPTH_MODES, default=None,
                    help="the depth model the page starts with (its 'depth' menu changes it; "
                    "default: {depth}; docs/depth.md)")
     _add_outline_option(p, "in every preview and Apply: how far")
@@ -273,7 +274,7 @@ def _add_estimate_light(sub):
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p, buffers_required=True, sketch_help="sketch file (JSON) with light strokes")
-    p.add_argument("--method", choices=["joint", "paper"], default="joint",
+    p.add_argument("--method", choices=LIGHT_METHODS, default=DEFAULT_LIGHT_METHOD,
                    help="'joint': highlight cue + robust joint fit (default); 'paper': the paper's least squares")
     p.add_argument("--specular-color", action="store_true", help="fit a per-channel specular colour")
     _add_fit_light_color(p)

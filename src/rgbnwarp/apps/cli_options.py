@@ -13,6 +13,7 @@ import stat
 from pathlib import Path
 from .._shared.atomic import check_name
 from ..errors import CurveError, InputError, LightingError, SketchError
+from .._shared.choices import DEFAULT_FILL, DEFAULT_LIGHT_METHOD, DEPTH_MODES, FILL_METHODS, LIGHT_METHODS
 from ..io.files import read_image
 from ..io.inputs import NAME_STYLES, output_names, resolve_inputs
 
@@ -127,7 +128,7 @@ def _add_warp_options(p, *, every_frame=False):
                    help="light and material JSON (from 'rgbnwarp estimate-light --json')"
                    + (" for every frame" if every_frame else "")
                    + " instead of estimating them from the sketch's strokes")
-    p.add_argument("--fill", choices=("membrane", "telea", "ns", "none"), default="membrane",
+    p.add_argument("--fill", choices=FILL_METHODS, default=DEFAULT_FILL,
                    help="how to fill what the object no longer covers: the background's gradients "
                    "and texture continued (membrane), OpenCV inpainting (telea, ns) or none")
     p.add_argument("--light", metavar="AZIMUTH,ELEVATION",
@@ -138,13 +139,13 @@ def _add_warp_options(p, *, every_frame=False):
                    "(diffuse) light, e.g. 1,0.9,0.75 for a warm light (not normalised: 0.5,0.5,0.5 "
                    "halves it); default: the estimated light's colour (white unless the strokes "
                    "show a coloured light)")
-    p.add_argument("--method", choices=("joint", "paper"), default="joint", dest="light_method",
+    p.add_argument("--method", choices=LIGHT_METHODS, default=DEFAULT_LIGHT_METHOD, dest="light_method",
                    help="how the light is estimated from the strokes (joint: robust fit of the whole "
                    "model; paper: the paper's two linear steps)")
     p.add_argument("--specular-color", action="store_true",
                    help="fit a per-channel specular colour")
     _add_fit_light_color(p)
-    p.add_argument("--depth", choices=("keep", "scale"), default=None,
+    p.add_argument("--depth", choices=DEPTH_MODES, default=None,
                    help="how the height follows the warp when the normals are carried: keep (the "
                    "paper's: the height is kept, a stretched part flattens, a squeezed one "
                    "steepens) or scale (the height follows the local stretch: a part grown or "

@@ -36,12 +36,12 @@ from scipy.spatial import cKDTree
 
 __all__ = ["FILL_METHODS", "DEFAULT_FILL", "fill_uncovered", "fill_margin", "membrane"]
 
-FILL_METHODS = ("membrane", "telea", "ns", "none")
-DEFAULT_FILL = "membrane"
-"""Measured against known backgrounds (``benchmarks/outline.py``, table 2): the lowest error
-of the methods on every background and the only one whose grain and chroma grain are within
-1.5x the surroundings'; its error is at most 0.8 of a flat fill's once the grain is taken off,
-and pixel by pixel under what the true background with another draw of its grain scores."""
+# The default, membrane, measured against known backgrounds (benchmarks/outline.py, table 2):
+# the lowest error of the methods on every background and the only one whose grain and chroma
+# grain are within 1.5x the surroundings'; its error is at most 0.8 of a flat fill's once the
+# grain is taken off, and pixel by pixel under what the true background with another draw of its
+# grain scores. (One list for the command line too: rgbnwarp._shared.choices.)
+from .._shared.choices import DEFAULT_FILL, FILL_METHODS  # noqa: E402
 
 #: Side of the texture patches copied from the ring (px) and the scale below which the
 #: background counts as texture (the Gaussian sigma of its local mean): coarser structure

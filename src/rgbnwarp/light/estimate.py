@@ -75,10 +75,8 @@ from ._fits import _ALPHA_RANGE, _AMBIENT_PRIOR, _HIGHLIGHT_WEIGHT, _MIN_MIDTONE
 __all__ = ['estimate_lighting', 'METHODS', 'DEFAULT_METHOD']
 
 
-METHODS = ("joint", "paper")
-
-
-DEFAULT_METHOD = "joint"
+# (one list for the command line too: rgbnwarp._shared.choices)
+from .._shared.choices import DEFAULT_LIGHT_METHOD as DEFAULT_METHOD, LIGHT_METHODS as METHODS  # noqa: E402
 
 
 _SEED = 20240612  # the picture sample and stroke subsamples are seeded: the same input, the same light

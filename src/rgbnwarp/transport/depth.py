@@ -83,10 +83,10 @@ from ..light.shadows import MAX_SLOPE, solve_grid_laplacian
 __all__ = ["DEPTH_MODES", "MIN_DET", "HEIGHT_MARGIN", "RELIEF_PIXELS", "STRETCH_SIGMA", "CUT_PASSES", "SourceHeight",
            "Stretch", "source_height", "height_box"]
 
-DEPTH_MODES = ("keep", "scale")
-"""``keep``: the paper's rule, the height carried (``z ∘ W``). ``scale`` (the pipeline's
-default): the height above the region's base scaled by det(DW)^(-1/2), the local linear
-stretch."""
+# ``keep``: the paper's rule, the height carried (``z ∘ W``). ``scale`` (the pipeline's
+# default): the height above the region's base scaled by det(DW)^(-1/2), the local linear
+# stretch. (One list for the command line too: rgbnwarp._shared.choices.)
+from .._shared.choices import DEPTH_MODES  # noqa: E402
 
 MIN_DET = 1e-2
 """Smallest det(DW) the scale model uses (where the warp folds, det ≤ 0): s ≤ 10."""

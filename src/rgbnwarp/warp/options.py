@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass
 import numpy as np
 from .. import compose as C
+from .._shared.choices import DEFAULT_DEPTH
 from ..transport import DEPTH_MODES
 from ..errors import InputError
 from .memory import parse_size
@@ -195,7 +196,7 @@ class WarpOptions:
     spacing: float | None = None
     fixed_spacing: float | None = None
     snap_distance: float | None = None
-    depth: str = "scale"
+    depth: str = DEFAULT_DEPTH
 
     def __post_init__(self):
         def put(name, value):
