@@ -2,7 +2,8 @@
 
 Inside the target region Λ the pipeline writes the relit, transported buffers
 (:mod:`rgbnwarp.transport.step`, :func:`rgbnwarp.light.relight_split`); outside Λ
-the original picture is kept bit for bit (:func:`paste` for a window's patch), except in a
+the previous picture is kept bit for bit (the fused step writes Λ's pixels only; :func:`paste`
+puts a window's patch over a picture the same way, for the unfused reference), except in a
 band a pixel or two wide beyond the new outline L, where the warped picture is a layer
 whose coverage falls softly to 0 (:mod:`rgbnwarp.compose.outline`): the new outline is as
 soft as the photo's own edges, not a pixel staircase.

@@ -2,8 +2,9 @@
 
 The stage-by-stage functions of :mod:`rgbnwarp.transport.deform` (``warp_colors``,
 ``warp_masked``, ``warp_normals``) each make a window-sized result; a step of the pipeline
-instead writes straight into the full-size state it carries from step to step
-(:class:`RelitBuffers`), pixel by pixel, with the same operations in the same order and
+instead writes straight into the state it carries from step to step (:class:`RelitBuffers`,
+held over the box the warp changes: :mod:`rgbnwarp.warp.state`), pixel by pixel, with the
+same operations in the same order and
 precision, so the same bits.
 
 Call chain::
