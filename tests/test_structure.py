@@ -34,8 +34,6 @@ def test_no_module_is_over_900_lines():
 #: grows past 120 fails here. Take an entry off once it is 120 or less (not asserted: other
 #: branches split some of these, and either may be merged first).
 OVER_120 = {
-    "rgbnwarp.apps.server.app.create_app": "the server's routes, one closure each (apps/server/ "
-                                           "is another issue's work)",
     "rgbnwarp.apps.server.coefficients.plan": "the editor's GPU plan (apps/server/ is another "
                                               "issue's work)",
 }

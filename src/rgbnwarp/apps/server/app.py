@@ -320,8 +320,6 @@ def create_app(session: EditorSession, token: str | None = None, *,
     app = FastAPI(title="rgbnwarp editor", docs_url=None, redoc_url=None, openapi_url=None)
     app.state.token = token
     app.state.session = session
-    # The page's files, fixed when the app is made: requests name one of them or get 404.
-    static = {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _TYPES}
 
     if allowed_hosts is None or isinstance(allowed_hosts, str):
         raise InputError("allowed_hosts: give the set of host names and addresses requests may name "
@@ -330,6 +328,25 @@ def create_app(session: EditorSession, token: str | None = None, *,
     app.add_middleware(_Guard, allowed=frozenset(allowed), token=token,
                        upload_limit=lambda: session.max_upload_bytes,
                        body_limit=int(max_request_bytes), body_timeout=float(body_timeout))
+    _add_error_handlers(app)
+    _add_page_routes(app, csp)
+
+    # the token of every /api call is checked by _Guard, before its body is read
+    api = APIRouter(prefix="/api")
+    _add_picture_routes(api, session)
+    _add_sketch_routes(api, session)
+    _add_compute_routes(api, session)
+    _add_result_routes(api, session)
+    _add_normals_route(api, session)
+    from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
+
+    add_routes(api, session, _read_json)
+    app.include_router(api)
+    return app
+
+
+def _add_error_handlers(app):
+    """Every error the application answers, as ``{"error", "problems"}`` with its status."""
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request, exc):
@@ -388,6 +405,12 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return _error(500, f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
                       "this is a bug of rgbnwarp, please report it with the steps that led to it")
 
+
+def _add_page_routes(app, csp):
+    """The page and its static files (no token: they carry no data)."""
+    # The page's files, fixed when the app is made: requests name one of them or get 404.
+    static = {p.name: p for p in STATIC_DIR.iterdir() if p.is_file() and p.suffix in _TYPES}
+
     @app.get("/", response_class=HTMLResponse)
     def index():
         return Response(static["index.html"].read_bytes(), media_type=_TYPES[".html"],
@@ -402,11 +425,13 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return Response(path.read_bytes(), media_type=_TYPES[path.suffix],
                         headers={"Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff"})
 
-    # the token of every /api call is checked by _Guard, before its body is read
-    api = APIRouter(prefix="/api")
 
-    def png(data):
-        return Response(data, media_type="image/png", headers={"Cache-Control": "no-store"})
+def _png(data):
+    return Response(data, media_type="image/png", headers={"Cache-Control": "no-store"})
+
+
+def _add_picture_routes(api, session):
+    """What is open, its input layers, and opening pictures (the demo, uploads)."""
 
     @api.get("/session")
     def get_session():
@@ -414,7 +439,7 @@ def create_app(session: EditorSession, token: str | None = None, *,
 
     @api.get("/image/{layer}.png")
     def image(layer: str):
-        return png(session.original_png(layer))
+        return _png(session.original_png(layer))
 
     @api.post("/open/demo")
     def open_demo():
@@ -436,6 +461,10 @@ def create_app(session: EditorSession, token: str | None = None, *,
         options = await _read_json(request, optional=True)
         return await run_in_threadpool(session.open_uploads, options.get("colorspace"),
                                        options.get("normals_y") or "up")
+
+
+def _add_sketch_routes(api, session):
+    """Sketch files (parse, save) and the page's current work (autosave, revision)."""
 
     def parse_text(body):
         try:
@@ -478,49 +507,69 @@ def create_app(session: EditorSession, token: str | None = None, *,
     def sketch_current_get():
         return session.page_sketch()
 
-    def compute(body: dict, kind: str, client: str | None, received: float | None = None, progress=None):
-        if not isinstance(body, dict):
-            raise _Refused(422, "the request must be a JSON object with a 'sketch'")
-        view = body.get("view") or "result"
-        direction = body.get("light_direction")
-        if direction is not None and not (
-                isinstance(direction, list) and len(direction) == 3
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in direction)):
-            raise _Refused(422, "light_direction: needs a list of three numbers [x, y, z] (normal "
-                           f"frame: x right, y up, z toward the viewer), got {str(direction)[:40]}")
-        image_format = body.get("image_format") or "png"
-        if image_format not in ("png", "raw"):
-            raise _Refused(422, f"image_format: 'png' or 'raw', got {str(image_format)[:20]!r}")
-        depth = body.get("depth")
-        if depth is not None and depth not in ("keep", "scale"):
-            raise _Refused(422, f"depth: 'keep' or 'scale', got {str(depth)[:20]!r}")
-        res, data = session.compute(body.get("sketch"), kind=kind, view=view,
-                                    light_direction=direction, client=client or "default",
-                                    image_format=image_format, depth=depth, progress=progress)
-        lighting = res.lighting.to_dict() if res.lighting is not None else None
-        if lighting is not None:
-            lighting.pop("diagnostics", None)
-        answer = {
-            "result_id": res.id, "kind": kind, "view": view if view in VIEW_NAMES else "result",
-            "scale": round(min(res.scale), 4),
-            "report": res.report, "lighting": lighting, "problems": [],
-            "notes": list(res.notes) + list(res.report.get("warnings", [])),
-        }
-        if image_format == "png":
-            answer["png"] = base64.b64encode(data).decode("ascii")
-            return answer
-        h, w = data.shape[:2]
-        answer.update(width=w, height=h)
-        if received is not None:
-            # when the request came in and when its answer was ready (Unix ms): the page splits
-            # its round trip with them (rgbnwarp.apps.server.latency; the clocks are one machine's)
-            answer["report"]["server_clock"] = [received, 1000.0 * time.time()]
-        head = json.dumps(answer, default=str, allow_nan=False).encode("utf-8")
-        rgba = np.empty((h, w, 4), np.uint8)
-        rgba[:, :, :3] = data
-        rgba[:, :, 3] = 255
-        return Response(b"".join([struct.pack("<I", len(head)), head, rgba.data]),
-                        media_type="application/octet-stream", headers={"Cache-Control": "no-store"})
+
+def _compute(session, body, kind, client, received=None, progress=None):
+    """A preview's or Apply's answer: JSON with the view's PNG, or the raw frame (module docstring)."""
+    if not isinstance(body, dict):
+        raise _Refused(422, "the request must be a JSON object with a 'sketch'")
+    view = body.get("view") or "result"
+    direction = body.get("light_direction")
+    if direction is not None and not (
+            isinstance(direction, list) and len(direction) == 3
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in direction)):
+        raise _Refused(422, "light_direction: needs a list of three numbers [x, y, z] (normal "
+                       f"frame: x right, y up, z toward the viewer), got {str(direction)[:40]}")
+    image_format = body.get("image_format") or "png"
+    if image_format not in ("png", "raw"):
+        raise _Refused(422, f"image_format: 'png' or 'raw', got {str(image_format)[:20]!r}")
+    depth = body.get("depth")
+    if depth is not None and depth not in ("keep", "scale"):
+        raise _Refused(422, f"depth: 'keep' or 'scale', got {str(depth)[:20]!r}")
+    res, data = session.compute(body.get("sketch"), kind=kind, view=view,
+                                light_direction=direction, client=client or "default",
+                                image_format=image_format, depth=depth, progress=progress)
+    lighting = res.lighting.to_dict() if res.lighting is not None else None
+    if lighting is not None:
+        lighting.pop("diagnostics", None)
+    answer = {
+        "result_id": res.id, "kind": kind, "view": view if view in VIEW_NAMES else "result",
+        "scale": round(min(res.scale), 4),
+        "report": res.report, "lighting": lighting, "problems": [],
+        "notes": list(res.notes) + list(res.report.get("warnings", [])),
+    }
+    if image_format == "png":
+        answer["png"] = base64.b64encode(data).decode("ascii")
+        return answer
+    h, w = data.shape[:2]
+    answer.update(width=w, height=h)
+    if received is not None:
+        # when the request came in and when its answer was ready (Unix ms): the page splits
+        # its round trip with them (rgbnwarp.apps.server.latency; the clocks are one machine's)
+        answer["report"]["server_clock"] = [received, 1000.0 * time.time()]
+    head = json.dumps(answer, default=str, allow_nan=False).encode("utf-8")
+    rgba = np.empty((h, w, 4), np.uint8)
+    rgba[:, :, :3] = data
+    rgba[:, :, 3] = 255
+    return Response(b"".join([struct.pack("<I", len(head)), head, rgba.data]),
+                    media_type="application/octet-stream", headers={"Cache-Control": "no-store"})
+
+
+def _describe_error(exc):
+    """(status, message, problems) of an exception, as the error handlers answer it."""
+    if isinstance(exc, _Refused):
+        return exc.status, str(exc), exc.problems
+    if isinstance(exc, RGBNWarpError):
+        problems = exc.problems if isinstance(exc, SketchError) else [str(exc)]
+        return (413 if isinstance(exc, UploadTooLarge) else 422), " ".join(str(exc).split()), problems
+    if isinstance(exc, NotFound):
+        return 404, f"not found: {exc.name}", []
+    message = (f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
+               "this is a bug of rgbnwarp, please report it with the steps that led to it")
+    return 500, message, [message]
+
+
+def _add_compute_routes(api, session):
+    """Previews, Apply, and Apply as a job with progress and cancel (rgbnwarp.apps.server.jobs)."""
 
     @api.post("/preview")
     async def preview(request: Request):
@@ -528,33 +577,18 @@ def create_app(session: EditorSession, token: str | None = None, *,
         body = await _read_json(request)
         # In a worker thread, never on the event loop's: a preview of many steps (or of a
         # large --preview-size) takes seconds, and every other request would wait for it.
-        return await run_in_threadpool(compute, body, "preview", request.headers.get(CLIENT_HEADER),
-                                       received)
+        return await run_in_threadpool(_compute, session, body, "preview",
+                                       request.headers.get(CLIENT_HEADER), received)
 
     @api.post("/apply")
     async def apply(request: Request):
         body = await _read_json(request)
-        return await run_in_threadpool(compute, body, "full", request.headers.get(CLIENT_HEADER))
-
-    # -- Apply as a job: progress, cancel (rgbnwarp.apps.server.jobs) ------------------------
-
-    def describe_error(exc):
-        """(status, message, problems) of an exception, as the handlers above answer it."""
-        if isinstance(exc, _Refused):
-            return exc.status, str(exc), exc.problems
-        if isinstance(exc, RGBNWarpError):
-            problems = exc.problems if isinstance(exc, SketchError) else [str(exc)]
-            return (413 if isinstance(exc, UploadTooLarge) else 422), " ".join(str(exc).split()), problems
-        if isinstance(exc, NotFound):
-            return 404, f"not found: {exc.name}", []
-        message = (f"internal error ({type(exc).__name__}: {' '.join(str(exc).split())[:160]}); "
-                   "this is a bug of rgbnwarp, please report it with the steps that led to it")
-        return 500, message, [message]
+        return await run_in_threadpool(_compute, session, body, "full", request.headers.get(CLIENT_HEADER))
 
     def start_apply(body, client):
         session.require_open()
-        job = session.jobs.start(lambda progress: compute(body, "full", client, progress=progress),
-                                 describe_error)
+        job = session.jobs.start(lambda progress: _compute(session, body, "full", client, progress=progress),
+                                 _describe_error)
         return job.status(with_answer=False)
 
     @api.post("/jobs/apply")
@@ -578,9 +612,13 @@ def create_app(session: EditorSession, token: str | None = None, *,
         job.cancel()
         return job.status(with_answer=False)
 
+
+def _add_result_routes(api, session):
+    """The kept results: one view's PNG, and their exports."""
+
     @api.get("/view/{rid}/{view}.png")
     def view_png(rid: str, view: str):
-        return png(session.view_png(rid, view))
+        return _png(session.view_png(rid, view))
 
     @api.get("/export/{rid}/{name}")
     def export(rid: str, name: str):
@@ -588,7 +626,9 @@ def create_app(session: EditorSession, token: str | None = None, *,
         return Response(data, media_type=media, headers={
             "Content-Disposition": f'attachment; filename="{filename}"', "Cache-Control": "no-store"})
 
-    # -- no normal map: estimate one from a silhouette (rgbnwarp.normals) -------------
+
+def _add_normals_route(api, session):
+    """No normal map: estimate one from a silhouette (rgbnwarp.normals)."""
 
     @api.post("/normals/estimate")
     async def normals_estimate(request: Request):
@@ -597,9 +637,3 @@ def create_app(session: EditorSession, token: str | None = None, *,
             lambda: session.estimate_normals(body.get("silhouette"), body.get("sketch"),
                                              profile=body.get("profile") or "round",
                                              refine=body.get("refine", True), mask_png=body.get("mask_png")))
-
-    from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
-
-    add_routes(api, session, _read_json)
-    app.include_router(api)
-    return app
