@@ -18,10 +18,7 @@ def test_the_package_has_no_import_cycle():
 
 #: Modules still over 900 lines, each with what keeps it so. A module that grows past 900 fails
 #: here; one listed that shrank below fails too (take it off the list).
-OVER_900 = {
-    "rgbnwarp.apps.server.session": "one class, EditorSession (over 800 lines of methods): cutting a "
-                                    "class is not a move of whole definitions",
-}
+OVER_900 = {}
 
 
 def test_no_module_is_over_900_lines():

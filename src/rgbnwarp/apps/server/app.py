@@ -107,7 +107,7 @@ class _Refused(Exception):
 
 #: Largest request body of every API call but an upload (bytes; uploads have the session's
 #: ``max_upload_bytes``). Twice the largest current-sketch record the page may store
-#: (:data:`rgbnwarp.apps.server.session.MAX_CURRENT_BYTES`): sketches, the page's state and a
+#: (:data:`rgbnwarp.apps.server.sketch_work.MAX_CURRENT_BYTES`): sketches, the page's state and a
 #: painted silhouette (a base64 PNG) fit many times over.
 MAX_REQUEST_BYTES = 32 * 1024 * 1024
 #: Seconds a request body may pause before the request is answered 408 and the
