@@ -30,10 +30,7 @@ def test_no_module_is_over_900_lines():
 #: Functions still over 120 lines, each with what keeps it so (the house rule is 120). One that
 #: grows past 120 fails here. Take an entry off once it is 120 or less (not asserted: other
 #: branches split some of these, and either may be merged first).
-OVER_120 = {
-    "rgbnwarp.apps.server.coefficients.plan": "the editor's GPU plan (apps/server/ is another "
-                                              "issue's work)",
-}
+OVER_120 = {}
 
 
 def test_no_function_is_over_120_lines():

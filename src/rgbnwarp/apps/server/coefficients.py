@@ -266,9 +266,6 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
     SketchError, CurveError, FieldError, InputError
         As a preview of the same sketch would (the page shows them as problems).
     """
-    from ... import constraints as CV
-    from ... import light as SH
-    from ...field import HBRBFField
     from . import checks
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -287,61 +284,10 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
         d.pop("diagnostics", None)
         out["lighting_dict"] = d
     if new_dir is not None:
-        import dataclasses
-
-        new = dataclasses.replace(estimate, direction=new_dir, diagnostics=None)
-        carry = SH.light_change_carry(estimate, new)
-        out.update(mode="global", new_lighting=_params(new), carry=[float(v) for v in carry])
-        nd = new.to_dict()
-        nd.pop("diagnostics", None)
-        out["lighting_dict"] = nd
-        if tuple(carry) != (1.0, 1.0):  # the light changes: pipeline.warp's unshadowed split
-            _, gain = _unshadow(session, estimate)
-            out.update(gain=[float(v) for v in gain], unshadow=True)
-        if not rgbn.mask.all():
-            notes.append("new light: the pixels inside the mask are relit, the others keep their light")
+        _plan_new_light(session, rgbn, estimate, new_dir, out, notes)
     caught = []
     if sk.steps:
-        index = len(sk.steps) - 1
-        step = sk.steps[index]
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", RGBNWarpWarning)
-            cons = CV.build_constraints(step, (h, w), step_index=index, **session.options.curve_options)
-            window = _region_box(cons.target_region, cons.curves.target_boundary)
-            if window is None:
-                raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
-                                  "larger target curve"])
-            fld = HBRBFField.fit(cons.points, cons.displacements,
-                                 cons.fixed if len(cons.fixed) else None)
-        x0, y0, x1, y1 = window
-        herm = fld._herm
-        out["step"] = {
-            "index": index,
-            "closed": bool(cons.curves.closed),
-            "norm": [float(v) for v in fld._norm],
-            "values": fld._vals[:, :4].tolist(),
-            "hermite": np.concatenate([herm[:, :4], herm[:, 6:10]], axis=1).tolist(),
-            "poly": fld._poly.tolist(),
-            "lambda": cons.curves.target_boundary.tolist(),  # (exact: rasterize_polygon's)
-            "omega": cons.curves.roi.tolist(),
-            "window": [int(x0), int(y0), int(x1), int(y1)],
-            # Γ's box (None when the step uncovers nothing): where the page fills
-            "gamma": _gamma_box(session, cons),
-            "n_values": int(cons.n_values),
-            "n_hermite": int(cons.n_hermite),
-            **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
-        }
-        if index:
-            prefix = sketch_mod.Sketch(list(sk.steps[:index]), sk.light)
-            out["prefix_key"] = json.dumps([sketch_mod.dumps(prefix), relight, out["unshadow"]])
-        if scale:
-            out["step"]["depth"] = _depth_plan(session, cons, fld, out["prefix_key"])
-        notes += list(getattr(cons, "notes", []))
-        if out["step"]["folded_nodes"]:
-            extra.append(f"the warp folds over near {out['step']['folded_nodes']} points of a "
-                         f"{_FOLD_LATTICE}-px lattice of the target region (smallest det(DW) = "
-                         f"{out['step']['min_det']:.3g}); redraw the target curve closer to the "
-                         "source or add a skeleton so the deformation stays one-to-one")
+        caught = _plan_last_step(session, rgbn.shape, sk, relight, scale, out, notes, extra)
     elif new_dir is None:
         out["mode"] = "none"
         notes.append("no warping step yet: draw the ROI (R) and the target curve L (L)")
@@ -351,6 +297,74 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
     out["server_ms"] = 1000.0 * (time.perf_counter() - t0)
     out["server_cpu_ms"] = 1000.0 * (time.process_time() - c0)
     return out
+
+
+def _plan_new_light(session, rgbn, estimate, new_dir, out, notes):
+    """Global mode's part of :func:`plan`: the new light, what carries over, the unshadowing gain."""
+    import dataclasses
+
+    from ... import light as SH
+
+    new = dataclasses.replace(estimate, direction=new_dir, diagnostics=None)
+    carry = SH.light_change_carry(estimate, new)
+    out.update(mode="global", new_lighting=_params(new), carry=[float(v) for v in carry])
+    nd = new.to_dict()
+    nd.pop("diagnostics", None)
+    out["lighting_dict"] = nd
+    if tuple(carry) != (1.0, 1.0):  # the light changes: pipeline.warp's unshadowed split
+        _, gain = _unshadow(session, estimate)
+        out.update(gain=[float(v) for v in gain], unshadow=True)
+    if not rgbn.mask.all():
+        notes.append("new light: the pixels inside the mask are relit, the others keep their light")
+
+
+def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
+    """The last step's part of :func:`plan` (``out["step"]``, ``out["prefix_key"]``); returns
+    the warnings caught while its constraints and field were made."""
+    from ... import constraints as CV
+    from ...field import HBRBFField
+
+    index = len(sk.steps) - 1
+    step = sk.steps[index]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RGBNWarpWarning)
+        cons = CV.build_constraints(step, shape, step_index=index, **session.options.curve_options)
+        window = _region_box(cons.target_region, cons.curves.target_boundary)
+        if window is None:
+            raise CurveError([f"steps[{index}]: the target region holds no pixel centre; draw a "
+                              "larger target curve"])
+        fld = HBRBFField.fit(cons.points, cons.displacements,
+                             cons.fixed if len(cons.fixed) else None)
+    x0, y0, x1, y1 = window
+    herm = fld._herm
+    out["step"] = {
+        "index": index,
+        "closed": bool(cons.curves.closed),
+        "norm": [float(v) for v in fld._norm],
+        "values": fld._vals[:, :4].tolist(),
+        "hermite": np.concatenate([herm[:, :4], herm[:, 6:10]], axis=1).tolist(),
+        "poly": fld._poly.tolist(),
+        "lambda": cons.curves.target_boundary.tolist(),  # (exact: rasterize_polygon's)
+        "omega": cons.curves.roi.tolist(),
+        "window": [int(x0), int(y0), int(x1), int(y1)],
+        # Γ's box (None when the step uncovers nothing): where the page fills
+        "gamma": _gamma_box(session, cons),
+        "n_values": int(cons.n_values),
+        "n_hermite": int(cons.n_hermite),
+        **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
+    }
+    if index:
+        prefix = sketch_mod.Sketch(list(sk.steps[:index]), sk.light)
+        out["prefix_key"] = json.dumps([sketch_mod.dumps(prefix), relight, out["unshadow"]])
+    if scale:
+        out["step"]["depth"] = _depth_plan(session, cons, fld, out["prefix_key"])
+    notes += list(getattr(cons, "notes", []))
+    if out["step"]["folded_nodes"]:
+        extra.append(f"the warp folds over near {out['step']['folded_nodes']} points of a "
+                     f"{_FOLD_LATTICE}-px lattice of the target region (smallest det(DW) = "
+                     f"{out['step']['min_det']:.3g}); redraw the target curve closer to the "
+                     "source or add a skeleton so the deformation stays one-to-one")
+    return caught
 
 
 def _gamma(session, cons):
