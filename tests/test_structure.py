@@ -18,10 +18,7 @@ def test_the_package_has_no_import_cycle():
 
 #: Modules still over 900 lines, each with what keeps it so. A module that grows past 900 fails
 #: here; one listed that shrank below fails too (take it off the list).
-OVER_900 = {
-    "rgbnwarp.apps.server.session": "one class, EditorSession (over 800 lines of methods): cutting a "
-                                    "class is not a move of whole definitions",
-}
+OVER_900 = {}
 
 
 def test_no_module_is_over_900_lines():
@@ -33,12 +30,7 @@ def test_no_module_is_over_900_lines():
 #: Functions still over 120 lines, each with what keeps it so (the house rule is 120). One that
 #: grows past 120 fails here. Take an entry off once it is 120 or less (not asserted: other
 #: branches split some of these, and either may be merged first).
-OVER_120 = {
-    "rgbnwarp.apps.server.app.create_app": "the server's routes, one closure each (apps/server/ "
-                                           "is another issue's work)",
-    "rgbnwarp.apps.server.coefficients.plan": "the editor's GPU plan (apps/server/ is another "
-                                              "issue's work)",
-}
+OVER_120 = {}
 
 
 def test_no_function_is_over_120_lines():
