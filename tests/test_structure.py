@@ -47,3 +47,11 @@ def test_the_measure_sees_a_cycle_and_an_import_inside_a_function(tmp_path):
     m = structure.measure(pkg)
     assert [g["modules"] for g in m["groups"]] == [["pkg.a", "pkg.b"]]
     assert [(i.importer, i.function) for i, _ in m["inner"]] == [("pkg.b", "f")]
+
+
+def test_every_import_inside_a_function_is_in_the_lazy_table():
+    # src/rgbnwarp/_shared/lazy.py says why each is deferred; `python tools/hoist_imports.py`
+    # moves any other to its module's top and writes the table again
+    unlisted = [f"{i.importer}:{i.line} {i.target}" for i, entry in M["inner"] if entry is None]
+    assert not unlisted, "imports inside functions not in the lazy table:\n" + "\n".join(unlisted)
+    assert not M["stale"], f"lazy-table entries that match no import: {M['stale']}"

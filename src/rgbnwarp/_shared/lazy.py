@@ -59,6 +59,10 @@ DEFERRED = {
     'rgbnwarp.apps.notebook': {
         'IPython.display': 'guarded by try/except (a fallback when it fails)',
     },
+    'rgbnwarp.apps.server': {
+        'fcntl': 'guarded by try/except (a fallback when it fails)',
+        'struct': 'guarded by try/except (a fallback when it fails)',
+    },
     'rgbnwarp.compose.fill': {
         'scipy.ndimage': '`rgbnwarp warp --help` loads rgbnwarp.compose.fill, and not _ni_label, scipy._lib.doccer, scipy.ndimage ...',
     },

@@ -16,6 +16,11 @@ import sys
 
 from .app import LOCAL_HOSTS, TOKEN_HEADER, create_app, normal_host
 from .session import EditorSession
+import threading
+import webbrowser
+import uvicorn
+from ._http import server_config as config
+from ...errors import InputError
 
 __all__ = ["EditorSession", "create_app", "serve", "bind", "is_loopback", "TOKEN_HEADER",
            "allowed_hosts_for", "server_config"]
@@ -24,8 +29,6 @@ __all__ = ["EditorSession", "create_app", "serve", "bind", "is_loopback", "TOKEN
 def server_config(app, **changes):
     """The uvicorn configuration of an editor server (:func:`rgbnwarp.apps.server._http.server_config`:
     request-head timeout, keep-alive, connection and head-size limits)."""
-    from ._http import server_config as config
-
     return config(app, **changes)
 
 
@@ -96,8 +99,6 @@ def allowed_hosts_for(host: str, extra=()) -> frozenset:
     InputError
         For an ``extra`` entry that is not a host name or address.
     """
-    from ...errors import InputError
-
     names = set(LOCAL_HOSTS)
     bound = normal_host(host) if host not in _ANY else None
     if bound is not None:
@@ -173,8 +174,6 @@ def serve(session: EditorSession, *, host="127.0.0.1", port=0, open_browser=True
     allow_hosts : sequence of str
         More names the ``Host`` header may carry (:func:`allowed_hosts_for`).
     """
-    import uvicorn
-
     out = out or sys.stdout
     err = err or sys.stderr
     token = token or secrets.token_urlsafe(24)
@@ -186,14 +185,11 @@ def serve(session: EditorSession, *, host="127.0.0.1", port=0, open_browser=True
         print(f"rgbnwarp: warning: the editor listens on {host}, not only on this machine; anyone who "
               "can reach it and sees the URL can read your pictures (use --host 127.0.0.1 to keep it local)",
               file=err, flush=True)
-    import threading
 
     app = create_app(session, token, allowed_hosts=hosts)
     threading.Thread(target=_warm_up, args=(session, err), daemon=True).start()
     server = uvicorn.Server(server_config(app))
     if open_browser:
-        import webbrowser
-
         threading.Timer(0.5, webbrowser.open, args=(url,)).start()
     try:
         server.run(sockets=[sock])

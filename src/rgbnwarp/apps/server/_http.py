@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
+import uvicorn
 
 __all__ = ["GuardedH11Protocol", "server_config", "HEAD_TIMEOUT", "KEEP_ALIVE_TIMEOUT",
            "MAX_CONNECTIONS", "MAX_HEAD_BYTES"]
@@ -93,8 +94,6 @@ def server_config(app, *, head_timeout=None, **changes):
     -------
     uvicorn.Config
     """
-    import uvicorn
-
     protocol = GuardedH11Protocol
     if head_timeout is not None:
         protocol = type("GuardedH11Protocol", (GuardedH11Protocol,), {"head_timeout": float(head_timeout)})

@@ -85,6 +85,7 @@ from ..._shared.jsonsafe import loads as json_loads
 from ...errors import InputError, RGBNWarpError, SketchError
 from .session import VIEW_NAMES, EditorSession, UploadTooLarge, WorkConflict
 from .rendering import NotFound
+from .coefficients import add_routes
 
 __all__ = ["create_app", "STATIC_DIR", "TOKEN_HEADER", "LOCAL_HOSTS", "MAX_REQUEST_BYTES",
            "BODY_IDLE_TIMEOUT", "RequestTooLarge", "RequestTimedOut"]
@@ -338,7 +339,6 @@ def create_app(session: EditorSession, token: str | None = None, *,
     _add_compute_routes(api, session)
     _add_result_routes(api, session)
     _add_normals_route(api, session)
-    from .coefficients import add_routes  # the GPU preview's routes (/api/gpu/...)
 
     add_routes(api, session, _read_json)
     app.include_router(api)

@@ -47,6 +47,22 @@ from starlette.requests import Request  # (at module level: FastAPI resolves the
 
 from ... import sketch as sketch_mod
 from ...errors import CurveError, InputError, LightingError, RGBNWarpWarning
+import base64
+import dataclasses
+import hashlib
+import math
+import cv2
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import Response
+from . import checks
+from .rendering import scale_sketch, unit_direction
+from .session import _curve_options
+from ... import compose as C, constraints as CV, light as SH, transport as D, warp as pipeline
+from ..._shared.box import mask_box
+from ...field import HBRBFField
+from ...io.image import RGBNImage
+from ...light.shadows import WORK_PIXELS
+from ...warp.result import WindowedResult
 
 __all__ = ["block_mean", "reduce_buffers", "plan", "prefix_state", "gamma_fill", "unshadow_map",
            "step_relief", "relief_map", "add_routes", "MAX_FACTOR"]
@@ -98,7 +114,6 @@ def block_mean(a, f, weight=None):
         return out[:, :, 0] if flat else out
     # OpenCV's area resize by a whole factor is the block mean; the picture is padded to whole
     # blocks with weight 0, and the means divided by the blocks' weights
-    import cv2
 
     wp = np.zeros((hb * f, wb * f), np.float32)
     wp[:h, :w] = 1.0 if wgt is None else wgt
@@ -169,8 +184,6 @@ def frame(header, arrays):
 def _light_of(session, sk, light_direction):
     """(relight, estimate, new direction or None, notes, warnings) for a sketch, as
     :meth:`EditorSession.light_plan` decides them for the previews and Apply."""
-    from .rendering import unit_direction
-
     relight, estimate, direction, notes, extra = session.light_plan(sk, light_direction)
     new_dir = np.array(unit_direction(direction)) if direction is not None else None
     return relight, estimate, new_dir, notes, extra
@@ -208,8 +221,6 @@ def _unshadow(session, lighting):
     """(visibility of the estimated light, direct gain) of the open picture: what global
     mode takes the old light's shadows and smooth gain out of the split with (pipeline.warp);
     computed once per light."""
-    from ... import light as SH
-
     cache = _cache(session)
     key = (id(session.rgbn), _light_key(lighting))
     with cache.lock:
@@ -266,8 +277,6 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
     SketchError, CurveError, FieldError, InputError
         As a preview of the same sketch would (the page shows them as problems).
     """
-    from . import checks
-
     t0, c0 = time.perf_counter(), time.process_time()
     rgbn = session.require_open()
     sk = session.sketch_from_json(sketch_obj)
@@ -301,10 +310,6 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
 
 def _plan_new_light(session, rgbn, estimate, new_dir, out, notes):
     """Global mode's part of :func:`plan`: the new light, what carries over, the unshadowing gain."""
-    import dataclasses
-
-    from ... import light as SH
-
     new = dataclasses.replace(estimate, direction=new_dir, diagnostics=None)
     carry = SH.light_change_carry(estimate, new)
     out.update(mode="global", new_lighting=_params(new), carry=[float(v) for v in carry])
@@ -321,9 +326,6 @@ def _plan_new_light(session, rgbn, estimate, new_dir, out, notes):
 def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
     """The last step's part of :func:`plan` (``out["step"]``, ``out["prefix_key"]``); returns
     the warnings caught while its constraints and field were made."""
-    from ... import constraints as CV
-    from ...field import HBRBFField
-
     index = len(sk.steps) - 1
     step = sk.steps[index]
     with warnings.catch_warnings(record=True) as caught:
@@ -370,15 +372,11 @@ def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
 def _gamma(session, cons):
     """Γ as the pipeline fills it: Ω − Λ and, with a soft outline, the object's old near field
     (:func:`rgbnwarp.compose.uncovered_area`)."""
-    from ... import compose as C
-
     return C.uncovered_area(cons, soft=session.options.outline > 0)
 
 
 def _gamma_box(session, cons):
     """The box of :func:`_gamma` (None when the step uncovers nothing)."""
-    from ..._shared.box import mask_box
-
     if session.options.outline > 0:
         return mask_box(_gamma(session, cons))
     return _region_box(cons.uncovered, cons.curves.roi)
@@ -387,8 +385,6 @@ def _gamma_box(session, cons):
 def _region_box(mask, polygon):
     """mask_box of a region rasterised from ``polygon`` (its pixels lie in the polygon's bounding
     box), looked for in that box only: a full-resolution mask is not scanned at every move."""
-    from ..._shared.box import mask_box
-
     h, w = mask.shape
     lo, hi = np.floor(polygon.min(axis=0)).astype(int), np.ceil(polygon.max(axis=0)).astype(int) + 1
     bx0, by0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
@@ -421,8 +417,6 @@ def _fold_check(fld, region, window):
 def _step_window(session, cons):
     """Λ's window as the pipeline's step takes it (warp.step._step_geometry): Λ's box and the
     soft outline's band beyond L. The stretch's lattice spacing depends on it."""
-    from ... import compose as C
-
     x0, y0, x1, y1 = _region_box(cons.target_region, cons.curves.target_boundary)
     band = C.outline_band(cons.curves.target, cons.target_region, rim=session.options.outline,
                           closed=bool(cons.curves.closed))
@@ -435,8 +429,6 @@ def _step_window(session, cons):
 def _relief_key(cons, prefix_key):
     """What a step's relief (transport.source_height) is computed from: the state before the
     step (the prefix), Ω and the fixed arc."""
-    import hashlib
-
     digest = hashlib.blake2b(digest_size=12)
     digest.update(json.dumps(prefix_key).encode())
     digest.update(np.ascontiguousarray(cons.source_region).view(np.uint8).tobytes())
@@ -454,10 +446,6 @@ def _depth_plan(session, cons, fld, prefix_key):
     the same Catmull-Rom spline and gradient per screen pixel; ``relief_key``: what the step's
     relief is computed from (the page asks :func:`relief_map` for it when the key changes: not
     while only L moves)."""
-    import base64
-
-    from ... import transport as D
-
     stretch = D.Stretch(fld, _step_window(session, cons), int(np.count_nonzero(cons.source_region)))
     lattice, node0, spacing = stretch.nodes()
     ny, nx = lattice.shape
@@ -487,9 +475,6 @@ def step_relief(session, sketch_obj, light_direction=None, depth=None):
     """The relief the last step of a sketch reads under the scale depth model
     (:func:`rgbnwarp.transport.source_height`, as warp.step._step_height computes it), with its
     constraints; (None, cons) when Ω is empty."""
-    from ... import constraints as CV
-    from ... import transport as D
-
     rgbn = session.require_open()
     sk = session.sketch_from_json(sketch_obj)
     if not sk.steps:
@@ -558,10 +543,6 @@ def relief_map(session, sketch_obj, light_direction, factor, depth=None):
 
 def _changes_light(session, sk, new_dir):
     """Whether global mode's new light changes the light (the plan's ``unshadow``)."""
-    import dataclasses
-
-    from ... import light as SH
-
     _, estimate, _, _, _ = _light_of(session, sk, None)
     return tuple(SH.light_change_carry(estimate, dataclasses.replace(estimate, direction=new_dir))) != (1.0, 1.0)
 
@@ -608,17 +589,6 @@ def shadow_map(session, sketch_obj, light_direction):
     that, where these are the pipeline's own). One frame: a texture ``visibility`` = (V, V, V, 1)
     at that reduction (``factor`` in the header). What the page relights with once a light drag
     rests; while it moves, its frames have no cast shadows of the new light."""
-    import dataclasses
-    import math
-
-    from ... import light as SH
-    from ... import warp as pipeline
-    from ..._shared.box import mask_box
-    from ...io.image import RGBNImage
-    from ...light.shadows import WORK_PIXELS
-    from .session import _curve_options
-    from .rendering import scale_sketch
-
     rgbn = session.require_open()
     sk = session.sketch_from_json(sketch_obj)
     relight, estimate, new_dir, _, _ = _light_of(session, sk, light_direction)
@@ -656,12 +626,6 @@ def _prefix_result(session, sk, relight, estimate, new_dir, depth=None):
     In global mode only whether the light changes matters to what the last step reads (the
     split without the old light's shadows; the known pixels are relit again at the end), so a
     light dragged over a sketch of several steps does not run the prefix again."""
-    import dataclasses
-
-    from ... import light as SH
-    from ... import warp as pipeline
-    from .session import _curve_options
-
     prefix = sketch_mod.Sketch(list(sk.steps[:-1]), sk.light)
     changes = new_dir is not None and tuple(SH.light_change_carry(
         estimate, dataclasses.replace(estimate, direction=new_dir))) != (1.0, 1.0)
@@ -683,8 +647,6 @@ def _prefix_result(session, sk, relight, estimate, new_dir, depth=None):
 
 def _field_box(res, name):
     """(window array, (x0, y0, x1, y1)) of a result's field over the box its warp changed."""
-    from ...warp.result import WindowedResult
-
     if isinstance(res, WindowedResult) and res._state is not None and res.pending(name):
         _, box, window = res.parts(name)
         return window, box
@@ -758,10 +720,6 @@ def gamma_fill(session, sketch_obj, light_direction, factor, depth=None):
     """The last step's Γ filled as :func:`rgbnwarp.warp.warp` fills it, reduced by
     ``factor`` over Γ's box: a texture ``fill`` = (mean filled colour over a texel's Γ pixels,
     the share of its pixels in Γ). Empty (``box`` of zero size) when the step uncovers nothing."""
-    from ... import compose as C
-    from ... import constraints as CV
-    from ..._shared.box import mask_box
-
     f = _factor(factor)
     rgbn = session.require_open()
     sk = session.sketch_from_json(sketch_obj)
@@ -842,9 +800,6 @@ def add_routes(api, session, read_json):
 
     ``read_json``: the app's reader of a request's JSON object (its checks); every route's work
     runs in a worker thread, never on the event loop's."""
-    from fastapi.concurrency import run_in_threadpool
-    from fastapi.responses import Response
-
     def binary(data):
         return Response(data, media_type="application/octet-stream",
                         headers={"Cache-Control": "no-store"})

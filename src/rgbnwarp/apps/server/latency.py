@@ -52,6 +52,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import cv2
+import uvicorn
+from playwright.sync_api import sync_playwright
+from . import bind, create_app, server_config
+from .session import DEFAULT_PREVIEW_SIDE, EditorSession, PREVIEW_FIELD_STEP
+from ..demo import demo_sketch, render_scene
+from ... import sketch as S
+from ...io.image import RGBNImage
+from ...warp.options import WarpOptions
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -61,11 +70,6 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 def _scene(shape, max_rendered=2_000_000):
     """The demo scene at ``shape``; past ``max_rendered`` pixels it is rendered smaller and
     enlarged (float32, bilinear; normals renormalised), which keeps a 24 Mpx run near 2 GB."""
-    import cv2
-
-    from ...io.image import RGBNImage
-    from ..demo import render_scene
-
     h, w = shape
     if h * w <= max_rendered:
         return render_scene(shape)[0]
@@ -84,9 +88,6 @@ def _scene(shape, max_rendered=2_000_000):
 
 def _sketches(shape, n):
     """``n`` demo sketches for a scene of ``shape`` (h, w), L bulging a little more each time."""
-    from ... import sketch as S
-    from ..demo import demo_sketch
-
     base = demo_sketch(shape)
     step = base.steps[0]
     centre = step.roi.mean(axis=0)
@@ -103,9 +104,6 @@ def _serve(shape, side, depth=None):
     """The child process: open the demo scene, serve it, print ``{port, token, preview}`` as one
     line and serve until stdin closes (the parent went away). ``depth``: the session's depth
     model (default the pipeline's)."""
-    from ...warp.options import WarpOptions
-    from .session import EditorSession
-
     session = EditorSession(preview_side=side,
                             options=WarpOptions(depth=depth) if depth else None)
     session.open_rgbn(_scene(shape), f"demo {shape[1]}x{shape[0]}")
@@ -134,10 +132,6 @@ def _spawn_server(shape, side, depth=None):
 
 
 def _start(session):
-    import uvicorn
-
-    from . import bind, create_app, server_config
-
     app = create_app(session)
     sock = bind("127.0.0.1", 0)
     server = uvicorn.Server(server_config(app))  # as rgbnwarp edit serves
@@ -198,8 +192,6 @@ async () => {
 
 
 def _browser_times(url, sketches, warmup, moves, interval_ms, sketch_text):
-    from playwright.sync_api import sync_playwright
-
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         # bypass_csp: Playwright's waits evaluate strings; the page itself never does
@@ -266,8 +258,6 @@ def main(argv=None):
     parser.add_argument("--depth", choices=("keep", "scale"), default=None, help=argparse.SUPPRESS)  # (its depth model)
     args = parser.parse_args(argv)
 
-    from .session import DEFAULT_PREVIEW_SIDE, PREVIEW_FIELD_STEP
-
     side = args.preview_size or DEFAULT_PREVIEW_SIDE
     if args.serve:
         w, h = (int(v) for v in args.serve.split("x"))
@@ -286,8 +276,6 @@ def main(argv=None):
         rtt, srv, cpu = _http_times(port, token, _sketches(shape, n), args.warmup)
         rows += [_row("http round trip", rtt), _row("  of which server", srv), _row("  server CPU time", cpu)]
         if args.browser:
-            from ... import sketch as S
-
             text = json.dumps(_sketches(shape, 1)[0])
             S.loads(text)
             rtt, srv, painted, split = _browser_times(f"http://127.0.0.1:{port}/?token={token}",

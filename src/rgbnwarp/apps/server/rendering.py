@@ -14,6 +14,14 @@ from ... import sketch as sketch_mod
 from ..._shared.jsonsafe import jsonable
 from ...errors import InputError, RGBNWarpWarning
 from . import views as V
+import base64
+import binascii
+import struct
+import numba
+from ...light import residue
+from ...transport import identity_map, map_dw
+from ...warp.maps import inverse_map
+from ...warp.result import WarpResult
 
 
 def _resize(array, size, interpolation=cv2.INTER_AREA):
@@ -128,7 +136,6 @@ def _serial_kernels(serial):
     if not serial:
         yield
         return
-    import numba
 
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
@@ -154,9 +161,6 @@ def unit_direction(direction):
 
 def unwarped(rgbn, lighting):
     """The WarpResult of a sketch without steps: the picture as it is (W = identity)."""
-    from ...warp.result import WarpResult
-    from ...light import residue
-
     h, w = rgbn.shape
     res = None
     if lighting is not None:
@@ -172,8 +176,6 @@ def unwarped(rgbn, lighting):
 def coordinate_map(res):
     """The composed inverse map W of all steps of a result, (H, W, 2) of (x, y)
     (:func:`rgbnwarp.warp.inverse_map`; kept with the result once made)."""
-    from ...warp.maps import inverse_map
-
     if res.inverse_map is None:
         res.inverse_map = inverse_map(res.run_sketch, res.rgbn.shape, field_step=res.field_step)
     return res.inverse_map
@@ -239,7 +241,6 @@ def render_view(res, view):
         return V.mask_over(base, out.seam, color=(80, 200, 255))
     if view == "uncovered":
         return V.mask_over(base, out.uncovered)
-    from ...transport import identity_map, map_dw
 
     wmap = coordinate_map(res)
     jac = map_dw(wmap)
@@ -265,10 +266,6 @@ def _painted_mask(data, width, height, max_pixels=None):
     pixel limit of every picture, :func:`rgbnwarp._shared.limits.max_pixels_limit`) before it
     is decoded: a few bytes can declare a picture of gigabytes.
     """
-    import base64
-    import binascii
-    import struct
-
     if not isinstance(data, str):
         raise InputError("mask_png: must be a base64 PNG string (the painted silhouette)")
     if data.startswith("data:"):

@@ -41,6 +41,19 @@ from .sketch_work import (  # noqa: F401 - WorkConflict and the rest re-exported
     MAX_CURRENT_BYTES, OPENED, SketchWork, WorkConflict, sketch_file_problem)
 # (imports of the other parts of the former module)
 from .rendering import NotFound, _painted_mask, _serial_kernels, pipeline_report, reduce_rgbn, render_view, scale_sketch, unit_direction, unwarped
+import io
+import zipfile
+from .jobs import JobTable
+from .. import demo
+from ..demo import demo_sketch, render_scene
+from ... import light as SH, warp as pipeline
+from ...constraints import build_constraints
+from ...errors import CurveError
+from ...io.result import save_result
+from ...light import confidence_warnings
+from ...normals import estimate_normals
+from ...warp.options import strokes_give_light, WarpOptions
+from ...warp.run import estimate_light, premultiplied, warp
 
 
 __all__ = ['EditorSession', 'Result', 'VIEW_NAMES', 'EXPORT_NAMES', 'UPLOAD_SLOTS', 'find_inputs', 'sketch_file_problem', 'WorkConflict', 'page_words']
@@ -183,8 +196,6 @@ class EditorSession(SketchWork):
 
     def __init__(self, *, sketch_path=None, max_upload_bytes=DEFAULT_MAX_UPLOAD_BYTES,
                  max_pixels=None, preview_side=DEFAULT_PREVIEW_SIDE, options=None):
-        from ...warp.options import WarpOptions
-
         self._init_work(sketch_path)  # the sketch file and the page's work (.sketch_work)
         # the warp options every preview and Apply start from (the page's controls change
         # relight and the new light); curve lengths in full-resolution pixels (_curve_options)
@@ -207,7 +218,6 @@ class EditorSession(SketchWork):
         self._split_cache = (None, None)    # (Lighting, split_residue of the preview copy under it)
         self._workdir = Path(tempfile.mkdtemp(prefix="rgbnwarp-edit-"))
         self._uploads = {}
-        from .jobs import JobTable
 
         self.jobs = JobTable()              # Apply runs (progress, cancel): rgbnwarp.apps.server.jobs
 
@@ -217,9 +227,6 @@ class EditorSession(SketchWork):
         """Run the pipeline once on a tiny demo scene, so that the compiled kernels are loaded
         before the first preview is asked for (the server calls this in a background thread;
         a preview asked for meanwhile waits for it, as it would wait for the compiler)."""
-        from ..demo import demo_sketch, render_scene
-        from ...warp.run import warp
-
         shape = (48, 64)
         rgbn, _ = render_scene(shape)
         self.warming = True
@@ -269,8 +276,6 @@ class EditorSession(SketchWork):
 
         The demo's own sketch is returned as ``demo_sketch`` (the page may load it).
         """
-        from .. import demo
-
         folder = self._workdir / "demo"
         _, written = demo.run_demo(folder)
         info = self.open_files(written["input_shaded.png"], written["input_albedo.png"],
@@ -425,8 +430,6 @@ class EditorSession(SketchWork):
         dict
             :meth:`info` of the new RGBN image, plus ``normals_report``.
         """
-        from ...normals import estimate_normals
-
         rgbn = self.require_open()
         h, w = rgbn.shape
         if mask_png is not None and silhouette is not None:
@@ -479,9 +482,6 @@ class EditorSession(SketchWork):
         InputError
             A new light without strokes that give the light.
         """
-        from ...light import confidence_warnings
-        from ...warp.options import strokes_give_light
-
         rgbn = self.rgbn
         notes, warnings = [], []
         relight = rgbn.has_normals and strokes_give_light(sk.light)
@@ -526,8 +526,6 @@ class EditorSession(SketchWork):
             (kind, np.asarray(s, dtype=np.float64).tobytes()) for kind in ("highlight", "midtone")
             for s in getattr(light, kind))
         if key not in self._light_cache:
-            from ...warp.run import estimate_light
-
             try:
                 # what rgbnwarp warp calls; its warnings are the problem list's (compute), once
                 # per preview, not once per estimate
@@ -572,9 +570,6 @@ class EditorSession(SketchWork):
     def _full_picture_problems(self, sketch_obj, exc):
         """The curve problems of the full picture's steps when a preview's curves failed (its words
         exactly, as Apply would say them: the curves cost milliseconds), or None."""
-        from ...constraints import build_constraints
-        from ...errors import CurveError
-
         if not isinstance(exc, CurveError) or self.rgbn is None:
             return None
         try:
@@ -635,7 +630,6 @@ class EditorSession(SketchWork):
         with self._lock:
             rgbn = self.require_open()
             sk = self.sketch_from_json(sketch_obj)
-            from ... import warp as pipeline
 
             base = self.options if depth is None else self.options.replace(depth=depth)  # checked
 
@@ -704,14 +698,11 @@ class EditorSession(SketchWork):
     def _preview_split(self, lighting):
         """:func:`rgbnwarp.light.split_residue` of the preview copy under ``lighting`` (cached:
         it depends on the picture and the light only, and every preview needs it)."""
-        from ... import light as SH
-
         cached, split = self._split_cache
         if cached is not lighting:
             small = self.small
             with _serial_kernels(self._small_preview()):
                 # (of the premultiplied picture a warp of a picture with an alpha channel reads)
-                from ...warp.run import premultiplied
 
                 shaded, albedo = premultiplied(small)
                 split = SH.split_residue(shaded, albedo, small.normals, lighting, small.mask)
@@ -796,8 +787,6 @@ class EditorSession(SketchWork):
         :data:`EXPORT_NAMES`, or ``"all"`` for a zip with every picture,
         ``report.json`` and the sketch.
         """
-        from ...io.result import save_result
-
         with self._lock:
             res = self.get_result(rid)
         if name != "all" and name not in EXPORT_NAMES:
@@ -814,8 +803,6 @@ class EditorSession(SketchWork):
                     raise InputError(f"this result has no {name} (a colour-only warp has no "
                                      "warped albedo, normals or residue)")
                 return Path(path).read_bytes(), f"{name}.png", "image/png"
-            import io
-            import zipfile
 
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:

@@ -17,6 +17,7 @@ from pathlib import Path
 from ... import sketch as sketch_mod
 from ..._shared.atomic import atomic_write_text
 from ...errors import InputError, SketchError
+from ..._shared.jsonsafe import JSONTextError, loads as json_loads
 
 __all__ = ["SketchWork", "WorkConflict", "sketch_file_problem", "MAX_CURRENT_BYTES", "OPENED"]
 
@@ -43,9 +44,6 @@ def sketch_file_problem(path):
     str or None
         The reason, naming the path and the fix.
     """
-    from ..._shared.jsonsafe import JSONTextError
-    from ..._shared.jsonsafe import loads as json_loads
-
     path = Path(path)
     if not path.exists() and not path.is_symlink():
         return None
