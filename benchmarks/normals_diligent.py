@@ -115,23 +115,29 @@ def accuracy(data, photo):
             sources["strokes"] = {"light_strokes": load_sketch(stroke_file).light}
         sources["auto"] = {}
         for name, kw in sources.items():
-            t0 = time.perf_counter()
-            res = estimate_normals(img, mask, saturated=sat, **kw)
-            seconds = time.perf_counter() - t0
-            e0 = angular_error(res.inflated, gt, mask)
-            e1 = angular_error(res.rgbn.normals, gt, mask)
-            ref = res.report["refinement"]
-            kept = estimate_normals(img, mask, saturated=sat, settings=RefineSettings(scales=None), **kw)
-            e2 = angular_error(kept.rgbn.normals, gt, mask)
-            rows.append([obj, name, f"{angle(res.lighting.direction, direction):.1f}",
-                         f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
-                         f"{e1.mean() - e0.mean():+.2f}", f"{ref['height_scale']:.2f}", f"{e2.mean():.2f}",
-                         f"{seconds:.2f}"])
+            res, row = _accuracy_row(img, mask, sat, gt, direction, kw)
+            rows.append([obj, name] + row)
             results[obj, name] = res
     print(f"\nnormals from one photo ({photo}.png), mean/median angular error vs ground truth (degrees)")
     print(format_table(["object", "light", "light err", "silhouette", "median", "refined", "median",
                         "change", "scale", "kept height", "s"], rows))
     return results
+
+
+def _accuracy_row(img, mask, sat, gt, direction, kw):
+    """One photo's normals estimated with the light source ``kw``: (result, the table's columns
+    from "light err" on: silhouette and refined errors, the depth scale, the kept-height error, s)."""
+    t0 = time.perf_counter()
+    res = estimate_normals(img, mask, saturated=sat, **kw)
+    seconds = time.perf_counter() - t0
+    e0 = angular_error(res.inflated, gt, mask)
+    e1 = angular_error(res.rgbn.normals, gt, mask)
+    kept = estimate_normals(img, mask, saturated=sat, settings=RefineSettings(scales=None), **kw)
+    e2 = angular_error(kept.rgbn.normals, gt, mask)
+    return res, [f"{angle(res.lighting.direction, direction):.1f}",
+                 f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
+                 f"{e1.mean() - e0.mean():+.2f}", f"{res.report['refinement']['height_scale']:.2f}",
+                 f"{e2.mean():.2f}", f"{seconds:.2f}"]
 
 
 def relit_warp(data, photo, results):
@@ -301,17 +307,8 @@ def rendered(path=None):
         sources = {"given": {"lighting": lighting},
                    "strokes": {"light_strokes": R.truth_strokes(scene, lighting, lit, sat)}}
         for name, kw in sources.items():
-            t0 = time.perf_counter()
-            res = estimate_normals(img, mask, saturated=sat, **kw)
-            seconds = time.perf_counter() - t0
-            e0 = angular_error(res.inflated, gt, mask)
-            e1 = angular_error(res.rgbn.normals, gt, mask)
-            kept = estimate_normals(img, mask, saturated=sat, settings=RefineSettings(scales=None), **kw)
-            e2 = angular_error(kept.rgbn.normals, gt, mask)
-            rows.append([scene.name, name, f"{angle(res.lighting.direction, lighting.direction):.1f}",
-                         f"{e0.mean():.2f}", f"{np.median(e0):.2f}", f"{e1.mean():.2f}", f"{np.median(e1):.2f}",
-                         f"{e1.mean() - e0.mean():+.2f}", f"{res.report['refinement']['height_scale']:.2f}",
-                         f"{e2.mean():.2f}", f"{seconds:.2f}"])
+            res, row = _accuracy_row(img, mask, sat, gt, lighting.direction, kw)
+            rows.append([scene.name, name] + row)
             if name == "given":
                 items.append((img, mask, gt, res))
     print(f"\nnormals from one rendered photo (light from azimuth {az:.0f}, elevation {el:.0f} degrees), "
