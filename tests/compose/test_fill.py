@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import naive
@@ -210,6 +210,8 @@ def _check_outputs(res):
        level=st.sampled_from([0.0, 0.0008, 0.02, 0.4]), texture=st.floats(0.0, 0.6),
        quantise=st.booleans(), fill=st.sampled_from(["membrane", "telea", "ns", "none"]),
        relit=st.booleans(), seed=st.integers(0, 50))
+@example(sx=1.125, sy=0.71875, margin=9.0, level=0.4, texture=0.5, quantise=False, fill="membrane",
+         relit=False, seed=2)  # a dark patch's texture over a brighter membrane overshot the picture
 def test_no_output_is_ever_negative_or_nan(sx, sy, margin, level, texture, quantise, fill, relit, seed):
     """Squeezes and stretches over black, near-black (8-bit codes 0 and 1) and bright,
     grainy backdrops: no array of the result holds a negative value where it holds light or a

@@ -393,6 +393,10 @@ class _MembranePlan:
             ref = np.maximum(low, 0.5 * self._local_mean(v))
             fill = fill * np.exp(self._texture(v, ref))
         fill = np.clip(np.nan_to_num(fill, nan=0.0, posinf=0.0), 0.0, np.finfo(np.float32).max)
+        if source.any():
+            # never brighter than the brightest background that feeds it (a dark patch's
+            # ratios over a brighter membrane can overshoot on a coarse, strong grain)
+            fill = np.minimum(fill, v[source].max(axis=0))
         sub[gy, gx] = fill.astype(np.float32)
 
     def _local_linear(self, v):
@@ -544,8 +548,11 @@ class _FillPlan:
                 sd = float(np.std(fine[self.ring])) * math.sqrt(25.0 / 24.0)
                 grain = rng.standard_normal(int(m.sum())).astype(np.float32) * np.float32(sd)
                 filled[:, :, k][m] += grain
-        # (grain on a dark background would go below black)
+        # (grain on a dark background would go below black; none brighter than the brightest
+        # background that feeds the fill)
         np.maximum(filled, 0.0, out=filled)
+        if source.any():
+            np.minimum(filled, sub[source].max(axis=0), out=filled)
         np.nan_to_num(filled, copy=False, nan=0.0)
         view = out[self.window]
         view[m] = (filled[:, :, 0] if flat else filled)[m]
