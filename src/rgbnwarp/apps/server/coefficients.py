@@ -818,23 +818,23 @@ def add_routes(api, session, read_json):
     async def gpu_plan(request: Request):
         return await run_in_threadpool(plan_json, await read_json(request))
 
+    async def step_buffer(request, make):
+        """``make(session, sketch, direction, factor, depth)`` of the request's body, as binary."""
+        body = await read_json(request)
+        return binary(await run_in_threadpool(make, session, body.get("sketch"), _direction(body),
+                                              body.get("factor"), body.get("depth")))
+
     @api.post("/gpu/state")
     async def gpu_state(request: Request):
-        body = await read_json(request)
-        return binary(await run_in_threadpool(prefix_state, session, body.get("sketch"), _direction(body),
-                                              body.get("factor"), body.get("depth")))
+        return await step_buffer(request, prefix_state)
 
     @api.post("/gpu/fill")
     async def gpu_fill(request: Request):
-        body = await read_json(request)
-        return binary(await run_in_threadpool(gamma_fill, session, body.get("sketch"), _direction(body),
-                                              body.get("factor"), body.get("depth")))
+        return await step_buffer(request, gamma_fill)
 
     @api.post("/gpu/relief")
     async def gpu_relief(request: Request):
-        body = await read_json(request)
-        return binary(await run_in_threadpool(relief_map, session, body.get("sketch"), _direction(body),
-                                              body.get("factor"), body.get("depth")))
+        return await step_buffer(request, relief_map)
 
     @api.post("/gpu/shadow")
     async def gpu_shadow(request: Request):
