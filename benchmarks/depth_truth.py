@@ -114,9 +114,9 @@ class Scene:
         h, w = self.h, self.w
         return a.reshape(h, SS, w, SS, *a.shape[2:]).mean(axis=(1, 3))
 
-    def render(self, on, albedo, normals, light):
+    def render(self, on, albedo, normals, light, plane=None):
         """(RGBN image, coverage) from fine-sample buffers: the object where ``on``, the
-        plane elsewhere (normals up)."""
+        plane elsewhere (normals up; its albedo ``plane``, by default where it lies)."""
         from rgbnwarp.io.image import RGBNImage
 
         p = self.fine_points()
@@ -124,7 +124,7 @@ class Scene:
         up[..., 2] = 1.0
         n = np.where(on[..., None], normals, up)
         n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        rho = np.where(on[..., None], albedo, self.plane_albedo(p))
+        rho = np.where(on[..., None], albedo, self.plane_albedo(p) if plane is None else plane)
         shaded = self.box(shade64(rho, n, light))
         nb = self.box(n)
         nb /= np.linalg.norm(nb, axis=-1, keepdims=True)
@@ -176,6 +176,37 @@ def affine_case(scene, light, sx, sy, depth_kept, splits=0):
         on_l = scene.c + (on_roi - scene.c) * [sx, sy]
         split = np.concatenate([on_roi, on_l])
     step = S.Step(roi=scene.circle(), target=scene.circle(sx, sy), split_points=split)
+    return truth, cover, S.Sketch(steps=[step])
+
+
+def turn_case(scene, light, degrees=40.0):
+    """Truth and sketch of a closed L turning the dome and the plane around it by ``degrees``
+    (counter-clockwise on screen) about the centre: the surface point at x comes from
+    W(x) = c + R^T (x - c) and its normal turns with it, under the same light (both models'
+    truth: det DW = 1). The ROI is a rectangle around the dome whose corners are split points
+    paired with the turned corners (a circle turned onto itself would pair with itself
+    unturned), and a skeleton across the dome turns with it."""
+    from rgbnwarp import sketch as S
+
+    a = math.radians(degrees)
+    rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])  # y down
+
+    def turned(q):
+        return scene.c + (q - scene.c) @ rot.T
+
+    p = scene.fine_points()
+    src = scene.c + (p - scene.c) @ rot  # R^T (p - c), row vectors
+    _, on = scene.height(src)
+    n = scene.normal(src)
+    c, s = math.cos(a), math.sin(a)  # y up: the same turn is a positive rotation about z
+    nn = np.stack([c * n[..., 0] - s * n[..., 1], s * n[..., 0] + c * n[..., 1], n[..., 2]], -1)
+    truth, cover = scene.render(on, scene.dome_albedo(src), nn, light, plane=scene.plane_albedo(src))
+    corners = scene.c + scene.R * np.array([[-1.4, -1.2], [1.4, -1.2], [1.4, 1.2], [-1.4, 1.2]])
+    roi = np.concatenate([np.linspace(q, corners[(k + 1) % 4], 24, endpoint=False)
+                          for k, q in enumerate(corners)])
+    across = scene.c + np.linspace(-0.8, 0.8, 9)[:, None] * [scene.R, 0.0]
+    step = S.Step(roi=roi, target=turned(roi), skeletons=[S.Skeleton(across, turned(across))],
+                  split_points=np.concatenate([corners, turned(corners)]), fixed="none")
     return truth, cover, S.Sketch(steps=[step])
 
 
@@ -248,16 +279,17 @@ def errors(img, truth, interior, band):
     return float(e[interior].mean()), float(e[band].mean())
 
 
-CASES = ("stretch", "stretch/arc", "grow", "shrink", "push", "push/keep", "push/cap60")
+CASES = ("stretch", "stretch/arc", "grow", "shrink", "push", "push/keep", "push/cap60", "turn")
 TRUTH_OF = {"stretch": "keep", "stretch/arc": "keep", "grow": "scale", "shrink": "scale",
-            "push": "scale", "push/keep": "keep", "push/cap60": "scale"}
+            "push": "scale", "push/keep": "keep", "push/cap60": "scale", "turn": "both"}
 HELP = {"stretch": "closed L x1.2 in x, 16 split point pairs; an ellipsoid (depth kept)",
         "stretch/arc": "the same drawn without split points (arc-length pairing only)",
         "grow": "closed L x1.15; a bigger ball",
         "shrink": "closed L x0.85; a smaller ball",
         "push": "open L, right side pushed out by 0.25 R; height x det(DW)^-1/2",
         "push/keep": "the same edit, its height carried",
-        "push/cap60": "push on a cap meeting the plane at 60 degrees (no vertical rim)"}
+        "push/cap60": "push on a cap meeting the plane at 60 degrees (no vertical rim)",
+        "turn": "closed L (a rectangle around the dome) turned by 40 degrees, corners split"}
 
 
 def case(name, radius, light):
@@ -275,6 +307,8 @@ def case(name, radius, light):
         return (scene,) + push_case(scene, light, "scale")
     if name == "push/keep":
         return (scene,) + push_case(scene, light, "keep")
+    if name == "turn":
+        return (scene,) + turn_case(scene, light)
     raise ValueError(f"unknown case {name!r}; known: {', '.join(CASES)}")
 
 

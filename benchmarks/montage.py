@@ -316,10 +316,13 @@ def run(data, cases, out, opts, docs=None):
               f"largest relit - colour-only in Λ: {f['relit_minus_colour_max']:.3f} of white")
         gn = f["gamma_noise_relit"]
         rn = f["ring_noise"]
-        print(f"  Γ: {f['gamma_px']} px; mean luma relit {f['gamma_mean_relit']:.4f} (colour-only "
-              f"{f['gamma_mean_colour']:.4f}, peer {f['gamma_mean_peer']:.4f}) against the ring's "
-              f"{f['ring_mean']:.4f}; "
-              f"noise luma/chroma {gn[0]:.4f}/{gn[1]:.4f} against the ring's {rn[0]:.4f}/{rn[1]:.4f}")
+        if f["gamma_px"]:
+            print(f"  Γ: {f['gamma_px']} px; mean luma relit {f['gamma_mean_relit']:.4f} (colour-only "
+                  f"{f['gamma_mean_colour']:.4f}, peer {f['gamma_mean_peer']:.4f}) against the ring's "
+                  f"{f['ring_mean']:.4f}; "
+                  f"noise luma/chroma {gn[0]:.4f}/{gn[1]:.4f} against the ring's {rn[0]:.4f}/{rn[1]:.4f}")
+        else:
+            print("  Γ: none (the edit uncovers nothing)")
         neg = f["negative"]
         print("  negative values: " + ", ".join(f"{k} {v}" for k, v in neg.items()))
         hd = f["hardness"]

@@ -419,6 +419,16 @@ def test_each_mode_is_exact_on_its_own_rendered_truth(truth, name):
         assert colour > 3 * own, row
 
 
+def test_a_turned_object_is_exact_under_both_models_and_its_colour_warp_is_not(truth):
+    """A turn in the picture plane (det DW = 1) carries the normals exactly under either model;
+    the colour-only warp turns the shading with the object, as if the light had turned too."""
+    (row,) = truth.run(radius=24.0, cases=["turn"])
+    _, mode, keep, scale, colour = row[:5]
+    assert mode == "both"
+    assert keep <= 0.003 and scale <= 0.003, row
+    assert colour > 30 * max(keep, scale), row
+
+
 # -- every front end takes the option -------------------------------------------------------
 
 
