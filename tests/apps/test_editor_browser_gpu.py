@@ -208,32 +208,49 @@ def resampled(a, size):
     return cv2.resize(np.ascontiguousarray(a, np.float32), (w, h), interpolation=inter)
 
 
-def compare(page, session, shape, scale, light=None):
-    """(mean, p99, pixels) of |GPU - Apply| in 8-bit codes over the deformed region."""
-    from rgbnwarp import constraints as CV
+def compare(page, session, shape, scale, light=None, stats=None):
+    """(mean, p99, result) of |GPU - Apply| in 8-bit codes over the deformed region: every
+    display pixel that Λ ∪ Γ of a step touches, and the soft outline's band beyond each step's
+    L (within ``REACH`` + 1 px of it). ``stats`` (a dict), when given, gets the band's own
+    ``band_mean``, ``band_p99`` and ``band_pixels`` (the display pixels within that reach of
+    the last step's L and outside its Λ)."""
     from rgbnwarp.io.colour import linear_to_srgb8
 
     gpu, size = gpu_picture(page, shape, scale)
     obj = page.evaluate("window.__toSketch(window.rgbnwarpEditor.history.present)")
     res, _ = session.compute(obj, kind="full", light_direction=light)
     apply = linear_to_srgb8(resampled(res.warp.result, size))
-    sk = session.sketch_from_json(obj)
+    diff = np.abs(gpu.astype(int) - apply.astype(int)).max(axis=2)
+    region, band = deformed_region(session, obj, shape, size)
+    assert region.sum() > 1000 and band.sum() > 200
+    if stats is not None:
+        stats.update(band_mean=float(diff[band].mean()), band_p99=float(np.percentile(diff[band], 99)),
+                     band_pixels=int(band.sum()))
+    d = diff[region]
+    return float(d.mean()), float(np.percentile(d, 99)), res
+
+
+def deformed_region(session, obj, shape, size):
+    """(region, band) at display ``size``: Λ ∪ Γ of every step and the band within ``REACH``
+    + 1 px of each step's L; the band beyond the last step's L alone (outside its Λ)."""
+    from rgbnwarp import constraints as CV
     from rgbnwarp.compose import REACH
 
+    sk = session.sketch_from_json(obj)
     region = np.zeros(size, bool)
-    near_l = np.ones(size, np.uint8)  # 0 on every step's L, at display scale
     k = size[1] / shape[1]
+    band = None
     for i, step in enumerate(sk.steps):
         cons = CV.build_constraints(step, shape, step_index=i)
-        region |= resampled(cons.target_region | cons.uncovered, size) > 0
+        lam = resampled(cons.target_region, size) > 0
+        region |= lam | (resampled(cons.uncovered, size) > 0)
+        on_l = np.ones(size, np.uint8)  # 0 on the step's L, at display scale
         pts = np.round(cons.curves.target * k).astype(np.int32)
-        cv2.polylines(near_l, [pts], bool(cons.curves.closed), 0, 1)
-    # the soft band along L (coverage, carried shading, the band blended into the buffers) is
-    # not drawn on the GPU (docs/editor-gpu.md, Limits): the agreement is measured beyond it
-    region &= cv2.distanceTransform(near_l, cv2.DIST_L2, 3) > (REACH + 1.0) * k
-    assert region.sum() > 1000
-    diff = np.abs(gpu.astype(int) - apply.astype(int)).max(axis=2)[region]
-    return float(diff.mean()), float(np.percentile(diff, 99)), res
+        cv2.polylines(on_l, [pts], bool(cons.curves.closed), 0, 1)
+        near = cv2.distanceTransform(on_l, cv2.DIST_L2, 3) <= (REACH + 1.0) * k
+        region |= near
+        band = near & ~lam
+    return region, band
 
 
 # -- the tests ---------------------------------------------------------------------------------
@@ -247,7 +264,8 @@ def test_gpu_preview_equals_apply_at_display_scale(browser, gpu_editor, kind):
     ed = gpu_editor(rgbn)
     context, page = open_page(browser, ed)
     load_sketch(page, sketch_for(kind, shape))
-    mean, p99, res = compare(page, ed.session, shape, 1.0)
+    band = {}
+    mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)
     assert page.evaluate("window.rgbnwarpEditor.result.kind") == "gpu"
     assert res.warp.report["mode"] == "relit"
     if kind in ("closed", "hermite"):
@@ -256,6 +274,9 @@ def test_gpu_preview_equals_apply_at_display_scale(browser, gpu_editor, kind):
         st = res.warp.report["steps"][0]
         assert 3 * st["n_hermite"] > st["n_values"]  # (3 unknowns a Hermite sample)
     assert mean <= 2.0 and p99 <= 8.0, (kind, mean, p99)
+    # the soft outline's band alone: the hard-edged Λ the GPU drew before missed it by 1.6-8.0
+    # codes on average (p99 6-64), the band drawn misses it by at most 0.3 (docs/editor-gpu.md)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, (kind, band)
     assert page.errors == []
     context.close()
 

@@ -267,7 +267,8 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
         ``step`` (the last step, or null): ``index``, ``norm`` = (cx, cy, 1/scale), ``values``
         = rows (ux, uy, w0, w1), ``hermite`` = rows (ux, uy, a0, a1, B00, B01, B10, B11)
         (B = 3 beta, see :mod:`rgbnwarp.field._kernels`), ``poly`` (2 x 3), ``lambda`` (Λ's
-        boundary polygon), ``omega`` (the ROI's, Ω), ``window`` (Λ's box), ``min_det`` and
+        boundary polygon), ``omega`` (the ROI's, Ω), ``window`` (Λ's box), ``outline`` (the
+        soft outline's L, rim, reach and box: :func:`_outline_plan`), ``min_det`` and
         ``folded_nodes`` on a 16-px lattice; ``prefix_key`` (what the state before the last
         step is computed from: null for a one-step sketch); ``notes``, ``warnings``,
         ``server_ms``.
@@ -353,6 +354,7 @@ def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
         "gamma": _gamma_box(session, cons),
         "n_values": int(cons.n_values),
         "n_hermite": int(cons.n_hermite),
+        "outline": _outline_plan(session, cons, shape),
         **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
     }
     if index:
@@ -367,6 +369,22 @@ def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
                      f"{out['step']['min_det']:.3g}); redraw the target curve closer to the "
                      "source or add a skeleton so the deformation stays one-to-one")
     return caught
+
+
+def _outline_plan(session, cons, shape):
+    """The soft outline beyond L for the page (:mod:`rgbnwarp.compose.outline`), None without
+    one: ``target`` (L, pixel (x, y)), ``closed``, ``rim`` and ``reach`` (px), and ``box``,
+    L's box padded as far as the band reaches (half-open, clipped to the picture), where
+    the page evaluates the field and draws the band."""
+    rim = float(session.options.outline)
+    if not rim > 0:
+        return None
+    pts = cons.curves.target
+    pad = int(math.ceil(max(rim + 1.0, C.REACH))) + 1  # (compose.outline.outline_band's)
+    lo, hi = np.floor(pts.min(axis=0)).astype(int) - pad, np.ceil(pts.max(axis=0)).astype(int) + pad + 1
+    box = [max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]), shape[1]), min(int(hi[1]), shape[0])]
+    return {"target": pts.tolist(), "closed": bool(cons.curves.closed), "rim": rim,
+            "reach": float(C.REACH), "box": box}
 
 
 def _gamma(session, cons):

@@ -6,12 +6,18 @@
 //   lattice  the field F and its Jacobian DF, exactly (float32), at the nodes of a lattice over Λ's
 //            visible part (about 8 screen px apart), as rgbnwarp.field evaluates them;
 //   stencil  Λ and Ω rasterised from their polygons at the screen's pixel centres (even-odd rule);
-//   Λ        per screen pixel: F and DF upsampled (Catmull-Rom, as field.on_grid), W = x + F, the
+//   Λ        per screen pixel: F and DF interpolated bilinearly between the nodes (field.on_grid
+//            refines Catmull-Rom; the lattice is dense enough: docs/editor-gpu.md), W = x + F, the
 //            buffers read at W (colour bilinearly; albedo, the residue split and normals from the
 //            known corners only, normals carried by g(W) DW, or under the scale depth model by
 //            warp_normal_scale with the step's stretch and relief), relit as light.relight_split does;
 //   Γ        Ω − Λ: the server's fill (compose.fill_uncovered) once it has sent it for this sketch,
 //            else a push-pull fill from the background around it;
+//   band     the soft outline beyond L (compose.outline): the distance to L per screen pixel (L's
+//            segments drawn as quads, the nearest kept by the depth test), the layer (as Λ) and
+//            the picture under it, then coverage · layer + (1 − coverage) · under in linear light
+//            with the layer's smooth shading carried (OutlineLayer.composite: the local means'
+//            ratio); over the object the coverage alone (compose.object_band);
 //   elsewhere the picture (under a new light: relit, known pixels only).
 // The residue split (light.split_residue) is made once per picture and light by a shader too.
 // A sketch of several steps reads the state after every step but the last from the server
@@ -193,7 +199,7 @@ uniform float uInvF;    // 1 / f
 uniform vec2 uTexel;    // 1 / (f * the reduced buffers' size): texture coordinates of image points
 uniform sampler2D uC, uR, uA, uN, uS0, uS1, uS2;  // state: colour+known, result, albedo, normals, split
 uniform float uExposure;  // sRGB factor (the page's display exposure)
-out vec4 oColor;
+layout(location = 0) out vec4 oColor;
 vec2 imagePoint() {
   vec2 dev = vec2(gl_FragCoord.x, uCanvasH - gl_FragCoord.y);
   return vec2(dev.x * uImg.x + uImg.y, dev.y * uImg.z + uImg.w);
@@ -237,16 +243,24 @@ vec3 srgb(vec3 v) {
 void emit(vec3 linear) { oColor = vec4(clamp(srgb(linear) * uExposure, 0.0, 1.0), 1.0); }
 `;
 
-const FS_IDENTITY = GLSL_SCREEN + GLSL_RELIGHT + `
-void main() {
-  vec2 x = imagePoint();
+// the picture where nothing is drawn over it (under a new light: its known pixels relit)
+const GLSL_IDENTITY = `
+vec3 identityAt(vec2 x, out bool known) {
   Sample s = sampleState(x);
-#if MODE == 2
-  emit(s.known ? relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x) : s.result);
+#if BUFFERS
+  known = s.known;
 #else
-  emit(s.result);
+  known = false;
+#endif
+#if MODE == 2
+  return s.known ? relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x) : s.result;
+#else
+  return s.result;
 #endif
 }
+`;
+const FS_IDENTITY = GLSL_SCREEN + GLSL_RELIGHT + GLSL_IDENTITY + `
+void main() { bool known; emit(identityAt(imagePoint(), known)); }
 `;
 
 // The scale depth model (transport/depth.py, warp_normal_scale): the low-passed stretch s at x
@@ -291,12 +305,12 @@ vec3 reliefAt(vec2 w) {
 #endif
 `;
 
-const FS_WARP = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + `
+// The warped layer at image point x (Λ, and the soft band beyond L); known: relit from known buffers.
+const GLSL_LAYER = `
 uniform sampler2D uLatA, uLatB;
 uniform vec4 uLat;      // (x0, y0, 1/h, 0): node (i, j) at (x0, y0) + (i, j) h
 uniform vec2 uLatSize;  // the lattice textures' size (texels)
-void main() {
-  vec2 x = imagePoint();
+vec3 layerAt(vec2 x, out bool known) {
   vec2 g = (x - uLat.xy) * uLat.z;
   // F and DF between the nodes: bilinear (the lattice is dense enough: docs/editor-gpu.md)
 #if LAT_LINEAR
@@ -311,8 +325,9 @@ void main() {
 #endif
   vec2 W = x + A.xy;
   Sample s = sampleState(W);
+  known = false;
 #if MODE == 0
-  emit(s.colour);
+  return s.colour;
 #else
   vec3 n = s.normal;
   float j00 = 1.0 + A.z, j01 = A.w, j10 = B.x, j11 = 1.0 + B.y;  // DW = I + DF
@@ -332,19 +347,22 @@ void main() {
 #endif
   float len = sqrt(ax * ax + ay * ay + az * az);
   vec3 lit = relight(s.albedo, vec3(ax, ay, az) / max(len, 1e-30), s.s0, s.s1, s.s2, x);
-  emit(s.known && len > 1e-12 ? lit : s.result);
+  known = s.known && len > 1e-12;
+  return known ? lit : s.result;
 #endif
 }
+`;
+const FS_WARP = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + GLSL_LAYER + `
+void main() { bool known; emit(layerAt(imagePoint(), known)); }
 `;
 
 // Γ: the server's fill (texels of the reduced picture over Γ's box: mean colour of Γ's pixels,
 // their share), else the push-pull fill of the screen's background.
-const FS_FILL = GLSL_SCREEN + `
+const GLSL_FILL = `
 uniform sampler2D uFill, uPull;
 uniform ivec4 uFillBox;  // texel box (x0, y0, x1, y1)
 uniform vec4 uPullBox;   // device px of the push-pull texture: (x0, y0, 1/width, 1/height)
-void main() {
-  vec2 x = imagePoint();
+vec3 fillAt(vec2 x) {
 #if HAVE_FILL
   vec2 t = (x + 0.5) * uInvF - 0.5 - vec2(uFillBox.xy);
   ivec2 n = uFillBox.zw - uFillBox.xy;
@@ -356,11 +374,117 @@ void main() {
   vec4 c2 = texelFetch(uFill, ivec2(a.x, b.y), 0), c3 = texelFetch(uFill, b, 0);
   vec4 ww = w * vec4(c0.a, c1.a, c2.a, c3.a);
   float s = ww.x + ww.y + ww.z + ww.w;
-  if (s > 1e-6) { emit((ww.x * c0.rgb + ww.y * c1.rgb + ww.z * c2.rgb + ww.w * c3.rgb) / s); return; }
+  if (s > 1e-6) return (ww.x * c0.rgb + ww.y * c1.rgb + ww.z * c2.rgb + ww.w * c3.rgb) / s;
 #endif
   vec2 dev = vec2(gl_FragCoord.x, uCanvasH - gl_FragCoord.y);
   vec2 uv = (dev - uPullBox.xy) * uPullBox.zw;
-  emit(texture(uPull, vec2(uv.x, 1.0 - uv.y)).rgb);  // (the pyramid's rows go up, as GL's)
+  return texture(uPull, vec2(uv.x, 1.0 - uv.y)).rgb;  // (the pyramid's rows go up, as GL's)
+}
+`;
+const FS_FILL = GLSL_SCREEN + GLSL_FILL + `
+void main() { emit(fillAt(imagePoint())); }
+`;
+
+// -- the soft outline beyond L (compose.outline) -------------------------------------------------
+
+// L's segments, each a quad reaching the band's width beyond it, every vertex with the segment's ends
+const VS_SEGMENT = `#version 300 es
+in vec2 aPos;
+in vec4 aSeg;  // the segment (x0, y0, x1, y1), image px
+uniform vec4 uXform;
+flat out vec4 vSeg;
+void main() { vSeg = aSeg; gl_Position = vec4(aPos * uXform.xy + uXform.zw, 0.0, 1.0); }
+`;
+// the distance from the pixel centre to the segment and the unit vector's absolute components from
+// its nearest point (polyline_distance_kernel; on the segment: its normal); the depth test keeps
+// the nearest segment's
+const FS_SEGMENT = GLSL_SCREEN + `
+flat in vec4 vSeg;
+uniform float uReach;
+void main() {
+  vec2 x = imagePoint(), p = vSeg.xy, e = vSeg.zw - vSeg.xy;
+  float l2 = dot(e, e);
+  float t = l2 > 0.0 ? clamp(dot(x - p, e) / l2, 0.0, 1.0) : 0.0;
+  vec2 d = x - (p + t * e);
+  float dist = length(d);
+  if (dist > uReach) discard;
+  vec2 a = dist > 1e-12 ? abs(d) / dist : (l2 > 0.0 ? abs(vec2(e.y, e.x)) / sqrt(l2) : vec2(1.0, 0.0));
+  oColor = vec4(dist, a, 1.0);
+  gl_FragDepth = dist / uReach;
+}
+`;
+// The band's layer and the picture under it at the pixels outside Λ that the band reaches: the
+// coverage (compose.outline.half_plane_coverage of rim - d, over the screen pixel's footprint: the
+// exact area at scale 1) and the carry (carry_weight less the coverage's share); over what is known
+// object the coverage alone where the layer is known too, else the picture under it is kept
+// (OutlineLayer.keep_hard, compose.object_band). Outputs (layer, 1), (under, coverage), (carry).
+const FS_BAND = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + GLSL_LAYER + GLSL_IDENTITY + GLSL_FILL + `
+uniform sampler2D uDist;
+uniform vec4 uBand;  // (rim, reach, device px per image px, 0)
+layout(location = 1) out vec4 oUnder;
+layout(location = 2) out vec4 oCarry;
+float halfPlane(float t, float ax, float ay) {
+  float a = max(max(ax, ay), 1e-12), b = min(ax, ay);
+  float lo = 0.5 * (a + b), mid = 0.5 * (a - b), v;
+  if (b < 1e-9) v = t / a + 0.5;
+  else if (t <= -mid) v = (t + lo) * (t + lo) / (2.0 * a * b);
+  else if (t < mid) v = 0.5 * b / a + (t + mid) / a;
+  else v = 1.0 - (lo - t) * (lo - t) / (2.0 * a * b);
+  return t <= -lo ? 0.0 : t >= lo ? 1.0 : clamp(v, 0.0, 1.0);
+}
+void main() {
+  vec4 D = texelFetch(uDist, ivec2(gl_FragCoord.xy), 0);
+  if (D.w < 0.5) discard;
+  float d = D.x, rim = uBand.x, reach = uBand.y;
+  float a = halfPlane((rim - d) * uBand.z, D.y, D.z);
+  float q = clamp((reach - d) / (0.5 * reach), 0.0, 1.0), k = q * q * (3.0 - 2.0 * q);
+  if (!(a > 0.0 || k > 0.0)) discard;
+  float c = max(k - a, 0.0);
+  vec2 x = imagePoint();
+  bool lk, uk;
+  vec3 layer = layerAt(x, lk);
+#if UNDER_FILL
+  vec3 under = fillAt(x);
+  uk = false;
+#else
+  vec3 under = identityAt(x, uk);
+#endif
+  if (uk) { c = 0.0; if (!(lk && a > 0.0)) a = 0.0; }
+  oColor = vec4(layer, 1.0); oUnder = vec4(under, a); oCarry = vec4(c, 0.0, 0.0, 1.0);
+}
+`;
+// The band composited (OutlineLayer.composite): a layer + (1 - a) under, then where carried the
+// local means' ratio (darker) or difference (brighter) of the layer and the picture under it,
+// Gaussian (sigma 1 image px, to 3 sigma) over the band's pixels, normalised by the weight they hold.
+const FS_BANDMIX = GLSL_SCREEN + `
+uniform sampler2D uT0, uT1, uT2;
+uniform float uTap;  // device px between the means' taps (one image px)
+const float G[4] = float[4](1.0, 0.60653066, 0.13533528, 0.011108997);  // exp(-d^2 / 2)
+void main() {
+  ivec2 p = ivec2(gl_FragCoord.xy);
+  vec4 t0 = texelFetch(uT0, p, 0);
+  if (t0.a < 0.5) discard;
+  vec4 t1 = texelFetch(uT1, p, 0);
+  float a = t1.a, c = texelFetch(uT2, p, 0).r;
+  vec3 v = a * t0.rgb + (1.0 - a) * t1.rgb;
+  if (c > 0.0) {
+    vec2 size = vec2(textureSize(uT0, 0));
+    vec4 sl = vec4(0.0);
+    vec3 su = vec3(0.0);
+    for (int dy = -3; dy <= 3; dy++) {
+      for (int dx = -3; dx <= 3; dx++) {
+        float wgt = G[abs(dx)] * G[abs(dy)];
+        vec2 uv = (gl_FragCoord.xy + vec2(dx, dy) * uTap) / size;
+        sl += wgt * texture(uT0, uv);
+        su += wgt * texture(uT1, uv).rgb;
+      }
+    }
+    vec3 ml = max(sl.rgb / sl.a, 0.0), mu = max(su / sl.a, 0.0);
+    vec3 dark = vec3(lessThan(ml, mu));
+    vec3 gain = 1.0 + c * (ml / mix(vec3(1.0), mu, dark) - 1.0);
+    v = mix(v + c * (ml - mu), v * gain, dark);
+  }
+  emit(v);
 }
 `;
 
@@ -414,9 +538,9 @@ void main() { oColor = uValue; }
 
 // -- WebGL helpers -----------------------------------------------------------------------------
 
-function compile(gl, fs) {
+function compile(gl, fs, vs = VS) {
   const prog = gl.createProgram();
-  for (const [type, src] of [[gl.VERTEX_SHADER, VS], [gl.FRAGMENT_SHADER, fs]]) {
+  for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
     const sh = gl.createShader(type);
     gl.shaderSource(sh, src);
     gl.compileShader(sh);
@@ -424,6 +548,7 @@ function compile(gl, fs) {
     gl.attachShader(prog, sh);
   }
   gl.bindAttribLocation(prog, 0, "aPos");
+  if (vs !== VS) gl.bindAttribLocation(prog, 1, "aSeg");
   gl.linkProgram(prog);
   if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) throw new Error(`program: ${gl.getProgramInfoLog(prog)}`);
   const loc = {};
@@ -571,12 +696,14 @@ export function createGpuPreview(ed, picture, hooks) {
   }
   // the screen passes' variants, compiled on first use: SwiftShader runs both sides of a branch
   function variant(name, defines) {
-    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, DEPTH: 0, ...defines };
+    const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, DEPTH: 0,
+                  UNDER_FILL: 0, ...defines };
     const key = name + JSON.stringify(all);
     if (!variants.has(key)) {
-      const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE }[name];
+      const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE, segment: FS_SEGMENT,
+                    band: FS_BAND, bandmix: FS_BANDMIX }[name];
       const defs = Object.entries(all).map(([k, v]) => `#define ${k} ${v}\n`).join("");
-      variants.set(key, compile(gl, HEAD + defs + src));
+      variants.set(key, compile(gl, HEAD + defs + src, name === "segment" ? VS_SEGMENT : VS));
     }
     return variants.get(key);
   }
@@ -1090,11 +1217,14 @@ export function createGpuPreview(ed, picture, hooks) {
     };
     const pic = devRect([0, 0, b.width - 1, b.height - 1]);
     const step = plan.step;
+    const outline = step && step.outline && mode >= 0 ? step.outline : null;
     let pull = null, lat = null;
     if (step && mode >= 0) {
-      // the lattice over Λ's window where it is on screen
-      const vis = [Math.max(step.window[0], (0 - view.tx) / view.scale - 1), Math.max(step.window[1], (0 - view.ty) / view.scale - 1),
-                   Math.min(step.window[2], (w / view.dpr - view.tx) / view.scale + 1), Math.min(step.window[3], (h / view.dpr - view.ty) / view.scale + 1)];
+      // the lattice over Λ's window (and the soft outline's band beyond L) where it is on screen
+      const win = outline ? [Math.min(step.window[0], outline.box[0]), Math.min(step.window[1], outline.box[1]),
+                             Math.max(step.window[2], outline.box[2]), Math.max(step.window[3], outline.box[3])] : step.window;
+      const vis = [Math.max(win[0], (0 - view.tx) / view.scale - 1), Math.max(win[1], (0 - view.ty) / view.scale - 1),
+                   Math.min(win[2], (w / view.dpr - view.tx) / view.scale + 1), Math.min(win[3], (h / view.dpr - view.ty) / view.scale + 1)];
       if (vis[2] > vis[0] && vis[3] > vis[1]) {
         const spacing = Math.min(LATTICE_MAX_PX, LATTICE_SCREEN_PX / (view.scale * view.dpr));
         if (g.coefFor !== step) { g.coefCount = coefficients(step); g.coefFor = step; }
@@ -1106,6 +1236,31 @@ export function createGpuPreview(ed, picture, hooks) {
         if (r[2] > r[0] && r[3] > r[1]) pull = pushPull([r[0] - 8, r[1] - 8, r[2] + 8, r[3] + 8], common, tex, step, view);
       }
     }
+    // what the layer (Λ, the band) and Γ's fill read: textures, uniforms, variants
+    let layer = null, fill = null;
+    if (step && lat) {
+      const warpTex = { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b };
+      const warpUni = { ...common, uLat: [lat.x0, lat.y0, 1 / lat.h, 0], uLatSize: [g.lattice.nx, g.lattice.ny] };
+      const scaled = !!(depth && g.relief.tex);  // (a relief box with no texel: Ω is empty)
+      if (scaled) {
+        warpTex.uStretch = stretchTexture(step);
+        warpTex.uRelief = g.relief.tex;
+        const rb = g.relief.box;
+        Object.assign(warpUni, { uStretchGrid: [1 / depth.spacing, depth.node0[0] + 1, depth.node0[1] + 1, 0],
+                                 uReliefBox: [rb[0], rb[1], 1 / (rb[2] - rb[0]), 1 / (rb[3] - rb[1])],
+                                 uPlane: [g.relief.base[1], g.relief.base[2]] });
+      }
+      layer = { tex: warpTex, uni: warpUni,
+                defs: { ...defs, BUFFERS: mode === 0 ? 0 : 1, LAT_LINEAR: floatLinear ? 1 : 0, DEPTH: scaled && mode !== 0 ? 1 : 0 } };
+    }
+    if (step && step.gamma) {
+      const f = g.fill && g.fill.text === plan.sketchText && g.fill.factor === b.factor ? g.fill : null;
+      const fb = f && f.tex ? f.box : [0, 0, 1, 1];
+      fill = { defs: { ...defs, HAVE_FILL: f && f.tex ? 1 : 0 }, uni: { uFillBox: ints(...fb), uPullBox: pull ? pull.box : [0, 0, 1, 1] },
+               tex: { uFill: f && f.tex ? f.tex : st.C, uPull: pull ? pull.tex : st.C } };
+    }
+    // the soft outline beyond L: its layer and the picture under it, into the band's targets
+    const bandRect = outline && layer ? bandPasses(step, view, w, h, imgX, devRect, layer, fill) : null;
     // the part of the target drawn on (device px), for a half-resolution frame's copy
     g.drawnRect = null;
     const grow = (r) => {
@@ -1129,39 +1284,117 @@ export function createGpuPreview(ed, picture, hooks) {
       drawQuad(rectXform(idRect, w, h));
       grow(idRect);
     }
-    if (step && lat) {
+    if (layer) {
       gl.stencilFunc(gl.EQUAL, 1, 1);
-      const warpTex = { ...tex, uLatA: g.lattice.a, uLatB: g.lattice.b };
-      const warpUni = { ...common, uLat: [lat.x0, lat.y0, 1 / lat.h, 0], uLatSize: [g.lattice.nx, g.lattice.ny] };
-      const scaled = !!(depth && g.relief.tex);  // (a relief box with no texel: Ω is empty)
-      if (scaled) {
-        warpTex.uStretch = stretchTexture(step);
-        warpTex.uRelief = g.relief.tex;
-        const rb = g.relief.box;
-        Object.assign(warpUni, { uStretchGrid: [1 / depth.spacing, depth.node0[0] + 1, depth.node0[1] + 1, 0],
-                                 uReliefBox: [rb[0], rb[1], 1 / (rb[2] - rb[0]), 1 / (rb[3] - rb[1])],
-                                 uPlane: [g.relief.base[1], g.relief.base[2]] });
-      }
-      use(variant("warp", { ...defs, BUFFERS: mode === 0 ? 0 : 1, LAT_LINEAR: floatLinear ? 1 : 0, DEPTH: scaled && mode !== 0 ? 1 : 0 }),
-          warpUni, warpTex);
+      use(variant("warp", layer.defs), layer.uni, layer.tex);
       const win = step.window;  // (half-open: x1, y1 exclusive; a pixel of margin for the polygon)
       const r = devRect([win[0] - 1, win[1] - 1, win[2], win[3]]);
       drawQuad(rectXform(r, w, h));
       grow(r);
     }
-    if (step && step.gamma) {
+    if (fill) {
       gl.stencilFunc(gl.EQUAL, 2, 3);
-      const f = g.fill && g.fill.text === plan.sketchText && g.fill.factor === b.factor ? g.fill : null;
-      const fb = f && f.tex ? f.box : [0, 0, 1, 1];
-      use(variant("fill", { ...defs, HAVE_FILL: f && f.tex ? 1 : 0 }), { ...common, uFillBox: ints(...fb), uPullBox: pull ? pull.box : [0, 0, 1, 1] },
-          { ...tex, uFill: f && f.tex ? f.tex : st.C, uPull: pull ? pull.tex : st.C });
+      use(variant("fill", fill.defs), { ...common, ...fill.uni }, { ...tex, ...fill.tex });
       const gb = step.gamma;
       const r = devRect([gb[0] - 1, gb[1] - 1, gb[2], gb[3]]);
       drawQuad(rectXform(r, w, h));
       grow(r);
     }
     gl.disable(gl.STENCIL_TEST);
+    if (bandRect) {  // the band composited over what lies under it (the band's targets hold both)
+      const B = g.band;
+      use(variant("bandmix", defs), { ...common, uTap: view.scale * view.dpr }, { uT0: B.t0, uT1: B.t1, uT2: B.t2 });
+      drawQuad(rectXform(bandRect, w, h));
+      grow(bandRect);
+    }
     return true;
+  }
+
+  /** The band's targets (w x h, as the frame's): the distance to L, then the layer, the picture
+   *  under it with the coverage, and the carry, all with one depth-stencil buffer. */
+  function bandTargets(w, h) {
+    if (g.band && g.band.w === w && g.band.h === h) return g.band;
+    if (g.band) {
+      for (const k of ["dist", "t0", "t1", "t2"]) gl.deleteTexture(g.band[k]);
+      gl.deleteFramebuffer(g.band.fbDist); gl.deleteFramebuffer(g.band.fbBand); gl.deleteRenderbuffer(g.band.rb);
+    }
+    const filter = floatLinear ? gl.LINEAR : gl.NEAREST;
+    const mk = (f) => texture(gl, w, h, gl.RGBA32F, gl.RGBA, gl.FLOAT, null, f);
+    const dist = mk(gl.NEAREST), t0 = mk(filter), t1 = mk(filter), t2 = mk(gl.NEAREST), rb = stencilBuffer(w, h);
+    g.band = { w, h, dist, t0, t1, t2, rb, fbDist: framebuffer(gl, [dist], rb), fbBand: framebuffer(gl, [t0, t1, t2], rb) };
+    return g.band;
+  }
+
+  /** L's segments as quads reaching `reach` image px beyond them (two triangles each, every
+   *  vertex with the segment's ends), made once per plan and reach. */
+  function segmentQuads(outline, reach) {
+    if (outline.quads && outline.quads.reach === reach) return outline.quads;
+    const p = outline.target, n = p.length, nseg = outline.closed ? n : n - 1;
+    const data = new Float32Array(nseg * 6 * 6);
+    let o = 0;
+    for (let i = 0; i < nseg; i++) {
+      const a = p[i], q = p[(i + 1) % n];
+      const len = Math.hypot(q[0] - a[0], q[1] - a[1]);
+      const ux = len > 0 ? (q[0] - a[0]) / len : 1, uy = len > 0 ? (q[1] - a[1]) / len : 0;
+      const c = [[a[0] - reach * (ux + uy), a[1] - reach * (uy - ux)], [q[0] + reach * (ux - uy), q[1] + reach * (uy + ux)],
+                 [q[0] + reach * (ux + uy), q[1] + reach * (uy - ux)], [a[0] - reach * (ux - uy), a[1] - reach * (uy + ux)]];
+      for (const k of [0, 1, 2, 0, 2, 3]) { data.set([c[k][0], c[k][1], a[0], a[1], q[0], q[1]], o); o += 6; }
+    }
+    if (!g.segBuf) g.segBuf = gl.createBuffer();
+    outline.quads = { reach, data, count: nseg * 6 };
+    return outline.quads;
+  }
+
+  /**
+   * The soft outline's first passes (compose.outline), into the band's targets over the band's
+   * box on screen: the distance to L per screen pixel (each segment's quad, the nearest kept by
+   * the depth test), then, at the pixels outside Λ within reach, the layer (as Λ draws it) and
+   * the picture under it (Γ's fill in Γ, else the picture) with the coverage and the carry.
+   * Returns the band's device rect, or null when it is off screen.
+   */
+  function bandPasses(step, view, w, h, imgX, devRect, layer, fill) {
+    const ol = step.outline, s = view.scale * view.dpr;
+    const r = devRect([ol.box[0], ol.box[1], ol.box[2] - 1, ol.box[3] - 1]);
+    if (r[2] <= r[0] || r[3] <= r[1]) return null;
+    const B = bandTargets(w, h);
+    // (the band: coverage up to rim + 0.71 footprints, carry up to reach)
+    const reach = Math.max(ol.reach, ol.rim + 0.75 / Math.min(s, 1));
+    gl.enable(gl.SCISSOR_TEST);
+    gl.scissor(r[0], h - r[3], r[2] - r[0], r[3] - r[1]);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, B.fbDist);
+    gl.viewport(0, 0, w, h);
+    gl.clearColor(0, 0, 0, 0); gl.clearDepth(1); gl.clearStencil(0);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
+    stencilRegions(step, imgX, s);
+    gl.disable(gl.STENCIL_TEST);
+    const quads = segmentQuads(ol, reach * 1.001 + 1 / s);
+    gl.enable(gl.DEPTH_TEST); gl.depthFunc(gl.LESS); gl.depthMask(true);
+    use(variant("segment", layer.defs), { ...layer.uni, uReach: reach });
+    gl.uniform4fv(current.loc.uXform, imgX);
+    gl.bindBuffer(gl.ARRAY_BUFFER, g.segBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, quads.data, gl.STREAM_DRAW);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 24, 0);
+    gl.enableVertexAttribArray(1);
+    gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 24, 8);
+    gl.drawArrays(gl.TRIANGLES, 0, quads.count);
+    gl.disableVertexAttribArray(1);
+    gl.disable(gl.DEPTH_TEST);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, B.fbBand);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.enable(gl.STENCIL_TEST);
+    const uBand = [ol.rim, ol.reach, s, 0], rect = rectXform(r, w, h);
+    gl.stencilFunc(gl.EQUAL, 0, 3);  // outside Λ and Ω: over the picture
+    use(variant("band", { ...layer.defs, UNDER_FILL: 0 }), { ...layer.uni, uBand }, { ...layer.tex, uDist: B.dist });
+    drawQuad(rect);
+    if (fill) {  // in Γ: over its fill
+      gl.stencilFunc(gl.EQUAL, 2, 3);
+      use(variant("band", { ...layer.defs, ...fill.defs, UNDER_FILL: 1 }), { ...layer.uni, ...fill.uni, uBand },
+          { ...layer.tex, ...fill.tex, uDist: B.dist });
+      drawQuad(rect);
+    }
+    gl.disable(gl.STENCIL_TEST);
+    gl.disable(gl.SCISSOR_TEST);
+    return r;
   }
 
   // -- the page's side -------------------------------------------------------------------------
