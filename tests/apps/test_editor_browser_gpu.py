@@ -5,7 +5,9 @@ picture, loads a sketch into the page, waits until the GPU has drawn it (with th
 fill of Γ once the sketch rests), reads the GPU's picture back at a known scale and compares it
 with the server's Apply (``EditorSession.compute(kind="full")``, the CLI's ``rgbnwarp warp``)
 resampled to that scale: 8-bit sRGB codes over the deformed region (every display pixel that
-Λ ∪ Γ of a step touches), within 2/255 on average and 8/255 at the 99th percentile. Under a new
+Λ ∪ Γ of a step touches, and the soft outline's band within ``REACH`` + 1 px beyond each L),
+within 2/255 on average and 8/255 at the 99th percentile; the band alone within 1/255 on
+average (the hard-edged Λ the GPU drew before the band missed it by 1.6-8 codes). Under a new
 light the frame compared is the one after the drag rests, with the new light's cast shadows
 (which the server computes then; the live frames before it have none).
 
@@ -289,11 +291,13 @@ def test_gpu_preview_of_a_glossy_scene_under_a_new_light(browser, gpu_editor):
     load_sketch(page, glossy_sketch(lighting, geometry))
     page.wait_for_function(GPU_DRAWN, timeout=300_000)
     set_light(page, [-0.55, 0.25, 0.80])
-    mean, p99, res = compare(page, ed.session, shape, 1.0)  # (Apply under the sketch's new_light)
+    band = {}
+    mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)  # (Apply under the sketch's new_light)
     plan = page.evaluate("window.rgbnwarpEditor.gpu.g.plan")
     assert plan["mode"] == "global" and plan["unshadow"]
     assert res.warp.report["mode"] == "global"
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
     # the light dragged further is relit on the page alone (no plan from the server)
     from rgbnwarp.apps.server.coefficients import plan as server_plan
 
@@ -320,8 +324,10 @@ def test_gpu_preview_of_a_masked_picture_under_a_new_light(browser, gpu_editor):
     load_sketch(page, sketch_for("demo", shape))
     page.wait_for_function(GPU_DRAWN, timeout=300_000)
     set_light(page, [0.2, 0.6, 0.77])
-    mean, p99, _ = compare(page, ed.session, shape, 1.0)
+    band = {}
+    mean, p99, _ = compare(page, ed.session, shape, 1.0, stats=band)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
     context.close()
 
 
@@ -351,7 +357,9 @@ def test_gpu_preview_equals_apply_at_2560x1920(browser, gpu_editor):
     context, page = open_page(browser, ed)
     assert page.evaluate("window.rgbnwarpEditor.gpu !== null")
     load_sketch(page, sketch_for("demo", shape))
-    mean, p99, _ = compare(page, ed.session, shape, 0.4)  # 1024 x 768, as a window shows it
+    band = {}
+    mean, p99, _ = compare(page, ed.session, shape, 0.4, stats=band)  # 1024 x 768, as a window shows it
     assert page.evaluate("window.rgbnwarpEditor.gpu.g.buffers.factor") == 2
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
     context.close()

@@ -5,7 +5,7 @@ The page evaluates transport.depth's rule per screen pixel: the step's low-passe
 its lattice (sent with the plan), the relief and the base membrane's gradient at W (sent once per
 Ω, fixed arc and prefix: ``/api/gpu/relief``), the base plane's slopes. The agreement is measured
 as tests/apps/test_editor_browser_gpu.py measures the ``keep`` model's (its helpers: 8-bit sRGB
-codes over Λ ∪ Γ beyond the soft band along L, GPU read back against Apply resampled to the
+codes over Λ ∪ Γ and the soft band along L, GPU read back against Apply resampled to the
 display scale), with the same tolerances: 2/255 on average, 8/255 at the 99th percentile.
 """
 
@@ -51,11 +51,13 @@ def test_gpu_preview_under_the_scale_depth_model_equals_apply_at_display_scale(b
     context, page = open_page(browser, ed)
     assert page.locator("#depth").input_value() == "scale"
     load_sketch(page, sketch_for(kind, shape))
-    mean, p99, res = compare(page, ed.session, shape, 1.0)
+    band = {}
+    mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)
     assert page.evaluate("window.rgbnwarpEditor.result.kind") == "gpu"
     assert res.warp.report["mode"] == "relit"
     _scale_step(page, res)
     assert mean <= 2.0 and p99 <= 8.0, (kind, mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, (kind, band)
     assert page.errors == []
     context.close()
 
@@ -96,10 +98,12 @@ def test_gpu_preview_under_the_scale_depth_model_of_a_glossy_scene_under_a_new_l
     load_sketch(page, glossy_sketch(lighting, geometry))
     page.wait_for_function(GPU_DRAWN, timeout=300_000)
     set_light(page, [-0.55, 0.25, 0.80])
-    mean, p99, res = compare(page, ed.session, shape, 1.0)
+    band = {}
+    mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)
     plan = _scale_step(page, res)
     assert plan["mode"] == "global" and res.warp.report["mode"] == "global"
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
     assert page.errors == []
     context.close()
 
@@ -147,9 +151,11 @@ def test_gpu_preview_under_the_scale_depth_model_equals_apply_at_2560x1920(brows
     ed = gpu_editor(rgbn, depth="scale")
     context, page = open_page(browser, ed)
     load_sketch(page, sketch_for("demo", shape))
-    mean, p99, res = compare(page, ed.session, shape, 0.4)  # 1024 x 768, as a window shows it
+    band = {}
+    mean, p99, res = compare(page, ed.session, shape, 0.4, stats=band)  # 1024 x 768, as a window shows it
     assert page.evaluate("window.rgbnwarpEditor.gpu.g.buffers.factor") == 2
     _scale_step(page, res)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
+    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
     assert page.errors == []
     context.close()

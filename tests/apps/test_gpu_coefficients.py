@@ -255,7 +255,8 @@ def relief_texture(data):
     x0, y0, x1, y1 = head["box"]
     tex = None
     if x1 > x0:
-        tex = np.frombuffer(data, "<f2", offset=4 + n).reshape(y1 - y0, x1 - x0, 4).astype(np.float64)
+        tex = {t["name"]: np.frombuffer(data, "<f2", count=t["bytes"] // 2, offset=4 + n + t["offset"])
+               .reshape(y1 - y0, x1 - x0, 4).astype(np.float64) for t in head["textures"]}
     return head, tex
 
 
@@ -296,7 +297,8 @@ def test_the_relief_frame_is_the_pipelines(monkeypatch, scale_session, f):
     obj = demo_obj()
     _, heights = pipeline_heights(monkeypatch, scale_session, obj)
     hp = heights[0]
-    head, tex = relief_texture(G.relief_map(scale_session, obj, None, f))
+    head, frames = relief_texture(G.relief_map(scale_session, obj, None, f))
+    tex, beyond = frames["relief"], frames["beyond"]
     assert head["key"] == G.plan(scale_session, obj)["step"]["depth"]["relief_key"]
     np.testing.assert_array_equal(head["base"], hp.base)
     x0, y0 = hp.origin
@@ -310,13 +312,19 @@ def test_the_relief_frame_is_the_pipelines(monkeypatch, scale_session, f):
     oy, ox = y0 - ty0 * f, x0 - tx0 * f
     big[oy:oy + hz, ox:ox + wz, 0] = hp.relief
     big[oy:oy + hz, ox:ox + wz, 1:] = hp.bend
-    kn[oy:oy + hz, ox:ox + wz] = hp.known.view(bool)
+    kn[oy:oy + hz, ox:ox + wz] = hp.known == 1
+    cut = np.zeros(kn.shape)  # (code 2: the surface beyond the open L's cut)
+    cut[oy:oy + hz, ox:ox + wz] = hp.known == 2
     known = naive_block_mean(kn.astype(float), f) > 0.5
     np.testing.assert_array_equal(tex[:, :, 3], known)
     ref = naive_block_mean(big, f, kn)
     np.testing.assert_allclose(tex[known, :3], ref[known], rtol=1e-3, atol=1e-5)
     assert not tex[~known].any()
     assert np.abs(ref[known, 0]).max() > 1.0  # (a relief of pixels, not zeros)
+    there = ~known & (naive_block_mean(cut, f) > 0.5)
+    assert there.sum() > 100  # (the demo's L is open: a surface beyond its cut)
+    np.testing.assert_array_equal(beyond[:, :, 0], there)
+    assert not beyond[:, :, 1:].any()
 
 
 def test_the_relief_of_a_later_step_is_read_from_the_steps_before(monkeypatch, scale_session):

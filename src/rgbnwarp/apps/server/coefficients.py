@@ -522,7 +522,9 @@ def relief_map(session, sketch_obj, light_direction, factor, depth=None):
     """The last step's relief (:func:`step_relief`) reduced by ``factor``, as one frame: a
     texture ``relief`` = (ρ, ∂m/∂x, ∂m/∂row, 1) times known over the relief's box, one texel of
     unknown around it (block means over the known pixels, known where more than half are, as
-    the normals); the header's ``base`` is the base plane (b0, bx, by), ``key`` the plan's
+    the normals), and ``beyond`` = (1, 0, 0, 0) at the texels not known whose pixels are more
+    than half on the surface beyond an open L's cut (code 2 of ``known``: s = 1 there, as
+    ``transport._kernels.height_at`` reads it); the header's ``base`` is the base plane (b0, bx, by), ``key`` the plan's
     ``relief_key``."""
     f = _factor(factor)
     rgbn = session.require_open()
@@ -550,13 +552,17 @@ def relief_map(session, sketch_obj, light_direction, factor, depth=None):
     kn = np.zeros((ph, pw), bool)
     vals[oy:oy + hz, ox:ox + wz, 0] = height.relief
     vals[oy:oy + hz, ox:ox + wz, 1:] = height.bend
-    kn[oy:oy + hz, ox:ox + wz] = height.known.view(bool)
+    kn[oy:oy + hz, ox:ox + wz] = height.known == 1
+    beyond = np.zeros((ph, pw), np.float32)  # (code 2: the surface beyond an open L's cut, s = 1)
+    beyond[oy:oy + hz, ox:ox + wz] = height.known == 2
     k = block_mean(kn.astype(np.float32), f) > 0.5
     tex = np.zeros((tbox[3] - tbox[1], tbox[2] - tbox[0], 4), np.float32)
     tex[:, :, :3] = np.where(k[:, :, None], block_mean(vals, f, weight=kn), 0.0)
     tex[:, :, 3] = k
+    cut = np.zeros_like(tex)
+    cut[:, :, 0] = ~k & (block_mean(beyond, f) > 0.5)
     return frame({**header, "box": [int(v) for v in tbox], "base": [float(v) for v in height.base]},
-                 {"relief": tex})
+                 {"relief": tex, "beyond": cut})
 
 
 def _changes_light(session, sk, new_dir):

@@ -272,6 +272,7 @@ const GLSL_DEPTH = `
 uniform sampler2D uStretch;  // the smoothed log s, lattice[j, i .. i + 3] at texel (i, j): a row's 4 taps in one fetch
 uniform vec4 uStretchGrid;   // (1 / h, i0 + 1, j0 + 1, 0): the spline's first tap at floor(x / h) - (i0 + 1)
 uniform sampler2D uRelief;   // (rho, dm/dx, dm/drow, 1) * known, texels of the reduced picture
+uniform sampler2D uBeyond;   // 1 on the surface beyond an open L's cut (s = 1 there), same texels
 uniform vec4 uReliefBox;     // (first texel x, y, 1 / width, 1 / height)
 uniform vec2 uPlane;         // the base plane's (d/dx, d/drow)
 // Catmull-Rom weights of the taps i - 1 .. i + 2 at fraction f (value; d/du): depth._catmull_rom
@@ -296,11 +297,13 @@ vec3 stretchAt(vec2 x) {
   }
   return vec3(exp(-v), gx * uStretchGrid.x, gy * uStretchGrid.x);
 }
-// (relief, dm/dx, dm/drow) at W from the known texels (height_at: none where they carry less
-// than half the weight)
-vec3 reliefAt(vec2 w) {
-  vec4 z = texture(uRelief, ((w + 0.5) * uInvF - uReliefBox.xy) * uReliefBox.zw);
-  return z.a >= 0.5 ? z.rgb / z.a : vec3(0.0);
+// (relief, dm/dx, dm/drow, has) at W from the known texels (height_at: none where they carry less
+// than half the weight; has = 0 where the texels beyond an open L's cut carry half of it: s = 1)
+vec4 reliefAt(vec2 w) {
+  vec2 uv = ((w + 0.5) * uInvF - uReliefBox.xy) * uReliefBox.zw;
+  vec4 z = texture(uRelief, uv);
+  if (z.a >= 0.5) return vec4(z.rgb / z.a, 1.0);
+  return vec4(0.0, 0.0, 0.0, texture(uBeyond, uv).r >= 0.5 ? 0.0 : 1.0);
 }
 #endif
 `;
@@ -333,8 +336,9 @@ vec3 layerAt(vec2 x, out bool known) {
   float j00 = 1.0 + A.z, j01 = A.w, j10 = B.x, j11 = 1.0 + B.y;  // DW = I + DF
 #if DEPTH
   // z* = P + m(W) + s rho(W), homogeneous (the normal times n_z / s: warp_normal_scale)
-  vec3 st = stretchAt(x), z = reliefAt(W);
-  float q = st.x;
+  vec3 st = stretchAt(x);
+  vec4 z = reliefAt(W);
+  float q = z.w > 0.5 ? st.x : 1.0;
   float u0 = -n.x - n.z * (uPlane.x + (1.0 - q) * z.y), u1 = n.y - n.z * (uPlane.y + (1.0 - q) * z.z);
   float ax = -n.z * q * uPlane.x - (u0 * j00 + u1 * j10) - n.z * z.x * st.y;
   float ay = n.z * q * uPlane.y + (u0 * j01 + u1 * j11) + n.z * z.x * st.z;
@@ -800,7 +804,7 @@ export function createGpuPreview(ed, picture, hooks) {
   }
 
   function dropRelief() {
-    if (g.relief && g.relief.tex) gl.deleteTexture(g.relief.tex);
+    if (g.relief && g.relief.tex) { gl.deleteTexture(g.relief.tex); gl.deleteTexture(g.relief.beyond); }
     g.relief = null;
   }
 
@@ -817,8 +821,10 @@ export function createGpuPreview(ed, picture, hooks) {
       if (!g.buffers || g.buffers.factor !== factor) return;
       const [x0, y0, x1, y1] = header.box;
       dropRelief();
+      const some = x1 > x0 && y1 > y0;
       g.relief = { key: header.key, factor, box: header.box, base: header.base,
-                   tex: x1 > x0 && y1 > y0 ? full(gl, x1 - x0, y1 - y0, arrays.relief, gl.LINEAR) : null };
+                   tex: some ? full(gl, x1 - x0, y1 - y0, arrays.relief, gl.LINEAR) : null,
+                   beyond: some ? full(gl, x1 - x0, y1 - y0, arrays.beyond, gl.LINEAR) : null };
       hooks.render();
     } catch (err) {
       g.errors.push(`relief: ${err.message}`);
@@ -1245,6 +1251,7 @@ export function createGpuPreview(ed, picture, hooks) {
       if (scaled) {
         warpTex.uStretch = stretchTexture(step);
         warpTex.uRelief = g.relief.tex;
+        warpTex.uBeyond = g.relief.beyond;
         const rb = g.relief.box;
         Object.assign(warpUni, { uStretchGrid: [1 / depth.spacing, depth.node0[0] + 1, depth.node0[1] + 1, 0],
                                  uReliefBox: [rb[0], rb[1], 1 / (rb[2] - rb[0]), 1 / (rb[3] - rb[1])],
