@@ -34,6 +34,7 @@
 import { api } from "./net.js";
 
 const UNKNOWN = [0, 0, 0, 0];  // the split where nothing is known (premultiplied by known)
+const BAND_BIT = 4;            // the stencil's bit of the soft outline's band (Λ: 1, Ω: 2)
 const LATTICE_SCREEN_PX = 6;   // screen pixels between lattice nodes (at most LATTICE_MAX_PX image px)
 const LATTICE_MAX_PX = 16;
 const COEF_WIDTH = 1024;       // texels per row of the coefficient table
@@ -411,7 +412,7 @@ void main() {
   float t = l2 > 0.0 ? clamp(dot(x - p, e) / l2, 0.0, 1.0) : 0.0;
   vec2 d = x - (p + t * e);
   float dist = length(d);
-  if (dist > uReach) discard;
+  if (dist >= uReach) discard;
   vec2 a = dist > 1e-12 ? abs(d) / dist : (l2 > 0.0 ? abs(vec2(e.y, e.x)) / sqrt(l2) : vec2(1.0, 0.0));
   oColor = vec4(dist, a, 1.0);
   gl_FragDepth = dist / uReach;
@@ -421,7 +422,10 @@ void main() {
 // coverage (compose.outline.half_plane_coverage of rim - d, over the screen pixel's footprint: the
 // exact area at scale 1) and the carry (carry_weight less the coverage's share); over what is known
 // object the coverage alone where the layer is known too, else the picture under it is kept
-// (OutlineLayer.keep_hard, compose.object_band). Outputs (layer, 1), (under, coverage), (carry).
+// (OutlineLayer.keep_hard, compose.object_band). Drawn where the distance pass set the stencil's
+// band bit, with no discard (SwiftShader tests the stencil late for a shader that can discard:
+// every pixel of the box would be shaded). Outputs (layer, 1) and (under, coverage) times the
+// band's flag (the means' weights), and (under, carry).
 const FS_BAND = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + GLSL_LAYER + GLSL_IDENTITY + GLSL_FILL + `
 uniform sampler2D uDist;
 uniform vec4 uBand;  // (rim, reach, device px per image px, 0)
@@ -438,11 +442,10 @@ float halfPlane(float t, float ax, float ay) {
 }
 void main() {
   vec4 D = texelFetch(uDist, ivec2(gl_FragCoord.xy), 0);
-  if (D.w < 0.5) discard;
   float d = D.x, rim = uBand.x, reach = uBand.y;
   float a = halfPlane((rim - d) * uBand.z, D.y, D.z);
   float q = clamp((reach - d) / (0.5 * reach), 0.0, 1.0), k = q * q * (3.0 - 2.0 * q);
-  if (!(a > 0.0 || k > 0.0)) discard;
+  float flag = a > 0.0 || k > 0.0 ? 1.0 : 0.0;  // (the band: what the means are taken over)
   float c = max(k - a, 0.0);
   vec2 x = imagePoint();
   bool lk, uk;
@@ -454,7 +457,7 @@ void main() {
   vec3 under = identityAt(x, uk);
 #endif
   if (uk) { c = 0.0; if (!(lk && a > 0.0)) a = 0.0; }
-  oColor = vec4(layer, 1.0); oUnder = vec4(under, a); oCarry = vec4(c, 0.0, 0.0, 1.0);
+  oColor = vec4(layer, 1.0) * flag; oUnder = vec4(under * flag, a); oCarry = vec4(under, c);
 }
 `;
 // The band composited (OutlineLayer.composite): a layer + (1 - a) under, then where carried the
@@ -466,11 +469,9 @@ uniform float uTap;  // device px between the means' taps (one image px)
 const float G[4] = float[4](1.0, 0.60653066, 0.13533528, 0.011108997);  // exp(-d^2 / 2)
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);
-  vec4 t0 = texelFetch(uT0, p, 0);
-  if (t0.a < 0.5) discard;
-  vec4 t1 = texelFetch(uT1, p, 0);
-  float a = t1.a, c = texelFetch(uT2, p, 0).r;
-  vec3 v = a * t0.rgb + (1.0 - a) * t1.rgb;
+  vec4 t0 = texelFetch(uT0, p, 0), t2 = texelFetch(uT2, p, 0);
+  float a = texelFetch(uT1, p, 0).a, c = t2.a;
+  vec3 v = a * t0.rgb + (1.0 - a) * t2.rgb;
   if (c > 0.0) {
     vec2 size = vec2(textureSize(uT0, 0));
     vec4 sl = vec4(0.0);
@@ -1267,7 +1268,7 @@ export function createGpuPreview(ed, picture, hooks) {
                tex: { uFill: f && f.tex ? f.tex : st.C, uPull: pull ? pull.tex : st.C } };
     }
     // the soft outline beyond L: its layer and the picture under it, into the band's targets
-    const bandRect = outline && layer ? bandPasses(step, view, w, h, imgX, devRect, layer, fill) : null;
+    const band = outline && layer ? bandPasses(step, view, w, h, imgX, devRect, layer, fill) : null;
     // the part of the target drawn on (device px), for a half-resolution frame's copy
     g.drawnRect = null;
     const grow = (r) => {
@@ -1307,13 +1308,17 @@ export function createGpuPreview(ed, picture, hooks) {
       drawQuad(rectXform(r, w, h));
       grow(r);
     }
-    gl.disable(gl.STENCIL_TEST);
-    if (bandRect) {  // the band composited over what lies under it (the band's targets hold both)
-      const B = g.band;
-      use(variant("bandmix", defs), { ...common, uTap: view.scale * view.dpr }, { uT0: B.t0, uT1: B.t1, uT2: B.t2 });
-      drawQuad(rectXform(bandRect, w, h));
-      grow(bandRect);
+    if (band) {  // the band composited over what lies under it (the band's targets hold both)
+      const B = g.band, s = view.scale * view.dpr;
+      gl.colorMask(false, false, false, false);
+      bandStencil(outline, band.reach, s, imgX, layer);
+      gl.colorMask(true, true, true, true);
+      gl.stencilFunc(gl.EQUAL, BAND_BIT, BAND_BIT | 1);  // (outside Λ)
+      use(variant("bandmix", defs), { ...common, uTap: s }, { uT0: B.t0, uT1: B.t1, uT2: B.t2 });
+      drawQuad(rectXform(band.rect, w, h));
+      grow(band.rect);
     }
+    gl.disable(gl.STENCIL_TEST);
     return true;
   }
 
@@ -1352,6 +1357,27 @@ export function createGpuPreview(ed, picture, hooks) {
     return outline.quads;
   }
 
+  /** L's segment quads into the bound target: the stencil's BAND_BIT set within `reach` of L
+   *  (and the distance written, where a depth test keeps the nearest). Leaves the stencil test on. */
+  function bandStencil(ol, reach, s, imgX, layer) {
+    const quads = segmentQuads(ol, reach * 1.001 + 1 / s);
+    gl.enable(gl.STENCIL_TEST);
+    gl.stencilFunc(gl.ALWAYS, BAND_BIT, BAND_BIT);
+    gl.stencilOp(gl.KEEP, gl.KEEP, gl.REPLACE);
+    gl.stencilMask(BAND_BIT);
+    use(variant("segment", layer.defs), { ...layer.uni, uReach: reach });
+    gl.uniform4fv(current.loc.uXform, imgX);
+    gl.bindBuffer(gl.ARRAY_BUFFER, g.segBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, quads.data, gl.STREAM_DRAW);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 24, 0);
+    gl.enableVertexAttribArray(1);
+    gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 24, 8);
+    gl.drawArrays(gl.TRIANGLES, 0, quads.count);
+    gl.disableVertexAttribArray(1);
+    gl.stencilMask(0xff);
+    gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+  }
+
   /**
    * The soft outline's first passes (compose.outline), into the band's targets over the band's
    * box on screen: the distance to L per screen pixel (each segment's quad, the nearest kept by
@@ -1373,35 +1399,24 @@ export function createGpuPreview(ed, picture, hooks) {
     gl.clearColor(0, 0, 0, 0); gl.clearDepth(1); gl.clearStencil(0);
     gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
     stencilRegions(step, imgX, s);
-    gl.disable(gl.STENCIL_TEST);
-    const quads = segmentQuads(ol, reach * 1.001 + 1 / s);
     gl.enable(gl.DEPTH_TEST); gl.depthFunc(gl.LESS); gl.depthMask(true);
-    use(variant("segment", layer.defs), { ...layer.uni, uReach: reach });
-    gl.uniform4fv(current.loc.uXform, imgX);
-    gl.bindBuffer(gl.ARRAY_BUFFER, g.segBuf);
-    gl.bufferData(gl.ARRAY_BUFFER, quads.data, gl.STREAM_DRAW);
-    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 24, 0);
-    gl.enableVertexAttribArray(1);
-    gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 24, 8);
-    gl.drawArrays(gl.TRIANGLES, 0, quads.count);
-    gl.disableVertexAttribArray(1);
+    bandStencil(ol, reach, s, imgX, layer);  // (with the distance, the nearest by the depth test)
     gl.disable(gl.DEPTH_TEST);
     gl.bindFramebuffer(gl.FRAMEBUFFER, B.fbBand);
     gl.clear(gl.COLOR_BUFFER_BIT);
-    gl.enable(gl.STENCIL_TEST);
     const uBand = [ol.rim, ol.reach, s, 0], rect = rectXform(r, w, h);
-    gl.stencilFunc(gl.EQUAL, 0, 3);  // outside Λ and Ω: over the picture
+    gl.stencilFunc(gl.EQUAL, BAND_BIT, BAND_BIT | 3);  // outside Λ and Ω: over the picture
     use(variant("band", { ...layer.defs, UNDER_FILL: 0 }), { ...layer.uni, uBand }, { ...layer.tex, uDist: B.dist });
     drawQuad(rect);
     if (fill) {  // in Γ: over its fill
-      gl.stencilFunc(gl.EQUAL, 2, 3);
+      gl.stencilFunc(gl.EQUAL, BAND_BIT | 2, BAND_BIT | 3);
       use(variant("band", { ...layer.defs, ...fill.defs, UNDER_FILL: 1 }), { ...layer.uni, ...fill.uni, uBand },
           { ...layer.tex, ...fill.tex, uDist: B.dist });
       drawQuad(rect);
     }
     gl.disable(gl.STENCIL_TEST);
     gl.disable(gl.SCISSOR_TEST);
-    return r;
+    return { rect: r, reach };
   }
 
   // -- the page's side -------------------------------------------------------------------------
