@@ -35,6 +35,7 @@ import { api } from "./net.js";
 
 const UNKNOWN = [0, 0, 0, 0];  // the split where nothing is known (premultiplied by known)
 const BAND_BIT = 4;            // the stencil's bit of the soft outline's band (Λ: 1, Ω: 2)
+const BAND_TILE = 16;          // device px a side of the tiles the band's shading passes are drawn over
 const LATTICE_SCREEN_PX = 6;   // screen pixels between lattice nodes (at most LATTICE_MAX_PX image px)
 const LATTICE_MAX_PX = 16;
 const COEF_WIDTH = 1024;       // texels per row of the coefficient table
@@ -470,6 +471,7 @@ const float G[4] = float[4](1.0, 0.60653066, 0.13533528, 0.011108997);  // exp(-
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);
   vec4 t0 = texelFetch(uT0, p, 0), t2 = texelFetch(uT2, p, 0);
+  if (t0.a < 0.5) discard;  // (not the band: Λ, or beyond it)
   float a = texelFetch(uT1, p, 0).a, c = t2.a;
   vec3 v = a * t0.rgb + (1.0 - a) * t2.rgb;
   if (c > 0.0) {
@@ -1309,13 +1311,10 @@ export function createGpuPreview(ed, picture, hooks) {
       grow(r);
     }
     if (band) {  // the band composited over what lies under it (the band's targets hold both)
-      const B = g.band, s = view.scale * view.dpr;
-      gl.colorMask(false, false, false, false);
-      bandStencil(outline, band.reach, s, imgX, layer);
-      gl.colorMask(true, true, true, true);
-      gl.stencilFunc(gl.EQUAL, BAND_BIT, BAND_BIT | 1);  // (outside Λ)
-      use(variant("bandmix", defs), { ...common, uTap: s }, { uT0: B.t0, uT1: B.t1, uT2: B.t2 });
-      drawQuad(rectXform(band.rect, w, h));
+      const B = g.band;
+      gl.disable(gl.STENCIL_TEST);
+      use(variant("bandmix", defs), { ...common, uTap: view.scale * view.dpr }, { uT0: B.t0, uT1: B.t1, uT2: B.t2 });
+      drawTiles(band.tiles, w, h);
       grow(band.rect);
     }
     gl.disable(gl.STENCIL_TEST);
@@ -1366,16 +1365,71 @@ export function createGpuPreview(ed, picture, hooks) {
     gl.stencilOp(gl.KEEP, gl.KEEP, gl.REPLACE);
     gl.stencilMask(BAND_BIT);
     use(variant("segment", layer.defs), { ...layer.uni, uReach: reach });
+    drawSegments(quads, imgX);
+    gl.stencilMask(0xff);
+    gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+    return quads;
+  }
+
+  /** L's quads drawn with the current program (its uXform: `imgX`). */
+  function drawSegments(quads, imgX) {
     gl.uniform4fv(current.loc.uXform, imgX);
     gl.bindBuffer(gl.ARRAY_BUFFER, g.segBuf);
-    gl.bufferData(gl.ARRAY_BUFFER, quads.data, gl.STREAM_DRAW);
+    if (g.segData !== quads.data) { gl.bufferData(gl.ARRAY_BUFFER, quads.data, gl.STREAM_DRAW); g.segData = quads.data; }
     gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 24, 0);
     gl.enableVertexAttribArray(1);
     gl.vertexAttribPointer(1, 4, gl.FLOAT, false, 24, 8);
     gl.drawArrays(gl.TRIANGLES, 0, quads.count);
     gl.disableVertexAttribArray(1);
-    gl.stencilMask(0xff);
-    gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+  }
+
+  /**
+   * The tiles (BAND_TILE device px, clipped to `r`) within `reach` image px of L's segments, as
+   * triangles in device px: the band's shading passes are drawn over them. (SwiftShader shades
+   * the fragments that the stencil test then drops: over L's overlapping quads or the band's
+   * whole box every pixel would be shaded several times, or far from L.) `only`: a device rect
+   * the tiles must meet (Γ's), or null.
+   */
+  function bandTiles(ol, reach, view, r, only) {
+    const s = view.scale * view.dpr, T = BAND_TILE;
+    const nx = Math.ceil((r[2] - r[0]) / T), ny = Math.ceil((r[3] - r[1]) / T);
+    const hit = new Uint8Array(nx * ny), p = ol.target, n = p.length, nseg = ol.closed ? n : n - 1;
+    const ox = view.tx * view.dpr + 0.5 * s - r[0], oy = view.ty * view.dpr + 0.5 * s - r[1];
+    const R = reach * s + 1, near = (R + 0.7072 * T) ** 2;
+    for (let i = 0; i < nseg; i++) {
+      const ax = p[i][0] * s + ox, ay = p[i][1] * s + oy, bx = p[(i + 1) % n][0] * s + ox, by = p[(i + 1) % n][1] * s + oy;
+      const ex = bx - ax, ey = by - ay, l2 = ex * ex + ey * ey;
+      const i0 = Math.max(0, Math.floor((Math.min(ax, bx) - R) / T)), i1 = Math.min(nx - 1, Math.floor((Math.max(ax, bx) + R) / T));
+      const j0 = Math.max(0, Math.floor((Math.min(ay, by) - R) / T)), j1 = Math.min(ny - 1, Math.floor((Math.max(ay, by) + R) / T));
+      for (let j = j0; j <= j1; j++) {
+        for (let k = i0; k <= i1; k++) {
+          if (hit[j * nx + k]) continue;
+          const cx = (k + 0.5) * T, cy = (j + 0.5) * T;
+          const t = l2 > 0 ? Math.min(1, Math.max(0, ((cx - ax) * ex + (cy - ay) * ey) / l2)) : 0;
+          if ((cx - ax - t * ex) ** 2 + (cy - ay - t * ey) ** 2 <= near) hit[j * nx + k] = 1;
+        }
+      }
+    }
+    const out = [];
+    for (let j = 0; j < ny; j++) {
+      for (let k = 0; k < nx; k++) {
+        if (!hit[j * nx + k]) continue;
+        const x0 = r[0] + k * T, y0 = r[1] + j * T, x1 = Math.min(r[2], x0 + T), y1 = Math.min(r[3], y0 + T);
+        if (only && (x1 <= only[0] || x0 >= only[2] || y1 <= only[1] || y0 >= only[3])) continue;
+        out.push(x0, y0, x1, y0, x1, y1, x0, y0, x1, y1, x0, y1);
+      }
+    }
+    return new Float32Array(out);
+  }
+
+  /** Triangles in device px (bandTiles') drawn with the current program on a w x h target. */
+  function drawTiles(data, w, h) {
+    if (!data.length) return;
+    gl.uniform4fv(current.loc.uXform, [2 / w, -2 / h, -1, 1]);
+    gl.bindBuffer(gl.ARRAY_BUFFER, polyBuf);
+    gl.bufferData(gl.ARRAY_BUFFER, data, gl.STREAM_DRAW);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+    gl.drawArrays(gl.TRIANGLES, 0, data.length / 2);
   }
 
   /**
@@ -1404,19 +1458,21 @@ export function createGpuPreview(ed, picture, hooks) {
     gl.disable(gl.DEPTH_TEST);
     gl.bindFramebuffer(gl.FRAMEBUFFER, B.fbBand);
     gl.clear(gl.COLOR_BUFFER_BIT);
-    const uBand = [ol.rim, ol.reach, s, 0], rect = rectXform(r, w, h);
+    const uBand = [ol.rim, ol.reach, s, 0];
+    const tiles = bandTiles(ol, reach, view, r, null);
     gl.stencilFunc(gl.EQUAL, BAND_BIT, BAND_BIT | 3);  // outside Λ and Ω: over the picture
     use(variant("band", { ...layer.defs, UNDER_FILL: 0 }), { ...layer.uni, uBand }, { ...layer.tex, uDist: B.dist });
-    drawQuad(rect);
-    if (fill) {  // in Γ: over its fill
+    drawTiles(tiles, w, h);
+    if (fill) {  // in Γ: over its fill (the tiles that meet Γ's box)
+      const gb = step.gamma;
       gl.stencilFunc(gl.EQUAL, BAND_BIT | 2, BAND_BIT | 3);
       use(variant("band", { ...layer.defs, ...fill.defs, UNDER_FILL: 1 }), { ...layer.uni, ...fill.uni, uBand },
           { ...layer.tex, ...fill.tex, uDist: B.dist });
-      drawQuad(rect);
+      drawTiles(bandTiles(ol, reach, view, r, devRect([gb[0] - 1, gb[1] - 1, gb[2], gb[3]])), w, h);
     }
     gl.disable(gl.STENCIL_TEST);
     gl.disable(gl.SCISSOR_TEST);
-    return { rect: r, reach };
+    return { rect: r, reach, tiles };
   }
 
   // -- the page's side -------------------------------------------------------------------------
