@@ -423,10 +423,9 @@ void main() {
 // coverage (compose.outline.half_plane_coverage of rim - d, over the screen pixel's footprint: the
 // exact area at scale 1) and the carry (carry_weight less the coverage's share); over what is known
 // object the coverage alone where the layer is known too, else the picture under it is kept
-// (OutlineLayer.keep_hard, compose.object_band). Drawn where the distance pass set the stencil's
-// band bit, with no discard (SwiftShader tests the stencil late for a shader that can discard:
-// every pixel of the box would be shaded). Outputs (layer, 1) and (under, coverage) times the
-// band's flag (the means' weights), and (under, carry).
+// (OutlineLayer.keep_hard, compose.object_band). Drawn over the band's tiles where the distance
+// pass set the stencil's band bit. Outputs (layer, 1) and (under, coverage) times the band's flag
+// (the means' weights: the band is where coverage or carry is above 0), and (under, carry).
 const FS_BAND = GLSL_SCREEN + GLSL_RELIGHT + GLSL_DEPTH + GLSL_LAYER + GLSL_IDENTITY + GLSL_FILL + `
 uniform sampler2D uDist;
 uniform vec4 uBand;  // (rim, reach, device px per image px, 0)
@@ -1436,8 +1435,9 @@ export function createGpuPreview(ed, picture, hooks) {
    * The soft outline's first passes (compose.outline), into the band's targets over the band's
    * box on screen: the distance to L per screen pixel (each segment's quad, the nearest kept by
    * the depth test), then, at the pixels outside Λ within reach, the layer (as Λ draws it) and
-   * the picture under it (Γ's fill in Γ, else the picture) with the coverage and the carry.
-   * Returns the band's device rect, or null when it is off screen.
+   * the picture under it (Γ's fill in Γ, else the picture) with the coverage and the carry,
+   * drawn over the tiles within reach of L (bandTiles). Returns {rect: the band's device rect,
+   * reach, tiles} (the composite is drawn over the same tiles), or null when it is off screen.
    */
   function bandPasses(step, view, w, h, imgX, devRect, layer, fill) {
     const ol = step.outline, s = view.scale * view.dpr;
