@@ -267,7 +267,8 @@ def plan(session, sketch_obj, light_direction=None, depth=None):
         ``step`` (the last step, or null): ``index``, ``norm`` = (cx, cy, 1/scale), ``values``
         = rows (ux, uy, w0, w1), ``hermite`` = rows (ux, uy, a0, a1, B00, B01, B10, B11)
         (B = 3 beta, see :mod:`rgbnwarp.field._kernels`), ``poly`` (2 x 3), ``lambda`` (Λ's
-        boundary polygon), ``omega`` (the ROI's, Ω), ``window`` (Λ's box), ``min_det`` and
+        boundary polygon), ``omega`` (the ROI's, Ω), ``window`` (Λ's box), ``outline`` (the
+        soft outline's L, rim, reach and box: :func:`_outline_plan`), ``min_det`` and
         ``folded_nodes`` on a 16-px lattice; ``prefix_key`` (what the state before the last
         step is computed from: null for a one-step sketch); ``notes``, ``warnings``,
         ``server_ms``.
@@ -353,6 +354,7 @@ def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
         "gamma": _gamma_box(session, cons),
         "n_values": int(cons.n_values),
         "n_hermite": int(cons.n_hermite),
+        "outline": _outline_plan(session, cons, shape),
         **_fold_check(fld, cons.target_region, (x0, y0, x1, y1)),
     }
     if index:
@@ -367,6 +369,22 @@ def _plan_last_step(session, shape, sk, relight, scale, out, notes, extra):
                      f"{out['step']['min_det']:.3g}); redraw the target curve closer to the "
                      "source or add a skeleton so the deformation stays one-to-one")
     return caught
+
+
+def _outline_plan(session, cons, shape):
+    """The soft outline beyond L for the page (:mod:`rgbnwarp.compose.outline`), None without
+    one: ``target`` (L, pixel (x, y)), ``closed``, ``rim`` and ``reach`` (px), and ``box``,
+    L's box padded as far as the band reaches (half-open, clipped to the picture), where
+    the page evaluates the field and draws the band."""
+    rim = float(session.options.outline)
+    if not rim > 0:
+        return None
+    pts = cons.curves.target
+    pad = int(math.ceil(max(rim + 1.0, C.REACH))) + 1  # (compose.outline.outline_band's)
+    lo, hi = np.floor(pts.min(axis=0)).astype(int) - pad, np.ceil(pts.max(axis=0)).astype(int) + pad + 1
+    box = [max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]), shape[1]), min(int(hi[1]), shape[0])]
+    return {"target": pts.tolist(), "closed": bool(cons.curves.closed), "rim": rim,
+            "reach": float(C.REACH), "box": box}
 
 
 def _gamma(session, cons):
@@ -504,7 +522,9 @@ def relief_map(session, sketch_obj, light_direction, factor, depth=None):
     """The last step's relief (:func:`step_relief`) reduced by ``factor``, as one frame: a
     texture ``relief`` = (ρ, ∂m/∂x, ∂m/∂row, 1) times known over the relief's box, one texel of
     unknown around it (block means over the known pixels, known where more than half are, as
-    the normals); the header's ``base`` is the base plane (b0, bx, by), ``key`` the plan's
+    the normals), and ``beyond`` = (1, 0, 0, 0) at the texels not known whose pixels are more
+    than half on the surface beyond an open L's cut (code 2 of ``known``: s = 1 there, as
+    ``transport._kernels.height_at`` reads it); the header's ``base`` is the base plane (b0, bx, by), ``key`` the plan's
     ``relief_key``."""
     f = _factor(factor)
     rgbn = session.require_open()
@@ -532,13 +552,17 @@ def relief_map(session, sketch_obj, light_direction, factor, depth=None):
     kn = np.zeros((ph, pw), bool)
     vals[oy:oy + hz, ox:ox + wz, 0] = height.relief
     vals[oy:oy + hz, ox:ox + wz, 1:] = height.bend
-    kn[oy:oy + hz, ox:ox + wz] = height.known.view(bool)
+    kn[oy:oy + hz, ox:ox + wz] = height.known == 1
+    beyond = np.zeros((ph, pw), np.float32)  # (code 2: the surface beyond an open L's cut, s = 1)
+    beyond[oy:oy + hz, ox:ox + wz] = height.known == 2
     k = block_mean(kn.astype(np.float32), f) > 0.5
     tex = np.zeros((tbox[3] - tbox[1], tbox[2] - tbox[0], 4), np.float32)
     tex[:, :, :3] = np.where(k[:, :, None], block_mean(vals, f, weight=kn), 0.0)
     tex[:, :, 3] = k
+    cut = np.zeros_like(tex)
+    cut[:, :, 0] = ~k & (block_mean(beyond, f) > 0.5)
     return frame({**header, "box": [int(v) for v in tbox], "base": [float(v) for v in height.base]},
-                 {"relief": tex})
+                 {"relief": tex, "beyond": cut})
 
 
 def _changes_light(session, sk, new_dir):
