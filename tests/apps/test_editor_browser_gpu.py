@@ -210,6 +210,14 @@ def resampled(a, size):
     return cv2.resize(np.ascontiguousarray(a, np.float32), (w, h), interpolation=inter)
 
 
+BAND_MEAN, BAND_P99 = 1.0, 8.0  # 8-bit codes: the soft outline's band beyond the last step's L alone
+
+
+def assert_band_agrees(stats, *why):
+    """The band's own agreement (``compare``'s ``stats``) within BAND_MEAN and BAND_P99."""
+    assert stats["band_mean"] <= BAND_MEAN and stats["band_p99"] <= BAND_P99, (*why, stats)
+
+
 def compare(page, session, shape, scale, light=None, stats=None):
     """(mean, p99, result) of |GPU - Apply| in 8-bit codes over the deformed region: every
     display pixel that Λ ∪ Γ of a step touches, and the soft outline's band beyond each step's
@@ -278,7 +286,7 @@ def test_gpu_preview_equals_apply_at_display_scale(browser, gpu_editor, kind):
     assert mean <= 2.0 and p99 <= 8.0, (kind, mean, p99)
     # the soft outline's band alone: the hard-edged Λ the GPU drew before missed it by 1.6-8.0
     # codes on average (p99 6-64), the band drawn misses it by at most 0.3 (docs/editor-gpu.md)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, (kind, band)
+    assert_band_agrees(band, kind)
     assert page.errors == []
     context.close()
 
@@ -297,7 +305,7 @@ def test_gpu_preview_of_a_glossy_scene_under_a_new_light(browser, gpu_editor):
     assert plan["mode"] == "global" and plan["unshadow"]
     assert res.warp.report["mode"] == "global"
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
+    assert_band_agrees(band)
     # the light dragged further is relit on the page alone (no plan from the server)
     from rgbnwarp.apps.server.coefficients import plan as server_plan
 
@@ -327,7 +335,7 @@ def test_gpu_preview_of_a_masked_picture_under_a_new_light(browser, gpu_editor):
     band = {}
     mean, p99, _ = compare(page, ed.session, shape, 1.0, stats=band)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
+    assert_band_agrees(band)
     context.close()
 
 
@@ -361,5 +369,5 @@ def test_gpu_preview_equals_apply_at_2560x1920(browser, gpu_editor):
     mean, p99, _ = compare(page, ed.session, shape, 0.4, stats=band)  # 1024 x 768, as a window shows it
     assert page.evaluate("window.rgbnwarpEditor.gpu.g.buffers.factor") == 2
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
+    assert_band_agrees(band)
     context.close()

@@ -19,6 +19,7 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
 )
 from test_editor_browser_gpu import (  # noqa: F401 - fixtures are used by name
     GPU_DRAWN,
+    assert_band_agrees,
     compare,
     glossy,
     glossy_sketch,
@@ -57,7 +58,7 @@ def test_gpu_preview_under_the_scale_depth_model_equals_apply_at_display_scale(b
     assert res.warp.report["mode"] == "relit"
     _scale_step(page, res)
     assert mean <= 2.0 and p99 <= 8.0, (kind, mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, (kind, band)
+    assert_band_agrees(band, kind)
     assert page.errors == []
     context.close()
 
@@ -103,7 +104,7 @@ def test_gpu_preview_under_the_scale_depth_model_of_a_glossy_scene_under_a_new_l
     plan = _scale_step(page, res)
     assert plan["mode"] == "global" and res.warp.report["mode"] == "global"
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
+    assert_band_agrees(band)
     assert page.errors == []
     context.close()
 
@@ -156,6 +157,6 @@ def test_gpu_preview_under_the_scale_depth_model_equals_apply_at_2560x1920(brows
     assert page.evaluate("window.rgbnwarpEditor.gpu.g.buffers.factor") == 2
     _scale_step(page, res)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
-    assert band["band_mean"] <= 1.0 and band["band_p99"] <= 8.0, band
+    assert_band_agrees(band)
     assert page.errors == []
     context.close()
