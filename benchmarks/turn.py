@@ -57,6 +57,7 @@ sys.path.insert(0, str(HERE))
 from light_diligent import data_folder, load_photo  # noqa: E402
 from montage import _label, to_display  # noqa: E402
 
+from rgbnwarp._shared.polyline import arc_length, project  # noqa: E402
 from rgbnwarp.errors import RGBNWarpWarning  # noqa: E402
 from rgbnwarp.io.image import RGBNImage  # noqa: E402
 from rgbnwarp.light.model import Lighting  # noqa: E402
@@ -168,12 +169,8 @@ def turn_step(mask, t):
     # with itself turned is not the turn): vertices near every eighth of the ROI, each away
     # from where the ROI and L cross (a split point must be clearly on one curve)
     target = fwd(roi)
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(np.vstack([roi, roi[:1]]), axis=0).T))])
-    def away(points, curve):  # distance of each point to a closed polyline
-        c = curve.astype(np.float32).reshape(-1, 1, 2)
-        return np.array([abs(cv2.pointPolygonTest(c, (float(x), float(y)), True)) for x, y in points])
-
-    gap = np.minimum(away(roi, target), away(target, roi))
+    arc = arc_length(roi, closed=True)
+    gap = np.minimum(project(target, roi, closed=True)[0], project(roi, target, closed=True)[0])
     picks = []
     for k in range(8):
         near = np.argsort(np.abs(arc[:-1] - k * arc[-1] / 8))
