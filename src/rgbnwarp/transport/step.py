@@ -267,7 +267,7 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                     prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None,
-                    band=None, stretch=None, height=None):
+                    band=None, stretch=None, height=None, defect_light=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -315,6 +315,12 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
         ``z* = P + m ∘ W + s · ρ ∘ W``, s the low-passed det(DW)^(-1/2), with the relief ρ and
         base of :func:`source_height` (read at W(x)). None: the paper's rule (``keep``), bit
         for bit.
+    defect_light : Lighting, optional
+        The light ``split`` was made under (with no visibility or gain taken out). Given, the
+        interpolation defect -- the colour read at W(x) less the split read there relit under
+        that light with the normal read there before DW -- is added to the split's additive
+        part, so that a step that keeps the normals gives the colour warp back where the
+        buffers vary within a pixel (an outline, a crease).
 
     Returns
     -------
@@ -362,8 +368,31 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                 box[1], bad, *depth)
     _refuse_bad(bad)
     if with_split:
+        if defect_light is not None:
+            _add_defect(src, dst, F, reg, x0, y0, box, w_split, defect_light)
         _parallel.run(K.paste_split_kernel, w_split, reg, x0 - box[0], y0 - box[1], split)
     return outside, _min_det(det_min), int(n_folded.sum())
+
+
+def _add_defect(src, dst, F, reg, x0, y0, box, w_split, light):
+    """w_split's additive part += what re-rendering the read buffers under ``light`` with the
+    normal before DW misses of the colour read at W(x), over the known region pixels."""
+    from ..light import relight_split
+
+    ho, wo = reg.shape
+    yy, xx = np.mgrid[0:ho, 0:wo]
+    wmap = np.stack([x0 + xx + F[..., 0], y0 + yy + F[..., 1]], axis=-1)
+    n0, _ = warp_masked(src.normals, src.known, wmap, region=reg != 0, box_origin=box[:2],
+                        image_shape=(box[2], box[3]))
+    norm = np.linalg.norm(n0, axis=-1, keepdims=True)
+    n0 = np.where(norm > 1e-12, n0 / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
+    r0, c0 = y0 - box[1], x0 - box[0]
+    win = (slice(r0, r0 + ho), slice(c0, c0 + wo))
+    known = dst.known[win] & (reg != 0)
+    albedo = np.ascontiguousarray(dst.albedo[win])
+    again = relight_split(albedo, n0, np.ascontiguousarray(w_split), light, known=known)
+    defect = np.where(known[..., None], dst.result[win] - again, 0.0)
+    w_split[..., 9:12] += defect.astype(np.float32)
 
 
 def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):

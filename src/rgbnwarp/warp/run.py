@@ -300,6 +300,8 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         ctx = StepContext(state, opt, clock, index, f"step {index + 1}/{len(sketch.steps)}", run.relit,
                           run.lighting, prev_is_color, int(math.ceil(opt.seam_width)) + 2,
                           C.fill_margin(opt.fill), opacity=run.straight is not None)
+        if run.relit and run.new_dir is None:
+            ctx.defect_light = run.lighting
         ctx.geo = _step_geometry(ctx, step)
         if run.new_dir is not None and ctx.geo.layer is not None:
             ctx.geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)

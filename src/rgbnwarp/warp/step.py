@@ -74,6 +74,7 @@ class StepContext:
     opacity: bool = False  # the picture has an alpha channel
     geo: _StepGeometry | None = None  # set by _step_geometry
     height: object = None  # transport.SourceHeight of the scale depth model, during the transport
+    defect_light: object = None  # the split's own light, where its defect is carried (not global mode)
 
     @property
     def origin(self):
@@ -207,7 +208,8 @@ def _transport_box(ctx):
     outside, min_det, n_folded = warp_relit_step(state.src, state.buf, F, J, region,
                                                    origin=(x0, y0), prev_is_color=ctx.prev_is_color,
                                                    split=state.split, band=band,
-                                                   height=height, **box_kw)
+                                                   height=height, defect_light=ctx.defect_light,
+                                                   **box_kw)
     depth = _depth_report(height)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
