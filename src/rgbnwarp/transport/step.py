@@ -391,8 +391,8 @@ def _add_defect(src, dst, F, reg, x0, y0, box, w_split, light):
     known = dst.known[win] & (reg != 0)
     albedo = np.ascontiguousarray(dst.albedo[win])
     again = relight_split(albedo, n0, np.ascontiguousarray(w_split), light, known=known)
-    defect = np.where(known[..., None], dst.result[win] - again, 0.0)
-    w_split[..., 9:12] += defect.astype(np.float32)
+    # (only the region's known pixels: the rest of the scratch window is not written)
+    w_split[known, 9:12] += (dst.result[win][known] - again[known]).astype(np.float32)
 
 
 def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):
