@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from .._shared import parallel as _parallel
 from ..errors import InputError
-from ..light import NEUTRAL_SPLIT, relit_start
+from ..light import NEUTRAL_SPLIT, relight_split, relit_start
 from . import _kernels as K
 from .deform import identity_map, warp_masked
 from .depth import kernel_args
@@ -377,8 +377,6 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
 def _add_defect(src, dst, F, reg, x0, y0, box, w_split, light):
     """w_split's additive part += what re-rendering the read buffers under ``light`` with the
     normal before DW misses of the colour read at W(x), over the known region pixels."""
-    from ..light import relight_split
-
     ho, wo = reg.shape
     yy, xx = np.mgrid[0:ho, 0:wo]
     wmap = np.stack([x0 + xx + F[..., 0], y0 + yy + F[..., 1]], axis=-1)
