@@ -372,7 +372,9 @@ def test_outline_layer_refuses_a_band_out_of_row_order():
 def test_a_new_light_relights_the_soft_band_beyond_l(sx):
     """Global mode: the band beyond L where the layer's buffers are known is relit under the
     new light (pipeline._relight_layers), close to the same warp of the scene rendered under
-    that light; before, it kept the old light's shading (3-5x further off)."""
+    that light (global mode too, the light unchanged: neither carries the interpolation
+    defect, which a new light does not keep); before, it kept the old light's shading (3-5x
+    further off)."""
     import dataclasses
 
     from rgbnwarp import constraints as CV
@@ -385,10 +387,11 @@ def test_a_new_light_relights_the_soft_band_beyond_l(sx):
     src2, _ = OS.render(bg, centre, (r, r, r), light=light2)
     new = warp(src, sketch, lighting=OS.LIGHT, light=tuple(d2))
     old = warp(src, sketch, lighting=OS.LIGHT)
-    ref = warp(src2, sketch, lighting=light2)
+    ref = warp(src2, sketch, lighting=light2, light=tuple(d2))
     lam = CV.build_constraints(sketch.steps[0], shape).target_region
     band = (new.coverage > 0) & ~lam & ~new.known
-    moved = band & (np.abs(new.result - old.result).max(axis=2) > 1e-6)
+    # (the band's pixels the new light relit: the others keep the colour warp's values)
+    moved = band & (np.abs(new.result - new.color_warp).max(axis=2) > 1e-6)
     assert moved.sum() > 0.15 * band.sum()
     err_new = np.abs(new.result - ref.result)[moved].mean()
     err_old = np.abs(old.result - ref.result)[moved].mean()

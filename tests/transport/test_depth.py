@@ -419,6 +419,20 @@ def test_each_mode_is_exact_on_its_own_rendered_truth(truth, name):
         assert colour > 3 * own, row
 
 
+@pytest.mark.parametrize("name", ["grow", "shrink", "stretch", "push", "turn"])
+def test_the_relit_band_around_the_new_outline_is_no_worse_than_the_colour_warps(truth, name):
+    """Issue 25, item 2 on rendered truth: within 2.5 px of the new silhouette, the relit
+    edit (its truth's own mode) is at most the colour-only warp's error. The rim pixels mix
+    the part and what lies beyond it; the interpolation defect carried with the residue
+    (transport.carry_defect) relights that mix instead of one interpolated normal -- without
+    it, a grown ball's band was 1.15x the colour warp's and a shrunk one's 1.32x."""
+    (row,) = truth.run(radius=24.0, cases=[name])
+    mode, band_keep, band_scale, band_colour = row[1], row[5], row[6], row[7]
+    own = band_keep if mode in ("keep", "both") else band_scale
+    # (a uniform scale under the scale model is the colour warp itself, to rounding)
+    assert own <= 1.002 * band_colour, row
+
+
 def test_a_turned_object_is_exact_under_both_models_and_its_colour_warp_is_not(truth):
     """A turn in the picture plane (det DW = 1) carries the normals exactly under either model;
     the colour-only warp turns the shading with the object, as if the light had turned too."""

@@ -523,3 +523,22 @@ def test_no_negative_pixel_on_real_photos(data_dir):
         glob = warp(rgbn, Sketch([], strokes), lighting=local.lighting, light=(az, el))
         assert glob.result.min() >= 0, obj
         np.testing.assert_array_equal(glob.result[~mask], rgbn.shaded[~mask])
+
+
+@pytest.mark.parametrize("depth", ["keep", "scale"])
+def test_a_fractional_translation_relit_is_the_colour_warp(scene, depth):
+    """A step that moves the part by a fraction of a pixel keeps its normals (DW = I), so
+    the relit edit is the colour warp, rims and creases included: the interpolation defect
+    carried with the residue (transport.carry_defect) makes up what relighting one
+    interpolated normal misses of the four pixels' mixed colours."""
+    rgbn, lighting, sketch = scene
+    roi = sketch.steps[0].roi
+    moved = roi + (0.37, 0.61)
+    step = Step(roi=roi, target=np.vstack([moved, moved[:1]]))
+    res = warp(rgbn, Sketch(steps=[step], light=sketch.light), lighting=lighting, depth=depth)
+    lam = CV.build_constraints(step, rgbn.shape).target_region & np.asarray(res.known)
+    lam &= ~np.asarray(res.uncovered)
+    assert lam.sum() > 1000
+    diff = np.abs(np.asarray(res.result) - np.asarray(res.color_warp)).max(axis=2)[lam]
+    # (float32 rounding only: without the defect, 0.12 at the rim pixels)
+    assert diff.max() < 1e-5, diff.max()

@@ -25,11 +25,11 @@ DW = I + DF (of the map); normals in the OpenGL frame.
 from .deform import (MIN_NZ, fold_count, fold_warning, gradients_to_normals, identity_map, map_dw,
                      normals_to_gradients, warp_colors, warp_masked, warp_normals)
 from .depth import DEPTH_MODES, MIN_DET, SourceHeight, Stretch, height_box, source_height
-from .step import (RelitBuffers, read_box, split_window, start, warp_relit_step, warp_split_step,
+from .step import (RelitBuffers, carry_defect, read_box, split_window, start, warp_relit_step, warp_split_step,
                    warp_step_colors, window_slices)
 
 __all__ = ["MIN_NZ", "identity_map", "map_dw", "normals_to_gradients", "gradients_to_normals",
            "warp_colors", "warp_masked", "warp_normals", "fold_count", "fold_warning",
-           "RelitBuffers", "start", "warp_relit_step", "warp_split_step", "split_window", "warp_step_colors",
+           "RelitBuffers", "start", "warp_relit_step", "carry_defect", "warp_split_step", "split_window", "warp_step_colors",
            "window_slices", "read_box", "DEPTH_MODES", "MIN_DET", "SourceHeight", "Stretch", "source_height",
            "height_box"]

@@ -32,13 +32,13 @@ from .._shared import parallel as _parallel
 from ..errors import InputError
 from ..light import NEUTRAL_SPLIT, relight_split, relit_start
 from . import _kernels as K
-from .deform import identity_map, warp_masked
+from .deform import identity_map, warp_colors, warp_masked
 from .depth import kernel_args
 # (imports of the other parts of the former module)
 from ._window import _box, _refuse_bad
 
 
-__all__ = ['RelitBuffers', 'start', 'warp_relit_step', 'warp_split_step', 'split_window', 'warp_step_colors', 'window_slices', 'read_box']
+__all__ = ['RelitBuffers', 'start', 'warp_relit_step', 'carry_defect', 'warp_split_step', 'split_window', 'warp_step_colors', 'window_slices', 'read_box']
 
 
 def window_slices(shape, origin, image_shape):
@@ -369,28 +369,77 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     _refuse_bad(bad)
     if with_split:
         if defect_light is not None:
-            _add_defect(src, dst, F, reg, x0, y0, box, w_split, defect_light)
+            carry_defect(src, F, reg, w_split, defect_light, prev_is_color=prev_is_color,
+                         origin=(x0, y0), box_origin=box[:2], image_shape=(box[2], box[3]))
         _parallel.run(K.paste_split_kernel, w_split, reg, x0 - box[0], y0 - box[1], split)
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
-def _add_defect(src, dst, F, reg, x0, y0, box, w_split, light):
-    """w_split's additive part += what re-rendering the read buffers under ``light`` with the
-    normal before DW misses of the colour read at W(x), over the known region pixels."""
+def carry_defect(src, displacement, region, split, light, *, known=None, prev_is_color=False,
+                 origin=(0, 0), box_origin=(0, 0), image_shape=None):
+    """Carry a relit step's interpolation defect into its transported residue split, in place.
+
+    Where the buffers vary within a pixel (an outline, a crease), the colour read bilinearly
+    at W(x) mixes its four pixels' colours, but relighting the split read there renders one
+    interpolated normal: the rim pixels of a grown or shrunk part come out as neither side.
+    The defect -- the colour read at W(x) less the split read there relit under ``light``
+    with the albedo and the normal read there before DW -- is added to the split's additive
+    part (``split[..., 9:12]``, :func:`rgbnwarp.light.split_residue`), so that a step that
+    keeps the normals gives the colour warp back and one that turns them relights the mix
+    (the residue rule of the paper's section 6.2 applied to the read's own footprint).
+
+    Parameters
+    ----------
+    src : RelitBuffers
+        The buffers the step reads (the state before it), over the box.
+    displacement : (h, w, 2) float array
+        F over the window at ``origin``.
+    region : (h, w) bool or uint8 array
+        The window's pixels to carry the defect at (nonzero: Λ, or the band beyond L).
+    split : (h, w, 12) float32 array
+        The split transported over the window (:func:`split_window`, or the one
+        :func:`warp_relit_step` makes), written where ``region`` and the read is known.
+    light : rgbnwarp.light.Lighting
+        The light the split was made under (no visibility or gain taken out).
+    known : (bh, bw) float32 array, optional
+        ``src.known`` as float32, when the caller holds it (saves a conversion per call).
+    prev_is_color : bool
+        The colour read is ``src.color`` (the step before was colour only), else ``src.result``.
+    origin, box_origin, image_shape : (x, y), (x, y) and (H, W)
+        As in :func:`warp_relit_step`.
+
+    Every value is read here, per pixel, from ``src``: a window, a tile or a block of rows
+    give the same bits. Reads that land within 1e-6 px of a pixel centre are left alone:
+    there the read is one pixel's own values, which its split renders again to float32
+    rounding, so an identity warp still gives its input back.
+
+    Conventions: pixel (x, y) = (column, row), y down; normals OpenGL frame.
+    """
+    bx, by, H, W = _box(box_origin, image_shape, _check_buffers(src, "src"))[:4]
+    F = np.asarray(displacement, dtype=np.float64)
+    reg = np.asarray(region) != 0
     ho, wo = reg.shape
+    if F.shape != (ho, wo, 2) or np.shape(split) != (ho, wo, len(NEUTRAL_SPLIT)):
+        raise InputError(f"displacement {F.shape} and split {np.shape(split)} must cover the "
+                         f"region's window {reg.shape}")
+    x0, y0 = int(origin[0]), int(origin[1])
     yy, xx = np.mgrid[0:ho, 0:wo]
     wmap = np.stack([x0 + xx + F[..., 0], y0 + yy + F[..., 1]], axis=-1)
-    n0, _ = warp_masked(src.normals, src.known, wmap, region=reg != 0, box_origin=box[:2],
-                        image_shape=(box[2], box[3]))
+    frac = wmap - np.floor(wmap)
+    at = reg & ~(np.minimum(frac, 1.0 - frac) < 1e-6).all(axis=-1)
+    if not at.any():
+        return
+    kn = src.known if known is None else known
+    box_kw = {"box_origin": (bx, by), "image_shape": (H, W)}
+    albedo, ok = warp_masked(src.albedo, kn, wmap, region=at, **box_kw)
+    n0, _ = warp_masked(src.normals, kn, wmap, region=at, **box_kw)
     norm = np.linalg.norm(n0, axis=-1, keepdims=True)
+    at &= ok & (norm[..., 0] > 1e-12)  # (the transport's known pixels)
     n0 = np.where(norm > 1e-12, n0 / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
-    r0, c0 = y0 - box[1], x0 - box[0]
-    win = (slice(r0, r0 + ho), slice(c0, c0 + wo))
-    known = dst.known[win] & (reg != 0)
-    albedo = np.ascontiguousarray(dst.albedo[win])
-    again = relight_split(albedo, n0, np.ascontiguousarray(w_split), light, known=known)
-    # (only the region's known pixels: the rest of the scratch window is not written)
-    w_split[known, 9:12] += (dst.result[win][known] - again[known]).astype(np.float32)
+    wmap -= (bx, by)  # (the colour read in the box's own pixels: the box holds every corner)
+    colour, _ = warp_colors(src.color if prev_is_color else src.result, wmap, region=at)
+    again = relight_split(albedo, n0, np.ascontiguousarray(split), light, known=at)
+    split[at, 9:12] += colour[at] - again[at]
 
 
 def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):

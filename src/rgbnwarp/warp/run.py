@@ -300,7 +300,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         ctx = StepContext(state, opt, clock, index, f"step {index + 1}/{len(sketch.steps)}", run.relit,
                           run.lighting, prev_is_color, int(math.ceil(opt.seam_width)) + 2,
                           C.fill_margin(opt.fill), opacity=run.straight is not None)
-        if run.relit and run.new_dir is None:
+        if run.relit and run.new_dir is None:  # (a new light keeps a share c_e of e only)
             ctx.defect_light = run.lighting
         ctx.geo = _step_geometry(ctx, step)
         if run.new_dir is not None and ctx.geo.layer is not None:

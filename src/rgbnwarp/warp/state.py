@@ -64,6 +64,7 @@ class _WarpState:
         self.shape = shaded.shape[:2]
         self.box = None
         self.src = self.buf = self.split = self.src_color = self.color = None
+        self._known_f = (None, None)  # (src.known, it as float32): see src_known_f
         self.seam = self.uncovered = self.coverage = None
         self.step = 0  # index of the step running (0: src is the original itself)
         self.unshadow = None  # (old light's visibility, direct gain) the original split is taken by
@@ -105,6 +106,14 @@ class _WarpState:
             seen, gain = self.unshadow
             unshadow_split(split, _crop(seen, box), normals=_crop(self.normals, box), direct_gain=gain)
         return split, known
+
+    def src_known_f(self):
+        """``src.known`` as float32 (the corner weights the split's transports read), made
+        once per snapshot of the state (``src`` is read only during a step)."""
+        known = self.src.known
+        if self._known_f[0] is not known:
+            self._known_f = (known, known.astype(np.float32))
+        return self._known_f[1]
 
     def source_normals(self, box):
         """(normals, known) over ``box`` as the running step reads them: the state it reads

@@ -17,7 +17,7 @@ from .options import auto_field_step
 from .result import _jsonable
 
 from .state import _crop, _inside, _pad_box, _union
-from .tiled import band_hold, band_take, SplitRecipe, step_tiled
+from .tiled import _defect, band_hold, band_take, SplitRecipe, step_tiled
 from ..constraints import build_constraints
 from ..light import NEUTRAL_SPLIT, relight_split
 from ..field import HBRBFField
@@ -165,7 +165,8 @@ def _transport_tiled(ctx):
     if ctx.relit and state.split is None:  # how to make the split when it is read
         # (Λ's window, not the picture's mask)
         state.split_recipe = SplitRecipe(geo.fld, win, geo.gstep, ctx.origin, opt.tile,
-                                         geo.region.copy(), opt.field_tol, False)
+                                         geo.region.copy(), opt.field_tol, False,
+                                         _defect(ctx))
     return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
                        ctx.prev_is_color and not ctx.relit, _depth_report(ctx.height))
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from ..light import relight_split
-from ..transport import read_box, split_window, warp_relit_step, warp_step_colors
+from ..transport import carry_defect, read_box, split_window, warp_relit_step, warp_step_colors
 
 
 __all__ = ['step_tiled', 'first_step_split', 'SplitRecipe']
@@ -82,7 +82,6 @@ class _TiledPass:
         self.evaluated = []
         self.pending = []  # (picture rows, columns, split values) of each tile, written after all read
         # (a later step: the split it reads is the one it writes)
-        self.known_f = None
         self.local_split = self.relit and self.state.split is None  # each block relit as it goes (one step)
 
     def empty(self, r0, r1, c0, c1):
@@ -106,8 +105,8 @@ class _TiledPass:
                                              image_shape=shape))
         else:
             t_band = None
-        if reads is not None and state.ensure(reads):
-            self.known_f = None  # the box grew: the arrays are new
+        if reads is not None:
+            state.ensure(reads)
         box_kw = {"box_origin": state.origin, "image_shape": shape}
         if t_band is not None:
             band_layer(self.ctx, F, J, t_origin, window=(r0, c0))
@@ -137,7 +136,7 @@ class _TiledPass:
             # into the state -- no copy of the split is read while it is written -- or,
             # when the state holds no split (a one-step warp), relight the block at once
             # and keep nothing: the split never exists beyond a block of rows
-            for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks):
+            for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks, _defect(self.ctx)):
                 if state.split is not None:
                     state.split[ys, xs][breg] = warped[breg]
                 else:
@@ -145,9 +144,8 @@ class _TiledPass:
                 del warped
             return
         rr, cc = np.nonzero(reg)
-        if self.known_f is None:
-            self.known_f = state.src.known.astype(np.float32)  # once per box, not per tile
-        warped = split_window(state.split, self.known_f, F, reg, origin=t_origin, **box_kw)
+        warped = split_window(state.split, state.src_known_f(), F, reg, origin=t_origin, **box_kw)
+        _carry_defect(state, _defect(self.ctx), F, reg, t_origin, warped)
         self.pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
         del warped
 
@@ -314,15 +312,15 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     if state.step == 0:
         _, blocks = read_box(F, band, origin=origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
-        for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks):
+        for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks, _defect(ctx)):
             _relight_block(buf, warped, breg, bys, bxs, lighting)
             if split is not None:
                 b0 = bys.start - (origin[1] - by)
                 sel = (rr >= b0) & (rr < b0 + breg.shape[0])
                 split[sel] = warped[rr[sel] - b0, cc[sel]]
     else:
-        warped = split_window(state.split, state.src.known.astype(np.float32), F, band,
-                                origin=origin, **box_kw)
+        warped = split_window(state.split, state.src_known_f(), F, band, origin=origin, **box_kw)
+        _carry_defect(state, _defect(ctx), F, band, origin, warped)
         wys = slice(origin[1] - by, origin[1] - by + h)
         wxs = slice(origin[0] - bx, origin[0] - bx + w)
         _relight_block(buf, warped, band, wys, wxs, lighting)
@@ -331,9 +329,26 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     band_take(state, layer, held, True, split=split)
 
 
-def _first_split_blocks(state, F, reg, t_origin, blocks):
+def _defect(ctx):
+    """(light, prev_is_color) of a step that carries its interpolation defect
+    (``ctx.defect_light``: relit, not under a new light), else None."""
+    return None if ctx.defect_light is None else (ctx.defect_light, ctx.prev_is_color)
+
+
+def _carry_defect(state, defect, F, reg, origin, warped):
+    """The step's interpolation defect added to a tile's (or block's) transported split
+    (:func:`rgbnwarp.transport.carry_defect`: per pixel the bits of the untiled step's)."""
+    if defect is None:
+        return
+    carry_defect(state.src, F, reg, warped, defect[0], known=state.src_known_f(),
+                 prev_is_color=defect[1], origin=origin, box_origin=state.origin,
+                 image_shape=state.shape)
+
+
+def _first_split_blocks(state, F, reg, t_origin, blocks, defect=None):
     """The first step's residue split over a tile's Λ, ``SPLIT_ROWS`` rows at a time
-    (``blocks``: what each block reads, :func:`rgbnwarp.transport.read_box`).
+    (``blocks``: what each block reads, :func:`rgbnwarp.transport.read_box`), its
+    interpolation defect carried when ``defect`` says so (:func:`_carry_defect`).
 
     Yields ``(ys, xs, region, warped)``: the block's rows and columns in the state's box,
     Λ in it and the split transported there (:func:`rgbnwarp.transport.split_window` of the original's
@@ -351,6 +366,14 @@ def _first_split_blocks(state, F, reg, t_origin, blocks):
         warped = split_window(src_split, src_known, F[b0:b1], breg, origin=b_origin,
                                 box_origin=reads[:2], image_shape=state.shape)
         del src_split, src_known
+        if defect is not None and state.src is None:
+            # (the split made again after the warp, which kept no source: the step's source
+            # is the original, made from the inputs over the block's read box -- the same bits)
+            carry_defect(state.original(reads)[0], F[b0:b1], breg, warped, defect[0],
+                         prev_is_color=defect[1], origin=b_origin, box_origin=reads[:2],
+                         image_shape=state.shape)
+        else:
+            _carry_defect(state, defect, F[b0:b1], breg, b_origin, warped)
         ys = slice(b_origin[1] - by, b_origin[1] - by + breg.shape[0])
         xs = slice(b_origin[0] - bx, b_origin[0] - bx + breg.shape[1])
         yield ys, xs, breg, warped
@@ -380,6 +403,7 @@ class SplitRecipe:
     region: np.ndarray  # (h, w) Λ in the window (a copy)
     tol: float | None = None  # the field's refinement tolerance
     hessian: bool = False  # the second derivatives were evaluated (they refine cells too)
+    defect: tuple | None = None  # (light, prev_is_color) where the step carried its defect
 
 
 def first_step_split(recipe, state):
@@ -411,7 +435,7 @@ def first_step_split(recipe, state):
         _, blocks = read_box(grid.displacement, reg, origin=t_origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
         for ys, xs, breg, warped in _first_split_blocks(state, grid.displacement, reg, t_origin,
-                                                        blocks):
+                                                        blocks, recipe.defect):
             split[ys, xs][breg] = warped[breg]
         del grid
     return split
