@@ -381,6 +381,33 @@ def warp_split_deform(split, known, F, region, origin):
     return out
 
 
+def carry_defect_deform(src, F, region, split, lighting, origin, prev_is_color=False):
+    """Twin of ``transport._kernels.defect_kernel`` (float64; the whole picture as the box):
+    ``split`` (h, w, 12) of the window at ``origin`` plus, in its additive part, the colour
+    (or previous result) read bilinearly at W less the split relit (:func:`relight_split`)
+    with the albedo and the unit normal read at W from the known corners; only at region
+    pixels whose read is known (weight >= 1/2, W inside, normal not zero) and lies more than
+    1e-6 px from a pixel centre. Returns the new split."""
+    m, _ = _window_map(F, np.zeros(F.shape[:2] + (2, 2)), origin)
+    frac = m - np.floor(m)
+    centre = (np.minimum(frac, 1.0 - frac) < 1e-6).all(axis=-1)
+    kn = np.asarray(src["known"], dtype=np.float64)[..., None]
+    wsum = bilinear_deform(kn, m)[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        albedo = bilinear_deform(src["albedo"] * kn, m) / wsum[..., None]
+        n = bilinear_deform(src["normals"] * kn, m) / wsum[..., None]
+        norm = np.linalg.norm(n, axis=-1, keepdims=True)
+        n = n / norm
+    at = (np.asarray(region) != 0) & ~centre & ~_outside(m, kn.shape[:2]) & (wsum >= 0.5)
+    at &= norm[..., 0] > 1e-12
+    colour = bilinear_deform(src["color"] if prev_is_color else src["result"], m)
+    again = relight_split(np.where(at[..., None], albedo, 0.0), np.where(at[..., None], n, 0.0),
+                          split, lighting, at)
+    out = np.array(split, dtype=np.float64)
+    out[..., 9:12] += np.where(at[..., None], colour - again, 0.0)
+    return out
+
+
 # -- shading: Blinn–Phong model (paper section 4) ------------------------------
 
 

@@ -41,6 +41,27 @@ GPU_DRAWN = """() => { const e = window.rgbnwarpEditor, G = e.gpu, g = G && G.g;
   return !(g.plan.mode === 'global' && g.plan.unshadow && !(g.shadow && g.shadow.key === shadow)); }"""
 
 
+GPU_STATE = """() => { const e = window.rgbnwarpEditor, G = e.gpu, g = G && G.g;
+  if (!g) return {gpu: !!G};
+  const p = g.plan, st = p && p.step;
+  return {drawn: e.drawn, busy: G.busy(), inFlight: !!g.inFlight, loading: !!g.loading,
+          prefixLoading: !!g.prefixLoading, fillLoading: !!g.fillLoading, visLoading: !!g.visLoading,
+          shadowLoading: !!g.shadowLoading, plan: !!p,
+          planIsPage: !!p && p.pageText === JSON.stringify(window.__toSketch(e.history.present)),
+          gamma: !!(st && st.gamma), fill: !!(g.fill && p && g.fill.text === p.sketchText),
+          fillFailures: g.fillFailures || 0, mode: p && p.mode, errors: g.errors.slice(-8)}; }"""
+
+
+def wait_gpu_drawn(page, timeout=300_000):
+    """Wait until the GPU has drawn the page's current sketch (GPU_DRAWN); on a timeout, fail
+    with what the page's GPU state says (which of GPU_DRAWN's conditions never held)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    try:
+        page.wait_for_function(GPU_DRAWN, timeout=timeout)
+    except PlaywrightTimeout:
+        pytest.fail(f"the GPU preview never drew the current sketch: {page.evaluate(GPU_STATE)}")
+
 def _disc(cx, cy, rx, ry, n=64, a0=0.0):
     t = np.radians(a0 + np.arange(n) * 360.0 / n)
     return np.stack([cx + rx * np.cos(t), cy + ry * np.sin(t)], axis=1)
@@ -196,7 +217,7 @@ def gpu_picture(page, shape, scale):
     """The GPU's picture of the current sketch, (round(H s), round(W s), 3) uint8, drawn with the
     view's pixel (0, 0) at the picture's corner: display pixel j covers picture pixels
     [j / s, (j + 1) / s) (a ``cv2.resize`` to that size lines up with it)."""
-    page.wait_for_function(GPU_DRAWN, timeout=300_000)
+    wait_gpu_drawn(page)
     h, w = round(shape[0] * scale), round(shape[1] * scale)
     px = page.evaluate("""([s, w, h]) => { const p = window.rgbnwarpEditor.gpu.readPixels({scale: s, tx: 0, ty: 0}, w, h);
         return p ? Array.from(p) : null; }""", [scale, w, h])
@@ -297,7 +318,7 @@ def test_gpu_preview_of_a_glossy_scene_under_a_new_light(browser, gpu_editor):
     ed = gpu_editor(rgbn)
     context, page = open_page(browser, ed)
     load_sketch(page, glossy_sketch(lighting, geometry))
-    page.wait_for_function(GPU_DRAWN, timeout=300_000)
+    wait_gpu_drawn(page)
     set_light(page, [-0.55, 0.25, 0.80])
     band = {}
     mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)  # (Apply under the sketch's new_light)
@@ -330,7 +351,7 @@ def test_gpu_preview_of_a_masked_picture_under_a_new_light(browser, gpu_editor):
     ed = gpu_editor(rgbn)
     context, page = open_page(browser, ed)
     load_sketch(page, sketch_for("demo", shape))
-    page.wait_for_function(GPU_DRAWN, timeout=300_000)
+    wait_gpu_drawn(page)
     set_light(page, [0.2, 0.6, 0.77])
     band = {}
     mean, p99, _ = compare(page, ed.session, shape, 1.0, stats=band)

@@ -18,7 +18,6 @@ from test_editor_browser import (  # noqa: F401 - fixtures are used by name
     browser,
 )
 from test_editor_browser_gpu import (  # noqa: F401 - fixtures are used by name
-    GPU_DRAWN,
     assert_band_agrees,
     compare,
     glossy,
@@ -29,6 +28,7 @@ from test_editor_browser_gpu import (  # noqa: F401 - fixtures are used by name
     open_page,
     set_light,
     sketch_for,
+    wait_gpu_drawn,
 )
 
 pytestmark = BROWSER
@@ -97,7 +97,7 @@ def test_gpu_preview_under_the_scale_depth_model_of_a_glossy_scene_under_a_new_l
     ed = gpu_editor(rgbn, depth="scale")
     context, page = open_page(browser, ed)
     load_sketch(page, glossy_sketch(lighting, geometry))
-    page.wait_for_function(GPU_DRAWN, timeout=300_000)
+    wait_gpu_drawn(page)
     set_light(page, [-0.55, 0.25, 0.80])
     band = {}
     mean, p99, res = compare(page, ed.session, shape, 1.0, stats=band)

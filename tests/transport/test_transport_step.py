@@ -278,3 +278,62 @@ def test_a_band_is_transported_in_the_same_pass_but_not_counted(rng, relit):
     with pytest.raises(InputError, match=r"band must be a boolean \(H, W\) array like the region"):
         T.warp_step_colors(src.color, src.color.copy(), F, J, region, origin=origin,
                            band=band[:-1])
+
+
+# -- the interpolation defect (transport.carry_defect) ---------------------------------------
+
+
+@pytest.mark.parametrize("prev_is_color", [True, False])
+def test_carry_defect_matches_the_numpy_twin(rng, prev_is_color):
+    """defect_kernel against its float64 twin, over reads of every kind: known, unknown,
+    beyond the picture and on pixel centres (F integer on one row)."""
+    src, lighting = relit_scene(rng)
+    F, _, region = step_inputs(rng)
+    F[5] = np.round(F[5])  # reads on pixel centres: nothing added
+    origin = (12, 9)
+    split = np.ascontiguousarray(
+        T.split_window(_split_of(src, lighting), src.known.astype(np.float32), F, region,
+                       origin=origin))
+    got = split.copy()
+    T.carry_defect(src, F, region, got, lighting, prev_is_color=prev_is_color, origin=origin)
+    twin = naive.carry_defect_deform({n: getattr(src, n) for n in T.step._BUFFER_NAMES}, F,
+                                     region, split, lighting, origin, prev_is_color)
+    np.testing.assert_allclose(got, twin, atol=3e-6, rtol=0)
+    moved = np.abs(got - split).max(axis=2) > 0
+    assert moved.sum() > 100 and not moved[~region].any() and not moved[5].any()
+    assert got[..., :9].tobytes() == split[..., :9].tobytes()  # (the additive part only)
+
+
+def test_carry_defect_on_a_box_gives_the_bits_of_the_whole_picture(rng):
+    """A source held over a box of the picture (box_origin, image_shape) gives the same bits."""
+    src, lighting = relit_scene(rng)
+    F, _, region = step_inputs(rng)
+    F[0, :2] = 0.3  # (every read inside the box below)
+    origin = (12, 9)
+    split = np.ascontiguousarray(
+        T.split_window(_split_of(src, lighting), src.known.astype(np.float32), F, region,
+                       origin=origin))
+    whole = split.copy()
+    T.carry_defect(src, F, region, whole, lighting, origin=origin)
+    reads = T.read_box(F, region, origin=origin, image_shape=src.known.shape)
+    x0, y0, x1, y1 = reads
+    box = T.RelitBuffers(*(np.ascontiguousarray(getattr(src, n)[y0:y1, x0:x1])
+                           for n in T.step._BUFFER_NAMES))
+    part = split.copy()
+    T.carry_defect(box, F, region, part, lighting, origin=origin, box_origin=(x0, y0),
+                   image_shape=src.known.shape)
+    assert part.tobytes() == whole.tobytes()
+    small = T.RelitBuffers(*(np.ascontiguousarray(getattr(src, n)[y0 + 1:y1, x0:x1])
+                             for n in T.step._BUFFER_NAMES))
+    with pytest.raises(InputError, match=r"W\(x\) reads outside the buffers' box"):
+        T.carry_defect(small, F, region, split.copy(), lighting, origin=origin,
+                       box_origin=(x0, y0 + 1), image_shape=src.known.shape)
+
+
+def test_carry_defect_refuses_a_split_it_cannot_write(rng):
+    src, lighting = relit_scene(rng)
+    F, _, region = step_inputs(rng)
+    with pytest.raises(InputError, match=r"must cover the region's window \(22, 30\)"):
+        T.carry_defect(src, F, region, np.zeros((22, 29, 12), np.float32), lighting)
+    with pytest.raises(InputError, match=r"split must be a writable C-contiguous float32 array"):
+        T.carry_defect(src, F, region, np.zeros((22, 30, 12)), lighting)

@@ -18,6 +18,8 @@ _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache sett
 import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 
+from ..light._kernels import _shade_terms, _split_value  # noqa: E402  (the defect's relight)
+
 
 # -- deform: colour and normal transport (paper section 6) ---------------------
 # The normal <-> height-gradient conversion lives here, once, as two scalar
@@ -496,6 +498,73 @@ def paste_split_kernel(w_split, region, x0, y0, split):
             if region[r, c] != 0:
                 for k in range(split.shape[2]):
                     split[y0 + r, x0 + c, k] = w_split[r, c, k]
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def defect_kernel(prev, albedo, normals, known, F, x0, y0, region, params, h, w, bx, by, split,
+                  bad):
+    """split[r, c, 9:12] += prev(W) - relight(albedo(W), n(W), split[r, c]) for window pixels
+    with region != 0: the interpolation defect (transport.carry_defect). W = (x0 + c, y0 + r)
+    + F[r, c]; prev is read bilinearly, albedo and normals from the known corners renormalised
+    (those carrying at least half the weight, W inside the half-pixel border, the normal not
+    zero: else nothing is added), the normal then made unit; relight = max(0, r_a A + r_d D +
+    r_s S + e) under params with the split's own ratios and e. Reads within 1e-6 px of a pixel
+    centre add nothing. prev, albedo, normals and known cover the box at (bx, by) of an
+    (h, w) picture; a row that reads outside the box gets bad[r] = 1."""
+    sh, sw = known.shape[0], known.shape[1]
+    for r in nb.prange(region.shape[0]):
+        bad[r] = 0
+        for c in range(region.shape[1]):
+            if region[r, c] == 0:
+                continue
+            mx = x0 + c + F[r, c, 0]
+            my = y0 + r + F[r, c, 1]
+            fx = mx - np.floor(mx)
+            fy = my - np.floor(my)
+            if min(fx, 1.0 - fx) < 1e-6 and min(fy, 1.0 - fy) < 1e-6:
+                continue  # (one pixel's own values: its split renders them again)
+            xa, xb, ya, yb, wx, wy, out_ = _bilinear_corners(mx, my, h, w)
+            xa -= bx
+            xb -= bx
+            ya -= by
+            yb -= by
+            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+                bad[r] = 1
+                continue
+            w00 = (1.0 - wx) * (1.0 - wy)
+            w01 = wx * (1.0 - wy)
+            w10 = (1.0 - wx) * wy
+            w11 = wx * wy
+            k00 = w00 if known[ya, xa] else 0.0
+            k01 = w01 if known[ya, xb] else 0.0
+            k10 = w10 if known[yb, xa] else 0.0
+            k11 = w11 if known[yb, xb] else 0.0
+            ks = k00 + k01 + k10 + k11
+            if out_ or ks < 0.5:
+                continue
+            n = np.empty(3, np.float32)
+            for k in range(3):
+                n[k] = np.float32((k00 * normals[ya, xa, k] + k01 * normals[ya, xb, k]
+                                   + k10 * normals[yb, xa, k] + k11 * normals[yb, xb, k]) / ks)
+            norm = np.sqrt(np.float64(n[0]) * n[0] + np.float64(n[1]) * n[1]
+                           + np.float64(n[2]) * n[2])
+            if norm <= 1e-12:
+                continue
+            dn, lobe = _shade_terms(np.float64(np.float32(n[0] / norm)),
+                                    np.float64(np.float32(n[1] / norm)),
+                                    np.float64(np.float32(n[2] / norm)), params)
+            for k in range(3):
+                rho = np.float64(np.float32((k00 * albedo[ya, xa, k] + k01 * albedo[ya, xb, k]
+                                             + k10 * albedo[yb, xa, k]
+                                             + k11 * albedo[yb, xb, k]) / ks))
+                v = _split_value(split, r, c, k, rho * params[k], rho * dn * params[14 + k],
+                                 params[10 + k] * lobe)
+                again = np.float32(v + np.float64(split[r, c, 9 + k]))
+                if again < 0.0:
+                    again = np.float32(0.0)
+                colour = np.float32(w00 * prev[ya, xa, k] + w01 * prev[ya, xb, k]
+                                    + w10 * prev[yb, xa, k] + w11 * prev[yb, xb, k])
+                split[r, c, 9 + k] = split[r, c, 9 + k] + (colour - again)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 from .._shared import parallel as _parallel
 from ..errors import InputError
-from ..light import NEUTRAL_SPLIT, relight_split, relit_start
+from ..light import NEUTRAL_SPLIT, relit_start
 from . import _kernels as K
-from .deform import identity_map, warp_colors, warp_masked
+from .deform import identity_map, warp_masked
 from .depth import kernel_args
 # (imports of the other parts of the former module)
 from ._window import _box, _refuse_bad
@@ -375,8 +375,8 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
-def carry_defect(src, displacement, region, split, light, *, known=None, prev_is_color=False,
-                 origin=(0, 0), box_origin=(0, 0), image_shape=None):
+def carry_defect(src, displacement, region, split, light, *, prev_is_color=False, origin=(0, 0),
+                 box_origin=(0, 0), image_shape=None):
     """Carry a relit step's interpolation defect into its transported residue split, in place.
 
     Where the buffers vary within a pixel (an outline, a crease), the colour read bilinearly
@@ -396,13 +396,12 @@ def carry_defect(src, displacement, region, split, light, *, known=None, prev_is
         F over the window at ``origin``.
     region : (h, w) bool or uint8 array
         The window's pixels to carry the defect at (nonzero: Λ, or the band beyond L).
-    split : (h, w, 12) float32 array
+    split : (h, w, 12) float32 C-contiguous array
         The split transported over the window (:func:`split_window`, or the one
-        :func:`warp_relit_step` makes), written where ``region`` and the read is known.
+        :func:`warp_relit_step` makes), written where ``region`` and the read is known (the
+        known corners carry at least half the weight, as the transport's).
     light : rgbnwarp.light.Lighting
         The light the split was made under (no visibility or gain taken out).
-    known : (bh, bw) float32 array, optional
-        ``src.known`` as float32, when the caller holds it (saves a conversion per call).
     prev_is_color : bool
         The colour read is ``src.color`` (the step before was colour only), else ``src.result``.
     origin, box_origin, image_shape : (x, y), (x, y) and (H, W)
@@ -415,31 +414,21 @@ def carry_defect(src, displacement, region, split, light, *, known=None, prev_is
 
     Conventions: pixel (x, y) = (column, row), y down; normals OpenGL frame.
     """
-    bx, by, H, W = _box(box_origin, image_shape, _check_buffers(src, "src"))[:4]
-    F = np.asarray(displacement, dtype=np.float64)
-    reg = np.asarray(region) != 0
-    ho, wo = reg.shape
-    if F.shape != (ho, wo, 2) or np.shape(split) != (ho, wo, len(NEUTRAL_SPLIT)):
+    shape = _check_buffers(src, "src")
+    bx, by, H, W = _box(box_origin, image_shape, shape)[:4]
+    F = np.ascontiguousarray(displacement, dtype=np.float64)
+    reg = np.ascontiguousarray(np.asarray(region) != 0).view(np.uint8)
+    if F.shape != reg.shape + (2,) or np.shape(split) != reg.shape + (len(NEUTRAL_SPLIT),):
         raise InputError(f"displacement {F.shape} and split {np.shape(split)} must cover the "
                          f"region's window {reg.shape}")
-    x0, y0 = int(origin[0]), int(origin[1])
-    yy, xx = np.mgrid[0:ho, 0:wo]
-    wmap = np.stack([x0 + xx + F[..., 0], y0 + yy + F[..., 1]], axis=-1)
-    frac = wmap - np.floor(wmap)
-    at = reg & ~(np.minimum(frac, 1.0 - frac) < 1e-6).all(axis=-1)
-    if not at.any():
-        return
-    kn = src.known if known is None else known
-    box_kw = {"box_origin": (bx, by), "image_shape": (H, W)}
-    albedo, ok = warp_masked(src.albedo, kn, wmap, region=at, **box_kw)
-    n0, _ = warp_masked(src.normals, kn, wmap, region=at, **box_kw)
-    norm = np.linalg.norm(n0, axis=-1, keepdims=True)
-    at &= ok & (norm[..., 0] > 1e-12)  # (the transport's known pixels)
-    n0 = np.where(norm > 1e-12, n0 / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
-    wmap -= (bx, by)  # (the colour read in the box's own pixels: the box holds every corner)
-    colour, _ = warp_colors(src.color if prev_is_color else src.result, wmap, region=at)
-    again = relight_split(albedo, n0, np.ascontiguousarray(split), light, known=at)
-    split[at, 9:12] += colour[at] - again[at]
+    if not (isinstance(split, np.ndarray) and split.dtype == np.float32 and split.flags.c_contiguous
+            and split.flags.writeable):
+        raise InputError("split must be a writable C-contiguous float32 array (it is written in place)")
+    bad = np.empty(reg.shape[0], np.uint8)
+    _parallel.run(K.defect_kernel, src.color if prev_is_color else src.result, src.albedo,
+                  src.normals, src.known, F, int(origin[0]), int(origin[1]), reg, light.params(),
+                  H, W, bx, by, split, bad)
+    _refuse_bad(bad)
 
 
 def warp_split_step(split, known, displacement, region, *, origin=(0, 0)):

@@ -340,9 +340,8 @@ def _carry_defect(state, defect, F, reg, origin, warped):
     (:func:`rgbnwarp.transport.carry_defect`: per pixel the bits of the untiled step's)."""
     if defect is None:
         return
-    carry_defect(state.src, F, reg, warped, defect[0], known=state.src_known_f(),
-                 prev_is_color=defect[1], origin=origin, box_origin=state.origin,
-                 image_shape=state.shape)
+    carry_defect(state.src, F, reg, warped, defect[0], prev_is_color=defect[1], origin=origin,
+                 box_origin=state.origin, image_shape=state.shape)
 
 
 def _first_split_blocks(state, F, reg, t_origin, blocks, defect=None):

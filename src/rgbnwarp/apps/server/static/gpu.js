@@ -352,7 +352,16 @@ vec3 layerAt(vec2 x, out bool known) {
   float az = n.z;
 #endif
   float len = sqrt(ax * ax + ay * ay + az * az);
-  vec3 lit = relight(s.albedo, vec3(ax, ay, az) / max(len, 1e-30), s.s0, s.s1, s.s2, x);
+  vec3 nw = vec3(ax, ay, az) / max(len, 1e-30);
+#if MODE == 1
+  // the interpolation defect (transport.carry_defect): what relighting the read's one normal
+  // misses of the colour it mixes, carried in the additive part (not under a new light)
+  vec3 d = s.result - relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x);
+  vec3 lit = relight(s.albedo, nw, s.s0 + vec4(0.0, 0.0, 0.0, d.r), s.s1 + vec4(0.0, 0.0, 0.0, d.g),
+                     s.s2 + vec4(0.0, 0.0, 0.0, d.b), x);
+#else
+  vec3 lit = relight(s.albedo, nw, s.s0, s.s1, s.s2, x);
+#endif
   known = s.known && len > 1e-12;
   return known ? lit : s.result;
 #endif
