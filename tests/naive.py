@@ -223,7 +223,7 @@ def stretch_sample(lattice, ix, wx, dx, iy, wy, dy, hl):
     return np.stack([np.exp(-v), gx / hl, gy / hl], -1)
 
 
-def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None):
+def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None, share=None):
     """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
     with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the
     pipeline's low-passed ``transport.Stretch``, or :func:`exact_stretch`), grad s = s t,
@@ -231,10 +231,14 @@ def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None):
     (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
     DW, ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's gradient, default 0)
     read at W, ``base`` (3,); ``beyond`` (...,) bool: where W reads the surface beyond the
-    cut (:func:`relief_at`), s = 1. Float64."""
+    cut (:func:`relief_at`), s = 1; ``share`` (...,) in [0, 1]: the part's share of a read
+    that straddles the cut (:func:`relief_at` with ``share=True``), s = 1 + share (s - 1).
+    Float64."""
     s = 1.0 / stretch[..., 0]
     if beyond is not None:
         s = np.where(beyond, 1.0, s)
+    if share is not None:
+        s = 1.0 + share * (s - 1.0)
     grad_s = s[..., None] * stretch[..., 1:3]
     g = np.stack([-n[..., 0] / n[..., 2], n[..., 1] / n[..., 2]], -1)
     p = np.asarray(base[1:3], np.float64)
@@ -245,21 +249,31 @@ def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None):
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def relief_at(relief, known, origin, m, shape, beyond=False):
+def relief_at(relief, known, origin, m, shape, beyond=False, share=False):
     """The relief box (``SourceHeight``; ``relief`` (bh, bw) or (bh, bw, C)) read at W = m
     (..., 2) from its known corners (``known == 1``; bilinear, renormalised; 0 with less than
     half the weight or outside the picture or box). ``beyond``: instead, the (...,) bool of
     where such a read has at least half its weight on ``known == 2`` (the surface beyond an
-    open L's cut)."""
+    open L's cut). A read with weight on both codes whose sum is at least half (it straddles
+    the cut) takes the relief as 0 at the ``known == 2`` corners, renormalised over both;
+    ``share``: instead, the part's share of such a read (its ``known == 1`` weight over
+    both, 0 on the surface beyond the cut alone; 1 for a read without ``known == 2`` weight)."""
     known = np.asarray(known)
+    if share:
+        w1 = _weight_at((known == 1).astype(np.float64), origin, m, shape)
+        w2 = _weight_at((known == 2).astype(np.float64), origin, m, shape)
+        straddle = (w2 > 0) & (w1 + w2 >= 0.5)  # (a read beyond the cut alone: share 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(straddle, w1 / (w1 + w2), 1.0)
     if beyond:
         inside = relief_at(np.ones(np.shape(known)), known, origin, m, shape) > 0
         far = relief_at(np.ones(np.shape(known)), (known == 2).astype(np.uint8), origin, m, shape) > 0
         return far & ~inside
+    known_codes = known
     known = (known == 1).astype(np.float64)
     relief = np.asarray(relief, np.float64)
     if relief.ndim == 3:
-        return np.stack([relief_at(relief[..., k], known, origin, m, shape)
+        return np.stack([relief_at(relief[..., k], known_codes, origin, m, shape)
                          for k in range(relief.shape[2])], -1)
     h, w = shape
     rel = np.zeros(m.shape[:-1])
@@ -280,9 +294,30 @@ def relief_at(relief, known, origin, m, shape, beyond=False):
     ya = np.minimum(np.floor(y).astype(int), max(h - 2, 0))
     corners_in = (xa >= x0) & (ya >= y0) & (np.minimum(xa + 1, w - 1) < x0 + bw) & (np.minimum(ya + 1, h - 1) < y0 + bh)
     ok = (wk >= 0.5) & corners_in & ~_outside(m, (h, w))
+    w2 = _weight_at((np.asarray(known_codes) == 2).astype(np.float64), origin, m, shape)
+    straddle = (w2 > 0) & (wk + w2 >= 0.5) & corners_in & ~_outside(m, (h, w))
     with np.errstate(invalid="ignore", divide="ignore"):
-        rel = np.where(ok, num / wk, 0.0)
+        rel = np.where(straddle, num / (wk + w2), np.where(ok, num / wk, 0.0))
     return rel
+
+
+def _weight_at(mask, origin, m, shape):
+    """The bilinear weight at W = m (..., 2) of the box ``mask``'s pixels (the box at
+    ``origin`` of an (h, w) picture; corners clamped as every read; 0 where a corner lies
+    outside the box or W outside the picture)."""
+    h, w = shape
+    x0, y0 = origin
+    bh, bw = mask.shape
+    full = np.zeros((h, w))
+    full[y0:y0 + bh, x0:x0 + bw] = mask
+    wt = bilinear_deform(full[..., None], m)[..., 0]
+    x = np.clip(m[..., 0], 0, w - 1)
+    y = np.clip(m[..., 1], 0, h - 1)
+    xa = np.minimum(np.floor(x).astype(int), max(w - 2, 0))
+    ya = np.minimum(np.floor(y).astype(int), max(h - 2, 0))
+    inside = ((xa >= x0) & (ya >= y0) & (np.minimum(xa + 1, w - 1) < x0 + bw)
+              & (np.minimum(ya + 1, h - 1) < y0 + bh) & ~_outside(m, (h, w)))
+    return np.where(inside, wt, 0.0)
 
 
 def _window_map(F, J, origin):

@@ -880,12 +880,75 @@ def test_beyond_an_open_ls_cut_the_slopes_are_carried():
     rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
     far = naive.relief_at(None, height.known, (0, 0), m, (h, w), beyond=True)
     assert far[outside].all() and not far[region & (m[..., 0] < 34)].any()
-    twin = naive.scale_normals(nw, dw, st, rel, base, beyond=far)
+    share = naive.relief_at(None, height.known, (0, 0), m, (h, w), share=True)
+    assert (share[outside] == 0).all() and (share[region & (m[..., 0] < 34)] == 1).all()
+    twin = naive.scale_normals(nw, dw, st, rel, base, share=share)
     assert np.abs(got[region] - twin[region]).max() < 2e-6
     # without the cut (a closed L's box: 0 beyond) the slopes there are scaled, as before
     closed_h = T.SourceHeight(height.relief, height.bend, (part == 1).astype(np.uint8), (0, 0), base, 0)
     scaled = T.warp_normals(n2, m, dw, region=region, stretch=st, height=closed_h)
     assert np.degrees(np.arccos(np.clip((scaled[outside] * want[outside]).sum(-1), -1, 1))).mean() > 3.0
+
+
+def _sweep_across_a_cut(dw):
+    """Reads that cross an open L's cut slowly (W's x from 36 to 42 in steps of 1/60 px along
+    each row, the cut between source columns 39 and 40), a crease's dip (relief −2 px) left on
+    the part's side of the cut, s = 2.7 there: the situation beside the cat's leg
+    (benchmarks/README.md, 2026-12-25). Returns the scale model's normals (rows, 360, 3), the
+    paper's rule's (keep) and the part's share of each read."""
+    h, w = 24, 80
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    gx = 0.8 * np.cos(xx / 5.0)  # a smooth surface, steep enough for the rules to differ
+    gy = -0.9 + 0.1 * np.sin(yy / 4.0)
+    n = np.stack([-gx, gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    part = np.where(xx < 40, 1, 2).astype(np.uint8)
+    relief = np.where(part == 1, -2.0, 0.0)
+    height = T.SourceHeight(relief, np.zeros((h, w, 2)), part, (0, 0), np.zeros(3), 0)
+    rows, cols = 8, 360
+    m = np.empty((rows, cols, 2))
+    m[..., 0] = 36.0 + np.arange(cols)[None, :] / 60.0
+    m[..., 1] = 6.0 + 1.37 * np.arange(rows)[:, None]
+    jac = np.broadcast_to(np.asarray(dw, np.float64), (rows, cols, 2, 2)).copy()
+    st = np.empty((rows, cols, 3))
+    st[..., 0] = 1.0 / 2.7
+    st[..., 1], st[..., 2] = 0.04, 0.02
+    region = np.ones((rows, cols), bool)
+    got = T.warp_normals(n, m, jac, region=region, stretch=st, height=height)
+    keep = T.warp_normals(n, m, jac, region=region)
+    share = naive.relief_at(None, part, (0, 0), m, (h, w), share=True)
+    return got, keep, share, (n, m, jac, st, height)
+
+
+def test_the_scale_rule_goes_continuously_to_the_carried_one_across_an_open_ls_cut():
+    """A read that straddles an open L's cut (part of its bilinear weight on Ω, part on the
+    surface beyond, which is carried: s = 1, no relief) takes s = 1 + a (s − 1) and the
+    relief 0 at the corners beyond, a the part's share of the read: the normal moves
+    continuously from the scale rule to the carried one as W crosses the cut. Before
+    (2026-12-25) the read switched rule where the share passed 1/2, and along L, where the
+    share flips around 1/2 from pixel to pixel, the cat's belly drew one-pixel bright and dark
+    streaks (a 25° jump here)."""
+    dw = [[0.62, -0.39], [-0.19, 0.32]]  # DW at the cat's worst pixel (det 0.12, a shear)
+    got, keep, share, (n, m, jac, st, height) = _sweep_across_a_cut(dw)
+    h, w = n.shape[:2]
+    # the twin: the same rule, plainly
+    nw = naive.bilinear_deform(n, m)
+    nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
+    rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
+    twin = naive.scale_normals(nw, jac, st, rel, np.zeros(3), share=share)
+    assert np.abs(got - twin).max() < 2e-6
+    # each end is its own rule: all on the part the scale rule, all beyond the cut keep's
+    x = m[0, :, 0]
+    assert (share[:, x <= 39.0] == 1).all() and (share[:, x >= 40.0] == 0).all()
+    np.testing.assert_allclose(got[:, x >= 40.0], keep[:, x >= 40.0], atol=2e-6)
+    ends = np.degrees(np.arccos(np.clip((got[:, x <= 39.0] * keep[:, x <= 39.0]).sum(-1), -1, 1)))
+    assert ends.mean() > 10.0  # (the two rules differ a lot here: the crossing matters)
+    # continuity: W moves 1/60 px between neighbours; the source normals turn < 0.2° per
+    # step, the crossing (s from 2.7 to 1 over one px) a few tenths more
+    step = np.degrees(np.arccos(np.clip((got[:, 1:] * got[:, :-1]).sum(-1), -1, 1)))
+    src = np.degrees(np.arccos(np.clip((nw[:, 1:] * nw[:, :-1]).sum(-1), -1, 1)))
+    assert src.max() < 0.2
+    assert step.max() < 1.5, step.max()
 
 
 @pytest.mark.data

@@ -74,7 +74,13 @@ def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px,
     (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). has == 0
     (height_at: W reads the surface beyond an open L's cut, not the part): s = 1, its slopes
     carried. Zeros when undefined."""
-    q = st[r, c, 0] if has > 0.0 else 1.0
+    q = st[r, c, 0]
+    if has <= 0.0:
+        q = 1.0
+    elif has < 1.0:
+        # a read straddling an open L's cut: s interpolated between the part's (s) and the
+        # carried surface's (1) by the part's share of the read, s_eff = 1 + has (s - 1)
+        q = q / (q + has * (1.0 - q))
     tx = st[r, c, 1]
     ty = st[r, c, 2]
     u0 = -nx - nz * (px + (1.0 - q) * mx)
@@ -110,14 +116,20 @@ def height_at(z, zg, zk, zx0, zy0, x, y, h, w):
     w10 = (1.0 - fx) * fy * (zk[yb, xa] == 1)
     w11 = fx * fy * (zk[yb, xb] == 1)
     s = w00 + w01 + w10 + w11
-    if s < 0.5:
-        wb = ((1.0 - fx) * (1.0 - fy) * (zk[ya, xa] == 2) + fx * (1.0 - fy) * (zk[ya, xb] == 2)
-              + (1.0 - fx) * fy * (zk[yb, xa] == 2) + fx * fy * (zk[yb, xb] == 2))
+    wb = ((1.0 - fx) * (1.0 - fy) * (zk[ya, xa] == 2) + fx * (1.0 - fy) * (zk[ya, xb] == 2)
+          + (1.0 - fx) * fy * (zk[yb, xa] == 2) + fx * fy * (zk[yb, xb] == 2))
+    share = 1.0
+    if wb > 0.0 and s + wb >= 0.5:
+        # straddling the cut: the surface beyond it has no relief (0 at its corners) and
+        # s = 1, so the read's relief and stretch share go continuously to the carried rule
+        share = s / (s + wb)
+        s = s + wb
+    elif s < 0.5:
         return 0.0, 0.0, 0.0, (0.0 if wb >= 0.5 else 1.0)
     inv = 1.0 / s
     return ((w00 * z[ya, xa] + w01 * z[ya, xb] + w10 * z[yb, xa] + w11 * z[yb, xb]) * inv,
             (w00 * zg[ya, xa, 0] + w01 * zg[ya, xb, 0] + w10 * zg[yb, xa, 0] + w11 * zg[yb, xb, 0]) * inv,
-            (w00 * zg[ya, xa, 1] + w01 * zg[ya, xb, 1] + w10 * zg[yb, xa, 1] + w11 * zg[yb, xb, 1]) * inv, 1.0)
+            (w00 * zg[ya, xa, 1] + w01 * zg[ya, xb, 1] + w10 * zg[yb, xa, 1] + w11 * zg[yb, xb, 1]) * inv, share)
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
