@@ -223,22 +223,20 @@ def stretch_sample(lattice, ix, wx, dx, iy, wy, dy, hl):
     return np.stack([np.exp(-v), gx / hl, gy / hl], -1)
 
 
-def scale_normals(n, jac, stretch, relief, base, bend=None, beyond=None, share=None):
+def scale_normals(n, jac, stretch, relief, base, bend=None, share=None):
     """The scale depth model's normals (``transport._kernels.warp_normal_scale``), plainly:
     with the stretch (q, t) = (1/s, grad log s) per pixel (``stretch`` (..., 3): the
     pipeline's low-passed ``transport.Stretch``, or :func:`exact_stretch`), grad s = s t,
     G = p + (s (g - p) - (s - 1) bend) DW + relief grad s with g = (-nx, ny)/nz, then
     (-G_x, G_y, 1) normalised. ``n`` (..., 3) unit normals at W (nz > 0), ``jac`` (..., 2, 2)
     DW, ``relief`` (...,) and ``bend`` (..., 2) (the base membrane's gradient, default 0)
-    read at W, ``base`` (3,); ``beyond`` (...,) bool: where W reads the surface beyond the
-    cut (:func:`relief_at`), s = 1; ``share`` (...,) in [0, 1]: the part's share of a read
-    that straddles the cut (:func:`relief_at` with ``share=True``), s = 1 + share (s - 1).
-    Float64."""
+    read at W, ``base`` (3,); ``share`` (...,) in [0, 1]: the part's share of the read
+    (:func:`relief_at` with ``share=True``; 0 on the surface beyond an open L's cut, between
+    where the read straddles it): s = 1 + share (s - 1), DW = I + share (DW - I). Float64."""
     s = 1.0 / stretch[..., 0]
-    if beyond is not None:
-        s = np.where(beyond, 1.0, s)
     if share is not None:
         s = 1.0 + share * (s - 1.0)
+        jac = np.eye(2) + share[..., None, None] * (jac - np.eye(2))
     grad_s = s[..., None] * stretch[..., 1:3]
     g = np.stack([-n[..., 0] / n[..., 2], n[..., 1] / n[..., 2]], -1)
     p = np.asarray(base[1:3], np.float64)
@@ -377,8 +375,8 @@ def warp_relit_step_deform(src, F, J, region, origin, lighting, prev_is_color, s
         else:
             rel = relief_at(height.relief, height.known, height.origin, m, kn.shape[:2])
             bend = relief_at(height.bend, height.known, height.origin, m, kn.shape[:2])
-            far = relief_at(None, height.known, height.origin, m, kn.shape[:2], beyond=True)
-            a = scale_normals(n, jac, stretch, rel, height.base, bend, far)
+            share = relief_at(None, height.known, height.origin, m, kn.shape[:2], share=True)
+            a = scale_normals(n, jac, stretch, rel, height.base, bend, share=share)
     known_w = ok & np.isfinite(a).all(axis=-1)
     normals_w = np.where(known_w[..., None], a, 0.0)
     if lighting is None:

@@ -846,10 +846,12 @@ def test_the_relief_is_zero_where_a_moving_arc_cuts_through_the_surface():
     assert not closed.bend.any()  # closed: no membrane
 
 
-def test_beyond_an_open_ls_cut_the_slopes_are_carried():
+def test_beyond_an_open_ls_cut_the_normals_are_carried_as_read():
     """Where W reads the surface beyond an open L's cut (known pixels outside Ω: the band
-    beyond L), that surface is not the part: s = 1, G = p + (g - p) DW. A closed L has no cut
-    (its band keeps the part's scaled slopes, continuous across its edge)."""
+    beyond L), that surface is not the part and the edit does not deform it: s = 1, no
+    relief and DW = I, its normals as read at W (as the colour warp shows it; until
+    2026-12-25 G = p + (g - p) DW, through the extrapolated field's stretch). A closed L has no
+    cut (its band keeps the part's scaled slopes, continuous across its edge)."""
     n, known, roi, arc, _ = _hill_across_the_roi()
     open_ = T.source_height(n, known, roi, fixed=arc)
     closed = T.source_height(n, known, roi)
@@ -871,12 +873,14 @@ def test_beyond_an_open_ls_cut_the_slopes_are_carried():
     nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
     outside = region & (m[..., 0] > 37)  # every corner of the read beyond the part
     assert outside.sum() > 200
-    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
-    p = base[1:3]
-    G = p + np.einsum("...i,...ij->...j", g - p, dw)
-    want = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
-    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    want = nw
     assert np.abs(got[outside] - want[outside]).max() < 2e-6
+    # (the extrapolated DW is no identity here: carrying the slopes through it would differ)
+    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
+    G = base[1:3] + np.einsum("...i,...ij->...j", g - base[1:3], dw)
+    carried = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
+    carried /= np.linalg.norm(carried, axis=-1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip((carried[outside] * want[outside]).sum(-1), -1, 1))).mean() > 1.0
     rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
     far = naive.relief_at(None, height.known, (0, 0), m, (h, w), beyond=True)
     assert far[outside].all() and not far[region & (m[..., 0] < 34)].any()
@@ -922,9 +926,10 @@ def _sweep_across_a_cut(dw):
 
 def test_the_scale_rule_goes_continuously_to_the_carried_one_across_an_open_ls_cut():
     """A read that straddles an open L's cut (part of its bilinear weight on Ω, part on the
-    surface beyond, which is carried: s = 1, no relief) takes s = 1 + a (s − 1) and the
-    relief 0 at the corners beyond, a the part's share of the read: the normal moves
-    continuously from the scale rule to the carried one as W crosses the cut. Before
+    surface beyond, whose normals are taken as read: s = 1, no relief, DW = I) takes
+    s = 1 + a (s − 1), DW = I + a (DW − I) and the relief 0 at the corners beyond, a the
+    part's share of the read: the normal moves continuously from the scale rule to the read
+    one as W crosses the cut. Before
     (2026-12-25) the read switched rule where the share passed 1/2, and along L, where the
     share flips around 1/2 from pixel to pixel, the cat's belly drew one-pixel bright and dark
     streaks (a 25° jump here)."""
@@ -937,12 +942,15 @@ def test_the_scale_rule_goes_continuously_to_the_carried_one_across_an_open_ls_c
     rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
     twin = naive.scale_normals(nw, jac, st, rel, np.zeros(3), share=share)
     assert np.abs(got - twin).max() < 2e-6
-    # each end is its own rule: all on the part the scale rule, all beyond the cut keep's
+    # each end is its own rule: all on the part the scale rule, all beyond the cut the
+    # normals as read
     x = m[0, :, 0]
     assert (share[:, x <= 39.0] == 1).all() and (share[:, x >= 40.0] == 0).all()
-    np.testing.assert_allclose(got[:, x >= 40.0], keep[:, x >= 40.0], atol=2e-6)
-    ends = np.degrees(np.arccos(np.clip((got[:, x <= 39.0] * keep[:, x <= 39.0]).sum(-1), -1, 1)))
+    np.testing.assert_allclose(got[:, x >= 40.0], nw[:, x >= 40.0], atol=2e-6)
+    ends = np.degrees(np.arccos(np.clip((got[:, x <= 39.0] * nw[:, x <= 39.0]).sum(-1), -1, 1)))
     assert ends.mean() > 10.0  # (the two rules differ a lot here: the crossing matters)
+    # keep's rule, which carried the slopes beyond the cut until 2026-12-25, differs too
+    assert np.degrees(np.arccos(np.clip((keep[:, x >= 40.0] * nw[:, x >= 40.0]).sum(-1), -1, 1))).mean() > 10.0
     # continuity: W moves 1/60 px between neighbours; the source normals turn < 0.2° per
     # step, the crossing (s from 2.7 to 1 over one px) a few tenths more
     step = np.degrees(np.arccos(np.clip((got[:, 1:] * got[:, :-1]).sum(-1), -1, 1)))

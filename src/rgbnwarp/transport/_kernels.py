@@ -71,16 +71,24 @@ def warp_normal_scale(nx, ny, nz, j00, j01, j10, j11, st, r, c, rel, mx, my, px,
     stretch's (depth.Stretch): st[r, c] = (q, t_x, t_y), q = 1/s, t = grad log s. In the
     homogeneous form of warp_normal (the normal times n_z / s; no division by n_z), with
     u = (-nx, ny) - nz (p + (1 - q) grad m):
-    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). has == 0
-    (height_at: W reads the surface beyond an open L's cut, not the part): s = 1, its slopes
-    carried. Zeros when undefined."""
+    (-nz q px - u . DW_x - nz rel t_x, nz q py + u . DW_y + nz rel t_y, nz q). has is the
+    part's share of the read (height_at): 0 where W reads the surface beyond an open L's cut,
+    not the part (s = 1 and DW = I: the normal as read); between 0 and 1 where the read
+    straddles the cut, s_eff = 1 + has (s - 1), DW_eff = I + has (DW - I). Zeros when
+    undefined."""
     q = st[r, c, 0]
-    if has <= 0.0:
-        q = 1.0
-    elif has < 1.0:
-        # a read straddling an open L's cut: s interpolated between the part's (s) and the
-        # carried surface's (1) by the part's share of the read, s_eff = 1 + has (s - 1)
+    if has < 1.0:
+        # W reads the surface beyond an open L's cut (has = 0: the band beyond L), which the
+        # edit does not deform: its normals as read, as the colour warp shows it (s = 1, no
+        # relief, DW = I: the field is extrapolated there, its stretch not the sketch's). A
+        # read straddling the cut goes between the rules by the part's share of it:
+        # s_eff = 1 + has (s - 1), DW_eff = I + has (DW - I) (one rule or the other by
+        # has >= 1/2 drew one-pixel streaks along L, where has flips around 1/2)
         q = q / (q + has * (1.0 - q))
+        j00 = 1.0 + has * (j00 - 1.0)
+        j01 = has * j01
+        j10 = has * j10
+        j11 = 1.0 + has * (j11 - 1.0)
     tx = st[r, c, 1]
     ty = st[r, c, 2]
     u0 = -nx - nz * (px + (1.0 - q) * mx)
@@ -101,8 +109,11 @@ def height_at(z, zg, zk, zx0, zy0, x, y, h, w):
     base membrane's gradient at picture pixels (zx0 + col, zy0 + row), ``zk`` (hz, wz) uint8
     codes, 1 where they are known, 2 on the surface beyond an open L's cut; corners clamped in
     the (h, w) picture as every sample is. Zeros where W is outside the picture or the box, or
-    the known corners carry less than half the weight (no relief: no slope term); has = 0 when
-    the corners beyond the cut carry at least half of it (s = 1 there), else 1."""
+    the known corners carry less than half the weight (no relief: no slope term). has: the
+    part's share of the read: where corners beyond the cut carry weight and both codes at
+    least half, the read straddles the cut: the relief and the membrane's gradient are 0 at
+    the corners beyond it (renormalised over both codes) and has = (code 1 weight) / (both),
+    0 when it lies beyond the cut alone; else 1."""
     xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(x, y, h, w)
     xa -= zx0
     xb -= zx0
