@@ -49,11 +49,12 @@ Choices (docs/depth.md gives the measurements):
   :data:`HEIGHT_MARGIN` pixels (what W reads: Λ maps onto Ω), read at W from Ω's known pixels
   only; the same box for a tiled and an untiled step, so both give the same bits. A read
   outside it, or with less than half its bilinear weight on those pixels, has no relief; with
-  a fixed arc, a read on the known surface beyond the cut (the band beyond L) also takes s = 1:
-  that surface is not the part, so its slopes are carried, not scaled. A read straddling the
-  cut goes between the two continuously: relief 0 at its corners beyond the cut and
-  s_eff = 1 + a (s − 1), a the part's share of its weight (a switch at a = ½ drew one-pixel
-  streaks along L, where a flips around ½ from pixel to pixel).
+  a fixed arc, a read on the known surface beyond the cut (the band beyond L) takes its
+  normal as read (s = 1, no relief, DW = I): that surface is not the part, the edit does not
+  deform it, and the field reaches it extrapolated. A read straddling the cut goes between
+  the two continuously: relief 0 at its corners beyond the cut, s_eff = 1 + a (s − 1) and
+  DW_eff = I + a (DW − I), a the part's share of its weight (a switch at a = ½ drew
+  one-pixel streaks along L, where a flips around ½ from pixel to pixel).
 - **Folds**: det(DW) is taken at least :data:`MIN_DET` (s at most 10) before the low-pass, so
   a fold gives finite normals (it is reported and warned about as in ``keep``).
 
