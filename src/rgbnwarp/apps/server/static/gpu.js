@@ -274,7 +274,7 @@ const GLSL_DEPTH = `
 uniform sampler2D uStretch;  // the smoothed log s, lattice[j, i .. i + 3] at texel (i, j): a row's 4 taps in one fetch
 uniform vec4 uStretchGrid;   // (1 / h, i0 + 1, j0 + 1, 0): the spline's first tap at floor(x / h) - (i0 + 1)
 uniform sampler2D uRelief;   // (rho, dm/dx, dm/drow, 1) * known, texels of the reduced picture
-uniform sampler2D uBeyond;   // 1 on the surface beyond an open L's cut (s = 1 there), same texels
+uniform sampler2D uBeyond;   // 1 on the surface beyond an open L's cut (its normals as read), same texels
 uniform vec4 uReliefBox;     // (first texel x, y, 1 / width, 1 / height)
 uniform vec2 uPlane;         // the base plane's (d/dx, d/drow)
 // Catmull-Rom weights of the taps i - 1 .. i + 2 at fraction f (value; d/du): depth._catmull_rom
@@ -299,13 +299,16 @@ vec3 stretchAt(vec2 x) {
   }
   return vec3(exp(-v), gx * uStretchGrid.x, gy * uStretchGrid.x);
 }
-// (relief, dm/dx, dm/drow, has) at W from the known texels (height_at: none where they carry less
-// than half the weight; has = 0 where the texels beyond an open L's cut carry half of it: s = 1)
+// (relief, dm/dx, dm/drow, share) at W from the known texels (height_at: none where they carry
+// less than half the weight); a read with weight on the texels beyond an open L's cut and half in
+// all straddles it: 0 relief there, share = the part's weight over both (0 beyond the cut alone)
 vec4 reliefAt(vec2 w) {
   vec2 uv = ((w + 0.5) * uInvF - uReliefBox.xy) * uReliefBox.zw;
   vec4 z = texture(uRelief, uv);
+  float wb = texture(uBeyond, uv).r;
+  if (wb > 0.0 && z.a + wb >= 0.5) return vec4(z.rgb / (z.a + wb), z.a / (z.a + wb));
   if (z.a >= 0.5) return vec4(z.rgb / z.a, 1.0);
-  return vec4(0.0, 0.0, 0.0, texture(uBeyond, uv).r >= 0.5 ? 0.0 : 1.0);
+  return vec4(0.0, 0.0, 0.0, 1.0);
 }
 #endif
 `;
@@ -340,7 +343,13 @@ vec3 layerAt(vec2 x, out bool known) {
   // z* = P + m(W) + s rho(W), homogeneous (the normal times n_z / s: warp_normal_scale)
   vec3 st = stretchAt(x);
   vec4 z = reliefAt(W);
-  float q = z.w > 0.5 ? st.x : 1.0;
+  float q = st.x;
+  if (z.w < 1.0) {
+    // toward (and beyond) an open L's cut, the normal as read: s_eff = 1 + a (s - 1),
+    // DW_eff = I + a (DW - I), a the part's share of the read (warp_normal_scale)
+    q = q / (q + z.w * (1.0 - q));
+    j00 = 1.0 + z.w * (j00 - 1.0); j01 *= z.w; j10 *= z.w; j11 = 1.0 + z.w * (j11 - 1.0);
+  }
   float u0 = -n.x - n.z * (uPlane.x + (1.0 - q) * z.y), u1 = n.y - n.z * (uPlane.y + (1.0 - q) * z.z);
   float ax = -n.z * q * uPlane.x - (u0 * j00 + u1 * j10) - n.z * z.x * st.y;
   float ay = n.z * q * uPlane.y + (u0 * j01 + u1 * j11) + n.z * z.x * st.z;
