@@ -989,3 +989,29 @@ def test_a_belly_pushed_over_a_crease_is_not_shaded_dark_along_l(data_dir):
     assert scale_abs <= 2.0 * keep_abs, (scale_abs, keep_abs)
     assert diff["scale"][inside].mean() > -0.005, diff["scale"][inside].mean()
     assert diff["scale"][band].mean() > -0.015, diff["scale"][band].mean()
+
+
+@pytest.mark.data
+def test_where_ls_bottom_crosses_the_cats_crease_no_pixel_is_lit_far_above_the_colour_warp(data_dir):
+    """DiLiGenT's cat, the montage's belly pushed down over a crease: where L's bottom crosses
+    the crease beside the leg (x 156..169, y 252..261) every read straddles the moving arc's cut
+    or lies beyond it, through DW ≈ [[0.62, −0.39], [−0.19, 0.32]] (a 6.7× stretch across the
+    crease). Before 2026-12-25 the reads switched between the scale rule and the slopes carried
+    through that DW from pixel to pixel: x 163, y 257 was relit 0.12 of white above the
+    colour-only warp (0.82 against 0.70), one-pixel streaks; now at most 0.078."""
+    sys.path.insert(0, str(BENCH))
+    import warnings
+
+    import montage as M
+    from rgbnwarp.warp.run import warp
+
+    rgbn, sketch = M.load_case(data_dir, "cat_belly_down")
+    white = float(np.percentile(rgbn.shaded[rgbn.mask].max(-1), 99.9))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = warp(rgbn, sketch)  # (scale, the default)
+    box = (slice(252, 262), slice(156, 170))
+    relit = np.asarray(res.result, np.float64)[box].max(-1) / white
+    colour = np.asarray(res.color_warp, np.float64)[box].max(-1) / white
+    assert (relit - colour).max() <= 0.09, (relit - colour).max()
+    assert relit[257 - 252, 163 - 156] <= colour[257 - 252, 163 - 156] + 0.03
