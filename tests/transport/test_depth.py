@@ -846,10 +846,12 @@ def test_the_relief_is_zero_where_a_moving_arc_cuts_through_the_surface():
     assert not closed.bend.any()  # closed: no membrane
 
 
-def test_beyond_an_open_ls_cut_the_slopes_are_carried():
+def test_beyond_an_open_ls_cut_the_normals_are_carried_as_read():
     """Where W reads the surface beyond an open L's cut (known pixels outside Ω: the band
-    beyond L), that surface is not the part: s = 1, G = p + (g - p) DW. A closed L has no cut
-    (its band keeps the part's scaled slopes, continuous across its edge)."""
+    beyond L), that surface is not the part and the edit does not deform it: s = 1, no
+    relief and DW = I, its normals as read at W (as the colour warp shows it; until
+    2026-12-25 G = p + (g - p) DW, through the extrapolated field's stretch). A closed L has no
+    cut (its band keeps the part's scaled slopes, continuous across its edge)."""
     n, known, roi, arc, _ = _hill_across_the_roi()
     open_ = T.source_height(n, known, roi, fixed=arc)
     closed = T.source_height(n, known, roi)
@@ -871,21 +873,90 @@ def test_beyond_an_open_ls_cut_the_slopes_are_carried():
     nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
     outside = region & (m[..., 0] > 37)  # every corner of the read beyond the part
     assert outside.sum() > 200
-    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
-    p = base[1:3]
-    G = p + np.einsum("...i,...ij->...j", g - p, dw)
-    want = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
-    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    want = nw
     assert np.abs(got[outside] - want[outside]).max() < 2e-6
+    # (the extrapolated DW is no identity here: carrying the slopes through it would differ)
+    g = np.stack([-nw[..., 0] / nw[..., 2], nw[..., 1] / nw[..., 2]], -1)
+    G = base[1:3] + np.einsum("...i,...ij->...j", g - base[1:3], dw)
+    carried = np.stack([-G[..., 0], G[..., 1], np.ones((h, w))], -1)
+    carried /= np.linalg.norm(carried, axis=-1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip((carried[outside] * want[outside]).sum(-1), -1, 1))).mean() > 1.0
     rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
     far = naive.relief_at(None, height.known, (0, 0), m, (h, w), beyond=True)
     assert far[outside].all() and not far[region & (m[..., 0] < 34)].any()
-    twin = naive.scale_normals(nw, dw, st, rel, base, beyond=far)
+    share = naive.relief_at(None, height.known, (0, 0), m, (h, w), share=True)
+    assert (share[outside] == 0).all() and (share[region & (m[..., 0] < 34)] == 1).all()
+    twin = naive.scale_normals(nw, dw, st, rel, base, share=share)
     assert np.abs(got[region] - twin[region]).max() < 2e-6
     # without the cut (a closed L's box: 0 beyond) the slopes there are scaled, as before
     closed_h = T.SourceHeight(height.relief, height.bend, (part == 1).astype(np.uint8), (0, 0), base, 0)
     scaled = T.warp_normals(n2, m, dw, region=region, stretch=st, height=closed_h)
     assert np.degrees(np.arccos(np.clip((scaled[outside] * want[outside]).sum(-1), -1, 1))).mean() > 3.0
+
+
+def _sweep_across_a_cut(dw):
+    """Reads that cross an open L's cut slowly (W's x from 36 to 42 in steps of 1/60 px along
+    each row, the cut between source columns 39 and 40), a crease's dip (relief −2 px) left on
+    the part's side of the cut, s = 2.7 there: the situation beside the cat's leg
+    (benchmarks/README.md, 2026-12-25). Returns the scale model's normals (rows, 360, 3), the
+    paper's rule's (keep) and the part's share of each read."""
+    h, w = 24, 80
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    gx = 0.8 * np.cos(xx / 5.0)  # a smooth surface, steep enough for the rules to differ
+    gy = -0.9 + 0.1 * np.sin(yy / 4.0)
+    n = np.stack([-gx, gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    part = np.where(xx < 40, 1, 2).astype(np.uint8)
+    relief = np.where(part == 1, -2.0, 0.0)
+    height = T.SourceHeight(relief, np.zeros((h, w, 2)), part, (0, 0), np.zeros(3), 0)
+    rows, cols = 8, 360
+    m = np.empty((rows, cols, 2))
+    m[..., 0] = 36.0 + np.arange(cols)[None, :] / 60.0
+    m[..., 1] = 6.0 + 1.37 * np.arange(rows)[:, None]
+    jac = np.broadcast_to(np.asarray(dw, np.float64), (rows, cols, 2, 2)).copy()
+    st = np.empty((rows, cols, 3))
+    st[..., 0] = 1.0 / 2.7
+    st[..., 1], st[..., 2] = 0.04, 0.02
+    region = np.ones((rows, cols), bool)
+    got = T.warp_normals(n, m, jac, region=region, stretch=st, height=height)
+    keep = T.warp_normals(n, m, jac, region=region)
+    share = naive.relief_at(None, part, (0, 0), m, (h, w), share=True)
+    return got, keep, share, (n, m, jac, st, height)
+
+
+def test_the_scale_rule_goes_continuously_to_the_carried_one_across_an_open_ls_cut():
+    """A read that straddles an open L's cut (part of its bilinear weight on Ω, part on the
+    surface beyond, whose normals are taken as read: s = 1, no relief, DW = I) takes
+    s = 1 + a (s − 1), DW = I + a (DW − I) and the relief 0 at the corners beyond, a the
+    part's share of the read: the normal moves continuously from the scale rule to the read
+    one as W crosses the cut. Before
+    (2026-12-25) the read switched rule where the share passed 1/2, and along L, where the
+    share flips around 1/2 from pixel to pixel, the cat's belly drew one-pixel bright and dark
+    streaks (a 25° jump here)."""
+    dw = [[0.62, -0.39], [-0.19, 0.32]]  # DW at the cat's worst pixel (det 0.12, a shear)
+    got, keep, share, (n, m, jac, st, height) = _sweep_across_a_cut(dw)
+    h, w = n.shape[:2]
+    # the twin: the same rule, plainly
+    nw = naive.bilinear_deform(n, m)
+    nw /= np.linalg.norm(nw, axis=-1, keepdims=True)
+    rel = naive.relief_at(height.relief, height.known, (0, 0), m, (h, w))
+    twin = naive.scale_normals(nw, jac, st, rel, np.zeros(3), share=share)
+    assert np.abs(got - twin).max() < 2e-6
+    # each end is its own rule: all on the part the scale rule, all beyond the cut the
+    # normals as read
+    x = m[0, :, 0]
+    assert (share[:, x <= 39.0] == 1).all() and (share[:, x >= 40.0] == 0).all()
+    np.testing.assert_allclose(got[:, x >= 40.0], nw[:, x >= 40.0], atol=2e-6)
+    ends = np.degrees(np.arccos(np.clip((got[:, x <= 39.0] * nw[:, x <= 39.0]).sum(-1), -1, 1)))
+    assert ends.mean() > 10.0  # (the two rules differ a lot here: the crossing matters)
+    # keep's rule, which carried the slopes beyond the cut until 2026-12-25, differs too
+    assert np.degrees(np.arccos(np.clip((keep[:, x >= 40.0] * nw[:, x >= 40.0]).sum(-1), -1, 1))).mean() > 10.0
+    # continuity: W moves 1/60 px between neighbours; the source normals turn < 0.2° per
+    # step, the crossing (s from 2.7 to 1 over one px) a few tenths more
+    step = np.degrees(np.arccos(np.clip((got[:, 1:] * got[:, :-1]).sum(-1), -1, 1)))
+    src = np.degrees(np.arccos(np.clip((nw[:, 1:] * nw[:, :-1]).sum(-1), -1, 1)))
+    assert src.max() < 0.2
+    assert step.max() < 1.5, step.max()
 
 
 @pytest.mark.data
@@ -918,3 +989,29 @@ def test_a_belly_pushed_over_a_crease_is_not_shaded_dark_along_l(data_dir):
     assert scale_abs <= 2.0 * keep_abs, (scale_abs, keep_abs)
     assert diff["scale"][inside].mean() > -0.005, diff["scale"][inside].mean()
     assert diff["scale"][band].mean() > -0.015, diff["scale"][band].mean()
+
+
+@pytest.mark.data
+def test_where_ls_bottom_crosses_the_cats_crease_no_pixel_is_lit_far_above_the_colour_warp(data_dir):
+    """DiLiGenT's cat, the montage's belly pushed down over a crease: where L's bottom crosses
+    the crease beside the leg (x 156..169, y 252..261) every read straddles the moving arc's cut
+    or lies beyond it, through DW ≈ [[0.62, −0.39], [−0.19, 0.32]] (a 6.7× stretch across the
+    crease). Before 2026-12-25 the reads switched between the scale rule and the slopes carried
+    through that DW from pixel to pixel: x 163, y 257 was relit 0.12 of white above the
+    colour-only warp (0.82 against 0.70), one-pixel streaks; now at most 0.078."""
+    sys.path.insert(0, str(BENCH))
+    import warnings
+
+    import montage as M
+    from rgbnwarp.warp.run import warp
+
+    rgbn, sketch = M.load_case(data_dir, "cat_belly_down")
+    white = float(np.percentile(rgbn.shaded[rgbn.mask].max(-1), 99.9))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = warp(rgbn, sketch)  # (scale, the default)
+    box = (slice(252, 262), slice(156, 170))
+    relit = np.asarray(res.result, np.float64)[box].max(-1) / white
+    colour = np.asarray(res.color_warp, np.float64)[box].max(-1) / white
+    assert (relit - colour).max() <= 0.09, (relit - colour).max()
+    assert relit[257 - 252, 163 - 156] <= colour[257 - 252, 163 - 156] + 0.03
