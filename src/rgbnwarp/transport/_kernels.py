@@ -186,6 +186,18 @@ def _bilinear_corners(x, y, h, w):
     return x0, x1, y0, y1, xc - x0, yc - y0, outside
 
 
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _box_corners(x, y, h, w, bx, by, sh, sw):
+    """_bilinear_corners of (x, y) in an (h, w) picture, as indices into the (sh, sw) box at
+    (bx, by); the last value says whether the box holds all four corners."""
+    x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(x, y, h, w)
+    x0 -= bx
+    x1 -= bx
+    y0 -= by
+    y1 -= by
+    return x0, x1, y0, y1, fx, fy, out_, not (x0 < 0 or y0 < 0 or x1 >= sw or y1 >= sh)
+
+
 @nb.njit(cache=True, fastmath=False, parallel=True)
 def bilinear_kernel(src, maps, where, out, outside):
     """out[r, c] = src bilinearly sampled at maps[r, c] = (x, y); edge-clamped.
@@ -230,12 +242,9 @@ def bilinear_known_kernel(src, known, maps, where, out, wsum, h, w, bx, by, bad)
                 for k in range(nch):
                     out[r, c, k] = 0.0
                 continue
-            x0, x1, y0, y1, fx, fy, out_ = _bilinear_corners(maps[r, c, 0], maps[r, c, 1], h, w)
-            x0 -= bx
-            x1 -= bx
-            y0 -= by
-            y1 -= by
-            if x0 < 0 or y0 < 0 or x1 >= sw or y1 >= sh:
+            x0, x1, y0, y1, fx, fy, out_, fits = _box_corners(maps[r, c, 0], maps[r, c, 1], h, w,
+                                                              bx, by, sh, sw)
+            if not fits:
                 bad[r] = 1
                 wsum[r, c] = 0.0
                 for k in range(nch):
@@ -546,12 +555,8 @@ def defect_kernel(prev, albedo, normals, known, F, x0, y0, region, params, h, w,
             fy = my - np.floor(my)
             if min(fx, 1.0 - fx) < 1e-6 and min(fy, 1.0 - fy) < 1e-6:
                 continue  # (one pixel's own values: its split renders them again)
-            xa, xb, ya, yb, wx, wy, out_ = _bilinear_corners(mx, my, h, w)
-            xa -= bx
-            xb -= bx
-            ya -= by
-            yb -= by
-            if xa < 0 or ya < 0 or xb >= sw or yb >= sh:
+            xa, xb, ya, yb, wx, wy, out_, fits = _box_corners(mx, my, h, w, bx, by, sh, sw)
+            if not fits:
                 bad[r] = 1
                 continue
             w00 = (1.0 - wx) * (1.0 - wy)
