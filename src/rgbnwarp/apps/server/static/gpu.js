@@ -1010,6 +1010,9 @@ export function createGpuPreview(ed, picture, hooks) {
       const factor = g.buffers.factor;
       const res = await api("/api/gpu/fill", { method: "POST", json: { ...body, factor } });
       const { header, arrays } = parseFrame(await res.arrayBuffer());
+      // (an answer for a sketch the page has left, arriving after the newer one's, must not
+      // replace it: the plan's own fill would then never be asked for again)
+      if (!g.plan || g.plan.sketchText !== text) return;
       const [x0, y0, x1, y1] = header.box;
       dropFill();
       g.fill = { text, factor, box: header.box,
@@ -1023,6 +1026,8 @@ export function createGpuPreview(ed, picture, hooks) {
       if (g.fillFailures <= 3 && p) setTimeout(() => settle(p), 4 * SETTLE_MS);
     } finally {
       if (g.fillLoading === text) g.fillLoading = null;
+      const p = g.plan;  // the sketch moved on while this ran: its fill, if nobody asks for it
+      if (p && p.sketchText !== text && !g.fillLoading) setTimeout(() => settle(p), SETTLE_MS);
     }
   }
 
