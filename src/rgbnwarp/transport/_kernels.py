@@ -116,13 +116,8 @@ def height_at(z, zg, zk, zx0, zy0, x, y, h, w):
     least half, the read straddles the cut: the relief and the membrane's gradient are 0 at
     the corners beyond it (renormalised over both codes) and has = (code 1 weight) / (both),
     0 when it lies beyond the cut alone; else 1."""
-    xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(x, y, h, w)
-    xa -= zx0
-    xb -= zx0
-    ya -= zy0
-    yb -= zy0
-    hz, wz = z.shape[0], z.shape[1]
-    if out_ or xa < 0 or ya < 0 or xb >= wz or yb >= hz:
+    xa, xb, ya, yb, fx, fy, out_, fits = _box_corners(x, y, h, w, zx0, zy0, z.shape[0], z.shape[1])
+    if out_ or not fits:
         return 0.0, 0.0, 0.0, 1.0
     w00 = (1.0 - fx) * (1.0 - fy) * (zk[ya, xa] == 1)
     w01 = fx * (1.0 - fy) * (zk[ya, xb] == 1)
@@ -350,12 +345,7 @@ def _step_pixel(F, J, r, c, x0, y0, h, w, mn, nf, bx, by, sh, sw):
     when a corner lies outside the box (nothing may be read)."""
     mx, my, j00, j01, j10, j11 = _step_map(F, J, r, c, x0, y0)
     mn, nf = _det_update(mn, nf, j00, j01, j10, j11)
-    xa, xb, ya, yb, fx, fy, out_ = _bilinear_corners(mx, my, h, w)
-    xa -= bx
-    xb -= bx
-    ya -= by
-    yb -= by
-    fits = not (xa < 0 or ya < 0 or xb >= sw or yb >= sh)
+    xa, xb, ya, yb, fx, fy, out_, fits = _box_corners(mx, my, h, w, bx, by, sh, sw)
     return (mn, nf, j00, j01, j10, j11, xa, xb, ya, yb, (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy),
             (1.0 - fx) * fy, fx * fy, out_, fits)
 
