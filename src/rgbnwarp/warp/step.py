@@ -17,7 +17,7 @@ from .options import auto_field_step
 from .result import _jsonable
 
 from .state import _crop, _inside, _pad_box, _union
-from .tiled import _defect, band_hold, band_take, SplitRecipe, step_tiled
+from .tiled import band_hold, band_take, SplitRecipe, step_tiled
 from ..constraints import build_constraints
 from ..light import NEUTRAL_SPLIT, relight_split
 from ..field import HBRBFField
@@ -75,6 +75,12 @@ class StepContext:
     geo: _StepGeometry | None = None  # set by _step_geometry
     height: object = None  # transport.SourceHeight of the scale depth model, during the transport
     defect_light: object = None  # the split's own light, where its defect is carried (not global mode)
+
+    @property
+    def defect(self):
+        """(light, prev_is_color) of a step that carries its interpolation defect
+        (``defect_light``: relit, not under a new light), else None."""
+        return None if self.defect_light is None else (self.defect_light, self.prev_is_color)
 
     @property
     def origin(self):
@@ -165,8 +171,7 @@ def _transport_tiled(ctx):
     if ctx.relit and state.split is None:  # how to make the split when it is read
         # (Λ's window, not the picture's mask)
         state.split_recipe = SplitRecipe(geo.fld, win, geo.gstep, ctx.origin, opt.tile,
-                                         geo.region.copy(), opt.field_tol, False,
-                                         _defect(ctx))
+                                         geo.region.copy(), opt.field_tol, False, ctx.defect)
     return _StepMotion(outside, min_det, n_folded, (err_f, err_j),
                        ctx.prev_is_color and not ctx.relit, _depth_report(ctx.height))
 

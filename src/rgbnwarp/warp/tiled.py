@@ -136,7 +136,7 @@ class _TiledPass:
             # into the state -- no copy of the split is read while it is written -- or,
             # when the state holds no split (a one-step warp), relight the block at once
             # and keep nothing: the split never exists beyond a block of rows
-            for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks, _defect(self.ctx)):
+            for ys, xs, breg, warped in _first_split_blocks(state, F, reg, t_origin, blocks, self.ctx.defect):
                 if state.split is not None:
                     state.split[ys, xs][breg] = warped[breg]
                 else:
@@ -145,7 +145,7 @@ class _TiledPass:
             return
         rr, cc = np.nonzero(reg)
         warped = split_window(state.split, state.src_known_f(), F, reg, origin=t_origin, **box_kw)
-        _carry_defect(state, _defect(self.ctx), F, reg, t_origin, warped)
+        _carry_defect(state, self.ctx.defect, F, reg, t_origin, warped)
         self.pending.append((rr + t_origin[1], cc + t_origin[0], warped[rr, cc]))
         del warped
 
@@ -312,7 +312,7 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
     if state.step == 0:
         _, blocks = read_box(F, band, origin=origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
-        for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks, _defect(ctx)):
+        for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks, ctx.defect):
             _relight_block(buf, warped, breg, bys, bxs, lighting)
             if split is not None:
                 b0 = bys.start - (origin[1] - by)
@@ -320,19 +320,13 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
                 split[sel] = warped[rr[sel] - b0, cc[sel]]
     else:
         warped = split_window(state.split, state.src_known_f(), F, band, origin=origin, **box_kw)
-        _carry_defect(state, _defect(ctx), F, band, origin, warped)
+        _carry_defect(state, ctx.defect, F, band, origin, warped)
         wys = slice(origin[1] - by, origin[1] - by + h)
         wxs = slice(origin[0] - bx, origin[0] - bx + w)
         _relight_block(buf, warped, band, wys, wxs, lighting)
         if split is not None:
             split[:] = warped[rr, cc]
     band_take(state, layer, held, True, split=split)
-
-
-def _defect(ctx):
-    """(light, prev_is_color) of a step that carries its interpolation defect
-    (``ctx.defect_light``: relit, not under a new light), else None."""
-    return None if ctx.defect_light is None else (ctx.defect_light, ctx.prev_is_color)
 
 
 def _carry_defect(state, defect, F, reg, origin, warped):
