@@ -62,6 +62,7 @@ def wait_gpu_drawn(page, timeout=300_000):
     except PlaywrightTimeout:
         pytest.fail(f"the GPU preview never drew the current sketch: {page.evaluate(GPU_STATE)}")
 
+
 def _disc(cx, cy, rx, ry, n=64, a0=0.0):
     t = np.radians(a0 + np.arange(n) * 360.0 / n)
     return np.stack([cx + rx * np.cos(t), cy + ry * np.sin(t)], axis=1)
