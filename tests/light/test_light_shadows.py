@@ -190,6 +190,18 @@ def test_same_light_gives_the_picture_back_exactly(rng):
     res = warp(rgbn, Sketch([], STROKES), lighting=old, light=old.direction, fill="none")
     np.testing.assert_array_equal(res.result, img)
     assert res.report["direct_gain"] is None
+    # a direction rounded on its way (1e-6 rad off: the editor's page) is the same light; one
+    # moved by SAME_LIGHT_ANGLE's double is a new one, whose carry is below 1
+    tilt = np.cross(old.direction, (0.0, 0.0, 1.0))
+    tilt /= np.linalg.norm(tilt)
+    for angle, same in ((1e-6, True), (2 * SH.SAME_LIGHT_ANGLE, False)):
+        moved = np.cos(angle) * old.direction + np.sin(angle) * tilt
+        carry = SH.light_change_carry(old, Lighting(ambient=old.ambient, direction=moved, intensity=1.0))
+        assert (carry == (1.0, 1.0)) == same, (angle, carry)
+    res = warp(rgbn, Sketch([], STROKES), lighting=old, light=np.cos(1e-6) * old.direction + np.sin(1e-6) * tilt,
+               fill="none")
+    assert res.report["direct_gain"] is None  # (not unshadowed: the same light)
+    np.testing.assert_allclose(res.result, img, rtol=0, atol=2e-6)
 
 
 def test_direct_gain_recovers_a_view_dependent_albedo_error(rng):

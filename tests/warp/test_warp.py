@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -281,6 +283,29 @@ def test_global_mode_relights_everything_under_a_new_light(scene):
     np.testing.assert_allclose(res.result[lit], SH.shade(rgbn.albedo, rgbn.normals, new)[lit], atol=3e-3)
     assert np.abs(res.result - rgbn.shaded).max(axis=2)[out].mean() > 0.01
     assert res.result.min() >= 0
+
+
+def test_global_mode_under_the_estimated_light_gives_the_relit_picture(scene, demo_run):
+    """The editor's first frame once "new light" is ticked: the new light is the estimated one.
+    The split relights the picture as it is, the interpolation defect included (a silhouette's
+    pixels mix two surfaces: transport.carry_defect), so the picture is own mode's, bit for
+    bit, untiled and tiled, with the estimated light's colour given as the new one, and with its
+    direction rounded (the page's round trip: 1e-6 rad off, within SH.SAME_LIGHT_ANGLE)."""
+    rgbn, lighting, sketch = scene
+    d = lighting.direction
+    same = (np.degrees(np.arctan2(d[1], d[0])), np.degrees(np.arcsin(d[2])))
+    rounded = (same[0] + np.degrees(1e-6), same[1])
+    assert lighting.color is None  # (white)
+    for tile, color in ((None, None), (64, None), (None, (1.0, 1.0, 1.0))):
+        res = warp(rgbn, sketch, lighting=lighting, light=same, light_color=color, fill="none", tile=tile)
+        assert res.report["mode"] == "global"
+        np.testing.assert_array_equal(res.result, demo_run.result)
+    # (the rounded direction relights with itself: float32 rounding apart, the same picture)
+    res = warp(rgbn, sketch, lighting=lighting, light=rounded, fill="none")
+    np.testing.assert_allclose(res.result, demo_run.result, rtol=0, atol=2e-6)
+    # a light moved (a hundredth of a degree) is a new one: the old light's shadows come out
+    assert SH.light_change_carry(lighting, dataclasses.replace(
+        lighting, direction=light_direction(same[0] + 0.01, same[1]))) < (1.0, 1.0)
 
 
 def test_global_mode_on_a_masked_picture_relights_the_known_region_and_keeps_the_rest(scene):

@@ -24,13 +24,13 @@ right, y up, z toward the viewer), directions from the surface to the light, vie
 """
 
 from .estimate import DEFAULT_METHOD, METHODS, estimate_lighting
-from .model import (NEUTRAL_SPLIT, SPLIT_CHANNELS, Lighting, light_change_carry, relight_split,
-                    relit_start, residue, shade, split_residue, unshadow_split, direct_gain)
+from .model import (NEUTRAL_SPLIT, SAME_LIGHT_ANGLE, SPLIT_CHANNELS, Lighting, light_change_carry,
+                    relight_split, relit_start, residue, shade, split_residue, unshadow_split, direct_gain)
 from .strokes import stroke_masks, stroke_pixels
 from .confidence import confidence_summary, confidence_warnings
 from .shadows import height_from_normals, visibility
 
 __all__ = ["Lighting", "shade", "residue", "split_residue", "relight_split", "relit_start",
-           "light_change_carry", "estimate_lighting", "stroke_pixels", "stroke_masks", "METHODS",
+           "light_change_carry", "SAME_LIGHT_ANGLE", "estimate_lighting", "stroke_pixels", "stroke_masks", "METHODS",
            "DEFAULT_METHOD", "SPLIT_CHANNELS", "NEUTRAL_SPLIT", "height_from_normals", "visibility",
            "unshadow_split", "direct_gain", "confidence_warnings", "confidence_summary"]

@@ -49,6 +49,7 @@ __all__ = [
     "relit_start",
     "relight_split",
     "light_change_carry",
+    "SAME_LIGHT_ANGLE",
     "unshadow_split",
     "direct_gain",
 ]
@@ -668,6 +669,12 @@ def relit_start(shaded, albedo, normals, mask, lighting: Lighting, *, split=None
     return residue0, (color, result, albedo1, residue1, normals1, known1)
 
 
+#: Largest angle (radians) between two light directions that :func:`light_change_carry` takes
+#: as the same light (its carry then 1 to within 4e-10: a rounding of the direction, not a move).
+SAME_LIGHT_ANGLE = 1e-5
+_SAME_LIGHT_COS = math.cos(SAME_LIGHT_ANGLE)
+
+
 def light_change_carry(old, new) -> tuple[float, float]:
     """How much of the split residue a new light keeps (ratios' departures, additive part).
 
@@ -677,9 +684,13 @@ def light_change_carry(old, new) -> tuple[float, float]:
     two light directions: 1 for the same light, 0.11 and 0.01 at 55 degrees,
     0 at 90 or more. The lights' colours do not enter: a ratio of the direct term is
     carried to a light of another colour as it is. The exponents were chosen on the DiLiGenT relighting
-    benchmark (``benchmarks/relight_diligent.py``; 2, 4, 8 were tried).
+    benchmark (``benchmarks/relight_diligent.py``; 2, 4, 8 were tried). Directions within
+    :data:`SAME_LIGHT_ANGLE` of each other are the same light, (1, 1) exactly: the editor's
+    new light starts at the estimated one, and its round trip through the page is not exact.
     """
     c = float(np.clip(np.dot(old.direction, new.direction), 0.0, 1.0))
+    if c >= _SAME_LIGHT_COS:
+        return 1.0, 1.0
     return c ** 4, c ** 8
 
 

@@ -213,6 +213,16 @@ def _light_changes(lighting, new_dir):
     return light_change_carry(lighting, new) != (1.0, 1.0)
 
 
+def _same_light(run):
+    """Whether the picture ends under the light it was photographed in: own mode, or global
+    mode with the estimated light's direction and colour (which then gives own mode's picture)."""
+    if run.new_dir is None:
+        return True
+    color = run.opt.light_color
+    old = run.lighting.color if run.lighting.color is not None else np.ones(3)
+    return not run.changes and (color is None or np.array_equal(np.asarray(color, float), old))
+
+
 def _sketch_new_light(opt, sketch, rgbn):
     """The options with the sketch's ``new_light`` when they give none; and where the new light
     comes from (``"options"``, ``"sketch"`` or None).
@@ -300,7 +310,10 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
         ctx = StepContext(state, opt, clock, index, f"step {index + 1}/{len(sketch.steps)}", run.relit,
                           run.lighting, prev_is_color, int(math.ceil(opt.seam_width)) + 2,
                           C.fill_margin(opt.fill), opacity=run.straight is not None)
-        if run.relit and run.new_dir is None:  # (a new light keeps a share c_e of e only)
+        if run.relit and _same_light(run):
+            # the interpolation defect, under the split's own light (transport.carry_defect);
+            # not under a new light, which keeps only a share c_e of the additive part and whose
+            # unshadowed split no longer relights the picture it was read from
             ctx.defect_light = run.lighting
         ctx.geo = _step_geometry(ctx, step)
         if run.new_dir is not None and ctx.geo.layer is not None:

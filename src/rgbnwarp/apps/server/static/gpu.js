@@ -362,9 +362,10 @@ vec3 layerAt(vec2 x, out bool known) {
 #endif
   float len = sqrt(ax * ax + ay * ay + az * az);
   vec3 nw = vec3(ax, ay, az) / max(len, 1e-30);
-#if MODE == 1
+#if MODE == 1 || (MODE == 2 && GAIN == 0)
   // the interpolation defect (transport.carry_defect): what relighting the read's one normal
-  // misses of the colour it mixes, carried in the additive part (not under a new light)
+  // misses of the colour it mixes, carried in the additive part (not under a new light; a
+  // global mode whose light does not change has the estimated one)
   vec3 d = s.result - relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x);
   vec3 lit = relight(s.albedo, nw, s.s0 + vec4(0.0, 0.0, 0.0, d.r), s.s1 + vec4(0.0, 0.0, 0.0, d.g),
                      s.s2 + vec4(0.0, 0.0, 0.0, d.b), x);
