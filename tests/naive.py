@@ -414,13 +414,13 @@ def warp_split_deform(split, known, F, region, origin):
     return out
 
 
-def carry_defect_deform(src, F, region, split, lighting, origin, prev_is_color=False):
+def carry_defect_deform(src, F, region, split, lighting, origin, prev_is_color=False, direct_gain=None):
     """Twin of ``transport._kernels.defect_kernel`` (float64; the whole picture as the box):
     ``split`` (h, w, 12) of the window at ``origin`` plus, in its additive part, the colour
     (or previous result) read bilinearly at W less the split relit (:func:`relight_split`)
     with the albedo and the unit normal read at W from the known corners; only at region
     pixels whose read is known (weight >= 1/2, W inside, normal not zero) and lies more than
-    1e-6 px from a pixel centre. Returns the new split."""
+    1e-6 px from a pixel centre; ``direct_gain`` as :func:`relight_split`'s. Returns the new split."""
     m, _ = _window_map(F, np.zeros(F.shape[:2] + (2, 2)), origin)
     frac = m - np.floor(m)
     centre = (np.minimum(frac, 1.0 - frac) < 1e-6).all(axis=-1)
@@ -435,7 +435,7 @@ def carry_defect_deform(src, F, region, split, lighting, origin, prev_is_color=F
     at &= norm[..., 0] > 1e-12
     colour = bilinear_deform(src["color"] if prev_is_color else src["result"], m)
     again = relight_split(np.where(at[..., None], albedo, 0.0), np.where(at[..., None], n, 0.0),
-                          split, lighting, at)
+                          split, lighting, at, gain=direct_gain)
     out = np.array(split, dtype=np.float64)
     out[..., 9:12] += np.where(at[..., None], colour - again, 0.0)
     return out

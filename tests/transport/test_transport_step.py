@@ -283,10 +283,11 @@ def test_a_band_is_transported_in_the_same_pass_but_not_counted(rng, relit):
 # -- the interpolation defect (transport.carry_defect) ---------------------------------------
 
 
-@pytest.mark.parametrize("prev_is_color", [True, False])
-def test_carry_defect_matches_the_numpy_twin(rng, prev_is_color):
+@pytest.mark.parametrize("prev_is_color, gain", [(True, None), (False, None), (False, (0.9, 0.2))])
+def test_carry_defect_matches_the_numpy_twin(rng, prev_is_color, gain):
     """defect_kernel against its float64 twin, over reads of every kind: known, unknown,
-    beyond the picture and on pixel centres (F integer on one row)."""
+    beyond the picture and on pixel centres (F integer on one row); with a view gain (a
+    changed light's unshadowed split) the relight's direct term carries it."""
     src, lighting = relit_scene(rng)
     F, _, region = step_inputs(rng)
     F[5] = np.round(F[5])  # reads on pixel centres: nothing added
@@ -295,10 +296,15 @@ def test_carry_defect_matches_the_numpy_twin(rng, prev_is_color):
         T.split_window(_split_of(src, lighting), src.known.astype(np.float32), F, region,
                        origin=origin))
     got = split.copy()
-    T.carry_defect(src, F, region, got, lighting, prev_is_color=prev_is_color, origin=origin)
+    T.carry_defect(src, F, region, got, lighting, prev_is_color=prev_is_color, origin=origin,
+                   direct_gain=gain)
     twin = naive.carry_defect_deform({n: getattr(src, n) for n in T.step._BUFFER_NAMES}, F,
-                                     region, split, lighting, origin, prev_is_color)
+                                     region, split, lighting, origin, prev_is_color, direct_gain=gain)
     np.testing.assert_allclose(got, twin, atol=3e-6, rtol=0)
+    if gain is not None:  # (the gain changes what is added)
+        plain = split.copy()
+        T.carry_defect(src, F, region, plain, lighting, prev_is_color=prev_is_color, origin=origin)
+        assert np.abs(plain - got).max() > 1e-3
     moved = np.abs(got - split).max(axis=2) > 0
     assert moved.sum() > 100 and not moved[~region].any() and not moved[5].any()
     assert got[..., :9].tobytes() == split[..., :9].tobytes()  # (the additive part only)

@@ -18,7 +18,7 @@ _numba_cache.ensure(_Path(__file__).parent)  # before numba reads its cache sett
 import numba as nb  # noqa: E402, F401  (used by the sections below)
 import numpy as np  # noqa: F401
 
-from ..light._kernels import _shade_terms, _split_value  # noqa: E402  (the defect's relight)
+from ..light._kernels import _shade_terms, _split_value, _view_gain  # noqa: E402  (the defect's relight)
 
 
 # -- deform: colour and normal transport (paper section 6) ---------------------
@@ -523,14 +523,15 @@ def paste_split_kernel(w_split, region, x0, y0, split):
 
 
 @nb.njit(cache=True, fastmath=False, parallel=True)
-def defect_kernel(prev, albedo, normals, known, F, x0, y0, region, params, h, w, bx, by, split,
-                  bad):
+def defect_kernel(prev, albedo, normals, known, F, x0, y0, region, params, gain_c, gain_q, h, w, bx,
+                  by, split, bad):
     """split[r, c, 9:12] += prev(W) - relight(albedo(W), n(W), split[r, c]) for window pixels
     with region != 0: the interpolation defect (transport.carry_defect). W = (x0 + c, y0 + r)
     + F[r, c]; prev is read bilinearly, albedo and normals from the known corners renormalised
     (those carrying at least half the weight, W inside the half-pixel border, the normal not
     zero: else nothing is added), the normal then made unit; relight = max(0, r_a A + r_d D +
-    r_s S + e) under params with the split's own ratios and e. Reads within 1e-6 px of a pixel
+    r_s S + e) under params with the split's own ratios and e, the direct term D times the view
+    gain gain_c max(n_z, NZ_MIN)^gain_q unless (gain_c, gain_q) = (1, 0). Reads within 1e-6 px of a pixel
     centre add nothing. prev, albedo, normals and known cover the box at (bx, by) of an
     (h, w) picture; a row that reads outside the box gets bad[r] = 1."""
     sh, sw = known.shape[0], known.shape[1]
@@ -568,9 +569,11 @@ def defect_kernel(prev, albedo, normals, known, F, x0, y0, region, params, h, w,
                            + np.float64(n[2]) * n[2])
             if norm <= 1e-12:
                 continue
+            nz = np.float64(np.float32(n[2] / norm))
             dn, lobe = _shade_terms(np.float64(np.float32(n[0] / norm)),
-                                    np.float64(np.float32(n[1] / norm)),
-                                    np.float64(np.float32(n[2] / norm)), params)
+                                    np.float64(np.float32(n[1] / norm)), nz, params)
+            if gain_c != 1.0 or gain_q != 0.0:
+                dn *= _view_gain(nz, gain_c, gain_q)
             for k in range(3):
                 rho = np.float64(np.float32((k00 * albedo[ya, xa, k] + k01 * albedo[ya, xb, k]
                                              + k10 * albedo[yb, xa, k]

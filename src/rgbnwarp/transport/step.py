@@ -267,7 +267,7 @@ def _check_buffers(buf, name, shape=None, *, writable=False):
 
 def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
                     prev_is_color=False, split=None, box_origin=(0, 0), image_shape=None,
-                    band=None, stretch=None, height=None, defect_light=None):
+                    band=None, stretch=None, height=None, defect_light=None, defect_gain=None):
     """The transport of a relit warp step (paper section 6), fused and written in place.
 
     For the window pixels where ``region`` (Λ) is True, with ``W(x) = x + F(x)``
@@ -321,6 +321,8 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
         that light with the normal read there before DW -- is added to the split's additive
         part, so that a step that keeps the normals gives the colour warp back where the
         buffers vary within a pixel (an outline, a crease).
+    defect_gain : (float, float), optional
+        The view gain taken out of ``split`` (:func:`carry_defect`'s ``direct_gain``).
 
     Returns
     -------
@@ -370,13 +372,14 @@ def warp_relit_step(src, dst, displacement, jacobian, region, *, origin=(0, 0),
     if with_split:
         if defect_light is not None:
             carry_defect(src, F, reg, w_split, defect_light, prev_is_color=prev_is_color,
-                         origin=(x0, y0), box_origin=box[:2], image_shape=(box[2], box[3]))
+                         origin=(x0, y0), box_origin=box[:2], image_shape=(box[2], box[3]),
+                         direct_gain=defect_gain)
         _parallel.run(K.paste_split_kernel, w_split, reg, x0 - box[0], y0 - box[1], split)
     return outside, _min_det(det_min), int(n_folded.sum())
 
 
 def carry_defect(src, displacement, region, split, light, *, prev_is_color=False, origin=(0, 0),
-                 box_origin=(0, 0), image_shape=None):
+                 box_origin=(0, 0), image_shape=None, direct_gain=None):
     """Carry a relit step's interpolation defect into its transported residue split, in place.
 
     Where the buffers vary within a pixel (an outline, a crease), the colour read bilinearly
@@ -406,6 +409,10 @@ def carry_defect(src, displacement, region, split, light, *, prev_is_color=False
         The colour read is ``src.color`` (the step before was colour only), else ``src.result``.
     origin, box_origin, image_shape : (x, y), (x, y) and (H, W)
         As in :func:`warp_relit_step`.
+    direct_gain : (float, float), optional
+        The view gain (c, q) taken out of the split (:func:`rgbnwarp.light.unshadow_split`):
+        the relight multiplies the direct term by it, as :func:`rgbnwarp.light.relight_split`
+        does with ``direct_gain``. Default none.
 
     Every value is read here, per pixel, from ``src``: a window, a tile or a block of rows
     give the same bits. Reads that land within 1e-6 px of a pixel centre are left alone:
@@ -424,10 +431,11 @@ def carry_defect(src, displacement, region, split, light, *, prev_is_color=False
     if not (isinstance(split, np.ndarray) and split.dtype == np.float32 and split.flags.c_contiguous
             and split.flags.writeable):
         raise InputError("split must be a writable C-contiguous float32 array (it is written in place)")
+    gain_c, gain_q = (1.0, 0.0) if direct_gain is None else (float(direct_gain[0]), float(direct_gain[1]))
     bad = np.empty(reg.shape[0], np.uint8)
     _parallel.run(K.defect_kernel, src.color if prev_is_color else src.result, src.albedo,
                   src.normals, src.known, F, int(origin[0]), int(origin[1]), reg, light.params(),
-                  H, W, bx, by, split, bad)
+                  gain_c, gain_q, H, W, bx, by, split, bad)
     _refuse_bad(bad)
 
 

@@ -213,16 +213,6 @@ def _light_changes(lighting, new_dir):
     return light_change_carry(lighting, new) != (1.0, 1.0)
 
 
-def _same_light(run):
-    """Whether the picture ends under the light it was photographed in: own mode, or global
-    mode with the estimated light's direction and colour (which then gives own mode's picture)."""
-    if run.new_dir is None:
-        return True
-    color = run.opt.light_color
-    old = run.lighting.color if run.lighting.color is not None else np.ones(3)
-    return not run.changes and (color is None or np.array_equal(np.asarray(color, float), old))
-
-
 def _sketch_new_light(opt, sketch, rgbn):
     """The options with the sketch's ``new_light`` when they give none; and where the new light
     comes from (``"options"``, ``"sketch"`` or None).
@@ -304,17 +294,19 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
     if run.new_dir is not None:  # global mode relights every known pixel: the box is the picture
         _unshadow_globally(run)
     state, clock = run.state, run.clock
-    prev_is_color = True  # until the first relit step, result == color
+    # until the first relit step, result == color; under a changed light the first step's
+    # defect reads the unshadowed split's render instead (_unshadow_globally)
+    prev_is_color = not run.changes
     steps_report = []
     for index, step in enumerate(sketch.steps):
         ctx = StepContext(state, opt, clock, index, f"step {index + 1}/{len(sketch.steps)}", run.relit,
                           run.lighting, prev_is_color, int(math.ceil(opt.seam_width)) + 2,
                           C.fill_margin(opt.fill), opacity=run.straight is not None)
-        if run.relit and _same_light(run):
-            # the interpolation defect, under the split's own light (transport.carry_defect);
-            # not under a new light, which keeps only a share c_e of the additive part and whose
-            # unshadowed split no longer relights the picture it was read from
+        if run.relit:
+            # the interpolation defect under the split's own light (transport.carry_defect),
+            # carried in the additive part: a new light keeps a share c_e of it, as of the rest
             ctx.defect_light = run.lighting
+            ctx.split_gain = run.gain if run.changes else None
         ctx.geo = _step_geometry(ctx, step)
         if run.new_dir is not None and ctx.geo.layer is not None:
             ctx.geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
@@ -430,6 +422,15 @@ def _unshadow_globally(run):
                                   mask=mask0, visibility=seen0, saturated=run.rgbn.saturated)  # (straight colours)
         unshadow_split(state.split, seen0, normals=normals0, direct_gain=run.gain)
         state.unshadow = (seen0, run.gain)
+        # what the steps relight under the old light is no longer the photo: the first one
+        # reads, for its interpolation defect, the render of the split it transports (the
+        # photo without the old light's cast shadows), so that the defect is the footprint's
+        # mix alone (as the later steps read the relit picture so far)
+        src = state.src
+        render = np.array(src.color, dtype=np.float32, order="C")
+        relight_split(src.albedo, src.normals, state.split, lighting, known=src.known, out=render,
+                      direct_gain=run.gain)
+        state.src = dataclasses.replace(src, result=render)
 
 
 def _relight_globally(run):

@@ -74,13 +74,15 @@ class StepContext:
     opacity: bool = False  # the picture has an alpha channel
     geo: _StepGeometry | None = None  # set by _step_geometry
     height: object = None  # transport.SourceHeight of the scale depth model, during the transport
-    defect_light: object = None  # the split's own light, where its defect is carried (not global mode)
+    defect_light: object = None  # the split's own light, where its defect is carried (relit)
+    split_gain: object = None  # the view gain taken out of the split (global mode, a changed light)
 
     @property
     def defect(self):
-        """(light, prev_is_color) of a step that carries its interpolation defect
-        (``defect_light``: relit, not under a new light), else None."""
-        return None if self.defect_light is None else (self.defect_light, self.prev_is_color)
+        """(light, prev_is_color, gain) of a step that carries its interpolation defect
+        (``defect_light``: relit mode), else None."""
+        return None if self.defect_light is None else (self.defect_light, self.prev_is_color,
+                                                       self.split_gain)
 
     @property
     def origin(self):
@@ -215,14 +217,14 @@ def _transport_box(ctx):
                                                    origin=(x0, y0), prev_is_color=ctx.prev_is_color,
                                                    split=state.split, band=band,
                                                    height=height, defect_light=ctx.defect_light,
-                                                   **box_kw)
+                                                   defect_gain=ctx.split_gain, **box_kw)
     depth = _depth_report(height)
     del F, J, grid
     clock.start("relight", f"{tag}: relighting the warped buffers")
     buf = state.buf
     relight_split(buf.albedo, buf.normals, state.split, ctx.lighting, known=buf.known,
                      out=buf.result, region=region if band is None else region | band,
-                     origin=(x0 - bx, y0 - by))
+                     origin=(x0 - bx, y0 - by), direct_gain=ctx.split_gain)
     _band_take(state, layer, held, True, clock, tag)
     return _StepMotion(outside, min_det, n_folded, grid_errors, False, depth)
 

@@ -71,7 +71,7 @@ class _TiledPass:
         geo = ctx.geo
         self.ctx = ctx
         self.state, self.layer, self.relit = ctx.state, geo.layer, ctx.relit
-        self.prev_is_color, self.lighting = ctx.prev_is_color, ctx.lighting
+        self.prev_is_color, self.lighting, self.gain = ctx.prev_is_color, ctx.lighting, ctx.split_gain
         self.height = ctx.height if ctx.relit else None
         self.h, self.w = int(geo.win[0]), int(geo.win[1])
         self.x0, self.y0 = int(ctx.origin[0]), int(ctx.origin[1])
@@ -140,7 +140,7 @@ class _TiledPass:
                 if state.split is not None:
                     state.split[ys, xs][breg] = warped[breg]
                 else:
-                    _relight_block(state.buf, warped, breg, ys, xs, self.lighting)
+                    _relight_block(state.buf, warped, breg, ys, xs, self.lighting, self.gain)
                 del warped
             return
         rr, cc = np.nonzero(reg)
@@ -164,7 +164,7 @@ class _TiledPass:
         for r0, r1, c0, c1 in self.evaluated:
             relight_split(buf.albedo, buf.normals, split, self.lighting, known=buf.known,
                              out=buf.result, region=self.region[r0:r1, c0:c1],
-                             origin=(self.x0 + c0 - bx, self.y0 + r0 - by))
+                             origin=(self.x0 + c0 - bx, self.y0 + r0 - by), direct_gain=self.gain)
 
 
 #: Rows of a tile whose residue split is made, transported and (one step) relit at a time.
@@ -313,7 +313,7 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
         _, blocks = read_box(F, band, origin=origin, image_shape=state.shape,
                                block_rows=SPLIT_ROWS)
         for bys, bxs, breg, warped in _first_split_blocks(state, F, band, origin, blocks, ctx.defect):
-            _relight_block(buf, warped, breg, bys, bxs, lighting)
+            _relight_block(buf, warped, breg, bys, bxs, lighting, ctx.split_gain)
             if split is not None:
                 b0 = bys.start - (origin[1] - by)
                 sel = (rr >= b0) & (rr < b0 + breg.shape[0])
@@ -323,7 +323,7 @@ def band_layer(ctx, F, J, origin, *, window=(0, 0)):
         _carry_defect(state, ctx.defect, F, band, origin, warped)
         wys = slice(origin[1] - by, origin[1] - by + h)
         wxs = slice(origin[0] - bx, origin[0] - bx + w)
-        _relight_block(buf, warped, band, wys, wxs, lighting)
+        _relight_block(buf, warped, band, wys, wxs, lighting, ctx.split_gain)
         if split is not None:
             split[:] = warped[rr, cc]
     band_take(state, layer, held, True, split=split)
@@ -335,7 +335,7 @@ def _carry_defect(state, defect, F, reg, origin, warped):
     if defect is None:
         return
     carry_defect(state.src, F, reg, warped, defect[0], prev_is_color=defect[1], origin=origin,
-                 box_origin=state.origin, image_shape=state.shape)
+                 box_origin=state.origin, image_shape=state.shape, direct_gain=defect[2])
 
 
 def _first_split_blocks(state, F, reg, t_origin, blocks, defect=None):
@@ -364,7 +364,7 @@ def _first_split_blocks(state, F, reg, t_origin, blocks, defect=None):
             # is the original, made from the inputs over the block's read box -- the same bits)
             carry_defect(state.original(reads)[0], F[b0:b1], breg, warped, defect[0],
                          prev_is_color=defect[1], origin=b_origin, box_origin=reads[:2],
-                         image_shape=state.shape)
+                         image_shape=state.shape, direct_gain=defect[2])
         else:
             _carry_defect(state, defect, F[b0:b1], breg, b_origin, warped)
         ys = slice(b_origin[1] - by, b_origin[1] - by + breg.shape[0])
@@ -372,13 +372,13 @@ def _first_split_blocks(state, F, reg, t_origin, blocks, defect=None):
         yield ys, xs, breg, warped
 
 
-def _relight_block(buf, split, region, ys, xs, lighting):
+def _relight_block(buf, split, region, ys, xs, lighting, gain=None):
     """Relight the box's rows ``ys``, columns ``xs`` where ``region`` (Λ) and known, from
-    the block's own split (:func:`rgbnwarp.light.relight_split`, per pixel: the bits of
-    relighting the whole window once every tile is transported)."""
+    the block's own split (:func:`rgbnwarp.light.relight_split`, with the view ``gain`` taken
+    out of it; per pixel: the bits of relighting the whole window once every tile is transported)."""
     out = np.ascontiguousarray(buf.result[ys, xs])  # the block's result (a copy unless whole rows)
     relight_split(buf.albedo[ys, xs], buf.normals[ys, xs], split, lighting,
-                     known=buf.known[ys, xs], out=out, region=region)
+                     known=buf.known[ys, xs], out=out, region=region, direct_gain=gain)
     if not np.shares_memory(out, buf.result):
         buf.result[ys, xs] = out
 
@@ -396,7 +396,7 @@ class SplitRecipe:
     region: np.ndarray  # (h, w) Λ in the window (a copy)
     tol: float | None = None  # the field's refinement tolerance
     hessian: bool = False  # the second derivatives were evaluated (they refine cells too)
-    defect: tuple | None = None  # (light, prev_is_color) where the step carried its defect
+    defect: tuple | None = None  # (light, prev_is_color, gain) where the step carried its defect
 
 
 def first_step_split(recipe, state):

@@ -98,6 +98,20 @@ vec3 relight(vec3 rho, vec3 n, vec4 s0, vec4 s1, vec4 s2, vec2 x) {
   vec3 ra = 1.0 + uCarry.x * (s0.rgb - 1.0), rd = 1.0 + uCarry.x * (s1.rgb - 1.0), rs = 1.0 + uCarry.x * (s2.rgb - 1.0);
   return max(ra * amb + rd * dir + rs * spec + uCarry.y * vec3(s0.a, s1.a, s2.a), 0.0);
 }
+#if DEFECT == 2
+uniform float uP0[17];  // the split's own light (a changed light's defect is measured under it)
+// the split relit under its own light with the view gain taken out of it (carry_defect with
+// direct_gain): no visibility, the ratios and e as they are
+vec3 relightOwn(vec3 rho, vec3 n, vec4 s0, vec4 s1, vec4 s2) {
+  float dn = max(uP0[3] * n.x + uP0[4] * n.y + uP0[5] * n.z, 0.0);
+  float hn = uP0[6] * n.x + uP0[7] * n.y + uP0[8] * n.z;
+  float lobe = hn > uP0[13] ? pow(max(hn, 1e-30), uP0[9]) : 0.0;
+  dn *= uGain.x * pow(max(n.z, 0.05), uGain.y);
+  vec3 amb = rho * vec3(uP0[0], uP0[1], uP0[2]), dir = rho * dn * vec3(uP0[14], uP0[15], uP0[16]);
+  vec3 spec = vec3(uP0[10], uP0[11], uP0[12]) * lobe;
+  return max(s0.rgb * amb + s1.rgb * dir + s2.rgb * spec + vec3(s0.a, s1.a, s2.a), 0.0);
+}
+#endif
 `;
 
 // -- passes --------------------------------------------------------------------------------------
@@ -111,10 +125,11 @@ uniform float uGainOn;
 layout(location = 0) out vec4 o0;
 layout(location = 1) out vec4 o1;
 layout(location = 2) out vec4 o2;
+layout(location = 3) out vec4 o3;  // the split's render under its light (with the gain): P
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);
   vec4 c = texelFetch(uColour, p, 0);
-  if (c.a < 0.5) { o0 = vec4(0.0); o1 = o0; o2 = o0; return; }  // (premultiplied by known: see sampleState)
+  if (c.a < 0.5) { o0 = vec4(0.0); o1 = o0; o2 = o0; o3 = vec4(c.rgb, 1.0); return; }  // (premultiplied by known: see sampleState)
   vec3 rho = texelFetch(uAlbedo, p, 0).rgb, n = texelFetch(uNormals, p, 0).xyz;
   vec2 t = shadeTerms(n);
   vec3 A = ambientTerm(rho), D = directTerm(rho, t.x), S = lobeTerm(t.y);
@@ -134,9 +149,10 @@ void main() {
     ra[ch] = a; rd[ch] = d; rs[ch] = s;
     e[ch] = I - (a * amb + d * dire + s * spec);
   }
+  float g = 1.0;
   if (uUnshadow.x > 0.5) {
     float v = texelFetch(uVis, p, 0).r;
-    float g = uGainOn > 0.5 ? uUnshadow.y * pow(max(n.z, 0.05), uUnshadow.z) : 1.0;
+    g = uGainOn > 0.5 ? uUnshadow.y * pow(max(n.z, 0.05), uUnshadow.z) : 1.0;
     for (int ch = 0; ch < 3; ch++) {
       float r = rd[ch]; bool unknown = false;
       if (v < 1.0 && r < 1.0) { if (v > 0.0 && r < v) r = r / v; else { r = 1.0; unknown = true; } }
@@ -148,6 +164,9 @@ void main() {
     }
   }
   o0 = vec4(ra, e.r); o1 = vec4(rd, e.g); o2 = vec4(rs, e.b);
+  // what a changed light's first step reads for its interpolation defect (warp.run's
+  // _unshadow_globally): the photo less the old light's cast shadows, the view gain kept
+  o3 = vec4(max(ra * A + rd * (g * D) + rs * S + e, 0.0), 1.0);
 }
 `;
 
@@ -362,11 +381,16 @@ vec3 layerAt(vec2 x, out bool known) {
 #endif
   float len = sqrt(ax * ax + ay * ay + az * az);
   vec3 nw = vec3(ax, ay, az) / max(len, 1e-30);
-#if MODE == 1 || (MODE == 2 && GAIN == 0)
+#if DEFECT
   // the interpolation defect (transport.carry_defect): what relighting the read's one normal
-  // misses of the colour it mixes, carried in the additive part (not under a new light; a
-  // global mode whose light does not change has the estimated one)
+  // misses of the colour it mixes, carried in the additive part (a new light keeps c_e of it).
+  // 1: under the plan's own light (or a global mode's unchanged one); 2: a changed light's,
+  // measured under the old one against the split's render (uR) with the view gain
+#if DEFECT == 2
+  vec3 d = s.result - relightOwn(s.albedo, s.normal, s.s0, s.s1, s.s2);
+#else
   vec3 d = s.result - relight(s.albedo, s.normal, s.s0, s.s1, s.s2, x);
+#endif
   vec3 lit = relight(s.albedo, nw, s.s0 + vec4(0.0, 0.0, 0.0, d.r), s.s1 + vec4(0.0, 0.0, 0.0, d.g),
                      s.s2 + vec4(0.0, 0.0, 0.0, d.b), x);
 #else
@@ -714,7 +738,7 @@ export function createGpuPreview(ed, picture, hooks) {
   try {
     P = { split: compile(gl, FS_SPLIT), lattice: compile(gl, FS_LATTICE), down: compile(gl, FS_DOWN),
           up: compile(gl, FS_UP), flat: compile(gl, FS_FLAT), copy: compile(gl, FS_COPY) };
-    variant("warp", { MODE: 1, BUFFERS: 1, LAT_LINEAR: 1 });  // (the others compile when first drawn)
+    variant("warp", { MODE: 1, BUFFERS: 1, LAT_LINEAR: 1, DEFECT: 1 });  // (the others compile when first drawn)
   } catch (err) {
     console.warn(`GPU preview off: ${err.message}`);
     return null;
@@ -722,7 +746,7 @@ export function createGpuPreview(ed, picture, hooks) {
   // the screen passes' variants, compiled on first use: SwiftShader runs both sides of a branch
   function variant(name, defines) {
     const all = { MODE: 1, BUFFERS: 0, PREV_IS_COLOUR: 1, LAT_LINEAR: 1, GAIN: 0, SHADOW: 0, HAVE_FILL: 0, DEPTH: 0,
-                  UNDER_FILL: 0, ...defines };
+                  UNDER_FILL: 0, DEFECT: 0, ...defines };
     const key = name + JSON.stringify(all);
     if (!variants.has(key)) {
       const src = { identity: FS_IDENTITY, warp: FS_WARP, fill: FS_FILL, base: FS_PULL_BASE, segment: FS_SEGMENT,
@@ -797,7 +821,7 @@ export function createGpuPreview(ed, picture, hooks) {
   }
 
   function dropSplit() {
-    if (g.split) for (const k of ["s0", "s1", "s2"]) gl.deleteTexture(g.split[k]);
+    if (g.split) for (const k of ["s0", "s1", "s2", "p"]) gl.deleteTexture(g.split[k]);
     g.split = null;
   }
   function dropPrefix() {
@@ -889,8 +913,8 @@ export function createGpuPreview(ed, picture, hooks) {
     if (g.split && g.split.key === key) return g.split;
     dropSplit();
     const s = { key, s0: full(gl, b.tw, b.th, null, gl.LINEAR), s1: full(gl, b.tw, b.th, null, gl.LINEAR),
-                s2: full(gl, b.tw, b.th, null, gl.LINEAR) };
-    const fb = framebuffer(gl, [s.s0, s.s1, s.s2]);
+                s2: full(gl, b.tw, b.th, null, gl.LINEAR), p: full(gl, b.tw, b.th, null, gl.LINEAR) };
+    const fb = framebuffer(gl, [s.s0, s.s1, s.s2, s.p]);
     gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
     gl.viewport(0, 0, b.tw, b.th);
     use(P.split, { uP: plan.lighting, uUnshadow: [unshadow ? 1 : 0, ...(unshadow ? plan.gain : [1, 0])],
@@ -931,8 +955,11 @@ export function createGpuPreview(ed, picture, hooks) {
     }
     const split = plan.mode === "color" || plan.mode === "none" || !plan.lighting
       ? neutralSplit() : ensureSplit(plan, plan.unshadow);
-    return { C: b.colour, R: b.colour, A: b.albedo, N: b.normals, S0: split.s0, S1: split.s1, S2: split.s2,
-             prevIsColour: true };
+    // (a changed light's first step reads the unshadowed split's render as the result so far,
+    // as warp.run does: its interpolation defect is the footprint's mix alone)
+    const rendered = plan.mode === "global" && !!plan.unshadow;
+    return { C: b.colour, R: rendered ? split.p : b.colour, A: b.albedo, N: b.normals, S0: split.s0, S1: split.s1,
+             S2: split.s2, prevIsColour: !rendered, own: true };
   }
 
   let neutral = null;
@@ -1053,7 +1080,7 @@ export function createGpuPreview(ed, picture, hooks) {
       if (info === "boolean") gl.uniform1i(loc, v ? 1 : 0);
       else if (info === "number") gl.uniform1f(loc, v);
       else if (v.int) (v.length === 2 ? gl.uniform2iv : v.length === 4 ? gl.uniform4iv : gl.uniform1iv).call(gl, loc, v);
-      else if (name === "uP") gl.uniform1fv(loc, v.map((x) => (x === null ? Infinity : x)));
+      else if (name === "uP" || name === "uP0") gl.uniform1fv(loc, v.map((x) => (x === null ? Infinity : x)));
       else [, gl.uniform1fv, gl.uniform2fv, gl.uniform3fv, gl.uniform4fv][v.length].call(gl, loc, v);
     }
   }
@@ -1231,12 +1258,18 @@ export function createGpuPreview(ed, picture, hooks) {
       uSize: [b.width, b.height], uInvF: 1 / b.factor, uTexel: [1 / (b.factor * b.tw), 1 / (b.factor * b.th)], uExposure: exposure,
       uP: global ? plan.new_lighting : (plan.lighting || new Array(17).fill(0)),
       uCarry: global ? plan.carry : [1, 1], uGain: unshadow ? plan.gain : [1, 0],
+      uP0: plan.lighting || new Array(17).fill(0),
       uPrevIsColour: st.prevIsColour,
     };
     // the new light's cast shadows, once the server has sent them for this sketch and light
     const shadow = unshadow && g.light && g.shadow && g.shadow.tex && g.shadow.key === shadowKey(plan, g.light) ? g.shadow : null;
     if (shadow) common.uShadowTexel = [1 / (shadow.factor * shadow.size[0]), 1 / (shadow.factor * shadow.size[1])];
-    const defs = { MODE: mode, PREV_IS_COLOUR: st.prevIsColour ? 1 : 0, GAIN: unshadow ? 1 : 0, SHADOW: shadow ? 1 : 0 };
+    // the interpolation defect: under the plan's own light (or an unchanged one), or a changed
+    // light's measured under the old one on the picture's own state (not over a prefix: the
+    // server's holds the new light's picture, not the old light's render of the steps before)
+    const defect = mode === 1 || (mode === 2 && !unshadow) ? 1 : mode === 2 && st.own ? 2 : 0;
+    const defs = { MODE: mode, PREV_IS_COLOUR: st.prevIsColour ? 1 : 0, GAIN: unshadow ? 1 : 0, SHADOW: shadow ? 1 : 0,
+                   DEFECT: defect };
     const tex = { uC: st.C, uR: st.R, uA: st.A, uN: st.N, uS0: st.S0, uS1: st.S1, uS2: st.S2 };
     if (shadow) tex.uShadow = shadow.tex;
     const imgX = imageXform(view, w, h);
