@@ -5,11 +5,11 @@
 The scene is the bundled demo's (:func:`rgbnwarp.apps.demo.render_scene`: a glossy, textured ball
 rendered with the package's own Blinn–Phong model plus a rim darkening and a bounce light the
 model does not know), rendered larger than the demo, and edited with the demo's sketch scaled to
-that size (:func:`rgbnwarp.apps.demo.demo_sketch`) less its skeleton: the ball's right side bulged,
-the light estimated from the sketch's strokes, as ``rgbnwarp warp`` does. Without the skeleton:
-with it and the default depth model (``depth="scale"``) the relit result shows a pinched spot
-where the skeleton starts (its source and target start 0.02 r apart and then stretch by 1.6x);
-``depth="keep"`` has no pinch. That is a finding about the demo's sketch, left for its owner. Rendered, so the picture may be shared
+that size (:func:`rgbnwarp.apps.demo.demo_sketch`), skeleton included, as ``rgbnwarp demo`` edits
+it: the ball's right side bulged, the light estimated from the sketch's strokes, as ``rgbnwarp
+warp`` does. (Until 2026-12-25 the skeleton was left out here: it stretched 1.6x from a start
+that hardly moved and drew a pinch there under the default depth model; the demo's skeleton now
+stretches 1.17x.) Rendered, so the picture may be shared
 (the DiLiGenT photos may not be redistributed).
 
     .venv/bin/python benchmarks/readme_picture.py [--out docs/readme.png] [--height 270]
@@ -18,7 +18,6 @@ where the skeleton starts (its source and target start 0.02 r apart and then str
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import cv2
@@ -33,7 +32,6 @@ def make(height=270):
     shape = (int(height), int(round(height * 4 / 3)))
     rgbn, _ = render_scene(shape)
     sketch = demo_sketch(shape)
-    sketch = dataclasses.replace(sketch, steps=[dataclasses.replace(s, skeletons=[]) for s in sketch.steps])
     res = warp(rgbn, sketch)
     strip = side_by_side(rgbn.shaded, sketch, res.color_warp, res.result, res.residue)
     return strip[:, : 3 * shape[1]]  # the residue panel is the demo's, not the README's

@@ -138,8 +138,10 @@ def demo_sketch(shape=SHAPE):
     theta = np.radians(np.linspace(-a, a, 41))
     bulge = big + 0.40 * r * np.cos(theta * 90.0 / a) ** 2
     target = np.stack([cx + bulge * np.cos(theta), cy + bulge * np.sin(theta)], axis=1)
+    # (stretched 1.17x from a start that hardly moves: a skeleton stretched 1.6x there, as the
+    # demo had, draws a pinch at its start under the scale depth model; docs/depth.md, Limits)
     skeleton = Skeleton(source=np.array([[cx + 0.30 * r, cy], [cx + 0.60 * r, cy]]),
-                        target=np.array([[cx + 0.32 * r, cy], [cx + 0.78 * r, cy]]))
+                        target=np.array([[cx + 0.31 * r, cy], [cx + 0.66 * r, cy]]))
     step = Step(roi=roi, target=target, skeletons=[skeleton], fixed=(float(cx - 0.3 * r), float(cy)))
 
     lighting = _lighting()
