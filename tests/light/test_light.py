@@ -340,13 +340,21 @@ def test_too_few_usable_pixels():
 
 
 def test_zero_normals_under_the_strokes():
+    """Strokes on the background of a picture without a mask (zero normals there): the midtones
+    are refused, naming the stroke and the fix; a highlight there is left out (k_s 0) with a
+    warning that names it, as a highlight off the mask is (docs/light.md)."""
     albedo, n, img, hl, mid, _ = scene()
     background = np.zeros_like(mid)
     background[0:5, 0:20] = True
-    with pytest.raises(LightingError, match="midtone stroke: all 100 pixels under it have zero"):
+    with pytest.raises(LightingError, match=r"^midtone stroke: lies off the object \(none of its 100 pixels has "
+                                            r"a known normal\); redraw it on the object's lit, matte part$"):
         estimate_lighting(albedo, n, img, hl, background)
-    with pytest.raises(LightingError, match="highlight stroke: all 100 pixels under it have zero"):
-        estimate_lighting(albedo, n, img, background, mid)
+    with pytest.warns(RGBNWarpWarning, match=r"^the highlight stroke: lies off the object \(none of its 100 "
+                                             r"pixels has a known normal\), so the estimate has no highlight \(k_s 0\)"):
+        lit = estimate_lighting(albedo, n, img, background, mid)
+    assert lit.specular == 0.0
+    with pytest.warns(RGBNWarpWarning, match=r"^light\.highlight\[0\]: lies off the object"):
+        estimate_lighting(albedo, n, img, [background], [mid])
 
 
 @pytest.mark.parametrize("method", ["joint", "paper"])

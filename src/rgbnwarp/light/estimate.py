@@ -499,8 +499,8 @@ def _usable_midtones(mid, mt_idx, hl_idx, diag):
         why = ", ".join(f"{v} {k}" for k, v in diag["midtone"]["excluded"].items()) or "none excluded"
         if mid["zero_normal"].all():
             raise LightingError(
-                f"midtone stroke: all {len(mt_idx)} pixels under it have zero (unknown) normals; "
-                "redraw it on the object, where the normal map is known"
+                f"midtone stroke: lies off the object (none of its {len(mt_idx)} pixels has a known "
+                "normal); redraw it on the object's lit, matte part"
             )
         raise LightingError(
             f"midtone stroke: too few usable pixels ({int(mid_keep.sum())} of {len(mt_idx)}; {why}); "
@@ -518,14 +518,15 @@ class _Highlight:
         self.valid = self.sat = self.unsat = None
 
     def select(self, diag):
-        """Flag the usable pixels; LightingError when none is, or when all usable ones are clipped."""
-        hl, count = self.group, len(self.group["index"])
+        """Flag the usable pixels; LightingError when all usable ones are clipped. None usable
+        (zero normals or albedo under every stroke: on the background of a picture without a
+        mask) switches the specular term off, as strokes off the mask do: confidence warns,
+        naming each stroke to redraw."""
+        hl = self.group
         self.valid = _select(hl, [], diag["highlight"])
         if not self.valid.any():
-            raise LightingError(
-                f"highlight stroke: all {count} pixels under it have zero (unknown) normals "
-                "or zero albedo; redraw it on the object's glossy spot"
-            )
+            self.any = False
+            return
         self.sat = self.valid & hl["saturated"]
         self.unsat = self.valid & ~hl["saturated"]
         if not self.unsat.any():
