@@ -669,10 +669,14 @@ def _run_normals(args) -> int:
     lines = [f"wrote {len(written)} files to {args.out}/: " + ", ".join(sorted(written))]
     az, el = res.lighting.azimuth_elevation
     lines.append(f"light ({rep['light_source']}): azimuth {az:.1f} deg, elevation {el:.1f} deg")
-    if ref.get("ran"):
+    if ref.get("ran") and ref.get("kept") == "inflated":
+        lines.append(f"shading refinement: not kept, it did not lower the shading error "
+                     f"({ref['data_error_before']:.3f} at the silhouette's normals, "
+                     f"{ref['data_error_refined']:.3f} refined): the silhouette's normals are written")
+    elif ref.get("ran"):
         lines.append(f"shading refinement: height scale {ref['height_scale']:.2f}, {ref['iterations']} "
-                     f"Gauss-Newton steps, shading error {ref['data_rms_before']:.3f} -> "
-                     f"{ref['data_rms_after']:.3f}, normals moved {ref['mean_change_deg']:.1f} deg on average")
+                     f"Gauss-Newton steps, shading error {ref['data_error_before']:.3f} -> "
+                     f"{ref['data_error_after']:.3f}, normals moved {ref['mean_change_deg']:.1f} deg on average")
     roi = rep["roi"]
     lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
                  f"pixels; {rep['seconds']['total']:.2f} s")

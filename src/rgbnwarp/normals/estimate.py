@@ -309,7 +309,10 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     height_scale : float
         Multiplies the inflated height (1: a disc gives the hemisphere).
     refine : bool
-        Run the shading refinement (True) or keep the silhouette's normals.
+        Run the shading refinement (True) or keep the silhouette's normals. The
+        refinement's result is kept only where it lowers the shading error; otherwise the
+        silhouette's normals are kept and ``report["refinement"]["kept"]`` says
+        ``"inflated"`` (:func:`rgbnwarp.normals.refine.refine_height`).
     curves : list of Curve, optional
         Ridges, creases and fixed-height curves for the inflation.
     settings : RefineSettings, optional
@@ -539,6 +542,9 @@ def _refine(roi, fit, inflated, n0, exponent, height_scale, curves, settings, sa
                                   settings)
     info["ran"] = True
     info["grid_factor"] = factor
+    if info["kept"] == "inflated":  # no refined candidate lowered the shading error
+        info["mean_change_deg"] = 0.0
+        return n0, z0, info
     delta = _upsample(delta_w, factor, mr.shape) * factor  # heights scale with the pixel size
     delta[~mr] = 0.0
     dx, dy = INF.height_gradient(delta, mr)

@@ -35,6 +35,15 @@ own height: the round profile is already exact for a sphere or a cylinder, and
 objects deeper than their round inflation are rare, while flatter ones (reliefs,
 faces, the DiLiGenT cat and pot) are common.
 
+What is returned is chosen, not just the last iterate: of the inflated start,
+the scaled start and the Gauss–Newton iterates, the one with the lowest data
+term (the first term of E, reported as ``sqrt(2 E_data)``, the "shading
+error"), the inflated normals unchanged when none is below the start's. The
+prior and the smoothness could otherwise buy a lower E with a worse fit.
+``RefineSettings.keep="rms"`` judges by the symmetric RMS of ``e`` instead,
+which is blind to the one-sided reasoning above (benchmarks/README.md,
+2026-12-25, measures both).
+
 Conventions: arrays ``[row, col]``; normals in the OpenGL frame (x right,
 y up, z toward the viewer); d from the surface to the light.
 """
@@ -46,9 +55,14 @@ import scipy.optimize as so
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ..errors import InputError
 from .inflate import _laplacian, _neighbour, factorize_spd
 
-__all__ = ["refine_height", "RefineSettings", "difference_operators", "energy_and_gradient"]
+__all__ = ["refine_height", "RefineSettings", "KEEP_RULES", "difference_operators", "energy_and_gradient"]
+
+
+#: How :func:`refine_height` chooses its result (``RefineSettings.keep``).
+KEEP_RULES = ("data", "rms", "last")
 
 
 class RefineSettings:
@@ -73,9 +87,21 @@ class RefineSettings:
     darker : float
         Weight of the data term where the photo is darker than the model
         (paint, shadows), against 1 where it is brighter; 1: a symmetric loss.
+    keep : {"data", "rms", "last"}
+        Which candidate is returned, of the inflated start, the scaled start and the
+        Gauss–Newton iterates (the inflated normals unchanged when no other is lower):
+        ``"data"`` (default) the lowest data term (:func:`energy_and_gradient`'s one-sided
+        robust loss, the shading error the report prints); ``"rms"`` the lowest
+        symmetric weighted RMS of the relative residual (it refuses depths that dark
+        paint makes look worse: benchmarks/README.md, 2026-12-25); ``"last"`` the last
+        iterate, whatever its data term (the behaviour before 2026-12-25).
     """
 
-    def __init__(self, prior=0.2, smooth=2.0, tau=0.05, max_iter=10, scales=(0.5, 1.0), darker=0.2):
+    def __init__(self, prior=0.2, smooth=2.0, tau=0.05, max_iter=10, scales=(0.5, 1.0), darker=0.2,
+                 keep="data"):
+        if keep not in KEEP_RULES:
+            raise InputError(f"keep must be one of {', '.join(map(repr, KEEP_RULES))}, got {keep!r}")
+        self.keep = keep
         self.scales = (float(scales[0]), float(scales[1])) if scales else None
         self.darker = float(darker)
         self.prior = float(prior)
@@ -85,7 +111,7 @@ class RefineSettings:
 
     def to_dict(self):
         return {"prior": self.prior, "smooth": self.smooth, "tau": self.tau, "max_iter": self.max_iter,
-                "darker": self.darker,
+                "darker": self.darker, "keep": self.keep,
                 "scales": None if self.scales is None else list(self.scales)}
 
 
@@ -202,8 +228,14 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
         Height correction (0 outside the mask), added to ``scale`` times the
         inflated height.
     info : dict
-        ``height_scale`` (the global scale found), iterations, data term
-        before/after (weighted RMS of the relative residual), factorisations and CG iterations.
+        ``height_scale`` (the scale of the result: 1 when the inflated start is kept),
+        ``searched_height_scale`` (the scale the search found), ``iterations`` (Gauss–Newton
+        steps run), ``kept`` (``"refined"``, or ``"inflated"``: no candidate lowered the
+        measure ``keep`` names), ``kept_iteration`` (0: the scaled start); the data term
+        ``sqrt(2 E_data)`` as ``data_error_before`` (the inflated start), ``_after`` (the
+        result), ``_refined`` (the last iterate) and ``_trail`` (start, scaled start, each
+        iterate); the same four of the symmetric weighted RMS of the relative residual as
+        ``data_rms_*``; factorisations and CG iterations.
     """
     settings = settings or RefineSettings()
     L, index, rows, cols, _ = _laplacian(mask)
@@ -217,9 +249,9 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
     x = np.zeros(n)
     before = _rms(x, ops, data)
     scale = 1.0
+    g0x, g0y = data["g0x"].copy(), data["g0y"].copy()
     if settings.scales is not None:
         # the global height scale first: the silhouette fixes the shape's outline, not its depth
-        g0x, g0y = data["g0x"].copy(), data["g0y"].copy()
 
         def cost(log_s):
             data["g0x"], data["g0y"] = g0x * np.exp(log_s), g0y * np.exp(log_s)
@@ -233,6 +265,11 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
                                    method="bounded", options={"xatol": 1e-3})
         scale = float(np.exp(found.x))
         data["g0x"], data["g0y"] = g0x * scale, g0y * scale
+    # the candidates the result is chosen from: the inflated start (scale 1, δ = 0), the scaled
+    # start and every Gauss–Newton iterate, each with both measures of the shading error
+    unscaled = dict(data, g0x=g0x, g0y=g0y)
+    trail = [(np.zeros(n), 1.0, before, _data_error(x, ops, unscaled, settings)),
+             (np.zeros(n), scale, _rms(x, ops, data), _data_error(x, ops, data, settings))]
     R = ((2.0 * settings.prior / n) * L + (2.0 * settings.smooth / n) * (L.T @ L)).tocsr()
     energy, grad = energy_and_gradient(x, ops, data, settings)
     iterations = factorisations = cg_steps = 0
@@ -266,16 +303,30 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
             break
         iterations += 1
         x = x + t * step
+        trail.append((x, scale, _rms(x, ops, data), _data_error(x, ops, data, settings)))
         done = energy - e_new < 1e-7 * abs(energy)
         energy, grad = e_new, g_new
         if done:
             break
-    res = so.OptimizeResult(x=x, nit=iterations, fun=energy)
+    # the energy adds the prior and the smoothness to the data term, so its descent may raise
+    # the data term: keep the candidate that lowers the chosen measure most, else the start
+    if settings.keep == "last":
+        at = len(trail) - 1
+    else:
+        column = 3 if settings.keep == "data" else 2
+        at = min(range(len(trail)), key=lambda k: (trail[k][column], k))
+    kept_x, kept_scale = trail[at][0], trail[at][1]
+    kept = "inflated" if at == 0 else "refined"
     delta = np.zeros(mask.shape)
-    delta[rows, cols] = res.x
-    info = {"height_scale": scale, "iterations": int(res.nit), "unknowns": int(rows.size), "data_rms_before": before,
-            "data_rms_after": _rms(res.x, ops, data), "energy_after": float(res.fun),
-            "factorisations": factorisations, "cg_iterations": cg_steps}
+    delta[rows, cols] = kept_x
+    info = {"height_scale": kept_scale, "searched_height_scale": scale, "iterations": iterations,
+            "kept": kept, "kept_iteration": max(at - 1, 0), "keep": settings.keep,
+            "unknowns": int(rows.size),
+            "data_error_before": trail[0][3], "data_error_after": trail[at][3],
+            "data_error_refined": trail[-1][3],
+            "data_rms_before": before, "data_rms_after": trail[at][2], "data_rms_refined": trail[-1][2],
+            "data_error_trail": [float(c[3]) for c in trail], "data_rms_trail": [float(c[2]) for c in trail],
+            "energy_after": float(energy), "factorisations": factorisations, "cg_iterations": cg_steps}
     return delta, info
 
 
@@ -291,8 +342,20 @@ def _linearise(delta, ops, data, settings):
     return a_p, a_q, omega
 
 
+def _data_error(delta, ops, data, settings):
+    """The data term as an RMS-like figure, ``sqrt(2 E_data)``: the one-sided robust loss the
+    refinement fits (the weighted RMS of the relative residual, darker pixels counting
+    ``settings.darker``, for residuals below τ)."""
+    e = _model(delta, ops, data)[-1]
+    tau = settings.tau
+    w = data["w"] * np.where(e > 0, settings.darker, 1.0)
+    loss = float((w * tau * tau * (np.sqrt(1.0 + (e / tau) ** 2) - 1.0)).sum())
+    return float(np.sqrt(2.0 * loss / max(float(data["w"].sum()), 1e-300)))
+
+
 def _rms(delta, ops, data):
     """Weighted RMS of the relative residual ``(model − Y)/G``."""
     e = _model(delta, ops, data)[-1]
     w = data["w"]
     return float(np.sqrt((w * e * e).sum() / max(w.sum(), 1e-300)))
+
