@@ -43,3 +43,52 @@ def test_printed_shading_error_does_not_rise(scene, tmp_path, capsys):
     rep = json.loads((out / "report.json").read_text())["refinement"]
     assert rep["data_error_after"] <= rep["data_error_before"]
     assert rep["data_error_after"] == min(rep["data_error_trail"])
+
+
+def _light(capsys, args):
+    rc = main(["estimate-light", *args, "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    data = json.loads(captured.out)
+    return np.asarray(data["direction"], float), data
+
+
+def test_a_linear_photos_folder_opens_as_it_is(tmp_path, capsys):
+    """`normals --colorspace linear` wrote shaded.png as the linear codes and `warp FOLDER` read
+    them as sRGB (the review's cat: elevation 59.7 against 53.2). The folder's pictures are sRGB
+    now, like capture's: the linear run's folder decodes to the photo and gives the light the
+    sRGB run of the same scene gives."""
+    rgbn, _ = render_scene(shape=(96, 128))
+    sketch = demo_sketch(shape=(96, 128))
+    S.save(sketch, tmp_path / "sketch.json")
+    B.write_mask(tmp_path / "mask.png", rgbn.mask)
+    linear = B.ImageEncoding("uint16", "linear", 3, ".png")
+    B.write_image(tmp_path / "lin.png", rgbn.shaded, linear)
+    B.write_image(tmp_path / "srgb.png", rgbn.shaded, B.ImageEncoding("uint16", "srgb", 3, ".png"))
+    for name, extra in (("lin", ["--colorspace", "linear"]), ("srgb", [])):
+        rc = main(["normals", "--shaded", str(tmp_path / f"{name}.png"), "--mask", str(tmp_path / "mask.png"),
+                   "--sketch", str(tmp_path / "sketch.json"), "--out", str(tmp_path / f"n_{name}"), *extra])
+        text = capsys.readouterr().out
+        assert rc == 0, text
+        assert f"next: rgbnwarp edit {tmp_path / f'n_{name}'}\n" in text + "\n"  # no --colorspace to add
+    photo = B.read_image(tmp_path / "lin.png", colorspace="linear")[0]
+    shaded, enc = B.read_image(tmp_path / "n_lin" / "shaded.png")  # as every command reads it
+    assert enc.colorspace == "srgb" and enc.dtype == "uint16"
+    assert np.abs(shaded - photo).max() < 2e-5  # 16-bit sRGB codes hold the linear ones
+    report = json.loads((tmp_path / "n_lin" / "report.json").read_text())
+    assert report["photo_encoding"] == {"dtype": "uint16", "colorspace": "linear"}
+    # a command opening the folder as it is sees what the sRGB run's folder holds
+    d_lin, lin = _light(capsys, [str(tmp_path / "n_lin"), "--sketch", str(tmp_path / "sketch.json")])
+    d_srgb, srgb = _light(capsys, [str(tmp_path / "n_srgb"), "--sketch", str(tmp_path / "sketch.json")])
+    angle = np.degrees(np.arccos(np.clip(d_lin @ d_srgb / np.linalg.norm(d_lin) / np.linalg.norm(d_srgb), -1, 1)))
+    assert angle < 0.5, (d_lin, d_srgb)
+    assert lin["specular"] == pytest.approx(srgb["specular"], abs=0.02)
+    # and a warp of it, from the folder alone
+    rc = main(["warp", str(tmp_path / "n_lin"), "--sketch", str(tmp_path / "sketch.json"),
+               "--out", str(tmp_path / "w_lin"), "--float"])
+    assert rc == 0, capsys.readouterr().err
+    rc = main(["warp", str(tmp_path / "n_srgb"), "--sketch", str(tmp_path / "sketch.json"),
+               "--out", str(tmp_path / "w_srgb"), "--float"])
+    assert rc == 0, capsys.readouterr().err
+    a, b = np.load(tmp_path / "w_lin" / "result.npy"), np.load(tmp_path / "w_srgb" / "result.npy")
+    assert np.abs(a - b).mean() < 2e-3

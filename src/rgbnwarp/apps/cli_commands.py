@@ -683,8 +683,7 @@ def _run_normals(args) -> int:
     if args.normals_y == "down" or names != "rgbnwarp":
         lines.append(f"normal map: {output_names(names, stem)['normals']}.png, "
                      f"{'DirectX (y down)' if args.normals_y == 'down' else 'OpenGL (y up)'}")
-    lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
-                                                      and not encoding.is_float else ""))
+    lines.append(f"next: rgbnwarp edit {args.out}")  # its pictures are sRGB, whatever the photo's encoding
     print("\n".join(lines))
     return 0
 

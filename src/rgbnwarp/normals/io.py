@@ -151,8 +151,12 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     folder : str or Path
         Created if needed; an earlier normals run's folder is replaced whole.
     encoding : ImageEncoding, optional
-        For ``shaded.png`` and ``albedo.png`` (default: the photo's encoding,
-        as PNG: 8- or 16-bit, sRGB or linear as the photo was).
+        The photo's encoding (default: ``result.rgbn.encoding``). ``shaded.png`` and
+        ``albedo.png`` are written sRGB-encoded whatever the photo's colour space, as
+        ``rgbnwarp capture`` writes them, so that every command reads the folder without
+        ``colorspace``: 8-bit for an 8-bit sRGB photo, 16-bit otherwise (a linear photo's
+        codes read back exactly). ``report.json`` records the photo's encoding
+        (``"photo_encoding"``).
     float_arrays : bool
         Also write float32 ``.npy`` copies of albedo, normals and residue.
     normals_y : {"up", "down"}
@@ -177,13 +181,16 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: exists and is not a folder; give a folder for the outputs")
     enc = encoding or result.rgbn.encoding
-    png = B.ImageEncoding(enc.dtype if enc.dtype in ("uint8", "uint16") else "uint16",
-                          enc.colorspace if enc.dtype in ("uint8", "uint16") else "srgb", 3, ".png")
+    # always sRGB, as capture writes: every command opens the folder as it is (a linear photo's
+    # 8-bit codes come back exactly from 16-bit sRGB; an 8-bit sRGB photo keeps its own codes)
+    png = B.ImageEncoding("uint8" if (enc.dtype, enc.colorspace) == ("uint8", "srgb") else "uint16",
+                          "srgb", 3, ".png")
 
     B.colour._check_normals_y(normals_y)
     n = output_names(names, stem)
     rgbn = result.rgbn
-    report = dict(result.report, normals_y=normals_y, names=names)
+    report = dict(result.report, normals_y=normals_y, names=names,
+                  photo_encoding={"dtype": enc.dtype, "colorspace": enc.colorspace})
     jobs = {
         f"{n['shaded']}.png": lambda p: B.write_image(p, rgbn.shaded, png),
         f"{n['albedo']}.png": lambda p: B.write_image(p, rgbn.albedo, png),
