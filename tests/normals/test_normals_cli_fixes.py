@@ -92,3 +92,70 @@ def test_a_linear_photos_folder_opens_as_it_is(tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     a, b = np.load(tmp_path / "w_lin" / "result.npy"), np.load(tmp_path / "w_srgb" / "result.npy")
     assert np.abs(a - b).mean() < 2e-3
+
+
+@pytest.fixture(scope="module")
+def sprite(tmp_path_factory):
+    """The demo's ball as an 8-bit RGBA sprite: opaque on the ball, a half-transparent rim one
+    pixel wide, magenta where it is fully transparent; and the demo's sketch."""
+    import cv2
+
+    folder = tmp_path_factory.mktemp("sprite")
+    rgbn, _ = render_scene(shape=(96, 128))
+    inner = cv2.erode(rgbn.mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    alpha = np.where(inner, 1.0, np.where(rgbn.mask, 0.5, 0.0)).astype(np.float32)
+    colour = np.where(rgbn.mask[..., None], rgbn.shaded, np.float32([1.0, 0.0, 1.0]))
+    rgba = np.concatenate([colour, alpha[..., None]], axis=2)
+    B.write_image(folder / "picture.png", rgba, B.ImageEncoding("uint8", "srgb", 4, ".png"))
+    S.save(demo_sketch(shape=(96, 128)), folder / "sketch.json")
+    return folder, rgbn, alpha
+
+
+def test_a_sprites_alpha_is_its_mask_and_goes_on_into_the_folder(sprite, tmp_path, capsys):
+    """It asked for --mask, and with one wrote an opaque shaded.png, so the relit warp was RGB."""
+    folder, rgbn, alpha = sprite
+    out = tmp_path / "nrm"
+    rc = main(["normals", "--shaded", str(folder / "picture.png"), "--sketch", str(folder / "sketch.json"),
+               "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    shaded, enc = B.read_image(out / "shaded.png")
+    assert enc.channels == 4 and shaded.shape == (96, 128, 4)
+    stored = np.round(alpha * 255) / 255  # the picture's 8-bit alpha codes, written back as they were
+    assert enc.dtype == "uint8" and np.abs(shaded[..., 3] - stored).max() < 1e-6
+    mask = B.read_mask(out / "mask.png")
+    assert np.array_equal(mask, alpha > 0)
+    assert json.loads((out / "report.json").read_text())["alpha"] is True
+    normals, known, _ = B.read_normals(out / "normals.png")
+    assert np.array_equal(known, alpha > 0)
+    # a warp of the folder, from the folder alone, is RGBA, transparent where the sprite is not
+    rc = main(["warp", str(out), "--sketch", str(folder / "sketch.json"), "--out", str(tmp_path / "w")])
+    assert rc == 0, capsys.readouterr().err
+    result, renc = B.read_image(tmp_path / "w" / "result.png")
+    assert renc.channels == 4
+    far = np.zeros(alpha.shape, bool)
+    far[:, :8] = True  # the left edge, far from the ball and from the sketch
+    assert result[..., 3][far].max() == 0.0 and result[..., 3].max() == 1.0
+
+
+def test_a_given_mask_still_keeps_the_sprites_alpha(sprite, tmp_path, capsys):
+    folder, rgbn, alpha = sprite
+    B.write_mask(tmp_path / "mask.png", alpha >= 1.0)  # the opaque part only
+    out = tmp_path / "nrm"
+    rc = main(["normals", "--shaded", str(folder / "picture.png"), "--mask", str(tmp_path / "mask.png"),
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    shaded, enc = B.read_image(out / "shaded.png")
+    assert enc.channels == 4 and np.abs(shaded[..., 3] - np.round(alpha * 255) / 255).max() < 1e-6
+    assert np.array_equal(B.read_mask(out / "mask.png"), alpha >= 1.0)
+
+
+def test_no_mask_and_no_alpha_is_refused_before_anything_is_written(scene, tmp_path, capsys):
+    folder, _ = scene
+    out = tmp_path / "nrm"
+    rc = main(["normals", "--shaded", str(folder / "photo.png"), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert re.search(r"photo\.png: has no alpha channel to take the object's silhouette from; give it "
+                     r"with --mask M \(white on black\)", err), err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

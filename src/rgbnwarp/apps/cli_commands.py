@@ -571,11 +571,14 @@ def _add_normals(sub):
         "chosen by brightness when neither is given), and divide the photo by the shading for\n"
         "the albedo. Writes shaded, albedo, normals, mask (.png), inflated_normals, residue,\n"
         "lighting.json and report.json into --out: open it with 'rgbnwarp edit DIR' or warp\n"
-        "it with 'rgbnwarp warp --albedo DIR/albedo.png --normals DIR/normals.png ...'.",
+        "it with 'rgbnwarp warp DIR --sketch K'. An RGBA photo (a sprite) needs no --mask: its\n"
+        "alpha is the silhouette, and shaded.png keeps it, so the warp writes RGBA.",
         formatter_class=_Formatter,
     )
     p.add_argument("--shaded", metavar="S", required=True, help="the photo")
-    p.add_argument("--mask", metavar="M", required=True, help="the object's silhouette (white on black)")
+    p.add_argument("--mask", metavar="M",
+                   help="the object's silhouette (white on black); default for an RGBA photo: its\n"
+                   "alpha (alpha > 0), which also goes on into DIR/shaded.png (required otherwise)")
     light = p.add_mutually_exclusive_group()
     light.add_argument("--sketch", metavar="K", help="sketch file whose light strokes give the light")
     light.add_argument("--lighting", metavar="FILE",
@@ -620,19 +623,26 @@ def _run_normals(args) -> int:
         warnings.simplefilter("always")
         # the headers first: damaged files and sizes that differ fail before any decoding
         size = check_headers({f"--shaded {args.shaded}": args.shaded})
-        msize = check_headers({f"--mask {args.mask}": args.mask})
-        if size and msize and size != msize:
-            raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
-                             f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
-                             "photo, the same size")
-        mask = read_mask(args.mask)
-        if size:  # a run that would not fit is refused before the photo is decoded
-            check_normals_memory(size, mask, label=f"--mask {args.mask}")
+        mask = None
+        if args.mask is not None:
+            msize = check_headers({f"--mask {args.mask}": args.mask})
+            if size and msize and size != msize:
+                raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
+                                 f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
+                                 "photo, the same size")
+            mask = read_mask(args.mask)
+            if size:  # a run that would not fit is refused before the photo is decoded
+                check_normals_memory(size, mask, label=f"--mask {args.mask}")
         photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
-        if photo.shape[2] == 4:
-            photo = photo[:, :, :3]
-        if photo.shape[2] not in (1, 3):
-            raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB or grey")
+        if photo.shape[2] not in (1, 2, 3, 4):
+            raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB, "
+                             "RGBA or grey")
+        if mask is None:  # a sprite: its alpha is the silhouette (and goes on into the folder)
+            if photo.shape[2] not in (2, 4):
+                raise InputError(f"--shaded {args.shaded}: has no alpha channel to take the object's "
+                                 "silhouette from; give it with --mask M (white on black)")
+            mask = photo[:, :, -1] > 0
+            check_normals_memory(photo.shape[:2], mask, label=f"--shaded {args.shaded} (its alpha)")
         if mask.shape != photo.shape[:2]:
             raise InputError(f"--mask {args.mask}: is {mask.shape[1]}x{mask.shape[0]} but --shaded "
                              f"{args.shaded} is {photo.shape[1]}x{photo.shape[0]}: give the mask of this "
@@ -656,7 +666,8 @@ def _run_normals(args) -> int:
         except InputError as exc:
             # library errors name parameters; say which file they are about
             text = str(exc)
-            for name, flag in (("mask:", f"--mask {args.mask}:"), ("shaded:", f"--shaded {args.shaded}:")):
+            mask_flag = f"--mask {args.mask}:" if args.mask else f"--shaded {args.shaded} (its alpha, the mask):"
+            for name, flag in (("mask:", mask_flag), ("shaded:", f"--shaded {args.shaded}:")):
                 if text.startswith(name):
                     text = flag + text[len(name):]
             raise InputError(text) from None

@@ -88,7 +88,8 @@ class NormalsResult:
     Attributes
     ----------
     rgbn : RGBNImage
-        Albedo, normals, the photo and the mask, full size (zero outside the mask).
+        Albedo, normals, the photo and the mask, full size (zero outside the mask);
+        ``rgbn.alpha`` is the photo's alpha (None for an opaque photo).
     lighting : Lighting
         The light the refinement and the albedo used (consistent with ``rgbn``:
         ``shade(albedo, normals, lighting) + residue = photo``).
@@ -127,13 +128,25 @@ def _check_inputs(shaded, mask, saturated):
     img = np.asarray(shaded)
     if img.ndim == 2:
         img = img[:, :, None]
-    if img.ndim != 3 or img.shape[2] not in (1, 3):
-        raise InputError(f"shaded: needs an (H, W, 3) or (H, W) picture, got shape {np.shape(shaded)}")
+    if img.ndim != 3 or img.shape[2] not in (1, 2, 3, 4):
+        raise InputError(f"shaded: needs an (H, W, 3), (H, W, 4) (RGBA) or (H, W) picture, got shape "
+                         f"{np.shape(shaded)}")
     if img.dtype.kind not in "fiu":
         raise InputError(f"shaded: needs a numeric array, got dtype {img.dtype}")
     img = np.ascontiguousarray(img, dtype=np.float32)
+    alpha = None
+    if img.shape[2] in (2, 4):  # grey + alpha or RGBA: straight colour, the alpha split off
+        alpha = np.ascontiguousarray(img[:, :, -1])
+        if not (np.isfinite(alpha).all() and alpha.min() >= 0.0 and alpha.max() <= 1.0):
+            raise InputError("shaded: its alpha channel must hold finite values in [0, 1]")
+        img = np.ascontiguousarray(img[:, :, :-1])
     if img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
+    if mask is None:
+        if alpha is None:
+            raise InputError("mask: not given, and shaded has no alpha channel to take it from; "
+                             "give the object's silhouette (white on black)")
+        mask = alpha > 0  # a sprite's silhouette is where it is there at all
     m = np.asarray(mask)
     if m.shape != img.shape[:2]:
         raise InputError(f"mask: is {m.shape[1] if m.ndim > 1 else '?'}x{m.shape[0]} (width x height) "
@@ -163,7 +176,7 @@ def _check_inputs(shaded, mask, saturated):
     if float(lum.max()) <= 0:
         raise InputError("shaded: is black everywhere inside the mask, so there is no shading to use; "
                          "check that the mask belongs to this photo")
-    return img, m, sat, (r0, r1, c0, c1)
+    return img, m, sat, (r0, r1, c0, c1), alpha
 
 
 def _crop(arr, box, pad, fill=0):
@@ -282,17 +295,20 @@ def _inflate(mask, exponent, scale, curves, offset):
     return h, z, dz * hx, dz * hy, hmax, fixed_info
 
 
-def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturated=None,
+def estimate_normals(shaded, mask=None, *, lighting=None, light_strokes=None, saturated=None,
                      profile="round", height_scale=1.0, refine=True, curves=None,
                      settings=None, encoding=None, progress=None) -> NormalsResult:
     """Estimate normals and albedo of the object in one photo.
 
     Parameters
     ----------
-    shaded : (H, W, 3) or (H, W) float array
-        The photo, linear.
-    mask : (H, W) bool array
+    shaded : (H, W, 3), (H, W, 4) or (H, W) float array
+        The photo, linear. An (H, W, 4) array is straight RGBA (a sprite; (H, W, 2): grey
+        and alpha): its alpha, in [0, 1], is the default mask and is carried to
+        ``rgbn.alpha``.
+    mask : (H, W) bool array, optional
         The object's silhouette (white = object). Only its bounding box is worked on.
+        Default: ``alpha > 0`` of an RGBA ``shaded`` (required without an alpha channel).
     lighting : Lighting, optional
         A known light (e.g. calibrated). Its direction and the ratio of ambient
         to intensity are used; the albedo's level is fitted to the photo.
@@ -330,7 +346,8 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     ------
     InputError
         Empty mask, a mask covering the whole picture, a mask of another size,
-        a photo black under the mask, a curve off the object.
+        a photo black under the mask, a curve off the object, no mask and no alpha, an
+        alpha outside [0, 1].
     LightingError
         Strokes the light cannot be estimated from.
 
@@ -347,7 +364,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     say = progress or (lambda text: None)
     clock = {}
     t0 = time.perf_counter()
-    img, m, sat, box = _check_inputs(shaded, mask, saturated)
+    img, m, sat, box, alpha = _check_inputs(shaded, mask, saturated)
     exponent = INF.profile_exponent(profile)
     height_scale = _checked_height_scale(height_scale)
     if lighting is not None and not isinstance(lighting, Lighting):
@@ -385,7 +402,7 @@ def estimate_normals(shaded, mask, *, lighting=None, light_strokes=None, saturat
     clock["albedo"] = time.perf_counter() - t
 
     rgbn = _trusted_rgbn(roi.place(albedo, 3), roi.place(nr, 3), img, m, roi.sat_full,
-                         encoding or LINEAR_FLOAT)
+                         encoding or LINEAR_FLOAT, alpha)
     small = light_residue(roi.img, albedo, nr.astype(np.float32), light_out)  # on the ROI only
     small[~mr] = 0.0
     res = roi.place(small, 3)
@@ -556,7 +573,7 @@ def _refine(roi, fit, inflated, n0, exponent, height_scale, curves, settings, sa
     return nr, zr, info
 
 
-def _trusted_rgbn(albedo, normals, shaded, mask, saturated, encoding):
+def _trusted_rgbn(albedo, normals, shaded, mask, saturated, encoding, alpha=None):
     """An RGBNImage of buffers made here (float32, unit normals on the mask, zero off it).
 
     ``RGBNImage.__post_init__`` re-validates and copies every full-size buffer, which
@@ -565,6 +582,7 @@ def _trusted_rgbn(albedo, normals, shaded, mask, saturated, encoding):
     rgbn = RGBNImage.__new__(RGBNImage)
     rgbn.albedo, rgbn.normals, rgbn.shaded = albedo, normals, shaded
     rgbn.mask, rgbn.saturated, rgbn.encoding, rgbn.sources = mask, saturated, encoding, {}
+    rgbn.alpha = alpha  # the sprite's opacity, carried to the folder (docs/rgba.md)
     return rgbn
 
 

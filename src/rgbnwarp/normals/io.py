@@ -98,6 +98,14 @@ def check_normals_memory(shape, mask, *, label="mask", available=None):
     return need
 
 
+def _with_alpha(rgbn):
+    """The shaded picture, straight RGBA when it has an alpha channel."""
+    alpha = getattr(rgbn, "alpha", None)
+    if alpha is None:
+        return rgbn.shaded
+    return np.concatenate([rgbn.shaded, np.asarray(alpha, np.float32)[:, :, None]], axis=2)
+
+
 def load_curves(path):
     """Read a curves file (see the module docstring) into a list of :class:`Curve`.
 
@@ -139,6 +147,9 @@ def load_curves(path):
 def save_normals_result(result, folder, *, encoding=None, float_arrays=False, normals_y="up",
                         names="rgbnwarp", stem=None, protect=(), label="out="):
     """Write a :class:`NormalsResult` as an RGBN folder, all or nothing.
+
+    A photo with an alpha channel (``result.rgbn.alpha``) gives an RGBA ``shaded.png`` (straight
+    colour, linear alpha), so that a warp of the folder writes RGBA outputs (docs/rgba.md).
 
     The files are staged and the folder replaced in one step
     (:func:`rgbnwarp._shared.atomic.publish_files`): an error or a kill leaves the earlier
@@ -186,13 +197,16 @@ def save_normals_result(result, folder, *, encoding=None, float_arrays=False, no
     png = B.ImageEncoding("uint8" if (enc.dtype, enc.colorspace) == ("uint8", "srgb") else "uint16",
                           "srgb", 3, ".png")
 
+    alpha = getattr(result.rgbn, "alpha", None)
+    # a sprite's alpha goes on with its shaded picture: `warp FOLDER` gives RGBA out (docs/rgba.md)
+    png_shaded = png if alpha is None else B.ImageEncoding(png.dtype, png.colorspace, 4, ".png")
     B.colour._check_normals_y(normals_y)
     n = output_names(names, stem)
     rgbn = result.rgbn
-    report = dict(result.report, normals_y=normals_y, names=names,
+    report = dict(result.report, normals_y=normals_y, names=names, alpha=alpha is not None,
                   photo_encoding={"dtype": enc.dtype, "colorspace": enc.colorspace})
     jobs = {
-        f"{n['shaded']}.png": lambda p: B.write_image(p, rgbn.shaded, png),
+        f"{n['shaded']}.png": lambda p: B.write_image(p, _with_alpha(rgbn), png_shaded),
         f"{n['albedo']}.png": lambda p: B.write_image(p, rgbn.albedo, png),
         f"{n['normals']}.png": lambda p: B.write_normals(p, rgbn.normals, normals_y=normals_y),
         f"{n['mask']}.png": lambda p: B.write_mask(p, rgbn.mask),
