@@ -303,12 +303,9 @@ def estimate_normals(shaded, mask=None, *, lighting=None, light_strokes=None, sa
     Parameters
     ----------
     shaded : (H, W, 3), (H, W, 4) or (H, W) float array
-        The photo, linear. An (H, W, 4) array is straight RGBA (a sprite; (H, W, 2): grey
-        and alpha): its alpha, in [0, 1], is the default mask and is carried to
-        ``rgbn.alpha``.
+        The photo, linear; (H, W, 4): straight RGBA, its alpha carried to ``rgbn.alpha``.
     mask : (H, W) bool array, optional
-        The object's silhouette (white = object). Only its bounding box is worked on.
-        Default: ``alpha > 0`` of an RGBA ``shaded`` (required without an alpha channel).
+        The object's silhouette (white = object; default for RGBA: ``alpha > 0``).
     lighting : Lighting, optional
         A known light (e.g. calibrated). Its direction and the ratio of ambient
         to intensity are used; the albedo's level is fitted to the photo.
@@ -325,14 +322,11 @@ def estimate_normals(shaded, mask=None, *, lighting=None, light_strokes=None, sa
     height_scale : float
         Multiplies the inflated height (1: a disc gives the hemisphere).
     refine : bool
-        Run the shading refinement (True) or keep the silhouette's normals. The
-        refinement's result is kept only where it lowers the shading error; otherwise the
-        silhouette's normals are kept and ``report["refinement"]["kept"]`` says
-        ``"inflated"`` (:func:`rgbnwarp.normals.refine.refine_height`).
+        Run the shading refinement (True; kept if it lowers its data term) or not.
     curves : list of Curve, optional
         Ridges, creases and fixed-height curves for the inflation.
     settings : RefineSettings, optional
-        Weights of the refinement energy.
+        Weights of the refinement energy, and which of its candidates is kept.
     encoding : ImageEncoding, optional
         Stored with the result (outputs are written the same way).
     progress : callable, optional
@@ -345,9 +339,8 @@ def estimate_normals(shaded, mask=None, *, lighting=None, light_strokes=None, sa
     Raises
     ------
     InputError
-        Empty mask, a mask covering the whole picture, a mask of another size,
-        a photo black under the mask, a curve off the object, no mask and no alpha, an
-        alpha outside [0, 1].
+        Empty or missing mask, a mask covering the whole picture or of another size, an
+        alpha outside [0, 1], a photo black under the mask, a curve off the object.
     LightingError
         Strokes the light cannot be estimated from.
 

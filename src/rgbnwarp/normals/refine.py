@@ -308,26 +308,30 @@ def refine_height(mask, g0x, g0y, Y, weights, ambient, gain, direction, settings
         energy, grad = e_new, g_new
         if done:
             break
+    delta, info = _chosen(trail, settings.keep, mask.shape, rows, cols)
+    info.update(searched_height_scale=scale, iterations=iterations, unknowns=int(rows.size),
+                energy_after=float(energy), factorisations=factorisations, cg_iterations=cg_steps)
+    return delta, info
+
+
+def _chosen(trail, keep, shape, rows, cols):
+    """(δ on the grid, its report) of the candidate ``keep`` picks from ``trail``, a list of
+    ``(δ, scale, symmetric RMS, data term)``: start, scaled start, each iterate."""
     # the energy adds the prior and the smoothness to the data term, so its descent may raise
     # the data term: keep the candidate that lowers the chosen measure most, else the start
-    if settings.keep == "last":
+    if keep == "last":
         at = len(trail) - 1
     else:
-        column = 3 if settings.keep == "data" else 2
+        column = 3 if keep == "data" else 2
         at = min(range(len(trail)), key=lambda k: (trail[k][column], k))
-    kept_x, kept_scale = trail[at][0], trail[at][1]
-    kept = "inflated" if at == 0 else "refined"
-    delta = np.zeros(mask.shape)
-    delta[rows, cols] = kept_x
-    info = {"height_scale": kept_scale, "searched_height_scale": scale, "iterations": iterations,
-            "kept": kept, "kept_iteration": max(at - 1, 0), "keep": settings.keep,
-            "unknowns": int(rows.size),
-            "data_error_before": trail[0][3], "data_error_after": trail[at][3],
-            "data_error_refined": trail[-1][3],
-            "data_rms_before": before, "data_rms_after": trail[at][2], "data_rms_refined": trail[-1][2],
-            "data_error_trail": [float(c[3]) for c in trail], "data_rms_trail": [float(c[2]) for c in trail],
-            "energy_after": float(energy), "factorisations": factorisations, "cg_iterations": cg_steps}
-    return delta, info
+    delta = np.zeros(shape)
+    delta[rows, cols] = trail[at][0]
+    return delta, {
+        "height_scale": trail[at][1], "kept": "inflated" if at == 0 else "refined",
+        "kept_iteration": max(at - 1, 0), "keep": keep,
+        "data_error_before": trail[0][3], "data_error_after": trail[at][3], "data_error_refined": trail[-1][3],
+        "data_rms_before": trail[0][2], "data_rms_after": trail[at][2], "data_rms_refined": trail[-1][2],
+        "data_error_trail": [float(c[3]) for c in trail], "data_rms_trail": [float(c[2]) for c in trail]}
 
 
 def _linearise(delta, ops, data, settings):
