@@ -32,6 +32,7 @@ should not matter), a small ROI (160 x 160) in the 24-Mpx photo, and the
 silhouette step alone (``refine=False``), all in the same run.
 
     .venv/bin/python benchmarks/normals_diligent.py [--data DIR] [--photo 008] [--repeats 3]
+    .venv/bin/python benchmarks/normals_diligent.py --keep-rules 001,008,010,020,024,059
     PYTHONPATH=src:benchmarks python benchmarks/normals_diligent.py --scene rendered --picture docs/normals.png
 
 The data folder defaults to $RGBNWARP_DATA, then ../shared/data beside the checkout.
@@ -326,6 +327,39 @@ def _outside_docs(parser, path):
                      "belong in docs/; write it elsewhere, or use --scene rendered for the docs' picture")
 
 
+def keep_rules(data, photos, objects=("cat", "pot1", "ball")):
+    """What the refinement keeps under each ``RefineSettings.keep`` rule, on the demo's textured
+    ball (truth: the rendered sphere) and on DiLiGenT photos (light from the hand-placed strokes):
+    the data term (``sqrt(2 E_data)``, what the CLI prints since 2026-12-25), the symmetric RMS
+    (what it printed before) and the mean angular error against the truth, start -> kept."""
+    from rgbnwarp.apps.demo import demo_sketch, render_scene
+
+    cases = []
+    rgbn, _ = render_scene()
+    cases.append(("demo ball", rgbn.shaded, rgbn.saturated, rgbn.mask, rgbn.normals, demo_sketch().light))
+    for obj in objects:
+        for photo in photos:
+            stroke_file = HERE / "sketches" / f"{obj}_{photo}.json"
+            if not stroke_file.is_file():
+                continue
+            img, sat, mask, _, gt, _ = load_photo(data / obj, photo)
+            cases.append((f"{obj}/{photo}", img, sat, mask, gt, load_sketch(stroke_file).light))
+    rows = []
+    for name, img, sat, mask, gt, strokes in cases:
+        for keep in ("last", "data", "rms"):
+            res = estimate_normals(img, mask, saturated=sat, light_strokes=strokes,
+                                   settings=RefineSettings(keep=keep))
+            ref = res.report["refinement"]
+            e0 = angular_error(res.inflated, gt, mask).mean()
+            e1 = angular_error(res.rgbn.normals, gt, mask).mean()
+            rows.append([name, keep, f"{ref['data_error_before']:.4f} -> {ref['data_error_after']:.4f}",
+                         f"{ref['data_rms_before']:.3f} -> {ref['data_rms_after']:.3f}",
+                         f"{ref['height_scale']:.2f}", ref["kept"], f"{e0:.2f} -> {e1:.2f}"])
+    print("\nwhat the shading refinement keeps, by RefineSettings.keep (strokes light; last = before 2026-12-25)")
+    print(format_table(["photo", "keep", "data term", "symmetric RMS", "scale", "kept",
+                        "mean error vs truth (deg)"], rows))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", help="DiLiGenT folder (default: $RGBNWARP_DATA, ../shared/data)")
@@ -337,7 +371,13 @@ def main(argv=None):
     p.add_argument("--scene", choices=("diligent", "rendered"), default="diligent",
                    help="diligent (default): the tables on the data; rendered: the table and the picture "
                         "(docs/normals.png) on rendered objects with known normals, no data needed")
+    p.add_argument("--keep-rules", metavar="PHOTOS",
+                   help="only the table of what the refinement keeps under each rule, for these "
+                        "comma-separated photos (e.g. 001,008,010,020,024,059) and the demo's ball")
     args = p.parse_args(argv)
+    if args.keep_rules:
+        keep_rules(data_folder(args.data), args.keep_rules.split(","))
+        return
     if args.speed_only:
         speed(args.repeats)
         return
