@@ -159,3 +159,15 @@ def test_no_mask_and_no_alpha_is_refused_before_anything_is_written(scene, tmp_p
     assert re.search(r"photo\.png: has no alpha channel to take the object's silhouette from; give it "
                      r"with --mask M \(white on black\)", err), err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_an_opaque_rgba_pictures_alpha_is_no_silhouette(tmp_path, capsys):
+    """Alpha 1 everywhere: the mask it gives covers the picture; the message names the alpha."""
+    rgbn, _ = render_scene(shape=(48, 64))
+    rgba = np.concatenate([rgbn.shaded, np.ones(rgbn.shape + (1,), np.float32)], axis=2)
+    B.write_image(tmp_path / "opaque.png", rgba, B.ImageEncoding("uint8", "srgb", 4, ".png"))
+    rc = main(["normals", "--shaded", str(tmp_path / "opaque.png"), "--out", str(tmp_path / "nrm")])
+    err = capsys.readouterr().err
+    assert rc == 2 and not (tmp_path / "nrm").exists()
+    assert re.search(r"opaque\.png \(its alpha, the mask\): covers the whole picture, .*"
+                     r"\(or give the silhouette with --mask M\)$", err.strip()), err

@@ -670,6 +670,8 @@ def _run_normals(args) -> int:
             for name, flag in (("mask:", mask_flag), ("shaded:", f"--shaded {args.shaded}:")):
                 if text.startswith(name):
                     text = flag + text[len(name):]
+                    if name == "mask:" and not args.mask:
+                        text += " (or give the silhouette with --mask M)"
             raise InputError(text) from None
         written = save_normals_result(res, args.out, float_arrays=args.float_arrays,
                                       normals_y=args.normals_y, names=names, stem=stem,
