@@ -151,6 +151,41 @@ def atomic_path(path, suffix=None, *, error=None):
             _remove_empty(created)
 
 
+def check_writable(path, head=""):
+    """Refuse, before any work, an output file that could not be written where it is named.
+
+    Creates a file in its folder (and the folders :func:`atomic_path` would create) and
+    removes them again: nothing is left behind either way.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file.
+    head : str
+        What goes before the path in the message (``"--layers "``).
+
+    Raises
+    ------
+    InputError
+    """
+    path = Path(path)
+    check_name(path, head)
+    if not path.name or os.path.isdir(path):
+        raise InputError(f"{head}{path}: is a folder, not a file name; give the file to write")
+    folder = path.parent if str(path.parent) else Path(".")
+    created = _missing_ancestors(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".rgbnwarp-probe.", dir=folder)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise InputError(f"{head}{path}: cannot write into the folder {folder} "
+                         f"({_strerror(exc)}); choose another path") from None
+    finally:
+        _remove_empty(created)
+
+
 def _missing_ancestors(folder: Path):
     """The folders ``folder.mkdir(parents=True)`` would create, deepest first."""
     out = []

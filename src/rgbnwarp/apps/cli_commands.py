@@ -10,12 +10,12 @@ import sys
 from ..errors import RGBNWarpError
 from .._shared.choices import DEFAULT_LIGHT_METHOD, DEPTH_MODES, LIGHT_METHODS
 # (imports of the other parts of the former module)
-from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _stderr_progress, _warp_options, _warp_summary
+from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _staged, _stderr_progress, _warp_options, _warp_summary
 import json
 import os
 import warnings
 from pathlib import Path
-from .._shared.atomic import claim_output
+from .._shared.atomic import check_writable, claim_output
 from ..errors import InputError, RGBNWarpWarning
 from ..io.files import read_colour
 from ..io.headers import check_headers
@@ -402,12 +402,15 @@ def _run_warp(args) -> int:
             return save_layers(res, path, normals_y=args.normals_y,
                                png_compression=args.png_compression)
 
-        written = save_result(res, args.out, float_arrays=args.float_arrays,
-                              normals_y=args.normals_y, protect=protect,
-                              png_compression=args.png_compression,
-                              extra={layers_name: write_layers} if layers_name else None)
-        if layers is not None and not layers_name:
-            write_layers(layers)
+        # a .ora outside --out is written first and renamed after the folder is published:
+        # both or neither
+        with _staged(layers if not layers_name else None, "--layers") as layers_tmp:
+            if layers_tmp is not None:
+                write_layers(layers_tmp)
+            written = save_result(res, args.out, float_arrays=args.float_arrays,
+                                  normals_y=args.normals_y, protect=protect,
+                                  png_compression=args.png_compression,
+                                  extra={layers_name: write_layers} if layers_name else None)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     if layers is not None:
@@ -435,8 +438,14 @@ def _run_demo(args) -> int:
 
     if not args.out.strip():
         raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
-    layers, _ = _layers_target(args.layers, None, ())
-    with warnings.catch_warnings(record=True) as caught:
+    from ..io.result import OUTPUT_NAMES
+    from .demo import DEMO_FILES
+
+    layers, layers_name = _layers_target(args.layers, args.out, ())
+    owned = OUTPUT_NAMES | DEMO_FILES | ({layers_name} if layers_name else set())
+    # the folder is locked and checked (it can be written, it holds only a demo's files)
+    # before the work, and held until published
+    with claim_output(args.out, owned), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res, written = run_demo(args.out, layers=layers)
     _print_warnings(caught)
@@ -535,6 +544,7 @@ def _run_animate(args) -> int:
     inputs = (args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting)
     _refuse_overwriting(args.output, *inputs)
     layers, _ = _layers_target(args.layers, None, (*inputs, args.output))
+    check_writable(out, "-o ")  # every output's folder takes a file, before the frames are made
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -549,11 +559,12 @@ def _run_animate(args) -> int:
         with _naming_sketch(args.sketch):
             anim = A.animate(rgbn, drawing, args.frames, options, lighting=lighting, client=client,
                              progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
-        A.write_animation(out, anim.frames, fps=args.fps)
-        if layers is not None:
-            from ..io.openraster import save_layers
+        with _staged(layers, "--layers") as layers_tmp:  # the .ora with the animation, or neither
+            if layers_tmp is not None:
+                from ..io.openraster import save_layers
 
-            save_layers(anim.final, layers, normals_y=args.normals_y)
+                save_layers(anim.final, layers_tmp, normals_y=args.normals_y)
+            A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]
     print(f"wrote {out}: {len(anim.frames)} frames of {w}x{h} at {args.fps:g} fps "

@@ -11,7 +11,7 @@ import os
 import re
 import stat
 from pathlib import Path
-from .._shared.atomic import check_name
+from .._shared.atomic import atomic_path, check_name, check_writable
 from ..errors import CurveError, InputError, LightingError, SketchError
 from .._shared.choices import DEFAULT_FILL, DEFAULT_LIGHT_METHOD, DEPTH_MODES, FILL_METHODS, LIGHT_METHODS
 from ..io.files import read_image
@@ -359,7 +359,30 @@ def _layers_target(path, out, protect):
     _refuse_overwriting(str(target), *protect, flag="--layers")
     if out is not None and target.parent.resolve() == Path(out).resolve():
         return target, target.name  # written with the folder's files, all together
+    check_writable(target, "--layers ")  # elsewhere: its folder must take it, before the work
     return target, None
+
+
+@contextlib.contextmanager
+def _staged(path, flag):
+    """An output file written with the command's others, all or none: yields a temporary
+    file beside ``path`` (None for no path) to write; the block's end renames it to ``path``,
+    an error in the block removes it."""
+    if path is None:
+        yield None
+        return
+    stage = atomic_path(path)
+    try:
+        tmp = stage.__enter__()
+    except InputError as exc:
+        raise InputError(f"{flag} {' '.join(str(exc).split())}") from None
+    try:
+        yield tmp
+    except BaseException:
+        if not stage.__exit__(*sys.exc_info()):
+            raise
+    else:
+        stage.__exit__(None, None, None)
 
 
 def _add_big_picture_options(p):

@@ -24,6 +24,7 @@ import numpy as np
 import shutil
 import tempfile
 from .. import io as B, sketch as S
+from .._shared.atomic import atomic_path
 from ..io.colour import ImageEncoding, linear_to_srgb8, srgb_to_linear
 from ..io.image import RGBNImage
 from ..io.openraster import save_layers
@@ -243,7 +244,17 @@ def run_demo(out="rgbnwarp-demo", *, progress=None, layers=None):
         inside = layers is not None and Path(layers).parent.resolve() == Path(out).resolve()
         if inside:
             extra[Path(layers).name] = lambda p: save_layers(res, p)
-        written = save_result(res, Path(out), extra=extra)
-        if layers is not None and not inside:
-            save_layers(res, layers)
+        if layers is None or inside:
+            written = save_result(res, Path(out), extra=extra)
+        else:
+            # the .ora outside the folder is written first and renamed once the folder is
+            # published: both or neither
+            with atomic_path(layers) as tmp:
+                save_layers(res, tmp)
+                written = save_result(res, Path(out), extra=extra)
     return res, written
+
+
+#: The files :func:`run_demo` writes beside the warp's outputs (its scene and sketch).
+DEMO_FILES = frozenset(["input_shaded.png", "input_albedo.png", "input_normals.png",
+                        "input_mask.png", "demo.png", "sketch.json"])

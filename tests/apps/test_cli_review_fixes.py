@@ -1,0 +1,113 @@
+"""The command line's answers to a first-time user's review (notes/review-report.md): bad input
+gets one line that names the input and the fix, exit status 2, before any work, and loses
+nothing. The CLI is called in-process on a small scene."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from rgbnwarp import io as B
+from rgbnwarp import sketch as S
+from rgbnwarp.apps.cli import main
+from rgbnwarp.apps.demo import demo_sketch, render_scene
+
+SHAPE = (120, 160)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """The demo's scene at 160x120 written as a folder (shaded, albedo, normals, mask, sketch)."""
+    folder = tmp_path_factory.mktemp("scene")
+    rgbn, _ = render_scene(SHAPE)
+    B.save_rgbn(rgbn, folder)
+    S.save(demo_sketch(SHAPE), folder / "sketch.json")
+    return folder
+
+
+def _snapshot(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def _one_line_error(capsys):
+    """The one line a refused command printed on stderr (no traceback)."""
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert "Traceback" not in err
+    assert len(lines) == 1, err
+    assert lines[0].startswith("rgbnwarp: error: ")
+    return lines[0]
+
+
+# -- 1. --layers that cannot be written is refused before any work --------------------------
+
+
+@pytest.fixture
+def blocked(tmp_path):
+    """A .ora path whose folder cannot be made: it lies under a file."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("keep")
+    return blocker / "l.ora"
+
+
+def test_warp_layers_unwritable_is_refused_before_the_outputs(scene, tmp_path, blocked, capsys):
+    before = _snapshot(scene)
+    out = tmp_path / "out"
+    assert main(["warp", str(scene), "--out", str(out), "--layers", str(blocked)]) == 2
+    line = _one_line_error(capsys)
+    assert f"--layers {blocked}: cannot write into the folder" in line and "choose another" in line
+    assert not out.exists()
+    assert _snapshot(scene) == before
+    assert (tmp_path / "a-file").read_text() == "keep"
+
+
+def test_animate_layers_unwritable_is_refused_before_the_frames(scene, tmp_path, blocked, capsys):
+    gif = tmp_path / "an.gif"
+    assert main(["animate", str(scene), "--frames", "2", "-o", str(gif), "--layers", str(blocked)]) == 2
+    assert f"--layers {blocked}: cannot write" in _one_line_error(capsys)
+    assert not gif.exists()
+
+
+def test_animate_output_unwritable_is_refused_before_the_frames(scene, tmp_path, blocked, capsys):
+    gif = blocked.with_name("an.gif")
+    assert main(["animate", str(scene), "--frames", "2", "-o", str(gif)]) == 2
+    assert f"-o {gif}: cannot write into the folder" in _one_line_error(capsys)
+
+
+def test_demo_layers_unwritable_is_refused_before_the_demo(tmp_path, blocked, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--layers", str(blocked)]) == 2
+    assert f"--layers {blocked}: cannot write" in _one_line_error(capsys)
+    assert not out.exists()
+
+
+def test_demo_out_unwritable_is_refused_before_the_demo(tmp_path, blocked, capsys):
+    out = blocked.with_name("demo")
+    assert main(["demo", "--out", str(out)]) == 2
+    assert f"--out {out}: cannot create the output folder" in _one_line_error(capsys)
+
+
+def test_warp_layers_outside_out_are_written_with_the_folder_or_not_at_all(scene, tmp_path, capsys,
+                                                                           monkeypatch):
+    from rgbnwarp.io import result as R
+
+    def full_disk(*args, **kwargs):
+        raise R.InputError("out=x: cannot write (disk full)")
+
+    from rgbnwarp.io import openraster as O
+
+    layers = tmp_path / "elsewhere" / "l.ora"
+    out = tmp_path / "out"
+    for module, name in ((R, "save_result"), (O, "save_layers")):
+        with monkeypatch.context() as m:
+            m.setattr(module, name, full_disk)
+            assert main(["warp", str(scene), "--out", str(out), "--layers", str(layers)]) == 2
+            assert "disk full" in _one_line_error(capsys)
+        assert not out.exists() and not (tmp_path / "elsewhere").exists(), name
+    assert main(["warp", str(scene), "--out", str(out), "--layers", str(layers)]) == 0
+    assert layers.is_file() and (out / "result.png").is_file()
+    assert [p.name for p in layers.parent.iterdir()] == ["l.ora"]  # no staging file left
+
