@@ -111,3 +111,31 @@ def test_warp_layers_outside_out_are_written_with_the_folder_or_not_at_all(scene
     assert layers.is_file() and (out / "result.png").is_file()
     assert [p.name for p in layers.parent.iterdir()] == ["l.ora"]  # no staging file left
 
+
+# -- 2. an empty mask is blamed on the mask, in every mode -----------------------------------
+
+
+@pytest.mark.parametrize("extra", [[], ["--no-relight"]])
+def test_an_all_black_mask_is_refused_naming_the_mask(scene, tmp_path, capsys, extra):
+    black = tmp_path / "black.png"
+    cv2.imwrite(str(black), np.zeros(SHAPE, np.uint8))
+    out = tmp_path / "out"
+    assert main(["warp", str(scene), "--mask", str(black), "--out", str(out), *extra]) == 2
+    line = _one_line_error(capsys)
+    assert f"mask '{black}': the mask is empty (no pixel is white)" in line
+    assert "give the object's mask" in line and "sketch" not in line
+    assert not out.exists()
+
+
+def test_zero_normals_inside_a_mask_file_say_mask_once(scene, tmp_path, capsys):
+    """'inside the mask mask ...' was a doubled word."""
+    normals, _, _ = B.read_normals(scene / "normals.png")
+    normals[5:15, 5:15] = 0.0  # unknown normals on the backdrop ...
+    B.write_normals(tmp_path / "normals.png", normals)
+    white = tmp_path / "white.png"  # ... inside a mask that claims every pixel
+    cv2.imwrite(str(white), np.full(SHAPE, 255, np.uint8))
+    assert main(["warp", str(scene), "--normals", str(tmp_path / "normals.png"), "--mask", str(white),
+                 "--out", str(tmp_path / "out")]) == 2
+    line = _one_line_error(capsys)
+    assert f"inside the mask '{white}'" in line and "mask mask" not in line
+

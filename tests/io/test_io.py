@@ -219,7 +219,7 @@ def test_mask_limits_the_known_region(tmp_path, rng):
     mask[:, 2] = 255
     cv2.imwrite(str(tmp_path / "mask.png"), mask)
     with pytest.raises(InputError, match=r"6 pixels have zero normals inside the mask "
-                                         r"mask '.*mask\.png' \(first at x=2, y=0\)"):
+                                         r"'.*mask\.png' \(first at x=2, y=0\)"):
         B.load_rgbn(tmp_path / "albedo.npy", tmp_path / "normals.png", tmp_path / "shaded.png",
                     tmp_path / "mask.png")
 
@@ -251,7 +251,7 @@ def test_decoded_normals_are_validated_once_and_unknown_ones_in_the_mask_refused
     cv2.imwrite(str(white), np.full(m.shape, 255, np.uint8))
     bad = int(np.count_nonzero(~known))
     with pytest.raises(InputError, match=rf"^normals '.*normals\.png': {bad} pixels have zero "
-                                         r"normals inside the mask mask '.*white\.png'"):
+                                         r"normals inside the mask '.*white\.png'"):
         B.load_rgbn(paths["albedo"], paths["normals"], paths["shaded"], white)
 
 

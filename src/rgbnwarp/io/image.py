@@ -267,7 +267,9 @@ def _validate_normals(normals, mask, name, mask_name=None, known=None):
         parts = [f"{n_zero} pixels have zero normals"] if n_zero else []
         if n_nan:
             parts.append(f"{n_nan} {'have' if parts else 'pixels have'} NaN or infinite normals")
-        where = f"inside the mask {mask_name}" if mask_name else "and no mask was given"
+        # a file's label says "mask" already ("mask 'm.png'"): not "the mask mask 'm.png'"
+        where = ("and no mask was given" if not mask_name else f"inside the {mask_name}"
+                 if mask_name.startswith("mask") else f"inside the mask {mask_name}")
         hint = ("fix the mask so that it excludes them" if mask_name else
                 "give a mask= of the pixels where albedo and normals are known")
         raise InputError(f"{name}: {' and '.join(parts)} {where} (first at x={cols[0]}, y={rows[0]}); "

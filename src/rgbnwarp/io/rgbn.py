@@ -131,6 +131,10 @@ def load_rgbn(albedo, normals, shaded, mask=None, *, colorspace=None, normals_y=
         if isinstance(mask, (str, os.PathLike)):
             m = read_mask(mask, max_pixels=max_pixels)
             m_label = f"mask '{mask}'"
+            if not m.any():  # a wrong file, not a sketch drawn off the object: say so first
+                raise InputError(f"{m_label}: the mask is empty (no pixel is white), so no pixel has "
+                                 "known albedo and normals; give the object's mask, white where "
+                                 "they are known")
         else:
             m = _mask_values("mask", mask)
             m_label = "mask"
