@@ -139,3 +139,45 @@ def test_zero_normals_inside_a_mask_file_say_mask_once(scene, tmp_path, capsys):
     line = _one_line_error(capsys)
     assert f"inside the mask '{white}'" in line and "mask mask" not in line
 
+
+# -- 3. a folder holding one picture ---------------------------------------------------------
+
+
+def _sprite_folder(tmp_path, picture, sketch_name, extra=()):
+    folder = tmp_path / "art"
+    folder.mkdir()
+    rgbn, _ = render_scene(SHAPE)
+    rgba = np.concatenate([rgbn.shaded, rgbn.mask[:, :, None].astype(np.float32)], axis=2)
+    B.write_image(folder / picture, rgba, B.ImageEncoding("uint8", "srgb", 4, ".png"))
+    S.save(S.Sketch(steps=demo_sketch(SHAPE).steps), folder / sketch_name)
+    for name in extra:
+        B.write_image(folder / name, rgbn.shaded, B.ImageEncoding("uint8", "srgb", 3, ".png"))
+    return folder
+
+
+@pytest.mark.parametrize("sketch_name", ["hero_sketch.json", "sketch.json"])
+def test_a_folder_with_one_picture_warps_it(tmp_path, capsys, sketch_name):
+    folder = _sprite_folder(tmp_path, "hero.png", sketch_name)
+    out = tmp_path / "out"
+    assert main(["warp", str(folder), "--out", str(out)]) == 0, capsys.readouterr().err
+    assert "(color mode)" in capsys.readouterr().out
+    stored = cv2.imread(str(out / "result.png"), cv2.IMREAD_UNCHANGED)
+    assert stored.shape == (*SHAPE, 4)  # the sprite's alpha carried through
+
+
+def test_stem_beside_its_sketch_is_the_shaded_picture_and_named_tiers_still_win(tmp_path):
+    from rgbnwarp.io.inputs import resolve_inputs
+
+    folder = _sprite_folder(tmp_path, "hero.png", "hero_sketch.json", extra=["backdrop.png"])
+    found = resolve_inputs(folder)
+    assert found.shaded.name == "hero.png" and found.sketch.name == "hero_sketch.json"
+    B.write_image(folder / "photo.png", np.zeros((*SHAPE, 3), np.float32))
+    assert resolve_inputs(folder).shaded.name == "photo.png"  # a second-tier name wins
+
+
+def test_two_unnamed_pictures_are_still_refused_with_the_rules(tmp_path, capsys):
+    folder = _sprite_folder(tmp_path, "hero.png", "sketch.json", extra=["other.png"])
+    assert main(["warp", str(folder), "--out", str(tmp_path / "out")]) == 2
+    line = _one_line_error(capsys)
+    assert "holds no shaded picture" in line and "STEM_sketch.json" in line
+    assert "the folder's only picture" in line and "--shaded PATH" in line

@@ -5,15 +5,18 @@ Every front end that takes an RGBN image (``rgbnwarp warp``, ``animate``, ``esti
 ``.ora`` file) and whatever the user named explicitly, it returns the shaded picture, the
 albedo, the normal map, the mask and the sketch. Explicit files always win over the folder's.
 
-Names (case-insensitive file stems or layer names; spaces and hyphens count as ``_``), in two
-tiers: a slot filled by a name of the first tier ignores the second tier's.
+Names (case-insensitive file stems or layer names; spaces and hyphens count as ``_``), in
+tiers: a slot filled by a name of the first tier ignores the second tier's, and so on.
 
 ========  ======================================  ==================================================
 slot      first tier (what rgbnwarp writes)       second tier (common names)
 ========  ======================================  ==================================================
 shaded    ``shaded``, ``input_shaded``            ``image``, ``photo``, ``picture``, ``input``,
                                                   ``*_shaded``, and ``STEM`` itself when
-                                                  ``STEM_albedo``/``STEM_n``/... are beside it
+                                                  ``STEM_albedo``/``STEM_n``/... are beside it;
+                                                  then (third tier) ``STEM`` beside a sketch
+                                                  ``STEM_sketch.json``; then (fourth) the
+                                                  folder's only picture, when no name places it
 albedo    ``albedo``, ``input_albedo``            ``albedo_ls``, ``basecolor``, ``base_color``,
                                                   ``*_albedo``, ``*_basecolor``, ``*_base_color``
 normals   ``normals``, ``input_normals``          ``normal``, ``normal_gt`` (DiLiGenT),
@@ -142,24 +145,40 @@ def _describe(source):
     return str(source)
 
 
-def _candidates(entries):
+def _is_output(key):
+    return key in _OUTPUTS or key.startswith(_OUTPUT_PREFIXES)
+
+
+def _candidates(entries, sketch_stems=(), lone_picture=False):
     """``{slot: [(tier, key, container, source)]}`` of named sources ``(name, container,
-    source)``; the bare ``STEM`` of ``STEM_suffix`` names is a shaded candidate."""
+    source)``. Shaded candidates beyond the names: the bare ``STEM`` of ``STEM_suffix``
+    names (tier 1), ``STEM`` beside a sketch ``STEM_sketch.json`` (``sketch_stems``, tier 2)
+    and, with ``lone_picture`` (a folder), the only picture there is, when no name places it
+    (tier 3)."""
     found = {s: [] for s in SLOTS}
-    stems, unnamed = set(), []
+    stems, unnamed, pictures = set(), [], set()
     for name, container, source in entries:
+        key = _key(name)
+        if key and not _is_output(key):
+            # one buffer: a loose file's formats share it, each layer is its own
+            pictures.add((key, None) if container is None else (key, container, getattr(source, "index", 0)))
         hit = candidate_slot(name)
         if hit is None:
             unnamed.append((name, container, source))
             continue
         slot, tier, stem = hit
-        found[slot].append((tier, _key(name), container, source))
+        found[slot].append((tier, key, container, source))
         if stem:
             stems.add((stem, container))
-    for name, container, source in unnamed:
+    lone = [u for u in unnamed if _key(u[0]) and not _is_output(_key(u[0]))]
+    for name, container, source in lone:
         key = _key(name)
-        if (key, container) in stems and key not in _OUTPUTS and not key.startswith(_OUTPUT_PREFIXES):
+        if (key, container) in stems:
             found["shaded"].append((1, key, container, source))
+        elif container is None and key in sketch_stems:
+            found["shaded"].append((2, key, container, source))
+        elif lone_picture and container is None and len(pictures) == 1:
+            found["shaded"].append((3, key, container, source))
     return found
 
 
@@ -311,7 +330,10 @@ def resolve_inputs(source=None, *, shaded=None, albedo=None, normals=None, mask=
     else:
         raise InputError(f"{src}: no such folder or file; check the path")
     out.source = src
-    found = _candidates(entries)
+    sketch_stems = {_key(p.stem[: -len("_sketch")] if p.stem.lower().endswith("_sketch") else
+                         p.stem[: -len(".sketch")]) for t, p in sketches if t == 1}
+    found = _candidates(entries, sketch_stems, lone_picture=src.is_dir()) if src.is_dir() \
+        else _candidates(entries)
     for slot in SLOTS:
         if given[slot] is None:
             picked = _pick(slot, found[slot], where)
@@ -325,8 +347,9 @@ def resolve_inputs(source=None, *, shaded=None, albedo=None, normals=None, mask=
     if out.shaded is None:
         what = "layer" if src.suffix.lower() == ".ora" and not src.is_dir() else "picture"
         raise InputError(f"{src}: holds no shaded {what} (named shaded, input_shaded, image, photo, "
-                         "input or *_shaded, or STEM beside STEM_albedo/STEM_n); name it with "
-                         "shaded=PATH")
+                         "input or *_shaded, or STEM beside STEM_albedo/STEM_n"
+                         + ("/STEM_sketch.json, or the folder's only picture" if what == "picture"
+                            else "") + "); name it with shaded=PATH")
     _check_pair(out, src)
     return out
 
