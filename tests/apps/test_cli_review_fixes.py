@@ -181,3 +181,49 @@ def test_two_unnamed_pictures_are_still_refused_with_the_rules(tmp_path, capsys)
     line = _one_line_error(capsys)
     assert "holds no shaded picture" in line and "STEM_sketch.json" in line
     assert "the folder's only picture" in line and "--shaded PATH" in line
+
+
+# -- 4. argument errors come before any compile ----------------------------------------------
+
+
+@pytest.fixture
+def compile_calls(monkeypatch):
+    """The compile plans main() prepares (none is started: the command runs without it)."""
+    from rgbnwarp._shared import compiling
+
+    calls = []
+    monkeypatch.setattr(compiling, "prepare", lambda name, **kw: calls.append(name))
+    return calls
+
+
+@pytest.mark.parametrize("extra, said", [
+    (["--light", "30"], "--light '30': expected AZIMUTH,ELEVATION"),
+    (["--light", "30,100"], "--light '30,100': "),
+    (["--light", "30,40", "--light-color", "red"], "--light-color 'red': expected R,G,B"),
+    (["--memory-limit", "lots"], "--memory-limit must be a size"),
+    (["--png-compression", "12"], "--png-compression"),
+    (["--layers", "x.png"], "--layers x.png: an OpenRaster file's name ends in .ora"),
+    (["--fit-light-color", "always", "--method", "paper"], "--fit-light-color always needs --method joint"),
+])
+def test_warp_argument_errors_come_before_the_compile(scene, tmp_path, capsys, compile_calls,
+                                                      extra, said):
+    assert main(["warp", str(scene), "--out", str(tmp_path / "out"), *extra]) == 2
+    assert said in _one_line_error(capsys)
+    assert compile_calls == []
+    assert not (tmp_path / "out").exists()
+
+
+def test_other_commands_check_their_arguments_before_the_compile(scene, tmp_path, capsys,
+                                                                 compile_calls):
+    assert main(["animate", str(scene), "--frames", "1", "-o", str(tmp_path / "a.gif")]) == 2
+    assert "--frames 1: need at least 2 frames" in _one_line_error(capsys)
+    assert main(["animate", str(scene), "-o", str(tmp_path / "a.avi")]) == 2
+    assert "unsupported animation format" in _one_line_error(capsys)
+    assert main(["edit", str(scene), "--port", "70000", "--no-browser"]) == 2
+    assert "--port 70000 is not a port number" in _one_line_error(capsys)
+    assert main(["warp", str(tmp_path / "nosuch"), "--out", str(tmp_path / "out")]) == 2
+    assert "no such folder or file" in _one_line_error(capsys)
+    assert compile_calls == []
+    # a good command does prepare its compile (so the lists above could have filled)
+    assert main(["warp", str(scene), "--out", str(tmp_path / "out"), "--no-relight"]) == 0
+    assert compile_calls == ["warp"]

@@ -188,8 +188,8 @@ def _edit_files_said(session):
     return lines
 
 
-def _run_edit(args) -> int:
-    from .server import EditorSession, allowed_hosts_for, serve
+def _check_edit_arguments(args):
+    from .server import allowed_hosts_for
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
     if args.demo and (args.folder or any(named)):
@@ -201,6 +201,13 @@ def _run_edit(args) -> int:
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
     allowed_hosts_for(args.host, args.allow_host)  # a bad --allow-host before anything is said
+
+
+def _run_edit(args) -> int:
+    from .server import EditorSession, serve
+
+    named = [args.albedo, args.normals, args.shaded, args.mask]
+    _check_edit_arguments(args)
     from .server.session import sketch_file_problem
 
     sketch_path = args.sketch
@@ -828,6 +835,43 @@ def _run_compile(args) -> int:
 
 def _common_parent(folders):
     return os.path.commonpath(folders) if folders else "?"
+
+
+def _check_arguments(args):
+    """Parse and check a command's arguments before anything is compiled or decoded, so that
+    a typo (``--light 30``) is reported at once, not after a first run's compile. The run
+    functions parse them again (cheap) where they use them."""
+    func = args.func
+    if func in (_run_warp, _run_animate, _run_estimate_light):
+        _resolve_inputs(args)
+    if func in (_run_warp, _run_animate, _run_batch):
+        _warp_options(args)
+    if func is _run_warp:
+        if args.memory_limit is not None:
+            from ..warp.memory import parse_size
+
+            parse_size(args.memory_limit)
+        png_params(args.png_compression)
+        _layers_target(args.layers, args.out, [args.albedo, args.normals, args.shaded, args.mask,
+                                               args.sketch, args.lighting])
+    elif func is _run_animate:
+        from . import animate as A
+
+        A.check_output(args.output, args.fps)
+        if args.frames < 2:
+            raise InputError(f"--frames {args.frames}: need at least 2 frames (the input and the "
+                             "full warp)")
+    elif func is _run_estimate_light:
+        _fit_light_color(args, args.method)
+    elif func is _run_demo:
+        if not args.out.strip():
+            raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
+    elif func is _run_edit:
+        _check_edit_arguments(args)
+    elif func is _run_capture and args.sphere:
+        from ..capture import SphereCircle
+
+        SphereCircle.parse(args.sphere)
 
 
 def _plan_name(args):
