@@ -227,3 +227,59 @@ def test_other_commands_check_their_arguments_before_the_compile(scene, tmp_path
     # a good command does prepare its compile (so the lists above could have filled)
     assert main(["warp", str(scene), "--out", str(tmp_path / "out"), "--no-relight"]) == 0
     assert compile_calls == ["warp"]
+
+
+# -- 5. --memory-limit: the input as named, one figure, the --tile that fits ----------------
+
+
+def test_memory_refusal_names_the_folder_and_asks_for_the_figure_it_needs(scene, tmp_path, capsys):
+    import re
+
+    from rgbnwarp.warp.memory import parse_size
+    from rgbnwarp.warp.options import WarpOptions
+    from rgbnwarp.warp.run import check_warp_memory
+
+    assert main(["warp", str(scene), "--out", str(tmp_path / "out"), "--memory-limit", "10M"]) == 2
+    line = _one_line_error(capsys)
+    assert line.startswith(f"rgbnwarp: error: {scene} (160x120): a 160x120 warp needs about ")
+    assert "--shaded" not in line
+    needs = re.search(r"needs about ([\d.]+) GB", line).group(1)
+    asked = re.search(r"raise --memory-limit to at least ([\d.]+) GB", line).group(1)
+    assert needs == asked
+    # the figure asked for is enough, and is not far above what is needed
+    sketch = S.load(scene / "sketch.json")
+    check_warp_memory(SHAPE, sketch, WarpOptions(memory_limit=f"{asked}e9"))
+    assert parse_size(f"{float(asked) - 0.01}e9") < check_warp_memory(
+        SHAPE, sketch, WarpOptions(memory_limit="off"))["total"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_memory_refusal_gives_the_tile_that_fits(tmp_path, capsys):
+    import re
+
+    from rgbnwarp.warp.memory import MemoryLimitError
+    from rgbnwarp.warp.options import WarpOptions
+    from rgbnwarp.warp.run import check_warp_memory
+
+    shape = (3000, 4000)  # only its header is read: the warp is refused before decoding
+    big = tmp_path / "big.png"
+    cv2.imwrite(str(big), np.zeros((*shape, 3), np.uint8))
+    sketch = S.Sketch(steps=demo_sketch(shape).steps)
+    S.save(sketch, tmp_path / "big.json")
+
+    def total(tile):
+        return check_warp_memory(shape, sketch, WarpOptions(memory_limit="off", tile=tile),
+                                 relit=False)["total"]
+
+    assert total(512) < total(1024) < total(None)
+    limit = (total(512) + total(1024)) // 2  # only the smaller tile fits
+    argv = ["warp", "--shaded", str(big), "--sketch", str(tmp_path / "big.json"),
+            "--out", str(tmp_path / "out"), "--memory-limit", str(limit)]
+    assert main(argv) == 2
+    line = _one_line_error(capsys)
+    assert line.startswith(f"rgbnwarp: error: --shaded {big} (4000x3000): ")
+    tile = int(re.search(r"pass --tile (\d+) \(about", line).group(1))
+    assert tile == 512
+    check_warp_memory(shape, sketch, WarpOptions(memory_limit=limit, tile=tile), relit=False)
+    with pytest.raises(MemoryLimitError):
+        check_warp_memory(shape, sketch, WarpOptions(memory_limit=limit, tile=1024), relit=False)

@@ -149,7 +149,7 @@ def test_memory_guard_refuses_in_one_line_with_what_fits_and_the_tile(scene):
     size = r"[\d.]+ [GM]B"
     with pytest.raises(MemoryLimitError, match=rf"^a 6000x4000 warp needs about {size} \({size} "
                        rf"for the picture's buffers, {size} for the field and transport of the "
-                       rf"largest window\) but {size} are available \(memory_limit\); pass "
+                       rf"largest window, {size} for the program\) but {size} are available \(memory_limit\); pass "
                        rf"tile=1024 \(about {size}, the same pictures\), or draw a smaller ROI$"):
         check_memory(shape, windows, relit=True, memory_limit=limit)
     assert check_memory(shape, windows, relit=True, tile=1024, memory_limit=limit)["total"] == tiled

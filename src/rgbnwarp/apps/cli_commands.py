@@ -359,7 +359,7 @@ def _run_warp(args) -> int:
     from ..warp.run import warp
     from ..light import Lighting
 
-    _resolve_inputs(args)
+    found = _resolve_inputs(args)
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
@@ -388,8 +388,10 @@ def _run_warp(args) -> int:
                     check_warp_memory(size, sk.load(args.sketch), options,
                                       relit=args.albedo is not None)
                 except MemoryLimitError as exc:
-                    raise MemoryLimitError(f"--shaded {args.shaded} ({size[1]}x{size[0]}): "
-                                           f"{exc}") from None
+                    # the input as the user named it: the folder, unless --shaded was given
+                    named = (f"--shaded {args.shaded}" if found.found.get("shaded") == "given"
+                             else str(found.source))
+                    raise MemoryLimitError(f"{named} ({size[1]}x{size[0]}): {exc}") from None
         big = bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
         if big:
             _stderr_progress("reading the inputs")

@@ -95,7 +95,10 @@ def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSO
 
 def _resolve_inputs(args, *, need_sketch=True):
     """Fill args.shaded/albedo/normals/mask/sketch/normals_y from FOLDER and the flags (one
-    resolver for every command: rgbnwarp.io.inputs); returns the InputFiles."""
+    resolver for every command: rgbnwarp.io.inputs); returns the InputFiles. Once per run:
+    a second call (the arguments were checked before the work) gives the first's answer."""
+    if getattr(args, "resolved_inputs", None) is not None:
+        return args.resolved_inputs
     folder = getattr(args, "folder", None)
     if folder is None:
         missing = [f for f, v in (("--shaded", args.shaded), ("--sketch", args.sketch or not need_sketch))
@@ -117,6 +120,7 @@ def _resolve_inputs(args, *, need_sketch=True):
     if getattr(args, "buffers_required", False) and args.albedo is None:
         raise InputError(f"{folder or args.shaded}: needs albedo and normals (an RGBN image); "
                          "give them with --albedo and --normals")
+    args.resolved_inputs = found
     return found
 
 

@@ -192,6 +192,17 @@ def _gb(nbytes):
     return f"{nbytes / 1e9:.2f} GB" if nbytes < 10e9 else f"{nbytes / 1e9:.0f} GB"
 
 
+def _gb_up(nbytes):
+    """A size to ask for, rounded up (a limit of the figure shown fits)."""
+    if nbytes < 10e9:
+        return f"{math.ceil(nbytes / 1e7) / 100:.2f} GB"
+    return f"{math.ceil(nbytes / 1e9):.0f} GB"
+
+
+#: Tile sides a refusal tries, largest first (the first that fits is suggested).
+_TILES = (SUGGESTED_TILE, 512, 256, 128)
+
+
 def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=0, box=None,
                  keep_split=None, depth="scale"):
     """Refuse a warp that will not fit, before any work, with what fits and how to tile.
@@ -224,22 +235,35 @@ def check_memory(shape, windows, *, relit, tile=None, memory_limit=None, inputs=
     if not limit or est["total"] <= limit:
         return est
     h, w = int(shape[0]), int(shape[1])
-    what = (f"a {w}x{h} warp needs about {_gb(est['total'])} ({_gb(est['picture'])} for the "
+    what = (f"a {w}x{h} warp needs about {_gb_up(est['total'])} ({_gb(est['picture'])} for the "
             f"picture's buffers, {_gb(est['field'])} for the field and transport of the largest "
-            f"window{'' if tile is None else f' in tiles of {tile} px'}) but "
-            f"{_gb(limit)} are available (memory_limit)")
-    tiled = estimate_peak(shape, windows, relit=relit, tile=SUGGESTED_TILE, inputs=inputs, box=box,
-                          keep_split=keep_split, depth=depth)
-    if (tile is None or tile > SUGGESTED_TILE) and tiled["total"] <= limit:
-        fix = (f"pass tile={SUGGESTED_TILE} (about {_gb(tiled['total'])}, the same pictures), "
+            f"window{'' if tile is None else f' in tiles of {tile} px'}, {_gb(_BASE)} for the "
+            f"program) but {_gb(limit)} are available (memory_limit)")
+    # the largest tile that fits (a smaller tile holds less of the window at once), else the
+    # setting that needs least: its total is the limit to ask for
+    best_tile, best = tile, est
+    fits = None
+    for t in _TILES:
+        if tile is not None and t >= tile:
+            continue
+        tiled = estimate_peak(shape, windows, relit=relit, tile=t, inputs=inputs, box=box,
+                              keep_split=keep_split, depth=depth)
+        if tiled["total"] <= limit:
+            fits = (t, tiled)
+            break
+        if tiled["total"] < best["total"]:
+            best_tile, best = t, tiled
+    with_tile = "" if best_tile is None or best_tile == tile else f" with tile={best_tile}"
+    if fits is not None:
+        fix = (f"pass tile={fits[0]} (about {_gb_up(fits[1]['total'])}, the same pictures), "
                "or draw a smaller ROI")
     elif est["picture"] + _BASE <= limit:
-        fix = "draw a smaller ROI (its window sets the rest), or a smaller tile"
+        fix = (f"draw a smaller ROI (its window sets the rest), or raise memory_limit to at least "
+               f"{_gb_up(best['total'])}{with_tile}")
     else:
-        need = est["picture"] + _BASE + tiled["field"]
-        fix = (f"the picture alone needs {_gb(est['picture'])}: free memory or raise "
-               f"memory_limit to at least {_gb(need)}, or warp a smaller picture "
-               f"(colour only needs less: relight=False)")
+        fix = (f"the picture alone needs {_gb_up(est['picture'] + _BASE)}: free memory or raise "
+               f"memory_limit to at least {_gb_up(best['total'])}{with_tile}, or warp a smaller "
+               "picture (colour only needs less: relight=False)")
     raise MemoryLimitError(f"{what}; {fix}")
 
 
