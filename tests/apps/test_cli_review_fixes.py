@@ -283,3 +283,34 @@ def test_memory_refusal_gives_the_tile_that_fits(tmp_path, capsys):
     check_warp_memory(shape, sketch, WarpOptions(memory_limit=limit, tile=tile), relit=False)
     with pytest.raises(MemoryLimitError):
         check_warp_memory(shape, sketch, WarpOptions(memory_limit=limit, tile=1024), relit=False)
+
+
+# -- 6. 'sketch check --image' runs the stroke checks 'warp' runs ----------------------------
+
+
+@pytest.fixture
+def stroke_off_the_picture(scene, tmp_path):
+    data = json.loads((scene / "sketch.json").read_text())
+    data["light"]["midtone"][0] = [[166.0, 126.0], [170.0, 128.0]]  # just beyond the 160x120 picture
+    path = tmp_path / "off.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize("command", [["sketch", "check"], ["sketch", "show"], ["warp"]])
+def test_a_stroke_off_the_picture_is_refused_by_check_show_and_warp_alike(
+        scene, tmp_path, capsys, stroke_off_the_picture, command):
+    args = [*command, str(stroke_off_the_picture), "--image", str(scene / "shaded.png")]
+    if command == ["sketch", "show"]:
+        args += ["-o", str(tmp_path / "overlay.png")]
+    if command == ["warp"]:
+        args = ["warp", str(scene), "--sketch", str(stroke_off_the_picture), "--out", str(tmp_path / "out")]
+    assert main(args) == 2
+    line = _one_line_error(capsys)
+    assert f"{stroke_off_the_picture}: light.midtone[0]: covers no pixel of the 160x120 image" in line
+    assert not (tmp_path / "overlay.png").exists() and not (tmp_path / "out").exists()
+
+
+def test_sketch_check_passes_the_good_sketch(scene, capsys):
+    assert main(["sketch", "check", str(scene / "sketch.json"), "--image", str(scene / "shaded.png")]) == 0
+    assert "steps[0]" in capsys.readouterr().out

@@ -88,11 +88,24 @@ def _run_sketch_check(args) -> int:
     drawing = sk.load(args.sketch)
     shape = _image_shape(args.image) if args.image else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
+    _check_light_strokes(drawing, shape, args.sketch)
     print(summarize(drawing, shape, **_curve_options(args)))
     if not drawing.steps:
         print("note: no warping steps; this sketch serves 'rgbnwarp estimate-light' only "
               "('rgbnwarp warp' needs at least one step)")
     return 0
+
+
+def _check_light_strokes(drawing, shape, source):
+    """The light strokes' checks of 'warp' that need only the picture's size (a stroke that
+    covers no pixel of it), so that 'sketch check' passes no sketch 'warp' refuses for them."""
+    light = drawing.light
+    if light is None or not (light.highlight or light.midtone):
+        return
+    from ..light import stroke_pixels
+
+    with _naming_sketch(source):
+        stroke_pixels(light, shape, per_stroke=True)
 
 
 def _run_sketch_show(args) -> int:
@@ -105,6 +118,7 @@ def _run_sketch_show(args) -> int:
     backdrop = backdrop_from_file(args.image, colorspace=args.colorspace) if args.image else None
     shape = backdrop.shape[:2] if backdrop is not None else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
+    _check_light_strokes(drawing, shape, args.sketch)
     has_light = drawing.light is not None and bool(drawing.light.highlight or drawing.light.midtone)
     if not drawing.steps:
         if not has_light:
