@@ -314,3 +314,32 @@ def test_a_stroke_off_the_picture_is_refused_by_check_show_and_warp_alike(
 def test_sketch_check_passes_the_good_sketch(scene, capsys):
     assert main(["sketch", "check", str(scene / "sketch.json"), "--image", str(scene / "shaded.png")]) == 0
     assert "steps[0]" in capsys.readouterr().out
+
+
+
+# -- 7. smaller defects ----------------------------------------------------------------------
+
+
+def test_edit_on_a_port_in_use_says_one_line(scene, capsys):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        assert main(["edit", str(scene), "--port", str(port), "--no-browser"]) == 2
+    line = _one_line_error(capsys)  # no "Save writes ..." before it
+    assert f"edit: cannot listen on 127.0.0.1:{port}" in line and "choose another --port" in line
+
+
+def test_edit_names_the_line_and_column_of_a_broken_sketch(scene, tmp_path, capsys):
+    typo = tmp_path / "typo.json"
+    typo.write_text('{"format": "rgbnwarp.sketch", "version": 1,\n "steps": [{"roi": [[1, 2],, ]}]}')
+    before = typo.read_bytes()
+    assert main(["edit", str(scene), "--sketch", str(typo), "--no-browser"]) == 2
+    line = _one_line_error(capsys)
+    assert f"--sketch {typo}: not valid JSON" in line and "line 2, column" in line
+    assert "edit: --sketch" not in line and "fix the sketch file" in line
+    assert main(["warp", str(scene), "--sketch", str(typo), "--out", str(tmp_path / "o")]) == 2
+    assert "line 2, column" in _one_line_error(capsys)  # what warp says of it too
+    assert typo.read_bytes() == before

@@ -218,7 +218,7 @@ def _check_edit_arguments(args):
 
 
 def _run_edit(args) -> int:
-    from .server import EditorSession, serve
+    from .server import EditorSession, bind, serve
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
     _check_edit_arguments(args)
@@ -244,17 +244,17 @@ def _run_edit(args) -> int:
         suffix = Path(sketch_path).suffix.lower()
         if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv",
                       ".webp", ".bmp", ".gif", ".ora"):
-            raise InputError(f"edit: {flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
+            raise InputError(f"{flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
         pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
         for item in pictures.values():
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
-                raise InputError(f"edit: {flag}{sketch_path}: is also the input {item}; Save "
+                raise InputError(f"{flag}{sketch_path}: is also the input {item}; Save "
                                  "would replace it; give another sketch file")
         problem = sketch_file_problem(sketch_path)
         if problem:
-            raise InputError(f"edit: {flag}{problem}")
+            raise InputError(f"{flag}{problem}")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, options=_edit_options(args))
     try:
@@ -269,6 +269,13 @@ def _run_edit(args) -> int:
     except BaseException:
         session.close()
         raise
+    try:  # the port first (a probe): one line when it is taken, before the files are described
+        if args.port:
+            bind(args.host, args.port).close()
+    except OSError as exc:
+        session.close()
+        raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
+                         "choose another --port or --host") from None
     for line in _edit_files_said(session):
         print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:

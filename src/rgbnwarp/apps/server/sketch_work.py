@@ -59,8 +59,15 @@ def sketch_file_problem(path):
     if size > _SKETCH_PROBE_BYTES:
         return f"{what} (it is {size / 2**20:.0f} MiB)" + fix
     try:
-        data = json_loads(path.read_bytes().decode("utf-8"))
-    except (UnicodeDecodeError, JSONTextError, ValueError, RecursionError):
+        text = path.read_bytes().decode("utf-8")
+        data = json_loads(text)
+    except JSONTextError as exc:
+        if text.lstrip().startswith("{") and sketch_mod.FORMAT in text:
+            # a sketch with a typo: where it is, as 'warp' says it (not "download instead")
+            return (f"{path}: {exc}; fix the sketch file there (Save never replaces a file it "
+                    "cannot read), or start the editor with --sketch naming a new .json file")
+        return f"{what} (it is not JSON text)" + fix
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return f"{what} (it is not JSON text)" + fix
     except OSError as exc:
         return f"{path}: cannot be read ({exc.strerror or exc}); the editor does not write over it"
