@@ -343,3 +343,24 @@ def test_edit_names_the_line_and_column_of_a_broken_sketch(scene, tmp_path, caps
     assert main(["warp", str(scene), "--sketch", str(typo), "--out", str(tmp_path / "o")]) == 2
     assert "line 2, column" in _one_line_error(capsys)  # what warp says of it too
     assert typo.read_bytes() == before
+
+
+def test_batch_row_with_a_missing_folder_fails_alone(scene, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["warp", str(scene), "--out", str(out / "good")]) == 0  # done already: --resume
+    manifest = tmp_path / "man.csv"
+    manifest.write_text(f"folder,name\n{scene},good\n{tmp_path / 'nosuch'},bad\n")
+    capsys.readouterr()
+    assert main(["batch", str(manifest), "--out", str(out), "--resume", "--no-progress"]) == 2
+    line = _one_line_error(capsys)
+    assert "batch: 1 of 2 frame(s) failed: bad (row 3): " in line
+    assert f"{tmp_path / 'nosuch'}: no such folder or file" in line
+    assert "The other frames are in" in line
+    assert (out / "good" / "result.png").is_file() and not (out / "bad").exists()
+
+
+def test_batch_manifest_mistakes_still_stop_the_batch(scene, tmp_path, capsys):
+    manifest = tmp_path / "man.csv"
+    manifest.write_text(f"folder,name\n{scene},a\n{scene},a\n")
+    assert main(["batch", str(manifest), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert "name 'a' repeats row 2" in _one_line_error(capsys)

@@ -212,9 +212,10 @@ def test_batch_manifest_rows_may_name_a_folder(scene, tmp_path):
     assert BT.frame_is_complete(tmp_path / "out" / "art")
     bad = tmp_path / "bad.csv"
     bad.write_text(f"folder\n{tmp_path / 'nowhere'}\n{scene['plain'] / 'sketch.json'}\n")
-    with pytest.raises(Exception, match=r"row 2: .*nowhere: no such folder or file.*; row 3: .*is "
-                                        r"neither a folder nor an OpenRaster"):
-        BT.read_manifest(bad)
+    # a row's folder that gives no inputs fails that frame alone (batch --help)
+    nowhere, neither = BT.read_manifest(bad)
+    assert nowhere.where == "row 2" and "nowhere: no such folder or file" in nowhere.problem
+    assert neither.where == "row 3" and "is neither a folder nor an OpenRaster" in neither.problem
     empty = tmp_path / "only_shaded"
     empty.mkdir()
     (empty / "shaded.png").write_bytes((scene["plain"] / "shaded.png").read_bytes())

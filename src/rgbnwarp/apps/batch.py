@@ -111,6 +111,9 @@ class Frame:
         Where the entry is in the manifest, for messages (``row 3``, ``frames[2]``).
     normals_y : {"up", "down"} or None
         What the row's folder says of its normal map (``report.json``), if anything.
+    problem : str or None
+        Why the row's ``folder`` gives no inputs (missing, no shaded picture, ...): the
+        frame fails with this message and the others run.
     """
 
     index: int
@@ -122,6 +125,7 @@ class Frame:
     mask: str | None = None
     where: str = ""
     normals_y: str | None = None
+    problem: str | None = None
 
 
 @dataclass(frozen=True)
@@ -260,7 +264,9 @@ def read_manifest(path, *, sketch=None) -> list:
     list of Frame
         In manifest order. ``name`` defaults to the folder's name, else the
         shaded file's stem (characters other than letters, digits, ``.``, ``_``, ``-``
-        become ``_``).
+        become ``_``). A row whose ``folder`` gives no inputs (missing, no shaded
+        picture, ...) is a frame with ``problem`` set: it fails alone, like a row
+        naming a missing file.
 
     Raises
     ------
@@ -301,19 +307,21 @@ def read_manifest(path, *, sketch=None) -> list:
             continue
         paths = {k: resolve(cells[k]) if cells[k] else None
                  for k in ("albedo", "normals", "shaded", "sketch", "mask")}
-        normals_y = None
+        normals_y = problem = None
         if cells["folder"]:
             try:
                 found = resolve_inputs(resolve(cells["folder"]), **paths)
             except InputError as exc:
-                problems.append(f"{where}: {exc}")
-                continue
-            # .ora layers stay OraLayer objects (they travel to the workers as they are)
-            paths = {k: (v if v is None or hasattr(v, "read_stored") else str(v))
-                     for k, v in found.as_dict().items()}
-            normals_y = found.normals_y
+                # the frame's own inputs (like a missing file in a row): that frame fails, the
+                # others run (the manifest's own mistakes, below, stop the batch)
+                problem = " ".join(str(exc).split())
+            else:
+                # .ora layers stay OraLayer objects (they travel to the workers as they are)
+                paths = {k: (v if v is None or hasattr(v, "read_stored") else str(v))
+                         for k, v in found.as_dict().items()}
+                normals_y = found.normals_y
         missing = [k for k in REQUIRED_COLUMNS if not paths[k] and not (k == "sketch" and default_sketch)]
-        if missing:
+        if missing and problem is None:
             hint = " (or give one sketch for all with sketch=)" if "sketch" in missing else ""
             held = " (its folder holds none)" if cells["folder"] else ""
             problems.append(f"{where}: missing {', '.join(missing)}{held}{hint}")
@@ -336,7 +344,7 @@ def read_manifest(path, *, sketch=None) -> list:
         frames.append(Frame(
             index=index, name=name, albedo=paths["albedo"], normals=paths["normals"],
             shaded=paths["shaded"], sketch=paths["sketch"] or default_sketch,
-            mask=paths["mask"], where=where, normals_y=normals_y))
+            mask=paths["mask"], where=where, normals_y=normals_y, problem=problem))
     if problems:
         more = f" (and {len(problems) - 5} more)" if len(problems) > 5 else ""
         raise InputError(f"manifest {path}: " + "; ".join(problems[:5]) + more)
@@ -476,6 +484,9 @@ def process_frame(frame: Frame, out, options: FrameOptions = FrameOptions()) -> 
     t0 = time.perf_counter()
     worker = _worker_address()
     outcome = FrameOutcome(frame.name, frame.index, "done", worker=worker, where=frame.where)
+    if frame.problem:
+        outcome.status, outcome.message = "failed", frame.problem
+        return outcome
     normals_y = _normals_y(frame, options)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -790,7 +801,10 @@ def run_batch(manifest, out, *, workers=None, scheduler=None, client=None, resum
         outcomes = {}
         todo = []
         for f in frames:
-            if resume and frame_is_complete(out / f.name):
+            if f.problem:  # its folder gave no inputs: reported with the others' outcomes
+                outcomes[f.index] = FrameOutcome(f.name, f.index, "failed", message=f.problem,
+                                                 where=f.where)
+            elif resume and frame_is_complete(out / f.name):
                 outcomes[f.index] = FrameOutcome(f.name, f.index, "skipped", message="", where=f.where)
             else:
                 todo.append(f)
