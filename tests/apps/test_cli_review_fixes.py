@@ -364,3 +364,16 @@ def test_batch_manifest_mistakes_still_stop_the_batch(scene, tmp_path, capsys):
     manifest.write_text(f"folder,name\n{scene},a\n{scene},a\n")
     assert main(["batch", str(manifest), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
     assert "name 'a' repeats row 2" in _one_line_error(capsys)
+
+
+def test_a_layers_file_rgbnwarp_wrote_says_how_to_reopen_it(scene, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["warp", str(scene), "--out", str(out), "--layers", str(out / "layers.ora")]) == 0
+    capsys.readouterr()
+    for args in ([str(out / "layers.ora")], ["--shaded", str(out / "layers.ora"),
+                                              "--sketch", str(scene / "sketch.json")]):
+        assert main(["warp", *args, "--sketch", str(scene / "sketch.json"),
+                     "--out", str(tmp_path / "again")]) == 2
+        line = _one_line_error(capsys)
+        assert "is a layers file rgbnwarp wrote" in line
+        assert "rename one layer to 'shaded'" in line and "--shaded PATH" in line

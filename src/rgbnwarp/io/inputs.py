@@ -262,6 +262,18 @@ def _report_normals_y(folder: Path):
     return value if value in ("up", "down") else None
 
 
+def _written_layers(entries):
+    """The advice for an ``.ora`` that rgbnwarp's ``--layers`` wrote (its layers are outputs:
+    ``result``, ``original``, ...), or None for any other file."""
+    names = {_key(name) for name, _, _ in entries}
+    if not {"result", "original"} <= names:
+        return None
+    return ("its layers are a warp's outputs (result, original, ...), not input names; to warp "
+            "it again, rename one layer to 'shaded' in Krita or GIMP ('result' to go on from "
+            "the warp, 'original' to start over) and save, or export that layer as a PNG and "
+            "name it with shaded=PATH")
+
+
 def _explicit(slot, value, max_pixels):
     """A value the caller named: a path, or an ``.ora`` file whose layer for ``slot`` is meant."""
     if value is None or hasattr(value, "read_stored") or not isinstance(value, (str, os.PathLike)):
@@ -269,8 +281,11 @@ def _explicit(slot, value, max_pixels):
     path = Path(value)
     if path.suffix.lower() != ".ora" or slot == "sketch":
         return value
-    found = _candidates(_ora_entries(path, max_pixels))
+    entries = _ora_entries(path, max_pixels)
+    found = _candidates(entries)
     picked = _pick(slot, found[slot], str(path))
+    if picked is None and slot == "shaded" and _written_layers(entries):
+        raise InputError(f"{slot}={path}: is a layers file rgbnwarp wrote: {_written_layers(entries)}")
     if picked is None:
         raise InputError(f"{slot}={path}: has no layer for the {_LABEL[slot]} (name one "
                          f"{_OWN[slot][0]!r} in the editor's layer list)")
@@ -346,6 +361,9 @@ def resolve_inputs(source=None, *, shaded=None, albedo=None, normals=None, mask=
             out.found["sketch"] = "from the folder"
     if out.shaded is None:
         what = "layer" if src.suffix.lower() == ".ora" and not src.is_dir() else "picture"
+        if what == "layer" and _written_layers(entries):
+            raise InputError(f"{src}: is a layers file rgbnwarp wrote (--layers): "
+                             f"{_written_layers(entries)}")
         raise InputError(f"{src}: holds no shaded {what} (named shaded, input_shaded, image, photo, "
                          "input or *_shaded, or STEM beside STEM_albedo/STEM_n"
                          + ("/STEM_sketch.json, or the folder's only picture" if what == "picture"
