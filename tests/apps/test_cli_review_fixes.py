@@ -316,7 +316,6 @@ def test_sketch_check_passes_the_good_sketch(scene, capsys):
     assert "steps[0]" in capsys.readouterr().out
 
 
-
 # -- 7. smaller defects ----------------------------------------------------------------------
 
 
@@ -377,3 +376,21 @@ def test_a_layers_file_rgbnwarp_wrote_says_how_to_reopen_it(scene, tmp_path, cap
         line = _one_line_error(capsys)
         assert "is a layers file rgbnwarp wrote" in line
         assert "rename one layer to 'shaded'" in line and "--shaded PATH" in line
+
+
+def test_the_demo_prints_a_rerun_command_that_runs_as_shown(tmp_path, monkeypatch):
+    import sys
+
+    from rgbnwarp.apps.cli_commands import _this_command
+
+    fake = tmp_path / "venv" / "bin" / "rgbnwarp"
+    fake.parent.mkdir(parents=True)
+    fake.write_text("#!/bin/sh\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(sys, "argv", [str(fake), "demo"])
+    monkeypatch.setenv("PATH", "/nonexistent")
+    assert _this_command() == str(fake)  # not on PATH: the path it was started by
+    monkeypatch.setenv("PATH", str(fake.parent))
+    assert _this_command() == "rgbnwarp"
+    monkeypatch.setattr(sys, "argv", ["-c"])
+    assert _this_command() == f"{sys.executable} -m rgbnwarp"

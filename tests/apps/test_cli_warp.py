@@ -238,7 +238,7 @@ def test_the_demo_is_reproduced_by_the_warp_command_it_prints(tmp_path, capsys):
     assert main(["demo", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     command = next(line for line in printed.splitlines() if line.startswith("rerun it yourself: "))
-    argv = command.removeprefix("rerun it yourself: rgbnwarp ").split()
+    argv = command.split()[command.split().index("warp"):]  # after the program's path
     assert main(argv) == 0
     for name in ("result.png", "color_warp.png", "warped_normals.png", "residue.png"):
         assert (out / "again" / name).read_bytes() == (out / name).read_bytes(), name

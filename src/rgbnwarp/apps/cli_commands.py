@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import shlex
 import sys
 from ..errors import RGBNWarpError
 from .._shared.choices import DEFAULT_LIGHT_METHOD, DEPTH_MODES, LIGHT_METHODS
@@ -483,8 +484,24 @@ def _run_demo(args) -> int:
     print(f"side-by-side picture: {written['demo.png']}")
     if layers is not None:
         print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
-    print(f"rerun it yourself: rgbnwarp warp {args.out} --out {args.out}/again")
+    print(f"rerun it yourself: {_this_command()} warp {shlex.quote(args.out)} "
+          f"--out {shlex.quote(args.out + '/again')}")
     return 0
+
+
+def _this_command():
+    """How the shell that ran this command runs it again: ``rgbnwarp`` when that name on PATH
+    is this program, else the path it was started by (``.venv/bin/rgbnwarp`` after the
+    README's quick start), else ``PYTHON -m rgbnwarp``."""
+    import shutil
+
+    started = Path(sys.argv[0]) if sys.argv and sys.argv[0] else None
+    if started is not None and started.name == "rgbnwarp" and started.is_file():
+        on_path = shutil.which("rgbnwarp")
+        if on_path and Path(on_path).resolve() == started.resolve():
+            return "rgbnwarp"
+        return shlex.quote(str(started))
+    return f"{shlex.quote(sys.executable)} -m rgbnwarp"
 
 
 def _add_batch(sub):
