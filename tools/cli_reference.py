@@ -29,8 +29,9 @@ they fit together: the [README](../README.md); the files they read and write:
 [limits.md](limits.md).
 
 Every command exits with status 0 on success and 2 on bad input (one line, `rgbnwarp: error:
-...`, nothing written). `rgbnwarp --version` prints the version; `python -m rgbnwarp` works like
-`rgbnwarp`.
+...`, nothing written), and with 130 when interrupted (Ctrl-C: `rgbnwarp: interrupted`; what it
+was writing is left out, earlier outputs stay as they were). `rgbnwarp --version` prints the
+version; `python -m rgbnwarp` works like `rgbnwarp`.
 """
 
 

@@ -394,3 +394,42 @@ def test_the_demo_prints_a_rerun_command_that_runs_as_shown(tmp_path, monkeypatc
     assert _this_command() == "rgbnwarp"
     monkeypatch.setattr(sys, "argv", ["-c"])
     assert _this_command() == f"{sys.executable} -m rgbnwarp"
+
+
+def _subcommands(parser):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices
+    return {}
+
+
+@pytest.mark.parametrize("name", ["warp", "demo", "edit", "capture", "batch", "animate",
+                                  "estimate-light", "sketch"])
+def test_every_main_command_help_shows_an_example(name, capsys):
+    with pytest.raises(SystemExit) as done:
+        main([name, "--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    assert "example" in text and f"\n  rgbnwarp {name} " in text
+
+
+def test_help_texts_are_wrapped_and_say_each_default_once():
+    from rgbnwarp.apps.cli import build_parser
+
+    def walk(parser, path):
+        yield path, parser
+        for sub_name, sub in _subcommands(parser).items():
+            yield from walk(sub, f"{path} {sub_name}")
+
+    for path, parser in walk(build_parser(), "rgbnwarp"):
+        for line in (parser.description or "").splitlines() + (parser.epilog or "").splitlines():
+            assert len(line) <= 100, f"{path}: an unwrapped line: {line!r}"
+        if parser.description:
+            assert not parser.description[0].islower(), f"{path}: {parser.description[:30]!r}"
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if action.help:
+                text = formatter._expand_help(action)
+                assert text.count("(default") <= 1 and "(default: [])" not in text, f"{path}: {text}"

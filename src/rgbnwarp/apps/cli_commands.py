@@ -30,16 +30,20 @@ def _add_sketch(sub):
     p = sub.add_parser(
         "sketch",
         help="import, check and show sketch files",
-        description="Work with sketch files (JSON): import an SVG drawing, validate a sketch and "
+        description="Work with sketch files (JSON): import an SVG drawing, validate a sketch and\n"
         "print what it will do, or draw what the system understood over the picture.",
+        epilog="examples (in the folder 'rgbnwarp demo' writes):\n"
+        "  rgbnwarp sketch check sketch.json --image input_shaded.png\n"
+        "  rgbnwarp sketch show sketch.json --image input_shaded.png -o overlay.png",
         formatter_class=_Formatter,
     )
     ss = p.add_subparsers(title="sketch commands", metavar="SKETCH_COMMAND")
     q = ss.add_parser(
         "from-svg",
         help="convert an SVG drawing (Inkscape, Illustrator) to a sketch file",
-        description="Paths are picked by id or inkscape:label: roi, target, skeleton-source-N / "
-        "skeleton-target-N, and names starting with highlight, midtone or split (see docs/formats.md).",
+        description="Paths are picked by id or inkscape:label: roi, target, skeleton-source-N /\n"
+        "skeleton-target-N, and names starting with highlight, midtone or split (see\n"
+        "docs/formats.md).",
         formatter_class=_Formatter,
     )
     q.add_argument("svg", help="the SVG drawing")
@@ -52,14 +56,17 @@ def _add_sketch(sub):
         ("show", _run_sketch_show, "draw the ROI, L, fixed and moving arcs, samples and regions over the picture",
          "backdrop picture (shaded photo)"),
     ):
-        q = ss.add_parser(name, help=text, description=text, formatter_class=_Formatter)
+        q = ss.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".",
+                          formatter_class=_Formatter)
         q.add_argument("sketch", help="sketch file (JSON)")
         q.add_argument("--image", help=image_text)
         _add_curve_options(q)
         q.set_defaults(func=func)
         if name == "show":
-            q.add_argument("-o", "--output", required=True, help="overlay picture to write (.png)")
-            q.add_argument("--step", type=int, default=0, help="which step to draw")
+            q.add_argument("-o", "--output", required=True,
+                           help="overlay picture to write (.png, .jpg or .tif)")
+            q.add_argument("--step", type=int, default=0, metavar="I",
+                           help="which step to draw, counting from 0 (default: 0)")
             q.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
                            help="how the --image file's 8/16-bit values are encoded (default srgb; "
                            "'linear' for photometric-stereo photos, which are drawn dark otherwise)")
@@ -139,7 +146,8 @@ def _run_sketch_show(args) -> int:
     _, scale = blank_overlay(None, shape)
     write_overlay(args.output, draw_light_strokes(draw_constraints(wc, backdrop, scale=scale),
                                                   drawing.light, scale))
-    print(f"wrote {args.output}: step {args.step} of {len(drawing.steps)}, {len(wc.points)} samples, "
+    print(f"wrote {args.output}: steps[{args.step}] (step {args.step + 1} of {len(drawing.steps)}), "
+          f"{len(wc.points)} samples, "
           f"{len(wc.fixed)} fixed")
     return 0
 
@@ -148,32 +156,35 @@ def _add_edit(sub):
     p = sub.add_parser(
         "edit",
         help="draw sketches in the browser and see the relit result live",
-        description="Open the sketch editor: a local web page that draws the ROI, the target curve, "
-        "skeletons and light strokes on the picture, previews the relit result while you draw, and "
-        "saves the sketch file that 'rgbnwarp warp' reads. The URL (with its access token) is the "
+        description="Open the sketch editor: a local web page that draws the ROI, the target curve,\n"
+        "skeletons and light strokes on the picture, previews the relit result while you draw, and\n"
+        "saves the sketch file that 'rgbnwarp warp' reads. The URL (with its access token) is the\n"
         "first line printed.",
+        epilog="example:\n"
+        "  rgbnwarp edit rgbnwarp-demo        # opens rgbnwarp-demo/sketch.json; Save writes it back",
         formatter_class=_Formatter,
     )
     p.add_argument("folder", nargs="?", help="folder (or .ora file) holding shaded.*, albedo.*, "
                    "normals.* (optional mask.*, sketch.json; more names in docs/folders.md), e.g. "
                    "what 'rgbnwarp demo' or 'capture' writes; the flags below override it")
-    p.add_argument("--albedo", help="albedo picture")
-    p.add_argument("--normals", help="normal map (OpenGL frame unless --normals-y down)")
-    p.add_argument("--shaded", help="shaded picture (alone: colour-only warping)")
-    p.add_argument("--mask", help="mask of the pixels where albedo and normals are known")
-    p.add_argument("--sketch", help="sketch file to open; Save writes it back (atomically)")
+    p.add_argument("--albedo", metavar="A", help="albedo picture")
+    p.add_argument("--normals", metavar="N", help="normal map (OpenGL frame unless --normals-y down)")
+    p.add_argument("--shaded", metavar="S", help="shaded picture (alone: colour-only warping)")
+    p.add_argument("--mask", metavar="M", help="mask of the pixels where albedo and normals are known")
+    p.add_argument("--sketch", metavar="K", help="sketch file to open; Save writes it back (atomically)")
     p.add_argument("--demo", action="store_true", help="open the bundled demo scene")
     _add_encoding_options(p)
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on (others than loopback "
                    "make your pictures reachable from the network)")
-    p.add_argument("--port", type=int, default=0, help="port (0: any free port)")
-    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+    p.add_argument("--port", type=int, default=0, help="port (default 0: any free port)")
+    p.add_argument("--allow-host", action="append", default=None, metavar="NAME",
                    help="another name of this machine the page may be opened under (repeatable); "
                    "the editor answers only requests addressed to loopback, the --host address and, "
                    "with --host 0.0.0.0, this machine's names and addresses")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
-    p.add_argument("--max-upload-mb", type=float, default=64.0, help="largest picture the page may upload")
-    p.add_argument("--preview-size", type=int, default=256,
+    p.add_argument("--max-upload-mb", type=float, default=64.0, metavar="MB",
+                   help="largest picture the page may upload")
+    p.add_argument("--preview-size", type=int, default=256, metavar="PX",
                    help="longer side (pixels) of the reduced picture used by the live preview")
     p.add_argument("--depth", choices=DEPTH_MODES, default=None,
                    help="the depth model the page starts with (its 'depth' menu changes it; "
@@ -215,7 +226,7 @@ def _check_edit_arguments(args):
                          "most 1048576) and --preview-size at least 16")
     if not 0 <= args.port <= 65535:
         raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
-    allowed_hosts_for(args.host, args.allow_host)  # a bad --allow-host before anything is said
+    allowed_hosts_for(args.host, args.allow_host or ())  # a bad --allow-host before anything is said
 
 
 def _run_edit(args) -> int:
@@ -281,7 +292,7 @@ def _run_edit(args) -> int:
         print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:
         return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser,
-                     allow_hosts=args.allow_host)
+                     allow_hosts=args.allow_host or ())
     except OSError as exc:
         session.close()
         raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
@@ -297,14 +308,17 @@ def _add_estimate_light(sub):
     p = sub.add_parser(
         "estimate-light",
         help="estimate the light and the material from a sketch's light strokes",
-        description="Estimate one directional light, an ambient term and a Blinn-Phong material "
-        "(k_s, alpha) from the sketch's highlight and midtone strokes. Prints a summary, or with "
+        description="Estimate one directional light, an ambient term and a Blinn-Phong material\n"
+        "(k_s, alpha) from the sketch's highlight and midtone strokes. Prints a summary, or with\n"
         "--json the object that 'rgbnwarp warp --lighting FILE' reads.",
+        epilog="example:\n"
+        "  rgbnwarp estimate-light rgbnwarp-demo --json > light.json\n"
+        "  rgbnwarp warp rgbnwarp-demo --lighting light.json --out relit",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p, buffers_required=True, sketch_help="sketch file (JSON) with light strokes")
     p.add_argument("--method", choices=LIGHT_METHODS, default=DEFAULT_LIGHT_METHOD,
-                   help="'joint': highlight cue + robust joint fit (default); 'paper': the paper's least squares")
+                   help="'joint': highlight cue + robust joint fit; 'paper': the paper's least squares")
     p.add_argument("--specular-color", action="store_true", help="fit a per-channel specular colour")
     _add_fit_light_color(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -363,6 +377,8 @@ def _add_warp(sub):
         "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.\n"
         "A --shaded picture with an alpha channel (a sprite) is warped with its transparency and\n"
         "gives RGBA result, color_warp and warped_albedo files (docs/rgba.md).",
+        epilog="example:\n"
+        "  rgbnwarp warp rgbnwarp-demo --out bulged --layers bulged/layers.ora",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
@@ -457,6 +473,8 @@ def _add_demo(sub):
         "the package itself), bulge its right side with a sketch that has a skeleton and light\n"
         "strokes, warp and relight it, and write every output plus demo.png:\n"
         "original | colour-only warp | relit result | residue.",
+        epilog="example:\n"
+        "  rgbnwarp demo --out rgbnwarp-demo    # then: rgbnwarp edit rgbnwarp-demo",
         formatter_class=_Formatter,
     )
     p.add_argument("--out", metavar="DIR", default="rgbnwarp-demo", help="output folder")
@@ -514,6 +532,8 @@ def _add_batch(sub):
         "(--workers) or an existing one (--scheduler). Frame NAME is written to DIR/NAME/ (the\n"
         "files of 'warp') atomically: a frame folder exists only when complete. A bad frame is\n"
         "reported and the others finish; the exit status is 2 if any frame failed.",
+        epilog="example (frames.csv: a header 'folder,name', then one row per frame):\n"
+        "  rgbnwarp batch frames.csv --out frames-out --workers 2 --resume",
         formatter_class=_Formatter,
     )
     p.add_argument("manifest", help="manifest file (.csv or .json)")
@@ -566,6 +586,8 @@ def _add_animate(sub):
         "target curve moves from the ROI's moving arc to L, skeleton targets from their source),\n"
         "relight every frame with the light estimated once from the sketch's strokes, and write\n"
         "them with imageio. Frame 0 is the input; the last frame is what 'rgbnwarp warp' gives.",
+        epilog="example:\n"
+        "  rgbnwarp animate rgbnwarp-demo --frames 24 --fps 12 -o bulge.gif",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
@@ -760,6 +782,8 @@ def _add_capture(sub):
         "The robust estimator drops saturated and black observations, keeps each pixel's\n"
         "--dark .. 1 - --bright band of values (shadows below, highlights above), and refines it\n"
         "with Cauchy-weighted least squares; --method ls gives plain least squares.",
+        epilog="example (a DiLiGenT object folder):\n"
+        "  rgbnwarp capture DiLiGenT/pmsData/catPNG --out cat    # then: rgbnwarp edit cat",
         formatter_class=_Formatter,
     )
     p.add_argument("inputs", nargs="+", metavar="PHOTOS|FOLDER|MANIFEST",
@@ -847,6 +871,8 @@ def _add_compile(sub):
         description="Compile the kernels of the given commands (all of them when none is given)\n"
         "into Numba's on-disk cache, in two processes where two cores are free, so that their\n"
         "first run loads them instead (docs/install.md). Kernels already cached are skipped.",
+        epilog="example:\n"
+        "  rgbnwarp compile warp demo",
         formatter_class=_Formatter,
     )
     p.add_argument("commands", nargs="*", metavar="COMMAND",

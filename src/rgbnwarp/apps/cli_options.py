@@ -187,7 +187,7 @@ def _add_fit_light_color(p):
     p.add_argument("--fit-light-color", choices=tuple(_FIT_LIGHT_COLOR), default="auto",
                    help="the light's colour from the strokes: 'auto' keeps a fitted colour only "
                    "where it explains the strokes significantly better and tints a channel by 2 %% "
-                   "or more (default); 'always' keeps it; 'never' fits a white light (joint method)")
+                   "or more; 'always' keeps it; 'never' fits a white light (joint method)")
 
 
 def _fit_light_color(args, method):
