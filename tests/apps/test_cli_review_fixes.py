@@ -433,3 +433,26 @@ def test_help_texts_are_wrapped_and_say_each_default_once():
             if action.help:
                 text = formatter._expand_help(action)
                 assert text.count("(default") <= 1 and "(default: [])" not in text, f"{path}: {text}"
+
+
+def test_a_misspelt_command_or_choice_gets_a_suggestion(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["wrap"])
+    assert done.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'wrap'" in err and "did you mean 'warp'?" in err
+    with pytest.raises(SystemExit):
+        main(["warp", "x", "--out", "o", "--fill", "membrne"])
+    assert "did you mean 'membrane'?" in capsys.readouterr().err
+
+
+def test_a_misspelt_sketch_key_is_one_problem_with_a_suggestion(scene, tmp_path, capsys):
+    data = json.loads((scene / "sketch.json").read_text())
+    data["steps"][0]["traget"] = data["steps"][0].pop("target")
+    path = tmp_path / "typo.json"
+    path.write_text(json.dumps(data))
+    assert main(["sketch", "check", str(path)]) == 2
+    line = _one_line_error(capsys)
+    assert "steps[0]: unknown key 'traget'; allowed keys are " in line
+    assert "(did you mean 'target'?)" in line
+    assert "missing key 'target'" not in line  # one problem, not the same typo twice

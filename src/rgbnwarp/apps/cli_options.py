@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import sys
 import os
 import re
@@ -22,6 +23,13 @@ class _Parser(argparse.ArgumentParser):
     """Usage errors on one line, like every other error of the command (exit status 2)."""
 
     def error(self, message):
+        # a misspelt command or choice: the one it likely is (Python 3.14's suggest_on_error)
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if m:
+            choices = [c.strip().strip("'") for c in m.group(2).split(",")]
+            close = difflib.get_close_matches(m.group(1), choices, n=1)
+            if close:
+                message = f"{message}; did you mean '{close[0]}'?"
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 

@@ -7,6 +7,8 @@ Conventions: points are pixel (x, y) = (column, row), y down.
 
 from __future__ import annotations
 
+import difflib
+
 import json
 from pathlib import Path
 
@@ -39,13 +41,16 @@ def _check_keys(obj, name, allowed, required, problems):
     if not isinstance(obj, dict):
         problems.append(f"{name}: must be an object")
         return False
+    meant = set()
     for key in obj:
         if key not in allowed:
-            problems.append(
-                f"{name}: unknown key {key!r}; allowed keys are " + ", ".join(allowed)
-            )
+            # a misspelt key: named with the key it likely is (and that key not also "missing")
+            close = difflib.get_close_matches(str(key), [k for k in allowed if k not in obj], n=1)
+            meant.update(close)
+            problems.append(f"{name}: unknown key {key!r}; allowed keys are " + ", ".join(allowed)
+                            + (f" (did you mean {close[0]!r}?)" if close else ""))
     for key in required:
-        if key not in obj:
+        if key not in obj and key not in meant:
             problems.append(f"{name}: missing key {key!r}")
     return True
 
