@@ -381,7 +381,7 @@ def test_a_layers_file_rgbnwarp_wrote_says_how_to_reopen_it(scene, tmp_path, cap
 def test_the_demo_prints_a_rerun_command_that_runs_as_shown(tmp_path, monkeypatch):
     import sys
 
-    from rgbnwarp.apps.cli_commands import _this_command
+    from rgbnwarp.apps.cli_checks import this_command
 
     fake = tmp_path / "venv" / "bin" / "rgbnwarp"
     fake.parent.mkdir(parents=True)
@@ -389,11 +389,11 @@ def test_the_demo_prints_a_rerun_command_that_runs_as_shown(tmp_path, monkeypatc
     fake.chmod(0o755)
     monkeypatch.setattr(sys, "argv", [str(fake), "demo"])
     monkeypatch.setenv("PATH", "/nonexistent")
-    assert _this_command() == str(fake)  # not on PATH: the path it was started by
+    assert this_command() == str(fake)  # not on PATH: the path it was started by
     monkeypatch.setenv("PATH", str(fake.parent))
-    assert _this_command() == "rgbnwarp"
+    assert this_command() == "rgbnwarp"
     monkeypatch.setattr(sys, "argv", ["-c"])
-    assert _this_command() == f"{sys.executable} -m rgbnwarp"
+    assert this_command() == f"{sys.executable} -m rgbnwarp"
 
 
 def _subcommands(parser):

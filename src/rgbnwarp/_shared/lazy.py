@@ -33,6 +33,13 @@ DEFERRED = {
         'rgbnwarp._shared.compiling': '`rgbnwarp --version` loads rgbnwarp.apps.cli, and not numba, scipy, llvmlite',
         'rgbnwarp._shared.numba_cache': '`rgbnwarp --version` loads rgbnwarp.apps.cli, and not numba, scipy, llvmlite',
     },
+    'rgbnwarp.apps.cli_checks': {
+        'rgbnwarp.apps.animate': '`rgbnwarp --version` loads rgbnwarp.apps.cli_checks, and not numba, scipy, distributed, dask, imageio, PIL, llvmlite',
+        'rgbnwarp.apps.server': '`rgbnwarp --version` loads rgbnwarp.apps.cli_checks, and not numba, scipy, fastapi, uvicorn, llvmlite',
+        'rgbnwarp.capture': '`rgbnwarp --version` loads rgbnwarp.apps.cli_checks, and not numba, scipy, llvmlite',
+        'rgbnwarp.light': '`rgbnwarp --version` loads rgbnwarp.apps.cli_checks, and not numba, scipy, llvmlite',
+        'rgbnwarp.warp.memory': '`rgbnwarp --version` loads rgbnwarp.apps.cli_checks, and not numba, scipy, llvmlite',
+    },
     'rgbnwarp.apps.cli_commands': {
         'rgbnwarp._shared.compiling': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, llvmlite',
         'rgbnwarp.apps.animate': '`rgbnwarp --version` loads rgbnwarp.apps.cli_commands, and not numba, scipy, distributed, dask, imageio, PIL, llvmlite',

@@ -16,7 +16,8 @@ import sys
 from .. import __version__
 from ..errors import RGBNWarpError
 # (imports of the other parts of the former module)
-from .cli_commands import _check_arguments, _add_animate, _add_batch, _add_capture, _add_compile, _add_demo, _add_edit, _add_estimate_light, _add_normals, _add_sketch, _add_warp, _plan_name, _run_animate, _run_batch, _run_capture, _run_compile, _run_demo, _run_edit, _run_estimate_light, _run_normals, _run_warp
+from .cli_checks import check_arguments
+from .cli_commands import _add_animate, _add_batch, _add_capture, _add_compile, _add_demo, _add_edit, _add_estimate_light, _add_normals, _add_sketch, _add_warp, _plan_name, _run_animate, _run_batch, _run_capture, _run_compile, _run_demo, _run_edit, _run_estimate_light, _run_normals, _run_warp
 
 from .cli_options import _Formatter, _Parser, _flags_for_parameters
 import os
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
         return 0
     prepared = None
     try:
-        _check_arguments(args)  # every argument before a compile or a file is decoded
+        check_arguments(args)  # every argument before a compile or a file is decoded
         if args.func in _COMPUTING:
             from .._shared import compiling as _compiling, numba_cache as _numba_cache
 

@@ -5,12 +5,12 @@ parses, calls the library and reports.
 from __future__ import annotations
 
 import contextlib
-import math
 import shlex
 import sys
 from ..errors import RGBNWarpError
 from .._shared.choices import DEFAULT_LIGHT_METHOD, DEPTH_MODES, LIGHT_METHODS
 # (imports of the other parts of the former module)
+from .cli_checks import check_edit_arguments, check_light_strokes, this_command
 from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _staged, _stderr_progress, _warp_options, _warp_summary
 import json
 import os
@@ -96,24 +96,12 @@ def _run_sketch_check(args) -> int:
     drawing = sk.load(args.sketch)
     shape = _image_shape(args.image) if args.image else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
-    _check_light_strokes(drawing, shape, args.sketch)
+    check_light_strokes(drawing, shape, args.sketch)
     print(summarize(drawing, shape, **_curve_options(args)))
     if not drawing.steps:
         print("note: no warping steps; this sketch serves 'rgbnwarp estimate-light' only "
               "('rgbnwarp warp' needs at least one step)")
     return 0
-
-
-def _check_light_strokes(drawing, shape, source):
-    """The light strokes' checks of 'warp' that need only the picture's size (a stroke that
-    covers no pixel of it), so that 'sketch check' passes no sketch 'warp' refuses for them."""
-    light = drawing.light
-    if light is None or not (light.highlight or light.midtone):
-        return
-    from ..light import stroke_pixels
-
-    with _naming_sketch(source):
-        stroke_pixels(light, shape, per_stroke=True)
 
 
 def _run_sketch_show(args) -> int:
@@ -126,7 +114,7 @@ def _run_sketch_show(args) -> int:
     backdrop = backdrop_from_file(args.image, colorspace=args.colorspace) if args.image else None
     shape = backdrop.shape[:2] if backdrop is not None else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
-    _check_light_strokes(drawing, shape, args.sketch)
+    check_light_strokes(drawing, shape, args.sketch)
     has_light = drawing.light is not None and bool(drawing.light.highlight or drawing.light.midtone)
     if not drawing.steps:
         if not has_light:
@@ -214,26 +202,11 @@ def _edit_files_said(session):
     return lines
 
 
-def _check_edit_arguments(args):
-    from .server import allowed_hosts_for
-
-    named = [args.albedo, args.normals, args.shaded, args.mask]
-    if args.demo and (args.folder or any(named)):
-        raise InputError("edit: give a FOLDER (and --albedo/--normals/--shaded), or --demo, not several")
-    if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
-            or args.preview_size < 16:
-        raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
-                         "most 1048576) and --preview-size at least 16")
-    if not 0 <= args.port <= 65535:
-        raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
-    allowed_hosts_for(args.host, args.allow_host or ())  # a bad --allow-host before anything is said
-
-
 def _run_edit(args) -> int:
     from .server import EditorSession, bind, serve
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
-    _check_edit_arguments(args)
+    check_edit_arguments(args)
     from .server.session import sketch_file_problem
 
     sketch_path = args.sketch
@@ -502,24 +475,9 @@ def _run_demo(args) -> int:
     print(f"side-by-side picture: {written['demo.png']}")
     if layers is not None:
         print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
-    print(f"rerun it yourself: {_this_command()} warp {shlex.quote(args.out)} "
+    print(f"rerun it yourself: {this_command()} warp {shlex.quote(args.out)} "
           f"--out {shlex.quote(args.out + '/again')}")
     return 0
-
-
-def _this_command():
-    """How the shell that ran this command runs it again: ``rgbnwarp`` when that name on PATH
-    is this program, else the path it was started by (``.venv/bin/rgbnwarp`` after the
-    README's quick start), else ``PYTHON -m rgbnwarp``."""
-    import shutil
-
-    started = Path(sys.argv[0]) if sys.argv and sys.argv[0] else None
-    if started is not None and started.name == "rgbnwarp" and started.is_file():
-        on_path = shutil.which("rgbnwarp")
-        if on_path and Path(on_path).resolve() == started.resolve():
-            return "rgbnwarp"
-        return shlex.quote(str(started))
-    return f"{shlex.quote(sys.executable)} -m rgbnwarp"
 
 
 def _add_batch(sub):
@@ -901,43 +859,6 @@ def _run_compile(args) -> int:
 
 def _common_parent(folders):
     return os.path.commonpath(folders) if folders else "?"
-
-
-def _check_arguments(args):
-    """Parse and check a command's arguments before anything is compiled or decoded, so that
-    a typo (``--light 30``) is reported at once, not after a first run's compile. The run
-    functions parse them again (cheap) where they use them."""
-    func = args.func
-    if func in (_run_warp, _run_animate, _run_estimate_light):
-        _resolve_inputs(args)
-    if func in (_run_warp, _run_animate, _run_batch):
-        _warp_options(args)
-    if func is _run_warp:
-        if args.memory_limit is not None:
-            from ..warp.memory import parse_size
-
-            parse_size(args.memory_limit)
-        png_params(args.png_compression)
-        _layers_target(args.layers, args.out, [args.albedo, args.normals, args.shaded, args.mask,
-                                               args.sketch, args.lighting])
-    elif func is _run_animate:
-        from . import animate as A
-
-        A.check_output(args.output, args.fps)
-        if args.frames < 2:
-            raise InputError(f"--frames {args.frames}: need at least 2 frames (the input and the "
-                             "full warp)")
-    elif func is _run_estimate_light:
-        _fit_light_color(args, args.method)
-    elif func is _run_demo:
-        if not args.out.strip():
-            raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
-    elif func is _run_edit:
-        _check_edit_arguments(args)
-    elif func is _run_capture and args.sphere:
-        from ..capture import SphereCircle
-
-        SphereCircle.parse(args.sphere)
 
 
 def _plan_name(args):
