@@ -84,7 +84,13 @@ def test_demo_layers_unwritable_is_refused_before_the_demo(tmp_path, blocked, ca
     assert not out.exists()
 
 
-def test_demo_out_unwritable_is_refused_before_the_demo(tmp_path, blocked, capsys):
+def test_demo_out_unwritable_is_refused_before_the_demo(tmp_path, blocked, capsys, monkeypatch):
+    from rgbnwarp.apps import demo
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the demo ran before its --out was checked")
+
+    monkeypatch.setattr(demo, "run_demo", no_work)
     out = blocked.with_name("demo")
     assert main(["demo", "--out", str(out)]) == 2
     assert f"--out {out}: cannot create the output folder" in _one_line_error(capsys)
