@@ -106,7 +106,7 @@ def test_midtone_stroke_off_the_object(files, capsys):
     (tmp / "sketch.json").write_text(json.dumps({
         "format": "rgbnwarp.sketch", "version": 1, "steps": [],
         "light": {"highlight": [], "midtone": [[[2, 2], [15, 2]]], "brush_radius": 2.0}}))
-    _fails(args, capsys, "midtone stroke: all")
+    _fails(args, capsys, "midtone stroke: lies off the object (none of its")
 
 
 def test_buffers_of_different_sizes(files, capsys):
