@@ -52,7 +52,7 @@ GPU_STATE = """() => { const e = window.rgbnwarpEditor, G = e.gpu, g = G && G.g;
           fillFailures: g.fillFailures || 0, mode: p && p.mode, errors: g.errors.slice(-8)}; }"""
 
 
-def wait_gpu_drawn(page, timeout=300_000):
+def wait_gpu_drawn(page, timeout=90_000):
     """Wait until the GPU has drawn the page's current sketch (GPU_DRAWN); on a timeout, fail
     with what the page's GPU state says (which of GPU_DRAWN's conditions never held)."""
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
@@ -374,6 +374,55 @@ def test_without_webgl2_the_page_keeps_the_server_preview(browser, gpu_editor):
     page.wait_for_function("""() => { const e = window.rgbnwarpEditor; return !e.inFlight && e.result
         && e.result.kind === 'preview' && e.drawn === 'result'; }""", timeout=120_000)
     assert page.errors == []
+    context.close()
+
+
+def test_a_server_preview_answered_after_the_gpu_drew_does_not_replace_it(browser, gpu_editor):
+    """A sketch loaded before the GPU's buffers came is previewed by the server; the buffers
+    then come and the GPU draws it. The server's answer, held until after that, must not
+    replace the GPU's picture: it did, and the page showed the server's reduced preview
+    (``drawn == 'result'``) with nothing left to redraw it, the intermittent 300 s GPU_DRAWN
+    timeout (a slow server preview of a heavy sketch, racing a quick plan)."""
+    from rgbnwarp.apps.demo import render_scene
+
+    shape = (240, 320)
+    rgbn, _ = render_scene(shape)
+    ed = gpu_editor(rgbn)
+    held = {"buffers": [], "preview": []}
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, bypass_csp=True)
+    context.route("**/api/gpu/buffers*", lambda route: held["buffers"].append(route))
+    context.route("**/api/preview", lambda route: held["preview"].append(route))
+    page = context.new_page()
+    errors = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(ed.url)
+    page.wait_for_function(_browser.READY, timeout=120_000)
+    expose_to_sketch(page)
+
+    def until(what):  # (route handlers run while the page is waited on)
+        for _ in range(2400):
+            if held[what]:
+                return
+            page.wait_for_timeout(25)
+        pytest.fail(f"the page never asked for /api/{what}")
+
+    until("buffers")
+    load_sketch(page, sketch_for("demo", shape))
+    until("preview")  # the GPU is not ready: the server previews it
+    for route in held["buffers"]:
+        route.continue_()
+    context.unroute("**/api/gpu/buffers*")
+    wait_gpu_drawn(page)
+    with page.expect_response("**/api/preview"):
+        held["preview"][0].continue_()
+    context.unroute("**/api/preview")
+    page.wait_for_function("() => !window.rgbnwarpEditor.inFlight")
+    page.evaluate("new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+    state = page.evaluate(GPU_STATE)
+    assert state["drawn"] == "gpu", state
+    assert page.evaluate("window.rgbnwarpEditor.result.kind") == "gpu"
+    assert page.evaluate(GPU_DRAWN)
+    assert errors == []
     context.close()
 
 

@@ -791,7 +791,7 @@ function schedulePreview() {
     showProblems(); render(); return;
   }
   if (!$("#live").checked) return;
-  if (gpu && ed.shown === "result" && gpu.request(requestBody(s), ed.moveSeq, sketchText(s))) return;
+  if (gpu && ed.shown === "result" && gpu.request(requestBody(s), ed.moveSeq, sketchText(s))) { gpuAsked = ++askSerial; return; }
   // one computation at a time: previews wait while a preview or Apply runs
   if (ed.inFlight || (ed.applyJob && ed.applyJob.state === "running")) { ed.dirty = true; return; }
   runCompute("preview", s);
@@ -806,9 +806,13 @@ function setBusy(text) {
 
 let computeSerial = 0;  // the newest request; an older one's ending leaves the busy state to it
 let shownSerial = 0;    // the request whose answer is shown
+// Requests to the server and to the GPU preview, in the order they were made: a server preview
+// asked for before the GPU could draw (its buffers loading) may answer after the GPU's plan,
+// and must not replace the GPU's newer picture (nothing would draw it again)
+let askSerial = 0, gpuAsked = 0;
 
 async function runCompute(kind, s) {
-  const serial = ++computeSerial;
+  const serial = ++computeSerial, asked = ++askSerial;
   const gen = ed.cancelGen;  // a cancelled gesture's previews are not shown when they come
   ed.inFlight = true; ed.dirty = false;
   const what = ed.session && ed.session.warming ? "loading the compiled kernels (first start only)…"
@@ -841,6 +845,9 @@ async function runCompute(kind, s) {
     const ms = performance.now() - t0;
     if (serial < shownSerial) return;  // a newer answer is on screen already (not seen: they come in order)
     if (gen !== ed.cancelGen) return;  // the gesture it showed was cancelled (Escape)
+    if (kind === "preview" && gpuAsked > asked) return;  // the GPU previews a sketch asked for since
+    // (Apply's answer is shown; a sketch changed meanwhile, which the GPU drew, is previewed again after it)
+    if (kind === "full" && gpuAsked > asked && sketchText(ed.history.present) !== text) ed.dirty = true;
     shownSerial = serial;
     if (kind === "preview") {
       ed.timings.push({ round_trip_ms: ms, server_ms: data.report.server_ms, size: data.report.size });
@@ -865,7 +872,7 @@ async function runCompute(kind, s) {
     showReport(data.report, ms);
     if (times) times.handled = performance.now();
   } catch (err) {
-    if (kind === "preview" && serial !== computeSerial) return;  // stale: the newer request tells
+    if (kind === "preview" && (serial !== computeSerial || gpuAsked > asked)) return;  // stale: the newer request tells
     if (gen !== ed.cancelGen) return;  // the cancelled gesture's problems are not the sketch's
     ed.problems = err.problems && err.problems.length ? err.problems : [err.message];
     if (kind === "full") ed.problems = ed.problems.map((p) => `Apply: ${p}`);
