@@ -64,8 +64,40 @@ def rng():
 _IMPLY_SLOW = ("browser", "cluster", "subprocess")
 
 
+# The files that take longest, longest first (seconds summed over a file's tests, fresh clone
+# on 2 cores, 2026-12-25). pytest-xdist's ``--dist loadfile`` hands whole files to the workers
+# in collection order (pyproject.toml turns off its own order, by number of tests, which left
+# these few-test files to the end): started first, no worker ends the run alone on one of them.
+LONGEST_FIRST = (
+    "apps/test_editor_browser_work.py",
+    "apps/test_editor_browser_pins.py",
+    "apps/test_editor_browser_gpu.py",
+    "apps/test_editor_browser_gpu_depth.py",
+    "apps/test_editor_browser.py",
+    "apps/test_editor_browser_a11y.py",
+    "warp/test_warp_tiled.py",
+    "test_adversarial.py",
+    "io/test_adversarial_io.py",
+    "apps/test_notebook_browser.py",
+    "apps/test_editor_browser_normals.py",
+    "constraints/test_constraints.py",
+    "transport/test_depth.py",
+    "apps/test_editor_browser_scale.py",
+)
+
+
+def _start_rank(item):
+    try:
+        name = item.path.relative_to(REPO / "tests").as_posix()
+    except ValueError:
+        return len(LONGEST_FIRST)
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
 def pytest_collection_modifyitems(config, items):
-    """Browser, cluster and fresh-process tests are slow too: ``-m "not slow"`` skips them all."""
+    """Browser, cluster and fresh-process tests are slow too: ``-m "not slow"`` skips them all.
+    The longest files come first (``LONGEST_FIRST``; the others keep their order)."""
     for item in items:
         if any(item.get_closest_marker(name) for name in _IMPLY_SLOW) and not item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.slow)
+    items[:] = sorted(items, key=_start_rank)  # (stable: a file's tests stay in their order)

@@ -170,9 +170,12 @@ def mouse_through(page, pts):
     page.mouse.up()
 
 
-def draw(page, tool_key, points, spacing=3.0, *, frame=None):
+def draw(page, tool_key, points, spacing=6.0, *, frame=None):
     """Press the tool's key and drag the mouse through ``points`` (image pixels) on the editor
-    of ``page`` (or of ``frame``, a frame of ``page`` holding it)."""
+    of ``page`` (or of ``frame``, a frame of ``page`` holding it), one mouse event every
+    ``spacing`` screen px along each segment (every point of ``points`` is one: the curve drawn
+    is the polyline itself). Chromium delivers one move a frame (17-35 ms each here): 6 px, a
+    hand at 360 px/s, draws the demo in half the time 3 px took."""
     editor = page if frame is None else frame
     editor.locator("#canvas").focus()
     page.keyboard.press(tool_key)
