@@ -358,6 +358,18 @@ def test_gpu_preview_of_a_masked_picture_under_a_new_light(browser, gpu_editor):
     mean, p99, _ = compare(page, ed.session, shape, 1.0, stats=band)
     assert mean <= 2.0 and p99 <= 8.0, (mean, p99)
     assert_band_agrees(band)
+    # a light 4 degrees from the estimate: the old light's shadows come out (unshadow), and the
+    # interpolation defect is carried under the old light against the unshadowed split's render
+    # (gpu.js DEFECT 2), as Apply does: 0.10 codes (0.20-0.26 without it; own mode 0.10)
+    d0 = np.array(page.evaluate("window.rgbnwarpEditor.lighting.direction"))
+    ax = np.cross(d0, [0.0, 0.0, 1.0])
+    ax /= np.linalg.norm(ax)
+    t = np.radians(4.0)
+    set_light(page, list(np.cos(t) * d0 + np.sin(t) * np.cross(ax, d0)))
+    mean, p99, _ = compare(page, ed.session, shape, 1.0, stats=band)
+    assert page.evaluate("window.rgbnwarpEditor.gpu.g.plan.unshadow") is True
+    assert mean <= 0.15 and p99 <= 2.0, (mean, p99)
+    assert_band_agrees(band)
     context.close()
 
 
