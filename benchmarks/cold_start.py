@@ -19,7 +19,12 @@ Cases: ``version`` (``rgbnwarp --version``), ``help`` (``rgbnwarp --help``), ``d
 (``rgbnwarp capture`` on DiLiGenT's cat, 96 photos), ``light`` (a global light change from
 Python: ``rgbnwarp.warp(scene, Sketch([], strokes), light=(150, 40))`` on the demo scene, the
 light estimated from its strokes), ``edit`` (``rgbnwarp edit --demo``: from the start of the
-process to the answer of the first ``/api/preview``). ``--keep`` leaves the cache folders.
+process to the answer of the first ``/api/preview``). ``warp-16`` is ``rgbnwarp warp FOLDER`` on
+the demo scene written as 16-bit PNGs (a capture folder's depth); ``warp-large`` and
+``warp-global-large`` run ``warp`` (without and with ``--light 150,40``) on the demo scene
+rendered at 1280x960 (``render_scene((960, 1280))`` and its sketch scaled with it), the shaded
+photo and the normals 16-bit, the albedo 8-bit, so that the parallel kernels of a real photo and
+both depths' codecs are compiled. ``--keep`` leaves the cache folders.
 """
 
 from __future__ import annotations
@@ -51,10 +56,44 @@ res = rgbnwarp.warp(scene, Sketch([], demo_sketch().light), light=(150.0, 40.0))
 assert res.result.shape == scene.shaded.shape
 """
 
-CASES = ("version", "help", "demo", "warp", "warp-global", "capture", "light", "edit")
-PLANNED = ("demo", "warp", "warp-global", "capture", "edit")
-"""The cases whose kernels --record-plans writes into rgbnwarp._shared.kernel_plans (as plans of
-the same name, which the command line picks: see rgbnwarp.cli._plan_name)."""
+CASES = ("version", "help", "demo", "warp", "warp-16", "warp-global", "capture", "light", "edit",
+         "warp-large", "warp-global-large")
+PLANNED = {"demo": ("demo",), "warp": ("warp", "warp-16"), "warp-global": ("warp-global",),
+           "capture": ("capture",), "edit": ("edit",), "warp-large": ("warp-large",),
+           "warp-global-large": ("warp-global-large",)}
+"""The plans --record-plans writes into rgbnwarp._shared.kernel_plans, each from the cold runs of
+its cases, in this order (the command line picks a plan by the command and, for ``warp``, by
+the input picture's size: rgbnwarp.apps.cli_commands._plan_name,
+rgbnwarp._shared.compiling.choose)."""
+
+LARGE_SHAPE = (960, 1280)
+"""(height, width) of the large cases' scene: above rgbnwarp._shared.parallel.SERIAL_PIXELS."""
+
+FOLDERS = {"warp-16": ("demo-16", None), "warp-large": ("demo-large", LARGE_SHAPE),
+           "warp-global-large": ("demo-large", LARGE_SHAPE)}
+"""case -> (its input folder's name under the run's root, the scene's shape; None: the demo's)."""
+
+
+def write_folder(folder, shape=None):
+    """The demo scene (at ``shape``, its sketch scaled with it) as an input folder of 16-bit
+    PNGs (``shaded.png``, ``normals.png``, ``mask.png``, ``sketch.json``); a large one has an
+    8-bit ``albedo.png`` (both depths' codecs compiled), a small one a 16-bit one."""
+    from rgbnwarp import sketch as S
+    from rgbnwarp.apps.demo import SHAPE, demo_sketch, render_scene
+    from rgbnwarp.io.colour import ImageEncoding
+    from rgbnwarp.io.files import write_image
+    from rgbnwarp.io.rgbn import save_rgbn
+
+    shape = tuple(shape or SHAPE)
+    scene, _ = render_scene(shape)
+    deep = ImageEncoding("uint16", "srgb", 3, ".png")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    save_rgbn(scene, folder, encoding=deep)
+    if shape != tuple(SHAPE):
+        write_image(folder / "albedo.png", scene.albedo, ImageEncoding("uint8", "srgb", 3, ".png"))
+    S.save(demo_sketch(shape), folder / "sketch.json")
+    return folder
 
 
 def _data(arg):
@@ -79,6 +118,9 @@ def _command(case, work, data):
                       str(d / "input_normals.png"), "--shaded", str(d / "input_shaded.png"),
                       "--mask", str(d / "input_mask.png"), "--sketch", str(d / "sketch.json"),
                       "--out", str(work / "out")] + (["--light", "150,40"] if case == "warp-global" else [])
+    if case in FOLDERS:
+        return cli + ["warp", str(work.parent / FOLDERS[case][0]), "--out", str(work / "out")] + (
+            ["--light", "150,40"] if case == "warp-global-large" else [])
     if case == "capture":
         return cli + ["capture", str(data / "cat"), "--out", str(work / "out")]
     if case == "light":
@@ -153,8 +195,8 @@ def main(argv=None):
     ap.add_argument("--keep", action="store_true", help="keep the temporary folders")
     ap.add_argument("--json", metavar="FILE", help="also write every run's figures as JSON")
     ap.add_argument("--record-plans", metavar="FILE", help="write the kernels the cases "
-                    f"{', '.join(PLANNED)} compiled (cold runs, in order) as rgbnwarp's plans "
-                    "(src/rgbnwarp/_kernel_plans.py)")
+                    f"{', '.join(sorted({c for cs in PLANNED.values() for c in cs}))} compiled (cold runs, "
+                    "in order) as rgbnwarp's plans (src/rgbnwarp/_shared/kernel_plans.py)")
     ap.add_argument("--src", metavar="DIR", help="run the commands on the rgbnwarp package in DIR "
                     "(a checkout's src/, put first on PYTHONPATH) instead of the installed one: "
                     "another version measured in the same session")
@@ -180,6 +222,9 @@ def main(argv=None):
         from rgbnwarp.apps.demo import run_demo
 
         run_demo(root / "demo-inputs")
+    for case in cases:
+        if case in FOLDERS and not (root / FOLDERS[case][0]).exists():
+            write_folder(root / FOLDERS[case][0], FOLDERS[case][1])
     runs = {c: {"cold": [], "warm": []} for c in cases}
     notes = {}
     try:
@@ -236,6 +281,27 @@ def main(argv=None):
                           f"{k['s']:.2f}"])
     print(format_table(["case", "kernel compiled (cold)", "specialisations", "parallel",
                         "nested", "CPU s (sum)"], krows))
+    recorded = _recorded_plans(args.src)
+    outside = []
+    for case in cases:
+        name = next((n for n, cs in PLANNED.items() if case in cs), None)
+        if name is None or recorded is None:
+            continue
+        if name not in recorded:  # an older package without a large picture's plan: the one it used
+            name = name.removesuffix("-large")
+        known = {(m, n, a) for m, n, a, _ in recorded.get(name, ())}
+        for i in runs[case]["cold"]:
+            for e in i["compiles"]:
+                key = (e["module"], e["name"], e["spelled"])
+                if e["depth"] == 0 and e["module"].startswith("rgbnwarp") and key not in known:
+                    outside.append(f"  {case} (plan {name}): {e['module']}.{e['name']}{e['spelled']} "
+                                   f"{e['cpu']:.2f} s")
+    if recorded is not None:
+        print()
+        print("compiled in a cold run outside its plan (top-level rgbnwarp kernels):"
+              + ("" if outside else " none"))
+        for line in outside:
+            print(line)
     shown = [(c, k, ln) for (c, k), lines in notes.items() for ln in lines[:3]]
     if shown:
         print()
@@ -245,7 +311,23 @@ def main(argv=None):
     if args.json:
         Path(args.json).write_text(json.dumps(runs, indent=1, default=str))
     if args.record_plans:
-        write_plans(args.record_plans, {c: runs[c] for c in cases if c in PLANNED})
+        write_plans(args.record_plans, {name: [runs[c] for c in from_cases if c in runs]
+                                        for name, from_cases in PLANNED.items()
+                                        if any(c in runs for c in from_cases)})
+
+
+def _recorded_plans(src):
+    """The plans of the package measured (``--src``'s, else the installed one's); None: none."""
+    import runpy
+
+    if src is None:
+        from rgbnwarp._shared import kernel_plans
+
+        return kernel_plans.PLANS
+    for rel in ("rgbnwarp/_shared/kernel_plans.py", "rgbnwarp/_kernel_plans.py"):
+        if (Path(src) / rel).is_file():
+            return runpy.run_path(str(Path(src) / rel))["PLANS"]
+    return None
 
 
 def _cpu(infos, key):
@@ -257,9 +339,10 @@ def _cpu(infos, key):
 
 
 def write_plans(path, runs):
-    """The plans module: per case, the rgbnwarp kernels its cold runs compiled at the top level
-    (called from Python), in the order of their first compile, with the median CPU seconds;
-    then any kernel the warm run called that the cold run compiled inside another (cost 0)."""
+    """The plans module: per plan, the rgbnwarp kernels its cases' cold runs compiled at the top
+    level (called from Python), in the order of their first compile (the first case's, then
+    what the next case added), with the median CPU seconds; then any kernel a warm run called
+    that the cold run compiled inside another (cost 0). ``runs``: plan -> [runs of a case]."""
     med = statistics.median
     lines = ['"""Which kernels each command compiles on its first run, in the order it needs them, with',
              "their argument types and the CPU seconds each took to compile (rgbnwarp._shared.compiling).",
@@ -267,9 +350,9 @@ def write_plans(path, runs):
              "Written by ``benchmarks/cold_start.py --record-plans`` (cold runs of the commands);",
              "``tests/_shared/test_compiling.py`` checks that every entry names a kernel the package has.",
              '"""', "", "PLANS = {"]
-    for case, kinds in runs.items():
+    for case, of_cases in runs.items():
         order, cost = [], {}
-        for info in kinds["cold"]:
+        for info in (i for kinds in of_cases for i in kinds["cold"]):
             for e in sorted(info["compiles"], key=lambda e: e["start"]):
                 if e["depth"] or not e["module"].startswith("rgbnwarp") or e["spelled"] is None:
                     continue
@@ -277,7 +360,7 @@ def write_plans(path, runs):
                 if key not in cost:
                     order.append(key)
                 cost.setdefault(key, []).append(e["cpu"])
-        for m, n, a in kinds["warm"][0]["called"]:
+        for m, n, a in (c for kinds in of_cases for c in kinds["warm"][0]["called"]):
             if a is not None and (m, n, a) not in cost:
                 order.append((m, n, a))
                 cost[(m, n, a)] = [0.0]

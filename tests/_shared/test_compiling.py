@@ -149,6 +149,85 @@ def test_every_plan_entry_names_a_kernel_of_the_package():
     assert entry.dispatcher().py_func.__code__ is LK.shade_kernel.py_func.__code__
 
 
+def test_every_plan_entry_gives_its_kernel_all_its_arguments():
+    # a kernel that gained an argument since the plans were recorded would be compiled for
+    # the old one (a typing error the helper swallows, and the command compiles it itself):
+    # record the plans again (docs/install.md, "For developers")
+    import inspect
+
+    stale = []
+    for name in PLANS:
+        for entry in _compiling.plan(name):
+            disp = entry.dispatcher()
+            if getattr(disp, "declared_signature", None) is not None:
+                continue  # compiled for its declared signature, whatever the plan says
+            wanted = len(inspect.signature(disp.py_func).parameters)
+            if len(_compiling.parse(entry.args)) != wanted:
+                stale.append(f"{name}: {entry.name} takes {wanted}")
+    assert stale == []
+
+
+def test_warp_has_a_plan_for_large_pictures_of_parallel_kernels():
+    # pictures above SERIAL_PIXELS run the row loops' parallel kernels, not their serial twins
+    small, large = _compiling.plan("warp"), _compiling.plan("warp" + _compiling.LARGE)
+    assert any(e.name.endswith(_compiling.SERIAL_SUFFIX) for e in small)
+    twins = {e.name[: -len(_compiling.SERIAL_SUFFIX)] for e in small
+             if e.name.endswith(_compiling.SERIAL_SUFFIX)}
+    parallel = twins & {e.name for e in large}
+    assert {"shade_kernel", "relit_init_kernel", "_decode_lut"} <= parallel, sorted(parallel)
+    # both depths' codecs (an 8-bit photo, a 16-bit capture folder) in both plans
+    for entries in (small, large):
+        decoders = {e.args.split(",")[0] for e in entries if e.name.startswith("_decode_lut")}
+        assert decoders == {"(uint8[:, :, ::1]", "(uint16[:, :, ::1]"}, decoders
+    assert _compiling.variants("warp") == ["warp", "warp-large"]
+    assert _compiling.variants("capture") == ["capture"]
+    assert "warp" in _compiling.plans() and "warp-large" not in _compiling.plans()
+
+
+def _png(path, height, width, dtype=np.uint8):
+    import cv2
+
+    assert cv2.imwrite(str(path), np.zeros((height, width, 3), dtype))
+    return path
+
+
+def test_the_plan_is_chosen_by_the_input_picture_size(tmp_path):
+    from rgbnwarp._shared.parallel import SERIAL_PIXELS
+
+    small = _png(tmp_path / "small.png", 240, 320, np.uint16)
+    edge = _png(tmp_path / "edge.png", 512, 512)
+    large = _png(tmp_path / "large.png", 513, 512)
+    assert 512 * 512 == SERIAL_PIXELS
+    assert _compiling.choose("warp", [small]) == "warp"
+    assert _compiling.choose("warp", [edge]) == "warp"  # at most SERIAL_PIXELS: the serial twins
+    assert _compiling.choose("warp", [small, large]) == "warp-large"
+    assert _compiling.choose("warp", []) == "warp"
+    # a missing or damaged picture: the small plan (the command then says what is wrong)
+    (tmp_path / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nshort")
+    assert _compiling.choose("warp", [tmp_path / "nothing.png", tmp_path / "bad.png", None]) == "warp"
+    assert _compiling.choose("capture", [large]) == "capture"  # no large plan recorded
+
+
+def test_the_command_line_chooses_warp_s_plan_from_its_folder(tmp_path):
+    from rgbnwarp.apps.cli import build_parser
+    from rgbnwarp.apps.cli_commands import _plan_name
+
+    def name(*argv):
+        return _plan_name(build_parser().parse_args(["warp", *argv, "--out", str(tmp_path / "o")]))
+
+    big, small = tmp_path / "big", tmp_path / "small"
+    big.mkdir()
+    small.mkdir()
+    _png(big / "shaded.png", 960, 1280, np.uint16)
+    _png(small / "shaded.png", 240, 320, np.uint16)
+    assert name(str(big)) == "warp-large"
+    assert name(str(big), "--light", "150,40") == ("warp-global-large" if "warp-global-large" in PLANS
+                                                  else "warp-global")
+    assert name(str(small)) == "warp"
+    assert name("--shaded", str(big / "shaded.png"), "--sketch", "k.json") == "warp-large"
+    assert name(str(tmp_path / "no-such-folder")) == "warp"  # the command then refuses it
+
+
 def test_prepare_says_nothing_without_a_plan_or_when_cached():
     assert _compiling.prepare("no-such-command") is None
 
@@ -171,6 +250,38 @@ after = [_compiling.cached(e) for e in entries]
 again = _compiling.prepare("t", helper=True)
 print(json.dumps({"before": before, "after": after, "helper": helper_started, "again": again is None}))
 """
+
+
+COMPILE_RUN = """
+import json
+from rgbnwarp._shared import compiling as _compiling, kernel_plans as _kernel_plans
+_kernel_plans.PLANS["t"] = [
+    ("rgbnwarp.constraints._kernels", "shift_cost_kernel", "(float64[:, ::1], float64[::1], float64[:, ::1], int64[::1], float64[::1])", 3.0),
+]
+_kernel_plans.PLANS["t-large"] = [
+    ("rgbnwarp.normals._kernels", "prolong_add", "(float64[:, ::1], bool[:, ::1], float64[:, ::1])", 3.0),
+]
+entries = _compiling.plan("t") + _compiling.plan("t-large")
+before = [_compiling.cached(e) for e in entries]
+count, _ = _compiling.precompile(["t"])
+print(json.dumps({"before": before, "count": count, "after": [_compiling.cached(e) for e in entries],
+                  "again": _compiling.precompile(["t"])[0]}))
+"""
+
+
+@pytest.mark.subprocess
+def test_compiling_a_command_ahead_compiles_its_large_picture_plan_too(tmp_path):
+    from rgbnwarp.normals import _kernels as NK
+
+    if not hasattr(NK, "prolong_add"):
+        pytest.skip("the normal-map kernels changed names")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("NUMBA_DISABLE_JIT", None)
+    proc = subprocess.run([sys.executable, "-c", COMPILE_RUN], capture_output=True, text=True,
+                          env=env, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got == {"before": [False, False], "count": 2, "after": [True, True], "again": 0}
 
 
 @pytest.mark.subprocess

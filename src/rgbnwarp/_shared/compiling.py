@@ -283,6 +283,11 @@ class _Entry:
             disp.compile(self.signature(disp))
 
 
+LARGE = "-large"
+"""Suffix of a command's plan recorded on a picture above ``SERIAL_PIXELS`` (the parallel
+kernels: rgbnwarp._shared.parallel), beside the plan of the demo's small picture."""
+
+
 def plan(name):
     """The entries of plan ``name`` (``[]`` for a command without one)."""
     from .kernel_plans import PLANS
@@ -291,10 +296,41 @@ def plan(name):
 
 
 def plans():
-    """Every plan's name."""
+    """The commands that have plans (a command's ``-large`` plan goes under its name)."""
     from .kernel_plans import PLANS
 
-    return list(PLANS)
+    return [name for name in PLANS if not (name.endswith(LARGE) and name[: -len(LARGE)] in PLANS)]
+
+
+def variants(name):
+    """The plans of command ``name``: its small picture's and, where recorded, its large one's."""
+    from .kernel_plans import PLANS
+
+    return [n for n in (name, name + LARGE) if n in PLANS]
+
+
+def choose(name, pictures=()):
+    """The plan of command ``name`` for its input ``pictures`` (paths, or layers of an ``.ora``
+    file): its ``-large`` plan when one of them covers more than ``SERIAL_PIXELS`` pixels (where
+    the row loops run their parallel kernels), else ``name``. Only the headers are read; a
+    picture that cannot be read counts as small (the command itself then says what is wrong)."""
+    from .kernel_plans import PLANS
+    from .parallel import SERIAL_PIXELS
+
+    if name + LARGE not in PLANS:
+        return name
+    from ..io.headers import header_size
+
+    for picture in pictures:
+        if picture is None:
+            continue
+        try:
+            size = header_size(picture)
+        except Exception:  # a header reader's bug must not stop the command before it starts
+            size = None
+        if size and size[0] * size[1] > SERIAL_PIXELS:
+            return name + LARGE
+    return name
 
 
 def cached(entry):
@@ -503,9 +539,10 @@ def _helper_main(argv):
 
 def precompile(names=None, *, stream=None):
     """Compile the kernels of the plans ``names`` (all when None) into Numba's on-disk cache,
-    in two processes where two cores are there. Returns (kernels compiled, seconds)."""
+    in two processes where two cores are there; a command's name stands for all its plans
+    (:func:`variants`: the small and the large picture's). Returns (kernels compiled, seconds)."""
     seen, entries = set(), []
-    for name in names or plans():
+    for name in (v for n in names or plans() for v in variants(n)):
         for e in plan(name):
             if (e.key, e.args) not in seen:
                 seen.add((e.key, e.args))
@@ -526,7 +563,7 @@ def precompile(names=None, *, stream=None):
 def cache_folders(names=None):
     """The folders Numba's on-disk cache keeps the kernels of the plans ``names`` in."""
     out = set()
-    for name in names or plans():
+    for name in (v for n in names or plans() for v in variants(n)):
         for e in plan(name):
             try:
                 out.add(e.dispatcher()._cache._cache_path)

@@ -820,7 +820,16 @@ def _common_parent(folders):
 
 
 def _plan_name(args):
-    """The compile plan of this command (rgbnwarp._shared.kernel_plans; None: none recorded)."""
+    """The compile plan of this command (rgbnwarp._shared.kernel_plans; None: none recorded);
+    ``warp``'s is chosen by its input pictures' size (rgbnwarp._shared.compiling.choose)."""
     if args.func is _run_warp:
-        return "warp-global" if getattr(args, "light", None) is not None else "warp"
+        from .._shared.compiling import choose
+
+        try:  # the pictures the command will read (it says itself what is wrong with them)
+            found = resolve_inputs(args.folder, shaded=args.shaded, albedo=args.albedo,
+                                   normals=args.normals, mask=args.mask, sketch=args.sketch)
+            pictures = (found.shaded, found.albedo, found.normals)
+        except (RGBNWarpError, OSError):
+            pictures = ()
+        return choose("warp-global" if getattr(args, "light", None) is not None else "warp", pictures)
     return {_run_demo: "demo", _run_capture: "capture", _run_edit: "edit"}.get(args.func)
