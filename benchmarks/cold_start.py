@@ -74,12 +74,34 @@ FOLDERS = {"warp-16": ("demo-16", None), "warp-large": ("demo-large", LARGE_SHAP
 """case -> (its input folder's name under the run's root, the scene's shape; None: the demo's)."""
 
 
+def photo_sketch(shape):
+    """The demo's sketch and a second step that pulls the ball's left side in (the demo's step
+    in mirror image, its target inside the ball): the background it uncovers is filled, which
+    calls the membrane fill's kernels (the demo's bulge uncovers nothing)."""
+    import numpy as np
+
+    from rgbnwarp.apps.demo import _CENTRE, _RADIUS, SHAPE, demo_sketch
+    from rgbnwarp.sketch import Sketch, Step
+
+    sketch = demo_sketch(shape)
+    s = min(shape[0] / SHAPE[0], shape[1] / SHAPE[1])
+    cx, cy, r = _CENTRE[0] * shape[1] / SHAPE[1], _CENTRE[1] * shape[0] / SHAPE[0], _RADIUS * s
+    bulge = sketch.steps[0]
+    roi = bulge.roi.copy()
+    roi[:, 0] = 2.0 * cx - roi[:, 0]
+    theta = np.radians(np.linspace(-68.0, 68.0, 41))  # the demo's moving arc, point for point
+    radius = r + 3.0 * s - 0.25 * r * np.cos(theta * 90.0 / 68.0) ** 2
+    target = np.stack([cx - radius * np.cos(theta), cy + radius * np.sin(theta)], axis=1)
+    pinch = Step(roi=roi, target=target, fixed=(float(cx + 0.3 * r), float(cy)))
+    return Sketch(steps=[bulge, pinch], light=sketch.light)
+
+
 def write_folder(folder, shape=None):
-    """The demo scene (at ``shape``, its sketch scaled with it) as an input folder of 16-bit
+    """The demo scene (at ``shape``, :func:`photo_sketch` scaled with it) as an input folder of 16-bit
     PNGs (``shaded.png``, ``normals.png``, ``mask.png``, ``sketch.json``); a large one has an
     8-bit ``albedo.png`` (both depths' codecs compiled), a small one a 16-bit one."""
     from rgbnwarp import sketch as S
-    from rgbnwarp.apps.demo import SHAPE, demo_sketch, render_scene
+    from rgbnwarp.apps.demo import SHAPE, render_scene
     from rgbnwarp.io.colour import ImageEncoding
     from rgbnwarp.io.files import write_image
     from rgbnwarp.io.rgbn import save_rgbn
@@ -92,7 +114,7 @@ def write_folder(folder, shape=None):
     save_rgbn(scene, folder, encoding=deep)
     if shape != tuple(SHAPE):
         write_image(folder / "albedo.png", scene.albedo, ImageEncoding("uint8", "srgb", 3, ".png"))
-    S.save(demo_sketch(shape), folder / "sketch.json")
+    S.save(photo_sketch(shape), folder / "sketch.json")
     return folder
 
 
@@ -338,11 +360,26 @@ def _cpu(infos, key):
     return f"{statistics.median(values):.2f}" if values else "-"
 
 
+def merge_order(order, run):
+    """``order`` with the keys of ``run`` it lacks, each right after the key before it in
+    ``run`` (at the start when it is the run's first)."""
+    out = list(order)
+    prev = None
+    for key in run:
+        if key not in out:
+            out.insert(0 if prev is None else out.index(prev) + 1, key)
+        prev = key
+    return out
+
+
 def write_plans(path, runs):
     """The plans module: per plan, the rgbnwarp kernels its cases' cold runs compiled at the top
-    level (called from Python), in the order of their first compile (the first case's, then
-    what the next case added), with the median CPU seconds; then any kernel a warm run called
-    that the cold run compiled inside another (cost 0). ``runs``: plan -> [runs of a case]."""
+    level (called from Python), in the order of their first compile, with the median CPU
+    seconds; then any kernel a warm run called that the cold run compiled inside another (cost
+    0). ``runs``: plan -> [runs of a case]. A later run's new kernel goes right after the kernel
+    it followed in that run (:func:`merge_order`): the list stays in the order a command needs
+    them, so the compile helper, which works from the end, does not start with a kernel only
+    some pictures need."""
     med = statistics.median
     lines = ['"""Which kernels each command compiles on its first run, in the order it needs them, with',
              "their argument types and the CPU seconds each took to compile (rgbnwarp._shared.compiling).",
@@ -353,13 +390,14 @@ def write_plans(path, runs):
     for case, of_cases in runs.items():
         order, cost = [], {}
         for info in (i for kinds in of_cases for i in kinds["cold"]):
+            seen = []
             for e in sorted(info["compiles"], key=lambda e: e["start"]):
                 if e["depth"] or not e["module"].startswith("rgbnwarp") or e["spelled"] is None:
                     continue
                 key = (e["module"], e["name"], e["spelled"])
-                if key not in cost:
-                    order.append(key)
+                seen.append(key)
                 cost.setdefault(key, []).append(e["cpu"])
+            order = merge_order(order, seen)
         for m, n, a in (c for kinds in of_cases for c in kinds["warm"][0]["called"]):
             if a is not None and (m, n, a) not in cost:
                 order.append((m, n, a))

@@ -174,7 +174,7 @@ def test_warp_has_a_plan_for_large_pictures_of_parallel_kernels():
     twins = {e.name[: -len(_compiling.SERIAL_SUFFIX)] for e in small
              if e.name.endswith(_compiling.SERIAL_SUFFIX)}
     parallel = twins & {e.name for e in large}
-    assert {"shade_kernel", "relit_init_kernel", "_decode_lut"} <= parallel, sorted(parallel)
+    assert {"_decode_lut", "read_box_kernel", "defect_kernel"} <= parallel, sorted(parallel)
     # both depths' codecs (an 8-bit photo, a 16-bit capture folder) in both plans
     for entries in (small, large):
         decoders = {e.args.split(",")[0] for e in entries if e.name.startswith("_decode_lut")}
