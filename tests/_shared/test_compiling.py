@@ -177,8 +177,9 @@ def test_warp_has_a_plan_for_large_pictures_of_parallel_kernels():
     assert {"_decode_lut", "read_box_kernel", "defect_kernel"} <= parallel, sorted(parallel)
     # both depths' codecs (an 8-bit photo, a 16-bit capture folder) in both plans
     for entries in (small, large):
-        decoders = {e.args.split(",")[0] for e in entries if e.name.startswith("_decode_lut")}
-        assert decoders == {"(uint8[:, :, ::1]", "(uint16[:, :, ::1]"}, decoders
+        decoders = {str(_compiling.parse(e.args)[0].dtype) for e in entries
+                    if e.name.startswith("_decode_lut")}
+        assert decoders == {"uint8", "uint16"}, decoders
     assert _compiling.variants("warp") == ["warp", "warp-large"]
     assert _compiling.variants("capture") == ["capture"]
     assert "warp" in _compiling.plans() and "warp-large" not in _compiling.plans()
