@@ -378,8 +378,8 @@ def write_plans(path, runs):
     seconds; then any kernel a warm run called that the cold run compiled inside another (cost
     0). ``runs``: plan -> [runs of a case]. A later run's new kernel goes right after the kernel
     it followed in that run (:func:`merge_order`): the list stays in the order a command needs
-    them, so the compile helper, which works from the end, does not start with a kernel only
-    some pictures need."""
+    them. A kernel that only some of the plan's runs compiled is marked ``'some'``: the
+    compile helper takes those last (rgbnwarp._shared.compiling)."""
     med = statistics.median
     lines = ['"""Which kernels each command compiles on its first run, in the order it needs them, with',
              "their argument types and the CPU seconds each took to compile (rgbnwarp._shared.compiling).",
@@ -388,9 +388,10 @@ def write_plans(path, runs):
              "``tests/_shared/test_compiling.py`` checks that every entry names a kernel the package has.",
              '"""', "", "PLANS = {"]
     for case, of_cases in runs.items():
-        order, cost = [], {}
+        order, cost, runs_of = [], {}, []
         for info in (i for kinds in of_cases for i in kinds["cold"]):
             seen = []
+            runs_of.append(seen)
             for e in sorted(info["compiles"], key=lambda e: e["start"]):
                 if e["depth"] or not e["module"].startswith("rgbnwarp") or e["spelled"] is None:
                     continue
@@ -404,8 +405,9 @@ def write_plans(path, runs):
                 cost[(m, n, a)] = [0.0]
         lines.append(f"    {case!r}: [")
         for key in order:
+            some = 0 < sum(key in seen for seen in runs_of) < len(runs_of)
             lines.append(f"        ({key[0]!r}, {key[1]!r},")
-            lines.append(f"         {key[2]!r}, {med(cost[key]):.2f}),")
+            lines.append(f"         {key[2]!r}, {med(cost[key]):.2f}" + (", 'some'" if some else "") + "),")
         lines.append("    ],")
     lines.append("}")
     Path(path).write_text("\n".join(lines) + "\n")

@@ -253,11 +253,18 @@ def parse(text):
     return tuple(args)
 
 
-class _Entry:
-    """One kernel of a plan: where it lives, its arguments, its recorded compile time."""
+SOME = "some"
+"""The fifth field of a plan's row whose kernel only some of the plan's recorded runs compiled
+(a 16-bit picture's decoder, the fill of an uncovered area): the helper takes these last."""
 
-    def __init__(self, module, name, args, cost):
+
+class _Entry:
+    """One kernel of a plan: where it lives, its arguments, its recorded compile time, and
+    whether every recorded run of the plan needed it."""
+
+    def __init__(self, module, name, args, cost, needed=None):
         self.module, self.name, self.args, self.cost = module, name, args, float(cost)
+        self.sometimes = needed == SOME
 
     @property
     def key(self):
@@ -492,7 +499,10 @@ def _start_helper(missing):
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     env[HELPER_ENV] = "0"
-    rows = [f"{e.module}:{e.name}:{e.args}" for e in reversed(missing)]
+    # from the end of the plan, as the command works from its start; a kernel only some
+    # pictures need after all the others (a run that does not need it then loses no help)
+    order = [e for e in reversed(missing) if not e.sometimes] + [e for e in reversed(missing) if e.sometimes]
+    rows = [f"{e.module}:{e.name}:{e.args}" for e in order]
     try:
         proc = subprocess.Popen([sys.executable, "-m", "rgbnwarp._shared.compiling", folder, *rows],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
