@@ -185,6 +185,17 @@ def test_warp_has_a_plan_for_large_pictures_of_parallel_kernels():
     assert "warp" in _compiling.plans() and "warp-large" not in _compiling.plans()
 
 
+def test_the_helper_takes_the_kernels_only_some_pictures_need_last():
+    rows = [("m", "a", "()", 1.0), ("m", "b", "()", 1.0, _compiling.SOME), ("m", "c", "()", 1.0),
+            ("m", "d", "()", 1.0, _compiling.SOME)]
+    entries = [_compiling._Entry(*row) for row in rows]
+    assert [e.name for e in _compiling.helper_order(entries)] == ["c", "a", "d", "b"]
+    # the recorded small warp marks what only its 16-bit or its pinching run compiled
+    some = {e.name for e in _compiling.plan("warp") if e.sometimes}
+    assert {"membrane_sweeps_kernel", "_decode_lut__serial"} <= some, sorted(some)
+    assert not any(e.sometimes for e in _compiling.plan("demo"))
+
+
 def _png(path, height, width, dtype=np.uint8):
     import cv2
 

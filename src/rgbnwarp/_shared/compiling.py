@@ -493,16 +493,21 @@ def _announce(entries):
             _expected.add(id(disp))
 
 
+def helper_order(entries):
+    """The order the helper compiles ``entries`` in: from the end of the plan, as the command
+    works from its start; a kernel only some pictures need after all the others (a run that
+    does not need it then loses no help)."""
+    back = list(reversed(entries))
+    return [e for e in back if not e.sometimes] + [e for e in back if e.sometimes]
+
+
 def _start_helper(missing):
     folder = tempfile.mkdtemp(prefix="rgbnwarp-compile-")
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     env[HELPER_ENV] = "0"
-    # from the end of the plan, as the command works from its start; a kernel only some
-    # pictures need after all the others (a run that does not need it then loses no help)
-    order = [e for e in reversed(missing) if not e.sometimes] + [e for e in reversed(missing) if e.sometimes]
-    rows = [f"{e.module}:{e.name}:{e.args}" for e in order]
+    rows = [f"{e.module}:{e.name}:{e.args}" for e in helper_order(missing)]
     try:
         proc = subprocess.Popen([sys.executable, "-m", "rgbnwarp._shared.compiling", folder, *rows],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
