@@ -311,7 +311,7 @@ def main(argv=None):
             continue
         if name not in recorded:  # an older package without a large picture's plan: the one it used
             name = name.removesuffix("-large")
-        known = {(m, n, a) for m, n, a, _ in recorded.get(name, ())}
+        known = {(row[0], row[1], row[2]) for row in recorded.get(name, ())}
         for i in runs[case]["cold"]:
             for e in i["compiles"]:
                 key = (e["module"], e["name"], e["spelled"])

@@ -203,21 +203,16 @@ def _png(path, height, width, dtype=np.uint8):
     return path
 
 
-def test_the_plan_is_chosen_by_the_input_picture_size(tmp_path):
+def test_the_plan_is_chosen_by_the_input_picture_size():
     from rgbnwarp._shared.parallel import SERIAL_PIXELS
 
-    small = _png(tmp_path / "small.png", 240, 320, np.uint16)
-    edge = _png(tmp_path / "edge.png", 512, 512)
-    large = _png(tmp_path / "large.png", 513, 512)
     assert 512 * 512 == SERIAL_PIXELS
-    assert _compiling.choose("warp", [small]) == "warp"
-    assert _compiling.choose("warp", [edge]) == "warp"  # at most SERIAL_PIXELS: the serial twins
-    assert _compiling.choose("warp", [small, large]) == "warp-large"
+    assert _compiling.choose("warp", [(240, 320)]) == "warp"
+    assert _compiling.choose("warp", [(512, 512)]) == "warp"  # at most SERIAL_PIXELS: the serial twins
+    assert _compiling.choose("warp", [(240, 320), (513, 512)]) == "warp-large"
     assert _compiling.choose("warp", []) == "warp"
-    # a missing or damaged picture: the small plan (the command then says what is wrong)
-    (tmp_path / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nshort")
-    assert _compiling.choose("warp", [tmp_path / "nothing.png", tmp_path / "bad.png", None]) == "warp"
-    assert _compiling.choose("capture", [large]) == "capture"  # no large plan recorded
+    assert _compiling.choose("warp", [None]) == "warp"  # a header that could not be read
+    assert _compiling.choose("capture", [(960, 1280)]) == "capture"  # no large plan recorded
 
 
 def test_the_command_line_chooses_warp_s_plan_from_its_folder(tmp_path):
@@ -238,6 +233,8 @@ def test_the_command_line_chooses_warp_s_plan_from_its_folder(tmp_path):
     assert name(str(small)) == "warp"
     assert name("--shaded", str(big / "shaded.png"), "--sketch", "k.json") == "warp-large"
     assert name(str(tmp_path / "no-such-folder")) == "warp"  # the command then refuses it
+    (small / "shaded.png").write_bytes(b"\x89PNG\r\n\x1a\nshort")
+    assert name(str(small)) == "warp"  # a damaged header: the command says what is wrong
 
 
 def test_prepare_says_nothing_without_a_plan_or_when_cached():

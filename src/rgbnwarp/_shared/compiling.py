@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 from numba.core import config, event, sigutils, types
 from numba.core.registry import CPUDispatcher
-from .parallel import serial
+from .parallel import SERIAL_PIXELS, serial
 
 NOTE_AFTER = 1.0
 """Seconds of compiling after which the line is printed."""
@@ -316,27 +316,15 @@ def variants(name):
     return [n for n in (name, name + LARGE) if n in PLANS]
 
 
-def choose(name, pictures=()):
-    """The plan of command ``name`` for its input ``pictures`` (paths, or layers of an ``.ora``
-    file): its ``-large`` plan when one of them covers more than ``SERIAL_PIXELS`` pixels (where
-    the row loops run their parallel kernels), else ``name``. Only the headers are read; a
-    picture that cannot be read counts as small (the command itself then says what is wrong)."""
+def choose(name, sizes=()):
+    """The plan of command ``name`` for input pictures of ``sizes`` ((height, width) pairs from
+    their headers; None for one that could not be read): its ``-large`` plan when one covers
+    more than ``SERIAL_PIXELS`` pixels (where the row loops run their parallel kernels), else
+    ``name``."""
     from .kernel_plans import PLANS
-    from .parallel import SERIAL_PIXELS
 
-    if name + LARGE not in PLANS:
-        return name
-    from ..io.headers import header_size
-
-    for picture in pictures:
-        if picture is None:
-            continue
-        try:
-            size = header_size(picture)
-        except Exception:  # a header reader's bug must not stop the command before it starts
-            size = None
-        if size and size[0] * size[1] > SERIAL_PIXELS:
-            return name + LARGE
+    if name + LARGE in PLANS and any(s and s[0] * s[1] > SERIAL_PIXELS for s in sizes):
+        return name + LARGE
     return name
 
 

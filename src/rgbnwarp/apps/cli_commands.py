@@ -18,7 +18,7 @@ from pathlib import Path
 from .._shared.atomic import claim_output
 from ..errors import InputError, RGBNWarpWarning
 from ..io.files import read_colour
-from ..io.headers import check_headers
+from ..io.headers import check_headers, header_size
 from ..io.inputs import output_names, resolve_inputs
 from ..io.maps import read_mask
 from ..io.png import png_params
@@ -825,11 +825,11 @@ def _plan_name(args):
     if args.func is _run_warp:
         from .._shared.compiling import choose
 
-        try:  # the pictures the command will read (it says itself what is wrong with them)
+        try:  # the sizes of the pictures it will read (it says itself what is wrong with them)
             found = resolve_inputs(args.folder, shaded=args.shaded, albedo=args.albedo,
                                    normals=args.normals, mask=args.mask, sketch=args.sketch)
-            pictures = (found.shaded, found.albedo, found.normals)
+            sizes = [header_size(p) for p in (found.shaded, found.albedo, found.normals) if p is not None]
         except (RGBNWarpError, OSError):
-            pictures = ()
-        return choose("warp-global" if getattr(args, "light", None) is not None else "warp", pictures)
+            sizes = []
+        return choose("warp-global" if getattr(args, "light", None) is not None else "warp", sizes)
     return {_run_demo: "demo", _run_capture: "capture", _run_edit: "edit"}.get(args.func)
