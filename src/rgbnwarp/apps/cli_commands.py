@@ -5,17 +5,18 @@ parses, calls the library and reports.
 from __future__ import annotations
 
 import contextlib
-import math
+import shlex
 import sys
 from ..errors import RGBNWarpError
 from .._shared.choices import DEFAULT_LIGHT_METHOD, DEPTH_MODES, LIGHT_METHODS
 # (imports of the other parts of the former module)
-from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _stderr_progress, _warp_options, _warp_summary
+from .cli_checks import check_edit_arguments, check_light_strokes, this_command
+from .cli_options import _Formatter, _add_big_picture_options, _add_curve_options, _add_encoding_options, _add_fit_light_color, _add_frame_options, _add_layers_option, _add_normal_map_options, _add_outline_option, _add_rgbn_inputs, _add_warp_options, _canvas, _curve_options, _edit_options, _fit_light_color, _image_shape, _layers_target, _lighting_summary, _name_options, _naming_sketch, _print_warnings, _refuse_overwriting, _refuse_replacing_non_sketch, _resolve_inputs, _staged, _stderr_progress, _warp_options, _warp_summary
 import json
 import os
 import warnings
 from pathlib import Path
-from .._shared.atomic import claim_output
+from .._shared.atomic import check_writable, claim_output
 from ..errors import InputError, RGBNWarpWarning
 from ..io.files import read_colour
 from ..io.headers import check_headers, header_size
@@ -29,16 +30,20 @@ def _add_sketch(sub):
     p = sub.add_parser(
         "sketch",
         help="import, check and show sketch files",
-        description="Work with sketch files (JSON): import an SVG drawing, validate a sketch and "
+        description="Work with sketch files (JSON): import an SVG drawing, validate a sketch and\n"
         "print what it will do, or draw what the system understood over the picture.",
+        epilog="examples (in the folder 'rgbnwarp demo' writes):\n"
+        "  rgbnwarp sketch check sketch.json --image input_shaded.png\n"
+        "  rgbnwarp sketch show sketch.json --image input_shaded.png -o overlay.png",
         formatter_class=_Formatter,
     )
     ss = p.add_subparsers(title="sketch commands", metavar="SKETCH_COMMAND")
     q = ss.add_parser(
         "from-svg",
         help="convert an SVG drawing (Inkscape, Illustrator) to a sketch file",
-        description="Paths are picked by id or inkscape:label: roi, target, skeleton-source-N / "
-        "skeleton-target-N, and names starting with highlight, midtone or split (see docs/formats.md).",
+        description="Paths are picked by id or inkscape:label: roi, target, skeleton-source-N /\n"
+        "skeleton-target-N, and names starting with highlight, midtone or split (see\n"
+        "docs/formats.md).",
         formatter_class=_Formatter,
     )
     q.add_argument("svg", help="the SVG drawing")
@@ -51,14 +56,17 @@ def _add_sketch(sub):
         ("show", _run_sketch_show, "draw the ROI, L, fixed and moving arcs, samples and regions over the picture",
          "backdrop picture (shaded photo)"),
     ):
-        q = ss.add_parser(name, help=text, description=text, formatter_class=_Formatter)
+        q = ss.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".",
+                          formatter_class=_Formatter)
         q.add_argument("sketch", help="sketch file (JSON)")
         q.add_argument("--image", help=image_text)
         _add_curve_options(q)
         q.set_defaults(func=func)
         if name == "show":
-            q.add_argument("-o", "--output", required=True, help="overlay picture to write (.png)")
-            q.add_argument("--step", type=int, default=0, help="which step to draw")
+            q.add_argument("-o", "--output", required=True,
+                           help="overlay picture to write (.png, .jpg or .tif)")
+            q.add_argument("--step", type=int, default=0, metavar="I",
+                           help="which step to draw, counting from 0 (default: 0)")
             q.add_argument("--colorspace", choices=("srgb", "linear"), default=None,
                            help="how the --image file's 8/16-bit values are encoded (default srgb; "
                            "'linear' for photometric-stereo photos, which are drawn dark otherwise)")
@@ -88,6 +96,7 @@ def _run_sketch_check(args) -> int:
     drawing = sk.load(args.sketch)
     shape = _image_shape(args.image) if args.image else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
+    check_light_strokes(drawing, shape, args.sketch)
     print(summarize(drawing, shape, **_curve_options(args)))
     if not drawing.steps:
         print("note: no warping steps; this sketch serves 'rgbnwarp estimate-light' only "
@@ -105,6 +114,7 @@ def _run_sketch_show(args) -> int:
     backdrop = backdrop_from_file(args.image, colorspace=args.colorspace) if args.image else None
     shape = backdrop.shape[:2] if backdrop is not None else _canvas(drawing)
     sk.validate(drawing, shape, source=args.sketch)
+    check_light_strokes(drawing, shape, args.sketch)
     has_light = drawing.light is not None and bool(drawing.light.highlight or drawing.light.midtone)
     if not drawing.steps:
         if not has_light:
@@ -124,7 +134,8 @@ def _run_sketch_show(args) -> int:
     _, scale = blank_overlay(None, shape)
     write_overlay(args.output, draw_light_strokes(draw_constraints(wc, backdrop, scale=scale),
                                                   drawing.light, scale))
-    print(f"wrote {args.output}: step {args.step} of {len(drawing.steps)}, {len(wc.points)} samples, "
+    print(f"wrote {args.output}: steps[{args.step}] (step {args.step + 1} of {len(drawing.steps)}), "
+          f"{len(wc.points)} samples, "
           f"{len(wc.fixed)} fixed")
     return 0
 
@@ -133,32 +144,35 @@ def _add_edit(sub):
     p = sub.add_parser(
         "edit",
         help="draw sketches in the browser and see the relit result live",
-        description="Open the sketch editor: a local web page that draws the ROI, the target curve, "
-        "skeletons and light strokes on the picture, previews the relit result while you draw, and "
-        "saves the sketch file that 'rgbnwarp warp' reads. The URL (with its access token) is the "
+        description="Open the sketch editor: a local web page that draws the ROI, the target curve,\n"
+        "skeletons and light strokes on the picture, previews the relit result while you draw, and\n"
+        "saves the sketch file that 'rgbnwarp warp' reads. The URL (with its access token) is the\n"
         "first line printed.",
+        epilog="example:\n"
+        "  rgbnwarp edit rgbnwarp-demo        # opens rgbnwarp-demo/sketch.json; Save writes it back",
         formatter_class=_Formatter,
     )
     p.add_argument("folder", nargs="?", help="folder (or .ora file) holding shaded.*, albedo.*, "
                    "normals.* (optional mask.*, sketch.json; more names in docs/folders.md), e.g. "
                    "what 'rgbnwarp demo' or 'capture' writes; the flags below override it")
-    p.add_argument("--albedo", help="albedo picture")
-    p.add_argument("--normals", help="normal map (OpenGL frame unless --normals-y down)")
-    p.add_argument("--shaded", help="shaded picture (alone: colour-only warping)")
-    p.add_argument("--mask", help="mask of the pixels where albedo and normals are known")
-    p.add_argument("--sketch", help="sketch file to open; Save writes it back (atomically)")
+    p.add_argument("--albedo", metavar="A", help="albedo picture")
+    p.add_argument("--normals", metavar="N", help="normal map (OpenGL frame unless --normals-y down)")
+    p.add_argument("--shaded", metavar="S", help="shaded picture (alone: colour-only warping)")
+    p.add_argument("--mask", metavar="M", help="mask of the pixels where albedo and normals are known")
+    p.add_argument("--sketch", metavar="K", help="sketch file to open; Save writes it back (atomically)")
     p.add_argument("--demo", action="store_true", help="open the bundled demo scene")
     _add_encoding_options(p)
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on (others than loopback "
                    "make your pictures reachable from the network)")
-    p.add_argument("--port", type=int, default=0, help="port (0: any free port)")
-    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+    p.add_argument("--port", type=int, default=0, help="port (default 0: any free port)")
+    p.add_argument("--allow-host", action="append", default=None, metavar="NAME",
                    help="another name of this machine the page may be opened under (repeatable); "
                    "the editor answers only requests addressed to loopback, the --host address and, "
                    "with --host 0.0.0.0, this machine's names and addresses")
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
-    p.add_argument("--max-upload-mb", type=float, default=64.0, help="largest picture the page may upload")
-    p.add_argument("--preview-size", type=int, default=256,
+    p.add_argument("--max-upload-mb", type=float, default=64.0, metavar="MB",
+                   help="largest picture the page may upload")
+    p.add_argument("--preview-size", type=int, default=256, metavar="PX",
                    help="longer side (pixels) of the reduced picture used by the live preview")
     p.add_argument("--depth", choices=DEPTH_MODES, default=None,
                    help="the depth model the page starts with (its 'depth' menu changes it; "
@@ -189,18 +203,10 @@ def _edit_files_said(session):
 
 
 def _run_edit(args) -> int:
-    from .server import EditorSession, allowed_hosts_for, serve
+    from .server import EditorSession, bind, serve
 
     named = [args.albedo, args.normals, args.shaded, args.mask]
-    if args.demo and (args.folder or any(named)):
-        raise InputError("edit: give a FOLDER (and --albedo/--normals/--shaded), or --demo, not several")
-    if not (math.isfinite(args.max_upload_mb) and 0 < args.max_upload_mb <= 1 << 20) \
-            or args.preview_size < 16:
-        raise InputError("edit: --max-upload-mb must be a finite number of megabytes above 0 (at "
-                         "most 1048576) and --preview-size at least 16")
-    if not 0 <= args.port <= 65535:
-        raise InputError(f"edit: --port {args.port} is not a port number (0 to 65535)")
-    allowed_hosts_for(args.host, args.allow_host)  # a bad --allow-host before anything is said
+    check_edit_arguments(args)
     from .server.session import sketch_file_problem
 
     sketch_path = args.sketch
@@ -223,17 +229,17 @@ def _run_edit(args) -> int:
         suffix = Path(sketch_path).suffix.lower()
         if suffix in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy", ".svg", ".csv",
                       ".webp", ".bmp", ".gif", ".ora"):
-            raise InputError(f"edit: {flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
+            raise InputError(f"{flag}{sketch_path}: is a {suffix[1:].upper()} file, and "
                              "Save would replace it with the sketch's JSON; give a .json file")
         pictures = {k: v for k, v in (files or {}).items() if k != "sketch"}  # the sketch is it
         for item in pictures.values():
             if item and Path(sketch_path).exists() and Path(item).exists() \
                     and Path(item).samefile(sketch_path):
-                raise InputError(f"edit: {flag}{sketch_path}: is also the input {item}; Save "
+                raise InputError(f"{flag}{sketch_path}: is also the input {item}; Save "
                                  "would replace it; give another sketch file")
         problem = sketch_file_problem(sketch_path)
         if problem:
-            raise InputError(f"edit: {flag}{problem}")
+            raise InputError(f"{flag}{problem}")
     session = EditorSession(sketch_path=sketch_path, max_upload_bytes=int(args.max_upload_mb * 2**20),
                             preview_side=args.preview_size, options=_edit_options(args))
     try:
@@ -248,11 +254,18 @@ def _run_edit(args) -> int:
     except BaseException:
         session.close()
         raise
+    try:  # the port first (a probe): one line when it is taken, before the files are described
+        if args.port:
+            bind(args.host, args.port).close()
+    except OSError as exc:
+        session.close()
+        raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
+                         "choose another --port or --host") from None
     for line in _edit_files_said(session):
         print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:
         return serve(session, host=args.host, port=args.port, open_browser=not args.no_browser,
-                     allow_hosts=args.allow_host)
+                     allow_hosts=args.allow_host or ())
     except OSError as exc:
         session.close()
         raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
@@ -268,14 +281,17 @@ def _add_estimate_light(sub):
     p = sub.add_parser(
         "estimate-light",
         help="estimate the light and the material from a sketch's light strokes",
-        description="Estimate one directional light, an ambient term and a Blinn-Phong material "
-        "(k_s, alpha) from the sketch's highlight and midtone strokes. Prints a summary, or with "
+        description="Estimate one directional light, an ambient term and a Blinn-Phong material\n"
+        "(k_s, alpha) from the sketch's highlight and midtone strokes. Prints a summary, or with\n"
         "--json the object that 'rgbnwarp warp --lighting FILE' reads.",
+        epilog="example:\n"
+        "  rgbnwarp estimate-light rgbnwarp-demo --json > light.json\n"
+        "  rgbnwarp warp rgbnwarp-demo --lighting light.json --out relit",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p, buffers_required=True, sketch_help="sketch file (JSON) with light strokes")
     p.add_argument("--method", choices=LIGHT_METHODS, default=DEFAULT_LIGHT_METHOD,
-                   help="'joint': highlight cue + robust joint fit (default); 'paper': the paper's least squares")
+                   help="'joint': highlight cue + robust joint fit; 'paper': the paper's least squares")
     p.add_argument("--specular-color", action="store_true", help="fit a per-channel specular colour")
     _add_fit_light_color(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -334,6 +350,8 @@ def _add_warp(sub):
         "FOLDER (or .ora file) by name (docs/folders.md) or from the flags, which override it.\n"
         "A --shaded picture with an alpha channel (a sprite) is warped with its transparency and\n"
         "gives RGBA result, color_warp and warped_albedo files (docs/rgba.md).",
+        epilog="example:\n"
+        "  rgbnwarp warp rgbnwarp-demo --out bulged --layers bulged/layers.ora",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
@@ -352,7 +370,7 @@ def _run_warp(args) -> int:
     from ..warp.run import warp
     from ..light import Lighting
 
-    _resolve_inputs(args)
+    found = _resolve_inputs(args)
     options = _warp_options(args)
     if args.memory_limit is not None:
         options = options.replace(memory_limit=args.memory_limit)
@@ -381,8 +399,10 @@ def _run_warp(args) -> int:
                     check_warp_memory(size, sk.load(args.sketch), options,
                                       relit=args.albedo is not None)
                 except MemoryLimitError as exc:
-                    raise MemoryLimitError(f"--shaded {args.shaded} ({size[1]}x{size[0]}): "
-                                           f"{exc}") from None
+                    # the input as the user named it: the folder, unless --shaded was given
+                    named = (f"--shaded {args.shaded}" if found.found.get("shaded") == "given"
+                             else str(found.source))
+                    raise MemoryLimitError(f"{named} ({size[1]}x{size[0]}): {exc}") from None
         big = bool(size) and size[0] * size[1] >= _PROGRESS_PIXELS
         if big:
             _stderr_progress("reading the inputs")
@@ -402,12 +422,15 @@ def _run_warp(args) -> int:
             return save_layers(res, path, normals_y=args.normals_y,
                                png_compression=args.png_compression)
 
-        written = save_result(res, args.out, float_arrays=args.float_arrays,
-                              normals_y=args.normals_y, protect=protect,
-                              png_compression=args.png_compression,
-                              extra={layers_name: write_layers} if layers_name else None)
-        if layers is not None and not layers_name:
-            write_layers(layers)
+        # a .ora outside --out is written first and renamed after the folder is published:
+        # both or neither
+        with _staged(layers if not layers_name else None, "--layers") as layers_tmp:
+            if layers_tmp is not None:
+                write_layers(layers_tmp)
+            written = save_result(res, args.out, float_arrays=args.float_arrays,
+                                  normals_y=args.normals_y, protect=protect,
+                                  png_compression=args.png_compression,
+                                  extra={layers_name: write_layers} if layers_name else None)
     _print_warnings(caught)
     print(_warp_summary(res, args.out, written))
     if layers is not None:
@@ -423,6 +446,8 @@ def _add_demo(sub):
         "the package itself), bulge its right side with a sketch that has a skeleton and light\n"
         "strokes, warp and relight it, and write every output plus demo.png:\n"
         "original | colour-only warp | relit result | residue.",
+        epilog="example:\n"
+        "  rgbnwarp demo --out rgbnwarp-demo    # then: rgbnwarp edit rgbnwarp-demo",
         formatter_class=_Formatter,
     )
     p.add_argument("--out", metavar="DIR", default="rgbnwarp-demo", help="output folder")
@@ -435,8 +460,14 @@ def _run_demo(args) -> int:
 
     if not args.out.strip():
         raise InputError("--out '': give the folder to write the demo into, e.g. --out rgbnwarp-demo")
-    layers, _ = _layers_target(args.layers, None, ())
-    with warnings.catch_warnings(record=True) as caught:
+    from ..io.result import OUTPUT_NAMES
+    from .demo import DEMO_FILES
+
+    layers, layers_name = _layers_target(args.layers, args.out, ())
+    owned = OUTPUT_NAMES | DEMO_FILES | ({layers_name} if layers_name else set())
+    # the folder is locked and checked (it can be written, it holds only a demo's files)
+    # before the work, and held until published
+    with claim_output(args.out, owned), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res, written = run_demo(args.out, layers=layers)
     _print_warnings(caught)
@@ -444,7 +475,8 @@ def _run_demo(args) -> int:
     print(f"side-by-side picture: {written['demo.png']}")
     if layers is not None:
         print(f"layers: {layers} (open it in Krita or GIMP; docs/layers.md)")
-    print(f"rerun it yourself: rgbnwarp warp {args.out} --out {args.out}/again")
+    print(f"rerun it yourself: {this_command()} warp {shlex.quote(args.out)} "
+          f"--out {shlex.quote(args.out + '/again')}")
     return 0
 
 
@@ -458,6 +490,8 @@ def _add_batch(sub):
         "(--workers) or an existing one (--scheduler). Frame NAME is written to DIR/NAME/ (the\n"
         "files of 'warp') atomically: a frame folder exists only when complete. A bad frame is\n"
         "reported and the others finish; the exit status is 2 if any frame failed.",
+        epilog="example (frames.csv: a header 'folder,name', then one row per frame):\n"
+        "  rgbnwarp batch frames.csv --out frames-out --workers 2 --resume",
         formatter_class=_Formatter,
     )
     p.add_argument("manifest", help="manifest file (.csv or .json)")
@@ -510,6 +544,8 @@ def _add_animate(sub):
         "target curve moves from the ROI's moving arc to L, skeleton targets from their source),\n"
         "relight every frame with the light estimated once from the sketch's strokes, and write\n"
         "them with imageio. Frame 0 is the input; the last frame is what 'rgbnwarp warp' gives.",
+        epilog="example:\n"
+        "  rgbnwarp animate rgbnwarp-demo --frames 24 --fps 12 -o bulge.gif",
         formatter_class=_Formatter,
     )
     _add_rgbn_inputs(p)
@@ -535,6 +571,7 @@ def _run_animate(args) -> int:
     inputs = (args.albedo, args.normals, args.shaded, args.mask, args.sketch, args.lighting)
     _refuse_overwriting(args.output, *inputs)
     layers, _ = _layers_target(args.layers, None, (*inputs, args.output))
+    check_writable(out, "-o ")  # every output's folder takes a file, before the frames are made
     with warnings.catch_warnings(record=True) as caught, contextlib.ExitStack() as stack:
         warnings.simplefilter("always")
         rgbn = load_rgbn(args.albedo, args.normals, args.shaded, args.mask,
@@ -549,11 +586,12 @@ def _run_animate(args) -> int:
         with _naming_sketch(args.sketch):
             anim = A.animate(rgbn, drawing, args.frames, options, lighting=lighting, client=client,
                              progress=lambda done, total: _stderr_progress(f"frame {done}/{total}"))
-        A.write_animation(out, anim.frames, fps=args.fps)
-        if layers is not None:
-            from ..io.openraster import save_layers
+        with _staged(layers, "--layers") as layers_tmp:  # the .ora with the animation, or neither
+            if layers_tmp is not None:
+                from ..io.openraster import save_layers
 
-            save_layers(anim.final, layers, normals_y=args.normals_y)
+                save_layers(anim.final, layers_tmp, normals_y=args.normals_y)
+            A.write_animation(out, anim.frames, fps=args.fps)
     _print_warnings(caught)
     h, w = anim.frames[0].shape[:2]
     print(f"wrote {out}: {len(anim.frames)} frames of {w}x{h} at {args.fps:g} fps "
@@ -571,11 +609,14 @@ def _add_normals(sub):
         "chosen by brightness when neither is given), and divide the photo by the shading for\n"
         "the albedo. Writes shaded, albedo, normals, mask (.png), inflated_normals, residue,\n"
         "lighting.json and report.json into --out: open it with 'rgbnwarp edit DIR' or warp\n"
-        "it with 'rgbnwarp warp --albedo DIR/albedo.png --normals DIR/normals.png ...'.",
+        "it with 'rgbnwarp warp DIR --sketch K'. An RGBA photo (a sprite) needs no --mask: its\n"
+        "alpha is the silhouette, and shaded.png keeps it, so the warp writes RGBA.",
         formatter_class=_Formatter,
     )
     p.add_argument("--shaded", metavar="S", required=True, help="the photo")
-    p.add_argument("--mask", metavar="M", required=True, help="the object's silhouette (white on black)")
+    p.add_argument("--mask", metavar="M",
+                   help="the object's silhouette (white on black); default for an RGBA photo: its\n"
+                   "alpha (alpha > 0), which also goes on into DIR/shaded.png (required otherwise)")
     light = p.add_mutually_exclusive_group()
     light.add_argument("--sketch", metavar="K", help="sketch file whose light strokes give the light")
     light.add_argument("--lighting", metavar="FILE",
@@ -620,19 +661,26 @@ def _run_normals(args) -> int:
         warnings.simplefilter("always")
         # the headers first: damaged files and sizes that differ fail before any decoding
         size = check_headers({f"--shaded {args.shaded}": args.shaded})
-        msize = check_headers({f"--mask {args.mask}": args.mask})
-        if size and msize and size != msize:
-            raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
-                             f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
-                             "photo, the same size")
-        mask = read_mask(args.mask)
-        if size:  # a run that would not fit is refused before the photo is decoded
-            check_normals_memory(size, mask, label=f"--mask {args.mask}")
+        mask = None
+        if args.mask is not None:
+            msize = check_headers({f"--mask {args.mask}": args.mask})
+            if size and msize and size != msize:
+                raise InputError(f"--mask {args.mask}: is {msize[1]}x{msize[0]} but --shaded "
+                                 f"{args.shaded} is {size[1]}x{size[0]}: give the mask of this "
+                                 "photo, the same size")
+            mask = read_mask(args.mask)
+            if size:  # a run that would not fit is refused before the photo is decoded
+                check_normals_memory(size, mask, label=f"--mask {args.mask}")
         photo, encoding, saturated = read_colour(args.shaded, args.colorspace, None)
-        if photo.shape[2] == 4:
-            photo = photo[:, :, :3]
-        if photo.shape[2] not in (1, 3):
-            raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB or grey")
+        if photo.shape[2] not in (1, 2, 3, 4):
+            raise InputError(f"--shaded {args.shaded}: has {photo.shape[2]} channels; expected RGB, "
+                             "RGBA or grey")
+        if mask is None:  # a sprite: its alpha is the silhouette (and goes on into the folder)
+            if photo.shape[2] not in (2, 4):
+                raise InputError(f"--shaded {args.shaded}: has no alpha channel to take the object's "
+                                 "silhouette from; give it with --mask M (white on black)")
+            mask = photo[:, :, -1] > 0
+            check_normals_memory(photo.shape[:2], mask, label=f"--shaded {args.shaded} (its alpha)")
         if mask.shape != photo.shape[:2]:
             raise InputError(f"--mask {args.mask}: is {mask.shape[1]}x{mask.shape[0]} but --shaded "
                              f"{args.shaded} is {photo.shape[1]}x{photo.shape[0]}: give the mask of this "
@@ -656,9 +704,12 @@ def _run_normals(args) -> int:
         except InputError as exc:
             # library errors name parameters; say which file they are about
             text = str(exc)
-            for name, flag in (("mask:", f"--mask {args.mask}:"), ("shaded:", f"--shaded {args.shaded}:")):
+            mask_flag = f"--mask {args.mask}:" if args.mask else f"--shaded {args.shaded} (its alpha, the mask):"
+            for name, flag in (("mask:", mask_flag), ("shaded:", f"--shaded {args.shaded}:")):
                 if text.startswith(name):
                     text = flag + text[len(name):]
+                    if name == "mask:" and not args.mask:
+                        text += " (or give the silhouette with --mask M)"
             raise InputError(text) from None
         written = save_normals_result(res, args.out, float_arrays=args.float_arrays,
                                       normals_y=args.normals_y, names=names, stem=stem,
@@ -669,18 +720,21 @@ def _run_normals(args) -> int:
     lines = [f"wrote {len(written)} files to {args.out}/: " + ", ".join(sorted(written))]
     az, el = res.lighting.azimuth_elevation
     lines.append(f"light ({rep['light_source']}): azimuth {az:.1f} deg, elevation {el:.1f} deg")
-    if ref.get("ran"):
+    if ref.get("ran") and ref.get("kept") == "inflated":
+        lines.append(f"shading refinement: not kept, it did not lower the shading error "
+                     f"({ref['data_error_before']:.3f} at the silhouette's normals, "
+                     f"{ref['data_error_refined']:.3f} refined): the silhouette's normals are written")
+    elif ref.get("ran"):
         lines.append(f"shading refinement: height scale {ref['height_scale']:.2f}, {ref['iterations']} "
-                     f"Gauss-Newton steps, shading error {ref['data_rms_before']:.3f} -> "
-                     f"{ref['data_rms_after']:.3f}, normals moved {ref['mean_change_deg']:.1f} deg on average")
+                     f"Gauss-Newton steps, shading error {ref['data_error_before']:.3f} -> "
+                     f"{ref['data_error_after']:.3f}, normals moved {ref['mean_change_deg']:.1f} deg on average")
     roi = rep["roi"]
     lines.append(f"ROI {roi['width']}x{roi['height']} at ({roi['x']}, {roi['y']}), {roi['mask_pixels']} "
                  f"pixels; {rep['seconds']['total']:.2f} s")
     if args.normals_y == "down" or names != "rgbnwarp":
         lines.append(f"normal map: {output_names(names, stem)['normals']}.png, "
                      f"{'DirectX (y down)' if args.normals_y == 'down' else 'OpenGL (y up)'}")
-    lines.append(f"next: rgbnwarp edit {args.out}" + (" --colorspace linear" if encoding.colorspace == "linear"
-                                                      and not encoding.is_float else ""))
+    lines.append(f"next: rgbnwarp edit {args.out}")  # its pictures are sRGB, whatever the photo's encoding
     print("\n".join(lines))
     return 0
 
@@ -702,6 +756,8 @@ def _add_capture(sub):
         "The robust estimator drops saturated and black observations, keeps each pixel's\n"
         "--dark .. 1 - --bright band of values (shadows below, highlights above), and refines it\n"
         "with Cauchy-weighted least squares; --method ls gives plain least squares.",
+        epilog="example (a DiLiGenT object folder):\n"
+        "  rgbnwarp capture DiLiGenT/pmsData/catPNG --out cat    # then: rgbnwarp edit cat",
         formatter_class=_Formatter,
     )
     p.add_argument("inputs", nargs="+", metavar="PHOTOS|FOLDER|MANIFEST",
@@ -789,6 +845,8 @@ def _add_compile(sub):
         description="Compile the kernels of the given commands (all of them when none is given)\n"
         "into Numba's on-disk cache, in two processes where two cores are free, so that their\n"
         "first run loads them instead (docs/install.md). Kernels already cached are skipped.",
+        epilog="example:\n"
+        "  rgbnwarp compile warp demo",
         formatter_class=_Formatter,
     )
     p.add_argument("commands", nargs="*", metavar="COMMAND",

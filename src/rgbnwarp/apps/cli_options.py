@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import sys
 import os
 import re
 import stat
 from pathlib import Path
-from .._shared.atomic import check_name
+from .._shared.atomic import atomic_path, check_name, check_writable
 from ..errors import CurveError, InputError, LightingError, SketchError
 from .._shared.choices import DEFAULT_FILL, DEFAULT_LIGHT_METHOD, DEPTH_MODES, FILL_METHODS, LIGHT_METHODS
 from ..io.files import read_image
@@ -22,6 +23,13 @@ class _Parser(argparse.ArgumentParser):
     """Usage errors on one line, like every other error of the command (exit status 2)."""
 
     def error(self, message):
+        # a misspelt command or choice: the one it likely is (Python 3.14's suggest_on_error)
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if m:
+            choices = [c.strip().strip("'") for c in m.group(2).split(",")]
+            close = difflib.get_close_matches(m.group(1), choices, n=1)
+            if close:
+                message = f"{message}; did you mean '{close[0]}'?"
         self.exit(2, f"rgbnwarp: error: {message} (see '{self.prog} --help')\n")
 
 
@@ -95,7 +103,10 @@ def _add_rgbn_inputs(p, *, buffers_required=False, sketch_help="sketch file (JSO
 
 def _resolve_inputs(args, *, need_sketch=True):
     """Fill args.shaded/albedo/normals/mask/sketch/normals_y from FOLDER and the flags (one
-    resolver for every command: rgbnwarp.io.inputs); returns the InputFiles."""
+    resolver for every command: rgbnwarp.io.inputs); returns the InputFiles. Once per run:
+    a second call (the arguments were checked before the work) gives the first's answer."""
+    if getattr(args, "resolved_inputs", None) is not None:
+        return args.resolved_inputs
     folder = getattr(args, "folder", None)
     if folder is None:
         missing = [f for f, v in (("--shaded", args.shaded), ("--sketch", args.sketch or not need_sketch))
@@ -117,6 +128,7 @@ def _resolve_inputs(args, *, need_sketch=True):
     if getattr(args, "buffers_required", False) and args.albedo is None:
         raise InputError(f"{folder or args.shaded}: needs albedo and normals (an RGBN image); "
                          "give them with --albedo and --normals")
+    args.resolved_inputs = found
     return found
 
 
@@ -183,7 +195,7 @@ def _add_fit_light_color(p):
     p.add_argument("--fit-light-color", choices=tuple(_FIT_LIGHT_COLOR), default="auto",
                    help="the light's colour from the strokes: 'auto' keeps a fitted colour only "
                    "where it explains the strokes significantly better and tints a channel by 2 %% "
-                   "or more (default); 'always' keeps it; 'never' fits a white light (joint method)")
+                   "or more; 'always' keeps it; 'never' fits a white light (joint method)")
 
 
 def _fit_light_color(args, method):
@@ -359,7 +371,30 @@ def _layers_target(path, out, protect):
     _refuse_overwriting(str(target), *protect, flag="--layers")
     if out is not None and target.parent.resolve() == Path(out).resolve():
         return target, target.name  # written with the folder's files, all together
+    check_writable(target, "--layers ")  # elsewhere: its folder must take it, before the work
     return target, None
+
+
+@contextlib.contextmanager
+def _staged(path, flag):
+    """An output file written with the command's others, all or none: yields a temporary
+    file beside ``path`` (None for no path) to write; the block's end renames it to ``path``,
+    an error in the block removes it."""
+    if path is None:
+        yield None
+        return
+    stage = atomic_path(path)
+    try:
+        tmp = stage.__enter__()
+    except InputError as exc:
+        raise InputError(f"{flag} {' '.join(str(exc).split())}") from None
+    try:
+        yield tmp
+    except BaseException:
+        if not stage.__exit__(*sys.exc_info()):
+            raise
+    else:
+        stage.__exit__(None, None, None)
 
 
 def _add_big_picture_options(p):
