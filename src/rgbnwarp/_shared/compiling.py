@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 from numba.core import config, event, sigutils, types
 from numba.core.registry import CPUDispatcher
-from .parallel import serial
+from .parallel import SERIAL_PIXELS, serial
 
 NOTE_AFTER = 1.0
 """Seconds of compiling after which the line is printed."""
@@ -253,11 +253,18 @@ def parse(text):
     return tuple(args)
 
 
-class _Entry:
-    """One kernel of a plan: where it lives, its arguments, its recorded compile time."""
+SOME = "some"
+"""The fifth field of a plan's row whose kernel only some of the plan's recorded runs compiled
+(a 16-bit picture's decoder, the fill of an uncovered area): the helper takes these last."""
 
-    def __init__(self, module, name, args, cost):
+
+class _Entry:
+    """One kernel of a plan: where it lives, its arguments, its recorded compile time, and
+    whether every recorded run of the plan needed it."""
+
+    def __init__(self, module, name, args, cost, needed=None):
         self.module, self.name, self.args, self.cost = module, name, args, float(cost)
+        self.sometimes = needed == SOME
 
     @property
     def key(self):
@@ -283,6 +290,11 @@ class _Entry:
             disp.compile(self.signature(disp))
 
 
+LARGE = "-large"
+"""Suffix of a command's plan recorded on a picture above ``SERIAL_PIXELS`` (the parallel
+kernels: rgbnwarp._shared.parallel), beside the plan of the demo's small picture."""
+
+
 def plan(name):
     """The entries of plan ``name`` (``[]`` for a command without one)."""
     from .kernel_plans import PLANS
@@ -291,10 +303,29 @@ def plan(name):
 
 
 def plans():
-    """Every plan's name."""
+    """The commands that have plans (a command's ``-large`` plan goes under its name)."""
     from .kernel_plans import PLANS
 
-    return list(PLANS)
+    return [name for name in PLANS if not (name.endswith(LARGE) and name[: -len(LARGE)] in PLANS)]
+
+
+def variants(name):
+    """The plans of command ``name``: its small picture's and, where recorded, its large one's."""
+    from .kernel_plans import PLANS
+
+    return [n for n in (name, name + LARGE) if n in PLANS]
+
+
+def choose(name, sizes=()):
+    """The plan of command ``name`` for input pictures of ``sizes`` ((height, width) pairs from
+    their headers; None for one that could not be read): its ``-large`` plan when one covers
+    more than ``SERIAL_PIXELS`` pixels (where the row loops run their parallel kernels), else
+    ``name``."""
+    from .kernel_plans import PLANS
+
+    if name + LARGE in PLANS and any(s and s[0] * s[1] > SERIAL_PIXELS for s in sizes):
+        return name + LARGE
+    return name
 
 
 def cached(entry):
@@ -450,13 +481,21 @@ def _announce(entries):
             _expected.add(id(disp))
 
 
+def helper_order(entries):
+    """The order the helper compiles ``entries`` in: from the end of the plan, as the command
+    works from its start; a kernel only some pictures need after all the others (a run that
+    does not need it then loses no help)."""
+    back = list(reversed(entries))
+    return [e for e in back if not e.sometimes] + [e for e in back if e.sometimes]
+
+
 def _start_helper(missing):
     folder = tempfile.mkdtemp(prefix="rgbnwarp-compile-")
     env = dict(os.environ)
     package_root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join([package_root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     env[HELPER_ENV] = "0"
-    rows = [f"{e.module}:{e.name}:{e.args}" for e in reversed(missing)]
+    rows = [f"{e.module}:{e.name}:{e.args}" for e in helper_order(missing)]
     try:
         proc = subprocess.Popen([sys.executable, "-m", "rgbnwarp._shared.compiling", folder, *rows],
                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
@@ -503,9 +542,10 @@ def _helper_main(argv):
 
 def precompile(names=None, *, stream=None):
     """Compile the kernels of the plans ``names`` (all when None) into Numba's on-disk cache,
-    in two processes where two cores are there. Returns (kernels compiled, seconds)."""
+    in two processes where two cores are there; a command's name stands for all its plans
+    (:func:`variants`: the small and the large picture's). Returns (kernels compiled, seconds)."""
     seen, entries = set(), []
-    for name in names or plans():
+    for name in (v for n in names or plans() for v in variants(n)):
         for e in plan(name):
             if (e.key, e.args) not in seen:
                 seen.add((e.key, e.args))
@@ -526,7 +566,7 @@ def precompile(names=None, *, stream=None):
 def cache_folders(names=None):
     """The folders Numba's on-disk cache keeps the kernels of the plans ``names`` in."""
     out = set()
-    for name in names or plans():
+    for name in (v for n in names or plans() for v in variants(n)):
         for e in plan(name):
             try:
                 out.add(e.dispatcher()._cache._cache_path)
