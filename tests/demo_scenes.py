@@ -20,3 +20,17 @@ def full_rgbn(color=None):
     if color is not None:
         lighting = dataclasses.replace(lighting, color=color)
     return RGBNImage(albedo, normals, shade(albedo, normals, lighting)), lighting
+
+
+def demo_photo_folder(folder):
+    """The demo's ball saved into ``folder`` as a photo (photo.png, its 8-bit sRGB encoding)
+    and a mask (mask.png), with the demo's sketch (sketch.json); returns (rgbn, lighting)."""
+    from rgbnwarp import io as B
+    from rgbnwarp import sketch as S
+    from rgbnwarp.apps.demo import demo_sketch
+
+    rgbn, lighting = render_scene()
+    B.write_image(folder / "photo.png", rgbn.shaded, rgbn.encoding)
+    B.write_mask(folder / "mask.png", rgbn.mask)
+    S.save(demo_sketch(), folder / "sketch.json")
+    return rgbn, lighting

@@ -11,7 +11,8 @@ import pytest
 from rgbnwarp import io as B
 from rgbnwarp import sketch as S
 from rgbnwarp.apps.cli import main
-from rgbnwarp.apps.demo import demo_sketch, render_scene
+from rgbnwarp.apps.demo import demo_sketch
+from demo_scenes import demo_photo_folder
 from rgbnwarp.normals import angular_error, estimate_normals
 from rgbnwarp.normals.io import OUTPUT_FILES, load_curves
 from rgbnwarp.light import Lighting
@@ -21,10 +22,7 @@ from rgbnwarp.light import Lighting
 def scene(tmp_path_factory):
     """The demo's ball saved as a photo and a mask, with the demo's sketch."""
     folder = tmp_path_factory.mktemp("scene")
-    rgbn, lighting = render_scene()
-    B.write_image(folder / "photo.png", rgbn.shaded, rgbn.encoding)
-    B.write_mask(folder / "mask.png", rgbn.mask)
-    S.save(demo_sketch(), folder / "sketch.json")
+    rgbn, lighting = demo_photo_folder(folder)
     return folder, rgbn, lighting
 
 

@@ -13,16 +13,14 @@ from rgbnwarp import io as B
 from rgbnwarp import sketch as S
 from rgbnwarp.apps.cli import main
 from rgbnwarp.apps.demo import demo_sketch, render_scene
+from demo_scenes import demo_photo_folder
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """The demo's ball saved as a photo (8-bit sRGB) and a mask, with the demo's sketch."""
     folder = tmp_path_factory.mktemp("scene")
-    rgbn, lighting = render_scene()
-    B.write_image(folder / "photo.png", rgbn.shaded, rgbn.encoding)
-    B.write_mask(folder / "mask.png", rgbn.mask)
-    S.save(demo_sketch(), folder / "sketch.json")
+    rgbn, _ = demo_photo_folder(folder)
     return folder, rgbn
 
 
