@@ -202,6 +202,12 @@ def _edit_files_said(session):
     return lines
 
 
+def _cannot_listen(args, exc):
+    """The refusal of an --host/--port the editor cannot listen on (the probe's or serve's)."""
+    return InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
+                      "choose another --port or --host")
+
+
 def _run_edit(args) -> int:
     from .server import EditorSession, bind, serve
 
@@ -259,8 +265,7 @@ def _run_edit(args) -> int:
             bind(args.host, args.port).close()
     except OSError as exc:
         session.close()
-        raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
-                         "choose another --port or --host") from None
+        raise _cannot_listen(args, exc) from None
     for line in _edit_files_said(session):
         print(f"rgbnwarp: {line}", file=sys.stderr, flush=True)
     try:
@@ -268,8 +273,7 @@ def _run_edit(args) -> int:
                      allow_hosts=args.allow_host or ())
     except OSError as exc:
         session.close()
-        raise InputError(f"edit: cannot listen on {args.host}:{args.port} ({exc.strerror}); "
-                         "choose another --port or --host") from None
+        raise _cannot_listen(args, exc) from None
     except RGBNWarpError:
         session.close()
         raise

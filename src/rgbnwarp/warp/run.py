@@ -306,7 +306,7 @@ def warp(rgbn, sketch, options=None, *, lighting=None, progress=None, initial_sp
             # the interpolation defect under the split's own light (transport.carry_defect),
             # carried in the additive part: a new light keeps a share c_e of it, as of the rest
             ctx.defect_light = run.lighting
-            ctx.split_gain = run.gain if run.changes else None
+            ctx.split_gain = run.gain  # (None unless the light changes: _unshadow_globally)
         ctx.geo = _step_geometry(ctx, step)
         if run.new_dir is not None and ctx.geo.layer is not None:
             ctx.geo.layer.buffers = {}  # (its buffers kept: the new light relights it at the end)
